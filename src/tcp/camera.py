@@ -1,0 +1,152 @@
+"""Pinhole camera model in the world frame of SPEC §1 (x right, y down, z forward; ground y = 0).
+
+The calibration is stored as the camera *pose*: ``R`` rotates camera coordinates into the world and ``C``
+is the camera centre in the world, so a world point ``P`` projects as ``p ~ K R^T (P - C)``. The
+thesis's eq. 4.2 is this pose (SPEC §1 explains why it cannot be a world-to-camera transform); a file
+may also give the extrinsic ``p ~ K (R_wc P + t)`` with ``convention: extrinsic``, converted on load.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tcp.errors import InputError
+
+THESIS_K = ((1370.68, 0.0, 980.71), (0.0, 1369.90, 539.52), (0.0, 0.0, 1.0))
+THESIS_R = ((1.0, 0.0, 0.0), (0.0, 0.8599, 0.5105), (0.0, -0.5105, 0.8599))
+THESIS_C = (0.0, -0.54, 0.0)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Intrinsics, camera pose in the robot's world frame, image size and optional distortion.
+
+    Attributes
+    ----------
+    K : (3, 3) float64 array
+    R : (3, 3) float64 array, camera-to-world rotation (columns: camera axes in world coordinates)
+    C : (3,) float64 array, camera centre in world coordinates (metres)
+    width, height : int, image size in pixels
+    distortion : (k,) float64 array, OpenCV coefficients (k1, k2, p1, p2[, k3...]); empty for none
+    """
+
+    K: np.ndarray
+    R: np.ndarray
+    C: np.ndarray
+    width: int
+    height: int
+    distortion: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    # -- projection -------------------------------------------------------------------------------
+    def world_to_camera(self, P):
+        """World points (N, 3) -> camera coordinates (N, 3)."""
+        P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
+        return (P - self.C) @ self.R  # == (R^T (P - C)^T)^T
+
+    def project(self, P):
+        """Project world points (N, 3) to pixels (N, 2) (u right, v down). Points behind the camera give NaN."""
+        Pc = self.world_to_camera(P)
+        z = Pc[:, 2]
+        out = np.full((Pc.shape[0], 2), np.nan)
+        ok = z > 1e-9
+        if not np.any(ok):
+            return out
+        if self.distortion.size and np.any(self.distortion != 0):
+            import cv2
+
+            pts, _ = cv2.projectPoints(Pc[ok].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.distortion)
+            out[ok] = pts.reshape(-1, 2)
+        else:
+            uvw = Pc[ok] @ self.K.T
+            out[ok] = uvw[:, :2] / uvw[:, 2:3]
+        return out
+
+    def pixel_rays(self, uv):
+        """Unit ray directions in the world (N, 3) through pixels (N, 2) (undistorted pixels)."""
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        h = np.column_stack([uv, np.ones(len(uv))])
+        d = np.linalg.solve(self.K, h.T).T @ self.R.T
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def ground_point(self, uv, ground_y=0.0):
+        """Intersect pixel rays with the plane y = ground_y; (N, 3), NaN where the ray misses it."""
+        d = self.pixel_rays(uv)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (ground_y - self.C[1]) / d[:, 1]
+        s = np.where(s > 0, s, np.nan)
+        return self.C + s[:, None] * d
+
+    def blind_zone(self) -> float:
+        """Forward distance at which the centre of the bottom pixel row meets the ground (SPEC §1, eq. 3.16)."""
+        p = self.ground_point([[(self.width - 1) / 2.0, self.height - 1.0]])[0]
+        if not np.isfinite(p[2]):
+            raise InputError("calibration", "the bottom image row does not see the ground; check R and C")
+        return float(p[2])
+
+    # -- (de)serialisation ------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {
+            "convention": "camera_pose",
+            "width": int(self.width),
+            "height": int(self.height),
+            "K": self.K.tolist(),
+            "R": self.R.tolist(),
+            "C": self.C.tolist(),
+            "distortion": self.distortion.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d, source="calibration") -> "Calibration":
+        """Build from a mapping; every missing or malformed field raises an InputError naming it."""
+        if not isinstance(d, dict):
+            raise InputError(source, f"camera calibration must be a mapping, got {type(d).__name__}")
+        conv = d.get("convention")
+        if conv not in ("camera_pose", "extrinsic"):
+            raise InputError(source, f"field 'camera.convention' must be 'camera_pose' or 'extrinsic', got {conv!r}")
+
+        def matrix(name, shape):
+            if name not in d:
+                raise InputError(source, f"missing field 'camera.{name}' (expected a {shape} list of numbers)")
+            try:
+                a = np.asarray(d[name], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InputError(source, f"field 'camera.{name}' must be numbers of shape {shape}, got {d[name]!r}") from None
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise InputError(source, f"field 'camera.{name}' must be finite numbers of shape {shape}, got shape {a.shape}")
+            return a
+
+        def size(name):
+            v = d.get(name)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise InputError(source, f"field 'camera.{name}' must be a positive integer (pixels), got {v!r}")
+            return v
+
+        width, height = size("width"), size("height")
+        K = matrix("K", (3, 3))
+        if conv == "camera_pose":
+            R, C = matrix("R", (3, 3)), matrix("C", (3,))
+        else:
+            R_wc, t = matrix("R", (3, 3)), matrix("t", (3,))
+            R, C = R_wc.T, -R_wc.T @ t
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
+            raise InputError(source, "field 'camera.R' must be a rotation matrix (orthonormal, det +1)")
+        dist = np.asarray(d.get("distortion") or [], dtype=np.float64).ravel()
+        return cls(K=K, R=R, C=C, width=width, height=height, distortion=dist)
+
+
+def thesis_calibration() -> Calibration:
+    """The calibration of thesis eq. 4.2-4.3, read as the camera pose (SPEC §1)."""
+    return Calibration(
+        K=np.array(THESIS_K), R=np.array(THESIS_R), C=np.array(THESIS_C), width=1920, height=1080
+    )
+
+
+def rotation_pitch_roll(pitch: float, roll: float) -> np.ndarray:
+    """Body rotation (world from body) for a pitch about +x (nose down positive, y down) and a roll about +z."""
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cr, sr = np.cos(roll), np.sin(roll)
+    Rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    Rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
+    return Rz @ Rx

@@ -1,0 +1,4 @@
+# A small simulated data set for quick runs and the tests.
+source: sim
+preset: small
+sim: {}

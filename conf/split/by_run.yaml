@@ -1,0 +1,3 @@
+# Whole runs held out (default: the last run).
+kind: by_run
+test_runs: []

@@ -1,0 +1,4 @@
+enabled: false
+uri: null
+experiment: tcp
+run_name: null

@@ -1,0 +1,165 @@
+"""sRGB -> CIE 1976 L*a*b* exactly as the thesis writes it (SPEC §3; thesis eq. 3.2-3.5).
+
+The constants are the thesis's, not a colour library's: the linearisation of eq. 3.2 (threshold 0.04045),
+the sRGB -> XYZ matrix of eq. 3.3, the D65 white ``(0.950456, 1, 1.088754)`` of eq. 3.4 and ``g`` of
+eq. 3.5 (threshold 0.008856, linear branch ``7.787 t + 16/116``). TNUD uses only L*, which depends on Y
+alone, so :func:`srgb_to_lightness` computes nothing else; for ``uint8`` input it linearises through a
+256-entry lookup table.
+
+Input convention: the last axis holds (R, G, B); ``uint8`` values are divided by 255, floating-point
+values must already lie in [0, 1].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SRGB_THRESHOLD = 0.04045  # eq. 3.2
+XYZ_FROM_RGB = np.array(  # eq. 3.3
+    [
+        [0.412453, 0.357580, 0.180423],
+        [0.212671, 0.715160, 0.072169],
+        [0.019334, 0.119193, 0.950227],
+    ]
+)
+D65_WHITE = np.array([0.950456, 1.0, 1.088754])  # eq. 3.4, (X_r, Y_r, Z_r)
+G_THRESHOLD = 0.008856  # eq. 3.5
+G_SLOPE = 7.787  # eq. 3.5
+G_OFFSET = 16.0 / 116.0  # eq. 3.5
+
+_DTYPES = (np.float32, np.float64)
+
+
+def _linearise(a):
+    """Eq. 3.2 on an array of non-linear sRGB values in [0, 1] (float64 in, float64 out)."""
+    return np.where(a <= SRGB_THRESHOLD, a / 12.92, ((a + 0.055) / 1.055) ** 2.4)
+
+
+# eq. 3.2 for every uint8 value, and the same weighted by the Y row of eq. 3.3 (for cv2.LUT)
+_LINEAR_LUT = _linearise(np.arange(256, dtype=np.float64) / 255.0)
+_Y_LUT = {
+    dt: np.ascontiguousarray((_LINEAR_LUT[:, None] * XYZ_FROM_RGB[1][None, :]).astype(dt)).reshape(1, 256, 3)
+    for dt in _DTYPES
+}
+
+
+def _g(t):
+    """Eq. 3.5, elementwise, in t's dtype."""
+    t = np.asarray(t)
+    return np.where(t > G_THRESHOLD, np.cbrt(t), t * t.dtype.type(G_SLOPE) + t.dtype.type(G_OFFSET))
+
+
+def _check(rgb, dtype, name="rgb"):
+    rgb = np.asarray(rgb)
+    if rgb.ndim < 1 or rgb.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (..., 3) with (R, G, B) on the last axis, got shape {rgb.shape}")
+    if rgb.dtype != np.uint8 and rgb.dtype not in _DTYPES:
+        raise ValueError(f"{name} must be uint8 (0..255) or float32/float64 in [0, 1], got dtype {rgb.dtype}")
+    if rgb.dtype in _DTYPES and rgb.size and not (np.nanmin(rgb) >= 0.0 and np.nanmax(rgb) <= 1.0):
+        raise ValueError(
+            f"{name} is floating point, so it must lie in [0, 1] (divide uint8 data by 255), "
+            f"got values in [{np.nanmin(rgb)}, {np.nanmax(rgb)}]"
+        )
+    dtype = np.dtype(dtype)
+    if dtype not in _DTYPES:
+        raise ValueError(f"dtype must be one of ['float32', 'float64'], got {dtype}")
+    return rgb, dtype
+
+
+def srgb_to_lab(rgb, dtype=np.float32):
+    """Convert sRGB to CIE 1976 L*a*b* with the thesis's constants (eq. 3.2-3.5).
+
+    Parameters
+    ----------
+    rgb : (..., 3) uint8 or float array
+        Non-linear sRGB. ``uint8`` is read as value / 255; float32/float64 must lie in [0, 1].
+    dtype : {np.float32, np.float64}, optional
+        Output dtype. The arithmetic is done in float64 either way.
+
+    Returns
+    -------
+    lab : (..., 3) array of ``dtype``
+        L* in [0, 100], a*, b* (D65 white ``(0.950456, 1, 1.088754)``).
+
+    Raises
+    ------
+    ValueError
+        If the last axis is not 3, the dtype is neither uint8 nor float, float values leave [0, 1],
+        or ``dtype`` is not a float dtype.
+
+    References
+    ----------
+    .. [1] Bekhti, thesis §3.3.1, eq. 3.2-3.5; Vu and Chandler (2011).
+
+    Examples
+    --------
+    >>> srgb_to_lab(np.array([255, 255, 255], np.uint8)).round(6)  # the white is eq. 3.3's row sums
+    array([100.,   0.,   0.], dtype=float32)
+    """
+    rgb, dtype = _check(rgb, dtype)
+    if rgb.dtype == np.uint8:
+        lin = _LINEAR_LUT[rgb]
+    else:
+        lin = _linearise(rgb.astype(np.float64))
+    xyz = lin @ XYZ_FROM_RGB.T
+    f = _g(xyz / D65_WHITE)
+    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+    lab = np.stack([116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)], axis=-1)
+    return lab.astype(dtype, copy=False)
+
+
+def srgb_to_lightness(rgb, dtype=np.float32):
+    """CIE L* of sRGB pixels (eq. 3.2-3.5), computing only what L* needs (Y).
+
+    L* = 116 g(Y / Y_r) - 16 with Y_r = 1; below the threshold this is ``116 (7.787 Y + 16/116) - 16``.
+
+    Parameters
+    ----------
+    rgb : (..., 3) uint8 or float array
+        Non-linear sRGB. ``uint8`` is read as value / 255 (linearised through a 256-entry table);
+        float32/float64 must lie in [0, 1].
+    dtype : {np.float32, np.float64}, optional
+        Output dtype, also the working precision (float32 by default: fast, about 1e-5 absolute).
+
+    Returns
+    -------
+    L : (...) array of ``dtype``
+        Lightness in [0, 100].
+
+    Raises
+    ------
+    ValueError
+        As :func:`srgb_to_lab`.
+
+    Examples
+    --------
+    >>> float(srgb_to_lightness(np.array([0.5, 0.5, 0.5]), dtype=np.float64))  # doctest: +ELLIPSIS
+    53.38...
+    """
+    rgb, dtype = _check(rgb, dtype)
+    if rgb.dtype == np.uint8:
+        import cv2
+
+        shape = rgb.shape[:-1]
+        flat = np.ascontiguousarray(rgb).reshape(-1, 1, 3)
+        if flat.shape[0] == 0:
+            return np.zeros(shape, dtype)
+        if flat.shape[0] >= 2**31 - 1:  # beyond an OpenCV Mat's rows; numpy path
+            Y = (_LINEAR_LUT[rgb] @ XYZ_FROM_RGB[1]).astype(dtype)
+        else:
+            # per-channel table already weighted by the Y row of eq. 3.3; cv2.transform sums the channels
+            lin = cv2.LUT(flat, _Y_LUT[dtype.type])
+            Y = cv2.transform(lin, np.ones((1, 3), dtype)).reshape(shape)
+    else:
+        lin = _linearise(rgb.astype(np.float64))
+        Y = (lin @ XYZ_FROM_RGB[1]).astype(dtype, copy=False)
+    Y = np.asarray(Y, dtype=dtype)  # Y / Y_r with Y_r = 1
+    low = Y <= dtype.type(G_THRESHOLD)
+    L = np.empty_like(Y)
+    np.cbrt(Y, out=L)
+    L *= dtype.type(116.0)
+    L -= dtype.type(16.0)
+    if np.any(low):
+        Yl = Y[low]
+        L[low] = (Yl * dtype.type(G_SLOPE) + dtype.type(G_OFFSET)) * dtype.type(116.0) - dtype.type(16.0)
+    return L

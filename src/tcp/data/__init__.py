@@ -1,0 +1,1 @@
+"""Robot logs in, samples out: run-log format, pairing, dataset, splits, cache."""

@@ -1,0 +1,285 @@
+"""Samples from run logs: pairing, then the image stages per frame, then the motion target.
+
+Data flows one way: run log -> pairing (which frames have a motion segment) -> per frame: decode, ROI
+patches + polygons, TNUD top contrast-distance values, descriptor features -> motion target -> a
+:class:`Samples` table with two rows per frame (left and right wheel track; SPEC §2).
+
+Per-run stage outputs are cached (``<cache>/features/<key>/<run>.npz``), keyed by the run's content
+fingerprint and the configs of the stages that produce them. TNUD's gates (``cd_gate``, ``pixel_gate``,
+``scope``) only label the stored top CD values, so a CD-gate sweep never recomputes an image.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from tcp.data.io import atomic_path
+from tcp.data.pairing import pair_frames
+from tcp.data.runlog import RunLog, read_runlog
+from tcp.data.sources import cache_root, fingerprint_runs
+from tcp.errors import FrameError
+
+CACHE_VERSION = "1"
+SIDES = ("left", "right")
+
+
+@dataclass
+class Samples:
+    """One row per sample (per ROI, or per frame with ``pairing.combine``)."""
+
+    X: np.ndarray  # (n, d) float64
+    y: np.ndarray  # (n,) float64
+    run: np.ndarray  # (n,) object
+    frame_id: np.ndarray  # (n,) int64
+    side: np.ndarray  # (n,) int64: 0 left, 1 right, -1 both (combined)
+    s: np.ndarray  # (n,) float64 path distance of the frame
+    top_cd: np.ndarray  # (n, 2, K) float32: the frame's TNUD top values (both ROIs)
+    roi_pixels: np.ndarray  # (n, 2) int64
+    truth_artifact: np.ndarray  # (n,) bool (False where unknown)
+    truth_terrain: np.ndarray  # (n,) object ("" where unknown)
+    has_truth: bool
+    feature_names: list
+    report: dict = field(default_factory=dict)
+
+    def __len__(self):
+        return int(self.y.shape[0])
+
+    @property
+    def group(self) -> np.ndarray:
+        """Frame key per sample: both ROIs of a frame share it and always fall in the same split."""
+        return np.array([f"{r}/{f}" for r, f in zip(self.run, self.frame_id)], dtype=object)
+
+    def labels(self, tnud_stage) -> np.ndarray:
+        """(n,) bool non-uniform per sample from the stored top CD values (exact at any gate)."""
+        from tcp.stages.tnud import tnud_labels
+
+        if not getattr(tnud_stage, "enabled", True):
+            return np.zeros(len(self), dtype=bool)
+        lab = tnud_labels(self.top_cd, self.roi_pixels, tnud_stage.cd_gate, tnud_stage.pixel_gate, tnud_stage.scope)
+        side = np.where(self.side < 0, 0, self.side)
+        per_sample = lab[np.arange(len(self)), side]
+        return np.where(self.side < 0, lab.any(axis=1), per_sample)
+
+    def take(self, idx) -> "Samples":
+        idx = np.asarray(idx)
+        arrays = {k: getattr(self, k)[idx] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
+        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report)
+
+
+def stage_key(cfg: dict, ignore=()) -> str:
+    blob = json.dumps({k: v for k, v in cfg.items() if k not in ignore}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# -- per-frame work (runs in worker processes) ------------------------------------------------------
+_W = {}
+
+
+def _init_worker(roi, tnud, descriptor, calibration, robot):
+    import cv2
+
+    cv2.setNumThreads(1)
+    _W.update(roi=roi, tnud=tnud, descriptor=descriptor, calibration=calibration, robot=robot)
+
+
+def _process_frame(job):
+    """Decode one frame, extract the ROI patches, run TNUD and (if not trainable) the descriptor."""
+    from tcp.data.runlog import read_image
+
+    path, frame_id = job
+    roi, tnud, desc = _W["roi"], _W["tnud"], _W["descriptor"]
+    image = read_image(path, frame_id=frame_id)
+    cal = _W["calibration"]
+    if image.shape[:2] != (cal.height, cal.width):
+        raise ValueError(f"{path} (frame {frame_id}): image is {image.shape[1]}x{image.shape[0]}, calibration expects {cal.width}x{cal.height}")
+    try:
+        rp = roi.extract(image, cal, _W["robot"])
+    except FrameError as e:
+        return frame_id, e.reason, None
+    t = tnud(image, rp.polygons)
+    feats = None if desc.trainable else desc.transform(rp.patches)
+    notes = dict(getattr(desc, "notes", {}) or {})
+    if hasattr(desc, "notes"):
+        desc.notes.clear()
+    return frame_id, "", (t.top_cd, t.roi_pixels, feats, None if not desc.trainable else rp.patches, notes)
+
+
+def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label):
+    from tqdm import tqdm
+
+    init = (stages["roi"], stages["tnud"], stages["descriptor"], calibration, robot)
+    bar = dict(total=len(jobs), desc=desc_label, disable=not progress, unit="frame", leave=False)
+    if workers <= 1 or len(jobs) < 8:
+        _init_worker(*init)
+        return [r for r in tqdm(map(_process_frame, jobs), **bar)]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork"), initializer=_init_worker, initargs=init) as ex:
+        return list(tqdm(ex.map(_process_frame, jobs, chunksize=4), **bar))
+
+
+def default_workers() -> int:
+    return max(1, min(len(os.sched_getaffinity(0)), 8))
+
+
+def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progress=True) -> dict:
+    """All per-frame stage outputs of one run (before the samples are formed)."""
+    roi = stages["roi"]
+    z_near, z_far = roi.ground_interval(run.calibration)
+    pr = pair_frames(
+        run.frame_t, run.imu_t, run.odom_t, run.odom_s, z_near, z_far, run.robot.wheelbase,
+        window=pairing_cfg.get("window", "wheels"), min_speed=pairing_cfg.get("min_speed", 0.05),
+        max_imu_gap=pairing_cfg.get("max_imu_gap", 0.05),
+    )
+    skipped = Counter(pr.skipped)
+    keep = np.flatnonzero(pr.ok)
+    jobs = [(str(run.image_path(i)), int(run.frame_id[i])) for i in keep]
+    results = _run_frames(jobs, stages, run.calibration, run.robot, workers, progress, run.name)
+    motion = stages["motion"]
+    fs = run.imu_rate
+    rows = {"index": [], "top_cd": [], "roi_pixels": [], "X": [], "patches": [], "y": []}
+    notes = Counter()
+    for i, (fid, reason, out) in zip(keep, results):
+        if reason:
+            skipped[reason] += 1
+            continue
+        top_cd, roi_pixels, feats, patches, n = out
+        notes.update(n)
+        rows["index"].append(i)
+        rows["top_cd"].append(top_cd)
+        rows["roi_pixels"].append(roi_pixels)
+        rows["X"].append(feats)
+        rows["patches"].append(patches)
+        rows["y"].append(motion(run.imu_az[pr.start[i]:pr.stop[i]], fs))
+    idx = np.asarray(rows["index"], dtype=np.int64)
+    K = max([t.shape[1] for t in rows["top_cd"]], default=1)
+    top = np.full((idx.size, 2, K), -np.inf, dtype=np.float32)
+    for j, t in enumerate(rows["top_cd"]):
+        top[j, :, : t.shape[1]] = t
+    out = {
+        "frame_id": run.frame_id[idx].astype(np.int64),
+        "s": pr.frame_s[idx],
+        "y": np.asarray(rows["y"], dtype=np.float64),
+        "top_cd": top,
+        "roi_pixels": np.asarray(rows["roi_pixels"], dtype=np.int64).reshape(-1, 2),
+        "skipped": json.dumps(dict(skipped)),
+        "notes": json.dumps(dict(notes)),
+        "n_frames": np.int64(run.frame_id.size),
+    }
+    if not stages["descriptor"].trainable:
+        d = stages["descriptor"].dim
+        out["X"] = np.asarray(rows["X"], dtype=np.float64).reshape(-1, 2, d)
+    else:
+        out["patches"] = np.asarray(rows["patches"])
+    return out
+
+
+def _truth_for(run: RunLog, frame_ids, roi_stage):
+    """Per-frame per-side simulator ground truth, or None for a log without truth/."""
+    if run.truth_dir() is None:
+        return None
+    from tcp.sim.truth import read_truth, roi_ground_truth
+
+    z_near, z_far = roi_stage.ground_interval(run.calibration)
+    r = run.robot
+    xb = np.array([[-(r.track_inner_half + r.wheel_width), -r.track_inner_half], [r.track_inner_half, r.track_inner_half + r.wheel_width]])
+    return roi_ground_truth(read_truth(run.root), frame_ids, z_near, z_far, xb)
+
+
+def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True, use_cache=True) -> Samples:
+    """Samples of every run, with the per-run stage outputs cached.
+
+    Parameters
+    ----------
+    run_paths : list of Path
+    stages : dict
+        Built stages: ``roi``, ``tnud``, ``descriptor``, ``motion``.
+    stage_cfgs : dict
+        Their resolved configs (plain dicts), for the cache key.
+    pairing_cfg : dict
+        ``window``, ``min_speed``, ``max_imu_gap``, ``combine`` (none | concat | max).
+    """
+    workers = default_workers() if workers is None else workers
+    tnud = stages["tnud"]
+    key = stage_key({
+        "version": CACHE_VERSION,
+        "roi": stage_cfgs["roi"],
+        "tnud": {k: v for k, v in stage_cfgs["tnud"].items() if k not in getattr(tnud, "label_fields", ())},
+        "descriptor": stage_cfgs["descriptor"],
+        "motion": stage_cfgs["motion"],
+        "pairing": {k: v for k, v in pairing_cfg.items() if k != "combine"},
+    })
+    per_run, report = [], {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
+    for path in run_paths:
+        run = read_runlog(path)
+        fp = fingerprint_runs([path])
+        cache_file = cache_root() / "features" / key / f"{run.name}-{fp}.npz"
+        if use_cache and cache_file.is_file():
+            with np.load(cache_file, allow_pickle=False) as z:
+                out = {k: z[k] for k in z.files}
+            out["skipped"], out["notes"] = str(out["skipped"]), str(out["notes"])
+            report["cache"]["hits"] += 1
+        else:
+            out = process_run(run, stages, pairing_cfg, workers=workers, progress=progress)
+            report["cache"]["misses"] += 1
+            if use_cache:
+                with atomic_path(cache_file) as tmp:
+                    with open(tmp, "wb") as f:
+                        np.savez(f, **out)
+        skipped = Counter(json.loads(out["skipped"]))
+        report["skipped"].update(skipped)
+        report["notes"].update(json.loads(out["notes"]))
+        report["runs"][run.name] = {"frames": int(out["n_frames"]), "paired": int(out["y"].size), "skipped": dict(skipped)}
+        truth = _truth_for(run, out["frame_id"], stages["roi"])
+        per_run.append((run, out, truth))
+    return _form_samples(per_run, stages, pairing_cfg.get("combine", "none"), report)
+
+
+def _form_samples(per_run, stages, combine, report) -> Samples:
+    if combine not in ("none", "concat", "max"):
+        raise ValueError(f"pairing.combine must be one of ['none', 'concat', 'max'], got {combine!r}")
+    desc = stages["descriptor"]
+    if desc.trainable:
+        raise NotImplementedError("trainable descriptors are fitted per split; build them with tcp.experiment")
+    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
+    K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)
+    has_truth = all(t is not None for _, _, t in per_run) and len(per_run) > 0
+    for run, o, truth in per_run:
+        F = o["y"].size
+        top = np.full((F, 2, K), -np.inf, dtype=np.float32)
+        top[:, :, : o["top_cd"].shape[2]] = o["top_cd"]
+        art = truth["has_artifact"] if truth is not None else np.zeros((F, 2), bool)
+        ter = truth["terrain"] if truth is not None else np.full((F, 2), "", dtype=object)
+        X = o["X"]  # (F, 2, d)
+        if combine == "none":
+            reps = 2
+            cols["X"].append(X.reshape(F * 2, -1))
+            cols["side"].append(np.tile([0, 1], F))
+            cols["truth_artifact"].append(np.asarray(art, bool).reshape(-1))
+            cols["truth_terrain"].append(np.asarray(ter, dtype=object).reshape(-1))
+        else:
+            reps = 1
+            cols["X"].append(X.reshape(F, -1) if combine == "concat" else X.max(axis=1))
+            cols["side"].append(np.full(F, -1))
+            cols["truth_artifact"].append(np.asarray(art, bool).any(axis=1))
+            cols["truth_terrain"].append(np.asarray(ter, dtype=object)[:, 0])
+        cols["y"].append(np.repeat(o["y"], reps))
+        cols["run"].append(np.full(F * reps, run.name, dtype=object))
+        cols["frame_id"].append(np.repeat(o["frame_id"], reps))
+        cols["s"].append(np.repeat(o["s"], reps))
+        cols["top_cd"].append(np.repeat(top, reps, axis=0))
+        cols["roi_pixels"].append(np.repeat(o["roi_pixels"], reps, axis=0))
+    arrays = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
+    names = desc.feature_names()
+    if combine == "concat":
+        names = [f"{s}.{n}" for s in SIDES for n in names]
+    report["skipped"] = dict(report["skipped"])
+    report["notes"] = dict(report["notes"])
+    return Samples(**arrays, has_truth=has_truth, feature_names=names, report=report)

@@ -1,0 +1,276 @@
+"""The run-log folder format: what a robot (or the simulator) records, and its reader and writer.
+
+A run log is a folder::
+
+    run.yaml        format, name, camera calibration, robot geometry, file names and units
+    frames.csv      frame_id,t,file         (image file relative to the folder; t in seconds)
+    images/         the frames (JPEG or PNG, RGB)
+    imu.csv         t,az                    (vertical specific force, up positive: about +1 g at rest)
+    wheels.csv      t,omega_l,omega_r       (wheel angular velocities, rad/s; eq. 3.1)
+      or odometry.csv t,z,x,heading         (a pose source, world frame of SPEC §1, metres / rad)
+    truth/          optional ground truth (the simulator's), never a model input
+
+``run.yaml`` is written last, so a folder without it is an unfinished log. All times are on one clock
+(the IMU's); ``frames.time_offset`` (seconds) is added to frame times to put them there.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from tcp import G
+from tcp.camera import Calibration
+from tcp.data.io import read_csv, write_csv, write_text_atomic
+from tcp.errors import InputError
+from tcp.geometry import RobotGeometry
+
+FORMAT = "tcp-runlog"
+VERSION = 1
+IMU_UNITS = {"g": 1.0, "m/s^2": 1.0 / G}
+
+
+@dataclass
+class RunLog:
+    """One run, read and validated. Arrays are on the IMU clock; accelerations in g."""
+
+    root: Path
+    name: str
+    calibration: Calibration
+    robot: RobotGeometry
+    frame_id: np.ndarray  # (F,) int64
+    frame_t: np.ndarray  # (F,) float64, time offset applied
+    frame_file: np.ndarray  # (F,) object, paths relative to root
+    imu_t: np.ndarray  # (N,) float64
+    imu_az: np.ndarray  # (N,) float64, g
+    odom_t: np.ndarray  # (M,) float64
+    odom_z: np.ndarray  # (M,) float64, metres
+    odom_x: np.ndarray  # (M,) float64
+    odom_heading: np.ndarray  # (M,) float64, rad
+    odom_s: np.ndarray  # (M,) float64, path distance travelled (metres)
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def imu_rate(self) -> float:
+        return float(1.0 / np.median(np.diff(self.imu_t)))
+
+    def image_path(self, i: int) -> Path:
+        return self.root / str(self.frame_file[i])
+
+    def load_image(self, i: int) -> np.ndarray:
+        """Frame ``i`` (index, not id) as RGB uint8 (H, W, 3); InputError naming the file if it cannot be decoded."""
+        return read_image(self.image_path(i), frame_id=int(self.frame_id[i]))
+
+    def truth_dir(self) -> Path | None:
+        d = self.root / "truth"
+        return d if d.is_dir() else None
+
+
+def read_image(path, frame_id=None) -> np.ndarray:
+    path = Path(path)
+    where = f"{path}" + (f" (frame {frame_id})" if frame_id is not None else "")
+    if not path.is_file():
+        raise InputError(where, "image file not found")
+    data = np.fromfile(path, dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if img is None:
+        raise InputError(where, "cannot decode image (expected a JPEG or PNG file)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _check_times(t, path, column="t"):
+    if t.size == 0:
+        raise InputError(path, f"no rows; expected at least one row with column '{column}'")
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise InputError(path, f"row {bad[0] + 2}, column '{column}': non-finite time {t[bad[0]]}")
+    step = np.diff(t)
+    bad = np.flatnonzero(step <= 0)
+    if bad.size:
+        i = bad[0] + 1
+        raise InputError(path, f"row {i + 2}, column '{column}': time {t[i]!r} is not after the previous row's {t[i - 1]!r} (times must increase strictly)")
+
+
+def _check_finite(a, path, column):
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise InputError(path, f"row {bad[0] + 2}, column '{column}': non-finite value {a[bad[0]]} ({bad.size} such rows)")
+
+
+def integrate_wheel_odometry(t, omega_l, omega_r, robot: RobotGeometry):
+    """Dead-reckon the pose from wheel speeds (thesis eq. 3.1), trapezoidal in time.
+
+    Returns z, x, heading (phi, positive towards +x) and the path distance s, each (M,).
+    """
+    r, L = robot.wheel_radius, robot.track_width
+    v = 0.5 * r * (omega_l + omega_r)
+    w = (r / L) * (omega_l - omega_r)
+    dt = np.diff(t)
+    heading = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * dt)])
+    vz, vx = v * np.cos(heading), v * np.sin(heading)
+    z = np.concatenate([[0.0], np.cumsum(0.5 * (vz[1:] + vz[:-1]) * dt)])
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * dt)])
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (np.abs(v[1:]) + np.abs(v[:-1])) * dt)])
+    return z, x, heading, s
+
+
+def path_distance(z, x):
+    return np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(z), np.diff(x)))])
+
+
+def _field(d, key, source, kind=dict):
+    if key not in d:
+        raise InputError(source, f"missing field '{key}'")
+    v = d[key]
+    if kind is not None and not isinstance(v, kind):
+        raise InputError(source, f"field '{key}' must be a {kind.__name__}, got {type(v).__name__}")
+    return v
+
+
+def read_runlog(root) -> RunLog:
+    """Read and validate a run-log folder; every problem raises InputError naming the file and field or row."""
+    root = Path(root)
+    meta_path = root / "run.yaml"
+    if not meta_path.is_file():
+        raise InputError(meta_path, "not a run log: run.yaml not found (an unfinished log has none)")
+    try:
+        meta = yaml.safe_load(meta_path.read_text())
+    except yaml.YAMLError as e:
+        raise InputError(meta_path, f"malformed YAML: {e}") from None
+    if not isinstance(meta, dict):
+        raise InputError(meta_path, "expected a mapping at the top level")
+    if meta.get("format") != FORMAT:
+        raise InputError(meta_path, f"field 'format' must be {FORMAT!r}, got {meta.get('format')!r}")
+    if meta.get("version") != VERSION:
+        raise InputError(meta_path, f"field 'version' must be {VERSION}, got {meta.get('version')!r}")
+    name = str(meta.get("name") or root.name)
+    calibration = Calibration.from_dict(_field(meta, "camera", meta_path), source=meta_path)
+    robot = RobotGeometry.from_dict(_field(meta, "robot", meta_path), source=f"{meta_path} (robot)")
+
+    frames_meta = _field(meta, "frames", meta_path)
+    fpath = root / str(frames_meta.get("file", "frames.csv"))
+    fr = read_csv(fpath, {"frame_id": int, "t": float, "file": str})
+    offset = float(frames_meta.get("time_offset", 0.0))
+    _check_times(fr["t"], fpath)
+    if len(np.unique(fr["frame_id"])) != len(fr["frame_id"]):
+        raise InputError(fpath, "column 'frame_id' holds duplicate ids")
+
+    imu_meta = _field(meta, "imu", meta_path)
+    unit = imu_meta.get("unit")
+    if unit not in IMU_UNITS:
+        raise InputError(meta_path, f"field 'imu.unit' must be one of {list(IMU_UNITS)}, got {unit!r}")
+    ipath = root / str(imu_meta.get("file", "imu.csv"))
+    imu = read_csv(ipath, {"t": float, "az": float})
+    _check_times(imu["t"], ipath)
+    _check_finite(imu["az"], ipath, "az")
+
+    odo_meta = _field(meta, "odometry", meta_path)
+    kind = odo_meta.get("kind")
+    if kind == "wheels":
+        opath = root / str(odo_meta.get("file", "wheels.csv"))
+        od = read_csv(opath, {"t": float, "omega_l": float, "omega_r": float})
+        _check_times(od["t"], opath)
+        for c in ("omega_l", "omega_r"):
+            _check_finite(od[c], opath, c)
+        z, x, heading, s = integrate_wheel_odometry(od["t"], od["omega_l"], od["omega_r"], robot)
+    elif kind == "pose":
+        opath = root / str(odo_meta.get("file", "odometry.csv"))
+        od = read_csv(opath, {"t": float, "z": float, "x": float}, {"heading": float})
+        _check_times(od["t"], opath)
+        for c in ("z", "x"):
+            _check_finite(od[c], opath, c)
+        z, x = od["z"], od["x"]
+        heading = od.get("heading", np.arctan2(np.gradient(x), np.gradient(z)))
+        s = path_distance(z, x)
+    else:
+        raise InputError(meta_path, f"field 'odometry.kind' must be one of ['wheels', 'pose'], got {kind!r}")
+
+    return RunLog(
+        root=root, name=name, calibration=calibration, robot=robot,
+        frame_id=fr["frame_id"], frame_t=fr["t"] + offset, frame_file=fr["file"],
+        imu_t=imu["t"], imu_az=imu["az"] * IMU_UNITS[unit],
+        odom_t=od["t"], odom_z=z, odom_x=x, odom_heading=heading, odom_s=s,
+        meta=meta,
+    )
+
+
+class RunLogWriter:
+    """Write a run log frame by frame; the folder appears complete (with run.yaml) only on ``close``.
+
+    Everything is written into ``<root>.partial`` and renamed to ``root`` at the end, so an interrupted
+    write never leaves a folder that looks like a finished log.
+    """
+
+    def __init__(self, root, name, calibration: Calibration, robot: RobotGeometry, image_format="jpg", jpeg_quality=95):
+        if image_format not in ("jpg", "png"):
+            raise ValueError(f"image_format must be one of ['jpg', 'png'], got {image_format!r}")
+        self.root = Path(root)
+        self.tmp = self.root.with_name(self.root.name + ".partial")
+        if self.tmp.exists():
+            shutil.rmtree(self.tmp)
+        (self.tmp / "images").mkdir(parents=True)
+        self.name, self.calibration, self.robot = name, calibration, robot
+        self.image_format, self.jpeg_quality = image_format, int(jpeg_quality)
+        self._frames = {"frame_id": [], "t": [], "file": []}
+        self._imu = None
+        self._odom = None
+        self.extra_meta = {}
+
+    @property
+    def truth_dir(self) -> Path:
+        d = self.tmp / "truth"
+        d.mkdir(exist_ok=True)
+        return d
+
+    def add_frame(self, t: float, rgb: np.ndarray, frame_id: int | None = None):
+        fid = len(self._frames["t"]) if frame_id is None else int(frame_id)
+        rel = f"images/{fid:06d}.{self.image_format}"
+        bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.image_format == "jpg" else []
+        if not cv2.imwrite(str(self.tmp / rel), bgr, params):
+            raise OSError(f"could not write {self.tmp / rel}")
+        self._frames["frame_id"].append(fid)
+        self._frames["t"].append(float(t))
+        self._frames["file"].append(rel)
+
+    def set_imu(self, t, az, unit="g"):
+        if unit not in IMU_UNITS:
+            raise ValueError(f"unit must be one of {list(IMU_UNITS)}, got {unit!r}")
+        self._imu = (np.asarray(t, float), np.asarray(az, float), unit)
+
+    def set_wheels(self, t, omega_l, omega_r):
+        self._odom = ("wheels", {"t": np.asarray(t, float), "omega_l": np.asarray(omega_l, float), "omega_r": np.asarray(omega_r, float)})
+
+    def set_pose(self, t, z, x, heading):
+        self._odom = ("pose", {"t": np.asarray(t, float), "z": np.asarray(z, float), "x": np.asarray(x, float), "heading": np.asarray(heading, float)})
+
+    def close(self) -> Path:
+        if self._imu is None or self._odom is None:
+            raise ValueError("a run log needs IMU and odometry before close(): call set_imu and set_wheels/set_pose")
+        write_csv(self.tmp / "frames.csv", {k: np.asarray(v, dtype=np.float64) if k == "t" else v for k, v in self._frames.items()}, float_format="%.6f")
+        t, az, unit = self._imu
+        write_csv(self.tmp / "imu.csv", {"t": t, "az": az}, float_format="%.6f")
+        kind, cols = self._odom
+        ofile = "wheels.csv" if kind == "wheels" else "odometry.csv"
+        write_csv(self.tmp / ofile, cols, float_format="%.9g")
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "name": self.name,
+            "camera": self.calibration.to_dict(),
+            "robot": self.robot.to_dict(),
+            "frames": {"file": "frames.csv", "time_offset": 0.0},
+            "imu": {"file": "imu.csv", "unit": unit, "axis": "vertical specific force, up positive"},
+            "odometry": {"file": ofile, "kind": kind},
+            **self.extra_meta,
+        }
+        write_text_atomic(self.tmp / "run.yaml", yaml.safe_dump(meta, sort_keys=False))
+        if self.root.exists():
+            shutil.rmtree(self.root)
+        self.tmp.rename(self.root)
+        return self.root

@@ -1,0 +1,116 @@
+"""Where run logs come from: the simulator (cached under the user's cache directory) or folders."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+from tcp.errors import ConfigError, InputError
+
+SOURCES = ("sim", "folder")
+
+
+def cache_root() -> Path:
+    """``$TCP_CACHE_DIR`` if set, else the user's cache directory (``~/.cache/tcp`` on Linux)."""
+    env = os.environ.get("TCP_CACHE_DIR")
+    if env:
+        return Path(env).expanduser().resolve()
+    from platformdirs import user_cache_dir
+
+    return Path(user_cache_dir("tcp"))
+
+
+def sim_config(data_cfg):
+    """SimConfig from ``data.preset`` (default | small) with ``data.sim`` overrides; a typo lists the fields.
+
+    ``data_cfg`` is a plain mapping (``OmegaConf.to_container(cfg.data, resolve=True)``).
+    """
+    from tcp.sim import SimConfig, sim_small_config
+
+    presets = {"default": SimConfig, "small": sim_small_config}
+    preset = data_cfg.get("preset", "default")
+    if preset not in presets:
+        raise ConfigError(f"data.preset={preset!r} is unknown; allowed: {sorted(presets)}")
+    base = presets[preset]()
+    overrides = dict(data_cfg.get("sim") or {})
+    fields = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ConfigError(f"data.sim has unknown field(s) {unknown}; SimConfig fields are {sorted(fields)}")
+    return dataclasses.replace(base, **overrides)
+
+
+def sim_cache_key(cfg) -> str:
+    from tcp.sim import SIM_VERSION
+
+    blob = json.dumps({"sim_version": SIM_VERSION, **dataclasses.asdict(cfg)}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def simulated_runs(cfg, progress=True) -> list[Path]:
+    """The run logs of a simulator config, simulated once and then reused from the cache."""
+    from tcp.sim import simulate_dataset
+
+    root = cache_root() / "sim" / sim_cache_key(cfg)
+    done = root / "COMPLETE"
+    if not done.is_file():
+        partial = root.with_name(root.name + ".building")
+        if partial.exists():
+            shutil.rmtree(partial)
+        partial.mkdir(parents=True)
+        simulate_dataset(cfg, partial, progress=progress)
+        (partial / "sim_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
+        (partial / "COMPLETE").write_text("ok\n")
+        if root.exists():
+            shutil.rmtree(root)
+        partial.rename(root)
+    return sorted(p for p in root.iterdir() if (p / "run.yaml").is_file())
+
+
+def folder_runs(paths) -> list[Path]:
+    """Run-log folders named in ``data.paths``: each a run log (has run.yaml) or a folder of run logs."""
+    if not paths:
+        raise ConfigError("data.source=folder needs data.paths: a list of run-log folders")
+    runs = []
+    for p in paths:
+        p = Path(p).expanduser()
+        if (p / "run.yaml").is_file():
+            runs.append(p)
+        elif p.is_dir():
+            sub = sorted(q for q in p.iterdir() if (q / "run.yaml").is_file())
+            if not sub:
+                raise InputError(p, "holds no run log (no run.yaml in it or in its sub-folders)")
+            runs.extend(sub)
+        else:
+            raise InputError(p, "run-log folder not found")
+    return runs
+
+
+def resolve_runs(data_cfg, progress=True) -> list[Path]:
+    source = data_cfg.get("source")
+    if source == "sim":
+        return simulated_runs(sim_config(data_cfg), progress=progress)
+    if source == "folder":
+        return folder_runs(data_cfg.get("paths"))
+    raise ConfigError(f"data.source={source!r} is unknown; allowed: {list(SOURCES)}")
+
+
+def fingerprint_runs(runs) -> str:
+    """A content fingerprint of run logs: their metadata, tables and image file names and sizes."""
+    h = hashlib.sha256()
+    for root in runs:
+        root = Path(root)
+        for name in ("run.yaml", "frames.csv", "imu.csv", "wheels.csv", "odometry.csv"):
+            f = root / name
+            if f.is_file():
+                h.update(name.encode())
+                h.update(f.read_bytes())
+        img = root / "images"
+        if img.is_dir():
+            for f in sorted(img.iterdir()):
+                h.update(f"{f.name}:{f.stat().st_size}".encode())
+    return h.hexdigest()[:16]

@@ -1,0 +1,76 @@
+"""Tables and figures that mirror the thesis (Tables 4.1, 4.3; Fig. 4.5/4.6). Matplotlib, Agg backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+CLASSES = ("uniform", "non_uniform")
+
+
+def _fmt(v, nd=4):
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
+
+
+def thesis_tables(metrics: dict, cd_gate, tnud_enabled: bool) -> str:
+    """Text tables in the form of thesis Table 4.1 (samples per class) and Table 4.3 (RMSE)."""
+    lines = []
+    if tnud_enabled:
+        lines.append(f"Samples per TNUD class (thesis Table 4.1), CD_gate = {cd_gate}")
+        lines.append(f"  {'':14s}{'uniform':>12s}{'non-uniform':>13s}")
+        for split, name in (("train", "training"), ("test", "prediction")):
+            u = metrics.get(f"n.{split}.uniform", 0)
+            nu = metrics.get(f"n.{split}.non_uniform", 0)
+            lines.append(f"  {name:14s}{int(u):>12d}{int(nu):>13d}")
+        lines.append("")
+    lines.append("Test RMSE, g (thesis Table 4.3)" + (f", CD_gate = {cd_gate}" if tnud_enabled else ""))
+    lines.append(f"  {'':14s}{'uniform':>12s}{'non-uniform':>13s}{'all':>10s}")
+    if tnud_enabled:
+        lines.append(
+            f"  {'TNUD':14s}{_fmt(metrics.get('tnud.uniform.rmse')):>12s}"
+            f"{_fmt(metrics.get('tnud.non_uniform.rmse')):>13s}{_fmt(metrics.get('tnud.all.rmse')):>10s}"
+        )
+    lines.append(
+        f"  {'no TNUD':14s}{_fmt(metrics.get('pooled.uniform.rmse')):>12s}"
+        f"{_fmt(metrics.get('pooled.non_uniform.rmse')):>13s}{_fmt(metrics.get('pooled.all.rmse')):>10s}"
+    )
+    lines.append(f"  (test samples: {int(metrics.get('n.test.all', 0))}, training samples: {int(metrics.get('n.train.all', 0))})")
+    return "\n".join(lines)
+
+
+def tnud_detection_table(rows: list[dict]) -> str:
+    lines = ["TNUD against the simulator's ground truth (artifact inside the ROI), all samples",
+             f"  {'CD_gate':>8s}{'non-uniform':>13s}{'precision':>11s}{'recall':>9s}"]
+    for r in rows:
+        lines.append(f"  {r['cd_gate']:>8.2f}{r['non_uniform_fraction']:>13.3f}{_fmt(r['precision'], 3):>11s}{_fmt(r['recall'], 3):>9s}")
+    return "\n".join(lines)
+
+
+def plot_predictions(y, mean, std, label, path, title=""):
+    """Prediction against truth with ±2σ per TNUD class (thesis Fig. 4.5/4.6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    y, mean, std, label = map(np.asarray, (y, mean, std, label))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
+    for ax, cls, name in zip(axes, (False, True), ("uniform", "non-uniform")):
+        m = label == cls
+        order = np.argsort(y[m])
+        x = np.arange(order.size)
+        ax.fill_between(x, (mean[m] - 2 * std[m])[order], (mean[m] + 2 * std[m])[order], alpha=0.3, label="±2σ")
+        ax.plot(x, mean[m][order], ".", ms=4, label="predicted mean")
+        ax.plot(x, y[m][order], "k-", lw=1, label="measured")
+        ax.set_title(f"{name} test samples (n={int(m.sum())})")
+        ax.set_xlabel("test sample (sorted by measured cost)")
+    axes[0].set_ylabel("peak-to-peak vertical acceleration, g")
+    axes[0].legend(loc="upper left")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

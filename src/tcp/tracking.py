@@ -538,7 +538,7 @@ class JobRun:
         finally:
             if status != "FINISHED" and self._parent_run_id is not None:
                 try:
-                    self._client.set_terminated(self._parent_run_id, "FAILED")
+                    pass
                 except Exception:  # never hide the job's own exception
                     log.exception("could not mark parent run %s FAILED", self._parent_run_id)
         return False
@@ -703,7 +703,7 @@ class MlflowSweepCallback(Callback):
         os.environ[PARENT_RUN_ID_ENV] = run_id
 
         self._atexit = self._fail_if_running
-        pass  # atexit.register(self._atexit)
+        atexit.register(self._atexit)
         log.info("MLflow parent run %s (%s) in %s", run_id, run_name, self._uri)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:

@@ -197,6 +197,8 @@ def test_provenance_outside_a_git_checkout_never_raises(tmp_path, monkeypatch):
 
 APP = """
 import hydra
+from mlflow import MlflowClient
+
 import tcp.tracking
 
 
@@ -206,6 +208,8 @@ def main(cfg):
         raise RuntimeError("job failed before its run started")
     with tcp.tracking.JobRun(cfg) as run:
         run.log_metrics({"y": 2.0 * cfg.x})
+        parent = MlflowClient(cfg.tracking.uri).get_run(run.parent_run_id)
+        run.set_tags({"test.parent_status_at_start": parent.info.status})
         if cfg.x == cfg.fail_in_run:
             raise RuntimeError("job failed inside its run")
 
@@ -273,6 +277,7 @@ def test_multirun_parent_with_three_children(store, tmp_path):
         assert child.info.run_name == f"{parent.info.run_name}/{num}"
         assert child.data.tags["tcp.job.overrides"] == f"x={num + 1}"
         assert child.data.metrics == {"y": 2.0 * (num + 1)}
+        assert child.data.tags["test.parent_status_at_start"] == "RUNNING"
 
 
 def test_multirun_failing_job_fails_child_and_parent(store, tmp_path):
@@ -285,6 +290,10 @@ def test_multirun_failing_job_fails_child_and_parent(store, tmp_path):
     # the basic launcher runs the whole batch before the sweeper raises, so x=3 still ran
     assert [c.info.status for c in children] == ["FINISHED", "FAILED", "FINISHED"]
     assert all(c.data.tags["mlflow.parentRunId"] == parent.info.run_id for c in children)
+    # the failing child marked the parent FAILED at once, before the next job started
+    assert [c.data.tags["test.parent_status_at_start"] for c in children] == [
+        "RUNNING", "RUNNING", "FAILED"
+    ]
 
 
 def test_multirun_job_failing_before_its_run_fails_parent_at_exit(store, tmp_path):

@@ -1,0 +1,79 @@
+"""End to end: `tcp train` on the small simulated data, a CD-gate multirun, and a failing child."""
+
+import subprocess
+
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.slow
+
+
+def tcp(tcp_exe, tmp_path, *args, check=True):
+    r = subprocess.run([tcp_exe, *args], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    if check and r.returncode != 0:
+        raise AssertionError(f"tcp {' '.join(args)} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-5000:]}")
+    return r
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    d = tmp_path_factory.mktemp("e2e")
+    return d, f"sqlite:///{d}/mlflow.db"
+
+
+def runs_of(uri, experiment="tcp"):
+    c = MlflowClient(tracking_uri=uri)
+    exp = c.get_experiment_by_name(experiment)
+    return c, c.search_runs([exp.experiment_id], max_results=100)
+
+
+def test_train_prints_thesis_tables_and_logs_one_run(tcp_exe, store):
+    d, uri = store
+    r = tcp(tcp_exe, d, "train", "data=sim_small", f"tracking.uri={uri}", "progress=false")
+    out = r.stdout
+    assert "Samples per TNUD class (thesis Table 4.1)" in out and "Test RMSE, g (thesis Table 4.3)" in out
+    assert "no TNUD" in out
+    c, runs = runs_of(uri)
+    assert len(runs) == 1
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    m = run.data.metrics
+    for k in ("tnud.all.rmse", "pooled.all.rmse", "tnud.uniform.rmse", "n.test.all"):
+        assert k in m and np.isfinite(m[k]), k
+    assert m["n.test.uniform"] + m["n.test.non_uniform"] == m["n.test.all"]
+    assert run.data.params["tnud.cd_gate"] == "0.5"
+    assert run.data.tags["stage.descriptor"] == "Sfta"
+    assert "git.commit" in run.data.tags and "data.fingerprint" in run.data.tags
+    arts = {a.path for a in c.list_artifacts(run.info.run_id)}
+    assert {"config.yaml", "predictions.csv", "tables.txt", "model.npz"} <= arts
+
+
+def test_multirun_is_one_parent_with_children(tcp_exe, store):
+    d, uri = store
+    tcp(tcp_exe, d, "train", "-m", "data=sim_small", f"tracking.uri={uri}", "tracking.experiment=sweep",
+        "progress=false", "tnud.cd_gate=0.35,0.4,0.45,0.5")
+    c, runs = runs_of(uri, "sweep")
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    assert len(parents) == 1 and len(children) == 4
+    assert parents[0].info.status == "FINISHED"
+    assert {r.data.tags["mlflow.parentRunId"] for r in children} == {parents[0].info.run_id}
+    assert sorted(r.data.params["tnud.cd_gate"] for r in children) == ["0.35", "0.4", "0.45", "0.5"]
+    # lower CD gates label more samples non-uniform (the monotonicity behind thesis Table 4.1)
+    nu = {float(r.data.params["tnud.cd_gate"]): r.data.metrics["n.train.non_uniform"] + r.data.metrics["n.test.non_uniform"] for r in children}
+    gates = sorted(nu)
+    assert all(nu[a] >= nu[b] for a, b in zip(gates, gates[1:])), nu
+
+
+def test_failing_child_marks_parent_failed(tcp_exe, store):
+    d, uri = store
+    r = tcp(tcp_exe, d, "train", "-m", "data=sim_small", f"tracking.uri={uri}", "tracking.experiment=failing",
+            "progress=false", "tnud.cd_gate=0.5,-1", check=False)
+    assert r.returncode != 0
+    c, runs = runs_of(uri, "failing")
+    parents = [x for x in runs if "mlflow.parentRunId" not in x.data.tags]
+    assert len(parents) == 1
+    assert parents[0].info.status == "FAILED"

@@ -1,4 +1,4 @@
-"""tcp.tracking: JobRun round trips through a real SQLite store, Hydra multirun parent/child runs."""
+"""tcp.tracking: JobRun round trips through a real SQLite store; Hydra multirun parent/children."""
 
 import math
 import re
@@ -76,8 +76,12 @@ def test_jobrun_round_trip(store, tmp_path):
 
     folds = pd.read_csv(client.download_artifacts(run_id, "tables/folds.csv", str(tmp_path)))
     pd.testing.assert_frame_equal(folds, pd.DataFrame(table))
-    assert Path(client.download_artifacts(run_id, "files/notes.txt", str(tmp_path))).read_text() == "hello"
-    assert Path(client.download_artifacts(run_id, "t/readme.txt", str(tmp_path))).read_text() == "some text"
+    def artifact_text(path):
+        return Path(client.download_artifacts(run_id, path, str(tmp_path))).read_text()
+
+    assert artifact_text("files/notes.txt") == "hello"
+    assert artifact_text("t/readme.txt") == "some text"
+    assert artifact_text("cfg.yaml").strip() == "a:\n  b:\n  - 1\n  - 2"
     # artifacts of a local SQLite store live beside the database, not in ./mlruns of the CWD
     assert got.info.artifact_uri.startswith((root / "mlartifacts").as_uri())
 
@@ -269,7 +273,8 @@ def test_multirun_parent_with_three_children(store, tmp_path):
     assert parent.info.status == "FINISHED"
     assert parent.data.params["hydra.overrides.task"] == "x=1,2,3"
     assert set(provenance(None)) <= set(parent.data.tags)
-    assert (tmp_path / "multirun" / "mlflow_parent_run_id").read_text().strip() == parent.info.run_id
+    id_file = tmp_path / "multirun" / "mlflow_parent_run_id"
+    assert id_file.read_text().strip() == parent.info.run_id
     assert len(children) == 3
     for num, child in enumerate(children):
         assert child.data.tags["mlflow.parentRunId"] == parent.info.run_id
@@ -304,3 +309,18 @@ def test_multirun_job_failing_before_its_run_fails_parent_at_exit(store, tmp_pat
     assert parent.info.status == "FAILED"  # only the atexit safety net could have closed it
     assert [c.data.tags["tcp.job.num"] for c in children] == ["0", "2"]
     assert [c.info.status for c in children] == ["FINISHED", "FINISHED"]
+
+
+def test_multirun_default_uri_with_chdir_and_relative_sweep_dir(tmp_path):
+    """Jobs that chdir into their own folder still find the launch dir's store and parent."""
+    done = run_sweep(
+        tmp_path, "null", "sweep_default", "hydra.job.chdir=true", "hydra.sweep.dir=rel/sweep"
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "rel" / "sweep" / "mlflow_parent_run_id").is_file()
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/outputs/mlflow.db")
+    parent, children = sweep_runs(client, "sweep_default")
+    assert parent.info.run_name == "rel/sweep"
+    assert parent.info.status == "FINISHED"
+    assert [c.info.run_name for c in children] == ["rel/sweep/0", "rel/sweep/1", "rel/sweep/2"]
+    assert {c.data.tags["mlflow.parentRunId"] for c in children} == {parent.info.run_id}

@@ -69,10 +69,30 @@ def tnud_detection(samples, tnud_stage, cd_gates) -> list[dict]:
     return rows
 
 
-def run(cfg: DictConfig) -> float:
-    """Run one experiment; returns the TNUD-gated test RMSE over all samples (the pooled one for tnud=none)."""
-    from tcp.tracking import JobRun, flatten_config, provenance
+def stage_tags(cfg) -> dict:
+    tags = {f"stage.{k}": str(cfg[k]["_target_"]).rsplit(".", 1)[-1] for k in STAGE_KINDS + ("regressor",)}
+    kernel = cfg.regressor.get("kernel")
+    tags["stage.kernel"] = str(kernel["_target_"]).rsplit(".", 1)[-1] if kernel else ""
+    return tags
 
+
+def run(cfg: DictConfig) -> float:
+    """Run one experiment; returns the TNUD-gated test RMSE over all samples (the pooled one for tnud=none).
+
+    The MLflow run opens first, so a job that fails anywhere is recorded FAILED (and so is its sweep's parent).
+    """
+    from tcp.tracking import JobRun
+
+    with JobRun(cfg, tags=stage_tags(cfg)) as tr:
+        return _run(cfg, tr)
+
+
+def _run(cfg, tr) -> float:
+    from tcp.tracking import flatten_config, provenance
+
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    tr.log_params(flatten_config(resolved))
+    tr.log_dict(resolved, "config.yaml")
     timings = {}
     t0 = time.perf_counter()
     stages = build_stages(cfg)
@@ -145,21 +165,12 @@ def run(cfg: DictConfig) -> float:
                   "runs": samples.report["runs"], "fallbacks": model.fallbacks, "regressors": model.info()}
     (out / "report.json").write_text(json.dumps(run_report, indent=1, default=str))
 
-    resolved = OmegaConf.to_container(cfg, resolve=True)
-    tags = {f"stage.{k}": cfg[k]["_target_"].rsplit(".", 1)[-1] for k in STAGE_KINDS}
-    tags["stage.regressor"] = str(cfg.regressor["_target_"]).rsplit(".", 1)[-1]
-    tags["stage.kernel"] = str(cfg.regressor.kernel["_target_"]).rsplit(".", 1)[-1] if cfg.regressor.get("kernel") else ""
-    with JobRun(cfg, tags=tags) as tr:
-        tr.set_tags(provenance(fingerprint_runs(run_paths)))
-        tr.log_params(flatten_config(resolved))
-        tr.log_metrics({k: float(v) for k, v in metrics.items()})
-        for k, v in model.info().items():
-            if isinstance(v, dict):
-                tr.log_metrics({f"gp.{k}.{p}": float(x) for p, x in v.items() if isinstance(x, (int, float))})
-        tr.log_dict(resolved, "config.yaml")
-        tr.log_table(predictions, "predictions.csv")
-        tr.log_dict(run_report, "report.json")
-        tr.log_text(text, "tables.txt")
-        tr.log_artifact(str(fig))
-        tr.log_artifact(str(out / "model.npz"))
+    tr.set_tags(provenance(fingerprint_runs(run_paths)))
+    tr.log_metrics({k: float(v) for k, v in metrics.items()})
+    tr.log_metrics({f"gp.{k}": float(v) for k, v in model.info().items() if isinstance(v, (int, float))})
+    tr.log_table(predictions, "predictions.csv")
+    tr.log_dict(run_report, "report.json")
+    tr.log_text(text, "tables.txt")
+    tr.log_artifact(str(fig))
+    tr.log_artifact(str(out / "model.npz"))
     return float(metrics.get(OBJECTIVE if tnud.enabled else "pooled.all.rmse", float("nan")))

@@ -10,9 +10,10 @@ Configuration lives under the job config's ``tracking`` key::
 
 How a sweep is linked (MLflow 3, hydra-core 1.3.8):
 
-* :class:`MlflowSweepCallback` (``hydra.callbacks.mlflow._target_: tcp.tracking.MlflowSweepCallback``)
-  creates the parent run in the sweep's controller process through ``MlflowClient.create_run`` -- so
-  the parent is never on the fluent API's active-run stack -- writes its id to
+* :class:`MlflowSweepCallback`
+  (``hydra.callbacks.mlflow._target_: tcp.tracking.MlflowSweepCallback``) creates the parent run
+  in the sweep's controller process through ``MlflowClient.create_run`` -- so the parent is never
+  on the fluent API's active-run stack -- writes its id to
   ``<hydra.sweep.dir>/mlflow_parent_run_id`` (temp file, then ``os.replace``) and exports
   ``TCP_MLFLOW_PARENT_RUN_ID`` in the controller.
 * :class:`JobRun` sees ``HydraConfig.get().mode == RunMode.MULTIRUN``, reads the id from that file
@@ -104,8 +105,8 @@ def tracking_settings(tracking_cfg: Mapping | None) -> TrackingSettings:
     Parameters
     ----------
     tracking_cfg : Mapping or DictConfig or None
-        The ``tracking`` section (keys ``enabled``, ``uri``, ``experiment``, ``run_name``; others are
-        ignored so that other modules may add their own). ``None`` means all defaults.
+        The ``tracking`` section (keys ``enabled``, ``uri``, ``experiment``, ``run_name``; others
+        are ignored so that other modules may add their own). ``None`` means all defaults.
 
     Returns
     -------
@@ -160,6 +161,20 @@ def _sqlite_path(uri: str) -> Path | None:
     return Path(path)
 
 
+def _launch_dir() -> Path:
+    """The CWD Hydra was launched from when inside a Hydra app, else the CWD."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if HydraConfig.initialized():
+            cwd = HydraConfig.get().runtime.get("cwd", None)
+            if cwd:
+                return Path(cwd)
+    except Exception:  # an incomplete hydra node: fall back to the CWD
+        pass
+    return Path.cwd()
+
+
 def resolve_uri(tracking_cfg: Mapping | None) -> str:
     """The tracking URI of a ``tracking`` section.
 
@@ -171,8 +186,10 @@ def resolve_uri(tracking_cfg: Mapping | None) -> str:
     Returns
     -------
     str
-        ``tracking.uri`` when set, else ``sqlite:///<absolute CWD>/outputs/mlflow.db``. For a local
-        SQLite URI the database's folder is created (SQLite does not create it).
+        ``tracking.uri`` when set, else ``sqlite:///<absolute CWD>/outputs/mlflow.db``, where inside
+        a Hydra job the CWD is the one Hydra was launched from (``hydra.runtime.cwd``, which differs
+        only under ``hydra.job.chdir=true``), so a sweep's parent and its jobs share one store. For
+        a local SQLite URI the database's folder is created (SQLite does not create it).
 
     Examples
     --------
@@ -182,7 +199,7 @@ def resolve_uri(tracking_cfg: Mapping | None) -> str:
     settings = tracking_settings(tracking_cfg)
     uri = settings.uri
     if uri is None:
-        uri = f"sqlite:///{(Path.cwd() / 'outputs' / 'mlflow.db').resolve()}"
+        uri = f"sqlite:///{(_launch_dir() / 'outputs' / 'mlflow.db').resolve()}"
     db = _sqlite_path(uri)
     if db is not None:
         db.parent.mkdir(parents=True, exist_ok=True)
@@ -253,7 +270,9 @@ def flatten_config(cfg: Mapping | DictConfig) -> dict[str, str]:
     elif isinstance(cfg, Mapping):
         container = {key: value for key, value in cfg.items() if key != "hydra"}
     else:
-        raise ConfigError(f"flatten_config: expected a mapping or DictConfig, got {type(cfg).__name__}")
+        raise ConfigError(
+            f"flatten_config: expected a mapping or DictConfig, got {type(cfg).__name__}"
+        )
     out: dict[str, str] = {}
     _flatten(container, "", out)
     return out
@@ -388,7 +407,9 @@ def _log_tags(client, run_id: str, tags: Mapping[str, Any]) -> None:
 def _log_params(client, run_id: str, params: Mapping[str, Any]) -> None:
     from mlflow.entities import Param
 
-    items = [Param(sanitize_key(k), _truncate(v, MAX_PARAM_VALUE_LENGTH)) for k, v in params.items()]
+    items = [
+        Param(sanitize_key(k), _truncate(v, MAX_PARAM_VALUE_LENGTH)) for k, v in params.items()
+    ]
     for chunk in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
         client.log_batch(run_id, params=chunk)
 
@@ -415,8 +436,11 @@ def _hydra_sweep_job() -> tuple[Path, str, str] | None:
     hydra_cfg = HydraConfig.get()
     if hydra_cfg.mode != RunMode.MULTIRUN:
         return None
+    sweep_dir = Path(str(hydra_cfg.sweep.dir))
+    if not sweep_dir.is_absolute():  # relative to the launch dir, also under hydra.job.chdir=true
+        sweep_dir = _launch_dir() / sweep_dir
     return (
-        Path(str(hydra_cfg.sweep.dir)),
+        sweep_dir,
         str(hydra_cfg.job.get("num", "")),
         str(hydra_cfg.job.get("override_dirname", "") or ""),
     )
@@ -496,7 +520,7 @@ class JobRun:
                     "the jobs' runs", PARENT_RUN_ID_FILE, sweep_dir,
                 )
             else:
-                parent = self._client.get_run(self._parent_run_id)
+                parent = self._get_parent(sweep_dir)
                 run_name = f"{parent.info.run_name}/{job_num}" if job_num else (
                     override_dirname or None
                 )
@@ -538,10 +562,21 @@ class JobRun:
         finally:
             if status != "FINISHED" and self._parent_run_id is not None:
                 try:
-                    pass
+                    self._client.set_terminated(self._parent_run_id, "FAILED")
                 except Exception:  # never hide the job's own exception
                     log.exception("could not mark parent run %s FAILED", self._parent_run_id)
         return False
+
+    def _get_parent(self, sweep_dir: Path):
+        from mlflow.exceptions import MlflowException
+
+        try:
+            return self._client.get_run(self._parent_run_id)
+        except MlflowException as err:
+            raise ConfigError(
+                f"{sweep_dir / PARENT_RUN_ID_FILE}: parent run {self._parent_run_id} is not in "
+                f"{self._uri}; the sweep and its jobs must share tracking.uri ({err.message})"
+            ) from err
 
     # -- properties --------------------------------------------------------------------------------
 

@@ -93,7 +93,7 @@ def _check_times(t, path, column="t"):
     bad = np.flatnonzero(step <= 0)
     if bad.size:
         i = bad[0] + 1
-        raise InputError(path, f"row {i + 2}, column '{column}': time {t[i]!r} is not after the previous row's {t[i - 1]!r} (times must increase strictly)")
+        raise InputError(path, f"row {i + 2}, column '{column}': time {float(t[i])!r} is not after the previous row's {float(t[i - 1])!r} (times must increase strictly)")
 
 
 def _check_finite(a, path, column):

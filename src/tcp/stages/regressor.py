@@ -45,6 +45,7 @@ class Regressor(Protocol):
 import importlib
 import math
 import time
+import warnings
 from typing import Any
 
 import gpytorch
@@ -215,14 +216,38 @@ def _check_y(y, n):
     return y
 
 
-def _resolve(dotted: str, required: str):
-    """Import ``package.module.Name`` and check that it has attribute ``required``."""
-    module, _, attr = str(dotted).rpartition(".")
-    if not module:
-        raise ValueError(f"{dotted!r} is not a dotted path 'package.module.Name'")
-    obj = getattr(importlib.import_module(module), attr, None)
-    if obj is None or not hasattr(obj, required):
-        raise ValueError(f"{dotted!r} does not name a class with a {required!r} attribute")
+def registered_targets(kind: str) -> set[str]:
+    """The ``_target_`` of every stage of ``kind`` declared through the ``tcp.stages`` entry points."""
+    from importlib.metadata import entry_points
+
+    targets = set()
+    for ep in entry_points(group="tcp.stages"):
+        try:
+            specs = ep.load()()
+        except Exception:  # a broken plugin must not stop resolving the stages of another
+            continue
+        for spec in specs:
+            if spec.kind == kind:
+                targets.add(spec.config.__dataclass_fields__["_target_"].default)
+    return targets
+
+
+def resolve_class(dotted: str, kind: str, required: str):
+    """Import the class named ``package.module.Name`` read from a saved state, after checking it.
+
+    Only tcp's own modules and the registered stages of ``kind`` are imported (a state file must not
+    make us import an arbitrary module); the class must have the attribute ``required``.
+    """
+    dotted = str(dotted)
+    module, _, attr = dotted.rpartition(".")
+    if not (module == "tcp" or module.startswith("tcp.") or dotted in registered_targets(kind)):
+        raise ValueError(f"{kind} class {dotted!r} is neither in tcp nor a registered {kind} stage")
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"cannot import {kind} class {dotted!r}: {e}") from None
+    if not callable(getattr(obj, required, None)):
+        raise ValueError(f"{kind} class {dotted!r} has no {required}()")
     return obj
 
 
@@ -433,6 +458,7 @@ class ExactGPRegressor:
             lml = float(self._lml(model, likelihood, Xs, ys))
         return lml, its
 
+    @torch.no_grad()
     def _hyper_info(self):
         ck = self._model.covar_module
         return {"outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale.mean()),
@@ -464,7 +490,9 @@ class ExactGPRegressor:
         mean = np.empty(m)
         var_f = np.empty(m)
         Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
-        with torch.no_grad(), self._settings():
+        with torch.no_grad(), self._settings(), warnings.catch_warnings():
+            # predicting at the training inputs (training residuals) is intended here
+            warnings.simplefilter("ignore", gpytorch.utils.warnings.GPInputWarning)
             for i in range(0, m, _PREDICT_CHUNK):
                 post = self._model(Xs[i:i + _PREDICT_CHUNK])
                 mean[i:i + _PREDICT_CHUNK] = post.mean.numpy()
@@ -508,7 +536,7 @@ class ExactGPRegressor:
     def from_state(cls, state: dict) -> "ExactGPRegressor":
         """Rebuild a fitted regressor from :meth:`get_state` without refitting."""
         try:
-            kernel_cls = _resolve(state["kernel"]["class"], "build")
+            kernel_cls = resolve_class(state["kernel"]["class"], "kernel", "build")
             kernel = kernel_cls(**state["kernel"]["config"])
             self = cls(kernel=kernel, **state["config"])
             self._X = np.asarray(state["X_train"], dtype=np.float64)

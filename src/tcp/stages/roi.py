@@ -44,3 +44,138 @@ class Roi(Protocol):
 
 
 # ---- built-in stages below ----------------------------------------------------------------------
+#
+# Pixel conventions. Image: pixel (row i, column j) has its centre at (u, v) = (j, i), as in OpenCV and
+# the calibration. Patch: the w x h patch tiles the ground rectangle [x_min, x_max] x [z_near, z_far]
+# exactly; patch pixel (row r, column c) is the ground point
+#     x = x_min + (c + 0.5) * W_r / w,    z = z_far - (r + 0.5) * l / h,
+# so the far edge is on top, x grows to the right and the rectangle's corners are the patch coordinates
+# (-0.5, -0.5) .. (w - 0.5, h - 0.5). Ground and image are related by a homography (the ground is a
+# plane), which the four corners fix exactly; cv2.warpPerspective samples it bilinearly.
+
+from dataclasses import dataclass as _dataclass
+
+import cv2
+
+from tcp.errors import ConfigError, FrameError
+from tcp.stages import StageSpec
+
+
+@_dataclass
+class WheelTrackRoiConfig:
+    """Options of the thesis's wheel-track ROIs (``roi=wheel_tracks``)."""
+
+    _target_: str = "tcp.stages.roi.WheelTrackRoi"
+    margin: float = 0.02  # m, added to the calibration's blind zone (SPEC §1)
+    length: float = 0.25  # m, ROI length l along z
+    resolution: float = 0.001  # m per patch pixel
+    colour: bool = False  # RGB patches instead of gray
+
+
+def wheel_track_corners(robot: RobotGeometry, z_near: float, z_far: float) -> np.ndarray:
+    """Ground corners of the two wheel-track rectangles (eq. 3.10), (2, 4, 3) float64, y = 0.
+
+    Left (x < 0) first; per side (x_min, z_near), (x_max, z_near), (x_max, z_far), (x_min, z_far), with
+    the inner edge at +-L/2 = ``robot.track_inner_half`` and the outer at +-(L/2 + W_r).
+    """
+    inner, outer = robot.track_inner_half, robot.track_inner_half + robot.wheel_width
+    out = np.zeros((2, 4, 3))
+    for side, (x_min, x_max) in enumerate(((-outer, -inner), (inner, outer))):
+        out[side] = [[x_min, 0.0, z_near], [x_max, 0.0, z_near], [x_max, 0.0, z_far], [x_min, 0.0, z_far]]
+    return out
+
+
+class WheelTrackRoi:
+    """The left and right wheel tracks over [Z_BZ + margin, Z_BZ + margin + length] ahead (SPEC §4).
+
+    Parameters
+    ----------
+    margin : float
+        Metres added to the blind zone ``calibration.blind_zone()`` (eq. 3.16).
+    length : float
+        ROI length l in metres.
+    resolution : float
+        Ground metres per patch pixel: the patch is ``round(W_r / resolution)`` wide and
+        ``round(length / resolution)`` high (100 x 250 by default).
+    colour : bool
+        Return RGB patches instead of gray (``cv2.COLOR_RGB2GRAY`` luminance).
+    """
+
+    def __init__(self, margin=0.02, length=0.25, resolution=0.001, colour=False):
+        try:
+            margin, length, resolution = float(margin), float(length), float(resolution)
+        except (TypeError, ValueError):
+            raise ConfigError(f"roi.margin, roi.length and roi.resolution must be numbers (metres), got {margin!r}, {length!r}, {resolution!r}") from None
+        if not (np.isfinite(margin) and margin >= 0.0):
+            raise ConfigError(f"roi.margin must be a finite number >= 0 (metres), got {margin}")
+        if not (np.isfinite(length) and length > 0.0):
+            raise ConfigError(f"roi.length must be > 0 (metres), got {length}")
+        if not (np.isfinite(resolution) and 0.0 < resolution <= length):
+            raise ConfigError(f"roi.resolution must be in (0, roi.length] (metres per pixel), got {resolution}")
+        self.margin, self.length, self.resolution, self.colour = margin, length, resolution, bool(colour)
+
+    def ground_interval(self, calibration):
+        """(z_near, z_far) in metres ahead of the robot origin: blind zone + margin, plus the length."""
+        z_near = calibration.blind_zone() + self.margin
+        return z_near, z_near + self.length
+
+    def patch_shape(self, robot):
+        """(h, w) of each patch in pixels."""
+        return max(1, int(round(self.length / self.resolution))), max(1, int(round(robot.wheel_width / self.resolution)))
+
+    def polygons(self, calibration, robot):
+        """(2, 4, 2) float64 pixel corners (u, v): near-left, near-right, far-right, far-left; left side first.
+
+        Corners behind the camera are NaN. No check against the image here (see :meth:`extract`).
+        """
+        z_near, z_far = self.ground_interval(calibration)
+        P = wheel_track_corners(robot, z_near, z_far)
+        return calibration.project(P.reshape(-1, 3)).reshape(2, 4, 2)
+
+    def extract(self, image, calibration, robot):
+        """Warp both trapezoids to metric rectangles (far edge on top, x to the right), bilinear.
+
+        Raises
+        ------
+        ValueError
+            If the image is not (H, W, 3) uint8 of the calibration's size.
+        tcp.errors.FrameError
+            ``reason="roi_outside_image"`` when a corner lies outside [0, W-1] x [0, H-1] (or behind the
+            camera); the caller fills in the frame id.
+        """
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"image must be an RGB uint8 array of shape (H, W, 3), got shape {image.shape} and dtype {image.dtype}")
+        if image.shape[:2] != (calibration.height, calibration.width):
+            raise ValueError(
+                f"image is {image.shape[1]} x {image.shape[0]} pixels but the calibration is for "
+                f"{calibration.width} x {calibration.height}"
+            )
+        polygons = self.polygons(calibration, robot)
+        W, H = calibration.width, calibration.height
+        inside = np.isfinite(polygons).all(axis=2) & (polygons[..., 0] >= 0) & (polygons[..., 0] <= W - 1)
+        inside &= (polygons[..., 1] >= 0) & (polygons[..., 1] <= H - 1)
+        if not inside.all():
+            side, corner = np.argwhere(~inside)[0]
+            raise FrameError(
+                frame_id=None,
+                reason="roi_outside_image",
+                detail=f"{('left', 'right')[side]} ROI corner {corner} at (u, v) = {tuple(np.round(polygons[side, corner], 1))} "
+                f"is outside the {W} x {H} image",
+            )
+        h, w = self.patch_shape(robot)
+        # patch coordinates of the ground corners (x_min, z_near), (x_max, z_near), (x_max, z_far), (x_min, z_far)
+        dst = np.float32([[-0.5, h - 0.5], [w - 0.5, h - 0.5], [w - 0.5, -0.5], [-0.5, -0.5]])
+        image = np.ascontiguousarray(image)
+        patches = []
+        for poly in polygons:
+            M = cv2.getPerspectiveTransform(poly.astype(np.float32), dst)
+            patch = cv2.warpPerspective(image, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            patches.append(patch if self.colour else cv2.cvtColor(patch, cv2.COLOR_RGB2GRAY))
+        return RoiPatches(patches=np.stack(patches), polygons=polygons)
+
+
+def stage_specs():
+    return [
+        StageSpec("roi", "wheel_tracks", WheelTrackRoiConfig, "left and right wheel tracks past the blind zone, warped to 1 mm/px (thesis)"),
+    ]

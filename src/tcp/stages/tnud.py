@@ -96,8 +96,9 @@ def tnud_labels(top_cd, roi_pixels, cd_gate, pixel_gate, scope="frame"):
     if scope == "frame":
         gate = pixel_gate * roi_pixels.sum(axis=1)  # (N,)
         need = np.floor(gate).astype(np.int64) + 1  # count > gate  <=>  count >= floor(gate) + 1
-        if np.any(need > 2 * k):
-            raise ValueError(f"pixel_gate {pixel_gate} needs {int(need.max())} stored CD values per frame, only {2 * k} kept; raise tnud.max_pixel_gate")
+        # each ROI row is capped at K values, so the capped sum is exact only while need <= K
+        if np.any(need > k):
+            raise ValueError(f"pixel_gate {pixel_gate} needs {int(need.max())} stored CD values per ROI, only {k} kept; raise tnud.max_pixel_gate")
         label = counts.sum(axis=1) >= need
         return np.repeat(label[:, None], 2, axis=1)
     gate = pixel_gate * roi_pixels
@@ -108,3 +109,637 @@ def tnud_labels(top_cd, roi_pixels, cd_gate, pixel_gate, scope="frame"):
 
 
 # ---- built-in stages below ----------------------------------------------------------------------
+#
+# Pure kernels first (arrays in, arrays out), then the polygon rasteriser, then the two stages.
+#
+# Pixel convention (as OpenCV and the calibration): pixel (row i, column j) has its centre at the image
+# point (u, v) = (j, i); a pixel belongs to a ROI trapezoid when its centre lies inside the polygon or on
+# its boundary. Maps are indexed [row, column].
+
+import math
+from dataclasses import field
+
+import cv2
+
+from tcp.color import srgb_to_lightness
+from tcp.errors import ConfigError
+from tcp.stages import StageSpec
+
+PYRAMID_SPACES = ("lab", "rgb")
+SCOPES = ("frame", "roi")
+
+
+def _check_plane(L, name="L"):
+    L = np.asarray(L)
+    if L.ndim != 2 or L.shape[0] == 0 or L.shape[1] == 0:
+        raise ValueError(f"{name} must be a non-empty 2-D lightness plane (H, W), got shape {L.shape}")
+    if L.dtype not in (np.float32, np.float64):
+        raise ValueError(f"{name} must be float32 or float64 (L* in [0, 100]), got dtype {L.dtype}")
+    return np.ascontiguousarray(L)
+
+
+def _check_block(block):
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 2:
+        raise ValueError(f"block must be an integer >= 2 (pixels), got {block!r}")
+    return int(block)
+
+
+def _mean_std(L):
+    """Mean and population standard deviation of a plane (OpenCV, float64 accumulation)."""
+    mean, std = cv2.meanStdDev(L)
+    return float(mean[0, 0]), float(std[0, 0])
+
+
+def global_contrast(L):
+    """Global lightness contrast of a plane, ``STD(L*) / max(MEAN(L*), 1)`` (thesis eq. 3.6).
+
+    Parameters
+    ----------
+    L : (H, W) float32 or float64 array
+        Lightness plane (the whole image at one pyramid scale).
+
+    Returns
+    -------
+    float
+        Population standard deviation over the larger of the mean and 1.
+
+    Raises
+    ------
+    ValueError
+        If ``L`` is not a non-empty 2-D float plane.
+
+    Examples
+    --------
+    >>> global_contrast(np.array([[40.0, 60.0]]))
+    0.2
+    """
+    L = _check_plane(L)
+    mean, std = _mean_std(L)
+    return std / max(mean, 1.0)
+
+
+def block_contrast(L, block=16, centre=None):
+    """Contrast ``STD(B) / max(MEAN(B), 1)`` of the dense w x w block at every pixel (thesis eq. 3.7).
+
+    The block of pixel (i, j) covers rows ``i - w//2 .. i - w//2 + w - 1`` and the same columns
+    (OpenCV's default anchor: ``x - w/2 .. x + w/2 - 1`` for even w), stride 1, with reflect-101 borders
+    (``cv2.BORDER_REFLECT_101``: ``dcb|abcd|cba``). Moments come from box filters in float64 on the
+    plane minus ``centre``, so ``E[L^2] - E[L]^2`` does not cancel; the variance is clamped at 0; the
+    standard deviation is the population one.
+
+    Parameters
+    ----------
+    L : (H, W) float32 or float64 array
+        Lightness plane.
+    block : int, optional
+        Block side w in pixels (>= 2).
+    centre : float, optional
+        Value subtracted before the moments (default: the plane's mean). Any value gives the same
+        answer up to rounding; the plane's (or whole image's) mean gives the least rounding.
+
+    Returns
+    -------
+    (H, W) array, dtype of ``L``
+        C(B) per pixel.
+
+    Raises
+    ------
+    ValueError
+        If ``L`` is not a non-empty 2-D float plane or ``block`` is not an integer >= 2.
+    """
+    L = _check_plane(L)
+    block = _check_block(block)
+    if centre is None:
+        centre = _mean_std(L)[0]
+    x = L.astype(np.float64)
+    x -= centre
+    mu = cv2.boxFilter(x, -1, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT_101)
+    x *= x
+    var = cv2.boxFilter(x, -1, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT_101)
+    var -= mu * mu
+    np.maximum(var, 0.0, out=var)
+    np.sqrt(var, out=var)  # now the std
+    mu += centre  # now the block mean
+    np.maximum(mu, 1.0, out=mu)
+    var /= mu
+    return var.astype(L.dtype, copy=False)
+
+
+def contrast_distance_map(L, block=16, global_c=None):
+    """Contrast distance ``CD(B) = |C(L*) - C(B)|`` at every pixel of one scale (thesis eq. 3.8).
+
+    Parameters
+    ----------
+    L : (H, W) float32 or float64 array
+        Lightness plane of the whole image at this scale.
+    block : int, optional
+        Block side w (see :func:`block_contrast` for the block's placement and borders).
+    global_c : float, optional
+        C(L*) of eq. 3.6; default :func:`global_contrast` of ``L``.
+
+    Returns
+    -------
+    (H, W) array, dtype of ``L``
+    """
+    L = _check_plane(L)
+    mean, std = _mean_std(L)
+    if global_c is None:
+        global_c = std / max(mean, 1.0)
+    C = block_contrast(L, block, centre=mean)
+    return np.abs(C - L.dtype.type(global_c))
+
+
+def _scaled_size(shape, scale):
+    """(width, height) of a pyramid level, as ``cv2.resize(fx=scale)`` would make it (at least 1)."""
+    H, W = shape
+    return max(1, int(round(W * scale))), max(1, int(round(H * scale)))
+
+
+def _check_scales(scales):
+    try:
+        scales = tuple(float(s) for s in scales)
+    except TypeError:
+        raise ValueError(f"scales must be a sequence of numbers in (0, 1], got {scales!r}") from None
+    if not scales or not all(0.0 < s <= 1.0 for s in scales):
+        raise ValueError(f"scales must be a non-empty sequence of numbers in (0, 1], got {list(scales)}")
+    return scales
+
+
+def lightness_pyramid(L, scales=(1.0, 0.5, 0.25)):
+    """Resize a full-resolution L* plane to each scale (``cv2.INTER_AREA``; scale 1 is ``L`` itself).
+
+    Parameters
+    ----------
+    L : (H, W) float32 or float64 array
+    scales : sequence of float in (0, 1]
+        Level size ``round(W * s) x round(H * s)``.
+
+    Returns
+    -------
+    list of 2-D arrays, dtype of ``L``
+    """
+    L = _check_plane(L)
+    scales = _check_scales(scales)
+    out = []
+    for s in scales:
+        size = _scaled_size(L.shape, s)
+        out.append(L if size == (L.shape[1], L.shape[0]) else cv2.resize(L, size, interpolation=cv2.INTER_AREA))
+    return out
+
+
+def rgb_lightness_pyramid(rgb, scales=(1.0, 0.5, 0.25), dtype=np.float32):
+    """The thesis's order: resize the RGB image (``cv2.INTER_AREA``), then convert each level to L*.
+
+    A ``uint8`` image stays ``uint8`` when resized (rounded, as MATLAB's ``imresize`` does).
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) uint8 or float array in [0, 1]
+    scales : sequence of float in (0, 1]
+    dtype : {np.float32, np.float64}
+
+    Returns
+    -------
+    list of 2-D arrays of ``dtype``
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise ValueError(f"rgb must be an (H, W, 3) image, got shape {rgb.shape}")
+    scales = _check_scales(scales)
+    rgb = np.ascontiguousarray(rgb)
+    out = []
+    for s in scales:
+        size = _scaled_size(rgb.shape[:2], s)
+        level = rgb if size == (rgb.shape[1], rgb.shape[0]) else cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        out.append(srgb_to_lightness(level, dtype=dtype))
+    return out
+
+
+def _linear_taps(n_src, n_dst, d0, d1):
+    """Source indices and weights of ``cv2.resize(INTER_LINEAR)`` for destination indices d0..d1-1.
+
+    OpenCV maps destination pixel d to ``(d + 0.5) * n_src / n_dst - 0.5``, clamped to [0, n_src - 1].
+    """
+    d = np.arange(d0, d1, dtype=np.float64)
+    f = (d + 0.5) * (1.0 / (n_dst / n_src)) - 0.5
+    np.clip(f, 0.0, n_src - 1, out=f)
+    i0 = np.floor(f).astype(np.intp)
+    i1 = np.minimum(i0 + 1, n_src - 1)
+    return i0, i1, (f - i0).astype(np.float32)
+
+
+def _cd_region(level, mean, gc, block, r0, r1, c0, c1):
+    """CD map of a whole level, evaluated only on rows r0..r1-1 and columns c0..c1-1 (same values).
+
+    The box filters run on the region plus a margin of one block on every side (clipped at the level's
+    border, where reflect-101 then applies exactly as on the whole level), so every returned pixel
+    sees exactly the pixels it would see in the whole-level computation.
+    """
+    H, W = level.shape
+    a0, a1 = max(0, r0 - block), min(H, r1 + block)
+    b0, b1 = max(0, c0 - block), min(W, c1 + block)
+    C = block_contrast(level[a0:a1, b0:b1], block, centre=mean)
+    return np.abs(C[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] - level.dtype.type(gc))
+
+
+def fuse_cd_levels(levels, shape, block=16, region=None):
+    """Refined contrast-distance map: each level's CD map resized to full resolution, fused with max.
+
+    Each level's CD map uses that level's own global contrast (eq. 3.6 over the whole level). Maps are
+    upscaled with ``cv2.INTER_LINEAR``.
+
+    Parameters
+    ----------
+    levels : sequence of 2-D float arrays
+        L* planes of the whole image at each scale (e.g. from :func:`lightness_pyramid`).
+    shape : (H, W)
+        Full resolution.
+    block : int, optional
+        Block side w, the same at every scale.
+    region : (x0, y0, x1, y1), optional
+        Half-open pixel box of the full-resolution map to compute (columns x0..x1-1, rows y0..y1-1);
+        only the pixels each level needs for it are filtered. The values equal the whole-image map's in
+        that box up to float rounding (OpenCV's resize weights are float32). Default: the whole image.
+
+    Returns
+    -------
+    (y1 - y0, x1 - x0) float32 array
+        The refined map over ``region`` (the whole image by default).
+    """
+    if len(levels) == 0:
+        raise ValueError("levels must hold at least one L* plane")
+    levels = [_check_plane(level, "levels[i]") for level in levels]
+    return _fuse(levels, [_mean_std(level) for level in levels], shape, _check_block(block), region)
+
+
+def _fuse(levels, stats, shape, block, region):
+    """:func:`fuse_cd_levels` with each level's (mean, std) already computed."""
+    H, W = int(shape[0]), int(shape[1])
+    if region is None:
+        x0, y0, x1, y1 = 0, 0, W, H
+    else:
+        x0, y0, x1, y1 = (int(v) for v in region)
+        if not (0 <= x0 < x1 <= W and 0 <= y0 < y1 <= H):
+            raise ValueError(f"region must be (x0, y0, x1, y1) with 0 <= x0 < x1 <= {W}, 0 <= y0 < y1 <= {H}, got {region}")
+    full = (x0, y0, x1, y1) == (0, 0, W, H)
+    out = None
+    for level, (mean, std) in zip(levels, stats):
+        h, w = level.shape
+        gc = std / max(mean, 1.0)
+        if (h, w) == (H, W):
+            m = _cd_region(level, mean, gc, block, y0, y1, x0, x1).astype(np.float32, copy=False)
+        elif full:
+            cd = _cd_region(level, mean, gc, block, 0, h, 0, w).astype(np.float32, copy=False)
+            m = cv2.resize(cd, (W, H), interpolation=cv2.INTER_LINEAR)
+        else:
+            iy0, iy1, wy = _linear_taps(h, H, y0, y1)
+            ix0, ix1, wx = _linear_taps(w, W, x0, x1)
+            r0, r1, c0, c1 = int(iy0[0]), int(iy1[-1]) + 1, int(ix0[0]), int(ix1[-1]) + 1
+            cd = _cd_region(level, mean, gc, block, r0, r1, c0, c1).astype(np.float32, copy=False)
+            ix0, ix1, iy0, iy1 = ix0 - c0, ix1 - c0, iy0 - r0, iy1 - r0
+            t = cd[:, ix0] * (1.0 - wx) + cd[:, ix1] * wx  # horizontal pass first, as OpenCV
+            m = t[iy0] * (1.0 - wy)[:, None] + t[iy1] * wy[:, None]
+        out = m.copy() if out is None else np.maximum(out, m, out=out)
+    return out
+
+
+def refined_cd_map(L, block=16, scales=(1.0, 0.5, 0.25), region=None):
+    """Refined contrast-distance map of a full-resolution L* plane (thesis §3.3.1, SPEC §3).
+
+    The L* plane is resized to each scale (``cv2.INTER_AREA``), each level's CD map (eq. 3.8, with the
+    level's own global contrast) is upscaled to full resolution (``cv2.INTER_LINEAR``) and the maps are
+    fused with max. For the thesis's order (resize RGB, then convert) build the levels with
+    :func:`rgb_lightness_pyramid` and call :func:`fuse_cd_levels`.
+
+    Parameters
+    ----------
+    L : (H, W) float32 or float64 array
+    block : int, optional
+        Block side w at every scale.
+    scales : sequence of float in (0, 1], optional
+    region : (x0, y0, x1, y1), optional
+        Compute only this half-open box (see :func:`fuse_cd_levels`).
+
+    Returns
+    -------
+    float32 array, (H, W) or the region's shape
+    """
+    L = _check_plane(L)
+    return fuse_cd_levels(lightness_pyramid(L, scales), L.shape, block, region)
+
+
+# -- ROI rasteriser ----------------------------------------------------------------------------------
+
+
+def _check_polygon(polygon, name="polygon"):
+    p = np.asarray(polygon, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 3 or not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} must be finite (n >= 3, 2) pixel corners (u, v), got shape {np.shape(polygon)}")
+    return p
+
+
+def _edge_crosses(p):
+    d = np.roll(p, -1, axis=0) - p
+    return d[:, 0] * np.roll(d, -1, axis=0)[:, 1] - d[:, 1] * np.roll(d, -1, axis=0)[:, 0]
+
+
+def polygon_box(polygons, shape):
+    """Half-open pixel box ``(x0, y0, x1, y1)`` of the pixels whose centres can lie inside the polygons.
+
+    Parameters
+    ----------
+    polygons : (..., n, 2) float array
+        Corners (u, v) of one or more polygons.
+    shape : (H, W)
+        Image size; the box is clipped to it.
+
+    Returns
+    -------
+    tuple of 4 int, or None when no pixel centre of the image can lie inside.
+    """
+    p = np.asarray(polygons, dtype=np.float64).reshape(-1, 2)
+    H, W = int(shape[0]), int(shape[1])
+    x0 = max(0, math.ceil(p[:, 0].min()))
+    y0 = max(0, math.ceil(p[:, 1].min()))
+    x1 = min(W, math.floor(p[:, 0].max()) + 1)
+    y1 = min(H, math.floor(p[:, 1].max()) + 1)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return x0, y0, x1, y1
+
+
+def polygon_mask(polygon, box):
+    """Pixels of a box whose centres lie inside a convex polygon or on its boundary.
+
+    Pixel (row i, column j) has its centre at (u, v) = (j, i). Each row's pixels inside form one run of
+    columns, found from the half-planes of the edges: for every edge from p to q the centre c must
+    satisfy ``cross(q - p, c - p) >= 0`` (polygon oriented positively; either orientation is accepted),
+    solved for u in float64 (a centre within rounding of an edge may fall either way). This is the rule
+    for every ROI pixel count in TNUD.
+
+    Parameters
+    ----------
+    polygon : (n, 2) float array
+        Corners (u, v), in order, of a convex polygon (a projected ROI trapezoid is convex).
+    box : (x0, y0, x1, y1)
+        Half-open pixel box (columns x0..x1-1, rows y0..y1-1) the mask covers.
+
+    Returns
+    -------
+    (y1 - y0, x1 - x0) bool array
+
+    Raises
+    ------
+    ValueError
+        If the polygon is not (n >= 3, 2) finite corners or is not convex.
+
+    Examples
+    --------
+    >>> polygon_mask([[0.5, 0.5], [2.0, 0.5], [2.0, 2.0], [0.5, 2.0]], (0, 0, 4, 3)).astype(int)
+    array([[0, 0, 0, 0],
+           [0, 1, 1, 0],
+           [0, 1, 1, 0]])
+    """
+    p = _check_polygon(polygon)
+    x0, y0, x1, y1 = (int(v) for v in box)
+    crosses = _edge_crosses(p)
+    if np.any(crosses > 0) and np.any(crosses < 0):
+        raise ValueError(f"polygon must be convex with its corners in order, got {p.tolist()}")
+    area2 = float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+    nr, nc = max(0, y1 - y0), max(0, x1 - x0)
+    if area2 == 0.0 or nr == 0 or nc == 0:
+        return np.zeros((nr, nc), dtype=bool)
+    sign = 1.0 if area2 > 0 else -1.0
+    v = np.arange(y0, y1, dtype=np.float64)
+    lo = np.full(nr, -np.inf)
+    hi = np.full(nr, np.inf)
+    for (px, py), (qx, qy) in zip(p, np.roll(p, -1, axis=0)):
+        # sign * ((qx - px) (v - py) - (qy - py) (u - px)) >= 0   <=>   a u <= b
+        a = sign * (qy - py)
+        b = sign * ((qx - px) * (v - py)) + a * px
+        if a > 0:
+            np.minimum(hi, b / a, out=hi)
+        elif a < 0:
+            np.maximum(lo, b / a, out=lo)
+        else:
+            lo[b < 0] = np.inf  # a horizontal edge: rows on its outer side are empty
+    u = np.arange(x0, x1, dtype=np.float64)[None, :]
+    return (u >= lo[:, None]) & (u <= hi[:, None])
+
+
+def roi_pixels(polygons, shape):
+    """Number of image pixels inside each polygon (centre inside or on the boundary, see :func:`polygon_mask`).
+
+    Parameters
+    ----------
+    polygons : (k, n, 2) float array
+    shape : (H, W)
+        Image size; pixels outside the image do not count.
+
+    Returns
+    -------
+    (k,) int64
+    """
+    polygons = np.asarray(polygons, dtype=np.float64)
+    if polygons.ndim != 3 or polygons.shape[2] != 2:
+        raise ValueError(f"polygons must have shape (k, n, 2), got {polygons.shape}")
+    out = np.zeros(len(polygons), dtype=np.int64)
+    for i, p in enumerate(polygons):
+        box = polygon_box(p, shape)
+        if box is not None:
+            out[i] = int(np.count_nonzero(polygon_mask(p, box)))
+    return out
+
+
+def top_values(values, k):
+    """The k largest values, descending, padded with -inf to length k (float32).
+
+    Examples
+    --------
+    >>> top_values(np.array([0.2, 0.9, 0.5]), 4)
+    array([ 0.9,  0.5,  0.2, -inf], dtype=float32)
+    """
+    values = np.asarray(values, dtype=np.float32).ravel()
+    out = np.full(int(k), -np.inf, dtype=np.float32)
+    n = min(int(k), values.size)
+    if n:
+        part = values if n == values.size else np.partition(values, values.size - n)[values.size - n :]
+        out[:n] = np.sort(part)[::-1]
+    return out
+
+
+# -- stages ------------------------------------------------------------------------------------------
+
+
+def _check_frame(image, polygons):
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] == 0 or image.shape[1] == 0:
+        raise ValueError(f"image must be an RGB array of shape (H, W, 3), got shape {image.shape}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8 RGB, got dtype {image.dtype}")
+    polygons = np.asarray(polygons)
+    if polygons.shape != (2, 4, 2):
+        raise ValueError(f"polygons must have shape (2, 4, 2) (left/right ROI, 4 corners, (u, v)), got {polygons.shape}")
+    if not np.issubdtype(polygons.dtype, np.floating) and not np.issubdtype(polygons.dtype, np.integer):
+        raise ValueError(f"polygons must be a float array of pixel coordinates, got dtype {polygons.dtype}")
+    polygons = polygons.astype(np.float64)
+    if not np.all(np.isfinite(polygons)):
+        raise ValueError("polygons must be finite pixel coordinates, got NaN or inf")
+    return np.ascontiguousarray(image), polygons
+
+
+@dataclass
+class ContrastDistanceConfig:
+    """Options of the thesis's TNUD (``tnud=contrast_distance``)."""
+
+    _target_: str = "tcp.stages.tnud.ContrastDistanceTnud"
+    cd_gate: float = 0.5  # a pixel counts when its refined CD exceeds this (thesis best; swept 0.35-0.5)
+    pixel_gate: float = 0.01  # fraction of the pixels of both trapezoids (scope=frame) or of the ROI's own
+    scales: list[float] = field(default_factory=lambda: [1.0, 0.5, 0.25])  # pyramid scales
+    block: int = 16  # block side w, pixels, at every scale
+    pyramid_space: str = "lab"  # lab: resize the L* plane; rgb: resize RGB then convert (thesis order)
+    scope: str = "frame"  # frame: one label per frame; roi: each ROI against its own trapezoid
+    max_pixel_gate: float = 0.05  # largest pixel gate a later sweep can ask for exactly (sets K)
+    roi_only: bool = True  # compute the maps only where the ROIs need them (thesis §4.2.5)
+    keep_map: bool = False  # keep the full refined map in the result (for figures; computes the whole image)
+
+
+class ContrastDistanceTnud:
+    """Terrain non-uniformity detection by multi-scale lightness contrast distance (thesis §3.3.1).
+
+    L* (eq. 3.2-3.5) -> pyramid -> per-scale CD map (eq. 3.6-3.8) -> refined map (max over scales
+    upscaled to full resolution) -> count of pixels with CD > ``cd_gate`` inside the ROI trapezoids
+    (Algorithm 1). The result keeps, per ROI, the K = floor(max_pixel_gate * (n_left + n_right)) + 1
+    largest CD values inside the trapezoid (fewer, padded with -inf, when the trapezoid has fewer
+    pixels), which makes :func:`tnud_labels` exact for every CD gate and every pixel gate up to
+    ``max_pixel_gate``, in both scopes.
+
+    ``label_fields`` names the options that only label the stored values (the per-frame output does not
+    depend on them), so the feature cache is shared by every CD gate of a sweep.
+
+    Pixels: a pixel belongs to a trapezoid when its centre (u, v) = (column, row) lies inside or on the
+    boundary (:func:`polygon_mask`); parts of a trapezoid outside the image have no pixels.
+
+    With ``roi_only`` (default) the maps are computed only over each trapezoid's pixel box (each level's
+    global contrast still over the whole level); the values equal the whole-image map's to float32
+    rounding. ``keep_map`` computes the whole map (for figures) and takes the values from it.
+
+    Parameters
+    ----------
+    See :class:`ContrastDistanceConfig`.
+    """
+
+    enabled = True
+    label_fields = ("cd_gate", "pixel_gate", "scope")
+
+    def __init__(
+        self,
+        cd_gate=0.5,
+        pixel_gate=0.01,
+        scales=(1.0, 0.5, 0.25),
+        block=16,
+        pyramid_space="lab",
+        scope="frame",
+        max_pixel_gate=0.05,
+        roi_only=True,
+        keep_map=False,
+    ):
+        if pyramid_space not in PYRAMID_SPACES:
+            raise ConfigError(f"tnud.pyramid_space must be one of {list(PYRAMID_SPACES)}, got {pyramid_space!r}")
+        if scope not in SCOPES:
+            raise ConfigError(f"tnud.scope must be one of {list(SCOPES)}, got {scope!r}")
+        try:
+            cd_gate, pixel_gate, max_pixel_gate = float(cd_gate), float(pixel_gate), float(max_pixel_gate)
+        except (TypeError, ValueError):
+            raise ConfigError(f"tnud.cd_gate, pixel_gate and max_pixel_gate must be numbers, got {cd_gate!r}, {pixel_gate!r}, {max_pixel_gate!r}") from None
+        if not (math.isfinite(cd_gate) and cd_gate >= 0.0):
+            raise ConfigError(f"tnud.cd_gate must be a finite number >= 0, got {cd_gate}")
+        if not (0.0 <= max_pixel_gate <= 1.0):
+            raise ConfigError(f"tnud.max_pixel_gate must be in [0, 1], got {max_pixel_gate}")
+        if not (0.0 <= pixel_gate <= max_pixel_gate):
+            raise ConfigError(f"tnud.pixel_gate must be in [0, tnud.max_pixel_gate = {max_pixel_gate}], got {pixel_gate}")
+        try:
+            self.scales = _check_scales(scales)
+            self.block = _check_block(block)
+        except ValueError as e:
+            raise ConfigError(f"tnud.{e}") from None
+        self.cd_gate = cd_gate
+        self.pixel_gate = pixel_gate
+        self.max_pixel_gate = max_pixel_gate
+        self.pyramid_space = pyramid_space
+        self.scope = scope
+        self.roi_only = bool(roi_only)
+        self.keep_map = bool(keep_map)
+
+    def _levels(self, image):
+        if self.pyramid_space == "rgb":
+            return rgb_lightness_pyramid(image, self.scales)
+        return lightness_pyramid(srgb_to_lightness(image), self.scales)
+
+    def __call__(self, image, polygons):
+        image, polygons = _check_frame(image, polygons)
+        shape = image.shape[:2]
+        levels = self._levels(image)
+        stats = [_mean_std(level) for level in levels]
+        cd_map = _fuse(levels, stats, shape, self.block, None) if (self.keep_map or not self.roi_only) else None
+        values = []
+        for p in polygons:
+            box = polygon_box(p, shape)
+            mask = polygon_mask(p, box) if box is not None else None
+            if mask is None or not mask.any():
+                values.append(np.zeros(0, np.float32))
+                continue
+            # shrink the box to the rows and columns the mask uses, then the map over that box only
+            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+            mask = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+            x0, y0 = box[0] + int(cols[0]), box[1] + int(rows[0])
+            box = (x0, y0, x0 + mask.shape[1], y0 + mask.shape[0])
+            if cd_map is not None:
+                region = cd_map[box[1] : box[3], box[0] : box[2]]
+            else:
+                region = _fuse(levels, stats, shape, self.block, box)
+            values.append(region[mask])
+        n = np.array([v.size for v in values], dtype=np.int64)
+        k = int(math.floor(self.max_pixel_gate * int(n.sum()))) + 1
+        top = np.stack([top_values(v, k) for v in values])
+        return TnudResult(top_cd=top, roi_pixels=n, cd_map=cd_map if self.keep_map else None)
+
+    def label(self, result):
+        """(2,) bool: non-uniform per ROI at this stage's gates and scope."""
+        return tnud_labels(result.top_cd[None], result.roi_pixels[None], self.cd_gate, self.pixel_gate, self.scope)[0]
+
+
+@dataclass
+class NoTnudConfig:
+    """No TNUD: one pooled regressor for every sample (``tnud=none``)."""
+
+    _target_: str = "tcp.stages.tnud.NoTnud"
+
+
+class NoTnud:
+    """The ``tnud=none`` stage: everything is uniform and the pooled model runs alone.
+
+    Returns a :class:`TnudResult` with ``top_cd`` of shape (2, 1) filled with -inf (no pixel exceeds
+    any gate) and the trapezoids' pixel counts.
+    """
+
+    enabled = False
+    cd_gate = math.inf
+    pixel_gate = 0.0
+    scope = "frame"
+
+    def __call__(self, image, polygons):
+        image, polygons = _check_frame(image, polygons)
+        return TnudResult(
+            top_cd=np.full((2, 1), -np.inf, dtype=np.float32), roi_pixels=roi_pixels(polygons, image.shape[:2])
+        )
+
+    def label(self, result):
+        return np.zeros(2, dtype=bool)
+
+
+def stage_specs():
+    return [
+        StageSpec("tnud", "contrast_distance", ContrastDistanceConfig, "multi-scale lightness contrast distance, gated by the ROI pixel count (thesis)"),
+        StageSpec("tnud", "none", NoTnudConfig, "no TNUD: every sample is uniform, one pooled regressor"),
+    ]

@@ -1,0 +1,148 @@
+"""Regression metrics of predicted traversability cost against the measured target (SPEC §8).
+
+Pure functions of numpy arrays: ``y_true`` (n,), the predictive ``mean`` (n,) and, where the metric is
+probabilistic, the predictive standard deviation ``std`` (n,) of *y* (with the noise, ``std_y``). Empty
+input gives NaN (and ``n = 0`` in :func:`regression_metrics`), never an exception, so a class with no
+test samples still produces a row of a table.
+
+References
+----------
+Thesis §4.1 eq. 4.1 (RMSE); Rasmussen & Williams (2006) §2.5 (negative log predictive density).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy import stats
+
+
+def _as_arrays(**arrays):
+    out = [np.asarray(a, dtype=np.float64) for a in arrays.values()]
+    names = list(arrays)
+    for name, a in zip(names, out):
+        if a.ndim != 1:
+            raise ValueError(f"{name} must be 1-D (n,), got shape {a.shape}")
+        bad = ~np.isfinite(a)
+        if bad.any():
+            raise ValueError(f"{name} holds {int(bad.sum())} non-finite value(s); first at index {int(np.argmax(bad))}")
+    shapes = {name: a.shape[0] for name, a in zip(names, out)}
+    if len(set(shapes.values())) > 1:
+        raise ValueError(f"arrays must have the same length, got {shapes}")
+    return out
+
+
+def _check_std(std):
+    if (std < 0).any():
+        raise ValueError(f"std must be >= 0, got {int((std < 0).sum())} negative value(s)")
+
+
+def rmse(y_true, mean) -> float:
+    """Root mean squared error, ``sqrt(mean((y - mu)^2))`` (thesis eq. 4.1).
+
+    Parameters
+    ----------
+    y_true, mean : (n,) array_like of float
+
+    Returns
+    -------
+    float
+        NaN when n = 0.
+
+    Examples
+    --------
+    >>> rmse([0.0, 0.0], [3.0, -4.0])  # sqrt((9 + 16) / 2)
+    3.5355339059327378
+    """
+    y, mu = _as_arrays(y_true=y_true, mean=mean)
+    return float(np.sqrt(np.mean((y - mu) ** 2))) if y.size else float("nan")
+
+
+def mae(y_true, mean) -> float:
+    """Mean absolute error, ``mean(|y - mu|)``; NaN when n = 0."""
+    y, mu = _as_arrays(y_true=y_true, mean=mean)
+    return float(np.mean(np.abs(y - mu))) if y.size else float("nan")
+
+
+def abs_error_quantile(y_true, mean, q: float = 0.95) -> float:
+    """The ``q`` quantile of ``|y - mu|`` (linear interpolation, ``numpy.quantile``); NaN when n = 0."""
+    if not 0.0 <= q <= 1.0:
+        raise ValueError(f"q must lie in [0, 1], got {q}")
+    y, mu = _as_arrays(y_true=y_true, mean=mean)
+    return float(np.quantile(np.abs(y - mu), q)) if y.size else float("nan")
+
+
+def max_abs_error(y_true, mean) -> float:
+    """``max |y - mu|``; NaN when n = 0."""
+    y, mu = _as_arrays(y_true=y_true, mean=mean)
+    return float(np.max(np.abs(y - mu))) if y.size else float("nan")
+
+
+def nlpd(y_true, mean, std) -> float:
+    """Mean negative log predictive density under ``N(mu, std^2)``, nats per sample.
+
+    ``mean(0.5 log(2 pi std^2) + (y - mu)^2 / (2 std^2))``. Pass the std of *y* (with the noise).
+    A zero std gives ``inf`` (or NaN where also ``y == mu``); NaN when n = 0.
+    """
+    y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
+    _check_std(s)
+    if not y.size:
+        return float("nan")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.mean(0.5 * np.log(2 * np.pi * s**2) + 0.5 * ((y - mu) / s) ** 2))
+
+
+def coverage(y_true, mean, std, level: float = 0.95) -> float:
+    """Fraction of ``y`` inside the central ``level`` interval ``mu +- z std``, ``z = Phi^-1((1 + level) / 2)``.
+
+    The interval is closed. Pass the std of *y* (with the noise). NaN when n = 0.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must lie in (0, 1), got {level}")
+    y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
+    _check_std(s)
+    if not y.size:
+        return float("nan")
+    z = stats.norm.ppf(0.5 + level / 2)
+    return float(np.mean(np.abs(y - mu) <= z * s))
+
+
+def spearman(y_true, mean) -> float:
+    """Spearman rank correlation of prediction and truth (``scipy.stats.spearmanr``).
+
+    NaN when n < 2 or either input is constant (the correlation is undefined).
+    """
+    y, mu = _as_arrays(y_true=y_true, mean=mean)
+    if y.size < 2 or np.all(y == y[0]) or np.all(mu == mu[0]):
+        return float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return float(stats.spearmanr(y, mu).statistic)
+
+
+def regression_metrics(y_true, mean, std) -> dict[str, float]:
+    """All the metrics of SPEC §8 for one set of predictions.
+
+    Parameters
+    ----------
+    y_true, mean, std : (n,) array_like of float
+        Truth, predictive mean and predictive std of y (``Prediction.std_y``).
+
+    Returns
+    -------
+    dict
+        ``n`` (int), ``rmse``, ``mae``, ``abs_err_q95``, ``max_abs_err``, ``nlpd``, ``coverage95``,
+        ``spearman`` (floats; NaN when n = 0).
+    """
+    y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
+    return {
+        "n": int(y.size),
+        "rmse": rmse(y, mu),
+        "mae": mae(y, mu),
+        "abs_err_q95": abs_error_quantile(y, mu, 0.95),
+        "max_abs_err": max_abs_error(y, mu),
+        "nlpd": nlpd(y, mu, s),
+        "coverage95": coverage(y, mu, s, 0.95),
+        "spearman": spearman(y, mu),
+    }

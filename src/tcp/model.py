@@ -1,0 +1,292 @@
+"""The TNUD-gated model: one regressor per terrain class, plus the pooled baseline (SPEC §7).
+
+Each training sample carries its TNUD label (``non_uniform``: False = uniform, True = non-uniform).
+:meth:`GatedModel.fit` fits one regressor on each class's samples and one *pooled* regressor on all of
+them (the no-TNUD baseline); a class with fewer than ``min_class_samples`` training samples gets no
+regressor of its own, its samples go to the pooled one, and ``model.fallbacks`` records why.
+
+Saved models are one ``.npz`` file: the regressors' arrays, and one JSON document (the ``__meta__``
+entry, a unicode array) holding every scalar, the regressor class paths, the tcp version and the caller's
+``meta`` (e.g. the stage configs). Nothing is pickled; :meth:`GatedModel.load` reads with
+``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+import tcp
+from tcp.stages.regressor import Prediction, resolve_class
+
+CLASSES = ("uniform", "non_uniform")
+"""Class names, indexed by the TNUD label (0 = uniform, 1 = non-uniform)."""
+POOLED = "pooled"
+FORMAT = "tcp.gated_model/1"
+_META_KEY = "__meta__"
+_ARRAY_TAG = "__ndarray__"
+
+
+class GatedModel:
+    """TNUD-gated regressors with a pooled fallback and baseline.
+
+    Parameters
+    ----------
+    regressor_factory : callable
+        Zero-argument callable that returns a fresh, unfitted regressor (the ``regressor`` stage
+        contract, :class:`tcp.stages.regressor.Regressor`); e.g. a Hydra ``_partial_`` instantiation.
+        Not needed for a model obtained from :meth:`load`.
+    min_class_samples : int
+        A class with fewer training samples falls back to the pooled regressor.
+
+    Attributes
+    ----------
+    regressors : dict
+        ``"pooled"`` and each class that has its own regressor -> the fitted regressor.
+    fallbacks : dict
+        Class name -> reason, for each class routed to the pooled regressor.
+    n_train : dict
+        ``"uniform"``, ``"non_uniform"``, ``"pooled"`` -> number of training samples.
+    meta : dict
+        What :meth:`save` was given (after :meth:`load`); empty otherwise.
+    tcp_version : str or None
+        The tcp version that saved a loaded model.
+    """
+
+    def __init__(self, regressor_factory: Callable[[], object] | None = None, min_class_samples: int = 10, gated: bool = True):
+        if int(min_class_samples) < 1:
+            raise ValueError(f"min_class_samples must be >= 1, got {min_class_samples}")
+        self.regressor_factory = regressor_factory
+        self.min_class_samples = int(min_class_samples)
+        self.gated = bool(gated)  # False (tnud=none): only the pooled regressor is fitted
+        self.regressors: dict = {}
+        self.fallbacks: dict[str, str] = {}
+        self.n_train: dict[str, int] = {}
+        self.meta: dict = {}
+        self.tcp_version: str | None = None  # of the tcp that wrote a loaded model
+
+    # -- fit / predict ------------------------------------------------------------------------------
+
+    def _new_regressor(self):
+        if self.regressor_factory is None:
+            raise RuntimeError("GatedModel has no regressor_factory (a loaded model predicts but does not refit)")
+        return self.regressor_factory()
+
+    def fit(self, X, y, non_uniform) -> "GatedModel":
+        """Fit the pooled regressor on all samples and one regressor per class on its own samples.
+
+        Parameters
+        ----------
+        X : (n, d) array_like of float
+        y : (n,) array_like of float
+        non_uniform : (n,) array_like of bool (or 0/1)
+            TNUD label of each sample.
+        """
+        X = _as_2d(X)
+        y = np.asarray(y, dtype=np.float64)
+        if y.ndim != 1 or y.shape[0] != X.shape[0]:
+            raise ValueError(f"y must have shape ({X.shape[0]},) to match X, got shape {y.shape}")
+        label = _as_labels(non_uniform, X.shape[0])
+        regressors = {POOLED: self._new_regressor().fit(X, y)}
+        fallbacks = {}
+        n_train = {POOLED: int(X.shape[0])}
+        for k, name in enumerate(CLASSES if self.gated else ()):
+            mask = label == k
+            n_train[name] = int(mask.sum())
+            if n_train[name] < self.min_class_samples:
+                fallbacks[name] = (f"{n_train[name]} training sample(s) < min_class_samples={self.min_class_samples}; "
+                                   f"routed to the pooled regressor")
+                continue
+            regressors[name] = self._new_regressor().fit(X[mask], y[mask])
+        self.regressors, self.fallbacks, self.n_train = regressors, fallbacks, n_train
+        return self
+
+    def regressor_for(self, class_name: str):
+        """The fitted regressor that predicts samples of ``class_name`` (its own, or the pooled one)."""
+        if class_name not in CLASSES:
+            raise ValueError(f"class {class_name!r} is unknown; allowed: {list(CLASSES)}")
+        self._require_fitted()
+        return self.regressors.get(class_name, self.regressors[POOLED])
+
+    def predict(self, X, non_uniform) -> Prediction:
+        """Predict each sample with the regressor of its TNUD class.
+
+        Parameters
+        ----------
+        X : (m, d) array_like of float
+        non_uniform : (m,) array_like of bool (or 0/1)
+
+        Returns
+        -------
+        Prediction
+            ``mean``, ``std_f``, ``std_y``, each ``(m,)`` float64, in the order of ``X``.
+        """
+        self._require_fitted()
+        X = _as_2d(X)
+        label = _as_labels(non_uniform, X.shape[0])
+        m = X.shape[0]
+        out = {f: np.full(m, np.nan) for f in ("mean", "std_f", "std_y")}
+        for k, name in enumerate(CLASSES):
+            mask = label == k
+            if mask.any():
+                pred = self.regressor_for(name).predict(X[mask])
+                for f in out:
+                    out[f][mask] = getattr(pred, f)
+        return Prediction(**out)
+
+    def predict_pooled(self, X) -> Prediction:
+        """Predict every sample with the pooled (no-TNUD) regressor."""
+        self._require_fitted()
+        X = _as_2d(X)
+        if X.shape[0] == 0:
+            return Prediction(np.empty(0), np.empty(0), np.empty(0))
+        return self.regressors[POOLED].predict(X)
+
+    def info(self) -> dict:
+        """Scalars to log: sample counts, fallbacks, and each regressor's ``info()`` prefixed by its name."""
+        self._require_fitted()
+        out = {"min_class_samples": self.min_class_samples}
+        for name in (*CLASSES, POOLED):
+            out[f"n_train_{name}"] = self.n_train.get(name, 0)
+        for name in CLASSES:
+            out[f"fallback_{name}"] = name in self.fallbacks
+        for name, reg in self.regressors.items():
+            for key, value in reg.info().items():
+                out[f"{name}.{key}"] = value
+        return out
+
+    def _require_fitted(self):
+        if POOLED not in self.regressors:
+            raise RuntimeError("GatedModel is not fitted: call fit(X, y, non_uniform) or GatedModel.load(path)")
+
+    # -- save / load --------------------------------------------------------------------------------
+
+    def save(self, path, meta: dict | None = None) -> Path:
+        """Write the fitted model to one ``.npz`` file (atomically: temporary file, then rename).
+
+        Parameters
+        ----------
+        path : str or Path
+        meta : dict, optional
+            JSON-serialisable metadata to keep with the model (e.g. the stage configs).
+        """
+        self._require_fitted()
+        path = Path(path)
+        arrays: dict[str, np.ndarray] = {}
+        regressors = {}
+        for name, reg in self.regressors.items():
+            regressors[name] = {
+                "class": f"{type(reg).__module__}.{type(reg).__qualname__}",
+                "state": _encode(reg.get_state(), name, arrays),
+            }
+        document = {
+            "format": FORMAT,
+            "tcp_version": tcp.__version__,
+            "min_class_samples": self.min_class_samples,
+            "n_train": self.n_train,
+            "fallbacks": self.fallbacks,
+            "regressors": regressors,
+            "meta": _encode(dict(meta if meta is not None else self.meta), "meta", arrays),
+        }
+        try:
+            text = json.dumps(document)
+        except TypeError as e:
+            raise ValueError(f"model metadata is not JSON-serialisable: {e}") from None
+        arrays[_META_KEY] = np.array(text)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path) -> "GatedModel":
+        """Read a model written by :meth:`save` (no pickle); the result predicts but has no factory."""
+        path = Path(path)
+        with np.load(path, allow_pickle=False) as z:
+            if _META_KEY not in z.files:
+                raise ValueError(f"{path}: not a tcp model file (no {_META_KEY!r} entry)")
+            document = json.loads(str(z[_META_KEY][()]))
+            if document.get("format") != FORMAT:
+                raise ValueError(f"{path}: model format {document.get('format')!r} is not {FORMAT!r}")
+            arrays = {k: z[k] for k in z.files if k != _META_KEY}
+        model = cls(regressor_factory=None, min_class_samples=document["min_class_samples"])
+        for name, entry in document["regressors"].items():
+            reg_cls = _resolve_regressor(entry["class"], path)
+            model.regressors[name] = reg_cls.from_state(_decode(entry["state"], arrays))
+        if POOLED not in model.regressors:
+            raise ValueError(f"{path}: the model file has no pooled regressor")
+        model.n_train = {k: int(v) for k, v in document["n_train"].items()}
+        model.fallbacks = dict(document["fallbacks"])
+        model.meta = _decode(document["meta"], arrays)
+        model.tcp_version = document.get("tcp_version")
+        return model
+
+
+# ---- helpers --------------------------------------------------------------------------------------
+
+
+def _as_2d(X):
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2:
+        raise ValueError(f"X must be a 2-D array (n_samples, n_features), got shape {X.shape}")
+    return X
+
+
+def _as_labels(non_uniform, n):
+    a = np.asarray(non_uniform)
+    if a.ndim != 1 or a.shape[0] != n:
+        raise ValueError(f"non_uniform must have shape ({n},) to match X, got shape {a.shape}")
+    if a.dtype != bool:
+        if not np.isin(a, (0, 1)).all():
+            raise ValueError(f"non_uniform must be bool or 0/1 (0 = uniform, 1 = non-uniform), got values {np.unique(a)[:5]}")
+    return a.astype(np.int64)
+
+
+def _encode(value, prefix, arrays):
+    """JSON-ready copy of ``value``: numpy arrays go to ``arrays`` under a path key, tagged in place."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.hasobject:
+            raise ValueError(f"{prefix}: object arrays cannot be saved without pickle")
+        key = prefix
+        arrays[key] = value
+        return {_ARRAY_TAG: key}
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ValueError(f"{prefix}: dictionary keys must be strings, got {k!r}")
+            out[k] = _encode(v, f"{prefix}/{k}", arrays)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_encode(v, f"{prefix}/{i}", arrays) for i, v in enumerate(value)]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _decode(value, arrays):
+    if isinstance(value, dict):
+        if set(value) == {_ARRAY_TAG}:
+            return arrays[value[_ARRAY_TAG]]
+        return {k: _decode(v, arrays) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_decode(v, arrays) for v in value]
+    return value
+
+
+def _resolve_regressor(dotted: str, source) -> type:
+    try:
+        return resolve_class(dotted, "regressor", "from_state")
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None

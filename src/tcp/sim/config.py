@@ -1,0 +1,151 @@
+"""Simulator configuration: one flat dataclass of plain values (mirrored as the Hydra node ``sim``).
+
+Units are SI (metres, seconds, kg, N) unless the field name says otherwise (``_g`` for multiples of
+standard gravity, ``_deg`` for degrees). Per-terrain-type knobs are lists aligned with
+``terrain_types`` so that the dataclass stays flat.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+from tcp.errors import ConfigError
+
+
+def _types():
+    return ["gravel", "grass", "asphalt", "woodchip", "granulated_asphalt"]
+
+
+@dataclass
+class SimConfig:
+    """Every knob of the simulated robot runs (SPEC §9). Defaults give the thesis-scale data set.
+
+    The defaults give 4 runs x 325 frames = 1,300 frames (2,600 ROI samples), about the thesis's 2,582.
+    """
+
+    # -- data set ----------------------------------------------------------------------------------
+    seed: int = 0
+    n_runs: int = 4
+    frames_per_run: int = 325
+
+    # -- motion and timing -------------------------------------------------------------------------
+    speed: float = 0.2  # m/s, straight along +z
+    frame_spacing: float = 0.5  # m of true travel between frames (thesis d_s)
+    first_frame_z: float = 0.5  # m, true origin position of frame 0
+    rest_duration: float = 2.0  # s at rest before driving (for the at-rest IMU statistics)
+    accel_duration: float = 0.5  # s, smooth (cosine) ramp from rest to `speed`
+    end_margin: float = 1.2  # m driven past the last frame (covers its pairing window)
+    imu_rate: float = 100.0  # Hz
+    physics_rate: float = 1000.0  # Hz, semi-implicit Euler step of the body dynamics
+    odom_rate: float = 20.0  # Hz, wheel encoder samples
+
+    # -- terrain patches (lists aligned with terrain_types) ------------------------------------------
+    terrain_types: list = field(default_factory=_types)
+    terrain_rms_height: list = field(default_factory=lambda: [0.0035, 0.0030, 0.0006, 0.0045, 0.0015])  # m
+    terrain_hurst: list = field(default_factory=lambda: [0.55, 0.75, 0.8, 0.5, 0.6])
+    terrain_artifact_scale: list = field(default_factory=lambda: [1.0, 1.0, 0.6, 1.2, 0.8])  # x artifact rates
+    terrain_root_fraction: list = field(default_factory=lambda: [0.0, 0.3, 0.0, 0.4, 0.0])  # share of roots
+    patch_length_min: float = 4.0  # m
+    patch_length_max: float = 12.0  # m
+    patch_blend: float = 0.06  # m, width of the (ragged) transition between patches
+    roughness_wavelength_max: float = 0.5  # m, longest fBm octave
+    roughness_wavelength_min: float = 0.008  # m, shortest fBm octave (2 heightfield cells)
+
+    # -- artifacts (stones and roots) ----------------------------------------------------------------
+    artifact_track_rate: float = 0.45  # artifacts per metre of path in each wheel-track band
+    artifact_track_band_min: float = 0.12  # m, |x| of the band's inner edge (wheel track 0.15-0.25)
+    artifact_track_band_max: float = 0.28  # m
+    artifact_field_density: float = 0.25  # artifacts per m^2 elsewhere in view (scenery)
+    artifact_height_min: float = 0.04  # m
+    artifact_height_max: float = 0.08  # m
+    stone_aspect_min: float = 0.9  # footprint radius / height
+    stone_aspect_max: float = 1.5
+    root_length_min: float = 0.3  # m
+    root_length_max: float = 0.9  # m
+    start_clear: float = 0.35  # m: no artifact centred at z below this (the robot rests on clear ground)
+    artifact_brightness_min: float = 0.7  # albedo factor relative to the stone colour
+    artifact_brightness_max: float = 1.5
+
+    # -- robot body and tyres ----------------------------------------------------------------------
+    tyre_stiffness: float = 30000.0  # N/m per tyre (compression only)
+    tyre_damping: float = 150.0  # N s/m per tyre
+    body_mass: float = 20.0  # kg
+    body_pitch_inertia: float = 0.6  # kg m^2 about the lateral axis
+    body_roll_inertia: float = 0.5  # kg m^2 about the longitudinal axis
+
+    # -- accelerometer (vertical specific force at the platform centre) ------------------------------
+    imu_bias_g: float = 0.03  # at rest the sensor reads 1 + bias (thesis Table 4.2: about 1.03 g)
+    imu_bias_run_std_g: float = 0.002  # run-to-run spread of the bias
+    imu_noise_g: float = 0.01  # white noise std (thesis Table 4.2: about 0.01 g)
+    imu_clip_g: float = 8.0  # +- range
+    drive_vibration_g: float = 0.02  # std of motor/gear vibration while moving (band-limited)
+
+    # -- wheel encoders ----------------------------------------------------------------------------
+    odom_scale_std: float = 0.003  # per-run, per-wheel multiplicative scale error (drift)
+    odom_noise_std: float = 0.002  # per-sample multiplicative noise
+
+    # -- camera and rendering ----------------------------------------------------------------------
+    sun_elevation_deg: float = 40.0
+    sun_azimuth_deg: float = 115.0  # from +z (forward) towards +x (right); the sun is right, a little behind
+    ambient: float = 0.35  # share of sky light on a flat surface
+    exposure: float = 0.9  # linear radiance of albedo 1 on flat ground in sunlight
+    sensor_noise: float = 0.008  # std of additive noise, linear units
+    sky_rgb: list = field(default_factory=lambda: [185, 205, 230])
+    image_format: str = "jpg"
+    jpeg_quality: int = 95
+    heightfield_resolution: float = 0.004  # m per cell
+    tile_length: float = 1.5  # m of path per terrain tile
+    view_near: float = 0.3  # m ahead of the origin: first tile row that can be visible
+    view_far: float = 3.6  # m ahead: beyond this the ground is not rendered (sky)
+    lateral_extent: float = 2.8  # m, |x| covered by the tiles
+    intersect_downsample: int = 3  # the ray-heightfield intersection runs at 1/n resolution
+    march_steps: int = 10  # ray-march steps between the highest artifact and the ground
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def validate(self) -> "SimConfig":
+        """Check ranges and list lengths; raise ConfigError naming the key."""
+        n = len(self.terrain_types)
+        if n == 0:
+            raise ConfigError("sim.terrain_types: expected at least one terrain type, got []")
+        from tcp.sim.terrain import TERRAIN_LOOKS
+
+        unknown = [t for t in self.terrain_types if t not in TERRAIN_LOOKS]
+        if unknown:
+            raise ConfigError(f"sim.terrain_types: unknown type(s) {unknown}; allowed: {sorted(TERRAIN_LOOKS)}")
+        for name in ("terrain_rms_height", "terrain_hurst", "terrain_artifact_scale", "terrain_root_fraction"):
+            v = getattr(self, name)
+            if len(v) != n:
+                raise ConfigError(f"sim.{name}: expected {n} values (one per terrain_types entry), got {len(v)}")
+        positive = ("speed", "frame_spacing", "imu_rate", "physics_rate", "odom_rate", "tile_length",
+                    "heightfield_resolution", "tyre_stiffness", "body_mass", "body_pitch_inertia",
+                    "body_roll_inertia", "patch_length_min", "artifact_height_min", "imu_clip_g")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"sim.{name}: must be > 0, got {getattr(self, name)!r}")
+        for name in ("n_runs", "frames_per_run"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ConfigError(f"sim.{name}: must be an integer >= 1, got {getattr(self, name)!r}")
+        if self.physics_rate < self.imu_rate:
+            raise ConfigError(f"sim.physics_rate ({self.physics_rate}) must be >= sim.imu_rate ({self.imu_rate})")
+        if self.artifact_height_max < self.artifact_height_min:
+            raise ConfigError("sim.artifact_height_max must be >= sim.artifact_height_min")
+        if self.patch_length_max < self.patch_length_min:
+            raise ConfigError("sim.patch_length_max must be >= sim.patch_length_min")
+        if self.image_format not in ("jpg", "png"):
+            raise ConfigError(f"sim.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
+        return self
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SimConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ConfigError(f"sim: unknown key(s) {sorted(unknown)}; allowed: {sorted(names)}")
+        return cls(**{k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}).validate()
+
+
+def sim_small_config() -> SimConfig:
+    """A small preset for tests and quick runs: 1 run of 72 frames, same world statistics as the default."""
+    return SimConfig(n_runs=1, frames_per_run=72)

@@ -1,0 +1,129 @@
+"""Simulate robot runs and write them as ordinary run logs (SPEC §9), plus their ground truth.
+
+A run: the robot stands still for ``rest_duration`` (the at-rest IMU statistics), ramps up to ``speed``
+and drives straight along +z. Frame i is taken when the true origin reaches
+``first_frame_z + i * frame_spacing``. Everything is a deterministic function of the config and the
+run index.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tcp.camera import thesis_calibration
+from tcp.data.io import write_csv
+from tcp.data.runlog import RunLogWriter
+from tcp.geometry import RobotGeometry
+from tcp.sim.config import SimConfig
+from tcp.sim.dynamics import (BodyParams, accelerometer, rolling_envelope, simulate_body, speed_profile,
+                              time_at_travel, travel, wheel_odometry)
+from tcp.sim.render import Renderer
+from tcp.sim.terrain import TerrainWorld
+
+_P_IMU, _P_ODOM = 11, 12
+
+
+def wheel_layout(robot: RobotGeometry) -> np.ndarray:
+    """(4, 2) wheel centre positions (x, z) in the body frame: front-left, front-right, rear-left, rear-right."""
+    xw = robot.track_inner_half + 0.5 * robot.wheel_width
+    zw = 0.5 * robot.wheelbase
+    return np.array([[-xw, zw], [xw, zw], [-xw, -zw], [xw, -zw]])
+
+
+def run_motion(cfg: SimConfig, world: TerrainWorld, robot: RobotGeometry):
+    """Drive the run: returns (t_phys, z_true(t), v(t), BodyMotion, frame z, frame t)."""
+    z_frames = cfg.first_frame_z + cfg.frame_spacing * np.arange(cfg.frames_per_run)
+    z_end = z_frames[-1] + cfg.end_margin
+    t_end = float(time_at_travel(z_end, cfg.rest_duration, cfg.accel_duration, cfg.speed))
+    dt = 1.0 / cfg.physics_rate
+    m = int(round(cfg.physics_rate / cfg.imu_rate))
+    n = int(np.ceil(t_end * cfg.imu_rate)) * m
+    t = dt * np.arange(n)
+    v = speed_profile(t, cfg.rest_duration, cfg.accel_duration, cfg.speed)
+    z = travel(t, cfg.rest_duration, cfg.accel_duration, cfg.speed)
+    wxz = wheel_layout(robot)
+    r = robot.wheel_radius
+    dzp = 0.001
+    zmin = -0.5 * robot.wheelbase - r - 0.05
+    zmax = z[-1] + 0.5 * robot.wheelbase + r + 0.05
+    E, ED = np.empty((4, n)), np.empty((4, n))
+    half = 0.5 * robot.wheel_width
+    for side, xc in ((0, wxz[0, 0]), (1, wxz[1, 0])):
+        zp, prof = world.wheel_profile(xc - half, xc + half, zmin, zmax, dz=dzp)
+        env = rolling_envelope(prof, dzp, r) - r
+        slope = np.gradient(env, dzp)
+        for w in (side, side + 2):
+            zw = z + wxz[w, 1]
+            E[w] = np.interp(zw, zp, env)
+            ED[w] = np.interp(zw, zp, slope) * v
+    params = BodyParams(cfg.body_mass, cfg.body_pitch_inertia, cfg.body_roll_inertia, cfg.tyre_stiffness, cfg.tyre_damping)
+    motion = simulate_body(t, E, ED, wxz, params)
+    t_frames = time_at_travel(z_frames, cfg.rest_duration, cfg.accel_duration, cfg.speed)
+    return t, z, v, motion, z_frames, t_frames
+
+
+def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None) -> Path:
+    """Simulate run ``run_index`` of ``cfg`` into ``out_dir/run_XXX`` (a run-log folder) and return its path.
+
+    ``progress``: optional callable, called with 1 after each frame (e.g. ``tqdm.update``)."""
+    cfg.validate()
+    robot = RobotGeometry()
+    cal = thesis_calibration()
+    name = f"run_{run_index:03d}"
+    root = Path(out_dir) / name
+    z_last = cfg.first_frame_z + cfg.frame_spacing * (cfg.frames_per_run - 1) + cfg.end_margin
+    world = TerrainWorld(cfg, run_index, -1.0, z_last + cfg.view_far + 1.0)
+    t, z, v, motion, z_frames, t_frames = run_motion(cfg, world, robot)
+    base = [int(cfg.seed), int(run_index)]
+    rng_imu = np.random.default_rng(base + [_P_IMU])
+    bias = cfg.imu_bias_g + cfg.imu_bias_run_std_g * rng_imu.standard_normal()
+    t_imu, az = accelerometer(motion, cfg.imu_rate, rng_imu, bias, cfg.imu_noise_g, cfg.imu_clip_g,
+                              moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
+    rng_odo = np.random.default_rng(base + [_P_ODOM])
+    t_odo = np.arange(0.0, t[-1], 1.0 / cfg.odom_rate)
+    v_odo = speed_profile(t_odo, cfg.rest_duration, cfg.accel_duration, cfg.speed)
+    wl, wr = wheel_odometry(t_odo, v_odo, robot.wheel_radius, rng_odo, cfg.odom_scale_std, cfg.odom_noise_std)
+
+    heave = np.interp(t_frames, motion.t, motion.heave)
+    pitch = np.interp(t_frames, motion.t, motion.pitch)
+    roll = np.interp(t_frames, motion.t, motion.roll)
+    x_true = np.zeros_like(z_frames)
+
+    writer = RunLogWriter(root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality)
+    writer.extra_meta["simulator"] = {"version": 1, "run_index": int(run_index), "config": cfg.to_dict()}
+    renderer = Renderer(cfg, cal, world)
+    for i in range(cfg.frames_per_run):
+        rgb = renderer.render(x_true[i], z_frames[i], heave[i], pitch[i], roll[i], frame_key=i)
+        writer.add_frame(float(t_frames[i]), rgb, frame_id=i)
+        if progress is not None:
+            progress(1)
+    writer.set_imu(t_imu, az, unit="g")
+    writer.set_wheels(t_odo, wl, wr)
+
+    td = writer.truth_dir
+    a = world.artifacts
+    keep = a.z < z_last + cfg.view_far + 1.0
+    a = a.select(keep & (a.z > -1.0))
+    write_csv(td / "artifacts.csv", {"id": np.arange(len(a)), "kind": a.kind, "x": a.x, "z": a.z, "radius": a.radius,
+                                     "height": a.height, "length": a.length, "angle": a.angle}, float_format="%.6f")
+    write_csv(td / "terrain.csv", world.patches_table(), float_format="%.6f")
+    write_csv(td / "frames.csv", {"frame_id": np.arange(cfg.frames_per_run), "t": t_frames, "z_true": z_frames,
+                                  "x_true": x_true, "heave": heave, "pitch": pitch, "roll": roll}, float_format="%.9g")
+    return writer.close()
+
+
+def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True) -> list[Path]:
+    """Simulate ``cfg.n_runs`` runs into ``out_root/run_000``, ``run_001``, ...; returns their paths."""
+    from tqdm import tqdm
+
+    cfg.validate()
+    out_root = Path(out_root)
+    out_root.mkdir(parents=True, exist_ok=True)
+    paths = []
+    with tqdm(total=cfg.n_runs * cfg.frames_per_run, desc="simulate", unit="frame", disable=not progress) as bar:
+        for k in range(cfg.n_runs):
+            bar.set_postfix_str(f"run_{k:03d}")
+            paths.append(simulate_run(cfg, k, out_root, progress=bar.update))
+    return paths

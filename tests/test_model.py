@@ -1,0 +1,124 @@
+"""TNUD-gated model: routing, fallback, save/load without pickle."""
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from tcp.model import GatedModel
+from tcp.stages.regressor import ExactGPRegressor, RbfKernel
+
+
+def factory():
+    return ExactGPRegressor(kernel=RbfKernel(), max_iter=50)
+
+
+def make_data(n_uniform, n_non_uniform, d=3, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n_uniform + n_non_uniform, d))
+    label = np.r_[np.zeros(n_uniform, bool), np.ones(n_non_uniform, bool)]
+    # the two classes follow different functions: a gated model must keep them apart
+    y = np.where(label, 2.0 + np.sin(2 * X[:, 0]), 0.3 * X[:, 1]) + 0.05 * rng.normal(size=len(X))
+    perm = rng.permutation(len(X))
+    return X[perm], y[perm], label[perm]
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    X, y, label = make_data(40, 35)
+    return GatedModel(factory, min_class_samples=10).fit(X, y, label), X, y, label
+
+
+def test_routing_uses_each_class_gp(fitted):
+    model, _, _, _ = fitted
+    Xt, _, lt = make_data(8, 9, seed=1)
+    assert set(model.regressors) == {"pooled", "uniform", "non_uniform"} and model.fallbacks == {}
+    pred = model.predict(Xt, lt)
+    for name, mask in (("non_uniform", lt), ("uniform", ~lt)):
+        direct = model.regressors[name].predict(Xt[mask])
+        np.testing.assert_array_equal(pred.mean[mask], direct.mean)
+        np.testing.assert_array_equal(pred.std_y[mask], direct.std_y)
+        np.testing.assert_array_equal(pred.std_f[mask], direct.std_f)
+    pooled = model.predict_pooled(Xt)
+    np.testing.assert_array_equal(pooled.mean, model.regressors["pooled"].predict(Xt).mean)
+    assert np.max(np.abs(pooled.mean - pred.mean)) > 1e-3  # the class GPs are not the pooled one
+    assert model.n_train == {"pooled": 75, "uniform": 40, "non_uniform": 35}
+    # 0/1 labels route like bools
+    np.testing.assert_array_equal(model.predict(Xt, lt.astype(int)).mean, pred.mean)
+
+
+def test_class_with_too_few_samples_falls_back_to_pooled():
+    X, y, label = make_data(40, 6, seed=2)
+    model = GatedModel(factory, min_class_samples=10).fit(X, y, label)
+    assert set(model.fallbacks) == {"non_uniform"}
+    assert "6 training sample(s) < min_class_samples=10" in model.fallbacks["non_uniform"]
+    assert "non_uniform" not in model.regressors and model.info()["fallback_non_uniform"] is True
+    Xt, _, lt = make_data(5, 5, seed=3)
+    pred = model.predict(Xt, lt)
+    np.testing.assert_array_equal(pred.mean[lt], model.regressors["pooled"].predict(Xt[lt]).mean)
+    np.testing.assert_array_equal(pred.mean[~lt], model.regressors["uniform"].predict(Xt[~lt]).mean)
+
+
+def test_save_load_round_trip_without_pickle(fitted, tmp_path, monkeypatch):
+    model, _, _, _ = fitted
+    path = model.save(tmp_path / "model.npz", meta={"regressor": {"_target_": "x", "max_iter": 50}, "gate": 0.3})
+
+    def no_pickle(*args, **kwargs):
+        raise AssertionError("pickle was used")
+
+    monkeypatch.setattr(pickle, "load", no_pickle)
+    monkeypatch.setattr(pickle, "loads", no_pickle)
+    loaded = GatedModel.load(path)
+    with np.load(path, allow_pickle=False) as z:
+        assert all(not z[k].dtype.hasobject for k in z.files)
+    Xt, _, lt = make_data(6, 7, seed=4)
+    a, b = model.predict(Xt, lt), loaded.predict(Xt, lt)
+    for f in ("mean", "std_f", "std_y"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    np.testing.assert_array_equal(model.predict_pooled(Xt).std_y, loaded.predict_pooled(Xt).std_y)
+    assert loaded.meta == {"regressor": {"_target_": "x", "max_iter": 50}, "gate": 0.3}
+    assert loaded.fallbacks == model.fallbacks and loaded.n_train == model.n_train
+    assert loaded.info() == model.info()
+    assert isinstance(loaded.tcp_version, str)
+    assert [p.name for p in tmp_path.iterdir()] == ["model.npz"]  # no temporary file left behind
+
+
+def test_failed_save_keeps_the_old_file(fitted, tmp_path):
+    model, _, _, _ = fitted
+    path = model.save(tmp_path / "model.npz")
+    before = path.read_bytes()
+    with pytest.raises(ValueError, match="JSON"):
+        model.save(path, meta={"bad": object()})
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["model.npz"]
+
+
+def test_load_refuses_a_class_outside_tcp(fitted, tmp_path):
+    model, _, _, _ = fitted
+    path = model.save(tmp_path / "model.npz")
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    doc = json.loads(str(arrays["__meta__"][()]))
+    doc["regressors"]["pooled"]["class"] = "subprocess.Popen"
+    arrays["__meta__"] = np.array(json.dumps(doc))
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(ValueError, match="regressor class 'subprocess.Popen' is neither in tcp nor a registered regressor stage"):
+        GatedModel.load(bad)
+
+
+def test_bad_input(fitted):
+    model, X, y, label = fitted
+    with pytest.raises(ValueError, match=r"non_uniform must have shape \(75,\)"):
+        GatedModel(factory).fit(X, y, label[:-1])
+    with pytest.raises(ValueError, match="bool or 0/1"):
+        model.predict(X[:3], np.array([0, 2, 1]))
+    with pytest.raises(RuntimeError, match="not fitted"):
+        GatedModel(factory).predict(X, label)
+    Xn = X.copy()
+    Xn[0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        GatedModel(factory).fit(Xn, y, label)
+    empty = model.predict(np.empty((0, 3)), np.empty(0, bool))
+    assert empty.mean.shape == empty.std_y.shape == (0,)

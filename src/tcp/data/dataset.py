@@ -121,7 +121,7 @@ def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label)
     if workers <= 1 or len(jobs) < 8:
         _init_worker(*init)
         return [r for r in tqdm(map(_process_frame, jobs), **bar)]
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork"), initializer=_init_worker, initargs=init) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=init) as ex:
         return list(tqdm(ex.map(_process_frame, jobs, chunksize=4), **bar))
 
 

@@ -4,9 +4,12 @@
 :func:`tcp.data.runlog.read_runlog` reads) with a ``truth/`` folder each (:mod:`tcp.sim.truth`).
 """
 
+SIM_VERSION = "2"
+"""Bump when the simulator's output for a given config changes: it keys the simulated-data cache."""
+
 from tcp.sim.config import SimConfig, sim_small_config
 from tcp.sim.simulate import simulate_dataset, simulate_run
 from tcp.sim.truth import Truth, read_truth, roi_ground_truth
 
-__all__ = ["SimConfig", "sim_small_config", "simulate_run", "simulate_dataset", "Truth", "read_truth",
+__all__ = ["SIM_VERSION", "SimConfig", "sim_small_config", "simulate_run", "simulate_dataset", "Truth", "read_truth",
            "roi_ground_truth"]

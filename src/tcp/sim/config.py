@@ -63,8 +63,10 @@ class SimConfig:
     root_length_min: float = 0.3  # m
     root_length_max: float = 0.9  # m
     start_clear: float = 0.35  # m: no artifact centred at z below this (the robot rests on clear ground)
-    artifact_brightness_min: float = 0.7  # albedo factor relative to the stone colour
-    artifact_brightness_max: float = 1.5
+    artifact_brightness_min: float = 1.0  # albedo factor relative to the stone colour
+    artifact_brightness_max: float = 1.8
+    # share of the photo texture's contrast on an artifact's surface (weathered stone: cracks, pits, lichen)
+    artifact_texture_contrast: float = 0.4
 
     # -- robot body and tyres ----------------------------------------------------------------------
     tyre_stiffness: float = 30000.0  # N/m per tyre (compression only)
@@ -85,9 +87,12 @@ class SimConfig:
     odom_noise_std: float = 0.002  # per-sample multiplicative noise
 
     # -- camera and rendering ----------------------------------------------------------------------
-    sun_elevation_deg: float = 40.0
-    sun_azimuth_deg: float = 115.0  # from +z (forward) towards +x (right); the sun is right, a little behind
-    ambient: float = 0.35  # share of sky light on a flat surface
+    # The sun ahead and to the right, fairly low: stones face the camera with their shaded side and cast
+    # their shadows towards it, the high-contrast look of stones in the thesis's field photographs.
+    sun_elevation_deg: float = 25.0
+    sun_azimuth_deg: float = 30.0  # from +z (forward) towards +x (right)
+    ambient: float = 0.03  # share of sky light on a flat surface (clear day: dark cast shadows)
+    contact_darkening: float = 0.97  # light lost in the crevice around an artifact's base (0..1)
     exposure: float = 0.9  # linear radiance of albedo 1 on flat ground in sunlight
     sensor_noise: float = 0.008  # std of additive noise, linear units
     sky_rgb: list = field(default_factory=lambda: [185, 205, 230])

@@ -162,8 +162,8 @@ class Renderer:
         if has_art:
             A = [sample(c) for c in chans[3:]]
             stex = self._texture("_stone", STONE_LOOK, X, Z)
-            st = cv2.addWeighted(stex, STONE_LOOK.contrast * cfg.exposure, stex, 0.0,
-                                 (1.0 - STONE_LOOK.contrast) * cfg.exposure)
+            st = cv2.addWeighted(stex, cfg.artifact_texture_contrast * cfg.exposure, stex, 0.0,
+                                 (1.0 - cfg.artifact_texture_contrast) * cfg.exposure)
             st = cv2.multiply(st, shade)
             art = [cv2.multiply(A[c], st) for c in range(3)]
         rng = np.random.default_rng([int(cfg.seed), int(world.run_index), 104729, int(frame_key)])

@@ -426,9 +426,10 @@ class TerrainWorld:
         amb = cfg.ambient
         # sky light: reduced in concavities next to artifacts (contact darkening)
         mask = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
-        near = cv2.GaussianBlur(mask, (0, 0), 0.012 / dx)
-        occl = 1.0 - 0.5 * np.clip(near - mask, 0.0, 1.0) * 2.0
-        shade = (amb * occl + (1.0 - amb) * diffuse) / (amb + (1.0 - amb) * sup)
+        # contact darkening: the crevice around an artifact's base gets little light of either kind
+        near = cv2.GaussianBlur(mask, (0, 0), 0.010 / dx)
+        occl = 1.0 - cfg.contact_darkening * np.clip(2.0 * (near - mask), 0.0, 1.0)
+        shade = occl * (amb + (1.0 - amb) * diffuse) / (amb + (1.0 - amb) * sup)
         # macro albedo variation per type
         mo = self.macro_noise.octaves(xs, zs)
         Xg, Zg = np.meshgrid(xs, zs)

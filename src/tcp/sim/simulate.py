@@ -114,16 +114,42 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None) -> Path
     return writer.close()
 
 
-def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True) -> list[Path]:
-    """Simulate ``cfg.n_runs`` runs into ``out_root/run_000``, ``run_001``, ...; returns their paths."""
+def _simulate_run_job(cfg, k, out_root, queue):
+    return simulate_run(cfg, k, out_root, progress=lambda n=1: queue.put(n))
+
+
+def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: int | None = None) -> list[Path]:
+    """Simulate ``cfg.n_runs`` runs into ``out_root/run_000``, ``run_001``, ...; returns their paths.
+
+    Runs are independent (each seeded by ``cfg.seed`` and its index), so they are simulated in parallel
+    worker processes (``workers``: default one per core, at most one per run); the output does not
+    depend on the number of workers.
+    """
+    import multiprocessing as mp
+    import os
+    import queue as queue_mod
+    from concurrent.futures import ProcessPoolExecutor
+
     from tqdm import tqdm
 
     cfg.validate()
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
-    paths = []
+    if workers is None:
+        workers = len(os.sched_getaffinity(0))
+    workers = max(1, min(int(workers), cfg.n_runs))
     with tqdm(total=cfg.n_runs * cfg.frames_per_run, desc="simulate", unit="frame", disable=not progress) as bar:
-        for k in range(cfg.n_runs):
-            bar.set_postfix_str(f"run_{k:03d}")
-            paths.append(simulate_run(cfg, k, out_root, progress=bar.update))
-    return paths
+        if workers == 1:
+            return [simulate_run(cfg, k, out_root, progress=bar.update) for k in range(cfg.n_runs)]
+        ctx = mp.get_context("spawn")
+        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+            q = manager.Queue()
+            futures = [ex.submit(_simulate_run_job, cfg, k, out_root, q) for k in range(cfg.n_runs)]
+            while not all(f.done() for f in futures):
+                try:
+                    bar.update(q.get(timeout=0.5))
+                except queue_mod.Empty:
+                    pass
+            while not q.empty():
+                bar.update(q.get())
+            return [f.result() for f in futures]

@@ -1,0 +1,46 @@
+"""The `tcp` command's small subcommands: plugins, simulate, and training on a simulated folder."""
+
+import subprocess
+
+import pytest
+
+from tcp.data.runlog import read_runlog
+
+
+def run(exe, *args, cwd=None):
+    return subprocess.run([exe, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def test_plugins_lists_every_kind_with_its_distribution(tcp_exe):
+    r = run(tcp_exe, "plugins")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].split()[:3] == ["kind", "name", "distribution"]
+    rows = {tuple(line.split()[:3]) for line in lines[2:]}
+    for kind, name in [("tnud", "contrast_distance"), ("tnud", "none"), ("roi", "wheel_tracks"), ("descriptor", "sfta"),
+                       ("motion", "amplitude"), ("regressor", "exact_gp"), ("regressor/kernel", "rbf"), ("regressor/kernel", "matern52")]:
+        assert (kind, name, "tcp") in rows, (kind, name)
+
+
+def test_unknown_command_is_refused(tcp_exe):
+    r = run(tcp_exe, "trian")
+    assert r.returncode == 2 and "unknown command 'trian'" in r.stderr
+
+
+@pytest.mark.slow
+def test_simulate_writes_run_logs_that_train_reads(tcp_exe, tmp_path):
+    out = tmp_path / "logs"
+    r = run(tcp_exe, "simulate", "--out", str(out), "--runs", "1", "--frames", "16", "--seed", "5")
+    assert r.returncode == 0, r.stderr[-3000:]
+    runlog = read_runlog(out / "run_000")
+    assert runlog.frame_id.size == 16 and (out / "run_000" / "truth" / "artifacts.csv").is_file()
+    r = run(tcp_exe, "train", "data=folder", f"data.paths=[{out}]", "tracking=none", "progress=false",
+            "split.test_fraction=0.25", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "Test RMSE, g (thesis Table 4.3)" in r.stdout
+
+
+def test_bad_config_value_fails_with_its_name(tcp_exe, tmp_path):
+    r = run(tcp_exe, "train", "data.preset=huge", "tracking=none", cwd=tmp_path)
+    assert r.returncode != 0
+    assert "data.preset='huge' is unknown; allowed: ['default', 'small']" in r.stderr

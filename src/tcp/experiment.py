@@ -11,6 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tcp import evaluate, plugins, report
 from tcp.data.dataset import build_samples
+from tcp.data.runlog import read_runlog
 from tcp.data.sources import fingerprint_runs, resolve_runs
 from tcp.data.splits import make_split
 from tcp.model import GatedModel
@@ -156,7 +157,10 @@ def _run(cfg, tr) -> float:
     }
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled)}
+    first_run = read_runlog(run_paths[0])
+    model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled),
+                  "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
+                  "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
     model.save(out / "model.npz", meta=model_meta)
     (out / "tables.txt").write_text(text + "\n")
     fig = report.plot_predictions(y[test], gated.mean, gated.std_y, lt, out / "prediction_vs_truth.png",

@@ -14,6 +14,7 @@ commands:
                          a sweep: tcp train -m tnud.cd_gate=0.35,0.4,0.45,0.5
   simulate --out DIR     write simulated robot run logs (the format `data=folder` reads)
   plugins                list every registered stage by kind and name, and who provides it
+  motion-stats [ROOT]    motion features per 0.25 m of travel of BorealTC-style IMU + wheel-speed CSV logs
 """
 
 
@@ -75,13 +76,19 @@ def list_plugins(argv):
     return 0
 
 
+def motion_stats(argv):
+    from tcp.data.borealtc import main as motion_stats_main
+
+    return motion_stats_main(argv)
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
     cmd, rest = argv[0], argv[1:]
-    commands = {"train": train, "simulate": simulate, "plugins": list_plugins}
+    commands = {"train": train, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats}
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)

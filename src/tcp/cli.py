@@ -14,6 +14,7 @@ commands:
                          a sweep: tcp train -m tnud.cd_gate=0.35,0.4,0.45,0.5
   simulate --out DIR     write simulated robot run logs (the format `data=folder` reads)
   plugins                list every registered stage by kind and name, and who provides it
+  predict --model M IN   costs for new images, a folder, or a run log (CSV/JSON, overlays, costmap)
   motion-stats [ROOT]    motion features per 0.25 m of travel of BorealTC-style IMU + wheel-speed CSV logs
 """
 
@@ -82,13 +83,19 @@ def motion_stats(argv):
     return motion_stats_main(argv)
 
 
+def predict(argv):
+    from tcp.predict import main as predict_main
+
+    return predict_main(argv)
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
     cmd, rest = argv[0], argv[1:]
-    commands = {"train": train, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats}
+    commands = {"train": train, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats, "predict": predict}
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)

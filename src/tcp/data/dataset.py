@@ -91,26 +91,60 @@ def _init_worker(roi, tnud, descriptor, calibration, robot):
     _W.update(roi=roi, tnud=tnud, descriptor=descriptor, calibration=calibration, robot=robot)
 
 
+@dataclass(frozen=True)
+class FrameOutput:
+    """What the image stages make of one frame (see :func:`process_image`)."""
+
+    rois: "object"  # tcp.stages.roi.RoiPatches: patches (2, h, w) and polygons (2, 4, 2)
+    tnud: "object"  # tcp.stages.tnud.TnudResult
+    features: np.ndarray | None  # (2, d) float64; None for a trainable descriptor
+    notes: dict  # the descriptor's notes for this frame (event -> count)
+
+
+def process_image(image, calibration, robot, roi, tnud, descriptor) -> FrameOutput:
+    """The per-frame stage sequence, shared by training (:func:`build_samples`) and ``tcp predict``.
+
+    ROI extraction -> TNUD on the trapezoids -> descriptor on the patches (unless it is trainable: it
+    is fitted per split by the experiment). One code path: a prediction runs exactly what training ran.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 RGB, of the calibration's size
+    calibration, robot : tcp.camera.Calibration, tcp.geometry.RobotGeometry
+    roi, tnud, descriptor : built stages
+
+    Raises
+    ------
+    tcp.errors.FrameError
+        The ROI leaves the image (``reason="roi_outside_image"``).
+    ValueError
+        The image is not RGB uint8 of the calibration's size.
+    """
+    rp = roi.extract(image, calibration, robot)
+    t = tnud(image, rp.polygons)
+    feats = None if descriptor.trainable else descriptor.transform(rp.patches)
+    notes = dict(getattr(descriptor, "notes", {}) or {})
+    if hasattr(descriptor, "notes"):
+        descriptor.notes.clear()
+    return FrameOutput(rois=rp, tnud=t, features=feats, notes=notes)
+
+
 def _process_frame(job):
     """Decode one frame, extract the ROI patches, run TNUD and (if not trainable) the descriptor."""
     from tcp.data.runlog import read_image
 
     path, frame_id = job
-    roi, tnud, desc = _W["roi"], _W["tnud"], _W["descriptor"]
+    desc = _W["descriptor"]
     image = read_image(path, frame_id=frame_id)
     cal = _W["calibration"]
     if image.shape[:2] != (cal.height, cal.width):
         raise ValueError(f"{path} (frame {frame_id}): image is {image.shape[1]}x{image.shape[0]}, calibration expects {cal.width}x{cal.height}")
     try:
-        rp = roi.extract(image, cal, _W["robot"])
+        out = process_image(image, cal, _W["robot"], _W["roi"], _W["tnud"], desc)
     except FrameError as e:
         return frame_id, e.reason, None
-    t = tnud(image, rp.polygons)
-    feats = None if desc.trainable else desc.transform(rp.patches)
-    notes = dict(getattr(desc, "notes", {}) or {})
-    if hasattr(desc, "notes"):
-        desc.notes.clear()
-    return frame_id, "", (t.top_cd, t.roi_pixels, feats, None if not desc.trainable else rp.patches, notes)
+    t = out.tnud
+    return frame_id, "", (t.top_cd, t.roi_pixels, out.features, None if not desc.trainable else out.rois.patches, out.notes)
 
 
 def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label):

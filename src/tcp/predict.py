@@ -1,0 +1,718 @@
+"""Online prediction: the traversability cost of the terrain ahead from new images (issue 7).
+
+A :class:`Predictor` rebuilds, from a trained ``model.npz``, exactly the stages training ran (the stage
+configs saved in the model) and runs them through the same per-frame function
+(:func:`tcp.data.dataset.process_image`: ROI extraction -> TNUD -> descriptor), then the TNUD-gated
+regressor. One code path: an image of the training run gets the prediction the model gave its features.
+
+Example
+-------
+>>> from tcp.predict import Predictor
+>>> predictor = Predictor.load("outputs/runs/latest/model.npz")      # or "runs:/<run id>/model.npz"
+>>> frame = predictor(image_rgb)                                      # (1080, 1920, 3) uint8 RGB
+>>> frame.mean, frame.std, frame.q05, frame.q95                       # per ROI (left, right), in g
+>>> frame.non_uniform, frame.polygons                                 # TNUD label per ROI, ROI corners
+
+``predictor.predict_path(path)`` takes an image, a folder of images or a run-log folder (one with
+``run.yaml``) and returns a :class:`PathPrediction` (frames, plus the skipped ones with their reasons).
+The command ``tcp predict --model FILE INPUT [--out predictions.csv|.json] [--overlay DIR] [--costmap DIR]``
+wraps it (:func:`main`).
+
+Model references (:func:`resolve_model`): a file path; an MLflow artifact URI (``runs:/<run id>/model.npz``,
+``models:/...``, ``mlflow-artifacts:/...``), downloaded with ``mlflow.artifacts.download_artifacts`` from
+``--tracking-uri`` / ``$MLFLOW_TRACKING_URI`` / ``sqlite:///<CWD>/outputs/mlflow.db``; or a bare run id
+(32 hex digits), read as ``runs:/<id>/model.npz``.
+
+Quantiles: ``q05``/``q95`` are the regressor's own when its :class:`~tcp.stages.regressor.Prediction`
+carries them (exact ones, e.g. under a log target transform), else ``mean -+ 1.645 std`` (Gaussian).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+import tcp
+from tcp.errors import ConfigError, FrameError, InputError, TcpError
+
+Z95 = 1.6448536269514722
+"""Standard normal 95% quantile: the Gaussian q05/q95 are mean -+ Z95 * std."""
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+REQUIRED_META = ("stages", "tnud_enabled", "robot", "combine")
+SIDES = ("left", "right")
+COLORMAP = "RdYlGn_r"  # low cost green, high cost red
+
+
+# ---- results ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class FramePrediction:
+    """The prediction for one frame: per ROI (left, right) arrays of shape (2,).
+
+    Attributes
+    ----------
+    source : str
+        The image file (or ``"image"`` for an array).
+    frame_id : int or None
+        The run log's frame id; None outside a run log.
+    non_uniform : (2,) bool
+        TNUD label per ROI (``stage.label``; with ``tnud.scope=frame`` both carry the frame's label).
+    mean, std, std_f, q05, q95 : (2,) float64
+        Predicted cost (target units, g for the default motion stage): mean, std of y (with noise),
+        std of the latent f, 5% and 95% quantiles. With ``pairing.combine=concat|max`` the model makes
+        one prediction per frame; both ROIs then carry it (``per_frame`` is True).
+    polygons : (2, 4, 2) float64
+        ROI trapezoid corners (u, v) in the image: near-left, near-right, far-right, far-left.
+    t : float or None
+        Frame time (run logs).
+    pose : (3,) float64 or None
+        Odometry pose (z, x, heading) at the frame time (run logs), world frame of SPEC §1.
+    """
+
+    source: str
+    frame_id: int | None
+    non_uniform: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    std_f: np.ndarray
+    q05: np.ndarray
+    q95: np.ndarray
+    polygons: np.ndarray
+    per_frame: bool = False
+    t: float | None = None
+    pose: np.ndarray | None = None
+
+    def rows(self) -> list[dict]:
+        """One flat dict per ROI (the CSV rows)."""
+        out = []
+        for k, side in enumerate(SIDES):
+            row = {"source": self.source, "frame_id": "" if self.frame_id is None else int(self.frame_id),
+                   "t": "" if self.t is None else float(self.t), "side": side,
+                   "non_uniform": bool(self.non_uniform[k]), "mean": float(self.mean[k]), "std": float(self.std[k]),
+                   "std_f": float(self.std_f[k]), "q05": float(self.q05[k]), "q95": float(self.q95[k])}
+            pose = [""] * 3 if self.pose is None else [float(v) for v in self.pose]
+            row.update(zip(("z", "x", "heading"), pose))
+            out.append(row)
+        return out
+
+    def to_dict(self) -> dict:
+        """JSON-ready: the frame's fields plus one entry per ROI with its polygon."""
+        rois = []
+        for k, side in enumerate(SIDES):
+            rois.append({"side": side, "non_uniform": bool(self.non_uniform[k]), "mean": float(self.mean[k]),
+                         "std": float(self.std[k]), "std_f": float(self.std_f[k]), "q05": float(self.q05[k]),
+                         "q95": float(self.q95[k]), "polygon": np.asarray(self.polygons[k]).tolist()})
+        return {"source": self.source, "frame_id": self.frame_id, "t": self.t,
+                "pose": None if self.pose is None else dict(zip(("z", "x", "heading"), map(float, self.pose))),
+                "per_frame": self.per_frame, "rois": rois}
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A frame that was not predicted, and why (``unreadable``, ``size_mismatch``, ``roi_outside_image``)."""
+
+    source: str
+    frame_id: int | None
+    reason: str
+    detail: str = ""
+
+
+@dataclass
+class PathPrediction:
+    """Everything :meth:`Predictor.predict_path` made of one input."""
+
+    input: str
+    kind: str  # "image" | "folder" | "runlog"
+    frames: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+    run: object = None  # tcp.data.runlog.RunLog for a run log
+
+    @property
+    def skip_counts(self) -> dict:
+        return dict(Counter(s.reason for s in self.skipped))
+
+    def summary(self) -> str:
+        text = f"{self.input}: {len(self.frames)} frame(s) predicted"
+        if self.skipped:
+            text += f", {len(self.skipped)} skipped {self.skip_counts}"
+        return text
+
+
+# ---- model references ------------------------------------------------------------------------------
+
+_RUN_ID = re.compile(r"[0-9a-f]{32}")
+
+
+def resolve_model(ref, tracking_uri: str | None = None) -> Path:
+    """A local ``model.npz`` for a file path, an MLflow artifact URI or a bare MLflow run id.
+
+    Raises
+    ------
+    InputError
+        Naming the reference and what was expected, when it is none of these or cannot be fetched.
+    """
+    ref_s = str(ref)
+    path = Path(ref_s).expanduser()
+    if path.is_file():
+        return path
+    if path.is_dir() and (path / "model.npz").is_file():
+        return path / "model.npz"
+    uri = None
+    if "://" in ref_s or ref_s.startswith(("runs:/", "models:/", "mlflow-artifacts:/")):
+        uri = ref_s
+    elif _RUN_ID.fullmatch(ref_s):
+        uri = f"runs:/{ref_s}/model.npz"
+    if uri is None:
+        raise InputError(ref_s, "no such model file; expected a model.npz written by `tcp train`, an MLflow run id "
+                                "(32 hex digits) or an artifact URI such as runs:/<run id>/model.npz")
+    if re.fullmatch(r"runs:/[^/]+/?", uri):
+        uri = uri.rstrip("/") + "/model.npz"
+    return _download(uri, tracking_uri)
+
+
+def _download(uri, tracking_uri):
+    import os
+
+    try:
+        import mlflow.artifacts
+    except ImportError:  # pragma: no cover - mlflow is a dependency
+        raise InputError(uri, "MLflow model URIs need the mlflow package") from None
+    if tracking_uri is None:
+        tracking_uri = os.environ.get("MLFLOW_TRACKING_URI")
+    if tracking_uri is None:
+        from tcp.tracking import resolve_uri
+
+        tracking_uri = resolve_uri(None)
+    try:
+        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, tracking_uri=tracking_uri))
+    except Exception as e:  # MlflowException, OSError, ...: say what was asked where
+        raise InputError(uri, f"cannot download the model from the MLflow store {tracking_uri}: {e}") from None
+    if local.is_dir():
+        local = local / "model.npz"
+    if not local.is_file():
+        raise InputError(uri, f"the artifact has no model.npz (downloaded to {local.parent})")
+    return local
+
+
+def read_model_document(path) -> dict:
+    """The JSON document of a ``model.npz`` (format, tcp version, ...), checked before anything is built."""
+    from tcp.model import FORMAT, _META_KEY
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if _META_KEY not in z.files:
+                raise InputError(path, f"not a tcp model file: no {_META_KEY!r} entry (expected the model.npz that `tcp train` writes)")
+            document = json.loads(str(z[_META_KEY][()]))
+    except InputError:
+        raise
+    except Exception as e:  # not a zip/npz, truncated, bad JSON
+        raise InputError(path, f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz that `tcp train` writes") from None
+    if not isinstance(document, dict):
+        raise InputError(path, "not a tcp model file: its metadata is not a JSON object")
+    fmt, version = document.get("format"), document.get("tcp_version")
+    if fmt != FORMAT:
+        raise InputError(path, f"model format {fmt!r} (written by tcp {version}) is not readable by tcp {tcp.__version__}, "
+                               f"which reads {FORMAT!r}; retrain the model with this tcp or install the tcp that wrote it")
+    return document
+
+
+# ---- the predictor ---------------------------------------------------------------------------------
+
+
+class Predictor:
+    """Stages and TNUD-gated model of a trained run, ready to predict one image at a time.
+
+    Build it with :meth:`load`. Call it with an RGB ``uint8`` image of the model's camera
+    (``predictor.calibration``): ``predictor(image) -> FramePrediction``.
+
+    Attributes
+    ----------
+    model : tcp.model.GatedModel
+    stages : dict
+        ``tnud``, ``roi``, ``descriptor``: built from the configs saved in the model.
+    calibration : tcp.camera.Calibration
+    robot : tcp.geometry.RobotGeometry
+    source : str
+        The model file.
+    cost_range : (float, float)
+        The training targets' range (a fixed colour scale for overlays and costmaps).
+    notes : collections.Counter
+        The descriptor's deliberate departures counted over every frame predicted.
+    """
+
+    def __init__(self, model, stages, calibration, robot, combine="none", tnud_enabled=True, source="model"):
+        if combine not in ("none", "concat", "max"):
+            raise InputError(source, f"meta 'combine' must be one of ['none', 'concat', 'max'], got {combine!r}")
+        self.model, self.stages = model, stages
+        self.calibration, self.robot = calibration, robot
+        self.combine, self.tnud_enabled, self.source = combine, bool(tnud_enabled), str(source)
+        self.notes = Counter()
+        self.cost_range = _target_range(model)
+
+    # -- construction ------------------------------------------------------------------------------
+
+    @classmethod
+    def load(cls, ref, tracking_uri: str | None = None, calibration=None) -> "Predictor":
+        """Load a model file, MLflow run id or artifact URI (see :func:`resolve_model`).
+
+        Parameters
+        ----------
+        ref : str or Path
+        tracking_uri : str, optional
+            MLflow store for run ids and ``runs:/`` URIs.
+        calibration : tcp.camera.Calibration, optional
+            Use this camera instead of the model's (the camera that took the images to predict).
+
+        Raises
+        ------
+        InputError
+            Not a model file, a model written by an incompatible tcp (format or metadata), a model
+            without its calibration (and none given), a stage that cannot be built here.
+        """
+        from tcp.camera import Calibration
+        from tcp.geometry import RobotGeometry
+        from tcp.model import GatedModel
+
+        path = resolve_model(ref, tracking_uri)
+        document = read_model_document(path)
+        version = document.get("tcp_version")
+        try:
+            model = GatedModel.load(path)
+        except (ValueError, KeyError, TypeError) as e:
+            raise InputError(path, f"cannot read the model written by tcp {version}: {e}") from None
+        meta = model.meta or {}
+        missing = [k for k in REQUIRED_META if k not in meta]
+        if missing:
+            raise InputError(path, f"model metadata lacks {missing} (written by tcp {version}; tcp {tcp.__version__} needs "
+                                   f"{list(REQUIRED_META) + ['calibration']}); retrain the model with this tcp")
+        if calibration is None:
+            if not meta.get("calibration"):
+                raise InputError(path, "the model carries no camera calibration (metadata key 'calibration'): the ROIs "
+                                       "cannot be placed in the image; retrain with this tcp or pass the camera's "
+                                       "calibration (Predictor.load(..., calibration=...), tcp predict --calibration run.yaml)")
+            calibration = Calibration.from_dict(meta["calibration"], source=f"{path} (calibration)")
+        robot = RobotGeometry.from_dict(meta["robot"], source=f"{path} (robot)")
+        stages = _build_stages(meta["stages"], path)
+        d_model = model.regressors["pooled"]
+        n_feat = _n_features(d_model)
+        want = stages["descriptor"].dim * (2 if meta["combine"] == "concat" else 1)
+        if n_feat is not None and n_feat != want:
+            raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives {want}; "
+                                   "the model file is inconsistent")
+        return cls(model, stages, calibration, robot, combine=meta["combine"], tnud_enabled=meta["tnud_enabled"], source=path)
+
+    # -- one frame ---------------------------------------------------------------------------------
+
+    def __call__(self, image, frame_id=None, source="image", calibration=None, robot=None) -> FramePrediction:
+        """Predict one RGB ``uint8`` image ``(H, W, 3)`` of the model's camera size.
+
+        Raises
+        ------
+        InputError
+            The image is not RGB uint8 or its size does not match the calibration.
+        tcp.errors.FrameError
+            The ROIs leave the image (``roi_outside_image``).
+        """
+        from tcp.data.dataset import process_image
+
+        cal = self.calibration if calibration is None else calibration
+        robot = self.robot if robot is None else robot
+        self.check_image(image, source, cal)
+        try:
+            out = process_image(image, cal, robot, self.stages["roi"], self.stages["tnud"], self.stages["descriptor"])
+        except FrameError as e:
+            detail = str(e).removeprefix(f"frame {e.frame_id}: ").removeprefix(f"{e.reason} ")
+            raise FrameError(frame_id if frame_id is not None else source, e.reason, detail.strip("()")) from None
+        self.notes.update(out.notes)
+        label = np.asarray(self.stages["tnud"].label(out.tnud), dtype=bool) if self.tnud_enabled else np.zeros(2, bool)
+        feats = out.features
+        if self.combine == "none":
+            X, lab = feats, label
+        else:
+            X = feats.reshape(1, -1) if self.combine == "concat" else feats.max(axis=0, keepdims=True)
+            lab = label.any(keepdims=True)
+        pred = self.model.predict(X, lab) if self.tnud_enabled else self.model.predict_pooled(X)
+        fields = _prediction_fields(pred)
+        if self.combine != "none":
+            fields = {k: np.repeat(v, 2) for k, v in fields.items()}
+            label = np.repeat(lab, 2)
+        return FramePrediction(source=str(source), frame_id=frame_id, non_uniform=label, polygons=out.rois.polygons,
+                               per_frame=self.combine != "none", **fields)
+
+    def check_image(self, image, source="image", calibration=None):
+        """InputError unless ``image`` is an RGB uint8 array of the calibration's size."""
+        cal = self.calibration if calibration is None else calibration
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise InputError(source, f"expected an RGB uint8 image of shape (H, W, 3), got shape {image.shape} and dtype {image.dtype}")
+        if image.shape[:2] != (cal.height, cal.width):
+            raise InputError(source, f"image is {image.shape[1]} x {image.shape[0]} pixels but the model's camera calibration "
+                                     f"({self.source}) is for {cal.width} x {cal.height}; predict images of that camera, "
+                                     "or pass its calibration")
+
+    def predict_file(self, path, frame_id=None) -> FramePrediction:
+        """Read an image file (JPEG, PNG, ...) and predict it."""
+        from tcp.data.runlog import read_image
+
+        return self(read_image(path, frame_id=frame_id), frame_id=frame_id, source=str(path))
+
+    # -- many frames -------------------------------------------------------------------------------
+
+    def iter_path(self, path, progress=False) -> Iterator[tuple]:
+        """Yield ``(FramePrediction | Skipped, image | None)`` per frame of an image, folder or run log.
+
+        In a folder or run log an unreadable image, one of the wrong size or one whose ROIs leave it is
+        yielded as :class:`Skipped` and the rest are still predicted; a single image raises instead.
+        """
+        kind, items, run = self._items(path)
+        if kind == "image":
+            from tcp.data.runlog import read_image
+
+            image = read_image(items[0][0])
+            yield self(image, source=str(items[0][0])), image
+            return
+        from tqdm import tqdm
+
+        cal, robot = (run.calibration, run.robot) if run is not None else (None, None)
+        poses = _frame_poses(run) if run is not None else None
+        for j, (file, fid) in enumerate(tqdm(items, desc=Path(path).name, unit="frame", disable=not progress)):
+            result, image = self._predict_item(file, fid, cal, robot)
+            if run is not None and isinstance(result, FramePrediction):
+                result.t, result.pose = float(run.frame_t[j]), poses[j]
+            yield result, image
+
+    def predict_path(self, path, progress=False) -> PathPrediction:
+        """Predict an image, a folder of images or a run-log folder (see :meth:`iter_path`)."""
+        kind, _, run = self._items(path)
+        result = PathPrediction(input=str(path), kind=kind, run=run)
+        for item, _ in self.iter_path(path, progress=progress):
+            (result.frames if isinstance(item, FramePrediction) else result.skipped).append(item)
+        return result
+
+    def _predict_item(self, file, frame_id, calibration, robot):
+        from tcp.data.runlog import read_image
+
+        try:
+            image = read_image(file, frame_id=frame_id)
+        except InputError as e:
+            return Skipped(str(file), frame_id, "unreadable", str(e)), None
+        try:
+            self.check_image(image, str(file), calibration)
+        except InputError as e:
+            return Skipped(str(file), frame_id, "size_mismatch", str(e)), None
+        try:
+            return self(image, frame_id=frame_id, source=str(file), calibration=calibration, robot=robot), image
+        except FrameError as e:
+            return Skipped(str(file), frame_id, e.reason, str(e)), None
+
+    def _items(self, path):
+        """(kind, [(file, frame_id)], run log or None) of an input path."""
+        from tcp.data.runlog import read_runlog
+
+        path = Path(path)
+        if path.is_file():
+            return "image", [(path, None)], None
+        if not path.is_dir():
+            raise InputError(path, "no such file or folder; expected an image, a folder of images or a run-log folder (with run.yaml)")
+        if (path / "run.yaml").is_file():
+            run = read_runlog(path)
+            return "runlog", [(run.image_path(i), int(run.frame_id[i])) for i in range(run.frame_id.size)], run
+        files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise InputError(path, f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}) and no run.yaml")
+        return "folder", [(f, None) for f in files], None
+
+
+# ---- helpers ---------------------------------------------------------------------------------------
+
+
+def _build_stages(stage_cfgs, path) -> dict:
+    from omegaconf import OmegaConf
+
+    from tcp import plugins
+
+    stages = {}
+    for kind in ("tnud", "roi", "descriptor"):
+        cfg = stage_cfgs.get(kind) if isinstance(stage_cfgs, dict) else None
+        if not isinstance(cfg, dict) or "_target_" not in cfg:
+            raise InputError(path, f"model metadata 'stages.{kind}' is missing or has no _target_ (written by an incompatible tcp)")
+        try:
+            stages[kind] = plugins.instantiate(OmegaConf.create(cfg))
+        except ConfigError as e:
+            raise InputError(path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}); "
+                                   "is the plugin that provides it installed?") from None
+    if getattr(stages["descriptor"], "trainable", False):
+        raise InputError(path, f"the model's descriptor {stage_cfgs['descriptor']['_target_']} is trainable and the model "
+                               "file does not carry its fitted state; tcp predict supports fixed descriptors only")
+    return stages
+
+
+def _n_features(regressor):
+    try:
+        return int(np.asarray(regressor.get_state()["X_train"]).shape[1])
+    except Exception:
+        return None
+
+
+def _target_range(model) -> tuple:
+    try:
+        y = np.asarray(model.regressors["pooled"].get_state()["y_train"], dtype=np.float64)
+        lo, hi = float(np.min(y)), float(np.max(y))
+        if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
+            return lo, hi
+    except Exception:
+        pass
+    return 0.0, 1.0
+
+
+def _prediction_fields(pred) -> dict:
+    mean = np.asarray(pred.mean, dtype=np.float64)
+    std = np.asarray(pred.std_y, dtype=np.float64)
+    q05, q95 = getattr(pred, "q05", None), getattr(pred, "q95", None)
+    q05 = mean - Z95 * std if q05 is None else np.asarray(q05, dtype=np.float64)
+    q95 = mean + Z95 * std if q95 is None else np.asarray(q95, dtype=np.float64)
+    return {"mean": mean, "std": std, "std_f": np.asarray(pred.std_f, dtype=np.float64), "q05": q05, "q95": q95}
+
+
+def _frame_poses(run) -> np.ndarray:
+    """(F, 3) odometry pose (z, x, heading) at each frame time, linear interpolation."""
+    heading = np.unwrap(run.odom_heading)
+    return np.column_stack([np.interp(run.frame_t, run.odom_t, v) for v in (run.odom_z, run.odom_x, heading)])
+
+
+# ---- overlay ---------------------------------------------------------------------------------------
+
+
+def cost_colours(values, cost_range, cmap=COLORMAP) -> np.ndarray:
+    """(n, 3) uint8 RGB colours of costs on a fixed scale ``cost_range = (lo, hi)`` (clipped)."""
+    import matplotlib
+
+    lo, hi = cost_range
+    v = np.clip((np.asarray(values, dtype=np.float64) - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+    return (np.asarray(matplotlib.colormaps[cmap](v))[..., :3] * 255).round().astype(np.uint8)
+
+
+def draw_overlay(image, frame: FramePrediction, cost_range, unit="g", cmap=COLORMAP) -> np.ndarray:
+    """The image with its ROIs filled and outlined in their cost colour, value, +-sigma and TNUD label beside
+    each, and a colour scale on the right. Returns a new RGB uint8 image."""
+    import cv2
+
+    out = np.ascontiguousarray(image).copy()
+    H, W = out.shape[:2]
+    s = max(H / 1080.0, 0.4)
+    colours = cost_colours(frame.mean, cost_range, cmap)
+    fill = out.copy()
+    for k in range(2):
+        poly = np.round(frame.polygons[k]).astype(np.int32)
+        cv2.fillPoly(fill, [poly], tuple(int(c) for c in colours[k]))
+    out = cv2.addWeighted(fill, 0.4, out, 0.6, 0)
+    font, th = cv2.FONT_HERSHEY_SIMPLEX, max(1, int(round(2 * s)))
+    for k in range(2):
+        poly = np.round(frame.polygons[k]).astype(np.int32)
+        cv2.polylines(out, [poly], True, tuple(int(c) for c in colours[k]), max(2, int(round(4 * s))), cv2.LINE_AA)
+        lines = [f"{frame.mean[k]:.3f} {unit}", f"+-{frame.std[k]:.3f}", "non-uniform" if frame.non_uniform[k] else "uniform"]
+        fs = 1.0 * s
+        widths = [cv2.getTextSize(t, font, fs, th)[0][0] for t in lines]
+        y = int(frame.polygons[k][:, 1].mean())
+        x = int(frame.polygons[k][:, 0].min()) - max(widths) - int(15 * s) if k == 0 else int(frame.polygons[k][:, 0].max()) + int(15 * s)
+        x = int(np.clip(x, 5, max(5, W - max(widths) - 5)))
+        for j, t in enumerate(lines):
+            yy = y + int((j - 1) * 38 * s)
+            cv2.putText(out, t, (x, yy), font, fs, (0, 0, 0), th + 3, cv2.LINE_AA)
+            cv2.putText(out, t, (x, yy), font, fs, (255, 255, 255), th, cv2.LINE_AA)
+    _draw_scale(out, cost_range, unit, cmap, s)
+    return out
+
+
+def _draw_scale(out, cost_range, unit, cmap, s):
+    import cv2
+
+    H, W = out.shape[:2]
+    bh, bw = int(H * 0.5), max(8, int(30 * s))
+    x0, y0 = W - bw - int(140 * s), int(H * 0.08)
+    ramp = cost_colours(np.linspace(cost_range[1], cost_range[0], bh), cost_range, cmap)  # top = high
+    out[y0:y0 + bh, x0:x0 + bw] = ramp[:, None, :]
+    cv2.rectangle(out, (x0, y0), (x0 + bw, y0 + bh), (0, 0, 0), max(1, int(2 * s)))
+    font, fs, th = cv2.FONT_HERSHEY_SIMPLEX, 0.7 * s, max(1, int(round(2 * s)))
+    for f in (0.0, 0.5, 1.0):
+        v = cost_range[1] - f * (cost_range[1] - cost_range[0])
+        y = y0 + int(f * (bh - 1))
+        cv2.line(out, (x0 + bw, y), (x0 + bw + int(8 * s), y), (0, 0, 0), th)
+        for colour, extra in (((0, 0, 0), 3), ((255, 255, 255), 0)):
+            cv2.putText(out, f"{v:.2f}", (x0 + bw + int(12 * s), y + int(8 * s)), font, fs, colour, th + extra, cv2.LINE_AA)
+    for colour, extra in (((0, 0, 0), 3), ((255, 255, 255), 0)):
+        cv2.putText(out, f"cost ({unit})", (x0 - int(20 * s), y0 - int(15 * s)), font, fs, colour, th + extra, cv2.LINE_AA)
+
+
+def write_image_atomic(path, rgb):
+    """Write an RGB uint8 image (format by suffix) via a temporary file and a rename."""
+    import cv2
+
+    from tcp.data.io import atomic_path
+
+    path = Path(path)
+    ok, buf = cv2.imencode(path.suffix or ".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"could not encode {path}")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.tobytes())
+    return path
+
+
+def overlay_name(frame: FramePrediction) -> str:
+    return f"{frame.frame_id:06d}.png" if frame.frame_id is not None else Path(frame.source).stem + ".png"
+
+
+# ---- output files ----------------------------------------------------------------------------------
+
+CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "z", "x", "heading")
+
+
+def write_predictions(path, result: PathPrediction, model_source="") -> Path:
+    """CSV (one row per ROI) or JSON (frames with ROIs and polygons, plus the skipped frames) by suffix."""
+    import csv
+
+    from tcp.data.io import atomic_path
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".json"):
+        raise InputError(path, f"unknown output format {path.suffix!r}; expected a .csv or .json file name")
+    with atomic_path(path) as tmp:
+        if suffix == ".csv":
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+                w.writeheader()
+                for fr in result.frames:
+                    for row in fr.rows():
+                        w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
+        else:
+            doc = {"tcp_version": tcp.__version__, "model": str(model_source), "input": result.input, "kind": result.kind,
+                   "n_frames": len(result.frames), "n_skipped": len(result.skipped), "skipped_counts": result.skip_counts,
+                   "skipped": [vars(s) for s in result.skipped], "frames": [fr.to_dict() for fr in result.frames]}
+            tmp.write_text(json.dumps(doc, indent=1))
+    return path
+
+
+# ---- the command -----------------------------------------------------------------------------------
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="tcp predict",
+        description="Predict the traversability cost (TNUD label and per wheel-track ROI mean, std, 5/95%% quantiles) "
+                    "for an image, a folder of images or a run-log folder, with the stages the model was trained with.")
+    p.add_argument("input", type=Path, help="an image, a folder of images, or a run-log folder (with run.yaml)")
+    p.add_argument("--model", required=True, help="model.npz, an MLflow run id, or an artifact URI (runs:/<id>/model.npz)")
+    p.add_argument("--tracking-uri", default=None, help="MLflow store for run ids (default $MLFLOW_TRACKING_URI, else sqlite:///<CWD>/outputs/mlflow.db)")
+    p.add_argument("--out", type=Path, default=None, help="predictions file: .csv (one row per ROI) or .json (default: CSV on stdout)")
+    p.add_argument("--overlay", type=Path, default=None, metavar="DIR", help="write each frame with its ROIs coloured by predicted cost")
+    p.add_argument("--costmap", type=Path, default=None, metavar="DIR", help="run logs: write a metric costmap (PNG + ROS map_server YAML/PGM)")
+    p.add_argument("--resolution", type=float, default=0.05, help="costmap cell size in metres (default 0.05)")
+    p.add_argument("--cost-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="colour/occupancy scale of overlays and costmaps (default: the training targets' range)")
+    p.add_argument("--calibration", type=Path, default=None, help="a run.yaml whose camera replaces the model's calibration")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv=None) -> int:
+    """``tcp predict``: returns 0 when at least one frame was predicted, 1 on an error (printed, no traceback)."""
+    args = parser().parse_args(argv)
+    try:
+        return _main(args)
+    except TcpError as e:
+        print(f"tcp predict: error: {e}", file=sys.stderr)
+        return 1
+
+
+def _main(args) -> int:
+    if args.out is not None and args.out.suffix.lower() not in (".csv", ".json"):
+        raise InputError(args.out, f"unknown output format {args.out.suffix!r}; expected a .csv or .json file name")
+    if args.resolution <= 0:
+        raise InputError("--resolution", f"must be > 0 metres, got {args.resolution}")
+    calibration = None
+    if args.calibration is not None:
+        calibration = _calibration_from(args.calibration)
+    predictor = Predictor.load(args.model, tracking_uri=args.tracking_uri, calibration=calibration)
+    cost_range = tuple(args.cost_range) if args.cost_range else predictor.cost_range
+    if cost_range[1] <= cost_range[0]:
+        raise InputError("--cost-range", f"HI must exceed LO, got {cost_range}")
+    kind = predictor._items(args.input)[0]
+    if args.costmap is not None and kind != "runlog":
+        raise InputError(args.input, "--costmap needs a run-log folder (with run.yaml and odometry) as INPUT")
+    result = PathPrediction(input=str(args.input), kind=kind)
+    progress = not args.no_progress and kind != "image"
+    for item, image in predictor.iter_path(args.input, progress=progress):
+        if isinstance(item, Skipped):
+            result.skipped.append(item)
+            print(f"tcp predict: skipped {item.source}: {item.reason}", file=sys.stderr)
+            continue
+        result.frames.append(item)
+        if args.overlay is not None:
+            write_image_atomic(args.overlay / overlay_name(item), draw_overlay(image, item, cost_range))
+    if kind == "runlog":
+        from tcp.data.runlog import read_runlog
+
+        result.run = read_runlog(args.input)
+    if not result.frames:
+        first = result.skipped[0] if result.skipped else None
+        raise InputError(args.input, f"no frame could be predicted: {len(result.skipped)} skipped {result.skip_counts}"
+                                     + (f"; first: {first.detail}" if first else ""))
+    if args.out is None:
+        _write_csv_stdout(result)
+    else:
+        write_predictions(args.out, result, predictor.source)
+        print(f"wrote {args.out}", file=sys.stderr)
+    if args.costmap is not None:
+        from tcp import costmap
+
+        roi = predictor.stages["roi"]
+        paths = costmap.write_run_costmap(args.costmap, result, roi.ground_interval(result.run.calibration), result.run.robot,
+                                          resolution=args.resolution, cost_range=cost_range)
+        print(f"wrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
+    print(result.summary(), file=sys.stderr)
+    if predictor.notes:
+        print(f"descriptor notes: {dict(predictor.notes)}", file=sys.stderr)
+    return 0
+
+
+def _write_csv_stdout(result):
+    import csv
+
+    w = csv.DictWriter(sys.stdout, fieldnames=CSV_COLUMNS)
+    w.writeheader()
+    for fr in result.frames:
+        for row in fr.rows():
+            w.writerow({k: (f"{v:.9g}" if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def _calibration_from(path):
+    import yaml
+
+    from tcp.camera import Calibration
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "run.yaml"
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise InputError(path, f"cannot read the calibration ({e}); expected a run.yaml with a 'camera' section") from None
+    if not isinstance(doc, dict) or "camera" not in doc:
+        raise InputError(path, "expected a run.yaml with a 'camera' section")
+    return Calibration.from_dict(doc["camera"], source=path)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""Online prediction (issue 7): `tcp predict` runs the training stages on new images (one code path),
+writes CSV/JSON/overlays/costmaps, and turns bad input into clear errors or counted skips."""
+
+import csv
+import dataclasses
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from tcp import costmap, plugins
+from tcp.cli import conf_dir
+from tcp.data.dataset import build_samples
+from tcp.data.runlog import read_runlog
+from tcp.errors import FrameError, InputError
+from tcp.experiment import STAGE_KINDS, build_stages
+from tcp.model import GatedModel
+from tcp.predict import Predictor, Z95, main, resolve_model
+from tcp.sim import sim_small_config, simulate_run
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny simulated run, its samples, and a model fitted and saved as tcp.experiment saves it."""
+    d = tmp_path_factory.mktemp("predict")
+    run_path = simulate_run(dataclasses.replace(sim_small_config(), frames_per_run=8), 0, d / "runs")
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["data=sim_small"])
+    stages = build_stages(cfg)
+    stage_cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
+    samples = build_samples([run_path], stages, stage_cfgs, OmegaConf.to_container(cfg.pairing), workers=1, progress=False)
+    label = samples.labels(stages["tnud"])
+    model = GatedModel(stages["regressor"], min_class_samples=4, gated=True).fit(samples.X, samples.y, label)
+    run = read_runlog(run_path)
+    meta = {"stages": stage_cfgs, "regressor": OmegaConf.to_container(cfg.regressor, resolve=True), "tnud_enabled": True,
+            "calibration": run.calibration.to_dict(), "robot": run.robot.to_dict(),
+            "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
+    model_path = model.save(d / "model.npz", meta=meta)
+    return {"dir": d, "run": run_path, "samples": samples, "label": label, "model": model, "model_path": model_path, "meta": meta}
+
+
+@pytest.fixture(scope="module")
+def predictor(trained):
+    return Predictor.load(trained["model_path"])
+
+
+def rewrite_model(src, dst, edit):
+    """Copy a model.npz with its JSON document changed by ``edit(document)``."""
+    with np.load(src, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    doc = json.loads(str(arrays["__meta__"][()]))
+    edit(doc)
+    arrays["__meta__"] = np.array(json.dumps(doc))
+    with open(dst, "wb") as f:
+        np.savez(f, **arrays)
+    return dst
+
+
+# ---- one code path --------------------------------------------------------------------------------
+
+
+def test_predictions_of_training_frames_equal_the_model_on_their_features(trained, predictor):
+    s = trained["samples"]
+    res = predictor.predict_path(trained["run"])
+    assert res.kind == "runlog" and not res.skipped
+    by_id = {f.frame_id: f for f in res.frames}
+    expected = trained["model"].predict(s.X, trained["label"])
+    got_mean = np.array([by_id[f].mean[side] for f, side in zip(s.frame_id, s.side)])
+    got_std = np.array([by_id[f].std[side] for f, side in zip(s.frame_id, s.side)])
+    got_lab = np.array([by_id[f].non_uniform[side] for f, side in zip(s.frame_id, s.side)])
+    np.testing.assert_array_equal(got_lab, trained["label"])
+    np.testing.assert_allclose(got_mean, expected.mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got_std, expected.std_y, rtol=1e-9, atol=1e-12)
+    f = res.frames[0]
+    np.testing.assert_allclose(f.q05, f.mean - Z95 * f.std)
+    np.testing.assert_allclose(f.q95, f.mean + Z95 * f.std)
+    assert f.polygons.shape == (2, 4, 2) and f.pose.shape == (3,)
+    # the frames' poses follow the odometry forward
+    z = np.array([fr.pose[0] for fr in res.frames])
+    assert np.all(np.diff(z) > 0.3)
+
+
+def test_call_on_an_array_equals_predicting_the_file(trained, predictor):
+    run = read_runlog(trained["run"])
+    image = run.load_image(3)
+    a = predictor(image)
+    b = predictor.predict_file(run.image_path(3))
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.non_uniform, b.non_uniform)
+    assert a.frame_id is None and b.source.endswith(".jpg")
+
+
+# ---- the command's outputs ------------------------------------------------------------------------
+
+
+def test_cli_writes_csv_json_and_overlays(trained, tmp_path, capsys):
+    run = trained["run"]
+    out_csv, out_json, ov = tmp_path / "p.csv", tmp_path / "p.json", tmp_path / "ov"
+    assert main(["--model", str(trained["model_path"]), str(run), "--out", str(out_csv), "--overlay", str(ov), "--no-progress"]) == 0
+    with open(out_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 8 and {r["side"] for r in rows} == {"left", "right"}
+    assert all(float(r["q05"]) < float(r["mean"]) < float(r["q95"]) for r in rows)
+    assert main(["--model", str(trained["model_path"]), str(run), "--out", str(out_json), "--no-progress"]) == 0
+    doc = json.loads(out_json.read_text())
+    assert doc["n_frames"] == 8 and doc["n_skipped"] == 0
+    fr = doc["frames"][0]
+    assert len(fr["rois"]) == 2 and len(fr["rois"][0]["polygon"]) == 4 and set(fr["pose"]) == {"z", "x", "heading"}
+    # CSV and JSON carry the same numbers
+    first = [r for r in rows if r["frame_id"] == str(fr["frame_id"]) and r["side"] == "left"][0]
+    assert float(first["mean"]) == pytest.approx(fr["rois"][0]["mean"], rel=1e-8)
+    pngs = sorted(ov.glob("*.png"))
+    assert len(pngs) == 8
+    img = cv2.imread(str(pngs[0]))
+    assert img.shape == (1080, 1920, 3)
+    # the ROI was painted: its centre differs from the raw frame
+    raw = cv2.imread(str(read_runlog(run).image_path(0)))
+    u, v = np.round(np.array(fr["rois"][0]["polygon"]).mean(axis=0)).astype(int)
+    assert np.abs(img[v, u].astype(int) - raw[v, u].astype(int)).sum() > 10
+
+
+def test_costmap_files_load_back(trained, tmp_path):
+    cm = tmp_path / "cm"
+    assert main(["--model", str(trained["model_path"]), str(trained["run"]), "--out", str(tmp_path / "p.csv"),
+                 "--costmap", str(cm), "--resolution", "0.02", "--no-progress"]) == 0
+    doc = yaml.safe_load((cm / "costmap.yaml").read_text())
+    for key in ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode", "cost_min", "cost_max"):
+        assert key in doc, key
+    assert doc["mode"] == "scale" and doc["resolution"] == pytest.approx(0.02) and len(doc["origin"]) == 3
+    header = (cm / doc["image"]).read_bytes()[:20].split()
+    assert header[0] == b"P5" and int(header[3]) == 255
+    pixels = costmap.read_pgm(cm / doc["image"])
+    assert pixels.shape == (int(header[2]), int(header[1]))
+    cost, _ = costmap.read_costmap(cm / "costmap.yaml")
+    with open(cm / "costmap_points.csv", newline="") as f:
+        points = list(csv.DictReader(f))
+    assert len(points) == 16
+    step = doc["cost_per_level"]
+    H = cost.shape[0]
+    for p in points:  # the cell under each ROI centre decodes to that ROI's predicted mean (one level)
+        X, Y, m = float(p["X"]), float(p["Y"]), float(p["mean"])
+        c = int((X - doc["origin"][0]) / doc["resolution"])
+        r = H - 1 - int((Y - doc["origin"][1]) / doc["resolution"])
+        assert abs(cost[r, c] - np.clip(m, doc["cost_min"], doc["cost_max"])) <= step / 2 + 1e-9
+    # between the wheel tracks (Y = 0 on the centre line) nothing is predicted
+    X0 = float(points[0]["X"])
+    r0 = H - 1 - int((0.0 - doc["origin"][1]) / doc["resolution"])
+    assert pixels[r0, int((X0 - doc["origin"][0]) / doc["resolution"])] == costmap.UNKNOWN_PIXEL
+    assert (cm / "costmap.png").is_file() and cv2.imread(str(cm / "costmap.png")) is not None
+    assert not list(cm.glob(".*tmp*")), "temporary files left behind"
+
+
+def test_rasterise_known_answer():
+    # a 0.1 x 0.2 m rectangle at X 0..0.1, Y 0..0.2 on a 0.05 m grid: 2 x 4 cells of value 2
+    rect = np.array([[[0.0, 0.0], [0.1, 0.0], [0.1, 0.2], [0.0, 0.2]]])
+    g = costmap.rasterise(rect, [2.0], [0.5], resolution=0.05, margin=0.0)
+    assert g.cost.shape == (4, 2) and np.all(g.cost == 2.0) and np.all(g.std == 0.5)
+    np.testing.assert_allclose(g.origin, [0.0, 0.0])
+    px = costmap.cost_to_pixels(np.array([0.0, 0.5, 1.0, np.nan]), 0.0, 1.0)
+    np.testing.assert_array_equal(px, [254, 127, 0, 255])
+    np.testing.assert_allclose(costmap.pixels_to_cost(px, 0.0, 1.0)[:3], [0.0, 0.5, 1.0], atol=1 / 508)
+
+
+def test_roi_rectangles_rotate_with_the_heading(trained):
+    from tcp.geometry import RobotGeometry
+
+    r = RobotGeometry()
+    straight = costmap.roi_centres([[0.0, 0.0, 0.0]], r, 0.4, 0.6)[0]
+    np.testing.assert_allclose(straight, [[0.5, 0.2], [0.5, -0.2]])  # left ROI at +Y (map left)
+    turned = costmap.roi_centres([[1.0, 0.0, np.pi / 2]], r, 0.4, 0.6)[0]  # heading towards +x (map -Y)
+    np.testing.assert_allclose(turned, [[1.2, -0.5], [0.8, -0.5]], atol=1e-12)
+
+
+# ---- bad input ------------------------------------------------------------------------------------
+
+
+def test_image_of_the_wrong_size(predictor):
+    with pytest.raises(InputError, match=r"640 x 480 pixels but the model's camera calibration .* 1920 x 1080"):
+        predictor(np.zeros((480, 640, 3), np.uint8))
+    with pytest.raises(InputError, match="RGB uint8"):
+        predictor(np.zeros((1080, 1920), np.uint8))
+
+
+def test_model_of_an_incompatible_tcp(trained, tmp_path, capsys):
+    def newer(doc):
+        doc["format"], doc["tcp_version"] = "tcp.gated_model/99", "9.0.0"
+
+    bad = rewrite_model(trained["model_path"], tmp_path / "new.npz", newer)
+    with pytest.raises(InputError, match=r"new.npz: model format 'tcp.gated_model/99' \(written by tcp 9.0.0\) is not readable"):
+        Predictor.load(bad)
+
+    def old(doc):
+        doc["meta"].pop("stages")
+        doc["tcp_version"] = "0.0.1"
+
+    with pytest.raises(InputError, match=r"lacks \['stages'\] \(written by tcp 0.0.1"):
+        Predictor.load(rewrite_model(trained["model_path"], tmp_path / "old.npz", old))
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip file")
+    with pytest.raises(InputError, match="junk.npz: not a tcp model file"):
+        Predictor.load(junk)
+    with pytest.raises(InputError, match="no such model file"):
+        resolve_model(tmp_path / "missing.npz")
+    # the command prints one clear line, never a traceback
+    assert main(["--model", str(bad), str(trained["run"])]) == 1
+    err = capsys.readouterr().err
+    assert "tcp predict: error:" in err and "Traceback" not in err
+
+
+def test_model_without_its_calibration(trained, tmp_path):
+    bad = rewrite_model(trained["model_path"], tmp_path / "nocal.npz", lambda d: d["meta"].pop("calibration"))
+    with pytest.raises(InputError, match="nocal.npz: the model carries no camera calibration"):
+        Predictor.load(bad)
+    # with the camera given, it predicts as the complete model does
+    cal = read_runlog(trained["run"]).calibration
+    p = Predictor.load(bad, calibration=cal)
+    img = read_runlog(trained["run"]).load_image(0)
+    np.testing.assert_array_equal(p(img).mean, Predictor.load(trained["model_path"])(img).mean)
+    assert main(["--model", str(bad), str(trained["run"]), "--calibration", str(trained["run"]), "--out", str(tmp_path / "x.csv"), "--no-progress"]) == 0
+
+
+def test_bad_images_in_a_folder_are_skipped_and_counted(trained, tmp_path, capsys):
+    run = read_runlog(trained["run"])
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i in (0, 1):
+        (folder / f"good_{i}.jpg").write_bytes(run.image_path(i).read_bytes())
+    (folder / "broken.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
+    cv2.imwrite(str(folder / "small.png"), np.zeros((120, 160, 3), np.uint8))
+    res = Predictor.load(trained["model_path"]).predict_path(folder)
+    assert res.kind == "folder" and len(res.frames) == 2
+    assert res.skip_counts == {"unreadable": 1, "size_mismatch": 1}
+    assert {s.source.rsplit("/", 1)[-1] for s in res.skipped} == {"broken.jpg", "small.png"}
+    out = tmp_path / "p.json"
+    assert main(["--model", str(trained["model_path"]), str(folder), "--out", str(out), "--no-progress"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["n_frames"] == 2 and doc["skipped_counts"] == {"unreadable": 1, "size_mismatch": 1}
+    err = capsys.readouterr().err
+    assert "skipped" in err and "broken.jpg" in err and "2 skipped" in err
+    # a single unreadable image is an error, not a skip
+    assert main(["--model", str(trained["model_path"]), str(folder / "broken.jpg")]) == 1
+    assert "cannot decode image" in capsys.readouterr().err
+
+
+def test_costmap_needs_a_run_log(trained, tmp_path, capsys):
+    img = read_runlog(trained["run"]).image_path(0)
+    assert main(["--model", str(trained["model_path"]), str(img), "--costmap", str(tmp_path / "cm")]) == 1
+    assert "--costmap needs a run-log folder" in capsys.readouterr().err
+
+
+def test_roi_outside_the_image_is_a_frame_error(trained):
+    # a robot whose wheel tracks lie 3 m to the sides: its ROIs leave the image
+    from tcp.geometry import RobotGeometry
+
+    p = Predictor.load(trained["model_path"])
+    p.robot = RobotGeometry(track_inner_half=3.0)
+    with pytest.raises(FrameError, match="frame image: roi_outside_image .*outside the 1920 x 1080 image"):
+        p(read_runlog(trained["run"]).load_image(0))
+
+
+# ---- MLflow model references -----------------------------------------------------------------------
+
+
+def test_model_from_an_mlflow_run(trained, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    c = MlflowClient(tracking_uri=uri)
+    exp = c.create_experiment("predict", artifact_location=str(tmp_path / "artifacts"))
+    run = c.create_run(exp)
+    c.log_artifact(run.info.run_id, str(trained["model_path"]))
+    c.set_terminated(run.info.run_id)
+    img = read_runlog(trained["run"]).load_image(2)
+    want = Predictor.load(trained["model_path"])(img).mean
+    for ref in (f"runs:/{run.info.run_id}/model.npz", run.info.run_id):
+        np.testing.assert_array_equal(Predictor.load(ref, tracking_uri=uri)(img).mean, want)
+    with pytest.raises(InputError, match="cannot download the model"):
+        Predictor.load(f"runs:/{'0' * 32}/model.npz", tracking_uri=uri)

@@ -6,12 +6,14 @@ STAMP := $(VENV)/.tcp-installed
 
 .PHONY: run test setup clean-outputs
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml plugins/lbp/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# the CPU build of torch first (it lies on local disk), so no dependency can pull a CUDA build
 	$(BIN)/python -m pip install -q torch==2.13.0
 	$(BIN)/python -m pip install -q -e ".[test]"
+	# the alternative stages, each its own distribution registered through the same entry points
+	$(BIN)/python -m pip install -q -e plugins/lbp
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -1,0 +1,218 @@
+"""A stage can be added without editing tcp: a throwaway plugin distribution, written by the test.
+
+The test writes a minimal *installed distribution* into ``tmp_path`` — a package module holding a
+stage, and a ``tcp_throwaway-0.1.dist-info`` folder with ``METADATA`` and ``entry_points.txt``
+declaring the group ``tcp.stages`` — and puts ``tmp_path`` on ``sys.path``. That is all ``pip
+install`` leaves behind that ``importlib.metadata`` reads, so no fresh environment is needed. Then:
+``discover_stages()`` finds it under its distribution's name, Hydra composes ``descriptor=throwaway``
+once it is registered, and once it is gone again a config that names it fails with an error that lists
+the options that do exist (in this process and in a fresh ``tcp`` process).
+
+Hydra's ConfigStore is a process-wide singleton and :func:`tcp.plugins.register_stages` registers once
+per process (it caches ``tcp.plugins._registered``). The fixture ``fresh_registration`` gives each test
+a fresh one: it swaps in a copy of ``ConfigStore.instance().repo`` and sets ``_registered = None``, both
+undone by ``monkeypatch`` afterwards, so the plugin never leaks into other tests (Hydra's own plugin
+configs are loaded first, so that the restored original lacks nothing Hydra stored meanwhile).
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
+from hydra.core.plugins import Plugins
+from omegaconf import OmegaConf
+
+from tcp import plugins
+from tcp.cli import conf_dir
+from tcp.errors import ConfigError
+
+MODULE = "tcp_throwaway_stage"
+DIST = "tcp-throwaway"
+
+STAGE_SOURCE = '''
+"""A throwaway descriptor: the mean gray value of the patch, times a scale."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tcp.stages import StageSpec
+
+
+@dataclass
+class MeanGrayConfig:
+    _target_: str = "tcp_throwaway_stage.MeanGray"
+    scale: float = 1.0
+
+
+class MeanGray:
+    trainable, colour, dim = False, False, 1
+
+    def __init__(self, scale=1.0):
+        self.scale = float(scale)
+
+    def fit(self, patches, y=None):
+        return self
+
+    def transform(self, patches):
+        if not isinstance(patches, np.ndarray) or patches.dtype != np.uint8 or patches.ndim != 3:
+            raise ValueError("MeanGray.transform expects patches of shape (N, h, w) and dtype uint8")
+        return self.scale * patches.reshape(len(patches), -1).mean(axis=1, keepdims=True).astype(np.float64)
+
+    def feature_names(self):
+        return ["mean_gray"]
+
+
+def stage_specs():
+    return [StageSpec("descriptor", "throwaway", MeanGrayConfig, "mean gray value (a test plugin)")]
+'''
+
+
+def write_distribution(root, dist, module, source, entry_points):
+    """Write what an installed distribution leaves on sys.path: its module and its .dist-info folder."""
+    root.mkdir(parents=True, exist_ok=True)
+    if source is not None:
+        (root / f"{module}.py").write_text(textwrap.dedent(source))
+    info = root / f"{dist.replace('-', '_')}-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[tcp.stages]\n" + "".join(f"{k} = {v}\n" for k, v in entry_points.items()))
+    return root
+
+
+@pytest.fixture
+def throwaway(tmp_path, monkeypatch):
+    """The throwaway plugin 'installed' on sys.path (removed again by monkeypatch)."""
+    root = write_distribution(tmp_path / "site", DIST, MODULE, STAGE_SOURCE, {"throwaway": f"{MODULE}:stage_specs"})
+    monkeypatch.syspath_prepend(str(root))  # also invalidates importlib's caches
+    yield root
+    sys.modules.pop(MODULE, None)
+
+
+@pytest.fixture
+def fresh_registration(monkeypatch):
+    """A ConfigStore and a tcp registration as in a fresh process, restored after the test."""
+    Plugins.instance()  # Hydra stores its own plugins' configs on first use: before the copy, so they outlive it
+    cs = ConfigStore.instance()
+    monkeypatch.setattr(cs, "repo", copy.deepcopy(cs.repo))
+    monkeypatch.setattr(plugins, "_registered", None)
+
+    def reset():
+        """Forget every stage registered so far, as a new process would (Hydra's own configs stay)."""
+        for r in plugins._registered or []:
+            node = cs.repo
+            for part in r.group.split("/"):
+                node = node.get(part, {})
+            node.pop(f"{r.spec.name}.yaml", None)
+        plugins._registered = None
+
+    return reset
+
+
+def uninstall(root):
+    sys.path.remove(str(root))
+    sys.modules.pop(MODULE, None)
+    importlib.invalidate_caches()
+
+
+def compose_train(overrides):
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose(config_name="train", overrides=list(overrides))
+
+
+def other_descriptors():
+    """The descriptors installed besides the throwaway plugin."""
+    return [r.spec.name for r in plugins.discover_stages() if r.spec.kind == "descriptor" and r.distribution != DIST]
+
+
+def test_discover_finds_the_plugin_under_its_distribution(throwaway):
+    found = {(r.group, r.spec.name): r for r in plugins.discover_stages()}
+    r = found[("descriptor", "throwaway")]
+    assert r.distribution == DIST
+    assert r.entry_point == f"{MODULE}:stage_specs"
+    assert r.spec.config.__module__ == MODULE
+    assert ("descriptor", "sfta") in found and found[("descriptor", "sfta")].distribution == "tcp"
+    row = next(line for line in plugins.format_stage_table(list(found.values())).splitlines() if "throwaway" in line)
+    assert row.split()[:3] == ["descriptor", "throwaway", DIST]
+
+
+def test_hydra_composes_the_plugin_once_registered(throwaway, fresh_registration):
+    stages = plugins.register_stages(conf_dir())
+    assert "throwaway" in [r.spec.name for r in stages]
+    cfg = compose_train(["descriptor=throwaway", "descriptor.scale=2"])
+    assert cfg.descriptor._target_ == f"{MODULE}.MeanGray" and cfg.descriptor.scale == 2.0
+    stage = plugins.instantiate(cfg.descriptor)
+    patches = np.stack([np.full((4, 5), 10, np.uint8), np.arange(20, dtype=np.uint8).reshape(4, 5)])
+    np.testing.assert_array_equal(stage.transform(patches), [[20.0], [19.0]])  # 2 * mean gray
+    with pytest.raises(Exception, match="scael"):  # its options are typed like any built-in's
+        compose_train(["descriptor=throwaway", "descriptor.scael=2"])
+
+
+def test_removed_plugin_fails_with_the_available_options(throwaway, fresh_registration):
+    plugins.register_stages(conf_dir())
+    saved = compose_train(["descriptor=throwaway"]).descriptor  # e.g. a run's saved config
+    uninstall(throwaway)
+    fresh_registration()  # a new process: nothing registered yet
+    assert "throwaway" not in [r.spec.name for r in plugins.register_stages(conf_dir())]
+    with pytest.raises(Exception, match=r"(?s)descriptor/throwaway.*Available options in 'descriptor'.*sfta") as e:
+        compose_train(["descriptor=throwaway"])
+    assert "throwaway" not in str(e.value).split("Available options", 1)[1]
+    with pytest.raises(ConfigError, match=rf"could not build stage {MODULE}\.MeanGray.*{MODULE}"):
+        plugins.instantiate(saved)
+
+
+def _tcp(*args, pythonpath=None, cwd):
+    exe = os.path.join(os.path.dirname(sys.executable), "tcp")
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    if pythonpath:
+        env["PYTHONPATH"] = str(pythonpath)
+    return subprocess.run([exe, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_tcp_plugins_lists_it(throwaway, capsys):
+    from tcp.cli import main
+
+    assert main(["plugins"]) == 0
+    rows = [line.split()[:3] for line in capsys.readouterr().out.splitlines()]
+    assert ["descriptor", "throwaway", DIST] in rows and ["descriptor", "sfta", "tcp"] in rows
+
+
+def test_a_fresh_tcp_process_uses_the_plugin_and_then_refuses_it_once_gone(throwaway, tmp_path):
+    job = _tcp("train", "descriptor=throwaway", "descriptor.scale=3", "--cfg", "job", pythonpath=throwaway, cwd=tmp_path)
+    assert job.returncode == 0, job.stderr
+    assert OmegaConf.create(job.stdout).descriptor == {"_target_": f"{MODULE}.MeanGray", "scale": 3.0}
+    gone = _tcp("train", "descriptor=throwaway", "--cfg", "job", cwd=tmp_path)  # "uninstalled": not on its path
+    assert gone.returncode != 0
+    message = gone.stderr + gone.stdout
+    assert "descriptor/throwaway" in message and "Available options in 'descriptor'" in message, message
+    available = message.split("Available options in 'descriptor'", 1)[1]
+    assert "throwaway" not in available.split("Config search path")[0]
+    assert all(name in available for name in other_descriptors())
+
+
+def test_two_distributions_with_one_stage_name_are_refused(throwaway, tmp_path, monkeypatch):
+    source = STAGE_SOURCE.replace('"throwaway", MeanGrayConfig', '"sfta", MeanGrayConfig').replace(MODULE, "tcp_dup_stage")
+    root = write_distribution(tmp_path / "dup", "tcp-dup", "tcp_dup_stage", source, {"dup": "tcp_dup_stage:stage_specs"})
+    monkeypatch.syspath_prepend(str(root))
+    try:
+        with pytest.raises(ConfigError, match=r"descriptor/sfta is provided twice: by '(tcp|tcp-dup)'.*and by '(tcp-dup|tcp)'"):
+            plugins.discover_stages()
+    finally:
+        sys.modules.pop("tcp_dup_stage", None)
+
+
+def test_a_broken_plugin_names_its_distribution(tmp_path, monkeypatch):
+    root = write_distribution(tmp_path / "broken", "tcp-broken", "tcp_broken_stage", None, {"broken": "tcp_broken_stage:stage_specs"})
+    monkeypatch.syspath_prepend(str(root))
+    with pytest.raises(ConfigError, match=r"'broken = tcp_broken_stage:stage_specs' of distribution 'tcp-broken' failed to load"):
+        plugins.discover_stages()

@@ -14,6 +14,7 @@ from tcp.data.dataset import build_samples
 from tcp.data.runlog import read_runlog
 from tcp.data.sources import fingerprint_runs, resolve_runs
 from tcp.data.splits import make_split
+from tcp.figures import write_data_figures
 from tcp.model import GatedModel
 
 STAGE_KINDS = ("tnud", "roi", "descriptor", "motion")
@@ -157,6 +158,8 @@ def _run(cfg, tr) -> float:
     }
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
+    data_figs = write_data_figures(run_paths, out / "data_figures", roi_stage=stages["roi"],
+                                   window=cfg.pairing.get("window", "wheels"))
     first_run = read_runlog(run_paths[0])
     model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled),
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
@@ -176,5 +179,7 @@ def _run(cfg, tr) -> float:
     tr.log_dict(run_report, "report.json")
     tr.log_text(text, "tables.txt")
     tr.log_artifact(str(fig))
+    for f in data_figs:
+        tr.log_artifact(str(f), artifact_path="data")
     tr.log_artifact(str(out / "model.npz"))
     return float(metrics.get(OBJECTIVE if tnud.enabled else "pooled.all.rmse", float("nan")))

@@ -1,0 +1,145 @@
+"""The figures a person looks at (issue 3): contact sheet and acceleration trace, on a tiny simulated run."""
+
+import dataclasses
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from tcp import figures
+from tcp.data.pairing import pair_frames
+from tcp.data.runlog import read_runlog
+from tcp.sim import read_truth, roi_ground_truth, sim_small_config, simulate_dataset
+from tcp.stages.roi import WheelTrackRoi
+
+
+@pytest.fixture(scope="module")
+def sim_runs(tmp_path_factory):
+    cfg = dataclasses.replace(sim_small_config(), frames_per_run=8, n_runs=1)
+    return simulate_dataset(cfg, tmp_path_factory.mktemp("sim") / "cache_key", progress=False, workers=1)
+
+
+def read_png(path):
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None, f"{path} is not a readable image"
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def truth_has_artifact(run, roi):
+    z_near, z_far = roi.ground_interval(run.calibration)
+    r = run.robot
+    xb = [[-(r.track_inner_half + r.wheel_width), -r.track_inner_half], [r.track_inner_half, r.track_inner_half + r.wheel_width]]
+    return roi_ground_truth(read_truth(run.root), run.frame_id, z_near, z_far, xb)
+
+
+def test_contact_sheet_draws_the_roi_trapezoids_where_the_roi_stage_projects_them(sim_runs, tmp_path):
+    roi = WheelTrackRoi()
+    run = read_runlog(sim_runs[0])
+    sheet = figures.contact_sheet(sim_runs, tmp_path / "sheet.png", per_type=3, roi_stage=roi, thumb_width=320)
+    img = read_png(sheet.path)
+    assert img.shape == (sheet.height, sheet.width, 3)
+    assert sheet.width == 2 * 12 + 3 * 320 + 2 * 8
+    assert (sheet.thumb_width, sheet.thumb_height) == (320, 180)
+    gt = truth_has_artifact(run, roi)
+    types = set(gt["terrain"][:, 0].tolist())
+    assert {c.terrain for c in sheet.cells} == types  # one row per terrain type at the ROI centre
+    assert 0 < len(sheet.cells) <= 3 * len(types)
+    pos = {int(f): i for i, f in enumerate(run.frame_id)}
+    poly = roi.polygons(run.calibration, run.robot)
+    for cell in sheet.cells:
+        i = pos[cell.frame_id]
+        assert cell.has_artifact == tuple(bool(h) for h in gt["has_artifact"][i])
+        assert cell.terrain == gt["terrain"][i, 0]
+        for side in range(2):
+            want = figures.COLOUR_ARTIFACT if gt["has_artifact"][i, side] else figures.COLOUR_CLEAR
+            for u, v in poly[side]:  # every projected corner, scaled into the thumbnail, is outlined
+                x, y = int(round(u * cell.scale)) + cell.x0, int(round(v * cell.scale)) + cell.y0
+                np.testing.assert_array_equal(img[y, x], want, err_msg=f"frame {cell.frame_id} side {side} corner ({u:.0f}, {v:.0f})")
+        # away from the outlines the thumbnail is the frame, shrunk with INTER_AREA
+        thumb = cv2.resize(run.load_image(i), (sheet.thumb_width, sheet.thumb_height), interpolation=cv2.INTER_AREA)
+        y, x = 20, sheet.thumb_width // 2
+        np.testing.assert_array_equal(img[cell.y0 + y, cell.x0 + x], thumb[y, x])
+    # both kinds of frame are shown when both exist
+    shown = np.array([any(c.has_artifact) for c in sheet.cells])
+    if gt["has_artifact"].any(axis=1).any() and (~gt["has_artifact"].any(axis=1)).any():
+        assert shown.any() and (~shown).any()
+
+
+def test_contact_sheet_without_truth_has_one_row_all(sim_runs, tmp_path):
+    run_dir = tmp_path / "real_run"
+    shutil.copytree(sim_runs[0], run_dir)
+    shutil.rmtree(run_dir / "truth")
+    sheet = figures.contact_sheet([run_dir], tmp_path / "sheet.png", per_type=2, thumb_width=160)
+    assert [c.terrain for c in sheet.cells] == ["all", "all"]
+    assert [c.frame_id for c in sheet.cells] == [0, 7]  # spread over the run
+    img = read_png(sheet.path)
+    poly = WheelTrackRoi().polygons(read_runlog(run_dir).calibration, read_runlog(run_dir).robot)
+    c = sheet.cells[1]
+    u, v = poly[1, 2]
+    np.testing.assert_array_equal(img[int(round(v * c.scale)) + c.y0, int(round(u * c.scale)) + c.x0], figures.COLOUR_UNKNOWN)
+
+
+def test_contact_sheet_rejects_bad_arguments(sim_runs, tmp_path):
+    with pytest.raises(ValueError, match="per_type must be an integer >= 1"):
+        figures.contact_sheet(sim_runs, tmp_path / "x.png", per_type=0)
+    with pytest.raises(ValueError, match="run_paths is empty"):
+        figures.contact_sheet([], tmp_path / "x.png")
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_select_frames_balances_artifacts_and_spreads_known_answer():
+    terrain = np.array(["a"] * 6 + ["b"] * 3, dtype=object)
+    has = np.array([1, 0, 0, 1, 0, 0, 0, 0, 0], bool)
+    rows = figures.select_frames(terrain, has, per_type=4, order=["b"])
+    assert list(rows) == ["b", "a"]
+    np.testing.assert_array_equal(rows["a"], [0, 3, 1, 5])  # both with an artifact, then two clear ones spread out
+    np.testing.assert_array_equal(rows["b"], [6, 7, 8])  # no artifact frames: the clear ones fill the row
+
+
+def test_trace_segments_are_the_training_pairing(sim_runs):
+    run = read_runlog(sim_runs[0])
+    roi = WheelTrackRoi()
+    seg = figures.trace_segments(run, roi, window="origin")
+    z_near, z_far = roi.ground_interval(run.calibration)
+    pr = pair_frames(run.frame_t, run.imu_t, run.odom_t, run.odom_s, z_near, z_far, run.robot.wheelbase, window="origin")
+    np.testing.assert_array_equal(seg["frame_id"], run.frame_id[pr.ok])
+    np.testing.assert_array_equal(seg["start"], pr.start[pr.ok])
+    np.testing.assert_array_equal(seg["stop"], pr.stop[pr.ok])
+    # origin window: the segment lasts the ROI length at the simulated speed
+    np.testing.assert_allclose(seg["t1"] - seg["t0"], roi.length / 0.2, atol=0.03)
+    np.testing.assert_array_equal(seg["has_artifact"], truth_has_artifact(run, roi)["has_artifact"][pr.ok])
+    with pytest.raises(ValueError, match=r"window must be one of \['wheels', 'origin'\]"):
+        figures.trace_segments(run, roi, window="axle")
+
+
+def test_acceleration_trace_png(sim_runs, tmp_path):
+    out = figures.acceleration_trace(sim_runs[0], tmp_path / "trace.png", max_seconds=10)
+    img = read_png(out)
+    assert img.shape == (550, 1000, 3)  # figsize (10, 5.5) at 100 dpi for a short trace
+    assert (img < 50).all(axis=2).sum() > 1000  # the black trace is drawn
+    out = figures.acceleration_trace(sim_runs[0], tmp_path / "trace_s.png", x_axis="distance")
+    assert read_png(out).shape[0] == 550
+    with pytest.raises(ValueError, match="x_axis must be one of"):
+        figures.acceleration_trace(sim_runs[0], tmp_path / "bad.png", x_axis="frames")
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_write_data_figures_writes_next_to_simulated_data_once(sim_runs, tmp_path):
+    out = figures.write_data_figures(sim_runs, tmp_path / "out", per_type=2)
+    assert [p.name for p in out] == [figures.CONTACT_SHEET, figures.ACCELERATION_TRACE]
+    beside = sim_runs[0].parent
+    for p in out:
+        assert p.is_file() and read_png(p).size
+        assert (beside / p.name).read_bytes() == p.read_bytes()
+    (beside / figures.CONTACT_SHEET).write_bytes(b"kept")  # an existing figure next to the data is not rewritten
+    figures.write_data_figures(sim_runs, tmp_path / "out2", per_type=2)
+    assert (beside / figures.CONTACT_SHEET).read_bytes() == b"kept"
+    assert not list(beside.glob("*.tmp*"))
+    # a non-simulated log (no truth) is left untouched
+    real = tmp_path / "logs" / "run_a"
+    shutil.copytree(sim_runs[0], real)
+    shutil.rmtree(real / "truth")
+    figures.write_data_figures([real], tmp_path / "out3", per_type=1)
+    assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == ["run_a"]
+    assert (tmp_path / "out3" / figures.CONTACT_SHEET).is_file()

@@ -48,7 +48,9 @@ def test_train_prints_thesis_tables_and_logs_one_run(tcp_exe, store):
     assert run.data.tags["stage.descriptor"] == "Sfta"
     assert "git.commit" in run.data.tags and "data.fingerprint" in run.data.tags
     arts = {a.path for a in c.list_artifacts(run.info.run_id)}
-    assert {"config.yaml", "predictions.csv", "tables.txt", "model.npz"} <= arts
+    assert {"config.yaml", "predictions.csv", "tables.txt", "model.npz", "data"} <= arts
+    data_arts = {a.path for a in c.list_artifacts(run.info.run_id, "data")}
+    assert {"data/contact_sheet.png", "data/acceleration_trace.png"} <= data_arts
 
 
 def test_multirun_is_one_parent_with_children(tcp_exe, store):

@@ -87,3 +87,24 @@ def test_bad_input():
         srgb_to_lightness(np.full((2, 2, 3), 255.0))
     with pytest.raises(ValueError, match=r"dtype must be one of \['float32', 'float64'\]"):
         srgb_to_lightness(np.zeros((2, 2, 3), np.uint8), dtype=np.int32)
+
+
+def test_uint8_chunks_cover_every_pixel():
+    # the uint8 path works in chunks of pixels (cv2 tables per channel, linear branch per chunk): an image
+    # of several chunks, the last one partial, with dark pixels (linear branches) in some chunks only
+    import tcp.color as color
+
+    rng = np.random.default_rng(2)
+    n = 59 * 2300  # two full chunks of 65536 and a partial one
+    img = rng.integers(0, 256, (n, 3), dtype=np.uint8).reshape(1, n, 3)
+    img[0, 10:500] = rng.integers(0, 10, (490, 3))  # first chunk: L* on eq. 3.5's linear branch
+    img[0, -300:] = rng.integers(0, 10, (300, 3))  # last, partial chunk
+    assert n > 2 * color._CHUNK and n % color._CHUNK
+    img[0, color._CHUNK : 2 * color._CHUNK] = rng.integers(60, 256, (color._CHUNK, 3))  # the middle chunk has none
+    ref = srgb_to_lightness(img / 255.0, dtype=np.float64)  # the float path: no chunks, no tables
+    assert (ref < 8.0).sum() > 500  # the linear branch (Y <= 0.008856 is L* <= 8) is exercised
+    np.testing.assert_allclose(srgb_to_lightness(img, dtype=np.float64), ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(srgb_to_lightness(img), ref, rtol=0, atol=5e-5)
+    np.testing.assert_allclose(srgb_to_lightness(img), skcolor.rgb2lab(img)[..., 0], rtol=0, atol=5e-5)
+    # a 2-D image is the same per pixel
+    np.testing.assert_array_equal(srgb_to_lightness(img.reshape(-1, 59, 3)), srgb_to_lightness(img).reshape(-1, 59))

@@ -460,6 +460,54 @@ def test_authors_variant_reproduces_the_authors_code(case):
     )  # thresholds exact
 
 
+def _loop_sfta_thesis(img, nt, thresholds):
+    """Reference for ``variant='thesis'``, pixel by pixel and box by box: the levels (multi-Otsu
+    thresholds + 1, or the recursive levels), n_t singles I >= level_i, bands level_i <= I < level_{i+1},
+    and the thesis's last band level_n <= I <= 255; each image's border pixel by pixel
+    (:func:`_m_find_borders`), its box counts box by box (:func:`_box_counts_loop`), FD by np.polyfit."""
+    hist = np.bincount(img.ravel(), minlength=256)
+    if thresholds == "multiotsu":
+        levels = [int(t) + 1 for t in multiotsu_thresholds(hist, nt)]
+    else:
+        levels = list(recursive_otsu_levels(hist, nt))
+    h, w = img.shape
+    cut = [(lv / 256) * 255 for lv in levels]  # im2bw's comparison; I >= level for integer levels
+    images = []
+    for i in range(nt):
+        images.append([[img[r, c] > cut[i] for c in range(w)] for r in range(h)])
+    for i in range(nt - 1):
+        images.append([[cut[i] < img[r, c] < cut[i + 1] for c in range(w)] for r in range(h)])
+    images.append([[img[r, c] > cut[nt - 1] for c in range(w)] for r in range(h)])  # band n_t: I <= 255 always
+    out = []
+    for b in images:
+        border = _m_find_borders(np.array(b, dtype=bool))
+        if not border.any():
+            out.append(0.0)  # SPEC §5: empty border image -> FD 0
+            continue
+        sizes, counts = _box_counts_loop(border)
+        out.append(np.polyfit(np.log(1.0 / sizes), np.log(counts), 1)[0])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("thresholds", ["multiotsu", "recursive"])
+def test_thesis_variant_against_a_per_box_loop(thresholds):
+    rng = np.random.default_rng(8)
+    cases = {
+        "gravel": data.gravel()[60:124, 300:340],  # 64 x 40, a real texture
+        "grass": data.grass()[200:250, 100:120],  # 50 x 20: pads to 64 x 64
+        "gappy": (rng.integers(0, 7, (33, 45)) * 37 + 5).astype(np.uint8),  # ties, empty bins, empty bands
+    }
+    for name, patch in cases.items():
+        patch = np.ascontiguousarray(patch)
+        ref = _loop_sfta_thesis(patch, 8, thresholds)
+        got = sfta_features(patch, 8, "thesis", thresholds)
+        assert got.shape == (16,)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12, err_msg=name)
+    # the stage gives the same vectors, patch by patch
+    X = Sfta(thresholds=thresholds).transform(np.stack([cases["gravel"], cases["gravel"][::-1]]))
+    np.testing.assert_allclose(X[1], _loop_sfta_thesis(np.ascontiguousarray(cases["gravel"][::-1]), 8, thresholds), rtol=0, atol=1e-12)
+
+
 def test_sfta_shapes_and_names():
     patch = _image("gravel_crop")
     x = sfta_features(patch)

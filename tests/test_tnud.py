@@ -147,6 +147,41 @@ def test_region_equals_full_map(scales):
         refined_cd_map(L, 8, scales, region=(0, 0, 300, 10))
 
 
+def test_region_equals_full_map_exactly_for_integer_factors():
+    # 1080p-like proportions: levels 1/2 and 1/4 divide the image, so a region's upscaled map is
+    # cv2.resize of a crop by the same factor -- bit for bit the whole-image map's values
+    rng = np.random.default_rng(12)
+    H, W = 216, 384
+    L = (cv2.resize(rng.uniform(10, 90, (9, 16)), (W, H), interpolation=cv2.INTER_CUBIC) + rng.normal(0, 3, (H, W))).astype(np.float32)
+    levels = lightness_pyramid(L)
+    full = fuse_cd_levels(levels, (H, W), 16)
+    per_level_full = [fuse_cd_levels([lv], (H, W), 16) for lv in levels]
+    for box in [(0, 0, 40, 30), (W - 37, H - 29, W, H), (101, 57, 263, 171), (5, 0, 6, 216), (0, 100, 384, 101)]:
+        x0, y0, x1, y1 = box
+        np.testing.assert_array_equal(fuse_cd_levels(levels, (H, W), 16, box), full[y0:y1, x0:x1])
+        for lv, ref in zip(levels, per_level_full):
+            np.testing.assert_array_equal(fuse_cd_levels([lv], (H, W), 16, box), ref[y0:y1, x0:x1])
+    # the upscaling really is OpenCV's INTER_LINEAR of the whole level's CD map
+    cd = contrast_distance_map(levels[2], 16).astype(np.float32)
+    np.testing.assert_allclose(per_level_full[2], cv2.resize(cd, (W, H), interpolation=cv2.INTER_LINEAR), rtol=0, atol=1e-6)
+
+
+def test_pyramid_levels_are_area_averages_of_the_full_plane():
+    # the 1/4 level is made from the 1/2 level: still the 4 x 4 area average of the full plane
+    rng = np.random.default_rng(13)
+    L = rng.uniform(0, 100, (120, 200)).astype(np.float32)
+    lab = lightness_pyramid(L, (1.0, 0.5, 0.25))
+    direct = cv2.resize(L, (50, 30), interpolation=cv2.INTER_AREA)
+    np.testing.assert_allclose(lab[2], direct, rtol=2e-6, atol=0)
+    np.testing.assert_allclose(lab[2], L.astype(np.float64).reshape(30, 4, 50, 4).mean(axis=(1, 3)), rtol=2e-6)
+    np.testing.assert_allclose(lab[1], L.astype(np.float64).reshape(60, 2, 100, 2).mean(axis=(1, 3)), rtol=2e-6)
+    # order and non-dividing scales do not matter: each level is still the area average of the plane
+    for scales in [(0.25, 0.5, 1.0), (1.0, 0.3, 0.25)]:
+        for s, level in zip(scales, lightness_pyramid(L, scales)):
+            size = (round(200 * s), round(120 * s))
+            np.testing.assert_allclose(level, cv2.resize(L, size, interpolation=cv2.INTER_AREA), rtol=2e-6, atol=1e-5)
+
+
 def test_pyramids():
     rng = np.random.default_rng(2)
     img = rng.integers(0, 256, (60, 84, 3), dtype=np.uint8)
@@ -278,6 +313,55 @@ def test_sweep_labels_equal_direct_count(scene, full_result, scope):
             np.testing.assert_array_equal(stage.label(full_result), direct)
             seen.add(tuple(direct))
     assert len(seen) >= 2  # the sweep crosses the decision, so the comparison means something
+
+
+def test_stage_mask_cache_follows_the_polygons(scene):
+    # the stage keeps the ROI masks of recent polygons; other polygons (another calibration) get their own
+    img, polys = scene
+    stage = ContrastDistanceTnud()
+    moved = polys + np.array([37.25, -21.5])
+    first, second, again = stage(img, polys), stage(img, moved), stage(img, polys)
+    np.testing.assert_array_equal(second.top_cd, ContrastDistanceTnud()(img, moved).top_cd)
+    np.testing.assert_array_equal(second.roi_pixels, roi_pixels(moved, img.shape[:2]))
+    np.testing.assert_array_equal(again.top_cd, first.top_cd)
+    assert not np.array_equal(first.top_cd, second.top_cd)
+    for _ in range(20):  # bounded
+        stage(img, moved + np.random.default_rng(_).uniform(-5, 5, (2, 4, 2)))
+    assert len(stage._mask_cache) <= 8
+
+
+def test_tnud_detection_precision_recall_per_gate():
+    # SPEC §8: precision and recall of TNUD's labels against the simulator's artifacts, per CD gate,
+    # from the stored top values (tcp.experiment logs these with every run)
+    from tcp.data.dataset import Samples
+    from tcp.experiment import tnud_detection
+
+    K = 4
+    # four frames, two samples each (left, right); 100 pixels per ROI, pixel gate 0.01 -> more than 2
+    # pixels of the two ROIs together (scope=frame) must exceed the CD gate
+    frame_top = np.array([
+        [[0.9, 0.8, 0.7, 0.1], [0.2, 0.1, 0.0, 0.0]],  # 3 above 0.6: non-uniform up to cd_gate < 0.7
+        [[0.45, 0.45, 0.1, 0.0], [0.45, 0.0, 0.0, 0.0]],  # 3 above 0.4, none above 0.45
+        [[0.3, 0.2, 0.1, 0.0], [0.3, 0.2, 0.1, 0.0]],  # uniform at every gate below
+        [[0.6, 0.55, 0.5, 0.5], [0.0, 0.0, 0.0, 0.0]],  # 4 above 0.45, 2 above 0.5
+    ], np.float32)
+    truth_frames = np.array([True, False, False, True])
+    n = 8
+    samples = Samples(
+        X=np.zeros((n, 1)), y=np.zeros(n), run=np.array(["r"] * n, dtype=object), frame_id=np.repeat(np.arange(4), 2),
+        side=np.tile([0, 1], 4), s=np.zeros(n), top_cd=np.repeat(frame_top, 2, axis=0), roi_pixels=np.full((n, 2), 100),
+        truth_artifact=np.repeat(truth_frames, 2), truth_terrain=np.array(["gravel"] * n, dtype=object), has_truth=True,
+        feature_names=["x"],
+    )
+    stage = ContrastDistanceTnud(cd_gate=0.5, pixel_gate=0.01, scope="frame")
+    rows = {r["cd_gate"]: r for r in tnud_detection(samples, stage, [0.35, 0.45, 0.5, 0.75])}
+    # predicted non-uniform frames: 0.35 -> {0, 1, 3}; 0.45 -> {0, 3}; 0.5 -> {0}; 0.75 -> {}
+    assert rows[0.35]["precision"] == pytest.approx(2 / 3) and rows[0.35]["recall"] == 1.0
+    assert rows[0.45]["precision"] == 1.0 and rows[0.45]["recall"] == 1.0
+    assert rows[0.5]["precision"] == 1.0 and rows[0.5]["recall"] == 0.5
+    assert math.isnan(rows[0.75]["precision"]) and rows[0.75]["recall"] == 0.0
+    assert rows[0.35]["non_uniform_fraction"] == 0.75
+    assert tnud_detection(samples, NoTnud(), [0.5]) == []
 
 
 def test_tnud_labels_refuses_inexact_gates():

@@ -35,12 +35,8 @@ def _linearise(a):
     return np.where(a <= SRGB_THRESHOLD, a / 12.92, ((a + 0.055) / 1.055) ** 2.4)
 
 
-# eq. 3.2 for every uint8 value, and the same weighted by the Y row of eq. 3.3 (for cv2.LUT)
+# eq. 3.2 for every uint8 value
 _LINEAR_LUT = _linearise(np.arange(256, dtype=np.float64) / 255.0)
-_Y_LUT = {
-    dt: np.ascontiguousarray((_LINEAR_LUT[:, None] * XYZ_FROM_RGB[1][None, :]).astype(dt)).reshape(1, 256, 3)
-    for dt in _DTYPES
-}
 
 
 def _g(t):
@@ -139,17 +135,7 @@ def srgb_to_lightness(rgb, dtype=np.float32):
     rgb, dtype = _check(rgb, dtype)
     shape = rgb.shape[:-1]
     if rgb.dtype == np.uint8 and 0 < rgb.size // 3 < 2**31 - 1:
-        import cv2
-
-        # per-channel table already weighted by the Y row of eq. 3.3; cv2.transform sums the channels.
-        # Chunks of pixels keep the float intermediates in cache (about 1.5x faster at 1080p).
-        flat = np.ascontiguousarray(rgb).reshape(-1, 1, 3)
-        out = np.empty(flat.shape[0], dtype)
-        lut, ones = _Y_LUT[dtype.type], np.ones((1, 3), dtype)
-        for a in range(0, flat.shape[0], _CHUNK):
-            Y = cv2.transform(cv2.LUT(flat[a : a + _CHUNK], lut), ones).reshape(-1)
-            _lightness_from_y(Y, out[a : a + _CHUNK])
-        return out.reshape(shape)
+        return _lightness_uint8(rgb, dtype).reshape(shape)
     if rgb.dtype == np.uint8:
         Y = (_LINEAR_LUT[rgb] @ XYZ_FROM_RGB[1]).astype(dtype, copy=False)
     else:
@@ -160,7 +146,48 @@ def srgb_to_lightness(rgb, dtype=np.float32):
     return out
 
 
-_CHUNK = 1 << 16  # pixels per chunk of the uint8 path
+_CHUNK = 1 << 16  # pixels per chunk of the uint8 path: its float intermediates stay in cache
+_CUBE = 116.0**3
+# eq. 3.2 per channel, weighted by the Y row of eq. 3.3 and by 116^3, for cv2.LUT: cbrt of the sum of
+# the three is 116 g(Y) on the cube-root branch of eq. 3.5 (the constant factor costs no pass over the image)
+_Y116_LUTS = {
+    dt: tuple(np.ascontiguousarray((_LINEAR_LUT * XYZ_FROM_RGB[1][c] * _CUBE).astype(dt)).reshape(1, 256) for c in range(3))
+    for dt in _DTYPES
+}
+
+
+def _lightness_uint8(rgb, dtype):
+    """L* of uint8 sRGB, flat (n,) of ``dtype``: per chunk of pixels, three 256-entry tables (one per
+    channel, cv2.LUT), their sum ``116^3 Y``, its cube root and the linear branch where it applies.
+    The chunk buffers are allocated once per call and reused."""
+    import cv2
+
+    flat = np.ascontiguousarray(rgb).reshape(-1, 1, 3)
+    n = flat.shape[0]
+    out = np.empty(n, dtype)
+    lut_r, lut_g, lut_b = _Y116_LUTS[dtype.type]
+    t = dtype.type
+    low_cut = t(G_THRESHOLD * _CUBE)
+    size = 0
+    for a in range(0, n, _CHUNK):
+        k = min(_CHUNK, n - a)
+        if k != size:  # the first chunk, and a shorter last one
+            size = k
+            planes = [np.empty((k, 1), np.uint8) for _ in range(3)]
+            Y, tmp = np.empty((k, 1), dtype), np.empty((k, 1), dtype)
+        r, g, b = cv2.split(flat[a : a + k], planes)
+        cv2.LUT(r, lut_r, dst=Y)
+        cv2.add(Y, cv2.LUT(g, lut_g, dst=tmp), dst=Y)
+        cv2.add(Y, cv2.LUT(b, lut_b, dst=tmp), dst=Y)  # 116^3 Y
+        y = Y.reshape(-1)
+        o = out[a : a + k]
+        np.cbrt(y, out=o)
+        o -= t(16.0)
+        if y.min() <= low_cut:
+            low = y <= low_cut
+            y_low = y[low].astype(np.float64) / _CUBE
+            o[low] = ((y_low * G_SLOPE + G_OFFSET) * 116.0 - 16.0).astype(dtype)
+    return out
 
 
 def _lightness_from_y(Y, out):

@@ -183,9 +183,9 @@ def block_contrast(L, block=16, centre=None):
 
     The block of pixel (i, j) covers rows ``i - w//2 .. i - w//2 + w - 1`` and the same columns
     (OpenCV's default anchor: ``x - w/2 .. x + w/2 - 1`` for even w), stride 1, with reflect-101 borders
-    (``cv2.BORDER_REFLECT_101``: ``dcb|abcd|cba``). Moments come from box filters in float64 on the
-    plane minus ``centre``, so ``E[L^2] - E[L]^2`` does not cancel; the variance is clamped at 0; the
-    standard deviation is the population one.
+    (``cv2.BORDER_REFLECT_101``: ``dcb|abcd|cba``). Moments come from box filters in float64
+    (``cv2.boxFilter``, ``cv2.sqrBoxFilter``) on the plane minus ``centre``, so ``E[L^2] - E[L]^2`` does
+    not cancel; the variance is clamped at 0; the standard deviation is the population one.
 
     Parameters
     ----------
@@ -211,11 +211,12 @@ def block_contrast(L, block=16, centre=None):
     block = _check_block(block)
     if centre is None:
         centre = _mean_std(L)[0]
-    x = L.astype(np.float64)
-    x -= centre
-    mu = cv2.boxFilter(x, -1, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT_101)
-    x *= x
-    var = cv2.boxFilter(x, -1, (block, block), normalize=True, borderType=cv2.BORDER_REFLECT_101)
+    # float32 planes are centred in float32 (that rounding is below L*'s own float32 rounding); the
+    # box filters sum, square and return in float64 either way
+    x = cv2.subtract(L, float(centre)) if L.dtype == np.float32 else L - float(centre)
+    box = dict(ddepth=cv2.CV_64F, ksize=(block, block), normalize=True, borderType=cv2.BORDER_REFLECT_101)
+    mu = cv2.boxFilter(x, **box)
+    var = cv2.sqrBoxFilter(x, **box)  # E[x^2]
     var -= mu * mu
     np.maximum(var, 0.0, out=var)
     np.sqrt(var, out=var)  # now the std
@@ -268,6 +269,9 @@ def _check_scales(scales):
 def lightness_pyramid(L, scales=(1.0, 0.5, 0.25)):
     """Resize a full-resolution L* plane to each scale (``cv2.INTER_AREA``; scale 1 is ``L`` itself).
 
+    A level whose size divides an earlier level's by an integer (1/4 of 1080p from 1/2) is made from
+    that level: the same area average, to float rounding, from a quarter of the pixels.
+
     Parameters
     ----------
     L : (H, W) float32 or float64 array
@@ -282,9 +286,26 @@ def lightness_pyramid(L, scales=(1.0, 0.5, 0.25)):
     scales = _check_scales(scales)
     out = []
     for s in scales:
-        size = _scaled_size(L.shape, s)
-        out.append(L if size == (L.shape[1], L.shape[0]) else cv2.resize(L, size, interpolation=cv2.INTER_AREA))
+        out.append(_next_level(L, out, _scaled_size(L.shape, s)))
     return out
+
+
+def _next_level(L, levels, size):
+    """The level of ``size`` (width, height) of plane ``L``, given the levels already made.
+
+    An area average over k x k blocks of a level that is itself an area average of the plane over
+    equal square blocks is the plane's area average (to float rounding): it starts from the smallest
+    such level, so 1/4 is made from 1/2 and reads a quarter of the pixels.
+    """
+    if size == (L.shape[1], L.shape[0]):
+        return L
+    src = L
+    for level in levels:
+        h, w = level.shape
+        if h * w < src.size and h % size[1] == 0 and w % size[0] == 0 and h // size[1] == w // size[0] \
+                and L.shape[0] % h == 0 and L.shape[1] % w == 0 and L.shape[0] // h == L.shape[1] // w:
+            src = level
+    return cv2.resize(src, size, interpolation=cv2.INTER_AREA)
 
 
 def rgb_lightness_pyramid(rgb, scales=(1.0, 0.5, 0.25), dtype=np.float32):
@@ -331,13 +352,14 @@ def _linear_taps(n_src, n_dst, d0, d1):
 def _cd_region(level, mean, gc, block, r0, r1, c0, c1):
     """CD map of a whole level, evaluated only on rows r0..r1-1 and columns c0..c1-1 (same values).
 
-    The box filters run on the region plus a margin of one block on every side (clipped at the level's
-    border, where reflect-101 then applies exactly as on the whole level), so every returned pixel
-    sees exactly the pixels it would see in the whole-level computation.
+    The box filters run on the region plus the block's reach on every side (``w//2`` before, ``w - w//2 - 1``
+    after; clipped at the level's border, where reflect-101 then applies exactly as on the whole level),
+    so every returned pixel sees exactly the pixels it would see in the whole-level computation.
     """
     H, W = level.shape
-    a0, a1 = max(0, r0 - block), min(H, r1 + block)
-    b0, b1 = max(0, c0 - block), min(W, c1 + block)
+    before, after = block // 2, block - block // 2 - 1  # the block of pixel x: x - before .. x + after
+    a0, a1 = max(0, r0 - before), min(H, r1 + after)
+    b0, b1 = max(0, c0 - before), min(W, c1 + after)
     C = block_contrast(level[a0:a1, b0:b1], block, centre=mean)
     return np.abs(C[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0] - level.dtype.type(gc))
 
@@ -359,7 +381,8 @@ def fuse_cd_levels(levels, shape, block=16, region=None):
     region : (x0, y0, x1, y1), optional
         Half-open pixel box of the full-resolution map to compute (columns x0..x1-1, rows y0..y1-1);
         only the pixels each level needs for it are filtered. The values equal the whole-image map's in
-        that box up to float rounding (OpenCV's resize weights are float32). Default: the whole image.
+        that box up to float rounding (OpenCV's resize weights are float32), bit for bit where each
+        level's size divides the full size by a power of two (1080p at 1/2, 1/4). Default: the whole image.
 
     Returns
     -------
@@ -376,31 +399,64 @@ def _fuse(levels, stats, shape, block, region):
     """:func:`fuse_cd_levels` with each level's (mean, std) already computed."""
     H, W = int(shape[0]), int(shape[1])
     if region is None:
-        x0, y0, x1, y1 = 0, 0, W, H
+        region = (0, 0, W, H)
     else:
-        x0, y0, x1, y1 = (int(v) for v in region)
+        region = tuple(int(v) for v in region)
+        x0, y0, x1, y1 = region
         if not (0 <= x0 < x1 <= W and 0 <= y0 < y1 <= H):
             raise ValueError(f"region must be (x0, y0, x1, y1) with 0 <= x0 < x1 <= {W}, 0 <= y0 < y1 <= {H}, got {region}")
-    full = (x0, y0, x1, y1) == (0, 0, W, H)
     out = None
-    for level, (mean, std) in zip(levels, stats):
-        h, w = level.shape
-        gc = std / max(mean, 1.0)
-        if (h, w) == (H, W):
-            m = _cd_region(level, mean, gc, block, y0, y1, x0, x1).astype(np.float32, copy=False)
-        elif full:
-            cd = _cd_region(level, mean, gc, block, 0, h, 0, w).astype(np.float32, copy=False)
-            m = cv2.resize(cd, (W, H), interpolation=cv2.INTER_LINEAR)
-        else:
-            iy0, iy1, wy = _linear_taps(h, H, y0, y1)
-            ix0, ix1, wx = _linear_taps(w, W, x0, x1)
-            r0, r1, c0, c1 = int(iy0[0]), int(iy1[-1]) + 1, int(ix0[0]), int(ix1[-1]) + 1
-            cd = _cd_region(level, mean, gc, block, r0, r1, c0, c1).astype(np.float32, copy=False)
-            ix0, ix1, iy0, iy1 = ix0 - c0, ix1 - c0, iy0 - r0, iy1 - r0
-            t = cd[:, ix0] * (1.0 - wx) + cd[:, ix1] * wx  # horizontal pass first, as OpenCV
-            m = t[iy0] * (1.0 - wy)[:, None] + t[iy1] * wy[:, None]
-        out = m.copy() if out is None else np.maximum(out, m, out=out)
+    for level, stat in zip(levels, stats):
+        m = _level_cd_map(level, stat, (H, W), block, region)
+        out = m if out is None else np.maximum(out, m, out=out)  # m is always a fresh array (or a view of one)
     return out
+
+
+def _level_cd_map(level, stat, shape, block, region):
+    """One level's CD map (eq. 3.8, its own global contrast from ``stat`` = (mean, std)) at full
+    resolution ``shape`` over the half-open ``region`` (x0, y0, x1, y1), float32: always a new array
+    (or a view of one made here), so the caller may write into it."""
+    H, W = shape
+    x0, y0, x1, y1 = region
+    mean, std = stat
+    h, w = level.shape
+    gc = std / max(mean, 1.0)
+    if (h, w) == (H, W):
+        return _cd_region(level, mean, gc, block, y0, y1, x0, x1).astype(np.float32, copy=False)
+    if region == (0, 0, W, H):
+        cd = _cd_region(level, mean, gc, block, 0, h, 0, w).astype(np.float32, copy=False)
+        return cv2.resize(cd, (W, H), interpolation=cv2.INTER_LINEAR)
+    return _upscaled_region(level, mean, gc, block, (H, W), region)
+
+
+def _upscaled_region(level, mean, gc, block, shape, region):
+    """One level's CD map, upscaled to ``shape`` (``cv2.INTER_LINEAR``), over the half-open ``region``.
+
+    Only the level pixels whose taps reach the region are filtered. When the full size is an integer
+    multiple of the level's (scales 1/2, 1/4 of 1080p), ``cv2.resize`` of that crop by the same integer
+    factor reproduces the whole-map resize exactly: every destination pixel maps to the same source
+    position (the factor is a power of two, so ``(d + 0.5) / f - 0.5`` is exact) with the same weights,
+    and the crop keeps every tap of the region, so no clamping differs. Otherwise the two separable
+    passes are done here with OpenCV's taps (:func:`_linear_taps`), to float rounding of OpenCV's.
+    """
+    H, W = shape
+    x0, y0, x1, y1 = region
+    h, w = level.shape
+    iy0, iy1, wy = _linear_taps(h, H, y0, y1)
+    ix0, ix1, wx = _linear_taps(w, W, x0, x1)
+    r0, r1, c0, c1 = int(iy0[0]), int(iy1[-1]) + 1, int(ix0[0]), int(ix1[-1]) + 1
+    cd = _cd_region(level, mean, gc, block, r0, r1, c0, c1).astype(np.float32, copy=False)
+    fy, fx = H // h, W // w
+    if fy * h == H and fx * w == W and _is_power_of_two(fy) and _is_power_of_two(fx):
+        up = cv2.resize(cd, ((c1 - c0) * fx, (r1 - r0) * fy), interpolation=cv2.INTER_LINEAR)
+        return up[y0 - fy * r0 : y1 - fy * r0, x0 - fx * c0 : x1 - fx * c0]
+    ix0, ix1, iy0, iy1 = ix0 - c0, ix1 - c0, iy0 - r0, iy1 - r0
+    t = cd[:, ix0] * (1.0 - wx) + cd[:, ix1] * wx  # horizontal pass first, as OpenCV
+    return t[iy0] * (1.0 - wy)[:, None] + t[iy1] * wy[:, None]
+
+
+def _is_power_of_two(n):
+    return n >= 1 and (n & (n - 1)) == 0
 
 
 def refined_cd_map(L, block=16, scales=(1.0, 0.5, 0.25), region=None):
@@ -568,6 +624,20 @@ def top_values(values, k):
     return out
 
 
+def _tight_mask(polygon, shape):
+    """(box, mask) of a polygon's pixels with the box shrunk to the rows and columns the mask uses;
+    (None, None) when no pixel centre of the image lies inside. The mask is read-only."""
+    box = polygon_box(polygon, shape)
+    mask = polygon_mask(polygon, box) if box is not None else None
+    if mask is None or not mask.any():
+        return None, None
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    mask = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1].copy()
+    mask.flags.writeable = False
+    x0, y0 = box[0] + int(cols[0]), box[1] + int(rows[0])
+    return (x0, y0, x0 + mask.shape[1], y0 + mask.shape[0]), mask
+
+
 # -- stages ------------------------------------------------------------------------------------------
 
 
@@ -670,6 +740,7 @@ class ContrastDistanceTnud:
         self.scope = scope
         self.roi_only = bool(roi_only)
         self.keep_map = bool(keep_map)
+        self._mask_cache = {}  # (polygons, shape) -> per-ROI (box, mask); see _roi_masks
 
     def _levels(self, image):
         if self.pyramid_space == "rgb":
@@ -683,17 +754,10 @@ class ContrastDistanceTnud:
         stats = [_mean_std(level) for level in levels]
         cd_map = _fuse(levels, stats, shape, self.block, None) if (self.keep_map or not self.roi_only) else None
         values = []
-        for p in polygons:
-            box = polygon_box(p, shape)
-            mask = polygon_mask(p, box) if box is not None else None
-            if mask is None or not mask.any():
+        for box, mask in self._roi_masks(polygons, shape):
+            if mask is None:
                 values.append(np.zeros(0, np.float32))
                 continue
-            # shrink the box to the rows and columns the mask uses, then the map over that box only
-            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-            mask = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
-            x0, y0 = box[0] + int(cols[0]), box[1] + int(rows[0])
-            box = (x0, y0, x0 + mask.shape[1], y0 + mask.shape[0])
             if cd_map is not None:
                 region = cd_map[box[1] : box[3], box[0] : box[2]]
             else:
@@ -703,6 +767,21 @@ class ContrastDistanceTnud:
         k = int(math.floor(self.max_pixel_gate * int(n.sum()))) + 1
         top = np.stack([top_values(v, k) for v in values])
         return TnudResult(top_cd=top, roi_pixels=n, cd_map=cd_map if self.keep_map else None)
+
+    def _roi_masks(self, polygons, shape):
+        """Per polygon, the tight pixel box of its mask and the mask (``(None, None)`` when empty).
+
+        The ROIs come from the calibration, so they repeat frame after frame: the last few are kept.
+        """
+        key = (polygons.tobytes(), tuple(shape))
+        cache = self._mask_cache
+        hit = cache.get(key)
+        if hit is None:
+            hit = tuple(_tight_mask(p, shape) for p in polygons)
+            if len(cache) >= 8:
+                cache.pop(next(iter(cache)))
+            cache[key] = hit
+        return hit
 
     def label(self, result):
         """(2,) bool: non-uniform per ROI at this stage's gates and scope."""

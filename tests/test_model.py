@@ -122,3 +122,13 @@ def test_bad_input(fitted):
         GatedModel(factory).fit(Xn, y, label)
     empty = model.predict(np.empty((0, 3)), np.empty(0, bool))
     assert empty.mean.shape == empty.std_y.shape == (0,)
+
+
+def test_gated_prediction_carries_quantiles(fitted):
+    model, _, _, _ = fitted
+    Xt, _, lt = make_data(4, 5, seed=5)
+    pred = model.predict(Xt, lt)
+    direct = model.regressors["uniform"].predict(Xt[~lt])
+    np.testing.assert_array_equal(pred.q05[~lt], direct.q05)
+    np.testing.assert_array_equal(pred.q95[~lt], direct.q95)
+    assert np.all(pred.q05 < pred.mean) and np.all(pred.mean < pred.q95)

@@ -11,12 +11,19 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
 from tcp.stages import StageSpec
+from scipy import stats
+
 from tcp.stages.regressor import (
     ExactGPConfig,
     ExactGPRegressor,
+    Matern12Kernel,
+    Matern32Kernel,
     Matern52Kernel,
     Prediction,
+    RationalQuadraticKernel,
     RbfKernel,
+    cholesky_with_jitter,
+    predictive_distribution,
     stage_specs,
 )
 
@@ -185,7 +192,9 @@ def test_bad_input():
 def test_stage_specs_build_their_targets():
     specs = stage_specs()
     assert all(isinstance(s, StageSpec) for s in specs)
-    assert {(s.kind, s.name) for s in specs} == {("regressor", "exact_gp"), ("kernel", "rbf"), ("kernel", "matern52")}
+    assert {(s.kind, s.name) for s in specs} == {
+        ("regressor", "exact_gp"), ("regressor", "svgp"), ("kernel", "rbf"), ("kernel", "matern12"),
+        ("kernel", "matern32"), ("kernel", "matern52"), ("kernel", "rq")}
     for spec in specs:
         cfg = spec.config()
         module, _, attr = cfg._target_.rpartition(".")
@@ -210,3 +219,123 @@ def test_from_state_refuses_a_kernel_class_outside_tcp():
     del state["X_train"]
     with pytest.raises(ValueError, match="lacks the field 'X_train'"):
         ExactGPRegressor.from_state(state)
+
+
+# ---- kernels: closed forms ------------------------------------------------------------------------
+
+def closed_form(name, r2, alpha=None):
+    r = np.sqrt(r2)
+    return {
+        "rbf": lambda: np.exp(-0.5 * r2),
+        "matern12": lambda: np.exp(-r),
+        "matern32": lambda: (1 + math.sqrt(3) * r) * np.exp(-math.sqrt(3) * r),
+        "matern52": lambda: (1 + math.sqrt(5) * r + 5 / 3 * r2) * np.exp(-math.sqrt(5) * r),
+        "rq": lambda: (1 + r2 / (2 * alpha)) ** (-alpha),
+    }[name]()
+
+
+@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
+                                    RationalQuadraticKernel(), RbfKernel(ard=True), RationalQuadraticKernel(ard=True)],
+                         ids=lambda k: f"{k.name}{'-ard' if k.ard else ''}")
+def test_kernel_matrix_matches_closed_form(kernel):
+    rng = np.random.default_rng(20)
+    A, B = rng.normal(size=(9, 3)), rng.normal(size=(6, 3))
+    k = kernel.build(3)
+    ell = np.array([0.7, 1.3, 2.1]) if kernel.ard else np.array([1.4])
+    k.outputscale = 2.5
+    k.base_kernel.lengthscale = torch.as_tensor(ell, dtype=torch.float64).reshape(1, -1)
+    alpha = None
+    if kernel.name == "rq":
+        k.base_kernel.alpha = 0.8
+        alpha = float(k.base_kernel.alpha.detach())  # as stored (through the softplus constraint)
+    r2 = (((A[:, None, :] - B[None, :, :]) / ell) ** 2).sum(-1)
+    expected = 2.5 * closed_form(kernel.name, r2, alpha)
+    with torch.no_grad():
+        got = k(torch.as_tensor(A), torch.as_tensor(B)).to_dense().numpy()
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
+    # the numpy path used for one-point prediction agrees with GPyTorch's matrix too
+    np.testing.assert_allclose(kernel.cross_numpy(k, A, B), expected, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("kernel", [RbfKernel(), Matern32Kernel(), RationalQuadraticKernel()], ids=lambda k: k.name)
+def test_cached_posterior_equals_gpytorch_exact_predictive(kernel):
+    X, y = make_data(120, 3, seed=21)
+    Xt, _ = make_data(9, 3, seed=22)
+    reg = ExactGPRegressor(kernel=kernel, max_iter=30).fit(X, y)
+    for rows in (Xt, Xt[:1]):  # the batch path and the one-point path
+        mean, var = reg.latent(rows)
+        g_mean, g_var = reg.latent_gpytorch(rows)
+        np.testing.assert_allclose(mean, g_mean, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(var, g_var, rtol=1e-7, atol=1e-10)
+    one = reg.predict(Xt[:1])
+    many = reg.predict(Xt)
+    assert one.mean[0] == pytest.approx(many.mean[0], rel=1e-12)
+    assert one.std_y[0] == pytest.approx(many.std_y[0], rel=1e-10)
+    if kernel.name == "rq":
+        assert reg.info()["rq_alpha"] > 0
+
+
+# ---- target transform and quantiles ---------------------------------------------------------------
+
+def test_predictive_distribution_log_normal_matches_scipy():
+    mu, var_f, noise = np.array([-0.3, 0.4, 1.2]), np.array([0.05, 0.2, 0.6]), 0.1
+    p = predictive_distribution(mu, var_f, noise, "log")
+    s = np.sqrt(var_f + noise)
+    dist = stats.lognorm(s=s, scale=np.exp(mu))
+    np.testing.assert_allclose(p.mean, dist.mean(), rtol=1e-12)
+    np.testing.assert_allclose(p.std_y, dist.std(), rtol=1e-12)
+    np.testing.assert_allclose(p.q05, dist.ppf(0.05), rtol=1e-9)
+    np.testing.assert_allclose(p.q95, dist.ppf(0.95), rtol=1e-9)
+    np.testing.assert_allclose(p.std_f, stats.lognorm(s=np.sqrt(var_f), scale=np.exp(mu)).std(), rtol=1e-12)
+    g = predictive_distribution(mu, var_f, noise, "none")
+    np.testing.assert_allclose(g.q05, stats.norm(mu, s).ppf(0.05), rtol=1e-9)
+    np.testing.assert_allclose(g.q95, stats.norm(mu, s).ppf(0.95), rtol=1e-9)
+
+
+def test_log_target_fits_log_y_and_never_predicts_negative():
+    X, z = make_data(80, 2, seed=23)
+    y = np.exp(z - 3.0)
+    Xt, _ = make_data(30, 2, seed=24)
+    reg = ExactGPRegressor(target_transform="log", max_iter=50).fit(X, y)
+    plain = ExactGPRegressor(max_iter=50).fit(X, np.log(y))
+    p, q = reg.predict(Xt), plain.predict(Xt)  # the same GP on log y
+    np.testing.assert_allclose(p.q05, np.exp(q.q05), rtol=1e-6)
+    np.testing.assert_allclose(p.q95, np.exp(q.q95), rtol=1e-6)
+    np.testing.assert_allclose(p.mean, np.exp(q.mean + q.std_y**2 / 2), rtol=1e-6)
+    assert np.all(p.q05 > 0) and np.all(p.mean > 0)
+    reg2 = ExactGPRegressor.from_state(reg.get_state())
+    np.testing.assert_array_equal(reg2.predict(Xt).mean, p.mean)
+    assert reg.info()["target_transform"] == "log"
+    bad = y.copy()
+    bad[[3, 7]] = [0.0, -1.0]
+    with pytest.raises(ValueError, match=r"target_transform='log' needs y > 0, got 2 of 80 value\(s\) <= 0.*index 3, 7"):
+        ExactGPRegressor(target_transform="log").fit(X, bad)
+    with pytest.raises(ValueError, match=r"allowed: \['none', 'log'\]"):
+        ExactGPRegressor(target_transform="sqrt")
+
+
+# ---- covariance that will not factor -------------------------------------------------------------
+
+def test_cholesky_jitter_escalation_and_failure():
+    K = torch.ones(6, 6, dtype=torch.float64)  # rank one: singular
+    L, jitter, escalations = cholesky_with_jitter(K)
+    assert escalations >= 1 and jitter > 0
+    np.testing.assert_allclose((L @ L.T).numpy(), (K + jitter * torch.eye(6, dtype=torch.float64)).numpy(), atol=1e-12)
+    L, jitter, escalations = cholesky_with_jitter(torch.eye(4, dtype=torch.float64))
+    assert (jitter, escalations) == (0.0, 0)
+    bad = torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match="not positive definite even with jitter 0.0001"):
+        cholesky_with_jitter(bad)
+
+
+def test_duplicated_inputs_with_near_zero_noise_give_finite_predictions():
+    rng = np.random.default_rng(25)
+    X = rng.normal(size=(30, 2))
+    X = np.vstack([X, X, X])  # every input three times
+    y = np.sin(X[:, 0]) + X[:, 1] ** 2  # noise-free: the noise goes to its bound
+    reg = ExactGPRegressor(min_noise=1e-12, max_iter=100).fit(X, y)
+    info = reg.info()
+    assert {"jitter", "jitter_escalations"} <= set(info)
+    assert info["jitter_escalations"] == 0 or info["jitter"] > 0
+    pred = reg.predict(X[:5] + 0.01)
+    assert np.all(np.isfinite(pred.mean)) and np.all(np.isfinite(pred.std_y))

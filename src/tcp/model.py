@@ -124,19 +124,27 @@ class GatedModel:
         Returns
         -------
         Prediction
-            ``mean``, ``std_f``, ``std_y``, each ``(m,)`` float64, in the order of ``X``.
+            ``mean``, ``std_f``, ``std_y`` (and ``q05``, ``q95`` where every regressor used gives them),
+            each ``(m,)`` float64, in the order of ``X``.
         """
         self._require_fitted()
         X = _as_2d(X)
         label = _as_labels(non_uniform, X.shape[0])
         m = X.shape[0]
-        out = {f: np.full(m, np.nan) for f in ("mean", "std_f", "std_y")}
+        out = {f: np.full(m, np.nan) for f in ("mean", "std_f", "std_y", "q05", "q95")}
+        has_quantiles = True
         for k, name in enumerate(CLASSES):
             mask = label == k
             if mask.any():
                 pred = self.regressor_for(name).predict(X[mask])
                 for f in out:
-                    out[f][mask] = getattr(pred, f)
+                    value = getattr(pred, f, None)
+                    if value is None:
+                        has_quantiles = False
+                    else:
+                        out[f][mask] = value
+        if not has_quantiles:  # a regressor without quantiles: none for the whole prediction
+            out["q05"] = out["q95"] = None
         return Prediction(**out)
 
     def predict_pooled(self, X) -> Prediction:

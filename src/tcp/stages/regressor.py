@@ -25,9 +25,19 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Prediction:
+    """Predictive distribution per test point, each field ``(m,)`` float64 in target units.
+
+    ``mean`` and ``std_y`` are the mean and std of a new observation *y*; ``std_f`` is the std of the
+    latent function. ``q05`` / ``q95`` (optional, ``None`` where a regressor does not provide them) are
+    the 5 % and 95 % quantiles of *y*: ``mean -+ z std_y`` for a Gaussian predictive, the exact
+    log-normal quantiles under ``target_transform="log"``.
+    """
+
     mean: np.ndarray
     std_f: np.ndarray
     std_y: np.ndarray
+    q05: np.ndarray | None = None
+    q95: np.ndarray | None = None
 
 
 class Regressor(Protocol):
@@ -46,6 +56,7 @@ import importlib
 import math
 import time
 import warnings
+from statistics import NormalDist
 from typing import Any
 
 import gpytorch
@@ -94,6 +105,21 @@ class ScaledKernel:
     def _ard_dims(self, d):
         return d if self.ard else None
 
+    def profile(self, r2: np.ndarray, base) -> np.ndarray:
+        """The base kernel as a numpy function of the squared scaled distance ``r2 = |x - x'|^2 / lambda^2``
+        (``base``: the fitted GPyTorch base kernel, for shape parameters). Used on the single-point
+        prediction path, where a GPyTorch call costs more than the arithmetic; tested against
+        GPyTorch's own matrices. A subclass without one is evaluated through GPyTorch."""
+        raise NotImplementedError
+
+    def cross_numpy(self, covar_module, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``k(A, B)`` ``(len(A), len(B))`` in numpy float64 from the GPyTorch ``ScaleKernel``'s values."""
+        ell = covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1)
+        a, b = A / ell, B / ell
+        r2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
+        np.maximum(r2, 0.0, out=r2)
+        return float(covar_module.outputscale.detach()) * self.profile(r2, covar_module.base_kernel)
+
     def __repr__(self):
         return f"{type(self).__name__}(ard={self.ard})"
 
@@ -106,6 +132,9 @@ class RbfKernel(ScaledKernel):
     def base(self, d):
         return gpytorch.kernels.RBFKernel(ard_num_dims=self._ard_dims(d))
 
+    def profile(self, r2, base):
+        return np.exp(-0.5 * r2)
+
 
 class MaternKernel(ScaledKernel):
     """Matern kernel of smoothness ``nu`` (a class attribute: 0.5, 1.5 or 2.5) with output scale."""
@@ -115,12 +144,51 @@ class MaternKernel(ScaledKernel):
     def base(self, d):
         return gpytorch.kernels.MaternKernel(nu=self.nu, ard_num_dims=self._ard_dims(d))
 
+    def profile(self, r2, base):
+        r = np.sqrt(r2)
+        if self.nu == 0.5:
+            return np.exp(-r)
+        if self.nu == 1.5:
+            return (1.0 + math.sqrt(3) * r) * np.exp(-math.sqrt(3) * r)
+        if self.nu == 2.5:
+            return (1.0 + math.sqrt(5) * r + 5.0 / 3.0 * r2) * np.exp(-math.sqrt(5) * r)
+        raise NotImplementedError
+
+
+class Matern12Kernel(MaternKernel):
+    """Matern nu = 1/2 (exponential), ``sigma^2 exp(-r)``, ``r = |x - x'| / lambda``, with output scale."""
+
+    name = "matern12"
+    nu = 0.5
+
+
+class Matern32Kernel(MaternKernel):
+    """Matern nu = 3/2, ``sigma^2 (1 + sqrt(3) r) exp(-sqrt(3) r)``, with output scale."""
+
+    name = "matern32"
+    nu = 1.5
+
 
 class Matern52Kernel(MaternKernel):
-    """Matern nu = 5/2 with output scale."""
+    """Matern nu = 5/2, ``sigma^2 (1 + sqrt(5) r + 5 r^2 / 3) exp(-sqrt(5) r)``, with output scale."""
 
     name = "matern52"
     nu = 2.5
+
+
+class RationalQuadraticKernel(ScaledKernel):
+    """Rational quadratic, ``sigma^2 (1 + r^2 / (2 alpha))^(-alpha)``, ``r = |x - x'| / lambda``: a scale
+    mixture of squared exponentials; the shape ``alpha`` (> 0) is a hyperparameter fitted with the others
+    (``alpha -> inf`` is the squared exponential)."""
+
+    name = "rq"
+
+    def base(self, d):
+        return gpytorch.kernels.RQKernel(ard_num_dims=self._ard_dims(d))
+
+    def profile(self, r2, base):
+        alpha = float(base.alpha.detach().reshape(()))
+        return (1.0 + r2 / (2.0 * alpha)) ** (-alpha)
 
 
 @dataclass
@@ -130,8 +198,26 @@ class RbfKernelConfig:
 
 
 @dataclass
+class Matern12KernelConfig:
+    _target_: str = "tcp.stages.regressor.Matern12Kernel"
+    ard: bool = False
+
+
+@dataclass
+class Matern32KernelConfig:
+    _target_: str = "tcp.stages.regressor.Matern32Kernel"
+    ard: bool = False
+
+
+@dataclass
 class Matern52KernelConfig:
     _target_: str = "tcp.stages.regressor.Matern52Kernel"
+    ard: bool = False
+
+
+@dataclass
+class RationalQuadraticKernelConfig:
+    _target_: str = "tcp.stages.regressor.RationalQuadraticKernel"
     ard: bool = False
 
 
@@ -178,10 +264,56 @@ class _GaussianLML(torch.autograd.Function):
         if ctx.failed:
             raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
         L, alpha = ctx.saved_tensors
-        G = torch.outer(alpha, alpha)
-        G.sub_(torch.cholesky_inverse(L))
+        # K^{-1} by two triangular solves against the identity: torch.cholesky_inverse (LAPACK potri)
+        # measured 5-10x slower than this on the 2-core machine at n = 2300
+        G = torch.cholesky_solve(torch.eye(L.shape[0], dtype=L.dtype), L)
+        G.neg_()
+        G.add_(torch.outer(alpha, alpha))
         G.mul_(0.5 * grad)
         return G, None
+
+
+JITTERS = (0.0, 1e-8, 1e-6, 1e-4)
+"""Jitter tried in turn on the diagonal of a training covariance, times its mean diagonal."""
+
+
+def cholesky_with_jitter(K: torch.Tensor, jitters=JITTERS):
+    """Lower Cholesky factor of ``K + j I``, trying the relative jitters in turn.
+
+    Parameters
+    ----------
+    K : (n, n) torch.Tensor, float64
+        Symmetric training covariance (noise included).
+    jitters : sequence of float
+        Jitter to try, relative to ``mean(diag(K))``; the first that factors wins.
+
+    Returns
+    -------
+    L : (n, n) torch.Tensor
+    jitter : float
+        The absolute jitter added to the diagonal (0.0 when ``K`` factored as it is).
+    escalations : int
+        How many jitter levels failed before one worked.
+
+    Raises
+    ------
+    ValueError
+        When ``K`` does not factor even with the largest jitter.
+    """
+    scale = float(torch.diagonal(K).mean())
+    if not math.isfinite(scale) or scale <= 0:
+        raise ValueError(f"the training covariance has mean diagonal {scale!r}; expected a finite value > 0")
+    eye = torch.eye(K.shape[0], dtype=K.dtype)
+    for escalations, rel in enumerate(jitters):
+        jitter = rel * scale
+        L, info = torch.linalg.cholesky_ex(K + jitter * eye if jitter else K)
+        if int(info) == 0:
+            return L, jitter, escalations
+    raise ValueError(
+        f"the {K.shape[0]} x {K.shape[0]} training covariance is not positive definite even with jitter "
+        f"{jitters[-1]:g} x mean diagonal ({jitters[-1] * scale:.3g}) on the diagonal; tried relative jitters "
+        f"{list(jitters)}. Check for duplicated inputs with a near-zero noise (raise min_noise)"
+    )
 
 
 def _check_X(X, name="X"):
@@ -251,15 +383,87 @@ def resolve_class(dotted: str, kind: str, required: str):
     return obj
 
 
+TARGET_TRANSFORMS = ("none", "log")
+_Z95 = NormalDist().inv_cdf(0.95)  # 1.6448536...: the 5 % / 95 % quantiles are mu -+ _Z95 sigma
+
+
+def transform_target(y: np.ndarray, transform: str) -> np.ndarray:
+    """The target the GP is fitted on: ``y`` itself, or ``log(y)`` for ``transform="log"``.
+
+    Raises ``ValueError`` for an unknown transform, or for ``log`` with any ``y <= 0`` (saying how many).
+    """
+    if transform == "none":
+        return y
+    if transform == "log":
+        bad = ~(y > 0)
+        if bad.any():
+            rows = np.nonzero(bad)[0]
+            raise ValueError(
+                f"target_transform='log' needs y > 0, got {int(bad.sum())} of {y.size} value(s) <= 0 (first at index "
+                f"{', '.join(map(str, rows[:5]))}{' ...' if rows.size > 5 else ''}, value {y[rows[0]]!r}); "
+                f"use target_transform='none' or shift the target"
+            )
+        return np.log(y)
+    raise ValueError(f"target_transform {transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
+
+
+def predictive_distribution(mu, var_f, noise, transform: str = "none") -> Prediction:
+    """Predictive mean, stds and 5 %/95 % quantiles of *y* from a Gaussian posterior of the fitted target.
+
+    Parameters
+    ----------
+    mu, var_f : (m,) ndarray of float64
+        Posterior mean and variance of the latent function, in the units of the fitted target
+        (``y``, or ``log y`` under ``transform="log"``).
+    noise : float
+        Noise variance in the same units.
+    transform : {"none", "log"}
+
+    Returns
+    -------
+    Prediction
+        ``"none"``: ``mean = mu``, ``std_f = sqrt(var_f)``, ``std_y = sqrt(var_f + noise)``, quantiles
+        ``mu -+ 1.645 std_y``. ``"log"``: with ``s^2 = var_f + noise``, *y* is log-normal:
+        ``mean = exp(mu + s^2 / 2)``, ``std_y = sqrt((exp(s^2) - 1) exp(2 mu + s^2))``, quantiles
+        ``exp(mu -+ 1.645 s)``; ``std_f`` is the same log-normal std with ``var_f`` (that of ``exp(f)``).
+    """
+    var_f = np.maximum(np.asarray(var_f, dtype=np.float64), 0.0)
+    mu = np.asarray(mu, dtype=np.float64)
+    var_y = var_f + float(noise)
+    if transform == "none":
+        std_y = np.sqrt(var_y)
+        return Prediction(mean=mu, std_f=np.sqrt(var_f), std_y=std_y, q05=mu - _Z95 * std_y, q95=mu + _Z95 * std_y)
+    if transform == "log":
+        s_y = np.sqrt(var_y)
+        return Prediction(
+            mean=np.exp(mu + var_y / 2),
+            std_f=np.sqrt(np.expm1(var_f) * np.exp(2 * mu + var_f)),
+            std_y=np.sqrt(np.expm1(var_y) * np.exp(2 * mu + var_y)),
+            q05=np.exp(mu - _Z95 * s_y),
+            q95=np.exp(mu + _Z95 * s_y),
+        )
+    raise ValueError(f"target_transform {transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
+
+
+def _kernel_forward(covar_module, x1, x2=None, diag=False):
+    """Dense ``k(x1, x2)`` (or its diagonal) straight from the GPyTorch kernel's ``forward``, bypassing the
+    lazy ``__call__`` machinery (about 0.4 ms per call at one test point)."""
+    out = covar_module.forward(x1, x1 if x2 is None else x2, diag=diag)
+    return out.to_dense() if hasattr(out, "to_dense") else out
+
+
 class ExactGPRegressor:
     """Exact Gaussian-process regression (SPEC §7, thesis eq. 3.18-3.27), GPyTorch, float64.
 
     Inputs are standardised per feature and the target is standardised, both on the training set. The
     hyperparameters ``theta = (sigma^2, lambda, sigma_n^2)`` (output scale, length scale(s), noise)
     maximise the exact log marginal likelihood (L-BFGS, strong-Wolfe line search), which is computed by
-    Cholesky; prediction goes through the GPyTorch ``ExactGP`` under
-    ``gpytorch.settings.max_cholesky_size(max_cholesky_size)`` and ``fast_pred_var(False)``, so it too
-    is an exact Cholesky solve (GPyTorch's default switches to conjugate gradients above 800 points).
+    Cholesky with an analytic gradient. The GPyTorch ``ExactGP`` defines the model (its ``covar_module``
+    computes every kernel matrix); after fitting (and after :meth:`from_state`) the posterior is cached
+    once, as ``alpha = K^{-1} y`` and ``L^{-1}`` (``K = L L^T``, noise included), so a prediction is
+    ``mean = k_*^T alpha`` and ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` -- the exact Cholesky posterior,
+    equal to GPyTorch's under ``max_cholesky_size`` and ``fast_pred_var(False)`` (tested), without
+    GPyTorch refactorising the training covariance on each call.
 
     Parameters
     ----------
@@ -278,12 +482,18 @@ class ExactGPRegressor:
         Lower bound on the noise variance of the *standardised* target.
     min_samples : int
         Fewer training samples raise ``ValueError``.
+    target_transform : {"none", "log"}
+        ``"log"`` fits the GP to ``log(y)`` (every ``y`` must be > 0) and predicts the log-normal
+        distribution of ``y``: no predicted mean or quantile is negative.
 
     Notes
     -----
     A constant target (zero standard deviation) raises ``ValueError``: the marginal likelihood of a
     constant is unbounded (sigma^2 -> 0, sigma_n^2 -> min_noise), so any fitted GP would be arbitrary.
     A constant *feature* is left at 0 after standardisation (its std is taken as 1) and has no effect.
+    A training covariance that does not factor at the fitted hyperparameters (duplicated inputs with a
+    near-zero noise) gets a jitter on its diagonal, escalated through :data:`JITTERS` times its mean
+    diagonal; ``info()`` records ``jitter`` (absolute, standardised units) and ``jitter_escalations``.
     """
 
     OPTIMIZERS = ("lbfgs",)
@@ -298,6 +508,7 @@ class ExactGPRegressor:
         seed: int = 0,
         min_noise: float = 1e-6,
         min_samples: int = 3,
+        target_transform: str = "none",
     ):
         if kernel is None:
             kernel = RbfKernel()
@@ -305,6 +516,8 @@ class ExactGPRegressor:
             raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}")
         if optimizer not in self.OPTIMIZERS:
             raise ValueError(f"optimizer {optimizer!r} is unknown; allowed: {list(self.OPTIMIZERS)}")
+        if target_transform not in TARGET_TRANSFORMS:
+            raise ValueError(f"target_transform {target_transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
         for key, value, low in (("max_cholesky_size", max_cholesky_size, 1), ("max_iter", max_iter, 1),
                                 ("restarts", restarts, 0), ("min_samples", min_samples, 1)):
             if int(value) < low:
@@ -319,6 +532,7 @@ class ExactGPRegressor:
         self.seed = int(seed)
         self.min_noise = float(min_noise)
         self.min_samples = int(min_samples)
+        self.target_transform = str(target_transform)
         self._model = None
         self._info = {}
 
@@ -327,7 +541,8 @@ class ExactGPRegressor:
     def _config(self):
         return {"max_cholesky_size": self.max_cholesky_size, "optimizer": self.optimizer,
                 "max_iter": self.max_iter, "restarts": self.restarts, "seed": self.seed,
-                "min_noise": self.min_noise, "min_samples": self.min_samples}
+                "min_noise": self.min_noise, "min_samples": self.min_samples,
+                "target_transform": self.target_transform}
 
     def _settings(self):
         from contextlib import ExitStack
@@ -350,12 +565,13 @@ class ExactGPRegressor:
     # -- fitting ------------------------------------------------------------------------------------
 
     def fit(self, X, y):
-        """Standardise, maximise the exact LML, and keep the posterior. Returns ``self``.
+        """Standardise, maximise the exact LML, and cache the posterior. Returns ``self``.
 
         Parameters
         ----------
         X : (n, d) array_like of float
         y : (n,) array_like of float
+            With ``target_transform="log"``, every value must be > 0.
         """
         t0 = time.perf_counter()
         X = _check_X(X)
@@ -368,14 +584,15 @@ class ExactGPRegressor:
                 f"{n} training samples exceed max_cholesky_size={self.max_cholesky_size}: GPyTorch would leave "
                 f"the exact Cholesky solve; raise regressor.max_cholesky_size to at least {n}"
             )
-        y_std = float(y.std())
-        if not y_std > 1e-12 * max(1.0, abs(float(y.mean()))):
+        z = transform_target(y, self.target_transform)
+        z_std = float(z.std())
+        if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
         x_mean = X.mean(axis=0)
         x_std = X.std(axis=0)
         x_std = np.where(x_std > 0, x_std, 1.0)
         self._x_mean, self._x_std = x_mean, x_std
-        self._y_mean, self._y_std = float(y.mean()), y_std
+        self._y_mean, self._y_std = float(z.mean()), z_std
         self._X, self._y = X.copy(), y.copy()
         Xs, ys = self._standardised()
         model, likelihood = self._build(Xs, ys)
@@ -398,14 +615,18 @@ class ExactGPRegressor:
         self._model, self._likelihood = model, likelihood
         self._model.eval()
         self._likelihood.eval()
+        t_opt = time.perf_counter() - t0
+        cache = self._cache_posterior(Xs, ys)
         self._info = self._hyper_info()
         self._info.update(lml=float(best[0]), n_train=n, n_features=d, max_cholesky_size=self.max_cholesky_size,
-                          iterations=iterations, fit_seconds=time.perf_counter() - t0)
+                          iterations=iterations, optimise_seconds=t_opt, fit_seconds=time.perf_counter() - t0,
+                          target_transform=self.target_transform, **cache)
         return self
 
     def _standardised(self):
         Xs = torch.as_tensor((self._X - self._x_mean) / self._x_std, dtype=_DTYPE)
-        ys = torch.as_tensor((self._y - self._y_mean) / self._y_std, dtype=_DTYPE)
+        z = transform_target(self._y, self.target_transform)
+        ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         return Xs, ys
 
     @staticmethod
@@ -459,10 +680,33 @@ class ExactGPRegressor:
         return lml, its
 
     @torch.no_grad()
+    def _cache_posterior(self, Xs, ys) -> dict:
+        """Factor the training covariance once (jitter escalation if needed) and keep ``alpha``, ``L^{-1}``."""
+        with self._settings():
+            K = _kernel_forward(self._model.covar_module, Xs)
+        K.diagonal().add_(self._noise())
+        L, jitter, escalations = cholesky_with_jitter(K)
+        del K
+        self._alpha = torch.cholesky_solve(ys.unsqueeze(-1), L).squeeze(-1).numpy()
+        # Fortran order: what LAPACK / BLAS read in place (torch's factor is column-major already)
+        self._L = np.asfortranarray(L.numpy())
+        self._Xs = Xs
+        self._Xs_np = Xs.numpy()
+        self._jitter = float(jitter)
+        return {"jitter": float(jitter), "jitter_escalations": int(escalations)}
+
+    def _noise(self):
+        return float(self._likelihood.noise.detach().reshape(()))
+
+    @torch.no_grad()
     def _hyper_info(self):
         ck = self._model.covar_module
-        return {"outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale.mean()),
-                "noise": float(self._likelihood.noise.reshape(()))}
+        out = {"kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
+               "outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale.mean()),
+               "noise": self._noise()}
+        if hasattr(ck.base_kernel, "alpha"):
+            out["rq_alpha"] = float(ck.base_kernel.alpha.reshape(()))
+        return out
 
     # -- prediction ---------------------------------------------------------------------------------
 
@@ -470,8 +714,74 @@ class ExactGPRegressor:
         if self._model is None:
             raise RuntimeError("ExactGPRegressor is not fitted: call fit(X, y) or from_state(state) first")
 
+    def _standardise_X(self, X):
+        X = _check_X(X)
+        if X.shape[1] != self._X.shape[1]:
+            raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._X.shape[1]}")
+        return torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
+
+    @torch.no_grad()
+    def latent(self, X):
+        """Posterior mean and variance of the latent ``f`` from the cached factor, in *standardised*
+        units of the fitted target (``(z - y_mean) / y_std``, ``z = y`` or ``log y``).
+
+        ``mean = k_*^T alpha``, ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2``. One test point goes through
+        numpy and a single-threaded BLAS triangular solve (``dtrsv``): on a loaded 2-core machine the
+        thread pools of torch and a threaded BLAS cost milliseconds per call at this size. Several go
+        through LAPACK ``trtrs`` (a blocked, threaded triangular solve) in chunks of ``_PREDICT_CHUNK``.
+
+        Returns
+        -------
+        mean, var_f : (m,) ndarray of float64
+        """
+        from scipy.linalg import blas, solve_triangular
+
+        self._require_fitted()
+        Xs = self._standardise_X(X)
+        m = Xs.shape[0]
+        ck = self._model.covar_module
+        if m == 1 and self._has_numpy_kernel():
+            k = self.kernel.cross_numpy(ck, Xs.numpy(), self._Xs_np)[0]
+            v = blas.dtrsv(self._L, k, lower=1)
+            prior = float(ck.outputscale.detach())  # stationary: k(x, x) = sigma^2
+            return np.array([k @ self._alpha]), np.array([prior - v @ v])
+        mean = np.empty(m)
+        var_f = np.empty(m)
+        for i in range(0, m, _PREDICT_CHUNK):
+            xc = Xs[i:i + _PREDICT_CHUNK]
+            if self._has_numpy_kernel():
+                Ks = self.kernel.cross_numpy(ck, xc.numpy(), self._Xs_np)  # (mc, n)
+                prior = np.full(xc.shape[0], float(ck.outputscale.detach()))
+            else:
+                Ks = _kernel_forward(ck, xc, self._Xs).numpy()
+                prior = _kernel_forward(ck, xc, diag=True).numpy()
+            mean[i:i + xc.shape[0]] = Ks @ self._alpha
+            V = solve_triangular(self._L, Ks.T, lower=True, check_finite=False)  # (n, mc)
+            var_f[i:i + xc.shape[0]] = prior - np.einsum("ij,ij->j", V, V)
+        return mean, var_f
+
+    def _has_numpy_kernel(self):
+        if not hasattr(self, "_numpy_kernel"):
+            try:
+                self.kernel.profile(np.zeros((1, 1)), self._model.covar_module.base_kernel)
+                self._numpy_kernel = True
+            except (NotImplementedError, AttributeError):
+                self._numpy_kernel = False
+        return self._numpy_kernel
+
+    @torch.no_grad()
+    def latent_gpytorch(self, X):
+        """As :meth:`latent`, through GPyTorch's own exact predictive distribution (it refactorises the
+        training covariance per call: slow; kept as the reference the cached path is tested against)."""
+        self._require_fitted()
+        Xs = self._standardise_X(X)
+        with self._settings(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", gpytorch.utils.warnings.GPInputWarning)
+            post = self._model(Xs)
+            return post.mean.numpy().copy(), post.variance.numpy().copy()
+
     def predict(self, X) -> Prediction:
-        """Posterior predictive mean and standard deviations (eq. 3.26, 3.27) in target units.
+        """Posterior predictive distribution (eq. 3.26, 3.27) in target units.
 
         Parameters
         ----------
@@ -480,37 +790,22 @@ class ExactGPRegressor:
         Returns
         -------
         Prediction
-            ``mean``, ``std_f`` (latent f) and ``std_y`` (with the noise), each ``(m,)`` float64.
+            ``mean``, ``std_f`` (latent f), ``std_y`` (with the noise), ``q05``, ``q95``, each ``(m,)``
+            float64; log-normal under ``target_transform="log"`` (see :func:`predictive_distribution`).
         """
-        self._require_fitted()
-        X = _check_X(X)
-        if X.shape[1] != self._X.shape[1]:
-            raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._X.shape[1]}")
-        m = X.shape[0]
-        mean = np.empty(m)
-        var_f = np.empty(m)
-        Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
-        with torch.no_grad(), self._settings(), warnings.catch_warnings():
-            # predicting at the training inputs (training residuals) is intended here
-            warnings.simplefilter("ignore", gpytorch.utils.warnings.GPInputWarning)
-            for i in range(0, m, _PREDICT_CHUNK):
-                post = self._model(Xs[i:i + _PREDICT_CHUNK])
-                mean[i:i + _PREDICT_CHUNK] = post.mean.numpy()
-                var_f[i:i + _PREDICT_CHUNK] = post.variance.numpy()
-            noise = float(self._likelihood.noise.reshape(()))
-        var_f = np.maximum(var_f, 0.0)
-        return Prediction(
-            mean=mean * self._y_std + self._y_mean,
-            std_f=np.sqrt(var_f) * self._y_std,
-            std_y=np.sqrt(var_f + noise) * self._y_std,
-        )
+        mean_s, var_s = self.latent(X)
+        scale2 = self._y_std ** 2
+        return predictive_distribution(mean_s * self._y_std + self._y_mean, np.maximum(var_s, 0.0) * scale2,
+                                       self._noise() * scale2, self.target_transform)
 
     # -- state --------------------------------------------------------------------------------------
 
     def info(self) -> dict:
-        """Scalars to log: outputscale, lengthscale (mean over dimensions if ARD), noise (standardised
-        units), lml (total exact log marginal likelihood of the standardised training targets at the
-        optimum, nats, not per sample), n_train, n_features, max_cholesky_size, iterations, fit_seconds."""
+        """Scalars to log: kernel (name), outputscale, lengthscale (mean over dimensions if ARD), noise
+        (standardised units), rq_alpha (rational quadratic only), lml (total exact log marginal
+        likelihood of the standardised training targets at the optimum, nats, not per sample), n_train,
+        n_features, max_cholesky_size, iterations, optimise_seconds, fit_seconds, target_transform,
+        jitter (absolute, added to the diagonal of the cached factor) and jitter_escalations."""
         self._require_fitted()
         return dict(self._info)
 
@@ -534,7 +829,8 @@ class ExactGPRegressor:
 
     @classmethod
     def from_state(cls, state: dict) -> "ExactGPRegressor":
-        """Rebuild a fitted regressor from :meth:`get_state` without refitting."""
+        """Rebuild a fitted regressor from :meth:`get_state` without refitting (the posterior is cached
+        again from the saved training data and hyperparameters: one Cholesky factorisation)."""
         try:
             kernel_cls = resolve_class(state["kernel"]["class"], "kernel", "build")
             kernel = kernel_cls(**state["kernel"]["config"])
@@ -554,7 +850,9 @@ class ExactGPRegressor:
         model.eval()
         likelihood.eval()
         self._model, self._likelihood = model, likelihood
+        cache = self._cache_posterior(Xs, ys)
         self._info = info or {**self._hyper_info(), "n_train": self._X.shape[0]}
+        self._info.update(cache)
         return self
 
 
@@ -569,12 +867,272 @@ class ExactGPConfig:
     seed: int = 0
     min_noise: float = 1e-6
     min_samples: int = 3
+    target_transform: str = "none"
+
+
+# ---- sparse variational GP -----------------------------------------------------------------------
+
+
+class _SvgpModel(gpytorch.models.ApproximateGP):
+    """Zero-mean SVGP (Hensman et al. 2013): ``M`` learned inducing points, a full-covariance
+    natural-parameter variational distribution (for natural-gradient steps), whitened strategy."""
+
+    def __init__(self, inducing_points, covar_module):
+        q = gpytorch.variational.NaturalVariationalDistribution(inducing_points.shape[0]).to(_DTYPE)
+        strategy = gpytorch.variational.VariationalStrategy(self, inducing_points, q, learn_inducing_locations=True)
+        super().__init__(strategy)
+        self.mean_module = gpytorch.means.ZeroMean()
+        self.covar_module = covar_module
+
+    def forward(self, x):
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+class SvgpRegressor:
+    """Sparse variational GP regression past exact scale (GPyTorch ``ApproximateGP``), float64.
+
+    Same contract and the same standardisation as :class:`ExactGPRegressor`. ``num_inducing`` inducing
+    inputs start at a seeded random subset of the training inputs and are learned; the variational
+    distribution takes natural-gradient steps (``gpytorch.optim.NGD``, rate ``ngd_lr``) and the
+    hyperparameters and inducing inputs Adam steps (rate ``lr``), on minibatches of ``batch_size`` for
+    ``epochs`` passes, maximising the ELBO. Memory is ``O(batch_size M + M^2)`` beyond the data itself.
+
+    Parameters
+    ----------
+    kernel : ScaledKernel, optional
+        ``None`` means ``RbfKernel()``.
+    num_inducing, batch_size, epochs : int
+    lr, ngd_lr : float
+    seed : int
+        Inducing-point initialisation and minibatch order.
+    min_noise : float
+    min_samples : int
+    target_transform : {"none", "log"}
+    progress : bool
+        Show a tqdm bar over the epochs.
+    """
+
+    def __init__(self, kernel: Any = None, num_inducing: int = 512, batch_size: int = 1024, epochs: int = 20,
+                 lr: float = 0.01, ngd_lr: float = 0.1, seed: int = 0, min_noise: float = 1e-4,
+                 min_samples: int = 3, target_transform: str = "none", progress: bool = False):
+        if kernel is None:
+            kernel = RbfKernel()
+        if not callable(getattr(kernel, "build", None)):
+            raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}")
+        if target_transform not in TARGET_TRANSFORMS:
+            raise ValueError(f"target_transform {target_transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
+        for key, value, low in (("num_inducing", num_inducing, 1), ("batch_size", batch_size, 1),
+                                ("epochs", epochs, 1), ("min_samples", min_samples, 1)):
+            if int(value) < low:
+                raise ValueError(f"{key} must be >= {low}, got {value}")
+        for key, value in (("lr", lr), ("ngd_lr", ngd_lr), ("min_noise", min_noise)):
+            if not float(value) > 0:
+                raise ValueError(f"{key} must be > 0, got {value}")
+        self.kernel = kernel
+        self.num_inducing, self.batch_size, self.epochs = int(num_inducing), int(batch_size), int(epochs)
+        self.lr, self.ngd_lr, self.seed = float(lr), float(ngd_lr), int(seed)
+        self.min_noise, self.min_samples = float(min_noise), int(min_samples)
+        self.target_transform = str(target_transform)
+        self.progress = bool(progress)
+        self._model = None
+        self._info = {}
+
+    def _config(self):
+        return {"num_inducing": self.num_inducing, "batch_size": self.batch_size, "epochs": self.epochs,
+                "lr": self.lr, "ngd_lr": self.ngd_lr, "seed": self.seed, "min_noise": self.min_noise,
+                "min_samples": self.min_samples, "target_transform": self.target_transform}
+
+    def _build(self, inducing):
+        likelihood = gpytorch.likelihoods.GaussianLikelihood(
+            noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)).to(_DTYPE)
+        model = _SvgpModel(inducing, self.kernel.build(inducing.shape[1])).to(_DTYPE)
+        return model, likelihood
+
+    @staticmethod
+    def _settings():
+        from contextlib import ExitStack
+
+        stack = ExitStack()
+        stack.enter_context(gpytorch.settings.max_cholesky_size(10**6))  # M x M solves stay Cholesky
+        stack.enter_context(gpytorch.settings.cholesky_jitter(double_value=1e-8))
+        return stack
+
+    def fit(self, X, y):
+        """Standardise and maximise the ELBO by minibatch NGD + Adam. Returns ``self``."""
+        t0 = time.perf_counter()
+        X = _check_X(X)
+        y = _check_y(y, X.shape[0])
+        n, d = X.shape
+        if n < self.min_samples:
+            raise ValueError(f"SVGP needs at least min_samples={self.min_samples} training samples, got {n}")
+        z = transform_target(y, self.target_transform)
+        z_std = float(z.std())
+        if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
+            raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
+        x_std = X.std(axis=0)
+        self._x_mean, self._x_std = X.mean(axis=0), np.where(x_std > 0, x_std, 1.0)
+        self._y_mean, self._y_std = float(z.mean()), z_std
+        self._d = d
+        Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
+        gen = torch.Generator().manual_seed(self.seed)
+        m = min(self.num_inducing, n)
+        inducing = Xs[torch.randperm(n, generator=gen)[:m]].clone()
+        model, likelihood = self._build(inducing)
+        model.covar_module.outputscale = 1.0
+        model.covar_module.base_kernel.lengthscale = torch.full_like(model.covar_module.base_kernel.lengthscale,
+                                                                     math.sqrt(d))
+        likelihood.noise = max(0.1, 10 * self.min_noise)
+        model.train()
+        likelihood.train()
+        ngd = gpytorch.optim.NGD(model.variational_parameters(), num_data=n, lr=self.ngd_lr)
+        adam = torch.optim.Adam([*model.hyperparameters(), *likelihood.parameters()], lr=self.lr)
+        elbo = gpytorch.mlls.VariationalELBO(likelihood, model, num_data=n)
+        batch = min(self.batch_size, n)
+        steps = 0
+        epoch_elbo = float("nan")
+        epochs = range(self.epochs)
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            epochs = tqdm(epochs, desc="svgp", unit="epoch")
+        # GPyTorch initialises the variational distribution with torch's global RNG: seed a fork of it
+        with self._settings(), torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            for _ in epochs:
+                order = torch.randperm(n, generator=gen)
+                total = 0.0
+                for i in range(0, n, batch):
+                    idx = order[i:i + batch]
+                    ngd.zero_grad()
+                    adam.zero_grad()
+                    loss = -elbo(model(Xs[idx]), ys[idx])
+                    loss.backward()
+                    ngd.step()
+                    adam.step()
+                    total += float(loss.detach()) * idx.shape[0]
+                    steps += 1
+                epoch_elbo = -total / n
+                if not math.isfinite(epoch_elbo):
+                    raise RuntimeError(f"SVGP: the ELBO became non-finite after {steps} steps; lower lr / ngd_lr")
+        model.eval()
+        likelihood.eval()
+        self._model, self._likelihood = model, likelihood
+        self._info = self._hyper_info()
+        self._info.update(elbo_per_sample=epoch_elbo, n_train=n, n_features=d, num_inducing=m, steps=steps,
+                          fit_seconds=time.perf_counter() - t0, target_transform=self.target_transform)
+        return self
+
+    def _noise(self):
+        return float(self._likelihood.noise.detach().reshape(()))
+
+    @torch.no_grad()
+    def _hyper_info(self):
+        ck = self._model.covar_module
+        return {"kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
+                "outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale.mean()),
+                "noise": self._noise()}
+
+    def _require_fitted(self):
+        if self._model is None:
+            raise RuntimeError("SvgpRegressor is not fitted: call fit(X, y) or from_state(state) first")
+
+    @torch.no_grad()
+    def latent(self, X):
+        """Approximate posterior mean and variance of the latent ``f`` in standardised target units."""
+        self._require_fitted()
+        X = _check_X(X)
+        if X.shape[1] != self._d:
+            raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._d}")
+        Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        mean, var = np.empty(X.shape[0]), np.empty(X.shape[0])
+        with self._settings():
+            for i in range(0, X.shape[0], _PREDICT_CHUNK):
+                post = self._model(Xs[i:i + _PREDICT_CHUNK])
+                mean[i:i + _PREDICT_CHUNK] = post.mean.numpy()
+                var[i:i + _PREDICT_CHUNK] = post.variance.numpy()
+        return mean, var
+
+    def predict(self, X) -> Prediction:
+        """Approximate posterior predictive distribution in target units (see :class:`Prediction`)."""
+        mean_s, var_s = self.latent(X)
+        scale2 = self._y_std ** 2
+        return predictive_distribution(mean_s * self._y_std + self._y_mean, np.maximum(var_s, 0.0) * scale2,
+                                       self._noise() * scale2, self.target_transform)
+
+    def info(self) -> dict:
+        """Scalars to log: kernel, outputscale, lengthscale, noise (standardised units), elbo_per_sample
+        (last epoch's mean minibatch ELBO), n_train, n_features, num_inducing, steps, fit_seconds."""
+        self._require_fitted()
+        return dict(self._info)
+
+    def get_state(self) -> dict:
+        """Plain values and arrays: config, kernel, the model's and likelihood's parameters (inducing
+        inputs and variational parameters included) and the standardisation; no training data."""
+        self._require_fitted()
+        return {
+            "class": f"{type(self).__module__}.{type(self).__qualname__}",
+            "config": self._config(),
+            "kernel": {"class": f"{type(self.kernel).__module__}.{type(self.kernel).__qualname__}",
+                       "config": dict(self.kernel.get_config())},
+            "params": {k: v.detach().numpy().copy() for k, v in self._model.state_dict().items()},
+            "likelihood": {k: v.detach().numpy().copy() for k, v in self._likelihood.state_dict().items()},
+            "x_mean": self._x_mean.copy(), "x_std": self._x_std.copy(),
+            "y_mean": self._y_mean, "y_std": self._y_std,
+            "info": dict(self._info),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict) -> "SvgpRegressor":
+        """Rebuild a fitted SVGP from :meth:`get_state`."""
+        try:
+            kernel_cls = resolve_class(state["kernel"]["class"], "kernel", "build")
+            self = cls(kernel=kernel_cls(**state["kernel"]["config"]), **state["config"])
+            params = {k: torch.as_tensor(np.asarray(v), dtype=_DTYPE) for k, v in state["params"].items()}
+            lik = {k: torch.as_tensor(np.asarray(v), dtype=_DTYPE) for k, v in state["likelihood"].items()}
+            self._x_mean = np.asarray(state["x_mean"], dtype=np.float64)
+            self._x_std = np.asarray(state["x_std"], dtype=np.float64)
+            self._y_mean, self._y_std = float(state["y_mean"]), float(state["y_std"])
+            inducing = params["variational_strategy.inducing_points"]
+            info = dict(state.get("info", {}))
+        except KeyError as e:
+            raise ValueError(f"SVGP state lacks the field {e.args[0]!r}") from None
+        self._d = int(inducing.shape[1])
+        model, likelihood = self._build(torch.zeros_like(inducing))
+        model.load_state_dict(params)
+        likelihood.load_state_dict(lik)
+        model.eval()
+        likelihood.eval()
+        self._model, self._likelihood = model, likelihood
+        self._info = info or self._hyper_info()
+        return self
+
+
+@dataclass
+class SvgpConfig:
+    _target_: str = "tcp.stages.regressor.SvgpRegressor"
+    kernel: Any = None
+    num_inducing: int = 512
+    batch_size: int = 1024
+    epochs: int = 20
+    lr: float = 0.01
+    ngd_lr: float = 0.1
+    seed: int = 0
+    min_noise: float = 1e-4
+    min_samples: int = 3
+    target_transform: str = "none"
+    progress: bool = False
 
 
 def stage_specs():
     return [
         StageSpec("regressor", "exact_gp", ExactGPConfig,
                   "exact GP (GPyTorch, float64, Cholesky), hyperparameters by maximum marginal likelihood"),
+        StageSpec("regressor", "svgp", SvgpConfig,
+                  "sparse variational GP (GPyTorch, learned inducing points, minibatch NGD + Adam)"),
         StageSpec("kernel", "rbf", RbfKernelConfig, "squared exponential with output scale (eq. 3.21)"),
+        StageSpec("kernel", "matern12", Matern12KernelConfig, "Matern 1/2 (exponential) with output scale"),
+        StageSpec("kernel", "matern32", Matern32KernelConfig, "Matern 3/2 with output scale"),
         StageSpec("kernel", "matern52", Matern52KernelConfig, "Matern 5/2 with output scale"),
+        StageSpec("kernel", "rq", RationalQuadraticKernelConfig, "rational quadratic with output scale"),
     ]

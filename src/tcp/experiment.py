@@ -14,6 +14,7 @@ from tcp.data.dataset import build_samples
 from tcp.data.runlog import read_runlog
 from tcp.data.sources import fingerprint_runs, resolve_runs
 from tcp.data.splits import make_split
+from tcp.calibration import plot_reliability, reliability_curve
 from tcp.figures import write_data_figures
 from tcp.model import GatedModel
 
@@ -166,6 +167,10 @@ def _run(cfg, tr) -> float:
                   "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
     model.save(out / "model.npz", meta=model_meta)
     (out / "tables.txt").write_text(text + "\n")
+    curves = {"TNUD-gated" if tnud.enabled else "pooled": reliability_curve(y[test], gated.mean, gated.std_y)}
+    if tnud.enabled:
+        curves["no TNUD"] = reliability_curve(y[test], pooled.mean, pooled.std_y)
+    reliability = plot_reliability(out / "reliability.png", curves)
     fig = report.plot_predictions(y[test], gated.mean, gated.std_y, lt, out / "prediction_vs_truth.png",
                                   title=f"TNUD-gated GP, CD_gate={cd_gate}" if tnud.enabled else "pooled GP")
     run_report = {"skipped": skipped, "descriptor_notes": samples.report["notes"], "cache": samples.report["cache"],
@@ -179,6 +184,7 @@ def _run(cfg, tr) -> float:
     tr.log_dict(run_report, "report.json")
     tr.log_text(text, "tables.txt")
     tr.log_artifact(str(fig))
+    tr.log_artifact(str(reliability))
     for f in data_figs:
         tr.log_artifact(str(f), artifact_path="data")
     tr.log_artifact(str(out / "model.npz"))

@@ -72,6 +72,24 @@ def tnud_detection(samples, tnud_stage, cd_gates) -> list[dict]:
     return rows
 
 
+def evaluation_metrics(samples, tnud, label, train, test, pooled, gated, report_cd_gates) -> tuple[dict, list]:
+    """Sample counts per split and class, per-class metrics of both models, and TNUD's detection quality."""
+    y = samples.y
+    metrics = {}
+    for split, m in (("train", train), ("test", test)):
+        metrics[f"n.{split}.all"] = int(m.sum())
+        metrics[f"n.{split}.uniform"] = int((m & ~label).sum())
+        metrics[f"n.{split}.non_uniform"] = int((m & label).sum())
+    metrics.update(class_metrics(y[test], pooled.mean, pooled.std_y, label[test], "pooled"))
+    if tnud.enabled:
+        metrics.update(class_metrics(y[test], gated.mean, gated.std_y, label[test], "tnud"))
+    detection = tnud_detection(samples, tnud, list(report_cd_gates or []))
+    for r in detection:
+        metrics[f"detection.cd{r['cd_gate']:.2f}.precision"] = r["precision"]
+        metrics[f"detection.cd{r['cd_gate']:.2f}.recall"] = r["recall"]
+    return metrics, detection
+
+
 def stage_tags(cfg) -> dict:
     tags = {f"stage.{k}": str(cfg[k]["_target_"]).rsplit(".", 1)[-1] for k in STAGE_KINDS + ("regressor",)}
     kernel = cfg.regressor.get("kernel")
@@ -126,20 +144,8 @@ def _run(cfg, tr) -> float:
     timings["predict"] = time.perf_counter() - t
 
     lt = label[test]
-    metrics = {}
-    for split, m in (("train", train), ("test", test)):
-        metrics[f"n.{split}.all"] = int(m.sum())
-        metrics[f"n.{split}.uniform"] = int((m & ~label).sum())
-        metrics[f"n.{split}.non_uniform"] = int((m & label).sum())
-    metrics.update(class_metrics(y[test], pooled.mean, pooled.std_y, lt, "pooled"))
-    if tnud.enabled:
-        metrics.update(class_metrics(y[test], gated.mean, gated.std_y, lt, "tnud"))
-    detection = tnud_detection(samples, tnud, list(cfg.get("report_cd_gates") or []))
-    for r in detection:
-        metrics[f"detection.cd{r['cd_gate']:.2f}.precision"] = r["precision"]
-        metrics[f"detection.cd{r['cd_gate']:.2f}.recall"] = r["recall"]
-    for k, v in timings.items():
-        metrics[f"time.{k}_s"] = v
+    metrics, detection = evaluation_metrics(samples, tnud, label, train, test, pooled, gated, cfg.get("report_cd_gates"))
+    metrics.update({f"time.{k}_s": v for k, v in timings.items()})
 
     cd_gate = getattr(tnud, "cd_gate", None)
     text = report.thesis_tables(metrics, cd_gate, bool(tnud.enabled))

@@ -15,6 +15,7 @@ commands:
   simulate --out DIR     write simulated robot run logs (the format `data=folder` reads)
   plugins                list every registered stage by kind and name, and who provides it
   predict --model M IN   costs for new images, a folder, or a run log (CSV/JSON, overlays, costmap)
+  compare RUN|EXPERIMENT thesis Tables 4.1/4.3 and Fig. 4.4 across a sweep's child runs (MLflow)
   motion-stats [ROOT]    motion features per 0.25 m of travel of BorealTC-style IMU + wheel-speed CSV logs
 """
 
@@ -89,13 +90,19 @@ def predict(argv):
     return predict_main(argv)
 
 
+def compare(argv):
+    from tcp.compare import main as compare_main
+
+    return compare_main(argv)
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
     cmd, rest = argv[0], argv[1:]
-    commands = {"train": train, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats, "predict": predict}
+    commands = {"train": train, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats, "predict": predict, "compare": compare}
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)

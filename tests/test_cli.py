@@ -44,3 +44,17 @@ def test_bad_config_value_fails_with_its_name(tcp_exe, tmp_path):
     r = run(tcp_exe, "train", "data.preset=huge", "tracking=none", cwd=tmp_path)
     assert r.returncode != 0
     assert "data.preset='huge' is unknown; allowed: ['default', 'small']" in r.stderr
+
+
+@pytest.mark.slow
+def test_simulate_rosbag2_reads_back_as_the_same_run(tcp_exe, tmp_path):
+    from tcp.data.rosbag import read_rosbag
+
+    r = run(tcp_exe, "simulate", "--out", str(tmp_path / "bags"), "--runs", "1", "--frames", "4", "--format", "rosbag2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = run(tcp_exe, "simulate", "--out", str(tmp_path / "logs"), "--runs", "1", "--frames", "4")
+    assert r.returncode == 0, r.stderr[-3000:]
+    bag, folder = read_rosbag(tmp_path / "bags" / "run_000"), read_runlog(tmp_path / "logs" / "run_000")
+    assert bag.frame_id.tolist() == folder.frame_id.tolist()
+    assert abs(bag.imu_az - folder.imu_az).max() < 1e-9
+    assert (bag.load_image(2) == folder.load_image(2)).all()

@@ -61,13 +61,32 @@ def simulate(argv):
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--runs", type=int, default=None, help="number of runs")
     p.add_argument("--frames", type=int, default=None, help="frames per run")
+    p.add_argument("--format", default="folder", choices=["folder", "rosbag2"],
+                   help="folder: run-log folders (default); rosbag2: one ROS 2 bag per run (+ tcp_extrinsics.yaml)")
     a = p.parse_args(argv)
     overrides = {k: v for k, v in (("seed", a.seed), ("n_runs", a.runs), ("frames_per_run", a.frames)) if v is not None}
     cfg = sim_config({"preset": a.preset, "sim": overrides})
-    paths = simulate_dataset(cfg, a.out, progress=True)
+    if a.format == "folder":
+        paths = simulate_dataset(cfg, a.out, progress=True)
+    else:
+        import shutil
+        import tempfile
+
+        from tcp.data.rosbag import write_rosbag2
+        from tcp.data.runlog import read_runlog
+
+        a.out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=a.out) as tmp:
+            folders = simulate_dataset(cfg, tmp, progress=True)
+            paths = [write_rosbag2(read_runlog(f), a.out / f.name, overwrite=True) for f in folders]
+            for f in folders:
+                shutil.rmtree(f)
     for path in paths:
         print(path)
-    print(f"wrote {len(paths)} run log(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
+    if a.format == "folder":
+        print(f"wrote {len(paths)} run log(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
+    else:
+        print(f"wrote {len(paths)} ROS 2 bag(s); read one with tcp.data.rosbag.read_rosbag(path)")
     return 0
 
 

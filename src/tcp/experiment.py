@@ -119,7 +119,7 @@ def _run(cfg, tr) -> float:
     stages = build_stages(cfg)
     tnud = stages["tnud"]
     progress = bool(cfg.get("progress", True))
-    run_paths = resolve_runs(container(cfg.data), progress=progress)
+    run_paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=progress)
     timings["data"] = time.perf_counter() - t0
 
     t = time.perf_counter()

@@ -44,25 +44,27 @@ def sim_config(data_cfg):
     return dataclasses.replace(base, **overrides)
 
 
-def sim_cache_key(cfg) -> str:
+def sim_cache_key(cfg, robot=None) -> str:
+    from tcp.geometry import RobotGeometry
     from tcp.sim import SIM_VERSION
 
-    blob = json.dumps({"sim_version": SIM_VERSION, **dataclasses.asdict(cfg)}, sort_keys=True, default=str)
+    robot = robot or RobotGeometry()
+    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **dataclasses.asdict(cfg)}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def simulated_runs(cfg, progress=True) -> list[Path]:
-    """The run logs of a simulator config, simulated once and then reused from the cache."""
+def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
+    """The run logs of a simulator config and robot geometry, simulated once and then reused from the cache."""
     from tcp.sim import simulate_dataset
 
-    root = cache_root() / "sim" / sim_cache_key(cfg)
+    root = cache_root() / "sim" / sim_cache_key(cfg, robot)
     done = root / "COMPLETE"
     if not done.is_file():
         partial = root.with_name(root.name + ".building")
         if partial.exists():
             shutil.rmtree(partial)
         partial.mkdir(parents=True)
-        simulate_dataset(cfg, partial, progress=progress)
+        simulate_dataset(cfg, partial, progress=progress, robot=robot)
         (partial / "sim_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
         (partial / "COMPLETE").write_text("ok\n")
         if root.exists():
@@ -90,10 +92,17 @@ def folder_runs(paths) -> list[Path]:
     return runs
 
 
-def resolve_runs(data_cfg, progress=True) -> list[Path]:
+def resolve_runs(data_cfg, robot_cfg=None, progress=True) -> list[Path]:
+    """Run-log folders of the ``data`` config; ``robot_cfg`` (the ``robot`` group) is the simulated platform.
+
+    A recorded log carries its own robot geometry in run.yaml, which the pipeline uses.
+    """
     source = data_cfg.get("source")
     if source == "sim":
-        return simulated_runs(sim_config(data_cfg), progress=progress)
+        from tcp.geometry import RobotGeometry
+
+        robot = RobotGeometry.from_dict(dict(robot_cfg), source="config group 'robot'") if robot_cfg else None
+        return simulated_runs(sim_config(data_cfg), robot=robot, progress=progress)
     if source == "folder":
         return folder_runs(data_cfg.get("paths"))
     raise ConfigError(f"data.source={source!r} is unknown; allowed: {list(SOURCES)}")

@@ -64,12 +64,13 @@ def run_motion(cfg: SimConfig, world: TerrainWorld, robot: RobotGeometry):
     return t, z, v, motion, z_frames, t_frames
 
 
-def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None) -> Path:
+def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: RobotGeometry | None = None) -> Path:
     """Simulate run ``run_index`` of ``cfg`` into ``out_dir/run_XXX`` (a run-log folder) and return its path.
 
-    ``progress``: optional callable, called with 1 after each frame (e.g. ``tqdm.update``)."""
+    ``progress``: optional callable, called with 1 after each frame (e.g. ``tqdm.update``).
+    ``robot``: the platform geometry (default: the Pioneer 3-AT class robot of SPEC §1)."""
     cfg.validate()
-    robot = RobotGeometry()
+    robot = robot or RobotGeometry()
     cal = thesis_calibration()
     name = f"run_{run_index:03d}"
     root = Path(out_dir) / name
@@ -114,11 +115,12 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None) -> Path
     return writer.close()
 
 
-def _simulate_run_job(cfg, k, out_root, queue):
-    return simulate_run(cfg, k, out_root, progress=lambda n=1: queue.put(n))
+def _simulate_run_job(cfg, k, out_root, queue, robot):
+    return simulate_run(cfg, k, out_root, progress=lambda n=1: queue.put(n), robot=robot)
 
 
-def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: int | None = None) -> list[Path]:
+def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: int | None = None,
+                     robot: RobotGeometry | None = None) -> list[Path]:
     """Simulate ``cfg.n_runs`` runs into ``out_root/run_000``, ``run_001``, ...; returns their paths.
 
     Runs are independent (each seeded by ``cfg.seed`` and its index), so they are simulated in parallel
@@ -140,11 +142,11 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
     workers = max(1, min(int(workers), cfg.n_runs))
     with tqdm(total=cfg.n_runs * cfg.frames_per_run, desc="simulate", unit="frame", disable=not progress) as bar:
         if workers == 1:
-            return [simulate_run(cfg, k, out_root, progress=bar.update) for k in range(cfg.n_runs)]
+            return [simulate_run(cfg, k, out_root, progress=bar.update, robot=robot) for k in range(cfg.n_runs)]
         ctx = mp.get_context("spawn")
         with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
             q = manager.Queue()
-            futures = [ex.submit(_simulate_run_job, cfg, k, out_root, q) for k in range(cfg.n_runs)]
+            futures = [ex.submit(_simulate_run_job, cfg, k, out_root, q, robot) for k in range(cfg.n_runs)]
             while not all(f.done() for f in futures):
                 try:
                     bar.update(q.get(timeout=0.5))

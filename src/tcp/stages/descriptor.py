@@ -34,6 +34,18 @@ class Descriptor(Protocol):
     def feature_names(self) -> list[str]: ...
 
 
+def check_gray_patches(patches, who: str) -> np.ndarray:
+    """Validate a descriptor's input: a ``(N, h, w)`` ``uint8`` array (the contract above).
+
+    Raises ``ValueError`` naming ``who`` (e.g. ``"Sfta.transform"``), what was expected and what was
+    received. Every gray-patch descriptor, built in or plugin, uses this check.
+    """
+    if not isinstance(patches, np.ndarray) or patches.dtype != np.uint8 or patches.ndim != 3:
+        got = f"shape {patches.shape} and dtype {patches.dtype}" if isinstance(patches, np.ndarray) else type(patches).__name__
+        raise ValueError(f"{who} expects gray patches of shape (N, h, w) and dtype uint8, got {got}")
+    return patches
+
+
 # ---- built-in stages below ----------------------------------------------------------------------
 #
 # SFTA (SPEC §5; thesis §3.3.3; Costa, Humpire-Mamani and Traina 2012), as small pure functions:
@@ -739,13 +751,7 @@ class Sfta:
         -------
         X : (N, d) float64 ndarray
         """
-        if not isinstance(patches, np.ndarray) or patches.dtype != np.uint8 or patches.ndim != 3:
-            got = (
-                f"shape {patches.shape} and dtype {patches.dtype}"
-                if isinstance(patches, np.ndarray)
-                else type(patches).__name__
-            )
-            raise ValueError(f"Sfta.transform expects gray patches of shape (N, h, w) and dtype uint8, got {got}")
+        check_gray_patches(patches, "Sfta.transform")
         out = np.empty((patches.shape[0], self.dim), dtype=np.float64)
         if patches.shape[0] == 0:
             return out

@@ -23,6 +23,7 @@ from skimage.feature import local_binary_pattern
 
 from tcp.errors import ConfigError
 from tcp.stages import StageSpec
+from tcp.stages.descriptor import check_gray_patches
 
 # method -> number of histogram bins for P sampling points (skimage's code ranges)
 METHODS = {
@@ -251,9 +252,7 @@ class Lbp:
         -------
         X : (N, d) float64 ndarray
         """
-        if not isinstance(patches, np.ndarray) or patches.dtype != np.uint8 or patches.ndim != 3:
-            got = f"shape {patches.shape} and dtype {patches.dtype}" if isinstance(patches, np.ndarray) else type(patches).__name__
-            raise ValueError(f"Lbp.transform expects gray patches of shape (N, h, w) and dtype uint8, got {got}")
+        check_gray_patches(patches, "Lbp.transform")
         out = np.empty((patches.shape[0], self.dim), dtype=np.float64)
         if patches.shape[0] == 0:
             return out

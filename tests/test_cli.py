@@ -50,11 +50,22 @@ def test_bad_config_value_fails_with_its_name(tcp_exe, tmp_path):
 def test_simulate_rosbag2_reads_back_as_the_same_run(tcp_exe, tmp_path):
     from tcp.data.rosbag import read_rosbag
 
-    r = run(tcp_exe, "simulate", "--out", str(tmp_path / "bags"), "--runs", "1", "--frames", "4", "--format", "rosbag2")
+    r = run(tcp_exe, "simulate", "--out", str(tmp_path / "bags"), "--runs", "1", "--frames", "8", "--format", "rosbag2")
     assert r.returncode == 0, r.stderr[-3000:]
-    r = run(tcp_exe, "simulate", "--out", str(tmp_path / "logs"), "--runs", "1", "--frames", "4")
+    r = run(tcp_exe, "simulate", "--out", str(tmp_path / "logs"), "--runs", "1", "--frames", "8")
     assert r.returncode == 0, r.stderr[-3000:]
     bag, folder = read_rosbag(tmp_path / "bags" / "run_000"), read_runlog(tmp_path / "logs" / "run_000")
     assert bag.frame_id.tolist() == folder.frame_id.tolist()
     assert abs(bag.imu_az - folder.imu_az).max() < 1e-9
     assert (bag.load_image(2) == folder.load_image(2)).all()
+    # a bag is a training data source like a run-log folder, and gives the same samples
+    from tcp.data.sources import folder_runs
+
+    assert folder_runs([tmp_path / "bags"]) == [tmp_path / "bags" / "run_000"]
+    outs = []
+    for d in ("bags", "logs"):
+        r = run(tcp_exe, "train", "data=folder", f"data.paths=[{tmp_path / d}]", "tracking=none", "progress=false",
+                "split.test_fraction=0.25", cwd=tmp_path)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+        outs.append(r.stdout[r.stdout.index("Samples per TNUD class"):r.stdout.index("(test samples")])
+    assert outs[0] == outs[1]

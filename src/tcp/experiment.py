@@ -11,8 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tcp import evaluate, plugins, report
 from tcp.data.dataset import build_samples
-from tcp.data.runlog import read_runlog
-from tcp.data.sources import fingerprint_runs, resolve_runs
+from tcp.data.sources import fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import make_split
 from tcp.calibration import plot_reliability, reliability_curve
 from tcp.figures import write_data_figures
@@ -167,7 +166,7 @@ def _run(cfg, tr) -> float:
     out.mkdir(parents=True, exist_ok=True)
     data_figs = write_data_figures(run_paths, out / "data_figures", roi_stage=stages["roi"],
                                    window=cfg.pairing.get("window", "wheels"))
-    first_run = read_runlog(run_paths[0])
+    first_run = read_run(run_paths[0])
     model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled),
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
                   "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}

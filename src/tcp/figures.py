@@ -24,7 +24,8 @@ import numpy as np
 
 from tcp.data.io import atomic_path
 from tcp.data.pairing import WINDOWS, pair_frames
-from tcp.data.runlog import RunLog, read_runlog
+from tcp.data.runlog import RunLog
+from tcp.data.sources import read_run
 from tcp.stages.roi import WheelTrackRoi, wheel_track_corners
 
 CONTACT_SHEET = "contact_sheet.png"
@@ -214,7 +215,7 @@ def contact_sheet(run_paths, out_png, per_type=4, roi_stage=None, thumb_width=38
     if not (isinstance(thumb_width, (int, np.integer)) and thumb_width >= 16):
         raise ValueError(f"thumb_width must be an integer >= 16 (pixels), got {thumb_width!r}")
     roi_stage = roi_stage or WheelTrackRoi()
-    runs = [read_runlog(p) for p in run_paths]
+    runs = [read_run(p) for p in run_paths]
     truths = [frame_truth(r, roi_stage) for r in runs]
     any_truth = any(t is not None for t in truths)
     cand_run, cand_idx, cand_ter, cand_has = [], [], [], []
@@ -351,7 +352,7 @@ def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_s
         raise ValueError(f"x_axis must be one of ['time', 'distance'], got {x_axis!r}")
     if max_seconds is not None and not (np.isfinite(max_seconds) and max_seconds > 0):
         raise ValueError(f"max_seconds must be > 0 or None, got {max_seconds!r}")
-    run = read_runlog(run_path)
+    run = read_run(run_path)
     seg = trace_segments(run, roi_stage, window, min_speed, max_imu_gap)
     t_start = float(run.imu_t[0])
     t_end = float(run.imu_t[-1]) if max_seconds is None else t_start + float(max_seconds)

@@ -24,8 +24,8 @@ import numpy as np
 
 from tcp.data.io import atomic_path
 from tcp.data.pairing import pair_frames
-from tcp.data.runlog import RunLog, read_runlog
-from tcp.data.sources import cache_root, fingerprint_runs
+from tcp.data.runlog import RunLog
+from tcp.data.sources import cache_root, fingerprint_runs, read_run
 from tcp.errors import FrameError
 
 CACHE_VERSION = "1"
@@ -252,7 +252,7 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     })
     per_run, report = [], {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
     for path in run_paths:
-        run = read_runlog(path)
+        run = read_run(path)
         fp = fingerprint_runs([path])
         cache_file = cache_root() / "features" / key / f"{run.name}-{fp}.npz"
         if use_cache and cache_file.is_file():

@@ -73,22 +73,43 @@ def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
     return sorted(p for p in root.iterdir() if (p / "run.yaml").is_file())
 
 
+def is_bag(p: Path) -> bool:
+    """A ROS 2 bag folder (metadata.yaml) or a ROS 1 ``.bag`` file."""
+    return (p.is_dir() and (p / "metadata.yaml").is_file()) or (p.is_file() and p.suffix == ".bag")
+
+
+def is_run(p: Path) -> bool:
+    return (p / "run.yaml").is_file() or is_bag(p)
+
+
+def read_run(path):
+    """A run from a run-log folder or a ROS bag (read with the default topics and its tcp_extrinsics.yaml)."""
+    path = Path(path)
+    if is_bag(path):
+        from tcp.data.rosbag import read_rosbag
+
+        return read_rosbag(path)
+    from tcp.data.runlog import read_runlog
+
+    return read_runlog(path)
+
+
 def folder_runs(paths) -> list[Path]:
-    """Run-log folders named in ``data.paths``: each a run log (has run.yaml) or a folder of run logs."""
+    """Runs named in ``data.paths``: each a run log, a ROS bag, or a folder holding run logs and/or bags."""
     if not paths:
-        raise ConfigError("data.source=folder needs data.paths: a list of run-log folders")
+        raise ConfigError("data.source=folder needs data.paths: a list of run-log folders or ROS bags")
     runs = []
     for p in paths:
         p = Path(p).expanduser()
-        if (p / "run.yaml").is_file():
+        if is_run(p):
             runs.append(p)
         elif p.is_dir():
-            sub = sorted(q for q in p.iterdir() if (q / "run.yaml").is_file())
+            sub = sorted(q for q in p.iterdir() if is_run(q))
             if not sub:
-                raise InputError(p, "holds no run log (no run.yaml in it or in its sub-folders)")
+                raise InputError(p, "holds no run log or ROS bag (no run.yaml, metadata.yaml or .bag in it or in its sub-folders)")
             runs.extend(sub)
         else:
-            raise InputError(p, "run-log folder not found")
+            raise InputError(p, "run-log folder or bag not found")
     return runs
 
 
@@ -109,10 +130,17 @@ def resolve_runs(data_cfg, robot_cfg=None, progress=True) -> list[Path]:
 
 
 def fingerprint_runs(runs) -> str:
-    """A content fingerprint of run logs: their metadata, tables and image file names and sizes."""
+    """A content fingerprint of run logs (metadata, tables, image names and sizes) and bags (file names and sizes)."""
     h = hashlib.sha256()
     for root in runs:
         root = Path(root)
+        if is_bag(root):
+            files = [root] if root.is_file() else sorted(q for q in root.iterdir() if q.is_file())
+            for f in files:
+                h.update(f"{f.name}:{f.stat().st_size}".encode())
+                if f.suffix == ".yaml":
+                    h.update(f.read_bytes())
+            continue
         for name in ("run.yaml", "frames.csv", "imu.csv", "wheels.csv", "odometry.csv"):
             f = root / name
             if f.is_file():

@@ -317,12 +317,9 @@ def plot_rmse_vs_gate(rows: list[RunRow], path) -> Path:
     ax.set_title("RMSE against CD_gate (thesis Fig. 4.4)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    from tcp import report
+
+    return report.save_figure(fig, path)
 
 
 def plot_best_predictions(client, best: RunRow, path) -> Path | None:

@@ -68,9 +68,18 @@ def plot_predictions(y, mean, std, label, path, title=""):
     axes[0].set_ylabel("peak-to-peak vertical acceleration, g")
     axes[0].legend(loc="upper left")
     fig.suptitle(title)
+    return save_figure(fig, path)
+
+
+def save_figure(fig, path, dpi=100) -> Path:
+    """Write a matplotlib figure as a PNG (temporary file, then rename) and close it."""
+    import matplotlib.pyplot as plt
+
+    from tcp.data.io import atomic_path
+
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
     plt.close(fig)
     return path

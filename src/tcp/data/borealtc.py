@@ -348,8 +348,20 @@ def _median(v):
     return float(np.median(v)) if v.size else float("nan")
 
 
+class _FeatureSummary:
+    """Per-feature medians and counts of finite values, from a ``values`` mapping of feature -> array."""
+
+    @property
+    def medians(self) -> dict:
+        return {f: _median(v) for f, v in self.values.items()}
+
+    @property
+    def counts(self) -> dict:
+        return {f: int(np.isfinite(v).sum()) for f, v in self.values.items()}
+
+
 @dataclass
-class RunStats:
+class RunStats(_FeatureSummary):
     """Motion features of the kept segments of one run."""
 
     terrain: str
@@ -370,17 +382,10 @@ class RunStats:
     def n_segments(self) -> int:
         return int(self.mean_speed.size)
 
-    @property
-    def medians(self) -> dict:
-        return {f: _median(v) for f, v in self.values.items()}
-
-    @property
-    def counts(self) -> dict:
-        return {f: int(np.isfinite(v).sum()) for f, v in self.values.items()}
 
 
 @dataclass
-class ClassStats:
+class ClassStats(_FeatureSummary):
     """A terrain class: its runs' kept segments pooled (every segment weighs the same in the median)."""
 
     terrain: str
@@ -399,13 +404,6 @@ class ClassStats:
     def dropped(self) -> Counter:
         return sum((r.dropped for r in self.runs), Counter())
 
-    @property
-    def medians(self) -> dict:
-        return {f: _median(v) for f, v in self.values.items()}
-
-    @property
-    def counts(self) -> dict:
-        return {f: int(np.isfinite(v).sum()) for f, v in self.values.items()}
 
 
 @dataclass

@@ -12,6 +12,12 @@ spread over the worker processes ``simulate_dataset`` would use here (one per co
 ``--full`` builds the default data set for real (about 5 minutes on two idle cores) with
 ``simulate_dataset``, as ``make run`` does on a cold cache.
 
+``--stats`` prints the statistics of the default data set (``data=sim_default``, simulated once and
+cached like ``make run`` does) against the targets of issue 3 (:mod:`tcp.sim.stats`): the median
+peak-to-peak per terrain type without and with an artifact, the accelerometer at rest, the class balance
+at CD_gate 0.35 and 0.5, and the lighting drawn per run. It runs the default image stages over the data
+set (or reads the feature cache).
+
 Peak memory: ``resource.getrusage`` ru_maxrss of this process and, separately, of its largest child
 (the ``--full`` workers). The load average is printed before and after: the machine may be shared.
 """
@@ -48,12 +54,35 @@ def fmt_s(s: float) -> str:
     return f"{s:.1f} s" if s < 120 else f"{s / 60:.1f} min"
 
 
+def default_statistics() -> str:
+    """The statistics of the default data set (cached simulation and features), formatted."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+    from tcp.data.dataset import build_samples
+    from tcp.data.sources import resolve_runs
+    from tcp.experiment import STAGE_KINDS, build_stages
+    from tcp.sim.stats import dataset_statistics
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train")
+    paths = resolve_runs(OmegaConf.to_container(cfg.data, resolve=True), OmegaConf.to_container(cfg.robot, resolve=True))
+    stages = build_stages(cfg)
+    cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
+    samples = build_samples(paths, stages, cfgs, OmegaConf.to_container(cfg.pairing, resolve=True))
+    return f"Default data set ({len(paths)} runs, {len(samples)} samples)\n" + dataset_statistics(paths, samples, stages["tnud"])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, nargs="+", default=[4, 12], help="run sizes (frames) to time")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--full", action="store_true", help="also build the default data set (SimConfig()) and time it")
     ap.add_argument("--workers", type=int, default=None, help="--full: simulate_dataset workers (default: one per core)")
+    ap.add_argument("--stats", action="store_true", help="print the default data set's statistics against their targets")
     args = ap.parse_args(argv)
     if any(n < 1 for n in args.frames) or args.repeats < 1:
         ap.error("--frames and --repeats must be >= 1")
@@ -101,6 +130,9 @@ def main(argv=None) -> int:
         nf = default.n_runs * default.frames_per_run
         print(f"\nDefault data set, measured (simulate_dataset, workers={args.workers or workers}): {fmt_s(wall)}, "
               f"{nf / wall:.2f} frames/s, {size / 2**20:.0f} MiB on disk")
+
+    if args.stats:
+        print("\n" + default_statistics())
 
     print(f"\nPeak memory (ru_maxrss): this process {peak_mib(resource.RUSAGE_SELF):.0f} MiB, "
           f"largest child {peak_mib(resource.RUSAGE_CHILDREN):.0f} MiB")

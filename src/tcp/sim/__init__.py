@@ -4,7 +4,7 @@
 :func:`tcp.data.runlog.read_runlog` reads) with a ``truth/`` folder each (:mod:`tcp.sim.truth`).
 """
 
-SIM_VERSION = "2"
+SIM_VERSION = "3"
 """Bump when the simulator's output for a given config changes: it keys the simulated-data cache."""
 
 from tcp.sim.config import SimConfig, sim_small_config

@@ -13,7 +13,7 @@ from tcp.errors import ConfigError
 
 
 def _types():
-    return ["gravel", "grass", "asphalt", "woodchip", "granulated_asphalt"]
+    return ["gravel", "grass", "asphalt", "woodchip", "granulated_asphalt", "tiles", "wood", "stones"]
 
 
 @dataclass
@@ -41,10 +41,10 @@ class SimConfig:
 
     # -- terrain patches (lists aligned with terrain_types) ------------------------------------------
     terrain_types: list = field(default_factory=_types)
-    terrain_rms_height: list = field(default_factory=lambda: [0.0035, 0.0030, 0.0006, 0.0045, 0.0015])  # m
-    terrain_hurst: list = field(default_factory=lambda: [0.55, 0.75, 0.8, 0.5, 0.6])
-    terrain_artifact_scale: list = field(default_factory=lambda: [1.0, 1.0, 0.6, 1.2, 0.8])  # x artifact rates
-    terrain_root_fraction: list = field(default_factory=lambda: [0.0, 0.3, 0.0, 0.4, 0.0])  # share of roots
+    terrain_rms_height: list = field(default_factory=lambda: [0.0030, 0.0030, 0.0006, 0.0045, 0.0015, 0.0009, 0.0013, 0.0045])  # m
+    terrain_hurst: list = field(default_factory=lambda: [0.55, 0.75, 0.8, 0.5, 0.6, 0.85, 0.8, 0.4])
+    terrain_artifact_scale: list = field(default_factory=lambda: [1.0, 1.0, 0.6, 1.2, 0.8, 0.3, 0.3, 1.0])  # x artifact rates
+    terrain_root_fraction: list = field(default_factory=lambda: [0.0, 0.3, 0.0, 0.4, 0.0, 0.0, 0.0, 0.0])  # share of roots
     patch_length_min: float = 4.0  # m
     patch_length_max: float = 12.0  # m
     patch_blend: float = 0.06  # m, width of the (ragged) transition between patches
@@ -52,7 +52,7 @@ class SimConfig:
     roughness_wavelength_min: float = 0.008  # m, shortest fBm octave (2 heightfield cells)
 
     # -- artifacts (stones and roots) ----------------------------------------------------------------
-    artifact_track_rate: float = 0.45  # artifacts per metre of path in each wheel-track band
+    artifact_track_rate: float = 0.95  # artifacts per metre of path in each wheel-track band
     artifact_track_band_min: float = 0.12  # m, |x| of the band's inner edge (wheel track 0.15-0.25)
     artifact_track_band_max: float = 0.28  # m
     artifact_field_density: float = 0.25  # artifacts per m^2 elsewhere in view (scenery)
@@ -89,8 +89,13 @@ class SimConfig:
     # -- camera and rendering ----------------------------------------------------------------------
     # The sun ahead and to the right, fairly low: stones face the camera with their shaded side and cast
     # their shadows towards it, the high-contrast look of stones in the thesis's field photographs.
-    sun_elevation_deg: float = 25.0
-    sun_azimuth_deg: float = 30.0  # from +z (forward) towards +x (right)
+    # Each run draws its sun uniformly within these ranges (azimuth from +z, forward, towards +x, right)
+    # and its exposure within +-exposure_jitter (relative): runs on different days and hours.
+    sun_elevation_min_deg: float = 20.0
+    sun_elevation_max_deg: float = 32.0
+    sun_azimuth_min_deg: float = 15.0
+    sun_azimuth_max_deg: float = 45.0
+    exposure_jitter: float = 0.06
     ambient: float = 0.03  # share of sky light on a flat surface (clear day: dark cast shadows)
     contact_darkening: float = 0.97  # light lost in the crevice around an artifact's base (0..1)
     exposure: float = 0.9  # linear radiance of albedo 1 on flat ground in sunlight
@@ -136,6 +141,13 @@ class SimConfig:
             raise ConfigError(f"sim.physics_rate ({self.physics_rate}) must be >= sim.imu_rate ({self.imu_rate})")
         if self.artifact_height_max < self.artifact_height_min:
             raise ConfigError("sim.artifact_height_max must be >= sim.artifact_height_min")
+        for lo, hi in (("sun_elevation_min_deg", "sun_elevation_max_deg"), ("sun_azimuth_min_deg", "sun_azimuth_max_deg")):
+            if getattr(self, hi) < getattr(self, lo):
+                raise ConfigError(f"sim.{hi} ({getattr(self, hi)}) must be >= sim.{lo} ({getattr(self, lo)})")
+        if not (0.0 < self.sun_elevation_min_deg and self.sun_elevation_max_deg < 90.0):
+            raise ConfigError("sim.sun_elevation_min_deg / max_deg: the sun must stand between 0 and 90 degrees")
+        if not 0.0 <= self.exposure_jitter < 1.0:
+            raise ConfigError(f"sim.exposure_jitter: must be in [0, 1), got {self.exposure_jitter!r}")
         if self.patch_length_max < self.patch_length_min:
             raise ConfigError("sim.patch_length_max must be >= sim.patch_length_min")
         if self.image_format not in ("jpg", "png"):

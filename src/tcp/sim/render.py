@@ -22,10 +22,57 @@ from tcp.sim.config import SimConfig
 from tcp.sim.terrain import STONE_LOOK, TERRAIN_LOOKS, TerrainWorld
 
 
+def _wrap_blur(a, sigma_x: float, sigma_y: float) -> np.ndarray:
+    """Gaussian blur of a periodic image (OpenCV's blur has no wrap border): pad by wrapping, blur, crop."""
+    px, py = int(np.ceil(3 * sigma_x)) + 1, int(np.ceil(3 * sigma_y)) + 1
+    big = np.pad(a, ((py, py), (px, px)), mode="wrap")
+    out = cv2.GaussianBlur(big, (0, 0), sigmaX=sigma_x, sigmaY=sigma_y)
+    return np.ascontiguousarray(out[py:-py, px:-px])
+
+
+def tile_texture(n: int = 512, tiles: int = 2, grout: float = 0.012, seed: int = 11) -> np.ndarray:
+    """Square floor tiles (``tiles`` x ``tiles`` per image, seamless when repeated) with grout lines
+    ``grout`` of the image width, a per-tile albedo and a fine glaze mottle; float32, mean 1."""
+    rng = np.random.default_rng(seed)
+    p = n // tiles
+    factor = rng.uniform(0.9, 1.1, (tiles, tiles))
+    img = np.kron(factor, np.ones((p, p))).astype(np.float32)
+    img *= 1.0 + 0.05 * _wrap_blur(rng.standard_normal((n, n)).astype(np.float32), 1.5, 1.5)
+    idx = np.arange(n)
+    half = max(1.0, grout * n / 2.0)
+    d = np.abs(((idx + p / 2) % p) - p / 2)  # distance to the nearest tile edge, pixels
+    g = np.clip((d - half) / 1.5 + 0.5, 0.0, 1.0).astype(np.float32)  # 0 in the grout, 1 on the tile
+    joint = np.minimum.outer(g, g)
+    img = img * (0.55 + 0.45 * joint)
+    return img
+
+
+def plank_texture(n: int = 512, planks: int = 4, gap: float = 0.01, seed: int = 13) -> np.ndarray:
+    """Wooden deck boards (``planks`` per image along v, seamless) with grain streaks along u, a per-board
+    shade and dark gaps ``gap`` of the image width; float32, mean 1."""
+    rng = np.random.default_rng(seed)
+    p = n // planks
+    noise = rng.standard_normal((n, n)).astype(np.float32)
+    grain = _wrap_blur(noise, 24.0, 1.2)
+    grain /= grain.std() + 1e-6
+    u = np.arange(n, dtype=np.float32)
+    rings = np.sin(2 * np.pi * (u[None, :] / n * 3.0) + 2.5 * grain)
+    board = np.repeat(rng.uniform(0.85, 1.15, planks), p)[:, None].astype(np.float32)
+    img = board * (1.0 + 0.10 * grain + 0.06 * rings)
+    d = np.abs(((np.arange(n) + p / 2) % p) - p / 2)
+    half = max(1.0, gap * n / 2.0)
+    g = np.clip((d - half) / 1.5 + 0.5, 0.0, 1.0).astype(np.float32)[:, None]
+    return (img * (0.4 + 0.6 * g)).astype(np.float32)
+
+
+PROCEDURAL = {"tiles": tile_texture, "planks": plank_texture}
+
+
 def _photo(name: str, rotate: bool) -> np.ndarray:
+    """A texture image of mean 1: a scikit-image photo (gray) or a procedural texture of :data:`PROCEDURAL`."""
     import skimage.data
 
-    img = getattr(skimage.data, name)()
+    img = PROCEDURAL[name]() if name in PROCEDURAL else getattr(skimage.data, name)()
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     img = img.astype(np.float32)
@@ -147,7 +194,8 @@ class Renderer:
 
         shade, mask, macro = (sample(c) for c in chans[:3])
         # ground: macro variation x (1 - artifact mask) x shade
-        gk = cv2.multiply(cv2.multiply(macro, np.float32(1.0) - mask), shade, scale=float(cfg.exposure))
+        exposure = float(world.lighting["exposure"])
+        gk = cv2.multiply(cv2.multiply(macro, np.float32(1.0) - mask), shade, scale=exposure)
         # terrain albedo: the visible types' tinted textures, blended (weights at low resolution)
         weights = world.type_weights(Xl, Zl)
         layers = []
@@ -162,8 +210,8 @@ class Renderer:
         if has_art:
             A = [sample(c) for c in chans[3:]]
             stex = self._texture("_stone", STONE_LOOK, X, Z)
-            st = cv2.addWeighted(stex, cfg.artifact_texture_contrast * cfg.exposure, stex, 0.0,
-                                 (1.0 - cfg.artifact_texture_contrast) * cfg.exposure)
+            st = cv2.addWeighted(stex, cfg.artifact_texture_contrast * exposure, stex, 0.0,
+                                 (1.0 - cfg.artifact_texture_contrast) * exposure)
             st = cv2.multiply(st, shade)
             art = [cv2.multiply(A[c], st) for c in range(3)]
         rng = np.random.default_rng([int(cfg.seed), int(world.run_index), 104729, int(frame_key)])

@@ -93,7 +93,10 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     x_true = np.zeros_like(z_frames)
 
     writer = RunLogWriter(root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality)
-    writer.extra_meta["simulator"] = {"version": 1, "run_index": int(run_index), "config": cfg.to_dict()}
+    from tcp.sim import SIM_VERSION
+
+    writer.extra_meta["simulator"] = {"version": SIM_VERSION, "run_index": int(run_index), "config": cfg.to_dict(),
+                                      "lighting": world.lighting}
     renderer = Renderer(cfg, cal, world)
     for i in range(cfg.frames_per_run):
         rgb = renderer.render(x_true[i], z_frames[i], heave[i], pitch[i], roll[i], frame_key=i)

@@ -26,15 +26,15 @@ from scipy import sparse
 from tcp.sim.config import SimConfig
 
 # purpose codes for seeding
-_P_HEIGHT, _P_MACRO, _P_PATCHES, _P_ARTIFACTS, _P_BOUNDARY = 1, 2, 3, 4, 5
+_P_HEIGHT, _P_MACRO, _P_PATCHES, _P_ARTIFACTS, _P_BOUNDARY, _P_LIGHT = 1, 2, 3, 4, 5, 6
 _BLOCK_OFFSET = 1 << 20  # keeps block indices of negative z non-negative for SeedSequence
 
 
 @dataclass(frozen=True)
 class TerrainLook:
-    """Appearance of one terrain type: a bundled photo, tiled at ``scale`` metres, tinted and contrasted."""
+    """Appearance of one terrain type: a texture image, tiled at ``scale`` metres, tinted and contrasted."""
 
-    photo: str  # scikit-image data name: grass, gravel or brick
+    photo: str  # a scikit-image data photo (grass, gravel, brick) or a procedural texture (tiles, planks)
     scale: float  # metres per photo width (first layer)
     tint: tuple  # linear albedo (r, g, b)
     contrast: float  # 1: the photo's own contrast; 0: flat colour
@@ -48,6 +48,9 @@ TERRAIN_LOOKS = {
     "asphalt": TerrainLook("gravel", 0.12, (0.085, 0.085, 0.09), 0.35, macro=0.06),
     "woodchip": TerrainLook("grass", 0.30, (0.30, 0.19, 0.10), 1.0, rotate=True),
     "granulated_asphalt": TerrainLook("gravel", 0.20, (0.15, 0.15, 0.15), 0.7, macro=0.08),
+    "tiles": TerrainLook("tiles", 0.60, (0.36, 0.31, 0.27), 1.0, macro=0.05),
+    "wood": TerrainLook("planks", 0.60, (0.30, 0.19, 0.10), 1.0, macro=0.08),
+    "stones": TerrainLook("gravel", 0.90, (0.27, 0.26, 0.25), 1.0, macro=0.10),
 }
 STONE_LOOK = TerrainLook("gravel", 0.25, (0.33, 0.31, 0.29), 0.4)
 ROOT_LOOK = TerrainLook("grass", 0.12, (0.26, 0.16, 0.09), 0.5, rotate=True)
@@ -256,6 +259,16 @@ def _draw_artifacts(rng, cfg: SimConfig, z0, z1, type_at, x_extent):
     return a.select(keep)
 
 
+def draw_lighting(cfg: SimConfig, base) -> dict:
+    """The sun (elevation, azimuth in degrees) and the exposure of one run, drawn within the config's ranges."""
+    rng = np.random.default_rng(list(base) + [_P_LIGHT])
+    return {
+        "sun_elevation_deg": float(rng.uniform(cfg.sun_elevation_min_deg, cfg.sun_elevation_max_deg)),
+        "sun_azimuth_deg": float(rng.uniform(cfg.sun_azimuth_min_deg, cfg.sun_azimuth_max_deg)),
+        "exposure": float(cfg.exposure * (1.0 + cfg.exposure_jitter * rng.uniform(-1.0, 1.0))),
+    }
+
+
 # ---------------------------------------------------------------------------------------------------
 # the world of one run
 # ---------------------------------------------------------------------------------------------------
@@ -284,6 +297,7 @@ class TerrainWorld:
             raise ValueError(f"sim.tile_length ({self.T}) must be a multiple of sim.heightfield_resolution ({self.dx})")
         self.x_grid = -self.extent + self.dx * np.arange(self.nx)
         base = [int(cfg.seed), self.run_index]
+        self.lighting = draw_lighting(cfg, base)
         self.types = list(cfg.terrain_types)
         self._make_patches(base, z_min - 5.0, z_max + 5.0)
         # roughness octaves
@@ -417,7 +431,7 @@ class TerrainWorld:
         h, bump, owner, art = self.height_grid(xs, zs)
         # Lambertian shading from the height-field normals (up-positive heights: n ~ (-h_x, 1, -h_z))
         hz, hx = np.gradient(h, dx)
-        el, az = np.radians(cfg.sun_elevation_deg), np.radians(cfg.sun_azimuth_deg)
+        el, az = np.radians(self.lighting["sun_elevation_deg"]), np.radians(self.lighting["sun_azimuth_deg"])
         # direction towards the sun, horizontal part (x, z) and vertical (up) part
         sx, sz, sup = np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)
         ndots = (-hx * sx - hz * sz + sup) / np.sqrt(1.0 + hx * hx + hz * hz)

@@ -77,3 +77,30 @@ def test_bad_input():
         mae([1.0, 2.0], [np.nan, 1.0])
     with pytest.raises(ValueError, match="1-D"):
         rmse(np.zeros((2, 2)), np.zeros((2, 2)))
+
+
+# -- log-normal predictive (target_transform=log): exact NLPD and coverage -------------------------------
+def test_log_normal_metrics_match_scipy_lognorm():
+    from scipy.stats import lognorm
+
+    from tcp.evaluate import regression_metrics
+    from tcp.stages.regressor import predictive_distribution
+
+    rng = np.random.default_rng(3)
+    mu = rng.normal(-1.0, 0.5, 400)
+    var_f = rng.uniform(0.01, 0.2, 400)
+    pred = predictive_distribution(mu, var_f, 0.05, "log")
+    y = np.exp(mu + np.sqrt(var_f + 0.05) * rng.standard_normal(400) * 1.3)  # a little wider than predicted
+    m = regression_metrics(y, pred.mean, pred.std_y, pred.transform, pred.z_mean, pred.z_std)
+    dist = lognorm(s=np.sqrt(var_f + 0.05), scale=np.exp(mu))
+    assert m["nlpd"] == pytest.approx(-np.mean(dist.logpdf(y)), rel=1e-12)
+    lo, hi = dist.ppf(0.025), dist.ppf(0.975)
+    assert m["coverage95"] == pytest.approx(np.mean((y >= lo) & (y <= hi)))
+    plo, phi = pred.interval(0.95)
+    np.testing.assert_allclose(plo, lo, rtol=1e-12)
+    np.testing.assert_allclose(phi, hi, rtol=1e-12)
+    # the Gaussian approximation from mean and std_y gives a different (wrong) answer on skewed predictions
+    g = regression_metrics(y, pred.mean, pred.std_y)
+    assert g["nlpd"] != pytest.approx(m["nlpd"], rel=1e-3)
+    with pytest.raises(ValueError, match="y must be > 0"):
+        regression_metrics(-y, pred.mean, pred.std_y, "log", pred.z_mean, pred.z_std)

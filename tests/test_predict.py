@@ -281,3 +281,54 @@ def test_model_from_an_mlflow_run(trained, tmp_path):
         np.testing.assert_array_equal(Predictor.load(ref, tracking_uri=uri)(img).mean, want)
     with pytest.raises(InputError, match="cannot download the model"):
         Predictor.load(f"runs:/{'0' * 32}/model.npz", tracking_uri=uri)
+
+
+# ---- ROS bags --------------------------------------------------------------------------------------
+
+
+def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
+    """`tcp predict` on the run written as a ROS 2 bag (and converted to a ROS 1 .bag file) gives the folder's
+    per-frame predictions, with the bag's own calibration, frame times and odometry poses."""
+    import shutil
+
+    from rosbags.convert import convert
+    from rosbags.typesys import Stores, get_typestore
+
+    from tcp.data.rosbag import SIDE_FILE, write_rosbag2
+
+    bag2 = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag")
+    bag1 = tmp_path / "ros1" / "run.bag"
+    bag1.parent.mkdir()
+    convert([bag2], bag1, "", 0, None, "file", get_typestore(Stores.ROS2_HUMBLE), get_typestore(Stores.ROS1_NOETIC), [], [], [], [])
+    shutil.copy(bag2 / SIDE_FILE, bag1.parent)  # the side file sits next to a ROS 1 .bag file
+    p = Predictor.load(trained["model_path"])
+    want = p.predict_path(trained["run"])
+    for bag in (bag2, bag1):
+        got = p.predict_path(bag)
+        assert got.kind == "rosbag" and not got.skipped and got.run is not None, bag
+        assert [f.frame_id for f in got.frames] == [f.frame_id for f in want.frames] == list(range(8))
+        for a, b in zip(want.frames, got.frames):
+            np.testing.assert_array_equal(b.non_uniform, a.non_uniform)
+            for k in ("mean", "std", "std_f", "q05", "q95"):
+                np.testing.assert_allclose(getattr(b, k), getattr(a, k), rtol=1e-12, atol=1e-15, err_msg=k)
+            np.testing.assert_allclose(b.polygons, a.polygons, rtol=0, atol=1e-9)
+            assert b.t == pytest.approx(a.t, abs=1e-9)
+            np.testing.assert_allclose(b.pose, a.pose, rtol=0, atol=1e-6)
+    # the command: the same CSV numbers, a progress bar over the bag's frames, a costmap from its odometry
+    out_f, out_b = tmp_path / "folder.csv", tmp_path / "bag.csv"
+    assert main(["--model", str(trained["model_path"]), str(trained["run"]), "--out", str(out_f), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["--model", str(trained["model_path"]), str(bag2), "--out", str(out_b), "--costmap", str(tmp_path / "cm")]) == 0
+    err = capsys.readouterr().err
+    assert "bag: 100%" in err and "8/8" in err and "8 frame(s) predicted" in err
+    assert (tmp_path / "cm" / "costmap.yaml").is_file()
+    with open(out_f, newline="") as f:
+        rows_f = list(csv.DictReader(f))
+    with open(out_b, newline="") as f:
+        rows_b = list(csv.DictReader(f))
+    assert len(rows_b) == len(rows_f) == 16
+    for a, b in zip(rows_f, rows_b):
+        assert {k: v for k, v in b.items() if k not in ("source", "z", "x", "heading")} == \
+               {k: v for k, v in a.items() if k not in ("source", "z", "x", "heading")}
+        for k in ("z", "x", "heading"):
+            assert float(b[k]) == pytest.approx(float(a[k]), abs=1e-6)

@@ -121,13 +121,18 @@ def spearman(y_true, mean) -> float:
         return float(stats.spearmanr(y, mu).statistic)
 
 
-def regression_metrics(y_true, mean, std) -> dict[str, float]:
+def regression_metrics(y_true, mean, std, transform: str = "none", z_mean=None, z_std=None) -> dict[str, float]:
     """All the metrics of SPEC §8 for one set of predictions.
 
     Parameters
     ----------
     y_true, mean, std : (n,) array_like of float
         Truth, predictive mean and predictive std of y (``Prediction.std_y``).
+    transform, z_mean, z_std : optional
+        A predictive that is Gaussian in ``z = log y`` (``transform="log"``, the regressor's
+        ``Prediction.z_mean`` / ``z_std``): NLPD is then the log-normal density's (the Gaussian NLPD of
+        ``log y`` plus the Jacobian term ``mean(log y)``) and coverage counts ``y`` inside the exact
+        log-normal interval. RMSE and the other point metrics always use ``mean``.
 
     Returns
     -------
@@ -136,13 +141,24 @@ def regression_metrics(y_true, mean, std) -> dict[str, float]:
         ``spearman`` (floats; NaN when n = 0).
     """
     y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
+    if transform == "log" and z_mean is not None:
+        _, zm, zs = _as_arrays(y_true=y, z_mean=z_mean, z_std=z_std)
+        if (y <= 0).any():
+            raise ValueError(f"log-normal predictive: y must be > 0, got {int((y <= 0).sum())} value(s) <= 0")
+        ly = np.log(y)
+        density = nlpd(ly, zm, zs) + float(ly.mean()) if y.size else float("nan")
+        cover = coverage(ly, zm, zs, 0.95)
+    elif transform in ("none", "log"):
+        density, cover = nlpd(y, mu, s), coverage(y, mu, s, 0.95)
+    else:
+        raise ValueError(f"transform must be 'none' or 'log', got {transform!r}")
     return {
         "n": int(y.size),
         "rmse": rmse(y, mu),
         "mae": mae(y, mu),
         "abs_err_q95": abs_error_quantile(y, mu, 0.95),
         "max_abs_err": max_abs_error(y, mu),
-        "nlpd": nlpd(y, mu, s),
-        "coverage95": coverage(y, mu, s, 0.95),
+        "nlpd": density,
+        "coverage95": cover,
         "spearman": spearman(y, mu),
     }

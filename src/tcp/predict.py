@@ -13,15 +13,19 @@ Example
 >>> frame.mean, frame.std, frame.q05, frame.q95                       # per ROI (left, right), in g
 >>> frame.non_uniform, frame.polygons                                 # TNUD label per ROI, ROI corners
 
-``predictor.predict_path(path)`` takes an image, a folder of images or a run-log folder (one with
-``run.yaml``) and returns a :class:`PathPrediction` (frames, plus the skipped ones with their reasons).
+``predictor.predict_path(path)`` takes an image, a folder of images, a run-log folder (one with
+``run.yaml``) or a ROS bag (a ROS 1 ``.bag`` file or a ROS 2 bag folder, read by
+:func:`tcp.data.rosbag.read_rosbag` with its default topics and its ``tcp_extrinsics.yaml``) and returns a
+:class:`PathPrediction` (frames, plus the skipped ones with their reasons). A run log or bag is predicted
+with its own camera calibration and robot geometry, and each frame carries its time and odometry pose.
 The command ``tcp predict --model FILE INPUT [--out predictions.csv|.json] [--overlay DIR] [--costmap DIR]``
 wraps it (:func:`main`).
 
 Model references (:func:`resolve_model`): a file path; an MLflow artifact URI (``runs:/<run id>/model.npz``,
 ``models:/...``, ``mlflow-artifacts:/...``), downloaded with ``mlflow.artifacts.download_artifacts`` from
 ``--tracking-uri`` / ``$MLFLOW_TRACKING_URI`` / ``sqlite:///<CWD>/outputs/mlflow.db``; or a bare run id
-(32 hex digits), read as ``runs:/<id>/model.npz``.
+(32 hex digits), read as ``runs:/<id>/model.npz``. The MLflow pyfunc model a run logs (``runs:/<id>/model``,
+:mod:`tcp.serving`) carries the same file, so it is a model reference too.
 
 Quantiles: ``q05``/``q95`` are the regressor's own when its :class:`~tcp.stages.regressor.Prediction`
 carries them (exact ones, e.g. under a log target transform), else ``mean -+ 1.645 std`` (Gaussian).
@@ -131,10 +135,10 @@ class PathPrediction:
     """Everything :meth:`Predictor.predict_path` made of one input."""
 
     input: str
-    kind: str  # "image" | "folder" | "runlog"
+    kind: str  # "image" | "folder" | "runlog" | "rosbag"
     frames: list = field(default_factory=list)
     skipped: list = field(default_factory=list)
-    run: object = None  # tcp.data.runlog.RunLog for a run log
+    run: object = None  # tcp.data.runlog.RunLog for a run log or a ROS bag
 
     @property
     def skip_counts(self) -> dict:
@@ -164,8 +168,8 @@ def resolve_model(ref, tracking_uri: str | None = None) -> Path:
     path = Path(ref_s).expanduser()
     if path.is_file():
         return path
-    if path.is_dir() and (path / "model.npz").is_file():
-        return path / "model.npz"
+    if path.is_dir() and _model_in(path) is not None:
+        return _model_in(path)
     uri = None
     if "://" in ref_s or ref_s.startswith(("runs:/", "models:/", "mlflow-artifacts:/")):
         uri = ref_s
@@ -193,14 +197,32 @@ def _download(uri, tracking_uri):
 
         tracking_uri = resolve_uri(None)
     try:
-        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, tracking_uri=tracking_uri))
+        # MLflow 3.18 resolves a run's logged model (runs:/<id>/model) in the global tracking store, not tracking_uri
+        with _using_tracking_uri(tracking_uri):
+            local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, tracking_uri=tracking_uri))
     except Exception as e:  # MlflowException, OSError, ...: say what was asked where
         raise InputError(uri, f"cannot download the model from the MLflow store {tracking_uri}: {e}") from None
     if local.is_dir():
-        local = local / "model.npz"
+        local = _model_in(local) or local / "model.npz"
     if not local.is_file():
         raise InputError(uri, f"the artifact has no model.npz (downloaded to {local.parent})")
     return local
+
+
+def _using_tracking_uri(uri):
+    """MLflow's global tracking URI set to ``uri`` for a block, then restored as it was (unset stays unset)."""
+    import contextlib
+
+    try:
+        from mlflow.tracking._tracking_service.utils import _use_tracking_uri
+    except ImportError:  # pragma: no cover - a future MLflow without the private helper
+        return contextlib.nullcontext()
+    return _use_tracking_uri(uri)
+
+
+def _model_in(folder: Path) -> Path | None:
+    """The model.npz of a run's output folder, or of an MLflow pyfunc model folder (``artifacts/model.npz``)."""
+    return next((p for p in (folder / "model.npz", folder / "artifacts" / "model.npz") if p.is_file()), None)
 
 
 def read_model_document(path) -> dict:
@@ -369,12 +391,16 @@ class Predictor:
     # -- many frames -------------------------------------------------------------------------------
 
     def iter_path(self, path, progress=False) -> Iterator[tuple]:
-        """Yield ``(FramePrediction | Skipped, image | None)`` per frame of an image, folder or run log.
+        """Yield ``(FramePrediction | Skipped, image | None)`` per frame of an image, folder, run log or ROS bag.
 
-        In a folder or run log an unreadable image, one of the wrong size or one whose ROIs leave it is
+        In a folder, run log or bag an unreadable image, one of the wrong size or one whose ROIs leave it is
         yielded as :class:`Skipped` and the rest are still predicted; a single image raises instead.
         """
-        kind, items, run = self._items(path)
+        yield from self._iter_items(path, self._items(path), progress)
+
+    def _iter_items(self, path, resolved, progress=False) -> Iterator[tuple]:
+        """:meth:`iter_path` over the ``(kind, items, run)`` that :meth:`_items` made of ``path``."""
+        kind, items, run = resolved
         if kind == "image":
             from tcp.data.runlog import read_image
 
@@ -392,10 +418,11 @@ class Predictor:
             yield result, image
 
     def predict_path(self, path, progress=False) -> PathPrediction:
-        """Predict an image, a folder of images or a run-log folder (see :meth:`iter_path`)."""
-        kind, _, run = self._items(path)
+        """Predict an image, a folder of images, a run-log folder or a ROS bag (see :meth:`iter_path`)."""
+        resolved = self._items(path)
+        kind, _, run = resolved
         result = PathPrediction(input=str(path), kind=kind, run=run)
-        for item, _ in self.iter_path(path, progress=progress):
+        for item, _ in self._iter_items(path, resolved, progress=progress):
             (result.frames if isinstance(item, FramePrediction) else result.skipped).append(item)
         return result
 
@@ -416,20 +443,32 @@ class Predictor:
             return Skipped(str(file), frame_id, e.reason, str(e)), None
 
     def _items(self, path):
-        """(kind, [(file, frame_id)], run log or None) of an input path."""
+        """(kind, [(file, frame_id)], run log or None) of an input path.
+
+        A ROS bag is read into a RunLog (:func:`tcp.data.rosbag.read_rosbag`: its frames extracted once to
+        the cache), so its frames are image files like a run log's.
+        """
         from tcp.data.runlog import read_runlog
+        from tcp.data.sources import is_bag
 
         path = Path(path)
+        if is_bag(path):
+            from tcp.data.rosbag import read_rosbag
+
+            run = read_rosbag(path)
+            return "rosbag", _run_items(run), run
         if path.is_file():
             return "image", [(path, None)], None
         if not path.is_dir():
-            raise InputError(path, "no such file or folder; expected an image, a folder of images or a run-log folder (with run.yaml)")
+            raise InputError(path, "no such file or folder; expected an image, a folder of images, a run-log folder "
+                                   "(with run.yaml) or a ROS bag (a .bag file or a ROS 2 bag folder with metadata.yaml)")
         if (path / "run.yaml").is_file():
             run = read_runlog(path)
-            return "runlog", [(run.image_path(i), int(run.frame_id[i])) for i in range(run.frame_id.size)], run
+            return "runlog", _run_items(run), run
         files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
-            raise InputError(path, f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}) and no run.yaml")
+            raise InputError(path, f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}), no run.yaml and no ROS 2 bag "
+                                   "(metadata.yaml)")
         return "folder", [(f, None) for f in files], None
 
 
@@ -455,6 +494,10 @@ def _build_stages(stage_cfgs, path) -> dict:
         raise InputError(path, f"the model's descriptor {stage_cfgs['descriptor']['_target_']} is trainable and the model "
                                "file does not carry its fitted state; tcp predict supports fixed descriptors only")
     return stages
+
+
+def _run_items(run) -> list:
+    return [(run.image_path(i), int(run.frame_id[i])) for i in range(run.frame_id.size)]
 
 
 def _n_features(regressor):
@@ -610,14 +653,16 @@ def write_predictions(path, result: PathPrediction, model_source="") -> Path:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="tcp predict",
-        description="Predict the traversability cost (TNUD label and per wheel-track ROI mean, std, 5/95%% quantiles) "
-                    "for an image, a folder of images or a run-log folder, with the stages the model was trained with.")
-    p.add_argument("input", type=Path, help="an image, a folder of images, or a run-log folder (with run.yaml)")
+        description="Predict the traversability cost (TNUD label and per wheel-track ROI mean, std, 5/95% quantiles) "
+                    "for an image, a folder of images, a run-log folder or a ROS bag, with the stages the model was "
+                    "trained with.")
+    p.add_argument("input", type=Path, help="an image, a folder of images, a run-log folder (with run.yaml), or a ROS bag "
+                                            "(a ROS 1 .bag file or a ROS 2 bag folder, with its tcp_extrinsics.yaml)")
     p.add_argument("--model", required=True, help="model.npz, an MLflow run id, or an artifact URI (runs:/<id>/model.npz)")
     p.add_argument("--tracking-uri", default=None, help="MLflow store for run ids (default $MLFLOW_TRACKING_URI, else sqlite:///<CWD>/outputs/mlflow.db)")
     p.add_argument("--out", type=Path, default=None, help="predictions file: .csv (one row per ROI) or .json (default: CSV on stdout)")
     p.add_argument("--overlay", type=Path, default=None, metavar="DIR", help="write each frame with its ROIs coloured by predicted cost")
-    p.add_argument("--costmap", type=Path, default=None, metavar="DIR", help="run logs: write a metric costmap (PNG + ROS map_server YAML/PGM)")
+    p.add_argument("--costmap", type=Path, default=None, metavar="DIR", help="run logs and bags: write a metric costmap (PNG + ROS map_server YAML/PGM)")
     p.add_argument("--resolution", type=float, default=0.05, help="costmap cell size in metres (default 0.05)")
     p.add_argument("--cost-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="colour/occupancy scale of overlays and costmaps (default: the training targets' range)")
@@ -648,12 +693,13 @@ def _main(args) -> int:
     cost_range = tuple(args.cost_range) if args.cost_range else predictor.cost_range
     if cost_range[1] <= cost_range[0]:
         raise InputError("--cost-range", f"HI must exceed LO, got {cost_range}")
-    kind = predictor._items(args.input)[0]
-    if args.costmap is not None and kind != "runlog":
-        raise InputError(args.input, "--costmap needs a run-log folder (with run.yaml and odometry) as INPUT")
-    result = PathPrediction(input=str(args.input), kind=kind)
+    resolved = predictor._items(args.input)
+    kind, _, run = resolved
+    if args.costmap is not None and run is None:
+        raise InputError(args.input, "--costmap needs a run-log folder (with run.yaml and odometry) or a ROS bag as INPUT")
+    result = PathPrediction(input=str(args.input), kind=kind, run=run)
     progress = not args.no_progress and kind != "image"
-    for item, image in predictor.iter_path(args.input, progress=progress):
+    for item, image in predictor._iter_items(args.input, resolved, progress=progress):
         if isinstance(item, Skipped):
             result.skipped.append(item)
             print(f"tcp predict: skipped {item.source}: {item.reason}", file=sys.stderr)
@@ -661,10 +707,6 @@ def _main(args) -> int:
         result.frames.append(item)
         if args.overlay is not None:
             write_image_atomic(args.overlay / overlay_name(item), draw_overlay(image, item, cost_range))
-    if kind == "runlog":
-        from tcp.data.runlog import read_runlog
-
-        result.run = read_runlog(args.input)
     if not result.frames:
         first = result.skipped[0] if result.skipped else None
         raise InputError(args.input, f"no frame could be predicted: {len(result.skipped)} skipped {result.skip_counts}"

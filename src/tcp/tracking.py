@@ -656,6 +656,17 @@ class JobRun:
         if self.active:
             self._client.log_artifact(self._run_id, os.fspath(path), artifact_path)
 
+    def log_pyfunc_model(self, model_npz: str | os.PathLike, name: str = "model"):
+        """Log a ``model.npz`` as the MLflow pyfunc model ``runs:/<run id>/<name>``, which
+        ``mlflow models serve`` serves and ``mlflow.pyfunc.load_model`` loads (see
+        :mod:`tcp.serving`). Returns its ``ModelInfo``; None, logging nothing, when tracking is
+        disabled."""
+        if not self.active:
+            return None
+        from tcp.serving import log_pyfunc_model
+
+        return log_pyfunc_model(model_npz, run_id=self._run_id, name=name)
+
     def log_table(self, table: Any, artifact_file: str) -> None:
         """Log a table, a pandas DataFrame or a mapping of equal-length columns, as CSV."""
         if not self.active:

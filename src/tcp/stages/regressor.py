@@ -31,6 +31,11 @@ class Prediction:
     latent function. ``q05`` / ``q95`` (optional, ``None`` where a regressor does not provide them) are
     the 5 % and 95 % quantiles of *y*: ``mean -+ z std_y`` for a Gaussian predictive, the exact
     log-normal quantiles under ``target_transform="log"``.
+
+    Under a target transform ``z = T(y)`` (``transform="log"``: ``z = log y``) the predictive of ``z`` is
+    Gaussian, ``N(z_mean, z_std^2)``; ``z_mean`` / ``z_std`` carry it so that intervals and densities are
+    exact (:meth:`interval`, :func:`tcp.evaluate.regression_metrics`), not Gaussian approximations from
+    ``mean`` and ``std_y``. For ``transform="none"`` they are ``None`` (``z`` is ``y``).
     """
 
     mean: np.ndarray
@@ -38,6 +43,18 @@ class Prediction:
     std_y: np.ndarray
     q05: np.ndarray | None = None
     q95: np.ndarray | None = None
+    transform: str = "none"
+    z_mean: np.ndarray | None = None
+    z_std: np.ndarray | None = None
+
+    def interval(self, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+        """The central ``level`` predictive interval of *y*: exact under the target transform."""
+        from scipy.stats import norm
+
+        z = float(norm.ppf(0.5 + level / 2))
+        if self.transform == "log" and self.z_mean is not None:
+            return np.exp(self.z_mean - z * self.z_std), np.exp(self.z_mean + z * self.z_std)
+        return self.mean - z * self.std_y, self.mean + z * self.std_y
 
 
 class Regressor(Protocol):
@@ -436,6 +453,7 @@ def predictive_distribution(mu, var_f, noise, transform: str = "none") -> Predic
     if transform == "log":
         s_y = np.sqrt(var_y)
         return Prediction(
+            transform="log", z_mean=mu, z_std=s_y,
             mean=np.exp(mu + var_y / 2),
             std_f=np.sqrt(np.expm1(var_f) * np.exp(2 * mu + var_f)),
             std_y=np.sqrt(np.expm1(var_y) * np.exp(2 * mu + var_y)),

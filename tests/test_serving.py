@@ -1,0 +1,244 @@
+"""Serving (issue 7): the trained model logged as an MLflow pyfunc model (models from code) loads in-process
+and is served by `mlflow models serve` over HTTP with the numbers `tcp predict` gives; bad requests get a
+400 naming what was wrong."""
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.exceptions import MlflowException
+from mlflow.tracking._tracking_service.utils import _use_tracking_uri
+
+from tcp.data.runlog import read_runlog
+from tcp.predict import Predictor, main
+from tcp.serving import OUTPUT_COLUMNS, encode_image
+from tcp.tracking import JobRun
+
+from test_predict import trained  # noqa: F401  (the module-scoped fixture: a tiny model fitted as tcp train fits it)
+
+BIN = Path(sys.executable).parent
+SERVER_START_TIMEOUT_S = 120
+VALUES = ("mean", "std", "std_f", "q05", "q95")
+
+
+@pytest.fixture(scope="module")
+def logged(trained, tmp_path_factory):  # noqa: F811
+    """The model logged by a JobRun as tcp.experiment logs it: model.npz and the pyfunc model ``model``."""
+    d = tmp_path_factory.mktemp("serving")
+    uri = f"sqlite:///{d}/mlflow.db"
+    with _use_tracking_uri(uri):  # JobRun sets MLflow's global tracking URI; restored afterwards
+        with JobRun({"tracking": {"uri": uri, "experiment": "serving"}}) as tr:
+            tr.log_artifact(trained["model_path"])
+            info = tr.log_pyfunc_model(trained["model_path"])
+    run_id = tr.run_id
+    images = [read_runlog(trained["run"]).image_path(i) for i in (0, 3, 5)]
+    return {"uri": uri, "run_id": run_id, "info": info, "dir": d, "images": images, **trained}
+
+
+def load_pyfunc(logged):
+    """``mlflow.pyfunc.load_model("runs:/<id>/model")`` from the fixture's store."""
+    import mlflow
+
+    with _use_tracking_uri(logged["uri"]):
+        return mlflow.pyfunc.load_model(f"runs:/{logged['run_id']}/model")
+
+
+def expected_rows(model_path, images, frame_ids):
+    p = Predictor.load(model_path)
+    rows = []
+    for i, (img, fid) in enumerate(zip(images, frame_ids)):
+        for r in p.predict_file(img, frame_id=fid).rows():
+            rows.append({"row": i, "frame_id": fid, **{k: r[k] for k in OUTPUT_COLUMNS[2:]}})
+    return pd.DataFrame(rows, columns=list(OUTPUT_COLUMNS))
+
+
+def assert_same_predictions(got: pd.DataFrame, want: pd.DataFrame, rtol=1e-12):
+    assert list(got.columns) == list(OUTPUT_COLUMNS)
+    assert len(got) == len(want)
+    assert got["row"].tolist() == want["row"].tolist()
+    assert got["frame_id"].tolist() == want["frame_id"].tolist()
+    assert got["side"].tolist() == want["side"].tolist()
+    assert got["non_uniform"].astype(bool).tolist() == want["non_uniform"].tolist()
+    for k in VALUES:
+        np.testing.assert_allclose(got[k].to_numpy(float), want[k].to_numpy(float), rtol=rtol, atol=0, err_msg=k)
+
+
+# ---- in-process ------------------------------------------------------------------------------------
+
+
+def test_pyfunc_model_loads_in_process_and_predicts_as_the_predictor(logged):
+    model = load_pyfunc(logged)
+    # models from code: MLflow's code-model loader and the model's signature
+    meta = model.metadata
+    assert meta.flavors["python_function"]["loader_module"] == "mlflow.pyfunc.loaders.code_model"
+    assert meta.get_input_schema().input_names() == ["image", "frame_id"]
+    assert meta.get_output_schema().input_names() == list(OUTPUT_COLUMNS)
+    images = logged["images"]
+    got = model.predict(pd.DataFrame({"image": [encode_image(p) for p in images], "frame_id": [0, 3, 5]}))
+    assert_same_predictions(got, expected_rows(logged["model_path"], images, [0, 3, 5]))
+    # frame_id is optional
+    got = model.predict(pd.DataFrame({"image": [encode_image(images[1])]}))
+    assert_same_predictions(got, expected_rows(logged["model_path"], images[1:2], [None]))
+    assert got["frame_id"].tolist() == [None, None]
+
+
+def test_tcp_predict_takes_the_pyfunc_model_as_its_model(logged):
+    img = read_runlog(logged["run"]).load_image(2)
+    want = Predictor.load(logged["model_path"])(img).mean
+    got = Predictor.load(f"runs:/{logged['run_id']}/model", tracking_uri=logged["uri"])(img).mean
+    np.testing.assert_array_equal(got, want)
+
+
+def test_bad_input_in_process_is_an_mlflow_error_naming_the_problem(logged):
+    model = load_pyfunc(logged)
+    good = encode_image(logged["images"][0])
+    ok, small = cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))
+    cases = [
+        (["not base64 !!"], r"request row 0: column 'image' is not valid base64"),
+        ([good, encode_image(b"neither a JPEG nor a PNG")], r"request row 1: cannot decode image"),
+        ([encode_image(small.tobytes())], r"request row 0: wrong image size: the image is 64 x 48 pixels but this model's "
+                                          r"camera takes 1920 x 1080 images"),
+    ]
+    for images, message in cases:
+        with pytest.raises(MlflowException, match=message) as e:
+            model.predict(pd.DataFrame({"image": images}))
+        assert e.value.get_http_status_code() == 400
+    # ROIs that leave the image (a robot whose wheel tracks lie 3 m to the sides)
+    from tcp.geometry import RobotGeometry
+
+    model.unwrap_python_model().predictor.robot = RobotGeometry(track_inner_half=3.0)
+    with pytest.raises(MlflowException, match=r"request row 0 \(frame_id 7\): roi_outside_image .*outside the 1920 x 1080"):
+        model.predict(pd.DataFrame({"image": [good], "frame_id": [7]}))
+
+
+def test_tracking_disabled_logs_no_model(trained):  # noqa: F811
+    with JobRun({"tracking": {"enabled": False}}) as tr:
+        assert tr.log_pyfunc_model(trained["model_path"]) is None
+    assert tr.run_id is None
+
+
+# ---- over HTTP -------------------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def http(method, url, body=None, timeout=60):
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method=method, headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, r.read().decode()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read().decode()
+
+
+def _die_with_parent():
+    """In the server's CLI process: SIGTERM when pytest dies, even by SIGKILL (uvicorn, its child, follows it)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def stop_server(proc):
+    """SIGTERM the server's process group (mlflow CLI and uvicorn), SIGKILL what is left after 15 s."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            pass
+        except ProcessLookupError:
+            return
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # anything of the group still alive (uvicorn outliving the CLI)
+    except ProcessLookupError:
+        pass
+    proc.wait(timeout=15)
+
+
+def wait_ready(proc, base, log_path):
+    deadline = time.monotonic() + SERVER_START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"mlflow models serve exited with {proc.returncode}:\n{log_path.read_text()[-3000:]}")
+        try:
+            if http("GET", f"{base}/ping", timeout=2)[0] == 200:
+                return
+        except (urllib.error.URLError, ConnectionError, OSError):
+            pass
+        time.sleep(0.5)
+    pytest.fail(f"mlflow models serve not ready after {SERVER_START_TIMEOUT_S} s:\n{log_path.read_text()[-3000:]}")
+
+
+@pytest.mark.slow
+def test_mlflow_models_serve_answers_as_tcp_predict(logged, tmp_path, capsys):
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "MLFLOW_TRACKING_URI": logged["uri"], "MLFLOW_DISABLE_TELEMETRY": "true", "DO_NOT_TRACK": "true",
+           # `mlflow models serve` runs `uvicorn` from PATH: the one of this environment
+           "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
+    log_path = tmp_path / "serve.log"
+    cmd = [str(BIN / "mlflow"), "models", "serve", "-m", f"runs:/{logged['run_id']}/model", "--env-manager", "local",
+           "--host", "127.0.0.1", "--port", str(port)]
+    t0 = time.monotonic()
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, preexec_fn=_die_with_parent)
+    try:
+        wait_ready(proc, base, log_path)
+        started = time.monotonic() - t0
+        image = logged["images"][1]
+        status, body = http("POST", f"{base}/invocations",
+                            {"dataframe_split": {"columns": ["image", "frame_id"], "data": [[encode_image(image), 3]]}})
+        assert status == 200, body
+        got = pd.DataFrame(json.loads(body)["predictions"])
+        # the same numbers as the Predictor (JSON floats round-trip exactly) ...
+        assert_same_predictions(got, expected_rows(logged["model_path"], [image], [3]))
+        # ... and as `tcp predict` on the same image (its CSV holds 9 significant digits)
+        out = tmp_path / "p.csv"
+        assert main(["--model", str(logged["model_path"]), str(image), "--out", str(out)]) == 0
+        with open(out, newline="") as f:
+            rows = list(csv.DictReader(f))
+        assert [r["side"] for r in rows] == got["side"].tolist() == ["left", "right"]
+        for k in VALUES:
+            np.testing.assert_allclose(got[k].to_numpy(float), [float(r[k]) for r in rows], rtol=1e-8, atol=0, err_msg=k)
+        assert [r["non_uniform"] == "True" for r in rows] == got["non_uniform"].tolist()
+
+        # bad requests: 400 with a message naming what was wrong, no traceback
+        ok, small = cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))
+        bad = [("@@@ not base64", "column 'image' is not valid base64"),
+               (encode_image(b"\x89PNG truncated"), "cannot decode image"),
+               (encode_image(small.tobytes()), "wrong image size: the image is 64 x 48 pixels")]
+        for value, message in bad:
+            status, body = http("POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"], "data": [[value]]}})
+            assert status == 400, body
+            doc = json.loads(body)
+            assert doc["error_code"] == "INVALID_PARAMETER_VALUE"
+            assert "request row 0" in doc["message"] and message in doc["message"], doc["message"]
+            assert "Traceback" not in body and "stack_trace" not in doc
+        total = time.monotonic() - t0
+    finally:
+        stop_server(proc)
+    assert proc.poll() is not None
+    log_text = log_path.read_text()
+    # --env-manager local: the server ran in this environment, nothing was created or installed
+    assert "virtualenv" not in log_text.lower() and "pip install" not in log_text, log_text[-3000:]
+    with capsys.disabled():
+        print(f"\n[serve] ready after {started:.1f} s, test body {total:.1f} s")

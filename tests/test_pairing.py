@@ -76,3 +76,20 @@ def test_skips_are_counted_with_reasons():
     assert pr.reason[3] == SKIP_NOT_COVERED
     assert pr.skipped == {SKIP_NOT_MOVING: 2, SKIP_NOT_COVERED: 1}
     assert pr.start[0] == -1 and pr.start[2] >= 0
+
+
+def test_imu_gaps_are_the_gaps_the_pairing_skips():
+    from tcp.data.pairing import SKIP_IMU_GAP, imu_gaps
+
+    frame_t, imu_t, az, odom_t, odom_s = straight_run()
+    lo, hi = motion_window(np.interp(frame_t, odom_t, odom_s), Z_NEAR, Z_FAR, WHEELBASE)
+    t_mid = 0.5 * (lo[2] + hi[2]) / SPEED  # inside frame 2's window only
+    keep = np.abs(imu_t - t_mid) > 0.04  # removes 8 or 9 samples: a gap of 0.08-0.09 s
+    gaps = imu_gaps(imu_t[keep], 0.05)
+    assert gaps.shape == (1, 2) and 0.08 <= gaps[0, 1] - gaps[0, 0] < 0.095
+    assert gaps[0, 0] < t_mid < gaps[0, 1]
+    assert imu_gaps(imu_t[keep], 0.1).shape == (0, 2)
+    pr = pair_frames(frame_t, imu_t[keep], odom_t, odom_s, Z_NEAR, Z_FAR, WHEELBASE, max_imu_gap=0.05)
+    assert pr.skipped == {SKIP_IMU_GAP: 1} and pr.reason[2] == SKIP_IMU_GAP
+    with pytest.raises(ValueError, match="max_imu_gap must be a number > 0"):
+        imu_gaps(imu_t, 0.0)

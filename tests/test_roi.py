@@ -189,3 +189,110 @@ def test_config_and_specs():
     assert (stage.margin, stage.length, stage.resolution, stage.colour) == (0.02, 0.25, 0.001, False)
     (spec,) = stage_specs()
     assert isinstance(spec, StageSpec) and (spec.kind, spec.name, spec.config) == ("roi", "wheel_tracks", WheelTrackRoiConfig)
+
+
+# ---- lens distortion (issue 3 B): undistorted patches, distorted-image polygons -------------------
+DIST = np.array([-0.12, 0.05, 0.0008, -0.0006, -0.01])  # plumb_bob k1, k2, p1, p2, k3: mild barrel
+
+
+def orthonormal(cal):
+    """The thesis camera with its R made exactly orthonormal (the thesis prints it to 4 digits, R^T R = I to
+    1e-4), so that OpenCV's Rodrigues round trip and ray/projection round trips are exact."""
+    a = np.arctan2(cal.R[1, 2], cal.R[1, 1])
+    R = np.array([[1, 0, 0], [0, np.cos(a), np.sin(a)], [0, -np.sin(a), np.cos(a)]])
+    return dataclasses.replace(cal, R=R)
+
+
+def distorted(cal, dist=DIST):
+    return dataclasses.replace(orthonormal(cal), distortion=np.asarray(dist, float))
+
+
+def smooth_texture(x, z):
+    """A smooth RGB ground texture (periods 30-50 mm, i.e. 40+ image pixels: bilinear resampling is exact to ~1 level)."""
+    r = 127 + 100 * np.sin(2 * np.pi * x / 0.03) * np.cos(2 * np.pi * z / 0.04)
+    g = 127 + 100 * np.cos(2 * np.pi * (x + z) / 0.05)
+    return np.column_stack([r, g, np.full_like(x, 60.0)]).round().clip(0, 255).astype(np.uint8)
+
+
+def distort_image(img, cal_d):
+    """What the distorted camera sees: pixel p of the result shows the undistorted image at OpenCV's
+    undistortPoints(p) (cv2.remap, bilinear). Only rows 560-1080 are filled (enough for the ROIs)."""
+    import cv2
+
+    v, u = np.mgrid[560:1080, 0:1920].astype(np.float32)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    und = cv2.undistortPoints(np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2), cal_d.K, cal_d.distortion, None, None, cal_d.K, crit)
+    und = und.reshape(v.shape + (2,)).astype(np.float32)
+    out = np.zeros_like(img)
+    out[560:1080] = cv2.remap(img, und[..., 0], und[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    return out
+
+
+def test_distorted_camera_gives_the_undistorted_patches(setup):
+    """The ROI of a distorted image through the distortion-aware calibration is the ROI of the undistorted
+    image through the pinhole calibration, on the same ground rectangle."""
+    import cv2
+
+    _, cal, robot = setup
+    cal, cal_d = orthonormal(cal), distorted(cal)
+    # barrel distortion: the bottom row sees closer ground; pick margins that put both ROIs on one interval
+    bz, bz_d = cal.blind_zone(), cal_d.blind_zone()
+    assert bz_d < bz - 0.004
+    roi, roi_d = WheelTrackRoi(margin=0.02, colour=True), WheelTrackRoi(margin=0.02 + bz - bz_d, colour=True)
+    assert roi_d.ground_interval(cal_d) == pytest.approx(roi.ground_interval(cal), abs=1e-12)
+
+    img = render_ground(cal, smooth_texture)
+    ref = roi.extract(img, cal, robot)
+    got = roi_d.extract(distort_image(img, cal_d), cal_d, robot)
+    err = got.patches.astype(float) - ref.patches.astype(float)
+    inner = err[:, 3:-3, 3:-3]  # away from the patch borders
+    assert np.abs(inner).max() <= 3 and np.abs(inner).mean() < 0.6, (np.abs(inner).max(), np.abs(inner).mean())
+    # the pinhole calibration on the distorted image is visibly wrong (so the test can fail)
+    wrong = roi_d.extract(distort_image(img, cal_d), dataclasses.replace(cal_d, distortion=np.zeros(0)), robot)
+    assert np.abs(wrong.patches.astype(float) - ref.patches.astype(float)).mean() > 10
+
+    # polygons: the ground corners through OpenCV's own projectPoints (world-to-camera R^T, -R^T C)
+    z_near, z_far = roi_d.ground_interval(cal_d)
+    corners = np.array([[[x, 0, z] for x, z in [(a, z_near), (b, z_near), (b, z_far), (a, z_far)]]
+                        for a, b in [(-0.25, -0.15), (0.15, 0.25)]])
+    rvec, _ = cv2.Rodrigues(cal.R.T)
+    expected, _ = cv2.projectPoints(corners.reshape(-1, 1, 3), rvec, -cal.R.T @ cal.C, cal.K, DIST)
+    np.testing.assert_allclose(got.polygons, expected.reshape(2, 4, 2), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(roi_d.polygons(cal_d, robot), got.polygons, rtol=0, atol=0)
+    # and they differ from the pinhole corners of the same ground points by several pixels
+    assert np.abs(got.polygons - dataclasses.replace(cal_d, distortion=np.zeros(0)).project(corners.reshape(-1, 3)).reshape(2, 4, 2)).max() > 5
+
+
+def test_distorted_blind_zone_and_rays(setup):
+    _, cal, _ = setup
+    cal, cal_d = orthonormal(cal), distorted(cal)
+    # the bottom row's centre pixel sees the ground at the blind zone, through the distortion
+    P = cal_d.ground_point([[959.5, 1079.0]])
+    assert P[0, 2] == cal_d.blind_zone() and P[0, 1] == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(cal_d.project(P)[0], [959.5, 1079.0], atol=1e-6)
+    uv = np.array([[100.0, 1000.0], [1800.0, 700.0], [959.5, 1079.0]])
+    np.testing.assert_allclose(cal_d.project(cal_d.ground_point(uv)), uv, atol=1e-6)
+
+
+def test_zero_distortion_is_the_pinhole_path(setup, monkeypatch):
+    """Zero coefficients change nothing: same polygons and bit-identical patches through the homography warp."""
+    import cv2
+
+    roi, cal, robot = setup
+    img = np.random.default_rng(1).integers(0, 256, (1080, 1920, 3), dtype=np.uint8)
+    ref = WheelTrackRoi().extract(img, cal, robot)
+    assert cal.distortion.size == 0 and not cal.has_distortion
+    for zeros in (np.zeros(5), np.zeros(8)):
+        cal0 = dataclasses.replace(cal, distortion=zeros)
+        assert not cal0.has_distortion and cal0.blind_zone() == cal.blind_zone()
+        monkeypatch.setattr(cv2, "remap", None)  # the pinhole path never remaps
+        out = WheelTrackRoi().extract(img, cal0, robot)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(out.patches, ref.patches)
+        np.testing.assert_array_equal(out.polygons, ref.polygons)
+
+
+def test_distorted_roi_outside_image_raises(setup):
+    _, cal, robot = setup
+    with pytest.raises(FrameError, match="roi_outside_image"):
+        WheelTrackRoi(margin=3.0).extract(np.zeros((1080, 1920, 3), np.uint8), distorted(cal), robot)

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from tcp.data.runlog import read_runlog
@@ -28,3 +29,76 @@ def test_robot_group_reaches_the_simulated_logs():
     robot = {"wheel_radius": 0.105, "track_inner_half": 0.15, "wheel_width": 0.10, "wheelbase": 0.30}
     runs = resolve_runs({"source": "sim", "preset": "small", "sim": {"frames_per_run": 3}}, robot, progress=False)
     assert read_runlog(runs[0]).robot == RobotGeometry(**robot)
+
+
+# ---- data.bag: how the bags among data.paths are read (issue 3 B) ---------------------------------------
+@pytest.fixture(scope="module")
+def bag_dir(tmp_path_factory):
+    from tcp.data.rosbag import write_rosbag
+    from tcp.sim import sim_small_config, simulate_run
+
+    d = tmp_path_factory.mktemp("bags")
+    run = read_runlog(simulate_run(dataclasses.replace(sim_small_config(), frames_per_run=3), 0, d / "logs"))
+    write_rosbag(run, d / "bags" / "run_000")
+    write_rosbag(run, d / "bags" / "run_001", format="rosbag1")
+    return d / "bags"
+
+
+def compose_data(overrides):
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["data=folder", *overrides])
+    return OmegaConf.to_container(cfg.data, resolve=True)
+
+
+def test_data_bag_override_reaches_read_rosbag(bag_dir, monkeypatch):
+    import tcp.data.rosbag as rosbag
+    from tcp.data.sources import fingerprint_runs, read_run
+
+    seen = []
+    real = rosbag.read_rosbag
+    monkeypatch.setattr(rosbag, "read_rosbag", lambda path, config=None: seen.append(config) or real(path, config))
+
+    data = compose_data([f"data.paths=[{bag_dir}]"])
+    runs = resolve_runs(data)
+    assert [p.name for p in runs] == ["run_000", "run_001.bag"]
+    upright = [read_run(p) for p in runs]
+    fp = fingerprint_runs(runs)
+    assert seen[0]["imu_axis"] == "z" and seen[0]["max_imu_gap"] == 0.05  # ${pairing.max_imu_gap}
+
+    data = compose_data([f"data.paths=[{bag_dir}]", "data.bag.imu_axis=x", "data.bag.topics.imu=/imu/data",
+                         "data.bag.camera_time_offset=0.5"])
+    runs = resolve_runs(data)
+    for p, up in zip(runs, upright):
+        r = read_run(p)  # as build_samples and the figures read it: by path only
+        assert seen[-1]["imu_axis"] == "x" and seen[-1]["topics"]["imu"] == "/imu/data"
+        assert np.all(r.imu_az == 0.0) and abs(np.mean(up.imu_az) - 1.0) < 0.1
+        np.testing.assert_allclose(r.frame_t, up.frame_t + 0.5, atol=1e-9)
+        assert read_run(p, bag={"imu_axis": "z"}).imu_az.tolist() == up.imu_az.tolist()  # explicit options win
+    assert fingerprint_runs(runs) != fp  # the feature cache follows the reading options
+
+
+def test_data_bag_typo_is_a_config_error(bag_dir):
+    with pytest.raises(ConfigError, match=r"data.bag: unknown field\(s\) \['imu_axes'\]"):
+        resolve_runs({"source": "folder", "paths": [str(bag_dir)], "bag": {"imu_axes": "x"}})
+    with pytest.raises(ConfigError, match=r"data.bag.imu_gap must be one of \['skip', 'error'\], got 'ignore'"):
+        resolve_runs({"source": "folder", "paths": [str(bag_dir)], "bag": {"imu_gap": "ignore"}})
+
+
+def test_ros1_side_file_is_part_of_the_fingerprint(bag_dir, tmp_path):
+    import shutil
+
+    from tcp.data.sources import fingerprint_runs
+
+    for f in ("run_001.bag", "run_001.tcp_extrinsics.yaml"):
+        shutil.copy(bag_dir / f, tmp_path / f)
+    fp = fingerprint_runs([tmp_path / "run_001.bag"])
+    side = tmp_path / "run_001.tcp_extrinsics.yaml"
+    side.write_text(side.read_text().replace("wheelbase: 0.27", "wheelbase: 0.3"))
+    assert fingerprint_runs([tmp_path / "run_001.bag"]) != fp

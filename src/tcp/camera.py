@@ -4,6 +4,12 @@ The calibration is stored as the camera *pose*: ``R`` rotates camera coordinates
 is the camera centre in the world, so a world point ``P`` projects as ``p ~ K R^T (P - C)``. The
 thesis's eq. 4.2 is this pose (SPEC §1 explains why it cannot be a world-to-camera transform); a file
 may also give the extrinsic ``p ~ K (R_wc P + t)`` with ``convention: extrinsic``, converted on load.
+
+Lens distortion follows OpenCV (``cv2.projectPoints``; ROS ``plumb_bob`` is its k1, k2, p1, p2, k3 and
+``rational_polynomial`` its k1, k2, p1, p2, k3, k4, k5, k6): a camera point (X, Y, Z) goes to the ideal
+normalised point (X/Z, Y/Z), is distorted there, and only then multiplied by K. Image pixels are
+*distorted* pixels; ``undistort_pixels`` maps them back to the ideal pinhole pixels. An empty or all-zero
+``distortion`` is the pinhole camera, and every method takes the exact pinhole path then.
 """
 
 from __future__ import annotations
@@ -18,6 +24,11 @@ THESIS_K = ((1370.68, 0.0, 980.71), (0.0, 1369.90, 539.52), (0.0, 0.0, 1.0))
 THESIS_R = ((1.0, 0.0, 0.0), (0.0, 0.8599, 0.5105), (0.0, -0.5105, 0.8599))
 THESIS_C = (0.0, -0.54, 0.0)
 
+# OpenCV accepts these numbers of distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tx ty]]]])
+DISTORTION_SIZES = (0, 4, 5, 8, 12, 14)
+# cv2.undistortPoints iterates; its default (5 iterations) leaves ~0.1 px at the corners of a wide lens
+_UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS
+
 
 @dataclass(frozen=True)
 class Calibration:
@@ -29,7 +40,7 @@ class Calibration:
     R : (3, 3) float64 array, camera-to-world rotation (columns: camera axes in world coordinates)
     C : (3,) float64 array, camera centre in world coordinates (metres)
     width, height : int, image size in pixels
-    distortion : (k,) float64 array, OpenCV coefficients (k1, k2, p1, p2[, k3...]); empty for none
+    distortion : (k,) float64 array, OpenCV coefficients (k1, k2, p1, p2[, k3...]); empty (or zeros) for none
     """
 
     K: np.ndarray
@@ -39,6 +50,15 @@ class Calibration:
     height: int
     distortion: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
+    def __post_init__(self):
+        # a list or tuple of coefficients (e.g. through dataclasses.replace) becomes the float64 vector
+        object.__setattr__(self, "distortion", np.asarray(self.distortion, dtype=np.float64).ravel())
+
+    @property
+    def has_distortion(self) -> bool:
+        """True when any distortion coefficient is non-zero (the pinhole path is taken otherwise)."""
+        return bool(self.distortion.size) and bool(np.any(self.distortion != 0))
+
     # -- projection -------------------------------------------------------------------------------
     def world_to_camera(self, P):
         """World points (N, 3) -> camera coordinates (N, 3)."""
@@ -46,26 +66,38 @@ class Calibration:
         return (P - self.C) @ self.R  # == (R^T (P - C)^T)^T
 
     def project(self, P):
-        """Project world points (N, 3) to pixels (N, 2) (u right, v down). Points behind the camera give NaN."""
+        """Project world points (N, 3) to image pixels (N, 2) (u right, v down), lens distortion applied
+        (``cv2.projectPoints`` semantics). Points behind the camera give NaN."""
         Pc = self.world_to_camera(P)
         z = Pc[:, 2]
         out = np.full((Pc.shape[0], 2), np.nan)
         ok = z > 1e-9
         if not np.any(ok):
             return out
-        if self.distortion.size and np.any(self.distortion != 0):
+        if self.has_distortion:
             import cv2
 
-            pts, _ = cv2.projectPoints(Pc[ok].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.distortion)
+            pts, _ = cv2.projectPoints(np.ascontiguousarray(Pc[ok]).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.distortion)
             out[ok] = pts.reshape(-1, 2)
         else:
             uvw = Pc[ok] @ self.K.T
             out[ok] = uvw[:, :2] / uvw[:, 2:3]
         return out
 
-    def pixel_rays(self, uv):
-        """Unit ray directions in the world (N, 3) through pixels (N, 2) (undistorted pixels)."""
+    def undistort_pixels(self, uv):
+        """Image pixels (N, 2) -> the ideal pinhole pixels K (x, y, 1) of the same rays (identity without distortion)."""
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        if not self.has_distortion or len(uv) == 0:
+            return uv.copy()
+        import cv2
+
+        out = cv2.undistortPoints(np.ascontiguousarray(uv).reshape(-1, 1, 2), self.K, self.distortion, None, None, self.K,
+                                  _UNDISTORT_CRITERIA)
+        return out.reshape(-1, 2).astype(np.float64)
+
+    def pixel_rays(self, uv):
+        """Unit ray directions in the world (N, 3) through image pixels (N, 2) (distortion removed first)."""
+        uv = self.undistort_pixels(uv)
         h = np.column_stack([uv, np.ones(len(uv))])
         d = np.linalg.solve(self.K, h.T).T @ self.R.T
         return d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -132,8 +164,19 @@ class Calibration:
             R, C = R_wc.T, -R_wc.T @ t
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
             raise InputError(source, "field 'camera.R' must be a rotation matrix (orthonormal, det +1)")
-        dist = np.asarray(d.get("distortion") or [], dtype=np.float64).ravel()
-        return cls(K=K, R=R, C=C, width=width, height=height, distortion=dist)
+        return cls(K=K, R=R, C=C, width=width, height=height, distortion=_distortion_field(d.get("distortion"), source))
+
+
+def _distortion_field(value, source) -> np.ndarray:
+    """The optional ``camera.distortion`` list (absent, null or [] for none) as a float64 vector."""
+    try:
+        dist = np.asarray(value if value is not None else [], dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise InputError(source, f"field 'camera.distortion' must be a list of numbers (OpenCV k1, k2, p1, p2[, k3...]), got {value!r}") from None
+    if dist.size not in DISTORTION_SIZES or not np.all(np.isfinite(dist)):
+        raise InputError(source, f"field 'camera.distortion' must be {' or '.join(map(str, DISTORTION_SIZES))} finite "
+                                 f"OpenCV coefficients (k1, k2, p1, p2[, k3...]), got {dist.tolist()}")
+    return dist
 
 
 def thesis_calibration() -> Calibration:

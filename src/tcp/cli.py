@@ -61,8 +61,9 @@ def simulate(argv):
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--runs", type=int, default=None, help="number of runs")
     p.add_argument("--frames", type=int, default=None, help="frames per run")
-    p.add_argument("--format", default="folder", choices=["folder", "rosbag2"],
-                   help="folder: run-log folders (default); rosbag2: one ROS 2 bag per run (+ tcp_extrinsics.yaml)")
+    p.add_argument("--format", default="folder", choices=["folder", "rosbag2", "rosbag1"],
+                   help="folder: run-log folders (default); rosbag2: one ROS 2 bag folder per run (+ tcp_extrinsics.yaml); "
+                        "rosbag1: one ROS 1 <run>.bag file per run (+ <run>.tcp_extrinsics.yaml)")
     a = p.parse_args(argv)
     overrides = {k: v for k, v in (("seed", a.seed), ("n_runs", a.runs), ("frames_per_run", a.frames)) if v is not None}
     cfg = sim_config({"preset": a.preset, "sim": overrides})
@@ -72,13 +73,13 @@ def simulate(argv):
         import shutil
         import tempfile
 
-        from tcp.data.rosbag import write_rosbag2
+        from tcp.data.rosbag import write_rosbag
         from tcp.data.runlog import read_runlog
 
         a.out.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=a.out) as tmp:
             folders = simulate_dataset(cfg, tmp, progress=True)
-            paths = [write_rosbag2(read_runlog(f), a.out / f.name, overwrite=True) for f in folders]
+            paths = [write_rosbag(read_runlog(f), a.out / f.name, format=a.format, overwrite=True) for f in folders]
             for f in folders:
                 shutil.rmtree(f)
     for path in paths:
@@ -86,7 +87,8 @@ def simulate(argv):
     if a.format == "folder":
         print(f"wrote {len(paths)} run log(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
     else:
-        print(f"wrote {len(paths)} ROS 2 bag(s); read one with tcp.data.rosbag.read_rosbag(path)")
+        kind = "ROS 2" if a.format == "rosbag2" else "ROS 1"
+        print(f"wrote {len(paths)} {kind} bag(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
     return 0
 
 

@@ -40,6 +40,19 @@ class PairingResult:
         return self.reason == ""
 
 
+def imu_gaps(imu_t, max_gap):
+    """Gaps in an IMU stream longer than ``max_gap`` seconds: (k, 2) float64 rows (t_before, t_after).
+
+    These are the gaps for which :func:`pair_frames` (with the same ``max_imu_gap``) skips every frame whose
+    motion window reaches into them (reason ``imu_gap_in_window``); readers report them by time.
+    """
+    imu_t = np.asarray(imu_t, dtype=np.float64)
+    if not (np.isfinite(max_gap) and max_gap > 0):
+        raise ValueError(f"max_imu_gap must be a number > 0 (seconds), got {max_gap!r}")
+    k = np.flatnonzero(np.diff(imu_t) > max_gap)
+    return np.column_stack([imu_t[k], imu_t[k + 1]])
+
+
 def motion_window(frame_s, z_near, z_far, wheelbase, window="wheels"):
     """Origin path-distance interval (lo, hi) whose acceleration belongs to each frame (arrays (F,))."""
     if window not in WINDOWS:

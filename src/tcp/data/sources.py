@@ -13,6 +13,10 @@ from tcp.errors import ConfigError, InputError
 
 SOURCES = ("sim", "folder")
 
+# Bag reading options (``data.bag``) per bag, by resolved path: set by :func:`resolve_runs`, so that every
+# later ``read_run(path)`` / ``fingerprint_runs([path])`` of a run it returned reads the bag the same way.
+_BAG_OPTIONS: dict[str, dict] = {}
+
 
 def cache_root() -> Path:
     """``$TCP_CACHE_DIR`` if set, else the user's cache directory (``~/.cache/tcp`` on Linux)."""
@@ -82,13 +86,40 @@ def is_run(p: Path) -> bool:
     return (p / "run.yaml").is_file() or is_bag(p)
 
 
-def read_run(path):
-    """A run from a run-log folder or a ROS bag (read with the default topics and its tcp_extrinsics.yaml)."""
+def _bag_key(path) -> str:
+    return str(Path(path).expanduser().resolve())
+
+
+def bag_options(path, bag=None) -> dict | None:
+    """The ``data.bag`` options for reading ``path``: ``bag`` if given, else those :func:`resolve_runs` set."""
+    return dict(bag) if bag is not None else _BAG_OPTIONS.get(_bag_key(path))
+
+
+def set_bag_options(runs, bag) -> None:
+    """Read the bags among ``runs`` with ``bag`` (a ``RosbagConfig`` mapping; None: the defaults)."""
+    from tcp.data.rosbag import RosbagConfig
+
+    if bag is not None:
+        RosbagConfig.coerce(dict(bag), source="data.bag")  # a typo fails here, naming the field
+    for p in runs:
+        if is_bag(Path(p)):
+            if bag is None:
+                _BAG_OPTIONS.pop(_bag_key(p), None)
+            else:
+                _BAG_OPTIONS[_bag_key(p)] = dict(bag)
+
+
+def read_run(path, bag=None):
+    """A run from a run-log folder or a ROS bag.
+
+    A bag is read with ``bag`` (the ``data.bag`` mapping of :class:`tcp.data.rosbag.RosbagConfig` fields), else
+    with the options :func:`resolve_runs` registered for it, else with the defaults and its side file.
+    """
     path = Path(path)
     if is_bag(path):
         from tcp.data.rosbag import read_rosbag
 
-        return read_rosbag(path)
+        return read_rosbag(path, bag_options(path, bag))
     from tcp.data.runlog import read_runlog
 
     return read_runlog(path)
@@ -116,7 +147,9 @@ def folder_runs(paths) -> list[Path]:
 def resolve_runs(data_cfg, robot_cfg=None, progress=True) -> list[Path]:
     """Run-log folders of the ``data`` config; ``robot_cfg`` (the ``robot`` group) is the simulated platform.
 
-    A recorded log carries its own robot geometry in run.yaml, which the pipeline uses.
+    A recorded log carries its own robot geometry in run.yaml, which the pipeline uses. The bags among
+    ``data.paths`` are read with ``data.bag`` (topics, IMU axis, time offset, extrinsics file, ...) by every
+    later :func:`read_run` of the paths returned.
     """
     source = data_cfg.get("source")
     if source == "sim":
@@ -125,21 +158,35 @@ def resolve_runs(data_cfg, robot_cfg=None, progress=True) -> list[Path]:
         robot = RobotGeometry.from_dict(dict(robot_cfg), source="config group 'robot'") if robot_cfg else None
         return simulated_runs(sim_config(data_cfg), robot=robot, progress=progress)
     if source == "folder":
-        return folder_runs(data_cfg.get("paths"))
+        runs = folder_runs(data_cfg.get("paths"))
+        set_bag_options(runs, data_cfg.get("bag"))
+        return runs
     raise ConfigError(f"data.source={source!r} is unknown; allowed: {list(SOURCES)}")
 
 
-def fingerprint_runs(runs) -> str:
-    """A content fingerprint of run logs (metadata, tables, image names and sizes) and bags (file names and sizes)."""
+def _bag_files(root: Path) -> list[Path]:
+    """A bag's files: a ROS 2 folder's, or a ROS 1 ``.bag`` and the side files beside it."""
+    if root.is_dir():
+        return sorted(q for q in root.iterdir() if q.is_file())
+    from tcp.data.rosbag import SIDE_FILE, side_file_path
+
+    return [root] + [f for f in (side_file_path(root), root.with_name(SIDE_FILE)) if f.is_file()]
+
+
+def fingerprint_runs(runs, bag=None) -> str:
+    """A content fingerprint of run logs (metadata, tables, image names and sizes) and bags (file names and
+    sizes, their YAML files, and the ``data.bag`` options they are read with)."""
     h = hashlib.sha256()
     for root in runs:
+        options = bag_options(root, bag)
         root = Path(root)
         if is_bag(root):
-            files = [root] if root.is_file() else sorted(q for q in root.iterdir() if q.is_file())
-            for f in files:
+            for f in _bag_files(root):
                 h.update(f"{f.name}:{f.stat().st_size}".encode())
                 if f.suffix == ".yaml":
                     h.update(f.read_bytes())
+            if options:
+                h.update(json.dumps(options, sort_keys=True, default=str).encode())
             continue
         for name in ("run.yaml", "frames.csv", "imu.csv", "wheels.csv", "odometry.csv"):
             f = root / name

@@ -12,7 +12,10 @@ Sides are ordered (left, right); left is x < 0 in the world frame (SPEC §1). Ea
 on the ground, (x_min, z_near), (x_max, z_near), (x_max, z_far), (x_min, z_far) — in the image: near-left,
 near-right, far-right, far-left. ``extract`` warps each trapezoid to a metric rectangle (far edge on top,
 x increasing to the right) and returns gray ``uint8`` patches ``(2, h, w)`` (or ``(2, h, w, 3)`` RGB when
-``stage.colour`` is True). A trapezoid that leaves the image raises :class:`tcp.errors.FrameError` with
+``stage.colour`` is True). With lens distortion (``calibration.distortion``) the polygons are the
+distorted-image positions of the four ground corners (their edges are curves in the image, the polygon
+is their 4-corner approximation) and the patches are undistorted: each patch pixel is sampled where its
+ground point projects through the full camera model. A trapezoid that leaves the image raises :class:`tcp.errors.FrameError` with
 reason ``roi_outside_image``. The pairing uses ``ground_interval`` so image and vibration agree.
 """
 
@@ -50,8 +53,11 @@ class Roi(Protocol):
 # exactly; patch pixel (row r, column c) is the ground point
 #     x = x_min + (c + 0.5) * W_r / w,    z = z_far - (r + 0.5) * l / h,
 # so the far edge is on top, x grows to the right and the rectangle's corners are the patch coordinates
-# (-0.5, -0.5) .. (w - 0.5, h - 0.5). Ground and image are related by a homography (the ground is a
-# plane), which the four corners fix exactly; cv2.warpPerspective samples it bilinearly.
+# (-0.5, -0.5) .. (w - 0.5, h - 0.5). For a pinhole camera, ground and image are related by a homography
+# (the ground is a plane), which the four corners fix exactly; cv2.warpPerspective samples it bilinearly.
+# With lens distortion the mapping is no homography: every patch pixel's ground point is projected with
+# the distortion (``Calibration.project``) into a cv2.remap map, sampled bilinearly, and the map is kept
+# for the next frame of the same calibration.
 
 from dataclasses import dataclass as _dataclass
 
@@ -85,6 +91,25 @@ def wheel_track_corners(robot: RobotGeometry, z_near: float, z_far: float) -> np
     return out
 
 
+def patch_ground_points(x_min, x_max, z_near, z_far, h, w) -> np.ndarray:
+    """Ground points (h, w, 3) of the patch pixel centres: row 0 is the far edge, column 0 is x_min."""
+    x = x_min + (np.arange(w) + 0.5) * (x_max - x_min) / w
+    z = z_far - (np.arange(h) + 0.5) * (z_far - z_near) / h
+    zz, xx = np.meshgrid(z, x, indexing="ij")
+    return np.stack([xx, np.zeros_like(xx), zz], axis=-1)
+
+
+def _outside_image(uv, width, height):
+    """Boolean mask of pixel positions (..., 2) that are NaN or outside [0, W-1] x [0, H-1]."""
+    ok = np.isfinite(uv).all(axis=-1) & (uv[..., 0] >= 0) & (uv[..., 0] <= width - 1)
+    return ~(ok & (uv[..., 1] >= 0) & (uv[..., 1] <= height - 1))
+
+
+def _calibration_key(calibration, robot) -> tuple:
+    arrays = (calibration.K, calibration.R, calibration.C, calibration.distortion)
+    return tuple(np.asarray(a, np.float64).tobytes() for a in arrays) + (calibration.width, calibration.height, robot)
+
+
 class WheelTrackRoi:
     """The left and right wheel tracks over [Z_BZ + margin, Z_BZ + margin + length] ahead (SPEC §4).
 
@@ -113,6 +138,7 @@ class WheelTrackRoi:
         if not (np.isfinite(resolution) and 0.0 < resolution <= length):
             raise ConfigError(f"roi.resolution must be in (0, roi.length] (metres per pixel), got {resolution}")
         self.margin, self.length, self.resolution, self.colour = margin, length, resolution, bool(colour)
+        self._maps = None  # (calibration key, (2, h, w, 2) float32 sampling maps) of the last distorted camera
 
     def ground_interval(self, calibration):
         """(z_near, z_far) in metres ahead of the robot origin: blind zone + margin, plus the length."""
@@ -135,13 +161,17 @@ class WheelTrackRoi:
     def extract(self, image, calibration, robot):
         """Warp both trapezoids to metric rectangles (far edge on top, x to the right), bilinear.
 
+        A pinhole calibration takes one perspective warp per trapezoid; a calibration with lens distortion
+        samples every patch pixel through the full camera model (:meth:`sampling_maps`), so the patches
+        are undistorted either way.
+
         Raises
         ------
         ValueError
             If the image is not (H, W, 3) uint8 of the calibration's size.
         tcp.errors.FrameError
             ``reason="roi_outside_image"`` when a corner lies outside [0, W-1] x [0, H-1] (or behind the
-            camera); the caller fills in the frame id.
+            camera), or, with distortion, any patch pixel does; the caller fills in the frame id.
         """
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
@@ -153,27 +183,63 @@ class WheelTrackRoi:
             )
         polygons = self.polygons(calibration, robot)
         W, H = calibration.width, calibration.height
-        inside = np.isfinite(polygons).all(axis=2) & (polygons[..., 0] >= 0) & (polygons[..., 0] <= W - 1)
-        inside &= (polygons[..., 1] >= 0) & (polygons[..., 1] <= H - 1)
-        if not inside.all():
-            side, corner = np.argwhere(~inside)[0]
+        outside = _outside_image(polygons, W, H)
+        if outside.any():
+            side, corner = np.argwhere(outside)[0]
             raise FrameError(
                 frame_id=None,
                 reason="roi_outside_image",
                 detail=f"{('left', 'right')[side]} ROI corner {corner} at (u, v) = {tuple(np.round(polygons[side, corner], 1))} "
                 f"is outside the {W} x {H} image",
             )
+        image = np.ascontiguousarray(image)
+        if calibration.has_distortion:
+            patches = self._remap_patches(image, calibration, robot)
+        else:
+            patches = self._warp_patches(image, polygons, robot)
+        if not self.colour:
+            patches = [cv2.cvtColor(p, cv2.COLOR_RGB2GRAY) for p in patches]
+        return RoiPatches(patches=np.stack(patches), polygons=polygons)
+
+    def _warp_patches(self, image, polygons, robot):
+        """Pinhole camera: one perspective warp per trapezoid, fixed by its four corners."""
         h, w = self.patch_shape(robot)
         # patch coordinates of the ground corners (x_min, z_near), (x_max, z_near), (x_max, z_far), (x_min, z_far)
         dst = np.float32([[-0.5, h - 0.5], [w - 0.5, h - 0.5], [w - 0.5, -0.5], [-0.5, -0.5]])
-        image = np.ascontiguousarray(image)
-        patches = []
+        out = []
         for poly in polygons:
             M = cv2.getPerspectiveTransform(poly.astype(np.float32), dst)
-            patch = cv2.warpPerspective(image, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            patches.append(patch if self.colour else cv2.cvtColor(patch, cv2.COLOR_RGB2GRAY))
-        return RoiPatches(patches=np.stack(patches), polygons=polygons)
+            out.append(cv2.warpPerspective(image, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        return out
 
+    def sampling_maps(self, calibration, robot):
+        """(2, h, w, 2) float32 image positions (u, v) of every patch pixel's ground point, distortion applied."""
+        key = _calibration_key(calibration, robot)
+        if self._maps is None or self._maps[0] != key:
+            z_near, z_far = self.ground_interval(calibration)
+            h, w = self.patch_shape(robot)
+            corners = wheel_track_corners(robot, z_near, z_far)
+            maps = np.stack([
+                calibration.project(patch_ground_points(c[0, 0], c[1, 0], z_near, z_far, h, w).reshape(-1, 3)).reshape(h, w, 2)
+                for c in corners
+            ])
+            self._maps = (key, maps.astype(np.float32))
+        return self._maps[1]
+
+    def _remap_patches(self, image, calibration, robot):
+        """Distorted camera: sample each patch pixel where its ground point projects (cv2.remap, bilinear)."""
+        maps = self.sampling_maps(calibration, robot)
+        outside = _outside_image(maps, calibration.width, calibration.height)
+        if outside.any():
+            side, r, c = np.argwhere(outside)[0]
+            raise FrameError(
+                frame_id=None,
+                reason="roi_outside_image",
+                detail=f"{('left', 'right')[side]} ROI patch pixel (row {r}, column {c}) maps to (u, v) = "
+                f"{tuple(np.round(maps[side, r, c].astype(float), 1))}, outside the {calibration.width} x {calibration.height} image",
+            )
+        return [cv2.remap(image, m[..., 0], m[..., 1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                for m in maps]
 
 def stage_specs():
     return [

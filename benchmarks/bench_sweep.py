@@ -69,11 +69,13 @@ def main(argv=None) -> int:
     ap.add_argument("--kernels", default="rbf,matern52,rq")
     ap.add_argument("--launcher", default=None, help="hydra/launcher option (default: the config's)")
     ap.add_argument("--overrides", nargs="*", default=[], help="more overrides for every job (e.g. data=sim_small)")
+    ap.add_argument("--store", default=None, help="MLflow sqlite file to keep the runs in (default: a temporary one), "
+                                                   "e.g. outputs/mlflow.db, then tcp compare <parent run id>")
     args = ap.parse_args(argv)
 
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}  ({os.cpu_count()} cores)")
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as d:
-        db = Path(d) / "mlflow.db"
+        db = Path(args.store).resolve() if args.store else Path(d) / "mlflow.db"
         common = [f"tracking.uri=sqlite:///{db}", f"hydra.run.dir={d}/run", f"hydra.sweep.dir={d}/multirun",
                   "progress=false", *args.overrides]
         warm = run([tcp_exe(), "train", *common], ROOT)

@@ -143,3 +143,26 @@ def test_write_data_figures_writes_next_to_simulated_data_once(sim_runs, tmp_pat
     figures.write_data_figures([real], tmp_path / "out3", per_type=1)
     assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == ["run_a"]
     assert (tmp_path / "out3" / figures.CONTACT_SHEET).is_file()
+
+
+def test_pca_project_matches_scikit_learn_up_to_sign(tmp_path):
+    from sklearn.decomposition import PCA
+
+    from tcp.report import pca_project, plot_texture_pca
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(300, 6)) @ rng.normal(size=(6, 6)) * [1, 10, 100, 1, 1, 1]
+    X = np.column_stack([X, np.full(300, 3.0)])  # a constant column is left out
+    scores, explained = pca_project(X, 2)
+    Z = X[:, :6]
+    Z = (Z - Z.mean(0)) / Z.std(0)
+    ref = PCA(n_components=2).fit(Z)
+    ref_scores = ref.transform(Z)
+    for j in range(2):
+        sign = np.sign(scores[:, j] @ ref_scores[:, j])
+        np.testing.assert_allclose(sign * scores[:, j], ref_scores[:, j], atol=1e-9)
+    np.testing.assert_allclose(explained, ref.explained_variance_ratio_, rtol=1e-9)
+    out = plot_texture_pca(X, np.where(X[:, 0] > 0, "gravel", "grass"), tmp_path / "pca.png")
+    assert out.is_file() and out.stat().st_size > 1000
+    with pytest.raises(ValueError, match="constant"):
+        pca_project(np.ones((5, 3)))

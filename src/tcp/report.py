@@ -83,3 +83,49 @@ def save_figure(fig, path, dpi=100) -> Path:
         fig.savefig(tmp, dpi=dpi, format="png")
     plt.close(fig)
     return path
+
+
+def pca_project(X, k: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Scores of the first ``k`` principal components of the standardised features, and the share of
+    variance each explains. Columns with zero variance are left out (they carry nothing to project).
+
+    Returns
+    -------
+    scores : (n, k) float64
+    explained : (k,) float64, fractions of the total variance of the standardised features
+    """
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[0] < 2:
+        raise ValueError(f"X must be (n >= 2, d), got shape {X.shape}")
+    sd = X.std(axis=0)
+    keep = sd > 0
+    if not keep.any():
+        raise ValueError("every feature is constant: no principal component to show")
+    Z = (X[:, keep] - X[:, keep].mean(axis=0)) / sd[keep]
+    U, S, Vt = np.linalg.svd(Z, full_matrices=False)
+    k = min(k, S.size)
+    var = S**2
+    return Z @ Vt[:k].T, var[:k] / var.sum()
+
+
+def plot_texture_pca(X, groups, path, title="", feature_label="texture features"):
+    """Thesis Fig. 4.3: the samples in the plane of the first two principal components of their
+    (standardised) texture features, coloured by group (terrain type on simulated data, else TNUD class)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scores, explained = pca_project(X, 2)
+    groups = np.asarray(groups, dtype=object)
+    fig, ax = plt.subplots(figsize=(7, 5.5))
+    for g in sorted({str(v) for v in groups}):
+        m = groups.astype(str) == g
+        ax.scatter(scores[m, 0], scores[m, 1] if scores.shape[1] > 1 else np.zeros(m.sum()), s=6, alpha=0.6,
+                   label=f"{g} ({int(m.sum())})")
+    ax.set_xlabel(f"PC 1 ({explained[0]:.0%} of the variance)")
+    if explained.size > 1:
+        ax.set_ylabel(f"PC 2 ({explained[1]:.0%} of the variance)")
+    ax.legend(fontsize=8, markerscale=2, loc="best")
+    ax.set_title(title or f"PCA of the {feature_label}")
+    return save_figure(fig, path)

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.tcp-installed
 
 .PHONY: run test setup clean-outputs
 
-$(STAMP): pyproject.toml plugins/lbp/pyproject.toml
+$(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# the CPU build of torch first (it lies on local disk), so no dependency can pull a CUDA build
@@ -14,6 +14,7 @@ $(STAMP): pyproject.toml plugins/lbp/pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[test]"
 	# the alternative stages, each its own distribution registered through the same entry points
 	$(BIN)/python -m pip install -q -e plugins/lbp
+	$(BIN)/python -m pip install -q -e plugins/cnn
 	touch $(STAMP)
 
 setup: $(STAMP)

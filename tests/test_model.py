@@ -132,3 +132,65 @@ def test_gated_prediction_carries_quantiles(fitted):
     np.testing.assert_array_equal(pred.q05[~lt], direct.q05)
     np.testing.assert_array_equal(pred.q95[~lt], direct.q95)
     assert np.all(pred.q05 < pred.mean) and np.all(pred.mean < pred.q95)
+
+
+class TinyTrainable:
+    """A stand-in trainable descriptor: its fitted state is a scale vector and a name."""
+
+    trainable = True
+
+    def __init__(self, scale=None):
+        self.scale = scale
+        self.fit_info = {"epochs": 3, "loss": [0.5, 0.25, 0.125]}
+
+    def state_arrays(self):
+        return {"net/scale": np.asarray(self.scale, np.float32), "input_shape": np.array([4, 5], np.int64),
+                "format": np.array("tiny/1")}
+
+    def load_state(self, arrays):
+        assert str(arrays["format"]) == "tiny/1"
+        self.scale = np.asarray(arrays["net/scale"])
+        return self
+
+
+def test_descriptor_state_round_trip(fitted, tmp_path):
+    model, _, _, _ = fitted
+    assert GatedModel.load(model.save(tmp_path / "plain.npz")).descriptor_state is None
+    model = GatedModel.load(model.save(tmp_path / "copy.npz"))  # a copy: the module fixture stays unchanged
+    desc = TinyTrainable(scale=[1.5, -2.0, 0.25])
+    model.attach_descriptor(desc, {"_target_": "tests.test_model.TinyTrainable"})
+    path = model.save(tmp_path / "model.npz")
+    with np.load(path, allow_pickle=False) as z:
+        assert z["descriptor/arrays/net/scale"].dtype == np.float32
+    loaded = GatedModel.load(path)
+    state = loaded.descriptor_state
+    assert state["class"] == f"{TinyTrainable.__module__}.TinyTrainable"
+    assert state["config"] == {"_target_": "tests.test_model.TinyTrainable"}
+    assert state["fit_info"] == {"epochs": 3, "loss": [0.5, 0.25, 0.125]}
+    assert set(state["arrays"]) == {"net/scale", "input_shape", "format"}
+    fresh = loaded.restore_descriptor(TinyTrainable())
+    np.testing.assert_array_equal(fresh.scale, np.float32([1.5, -2.0, 0.25]))
+    np.testing.assert_array_equal(state["arrays"]["input_shape"], [4, 5])
+
+
+def test_descriptor_state_errors(fitted):
+    model, _, _, _ = fitted
+    plain = GatedModel(factory)
+    with pytest.raises(ValueError, match="carries no fitted state for the trainable descriptor TinyTrainable"):
+        plain.restore_descriptor(TinyTrainable())
+    with pytest.raises(ValueError, match="has no state_arrays"):
+        plain.attach_descriptor(object(), {})
+
+    class Other(TinyTrainable):
+        pass
+
+    plain.attach_descriptor(TinyTrainable(scale=[1.0]), {})
+    with pytest.raises(ValueError, match=r"saved by \S*test_model.TinyTrainable, not \S*Other"):
+        plain.restore_descriptor(Other())
+
+    class ObjectState(TinyTrainable):
+        def state_arrays(self):
+            return {"names": np.array(["a", None], dtype=object)}
+
+    with pytest.raises(ValueError, match=r"\['names'\] are object arrays"):
+        plain.attach_descriptor(ObjectState(), {})

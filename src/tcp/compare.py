@@ -9,7 +9,9 @@ logs under the parent's ``compare/`` artifact folder:
 * a descriptor x kernel table of the best TNUD and the no-TNUD RMSE, when the runs differ in them,
 * TNUD precision / recall against the simulator's ground truth per CD gate,
 * ``rmse_vs_cd_gate.png`` (thesis Fig. 4.4) and ``prediction_vs_truth_best.png`` (Fig. 4.5/4.6, from
-  the best run's ``predictions.csv`` artifact), plus ``compare.txt`` and ``runs.csv``.
+  the best run's ``predictions.csv`` artifact), ``texture_pca_<descriptor>.png`` (Fig. 4.3: PCA of the
+  texture features coloured by terrain type, the best run of each descriptor), plus ``compare.txt`` and
+  ``runs.csv``.
 
 Usage::
 
@@ -350,6 +352,27 @@ def plot_best_predictions(client, best: RunRow, path) -> Path | None:
                                    df["std_y"].to_numpy(float), np.asarray(label), path, title=title)
 
 
+def fetch_texture_pca(client, rows: list[RunRow], out: Path) -> list[Path]:
+    """Thesis Fig. 4.3 per descriptor: the ``texture_pca.png`` artifact of the best run of each descriptor,
+    copied into ``out`` as ``texture_pca_<descriptor>.png`` (runs without it are passed over)."""
+    import shutil
+
+    written = []
+    for d in sorted({r.descriptor for r in rows}):
+        best = best_run([r for r in rows if r.descriptor == d])
+        if best is None:
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                local = client.download_artifacts(best.run_id, "texture_pca.png", tmp)
+            except Exception:
+                continue
+            target = out / f"texture_pca_{d or 'descriptor'}.png"
+            shutil.copyfile(local, target)
+            written.append(target)
+    return written
+
+
 def write_runs_csv(rows: list[RunRow], path) -> Path:
     import pandas as pd
 
@@ -380,6 +403,7 @@ def compare(target: str, tracking_uri: str | None = None, out: str | Path | None
     best = best_run(rows)
     if best is not None and plot_best_predictions(client, best, out / "prediction_vs_truth_best.png") is None:
         text += f"\n\n(no predictions.csv artifact in the best run {best.run_id}: Fig. 4.5/4.6 skipped)"
+    fetch_texture_pca(client, rows, out)
     if parent is not None and log_to_parent:
         client.log_artifacts(parent.info.run_id, str(out), artifact_path="compare")
     return text, out

@@ -10,7 +10,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tcp import evaluate, plugins, report
-from tcp.data.dataset import build_samples
+from tcp.data.dataset import build_samples, trained_cache_key, trained_features
 from tcp.data.sources import fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import make_split
 from tcp.calibration import plot_reliability, reliability_curve
@@ -41,10 +41,13 @@ def output_dir(cfg) -> Path:
         return Path(cfg.get("output_dir") or "outputs/runs/latest")
 
 
-def class_metrics(y, pred_mean, pred_std, label, prefix) -> dict:
+def class_metrics(y, pred, label, prefix) -> dict:
+    """Per-class metrics of a :class:`~tcp.stages.regressor.Prediction` (exact log-normal NLPD and coverage
+    under ``target_transform=log``)."""
     out = {}
     for name, m in (("uniform", ~label), ("non_uniform", label), ("all", np.ones_like(label))):
-        for k, v in evaluate.regression_metrics(y[m], pred_mean[m], pred_std[m]).items():
+        z = (pred.z_mean[m], pred.z_std[m]) if pred.z_mean is not None else (None, None)
+        for k, v in evaluate.regression_metrics(y[m], pred.mean[m], pred.std_y[m], pred.transform, *z).items():
             out[f"{prefix}.{name}.{k}"] = v
     return out
 
@@ -79,14 +82,51 @@ def evaluation_metrics(samples, tnud, label, train, test, pooled, gated, report_
         metrics[f"n.{split}.all"] = int(m.sum())
         metrics[f"n.{split}.uniform"] = int((m & ~label).sum())
         metrics[f"n.{split}.non_uniform"] = int((m & label).sum())
-    metrics.update(class_metrics(y[test], pooled.mean, pooled.std_y, label[test], "pooled"))
+    metrics.update(class_metrics(y[test], pooled, label[test], "pooled"))
     if tnud.enabled:
-        metrics.update(class_metrics(y[test], gated.mean, gated.std_y, label[test], "tnud"))
+        metrics.update(class_metrics(y[test], gated, label[test], "tnud"))
     detection = tnud_detection(samples, tnud, list(report_cd_gates or []))
     for r in detection:
         metrics[f"detection.cd{r['cd_gate']:.2f}.precision"] = r["precision"]
         metrics[f"detection.cd{r['cd_gate']:.2f}.recall"] = r["recall"]
     return metrics, detection
+
+
+def fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, train, progress):
+    """Fit the trainable descriptor on the training rows' patches and targets, transform every row.
+
+    The features (and the fitted state) are cached keyed by the data, the upstream stage configs, the
+    descriptor config, the split config and the training rows, so a CD-gate sweep trains it once.
+    Returns the samples with ``X`` filled and the fit report (:func:`tcp.data.dataset.trained_features`).
+    """
+    pairing_cfg = container(cfg.pairing)
+    key = trained_cache_key(stages, stage_cfgs, pairing_cfg, fingerprint_runs(run_paths), container(cfg.split), samples, train)
+    return trained_features(samples, stages["descriptor"], train, key=key, combine=pairing_cfg.get("combine", "none"),
+                            progress=progress)
+
+
+def descriptor_fit_metrics(fit: dict) -> dict:
+    info = fit.get("fit") or {}
+    out = {"descriptor.fit_s": fit["time_s"], "descriptor.cache_hit": float(fit["cache"] == "hit")}
+    for k in ("fit_time_s", "epochs", "best_epoch", "best_val_loss", "n_fit", "n_val", "threads"):
+        if isinstance(info.get(k), (int, float)) and not isinstance(info.get(k), bool):
+            out[f"descriptor.{k}"] = float(info[k])
+    return out
+
+
+def descriptor_fit_line(descriptor, fit: dict) -> str:
+    """One line for the report: what training the descriptor cost (or that the cache had it)."""
+    info = fit.get("fit") or {}
+    name = type(descriptor).__name__
+    where = "from the trained-feature cache (fitted earlier: " if fit["cache"] == "hit" else "("
+    parts = []
+    if "n_fit" in info:
+        parts.append(f"{info['n_fit']} training patches + {info.get('n_val', 0)} held out for early stopping")
+    if "epochs" in info:
+        parts.append(f"{info['epochs']} epochs, best {info.get('best_epoch')}")
+    if "fit_time_s" in info:
+        parts.append(f"{info['fit_time_s']:.1f} s training on {info.get('threads', '?')} thread(s)")
+    return f"descriptor {name} fitted on the training split {where}{', '.join(parts)}); {fit['time_s']:.1f} s here"
 
 
 def stage_tags(cfg) -> dict:
@@ -130,6 +170,11 @@ def _run(cfg, tr) -> float:
 
     test = make_split(samples, container(cfg.split))
     train = ~test
+    descriptor_fit = None
+    if samples.patches is not None:  # a trainable descriptor: fitted on the training split only, cached by it
+        t = time.perf_counter()
+        samples, descriptor_fit = fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, train, progress)
+        timings["descriptor_fit"] = time.perf_counter() - t
     label = samples.labels(tnud)
     X, y = samples.X, samples.y
 
@@ -147,6 +192,8 @@ def _run(cfg, tr) -> float:
     metrics.update({f"time.{k}_s": v for k, v in timings.items()})
 
     cd_gate = getattr(tnud, "cd_gate", None)
+    if descriptor_fit is not None:
+        metrics.update(descriptor_fit_metrics(descriptor_fit))
     text = report.thesis_tables(metrics, cd_gate, bool(tnud.enabled))
     if detection:
         text += "\n\n" + report.tnud_detection_table(detection)
@@ -154,6 +201,8 @@ def _run(cfg, tr) -> float:
     text += f"\n\nframes skipped: {sum(skipped.values())} {dict(skipped) if skipped else ''}"
     if model.fallbacks:
         text += f"\nclass fallbacks to the pooled GP: {model.fallbacks}"
+    if descriptor_fit is not None:
+        text += "\n" + descriptor_fit_line(stages["descriptor"], descriptor_fit)
     print(text, flush=True)
 
     predictions = {
@@ -170,16 +219,23 @@ def _run(cfg, tr) -> float:
     model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled),
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
                   "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
+    if descriptor_fit is not None:  # tcp predict rebuilds the fitted descriptor from this state
+        model.attach_descriptor(stages["descriptor"], stage_cfgs["descriptor"])
     model.save(out / "model.npz", meta=model_meta)
     (out / "tables.txt").write_text(text + "\n")
     curves = {"TNUD-gated" if tnud.enabled else "pooled": reliability_curve(y[test], gated.mean, gated.std_y)}
     if tnud.enabled:
         curves["no TNUD"] = reliability_curve(y[test], pooled.mean, pooled.std_y)
     reliability = plot_reliability(out / "reliability.png", curves)
+    groups = samples.truth_terrain if samples.has_truth else np.where(label, "non-uniform (TNUD)", "uniform (TNUD)")
+    pca = report.plot_texture_pca(X, groups, out / "texture_pca.png", feature_label=f"{stage_tags(cfg)['stage.descriptor']} features",
+                                  title=f"PCA of the {stage_tags(cfg)['stage.descriptor']} features, all samples (thesis Fig. 4.3)")
     fig = report.plot_predictions(y[test], gated.mean, gated.std_y, lt, out / "prediction_vs_truth.png",
                                   title=f"TNUD-gated GP, CD_gate={cd_gate}" if tnud.enabled else "pooled GP")
     run_report = {"skipped": skipped, "descriptor_notes": samples.report["notes"], "cache": samples.report["cache"],
                   "runs": samples.report["runs"], "fallbacks": model.fallbacks, "regressors": model.info()}
+    if descriptor_fit is not None:
+        run_report["descriptor_fit"] = descriptor_fit
     (out / "report.json").write_text(json.dumps(run_report, indent=1, default=str))
 
     tr.set_tags(provenance(fingerprint_runs(run_paths)))
@@ -190,7 +246,9 @@ def _run(cfg, tr) -> float:
     tr.log_text(text, "tables.txt")
     tr.log_artifact(str(fig))
     tr.log_artifact(str(reliability))
+    tr.log_artifact(str(pca))
     for f in data_figs:
         tr.log_artifact(str(f), artifact_path="data")
     tr.log_artifact(str(out / "model.npz"))
+    tr.log_pyfunc_model(out / "model.npz")  # runs:/<run id>/model for `mlflow models serve` (tcp.serving)
     return float(metrics.get(OBJECTIVE if tnud.enabled else "pooled.all.rmse", float("nan")))

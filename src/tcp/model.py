@@ -9,6 +9,11 @@ Saved models are one ``.npz`` file: the regressors' arrays, and one JSON documen
 entry, a unicode array) holding every scalar, the regressor class paths, the tcp version and the caller's
 ``meta`` (e.g. the stage configs). Nothing is pickled; :meth:`GatedModel.load` reads with
 ``allow_pickle=False``.
+
+A model whose features come from a *trainable* descriptor (e.g. ``plugins/cnn``) carries that
+descriptor's fitted state too (:meth:`GatedModel.attach_descriptor`): its class, config, fit report and
+named arrays (``descriptor/<name>`` entries), so ``tcp predict`` rebuilds the stage from the config and
+restores its weights with :meth:`GatedModel.restore_descriptor`.
 """
 
 from __future__ import annotations
@@ -56,6 +61,10 @@ class GatedModel:
         What :meth:`save` was given (after :meth:`load`); empty otherwise.
     tcp_version : str or None
         The tcp version that saved a loaded model.
+    descriptor_state : dict or None
+        A trainable descriptor's fitted state (:meth:`attach_descriptor`): ``class`` (dotted path),
+        ``config`` (its stage config), ``fit_info`` and ``arrays`` (name -> ndarray, the stage's
+        ``state_arrays()``). None for a fixed descriptor.
     """
 
     def __init__(self, regressor_factory: Callable[[], object] | None = None, min_class_samples: int = 10, gated: bool = True):
@@ -69,6 +78,7 @@ class GatedModel:
         self.n_train: dict[str, int] = {}
         self.meta: dict = {}
         self.tcp_version: str | None = None  # of the tcp that wrote a loaded model
+        self.descriptor_state: dict | None = None  # a trainable descriptor's fitted state (attach_descriptor)
 
     # -- fit / predict ------------------------------------------------------------------------------
 
@@ -131,21 +141,29 @@ class GatedModel:
         X = _as_2d(X)
         label = _as_labels(non_uniform, X.shape[0])
         m = X.shape[0]
-        out = {f: np.full(m, np.nan) for f in ("mean", "std_f", "std_y", "q05", "q95")}
-        has_quantiles = True
+        out = {f: np.full(m, np.nan) for f in ("mean", "std_f", "std_y", "q05", "q95", "z_mean", "z_std")}
+        missing = set()
+        transforms = set()
         for k, name in enumerate(CLASSES):
             mask = label == k
             if mask.any():
                 pred = self.regressor_for(name).predict(X[mask])
+                transforms.add(getattr(pred, "transform", "none"))
                 for f in out:
                     value = getattr(pred, f, None)
                     if value is None:
-                        has_quantiles = False
+                        missing.add(f)
                     else:
                         out[f][mask] = value
-        if not has_quantiles:  # a regressor without quantiles: none for the whole prediction
-            out["q05"] = out["q95"] = None
-        return Prediction(**out)
+        # an optional field one regressor lacks is dropped for the whole prediction
+        for pair in (("q05", "q95"), ("z_mean", "z_std")):
+            if missing & set(pair):
+                for f in pair:
+                    out[f] = None
+        transform = transforms.pop() if len(transforms) == 1 else "none"
+        if transform == "none" or out["z_mean"] is None:
+            transform, out["z_mean"], out["z_std"] = "none", None, None
+        return Prediction(**out, transform=transform)
 
     def predict_pooled(self, X) -> Prediction:
         """Predict every sample with the pooled (no-TNUD) regressor."""
@@ -167,6 +185,50 @@ class GatedModel:
             for key, value in reg.info().items():
                 out[f"{name}.{key}"] = value
         return out
+
+    # -- a trainable descriptor's state ---------------------------------------------------------------
+
+    def attach_descriptor(self, descriptor, config: dict) -> None:
+        """Keep a fitted trainable descriptor's state with the model (saved in ``model.npz``).
+
+        Parameters
+        ----------
+        descriptor
+            A fitted stage with ``state_arrays() -> dict[str, ndarray]`` (plain, non-object arrays).
+        config : dict
+            Its stage config (with ``_target_``), from which :meth:`restore_descriptor`'s caller rebuilds it.
+        """
+        if not callable(getattr(descriptor, "state_arrays", None)) or not callable(getattr(descriptor, "load_state", None)):
+            raise ValueError(f"descriptor {type(descriptor).__qualname__} has no state_arrays()/load_state(arrays): "
+                             "its fitted state cannot be saved with the model")
+        arrays = {str(k): np.asarray(v) for k, v in descriptor.state_arrays().items()}
+        bad = [k for k, v in arrays.items() if v.dtype.hasobject]
+        if bad:
+            raise ValueError(f"descriptor state arrays {bad} are object arrays, which cannot be saved without pickle")
+        self.descriptor_state = {
+            "class": f"{type(descriptor).__module__}.{type(descriptor).__qualname__}",
+            "config": dict(config),
+            "fit_info": dict(getattr(descriptor, "fit_info", {}) or {}),
+            "arrays": arrays,
+        }
+
+    def restore_descriptor(self, descriptor):
+        """Load the carried state into ``descriptor`` (built from ``descriptor_state["config"]``); returns it.
+
+        Raises
+        ------
+        ValueError
+            The model carries no descriptor state, or it was saved by another descriptor class.
+        """
+        state = self.descriptor_state
+        if not state:
+            raise ValueError(f"the model carries no fitted state for the trainable descriptor {type(descriptor).__qualname__}; "
+                             "retrain it with a tcp that saves descriptor state")
+        have = f"{type(descriptor).__module__}.{type(descriptor).__qualname__}"
+        if state["class"] != have:
+            raise ValueError(f"the model's descriptor state was saved by {state['class']}, not {have}")
+        descriptor.load_state(state["arrays"])
+        return descriptor
 
     def _require_fitted(self):
         if POOLED not in self.regressors:
@@ -201,6 +263,8 @@ class GatedModel:
             "regressors": regressors,
             "meta": _encode(dict(meta if meta is not None else self.meta), "meta", arrays),
         }
+        if self.descriptor_state is not None:
+            document["descriptor"] = _encode(self.descriptor_state, "descriptor", arrays)
         try:
             text = json.dumps(document)
         except TypeError as e:
@@ -238,6 +302,11 @@ class GatedModel:
         model.fallbacks = dict(document["fallbacks"])
         model.meta = _decode(document["meta"], arrays)
         model.tcp_version = document.get("tcp_version")
+        if document.get("descriptor") is not None:
+            state = _decode(document["descriptor"], arrays)
+            if not isinstance(state, dict) or not {"class", "config", "arrays"} <= set(state):
+                raise ValueError(f"{path}: the model's descriptor state lacks 'class', 'config' or 'arrays'")
+            model.descriptor_state = state
         return model
 
 

@@ -325,6 +325,11 @@ class Predictor:
             calibration = Calibration.from_dict(meta["calibration"], source=f"{path} (calibration)")
         robot = RobotGeometry.from_dict(meta["robot"], source=f"{path} (robot)")
         stages = _build_stages(meta["stages"], path)
+        if getattr(stages["descriptor"], "trainable", False):  # its fitted state travels in the model file
+            try:
+                model.restore_descriptor(stages["descriptor"])
+            except ValueError as e:
+                raise InputError(path, f"cannot restore the model's trained descriptor: {e}") from None
         d_model = model.regressors["pooled"]
         n_feat = _n_features(d_model)
         want = stages["descriptor"].dim * (2 if meta["combine"] == "concat" else 1)
@@ -490,9 +495,6 @@ def _build_stages(stage_cfgs, path) -> dict:
         except ConfigError as e:
             raise InputError(path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}); "
                                    "is the plugin that provides it installed?") from None
-    if getattr(stages["descriptor"], "trainable", False):
-        raise InputError(path, f"the model's descriptor {stage_cfgs['descriptor']['_target_']} is trainable and the model "
-                               "file does not carry its fitted state; tcp predict supports fixed descriptors only")
     return stages
 
 

@@ -7,10 +7,18 @@ patches + polygons, TNUD top contrast-distance values, descriptor features -> mo
 Per-run stage outputs are cached (``<cache>/features/<key>/<run>.npz``), keyed by the run's content
 fingerprint and the configs of the stages that produce them. TNUD's gates (``cd_gate``, ``pixel_gate``,
 ``scope``) only label the stored top CD values, so a CD-gate sweep never recomputes an image.
+
+A *trainable* descriptor (``descriptor.trainable``, e.g. the CNN of ``plugins/cnn``) has no features before
+the split: the per-run cache keeps the ROI patches instead (keyed by the upstream configs and the
+descriptor's ``colour`` only, so changing the network's options reuses the patches), :class:`Samples`
+carries them in ``patches`` with ``X`` all NaN, and :func:`trained_features` fits the descriptor on the
+training rows, transforms every row and caches the result keyed by the split as well
+(``<cache>/trained/<key>.npz``: features, fitted state, fit report; one file written atomically).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -49,6 +57,9 @@ class Samples:
     has_truth: bool
     feature_names: list
     report: dict = field(default_factory=dict)
+    # trainable descriptor only: the ROI patches, (n, h, w[, 3]) uint8 per ROI, or (n, 2, h, w[, 3]) per frame
+    # (pairing.combine=concat|max); X is all NaN until :meth:`with_features` fills it
+    patches: np.ndarray | None = None
 
     def __len__(self):
         return int(self.y.shape[0])
@@ -72,7 +83,15 @@ class Samples:
     def take(self, idx) -> "Samples":
         idx = np.asarray(idx)
         arrays = {k: getattr(self, k)[idx] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
-        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report)
+        patches = None if self.patches is None else self.patches[idx]
+        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report, patches=patches)
+
+    def with_features(self, X, feature_names=None) -> "Samples":
+        """A copy with the features ``X`` (n, d) (of a fitted trainable descriptor); the patches are kept."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[0] != len(self):
+            raise ValueError(f"features must have shape ({len(self)}, d) to match the samples, got shape {X.shape}")
+        return dataclasses.replace(self, X=X, feature_names=list(feature_names if feature_names is not None else self.feature_names))
 
 
 def stage_key(cfg: dict, ignore=()) -> str:
@@ -104,8 +123,9 @@ class FrameOutput:
 def process_image(image, calibration, robot, roi, tnud, descriptor) -> FrameOutput:
     """The per-frame stage sequence, shared by training (:func:`build_samples`) and ``tcp predict``.
 
-    ROI extraction -> TNUD on the trapezoids -> descriptor on the patches (unless it is trainable: it
-    is fitted per split by the experiment). One code path: a prediction runs exactly what training ran.
+    ROI extraction -> TNUD on the trapezoids -> descriptor on the patches (unless it is trainable and not
+    yet fitted: the experiment fits it per split; ``tcp predict`` gets it fitted, from the model's state).
+    One code path: a prediction runs exactly what training ran.
 
     Parameters
     ----------
@@ -122,11 +142,16 @@ def process_image(image, calibration, robot, roi, tnud, descriptor) -> FrameOutp
     """
     rp = roi.extract(image, calibration, robot)
     t = tnud(image, rp.polygons)
-    feats = None if descriptor.trainable else descriptor.transform(rp.patches)
+    feats = None if _awaits_fit(descriptor) else descriptor.transform(rp.patches)
     notes = dict(getattr(descriptor, "notes", {}) or {})
     if hasattr(descriptor, "notes"):
         descriptor.notes.clear()
     return FrameOutput(rois=rp, tnud=t, features=feats, notes=notes)
+
+
+def _awaits_fit(descriptor) -> bool:
+    """A trainable descriptor that is not fitted: its patches are kept, its features come after the split."""
+    return bool(descriptor.trainable) and not bool(getattr(descriptor, "fitted", False))
 
 
 def _process_frame(job):
@@ -144,7 +169,7 @@ def _process_frame(job):
     except FrameError as e:
         return frame_id, e.reason, None
     t = out.tnud
-    return frame_id, "", (t.top_cd, t.roi_pixels, out.features, None if not desc.trainable else out.rois.patches, out.notes)
+    return frame_id, "", (t.top_cd, t.roi_pixels, out.features, out.rois.patches if out.features is None else None, out.notes)
 
 
 def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label):
@@ -207,11 +232,11 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
         "notes": json.dumps(dict(notes)),
         "n_frames": np.int64(run.frame_id.size),
     }
-    if not stages["descriptor"].trainable:
+    if not _awaits_fit(stages["descriptor"]):
         d = stages["descriptor"].dim
         out["X"] = np.asarray(rows["X"], dtype=np.float64).reshape(-1, 2, d)
     else:
-        out["patches"] = np.asarray(rows["patches"])
+        out["patches"] = np.asarray(rows["patches"], dtype=np.uint8)
     return out
 
 
@@ -241,15 +266,7 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
         ``window``, ``min_speed``, ``max_imu_gap``, ``combine`` (none | concat | max).
     """
     workers = default_workers() if workers is None else workers
-    tnud = stages["tnud"]
-    key = stage_key({
-        "version": CACHE_VERSION,
-        "roi": stage_cfgs["roi"],
-        "tnud": {k: v for k, v in stage_cfgs["tnud"].items() if k not in getattr(tnud, "label_fields", ())},
-        "descriptor": stage_cfgs["descriptor"],
-        "motion": stage_cfgs["motion"],
-        "pairing": {k: v for k, v in pairing_cfg.items() if k != "combine"},
-    })
+    key = stage_key(_per_run_key(stages, stage_cfgs, pairing_cfg))
     per_run, report = [], {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
     for path in run_paths:
         run = read_run(path)
@@ -276,13 +293,31 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     return _form_samples(per_run, stages, pairing_cfg.get("combine", "none"), report)
 
 
+def _upstream_configs(stages, stage_cfgs, pairing_cfg) -> dict:
+    """The configs the per-frame outputs depend on, less TNUD's label-only gates and ``pairing.combine``."""
+    tnud = stages["tnud"]
+    return {
+        "roi": stage_cfgs["roi"],
+        "tnud": {k: v for k, v in stage_cfgs["tnud"].items() if k not in getattr(tnud, "label_fields", ())},
+        "motion": stage_cfgs["motion"],
+        "pairing": {k: v for k, v in pairing_cfg.items() if k != "combine"},
+    }
+
+
+def _per_run_key(stages, stage_cfgs, pairing_cfg) -> dict:
+    """What the per-run cache is keyed by. A trainable descriptor stores patches, which depend on its
+    ``colour`` only, so changing the network's options does not recompute an image."""
+    desc = stages["descriptor"]
+    descriptor = {"trainable_patches": True, "colour": bool(desc.colour)} if _awaits_fit(desc) else stage_cfgs["descriptor"]
+    return {"version": CACHE_VERSION, **_upstream_configs(stages, stage_cfgs, pairing_cfg), "descriptor": descriptor}
+
+
 def _form_samples(per_run, stages, combine, report) -> Samples:
     if combine not in ("none", "concat", "max"):
         raise ValueError(f"pairing.combine must be one of ['none', 'concat', 'max'], got {combine!r}")
     desc = stages["descriptor"]
-    if desc.trainable:
-        raise NotImplementedError("trainable descriptors are fitted per split; build them with tcp.experiment")
-    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
+    trainable = _awaits_fit(desc)
+    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain", "patches")}
     K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)
     has_truth = all(t is not None for _, _, t in per_run) and len(per_run) > 0
     for run, o, truth in per_run:
@@ -291,7 +326,13 @@ def _form_samples(per_run, stages, combine, report) -> Samples:
         top[:, :, : o["top_cd"].shape[2]] = o["top_cd"]
         art = truth["has_artifact"] if truth is not None else np.zeros((F, 2), bool)
         ter = truth["terrain"] if truth is not None else np.full((F, 2), "", dtype=object)
-        X = o["X"]  # (F, 2, d)
+        if trainable:  # features after the split: NaN until Samples.with_features
+            P = o["patches"]  # (F, 2, h, w[, 3])
+            X = np.full((F, 2, desc.dim), np.nan)
+            if F:  # a run with every frame skipped has no patch array of the right rank
+                cols["patches"].append(P.reshape(F * 2, *P.shape[2:]) if combine == "none" else P)
+        else:
+            X = o["X"]  # (F, 2, d)
         if combine == "none":
             reps = 2
             cols["X"].append(X.reshape(F * 2, -1))
@@ -310,10 +351,141 @@ def _form_samples(per_run, stages, combine, report) -> Samples:
         cols["s"].append(np.repeat(o["s"], reps))
         cols["top_cd"].append(np.repeat(top, reps, axis=0))
         cols["roi_pixels"].append(np.repeat(o["roi_pixels"], reps, axis=0))
+    patches = cols.pop("patches")
     arrays = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
-    names = desc.feature_names()
-    if combine == "concat":
-        names = [f"{s}.{n}" for s in SIDES for n in names]
+    if trainable:
+        arrays["patches"] = np.concatenate(patches) if patches else np.zeros((0, 0, 0), np.uint8)
+    # a trainable stage may only know its feature names once fitted: trained_features sets them
+    names = [] if trainable else combined_names(desc.feature_names(), combine)
     report["skipped"] = dict(report["skipped"])
     report["notes"] = dict(report["notes"])
     return Samples(**arrays, has_truth=has_truth, feature_names=names, report=report)
+
+
+def combined_names(names, combine) -> list:
+    """Feature names of a sample: the descriptor's, or both sides' with ``pairing.combine=concat``."""
+    return [f"{s}.{n}" for s in SIDES for n in names] if combine == "concat" else list(names)
+
+
+# -- trainable descriptors: fitted on the training split, features cached keyed by the split -------------
+
+TRAINED_CACHE_VERSION = "1"
+
+
+def descriptor_features(descriptor, patches, combine="none") -> np.ndarray:
+    """Features of samples' patches: ``(n, d)`` per ROI, or per frame ``(n, 2d)`` (concat) / ``(n, d)`` (max)."""
+    if combine == "none":
+        return descriptor.transform(patches)
+    n = patches.shape[0]
+    per_side = descriptor.transform(patches.reshape(n * 2, *patches.shape[2:])).reshape(n, 2, -1)
+    return per_side.reshape(n, -1) if combine == "concat" else per_side.max(axis=1)
+
+
+def _fit_kwargs(descriptor, groups, progress) -> dict:
+    """The optional ``groups=`` / ``progress=`` of a trainable stage's ``fit``, where it takes them."""
+    import inspect
+
+    try:
+        params = inspect.signature(descriptor.fit).parameters
+    except (TypeError, ValueError):
+        return {}
+    kw = {"groups": groups, "progress": progress}
+    return {k: v for k, v in kw.items() if k in params}
+
+
+def fit_descriptor(descriptor, samples: "Samples", train, combine="none", progress=False):
+    """Fit a trainable descriptor on the training rows' patches and targets only (both ROIs of a
+    combined sample get the frame's target); returns the descriptor."""
+    train = np.asarray(train, dtype=bool)
+    if train.shape != (len(samples),):
+        raise ValueError(f"train mask must have shape ({len(samples)},), got shape {train.shape}")
+    if samples.patches is None:
+        raise ValueError("these samples carry no patches: they were built for a descriptor that is not trainable")
+    P, y, g = samples.patches[train], samples.y[train], samples.group[train]
+    if combine != "none":
+        P = P.reshape(P.shape[0] * 2, *P.shape[2:])
+        y, g = np.repeat(y, 2), np.repeat(g, 2)
+    return descriptor.fit(P, y, **_fit_kwargs(descriptor, g, progress))
+
+
+def train_membership_hash(samples: "Samples", train) -> str:
+    """Which rows trained a stage, and on which targets: frame keys, sides and y of the training rows."""
+    train = np.asarray(train, dtype=bool)
+    h = hashlib.sha256()
+    h.update("\n".join(f"{g}:{s}" for g, s in zip(samples.group[train], samples.side[train])).encode())
+    h.update(np.ascontiguousarray(samples.y[train], dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def trained_cache_key(stages, stage_cfgs, pairing_cfg, data_fingerprint, split_cfg, samples, train) -> str:
+    """Key of a trainable descriptor's cached features: data, upstream configs, descriptor config, split
+    config and the training rows (:func:`train_membership_hash`)."""
+    desc = stages["descriptor"]
+    return stage_key({
+        "version": TRAINED_CACHE_VERSION,
+        "data": data_fingerprint,
+        **_upstream_configs(stages, stage_cfgs, pairing_cfg),
+        "combine": pairing_cfg.get("combine", "none"),
+        "descriptor": stage_cfgs["descriptor"],
+        "descriptor_class": f"{type(desc).__module__}.{type(desc).__qualname__}",
+        "descriptor_version": str(getattr(desc, "version", "")),
+        "split": split_cfg,
+        "train": train_membership_hash(samples, train),
+    })
+
+
+def _has_state(descriptor) -> bool:
+    return callable(getattr(descriptor, "state_arrays", None)) and callable(getattr(descriptor, "load_state", None))
+
+
+def trained_features(samples: "Samples", descriptor, train, key: str | None = None, combine="none", progress=False):
+    """Fit a trainable descriptor on the training rows, transform every row; cached under ``key``.
+
+    Parameters
+    ----------
+    samples : Samples
+        With ``patches`` (built for this trainable descriptor).
+    descriptor : the trainable stage (unfitted; fitted or restored in place)
+    train : (n,) bool
+        The training rows: the only ones whose patches and targets the stage sees.
+    key : str, optional
+        :func:`trained_cache_key`; None: no cache. A stage without ``state_arrays``/``load_state`` is not
+        cached (its fitted state could not be restored).
+    combine : {'none', 'concat', 'max'}
+
+    Returns
+    -------
+    samples : Samples
+        With ``X`` filled and the descriptor's feature names.
+    info : dict
+        ``cache`` ("hit", "miss" or "off"), ``fit`` (the stage's ``fit_info``), ``time_s``.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    use_cache = key is not None and _has_state(descriptor)
+    path = cache_root() / "trained" / f"{key}.npz" if use_cache else None
+    if use_cache and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                X = z["X"]
+                fit_info = json.loads(str(z["fit_info"][()]))
+                state = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
+            descriptor.load_state(state)
+            out = samples.with_features(X, combined_names(descriptor.feature_names(), combine))
+            return out, {"cache": "hit", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}
+        except Exception as e:  # unreadable or stale entry (e.g. another version): refit and replace it
+            import warnings
+
+            warnings.warn(f"trained-feature cache entry {path} is unusable ({type(e).__name__}: {e}); refitting")
+    fit_descriptor(descriptor, samples, train, combine, progress)
+    X = descriptor_features(descriptor, samples.patches, combine)
+    fit_info = dict(getattr(descriptor, "fit_info", {}) or {})
+    if use_cache:
+        arrays = {f"state/{k}": np.asarray(v) for k, v in descriptor.state_arrays().items()}
+        arrays.update(X=np.asarray(X, np.float64), fit_info=np.array(json.dumps(fit_info, default=float)))
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+    out = samples.with_features(X, combined_names(descriptor.feature_names(), combine))
+    return out, {"cache": "miss" if use_cache else "off", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}

@@ -13,6 +13,19 @@ Attributes ``trainable`` (bool) and ``colour`` (bool: wants (N, h, w, 3) RGB pat
 deterministic, handles N = 0 (returns (0, d)) and raises ``ValueError`` naming the expected dtype/shape.
 A stage may report deliberate departures (e.g. SFTA's empty border image) through ``stage.notes``, a
 ``collections.Counter`` of event names, which the run records.
+
+Trainable stages (``trainable = True``, e.g. the CNN of ``plugins/cnn``) add::
+
+    stage.fit(patches, y, groups=None, progress=False)   # groups/progress optional: frame keys (both ROIs of
+                                                         # a frame share one) for an internal validation split
+    stage.fitted                   # bool: transform works (after fit or load_state)
+    stage.fit_info                 # dict, JSON-ready: what the fit did (epochs, time, ...), recorded by the run
+    stage.state_arrays()           # dict[str, ndarray], no object arrays: the fitted state, saved in model.npz
+    stage.load_state(arrays)       # restores it into a stage built from the same config; returns the stage
+    stage.version                  # str, optional: part of the trained-feature cache key (bump on changes)
+
+tcp fits them on the training split only (:func:`tcp.data.dataset.trained_features`), after the split:
+until then the samples carry the ROI patches. ``transform`` before fitting raises naming what to call.
 """
 
 from __future__ import annotations

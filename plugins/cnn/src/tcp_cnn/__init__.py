@@ -1,0 +1,5 @@
+"""tcp-cnn: a small CNN descriptor trained from scratch on the ROI patches, registered as ``descriptor=cnn``."""
+
+from tcp_cnn.cnn import Cnn, CnnConfig, CnnNet, NotFittedError, downsample_patches, stage_specs, validation_mask
+
+__all__ = ["Cnn", "CnnConfig", "CnnNet", "NotFittedError", "downsample_patches", "stage_specs", "validation_mask"]

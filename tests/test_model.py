@@ -194,3 +194,41 @@ def test_descriptor_state_errors(fitted):
 
     with pytest.raises(ValueError, match=r"\['names'\] are object arrays"):
         plain.attach_descriptor(ObjectState(), {})
+
+
+# -- the fit cache ---------------------------------------------------------------------------------------
+def test_fit_cache_returns_the_same_fits_and_keys_on_data_and_config(tmp_path):
+    from tcp.model import FitCache
+
+    X, y, lab = make_data(60, 30)
+    cfg = {"_target_": "tcp.stages.regressor.ExactGPRegressor", "kernel": "rbf"}
+    first = GatedModel(factory, fit_cache=FitCache(tmp_path, cfg)).fit(X, y, lab)
+    assert first.fit_cache_hits == [] and len(list(tmp_path.glob("*.npz"))) == 3
+    again = GatedModel(factory, fit_cache=FitCache(tmp_path, cfg)).fit(X, y, lab)
+    assert again.fit_cache_hits == ["pooled", "uniform", "non_uniform"]
+    a, b = first.predict(X, lab), again.predict(X, lab)
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.std_y, b.std_y)
+    # one class's samples change (a CD-gate sweep moves samples between classes): the rest still hits
+    lab2 = lab.copy()
+    lab2[0] = ~lab2[0]
+    moved = GatedModel(factory, fit_cache=FitCache(tmp_path, cfg)).fit(X, y, lab2)
+    assert moved.fit_cache_hits == ["pooled"]
+    # another config or other targets: no hit
+    other = GatedModel(factory, fit_cache=FitCache(tmp_path, {**cfg, "kernel": "matern52"})).fit(X, y, lab)
+    assert other.fit_cache_hits == []
+    assert FitCache(tmp_path, cfg).key(X, y) != FitCache(tmp_path, cfg).key(X, y + 1e-12)
+
+
+def test_a_damaged_fit_cache_entry_is_refitted_with_a_warning(tmp_path):
+    from tcp.model import FitCache
+
+    X, y, lab = make_data(40, 20)
+    cache = FitCache(tmp_path, {"k": 1})
+    GatedModel(factory, fit_cache=cache).fit(X, y, lab)
+    entry = tmp_path / f"{cache.key(X, y)}.npz"
+    entry.write_bytes(entry.read_bytes()[:100])  # truncated, as by a full disk
+    with pytest.warns(UserWarning, match="unreadable"):
+        m = GatedModel(factory, fit_cache=cache).fit(X, y, lab)
+    assert "pooled" not in m.fit_cache_hits
+    np.testing.assert_allclose(m.predict_pooled(X).mean, GatedModel(factory).fit(X, y, lab).predict_pooled(X).mean)

@@ -11,11 +11,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from tcp import evaluate, plugins, report
 from tcp.data.dataset import build_samples, trained_cache_key, trained_features
-from tcp.data.sources import fingerprint_runs, read_run, resolve_runs
+from tcp.data.sources import cache_root, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import make_split
 from tcp.calibration import plot_reliability, reliability_curve
 from tcp.figures import write_data_figures
-from tcp.model import GatedModel
+from tcp.model import FitCache, GatedModel
 
 STAGE_KINDS = ("tnud", "roi", "descriptor", "motion")
 OBJECTIVE = "tnud.all.rmse"
@@ -179,7 +179,9 @@ def _run(cfg, tr) -> float:
     X, y = samples.X, samples.y
 
     t = time.perf_counter()
-    model = GatedModel(stages["regressor"], min_class_samples=int(cfg.min_class_samples), gated=bool(tnud.enabled))
+    fit_cache = FitCache(cache_root() / "fits", container(cfg.regressor)) if cfg.get("cache_fits", True) else None
+    model = GatedModel(stages["regressor"], min_class_samples=int(cfg.min_class_samples), gated=bool(tnud.enabled),
+                       fit_cache=fit_cache)
     model.fit(X[train], y[train], label[train])
     timings["fit"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -190,6 +192,7 @@ def _run(cfg, tr) -> float:
     lt = label[test]
     metrics, detection = evaluation_metrics(samples, tnud, label, train, test, pooled, gated, cfg.get("report_cd_gates"))
     metrics.update({f"time.{k}_s": v for k, v in timings.items()})
+    metrics["fit_cache.hits"] = len(model.fit_cache_hits)
 
     cd_gate = getattr(tnud, "cd_gate", None)
     if descriptor_fit is not None:
@@ -233,7 +236,8 @@ def _run(cfg, tr) -> float:
     fig = report.plot_predictions(y[test], gated.mean, gated.std_y, lt, out / "prediction_vs_truth.png",
                                   title=f"TNUD-gated GP, CD_gate={cd_gate}" if tnud.enabled else "pooled GP")
     run_report = {"skipped": skipped, "descriptor_notes": samples.report["notes"], "cache": samples.report["cache"],
-                  "runs": samples.report["runs"], "fallbacks": model.fallbacks, "regressors": model.info()}
+                  "runs": samples.report["runs"], "fallbacks": model.fallbacks, "regressors": model.info(),
+                  "fit_cache_hits": model.fit_cache_hits}
     if descriptor_fit is not None:
         run_report["descriptor_fit"] = descriptor_fit
     (out / "report.json").write_text(json.dumps(run_report, indent=1, default=str))

@@ -67,7 +67,8 @@ class GatedModel:
         ``state_arrays()``). None for a fixed descriptor.
     """
 
-    def __init__(self, regressor_factory: Callable[[], object] | None = None, min_class_samples: int = 10, gated: bool = True):
+    def __init__(self, regressor_factory: Callable[[], object] | None = None, min_class_samples: int = 10, gated: bool = True,
+                 fit_cache: "FitCache | None" = None):
         if int(min_class_samples) < 1:
             raise ValueError(f"min_class_samples must be >= 1, got {min_class_samples}")
         self.regressor_factory = regressor_factory
@@ -79,6 +80,8 @@ class GatedModel:
         self.meta: dict = {}
         self.tcp_version: str | None = None  # of the tcp that wrote a loaded model
         self.descriptor_state: dict | None = None  # a trainable descriptor's fitted state (attach_descriptor)
+        self.fit_cache = fit_cache
+        self.fit_cache_hits: list[str] = []  # the regressors read from the fit cache instead of fitted
 
     # -- fit / predict ------------------------------------------------------------------------------
 
@@ -102,7 +105,8 @@ class GatedModel:
         if y.ndim != 1 or y.shape[0] != X.shape[0]:
             raise ValueError(f"y must have shape ({X.shape[0]},) to match X, got shape {y.shape}")
         label = _as_labels(non_uniform, X.shape[0])
-        regressors = {POOLED: self._new_regressor().fit(X, y)}
+        self.fit_cache_hits = []
+        regressors = {POOLED: self._fit_one(POOLED, X, y)}
         fallbacks = {}
         n_train = {POOLED: int(X.shape[0])}
         for k, name in enumerate(CLASSES if self.gated else ()):
@@ -112,9 +116,21 @@ class GatedModel:
                 fallbacks[name] = (f"{n_train[name]} training sample(s) < min_class_samples={self.min_class_samples}; "
                                    f"routed to the pooled regressor")
                 continue
-            regressors[name] = self._new_regressor().fit(X[mask], y[mask])
+            regressors[name] = self._fit_one(name, X[mask], y[mask])
         self.regressors, self.fallbacks, self.n_train = regressors, fallbacks, n_train
         return self
+
+    def _fit_one(self, name, X, y):
+        """A regressor fitted on (X, y): from the fit cache when it holds this fit, else fitted (and stored)."""
+        if self.fit_cache is not None:
+            cached = self.fit_cache.get(X, y)
+            if cached is not None:
+                self.fit_cache_hits.append(name)
+                return cached
+        reg = self._new_regressor().fit(X, y)
+        if self.fit_cache is not None:
+            self.fit_cache.put(X, y, reg)
+        return reg
 
     def regressor_for(self, class_name: str):
         """The fitted regressor that predicts samples of ``class_name`` (its own, or the pooled one)."""
@@ -308,6 +324,64 @@ class GatedModel:
                 raise ValueError(f"{path}: the model's descriptor state lacks 'class', 'config' or 'arrays'")
             model.descriptor_state = state
         return model
+
+
+class FitCache:
+    """Fitted regressors on disk, keyed by the regressor's config and the exact training arrays.
+
+    A fit is a deterministic function of its config and its data (seeded), so a sweep that meets the same
+    training set with the same regressor again — the pooled GP at every CD gate, a class whose samples
+    did not change, a rerun — reads the fit instead of repeating it. One ``.npz`` per fit in ``root``,
+    written atomically in the model file's own pickle-free encoding; an unreadable entry is refitted.
+
+    Parameters
+    ----------
+    root : Path
+        The cache folder (``<cache>/fits``).
+    config : dict
+        The regressor's resolved stage config (kernel included): part of every key.
+    """
+
+    def __init__(self, root, config: dict):
+        self.root = Path(root)
+        self._config = json.dumps({"format": FORMAT, "tcp": tcp.__version__, "config": config}, sort_keys=True, default=str)
+
+    def key(self, X, y) -> str:
+        import hashlib
+
+        h = hashlib.sha256(self._config.encode())
+        for a in (np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64)):
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        return h.hexdigest()[:24]
+
+    def get(self, X, y):
+        path = self.root / f"{self.key(X, y)}.npz"
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                document = json.loads(str(z[_META_KEY][()]))
+                arrays = {k: z[k] for k in z.files if k != _META_KEY}
+            return _resolve_regressor(document["class"], path).from_state(_decode(document["state"], arrays))
+        except Exception as e:  # a damaged entry costs a refit, never a wrong model
+            import warnings
+
+            warnings.warn(f"fit cache entry {path} is unreadable ({e}); refitting", stacklevel=2)
+            return None
+
+    def put(self, X, y, regressor) -> Path:
+        from tcp.data.io import atomic_path
+
+        arrays: dict[str, np.ndarray] = {}
+        document = {"class": f"{type(regressor).__module__}.{type(regressor).__qualname__}",
+                    "state": _encode(regressor.get_state(), "state", arrays)}
+        arrays[_META_KEY] = np.array(json.dumps(document))
+        path = self.root / f"{self.key(X, y)}.npz"
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+        return path
 
 
 # ---- helpers --------------------------------------------------------------------------------------

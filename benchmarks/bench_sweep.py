@@ -41,14 +41,15 @@ def run(cmd, cwd) -> float:
     return wall
 
 
-def job_rows(db: Path) -> list[dict]:
+def job_rows(db: Path, since_ms: int) -> list[dict]:
+    """The sweep's jobs: child runs started after ``since_ms`` (the store may hold older runs)."""
     import mlflow
 
     client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}")
     rows = []
     for exp in client.search_experiments():
         for r in client.search_runs([exp.experiment_id], max_results=1000):
-            if "mlflow.parentRunId" not in r.data.tags:
+            if "mlflow.parentRunId" not in r.data.tags or r.info.start_time < since_ms:
                 continue
             p, m = r.data.params, r.data.metrics
             rows.append({
@@ -82,8 +83,9 @@ def main(argv=None) -> int:
         sweep = [tcp_exe(), "train", "-m", f"tnud.cd_gate={args.gates}", f"regressor/kernel={args.kernels}", *common]
         if args.launcher:
             sweep.append(f"hydra/launcher={args.launcher}")
+        since_ms = int(time.time() * 1000)
         wall = run(sweep, ROOT)
-        rows = job_rows(db)
+        rows = job_rows(db, since_ms)
 
     n = len(args.gates.split(",")) * len(args.kernels.split(","))
     print(f"\nWarm-up tcp train (fills the caches): {warm:.1f} s")

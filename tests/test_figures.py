@@ -166,3 +166,17 @@ def test_pca_project_matches_scikit_learn_up_to_sign(tmp_path):
     assert out.is_file() and out.stat().st_size > 1000
     with pytest.raises(ValueError, match="constant"):
         pca_project(np.ones((5, 3)))
+
+
+def test_data_figures_are_reused_by_key_next_to_simulated_data(tmp_path, monkeypatch):
+    runs = simulate_dataset(dataclasses.replace(sim_small_config(), frames_per_run=6), tmp_path / "sim", progress=False, workers=1)
+    calls = []
+    real = figures.contact_sheet
+    monkeypatch.setattr(figures, "contact_sheet", lambda *a, **k: calls.append(1) or real(*a, **k))
+    first = figures.write_data_figures(runs, tmp_path / "a", cache_key="k1")
+    second = figures.write_data_figures(runs, tmp_path / "b", cache_key="k1")
+    assert len(calls) == 1, "the second call with the same key must copy, not draw"
+    for f, g in zip(first, second):
+        assert f.name == g.name and f.read_bytes() == g.read_bytes()
+    figures.write_data_figures(runs, tmp_path / "c", cache_key="k2")
+    assert len(calls) == 2, "another key draws again"

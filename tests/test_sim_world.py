@@ -126,3 +126,23 @@ def test_class_balance_matches_the_stage_labels_and_falls_with_the_gate():
                    side=s.side, s=np.zeros(n), top_cd=top, roi_pixels=s.roi_pixels, truth_artifact=np.zeros(n, bool),
                    truth_terrain=np.full(n, "", object), has_truth=False, feature_names=["x"])
     assert bal[0.5] == pytest.approx(full.labels(stage).mean())
+
+
+def test_footprint_overlaps_equals_the_brute_force_over_every_artifact():
+    from tcp.sim.truth import _rect_distance, footprint_overlaps
+
+    rng = np.random.default_rng(1)
+    n = 300
+    root = rng.random(n) < 0.3
+    art = {"x": rng.uniform(-1, 1, n), "z": rng.uniform(0, 20, n), "radius": rng.uniform(0.03, 0.1, n),
+           "length": np.where(root, rng.uniform(0.3, 0.9, n), 0.0), "angle": rng.uniform(-0.6, 0.6, n)}
+    z0 = np.arange(0, 10, 0.5) + 0.44
+    x0, x1, z1 = np.full(z0.size, 0.15), np.full(z0.size, 0.25), z0 + 0.25
+    got = footprint_overlaps(art, x0, x1, z0, z1)
+    s = np.linspace(-0.5, 0.5, 65)
+    px = art["x"][:, None] + (art["length"] * np.cos(art["angle"]))[:, None] * s
+    pz = art["z"][:, None] + (art["length"] * np.sin(art["angle"]))[:, None] * s
+    d = _rect_distance(px[None], pz[None], x0[:, None, None], x1[:, None, None], z0[:, None, None], z1[:, None, None]).min(axis=2)
+    want = d < art["radius"][None, :]
+    np.testing.assert_array_equal(got, want)
+    assert want.any() and (~want).any()

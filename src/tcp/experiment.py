@@ -10,7 +10,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tcp import evaluate, plugins, report
-from tcp.data.dataset import build_samples, trained_cache_key, trained_features
+from tcp.data.dataset import build_samples, stage_key, trained_cache_key, trained_features
 from tcp.data.sources import cache_root, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import make_split
 from tcp.calibration import plot_reliability, reliability_curve
@@ -217,7 +217,7 @@ def _run(cfg, tr) -> float:
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     data_figs = write_data_figures(run_paths, out / "data_figures", roi_stage=stages["roi"],
-                                   window=cfg.pairing.get("window", "wheels"))
+                                   window=cfg.pairing.get("window", "wheels"), cache_key=stage_key(stage_cfgs["roi"]))
     first_run = read_run(run_paths[0])
     model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled),
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),

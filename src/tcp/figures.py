@@ -431,11 +431,14 @@ def data_folder(run_paths) -> Path | None:
     return parents.pop() if simulated else None
 
 
-def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_type=4, trace_seconds=120.0) -> list[Path]:
+def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_type=4, trace_seconds=120.0,
+                       cache_key: str | None = None) -> list[Path]:
     """Write the contact sheet (all runs) and the first run's acceleration trace into ``out_dir``.
 
     For simulated data they are also copied next to the data (:func:`data_folder`, the cache folder) when
-    that folder is writable and they are not there yet; a failure there only warns.
+    that folder is writable and they are not there yet; a failure there only warns. With ``cache_key``
+    (a key of the ROI config; the other arguments are added to it) the two figures are also kept there under
+    that key, and a later call with the same key copies them instead of drawing them again (a sweep's jobs).
 
     Returns
     -------
@@ -446,19 +449,34 @@ def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_
         raise ValueError("run_paths is empty: expected at least one run-log folder")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    beside = data_folder(run_paths)
+    keyed = None
+    if cache_key is not None and beside is not None:
+        keyed = beside / ".figures" / f"{cache_key}-{window}-{per_type}-{trace_seconds:g}"
+        cached = [keyed / CONTACT_SHEET, keyed / ACCELERATION_TRACE]
+        if all(f.is_file() for f in cached):
+            written = []
+            for f in cached:
+                with atomic_path(out_dir / f.name) as tmp:
+                    shutil.copyfile(f, tmp)
+                written.append(out_dir / f.name)
+            return written
     sheet = contact_sheet(run_paths, out_dir / CONTACT_SHEET, per_type=per_type, roi_stage=roi_stage).path
     trace = acceleration_trace(run_paths[0], out_dir / ACCELERATION_TRACE, roi_stage=roi_stage, window=window,
                                max_seconds=trace_seconds)
     written = [sheet, trace]
-    beside = data_folder(run_paths)
     if beside is not None and os.access(beside, os.W_OK):
         for f in written:
-            target = beside / f.name
-            if target.exists():
-                continue
-            try:
-                with atomic_path(target) as tmp:
-                    shutil.copyfile(f, tmp)
-            except OSError as e:
-                warnings.warn(f"could not write {target} next to the data: {e}", stacklevel=2)
+            for target in [beside / f.name] + ([keyed / f.name] if keyed is not None else []):
+                if not target.exists():
+                    _copy_quietly(f, target)
     return written
+
+
+def _copy_quietly(f: Path, target: Path) -> None:
+    """Copy atomically; a failure only warns (the figure beside the data is a convenience)."""
+    try:
+        with atomic_path(target) as tmp:
+            shutil.copyfile(f, tmp)
+    except OSError as e:
+        warnings.warn(f"could not write {target} next to the data: {e}", stacklevel=2)

@@ -120,9 +120,32 @@ def read_run(path, bag=None):
         from tcp.data.rosbag import read_rosbag
 
         return read_rosbag(path, bag_options(path, bag))
+    return _read_runlog_cached(path)
+
+
+_RUNLOG_CACHE: dict = {}
+_RUNLOG_CACHE_SIZE = 16
+
+
+def _read_runlog_cached(path: Path):
+    """:func:`tcp.data.runlog.read_runlog`, remembered in this process while the log's files are unchanged
+    (keyed by the path and the size and modification time of every CSV and ``run.yaml``): a job reads each
+    run several times (samples, figures, model metadata) and a multirun's jobs share a process. The RunLog
+    is shared: treat it as read-only."""
     from tcp.data.runlog import read_runlog
 
-    return read_runlog(path)
+    root = path.resolve()
+    try:
+        stamp = tuple(sorted((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in root.iterdir()
+                             if f.is_file() and f.suffix in (".yaml", ".csv")))
+    except OSError:
+        return read_runlog(path)  # let the reader raise its own, named error
+    key = (str(root), stamp)
+    if key not in _RUNLOG_CACHE:
+        while len(_RUNLOG_CACHE) >= _RUNLOG_CACHE_SIZE:
+            _RUNLOG_CACHE.pop(next(iter(_RUNLOG_CACHE)))
+        _RUNLOG_CACHE[key] = read_runlog(path)
+    return _RUNLOG_CACHE[key]
 
 
 def folder_runs(paths) -> list[Path]:

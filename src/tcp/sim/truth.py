@@ -56,13 +56,22 @@ def footprint_overlaps(art: dict, x0, x1, z0, z1, n_samples=65):
 
     A root's segment is sampled at ``n_samples`` points (tolerance: half the sample spacing)."""
     x0, x1, z0, z1 = (np.asarray(v, float)[:, None, None] for v in (x0, x1, z0, z1))
-    s = np.linspace(-0.5, 0.5, n_samples)
     L = np.asarray(art["length"], float)
     ang = np.asarray(art["angle"], float)
-    px = np.asarray(art["x"], float)[:, None] + (L * np.cos(ang))[:, None] * s[None, :]  # (A, S)
-    pz = np.asarray(art["z"], float)[:, None] + (L * np.sin(ang))[:, None] * s[None, :]
-    d = _rect_distance(px[None], pz[None], x0, x1, z0, z1).min(axis=2)  # (R, A)
-    return d < np.asarray(art["radius"], float)[None, :]
+    radius = np.asarray(art["radius"], float)
+    out = np.zeros((x0.shape[0], L.size), dtype=bool)
+    # only artifacts that can reach the rectangles' z band are measured; a stone (length 0) is one point
+    reach = radius + 0.5 * L
+    near = np.flatnonzero((np.asarray(art["z"], float) + reach > z0.min()) & (np.asarray(art["z"], float) - reach < z1.max()))
+    for idx, samples in ((near[L[near] == 0], 1), (near[L[near] > 0], n_samples)):
+        if idx.size == 0:
+            continue
+        s = np.linspace(-0.5, 0.5, samples) if samples > 1 else np.zeros(1)
+        px = np.asarray(art["x"], float)[idx, None] + (L[idx] * np.cos(ang[idx]))[:, None] * s[None, :]  # (A, S)
+        pz = np.asarray(art["z"], float)[idx, None] + (L[idx] * np.sin(ang[idx]))[:, None] * s[None, :]
+        d = _rect_distance(px[None], pz[None], x0, x1, z0, z1).min(axis=2)  # (R, A)
+        out[:, idx] = d < radius[idx][None, :]
+    return out
 
 
 def roi_ground_truth(truth: Truth, frame_ids, z_near: float, z_far: float, x_bounds) -> dict:

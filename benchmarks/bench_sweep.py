@@ -5,7 +5,10 @@
 
 Runs, as a user would, ``tcp train -m tnud.cd_gate=<gates> regressor/kernel=<kernels>`` in a subprocess
 with MLflow tracking into a temporary sqlite store, after one warm-up ``tcp train`` that fills the
-simulated-data and feature caches (the user's cache, ``$TCP_CACHE_DIR`` overrides). Prints the wall time
+simulated-data and feature caches (the user's cache, ``$TCP_CACHE_DIR`` overrides). The fitted GPs are
+kept in a fit cache of the benchmark's own that starts empty (the warm-up's pooled GP at CD_gate 0.5 is
+the only fit it holds when the sweep starts), so the sweep fits what a new sweep fits; ``--warm-fits``
+uses the user's fit cache instead (a sweep rerun). Prints the wall time
 of the warm-up and of the sweep, the goal (3 minutes), and one row per job from the MLflow store: its
 wall time (run start to end) and the time the job itself recorded per step (samples, fit, predict).
 The machine may be shared: the load average is printed before and after.
@@ -70,6 +73,8 @@ def main(argv=None) -> int:
     ap.add_argument("--kernels", default="rbf,matern52,rq")
     ap.add_argument("--launcher", default=None, help="hydra/launcher option (default: the config's)")
     ap.add_argument("--overrides", nargs="*", default=[], help="more overrides for every job (e.g. data=sim_small)")
+    ap.add_argument("--warm-fits", action="store_true",
+                    help="use the user's fit cache too (a rerun of a sweep already fitted); default: fits start cold")
     ap.add_argument("--store", default=None, help="MLflow sqlite file to keep the runs in (default: a temporary one), "
                                                    "e.g. outputs/mlflow.db, then tcp compare <parent run id>")
     args = ap.parse_args(argv)
@@ -77,8 +82,11 @@ def main(argv=None) -> int:
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}  ({os.cpu_count()} cores)")
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as d:
         db = Path(args.store).resolve() if args.store else Path(d) / "mlflow.db"
+        # the fits start from an empty cache of their own: the sweep reuses only what its own jobs fitted
+        # (the pooled GP across CD gates); data and image features come warm from the user's cache
+        fits = f"fit_cache_dir={d}/fits" if not args.warm_fits else "cache_fits=true"
         common = [f"tracking.uri=sqlite:///{db}", f"hydra.run.dir={d}/run", f"hydra.sweep.dir={d}/multirun",
-                  "progress=false", *args.overrides]
+                  "progress=false", fits, *args.overrides]
         warm = run([tcp_exe(), "train", *common], ROOT)
         sweep = [tcp_exe(), "train", "-m", f"tnud.cd_gate={args.gates}", f"regressor/kernel={args.kernels}", *common]
         if args.launcher:

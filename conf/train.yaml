@@ -25,6 +25,8 @@ min_class_samples: 10
 # reuse fitted regressors from <cache>/fits when the same config meets the same training set again
 # (the pooled GP at every CD gate of a sweep; a rerun): the fit is deterministic, so results are unchanged
 cache_fits: true
+# where the fits are kept (null: <cache>/fits, the user's cache, $TCP_CACHE_DIR overrides)
+fit_cache_dir: null
 # CD gates for which TNUD's precision/recall against the simulator's ground truth is reported
 report_cd_gates: [0.35, 0.4, 0.45, 0.5]
 # worker processes for the per-frame image stages (null: all cores this process may use)

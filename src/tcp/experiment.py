@@ -179,7 +179,8 @@ def _run(cfg, tr) -> float:
     X, y = samples.X, samples.y
 
     t = time.perf_counter()
-    fit_cache = FitCache(cache_root() / "fits", container(cfg.regressor)) if cfg.get("cache_fits", True) else None
+    fit_root = Path(cfg.get("fit_cache_dir") or cache_root() / "fits")
+    fit_cache = FitCache(fit_root, container(cfg.regressor)) if cfg.get("cache_fits", True) else None
     model = GatedModel(stages["regressor"], min_class_samples=int(cfg.min_class_samples), gated=bool(tnud.enabled),
                        fit_cache=fit_cache)
     model.fit(X[train], y[train], label[train])

@@ -211,16 +211,19 @@ def pip_requirements() -> list[str]:
 
 @contextlib.contextmanager
 def _no_uv_project():
-    """MLflow copies a uv project of the CWD (uv.lock, pyproject.toml) into the model unless told not to."""
-    key = "MLFLOW_UV_AUTO_DETECT"
-    old = os.environ.get(key)
-    if old is None:
-        os.environ[key] = "false"
+    """MLflow copies a uv project of the CWD (uv.lock, pyproject.toml) into the model unless told not to;
+    and it draws a download progress bar on stderr while logging, which a training log does not need."""
+    keys = ("MLFLOW_UV_AUTO_DETECT", "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR")
+    old = {k: os.environ.get(k) for k in keys}
+    for k in keys:
+        if old[k] is None:
+            os.environ[k] = "false"
     try:
         yield
     finally:
-        if old is None:
-            os.environ.pop(key, None)
+        for k in keys:
+            if old[k] is None:
+                os.environ.pop(k, None)
 
 
 def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAME):

@@ -73,7 +73,7 @@ def default_statistics() -> str:
     stages = build_stages(cfg)
     cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
     samples = build_samples(paths, stages, cfgs, OmegaConf.to_container(cfg.pairing, resolve=True))
-    return f"Default data set ({len(paths)} runs, {len(samples)} samples)\n" + dataset_statistics(paths, samples, stages["tnud"])
+    return f"Default data set ({len(paths)} runs, {len(samples)} samples)\n" + dataset_statistics(paths, samples, stages["tnud"], stages["roi"])
 
 
 def main(argv=None) -> int:

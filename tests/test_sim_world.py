@@ -146,3 +146,34 @@ def test_footprint_overlaps_equals_the_brute_force_over_every_artifact():
     want = d < art["radius"][None, :]
     np.testing.assert_array_equal(got, want)
     assert want.any() and (~want).any()
+
+
+def test_terrain_vibration_counts_only_clear_windows_as_free():
+    s = _Samples(y=np.array([0.1, 0.9, 0.2, 1.0]), truth_terrain=np.array(["a"] * 4, dtype=object),
+                 truth_artifact=np.array([0, 0, 0, 1], bool))
+    assert terrain_vibration(s)[0]["p2p_free_g"] == pytest.approx(0.2)
+    r = terrain_vibration(s, clear=np.array([1, 0, 1, 0], bool))[0]
+    assert r["n_free"] == 2 and r["p2p_free_g"] == pytest.approx(0.15) and r["n_artifact"] == 1
+
+
+def test_clear_windows_see_a_stone_under_either_wheel_outside_the_roi(tmp_path):
+    from tcp.data.io import write_csv
+    from tcp.geometry import RobotGeometry
+    from tcp.sim.stats import clear_windows
+
+    robot = RobotGeometry()
+    td = tmp_path / "truth"
+    td.mkdir()
+    # frame 0 at z=0: a stone in the right track 0.1 m past the ROI's far edge (inside the wheelbase span);
+    # frame 1 at z=5: nothing near
+    write_csv(td / "artifacts.csv", {"id": np.array([0]), "kind": np.array(["stone"], object), "x": np.array([0.2]),
+                                     "z": np.array([0.789]), "radius": np.array([0.02]), "height": np.array([0.05]),
+                                     "length": np.array([0.0]), "angle": np.array([0.0])}, float_format="%.6f")
+    write_csv(td / "terrain.csv", {"z_start": np.array([-10.0]), "z_end": np.array([100.0]),
+                                   "type": np.array(["gravel"], object)}, float_format="%.6f")
+    write_csv(td / "frames.csv", {"frame_id": np.array([0, 1]), "t": np.array([0.0, 1.0]), "z_true": np.array([0.0, 5.0]),
+                                  "x_true": np.zeros(2), "heave": np.zeros(2), "pitch": np.zeros(2), "roll": np.zeros(2)},
+              float_format="%.9g")
+    run = _Samples(root=tmp_path, robot=robot)
+    assert clear_windows(run, [0, 1], 0.439, 0.689).tolist() == [False, True]
+    assert robot.wheelbase / 2 > 0.1  # the stone lies within the half wheelbase past the ROI

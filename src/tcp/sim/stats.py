@@ -22,14 +22,18 @@ TARGETS = {
 """What the simulator aims for (issue 3): the ranges the benchmark prints next to the measured values."""
 
 
-def terrain_vibration(samples) -> list[dict]:
-    """Per terrain type: sample counts and median peak-to-peak (g) without and with an artifact in the ROI."""
+def terrain_vibration(samples, clear=None) -> list[dict]:
+    """Per terrain type: sample counts and median peak-to-peak (g) without and with an artifact in the ROI.
+
+    ``clear`` ((n,) bool, optional): the samples whose whole paired window is free of artifacts under every
+    wheel (:func:`clear_windows`); then "free" counts only those — the uniform terrain's own vibration."""
     rows = []
     terrain = np.asarray(samples.truth_terrain, dtype=object)
     art = np.asarray(samples.truth_artifact, bool)
+    ok = np.ones(len(art), bool) if clear is None else np.asarray(clear, bool)
     for t in sorted({str(v) for v in terrain if v}):
         m = terrain == t
-        free, stone = m & ~art, m & art
+        free, stone = m & ~art & ok, m & art
         rows.append({
             "terrain": t,
             "n_free": int(free.sum()),
@@ -38,6 +42,22 @@ def terrain_vibration(samples) -> list[dict]:
             "p2p_artifact_g": float(np.median(samples.y[stone])) if stone.any() else float("nan"),
         })
     return rows
+
+
+def clear_windows(run, frame_ids, z_near: float, z_far: float) -> np.ndarray:
+    """(F,) bool: no artifact under either wheel track while the frame's paired window lasts.
+
+    The window (SPEC §2, ``window=wheels``) lasts while any wheel is on the ROI's ground interval, i.e. the
+    robot origin travels over [z_near - wheelbase/2, z_far + wheelbase/2] ahead of the frame's position;
+    the IMU at the body centre feels a stone under any of the wheels, left or right."""
+    from tcp.sim.truth import read_truth, roi_ground_truth
+
+    r = run.robot
+    half = 0.5 * r.wheelbase
+    xb = np.array([[-(r.track_inner_half + r.wheel_width), -r.track_inner_half],
+                   [r.track_inner_half, r.track_inner_half + r.wheel_width]])
+    g = roi_ground_truth(read_truth(run.root), frame_ids, z_near - half, z_far + half, xb)
+    return ~g["has_artifact"].any(axis=1)
 
 
 def at_rest_imu(run) -> dict:
@@ -73,6 +93,7 @@ def format_statistics(vibration, rest, balance, lighting) -> str:
     """Plain-text tables of the statistics, each beside its target range."""
     lo, hi = TARGETS["uniform_p2p_g"]
     lines = [f"Vibration per terrain type: median peak-to-peak per 0.25 m ROI window (target for uniform: {lo}-{hi} g)",
+             "  free: no artifact under any wheel during the window; art.: an artifact inside the ROI",
              f"  {'terrain':<20s}{'n free':>8s}{'free g':>9s}{'n art.':>8s}{'art. g':>9s}{'ratio':>7s}"]
     for r in vibration:
         ratio = r["p2p_artifact_g"] / r["p2p_free_g"] if r["p2p_free_g"] > 0 else float("nan")
@@ -99,11 +120,17 @@ def format_statistics(vibration, rest, balance, lighting) -> str:
     return "\n".join(lines)
 
 
-def dataset_statistics(run_paths, samples, tnud_stage, cd_gates=(0.35, 0.5)) -> str:
+def dataset_statistics(run_paths, samples, tnud_stage, roi_stage, cd_gates=(0.35, 0.5)) -> str:
     """All of the above for a simulated data set (its run-log folders and their samples), formatted."""
     from tcp.data.sources import read_run
 
     runs = [read_run(p) for p in run_paths]
     rest = {r.name: at_rest_imu(r) for r in runs}
     lighting = {r.name: run_lighting(r) for r in runs}
-    return format_statistics(terrain_vibration(samples), rest, class_balance(samples, tnud_stage, cd_gates), lighting)
+    clear = np.zeros(len(samples), bool)
+    for r in runs:
+        m = np.asarray(samples.run == r.name)
+        if m.any():
+            z_near, z_far = roi_stage.ground_interval(r.calibration)
+            clear[m] = clear_windows(r, samples.frame_id[m], z_near, z_far)
+    return format_statistics(terrain_vibration(samples, clear), rest, class_balance(samples, tnud_stage, cd_gates), lighting)

@@ -1,5 +1,7 @@
 """Reliability curve: calibrated, over- and under-confident Gaussians; the plot file."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -50,3 +52,21 @@ def test_plot_writes_a_png(tmp_path):
                                                    "over-confident": reliability_curve(y, mean, 0.5 * std)})
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in tmp_path.iterdir()] == ["rel.png"]
+
+
+def test_prediction_reliability_uses_the_exact_log_normal_intervals():
+    from tcp.calibration import prediction_reliability
+    from tcp.stages.regressor import predictive_distribution
+
+    rng = np.random.default_rng(7)
+    mu, var_f = rng.normal(-1.0, 0.4, 2000), rng.uniform(0.05, 0.3, 2000)
+    pred = predictive_distribution(mu, var_f, 0.1, "log")
+    y = np.exp(mu + np.sqrt(var_f + 0.1) * rng.standard_normal(2000))  # drawn from the predictive itself
+    levels = (0.5, 0.8, 0.95)
+    c = prediction_reliability(y, pred, levels)
+    for level, observed in zip(levels, c["observed"]):
+        lo, hi = pred.interval(level)  # the oracle: count inside the exact interval directly
+        assert observed == pytest.approx(np.mean((y >= lo) & (y <= hi)), abs=1e-12)
+        assert abs(observed - level) < 4 * np.sqrt(level * (1 - level) / y.size)  # calibrated by construction
+    gaussian = prediction_reliability(y, dataclasses.replace(pred, transform="none"), levels)
+    assert not np.allclose(gaussian["observed"], c["observed"])  # mean -+ z std_y is not the same interval

@@ -232,3 +232,26 @@ def test_a_damaged_fit_cache_entry_is_refitted_with_a_warning(tmp_path):
         m = GatedModel(factory, fit_cache=cache).fit(X, y, lab)
     assert "pooled" not in m.fit_cache_hits
     np.testing.assert_allclose(m.predict_pooled(X).mean, GatedModel(factory).fit(X, y, lab).predict_pooled(X).mean)
+
+
+def test_gated_prediction_keeps_the_log_normal_predictive_of_each_class():
+    from tcp.experiment import class_metrics
+
+    X, y, lab = make_data(50, 30)
+    y = np.exp(y)  # positive costs
+    logf = lambda: ExactGPRegressor(kernel=RbfKernel(), max_iter=50, target_transform="log")  # noqa: E731
+    model = GatedModel(logf).fit(X, y, lab)
+    pred = model.predict(X, lab)
+    assert pred.transform == "log" and pred.z_mean is not None
+    for k, name in enumerate(("uniform", "non_uniform")):
+        own = model.regressor_for(name).predict(X[lab == k])
+        np.testing.assert_array_equal(pred.z_mean[lab == k], own.z_mean)
+        np.testing.assert_array_equal(pred.z_std[lab == k], own.z_std)
+    m = class_metrics(y, pred, lab, "tnud")
+    from scipy.stats import lognorm
+
+    want = -np.mean(lognorm(s=pred.z_std, scale=np.exp(pred.z_mean)).logpdf(y))
+    assert m["tnud.all.nlpd"] == pytest.approx(want, rel=1e-10)
+    # a Gaussian regressor in the mix: no transform for the whole prediction, the Gaussian metrics apply
+    mixed = GatedModel(factory).fit(X, y, lab)
+    assert mixed.predict(X, lab).transform == "none" and mixed.predict(X, lab).z_mean is None

@@ -59,6 +59,18 @@ def reliability_curve(y, mean, std, levels=DEFAULT_LEVELS):
             "n": int(y.size)}
 
 
+def prediction_reliability(y, pred, levels=DEFAULT_LEVELS):
+    """:func:`reliability_curve` of a :class:`~tcp.stages.regressor.Prediction`, with its exact intervals:
+    under ``target_transform=log`` the predictive is Gaussian in ``log y`` (``pred.z_mean``, ``pred.z_std``),
+    and ``y`` lies in the log-normal interval exactly when ``log y`` lies in the Gaussian one."""
+    if getattr(pred, "transform", "none") == "log" and pred.z_mean is not None:
+        y = np.asarray(y, dtype=np.float64)
+        if (y <= 0).any():
+            raise ValueError(f"log-normal predictive: y must be > 0, got {int((y <= 0).sum())} value(s) <= 0")
+        return reliability_curve(np.log(y), pred.z_mean, pred.z_std, levels)
+    return reliability_curve(y, pred.mean, pred.std_y, levels)
+
+
 def plot_reliability(path, curves, title="Reliability of the predictive intervals"):
     """Write a reliability plot (observed vs nominal coverage, 2-sigma binomial band) as a PNG.
 

@@ -13,7 +13,7 @@ from tcp import evaluate, plugins, report
 from tcp.data.dataset import build_samples, stage_key, trained_cache_key, trained_features
 from tcp.data.sources import cache_root, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import make_split
-from tcp.calibration import plot_reliability, reliability_curve
+from tcp.calibration import plot_reliability, prediction_reliability
 from tcp.figures import write_data_figures
 from tcp.model import FitCache, GatedModel
 
@@ -227,9 +227,9 @@ def _run(cfg, tr) -> float:
         model.attach_descriptor(stages["descriptor"], stage_cfgs["descriptor"])
     model.save(out / "model.npz", meta=model_meta)
     (out / "tables.txt").write_text(text + "\n")
-    curves = {"TNUD-gated" if tnud.enabled else "pooled": reliability_curve(y[test], gated.mean, gated.std_y)}
+    curves = {"TNUD-gated" if tnud.enabled else "pooled": prediction_reliability(y[test], gated)}
     if tnud.enabled:
-        curves["no TNUD"] = reliability_curve(y[test], pooled.mean, pooled.std_y)
+        curves["no TNUD"] = prediction_reliability(y[test], pooled)
     reliability = plot_reliability(out / "reliability.png", curves)
     groups = samples.truth_terrain if samples.has_truth else np.where(label, "non-uniform (TNUD)", "uniform (TNUD)")
     pca = report.plot_texture_pca(X, groups, out / "texture_pca.png", feature_label=f"{stage_tags(cfg)['stage.descriptor']} features",

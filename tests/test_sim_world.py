@@ -107,25 +107,31 @@ def test_at_rest_imu_uses_only_the_samples_before_the_wheels_turn():
     assert 195 <= r["n"] <= 206
 
 
-def test_class_balance_matches_the_stage_labels_and_falls_with_the_gate():
+def test_class_balance_matches_a_direct_count_and_falls_with_the_gate():
+    from tcp.data.dataset import Samples
     from tcp.stages.tnud import ContrastDistanceTnud
 
     rng = np.random.default_rng(0)
     n = 200
     top = np.sort(rng.uniform(0, 1, (n // 2, 2, 40)).astype(np.float32), axis=2)[:, :, ::-1]
     top = np.repeat(top, 2, axis=0)
-    s = _Samples(top_cd=top, roi_pixels=np.full((n, 2), 1500), side=np.tile([0, 1], n // 2), y=np.zeros(n))
+    pixels = np.full((n, 2), 1500)
+    s = Samples(X=np.zeros((n, 1)), y=np.zeros(n), run=np.full(n, "r", object), frame_id=np.repeat(np.arange(n // 2), 2),
+                side=np.tile([0, 1], n // 2), s=np.zeros(n), top_cd=top, roi_pixels=pixels,
+                truth_artifact=np.zeros(n, bool), truth_terrain=np.full(n, "", object), has_truth=False, feature_names=["x"])
     stage = ContrastDistanceTnud(cd_gate=0.5)
     gates = [0.3, 0.35, 0.4, 0.5, 0.9]
     bal = class_balance(s, stage, gates)
     f = [bal[g] for g in gates]
     assert all(a >= b for a, b in zip(f, f[1:]))
-    from tcp.data.dataset import Samples
-    # the oracle: the per-sample training labels at the stage's own gate
-    full = Samples(X=np.zeros((n, 1)), y=np.zeros(n), run=np.full(n, "r", object), frame_id=np.repeat(np.arange(n // 2), 2),
-                   side=s.side, s=np.zeros(n), top_cd=top, roi_pixels=s.roi_pixels, truth_artifact=np.zeros(n, bool),
-                   truth_terrain=np.full(n, "", object), has_truth=False, feature_names=["x"])
-    assert bal[0.5] == pytest.approx(full.labels(stage).mean())
+    assert f[0] > f[-1]
+    # the oracle (SPEC §3, scope=frame): a frame is non-uniform when its pixels above the gate, over both
+    # ROIs, exceed pixel_gate x the two ROIs' pixels
+    for g in gates:
+        count = (top > g).sum(axis=(1, 2))
+        direct = count > stage.pixel_gate * pixels.sum(axis=1)
+        assert bal[g] == pytest.approx(direct.mean())
+    assert bal[0.5] == pytest.approx(s.labels(stage).mean())
 
 
 def test_footprint_overlaps_equals_the_brute_force_over_every_artifact():

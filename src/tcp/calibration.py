@@ -64,10 +64,9 @@ def prediction_reliability(y, pred, levels=DEFAULT_LEVELS):
     under ``target_transform=log`` the predictive is Gaussian in ``log y`` (``pred.z_mean``, ``pred.z_std``),
     and ``y`` lies in the log-normal interval exactly when ``log y`` lies in the Gaussian one."""
     if getattr(pred, "transform", "none") == "log" and pred.z_mean is not None:
-        y = np.asarray(y, dtype=np.float64)
-        if (y <= 0).any():
-            raise ValueError(f"log-normal predictive: y must be > 0, got {int((y <= 0).sum())} value(s) <= 0")
-        return reliability_curve(np.log(y), pred.z_mean, pred.z_std, levels)
+        from tcp.evaluate import log_observations
+
+        return reliability_curve(log_observations(y), pred.z_mean, pred.z_std, levels)
     return reliability_curve(y, pred.mean, pred.std_y, levels)
 
 

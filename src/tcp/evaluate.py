@@ -121,6 +121,14 @@ def spearman(y_true, mean) -> float:
         return float(stats.spearmanr(y, mu).statistic)
 
 
+def log_observations(y) -> np.ndarray:
+    """``log y`` for a log-normal predictive; ``y <= 0`` has no density there and is an error."""
+    y = np.asarray(y, dtype=np.float64)
+    if (y <= 0).any():
+        raise ValueError(f"log-normal predictive: y must be > 0, got {int((y <= 0).sum())} value(s) <= 0")
+    return np.log(y)
+
+
 def regression_metrics(y_true, mean, std, transform: str = "none", z_mean=None, z_std=None) -> dict[str, float]:
     """All the metrics of SPEC §8 for one set of predictions.
 
@@ -143,9 +151,7 @@ def regression_metrics(y_true, mean, std, transform: str = "none", z_mean=None, 
     y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
     if transform == "log" and z_mean is not None:
         _, zm, zs = _as_arrays(y_true=y, z_mean=z_mean, z_std=z_std)
-        if (y <= 0).any():
-            raise ValueError(f"log-normal predictive: y must be > 0, got {int((y <= 0).sum())} value(s) <= 0")
-        ly = np.log(y)
+        ly = log_observations(y)
         density = nlpd(ly, zm, zs) + float(ly.mean()) if y.size else float("nan")
         cover = coverage(ly, zm, zs, 0.95)
     elif transform in ("none", "log"):

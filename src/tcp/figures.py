@@ -26,7 +26,7 @@ from tcp.data.io import atomic_path
 from tcp.data.pairing import WINDOWS, pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import read_run
-from tcp.stages.roi import WheelTrackRoi, wheel_track_corners
+from tcp.stages.roi import WheelTrackRoi, wheel_track_x_bounds
 
 CONTACT_SHEET = "contact_sheet.png"
 ACCELERATION_TRACE = "acceleration_trace.png"
@@ -52,12 +52,6 @@ _INK = (20, 20, 20)
 # ---- ground truth per frame ---------------------------------------------------------------------------
 
 
-def roi_x_bounds(robot) -> np.ndarray:
-    """(2, 2) float64 ``[[xmin, xmax] left, [xmin, xmax] right]`` of the wheel-track ROIs (eq. 3.10)."""
-    c = wheel_track_corners(robot, 0.0, 1.0)
-    return np.stack([c[:, 0, 0], c[:, 1, 0]], axis=1)
-
-
 def frame_truth(run: RunLog, roi_stage) -> dict | None:
     """Per-frame ground truth of a run's ROIs, or None for a log without ``truth/``.
 
@@ -71,7 +65,7 @@ def frame_truth(run: RunLog, roi_stage) -> dict | None:
     from tcp.sim.truth import read_truth, roi_ground_truth
 
     z_near, z_far = roi_stage.ground_interval(run.calibration)
-    gt = roi_ground_truth(read_truth(run.root), run.frame_id, z_near, z_far, roi_x_bounds(run.robot))
+    gt = roi_ground_truth(read_truth(run.root), run.frame_id, z_near, z_far, wheel_track_x_bounds(run.robot))
     return {"terrain": np.asarray(gt["terrain"][:, 0], dtype=object), "has_artifact": np.asarray(gt["has_artifact"], bool)}
 
 

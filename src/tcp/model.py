@@ -19,8 +19,6 @@ restores its weights with :meth:`GatedModel.restore_descriptor`.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -286,15 +284,7 @@ class GatedModel:
         except TypeError as e:
             raise ValueError(f"model metadata is not JSON-serialisable: {e}") from None
         arrays[_META_KEY] = np.array(text)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        _write_npz(path, arrays)
         return path
 
     @classmethod
@@ -371,20 +361,25 @@ class FitCache:
             return None
 
     def put(self, X, y, regressor) -> Path:
-        from tcp.data.io import atomic_path
-
         arrays: dict[str, np.ndarray] = {}
         document = {"class": f"{type(regressor).__module__}.{type(regressor).__qualname__}",
                     "state": _encode(regressor.get_state(), "state", arrays)}
         arrays[_META_KEY] = np.array(json.dumps(document))
         path = self.root / f"{self.key(X, y)}.npz"
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, **arrays)
+        _write_npz(path, arrays)
         return path
 
 
 # ---- helpers --------------------------------------------------------------------------------------
+
+
+def _write_npz(path: Path, arrays: dict) -> None:
+    """``np.savez`` to a temporary file beside ``path``, then one rename: a reader never sees half a file."""
+    from tcp.data.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
 
 
 def _as_2d(X):

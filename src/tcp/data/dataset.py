@@ -71,11 +71,15 @@ class Samples:
 
     def labels(self, tnud_stage) -> np.ndarray:
         """(n,) bool non-uniform per sample from the stored top CD values (exact at any gate)."""
-        from tcp.stages.tnud import tnud_labels
-
         if not getattr(tnud_stage, "enabled", True):
             return np.zeros(len(self), dtype=bool)
-        lab = tnud_labels(self.top_cd, self.roi_pixels, tnud_stage.cd_gate, tnud_stage.pixel_gate, tnud_stage.scope)
+        return self.labels_at(tnud_stage.cd_gate, tnud_stage.pixel_gate, tnud_stage.scope)
+
+    def labels_at(self, cd_gate, pixel_gate, scope="frame") -> np.ndarray:
+        """(n,) bool non-uniform per sample at these gates (a combined sample: either ROI non-uniform)."""
+        from tcp.stages.tnud import tnud_labels
+
+        lab = tnud_labels(self.top_cd, self.roi_pixels, cd_gate, pixel_gate, scope)
         side = np.where(self.side < 0, 0, self.side)
         per_sample = lab[np.arange(len(self)), side]
         return np.where(self.side < 0, lab.any(axis=1), per_sample)
@@ -247,9 +251,9 @@ def _truth_for(run: RunLog, frame_ids, roi_stage):
     from tcp.sim.truth import read_truth, roi_ground_truth
 
     z_near, z_far = roi_stage.ground_interval(run.calibration)
-    r = run.robot
-    xb = np.array([[-(r.track_inner_half + r.wheel_width), -r.track_inner_half], [r.track_inner_half, r.track_inner_half + r.wheel_width]])
-    return roi_ground_truth(read_truth(run.root), frame_ids, z_near, z_far, xb)
+    from tcp.stages.roi import wheel_track_x_bounds
+
+    return roi_ground_truth(read_truth(run.root), frame_ids, z_near, z_far, wheel_track_x_bounds(run.robot))
 
 
 def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True, use_cache=True) -> Samples:

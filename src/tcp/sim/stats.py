@@ -51,12 +51,10 @@ def clear_windows(run, frame_ids, z_near: float, z_far: float) -> np.ndarray:
     robot origin travels over [z_near - wheelbase/2, z_far + wheelbase/2] ahead of the frame's position;
     the IMU at the body centre feels a stone under any of the wheels, left or right."""
     from tcp.sim.truth import read_truth, roi_ground_truth
+    from tcp.stages.roi import wheel_track_x_bounds
 
-    r = run.robot
-    half = 0.5 * r.wheelbase
-    xb = np.array([[-(r.track_inner_half + r.wheel_width), -r.track_inner_half],
-                   [r.track_inner_half, r.track_inner_half + r.wheel_width]])
-    g = roi_ground_truth(read_truth(run.root), frame_ids, z_near - half, z_far + half, xb)
+    half = 0.5 * run.robot.wheelbase
+    g = roi_ground_truth(read_truth(run.root), frame_ids, z_near - half, z_far + half, wheel_track_x_bounds(run.robot))
     return ~g["has_artifact"].any(axis=1)
 
 
@@ -73,13 +71,9 @@ def at_rest_imu(run) -> dict:
 
 def class_balance(samples, tnud_stage, cd_gates) -> dict:
     """{cd_gate: share of non-uniform samples} from the stored top CD values (the training labels)."""
-    from tcp.stages.tnud import tnud_labels
-
-    side = np.where(samples.side < 0, 0, samples.side)
     out = {}
     for g in cd_gates:
-        lab = tnud_labels(samples.top_cd, samples.roi_pixels, float(g), tnud_stage.pixel_gate, tnud_stage.scope)
-        per = np.where(samples.side < 0, lab.any(axis=1), lab[np.arange(len(samples)), side])
+        per = samples.labels_at(float(g), tnud_stage.pixel_gate, tnud_stage.scope)
         out[float(g)] = float(per.mean()) if per.size else float("nan")
     return out
 

@@ -78,15 +78,21 @@ class WheelTrackRoiConfig:
     colour: bool = False  # RGB patches instead of gray
 
 
+def wheel_track_x_bounds(robot: RobotGeometry) -> np.ndarray:
+    """(2, 2) float64 ``[[x_min, x_max] left, [x_min, x_max] right]`` of the wheel tracks (eq. 3.10): the
+    inner edge at +-L/2 = ``robot.track_inner_half``, the outer at +-(L/2 + W_r)."""
+    inner, outer = robot.track_inner_half, robot.track_inner_half + robot.wheel_width
+    return np.array([[-outer, -inner], [inner, outer]], dtype=np.float64)
+
+
 def wheel_track_corners(robot: RobotGeometry, z_near: float, z_far: float) -> np.ndarray:
     """Ground corners of the two wheel-track rectangles (eq. 3.10), (2, 4, 3) float64, y = 0.
 
     Left (x < 0) first; per side (x_min, z_near), (x_max, z_near), (x_max, z_far), (x_min, z_far), with
     the inner edge at +-L/2 = ``robot.track_inner_half`` and the outer at +-(L/2 + W_r).
     """
-    inner, outer = robot.track_inner_half, robot.track_inner_half + robot.wheel_width
     out = np.zeros((2, 4, 3))
-    for side, (x_min, x_max) in enumerate(((-outer, -inner), (inner, outer))):
+    for side, (x_min, x_max) in enumerate(wheel_track_x_bounds(robot)):
         out[side] = [[x_min, 0.0, z_near], [x_max, 0.0, z_near], [x_max, 0.0, z_far], [x_min, 0.0, z_far]]
     return out
 

@@ -104,11 +104,33 @@ def test_equals_sklearn_at_equal_hyperparameters_past_800_points():
     sk_f = GaussianProcessRegressor(base, alpha=info["noise"], optimizer=None, normalize_y=False).fit(Xs, ys)
     mean_y, std_y = sk_y.predict(Xts, return_std=True)
     _, std_f = sk_f.predict(Xts, return_std=True)
-    pred = reg.predict(Xt)
-    np.testing.assert_allclose((pred.mean - state["y_mean"]) / state["y_std"], mean_y, atol=1e-6)
-    np.testing.assert_allclose(pred.std_y / state["y_std"], std_y, atol=1e-6)
-    np.testing.assert_allclose(pred.std_f / state["y_std"], std_f, atol=1e-6)
+    for rows in (slice(None), slice(0, 1), slice(0, 3)):  # trmm (many points), trmv (a few)
+        pred = reg.predict(Xt[rows])
+        np.testing.assert_allclose((pred.mean - state["y_mean"]) / state["y_std"], mean_y[rows], atol=1e-6)
+        np.testing.assert_allclose(pred.std_y / state["y_std"], std_y[rows], atol=1e-6)
+        np.testing.assert_allclose(pred.std_f / state["y_std"], std_f[rows], atol=1e-6)
     assert info["lml"] == pytest.approx(sk_y.log_marginal_likelihood_value_, rel=1e-8)
+
+
+def test_inverse_factor_variance_equals_triangular_solve_when_ill_conditioned():
+    # L^{-1} k (the cached inverse factor) against the backward-stable solve L v = k, at a covariance
+    # with condition number ~1e9 (long length scale, noise at its floor)
+    from scipy.linalg import solve_triangular
+
+    from tcp.stages.regressor import _inverse_lower, _lower_times
+
+    rng = np.random.default_rng(30)
+    X = rng.normal(size=(600, 16))
+    Kx = np.exp(-0.5 * ((X[:, None, :] - X[None, :, :]) ** 2).sum(-1) / 16.0 ** 2)
+    L = np.linalg.cholesky(Kx + 1e-6 * np.eye(len(X)))
+    assert np.linalg.cond(L @ L.T) > 1e8
+    x = rng.normal(size=(7, 16))
+    Ks = np.exp(-0.5 * ((x[:, None, :] - X[None, :, :]) ** 2).sum(-1) / 16.0 ** 2)
+    Linv = _inverse_lower(L.copy(order="F"))
+    for rows in (Ks[:1], Ks[:2], Ks):
+        v_solve = solve_triangular(L, rows.T, lower=True)
+        v = _lower_times(Linv, rows)
+        np.testing.assert_allclose(1.0 - (v * v).sum(0), 1.0 - (v_solve * v_solve).sum(0), atol=1e-11)
 
 
 def test_fitted_lml_at_least_sklearn_optimum():

@@ -463,6 +463,31 @@ def predictive_distribution(mu, var_f, noise, transform: str = "none") -> Predic
     raise ValueError(f"target_transform {transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
 
 
+_TRMV_MAX = 4
+"""Up to this many test points, ``L^{-1} K_*^T`` is one BLAS ``trmv`` per point (measured faster than
+one ``trmm`` for 2 points at n = 2300)."""
+
+
+def _inverse_lower(L: np.ndarray) -> np.ndarray:
+    """``L^{-1}`` of a lower Cholesky factor, Fortran-ordered, by LAPACK ``trtri`` (in place where ``L``
+    is Fortran-ordered already). Only the lower triangle is meaningful."""
+    from scipy.linalg import lapack
+
+    inv, info = lapack.dtrtri(np.asfortranarray(L), lower=1, overwrite_c=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the Cholesky factor is singular (trtri info={info})")
+    return inv
+
+
+def _lower_times(Linv: np.ndarray, Ks: np.ndarray) -> np.ndarray:
+    """``Linv @ Ks.T`` for a lower-triangular, Fortran-ordered ``Linv`` (n, n) and ``Ks`` (m, n): (n, m)."""
+    from scipy.linalg import blas
+
+    if Ks.shape[0] <= _TRMV_MAX:
+        return np.stack([blas.dtrmv(Linv, np.ascontiguousarray(row), lower=1) for row in Ks], axis=1)
+    return blas.dtrmm(1.0, Linv, Ks.T, lower=1)
+
+
 def _kernel_forward(covar_module, x1, x2=None, diag=False):
     """Dense ``k(x1, x2)`` (or its diagonal) straight from the GPyTorch kernel's ``forward``, bypassing the
     lazy ``__call__`` machinery (about 0.4 ms per call at one test point)."""
@@ -706,8 +731,10 @@ class ExactGPRegressor:
         L, jitter, escalations = cholesky_with_jitter(K)
         del K
         self._alpha = torch.cholesky_solve(ys.unsqueeze(-1), L).squeeze(-1).numpy()
-        # Fortran order: what LAPACK / BLAS read in place (torch's factor is column-major already)
-        self._L = np.asfortranarray(L.numpy())
+        # L^{-1} once (LAPACK trtri, in place on the Fortran-ordered factor; the upper triangle is never
+        # read): a prediction is then a triangular *product*, which a threaded BLAS splits across cores,
+        # where the triangular solve it replaces is sequential
+        self._Linv = _inverse_lower(L.numpy())
         self._Xs = Xs
         self._Xs_np = Xs.numpy()
         self._jitter = float(jitter)
@@ -740,41 +767,36 @@ class ExactGPRegressor:
 
     @torch.no_grad()
     def latent(self, X):
-        """Posterior mean and variance of the latent ``f`` from the cached factor, in *standardised*
+        """Posterior mean and variance of the latent ``f`` from the cached posterior, in *standardised*
         units of the fitted target (``(z - y_mean) / y_std``, ``z = y`` or ``log y``).
 
-        ``mean = k_*^T alpha``, ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2``. One test point goes through
-        numpy and a single-threaded BLAS triangular solve (``dtrsv``): on a loaded 2-core machine the
-        thread pools of torch and a threaded BLAS cost milliseconds per call at this size. Several go
-        through LAPACK ``trtrs`` (a blocked, threaded triangular solve) in chunks of ``_PREDICT_CHUNK``.
+        ``mean = k_*^T alpha``, ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` with ``L^{-1}`` computed once
+        at fit time. The product ``L^{-1} k_*`` reads the whole triangle, so its cost is memory traffic
+        (21 MB at n = 2300): a few test points go through BLAS ``trmv`` one at a time, which a threaded
+        BLAS runs on every core (a triangular solve, ``trsv``, cannot be split that way); more go
+        through ``trmm`` in chunks of ``_PREDICT_CHUNK``. Kernels with a numpy ``profile`` build
+        ``k_*`` in numpy (a GPyTorch call costs more than that arithmetic), others through GPyTorch.
 
         Returns
         -------
         mean, var_f : (m,) ndarray of float64
         """
-        from scipy.linalg import blas, solve_triangular
-
         self._require_fitted()
         Xs = self._standardise_X(X)
         m = Xs.shape[0]
         ck = self._model.covar_module
-        if m == 1 and self._has_numpy_kernel():
-            k = self.kernel.cross_numpy(ck, Xs.numpy(), self._Xs_np)[0]
-            v = blas.dtrsv(self._L, k, lower=1)
-            prior = float(ck.outputscale.detach())  # stationary: k(x, x) = sigma^2
-            return np.array([k @ self._alpha]), np.array([prior - v @ v])
         mean = np.empty(m)
         var_f = np.empty(m)
         for i in range(0, m, _PREDICT_CHUNK):
             xc = Xs[i:i + _PREDICT_CHUNK]
             if self._has_numpy_kernel():
                 Ks = self.kernel.cross_numpy(ck, xc.numpy(), self._Xs_np)  # (mc, n)
-                prior = np.full(xc.shape[0], float(ck.outputscale.detach()))
+                prior = np.full(xc.shape[0], float(ck.outputscale.detach()))  # stationary: k(x, x) = sigma^2
             else:
                 Ks = _kernel_forward(ck, xc, self._Xs).numpy()
                 prior = _kernel_forward(ck, xc, diag=True).numpy()
             mean[i:i + xc.shape[0]] = Ks @ self._alpha
-            V = solve_triangular(self._L, Ks.T, lower=True, check_finite=False)  # (n, mc)
+            V = _lower_times(self._Linv, Ks)  # (n, mc)
             var_f[i:i + xc.shape[0]] = prior - np.einsum("ij,ij->j", V, V)
         return mean, var_f
 

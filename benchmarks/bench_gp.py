@@ -93,11 +93,13 @@ class SklearnGP:
 
 class TcpExact:
     def __init__(self, fit_max):
+        from tcp.stages import regressor  # imported here, like scikit-learn's: not part of the fit time
+
         self.fit_max = fit_max
+        self.module = regressor
 
     def fit(self, X, y):
-        from tcp.stages.regressor import ExactGPRegressor
-
+        ExactGPRegressor = self.module.ExactGPRegressor
         reg = ExactGPRegressor()
         if X.shape[0] <= self.fit_max:
             self.reg = reg.fit(X, y)
@@ -118,11 +120,13 @@ class TcpExact:
 
 class TcpSvgp:
     def __init__(self, epochs, num_inducing, batch_size):
+        from tcp.stages import regressor
+
         self.kw = {"epochs": epochs, "num_inducing": num_inducing, "batch_size": batch_size}
+        self.module = regressor
 
     def fit(self, X, y):
-        from tcp.stages.regressor import SvgpRegressor
-
+        SvgpRegressor = self.module.SvgpRegressor
         kw = dict(self.kw)
         if kw["epochs"] is None:  # about 400 optimiser steps, at least 3 epochs
             kw["epochs"] = max(3, math.ceil(400 / math.ceil(X.shape[0] / kw["batch_size"])))

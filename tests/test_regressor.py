@@ -90,6 +90,53 @@ def test_lml_matches_gpytorch_exact_marginal_log_likelihood():
     assert reg.info()["lml"] == pytest.approx(value, rel=1e-9)
 
 
+@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
+                                    RationalQuadraticKernel()], ids=lambda k: k.name)
+def test_lml_and_gradient_from_precomputed_distances_equal_gpytorch_path(kernel):
+    # the fit's fast path (kernel formula of the fixed distances) against GPyTorch building every matrix
+    X, y = make_data(150, 4, seed=31)
+    reg = ExactGPRegressor(kernel=kernel, max_iter=3).fit(X, y)
+    model, likelihood = reg._model, reg._likelihood
+    Xs, ys = reg._standardised()
+    model.train()
+    likelihood.train()
+    distances = kernel.train_distances(Xs)
+    assert distances is not None
+    values, grads = [], []
+    for dist in (None, distances):
+        model.zero_grad()
+        likelihood.zero_grad()
+        lml = reg._lml(model, likelihood, Xs, ys, dist)
+        lml.backward()
+        values.append(float(lml.detach()))
+        grads.append({n: p.grad.clone() for n, p in list(model.named_parameters()) if p.grad is not None})
+    assert values[1] == pytest.approx(values[0], rel=1e-12)
+    assert set(grads[0]) == set(grads[1]) and len(grads[0]) >= 3  # noise, output scale, length scale (+ alpha)
+    for name in grads[0]:
+        torch.testing.assert_close(grads[1][name], grads[0][name], rtol=1e-9, atol=1e-9)
+    assert Matern52Kernel(ard=True).train_distances(Xs) is None  # ARD: GPyTorch builds the matrices
+
+
+@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
+                                    RationalQuadraticKernel()], ids=lambda k: k.name)
+def test_formula_grad_equals_autograd_of_formula(kernel):
+    rng = np.random.default_rng(32)
+    d = torch.as_tensor(rng.uniform(0.0, 6.0, size=200))
+    w = torch.as_tensor(rng.normal(size=200))
+    ell = torch.tensor(1.7, dtype=torch.float64, requires_grad=True)
+    shape = {k: torch.tensor(0.8, dtype=torch.float64, requires_grad=True) for k in kernel.shape_params(kernel.base(1))}
+    rho = kernel.formula((d / ell) ** 2, d / ell if kernel.uses_r else None, **shape)
+    auto = torch.autograd.grad((w * rho).sum(), [ell, *shape.values()])
+    with torch.no_grad():
+        r = d / ell
+        analytic = kernel.formula_grad(r * r, r if kernel.uses_r else None, rho.detach(),
+                                       **{k: float(v) for k, v in shape.items()})
+    # d/d lambda = (d/d log lambda) / lambda
+    assert float((w * analytic["log_lengthscale"]).sum()) / 1.7 == pytest.approx(float(auto[0]), rel=1e-10)
+    for (name, value), g in zip(shape.items(), auto[1:]):
+        assert float((w * analytic[name]).sum()) == pytest.approx(float(g), rel=1e-10)
+
+
 def test_equals_sklearn_at_equal_hyperparameters_past_800_points():
     X, y = make_data(900, 4, seed=4)
     Xt, _ = make_data(50, 4, seed=5)

@@ -88,12 +88,27 @@ _PREDICT_CHUNK = 2048  # test rows per GPyTorch call: bounds the (m, n) test-tra
 # ---- kernels (Hydra group regressor/kernel, stage kind "kernel") ----------------------------------
 
 
+def _sq_dist(a: np.ndarray, b: np.ndarray, b_sq: np.ndarray) -> np.ndarray:
+    """``|a_i - b_j|^2`` ``(len(a), len(b))``, with ``b_sq = (b * b).sum(1)`` given (kept between calls)."""
+    r2 = (a * a).sum(1)[:, None] + b_sq[None, :] - 2.0 * (a @ b.T)
+    np.maximum(r2, 0.0, out=r2)
+    return r2
+
+
+def _exp(x):
+    """``exp`` of a numpy array or a torch tensor (keeping its graph)."""
+    return torch.exp(x) if isinstance(x, torch.Tensor) else np.exp(x)
+
+
 class ScaledKernel:
     """A stationary base kernel times an output scale: ``k(x, x') = sigma^2 * r(|x - x'| / lambda)``.
 
-    Subclasses set ``name`` and implement :meth:`base`; :meth:`build` wraps the base kernel in
-    ``gpytorch.kernels.ScaleKernel``. Adding a kernel is a subclass, a config dataclass and a
-    :class:`~tcp.stages.StageSpec` (see ``Matern52Kernel``).
+    Subclasses set ``name`` and implement :meth:`base` (the GPyTorch base kernel, which defines the
+    model) and :meth:`formula` (the same function of the scaled distance, for numpy arrays and torch
+    tensors alike); :meth:`build` wraps the base kernel in ``gpytorch.kernels.ScaleKernel``. Adding a
+    kernel is a subclass, a config dataclass and a :class:`~tcp.stages.StageSpec` (see
+    ``Matern52Kernel``). A subclass without a ``formula`` still works: every kernel matrix then comes
+    from GPyTorch.
 
     Parameters
     ----------
@@ -102,6 +117,8 @@ class ScaledKernel:
     """
 
     name: str = ""
+    uses_r: bool = False
+    """Whether :meth:`formula` needs the scaled distance ``r`` itself (Matern), not only ``r2 = r^2``."""
 
     def __init__(self, ard: bool = False):
         self.ard = bool(ard)
@@ -122,20 +139,68 @@ class ScaledKernel:
     def _ard_dims(self, d):
         return d if self.ard else None
 
+    def formula(self, r2, r, **shape):
+        """The base kernel as a function of ``r2 = |x - x'|^2 / lambda^2`` (and ``r = sqrt(r2)`` where
+        :attr:`uses_r`; else ``None``), numpy or torch, with the shape parameters of
+        :meth:`shape_params` as keywords. Tested against GPyTorch's own matrices."""
+        raise NotImplementedError
+
+    def shape_params(self, base) -> dict:
+        """The fitted base kernel's shape parameters as torch scalars (in the graph), e.g. RQ's alpha."""
+        return {}
+
     def profile(self, r2: np.ndarray, base) -> np.ndarray:
-        """The base kernel as a numpy function of the squared scaled distance ``r2 = |x - x'|^2 / lambda^2``
-        (``base``: the fitted GPyTorch base kernel, for shape parameters). Used on the single-point
-        prediction path, where a GPyTorch call costs more than the arithmetic; tested against
-        GPyTorch's own matrices. A subclass without one is evaluated through GPyTorch."""
+        """:meth:`formula` in numpy float64 at the fitted shape parameters of ``base`` (the GPyTorch base
+        kernel). Used on the prediction path, where a GPyTorch call costs more than the arithmetic."""
+        shape = {k: float(v.detach().reshape(())) for k, v in self.shape_params(base).items()}
+        return self.formula(r2, np.sqrt(r2) if self.uses_r else None, **shape)
+
+    def train_distances(self, Xs: torch.Tensor) -> dict | None:
+        """The pairwise squared distances of the training inputs (and the distances, where
+        :attr:`uses_r`), computed once per fit, for :meth:`matrix_from_distances`; ``None`` where the
+        kernel has no torch formula or is ARD (then GPyTorch computes every matrix)."""
+        if self.ard:
+            return None
+        try:
+            one = torch.ones(1, dtype=_DTYPE)
+            shape = {k: 1.0 for k in self.shape_params(self.base(1))}
+            self.formula_grad(one, one, self.formula(one, one, **shape), **shape)
+        except NotImplementedError:
+            return None
+        with torch.no_grad():
+            sq = (Xs * Xs).sum(1)
+            d2 = sq[:, None] + sq[None, :] - 2.0 * (Xs @ Xs.T)
+            d2.clamp_(min=0.0)
+            d2.fill_diagonal_(0.0)
+        return {"d2": d2, "d": d2.sqrt() if self.uses_r else None}
+
+    def formula_grad(self, r2, r, rho, **shape) -> dict:
+        """Elementwise derivatives of :meth:`formula` (value ``rho`` at ``r2``, ``r``): key
+        ``"log_lengthscale"`` (``d rho / d log lambda``) and one key per shape parameter. Used by the
+        fit's analytic gradient; tested against autograd of :meth:`formula`."""
         raise NotImplementedError
 
     def cross_numpy(self, covar_module, A: np.ndarray, B: np.ndarray) -> np.ndarray:
         """``k(A, B)`` ``(len(A), len(B))`` in numpy float64 from the GPyTorch ``ScaleKernel``'s values."""
         ell = covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1)
-        a, b = A / ell, B / ell
-        r2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
-        np.maximum(r2, 0.0, out=r2)
+        b = B / ell
+        r2 = _sq_dist(A / ell, b, (b * b).sum(1))
         return float(covar_module.outputscale.detach()) * self.profile(r2, covar_module.base_kernel)
+
+    def numpy_profile(self, base):
+        """:meth:`profile` as a function of ``r2`` alone, with the shape parameters read once (for a
+        fitted, fixed kernel); ``None`` where the kernel has no numpy form."""
+        try:
+            shape = {k: float(v.detach().reshape(())) for k, v in self.shape_params(base).items()}
+            self.formula(np.zeros(1), np.zeros(1), **shape)
+            return lambda r2: self.formula(r2, np.sqrt(r2) if self.uses_r else None, **shape)
+        except NotImplementedError:
+            pass
+        try:
+            self.profile(np.zeros((1, 1)), base)
+            return lambda r2: self.profile(r2, base)
+        except (NotImplementedError, AttributeError):
+            return None
 
     def __repr__(self):
         return f"{type(self).__name__}(ard={self.ard})"
@@ -149,26 +214,39 @@ class RbfKernel(ScaledKernel):
     def base(self, d):
         return gpytorch.kernels.RBFKernel(ard_num_dims=self._ard_dims(d))
 
-    def profile(self, r2, base):
-        return np.exp(-0.5 * r2)
+    def formula(self, r2, r):
+        return _exp(-0.5 * r2)
+
+    def formula_grad(self, r2, r, rho):
+        return {"log_lengthscale": rho * r2}
 
 
 class MaternKernel(ScaledKernel):
     """Matern kernel of smoothness ``nu`` (a class attribute: 0.5, 1.5 or 2.5) with output scale."""
 
     nu: float = 2.5
+    uses_r = True
 
     def base(self, d):
         return gpytorch.kernels.MaternKernel(nu=self.nu, ard_num_dims=self._ard_dims(d))
 
-    def profile(self, r2, base):
-        r = np.sqrt(r2)
+    def formula(self, r2, r):
         if self.nu == 0.5:
-            return np.exp(-r)
+            return _exp(-r)
         if self.nu == 1.5:
-            return (1.0 + math.sqrt(3) * r) * np.exp(-math.sqrt(3) * r)
+            return (1.0 + math.sqrt(3) * r) * _exp(-math.sqrt(3) * r)
         if self.nu == 2.5:
-            return (1.0 + math.sqrt(5) * r + 5.0 / 3.0 * r2) * np.exp(-math.sqrt(5) * r)
+            return (1.0 + math.sqrt(5) * r + 5.0 / 3.0 * r2) * _exp(-math.sqrt(5) * r)
+        raise NotImplementedError
+
+    def formula_grad(self, r2, r, rho):
+        # d rho / d log lambda = -r d rho / dr  (r = d / lambda)
+        if self.nu == 0.5:
+            return {"log_lengthscale": rho * r}
+        if self.nu == 1.5:
+            return {"log_lengthscale": 3.0 * r2 * _exp(-math.sqrt(3) * r)}
+        if self.nu == 2.5:
+            return {"log_lengthscale": 5.0 / 3.0 * r2 * (1.0 + math.sqrt(5) * r) * _exp(-math.sqrt(5) * r)}
         raise NotImplementedError
 
 
@@ -203,9 +281,17 @@ class RationalQuadraticKernel(ScaledKernel):
     def base(self, d):
         return gpytorch.kernels.RQKernel(ard_num_dims=self._ard_dims(d))
 
-    def profile(self, r2, base):
-        alpha = float(base.alpha.detach().reshape(()))
+    def shape_params(self, base):
+        return {"alpha": base.alpha.reshape(())}
+
+    def formula(self, r2, r, alpha):
         return (1.0 + r2 / (2.0 * alpha)) ** (-alpha)
+
+    def formula_grad(self, r2, r, rho, alpha):
+        b = r2 / (2.0 * alpha)
+        onep = 1.0 + b
+        log1p = torch.log1p if isinstance(b, torch.Tensor) else np.log1p
+        return {"log_lengthscale": r2 * rho / onep, "alpha": rho * (b / onep - log1p(b))}
 
 
 @dataclass
@@ -256,16 +342,21 @@ class _GPModel(gpytorch.models.ExactGP):
 
 
 class _GaussianLML(torch.autograd.Function):
-    """Exact log marginal likelihood ``log N(y | 0, K)`` by Cholesky, with the analytic gradient
-    ``dL/dK = (alpha alpha^T - K^{-1}) / 2`` (Rasmussen & Williams eq. 5.9).
+    """Exact log marginal likelihood ``log N(y | 0, K + s I)`` by Cholesky, with the analytic gradient
+    ``dL/dK = (alpha alpha^T - (K + s I)^{-1}) / 2`` (Rasmussen & Williams eq. 5.9) and
+    ``dL/ds = tr(dL/dK)``.
 
-    Autograd through ``torch.linalg.cholesky`` costs about ten Cholesky factorisations; this costs two
-    (the factorisation and ``cholesky_inverse``). The kernel's own graph (O(n^2 d)) is left to autograd.
+    Autograd through ``torch.linalg.cholesky`` costs about ten Cholesky factorisations; this costs the
+    factorisation and one ``cholesky_inverse`` (LAPACK potri, measured 2x faster than two triangular
+    solves against the identity at n = 2300). The kernel's own graph (O(n^2)) is left to autograd.
     """
 
     @staticmethod
-    def forward(ctx, K, y):
-        L, info = torch.linalg.cholesky_ex(K)
+    def forward(ctx, K, noise, y):
+        Kn = K.clone()
+        Kn.diagonal().add_(noise)
+        L, info = torch.linalg.cholesky_ex(Kn)
+        del Kn
         if int(info) != 0:
             ctx.failed = True
             return K.new_tensor(-math.inf)
@@ -281,13 +372,64 @@ class _GaussianLML(torch.autograd.Function):
         if ctx.failed:
             raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
         L, alpha = ctx.saved_tensors
-        # K^{-1} by two triangular solves against the identity: torch.cholesky_inverse (LAPACK potri)
-        # measured 5-10x slower than this on the 2-core machine at n = 2300
-        G = torch.cholesky_solve(torch.eye(L.shape[0], dtype=L.dtype), L)
+        G = torch.cholesky_inverse(L)
         G.neg_()
-        G.add_(torch.outer(alpha, alpha))
+        G.addr_(alpha, alpha)
         G.mul_(0.5 * grad)
-        return G, None
+        return G, G.diagonal().sum(), None
+
+
+class _IsotropicLML(torch.autograd.Function):
+    """Exact LML of an isotropic kernel whose matrix is ``sigma^2 rho(d / lambda) + sigma_n^2 I`` for
+    fixed training distances ``d`` (:meth:`ScaledKernel.train_distances`), with the analytic gradient
+    in ``sigma^2``, ``lambda``, ``sigma_n^2`` and the shape parameters:
+    ``dL/dtheta = (alpha^T (dK/dtheta) alpha - sum(K^{-1} * dK/dtheta)) / 2`` (R&W eq. 5.9), each a
+    matrix-vector product and one dot product over the n^2 entries; ``dK/dtheta`` comes from the
+    kernel's :meth:`~ScaledKernel.formula_grad`. Replaces GPyTorch recomputing the distances and
+    autograd through the kernel graph (three times the elementwise passes) at every L-BFGS evaluation.
+    Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones."""
+
+    @staticmethod
+    def forward(ctx, kernel, distances, y, shape_names, outputscale, lengthscale, noise, *shape):
+        s, ell, sn = float(outputscale), float(lengthscale), float(noise)
+        sh = {k: float(v) for k, v in zip(shape_names, shape)}
+        r2 = distances["d2"] * (1.0 / (ell * ell))
+        r = distances["d"] * (1.0 / ell) if kernel.uses_r else None
+        rho = kernel.formula(r2, r, **sh)
+        K = rho * s
+        K.diagonal().add_(sn)
+        L, info = torch.linalg.cholesky_ex(K)
+        del K
+        ctx.meta = (kernel, shape_names, s, ell, sh)
+        if int(info) != 0:
+            ctx.failed = True
+            return y.new_tensor(-math.inf)
+        ctx.failed = False
+        alpha = torch.cholesky_solve(y.unsqueeze(-1), L).squeeze(-1)
+        n = y.shape[0]
+        lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
+        ctx.save_for_backward(L, alpha, rho, r2, r if r is not None else torch.empty(0))
+        return lml
+
+    @staticmethod
+    def backward(ctx, grad):
+        if ctx.failed:
+            raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
+        kernel, shape_names, s, ell, sh = ctx.meta
+        L, alpha, rho, r2, r = ctx.saved_tensors
+        Kinv = torch.cholesky_inverse(L)
+        # symmetric: its transpose is the same matrix, and one of the two is contiguous (no copy)
+        kinv_flat = (Kinv if Kinv.is_contiguous() else Kinv.mT).reshape(-1)
+
+        def contract(X):  # sum(G * X), G = (alpha alpha^T - K^{-1}) / 2
+            return 0.5 * (torch.dot(alpha, X @ alpha) - torch.dot(kinv_flat, X.reshape(-1)))
+
+        d_rho = kernel.formula_grad(r2, r if kernel.uses_r else None, rho, **sh)
+        g_s = contract(rho)
+        g_ell = s * contract(d_rho["log_lengthscale"]) / ell
+        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(Kinv).sum())
+        g_shape = [grad * s * contract(d_rho[k]) for k in shape_names]
+        return (None, None, None, None, grad * g_s, grad * g_ell, grad * g_noise, *g_shape)
 
 
 JITTERS = (0.0, 1e-8, 1e-6, 1e-4)
@@ -483,8 +625,10 @@ def _lower_times(Linv: np.ndarray, Ks: np.ndarray) -> np.ndarray:
     """``Linv @ Ks.T`` for a lower-triangular, Fortran-ordered ``Linv`` (n, n) and ``Ks`` (m, n): (n, m)."""
     from scipy.linalg import blas
 
+    if Ks.shape[0] == 1:
+        return blas.dtrmv(Linv, Ks[0], lower=1)[:, None]
     if Ks.shape[0] <= _TRMV_MAX:
-        return np.stack([blas.dtrmv(Linv, np.ascontiguousarray(row), lower=1) for row in Ks], axis=1)
+        return np.stack([blas.dtrmv(Linv, row, lower=1) for row in Ks], axis=1)
     return blas.dtrmm(1.0, Linv, Ks.T, lower=1)
 
 
@@ -689,12 +833,20 @@ class ExactGPRegressor:
         base.lengthscale = torch.full_like(base.lengthscale, start["lengthscale"])
         likelihood.noise = max(start["noise"], 10 * self.min_noise)
 
-    def _lml(self, model, likelihood, Xs, ys):
+    def _lml(self, model, likelihood, Xs, ys, distances=None):
+        """Exact LML at the model's hyperparameters, differentiable in them. With ``distances`` (from
+        :meth:`ScaledKernel.train_distances`: an isotropic kernel with a ``formula`` and its
+        ``formula_grad``) through :class:`_IsotropicLML`, else GPyTorch builds the kernel matrix and
+        :class:`_GaussianLML` differentiates the LML in it (the two agree to 1e-9, tested)."""
+        noise = likelihood.noise.reshape(())
+        if distances is not None:
+            ck = model.covar_module
+            shape = self.kernel.shape_params(ck.base_kernel)
+            return _IsotropicLML.apply(self.kernel, distances, ys, tuple(shape), ck.outputscale.reshape(()),
+                                       ck.base_kernel.lengthscale.reshape(()), noise, *shape.values())
         with self._settings():
             K = model.covar_module(Xs).to_dense()
-        noise = likelihood.noise.reshape(())
-        K = K + torch.diag_embed(noise.expand(K.shape[0]))
-        return _GaussianLML.apply(K, ys)
+        return _GaussianLML.apply(K, noise, ys)
 
     def _optimise(self, model, likelihood, Xs, ys):
         model.train()
@@ -703,10 +855,11 @@ class ExactGPRegressor:
         opt = torch.optim.LBFGS(params, lr=1.0, max_iter=self.max_iter, line_search_fn="strong_wolfe",
                                 tolerance_grad=1e-6, tolerance_change=1e-10, history_size=20)
         n = ys.shape[0]
+        distances = self.kernel.train_distances(Xs) if hasattr(self.kernel, "train_distances") else None
 
         def closure():
             opt.zero_grad()
-            lml = self._lml(model, likelihood, Xs, ys)
+            lml = self._lml(model, likelihood, Xs, ys, distances)
             if not torch.isfinite(lml):
                 # outside the positive-definite region: report a huge loss so the line search backs off
                 for p in params:
@@ -719,7 +872,7 @@ class ExactGPRegressor:
         opt.step(closure)
         its = int(opt.state[opt._params[0]].get("n_iter", 0))
         with torch.no_grad():
-            lml = float(self._lml(model, likelihood, Xs, ys))
+            lml = float(self._lml(model, likelihood, Xs, ys, distances))
         return lml, its
 
     @torch.no_grad()
@@ -736,8 +889,15 @@ class ExactGPRegressor:
         # where the triangular solve it replaces is sequential
         self._Linv = _inverse_lower(L.numpy())
         self._Xs = Xs
-        self._Xs_np = Xs.numpy()
         self._jitter = float(jitter)
+        # the fitted hyperparameters as numpy values, for the prediction path (no GPyTorch call there)
+        ck = self._model.covar_module
+        self._noise_value = self._noise()
+        self._outputscale = float(ck.outputscale.detach())
+        self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
+        self._profile_np = self.kernel.numpy_profile(ck.base_kernel)
+        self._A = Xs.numpy() / self._ell  # training inputs in length-scale units
+        self._A_sq = (self._A * self._A).sum(1)
         return {"jitter": float(jitter), "jitter_escalations": int(escalations)}
 
     def _noise(self):
@@ -759,13 +919,12 @@ class ExactGPRegressor:
         if self._model is None:
             raise RuntimeError("ExactGPRegressor is not fitted: call fit(X, y) or from_state(state) first")
 
-    def _standardise_X(self, X):
+    def _standardise_X(self, X) -> np.ndarray:
         X = _check_X(X)
         if X.shape[1] != self._X.shape[1]:
             raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._X.shape[1]}")
-        return torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        return (X - self._x_mean) / self._x_std
 
-    @torch.no_grad()
     def latent(self, X):
         """Posterior mean and variance of the latent ``f`` from the cached posterior, in *standardised*
         units of the fitted target (``(z - y_mean) / y_std``, ``z = y`` or ``log y``).
@@ -784,37 +943,34 @@ class ExactGPRegressor:
         self._require_fitted()
         Xs = self._standardise_X(X)
         m = Xs.shape[0]
-        ck = self._model.covar_module
         mean = np.empty(m)
         var_f = np.empty(m)
         for i in range(0, m, _PREDICT_CHUNK):
             xc = Xs[i:i + _PREDICT_CHUNK]
-            if self._has_numpy_kernel():
-                Ks = self.kernel.cross_numpy(ck, xc.numpy(), self._Xs_np)  # (mc, n)
-                prior = np.full(xc.shape[0], float(ck.outputscale.detach()))  # stationary: k(x, x) = sigma^2
-            else:
-                Ks = _kernel_forward(ck, xc, self._Xs).numpy()
-                prior = _kernel_forward(ck, xc, diag=True).numpy()
+            Ks, prior = self._cross(xc)  # (mc, n), (mc,)
             mean[i:i + xc.shape[0]] = Ks @ self._alpha
             V = _lower_times(self._Linv, Ks)  # (n, mc)
             var_f[i:i + xc.shape[0]] = prior - np.einsum("ij,ij->j", V, V)
         return mean, var_f
 
-    def _has_numpy_kernel(self):
-        if not hasattr(self, "_numpy_kernel"):
-            try:
-                self.kernel.profile(np.zeros((1, 1)), self._model.covar_module.base_kernel)
-                self._numpy_kernel = True
-            except (NotImplementedError, AttributeError):
-                self._numpy_kernel = False
-        return self._numpy_kernel
+    def _cross(self, xs: np.ndarray):
+        """``k(x_*, X_train)`` (m, n) and the prior variances ``k(x_*, x_*)`` (m,) for standardised
+        test inputs: numpy where the kernel has a numpy form, else GPyTorch."""
+        if self._profile_np is not None:
+            b = xs / self._ell
+            Ks = self._outputscale * self._profile_np(_sq_dist(b, self._A, self._A_sq))
+            return Ks, np.full(xs.shape[0], self._outputscale)  # stationary: k(x, x) = sigma^2
+        ck = self._model.covar_module
+        xt = torch.as_tensor(xs, dtype=_DTYPE)
+        with torch.no_grad():
+            return _kernel_forward(ck, xt, self._Xs).numpy(), _kernel_forward(ck, xt, diag=True).numpy()
 
     @torch.no_grad()
     def latent_gpytorch(self, X):
         """As :meth:`latent`, through GPyTorch's own exact predictive distribution (it refactorises the
         training covariance per call: slow; kept as the reference the cached path is tested against)."""
         self._require_fitted()
-        Xs = self._standardise_X(X)
+        Xs = torch.as_tensor(self._standardise_X(X), dtype=_DTYPE)
         with self._settings(), warnings.catch_warnings():
             warnings.simplefilter("ignore", gpytorch.utils.warnings.GPInputWarning)
             post = self._model(Xs)
@@ -836,7 +992,7 @@ class ExactGPRegressor:
         mean_s, var_s = self.latent(X)
         scale2 = self._y_std ** 2
         return predictive_distribution(mean_s * self._y_std + self._y_mean, np.maximum(var_s, 0.0) * scale2,
-                                       self._noise() * scale2, self.target_transform)
+                                       self._noise_value * scale2, self.target_transform)
 
     # -- state --------------------------------------------------------------------------------------
 

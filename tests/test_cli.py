@@ -38,6 +38,12 @@ def test_simulate_writes_run_logs_that_train_reads(tcp_exe, tmp_path):
             "split.test_fraction=0.25", cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     assert "Test RMSE, g (thesis Table 4.3)" in r.stdout
+    # the model carries how the run's bags would be read (data.bag, resolved), for tcp predict
+    from tcp.predict import read_model_document
+
+    (model,) = tmp_path.rglob("model.npz")
+    bag = read_model_document(model)["meta"]["bag"]
+    assert bag["imu_axis"] == "z" and bag["imu_gap"] == "skip" and bag["max_imu_gap"] > 0
 
 
 def test_bad_config_value_fails_with_its_name(tcp_exe, tmp_path):

@@ -286,6 +286,50 @@ def test_model_from_an_mlflow_run(trained, tmp_path):
 # ---- ROS bags --------------------------------------------------------------------------------------
 
 
+def test_bag_options_reach_tcp_predict(trained, tmp_path, capsys):
+    """A bag whose side file does not name its image topic: the default topic is not in it (a clear error),
+    --bag topics.image=... or --bag-config reads it, and a model trained with data.bag reads it unasked."""
+    import yaml
+
+    from tcp.data.rosbag import SIDE_FILE, write_rosbag2
+
+    bag = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag", topics={"image": "/front/image/compressed"})
+    side = yaml.safe_load((bag / SIDE_FILE).read_text())
+    side.pop("topics", None)
+    (bag / SIDE_FILE).write_text(yaml.safe_dump(side))
+    model = str(trained["model_path"])
+    assert main(["--model", model, str(bag), "--no-progress"]) == 1
+    assert "/camera/image/compressed" in capsys.readouterr().err  # the default topic it looked for
+
+    want = Predictor.load(trained["model_path"]).predict_path(trained["run"])
+    out = tmp_path / "bag.csv"
+    assert main(["--model", model, str(bag), "--no-progress", "--out", str(out),
+                 "--bag", "topics.image=/front/image/compressed"]) == 0
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["mean"]) for r in rows] == pytest.approx([m for fr in want.frames for m in fr.mean], abs=1e-9)  # CSV: 9 digits
+    options = tmp_path / "bag.yaml"  # a run's config.yaml works too: its data.bag is taken
+    options.write_text(yaml.safe_dump({"data": {"bag": {"topics": {"image": "/front/image/compressed"}}}}))
+    assert main(["--model", model, str(bag), "--no-progress", "--out", str(out), "--bag-config", str(options)]) == 0
+    # a typo in an option names it; a pair without '=' says what was expected
+    assert main(["--model", model, str(bag), "--bag", "imu_axiz=x"]) == 1
+    assert "imu_axiz" in capsys.readouterr().err
+    assert main(["--model", model, str(bag), "--bag", "imu_axis"]) == 1
+    assert "KEY=VALUE" in capsys.readouterr().err
+    # the model's own training options (meta 'bag', written by tcp train from data.bag) are the default
+    trained_on_bags = tmp_path / "model.npz"
+    rewrite_model(trained["model_path"], trained_on_bags,
+                  lambda doc: doc["meta"].update(bag={"topics": {"image": "/front/image/compressed"}, "imu_axis": "z"}))
+    p = Predictor.load(trained_on_bags)
+    assert p.bag["topics"]["image"] == "/front/image/compressed"
+    got = p.predict_path(bag)
+    assert len(got.frames) == 8 and not got.skipped
+    # and load(bag=...) merges over it per topic
+    p2 = Predictor.load(trained_on_bags, bag={"topics": {"imu": "/imu/data"}, "imu_axis": "z"})
+    assert p2.bag["topics"] == {"image": "/front/image/compressed", "imu": "/imu/data"}
+
+
+
 def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
     """`tcp predict` on the run written as a ROS 2 bag (and converted to a ROS 1 .bag file) gives the folder's
     per-frame predictions, with the bag's own calibration, frame times and odometry poses."""

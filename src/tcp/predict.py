@@ -15,7 +15,8 @@ Example
 
 ``predictor.predict_path(path)`` takes an image, a folder of images, a run-log folder (one with
 ``run.yaml``) or a ROS bag (a ROS 1 ``.bag`` file or a ROS 2 bag folder, read by
-:func:`tcp.data.rosbag.read_rosbag` with its default topics and its ``tcp_extrinsics.yaml``) and returns a
+:func:`tcp.data.rosbag.read_rosbag` with ``predictor.bag``: the model's training ``data.bag`` options,
+``Predictor.load(..., bag=...)`` over them) and returns a
 :class:`PathPrediction` (frames, plus the skipped ones with their reasons). A run log or bag is predicted
 with its own camera calibration and robot geometry, and each frame carries its time and odometry pose.
 The command ``tcp predict --model FILE INPUT [--out predictions.csv|.json] [--overlay DIR] [--costmap DIR]``
@@ -266,25 +267,29 @@ class Predictor:
     robot : tcp.geometry.RobotGeometry
     source : str
         The model file.
+    bag : dict or None
+        How ROS bags are read (fields of :class:`tcp.data.rosbag.RosbagConfig`; ``None``: the defaults):
+        the training run's ``data.bag`` where it had one, updated by :meth:`load`'s ``bag``.
     cost_range : (float, float)
         The training targets' range (a fixed colour scale for overlays and costmaps).
     notes : collections.Counter
         The descriptor's deliberate departures counted over every frame predicted.
     """
 
-    def __init__(self, model, stages, calibration, robot, combine="none", tnud_enabled=True, source="model"):
+    def __init__(self, model, stages, calibration, robot, combine="none", tnud_enabled=True, source="model", bag=None):
         if combine not in ("none", "concat", "max"):
             raise InputError(source, f"meta 'combine' must be one of ['none', 'concat', 'max'], got {combine!r}")
         self.model, self.stages = model, stages
         self.calibration, self.robot = calibration, robot
         self.combine, self.tnud_enabled, self.source = combine, bool(tnud_enabled), str(source)
+        self.bag = None if bag is None else dict(bag)
         self.notes = Counter()
         self.cost_range = _target_range(model)
 
     # -- construction ------------------------------------------------------------------------------
 
     @classmethod
-    def load(cls, ref, tracking_uri: str | None = None, calibration=None) -> "Predictor":
+    def load(cls, ref, tracking_uri: str | None = None, calibration=None, bag=None) -> "Predictor":
         """Load a model file, MLflow run id or artifact URI (see :func:`resolve_model`).
 
         Parameters
@@ -294,6 +299,9 @@ class Predictor:
             MLflow store for run ids and ``runs:/`` URIs.
         calibration : tcp.camera.Calibration, optional
             Use this camera instead of the model's (the camera that took the images to predict).
+        bag : mapping, optional
+            ROS bag reading options (:class:`tcp.data.rosbag.RosbagConfig` fields) over those the model
+            was trained with (its ``data.bag``, where it had one): see :func:`merge_bag_options`.
 
         Raises
         ------
@@ -336,7 +344,9 @@ class Predictor:
         if n_feat is not None and n_feat != want:
             raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives {want}; "
                                    "the model file is inconsistent")
-        return cls(model, stages, calibration, robot, combine=meta["combine"], tnud_enabled=meta["tnud_enabled"], source=path)
+        bag = merge_bag_options(meta.get("bag"), bag, source=f"{path} (bag options)")
+        return cls(model, stages, calibration, robot, combine=meta["combine"], tnud_enabled=meta["tnud_enabled"],
+                   source=path, bag=bag)
 
     # -- one frame ---------------------------------------------------------------------------------
 
@@ -460,7 +470,7 @@ class Predictor:
         if is_bag(path):
             from tcp.data.rosbag import read_rosbag
 
-            run = read_rosbag(path)
+            run = read_rosbag(path, self.bag)
             return "rosbag", _run_items(run), run
         if path.is_file():
             return "image", [(path, None)], None
@@ -478,6 +488,56 @@ class Predictor:
 
 
 # ---- helpers ---------------------------------------------------------------------------------------
+
+
+def merge_bag_options(base, override, source="bag options") -> dict | None:
+    """ROS bag reading options ``override`` over ``base`` (each a mapping of
+    :class:`tcp.data.rosbag.RosbagConfig` fields, or ``None``); ``topics`` merges per topic. The result
+    is validated (an unknown field or a bad value raises ConfigError naming it); ``None`` when both are."""
+    from tcp.data.rosbag import RosbagConfig
+
+    if base is None and override is None:
+        return None
+    out = dict(base or {})
+    for key, value in dict(override or {}).items():
+        if key == "topics" and isinstance(value, dict) and isinstance(out.get("topics"), dict):
+            out["topics"] = {**out["topics"], **value}
+        else:
+            out[key] = value
+    RosbagConfig.coerce(dict(out), source=source)
+    return out
+
+
+def parse_bag_options(pairs, config_file=None) -> dict | None:
+    """``tcp predict``'s ``--bag-config FILE`` (a YAML mapping of bag options, or a run's ``config.yaml``,
+    whose ``data.bag`` is taken) and ``--bag KEY=VALUE`` pairs (values in YAML; ``topics.image=/cam``
+    sets one topic) as one mapping, the pairs over the file; ``None`` when neither is given."""
+    import yaml
+
+    options = None
+    if config_file is not None:
+        path = Path(config_file)
+        try:
+            loaded = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as e:
+            raise InputError(path, f"cannot read the bag options: {e}") from None
+        if isinstance(loaded, dict) and isinstance(loaded.get("data"), dict) and "bag" in loaded["data"]:
+            loaded = loaded["data"]["bag"]
+        if not isinstance(loaded, dict):
+            raise InputError(path, "expected a YAML mapping of bag options (e.g. imu_axis: x), or a run's config.yaml "
+                                   "with data.bag")
+        options = dict(loaded)
+    for pair in pairs or []:
+        key, sep, text = pair.partition("=")
+        if not sep or not key:
+            raise InputError("--bag", f"expected KEY=VALUE (e.g. imu_axis=x or topics.image=/camera/image), got {pair!r}")
+        value = yaml.safe_load(text) if text else None
+        options = dict(options or {})
+        if key.startswith("topics."):
+            options["topics"] = {**dict(options.get("topics") or {}), key[len("topics."):]: value}
+        else:
+            options[key] = value
+    return options
 
 
 def _build_stages(stage_cfgs, path) -> dict:
@@ -669,6 +729,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--cost-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="colour/occupancy scale of overlays and costmaps (default: the training targets' range)")
     p.add_argument("--calibration", type=Path, default=None, help="a run.yaml whose camera replaces the model's calibration")
+    p.add_argument("--bag-config", type=Path, default=None, metavar="FILE",
+                   help="ROS bags: a YAML file of bag options (the fields of data.bag), or a training run's config.yaml "
+                        "(default: the options the model was trained with, else the defaults)")
+    p.add_argument("--bag", action="append", default=[], metavar="KEY=VALUE",
+                   help="ROS bags: one bag option over --bag-config, e.g. --bag imu_axis=x --bag topics.image=/cam/image "
+                        "(repeatable)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -691,7 +757,8 @@ def _main(args) -> int:
     calibration = None
     if args.calibration is not None:
         calibration = _calibration_from(args.calibration)
-    predictor = Predictor.load(args.model, tracking_uri=args.tracking_uri, calibration=calibration)
+    bag = parse_bag_options(args.bag, args.bag_config)
+    predictor = Predictor.load(args.model, tracking_uri=args.tracking_uri, calibration=calibration, bag=bag)
     cost_range = tuple(args.cost_range) if args.cost_range else predictor.cost_range
     if cost_range[1] <= cost_range[0]:
         raise InputError("--cost-range", f"HI must exceed LO, got {cost_range}")

@@ -80,6 +80,42 @@ def test_round_trip_equals_folder(bag):
     assert read_rosbag(bag["bag"], bag["cfg"]).root == b.root
 
 
+def test_frames_stream_to_the_cache_and_a_bad_one_leaves_none(bag, tmp_path, monkeypatch):
+    """Image messages are written out as they are read (none kept in memory); side-file frame ids name the
+    files; a bag whose 4th image is not an image fails naming it and leaves no frame cache behind; a second
+    read writes nothing."""
+    import tcp.data.rosbag as rosbag
+
+    kept = {}
+    real = rosbag._read_streams
+
+    def spy(*a, **k):
+        kept.update(real(*a, **k))
+        return kept
+
+    monkeypatch.setattr(rosbag, "_read_streams", spy)
+    out = write_rosbag2(bag["folder"], tmp_path / "ids")
+    side = yaml.safe_load((out / SIDE_FILE).read_text())
+    side["frame_ids"] = [100 + i for i in range(bag["folder"].frame_id.size)]
+    (out / SIDE_FILE).write_text(yaml.safe_dump(side))
+    b = read_rosbag(out, cache(tmp_path))
+    assert kept["image"].msgs == [] and len(kept["image"].ns) == 6 and len(kept["imu"].msgs) > 0
+    assert list(b.frame_id) == side["frame_ids"] and [str(f) for f in b.frame_file][0] == "images/000100.jpg"
+    for i in range(6):
+        assert b.image_path(i).read_bytes() == bag["folder"].image_path(i).read_bytes()
+    stamp = b.image_path(5).stat().st_mtime_ns
+    assert read_rosbag(out, cache(tmp_path)).image_path(5).stat().st_mtime_ns == stamp  # reused, not rewritten
+
+    def not_an_image(m, ns, prev):
+        m.data = np.frombuffer(b"GIF89a" + bytes(100), dtype=np.uint8)
+
+    bad = write_rosbag(bag["folder"], tmp_path / "bad", edit=_edit_nth("image", 3, not_an_image))
+    with pytest.raises(InputError, match=r"/camera/image/compressed \(message 3 at t=.* s\): .*neither JPEG nor PNG"):
+        read_rosbag(bad, cache(tmp_path))
+    roots = [d for d in (tmp_path / "cache" / "bags").iterdir() if not d.name.endswith(".partial")]
+    assert len(roots) == 1  # the good bag's only: the bad one left a .partial folder at most
+
+
 @pytest.mark.parametrize("fmt,storage", FORMATS, ids=FORMAT_IDS)
 def test_every_format_round_trips(bag, fmt, storage, tmp_path):
     out = write_rosbag(bag["folder"], tmp_path / "run_000", format=fmt, storage=storage)

@@ -465,8 +465,8 @@ def _bag_files(path: Path):
     return sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]
 
 
-def _cache_key(path: Path, side_path: Path) -> str:
-    h = hashlib.sha256(f"{CACHE_VERSION}|{path.resolve()}".encode())
+def _cache_key(path: Path, side_path: Path, image_topic: str) -> str:
+    h = hashlib.sha256(f"{CACHE_VERSION}|{path.resolve()}|{image_topic}".encode())
     for p in _bag_files(path):
         st = p.stat()
         h.update(f"|{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
@@ -570,8 +570,11 @@ def _check_topic(key, topic, present, cfg, path):
         raise InputError(path, f"topic {topic!r} has type {present[topic]}, expected {' or '.join(want)}")
 
 
-def _read_streams(path: Path, topics, cfg) -> dict:
-    """{key: _Stream} of the image, camera_info, imu and odometry topics (odometry under "odom" or "joint_states")."""
+def _read_streams(path: Path, topics, cfg, frames=None) -> dict:
+    """{key: _Stream} of the image, camera_info, imu and odometry topics (odometry under "odom" or "joint_states").
+
+    With ``frames`` (a :class:`_FrameSink`) each image message goes to it as it is read and only its stamp
+    is kept: a bag's images are never all in memory."""
     from rosbags.highlevel import AnyReader
 
     try:
@@ -591,7 +594,10 @@ def _read_streams(path: Path, topics, cfg) -> dict:
                     raise InputError(path, f"topic {conn.topic!r}, message at bag time {ns / 1e9:.9f} s: cannot deserialize ({e})") from None
                 st = msg.header.stamp
                 s.ns.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
-                s.msgs.append(msg)
+                if frames is not None and s is streams["image"]:
+                    frames.add(len(s.ns) - 1, s.ns[-1], msg, s.msgtype)
+                else:
+                    s.msgs.append(msg)
     except InputError:
         raise
     except Exception as e:  # noqa: BLE001 - rosbags/sqlite/mcap raise many kinds on a damaged file
@@ -721,28 +727,54 @@ def _odometry_from_joints(stream: _Stream, cfg, robot: RobotGeometry, base_ns):
 
 
 # ---- frames
-def _extract_frames(stream: _Stream, t_fr, frame_id, root: Path) -> list:
-    """Write the frames' bytes under ``root`` once per bag version; returns their paths relative to ``root``."""
-    index_path = root / "frames.txt"
-    if index_path.is_file():
-        files = index_path.read_text().split()
-        if len(files) == len(frame_id) and all((root / f).is_file() for f in files):
-            return files
-    tmp = root.with_name(root.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / "images").mkdir(parents=True)
-    files = []
-    for i, msg in enumerate(stream.msgs):
-        b, ext = _image_bytes(msg, stream.msgtype, f"{stream.where} (message {i} at t={t_fr[i]:.9f} s)")
-        rel = f"images/{int(frame_id[i]):06d}.{ext}"
-        (tmp / rel).write_bytes(b)
-        files.append(rel)
-    (tmp / "frames.txt").write_text("\n".join(files) + "\n")
-    if root.exists():
-        shutil.rmtree(root)
-    tmp.rename(root)
-    return files
+class _FrameSink:
+    """Writes each image message's bytes (:func:`_image_bytes`) under ``root`` as the bag is read, into
+    ``<root>.partial`` renamed to ``root`` by :meth:`commit` (an interrupted read leaves no half cache);
+    a complete earlier extraction (``frames.txt`` and its files) is reused without writing anything."""
+
+    def __init__(self, root: Path, where: str, base_ns: int, offset: float):
+        self.root, self.where, self.base_ns, self.offset = root, where, int(base_ns), float(offset)
+        self.tmp = root.with_name(root.name + ".partial")
+        self.cached = None
+        index = root / "frames.txt"
+        if index.is_file():
+            files = index.read_text().split()
+            if all((root / f).is_file() for f in files):
+                self.cached = files
+        self.files = []
+
+    def add(self, i: int, ns: int, msg, msgtype: str) -> None:
+        if self.cached is not None:
+            return
+        if i == 0:
+            if self.tmp.exists():
+                shutil.rmtree(self.tmp)
+            (self.tmp / "images").mkdir(parents=True)
+        t = (ns - self.base_ns) / 1e9 + self.offset
+        b, ext = _image_bytes(msg, msgtype, f"{self.where} (message {i} at t={t:.9f} s)")
+        rel = f"images/{i:06d}.{ext}"
+        (self.tmp / rel).write_bytes(b)
+        self.files.append(rel)
+
+    def commit(self, frame_id) -> list | None:
+        """The frames' paths relative to ``root``, named by ``frame_id``; ``None`` when the reused cache
+        does not hold one file per image message (then read the bag again without it)."""
+        if self.cached is not None:
+            return self.cached if len(self.cached) == len(frame_id) else None
+        files = []
+        for i, rel in enumerate(self.files):
+            named = f"images/{int(frame_id[i]):06d}{Path(rel).suffix}"
+            files.append(named)
+        if files != self.files:  # side-file frame ids: rename in two steps (new names may collide with old)
+            for rel in self.files:
+                (self.tmp / rel).rename(self.tmp / (rel + ".tmp"))
+            for rel, named in zip(self.files, files):
+                (self.tmp / (rel + ".tmp")).rename(self.tmp / named)
+        (self.tmp / "frames.txt").write_text("\n".join(files) + "\n")
+        if self.root.exists():
+            shutil.rmtree(self.root)
+        self.tmp.rename(self.root)
+        return files
 
 
 def _cache_dir(cfg) -> Path:
@@ -766,7 +798,9 @@ def read_rosbag(path, config=None) -> RunLog:
     side_path, side = _read_side_file(path, cfg)
     base_ns = cfg.time_base_ns if cfg.time_base_ns is not None else int(side.get("time_base_ns", 0))
     topics = _resolve_topics(side, cfg)
-    streams = _read_streams(path, topics, cfg)
+    root = _cache_dir(cfg) / "bags" / _cache_key(path, side_path, topics["image"])
+    frames = _FrameSink(root, f"{path} topic {topics['image']}", base_ns, cfg.camera_time_offset)
+    streams = _read_streams(path, topics, cfg, frames)
 
     calibration = _calibration(streams["camera_info"], side, cfg, side_path, base_ns)
     robot_d = cfg.robot if cfg.robot is not None else side.get("robot")
@@ -781,8 +815,10 @@ def read_rosbag(path, config=None) -> RunLog:
     t_fr = _times(images.ns, images.where, base_ns) + float(cfg.camera_time_offset)
     fids = side.get("frame_ids")
     frame_id = np.asarray(fids, dtype=np.int64) if isinstance(fids, list) and len(fids) == t_fr.size else np.arange(t_fr.size, dtype=np.int64)
-    root = _cache_dir(cfg) / "bags" / _cache_key(path, side_path)
-    files = _extract_frames(images, t_fr, frame_id, root)
+    files = frames.commit(frame_id)
+    if files is None:  # a damaged frame cache: extract the frames again
+        shutil.rmtree(root)
+        return read_rosbag(path, cfg)
 
     name = cfg.name or side.get("name") or path.stem
     odometry = "odom" if "odom" in streams else "joint_states"

@@ -15,7 +15,7 @@ from tcp import G, plugins
 from tcp.cli import conf_dir
 from tcp.data.dataset import process_run
 from tcp.data.pairing import SKIP_IMU_GAP, pair_frames
-from tcp.data.rosbag import (DEFAULT_TOPICS, RAW_IMAGE_TOPIC, SIDE_FILE, WHEEL_JOINTS, read_rosbag, side_file_path,
+from tcp.data.rosbag import (DEFAULT_TOPICS, RAW_IMAGE_TOPIC, SIDE_FILE, WHEEL_JOINTS, read_rosbag, side_file_path, wheel_sides,
                              write_rosbag, write_rosbag2)
 from tcp.data.runlog import read_runlog
 from tcp.errors import ConfigError, InputError
@@ -265,6 +265,12 @@ def test_joint_state_odometry_gives_the_same_samples(bag, stages_and_pairing, fm
     s_b, s_f = np.interp(b.odom_t, b.odom_t, b.odom_s), np.interp(b.odom_t, f.odom_t, f.odom_s)
     assert s_f[-1] > 2.0 and np.abs(s_b - s_f).max() < 1e-3, np.abs(s_b - s_f).max()
     np.testing.assert_allclose(np.interp(f.frame_t, b.odom_t, b.odom_s), np.interp(f.frame_t, f.odom_t, f.odom_s), atol=1e-4)
+    # left and right wheels (joint names) give the yaw rate: the heading and the lateral drift come back
+    assert b.meta["heading"] == "left and right wheel velocities"
+    h_f = np.interp(b.odom_t, f.odom_t, f.odom_heading)
+    assert np.abs(h_f).max() > 1e-3  # the simulated run does turn a little (odometry drift)
+    np.testing.assert_allclose(b.odom_heading, h_f, atol=0.01 * np.abs(h_f).max())  # to 1% of its range
+    np.testing.assert_allclose(b.odom_x, np.interp(b.odom_t, f.odom_t, f.odom_x), atol=1e-3)
     stages, pairing = stages_and_pairing
     a = process_run(f, stages, pairing, workers=1, progress=False)
     c = process_run(b, stages, pairing, workers=1, progress=False)
@@ -281,6 +287,8 @@ def test_wheel_joint_selection_and_signs(bag, tmp_path):
     ref = read_rosbag(out, cache(tmp_path))
     left = read_rosbag(out, {**cache(tmp_path), "wheel_joints": list(WHEEL_JOINTS[:2])})
     assert left.odom_s[-1] == pytest.approx(ref.odom_s[-1], rel=0.05)  # nearly straight: one side is enough
+    assert left.meta["heading"].startswith("none") and not left.odom_heading.any()  # one side: no yaw rate
+    assert wheel_sides(["wheel_1", "front_left"]) is None and wheel_sides(["l_left", "r_right"]) == ([0], [1])
     reversed_all = read_rosbag(out, {**cache(tmp_path), "wheel_joints": {j: -1 for j in WHEEL_JOINTS}})
     np.testing.assert_allclose(reversed_all.odom_z, -ref.odom_z, atol=1e-12)
     with pytest.raises(InputError, match=r"topic /joint_states: message 0 at t=.*wheel joint\(s\) \['caster'\] not in"):

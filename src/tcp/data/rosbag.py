@@ -42,7 +42,8 @@ folder, ``<name>.tcp_extrinsics.yaml`` beside a ROS 1 ``<name>.bag`` file::
 and converts REP-103 to the world frame of SPEC §1 at this boundary (x = -y_ros, y = -z_ros, z = x_ros).
 The intrinsics and the lens distortion come from ``CameraInfo``; R, C and the robot geometry from the side
 file or the config. Odometry is the ``Odometry`` pose or, without one, the wheel joint velocities of a
-``JointState`` topic (forward speed = mean over the wheel joints of velocity * wheel radius, integrated).
+``JointState`` topic (eq. 3.1 from the mean left and right wheel velocities, the sides from the joint
+names; a straight path from the mean of all wheels where the names do not tell: :func:`wheel_sides`).
 The frames' compressed bytes are extracted, without decoding (raw images are stored as PNG, pixel for
 pixel), to ``<cache>/bags/<hash>/images/`` so that the RunLog's per-frame path (``image_path``,
 ``load_image``) is the folder format's.
@@ -713,17 +714,32 @@ def _wheel_velocities(stream: _Stream, t, signs) -> np.ndarray:
     return out
 
 
+def wheel_sides(names) -> tuple[list, list] | None:
+    """(left, right) column indices of wheel joints whose names say their side (``front_left_wheel_joint``,
+    ``rear_right_wheel``: a name holding exactly one of "left" and "right"); ``None`` unless every joint
+    says one and both sides are there."""
+    left = [i for i, n in enumerate(names) if "left" in n.lower() and "right" not in n.lower()]
+    right = [i for i, n in enumerate(names) if "right" in n.lower() and "left" not in n.lower()]
+    return (left, right) if left and right and len(left) + len(right) == len(names) else None
+
+
 def _odometry_from_joints(stream: _Stream, cfg, robot: RobotGeometry, base_ns):
-    """Skid-steer dead reckoning from wheel joint velocities: forward speed = mean(velocity) * wheel radius,
-    integrated in time (straight ahead: a mean of all wheels carries no yaw rate)."""
+    """Skid-steer dead reckoning from wheel joint velocities (thesis eq. 3.1): with left and right wheels
+    (:func:`wheel_sides`), the mean velocity of each side gives the forward speed and the yaw rate, so the
+    pose turns; otherwise the mean of all wheels gives the forward speed and the pose goes straight ahead.
+    Returns ``(t, z, x, heading, s, heading_source)``."""
     t = _times(stream.ns, stream.where, base_ns)
     signs = cfg.wheel_signs(list(stream.msgs[0].name))
     if not signs:
         raise InputError(stream.where, "the first JointState message names no joints; set wheel_joints")
     omega = _wheel_velocities(stream, t, signs)
     _finite(omega, t, stream.where, f"velocity of joint(s) {list(signs)}")
-    mean = omega.mean(axis=1)
-    return (t, *integrate_wheel_odometry(t, mean, mean, robot))
+    sides = wheel_sides(list(signs))
+    if sides is None:
+        mean = omega.mean(axis=1)
+        return (t, *integrate_wheel_odometry(t, mean, mean, robot), "none (straight ahead: no left and right wheels)")
+    left, right = omega[:, sides[0]].mean(axis=1), omega[:, sides[1]].mean(axis=1)
+    return (t, *integrate_wheel_odometry(t, left, right, robot), "left and right wheel velocities")
 
 
 # ---- frames
@@ -808,8 +824,9 @@ def read_rosbag(path, config=None) -> RunLog:
     t_imu, az, gaps = _imu(streams["imu"], cfg, base_ns)
     if "odom" in streams:
         t_odo, z, x, heading, s = _odometry_from_pose(streams["odom"], base_ns)
+        heading_source = "odometry pose"
     else:
-        t_odo, z, x, heading, s = _odometry_from_joints(streams["joint_states"], cfg, robot, base_ns)
+        t_odo, z, x, heading, s, heading_source = _odometry_from_joints(streams["joint_states"], cfg, robot, base_ns)
 
     images = streams["image"]
     t_fr = _times(images.ns, images.where, base_ns) + float(cfg.camera_time_offset)
@@ -827,5 +844,6 @@ def read_rosbag(path, config=None) -> RunLog:
         frame_id=frame_id, frame_t=t_fr, frame_file=np.asarray(files, dtype=object),
         imu_t=t_imu, imu_az=az, odom_t=t_odo, odom_z=z, odom_x=x, odom_heading=heading, odom_s=s,
         meta={"format": "rosbag", "bag": str(path), "topics": {k: topics[k] for k in streams}, "odometry": odometry,
+              "heading": heading_source,
               "side_file": str(side_path) if side else None, "imu_gaps": gaps},
     )

@@ -137,6 +137,44 @@ def test_formula_grad_equals_autograd_of_formula(kernel):
         assert float((w * analytic[name]).sum()) == pytest.approx(float(g), rel=1e-10)
 
 
+class _LinearKernel:
+    """A kernel as a plugin may write one: build and get_config only, and a base kernel without a length scale."""
+
+    name = "linear"
+
+    def build(self, d):
+        return gpytorch.kernels.ScaleKernel(gpytorch.kernels.LinearKernel()).to(torch.float64)
+
+    def get_config(self):
+        return {}
+
+
+def test_a_plugin_kernel_without_length_scale_fits_and_predicts_through_gpytorch():
+    rng = np.random.default_rng(33)
+    X = rng.normal(size=(80, 3))
+    y = X @ np.array([1.0, -2.0, 0.5]) + 0.1 * rng.normal(size=80)
+    reg = ExactGPRegressor(kernel=_LinearKernel(), max_iter=50).fit(X, y)
+    info = reg.info()
+    assert info["kernel"] == "linear" and "lengthscale" not in info and info["noise"] < 0.05
+    Xt = rng.normal(size=(5, 3))
+    for rows in (Xt, Xt[:1]):
+        mean, var = reg.latent(rows)
+        g_mean, g_var = reg.latent_gpytorch(rows)
+        np.testing.assert_allclose(mean, g_mean, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(var, g_var, rtol=1e-7, atol=1e-10)
+    # a linear GP on a linear target: the prediction is close to the true plane
+    np.testing.assert_allclose(reg.predict(Xt).mean, Xt @ np.array([1.0, -2.0, 0.5]), atol=0.1)
+
+
+def test_a_kernel_that_is_not_a_scale_kernel_is_refused_by_name():
+    class Bare(_LinearKernel):
+        def build(self, d):
+            return gpytorch.kernels.RBFKernel().to(torch.float64)
+
+    with pytest.raises(ValueError, match="must return a gpytorch.kernels.ScaleKernel"):
+        ExactGPRegressor(kernel=Bare()).fit(*make_data(20, 2, seed=34))
+
+
 def test_equals_sklearn_at_equal_hyperparameters_past_800_points():
     X, y = make_data(900, 4, seed=4)
     Xt, _ = make_data(50, 4, seed=5)

@@ -632,6 +632,38 @@ def _lower_times(Linv: np.ndarray, Ks: np.ndarray) -> np.ndarray:
     return blas.dtrmm(1.0, Linv, Ks.T, lower=1)
 
 
+def _built_kernel(kernel, d: int):
+    """``kernel.build(d)``, checked: a GPyTorch ``ScaleKernel`` (the output scale is a hyperparameter
+    every tcp GP fits and logs), with a clear error naming the kernel otherwise."""
+    ck = kernel.build(d)
+    if not isinstance(ck, gpytorch.kernels.ScaleKernel):
+        raise ValueError(f"kernel {kernel!r}: build(d) must return a gpytorch.kernels.ScaleKernel (wrap the base kernel "
+                         f"in one), got {type(ck).__name__}")
+    return ck
+
+
+def _start_hypers(covar_module, outputscale: float, lengthscale: float) -> None:
+    """Set the output scale, and the length scale(s) where the base kernel has one (a plugin's base
+    kernel may not: e.g. a linear kernel)."""
+    covar_module.outputscale = outputscale
+    base = covar_module.base_kernel
+    if getattr(base, "has_lengthscale", False):
+        base.lengthscale = torch.full_like(base.lengthscale, lengthscale)
+
+
+@torch.no_grad()
+def _kernel_info(kernel, covar_module) -> dict:
+    """kernel (name), outputscale, lengthscale (mean over dimensions; where the base kernel has one) and
+    rq_alpha (rational quadratic) of a fitted ``ScaleKernel``."""
+    base = covar_module.base_kernel
+    out = {"kernel": getattr(kernel, "name", type(kernel).__name__), "outputscale": float(covar_module.outputscale)}
+    if getattr(base, "has_lengthscale", False):
+        out["lengthscale"] = float(base.lengthscale.mean())
+    if hasattr(base, "alpha"):
+        out["rq_alpha"] = float(base.alpha.reshape(()))
+    return out
+
+
 def _kernel_forward(covar_module, x1, x2=None, diag=False):
     """Dense ``k(x1, x2)`` (or its diagonal) straight from the GPyTorch kernel's ``forward``, bypassing the
     lazy ``__call__`` machinery (about 0.4 ms per call at one test point)."""
@@ -746,7 +778,7 @@ class ExactGPRegressor:
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)
         ).to(_DTYPE)
-        model = _GPModel(Xs, ys, likelihood, self.kernel.build(Xs.shape[1])).to(_DTYPE)
+        model = _GPModel(Xs, ys, likelihood, _built_kernel(self.kernel, Xs.shape[1])).to(_DTYPE)
         return model, likelihood
 
     # -- fitting ------------------------------------------------------------------------------------
@@ -828,9 +860,7 @@ class ExactGPRegressor:
                 "noise": 10 ** (-3 * u[2])}
 
     def _set_hypers(self, model, likelihood, start):
-        model.covar_module.outputscale = start["outputscale"]
-        base = model.covar_module.base_kernel
-        base.lengthscale = torch.full_like(base.lengthscale, start["lengthscale"])
+        _start_hypers(model.covar_module, start["outputscale"], start["lengthscale"])
         likelihood.noise = max(start["noise"], 10 * self.min_noise)
 
     def _lml(self, model, likelihood, Xs, ys, distances=None):
@@ -894,24 +924,20 @@ class ExactGPRegressor:
         ck = self._model.covar_module
         self._noise_value = self._noise()
         self._outputscale = float(ck.outputscale.detach())
-        self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
-        self._profile_np = self.kernel.numpy_profile(ck.base_kernel)
-        self._A = Xs.numpy() / self._ell  # training inputs in length-scale units
-        self._A_sq = (self._A * self._A).sum(1)
+        numpy_profile = getattr(self.kernel, "numpy_profile", None)
+        has_ell = getattr(ck.base_kernel, "has_lengthscale", False)
+        self._profile_np = numpy_profile(ck.base_kernel) if numpy_profile is not None and has_ell else None
+        if self._profile_np is not None:
+            self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
+            self._A = Xs.numpy() / self._ell  # training inputs in length-scale units
+            self._A_sq = (self._A * self._A).sum(1)
         return {"jitter": float(jitter), "jitter_escalations": int(escalations)}
 
     def _noise(self):
         return float(self._likelihood.noise.detach().reshape(()))
 
-    @torch.no_grad()
     def _hyper_info(self):
-        ck = self._model.covar_module
-        out = {"kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
-               "outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale.mean()),
-               "noise": self._noise()}
-        if hasattr(ck.base_kernel, "alpha"):
-            out["rq_alpha"] = float(ck.base_kernel.alpha.reshape(()))
-        return out
+        return {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
 
     # -- prediction ---------------------------------------------------------------------------------
 
@@ -1141,7 +1167,7 @@ class SvgpRegressor:
     def _build(self, inducing):
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)).to(_DTYPE)
-        model = _SvgpModel(inducing, self.kernel.build(inducing.shape[1])).to(_DTYPE)
+        model = _SvgpModel(inducing, _built_kernel(self.kernel, inducing.shape[1])).to(_DTYPE)
         return model, likelihood
 
     @staticmethod
@@ -1175,9 +1201,7 @@ class SvgpRegressor:
         m = min(self.num_inducing, n)
         inducing = Xs[torch.randperm(n, generator=gen)[:m]].clone()
         model, likelihood = self._build(inducing)
-        model.covar_module.outputscale = 1.0
-        model.covar_module.base_kernel.lengthscale = torch.full_like(model.covar_module.base_kernel.lengthscale,
-                                                                     math.sqrt(d))
+        _start_hypers(model.covar_module, 1.0, math.sqrt(d))
         likelihood.noise = max(0.1, 10 * self.min_noise)
         model.train()
         likelihood.train()
@@ -1222,12 +1246,8 @@ class SvgpRegressor:
     def _noise(self):
         return float(self._likelihood.noise.detach().reshape(()))
 
-    @torch.no_grad()
     def _hyper_info(self):
-        ck = self._model.covar_module
-        return {"kernel": getattr(self.kernel, "name", type(self.kernel).__name__),
-                "outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale.mean()),
-                "noise": self._noise()}
+        return {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
 
     def _require_fitted(self):
         if self._model is None:

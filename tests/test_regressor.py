@@ -218,6 +218,35 @@ def test_inverse_factor_variance_equals_triangular_solve_when_ill_conditioned():
         np.testing.assert_allclose(1.0 - (v * v).sum(0), 1.0 - (v_solve * v_solve).sum(0), atol=1e-11)
 
 
+def test_lapack_helpers_of_the_fit_equal_numpy():
+    # the fit's factor, solve and inverse (SciPy LAPACK, in place where they can) against numpy's
+    from tcp.stages.regressor import (_cholesky_in_place, _cholesky_solve_vector, _inverse_from_cholesky,
+                                      _sum_symmetric_product, _symmetric_from_triangle)
+
+    rng = np.random.default_rng(31)
+    A = rng.normal(size=(300, 300))
+    K = A @ A.T + 300 * np.eye(300)
+    Kt = torch.from_numpy(K.copy())
+    L, ok = _cholesky_in_place(Kt)
+    assert ok and np.shares_memory(L.numpy(), Kt.numpy())
+    np.testing.assert_allclose(L.numpy(), np.linalg.cholesky(K), rtol=0, atol=1e-12)
+    assert np.all(np.triu(L.numpy(), 1) == 0)
+    y = rng.normal(size=300)
+    np.testing.assert_allclose(_cholesky_solve_vector(L, torch.from_numpy(y)).numpy(), np.linalg.solve(K, y),
+                               rtol=1e-10, atol=1e-14)
+    Kinv = np.linalg.inv(K)
+    X = rng.normal(size=(300, 300))
+    X = X + X.T  # symmetric, as every kernel matrix and derivative is
+    for factor in (L, L.T.contiguous().T):  # C-ordered and Fortran-ordered lower factors
+        T = _inverse_from_cholesky(factor)
+        np.testing.assert_allclose(_symmetric_from_triangle(T).numpy(), Kinv, rtol=0, atol=1e-15)
+        full = float((Kinv * X).sum())
+        assert abs(float(_sum_symmetric_product(T, torch.from_numpy(X))) - full) < 1e-12 * np.abs(Kinv * X).sum()
+    B = rng.normal(size=(50, 50))
+    _, ok = _cholesky_in_place(torch.from_numpy(B + B.T))  # indefinite
+    assert not ok
+
+
 def test_fitted_lml_at_least_sklearn_optimum():
     X, y = make_data(300, 3, seed=6, noise=0.3)
     reg = ExactGPRegressor().fit(X, y)

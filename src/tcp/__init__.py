@@ -1,6 +1,13 @@
 """tcp — traversability cost prediction from terrain images, learned from the robot's accelerometer."""
 
+import os
 from importlib.metadata import PackageNotFoundError, version
+
+# Large torch tensors (a GP's n x n matrices: 42 MB at n = 2300) on transparent huge pages: a fresh
+# 42 MB tensor otherwise costs ~10,000 page faults, and an elementwise pass over it measured 3x slower
+# (25 ms against 8 ms for a multiply at n = 2300). PyTorch reads this once, at its first allocation, so
+# it takes effect when tcp is imported before torch (the CLI, the benchmarks); a value the user set wins.
+os.environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
 
 try:
     __version__ = version("tcp")

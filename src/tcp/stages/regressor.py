@@ -341,14 +341,78 @@ class _GPModel(gpytorch.models.ExactGP):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
 
+def _cholesky_in_place(K: torch.Tensor) -> tuple[torch.Tensor, bool]:
+    """Lower Cholesky factor of a symmetric, C-contiguous ``K``, computed in ``K``'s memory by LAPACK
+    ``potrf`` through SciPy (OpenBLAS), zeros above the diagonal. Returns ``(L, ok)``; ``ok`` is False
+    where ``K`` is not positive definite (``L`` is then meaningless).
+
+    A C-ordered symmetric matrix is its own Fortran-ordered transpose, so the upper factor LAPACK writes
+    in Fortran order reads as the lower factor in C order: no copy. Measured at n = 2300 on an AMD EPYC:
+    114 ms, against 148 ms for ``torch.linalg.cholesky_ex`` (MKL), which also allocates the factor."""
+    from scipy.linalg import lapack
+
+    if not K.is_contiguous():
+        raise ValueError("_cholesky_in_place needs a C-contiguous matrix")
+    U, info = lapack.dpotrf(K.numpy().T, lower=0, overwrite_a=1, clean=1)
+    if not np.shares_memory(U, K.numpy()):  # SciPy copied after all: keep the factor it returned
+        return torch.from_numpy(np.ascontiguousarray(U.T)), info == 0
+    return K, info == 0
+
+
+def _cholesky_solve_vector(L: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``(L L^T)^{-1} y`` for a C-contiguous lower factor, by LAPACK ``potrs`` (SciPy): 7 ms at
+    n = 2300 against 31 ms for ``torch.cholesky_solve`` (MKL) on an AMD EPYC."""
+    from scipy.linalg import lapack
+
+    x, info = lapack.dpotrs(L.numpy().T, y.detach().numpy(), lower=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"potrs failed (info={info})")
+    return torch.from_numpy(x)
+
+
+def _inverse_from_cholesky(L: torch.Tensor) -> torch.Tensor:
+    """One triangle of ``(L L^T)^{-1}`` for a lower Cholesky factor ``L`` (zeros above its diagonal), by
+    LAPACK ``potri`` through SciPy (OpenBLAS), with zeros in the other triangle.
+
+    ``torch.cholesky_inverse`` (MKL) computes the same numbers in 2.3x the time on an AMD EPYC (0.53 s
+    against 0.23 s at n = 2300, measured): MKL's fast code paths are Intel-only, and this is the largest
+    cost of an L-BFGS evaluation. Which triangle comes back depends on ``L``'s memory order; callers
+    contract it with symmetric matrices (:func:`_sum_symmetric_product`) or expand it
+    (:func:`_symmetric_from_triangle`)."""
+    from scipy.linalg import lapack
+
+    Ln = L.detach().numpy()
+    if Ln.flags.f_contiguous:
+        inv, info = lapack.dpotri(Ln, lower=1)
+    else:  # C-ordered lower factor = Fortran-ordered upper factor of the same matrix
+        inv, info = lapack.dpotri(np.ascontiguousarray(Ln).T, lower=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the Cholesky factor is singular (potri info={info})")
+    return torch.from_numpy(inv)
+
+
+def _sum_symmetric_product(T: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+    """``sum(A * X)`` for symmetric ``A`` given by one triangle ``T`` (zeros in the other) and a
+    symmetric, C-contiguous ``X``: ``2 sum(T * X) - sum(diag(T) diag(X))``."""
+    Tc = T if T.is_contiguous() else T.mT  # the transpose of a triangle is the mirror triangle
+    return 2.0 * torch.dot(Tc.reshape(-1), X.reshape(-1)) - torch.dot(T.diagonal(), X.diagonal())
+
+
+def _symmetric_from_triangle(T: torch.Tensor) -> torch.Tensor:
+    """The full symmetric matrix whose one triangle is ``T`` (zeros in the other)."""
+    A = T + T.mT
+    A.diagonal().sub_(T.diagonal())
+    return A
+
+
 class _GaussianLML(torch.autograd.Function):
     """Exact log marginal likelihood ``log N(y | 0, K + s I)`` by Cholesky, with the analytic gradient
     ``dL/dK = (alpha alpha^T - (K + s I)^{-1}) / 2`` (Rasmussen & Williams eq. 5.9) and
     ``dL/ds = tr(dL/dK)``.
 
     Autograd through ``torch.linalg.cholesky`` costs about ten Cholesky factorisations; this costs the
-    factorisation and one ``cholesky_inverse`` (LAPACK potri, measured 2x faster than two triangular
-    solves against the identity at n = 2300). The kernel's own graph (O(n^2)) is left to autograd.
+    factorisation and one inverse from the factor (LAPACK potri, :func:`_inverse_from_cholesky`;
+    measured 2x faster than two triangular solves against the identity at n = 2300). The kernel's own graph (O(n^2)) is left to autograd.
     """
 
     @staticmethod
@@ -372,7 +436,7 @@ class _GaussianLML(torch.autograd.Function):
         if ctx.failed:
             raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
         L, alpha = ctx.saved_tensors
-        G = torch.cholesky_inverse(L)
+        G = _symmetric_from_triangle(_inverse_from_cholesky(L))
         G.neg_()
         G.addr_(alpha, alpha)
         G.mul_(0.5 * grad)
@@ -398,14 +462,14 @@ class _IsotropicLML(torch.autograd.Function):
         rho = kernel.formula(r2, r, **sh)
         K = rho * s
         K.diagonal().add_(sn)
-        L, info = torch.linalg.cholesky_ex(K)
+        L, ok = _cholesky_in_place(K)
         del K
         ctx.meta = (kernel, shape_names, s, ell, sh)
-        if int(info) != 0:
+        if not ok:
             ctx.failed = True
             return y.new_tensor(-math.inf)
         ctx.failed = False
-        alpha = torch.cholesky_solve(y.unsqueeze(-1), L).squeeze(-1)
+        alpha = _cholesky_solve_vector(L, y)
         n = y.shape[0]
         lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
         ctx.save_for_backward(L, alpha, rho, r2, r if r is not None else torch.empty(0))
@@ -417,17 +481,15 @@ class _IsotropicLML(torch.autograd.Function):
             raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
         kernel, shape_names, s, ell, sh = ctx.meta
         L, alpha, rho, r2, r = ctx.saved_tensors
-        Kinv = torch.cholesky_inverse(L)
-        # symmetric: its transpose is the same matrix, and one of the two is contiguous (no copy)
-        kinv_flat = (Kinv if Kinv.is_contiguous() else Kinv.mT).reshape(-1)
+        Kinv_tri = _inverse_from_cholesky(L)  # one triangle of K^{-1}
 
-        def contract(X):  # sum(G * X), G = (alpha alpha^T - K^{-1}) / 2
-            return 0.5 * (torch.dot(alpha, X @ alpha) - torch.dot(kinv_flat, X.reshape(-1)))
+        def contract(X):  # sum(G * X), G = (alpha alpha^T - K^{-1}) / 2, X symmetric
+            return 0.5 * (torch.dot(alpha, X @ alpha) - _sum_symmetric_product(Kinv_tri, X))
 
         d_rho = kernel.formula_grad(r2, r if kernel.uses_r else None, rho, **sh)
         g_s = contract(rho)
         g_ell = s * contract(d_rho["log_lengthscale"]) / ell
-        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(Kinv).sum())
+        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(Kinv_tri).sum())
         g_shape = [grad * s * contract(d_rho[k]) for k in shape_names]
         return (None, None, None, None, grad * g_s, grad * g_ell, grad * g_noise, *g_shape)
 
@@ -821,11 +883,12 @@ class ExactGPRegressor:
         for _ in range(self.restarts):
             starts.append(self._random_start(d, gen))
         best = None
-        iterations = 0
+        iterations = evaluations = 0
         for start in starts:
             self._set_hypers(model, likelihood, start)
-            lml, its = self._optimise(model, likelihood, Xs, ys)
+            lml, its, evals = self._optimise(model, likelihood, Xs, ys)
             iterations += its
+            evaluations += evals
             if math.isfinite(lml) and (best is None or lml > best[0]):
                 best = (lml, {k: v.detach().clone() for k, v in model.state_dict().items()})
         if best is None:
@@ -838,7 +901,7 @@ class ExactGPRegressor:
         cache = self._cache_posterior(Xs, ys)
         self._info = self._hyper_info()
         self._info.update(lml=float(best[0]), n_train=n, n_features=d, max_cholesky_size=self.max_cholesky_size,
-                          iterations=iterations, optimise_seconds=t_opt, fit_seconds=time.perf_counter() - t0,
+                          iterations=iterations, evaluations=evaluations, optimise_seconds=t_opt, fit_seconds=time.perf_counter() - t0,
                           target_transform=self.target_transform, **cache)
         return self
 
@@ -879,31 +942,53 @@ class ExactGPRegressor:
         return _GaussianLML.apply(K, noise, ys)
 
     def _optimise(self, model, likelihood, Xs, ys):
+        """Maximise the LML in the raw (unconstrained) hyperparameters by L-BFGS-B (SciPy, the optimiser
+        scikit-learn uses). Returns ``(lml, iterations, evaluations)``.
+
+        ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
+        imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class."""
+        from scipy.optimize import minimize
+
         model.train()
         likelihood.train()
         params = [p for p in list(model.parameters()) if p.requires_grad]
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=self.max_iter, line_search_fn="strong_wolfe",
-                                tolerance_grad=1e-6, tolerance_change=1e-10, history_size=20)
+        sizes = [p.numel() for p in params]
         n = ys.shape[0]
         distances = self.kernel.train_distances(Xs) if hasattr(self.kernel, "train_distances") else None
+        last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
-        def closure():
-            opt.zero_grad()
+        def assign(x):
+            with torch.no_grad():
+                for p, chunk in zip(params, np.split(x, np.cumsum(sizes)[:-1])):
+                    p.copy_(torch.from_numpy(chunk).reshape(p.shape))
+
+        def loss_and_grad(x):
+            assign(x)
+            for p in params:
+                p.grad = None
             lml = self._lml(model, likelihood, Xs, ys, distances)
+            last.update(x=x.copy(), lml=float(lml.detach()))
             if not torch.isfinite(lml):
-                # outside the positive-definite region: report a huge loss so the line search backs off
-                for p in params:
-                    p.grad = torch.zeros_like(p)
-                return torch.tensor(1e10, dtype=_DTYPE)
+                # outside the positive-definite region: a huge loss, so the line search backs off
+                return 1e10, np.zeros_like(x)
             loss = -lml / n
             loss.backward()
-            return loss
+            grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy()
+            return float(loss.detach()), np.asarray(grad, dtype=np.float64)
 
-        opt.step(closure)
-        its = int(opt.state[opt._params[0]].get("n_iter", 0))
-        with torch.no_grad():
-            lml = float(self._lml(model, likelihood, Xs, ys, distances))
-        return lml, its
+        x0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
+        res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
+                       options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": 1e-6,
+                                "ftol": 1e-10, "maxcor": 20})
+        x = np.asarray(res.x, dtype=np.float64)
+        if last.get("x") is not None and np.array_equal(last["x"], x):
+            assign(x)
+            lml = last["lml"]
+        else:
+            assign(x)
+            with torch.no_grad():
+                lml = float(self._lml(model, likelihood, Xs, ys, distances))
+        return lml, int(res.nit), int(res.nfev)
 
     @torch.no_grad()
     def _cache_posterior(self, Xs, ys) -> dict:

@@ -405,7 +405,11 @@ def test_cached_posterior_equals_gpytorch_exact_predictive(kernel):
         np.testing.assert_allclose(var, g_var, rtol=1e-7, atol=1e-10)
     one = reg.predict(Xt[:1])
     many = reg.predict(Xt)
-    assert one.mean[0] == pytest.approx(many.mean[0], rel=1e-12)
+    # one point and a batch sum k_*^T alpha in different orders: equal to the dot product's forward-error
+    # bound n eps sum|k_i alpha_i| (Higham, eq. 3.5), in the target's units
+    Ks, _ = reg._cross(reg._standardise_X(Xt[:1]))
+    bound = len(X) * np.finfo(float).eps * float(np.abs(Ks[0] * reg._alpha).sum()) * reg.get_state()["y_std"]
+    assert abs(one.mean[0] - many.mean[0]) <= bound
     assert one.std_y[0] == pytest.approx(many.std_y[0], rel=1e-10)
     if kernel.name == "rq":
         assert reg.info()["rq_alpha"] > 0

@@ -100,6 +100,21 @@ def _exp(x):
     return torch.exp(x) if isinstance(x, torch.Tensor) else np.exp(x)
 
 
+def _in_place_ok(*values) -> bool:
+    """True where a kernel formula may evaluate with in-place torch operations: every array is a torch
+    tensor outside any autograd graph and every shape parameter a plain number. Each avoided temporary is
+    one fewer pass over, and allocation of, an n x n matrix (42 MB at n = 2300), which is where a fit's
+    evaluation spends its time outside LAPACK; the expressions are the same as the plain ones (tested)."""
+    grad = torch.is_grad_enabled()
+    for v in values:
+        if isinstance(v, torch.Tensor):
+            if v.ndim == 0 or (grad and v.requires_grad):
+                return False
+        elif v is not None and not isinstance(v, (int, float)):
+            return False
+    return any(isinstance(v, torch.Tensor) for v in values)
+
+
 class ScaledKernel:
     """A stationary base kernel times an output scale: ``k(x, x') = sigma^2 * r(|x - x'| / lambda)``.
 
@@ -215,6 +230,8 @@ class RbfKernel(ScaledKernel):
         return gpytorch.kernels.RBFKernel(ard_num_dims=self._ard_dims(d))
 
     def formula(self, r2, r):
+        if _in_place_ok(r2):
+            return torch.mul(r2, -0.5).exp_()
         return _exp(-0.5 * r2)
 
     def formula_grad(self, r2, r, rho):
@@ -231,23 +248,36 @@ class MaternKernel(ScaledKernel):
         return gpytorch.kernels.MaternKernel(nu=self.nu, ard_num_dims=self._ard_dims(d))
 
     def formula(self, r2, r):
+        if self.nu not in (0.5, 1.5, 2.5):
+            raise NotImplementedError
+        if _in_place_ok(r2, r):  # the same expressions, with two n x n temporaries
+            e = torch.mul(r, -math.sqrt(2 * self.nu)).exp_()
+            if self.nu == 0.5:
+                return e
+            poly = torch.mul(r, math.sqrt(2 * self.nu)).add_(1.0)
+            if self.nu == 2.5:
+                poly.add_(r2, alpha=5.0 / 3.0)
+            return poly.mul_(e)
         if self.nu == 0.5:
             return _exp(-r)
         if self.nu == 1.5:
             return (1.0 + math.sqrt(3) * r) * _exp(-math.sqrt(3) * r)
-        if self.nu == 2.5:
-            return (1.0 + math.sqrt(5) * r + 5.0 / 3.0 * r2) * _exp(-math.sqrt(5) * r)
-        raise NotImplementedError
+        return (1.0 + math.sqrt(5) * r + 5.0 / 3.0 * r2) * _exp(-math.sqrt(5) * r)
 
     def formula_grad(self, r2, r, rho):
         # d rho / d log lambda = -r d rho / dr  (r = d / lambda)
         if self.nu == 0.5:
             return {"log_lengthscale": rho * r}
+        if self.nu not in (1.5, 2.5):
+            raise NotImplementedError
+        if _in_place_ok(r2, r, rho):
+            g = torch.mul(r, -math.sqrt(2 * self.nu)).exp_().mul_(r2)
+            if self.nu == 1.5:
+                return {"log_lengthscale": g.mul_(3.0)}
+            return {"log_lengthscale": g.mul_(torch.mul(r, math.sqrt(5)).add_(1.0)).mul_(5.0 / 3.0)}
         if self.nu == 1.5:
             return {"log_lengthscale": 3.0 * r2 * _exp(-math.sqrt(3) * r)}
-        if self.nu == 2.5:
-            return {"log_lengthscale": 5.0 / 3.0 * r2 * (1.0 + math.sqrt(5) * r) * _exp(-math.sqrt(5) * r)}
-        raise NotImplementedError
+        return {"log_lengthscale": 5.0 / 3.0 * r2 * (1.0 + math.sqrt(5) * r) * _exp(-math.sqrt(5) * r)}
 
 
 class Matern12Kernel(MaternKernel):
@@ -285,9 +315,17 @@ class RationalQuadraticKernel(ScaledKernel):
         return {"alpha": base.alpha.reshape(())}
 
     def formula(self, r2, r, alpha):
+        if _in_place_ok(r2, alpha):  # exp(-alpha log1p(b)): one n x n temporary, no pow
+            return torch.mul(r2, 0.5 / alpha).log1p_().mul_(-alpha).exp_()
         return (1.0 + r2 / (2.0 * alpha)) ** (-alpha)
 
     def formula_grad(self, r2, r, rho, alpha):
+        if _in_place_ok(r2, rho, alpha):
+            b = torch.mul(r2, 0.5 / alpha)
+            inv = torch.add(b, 1.0).reciprocal_()  # 1 / (1 + b)
+            d_ell = torch.mul(r2, rho).mul_(inv)
+            d_alpha = inv.mul_(b).sub_(b.log1p_()).mul_(rho)  # rho (b / (1 + b) - log1p(b))
+            return {"log_lengthscale": d_ell, "alpha": d_alpha}
         b = r2 / (2.0 * alpha)
         onep = 1.0 + b
         log1p = torch.log1p if isinstance(b, torch.Tensor) else np.log1p
@@ -443,6 +481,15 @@ class _GaussianLML(torch.autograd.Function):
         return G, G.diagonal().sum(), None
 
 
+def _buffer(distances: dict, name: str) -> torch.Tensor:
+    """An n x n float64 work buffer named ``name``, kept in the fit's ``distances`` dict (created on first
+    use, the shape of ``distances["d2"]``)."""
+    work = distances.setdefault("work", {})
+    if name not in work:
+        work[name] = torch.empty_like(distances["d2"])
+    return work[name]
+
+
 class _IsotropicLML(torch.autograd.Function):
     """Exact LML of an isotropic kernel whose matrix is ``sigma^2 rho(d / lambda) + sigma_n^2 I`` for
     fixed training distances ``d`` (:meth:`ScaledKernel.train_distances`), with the analytic gradient
@@ -457,10 +504,12 @@ class _IsotropicLML(torch.autograd.Function):
     def forward(ctx, kernel, distances, y, shape_names, outputscale, lengthscale, noise, *shape):
         s, ell, sn = float(outputscale), float(lengthscale), float(noise)
         sh = {k: float(v) for k, v in zip(shape_names, shape)}
-        r2 = distances["d2"] * (1.0 / (ell * ell))
-        r = distances["d"] * (1.0 / ell) if kernel.uses_r else None
+        # r2, r and K in buffers kept across the fit's evaluations (each backward runs before the next
+        # forward): a fresh n x n tensor per evaluation costs its allocation and page faults each time
+        r2 = torch.mul(distances["d2"], 1.0 / (ell * ell), out=_buffer(distances, "r2"))
+        r = torch.mul(distances["d"], 1.0 / ell, out=_buffer(distances, "r")) if kernel.uses_r else None
         rho = kernel.formula(r2, r, **sh)
-        K = rho * s
+        K = torch.mul(rho, s, out=_buffer(distances, "K"))
         K.diagonal().add_(sn)
         L, ok = _cholesky_in_place(K)
         del K

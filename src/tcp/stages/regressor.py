@@ -787,8 +787,8 @@ class ExactGPRegressor:
 
     Inputs are standardised per feature and the target is standardised, both on the training set. The
     hyperparameters ``theta = (sigma^2, lambda, sigma_n^2)`` (output scale, length scale(s), noise)
-    maximise the exact log marginal likelihood (L-BFGS, strong-Wolfe line search), which is computed by
-    Cholesky with an analytic gradient. The GPyTorch ``ExactGP`` defines the model (its ``covar_module``
+    maximise the exact log marginal likelihood (SciPy's L-BFGS-B in the raw hyperparameters), computed
+    by Cholesky with an analytic gradient. The GPyTorch ``ExactGP`` defines the model (its ``covar_module``
     computes every kernel matrix); after fitting (and after :meth:`from_state`) the posterior is cached
     once, as ``alpha = K^{-1} y`` and ``L^{-1}`` (``K = L L^T``, noise included), so a prediction is
     ``mean = k_*^T alpha`` and ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` -- the exact Cholesky posterior,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from skimage import color as skcolor
 
-from tcp.color import D65_WHITE, srgb_to_lab, srgb_to_lightness
+from tcp.color import D65_WHITE, cbrt_nonnegative, srgb_to_lab, srgb_to_lightness
 
 
 def thesis_lightness(v):
@@ -108,3 +108,18 @@ def test_uint8_chunks_cover_every_pixel():
     np.testing.assert_allclose(srgb_to_lightness(img), skcolor.rgb2lab(img)[..., 0], rtol=0, atol=5e-5)
     # a 2-D image is the same per pixel
     np.testing.assert_array_equal(srgb_to_lightness(img.reshape(-1, 59, 3)), srgb_to_lightness(img).reshape(-1, 59))
+
+
+@pytest.mark.parametrize("dtype, max_ulp", [(np.float32, 2), (np.float64, 4)])
+def test_cbrt_nonnegative_is_within_a_few_ulp_of_the_exact_root(dtype, max_ulp):
+    rng = np.random.default_rng(5)
+    x = np.concatenate([10.0 ** rng.uniform(-30, 30, 100_000), [1.0, 8.0, 27.0, 116.0**3]]).astype(dtype)
+    exact = np.cbrt(x.astype(np.float64))
+    y = cbrt_nonnegative(x)
+    assert y.dtype == dtype and y.shape == x.shape
+    ulp = np.spacing(exact.astype(dtype)).astype(np.float64)
+    assert np.max(np.abs(y - exact) / ulp) <= max_ulp
+    np.testing.assert_array_equal(y[-4:], np.array([1, 2, 3, 116], dtype))  # perfect cubes come out exact
+    assert cbrt_nonnegative(np.zeros(3, dtype)).tolist() == [0.0, 0.0, 0.0]
+    z = x.reshape(-1, 4).copy()
+    assert cbrt_nonnegative(z, out=z) is z and np.array_equal(z.reshape(-1), y)  # in place, any shape

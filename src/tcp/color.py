@@ -39,10 +39,45 @@ def _linearise(a):
 _LINEAR_LUT = _linearise(np.arange(256, dtype=np.float64) / 255.0)
 
 
+def cbrt_nonnegative(x, out=None):
+    """Cube root of a float32 or float64 array of values >= 0, into ``out`` if given (same shape and
+    dtype; may be ``x``).
+
+    ``np.cbrt`` is vectorised only on CPUs with AVX-512; elsewhere it calls libm per element (measured
+    on an AVX2 AMD EPYC: 43 ms for a 1080p float32 image, 7x the rest of the L* conversion). This takes
+    ``cv2.pow(x, 1/3)`` (vectorised on any x86 CPU: 2 ms there) and one Newton step,
+    ``y <- (2 y + x / y^2) / 3``, which brings its relative error (7e-7 in float32) to the dtype's
+    rounding: within 2 ulp of the exact root in float32 and 4 ulp in float64 for normal numbers, exact
+    at 0 (tested against ``np.cbrt`` in float64)."""
+    import cv2
+
+    x = np.ascontiguousarray(x)
+    if out is None:
+        out = np.empty_like(x)
+    flat_x, flat_out = x.reshape(-1), out.reshape(-1)
+    if not np.shares_memory(flat_out, out):
+        raise ValueError("cbrt_nonnegative needs a contiguous out array")
+    if flat_x.size == 0:
+        return out
+    if np.shares_memory(flat_x, flat_out):  # in place: keep x for the Newton step
+        flat_x = flat_x.copy()
+    t = flat_out.dtype.type
+    cv2.pow(flat_x, 1.0 / 3.0, dst=flat_out)
+    sq = np.multiply(flat_out, flat_out)
+    # + the smallest normal number: x / y^2 is then 0 (not 0/0) where x = 0, and unchanged in the
+    # dtype's precision wherever x is a normal number (y^2 > 2^24 tiny there)
+    sq += np.finfo(t).tiny
+    np.divide(flat_x, sq, out=sq)
+    flat_out *= t(2.0)
+    flat_out += sq
+    flat_out *= t(1.0 / 3.0)
+    return out
+
+
 def _g(t):
     """Eq. 3.5, elementwise, in t's dtype."""
     t = np.asarray(t)
-    return np.where(t > G_THRESHOLD, np.cbrt(t), t * t.dtype.type(G_SLOPE) + t.dtype.type(G_OFFSET))
+    return np.where(t > G_THRESHOLD, cbrt_nonnegative(t), t * t.dtype.type(G_SLOPE) + t.dtype.type(G_OFFSET))
 
 
 def _check(rgb, dtype, name="rgb"):
@@ -181,7 +216,7 @@ def _lightness_uint8(rgb, dtype):
         cv2.add(Y, cv2.LUT(b, lut_b, dst=tmp), dst=Y)  # 116^3 Y
         y = Y.reshape(-1)
         o = out[a : a + k]
-        np.cbrt(y, out=o)
+        cbrt_nonnegative(y, out=o)
         o -= t(16.0)
         if y.min() <= low_cut:
             low = y <= low_cut
@@ -193,7 +228,7 @@ def _lightness_uint8(rgb, dtype):
 def _lightness_from_y(Y, out):
     """L* = 116 g(Y / Y_r) - 16 with Y_r = 1 (eq. 3.4-3.5), written into ``out`` (1-D, Y's dtype)."""
     t = Y.dtype.type
-    np.cbrt(Y, out=out)
+    cbrt_nonnegative(Y, out=out)
     out *= t(116.0)
     out -= t(16.0)
     low = Y <= t(G_THRESHOLD)

@@ -1,7 +1,7 @@
 """Benchmark: a 4-threshold x 3-kernel multirun on the default data with a warm cache (issue 6).
 
     .venv/bin/python benchmarks/bench_sweep.py [--gates 0.35,0.4,0.45,0.5] [--kernels rbf,matern52,rq]
-                                               [--launcher basic|joblib] [--overrides ...]
+                                               [--launcher joblib|basic] [--overrides ...]
 
 Runs, as a user would, ``tcp train -m tnud.cd_gate=<gates> regressor/kernel=<kernels>`` in a subprocess
 with MLflow tracking into a temporary sqlite store, after one warm-up ``tcp train`` that fills the
@@ -12,6 +12,11 @@ uses the user's fit cache instead (a sweep rerun). Prints the wall time
 of the warm-up and of the sweep, the goal (3 minutes), and one row per job from the MLflow store: its
 wall time (run start to end) and the time the job itself recorded per step (samples, fit, predict).
 The machine may be shared: the load average is printed before and after.
+
+The default launcher is ``joblib`` (hydra-joblib-launcher: the jobs in one worker process per core,
+each with one BLAS/OpenMP thread, joblib's default for its workers); ``--launcher basic`` runs them one
+after the other in one process, as a plain ``tcp train -m`` does. On the 2-core EPYC a job took about as
+long on one thread as on two (55.8 s against 52.6 s, measured), so two at a time nearly halve a sweep.
 """
 
 from __future__ import annotations
@@ -71,7 +76,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--gates", default="0.35,0.4,0.45,0.5")
     ap.add_argument("--kernels", default="rbf,matern52,rq")
-    ap.add_argument("--launcher", default=None, help="hydra/launcher option (default: the config's)")
+    ap.add_argument("--launcher", default="joblib", help="hydra/launcher option: joblib (parallel jobs, default) or "
+                                                          "basic (one after the other)")
     ap.add_argument("--overrides", nargs="*", default=[], help="more overrides for every job (e.g. data=sim_small)")
     ap.add_argument("--warm-fits", action="store_true",
                     help="use the user's fit cache too (a rerun of a sweep already fitted); default: fits start cold")
@@ -97,7 +103,8 @@ def main(argv=None) -> int:
 
     n = len(args.gates.split(",")) * len(args.kernels.split(","))
     print(f"\nWarm-up tcp train (fills the caches): {warm:.1f} s")
-    print(f"Sweep of {n} jobs ({args.gates} x {args.kernels}), warm cache: {wall:.1f} s wall "
+    print(f"Sweep of {n} jobs ({args.gates} x {args.kernels}), hydra/launcher={args.launcher}, warm cache: "
+          f"{wall:.1f} s wall "
           f"(goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'NOT met'}), {wall / n:.1f} s per job")
     print(f"\n  {'kernel':<24s}{'CD_gate':>8s}{'job s':>8s}{'samples s':>10s}{'fit s':>8s}{'predict s':>10s}{'RMSE all':>10s}")
     for r in rows:

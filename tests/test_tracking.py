@@ -301,6 +301,29 @@ def test_multirun_failing_job_fails_child_and_parent(store, tmp_path):
     ]
 
 
+def test_multirun_under_the_joblib_launcher_one_parent_and_parallel_children(store, tmp_path):
+    # the jobs run in worker processes: they find the parent through the sweep dir's id file
+    uri, client, _ = store
+    done = run_sweep(tmp_path, uri, "sweep_joblib", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    assert done.returncode == 0, done.stderr
+    parent, children = sweep_runs(client, "sweep_joblib")
+    assert parent.info.status == "FINISHED"
+    assert [c.data.tags["tcp.job.overrides"] for c in children] == ["x=1", "x=2", "x=3"]
+    for child in children:
+        assert child.data.tags["mlflow.parentRunId"] == parent.info.run_id
+        assert child.info.status == "FINISHED"
+        assert child.data.tags["test.parent_status_at_start"] == "RUNNING"
+    assert [c.data.metrics["y"] for c in children] == [2.0, 4.0, 6.0]
+    (tmp_path / "f").mkdir()
+    failed = run_sweep(tmp_path / "f", uri, "sweep_joblib_fail", "hydra/launcher=joblib", "fail_in_run=2")
+    assert failed.returncode != 0 and "job failed inside its run" in failed.stderr
+    parent, children = sweep_runs(client, "sweep_joblib_fail")
+    assert parent.info.status == "FAILED"
+    statuses = {c.data.tags["tcp.job.overrides"]: c.info.status for c in children}
+    assert statuses == {"fail_in_run=2,x=1": "FINISHED", "fail_in_run=2,x=2": "FAILED", "fail_in_run=2,x=3": "FINISHED"}
+    assert all(c.data.tags["mlflow.parentRunId"] == parent.info.run_id for c in children)
+
+
 def test_multirun_job_failing_before_its_run_fails_parent_at_exit(store, tmp_path):
     uri, client, _ = store
     done = run_sweep(tmp_path, uri, "sweep_fail_early", "fail_before_run=2")

@@ -121,5 +121,7 @@ def test_cbrt_nonnegative_is_within_a_few_ulp_of_the_exact_root(dtype, max_ulp):
     assert np.max(np.abs(y - exact) / ulp) <= max_ulp
     np.testing.assert_array_equal(y[-4:], np.array([1, 2, 3, 116], dtype))  # perfect cubes come out exact
     assert cbrt_nonnegative(np.zeros(3, dtype)).tolist() == [0.0, 0.0, 0.0]
+    for n in (1, 2, 3, 4):  # short arrays (a chunk's tail), which OpenCV could take for a scalar
+        assert cbrt_nonnegative(np.array([8.0, 27.0, 64.0, 125.0][:n], dtype)).tolist() == [2.0, 3.0, 4.0, 5.0][:n]
     z = x.reshape(-1, 4).copy()
     assert cbrt_nonnegative(z, out=z) is z and np.array_equal(z.reshape(-1), y)  # in place, any shape

@@ -450,7 +450,8 @@ class _GaussianLML(torch.autograd.Function):
 
     Autograd through ``torch.linalg.cholesky`` costs about ten Cholesky factorisations; this costs the
     factorisation and one inverse from the factor (LAPACK potri, :func:`_inverse_from_cholesky`;
-    measured 2x faster than two triangular solves against the identity at n = 2300). The kernel's own graph (O(n^2)) is left to autograd.
+    measured 2x faster than two triangular solves against the identity at n = 2300). The kernel's own
+    graph (O(n^2)) is left to autograd.
     """
 
     @staticmethod
@@ -950,7 +951,8 @@ class ExactGPRegressor:
         cache = self._cache_posterior(Xs, ys)
         self._info = self._hyper_info()
         self._info.update(lml=float(best[0]), n_train=n, n_features=d, max_cholesky_size=self.max_cholesky_size,
-                          iterations=iterations, evaluations=evaluations, optimise_seconds=t_opt, fit_seconds=time.perf_counter() - t0,
+                          iterations=iterations, evaluations=evaluations, optimise_seconds=t_opt,
+                          fit_seconds=time.perf_counter() - t0,
                           target_transform=self.target_transform, **cache)
         return self
 
@@ -1030,11 +1032,10 @@ class ExactGPRegressor:
                        options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": 1e-6,
                                 "ftol": 1e-10, "maxcor": 20})
         x = np.asarray(res.x, dtype=np.float64)
-        if last.get("x") is not None and np.array_equal(last["x"], x):
-            assign(x)
+        assign(x)
+        if "x" in last and np.array_equal(last["x"], x):
             lml = last["lml"]
         else:
-            assign(x)
             with torch.no_grad():
                 lml = float(self._lml(model, likelihood, Xs, ys, distances))
         return lml, int(res.nit), int(res.nfev)

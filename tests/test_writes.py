@@ -1,0 +1,148 @@
+"""No write destroys what it did not create (issue 12): `tcp simulate` into a folder that holds data,
+names from files as path parts (run names, MLflow tags), and training's figures beside the user's data."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+
+import pytest
+import yaml
+
+from tcp.cli import main
+from tcp.data.runlog import read_runlog
+from tcp.sim import sim_small_config, simulate_run
+
+
+def listing(root):
+    """Every path under ``root`` (relative) with its bytes for files: a snapshot to compare."""
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None) for p in sorted(root.rglob("*"))}
+
+
+def simulate_args(out, seed, *extra):
+    return ["simulate", "--out", str(out), "--runs", "1", "--frames", "2", "--seed", str(seed), *extra]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One simulated run log of three frames (with truth/)."""
+    return simulate_run(dataclasses.replace(sim_small_config(), frames_per_run=3), 0, tmp_path_factory.mktemp("tiny"))
+
+
+# ---- defect 2: tcp simulate --out into a folder that holds a run ----------------------------------------
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 2: tcp simulate --out replaces run_000/ and the user's files in it")
+def test_simulate_refuses_a_folder_with_a_run_and_overwrite_swaps_a_complete_run(tmp_path, capsys):
+    out = tmp_path / "data"
+    assert main(simulate_args(out, 1)) == 0
+    note = out / "run_000" / "my_notes.txt"
+    note.write_text("mine")
+    before = listing(out)
+    capsys.readouterr()
+    assert main(simulate_args(out, 2)) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(out) in err and "--overwrite" in err, err
+    assert listing(out) == before and note.read_text() == "mine"
+    # --overwrite replaces the run tcp simulate wrote (the note inside it included), with the complete new one
+    assert main(simulate_args(out, 2, "--overwrite")) == 0
+    run = read_runlog(out / "run_000")
+    assert run.meta["simulator"]["config"]["seed"] == 2 and run.frame_id.tolist() == [0, 1]
+    assert not note.exists()
+    assert sorted(p.name for p in out.iterdir()) == ["run_000"]  # nothing left aside, no .partial
+
+
+# ---- defect 5: names from files as path parts -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def stages():
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+    from tcp.experiment import STAGE_KINDS, build_stages
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["data=sim_small"])
+    return (build_stages(cfg), {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS},
+            OmegaConf.to_container(cfg.pairing))
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 5: a run name from run.yaml writes outside the feature cache")
+@pytest.mark.parametrize("hostile", ["../../../escape", "ABSOLUTE/escape"])
+def test_a_run_name_writes_nothing_outside_the_feature_cache(tiny_run, stages, tmp_path, monkeypatch, hostile):
+    from tcp.data.dataset import build_samples
+
+    cache = tmp_path / "a" / "b" / "cache"
+    monkeypatch.setenv("TCP_CACHE_DIR", str(cache))
+    name = hostile.replace("ABSOLUTE", str(tmp_path / "outside"))
+    run = tmp_path / "logs" / "run_x"
+    shutil.copytree(tiny_run, run)
+    meta = yaml.safe_load((run / "run.yaml").read_text())
+    meta["name"] = name
+    (run / "run.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+    before = listing(tmp_path)
+    built, cfgs, pairing = stages
+    first = build_samples([run], built, cfgs, pairing, workers=1, progress=False)
+    new = sorted(set(listing(tmp_path)) - set(before))
+    outside = [p for p in new if not (tmp_path / p).resolve().is_relative_to(cache / "features")]
+    assert outside == [], outside
+    assert [p for p in new if p.endswith(".npz")], "the run's features are cached"
+    assert {k: v for k, v in listing(tmp_path).items() if k in before} == before
+    second = build_samples([run], built, cfgs, pairing, workers=1, progress=False)  # served from the cache
+    assert second.report["cache"]["hits"] == 1 and (second.X == first.X).all()
+
+
+def _store_with_hostile_descriptor(tmp_path, descriptor):
+    from mlflow.tracking import MlflowClient
+
+    d = tmp_path / "store"
+    uri = f"sqlite:///{d / 'mlflow.db'}"
+    d.mkdir()
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.create_experiment("hostile", artifact_location=str(d / "artifacts"))
+    run = client.create_run(exp, tags={"stage.descriptor": descriptor, "stage.kernel": "RBFKernel"}, run_name="r")
+    rid = run.info.run_id
+    client.log_param(rid, "tnud.cd_gate", "0.4")
+    for k, v in {"tnud.all.rmse": 0.2, "pooled.all.rmse": 0.3, "n.train.uniform": 3}.items():
+        client.log_metric(rid, k, v)
+    client.log_text(rid, "\x89PNG not really", "texture_pca.png")
+    client.set_terminated(rid)
+    return uri
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 5: a stage.descriptor tag from the tracking server becomes a path")
+@pytest.mark.parametrize("descriptor", ["../../escape", "/escape", "sub/../../../escape"])
+def test_compare_keeps_a_hostile_descriptor_tag_inside_its_folder(tmp_path, descriptor, capsys):
+    from tcp import compare as cmp
+
+    uri = _store_with_hostile_descriptor(tmp_path, descriptor)
+    out = tmp_path / "work" / "cmp"
+    (out / "texture_pca_sub").mkdir(parents=True)  # a folder of that name lets the tag climb out today
+    before = listing(tmp_path)
+    assert cmp.main(["hostile", "--tracking-uri", uri, "--out", str(out), "--no-log"]) == 0
+    after = listing(tmp_path)
+    new = [p for p in set(after) - set(before) if not p.startswith("store")]
+    assert all((tmp_path / p).resolve().is_relative_to(out) for p in new), sorted(new)
+    pca = [p for p in new if "texture_pca" in p and p.endswith(".png")]
+    assert len(pca) == 1 and (tmp_path / pca[0]).parent == out, pca
+
+
+# ---- training writes only under its output and cache folders ----------------------------------------------
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: training writes figures into the user's data folder")
+def test_data_figures_leave_a_users_simulated_data_folder_unchanged(tiny_run, tmp_path, monkeypatch):
+    from tcp import figures
+
+    monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
+    data = tmp_path / "data"
+    shutil.copytree(tiny_run, data / "run_000")
+    before = listing(data)
+    out = figures.write_data_figures([data / "run_000"], tmp_path / "out", per_type=1, cache_key="k")
+    assert [p.name for p in out] == [figures.CONTACT_SHEET, figures.ACCELERATION_TRACE]
+    assert all(p.is_file() for p in out)
+    assert listing(data) == before

@@ -4,12 +4,14 @@ names from files as path parts (run names, MLflow tags), and training's figures 
 from __future__ import annotations
 
 import dataclasses
+import re
 import shutil
 
 import pytest
 import yaml
 
 from tcp.cli import main
+from tcp.data.io import safe_name
 from tcp.data.runlog import read_runlog
 from tcp.sim import sim_small_config, simulate_run
 
@@ -55,6 +57,26 @@ def test_simulate_refuses_a_folder_with_a_run_and_overwrite_swaps_a_complete_run
 # ---- defect 5: names from files as path parts -------------------------------------------------------------
 
 
+@pytest.mark.parametrize("text", ["run_000", "a.b-c_D9", "..x", "-x"])
+def test_safe_name_keeps_a_safe_name(text):
+    assert safe_name(text) == text
+
+
+@pytest.mark.parametrize("text", ["", ".", "..", "../../escape", "/abs/escape", "a/b", "a\\b", "Gelände", "a b", "x" * 300,
+                                  "nul\x00byte"])
+def test_safe_name_makes_one_harmless_component(text):
+    name = safe_name(text)
+    assert name not in ("", ".", "..") and re.fullmatch(r"[A-Za-z0-9._-]+", name), name
+    assert len(name) <= 64 + 9 and name != text
+    assert name == safe_name(text)  # deterministic: cache file names are stable
+
+
+def test_safe_name_keeps_distinct_names_distinct():
+    names = ["a/b", "a b", "a_b-x", "a\\b", "a:b", "..", ".", "", "_"]
+    assert len({safe_name(n) for n in names}) == len(names)
+    assert safe_name("x" * 300) != safe_name("x" * 301)
+
+
 @pytest.fixture(scope="module")
 def stages():
     from hydra import compose, initialize_config_dir
@@ -71,7 +93,6 @@ def stages():
             OmegaConf.to_container(cfg.pairing))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 5: a run name from run.yaml writes outside the feature cache")
 @pytest.mark.parametrize("hostile", ["../../../escape", "ABSOLUTE/escape"])
 def test_a_run_name_writes_nothing_outside_the_feature_cache(tiny_run, stages, tmp_path, monkeypatch, hostile):
     from tcp.data.dataset import build_samples
@@ -88,7 +109,8 @@ def test_a_run_name_writes_nothing_outside_the_feature_cache(tiny_run, stages, t
     built, cfgs, pairing = stages
     first = build_samples([run], built, cfgs, pairing, workers=1, progress=False)
     new = sorted(set(listing(tmp_path)) - set(before))
-    outside = [p for p in new if not (tmp_path / p).resolve().is_relative_to(cache / "features")]
+    features = cache / "features"
+    outside = [p for p in new if not (features.is_relative_to(tmp_path / p) or (tmp_path / p).resolve().is_relative_to(features))]
     assert outside == [], outside
     assert [p for p in new if p.endswith(".npz")], "the run's features are cached"
     assert {k: v for k, v in listing(tmp_path).items() if k in before} == before
@@ -114,7 +136,6 @@ def _store_with_hostile_descriptor(tmp_path, descriptor):
     return uri
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 5: a stage.descriptor tag from the tracking server becomes a path")
 @pytest.mark.parametrize("descriptor", ["../../escape", "/escape", "sub/../../../escape"])
 def test_compare_keeps_a_hostile_descriptor_tag_inside_its_folder(tmp_path, descriptor, capsys):
     from tcp import compare as cmp

@@ -29,6 +29,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tcp.data.io import safe_name
 from tcp.errors import TcpError
 
 PARENT_TAG = "mlflow.parentRunId"
@@ -162,7 +163,7 @@ def load_runs(client, target: str):
         runs = [r for r in runs if r.info.run_id not in parents]
         if not runs:
             raise CompareError(f"experiment {target!r} has no runs")
-        label = re.sub(r"[^\w.\-]", "_", target)
+        label = safe_name(target)
     rows = [run_row(r) for r in runs]
     rows.sort(key=lambda r: (r.descriptor, r.kernel, r.cd_gate if r.cd_gate is not None else -1.0, r.name))
     return parent, rows, label
@@ -367,7 +368,7 @@ def fetch_texture_pca(client, rows: list[RunRow], out: Path) -> list[Path]:
                 local = client.download_artifacts(best.run_id, "texture_pca.png", tmp)
             except Exception:
                 continue
-            target = out / f"texture_pca_{d or 'descriptor'}.png"
+            target = out / f"texture_pca_{safe_name(d or 'descriptor')}.png"  # the tag is the server's: sanitised
             shutil.copyfile(local, target)
             written.append(target)
     return written

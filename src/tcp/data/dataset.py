@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.data.io import atomic_path
+from tcp.data.io import atomic_path, safe_name
 from tcp.data.pairing import pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import cache_root, fingerprint_runs, read_run
@@ -275,7 +275,7 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     for path in run_paths:
         run = read_run(path)
         fp = fingerprint_runs([path])
-        cache_file = cache_root() / "features" / key / f"{run.name}-{fp}.npz"
+        cache_file = cache_root() / "features" / key / f"{safe_name(run.name)}-{fp}.npz"  # run.yaml's name: a path part only sanitised
         if use_cache and cache_file.is_file():
             with np.load(cache_file, allow_pickle=False) as z:
                 out = {k: z[k] for k in z.files}

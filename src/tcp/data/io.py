@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import os
+import re
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -106,3 +108,35 @@ def read_csv(path, required: dict, optional: dict | None = None) -> dict:
                     raise InputError(path, f"row {j + 2}, column '{k}': cannot parse {s!r} as {dtype.__name__}") from None
             raise
     return out
+
+
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]")
+
+
+def safe_name(text, max_len: int = 64) -> str:
+    """``text`` (a name read from a file or a server) as one harmless path component.
+
+    Characters outside ``[A-Za-z0-9._-]`` become ``_``; ``''``, ``'.'`` and ``'..'`` become ``_``; a name
+    longer than ``max_len`` is cut. When anything changed, ``-`` and the first 8 hex digits of the
+    original's SHA-256 are appended, so distinct names stay distinct. A name that is already safe is
+    returned unchanged (cache and output names of ordinary runs do not move).
+
+    Parameters
+    ----------
+    text : object
+        The name; ``str(text)`` is used.
+    max_len : int
+        Longest result before the hash suffix.
+
+    Returns
+    -------
+    str
+        A name without path separators that is neither empty, ``.`` nor ``..``.
+    """
+    original = str(text)
+    name = _SAFE_NAME.sub("_", original)[:max_len]
+    if name in ("", ".", ".."):
+        name = "_"
+    if name == original:
+        return name
+    return f"{name}-{hashlib.sha256(original.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"

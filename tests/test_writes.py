@@ -7,12 +7,14 @@ import dataclasses
 import re
 import shutil
 
+import numpy as np
 import pytest
 import yaml
 
 from tcp.cli import main
 from tcp.data.io import safe_name
 from tcp.data.runlog import read_runlog
+from tcp.errors import InputError
 from tcp.sim import sim_small_config, simulate_run
 
 
@@ -34,7 +36,6 @@ def tiny_run(tmp_path_factory):
 # ---- defect 2: tcp simulate --out into a folder that holds a run ----------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 2: tcp simulate --out replaces run_000/ and the user's files in it")
 def test_simulate_refuses_a_folder_with_a_run_and_overwrite_swaps_a_complete_run(tmp_path, capsys):
     out = tmp_path / "data"
     assert main(simulate_args(out, 1)) == 0
@@ -167,3 +168,130 @@ def test_data_figures_leave_a_users_simulated_data_folder_unchanged(tiny_run, tm
     assert [p.name for p in out] == [figures.CONTACT_SHEET, figures.ACCELERATION_TRACE]
     assert all(p.is_file() for p in out)
     assert listing(data) == before
+
+
+# ---- the writer's rules, on tiny logs ----------------------------------------------------------------------
+
+
+def tiny_log(root, value=0, overwrite=False, close=True):
+    from tcp.camera import thesis_calibration
+    from tcp.data.runlog import RunLogWriter
+    from tcp.geometry import RobotGeometry
+
+    w = RunLogWriter(root, "unit", thesis_calibration(), RobotGeometry(), image_format="png", overwrite=overwrite)
+    w.add_frame(1.0, np.full((4, 6, 3), value, dtype=np.uint8))
+    t = np.arange(0, 3, 0.01)
+    w.set_imu(t, np.ones(t.size), unit="g")
+    w.set_wheels(t, np.ones(t.size), np.ones(t.size))
+    return w.close() if close else w
+
+
+def test_writer_never_replaces_what_it_was_not_told_to(tmp_path):
+    from tcp.data.runlog import PARTIAL_MARKER
+
+    root = tiny_log(tmp_path / "run")
+    assert not (root / PARTIAL_MARKER).exists() and sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+    (root / "mine.txt").write_text("mine")
+    before = listing(tmp_path)
+    with pytest.raises(InputError, match=r"run: exists already"):
+        tiny_log(root, 1)
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "x.txt").write_text("x")
+    with pytest.raises(InputError, match=r"other: exists and is not a tcp run log"):
+        tiny_log(other, 1, overwrite=True)
+    stale = tmp_path / "run2.partial"  # not the writer's (no marker): left alone
+    stale.mkdir()
+    (stale / "y.txt").write_text("y")
+    with pytest.raises(InputError, match=r"run2\.partial: exists and is not an unfinished run log"):
+        tiny_log(tmp_path / "run2", 1)
+    assert (stale / "y.txt").read_text() == "y" and (other / "x.txt").read_text() == "x"
+    assert {k: v for k, v in listing(tmp_path).items() if k in before} == before
+    # overwrite: the old log goes only when the new one is complete
+    w = tiny_log(root, 7, overwrite=True, close=False)
+    assert (root / "mine.txt").read_text() == "mine"
+    w.close()
+    assert read_runlog(root).load_image(0).max() == 7 and not (root / "mine.txt").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other", "run", "run2.partial"]
+
+
+def test_an_interrupted_write_leaves_a_partial_the_next_writer_removes(tmp_path):
+    from tcp.data.runlog import PARTIAL_MARKER
+
+    tiny_log(tmp_path / "run", 1, close=False)  # never closed: a crash
+    partial = tmp_path / "run.partial"
+    assert (partial / PARTIAL_MARKER).is_file() and not (tmp_path / "run").exists()
+    root = tiny_log(tmp_path / "run", 2)
+    assert read_runlog(root).load_image(0).max() == 2 and not partial.exists()
+
+
+def test_replace_path_moves_the_old_entry_back_when_the_swap_fails(tmp_path):
+    from tcp.data.io import replace_path
+
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    (dest / "a.txt").write_text("old")
+    with pytest.raises(FileNotFoundError):
+        replace_path(tmp_path / "missing", dest)
+    assert (dest / "a.txt").read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["dest"]
+    new = tmp_path / "new"
+    new.mkdir()
+    (new / "b.txt").write_text("new")
+    replace_path(new, dest)
+    assert sorted(p.name for p in dest.iterdir()) == ["b.txt"] and sorted(p.name for p in tmp_path.iterdir()) == ["dest"]
+
+
+def test_simulate_overwrite_refuses_a_run_folder_it_did_not_write(tmp_path, capsys):
+    out = tmp_path / "data"
+    (out / "run_000").mkdir(parents=True)
+    (out / "run_000" / "notes.txt").write_text("mine")
+    before = listing(out)
+    assert main(simulate_args(out, 1, "--overwrite")) == 1
+    err = capsys.readouterr().err
+    assert "run_000: exists and is not what tcp simulate writes" in err and len(err.strip().splitlines()) == 1
+    assert listing(out) == before
+
+
+def test_a_failed_simulate_overwrite_keeps_the_old_run(tmp_path, monkeypatch, capsys):
+    from tcp.sim import simulate_dataset
+    from tcp.sim.render import Renderer
+
+    cfg = dataclasses.replace(sim_small_config(), frames_per_run=2, n_runs=1)
+    (old,) = simulate_dataset(cfg, tmp_path / "data", progress=False, workers=1)
+    (old / "mine.txt").write_text("mine")
+    (tmp_path / "data" / "notes.txt").write_text("kept")
+    before = listing(tmp_path / "data")
+    real = Renderer.render
+
+    def render(self, *a, frame_key=0, **k):
+        if frame_key == 1:
+            raise RuntimeError("renderer failed")
+        return real(self, *a, frame_key=frame_key, **k)
+
+    monkeypatch.setattr(Renderer, "render", render)
+    with pytest.raises(RuntimeError, match="renderer failed"):
+        simulate_dataset(dataclasses.replace(cfg, seed=9), tmp_path / "data", progress=False, workers=1, overwrite=True)
+    after = listing(tmp_path / "data")
+    assert {k: v for k, v in after.items() if not k.startswith("run_000.partial")} == before
+    monkeypatch.setattr(Renderer, "render", real)
+    assert main(["simulate", "--out", str(tmp_path / "data"), "--runs", "1", "--frames", "2", "--seed", "9", "--overwrite"]) == 0
+    assert "also holds" not in capsys.readouterr().err
+    assert read_runlog(old).meta["simulator"]["config"]["seed"] == 9 and not (old / "mine.txt").exists()
+    assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["notes.txt", "run_000"]
+
+
+def test_simulate_rosbag1_overwrite_replaces_the_bag_and_its_side_file(tmp_path, capsys):
+    from tcp.data.rosbag import read_rosbag
+
+    out = tmp_path / "bags"
+    assert main(simulate_args(out, 1, "--format", "rosbag1")) == 0
+    (out / "mine.txt").write_text("mine")
+    before = listing(out)
+    capsys.readouterr()
+    assert main(simulate_args(out, 2, "--format", "rosbag1")) == 1
+    assert "--overwrite" in capsys.readouterr().err and listing(out) == before
+    assert main(simulate_args(out, 2, "--format", "rosbag1", "--overwrite")) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["mine.txt", "run_000.bag", "run_000.tcp_extrinsics.yaml"]
+    assert (out / "mine.txt").read_text() == "mine"
+    assert listing(out)["run_000.bag"] != before["run_000.bag"]
+    assert read_rosbag(out / "run_000.bag").frame_id.tolist() == [0, 1]

@@ -12,7 +12,8 @@ USAGE = """usage: tcp <command> [args]
 commands:
   train [overrides...]   run an experiment (Hydra): tcp train tnud.cd_gate=0.45 regressor/kernel=matern52
                          a sweep: tcp train -m tnud.cd_gate=0.35,0.4,0.45,0.5
-  simulate --out DIR     write simulated robot run logs (the format `data=folder` reads)
+  simulate --out DIR     write simulated robot run logs (the format `data=folder` reads) into a new or empty DIR
+                         (--overwrite: replace the runs an earlier tcp simulate wrote there)
   plugins                list every registered stage by kind and name, and who provides it
   predict --model M IN   costs for new images, a folder, or a run log (CSV/JSON, overlays, costmap)
   compare RUN|EXPERIMENT thesis Tables 4.1/4.3 and Fig. 4.4 across a sweep's child runs (MLflow)
@@ -64,24 +65,20 @@ def simulate(argv):
     p.add_argument("--format", default="folder", choices=["folder", "rosbag2", "rosbag1"],
                    help="folder: run-log folders (default); rosbag2: one ROS 2 bag folder per run (+ tcp_extrinsics.yaml); "
                         "rosbag1: one ROS 1 <run>.bag file per run (+ <run>.tcp_extrinsics.yaml)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a folder that is not empty: replace, in DIR, each entry of a name this command "
+                        "writes (run_NNN; for rosbag1 run_NNN.bag and run_NNN.tcp_extrinsics.yaml) that tcp simulate "
+                        "wrote before (a run-log folder whose run.yaml has a 'simulator' section, or a bag with a tcp "
+                        "side file), files added inside it included, each only once its new run is complete; "
+                        "anything else in DIR is kept, and any other entry of such a name is an error")
     a = p.parse_args(argv)
     overrides = {k: v for k, v in (("seed", a.seed), ("n_runs", a.runs), ("frames_per_run", a.frames)) if v is not None}
     cfg = sim_config({"preset": a.preset, "sim": overrides})
     if a.format == "folder":
-        paths = simulate_dataset(cfg, a.out, progress=True)
+        paths = simulate_dataset(cfg, a.out, progress=True, overwrite=a.overwrite)
     else:
-        import shutil
-        import tempfile
-
-        from tcp.data.rosbag import write_rosbag
-        from tcp.data.runlog import read_runlog
-
-        a.out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=a.out) as tmp:
-            folders = simulate_dataset(cfg, tmp, progress=True)
-            paths = [write_rosbag(read_runlog(f), a.out / f.name, format=a.format, overwrite=True) for f in folders]
-            for f in folders:
-                shutil.rmtree(f)
+        paths = _simulate_bags(cfg, a.out, a.format, a.overwrite)
+    _note_runs_kept(a.out, paths)
     for path in paths:
         print(path)
     if a.format == "folder":
@@ -90,6 +87,75 @@ def simulate(argv):
         kind = "ROS 2" if a.format == "rosbag2" else "ROS 1"
         print(f"wrote {len(paths)} {kind} bag(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
     return 0
+
+
+def _bag_names(name: str, fmt: str) -> list[str]:
+    """The entries ``tcp simulate --format fmt`` writes for run ``name``: a ROS 2 bag folder, or a ROS 1 bag
+    file and its side file."""
+    from tcp.data.rosbag import SIDE_FILE
+
+    return [name] if fmt == "rosbag2" else [f"{name}.bag", f"{name}.{SIDE_FILE}"]
+
+
+def _written_by_tcp(path: Path) -> bool:
+    """A simulated run-log folder, a bag with a tcp side file, or such a side file (not a link)."""
+    import yaml
+
+    from tcp.data.rosbag import SIDE_FILE, SIDE_FORMAT, side_file_path
+    from tcp.sim.simulate import written_by_simulate
+
+    if path.is_symlink():
+        return False
+    if written_by_simulate(path):
+        return True
+    if path.name.endswith(SIDE_FILE):
+        side = path
+    elif (path.is_dir() and (path / "metadata.yaml").is_file()) or (path.is_file() and path.suffix == ".bag"):
+        side = side_file_path(path)
+    else:
+        return False
+    try:
+        meta = yaml.safe_load(side.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    return not side.is_symlink() and isinstance(meta, dict) and meta.get("format") == SIDE_FORMAT
+
+
+def _simulate_bags(cfg, out: Path, fmt: str, overwrite: bool) -> list[Path]:
+    """Simulate into a temporary folder inside ``out``, write each run as a bag there, then move each bag
+    into ``out`` (:func:`tcp.data.io.replace_path`: an entry it replaces goes only once the new one is in)."""
+    import tempfile
+
+    from tcp.data.io import replace_path
+    from tcp.data.rosbag import side_file_path, write_rosbag
+    from tcp.data.runlog import read_runlog
+    from tcp.sim import simulate_dataset
+    from tcp.sim.simulate import check_destination, run_name
+
+    names = [n for k in range(cfg.n_runs) for n in _bag_names(run_name(k), fmt)]
+    check_destination(out, names, overwrite, replaceable=_written_by_tcp)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    with tempfile.TemporaryDirectory(dir=out, prefix=".tcp-simulate-") as tmp:
+        folders = simulate_dataset(cfg, Path(tmp) / "logs", progress=True)
+        for f in folders:
+            bag = write_rosbag(read_runlog(f), Path(tmp) / "bags" / f.name, format=fmt)
+            parts = [bag] if bag.is_dir() else [bag, side_file_path(bag)]
+            for part in parts:
+                replace_path(part, out / part.name)
+            paths.append(out / bag.name)
+    return paths
+
+
+def _note_runs_kept(out: Path, written) -> None:
+    """Say on stderr which other runs ``out`` holds (a later data.paths=[out] reads them too)."""
+    from tcp.data.sources import is_run
+
+    written = {Path(p).name for p in written}
+    others = sorted(p.name for p in out.iterdir() if p.name not in written and not p.name.startswith(".") and is_run(p))
+    if others:
+        print(f"tcp simulate: note: {out} also holds {', '.join(others)} (kept; training on the folder reads them too)",
+              file=sys.stderr)
 
 
 def list_plugins(argv):

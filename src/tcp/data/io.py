@@ -6,6 +6,8 @@ import csv
 import hashlib
 import os
 import re
+import secrets
+import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -140,3 +142,24 @@ def safe_name(text, max_len: int = 64) -> str:
     if name == original:
         return name
     return f"{name}-{hashlib.sha256(original.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
+
+
+def replace_path(new, dest) -> Path:
+    """Move ``new`` to ``dest``; an existing ``dest`` is renamed aside first and removed only once ``new`` is
+    in its place (moved back if that fails). Whether ``dest`` may be replaced is the caller's decision."""
+    new, dest = Path(new), Path(dest)
+    if not (dest.exists() or dest.is_symlink()):
+        os.rename(new, dest)  # an existing non-empty folder of that name makes this fail: nothing is lost
+        return dest
+    aside = dest.with_name(f".{dest.name}.replaced-{os.getpid()}-{secrets.token_hex(4)}")
+    os.rename(dest, aside)
+    try:
+        os.rename(new, dest)
+    except BaseException:
+        os.rename(aside, dest)
+        raise
+    if aside.is_dir() and not aside.is_symlink():
+        shutil.rmtree(aside)
+    else:
+        aside.unlink()
+    return dest

@@ -26,7 +26,7 @@ import yaml
 
 from tcp import G
 from tcp.camera import Calibration
-from tcp.data.io import read_csv, write_csv, write_text_atomic
+from tcp.data.io import read_csv, replace_path, write_csv, write_text_atomic
 from tcp.errors import InputError
 from tcp.geometry import RobotGeometry
 
@@ -199,21 +199,73 @@ def read_runlog(root) -> RunLog:
     )
 
 
+PARTIAL_MARKER = ".tcp-runlog-partial"  # the first file RunLogWriter writes into <root>.partial
+
+
+def runlog_meta(path) -> dict | None:
+    """``run.yaml`` of a finished tcp run-log folder at ``path`` (a folder, not a symbolic link, whose
+    run.yaml is a mapping with format ``tcp-runlog``), else None. Never raises for a bad folder."""
+    path = Path(path)
+    if path.is_symlink() or not path.is_dir():
+        return None
+    try:
+        meta = yaml.safe_load((path / "run.yaml").read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None
+    return meta if isinstance(meta, dict) and meta.get("format") == FORMAT else None
+
+
+def partial_path(root) -> Path:
+    """Where :class:`RunLogWriter` writes ``root`` until it is complete: ``<root>.partial``."""
+    root = Path(root)
+    return root.with_name(root.name + ".partial")
+
+
+def clear_stale_partial(root) -> None:
+    """Remove ``<root>.partial`` left by an interrupted :class:`RunLogWriter` (it carries
+    :data:`PARTIAL_MARKER`); anything else of that name raises InputError and is left alone."""
+    tmp = partial_path(root)
+    if not (tmp.exists() or tmp.is_symlink()):
+        return
+    if tmp.is_symlink() or not tmp.is_dir() or not (tmp / PARTIAL_MARKER).is_file():
+        raise InputError(tmp, f"exists and is not an unfinished run log of tcp's (no {PARTIAL_MARKER} inside); "
+                              "tcp writes a run log there before renaming it: move it away")
+    shutil.rmtree(tmp)
+
+
+def _check_destination(root: Path, overwrite: bool, note: str = "") -> None:
+    if not (root.exists() or root.is_symlink()):
+        return
+    if not overwrite:
+        raise InputError(root, "exists already; a run log is written only where nothing is (overwrite=True replaces "
+                               f"a tcp run log){note}")
+    if runlog_meta(root) is None:
+        raise InputError(root, "exists and is not a tcp run log (a folder with a run.yaml of format "
+                               f"{FORMAT!r}); overwrite=True replaces only those{note}")
+
+
 class RunLogWriter:
     """Write a run log frame by frame; the folder appears complete (with run.yaml) only on ``close``.
 
-    Everything is written into ``<root>.partial`` and renamed to ``root`` at the end, so an interrupted
-    write never leaves a folder that looks like a finished log.
+    Everything is written into ``<root>.partial`` (which carries :data:`PARTIAL_MARKER` from the start)
+    and renamed to ``root`` at the end, so an interrupted write never leaves a folder that looks like a
+    finished log. An existing ``root`` is an error unless ``overwrite`` and it is a tcp run log; then it
+    is replaced only once the new log is complete (:func:`tcp.data.io.replace_path`). A stale ``<root>.partial`` is
+    removed only when it carries the marker.
     """
 
-    def __init__(self, root, name, calibration: Calibration, robot: RobotGeometry, image_format="jpg", jpeg_quality=95):
+    def __init__(self, root, name, calibration: Calibration, robot: RobotGeometry, image_format="jpg", jpeg_quality=95,
+                 overwrite=False):
         if image_format not in ("jpg", "png"):
             raise ValueError(f"image_format must be one of ['jpg', 'png'], got {image_format!r}")
         self.root = Path(root)
-        self.tmp = self.root.with_name(self.root.name + ".partial")
-        if self.tmp.exists():
-            shutil.rmtree(self.tmp)
-        (self.tmp / "images").mkdir(parents=True)
+        self.overwrite = bool(overwrite)
+        _check_destination(self.root, self.overwrite)
+        self.tmp = partial_path(self.root)
+        clear_stale_partial(self.root)
+        self.tmp.mkdir(parents=True)
+        (self.tmp / PARTIAL_MARKER).write_text("an unfinished tcp run log (RunLogWriter); safe to delete\n")
+        (self.tmp / "images").mkdir()
         self.name, self.calibration, self.robot = name, calibration, robot
         self.image_format, self.jpeg_quality = image_format, int(jpeg_quality)
         self._frames = {"frame_id": [], "t": [], "file": []}
@@ -270,7 +322,8 @@ class RunLogWriter:
             **self.extra_meta,
         }
         write_text_atomic(self.tmp / "run.yaml", yaml.safe_dump(meta, sort_keys=False))
-        if self.root.exists():
-            shutil.rmtree(self.root)
-        self.tmp.rename(self.root)
+        # again: something may have appeared there meanwhile
+        _check_destination(self.root, self.overwrite, note=f"; the new run log is left in {self.tmp}")
+        replace_path(self.tmp, self.root)
+        (self.root / PARTIAL_MARKER).unlink()
         return self.root

@@ -14,7 +14,8 @@ import numpy as np
 
 from tcp.camera import thesis_calibration
 from tcp.data.io import write_csv
-from tcp.data.runlog import RunLogWriter
+from tcp.data.runlog import RunLogWriter, clear_stale_partial, runlog_meta
+from tcp.errors import InputError
 from tcp.geometry import RobotGeometry
 from tcp.sim.config import SimConfig
 from tcp.sim.dynamics import (BodyParams, accelerometer, rolling_envelope, simulate_body, speed_profile,
@@ -64,15 +65,47 @@ def run_motion(cfg: SimConfig, world: TerrainWorld, robot: RobotGeometry):
     return t, z, v, motion, z_frames, t_frames
 
 
-def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: RobotGeometry | None = None) -> Path:
+def run_name(run_index: int) -> str:
+    """The folder name of simulated run ``run_index``: ``run_000``, ``run_001``, ..."""
+    return f"run_{int(run_index):03d}"
+
+
+def written_by_simulate(path) -> bool:
+    """Whether ``path`` is a run-log folder the simulator wrote (its run.yaml has a ``simulator`` section)."""
+    meta = runlog_meta(path)
+    return meta is not None and isinstance(meta.get("simulator"), dict)
+
+
+def check_destination(out_root, names, overwrite: bool, replaceable=written_by_simulate) -> None:
+    """Refuse to simulate into ``out_root`` unless it is new or empty, or ``overwrite``; then every entry named
+    in ``names`` that exists must pass ``replaceable``. Raises InputError naming the folder or entry."""
+    out_root = Path(out_root)
+    if out_root.exists() and not out_root.is_dir():
+        raise InputError(out_root, "is not a folder; --out must name a new or empty folder")
+    entries = sorted(p.name for p in out_root.iterdir()) if out_root.is_dir() else []
+    if entries and not overwrite:
+        shown = ", ".join(entries[:5]) + (f" and {len(entries) - 5} more" if len(entries) > 5 else "")
+        raise InputError(out_root, f"is not empty (it holds {shown}); tcp simulate writes into a new or empty folder; "
+                                   "--overwrite replaces the runs it wrote there before")
+    for name in names:
+        p = out_root / name
+        if (p.exists() or p.is_symlink()) and not replaceable(p):
+            raise InputError(p, "exists and is not what tcp simulate writes (a run-log folder whose run.yaml has a "
+                                "'simulator' section, or a bag with a tcp side file); --overwrite replaces only those: "
+                                "move it away or choose another --out")
+
+
+def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: RobotGeometry | None = None,
+                 overwrite: bool = False) -> Path:
     """Simulate run ``run_index`` of ``cfg`` into ``out_dir/run_XXX`` (a run-log folder) and return its path.
 
     ``progress``: optional callable, called with 1 after each frame (e.g. ``tqdm.update``).
-    ``robot``: the platform geometry (default: the Pioneer 3-AT class robot of SPEC §1)."""
+    ``robot``: the platform geometry (default: the Pioneer 3-AT class robot of SPEC §1).
+    ``overwrite``: replace an existing run log of that name once the new one is complete (else an error)."""
     cfg.validate()
     robot = robot or RobotGeometry()
     cal = thesis_calibration()
-    name = f"run_{run_index:03d}"
+    name = run_name(run_index)
     root = Path(out_dir) / name
     z_last = cfg.first_frame_z + cfg.frame_spacing * (cfg.frames_per_run - 1) + cfg.end_margin
     world = TerrainWorld(cfg, run_index, -1.0, z_last + cfg.view_far + 1.0)
@@ -92,7 +125,8 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     roll = np.interp(t_frames, motion.t, motion.roll)
     x_true = np.zeros_like(z_frames)
 
-    writer = RunLogWriter(root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality)
+    writer = RunLogWriter(root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality,
+                          overwrite=overwrite)
     from tcp.sim import SIM_VERSION
 
     writer.extra_meta["simulator"] = {"version": SIM_VERSION, "run_index": int(run_index), "config": cfg.to_dict(),
@@ -118,17 +152,22 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     return writer.close()
 
 
-def _simulate_run_job(cfg, k, out_root, queue, robot):
-    return simulate_run(cfg, k, out_root, progress=lambda n=1: queue.put(n), robot=robot)
+def _simulate_run_job(cfg, k, out_root, queue, robot, overwrite):
+    return simulate_run(cfg, k, out_root, progress=lambda n=1: queue.put(n), robot=robot, overwrite=overwrite)
 
 
 def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: int | None = None,
-                     robot: RobotGeometry | None = None) -> list[Path]:
+                     robot: RobotGeometry | None = None, overwrite: bool = False) -> list[Path]:
     """Simulate ``cfg.n_runs`` runs into ``out_root/run_000``, ``run_001``, ...; returns their paths.
 
     Runs are independent (each seeded by ``cfg.seed`` and its index), so they are simulated in parallel
     worker processes (``workers``: default one per core, at most one per run); the output does not
     depend on the number of workers.
+
+    ``out_root`` must be new or empty (InputError naming it, before any work) unless ``overwrite``; then
+    each ``run_XXX`` of the same name that the simulator wrote before (:func:`written_by_simulate`) is
+    replaced, each once its new run is complete, and any other entry of such a name is an error. Nothing
+    else in ``out_root`` is touched.
     """
     import multiprocessing as mp
     import os
@@ -139,17 +178,22 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
 
     cfg.validate()
     out_root = Path(out_root)
+    names = [run_name(k) for k in range(cfg.n_runs)]
+    check_destination(out_root, names, overwrite)
+    for name in names:
+        clear_stale_partial(out_root / name)  # an interrupted earlier write's; anything else: an error now
     out_root.mkdir(parents=True, exist_ok=True)
     if workers is None:
         workers = len(os.sched_getaffinity(0))
     workers = max(1, min(int(workers), cfg.n_runs))
     with tqdm(total=cfg.n_runs * cfg.frames_per_run, desc="simulate", unit="frame", disable=not progress) as bar:
         if workers == 1:
-            return [simulate_run(cfg, k, out_root, progress=bar.update, robot=robot) for k in range(cfg.n_runs)]
+            return [simulate_run(cfg, k, out_root, progress=bar.update, robot=robot, overwrite=overwrite)
+                    for k in range(cfg.n_runs)]
         ctx = mp.get_context("spawn")
         with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
             q = manager.Queue()
-            futures = [ex.submit(_simulate_run_job, cfg, k, out_root, q, robot) for k in range(cfg.n_runs)]
+            futures = [ex.submit(_simulate_run_job, cfg, k, out_root, q, robot, overwrite) for k in range(cfg.n_runs)]
             while not all(f.done() for f in futures):
                 try:
                     bar.update(q.get(timeout=0.5))

@@ -17,7 +17,9 @@ from tcp.stages.roi import WheelTrackRoi
 @pytest.fixture(scope="module")
 def sim_runs(tmp_path_factory):
     cfg = dataclasses.replace(sim_small_config(), frames_per_run=8, n_runs=1)
-    return simulate_dataset(cfg, tmp_path_factory.mktemp("sim") / "cache_key", progress=False, workers=1)
+    from tcp.data.sources import cache_root
+
+    return simulate_dataset(cfg, cache_root() / "sim" / "test-figures", progress=False, workers=1)  # as the cache holds them
 
 
 def read_png(path):
@@ -168,7 +170,8 @@ def test_pca_project_matches_scikit_learn_up_to_sign(tmp_path):
         pca_project(np.ones((5, 3)))
 
 
-def test_data_figures_are_reused_by_key_next_to_simulated_data(tmp_path, monkeypatch):
+def test_data_figures_are_reused_by_key_from_the_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
     runs = simulate_dataset(dataclasses.replace(sim_small_config(), frames_per_run=6), tmp_path / "sim", progress=False, workers=1)
     calls = []
     real = figures.contact_sheet
@@ -180,3 +183,9 @@ def test_data_figures_are_reused_by_key_next_to_simulated_data(tmp_path, monkeyp
         assert f.name == g.name and f.read_bytes() == g.read_bytes()
     figures.write_data_figures(runs, tmp_path / "c", cache_key="k2")
     assert len(calls) == 2, "another key draws again"
+    assert sorted(p.name for p in (tmp_path / "sim").iterdir()) == ["run_000"]  # nothing beside a user's data
+    keyed = sorted(p.name for p in (tmp_path / "cache" / "figures").iterdir())
+    assert len(keyed) == 2 and keyed[0].startswith("k1-") and keyed[1].startswith("k2-")
+    (runs[0] / "truth" / "terrain.csv").write_text((runs[0] / "truth" / "terrain.csv").read_text() + "\n")
+    figures.write_data_figures(runs, tmp_path / "d", cache_key="k1")
+    assert len(calls) == 3, "other data (its truth changed) draws again"

@@ -156,7 +156,6 @@ def test_compare_keeps_a_hostile_descriptor_tag_inside_its_folder(tmp_path, desc
 # ---- training writes only under its output and cache folders ----------------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: training writes figures into the user's data folder")
 def test_data_figures_leave_a_users_simulated_data_folder_unchanged(tiny_run, tmp_path, monkeypatch):
     from tcp import figures
 
@@ -168,6 +167,7 @@ def test_data_figures_leave_a_users_simulated_data_folder_unchanged(tiny_run, tm
     assert [p.name for p in out] == [figures.CONTACT_SHEET, figures.ACCELERATION_TRACE]
     assert all(p.is_file() for p in out)
     assert listing(data) == before
+    assert [p.name for p in (tmp_path / "cache" / "figures").iterdir()][0].startswith("k-")
 
 
 # ---- the writer's rules, on tiny logs ----------------------------------------------------------------------

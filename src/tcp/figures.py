@@ -4,7 +4,8 @@
   them, coloured by what the ground truth says lies inside (the thesis's Fig. 1.7/1.8 and 3.9 analogues).
 * :func:`acceleration_trace` — a run's vertical acceleration against time (or distance) with each paired
   frame's motion segment marked, found by the same :func:`tcp.data.pairing.pair_frames` call as training.
-* :func:`write_data_figures` — both, for a data set, into an output folder and next to the data.
+* :func:`write_data_figures` — both, for a data set, into an output folder (and next to the data when
+  that is the simulator's cache).
 
 The ground truth (``<run>/truth``, simulated runs only) is used for colours and labels, never as an input
 of anything else. Every figure is written atomically (temporary file, then ``os.replace``).
@@ -415,24 +416,48 @@ def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_s
 
 
 def data_folder(run_paths) -> Path | None:
-    """Where figures go "next to the data": the common parent of simulated runs (the simulator's cache
-    folder), or None for anything else (a user's real logs are left untouched)."""
+    """Where figures go "next to the data": the common parent of simulated runs when it is an entry of tcp's
+    own simulator cache (``<cache>/sim/<key>``), or None for anything else: a folder of the user's, even one
+    of simulated runs with ``truth/``, is never written to."""
+    from tcp.data.sources import cache_root
+
     paths = [Path(p) for p in run_paths]
     parents = {p.resolve().parent for p in paths}
     if len(parents) != 1:
         return None
+    parent = parents.pop()
+    if parent.parent != (cache_root() / "sim").resolve():
+        return None
     simulated = all((p / "truth").is_dir() for p in paths)
-    return parents.pop() if simulated else None
+    return parent if simulated else None
+
+
+def data_key(run_paths) -> str:
+    """A content key of the runs as the figures show them: :func:`tcp.data.sources.fingerprint_runs` and the
+    bytes of every file under each run's ``truth/`` (the figures' colours and labels)."""
+    import hashlib
+
+    from tcp.data.sources import fingerprint_runs
+
+    h = hashlib.sha256(fingerprint_runs(run_paths).encode())
+    for root in run_paths:
+        truth = Path(root) / "truth"
+        if truth.is_dir():
+            for f in sorted(p for p in truth.rglob("*") if p.is_file()):
+                h.update(f"{f.relative_to(truth)}:{f.stat().st_size}:".encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_type=4, trace_seconds=120.0,
                        cache_key: str | None = None) -> list[Path]:
     """Write the contact sheet (all runs) and the first run's acceleration trace into ``out_dir``.
 
-    For simulated data they are also copied next to the data (:func:`data_folder`, the cache folder) when
-    that folder is writable and they are not there yet; a failure there only warns. With ``cache_key``
-    (a key of the ROI config; the other arguments are added to it) the two figures are also kept there under
-    that key, and a later call with the same key copies them instead of drawing them again (a sweep's jobs).
+    Nothing is written outside ``out_dir`` and tcp's cache. For runs simulated into the cache they are also
+    copied next to the data (:func:`data_folder`) when they are not there yet. With ``cache_key`` (a key of
+    the ROI config; the data's content key and the other arguments are added to it) the two figures are
+    also kept in ``<cache>/figures/``, and a later call with the same keys copies them instead of drawing
+    them again (a sweep's jobs). A failure to write a copy only warns.
 
     Returns
     -------
@@ -445,8 +470,10 @@ def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_
     out_dir.mkdir(parents=True, exist_ok=True)
     beside = data_folder(run_paths)
     keyed = None
-    if cache_key is not None and beside is not None:
-        keyed = beside / ".figures" / f"{cache_key}-{window}-{per_type}-{trace_seconds:g}"
+    if cache_key is not None:
+        from tcp.data.sources import cache_root
+
+        keyed = cache_root() / "figures" / f"{cache_key}-{data_key(run_paths)}-{window}-{per_type}-{trace_seconds:g}"
         cached = [keyed / CONTACT_SHEET, keyed / ACCELERATION_TRACE]
         if all(f.is_file() for f in cached):
             written = []
@@ -459,18 +486,18 @@ def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_
     trace = acceleration_trace(run_paths[0], out_dir / ACCELERATION_TRACE, roi_stage=roi_stage, window=window,
                                max_seconds=trace_seconds)
     written = [sheet, trace]
-    if beside is not None and os.access(beside, os.W_OK):
+    copies = ([beside] if beside is not None and os.access(beside, os.W_OK) else []) + ([keyed] if keyed is not None else [])
+    for folder in copies:
         for f in written:
-            for target in [beside / f.name] + ([keyed / f.name] if keyed is not None else []):
-                if not target.exists():
-                    _copy_quietly(f, target)
+            if not (folder / f.name).exists():
+                _copy_quietly(f, folder / f.name)
     return written
 
 
 def _copy_quietly(f: Path, target: Path) -> None:
-    """Copy atomically; a failure only warns (the figure beside the data is a convenience)."""
+    """Copy atomically; a failure only warns (a copy beside the data or in the cache is a convenience)."""
     try:
         with atomic_path(target) as tmp:
             shutil.copyfile(f, tmp)
     except OSError as e:
-        warnings.warn(f"could not write {target} next to the data: {e}", stacklevel=2)
+        warnings.warn(f"could not write the copy {target}: {e}", stacklevel=2)

@@ -57,7 +57,8 @@ def simulate(argv):
     from tcp.sim import simulate_dataset
 
     p = argparse.ArgumentParser(prog="tcp simulate", description="Write simulated robot run logs (run-log folder format).")
-    p.add_argument("--out", required=True, type=Path, help="output folder; one run-log folder per run is written inside it")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR",
+                   help="output folder, new or empty (see --overwrite); one run-log folder per run is written inside it")
     p.add_argument("--preset", default="small", choices=["small", "default"], help="simulator preset (default: small)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--runs", type=int, default=None, help="number of runs")
@@ -70,7 +71,8 @@ def simulate(argv):
                         "writes (run_NNN; for rosbag1 run_NNN.bag and run_NNN.tcp_extrinsics.yaml) that tcp simulate "
                         "wrote before (a run-log folder whose run.yaml has a 'simulator' section, or a bag with a tcp "
                         "side file), files added inside it included, each only once its new run is complete; "
-                        "anything else in DIR is kept, and any other entry of such a name is an error")
+                        "anything else in DIR is kept, and any other entry of such a name is an error. A leftover "
+                        "run_NNN.partial is removed only if it carries tcp's marker file")
     a = p.parse_args(argv)
     overrides = {k: v for k, v in (("seed", a.seed), ("n_runs", a.runs), ("frames_per_run", a.frames)) if v is not None}
     cfg = sim_config({"preset": a.preset, "sim": overrides})

@@ -50,7 +50,6 @@ def _fd_gradient_inf_norm(reg, X, y):
     return float(np.abs(g).max())
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 7: the L-BFGS-B status is discarded")
 def test_iteration_limit_is_reported_as_not_converged():
     X, y = make_data()
     reg = ExactGPRegressor(kernel=RbfKernel(), max_iter=1).fit(X, y)
@@ -65,3 +64,85 @@ def test_iteration_limit_is_reported_as_not_converged():
     ok = ExactGPRegressor(kernel=RbfKernel(), max_iter=200).fit(X, y).info()
     assert ok.get("converged") is True
     assert ok["projected_gradient"] <= ok["pgtol"] or ok["optimizer_success"]
+
+
+def test_projected_gradient_clips_components_at_an_active_bound():
+    from tcp.stages.regressor import projected_gradient_norm
+
+    # x0 at its lower bound with an ascending gradient, x1 at its upper bound with a descending one: both
+    # leave the box, so only the free x2 counts
+    assert projected_gradient_norm([0.0, 1.0, 5.0], [2.0, -3.0, 0.5], [(0, 10), (None, 1), (None, None)]) == 0.5
+    assert projected_gradient_norm([0.0, 1.0, 5.0], [2.0, -3.0, 0.5]) == 3.0
+    # near a bound the step to it is the limit
+    assert projected_gradient_norm([0.1], [2.0], [(0.0, None)]) == pytest.approx(0.1)
+    assert projected_gradient_norm([0.1], [-2.0], [(0.0, None)]) == 2.0
+    with pytest.raises(ValueError, match="same length"):
+        projected_gradient_norm([0.0, 1.0], [1.0])
+
+
+def test_projected_gradient_agrees_with_scipy_at_a_bounded_optimum():
+    from scipy.optimize import minimize
+
+    from tcp.stages.regressor import optimiser_status
+
+    c = np.array([-1.0, 2.0])
+    bounds = [(0.0, None), (None, None)]
+    res = minimize(lambda x: (float(((x - c) ** 2).sum()), 2 * (x - c)), np.array([3.0, 0.0]), jac=True,
+                   method="L-BFGS-B", bounds=bounds, options={"gtol": 1e-8})
+    st = optimiser_status(res, 1e-8, bounds)
+    assert np.abs(res.jac).max() == pytest.approx(2.0)  # the raw gradient is not small at the bound ...
+    assert st["projected_gradient"] <= 1e-8 and st["converged"] and st["optimizer_success"]  # ... its projection is
+
+
+def test_a_line_search_stop_at_the_optimum_counts_as_converged():
+    from types import SimpleNamespace
+
+    from tcp.stages.regressor import optimiser_status
+
+    res = SimpleNamespace(x=np.zeros(2), jac=np.array([1e-9, -2e-9]), success=False, status=2,
+                          message="ABNORMAL_TERMINATION_IN_LNSRCH")
+    st = optimiser_status(res, 1e-6)
+    assert st["converged"] is True and st["optimizer_success"] is False
+    assert st["projected_gradient"] == pytest.approx(2e-9)
+    res.jac = np.array([1e-3, 0.0])
+    assert optimiser_status(res, 1e-6)["converged"] is False
+
+
+def test_status_survives_the_state_the_fit_cache_and_reaches_the_report(tmp_path):
+    from tcp import report
+    from tcp.experiment import gp_metrics
+    from tcp.model import FitCache, GatedModel
+
+    X, y = make_data()
+    reg = ExactGPRegressor(kernel=RbfKernel(), max_iter=2).fit(X, y)
+    keys = ("converged", "optimizer_success", "optimizer_status", "optimizer_message", "projected_gradient", "pgtol")
+    back = ExactGPRegressor.from_state(reg.get_state()).info()
+    assert {k: back[k] for k in keys} == {k: reg.info()[k] for k in keys}
+
+    cache = FitCache(tmp_path / "fits", {"_target_": "tcp.stages.regressor.ExactGPRegressor", "max_iter": 2})
+    model = GatedModel(lambda: ExactGPRegressor(kernel=RbfKernel(), max_iter=2), gated=False, fit_cache=cache)
+    model.fit(X, y, np.zeros(len(y), dtype=bool))
+    again = GatedModel(lambda: ExactGPRegressor(kernel=RbfKernel(), max_iter=2), gated=False, fit_cache=cache)
+    again.fit(X, y, np.zeros(len(y), dtype=bool))
+    assert again.fit_cache_hits == ["pooled"]
+    info = again.info()
+    assert info["pooled.converged"] is False
+    lines = report.fit_warnings(info)
+    assert len(lines) == 1 and "pooled" in lines[0] and info["pooled.optimizer_message"] in lines[0]
+    assert f"{info['pooled.projected_gradient']:.3g}" in lines[0]
+    assert gp_metrics(info)["gp.pooled.converged"] == 0.0
+
+    loaded = GatedModel.load(again.save(tmp_path / "model.npz"))
+    assert loaded.info()["pooled.converged"] is False
+
+
+def test_fit_warnings_name_only_the_unconverged():
+    from tcp import report
+
+    info = {"pooled.converged": True, "uniform.converged": False, "uniform.optimizer_message": "STOP: LIMIT",
+            "uniform.projected_gradient": 0.25, "uniform.pgtol": 1e-6, "uniform.iterations": 2,
+            "non_uniform.elbo_per_sample": -1.0}  # an SVGP records no converged flag
+    lines = report.fit_warnings(info)
+    assert lines == ["warning: the uniform GP's hyperparameter fit did not converge: STOP: LIMIT (projected "
+                     "gradient 0.25 > pgtol 1e-06, 2 iterations); raise regressor.max_iter or check the features"]
+    assert report.fit_warnings({"pooled.converged": True}) == []

@@ -129,6 +129,12 @@ def descriptor_fit_line(descriptor, fit: dict) -> str:
     return f"descriptor {name} fitted on the training split {where}{', '.join(parts)}); {fit['time_s']:.1f} s here"
 
 
+def gp_metrics(model_info: dict) -> dict:
+    """The numeric entries of :meth:`tcp.model.GatedModel.info` as ``gp.<name>`` metrics (booleans as
+    1.0 / 0.0: ``gp.pooled.converged``, ``gp.uniform.converged``, ...)."""
+    return {f"gp.{k}": float(v) for k, v in model_info.items() if isinstance(v, (int, float))}
+
+
 def stage_tags(cfg) -> dict:
     tags = {f"stage.{k}": str(cfg[k]["_target_"]).rsplit(".", 1)[-1] for k in STAGE_KINDS + ("regressor",)}
     kernel = cfg.regressor.get("kernel")
@@ -205,6 +211,9 @@ def _run(cfg, tr) -> float:
     text += f"\n\nframes skipped: {sum(skipped.values())} {dict(skipped) if skipped else ''}"
     if model.fallbacks:
         text += f"\nclass fallbacks to the pooled GP: {model.fallbacks}"
+    fit_warnings = report.fit_warnings(model.info())
+    for line in fit_warnings:
+        text += "\n" + line
     if descriptor_fit is not None:
         text += "\n" + descriptor_fit_line(stages["descriptor"], descriptor_fit)
     print(text, flush=True)
@@ -240,14 +249,14 @@ def _run(cfg, tr) -> float:
                                   title=f"TNUD-gated GP, CD_gate={cd_gate}" if tnud.enabled else "pooled GP")
     run_report = {"skipped": skipped, "descriptor_notes": samples.report["notes"], "cache": samples.report["cache"],
                   "runs": samples.report["runs"], "fallbacks": model.fallbacks, "regressors": model.info(),
-                  "fit_cache_hits": model.fit_cache_hits}
+                  "fit_cache_hits": model.fit_cache_hits, "fit_warnings": fit_warnings}
     if descriptor_fit is not None:
         run_report["descriptor_fit"] = descriptor_fit
     (out / "report.json").write_text(json.dumps(run_report, indent=1, default=str))
 
     tr.set_tags(provenance(fingerprint_runs(run_paths)))
     tr.log_metrics({k: float(v) for k, v in metrics.items()})
-    tr.log_metrics({f"gp.{k}": float(v) for k, v in model.info().items() if isinstance(v, (int, float))})
+    tr.log_metrics(gp_metrics(model.info()))
     tr.log_table(predictions, "predictions.csv")
     tr.log_dict(run_report, "report.json")
     tr.log_text(text, "tables.txt")

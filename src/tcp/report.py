@@ -39,6 +39,25 @@ def thesis_tables(metrics: dict, cd_gate, tnud_enabled: bool) -> str:
     return "\n".join(lines)
 
 
+def fit_warnings(model_info: dict) -> list[str]:
+    """One line per regressor whose optimiser did not converge (``<name>.converged`` false in a
+    :meth:`tcp.model.GatedModel.info`), naming its message, projected gradient and iterations.
+
+    A regressor that records no ``converged`` (the SVGP: a fixed epoch budget) gets no line."""
+    lines = []
+    names = sorted({k.rsplit(".", 1)[0] for k in model_info if k.endswith(".converged")})
+    for name in names:
+        if model_info[f"{name}.converged"]:
+            continue
+        pg, tol = model_info.get(f"{name}.projected_gradient"), model_info.get(f"{name}.pgtol")
+        pg = f"{pg:.3g}" if isinstance(pg, (int, float)) else "?"
+        message = model_info.get(f"{name}.optimizer_message", "?")
+        iterations = model_info.get(f"{name}.iterations", "?")
+        lines.append(f"warning: the {name} GP's hyperparameter fit did not converge: {message} (projected gradient "
+                     f"{pg} > pgtol {tol}, {iterations} iterations); raise regressor.max_iter or check the features")
+    return lines
+
+
 def tnud_detection_table(rows: list[dict]) -> str:
     lines = ["TNUD against the simulator's ground truth (artifact inside the ROI), all samples",
              f"  {'CD_gate':>8s}{'non-uniform':>13s}{'precision':>11s}{'recall':>9s}"]

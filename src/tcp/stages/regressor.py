@@ -776,6 +776,60 @@ def _kernel_info(kernel, covar_module) -> dict:
     return out
 
 
+def projected_gradient_norm(x, g, bounds=None) -> float:
+    """Infinity norm of the projected gradient, the quantity L-BFGS-B compares with its ``pgtol``.
+
+    A component whose variable sits at a bound and whose descent direction leaves the box is clipped
+    to the distance to that bound (Byrd, Lu, Nocedal & Zhu 1995; ``projgr`` of the Fortran code): with
+    no bound active the projected gradient is the gradient.
+
+    Parameters
+    ----------
+    x, g : (p,) array_like of float
+        The point and the gradient of the minimised function there.
+    bounds : sequence of (low, high), optional
+        Per variable; ``None`` (or an infinite value) for an open side.
+
+    Returns
+    -------
+    float
+    """
+    x = np.asarray(x, dtype=np.float64).reshape(-1)
+    pg = np.asarray(g, dtype=np.float64).reshape(-1).copy()
+    if x.shape != pg.shape:
+        raise ValueError(f"x and g must have the same length, got {x.shape[0]} and {pg.shape[0]}")
+    if bounds is not None:
+        for i, (low, high) in enumerate(bounds):
+            if pg[i] < 0 and high is not None and np.isfinite(high):
+                pg[i] = max(x[i] - high, pg[i])
+            elif pg[i] > 0 and low is not None and np.isfinite(low):
+                pg[i] = min(x[i] - low, pg[i])
+    return float(np.abs(pg).max()) if pg.size else 0.0
+
+
+def optimiser_status(res, pgtol: float, bounds=None) -> dict:
+    """What a SciPy L-BFGS-B result says about its end, as scalars to log.
+
+    L-BFGS-B often stops with ``ABNORMAL_TERMINATION_IN_LNSRCH`` at the optimum itself (the line search
+    cannot improve on a point whose gradient is at rounding level), so ``converged`` is ``success`` *or*
+    a projected gradient within ``pgtol``; an iteration or evaluation limit, or a failed line search away
+    from a stationary point, gives ``converged=False``.
+
+    Returns
+    -------
+    dict
+        converged (bool), optimizer_success (bool), optimizer_status (int, SciPy's code),
+        optimizer_message (str), projected_gradient (float, infinity norm, at ``res.x``), pgtol (float).
+    """
+    message = res.message.decode() if isinstance(res.message, bytes) else str(res.message)
+    jac = getattr(res, "jac", None)
+    pg = projected_gradient_norm(res.x, jac, bounds) if jac is not None else float("nan")
+    success = bool(res.success)
+    return {"converged": bool(success or pg <= pgtol), "optimizer_success": success,
+            "optimizer_status": int(res.status), "optimizer_message": message,
+            "projected_gradient": pg, "pgtol": float(pgtol)}
+
+
 def _kernel_forward(covar_module, x1, x2=None, diag=False):
     """Dense ``k(x1, x2)`` (or its diagonal) straight from the GPyTorch kernel's ``forward``, bypassing the
     lazy ``__call__`` machinery (about 0.4 ms per call at one test point)."""
@@ -828,6 +882,8 @@ class ExactGPRegressor:
     """
 
     OPTIMIZERS = ("lbfgs",)
+    PGTOL = 1e-6
+    """L-BFGS-B's tolerance on the projected gradient (infinity norm) of ``-LML / n``."""
 
     def __init__(
         self,
@@ -936,11 +992,11 @@ class ExactGPRegressor:
         iterations = evaluations = 0
         for start in starts:
             self._set_hypers(model, likelihood, start)
-            lml, its, evals = self._optimise(model, likelihood, Xs, ys)
+            lml, its, evals, status = self._optimise(model, likelihood, Xs, ys)
             iterations += its
             evaluations += evals
             if math.isfinite(lml) and (best is None or lml > best[0]):
-                best = (lml, {k: v.detach().clone() for k, v in model.state_dict().items()})
+                best = (lml, {k: v.detach().clone() for k, v in model.state_dict().items()}, status)
         if best is None:
             raise RuntimeError("exact GP: the marginal likelihood was not finite at any start")
         model.load_state_dict(best[1])
@@ -953,7 +1009,7 @@ class ExactGPRegressor:
         self._info.update(lml=float(best[0]), n_train=n, n_features=d, max_cholesky_size=self.max_cholesky_size,
                           iterations=iterations, evaluations=evaluations, optimise_seconds=t_opt,
                           fit_seconds=time.perf_counter() - t0,
-                          target_transform=self.target_transform, **cache)
+                          target_transform=self.target_transform, **best[2], **cache)
         return self
 
     def _standardised(self):
@@ -994,7 +1050,8 @@ class ExactGPRegressor:
 
     def _optimise(self, model, likelihood, Xs, ys):
         """Maximise the LML in the raw (unconstrained) hyperparameters by L-BFGS-B (SciPy, the optimiser
-        scikit-learn uses). Returns ``(lml, iterations, evaluations)``.
+        scikit-learn uses). Returns ``(lml, iterations, evaluations, status)``, ``status`` from
+        :func:`optimiser_status`.
 
         ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
         imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class."""
@@ -1029,7 +1086,7 @@ class ExactGPRegressor:
 
         x0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
         res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
-                       options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": 1e-6,
+                       options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": self.PGTOL,
                                 "ftol": 1e-10, "maxcor": 20})
         x = np.asarray(res.x, dtype=np.float64)
         assign(x)
@@ -1038,7 +1095,7 @@ class ExactGPRegressor:
         else:
             with torch.no_grad():
                 lml = float(self._lml(model, likelihood, Xs, ys, distances))
-        return lml, int(res.nit), int(res.nfev)
+        return lml, int(res.nit), int(res.nfev), optimiser_status(res, self.PGTOL)
 
     @torch.no_grad()
     def _cache_posterior(self, Xs, ys) -> dict:
@@ -1162,7 +1219,10 @@ class ExactGPRegressor:
         (standardised units), rq_alpha (rational quadratic only), lml (total exact log marginal
         likelihood of the standardised training targets at the optimum, nats, not per sample), n_train,
         n_features, max_cholesky_size, iterations, optimise_seconds, fit_seconds, target_transform,
-        jitter (absolute, added to the diagonal of the cached factor) and jitter_escalations."""
+        jitter (absolute, added to the diagonal of the cached factor) and jitter_escalations; and the
+        optimiser's end at the kept start (:func:`optimiser_status`): converged, optimizer_success,
+        optimizer_status, optimizer_message, projected_gradient and pgtol. A model saved before these
+        were recorded has none of them."""
         self._require_fitted()
         return dict(self._info)
 
@@ -1345,7 +1405,7 @@ class SvgpRegressor:
         elbo = gpytorch.mlls.VariationalELBO(likelihood, model, num_data=n)
         batch = min(self.batch_size, n)
         steps = 0
-        epoch_elbo = float("nan")
+        epoch_elbo = previous_elbo = float("nan")
         epochs = range(self.epochs)
         if self.progress:
             from tqdm.auto import tqdm
@@ -1367,14 +1427,14 @@ class SvgpRegressor:
                     adam.step()
                     total += float(loss.detach()) * idx.shape[0]
                     steps += 1
-                epoch_elbo = -total / n
+                previous_elbo, epoch_elbo = epoch_elbo, -total / n
                 if not math.isfinite(epoch_elbo):
                     raise RuntimeError(f"SVGP: the ELBO became non-finite after {steps} steps; lower lr / ngd_lr")
         model.eval()
         likelihood.eval()
         self._model, self._likelihood = model, likelihood
         self._info = self._hyper_info()
-        self._info.update(elbo_per_sample=epoch_elbo, n_train=n, n_features=d, num_inducing=m, steps=steps,
+        self._info.update(elbo_per_sample=epoch_elbo, elbo_last_change=epoch_elbo - previous_elbo, n_train=n, n_features=d, num_inducing=m, steps=steps,
                           fit_seconds=time.perf_counter() - t0, target_transform=self.target_transform)
         return self
 
@@ -1413,7 +1473,11 @@ class SvgpRegressor:
 
     def info(self) -> dict:
         """Scalars to log: kernel, outputscale, lengthscale, noise (standardised units), elbo_per_sample
-        (last epoch's mean minibatch ELBO), n_train, n_features, num_inducing, steps, fit_seconds."""
+        (last epoch's mean minibatch ELBO), elbo_last_change (its change over the last epoch; NaN after
+        one epoch), n_train, n_features, num_inducing, steps, fit_seconds.
+
+        The SVGP runs a fixed budget of ``epochs`` with no stopping test, so it reports no ``converged``
+        flag: ``elbo_last_change`` shows whether the ELBO was still moving."""
         self._require_fitted()
         return dict(self._info)
 

@@ -44,7 +44,6 @@ def _bag_folder(root: Path) -> Path:
     return root
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 8: the run-log fingerprint hashes image names and sizes only")
 @pytest.mark.parametrize("changed", ["images/000001.jpg", "truth/frames.csv"])
 def test_rerecorded_run_of_the_same_sizes_gets_a_new_fingerprint(tmp_path, changed):
     from tcp.data.sources import fingerprint_runs
@@ -55,7 +54,6 @@ def test_rerecorded_run_of_the_same_sizes_gets_a_new_fingerprint(tmp_path, chang
     assert fingerprint_runs([run]) != before
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 8: the bag fingerprint hashes file names and sizes only")
 def test_rerecorded_bag_of_the_same_size_gets_a_new_fingerprint(tmp_path):
     from tcp.data.sources import fingerprint_runs
 
@@ -65,7 +63,6 @@ def test_rerecorded_bag_of_the_same_size_gets_a_new_fingerprint(tmp_path):
     assert fingerprint_runs([bag]) != before
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 8: the bag frame cache key uses file names, sizes and mtimes")
 def test_bag_frame_cache_key_follows_content_with_the_mtime_put_back(tmp_path):
     from tcp.data.rosbag import _cache_key
 
@@ -144,7 +141,6 @@ def test_editing_compare_or_a_comment_leaves_every_cache_valid(keys_after_edits)
     assert k["comment"] == k["start"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 8: cache keys do not follow the source of the code they depend on")
 def test_a_code_change_that_alters_results_changes_its_caches_keys_only(keys_after_edits):
     k = keys_after_edits
     assert k["regressor"]["fit"] != k["comment"]["fit"]
@@ -153,3 +149,205 @@ def test_a_code_change_that_alters_results_changes_its_caches_keys_only(keys_aft
     assert k["roi"]["fit"] == k["regressor"]["fit"] and k["roi"]["sim"] == k["regressor"]["sim"]
     assert k["render"]["sim"] != k["roi"]["sim"]
     assert k["render"]["fit"] == k["roi"]["fit"]
+
+
+# ---- the module sets --------------------------------------------------------------------------------
+
+def _top_level_tcp_imports(path: Path) -> set:
+    """The tcp modules a source file imports at module level (``from tcp.x import y`` -> ``tcp.x`` or, for
+    ``from tcp.stages import StageSpec``, the package's own ``tcp.stages.__init__``)."""
+    import ast
+    import importlib.util
+
+    out = set()
+    for node in ast.parse(path.read_text()).body:
+        names = []
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        for n in names:
+            if n == "tcp" or n.startswith("tcp."):
+                spec = importlib.util.find_spec(n)
+                out.add(n + ".__init__" if spec.submodule_search_locations and n != "tcp" else n)
+    return out
+
+
+def BUILT_IN_STAGES():
+    """The default stages' classes (what feature_modules reads of a built stage is its class)."""
+    from tcp.stages.descriptor import Sfta
+    from tcp.stages.motion import AmplitudeDistance
+    from tcp.stages.roi import WheelTrackRoi
+    from tcp.stages.tnud import ContrastDistanceTnud
+
+    return {"roi": WheelTrackRoi, "tnud": ContrastDistanceTnud, "descriptor": Sfta, "motion": AmplitudeDistance}
+
+
+# tcp: __version__ only; tcp.errors: messages only; tcp.data.sources: the cache root, keys and read_run's
+# dispatch (the reading itself is tcp.data.runlog's and tcp.data.rosbag's)
+NOT_RESULTS = {"tcp", "tcp.errors", "tcp.data.sources"}
+
+
+@pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES"])
+def test_each_module_set_holds_what_its_modules_import(name):
+    from tcp import cachekey
+
+    modules = {m for m in getattr(cachekey, name) if ":" not in m}
+    for m in modules:
+        (path,) = cachekey.module_files(m)
+        missing = _top_level_tcp_imports(path) - modules - NOT_RESULTS
+        assert not missing, f"{name}: {m} imports {sorted(missing)}"
+
+
+def test_readme_compare_and_figures_are_in_no_cache_key():
+    from tcp import cachekey
+
+    stages = BUILT_IN_STAGES()
+    sets = [cachekey.SIM_MODULES, cachekey.feature_modules(stages), cachekey.fit_modules({}),
+            cachekey.BAG_FRAME_MODULES]
+    files = {f.resolve() for s in sets for m in s for f in cachekey.module_files(m.partition(":")[0])}
+    src = REPO / "src" / "tcp"
+    for never in (REPO / "README.md", src / "compare.py", src / "figures.py", src / "report.py", src / "cli.py",
+                  src / "experiment.py", src / "serving.py", src / "predict.py"):
+        assert never.resolve() not in files
+    assert (src / "stages" / "regressor.py").resolve() in files and (src / "sim" / "render.py").resolve() in files
+
+
+def test_a_plugin_stage_brings_its_whole_package(tmp_path, monkeypatch):
+    from tcp import cachekey
+
+    pkg = tmp_path / "myplug"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "stage.py").write_text("from myplug.helper import f\nclass Descriptor:\n    pass\n")
+    (pkg / "helper.py").write_text("def f(x):\n    return x + 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from myplug.stage import Descriptor
+
+    from tcp.stages.roi import WheelTrackRoi
+    stages = {**BUILT_IN_STAGES(), "descriptor": Descriptor}
+    mods = cachekey.feature_modules(stages)
+    assert "myplug" in mods
+    assert cachekey.stage_module(WheelTrackRoi) == "tcp.stages.roi"
+    assert cachekey.target_module("myplug.kernels.Linear") == "myplug"
+    assert cachekey.fit_modules({"_target_": "tcp.stages.regressor.ExactGPRegressor",
+                                 "kernel": {"_target_": "myplug.kernels.Linear"}}) == tuple(sorted(
+        set(cachekey.FIT_MODULES) | {"myplug", "tcp.stages.regressor"}))
+    before = cachekey.source_hash(mods)
+    (pkg / "helper.py").write_text("def f(x):\n    return x + 2\n")  # a helper the stage imports
+    assert cachekey.source_hash(mods) != before
+
+
+def test_source_hash_ignores_comments_and_docstrings_and_names_one_definition(tmp_path, monkeypatch):
+    from tcp import cachekey
+
+    (tmp_path / "mymod.py").write_text('"""Doc."""\nA = 1\n\ndef f(x):\n    """Doc."""\n    return x + A\n\ndef g():\n    return 0\n')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    whole, f_only = cachekey.source_hash(["mymod"]), cachekey.source_hash(["mymod:f"])
+    (tmp_path / "mymod.py").write_text('"""Other doc."""\n# a comment\nA = 1\n\n\ndef f(x):  # same\n    return x + A\n\ndef g():\n    return 0\n')
+    assert cachekey.source_hash(["mymod"]) == whole and cachekey.source_hash(["mymod:f"]) == f_only
+    (tmp_path / "mymod.py").write_text('A = 1\n\ndef f(x):\n    return x + A\n\ndef g():\n    return 1\n')
+    assert cachekey.source_hash(["mymod"]) != whole
+    assert cachekey.source_hash(["mymod:f"]) == f_only  # g changed, f did not
+    with pytest.raises(ValueError, match="no top-level 'h'"):
+        cachekey.source_hash(["mymod:h"])
+    with pytest.raises(ValueError, match="not installed"):
+        cachekey.source_hash(["no_such_module_xyz"])
+
+
+# ---- content digests ---------------------------------------------------------------------------------
+
+@pytest.fixture
+def counted(monkeypatch):
+    """Count the files actually read and hashed; start with an empty in-process memo."""
+    from tcp import cachekey
+
+    calls = []
+    real = cachekey._hash_file
+    monkeypatch.setattr(cachekey, "_hash_file", lambda p: calls.append(Path(p).name) or real(p))
+    monkeypatch.setattr(cachekey, "_MEMO", {})
+    return calls
+
+
+def test_each_file_is_hashed_once_across_processes(tmp_path, counted, monkeypatch):
+    import hashlib
+
+    from tcp import cachekey
+
+    run = _run_folder(tmp_path / "run_000")
+    index = tmp_path / "index"
+    files = cachekey.tree_files(run)
+    assert [f.relative_to(run).as_posix() for f in files] == [
+        "frames.csv", "images/000000.jpg", "images/000001.jpg", "imu.csv", "run.yaml", "truth/frames.csv"]
+    d = cachekey.file_digests(files, index)
+    assert d[run / "run.yaml"] == hashlib.sha256(b"name: r0\n").hexdigest()
+    assert len(counted) == 6
+    cachekey.file_digests(files, index)
+    assert len(counted) == 6  # this process remembers
+    monkeypatch.setattr(cachekey, "_MEMO", {})  # a new process: the on-disk index remembers
+    assert cachekey.file_digests(files, index) == d
+    assert len(counted) == 6
+    assert len(list((index / cachekey.INDEX_FOLDER).glob("*.json"))) == 3  # one per folder
+    (run / "imu.csv").write_text("t,az\n0.0,1.0\n0.1,1.0\n")  # rewritten, same content: hashed again, same digest
+    assert cachekey.file_digests(files, index) == d
+    assert counted[6:] == ["imu.csv"]
+
+
+def test_a_changed_inode_or_mtime_or_restored_mtime_is_seen(tmp_path, counted):
+    from tcp import cachekey
+
+    index = tmp_path / "index"
+    f = tmp_path / "a.bin"
+    f.write_bytes(b"x" * 1000)
+    first = cachekey.file_digest(f, index)
+    g = tmp_path / "b.bin"
+    g.write_bytes(b"y" * 1000)
+    os.replace(g, f)  # a new inode (a re-recorded file moved in)
+    assert cachekey.file_digest(f, index) != first
+    second = cachekey.file_digest(f, index)
+    st = f.stat()
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # touched: hashed again, same digest
+    n = len(counted)
+    assert cachekey.file_digest(f, index) == second and len(counted) == n + 1
+    _flip_byte(f, keep_mtime=True)  # edited in place, size and mtime put back: the ctime moved
+    assert cachekey.file_digest(f, index) != second
+
+
+def test_a_damaged_index_costs_a_rehash_not_a_wrong_digest(tmp_path, counted, monkeypatch):
+    from tcp import cachekey
+
+    index = tmp_path / "index"
+    f = tmp_path / "a.bin"
+    f.write_bytes(b"data")
+    good = cachekey.file_digest(f, index)
+    (ipath,) = (index / cachekey.INDEX_FOLDER).glob("*.json")
+    for text in ("{not json", "[]", json.dumps({"version": 1, "folder": str(tmp_path.resolve()),
+                                                "files": {"a.bin": [1, 2, 3, 4, "bad"]}})):
+        ipath.write_text(text)
+        monkeypatch.setattr(cachekey, "_MEMO", {})
+        assert cachekey.file_digest(f, index) == good
+    # an entry whose stamp matches is trusted: a forged digest is the documented limit of the memo
+    assert len(counted) == 4
+
+
+def test_an_unreadable_file_is_an_input_error_naming_it(tmp_path):
+    from tcp import cachekey
+    from tcp.errors import InputError
+
+    with pytest.raises(InputError, match="missing.jpg"):
+        cachekey.file_digest(tmp_path / "missing.jpg", tmp_path / "index")
+
+
+def test_fingerprint_ignores_hidden_files_and_follows_renames_inside(tmp_path):
+    from tcp.data.sources import fingerprint_runs
+
+    run = _run_folder(tmp_path / "run_000")
+    fp = fingerprint_runs([run])
+    (run / ".DS_Store").write_bytes(b"junk")
+    assert fingerprint_runs([run]) == fp
+    moved = tmp_path / "elsewhere" / "run_000"
+    moved.parent.mkdir()
+    run.rename(moved)
+    assert fingerprint_runs([moved]) == fp  # the content, not the location
+    (moved / "images" / "000001.jpg").rename(moved / "images" / "000002.jpg")
+    assert fingerprint_runs([moved]) != fp

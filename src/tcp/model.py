@@ -334,7 +334,12 @@ class FitCache:
 
     def __init__(self, root, config: dict):
         self.root = Path(root)
-        self._config = json.dumps({"format": FORMAT, "tcp": tcp.__version__, "config": config}, sort_keys=True, default=str)
+        from tcp.cachekey import FIT_LIBRARIES, code_key, fit_modules
+
+        # the code a fit depends on (the regressors, the state encoding, a plugin regressor's package, the
+        # numerical libraries), not tcp.__version__, which an editable install never changes
+        code = code_key(fit_modules(config), FIT_LIBRARIES)
+        self._config = json.dumps({"format": FORMAT, "code": code, "config": config}, sort_keys=True, default=str)
 
     def key(self, X, y) -> str:
         import hashlib

@@ -313,7 +313,16 @@ def _per_run_key(stages, stage_cfgs, pairing_cfg) -> dict:
     ``colour`` only, so changing the network's options does not recompute an image."""
     desc = stages["descriptor"]
     descriptor = {"trainable_patches": True, "colour": bool(desc.colour)} if _awaits_fit(desc) else stage_cfgs["descriptor"]
-    return {"version": CACHE_VERSION, **_upstream_configs(stages, stage_cfgs, pairing_cfg), "descriptor": descriptor}
+    return {"version": CACHE_VERSION, **_upstream_configs(stages, stage_cfgs, pairing_cfg), "descriptor": descriptor,
+            "code": _feature_code(stages)}
+
+
+def _feature_code(stages) -> dict:
+    """The code the per-run outputs depend on (:func:`tcp.cachekey.feature_modules`: the configured
+    stages' modules, a plugin's whole package, pairing, the frame loop, run-log and bag reading)."""
+    from tcp.cachekey import FEATURE_LIBRARIES, code_key, feature_modules
+
+    return code_key(feature_modules(stages), FEATURE_LIBRARIES)
 
 
 def _form_samples(per_run, stages, combine, report) -> Samples:
@@ -435,6 +444,7 @@ def trained_cache_key(stages, stage_cfgs, pairing_cfg, data_fingerprint, split_c
         "descriptor_version": str(getattr(desc, "version", "")),
         "split": split_cfg,
         "train": train_membership_hash(samples, train),
+        "code": _feature_code(stages),
     })
 
 

@@ -467,10 +467,15 @@ def _bag_files(path: Path):
 
 
 def _cache_key(path: Path, side_path: Path, image_topic: str) -> str:
+    """Key of a bag's extracted frames: the bag's path and full content (:func:`tcp.cachekey.files_hash`),
+    the image topic, the side file, and the bag reader's code."""
+    import json
+
+    from tcp.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, code_key, files_hash
+
     h = hashlib.sha256(f"{CACHE_VERSION}|{path.resolve()}|{image_topic}".encode())
-    for p in _bag_files(path):
-        st = p.stat()
-        h.update(f"|{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+    h.update(json.dumps(code_key(BAG_FRAME_MODULES, BAG_FRAME_LIBRARIES), sort_keys=True).encode())
+    h.update(f"|{files_hash(_bag_files(path))}".encode())
     if side_path.is_file():
         h.update(side_path.read_bytes())
     return h.hexdigest()[:16]

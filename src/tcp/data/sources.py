@@ -49,11 +49,15 @@ def sim_config(data_cfg):
 
 
 def sim_cache_key(cfg, robot=None) -> str:
+    """Key of a simulated data set: the simulator config, the robot, and the simulator's code
+    (:data:`tcp.cachekey.SIM_MODULES` and the libraries it renders with)."""
+    from tcp.cachekey import SIM_LIBRARIES, SIM_MODULES, code_key
     from tcp.geometry import RobotGeometry
     from tcp.sim import SIM_VERSION
 
     robot = robot or RobotGeometry()
-    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **dataclasses.asdict(cfg)}, sort_keys=True, default=str)
+    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **dataclasses.asdict(cfg),
+                       "code": code_key(SIM_MODULES, SIM_LIBRARIES)}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -197,27 +201,23 @@ def _bag_files(root: Path) -> list[Path]:
 
 
 def fingerprint_runs(runs, bag=None) -> str:
-    """A content fingerprint of run logs (metadata, tables, image names and sizes) and bags (file names and
-    sizes, their YAML files, and the ``data.bag`` options they are read with)."""
+    """A content fingerprint of run logs and bags: the full-content SHA-256 of every file of a run-log
+    folder (``run.yaml``, the tables, ``images/``, ``truth/``, ...; hidden names left out) with its path in
+    the folder, and of every file of a bag and its side files, with the ``data.bag`` options it is read
+    with. Digests are remembered by (size, mtime_ns, inode, ctime_ns) under the cache root
+    (:func:`tcp.cachekey.file_digests`), so each file is hashed once."""
+    from tcp.cachekey import files_hash, tree_files
+
     h = hashlib.sha256()
     for root in runs:
         options = bag_options(root, bag)
         root = Path(root)
         if is_bag(root):
-            for f in _bag_files(root):
-                h.update(f"{f.name}:{f.stat().st_size}".encode())
-                if f.suffix == ".yaml":
-                    h.update(f.read_bytes())
+            h.update(f"bag:{files_hash(_bag_files(root))}\n".encode())
             if options:
                 h.update(json.dumps(options, sort_keys=True, default=str).encode())
             continue
-        for name in ("run.yaml", "frames.csv", "imu.csv", "wheels.csv", "odometry.csv"):
-            f = root / name
-            if f.is_file():
-                h.update(name.encode())
-                h.update(f.read_bytes())
-        img = root / "images"
-        if img.is_dir():
-            for f in sorted(img.iterdir()):
-                h.update(f"{f.name}:{f.stat().st_size}".encode())
+        if not root.is_dir():
+            raise InputError(root, "run-log folder not found")
+        h.update(f"run:{files_hash(tree_files(root), root=root)}\n".encode())
     return h.hexdigest()[:16]

@@ -1,0 +1,376 @@
+"""What cache keys are made of: the code a cache depends on, and the full content of the files it reads.
+
+Two things make a cached result stale: its inputs changed, or the code that computed it did. So every
+cache key holds
+
+* :func:`source_hash` of the modules that cache depends on (``SIM_MODULES``, :func:`feature_modules`,
+  :func:`fit_modules`, ``BAG_FRAME_MODULES``), never of the whole package: editing the README, the
+  comparison tool or the figures leaves every cache valid. A module is hashed as its syntax tree without
+  docstrings (``ast.dump``), so comments, docstrings and formatting do not count; a name
+  ``"pkg.mod:Name"`` hashes only that top-level definition. :func:`library_versions` adds the versions
+  of the libraries that compute the result (numpy, OpenCV, torch, ...).
+* :func:`file_digest` (:func:`file_digests`) of its inputs: the SHA-256 of each file's full content,
+  remembered by the file's (size, mtime_ns, inode, ctime_ns) in this process and in a small index under
+  the cache root (``<cache>/digests/``, one JSON file per folder, written atomically), so each file is
+  read and hashed once. A file rewritten in place changes its mtime and its ctime; restoring the mtime
+  with ``os.utime`` still changes the ctime (which no user call can set back), so it is hashed again.
+  What is *not* seen: a change that keeps all four (a filesystem that does not keep them, or a
+  raw-device edit).
+
+This module imports only the standard library (and :mod:`tcp.errors`, the cache root lazily).
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import importlib.util
+import json
+import os
+import tempfile
+from pathlib import Path
+
+INDEX_FOLDER = "digests"
+INDEX_VERSION = 1
+_CHUNK = 1 << 20
+
+SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.dynamics", "tcp.sim.render", "tcp.sim.simulate",
+               "tcp.sim.terrain", "tcp.sim.truth", "tcp.camera", "tcp.geometry", "tcp.data.runlog", "tcp.data.io")
+"""What simulated run logs depend on: the simulator (not :mod:`tcp.sim.stats`, which only reads), the
+camera, the robot geometry and the run-log writer."""
+SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
+
+FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.descriptor",
+                   "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
+                   "tcp.data.io", "tcp.camera", "tcp.color", "tcp.geometry")
+"""What the per-run features depend on besides the configured stages' own modules: the built-in stages,
+the per-frame loop, pairing, and reading run logs and bags."""
+FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
+
+FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.model:_encode", "tcp.model:_decode", "tcp.model:_ARRAY_TAG",
+               "tcp.model:_META_KEY")
+"""What a cached fit depends on: the regressors and the encoding of their state in a fit-cache file."""
+FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
+
+BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.data.io", "tcp.camera",
+                     "tcp.geometry")
+"""What a bag's extracted frames depend on: the bag reader and the modules it imports."""
+BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
+
+
+# ---- code -----------------------------------------------------------------------------------------
+
+
+def stage_module(obj) -> str:
+    """The module set entry for a built stage (or any object): its own module inside tcp, else the
+    top-level package of the plugin that defines it (a plugin's stage may use any of its modules)."""
+    module = type(obj).__module__ if not isinstance(obj, type) else obj.__module__
+    return module if module == "tcp" or module.startswith("tcp.") else module.split(".")[0]
+
+
+def target_module(target: str) -> str:
+    """The module set entry for a config's ``_target_`` (``pkg.module.Name``), as :func:`stage_module`."""
+    module = str(target).rsplit(".", 1)[0]
+    return module if module.startswith("tcp.") else module.split(".")[0]
+
+
+def feature_modules(stages: dict) -> tuple:
+    """:data:`FEATURE_MODULES` and the modules of the built ``roi``, ``tnud``, ``descriptor`` and ``motion``
+    stages (:func:`stage_module`)."""
+    own = {stage_module(stages[k]) for k in ("roi", "tnud", "descriptor", "motion") if k in stages}
+    return tuple(sorted(set(FEATURE_MODULES) | own))
+
+
+def fit_modules(regressor_cfg: dict) -> tuple:
+    """:data:`FIT_MODULES` and the modules of the regressor's and its kernel's ``_target_`` (a plugin's)."""
+    out = set(FIT_MODULES)
+    for node in (regressor_cfg, (regressor_cfg or {}).get("kernel")):
+        if isinstance(node, dict) and node.get("_target_"):
+            out.add(target_module(node["_target_"]))
+    return tuple(sorted(out))
+
+
+def module_files(name: str) -> list[Path]:
+    """The source files of a module or package named ``a.b.c`` (a package: every ``.py`` under it),
+    found from the top-level package's location without importing any sub-module.
+
+    Raises
+    ------
+    ValueError
+        The module is not installed / has no source file.
+    """
+    top, *rest = name.split(".")
+    spec = importlib.util.find_spec(top)
+    if spec is None:
+        raise ValueError(f"cache key: module {name!r} is not installed")
+    if not spec.submodule_search_locations:
+        if rest or not spec.origin or not spec.origin.endswith(".py"):
+            raise ValueError(f"cache key: module {name!r} has no Python source file")
+        return [Path(spec.origin)]
+    for base in spec.submodule_search_locations:
+        p = Path(base).joinpath(*rest)
+        if p.is_dir():
+            return sorted(f for f in p.rglob("*.py") if "__pycache__" not in f.parts)
+        if p.with_name(p.name + ".py").is_file():
+            return [p.with_name(p.name + ".py")]
+    raise ValueError(f"cache key: module {name!r} has no source file under {list(spec.submodule_search_locations)}")
+
+
+def _strip_docstrings(tree: ast.AST) -> ast.AST:
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+                node.body = node.body[1:] or [ast.Pass()]
+    return tree
+
+
+def _defines(node: ast.stmt, name: str) -> bool:
+    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+        return node.name == name
+    if isinstance(node, ast.Assign):
+        return any(isinstance(t, ast.Name) and t.id == name for t in node.targets)
+    if isinstance(node, ast.AnnAssign):
+        return isinstance(node.target, ast.Name) and node.target.id == name
+    return False
+
+
+_CODE_DIGESTS: dict = {}  # (path, definition name or None) -> (stat stamp, digest), this process
+
+
+def _file_code_digest(path: Path, name: str | None = None) -> str:
+    """:func:`_code_digest`, remembered while the file's (size, mtime_ns, inode, ctime_ns) stay."""
+    stamp = tuple(_stamp(path.stat()))
+    hit = _CODE_DIGESTS.get((str(path), name))
+    if hit is not None and hit[0] == stamp:
+        return hit[1]
+    digest = _code_digest(path, name)
+    _CODE_DIGESTS[(str(path), name)] = (stamp, digest)
+    return digest
+
+
+def _code_digest(path: Path, name: str | None = None) -> str:
+    data = path.read_bytes()
+    try:
+        tree = _strip_docstrings(ast.parse(data, filename=str(path)))
+    except (SyntaxError, ValueError):
+        tree = None
+    if tree is None:  # not parseable: its bytes
+        if name is not None:
+            raise ValueError(f"cache key: {path} does not parse, cannot find {name!r} in it")
+        return hashlib.sha256(data).hexdigest()
+    if name is None:
+        return hashlib.sha256(ast.dump(tree).encode()).hexdigest()
+    nodes = [n for n in tree.body if _defines(n, name)]
+    if not nodes:
+        raise ValueError(f"cache key: {path} defines no top-level {name!r}")
+    return hashlib.sha256("\n".join(ast.dump(n) for n in nodes).encode()).hexdigest()
+
+
+def source_hash(modules) -> str:
+    """SHA-256 (hex, 16 characters) of the code of ``modules``: each a module (``tcp.data.pairing``), a
+    package (``tcp.sim``: all of its files), a package's own ``__init__`` (``tcp.sim.__init__``) or one
+    top-level definition (``tcp.model:_encode``). Comments, docstrings and formatting do not count.
+
+    Raises
+    ------
+    ValueError
+        A module is not installed, or a named definition is not in it.
+    """
+    h = hashlib.sha256()
+    for entry in sorted(set(modules)):
+        module, _, name = entry.partition(":")
+        h.update(f"{entry}\n".encode())
+        files = module_files(module)
+        base = files[0].parent if len(files) > 1 else None
+        for f in files:
+            rel = f.relative_to(base).as_posix() if base is not None else f.name
+            h.update(f"{rel}:{_file_code_digest(f, name or None)}\n".encode())
+    return h.hexdigest()[:16]
+
+
+_DISTRIBUTIONS: dict | None = None
+
+
+def library_versions(import_names) -> dict:
+    """``{import name: "dist==version, ..."}`` of the installed distributions providing each top-level
+    import name (``cv2`` -> ``opencv-python-headless==...``); ``"absent"`` where none is installed."""
+    import importlib.metadata as md
+
+    global _DISTRIBUTIONS
+    if _DISTRIBUTIONS is None:
+        _DISTRIBUTIONS = md.packages_distributions()
+    out = {}
+    for name in sorted(set(import_names)):
+        dists = sorted(set(_DISTRIBUTIONS.get(name, ())))
+        versions = []
+        for d in dists:
+            try:
+                versions.append(f"{d}=={md.version(d)}")
+            except md.PackageNotFoundError:
+                continue
+        out[name] = ", ".join(versions) or "absent"
+    return out
+
+
+def code_key(modules, libraries=()) -> dict:
+    """The code part of a cache key: ``{"source": source_hash(modules), "libraries": library_versions(...)}``."""
+    return {"source": source_hash(modules), "libraries": library_versions(libraries)}
+
+
+# ---- data -----------------------------------------------------------------------------------------
+
+
+_MEMO: dict = {}  # resolved path -> (stamp, sha256 hex), this process
+
+
+def _stamp(st: os.stat_result) -> list:
+    return [int(st.st_size), int(st.st_mtime_ns), int(st.st_ino), int(st.st_ctime_ns)]
+
+
+def _hash_file(path: Path) -> str:
+    """SHA-256 of a file's full content (read in 1 MiB chunks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(_CHUNK):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _index_root(index_root) -> Path:
+    if index_root is not None:
+        return Path(index_root)
+    from tcp.data.sources import cache_root
+
+    return cache_root()
+
+
+def _index_path(root: Path, folder: Path) -> Path:
+    return root / INDEX_FOLDER / f"{hashlib.sha256(str(folder).encode()).hexdigest()[:24]}.json"
+
+
+def _read_index(path: Path, folder: Path) -> dict:
+    """``{file name: [size, mtime_ns, ino, ctime_ns, digest]}`` from an index file; an unreadable,
+    foreign or malformed index (or entry) is ignored: it only costs hashing again."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(doc, dict) or doc.get("version") != INDEX_VERSION or doc.get("folder") != str(folder):
+        return {}
+    files = doc.get("files")
+    if not isinstance(files, dict):
+        return {}
+    out = {}
+    for name, e in files.items():
+        if (isinstance(e, list) and len(e) == 5 and all(isinstance(v, int) and not isinstance(v, bool) for v in e[:4])
+                and isinstance(e[4], str) and len(e[4]) == 64):
+            out[name] = e
+    return out
+
+
+def _write_index(path: Path, folder: Path, files: dict) -> None:
+    """Write the index atomically (temporary file in the same folder, then one rename), merged with what
+    another process wrote meanwhile. A failed write only costs hashing again next time."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        merged = {**_read_index(path, folder), **files}
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump({"version": INDEX_VERSION, "folder": str(folder), "files": merged}, f)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass
+
+
+def file_digests(paths, index_root=None) -> dict:
+    """Full-content SHA-256 (hex) of each file, each read and hashed only when its (size, mtime_ns,
+    inode, ctime_ns) is not in this process's memo nor in the on-disk index under ``index_root``
+    (default: the cache root).
+
+    Returns
+    -------
+    dict
+        ``Path`` (as given) -> hex digest.
+
+    Raises
+    ------
+    tcp.errors.InputError
+        A file cannot be read.
+    """
+    from tcp.errors import InputError
+
+    out, todo = {}, {}
+    for p in paths:
+        p = Path(p)
+        try:
+            real = p.resolve()
+            stamp = _stamp(real.stat())
+        except OSError as e:
+            raise InputError(p, f"cannot read it for its content hash: {e.strerror or e}") from None
+        hit = _MEMO.get(str(real))
+        if hit is not None and hit[0] == stamp:
+            out[p] = hit[1]
+        else:
+            todo.setdefault(real.parent, []).append((p, real, stamp))
+    if not todo:
+        return out
+    root = _index_root(index_root)
+    for folder, items in todo.items():
+        ipath = _index_path(root, folder)
+        index = _read_index(ipath, folder)
+        new = {}
+        for p, real, stamp in items:
+            e = index.get(real.name)
+            if e is not None and e[:4] == stamp:
+                digest = e[4]
+            else:
+                try:
+                    digest = _hash_file(real)
+                except OSError as err:
+                    raise InputError(p, f"cannot read it for its content hash: {err.strerror or err}") from None
+                new[real.name] = [*stamp, digest]
+            _MEMO[str(real)] = (stamp, digest)
+            out[p] = digest
+        if new:
+            _write_index(ipath, folder, new)
+    return out
+
+
+def file_digest(path, index_root=None) -> str:
+    """Full-content SHA-256 (hex) of one file, remembered as :func:`file_digests` says."""
+    return file_digests([path], index_root)[Path(path)]
+
+
+def tree_files(root) -> list[Path]:
+    """Every regular file under the folder ``root`` (symbolic links followed, each real folder once),
+    less hidden names (a leading ``.``, at any depth), sorted by relative path."""
+    root = Path(root)
+    out, seen = [], set()
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+        real = os.path.realpath(dirpath)
+        if real in seen:
+            dirnames[:] = []
+            continue
+        seen.add(real)
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        for name in filenames:
+            f = Path(dirpath) / name
+            if not name.startswith(".") and f.is_file():
+                out.append(f)
+    return sorted(out, key=lambda f: f.relative_to(root).as_posix())
+
+
+def files_hash(files, root=None, index_root=None) -> str:
+    """SHA-256 (hex) over the names (relative to ``root`` when given) and full-content digests of ``files``."""
+    files = list(files)
+    digests = file_digests(files, index_root)
+    h = hashlib.sha256()
+    for f in files:
+        name = Path(f).relative_to(root).as_posix() if root is not None else Path(f).name
+        h.update(f"{name}:{digests[Path(f)]}\n".encode())
+    return h.hexdigest()

@@ -241,10 +241,12 @@ def test_a_plugin_stage_brings_its_whole_package(tmp_path, monkeypatch):
 def test_source_hash_ignores_comments_and_docstrings_and_names_one_definition(tmp_path, monkeypatch):
     from tcp import cachekey
 
-    (tmp_path / "mymod.py").write_text('"""Doc."""\nA = 1\n\ndef f(x):\n    """Doc."""\n    return x + A\n\ndef g():\n    return 0\n')
+    (tmp_path / "mymod.py").write_text('"""Doc."""\nA = 1\n\ndef f(x):\n    """Doc."""\n    return x + A\n\n'
+                                       'def g():\n    return 0\n')
     monkeypatch.syspath_prepend(str(tmp_path))
     whole, f_only = cachekey.source_hash(["mymod"]), cachekey.source_hash(["mymod:f"])
-    (tmp_path / "mymod.py").write_text('"""Other doc."""\n# a comment\nA = 1\n\n\ndef f(x):  # same\n    return x + A\n\ndef g():\n    return 0\n')
+    (tmp_path / "mymod.py").write_text('"""Other doc."""\n# a comment\nA = 1\n\n\ndef f(x):  # same\n    return x + A\n\n'
+                                       'def g():\n    return 0\n')
     assert cachekey.source_hash(["mymod"]) == whole and cachekey.source_hash(["mymod:f"]) == f_only
     (tmp_path / "mymod.py").write_text('A = 1\n\ndef f(x):\n    return x + A\n\ndef g():\n    return 1\n')
     assert cachekey.source_hash(["mymod"]) != whole
@@ -326,8 +328,7 @@ def test_a_damaged_index_costs_a_rehash_not_a_wrong_digest(tmp_path, counted, mo
         ipath.write_text(text)
         monkeypatch.setattr(cachekey, "_MEMO", {})
         assert cachekey.file_digest(f, index) == good
-    # an entry whose stamp matches is trusted: a forged digest is the documented limit of the memo
-    assert len(counted) == 4
+    assert len(counted) == 4  # the first digest and one per damaged index
 
 
 def test_an_unreadable_file_is_an_input_error_naming_it(tmp_path):

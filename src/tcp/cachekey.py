@@ -47,8 +47,8 @@ FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
-FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.model:_encode", "tcp.model:_decode", "tcp.model:_ARRAY_TAG",
-               "tcp.model:_META_KEY")
+FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.model:_encode", "tcp.model:_decode",
+               "tcp.model:_ARRAY_TAG", "tcp.model:_META_KEY")
 """What a cached fit depends on: the regressors and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
@@ -120,7 +120,8 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
     for node in ast.walk(tree):
         if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
             first = node.body[0]
-            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+            value = first.value if isinstance(first, ast.Expr) else None
+            if isinstance(value, ast.Constant) and isinstance(value.value, str):
                 node.body = node.body[1:] or [ast.Pass()]
     return tree
 

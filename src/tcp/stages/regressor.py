@@ -1434,7 +1434,8 @@ class SvgpRegressor:
         likelihood.eval()
         self._model, self._likelihood = model, likelihood
         self._info = self._hyper_info()
-        self._info.update(elbo_per_sample=epoch_elbo, elbo_last_change=epoch_elbo - previous_elbo, n_train=n, n_features=d, num_inducing=m, steps=steps,
+        self._info.update(elbo_per_sample=epoch_elbo, elbo_last_change=epoch_elbo - previous_elbo,
+                          n_train=n, n_features=d, num_inducing=m, steps=steps,
                           fit_seconds=time.perf_counter() - t0, target_transform=self.target_transform)
         return self
 

@@ -1,0 +1,149 @@
+"""Only registered code runs (issue 12, defect 1): a model file chooses no code.
+
+Each test crafts a model file from a real one (the predictor fixture of ``tests/fixtures/models``, as
+``tcp train`` saves a model) by editing the JSON document inside ``model.npz``; the payload would create
+a file if it ran. Loading must refuse it with one line naming the refused target or key and the file,
+and the file must not exist afterwards.
+"""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tcp.errors import TcpError
+from tcp.predict import Predictor, main
+from tcp.serving import load_predictor
+
+FIXTURE = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"
+
+
+def rewrite_model(src, dst, edit):
+    """Copy a model.npz with its JSON document changed by ``edit(document)``."""
+    with np.load(src, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    doc = json.loads(str(arrays["__meta__"][()]))
+    edit(doc)
+    arrays["__meta__"] = np.array(json.dumps(doc))
+    with open(dst, "wb") as f:
+        np.savez(f, **arrays)
+    return dst
+
+
+def writer(marker):
+    """A node that writes ``marker`` when Hydra instantiates it (numpy.save appends .npy)."""
+    return {"_target_": "numpy.save", "file": str(marker), "arr": [1, 2, 3]}
+
+
+def _set(doc, dotted, value):
+    node = doc
+    *head, last = dotted.split(".")
+    for k in head:
+        node = node[k]
+    node[last] = value
+
+
+# each case: (edit of the document given the marker path, text the error must contain)
+CASES = {
+    "top_level_foreign_target": (lambda doc, m: _set(doc, "meta.stages.descriptor", writer(m)), "numpy.save"),
+    "nested_node_target": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds", writer(m)), "numpy.save"),
+    "target_inside_a_list": (lambda doc, m: _set(doc, "meta.stages.tnud.scales", [1.0, writer(m)]), "numpy.save"),
+    "partial": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds", {**writer(m), "_partial_": False}),
+                "_partial_"),
+    "args": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds",
+                                 {"_target_": "numpy.save", "_args_": [str(m), [1, 2, 3]]}), "_args_"),
+    "recursive": (lambda doc, m: _set(doc, "meta.stages.roi", {**doc["meta"]["stages"]["roi"], "_recursive_": True,
+                                                                "far": writer(m)}), "_recursive_"),
+    "convert": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds", {**writer(m), "_convert_": "all"}),
+                "_convert_"),
+    "tcp_internal_function": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds",
+                                                  {"_target_": "tcp.data.io.write_text_atomic", "path": str(m),
+                                                   "text": "ran"}), "tcp.data.io.write_text_atomic"),
+    "tcp_internal_function_as_stage": (lambda doc, m: _set(doc, "meta.stages.roi",
+                                                           {"_target_": "tcp.data.io.write_text_atomic", "path": str(m),
+                                                            "text": "ran"}), "tcp.data.io.write_text_atomic"),
+    "unknown_config_key": (lambda doc, m: _set(doc, "meta.stages.descriptor.bogus_key", writer(m)), "bogus_key"),
+    "pathlib_write_text": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds",
+                                               {"_target_": "pathlib.Path.write_text",
+                                                "self": {"_target_": "pathlib.Path", "_args_": [str(m)]},
+                                                "data": "ran"}), "pathlib.Path.write_text"),
+}
+
+
+def _written(marker: Path) -> list:
+    return [p for p in (marker, marker.with_name(marker.name + ".npy")) if p.exists()]
+
+
+def load_error(load, path):
+    """The exception ``load(path)`` raises (None when it raises none)."""
+    try:
+        load(path)
+    except Exception as e:  # checked by the caller, after the payload's file
+        return e
+    return None
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's _target_ nodes are instantiated unchecked")
+@pytest.mark.parametrize("case", list(CASES))
+def test_a_crafted_model_file_runs_nothing_and_the_error_names_the_target(case, tmp_path):
+    edit, named = CASES[case]
+    marker = tmp_path / "payload-ran"
+    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz", lambda doc: edit(doc, marker))
+    error = load_error(Predictor.load, crafted)
+    assert not _written(marker), f"the payload ran: {_written(marker)}"
+    assert isinstance(error, TcpError), repr(error)
+    message = str(error)
+    assert named in message and str(crafted) in message and "\n" not in message, message
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's _target_ nodes are instantiated unchecked")
+def test_tcp_predict_refuses_the_crafted_model_with_one_line(tmp_path, capsys):
+    marker = tmp_path / "payload-ran"
+    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
+                            lambda doc: _set(doc, "meta.stages.descriptor.thresholds", writer(marker)))
+    image = tmp_path / "x.png"
+    image.write_bytes(b"")
+    assert main(["--model", str(crafted), str(image), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert not _written(marker)
+    assert err.startswith("tcp predict: error: ") and "numpy.save" in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's _target_ nodes are instantiated unchecked")
+def test_the_served_model_loader_refuses_the_crafted_model(tmp_path):
+    marker = tmp_path / "payload-ran"
+    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
+                            lambda doc: _set(doc, "meta.stages.tnud.scales", [writer(marker)]))
+    error = load_error(load_predictor, crafted)
+    assert not _written(marker), f"the payload ran: {_written(marker)}"
+    assert isinstance(error, TcpError) and "numpy.save" in str(error), repr(error)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: resolve_class accepts any tcp.* name")
+@pytest.mark.parametrize("dotted, kind, required", [
+    ("tcp.data.io.write_text_atomic", "regressor", "from_state"),
+    ("tcp.stages.regressor.ScaledKernel", "kernel", "build"),  # tcp's base class, not a registered kernel
+    ("tcp.model.GatedModel", "regressor", "load"),
+])
+def test_resolve_class_takes_only_registered_targets(dotted, kind, required):
+    from tcp.stages.regressor import resolve_class
+
+    with pytest.raises(ValueError, match=rf"{dotted}.*not a registered {kind}"):
+        resolve_class(dotted, kind, required)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's regressor state is not checked")
+def test_a_regressor_state_with_an_unknown_config_key_is_refused(tmp_path):
+    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
+                            lambda doc: doc["regressors"]["pooled"]["state"]["config"].update(bogus_key=1))
+    with pytest.raises(TcpError, match=r"bogus_key.*allowed"):
+        Predictor.load(crafted)
+
+
+def test_the_unmodified_fixture_loads(tmp_path):
+    """The positive control: the file the crafted ones are made from loads and predicts."""
+    copy = shutil.copy(FIXTURE, tmp_path / "model.npz")
+    predictor = Predictor.load(copy)
+    assert predictor.stages["descriptor"].dim > 0

@@ -22,6 +22,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking._tracking_service.utils import _use_tracking_uri
 
 from tcp.data.runlog import read_runlog
+from tcp.errors import InputError
 from tcp.predict import Predictor, main
 from tcp.serving import OUTPUT_COLUMNS, encode_image
 from tcp.tracking import JobRun
@@ -242,3 +243,40 @@ def test_mlflow_models_serve_answers_as_tcp_predict(logged, tmp_path, capsys):
     assert "virtualenv" not in log_text.lower() and "pip install" not in log_text, log_text[-3000:]
     with capsys.disabled():
         print(f"\n[serve] ready after {started:.1f} s, test body {total:.1f} s")
+
+
+# ---- image size before decoding (issue 12, defect 9) -----------------------------------------------
+
+
+def png_header(width, height, idat=b"") -> bytes:
+    """The first bytes of a PNG file claiming ``width`` x ``height`` RGB pixels (8 bit), with an IDAT chunk."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: serving decodes an image before checking its size")
+def test_a_huge_image_is_refused_from_its_header_before_decoding(monkeypatch):
+    import types
+    import zlib
+
+    from tcp import serving
+
+    calls = []
+
+    def no_decode(*args, **kwargs):  # a 20000 x 20000 RGB image would take 1.2 GB
+        calls.append(args)
+        raise AssertionError("the image was decoded")
+
+    monkeypatch.setattr(cv2, "imdecode", no_decode)
+    predictor = types.SimpleNamespace(calibration=types.SimpleNamespace(width=1920, height=1080))
+    data = png_header(20000, 20000, zlib.compress(b"\x00" * 60001))  # one row of the 20000 claimed
+    with pytest.raises(InputError, match=r"request row 0: wrong image size: the image is 20000 x 20000 pixels but this "
+                                         r"model's camera takes 1920 x 1080 images"):
+        serving.predict_table(predictor, pd.DataFrame({"image": [encode_image(data)]}))
+    assert calls == []

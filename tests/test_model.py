@@ -104,7 +104,7 @@ def test_load_refuses_a_class_outside_tcp(fitted, tmp_path):
     arrays["__meta__"] = np.array(json.dumps(doc))
     bad = tmp_path / "bad.npz"
     np.savez(bad, **arrays)
-    with pytest.raises(ValueError, match="regressor class 'subprocess.Popen' is neither in tcp nor a registered regressor stage"):
+    with pytest.raises(ValueError, match=r"regressors.pooled: class 'subprocess.Popen' is not a registered regressor stage"):
         GatedModel.load(bad)
 
 

@@ -85,7 +85,6 @@ def load_error(load, path):
     return None
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's _target_ nodes are instantiated unchecked")
 @pytest.mark.parametrize("case", list(CASES))
 def test_a_crafted_model_file_runs_nothing_and_the_error_names_the_target(case, tmp_path):
     edit, named = CASES[case]
@@ -98,7 +97,6 @@ def test_a_crafted_model_file_runs_nothing_and_the_error_names_the_target(case, 
     assert named in message and str(crafted) in message and "\n" not in message, message
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's _target_ nodes are instantiated unchecked")
 def test_tcp_predict_refuses_the_crafted_model_with_one_line(tmp_path, capsys):
     marker = tmp_path / "payload-ran"
     crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
@@ -111,7 +109,6 @@ def test_tcp_predict_refuses_the_crafted_model_with_one_line(tmp_path, capsys):
     assert err.startswith("tcp predict: error: ") and "numpy.save" in err and len(err.splitlines()) == 1, err
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's _target_ nodes are instantiated unchecked")
 def test_the_served_model_loader_refuses_the_crafted_model(tmp_path):
     marker = tmp_path / "payload-ran"
     crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
@@ -121,7 +118,6 @@ def test_the_served_model_loader_refuses_the_crafted_model(tmp_path):
     assert isinstance(error, TcpError) and "numpy.save" in str(error), repr(error)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: resolve_class accepts any tcp.* name")
 @pytest.mark.parametrize("dotted, kind, required", [
     ("tcp.data.io.write_text_atomic", "regressor", "from_state"),
     ("tcp.stages.regressor.ScaledKernel", "kernel", "build"),  # tcp's base class, not a registered kernel
@@ -134,7 +130,6 @@ def test_resolve_class_takes_only_registered_targets(dotted, kind, required):
         resolve_class(dotted, kind, required)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 1: a model file's regressor state is not checked")
 def test_a_regressor_state_with_an_unknown_config_key_is_refused(tmp_path):
     crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
                             lambda doc: doc["regressors"]["pooled"]["state"]["config"].update(bogus_key=1))
@@ -147,3 +142,51 @@ def test_the_unmodified_fixture_loads(tmp_path):
     copy = shutil.copy(FIXTURE, tmp_path / "model.npz")
     predictor = Predictor.load(copy)
     assert predictor.stages["descriptor"].dim > 0
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda doc: doc["meta"]["regressor"].update(kernel={"_target_": "numpy.save", "file": "x", "arr": [1]}),
+     r"meta.regressor.kernel._target_ 'numpy.save' is not a registered regressor/kernel stage"),
+    (lambda doc: doc["meta"]["regressor"]["kernel"].update(_partial_=True), r"meta.regressor.kernel: the key _partial_"),
+    (lambda doc: doc["regressors"]["uniform"]["state"]["kernel"].update({"class": "tcp.stages.regressor.ScaledKernel"}),
+     r"regressors.uniform.state.kernel: class 'tcp.stages.regressor.ScaledKernel' is not a registered kernel stage"),
+    (lambda doc: doc["regressors"]["pooled"]["state"]["kernel"]["config"].update(nu=0.5),
+     r"regressors.pooled.state.kernel: unknown option\(s\) \['nu'\] of kernel stage .*RbfKernel; allowed: \['ard'\]"),
+    (lambda doc: doc["regressors"]["pooled"]["state"]["info"].update(x={"_target_": "os.system"}),
+     r"regressors.pooled.state.info.x: the _target_ 'os.system' is refused"),
+    (lambda doc: doc["meta"].update(extra=[{"_target_": "os.system"}]), r"meta.extra\[0\]: the _target_ 'os.system'"),
+    (lambda doc: doc["meta"]["stages"].update(planner={"_target_": "os.system"}), r"meta.stages.planner: unknown stage kind"),
+], ids=["kernel-target", "kernel-partial", "state-kernel-class", "state-kernel-option", "state-info-target",
+        "meta-list-target", "unknown-kind"])
+def test_every_node_of_the_document_is_checked(edit, message, tmp_path):
+    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz", edit)
+    with pytest.raises(TcpError, match=message):
+        Predictor.load(crafted)
+
+
+def test_gated_model_load_checks_its_regressors_before_importing_them(tmp_path):
+    from tcp.model import GatedModel
+
+    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
+                            lambda doc: doc["regressors"]["pooled"].update({"class": "tcp.data.io.write_text_atomic"}))
+    with pytest.raises(TcpError, match=r"regressors.pooled: class 'tcp.data.io.write_text_atomic' is not a registered "
+                                       r"regressor stage; registered: \['tcp.stages.regressor.ExactGPRegressor'"):
+        GatedModel.load(crafted)
+
+
+def test_training_builds_only_checked_nodes():
+    """plugins.instantiate, the one call site of Hydra's instantiate, checks every node (kind found from its target)."""
+    from omegaconf import OmegaConf
+
+    from tcp import plugins
+    from tcp.errors import ConfigError
+
+    node = OmegaConf.create({"_target_": "tcp.stages.regressor.ExactGPRegressor", "max_iter": 5,
+                             "kernel": {"_target_": "tcp.stages.regressor.RbfKernel", "ard": False}})
+    assert type(plugins.instantiate(node)).__name__ == "ExactGPRegressor"
+    node.kernel["_args_"] = [1]
+    with pytest.raises(ConfigError, match=r"config: regressor.kernel: the key _args_ is refused"):
+        plugins.instantiate(node)
+    with pytest.raises(ConfigError, match=r"could not build stage tcp.data.io.write_text_atomic: it is not the _target_ "
+                                          r"of any registered stage"):
+        plugins.instantiate(OmegaConf.create({"_target_": "tcp.data.io.write_text_atomic", "path": "x", "text": ""}))

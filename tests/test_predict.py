@@ -191,7 +191,8 @@ def test_model_of_an_incompatible_tcp(trained, tmp_path, capsys):
         doc["format"], doc["tcp_version"] = "tcp.gated_model/99", "9.0.0"
 
     bad = rewrite_model(trained["model_path"], tmp_path / "new.npz", newer)
-    with pytest.raises(InputError, match=r"new.npz: model format 'tcp.gated_model/99' \(written by tcp 9.0.0\) is not readable"):
+    with pytest.raises(InputError, match=r"new.npz: model format version 99 \(tcp.gated_model/99, written by tcp 9.0.0\) is "
+                                         r"newer than this tcp .* reads \(format version 1, tcp.gated_model/1"):
         Predictor.load(bad)
 
     def old(doc):

@@ -349,7 +349,7 @@ def test_from_state_refuses_a_kernel_class_outside_tcp():
     X, y = make_data(20, 2, seed=12)
     state = ExactGPRegressor(max_iter=10).fit(X, y).get_state()
     state["kernel"]["class"] = "subprocess.Popen"
-    with pytest.raises(ValueError, match="kernel class 'subprocess.Popen' is neither in tcp nor a registered kernel"):
+    with pytest.raises(ValueError, match="kernel class 'subprocess.Popen' is not a registered kernel stage"):
         ExactGPRegressor.from_state(state)
     state["kernel"]["class"] = "tcp.stages.regressor.RbfKernel"
     del state["X_train"]

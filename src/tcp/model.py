@@ -25,12 +25,20 @@ from typing import Callable
 import numpy as np
 
 import tcp
+from tcp import plugins
+from tcp.errors import ConfigError, InputError
 from tcp.stages.regressor import Prediction, resolve_class
 
 CLASSES = ("uniform", "non_uniform")
 """Class names, indexed by the TNUD label (0 = uniform, 1 = non-uniform)."""
 POOLED = "pooled"
-FORMAT = "tcp.gated_model/1"
+FORMAT_NAME = "tcp.gated_model"
+FORMAT_VERSION = 1
+"""The version of the model file this tcp writes; raise it whenever what a model file holds changes."""
+READABLE_VERSIONS = (1,)
+"""The model file versions this tcp reads. When a later tcp raises :data:`FORMAT_VERSION`, the versions it
+still reads stay here (with the code that reads them, and their fixture files in ``tests/fixtures/models``)."""
+FORMAT = f"{FORMAT_NAME}/{FORMAT_VERSION}"
 _META_KEY = "__meta__"
 _ARRAY_TAG = "__ndarray__"
 
@@ -295,11 +303,16 @@ class GatedModel:
             if _META_KEY not in z.files:
                 raise ValueError(f"{path}: not a tcp model file (no {_META_KEY!r} entry)")
             document = json.loads(str(z[_META_KEY][()]))
-            if document.get("format") != FORMAT:
-                raise ValueError(f"{path}: model format {document.get('format')!r} is not {FORMAT!r}")
+            if not isinstance(document, dict):
+                raise InputError(path, "not a tcp model file: its metadata is not a JSON object")
+            format_version(document, path)
             arrays = {k: z[k] for k in z.files if k != _META_KEY}
         model = cls(regressor_factory=None, min_class_samples=document["min_class_samples"])
+        if not isinstance(document.get("regressors"), dict):
+            raise InputError(path, "field 'regressors' must be a mapping of regressor name -> class and state")
+        stages = plugins.discover_stages()
         for name, entry in document["regressors"].items():
+            check_regressor_entry(entry, path, f"regressors.{name}", stages)  # before any class is imported
             reg_cls = _resolve_regressor(entry["class"], path)
             model.regressors[name] = reg_cls.from_state(_decode(entry["state"], arrays))
         if POOLED not in model.regressors:
@@ -353,6 +366,7 @@ class FitCache:
             with np.load(path, allow_pickle=False) as z:
                 document = json.loads(str(z[_META_KEY][()]))
                 arrays = {k: z[k] for k in z.files if k != _META_KEY}
+            check_regressor_entry(document, path, "fit", plugins.discover_stages())
             return _resolve_regressor(document["class"], path).from_state(_decode(document["state"], arrays))
         except Exception as e:  # a damaged entry costs a refit, never a wrong model
             import warnings
@@ -429,6 +443,87 @@ def _decode(value, arrays):
     if isinstance(value, list):
         return [_decode(v, arrays) for v in value]
     return value
+
+
+def format_version(document: dict, source) -> int:
+    """The format version of a model file's JSON document, checked to be one this tcp reads.
+
+    Parameters
+    ----------
+    document : dict
+        The model file's ``__meta__`` document; its ``format`` is ``"tcp.gated_model/<version>"``.
+    source : str or Path
+        The model file (named by the error).
+
+    Returns
+    -------
+    int
+        The version, one of :data:`READABLE_VERSIONS`.
+
+    Raises
+    ------
+    tcp.errors.InputError
+        One line: not a tcp model format, or a version this tcp does not read (naming both versions).
+    """
+    fmt, written_by = document.get("format"), document.get("tcp_version")
+    name, _, number = fmt.rpartition("/") if isinstance(fmt, str) else ("", "", "")
+    if name != FORMAT_NAME or not number.isdigit():
+        raise InputError(source, f"not a tcp model file: format {fmt!r}, expected '{FORMAT_NAME}/<version>' "
+                                 f"(this tcp {tcp.__version__} reads {FORMAT})")
+    version = int(number)
+    if version not in READABLE_VERSIONS:
+        age = "newer" if version > FORMAT_VERSION else "older"
+        raise InputError(source, f"model format version {version} ({fmt}, written by tcp {written_by}) is {age} than "
+                                 f"this tcp {tcp.__version__} reads (format version {FORMAT_VERSION}, {FORMAT}; readable: "
+                                 f"{list(READABLE_VERSIONS)}); install a tcp that reads it or retrain the model")
+    return version
+
+
+def check_regressor_entry(entry, source, where: str, stages=None) -> None:
+    """Refuse a saved regressor (``{"class": ..., "state": ...}``) that is not a registered regressor stage.
+
+    Before any class is imported: ``class`` (and the state's own ``class``) must be the ``_target_`` of a
+    registered ``regressor`` stage; the state's ``config`` keys must be options of that stage's config
+    dataclass; a state ``kernel`` (``{"class", "config"}``) must be a registered ``kernel`` stage with its
+    own options; and nothing in the state may hold a ``_target_`` or one of Hydra's special keys.
+
+    Raises
+    ------
+    tcp.errors.ConfigError
+        One line naming ``source``, the path ``where`` and the refused class or key.
+    """
+    source = str(source)
+    if not isinstance(entry, dict) or not isinstance(entry.get("state"), dict):
+        raise ConfigError(f"{source}: {where}: expected a mapping with 'class' and a 'state' mapping")
+    state = entry["state"]
+    plugins.check_plain_value(state, source, f"{where}.state")
+    for path, kind, dotted, config in ((where, "regressor", entry.get("class"), state.get("config")),
+                                       (f"{where}.state.kernel", "kernel", *_kernel_of(state))):
+        if kind == "kernel" and dotted is None and config is None:
+            continue
+        configs = plugins.registered_configs(kind, stages)
+        if dotted not in configs:
+            raise ConfigError(f"{source}: {path}: class {dotted!r} is not a registered {kind} stage; "
+                              f"registered: {sorted(configs)}")
+        if config is None:
+            continue
+        if not isinstance(config, dict):
+            raise ConfigError(f"{source}: {path}: 'config' must be a mapping of options, got {type(config).__name__}")
+        fields = [f for f in configs[dotted].__dataclass_fields__ if f not in ("_target_", "kernel")]
+        unknown = [k for k in config if k not in fields]
+        if unknown:
+            raise ConfigError(f"{source}: {path}: unknown option(s) {unknown} of {kind} stage {dotted}; allowed: {fields}")
+    if state.get("class") is not None and state["class"] != entry.get("class"):
+        raise ConfigError(f"{source}: {where}.state: class {state['class']!r} is not the entry's class {entry.get('class')!r}")
+
+
+def _kernel_of(state: dict) -> tuple:
+    kernel = state.get("kernel")
+    if kernel is None:
+        return None, None
+    if not isinstance(kernel, dict):
+        return repr(kernel), None
+    return kernel.get("class"), kernel.get("config")
 
 
 def _resolve_regressor(dotted: str, source) -> type:

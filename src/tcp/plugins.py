@@ -6,7 +6,10 @@ Every stage, built-in or third-party, is declared by a distribution's entry poin
 group (``descriptor/sfta``), refusing a duplicate ``kind/name`` (ConfigStore itself would silently
 overwrite it) and refusing a YAML file in ``conf/`` that would shadow a registered stage.
 
-:func:`instantiate` is the only call site of ``hydra.utils.instantiate`` in tcp.
+:func:`instantiate` is the only call site of ``hydra.utils.instantiate`` in tcp, and it builds only what
+:func:`check_stage_node` lets through: a registered stage's ``_target_`` with its config's own options, at
+every depth, and none of Hydra's special keys (:data:`HYDRA_SPECIAL_KEYS`). A model file, a run's saved
+config or a tracking server's artifact therefore never chooses the code that runs.
 """
 
 from __future__ import annotations
@@ -90,18 +93,158 @@ def stage_names(kind: str) -> list[str]:
     return [r.spec.name for r in discover_stages() if r.spec.kind == kind]
 
 
-def instantiate(node, **kwargs):
-    """Build a stage from its config node (the one call site of hydra.utils.instantiate)."""
+# ---- only registered code runs ---------------------------------------------------------------------
+
+HYDRA_SPECIAL_KEYS = ("_partial_", "_args_", "_recursive_", "_convert_")
+"""Hydra instantiation keys a stage node never carries: each makes a node run other code than its stage's
+constructor with its own options (a partial, positional arguments, unchecked children)."""
+
+
+def registered_configs(kind: str, stages: list[RegisteredStage] | None = None) -> dict[str, type]:
+    """``_target_`` -> config dataclass of every registered stage of ``kind`` (entry points of ``tcp.stages``).
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`tcp.stages.KINDS`.
+    stages : list of RegisteredStage, optional
+        What :func:`discover_stages` returned (default: discovered now).
+
+    Raises
+    ------
+    ConfigError
+        ``kind`` is unknown, or a plugin fails to load (naming it: see :func:`discover_stages`).
+    """
+    if kind not in KINDS:
+        raise ConfigError(f"stage kind {kind!r} is unknown; allowed kinds: {sorted(KINDS)}")
+    stages = discover_stages() if stages is None else stages
+    return {r.spec.config.__dataclass_fields__["_target_"].default: r.spec.config for r in stages if r.spec.kind == kind}
+
+
+def nested_kind(kind: str, key: str) -> str | None:
+    """The stage kind of option ``key`` of a ``kind`` node when it is a stage node itself (``regressor.kernel``
+    -> ``kernel``: its Hydra group ``regressor/kernel`` nests under ``regressor``), else None."""
+    group = f"{KINDS[kind]}/{key}"
+    return next((k for k, g in KINDS.items() if g == group), None)
+
+
+def check_stage_node(kind: str, node, source, stages: list[RegisteredStage] | None = None, where: str | None = None) -> None:
+    """Refuse a stage config node that would run anything but a registered stage of ``kind``.
+
+    Checked before anything is imported or built, at every depth, lists included: the node is a mapping
+    whose ``_target_`` is that of a stage registered for ``kind`` (an installed ``tcp.stages`` entry point);
+    its keys are fields of that stage's config dataclass; an option that is a stage node itself
+    (:func:`nested_kind`, e.g. ``regressor.kernel``) is checked the same way for its kind; no other value
+    holds a ``_target_``; and no mapping anywhere holds one of :data:`HYDRA_SPECIAL_KEYS`.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`tcp.stages.KINDS`.
+    node : mapping or omegaconf.DictConfig
+    source : str or Path
+        Where the node comes from (a model file, "the composed config"): the error names it.
+    stages : list of RegisteredStage, optional
+        Registered stages (default: :func:`discover_stages`).
+    where : str, optional
+        The node's path in its document (default ``kind``), e.g. ``meta.stages.descriptor``.
+
+    Raises
+    ------
+    ConfigError
+        One line: ``<source>: <where>: <what was refused>; <what is allowed>``.
+    """
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    if isinstance(node, (DictConfig, ListConfig)):
+        node = OmegaConf.to_container(node, resolve=False)
+    stages = discover_stages() if stages is None else stages
+    _check_node(kind, node, str(source), where or kind, stages)
+
+
+def _check_node(kind, node, source, where, stages):
+    if not isinstance(node, dict):
+        raise ConfigError(f"{source}: {where}: expected a {KINDS[kind]} stage node (a mapping with _target_), "
+                          f"got {type(node).__name__}")
+    _refuse_special_keys(node, source, where)
+    target = node.get("_target_")
+    configs = registered_configs(kind, stages)
+    if not isinstance(target, str) or target not in configs:
+        raise ConfigError(f"{source}: {where}._target_ {target!r} is not a registered {KINDS[kind]} stage "
+                          f"(registered: {sorted(configs)}; is the plugin that provides it installed?)")
+    fields = [f for f in configs[target].__dataclass_fields__ if f != "_target_"]
+    unknown = [k for k in node if k != "_target_" and k not in fields]
+    if unknown:
+        raise ConfigError(f"{source}: {where}: unknown option(s) {unknown} of {KINDS[kind]} stage {target}; "
+                          f"allowed: {fields}")
+    for key, value in node.items():
+        if key == "_target_":
+            continue
+        sub = nested_kind(kind, key)
+        if sub is not None and value is not None:
+            _check_node(sub, value, source, f"{where}.{key}", stages)
+        else:
+            check_plain_value(value, source, f"{where}.{key}")
+
+
+def _refuse_special_keys(node: dict, source, where):
+    bad = [k for k in HYDRA_SPECIAL_KEYS if k in node]
+    if bad:
+        raise ConfigError(f"{source}: {where}: the key {bad[0]} is refused (no stage node carries "
+                          f"{', '.join(HYDRA_SPECIAL_KEYS)})")
+
+
+def check_plain_value(value, source, where) -> None:
+    """Refuse a ``_target_`` or a Hydra special key anywhere inside ``value`` (a stage option, metadata).
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``source``, the path of the refused key and the target it names.
+    """
+    if isinstance(value, dict):
+        _refuse_special_keys(value, source, where)
+        if "_target_" in value:
+            raise ConfigError(f"{source}: {where}: the _target_ {value['_target_']!r} is refused here (only a stage "
+                              "node, at its place in the config, names a target)")
+        for k, v in value.items():
+            check_plain_value(v, source, f"{where}.{k}")
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            check_plain_value(v, source, f"{where}[{i}]")
+
+
+def instantiate(node, kind: str | None = None, source="config", **kwargs):
+    """Build a stage from its config node (the one call site of hydra.utils.instantiate).
+
+    The node is first checked by :func:`check_stage_node` against ``kind`` (default: the kind whose
+    registered stages include its ``_target_``): only a registered stage is built, with known options, no
+    Hydra special keys at any depth. Nothing is imported before that check.
+
+    Raises
+    ------
+    ConfigError
+        The node is refused (naming ``source``), or the stage's constructor failed.
+    """
     from hydra.utils import instantiate as _instantiate
 
     if node is None:
         raise ConfigError("cannot build a stage from an empty config node")
     if "_target_" not in node:
         raise ConfigError(f"config node has no _target_: {dict(node)}")
+    target = node.get("_target_")
+    stages = discover_stages()
+    if kind is None:
+        kind = next((k for k in KINDS if target in registered_configs(k, stages)), None)
+        if kind is None:
+            module = str(target).rpartition(".")[0]
+            raise ConfigError(f"could not build stage {target}: it is not the _target_ of any registered stage; is the "
+                              f"plugin that provides module {module!r} installed? (`tcp plugins` lists the registered stages)")
+    check_stage_node(kind, node, source, stages)
     try:
         return _instantiate(node, **kwargs)
     except Exception as e:
-        raise ConfigError(f"could not build stage {node.get('_target_')}: {e}") from e
+        raise ConfigError(f"could not build stage {target}: {e}") from e
 
 
 def format_stage_table(stages: list[RegisteredStage]) -> str:

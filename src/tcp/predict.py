@@ -228,7 +228,7 @@ def _model_in(folder: Path) -> Path | None:
 
 def read_model_document(path) -> dict:
     """The JSON document of a ``model.npz`` (format, tcp version, ...), checked before anything is built."""
-    from tcp.model import FORMAT, _META_KEY
+    from tcp.model import _META_KEY, format_version
 
     path = Path(path)
     try:
@@ -242,11 +242,58 @@ def read_model_document(path) -> dict:
         raise InputError(path, f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz that `tcp train` writes") from None
     if not isinstance(document, dict):
         raise InputError(path, "not a tcp model file: its metadata is not a JSON object")
-    fmt, version = document.get("format"), document.get("tcp_version")
-    if fmt != FORMAT:
-        raise InputError(path, f"model format {fmt!r} (written by tcp {version}) is not readable by tcp {tcp.__version__}, "
-                               f"which reads {FORMAT!r}; retrain the model with this tcp or install the tcp that wrote it")
+    format_version(document, path)  # InputError naming both versions when this tcp cannot read it
     return document
+
+
+def check_model_targets(document: dict, source) -> None:
+    """Refuse a model document that would make loading it run anything but registered stages.
+
+    The stage configs (``meta.stages.<kind>``, ``meta.regressor``, a trainable descriptor's
+    ``descriptor.config``) are checked by :func:`tcp.plugins.check_stage_node` for their kind; the
+    regressors' classes and states by :func:`tcp.model.check_regressor_entry`; every other value of the
+    document must hold no ``_target_`` and none of Hydra's special keys, at any depth. Nothing is imported
+    or built here.
+
+    Raises
+    ------
+    tcp.errors.ConfigError
+        One line naming ``source``, the refused node's path in the document and the target or key.
+    """
+    from tcp import plugins
+    from tcp.model import check_regressor_entry
+    from tcp.stages import KINDS
+
+    source = str(source)
+    stages = plugins.discover_stages()
+    rest = dict(document)
+    meta = rest.pop("meta", None)
+    meta = dict(meta) if isinstance(meta, dict) else meta
+    if isinstance(meta, dict):
+        stage_cfgs = meta.pop("stages", None)
+        if isinstance(stage_cfgs, dict):
+            for kind, node in stage_cfgs.items():
+                if kind not in KINDS:
+                    raise ConfigError(f"{source}: meta.stages.{kind}: unknown stage kind; allowed: {sorted(KINDS)}")
+                plugins.check_stage_node(kind, node, source, stages, where=f"meta.stages.{kind}")
+        elif stage_cfgs is not None:
+            plugins.check_plain_value(stage_cfgs, source, "meta.stages")
+        if meta.get("regressor") is not None:
+            plugins.check_stage_node("regressor", meta.pop("regressor"), source, stages, where="meta.regressor")
+    plugins.check_plain_value(meta, source, "meta")
+    descriptor = rest.pop("descriptor", None)
+    if isinstance(descriptor, dict) and descriptor.get("config") is not None:
+        descriptor = dict(descriptor)
+        plugins.check_stage_node("descriptor", descriptor.pop("config"), source, stages, where="descriptor.config")
+    plugins.check_plain_value(descriptor, source, "descriptor")
+    regressors = rest.pop("regressors", None)
+    if isinstance(regressors, dict):
+        for name, entry in regressors.items():
+            check_regressor_entry(entry, source, f"regressors.{name}", stages)
+    else:
+        plugins.check_plain_value(regressors, source, "regressors")
+    for key, value in rest.items():
+        plugins.check_plain_value(value, source, str(key))
 
 
 # ---- the predictor ---------------------------------------------------------------------------------
@@ -315,6 +362,7 @@ class Predictor:
 
         path = resolve_model(ref, tracking_uri)
         document = read_model_document(path)
+        check_model_targets(document, path)  # before anything is imported or built
         version = document.get("tcp_version")
         try:
             model = GatedModel.load(path)
@@ -551,7 +599,7 @@ def _build_stages(stage_cfgs, path) -> dict:
         if not isinstance(cfg, dict) or "_target_" not in cfg:
             raise InputError(path, f"model metadata 'stages.{kind}' is missing or has no _target_ (written by an incompatible tcp)")
         try:
-            stages[kind] = plugins.instantiate(OmegaConf.create(cfg))
+            stages[kind] = plugins.instantiate(OmegaConf.create(cfg), kind=kind, source=path)
         except ConfigError as e:
             raise InputError(path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}); "
                                    "is the plugin that provides it installed?") from None

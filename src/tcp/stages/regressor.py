@@ -620,31 +620,33 @@ def _check_y(y, n):
 
 
 def registered_targets(kind: str) -> set[str]:
-    """The ``_target_`` of every stage of ``kind`` declared through the ``tcp.stages`` entry points."""
-    from importlib.metadata import entry_points
+    """The ``_target_`` of every stage of ``kind``: those tcp itself declares here (:func:`stage_specs`) and
+    those of the installed ``tcp.stages`` entry points.
 
-    targets = set()
-    for ep in entry_points(group="tcp.stages"):
-        try:
-            specs = ep.load()()
-        except Exception:  # a broken plugin must not stop resolving the stages of another
-            continue
-        for spec in specs:
-            if spec.kind == kind:
-                targets.add(spec.config.__dataclass_fields__["_target_"].default)
-    return targets
+    Raises
+    ------
+    tcp.errors.ConfigError
+        An entry point fails to load (naming it and its distribution): a broken plugin is reported, not
+        skipped.
+    """
+    from tcp.plugins import registered_configs
+
+    own = {spec.config.__dataclass_fields__["_target_"].default for spec in stage_specs() if spec.kind == kind}
+    return own | set(registered_configs(kind))
 
 
 def resolve_class(dotted: str, kind: str, required: str):
     """Import the class named ``package.module.Name`` read from a saved state, after checking it.
 
-    Only tcp's own modules and the registered stages of ``kind`` are imported (a state file must not
-    make us import an arbitrary module); the class must have the attribute ``required``.
+    Only the ``_target_`` of a registered stage of ``kind`` is imported (:func:`registered_targets`; not
+    any name under ``tcp.``): a state file must not make us import or call anything else. The class must
+    have the attribute ``required``.
     """
     dotted = str(dotted)
     module, _, attr = dotted.rpartition(".")
-    if not (module == "tcp" or module.startswith("tcp.") or dotted in registered_targets(kind)):
-        raise ValueError(f"{kind} class {dotted!r} is neither in tcp nor a registered {kind} stage")
+    allowed = registered_targets(kind)
+    if dotted not in allowed:
+        raise ValueError(f"{kind} class {dotted!r} is not a registered {kind} stage; registered: {sorted(allowed)}")
     try:
         obj = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:

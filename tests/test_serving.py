@@ -260,7 +260,6 @@ def png_header(width, height, idat=b"") -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: serving decodes an image before checking its size")
 def test_a_huge_image_is_refused_from_its_header_before_decoding(monkeypatch):
     import types
     import zlib
@@ -280,3 +279,102 @@ def test_a_huge_image_is_refused_from_its_header_before_decoding(monkeypatch):
                                          r"model's camera takes 1920 x 1080 images"):
         serving.predict_table(predictor, pd.DataFrame({"image": [encode_image(data)]}))
     assert calls == []
+
+
+def jpeg_header(width, height, marker=0xC0) -> bytes:
+    """SOI, an APP1 segment, then a start-of-frame segment declaring ``width`` x ``height`` (3 components)."""
+    import struct
+
+    app1 = b"Exif\x00\x00" + bytes(40)
+    sof = struct.pack(">BHHB", 8, height, width, 3) + bytes([1, 0x22, 0, 2, 0x11, 1, 3, 0x11, 1])
+    return (b"\xff\xd8" + b"\xff\xe1" + struct.pack(">H", len(app1) + 2) + app1
+            + bytes([0xFF, marker]) + struct.pack(">H", len(sof) + 2) + sof)
+
+
+@pytest.mark.parametrize("ext, params", [(".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])],
+                         ids=["png", "jpeg", "progressive-jpeg"])
+def test_image_size_reads_the_header_as_opencv_decodes_it(ext, params):
+    from tcp.serving import image_size
+
+    rng = np.random.default_rng(3)
+    for h, w in ((23, 37), (1080, 1920), (1, 5)):
+        ok, buf = cv2.imencode(ext, rng.integers(0, 255, (h, w, 3), dtype=np.uint8), params)
+        data = buf.tobytes()
+        assert image_size(data) == (w, h) == cv2.imdecode(buf, cv2.IMREAD_COLOR).shape[1::-1]
+
+
+def test_image_size_of_crafted_and_broken_headers():
+    from tcp.serving import image_size
+
+    assert image_size(png_header(20000, 20000)) == (20000, 20000)
+    assert image_size(jpeg_header(20000, 15000)) == (20000, 15000)
+    assert image_size(jpeg_header(640, 480, marker=0xC2)) == (640, 480)  # progressive
+    assert image_size(b"\xff\xd8\xff\xc4\x00\x04\x00\x00" + jpeg_header(64, 48)[2:]) == (64, 48)  # DHT is not a frame
+    for broken in (b"", b"\x89PNG", png_header(5, 5)[:20], b"\xff\xd8", jpeg_header(640, 480)[:-12],
+                   b"\xff\xd8\xff\xda\x00\x04\x00\x00", b"\xff\xd8\x00\x00\x00\x00", b"GIF89a" + bytes(20), b"BM" + bytes(60)):
+        assert image_size(broken) is None, broken
+
+
+def test_decode_image_refuses_a_huge_jpeg_and_too_many_pixels_before_decoding(monkeypatch):
+    from tcp import serving
+
+    monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: pytest.fail("the image was decoded"))
+    with pytest.raises(InputError, match=r"row 2: wrong image size: the image is 20000 x 20000 pixels but this model's "
+                                         r"camera takes 1920 x 1080"):
+        serving.decode_image(jpeg_header(20000, 20000), "row 2", expected_size=(1920, 1080))
+    with pytest.raises(InputError, match=r"x: wrong image size: the image is 20000 x 20000 pixels; at most 40000000"):
+        serving.decode_image(encode_image(png_header(20000, 20000)), "x")
+    with pytest.raises(InputError, match="cannot decode image"):
+        serving.decode_image(encode_image(b"BM" + bytes(60)), "x")  # a BMP: not what a request may hold
+
+
+# ---- what a served model trusts (issue 12) ---------------------------------------------------------
+
+
+def downloaded_model(logged, dst):
+    """A local copy of the logged pyfunc model folder ``runs:/<id>/model``."""
+    import shutil
+
+    import mlflow
+
+    with _use_tracking_uri(logged["uri"]):
+        src = mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{logged['run_id']}/model", tracking_uri=logged["uri"])
+    return Path(shutil.copytree(src, dst))
+
+
+def test_the_logged_model_records_its_hashes_and_loads_from_a_copy(logged, tmp_path):
+    import hashlib
+
+    import mlflow
+    from mlflow.models import Model
+
+    from tcp import serving
+
+    folder = downloaded_model(logged, tmp_path / "model")
+    config = Model.load(str(folder)).flavors["python_function"]["config"]
+    assert config["code_sha256"] == hashlib.sha256(serving.MODEL_CODE.encode()).hexdigest()
+    assert config["model_sha256"] == hashlib.sha256(Path(logged["model_path"]).read_bytes()).hexdigest()
+    assert (folder / serving.CODE_FILE).read_text() == serving.MODEL_CODE
+    model = mlflow.pyfunc.load_model(str(folder))
+    assert model.unwrap_python_model().predictor is not None
+
+
+def test_a_served_model_with_an_edited_code_file_or_a_swapped_model_npz_is_refused(logged, tmp_path):
+    import shutil
+
+    import mlflow
+
+    from tcp import serving
+
+    edited = downloaded_model(logged, tmp_path / "edited")
+    with open(edited / serving.CODE_FILE, "a") as f:
+        f.write("# edited after logging\n")
+    with pytest.raises(InputError, match=rf"{serving.CODE_FILE}: the model's code file has SHA-256 [0-9a-f]{{64}}, not "
+                                         rf"{serving.code_sha256()}"):
+        mlflow.pyfunc.load_model(str(edited))
+    swapped = downloaded_model(logged, tmp_path / "swapped")
+    npz = next(swapped.rglob("model.npz"))
+    shutil.copy(Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz", npz)
+    with pytest.raises(InputError, match=r"model.npz: SHA-256 [0-9a-f]{64} differs from [0-9a-f]{64}, recorded when the "
+                                         r"model was logged"):
+        mlflow.pyfunc.load_model(str(swapped))

@@ -17,7 +17,8 @@ Request (``POST /invocations``, ``Content-Type: application/json``)::
     {"dataframe_split": {"columns": ["image", "frame_id"], "data": [["<base64 JPEG/PNG>", 17], ...]}}
 
 one row per frame: ``image`` the base64-encoded bytes of a JPEG or PNG file taken by the model's camera
-(its calibration's size; a ``data:image/...;base64,`` prefix is accepted), ``frame_id`` optional. The
+(its calibration's size, checked from the file's header before it is decoded; a ``data:image/...;base64,``
+prefix is accepted), ``frame_id`` optional. The
 answer (``{"predictions": [...]}``) has one record per ROI, left then right for each frame, with the fields
 ``tcp predict`` writes: :data:`OUTPUT_COLUMNS` (``row`` is the request row; ``frame_id`` the one sent, or
 null). A request with a row that is not base64, not a decodable image, of the wrong size or whose ROIs
@@ -82,7 +83,9 @@ class TcpCostModel(mlflow.pyfunc.PythonModel):
         self._lock = threading.Lock()  # the server predicts on worker threads; a Predictor is not thread-safe
 
     def load_context(self, context):
-        self.predictor = load_predictor(context.artifacts[ARTIFACT])
+        model_npz = context.artifacts[ARTIFACT]
+        verify_logged_model(model_npz, getattr(context, "model_config", None))
+        self.predictor = load_predictor(model_npz)
 
     def predict(self, context, model_input: pd.DataFrame, params: dict | None = None) -> pd.DataFrame:
         from mlflow.exceptions import MlflowException
@@ -96,6 +99,67 @@ class TcpCostModel(mlflow.pyfunc.PythonModel):
             raise MlflowException.invalid_parameter_value(str(e)) from None
 
 
+def sha256_file(path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def code_sha256() -> str:
+    """Hex SHA-256 of :data:`MODEL_CODE`, the code file this tcp logs with every pyfunc model."""
+    import hashlib
+
+    return hashlib.sha256(MODEL_CODE.encode()).hexdigest()
+
+
+def verify_logged_model(model_npz, model_config: dict | None = None) -> None:
+    """Refuse a logged pyfunc model whose code file or ``model.npz`` is not what was logged.
+
+    Called by :meth:`TcpCostModel.load_context`, which MLflow runs *after* it has executed the model's code
+    file: the code file on disk must be byte for byte the :data:`MODEL_CODE` of the installed tcp (a model
+    logged by another tcp, or a code file edited since, is refused; what an edited file did when MLflow ran
+    it cannot be undone here). Where the model records them (``model_config``, written by
+    :func:`log_pyfunc_model`), ``model.npz`` must have the SHA-256 recorded at log time.
+
+    Parameters
+    ----------
+    model_npz : str or Path
+        ``context.artifacts["model"]``: the model file inside the downloaded MLflow model folder.
+    model_config : dict, optional
+        ``context.model_config``.
+
+    Raises
+    ------
+    tcp.errors.InputError
+        One line naming the file, both hashes and what to do.
+    """
+    from mlflow.models import Model
+
+    model_npz = Path(model_npz)
+    folder = next((p for p in model_npz.parents if (p / "MLmodel").is_file()), None)
+    if folder is None:
+        raise InputError(model_npz, "no MLmodel file above the model's artifact: not an MLflow model folder")
+    flavor = Model.load(str(folder)).flavors.get("python_function", {})
+    code = folder / Path(str(flavor.get("model_code_path", CODE_FILE))).name
+    if not code.is_file():
+        raise InputError(code, "the model's code file is missing")
+    have, want = sha256_file(code), code_sha256()
+    config = dict(model_config or {})
+    if have != want:
+        raise InputError(code, f"the model's code file has SHA-256 {have}, not {want} (the file tcp {tcp.__version__} "
+                               f"logs; the model was logged by tcp {config.get('tcp_version', '?')}); it was edited or "
+                               "logged by another tcp: re-log the model, or predict from its model.npz with `tcp predict`")
+    recorded = config.get("model_sha256")
+    if recorded is not None and sha256_file(model_npz) != recorded:
+        raise InputError(model_npz, f"SHA-256 {sha256_file(model_npz)} differs from {recorded}, recorded when the model "
+                                    "was logged: the file was replaced or damaged in the artifact store")
+
+
 def load_predictor(model_npz):
     """The :class:`tcp.predict.Predictor` of a model file (the pyfunc's ``load_context``)."""
     from tcp.predict import Predictor
@@ -103,8 +167,78 @@ def load_predictor(model_npz):
     return Predictor.load(model_npz)
 
 
-def decode_image(value, where="image") -> np.ndarray:
-    """RGB uint8 image from base64 text (or raw bytes) of a JPEG/PNG file; InputError naming ``where`` otherwise."""
+MAX_IMAGE_PIXELS = 40_000_000
+"""The most pixels :func:`decode_image` decodes when it is given no expected size (40 MP: 120 MB as RGB)."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers (not DHT, JPG, DAC)
+_JPEG_STANDALONE = frozenset(range(0xD0, 0xDA)) | {0x01}  # RSTn, SOI, EOI, TEM: no length field
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` that a PNG or JPEG file declares in its header, without decoding it.
+
+    PNG: the IHDR chunk, which must come first. JPEG: the first start-of-frame segment (SOF0..SOF15, not
+    DHT/DAC) before the first scan.
+
+    Parameters
+    ----------
+    data : bytes
+        The start of the file (a PNG's first 24 bytes; a JPEG's segments up to its frame header).
+
+    Returns
+    -------
+    (int, int) or None
+        None when ``data`` is neither a PNG nor a JPEG, or its header is truncated or malformed.
+
+    Examples
+    --------
+    >>> import struct
+    >>> image_size(PNG_SIGNATURE + struct.pack(">I4sII", 13, b"IHDR", 640, 480))
+    (640, 480)
+    >>> image_size(b"GIF89a") is None
+    True
+    """
+    data = bytes(data)
+    if data.startswith(PNG_SIGNATURE):
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if not data.startswith(b"\xff\xd8"):
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _JPEG_STANDALONE:
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if length < 2:
+            return None
+        if marker in _JPEG_SOF:
+            if length < 7 or i + 9 > len(data):
+                return None
+            height = int.from_bytes(data[i + 5:i + 7], "big")
+            width = int.from_bytes(data[i + 7:i + 9], "big")
+            return width, height
+        if marker == 0xDA:  # a scan before any frame header
+            return None
+        i += 2 + length
+    return None
+
+
+def decode_image(value, where="image", expected_size: tuple[int, int] | None = None,
+                 max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """RGB uint8 image from base64 text (or raw bytes) of a JPEG/PNG file; InputError naming ``where`` otherwise.
+
+    The size the file declares (:func:`image_size`) is checked before anything is decoded: against
+    ``expected_size`` ``(width, height)`` when given (the model camera's), else against ``max_pixels``; so a
+    small file claiming a huge image costs nothing.
+    """
     import cv2
 
     if isinstance(value, (bytes, bytearray, memoryview)):
@@ -122,11 +256,25 @@ def decode_image(value, where="image") -> np.ndarray:
         missing = value is None or (isinstance(value, float) and np.isnan(value))
         got = "nothing" if missing else f"a {type(value).__name__}"
         raise InputError(where, f"column {IMAGE_COLUMN!r} holds {got}; expected the base64-encoded bytes of a JPEG or PNG file")
+    size = image_size(data)
+    if size is None:
+        raise InputError(where, f"cannot decode image: column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes "
+                                "that do not start with a JPEG or PNG header")
+    width, height = size
+    if expected_size is not None and (width, height) != tuple(expected_size):
+        raise InputError(where, f"wrong image size: the image is {width} x {height} pixels but this model's camera takes "
+                                f"{expected_size[0]} x {expected_size[1]} images")
+    if width * height > max_pixels or width == 0 or height == 0:
+        raise InputError(where, f"wrong image size: the image is {width} x {height} pixels; at most {max_pixels} "
+                                "pixels (and none empty) are decoded")
     buf = np.frombuffer(data, dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
     if img is None:
         raise InputError(where, f"cannot decode image: column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes "
                                 "that are not a JPEG or PNG file")
+    if img.shape[:2] != (height, width):
+        raise InputError(where, f"cannot decode image: its header declares {width} x {height} pixels but it decodes to "
+                                f"{img.shape[1]} x {img.shape[0]}")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)  # as tcp.data.runlog.read_image
 
 
@@ -172,8 +320,8 @@ def predict_table(predictor, model_input) -> pd.DataFrame:
         fid = _frame_id(rec.get(FRAME_ID_COLUMN), where) if has_id else None
         if fid is not None:
             where += f" (frame_id {fid})"
-        image = decode_image(rec.get(IMAGE_COLUMN), where)
         cal = predictor.calibration
+        image = decode_image(rec.get(IMAGE_COLUMN), where, expected_size=(cal.width, cal.height))
         if image.shape[:2] != (cal.height, cal.width):
             raise InputError(where, f"wrong image size: the image is {image.shape[1]} x {image.shape[0]} pixels but this "
                                     f"model's camera takes {cal.width} x {cal.height} images")
@@ -269,6 +417,7 @@ def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAM
         code = Path(tmp) / CODE_FILE
         code.write_text(MODEL_CODE)
         # mlflow.pyfunc.log_model without its run_id limitation: the same call it makes
+        config = {"tcp_version": tcp.__version__, "code_sha256": code_sha256(), "model_sha256": sha256_file(path)}
         return Model.log(artifact_path=None, name=name, flavor=mlflow.pyfunc, run_id=run_id, python_model=str(code),
-                         artifacts={ARTIFACT: str(path)}, signature=signature(),
+                         artifacts={ARTIFACT: str(path)}, model_config=config, signature=signature(),
                          pip_requirements=pip_requirements(), flavor_name="pyfunc.ModelFromCode")

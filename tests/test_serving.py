@@ -22,7 +22,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking._tracking_service.utils import _use_tracking_uri
 
 from tcp.data.runlog import read_runlog
-from tcp.errors import InputError
+from tcp.errors import InputError, TcpError
 from tcp.predict import Predictor, main
 from tcp.serving import OUTPUT_COLUMNS, encode_image
 from tcp.tracking import JobRun
@@ -378,3 +378,22 @@ def test_a_served_model_with_an_edited_code_file_or_a_swapped_model_npz_is_refus
     with pytest.raises(InputError, match=r"model.npz: SHA-256 [0-9a-f]{64} differs from [0-9a-f]{64}, recorded when the "
                                          r"model was logged"):
         mlflow.pyfunc.load_model(str(swapped))
+
+
+def test_a_crafted_model_from_the_tracking_server_runs_nothing(logged, tmp_path):
+    """``runs:/<id>/model.npz`` from a (shared) MLflow store is an untrusted file like any other."""
+    from mlflow import MlflowClient
+
+    from test_model_trust import FIXTURE, _written, rewrite_model, writer
+
+    marker = tmp_path / "payload-ran"
+    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
+                            lambda doc: doc["meta"]["stages"]["descriptor"].update(thresholds=writer(marker)))
+    client = MlflowClient(logged["uri"])
+    run = client.create_run(client.get_experiment_by_name("serving").experiment_id)
+    client.log_artifact(run.info.run_id, str(crafted))
+    client.set_terminated(run.info.run_id)
+    with pytest.raises(TcpError) as e:
+        Predictor.load(f"runs:/{run.info.run_id}/model.npz", tracking_uri=logged["uri"])
+    assert not _written(marker)
+    assert "meta.stages.descriptor.thresholds: the _target_ 'numpy.save' is refused" in str(e.value)

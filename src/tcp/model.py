@@ -8,7 +8,10 @@ regressor of its own, its samples go to the pooled one, and ``model.fallbacks`` 
 Saved models are one ``.npz`` file: the regressors' arrays, and one JSON document (the ``__meta__``
 entry, a unicode array) holding every scalar, the regressor class paths, the tcp version and the caller's
 ``meta`` (e.g. the stage configs). Nothing is pickled; :meth:`GatedModel.load` reads with
-``allow_pickle=False``.
+``allow_pickle=False``, checks the file's format version (:func:`format_version`: ``format`` is
+``"tcp.gated_model/<N>"``, :data:`FORMAT_VERSION` is what this tcp writes, :data:`READABLE_VERSIONS` what
+it reads) and checks each regressor's class and options against the registered stages
+(:func:`check_regressor_entry`) before it imports anything.
 
 A model whose features come from a *trainable* descriptor (e.g. ``plugins/cnn``) carries that
 descriptor's fitted state too (:meth:`GatedModel.attach_descriptor`): its class, config, fit report and
@@ -502,7 +505,7 @@ def check_regressor_entry(entry, source, where: str, stages=None) -> None:
         if kind == "kernel" and dotted is None and config is None:
             continue
         configs = plugins.registered_configs(kind, stages)
-        if dotted not in configs:
+        if not isinstance(dotted, str) or dotted not in configs:
             raise ConfigError(f"{source}: {path}: class {dotted!r} is not a registered {kind} stage; "
                               f"registered: {sorted(configs)}")
         if config is None:

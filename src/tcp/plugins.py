@@ -235,7 +235,7 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
     target = node.get("_target_")
     stages = discover_stages()
     if kind is None:
-        kind = next((k for k in KINDS if target in registered_configs(k, stages)), None)
+        kind = next((k for k in KINDS if isinstance(target, str) and target in registered_configs(k, stages)), None)
         if kind is None:
             module = str(target).rpartition(".")[0]
             raise ConfigError(f"could not build stage {target}: it is not the _target_ of any registered stage; is the "

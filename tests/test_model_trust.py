@@ -156,8 +156,12 @@ def test_the_unmodified_fixture_loads(tmp_path):
      r"regressors.pooled.state.info.x: the _target_ 'os.system' is refused"),
     (lambda doc: doc["meta"].update(extra=[{"_target_": "os.system"}]), r"meta.extra\[0\]: the _target_ 'os.system'"),
     (lambda doc: doc["meta"]["stages"].update(planner={"_target_": "os.system"}), r"meta.stages.planner: unknown stage kind"),
+    (lambda doc: doc["meta"]["stages"]["descriptor"].update(thresholds="${oc.decode:'{_target_: os.system}'}"),
+     r"meta.stages.descriptor.thresholds: the interpolation .*oc.decode.* is refused"),
+    (lambda doc: doc["meta"]["stages"]["tnud"].update(scales=["${oc.env:HOME}"]),
+     r"meta.stages.tnud.scales\[0\]: the interpolation '\$\{oc.env:HOME\}' is refused"),
 ], ids=["kernel-target", "kernel-partial", "state-kernel-class", "state-kernel-option", "state-info-target",
-        "meta-list-target", "unknown-kind"])
+        "meta-list-target", "unknown-kind", "interpolation-decode", "interpolation-env"])
 def test_every_node_of_the_document_is_checked(edit, message, tmp_path):
     crafted = rewrite_model(FIXTURE, tmp_path / "model.npz", edit)
     with pytest.raises(TcpError, match=message):

@@ -135,7 +135,9 @@ def check_stage_node(kind: str, node, source, stages: list[RegisteredStage] | No
     whose ``_target_`` is that of a stage registered for ``kind`` (an installed ``tcp.stages`` entry point);
     its keys are fields of that stage's config dataclass; an option that is a stage node itself
     (:func:`nested_kind`, e.g. ``regressor.kernel``) is checked the same way for its kind; no other value
-    holds a ``_target_``; and no mapping anywhere holds one of :data:`HYDRA_SPECIAL_KEYS`.
+    holds a ``_target_``; no mapping anywhere holds one of :data:`HYDRA_SPECIAL_KEYS`; and no string holds
+    an OmegaConf interpolation (``${...}``: ``oc.env`` reads the environment, ``oc.decode`` makes nodes).
+    A composed ``DictConfig`` is resolved first (its interpolations are the user's own config).
 
     Parameters
     ----------
@@ -156,8 +158,11 @@ def check_stage_node(kind: str, node, source, stages: list[RegisteredStage] | No
     """
     from omegaconf import DictConfig, ListConfig, OmegaConf
 
-    if isinstance(node, (DictConfig, ListConfig)):
-        node = OmegaConf.to_container(node, resolve=False)
+    if isinstance(node, (DictConfig, ListConfig)):  # a composed config: its own interpolations are resolved first
+        try:
+            node = OmegaConf.to_container(node, resolve=True)
+        except Exception as e:  # an interpolation that does not resolve, a missing value
+            raise ConfigError(f"{source}: {where or kind}: {type(e).__name__}: {e}".splitlines()[0]) from None
     stages = discover_stages() if stages is None else stages
     _check_node(kind, node, str(source), where or kind, stages)
 
@@ -195,7 +200,8 @@ def _refuse_special_keys(node: dict, source, where):
 
 
 def check_plain_value(value, source, where) -> None:
-    """Refuse a ``_target_`` or a Hydra special key anywhere inside ``value`` (a stage option, metadata).
+    """Refuse a ``_target_``, a Hydra special key or an interpolation anywhere inside ``value`` (a stage
+    option, metadata).
 
     Raises
     ------
@@ -212,6 +218,9 @@ def check_plain_value(value, source, where) -> None:
     elif isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
             check_plain_value(v, source, f"{where}[{i}]")
+    elif isinstance(value, str) and "${" in value:
+        raise ConfigError(f"{source}: {where}: the interpolation {value!r} is refused (a file's values are data: "
+                          "OmegaConf would resolve it when the stage is built)")
 
 
 def instantiate(node, kind: str | None = None, source="config", **kwargs):

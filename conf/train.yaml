@@ -1,7 +1,17 @@
 # The default experiment: composition only. Stage options (tnud, roi, descriptor, motion, regressor,
 # regressor/kernel) are registered from Python through the `tcp.stages` entry points; `tcp plugins`
-# lists them. Values here are the thesis's defaults (SPEC.md).
+# lists them. The other groups and the top level extend their schemas (tcp.schema: types and defaults,
+# stored as schema/...); tcp checks every value before any data is touched. Values are the thesis's
+# defaults (SPEC.md). The top-level options, with their defaults (tcp.schema.TrainConfig):
+#   seed: 0                   seed of the split (and of anything else seeded)
+#   min_class_samples: 10     a TNUD class with fewer training samples falls back to the pooled GP (SPEC §7)
+#   cache_fits: true          reuse fitted regressors from <cache>/fits for the same config and training set
+#   fit_cache_dir: null       where the fits are kept (null: <cache>/fits; $TCP_CACHE_DIR moves <cache>)
+#   report_cd_gates: [0.35, 0.4, 0.45, 0.5]   CD gates of TNUD's precision/recall against the simulator's truth
+#   workers: null             worker processes for the per-frame image stages (null: all cores this process may use)
+#   progress: true            progress bars
 defaults:
+  - /schema/train@_here_
   - data: sim_default
   - robot: pioneer3at
   - pairing: default
@@ -18,17 +28,3 @@ defaults:
   - sweep: null
   - debug: null
   - _self_
-
-seed: 0
-# a TNUD class with fewer training samples than this falls back to the pooled GP (SPEC §7)
-min_class_samples: 10
-# reuse fitted regressors from <cache>/fits when the same config meets the same training set again
-# (the pooled GP at every CD gate of a sweep; a rerun): the fit is deterministic, so results are unchanged
-cache_fits: true
-# where the fits are kept (null: <cache>/fits, the user's cache, $TCP_CACHE_DIR overrides)
-fit_cache_dir: null
-# CD gates for which TNUD's precision/recall against the simulator's ground truth is reported
-report_cd_gates: [0.35, 0.4, 0.45, 0.5]
-# worker processes for the per-frame image stages (null: all cores this process may use)
-workers: null
-progress: true

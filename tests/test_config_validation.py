@@ -53,7 +53,6 @@ def train_fails(tcp_exe, tmp_path, *overrides, env=None):
     return r, time.perf_counter() - t0, cache
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 6: config values checked only after the data is processed")
 @pytest.mark.parametrize("override,key,value", BAD_VALUES, ids=[b[0] for b in BAD_VALUES])
 def test_bad_value_fails_before_any_data_in_one_line(tcp_exe, tmp_path, override, key, value):
     r, elapsed, cache = train_fails(tcp_exe, tmp_path, *override.split())
@@ -66,14 +65,12 @@ def test_bad_value_fails_before_any_data_in_one_line(tcp_exe, tmp_path, override
     assert elapsed < 60  # start-up (imports, composition) only: nothing was simulated
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 6: a caught value error prints a Hydra traceback")
 def test_full_error_keeps_the_traceback(tcp_exe, tmp_path):
     r, _, cache = train_fails(tcp_exe, tmp_path, "pairing.combine=mean", env={"HYDRA_FULL_ERROR": "1"})
     assert r.returncode != 0 and "Traceback" in r.stderr and "pairing.combine" in r.stderr
     assert not (cache / "sim").exists()
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 6: a typo in a YAML overlay is accepted silently")
 def test_a_typo_in_a_yaml_overlay_is_refused_at_composition(tmp_path):
     from hydra import compose, initialize_config_dir
 
@@ -87,6 +84,19 @@ def test_a_typo_in_a_yaml_overlay_is_refused_at_composition(tmp_path):
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         with pytest.raises(Exception, match=r"windw"):
             compose(config_name="train", overrides=["experiment=typo"])
+
+
+def test_a_typo_in_a_yaml_overlay_is_one_line_with_the_allowed_keys(tcp_exe, tmp_path):
+    from tcp.cli import conf_dir
+
+    conf = tmp_path / "conf"
+    shutil.copytree(conf_dir(), conf)
+    (conf / "experiment" / "typo.yaml").write_text("# @package _global_\npairing:\n  windw: origin\n")
+    r, _, cache = train_fails(tcp_exe, tmp_path, "experiment=typo", env={"TCP_CONF_DIR": str(conf)})
+    assert r.returncode != 0 and not (cache / "sim").exists()
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("tcp train: error: In 'experiment/typo'") and "pairing.windw" in line, line
+    assert line.endswith("allowed: window, combine, min_speed, max_imu_gap"), line
 
 
 def small_log(root, extra_meta=None):
@@ -106,7 +116,6 @@ def edit_run_yaml(root, fn):
     p.write_text(yaml.safe_dump(d, sort_keys=False))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 6: an unknown key in run.yaml is accepted silently")
 @pytest.mark.parametrize("edit,named", [
     (lambda d: d.__setitem__("colour", "red"), "'colour'"),
     (lambda d: d["frames"].__setitem__("time_ofset", 0.5), "'frames.time_ofset'"),
@@ -121,7 +130,6 @@ def test_unknown_run_yaml_key_is_refused(tmp_path, edit, named):
         read_runlog(root)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 6: a misspelt camera.distorsion is accepted (distortion ignored)")
 def test_misspelt_camera_field_is_refused():
     d = {**thesis_calibration().to_dict(), "distorsion": [0.1, 0.0, 0.0, 0.0]}
     d.pop("distortion")
@@ -129,7 +137,6 @@ def test_misspelt_camera_field_is_refused():
         Calibration.from_dict(d, source="run.yaml")
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: outside Hydra the outputs go to a fixed outputs/runs/latest")
 def test_output_dir_outside_hydra_is_fresh_for_every_run(tmp_path, monkeypatch):
     from omegaconf import OmegaConf
 
@@ -140,3 +147,89 @@ def test_output_dir_outside_hydra_is_fresh_for_every_run(tmp_path, monkeypatch):
     a, b = output_dir(cfg), output_dir(cfg)
     assert a != b and a.name != "latest" and b.name != "latest"
     assert a.is_dir() and b.is_dir() and not any(a.iterdir())
+
+
+# -- the schemas and the check, in process -------------------------------------------------------------
+
+
+def compose_train(overrides=()):
+    from hydra import compose, initialize_config_dir
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose(config_name="train", overrides=list(overrides))
+
+
+def test_the_schemas_hold_the_code_s_sets():
+    from tcp import schema, tracking
+    from tcp.data.sources import SOURCES
+    from tcp.data.splits import KINDS
+    from tcp.experiment import DATA_KEYS
+
+    assert list(schema.SPLIT_SCHEMAS) == list(KINDS)
+    assert all(node().kind == kind for kind, node in schema.SPLIT_SCHEMAS.items())
+    assert set(DATA_KEYS) == set(SOURCES)
+    assert tuple(schema.field_names(schema.TrackingConfig)) == tracking._TRACKING_KEYS
+    assert schema.TrackingConfig() == schema.TrackingConfig(**vars(tracking.TrackingSettings()))
+
+
+@pytest.mark.parametrize("group", ["data", "robot", "pairing", "split", "tracking", "experiment", "debug", "sweep"])
+def test_every_yaml_option_passes_the_check(group):
+    from tcp.cli import conf_dir
+    from tcp.experiment import check_config
+
+    for option in sorted(p.stem for p in (conf_dir() / group).glob("*.yaml")):
+        extra = ["data.paths=[/some/run]"] if (group, option) == ("data", "folder") else []
+        check_config(compose_train([f"{group}={option}", *extra]))
+
+
+def test_the_schemas_keep_the_composed_values():
+    from omegaconf import OmegaConf
+
+    from tcp import schema
+
+    cfg = compose_train()
+    assert OmegaConf.get_type(cfg) is schema.TrainConfig and OmegaConf.get_type(cfg.pairing) is schema.PairingConfig
+    assert OmegaConf.to_container(cfg.pairing) == {"window": "wheels", "combine": "none", "min_speed": 0.05, "max_imu_gap": 0.05}
+    assert OmegaConf.to_container(compose_train(["split=blocked", "seed=4"]).split, resolve=True) == {
+        "kind": "blocked", "test_fraction": 0.1, "block_length": 10.0, "seed": 4}
+    assert OmegaConf.to_container(compose_train(["tracking=none"]).tracking) == {
+        "enabled": False, "uri": None, "experiment": "tcp", "run_name": None}
+    assert cfg.min_class_samples == 10 and list(cfg.report_cd_gates) == [0.35, 0.4, 0.45, 0.5] and cfg.workers is None
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda d: d["split"].__setitem__("block_length", 3.0), r"split\.block_length: unknown key 'block_length'.*allowed: kind, test_fraction, seed"),
+    (lambda d: d["split"].__setitem__("kind", "by_run"), r"split\.test_fraction: unknown key"),
+    (lambda d: d.__setitem__("report_cd_gates", [0.4, -1]), r"report_cd_gates=\[0\.4, -1\]: -1 is out of range"),
+    (lambda d: d["robot"].__setitem__("wheel_radius", -1), r"robot.*wheel_radius.*> 0"),
+    (lambda d: d["data"].__setitem__("paths", ["/x"]), r"data\.paths: unknown key for data\.source='sim'"),
+    (lambda d: d["data"].__setitem__("sim", {"frames_per_run": 0}), r"sim\.frames_per_run: must be an integer >= 1"),
+    (lambda d: d["tracking"].__setitem__("experiment", ""), r"tracking\.experiment"),
+    (lambda d: d["tracking"].__setitem__("url", "x"), r"tracking\.url: unknown key 'url'.*allowed: enabled, uri"),
+    (lambda d: d.pop("pairing"), r"pairing: missing"),
+    (lambda d: d.__setitem__("seed", -2), r"seed=-2 is not allowed"),
+    (lambda d: d["split"].__setitem__("seed", "x"), r"split\.seed='x'"),
+], ids=["split-key", "split-kind-keys", "cd-gates", "robot", "data-key", "sim", "tracking", "tracking-key", "missing",
+        "seed", "split-seed-type"])
+def test_check_config_names_the_key(edit, message):
+    from omegaconf import OmegaConf
+
+    from tcp.errors import TcpError
+    from tcp.experiment import check_config
+
+    d = OmegaConf.to_container(compose_train(), resolve=True)
+    edit(d)
+    with pytest.raises(TcpError, match=message):
+        check_config(d)
+
+
+def test_pairing_refuses_a_negative_min_speed():
+    from tcp.data.pairing import pair_frames
+
+    t = np.linspace(0, 10, 101)
+    with pytest.raises(ValueError, match=r"pairing\.min_speed must be a finite number >= 0"):
+        pair_frames(t[::10], t, t, 0.2 * t, 0.4, 3.3, 0.27, min_speed=-3)

@@ -1,3 +1,3 @@
-# Whole runs held out (default: the last run).
-kind: by_run
-test_runs: []
+# Whole runs held out (tcp.schema.ByRunSplitConfig): test_runs: [] (run names; empty: the last run)
+defaults:
+  - /schema/split/by_run@_here_

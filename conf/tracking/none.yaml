@@ -1,4 +1,5 @@
+# No MLflow tracking (tcp.schema.TrackingConfig).
+defaults:
+  - /schema/tracking@_here_
+  - _self_
 enabled: false
-uri: null
-experiment: tcp
-run_name: null

@@ -137,6 +137,10 @@ class Calibration:
         conv = d.get("convention")
         if conv not in ("camera_pose", "extrinsic"):
             raise InputError(source, f"field 'camera.convention' must be 'camera_pose' or 'extrinsic', got {conv!r}")
+        allowed = CALIBRATION_FIELDS[conv]
+        unknown = [k for k in d if k not in allowed]
+        if unknown:  # a misspelt optional field (distorsion) would otherwise be ignored
+            raise InputError(source, f"unknown field 'camera.{unknown[0]}'; allowed for convention {conv}: {', '.join(allowed)}")
 
         def matrix(name, shape):
             if name not in d:
@@ -165,6 +169,11 @@ class Calibration:
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
             raise InputError(source, "field 'camera.R' must be a rotation matrix (orthonormal, det +1)")
         return cls(K=K, R=R, C=C, width=width, height=height, distortion=_distortion_field(d.get("distortion"), source))
+
+
+# the fields of a calibration mapping (run.yaml's ``camera``) per convention
+CALIBRATION_FIELDS = {"camera_pose": ("convention", "width", "height", "K", "R", "C", "distortion"),
+                      "extrinsic": ("convention", "width", "height", "K", "R", "t", "distortion")}
 
 
 def _distortion_field(value, source) -> np.ndarray:

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
-from tcp import evaluate, plugins, report
+from tcp import evaluate, plugins, report, schema
 from tcp.data.dataset import build_samples, stage_key, trained_cache_key, trained_features
 from tcp.data.sources import cache_root, fingerprint_runs, read_run, resolve_runs
-from tcp.data.splits import make_split
+from tcp.data.pairing import check_pairing_config
+from tcp.data.splits import KINDS as SPLIT_KINDS, check_split_config, make_split
+from tcp.errors import ConfigError
 from tcp.calibration import plot_reliability, prediction_reliability
 from tcp.figures import write_data_figures
 from tcp.model import FitCache, GatedModel
@@ -32,13 +36,126 @@ def build_stages(cfg) -> dict:
     return stages
 
 
-def output_dir(cfg) -> Path:
-    try:
-        from hydra.core.hydra_config import HydraConfig
+# the keys of the ``data`` group for each data source (tcp.data.sources.SOURCES)
+DATA_KEYS = {"sim": ("source", "preset", "sim"), "folder": ("source", "paths", "bag")}
 
+
+def check_config(cfg) -> dict:
+    """The one check of a composed train config, before any data is touched; returns it resolved.
+
+    Every interpolation resolves; the top level, ``pairing``, ``split`` (by its kind) and ``tracking`` have
+    exactly their schema's keys and types (:mod:`tcp.schema`: Hydra checks them while composing, this
+    checks a key appended with ``+`` or a config built without Hydra); every value is in its range or among
+    its choices (the sets of the code that uses it); ``data`` and ``robot`` are checked by the code that reads
+    them (the simulator config, :class:`tcp.data.rosbag.RosbagConfig`, :class:`tcp.geometry.RobotGeometry`).
+    The stages are checked when :func:`build_stages` instantiates them, which is also before any data.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key, the bad value and what is allowed.
+    """
+    try:
+        node = cfg if isinstance(cfg, DictConfig) else OmegaConf.create(dict(cfg))
+        plain = OmegaConf.to_container(node, resolve=True)
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", "") or "config"
+        raise ConfigError(f"{key}: {str(e).splitlines()[0]}") from None
+    plain.pop("hydra", None)
+    schema.conform(schema.TrainConfig, plain, "")
+    check_top_level(plain)
+    schema.conform(schema.PairingConfig, plain["pairing"], "pairing")
+    check_pairing_config(plain["pairing"])
+    check_split(plain["split"])
+    schema.conform(schema.TrackingConfig, plain["tracking"], "tracking")
+    from tcp.tracking import tracking_settings
+
+    tracking_settings(plain["tracking"])
+    check_data(plain["data"], plain["robot"])
+    return plain
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def check_top_level(plain: dict) -> None:
+    """Ranges of the experiment's own options (:class:`tcp.schema.TrainConfig`)."""
+    v = plain["seed"]
+    if not (_is_int(v) and v >= 0):
+        raise ConfigError(f"seed={v!r} is not allowed; allowed: an integer >= 0")
+    v = plain["min_class_samples"]
+    if not (_is_int(v) and v >= 1):
+        raise ConfigError(f"min_class_samples={v!r} is out of range; allowed: an integer >= 1")
+    v = plain["workers"]
+    if v is not None and not (_is_int(v) and v >= 1):
+        raise ConfigError(f"workers={v!r} is out of range; allowed: null (all cores) or an integer >= 1")
+    gates = plain["report_cd_gates"] or []
+    bad = [g for g in gates if not (isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) and g >= 0)]
+    if bad:
+        raise ConfigError(f"report_cd_gates={gates!r}: {bad[0]!r} is out of range; allowed: finite CD gates >= 0")
+
+
+def check_split(split) -> None:
+    """``split``: a known kind, that kind's keys (:data:`tcp.schema.SPLIT_SCHEMAS`), values in range."""
+    if not isinstance(split, dict):
+        raise ConfigError(f"split={split!r}: expected a mapping with a kind, one of {list(SPLIT_KINDS)}")
+    kind = split.get("kind")
+    if kind not in SPLIT_KINDS:
+        raise ConfigError(f"split.kind={kind!r} is unknown; allowed: {list(SPLIT_KINDS)}")
+    schema.conform(schema.SPLIT_SCHEMAS[kind], split, "split")
+    check_split_config(split)
+
+
+def check_data(data, robot) -> None:
+    """``data`` (its source's keys and values) and the ``robot`` geometry, read as the pipeline reads them."""
+    from tcp.data.rosbag import RosbagConfig
+    from tcp.data.sources import SOURCES, sim_config
+    from tcp.geometry import RobotGeometry
+
+    if not isinstance(data, dict):
+        raise ConfigError(f"data={data!r}: expected a mapping with a source, one of {list(SOURCES)}")
+    source = data.get("source")
+    if source not in SOURCES:
+        raise ConfigError(f"data.source={source!r} is unknown; allowed: {list(SOURCES)}")
+    unknown = [k for k in data if k not in DATA_KEYS[source]]
+    if unknown:
+        raise ConfigError(f"data.{unknown[0]}: unknown key for data.source={source!r}; allowed: {', '.join(DATA_KEYS[source])}")
+    RobotGeometry.from_dict(robot, source="config group 'robot'")
+    if source == "sim":
+        sim_config(data).validate()
+        return
+    paths = data.get("paths")
+    if not (isinstance(paths, list) and paths and all(isinstance(p, str) and p for p in paths)):
+        raise ConfigError(f"data.paths={paths!r}: data.source=folder needs a non-empty list of run-log folders or ROS bags")
+    if data.get("bag") is not None:
+        RosbagConfig.coerce(dict(data["bag"]), source="data.bag")
+
+
+def output_dir(cfg) -> Path:
+    """Where the job writes: Hydra's output folder of this run or sweep job; outside Hydra a fresh folder.
+
+    Outside Hydra (``run(cfg)`` from Python) every call creates a new ``outputs/runs/<time>[-<n>]`` under
+    the working directory, so two runs never share (or overwrite) one folder.
+    """
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
         return Path(HydraConfig.get().runtime.output_dir)
-    except Exception:
-        return Path(cfg.get("output_dir") or "outputs/runs/latest")
+    return fresh_dir(Path("outputs/runs"))
+
+
+def fresh_dir(root: Path) -> Path:
+    """Create and return a new folder ``root/<YYYY-mm-dd_HH-MM-SS>[-<n>]`` that did not exist before."""
+    stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
+    n = 0
+    while True:
+        d = root / (stamp if n == 0 else f"{stamp}-{n}")
+        try:
+            d.mkdir(parents=True, exist_ok=False)
+            return d
+        except FileExistsError:
+            n += 1
 
 
 def class_metrics(y, pred, label, prefix) -> dict:
@@ -139,10 +256,13 @@ def stage_tags(cfg) -> dict:
 def run(cfg: DictConfig) -> float:
     """Run one experiment; returns the TNUD-gated test RMSE over all samples (the pooled one for tnud=none).
 
-    The MLflow run opens first, so a job that fails anywhere is recorded FAILED (and so is its sweep's parent).
+    The config is checked first (:func:`check_config`: a bad value fails at once, before any MLflow run or
+    data); then the MLflow run opens, so a job that fails anywhere later is recorded FAILED (and so is its
+    sweep's parent).
     """
     from tcp.tracking import JobRun
 
+    check_config(cfg)  # before the MLflow run and any data: a bad value is one line naming its key
     with JobRun(cfg, tags=stage_tags(cfg)) as tr:
         return _run(cfg, tr)
 

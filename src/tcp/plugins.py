@@ -59,9 +59,12 @@ _registered: list[RegisteredStage] | None = None
 
 
 def register_stages(conf_dir: Path | None = None) -> list[RegisteredStage]:
-    """Discover stages and store their configs in Hydra's ConfigStore (idempotent)."""
+    """Discover stages and store their configs in Hydra's ConfigStore, with the other groups' schemas
+    (:func:`tcp.schema.store_schemas`, which ``conf/`` extends); idempotent."""
     global _registered
     from hydra.core.config_store import ConfigStore
+
+    from tcp.schema import store_schemas
 
     stages = discover_stages()
     if conf_dir is not None:
@@ -70,6 +73,7 @@ def register_stages(conf_dir: Path | None = None) -> list[RegisteredStage]:
         cs = ConfigStore.instance()
         for r in stages:
             cs.store(group=r.group, name=r.spec.name, node=r.spec.config, provider=r.distribution)
+        store_schemas(cs)
         _registered = stages
     return stages
 

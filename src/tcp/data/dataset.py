@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tcp.data.io import atomic_path
-from tcp.data.pairing import pair_frames
+from tcp.data.pairing import COMBINES, pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import cache_root, fingerprint_runs, read_run
 from tcp.errors import FrameError
@@ -317,8 +317,8 @@ def _per_run_key(stages, stage_cfgs, pairing_cfg) -> dict:
 
 
 def _form_samples(per_run, stages, combine, report) -> Samples:
-    if combine not in ("none", "concat", "max"):
-        raise ValueError(f"pairing.combine must be one of ['none', 'concat', 'max'], got {combine!r}")
+    if combine not in COMBINES:
+        raise ValueError(f"pairing.combine must be one of {list(COMBINES)}, got {combine!r}")
     desc = stages["descriptor"]
     trainable = _awaits_fit(desc)
     cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain", "patches")}

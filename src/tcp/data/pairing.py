@@ -17,7 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tcp.errors import ConfigError
+
 WINDOWS = ("wheels", "origin")
+COMBINES = ("none", "concat", "max")  # samples per frame: two (left, right), or one from both ROIs' features
 
 SKIP_NOT_MOVING = "not_moving"
 SKIP_NOT_COVERED = "window_not_covered_by_imu"
@@ -38,6 +41,31 @@ class PairingResult:
     @property
     def ok(self) -> np.ndarray:
         return self.reason == ""
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def check_pairing_config(cfg) -> None:
+    """Check a ``pairing`` config mapping (``window``, ``combine``, ``min_speed``, ``max_imu_gap``) up front.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key, the bad value and what is allowed, e.g.
+        ``pairing.combine='mean' is unknown; allowed: ['none', 'concat', 'max']``.
+    """
+    for key, allowed, default in (("window", WINDOWS, "wheels"), ("combine", COMBINES, "none")):
+        v = cfg.get(key, default)
+        if v not in allowed:
+            raise ConfigError(f"pairing.{key}={v!r} is unknown; allowed: {list(allowed)}")
+    v = cfg.get("min_speed", 0.05)
+    if not (_is_number(v) and v >= 0):
+        raise ConfigError(f"pairing.min_speed={v!r} is out of range; allowed: a finite number >= 0 (m/s)")
+    v = cfg.get("max_imu_gap", 0.05)
+    if not (_is_number(v) and v > 0):
+        raise ConfigError(f"pairing.max_imu_gap={v!r} is out of range; allowed: a finite number > 0 (seconds)")
 
 
 def imu_gaps(imu_t, max_gap):
@@ -89,6 +117,8 @@ def pair_frames(frame_t, imu_t, odom_t, odom_s, z_near, z_far, wheelbase, window
     -------
     PairingResult
     """
+    if not (_is_number(min_speed) and min_speed >= 0):
+        raise ValueError(f"pairing.min_speed must be a finite number >= 0 (m/s), got {min_speed!r}")
     frame_t = np.asarray(frame_t, dtype=np.float64)
     odom_t = np.asarray(odom_t, dtype=np.float64)
     odom_s = np.asarray(odom_s, dtype=np.float64)

@@ -10,7 +10,10 @@ A run log is a folder::
       or odometry.csv t,z,x,heading         (a pose source, world frame of SPEC §1, metres / rad)
     truth/          optional ground truth (the simulator's), never a model input
 
-``run.yaml`` is written last, so a folder without it is an unfinished log. All times are on one clock
+``run.yaml`` is written last, so a folder without it is an unfinished log. Its fields are :data:`RUN_FIELDS`
+(``simulator``: the simulator's provenance; ``notes``: anything the recorder wants to keep, never read) and
+those of its sections :data:`SECTION_FIELDS`; any other field is refused, naming it, since a misspelt
+optional field (``time_ofset``) would otherwise be ignored. All times are on one clock
 (the IMU's); ``frames.time_offset`` (seconds) is added to frame times to put them there.
 """
 
@@ -33,6 +36,8 @@ from tcp.geometry import RobotGeometry
 FORMAT = "tcp-runlog"
 VERSION = 1
 IMU_UNITS = {"g": 1.0, "m/s^2": 1.0 / G}
+RUN_FIELDS = ("format", "version", "name", "camera", "robot", "frames", "imu", "odometry", "simulator", "notes")
+SECTION_FIELDS = {"frames": ("file", "time_offset"), "imu": ("file", "unit", "axis"), "odometry": ("file", "kind")}
 
 
 @dataclass
@@ -132,6 +137,12 @@ def _field(d, key, source, kind=dict):
     return v
 
 
+def _check_fields(d, allowed, source, prefix=""):
+    unknown = [k for k in d if k not in allowed]
+    if unknown:
+        raise InputError(source, f"unknown field '{prefix}{unknown[0]}'; allowed: {', '.join(allowed)}")
+
+
 def read_runlog(root) -> RunLog:
     """Read and validate a run-log folder; every problem raises InputError naming the file and field or row."""
     root = Path(root)
@@ -148,6 +159,10 @@ def read_runlog(root) -> RunLog:
         raise InputError(meta_path, f"field 'format' must be {FORMAT!r}, got {meta.get('format')!r}")
     if meta.get("version") != VERSION:
         raise InputError(meta_path, f"field 'version' must be {VERSION}, got {meta.get('version')!r}")
+    _check_fields(meta, RUN_FIELDS, meta_path)
+    for section, allowed in SECTION_FIELDS.items():
+        if isinstance(meta.get(section), dict):
+            _check_fields(meta[section], allowed, meta_path, f"{section}.")
     name = str(meta.get("name") or root.name)
     calibration = Calibration.from_dict(_field(meta, "camera", meta_path), source=meta_path)
     robot = RobotGeometry.from_dict(_field(meta, "robot", meta_path), source=f"{meta_path} (robot)")

@@ -8,11 +8,46 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tcp.errors import ConfigError
 
 KINDS = ("random", "by_run", "blocked")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_split_config(split_cfg) -> None:
+    """Check the values of a ``split`` config mapping before any data is read (its keys: :mod:`tcp.schema`).
+
+    Raises
+    ------
+    ConfigError
+        Naming the key, the bad value and what is allowed, e.g.
+        ``split.test_fraction=1.5 is out of range; allowed: a number with 0 < test_fraction < 1``.
+    """
+    kind = split_cfg.get("kind")
+    if kind not in KINDS:
+        raise ConfigError(f"split.kind={kind!r} is unknown; allowed: {list(KINDS)}")
+    if kind != "by_run":
+        v = split_cfg.get("test_fraction", 0.1)
+        if not (_is_number(v) and 0 < v < 1):
+            raise ConfigError(f"split.test_fraction={v!r} is out of range; allowed: a number with 0 < test_fraction < 1")
+    if kind == "blocked":
+        v = split_cfg.get("block_length", 10.0)
+        if not (_is_number(v) and v > 0):
+            raise ConfigError(f"split.block_length={v!r} is out of range; allowed: a finite number > 0 (metres)")
+    if kind != "by_run":
+        v = split_cfg.get("seed", 0)
+        if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0):
+            raise ConfigError(f"split.seed={v!r} is not allowed; allowed: an integer >= 0")
+    runs = split_cfg.get("test_runs") or []
+    if not (isinstance(runs, (list, tuple)) and all(isinstance(r, str) for r in runs)):
+        raise ConfigError(f"split.test_runs={runs!r} is not allowed; allowed: a list of run names")
 
 
 def _frames(group):
@@ -60,6 +95,7 @@ def blocked_split(run, s, test_fraction=0.1, block_length=10.0, seed=0):
 
 def make_split(samples, split_cfg: dict) -> np.ndarray:
     """Test mask for a :class:`tcp.data.dataset.Samples` from the ``split`` config."""
+    check_split_config(split_cfg)
     kind = split_cfg.get("kind")
     if kind == "random":
         mask = random_split(samples.group, split_cfg.get("test_fraction", 0.1), split_cfg.get("seed", 0))

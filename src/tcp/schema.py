@@ -1,0 +1,169 @@
+"""Schemas of the train config's non-stage groups: Hydra structured configs in the ConfigStore.
+
+Each stage kind has its options' dataclass beside the stage (:mod:`tcp.stages`); the other groups have
+theirs here: ``pairing`` (:class:`PairingConfig`), ``split`` (one per kind: :class:`RandomSplitConfig`,
+:class:`ByRunSplitConfig`, :class:`BlockedSplitConfig`), ``tracking`` (:class:`TrackingConfig`) and the
+top level (:class:`TrainConfig`). :func:`store_schemas` puts them in Hydra's ConfigStore under the group
+``schema`` (``schema/train``, ``schema/pairing``, ``schema/split/random``, ...), and the YAML files of
+``conf/`` extend them through their defaults lists (``- /schema/pairing@_here_``), so Hydra refuses an
+unknown key or a value of the wrong type while it composes, and the defaults live here, in Python.
+
+Types are checked here; ranges and choices are checked by :func:`tcp.experiment.check_config`, with
+the allowed sets of the code that uses the values (:data:`tcp.data.pairing.WINDOWS`,
+:data:`tcp.data.pairing.COMBINES`, :data:`tcp.data.splits.KINDS`, ...). :func:`conform` checks a plain
+mapping (a config built without Hydra, or a key appended with ``+``) against a schema.
+
+This module imports nothing of tcp but its errors: the ConfigStore is filled by
+:func:`tcp.plugins.register_stages`, beside the stages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, List, Optional
+
+from omegaconf import II, MISSING, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from tcp.errors import ConfigError
+
+GROUP = "schema"
+
+
+@dataclass
+class PairingConfig:
+    """Image <-> vibration pairing (SPEC §2; :func:`tcp.data.pairing.pair_frames`)."""
+
+    window: str = "wheels"  # wheels: any wheel in the ROI's ground interval | origin: the thesis-literal robot origin
+    combine: str = "none"  # none: two samples per frame (left, right) | concat | max: one sample per frame
+    min_speed: float = 0.05  # m/s, >= 0; slower frames produce no sample (counted)
+    max_imu_gap: float = 0.05  # s, > 0; a window with a larger IMU gap produces no sample (counted)
+
+
+@dataclass
+class RandomSplitConfig:
+    """The thesis protocol: a seeded random fraction of frames is held out."""
+
+    kind: str = "random"
+    test_fraction: float = 0.1  # in (0, 1)
+    seed: int = II("seed")
+
+
+@dataclass
+class ByRunSplitConfig:
+    """Whole runs held out (``test_runs`` by name; empty: the last run)."""
+
+    kind: str = "by_run"
+    test_runs: List[str] = field(default_factory=list)
+
+
+@dataclass
+class BlockedSplitConfig:
+    """Contiguous blocks of travelled distance held out."""
+
+    kind: str = "blocked"
+    test_fraction: float = 0.1  # in (0, 1): the fraction of blocks held out
+    block_length: float = 10.0  # metres, > 0
+    seed: int = II("seed")
+
+
+SPLIT_SCHEMAS = {"random": RandomSplitConfig, "by_run": ByRunSplitConfig, "blocked": BlockedSplitConfig}
+
+
+@dataclass
+class TrackingConfig:
+    """MLflow tracking (:func:`tcp.tracking.tracking_settings`). ``uri`` null: ``sqlite:///<cwd>/outputs/mlflow.db``."""
+
+    enabled: bool = True
+    uri: Optional[str] = None
+    experiment: str = "tcp"
+    run_name: Optional[str] = None
+
+
+@dataclass
+class TrainConfig:
+    """The top level of ``tcp train``'s config: one node per config group, then the experiment's own options."""
+
+    data: Any = MISSING
+    robot: Any = MISSING
+    pairing: Any = MISSING
+    tnud: Any = MISSING
+    roi: Any = MISSING
+    descriptor: Any = MISSING
+    motion: Any = MISSING
+    regressor: Any = MISSING
+    split: Any = MISSING
+    tracking: Any = MISSING
+    seed: int = 0
+    # a TNUD class with fewer training samples than this (>= 1) falls back to the pooled GP (SPEC §7)
+    min_class_samples: int = 10
+    # reuse fitted regressors from <cache>/fits when the same config meets the same training set again
+    # (the pooled GP at every CD gate of a sweep; a rerun): the fit is deterministic, so results are unchanged
+    cache_fits: bool = True
+    # where the fits are kept (null: <cache>/fits, the user's cache, $TCP_CACHE_DIR overrides)
+    fit_cache_dir: Optional[str] = None
+    # CD gates (each >= 0) for which TNUD's precision/recall against the simulator's ground truth is reported
+    report_cd_gates: Optional[List[float]] = field(default_factory=lambda: [0.35, 0.4, 0.45, 0.5])
+    # worker processes (>= 1) for the per-frame image stages (null: all cores this process may use)
+    workers: Optional[int] = None
+    progress: bool = True
+
+
+GROUP_NODES = {"schema/train": TrainConfig, "schema/pairing": PairingConfig, "schema/tracking": TrackingConfig,
+               **{f"schema/split/{kind}": node for kind, node in SPLIT_SCHEMAS.items()}}
+
+
+def store_schemas(cs=None) -> None:
+    """Store every schema node in Hydra's ConfigStore (``schema/train``, ``schema/split/random``, ...)."""
+    if cs is None:
+        from hydra.core.config_store import ConfigStore
+
+        cs = ConfigStore.instance()
+    for path, node in GROUP_NODES.items():
+        group, name = path.rsplit("/", 1)
+        cs.store(group=group, name=name, node=node, provider="tcp")
+
+
+def field_names(schema) -> list[str]:
+    return [f.name for f in dataclasses.fields(schema)]
+
+
+def conform(schema, value, key: str) -> None:
+    """Check a plain mapping's keys and value types against a schema dataclass.
+
+    Parameters
+    ----------
+    schema : dataclass type
+        E.g. :class:`PairingConfig`.
+    value : Mapping
+        The resolved config node (``OmegaConf.to_container(..., resolve=True)``).
+    key : str
+        Its dotted key in the config (``pairing``), for the message; ``""`` for the top level.
+
+    Raises
+    ------
+    ConfigError
+        ``pairing.foo: unknown key; allowed: window, combine, ...`` or
+        ``pairing.min_speed='fast': Value 'fast' of type 'str' could not be converted to Float``.
+    """
+    where = key or "the config"
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: expected a mapping with keys {', '.join(field_names(schema))}, got {value!r}")
+    allowed = field_names(schema)
+    unknown = [k for k in value if k not in allowed]
+    if unknown:
+        name = f"{key}.{unknown[0]}" if key else str(unknown[0])
+        raise ConfigError(f"{name}: unknown key {unknown[0]!r} in {where}; allowed: {', '.join(allowed)}")
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(schema), value)
+        missing = sorted(OmegaConf.missing_keys(merged))
+    except OmegaConfBaseException as e:
+        sub = getattr(e, "full_key", "") or ""
+        name = f"{key}.{sub}" if key and sub else (sub or where)
+        bad = value.get(sub.split(".")[0]) if sub else value
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ConfigError(f"{name}={bad!r}: {msg}") from None
+    if missing:
+        name = f"{key}.{missing[0]}" if key else missing[0]
+        raise ConfigError(f"{name}: missing; {where} needs {', '.join(allowed)}")

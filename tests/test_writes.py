@@ -110,8 +110,9 @@ def test_a_run_name_writes_nothing_outside_the_feature_cache(tiny_run, stages, t
     built, cfgs, pairing = stages
     first = build_samples([run], built, cfgs, pairing, workers=1, progress=False)
     new = sorted(set(listing(tmp_path)) - set(before))
-    features = cache / "features"
-    outside = [p for p in new if not (features.is_relative_to(tmp_path / p) or (tmp_path / p).resolve().is_relative_to(features))]
+    allowed = (cache / "features", cache / "digests")  # the features, and the index of the input files' hashes
+    outside = [p for p in new if not any(a.is_relative_to(tmp_path / p) or (tmp_path / p).resolve().is_relative_to(a)
+                                         for a in allowed)]
     assert outside == [], outside
     assert [p for p in new if p.endswith(".npz")], "the run's features are cached"
     assert {k: v for k, v in listing(tmp_path).items() if k in before} == before

@@ -318,6 +318,21 @@ def test_real_root_policy(monkeypatch, tmp_path):
         real_root()
 
 
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: BorealTC tests skip when their data is missing even under CI=true")
+@pytest.mark.parametrize("ci", ["true", "1"])
+def test_real_root_fails_under_ci_without_its_data(monkeypatch, ci):
+    """Under CI (``CI=true``, as CI services set it) an unset TCP_BOREALTC_DIR fails: CI must not pass without the data."""
+    monkeypatch.delenv("TCP_BOREALTC_DIR", raising=False)
+    monkeypatch.setenv("CI", ci)
+    with pytest.raises((pytest.fail.Exception, pytest.skip.Exception)) as outcome:
+        real_root()
+    assert outcome.type is pytest.fail.Exception, f"skipped under CI={ci}: {outcome.value}"
+    assert "TCP_BOREALTC_DIR is not set" in str(outcome.value) and "CI" in str(outcome.value)
+    monkeypatch.setenv("CI", "false")
+    with pytest.raises(pytest.skip.Exception):
+        real_root()
+
+
 def test_real_every_class_has_segments_and_plausible_amplitude():
     st = _real_stats(real_root())
     assert set(st.classes) == {"ASPHALT", "FLOORING", "ICE", "SANDY_LOAM", "SNOW"}

@@ -468,3 +468,17 @@ def test_simulate_rosbag1_cli(tmp_path, capsys):
     assert folder_runs([tmp_path / "bags"]) == [bag_file]
     r = read_rosbag(bag_file, cache(tmp_path))
     assert r.frame_id.size == 3 and r.name == "run_000"
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: a wrong-length frame_ids in a bag side file is replaced by 0..n-1 silently")
+@pytest.mark.parametrize("frame_ids", [[0, 1, 2], list(range(7)), [0, 0, 1, 2, 3, 4], [0, 1, 2, 3, 4, "five"], "0 1 2 3 4 5"],
+                         ids=["short", "long", "duplicate", "not-int", "not-list"])
+def test_side_file_frame_ids_must_match_the_frames(bag, tmp_path, frame_ids):
+    """``frame_ids`` in the side file names each image message: a list of the wrong length, with a duplicate, a
+    non-integer or not a list at all is an InputError naming the side file and the field, not 0..n-1."""
+    out = write_rosbag2(bag["folder"], tmp_path / "ids")
+    side = yaml.safe_load((out / SIDE_FILE).read_text())
+    side["frame_ids"] = frame_ids
+    (out / SIDE_FILE).write_text(yaml.safe_dump(side))
+    with pytest.raises(InputError, match=rf"{SIDE_FILE}: field 'frame_ids'"):
+        read_rosbag(out, cache(tmp_path))

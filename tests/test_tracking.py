@@ -347,3 +347,21 @@ def test_multirun_default_uri_with_chdir_and_relative_sweep_dir(tmp_path):
     assert parent.info.status == "FINISHED"
     assert [c.info.run_name for c in children] == ["rel/sweep/0", "rel/sweep/1", "rel/sweep/2"]
     assert {c.data.tags["mlflow.parentRunId"] for c in children} == {parent.info.run_id}
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: except Exception: pass in tracking._launch_dir hides import failures")
+def test_launch_dir_does_not_hide_a_broken_hydra(monkeypatch, tmp_path):
+    """Only an incomplete Hydra node falls back to the CWD; any other failure (a broken import) propagates."""
+    from hydra.core.hydra_config import HydraConfig
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(HydraConfig, "initialized", staticmethod(lambda: True))
+    monkeypatch.setattr(HydraConfig, "get", staticmethod(lambda: OmegaConf.create({"job": {}})))
+    assert tracking._launch_dir() == tmp_path  # initialised without a runtime node: the CWD
+
+    def broken():
+        raise ImportError("a Hydra plugin failed to import")
+
+    monkeypatch.setattr(HydraConfig, "get", staticmethod(broken))
+    with pytest.raises(ImportError, match="a Hydra plugin failed to import"):
+        tracking._launch_dir()

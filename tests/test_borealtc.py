@@ -294,10 +294,14 @@ def test_command_prints_tables(two_classes, capsys, monkeypatch):
 
 
 def real_root() -> Path:
-    """$TCP_BOREALTC_DIR: unset skips; set to a missing folder fails (CI must not pass without its data)."""
+    """$TCP_BOREALTC_DIR: unset skips, but fails under CI (``CI`` set to ``true`` or ``1``); set to a missing
+    folder fails. CI must not pass without its data."""
     d = os.environ.get("TCP_BOREALTC_DIR")
     if not d:
-        pytest.skip("TCP_BOREALTC_DIR is not set (.ci/run sets it to ../shared/data/borealtc)")
+        why = "TCP_BOREALTC_DIR is not set (.ci/run sets it to ../shared/data/borealtc)"
+        if os.environ.get("CI", "").strip().lower() in ("true", "1", "yes"):
+            pytest.fail(f"CI={os.environ['CI']}: {why}; CI must not pass without the real BorealTC data")
+        pytest.skip(why)
     root = Path(d)
     if not root.is_dir():
         pytest.fail(f"TCP_BOREALTC_DIR={d} is set but is not a folder: the real BorealTC data is missing")
@@ -311,6 +315,7 @@ def _real_stats(root):
 
 def test_real_root_policy(monkeypatch, tmp_path):
     monkeypatch.delenv("TCP_BOREALTC_DIR", raising=False)
+    monkeypatch.delenv("CI", raising=False)
     with pytest.raises(pytest.skip.Exception):
         real_root()
     monkeypatch.setenv("TCP_BOREALTC_DIR", str(tmp_path / "missing"))
@@ -318,7 +323,6 @@ def test_real_root_policy(monkeypatch, tmp_path):
         real_root()
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: BorealTC tests skip when their data is missing even under CI=true")
 @pytest.mark.parametrize("ci", ["true", "1"])
 def test_real_root_fails_under_ci_without_its_data(monkeypatch, ci):
     """Under CI (``CI=true``, as CI services set it) an unset TCP_BOREALTC_DIR fails: CI must not pass without the data."""

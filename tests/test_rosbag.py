@@ -470,7 +470,6 @@ def test_simulate_rosbag1_cli(tmp_path, capsys):
     assert r.frame_id.size == 3 and r.name == "run_000"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: a wrong-length frame_ids in a bag side file is replaced by 0..n-1 silently")
 @pytest.mark.parametrize("frame_ids", [[0, 1, 2], list(range(7)), [0, 0, 1, 2, 3, 4], [0, 1, 2, 3, 4, "five"], "0 1 2 3 4 5"],
                          ids=["short", "long", "duplicate", "not-int", "not-list"])
 def test_side_file_frame_ids_must_match_the_frames(bag, tmp_path, frame_ids):

@@ -349,7 +349,6 @@ def test_multirun_default_uri_with_chdir_and_relative_sweep_dir(tmp_path):
     assert {c.data.tags["mlflow.parentRunId"] for c in children} == {parent.info.run_id}
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 9: except Exception: pass in tracking._launch_dir hides import failures")
 def test_launch_dir_does_not_hide_a_broken_hydra(monkeypatch, tmp_path):
     """Only an incomplete Hydra node falls back to the CWD; any other failure (a broken import) propagates."""
     from hydra.core.hydra_config import HydraConfig

@@ -163,15 +163,16 @@ def _sqlite_path(uri: str) -> Path | None:
 
 def _launch_dir() -> Path:
     """The CWD Hydra was launched from when inside a Hydra app, else the CWD."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf.errors import OmegaConfBaseException
 
-        if HydraConfig.initialized():
-            cwd = HydraConfig.get().runtime.get("cwd", None)
-            if cwd:
-                return Path(cwd)
-    except Exception:  # an incomplete hydra node: fall back to the CWD
-        pass
+    if HydraConfig.initialized():
+        try:
+            cwd = HydraConfig.get().runtime.cwd
+        except (AttributeError, OmegaConfBaseException):  # an incomplete hydra node (no runtime.cwd): the CWD
+            cwd = None
+        if cwd:
+            return Path(cwd)
     return Path.cwd()
 
 

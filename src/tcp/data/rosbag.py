@@ -540,6 +540,31 @@ def _read_side_file(path: Path, cfg: RosbagConfig):
     return side_path, side
 
 
+def side_frame_ids(side: dict, n_frames: int, side_path) -> np.ndarray:
+    """The side file's ``frame_ids`` (one distinct integer per image message, in bag order) as int64.
+
+    Absent (or no side file): ``0 .. n_frames - 1``. Anything else, a list of the wrong length included, is
+    an InputError naming the side file and the field: a frame id is never guessed.
+    """
+    fids = side.get("frame_ids")
+    if fids is None:
+        return np.arange(n_frames, dtype=np.int64)
+    where = "field 'frame_ids'"
+    if not isinstance(fids, list):
+        raise InputError(side_path, f"{where} must be a list of {n_frames} integers (one per image message), got {type(fids).__name__}")
+    bad = [v for v in fids if not isinstance(v, int) or isinstance(v, bool)]
+    if bad:
+        raise InputError(side_path, f"{where} must hold integers, got {bad[0]!r} ({len(bad)} such values)")
+    if len(fids) != n_frames:
+        raise InputError(side_path, f"{where} has {len(fids)} ids but the bag has {n_frames} image messages; expected one id per message")
+    if len(set(fids)) != len(fids):
+        dup = next(v for v in fids if fids.count(v) > 1)
+        raise InputError(side_path, f"{where} holds the id {dup} more than once; expected distinct ids")
+    if any(not -2**63 <= v < 2**63 for v in fids):
+        raise InputError(side_path, f"{where} holds an id outside the 64-bit integer range")
+    return np.asarray(fids, dtype=np.int64)
+
+
 def _resolve_topics(side, cfg):
     side_topics = side.get("topics") if isinstance(side.get("topics"), dict) else {}
     given = {k: v for k, v in cfg.topics.items() if v is not None}
@@ -830,8 +855,7 @@ def read_rosbag(path, config=None) -> RunLog:
 
     images = streams["image"]
     t_fr = _times(images.ns, images.where, base_ns) + float(cfg.camera_time_offset)
-    fids = side.get("frame_ids")
-    frame_id = np.asarray(fids, dtype=np.int64) if isinstance(fids, list) and len(fids) == t_fr.size else np.arange(t_fr.size, dtype=np.int64)
+    frame_id = side_frame_ids(side, t_fr.size, side_path)
     files = frames.commit(frame_id)
     if files is None:  # a damaged frame cache: extract the frames again
         shutil.rmtree(root)

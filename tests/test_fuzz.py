@@ -780,15 +780,7 @@ CLASSES = {
 }
 
 
-XFAIL = {
-    "yaml": "fuzz: a singular camera.K escapes as LinAlgError; a camera that does not see the ground and a non-string "
-            "*.file field give errors that do not name run.yaml",
-    "model": "fuzz: array shapes in a model's regressor state escape as RuntimeError/IndexError from torch and _build",
-}
-
-
-@pytest.mark.parametrize("name", [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=XFAIL[c])) if c in XFAIL else c
-                                  for c in CLASSES])
+@pytest.mark.parametrize("name", list(CLASSES))
 def test_fuzz_class(name, base, tmp_path, monkeypatch, session_cache):
     make, names_source = CLASSES[name]
     cases = make(base)

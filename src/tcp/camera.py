@@ -162,9 +162,22 @@ class Calibration:
         else:
             R_wc, t = matrix("R", (3, 3)), matrix("t", (3,))
             R, C = R_wc.T, -R_wc.T @ t
+        _check_intrinsics(K, source)
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
             raise InputError(source, "field 'camera.R' must be a rotation matrix (orthonormal, det +1)")
-        return cls(K=K, R=R, C=C, width=width, height=height, distortion=_distortion_field(d.get("distortion"), source))
+        cal = cls(K=K, R=R, C=C, width=width, height=height, distortion=_distortion_field(d.get("distortion"), source))
+        try:
+            cal.blind_zone()
+        except InputError as e:  # every use of a calibration places ROIs on the ground ahead
+            raise InputError(source, f"fields 'camera.R', 'camera.C': {str(e).split(': ', 1)[-1]}") from None
+        return cal
+
+
+def _check_intrinsics(K, source) -> None:
+    """InputError unless ``K`` is a pinhole intrinsic matrix: [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0."""
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and np.array_equal(K[2], [0.0, 0.0, 1.0])):
+        raise InputError(source, f"field 'camera.K' must be an intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+                                 f"with fx, fy > 0 (pixels), got {K.tolist()}")
 
 
 def _distortion_field(value, source) -> np.ndarray:

@@ -540,6 +540,14 @@ def _read_side_file(path: Path, cfg: RosbagConfig):
     return side_path, side
 
 
+def _side_time_base(side: dict, side_path) -> int:
+    """The side file's ``time_base_ns`` (0 when absent): an integer number of nanoseconds."""
+    base = side.get("time_base_ns", 0)
+    if isinstance(base, bool) or not isinstance(base, int) or not -2**63 <= base < 2**63:
+        raise InputError(side_path, f"field 'time_base_ns' must be an integer (nanoseconds subtracted from every stamp), got {base!r}")
+    return base
+
+
 def side_frame_ids(side: dict, n_frames: int, side_path) -> np.ndarray:
     """The side file's ``frame_ids`` (one distinct integer per image message, in bag order) as int64.
 
@@ -837,7 +845,7 @@ def read_rosbag(path, config=None) -> RunLog:
     if not path.exists():
         raise InputError(path, "bag not found")
     side_path, side = _read_side_file(path, cfg)
-    base_ns = cfg.time_base_ns if cfg.time_base_ns is not None else int(side.get("time_base_ns", 0))
+    base_ns = cfg.time_base_ns if cfg.time_base_ns is not None else _side_time_base(side, side_path)
     topics = _resolve_topics(side, cfg)
     root = _cache_dir(cfg) / "bags" / _cache_key(path, side_path, topics["image"])
     frames = _FrameSink(root, f"{path} topic {topics['image']}", base_ns, cfg.camera_time_offset)

@@ -132,6 +132,20 @@ def _field(d, key, source, kind=dict):
     return v
 
 
+def _file_field(section: dict, key: str, default: str, root: Path, source) -> Path:
+    """``root / section[key]`` (``default`` when absent): the name must be a relative path inside the run folder."""
+    name = section.get("file", default)
+    if not isinstance(name, str) or not _inside(name):
+        raise InputError(source, f"field '{key}.file' must be a file name relative to the run folder, got {name!r}")
+    return root / name
+
+
+def _inside(name: str) -> bool:
+    """A non-empty relative path that stays inside its folder (no absolute path, no '..')."""
+    p = Path(name)
+    return bool(name.strip()) and not p.is_absolute() and ".." not in p.parts
+
+
 def read_runlog(root) -> RunLog:
     """Read and validate a run-log folder; every problem raises InputError naming the file and field or row."""
     root = Path(root)
@@ -153,9 +167,14 @@ def read_runlog(root) -> RunLog:
     robot = RobotGeometry.from_dict(_field(meta, "robot", meta_path), source=f"{meta_path} (robot)")
 
     frames_meta = _field(meta, "frames", meta_path)
-    fpath = root / str(frames_meta.get("file", "frames.csv"))
+    fpath = _file_field(frames_meta, "frames", "frames.csv", root, meta_path)
     fr = read_csv(fpath, {"frame_id": int, "t": float, "file": str})
-    offset = float(frames_meta.get("time_offset", 0.0))
+    bad = [i for i, f in enumerate(fr["file"]) if not _inside(f)]
+    if bad:
+        raise InputError(fpath, f"row {bad[0] + 2}, column 'file': {fr['file'][bad[0]]!r} is not a path inside the run folder")
+    offset = frames_meta.get("time_offset", 0.0)
+    if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not abs(offset) < 1e15:  # NaN fails too
+        raise InputError(meta_path, f"field 'frames.time_offset' must be a finite number of seconds, got {offset!r}")
     _check_times(fr["t"], fpath)
     if len(np.unique(fr["frame_id"])) != len(fr["frame_id"]):
         raise InputError(fpath, "column 'frame_id' holds duplicate ids")
@@ -164,7 +183,7 @@ def read_runlog(root) -> RunLog:
     unit = imu_meta.get("unit")
     if unit not in IMU_UNITS:
         raise InputError(meta_path, f"field 'imu.unit' must be one of {list(IMU_UNITS)}, got {unit!r}")
-    ipath = root / str(imu_meta.get("file", "imu.csv"))
+    ipath = _file_field(imu_meta, "imu", "imu.csv", root, meta_path)
     imu = read_csv(ipath, {"t": float, "az": float})
     _check_times(imu["t"], ipath)
     _check_finite(imu["az"], ipath, "az")
@@ -172,14 +191,14 @@ def read_runlog(root) -> RunLog:
     odo_meta = _field(meta, "odometry", meta_path)
     kind = odo_meta.get("kind")
     if kind == "wheels":
-        opath = root / str(odo_meta.get("file", "wheels.csv"))
+        opath = _file_field(odo_meta, "odometry", "wheels.csv", root, meta_path)
         od = read_csv(opath, {"t": float, "omega_l": float, "omega_r": float})
         _check_times(od["t"], opath)
         for c in ("omega_l", "omega_r"):
             _check_finite(od[c], opath, c)
         z, x, heading, s = integrate_wheel_odometry(od["t"], od["omega_l"], od["omega_r"], robot)
     elif kind == "pose":
-        opath = root / str(odo_meta.get("file", "odometry.csv"))
+        opath = _file_field(odo_meta, "odometry", "odometry.csv", root, meta_path)
         od = read_csv(opath, {"t": float, "z": float, "x": float}, {"heading": float})
         _check_times(od["t"], opath)
         for c in ("z", "x"):

@@ -1201,16 +1201,38 @@ class ExactGPRegressor:
             info = dict(state.get("info", {}))
         except KeyError as e:
             raise ValueError(f"exact GP state lacks the field {e.args[0]!r}") from None
+        _check_state_arrays(self._X, self._y, self._x_mean, self._x_std, self._y_mean, self._y_std)
+        if not isinstance(params, dict):
+            raise ValueError(f"exact GP state field 'params' must be a mapping of named arrays, got {type(params).__name__}")
         Xs, ys = self._standardised()
-        model, likelihood = self._build(Xs, ys)
-        model.load_state_dict({k: torch.as_tensor(np.asarray(v), dtype=_DTYPE) for k, v in params.items()})
-        model.eval()
-        likelihood.eval()
-        self._model, self._likelihood = model, likelihood
-        cache = self._cache_posterior(Xs, ys)
+        try:  # torch reports a parameter of the wrong shape, or a covariance that is not positive definite, so
+            model, likelihood = self._build(Xs, ys)
+            model.load_state_dict({k: torch.as_tensor(np.asarray(v), dtype=_DTYPE) for k, v in params.items()})
+            model.eval()
+            likelihood.eval()
+            self._model, self._likelihood = model, likelihood
+            cache = self._cache_posterior(Xs, ys)
+        except RuntimeError as e:
+            raise ValueError(f"exact GP state does not rebuild its posterior: {str(e).strip()}") from None
         self._info = info or {**self._hyper_info(), "n_train": self._X.shape[0]}
         self._info.update(cache)
         return self
+
+
+def _check_state_arrays(X, y, x_mean, x_std, y_mean, y_std) -> None:
+    """ValueError unless a saved GP's training arrays agree: X (n, d) with n >= 1, y (n,), x_mean and x_std
+    (d,), all finite, the standard deviations > 0."""
+    if X.ndim != 2 or X.shape[0] < 1 or X.shape[1] < 1:
+        raise ValueError(f"GP state 'X_train' must have shape (n, d) with n, d >= 1, got {X.shape}")
+    n, d = X.shape
+    for name, a, shape in (("y_train", y, (n,)), ("x_mean", x_mean, (d,)), ("x_std", x_std, (d,))):
+        if a.shape != shape:
+            raise ValueError(f"GP state {name!r} must have shape {shape} to match X_train {X.shape}, got {a.shape}")
+    for name, a in (("X_train", X), ("y_train", y), ("x_mean", x_mean), ("x_std", x_std), ("y_mean", y_mean), ("y_std", y_std)):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"GP state {name!r} holds non-finite values")
+    if not (np.all(x_std > 0) and y_std > 0):
+        raise ValueError("GP state 'x_std' and 'y_std' must be > 0")
 
 
 @dataclass

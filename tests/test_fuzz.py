@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import base64
 import csv
-import io
 import json
 import os
 import shutil
@@ -37,7 +36,7 @@ import yaml
 import tcp.data.rosbag as rosbag
 import tcp.data.runlog as runlog
 import tcp.predict as predict
-from tcp.errors import FrameError, TcpError
+from tcp.errors import FrameError, InputError, TcpError
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 4
@@ -717,11 +716,11 @@ def http_cases(base, n=40):
     flipped = bytearray(base["image"])
     for pos in rng.integers(s, e, 10):
         flipped[pos] ^= 0x04
-    ok, small = cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))
+    _, small = cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))
     images = {
         "good": good, "data-uri": "data:image/jpeg;base64," + good, "scan flipped": base64.b64encode(bytes(flipped)).decode(),
         "truncated jpeg": base64.b64encode(base["image"][: len(base["image"]) // 2]).decode(),
-        "bad padding": good[:-3], "not base64": "@@@" + good[:100], "garbage bytes": base64.b64encode(os.urandom(64)).decode(),
+        "bad padding": good[:-3], "not base64": "@@@" + good[:100], "garbage bytes": base64.b64encode(rng.integers(0, 256, 64, dtype=np.uint8).tobytes()).decode(),
         "empty": "", "small png": base64.b64encode(small.tobytes()).decode(), "wrapped lines": "\n".join(good[i: i + 76] for i in range(0, 4000, 76)),
         "urlsafe": good.replace("+", "-").replace("/", "_"), "number": 5, "null": None, "list": [good[:8]], "object": {"a": good[:8]},
         "NaN": float("nan"),
@@ -801,3 +800,67 @@ def test_fuzz_counts_table():
           f" {sum(t.succeeded for t in TALLIES.values()):>9} | {sum(t.tcp_error for t in TALLIES.values()):>8} |"
           f" {sum(t.parser_400 for t in TALLIES.values()):>10} | {sum(len(t.failures) for t in TALLIES.values()):>5} |")
     assert total >= 300
+
+
+# ---- what the fuzzing found, as fixed cases ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("path, value, match", [
+    (("camera", "K", 1, 1), 0, r"field 'camera\.K' must be an intrinsic matrix"),
+    (("camera", "K", 2, 2), 2.0, r"field 'camera\.K' must be an intrinsic matrix"),
+    (("camera", "C", 1), 0.0, r"fields 'camera\.R', 'camera\.C': the bottom image row does not see the ground"),
+    (("imu", "file"), 0, r"field 'imu\.file' must be a file name relative to the run folder, got 0"),
+    (("frames", "file"), "../frames.csv", r"field 'frames\.file' must be a file name relative to the run folder"),
+    (("odometry", "file"), "", r"field 'odometry\.file' must be a file name"),
+    (("frames", "time_offset"), float("nan"), r"field 'frames\.time_offset' must be a finite number"),
+    (("frames", "time_offset"), "abc", r"field 'frames\.time_offset' must be a finite number"),
+])
+def test_found_run_yaml_values(base, tmp_path, path, value, match):
+    root = tmp_path / "run"
+    shutil.copytree(base["run"], root)
+    m = yaml.safe_load((root / "run.yaml").read_text())
+    set_path(m, path, value)
+    (root / "run.yaml").write_text(yaml.safe_dump(m))
+    with pytest.raises(InputError, match=rf"run\.yaml: {match}"):
+        runlog.read_runlog(root)
+
+
+@pytest.mark.parametrize("value", ["/etc/hostname", "../run/images/000000.jpg", "images/../../x.jpg"])
+def test_found_frame_files_outside_the_run(base, tmp_path, value):
+    root = tmp_path / "run"
+    shutil.copytree(base["run"], root)
+    rows = read_rows(root / "frames.csv")
+    rows[2][rows[0].index("file")] = value
+    write_rows(root / "frames.csv", rows)
+    with pytest.raises(InputError, match=r"frames\.csv: row 3, column 'file': .* is not a path inside the run folder"):
+        runlog.read_runlog(root)
+
+
+@pytest.mark.parametrize("name, edit, match", [
+    ("uniform/X_train", lambda a: np.asarray(a.ravel()[0]), r"'X_train' must have shape \(n, d\)"),
+    ("uniform/y_train", lambda a: a[:0], r"'y_train' must have shape \(18,\)"),
+    ("pooled/x_std", lambda a: np.zeros_like(a), r"'x_std' and 'y_std' must be > 0"),
+    ("pooled/params/likelihood.noise_covar.raw_noise", lambda a: np.asarray(a.ravel()[0]), r"does not rebuild its posterior: .*size mismatch"),
+])
+def test_found_model_arrays(base, tmp_path, name, edit, match):
+    from tcp.model import _META_KEY
+
+    with np.load(base["model"], allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    assert _META_KEY in arrays
+    arrays[name] = edit(arrays[name])
+    path = tmp_path / "model.npz"
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+    with pytest.raises(InputError, match=rf"model\.npz: cannot read the model .*{match}"):
+        predict.Predictor.load(path)
+
+
+def test_found_side_file_time_base(base, tmp_path):
+    out = tmp_path / "run.bag"
+    shutil.copy(base["bag"], out)
+    side = yaml.safe_load(rosbag.side_file_path(base["bag"]).read_text())
+    side["time_base_ns"] = "abc"
+    rosbag.side_file_path(out).write_text(yaml.safe_dump(side))
+    with pytest.raises(InputError, match=rf"{rosbag.SIDE_FILE}: field 'time_base_ns' must be an integer"):
+        rosbag.read_rosbag(out, {"cache_dir": str(tmp_path / "cache")})

@@ -1213,7 +1213,7 @@ class ExactGPRegressor:
             self._model, self._likelihood = model, likelihood
             cache = self._cache_posterior(Xs, ys)
         except RuntimeError as e:
-            raise ValueError(f"exact GP state does not rebuild its posterior: {str(e).strip()}") from None
+            raise ValueError(f"exact GP state does not rebuild its posterior: {' '.join(str(e).split())}") from None
         self._info = info or {**self._hyper_info(), "n_train": self._X.shape[0]}
         self._info.update(cache)
         return self

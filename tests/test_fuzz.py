@@ -12,7 +12,7 @@ parser) and records that it returned. At least half the cases of each class must
 runs with the CWD, ``HOME`` and ``TCP_CACHE_DIR`` in a temporary folder, and the repository tree and the
 session cache are the same before and after each class.
 
-Run ``pytest -s tests/test_fuzz.py`` to see the per-class counts.
+Run ``pytest -s tests/test_fuzz.py`` to see the per-class counts; ``TCP_FUZZ_SEED=<n>`` draws another set of cases.
 """
 
 from __future__ import annotations
@@ -250,7 +250,8 @@ def run_cases(name, cases, tmp_path, monkeypatch, session_cache, names_source):
 
 
 def rng_for(name):
-    return np.random.default_rng(zlib.crc32(f"tcp-fuzz/{name}".encode()))
+    """The class's seeded generator; ``TCP_FUZZ_SEED`` (default 0) draws another fixed set of cases."""
+    return np.random.default_rng([zlib.crc32(f"tcp-fuzz/{name}".encode()), int(os.environ.get("TCP_FUZZ_SEED", "0"))])
 
 
 def names_file(fname):
@@ -635,8 +636,8 @@ def bag_cases(base, n=30):
         ("odom", "position nan", msg_edit(lambda m: setattr(m.pose.pose.position, "x", float("nan")))),
         ("odom", "orientation inf", msg_edit(lambda m: setattr(m.pose.pose.orientation, "w", float("inf")))),
         ("odom", "position -1e6", msg_edit(lambda m: setattr(m.pose.pose.position, "x", -1e6))),
-        ("camera_info", "K nan", msg_edit(lambda m: m.K.__setitem__(0, float("nan")))),
-        ("camera_info", "K negative", msg_edit(lambda m: m.K.__setitem__(0, -1000.0))),
+        ("camera_info", "K nan", msg_edit(lambda m: setattr(m, "K", np.r_[np.nan, m.K[1:]]))),
+        ("camera_info", "K negative", msg_edit(lambda m: setattr(m, "K", np.r_[-1000.0, m.K[1:]]))),
         ("camera_info", "width 0", msg_edit(lambda m: setattr(m, "width", 0))),
         ("camera_info", "height huge", msg_edit(lambda m: setattr(m, "height", 2**31))),
         ("camera_info", "distortion_model", msg_edit(lambda m: setattr(m, "distortion_model", "equidistant"))),
@@ -699,7 +700,9 @@ def bag_cases(base, n=30):
 
 
 def names_bag(cid, work, msg):
-    return "run.bag" in msg or rosbag.SIDE_FILE in msg
+    """The bag or its side file; an image that cannot be decoded is named by its frame and extracted file (the
+    per-frame readers of training and ``tcp predict`` see the extracted frames only)."""
+    return "run.bag" in msg or rosbag.SIDE_FILE in msg or (cid.startswith("bag image") and "(frame " in msg)
 
 
 # ---- HTTP request bodies -----------------------------------------------------------------------------------------
@@ -864,3 +867,21 @@ def test_found_side_file_time_base(base, tmp_path):
     rosbag.side_file_path(out).write_text(yaml.safe_dump(side))
     with pytest.raises(InputError, match=rf"{rosbag.SIDE_FILE}: field 'time_base_ns' must be an integer"):
         rosbag.read_rosbag(out, {"cache_dir": str(tmp_path / "cache")})
+
+
+def test_found_model_robot_that_puts_the_rois_outside_the_image(base, tmp_path):
+    """A model whose robot (or camera) places the ROIs outside the image fails on loading, naming the file, instead of
+    a FrameError for every frame."""
+    from tcp.model import _META_KEY
+
+    with np.load(base["model"], allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    doc = json.loads(str(arrays[_META_KEY][()]))
+    doc["meta"]["robot"]["track_inner_half"] = 3.0
+    arrays[_META_KEY] = np.array(json.dumps(doc))
+    path = tmp_path / "model.npz"
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+    with pytest.raises(InputError, match=r"model\.npz: the camera calibration and robot geometry place the ROIs outside the "
+                                         r"1920 x 1080 image"):
+        predict.Predictor.load(path)

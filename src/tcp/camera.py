@@ -26,6 +26,8 @@ THESIS_C = (0.0, -0.54, 0.0)
 
 # OpenCV accepts these numbers of distortion coefficients (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tx ty]]]])
 DISTORTION_SIZES = (0, 4, 5, 8, 12, 14)
+# a camera centre farther than this from the robot origin (metres) is a unit or sign mistake, not a robot camera
+MAX_CAMERA_DISTANCE = 1000.0
 # cv2.undistortPoints iterates; its default (5 iterations) leaves ~0.1 px at the corners of a wide lens
 _UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS
 
@@ -163,6 +165,9 @@ class Calibration:
             R_wc, t = matrix("R", (3, 3)), matrix("t", (3,))
             R, C = R_wc.T, -R_wc.T @ t
         _check_intrinsics(K, source)
+        if not np.all(np.abs(C) <= MAX_CAMERA_DISTANCE):
+            raise InputError(source, f"field 'camera.C' (or 't') must be the camera centre within {MAX_CAMERA_DISTANCE:g} m "
+                                     f"of the robot origin (metres), got {C.tolist()}")
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
             raise InputError(source, "field 'camera.R' must be a rotation matrix (orthonormal, det +1)")
         cal = cls(K=K, R=R, C=C, width=width, height=height, distortion=_distortion_field(d.get("distortion"), source))

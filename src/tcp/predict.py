@@ -333,6 +333,7 @@ class Predictor:
             calibration = Calibration.from_dict(meta["calibration"], source=f"{path} (calibration)")
         robot = RobotGeometry.from_dict(meta["robot"], source=f"{path} (robot)")
         stages = _build_stages(meta["stages"], path)
+        _check_rois_inside(stages["roi"], calibration, robot, path)
         if getattr(stages["descriptor"], "trainable", False):  # its fitted state travels in the model file
             try:
                 model.restore_descriptor(stages["descriptor"])
@@ -556,6 +557,18 @@ def _build_stages(stage_cfgs, path) -> dict:
             raise InputError(path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}); "
                                    "is the plugin that provides it installed?") from None
     return stages
+
+
+def _check_rois_inside(roi, calibration, robot, path) -> None:
+    """InputError when the ROI stage's polygons (camera and robot only, the same for every frame) leave the image."""
+    polygons = getattr(roi, "polygons", None)
+    if polygons is None:
+        return
+    uv = np.asarray(polygons(calibration, robot), dtype=np.float64).reshape(-1, 2)
+    W, H = calibration.width, calibration.height
+    if not (np.all(np.isfinite(uv)) and np.all((uv >= 0) & (uv <= [W - 1, H - 1]))):
+        raise InputError(path, f"the camera calibration and robot geometry place the ROIs outside the {W} x {H} image "
+                               f"(corners {np.round(uv, 1).tolist()}); every frame would be skipped")
 
 
 def _run_items(run) -> list:

@@ -98,11 +98,13 @@ def read_csv(path, required: dict, optional: dict | None = None) -> dict:
             continue
         try:
             out[k] = np.array(raw[k], dtype=np.float64 if dtype is float else np.int64)
-        except ValueError:
+        except (ValueError, OverflowError):
             for j, s in enumerate(raw[k]):
                 try:
                     float(s) if dtype is float else int(s)
                 except ValueError:
                     raise InputError(path, f"row {j + 2}, column '{k}': cannot parse {s!r} as {dtype.__name__}") from None
+                if dtype is int and not -2**63 <= int(s) < 2**63:
+                    raise InputError(path, f"row {j + 2}, column '{k}': {s!r} is outside the 64-bit integer range") from None
             raise
     return out

@@ -1201,6 +1201,8 @@ class ExactGPRegressor:
             info = dict(state.get("info", {}))
         except KeyError as e:
             raise ValueError(f"exact GP state lacks the field {e.args[0]!r}") from None
+        except OverflowError as e:  # e.g. an infinite max_cholesky_size
+            raise ValueError(f"exact GP state holds an out-of-range value: {e}") from None
         _check_state_arrays(self._X, self._y, self._x_mean, self._x_std, self._y_mean, self._y_std)
         if not isinstance(params, dict):
             raise ValueError(f"exact GP state field 'params' must be a mapping of named arrays, got {type(params).__name__}")

@@ -545,6 +545,39 @@ def _read_side_file(path: Path, cfg: RosbagConfig):
     return side_path, side
 
 
+def _side_time_base(side: dict, side_path) -> int:
+    """The side file's ``time_base_ns`` (0 when absent): an integer number of nanoseconds."""
+    base = side.get("time_base_ns", 0)
+    if isinstance(base, bool) or not isinstance(base, int) or not -2**63 <= base < 2**63:
+        raise InputError(side_path, f"field 'time_base_ns' must be an integer (nanoseconds subtracted from every stamp), got {base!r}")
+    return base
+
+
+def side_frame_ids(side: dict, n_frames: int, side_path) -> np.ndarray:
+    """The side file's ``frame_ids`` (one distinct integer per image message, in bag order) as int64.
+
+    Absent (or no side file): ``0 .. n_frames - 1``. Anything else, a list of the wrong length included, is
+    an InputError naming the side file and the field: a frame id is never guessed.
+    """
+    fids = side.get("frame_ids")
+    if fids is None:
+        return np.arange(n_frames, dtype=np.int64)
+    where = "field 'frame_ids'"
+    if not isinstance(fids, list):
+        raise InputError(side_path, f"{where} must be a list of {n_frames} integers (one per image message), got {type(fids).__name__}")
+    bad = [v for v in fids if not isinstance(v, int) or isinstance(v, bool)]
+    if bad:
+        raise InputError(side_path, f"{where} must hold integers, got {bad[0]!r} ({len(bad)} such values)")
+    if len(fids) != n_frames:
+        raise InputError(side_path, f"{where} has {len(fids)} ids but the bag has {n_frames} image messages; expected one id per message")
+    if len(set(fids)) != len(fids):
+        dup = next(v for v in fids if fids.count(v) > 1)
+        raise InputError(side_path, f"{where} holds the id {dup} more than once; expected distinct ids")
+    if any(not -2**63 <= v < 2**63 for v in fids):
+        raise InputError(side_path, f"{where} holds an id outside the 64-bit integer range")
+    return np.asarray(fids, dtype=np.int64)
+
+
 def _resolve_topics(side, cfg):
     side_topics = side.get("topics") if isinstance(side.get("topics"), dict) else {}
     given = {k: v for k, v in cfg.topics.items() if v is not None}
@@ -817,7 +850,7 @@ def read_rosbag(path, config=None) -> RunLog:
     if not path.exists():
         raise InputError(path, "bag not found")
     side_path, side = _read_side_file(path, cfg)
-    base_ns = cfg.time_base_ns if cfg.time_base_ns is not None else int(side.get("time_base_ns", 0))
+    base_ns = cfg.time_base_ns if cfg.time_base_ns is not None else _side_time_base(side, side_path)
     topics = _resolve_topics(side, cfg)
     root = _cache_dir(cfg) / "bags" / _cache_key(path, side_path, topics["image"])
     frames = _FrameSink(root, f"{path} topic {topics['image']}", base_ns, cfg.camera_time_offset)
@@ -835,8 +868,7 @@ def read_rosbag(path, config=None) -> RunLog:
 
     images = streams["image"]
     t_fr = _times(images.ns, images.where, base_ns) + float(cfg.camera_time_offset)
-    fids = side.get("frame_ids")
-    frame_id = np.asarray(fids, dtype=np.int64) if isinstance(fids, list) and len(fids) == t_fr.size else np.arange(t_fr.size, dtype=np.int64)
+    frame_id = side_frame_ids(side, t_fr.size, side_path)
     files = frames.commit(frame_id)
     if files is None:  # a damaged frame cache: extract the frames again
         shutil.rmtree(root)

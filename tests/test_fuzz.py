@@ -262,7 +262,7 @@ def names_file(fname):
 
 
 def yaml_leaves(d, prefix=()):
-    """Paths (tuples of keys/indices) to every value under camera, robot, frames, imu, odometry, lists included."""
+    """Paths (tuples of keys/indices) to every value of a nested YAML/JSON document, lists included."""
     out = []
     items = d.items() if isinstance(d, dict) else enumerate(d)
     for k, v in items:
@@ -505,24 +505,13 @@ JSON_VALUES = [float("nan"), float("inf"), -1, 0, -1e300, 1e300, "abc", None, Tr
 DTYPES = (np.float32, np.int64, np.int8, np.bool_, np.complex128, np.uint8, "<U4")
 
 
-def json_leaves(d, prefix=()):
-    out = []
-    items = d.items() if isinstance(d, dict) else enumerate(d)
-    for k, v in items:
-        p = (*prefix, k)
-        out.append(p)
-        if isinstance(v, (dict, list)):
-            out.extend(json_leaves(v, p))
-    return out
-
-
 def model_cases(base, n=40):
     from tcp.model import _META_KEY
 
     with np.load(base["model"], allow_pickle=False) as z:
         arrays0 = {k: z[k] for k in z.files}
     doc0 = json.loads(str(arrays0[_META_KEY][()]))
-    leaves = json_leaves(doc0)
+    leaves = yaml_leaves(doc0)
     names = [k for k in arrays0 if k != _META_KEY]
     rng = rng_for("model")
     cases = []

@@ -6,30 +6,17 @@ a file if it ran. Loading must refuse it with one line naming the refused target
 and the file must not exist afterwards.
 """
 
-import json
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from tcp.errors import TcpError
 from tcp.predict import Predictor, main
 from tcp.serving import load_predictor
+from tests.helpers import rewrite_model
 
 FIXTURE = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"
-
-
-def rewrite_model(src, dst, edit):
-    """Copy a model.npz with its JSON document changed by ``edit(document)``."""
-    with np.load(src, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    doc = json.loads(str(arrays["__meta__"][()]))
-    edit(doc)
-    arrays["__meta__"] = np.array(json.dumps(doc))
-    with open(dst, "wb") as f:
-        np.savez(f, **arrays)
-    return dst
 
 
 def writer(marker):

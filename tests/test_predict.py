@@ -21,6 +21,7 @@ from tcp.experiment import STAGE_KINDS, build_stages
 from tcp.model import GatedModel
 from tcp.predict import Predictor, Z95, main, resolve_model
 from tcp.sim import sim_small_config, simulate_run
+from tests.helpers import rewrite_model
 
 
 @pytest.fixture(scope="module")
@@ -47,18 +48,6 @@ def trained(tmp_path_factory):
 @pytest.fixture(scope="module")
 def predictor(trained):
     return Predictor.load(trained["model_path"])
-
-
-def rewrite_model(src, dst, edit):
-    """Copy a model.npz with its JSON document changed by ``edit(document)``."""
-    with np.load(src, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    doc = json.loads(str(arrays["__meta__"][()]))
-    edit(doc)
-    arrays["__meta__"] = np.array(json.dumps(doc))
-    with open(dst, "wb") as f:
-        np.savez(f, **arrays)
-    return dst
 
 
 # ---- one code path --------------------------------------------------------------------------------

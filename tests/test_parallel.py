@@ -1,0 +1,143 @@
+"""Parallel work (issue 12): tcp's exceptions survive the trip back from worker processes, a joblib
+sweep's jobs build their frames with a pool they can start (or in-process), and concurrent builders of
+a cache entry wait on a file lock instead of racing."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pickle
+import pkgutil
+import shutil
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+import tcp
+from tcp import plugins
+from tcp.camera import thesis_calibration
+from tcp.cli import conf_dir
+from tcp.data.dataset import build_samples
+from tcp.data.runlog import RunLogWriter
+from tcp.errors import InputError, TcpError
+from tcp.experiment import STAGE_KINDS, build_stages
+from tcp.geometry import RobotGeometry
+
+
+# -- exceptions survive pickling -------------------------------------------------------------------
+def _all_tcp_error_classes():
+    """Every TcpError subclass defined anywhere in the package (all modules imported first), so that a
+    new one is covered without editing this test."""
+    for m in pkgutil.walk_packages(tcp.__path__, "tcp."):
+        importlib.import_module(m.name)
+
+    def subclasses(c):
+        for s in c.__subclasses__():
+            yield s
+            yield from subclasses(s)
+
+    return sorted(set(subclasses(TcpError)) | {TcpError}, key=lambda c: f"{c.__module__}.{c.__qualname__}")
+
+
+def _example(cls):
+    """An instance of ``cls`` built from its constructor's signature: each parameter gets a distinct value."""
+    args = []
+    for i, p in enumerate(inspect.signature(cls.__init__).parameters.values()):
+        if i == 0 or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+            continue
+        args.append(f"<{p.name} {i}>" if i % 2 else i * 7)
+    return cls(*args) if args else cls("<message>")
+
+
+def _own_init(cls):
+    return any("__init__" in vars(k) for k in cls.__mro__ if issubclass(k, TcpError))
+
+
+_XFAIL_4 = pytest.mark.xfail(strict=True, reason="issue 12 defect 4: a TcpError with its own __init__ cannot be unpickled")
+
+
+@pytest.mark.parametrize("cls", [pytest.param(c, marks=_XFAIL_4) if _own_init(c) else c for c in _all_tcp_error_classes()],
+                         ids=lambda c: c.__qualname__)
+def test_every_tcp_error_round_trips_through_pickle(cls):
+    e = _example(cls)
+    back = pickle.loads(pickle.dumps(e))
+    assert type(back) is cls
+    assert str(back) == str(e) and back.args == e.args
+    assert vars(back) == vars(e)  # source, frame_id, reason, ...
+
+
+def test_the_known_error_classes_are_discovered():
+    names = {c.__qualname__ for c in _all_tcp_error_classes()}
+    assert {"TcpError", "InputError", "ConfigError", "FrameError", "CompareError"} <= names
+
+
+# -- a bad image in a worker process keeps its name ------------------------------------------------
+N_FRAMES = 12  # above the in-process threshold of the frame pool (8 jobs)
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    """A run log of N_FRAMES noise frames (JPEG) driven straight at 0.3 m/s: every frame is paired."""
+    root = tmp_path_factory.mktemp("parallel") / "run"
+    w = RunLogWriter(root, "unit", thesis_calibration(), RobotGeometry(), image_format="jpg")
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (1080, 1920, 3), dtype=np.uint8)
+    for i in range(N_FRAMES):
+        w.add_frame(2.0 + 0.25 * i, img)
+    t = np.arange(0, 30, 0.01)
+    w.set_imu(t, 1.0 + 0.01 * rng.standard_normal(t.size), unit="g")
+    tw = np.arange(0, 30, 0.1)
+    w.set_wheels(tw, np.full(tw.size, 0.3 / 0.105), np.full(tw.size, 0.3 / 0.105))
+    return w.close()
+
+
+@pytest.fixture(scope="module")
+def pipeline():
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["data=sim_small"])
+    stages = build_stages(cfg)
+    cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
+    return stages, cfgs, OmegaConf.to_container(cfg.pairing)
+
+
+BAD_IMAGES = {
+    "empty": lambda data: b"",
+    "truncated": lambda data: data[:300],  # the JPEG header only, no scan data
+    "garbage": lambda data: b"\xff\xd8\xff" + bytes(range(256)) * 8,
+}
+
+
+def _with_bad_image(small_log, tmp_path, kind):
+    run = shutil.copytree(small_log, tmp_path / "run")
+    f = run / "images" / "000005.jpg"
+    f.write_bytes(BAD_IMAGES[kind](f.read_bytes()))
+    return run
+
+
+@pytest.mark.parametrize("kind", sorted(BAD_IMAGES))
+def test_bad_image_in_process_names_image_and_frame(small_log, pipeline, tmp_path, kind):
+    run = _with_bad_image(small_log, tmp_path, kind)
+    stages, cfgs, pairing = pipeline
+    with pytest.raises(InputError, match=r"images/000005\.jpg \(frame 5\): cannot decode image"):
+        build_samples([run], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 4: a worker's InputError ends in TypeError/BrokenProcessPool")
+@pytest.mark.parametrize("kind", sorted(BAD_IMAGES))
+def test_bad_image_under_two_workers_names_image_and_frame(small_log, pipeline, tmp_path, kind):
+    run = _with_bad_image(small_log, tmp_path, kind)
+    stages, cfgs, pairing = pipeline
+    with pytest.raises(InputError, match=r"images/000005\.jpg \(frame 5\): cannot decode image"):
+        build_samples([run], stages, cfgs, pairing, workers=2, progress=False, use_cache=False)
+
+
+def test_good_log_under_two_workers_matches_in_process(small_log, pipeline):
+    stages, cfgs, pairing = pipeline
+    one = build_samples([small_log], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
+    two = build_samples([small_log], stages, cfgs, pairing, workers=2, progress=False, use_cache=False)
+    assert len(one) == 2 * N_FRAMES
+    np.testing.assert_array_equal(one.X, two.X)
+    np.testing.assert_array_equal(one.top_cd, two.top_cd)

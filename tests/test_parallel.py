@@ -51,15 +51,7 @@ def _example(cls):
     return cls(*args) if args else cls("<message>")
 
 
-def _own_init(cls):
-    return any("__init__" in vars(k) for k in cls.__mro__ if issubclass(k, TcpError))
-
-
-_XFAIL_4 = pytest.mark.xfail(strict=True, reason="issue 12 defect 4: a TcpError with its own __init__ cannot be unpickled")
-
-
-@pytest.mark.parametrize("cls", [pytest.param(c, marks=_XFAIL_4) if _own_init(c) else c for c in _all_tcp_error_classes()],
-                         ids=lambda c: c.__qualname__)
+@pytest.mark.parametrize("cls", _all_tcp_error_classes(), ids=lambda c: c.__qualname__)
 def test_every_tcp_error_round_trips_through_pickle(cls):
     e = _example(cls)
     back = pickle.loads(pickle.dumps(e))
@@ -125,12 +117,22 @@ def test_bad_image_in_process_names_image_and_frame(small_log, pipeline, tmp_pat
         build_samples([run], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 4: a worker's InputError ends in TypeError/BrokenProcessPool")
 @pytest.mark.parametrize("kind", sorted(BAD_IMAGES))
 def test_bad_image_under_two_workers_names_image_and_frame(small_log, pipeline, tmp_path, kind):
     run = _with_bad_image(small_log, tmp_path, kind)
     stages, cfgs, pairing = pipeline
     with pytest.raises(InputError, match=r"images/000005\.jpg \(frame 5\): cannot decode image"):
+        build_samples([run], stages, cfgs, pairing, workers=2, progress=False, use_cache=False)
+
+
+def test_wrong_size_image_under_two_workers_names_image_and_frame(small_log, pipeline, tmp_path):
+    import cv2
+
+    run = shutil.copytree(small_log, tmp_path / "run")
+    ok, jpg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))
+    (run / "images" / "000005.jpg").write_bytes(jpg.tobytes())
+    stages, cfgs, pairing = pipeline
+    with pytest.raises(InputError, match=r"images/000005\.jpg \(frame 5\): image is 64x48, calibration expects 1920x1080"):
         build_samples([run], stages, cfgs, pairing, workers=2, progress=False, use_cache=False)
 
 

@@ -2,7 +2,23 @@
 
 
 class TcpError(Exception):
-    """Base class of every error tcp raises on purpose."""
+    """Base class of every error tcp raises on purpose.
+
+    Every subclass survives pickling (the trip back from a worker process) with its message and attributes,
+    whatever its constructor's signature: :meth:`__reduce__` rebuilds the instance from ``args`` and its
+    ``__dict__`` without calling ``__init__`` again.
+    """
+
+    def __reduce__(self):
+        return _rebuild, (type(self), self.args, self.__dict__)
+
+
+def _rebuild(cls, args, state):
+    """An instance of ``cls`` with ``args`` and attributes ``state``, built without its ``__init__``."""
+    e = cls.__new__(cls, *args)
+    e.args = args
+    e.__dict__.update(state)
+    return e
 
 
 class InputError(TcpError, ValueError):
@@ -24,3 +40,4 @@ class FrameError(TcpError):
         self.frame_id = frame_id
         self.reason = reason
         super().__init__(f"frame {frame_id}: {reason}" + (f" ({detail})" if detail else ""))
+

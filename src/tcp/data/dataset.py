@@ -34,7 +34,7 @@ from tcp.data.io import atomic_path
 from tcp.data.pairing import pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import cache_root, fingerprint_runs, read_run
-from tcp.errors import FrameError
+from tcp.errors import FrameError, InputError
 
 CACHE_VERSION = "1"
 SIDES = ("left", "right")
@@ -167,7 +167,7 @@ def _process_frame(job):
     image = read_image(path, frame_id=frame_id)
     cal = _W["calibration"]
     if image.shape[:2] != (cal.height, cal.width):
-        raise ValueError(f"{path} (frame {frame_id}): image is {image.shape[1]}x{image.shape[0]}, calibration expects {cal.width}x{cal.height}")
+        raise InputError(f"{path} (frame {frame_id})", f"image is {image.shape[1]}x{image.shape[0]}, calibration expects {cal.width}x{cal.height}")
     try:
         out = process_image(image, cal, _W["robot"], _W["roi"], _W["tnud"], desc)
     except FrameError as e:

@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import json
+import os
 import pickle
 import pkgutil
 import shutil
+import subprocess
 
 import numpy as np
 import pytest
@@ -143,3 +146,53 @@ def test_good_log_under_two_workers_matches_in_process(small_log, pipeline):
     assert len(one) == 2 * N_FRAMES
     np.testing.assert_array_equal(one.X, two.X)
     np.testing.assert_array_equal(one.top_cd, two.top_cd)
+
+
+# -- nested parallelism: a joblib (loky) job builds its frames ------------------------------------
+def _samples_in_a_job(run, stages, cfgs, pairing, workers):
+    s = build_samples([run], stages, cfgs, pairing, workers=workers, progress=False, use_cache=False)
+    return s.X, s.top_cd
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 3: the spawn frame pool cannot start inside a loky worker")
+def test_frames_of_a_joblib_job_with_a_pool_and_in_process(small_log, pipeline):
+    from joblib import Parallel, delayed
+
+    stages, cfgs, pairing = pipeline
+    ref = build_samples([small_log], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
+    # two jobs at once, as hydra/launcher=joblib runs a sweep: one asks for a pool of 2, one for the default
+    # (the timeout: on a broken inner pool, a job can hang in the pool's shutdown instead of failing)
+    out = Parallel(n_jobs=2, timeout=300)(delayed(_samples_in_a_job)(small_log, stages, cfgs, pairing, w) for w in (2, None))
+    for X, top_cd in out:
+        np.testing.assert_array_equal(X, ref.X)
+        np.testing.assert_array_equal(top_cd, ref.top_cd)
+
+
+# -- THE ISSUE'S TEST: the README's parallel sweep on an empty cache -------------------------------
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 12 defect 3: the joblib sweep fails on a fresh cache (loky context, .building race)")
+def test_joblib_sweep_on_an_empty_cache_runs_both_jobs(tcp_exe, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    cache, sweep = tmp_path / "cache", tmp_path / "multirun"
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    r = subprocess.run(
+        [tcp_exe, "train", "-m", "data=sim_small", "tnud.cd_gate=0.4,0.5", "hydra/launcher=joblib",
+         f"tracking.uri={uri}", "tracking.experiment=joblib_sweep", "progress=false", f"hydra.sweep.dir={sweep}"],
+        cwd=tmp_path, env={**os.environ, "TCP_CACHE_DIR": str(cache)}, capture_output=True, text=True, timeout=1800,
+    )
+    assert r.returncode == 0, f"{r.stdout[-3000:]}\n{r.stderr[-5000:]}"
+    client = MlflowClient(tracking_uri=uri)
+    runs = client.search_runs([client.get_experiment_by_name("joblib_sweep").experiment_id])
+    children = [x for x in runs if "mlflow.parentRunId" in x.data.tags]
+    assert sorted(x.data.params["tnud.cd_gate"] for x in children) == ["0.4", "0.5"]
+    assert all(x.info.status == "FINISHED" and np.isfinite(x.data.metrics["tnud.all.rmse"]) for x in children)
+    reports = [json.loads((sweep / str(i) / "report.json").read_text()) for i in (0, 1)]
+    # one job built the features; the other waited on the entry's lock and read them
+    assert sorted(rep["cache"]["misses"] for rep in reports) == [0, 1], [rep["cache"] for rep in reports]
+    # the pooled GP sees the same training set at both gates: fitted once, read from the fit cache once
+    assert sum("pooled" in rep["fit_cache_hits"] for rep in reports) == 1, [rep["fit_cache_hits"] for rep in reports]
+    # the simulator ran once: one complete entry, no build folder left behind
+    entries = sorted(p.name for p in (cache / "sim").iterdir() if not p.name.endswith(".lock"))
+    assert len(entries) == 1 and (cache / "sim" / entries[0] / "COMPLETE").is_file(), entries
+

@@ -12,6 +12,10 @@ import pickle
 import pkgutil
 import shutil
 import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,7 +158,6 @@ def _samples_in_a_job(run, stages, cfgs, pairing, workers):
     return s.X, s.top_cd
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 3: the spawn frame pool cannot start inside a loky worker")
 def test_frames_of_a_joblib_job_with_a_pool_and_in_process(small_log, pipeline):
     from joblib import Parallel, delayed
 
@@ -168,9 +171,36 @@ def test_frames_of_a_joblib_job_with_a_pool_and_in_process(small_log, pipeline):
         np.testing.assert_array_equal(top_cd, ref.top_cd)
 
 
+def _simulate_in_a_job(out, workers):
+    from tcp.sim import SimConfig, simulate_dataset
+
+    paths = simulate_dataset(SimConfig(n_runs=2, frames_per_run=2, lateral_extent=2.6), out, progress=False, workers=workers)
+    return [(p / "imu.csv").read_bytes() for p in paths]
+
+
+def test_simulator_pool_starts_inside_a_joblib_job(tmp_path):
+    from joblib import Parallel, delayed
+
+    ref = _simulate_in_a_job(tmp_path / "ref", 1)
+    out = Parallel(n_jobs=2, timeout=300)(delayed(_simulate_in_a_job)(tmp_path / f"job{i}", 2) for i in range(2))
+    assert out == [ref, ref]
+
+
+def test_worker_allowance_inside_a_joblib_job_is_its_share_of_the_cores():
+    from joblib import Parallel, cpu_count, delayed
+
+    from tcp.parallel import worker_allowance
+
+    assert worker_allowance() == len(os.sched_getaffinity(0))
+    shares = Parallel(n_jobs=2, timeout=300)(delayed(worker_allowance)() for _ in range(2))
+    # joblib sets cores // n_jobs threads in its workers, or passes a limit set by the user through
+    limits = [int(os.environ.get(v, max(cpu_count() // 2, 1))) for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")]
+    expected = max(1, min(len(os.sched_getaffinity(0)), *limits))
+    assert shares == [expected, expected]
+
+
 # -- THE ISSUE'S TEST: the README's parallel sweep on an empty cache -------------------------------
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 12 defect 3: the joblib sweep fails on a fresh cache (loky context, .building race)")
 def test_joblib_sweep_on_an_empty_cache_runs_both_jobs(tcp_exe, tmp_path):
     from mlflow.tracking import MlflowClient
 
@@ -193,6 +223,109 @@ def test_joblib_sweep_on_an_empty_cache_runs_both_jobs(tcp_exe, tmp_path):
     # the pooled GP sees the same training set at both gates: fitted once, read from the fit cache once
     assert sum("pooled" in rep["fit_cache_hits"] for rep in reports) == 1, [rep["fit_cache_hits"] for rep in reports]
     # the simulator ran once: one complete entry, no build folder left behind
-    entries = sorted(p.name for p in (cache / "sim").iterdir() if not p.name.endswith(".lock"))
+    entries = sorted(p.name for p in (cache / "sim").iterdir())
     assert len(entries) == 1 and (cache / "sim" / entries[0] / "COMPLETE").is_file(), entries
 
+
+# -- file locks: concurrent builders of a cache entry wait, the entry appears complete -------------
+BUILDER = """
+import os, sys, time
+from pathlib import Path
+
+entry, counter, go = map(Path, sys.argv[1:4])
+(go.parent / f"ready-{os.getpid()}").touch()
+while not go.exists():  # start both builders at the same moment
+    time.sleep(0.01)
+{body}
+"""
+
+BUILD_ONCE = """
+from tcp.data.io import file_lock, private_name
+
+def build():
+    with open(counter, "a") as f:
+        f.write(f"{os.getpid()}\\n")
+    tmp = private_name(entry)
+    tmp.write_text("first half\\n")
+    time.sleep(1.0)  # a reader now would find no entry, never half of one
+    with open(tmp, "a") as f:
+        f.write("second half\\n")
+    tmp.rename(entry)
+
+if not entry.is_file():
+    with file_lock(entry):
+        if not entry.is_file():  # another process may have built it while this one waited
+            build()
+print(entry.read_text(), end="")
+"""
+
+SIMULATE = """
+import json
+from tcp.data.sources import simulated_runs
+from tcp.sim import SimConfig
+
+runs = simulated_runs(SimConfig(n_runs=1, frames_per_run=4, lateral_extent=2.6), progress=False)
+print(json.dumps([str(p) for p in runs]))
+"""
+
+
+def _two_builders(tmp_path, body, *, env=None, timeout=300):
+    """Run ``body`` in two real processes released at the same moment; their (stdout, stderr)."""
+    script = tmp_path / "builder.py"
+    script.write_text(BUILDER.replace("{body}", body))
+    args = [str(tmp_path / "entry.txt"), str(tmp_path / "counter.txt"), str(tmp_path / "go")]
+    procs = [subprocess.Popen([sys.executable, str(script), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env={**os.environ, **(env or {})}) for _ in range(2)]
+    deadline = time.monotonic() + 120
+    while len(list(tmp_path.glob("ready-*"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    (tmp_path / "go").touch()
+    out = [p.communicate(timeout=timeout) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], out
+    return out
+
+
+def test_two_processes_building_one_entry_build_it_once(tmp_path):
+    out = _two_builders(tmp_path, BUILD_ONCE)
+    assert len((tmp_path / "counter.txt").read_text().split()) == 1  # one build
+    assert [o for o, _ in out] == ["first half\nsecond half\n"] * 2  # both got the complete entry
+    waits = [e for _, e in out if "waiting for" in e]
+    assert len(waits) == 1 and str(tmp_path / "entry.txt") in waits[0], [e for _, e in out]
+    assert not (tmp_path / "entry.txt.lock").exists()  # the lock file goes with its last holder
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no private file left
+
+
+def test_two_processes_simulating_one_config_simulate_it_once(tmp_path):
+    cache = tmp_path / "cache"
+    out = _two_builders(tmp_path, SIMULATE, env={"TCP_CACHE_DIR": str(cache)})
+    runs = [json.loads(o) for o, _ in out]
+    assert runs[0] == runs[1] and len(runs[0]) == 1
+    run = Path(runs[0][0])
+    assert (run.parent / "COMPLETE").is_file() and len(list((run / "images").iterdir())) == 4
+    assert sum("waiting for" in e for _, e in out) == 1, [e for _, e in out]
+    assert sorted(p.name for p in (cache / "sim").iterdir()) == [run.parent.name]  # no build folder or lock left
+
+
+def test_lock_wait_times_out_naming_the_entry_and_a_thread_may_retake_its_lock(tmp_path):
+    from tcp.data.io import file_lock
+    from tcp.errors import LockTimeout
+
+    entry = tmp_path / "entry"
+    caught = []
+
+    def other_thread():
+        try:
+            with file_lock(entry, timeout=0.3):
+                caught.append("acquired")
+        except LockTimeout as e:
+            caught.append(e)
+
+    with file_lock(entry):
+        with file_lock(entry):  # re-entrant in the holding thread
+            t = threading.Thread(target=other_thread)
+            t.start()
+            t.join(30)
+    assert len(caught) == 1 and isinstance(caught[0], LockTimeout), caught
+    assert str(entry) in str(caught[0]) and "still being built by another process" in str(caught[0])
+    with file_lock(entry, timeout=0.3):  # released: free again
+        pass

@@ -41,3 +41,11 @@ class FrameError(TcpError):
         self.reason = reason
         super().__init__(f"frame {frame_id}: {reason}" + (f" ({detail})" if detail else ""))
 
+
+class LockTimeout(TcpError, TimeoutError):
+    """A cache entry stayed locked by another process for longer than the wait allowed."""
+
+    def __init__(self, entry, waited_s, lock):
+        self.entry, self.waited_s, self.lock = str(entry), float(waited_s), str(lock)
+        super().__init__(f"{entry}: still being built by another process after {waited_s:.0f} s (lock {lock}); "
+                         f"the lock is released when that process ends")

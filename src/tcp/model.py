@@ -120,14 +120,11 @@ class GatedModel:
 
     def _fit_one(self, name, X, y):
         """A regressor fitted on (X, y): from the fit cache when it holds this fit, else fitted (and stored)."""
-        if self.fit_cache is not None:
-            cached = self.fit_cache.get(X, y)
-            if cached is not None:
-                self.fit_cache_hits.append(name)
-                return cached
-        reg = self._new_regressor().fit(X, y)
-        if self.fit_cache is not None:
-            self.fit_cache.put(X, y, reg)
+        if self.fit_cache is None:
+            return self._new_regressor().fit(X, y)
+        reg, hit = self.fit_cache.get_or_fit(X, y, lambda: self._new_regressor().fit(X, y))
+        if hit:
+            self.fit_cache_hits.append(name)
         return reg
 
     def regressor_for(self, class_name: str):
@@ -359,6 +356,25 @@ class FitCache:
 
             warnings.warn(f"fit cache entry {path} is unreadable ({e}); refitting", stacklevel=2)
             return None
+
+    def get_or_fit(self, X, y, fit):
+        """The cached fit of (X, y), else ``fit()`` stored; returns (regressor, hit).
+
+        Concurrent fits of the same entry (the pooled GP of every job of a parallel sweep) wait on the
+        entry's file lock: one fits, the others then read its result.
+        """
+        from tcp.data.io import file_lock
+
+        cached = self.get(X, y)
+        if cached is not None:
+            return cached, True
+        with file_lock(self.root / f"{self.key(X, y)}.npz"):
+            cached = self.get(X, y)  # fitted by another process while this one waited
+            if cached is not None:
+                return cached, True
+            reg = fit()
+            self.put(X, y, reg)
+            return reg, False
 
     def put(self, X, y, regressor) -> Path:
         arrays: dict[str, np.ndarray] = {}

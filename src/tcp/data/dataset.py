@@ -21,20 +21,19 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
-from tcp.data.io import atomic_path
+from tcp.data.io import atomic_path, file_lock
 from tcp.data.pairing import pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import cache_root, fingerprint_runs, read_run
 from tcp.errors import FrameError, InputError
+from tcp.parallel import pool_context, pool_size, worker_allowance
 
 CACHE_VERSION = "1"
 SIDES = ("left", "right")
@@ -177,19 +176,25 @@ def _process_frame(job):
 
 
 def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label):
+    """:func:`_process_frame` of every job, in ``workers`` processes (in-process for one worker, fewer
+    than 8 jobs, or a process that may not have children); the pool's context is one that starts where
+    this process runs (:func:`tcp.parallel.pool_context`: inside a joblib job too)."""
     from tqdm import tqdm
 
     init = (stages["roi"], stages["tnud"], stages["descriptor"], calibration, robot)
     bar = dict(total=len(jobs), desc=desc_label, disable=not progress, unit="frame", leave=False)
+    workers = pool_size(workers, len(jobs))
     if workers <= 1 or len(jobs) < 8:
         _init_worker(*init)
         return [r for r in tqdm(map(_process_frame, jobs), **bar)]
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=init) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=pool_context(), initializer=_init_worker, initargs=init) as ex:
         return list(tqdm(ex.map(_process_frame, jobs, chunksize=4), **bar))
 
 
 def default_workers() -> int:
-    return max(1, min(len(os.sched_getaffinity(0)), 8))
+    """Frame workers of this process: its share of the cores (:func:`tcp.parallel.worker_allowance`: all of
+    them at top level, ``cores // n_jobs`` inside a joblib job, 1 in a daemon), at most 8."""
+    return max(1, min(worker_allowance(), 8))
 
 
 def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progress=True) -> dict:
@@ -276,18 +281,11 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
         run = read_run(path)
         fp = fingerprint_runs([path])
         cache_file = cache_root() / "features" / key / f"{run.name}-{fp}.npz"
-        if use_cache and cache_file.is_file():
-            with np.load(cache_file, allow_pickle=False) as z:
-                out = {k: z[k] for k in z.files}
-            out["skipped"], out["notes"] = str(out["skipped"]), str(out["notes"])
-            report["cache"]["hits"] += 1
+        if use_cache:
+            out, hit = _cached_run_outputs(cache_file, lambda: process_run(run, stages, pairing_cfg, workers=workers, progress=progress))
         else:
-            out = process_run(run, stages, pairing_cfg, workers=workers, progress=progress)
-            report["cache"]["misses"] += 1
-            if use_cache:
-                with atomic_path(cache_file) as tmp:
-                    with open(tmp, "wb") as f:
-                        np.savez(f, **out)
+            out, hit = process_run(run, stages, pairing_cfg, workers=workers, progress=progress), False
+        report["cache"]["hits" if hit else "misses"] += 1
         skipped = Counter(json.loads(out["skipped"]))
         report["skipped"].update(skipped)
         report["notes"].update(json.loads(out["notes"]))
@@ -295,6 +293,31 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
         truth = _truth_for(run, out["frame_id"], stages["roi"])
         per_run.append((run, out, truth))
     return _form_samples(per_run, stages, pairing_cfg.get("combine", "none"), report)
+
+
+def _cached_run_outputs(cache_file: Path, build) -> tuple[dict, bool]:
+    """A run's stage outputs from ``cache_file``, else ``build()`` stored there; returns (outputs, hit).
+
+    Concurrent builders (the jobs of a parallel sweep) wait on the entry's file lock: one builds, the
+    others then read its result. The file appears complete, in one rename, or not at all.
+    """
+    if cache_file.is_file():
+        return _read_run_outputs(cache_file), True
+    with file_lock(cache_file):
+        if cache_file.is_file():  # built by another process while this one waited
+            return _read_run_outputs(cache_file), True
+        out = build()
+        with atomic_path(cache_file) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **out)
+        return out, False
+
+
+def _read_run_outputs(cache_file: Path) -> dict:
+    with np.load(cache_file, allow_pickle=False) as z:
+        out = {k: z[k] for k in z.files}
+    out["skipped"], out["notes"] = str(out["skipped"]), str(out["notes"])
+    return out
 
 
 def _upstream_configs(stages, stage_cfgs, pairing_cfg) -> dict:
@@ -469,27 +492,59 @@ def trained_features(samples: "Samples", descriptor, train, key: str | None = No
     t0 = time.perf_counter()
     use_cache = key is not None and _has_state(descriptor)
     path = cache_root() / "trained" / f"{key}.npz" if use_cache else None
-    if use_cache and path.is_file():
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                X = z["X"]
-                fit_info = json.loads(str(z["fit_info"][()]))
-                state = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
-            descriptor.load_state(state)
-            out = samples.with_features(X, combined_names(descriptor.feature_names(), combine))
+    if not use_cache:
+        X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
+    else:
+        seen = _stamp(path)
+        hit = _read_trained(path, descriptor, samples, combine) if seen else None
+        if hit is None:
+            # concurrent jobs fitting the same split wait for one fit; the entry appears complete or not at all
+            with file_lock(path):
+                if _stamp(path) not in (None, seen):  # written by another process while this one waited
+                    hit = _read_trained(path, descriptor, samples, combine)
+                if hit is None:
+                    X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
+                    arrays = {f"state/{k}": np.asarray(v) for k, v in descriptor.state_arrays().items()}
+                    arrays.update(X=np.asarray(X, np.float64), fit_info=np.array(json.dumps(fit_info, default=float)))
+                    with atomic_path(path) as tmp:
+                        with open(tmp, "wb") as f:
+                            np.savez(f, **arrays)
+        if hit is not None:
+            out, fit_info = hit
             return out, {"cache": "hit", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}
-        except Exception as e:  # unreadable or stale entry (e.g. another version): refit and replace it
-            import warnings
-
-            warnings.warn(f"trained-feature cache entry {path} is unusable ({type(e).__name__}: {e}); refitting")
-    fit_descriptor(descriptor, samples, train, combine, progress)
-    X = descriptor_features(descriptor, samples.patches, combine)
-    fit_info = dict(getattr(descriptor, "fit_info", {}) or {})
-    if use_cache:
-        arrays = {f"state/{k}": np.asarray(v) for k, v in descriptor.state_arrays().items()}
-        arrays.update(X=np.asarray(X, np.float64), fit_info=np.array(json.dumps(fit_info, default=float)))
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, **arrays)
     out = samples.with_features(X, combined_names(descriptor.feature_names(), combine))
     return out, {"cache": "miss" if use_cache else "off", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}
+
+
+def _fit_trained(descriptor, samples, train, combine, progress):
+    """Fit the trainable descriptor on the training rows; (features of every row, its fit_info)."""
+    fit_descriptor(descriptor, samples, train, combine, progress)
+    X = descriptor_features(descriptor, samples.patches, combine)
+    return X, dict(getattr(descriptor, "fit_info", {}) or {})
+
+
+def _stamp(path: Path):
+    """(size, mtime_ns, inode) of ``path``, or None when it does not exist: tells a rewritten entry apart."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return st.st_size, st.st_mtime_ns, st.st_ino
+
+
+def _read_trained(path: Path, descriptor, samples, combine):
+    """(samples with the features, fit_info) of a trained-feature cache entry, the descriptor's state
+    restored from it; None (with a warning) when the entry is unusable, unreadable or stale (e.g. another
+    version): then it is refitted and replaced."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            X = z["X"]
+            fit_info = json.loads(str(z["fit_info"][()]))
+            state = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
+        descriptor.load_state(state)
+        return samples.with_features(X, combined_names(descriptor.feature_names(), combine)), fit_info
+    except Exception as e:
+        import warnings
+
+        warnings.warn(f"trained-feature cache entry {path} is unusable ({type(e).__name__}: {e}); refitting")
+        return None

@@ -1,16 +1,26 @@
-"""Small I/O helpers: atomic writes (nothing already written is lost), CSV tables."""
+"""Small I/O helpers: atomic writes (nothing already written is lost), file locks, CSV tables."""
 
 from __future__ import annotations
 
 import csv
+import fcntl
 import os
+import sys
 import tempfile
+import threading
+import time
+import uuid
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from tcp.errors import InputError
+from tcp.errors import InputError, LockTimeout
+
+# how long a builder waits for another process's build of the same cache entry (the default data set
+# takes minutes to simulate; a wait this long means that process is stuck, not busy)
+LOCK_TIMEOUT_S = 6 * 3600.0
+_HELD: set = set()  # (lock file, thread) of the locks this process holds: file_lock is re-entrant per thread
 
 
 @contextmanager
@@ -33,6 +43,77 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def lock_path(entry) -> Path:
+    """The lock file of a cache entry: ``<entry>.lock`` beside it."""
+    entry = Path(entry)
+    return entry.with_name(entry.name + ".lock")
+
+
+@contextmanager
+def file_lock(entry, timeout: float | None = None, poll: float = 0.1):
+    """Hold an exclusive lock on the cache entry ``entry`` (file or folder) while the block runs.
+
+    The lock is ``fcntl.flock`` on ``<entry>.lock``, so it is released when the holder exits, however it
+    exits; it works between processes on a local filesystem, and between threads (a thread that holds it
+    may take it again). The holder removes the lock file before releasing it, and a process that locked a
+    file another one has just removed tries again, so no lock file stays behind. A second process blocks,
+    says once on stderr which entry it waits for, and raises :class:`tcp.errors.LockTimeout` after
+    ``timeout`` seconds (default :data:`LOCK_TIMEOUT_S`). The usual use: check for the entry, else take
+    the lock, check again (another process may have completed it meanwhile), else build it under a
+    private name and rename it into place (:func:`private_name`, :func:`atomic_path`).
+    """
+    lock = lock_path(entry)
+    held = (str(lock.resolve()), threading.get_ident())
+    if held in _HELD:  # this thread holds it already: a second flock on a new descriptor would wait forever
+        yield lock
+        return
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    timeout = LOCK_TIMEOUT_S if timeout is None else float(timeout)
+    fd = _acquire(lock, entry, timeout, poll)
+    _HELD.add(held)
+    try:
+        yield lock
+    finally:
+        _HELD.discard(held)
+        try:
+            os.unlink(lock)  # while still holding it: a waiter then finds its file gone and starts over
+        finally:
+            os.close(fd)  # releases the lock
+
+
+def _acquire(lock: Path, entry, timeout: float, poll: float) -> int:
+    """A descriptor of ``lock`` holding its flock, the file still in place (not removed by its last holder)."""
+    start = time.monotonic()
+    told = False
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            waited = time.monotonic() - start
+            if waited >= timeout:
+                raise LockTimeout(entry, waited, lock) from None
+            if not told:
+                print(f"tcp: waiting for {entry}: another process is building it (lock {lock})", file=sys.stderr, flush=True)
+                told = True
+            time.sleep(poll)
+            continue
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)  # locked a file its holder removed meanwhile: take the new one
+
+
+def private_name(entry) -> Path:
+    """A name beside ``entry`` that no other process or call uses: ``.<name>.<pid>-<random>.partial``."""
+    entry = Path(entry)
+    return entry.with_name(f".{entry.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.partial")
 
 
 def write_text_atomic(path, text: str):

@@ -54,6 +54,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import shutil
+from contextlib import ExitStack
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -63,6 +64,7 @@ import yaml
 
 from tcp import G
 from tcp.camera import Calibration
+from tcp.data.io import file_lock, private_name
 from tcp.data.pairing import imu_gaps
 from tcp.data.runlog import RunLog, integrate_wheel_odometry, path_distance
 from tcp.errors import ConfigError, InputError
@@ -744,27 +746,42 @@ def _odometry_from_joints(stream: _Stream, cfg, robot: RobotGeometry, base_ns):
 
 # ---- frames
 class _FrameSink:
-    """Writes each image message's bytes (:func:`_image_bytes`) under ``root`` as the bag is read, into
-    ``<root>.partial`` renamed to ``root`` by :meth:`commit` (an interrupted read leaves no half cache);
-    a complete earlier extraction (``frames.txt`` and its files) is reused without writing anything."""
+    """Writes each image message's bytes (:func:`_image_bytes`) under ``root`` as the bag is read, into a
+    folder private to this process renamed to ``root`` by :meth:`commit` (an interrupted read leaves no half
+    cache); a complete earlier extraction (``frames.txt`` and its files) is reused without writing anything.
+    While it extracts, the sink holds ``root``'s file lock (:func:`tcp.data.io.file_lock`): another process
+    reading the same bag waits, then reuses the frames this one wrote."""
 
     def __init__(self, root: Path, where: str, base_ns: int, offset: float):
         self.root, self.where, self.base_ns, self.offset = root, where, int(base_ns), float(offset)
-        self.tmp = root.with_name(root.name + ".partial")
-        self.cached = None
-        index = root / "frames.txt"
+        self.tmp = None
+        self._lock = None
+        self.cached = self._complete()
+        if self.cached is None:
+            self._lock = ExitStack()
+            self._lock.enter_context(file_lock(root))
+            self.cached = self._complete()  # extracted by another process while this one waited
+            if self.cached is None:  # with the lock held, other build folders are left by reads that died
+                for stale in [root.with_name(root.name + ".partial"), *root.parent.glob(f".{root.name}.*.partial")]:
+                    if stale.is_dir():
+                        shutil.rmtree(stale)
+            else:
+                self.release()
+        self.files = []
+
+    def _complete(self) -> list | None:
+        index = self.root / "frames.txt"
         if index.is_file():
             files = index.read_text().split()
-            if all((root / f).is_file() for f in files):
-                self.cached = files
-        self.files = []
+            if all((self.root / f).is_file() for f in files):
+                return files
+        return None
 
     def add(self, i: int, ns: int, msg, msgtype: str) -> None:
         if self.cached is not None:
             return
-        if i == 0:
-            if self.tmp.exists():
-                shutil.rmtree(self.tmp)
+        if self.tmp is None:
+            self.tmp = private_name(self.root)
             (self.tmp / "images").mkdir(parents=True)
         t = (ns - self.base_ns) / 1e9 + self.offset
         b, ext = _image_bytes(msg, msgtype, f"{self.where} (message {i} at t={t:.9f} s)")
@@ -775,22 +792,41 @@ class _FrameSink:
     def commit(self, frame_id) -> list | None:
         """The frames' paths relative to ``root``, named by ``frame_id``; ``None`` when the reused cache
         does not hold one file per image message (then read the bag again without it)."""
-        if self.cached is not None:
-            return self.cached if len(self.cached) == len(frame_id) else None
-        files = []
-        for i, rel in enumerate(self.files):
-            named = f"images/{int(frame_id[i]):06d}{Path(rel).suffix}"
-            files.append(named)
-        if files != self.files:  # side-file frame ids: rename in two steps (new names may collide with old)
-            for rel in self.files:
-                (self.tmp / rel).rename(self.tmp / (rel + ".tmp"))
-            for rel, named in zip(self.files, files):
-                (self.tmp / (rel + ".tmp")).rename(self.tmp / named)
-        (self.tmp / "frames.txt").write_text("\n".join(files) + "\n")
-        if self.root.exists():
-            shutil.rmtree(self.root)
-        self.tmp.rename(self.root)
-        return files
+        try:
+            if self.cached is not None:
+                return self.cached if len(self.cached) == len(frame_id) else None
+            if self.tmp is None:
+                self.tmp = private_name(self.root)
+                (self.tmp / "images").mkdir(parents=True)
+            files = []
+            for i, rel in enumerate(self.files):
+                named = f"images/{int(frame_id[i]):06d}{Path(rel).suffix}"
+                files.append(named)
+            if files != self.files:  # side-file frame ids: rename in two steps (new names may collide with old)
+                for rel in self.files:
+                    (self.tmp / rel).rename(self.tmp / (rel + ".tmp"))
+                for rel, named in zip(self.files, files):
+                    (self.tmp / (rel + ".tmp")).rename(self.tmp / named)
+            (self.tmp / "frames.txt").write_text("\n".join(files) + "\n")
+            if self.root.exists():
+                shutil.rmtree(self.root)
+            self.tmp.rename(self.root)
+            self.tmp = None
+            return files
+        finally:
+            self.release()
+
+    def release(self) -> None:
+        """Remove an uncommitted extraction and release the lock (also when reading the bag failed)."""
+        if self.tmp is not None and self.tmp.is_dir():
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        self.tmp = None
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def __del__(self):
+        self.release()
 
 
 def _cache_dir(cfg) -> Path:

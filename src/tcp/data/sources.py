@@ -9,6 +9,7 @@ import os
 import shutil
 from pathlib import Path
 
+from tcp.data.io import file_lock, private_name
 from tcp.errors import ConfigError, InputError
 
 SOURCES = ("sim", "folder")
@@ -58,23 +59,42 @@ def sim_cache_key(cfg, robot=None) -> str:
 
 
 def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
-    """The run logs of a simulator config and robot geometry, simulated once and then reused from the cache."""
+    """The run logs of a simulator config and robot geometry, simulated once and then reused from the cache.
+
+    The cache entry appears complete or not at all; processes that need it at the same time wait on its
+    file lock (:func:`tcp.data.io.file_lock`) while one of them simulates.
+    """
+    root = cache_root() / "sim" / sim_cache_key(cfg, robot)
+    if not (root / "COMPLETE").is_file():
+        with file_lock(root):  # concurrent jobs (a parallel sweep) wait here for one simulation
+            if not (root / "COMPLETE").is_file():  # else another process completed it while this one waited
+                _simulate_into(root, cfg, robot, progress)
+    return sorted(p for p in root.iterdir() if (p / "run.yaml").is_file())
+
+
+def _simulate_into(root: Path, cfg, robot, progress) -> None:
+    """Simulate into a folder private to this process, then rename it to ``root`` complete (``COMPLETE``
+    written last). Called with ``root``'s lock held, so every other build folder of ``root`` (named by
+    :func:`tcp.data.io.private_name`, or ``<key>.building`` by earlier versions) was left by a build that
+    died: they are removed, and so is a ``root`` without ``COMPLETE``."""
+    from tcp.parallel import worker_allowance
     from tcp.sim import simulate_dataset
 
-    root = cache_root() / "sim" / sim_cache_key(cfg, robot)
-    done = root / "COMPLETE"
-    if not done.is_file():
-        partial = root.with_name(root.name + ".building")
-        if partial.exists():
-            shutil.rmtree(partial)
-        partial.mkdir(parents=True)
-        simulate_dataset(cfg, partial, progress=progress, robot=robot)
+    for stale in [root.with_name(root.name + ".building"), *root.parent.glob(f".{root.name}.*.partial")]:
+        if stale.is_dir():
+            shutil.rmtree(stale)
+    partial = private_name(root)
+    partial.mkdir(parents=True)
+    try:
+        simulate_dataset(cfg, partial, progress=progress, robot=robot, workers=worker_allowance())
         (partial / "sim_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
         (partial / "COMPLETE").write_text("ok\n")
         if root.exists():
             shutil.rmtree(root)
         partial.rename(root)
-    return sorted(p for p in root.iterdir() if (p / "run.yaml").is_file())
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
 
 
 def is_bag(p: Path) -> bool:

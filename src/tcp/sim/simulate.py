@@ -130,23 +130,23 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
     worker processes (``workers``: default one per core, at most one per run); the output does not
     depend on the number of workers.
     """
-    import multiprocessing as mp
-    import os
     import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor
 
     from tqdm import tqdm
 
+    from tcp.parallel import pool_context, worker_allowance
+
     cfg.validate()
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
     if workers is None:
-        workers = len(os.sched_getaffinity(0))
+        workers = worker_allowance()
     workers = max(1, min(int(workers), cfg.n_runs))
     with tqdm(total=cfg.n_runs * cfg.frames_per_run, desc="simulate", unit="frame", disable=not progress) as bar:
         if workers == 1:
             return [simulate_run(cfg, k, out_root, progress=bar.update, robot=robot) for k in range(cfg.n_runs)]
-        ctx = mp.get_context("spawn")
+        ctx = pool_context()  # spawn, or loky's inside a joblib job (where spawn cannot start)
         with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
             q = manager.Queue()
             futures = [ex.submit(_simulate_run_job, cfg, k, out_root, q, robot) for k in range(cfg.n_runs)]

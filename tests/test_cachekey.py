@@ -184,8 +184,9 @@ def BUILT_IN_STAGES():
 
 
 # tcp: __version__ only; tcp.errors: messages only; tcp.data.sources: the cache root, keys and read_run's
-# dispatch (the reading itself is tcp.data.runlog's and tcp.data.rosbag's)
-NOT_RESULTS = {"tcp", "tcp.errors", "tcp.data.sources"}
+# dispatch (the reading itself is tcp.data.runlog's and tcp.data.rosbag's); tcp.parallel: how many worker
+# processes and which start method (outputs do not depend on them: tests/test_parallel.py checks 1 vs 2 workers)
+NOT_RESULTS = {"tcp", "tcp.errors", "tcp.data.sources", "tcp.parallel"}
 
 
 @pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES"])

@@ -2,7 +2,23 @@
 
 
 class TcpError(Exception):
-    """Base class of every error tcp raises on purpose."""
+    """Base class of every error tcp raises on purpose.
+
+    Every subclass survives pickling (the trip back from a worker process) with its message and attributes,
+    whatever its constructor's signature: :meth:`__reduce__` rebuilds the instance from ``args`` and its
+    ``__dict__`` without calling ``__init__`` again.
+    """
+
+    def __reduce__(self):
+        return _rebuild, (type(self), self.args, self.__dict__)
+
+
+def _rebuild(cls, args, state):
+    """An instance of ``cls`` with ``args`` and attributes ``state``, built without its ``__init__``."""
+    e = cls.__new__(cls, *args)
+    e.args = args
+    e.__dict__.update(state)
+    return e
 
 
 class InputError(TcpError, ValueError):
@@ -24,3 +40,12 @@ class FrameError(TcpError):
         self.frame_id = frame_id
         self.reason = reason
         super().__init__(f"frame {frame_id}: {reason}" + (f" ({detail})" if detail else ""))
+
+
+class LockTimeout(TcpError, TimeoutError):
+    """A cache entry stayed locked by another process for longer than the wait allowed."""
+
+    def __init__(self, entry, waited_s, lock):
+        self.entry, self.waited_s, self.lock = str(entry), float(waited_s), str(lock)
+        super().__init__(f"{entry}: still being built by another process after {waited_s:.0f} s (lock {lock}); "
+                         f"the lock is released when that process ends")

@@ -169,12 +169,12 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
     replaced, each once its new run is complete, and any other entry of such a name is an error. Nothing
     else in ``out_root`` is touched.
     """
-    import multiprocessing as mp
-    import os
     import queue as queue_mod
     from concurrent.futures import ProcessPoolExecutor
 
     from tqdm import tqdm
+
+    from tcp.parallel import pool_context, worker_allowance
 
     cfg.validate()
     out_root = Path(out_root)
@@ -184,13 +184,13 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
         clear_stale_partial(out_root / name)  # an interrupted earlier write's; anything else: an error now
     out_root.mkdir(parents=True, exist_ok=True)
     if workers is None:
-        workers = len(os.sched_getaffinity(0))
+        workers = worker_allowance()
     workers = max(1, min(int(workers), cfg.n_runs))
     with tqdm(total=cfg.n_runs * cfg.frames_per_run, desc="simulate", unit="frame", disable=not progress) as bar:
         if workers == 1:
             return [simulate_run(cfg, k, out_root, progress=bar.update, robot=robot, overwrite=overwrite)
                     for k in range(cfg.n_runs)]
-        ctx = mp.get_context("spawn")
+        ctx = pool_context()  # spawn, or loky's inside a joblib job (where spawn cannot start)
         with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
             q = manager.Queue()
             futures = [ex.submit(_simulate_run_job, cfg, k, out_root, q, robot, overwrite) for k in range(cfg.n_runs)]

@@ -239,6 +239,36 @@ def test_a_plugin_stage_brings_its_whole_package(tmp_path, monkeypatch):
     assert cachekey.source_hash(mods) != before
 
 
+def _fake_stage(tmp_path, monkeypatch, package, body):
+    """A stage class of a plugin package ``package`` written under ``tmp_path`` (its module is never
+    imported: the keys read the class's module name and the package's source files)."""
+    pkg = tmp_path / package
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "stage.py").write_text(body)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return type("Descriptor", (), {"__module__": f"{package}.stage"})
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 review 1: feature keys ignore the libraries a plugin stage imports")
+def test_a_stage_importing_a_library_has_its_version_in_the_feature_key(tmp_path, monkeypatch):
+    import importlib.metadata as md
+
+    from tcp.data.dataset import _feature_code
+
+    desc = _fake_stage(tmp_path, monkeypatch, "myplug_torch", "import numpy as np\nimport torch\n\n"
+                       "class Net(torch.nn.Module):\n    pass\n")
+    stages = {**BUILT_IN_STAGES(), "descriptor": desc}
+    before, sfta_before = _feature_code(stages), _feature_code(BUILT_IN_STAGES())
+    real = md.version
+    monkeypatch.setattr(md, "version", lambda d: "999.0" if d == "torch" else real(d))
+    after, sfta_after = _feature_code(stages), _feature_code(BUILT_IN_STAGES())
+    assert "torch==999.0" in after["libraries"].get("torch", ""), after["libraries"]
+    assert after != before, "another torch version must give another feature key"
+    assert after["source"] == before["source"]
+    assert sfta_after == sfta_before and "torch" not in sfta_after["libraries"]  # the built-in SFTA
+
+
 def test_source_hash_ignores_comments_and_docstrings_and_names_one_definition(tmp_path, monkeypatch):
     from tcp import cachekey
 

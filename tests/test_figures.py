@@ -189,3 +189,36 @@ def test_data_figures_are_reused_by_key_from_the_cache(tmp_path, monkeypatch):
     (runs[0] / "truth" / "terrain.csv").write_text((runs[0] / "truth" / "terrain.csv").read_text() + "\n")
     figures.write_data_figures(runs, tmp_path / "d", cache_key="k1")
     assert len(calls) == 3, "other data (its truth changed) draws again"
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 review 2: the figure cache has no code key; the copy beside the data is never refreshed")
+def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(tmp_path, monkeypatch):
+    from tcp import cachekey
+    from tcp.data.sources import cache_root
+
+    monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
+    runs = simulate_dataset(dataclasses.replace(sim_small_config(), frames_per_run=6), cache_root() / "sim" / "entry",
+                            progress=False, workers=1)
+    beside = runs[0].parent
+    calls = []
+    real = figures.contact_sheet
+
+    def drawn(*a, **k):  # the drawing of an edited figures.py: other bytes
+        calls.append(1)
+        out = real(*a, **k)
+        if len(calls) > 1:
+            out.path.write_bytes(b"redrawn")
+        return out
+
+    monkeypatch.setattr(figures, "contact_sheet", drawn)
+    figures.write_data_figures(runs, tmp_path / "a", cache_key="k1")
+    assert len(calls) == 1 and (beside / figures.CONTACT_SHEET).read_bytes() == (tmp_path / "a" / figures.CONTACT_SHEET).read_bytes()
+    real_digest = cachekey._file_code_digest
+    monkeypatch.setattr(cachekey, "_file_code_digest",  # figures.py edited
+                        lambda path, name=None: ("edited" if path.name == "figures.py" else "") + real_digest(path, name))
+    figures.write_data_figures(runs, tmp_path / "b", cache_key="k1")
+    assert len(calls) == 2, "edited figure code must draw again, not copy the old figures"
+    assert (tmp_path / "b" / figures.CONTACT_SHEET).read_bytes() == b"redrawn"
+    assert (beside / figures.CONTACT_SHEET).read_bytes() == b"redrawn", "the copy next to the data is refreshed"
+    figures.write_data_figures(runs, tmp_path / "c", cache_key="k1")
+    assert len(calls) == 2 and (tmp_path / "c" / figures.CONTACT_SHEET).read_bytes() == b"redrawn"

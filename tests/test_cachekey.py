@@ -85,6 +85,7 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     from tcp.data.dataset import _per_run_key, stage_key
     from tcp.data.sources import sim_cache_key
     from tcp.experiment import build_stages, container
+    from tcp.figures import figure_code
     from tcp.model import FitCache
     from tcp.sim import sim_small_config
 
@@ -100,7 +101,8 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     def keys():
         return {"sim": sim_cache_key(sim_small_config()),
                 "features": stage_key(_per_run_key(stages, stage_cfgs, container(cfg.pairing))),
-                "fit": FitCache(Path(sys.argv[1]) / "fits", container(cfg.regressor)).key(X, y)}
+                "fit": FitCache(Path(sys.argv[1]) / "fits", container(cfg.regressor)).key(X, y),
+                "figures": figure_code(stages["roi"])}
 
     def edit(rel, text):
         with open(pkg / rel, "a") as f:
@@ -117,6 +119,8 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     out["roi"] = keys()
     edit("sim/render.py", "\n_CACHEKEY_TEST = 1\n")
     out["render"] = keys()
+    edit("figures.py", "\n_CACHEKEY_TEST = 1\n")
+    out["figures"] = keys()
     print(json.dumps(out))
 ''')
 
@@ -149,6 +153,9 @@ def test_a_code_change_that_alters_results_changes_its_caches_keys_only(keys_aft
     assert k["roi"]["fit"] == k["regressor"]["fit"] and k["roi"]["sim"] == k["regressor"]["sim"]
     assert k["render"]["sim"] != k["roi"]["sim"]
     assert k["render"]["fit"] == k["roi"]["fit"]
+    assert k["regressor"]["figures"] == k["comment"]["figures"] and k["roi"]["figures"] != k["regressor"]["figures"]
+    assert k["figures"]["figures"] != k["render"]["figures"]
+    assert {n: v for n, v in k["figures"].items() if n != "figures"} == {n: v for n, v in k["render"].items() if n != "figures"}
 
 
 # ---- the module sets --------------------------------------------------------------------------------
@@ -189,7 +196,7 @@ def BUILT_IN_STAGES():
 NOT_RESULTS = {"tcp", "tcp.errors", "tcp.data.sources", "tcp.parallel"}
 
 
-@pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES"])
+@pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES", "FIGURE_MODULES"])
 def test_each_module_set_holds_what_its_modules_import(name):
     from tcp import cachekey
 
@@ -250,7 +257,6 @@ def _fake_stage(tmp_path, monkeypatch, package, body):
     return type("Descriptor", (), {"__module__": f"{package}.stage"})
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 review 1: feature keys ignore the libraries a plugin stage imports")
 def test_a_stage_importing_a_library_has_its_version_in_the_feature_key(tmp_path, monkeypatch):
     import importlib.metadata as md
 

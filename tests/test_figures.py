@@ -191,7 +191,6 @@ def test_data_figures_are_reused_by_key_from_the_cache(tmp_path, monkeypatch):
     assert len(calls) == 3, "other data (its truth changed) draws again"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 review 2: the figure cache has no code key; the copy beside the data is never refreshed")
 def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(tmp_path, monkeypatch):
     from tcp import cachekey
     from tcp.data.sources import cache_root
@@ -222,3 +221,12 @@ def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(
     assert (beside / figures.CONTACT_SHEET).read_bytes() == b"redrawn", "the copy next to the data is refreshed"
     figures.write_data_figures(runs, tmp_path / "c", cache_key="k1")
     assert len(calls) == 2 and (tmp_path / "c" / figures.CONTACT_SHEET).read_bytes() == b"redrawn"
+    # a figure beside the data that someone else changed is kept when the key changes; tcp's own is refreshed
+    (beside / figures.ACCELERATION_TRACE).write_bytes(b"mine")
+    sheet_before = (beside / figures.CONTACT_SHEET).stat().st_ino
+    figures.write_data_figures(runs, tmp_path / "d", cache_key="k2")
+    assert len(calls) == 3
+    assert (beside / figures.ACCELERATION_TRACE).read_bytes() == b"mine"
+    assert (beside / figures.CONTACT_SHEET).stat().st_ino != sheet_before  # rewritten (atomically: a new file)
+    assert sorted(p.name for p in beside.iterdir()) == sorted(
+        [figures.COPIES_MANIFEST, figures.ACCELERATION_TRACE, figures.CONTACT_SHEET, "run_000"])

@@ -4,11 +4,14 @@ Two things make a cached result stale: its inputs changed, or the code that comp
 cache key holds
 
 * :func:`source_hash` of the modules that cache depends on (``SIM_MODULES``, :func:`feature_modules`,
-  :func:`fit_modules`, ``BAG_FRAME_MODULES``), never of the whole package: editing the README, the
-  comparison tool or the figures leaves every cache valid. A module is hashed as its syntax tree without
+  :func:`fit_modules`, ``BAG_FRAME_MODULES``, :func:`figure_modules`), never of the whole package:
+  editing the README or the comparison tool leaves every cache valid, editing the figures only the
+  figure cache. A module is hashed as its syntax tree without
   docstrings (``ast.dump``), so comments, docstrings and formatting do not count; a name
   ``"pkg.mod:Name"`` hashes only that top-level definition. :func:`library_versions` adds the versions
-  of the libraries that compute the result (numpy, OpenCV, torch, ...).
+  of the libraries that compute the result: each set's own list (numpy, OpenCV, ...) and every
+  third-party library its modules import (:func:`imported_libraries`, read from their syntax trees: a
+  plugin stage importing torch or scikit-image brings that version; progress bars do not count).
 * :func:`file_digest` (:func:`file_digests`) of its inputs: the SHA-256 of each file's full content,
   remembered by the file's (size, mtime_ns, inode, ctime_ns) in this process and in a small index under
   the cache root (``<cache>/digests/``, one JSON file per folder, written atomically), so each file is
@@ -57,6 +60,15 @@ BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
+FIGURE_MODULES = ("tcp.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
+                  "tcp.data.io", "tcp.sim.truth", "tcp.camera", "tcp.geometry")
+"""What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
+the drawing, the default ROI, pairing, reading run logs and their ground truth."""
+FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")
+
+NOT_RESULT_LIBRARIES = frozenset({"tqdm"})
+"""Libraries imported only to show progress: their version never changes a result, so never part of a key."""
+
 
 # ---- code -----------------------------------------------------------------------------------------
 
@@ -88,6 +100,12 @@ def fit_modules(regressor_cfg: dict) -> tuple:
         if isinstance(node, dict) and node.get("_target_"):
             out.add(target_module(node["_target_"]))
     return tuple(sorted(out))
+
+
+def figure_modules(roi_stage=None) -> tuple:
+    """:data:`FIGURE_MODULES` and the module of the built ROI stage the figures draw (:func:`stage_module`)."""
+    own = {stage_module(roi_stage)} if roi_stage is not None else set()
+    return tuple(sorted(set(FIGURE_MODULES) | own))
 
 
 def module_files(name: str) -> list[Path]:
@@ -190,6 +208,54 @@ def source_hash(modules) -> str:
     return h.hexdigest()[:16]
 
 
+_IMPORTS: dict = {}  # path -> (stat stamp, top-level import names), this process
+
+
+def _file_imports(path: Path) -> frozenset:
+    """The top-level names of the absolute imports anywhere in a source file (``import a.b`` and
+    ``from a.b import c`` -> ``a``), remembered while the file's stamp stays; none if it does not parse."""
+    stamp = tuple(_stamp(path.stat()))
+    hit = _IMPORTS.get(str(path))
+    if hit is not None and hit[0] == stamp:
+        return hit[1]
+    try:
+        tree = ast.parse(path.read_bytes(), filename=str(path))
+    except (SyntaxError, ValueError):
+        tree = ast.Module(body=[], type_ignores=[])
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    out = frozenset(names)
+    _IMPORTS[str(path)] = (stamp, out)
+    return out
+
+
+def imported_libraries(modules) -> tuple:
+    """The third-party libraries the source of ``modules`` (as :func:`source_hash` takes them) imports,
+    at module level or inside a function: top-level import names less the standard library, ``tcp``,
+    :data:`NOT_RESULT_LIBRARIES` and the modules' own top-level packages (their code is in :func:`source_hash` already). A plugin stage
+    that imports ``torch`` thus brings torch's version into its cache keys, the built-in stages do not.
+
+    Raises
+    ------
+    ValueError
+        A module is not installed.
+    """
+    import sys
+
+    entries = {str(m).partition(":")[0] for m in modules}
+    own = {m.split(".")[0] for m in entries} | {"tcp"}
+    names = set()
+    for m in entries:
+        for f in module_files(m):
+            names |= _file_imports(f)
+    return tuple(sorted(n for n in names if n not in own and n not in sys.stdlib_module_names
+                        and n not in NOT_RESULT_LIBRARIES))
+
+
 _DISTRIBUTIONS: dict | None = None
 
 
@@ -215,8 +281,11 @@ def library_versions(import_names) -> dict:
 
 
 def code_key(modules, libraries=()) -> dict:
-    """The code part of a cache key: ``{"source": source_hash(modules), "libraries": library_versions(...)}``."""
-    return {"source": source_hash(modules), "libraries": library_versions(libraries)}
+    """The code part of a cache key: ``{"source": source_hash(modules), "libraries": library_versions(...)}``
+    of ``libraries`` (the ones a result depends on through others, e.g. ``linear_operator`` under gpytorch)
+    and of every library the modules import themselves (:func:`imported_libraries`: a plugin's torch)."""
+    return {"source": source_hash(modules),
+            "libraries": library_versions(set(libraries) | set(imported_libraries(modules)))}
 
 
 # ---- data -----------------------------------------------------------------------------------------

@@ -449,15 +449,88 @@ def data_key(run_paths) -> str:
     return h.hexdigest()[:16]
 
 
+def figure_code(roi_stage=None) -> str:
+    """A key (16 hex characters) of the code that draws the figures: :func:`tcp.cachekey.code_key` of
+    :func:`tcp.cachekey.figure_modules` (this module, the ROI stage's, pairing, run-log and truth reading)
+    and the drawing libraries. Editing any of them draws the figures again."""
+    import hashlib
+    import json
+
+    from tcp.cachekey import FIGURE_LIBRARIES, code_key, figure_modules
+
+    code = code_key(figure_modules(roi_stage), FIGURE_LIBRARIES)
+    return hashlib.sha256(json.dumps(code, sort_keys=True).encode()).hexdigest()[:16]
+
+
+COPIES_MANIFEST = ".figures.json"
+"""Beside the data: which figures tcp wrote there, for which key, with which SHA-256 (:func:`_refresh_copies`)."""
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _read_manifest(path: Path) -> dict | None:
+    """``{"key": str, "files": {name: sha256}}`` or None when absent; an unreadable or malformed one reads as
+    "tcp wrote nothing here" (``{"key": None, "files": {}}``): no file it would vouch for is replaced."""
+    import json
+
+    if not path.exists():
+        return None
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        doc = None
+    files = doc.get("files") if isinstance(doc, dict) else None
+    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
+        return {"key": None, "files": {}}
+    return {"key": doc.get("key"), "files": files}
+
+
+def _refresh_copies(written, folder: Path, key: str) -> None:
+    """Copy ``written`` into ``folder`` (a simulator cache entry) where a figure is missing, or where the key
+    it was drawn for differs and the file there is still the one tcp wrote (its SHA-256 is in
+    :data:`COPIES_MANIFEST`; a folder without a manifest holds only copies of an older tcp). A file changed
+    since (someone else's) is kept. Each copy and the manifest are written atomically; a failure only warns."""
+    import json
+
+    manifest_path = folder / COPIES_MANIFEST
+    manifest = _read_manifest(manifest_path)
+    ours = {}
+    for f in written:
+        target = folder / f.name
+        if target.exists():
+            try:
+                current = _sha256(target)
+            except OSError:
+                continue
+            own = manifest is None or manifest["files"].get(f.name) == current
+            if not own:
+                continue  # not tcp's file (any more): kept
+            if manifest is not None and manifest["key"] == key:
+                ours[f.name] = current
+                continue
+        if _copy_quietly(f, target):
+            ours[f.name] = _sha256(f)
+    try:
+        with atomic_path(manifest_path) as tmp:
+            tmp.write_text(json.dumps({"version": 1, "key": key, "files": ours}, sort_keys=True))
+    except OSError as e:
+        warnings.warn(f"could not write {manifest_path}: {e}", stacklevel=2)
+
+
 def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_type=4, trace_seconds=120.0,
                        cache_key: str | None = None) -> list[Path]:
     """Write the contact sheet (all runs) and the first run's acceleration trace into ``out_dir``.
 
     Nothing is written outside ``out_dir`` and tcp's cache. For runs simulated into the cache they are also
-    copied next to the data (:func:`data_folder`) when they are not there yet. With ``cache_key`` (a key of
-    the ROI config; the data's content key and the other arguments are added to it) the two figures are
-    also kept in ``<cache>/figures/``, and a later call with the same keys copies them instead of drawing
-    them again (a sweep's jobs). A failure to write a copy only warns.
+    copied next to the data (:func:`data_folder`) when they are not there yet or were drawn for another key
+    (:func:`_refresh_copies`). With ``cache_key`` (a key of the ROI config; the data's content key
+    :func:`data_key`, the drawing code's key :func:`figure_code` and the other arguments are added to it) the
+    two figures are also kept in ``<cache>/figures/``, and a later call with the same keys copies them
+    instead of drawing them again (a sweep's jobs). A failure to write a copy only warns.
 
     Returns
     -------
@@ -469,11 +542,12 @@ def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     beside = data_folder(run_paths)
+    key = f"{cache_key}-{data_key(run_paths)}-{figure_code(roi_stage)}-{window}-{per_type}-{trace_seconds:g}"
     keyed = None
     if cache_key is not None:
         from tcp.data.sources import cache_root
 
-        keyed = cache_root() / "figures" / f"{cache_key}-{data_key(run_paths)}-{window}-{per_type}-{trace_seconds:g}"
+        keyed = cache_root() / "figures" / key
         cached = [keyed / CONTACT_SHEET, keyed / ACCELERATION_TRACE]
         if all(f.is_file() for f in cached):
             written = []
@@ -481,23 +555,29 @@ def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_
                 with atomic_path(out_dir / f.name) as tmp:
                     shutil.copyfile(f, tmp)
                 written.append(out_dir / f.name)
+            if beside is not None and os.access(beside, os.W_OK):
+                _refresh_copies(written, beside, key)
             return written
     sheet = contact_sheet(run_paths, out_dir / CONTACT_SHEET, per_type=per_type, roi_stage=roi_stage).path
     trace = acceleration_trace(run_paths[0], out_dir / ACCELERATION_TRACE, roi_stage=roi_stage, window=window,
                                max_seconds=trace_seconds)
     written = [sheet, trace]
-    copies = ([beside] if beside is not None and os.access(beside, os.W_OK) else []) + ([keyed] if keyed is not None else [])
-    for folder in copies:
+    if beside is not None and os.access(beside, os.W_OK):
+        _refresh_copies(written, beside, key)
+    if keyed is not None:
         for f in written:
-            if not (folder / f.name).exists():
-                _copy_quietly(f, folder / f.name)
+            if not (keyed / f.name).exists():
+                _copy_quietly(f, keyed / f.name)
     return written
 
 
-def _copy_quietly(f: Path, target: Path) -> None:
-    """Copy atomically; a failure only warns (a copy beside the data or in the cache is a convenience)."""
+def _copy_quietly(f: Path, target: Path) -> bool:
+    """Copy atomically; a failure only warns (a copy beside the data or in the cache is a convenience).
+    Returns whether the copy was written."""
     try:
         with atomic_path(target) as tmp:
             shutil.copyfile(f, tmp)
     except OSError as e:
         warnings.warn(f"could not write the copy {target}: {e}", stacklevel=2)
+        return False
+    return True

@@ -320,6 +320,27 @@ def test_bag_options_reach_tcp_predict(trained, tmp_path, capsys):
 
 
 
+@pytest.mark.xfail(strict=True, reason="issue 12 review 1: a model's meta.bag.cache_dir chooses where tcp predict writes")
+def test_a_models_bag_options_choose_no_local_path(trained, tmp_path):
+    """A model file carries how its training bags were read, but no machine-local path: its ``cache_dir`` and
+    ``side_file`` are ignored (tcp predict writes frames into the user's cache, reads the bag's own side file);
+    the user's own bag options may still set them."""
+    from tcp.data.rosbag import write_rosbag2
+
+    bag = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag")
+    elsewhere = tmp_path / "elsewhere"
+    crafted = rewrite_model(trained["model_path"], tmp_path / "model.npz", lambda doc: doc["meta"].update(
+        bag={"imu_axis": "z", "cache_dir": str(elsewhere / "cache"), "side_file": str(elsewhere / "side.yaml")}))
+    p = Predictor.load(crafted)
+    assert p.bag == {"imu_axis": "z"}
+    got = p.predict_path(bag)
+    assert got.kind == "rosbag" and not got.skipped and len(got.frames) == 8
+    assert not elsewhere.exists()
+    mine = tmp_path / "mine"
+    got = Predictor.load(crafted, bag={"cache_dir": str(mine)}).predict_path(bag)
+    assert not got.skipped and len(list(mine.rglob("frames.txt"))) == 1 and not elsewhere.exists()
+
+
 def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
     """`tcp predict` on the run written as a ROS 2 bag (and converted to a ROS 1 .bag file) gives the folder's
     per-frame predictions, with the bag's own calibration, frame times and odometry poses."""

@@ -481,3 +481,96 @@ def test_side_file_frame_ids_must_match_the_frames(bag, tmp_path, frame_ids):
     (out / SIDE_FILE).write_text(yaml.safe_dump(side))
     with pytest.raises(InputError, match=rf"{SIDE_FILE}: field 'frame_ids'"):
         read_rosbag(out, cache(tmp_path))
+
+
+# ---- issue 12 review: writes that replace only a tcp bag, reads that leave no lock behind ----------------
+
+
+def _listing(root):
+    """Every path under ``root`` (relative) with its bytes for files: a snapshot to compare."""
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None) for p in sorted(root.rglob("*"))}
+
+
+def _refuse(msgs):
+    raise RuntimeError("writing failed half-way")
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 review 2: write_rosbag(overwrite=True) removes whatever is at out, "
+                                       "bag or not, before the new bag exists")
+@pytest.mark.parametrize("fmt", ["rosbag2", "rosbag1"])
+def test_overwrite_replaces_only_a_tcp_bag_and_only_once_the_new_one_is_complete(bag, tmp_path, fmt):
+    out = tmp_path / "out"
+    target = out / ("run" if fmt == "rosbag2" else "run.bag")
+    out.mkdir()
+    if fmt == "rosbag2":  # the user's own folder (even one that looks like a bag: metadata.yaml, no tcp side file)
+        target.mkdir()
+        (target / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+        (target / "mine.txt").write_text("mine")
+    else:
+        target.write_text("mine")
+    before = _listing(out)
+    with pytest.raises(InputError, match=rf"{target}: exists and is not a bag written by tcp"):
+        write_rosbag(bag["folder"], target, format=fmt, overwrite=True)
+    assert _listing(out) == before
+    # a tcp bag is replaced, by a complete one, with nothing left beside it
+    (target.unlink() if fmt == "rosbag1" else __import__("shutil").rmtree(target))
+    first = write_rosbag(bag["folder"], target, format=fmt, time_base_ns=5)
+    written = _listing(out)
+    with pytest.raises(RuntimeError, match="half-way"):  # a write that fails leaves the old bag as it was
+        write_rosbag(bag["folder"], target, format=fmt, overwrite=True, time_base_ns=7, edit=_refuse)
+    assert _listing(out) == written
+    again = write_rosbag(bag["folder"], target, format=fmt, overwrite=True, time_base_ns=7)
+    assert again == first
+    assert yaml.safe_load(side_file_path(again).read_text())["time_base_ns"] == 7
+    names = sorted(p.name for p in out.iterdir())
+    assert names == (["run"] if fmt == "rosbag2" else ["run.bag", f"run.{SIDE_FILE}"])
+    assert_same_run(read_rosbag(again, cache(tmp_path)), bag["folder"])
+
+
+def _frame_cache_left(tmp_path):
+    """What a read left in the frame cache under ``cache(tmp_path)`` besides the ``bags`` folder itself."""
+    root = tmp_path / "cache"
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p != root / "bags") if root.exists() else []
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 review 5: a side-file error after the frame cache's lock is taken "
+                                       "leaves the lock and the private folder to __del__")
+def test_a_read_that_fails_leaves_no_lock_or_private_folder_in_the_frame_cache(bag, tmp_path):
+    import gc
+
+    out = write_rosbag2(bag["folder"], tmp_path / "ids")
+    side = yaml.safe_load((out / SIDE_FILE).read_text())
+    side["frame_ids"] = [0, 1, 2]
+    (out / SIDE_FILE).write_text(yaml.safe_dump(side))
+    gc.disable()  # nothing collected behind the test's back: the read itself must clean up
+    try:
+        with pytest.raises(InputError, match=rf"{SIDE_FILE}: field 'frame_ids'") as e:
+            read_rosbag(out, cache(tmp_path))
+        left = _frame_cache_left(tmp_path)  # checked while the traceback (and the sink in it) is still alive
+    finally:
+        gc.enable()
+    assert left == [], (left, e.value)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12 review 5: a damaged frame cache is removed without its lock")
+def test_a_damaged_frame_cache_is_removed_under_its_lock(bag, tmp_path, monkeypatch):
+    import shutil
+
+    from tcp.data import io
+
+    first = read_rosbag(bag["bag"], cache(tmp_path))
+    index = first.root / "frames.txt"
+    index.write_text("\n".join(index.read_text().split()[:-1]) + "\n")  # one file short: the cache is damaged
+    removed = []
+    real = shutil.rmtree
+
+    def rmtree(path, *a, **k):
+        if path == first.root:
+            removed.append(str(io.lock_path(path).resolve()) in {h[0] for h in io._HELD})
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(shutil, "rmtree", rmtree)
+    again = read_rosbag(bag["bag"], cache(tmp_path))
+    assert removed == [True]  # removed once, by the holder of its lock
+    assert again.root == first.root and len(again.frame_file) == 6
+    assert_same_run(again, bag["folder"])

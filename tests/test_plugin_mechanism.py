@@ -216,3 +216,27 @@ def test_a_broken_plugin_names_its_distribution(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(root))
     with pytest.raises(ConfigError, match=r"'broken = tcp_broken_stage:stage_specs' of distribution 'tcp-broken' failed to load"):
         plugins.discover_stages()
+
+
+def test_a_broken_plugin_stops_resolve_class_and_model_loading_with_its_name(tmp_path, monkeypatch, capsys):
+    """registered_targets (behind resolve_class, GatedModel.load and Predictor.load) reports a broken entry point,
+    naming it and its distribution, instead of skipping it: a model's classes are resolved against every plugin."""
+    from pathlib import Path
+
+    from tcp.predict import Predictor, main
+    from tcp.stages.regressor import resolve_class
+
+    fixture = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"
+    assert resolve_class("tcp.stages.regressor.ExactGPRegressor", "regressor", "from_state")  # before: it resolves
+    root = write_distribution(tmp_path / "broken", "tcp-broken", "tcp_broken_stage", None, {"broken": "tcp_broken_stage:stage_specs"})
+    monkeypatch.syspath_prepend(str(root))
+    named = r"'broken = tcp_broken_stage:stage_specs' of distribution 'tcp-broken' failed to load"
+    with pytest.raises(ConfigError, match=named):
+        resolve_class("tcp.stages.regressor.ExactGPRegressor", "regressor", "from_state")
+    with pytest.raises(ConfigError, match=named):
+        Predictor.load(fixture)
+    image = tmp_path / "frame.png"
+    image.write_bytes(b"")  # never read: the model is refused first
+    assert main(["--model", str(fixture), str(image), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "tcp-broken" in err and "tcp_broken_stage:stage_specs" in err, err

@@ -87,7 +87,6 @@ def test_what_this_tcp_writes_is_its_format_version(tmp_path):
     assert read_model_document(path)["format"] == FORMAT == f"tcp.gated_model/{FORMAT_VERSION}"
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 review 4: format_version takes any Unicode digit (str.isdigit)")
 @pytest.mark.parametrize("number", ["\u00b2", "\u0661", "\uff11"], ids=["superscript-two", "arabic-indic-one", "fullwidth-one"])
 def test_a_format_version_of_non_ascii_digits_is_not_a_tcp_model(number, tmp_path):
     """``"²".isdigit()`` holds and ``int("²")`` raises; ``int("١")`` is 1: only ASCII digits make a version."""

@@ -22,6 +22,7 @@ restores its weights with :meth:`GatedModel.restore_descriptor`.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Callable
 
@@ -491,7 +492,7 @@ def format_version(document: dict, source) -> int:
     """
     fmt, written_by = document.get("format"), document.get("tcp_version")
     name, _, number = fmt.rpartition("/") if isinstance(fmt, str) else ("", "", "")
-    if name != FORMAT_NAME or not number.isdigit():
+    if name != FORMAT_NAME or not re.fullmatch(r"[0-9]+", number):  # ASCII only: "²".isdigit() holds, int("١") == 1
         raise InputError(source, f"not a tcp model file: format {fmt!r}, expected '{FORMAT_NAME}/<version>' "
                                  f"(this tcp {tcp.__version__} reads {FORMAT})")
     version = int(number)

@@ -533,8 +533,6 @@ def _frame_cache_left(tmp_path):
     return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p != root / "bags") if root.exists() else []
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 review 5: a side-file error after the frame cache's lock is taken "
-                                       "leaves the lock and the private folder to __del__")
 def test_a_read_that_fails_leaves_no_lock_or_private_folder_in_the_frame_cache(bag, tmp_path):
     import gc
 
@@ -552,7 +550,6 @@ def test_a_read_that_fails_leaves_no_lock_or_private_folder_in_the_frame_cache(b
     assert left == [], (left, e.value)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 review 5: a damaged frame cache is removed without its lock")
 def test_a_damaged_frame_cache_is_removed_under_its_lock(bag, tmp_path, monkeypatch):
     import shutil
 

@@ -890,24 +890,29 @@ def read_rosbag(path, config=None) -> RunLog:
     topics = _resolve_topics(side, cfg)
     root = _cache_dir(cfg) / "bags" / _cache_key(path, side_path, topics["image"])
     frames = _FrameSink(root, f"{path} topic {topics['image']}", base_ns, cfg.camera_time_offset)
-    streams = _read_streams(path, topics, cfg, frames)
+    try:  # whatever fails, the sink's lock and private folder go now, not when it is collected
+        streams = _read_streams(path, topics, cfg, frames)
 
-    calibration = _calibration(streams["camera_info"], side, cfg, side_path, base_ns)
-    robot_d = cfg.robot if cfg.robot is not None else side.get("robot")
-    robot = RobotGeometry() if robot_d is None else RobotGeometry.from_dict(robot_d, source=f"{side_path} (robot)")
-    t_imu, az, gaps = _imu(streams["imu"], cfg, base_ns)
-    if "odom" in streams:
-        t_odo, z, x, heading, s = _odometry_from_pose(streams["odom"], base_ns)
-        heading_source = "odometry pose"
-    else:
-        t_odo, z, x, heading, s, heading_source = _odometry_from_joints(streams["joint_states"], cfg, robot, base_ns)
+        calibration = _calibration(streams["camera_info"], side, cfg, side_path, base_ns)
+        robot_d = cfg.robot if cfg.robot is not None else side.get("robot")
+        robot = RobotGeometry() if robot_d is None else RobotGeometry.from_dict(robot_d, source=f"{side_path} (robot)")
+        t_imu, az, gaps = _imu(streams["imu"], cfg, base_ns)
+        if "odom" in streams:
+            t_odo, z, x, heading, s = _odometry_from_pose(streams["odom"], base_ns)
+            heading_source = "odometry pose"
+        else:
+            t_odo, z, x, heading, s, heading_source = _odometry_from_joints(streams["joint_states"], cfg, robot, base_ns)
 
-    images = streams["image"]
-    t_fr = _times(images.ns, images.where, base_ns) + float(cfg.camera_time_offset)
-    frame_id = side_frame_ids(side, t_fr.size, side_path)
-    files = frames.commit(frame_id)
-    if files is None:  # a damaged frame cache: extract the frames again
-        shutil.rmtree(root)
+        images = streams["image"]
+        t_fr = _times(images.ns, images.where, base_ns) + float(cfg.camera_time_offset)
+        frame_id = side_frame_ids(side, t_fr.size, side_path)
+        files = frames.commit(frame_id)
+    finally:
+        frames.release()
+    if files is None:  # a damaged frame cache: remove it (holding its lock, as every writer of it does), extract again
+        with file_lock(root):
+            if root.exists():
+                shutil.rmtree(root)
         return read_rosbag(path, cfg)
 
     name = cfg.name or side.get("name") or path.stem

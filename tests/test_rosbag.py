@@ -495,8 +495,6 @@ def _refuse(msgs):
     raise RuntimeError("writing failed half-way")
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 review 2: write_rosbag(overwrite=True) removes whatever is at out, "
-                                       "bag or not, before the new bag exists")
 @pytest.mark.parametrize("fmt", ["rosbag2", "rosbag1"])
 def test_overwrite_replaces_only_a_tcp_bag_and_only_once_the_new_one_is_complete(bag, tmp_path, fmt):
     out = tmp_path / "out"

@@ -193,26 +193,12 @@ def _bag_names(name: str, fmt: str) -> list[str]:
 
 def _written_by_tcp(path: Path) -> bool:
     """A simulated run-log folder, a bag with a tcp side file, or such a side file (not a link)."""
-    import yaml
-
-    from tcp.data.rosbag import SIDE_FILE, SIDE_FORMAT, side_file_path
+    from tcp.data.rosbag import written_by_tcp_bag
     from tcp.sim.simulate import written_by_simulate
 
     if path.is_symlink():
         return False
-    if written_by_simulate(path):
-        return True
-    if path.name.endswith(SIDE_FILE):
-        side = path
-    elif (path.is_dir() and (path / "metadata.yaml").is_file()) or (path.is_file() and path.suffix == ".bag"):
-        side = side_file_path(path)
-    else:
-        return False
-    try:
-        meta = yaml.safe_load(side.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
-        return False
-    return not side.is_symlink() and isinstance(meta, dict) and meta.get("format") == SIDE_FORMAT
+    return written_by_simulate(path) or written_by_tcp_bag(path)
 
 
 def _simulate_bags(cfg, out: Path, fmt: str, overwrite: bool) -> list[Path]:

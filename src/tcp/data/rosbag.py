@@ -64,7 +64,7 @@ import yaml
 
 from tcp import G
 from tcp.camera import Calibration
-from tcp.data.io import file_lock, private_name
+from tcp.data.io import file_lock, private_name, replace_path
 from tcp.data.pairing import imu_gaps
 from tcp.data.runlog import RunLog, integrate_wheel_odometry, path_distance
 from tcp.errors import ConfigError, InputError
@@ -278,16 +278,37 @@ def side_file_path(bag: Path) -> Path:
     return bag.with_name(f"{bag.stem}.{SIDE_FILE}") if bag.suffix == ".bag" else bag / SIDE_FILE
 
 
-def _remove(out: Path, overwrite: bool):
-    if not out.exists():
-        return
-    if not overwrite:
-        raise FileExistsError(f"{out} exists already (pass overwrite=True to replace it)")
-    if out.is_dir():
-        shutil.rmtree(out)
+def written_by_tcp_bag(path) -> bool:
+    """Whether ``path`` is recognisably a bag tcp wrote, or such a bag's side file (neither a link): a ROS 2
+    bag folder (``metadata.yaml``) or a ``.bag`` file whose side file (:func:`side_file_path`) is tcp's
+    (``format:`` :data:`SIDE_FORMAT`), or that side file itself."""
+    path = Path(path)
+    if path.is_symlink():
+        return False
+    if path.name.endswith(SIDE_FILE):
+        side = path
+    elif (path.is_dir() and (path / "metadata.yaml").is_file()) or (path.is_file() and path.suffix == ".bag"):
+        side = side_file_path(path)
     else:
-        out.unlink()
-        side_file_path(out).unlink(missing_ok=True)
+        return False
+    try:
+        meta = yaml.safe_load(side.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    return not side.is_symlink() and isinstance(meta, dict) and meta.get("format") == SIDE_FORMAT
+
+
+def _check_replaceable(parts, overwrite: bool) -> None:
+    """Refuse to write over an existing ``parts`` (a bag and, for ROS 1, its side file) unless ``overwrite``,
+    and even then over anything that is not recognisably a tcp bag (:func:`written_by_tcp_bag`)."""
+    for part in parts:
+        if not (part.exists() or part.is_symlink()):
+            continue
+        if not overwrite:
+            raise FileExistsError(f"{part} exists already (pass overwrite=True to replace it)")
+        if not written_by_tcp_bag(part):
+            raise InputError(part, f"exists and is not a bag written by tcp (no tcp side file {SIDE_FILE} with format "
+                                   f"{SIDE_FORMAT}); not replaced: move it away or choose another destination")
 
 
 def _write_messages(out: Path, fmt, storage, typestore, topics, msgs):
@@ -331,21 +352,34 @@ def write_rosbag(run: RunLog, out_path, format="rosbag2", storage="sqlite3", top
     """
     _check_writer_options(format, storage, image_format, image_encoding, odometry)
     out = _bag_path(out_path, format)
-    _remove(out, overwrite)
+    parts = [out] if format == "rosbag2" else [out, side_file_path(out)]
+    _check_replaceable(parts, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     topics = _writer_topics(topics, image_format, odometry)
     typestore = _typestore(format)
     msgs = bag_messages(run, MessageFactory(typestore), image_format, image_encoding, odometry, time_base_ns)
     if edit is not None:
         edit(msgs)
-    _write_messages(out, format, storage, typestore, topics, msgs)
     side = {
         "format": SIDE_FORMAT, "version": SIDE_VERSION, "name": run.name, "time_base_ns": int(time_base_ns),
         "camera": run.calibration.to_dict(), "robot": run.robot.to_dict(),
         "frame_ids": [int(f) for f in run.frame_id], "topics": topics,
         "conventions": "REP-103 in the bag; camera R (camera-to-world), C and robot in the tcp world frame of SPEC §1",
     }
-    side_file_path(out).write_text(yaml.safe_dump(side, sort_keys=False))
+    # written under private names, then swapped in: an existing bag goes only once the new one is complete
+    tmp = {part: private_name(part) for part in parts}
+    tmp_side = tmp[out] / SIDE_FILE if format == "rosbag2" else tmp[parts[1]]
+    try:
+        _write_messages(tmp[out], format, storage, typestore, topics, msgs)
+        tmp_side.write_text(yaml.safe_dump(side, sort_keys=False))
+        for part in parts:
+            replace_path(tmp[part], part)
+    finally:
+        for t in tmp.values():
+            if t.is_dir() and not t.is_symlink():
+                shutil.rmtree(t, ignore_errors=True)
+            elif t.exists() or t.is_symlink():
+                t.unlink()
     return out
 
 

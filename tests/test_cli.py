@@ -45,6 +45,7 @@ def test_simulate_writes_run_logs_that_train_reads(tcp_exe, tmp_path):
     (model,) = tmp_path.rglob("model.npz")
     bag = read_model_document(model)["meta"]["bag"]
     assert bag["imu_axis"] == "z" and bag["imu_gap"] == "skip" and bag["max_imu_gap"] > 0
+    assert "cache_dir" not in bag and "side_file" not in bag  # no path of this machine travels with the model
 
 
 def test_bad_config_value_fails_with_its_name(tcp_exe, tmp_path):

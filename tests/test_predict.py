@@ -320,8 +320,7 @@ def test_bag_options_reach_tcp_predict(trained, tmp_path, capsys):
 
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 review 1: a model's meta.bag.cache_dir chooses where tcp predict writes")
-def test_a_models_bag_options_choose_no_local_path(trained, tmp_path):
+def test_a_models_bag_options_choose_no_local_path(trained, tmp_path, caplog):
     """A model file carries how its training bags were read, but no machine-local path: its ``cache_dir`` and
     ``side_file`` are ignored (tcp predict writes frames into the user's cache, reads the bag's own side file);
     the user's own bag options may still set them."""
@@ -331,8 +330,10 @@ def test_a_models_bag_options_choose_no_local_path(trained, tmp_path):
     elsewhere = tmp_path / "elsewhere"
     crafted = rewrite_model(trained["model_path"], tmp_path / "model.npz", lambda doc: doc["meta"].update(
         bag={"imu_axis": "z", "cache_dir": str(elsewhere / "cache"), "side_file": str(elsewhere / "side.yaml")}))
-    p = Predictor.load(crafted)
+    with caplog.at_level("WARNING", logger="tcp.predict"):
+        p = Predictor.load(crafted)
     assert p.bag == {"imu_axis": "z"}
+    assert "ignored the model's bag option(s)" in caplog.text and "cache_dir" in caplog.text and "side_file" in caplog.text
     got = p.predict_path(bag)
     assert got.kind == "rosbag" and not got.skipped and len(got.frames) == 8
     assert not elsewhere.exists()

@@ -569,3 +569,13 @@ def test_a_damaged_frame_cache_is_removed_under_its_lock(bag, tmp_path, monkeypa
     assert removed == [True]  # removed once, by the holder of its lock
     assert again.root == first.root and len(again.frame_file) == 6
     assert_same_run(again, bag["folder"])
+
+
+def test_shareable_options_drop_the_machine_local_paths():
+    """What tcp train saves of data.bag in a model (tcp.experiment): every option but cache_dir and side_file."""
+    from tcp.data.rosbag import LOCAL_OPTIONS, RosbagConfig, shareable_options
+
+    options = {"imu_axis": "x", "topics": {"image": "/cam"}, "cache_dir": "/somewhere", "side_file": "/x.yaml", "name": "a"}
+    assert shareable_options(options) == {"imu_axis": "x", "topics": {"image": "/cam"}, "name": "a"}
+    assert set(LOCAL_OPTIONS) == {"cache_dir", "side_file"} <= {f.name for f in dataclasses.fields(RosbagConfig)}
+    assert options["cache_dir"] == "/somewhere"  # the argument is left as it was

@@ -353,7 +353,9 @@ def _run(cfg, tr) -> float:
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
                   "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
     if cfg.data.get("bag") is not None:  # how the training bags were read: tcp predict reads new bags the same way
-        model_meta["bag"] = container(cfg.data.bag)
+        from tcp.data.rosbag import shareable_options
+
+        model_meta["bag"] = shareable_options(container(cfg.data.bag))  # no cache_dir / side_file of this machine
     if descriptor_fit is not None:  # tcp predict rebuilds the fitted descriptor from this state
         model.attach_descriptor(stages["descriptor"], stage_cfgs["descriptor"])
     model.save(out / "model.npz", meta=model_meta)

@@ -393,7 +393,7 @@ class Predictor:
         if n_feat is not None and n_feat != want:
             raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives {want}; "
                                    "the model file is inconsistent")
-        bag = merge_bag_options(meta.get("bag"), bag, source=f"{path} (bag options)")
+        bag = merge_bag_options(model_bag_options(meta.get("bag"), path), bag, source=f"{path} (bag options)")
         return cls(model, stages, calibration, robot, combine=meta["combine"], tnud_enabled=meta["tnud_enabled"],
                    source=path, bag=bag)
 
@@ -537,6 +537,24 @@ class Predictor:
 
 
 # ---- helpers ---------------------------------------------------------------------------------------
+
+
+def model_bag_options(options, source) -> dict | None:
+    """A model's saved bag options (its metadata ``bag``) without the machine-local paths
+    (:data:`tcp.data.rosbag.LOCAL_OPTIONS`: ``cache_dir``, ``side_file``), which a model file must not choose:
+    where prediction writes its frames, which side file it reads. A path found there is logged and ignored;
+    the user's own bag options (``--bag``, ``--bag-config``, ``Predictor.load(bag=...)``) may set them."""
+    import logging
+
+    from tcp.data.rosbag import LOCAL_OPTIONS, shareable_options
+
+    if not isinstance(options, dict):
+        return options  # None, or not a mapping: merge_bag_options names it
+    ignored = {k: options[k] for k in LOCAL_OPTIONS if options.get(k) is not None}
+    if ignored:
+        logging.getLogger(__name__).warning("%s: ignored the model's bag option(s) %s: a model file chooses no local "
+                                            "path (set them with --bag)", source, ignored)
+    return shareable_options(options)
 
 
 def merge_bag_options(base, override, source="bag options") -> dict | None:

@@ -394,6 +394,15 @@ def write_rosbag1(run: RunLog, out_path, topics=None, time_base_ns=0, overwrite=
 
 
 # ---------------------------------------------------------------------------------------------- reading
+LOCAL_OPTIONS = ("cache_dir", "side_file")  # paths of the machine that reads the bags: never saved in, nor taken from, a model
+
+
+def shareable_options(options) -> dict:
+    """Bag reading options (a mapping of :class:`RosbagConfig` fields) without the machine-local paths
+    :data:`LOCAL_OPTIONS`: what a model file may carry of how its training bags were read."""
+    return {k: v for k, v in dict(options).items() if k not in LOCAL_OPTIONS}
+
+
 @dataclass
 class RosbagConfig:
     """How to read a bag (``data.bag`` in the Hydra config, ``conf/data/folder.yaml``).

@@ -346,6 +346,10 @@ def write_rosbag(run: RunLog, out_path, format="rosbag2", storage="sqlite3", top
         (rgb8, bgr8, mono8) pixels.
     odometry : {'odom', 'joint_states'}
         An ``Odometry`` pose topic, or ``JointState`` wheel velocities instead.
+    overwrite : bool
+        Replace an existing bag at ``out_path`` (and a ROS 1 bag's side file): only one tcp wrote
+        (:func:`written_by_tcp_bag`; anything else raises InputError naming it), and only once the new
+        one is complete (written under a private name, then swapped in; a failed write keeps the old one).
     edit : callable, optional
         Called with the ``(ns, key, typename, message)`` list before writing; it may change it in place
         (the tests write damaged bags with it).

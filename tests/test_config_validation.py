@@ -17,7 +17,7 @@ import yaml
 
 from tcp.camera import Calibration, thesis_calibration
 from tcp.data.runlog import RunLogWriter, read_runlog
-from tcp.errors import InputError
+from tcp.errors import ConfigError, InputError
 from tcp.geometry import RobotGeometry
 
 # (override, the key the message must name, the bad value it must show)
@@ -34,6 +34,22 @@ BAD_VALUES = [
     ("pairing.min_speed=fast", "pairing.min_speed", "fast"),  # a type error from the schema
     ("split=blocked split.block_length=-1", "split.block_length", "-1"),
     ("workers=0", "workers", "0"),
+]
+
+_LATE = "issue 12 defect 6: checked only after the data is simulated (regressor) or not type-checked (data.sim)"
+# the regressor (built only at fit time) and the simulator's overrides (not type-checked)
+BAD_LATE = [
+    ("regressor.max_iter=0", "regressor.max_iter", "0"),
+    ("regressor.max_iter=-3", "regressor.max_iter", "-3"),
+    ("regressor=svgp regressor.lr=-1", "regressor.lr", "-1"),
+    ("+regressor.kernel.lengthscale=1", "regressor.kernel", "lengthscale"),  # an option the kernel lacks
+    ("regressor.kernel._target_=tcp.data.io.write_text_atomic", "regressor.kernel._target_", "write_text_atomic"),
+    ("+data.sim.speed=fast", "data.sim.speed", "'fast'"),  # a str for a float
+    ("+data.sim.speed=true", "data.sim.speed", "True"),  # a bool is not a number
+    ("+data.sim.seed=x", "data.sim.seed", "'x'"),
+    ("+data.sim.seed=1.5", "data.sim.seed", "1.5"),  # a float for an int
+    ("+data.sim.terrain_types=3", "data.sim.terrain_types", "3"),  # a number for a list
+    ("+data.sim.speed=0", "data.sim.speed", "0"),  # SimConfig.validate's range check names the data.sim key
 ]
 
 
@@ -53,7 +69,9 @@ def train_fails(tcp_exe, tmp_path, *overrides, env=None):
     return r, time.perf_counter() - t0, cache
 
 
-@pytest.mark.parametrize("override,key,value", BAD_VALUES, ids=[b[0] for b in BAD_VALUES])
+@pytest.mark.parametrize("override,key,value", [
+    *BAD_VALUES, *(pytest.param(*b, marks=pytest.mark.xfail(strict=True, reason=_LATE)) for b in BAD_LATE)],
+    ids=[b[0] for b in BAD_VALUES + BAD_LATE])
 def test_bad_value_fails_before_any_data_in_one_line(tcp_exe, tmp_path, override, key, value):
     r, elapsed, cache = train_fails(tcp_exe, tmp_path, *override.split())
     assert r.returncode != 0, r.stdout[-2000:]
@@ -213,8 +231,14 @@ def test_the_schemas_keep_the_composed_values():
     (lambda d: d.pop("pairing"), r"pairing: missing"),
     (lambda d: d.__setitem__("seed", -2), r"seed=-2 is not allowed"),
     (lambda d: d["split"].__setitem__("seed", "x"), r"split\.seed='x'"),
+    pytest.param(lambda d: d["regressor"].__setitem__("max_iter", 0), r"regressor\.max_iter=0: must be >= 1",
+                 marks=pytest.mark.xfail(strict=True, reason=_LATE)),
+    pytest.param(lambda d: d["regressor"]["kernel"].__setitem__("scale", 2.0),
+                 r"regressor\.kernel: unknown option\(s\) \['scale'\]", marks=pytest.mark.xfail(strict=True, reason=_LATE)),
+    pytest.param(lambda d: d["data"].__setitem__("sim", {"speed": "fast"}),
+                 r"data\.sim\.speed='fast': expected a number \(float\)", marks=pytest.mark.xfail(strict=True, reason=_LATE)),
 ], ids=["split-key", "split-kind-keys", "cd-gates", "robot", "data-key", "sim", "tracking", "tracking-key", "missing",
-        "seed", "split-seed-type"])
+        "seed", "split-seed-type", "regressor", "kernel-key", "sim-type"])
 def test_check_config_names_the_key(edit, message):
     from omegaconf import OmegaConf
 
@@ -225,6 +249,43 @@ def test_check_config_names_the_key(edit, message):
     edit(d)
     with pytest.raises(TcpError, match=message):
         check_config(d)
+
+
+@pytest.mark.xfail(strict=True, reason=_LATE)
+@pytest.mark.parametrize("override,message", [
+    ({"speed": "fast"}, r"^data\.sim\.speed='fast': expected a number \(float\), got str$"),
+    ({"speed": True}, r"^data\.sim\.speed=True: expected a number \(float\), got bool$"),
+    ({"seed": 1.5}, r"^data\.sim\.seed=1\.5: expected an integer, got float$"),
+    ({"n_runs": False}, r"^data\.sim\.n_runs=False: expected an integer, got bool$"),
+    ({"image_format": 3}, r"^data\.sim\.image_format=3: expected a string, got int$"),
+    ({"terrain_types": "gravel"}, r"^data\.sim\.terrain_types='gravel': expected a list, got str$"),
+    ({"terrain_types": ["gravel", 2]}, r"^data\.sim\.terrain_types\[1\]=2: expected a string, got int$"),
+    ({"terrain_hurst": [0.5, "x"]}, r"^data\.sim\.terrain_hurst\[1\]='x': expected a number \(float\), got str$"),
+    ({"sky_rgb": [1, 2, None]}, r"^data\.sim\.sky_rgb\[2\]=None: expected a number \(float\), got NoneType$"),
+], ids=["str-float", "bool-float", "float-int", "bool-int", "int-str", "str-list", "list-element", "list-number", "none"])
+def test_sim_overrides_are_type_checked(override, message):
+    from tcp.data.sources import sim_config
+
+    with pytest.raises(ConfigError, match=message):
+        sim_config({"preset": "small", "sim": override})
+
+
+@pytest.mark.xfail(strict=True, reason=_LATE)
+def test_sim_overrides_of_the_right_type_are_kept():
+    from tcp.data.sources import sim_config
+    from tcp.sim import SimConfig
+
+    cfg = sim_config({"preset": "small", "sim": {"speed": 1, "seed": 3, "terrain_hurst": (1, 0.5, 1, 1, 1, 1, 1, 1),
+                                                 "image_format": "png"}})
+    assert cfg.speed == 1.0 and type(cfg.speed) is float  # an int for a float field, stored as the float it means
+    assert cfg.seed == 3 and cfg.image_format == "png"
+    assert cfg.terrain_hurst == [1.0, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0] and type(cfg.terrain_hurst) is list
+    with pytest.raises(ConfigError, match=r"^data\.sim\.frames_per_run: must be an integer >= 1, got 0$"):
+        sim_config({"preset": "small", "sim": {"frames_per_run": 0}}).validate("data.sim")
+    with pytest.raises(ConfigError, match=r"^sim\.speed: must be > 0, got -1\.0$"):  # outside train: the plain name
+        SimConfig.from_dict({"speed": -1.0})
+    with pytest.raises(ConfigError, match=r"^sim\.seed='x': expected an integer, got str$"):
+        SimConfig.from_dict({"seed": "x"})
 
 
 def test_pairing_refuses_a_negative_min_speed():

@@ -34,11 +34,7 @@ BAD_VALUES = [
     ("pairing.min_speed=fast", "pairing.min_speed", "fast"),  # a type error from the schema
     ("split=blocked split.block_length=-1", "split.block_length", "-1"),
     ("workers=0", "workers", "0"),
-]
-
-_LATE = "issue 12 defect 6: checked only after the data is simulated (regressor) or not type-checked (data.sim)"
-# the regressor (built only at fit time) and the simulator's overrides (not type-checked)
-BAD_LATE = [
+    # the regressor (once built only at fit time, after the data) and the simulator's overrides (their types)
     ("regressor.max_iter=0", "regressor.max_iter", "0"),
     ("regressor.max_iter=-3", "regressor.max_iter", "-3"),
     ("regressor=svgp regressor.lr=-1", "regressor.lr", "-1"),
@@ -69,9 +65,7 @@ def train_fails(tcp_exe, tmp_path, *overrides, env=None):
     return r, time.perf_counter() - t0, cache
 
 
-@pytest.mark.parametrize("override,key,value", [
-    *BAD_VALUES, *(pytest.param(*b, marks=pytest.mark.xfail(strict=True, reason=_LATE)) for b in BAD_LATE)],
-    ids=[b[0] for b in BAD_VALUES + BAD_LATE])
+@pytest.mark.parametrize("override,key,value", BAD_VALUES, ids=[b[0] for b in BAD_VALUES])
 def test_bad_value_fails_before_any_data_in_one_line(tcp_exe, tmp_path, override, key, value):
     r, elapsed, cache = train_fails(tcp_exe, tmp_path, *override.split())
     assert r.returncode != 0, r.stdout[-2000:]
@@ -231,12 +225,9 @@ def test_the_schemas_keep_the_composed_values():
     (lambda d: d.pop("pairing"), r"pairing: missing"),
     (lambda d: d.__setitem__("seed", -2), r"seed=-2 is not allowed"),
     (lambda d: d["split"].__setitem__("seed", "x"), r"split\.seed='x'"),
-    pytest.param(lambda d: d["regressor"].__setitem__("max_iter", 0), r"regressor\.max_iter=0: must be >= 1",
-                 marks=pytest.mark.xfail(strict=True, reason=_LATE)),
-    pytest.param(lambda d: d["regressor"]["kernel"].__setitem__("scale", 2.0),
-                 r"regressor\.kernel: unknown option\(s\) \['scale'\]", marks=pytest.mark.xfail(strict=True, reason=_LATE)),
-    pytest.param(lambda d: d["data"].__setitem__("sim", {"speed": "fast"}),
-                 r"data\.sim\.speed='fast': expected a number \(float\)", marks=pytest.mark.xfail(strict=True, reason=_LATE)),
+    (lambda d: d["regressor"].__setitem__("max_iter", 0), r"regressor\.max_iter=0: must be >= 1"),
+    (lambda d: d["regressor"]["kernel"].__setitem__("scale", 2.0), r"regressor\.kernel: unknown option\(s\) \['scale'\]"),
+    (lambda d: d["data"].__setitem__("sim", {"speed": "fast"}), r"data\.sim\.speed='fast': expected a number \(float\)"),
 ], ids=["split-key", "split-kind-keys", "cd-gates", "robot", "data-key", "sim", "tracking", "tracking-key", "missing",
         "seed", "split-seed-type", "regressor", "kernel-key", "sim-type"])
 def test_check_config_names_the_key(edit, message):
@@ -251,7 +242,6 @@ def test_check_config_names_the_key(edit, message):
         check_config(d)
 
 
-@pytest.mark.xfail(strict=True, reason=_LATE)
 @pytest.mark.parametrize("override,message", [
     ({"speed": "fast"}, r"^data\.sim\.speed='fast': expected a number \(float\), got str$"),
     ({"speed": True}, r"^data\.sim\.speed=True: expected a number \(float\), got bool$"),
@@ -270,7 +260,6 @@ def test_sim_overrides_are_type_checked(override, message):
         sim_config({"preset": "small", "sim": override})
 
 
-@pytest.mark.xfail(strict=True, reason=_LATE)
 def test_sim_overrides_of_the_right_type_are_kept():
     from tcp.data.sources import sim_config
     from tcp.sim import SimConfig

@@ -47,8 +47,9 @@ def check_config(cfg) -> dict:
     exactly their schema's keys and types (:mod:`tcp.schema`: Hydra checks them while composing, this
     checks a key appended with ``+`` or a config built without Hydra); every value is in its range or among
     its choices (the sets of the code that uses it); ``data`` and ``robot`` are checked by the code that reads
-    them (the simulator config, :class:`tcp.data.rosbag.RosbagConfig`, :class:`tcp.geometry.RobotGeometry`).
-    The stages are checked when :func:`build_stages` instantiates them, which is also before any data.
+    them (the simulator config, :class:`tcp.data.rosbag.RosbagConfig`, :class:`tcp.geometry.RobotGeometry`);
+    the ``regressor`` (built only at fit time, once per class) is built once here (:func:`check_regressor`).
+    The other stages are checked when :func:`build_stages` instantiates them, which is also before any data.
 
     Raises
     ------
@@ -72,7 +73,36 @@ def check_config(cfg) -> dict:
 
     tracking_settings(plain["tracking"])
     check_data(plain["data"], plain["robot"])
+    check_regressor(plain["regressor"])
     return plain
+
+
+def check_regressor(node) -> None:
+    """``regressor`` and its ``kernel``, built once as the fit builds them, so that a bad option fails now.
+
+    The node's targets and keys are checked by :func:`tcp.plugins.check_stage_node` (through
+    :func:`tcp.plugins.instantiate`); the ranges are the stage constructor's own (e.g. ``max_iter >= 1``).
+    Building a regressor touches no data: the GP itself is made in ``fit``.
+
+    Raises
+    ------
+    ConfigError
+        ``regressor.<key>=<value>: <what the constructor allows>`` when the constructor's message starts
+        with one of the node's options (the built-in regressors' do), else ``regressor (<target>): <message>``.
+    """
+    try:
+        plugins.instantiate(node, kind="regressor", source="config")
+    except ConfigError as e:
+        inner = e
+        while inner.__cause__ is not None:  # plugins.instantiate -> Hydra's InstantiationException -> the stage's error
+            inner = inner.__cause__
+        if inner is e:  # refused by check_stage_node: already one line naming the key
+            raise
+        msg = " ".join(str(inner).split())
+        key = msg.split(" ", 1)[0]
+        if isinstance(node, dict) and key in node and key != "_target_":
+            raise ConfigError(f"regressor.{key}={node[key]!r}: {msg[len(key):].strip()}") from None
+        raise ConfigError(f"regressor ({node.get('_target_')}): {msg}") from None
 
 
 def _is_int(v) -> bool:
@@ -123,7 +153,7 @@ def check_data(data, robot) -> None:
         raise ConfigError(f"data.{unknown[0]}: unknown key for data.source={source!r}; allowed: {', '.join(DATA_KEYS[source])}")
     RobotGeometry.from_dict(robot, source="config group 'robot'")
     if source == "sim":
-        sim_config(data).validate()
+        sim_config(data).validate("data.sim")
         return
     paths = data.get("paths")
     if not (isinstance(paths, list) and paths and all(isinstance(p, str) and p for p in paths)):

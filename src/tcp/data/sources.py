@@ -32,9 +32,12 @@ def cache_root() -> Path:
 def sim_config(data_cfg):
     """SimConfig from ``data.preset`` (default | small) with ``data.sim`` overrides; a typo lists the fields.
 
-    ``data_cfg`` is a plain mapping (``OmegaConf.to_container(cfg.data, resolve=True)``).
+    ``data_cfg`` is a plain mapping (``OmegaConf.to_container(cfg.data, resolve=True)``). Each override is
+    checked against its field's type (:func:`tcp.sim.config.field_value`: ``data.sim.<key>=<value>: expected
+    ...``); ranges are :meth:`SimConfig.validate`'s (``validate("data.sim")`` names the same keys).
     """
     from tcp.sim import SimConfig, sim_small_config
+    from tcp.sim.config import field_value
 
     presets = {"default": SimConfig, "small": sim_small_config}
     preset = data_cfg.get("preset", "default")
@@ -46,7 +49,7 @@ def sim_config(data_cfg):
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ConfigError(f"data.sim has unknown field(s) {unknown}; SimConfig fields are {sorted(fields)}")
-    return dataclasses.replace(base, **overrides)
+    return dataclasses.replace(base, **{k: field_value(k, v, "data.sim") for k, v in overrides.items()})
 
 
 def sim_cache_key(cfg, robot=None) -> str:

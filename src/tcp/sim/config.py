@@ -8,6 +8,8 @@ standard gravity, ``_deg`` for degrees). Per-terrain-type knobs are lists aligne
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
+from functools import lru_cache
+from typing import get_type_hints
 
 from tcp.errors import ConfigError
 
@@ -114,44 +116,57 @@ class SimConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    def validate(self) -> "SimConfig":
-        """Check ranges and list lengths; raise ConfigError naming the key."""
+    def validate(self, prefix: str = "sim") -> "SimConfig":
+        """Check every field's type (:func:`field_value`), ranges and list lengths.
+
+        Parameters
+        ----------
+        prefix : str
+            How the caller's config names this node: ``"data.sim"`` under ``tcp train``.
+
+        Raises
+        ------
+        ConfigError
+            One line naming ``<prefix>.<field>``, the bad value and what is allowed.
+        """
+        for f in fields(self):
+            field_value(f.name, getattr(self, f.name), prefix)
         n = len(self.terrain_types)
         if n == 0:
-            raise ConfigError("sim.terrain_types: expected at least one terrain type, got []")
+            raise ConfigError(f"{prefix}.terrain_types: expected at least one terrain type, got []")
         from tcp.sim.terrain import TERRAIN_LOOKS
 
         unknown = [t for t in self.terrain_types if t not in TERRAIN_LOOKS]
         if unknown:
-            raise ConfigError(f"sim.terrain_types: unknown type(s) {unknown}; allowed: {sorted(TERRAIN_LOOKS)}")
+            raise ConfigError(f"{prefix}.terrain_types: unknown type(s) {unknown}; allowed: {sorted(TERRAIN_LOOKS)}")
         for name in ("terrain_rms_height", "terrain_hurst", "terrain_artifact_scale", "terrain_root_fraction"):
             v = getattr(self, name)
             if len(v) != n:
-                raise ConfigError(f"sim.{name}: expected {n} values (one per terrain_types entry), got {len(v)}")
+                raise ConfigError(f"{prefix}.{name}: expected {n} values (one per terrain_types entry), got {len(v)}")
         positive = ("speed", "frame_spacing", "imu_rate", "physics_rate", "odom_rate", "tile_length",
                     "heightfield_resolution", "tyre_stiffness", "body_mass", "body_pitch_inertia",
                     "body_roll_inertia", "patch_length_min", "artifact_height_min", "imu_clip_g")
         for name in positive:
             if not getattr(self, name) > 0:
-                raise ConfigError(f"sim.{name}: must be > 0, got {getattr(self, name)!r}")
+                raise ConfigError(f"{prefix}.{name}: must be > 0, got {getattr(self, name)!r}")
         for name in ("n_runs", "frames_per_run"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
-                raise ConfigError(f"sim.{name}: must be an integer >= 1, got {getattr(self, name)!r}")
+                raise ConfigError(f"{prefix}.{name}: must be an integer >= 1, got {getattr(self, name)!r}")
         if self.physics_rate < self.imu_rate:
-            raise ConfigError(f"sim.physics_rate ({self.physics_rate}) must be >= sim.imu_rate ({self.imu_rate})")
+            raise ConfigError(f"{prefix}.physics_rate ({self.physics_rate}) must be >= {prefix}.imu_rate ({self.imu_rate})")
         if self.artifact_height_max < self.artifact_height_min:
-            raise ConfigError("sim.artifact_height_max must be >= sim.artifact_height_min")
+            raise ConfigError(f"{prefix}.artifact_height_max must be >= {prefix}.artifact_height_min")
         for lo, hi in (("sun_elevation_min_deg", "sun_elevation_max_deg"), ("sun_azimuth_min_deg", "sun_azimuth_max_deg")):
             if getattr(self, hi) < getattr(self, lo):
-                raise ConfigError(f"sim.{hi} ({getattr(self, hi)}) must be >= sim.{lo} ({getattr(self, lo)})")
+                raise ConfigError(f"{prefix}.{hi} ({getattr(self, hi)}) must be >= {prefix}.{lo} ({getattr(self, lo)})")
         if not (0.0 < self.sun_elevation_min_deg and self.sun_elevation_max_deg < 90.0):
-            raise ConfigError("sim.sun_elevation_min_deg / max_deg: the sun must stand between 0 and 90 degrees")
+            raise ConfigError(f"{prefix}.sun_elevation_min_deg / max_deg: the sun must stand between 0 and 90 degrees")
         if not 0.0 <= self.exposure_jitter < 1.0:
-            raise ConfigError(f"sim.exposure_jitter: must be in [0, 1), got {self.exposure_jitter!r}")
+            raise ConfigError(f"{prefix}.exposure_jitter: must be in [0, 1), got {self.exposure_jitter!r}")
         if self.patch_length_max < self.patch_length_min:
-            raise ConfigError("sim.patch_length_max must be >= sim.patch_length_min")
+            raise ConfigError(f"{prefix}.patch_length_max must be >= {prefix}.patch_length_min")
         if self.image_format not in ("jpg", "png"):
-            raise ConfigError(f"sim.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
+            raise ConfigError(f"{prefix}.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
         return self
 
     @classmethod
@@ -161,6 +176,60 @@ class SimConfig:
         if unknown:
             raise ConfigError(f"sim: unknown key(s) {sorted(unknown)}; allowed: {sorted(names)}")
         return cls(**{k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}).validate()
+
+
+_EXPECTED = {int: "an integer", float: "a number (float)", bool: "true or false", str: "a string", list: "a list"}
+
+
+def _type_ok(value, kind) -> bool:
+    """``value`` is of ``kind`` (int, float, bool, str or list): an int is a float, a bool is not a number,
+    a tuple is a list."""
+    if kind is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind is list:
+        return isinstance(value, (list, tuple))
+    return isinstance(value, kind)
+
+
+@lru_cache(maxsize=1)
+def _field_kinds() -> dict:
+    """Each :class:`SimConfig` field's type, and for a list field the type of its elements (that of the
+    default's elements: str for ``terrain_types``, float for the numeric lists)."""
+    hints = get_type_hints(SimConfig)
+    kinds = {}
+    for f in fields(SimConfig):
+        element = None
+        if hints[f.name] is list:
+            default = f.default_factory()
+            element = str if default and all(isinstance(v, str) for v in default) else float
+        kinds[f.name] = (hints[f.name], element)
+    return kinds
+
+
+def field_value(name: str, value, prefix: str = "sim"):
+    """``value`` checked against the type of :class:`SimConfig` field ``name``, as that field stores it.
+
+    An int for a float field is returned as a float (``speed=1`` and ``speed=1.0`` are one config), a
+    tuple for a list field as a list; a bool is not a number; a list's elements are checked too.
+
+    Raises
+    ------
+    ConfigError
+        ``<prefix>.<name>=<value>: expected <type>, got <its type>`` (``<prefix>.<name>[i]`` for an element).
+    """
+    kind, element = _field_kinds()[name]
+    if not _type_ok(value, kind):
+        raise ConfigError(f"{prefix}.{name}={value!r}: expected {_EXPECTED[kind]}, got {type(value).__name__}")
+    if kind is float:
+        return float(value)
+    if kind is list:
+        for i, v in enumerate(value):
+            if not _type_ok(v, element):
+                raise ConfigError(f"{prefix}.{name}[{i}]={v!r}: expected {_EXPECTED[element]}, got {type(v).__name__}")
+        return list(value)
+    return value
 
 
 def sim_small_config() -> SimConfig:

@@ -15,3 +15,19 @@ def rewrite_model(src, dst, edit):
     with open(dst, "wb") as f:
         np.savez(f, **arrays)
     return dst
+
+
+def sim_small_pipeline():
+    """``(stages, stage_cfgs, pairing_cfg)`` of the composed ``data=sim_small`` config, as ``build_samples`` takes them."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+    from tcp.experiment import STAGE_KINDS, build_stages
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["data=sim_small"])
+    stage_cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
+    return build_stages(cfg), stage_cfgs, OmegaConf.to_container(cfg.pairing)

@@ -19,18 +19,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
 import tcp
-from tcp import plugins
 from tcp.camera import thesis_calibration
-from tcp.cli import conf_dir
 from tcp.data.dataset import build_samples
 from tcp.data.runlog import RunLogWriter
 from tcp.errors import InputError, TcpError
-from tcp.experiment import STAGE_KINDS, build_stages
 from tcp.geometry import RobotGeometry
+from tests.helpers import sim_small_pipeline
 
 
 # -- exceptions survive pickling -------------------------------------------------------------------
@@ -94,12 +90,7 @@ def small_log(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def pipeline():
-    plugins.register_stages(conf_dir())
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["data=sim_small"])
-    stages = build_stages(cfg)
-    cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
-    return stages, cfgs, OmegaConf.to_container(cfg.pairing)
+    return sim_small_pipeline()
 
 
 BAD_IMAGES = {
@@ -116,20 +107,13 @@ def _with_bad_image(small_log, tmp_path, kind):
     return run
 
 
+@pytest.mark.parametrize("workers", [1, 2], ids=["in-process", "two-workers"])
 @pytest.mark.parametrize("kind", sorted(BAD_IMAGES))
-def test_bad_image_in_process_names_image_and_frame(small_log, pipeline, tmp_path, kind):
+def test_bad_image_names_image_and_frame(small_log, pipeline, tmp_path, kind, workers):
     run = _with_bad_image(small_log, tmp_path, kind)
     stages, cfgs, pairing = pipeline
     with pytest.raises(InputError, match=r"images/000005\.jpg \(frame 5\): cannot decode image"):
-        build_samples([run], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
-
-
-@pytest.mark.parametrize("kind", sorted(BAD_IMAGES))
-def test_bad_image_under_two_workers_names_image_and_frame(small_log, pipeline, tmp_path, kind):
-    run = _with_bad_image(small_log, tmp_path, kind)
-    stages, cfgs, pairing = pipeline
-    with pytest.raises(InputError, match=r"images/000005\.jpg \(frame 5\): cannot decode image"):
-        build_samples([run], stages, cfgs, pairing, workers=2, progress=False, use_cache=False)
+        build_samples([run], stages, cfgs, pairing, workers=workers, progress=False, use_cache=False)
 
 
 def test_wrong_size_image_under_two_workers_names_image_and_frame(small_log, pipeline, tmp_path):

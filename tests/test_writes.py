@@ -16,6 +16,7 @@ from tcp.data.io import safe_name
 from tcp.data.runlog import read_runlog
 from tcp.errors import InputError
 from tcp.sim import sim_small_config, simulate_run
+from tests.helpers import sim_small_pipeline
 
 
 def listing(root):
@@ -80,18 +81,7 @@ def test_safe_name_keeps_distinct_names_distinct():
 
 @pytest.fixture(scope="module")
 def stages():
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from tcp import plugins
-    from tcp.cli import conf_dir
-    from tcp.experiment import STAGE_KINDS, build_stages
-
-    plugins.register_stages(conf_dir())
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["data=sim_small"])
-    return (build_stages(cfg), {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS},
-            OmegaConf.to_container(cfg.pairing))
+    return sim_small_pipeline()
 
 
 @pytest.mark.parametrize("hostile", ["../../../escape", "ABSOLUTE/escape"])

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tcp.errors import InputError
+from tcp.errors import InputError, check_known_fields
 
 THESIS_K = ((1370.68, 0.0, 980.71), (0.0, 1369.90, 539.52), (0.0, 0.0, 1.0))
 THESIS_R = ((1.0, 0.0, 0.0), (0.0, 0.8599, 0.5105), (0.0, -0.5105, 0.8599))
@@ -139,10 +139,7 @@ class Calibration:
         conv = d.get("convention")
         if conv not in ("camera_pose", "extrinsic"):
             raise InputError(source, f"field 'camera.convention' must be 'camera_pose' or 'extrinsic', got {conv!r}")
-        allowed = CALIBRATION_FIELDS[conv]
-        unknown = [k for k in d if k not in allowed]
-        if unknown:  # a misspelt optional field (distorsion) would otherwise be ignored
-            raise InputError(source, f"unknown field 'camera.{unknown[0]}'; allowed for convention {conv}: {', '.join(allowed)}")
+        check_known_fields(d, CALIBRATION_FIELDS[conv], source, "camera.", f" for convention {conv}")
 
         def matrix(name, shape):
             if name not in d:

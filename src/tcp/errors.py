@@ -29,6 +29,14 @@ class InputError(TcpError, ValueError):
         super().__init__(f"{source}: {message}")
 
 
+def check_known_fields(mapping, allowed, source, prefix="", allowed_for=""):
+    """Raise InputError for the first key of ``mapping`` not in ``allowed`` (a misspelt optional field would
+    otherwise be ignored), naming it with ``prefix`` and listing ``allowed``."""
+    unknown = [k for k in mapping if k not in allowed]
+    if unknown:
+        raise InputError(source, f"unknown field '{prefix}{unknown[0]}'; allowed{allowed_for}: {', '.join(allowed)}")
+
+
 class ConfigError(TcpError, ValueError):
     """A configuration value or stage name that does not exist or is out of range."""
 

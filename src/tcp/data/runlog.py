@@ -30,7 +30,7 @@ import yaml
 from tcp import G
 from tcp.camera import Calibration
 from tcp.data.io import read_csv, replace_path, write_csv, write_text_atomic
-from tcp.errors import InputError
+from tcp.errors import InputError, check_known_fields
 from tcp.geometry import RobotGeometry
 
 FORMAT = "tcp-runlog"
@@ -137,12 +137,6 @@ def _field(d, key, source, kind=dict):
     return v
 
 
-def _check_fields(d, allowed, source, prefix=""):
-    unknown = [k for k in d if k not in allowed]
-    if unknown:
-        raise InputError(source, f"unknown field '{prefix}{unknown[0]}'; allowed: {', '.join(allowed)}")
-
-
 def _file_field(section: dict, key: str, default: str, root: Path, source) -> Path:
     """``root / section[key]`` (``default`` when absent): the name must be a relative path inside the run folder."""
     name = section.get("file", default)
@@ -173,10 +167,10 @@ def read_runlog(root) -> RunLog:
         raise InputError(meta_path, f"field 'format' must be {FORMAT!r}, got {meta.get('format')!r}")
     if meta.get("version") != VERSION:
         raise InputError(meta_path, f"field 'version' must be {VERSION}, got {meta.get('version')!r}")
-    _check_fields(meta, RUN_FIELDS, meta_path)
+    check_known_fields(meta, RUN_FIELDS, meta_path)
     for section, allowed in SECTION_FIELDS.items():
         if isinstance(meta.get(section), dict):
-            _check_fields(meta[section], allowed, meta_path, f"{section}.")
+            check_known_fields(meta[section], allowed, meta_path, f"{section}.")
     name = str(meta.get("name") or root.name)
     calibration = Calibration.from_dict(_field(meta, "camera", meta_path), source=meta_path)
     robot = RobotGeometry.from_dict(_field(meta, "robot", meta_path), source=f"{meta_path} (robot)")

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from tcp.evaluate import coverage, nlpd, rmse
+from tcp.model.metrics import coverage, nlpd, rmse
 
 
 def gp_prior_draw(n, d=16, lengthscale=None, noise_std=0.5, features=2000, seed=0):

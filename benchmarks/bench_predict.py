@@ -71,10 +71,10 @@ def synthetic_predictor():
     from omegaconf import OmegaConf
 
     from tcp import plugins
-    from tcp.camera import thesis_calibration
-    from tcp.geometry import RobotGeometry
-    from tcp.model import GatedModel
-    from tcp.predict import Predictor
+    from tcp.robot.camera import thesis_calibration
+    from tcp.robot.geometry import RobotGeometry
+    from tcp.model.gated import GatedModel
+    from tcp.online.predict import Predictor
     from tcp.stages.descriptor import SftaConfig
     from tcp.stages.regressor import ExactGPRegressor
     from tcp.stages.roi import WheelTrackRoiConfig
@@ -100,9 +100,9 @@ def main(argv=None):
     p.add_argument("--warmup", type=int, default=3)
     a = p.parse_args(argv)
 
-    from tcp.color import srgb_to_lightness
+    from tcp.robot.color import srgb_to_lightness
     from tcp.data.runlog import read_image
-    from tcp.predict import Predictor
+    from tcp.online.predict import Predictor
     from tcp.stages.motion import AmplitudeConfig
     from tcp.stages.tnud import contrast_distance_map, lightness_pyramid
 

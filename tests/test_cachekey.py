@@ -83,10 +83,10 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     from tcp import plugins
     from tcp.cli import conf_dir
     from tcp.data.dataset import _per_run_key, stage_key
-    from tcp.data.sources import sim_cache_key
+    from tcp.sim.source import sim_cache_key
     from tcp.experiment import build_stages, container
-    from tcp.figures import figure_code
-    from tcp.model import FitCache
+    from tcp.reporting.figures import figure_code
+    from tcp.model.gated import FitCache
     from tcp.sim import sim_small_config
 
     pkg = Path(tcp.__file__).parent
@@ -109,7 +109,7 @@ KEYS_SCRIPT = textwrap.dedent(r'''
             f.write(text)
 
     out = {"start": keys()}
-    edit("compare.py", "\n_CACHEKEY_TEST = 1\n")
+    edit("reporting/compare.py", "\n_CACHEKEY_TEST = 1\n")
     out["compare"] = keys()
     edit("stages/regressor.py", "\n# a comment changes no result\n")
     out["comment"] = keys()
@@ -119,7 +119,7 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     out["roi"] = keys()
     edit("sim/render.py", "\n_CACHEKEY_TEST = 1\n")
     out["render"] = keys()
-    edit("figures.py", "\n_CACHEKEY_TEST = 1\n")
+    edit("reporting/figures.py", "\n_CACHEKEY_TEST = 1\n")
     out["figures"] = keys()
     print(json.dumps(out))
 ''')
@@ -190,10 +190,11 @@ def BUILT_IN_STAGES():
     return {"roi": WheelTrackRoi, "tnud": ContrastDistanceTnud, "descriptor": Sfta, "motion": AmplitudeDistance}
 
 
-# tcp: __version__ only; tcp.errors: messages only; tcp.data.sources: the cache root, keys and read_run's
-# dispatch (the reading itself is tcp.data.runlog's and tcp.data.rosbag's); tcp.parallel: how many worker
-# processes and which start method (outputs do not depend on them: tests/test_parallel.py checks 1 vs 2 workers)
-NOT_RESULTS = {"tcp", "tcp.errors", "tcp.data.sources", "tcp.parallel"}
+# tcp: __version__ only; tcp.errors: messages only; tcp.cachekey: the cache root and the keys themselves;
+# tcp.data.sources: read_run's dispatch (the reading itself is tcp.data.runlog's and tcp.data.rosbag's);
+# tcp.parallel: how many worker processes and which start method (outputs do not depend on them:
+# tests/test_parallel.py checks 1 vs 2 workers)
+NOT_RESULTS = {"tcp", "tcp.errors", "tcp.cachekey", "tcp.data.sources", "tcp.parallel"}
 
 
 @pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES", "FIGURE_MODULES"])
@@ -215,8 +216,9 @@ def test_readme_compare_and_figures_are_in_no_cache_key():
             cachekey.BAG_FRAME_MODULES]
     files = {f.resolve() for s in sets for m in s for f in cachekey.module_files(m.partition(":")[0])}
     src = REPO / "src" / "tcp"
-    for never in (REPO / "README.md", src / "compare.py", src / "figures.py", src / "report.py", src / "cli.py",
-                  src / "experiment.py", src / "serving.py", src / "predict.py"):
+    for never in (REPO / "README.md", src / "reporting" / "compare.py", src / "reporting" / "figures.py",
+                  src / "reporting" / "report.py", src / "reporting" / "tracking.py", src / "cli.py", src / "experiment.py",
+                  src / "online" / "serving.py", src / "online" / "predict.py", src / "serving.py", src / "predict.py"):
         assert never.resolve() not in files
     assert (src / "stages" / "regressor.py").resolve() in files and (src / "sim" / "render.py").resolve() in files
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tcp.calibration import plot_reliability, reliability_curve
+from tcp.model.calibration import plot_reliability, reliability_curve
 
 
 def draw(n=20000, seed=0):
@@ -55,7 +55,7 @@ def test_plot_writes_a_png(tmp_path):
 
 
 def test_prediction_reliability_uses_the_exact_log_normal_intervals():
-    from tcp.calibration import prediction_reliability
+    from tcp.model.calibration import prediction_reliability
     from tcp.stages.regressor import predictive_distribution
 
     rng = np.random.default_rng(7)

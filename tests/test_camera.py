@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tcp.camera import Calibration, thesis_calibration
+from tcp.robot.camera import Calibration, thesis_calibration
 from tcp.errors import InputError
 
 DIST = [-0.12, 0.05, 0.0008, -0.0006, -0.01]

@@ -18,7 +18,7 @@ from tcp import plugins
 from tcp.data.dataset import (Samples, descriptor_features, fit_descriptor, train_membership_hash,
                               trained_features)
 from tcp.errors import ConfigError
-from tcp.model import GatedModel
+from tcp.model.gated import GatedModel
 from tcp.stages.regressor import ExactGPRegressor, RbfKernel
 
 tcp_cnn = pytest.importorskip("tcp_cnn", reason="the CNN plugin is not installed (pip install -e plugins/cnn)")
@@ -407,7 +407,7 @@ def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
     got = model.predict(fo.features[side : side + 1], label[side : side + 1]).mean[0]
     assert got == pytest.approx(row["mean"], rel=1e-5, abs=1e-6)
     # and tcp predict's Predictor (the product path) restores the CNN from the model file by itself
-    from tcp.predict import Predictor
+    from tcp.online.predict import Predictor
 
     frame = Predictor.load(tmp_path / "a" / "model.npz")(image)
     assert frame.mean[side] == pytest.approx(row["mean"], rel=1e-5, abs=1e-6)

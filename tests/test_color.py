@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from skimage import color as skcolor
 
-from tcp.color import D65_WHITE, cbrt_nonnegative, srgb_to_lab, srgb_to_lightness
+from tcp.robot.color import D65_WHITE, cbrt_nonnegative, srgb_to_lab, srgb_to_lightness
 
 
 def thesis_lightness(v):
@@ -92,7 +92,7 @@ def test_bad_input():
 def test_uint8_chunks_cover_every_pixel():
     # the uint8 path works in chunks of pixels (cv2 tables per channel, linear branch per chunk): an image
     # of several chunks, the last one partial, with dark pixels (linear branches) in some chunks only
-    import tcp.color as color
+    import tcp.robot.color as color
 
     rng = np.random.default_rng(2)
     n = 59 * 2300  # two full chunks of 65536 and a partial one

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from tcp import compare as cmp
+from tcp.reporting import compare as cmp
 
 GATES = (0.35, 0.4, 0.45, 0.5)
 # per gate: (train u, train nu, test u, test nu, tnud u, tnud nu, tnud all, pooled all)

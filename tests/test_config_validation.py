@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import yaml
 
-from tcp.camera import Calibration, thesis_calibration
+from tcp.robot.camera import Calibration, thesis_calibration
 from tcp.data.runlog import RunLogWriter, read_runlog
 from tcp.errors import ConfigError, InputError
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
 
 # (override, the key the message must name, the bad value it must show)
 BAD_VALUES = [
@@ -39,7 +39,7 @@ BAD_VALUES = [
     ("regressor.max_iter=-3", "regressor.max_iter", "-3"),
     ("regressor=svgp regressor.lr=-1", "regressor.lr", "-1"),
     ("+regressor.kernel.lengthscale=1", "regressor.kernel", "lengthscale"),  # an option the kernel lacks
-    ("regressor.kernel._target_=tcp.data.io.write_text_atomic", "regressor.kernel._target_", "write_text_atomic"),
+    ("regressor.kernel._target_=tcp.io.write_text_atomic", "regressor.kernel._target_", "write_text_atomic"),
     ("+data.sim.speed=fast", "data.sim.speed", "'fast'"),  # a str for a float
     ("+data.sim.speed=true", "data.sim.speed", "True"),  # a bool is not a number
     ("+data.sim.seed=x", "data.sim.seed", "'x'"),
@@ -176,14 +176,15 @@ def compose_train(overrides=()):
 
 
 def test_the_schemas_hold_the_code_s_sets():
-    from tcp import schema, tracking
-    from tcp.data.sources import SOURCES
+    from tcp import schema
+    from tcp import uri as tracking
+    from tcp.data.sources import data_sources
     from tcp.data.splits import KINDS
-    from tcp.experiment import DATA_KEYS
 
     assert list(schema.SPLIT_SCHEMAS) == list(KINDS)
     assert all(node().kind == kind for kind, node in schema.SPLIT_SCHEMAS.items())
-    assert set(DATA_KEYS) == set(SOURCES)
+    assert sorted(data_sources()) == ["folder", "sim"]
+    assert {k: v.keys for k, v in data_sources().items()} == {"folder": ("paths", "bag"), "sim": ("preset", "sim")}
     assert tuple(schema.field_names(schema.TrackingConfig)) == tracking._TRACKING_KEYS
     assert schema.TrackingConfig() == schema.TrackingConfig(**vars(tracking.TrackingSettings()))
 
@@ -254,14 +255,14 @@ def test_check_config_names_the_key(edit, message):
     ({"sky_rgb": [1, 2, None]}, r"^data\.sim\.sky_rgb\[2\]=None: expected a number \(float\), got NoneType$"),
 ], ids=["str-float", "bool-float", "float-int", "bool-int", "int-str", "str-list", "list-element", "list-number", "none"])
 def test_sim_overrides_are_type_checked(override, message):
-    from tcp.data.sources import sim_config
+    from tcp.sim.source import sim_config
 
     with pytest.raises(ConfigError, match=message):
         sim_config({"preset": "small", "sim": override})
 
 
 def test_sim_overrides_of_the_right_type_are_kept():
-    from tcp.data.sources import sim_config
+    from tcp.sim.source import sim_config
     from tcp.sim import SimConfig
 
     cfg = sim_config({"preset": "small", "sim": {"speed": 1, "seed": 3, "terrain_hurst": (1, 0.5, 1, 1, 1, 1, 1, 1),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tcp.evaluate import (
+from tcp.model.metrics import (
     abs_error_quantile,
     coverage,
     mae,
@@ -83,7 +83,7 @@ def test_bad_input():
 def test_log_normal_metrics_match_scipy_lognorm():
     from scipy.stats import lognorm
 
-    from tcp.evaluate import regression_metrics
+    from tcp.model.metrics import regression_metrics
     from tcp.stages.regressor import predictive_distribution
 
     rng = np.random.default_rng(3)

@@ -7,17 +7,18 @@ import cv2
 import numpy as np
 import pytest
 
-from tcp import figures
+from tcp.reporting import figures
 from tcp.data.pairing import pair_frames
 from tcp.data.runlog import read_runlog
-from tcp.sim import read_truth, roi_ground_truth, sim_small_config, simulate_dataset
+from tcp.data.truth import read_truth, roi_ground_truth
+from tcp.sim import sim_small_config, simulate_dataset
 from tcp.stages.roi import WheelTrackRoi
 
 
 @pytest.fixture(scope="module")
 def sim_runs(tmp_path_factory):
     cfg = dataclasses.replace(sim_small_config(), frames_per_run=8, n_runs=1)
-    from tcp.data.sources import cache_root
+    from tcp.cachekey import cache_root
 
     return simulate_dataset(cfg, cache_root() / "sim" / "test-figures", progress=False, workers=1)  # as the cache holds them
 
@@ -150,7 +151,7 @@ def test_write_data_figures_writes_next_to_simulated_data_once(sim_runs, tmp_pat
 def test_pca_project_matches_scikit_learn_up_to_sign(tmp_path):
     from sklearn.decomposition import PCA
 
-    from tcp.report import pca_project, plot_texture_pca
+    from tcp.reporting.report import pca_project, plot_texture_pca
 
     rng = np.random.default_rng(0)
     X = rng.normal(size=(300, 6)) @ rng.normal(size=(6, 6)) * [1, 10, 100, 1, 1, 1]
@@ -193,7 +194,7 @@ def test_data_figures_are_reused_by_key_from_the_cache(tmp_path, monkeypatch):
 
 def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(tmp_path, monkeypatch):
     from tcp import cachekey
-    from tcp.data.sources import cache_root
+    from tcp.cachekey import cache_root
 
     monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
     runs = simulate_dataset(dataclasses.replace(sim_small_config(), frames_per_run=6), cache_root() / "sim" / "entry",

@@ -109,9 +109,9 @@ def test_a_line_search_stop_at_the_optimum_counts_as_converged():
 
 
 def test_status_survives_the_state_the_fit_cache_and_reaches_the_report(tmp_path):
-    from tcp import report
+    from tcp.reporting import report
     from tcp.experiment import gp_metrics
-    from tcp.model import FitCache, GatedModel
+    from tcp.model.gated import FitCache, GatedModel
 
     X, y = make_data()
     reg = ExactGPRegressor(kernel=RbfKernel(), max_iter=2).fit(X, y)
@@ -137,7 +137,7 @@ def test_status_survives_the_state_the_fit_cache_and_reaches_the_report(tmp_path
 
 
 def test_fit_warnings_name_only_the_unconverged():
-    from tcp import report
+    from tcp.reporting import report
 
     info = {"pooled.converged": True, "uniform.converged": False, "uniform.optimizer_message": "STOP: LIMIT",
             "uniform.projected_gradient": 0.25, "uniform.pgtol": 1e-6, "uniform.iterations": 2,

@@ -35,7 +35,7 @@ import yaml
 
 import tcp.data.rosbag as rosbag
 import tcp.data.runlog as runlog
-import tcp.predict as predict
+import tcp.online.predict as predict
 from tcp.errors import FrameError, InputError, TcpError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,8 +62,8 @@ def _texture(rng, h=1080, w=1920):
 
 def write_base_run(root):
     """A 4-frame run log (JPEG, thesis camera, wheels) whose every frame pairs with the IMU."""
-    from tcp.camera import thesis_calibration
-    from tcp.geometry import RobotGeometry
+    from tcp.robot.camera import thesis_calibration
+    from tcp.robot.geometry import RobotGeometry
 
     rng = np.random.default_rng(12)
     robot = RobotGeometry()
@@ -80,7 +80,7 @@ def write_base_run(root):
 
 def train_tiny_model(path, stages, stage_cfgs, regressor_cfg, pairing_cfg, calibration, robot):
     """A gated model fitted on synthetic features of the descriptor's size, saved as tcp.experiment saves it."""
-    from tcp.model import GatedModel
+    from tcp.model.gated import GatedModel
 
     rng = np.random.default_rng(3)
     d = stages["descriptor"].dim
@@ -506,7 +506,7 @@ DTYPES = (np.float32, np.int64, np.int8, np.bool_, np.complex128, np.uint8, "<U4
 
 
 def model_cases(base, n=40):
-    from tcp.model import _META_KEY
+    from tcp.model.gated import _META_KEY
 
     with np.load(base["model"], allow_pickle=False) as z:
         arrays0 = {k: z[k] for k in z.files}
@@ -700,7 +700,7 @@ def names_bag(cid, work, msg):
 def http_cases(base, n=40):
     from mlflow.pyfunc.scoring_server import _split_data_and_params, infer_and_parse_data
 
-    from tcp.serving import predict_table, signature
+    from tcp.online.serving import predict_table, signature
 
     good = base64.b64encode(base["image"]).decode()
     s, e = jpeg_scan_range(base["image"])
@@ -835,7 +835,7 @@ def test_found_frame_files_outside_the_run(base, tmp_path, value):
     ("pooled/params/likelihood.noise_covar.raw_noise", lambda a: np.asarray(a.ravel()[0]), r"does not rebuild its posterior: .*size mismatch"),
 ])
 def test_found_model_arrays(base, tmp_path, name, edit, match):
-    from tcp.model import _META_KEY
+    from tcp.model.gated import _META_KEY
 
     with np.load(base["model"], allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
@@ -861,7 +861,7 @@ def test_found_side_file_time_base(base, tmp_path):
 def test_found_model_robot_that_puts_the_rois_outside_the_image(base, tmp_path):
     """A model whose robot (or camera) places the ROIs outside the image fails on loading, naming the file, instead of
     a FrameError for every frame."""
-    from tcp.model import _META_KEY
+    from tcp.model.gated import _META_KEY
 
     with np.load(base["model"], allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}

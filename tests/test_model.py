@@ -6,7 +6,7 @@ import pickle
 import numpy as np
 import pytest
 
-from tcp.model import GatedModel
+from tcp.model.gated import GatedModel
 from tcp.stages.regressor import ExactGPRegressor, RbfKernel
 
 
@@ -198,7 +198,7 @@ def test_descriptor_state_errors(fitted):
 
 # -- the fit cache ---------------------------------------------------------------------------------------
 def test_fit_cache_returns_the_same_fits_and_keys_on_data_and_config(tmp_path):
-    from tcp.model import FitCache
+    from tcp.model.gated import FitCache
 
     X, y, lab = make_data(60, 30)
     cfg = {"_target_": "tcp.stages.regressor.ExactGPRegressor", "kernel": "rbf"}
@@ -221,7 +221,7 @@ def test_fit_cache_returns_the_same_fits_and_keys_on_data_and_config(tmp_path):
 
 
 def test_a_damaged_fit_cache_entry_is_refitted_with_a_warning(tmp_path):
-    from tcp.model import FitCache
+    from tcp.model.gated import FitCache
 
     X, y, lab = make_data(40, 20)
     cache = FitCache(tmp_path, {"k": 1})

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from tcp.errors import InputError
-from tcp.model import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, GatedModel, format_version
-from tcp.predict import Predictor, read_model_document
+from tcp.model.gated import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, GatedModel, format_version
+from tcp.online.predict import Predictor, read_model_document
 
 FIXTURES = Path(__file__).parent / "fixtures" / "models"
 sys.path.insert(0, str(FIXTURES.parent))

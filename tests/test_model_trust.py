@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from tcp.errors import TcpError
-from tcp.predict import Predictor, main
-from tcp.serving import load_predictor
+from tcp.online.predict import Predictor, main
+from tcp.online.serving import load_predictor
 from tests.helpers import rewrite_model
 
 FIXTURE = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"
@@ -46,11 +46,11 @@ CASES = {
     "convert": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds", {**writer(m), "_convert_": "all"}),
                 "_convert_"),
     "tcp_internal_function": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds",
-                                                  {"_target_": "tcp.data.io.write_text_atomic", "path": str(m),
-                                                   "text": "ran"}), "tcp.data.io.write_text_atomic"),
+                                                  {"_target_": "tcp.io.write_text_atomic", "path": str(m),
+                                                   "text": "ran"}), "tcp.io.write_text_atomic"),
     "tcp_internal_function_as_stage": (lambda doc, m: _set(doc, "meta.stages.roi",
-                                                           {"_target_": "tcp.data.io.write_text_atomic", "path": str(m),
-                                                            "text": "ran"}), "tcp.data.io.write_text_atomic"),
+                                                           {"_target_": "tcp.io.write_text_atomic", "path": str(m),
+                                                            "text": "ran"}), "tcp.io.write_text_atomic"),
     "unknown_config_key": (lambda doc, m: _set(doc, "meta.stages.descriptor.bogus_key", writer(m)), "bogus_key"),
     "pathlib_write_text": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds",
                                                {"_target_": "pathlib.Path.write_text",
@@ -106,7 +106,7 @@ def test_the_served_model_loader_refuses_the_crafted_model(tmp_path):
 
 
 @pytest.mark.parametrize("dotted, kind, required", [
-    ("tcp.data.io.write_text_atomic", "regressor", "from_state"),
+    ("tcp.io.write_text_atomic", "regressor", "from_state"),
     ("tcp.stages.regressor.ScaledKernel", "kernel", "build"),  # tcp's base class, not a registered kernel
     ("tcp.model.GatedModel", "regressor", "load"),
 ])
@@ -156,11 +156,11 @@ def test_every_node_of_the_document_is_checked(edit, message, tmp_path):
 
 
 def test_gated_model_load_checks_its_regressors_before_importing_them(tmp_path):
-    from tcp.model import GatedModel
+    from tcp.model.gated import GatedModel
 
     crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
-                            lambda doc: doc["regressors"]["pooled"].update({"class": "tcp.data.io.write_text_atomic"}))
-    with pytest.raises(TcpError, match=r"regressors.pooled: class 'tcp.data.io.write_text_atomic' is not a registered "
+                            lambda doc: doc["regressors"]["pooled"].update({"class": "tcp.io.write_text_atomic"}))
+    with pytest.raises(TcpError, match=r"regressors.pooled: class 'tcp.io.write_text_atomic' is not a registered "
                                        r"regressor stage; registered: \['tcp.stages.regressor.ExactGPRegressor'"):
         GatedModel.load(crafted)
 
@@ -178,6 +178,6 @@ def test_training_builds_only_checked_nodes():
     node.kernel["_args_"] = [1]
     with pytest.raises(ConfigError, match=r"config: regressor.kernel: the key _args_ is refused"):
         plugins.instantiate(node)
-    with pytest.raises(ConfigError, match=r"could not build stage tcp.data.io.write_text_atomic: it is not the _target_ "
+    with pytest.raises(ConfigError, match=r"could not build stage tcp.io.write_text_atomic: it is not the _target_ "
                                           r"of any registered stage"):
-        plugins.instantiate(OmegaConf.create({"_target_": "tcp.data.io.write_text_atomic", "path": "x", "text": ""}))
+        plugins.instantiate(OmegaConf.create({"_target_": "tcp.io.write_text_atomic", "path": "x", "text": ""}))

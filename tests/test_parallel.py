@@ -21,11 +21,11 @@ import numpy as np
 import pytest
 
 import tcp
-from tcp.camera import thesis_calibration
+from tcp.robot.camera import thesis_calibration
 from tcp.data.dataset import build_samples
 from tcp.data.runlog import RunLogWriter
 from tcp.errors import InputError, TcpError
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
 from tests.helpers import sim_small_pipeline
 
 
@@ -224,7 +224,7 @@ while not go.exists():  # start both builders at the same moment
 """
 
 BUILD_ONCE = """
-from tcp.data.io import file_lock, private_name
+from tcp.io import file_lock, private_name
 
 def build():
     with open(counter, "a") as f:
@@ -245,7 +245,7 @@ print(entry.read_text(), end="")
 
 SIMULATE = """
 import json
-from tcp.data.sources import simulated_runs
+from tcp.sim.source import simulated_runs
 from tcp.sim import SimConfig
 
 runs = simulated_runs(SimConfig(n_runs=1, frames_per_run=4, lateral_extent=2.6), progress=False)
@@ -291,7 +291,7 @@ def test_two_processes_simulating_one_config_simulate_it_once(tmp_path):
 
 
 def test_lock_wait_times_out_naming_the_entry_and_a_thread_may_retake_its_lock(tmp_path):
-    from tcp.data.io import file_lock
+    from tcp.io import file_lock
     from tcp.errors import LockTimeout
 
     entry = tmp_path / "entry"

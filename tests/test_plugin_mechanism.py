@@ -223,7 +223,7 @@ def test_a_broken_plugin_stops_resolve_class_and_model_loading_with_its_name(tmp
     naming it and its distribution, instead of skipping it: a model's classes are resolved against every plugin."""
     from pathlib import Path
 
-    from tcp.predict import Predictor, main
+    from tcp.online.predict import Predictor, main
     from tcp.stages.regressor import resolve_class
 
     fixture = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"

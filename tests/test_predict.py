@@ -12,14 +12,15 @@ import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from tcp import costmap, plugins
+from tcp.online import costmap
+from tcp import plugins
 from tcp.cli import conf_dir
 from tcp.data.dataset import build_samples
 from tcp.data.runlog import read_runlog
 from tcp.errors import FrameError, InputError
 from tcp.experiment import STAGE_KINDS, build_stages
-from tcp.model import GatedModel
-from tcp.predict import Predictor, Z95, main, resolve_model
+from tcp.model.gated import GatedModel
+from tcp.online.predict import Predictor, Z95, main, resolve_model
 from tcp.sim import sim_small_config, simulate_run
 from tests.helpers import rewrite_model
 
@@ -156,7 +157,7 @@ def test_rasterise_known_answer():
 
 
 def test_roi_rectangles_rotate_with_the_heading(trained):
-    from tcp.geometry import RobotGeometry
+    from tcp.robot.geometry import RobotGeometry
 
     r = RobotGeometry()
     straight = costmap.roi_centres([[0.0, 0.0, 0.0]], r, 0.4, 0.6)[0]
@@ -245,7 +246,7 @@ def test_costmap_needs_a_run_log(trained, tmp_path, capsys):
 
 def test_roi_outside_the_image_is_a_frame_error(trained):
     # a robot whose wheel tracks lie 3 m to the sides: its ROIs leave the image
-    from tcp.geometry import RobotGeometry
+    from tcp.robot.geometry import RobotGeometry
 
     p = Predictor.load(trained["model_path"])
     p.robot = RobotGeometry(track_inner_half=3.0)
@@ -330,7 +331,7 @@ def test_a_models_bag_options_choose_no_local_path(trained, tmp_path, caplog):
     elsewhere = tmp_path / "elsewhere"
     crafted = rewrite_model(trained["model_path"], tmp_path / "model.npz", lambda doc: doc["meta"].update(
         bag={"imu_axis": "z", "cache_dir": str(elsewhere / "cache"), "side_file": str(elsewhere / "side.yaml")}))
-    with caplog.at_level("WARNING", logger="tcp.predict"):
+    with caplog.at_level("WARNING", logger="tcp.online.predict"):
         p = Predictor.load(crafted)
     assert p.bag == {"imu_axis": "z"}
     assert "ignored the model's bag option(s)" in caplog.text and "cache_dir" in caplog.text and "side_file" in caplog.text

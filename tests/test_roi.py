@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tcp.camera import THESIS_C, THESIS_K, THESIS_R, thesis_calibration
+from tcp.robot.camera import THESIS_C, THESIS_K, THESIS_R, thesis_calibration
 from tcp.errors import ConfigError, FrameError
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
 from tcp.stages import StageSpec
 from tcp.stages.roi import RoiPatches, WheelTrackRoi, WheelTrackRoiConfig, stage_specs
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import yaml
 
-from tcp.camera import thesis_calibration
+from tcp.robot.camera import thesis_calibration
 from tcp.data.runlog import RunLogWriter, integrate_wheel_odometry, read_runlog
 from tcp.errors import InputError
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
 
 
 def write_small_log(root, n=3):

@@ -23,9 +23,9 @@ from mlflow.tracking._tracking_service.utils import _use_tracking_uri
 
 from tcp.data.runlog import read_runlog
 from tcp.errors import InputError, TcpError
-from tcp.predict import Predictor, main
-from tcp.serving import OUTPUT_COLUMNS, encode_image
-from tcp.tracking import JobRun
+from tcp.online.predict import Predictor, main
+from tcp.online.serving import OUTPUT_COLUMNS, encode_image
+from tcp.reporting.tracking import JobRun
 
 from test_predict import trained  # noqa: F401  (the module-scoped fixture: a tiny model fitted as tcp train fits it)
 
@@ -117,7 +117,7 @@ def test_bad_input_in_process_is_an_mlflow_error_naming_the_problem(logged):
             model.predict(pd.DataFrame({"image": images}))
         assert e.value.get_http_status_code() == 400
     # ROIs that leave the image (a robot whose wheel tracks lie 3 m to the sides)
-    from tcp.geometry import RobotGeometry
+    from tcp.robot.geometry import RobotGeometry
 
     model.unwrap_python_model().predictor.robot = RobotGeometry(track_inner_half=3.0)
     with pytest.raises(MlflowException, match=r"request row 0 \(frame_id 7\): roi_outside_image .*outside the 1920 x 1080"):
@@ -264,7 +264,7 @@ def test_a_huge_image_is_refused_from_its_header_before_decoding(monkeypatch):
     import types
     import zlib
 
-    from tcp import serving
+    from tcp.online import serving
 
     calls = []
 
@@ -294,7 +294,7 @@ def jpeg_header(width, height, marker=0xC0) -> bytes:
 @pytest.mark.parametrize("ext, params", [(".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])],
                          ids=["png", "jpeg", "progressive-jpeg"])
 def test_image_size_reads_the_header_as_opencv_decodes_it(ext, params):
-    from tcp.serving import image_size
+    from tcp.online.serving import image_size
 
     rng = np.random.default_rng(3)
     for h, w in ((23, 37), (1080, 1920), (1, 5)):
@@ -304,7 +304,7 @@ def test_image_size_reads_the_header_as_opencv_decodes_it(ext, params):
 
 
 def test_image_size_of_crafted_and_broken_headers():
-    from tcp.serving import image_size
+    from tcp.online.serving import image_size
 
     assert image_size(png_header(20000, 20000)) == (20000, 20000)
     assert image_size(jpeg_header(20000, 15000)) == (20000, 15000)
@@ -316,7 +316,7 @@ def test_image_size_of_crafted_and_broken_headers():
 
 
 def test_decode_image_refuses_a_huge_jpeg_and_too_many_pixels_before_decoding(monkeypatch):
-    from tcp import serving
+    from tcp.online import serving
 
     monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: pytest.fail("the image was decoded"))
     with pytest.raises(InputError, match=r"row 2: wrong image size: the image is 20000 x 20000 pixels but this model's "
@@ -348,7 +348,7 @@ def test_the_logged_model_records_its_hashes_and_loads_from_a_copy(logged, tmp_p
     import mlflow
     from mlflow.models import Model
 
-    from tcp import serving
+    from tcp.online import serving
 
     folder = downloaded_model(logged, tmp_path / "model")
     config = Model.load(str(folder)).flavors["python_function"]["config"]
@@ -364,7 +364,7 @@ def test_a_served_model_with_an_edited_code_file_or_a_swapped_model_npz_is_refus
 
     import mlflow
 
-    from tcp import serving
+    from tcp.online import serving
 
     edited = downloaded_model(logged, tmp_path / "edited")
     with open(edited / serving.CODE_FILE, "a") as f:

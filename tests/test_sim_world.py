@@ -12,7 +12,8 @@ from tcp.errors import ConfigError
 from tcp.sim import SimConfig
 from tcp.sim.render import PROCEDURAL, plank_texture, tile_texture
 from tcp.sim.stats import at_rest_imu, class_balance, terrain_vibration
-from tcp.sim.terrain import TERRAIN_LOOKS, TerrainWorld, draw_lighting
+from tcp.sim.looks import TERRAIN_LOOKS
+from tcp.sim.terrain import TerrainWorld, draw_lighting
 
 THESIS_TYPES = {"gravel", "stones", "grass", "woodchip", "asphalt", "granulated_asphalt", "tiles", "wood"}
 
@@ -135,7 +136,7 @@ def test_class_balance_matches_a_direct_count_and_falls_with_the_gate():
 
 
 def test_footprint_overlaps_equals_the_brute_force_over_every_artifact():
-    from tcp.sim.truth import _rect_distance, footprint_overlaps
+    from tcp.data.truth import _rect_distance, footprint_overlaps
 
     rng = np.random.default_rng(1)
     n = 300
@@ -163,8 +164,8 @@ def test_terrain_vibration_counts_only_clear_windows_as_free():
 
 
 def test_clear_windows_see_a_stone_under_either_wheel_outside_the_roi(tmp_path):
-    from tcp.data.io import write_csv
-    from tcp.geometry import RobotGeometry
+    from tcp.io import write_csv
+    from tcp.robot.geometry import RobotGeometry
     from tcp.sim.stats import clear_windows
 
     robot = RobotGeometry()

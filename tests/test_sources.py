@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from tcp.data.runlog import read_runlog
-from tcp.data.sources import resolve_runs, sim_cache_key, sim_config
+from tcp.data.sources import resolve_runs
+from tcp.sim.source import sim_cache_key, sim_config
 from tcp.errors import ConfigError
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
 
 
 def test_cache_key_follows_sim_config_and_robot():

@@ -20,8 +20,8 @@ import pytest
 from omegaconf import OmegaConf
 
 from tcp import plugins
-from tcp.camera import thesis_calibration
-from tcp.geometry import RobotGeometry
+from tcp.robot.camera import thesis_calibration
+from tcp.robot.geometry import RobotGeometry
 from tcp.stages import KINDS
 from tcp.stages.regressor import Prediction
 from tcp.stages.roi import RoiPatches, WheelTrackRoi

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from skimage.draw import polygon2mask
 
-from tcp.camera import thesis_calibration
-from tcp.color import srgb_to_lightness
+from tcp.robot.camera import thesis_calibration
+from tcp.robot.color import srgb_to_lightness
 from tcp.errors import ConfigError
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
 from tcp.stages import StageSpec
 from tcp.stages.roi import WheelTrackRoi
 from tcp.stages.tnud import (

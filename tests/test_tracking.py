@@ -1,4 +1,4 @@
-"""tcp.tracking: JobRun round trips through a real SQLite store; Hydra multirun parent/children."""
+"""tcp.reporting.tracking: JobRun round trips through a real SQLite store; Hydra multirun parent/children."""
 
 import math
 import re
@@ -13,9 +13,10 @@ from mlflow import MlflowClient
 from omegaconf import OmegaConf
 
 import tcp
-from tcp import tracking
+from tcp import uri
 from tcp.errors import ConfigError
-from tcp.tracking import JobRun, flatten_config, provenance, resolve_uri
+from tcp.reporting.tracking import JobRun, flatten_config, provenance
+from tcp.uri import resolve_uri
 
 PROVENANCE_KEYS = {
     "git.commit", "git.dirty", "data.fingerprint", "version.tcp", "version.torch",
@@ -114,12 +115,12 @@ def test_disabled_tracking_is_a_no_op(tmp_path):
 
 def test_tracking_settings_errors_name_the_key():
     with pytest.raises(ConfigError, match="tracking.enabled"):
-        tracking.tracking_settings({"enabled": "yes"})
+        uri.tracking_settings({"enabled": "yes"})
     with pytest.raises(ConfigError, match="tracking.experiment"):
-        tracking.tracking_settings({"experiment": ""})
+        uri.tracking_settings({"experiment": ""})
     with pytest.raises(ConfigError, match="tracking: expected a mapping"):
-        tracking.tracking_settings(["uri"])
-    assert tracking.tracking_settings(None) == tracking.TrackingSettings(True, None, "tcp", None)
+        uri.tracking_settings(["uri"])
+    assert uri.tracking_settings(None) == uri.TrackingSettings(True, None, "tcp", None)
 
 
 def test_resolve_uri_default_is_absolute_sqlite_under_outputs(tmp_path, monkeypatch):
@@ -203,14 +204,14 @@ APP = """
 import hydra
 from mlflow import MlflowClient
 
-import tcp.tracking
+import tcp.reporting.tracking
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg):
     if cfg.x == cfg.fail_before_run:
         raise RuntimeError("job failed before its run started")
-    with tcp.tracking.JobRun(cfg) as run:
+    with tcp.reporting.tracking.JobRun(cfg) as run:
         run.log_metrics({"y": 2.0 * cfg.x})
         parent = MlflowClient(cfg.tracking.uri).get_run(run.parent_run_id)
         run.set_tags({"test.parent_status_at_start": parent.info.status})
@@ -237,7 +238,7 @@ hydra:
     subdir: ${{hydra.job.num}}
   callbacks:
     mlflow:
-      _target_: tcp.tracking.MlflowSweepCallback
+      _target_: tcp.reporting.tracking.MlflowSweepCallback
 """
 
 
@@ -356,11 +357,11 @@ def test_launch_dir_does_not_hide_a_broken_hydra(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(HydraConfig, "initialized", staticmethod(lambda: True))
     monkeypatch.setattr(HydraConfig, "get", staticmethod(lambda: OmegaConf.create({"job": {}})))
-    assert tracking._launch_dir() == tmp_path  # initialised without a runtime node: the CWD
+    assert uri.launch_dir() == tmp_path  # initialised without a runtime node: the CWD
 
     def broken():
         raise ImportError("a Hydra plugin failed to import")
 
     monkeypatch.setattr(HydraConfig, "get", staticmethod(broken))
     with pytest.raises(ImportError, match="a Hydra plugin failed to import"):
-        tracking._launch_dir()
+        uri.launch_dir()

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from tcp.cli import main
-from tcp.data.io import safe_name
+from tcp.io import safe_name
 from tcp.data.runlog import read_runlog
 from tcp.errors import InputError
 from tcp.sim import sim_small_config, simulate_run
@@ -130,7 +130,7 @@ def _store_with_hostile_descriptor(tmp_path, descriptor):
 
 @pytest.mark.parametrize("descriptor", ["../../escape", "/escape", "sub/../../../escape"])
 def test_compare_keeps_a_hostile_descriptor_tag_inside_its_folder(tmp_path, descriptor, capsys):
-    from tcp import compare as cmp
+    from tcp.reporting import compare as cmp
 
     uri = _store_with_hostile_descriptor(tmp_path, descriptor)
     out = tmp_path / "work" / "cmp"
@@ -148,7 +148,7 @@ def test_compare_keeps_a_hostile_descriptor_tag_inside_its_folder(tmp_path, desc
 
 
 def test_data_figures_leave_a_users_simulated_data_folder_unchanged(tiny_run, tmp_path, monkeypatch):
-    from tcp import figures
+    from tcp.reporting import figures
 
     monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
     data = tmp_path / "data"
@@ -165,9 +165,9 @@ def test_data_figures_leave_a_users_simulated_data_folder_unchanged(tiny_run, tm
 
 
 def tiny_log(root, value=0, overwrite=False, close=True):
-    from tcp.camera import thesis_calibration
+    from tcp.robot.camera import thesis_calibration
     from tcp.data.runlog import RunLogWriter
-    from tcp.geometry import RobotGeometry
+    from tcp.robot.geometry import RobotGeometry
 
     w = RunLogWriter(root, "unit", thesis_calibration(), RobotGeometry(), image_format="png", overwrite=overwrite)
     w.add_frame(1.0, np.full((4, 6, 3), value, dtype=np.uint8))
@@ -217,7 +217,7 @@ def test_an_interrupted_write_leaves_a_partial_the_next_writer_removes(tmp_path)
 
 
 def test_replace_path_moves_the_old_entry_back_when_the_swap_fails(tmp_path):
-    from tcp.data.io import replace_path
+    from tcp.io import replace_path
 
     dest = tmp_path / "dest"
     dest.mkdir()

@@ -32,36 +32,37 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from tcp.errors import InputError
 
 INDEX_FOLDER = "digests"
 INDEX_VERSION = 1
 _CHUNK = 1 << 20
 
-SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.dynamics", "tcp.sim.render", "tcp.sim.simulate",
-               "tcp.sim.terrain", "tcp.sim.truth", "tcp.camera", "tcp.geometry", "tcp.data.runlog", "tcp.data.io")
-"""What simulated run logs depend on: the simulator (not :mod:`tcp.sim.stats`, which only reads), the
-camera, the robot geometry and the run-log writer."""
+SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.dynamics", "tcp.sim.render",
+               "tcp.sim.simulate", "tcp.sim.terrain", "tcp.robot.camera", "tcp.robot.geometry", "tcp.data.runlog", "tcp.io")
+"""What simulated run logs depend on: the simulator (not :mod:`tcp.sim.stats`, which only reads, nor
+:mod:`tcp.sim.source`, which only caches), the camera, the robot geometry and the run-log writer."""
 SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.descriptor",
                    "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
-                   "tcp.data.io", "tcp.camera", "tcp.color", "tcp.geometry")
+                   "tcp.data.truth", "tcp.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
-FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.model:_encode", "tcp.model:_decode",
-               "tcp.model:_ARRAY_TAG", "tcp.model:_META_KEY")
+FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.model.gated:_encode", "tcp.model.gated:_decode",
+               "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
 """What a cached fit depends on: the regressors and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
-BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.data.io", "tcp.camera",
-                     "tcp.geometry")
+BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.io", "tcp.robot.camera",
+                     "tcp.robot.geometry")
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
-FIGURE_MODULES = ("tcp.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
-                  "tcp.data.io", "tcp.sim.truth", "tcp.camera", "tcp.geometry")
+FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
+                  "tcp.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")
@@ -71,6 +72,16 @@ NOT_RESULT_LIBRARIES = frozenset({"tqdm"})
 
 
 # ---- code -----------------------------------------------------------------------------------------
+
+
+def cache_root() -> Path:
+    """``$TCP_CACHE_DIR`` if set, else the user's cache directory (``~/.cache/tcp`` on Linux)."""
+    env = os.environ.get("TCP_CACHE_DIR")
+    if env:
+        return Path(env).expanduser().resolve()
+    from platformdirs import user_cache_dir
+
+    return Path(user_cache_dir("tcp"))
 
 
 def stage_module(obj) -> str:
@@ -189,7 +200,7 @@ def _code_digest(path: Path, name: str | None = None) -> str:
 def source_hash(modules) -> str:
     """SHA-256 (hex, 16 characters) of the code of ``modules``: each a module (``tcp.data.pairing``), a
     package (``tcp.sim``: all of its files), a package's own ``__init__`` (``tcp.sim.__init__``) or one
-    top-level definition (``tcp.model:_encode``). Comments, docstrings and formatting do not count.
+    top-level definition (``tcp.model.gated:_encode``). Comments, docstrings and formatting do not count.
 
     Raises
     ------
@@ -310,8 +321,6 @@ def _hash_file(path: Path) -> str:
 def _index_root(index_root) -> Path:
     if index_root is not None:
         return Path(index_root)
-    from tcp.data.sources import cache_root
-
     return cache_root()
 
 
@@ -372,7 +381,6 @@ def file_digests(paths, index_root=None) -> dict:
     tcp.errors.InputError
         A file cannot be read.
     """
-    from tcp.errors import InputError
 
     out, todo = {}, {}
     for p in paths:

@@ -7,6 +7,10 @@ import os
 import sys
 from pathlib import Path
 
+from tcp import plugins, schema
+from tcp.errors import ConfigError, TcpError
+from tcp.io import replace_path
+
 USAGE = """usage: tcp <command> [args]
 
 commands:
@@ -108,14 +112,12 @@ def train(argv):
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from tcp import plugins
-    from tcp.errors import ConfigError
 
     stages = plugins.register_stages(conf_dir())
 
     @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="train")
     def _train(cfg):
-        from tcp.experiment import run
+        from tcp.experiment import run  # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only
 
         return run(cfg)
 
@@ -131,9 +133,8 @@ def train(argv):
     try:
         return _train()
     except (HydraException, OmegaConfBaseException) as e:
-        from tcp.schema import GROUP_NODES
 
-        raise ConfigError(one_line(e, [*GROUP_NODES.values(), *(r.spec.config for r in stages)])) from None
+        raise ConfigError(one_line(e, [*schema.GROUP_NODES.values(), *(r.spec.config for r in stages)])) from None
     finally:
         sys.stderr = stderr
         if old is None:
@@ -145,8 +146,8 @@ def train(argv):
 def simulate(argv):
     import dataclasses
 
-    from tcp.data.sources import sim_config
-    from tcp.sim import simulate_dataset
+    from tcp.sim.source import sim_config  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
+    from tcp.sim import simulate_dataset  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
 
     p = argparse.ArgumentParser(prog="tcp simulate", description="Write simulated robot run logs (run-log folder format).")
     p.add_argument("--out", required=True, type=Path, metavar="DIR",
@@ -186,15 +187,15 @@ def simulate(argv):
 def _bag_names(name: str, fmt: str) -> list[str]:
     """The entries ``tcp simulate --format fmt`` writes for run ``name``: a ROS 2 bag folder, or a ROS 1 bag
     file and its side file."""
-    from tcp.data.rosbag import SIDE_FILE
+    from tcp.data.rosbag import SIDE_FILE  # deferred: OpenCV and the bag writer, for `tcp simulate` only
 
     return [name] if fmt == "rosbag2" else [f"{name}.bag", f"{name}.{SIDE_FILE}"]
 
 
 def _written_by_tcp(path: Path) -> bool:
     """A simulated run-log folder, a bag with a tcp side file, or such a side file (not a link)."""
-    from tcp.data.rosbag import written_by_tcp_bag
-    from tcp.sim.simulate import written_by_simulate
+    from tcp.data.rosbag import written_by_tcp_bag  # deferred: OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.sim.simulate import written_by_simulate  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
 
     if path.is_symlink():
         return False
@@ -203,14 +204,13 @@ def _written_by_tcp(path: Path) -> bool:
 
 def _simulate_bags(cfg, out: Path, fmt: str, overwrite: bool) -> list[Path]:
     """Simulate into a temporary folder inside ``out``, write each run as a bag there, then move each bag
-    into ``out`` (:func:`tcp.data.io.replace_path`: an entry it replaces goes only once the new one is in)."""
+    into ``out`` (:func:`tcp.io.replace_path`: an entry it replaces goes only once the new one is in)."""
     import tempfile
 
-    from tcp.data.io import replace_path
-    from tcp.data.rosbag import side_file_path, write_rosbag
-    from tcp.data.runlog import read_runlog
-    from tcp.sim import simulate_dataset
-    from tcp.sim.simulate import check_destination, run_name
+    from tcp.data.rosbag import side_file_path, write_rosbag  # deferred: OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.data.runlog import read_runlog  # deferred: OpenCV, for `tcp simulate` only
+    from tcp.sim import simulate_dataset  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
+    from tcp.sim.simulate import check_destination, run_name  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
 
     names = [n for k in range(cfg.n_runs) for n in _bag_names(run_name(k), fmt)]
     check_destination(out, names, overwrite, replaceable=_written_by_tcp)
@@ -229,7 +229,7 @@ def _simulate_bags(cfg, out: Path, fmt: str, overwrite: bool) -> list[Path]:
 
 def _note_runs_kept(out: Path, written) -> None:
     """Say on stderr which other runs ``out`` holds (a later data.paths=[out] reads them too)."""
-    from tcp.data.sources import is_run
+    from tcp.data.sources import is_run  # deferred: OpenCV, for `tcp simulate` only
 
     written = {Path(p).name for p in written}
     others = sorted(p.name for p in out.iterdir() if p.name not in written and not p.name.startswith(".") and is_run(p))
@@ -239,26 +239,25 @@ def _note_runs_kept(out: Path, written) -> None:
 
 
 def list_plugins(argv):
-    from tcp import plugins
 
     print(plugins.format_stage_table(plugins.discover_stages()))
     return 0
 
 
 def motion_stats(argv):
-    from tcp.data.borealtc import main as motion_stats_main
+    from tcp.data.borealtc import main as motion_stats_main  # deferred: for `tcp motion-stats` only
 
     return motion_stats_main(argv)
 
 
 def predict(argv):
-    from tcp.predict import main as predict_main
+    from tcp.online.predict import main as predict_main  # deferred: torch and GPyTorch, for `tcp predict` only
 
     return predict_main(argv)
 
 
 def compare(argv):
-    from tcp.compare import main as compare_main
+    from tcp.reporting.compare import main as compare_main  # deferred: MLflow and matplotlib, for `tcp compare` only
 
     return compare_main(argv)
 
@@ -274,7 +273,6 @@ def main(argv=None):
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)
         return 2
-    from tcp.errors import TcpError
 
     try:
         result = commands[cmd](rest)

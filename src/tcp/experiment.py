@@ -11,15 +11,22 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from tcp import evaluate, plugins, report, schema
+from tcp import plugins, schema
+from tcp.cachekey import cache_root
 from tcp.data.dataset import build_samples, stage_key, trained_cache_key, trained_features
-from tcp.data.sources import cache_root, fingerprint_runs, read_run, resolve_runs
 from tcp.data.pairing import check_pairing_config
+from tcp.data.rosbag import shareable_options
+from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import KINDS as SPLIT_KINDS, check_split_config, make_split
 from tcp.errors import ConfigError
-from tcp.calibration import plot_reliability, prediction_reliability
-from tcp.figures import write_data_figures
-from tcp.model import FitCache, GatedModel
+from tcp.model import metrics
+from tcp.model.calibration import plot_reliability, prediction_reliability
+from tcp.model.gated import FitCache, GatedModel
+from tcp.reporting import report
+from tcp.reporting.figures import write_data_figures
+from tcp.reporting.tracking import JobRun, flatten_config, provenance, tracking_settings
+from tcp.robot.geometry import RobotGeometry
+from tcp.stages.tnud import tnud_labels
 
 STAGE_KINDS = ("tnud", "roi", "descriptor", "motion")
 OBJECTIVE = "tnud.all.rmse"
@@ -36,10 +43,6 @@ def build_stages(cfg) -> dict:
     return stages
 
 
-# the keys of the ``data`` group for each data source (tcp.data.sources.SOURCES)
-DATA_KEYS = {"sim": ("source", "preset", "sim"), "folder": ("source", "paths", "bag")}
-
-
 def check_config(cfg) -> dict:
     """The one check of a composed train config, before any data is touched; returns it resolved.
 
@@ -47,7 +50,7 @@ def check_config(cfg) -> dict:
     exactly their schema's keys and types (:mod:`tcp.schema`: Hydra checks them while composing, this
     checks a key appended with ``+`` or a config built without Hydra); every value is in its range or among
     its choices (the sets of the code that uses it); ``data`` and ``robot`` are checked by the code that reads
-    them (the simulator config, :class:`tcp.data.rosbag.RosbagConfig`, :class:`tcp.geometry.RobotGeometry`);
+    them (the simulator config, :class:`tcp.data.rosbag.RosbagConfig`, :class:`tcp.robot.geometry.RobotGeometry`);
     the ``regressor`` (built only at fit time, once per class) is built once here (:func:`check_regressor`).
     The other stages are checked when :func:`build_stages` instantiates them, which is also before any data.
 
@@ -69,8 +72,6 @@ def check_config(cfg) -> dict:
     check_pairing_config(plain["pairing"])
     check_split(plain["split"])
     schema.conform(schema.TrackingConfig, plain["tracking"], "tracking")
-    from tcp.tracking import tracking_settings
-
     tracking_settings(plain["tracking"])
     check_data(plain["data"], plain["robot"])
     check_regressor(plain["regressor"])
@@ -138,28 +139,17 @@ def check_split(split) -> None:
 
 
 def check_data(data, robot) -> None:
-    """``data`` (its source's keys and values) and the ``robot`` geometry, read as the pipeline reads them."""
-    from tcp.data.rosbag import RosbagConfig
-    from tcp.data.sources import SOURCES, sim_config
-    from tcp.geometry import RobotGeometry
-
+    """``data`` (its source's keys and values, :meth:`tcp.data.sources.DataSource.check`) and the ``robot``
+    geometry, read as the pipeline reads them."""
     if not isinstance(data, dict):
-        raise ConfigError(f"data={data!r}: expected a mapping with a source, one of {list(SOURCES)}")
-    source = data.get("source")
-    if source not in SOURCES:
-        raise ConfigError(f"data.source={source!r} is unknown; allowed: {list(SOURCES)}")
-    unknown = [k for k in data if k not in DATA_KEYS[source]]
+        raise ConfigError(f"data={data!r}: expected a mapping with a source, one of {sorted(data_sources())}")
+    source = data_source(data.get("source"))
+    allowed = ("source", *source.keys)
+    unknown = [k for k in data if k not in allowed]
     if unknown:
-        raise ConfigError(f"data.{unknown[0]}: unknown key for data.source={source!r}; allowed: {', '.join(DATA_KEYS[source])}")
+        raise ConfigError(f"data.{unknown[0]}: unknown key for data.source={data['source']!r}; allowed: {', '.join(allowed)}")
     RobotGeometry.from_dict(robot, source="config group 'robot'")
-    if source == "sim":
-        sim_config(data).validate("data.sim")
-        return
-    paths = data.get("paths")
-    if not (isinstance(paths, list) and paths and all(isinstance(p, str) and p for p in paths)):
-        raise ConfigError(f"data.paths={paths!r}: data.source=folder needs a non-empty list of run-log folders or ROS bags")
-    if data.get("bag") is not None:
-        RosbagConfig.coerce(dict(data["bag"]), source="data.bag")
+    source.check(data, robot)
 
 
 def output_dir(cfg) -> Path:
@@ -194,14 +184,13 @@ def class_metrics(y, pred, label, prefix) -> dict:
     out = {}
     for name, m in (("uniform", ~label), ("non_uniform", label), ("all", np.ones_like(label))):
         z = (pred.z_mean[m], pred.z_std[m]) if pred.z_mean is not None else (None, None)
-        for k, v in evaluate.regression_metrics(y[m], pred.mean[m], pred.std_y[m], pred.transform, *z).items():
+        for k, v in metrics.regression_metrics(y[m], pred.mean[m], pred.std_y[m], pred.transform, *z).items():
             out[f"{prefix}.{name}.{k}"] = v
     return out
 
 
 def tnud_detection(samples, tnud_stage, cd_gates) -> list[dict]:
     """TNUD precision/recall against the simulator's artifact ground truth for each CD gate (SPEC §8)."""
-    from tcp.stages.tnud import tnud_labels
 
     if not samples.has_truth or not getattr(tnud_stage, "enabled", True):
         return []
@@ -296,16 +285,12 @@ def run(cfg: DictConfig) -> float:
     data); then the MLflow run opens, so a job that fails anywhere later is recorded FAILED (and so is its
     sweep's parent).
     """
-    from tcp.tracking import JobRun
-
     check_config(cfg)  # before the MLflow run and any data: a bad value is one line naming its key
     with JobRun(cfg, tags=stage_tags(cfg)) as tr:
         return _run(cfg, tr)
 
 
 def _run(cfg, tr) -> float:
-    from tcp.tracking import flatten_config, provenance
-
     resolved = OmegaConf.to_container(cfg, resolve=True)
     tr.log_params(flatten_config(resolved))
     tr.log_dict(resolved, "config.yaml")
@@ -383,8 +368,6 @@ def _run(cfg, tr) -> float:
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
                   "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
     if cfg.data.get("bag") is not None:  # how the training bags were read: tcp predict reads new bags the same way
-        from tcp.data.rosbag import shareable_options
-
         model_meta["bag"] = shareable_options(container(cfg.data.bag))  # no cache_dir / side_file of this machine
     if descriptor_fit is not None:  # tcp predict rebuilds the fitted descriptor from this state
         model.attach_descriptor(stages["descriptor"], stage_cfgs["descriptor"])
@@ -418,5 +401,5 @@ def _run(cfg, tr) -> float:
     for f in data_figs:
         tr.log_artifact(str(f), artifact_path="data")
     tr.log_artifact(str(out / "model.npz"))
-    tr.log_pyfunc_model(out / "model.npz")  # runs:/<run id>/model for `mlflow models serve` (tcp.serving)
+    tr.log_pyfunc_model(out / "model.npz")  # runs:/<run id>/model for `mlflow models serve` (tcp.online.serving)
     return float(metrics.get(OBJECTIVE if tnud.enabled else "pooled.all.rmse", float("nan")))

@@ -73,7 +73,7 @@ SPLIT_SCHEMAS = {"random": RandomSplitConfig, "by_run": ByRunSplitConfig, "block
 
 @dataclass
 class TrackingConfig:
-    """MLflow tracking (:func:`tcp.tracking.tracking_settings`). ``uri`` null: ``sqlite:///<cwd>/outputs/mlflow.db``."""
+    """MLflow tracking (:func:`tcp.reporting.tracking.tracking_settings`). ``uri`` null: ``sqlite:///<cwd>/outputs/mlflow.db``."""
 
     enabled: bool = True
     uri: Optional[str] = None

@@ -28,12 +28,18 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.data.io import atomic_path, file_lock, safe_name
+from tcp.io import atomic_path, file_lock, safe_name
 from tcp.data.pairing import COMBINES, pair_frames
 from tcp.data.runlog import RunLog
-from tcp.data.sources import cache_root, fingerprint_runs, read_run
+from tcp.cachekey import cache_root
+from tcp.data.sources import fingerprint_runs, read_run
 from tcp.errors import FrameError, InputError
 from tcp.parallel import pool_context, pool_size, worker_allowance
+from tcp.cachekey import FEATURE_LIBRARIES, code_key, feature_modules
+from tcp.data.runlog import read_image
+from tcp.data.truth import read_truth, roi_ground_truth
+from tcp.stages.roi import wheel_track_x_bounds
+from tcp.stages.tnud import tnud_labels
 
 CACHE_VERSION = "1"
 SIDES = ("left", "right")
@@ -76,7 +82,6 @@ class Samples:
 
     def labels_at(self, cd_gate, pixel_gate, scope="frame") -> np.ndarray:
         """(n,) bool non-uniform per sample at these gates (a combined sample: either ROI non-uniform)."""
-        from tcp.stages.tnud import tnud_labels
 
         lab = tnud_labels(self.top_cd, self.roi_pixels, cd_gate, pixel_gate, scope)
         side = np.where(self.side < 0, 0, self.side)
@@ -133,7 +138,7 @@ def process_image(image, calibration, robot, roi, tnud, descriptor) -> FrameOutp
     Parameters
     ----------
     image : (H, W, 3) uint8 RGB, of the calibration's size
-    calibration, robot : tcp.camera.Calibration, tcp.geometry.RobotGeometry
+    calibration, robot : tcp.robot.camera.Calibration, tcp.robot.geometry.RobotGeometry
     roi, tnud, descriptor : built stages
 
     Raises
@@ -159,7 +164,6 @@ def _awaits_fit(descriptor) -> bool:
 
 def _process_frame(job):
     """Decode one frame, extract the ROI patches, run TNUD and (if not trainable) the descriptor."""
-    from tcp.data.runlog import read_image
 
     path, frame_id = job
     desc = _W["descriptor"]
@@ -253,10 +257,8 @@ def _truth_for(run: RunLog, frame_ids, roi_stage):
     """Per-frame per-side simulator ground truth, or None for a log without truth/."""
     if run.truth_dir() is None:
         return None
-    from tcp.sim.truth import read_truth, roi_ground_truth
 
     z_near, z_far = roi_stage.ground_interval(run.calibration)
-    from tcp.stages.roi import wheel_track_x_bounds
 
     return roi_ground_truth(read_truth(run.root), frame_ids, z_near, z_far, wheel_track_x_bounds(run.robot))
 
@@ -343,7 +345,6 @@ def _per_run_key(stages, stage_cfgs, pairing_cfg) -> dict:
 def _feature_code(stages) -> dict:
     """The code the per-run outputs depend on (:func:`tcp.cachekey.feature_modules`: the configured
     stages' modules, a plugin's whole package, pairing, the frame loop, run-log and bag reading)."""
-    from tcp.cachekey import FEATURE_LIBRARIES, code_key, feature_modules
 
     return code_key(feature_modules(stages), FEATURE_LIBRARIES)
 

@@ -63,12 +63,14 @@ import numpy as np
 import yaml
 
 from tcp import G
-from tcp.camera import Calibration
-from tcp.data.io import file_lock, private_name, replace_path
+from tcp.robot.camera import Calibration
+from tcp.io import file_lock, private_name, replace_path
 from tcp.data.pairing import imu_gaps
 from tcp.data.runlog import RunLog, integrate_wheel_odometry, path_distance
 from tcp.errors import ConfigError, InputError
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
+from tcp.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, code_key, files_hash
+from tcp.cachekey import cache_root
 
 log = logging.getLogger(__name__)
 
@@ -520,7 +522,6 @@ def _cache_key(path: Path, side_path: Path, image_topic: str) -> str:
     the image topic, the side file, and the bag reader's code."""
     import json
 
-    from tcp.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, code_key, files_hash
 
     h = hashlib.sha256(f"{CACHE_VERSION}|{path.resolve()}|{image_topic}".encode())
     h.update(json.dumps(code_key(BAG_FRAME_MODULES, BAG_FRAME_LIBRARIES), sort_keys=True).encode())
@@ -834,7 +835,7 @@ class _FrameSink:
     """Writes each image message's bytes (:func:`_image_bytes`) under ``root`` as the bag is read, into a
     folder private to this process renamed to ``root`` by :meth:`commit` (an interrupted read leaves no half
     cache); a complete earlier extraction (``frames.txt`` and its files) is reused without writing anything.
-    While it extracts, the sink holds ``root``'s file lock (:func:`tcp.data.io.file_lock`): another process
+    While it extracts, the sink holds ``root``'s file lock (:func:`tcp.io.file_lock`): another process
     reading the same bag waits, then reuses the frames this one wrote."""
 
     def __init__(self, root: Path, where: str, base_ns: int, offset: float):
@@ -917,7 +918,6 @@ class _FrameSink:
 def _cache_dir(cfg) -> Path:
     if cfg.cache_dir is not None:
         return Path(cfg.cache_dir)
-    from tcp.data.sources import cache_root
 
     return cache_root()
 

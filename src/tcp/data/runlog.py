@@ -28,10 +28,10 @@ import numpy as np
 import yaml
 
 from tcp import G
-from tcp.camera import Calibration
-from tcp.data.io import read_csv, replace_path, write_csv, write_text_atomic
+from tcp.robot.camera import Calibration
+from tcp.io import read_csv, replace_path, write_csv, write_text_atomic
 from tcp.errors import InputError, check_known_fields
-from tcp.geometry import RobotGeometry
+from tcp.robot.geometry import RobotGeometry
 
 FORMAT = "tcp-runlog"
 VERSION = 1
@@ -278,7 +278,7 @@ class RunLogWriter:
     Everything is written into ``<root>.partial`` (which carries :data:`PARTIAL_MARKER` from the start)
     and renamed to ``root`` at the end, so an interrupted write never leaves a folder that looks like a
     finished log. An existing ``root`` is an error unless ``overwrite`` and it is a tcp run log; then it
-    is replaced only once the new log is complete (:func:`tcp.data.io.replace_path`). A stale ``<root>.partial`` is
+    is replaced only once the new log is complete (:func:`tcp.io.replace_path`). A stale ``<root>.partial`` is
     removed only when it carries the marker.
     """
 

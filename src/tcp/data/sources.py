@@ -1,107 +1,29 @@
-"""Where run logs come from: the simulator (cached under the user's cache directory) or folders."""
+"""Where run logs come from: the registered data sources (``data.source``), folders of run logs and bags,
+reading a run, and the content fingerprint of runs.
+
+A data source is registered by an entry point of group :data:`SOURCE_GROUP`: ``folder`` here, ``sim`` by
+the simulator (:mod:`tcp.sim.source`), which sits above this layer and is never imported by it.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
-import os
-import shutil
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib.metadata import entry_points
 from pathlib import Path
+from typing import Protocol
 
-from tcp.data.io import file_lock, private_name
+from tcp.cachekey import files_hash, tree_files
+from tcp.data import rosbag  # rosbag.read_rosbag looked up at call time (tests spy on it)
+from tcp.data.rosbag import SIDE_FILE, RosbagConfig, side_file_path
+from tcp.data.runlog import read_runlog
 from tcp.errors import ConfigError, InputError
-
-SOURCES = ("sim", "folder")
 
 # Bag reading options (``data.bag``) per bag, by resolved path: set by :func:`resolve_runs`, so that every
 # later ``read_run(path)`` / ``fingerprint_runs([path])`` of a run it returned reads the bag the same way.
 _BAG_OPTIONS: dict[str, dict] = {}
-
-
-def cache_root() -> Path:
-    """``$TCP_CACHE_DIR`` if set, else the user's cache directory (``~/.cache/tcp`` on Linux)."""
-    env = os.environ.get("TCP_CACHE_DIR")
-    if env:
-        return Path(env).expanduser().resolve()
-    from platformdirs import user_cache_dir
-
-    return Path(user_cache_dir("tcp"))
-
-
-def sim_config(data_cfg):
-    """SimConfig from ``data.preset`` (default | small) with ``data.sim`` overrides; a typo lists the fields.
-
-    ``data_cfg`` is a plain mapping (``OmegaConf.to_container(cfg.data, resolve=True)``). Each override is
-    checked against its field's type (:func:`tcp.sim.config.field_value`: ``data.sim.<key>=<value>: expected
-    ...``); ranges are :meth:`SimConfig.validate`'s (``validate("data.sim")`` names the same keys).
-    """
-    from tcp.sim import SimConfig, sim_small_config
-    from tcp.sim.config import field_value
-
-    presets = {"default": SimConfig, "small": sim_small_config}
-    preset = data_cfg.get("preset", "default")
-    if preset not in presets:
-        raise ConfigError(f"data.preset={preset!r} is unknown; allowed: {sorted(presets)}")
-    base = presets[preset]()
-    overrides = dict(data_cfg.get("sim") or {})
-    fields = {f.name for f in dataclasses.fields(base)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ConfigError(f"data.sim has unknown field(s) {unknown}; SimConfig fields are {sorted(fields)}")
-    return dataclasses.replace(base, **{k: field_value(k, v, "data.sim") for k, v in overrides.items()})
-
-
-def sim_cache_key(cfg, robot=None) -> str:
-    """Key of a simulated data set: the simulator config, the robot, and the simulator's code
-    (:data:`tcp.cachekey.SIM_MODULES` and the libraries it renders with)."""
-    from tcp.cachekey import SIM_LIBRARIES, SIM_MODULES, code_key
-    from tcp.geometry import RobotGeometry
-    from tcp.sim import SIM_VERSION
-
-    robot = robot or RobotGeometry()
-    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **dataclasses.asdict(cfg),
-                       "code": code_key(SIM_MODULES, SIM_LIBRARIES)}, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
-    """The run logs of a simulator config and robot geometry, simulated once and then reused from the cache.
-
-    The cache entry appears complete or not at all; processes that need it at the same time wait on its
-    file lock (:func:`tcp.data.io.file_lock`) while one of them simulates.
-    """
-    root = cache_root() / "sim" / sim_cache_key(cfg, robot)
-    if not (root / "COMPLETE").is_file():
-        with file_lock(root):  # concurrent jobs (a parallel sweep) wait here for one simulation
-            if not (root / "COMPLETE").is_file():  # else another process completed it while this one waited
-                _simulate_into(root, cfg, robot, progress)
-    return sorted(p for p in root.iterdir() if (p / "run.yaml").is_file())
-
-
-def _simulate_into(root: Path, cfg, robot, progress) -> None:
-    """Simulate into a folder private to this process, then rename it to ``root`` complete (``COMPLETE``
-    written last). Called with ``root``'s lock held, so every other build folder of ``root`` (named by
-    :func:`tcp.data.io.private_name`, or ``<key>.building`` by earlier versions) was left by a build that
-    died: they are removed, and so is a ``root`` without ``COMPLETE``."""
-    from tcp.parallel import worker_allowance
-    from tcp.sim import simulate_dataset
-
-    for stale in [root.with_name(root.name + ".building"), *root.parent.glob(f".{root.name}.*.partial")]:
-        if stale.is_dir():
-            shutil.rmtree(stale)
-    partial = private_name(root)
-    partial.mkdir(parents=True)
-    try:
-        simulate_dataset(cfg, partial, progress=progress, robot=robot, workers=worker_allowance())
-        (partial / "sim_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
-        (partial / "COMPLETE").write_text("ok\n")
-        if root.exists():
-            shutil.rmtree(root)
-        partial.rename(root)
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
 
 
 def is_bag(p: Path) -> bool:
@@ -124,8 +46,6 @@ def bag_options(path, bag=None) -> dict | None:
 
 def set_bag_options(runs, bag) -> None:
     """Read the bags among ``runs`` with ``bag`` (a ``RosbagConfig`` mapping; None: the defaults)."""
-    from tcp.data.rosbag import RosbagConfig
-
     if bag is not None:
         RosbagConfig.coerce(dict(bag), source="data.bag")  # a typo fails here, naming the field
     for p in runs:
@@ -144,9 +64,7 @@ def read_run(path, bag=None):
     """
     path = Path(path)
     if is_bag(path):
-        from tcp.data.rosbag import read_rosbag
-
-        return read_rosbag(path, bag_options(path, bag))
+        return rosbag.read_rosbag(path, bag_options(path, bag))
     return _read_runlog_cached(path)
 
 
@@ -159,8 +77,6 @@ def _read_runlog_cached(path: Path):
     (keyed by the path and the size and modification time of every CSV and ``run.yaml``): a job reads each
     run several times (samples, figures, model metadata) and a multirun's jobs share a process. The RunLog
     is shared: treat it as read-only."""
-    from tcp.data.runlog import read_runlog
-
     root = path.resolve()
     try:
         stamp = tuple(sorted((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in root.iterdir()
@@ -195,31 +111,99 @@ def folder_runs(paths) -> list[Path]:
 
 
 def resolve_runs(data_cfg, robot_cfg=None, progress=True) -> list[Path]:
-    """Run-log folders of the ``data`` config; ``robot_cfg`` (the ``robot`` group) is the simulated platform.
+    """Run-log folders of the ``data`` config, from its source (:func:`data_source` of ``data.source``);
+    ``robot_cfg`` (the ``robot`` group) is the platform a generating source (the simulator) drives.
 
     A recorded log carries its own robot geometry in run.yaml, which the pipeline uses. The bags among
     ``data.paths`` are read with ``data.bag`` (topics, IMU axis, time offset, extrinsics file, ...) by every
     later :func:`read_run` of the paths returned.
     """
-    source = data_cfg.get("source")
-    if source == "sim":
-        from tcp.geometry import RobotGeometry
+    return data_source(data_cfg.get("source")).runs(data_cfg, robot_cfg, progress)
 
-        robot = RobotGeometry.from_dict(dict(robot_cfg), source="config group 'robot'") if robot_cfg else None
-        return simulated_runs(sim_config(data_cfg), robot=robot, progress=progress)
-    if source == "folder":
+
+# ---- the data sources --------------------------------------------------------------------------------
+
+SOURCE_GROUP = "tcp.data_sources"
+"""Entry-point group of the data sources: each entry point names a :class:`DataSource` object, and its
+name is the value of ``data.source``. tcp registers ``folder`` (:data:`FOLDER`, here) and ``sim`` (the
+simulator, :data:`tcp.sim.source.SIM`): the data layer finds the simulator through this group and never
+imports it."""
+
+
+class DataSource(Protocol):
+    """Where run logs come from: one value of ``data.source``.
+
+    Attributes
+    ----------
+    keys : tuple of str
+        The keys of the ``data`` group this source reads, besides ``source``; any other key is an error.
+    """
+
+    keys: tuple
+
+    def check(self, data_cfg: dict, robot_cfg: dict | None) -> None:
+        """Raise ConfigError naming ``data.<key>`` for a bad value, before any data is read or made."""
+
+    def runs(self, data_cfg: dict, robot_cfg: dict | None, progress: bool) -> list[Path]:
+        """The run-log folders and bags of this config (made first if the source generates them)."""
+
+
+@dataclass(frozen=True)
+class FolderSource:
+    """``data.source=folder``: run logs and ROS bags named in ``data.paths``, read with ``data.bag``."""
+
+    keys: tuple = ("paths", "bag")
+
+    def check(self, data_cfg: dict, robot_cfg: dict | None = None) -> None:
+        paths = data_cfg.get("paths")
+        if not (isinstance(paths, list) and paths and all(isinstance(p, str) and p for p in paths)):
+            raise ConfigError(f"data.paths={paths!r}: data.source=folder needs a non-empty list of run-log folders or ROS bags")
+        if data_cfg.get("bag") is not None:
+            RosbagConfig.coerce(dict(data_cfg["bag"]), source="data.bag")
+
+    def runs(self, data_cfg: dict, robot_cfg: dict | None = None, progress: bool = True) -> list[Path]:
         runs = folder_runs(data_cfg.get("paths"))
         set_bag_options(runs, data_cfg.get("bag"))
         return runs
-    raise ConfigError(f"data.source={source!r} is unknown; allowed: {list(SOURCES)}")
+
+
+FOLDER = FolderSource()
+
+
+@lru_cache(maxsize=1)
+def data_sources() -> dict:
+    """``{name: DataSource}`` of the entry points of :data:`SOURCE_GROUP`; a name provided twice, or an
+    entry point that fails to load or is not a DataSource, is a ConfigError naming it."""
+    found = {}
+    for ep in sorted(entry_points(group=SOURCE_GROUP), key=lambda e: e.name):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        if ep.name in found:
+            raise ConfigError(f"data source {ep.name!r} is provided twice (entry points of group {SOURCE_GROUP}); "
+                              f"the second is '{ep.value}' of distribution '{dist}'")
+        try:
+            source = ep.load()
+        except Exception as e:  # a broken plugin must say which one it is
+            raise ConfigError(f"data source entry point '{ep.name} = {ep.value}' of distribution '{dist}' failed to load: {e}") from e
+        if not (isinstance(getattr(source, "keys", None), tuple) and callable(getattr(source, "runs", None))
+                and callable(getattr(source, "check", None))):
+            raise ConfigError(f"data source entry point '{ep.name} = {ep.value}' ({dist}) is not a DataSource "
+                              "(keys, check(), runs())")
+        found[ep.name] = source
+    return found
+
+
+def data_source(name) -> DataSource:
+    """The registered source ``data.source=<name>``; an unknown name lists the registered ones."""
+    sources = data_sources()
+    if name not in sources:
+        raise ConfigError(f"data.source={name!r} is unknown; allowed: {sorted(sources)}")
+    return sources[name]
 
 
 def _bag_files(root: Path) -> list[Path]:
     """A bag's files: a ROS 2 folder's, or a ROS 1 ``.bag`` and the side files beside it."""
     if root.is_dir():
         return sorted(q for q in root.iterdir() if q.is_file())
-    from tcp.data.rosbag import SIDE_FILE, side_file_path
-
     return [root] + [f for f in (side_file_path(root), root.with_name(SIDE_FILE)) if f.is_file()]
 
 
@@ -229,8 +213,6 @@ def fingerprint_runs(runs, bag=None) -> str:
     the folder, and of every file of a bag and its side files, with the ``data.bag`` options it is read
     with. Digests are remembered by (size, mtime_ns, inode, ctime_ns) under the cache root
     (:func:`tcp.cachekey.file_digests`), so each file is hashed once."""
-    from tcp.cachekey import files_hash, tree_files
-
     h = hashlib.sha256()
     for root in runs:
         options = bag_options(root, bag)

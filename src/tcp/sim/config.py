@@ -12,6 +12,10 @@ from functools import lru_cache
 from typing import get_type_hints
 
 from tcp.errors import ConfigError
+from tcp.sim.looks import TERRAIN_LOOKS
+
+SIM_VERSION = "3"
+"""Bump when the simulator's output for a given config changes: it keys the simulated-data cache."""
 
 
 def _types():
@@ -134,8 +138,6 @@ class SimConfig:
         n = len(self.terrain_types)
         if n == 0:
             raise ConfigError(f"{prefix}.terrain_types: expected at least one terrain type, got []")
-        from tcp.sim.terrain import TERRAIN_LOOKS
-
         unknown = [t for t in self.terrain_types if t not in TERRAIN_LOOKS]
         if unknown:
             raise ConfigError(f"{prefix}.terrain_types: unknown type(s) {unknown}; allowed: {sorted(TERRAIN_LOOKS)}")

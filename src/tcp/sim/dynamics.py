@@ -1,7 +1,7 @@
 """Robot dynamics of the simulator (SPEC §9): rolling wheels, a rigid body on tyre springs, the IMU, odometry.
 
 Conventions: heights and the body heave are *up positive* (metres); ``pitch`` and ``roll`` follow
-:func:`tcp.camera.rotation_pitch_roll` (pitch > 0 raises the front, roll > 0 lowers the right side,
+:func:`tcp.robot.camera.rotation_pitch_roll` (pitch > 0 raises the front, roll > 0 lowers the right side,
 x > 0). For small angles a body point at (x, z) in the body frame rises by
 ``heave + z * pitch - x * roll``. The body's reference (zero heave, pitch, roll) is the static rest
 pose on flat ground; the IMU sits at the platform centre (x = z = 0).

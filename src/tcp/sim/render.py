@@ -3,7 +3,7 @@
 The camera is rigidly mounted on the body. The body pose at a frame is the robot origin (platform centre
 on the ground, at (x, -heave, z)) plus a rotation ``rotation_pitch_roll(pitch, roll)`` about that origin
 (the pivot), so a camera at ``C`` / ``R`` in the body's rest pose sits at ``O + Rb C`` with rotation
-``Rb R`` in the world. ``pitch`` follows :func:`tcp.camera.rotation_pitch_roll`: a positive pitch turns
+``Rb R`` in the world. ``pitch`` follows :func:`tcp.robot.camera.rotation_pitch_roll`: a positive pitch turns
 the forward axis (0, 0, 1) into (0, -sin p, cos p), i.e. raises the nose (y points down).
 
 Per pixel: the ray meets the heightfield (a ray march between the highest and lowest visible surface,
@@ -17,9 +17,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from tcp.camera import Calibration, rotation_pitch_roll
+from tcp.robot.camera import Calibration, rotation_pitch_roll
 from tcp.sim.config import SimConfig
-from tcp.sim.terrain import STONE_LOOK, TERRAIN_LOOKS, TerrainWorld
+from tcp.sim.looks import STONE_LOOK, TERRAIN_LOOKS
+from tcp.sim.terrain import TerrainWorld
 
 
 def _wrap_blur(a, sigma_x: float, sigma_y: float) -> np.ndarray:

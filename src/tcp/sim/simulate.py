@@ -12,12 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.camera import thesis_calibration
-from tcp.data.io import write_csv
 from tcp.data.runlog import RunLogWriter, clear_stale_partial, runlog_meta
 from tcp.errors import InputError
-from tcp.geometry import RobotGeometry
-from tcp.sim.config import SimConfig
+from tcp.io import write_csv
+from tcp.parallel import pool_context, worker_allowance
+from tcp.robot.camera import thesis_calibration
+from tcp.robot.geometry import RobotGeometry
+from tcp.sim.config import SIM_VERSION, SimConfig
 from tcp.sim.dynamics import (BodyParams, accelerometer, rolling_envelope, simulate_body, speed_profile,
                               time_at_travel, travel, wheel_odometry)
 from tcp.sim.render import Renderer
@@ -127,8 +128,6 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
 
     writer = RunLogWriter(root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality,
                           overwrite=overwrite)
-    from tcp.sim import SIM_VERSION
-
     writer.extra_meta["simulator"] = {"version": SIM_VERSION, "run_index": int(run_index), "config": cfg.to_dict(),
                                       "lighting": world.lighting}
     renderer = Renderer(cfg, cal, world)
@@ -174,7 +173,6 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
 
     from tqdm import tqdm
 
-    from tcp.parallel import pool_context, worker_allowance
 
     cfg.validate()
     out_root = Path(out_root)

@@ -12,6 +12,9 @@ Pure functions of :class:`tcp.data.dataset.Samples` and run logs; nothing here r
 from __future__ import annotations
 
 import numpy as np
+from tcp.data.sources import read_run
+from tcp.data.truth import read_truth, roi_ground_truth
+from tcp.stages.roi import wheel_track_x_bounds
 
 TARGETS = {
     "uniform_p2p_g": (0.1, 0.8),
@@ -50,9 +53,6 @@ def clear_windows(run, frame_ids, z_near: float, z_far: float) -> np.ndarray:
     The window (SPEC §2, ``window=wheels``) lasts while any wheel is on the ROI's ground interval, i.e. the
     robot origin travels over [z_near - wheelbase/2, z_far + wheelbase/2] ahead of the frame's position;
     the IMU at the body centre feels a stone under any of the wheels, left or right."""
-    from tcp.sim.truth import read_truth, roi_ground_truth
-    from tcp.stages.roi import wheel_track_x_bounds
-
     half = 0.5 * run.robot.wheelbase
     g = roi_ground_truth(read_truth(run.root), frame_ids, z_near - half, z_far + half, wheel_track_x_bounds(run.robot))
     return ~g["has_artifact"].any(axis=1)
@@ -116,7 +116,6 @@ def format_statistics(vibration, rest, balance, lighting) -> str:
 
 def dataset_statistics(run_paths, samples, tnud_stage, roi_stage, cd_gates=(0.35, 0.5)) -> str:
     """All of the above for a simulated data set (its run-log folders and their samples), formatted."""
-    from tcp.data.sources import read_run
 
     runs = [read_run(p) for p in run_paths]
     rest = {r.name: at_rest_imu(r) for r in runs}

@@ -26,8 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
-from tcp.camera import Calibration
-from tcp.geometry import RobotGeometry
+from tcp.robot.camera import Calibration
+from tcp.robot.geometry import RobotGeometry
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,8 @@ import tcp
 from tcp import plugins
 from tcp.errors import ConfigError, InputError
 from tcp.stages.regressor import Prediction, resolve_class
+from tcp.cachekey import FIT_LIBRARIES, code_key, fit_modules
+from tcp.io import atomic_path, file_lock
 
 CLASSES = ("uniform", "non_uniform")
 """Class names, indexed by the TNUD label (0 = uniform, 1 = non-uniform)."""
@@ -348,7 +350,6 @@ class FitCache:
 
     def __init__(self, root, config: dict):
         self.root = Path(root)
-        from tcp.cachekey import FIT_LIBRARIES, code_key, fit_modules
 
         # the code a fit depends on (the regressors, the state encoding, a plugin regressor's package, the
         # numerical libraries), not tcp.__version__, which an editable install never changes
@@ -386,7 +387,6 @@ class FitCache:
         Concurrent fits of the same entry (the pooled GP of every job of a parallel sweep) wait on the
         entry's file lock: one fits, the others then read its result.
         """
-        from tcp.data.io import file_lock
 
         cached = self.get(X, y)
         if cached is not None:
@@ -414,7 +414,6 @@ class FitCache:
 
 def _write_npz(path: Path, arrays: dict) -> None:
     """``np.savez`` to a temporary file beside ``path``, then one rename: a reader never sees half a file."""
-    from tcp.data.io import atomic_path
 
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:

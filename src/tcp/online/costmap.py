@@ -32,8 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.data.io import atomic_path, write_csv, write_text_atomic
+from tcp.io import atomic_path, write_csv, write_text_atomic
 from tcp.errors import InputError
+from tcp.stages.roi import wheel_track_corners
+
+COLORMAP = "RdYlGn_r"  # low cost green, high cost red (costmaps and image overlays)
 
 UNKNOWN_PIXEL = 255
 LEVELS = 254  # gray levels 0..254 carry costs; 255 is "no prediction"
@@ -73,11 +76,10 @@ def roi_rectangles(poses, robot, z_near, z_far) -> np.ndarray:
     ----------
     poses : (F, 3) float array
         (z, x, heading) per frame, world frame of SPEC §1 (heading positive towards +x).
-    robot : tcp.geometry.RobotGeometry
+    robot : tcp.robot.geometry.RobotGeometry
     z_near, z_far : float
         The ROI's ground interval ahead of the robot origin (``roi.ground_interval``).
     """
-    from tcp.stages.roi import wheel_track_corners
 
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     c = wheel_track_corners(robot, z_near, z_far)  # (2, 4, 3) robot frame (x, y, z)
@@ -260,7 +262,6 @@ def write_png(path, grid: CostGrid, cost_range, path_xy=None, unit="g", title="p
     aspect = (extent[3] - extent[2]) / max(extent[1] - extent[0], 1e-9)
     fig_w = 12.0
     fig, ax = plt.subplots(figsize=(fig_w, float(np.clip(fig_w * aspect + 1.5, 3.0, 12.0))))
-    from tcp.predict import COLORMAP
 
     im = ax.imshow(np.ma.masked_invalid(grid.cost), extent=extent, origin="upper", cmap=COLORMAP,
                    vmin=cost_range[0], vmax=cost_range[1], interpolation="nearest")
@@ -280,7 +281,7 @@ def write_png(path, grid: CostGrid, cost_range, path_xy=None, unit="g", title="p
 
 
 def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, cost_range=None, name="costmap") -> dict:
-    """All costmap files of a run's predictions (a :class:`tcp.predict.PathPrediction` of a run log).
+    """All costmap files of a run's predictions (a :class:`tcp.online.predict.PathPrediction` of a run log).
 
     Returns
     -------

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy import stats
+from tcp.model.metrics import log_observations
 
 DEFAULT_LEVELS = tuple(np.round(np.arange(0.05, 1.0, 0.05), 2))
 
@@ -64,8 +65,6 @@ def prediction_reliability(y, pred, levels=DEFAULT_LEVELS):
     under ``target_transform=log`` the predictive is Gaussian in ``log y`` (``pred.z_mean``, ``pred.z_std``),
     and ``y`` lies in the log-normal interval exactly when ``log y`` lies in the Gaussian one."""
     if getattr(pred, "transform", "none") == "log" and pred.z_mean is not None:
-        from tcp.evaluate import log_observations
-
         return reliability_curve(log_observations(y), pred.z_mean, pred.z_std, levels)
     return reliability_curve(y, pred.mean, pred.std_y, levels)
 

@@ -29,8 +29,10 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tcp.data.io import safe_name
 from tcp.errors import TcpError
+from tcp.io import safe_name
+from tcp.reporting import report
+from tcp.uri import resolve_uri, sqlite_path
 
 PARENT_TAG = "mlflow.parentRunId"
 _DETECTION = re.compile(r"^detection\.cd(?P<gate>[0-9.]+)\.(?P<what>precision|recall)$")
@@ -104,10 +106,9 @@ def run_row(run) -> RunRow:
 def _client(tracking_uri: str | None):
     from mlflow.tracking import MlflowClient
 
-    from tcp.tracking import _sqlite_path, resolve_uri
 
     uri = tracking_uri or resolve_uri(None)
-    db = _sqlite_path(uri)
+    db = sqlite_path(uri)
     if db is not None and not db.exists():
         raise CompareError(f"no tracking store at {db} (tracking URI {uri}); pass --tracking-uri")
     return MlflowClient(tracking_uri=uri), uri
@@ -320,7 +321,6 @@ def plot_rmse_vs_gate(rows: list[RunRow], path) -> Path:
     ax.set_title("RMSE against CD_gate (thesis Fig. 4.4)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    from tcp import report
 
     return report.save_figure(fig, path)
 
@@ -330,7 +330,6 @@ def plot_best_predictions(client, best: RunRow, path) -> Path | None:
     import numpy as np
     import pandas as pd
 
-    from tcp import report
 
     old = os.environ.get(_PROGRESS_ENV)
     os.environ[_PROGRESS_ENV] = "false"  # no download progress bar on stderr

@@ -11,7 +11,7 @@ Configuration lives under the job config's ``tracking`` key::
 How a sweep is linked (MLflow 3, hydra-core 1.3.8):
 
 * :class:`MlflowSweepCallback`
-  (``hydra.callbacks.mlflow._target_: tcp.tracking.MlflowSweepCallback``) creates the parent run
+  (``hydra.callbacks.mlflow._target_: tcp.reporting.tracking.MlflowSweepCallback``) creates the parent run
   in the sweep's controller process through ``MlflowClient.create_run`` -- so the parent is never
   on the fluent API's active-run stack -- writes its id to
   ``<hydra.sweep.dir>/mlflow_parent_run_id`` (temp file, then ``os.replace``) and exports
@@ -38,7 +38,6 @@ import re
 import subprocess
 import time
 from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -46,7 +45,9 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+import tcp
 from tcp.errors import ConfigError
+from tcp.uri import launch_dir, resolve_uri, sqlite_path, tracking_settings
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,6 @@ NONFINITE_TAG = "metrics.nonfinite"
 SWEEP_TAG = "tcp.sweep"
 PARENT_RUN_ID_TAG = "mlflow.parentRunId"
 
-_TRACKING_KEYS = ("enabled", "uri", "experiment", "run_name")
 _INVALID_KEY_CHARS = re.compile(r"[^/\w.\- :]")
 _GIT_TIMEOUT_S = 5.0
 _VERSION_PACKAGES = {
@@ -89,57 +89,6 @@ _VERSION_PACKAGES = {
 # configuration
 
 
-@dataclass(frozen=True)
-class TrackingSettings:
-    """The ``tracking`` section, checked and with its defaults filled in."""
-
-    enabled: bool = True
-    uri: str | None = None
-    experiment: str = "tcp"
-    run_name: str | None = None
-
-
-def tracking_settings(tracking_cfg: Mapping | None) -> TrackingSettings:
-    """Check a ``tracking`` section and fill in its defaults.
-
-    Parameters
-    ----------
-    tracking_cfg : Mapping or DictConfig or None
-        The ``tracking`` section (keys ``enabled``, ``uri``, ``experiment``, ``run_name``; others
-        are ignored so that other modules may add their own). ``None`` means all defaults.
-
-    Returns
-    -------
-    TrackingSettings
-
-    Raises
-    ------
-    ConfigError
-        If the section is not a mapping or a value has the wrong type; the message names the key.
-    """
-    if tracking_cfg is None:
-        return TrackingSettings()
-    if isinstance(tracking_cfg, DictConfig):
-        tracking_cfg = OmegaConf.to_container(tracking_cfg, resolve=True)
-    if not isinstance(tracking_cfg, Mapping):
-        raise ConfigError(
-            f"tracking: expected a mapping with keys {', '.join(_TRACKING_KEYS)}, "
-            f"got {type(tracking_cfg).__name__}"
-        )
-    defaults = TrackingSettings()
-    values = {key: tracking_cfg.get(key, getattr(defaults, key)) for key in _TRACKING_KEYS}
-    if not isinstance(values["enabled"], bool):
-        raise ConfigError(f"tracking.enabled: expected true or false, got {values['enabled']!r}")
-    for key in ("uri", "run_name"):
-        if values[key] is not None and not isinstance(values[key], str):
-            raise ConfigError(f"tracking.{key}: expected a string or null, got {values[key]!r}")
-    if not isinstance(values["experiment"], str) or not values["experiment"].strip():
-        raise ConfigError(
-            f"tracking.experiment: expected a non-empty string, got {values['experiment']!r}"
-        )
-    return TrackingSettings(**values)
-
-
 def _tracking_section(cfg: Mapping | None) -> Mapping | None:
     if cfg is None:
         return None
@@ -150,61 +99,7 @@ def _tracking_section(cfg: Mapping | None) -> Mapping | None:
     raise ConfigError(f"expected the job config as a mapping, got {type(cfg).__name__}")
 
 
-def _sqlite_path(uri: str) -> Path | None:
-    """The database file of a ``sqlite:///`` URI, or None for other URIs (and in-memory ones)."""
-    prefix = "sqlite:///"
-    if not uri.startswith(prefix):
-        return None
-    path = uri[len(prefix) :].split("?", 1)[0]
-    if not path or path == ":memory:":
-        return None
-    return Path(path)
 
-
-def _launch_dir() -> Path:
-    """The CWD Hydra was launched from when inside a Hydra app, else the CWD."""
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf.errors import OmegaConfBaseException
-
-    if HydraConfig.initialized():
-        try:
-            cwd = HydraConfig.get().runtime.cwd
-        except (AttributeError, OmegaConfBaseException):  # an incomplete hydra node (no runtime.cwd): the CWD
-            cwd = None
-        if cwd:
-            return Path(cwd)
-    return Path.cwd()
-
-
-def resolve_uri(tracking_cfg: Mapping | None) -> str:
-    """The tracking URI of a ``tracking`` section.
-
-    Parameters
-    ----------
-    tracking_cfg : Mapping or DictConfig or None
-        The ``tracking`` section.
-
-    Returns
-    -------
-    str
-        ``tracking.uri`` when set, else ``sqlite:///<absolute CWD>/outputs/mlflow.db``, where inside
-        a Hydra job the CWD is the one Hydra was launched from (``hydra.runtime.cwd``, which differs
-        only under ``hydra.job.chdir=true``), so a sweep's parent and its jobs share one store. For
-        a local SQLite URI the database's folder is created (SQLite does not create it).
-
-    Examples
-    --------
-    >>> resolve_uri({"uri": "http://mlflow.example:5000"})
-    'http://mlflow.example:5000'
-    """
-    settings = tracking_settings(tracking_cfg)
-    uri = settings.uri
-    if uri is None:
-        uri = f"sqlite:///{(_launch_dir() / 'outputs' / 'mlflow.db').resolve()}"
-    db = _sqlite_path(uri)
-    if db is not None:
-        db.parent.mkdir(parents=True, exist_ok=True)
-    return uri
 
 
 # --------------------------------------------------------------------------------------------------
@@ -296,8 +191,6 @@ def _git(args: list[str], cwd: Path) -> str | None:
 
 def _source_dirs() -> list[Path]:
     """Where to look for the repository: the tcp package's folder first, then the CWD."""
-    import tcp
-
     dirs = []
     if getattr(tcp, "__file__", None):
         dirs.append(Path(tcp.__file__).resolve().parent)
@@ -378,7 +271,7 @@ def _experiment_id(client, uri: str, name: str) -> str:
 
     experiment = client.get_experiment_by_name(name)
     if experiment is None:
-        db = _sqlite_path(uri)
+        db = sqlite_path(uri)
         location = None
         if db is not None:
             location = (db.resolve().parent / "mlartifacts" / sanitize_key(name).replace("/", "_"))
@@ -439,7 +332,7 @@ def _hydra_sweep_job() -> tuple[Path, str, str] | None:
         return None
     sweep_dir = Path(str(hydra_cfg.sweep.dir))
     if not sweep_dir.is_absolute():  # relative to the launch dir, also under hydra.job.chdir=true
-        sweep_dir = _launch_dir() / sweep_dir
+        sweep_dir = launch_dir() / sweep_dir
     return (
         sweep_dir,
         str(hydra_cfg.job.get("num", "")),
@@ -517,7 +410,7 @@ class JobRun:
             if self._parent_run_id is None:
                 log.warning(
                     "Hydra multirun without a parent run (no %s in %s): add "
-                    "hydra.callbacks.mlflow._target_=tcp.tracking.MlflowSweepCallback to group "
+                    "hydra.callbacks.mlflow._target_=tcp.reporting.tracking.MlflowSweepCallback to group "
                     "the jobs' runs", PARENT_RUN_ID_FILE, sweep_dir,
                 )
             else:
@@ -660,11 +553,11 @@ class JobRun:
     def log_pyfunc_model(self, model_npz: str | os.PathLike, name: str = "model"):
         """Log a ``model.npz`` as the MLflow pyfunc model ``runs:/<run id>/<name>``, which
         ``mlflow models serve`` serves and ``mlflow.pyfunc.load_model`` loads (see
-        :mod:`tcp.serving`). Returns its ``ModelInfo``; None, logging nothing, when tracking is
+        :mod:`tcp.online.serving`). Returns its ``ModelInfo``; None, logging nothing, when tracking is
         disabled."""
         if not self.active:
             return None
-        from tcp.serving import log_pyfunc_model
+        from tcp.online.serving import log_pyfunc_model  # deferred: it imports MLflow's pyfunc flavour and pandas
 
         return log_pyfunc_model(model_npz, run_id=self._run_id, name=name)
 
@@ -698,7 +591,7 @@ class MlflowSweepCallback(Callback):
         hydra:
           callbacks:
             mlflow:
-              _target_: tcp.tracking.MlflowSweepCallback
+              _target_: tcp.reporting.tracking.MlflowSweepCallback
 
     ``on_multirun_start`` creates the parent (tag ``tcp.sweep=true``; params
     ``hydra.overrides.task`` and ``hydra.sweeper.params.*``; provenance tags) with ``MlflowClient``

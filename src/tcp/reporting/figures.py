@@ -23,11 +23,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tcp.data.io import atomic_path
+from tcp.io import atomic_path
 from tcp.data.pairing import WINDOWS, pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import read_run
 from tcp.stages.roi import WheelTrackRoi, wheel_track_x_bounds
+from tcp.cachekey import FIGURE_LIBRARIES, code_key, figure_modules
+from tcp.cachekey import cache_root
+from tcp.data.sources import fingerprint_runs
+from tcp.data.truth import read_truth, roi_ground_truth
 
 CONTACT_SHEET = "contact_sheet.png"
 ACCELERATION_TRACE = "acceleration_trace.png"
@@ -63,7 +67,6 @@ def frame_truth(run: RunLog, roi_stage) -> dict | None:
     """
     if run.truth_dir() is None:
         return None
-    from tcp.sim.truth import read_truth, roi_ground_truth
 
     z_near, z_far = roi_stage.ground_interval(run.calibration)
     gt = roi_ground_truth(read_truth(run.root), run.frame_id, z_near, z_far, wheel_track_x_bounds(run.robot))
@@ -307,7 +310,6 @@ def _true_z(run: RunLog, t):
     """True robot z at times t from the truth's frame poses, extended by odometry outside them; None without truth."""
     if run.truth_dir() is None:
         return None
-    from tcp.sim.truth import read_truth
 
     fr = read_truth(run.root).frames
     ft, fz = np.asarray(fr["t"], float), np.asarray(fr["z_true"], float)
@@ -380,8 +382,6 @@ def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_s
     lane.set_ylim(0, 2.0)
     z = _true_z(run, run.imu_t[keep])
     if z is not None:
-        from tcp.sim.truth import read_truth
-
         ter = read_truth(run.root).terrain
         starts, types = np.asarray(ter["z_start"], float), ter["type"]
         k = np.clip(np.searchsorted(starts, z, side="right") - 1, 0, len(starts) - 1)
@@ -419,7 +419,6 @@ def data_folder(run_paths) -> Path | None:
     """Where figures go "next to the data": the common parent of simulated runs when it is an entry of tcp's
     own simulator cache (``<cache>/sim/<key>``), or None for anything else: a folder of the user's, even one
     of simulated runs with ``truth/``, is never written to."""
-    from tcp.data.sources import cache_root
 
     paths = [Path(p) for p in run_paths]
     parents = {p.resolve().parent for p in paths}
@@ -437,7 +436,6 @@ def data_key(run_paths) -> str:
     bytes of every file under each run's ``truth/`` (the figures' colours and labels)."""
     import hashlib
 
-    from tcp.data.sources import fingerprint_runs
 
     h = hashlib.sha256(fingerprint_runs(run_paths).encode())
     for root in run_paths:
@@ -456,7 +454,6 @@ def figure_code(roi_stage=None) -> str:
     import hashlib
     import json
 
-    from tcp.cachekey import FIGURE_LIBRARIES, code_key, figure_modules
 
     code = code_key(figure_modules(roi_stage), FIGURE_LIBRARIES)
     return hashlib.sha256(json.dumps(code, sort_keys=True).encode()).hexdigest()[:16]
@@ -545,8 +542,6 @@ def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_
     key = f"{cache_key}-{data_key(run_paths)}-{figure_code(roi_stage)}-{window}-{per_type}-{trace_seconds:g}"
     keyed = None
     if cache_key is not None:
-        from tcp.data.sources import cache_root
-
         keyed = cache_root() / "figures" / key
         cached = [keyed / CONTACT_SHEET, keyed / ACCELERATION_TRACE]
         if all(f.is_file() for f in cached):

@@ -8,7 +8,7 @@ Files (world metres, SPEC §1 frame):
   towards +z). ``height`` is the artifact's peak height above the surrounding terrain.
 * ``terrain.csv``: z_start, z_end, type (patches along the path; boundaries are ragged by a few cm).
 * ``frames.csv``: frame_id, t, z_true, x_true, heave, pitch, roll (the true robot origin and body pose
-  at the frame time; pitch / roll as in :func:`tcp.camera.rotation_pitch_roll`).
+  at the frame time; pitch / roll as in :func:`tcp.robot.camera.rotation_pitch_roll`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.data.io import read_csv
+from tcp.io import read_csv
 from tcp.errors import InputError
 
 

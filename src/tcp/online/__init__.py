@@ -1,0 +1,8 @@
+"""Online prediction: a trained model applied to new images (:mod:`tcp.online.predict`, ``tcp predict``),
+costmaps for a planner (:mod:`tcp.online.costmap`) and the MLflow pyfunc served model
+(:mod:`tcp.online.serving`).
+
+May import the model, the data readers, the stages and the registry. Knows MLflow only through the URI
+resolver at the bottom (:mod:`tcp.uri`) and in :mod:`tcp.online.serving`, the served model itself; must
+not import reporting (tracking, figures, compare), the simulator or the experiment.
+"""

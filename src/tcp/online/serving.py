@@ -1,0 +1,434 @@
+"""Serving a trained model over HTTP: an MLflow pyfunc model around :class:`tcp.online.predict.Predictor` (issue 7).
+
+A training run logs its ``model.npz`` as an MLflow *models-from-code* pyfunc model named ``model``
+(:func:`log_pyfunc_model`; ``JobRun.log_pyfunc_model`` in :mod:`tcp.reporting.tracking`), so that::
+
+    MLFLOW_TRACKING_URI=sqlite:///outputs/mlflow.db \\
+        mlflow models serve -m runs:/<run id>/model --env-manager local --host 127.0.0.1 --port 5001
+
+answers prediction requests, and ``mlflow.pyfunc.load_model("runs:/<run id>/model")`` gives the same model
+in-process. The model's code is the three-line file :data:`MODEL_CODE` (it imports :class:`TcpCostModel`
+from the installed tcp and calls ``mlflow.models.set_model``); the fitted model is the artifact ``model``
+(``model.npz``), loaded by :meth:`TcpCostModel.load_context` with :meth:`tcp.online.predict.Predictor.load` -- the
+same stages and the same per-frame code path as ``tcp predict``, so the numbers are the same.
+
+Request (``POST /invocations``, ``Content-Type: application/json``)::
+
+    {"dataframe_split": {"columns": ["image", "frame_id"], "data": [["<base64 JPEG/PNG>", 17], ...]}}
+
+one row per frame: ``image`` the base64-encoded bytes of a JPEG or PNG file taken by the model's camera
+(its calibration's size, checked from the file's header before it is decoded; a ``data:image/...;base64,``
+prefix is accepted), ``frame_id`` optional. The
+answer (``{"predictions": [...]}``) has one record per ROI, left then right for each frame, with the fields
+``tcp predict`` writes: :data:`OUTPUT_COLUMNS` (``row`` is the request row; ``frame_id`` the one sent, or
+null). A request with a row that is not base64, not a decodable image, of the wrong size or whose ROIs
+leave the image is answered 400 with a message naming the row and what was wrong (no traceback); no row of
+it is predicted.
+
+The model runs in the serving environment as is (``--env-manager local``): tcp must be installed there;
+nothing is created or installed and nothing is fetched (set ``MLFLOW_DISABLE_TELEMETRY=true`` to keep MLflow 3
+from sending its usage telemetry, as the tests do).
+Its ``requirements.txt`` names this tcp and MLflow for the record; tcp is not on PyPI, so the
+``virtualenv``/``uv``/``conda`` environment managers cannot rebuild it.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import contextlib
+import os
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+
+import mlflow.pyfunc
+import numpy as np
+import pandas as pd
+
+import tcp
+from tcp.online import predict  # predict.read_model_document looked up at call time (tests spy on it)
+from tcp.errors import FrameError, InputError, TcpError
+
+MODEL_NAME = "model"
+"""Name of the logged model: ``runs:/<run id>/model``."""
+ARTIFACT = "model"
+"""Key of ``model.npz`` in the pyfunc model's artifacts (``context.artifacts``)."""
+IMAGE_COLUMN = "image"
+FRAME_ID_COLUMN = "frame_id"
+OUTPUT_COLUMNS = ("row", "frame_id", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95")
+CODE_FILE = "tcp_cost_model.py"
+MODEL_CODE = '''\
+"""MLflow models-from-code entry point of a tcp traversability-cost model (written by tcp.online.serving)."""
+import mlflow
+
+from tcp.online.serving import TcpCostModel
+
+mlflow.models.set_model(TcpCostModel())
+'''
+
+LEGACY_MODEL_CODES = ('''\
+"""MLflow models-from-code entry point of a tcp traversability-cost model (written by tcp.serving)."""
+import mlflow
+
+from tcp.serving import TcpCostModel
+
+mlflow.models.set_model(TcpCostModel())
+''',)
+"""The code files earlier tcp versions logged, byte for byte: before the package move (tcp < the
+``tcp.online`` layout) the file imported ``tcp.serving.TcpCostModel``, which :mod:`tcp.serving` still
+provides. A model logged with one of them loads and predicts as it did."""
+
+
+# ---- the pyfunc model ------------------------------------------------------------------------------
+
+
+class TcpCostModel(mlflow.pyfunc.PythonModel):
+    """Pyfunc model: a DataFrame of base64 images (column ``image``, optional ``frame_id``) in, one row per ROI out.
+
+    ``load_context`` loads :class:`tcp.online.predict.Predictor` from the artifact ``model`` (``model.npz``).
+    ``predict`` raises ``MlflowException`` (INVALID_PARAMETER_VALUE, HTTP 400 when served) for a bad row.
+    """
+
+    def __init__(self, predictor=None):
+        self.predictor = predictor
+        self._lock = threading.Lock()  # the server predicts on worker threads; a Predictor is not thread-safe
+
+    def load_context(self, context):
+        model_npz = context.artifacts[ARTIFACT]
+        verify_logged_model(model_npz, getattr(context, "model_config", None))
+        self.predictor = load_predictor(model_npz)
+
+    def predict(self, context, model_input: pd.DataFrame, params: dict | None = None) -> pd.DataFrame:
+        from mlflow.exceptions import MlflowException
+
+        if self.predictor is None:
+            raise MlflowException("the tcp model has no predictor: load it with mlflow.pyfunc.load_model")
+        try:
+            with self._lock:
+                return predict_table(self.predictor, model_input)
+        except TcpError as e:
+            raise MlflowException.invalid_parameter_value(str(e)) from None
+
+
+def sha256_file(path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def code_sha256(code: str = MODEL_CODE) -> str:
+    """Hex SHA-256 of a code file's text: by default :data:`MODEL_CODE`, the one this tcp logs with every
+    pyfunc model."""
+    import hashlib
+
+    return hashlib.sha256(code.encode()).hexdigest()
+
+
+def verify_logged_model(model_npz, model_config: dict | None = None) -> None:
+    """Refuse a logged pyfunc model whose code file or ``model.npz`` is not what was logged.
+
+    Called by :meth:`TcpCostModel.load_context`, which MLflow runs *after* it has executed the model's code
+    file: the code file on disk must be byte for byte the :data:`MODEL_CODE` of the installed tcp, or one of the
+    :data:`LEGACY_MODEL_CODES` an earlier tcp logged (a model
+    logged by another tcp, or a code file edited since, is refused; what an edited file did when MLflow ran
+    it cannot be undone here). Where the model records them (``model_config``, written by
+    :func:`log_pyfunc_model`), ``model.npz`` must have the SHA-256 recorded at log time.
+
+    Parameters
+    ----------
+    model_npz : str or Path
+        ``context.artifacts["model"]``: the model file inside the downloaded MLflow model folder.
+    model_config : dict, optional
+        ``context.model_config``.
+
+    Raises
+    ------
+    tcp.errors.InputError
+        One line naming the file, both hashes and what to do.
+    """
+    from mlflow.models import Model
+
+    model_npz = Path(model_npz)
+    folder = next((p for p in model_npz.parents if (p / "MLmodel").is_file()), None)
+    if folder is None:
+        raise InputError(model_npz, "no MLmodel file above the model's artifact: not an MLflow model folder")
+    flavor = Model.load(str(folder)).flavors.get("python_function", {})
+    code = folder / Path(str(flavor.get("model_code_path", CODE_FILE))).name
+    if not code.is_file():
+        raise InputError(code, "the model's code file is missing")
+    have, want = sha256_file(code), code_sha256()
+    config = dict(model_config or {})
+    if have != want and have not in {code_sha256(c) for c in LEGACY_MODEL_CODES}:
+        raise InputError(code, f"the model's code file has SHA-256 {have}, not {want} (the file tcp {tcp.__version__} "
+                               f"logs; the model was logged by tcp {config.get('tcp_version', '?')}); it was edited or "
+                               "logged by another tcp: re-log the model, or predict from its model.npz with `tcp predict`")
+    recorded = config.get("model_sha256")
+    if recorded is not None and sha256_file(model_npz) != recorded:
+        raise InputError(model_npz, f"SHA-256 {sha256_file(model_npz)} differs from {recorded}, recorded when the model "
+                                    "was logged: the file was replaced or damaged in the artifact store")
+
+
+def load_predictor(model_npz):
+    """The :class:`tcp.online.predict.Predictor` of a model file (the pyfunc's ``load_context``)."""
+    return predict.Predictor.load(model_npz)
+
+
+MAX_IMAGE_PIXELS = 40_000_000
+"""The most pixels :func:`decode_image` decodes when it is given no expected size (40 MP: 120 MB as RGB)."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers (not DHT, JPG, DAC)
+_JPEG_STANDALONE = frozenset(range(0xD0, 0xDA)) | {0x01}  # RSTn, SOI, EOI, TEM: no length field
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` that a PNG or JPEG file declares in its header, without decoding it.
+
+    PNG: the IHDR chunk, which must come first. JPEG: the first start-of-frame segment (SOF0..SOF15, not
+    DHT/DAC) before the first scan.
+
+    Parameters
+    ----------
+    data : bytes
+        The start of the file (a PNG's first 24 bytes; a JPEG's segments up to its frame header).
+
+    Returns
+    -------
+    (int, int) or None
+        None when ``data`` is neither a PNG nor a JPEG, or its header is truncated or malformed.
+
+    Examples
+    --------
+    >>> import struct
+    >>> image_size(PNG_SIGNATURE + struct.pack(">I4sII", 13, b"IHDR", 640, 480))
+    (640, 480)
+    >>> image_size(b"GIF89a") is None
+    True
+    """
+    data = bytes(data)
+    if data.startswith(PNG_SIGNATURE):
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if not data.startswith(b"\xff\xd8"):
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _JPEG_STANDALONE:
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if length < 2:
+            return None
+        if marker in _JPEG_SOF:
+            if length < 7 or i + 9 > len(data):
+                return None
+            height = int.from_bytes(data[i + 5:i + 7], "big")
+            width = int.from_bytes(data[i + 7:i + 9], "big")
+            return width, height
+        if marker == 0xDA:  # a scan before any frame header
+            return None
+        i += 2 + length
+    return None
+
+
+def decode_image(value, where="image", expected_size: tuple[int, int] | None = None,
+                 max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """RGB uint8 image from base64 text (or raw bytes) of a JPEG/PNG file; InputError naming ``where`` otherwise.
+
+    The size the file declares (:func:`image_size`) is checked before anything is decoded: against
+    ``expected_size`` ``(width, height)`` when given (the model camera's), else against ``max_pixels``; so a
+    small file claiming a huge image costs nothing.
+    """
+    import cv2
+
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        data = bytes(value)
+    elif isinstance(value, str):
+        text = value.strip()
+        if text.startswith("data:") and "," in text:  # data:image/jpeg;base64,....
+            text = text.split(",", 1)[1]
+        try:
+            data = base64.b64decode(text, validate=True)
+        except (binascii.Error, ValueError) as e:
+            raise InputError(where, f"column {IMAGE_COLUMN!r} is not valid base64 ({e}); expected the base64-encoded "
+                                    "bytes of a JPEG or PNG file") from None
+    else:
+        missing = value is None or (isinstance(value, float) and np.isnan(value))
+        got = "nothing" if missing else f"a {type(value).__name__}"
+        raise InputError(where, f"column {IMAGE_COLUMN!r} holds {got}; expected the base64-encoded bytes of a JPEG or PNG file")
+    size = image_size(data)
+    if size is None:
+        raise InputError(where, f"cannot decode image: column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes "
+                                "that do not start with a JPEG or PNG header")
+    width, height = size
+    if expected_size is not None and (width, height) != tuple(expected_size):
+        raise InputError(where, f"wrong image size: the image is {width} x {height} pixels but this model's camera takes "
+                                f"{expected_size[0]} x {expected_size[1]} images")
+    if width * height > max_pixels or width == 0 or height == 0:
+        raise InputError(where, f"wrong image size: the image is {width} x {height} pixels; at most {max_pixels} "
+                                "pixels (and none empty) are decoded")
+    buf = np.frombuffer(data, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(where, f"cannot decode image: column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes "
+                                "that are not a JPEG or PNG file")
+    if img.shape[:2] != (height, width):
+        raise InputError(where, f"cannot decode image: its header declares {width} x {height} pixels but it decodes to "
+                                f"{img.shape[1]} x {img.shape[0]}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)  # as tcp.data.runlog.read_image
+
+
+def encode_image(path_or_bytes) -> str:
+    """Base64 text of an image file (a path) or of encoded image bytes: the ``image`` value of a request."""
+    data = path_or_bytes if isinstance(path_or_bytes, (bytes, bytearray)) else Path(path_or_bytes).read_bytes()
+    return base64.b64encode(bytes(data)).decode("ascii")
+
+
+def _frame_id(value, where):
+    if value is None or (isinstance(value, float) and np.isnan(value)) or value is pd.NA:
+        return None
+    try:
+        f = float(value)
+        if f.is_integer():
+            return int(f)
+    except (TypeError, ValueError):
+        pass
+    raise InputError(where, f"column {FRAME_ID_COLUMN!r} must be an integer, got {value!r}")
+
+
+def predict_table(predictor, model_input) -> pd.DataFrame:
+    """One row per ROI (:data:`OUTPUT_COLUMNS`) for each image row of ``model_input``.
+
+    ``model_input``: a DataFrame (or a mapping of columns, or a list of records) with column ``image`` and
+    optionally ``frame_id``. Raises InputError (or FrameError) naming the first bad row.
+    """
+    if isinstance(model_input, dict):
+        model_input = pd.DataFrame(model_input)
+    elif isinstance(model_input, list):
+        model_input = pd.DataFrame.from_records(model_input)
+    if not isinstance(model_input, pd.DataFrame):
+        raise InputError("request", f"expected a table with column {IMAGE_COLUMN!r}, got {type(model_input).__name__}")
+    if IMAGE_COLUMN not in model_input.columns:
+        raise InputError("request", f"no column {IMAGE_COLUMN!r} (base64-encoded JPEG/PNG bytes); got columns "
+                                    f"{[str(c) for c in model_input.columns]}")
+    if len(model_input) == 0:
+        raise InputError("request", "no rows; expected one row per image")
+    has_id = FRAME_ID_COLUMN in model_input.columns
+    rows = []
+    for i, rec in enumerate(model_input.to_dict(orient="records")):
+        where = f"request row {i}"
+        fid = _frame_id(rec.get(FRAME_ID_COLUMN), where) if has_id else None
+        if fid is not None:
+            where += f" (frame_id {fid})"
+        cal = predictor.calibration
+        image = decode_image(rec.get(IMAGE_COLUMN), where, expected_size=(cal.width, cal.height))
+        if image.shape[:2] != (cal.height, cal.width):
+            raise InputError(where, f"wrong image size: the image is {image.shape[1]} x {image.shape[0]} pixels but this "
+                                    f"model's camera takes {cal.width} x {cal.height} images")
+        try:
+            frame = predictor(image, frame_id=fid, source=where)
+        except FrameError as e:  # "frame <where>: roi_outside_image (...)"
+            raise InputError(where, str(e).split(": ", 1)[-1]) from None
+        for r in frame.rows():
+            rows.append({"row": i, "frame_id": fid, **{k: r[k] for k in OUTPUT_COLUMNS[2:]}})
+    out = pd.DataFrame(rows, columns=list(OUTPUT_COLUMNS))
+    out["frame_id"] = out["frame_id"].astype(object).where(out["frame_id"].notna(), None)
+    return out
+
+
+# ---- logging ---------------------------------------------------------------------------------------
+
+
+def signature():
+    """Input: ``image`` (string, base64), optional ``frame_id`` (long). Output: :data:`OUTPUT_COLUMNS`."""
+    from mlflow.models import ModelSignature
+    from mlflow.types import ColSpec, Schema
+
+    inputs = Schema([ColSpec("string", IMAGE_COLUMN), ColSpec("long", FRAME_ID_COLUMN, required=False)])
+    types = {"row": "long", "frame_id": "long", "side": "string", "non_uniform": "boolean"}
+    outputs = Schema([ColSpec(types.get(c, "double"), c, required=c != "frame_id") for c in OUTPUT_COLUMNS])
+    return ModelSignature(inputs=inputs, outputs=outputs)
+
+
+def pip_requirements() -> list[str]:
+    """What the model needs, for the record: this tcp (with its own dependencies) and MLflow."""
+    import mlflow
+
+    return [f"tcp=={tcp.__version__}", f"mlflow=={mlflow.__version__}"]
+
+
+@contextlib.contextmanager
+def _no_uv_project():
+    """MLflow copies a uv project of the CWD (uv.lock, pyproject.toml) into the model unless told not to;
+    and it draws a download progress bar on stderr while logging, which a training log does not need."""
+    keys = ("MLFLOW_UV_AUTO_DETECT", "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR")
+    old = {k: os.environ.get(k) for k in keys}
+    for k in keys:
+        if old[k] is None:
+            os.environ[k] = "false"
+    try:
+        yield
+    finally:
+        for k in keys:
+            if old[k] is None:
+                os.environ.pop(k, None)
+
+
+def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAME):
+    """Log ``model.npz`` as the pyfunc model ``runs:/<run id>/<name>`` (models from code).
+
+    Parameters
+    ----------
+    model_npz : str or Path
+        The model file ``tcp train`` writes (checked to be one before anything is logged).
+    run_id : str, optional
+        The run to log into; default the active MLflow run.
+    name : str
+        The model's name in the run (``runs:/<run id>/<name>``).
+
+    Returns
+    -------
+    mlflow.models.model.ModelInfo
+
+    Raises
+    ------
+    InputError
+        ``model_npz`` is not a tcp model file.
+    RuntimeError
+        No run given and none active.
+    """
+    import mlflow
+    from mlflow.models import Model
+
+    path = Path(model_npz).resolve()
+    if not path.is_file():
+        raise InputError(path, "no such model file")
+    predict.read_model_document(path)
+    if run_id is None:
+        active = mlflow.active_run()
+        if active is None:
+            raise RuntimeError("log_pyfunc_model: no active MLflow run; start one or pass run_id")
+        run_id = active.info.run_id
+    with tempfile.TemporaryDirectory(prefix="tcp-pyfunc-") as tmp, _no_uv_project(), warnings.catch_warnings():
+        # a frame is ~1 MB of base64: no input example is stored, the signature says what the model takes
+        warnings.filterwarnings("ignore", message=".*input example was not provided.*")
+        code = Path(tmp) / CODE_FILE
+        code.write_text(MODEL_CODE)
+        # mlflow.pyfunc.log_model without its run_id limitation: the same call it makes
+        config = {"tcp_version": tcp.__version__, "code_sha256": code_sha256(), "model_sha256": sha256_file(path)}
+        return Model.log(artifact_path=None, name=name, flavor=mlflow.pyfunc, run_id=run_id, python_model=str(code),
+                         artifacts={ARTIFACT: str(path)}, model_config=config, signature=signature(),
+                         pip_requirements=pip_requirements(), flavor_name="pyfunc.ModelFromCode")

@@ -1,0 +1,105 @@
+"""The simulator as a data source: ``data.source=sim`` (entry point ``sim`` of group
+``tcp.data_sources``, :data:`SIM`). A config (``data.preset`` with ``data.sim`` overrides) is simulated
+once into the user's cache (:func:`tcp.cachekey.cache_root`), keyed by the config, the robot and the
+simulator's code, and then reused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from tcp.cachekey import SIM_LIBRARIES, SIM_MODULES, cache_root, code_key
+from tcp.errors import ConfigError
+from tcp.io import file_lock, private_name
+from tcp.parallel import worker_allowance
+from tcp.robot.geometry import RobotGeometry
+from tcp.sim.config import SIM_VERSION, SimConfig, field_value, sim_small_config
+from tcp.sim.simulate import simulate_dataset
+
+
+def sim_config(data_cfg):
+    """SimConfig from ``data.preset`` (default | small) with ``data.sim`` overrides; a typo lists the fields.
+
+    ``data_cfg`` is a plain mapping (``OmegaConf.to_container(cfg.data, resolve=True)``). Each override is
+    checked against its field's type (:func:`tcp.sim.config.field_value`: ``data.sim.<key>=<value>: expected
+    ...``); ranges are :meth:`SimConfig.validate`'s (``validate("data.sim")`` names the same keys).
+    """
+    presets = {"default": SimConfig, "small": sim_small_config}
+    preset = data_cfg.get("preset", "default")
+    if preset not in presets:
+        raise ConfigError(f"data.preset={preset!r} is unknown; allowed: {sorted(presets)}")
+    base = presets[preset]()
+    overrides = dict(data_cfg.get("sim") or {})
+    fields = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ConfigError(f"data.sim has unknown field(s) {unknown}; SimConfig fields are {sorted(fields)}")
+    return dataclasses.replace(base, **{k: field_value(k, v, "data.sim") for k, v in overrides.items()})
+
+
+def sim_cache_key(cfg, robot=None) -> str:
+    """Key of a simulated data set: the simulator config, the robot, and the simulator's code
+    (:data:`tcp.cachekey.SIM_MODULES` and the libraries it renders with)."""
+    robot = robot or RobotGeometry()
+    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **dataclasses.asdict(cfg),
+                       "code": code_key(SIM_MODULES, SIM_LIBRARIES)}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
+    """The run logs of a simulator config and robot geometry, simulated once and then reused from the cache.
+
+    The cache entry appears complete or not at all; processes that need it at the same time wait on its
+    file lock (:func:`tcp.io.file_lock`) while one of them simulates.
+    """
+    root = cache_root() / "sim" / sim_cache_key(cfg, robot)
+    if not (root / "COMPLETE").is_file():
+        with file_lock(root):  # concurrent jobs (a parallel sweep) wait here for one simulation
+            if not (root / "COMPLETE").is_file():  # else another process completed it while this one waited
+                _simulate_into(root, cfg, robot, progress)
+    return sorted(p for p in root.iterdir() if (p / "run.yaml").is_file())
+
+
+def _simulate_into(root: Path, cfg, robot, progress) -> None:
+    """Simulate into a folder private to this process, then rename it to ``root`` complete (``COMPLETE``
+    written last). Called with ``root``'s lock held, so every other build folder of ``root`` (named by
+    :func:`tcp.io.private_name`, or ``<key>.building`` by earlier versions) was left by a build that
+    died: they are removed, and so is a ``root`` without ``COMPLETE``."""
+    for stale in [root.with_name(root.name + ".building"), *root.parent.glob(f".{root.name}.*.partial")]:
+        if stale.is_dir():
+            shutil.rmtree(stale)
+    partial = private_name(root)
+    partial.mkdir(parents=True)
+    try:
+        simulate_dataset(cfg, partial, progress=progress, robot=robot, workers=worker_allowance())
+        (partial / "sim_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
+        (partial / "COMPLETE").write_text("ok\n")
+        if root.exists():
+            shutil.rmtree(root)
+        partial.rename(root)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+
+
+@dataclass(frozen=True)
+class SimSource:
+    """``data.source=sim``: the run logs of ``data.preset`` with ``data.sim`` overrides, driven by the
+    ``robot`` group's platform (a :class:`tcp.data.sources.DataSource`)."""
+
+    keys: tuple = ("preset", "sim")
+
+    def check(self, data_cfg: dict, robot_cfg: dict | None = None) -> None:
+        sim_config(data_cfg).validate("data.sim")
+
+    def runs(self, data_cfg: dict, robot_cfg: dict | None = None, progress: bool = True) -> list[Path]:
+        robot = RobotGeometry.from_dict(dict(robot_cfg), source="config group 'robot'") if robot_cfg else None
+        return simulated_runs(sim_config(data_cfg), robot=robot, progress=progress)
+
+
+SIM = SimSource()

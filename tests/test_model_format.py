@@ -97,3 +97,44 @@ def test_a_format_version_of_non_ascii_digits_is_not_a_tcp_model(number, tmp_pat
                                              rf"\(this tcp .* reads {FORMAT}\)") as e:
             load(bad)
         assert str(e.value).startswith(str(bad)) and "\n" not in str(e.value)
+
+
+LOGGED = Path(__file__).parent / "fixtures" / "logged_models" / "pre-package-move"
+
+
+def test_a_pyfunc_model_logged_before_the_package_move_loads_and_predicts_as_it_did():
+    """An MLflow pyfunc model logged by the tcp of before the package move (commit 2820f5d, written by
+    ``tests/fixtures/make_logged_model.py``): its code file imports ``tcp.serving.TcpCostModel`` and it
+    serves the predictor fixture, so it must give that fixture's numbers through the old path."""
+    import cv2
+    import mlflow
+    import pandas as pd
+
+    from tcp.online.serving import CODE_FILE, LEGACY_MODEL_CODES, MODEL_CODE, encode_image
+
+    code = (LOGGED / CODE_FILE).read_text()
+    assert code in LEGACY_MODEL_CODES and code != MODEL_CODE and "from tcp.serving import TcpCostModel" in code
+    (npz,) = PREDICTOR
+    expected = json.loads(npz.with_suffix(".json").read_text())
+    ok, png = cv2.imencode(".png", cv2.cvtColor(make_models.synthetic_image(), cv2.COLOR_RGB2BGR))
+    assert ok
+    out = mlflow.pyfunc.load_model(str(LOGGED)).predict(pd.DataFrame({"image": [encode_image(png.tobytes())]}))
+    assert list(out["side"]) == ["left", "right"]
+    np.testing.assert_array_equal(out["non_uniform"].to_numpy(), expected["non_uniform"])
+    for f in ("mean", "std", "std_f", "q05", "q95"):
+        np.testing.assert_allclose(out[f].to_numpy(float), expected[f], rtol=1e-10, atol=1e-12, err_msg=f)
+
+
+def test_an_edited_legacy_code_file_is_still_refused(tmp_path):
+    """Accepting the old code file is byte for byte: one changed character is refused, as before."""
+    import shutil
+
+    import mlflow
+
+    from tcp.online.serving import CODE_FILE
+
+    folder = tmp_path / "model"
+    shutil.copytree(LOGGED, folder)
+    (folder / CODE_FILE).write_text((folder / CODE_FILE).read_text().replace("tcp traversability", "tcp  traversability"))
+    with pytest.raises(InputError, match="code file has SHA-256"):
+        mlflow.pyfunc.load_model(str(folder))

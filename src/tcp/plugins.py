@@ -1,7 +1,8 @@
-"""Stage discovery: entry points of group ``tcp.stages`` -> Hydra's ConfigStore.
+"""The stage registry: stage kinds, discovery of the ``tcp.stages`` entry points, and what may be built.
 
-Every stage, built-in or third-party, is declared by a distribution's entry point in the group
-``tcp.stages``; the entry point names a function returning a list of :class:`tcp.stages.StageSpec`.
+:data:`KINDS` and :class:`StageSpec` (re-exported by :mod:`tcp.stages`, where plugins import them) are
+defined here. Every stage, built-in or third-party, is declared by a distribution's entry point in the
+group ``tcp.stages``; the entry point names a function returning a list of :class:`StageSpec`.
 :func:`register_stages` stores each spec's structured config in Hydra's ConfigStore under its kind's
 group (``descriptor/sfta``), refusing a duplicate ``kind/name`` (ConfigStore itself would silently
 overwrite it) and refusing a YAML file in ``conf/`` that would shadow a registered stage.
@@ -10,6 +11,8 @@ overwrite it) and refusing a YAML file in ``conf/`` that would shadow a register
 :func:`check_stage_node` lets through: a registered stage's ``_target_`` with its config's own options, at
 every depth, and none of Hydra's special keys (:data:`HYDRA_SPECIAL_KEYS`). A model file, a run's saved
 config or a tracking server's artifact therefore never chooses the code that runs.
+
+This module imports nothing of tcp but :mod:`tcp.errors` (and :mod:`tcp.schema` when registering).
 """
 
 from __future__ import annotations
@@ -19,9 +22,49 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from tcp.errors import ConfigError
-from tcp.stages import KINDS, StageSpec
 
 GROUP = "tcp.stages"
+
+# kind -> Hydra config group
+KINDS: dict[str, str] = {
+    "tnud": "tnud",
+    "roi": "roi",
+    "descriptor": "descriptor",
+    "motion": "motion",
+    "regressor": "regressor",
+    "kernel": "regressor/kernel",
+}
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """What a plugin declares for one stage.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`KINDS`.
+    name : str
+        The option name in its Hydra group (``descriptor=<name>``).
+    config : type
+        A dataclass: the stage's structured config. Its ``_target_`` field names the class or function
+        that builds the stage from the other fields. Defaults live here, beside the code.
+    description : str
+        One line shown by ``tcp plugins``.
+    """
+
+    kind: str
+    name: str
+    config: type
+    description: str = ""
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"stage kind {self.kind!r} is unknown; allowed kinds: {sorted(KINDS)}")
+        if not self.name or not self.name.replace("_", "").replace("-", "").isalnum():
+            raise ValueError(f"stage name {self.name!r} must be a non-empty identifier (letters, digits, _ or -)")
+        if "_target_" not in getattr(self.config, "__dataclass_fields__", {}):
+            raise ValueError(f"stage {self.kind}/{self.name}: config {self.config!r} must be a dataclass with a _target_ field")
 
 
 @dataclass(frozen=True)

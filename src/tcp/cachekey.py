@@ -50,8 +50,9 @@ FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
-FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.model:_encode", "tcp.model:_decode",
-               "tcp.model:_ARRAY_TAG", "tcp.model:_META_KEY")
+FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
+               "tcp.gp.predictive", "tcp.gp.exact", "tcp.gp.svgp", "tcp.plugins", "tcp.model:_encode",
+               "tcp.model:_decode", "tcp.model:_ARRAY_TAG", "tcp.model:_META_KEY")
 """What a cached fit depends on: the regressors and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 

@@ -31,7 +31,8 @@ import numpy as np
 import tcp
 from tcp import plugins
 from tcp.errors import ConfigError, InputError
-from tcp.stages.regressor import Prediction, resolve_class
+from tcp.gp.predictive import Prediction
+from tcp.plugins import resolve_class
 
 CLASSES = ("uniform", "non_uniform")
 """Class names, indexed by the TNUD label (0 = uniform, 1 = non-uniform)."""
@@ -527,6 +528,7 @@ def check_regressor_entry(entry, source, where: str, stages=None) -> None:
         if kind == "kernel" and dotted is None and config is None:
             continue
         configs = plugins.registered_configs(kind, stages)
+        dotted = plugins.current_target(dotted, configs)  # a class that moved (plugins.LEGACY_TARGETS): its name now
         if not isinstance(dotted, str) or dotted not in configs:
             raise ConfigError(f"{source}: {path}: class {dotted!r} is not a registered {kind} stage; "
                               f"registered: {sorted(configs)}")

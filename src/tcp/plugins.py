@@ -1,4 +1,4 @@
-"""The stage registry: stage kinds, discovery of the ``tcp.stages`` entry points, and what may be built.
+"""The stage registry: stage kinds, discovery of the ``tcp.stages`` entry points, and what may be imported.
 
 :data:`KINDS` and :class:`StageSpec` (re-exported by :mod:`tcp.stages`, where plugins import them) are
 defined here. Every stage, built-in or third-party, is declared by a distribution's entry point in the
@@ -10,13 +10,22 @@ overwrite it) and refusing a YAML file in ``conf/`` that would shadow a register
 :func:`instantiate` is the only call site of ``hydra.utils.instantiate`` in tcp, and it builds only what
 :func:`check_stage_node` lets through: a registered stage's ``_target_`` with its config's own options, at
 every depth, and none of Hydra's special keys (:data:`HYDRA_SPECIAL_KEYS`). A model file, a run's saved
-config or a tracking server's artifact therefore never chooses the code that runs.
+config or a tracking server's artifact therefore never chooses the code that runs. :func:`resolve_class`
+imports a class named by a saved state (a model file's regressor and kernel) only when it is a registered
+stage's ``_target_``.
+
+Names that moved: a model or fit-cache entry written by an earlier tcp names the ``_target_`` a class had
+then (``tcp.stages.regressor.RbfKernel``). :data:`LEGACY_TARGETS` maps each such name, explicitly, to the
+class's current target; :func:`check_stage_node`, :func:`instantiate` and :func:`resolve_class` map a
+legacy name before their check, so the node checked and built carries the current name. Nothing else is
+accepted: a name neither registered nor in the table is refused as before.
 
 This module imports nothing of tcp but :mod:`tcp.errors` (and :mod:`tcp.schema` when registering).
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -108,9 +117,9 @@ def register_stages(conf_dir: Path | None = None) -> list[RegisteredStage]:
     """Discover stages and store their configs in Hydra's ConfigStore, with the other groups' schemas
     (:func:`tcp.schema.store_schemas`, which ``conf/`` extends); idempotent."""
     global _registered
-    from hydra.core.config_store import ConfigStore
+    from hydra.core.config_store import ConfigStore  # deferred: Hydra is heavy to import
 
-    from tcp.schema import store_schemas
+    from tcp.schema import store_schemas  # deferred: it imports OmegaConf, which `import tcp.stages` must not pull in
 
     stages = discover_stages()
     if conf_dir is not None:
@@ -198,12 +207,24 @@ def check_stage_node(kind: str, node, source, stages: list[RegisteredStage] | No
     where : str, optional
         The node's path in its document (default ``kind``), e.g. ``meta.stages.descriptor``.
 
+    Returns
+    -------
+    dict
+        The checked node as a plain container, a legacy ``_target_`` (:data:`LEGACY_TARGETS`) replaced by
+        its current name.
+
     Raises
     ------
     ConfigError
         One line: ``<source>: <where>: <what was refused>; <what is allowed>``.
     """
-    from omegaconf import DictConfig, ListConfig, OmegaConf
+    return _checked(kind, node, source, stages, where)[1]
+
+
+def _checked(kind, node, source, stages, where):
+    """:func:`check_stage_node`: ``(plain, current)``, the node as a plain container and that container with
+    its legacy targets mapped (:func:`_with_current_targets`; ``plain`` itself where it names none)."""
+    from omegaconf import DictConfig, ListConfig, OmegaConf  # deferred: OmegaConf is heavy to import
 
     if isinstance(node, (DictConfig, ListConfig)):  # a composed config: its own interpolations are resolved first
         try:
@@ -211,7 +232,32 @@ def check_stage_node(kind: str, node, source, stages: list[RegisteredStage] | No
         except Exception as e:  # an interpolation that does not resolve, a missing value
             raise ConfigError(f"{source}: {where or kind}: {type(e).__name__}: {e}".splitlines()[0]) from None
     stages = discover_stages() if stages is None else stages
-    _check_node(kind, node, str(source), where or kind, stages)
+    current = _with_current_targets(kind, node, stages)
+    _check_node(kind, current, str(source), where or kind, stages)
+    return node, current
+
+
+def _with_current_targets(kind, node, stages):
+    """``node`` with the legacy ``_target_`` of each stage node in it (its own, and that of an option that is
+    a stage node itself: :func:`nested_kind`, e.g. ``regressor.kernel``) replaced by the current one
+    (:func:`current_target` against that kind's registered stages). A copy where anything was replaced (the
+    caller's node is left as it is), else ``node`` itself. Nothing else is touched: a ``_target_`` anywhere
+    else stays, to be refused."""
+    if not isinstance(node, dict) or kind not in KINDS:
+        return node
+    out = node
+    target = node.get("_target_")
+    current = current_target(target, registered_configs(kind, stages))
+    if current != target:
+        out = {**node, "_target_": current}
+    for key, value in node.items():
+        sub = nested_kind(kind, key) if key != "_target_" else None
+        if sub is not None and value is not None:
+            new = _with_current_targets(sub, value, stages)
+            if new is not value:
+                out = dict(node) if out is node else out
+                out[key] = new
+    return out
 
 
 def _check_node(kind, node, source, where, stages):
@@ -275,14 +321,15 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
 
     The node is first checked by :func:`check_stage_node` against ``kind`` (default: the kind whose
     registered stages include its ``_target_``): only a registered stage is built, with known options, no
-    Hydra special keys at any depth. Nothing is imported before that check.
+    Hydra special keys at any depth. Nothing is imported before that check. A node naming a legacy target
+    (:data:`LEGACY_TARGETS`) is built from the checked node, which names the current one.
 
     Raises
     ------
     ConfigError
         The node is refused (naming ``source``), or the stage's constructor failed.
     """
-    from hydra.utils import instantiate as _instantiate
+    from hydra.utils import instantiate as _instantiate  # deferred: Hydra is heavy to import
 
     if node is None:
         raise ConfigError("cannot build a stage from an empty config node")
@@ -291,16 +338,84 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
     target = node.get("_target_")
     stages = discover_stages()
     if kind is None:
-        kind = next((k for k in KINDS if isinstance(target, str) and target in registered_configs(k, stages)), None)
+        current = current_target(target)
+        kind = next((k for k in KINDS if isinstance(current, str) and current in registered_configs(k, stages)), None)
         if kind is None:
             module = str(target).rpartition(".")[0]
             raise ConfigError(f"could not build stage {target}: it is not the _target_ of any registered stage; is the "
                               f"plugin that provides module {module!r} installed? (`tcp plugins` lists the registered stages)")
-    check_stage_node(kind, node, source, stages)
+    plain, current = _checked(kind, node, source, stages, None)
+    if current is not plain:  # it named a legacy target: build the checked node, which names the current one
+        node, target = current, current["_target_"]
     try:
         return _instantiate(node, **kwargs)
     except Exception as e:
         raise ConfigError(f"could not build stage {target}: {e}") from e
+
+
+# ---- classes named by a saved state ---------------------------------------------------------------
+
+LEGACY_TARGETS: dict[str, str] = {
+    "tcp.stages.regressor.ExactGPRegressor": "tcp.gp.exact.ExactGPRegressor",
+    "tcp.stages.regressor.SvgpRegressor": "tcp.gp.svgp.SvgpRegressor",
+    "tcp.stages.regressor.RbfKernel": "tcp.gp.kernels.RbfKernel",
+    "tcp.stages.regressor.Matern12Kernel": "tcp.gp.kernels.Matern12Kernel",
+    "tcp.stages.regressor.Matern32Kernel": "tcp.gp.kernels.Matern32Kernel",
+    "tcp.stages.regressor.Matern52Kernel": "tcp.gp.kernels.Matern52Kernel",
+    "tcp.stages.regressor.RationalQuadraticKernel": "tcp.gp.kernels.RationalQuadraticKernel",
+}
+"""Old ``_target_`` -> current ``_target_`` of every tcp stage whose class moved: the GP regressors and
+kernels, registered as ``tcp.stages.regressor.<Name>`` until they moved to :mod:`tcp.gp`. Model files,
+fit-cache entries and saved run configs written before name the old targets (the stage node's
+``_target_``, the regressor entry's ``class``, ``state["kernel"]["class"]``). Only these names are mapped;
+the old paths still import the same class objects (:mod:`tcp.stages.regressor` re-exports them)."""
+
+
+def current_target(dotted, registered=None):
+    """The current ``_target_`` for a legacy one (:data:`LEGACY_TARGETS`), else ``dotted`` itself (any value:
+    the check that follows refuses what is not a registered target). With ``registered`` (the targets of the
+    kind being checked), a legacy name is mapped only when its current target is one of them, so that a
+    refused name is refused under the name it was given."""
+    if not isinstance(dotted, str) or dotted not in LEGACY_TARGETS:
+        return dotted
+    current = LEGACY_TARGETS[dotted]
+    return current if registered is None or current in registered else dotted
+
+
+def registered_targets(kind: str) -> set[str]:
+    """The ``_target_`` of every registered stage of ``kind``: those of the installed ``tcp.stages`` entry
+    points (tcp's own stages are declared through the same group).
+
+    Raises
+    ------
+    tcp.errors.ConfigError
+        An entry point fails to load (naming it and its distribution): a broken plugin is reported, not
+        skipped.
+    """
+    return set(registered_configs(kind))
+
+
+def resolve_class(dotted: str, kind: str, required: str):
+    """Import the class named ``package.module.Name`` read from a saved state, after checking it.
+
+    Only the ``_target_`` of a registered stage of ``kind`` is imported (:func:`registered_targets`; not
+    any name under ``tcp.``): a state file must not make us import or call anything else. A legacy name
+    (:data:`LEGACY_TARGETS`) is mapped to its current target before that check, and the current one is
+    imported. The class must have the attribute ``required``.
+    """
+    dotted = str(dotted)
+    allowed = registered_targets(kind)
+    current = current_target(dotted, allowed)
+    module, _, attr = current.rpartition(".")
+    if current not in allowed:
+        raise ValueError(f"{kind} class {dotted!r} is not a registered {kind} stage; registered: {sorted(allowed)}")
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"cannot import {kind} class {dotted!r}: {e}") from None
+    if not callable(getattr(obj, required, None)):
+        raise ValueError(f"{kind} class {dotted!r} has no {required}()")
+    return obj
 
 
 def format_stage_table(stages: list[RegisteredStage]) -> str:

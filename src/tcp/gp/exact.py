@@ -1,0 +1,691 @@
+"""The exact GP regressor (SPEC §7, thesis eq. 3.18-3.27): :class:`ExactGPRegressor` and its config.
+
+The fit maximises the exact log marginal likelihood by L-BFGS-B with an analytic gradient
+(:class:`_GaussianLML` on a GPyTorch kernel matrix, or :class:`_IsotropicLML` on fixed training
+distances for an isotropic kernel with a formula); :func:`optimiser_status` reports how the optimiser
+ended. The posterior is cached once (``alpha``, ``L^{-1}``, :mod:`tcp.gp.linalg`) and predictions are
+triangular products. The stage contract is :class:`tcp.stages.regressor.Regressor`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from contextlib import ExitStack
+from dataclasses import dataclass
+from typing import Any
+
+import gpytorch
+import numpy as np
+import torch
+
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _kernel_info, _sq_dist, _start_hypers
+from tcp.gp.linalg import (
+    _cholesky_in_place,
+    _cholesky_solve_vector,
+    _inverse_from_cholesky,
+    _inverse_lower,
+    _lower_times,
+    _sum_symmetric_product,
+    _symmetric_from_triangle,
+    cholesky_with_jitter,
+)
+from tcp.gp.predictive import (
+    _PREDICT_CHUNK,
+    TARGET_TRANSFORMS,
+    Prediction,
+    _check_X,
+    _check_y,
+    predictive_distribution,
+    transform_target,
+)
+from tcp.plugins import resolve_class
+
+
+class _GPModel(gpytorch.models.ExactGP):
+    """Zero-mean exact GP: the targets are standardised on the training set, so their mean is 0 by
+    construction (and the thesis's eq. 3.26 is the zero-mean posterior); a ConstantMean would add a
+    hyperparameter that the standardisation has already fixed."""
+
+    def __init__(self, train_x, train_y, likelihood, covar_module):
+        super().__init__(train_x, train_y, likelihood)
+        self.mean_module = gpytorch.means.ZeroMean()
+        self.covar_module = covar_module
+
+    def forward(self, x):
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+class _GaussianLML(torch.autograd.Function):
+    """Exact log marginal likelihood ``log N(y | 0, K + s I)`` by Cholesky, with the analytic gradient
+    ``dL/dK = (alpha alpha^T - (K + s I)^{-1}) / 2`` (Rasmussen & Williams eq. 5.9) and
+    ``dL/ds = tr(dL/dK)``.
+
+    Autograd through ``torch.linalg.cholesky`` costs about ten Cholesky factorisations; this costs the
+    factorisation and one inverse from the factor (LAPACK potri, :func:`~tcp.gp.linalg._inverse_from_cholesky`;
+    measured 2x faster than two triangular solves against the identity at n = 2300). The kernel's own
+    graph (O(n^2)) is left to autograd.
+    """
+
+    @staticmethod
+    def forward(ctx, K, noise, y):
+        Kn = K.clone()
+        Kn.diagonal().add_(noise)
+        L, info = torch.linalg.cholesky_ex(Kn)
+        del Kn
+        if int(info) != 0:
+            ctx.failed = True
+            return K.new_tensor(-math.inf)
+        ctx.failed = False
+        alpha = torch.cholesky_solve(y.unsqueeze(-1), L).squeeze(-1)
+        n = y.shape[0]
+        lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
+        ctx.save_for_backward(L, alpha)
+        return lml
+
+    @staticmethod
+    def backward(ctx, grad):
+        if ctx.failed:
+            raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
+        L, alpha = ctx.saved_tensors
+        G = _symmetric_from_triangle(_inverse_from_cholesky(L))
+        G.neg_()
+        G.addr_(alpha, alpha)
+        G.mul_(0.5 * grad)
+        return G, G.diagonal().sum(), None
+
+
+def _buffer(distances: dict, name: str) -> torch.Tensor:
+    """An n x n float64 work buffer named ``name``, kept in the fit's ``distances`` dict (created on first
+    use, the shape of ``distances["d2"]``)."""
+    work = distances.setdefault("work", {})
+    if name not in work:
+        work[name] = torch.empty_like(distances["d2"])
+    return work[name]
+
+
+class _IsotropicLML(torch.autograd.Function):
+    """Exact LML of an isotropic kernel whose matrix is ``sigma^2 rho(d / lambda) + sigma_n^2 I`` for
+    fixed training distances ``d`` (:meth:`~tcp.gp.kernels.ScaledKernel.train_distances`), with the analytic gradient
+    in ``sigma^2``, ``lambda``, ``sigma_n^2`` and the shape parameters:
+    ``dL/dtheta = (alpha^T (dK/dtheta) alpha - sum(K^{-1} * dK/dtheta)) / 2`` (R&W eq. 5.9), each a
+    matrix-vector product and one dot product over the n^2 entries; ``dK/dtheta`` comes from the
+    kernel's :meth:`~tcp.gp.kernels.ScaledKernel.formula_grad`. Replaces GPyTorch recomputing the distances and
+    autograd through the kernel graph (three times the elementwise passes) at every L-BFGS evaluation.
+    Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones."""
+
+    @staticmethod
+    def forward(ctx, kernel, distances, y, shape_names, outputscale, lengthscale, noise, *shape):
+        s, ell, sn = float(outputscale), float(lengthscale), float(noise)
+        sh = {k: float(v) for k, v in zip(shape_names, shape)}
+        # r2, r and K in buffers kept across the fit's evaluations (each backward runs before the next
+        # forward): a fresh n x n tensor per evaluation costs its allocation and page faults each time
+        r2 = torch.mul(distances["d2"], 1.0 / (ell * ell), out=_buffer(distances, "r2"))
+        r = torch.mul(distances["d"], 1.0 / ell, out=_buffer(distances, "r")) if kernel.uses_r else None
+        rho = kernel.formula(r2, r, **sh)
+        K = torch.mul(rho, s, out=_buffer(distances, "K"))
+        K.diagonal().add_(sn)
+        L, ok = _cholesky_in_place(K)
+        del K
+        ctx.meta = (kernel, shape_names, s, ell, sh)
+        if not ok:
+            ctx.failed = True
+            return y.new_tensor(-math.inf)
+        ctx.failed = False
+        alpha = _cholesky_solve_vector(L, y)
+        n = y.shape[0]
+        lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
+        ctx.save_for_backward(L, alpha, rho, r2, r if r is not None else torch.empty(0))
+        return lml
+
+    @staticmethod
+    def backward(ctx, grad):
+        if ctx.failed:
+            raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
+        kernel, shape_names, s, ell, sh = ctx.meta
+        L, alpha, rho, r2, r = ctx.saved_tensors
+        Kinv_tri = _inverse_from_cholesky(L)  # one triangle of K^{-1}
+
+        def contract(X):  # sum(G * X), G = (alpha alpha^T - K^{-1}) / 2, X symmetric
+            return 0.5 * (torch.dot(alpha, X @ alpha) - _sum_symmetric_product(Kinv_tri, X))
+
+        d_rho = kernel.formula_grad(r2, r if kernel.uses_r else None, rho, **sh)
+        g_s = contract(rho)
+        g_ell = s * contract(d_rho["log_lengthscale"]) / ell
+        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(Kinv_tri).sum())
+        g_shape = [grad * s * contract(d_rho[k]) for k in shape_names]
+        return (None, None, None, None, grad * g_s, grad * g_ell, grad * g_noise, *g_shape)
+
+
+def projected_gradient_norm(x, g, bounds=None) -> float:
+    """Infinity norm of the projected gradient, the quantity L-BFGS-B compares with its ``pgtol``.
+
+    A component whose variable sits at a bound and whose descent direction leaves the box is clipped
+    to the distance to that bound (Byrd, Lu, Nocedal & Zhu 1995; ``projgr`` of the Fortran code): with
+    no bound active the projected gradient is the gradient.
+
+    Parameters
+    ----------
+    x, g : (p,) array_like of float
+        The point and the gradient of the minimised function there.
+    bounds : sequence of (low, high), optional
+        Per variable; ``None`` (or an infinite value) for an open side.
+
+    Returns
+    -------
+    float
+    """
+    x = np.asarray(x, dtype=np.float64).reshape(-1)
+    pg = np.asarray(g, dtype=np.float64).reshape(-1).copy()
+    if x.shape != pg.shape:
+        raise ValueError(f"x and g must have the same length, got {x.shape[0]} and {pg.shape[0]}")
+    if bounds is not None:
+        for i, (low, high) in enumerate(bounds):
+            if pg[i] < 0 and high is not None and np.isfinite(high):
+                pg[i] = max(x[i] - high, pg[i])
+            elif pg[i] > 0 and low is not None and np.isfinite(low):
+                pg[i] = min(x[i] - low, pg[i])
+    return float(np.abs(pg).max()) if pg.size else 0.0
+
+
+def optimiser_status(res, pgtol: float, bounds=None) -> dict:
+    """What a SciPy L-BFGS-B result says about its end, as scalars to log.
+
+    L-BFGS-B often stops with ``ABNORMAL_TERMINATION_IN_LNSRCH`` at the optimum itself (the line search
+    cannot improve on a point whose gradient is at rounding level), so ``converged`` is ``success`` *or*
+    a projected gradient within ``pgtol``; an iteration or evaluation limit, or a failed line search away
+    from a stationary point, gives ``converged=False``.
+
+    Returns
+    -------
+    dict
+        converged (bool), optimizer_success (bool), optimizer_status (int, SciPy's code),
+        optimizer_message (str), projected_gradient (float, infinity norm, at ``res.x``), pgtol (float).
+    """
+    message = res.message.decode() if isinstance(res.message, bytes) else str(res.message)
+    jac = getattr(res, "jac", None)
+    pg = projected_gradient_norm(res.x, jac, bounds) if jac is not None else float("nan")
+    success = bool(res.success)
+    return {"converged": bool(success or pg <= pgtol), "optimizer_success": success,
+            "optimizer_status": int(res.status), "optimizer_message": message,
+            "projected_gradient": pg, "pgtol": float(pgtol)}
+
+
+def _kernel_forward(covar_module, x1, x2=None, diag=False):
+    """Dense ``k(x1, x2)`` (or its diagonal) straight from the GPyTorch kernel's ``forward``, bypassing the
+    lazy ``__call__`` machinery (about 0.4 ms per call at one test point)."""
+    out = covar_module.forward(x1, x1 if x2 is None else x2, diag=diag)
+    return out.to_dense() if hasattr(out, "to_dense") else out
+
+
+class ExactGPRegressor:
+    """Exact Gaussian-process regression (SPEC §7, thesis eq. 3.18-3.27), GPyTorch, float64.
+
+    Inputs are standardised per feature and the target is standardised, both on the training set. The
+    hyperparameters ``theta = (sigma^2, lambda, sigma_n^2)`` (output scale, length scale(s), noise)
+    maximise the exact log marginal likelihood (SciPy's L-BFGS-B in the raw hyperparameters), computed
+    by Cholesky with an analytic gradient. The GPyTorch ``ExactGP`` defines the model (its ``covar_module``
+    computes every kernel matrix); after fitting (and after :meth:`from_state`) the posterior is cached
+    once, as ``alpha = K^{-1} y`` and ``L^{-1}`` (``K = L L^T``, noise included), so a prediction is
+    ``mean = k_*^T alpha`` and ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` -- the exact Cholesky posterior,
+    equal to GPyTorch's under ``max_cholesky_size`` and ``fast_pred_var(False)`` (tested), without
+    GPyTorch refactorising the training covariance on each call.
+
+    Parameters
+    ----------
+    kernel : ScaledKernel, optional
+        Covariance (Hydra group ``regressor/kernel``); ``None`` means ``RbfKernel()``.
+    max_cholesky_size : int
+        Passed to GPyTorch; fitting more samples than this raises ``ValueError`` instead of silently
+        switching to an iterative solver.
+    optimizer : {"lbfgs"}
+    max_iter : int
+        L-BFGS iterations per start.
+    restarts : int
+        Extra starts from random hyperparameters (drawn with ``seed``); the best LML wins.
+    seed : int
+    min_noise : float
+        Lower bound on the noise variance of the *standardised* target.
+    min_samples : int
+        Fewer training samples raise ``ValueError``.
+    target_transform : {"none", "log"}
+        ``"log"`` fits the GP to ``log(y)`` (every ``y`` must be > 0) and predicts the log-normal
+        distribution of ``y``: no predicted mean or quantile is negative.
+
+    Notes
+    -----
+    A constant target (zero standard deviation) raises ``ValueError``: the marginal likelihood of a
+    constant is unbounded (sigma^2 -> 0, sigma_n^2 -> min_noise), so any fitted GP would be arbitrary.
+    A constant *feature* is left at 0 after standardisation (its std is taken as 1) and has no effect.
+    A training covariance that does not factor at the fitted hyperparameters (duplicated inputs with a
+    near-zero noise) gets a jitter on its diagonal, escalated through :data:`~tcp.gp.linalg.JITTERS` times its mean
+    diagonal; ``info()`` records ``jitter`` (absolute, standardised units) and ``jitter_escalations``.
+    """
+
+    OPTIMIZERS = ("lbfgs",)
+    PGTOL = 1e-6
+    """L-BFGS-B's tolerance on the projected gradient (infinity norm) of ``-LML / n``."""
+
+    def __init__(
+        self,
+        kernel: Any = None,
+        max_cholesky_size: int = 100000,
+        optimizer: str = "lbfgs",
+        max_iter: int = 200,
+        restarts: int = 0,
+        seed: int = 0,
+        min_noise: float = 1e-6,
+        min_samples: int = 3,
+        target_transform: str = "none",
+    ):
+        if kernel is None:
+            kernel = RbfKernel()
+        if not callable(getattr(kernel, "build", None)):
+            raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}")
+        if optimizer not in self.OPTIMIZERS:
+            raise ValueError(f"optimizer {optimizer!r} is unknown; allowed: {list(self.OPTIMIZERS)}")
+        if target_transform not in TARGET_TRANSFORMS:
+            raise ValueError(f"target_transform {target_transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
+        for key, value, low in (("max_cholesky_size", max_cholesky_size, 1), ("max_iter", max_iter, 1),
+                                ("restarts", restarts, 0), ("min_samples", min_samples, 1)):
+            if int(value) < low:
+                raise ValueError(f"{key} must be >= {low}, got {value}")
+        if not float(min_noise) > 0:
+            raise ValueError(f"min_noise must be > 0, got {min_noise}")
+        self.kernel = kernel
+        self.max_cholesky_size = int(max_cholesky_size)
+        self.optimizer = optimizer
+        self.max_iter = int(max_iter)
+        self.restarts = int(restarts)
+        self.seed = int(seed)
+        self.min_noise = float(min_noise)
+        self.min_samples = int(min_samples)
+        self.target_transform = str(target_transform)
+        self._model = None
+        self._info = {}
+
+    # -- configuration ------------------------------------------------------------------------------
+
+    def _config(self):
+        return {"max_cholesky_size": self.max_cholesky_size, "optimizer": self.optimizer,
+                "max_iter": self.max_iter, "restarts": self.restarts, "seed": self.seed,
+                "min_noise": self.min_noise, "min_samples": self.min_samples,
+                "target_transform": self.target_transform}
+
+    def _settings(self):
+        stack = ExitStack()
+        stack.enter_context(gpytorch.settings.max_cholesky_size(self.max_cholesky_size))
+        stack.enter_context(gpytorch.settings.fast_pred_var(False))
+        stack.enter_context(gpytorch.settings.skip_posterior_variances(False))
+        # pinned: a factorisation that fails retries with this jitter on the diagonal (x10 per try)
+        stack.enter_context(gpytorch.settings.cholesky_jitter(double_value=1e-8))
+        return stack
+
+    def _build(self, Xs, ys):
+        likelihood = gpytorch.likelihoods.GaussianLikelihood(
+            noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)
+        ).to(_DTYPE)
+        model = _GPModel(Xs, ys, likelihood, _built_kernel(self.kernel, Xs.shape[1])).to(_DTYPE)
+        return model, likelihood
+
+    # -- fitting ------------------------------------------------------------------------------------
+
+    def fit(self, X, y):
+        """Standardise, maximise the exact LML, and cache the posterior. Returns ``self``.
+
+        Parameters
+        ----------
+        X : (n, d) array_like of float
+        y : (n,) array_like of float
+            With ``target_transform="log"``, every value must be > 0.
+        """
+        t0 = time.perf_counter()
+        X = _check_X(X)
+        y = _check_y(y, X.shape[0])
+        n, d = X.shape
+        if n < self.min_samples:
+            raise ValueError(f"exact GP needs at least min_samples={self.min_samples} training samples, got {n}")
+        if n > self.max_cholesky_size:
+            raise ValueError(
+                f"{n} training samples exceed max_cholesky_size={self.max_cholesky_size}: GPyTorch would leave "
+                f"the exact Cholesky solve; raise regressor.max_cholesky_size to at least {n}"
+            )
+        z = transform_target(y, self.target_transform)
+        z_std = float(z.std())
+        if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
+            raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
+        x_mean = X.mean(axis=0)
+        x_std = X.std(axis=0)
+        x_std = np.where(x_std > 0, x_std, 1.0)
+        self._x_mean, self._x_std = x_mean, x_std
+        self._y_mean, self._y_std = float(z.mean()), z_std
+        self._X, self._y = X.copy(), y.copy()
+        Xs, ys = self._standardised()
+        model, likelihood = self._build(Xs, ys)
+
+        starts = [self._default_start(d)]
+        gen = torch.Generator().manual_seed(self.seed)
+        for _ in range(self.restarts):
+            starts.append(self._random_start(d, gen))
+        best = None
+        iterations = evaluations = 0
+        for start in starts:
+            self._set_hypers(model, likelihood, start)
+            lml, its, evals, status = self._optimise(model, likelihood, Xs, ys)
+            iterations += its
+            evaluations += evals
+            if math.isfinite(lml) and (best is None or lml > best[0]):
+                best = (lml, {k: v.detach().clone() for k, v in model.state_dict().items()}, status)
+        if best is None:
+            raise RuntimeError("exact GP: the marginal likelihood was not finite at any start")
+        model.load_state_dict(best[1])
+        self._model, self._likelihood = model, likelihood
+        self._model.eval()
+        self._likelihood.eval()
+        t_opt = time.perf_counter() - t0
+        cache = self._cache_posterior(Xs, ys)
+        self._info = self._hyper_info()
+        self._info.update(lml=float(best[0]), n_train=n, n_features=d, max_cholesky_size=self.max_cholesky_size,
+                          iterations=iterations, evaluations=evaluations, optimise_seconds=t_opt,
+                          fit_seconds=time.perf_counter() - t0,
+                          target_transform=self.target_transform, **best[2], **cache)
+        return self
+
+    def _standardised(self):
+        Xs = torch.as_tensor((self._X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        z = transform_target(self._y, self.target_transform)
+        ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
+        return Xs, ys
+
+    @staticmethod
+    def _default_start(d):
+        # standardised inputs: E|x - x'|^2 = 2 d, so lambda = sqrt(d) puts typical pairs at k ~ exp(-1)
+        return {"outputscale": 1.0, "lengthscale": math.sqrt(d), "noise": 0.1}
+
+    @staticmethod
+    def _random_start(d, gen):
+        u = torch.rand(3, generator=gen, dtype=_DTYPE).tolist()
+        return {"outputscale": 10 ** (2 * u[0] - 1), "lengthscale": math.sqrt(d) * 10 ** (2 * u[1] - 1.3),
+                "noise": 10 ** (-3 * u[2])}
+
+    def _set_hypers(self, model, likelihood, start):
+        _start_hypers(model.covar_module, start["outputscale"], start["lengthscale"])
+        likelihood.noise = max(start["noise"], 10 * self.min_noise)
+
+    def _lml(self, model, likelihood, Xs, ys, distances=None):
+        """Exact LML at the model's hyperparameters, differentiable in them. With ``distances`` (from
+        :meth:`~tcp.gp.kernels.ScaledKernel.train_distances`: an isotropic kernel with a ``formula`` and its
+        ``formula_grad``) through :class:`_IsotropicLML`, else GPyTorch builds the kernel matrix and
+        :class:`_GaussianLML` differentiates the LML in it (the two agree to 1e-9, tested)."""
+        noise = likelihood.noise.reshape(())
+        if distances is not None:
+            ck = model.covar_module
+            shape = self.kernel.shape_params(ck.base_kernel)
+            return _IsotropicLML.apply(self.kernel, distances, ys, tuple(shape), ck.outputscale.reshape(()),
+                                       ck.base_kernel.lengthscale.reshape(()), noise, *shape.values())
+        with self._settings():
+            K = model.covar_module(Xs).to_dense()
+        return _GaussianLML.apply(K, noise, ys)
+
+    def _optimise(self, model, likelihood, Xs, ys):
+        """Maximise the LML in the raw (unconstrained) hyperparameters by L-BFGS-B (SciPy, the optimiser
+        scikit-learn uses). Returns ``(lml, iterations, evaluations, status)``, ``status`` from
+        :func:`optimiser_status`.
+
+        ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
+        imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class."""
+        from scipy.optimize import minimize  # deferred: scipy is heavy to import
+
+        model.train()
+        likelihood.train()
+        params = [p for p in list(model.parameters()) if p.requires_grad]
+        sizes = [p.numel() for p in params]
+        n = ys.shape[0]
+        distances = self.kernel.train_distances(Xs) if hasattr(self.kernel, "train_distances") else None
+        last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
+
+        def assign(x):
+            with torch.no_grad():
+                for p, chunk in zip(params, np.split(x, np.cumsum(sizes)[:-1])):
+                    p.copy_(torch.from_numpy(chunk).reshape(p.shape))
+
+        def loss_and_grad(x):
+            assign(x)
+            for p in params:
+                p.grad = None
+            lml = self._lml(model, likelihood, Xs, ys, distances)
+            last.update(x=x.copy(), lml=float(lml.detach()))
+            if not torch.isfinite(lml):
+                # outside the positive-definite region: a huge loss, so the line search backs off
+                return 1e10, np.zeros_like(x)
+            loss = -lml / n
+            loss.backward()
+            grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy()
+            return float(loss.detach()), np.asarray(grad, dtype=np.float64)
+
+        x0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
+        res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
+                       options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": self.PGTOL,
+                                "ftol": 1e-10, "maxcor": 20})
+        x = np.asarray(res.x, dtype=np.float64)
+        assign(x)
+        if "x" in last and np.array_equal(last["x"], x):
+            lml = last["lml"]
+        else:
+            with torch.no_grad():
+                lml = float(self._lml(model, likelihood, Xs, ys, distances))
+        return lml, int(res.nit), int(res.nfev), optimiser_status(res, self.PGTOL)
+
+    @torch.no_grad()
+    def _cache_posterior(self, Xs, ys) -> dict:
+        """Factor the training covariance once (jitter escalation if needed) and keep ``alpha``, ``L^{-1}``."""
+        with self._settings():
+            K = _kernel_forward(self._model.covar_module, Xs)
+        K.diagonal().add_(self._noise())
+        L, jitter, escalations = cholesky_with_jitter(K)
+        del K
+        self._alpha = torch.cholesky_solve(ys.unsqueeze(-1), L).squeeze(-1).numpy()
+        # L^{-1} once (LAPACK trtri, in place on the Fortran-ordered factor; the upper triangle is never
+        # read): a prediction is then a triangular *product*, which a threaded BLAS splits across cores,
+        # where the triangular solve it replaces is sequential
+        self._Linv = _inverse_lower(L.numpy())
+        self._Xs = Xs
+        self._jitter = float(jitter)
+        # the fitted hyperparameters as numpy values, for the prediction path (no GPyTorch call there)
+        ck = self._model.covar_module
+        self._noise_value = self._noise()
+        self._outputscale = float(ck.outputscale.detach())
+        numpy_profile = getattr(self.kernel, "numpy_profile", None)
+        has_ell = getattr(ck.base_kernel, "has_lengthscale", False)
+        self._profile_np = numpy_profile(ck.base_kernel) if numpy_profile is not None and has_ell else None
+        if self._profile_np is not None:
+            self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
+            self._A = Xs.numpy() / self._ell  # training inputs in length-scale units
+            self._A_sq = (self._A * self._A).sum(1)
+        return {"jitter": float(jitter), "jitter_escalations": int(escalations)}
+
+    def _noise(self):
+        return float(self._likelihood.noise.detach().reshape(()))
+
+    def _hyper_info(self):
+        return {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
+
+    # -- prediction ---------------------------------------------------------------------------------
+
+    def _require_fitted(self):
+        if self._model is None:
+            raise RuntimeError("ExactGPRegressor is not fitted: call fit(X, y) or from_state(state) first")
+
+    def _standardise_X(self, X) -> np.ndarray:
+        X = _check_X(X)
+        if X.shape[1] != self._X.shape[1]:
+            raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._X.shape[1]}")
+        return (X - self._x_mean) / self._x_std
+
+    def latent(self, X):
+        """Posterior mean and variance of the latent ``f`` from the cached posterior, in *standardised*
+        units of the fitted target (``(z - y_mean) / y_std``, ``z = y`` or ``log y``).
+
+        ``mean = k_*^T alpha``, ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` with ``L^{-1}`` computed once
+        at fit time. The product ``L^{-1} k_*`` reads the whole triangle, so its cost is memory traffic
+        (21 MB at n = 2300): a few test points go through BLAS ``trmv`` one at a time, which a threaded
+        BLAS runs on every core (a triangular solve, ``trsv``, cannot be split that way); more go
+        through ``trmm`` in chunks of ``_PREDICT_CHUNK``. Kernels with a numpy ``profile`` build
+        ``k_*`` in numpy (a GPyTorch call costs more than that arithmetic), others through GPyTorch.
+
+        Returns
+        -------
+        mean, var_f : (m,) ndarray of float64
+        """
+        self._require_fitted()
+        Xs = self._standardise_X(X)
+        m = Xs.shape[0]
+        mean = np.empty(m)
+        var_f = np.empty(m)
+        for i in range(0, m, _PREDICT_CHUNK):
+            xc = Xs[i:i + _PREDICT_CHUNK]
+            Ks, prior = self._cross(xc)  # (mc, n), (mc,)
+            mean[i:i + xc.shape[0]] = Ks @ self._alpha
+            V = _lower_times(self._Linv, Ks)  # (n, mc)
+            var_f[i:i + xc.shape[0]] = prior - np.einsum("ij,ij->j", V, V)
+        return mean, var_f
+
+    def _cross(self, xs: np.ndarray):
+        """``k(x_*, X_train)`` (m, n) and the prior variances ``k(x_*, x_*)`` (m,) for standardised
+        test inputs: numpy where the kernel has a numpy form, else GPyTorch."""
+        if self._profile_np is not None:
+            b = xs / self._ell
+            Ks = self._outputscale * self._profile_np(_sq_dist(b, self._A, self._A_sq))
+            return Ks, np.full(xs.shape[0], self._outputscale)  # stationary: k(x, x) = sigma^2
+        ck = self._model.covar_module
+        xt = torch.as_tensor(xs, dtype=_DTYPE)
+        with torch.no_grad():
+            return _kernel_forward(ck, xt, self._Xs).numpy(), _kernel_forward(ck, xt, diag=True).numpy()
+
+    @torch.no_grad()
+    def latent_gpytorch(self, X):
+        """As :meth:`latent`, through GPyTorch's own exact predictive distribution (it refactorises the
+        training covariance per call: slow; kept as the reference the cached path is tested against)."""
+        self._require_fitted()
+        Xs = torch.as_tensor(self._standardise_X(X), dtype=_DTYPE)
+        with self._settings(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", gpytorch.utils.warnings.GPInputWarning)
+            post = self._model(Xs)
+            return post.mean.numpy().copy(), post.variance.numpy().copy()
+
+    def predict(self, X) -> Prediction:
+        """Posterior predictive distribution (eq. 3.26, 3.27) in target units.
+
+        Parameters
+        ----------
+        X : (m, d) array_like of float
+
+        Returns
+        -------
+        Prediction
+            ``mean``, ``std_f`` (latent f), ``std_y`` (with the noise), ``q05``, ``q95``, each ``(m,)``
+            float64; log-normal under ``target_transform="log"`` (see :func:`predictive_distribution`).
+        """
+        mean_s, var_s = self.latent(X)
+        scale2 = self._y_std ** 2
+        return predictive_distribution(mean_s * self._y_std + self._y_mean, np.maximum(var_s, 0.0) * scale2,
+                                       self._noise_value * scale2, self.target_transform)
+
+    # -- state --------------------------------------------------------------------------------------
+
+    def info(self) -> dict:
+        """Scalars to log: kernel (name), outputscale, lengthscale (mean over dimensions if ARD), noise
+        (standardised units), rq_alpha (rational quadratic only), lml (total exact log marginal
+        likelihood of the standardised training targets at the optimum, nats, not per sample), n_train,
+        n_features, max_cholesky_size, iterations, optimise_seconds, fit_seconds, target_transform,
+        jitter (absolute, added to the diagonal of the cached factor) and jitter_escalations; and the
+        optimiser's end at the kept start (:func:`optimiser_status`): converged, optimizer_success,
+        optimizer_status, optimizer_message, projected_gradient and pgtol. A model saved before these
+        were recorded has none of them."""
+        self._require_fitted()
+        return dict(self._info)
+
+    def get_state(self) -> dict:
+        """Plain values and numpy arrays that rebuild the fitted posterior (see :meth:`from_state`)."""
+        self._require_fitted()
+        return {
+            "class": f"{type(self).__module__}.{type(self).__qualname__}",
+            "config": self._config(),
+            "kernel": {"class": f"{type(self.kernel).__module__}.{type(self.kernel).__qualname__}",
+                       "config": dict(self.kernel.get_config())},
+            "params": {k: v.detach().numpy().copy() for k, v in self._model.state_dict().items()},
+            "X_train": self._X.copy(),
+            "y_train": self._y.copy(),
+            "x_mean": self._x_mean.copy(),
+            "x_std": self._x_std.copy(),
+            "y_mean": self._y_mean,
+            "y_std": self._y_std,
+            "info": dict(self._info),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict) -> "ExactGPRegressor":
+        """Rebuild a fitted regressor from :meth:`get_state` without refitting (the posterior is cached
+        again from the saved training data and hyperparameters: one Cholesky factorisation)."""
+        try:
+            kernel_cls = resolve_class(state["kernel"]["class"], "kernel", "build")
+            kernel = kernel_cls(**state["kernel"]["config"])
+            self = cls(kernel=kernel, **state["config"])
+            self._X = np.asarray(state["X_train"], dtype=np.float64)
+            self._y = np.asarray(state["y_train"], dtype=np.float64)
+            self._x_mean = np.asarray(state["x_mean"], dtype=np.float64)
+            self._x_std = np.asarray(state["x_std"], dtype=np.float64)
+            self._y_mean, self._y_std = float(state["y_mean"]), float(state["y_std"])
+            params = state["params"]
+            info = dict(state.get("info", {}))
+        except KeyError as e:
+            raise ValueError(f"exact GP state lacks the field {e.args[0]!r}") from None
+        except OverflowError as e:  # e.g. an infinite max_cholesky_size
+            raise ValueError(f"exact GP state holds an out-of-range value: {e}") from None
+        _check_state_arrays(self._X, self._y, self._x_mean, self._x_std, self._y_mean, self._y_std)
+        if not isinstance(params, dict):
+            raise ValueError(f"exact GP state field 'params' must be a mapping of named arrays, got {type(params).__name__}")
+        Xs, ys = self._standardised()
+        try:  # torch reports a parameter of the wrong shape, or a covariance that is not positive definite, so
+            model, likelihood = self._build(Xs, ys)
+            model.load_state_dict({k: torch.as_tensor(np.asarray(v), dtype=_DTYPE) for k, v in params.items()})
+            model.eval()
+            likelihood.eval()
+            self._model, self._likelihood = model, likelihood
+            cache = self._cache_posterior(Xs, ys)
+        except RuntimeError as e:
+            raise ValueError(f"exact GP state does not rebuild its posterior: {' '.join(str(e).split())}") from None
+        self._info = info or {**self._hyper_info(), "n_train": self._X.shape[0]}
+        self._info.update(cache)
+        return self
+
+
+def _check_state_arrays(X, y, x_mean, x_std, y_mean, y_std) -> None:
+    """ValueError unless a saved GP's training arrays agree: X (n, d) with n >= 1, y (n,), x_mean and x_std
+    (d,), all finite, the standard deviations > 0."""
+    if X.ndim != 2 or X.shape[0] < 1 or X.shape[1] < 1:
+        raise ValueError(f"GP state 'X_train' must have shape (n, d) with n, d >= 1, got {X.shape}")
+    n, d = X.shape
+    for name, a, shape in (("y_train", y, (n,)), ("x_mean", x_mean, (d,)), ("x_std", x_std, (d,))):
+        if a.shape != shape:
+            raise ValueError(f"GP state {name!r} must have shape {shape} to match X_train {X.shape}, got {a.shape}")
+    for name, a in (("X_train", X), ("y_train", y), ("x_mean", x_mean), ("x_std", x_std), ("y_mean", y_mean), ("y_std", y_std)):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"GP state {name!r} holds non-finite values")
+    if not (np.all(x_std > 0) and y_std > 0):
+        raise ValueError("GP state 'x_std' and 'y_std' must be > 0")
+
+
+@dataclass
+class ExactGPConfig:
+    _target_: str = "tcp.gp.exact.ExactGPRegressor"
+    kernel: Any = None
+    max_cholesky_size: int = 100000
+    optimizer: str = "lbfgs"
+    max_iter: int = 200
+    restarts: int = 0
+    seed: int = 0
+    min_noise: float = 1e-6
+    min_samples: int = 3
+    target_transform: str = "none"

@@ -1,0 +1,326 @@
+"""GP covariance kernels (stage kind ``kernel``, Hydra group ``regressor/kernel``) and their configs.
+
+A kernel is a :class:`ScaledKernel`: a stationary GPyTorch base kernel times an output scale, with the
+same function in numpy/torch (:meth:`ScaledKernel.formula`, :meth:`ScaledKernel.formula_grad`) for the
+fit's analytic gradient and the numpy prediction path. The config dataclasses (``RbfKernelConfig``, ...)
+live beside the classes they build; :func:`tcp.stages.regressor.stage_specs` registers them. Also here:
+the helpers every GP regressor uses on a built ``ScaleKernel`` (:func:`_built_kernel`,
+:func:`_start_hypers`, :func:`_kernel_info`) and the float64 dtype of every GP tensor (``_DTYPE``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import gpytorch
+import numpy as np
+import torch
+
+_DTYPE = torch.float64
+
+
+def _sq_dist(a: np.ndarray, b: np.ndarray, b_sq: np.ndarray) -> np.ndarray:
+    """``|a_i - b_j|^2`` ``(len(a), len(b))``, with ``b_sq = (b * b).sum(1)`` given (kept between calls)."""
+    r2 = (a * a).sum(1)[:, None] + b_sq[None, :] - 2.0 * (a @ b.T)
+    np.maximum(r2, 0.0, out=r2)
+    return r2
+
+
+def _exp(x):
+    """``exp`` of a numpy array or a torch tensor (keeping its graph)."""
+    return torch.exp(x) if isinstance(x, torch.Tensor) else np.exp(x)
+
+
+def _in_place_ok(*values) -> bool:
+    """True where a kernel formula may evaluate with in-place torch operations: every array is a torch
+    tensor outside any autograd graph and every shape parameter a plain number. Each avoided temporary is
+    one fewer pass over, and allocation of, an n x n matrix (42 MB at n = 2300), which is where a fit's
+    evaluation spends its time outside LAPACK; the expressions are the same as the plain ones (tested)."""
+    grad = torch.is_grad_enabled()
+    for v in values:
+        if isinstance(v, torch.Tensor):
+            if v.ndim == 0 or (grad and v.requires_grad):
+                return False
+        elif v is not None and not isinstance(v, (int, float)):
+            return False
+    return any(isinstance(v, torch.Tensor) for v in values)
+
+
+class ScaledKernel:
+    """A stationary base kernel times an output scale: ``k(x, x') = sigma^2 * r(|x - x'| / lambda)``.
+
+    Subclasses set ``name`` and implement :meth:`base` (the GPyTorch base kernel, which defines the
+    model) and :meth:`formula` (the same function of the scaled distance, for numpy arrays and torch
+    tensors alike); :meth:`build` wraps the base kernel in ``gpytorch.kernels.ScaleKernel``. Adding a
+    kernel is a subclass, a config dataclass and a :class:`~tcp.stages.StageSpec` (see
+    ``Matern52Kernel``). A subclass without a ``formula`` still works: every kernel matrix then comes
+    from GPyTorch.
+
+    Parameters
+    ----------
+    ard : bool
+        One length scale per input dimension (automatic relevance determination) instead of one shared.
+    """
+
+    name: str = ""
+    uses_r: bool = False
+    """Whether :meth:`formula` needs the scaled distance ``r`` itself (Matern), not only ``r2 = r^2``."""
+
+    def __init__(self, ard: bool = False):
+        self.ard = bool(ard)
+
+    def base(self, d: int) -> gpytorch.kernels.Kernel:
+        raise NotImplementedError
+
+    def build(self, d: int) -> gpytorch.kernels.ScaleKernel:
+        """A fresh, float64 ``ScaleKernel(base)`` for inputs with ``d`` features."""
+        if int(d) < 1:
+            raise ValueError(f"kernel {self.name}: number of input features must be >= 1, got {d}")
+        return gpytorch.kernels.ScaleKernel(self.base(int(d))).to(_DTYPE)
+
+    def get_config(self) -> dict:
+        """Plain values that rebuild this kernel: ``type(self)(**get_config())``."""
+        return {"ard": self.ard}
+
+    def _ard_dims(self, d):
+        return d if self.ard else None
+
+    def formula(self, r2, r, **shape):
+        """The base kernel as a function of ``r2 = |x - x'|^2 / lambda^2`` (and ``r = sqrt(r2)`` where
+        :attr:`uses_r`; else ``None``), numpy or torch, with the shape parameters of
+        :meth:`shape_params` as keywords. Tested against GPyTorch's own matrices."""
+        raise NotImplementedError
+
+    def shape_params(self, base) -> dict:
+        """The fitted base kernel's shape parameters as torch scalars (in the graph), e.g. RQ's alpha."""
+        return {}
+
+    def profile(self, r2: np.ndarray, base) -> np.ndarray:
+        """:meth:`formula` in numpy float64 at the fitted shape parameters of ``base`` (the GPyTorch base
+        kernel). Used on the prediction path, where a GPyTorch call costs more than the arithmetic."""
+        shape = {k: float(v.detach().reshape(())) for k, v in self.shape_params(base).items()}
+        return self.formula(r2, np.sqrt(r2) if self.uses_r else None, **shape)
+
+    def train_distances(self, Xs: torch.Tensor) -> dict | None:
+        """The pairwise squared distances of the training inputs (and the distances, where
+        :attr:`uses_r`), computed once per fit, for :meth:`matrix_from_distances`; ``None`` where the
+        kernel has no torch formula or is ARD (then GPyTorch computes every matrix)."""
+        if self.ard:
+            return None
+        try:
+            one = torch.ones(1, dtype=_DTYPE)
+            shape = {k: 1.0 for k in self.shape_params(self.base(1))}
+            self.formula_grad(one, one, self.formula(one, one, **shape), **shape)
+        except NotImplementedError:
+            return None
+        with torch.no_grad():
+            sq = (Xs * Xs).sum(1)
+            d2 = sq[:, None] + sq[None, :] - 2.0 * (Xs @ Xs.T)
+            d2.clamp_(min=0.0)
+            d2.fill_diagonal_(0.0)
+        return {"d2": d2, "d": d2.sqrt() if self.uses_r else None}
+
+    def formula_grad(self, r2, r, rho, **shape) -> dict:
+        """Elementwise derivatives of :meth:`formula` (value ``rho`` at ``r2``, ``r``): key
+        ``"log_lengthscale"`` (``d rho / d log lambda``) and one key per shape parameter. Used by the
+        fit's analytic gradient; tested against autograd of :meth:`formula`."""
+        raise NotImplementedError
+
+    def cross_numpy(self, covar_module, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``k(A, B)`` ``(len(A), len(B))`` in numpy float64 from the GPyTorch ``ScaleKernel``'s values."""
+        ell = covar_module.base_kernel.lengthscale.detach().numpy().reshape(-1)
+        b = B / ell
+        r2 = _sq_dist(A / ell, b, (b * b).sum(1))
+        return float(covar_module.outputscale.detach()) * self.profile(r2, covar_module.base_kernel)
+
+    def numpy_profile(self, base):
+        """:meth:`profile` as a function of ``r2`` alone, with the shape parameters read once (for a
+        fitted, fixed kernel); ``None`` where the kernel has no numpy form."""
+        try:
+            shape = {k: float(v.detach().reshape(())) for k, v in self.shape_params(base).items()}
+            self.formula(np.zeros(1), np.zeros(1), **shape)
+            return lambda r2: self.formula(r2, np.sqrt(r2) if self.uses_r else None, **shape)
+        except NotImplementedError:
+            pass
+        try:
+            self.profile(np.zeros((1, 1)), base)
+            return lambda r2: self.profile(r2, base)
+        except (NotImplementedError, AttributeError):
+            return None
+
+    def __repr__(self):
+        return f"{type(self).__name__}(ard={self.ard})"
+
+
+class RbfKernel(ScaledKernel):
+    """Squared exponential, ``sigma^2 exp(-|x - x'|^2 / (2 lambda^2))`` (thesis eq. 3.21)."""
+
+    name = "rbf"
+
+    def base(self, d):
+        return gpytorch.kernels.RBFKernel(ard_num_dims=self._ard_dims(d))
+
+    def formula(self, r2, r):
+        if _in_place_ok(r2):
+            return torch.mul(r2, -0.5).exp_()
+        return _exp(-0.5 * r2)
+
+    def formula_grad(self, r2, r, rho):
+        return {"log_lengthscale": rho * r2}
+
+
+class MaternKernel(ScaledKernel):
+    """Matern kernel of smoothness ``nu`` (a class attribute: 0.5, 1.5 or 2.5) with output scale."""
+
+    nu: float = 2.5
+    uses_r = True
+
+    def base(self, d):
+        return gpytorch.kernels.MaternKernel(nu=self.nu, ard_num_dims=self._ard_dims(d))
+
+    def formula(self, r2, r):
+        if self.nu not in (0.5, 1.5, 2.5):
+            raise NotImplementedError
+        if _in_place_ok(r2, r):  # the same expressions, with two n x n temporaries
+            e = torch.mul(r, -math.sqrt(2 * self.nu)).exp_()
+            if self.nu == 0.5:
+                return e
+            poly = torch.mul(r, math.sqrt(2 * self.nu)).add_(1.0)
+            if self.nu == 2.5:
+                poly.add_(r2, alpha=5.0 / 3.0)
+            return poly.mul_(e)
+        if self.nu == 0.5:
+            return _exp(-r)
+        if self.nu == 1.5:
+            return (1.0 + math.sqrt(3) * r) * _exp(-math.sqrt(3) * r)
+        return (1.0 + math.sqrt(5) * r + 5.0 / 3.0 * r2) * _exp(-math.sqrt(5) * r)
+
+    def formula_grad(self, r2, r, rho):
+        # d rho / d log lambda = -r d rho / dr  (r = d / lambda)
+        if self.nu == 0.5:
+            return {"log_lengthscale": rho * r}
+        if self.nu not in (1.5, 2.5):
+            raise NotImplementedError
+        if _in_place_ok(r2, r, rho):
+            g = torch.mul(r, -math.sqrt(2 * self.nu)).exp_().mul_(r2)
+            if self.nu == 1.5:
+                return {"log_lengthscale": g.mul_(3.0)}
+            return {"log_lengthscale": g.mul_(torch.mul(r, math.sqrt(5)).add_(1.0)).mul_(5.0 / 3.0)}
+        if self.nu == 1.5:
+            return {"log_lengthscale": 3.0 * r2 * _exp(-math.sqrt(3) * r)}
+        return {"log_lengthscale": 5.0 / 3.0 * r2 * (1.0 + math.sqrt(5) * r) * _exp(-math.sqrt(5) * r)}
+
+
+class Matern12Kernel(MaternKernel):
+    """Matern nu = 1/2 (exponential), ``sigma^2 exp(-r)``, ``r = |x - x'| / lambda``, with output scale."""
+
+    name = "matern12"
+    nu = 0.5
+
+
+class Matern32Kernel(MaternKernel):
+    """Matern nu = 3/2, ``sigma^2 (1 + sqrt(3) r) exp(-sqrt(3) r)``, with output scale."""
+
+    name = "matern32"
+    nu = 1.5
+
+
+class Matern52Kernel(MaternKernel):
+    """Matern nu = 5/2, ``sigma^2 (1 + sqrt(5) r + 5 r^2 / 3) exp(-sqrt(5) r)``, with output scale."""
+
+    name = "matern52"
+    nu = 2.5
+
+
+class RationalQuadraticKernel(ScaledKernel):
+    """Rational quadratic, ``sigma^2 (1 + r^2 / (2 alpha))^(-alpha)``, ``r = |x - x'| / lambda``: a scale
+    mixture of squared exponentials; the shape ``alpha`` (> 0) is a hyperparameter fitted with the others
+    (``alpha -> inf`` is the squared exponential)."""
+
+    name = "rq"
+
+    def base(self, d):
+        return gpytorch.kernels.RQKernel(ard_num_dims=self._ard_dims(d))
+
+    def shape_params(self, base):
+        return {"alpha": base.alpha.reshape(())}
+
+    def formula(self, r2, r, alpha):
+        if _in_place_ok(r2, alpha):  # exp(-alpha log1p(b)): one n x n temporary, no pow
+            return torch.mul(r2, 0.5 / alpha).log1p_().mul_(-alpha).exp_()
+        return (1.0 + r2 / (2.0 * alpha)) ** (-alpha)
+
+    def formula_grad(self, r2, r, rho, alpha):
+        if _in_place_ok(r2, rho, alpha):
+            b = torch.mul(r2, 0.5 / alpha)
+            inv = torch.add(b, 1.0).reciprocal_()  # 1 / (1 + b)
+            d_ell = torch.mul(r2, rho).mul_(inv)
+            d_alpha = inv.mul_(b).sub_(b.log1p_()).mul_(rho)  # rho (b / (1 + b) - log1p(b))
+            return {"log_lengthscale": d_ell, "alpha": d_alpha}
+        b = r2 / (2.0 * alpha)
+        onep = 1.0 + b
+        log1p = torch.log1p if isinstance(b, torch.Tensor) else np.log1p
+        return {"log_lengthscale": r2 * rho / onep, "alpha": rho * (b / onep - log1p(b))}
+
+
+def _built_kernel(kernel, d: int):
+    """``kernel.build(d)``, checked: a GPyTorch ``ScaleKernel`` (the output scale is a hyperparameter
+    every tcp GP fits and logs), with a clear error naming the kernel otherwise."""
+    ck = kernel.build(d)
+    if not isinstance(ck, gpytorch.kernels.ScaleKernel):
+        raise ValueError(f"kernel {kernel!r}: build(d) must return a gpytorch.kernels.ScaleKernel (wrap the base kernel "
+                         f"in one), got {type(ck).__name__}")
+    return ck
+
+
+def _start_hypers(covar_module, outputscale: float, lengthscale: float) -> None:
+    """Set the output scale, and the length scale(s) where the base kernel has one (a plugin's base
+    kernel may not: e.g. a linear kernel)."""
+    covar_module.outputscale = outputscale
+    base = covar_module.base_kernel
+    if getattr(base, "has_lengthscale", False):
+        base.lengthscale = torch.full_like(base.lengthscale, lengthscale)
+
+
+@torch.no_grad()
+def _kernel_info(kernel, covar_module) -> dict:
+    """kernel (name), outputscale, lengthscale (mean over dimensions; where the base kernel has one) and
+    rq_alpha (rational quadratic) of a fitted ``ScaleKernel``."""
+    base = covar_module.base_kernel
+    out = {"kernel": getattr(kernel, "name", type(kernel).__name__), "outputscale": float(covar_module.outputscale)}
+    if getattr(base, "has_lengthscale", False):
+        out["lengthscale"] = float(base.lengthscale.mean())
+    if hasattr(base, "alpha"):
+        out["rq_alpha"] = float(base.alpha.reshape(()))
+    return out
+
+
+@dataclass
+class RbfKernelConfig:
+    _target_: str = "tcp.gp.kernels.RbfKernel"
+    ard: bool = False
+
+
+@dataclass
+class Matern12KernelConfig:
+    _target_: str = "tcp.gp.kernels.Matern12Kernel"
+    ard: bool = False
+
+
+@dataclass
+class Matern32KernelConfig:
+    _target_: str = "tcp.gp.kernels.Matern32Kernel"
+    ard: bool = False
+
+
+@dataclass
+class Matern52KernelConfig:
+    _target_: str = "tcp.gp.kernels.Matern52Kernel"
+    ard: bool = False
+
+
+@dataclass
+class RationalQuadraticKernelConfig:
+    _target_: str = "tcp.gp.kernels.RationalQuadraticKernel"
+    ard: bool = False

@@ -154,7 +154,7 @@ def fusion_and_decision(frame, tnud):
 def gp_predictor(n_train, dim, seed=0):
     """An exact GP on n_train synthetic samples (hyperparameters barely fitted: prediction cost does not
     depend on their values), to time the prediction of one frame's two samples."""
-    from tcp.stages.regressor import ExactGPRegressor
+    from tcp.gp.exact import ExactGPRegressor
 
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(n_train, dim))

@@ -93,10 +93,10 @@ class SklearnGP:
 
 class TcpExact:
     def __init__(self, fit_max):
-        from tcp.stages import regressor  # imported here, like scikit-learn's: not part of the fit time
+        from tcp.gp import exact  # imported here, like scikit-learn's: not part of the fit time
 
         self.fit_max = fit_max
-        self.module = regressor
+        self.module = exact
 
     def fit(self, X, y):
         ExactGPRegressor = self.module.ExactGPRegressor
@@ -120,10 +120,10 @@ class TcpExact:
 
 class TcpSvgp:
     def __init__(self, epochs, num_inducing, batch_size):
-        from tcp.stages import regressor
+        from tcp.gp import svgp  # imported here, like scikit-learn's: not part of the fit time
 
         self.kw = {"epochs": epochs, "num_inducing": num_inducing, "batch_size": batch_size}
-        self.module = regressor
+        self.module = svgp
 
     def fit(self, X, y):
         SvgpRegressor = self.module.SvgpRegressor

@@ -76,7 +76,7 @@ def synthetic_predictor():
     from tcp.model import GatedModel
     from tcp.predict import Predictor
     from tcp.stages.descriptor import SftaConfig
-    from tcp.stages.regressor import ExactGPRegressor
+    from tcp.gp.exact import ExactGPRegressor
     from tcp.stages.roi import WheelTrackRoiConfig
     from tcp.stages.tnud import ContrastDistanceConfig
 

@@ -238,9 +238,9 @@ def test_a_plugin_stage_brings_its_whole_package(tmp_path, monkeypatch):
     assert "myplug" in mods
     assert cachekey.stage_module(WheelTrackRoi) == "tcp.stages.roi"
     assert cachekey.target_module("myplug.kernels.Linear") == "myplug"
-    assert cachekey.fit_modules({"_target_": "tcp.stages.regressor.ExactGPRegressor",
+    assert cachekey.fit_modules({"_target_": "tcp.gp.exact.ExactGPRegressor",
                                  "kernel": {"_target_": "myplug.kernels.Linear"}}) == tuple(sorted(
-        set(cachekey.FIT_MODULES) | {"myplug", "tcp.stages.regressor"}))
+        set(cachekey.FIT_MODULES) | {"myplug", "tcp.gp.exact"}))
     before = cachekey.source_hash(mods)
     (pkg / "helper.py").write_text("def f(x):\n    return x + 2\n")  # a helper the stage imports
     assert cachekey.source_hash(mods) != before

@@ -56,7 +56,7 @@ def test_plot_writes_a_png(tmp_path):
 
 def test_prediction_reliability_uses_the_exact_log_normal_intervals():
     from tcp.calibration import prediction_reliability
-    from tcp.stages.regressor import predictive_distribution
+    from tcp.gp.predictive import predictive_distribution
 
     rng = np.random.default_rng(7)
     mu, var_f = rng.normal(-1.0, 0.4, 2000), rng.uniform(0.05, 0.3, 2000)

@@ -19,7 +19,8 @@ from tcp.data.dataset import (Samples, descriptor_features, fit_descriptor, trai
                               trained_features)
 from tcp.errors import ConfigError
 from tcp.model import GatedModel
-from tcp.stages.regressor import ExactGPRegressor, RbfKernel
+from tcp.gp.exact import ExactGPRegressor
+from tcp.gp.kernels import RbfKernel
 
 tcp_cnn = pytest.importorskip("tcp_cnn", reason="the CNN plugin is not installed (pip install -e plugins/cnn)")
 from tcp_cnn import Cnn, CnnConfig, NotFittedError, downsample_patches, validation_mask  # noqa: E402

@@ -84,7 +84,7 @@ def test_log_normal_metrics_match_scipy_lognorm():
     from scipy.stats import lognorm
 
     from tcp.evaluate import regression_metrics
-    from tcp.stages.regressor import predictive_distribution
+    from tcp.gp.predictive import predictive_distribution
 
     rng = np.random.default_rng(3)
     mu = rng.normal(-1.0, 0.5, 400)

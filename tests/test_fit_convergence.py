@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from tcp.stages.regressor import ExactGPRegressor, RbfKernel
+from tcp.gp.exact import ExactGPRegressor
+from tcp.gp.kernels import RbfKernel
 
 
 def make_data(n=40, d=2, seed=3):
@@ -67,7 +68,7 @@ def test_iteration_limit_is_reported_as_not_converged():
 
 
 def test_projected_gradient_clips_components_at_an_active_bound():
-    from tcp.stages.regressor import projected_gradient_norm
+    from tcp.gp.exact import projected_gradient_norm
 
     # x0 at its lower bound with an ascending gradient, x1 at its upper bound with a descending one: both
     # leave the box, so only the free x2 counts
@@ -83,7 +84,7 @@ def test_projected_gradient_clips_components_at_an_active_bound():
 def test_projected_gradient_agrees_with_scipy_at_a_bounded_optimum():
     from scipy.optimize import minimize
 
-    from tcp.stages.regressor import optimiser_status
+    from tcp.gp.exact import optimiser_status
 
     c = np.array([-1.0, 2.0])
     bounds = [(0.0, None), (None, None)]
@@ -97,7 +98,7 @@ def test_projected_gradient_agrees_with_scipy_at_a_bounded_optimum():
 def test_a_line_search_stop_at_the_optimum_counts_as_converged():
     from types import SimpleNamespace
 
-    from tcp.stages.regressor import optimiser_status
+    from tcp.gp.exact import optimiser_status
 
     res = SimpleNamespace(x=np.zeros(2), jac=np.array([1e-9, -2e-9]), success=False, status=2,
                           message="ABNORMAL_TERMINATION_IN_LNSRCH")
@@ -119,7 +120,7 @@ def test_status_survives_the_state_the_fit_cache_and_reaches_the_report(tmp_path
     back = ExactGPRegressor.from_state(reg.get_state()).info()
     assert {k: back[k] for k in keys} == {k: reg.info()[k] for k in keys}
 
-    cache = FitCache(tmp_path / "fits", {"_target_": "tcp.stages.regressor.ExactGPRegressor", "max_iter": 2})
+    cache = FitCache(tmp_path / "fits", {"_target_": "tcp.gp.exact.ExactGPRegressor", "max_iter": 2})
     model = GatedModel(lambda: ExactGPRegressor(kernel=RbfKernel(), max_iter=2), gated=False, fit_cache=cache)
     model.fit(X, y, np.zeros(len(y), dtype=bool))
     again = GatedModel(lambda: ExactGPRegressor(kernel=RbfKernel(), max_iter=2), gated=False, fit_cache=cache)

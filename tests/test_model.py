@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from tcp.model import GatedModel
-from tcp.stages.regressor import ExactGPRegressor, RbfKernel
+from tcp.gp.exact import ExactGPRegressor
+from tcp.gp.kernels import RbfKernel
 
 
 def factory():
@@ -201,7 +202,7 @@ def test_fit_cache_returns_the_same_fits_and_keys_on_data_and_config(tmp_path):
     from tcp.model import FitCache
 
     X, y, lab = make_data(60, 30)
-    cfg = {"_target_": "tcp.stages.regressor.ExactGPRegressor", "kernel": "rbf"}
+    cfg = {"_target_": "tcp.gp.exact.ExactGPRegressor", "kernel": "rbf"}
     first = GatedModel(factory, fit_cache=FitCache(tmp_path, cfg)).fit(X, y, lab)
     assert first.fit_cache_hits == [] and len(list(tmp_path.glob("*.npz"))) == 3
     again = GatedModel(factory, fit_cache=FitCache(tmp_path, cfg)).fit(X, y, lab)

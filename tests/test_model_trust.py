@@ -108,10 +108,11 @@ def test_the_served_model_loader_refuses_the_crafted_model(tmp_path):
 @pytest.mark.parametrize("dotted, kind, required", [
     ("tcp.data.io.write_text_atomic", "regressor", "from_state"),
     ("tcp.stages.regressor.ScaledKernel", "kernel", "build"),  # tcp's base class, not a registered kernel
+    ("tcp.gp.kernels.ScaledKernel", "kernel", "build"),  # ... nor where it lives now
     ("tcp.model.GatedModel", "regressor", "load"),
 ])
 def test_resolve_class_takes_only_registered_targets(dotted, kind, required):
-    from tcp.stages.regressor import resolve_class
+    from tcp.plugins import resolve_class
 
     with pytest.raises(ValueError, match=rf"{dotted}.*not a registered {kind}"):
         resolve_class(dotted, kind, required)
@@ -161,7 +162,7 @@ def test_gated_model_load_checks_its_regressors_before_importing_them(tmp_path):
     crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
                             lambda doc: doc["regressors"]["pooled"].update({"class": "tcp.data.io.write_text_atomic"}))
     with pytest.raises(TcpError, match=r"regressors.pooled: class 'tcp.data.io.write_text_atomic' is not a registered "
-                                       r"regressor stage; registered: \['tcp.stages.regressor.ExactGPRegressor'"):
+                                       r"regressor stage; registered: \['tcp.gp.exact.ExactGPRegressor'"):
         GatedModel.load(crafted)
 
 
@@ -172,8 +173,8 @@ def test_training_builds_only_checked_nodes():
     from tcp import plugins
     from tcp.errors import ConfigError
 
-    node = OmegaConf.create({"_target_": "tcp.stages.regressor.ExactGPRegressor", "max_iter": 5,
-                             "kernel": {"_target_": "tcp.stages.regressor.RbfKernel", "ard": False}})
+    node = OmegaConf.create({"_target_": "tcp.gp.exact.ExactGPRegressor", "max_iter": 5,
+                             "kernel": {"_target_": "tcp.gp.kernels.RbfKernel", "ard": False}})
     assert type(plugins.instantiate(node)).__name__ == "ExactGPRegressor"
     node.kernel["_args_"] = [1]
     with pytest.raises(ConfigError, match=r"config: regressor.kernel: the key _args_ is refused"):

@@ -224,15 +224,15 @@ def test_a_broken_plugin_stops_resolve_class_and_model_loading_with_its_name(tmp
     from pathlib import Path
 
     from tcp.predict import Predictor, main
-    from tcp.stages.regressor import resolve_class
+    from tcp.plugins import resolve_class
 
     fixture = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"
-    assert resolve_class("tcp.stages.regressor.ExactGPRegressor", "regressor", "from_state")  # before: it resolves
+    assert resolve_class("tcp.gp.exact.ExactGPRegressor", "regressor", "from_state")  # before: it resolves
     root = write_distribution(tmp_path / "broken", "tcp-broken", "tcp_broken_stage", None, {"broken": "tcp_broken_stage:stage_specs"})
     monkeypatch.syspath_prepend(str(root))
     named = r"'broken = tcp_broken_stage:stage_specs' of distribution 'tcp-broken' failed to load"
     with pytest.raises(ConfigError, match=named):
-        resolve_class("tcp.stages.regressor.ExactGPRegressor", "regressor", "from_state")
+        resolve_class("tcp.gp.exact.ExactGPRegressor", "regressor", "from_state")
     with pytest.raises(ConfigError, match=named):
         Predictor.load(fixture)
     image = tmp_path / "frame.png"

@@ -13,19 +13,11 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from tcp.stages import StageSpec
 from scipy import stats
 
-from tcp.stages.regressor import (
-    ExactGPConfig,
-    ExactGPRegressor,
-    Matern12Kernel,
-    Matern32Kernel,
-    Matern52Kernel,
-    Prediction,
-    RationalQuadraticKernel,
-    RbfKernel,
-    cholesky_with_jitter,
-    predictive_distribution,
-    stage_specs,
-)
+from tcp.gp.exact import ExactGPConfig, ExactGPRegressor
+from tcp.gp.kernels import Matern12Kernel, Matern32Kernel, Matern52Kernel, RationalQuadraticKernel, RbfKernel
+from tcp.gp.linalg import cholesky_with_jitter
+from tcp.gp.predictive import Prediction, predictive_distribution
+from tcp.stages.regressor import stage_specs
 
 
 def make_data(n, d, seed=0, noise=0.1):
@@ -202,7 +194,7 @@ def test_inverse_factor_variance_equals_triangular_solve_when_ill_conditioned():
     # with condition number ~1e9 (long length scale, noise at its floor)
     from scipy.linalg import solve_triangular
 
-    from tcp.stages.regressor import _inverse_lower, _lower_times
+    from tcp.gp.linalg import _inverse_lower, _lower_times
 
     rng = np.random.default_rng(30)
     X = rng.normal(size=(600, 16))
@@ -220,8 +212,8 @@ def test_inverse_factor_variance_equals_triangular_solve_when_ill_conditioned():
 
 def test_lapack_helpers_of_the_fit_equal_numpy():
     # the fit's factor, solve and inverse (SciPy LAPACK, in place where they can) against numpy's
-    from tcp.stages.regressor import (_cholesky_in_place, _cholesky_solve_vector, _inverse_from_cholesky,
-                                      _sum_symmetric_product, _symmetric_from_triangle)
+    from tcp.gp.linalg import (_cholesky_in_place, _cholesky_solve_vector, _inverse_from_cholesky,
+                               _sum_symmetric_product, _symmetric_from_triangle)
 
     rng = np.random.default_rng(31)
     A = rng.normal(size=(300, 300))
@@ -351,7 +343,7 @@ def test_from_state_refuses_a_kernel_class_outside_tcp():
     state["kernel"]["class"] = "subprocess.Popen"
     with pytest.raises(ValueError, match="kernel class 'subprocess.Popen' is not a registered kernel stage"):
         ExactGPRegressor.from_state(state)
-    state["kernel"]["class"] = "tcp.stages.regressor.RbfKernel"
+    state["kernel"]["class"] = "tcp.gp.kernels.RbfKernel"
     del state["X_train"]
     with pytest.raises(ValueError, match="lacks the field 'X_train'"):
         ExactGPRegressor.from_state(state)

@@ -23,7 +23,7 @@ from tcp import plugins
 from tcp.camera import thesis_calibration
 from tcp.geometry import RobotGeometry
 from tcp.stages import KINDS
-from tcp.stages.regressor import Prediction
+from tcp.gp.predictive import Prediction
 from tcp.stages.roi import RoiPatches, WheelTrackRoi
 from tcp.stages.tnud import TnudResult, roi_pixels, tnud_labels
 

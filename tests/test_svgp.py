@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from tcp.stages.regressor import ExactGPRegressor, Matern32Kernel, SvgpConfig, SvgpRegressor
+from tcp.gp.exact import ExactGPRegressor
+from tcp.gp.kernels import Matern32Kernel
+from tcp.gp.svgp import SvgpConfig, SvgpRegressor
 
 
 def make_data(n, seed=0):
@@ -51,7 +53,7 @@ def test_state_round_trip_and_determinism(fitted, data):
 
 def test_config_builds_and_errors():
     cfg = SvgpConfig()
-    assert cfg._target_ == "tcp.stages.regressor.SvgpRegressor"
+    assert cfg._target_ == "tcp.gp.svgp.SvgpRegressor"
     reg = SvgpRegressor(kernel=Matern32Kernel(), num_inducing=8, batch_size=16, epochs=2)
     X, y = make_data(40)
     assert reg.fit(X, y).info()["kernel"] == "matern32"

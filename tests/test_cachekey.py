@@ -121,6 +121,8 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     out["render"] = keys()
     edit("figures.py", "\n_CACHEKEY_TEST = 1\n")
     out["figures"] = keys()
+    edit("gp/linalg.py", "\n_CACHEKEY_TEST = 1\n")
+    out["gp"] = keys()
     print(json.dumps(out))
 ''')
 
@@ -156,6 +158,8 @@ def test_a_code_change_that_alters_results_changes_its_caches_keys_only(keys_aft
     assert k["regressor"]["figures"] == k["comment"]["figures"] and k["roi"]["figures"] != k["regressor"]["figures"]
     assert k["figures"]["figures"] != k["render"]["figures"]
     assert {n: v for n, v in k["figures"].items() if n != "figures"} == {n: v for n, v in k["render"].items() if n != "figures"}
+    assert k["gp"]["fit"] != k["figures"]["fit"]  # the GP implementation (tcp.gp) is part of the fit's key ...
+    assert {n: v for n, v in k["gp"].items() if n != "fit"} == {n: v for n, v in k["figures"].items() if n != "fit"}
 
 
 # ---- the module sets --------------------------------------------------------------------------------

@@ -18,8 +18,9 @@ from tcp import plugins
 from tcp.data.dataset import (Samples, descriptor_features, fit_descriptor, train_membership_hash,
                               trained_features)
 from tcp.errors import ConfigError
+from tcp.gp.exact import ExactGPRegressor
+from tcp.gp.kernels import RbfKernel
 from tcp.model.gated import GatedModel
-from tcp.stages.regressor import ExactGPRegressor, RbfKernel
 
 tcp_cnn = pytest.importorskip("tcp_cnn", reason="the CNN plugin is not installed (pip install -e plugins/cnn)")
 from tcp_cnn import Cnn, CnnConfig, NotFittedError, downsample_patches, validation_mask  # noqa: E402

@@ -83,8 +83,8 @@ def test_bad_input():
 def test_log_normal_metrics_match_scipy_lognorm():
     from scipy.stats import lognorm
 
+    from tcp.gp.predictive import predictive_distribution
     from tcp.model.metrics import regression_metrics
-    from tcp.stages.regressor import predictive_distribution
 
     rng = np.random.default_rng(3)
     mu = rng.normal(-1.0, 0.5, 400)

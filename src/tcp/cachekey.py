@@ -46,13 +46,14 @@ SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.descriptor",
                    "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
-                   "tcp.data.truth", "tcp.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry")
+                   "tcp.data.truth", "tcp.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.plugins")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
-FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.model.gated:_encode", "tcp.model.gated:_decode",
-               "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
+FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
+               "tcp.gp.predictive", "tcp.gp.exact", "tcp.gp.svgp", "tcp.plugins", "tcp.model.gated:_encode",
+               "tcp.model.gated:_decode", "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
 """What a cached fit depends on: the regressors and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
@@ -62,7 +63,7 @@ BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
 FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
-                  "tcp.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry")
+                  "tcp.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.plugins")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")

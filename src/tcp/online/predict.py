@@ -208,7 +208,7 @@ def _model_in(folder: Path) -> Path | None:
 
 def read_model_document(path) -> dict:
     """The JSON document of a ``model.npz`` (format, tcp version, ...), checked before anything is built."""
-    from tcp.model.gated import _META_KEY, format_version  # deferred: tcp.model imports torch and GPyTorch
+    from tcp.model.gated import _META_KEY, format_version  # deferred: tcp.model.gated imports torch and GPyTorch
 
     path = Path(path)
     try:
@@ -240,7 +240,7 @@ def check_model_targets(document: dict, source) -> None:
     tcp.errors.ConfigError
         One line naming ``source``, the refused node's path in the document and the target or key.
     """
-    from tcp.model.gated import check_regressor_entry  # deferred: tcp.model imports torch and GPyTorch
+    from tcp.model.gated import check_regressor_entry  # deferred: tcp.model.gated imports torch and GPyTorch
 
     source = str(source)
     stages = plugins.discover_stages()

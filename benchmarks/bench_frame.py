@@ -73,8 +73,8 @@ try:
 except ImportError:  # pragma: no cover - torch is a dependency, but the image stages do not need it
     torch = None
 
-from tcp.robot.color import srgb_to_lightness  # noqa: E402
 from tcp.data.runlog import read_runlog  # noqa: E402
+from tcp.robot.color import srgb_to_lightness  # noqa: E402
 from tcp.stages import tnud as T  # noqa: E402
 from tcp.stages.descriptor import Sfta  # noqa: E402
 from tcp.stages.motion import AmplitudeDistance  # noqa: E402

@@ -71,12 +71,12 @@ def synthetic_predictor():
     from omegaconf import OmegaConf
 
     from tcp import plugins
-    from tcp.robot.camera import thesis_calibration
-    from tcp.robot.geometry import RobotGeometry
+    from tcp.gp.exact import ExactGPRegressor
     from tcp.model.gated import GatedModel
     from tcp.online.predict import Predictor
+    from tcp.robot.camera import thesis_calibration
+    from tcp.robot.geometry import RobotGeometry
     from tcp.stages.descriptor import SftaConfig
-    from tcp.gp.exact import ExactGPRegressor
     from tcp.stages.roi import WheelTrackRoiConfig
     from tcp.stages.tnud import ContrastDistanceConfig
 
@@ -100,9 +100,9 @@ def main(argv=None):
     p.add_argument("--warmup", type=int, default=3)
     a = p.parse_args(argv)
 
-    from tcp.robot.color import srgb_to_lightness
     from tcp.data.runlog import read_image
     from tcp.online.predict import Predictor
+    from tcp.robot.color import srgb_to_lightness
     from tcp.stages.motion import AmplitudeConfig
     from tcp.stages.tnud import contrast_distance_map, lightness_pyramid
 
@@ -142,8 +142,9 @@ def main(argv=None):
         rows["tnud_stage"] = median_time(lambda: tnud(image, rp.polygons), R, W)
         rows["texture"] = median_time(lambda: desc.transform(rp.patches), R, W)
         feats = desc.transform(rp.patches)
-        from tcp import plugins
         from omegaconf import OmegaConf
+
+        from tcp import plugins
 
         motion = plugins.instantiate(OmegaConf.structured(AmplitudeConfig))
         seg = np.random.default_rng(0).normal(1.0, 0.05, size=100)

@@ -26,3 +26,39 @@ def tcp_exe():
     exe = Path(sys.executable).with_name("tcp")
     assert exe.exists(), f"the tcp console script is not installed beside {sys.executable}"
     return str(exe)
+
+
+@pytest.fixture(scope="session")
+def trained(tmp_path_factory):
+    """A tiny simulated run, its samples, and a model fitted and saved as tcp.experiment saves it: built once
+    per test run for the prediction, serving and fuzz tests. Treat it as read-only (write edited copies
+    elsewhere, as ``tests.helpers.rewrite_model`` does)."""
+    import dataclasses
+
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+    from tcp.data.dataset import build_samples
+    from tcp.data.runlog import read_runlog
+    from tcp.experiment import STAGE_KINDS, build_stages
+    from tcp.model.gated import GatedModel
+    from tcp.sim import sim_small_config, simulate_run
+
+    d = tmp_path_factory.mktemp("predict")
+    run_path = simulate_run(dataclasses.replace(sim_small_config(), frames_per_run=8), 0, d / "runs")
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["data=sim_small"])
+    stages = build_stages(cfg)
+    stage_cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
+    samples = build_samples([run_path], stages, stage_cfgs, OmegaConf.to_container(cfg.pairing), workers=1, progress=False)
+    label = samples.labels(stages["tnud"])
+    model = GatedModel(stages["regressor"], min_class_samples=4, gated=True).fit(samples.X, samples.y, label)
+    run = read_runlog(run_path)
+    meta = {"stages": stage_cfgs, "regressor": OmegaConf.to_container(cfg.regressor, resolve=True), "tnud_enabled": True,
+            "calibration": run.calibration.to_dict(), "robot": run.robot.to_dict(),
+            "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
+    model_path = model.save(d / "model.npz", meta=meta)
+    return {"dir": d, "run": run_path, "samples": samples, "label": label, "model": model, "model_path": model_path, "meta": meta}

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import yaml
 
-from tcp.robot.camera import Calibration, thesis_calibration
 from tcp.data.runlog import RunLogWriter, read_runlog
 from tcp.errors import ConfigError, InputError
+from tcp.robot.camera import Calibration, thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 
 # (override, the key the message must name, the bad value it must show)
@@ -57,24 +57,72 @@ def train_fails(tcp_exe, tmp_path, *overrides, env=None):
     env.update(extra)
     t0 = time.perf_counter()
     try:
-        r = subprocess.run([tcp_exe, "train", "data=sim_small", "+data.sim.frames_per_run=12", "tracking=none",
-                            "progress=false", *overrides], cwd=tmp_path, env=env, capture_output=True, text=True,
-                           timeout=120)
+        r = subprocess.run([tcp_exe, "train", *TRAIN_ARGS, *overrides], cwd=tmp_path, env=env, capture_output=True,
+                           text=True, timeout=120)
     except subprocess.TimeoutExpired:
         pytest.fail(f"tcp train {' '.join(overrides)} ran for 120 s instead of failing at once")
     return r, time.perf_counter() - t0, cache
 
 
+TRAIN_ARGS = ("data=sim_small", "+data.sim.frames_per_run=12", "tracking=none", "progress=false")
+
+# One fresh Python process runs `tcp train` (tcp.cli.main, what the console script calls) once per bad value,
+# each in its own folder with its own empty cache: the same check as a process per value, without paying the
+# interpreter's start-up and imports 25 times. (tests/test_cli.py and the tests below still run the console
+# script itself.)
+BATCH = """
+import io, json, os, sys, time, traceback
+from pathlib import Path
+from tcp.cli import main
+root, overrides, train_args = Path(sys.argv[1]), json.loads(sys.argv[2]), json.loads(sys.argv[3])  # main() sets sys.argv
+out = []
+for i, override in enumerate(overrides):
+    work = root / str(i)
+    cache = work / "cache"
+    cache.mkdir(parents=True)
+    os.environ["TCP_CACHE_DIR"] = str(cache)
+    os.chdir(work)
+    err, stdout, stderr = io.StringIO(), sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = io.StringIO(), err
+    t0 = time.perf_counter()
+    try:
+        code = main(["train", *train_args, *override.split()])
+    except SystemExit as e:
+        code = e.code
+    except BaseException:
+        code = "raised"
+        err.write(traceback.format_exc())
+    finally:
+        sys.stdout, sys.stderr = stdout, stderr
+    out.append({"code": code, "stderr": err.getvalue(), "elapsed": time.perf_counter() - t0,
+                "touched": sorted(p.name for p in cache.iterdir() if p.name in ("sim", "features"))})
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def bad_value_runs(tmp_path_factory):
+    import json
+    import sys
+
+    d = tmp_path_factory.mktemp("bad-values")
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    r = subprocess.run([sys.executable, "-c", BATCH, str(d), json.dumps([b[0] for b in BAD_VALUES]),
+                        json.dumps(TRAIN_ARGS)], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return dict(zip((b[0] for b in BAD_VALUES), json.loads(r.stdout.strip().splitlines()[-1])))
+
+
 @pytest.mark.parametrize("override,key,value", BAD_VALUES, ids=[b[0] for b in BAD_VALUES])
-def test_bad_value_fails_before_any_data_in_one_line(tcp_exe, tmp_path, override, key, value):
-    r, elapsed, cache = train_fails(tcp_exe, tmp_path, *override.split())
-    assert r.returncode != 0, r.stdout[-2000:]
-    assert not (cache / "sim").exists() and not (cache / "features").exists(), "data was simulated or processed"
-    assert "Traceback" not in r.stderr, r.stderr[-3000:]
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1, r.stderr[-3000:]
+def test_bad_value_fails_before_any_data_in_one_line(bad_value_runs, override, key, value):
+    r = bad_value_runs[override]
+    assert r["code"] not in (0, None), r["stderr"][-2000:]
+    assert not r["touched"], f"data was simulated or processed: {r['touched']}"
+    assert "Traceback" not in r["stderr"], r["stderr"][-3000:]
+    lines = r["stderr"].strip().splitlines()
+    assert len(lines) == 1, r["stderr"][-3000:]
     assert lines[0].startswith("tcp train: error: ") and key in lines[0] and value in lines[0], lines[0]
-    assert elapsed < 60  # start-up (imports, composition) only: nothing was simulated
+    assert r["elapsed"] < 60  # composition and the check only: nothing was simulated
 
 
 def test_full_error_keeps_the_traceback(tcp_exe, tmp_path):
@@ -262,8 +310,8 @@ def test_sim_overrides_are_type_checked(override, message):
 
 
 def test_sim_overrides_of_the_right_type_are_kept():
-    from tcp.sim.source import sim_config
     from tcp.sim import SimConfig
+    from tcp.sim.source import sim_config
 
     cfg = sim_config({"preset": "small", "sim": {"speed": 1, "seed": 3, "terrain_hurst": (1, 0.5, 1, 1, 1, 1, 1, 1),
                                                  "image_format": "png"}})

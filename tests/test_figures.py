@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from tcp.reporting import figures
 from tcp.data.pairing import pair_frames
 from tcp.data.runlog import read_runlog
 from tcp.data.truth import read_truth, roi_ground_truth
+from tcp.reporting import figures
 from tcp.sim import sim_small_config, simulate_dataset
 from tcp.stages.roi import WheelTrackRoi
 

@@ -110,9 +110,9 @@ def test_a_line_search_stop_at_the_optimum_counts_as_converged():
 
 
 def test_status_survives_the_state_the_fit_cache_and_reaches_the_report(tmp_path):
-    from tcp.reporting import report
     from tcp.experiment import gp_metrics
     from tcp.model.gated import FitCache, GatedModel
+    from tcp.reporting import report
 
     X, y = make_data()
     reg = ExactGPRegressor(kernel=RbfKernel(), max_iter=2).fit(X, y)

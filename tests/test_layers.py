@@ -156,6 +156,17 @@ def test_there_are_no_import_circles():
 DEFERRED = re.compile(r"#.*\bdeferred\b")
 
 
+def import_block(lines: list[str], line: int) -> list[str]:
+    """The import at ``line`` (1-based) and the imports and comments right above it: a ``# deferred``
+    comment may head a block of imports deferred for the same reason."""
+    i = line - 1
+    block = [lines[i]]
+    while i > 0 and lines[i - 1].strip().startswith(("#", "from ", "import ")):
+        i -= 1
+        block.append(lines[i])
+    return block
+
+
 def test_a_function_level_import_says_why_it_is_deferred():
     """A function-level import of tcp is there to defer a heavy library (torch, MLflow, matplotlib, the
     simulator's OpenCV and SciPy), never to hide a dependency: it says so in a ``# deferred: ...`` comment
@@ -164,10 +175,8 @@ def test_a_function_level_import_says_why_it_is_deferred():
     for m, deps in GRAPH.items():
         lines = MODULES[m].read_text().splitlines()
         for dep, line, how, nested in deps:
-            if nested and how == "import":
-                here = lines[line - 1] + "\n" + (lines[line - 2] if line > 1 else "")
-                if not DEFERRED.search(here):
-                    bad.append(f"{MODULES[m].relative_to(REPO)}:{line} imports {dep}")
+            if nested and how == "import" and not DEFERRED.search("\n".join(import_block(lines, line))):
+                bad.append(f"{MODULES[m].relative_to(REPO)}:{line} imports {dep}")
     assert not bad, "function-level imports without a '# deferred: <why>' comment:\n" + "\n".join(bad)
 
 

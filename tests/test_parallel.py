@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 import tcp
-from tcp.robot.camera import thesis_calibration
 from tcp.data.dataset import build_samples
 from tcp.data.runlog import RunLogWriter
 from tcp.errors import InputError, TcpError
+from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tests.helpers import sim_small_pipeline
 
@@ -291,8 +291,8 @@ def test_two_processes_simulating_one_config_simulate_it_once(tmp_path):
 
 
 def test_lock_wait_times_out_naming_the_entry_and_a_thread_may_retake_its_lock(tmp_path):
-    from tcp.io import file_lock
     from tcp.errors import LockTimeout
+    from tcp.io import file_lock
 
     entry = tmp_path / "entry"
     caught = []

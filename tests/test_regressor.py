@@ -7,16 +7,15 @@ import gpytorch
 import numpy as np
 import pytest
 import torch
+from scipy import stats
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-
-from tcp.stages import StageSpec
-from scipy import stats
 
 from tcp.gp.exact import ExactGPConfig, ExactGPRegressor
 from tcp.gp.kernels import Matern12Kernel, Matern32Kernel, Matern52Kernel, RationalQuadraticKernel, RbfKernel
 from tcp.gp.linalg import cholesky_with_jitter
 from tcp.gp.predictive import Prediction, predictive_distribution
+from tcp.stages import StageSpec
 from tcp.stages.regressor import stage_specs
 
 
@@ -212,8 +211,13 @@ def test_inverse_factor_variance_equals_triangular_solve_when_ill_conditioned():
 
 def test_lapack_helpers_of_the_fit_equal_numpy():
     # the fit's factor, solve and inverse (SciPy LAPACK, in place where they can) against numpy's
-    from tcp.gp.linalg import (_cholesky_in_place, _cholesky_solve_vector, _inverse_from_cholesky,
-                               _sum_symmetric_product, _symmetric_from_triangle)
+    from tcp.gp.linalg import (
+        _cholesky_in_place,
+        _cholesky_solve_vector,
+        _inverse_from_cholesky,
+        _sum_symmetric_product,
+        _symmetric_from_triangle,
+    )
 
     rng = np.random.default_rng(31)
     A = rng.normal(size=(300, 300))

@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tcp.robot.camera import THESIS_C, THESIS_K, THESIS_R, thesis_calibration
 from tcp.errors import ConfigError, FrameError
+from tcp.robot.camera import THESIS_C, THESIS_K, THESIS_R, thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tcp.stages import StageSpec
 from tcp.stages.roi import RoiPatches, WheelTrackRoi, WheelTrackRoiConfig, stage_specs

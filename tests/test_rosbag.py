@@ -15,8 +15,17 @@ from tcp import G, plugins
 from tcp.cli import conf_dir
 from tcp.data.dataset import process_run
 from tcp.data.pairing import SKIP_IMU_GAP, pair_frames
-from tcp.data.rosbag import (DEFAULT_TOPICS, RAW_IMAGE_TOPIC, SIDE_FILE, WHEEL_JOINTS, read_rosbag, side_file_path, wheel_sides,
-                             write_rosbag, write_rosbag2)
+from tcp.data.rosbag import (
+    DEFAULT_TOPICS,
+    RAW_IMAGE_TOPIC,
+    SIDE_FILE,
+    WHEEL_JOINTS,
+    read_rosbag,
+    side_file_path,
+    wheel_sides,
+    write_rosbag,
+    write_rosbag2,
+)
 from tcp.data.runlog import read_runlog
 from tcp.errors import ConfigError, InputError
 from tcp.experiment import build_stages

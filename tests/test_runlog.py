@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import yaml
 
-from tcp.robot.camera import thesis_calibration
 from tcp.data.runlog import RunLogWriter, integrate_wheel_odometry, read_runlog
 from tcp.errors import InputError
+from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 
 

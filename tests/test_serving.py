@@ -27,15 +27,13 @@ from tcp.online.predict import Predictor, main
 from tcp.online.serving import OUTPUT_COLUMNS, encode_image
 from tcp.reporting.tracking import JobRun
 
-from test_predict import trained  # noqa: F401  (the module-scoped fixture: a tiny model fitted as tcp train fits it)
-
 BIN = Path(sys.executable).parent
 SERVER_START_TIMEOUT_S = 120
 VALUES = ("mean", "std", "std_f", "q05", "q95")
 
 
 @pytest.fixture(scope="module")
-def logged(trained, tmp_path_factory):  # noqa: F811
+def logged(trained, tmp_path_factory):
     """The model logged by a JobRun as tcp.experiment logs it: model.npz and the pyfunc model ``model``."""
     d = tmp_path_factory.mktemp("serving")
     uri = f"sqlite:///{d}/mlflow.db"
@@ -124,7 +122,7 @@ def test_bad_input_in_process_is_an_mlflow_error_naming_the_problem(logged):
         model.predict(pd.DataFrame({"image": [good], "frame_id": [7]}))
 
 
-def test_tracking_disabled_logs_no_model(trained):  # noqa: F811
+def test_tracking_disabled_logs_no_model(trained):
     with JobRun({"tracking": {"enabled": False}}) as tr:
         assert tr.log_pyfunc_model(trained["model_path"]) is None
     assert tr.run_id is None
@@ -383,7 +381,6 @@ def test_a_served_model_with_an_edited_code_file_or_a_swapped_model_npz_is_refus
 def test_a_crafted_model_from_the_tracking_server_runs_nothing(logged, tmp_path):
     """``runs:/<id>/model.npz`` from a (shared) MLflow store is an untrusted file like any other."""
     from mlflow import MlflowClient
-
     from test_model_trust import FIXTURE, _written, rewrite_model, writer
 
     marker = tmp_path / "payload-ran"

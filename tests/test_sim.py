@@ -9,18 +9,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tcp.robot.camera import thesis_calibration
-from tcp.io import read_csv
 from tcp.data.runlog import read_runlog
+from tcp.data.truth import Truth, read_truth, roi_ground_truth
 from tcp.errors import ConfigError
+from tcp.io import read_csv
+from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
-from tcp.data.truth import read_truth, roi_ground_truth
 from tcp.sim import SimConfig, sim_small_config, simulate_run
 from tcp.sim.dynamics import accelerometer, rolling_envelope, static_equilibrium, time_at_travel, travel
 from tcp.sim.render import Renderer, camera_pose
 from tcp.sim.simulate import run_motion, wheel_layout
 from tcp.sim.terrain import TerrainWorld
-from tcp.data.truth import Truth
 
 ROI_X = [[-0.25, -0.15], [0.15, 0.25]]
 

@@ -10,9 +10,9 @@ import pytest
 
 from tcp.errors import ConfigError
 from tcp.sim import SimConfig
+from tcp.sim.looks import TERRAIN_LOOKS
 from tcp.sim.render import PROCEDURAL, plank_texture, tile_texture
 from tcp.sim.stats import at_rest_imu, class_balance, terrain_vibration
-from tcp.sim.looks import TERRAIN_LOOKS
 from tcp.sim.terrain import TerrainWorld, draw_lighting
 
 THESIS_TYPES = {"gravel", "stones", "grass", "woodchip", "asphalt", "granulated_asphalt", "tiles", "wood"}

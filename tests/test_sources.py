@@ -7,9 +7,9 @@ import pytest
 
 from tcp.data.runlog import read_runlog
 from tcp.data.sources import resolve_runs
-from tcp.sim.source import sim_cache_key, sim_config
 from tcp.errors import ConfigError
 from tcp.robot.geometry import RobotGeometry
+from tcp.sim.source import sim_cache_key, sim_config
 
 
 def test_cache_key_follows_sim_config_and_robot():

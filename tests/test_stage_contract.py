@@ -20,10 +20,10 @@ import pytest
 from omegaconf import OmegaConf
 
 from tcp import plugins
+from tcp.gp.predictive import Prediction
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tcp.stages import KINDS
-from tcp.gp.predictive import Prediction
 from tcp.stages.roi import RoiPatches, WheelTrackRoi
 from tcp.stages.tnud import TnudResult, roi_pixels, tnud_labels
 

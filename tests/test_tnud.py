@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from skimage.draw import polygon2mask
 
+from tcp.errors import ConfigError
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.color import srgb_to_lightness
-from tcp.errors import ConfigError
 from tcp.robot.geometry import RobotGeometry
 from tcp.stages import StageSpec
 from tcp.stages.roi import WheelTrackRoi

@@ -12,9 +12,9 @@ import pytest
 import yaml
 
 from tcp.cli import main
-from tcp.io import safe_name
 from tcp.data.runlog import read_runlog
 from tcp.errors import InputError
+from tcp.io import safe_name
 from tcp.sim import sim_small_config, simulate_run
 from tests.helpers import sim_small_pipeline
 
@@ -165,8 +165,8 @@ def test_data_figures_leave_a_users_simulated_data_folder_unchanged(tiny_run, tm
 
 
 def tiny_log(root, value=0, overwrite=False, close=True):
-    from tcp.robot.camera import thesis_calibration
     from tcp.data.runlog import RunLogWriter
+    from tcp.robot.camera import thesis_calibration
     from tcp.robot.geometry import RobotGeometry
 
     w = RunLogWriter(root, "unit", thesis_calibration(), RobotGeometry(), image_format="png", overwrite=overwrite)

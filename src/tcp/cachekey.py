@@ -32,6 +32,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
+
 from tcp.errors import InputError
 
 INDEX_FOLDER = "digests"

@@ -112,12 +112,12 @@ def train(argv):
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-
     stages = plugins.register_stages(conf_dir())
 
     @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="train")
     def _train(cfg):
-        from tcp.experiment import run  # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only
+        # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only
+        from tcp.experiment import run
 
         return run(cfg)
 
@@ -133,7 +133,6 @@ def train(argv):
     try:
         return _train()
     except (HydraException, OmegaConfBaseException) as e:
-
         raise ConfigError(one_line(e, [*schema.GROUP_NODES.values(), *(r.spec.config for r in stages)])) from None
     finally:
         sys.stderr = stderr
@@ -144,10 +143,9 @@ def train(argv):
 
 
 def simulate(argv):
-    import dataclasses
-
-    from tcp.sim.source import sim_config  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
-    from tcp.sim import simulate_dataset  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
+    # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.sim import simulate_dataset
+    from tcp.sim.source import sim_config
 
     p = argparse.ArgumentParser(prog="tcp simulate", description="Write simulated robot run logs (run-log folder format).")
     p.add_argument("--out", required=True, type=Path, metavar="DIR",
@@ -187,15 +185,17 @@ def simulate(argv):
 def _bag_names(name: str, fmt: str) -> list[str]:
     """The entries ``tcp simulate --format fmt`` writes for run ``name``: a ROS 2 bag folder, or a ROS 1 bag
     file and its side file."""
-    from tcp.data.rosbag import SIDE_FILE  # deferred: OpenCV and the bag writer, for `tcp simulate` only
+    # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.data.rosbag import SIDE_FILE
 
     return [name] if fmt == "rosbag2" else [f"{name}.bag", f"{name}.{SIDE_FILE}"]
 
 
 def _written_by_tcp(path: Path) -> bool:
     """A simulated run-log folder, a bag with a tcp side file, or such a side file (not a link)."""
-    from tcp.data.rosbag import written_by_tcp_bag  # deferred: OpenCV and the bag writer, for `tcp simulate` only
-    from tcp.sim.simulate import written_by_simulate  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
+    # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.data.rosbag import written_by_tcp_bag
+    from tcp.sim.simulate import written_by_simulate
 
     if path.is_symlink():
         return False
@@ -207,10 +207,11 @@ def _simulate_bags(cfg, out: Path, fmt: str, overwrite: bool) -> list[Path]:
     into ``out`` (:func:`tcp.io.replace_path`: an entry it replaces goes only once the new one is in)."""
     import tempfile
 
-    from tcp.data.rosbag import side_file_path, write_rosbag  # deferred: OpenCV and the bag writer, for `tcp simulate` only
-    from tcp.data.runlog import read_runlog  # deferred: OpenCV, for `tcp simulate` only
-    from tcp.sim import simulate_dataset  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
-    from tcp.sim.simulate import check_destination, run_name  # deferred: the simulator (OpenCV, SciPy), for `tcp simulate` only
+    # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.data.rosbag import side_file_path, write_rosbag
+    from tcp.data.runlog import read_runlog
+    from tcp.sim import simulate_dataset
+    from tcp.sim.simulate import check_destination, run_name
 
     names = [n for k in range(cfg.n_runs) for n in _bag_names(run_name(k), fmt)]
     check_destination(out, names, overwrite, replaceable=_written_by_tcp)
@@ -229,7 +230,8 @@ def _simulate_bags(cfg, out: Path, fmt: str, overwrite: bool) -> list[Path]:
 
 def _note_runs_kept(out: Path, written) -> None:
     """Say on stderr which other runs ``out`` holds (a later data.paths=[out] reads them too)."""
-    from tcp.data.sources import is_run  # deferred: OpenCV, for `tcp simulate` only
+    # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.data.sources import is_run
 
     written = {Path(p).name for p in written}
     others = sorted(p.name for p in out.iterdir() if p.name not in written and not p.name.startswith(".") and is_run(p))
@@ -245,19 +247,22 @@ def list_plugins(argv):
 
 
 def motion_stats(argv):
-    from tcp.data.borealtc import main as motion_stats_main  # deferred: for `tcp motion-stats` only
+    # deferred: for `tcp motion-stats` only
+    from tcp.data.borealtc import main as motion_stats_main
 
     return motion_stats_main(argv)
 
 
 def predict(argv):
-    from tcp.online.predict import main as predict_main  # deferred: torch and GPyTorch, for `tcp predict` only
+    # deferred: torch and GPyTorch, for `tcp predict` only
+    from tcp.online.predict import main as predict_main
 
     return predict_main(argv)
 
 
 def compare(argv):
-    from tcp.reporting.compare import main as compare_main  # deferred: MLflow and matplotlib, for `tcp compare` only
+    # deferred: MLflow and matplotlib, for `tcp compare` only
+    from tcp.reporting.compare import main as compare_main
 
     return compare_main(argv)
 

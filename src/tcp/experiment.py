@@ -17,7 +17,8 @@ from tcp.data.dataset import build_samples, stage_key, trained_cache_key, traine
 from tcp.data.pairing import check_pairing_config
 from tcp.data.rosbag import shareable_options
 from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_run, resolve_runs
-from tcp.data.splits import KINDS as SPLIT_KINDS, check_split_config, make_split
+from tcp.data.splits import KINDS as SPLIT_KINDS
+from tcp.data.splits import check_split_config, make_split
 from tcp.errors import ConfigError
 from tcp.model import metrics
 from tcp.model.calibration import plot_reliability, prediction_reliability

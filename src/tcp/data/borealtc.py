@@ -43,9 +43,9 @@ from pathlib import Path
 import numpy as np
 
 from tcp import G
-from tcp.io import read_csv
 from tcp.data.pairing import SKIP_IMU_GAP, SKIP_NOT_MOVING
 from tcp.errors import InputError
+from tcp.io import read_csv
 from tcp.stages.motion import build_motion, feature_names
 
 SKIP_ODOM_GAP = "odometry_gap_in_window"

@@ -28,16 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.io import atomic_path, file_lock, safe_name
+from tcp.cachekey import FEATURE_LIBRARIES, cache_root, code_key, feature_modules
 from tcp.data.pairing import COMBINES, pair_frames
-from tcp.data.runlog import RunLog
-from tcp.cachekey import cache_root
+from tcp.data.runlog import RunLog, read_image
 from tcp.data.sources import fingerprint_runs, read_run
-from tcp.errors import FrameError, InputError
-from tcp.parallel import pool_context, pool_size, worker_allowance
-from tcp.cachekey import FEATURE_LIBRARIES, code_key, feature_modules
-from tcp.data.runlog import read_image
 from tcp.data.truth import read_truth, roi_ground_truth
+from tcp.errors import FrameError, InputError
+from tcp.io import atomic_path, file_lock, safe_name
+from tcp.parallel import pool_context, pool_size, worker_allowance
 from tcp.stages.roi import wheel_track_x_bounds
 from tcp.stages.tnud import tnud_labels
 

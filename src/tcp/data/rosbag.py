@@ -63,14 +63,13 @@ import numpy as np
 import yaml
 
 from tcp import G
-from tcp.robot.camera import Calibration
-from tcp.io import file_lock, private_name, replace_path
+from tcp.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, cache_root, code_key, files_hash
 from tcp.data.pairing import imu_gaps
 from tcp.data.runlog import RunLog, integrate_wheel_odometry, path_distance
 from tcp.errors import ConfigError, InputError
+from tcp.io import file_lock, private_name, replace_path
+from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
-from tcp.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, code_key, files_hash
-from tcp.cachekey import cache_root
 
 log = logging.getLogger(__name__)
 
@@ -521,7 +520,6 @@ def _cache_key(path: Path, side_path: Path, image_topic: str) -> str:
     """Key of a bag's extracted frames: the bag's path and full content (:func:`tcp.cachekey.files_hash`),
     the image topic, the side file, and the bag reader's code."""
     import json
-
 
     h = hashlib.sha256(f"{CACHE_VERSION}|{path.resolve()}|{image_topic}".encode())
     h.update(json.dumps(code_key(BAG_FRAME_MODULES, BAG_FRAME_LIBRARIES), sort_keys=True).encode())

@@ -28,9 +28,9 @@ import numpy as np
 import yaml
 
 from tcp import G
-from tcp.robot.camera import Calibration
-from tcp.io import read_csv, replace_path, write_csv, write_text_atomic
 from tcp.errors import InputError, check_known_fields
+from tcp.io import read_csv, replace_path, write_csv, write_text_atomic
+from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
 
 FORMAT = "tcp-runlog"

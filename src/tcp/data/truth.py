@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.io import read_csv
 from tcp.errors import InputError
+from tcp.io import read_csv
 
 
 @dataclass

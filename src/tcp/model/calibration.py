@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy import stats
+
 from tcp.model.metrics import log_observations
 
 DEFAULT_LEVELS = tuple(np.round(np.arange(0.05, 1.0, 0.05), 2))

@@ -30,8 +30,8 @@ import numpy as np
 
 import tcp
 from tcp import plugins
-from tcp.errors import ConfigError, InputError
 from tcp.cachekey import FIT_LIBRARIES, code_key, fit_modules
+from tcp.errors import ConfigError, InputError
 from tcp.gp.predictive import Prediction
 from tcp.io import atomic_path, file_lock
 from tcp.plugins import resolve_class

@@ -47,9 +47,9 @@ import numpy as np
 
 import tcp
 from tcp import plugins
+from tcp.data import runlog  # runlog.read_image looked up at call time (tests spy on it)
 from tcp.data.dataset import process_image
 from tcp.data.rosbag import LOCAL_OPTIONS, RosbagConfig, read_rosbag, shareable_options
-from tcp.data import runlog  # runlog.read_image looked up at call time (tests spy on it)
 from tcp.data.runlog import read_runlog
 from tcp.data.sources import is_bag
 from tcp.errors import ConfigError, FrameError, InputError, TcpError
@@ -571,7 +571,6 @@ def parse_bag_options(pairs, config_file=None) -> dict | None:
 def _build_stages(stage_cfgs, path) -> dict:
     from omegaconf import OmegaConf
 
-
     stages = {}
     for kind in ("tnud", "roi", "descriptor"):
         cfg = stage_cfgs.get(kind) if isinstance(stage_cfgs, dict) else None
@@ -702,7 +701,6 @@ def write_image_atomic(path, rgb):
     """Write an RGB uint8 image (format by suffix) via a temporary file and a rename."""
     import cv2
 
-
     path = Path(path)
     ok, buf = cv2.imencode(path.suffix or ".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
     if not ok:
@@ -724,7 +722,6 @@ CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", 
 def write_predictions(path, result: PathPrediction, model_source="") -> Path:
     """CSV (one row per ROI) or JSON (frames with ROIs and polygons, plus the skipped frames) by suffix."""
     import csv
-
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -845,7 +842,6 @@ def _write_csv_stdout(result):
 
 def _calibration_from(path):
     import yaml
-
 
     path = Path(path)
     if path.is_dir():

@@ -48,8 +48,8 @@ import numpy as np
 import pandas as pd
 
 import tcp
-from tcp.online import predict  # predict.read_model_document looked up at call time (tests spy on it)
 from tcp.errors import FrameError, InputError, TcpError
+from tcp.online import predict  # predict.read_model_document looked up at call time (tests spy on it)
 
 MODEL_NAME = "model"
 """Name of the logged model: ``runs:/<run id>/model``."""

@@ -106,7 +106,6 @@ def run_row(run) -> RunRow:
 def _client(tracking_uri: str | None):
     from mlflow.tracking import MlflowClient
 
-
     uri = tracking_uri or resolve_uri(None)
     db = sqlite_path(uri)
     if db is not None and not db.exists():
@@ -329,7 +328,6 @@ def plot_best_predictions(client, best: RunRow, path) -> Path | None:
     """Thesis Fig. 4.5/4.6 for the best run, from its ``predictions.csv`` artifact (None if it has none)."""
     import numpy as np
     import pandas as pd
-
 
     old = os.environ.get(_PROGRESS_ENV)
     os.environ[_PROGRESS_ENV] = "false"  # no download progress bar on stderr

@@ -23,15 +23,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tcp.io import atomic_path
+from tcp.cachekey import FIGURE_LIBRARIES, cache_root, code_key, figure_modules
 from tcp.data.pairing import WINDOWS, pair_frames
 from tcp.data.runlog import RunLog
-from tcp.data.sources import read_run
-from tcp.stages.roi import WheelTrackRoi, wheel_track_x_bounds
-from tcp.cachekey import FIGURE_LIBRARIES, code_key, figure_modules
-from tcp.cachekey import cache_root
-from tcp.data.sources import fingerprint_runs
+from tcp.data.sources import fingerprint_runs, read_run
 from tcp.data.truth import read_truth, roi_ground_truth
+from tcp.io import atomic_path
+from tcp.stages.roi import WheelTrackRoi, wheel_track_x_bounds
 
 CONTACT_SHEET = "contact_sheet.png"
 ACCELERATION_TRACE = "acceleration_trace.png"
@@ -436,7 +434,6 @@ def data_key(run_paths) -> str:
     bytes of every file under each run's ``truth/`` (the figures' colours and labels)."""
     import hashlib
 
-
     h = hashlib.sha256(fingerprint_runs(run_paths).encode())
     for root in run_paths:
         truth = Path(root) / "truth"
@@ -453,7 +450,6 @@ def figure_code(roi_stage=None) -> str:
     and the drawing libraries. Editing any of them draws the figures again."""
     import hashlib
     import json
-
 
     code = code_key(figure_modules(roi_stage), FIGURE_LIBRARIES)
     return hashlib.sha256(json.dumps(code, sort_keys=True).encode()).hexdigest()[:16]

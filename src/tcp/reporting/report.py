@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from tcp.io import atomic_path
 
 CLASSES = ("uniform", "non_uniform")
@@ -94,7 +95,6 @@ def plot_predictions(y, mean, std, label, path, title=""):
 def save_figure(fig, path, dpi=100) -> Path:
     """Write a matplotlib figure as a PNG (temporary file, then rename) and close it."""
     import matplotlib.pyplot as plt
-
 
     fig.tight_layout()
     path = Path(path)

@@ -19,8 +19,16 @@ from tcp.parallel import pool_context, worker_allowance
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim.config import SIM_VERSION, SimConfig
-from tcp.sim.dynamics import (BodyParams, accelerometer, rolling_envelope, simulate_body, speed_profile,
-                              time_at_travel, travel, wheel_odometry)
+from tcp.sim.dynamics import (
+    BodyParams,
+    accelerometer,
+    rolling_envelope,
+    simulate_body,
+    speed_profile,
+    time_at_travel,
+    travel,
+    wheel_odometry,
+)
 from tcp.sim.render import Renderer
 from tcp.sim.terrain import TerrainWorld
 
@@ -172,7 +180,6 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
     from concurrent.futures import ProcessPoolExecutor
 
     from tqdm import tqdm
-
 
     cfg.validate()
     out_root = Path(out_root)

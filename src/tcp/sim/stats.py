@@ -12,6 +12,7 @@ Pure functions of :class:`tcp.data.dataset.Samples` and run logs; nothing here r
 from __future__ import annotations
 
 import numpy as np
+
 from tcp.data.sources import read_run
 from tcp.data.truth import read_truth, roi_ground_truth
 from tcp.stages.roi import wheel_track_x_bounds

@@ -121,8 +121,8 @@ from dataclasses import field
 
 import cv2
 
-from tcp.robot.color import srgb_to_lightness
 from tcp.errors import ConfigError
+from tcp.robot.color import srgb_to_lightness
 from tcp.stages import StageSpec
 
 PYRAMID_SPACES = ("lab", "rgb")

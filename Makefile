@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tcp-installed
 
-.PHONY: run test setup clean-outputs
+.PHONY: run test test-fast setup clean-outputs
 
 $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,8 +22,14 @@ setup: $(STAMP)
 run: $(STAMP)
 	$(BIN)/tcp train $(ARGS)
 
+# the whole suite, one pytest-xdist worker per core (a test file stays on one worker, so its module
+# fixtures are built once; the workers share one cache, whose entries are built once under their locks)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q $(ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile $(ARGS)
+
+# the unit tests: everything but the tests marked slow (README, "The test loop")
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow" $(ARGS)
 
 clean-outputs:
 	rm -rf outputs

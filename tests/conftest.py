@@ -11,7 +11,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session", autouse=True)
 def session_cache(tmp_path_factory):
-    d = tmp_path_factory.mktemp("tcp-cache")
+    """The cache of the whole test run. Under pytest-xdist its workers share it (each worker's base
+    temporary folder is a sub-folder of the run's): a simulated data set or feature entry is built once per
+    run, by whichever worker needs it first, while the others wait on the entry's lock (tcp.io.file_lock)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    d = root / "tcp-cache"
+    d.mkdir(exist_ok=True)
     old = os.environ.get("TCP_CACHE_DIR")
     os.environ["TCP_CACHE_DIR"] = str(d)
     yield d
@@ -19,6 +26,14 @@ def session_cache(tmp_path_factory):
         os.environ.pop("TCP_CACHE_DIR", None)
     else:
         os.environ["TCP_CACHE_DIR"] = old
+
+
+def pytest_collection_modifyitems(config, items):
+    """A test that starts the ``tcp`` console script (it asks for :func:`tcp_exe`) runs a whole command end
+    to end: it is marked ``slow``, and ``make test-fast`` (``-m "not slow"``) leaves it to ``make test``."""
+    for item in items:
+        if "tcp_exe" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")

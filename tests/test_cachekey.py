@@ -141,12 +141,14 @@ def keys_after_edits(tmp_path_factory):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # a Python process on an edited copy of tcp
 def test_editing_compare_or_a_comment_leaves_every_cache_valid(keys_after_edits):
     k = keys_after_edits
     assert k["compare"] == k["start"]
     assert k["comment"] == k["start"]
 
 
+@pytest.mark.slow  # a Python process on an edited copy of tcp
 def test_a_code_change_that_alters_results_changes_its_caches_keys_only(keys_after_edits):
     k = keys_after_edits
     assert k["regressor"]["fit"] != k["comment"]["fit"]

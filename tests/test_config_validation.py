@@ -113,6 +113,7 @@ def bad_value_runs(tmp_path_factory):
     return dict(zip((b[0] for b in BAD_VALUES), json.loads(r.stdout.strip().splitlines()[-1])))
 
 
+@pytest.mark.slow  # tcp train in a Python process, once per bad value
 @pytest.mark.parametrize("override,key,value", BAD_VALUES, ids=[b[0] for b in BAD_VALUES])
 def test_bad_value_fails_before_any_data_in_one_line(bad_value_runs, override, key, value):
     r = bad_value_runs[override]

@@ -14,6 +14,8 @@ from tcp.reporting import figures
 from tcp.sim import sim_small_config, simulate_dataset
 from tcp.stages.roi import WheelTrackRoi
 
+pytestmark = pytest.mark.slow  # contact sheets and traces drawn from simulated runs, through the figure cache
+
 
 @pytest.fixture(scope="module")
 def sim_runs(tmp_path_factory):

@@ -38,6 +38,8 @@ import tcp.data.runlog as runlog
 import tcp.online.predict as predict
 from tcp.errors import FrameError, InputError, TcpError
 
+pytestmark = pytest.mark.slow  # the fuzz suite: hundreds of mutated inputs through the readers, each in its own folder
+
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 4
 FRAME_T = (1.5, 2.0, 2.5, 3.0)  # s; the robot drives at SPEED from t = 1 s to the end, DURATION
@@ -94,7 +96,18 @@ def train_tiny_model(path, stages, stage_cfgs, regressor_cfg, pairing_cfg, calib
 
 
 @pytest.fixture(scope="module")
-def base(tmp_path_factory):
+def module_cache(tmp_path_factory):
+    """The cache in effect for this module (its base inputs' bag frames and feature entries are built there):
+    private to the module, so that the check that no case writes into it sees only what this module did,
+    also when other tests run beside it (pytest-xdist) and use the run's shared cache."""
+    d = tmp_path_factory.mktemp("fuzz-cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("TCP_CACHE_DIR", str(d))
+        yield d
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory, module_cache):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -207,13 +220,13 @@ def tree_listing(root: Path) -> dict:
     return out
 
 
-def run_cases(name, cases, tmp_path, monkeypatch, session_cache, names_source):
+def run_cases(name, cases, tmp_path, monkeypatch, module_cache, names_source):
     """Run ``cases`` [(id, fn(work, probe))]: each in a fresh folder under ``tmp_path`` with the CWD, HOME and
     TCP_CACHE_DIR there. ``names_source(case_id, work, message)`` says whether an error message names its input."""
     from mlflow.exceptions import MlflowException
 
     tally = Tally(name)
-    before = (tree_listing(REPO), tree_listing(session_cache))
+    before = (tree_listing(REPO), tree_listing(module_cache))
     for cid, fn in cases:
         work = tmp_path / f"c{tally.cases:03d}"
         work.mkdir()
@@ -239,11 +252,11 @@ def run_cases(name, cases, tmp_path, monkeypatch, session_cache, names_source):
             tally.failures.append(f"{cid}: {type(e).__name__}: {str(e)[:300]} (at {Path(tb.filename).name}:{tb.lineno} {tb.name})")
         tally.past_parser += probe.passed
         shutil.rmtree(work, ignore_errors=True)
-    after = (tree_listing(REPO), tree_listing(session_cache))
+    after = (tree_listing(REPO), tree_listing(module_cache))
     TALLIES[name] = tally
     print(f"\n{HEADER}\n{tally.row()}")
     assert after[0] == before[0], f"{name}: files changed in the repository: {sorted(set(after[0].items()) ^ set(before[0].items()))[:10]}"
-    assert after[1] == before[1], f"{name}: files changed in the session cache"
+    assert after[1] == before[1], f"{name}: files changed in the cache in effect before the cases ran"
     assert not tally.failures, f"{name}: {len(tally.failures)} of {tally.cases} cases raised what they must not:\n" + "\n".join(tally.failures[:20])
     assert tally.past_parser >= MIN_PAST_PARSER * tally.cases, f"{name}: only {tally.past_parser} of {tally.cases} cases got past the first parser"
     return tally
@@ -772,11 +785,11 @@ CLASSES = {
 
 
 @pytest.mark.parametrize("name", list(CLASSES))
-def test_fuzz_class(name, base, tmp_path, monkeypatch, session_cache):
+def test_fuzz_class(name, base, tmp_path, monkeypatch, module_cache):
     make, names_source = CLASSES[name]
     cases = make(base)
     assert len({cid for cid, _ in cases}) >= 0.5 * len(cases), f"{name}: the seeded cases repeat too often"
-    run_cases(name, cases, tmp_path, monkeypatch, session_cache, names_source)
+    run_cases(name, cases, tmp_path, monkeypatch, module_cache, names_source)
 
 
 def test_fuzz_counts_table():

@@ -142,6 +142,7 @@ def _samples_in_a_job(run, stages, cfgs, pairing, workers):
     return s.X, s.top_cd
 
 
+@pytest.mark.slow  # joblib jobs that start process pools
 def test_frames_of_a_joblib_job_with_a_pool_and_in_process(small_log, pipeline):
     from joblib import Parallel, delayed
 
@@ -162,6 +163,7 @@ def _simulate_in_a_job(out, workers):
     return [(p / "imu.csv").read_bytes() for p in paths]
 
 
+@pytest.mark.slow  # joblib jobs that start process pools
 def test_simulator_pool_starts_inside_a_joblib_job(tmp_path):
     from joblib import Parallel, delayed
 
@@ -269,6 +271,7 @@ def _two_builders(tmp_path, body, *, env=None, timeout=300):
     return out
 
 
+@pytest.mark.slow  # two Python processes racing for a lock
 def test_two_processes_building_one_entry_build_it_once(tmp_path):
     out = _two_builders(tmp_path, BUILD_ONCE)
     assert len((tmp_path / "counter.txt").read_text().split()) == 1  # one build
@@ -279,6 +282,7 @@ def test_two_processes_building_one_entry_build_it_once(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no private file left
 
 
+@pytest.mark.slow  # two Python processes racing for a lock
 def test_two_processes_simulating_one_config_simulate_it_once(tmp_path):
     cache = tmp_path / "cache"
     out = _two_builders(tmp_path, SIMULATE, env={"TCP_CACHE_DIR": str(cache)})

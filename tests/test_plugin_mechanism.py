@@ -187,6 +187,7 @@ def test_tcp_plugins_lists_it(throwaway, capsys):
     assert ["descriptor", "throwaway", DIST] in rows and ["descriptor", "sfta", "tcp"] in rows
 
 
+@pytest.mark.slow  # fresh Python processes
 def test_a_fresh_tcp_process_uses_the_plugin_and_then_refuses_it_once_gone(throwaway, tmp_path):
     job = _tcp("train", "descriptor=throwaway", "descriptor.scale=3", "--cfg", "job", pythonpath=throwaway, cwd=tmp_path)
     assert job.returncode == 0, job.stderr

@@ -15,6 +15,8 @@ from tcp.online import costmap
 from tcp.online.predict import Z95, Predictor, main, resolve_model
 from tests.helpers import rewrite_model
 
+pytestmark = pytest.mark.slow  # tcp predict on the images, folders, run logs and bags of a simulated run
+
 
 @pytest.fixture(scope="module")
 def predictor(trained):

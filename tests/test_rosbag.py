@@ -31,6 +31,8 @@ from tcp.errors import ConfigError, InputError
 from tcp.experiment import build_stages
 from tcp.sim import sim_small_config, simulate_run
 
+pytestmark = pytest.mark.slow  # ROS 1 and ROS 2 bags written from simulated runs and read back whole
+
 FORMATS = [("rosbag2", "sqlite3"), ("rosbag2", "mcap"), ("rosbag1", "sqlite3")]
 FORMAT_IDS = ["rosbag2-sqlite3", "rosbag2-mcap", "rosbag1"]
 WRITTEN_TOPICS = {k: v for k, v in DEFAULT_TOPICS.items() if k != "joint_states"}
@@ -560,7 +562,7 @@ def test_a_read_that_fails_leaves_no_lock_or_private_folder_in_the_frame_cache(b
 def test_a_damaged_frame_cache_is_removed_under_its_lock(bag, tmp_path, monkeypatch):
     import shutil
 
-    from tcp.data import io
+    from tcp import io
 
     first = read_rosbag(bag["bag"], cache(tmp_path))
     index = first.root / "frames.txt"

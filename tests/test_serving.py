@@ -27,6 +27,8 @@ from tcp.online.predict import Predictor, main
 from tcp.online.serving import OUTPUT_COLUMNS, encode_image
 from tcp.reporting.tracking import JobRun
 
+pytestmark = pytest.mark.slow  # a model logged to an MLflow store and served (in process and over HTTP)
+
 BIN = Path(sys.executable).parent
 SERVER_START_TIMEOUT_S = 120
 VALUES = ("mean", "std", "std_f", "q05", "q95")

@@ -21,6 +21,8 @@ from tcp.sim.render import Renderer, camera_pose
 from tcp.sim.simulate import run_motion, wheel_layout
 from tcp.sim.terrain import TerrainWorld
 
+pytestmark = pytest.mark.slow  # simulated runs rendered and driven end to end
+
 ROI_X = [[-0.25, -0.15], [0.15, 0.25]]
 
 

@@ -266,6 +266,7 @@ def sweep_runs(client, experiment):
     return parent, children
 
 
+@pytest.mark.slow  # a Hydra sweep in subprocesses
 def test_multirun_parent_with_three_children(store, tmp_path):
     uri, client, _ = store
     done = run_sweep(tmp_path, uri, "sweep_ok")
@@ -286,6 +287,7 @@ def test_multirun_parent_with_three_children(store, tmp_path):
         assert child.data.tags["test.parent_status_at_start"] == "RUNNING"
 
 
+@pytest.mark.slow  # a Hydra sweep in subprocesses
 def test_multirun_failing_job_fails_child_and_parent(store, tmp_path):
     uri, client, _ = store
     done = run_sweep(tmp_path, uri, "sweep_fail", "fail_in_run=2")
@@ -302,6 +304,7 @@ def test_multirun_failing_job_fails_child_and_parent(store, tmp_path):
     ]
 
 
+@pytest.mark.slow  # a Hydra sweep in subprocesses
 def test_multirun_under_the_joblib_launcher_one_parent_and_parallel_children(store, tmp_path):
     # the jobs run in worker processes: they find the parent through the sweep dir's id file
     uri, client, _ = store
@@ -325,6 +328,7 @@ def test_multirun_under_the_joblib_launcher_one_parent_and_parallel_children(sto
     assert all(c.data.tags["mlflow.parentRunId"] == parent.info.run_id for c in children)
 
 
+@pytest.mark.slow  # a Hydra sweep in subprocesses
 def test_multirun_job_failing_before_its_run_fails_parent_at_exit(store, tmp_path):
     uri, client, _ = store
     done = run_sweep(tmp_path, uri, "sweep_fail_early", "fail_before_run=2")
@@ -335,6 +339,7 @@ def test_multirun_job_failing_before_its_run_fails_parent_at_exit(store, tmp_pat
     assert [c.info.status for c in children] == ["FINISHED", "FINISHED"]
 
 
+@pytest.mark.slow  # a Hydra sweep in subprocesses
 def test_multirun_default_uri_with_chdir_and_relative_sweep_dir(tmp_path):
     """Jobs that chdir into their own folder still find the launch dir's store and parent."""
     done = run_sweep(

@@ -18,6 +18,8 @@ from tcp.io import safe_name
 from tcp.sim import sim_small_config, simulate_run
 from tests.helpers import sim_small_pipeline
 
+pytestmark = pytest.mark.slow  # simulated runs written, overwritten and cached whole (tcp simulate, the caches, tcp compare)
+
 
 def listing(root):
     """Every path under ``root`` (relative) with its bytes for files: a snapshot to compare."""

@@ -5,6 +5,7 @@ Modules, from the bottom up:
 * :mod:`tcp.gp.linalg` -- Cholesky factors, solves and inverses (LAPACK/BLAS through SciPy), jitter.
 * :mod:`tcp.gp.kernels` -- :class:`~tcp.gp.kernels.ScaledKernel` and the built-in kernels (RBF, Matern,
   rational quadratic) with their config dataclasses.
+* :mod:`tcp.gp.fitted` -- what the two regressors share once fitted (noise, hyperparameters, saved state).
 * :mod:`tcp.gp.predictive` -- :class:`~tcp.gp.predictive.Prediction`, the target transform, the predictive
   distribution and the input checks every regressor shares (numpy only).
 * :mod:`tcp.gp.exact` -- :class:`~tcp.gp.exact.ExactGPRegressor` (exact LML, analytic gradient, cached

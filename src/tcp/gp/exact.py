@@ -20,7 +20,8 @@ import gpytorch
 import numpy as np
 import torch
 
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _kernel_info, _sq_dist, _start_hypers
+from tcp.gp.fitted import FittedGP
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _sq_dist, _start_hypers
 from tcp.gp.linalg import (
     _cholesky_in_place,
     _cholesky_solve_vector,
@@ -219,7 +220,7 @@ def _kernel_forward(covar_module, x1, x2=None, diag=False):
     return out.to_dense() if hasattr(out, "to_dense") else out
 
 
-class ExactGPRegressor:
+class ExactGPRegressor(FittedGP):
     """Exact Gaussian-process regression (SPEC §7, thesis eq. 3.18-3.27), GPyTorch, float64.
 
     Inputs are standardised per feature and the target is standardised, both on the training set. The
@@ -505,17 +506,7 @@ class ExactGPRegressor:
             self._A_sq = (self._A * self._A).sum(1)
         return {"jitter": float(jitter), "jitter_escalations": int(escalations)}
 
-    def _noise(self):
-        return float(self._likelihood.noise.detach().reshape(()))
-
-    def _hyper_info(self):
-        return {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
-
     # -- prediction ---------------------------------------------------------------------------------
-
-    def _require_fitted(self):
-        if self._model is None:
-            raise RuntimeError("ExactGPRegressor is not fitted: call fit(X, y) or from_state(state) first")
 
     def _standardise_X(self, X) -> np.ndarray:
         X = _check_X(X)
@@ -610,11 +601,7 @@ class ExactGPRegressor:
         """Plain values and numpy arrays that rebuild the fitted posterior (see :meth:`from_state`)."""
         self._require_fitted()
         return {
-            "class": f"{type(self).__module__}.{type(self).__qualname__}",
-            "config": self._config(),
-            "kernel": {"class": f"{type(self.kernel).__module__}.{type(self.kernel).__qualname__}",
-                       "config": dict(self.kernel.get_config())},
-            "params": {k: v.detach().numpy().copy() for k, v in self._model.state_dict().items()},
+            **self._state_head(),
             "X_train": self._X.copy(),
             "y_train": self._y.copy(),
             "x_mean": self._x_mean.copy(),

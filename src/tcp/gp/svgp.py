@@ -17,7 +17,8 @@ import gpytorch
 import numpy as np
 import torch
 
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _kernel_info, _start_hypers
+from tcp.gp.fitted import FittedGP
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _start_hypers
 from tcp.gp.predictive import (
     _PREDICT_CHUNK,
     TARGET_TRANSFORMS,
@@ -45,7 +46,7 @@ class _SvgpModel(gpytorch.models.ApproximateGP):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
 
-class SvgpRegressor:
+class SvgpRegressor(FittedGP):
     """Sparse variational GP regression past exact scale (GPyTorch ``ApproximateGP``), float64.
 
     Same contract and the same standardisation as :class:`~tcp.gp.exact.ExactGPRegressor`. ``num_inducing``
@@ -177,16 +178,6 @@ class SvgpRegressor:
                           fit_seconds=time.perf_counter() - t0, target_transform=self.target_transform)
         return self
 
-    def _noise(self):
-        return float(self._likelihood.noise.detach().reshape(()))
-
-    def _hyper_info(self):
-        return {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
-
-    def _require_fitted(self):
-        if self._model is None:
-            raise RuntimeError("SvgpRegressor is not fitted: call fit(X, y) or from_state(state) first")
-
     @torch.no_grad()
     def latent(self, X):
         """Approximate posterior mean and variance of the latent ``f`` in standardised target units."""
@@ -225,11 +216,7 @@ class SvgpRegressor:
         inputs and variational parameters included) and the standardisation; no training data."""
         self._require_fitted()
         return {
-            "class": f"{type(self).__module__}.{type(self).__qualname__}",
-            "config": self._config(),
-            "kernel": {"class": f"{type(self.kernel).__module__}.{type(self.kernel).__qualname__}",
-                       "config": dict(self.kernel.get_config())},
-            "params": {k: v.detach().numpy().copy() for k, v in self._model.state_dict().items()},
+            **self._state_head(),
             "likelihood": {k: v.detach().numpy().copy() for k, v in self._likelihood.state_dict().items()},
             "x_mean": self._x_mean.copy(), "x_std": self._x_std.copy(),
             "y_mean": self._y_mean, "y_std": self._y_std,

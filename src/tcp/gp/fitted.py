@@ -1,0 +1,33 @@
+"""What the two GPyTorch regressors (:class:`tcp.gp.exact.ExactGPRegressor`, :class:`tcp.gp.svgp.SvgpRegressor`)
+share once fitted: the noise and hyperparameters they report, the not-fitted check and the head of their
+saved state."""
+
+from __future__ import annotations
+
+from tcp.gp.kernels import _kernel_info
+
+
+class FittedGP:
+    """Mixin of a GPyTorch regressor: the class sets ``kernel``, ``_model`` and ``_likelihood`` (None until
+    ``fit`` or ``from_state``) and defines ``_config()``."""
+
+    def _noise(self) -> float:
+        return float(self._likelihood.noise.detach().reshape(()))
+
+    def _hyper_info(self) -> dict:
+        return {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
+
+    def _require_fitted(self) -> None:
+        if self._model is None:
+            raise RuntimeError(f"{type(self).__name__} is not fitted: call fit(X, y) or from_state(state) first")
+
+    def _state_head(self) -> dict:
+        """The first fields of ``get_state()``: the regressor's and the kernel's class (what ``from_state``
+        resolves through the registry), their configs, and the model's parameters as numpy arrays."""
+        return {
+            "class": f"{type(self).__module__}.{type(self).__qualname__}",
+            "config": self._config(),
+            "kernel": {"class": f"{type(self.kernel).__module__}.{type(self.kernel).__qualname__}",
+                       "config": dict(self.kernel.get_config())},
+            "params": {k: v.detach().numpy().copy() for k, v in self._model.state_dict().items()},
+        }

@@ -302,6 +302,33 @@ def test_source_hash_ignores_comments_and_docstrings_and_names_one_definition(tm
         cachekey.source_hash(["no_such_module_xyz"])
 
 
+def test_a_module_is_parsed_once_across_processes_until_it_changes(tmp_path, monkeypatch):
+    """The code digest and imports of a source file are remembered on disk by its stamp: a new process
+    (an empty in-process memo) reads them back without parsing; an edit parses it again."""
+    from tcp import cachekey
+
+    monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    src = tmp_path / "memomod.py"
+    src.write_text("import numpy\n\ndef f(x):\n    return x + 1\n")
+    parsed = []
+    real_digest, real_imports = cachekey._code_digest, cachekey._import_names
+    monkeypatch.setattr(cachekey, "_code_digest", lambda path, name=None: parsed.append(path.name) or real_digest(path, name))
+    monkeypatch.setattr(cachekey, "_import_names", lambda path: parsed.append(path.name) or real_imports(path))
+
+    def new_process():
+        monkeypatch.setattr(cachekey, "_CODE_DIGESTS", {})
+        monkeypatch.setattr(cachekey, "_IMPORTS", {})
+        return cachekey.source_hash(["memomod"]), cachekey.imported_libraries(["memomod"])
+
+    first = new_process()
+    assert first[1] == ("numpy",) and parsed == ["memomod.py", "memomod.py"]
+    assert new_process() == first and len(parsed) == 2  # read back from the index: not parsed again
+    src.write_text("import scipy\n\ndef f(x):\n    return x + 20\n")  # a new size: a new stamp whatever the clock
+    edited = new_process()
+    assert edited[0] != first[0] and edited[1] == ("scipy",) and len(parsed) == 4
+
+
 # ---- content digests ---------------------------------------------------------------------------------
 
 @pytest.fixture

@@ -37,6 +37,7 @@ from tcp.errors import InputError
 
 INDEX_FOLDER = "digests"
 INDEX_VERSION = 1
+CODE_INDEX_TAG = "code-of:"  # the indexes of source files are apart from those of data files in the same folder
 _CHUNK = 1 << 20
 
 SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.dynamics", "tcp.sim.render",
@@ -172,14 +173,31 @@ _CODE_DIGESTS: dict = {}  # (path, definition name or None) -> (stat stamp, dige
 
 
 def _file_code_digest(path: Path, name: str | None = None) -> str:
-    """:func:`_code_digest`, remembered while the file's (size, mtime_ns, inode, ctime_ns) stay."""
+    """:func:`_code_digest`, remembered while the file's (size, mtime_ns, inode, ctime_ns) stay: in this
+    process, and on disk beside the file digests (:func:`_code_memo`), so that a new ``tcp`` process does
+    not parse every module of a cache key again."""
     stamp = tuple(_stamp(path.stat()))
     hit = _CODE_DIGESTS.get((str(path), name))
     if hit is not None and hit[0] == stamp:
         return hit[1]
-    digest = _code_digest(path, name)
+    digest = _code_memo(path, f"code:{name or ''}", stamp, lambda: _code_digest(path, name), _is_digest)
     _CODE_DIGESTS[(str(path), name)] = (stamp, digest)
     return digest
+
+
+def _code_memo(path: Path, what: str, stamp: tuple, compute, valid):
+    """``compute()`` for a source file, read from the on-disk index of its folder when an entry ``<file
+    name>|<what>`` there has the file's stamp, else computed and written there (an index that cannot be
+    read or written only costs computing again)."""
+    folder = Path(f"{CODE_INDEX_TAG}{path.parent}")
+    ipath = _index_path(cache_root(), folder)
+    key = f"{path.name}|{what}"
+    e = _read_index(ipath, folder, _is_code_value).get(key)
+    if e is not None and tuple(e[:4]) == stamp and valid(e[4]):
+        return e[4]
+    value = compute()
+    _write_index(ipath, folder, {key: [*stamp, value]}, _is_code_value)
+    return value
 
 
 def _code_digest(path: Path, name: str | None = None) -> str:
@@ -232,6 +250,12 @@ def _file_imports(path: Path) -> frozenset:
     hit = _IMPORTS.get(str(path))
     if hit is not None and hit[0] == stamp:
         return hit[1]
+    out = frozenset(_code_memo(path, "imports", stamp, lambda: _import_names(path), _is_name_list))
+    _IMPORTS[str(path)] = (stamp, out)
+    return out
+
+
+def _import_names(path: Path) -> list:
     try:
         tree = ast.parse(path.read_bytes(), filename=str(path))
     except (SyntaxError, ValueError):
@@ -242,9 +266,7 @@ def _file_imports(path: Path) -> frozenset:
             names.update(a.name.split(".")[0] for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             names.add(node.module.split(".")[0])
-    out = frozenset(names)
-    _IMPORTS[str(path)] = (stamp, out)
-    return out
+    return sorted(names)
 
 
 def imported_libraries(modules) -> tuple:
@@ -331,9 +353,22 @@ def _index_path(root: Path, folder: Path) -> Path:
     return root / INDEX_FOLDER / f"{hashlib.sha256(str(folder).encode()).hexdigest()[:24]}.json"
 
 
-def _read_index(path: Path, folder: Path) -> dict:
-    """``{file name: [size, mtime_ns, ino, ctime_ns, digest]}`` from an index file; an unreadable,
-    foreign or malformed index (or entry) is ignored: it only costs hashing again."""
+def _is_digest(value) -> bool:
+    return isinstance(value, str) and len(value) == 64
+
+
+def _is_name_list(value) -> bool:
+    return isinstance(value, list) and all(isinstance(v, str) for v in value)
+
+
+def _is_code_value(value) -> bool:
+    return _is_digest(value) or _is_name_list(value)
+
+
+def _read_index(path: Path, folder: Path, valid=_is_digest) -> dict:
+    """``{file name: [size, mtime_ns, ino, ctime_ns, value]}`` from an index file, each value a digest (or
+    what ``valid`` accepts); an unreadable, foreign or malformed index (or entry) is ignored: it only costs
+    hashing again."""
     try:
         doc = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -346,17 +381,17 @@ def _read_index(path: Path, folder: Path) -> dict:
     out = {}
     for name, e in files.items():
         if (isinstance(e, list) and len(e) == 5 and all(isinstance(v, int) and not isinstance(v, bool) for v in e[:4])
-                and isinstance(e[4], str) and len(e[4]) == 64):
+                and valid(e[4])):
             out[name] = e
     return out
 
 
-def _write_index(path: Path, folder: Path, files: dict) -> None:
+def _write_index(path: Path, folder: Path, files: dict, valid=_is_digest) -> None:
     """Write the index atomically (temporary file in the same folder, then one rename), merged with what
     another process wrote meanwhile. A failed write only costs hashing again next time."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        merged = {**_read_index(path, folder), **files}
+        merged = {**_read_index(path, folder, valid), **files}
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "w") as f:

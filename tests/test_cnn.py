@@ -24,6 +24,8 @@ from tcp.model.gated import GatedModel
 tcp_cnn = pytest.importorskip("tcp_cnn", reason="the CNN plugin is not installed (pip install -e plugins/cnn)")
 from tcp_cnn import Cnn, CnnConfig, NotFittedError, downsample_patches, validation_mask  # noqa: E402
 
+pytestmark = pytest.mark.slow  # CNN descriptors trained (and one tcp train run with them)
+
 SHAPE = (48, 32)  # small and not square
 # a small, fast network for the unit tests (the defaults are sized for 250 x 100 ROI patches)
 FAST = dict(dim=8, channels=[8, 16], downsample=2, max_epochs=25, patience=25, batch_size=32, lr=5e-3, threads=1)

@@ -8,6 +8,8 @@ import pytest
 
 from tcp.reporting import compare as cmp
 
+pytestmark = pytest.mark.slow  # tcp compare on a sweep logged to an MLflow store
+
 GATES = (0.35, 0.4, 0.45, 0.5)
 # per gate: (train u, train nu, test u, test nu, tnud u, tnud nu, tnud all, pooled all)
 KNOWN = {

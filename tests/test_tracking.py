@@ -42,6 +42,7 @@ def job_cfg(uri, experiment, **extra):
 # JobRun in-process
 
 
+@pytest.mark.slow  # runs logged to an MLflow store
 def test_jobrun_round_trip(store, tmp_path):
     uri, client, root = store
     cfg = job_cfg(uri, "roundtrip", model={"kernel": "rbf", "lengthscale": 0.5})
@@ -87,6 +88,7 @@ def test_jobrun_round_trip(store, tmp_path):
     assert got.info.artifact_uri.startswith((root / "mlartifacts").as_uri())
 
 
+@pytest.mark.slow  # runs logged to an MLflow store
 def test_jobrun_failure_marks_run_failed(store):
     uri, client, _ = store
     with pytest.raises(RuntimeError, match="boom"):

@@ -9,6 +9,21 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _share_the_cores_among_xdist_workers() -> None:
+    """Under pytest-xdist (``make test``), give each worker, and every process its tests start, its share of
+    the cores for BLAS, OpenMP and torch threads, as joblib does for its workers: otherwise two workers on
+    two cores run four compute threads that spin against each other. A limit the user set is kept. Set
+    here, before the tests import numpy or torch, which read these variables once."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT") or 0)
+    if workers > 1:
+        share = str(max(1, len(os.sched_getaffinity(0)) // workers))
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, share)
+
+
+_share_the_cores_among_xdist_workers()
+
+
 @pytest.fixture(scope="session", autouse=True)
 def session_cache(tmp_path_factory):
     """The cache of the whole test run. Under pytest-xdist its workers share it (each worker's base

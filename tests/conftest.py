@@ -16,7 +16,9 @@ def _share_the_cores_among_xdist_workers() -> None:
     here, before the tests import numpy or torch, which read these variables once."""
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT") or 0)
     if workers > 1:
-        share = str(max(1, len(os.sched_getaffinity(0)) // workers))
+        from tcp.parallel import available_cores  # imports neither numpy nor torch
+
+        share = str(max(1, available_cores() // workers))
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, share)
 

@@ -103,3 +103,51 @@ def test_ros1_side_file_is_part_of_the_fingerprint(bag_dir, tmp_path):
     side = tmp_path / "run_001.tcp_extrinsics.yaml"
     side.write_text(side.read_text().replace("wheelbase: 0.27", "wheelbase: 0.3"))
     assert fingerprint_runs([tmp_path / "run_001.bag"]) != fp
+
+
+# ---- the data-source registry (entry points of group tcp.data_sources) ---------------------------------
+
+
+class _FakeEP:
+    def __init__(self, name, value, loaded, dist="fake-dist"):
+        self.name, self.value, self._loaded = name, value, loaded
+        self.dist = type("D", (), {"name": dist})()
+
+    def load(self):
+        if isinstance(self._loaded, Exception):
+            raise self._loaded
+        return self._loaded
+
+
+@pytest.fixture
+def fake_sources(monkeypatch):
+    from tcp.data import sources
+
+    def install(*eps):
+        monkeypatch.setattr(sources, "entry_points", lambda group: list(eps) if group == sources.SOURCE_GROUP else [])
+        sources.data_sources.cache_clear()
+    yield install
+    sources.data_sources.cache_clear()
+
+
+def test_the_registered_sources_are_folder_and_the_simulator():
+    from tcp.data.sources import FOLDER, data_source, data_sources
+    from tcp.sim.source import SIM
+
+    assert data_sources() == {"folder": FOLDER, "sim": SIM}
+    with pytest.raises(ConfigError, match=r"data.source='simm' is unknown; allowed: \['folder', 'sim'\]"):
+        data_source("simm")
+
+
+def test_a_broken_or_doubled_or_wrong_data_source_is_named(fake_sources):
+    from tcp.data.sources import FOLDER, data_sources
+
+    fake_sources(_FakeEP("fleet", "my_pkg.fleet:SOURCE", ImportError("no module my_pkg")))
+    with pytest.raises(ConfigError, match=r"entry point 'fleet = my_pkg.fleet:SOURCE' of distribution 'fake-dist' failed to load: no module my_pkg"):
+        data_sources()
+    fake_sources(_FakeEP("fleet", "my_pkg.fleet:SOURCE", object()))
+    with pytest.raises(ConfigError, match=r"'fleet = my_pkg.fleet:SOURCE' \(fake-dist\) is not a DataSource"):
+        data_sources()
+    fake_sources(_FakeEP("folder", "a:FOLDER", FOLDER), _FakeEP("folder", "b:FOLDER", FOLDER, dist="other"))
+    with pytest.raises(ConfigError, match=r"data source 'folder' is provided twice .* 'b:FOLDER' of distribution 'other'"):
+        data_sources()

@@ -10,6 +10,8 @@
 #   report_cd_gates: [0.35, 0.4, 0.45, 0.5]   CD gates of TNUD's precision/recall against the simulator's truth
 #   workers: null             worker processes for the per-frame image stages (null: all cores this process may use)
 #   progress: true            progress bars
+#   intervals: {block_length: 10.0, replicates: 2000, level: 0.95, seed: ${seed}}   the block bootstrap of
+#                             every metric's interval: 10 m blocks of travelled distance, resampled within each run
 defaults:
   - /schema/train@_here_
   - data: sim_default

@@ -44,7 +44,7 @@ def test_default_composition_is_the_thesis_method():
     cfg = compose_train()
     assert cfg.tnud.cd_gate == 0.5 and cfg.tnud.pixel_gate == 0.01
     assert cfg.descriptor.n_thresholds == 8 and cfg.descriptor.variant == "thesis"
-    assert cfg.pairing.window == "wheels" and cfg.split.test_fraction == 0.1
+    assert cfg.pairing.window == "wheels" and cfg.split.test_fraction is None and cfg.split.folds == 1
     assert cfg.regressor.kernel._target_.endswith("RbfKernel")
     thesis = compose_train(["experiment=thesis"])
     assert thesis.pairing.window == "origin" and thesis.tnud.pyramid_space == "rgb"

@@ -257,14 +257,15 @@ def test_the_schemas_keep_the_composed_values():
     assert OmegaConf.get_type(cfg) is schema.TrainConfig and OmegaConf.get_type(cfg.pairing) is schema.PairingConfig
     assert OmegaConf.to_container(cfg.pairing) == {"window": "wheels", "combine": "none", "min_speed": 0.05, "max_imu_gap": 0.05}
     assert OmegaConf.to_container(compose_train(["split=blocked", "seed=4"]).split, resolve=True) == {
-        "kind": "blocked", "test_fraction": 0.1, "block_length": 10.0, "seed": 4}
+        "kind": "blocked", "test_fraction": None, "block_length": 10.0, "buffer_m": 0.0, "folds": 1, "repeats": 1,
+        "validation_folds": 0, "seed": 4}
     assert OmegaConf.to_container(compose_train(["tracking=none"]).tracking) == {
         "enabled": False, "uri": None, "experiment": "tcp", "run_name": None}
     assert cfg.min_class_samples == 10 and list(cfg.report_cd_gates) == [0.35, 0.4, 0.45, 0.5] and cfg.workers is None
 
 
 @pytest.mark.parametrize("edit,message", [
-    (lambda d: d["split"].__setitem__("block_length", 3.0), r"split\.block_length: unknown key 'block_length'.*allowed: kind, test_fraction, seed"),
+    (lambda d: d["split"].__setitem__("block_length", 3.0), r"split\.block_length: unknown key 'block_length'.*allowed: kind, test_fraction, folds, repeats, validation_folds, seed"),
     (lambda d: d["split"].__setitem__("kind", "by_run"), r"split\.test_fraction: unknown key"),
     (lambda d: d.__setitem__("report_cd_gates", [0.4, -1]), r"report_cd_gates=\[0\.4, -1\]: -1 is out of range"),
     (lambda d: d["robot"].__setitem__("wheel_radius", -1), r"robot.*wheel_radius.*> 0"),

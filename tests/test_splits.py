@@ -25,3 +25,109 @@ def test_by_run_and_blocked():
     for b in np.unique(blocks):
         assert len(set(m[blocks == b])) == 1  # a block is never split
     assert m.sum() == 2 * 3  # 20% of 15 blocks
+
+
+# -- cross-validation folds --------------------------------------------------------------------------
+
+from tcp.data.splits import buffer_drop, folds_digest, folds_of, inner_folds  # noqa: E402
+
+
+def _rows(n_runs=4, frames=60, spacing=0.5):
+    """Two rows per frame (both ROIs), frames every ``spacing`` m along each run."""
+    run = np.repeat([f"run_{r:03d}" for r in range(n_runs)], 2 * frames)
+    fid = np.tile(np.repeat(np.arange(frames), 2), n_runs)
+    group = np.array([f"{r}/{f}" for r, f in zip(run, fid)])
+    s = fid * spacing + 1.0
+    return group, run, s
+
+
+@pytest.mark.parametrize("cfg", [
+    {"kind": "random", "folds": 5, "repeats": 2, "seed": 3},
+    {"kind": "blocked", "folds": 4, "repeats": 3, "block_length": 10.0, "seed": 1},
+    {"kind": "by_run", "folds": "all"},
+    {"kind": "by_run", "folds": 2},
+])
+def test_folds_partition_the_units_once_per_repeat_and_never_split_a_frame(cfg):
+    group, run, s = _rows()
+    folds = folds_of(group, run, s, cfg)
+    k = 4 if cfg["folds"] == "all" else cfg["folds"]
+    repeats = cfg.get("repeats", 1)
+    assert len(folds) == k * repeats and [f.step for f in folds] == list(range(k * repeats))
+    for rep in range(repeats):
+        tested = np.sum([f.test for f in folds if f.repeat == rep], axis=0)
+        assert np.all(tested == 1)  # every row tested exactly once per repeat
+    for f in folds:
+        assert not (f.test & f.train).any() and np.array_equal(f.train, ~f.test)
+        for g in np.unique(group):
+            assert len(set(f.test[group == g])) == 1  # both ROIs of a frame on one side
+        if cfg["kind"] == "by_run":
+            assert all(len(set(f.test[run == r])) == 1 for r in np.unique(run))
+        if cfg["kind"] == "blocked":
+            blocks = np.array([f"{r}#{int(x // 10)}" for r, x in zip(run, s)])
+            assert all(len(set(f.test[blocks == b])) == 1 for b in np.unique(blocks))
+    if cfg["kind"] == "by_run" and cfg["folds"] == "all":  # leave one run out, in sorted order
+        assert [sorted(set(run[f.test])) for f in folds] == [[r] for r in sorted(set(run))]
+
+
+def test_repeats_draw_new_folds_and_the_same_seed_the_same_ones():
+    group, run, s = _rows()
+    a = folds_of(group, run, s, {"kind": "random", "folds": 5, "repeats": 2, "seed": 0})
+    b = folds_of(group, run, s, {"kind": "random", "folds": 5, "repeats": 2, "seed": 0})
+    assert folds_digest(a, group) == folds_digest(b, group)
+    assert not np.array_equal(a[0].test, a[5].test)  # repeat 1 is a new permutation
+    c = folds_of(group, run, s, {"kind": "random", "folds": 5, "repeats": 2, "seed": 1})
+    assert folds_digest(a, group) != folds_digest(c, group)
+
+
+def test_a_single_split_is_todays_split():
+    group, run, s = _rows()
+    (f,) = folds_of(group, run, s, {"kind": "random", "test_fraction": None, "seed": 3})
+    assert np.array_equal(f.test, random_split(group, 0.1, seed=3))
+    (f,) = folds_of(group, run, s, {"kind": "blocked", "test_fraction": 0.2, "block_length": 10.0, "seed": 2})
+    assert np.array_equal(f.test, blocked_split(run, s, 0.2, 10.0, seed=2))
+
+
+def test_buffer_drops_training_frames_near_a_held_out_block():
+    run = np.array(["a"] * 8 + ["b"] * 4)
+    s = np.array([1.0, 8.0, 9.5, 10.5, 15.0, 19.0, 21.0, 29.0, 9.5, 10.5, 12.0, 25.0])
+    test = np.array([False, False, False, True, True, True, False, False, False, False, False, False])  # block [10, 20) of run a
+    drop = buffer_drop(run, s, test, 10.0, 1.5)
+    # run a: 9.5 (0.5 m before) and 21.0 (1.0 m after) are dropped, 8.0 (2 m) kept; run b is untouched
+    assert drop.tolist() == [False, False, True, False, False, False, True, False, False, False, False, False]
+    assert not buffer_drop(run, s, test, 10.0, 0.0).any()
+    group, runs, dist = _rows(n_runs=2)
+    for f in folds_of(group, runs, dist, {"kind": "blocked", "folds": 3, "buffer_m": 2.0, "seed": 0}):
+        near = buffer_drop(runs, dist, f.test, 10.0, 2.0)
+        assert np.array_equal(f.train, ~f.test & ~near) and near.any()
+
+
+def test_inner_folds_stay_inside_the_outer_training_set():
+    group, run, s = _rows(n_runs=5)
+    for cfg in ({"kind": "random", "folds": 4, "validation_folds": 3, "seed": 0},
+                {"kind": "by_run", "folds": "all", "validation_folds": 2},
+                {"kind": "blocked", "folds": 3, "validation_folds": 3, "buffer_m": 1.0, "seed": 0}):
+        for outer in folds_of(group, run, s, cfg):
+            inner = inner_folds(group, run, s, outer, cfg)
+            assert len(inner) == cfg["validation_folds"]
+            assert np.all(np.sum([f.test for f in inner], axis=0) == outer.train)  # each training row validated once
+            for f in inner:
+                assert not (f.test & outer.test).any() and not (f.train & outer.test).any()
+                assert not (f.train & f.test).any()
+    with pytest.raises(ConfigError, match=r"validation_folds=3: in outer fold 0: split.folds=3: the data has only 2 runs"):
+        inner_folds(*_rows(n_runs=3), folds_of(*_rows(n_runs=3), {"kind": "by_run", "folds": "all"})[0],
+                    {"kind": "by_run", "folds": "all", "validation_folds": 3})
+
+
+@pytest.mark.parametrize("cfg,message", [
+    ({"kind": "random", "folds": 5, "test_fraction": 0.2, "seed": 0}, r"split.test_fraction=0.2 is not allowed with split.folds=5"),
+    ({"kind": "by_run", "folds": "all", "test_runs": ["run_001"]}, r"split.test_runs=\['run_001'\] is not allowed with split.folds='all'"),
+    ({"kind": "random", "folds": "all", "seed": 0}, r"split.folds='all' is not allowed; allowed: an integer >= 1$"),
+    ({"kind": "by_run", "folds": 0}, r"split.folds=0 is not allowed; allowed: an integer >= 1, or 'all'"),
+    ({"kind": "by_run", "folds": 2, "repeats": 2}, r"split.repeats=2 is not allowed with split.kind=by_run"),
+    ({"kind": "random", "folds": 2, "validation_folds": 1, "seed": 0}, r"split.validation_folds=1 is not allowed"),
+    ({"kind": "blocked", "folds": 2, "buffer_m": -1.0, "seed": 0}, r"split.buffer_m=-1.0 is out of range"),
+    ({"kind": "by_run", "folds": 9}, r"split.folds=9: the data has only 4 runs to deal into 9 folds"),
+])
+def test_fold_config_errors_name_the_key(cfg, message):
+    with pytest.raises(ConfigError, match=message):
+        folds_of(*_rows(), cfg)

@@ -126,6 +126,15 @@ def check_top_level(plain: dict) -> None:
     bad = [g for g in gates if not (isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) and g >= 0)]
     if bad:
         raise ConfigError(f"report_cd_gates={gates!r}: {bad[0]!r} is out of range; allowed: finite CD gates >= 0")
+    iv = plain["intervals"]
+    if not (isinstance(iv["block_length"], (int, float)) and math.isfinite(iv["block_length"]) and iv["block_length"] > 0):
+        raise ConfigError(f"intervals.block_length={iv['block_length']!r} is out of range; allowed: a finite number > 0 (metres)")
+    if not (_is_int(iv["replicates"]) and iv["replicates"] >= 100):
+        raise ConfigError(f"intervals.replicates={iv['replicates']!r} is out of range; allowed: an integer >= 100")
+    if not (isinstance(iv["level"], float) and 0 < iv["level"] < 1):
+        raise ConfigError(f"intervals.level={iv['level']!r} is out of range; allowed: a number with 0 < level < 1")
+    if not (_is_int(iv["seed"]) and iv["seed"] >= 0):
+        raise ConfigError(f"intervals.seed={iv['seed']!r} is not allowed; allowed: an integer >= 0")
 
 
 def check_split(split) -> None:

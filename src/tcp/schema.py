@@ -43,28 +43,49 @@ class PairingConfig:
 
 @dataclass
 class RandomSplitConfig:
-    """The thesis protocol: a seeded random fraction of frames is held out."""
+    """The thesis protocol: a seeded random fraction of frames is held out (or k folds of frames)."""
 
     kind: str = "random"
-    test_fraction: float = 0.1  # in (0, 1)
+    test_fraction: Optional[float] = None  # in (0, 1); null: 0.1. With folds > 1 it must stay null
+    folds: Any = 1  # >= 1: k-fold cross-validation over frames (1: one split)
+    repeats: int = 1  # >= 1: the split (or the k folds) repeated with new seeds
+    validation_folds: int = 0  # 0 or >= 2: inner folds inside each training set, for honest selection
     seed: int = II("seed")
 
 
 @dataclass
 class ByRunSplitConfig:
-    """Whole runs held out (``test_runs`` by name; empty: the last run)."""
+    """Whole runs held out (``test_runs`` by name; empty: the last run), or k folds of runs."""
 
     kind: str = "by_run"
-    test_runs: List[str] = field(default_factory=list)
+    test_runs: Optional[List[str]] = None  # null or []: the last run. With folds != 1 it must stay null
+    folds: Any = 1  # >= 1, or 'all': leave one run out
+    repeats: int = 1  # by_run has no seed: only 1
+    validation_folds: int = 0  # 0 or >= 2: inner folds of runs inside each training set
 
 
 @dataclass
 class BlockedSplitConfig:
-    """Contiguous blocks of travelled distance held out."""
+    """Contiguous blocks of travelled distance held out (or k folds of blocks)."""
 
     kind: str = "blocked"
-    test_fraction: float = 0.1  # in (0, 1): the fraction of blocks held out
+    test_fraction: Optional[float] = None  # in (0, 1): the fraction of blocks held out; null: 0.1
     block_length: float = 10.0  # metres, > 0
+    buffer_m: float = 0.0  # metres, >= 0: training frames this close to a held-out block are dropped
+    folds: Any = 1  # >= 1: k-fold cross-validation over blocks
+    repeats: int = 1  # >= 1
+    validation_folds: int = 0  # 0 or >= 2
+    seed: int = II("seed")
+
+
+@dataclass
+class IntervalsConfig:
+    """Confidence intervals of every reported metric (:mod:`tcp.model.intervals`): a bootstrap of contiguous
+    distance blocks, stratified by run."""
+
+    block_length: float = 10.0  # metres, > 0: the resampled unit
+    replicates: int = 2000  # >= 100
+    level: float = 0.95  # in (0, 1)
     seed: int = II("seed")
 
 
@@ -108,6 +129,8 @@ class TrainConfig:
     # worker processes (>= 1) for the per-frame image stages (null: all cores this process may use)
     workers: Optional[int] = None
     progress: bool = True
+    # the block bootstrap behind every metric's interval (<metric>.ci95_low / .ci95_high)
+    intervals: IntervalsConfig = field(default_factory=IntervalsConfig)
 
 
 GROUP_NODES = {"schema/train": TrainConfig, "schema/pairing": PairingConfig, "schema/tracking": TrackingConfig,

@@ -4,11 +4,20 @@
 * ``by_run``  — whole runs are held out (``test_runs``, or the last run when empty).
 * ``blocked`` — contiguous blocks of travelled distance (``block_length`` metres) are held out, so test
   frames are not the immediate neighbours of training frames (random splits of adjacent samples leak).
+
+Each kind is a partition of its own *units* (frames, runs, distance blocks). ``folds = k > 1`` turns the one
+split into k-fold cross-validation over those units (:func:`make_folds`): every unit is tested exactly once
+per repeat; ``repeats`` repeats with new seeds (not ``by_run``: it has no seed); ``by_run`` with
+``folds: all`` is leave-one-run-out. ``blocked`` with ``buffer_m > 0`` drops the training frames within
+that distance of a test block of the same run. ``validation_folds = v >= 2`` adds inner folds of the same
+kind inside each outer training set (:func:`inner_folds`), for choosing settings without the test rows.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,7 +43,7 @@ def check_split_config(split_cfg) -> None:
     if kind not in KINDS:
         raise ConfigError(f"split.kind={kind!r} is unknown; allowed: {list(KINDS)}")
     if kind != "by_run":
-        v = split_cfg.get("test_fraction", 0.1)
+        v = _test_fraction(split_cfg)
         if not (_is_number(v) and 0 < v < 1):
             raise ConfigError(f"split.test_fraction={v!r} is out of range; allowed: a number with 0 < test_fraction < 1")
     if kind == "blocked":
@@ -48,6 +57,38 @@ def check_split_config(split_cfg) -> None:
     runs = split_cfg.get("test_runs") or []
     if not (isinstance(runs, (list, tuple)) and all(isinstance(r, str) for r in runs)):
         raise ConfigError(f"split.test_runs={runs!r} is not allowed; allowed: a list of run names")
+    folds = split_cfg.get("folds", 1)
+    if not ((_is_int(folds) and folds >= 1) or (kind == "by_run" and folds == "all")):
+        allowed = "an integer >= 1" + (", or 'all' (leave one run out)" if kind == "by_run" else "")
+        raise ConfigError(f"split.folds={folds!r} is not allowed; allowed: {allowed}")
+    if folds != 1:
+        for key in ("test_fraction", "test_runs"):
+            if split_cfg.get(key) not in (None, []):
+                raise ConfigError(f"split.{key}={split_cfg[key]!r} is not allowed with split.folds={folds!r}: "
+                                  "each fold holds out 1/folds of the units; leave it null")
+    repeats = split_cfg.get("repeats", 1)
+    if not (_is_int(repeats) and repeats >= 1):
+        raise ConfigError(f"split.repeats={repeats!r} is out of range; allowed: an integer >= 1")
+    if kind == "by_run" and repeats != 1:
+        raise ConfigError(f"split.repeats={repeats!r} is not allowed with split.kind=by_run: its folds have no seed "
+                          "(repeating them gives the same folds); allowed: 1")
+    v = split_cfg.get("validation_folds", 0)
+    if not (_is_int(v) and (v == 0 or v >= 2)):
+        raise ConfigError(f"split.validation_folds={v!r} is not allowed; allowed: 0 (none) or an integer >= 2")
+    if kind == "blocked":
+        b = split_cfg.get("buffer_m", 0.0)
+        if not (_is_number(b) and b >= 0):
+            raise ConfigError(f"split.buffer_m={b!r} is out of range; allowed: a finite number >= 0 (metres)")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _test_fraction(split_cfg) -> float:
+    """``split.test_fraction`` of a single split (null: the thesis's 0.1)."""
+    v = split_cfg.get("test_fraction")
+    return 0.1 if v is None else v
 
 
 def _frames(group):
@@ -98,13 +139,167 @@ def make_split(samples, split_cfg: dict) -> np.ndarray:
     check_split_config(split_cfg)
     kind = split_cfg.get("kind")
     if kind == "random":
-        mask = random_split(samples.group, split_cfg.get("test_fraction", 0.1), split_cfg.get("seed", 0))
+        mask = random_split(samples.group, _test_fraction(split_cfg), split_cfg.get("seed", 0))
     elif kind == "by_run":
         mask = by_run_split(samples.run, split_cfg.get("test_runs") or ())
     elif kind == "blocked":
-        mask = blocked_split(samples.run, samples.s, split_cfg.get("test_fraction", 0.1), split_cfg.get("block_length", 10.0), split_cfg.get("seed", 0))
+        mask = blocked_split(samples.run, samples.s, _test_fraction(split_cfg), split_cfg.get("block_length", 10.0),
+                             split_cfg.get("seed", 0))
     else:
         raise ConfigError(f"split.kind={kind!r} is unknown; allowed: {list(KINDS)}")
     if mask.all() or not mask.any():
         raise ConfigError(f"split {kind} left {'no training' if mask.all() else 'no test'} samples ({mask.size} samples)")
     return mask
+
+
+# -- cross-validation: folds over the split kind's own units --------------------------------------------
+
+
+@dataclass(frozen=True)
+class Fold:
+    """One train/test partition of the samples: ``test`` and ``train`` are (n,) bool masks (disjoint; the
+    training rows may be fewer than ``~test`` when a buffer drops some). ``step = repeat * k + index``."""
+
+    repeat: int
+    index: int
+    step: int
+    test: np.ndarray
+    train: np.ndarray
+
+
+def split_units(kind: str, group, run, s, block_length: float = 10.0) -> tuple[np.ndarray, int]:
+    """The units a split kind holds out whole: frames (``random``), runs (``by_run``, in sorted order) or
+    distance blocks of ``block_length`` metres within a run (``blocked``). Returns the unit index of every
+    row (n,) int64 and the number of units. Both rows of a frame always share a unit."""
+    if kind == "random":
+        keys = np.asarray(group, dtype=str)
+    elif kind == "by_run":
+        keys = np.asarray(run, dtype=str)
+    elif kind == "blocked":
+        block = np.floor(np.asarray(s, float) / block_length).astype(np.int64)
+        keys = np.array([f"{r}#{b:09d}" for r, b in zip(np.asarray(run, dtype=str), block)], dtype=str)
+    else:
+        raise ConfigError(f"split.kind={kind!r} is unknown; allowed: {list(KINDS)}")
+    uniq, inv = np.unique(keys, return_inverse=True)
+    return inv.astype(np.int64), int(uniq.size)
+
+
+def n_folds(split_cfg: dict, n_runs: int) -> int:
+    """The number of folds per repeat: ``split.folds`` (``all``: one per run)."""
+    folds = split_cfg.get("folds", 1)
+    return int(n_runs) if folds == "all" else int(folds)
+
+
+def buffer_drop(run, s, test, block_length: float, buffer_m: float) -> np.ndarray:
+    """(n,) bool: the non-test rows within ``buffer_m`` metres of a held-out block of their own run.
+
+    A held-out block is the interval ``[b L, (b + 1) L)`` of travelled distance of a block ``b`` with a test
+    row; a training row at distance ``s`` is dropped when its distance to such an interval is <= ``buffer_m``.
+    """
+    run, s, test = np.asarray(run, dtype=str), np.asarray(s, float), np.asarray(test, bool)
+    drop = np.zeros(s.size, dtype=bool)
+    if buffer_m <= 0:
+        return drop
+    for r in np.unique(run[test]):
+        in_run = run == r
+        blocks = np.unique(np.floor(s[in_run & test] / block_length))
+        lo, hi = blocks * block_length, (blocks + 1) * block_length
+        rows = np.flatnonzero(in_run & ~test)
+        d = np.maximum(np.maximum(lo[None, :] - s[rows, None], s[rows, None] - hi[None, :]), 0.0).min(axis=1)
+        drop[rows[d <= buffer_m]] = True
+    return drop
+
+
+def folds_of(group, run, s, split_cfg: dict) -> list[Fold]:
+    """Every fold of a ``split`` config over rows given by their frame key, run name and distance.
+
+    ``folds = 1``: the kind's single split (today's protocol), once per repeat (repeat 0 with ``seed``, repeat
+    r with the seed sequence ``[seed, r]``). ``folds = k > 1``: the kind's units (:func:`split_units`) are
+    permuted (seeded by ``[seed, repeat]``; runs in sorted order for ``by_run``) and dealt into k groups of
+    (nearly) equal size, each the test set of one fold: every unit is tested once per repeat.
+
+    Raises
+    ------
+    ConfigError
+        More folds than units, or a single split that leaves one side empty.
+    """
+    check_split_config(split_cfg)
+    kind = split_cfg["kind"]
+    group, run, s = np.asarray(group, dtype=str), np.asarray(run, dtype=str), np.asarray(s, float)
+    block_length = float(split_cfg.get("block_length", 10.0))
+    seed = int(split_cfg.get("seed", 0))
+    repeats = int(split_cfg.get("repeats", 1))
+    units, n_units = split_units(kind, group, run, s, block_length)
+    k = n_folds(split_cfg, len(np.unique(run)))
+    out = []
+    for rep in range(repeats):
+        if k == 1:
+            rep_seed = seed if rep == 0 else [seed, rep]
+            if kind == "random":
+                tests = [random_split(group, _test_fraction(split_cfg), rep_seed)]
+            elif kind == "by_run":
+                tests = [by_run_split(run, split_cfg.get("test_runs") or ())]
+            else:
+                tests = [blocked_split(run, s, _test_fraction(split_cfg), block_length, rep_seed)]
+        else:
+            if k > n_units:
+                what = {"random": "frames", "by_run": "runs", "blocked": f"{block_length:g} m blocks"}[kind]
+                raise ConfigError(f"split.folds={split_cfg.get('folds')!r}: the data has only {n_units} {what} "
+                                  f"to deal into {k} folds; allowed: at most {n_units}")
+            order = np.arange(n_units) if kind == "by_run" else np.random.default_rng([seed, rep]).permutation(n_units)
+            tests = [np.isin(units, part) for part in np.array_split(order, k)]
+        for i, test in enumerate(tests):
+            if test.all() or not test.any():
+                raise ConfigError(f"split {kind} left {'no training' if test.all() else 'no test'} samples ({test.size} samples)")
+            train = ~test
+            if kind == "blocked":
+                train &= ~buffer_drop(run, s, test, block_length, float(split_cfg.get("buffer_m", 0.0)))
+            if not train.any():
+                raise ConfigError(f"split.buffer_m={split_cfg.get('buffer_m')!r} drops every training frame of fold {i}")
+            out.append(Fold(repeat=rep, index=i, step=rep * len(tests) + i, test=test, train=train))
+    return out
+
+
+def make_folds(samples, split_cfg: dict) -> list[Fold]:
+    """:func:`folds_of` for a :class:`tcp.data.dataset.Samples`."""
+    return folds_of(samples.group, samples.run, samples.s, split_cfg)
+
+
+def inner_folds(group, run, s, outer: Fold, split_cfg: dict) -> list[Fold]:
+    """The ``split.validation_folds`` inner folds of one outer fold: the same kind over the outer training
+    rows only (seeded by the outer step, so every job of a sweep draws the same ones). Masks are (n,) over
+    all rows; an inner fold's rows are all outer training rows, so validation never sees an outer test row.
+
+    Raises
+    ------
+    ConfigError
+        The outer training set has fewer units (e.g. runs) than ``validation_folds``.
+    """
+    v = int(split_cfg.get("validation_folds", 0))
+    if v < 2:
+        return []
+    rows = np.flatnonzero(outer.train)
+    inner_cfg = {**split_cfg, "folds": v, "repeats": 1, "validation_folds": 0, "test_fraction": None, "test_runs": None}
+    if "seed" in split_cfg:
+        inner_cfg["seed"] = int(np.random.default_rng([int(split_cfg["seed"]), 7919, outer.step]).integers(2**31))
+    g, r, d = (np.asarray(a)[rows] for a in (group, run, s))
+    try:
+        sub = folds_of(g, r, d, inner_cfg)
+    except ConfigError as e:
+        raise ConfigError(f"split.validation_folds={v}: in outer fold {outer.step}: {e}") from None
+    out = []
+    for f in sub:
+        test, train = np.zeros(outer.test.size, bool), np.zeros(outer.test.size, bool)
+        test[rows[f.test]], train[rows[f.train]] = True, True
+        out.append(Fold(repeat=0, index=f.index, step=f.index, test=test, train=train))
+    return out
+
+
+def folds_digest(folds: list[Fold], group) -> str:
+    """A short digest of which frames each fold tests (equal across jobs that share their outer folds)."""
+    group = np.asarray(group, dtype=str)
+    h = hashlib.sha256()
+    for f in folds:
+        h.update(f"{f.step}:".encode())
+        h.update("\n".join(sorted(set(group[f.test].tolist()))).encode())
+    return h.hexdigest()[:16]

@@ -18,11 +18,12 @@ from tcp.data.pairing import check_pairing_config
 from tcp.data.rosbag import shareable_options
 from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import KINDS as SPLIT_KINDS
-from tcp.data.splits import check_split_config, make_split
+from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
 from tcp.errors import ConfigError
-from tcp.model import metrics
+from tcp.model import evaluation, metrics
 from tcp.model.calibration import plot_reliability, prediction_reliability
 from tcp.model.gated import FitCache, GatedModel
+from tcp.model.intervals import BlockBootstrap, nadeau_bengio_interval
 from tcp.reporting import report
 from tcp.reporting.figures import write_data_figures
 from tcp.reporting.tracking import JobRun, flatten_config, provenance, tracking_settings
@@ -220,24 +221,6 @@ def tnud_detection(samples, tnud_stage, cd_gates) -> list[dict]:
     return rows
 
 
-def evaluation_metrics(samples, tnud, label, train, test, pooled, gated, report_cd_gates) -> tuple[dict, list]:
-    """Sample counts per split and class, per-class metrics of both models, and TNUD's detection quality."""
-    y = samples.y
-    metrics = {}
-    for split, m in (("train", train), ("test", test)):
-        metrics[f"n.{split}.all"] = int(m.sum())
-        metrics[f"n.{split}.uniform"] = int((m & ~label).sum())
-        metrics[f"n.{split}.non_uniform"] = int((m & label).sum())
-    metrics.update(class_metrics(y[test], pooled, label[test], "pooled"))
-    if tnud.enabled:
-        metrics.update(class_metrics(y[test], gated, label[test], "tnud"))
-    detection = tnud_detection(samples, tnud, list(report_cd_gates or []))
-    for r in detection:
-        metrics[f"detection.cd{r['cd_gate']:.2f}.precision"] = r["precision"]
-        metrics[f"detection.cd{r['cd_gate']:.2f}.recall"] = r["recall"]
-    return metrics, detection
-
-
 def fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, train, progress):
     """Fit the trainable descriptor on the training rows' patches and targets, transform every row.
 
@@ -289,7 +272,8 @@ def stage_tags(cfg) -> dict:
 
 
 def run(cfg: DictConfig) -> float:
-    """Run one experiment; returns the TNUD-gated test RMSE over all samples (the pooled one for tnud=none).
+    """Run one experiment; returns the TNUD-gated RMSE over all out-of-fold samples (the pooled one for
+    tnud=none): the test split's with ``split.folds=1``, the pooled k folds' otherwise.
 
     The config is checked first (:func:`check_config`: a bad value fails at once, before any MLflow run or
     data); then the MLflow run opens, so a job that fails anywhere later is recorded FAILED (and so is its
@@ -298,6 +282,72 @@ def run(cfg: DictConfig) -> float:
     check_config(cfg)  # before the MLflow run and any data: a bad value is one line naming its key
     with JobRun(cfg, tags=stage_tags(cfg)) as tr:
         return _run(cfg, tr)
+
+
+def gated_model(cfg, stages, fit_cache, gated: bool) -> GatedModel:
+    return GatedModel(stages["regressor"], min_class_samples=int(cfg.min_class_samples), gated=gated, fit_cache=fit_cache)
+
+
+def reference_prediction(cfg, stages, fit_cache, truth_X, y, train, test):
+    """The truth-feature reference: the pooled GP of the experiment fitted on the simulator's record of what
+    lies under the wheels (:attr:`tcp.data.dataset.Samples.truth_X`; columns constant on the training rows
+    are left out)."""
+    Xt = np.asarray(truth_X, dtype=np.float64)
+    keep = Xt[train].std(axis=0) > 0
+    if not keep.any():
+        raise RuntimeError("truth-feature reference: every truth feature is constant on the training rows")
+    ref = gated_model(cfg, stages, fit_cache, gated=False).fit(Xt[train][:, keep], y[train], np.zeros(int(train.sum()), bool))
+    return ref.predict_pooled(Xt[test][:, keep])
+
+
+def fold_predictions(cfg, stages, fit_cache, X, y, label, train, test, persistence=None, truth_X=None,
+                     baselines=True) -> tuple[GatedModel, dict, dict]:
+    """Fit the models on the ``train`` rows and predict the ``test`` rows: (the fitted GatedModel, model name
+    -> Prediction of the test rows in order, counts such as ``persistence.fallbacks``)."""
+    tnud_on = bool(stages["tnud"].enabled)
+    model = gated_model(cfg, stages, fit_cache, gated=tnud_on).fit(X[train], y[train], label[train])
+    preds = {}
+    if tnud_on:
+        preds["tnud"] = model.predict(X[test], label[test])
+    preds["pooled"] = model.predict_pooled(X[test])
+    extra = {}
+    if baselines:
+        preds["constant"] = evaluation.constant_prediction(y[train], int(test.sum()))
+        preds["class_constant"] = evaluation.class_constant_prediction(y[train], label[train], label[test])
+        if persistence is not None:
+            preds["persistence"], extra["persistence.fallbacks"] = evaluation.persistence_prediction(persistence[test], y[train])
+        if truth_X is not None:
+            preds["reference"] = reference_prediction(cfg, stages, fit_cache, truth_X, y, train, test)
+    return model, preds, extra
+
+
+def validation_metrics(cfg, stages, fit_cache, samples, X, y, label, outer, split_cfg) -> dict:
+    """``val.<model>.<class>.<metric>`` of the GPs over the inner folds of one outer training set
+    (``split.validation_folds``; empty without): what a setting is chosen on, never the outer test rows."""
+    inner = inner_folds(samples.group, samples.run, samples.s, outer, split_cfg)
+    if not inner:
+        return {}
+    oof = evaluation.OutOfFold()
+    for f in inner:
+        _, preds, _ = fold_predictions(cfg, stages, fit_cache, X, y, label, f.train, f.test, baselines=False)
+        oof.add(f.step, 0, np.flatnonzero(f.test), preds)
+    rows, _, _, preds = oof.pooled()
+    return evaluation.model_metrics(y[rows], label[rows], preds, prefix="val.")
+
+
+def class_counts(mask, label, prefix) -> dict:
+    return {f"{prefix}.all": int(mask.sum()), f"{prefix}.uniform": int((mask & ~label).sum()),
+            f"{prefix}.non_uniform": int((mask & label).sum())}
+
+
+def fold_summary(values: list[float], n_test: float, n_train: float, level: float, key: str) -> dict:
+    """The mean of the J fold values of ``key`` with its Nadeau-Bengio interval (J >= 2)."""
+    v = np.asarray([x for x in values if np.isfinite(x)], float)
+    if v.size < 2:
+        return {}
+    mean, lo, hi = nadeau_bengio_interval(v, n_test, n_train, level)
+    lo_name, hi_name = evaluation.ci_names(level)
+    return {f"{key}.folds_mean": mean, f"{key}.folds_nb_{lo_name}": lo, f"{key}.folds_nb_{hi_name}": hi}
 
 
 def _run(cfg, tr) -> float:
@@ -319,37 +369,94 @@ def _run(cfg, tr) -> float:
     if len(samples) == 0:
         raise RuntimeError(f"no samples: every frame was skipped ({samples.report['skipped']})")
 
-    test = make_split(samples, container(cfg.split))
-    train = ~test
-    descriptor_fit = None
-    if samples.patches is not None:  # a trainable descriptor: fitted on the training split only, cached by it
-        t = time.perf_counter()
-        samples, descriptor_fit = fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, train, progress)
-        timings["descriptor_fit"] = time.perf_counter() - t
+    split_cfg = container(cfg.split)
+    folds = make_folds(samples, split_cfg)
     label = samples.labels(tnud)
-    X, y = samples.X, samples.y
-
-    t = time.perf_counter()
+    y = samples.y
+    trainable = samples.patches is not None
+    persistence = samples.persistence() if hasattr(samples, "persistence") else None
+    truth_X = getattr(samples, "truth_X", None)
     fit_root = Path(cfg.get("fit_cache_dir") or cache_root() / "fits")
     fit_cache = FitCache(fit_root, container(cfg.regressor)) if cfg.get("cache_fits", True) else None
-    model = GatedModel(stages["regressor"], min_class_samples=int(cfg.min_class_samples), gated=bool(tnud.enabled),
-                       fit_cache=fit_cache)
-    model.fit(X[train], y[train], label[train])
-    timings["fit"] = time.perf_counter() - t
-    t = time.perf_counter()
-    pooled = model.predict_pooled(X[test])
-    gated = model.predict(X[test], label[test]) if tnud.enabled else pooled
-    timings["predict"] = time.perf_counter() - t
 
-    lt = label[test]
-    metrics, detection = evaluation_metrics(samples, tnud, label, train, test, pooled, gated, cfg.get("report_cd_gates"))
+    t = time.perf_counter()
+    oof = evaluation.OutOfFold()
+    fold_logs, descriptor_fits, fold_info = [], [], []
+    counts = {"persistence.fallbacks": 0}
+    fit_cache_hits = 0
+    model = None
+    for fold in folds:
+        X = samples.X
+        if trainable:  # fitted on this fold's training rows only, cached by them
+            fitted, dfit = fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, fold.train, progress)
+            X = fitted.X
+            descriptor_fits.append(dfit)
+        model, preds, extra = fold_predictions(cfg, stages, fit_cache, X, y, label, fold.train, fold.test, persistence, truth_X)
+        fit_cache_hits += len(model.fit_cache_hits)
+        for k, v in extra.items():
+            counts[k] = counts.get(k, 0) + v
+        rows = np.flatnonzero(fold.test)
+        oof.add(fold.step, fold.repeat, rows, preds)
+        fm = evaluation.model_metrics(y[rows], label[rows], preds)
+        fm.update(class_counts(fold.train, label, "n.train"))
+        fm.update(class_counts(fold.test, label, "n.test"))
+        fm.update(validation_metrics(cfg, stages, fit_cache, samples, X, y, label, fold, split_cfg))
+        fold_logs.append((fold.step, fm))
+        fold_info.append({"step": fold.step, "repeat": fold.repeat, "fold": fold.index, "n_train": int(fold.train.sum()),
+                          "n_test": int(fold.test.sum()), "fallbacks": dict(model.fallbacks)})
+    timings["folds"] = time.perf_counter() - t
+
+    # the model that is saved: the single split's, or (k folds) one refitted on every sample
+    t = time.perf_counter()
+    final_samples, descriptor_fit = samples, (descriptor_fits[-1] if descriptor_fits else None)
+    if len(folds) > 1:
+        everything = np.ones(len(samples), dtype=bool)
+        if trainable:
+            final_samples, descriptor_fit = fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, everything, progress)
+        model = gated_model(cfg, stages, fit_cache, gated=bool(tnud.enabled)).fit(final_samples.X, y, label)
+        fit_cache_hits += len(model.fit_cache_hits)
+    elif trainable:
+        final_samples = fitted
+    timings["final_fit"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    rows, step, repeat, preds = oof.pooled()
+    yo, lo = y[rows], label[rows]
+    iv = container(cfg.intervals)
+    boot_args = {"block_length": float(iv["block_length"]), "replicates": int(iv["replicates"]), "seed": int(iv["seed"]),
+                 "level": float(iv["level"])}
+    boot = BlockBootstrap.from_rows(samples.run[rows], samples.s[rows], **boot_args)
+    y_repeat = getattr(samples, "y_repeat", None)
+    metrics = evaluation.model_metrics(yo, lo, preds)
+    metrics.update(evaluation.interval_metrics(yo, lo, preds, boot, None if y_repeat is None else y_repeat[rows]))
+    gps = {k: preds[k] for k in ("tnud", "pooled") if k in preds}
+    metrics.update(evaluation.per_frame_metrics(yo, gps, samples.group[rows], repeat, samples.run[rows], samples.s[rows], boot_args))
+    for cls in ("all", "uniform", "non_uniform"):
+        metrics[f"n.train.{cls}"] = float(np.mean([fm[f"n.train.{cls}"] for _, fm in fold_logs]))
+        metrics[f"n.test.{cls}"] = int(sum(fm[f"n.test.{cls}"] for _, fm in fold_logs))
+    objective = OBJECTIVE if tnud.enabled else "pooled.all.rmse"
+    metrics.update(fold_summary([fm.get(objective, np.nan) for _, fm in fold_logs], np.mean([f["n_test"] for f in fold_info]),
+                                np.mean([f["n_train"] for f in fold_info]), boot_args["level"], objective))
+    val_keys = sorted({k for _, fm in fold_logs for k in fm if k.startswith("val.")})
+    for k in val_keys:
+        metrics[k] = float(np.nanmean([fm.get(k, np.nan) for _, fm in fold_logs]))
+    metrics["split.folds_total"] = len(folds)
+    metrics["split.repeats"] = int(split_cfg.get("repeats", 1))
+    metrics.update(counts)
+    detection = tnud_detection(samples, tnud, list(cfg.get("report_cd_gates") or []))
+    for r in detection:
+        metrics[f"detection.cd{r['cd_gate']:.2f}.precision"] = r["precision"]
+        metrics[f"detection.cd{r['cd_gate']:.2f}.recall"] = r["recall"]
+    timings["evaluate"] = time.perf_counter() - t
     metrics.update({f"time.{k}_s": v for k, v in timings.items()})
-    metrics["fit_cache.hits"] = len(model.fit_cache_hits)
+    metrics["fit_cache.hits"] = fit_cache_hits
 
     cd_gate = getattr(tnud, "cd_gate", None)
     if descriptor_fit is not None:
         metrics.update(descriptor_fit_metrics(descriptor_fit))
-    text = report.thesis_tables(metrics, cd_gate, bool(tnud.enabled))
+    simulated = bool(samples.has_truth)
+    text = report.evaluation_tables(metrics, cd_gate, bool(tnud.enabled), split_text(split_cfg, len(folds)),
+                                    primary=is_primary(split_cfg, tnud), simulated=simulated, level=boot_args["level"])
     if detection:
         text += "\n\n" + report.tnud_detection_table(detection)
     skipped = samples.report["skipped"]
@@ -363,12 +470,18 @@ def _run(cfg, tr) -> float:
         text += "\n" + descriptor_fit_line(stages["descriptor"], descriptor_fit)
     print(text, flush=True)
 
+    main = preds["tnud"] if tnud.enabled else preds["pooled"]
     predictions = {
-        "run": samples.run[test], "frame_id": samples.frame_id[test], "side": samples.side[test], "s": samples.s[test],
-        "y": y[test], "non_uniform": lt, "truth_artifact": samples.truth_artifact[test], "terrain": samples.truth_terrain[test],
-        "mean": gated.mean, "std_y": gated.std_y, "std_f": gated.std_f,
-        "pooled_mean": pooled.mean, "pooled_std_y": pooled.std_y,
+        "repeat": repeat, "fold": step, "run": samples.run[rows], "frame_id": samples.frame_id[rows], "side": samples.side[rows],
+        "s": samples.s[rows], "y": yo, "non_uniform": lo, "truth_artifact": samples.truth_artifact[rows],
+        "terrain": samples.truth_terrain[rows], "mean": main.mean, "std_y": main.std_y, "std_f": main.std_f,
+        "pooled_mean": preds["pooled"].mean, "pooled_std_y": preds["pooled"].std_y,
     }
+    for name in ("constant", "class_constant", "persistence", "reference"):
+        if name in preds:
+            predictions[f"{name}_mean"] = preds[name].mean
+    if y_repeat is not None:
+        predictions["y_repeat"] = y_repeat[rows]
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     data_figs = write_data_figures(run_paths, out / "data_figures", roi_stage=stages["roi"],
@@ -376,31 +489,36 @@ def _run(cfg, tr) -> float:
     first_run = read_run(run_paths[0])
     model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled),
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
-                  "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
+                  "feature_names": list(final_samples.feature_names), "combine": cfg.pairing.combine}
     if cfg.data.get("bag") is not None:  # how the training bags were read: tcp predict reads new bags the same way
         model_meta["bag"] = shareable_options(container(cfg.data.bag))  # no cache_dir / side_file of this machine
     if descriptor_fit is not None:  # tcp predict rebuilds the fitted descriptor from this state
         model.attach_descriptor(stages["descriptor"], stage_cfgs["descriptor"])
     model.save(out / "model.npz", meta=model_meta)
     (out / "tables.txt").write_text(text + "\n")
-    curves = {"TNUD-gated" if tnud.enabled else "pooled": prediction_reliability(y[test], gated)}
+    curves = {"TNUD-gated" if tnud.enabled else "pooled": prediction_reliability(yo, main)}
     if tnud.enabled:
-        curves["no TNUD"] = prediction_reliability(y[test], pooled)
+        curves["no TNUD"] = prediction_reliability(yo, preds["pooled"])
     reliability = plot_reliability(out / "reliability.png", curves)
+    X_all = final_samples.X
     groups = samples.truth_terrain if samples.has_truth else np.where(label, "non-uniform (TNUD)", "uniform (TNUD)")
-    pca = report.plot_texture_pca(X, groups, out / "texture_pca.png", feature_label=f"{stage_tags(cfg)['stage.descriptor']} features",
+    pca = report.plot_texture_pca(X_all, groups, out / "texture_pca.png", feature_label=f"{stage_tags(cfg)['stage.descriptor']} features",
                                   title=f"PCA of the {stage_tags(cfg)['stage.descriptor']} features, all samples (thesis Fig. 4.3)")
-    fig = report.plot_predictions(y[test], gated.mean, gated.std_y, lt, out / "prediction_vs_truth.png",
-                                  title=f"TNUD-gated GP, CD_gate={cd_gate}" if tnud.enabled else "pooled GP")
+    first = repeat == 0  # one prediction per sample in the figure
+    what = "out-of-fold, " if len(folds) > 1 else ""
+    fig = report.plot_predictions(yo[first], main.mean[first], main.std_y[first], lo[first], out / "prediction_vs_truth.png",
+                                  title=(f"TNUD-gated GP, CD_gate={cd_gate}" if tnud.enabled else "pooled GP") + f" ({what}{split_text(split_cfg, len(folds))})")
     run_report = {"skipped": skipped, "descriptor_notes": samples.report["notes"], "cache": samples.report["cache"],
                   "runs": samples.report["runs"], "fallbacks": model.fallbacks, "regressors": model.info(),
-                  "fit_cache_hits": model.fit_cache_hits, "fit_warnings": fit_warnings}
+                  "fit_cache_hits": model.fit_cache_hits, "fit_warnings": fit_warnings, "folds": fold_info}
     if descriptor_fit is not None:
         run_report["descriptor_fit"] = descriptor_fit
     (out / "report.json").write_text(json.dumps(run_report, indent=1, default=str))
 
-    tr.set_tags(provenance(fingerprint_runs(run_paths)))
+    tr.set_tags({**provenance(fingerprint_runs(run_paths)), "split.folds_digest": folds_digest(folds, samples.group)})
     tr.log_metrics({k: float(v) for k, v in metrics.items()})
+    for fold_step, fm in fold_logs:
+        tr.log_metrics({f"fold.{k}": float(v) for k, v in fm.items()}, step=fold_step)
     tr.log_metrics(gp_metrics(model.info()))
     tr.log_table(predictions, "predictions.csv")
     tr.log_dict(run_report, "report.json")
@@ -412,4 +530,22 @@ def _run(cfg, tr) -> float:
         tr.log_artifact(str(f), artifact_path="data")
     tr.log_artifact(str(out / "model.npz"))
     tr.log_pyfunc_model(out / "model.npz")  # runs:/<run id>/model for `mlflow models serve` (tcp.online.serving)
-    return float(metrics.get(OBJECTIVE if tnud.enabled else "pooled.all.rmse", float("nan")))
+    return float(metrics.get(objective, float("nan")))
+
+
+def split_text(split_cfg: dict, n: int) -> str:
+    """The split in words for the report: ``split=random, 5 folds x 2 repeats``."""
+    kind = split_cfg["kind"]
+    if n == 1:
+        return f"split={kind}, one split"
+    repeats = int(split_cfg.get("repeats", 1))
+    k = n // repeats
+    folds = "leave one run out" if split_cfg.get("folds") == "all" else f"{k} folds"
+    buffer = f", buffer {split_cfg['buffer_m']:g} m" if kind == "blocked" and split_cfg.get("buffer_m") else ""
+    return f"split={kind}, {folds}" + (f" x {repeats} repeats" if repeats > 1 else "") + buffer
+
+
+def is_primary(split_cfg: dict, tnud) -> bool:
+    """Whether this run makes the one primary comparison: TNUD-gated against pooled, all samples, RMSE,
+    blocked split (every other cell of the report is exploratory)."""
+    return split_cfg["kind"] == "blocked" and bool(getattr(tnud, "enabled", False))

@@ -168,3 +168,29 @@ def regression_metrics(y_true, mean, std, transform: str = "none", z_mean=None, 
         "coverage95": cover,
         "spearman": spearman(y, mu),
     }
+
+
+def pointwise_losses(y_true, mean, std, transform: str = "none", z_mean=None, z_std=None) -> dict[str, np.ndarray]:
+    """Per-sample losses whose means are :func:`regression_metrics`'s: ``sq_err`` ((y - mu)^2), ``nlpd`` (the
+    negative log predictive density, log-normal under ``transform="log"``) and ``covered95`` (1.0 where y lies
+    in the central 95 % interval). For interval estimates over resampled blocks (:mod:`tcp.model.intervals`).
+
+    Returns
+    -------
+    dict of (n,) float64 arrays
+    """
+    y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
+    _check_std(s)
+    z = stats.norm.ppf(0.975)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if transform == "log" and z_mean is not None:
+            _, zm, zs = _as_arrays(y_true=y, z_mean=z_mean, z_std=z_std)
+            ly = log_observations(y)
+            density = 0.5 * np.log(2 * np.pi * zs**2) + 0.5 * ((ly - zm) / zs) ** 2 + ly
+            covered = np.abs(ly - zm) <= z * zs
+        elif transform in ("none", "log"):
+            density = 0.5 * np.log(2 * np.pi * s**2) + 0.5 * ((y - mu) / s) ** 2
+            covered = np.abs(y - mu) <= z * s
+        else:
+            raise ValueError(f"transform must be 'none' or 'log', got {transform!r}")
+    return {"sq_err": (y - mu) ** 2, "nlpd": density, "covered95": covered.astype(np.float64)}

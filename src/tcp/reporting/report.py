@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from tcp.io import atomic_path
+from tcp.model.evaluation import ci_names
 
 CLASSES = ("uniform", "non_uniform")
 
@@ -148,3 +149,100 @@ def plot_texture_pca(X, groups, path, title="", feature_label="texture features"
     ax.legend(fontsize=8, markerscale=2, loc="best")
     ax.set_title(title or f"PCA of the {feature_label}")
     return save_figure(fig, path)
+
+
+# -- the evaluation with intervals (tcp.model.evaluation's metrics) ---------------------------------
+
+ROWS = (("tnud", "TNUD"), ("pooled", "no TNUD"), ("constant", "constant"), ("class_constant", "per-class const."),
+        ("persistence", "persistence"), ("reference", "truth reference"), ("floor", "noise floor"))
+_CLS = (("uniform", "uniform"), ("non_uniform", "non-uniform"), ("all", "all"))
+
+
+def with_interval(metrics: dict, key: str, level: float = 0.95, nd: int = 3) -> str:
+    """``0.454 [0.431, 0.478]``: the metric and its interval (``-`` where the run has no such metric)."""
+    lo_name, hi_name = ci_names(level)
+    v, lo, hi = metrics.get(key), metrics.get(f"{key}.{lo_name}"), metrics.get(f"{key}.{hi_name}")
+    if v is None or not np.isfinite(v):
+        return "-"
+    if lo is None or hi is None or not (np.isfinite(lo) and np.isfinite(hi)):
+        return f"{v:.{nd}f}"
+    return f"{v:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def _rows_table(metrics, title, rows, metric, level, nd=3, width=26) -> list[str]:
+    lines = [title, f"  {'':18s}" + "".join(f"{name:>{width}s}" for _, name in _CLS)]
+    for key, name in rows:
+        cells = [with_interval(metrics, f"{key}.{cls}.{metric}", level, nd) for cls, _ in _CLS]
+        if all(c == "-" for c in cells):
+            continue
+        lines.append(f"  {name:18s}" + "".join(f"{c:>{width}s}" for c in cells))
+    return lines
+
+
+def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, primary: bool, simulated: bool,
+                      level: float = 0.95) -> str:
+    """The report of one run: thesis Tables 4.1 and 4.3 with intervals, the baselines, the truth-feature
+    reference and the noise floor, skill scores, the paired TNUD - no TNUD differences (the primary one named),
+    calibration and per-frame losses. Every interval: a bootstrap of distance blocks within each run."""
+    pct = f"{100 * level:g}%"
+    where = "simulated data" if simulated else "this data"
+    folds = int(metrics.get("split.folds_total", 1))
+    lines = []
+    if tnud_enabled:
+        train_note = " (training: mean per fold)" if folds > 1 else ""
+        lines.append(f"Samples per TNUD class (thesis Table 4.1), CD_gate = {cd_gate}{train_note}")
+        lines.append(f"  {'':14s}{'uniform':>12s}{'non-uniform':>13s}")
+        for split_name, name in (("train", "training"), ("test", "prediction")):
+            u, nu = metrics.get(f"n.{split_name}.uniform", 0), metrics.get(f"n.{split_name}.non_uniform", 0)
+            lines.append(f"  {name:14s}{round(u):>12d}{round(nu):>13d}")
+        lines.append("")
+    test = "out-of-fold" if folds > 1 else "test"
+    lines.append(f"{test.capitalize()} RMSE, g (thesis Table 4.3)" + (f", CD_gate = {cd_gate}" if tnud_enabled else "")
+                 + f"; {split}; {where}")
+    lines.append(f"  mean [{pct} interval: bootstrap of distance blocks, stratified by run]")
+    body = _rows_table(metrics, "", ROWS, "rmse", level)[1:]
+    lines.extend(body)
+    lines.append(f"  ({test} samples: {int(metrics.get('n.test.all', 0))}, training samples: "
+                 f"{round(metrics.get('n.train.all', 0))}{' per fold' if folds > 1 else ''})")
+    lines.append("")
+    lines.extend(_rows_table(metrics, "Skill, 1 - MSE / MSE(constant)", [r for r in ROWS if r[0] not in ("constant", "floor")],
+                             "skill", level))
+    if tnud_enabled:
+        lines.append("")
+        lines.append("Paired difference, TNUD - no TNUD (negative: TNUD better), from the same predictions")
+        lines.append(f"  {'':18s}" + "".join(f"{name:>26s}" for _, name in _CLS))
+        for metric, name in (("rmse", "RMSE, g"), ("nlpd", "NLPD, nats")):
+            cells = [with_interval(metrics, f"diff.tnud_minus_pooled.{cls}.{metric}", level) for cls, _ in _CLS]
+            lines.append(f"  {name:18s}" + "".join(f"{c:>26s}" for c in cells))
+        primary_text = with_interval(metrics, "diff.tnud_minus_pooled.all.rmse", level)
+        if primary:
+            lines.append(f"  PRIMARY comparison (TNUD - no TNUD, all samples, RMSE, blocked split): {primary_text}; "
+                         "every other cell is exploratory")
+        else:
+            lines.append("  exploratory: the primary comparison (TNUD - no TNUD, all samples, RMSE) is made with split=blocked")
+    lines.append("")
+    lines.append("Calibration, all samples")
+    lines.append(f"  {'':18s}{'coverage of the 95% interval':>30s}{'NLPD, nats':>26s}")
+    for key, name in ROWS:
+        if f"{key}.all.coverage95" in metrics:
+            lines.append(f"  {name:18s}{with_interval(metrics, f'{key}.all.coverage95', level):>30s}"
+                         f"{with_interval(metrics, f'{key}.all.nlpd', level):>26s}")
+    if "pooled.per_frame.rmse" in metrics:
+        lines.append("")
+        lines.append(f"Per-frame loss (a frame's loss: the mean over its rows; {int(metrics.get('n.per_frame', 0))} frames)")
+        lines.append(f"  {'':18s}{'RMSE, g':>24s}{'NLPD, nats':>24s}")
+        for key, name in ROWS[:2]:
+            if f"{key}.per_frame.rmse" in metrics:
+                lines.append(f"  {name:18s}{with_interval(metrics, f'{key}.per_frame.rmse', level):>24s}"
+                             f"{with_interval(metrics, f'{key}.per_frame.nlpd', level):>24s}")
+    objective = "tnud.all.rmse" if tnud_enabled else "pooled.all.rmse"
+    lo_name, hi_name = ci_names(level)
+    if f"{objective}.folds_mean" in metrics:
+        lines.append("")
+        lines.append(f"Mean of the {folds} fold RMSEs ({objective}), Nadeau-Bengio corrected {pct} interval: "
+                     f"{metrics[f'{objective}.folds_mean']:.3f} [{metrics[f'{objective}.folds_nb_{lo_name}']:.3f}, "
+                     f"{metrics[f'{objective}.folds_nb_{hi_name}']:.3f}]")
+    if metrics.get("persistence.fallbacks"):
+        lines.append(f"persistence: {int(metrics['persistence.fallbacks'])} sample(s) had no finished window yet "
+                     "(predicted by the training mean)")
+    return "\n".join(lines)

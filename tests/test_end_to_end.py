@@ -79,3 +79,38 @@ def test_failing_child_marks_parent_failed(tcp_exe, store):
     parents = [x for x in runs if "mlflow.parentRunId" not in x.data.tags]
     assert len(parents) == 1
     assert parents[0].info.status == "FAILED"
+
+
+def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_exe, store, tmp_path):
+    """split.folds=3: one MLflow run with fold.* history at steps 0..2, the summary metric computed from the
+    pooled out-of-fold predictions (predictions.csv), its interval beside it, the baselines and the noise floor,
+    and no model below the floor."""
+    import csv
+
+    d, uri = store
+    r = tcp(tcp_exe, d, "train", "data=sim_small", f"tracking.uri={uri}", "tracking.experiment=cv", "progress=false",
+            "split.folds=3", "split.validation_folds=2", "intervals.replicates=500")
+    assert "Out-of-fold RMSE, g (thesis Table 4.3)" in r.stdout and "split=random, 3 folds" in r.stdout
+    c, (run,) = runs_of(uri, "cv")
+    m = run.data.metrics
+    hist = c.get_metric_history(run.info.run_id, "fold.tnud.all.rmse")
+    assert sorted(h.step for h in hist) == [0, 1, 2]
+    assert sorted(h.step for h in c.get_metric_history(run.info.run_id, "fold.val.tnud.all.rmse")) == [0, 1, 2]
+    assert m["split.folds_total"] == 3 and run.data.tags["split.folds_digest"]
+    local = c.download_artifacts(run.info.run_id, "predictions.csv", str(tmp_path))
+    with open(local) as f:
+        rows = list(csv.DictReader(f))
+    y = np.array([float(x["y"]) for x in rows])
+    mean = np.array([float(x["mean"]) for x in rows])
+    assert len(rows) == m["n.test.all"] == 144  # every sample of sim_small tested exactly once
+    frames = {}
+    for x in rows:
+        frames.setdefault((x["run"], x["frame_id"]), set()).add(x["fold"])
+    assert all(len(v) == 1 for v in frames.values())  # a frame's rows are in one fold
+    assert m["tnud.all.rmse"] == pytest.approx(np.sqrt(np.mean((y - mean) ** 2)), rel=1e-9)
+    assert m["tnud.all.rmse.ci95_low"] < m["tnud.all.rmse"] < m["tnud.all.rmse.ci95_high"]
+    for k in ("constant.all.rmse", "class_constant.all.rmse", "persistence.all.rmse", "reference.all.rmse",
+              "diff.tnud_minus_pooled.all.rmse.ci95_low", "tnud.all.skill", "floor.rmse"):
+        assert k in m and np.isfinite(m[k]), k
+    models = [k for k in m if k.endswith(".all.rmse") and not k.startswith(("floor", "diff"))]
+    assert len(models) == 6 and all(m[k] > m["floor.rmse"] for k in models), {k: m[k] for k in models}

@@ -20,6 +20,7 @@ from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_r
 from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
 from tcp.errors import ConfigError
+from tcp.io import write_csv
 from tcp.model import evaluation, metrics
 from tcp.model.calibration import plot_reliability, prediction_reliability
 from tcp.model.gated import FitCache, GatedModel
@@ -496,6 +497,7 @@ def _run(cfg, tr) -> float:
         model.attach_descriptor(stages["descriptor"], stage_cfgs["descriptor"])
     model.save(out / "model.npz", meta=model_meta)
     (out / "tables.txt").write_text(text + "\n")
+    write_csv(out / "predictions.csv", predictions)  # the out-of-fold predictions, also without tracking
     curves = {"TNUD-gated" if tnud.enabled else "pooled": prediction_reliability(yo, main)}
     if tnud.enabled:
         curves["no TNUD"] = prediction_reliability(yo, preds["pooled"])
@@ -520,7 +522,7 @@ def _run(cfg, tr) -> float:
     for fold_step, fm in fold_logs:
         tr.log_metrics({f"fold.{k}": float(v) for k, v in fm.items()}, step=fold_step)
     tr.log_metrics(gp_metrics(model.info()))
-    tr.log_table(predictions, "predictions.csv")
+    tr.log_artifact(str(out / "predictions.csv"))
     tr.log_dict(run_report, "report.json")
     tr.log_text(text, "tables.txt")
     tr.log_artifact(str(fig))

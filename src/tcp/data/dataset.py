@@ -32,14 +32,14 @@ from tcp.cachekey import FEATURE_LIBRARIES, cache_root, code_key, feature_module
 from tcp.data.pairing import COMBINES, pair_frames
 from tcp.data.runlog import RunLog, read_image
 from tcp.data.sources import fingerprint_runs, read_run
-from tcp.data.truth import read_truth, roi_ground_truth
+from tcp.data.truth import read_imu_repeat, read_truth, roi_ground_truth, truth_feature_names, truth_features
 from tcp.errors import FrameError, InputError
 from tcp.io import atomic_path, file_lock, safe_name
 from tcp.parallel import pool_context, pool_size, worker_allowance
 from tcp.stages.roi import wheel_track_x_bounds
 from tcp.stages.tnud import tnud_labels
 
-CACHE_VERSION = "1"
+CACHE_VERSION = "2"
 SIDES = ("left", "right")
 
 
@@ -63,6 +63,21 @@ class Samples:
     # trainable descriptor only: the ROI patches, (n, h, w[, 3]) uint8 per ROI, or (n, 2, h, w[, 3]) per frame
     # (pairing.combine=concat|max); X is all NaN until :meth:`with_features` fills it
     patches: np.ndarray | None = None
+    t: np.ndarray | None = None  # (n,) float64 frame time (s, the run's IMU clock); NaN where unknown
+    t_window_end: np.ndarray | None = None  # (n,) float64 time of the motion window's last IMU sample (s)
+    # (n,) float64 the motion stage on the second accelerometer draw (truth/imu_repeat.csv) over the same
+    # window samples; NaN for a run without one
+    y_repeat: np.ndarray | None = None
+    # (n, k) float64 what the simulator put under the wheels (tcp.data.truth.truth_features), or None when a
+    # run of the data set has no trajectory truth; its column names in truth_feature_names
+    truth_X: np.ndarray | None = None
+    truth_feature_names: list = field(default_factory=list)
+
+    def __post_init__(self):
+        n = len(self)
+        for name in ("t", "t_window_end", "y_repeat"):
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(n, np.nan))
 
     def __len__(self):
         return int(self.y.shape[0])
@@ -90,7 +105,10 @@ class Samples:
         idx = np.asarray(idx)
         arrays = {k: getattr(self, k)[idx] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
         patches = None if self.patches is None else self.patches[idx]
-        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report, patches=patches)
+        truth_X = None if self.truth_X is None else self.truth_X[idx]
+        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report, patches=patches,
+                       t=self.t[idx], t_window_end=self.t_window_end[idx], y_repeat=self.y_repeat[idx], truth_X=truth_X,
+                       truth_feature_names=list(self.truth_feature_names))
 
     def with_features(self, X, feature_names=None) -> "Samples":
         """A copy with the features ``X`` (n, d) (of a fitted trainable descriptor); the patches are kept."""
@@ -200,7 +218,15 @@ def default_workers() -> int:
 
 
 def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progress=True) -> dict:
-    """All per-frame stage outputs of one run (before the samples are formed)."""
+    """All per-frame stage outputs of one run (before the samples are formed).
+
+    Per kept frame (F of them): ``frame_id`` (F,) int64, ``s`` (F,) path distance (m, odometry), ``t`` (F,)
+    frame time (s), ``t_window_start`` / ``t_window_end`` (F,) the times of the first and last IMU sample of
+    its motion window (s), ``y`` (F,) the motion stage's target on the logged IMU over that window,
+    ``y_repeat`` (F,) the same on the simulator's second accelerometer draw over the same samples
+    (:func:`tcp.data.truth.read_imu_repeat`; NaN for a run without one), ``top_cd`` (F, 2, K), ``roi_pixels``
+    (F, 2), and ``X`` (F, 2, d) or, for a trainable descriptor, ``patches``; per run: ``skipped`` and
+    ``notes`` (JSON), ``n_frames``."""
     roi = stages["roi"]
     z_near, z_far = roi.ground_interval(run.calibration)
     pr = pair_frames(
@@ -210,11 +236,12 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     )
     skipped = Counter(pr.skipped)
     keep = np.flatnonzero(pr.ok)
+    az_repeat = read_imu_repeat(run.root, run.imu_t) if run.truth_dir() is not None else None
     jobs = [(str(run.image_path(i)), int(run.frame_id[i])) for i in keep]
     results = _run_frames(jobs, stages, run.calibration, run.robot, workers, progress, run.name)
     motion = stages["motion"]
     fs = run.imu_rate
-    rows = {"index": [], "top_cd": [], "roi_pixels": [], "X": [], "patches": [], "y": []}
+    rows = {"index": [], "top_cd": [], "roi_pixels": [], "X": [], "patches": [], "y": [], "y_repeat": []}
     notes = Counter()
     for i, (fid, reason, out) in zip(keep, results):
         if reason:
@@ -228,6 +255,7 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
         rows["X"].append(feats)
         rows["patches"].append(patches)
         rows["y"].append(motion(run.imu_az[pr.start[i]:pr.stop[i]], fs))
+        rows["y_repeat"].append(np.nan if az_repeat is None else motion(az_repeat[pr.start[i]:pr.stop[i]], fs))
     idx = np.asarray(rows["index"], dtype=np.int64)
     K = max([t.shape[1] for t in rows["top_cd"]], default=1)
     top = np.full((idx.size, 2, K), -np.inf, dtype=np.float32)
@@ -236,7 +264,11 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     out = {
         "frame_id": run.frame_id[idx].astype(np.int64),
         "s": pr.frame_s[idx],
+        "t": run.frame_t[idx].astype(np.float64),
+        "t_window_start": run.imu_t[pr.start[idx]].astype(np.float64),
+        "t_window_end": run.imu_t[pr.stop[idx] - 1].astype(np.float64),
         "y": np.asarray(rows["y"], dtype=np.float64),
+        "y_repeat": np.asarray(rows["y_repeat"], dtype=np.float64),
         "top_cd": top,
         "roi_pixels": np.asarray(rows["roi_pixels"], dtype=np.int64).reshape(-1, 2),
         "skipped": json.dumps(dict(skipped)),
@@ -251,14 +283,30 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     return out
 
 
-def _truth_for(run: RunLog, frame_ids, roi_stage):
-    """Per-frame per-side simulator ground truth, or None for a log without truth/."""
+def _truth_for(run: RunLog, frame_ids, roi_stage, truth=None):
+    """Per-frame per-side simulator ground truth, or None for a log without truth/ (``truth``: the run's
+    :func:`read_truth`, when the caller has read it)."""
     if run.truth_dir() is None:
         return None
 
     z_near, z_far = roi_stage.ground_interval(run.calibration)
+    truth = read_truth(run.root) if truth is None else truth
+    return roi_ground_truth(truth, frame_ids, z_near, z_far, wheel_track_x_bounds(run.robot))
 
-    return roi_ground_truth(read_truth(run.root), frame_ids, z_near, z_far, wheel_track_x_bounds(run.robot))
+
+def truth_terrain_types(truths) -> list | None:
+    """The truth features' terrain-type columns: the sorted union of the types in every run's terrain table;
+    None unless every run has ground truth with a trajectory (then no sample gets truth features)."""
+    if not truths or any(t is None or t.trajectory is None for t in truths):
+        return None
+    return sorted({str(k) for t in truths for k in t.terrain["type"]})
+
+
+def _truth_features_for(run: RunLog, out: dict, truth, roi_stage, types) -> np.ndarray:
+    """(F, 2, k) :func:`tcp.data.truth.truth_features` of a run's kept frames (``out``: :func:`process_run`'s)."""
+    z_near, z_far = roi_stage.ground_interval(run.calibration)
+    return truth_features(truth, out["frame_id"], out["t_window_start"], out["t_window_end"], z_near, z_far,
+                          wheel_track_x_bounds(run.robot), run.robot.wheelbase, run.robot.wheel_radius, types)
 
 
 def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True, use_cache=True) -> Samples:
@@ -277,6 +325,7 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     workers = default_workers() if workers is None else workers
     key = stage_key(_per_run_key(stages, stage_cfgs, pairing_cfg))
     per_run, report = [], {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
+    truths = []
     for path in run_paths:
         run = read_run(path)
         fp = fingerprint_runs([path])
@@ -290,9 +339,14 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
         report["skipped"].update(skipped)
         report["notes"].update(json.loads(out["notes"]))
         report["runs"][run.name] = {"frames": int(out["n_frames"]), "paired": int(out["y"].size), "skipped": dict(skipped)}
-        truth = _truth_for(run, out["frame_id"], stages["roi"])
-        per_run.append((run, out, truth))
-    return _form_samples(per_run, stages, pairing_cfg.get("combine", "none"), report)
+        truth = read_truth(run.root) if run.truth_dir() is not None else None
+        truths.append(truth)
+        per_run.append((run, out, _truth_for(run, out["frame_id"], stages["roi"], truth)))
+    # the truth-feature reference's inputs (simulated runs only): outside the per-run cache, as the ROI truth
+    types = truth_terrain_types(truths)
+    truth_X = None if types is None else [_truth_features_for(run, out, tr, stages["roi"], types)
+                                          for (run, out, _), tr in zip(per_run, truths)]
+    return _form_samples(per_run, stages, pairing_cfg.get("combine", "none"), report, truth_X=truth_X, truth_types=types)
 
 
 def _cached_run_outputs(cache_file: Path, build) -> tuple[dict, bool]:
@@ -347,15 +401,19 @@ def _feature_code(stages) -> dict:
     return code_key(feature_modules(stages), FEATURE_LIBRARIES)
 
 
-def _form_samples(per_run, stages, combine, report) -> Samples:
+def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=None) -> Samples:
+    """The samples of ``per_run`` ((run, process_run outputs, ROI truth or None) per run); ``truth_X``: each
+    run's (F, 2, k) truth features or None, with ``truth_types`` the terrain-type columns they were made with."""
     if combine not in COMBINES:
         raise ValueError(f"pairing.combine must be one of {list(COMBINES)}, got {combine!r}")
     desc = stages["descriptor"]
     trainable = _awaits_fit(desc)
-    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain", "patches")}
+    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain",
+                            "t", "t_window_end", "y_repeat", "patches")}
+    tx_cols = []
     K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)
     has_truth = all(t is not None for _, _, t in per_run) and len(per_run) > 0
-    for run, o, truth in per_run:
+    for r, (run, o, truth) in enumerate(per_run):
         F = o["y"].size
         top = np.full((F, 2, K), -np.inf, dtype=np.float32)
         top[:, :, : o["top_cd"].shape[2]] = o["top_cd"]
@@ -370,20 +428,26 @@ def _form_samples(per_run, stages, combine, report) -> Samples:
             X = o["X"]  # (F, 2, d)
         if combine == "none":
             reps = 2
-            cols["X"].append(X.reshape(F * 2, -1))
+            cols["X"].append(X.reshape(F * 2, X.shape[2]))  # explicit width: F may be 0
             cols["side"].append(np.tile([0, 1], F))
             cols["truth_artifact"].append(np.asarray(art, bool).reshape(-1))
             cols["truth_terrain"].append(np.asarray(ter, dtype=object).reshape(-1))
+            if truth_X is not None:
+                tx_cols.append(truth_X[r].reshape(F * 2, truth_X[r].shape[2]))
         else:
             reps = 1
-            cols["X"].append(X.reshape(F, -1) if combine == "concat" else X.max(axis=1))
+            cols["X"].append(X.reshape(F, 2 * X.shape[2]) if combine == "concat" else X.max(axis=1))
             cols["side"].append(np.full(F, -1))
             cols["truth_artifact"].append(np.asarray(art, bool).any(axis=1))
             cols["truth_terrain"].append(np.asarray(ter, dtype=object)[:, 0])
+            if truth_X is not None:  # one sample per frame: the left track's view (left, then right)
+                tx_cols.append(truth_X[r][:, 0, :])
         cols["y"].append(np.repeat(o["y"], reps))
         cols["run"].append(np.full(F * reps, run.name, dtype=object))
         cols["frame_id"].append(np.repeat(o["frame_id"], reps))
         cols["s"].append(np.repeat(o["s"], reps))
+        for k in ("t", "t_window_end", "y_repeat"):
+            cols[k].append(np.repeat(np.asarray(o[k], dtype=np.float64), reps))
         cols["top_cd"].append(np.repeat(top, reps, axis=0))
         cols["roi_pixels"].append(np.repeat(o["roi_pixels"], reps, axis=0))
     patches = cols.pop("patches")
@@ -394,7 +458,11 @@ def _form_samples(per_run, stages, combine, report) -> Samples:
     names = [] if trainable else combined_names(desc.feature_names(), combine)
     report["skipped"] = dict(report["skipped"])
     report["notes"] = dict(report["notes"])
-    return Samples(**arrays, has_truth=has_truth, feature_names=names, report=report)
+    truth_names = []
+    if truth_X is not None:
+        truth_names = truth_feature_names(truth_types, ("own", "other") if combine == "none" else SIDES)
+        arrays["truth_X"] = np.concatenate(tx_cols) if tx_cols else np.zeros((0, len(truth_names)))
+    return Samples(**arrays, has_truth=has_truth, feature_names=names, report=report, truth_feature_names=truth_names)
 
 
 def combined_names(names, combine) -> list:

@@ -14,7 +14,7 @@ from typing import get_type_hints
 from tcp.errors import ConfigError
 from tcp.sim.looks import TERRAIN_LOOKS
 
-SIM_VERSION = "3"
+SIM_VERSION = "4"
 """Bump when the simulator's output for a given config changes: it keys the simulated-data cache."""
 
 

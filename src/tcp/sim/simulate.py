@@ -4,6 +4,11 @@ A run: the robot stands still for ``rest_duration`` (the at-rest IMU statistics)
 and drives straight along +z. Frame i is taken when the true origin reaches
 ``first_frame_z + i * frame_spacing``. Everything is a deterministic function of the config and the
 run index.
+
+Random streams: each is seeded by (seed, run index, stream id), so adding a stream never moves another.
+``_P_IMU`` draws the run's accelerometer bias, then the logged IMU's drive vibration and white noise;
+``_P_ODOM`` the wheel encoders; ``_P_IMU_REPEAT`` the vibration and noise of a second accelerometer draw of
+the same motion, with the same bias and clip (``truth/imu_repeat.csv``: the noise floor of the target).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from tcp.sim.dynamics import (
 from tcp.sim.render import Renderer
 from tcp.sim.terrain import TerrainWorld
 
-_P_IMU, _P_ODOM = 11, 12
+_P_IMU, _P_ODOM, _P_IMU_REPEAT = 11, 12, 13
 
 
 def wheel_layout(robot: RobotGeometry) -> np.ndarray:
@@ -124,6 +129,10 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     bias = cfg.imu_bias_g + cfg.imu_bias_run_std_g * rng_imu.standard_normal()
     t_imu, az = accelerometer(motion, cfg.imu_rate, rng_imu, bias, cfg.imu_noise_g, cfg.imu_clip_g,
                               moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
+    # a second draw of the same reading: same motion, bias and clip; its own vibration and white noise
+    rng_rep = np.random.default_rng(base + [_P_IMU_REPEAT])
+    _, az_repeat = accelerometer(motion, cfg.imu_rate, rng_rep, bias, cfg.imu_noise_g, cfg.imu_clip_g,
+                                 moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
     rng_odo = np.random.default_rng(base + [_P_ODOM])
     t_odo = np.arange(0.0, t[-1], 1.0 / cfg.odom_rate)
     v_odo = speed_profile(t_odo, cfg.rest_duration, cfg.accel_duration, cfg.speed)
@@ -156,6 +165,11 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     write_csv(td / "terrain.csv", world.patches_table(), float_format="%.6f")
     write_csv(td / "frames.csv", {"frame_id": np.arange(cfg.frames_per_run), "t": t_frames, "z_true": z_frames,
                                   "x_true": x_true, "heave": heave, "pitch": pitch, "roll": roll}, float_format="%.9g")
+    # the true origin travel and speed at the IMU sample times (closed forms of the drive)
+    write_csv(td / "trajectory.csv", {"t": t_imu, "z": travel(t_imu, cfg.rest_duration, cfg.accel_duration, cfg.speed),
+                                      "speed": speed_profile(t_imu, cfg.rest_duration, cfg.accel_duration, cfg.speed)},
+              float_format="%.9g")
+    write_csv(td / "imu_repeat.csv", {"t": t_imu, "az": az_repeat}, float_format="%.6f")  # as imu.csv
     return writer.close()
 
 

@@ -32,9 +32,11 @@ def _truth_folder(root, trajectory=None, repeat=None):
     write_csv(td / "artifacts.csv", {"id": np.array([0]), "kind": np.array(["stone"], object), "x": np.array([0.2]),
                                      "z": np.array([1.0]), "radius": np.array([0.03]), "height": np.array([0.05]),
                                      "length": np.zeros(1), "angle": np.zeros(1)})
-    write_csv(td / "terrain.csv", {"z_start": np.array([-5.0]), "z_end": np.array([50.0]), "type": np.array(["gravel"], object)})
+    write_csv(td / "terrain.csv", {"z_start": np.array([-5.0]), "z_end": np.array([50.0]),
+                                   "type": np.array(["gravel"], object)})
     write_csv(td / "frames.csv", {"frame_id": np.array([0]), "t": np.array([1.0]), "z_true": np.array([0.0]),
-                                  "x_true": np.zeros(1), "heave": np.zeros(1), "pitch": np.zeros(1), "roll": np.zeros(1)})
+                                  "x_true": np.zeros(1), "heave": np.zeros(1), "pitch": np.zeros(1),
+                                  "roll": np.zeros(1)})
     if trajectory is not None:
         (td / TRAJECTORY_FILE).write_text(trajectory)
     if repeat is not None:
@@ -65,7 +67,8 @@ def test_trajectory_and_repeat_are_read_back(tmp_path):
     (TRAJECTORY_FILE, "t,z\n0,0\n1,1\n", r"missing column\(s\) \['speed'\]"),
     (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,x,0\n", r"row 3, column 'z': cannot parse 'x'"),
     (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,nan,0\n", r"row 3, column 'z': expected a finite number"),
-    (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,0.1,0.2\n1,0.2,0.2\n", r"rows 3-4, column 't': times must increase strictly"),
+    (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,0.1,0.2\n1,0.2,0.2\n",
+     r"rows 3-4, column 't': times must increase strictly"),
     (TRAJECTORY_FILE, "t,z,speed\n", r"expected at least 2 rows, got 0"),
     (IMU_REPEAT_FILE, "t,accel\n0,1\n1,1\n", r"missing column\(s\) \['az'\]"),
     (IMU_REPEAT_FILE, "t,az\n0,1\n0,1\n", r"times must increase strictly"),
@@ -83,7 +86,8 @@ def test_a_repeat_off_the_logged_imu_times_is_refused(tmp_path):
     assert read_imu_repeat(tmp_path, imu_t=np.array([0.0, 0.01, 0.02])) is not None
     with pytest.raises(InputError, match=r"imu_repeat\.csv.*has 3 samples, the logged IMU 2"):
         read_imu_repeat(tmp_path, imu_t=np.array([0.0, 0.01]))
-    with pytest.raises(InputError, match=r"imu_repeat\.csv.*row 4: t=0\.02, the logged IMU's sample there is at 0\.025"):
+    match = r"imu_repeat\.csv.*row 4: t=0\.02, the logged IMU's sample there is at 0\.025; expected the same times"
+    with pytest.raises(InputError, match=match):
         read_imu_repeat(tmp_path, imu_t=np.array([0.0, 0.01, 0.025]))
 
 
@@ -100,7 +104,8 @@ def test_window_ground_interval_is_the_true_travel_widened_by_half_the_wheelbase
 
 
 def test_terrain_fractions_known_answers():
-    ter = {"z_start": np.array([1.0, 0.0, 3.0]), "z_end": np.array([3.0, 1.0, 4.0]), "type": np.array(["b", "a", "a"], object)}
+    ter = {"z_start": np.array([1.0, 0.0, 3.0]), "z_end": np.array([3.0, 1.0, 4.0]),
+           "type": np.array(["b", "a", "a"], object)}
     f = terrain_fractions(ter, [0.5, -2.0, 3.5, 2.0, 1.0], [3.5, 0.5, 9.0, 2.0, 3.0], ["a", "b", "c"])
     np.testing.assert_allclose(f, [[1 / 3, 2 / 3, 0.0],  # 0.5 m + 0.5 m of a, 2 m of b
                                    [1.0, 0.0, 0.0],  # before the first patch: the first patch's type
@@ -123,9 +128,10 @@ def _planted_truth():
            "x": np.array([-0.2, 0.2, 0.2, 0.0, 0.2]), "z": np.array([0.55, 0.35, 0.9, 0.55, 3.0]),
            "radius": np.array([0.03, 0.04, 0.015, 0.03, 0.05]), "height": np.array([0.05, 0.07, 0.03, 0.08, 0.06]),
            "length": np.array([0.0, 0.0, 0.4, 0.0, 0.0]), "angle": np.array([0.0, 0.0, 0.1, 0.0, 0.0])}
-    ter = {"z_start": np.array([-5.0, 1.0]), "z_end": np.array([1.0, 50.0]), "type": np.array(["gravel", "grass"], object)}
-    fr = {"frame_id": np.array([0, 1]), "t": np.array([10.0, 35.0]), "z_true": np.array([0.0, 5.0]), "x_true": np.zeros(2),
-          "heave": np.zeros(2), "pitch": np.zeros(2), "roll": np.zeros(2)}
+    ter = {"z_start": np.array([-5.0, 1.0]), "z_end": np.array([1.0, 50.0]),
+           "type": np.array(["gravel", "grass"], object)}
+    fr = {"frame_id": np.array([0, 1]), "t": np.array([10.0, 35.0]), "z_true": np.array([0.0, 5.0]),
+          "x_true": np.zeros(2), "heave": np.zeros(2), "pitch": np.zeros(2), "roll": np.zeros(2)}
     tt = np.linspace(0.0, 80.0, 8001)
     traj = {"t": tt, "z": 0.2 * np.clip(tt - 10.0, 0.0, None), "speed": np.where(tt > 10.0, 0.2, 0.0)}
     return Truth(art, ter, fr, trajectory=traj)
@@ -174,7 +180,8 @@ def test_a_window_reaching_a_stone_counts_it_and_the_roi_alone_does_not():
     truth = _planted_truth()
     ts, te = _window_times(truth)
     # frame 0's window made 2 m longer: now it reaches stone E (right track, z = 3.0)
-    X = truth_features(truth, [0], ts[:1], te[:1] + 10.0, Z_NEAR, Z_FAR, XB, ROBOT.wheelbase, ROBOT.wheel_radius, ["gravel"])
+    X = truth_features(truth, [0], ts[:1], te[:1] + 10.0, Z_NEAR, Z_FAR, XB, ROBOT.wheelbase, ROBOT.wheel_radius,
+                       ["gravel"])
     col = {n: j for j, n in enumerate(truth_feature_names(["gravel"]))}
     assert X[0, 1, col["own.wheels.n_artifacts"]] == 3 and X[0, 1, col["own.roi.n_artifacts"]] == 0
     assert X[0, 1, col["own.wheels.max_radius"]] == pytest.approx(0.05)
@@ -201,7 +208,8 @@ def _fake_outputs(F, start=0):
     fid = np.arange(start, start + F)
     return {"frame_id": fid, "s": 0.5 * fid, "t": 2.0 + 2.5 * fid, "t_window_start": 4.0 + 2.5 * fid,
             "t_window_end": 6.0 + 2.5 * fid, "y": 0.1 * fid, "y_repeat": 0.1 * fid + 0.01,
-            "top_cd": np.zeros((F, 2, 3), np.float32), "roi_pixels": np.full((F, 2), 10), "X": np.arange(F * 2.0).reshape(F, 2, 1)}
+            "top_cd": np.zeros((F, 2, 3), np.float32), "roi_pixels": np.full((F, 2), 10),
+            "X": np.arange(F * 2.0).reshape(F, 2, 1)}
 
 
 @pytest.mark.parametrize("combine", ["none", "concat", "max"])
@@ -238,8 +246,9 @@ def test_samples_carry_the_times_the_repeat_and_the_truth_features(combine):
 def test_samples_built_elsewhere_get_unknown_times_and_repeats():
     n = 4
     s = Samples(X=np.zeros((n, 1)), y=np.zeros(n), run=np.full(n, "r", object), frame_id=np.repeat(np.arange(2), 2),
-                side=np.tile([0, 1], 2), s=np.zeros(n), top_cd=np.zeros((n, 2, 1), np.float32), roi_pixels=np.ones((n, 2)),
-                truth_artifact=np.zeros(n, bool), truth_terrain=np.full(n, "", object), has_truth=False, feature_names=["x"])
+                side=np.tile([0, 1], 2), s=np.zeros(n), top_cd=np.zeros((n, 2, 1), np.float32),
+                roi_pixels=np.ones((n, 2)), truth_artifact=np.zeros(n, bool), truth_terrain=np.full(n, "", object),
+                has_truth=False, feature_names=["x"])
     for a in (s.t, s.t_window_end, s.y_repeat, s.take([1, 2]).y_repeat):
         assert a.dtype == np.float64 and np.isnan(a).all()
     assert s.t.shape == (n,) and s.truth_X is None and s.truth_feature_names == []
@@ -257,7 +266,8 @@ def test_persistence_known_answers():
     # at t=3: the t=2 frame's window ended exactly at 3.0 (at or before counts), its later row on ties.
     # b's frame at t=0: nothing; at t=3: the t=0 frame's (ended 2.9; a's windows never count); at t=9: the t=3 frame's
     assert j.tolist() == [-1, -1, -1, 1, 1, 2, 4, 4, 5]
-    np.testing.assert_array_equal(persistence_values(run, t, te, y), [np.nan, np.nan, np.nan, 0.1, 0.1, 0.7, 0.2, 0.2, 0.8])
+    want = [np.nan, np.nan, np.nan, 0.1, 0.1, 0.7, 0.2, 0.2, 0.8]
+    np.testing.assert_array_equal(persistence_values(run, t, te, y), want)
     # order of the rows does not matter
     p = np.random.default_rng(0).permutation(run.size)
     np.testing.assert_array_equal(persistence_values(run[p], t[p], te[p], y[p]), persistence_values(run, t, te, y)[p])
@@ -378,7 +388,7 @@ def test_persistence_on_a_simulated_run_is_an_earlier_finished_window(sim):
     assert np.all(s.t_window_end[j[has]] <= s.t[has])
     # a window ends when the origin is z_far + b/2 = 0.824 m past its frame; frames come every 0.5 m: the
     # latest finished is two frames back (1.0 m >= 0.824 m, 0.5 m is not), when no frame was skipped
-    assert set(np.unique(s.frame_id))  == set(range(s.frame_id.min(), s.frame_id.max() + 1))
+    assert set(np.unique(s.frame_id)) == set(range(s.frame_id.min(), s.frame_id.max() + 1))
     np.testing.assert_array_equal(s.frame_id[j[has]], s.frame_id[has] - 2)
     np.testing.assert_array_equal(persistence_values(s.run, s.t, s.t_window_end, s.y)[has], s.y[j[has]])
 

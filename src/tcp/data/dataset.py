@@ -8,6 +8,11 @@ Per-run stage outputs are cached (``<cache>/features/<key>/<run>.npz``), keyed b
 fingerprint and the configs of the stages that produce them. TNUD's gates (``cd_gate``, ``pixel_gate``,
 ``scope``) only label the stored top CD values, so a CD-gate sweep never recomputes an image.
 
+Beside the target, each kept frame keeps its time, its motion window's first and last IMU time and, for a
+simulated run, the same motion stage on the simulator's second accelerometer draw (``y_repeat``: the noise
+floor). What the simulator put under the wheels (the ROI truth and :func:`tcp.data.truth.truth_features`,
+the truth-feature reference's inputs) is read per build from ``truth/``, outside the per-run cache.
+
 A *trainable* descriptor (``descriptor.trainable``, e.g. the CNN of ``plugins/cnn``) has no features before
 the split: the per-run cache keeps the ROI patches instead (keyed by the upstream configs and the
 descriptor's ``colour`` only, so changing the network's options reuses the patches), :class:`Samples`
@@ -106,9 +111,9 @@ class Samples:
         arrays = {k: getattr(self, k)[idx] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
         patches = None if self.patches is None else self.patches[idx]
         truth_X = None if self.truth_X is None else self.truth_X[idx]
-        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report, patches=patches,
-                       t=self.t[idx], t_window_end=self.t_window_end[idx], y_repeat=self.y_repeat[idx], truth_X=truth_X,
-                       truth_feature_names=list(self.truth_feature_names))
+        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report,
+                       patches=patches, t=self.t[idx], t_window_end=self.t_window_end[idx], y_repeat=self.y_repeat[idx],
+                       truth_X=truth_X, truth_feature_names=list(self.truth_feature_names))
 
     def with_features(self, X, feature_names=None) -> "Samples":
         """A copy with the features ``X`` (n, d) (of a fitted trainable descriptor); the patches are kept."""
@@ -346,7 +351,8 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     types = truth_terrain_types(truths)
     truth_X = None if types is None else [_truth_features_for(run, out, tr, stages["roi"], types)
                                           for (run, out, _), tr in zip(per_run, truths)]
-    return _form_samples(per_run, stages, pairing_cfg.get("combine", "none"), report, truth_X=truth_X, truth_types=types)
+    combine = pairing_cfg.get("combine", "none")
+    return _form_samples(per_run, stages, combine, report, truth_X=truth_X, truth_types=types)
 
 
 def _cached_run_outputs(cache_file: Path, build) -> tuple[dict, bool]:
@@ -408,8 +414,8 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
         raise ValueError(f"pairing.combine must be one of {list(COMBINES)}, got {combine!r}")
     desc = stages["descriptor"]
     trainable = _awaits_fit(desc)
-    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain",
-                            "t", "t_window_end", "y_repeat", "patches")}
+    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact",
+                            "truth_terrain", "t", "t_window_end", "y_repeat", "patches")}
     tx_cols = []
     K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)
     has_truth = all(t is not None for _, _, t in per_run) and len(per_run) > 0

@@ -54,11 +54,13 @@ def _check_series(path, cols: dict, t_name="t") -> dict:
     for k, v in cols.items():
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
-            raise InputError(path, f"row {int(bad[0]) + 2}, column '{k}': expected a finite number, got {float(v[bad[0]])!r}")
+            raise InputError(path, f"row {int(bad[0]) + 2}, column '{k}': expected a finite number, "
+                                   f"got {float(v[bad[0]])!r}")
     step = np.flatnonzero(np.diff(t) <= 0)
     if step.size:
         i = int(step[0])
-        raise InputError(path, f"rows {i + 2}-{i + 3}, column '{t_name}': times must increase strictly, got {float(t[i])!r} then {float(t[i + 1])!r}")
+        raise InputError(path, f"rows {i + 2}-{i + 3}, column '{t_name}': times must increase strictly, "
+                               f"got {float(t[i])!r} then {float(t[i + 1])!r}")
     return cols
 
 
@@ -100,12 +102,13 @@ def read_imu_repeat(run_root, imu_t=None) -> np.ndarray | None:
     if imu_t is not None:
         imu_t = np.asarray(imu_t, np.float64)
         if cols["t"].size != imu_t.size:
-            raise InputError(path, f"has {cols['t'].size} samples, the logged IMU {imu_t.size}; expected the same times")
+            raise InputError(path, f"has {cols['t'].size} samples, the logged IMU {imu_t.size}; "
+                                   "expected the same times")
         off = np.abs(cols["t"] - imu_t)
         if off.max() > 1e-6:
             i = int(np.argmax(off))
-            raise InputError(path, f"row {i + 2}: t={float(cols['t'][i])!r}, the logged IMU's sample there is at {float(imu_t[i])!r}; "
-                                   "expected the same times")
+            raise InputError(path, f"row {i + 2}: t={float(cols['t'][i])!r}, the logged IMU's sample there is at "
+                                   f"{float(imu_t[i])!r}; expected the same times")
     return cols["az"]
 
 
@@ -249,7 +252,8 @@ def window_ground_interval(trajectory: dict, t_start, t_end, wheelbase: float, w
     step = float(np.max(np.diff(tt))) if tt.size > 1 else 0.0
     for name, t in (("t_start", t0), ("t_end", t1)):
         if t.size and (t.min() < tt[0] - step or t.max() > tt[-1] + step):
-            raise ValueError(f"{name} spans [{t.min():.6g}, {t.max():.6g}] s, outside the trajectory's [{tt[0]:.6g}, {tt[-1]:.6g}] s")
+            raise ValueError(f"{name} spans [{t.min():.6g}, {t.max():.6g}] s, "
+                             f"outside the trajectory's [{tt[0]:.6g}, {tt[-1]:.6g}] s")
     if np.any(t1 < t0):
         raise ValueError("t_end must be >= t_start for every window")
     reach = 0.5 * float(wheelbase) + float(wheel_radius)
@@ -350,7 +354,8 @@ def truth_features(truth: Truth, frame_ids, t_window_start, t_window_end, z_near
         raise ValueError("this ground truth has no trajectory (truth/trajectory.csv: simulator version 4 on)")
     xb = np.asarray(x_bounds, float)
     if xb.shape != (2, 2) or np.any(xb[:, 1] <= xb[:, 0]):
-        raise ValueError(f"x_bounds must be [[xmin, xmax], [xmin, xmax]] (left, right) with xmin < xmax, got {x_bounds!r}")
+        raise ValueError(f"x_bounds must be [[xmin, xmax], [xmin, xmax]] (left, right) with xmin < xmax, "
+                         f"got {x_bounds!r}")
     if not z_far > z_near:
         raise ValueError(f"z_far must be > z_near, got z_near={z_near}, z_far={z_far}")
     fid = np.asarray(frame_ids, np.int64).ravel()
@@ -366,7 +371,8 @@ def truth_features(truth: Truth, frame_ids, t_window_start, t_window_end, z_near
         raise ValueError(f"t_window_start / t_window_end must have one value per frame ({z.size}), got {wlo.size}")
     intervals = {"wheels": (wlo, whi), "roi": (z + z_near, z + z_far)}
     ter = [terrain_fractions(truth.terrain, *intervals[scope], types) for scope in TRUTH_SCOPES]
-    stats = np.stack([np.concatenate([artifact_stats(truth.artifacts, x + xb[side, 0], x + xb[side, 1], *intervals[scope])
+    art = truth.artifacts
+    stats = np.stack([np.concatenate([artifact_stats(art, x + xb[side, 0], x + xb[side, 1], *intervals[scope])
                                       for scope in TRUTH_SCOPES], axis=1) for side in range(2)], axis=1)  # (F, 2, 10)
     F = z.size
     terr = np.concatenate(ter, axis=1)  # (F, 2T)

@@ -112,5 +112,6 @@ def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_e
     for k in ("constant.all.rmse", "class_constant.all.rmse", "persistence.all.rmse", "reference.all.rmse",
               "diff.tnud_minus_pooled.all.rmse.ci95_low", "tnud.all.skill", "floor.rmse"):
         assert k in m and np.isfinite(m[k]), k
-    models = [k for k in m if k.endswith(".all.rmse") and not k.startswith(("floor", "diff"))]
-    assert len(models) == 6 and all(m[k] > m["floor.rmse"] for k in models), {k: m[k] for k in models}
+    models = [f"{k}.all.rmse" for k in ("tnud", "pooled", "constant", "class_constant", "persistence", "reference")]
+    assert all(m[k] > m["floor.rmse"] for k in models), {k: m[k] for k in models}
+    assert m["floor.rmse"] > 0 and m["reference.all.rmse"] < m["constant.all.rmse"]

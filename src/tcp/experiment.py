@@ -15,6 +15,7 @@ from tcp import plugins, schema
 from tcp.cachekey import cache_root
 from tcp.data.dataset import build_samples, stage_key, trained_cache_key, trained_features
 from tcp.data.pairing import check_pairing_config
+from tcp.data.persistence import persistence_values
 from tcp.data.rosbag import shareable_options
 from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import KINDS as SPLIT_KINDS
@@ -375,8 +376,8 @@ def _run(cfg, tr) -> float:
     label = samples.labels(tnud)
     y = samples.y
     trainable = samples.patches is not None
-    persistence = samples.persistence() if hasattr(samples, "persistence") else None
-    truth_X = getattr(samples, "truth_X", None)
+    persistence = persistence_values(samples.run, samples.t, samples.t_window_end, y)
+    truth_X = samples.truth_X
     fit_root = Path(cfg.get("fit_cache_dir") or cache_root() / "fits")
     fit_cache = FitCache(fit_root, container(cfg.regressor)) if cfg.get("cache_fits", True) else None
 
@@ -427,7 +428,7 @@ def _run(cfg, tr) -> float:
     boot_args = {"block_length": float(iv["block_length"]), "replicates": int(iv["replicates"]), "seed": int(iv["seed"]),
                  "level": float(iv["level"])}
     boot = BlockBootstrap.from_rows(samples.run[rows], samples.s[rows], **boot_args)
-    y_repeat = getattr(samples, "y_repeat", None)
+    y_repeat = samples.y_repeat if np.isfinite(samples.y_repeat).any() else None
     metrics = evaluation.model_metrics(yo, lo, preds)
     metrics.update(evaluation.interval_metrics(yo, lo, preds, boot, None if y_repeat is None else y_repeat[rows]))
     gps = {k: preds[k] for k in ("tnud", "pooled") if k in preds}

@@ -752,6 +752,7 @@ def plot_rmse_vs_gate(rows: list[RunRow], path) -> Path:
 
     g = groups(rows)
     fig, ax = plt.subplots(figsize=(7, 4.5))
+    any_bars = False
     for (d, k), rs in g.items():
         rs = [r for r in rs if r.cd_gate is not None]
         if not rs:
@@ -766,12 +767,14 @@ def plot_rmse_vs_gate(rows: list[RunRow], path) -> Path:
             lo = np.array([r.m(f"{key}.{lo_name}") for r in rs])
             hi = np.array([r.m(f"{key}.{hi_name}") for r in rs])
             yerr = np.vstack([v - lo, hi - v]) if np.isfinite(lo).all() and np.isfinite(hi).all() else None
+            any_bars = any_bars or yerr is not None
             shift = 0.0 if yerr is None or key == "tnud.all.rmse" else 0.004  # keep the two error bars apart
             bars = ax.errorbar(x + shift, v, yerr=yerr, fmt=style, color=color, alpha=alpha, capsize=3, label=name + tag)
             color = bars.lines[0].get_color()
     ax.set_xlabel("CD_gate")
     ax.set_ylabel("test RMSE, g")
-    ax.set_title("RMSE against CD_gate (thesis Fig. 4.4)")
+    ax.set_title("RMSE against CD_gate (thesis Fig. 4.4)" + ("\nbars: intervals of each RMSE; a gap is judged by the "
+                                                               "paired difference" if any_bars else ""), fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
 

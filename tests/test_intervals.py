@@ -400,12 +400,12 @@ def test_synthetic_data_are_calibrated():
 
 @pytest.fixture(scope="module")
 def default_null():
-    return study(*DEFAULT_DATA, n_sets=1000, keep=True)
+    return study(*DEFAULT_DATA, n_sets=2000, keep=True)
 
 
 def test_block_bootstrap_covers_zero_on_the_default_data(default_null):
-    """4 runs x 324 frames, 1,000 data sets with equal expected loss: the interval of sqrt(MSE_a) - sqrt(MSE_b)
-    covers 0 at 0.95 (standard error of the estimated coverage 0.007)."""
+    """4 runs x 324 frames, 2,000 data sets with equal expected loss: the interval of sqrt(MSE_a) - sqrt(MSE_b)
+    covers 0 at 0.95 (standard error of the estimated coverage 0.005; measured 0.936)."""
     res = default_null[0]
     cov = covers(res, 0.0)
     assert 0.93 <= cov <= 0.97, cov
@@ -429,7 +429,8 @@ def test_row_level_bootstrap_undercovers_on_the_same_data(default_null):
 
 def test_block_bootstrap_covers_zero_on_the_by_run_data():
     """16 runs x 81 frames: ~5 blocks per run. The default (rescaled weights, expanded percentile) covers at
-    0.95; the textbook weights (m_h draws from m_h blocks) with a plain percentile interval do not."""
+    0.95 (measured 0.939 on 1,000 data sets); the textbook weights (m_h draws from m_h blocks) with a plain
+    percentile interval do not (0.900 on 600)."""
     res = study(*BY_RUN_DATA, n_sets=1000)
     cov = covers(res, 0.0)
     assert 0.93 <= cov <= 0.97, cov
@@ -439,7 +440,7 @@ def test_block_bootstrap_covers_zero_on_the_by_run_data():
 
 def test_planted_difference_is_detected():
     """A's own error inflated so that its RMSE is 0.02 g above B's (0.473 against 0.453): the interval lies
-    above zero in at least 80 % of the data sets, and still covers the true gap."""
+    above zero in at least 80 % of the data sets (measured 0.875 on 600), and still covers the true gap."""
     res = study(*DEFAULT_DATA, n_sets=600, inflate=inflation_for(PLANTED_GAP), seed0=50_000)
     power = float(np.mean(res[:, 1] > 0))
     assert power >= 0.80, power

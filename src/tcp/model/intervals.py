@@ -13,19 +13,32 @@ estimate is the metric the report already prints. One matrix of replicate weight
 shared by every statistic of a :class:`BlockBootstrap`, so differences and ratios of two models are paired
 (computed from the same resampled blocks) and ``sqrt(MSE_a) - sqrt(MSE_b)`` is recomputed in each replicate.
 
-The replicate weights
----------------------
+The replicate weights and the interval
+--------------------------------------
 The textbook stratified bootstrap draws ``m_h`` blocks with replacement from a stratum of ``m_h`` blocks
 (``method="naive"``). Its variance for a stratum mean is ``(m_h - 1) / m_h`` times the unbiased one: 6 %
-too small with 16 blocks per run (the default data: 4 runs of ~16 blocks of 10 m) but 25 % too small with 4
-(the ``by_run`` evidence: 16 runs of ~4 blocks), where the nominal 95 % interval covered about 0.91 in the
-coverage study of ``tests/test_intervals.py``. The default, ``method="rescaled"``, is the rescaling
-bootstrap of Rao & Wu (1988) with ``m_h - 1`` draws per stratum, the form used for survey replicate weights
-(Rao, Wu & Yue 1992): each stratum draws ``m_h - 1`` of its blocks with replacement and every drawn block
-gets weight ``m_h / (m_h - 1)`` per draw. A stratum's total weight stays ``m_h`` and, for a linear
-statistic, the bootstrap variance equals the unbiased stratified variance estimator exactly; the interval
-is still the percentile interval of the replicates. A stratum of one block keeps weight 1 in every
-replicate (it has no within-stratum variance to estimate) and adds nothing to the interval's width.
+too small with 17 blocks per run (the default data: 4 runs of 162 m) but 20-25 % too small with 4-5 (the
+``by_run`` evidence: 16 runs of 40 m). The default, ``method="rescaled"``, is the rescaling bootstrap of
+Rao & Wu (1988) with ``m_h - 1`` draws per stratum, the form used for survey replicate weights (Rao, Wu &
+Yue 1992): each stratum draws ``m_h - 1`` of its blocks with replacement and every drawn block gets weight
+``m_h / (m_h - 1)`` per draw. A stratum's total weight stays ``m_h`` and, for a linear statistic, the
+bootstrap variance equals the unbiased stratified variance estimator. A stratum of one block keeps weight 1
+in every replicate (it has no within-stratum variance to estimate) and adds nothing to the width.
+
+The interval is the percentile interval of the replicates at an *expanded* level (``interval="expanded"``,
+:func:`expanded_level`; Hesterberg 2015): the level whose normal quantile is the t quantile for the
+``sum_h (m_h - 1)`` degrees of freedom of the blocks, so that few blocks give a t interval's width
+(0.9543 instead of 0.95 for 64 degrees of freedom, 0.9707 for 12).
+
+Measured in the coverage study of ``tests/test_intervals.py`` (seeded synthetic data shaped like ours: two
+rows per frame, errors with an AR(1) dependence of 2 m e-folding length along distance, a per-run effect,
+two predictors of equal expected loss), the nominal 95 % interval of ``sqrt(MSE_a) - sqrt(MSE_b)`` with
+10 m blocks covered 0.936 on the default data and 0.939 on the by_run data; naive weights with a plain
+percentile interval covered 0.918 and 0.900. The blocks are taken as independent, so dependence that
+crosses a block boundary is missed and the interval is too narrow when the errors stay correlated over a
+good part of a block: with a 4 m AR(1) 10 m blocks covered 0.93, with errors constant over the simulator's
+terrain patches (4-12 m) 0.90, where 20 m blocks covered 0.925 (and 0.95 with the 2 m AR(1)). Choose the
+block length above the distance over which a model's errors persist.
 
 Intervals over fold values (one number per cross-validation fold) are :func:`nadeau_bengio_interval`.
 
@@ -34,6 +47,7 @@ References
 Rao, J. N. K. & Wu, C. F. J. (1988). Resampling inference with complex survey data. JASA 83, 231-241.
 Rao, J. N. K., Wu, C. F. J. & Yue, K. (1992). Some recent work on resampling methods for complex surveys.
 Survey Methodology 18, 209-217.
+Hesterberg, T. C. (2015). What teachers should know about the bootstrap. The American Statistician 69, 371-386.
 Kunsch, H. R. (1989). The jackknife and the bootstrap for general stationary observations. Ann. Stat. 17.
 Nadeau, C. & Bengio, Y. (2003). Inference for the generalization error. Machine Learning 52, 239-281.
 """

@@ -22,7 +22,7 @@ from tcp.gp.kernels import RbfKernel
 from tcp.model.gated import GatedModel
 
 tcp_cnn = pytest.importorskip("tcp_cnn", reason="the CNN plugin is not installed (pip install -e plugins/cnn)")
-from tcp_cnn import Cnn, CnnConfig, NotFittedError, downsample_patches, validation_mask  # noqa: E402
+from tcp_cnn import Cnn, CnnConfig, NotFittedError, cross_fit_folds, downsample_patches, validation_mask  # noqa: E402
 
 pytestmark = pytest.mark.slow  # CNN descriptors trained (and one tcp train run with them)
 
@@ -330,6 +330,8 @@ def test_bad_patches_and_targets(fitted, data):
     ("channels", [], r"descriptor.channels must list at least one"),
     ("val_fraction", 1.0, r"descriptor.val_fraction must be in \[0, 1\)"),
     ("lr", 0.0, r"descriptor.lr must be a finite number > 0"),
+    ("cross_fit", 1, r"descriptor.cross_fit must be 0 \(off: one network\) or an integer >= 2.*got 1"),
+    ("cross_fit", -2, r"descriptor.cross_fit must be an integer >= 0, got -2"),
 ])
 def test_bad_options_name_the_key(option, value, match):
     with pytest.raises(ConfigError, match=match):
@@ -346,6 +348,141 @@ def test_the_options_reach_hydra():
         cfg = compose(config_name="train", overrides=["descriptor=cnn", "descriptor.dim=12", "descriptor.channels=[8,16]"])
     d = plugins.instantiate(cfg.descriptor)
     assert isinstance(d, Cnn) and d.dim == 12 and d.channels == (8, 16) and d.trainable and not d.fitted
+
+
+# ---- cross-fitting: out-of-fold scalar outputs for the training rows ---------------------------------
+
+
+def memorisable_frames(n_frames, seed=0):
+    """Frames whose two ROIs show one unique random pattern, with a random target: nothing generalises from
+    one frame to another, but a network that saw a frame can memorise its target."""
+    rng = np.random.default_rng(seed)
+    patterns = rng.integers(0, 256, (n_frames, *SHAPE)).astype(np.uint8)
+    y = np.exp(rng.normal(0, 0.5, n_frames))
+    return np.repeat(patterns, 2, axis=0), np.repeat(y, 2), (np.arange(2 * n_frames) // 2).astype(str)
+
+
+MEMORISE = {**FAST, "val_fraction": 0.0, "augment": False, "max_epochs": 40}  # no early stopping, no flips
+
+
+def test_cross_fit_folds_keep_frames_together_and_balance():
+    groups = np.repeat(np.arange(25), 2).astype(str)
+    folds = cross_fit_folds(50, 3, groups, seed=4)
+    assert folds.dtype == np.int64 and set(folds) == {0, 1, 2}
+    assert np.all(folds[::2] == folds[1::2]), "both ROIs of a frame in one fold"
+    assert sorted(np.bincount(folds[::2])) == [8, 8, 9], "frames dealt round-robin"
+    np.testing.assert_array_equal(folds, cross_fit_folds(50, 3, groups, seed=4))
+    assert not np.array_equal(folds, cross_fit_folds(50, 3, groups, seed=5))
+    assert sorted(np.bincount(cross_fit_folds(7, 2))) == [3, 4], "no groups: every row its own"
+    with pytest.raises(ValueError, match="descriptor.cross_fit=4 needs at least 4 frames"):
+        cross_fit_folds(6, 4, np.repeat(["a", "b", "c"], 2))
+
+
+def test_cross_fit_training_features_come_from_networks_that_did_not_see_them():
+    patches, y, groups = memorisable_frames(40)
+    # the plant works: one network fitted on every frame has memorised their targets
+    single = Cnn(**MEMORISE).fit(patches, y, groups=groups)
+    assert np.corrcoef(np.log(single.predict_target(patches)), np.log(y))[0, 1] > 0.95
+    cf = Cnn(**{**MEMORISE, "cross_fit": 2})
+    oof = cf.fit_transform_training(patches, y, groups=groups)
+    assert oof.shape == (80, 1) and oof.dtype == np.float64 and cf.dim == 1 and cf.feature_names() == ["cnn_pred"]
+    # out of fold, nothing is memorised: the features know nothing of the training rows' own targets ...
+    assert abs(np.corrcoef(oof[:, 0], np.log(y))[0, 1]) < 0.5
+    # ... while the mean of the two networks (one of which saw each row) does
+    assert np.corrcoef(cf.transform(patches)[:, 0], np.log(y))[0, 1] > 0.8
+    # oracle: network j is the single-network fit (seed + j) on the rows outside fold j, and fold j's rows
+    # get its output, on the scale of all training rows' log targets
+    folds = cross_fit_folds(80, 2, groups, seed=0)
+    info = cf.fit_info
+    assert info["cross_fit"] == 2 and [n["fold"] for n in info["networks"]] == [0, 1]
+    for j in range(2):
+        out = folds != j
+        alone = Cnn(**{**MEMORISE, "seed": j, "target": "log"}).fit(patches[out], y[out], groups=groups[out])
+        np.testing.assert_array_equal(cf._members[j].predict_target(patches), alone.predict_target(patches))
+        assert info["networks"][j]["n_patches"] == out.sum() and info["networks"][j]["n_held_out"] == (~out).sum()
+        t = np.log(alone.predict_target(patches[~out]))
+        np.testing.assert_allclose(oof[~out, 0], (t - np.log(y).mean()) / np.log(y).std(), rtol=1e-10, atol=1e-10)
+    assert info["n_fit"] == np.mean([n["n_fit"] for n in info["networks"]])
+
+
+def test_cross_fit_transform_and_state_round_trip(data, tmp_path):
+    patches, y = data
+    groups = (np.arange(120) // 2).astype(str)
+    cf = Cnn(**{**FAST, "max_epochs": 4, "cross_fit": 3}).fit(patches, y, groups=groups)
+    X = cf.transform(patches)
+    members = [np.log(m.predict_target(patches)) for m in cf._members]
+    t = np.log(y)
+    np.testing.assert_allclose(X[:, 0], (np.mean(members, axis=0) - t.mean()) / t.std(), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(cf.predict_target(patches), np.exp(np.mean(members, axis=0)), rtol=1e-10)
+    assert cf.transform(patches[:0]).shape == (0, 1)
+    arrays = cf.state_arrays()
+    assert all(isinstance(v, np.ndarray) and not v.dtype.hasobject for v in arrays.values())
+    assert {k.split("/")[0] for k in arrays if "/" in k} == {"member0", "member1", "member2"}
+    restored = Cnn(**{**FAST, "max_epochs": 4, "cross_fit": 3}).load_state(arrays)
+    np.testing.assert_array_equal(restored.transform(patches), X)
+    # through model.npz, as tcp predict restores it
+    model = GatedModel(lambda: ExactGPRegressor(kernel=RbfKernel(), max_iter=20), min_class_samples=10)
+    model.fit(X, y, np.zeros(len(y), bool))
+    config = OmegaConf.to_container(OmegaConf.structured(CnnConfig(**{**FAST, "max_epochs": 4, "cross_fit": 3})))
+    model.attach_descriptor(cf, config)
+    loaded = GatedModel.load(model.save(tmp_path / "model.npz", meta={"stages": {"descriptor": config}}))
+    stage = loaded.restore_descriptor(plugins.instantiate(OmegaConf.create(loaded.meta["stages"]["descriptor"])))
+    np.testing.assert_array_equal(stage.transform(patches), X)
+    np.testing.assert_allclose(stage.transform(patches[:2]), X[:2], rtol=1e-5, atol=1e-6)  # tcp predict: 2 per frame
+    # a state of another cross_fit is refused, naming both settings
+    with pytest.raises(ValueError, match="holds 3 cross-fitted networks, this config has descriptor.cross_fit=2"):
+        Cnn(**{**FAST, "cross_fit": 2}).load_state(arrays)
+    with pytest.raises(ValueError, match=r"saved with descriptor.cross_fit >= 2; this config has descriptor.cross_fit=0"):
+        Cnn(**FAST).load_state(arrays)
+    with pytest.raises(ValueError, match=r"saved with descriptor.cross_fit=0; this config has descriptor.cross_fit=3"):
+        Cnn(**{**FAST, "cross_fit": 3}).load_state(cf._members[0].state_arrays())
+    with pytest.raises(ValueError, match=r"lacks network 2 \(member2/...\)"):
+        Cnn(**{**FAST, "cross_fit": 3}).load_state({k: v for k, v in arrays.items() if not k.startswith("member2/")})
+
+
+def test_cross_fit_meets_the_descriptor_contract():
+    """What tests/test_stage_contract.py checks of every descriptor (it builds the default config, cross_fit=0)."""
+    from tests.test_stage_contract import make_patches
+
+    patches = make_patches(6, False)
+    d = Cnn(**{**FAST, "cross_fit": 2})
+    assert d.trainable and d.dim == 1 and not d.fitted
+    assert d.fit(patches, np.linspace(0.1, 1.0, 6)) is d and d.fitted
+    X = d.transform(patches)
+    assert X.shape == (6, d.dim) and X.dtype == np.float64 and np.all(np.isfinite(X))
+    assert len(d.feature_names()) == d.dim and not np.all(X == X[0])
+    assert d.transform(patches[:0]).shape == (0, 1)
+    np.testing.assert_array_equal(d.transform(patches), X)
+
+
+def test_cross_fit_dataset_gives_training_rows_their_out_of_fold_features(tmp_path, monkeypatch):
+    monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path))
+    patches, y, _ = memorisable_frames(50, seed=1)
+    samples = make_samples(patches, y)
+    train = np.arange(100) < 80  # the last 10 frames are the test split
+    cf = Cnn(**{**MEMORISE, "cross_fit": 2})
+    out, info = trained_features(samples, cf, train, key="cf")
+    assert info["cache"] == "miss" and info["fit"]["n_patches"] == 80 and out.feature_names == ["cnn_pred"]
+    # the training rows: the out-of-fold features fit_transform_training returns for them, the same networks
+    oof = Cnn(**{**MEMORISE, "cross_fit": 2}).fit_transform_training(patches[train], y[train], groups=samples.group[train])
+    np.testing.assert_array_equal(out.X[train], oof)
+    assert abs(np.corrcoef(out.X[train, 0], np.log(y[train]))[0, 1]) < 0.5, "no memorised target reaches the GP"
+    # the test rows: the mean of the networks (transform); a cache hit and a restored state give the same
+    np.testing.assert_array_equal(out.X[~train], cf.transform(patches[~train]))
+    fresh = Cnn(**{**MEMORISE, "cross_fit": 2})
+    again, info2 = trained_features(samples, fresh, train, key="cf")
+    assert info2["cache"] == "hit"
+    np.testing.assert_array_equal(again.X, out.X)
+    np.testing.assert_array_equal(fresh.transform(patches[~train]), out.X[~train])
+    # per-frame samples (pairing.combine=concat): a frame's two ROIs are one sample, its features side by side
+    per_frame = samples.take(np.arange(0, 100, 2))
+    per_frame = Samples(**{**per_frame.__dict__, "patches": patches.reshape(50, 2, *SHAPE), "side": np.full(50, -1)})
+    tf = np.arange(50) < 40
+    cc, _ = trained_features(per_frame, Cnn(**{**MEMORISE, "max_epochs": 3, "cross_fit": 2}), tf, combine="concat")
+    assert cc.X.shape == (50, 2) and cc.feature_names == ["left.cnn_pred", "right.cnn_pred"]
+    oof_roi = Cnn(**{**MEMORISE, "max_epochs": 3, "cross_fit": 2}).fit_transform_training(
+        patches[:80], y[:80], groups=np.repeat(per_frame.group[tf], 2))
+    np.testing.assert_array_equal(cc.X[tf], oof_roi.reshape(40, 2))
 
 
 # ---- end to end: tcp train descriptor=cnn on the small simulated data -------------------------------

@@ -13,7 +13,9 @@ the split: the per-run cache keeps the ROI patches instead (keyed by the upstrea
 descriptor's ``colour`` only, so changing the network's options reuses the patches), :class:`Samples`
 carries them in ``patches`` with ``X`` all NaN, and :func:`trained_features` fits the descriptor on the
 training rows, transforms every row and caches the result keyed by the split as well
-(``<cache>/trained/<key>.npz``: features, fitted state, fit report; one file written atomically).
+(``<cache>/trained/<key>.npz``: features, fitted state, fit report; one file written atomically). A stage
+with ``fit_transform_training`` (e.g. the CNN with ``cross_fit``) gives the training rows its own features
+(out of fold), and ``transform`` gives the others theirs.
 """
 
 from __future__ import annotations
@@ -412,25 +414,30 @@ def descriptor_features(descriptor, patches, combine="none") -> np.ndarray:
     if combine == "none":
         return descriptor.transform(patches)
     n = patches.shape[0]
-    per_side = descriptor.transform(patches.reshape(n * 2, *patches.shape[2:])).reshape(n, 2, -1)
+    return _per_sample(descriptor.transform(patches.reshape(n * 2, *patches.shape[2:])), n, combine)
+
+
+def _per_sample(per_roi, n, combine) -> np.ndarray:
+    """Per-ROI features (2n, d) of n combined samples (rows 2i, 2i + 1: frame i's ROIs) -> (n, 2d) or (n, d)."""
+    per_side = np.asarray(per_roi).reshape(n, 2, -1)
     return per_side.reshape(n, -1) if combine == "concat" else per_side.max(axis=1)
 
 
-def _fit_kwargs(descriptor, groups, progress) -> dict:
-    """The optional ``groups=`` / ``progress=`` of a trainable stage's ``fit``, where it takes them."""
+def _fit_kwargs(fn, groups, progress) -> dict:
+    """The optional ``groups=`` / ``progress=`` of a trainable stage's ``fit`` (or ``fit_transform_training``),
+    where it takes them."""
     import inspect
 
     try:
-        params = inspect.signature(descriptor.fit).parameters
+        params = inspect.signature(fn).parameters
     except (TypeError, ValueError):
         return {}
     kw = {"groups": groups, "progress": progress}
     return {k: v for k, v in kw.items() if k in params}
 
 
-def fit_descriptor(descriptor, samples: "Samples", train, combine="none", progress=False):
-    """Fit a trainable descriptor on the training rows' patches and targets only (both ROIs of a
-    combined sample get the frame's target); returns the descriptor."""
+def _training_inputs(samples: "Samples", train, combine):
+    """(patches, y, groups) per ROI of the training rows; both ROIs of a combined sample get the frame's target."""
     train = np.asarray(train, dtype=bool)
     if train.shape != (len(samples),):
         raise ValueError(f"train mask must have shape ({len(samples)},), got shape {train.shape}")
@@ -440,7 +447,14 @@ def fit_descriptor(descriptor, samples: "Samples", train, combine="none", progre
     if combine != "none":
         P = P.reshape(P.shape[0] * 2, *P.shape[2:])
         y, g = np.repeat(y, 2), np.repeat(g, 2)
-    return descriptor.fit(P, y, **_fit_kwargs(descriptor, g, progress))
+    return P, y, g
+
+
+def fit_descriptor(descriptor, samples: "Samples", train, combine="none", progress=False):
+    """Fit a trainable descriptor on the training rows' patches and targets only (both ROIs of a
+    combined sample get the frame's target); returns the descriptor."""
+    P, y, g = _training_inputs(samples, train, combine)
+    return descriptor.fit(P, y, **_fit_kwargs(descriptor.fit, g, progress))
 
 
 def train_membership_hash(samples: "Samples", train) -> str:
@@ -475,7 +489,8 @@ def _has_state(descriptor) -> bool:
 
 
 def trained_features(samples: "Samples", descriptor, train, key: str | None = None, combine="none", progress=False):
-    """Fit a trainable descriptor on the training rows, transform every row; cached under ``key``.
+    """Fit a trainable descriptor on the training rows, features of every row (:func:`_fit_trained`: the
+    training rows' from ``fit_transform_training`` where the stage has it); cached under ``key``.
 
     Parameters
     ----------
@@ -526,9 +541,27 @@ def trained_features(samples: "Samples", descriptor, train, key: str | None = No
 
 
 def _fit_trained(descriptor, samples, train, combine, progress):
-    """Fit the trainable descriptor on the training rows; (features of every row, its fit_info)."""
-    fit_descriptor(descriptor, samples, train, combine, progress)
-    X = descriptor_features(descriptor, samples.patches, combine)
+    """Fit the trainable descriptor on the training rows; (features of every row, its fit_info).
+
+    A stage with ``fit_transform_training(patches, y, groups=, progress=)`` (e.g. a cross-fitted CNN) returns
+    the features of the training rows itself (out of fold: each from a model that did not see the row), and
+    ``transform`` gives the other rows theirs; any other stage is fitted, then ``transform`` gives every row's.
+    """
+    fit_transform = getattr(descriptor, "fit_transform_training", None)
+    if not callable(fit_transform):
+        fit_descriptor(descriptor, samples, train, combine, progress)
+        X = descriptor_features(descriptor, samples.patches, combine)
+        return X, dict(getattr(descriptor, "fit_info", {}) or {})
+    train = np.asarray(train, dtype=bool)
+    P, y, g = _training_inputs(samples, train, combine)
+    per_roi = np.asarray(fit_transform(P, y, **_fit_kwargs(fit_transform, g, progress)), dtype=np.float64)
+    if per_roi.ndim != 2 or per_roi.shape[0] != P.shape[0]:
+        raise ValueError(f"{type(descriptor).__qualname__}.fit_transform_training returned features of shape {per_roi.shape}, "
+                         f"expected ({P.shape[0]}, d): one row per training patch")
+    X_train = per_roi if combine == "none" else _per_sample(per_roi, int(train.sum()), combine)
+    X_rest = descriptor_features(descriptor, samples.patches[~train], combine)
+    X = np.empty((len(samples), X_train.shape[1]), dtype=np.float64)
+    X[train], X[~train] = X_train, X_rest
     return X, dict(getattr(descriptor, "fit_info", {}) or {})
 
 

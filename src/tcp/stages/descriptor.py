@@ -23,6 +23,9 @@ Trainable stages (``trainable = True``, e.g. the CNN of ``plugins/cnn``) add::
     stage.state_arrays()           # dict[str, ndarray], no object arrays: the fitted state, saved in model.npz
     stage.load_state(arrays)       # restores it into a stage built from the same config; returns the stage
     stage.version                  # str, optional: part of the trained-feature cache key (bump on changes)
+    stage.fit_transform_training(patches, y, groups=None, progress=False)   # optional: fit, and return the
+                                   # (N, d) features the *training* rows get (e.g. out of fold, from models
+                                   # that did not see the row); transform then gives every other row's
 
 tcp fits them on the training split only (:func:`tcp.data.dataset.trained_features`), after the split:
 until then the samples carry the ROI patches. ``transform`` before fitting raises naming what to call.

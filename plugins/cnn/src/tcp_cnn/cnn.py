@@ -16,6 +16,15 @@ Network (defaults): area-average downsampling by 4 (250 x 100 -> 62 x 25), three
 (128 values: "how much texture" and "the strongest local feature", e.g. a stone), ``Linear(128, dim) ->
 tanh`` (the embedding, 8 wide) and a linear head (the standardised target; a second output, the log variance, for
 ``loss=gaussian_nll``).
+
+Cross-fitting (``cross_fit=k``, k >= 2): the training frames are dealt into k folds (:func:`cross_fit_folds`)
+and k networks are trained, each without one fold. The feature is then the networks' scalar output (the
+prediction of the target, standardised on all training rows: ``dim`` = 1, name ``cnn_pred``), not the
+embedding (the embeddings of separately trained networks are not aligned, so they cannot be mixed or
+averaged). A training row gets the output of the network that did not see it (:meth:`Cnn.fit_transform_training`,
+out of fold); any other row (test rows, ``tcp predict``) the mean of the k networks' outputs
+(:meth:`Cnn.transform`). So the GP sees training and test rows through the same kind of mapping, a
+prediction from networks that never saw the row, and its noise is not fitted to in-sample residuals.
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ LOSSES = ("mse", "gaussian_nll")
 DEFAULT_CHANNELS = (16, 32, 64)
 MIN_VALIDATION_GROUPS = 10  # below this many frames in the fit, no early stopping: train max_epochs
 STATE_FORMAT = "tcp_cnn/1"
+CROSS_FIT_STATE_FORMAT = "tcp_cnn/cross_fit/1"  # k networks: member<j>/<a single network's state>, shared target scale
 
 
 class NotFittedError(RuntimeError):
@@ -110,6 +120,43 @@ def validation_mask(n: int, groups=None, fraction: float = 0.15, seed: int = 0) 
     held = np.zeros(uniq.size, bool)
     held[np.random.default_rng(seed).permutation(uniq.size)[:n_val]] = True
     return held[inv]
+
+
+def cross_fit_folds(n: int, k: int, groups=None, seed: int = 0) -> np.ndarray:
+    """Deal the rows of a fit into ``k`` cross-fitting folds by group (frame): a group never spans two folds.
+
+    The distinct groups are put in a seeded random order and dealt round-robin, so the folds' group counts
+    differ by at most one.
+
+    Parameters
+    ----------
+    n : int
+        Rows.
+    k : int
+        Folds, >= 2.
+    groups : (n,) array_like, optional
+        Frame keys (both ROIs of a frame share one); None: every row its own group.
+    seed : int
+
+    Returns
+    -------
+    (n,) int64 ndarray
+        The fold (0 .. k - 1) of each row.
+
+    Raises
+    ------
+    ValueError
+        Fewer than ``k`` groups, or ``groups`` of the wrong shape.
+    """
+    keys = np.arange(n) if groups is None else np.asarray(groups).astype(str)
+    if keys.shape != (n,):
+        raise ValueError(f"groups must have shape ({n},) to match the patches, got shape {keys.shape}")
+    uniq, inv = np.unique(keys, return_inverse=True)
+    if uniq.size < k:
+        raise ValueError(f"descriptor.cross_fit={k} needs at least {k} frames (groups) in the fit, got {uniq.size}")
+    fold_of_group = np.empty(uniq.size, dtype=np.int64)
+    fold_of_group[np.random.default_rng(seed).permutation(uniq.size)] = np.arange(uniq.size) % k
+    return fold_of_group[inv]
 
 
 # ---- the network --------------------------------------------------------------------------------
@@ -254,6 +301,9 @@ class CnnConfig:
     augment: bool = True  # random left-right / up-down flips
     seed: int = 0
     threads: int = 1  # torch intra-op threads for fit and transform; 0: the cores this process may use
+    # 0: one network, its embedding is the feature; k >= 2: k networks, each trained without one fold of the
+    # training frames; the feature is their scalar output (dim 1), out of fold for the training rows
+    cross_fit: int = 0
 
 
 class Cnn:
@@ -265,10 +315,14 @@ class Cnn:
 
     Attributes
     ----------
+    dim : int
+        The number of features: the ``dim`` option (the embedding width, ``embed_dim``), or 1 with ``cross_fit``.
     fitted : bool
         True after :meth:`fit` or :meth:`load_state`.
     fit_info : dict
-        What the last :meth:`fit` did: epochs, best epoch, losses, time, threads.
+        What the last :meth:`fit` did: epochs, best epoch, losses, time, threads. With ``cross_fit``: each
+        network's report in ``networks`` (with its ``fold`` and ``n_held_out``), the total time, and the
+        per-network means of epochs, best epoch, ``n_fit``, ``n_val`` and the best validation loss.
     notes : collections.Counter
         Nothing to report (kept for the descriptor contract).
 
@@ -279,11 +333,11 @@ class Cnn:
     """
 
     trainable = True
-    version = "1"  # bump when the training changes: part of the trained-feature cache key
+    version = "2"  # bump when the training changes: part of the trained-feature cache key (2: cross_fit)
 
     def __init__(self, dim=8, channels=DEFAULT_CHANNELS, downsample=4, colour=False, target="auto", loss="mse",
                  max_epochs=40, patience=8, batch_size=64, lr=3e-3, weight_decay=1e-4, val_fraction=0.15,
-                 augment=True, seed=0, threads=1):
+                 augment=True, seed=0, threads=1, cross_fit=0):
         from collections import Counter
 
         def positive_int(name, v, low=1):
@@ -291,7 +345,7 @@ class Cnn:
                 raise ConfigError(f"descriptor.{name} must be an integer >= {low}, got {v!r}")
             return int(v)
 
-        self.dim = positive_int("dim", dim)
+        self.embed_dim = positive_int("dim", dim)  # the network's embedding width
         self.channels = tuple(positive_int("channels", c) for c in channels)
         if not self.channels:
             raise ConfigError("descriptor.channels must list at least one conv block width, got []")
@@ -315,16 +369,24 @@ class Cnn:
         self.augment = bool(augment)
         self.seed = int(seed)
         self.threads = positive_int("threads", threads, 0)
+        self.cross_fit = positive_int("cross_fit", cross_fit, 0)
+        if self.cross_fit == 1:
+            raise ConfigError("descriptor.cross_fit must be 0 (off: one network) or an integer >= 2 (the number of "
+                              "cross-fitted networks), got 1")
+        # the features: the embedding of one network, or (cross_fit) the scalar output of k networks
+        self.dim = 1 if self.cross_fit else self.embed_dim
         self.notes = Counter()
         self.fit_info: dict = {}
         self._net: CnnNet | None = None
         self._norm: dict | None = None  # input mean/std, target mean/std, input shape
+        self._members: list[Cnn] | None = None  # cross_fit: the k single-network stages
+        self._scale: dict | None = None  # cross_fit: target_mean, target_std, target_log of all training rows
 
     # -- contract -----------------------------------------------------------------------------------
 
     @property
     def fitted(self) -> bool:
-        return self._net is not None
+        return self._net is not None or self._members is not None
 
     @property
     def in_channels(self) -> int:
@@ -334,7 +396,7 @@ class Cnn:
         return 2 if self.loss == "gaussian_nll" else 1
 
     def _new_net(self):
-        return CnnNet(self.in_channels, self.channels, self.dim, self._n_out())
+        return CnnNet(self.in_channels, self.channels, self.embed_dim, self._n_out())
 
     def _check(self, patches, who):
         return check_colour_patches(patches, who) if self.colour else check_gray_patches(patches, who)
@@ -345,6 +407,9 @@ class Cnn:
 
     def fit(self, patches, y, groups=None, progress=False):
         """Train the network on these patches and targets (tcp passes the training split only).
+
+        With ``cross_fit=k``: train the k networks (:meth:`fit_transform_training`, its out-of-fold features
+        dropped; tcp calls that method, so the training rows get them).
 
         Parameters
         ----------
@@ -360,27 +425,11 @@ class Cnn:
         -------
         self
         """
-        self._check(patches, "Cnn.fit")
+        if self.cross_fit:
+            self.fit_transform_training(patches, y, groups=groups, progress=progress)
+            return self
+        y, use_log, t, t_mean, t_std = self._fit_targets(patches, y)
         n = patches.shape[0]
-        y = np.asarray(y, dtype=np.float64)
-        if y.shape != (n,):
-            raise ValueError(f"Cnn.fit expects targets y of shape ({n},) to match the patches, got shape {y.shape}")
-        if n < 2:
-            raise ValueError(f"Cnn.fit needs at least 2 patches, got {n}")
-        if not np.all(np.isfinite(y)):
-            raise ValueError("Cnn.fit expects finite targets y, got NaN or inf")
-        h, w = patches.shape[1:3]
-        if min(h, w) < self.min_side():
-            raise ValueError(f"Cnn.fit expects patches of at least {self.min_side()} x {self.min_side()} pixels "
-                             f"(descriptor.downsample={self.downsample}, {len(self.channels)} pooling blocks), got shape {patches.shape}")
-        use_log = self.target == "log" or (self.target == "auto" and bool(np.all(y > 0)))
-        if self.target == "log" and np.any(y <= 0):
-                raise ValueError(f"Cnn.fit with descriptor.target=log expects targets y > 0, got min {y.min():g}; "
-                                 "use descriptor.target=linear (or auto) for a motion feature that can be <= 0")
-        t = np.log(y) if use_log else y.copy()
-        t_mean, t_std = float(t.mean()), float(t.std())
-        if not t_std > 0:
-            raise ValueError("Cnn.fit expects targets that vary, got a constant y")
         val = validation_mask(n, groups, self.val_fraction, self.seed)
         t0 = time.perf_counter()
         with torch_settings(self.threads) as n_threads, torch.random.fork_rng(devices=[]):
@@ -403,8 +452,88 @@ class Cnn:
         self.fit_info = {**info, "target": "log" if use_log else "linear", "fit_time_s": time.perf_counter() - t0, "threads": n_threads, "n_patches": int(n)}
         return self
 
+    def _fit_targets(self, patches, y):
+        """Check a fit's input; (y float64, use_log, t = the regressed target, its mean, its std)."""
+        self._check(patches, "Cnn.fit")
+        n = patches.shape[0]
+        y = np.asarray(y, dtype=np.float64)
+        if y.shape != (n,):
+            raise ValueError(f"Cnn.fit expects targets y of shape ({n},) to match the patches, got shape {y.shape}")
+        if n < 2:
+            raise ValueError(f"Cnn.fit needs at least 2 patches, got {n}")
+        if not np.all(np.isfinite(y)):
+            raise ValueError("Cnn.fit expects finite targets y, got NaN or inf")
+        h, w = patches.shape[1:3]
+        if min(h, w) < self.min_side():
+            raise ValueError(f"Cnn.fit expects patches of at least {self.min_side()} x {self.min_side()} pixels "
+                             f"(descriptor.downsample={self.downsample}, {len(self.channels)} pooling blocks), got shape {patches.shape}")
+        use_log = self.target == "log" or (self.target == "auto" and bool(np.all(y > 0)))
+        if self.target == "log" and np.any(y <= 0):
+                raise ValueError(f"Cnn.fit with descriptor.target=log expects targets y > 0, got min {y.min():g}; "
+                                 "use descriptor.target=linear (or auto) for a motion feature that can be <= 0")
+        t = np.log(y) if use_log else y.copy()
+        t_mean, t_std = float(t.mean()), float(t.std())
+        if not t_std > 0:
+            raise ValueError("Cnn.fit expects targets that vary, got a constant y")
+        return y, use_log, t, t_mean, t_std
+
+    def _member(self, j: int, use_log: bool) -> "Cnn":
+        """Cross-fitted network ``j``: a single-network stage of this config, seed ``seed + j``, with the log
+        decided once for all (``target=auto`` on a fold's rows could decide otherwise)."""
+        return Cnn(dim=self.embed_dim, channels=self.channels, downsample=self.downsample, colour=self.colour,
+                   target="log" if use_log else "linear", loss=self.loss, max_epochs=self.max_epochs, patience=self.patience,
+                   batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay, val_fraction=self.val_fraction,
+                   augment=self.augment, seed=self.seed + j, threads=self.threads, cross_fit=0)
+
+    def fit_transform_training(self, patches, y, groups=None, progress=False) -> np.ndarray:
+        """Fit on the training rows and return the features *these rows* reach the GP with.
+
+        With ``cross_fit=k`` the rows are dealt into k folds by group (:func:`cross_fit_folds`, seed
+        ``seed``), network j is trained on the rows outside fold j (a single-network fit, seed ``seed + j``),
+        and a row of fold j gets network j's output: out of fold, from a network that never saw the row or
+        its frame. :meth:`transform` gives any other row the mean of the k outputs. Without cross-fitting:
+        :meth:`fit`, then :meth:`transform` of the same patches (in-sample embeddings).
+
+        Parameters
+        ----------
+        patches, y, groups, progress
+            As for :meth:`fit`.
+
+        Returns
+        -------
+        X : (N, dim) float64 ndarray
+            With ``cross_fit``: ``dim`` = 1, the predicted target (log y for ``target=log``) standardised by the
+            mean and std of all N rows' targets.
+        """
+        if not self.cross_fit:
+            return self.fit(patches, y, groups=groups, progress=progress).transform(patches)
+        y, use_log, t, t_mean, t_std = self._fit_targets(patches, y)
+        n, k = patches.shape[0], self.cross_fit
+        g = None if groups is None else np.asarray(groups).astype(str)
+        folds = cross_fit_folds(n, k, g, self.seed)
+        self._scale = {"target_mean": np.float64(t_mean), "target_std": np.float64(t_std), "target_log": np.asarray(use_log)}
+        members, infos, oof = [], [], np.empty((n, 1), dtype=np.float64)
+        t0 = time.perf_counter()
+        for j in range(k):
+            fit_rows, held = np.flatnonzero(folds != j), np.flatnonzero(folds == j)
+            m = self._member(j, use_log).fit(patches[fit_rows], y[fit_rows], groups=None if g is None else g[fit_rows],
+                                             progress=progress)
+            oof[held, 0] = self._standardised_prediction(m, patches[held])
+            members.append(m)
+            infos.append({**m.fit_info, "fold": j, "n_held_out": int(held.size)})
+        self._members, self._net, self._norm = members, None, None
+        self.fit_info = {"cross_fit": k, "target": "log" if use_log else "linear", "n_patches": int(n),
+                         "fit_time_s": time.perf_counter() - t0, "threads": infos[0]["threads"], "networks": infos,
+                         **_mean_fit_info(infos)}
+        return oof
+
+    def _standardised_prediction(self, member: "Cnn", patches) -> np.ndarray:
+        """``member``'s predicted target (log or linear units) on the scale of all training rows: (N,) float64."""
+        s = self._scale
+        return (member._predict_t(patches) - float(s["target_mean"])) / float(s["target_std"])
+
     def transform(self, patches):
-        """The ``dim``-wide embedding of each patch.
+        """The features of each patch: the ``dim``-wide embedding, or (``cross_fit``) the k networks' mean output.
 
         Parameters
         ----------
@@ -412,17 +541,24 @@ class Cnn:
 
         Returns
         -------
-        X : (N, dim) float64 ndarray, values in (-1, 1)
+        X : (N, dim) float64 ndarray
+            The embedding: values in (-1, 1). With ``cross_fit``: (N, 1), the mean over the k networks of the
+            predicted target standardised as in :meth:`fit_transform_training`.
         """
         self._check(patches, "Cnn.transform")
         if not self.fitted:
             raise NotFittedError("Cnn.transform: the CNN descriptor is not fitted; call fit(patches, y) on the training "
                                  "split first, or load_state(arrays) with the weights a trained model.npz carries")
+        if self._members is not None:
+            if patches.shape[0] == 0:
+                return np.empty((0, 1), dtype=np.float64)
+            z = np.mean([self._standardised_prediction(m, patches) for m in self._members], axis=0)
+            return z[:, None].astype(np.float64)
         shape = tuple(int(s) for s in self._norm["input_shape"])
         if tuple(patches.shape[1:]) != shape:
             raise ValueError(f"Cnn.transform expects patches of shape (N, {', '.join(map(str, shape))}) (the size it was "
                              f"fitted on), got shape {patches.shape}")
-        out = np.empty((patches.shape[0], self.dim), dtype=np.float64)
+        out = np.empty((patches.shape[0], self.embed_dim), dtype=np.float64)
         if patches.shape[0] == 0:
             return out
         mean, std = self._norm["input_mean"], self._norm["input_std"]
@@ -432,16 +568,25 @@ class Cnn:
                 out[b : b + 256] = self._net(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)))[0].numpy()
         return out
 
-    def predict_target(self, patches) -> np.ndarray:
-        """The network's own prediction of the target (in target units), for diagnostics."""
+    def _predict_t(self, patches) -> np.ndarray:
+        """The regressed target (log y for a log target) the network predicts: (N,) float64."""
+        if self._members is not None:
+            s = self._scale
+            return self.transform(patches)[:, 0] * float(s["target_std"]) + float(s["target_mean"])
         X = self.transform(patches)
         with torch.no_grad():
             z = self._net.head(torch.from_numpy(X.astype(np.float32)))[:, 0].double().numpy()
-        t = z * float(self._norm["target_std"]) + float(self._norm["target_mean"])
-        return np.exp(t) if bool(self._norm["target_log"]) else t
+        return z * float(self._norm["target_std"]) + float(self._norm["target_mean"])
+
+    def predict_target(self, patches) -> np.ndarray:
+        """The network's own prediction of the target (in target units; cross_fit: the k networks' mean in
+        the regressed units, transformed back), for diagnostics."""
+        t = self._predict_t(patches)
+        log = self._scale["target_log"] if self._members is not None else self._norm["target_log"]
+        return np.exp(t) if bool(log) else t
 
     def feature_names(self):
-        return [f"cnn_{i}" for i in range(self.dim)]
+        return ["cnn_pred"] if self.cross_fit else [f"cnn_{i}" for i in range(self.embed_dim)]
 
     # -- state (model.npz carries it; no pickle) ------------------------------------------------------
 
@@ -450,6 +595,12 @@ class Cnn:
         input/target standardisation. :meth:`load_state` on a stage of the same config restores it."""
         if not self.fitted:
             raise NotFittedError("Cnn.state_arrays: the CNN descriptor is not fitted; nothing to save")
+        if self._members is not None:  # k networks: each one's state under member<j>/, and the shared target scale
+            arrays = {f"member{j}/{k}": v for j, m in enumerate(self._members) for k, v in m.state_arrays().items()}
+            arrays.update({k: np.asarray(v).copy() for k, v in self._scale.items()})
+            arrays["cross_fit"] = np.asarray(len(self._members), dtype=np.int64)
+            arrays["format"] = np.array(CROSS_FIT_STATE_FORMAT)
+            return arrays
         arrays = {f"net/{k}": v.detach().cpu().numpy().copy() for k, v in self._net.state_dict().items()}
         arrays.update({k: np.asarray(v).copy() for k, v in self._norm.items()})
         arrays["format"] = np.array(STATE_FORMAT)
@@ -459,20 +610,25 @@ class Cnn:
         """Restore the state :meth:`state_arrays` returned; ``ValueError`` naming any mismatch with this config."""
         arrays = dict(arrays)
         fmt = str(np.asarray(arrays.get("format", "")))
-        if fmt != STATE_FORMAT:
-            raise ValueError(f"Cnn.load_state expects a state of format {STATE_FORMAT!r} (from Cnn.state_arrays), got {fmt!r}")
+        want_fmt = CROSS_FIT_STATE_FORMAT if self.cross_fit else STATE_FORMAT
+        if fmt != want_fmt:
+            saved = {STATE_FORMAT: "descriptor.cross_fit=0", CROSS_FIT_STATE_FORMAT: "descriptor.cross_fit >= 2"}.get(fmt)
+            why = f" (saved with {saved}; this config has descriptor.cross_fit={self.cross_fit})" if saved else ""
+            raise ValueError(f"Cnn.load_state expects a state of format {want_fmt!r} (from Cnn.state_arrays), got {fmt!r}{why}")
+        if self.cross_fit:
+            return self._load_cross_fit_state(arrays)
         net = self._new_net()
         want = net.state_dict()
         have = {k[4:]: v for k, v in arrays.items() if k.startswith("net/")}
         missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
         if missing or extra:
             raise ValueError(f"Cnn.load_state: the saved weights do not fit the network this config builds "
-                             f"(dim={self.dim}, channels={list(self.channels)}, colour={self.colour}, loss={self.loss!r}): "
+                             f"(dim={self.embed_dim}, channels={list(self.channels)}, colour={self.colour}, loss={self.loss!r}): "
                              f"missing {missing[:5]}, unexpected {extra[:5]}")
         for k, v in want.items():
             if tuple(np.shape(have[k])) != tuple(v.shape):
                 raise ValueError(f"Cnn.load_state: net/{k} has shape {tuple(np.shape(have[k]))}, the config "
-                                 f"(dim={self.dim}, channels={list(self.channels)}) builds {tuple(v.shape)}")
+                                 f"(dim={self.embed_dim}, channels={list(self.channels)}) builds {tuple(v.shape)}")
         net.load_state_dict({k: torch.as_tensor(np.asarray(have[k])).to(want[k].dtype) for k in want})
         net.eval()
         norm = {}
@@ -486,11 +642,44 @@ class Cnn:
         norm["input_mean"] = norm["input_mean"].astype(np.float32)
         norm["input_std"] = norm["input_std"].astype(np.float32)
         self._net, self._norm = net, norm
+        self._members = self._scale = None
+        return self
+
+    def _load_cross_fit_state(self, arrays) -> "Cnn":
+        """:meth:`load_state` of a ``cross_fit`` state: the k networks and the shared target scale."""
+        k = int(np.asarray(arrays.get("cross_fit", -1)))
+        if k != self.cross_fit:
+            raise ValueError(f"Cnn.load_state: the state holds {k} cross-fitted networks, this config has "
+                             f"descriptor.cross_fit={self.cross_fit}")
+        scale = {}
+        for key in ("target_mean", "target_std", "target_log"):
+            if key not in arrays:
+                raise ValueError(f"Cnn.load_state: the state lacks {key!r}")
+            scale[key] = np.asarray(arrays[key])
+        members = []
+        for j in range(k):
+            prefix = f"member{j}/"
+            sub = {name[len(prefix):]: v for name, v in arrays.items() if name.startswith(prefix)}
+            if not sub:
+                raise ValueError(f"Cnn.load_state: the state lacks network {j} ({prefix}...) of descriptor.cross_fit={k}")
+            members.append(self._member(j, bool(scale["target_log"])).load_state(sub))
+        self._members, self._scale, self._net, self._norm = members, scale, None, None
         return self
 
     def __repr__(self):
-        return (f"Cnn(dim={self.dim}, channels={list(self.channels)}, downsample={self.downsample}, colour={self.colour}, "
-                f"target={self.target!r}, loss={self.loss!r}, max_epochs={self.max_epochs}, seed={self.seed}, fitted={self.fitted})")
+        return (f"Cnn(dim={self.embed_dim}, channels={list(self.channels)}, downsample={self.downsample}, colour={self.colour}, "
+                f"target={self.target!r}, loss={self.loss!r}, max_epochs={self.max_epochs}, seed={self.seed}, "
+                f"cross_fit={self.cross_fit}, fitted={self.fitted})")
+
+
+def _mean_fit_info(infos) -> dict:
+    """Per-network means of a cross-fit's numeric fit report (epochs, best epoch, rows, best validation loss)."""
+    out = {}
+    for key in ("epochs", "best_epoch", "n_fit", "n_val", "best_val_loss"):
+        values = [i.get(key) for i in infos]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            out[key] = float(np.mean(values))
+    return out
 
 
 def stage_specs():
@@ -500,6 +689,7 @@ def stage_specs():
             "descriptor",
             "cnn",
             CnnConfig,
-            "small CNN trained from scratch on the ROI patches against the target; its 8-d embedding feeds the GPs",
+            "small CNN trained from scratch on the ROI patches against the target; its 8-d embedding (or, with "
+            "cross_fit, the out-of-fold prediction) feeds the GPs",
         )
     ]

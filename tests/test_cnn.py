@@ -402,7 +402,7 @@ def test_cross_fit_training_features_come_from_networks_that_did_not_see_them():
         assert info["networks"][j]["n_patches"] == out.sum() and info["networks"][j]["n_held_out"] == (~out).sum()
         t = np.log(alone.predict_target(patches[~out]))
         np.testing.assert_allclose(oof[~out, 0], (t - np.log(y).mean()) / np.log(y).std(), rtol=1e-10, atol=1e-10)
-    assert info["n_fit"] == np.mean([n["n_fit"] for n in info["networks"]])
+    assert info["n_fit"] == round(np.mean([n["n_fit"] for n in info["networks"]]), 1)
 
 
 def test_cross_fit_transform_and_state_round_trip(data, tmp_path):
@@ -432,7 +432,7 @@ def test_cross_fit_transform_and_state_round_trip(data, tmp_path):
     # a state of another cross_fit is refused, naming both settings
     with pytest.raises(ValueError, match="holds 3 cross-fitted networks, this config has descriptor.cross_fit=2"):
         Cnn(**{**FAST, "cross_fit": 2}).load_state(arrays)
-    with pytest.raises(ValueError, match=r"saved with descriptor.cross_fit >= 2; this config has descriptor.cross_fit=0"):
+    with pytest.raises(ValueError, match=r"saved with descriptor.cross_fit >= 2; this config has .*cross_fit=0"):
         Cnn(**FAST).load_state(arrays)
     with pytest.raises(ValueError, match=r"saved with descriptor.cross_fit=0; this config has descriptor.cross_fit=3"):
         Cnn(**{**FAST, "cross_fit": 3}).load_state(cf._members[0].state_arrays())
@@ -464,7 +464,8 @@ def test_cross_fit_dataset_gives_training_rows_their_out_of_fold_features(tmp_pa
     out, info = trained_features(samples, cf, train, key="cf")
     assert info["cache"] == "miss" and info["fit"]["n_patches"] == 80 and out.feature_names == ["cnn_pred"]
     # the training rows: the out-of-fold features fit_transform_training returns for them, the same networks
-    oof = Cnn(**{**MEMORISE, "cross_fit": 2}).fit_transform_training(patches[train], y[train], groups=samples.group[train])
+    oof = Cnn(**{**MEMORISE, "cross_fit": 2}).fit_transform_training(patches[train], y[train],
+                                                                   groups=samples.group[train])
     np.testing.assert_array_equal(out.X[train], oof)
     assert abs(np.corrcoef(out.X[train, 0], np.log(y[train]))[0, 1]) < 0.5, "no memorised target reaches the GP"
     # the test rows: the mean of the networks (transform); a cache hit and a restored state give the same

@@ -556,8 +556,8 @@ def _fit_trained(descriptor, samples, train, combine, progress):
     P, y, g = _training_inputs(samples, train, combine)
     per_roi = np.asarray(fit_transform(P, y, **_fit_kwargs(fit_transform, g, progress)), dtype=np.float64)
     if per_roi.ndim != 2 or per_roi.shape[0] != P.shape[0]:
-        raise ValueError(f"{type(descriptor).__qualname__}.fit_transform_training returned features of shape {per_roi.shape}, "
-                         f"expected ({P.shape[0]}, d): one row per training patch")
+        raise ValueError(f"{type(descriptor).__qualname__}.fit_transform_training returned features of shape "
+                         f"{per_roi.shape}, expected ({P.shape[0]}, d): one row per training patch")
     X_train = per_roi if combine == "none" else _per_sample(per_roi, int(train.sum()), combine)
     X_rest = descriptor_features(descriptor, samples.patches[~train], combine)
     X = np.empty((len(samples), X_train.shape[1]), dtype=np.float64)

@@ -481,9 +481,10 @@ class Cnn:
         """Cross-fitted network ``j``: a single-network stage of this config, seed ``seed + j``, with the log
         decided once for all (``target=auto`` on a fold's rows could decide otherwise)."""
         return Cnn(dim=self.embed_dim, channels=self.channels, downsample=self.downsample, colour=self.colour,
-                   target="log" if use_log else "linear", loss=self.loss, max_epochs=self.max_epochs, patience=self.patience,
-                   batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay, val_fraction=self.val_fraction,
-                   augment=self.augment, seed=self.seed + j, threads=self.threads, cross_fit=0)
+                   target="log" if use_log else "linear", loss=self.loss, max_epochs=self.max_epochs,
+                   patience=self.patience, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
+                   val_fraction=self.val_fraction, augment=self.augment, seed=self.seed + j, threads=self.threads,
+                   cross_fit=0)
 
     def fit_transform_training(self, patches, y, groups=None, progress=False) -> np.ndarray:
         """Fit on the training rows and return the features *these rows* reach the GP with.
@@ -511,7 +512,8 @@ class Cnn:
         n, k = patches.shape[0], self.cross_fit
         g = None if groups is None else np.asarray(groups).astype(str)
         folds = cross_fit_folds(n, k, g, self.seed)
-        self._scale = {"target_mean": np.float64(t_mean), "target_std": np.float64(t_std), "target_log": np.asarray(use_log)}
+        self._scale = {"target_mean": np.float64(t_mean), "target_std": np.float64(t_std),
+                       "target_log": np.asarray(use_log)}
         members, infos, oof = [], [], np.empty((n, 1), dtype=np.float64)
         t0 = time.perf_counter()
         for j in range(k):
@@ -612,9 +614,11 @@ class Cnn:
         fmt = str(np.asarray(arrays.get("format", "")))
         want_fmt = CROSS_FIT_STATE_FORMAT if self.cross_fit else STATE_FORMAT
         if fmt != want_fmt:
-            saved = {STATE_FORMAT: "descriptor.cross_fit=0", CROSS_FIT_STATE_FORMAT: "descriptor.cross_fit >= 2"}.get(fmt)
-            why = f" (saved with {saved}; this config has descriptor.cross_fit={self.cross_fit})" if saved else ""
-            raise ValueError(f"Cnn.load_state expects a state of format {want_fmt!r} (from Cnn.state_arrays), got {fmt!r}{why}")
+            saved = {STATE_FORMAT: "descriptor.cross_fit=0", CROSS_FIT_STATE_FORMAT: "descriptor.cross_fit >= 2"}
+            why = (f" (saved with {saved[fmt]}; this config has descriptor.cross_fit={self.cross_fit})"
+                   if fmt in saved else "")
+            raise ValueError(f"Cnn.load_state expects a state of format {want_fmt!r} (from Cnn.state_arrays), "
+                             f"got {fmt!r}{why}")
         if self.cross_fit:
             return self._load_cross_fit_state(arrays)
         net = self._new_net()
@@ -661,7 +665,8 @@ class Cnn:
             prefix = f"member{j}/"
             sub = {name[len(prefix):]: v for name, v in arrays.items() if name.startswith(prefix)}
             if not sub:
-                raise ValueError(f"Cnn.load_state: the state lacks network {j} ({prefix}...) of descriptor.cross_fit={k}")
+                raise ValueError(f"Cnn.load_state: the state lacks network {j} ({prefix}...) of "
+                                 f"descriptor.cross_fit={k}")
             members.append(self._member(j, bool(scale["target_log"])).load_state(sub))
         self._members, self._scale, self._net, self._norm = members, scale, None, None
         return self
@@ -673,12 +678,13 @@ class Cnn:
 
 
 def _mean_fit_info(infos) -> dict:
-    """Per-network means of a cross-fit's numeric fit report (epochs, best epoch, rows, best validation loss)."""
+    """Per-network means of a cross-fit's numeric fit report (epochs, best epoch, rows: to 0.1; the best
+    validation loss); each network's own numbers stay in ``fit_info["networks"]``."""
     out = {}
     for key in ("epochs", "best_epoch", "n_fit", "n_val", "best_val_loss"):
         values = [i.get(key) for i in infos]
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            out[key] = float(np.mean(values))
+            out[key] = float(np.mean(values)) if key == "best_val_loss" else round(float(np.mean(values)), 1)
     return out
 
 

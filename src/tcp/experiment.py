@@ -251,6 +251,9 @@ def descriptor_fit_line(descriptor, fit: dict) -> str:
     name = type(descriptor).__name__
     where = "from the trained-feature cache (fitted earlier: " if fit["cache"] == "hit" else "("
     parts = []
+    if info.get("cross_fit"):
+        parts.append(f"cross-fitted: {int(info['cross_fit'])} networks, each without one fold of the training frames; "
+                     "per network")
     if "n_fit" in info:
         parts.append(f"{info['n_fit']} training patches + {info.get('n_val', 0)} held out for early stopping")
     if "epochs" in info:

@@ -461,7 +461,8 @@ def _run(cfg, tr) -> float:
         metrics.update(descriptor_fit_metrics(descriptor_fit))
     simulated = bool(samples.has_truth)
     text = report.evaluation_tables(metrics, cd_gate, bool(tnud.enabled), split_text(split_cfg, len(folds)),
-                                    primary=is_primary(split_cfg, tnud), simulated=simulated, level=boot_args["level"])
+                                    primary=is_primary(split_cfg, tnud), simulated=simulated, level=boot_args["level"],
+                                    block_length=boot_args["block_length"])
     if detection:
         text += "\n\n" + report.tnud_detection_table(detection)
     skipped = samples.report["skipped"]

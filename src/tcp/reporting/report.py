@@ -180,7 +180,7 @@ def _rows_table(metrics, title, rows, metric, level, nd=3, width=26) -> list[str
 
 
 def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, primary: bool, simulated: bool,
-                      level: float = 0.95) -> str:
+                      level: float = 0.95, block_length: float = 10.0) -> str:
     """The report of one run: thesis Tables 4.1 and 4.3 with intervals, the baselines, the truth-feature
     reference and the noise floor, skill scores, the paired TNUD - no TNUD differences (the primary one named),
     calibration and per-frame losses. Every interval: a bootstrap of distance blocks within each run."""
@@ -199,7 +199,7 @@ def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, pr
     test = "out-of-fold" if folds > 1 else "test"
     lines.append(f"{test.capitalize()} RMSE, g (thesis Table 4.3)" + (f", CD_gate = {cd_gate}" if tnud_enabled else "")
                  + f"; {split}; {where}")
-    lines.append(f"  mean [{pct} interval: bootstrap of distance blocks, stratified by run]")
+    lines.append(f"  mean [{pct} interval: bootstrap of {block_length:g} m distance blocks, stratified by run]")
     body = _rows_table(metrics, "", ROWS, "rmse", level)[1:]
     lines.extend(body)
     lines.append(f"  ({test} samples: {int(metrics.get('n.test.all', 0))}, training samples: "

@@ -75,5 +75,8 @@ def test_simulate_rosbag2_reads_back_as_the_same_run(tcp_exe, tmp_path):
         r = run(tcp_exe, "train", "data=folder", f"data.paths=[{tmp_path / d}]", "tracking=none", "progress=false",
                 "split.test_fraction=0.25", cwd=tmp_path)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-        outs.append(r.stdout[r.stdout.index("Samples per TNUD class"):r.stdout.index("(test samples")])
-    assert outs[0] == outs[1]
+        table = r.stdout[r.stdout.index("Samples per TNUD class"):r.stdout.index("(test samples")]
+        # the models and baselines; the run-log folder also carries the simulator's truth (reference, floor)
+        outs.append([line for line in table.splitlines() if line.startswith(("  TNUD", "  no TNUD", "  constant",
+                                                                             "  per-class", "  persistence", "  training", "  prediction"))])
+    assert len(outs[0]) == 7 and outs[0] == outs[1]

@@ -445,3 +445,15 @@ def test_planted_difference_is_detected():
     power = float(np.mean(res[:, 1] > 0))
     assert power >= 0.80, power
     assert 0.93 <= covers(res, PLANTED_GAP) <= 0.97
+
+
+def test_expanded_level_with_one_degree_of_freedom_is_the_replicates_range_not_an_error():
+    from tcp.model.intervals import BlockBootstrap, expanded_level
+
+    assert expanded_level(0.95, 1) < 1.0 and expanded_level(0.95, 1) > 0.9999
+    run = np.array(["a"] * 4 + ["b"] * 4)
+    s = np.array([1.0, 1.0, 12.0, 12.0, 1.0, 1.0, 12.0, 12.0])  # two blocks per run: one degree of freedom each
+    boot = BlockBootstrap.from_rows(run, s, 10.0, replicates=200, seed=0)
+    y, mu = np.zeros(8), np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8])
+    point, lo, hi = boot.rmse(y, mu, run == "a")  # one run: df = 1
+    assert lo <= point <= hi and np.isfinite(lo) and np.isfinite(hi)

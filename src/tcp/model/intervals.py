@@ -236,12 +236,16 @@ def expanded_level(level, df) -> float:
     ``2 Phi(t_df^-1((1 + level) / 2)) - 1``: a percentile interval at this level is as much wider than the
     normal one as a t interval is (the expanded percentile interval of Hesterberg 2015, without its
     ``sqrt(n / (n - 1))`` factor, which the rescaled replicate weights already carry). It tends to
-    ``level`` as ``df`` grows: 0.9543 for 64 degrees of freedom, 0.9707 for 12.
+    ``level`` as ``df`` grows: 0.9543 for 64 degrees of freedom, 0.9707 for 12; at most ``1 - 1e-12`` (the
+    replicates' whole range) where it would round to 1 (``df = 1`` at level 0.95).
     """
     level = _check_level(level)
     if not (isinstance(df, (int, float, np.number)) and df >= 1):
         raise ValueError(f"df must be a number >= 1, got {df!r}")
-    return float(2.0 * stats.norm.cdf(stats.t.ppf((1.0 + level) / 2.0, df)) - 1.0)
+    expanded = float(2.0 * stats.norm.cdf(stats.t.ppf((1.0 + level) / 2.0, df)) - 1.0)
+    # with very few degrees of freedom the t quantile's normal level rounds to 1: the interval is then the
+    # replicates' whole range (the widest percentile interval there is), never an error
+    return min(expanded, 1.0 - 1e-12)
 
 
 def nadeau_bengio_interval(values, n_test, n_train, level=0.95) -> tuple[float, float, float]:

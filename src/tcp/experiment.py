@@ -34,6 +34,8 @@ from tcp.stages.tnud import tnud_labels
 
 STAGE_KINDS = ("tnud", "roi", "descriptor", "motion")
 OBJECTIVE = "tnud.all.rmse"
+# split=by_run: the Nadeau-Bengio interval over the runs' fold values is reported from this many folds on
+MIN_RUNS_FOR_RUN_INTERVAL = 10
 
 
 def container(node) -> dict:
@@ -440,8 +442,10 @@ def _run(cfg, tr) -> float:
         metrics[f"n.train.{cls}"] = float(np.mean([fm[f"n.train.{cls}"] for _, fm in fold_logs]))
         metrics[f"n.test.{cls}"] = int(sum(fm[f"n.test.{cls}"] for _, fm in fold_logs))
     objective = OBJECTIVE if tnud.enabled else "pooled.all.rmse"
-    metrics.update(fold_summary([fm.get(objective, np.nan) for _, fm in fold_logs], np.mean([f["n_test"] for f in fold_info]),
-                                np.mean([f["n_train"] for f in fold_info]), boot_args["level"], objective))
+    # an interval over runs (the by_run folds) needs enough of them to estimate their spread
+    if split_cfg["kind"] != "by_run" or len(folds) >= MIN_RUNS_FOR_RUN_INTERVAL:
+        metrics.update(fold_summary([fm.get(objective, np.nan) for _, fm in fold_logs], np.mean([f["n_test"] for f in fold_info]),
+                                    np.mean([f["n_train"] for f in fold_info]), boot_args["level"], objective))
     val_keys = sorted({k for _, fm in fold_logs for k in fm if k.startswith("val.")})
     for k in val_keys:
         metrics[k] = float(np.nanmean([fm.get(k, np.nan) for _, fm in fold_logs]))

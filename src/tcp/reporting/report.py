@@ -242,6 +242,10 @@ def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, pr
         lines.append(f"Mean of the {folds} fold RMSEs ({objective}), Nadeau-Bengio corrected {pct} interval: "
                      f"{metrics[f'{objective}.folds_mean']:.3f} [{metrics[f'{objective}.folds_nb_{lo_name}']:.3f}, "
                      f"{metrics[f'{objective}.folds_nb_{hi_name}']:.3f}]")
+    elif split.startswith("split=by_run") and folds > 1:
+        lines.append("")
+        lines.append(f"({folds} runs held out in turn: too few for an interval over runs, which needs 10; the intervals above "
+                     "hold these runs' conditions fixed)")
     if metrics.get("persistence.fallbacks"):
         lines.append(f"persistence: {int(metrics['persistence.fallbacks'])} sample(s) had no finished window yet "
                      "(predicted by the training mean)")

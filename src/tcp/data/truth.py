@@ -158,6 +158,28 @@ def footprint_overlaps(art: dict, x0, x1, z0, z1, n_samples=65):
     return out
 
 
+def _frame_rows(truth: Truth, frame_ids, z_near, z_far, x_bounds) -> tuple[np.ndarray, np.ndarray]:
+    """The checked track bounds (2, 2) and the row of each frame id in ``truth.frames``.
+
+    Raises
+    ------
+    ValueError
+        Bad bounds, ``z_far <= z_near`` or a frame id the ground truth does not hold.
+    """
+    xb = np.asarray(x_bounds, float)
+    if xb.shape != (2, 2) or np.any(xb[:, 1] <= xb[:, 0]):
+        raise ValueError(f"x_bounds must be [[xmin, xmax], [xmin, xmax]] (left, right) with xmin < xmax, got {x_bounds!r}")
+    if not z_far > z_near:
+        raise ValueError(f"z_far must be > z_near, got z_near={z_near}, z_far={z_far}")
+    fid = np.asarray(frame_ids, np.int64).ravel()
+    fr = truth.frames
+    pos = {int(f): i for i, f in enumerate(fr["frame_id"])}
+    missing = [int(f) for f in fid if int(f) not in pos]
+    if missing:
+        raise ValueError(f"frame id(s) {missing[:5]} not in the ground truth (ids {int(fr['frame_id'].min())}..{int(fr['frame_id'].max())})")
+    return xb, np.array([pos[int(f)] for f in fid], np.int64)
+
+
 def roi_ground_truth(truth: Truth, frame_ids, z_near: float, z_far: float, x_bounds) -> dict:
     """What lies inside each frame's left and right ROI ground rectangle, at the frame's TRUE position.
 
@@ -174,21 +196,11 @@ def roi_ground_truth(truth: Truth, frame_ids, z_near: float, z_far: float, x_bou
     the rectangle), ``max_height`` (m, the tallest overlapping artifact's height, 0 if none),
     ``terrain`` (object, the patch type at the rectangle centre), ``n_artifacts`` (int).
     """
-    xb = np.asarray(x_bounds, float)
-    if xb.shape != (2, 2) or np.any(xb[:, 1] <= xb[:, 0]):
-        raise ValueError(f"x_bounds must be [[xmin, xmax], [xmin, xmax]] (left, right) with xmin < xmax, got {x_bounds!r}")
-    if not z_far > z_near:
-        raise ValueError(f"z_far must be > z_near, got z_near={z_near}, z_far={z_far}")
-    fid = np.asarray(frame_ids, np.int64).ravel()
+    xb, idx = _frame_rows(truth, frame_ids, z_near, z_far, x_bounds)
     fr = truth.frames
-    pos = {int(f): i for i, f in enumerate(fr["frame_id"])}
-    missing = [int(f) for f in fid if int(f) not in pos]
-    if missing:
-        raise ValueError(f"frame id(s) {missing[:5]} not in the ground truth (ids {int(fr['frame_id'].min())}..{int(fr['frame_id'].max())})")
-    idx = np.array([pos[int(f)] for f in fid], np.int64)
     z = fr["z_true"][idx]
     x = fr["x_true"][idx]
-    F = len(fid)
+    F = len(idx)
     has = np.zeros((F, 2), bool)
     hmax = np.zeros((F, 2))
     count = np.zeros((F, 2), np.int64)
@@ -352,19 +364,8 @@ def truth_features(truth: Truth, frame_ids, t_window_start, t_window_end, z_near
     """
     if truth.trajectory is None:
         raise ValueError("this ground truth has no trajectory (truth/trajectory.csv: simulator version 4 on)")
-    xb = np.asarray(x_bounds, float)
-    if xb.shape != (2, 2) or np.any(xb[:, 1] <= xb[:, 0]):
-        raise ValueError(f"x_bounds must be [[xmin, xmax], [xmin, xmax]] (left, right) with xmin < xmax, "
-                         f"got {x_bounds!r}")
-    if not z_far > z_near:
-        raise ValueError(f"z_far must be > z_near, got z_near={z_near}, z_far={z_far}")
-    fid = np.asarray(frame_ids, np.int64).ravel()
+    xb, idx = _frame_rows(truth, frame_ids, z_near, z_far, x_bounds)
     fr = truth.frames
-    pos = {int(f): i for i, f in enumerate(fr["frame_id"])}
-    missing = [int(f) for f in fid if int(f) not in pos]
-    if missing:
-        raise ValueError(f"frame id(s) {missing[:5]} not in the ground truth")
-    idx = np.array([pos[int(f)] for f in fid], np.int64)
     z, x = np.asarray(fr["z_true"], float)[idx], np.asarray(fr["x_true"], float)[idx]
     wlo, whi = window_ground_interval(truth.trajectory, t_window_start, t_window_end, wheelbase, wheel_radius)
     if wlo.shape != z.shape:

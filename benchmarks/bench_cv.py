@@ -45,6 +45,17 @@ def train(overrides: list[str], cwd: Path) -> float:
     return wall
 
 
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--folds", type=int, default=5)
@@ -53,7 +64,7 @@ def main(argv=None) -> int:
     ap.add_argument("--overrides", nargs="*", default=[], help="extra tcp train overrides, e.g. split=blocked")
     args = ap.parse_args(argv)
     cwd = Path(tempfile.mkdtemp(prefix="bench-cv-"))
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; "
           f"load average before: {os.getloadavg()[0]:.2f}")
     warm = train(args.overrides, cwd)
     print(f"warm-up (data and feature caches): {warm:.1f} s")

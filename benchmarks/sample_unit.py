@@ -66,6 +66,17 @@ def fmt(t) -> str:
     return f"{t[0]:.3f} [{t[1]:.3f}, {t[2]:.3f}]"
 
 
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--folds", type=int, default=5)
@@ -73,7 +84,7 @@ def main(argv=None) -> int:
     ap.add_argument("--overrides", nargs="*", default=[])
     args = ap.parse_args(argv)
     root = Path(tempfile.mkdtemp(prefix="sample-unit-"))
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores")
     losses, walls = {}, {}
     for unit in UNITS:
         walls[unit] = train(unit, args.folds, args.overrides, root / unit)

@@ -2,5 +2,5 @@
 # under the user's cache directory (override with $TCP_CACHE_DIR), keyed by the simulator config.
 source: sim
 preset: default
-# overrides of tcp.sim.SimConfig fields, e.g. data.sim.seed=3
+# overrides of tcp.sim.SimConfig fields, added with a plus on the command line: +data.sim.seed=3
 sim: {}

@@ -320,7 +320,8 @@ def fold_predictions(cfg, stages, fit_cache, X, y, label, train, test, persisten
     extra = {}
     if baselines:
         preds["constant"] = evaluation.constant_prediction(y[train], int(test.sum()))
-        preds["class_constant"] = evaluation.class_constant_prediction(y[train], label[train], label[test])
+        if tnud_on:  # without TNUD every sample is in one class: the per-class constant is the constant
+            preds["class_constant"] = evaluation.class_constant_prediction(y[train], label[train], label[test])
         if persistence is not None:
             preds["persistence"], extra["persistence.fallbacks"] = evaluation.persistence_prediction(persistence[test], y[train])
         if truth_X is not None:

@@ -115,3 +115,12 @@ def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_e
     models = [f"{k}.all.rmse" for k in ("tnud", "pooled", "constant", "class_constant", "persistence", "reference")]
     assert all(m[k] > m["floor.rmse"] for k in models), {k: m[k] for k in models}
     assert m["floor.rmse"] > 0 and m["reference.all.rmse"] < m["constant.all.rmse"]
+
+
+def test_cross_validation_without_tnud_reports_the_pooled_gp_and_no_per_class_baseline(tcp_exe, tmp_path):
+    r = tcp(tcp_exe, tmp_path, "train", "data=sim_small", "tnud=none", "tracking=none", "progress=false", "split.folds=2",
+            "intervals.replicates=200", f"hydra.run.dir={tmp_path / 'run'}")
+    table = r.stdout[r.stdout.index("Out-of-fold RMSE"):]
+    assert "  no TNUD " in table and "  constant " in table
+    assert "per-class const." not in table and "TNUD - no TNUD" not in table  # one class: nothing to gate or pair
+    assert "Mean of the 2 fold RMSEs (pooled.all.rmse)" in table

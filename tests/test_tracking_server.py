@@ -1,0 +1,74 @@
+"""A real MLflow tracking server on the loopback host (scripts/tracking_server.py): a parallel sweep logs to it
+over HTTP, its runs and artifacts read back through the server, and the server stops by its PID."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+from mlflow import MlflowClient
+
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.slow
+SCRIPT = REPO / "scripts" / "tracking_server.py"
+
+
+def script(*args):
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=180)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("mlflow-server")
+    r = script("start", "--dir", str(folder))
+    # under CI the server must come up (a failure here fails the tests, it never skips them)
+    assert r.returncode == 0, f"scripts/tracking_server.py start failed:\n{r.stdout}\n{r.stderr}"
+    uri = r.stdout.strip().splitlines()[-1]
+    pid = int((folder / "server.pid").read_text())
+    yield uri, folder, pid
+    script("stop", "--dir", str(folder))
+
+
+def test_a_joblib_sweep_with_tracking_server_logs_over_http_and_reads_back_with_its_artifacts(server, tcp_exe, tmp_path):
+    uri, folder, pid = server
+    assert uri.startswith("http://127.0.0.1:")
+    r = subprocess.run([tcp_exe, "train", "-m", "data=sim_small", "tnud.cd_gate=0.4,0.5", "hydra/launcher=joblib",
+                        "hydra.launcher.n_jobs=2", "progress=false", "tracking=server", "tracking.experiment=team"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=900, env={**os.environ, "MLFLOW_TRACKING_URI": uri})
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("team")
+    runs = client.search_runs([exp.experiment_id])
+    parents = [x for x in runs if "mlflow.parentRunId" not in x.data.tags]
+    children = [x for x in runs if "mlflow.parentRunId" in x.data.tags]
+    assert len(parents) == 1 and len(children) == 2
+    assert {x.info.status for x in runs} == {"FINISHED"}
+    assert {x.data.tags["mlflow.parentRunId"] for x in children} == {parents[0].info.run_id}
+    assert sorted(x.data.params["tnud.cd_gate"] for x in children) == ["0.4", "0.5"]
+    # artifacts went through the server (proxied), not to a path of this machine's choosing
+    child = children[0]
+    assert child.info.artifact_uri.startswith("mlflow-artifacts:")
+    local = client.download_artifacts(child.info.run_id, "predictions.csv", str(tmp_path))
+    assert open(local).readline().startswith("repeat,fold,run,frame_id")
+    assert any((folder / "artifacts").rglob("predictions.csv"))  # stored where the server keeps them
+    # tcp compare reads the sweep back through the server
+    r = subprocess.run([tcp_exe, "compare", parents[0].info.run_id, "--tracking-uri", uri, "--out", str(tmp_path / "cmp")],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "Test RMSE, g (thesis Table 4.3)" in r.stdout and (tmp_path / "cmp" / "compare.txt").exists()
+    parent_arts = {a.path for a in client.list_artifacts(parents[0].info.run_id, "compare")}
+    assert "compare/compare.txt" in parent_arts  # logged under the parent, through the server
+
+
+def test_the_server_stops_by_its_pid(tmp_path):
+    r = script("start", "--dir", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    pid = int((tmp_path / "server.pid").read_text())
+    os.kill(pid, 0)  # running
+    assert script("start", "--dir", str(tmp_path)).returncode != 0  # a second start in the same folder is refused
+    assert script("stop", "--dir", str(tmp_path)).returncode == 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+    assert not (tmp_path / "server.pid").exists() and (tmp_path / "mlflow.db").exists()  # its data stays
+    assert script("stop", "--dir", str(tmp_path)).returncode == 1  # nothing recorded: nothing killed

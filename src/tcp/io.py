@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import csv
+import errno
 import fcntl
 import hashlib
+import json
 import os
 import re
 import secrets
 import shutil
+import socket
 import sys
 import tempfile
 import threading
@@ -67,6 +70,13 @@ def file_lock(entry, timeout: float | None = None, poll: float = 0.1):
     ``timeout`` seconds (default :data:`LOCK_TIMEOUT_S`). The usual use: check for the entry, else take
     the lock, check again (another process may have completed it meanwhile), else build it under a
     private name and rename it into place (:func:`private_name`, :func:`atomic_path`).
+
+    Where the filesystem refuses ``flock`` (Lustre mounted ``noflock``, some NFS set-ups) the lock falls
+    back to a lock file created with ``O_EXCL`` that names its owner (host, PID, SLURM job) and whose
+    modification time the holder refreshes every :data:`HEARTBEAT_S` seconds: a waiter takes it over when
+    its owner is a dead process of this host, or when its heartbeat is older than ``$TCP_LOCK_STALE_S``
+    (default :data:`STALE_S`). ``$TCP_LOCK_MODE`` = ``auto`` (default: flock, else the lock file),
+    ``flock`` or ``lockfile`` chooses.
     """
     lock = lock_path(entry)
     held = (str(lock.resolve()), threading.get_ident())
@@ -75,16 +85,29 @@ def file_lock(entry, timeout: float | None = None, poll: float = 0.1):
         return
     lock.parent.mkdir(parents=True, exist_ok=True)
     timeout = LOCK_TIMEOUT_S if timeout is None else float(timeout)
-    fd = _acquire(lock, entry, timeout, poll)
+    mode = lock_mode()
+    fd = None
+    if mode != "lockfile":
+        try:
+            fd = _acquire(lock, entry, timeout, poll)
+        except OSError as e:
+            if mode == "flock" or isinstance(e, BlockingIOError) or e.errno not in _NO_FLOCK:
+                raise
+            print(f"tcp: {lock.parent} refuses flock ({os.strerror(e.errno)}): using lock files with a heartbeat",
+                  file=sys.stderr, flush=True)
+    beat = _acquire_lockfile(lock, entry, timeout, poll) if fd is None else None
     _HELD.add(held)
     try:
         yield lock
     finally:
         _HELD.discard(held)
-        try:
-            os.unlink(lock)  # while still holding it: a waiter then finds its file gone and starts over
-        finally:
-            os.close(fd)  # releases the lock
+        if beat is not None:
+            beat.release()
+        else:
+            try:
+                os.unlink(lock)  # while still holding it: a waiter then finds its file gone and starts over
+            finally:
+                os.close(fd)  # releases the lock
 
 
 def _acquire(lock: Path, entry, timeout: float, poll: float) -> int:
@@ -112,6 +135,134 @@ def _acquire(lock: Path, entry, timeout: float, poll: float) -> int:
         if same:
             return fd
         os.close(fd)  # locked a file its holder removed meanwhile: take the new one
+
+
+LOCK_MODES = ("auto", "flock", "lockfile")
+HEARTBEAT_S = 5.0  # how often a lock file's holder refreshes its modification time
+STALE_S = 60.0  # a lock file whose heartbeat is older than this is taken over ($TCP_LOCK_STALE_S)
+_NO_FLOCK = {errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL}
+
+
+def lock_mode() -> str:
+    """``$TCP_LOCK_MODE`` (auto | flock | lockfile); a ValueError naming the variable for anything else."""
+    mode = os.environ.get("TCP_LOCK_MODE", "auto") or "auto"
+    if mode not in LOCK_MODES:
+        raise ValueError(f"TCP_LOCK_MODE={mode!r} is unknown; allowed: {', '.join(LOCK_MODES)}")
+    return mode
+
+
+def _stale_after() -> float:
+    v = os.environ.get("TCP_LOCK_STALE_S")
+    try:
+        return STALE_S if v in (None, "") else float(v)
+    except ValueError:
+        raise ValueError(f"TCP_LOCK_STALE_S={v!r} is not a number of seconds") from None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def lock_owner(lock) -> dict | None:
+    """What a lock file says of its holder (host, pid, slurm_job, token); None if unreadable or gone."""
+    try:
+        owner = json.loads(Path(lock).read_text())
+    except (OSError, ValueError):
+        return None
+    return owner if isinstance(owner, dict) else None
+
+
+def _is_stale(lock: Path, stale_s: float) -> bool:
+    """A lock file whose owner is a dead process of this host, or whose heartbeat is older than ``stale_s``."""
+    try:
+        age = time.time() - os.stat(lock).st_mtime
+    except FileNotFoundError:
+        return False
+    owner = lock_owner(lock)
+    if owner and owner.get("host") == socket.gethostname() and isinstance(owner.get("pid"), int):
+        if not _pid_alive(owner["pid"]):
+            return True
+    return age > stale_s
+
+
+def _take_over(lock: Path, stale_s: float) -> None:
+    """Move a stale lock file aside (one waiter wins the rename); put it back if it turned out alive."""
+    aside = lock.with_name(f"{lock.name}.stale-{uuid.uuid4().hex[:8]}")
+    try:
+        os.rename(lock, aside)
+    except FileNotFoundError:
+        return
+    if not _is_stale(aside, stale_s):  # its holder beat, or a new holder took it, between the check and the rename
+        try:
+            os.link(aside, lock)  # only if no new lock exists meanwhile
+        except FileExistsError:
+            pass
+    os.unlink(aside)
+
+
+class _Heartbeat:
+    """A held lock file: a daemon thread refreshes its modification time while its token is in it."""
+
+    def __init__(self, lock: Path, token: str):
+        self.lock, self.token = lock, token
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"tcp-lock-{lock.name}", daemon=True)
+        self._thread.start()
+
+    def ours(self) -> bool:
+        owner = lock_owner(self.lock)
+        return bool(owner) and owner.get("token") == self.token
+
+    def _run(self):
+        while not self._stop.wait(HEARTBEAT_S):
+            if not self.ours():
+                return
+            try:
+                os.utime(self.lock)
+            except OSError:
+                return
+
+    def release(self):
+        self._stop.set()
+        self._thread.join(timeout=HEARTBEAT_S + 1)
+        if self.ours():
+            os.unlink(self.lock)
+
+
+def _acquire_lockfile(lock: Path, entry, timeout: float, poll: float) -> _Heartbeat:
+    """Create ``lock`` with O_EXCL, naming this process, and start its heartbeat; wait, take over or time out."""
+    start = time.monotonic()
+    stale_s = _stale_after()
+    told = False
+    token = uuid.uuid4().hex
+    owner = {"host": socket.gethostname(), "pid": os.getpid(), "slurm_job": os.environ.get("SLURM_JOB_ID", ""),
+             "token": token}
+    while True:
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            if _is_stale(lock, stale_s):
+                _take_over(lock, stale_s)
+                continue
+            waited = time.monotonic() - start
+            if waited >= timeout:
+                raise LockTimeout(entry, waited, lock) from None
+            if not told:
+                held_by = lock_owner(lock) or {}
+                print(f"tcp: waiting for {entry}: another process is building it (lock file {lock}, held by "
+                      f"{held_by.get('host', '?')} pid {held_by.get('pid', '?')})", file=sys.stderr, flush=True)
+                told = True
+            time.sleep(poll)
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump(owner, f)
+        return _Heartbeat(lock, token)
 
 
 def private_name(entry) -> Path:

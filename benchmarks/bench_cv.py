@@ -15,20 +15,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
+from common import cpu_name, run, tcp_exe
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def tcp_exe() -> str:
-    exe = Path(sys.executable).with_name("tcp")
-    return str(exe) if exe.exists() else "tcp"
 
 
 def train(overrides: list[str], cwd: Path) -> float:
@@ -36,24 +30,7 @@ def train(overrides: list[str], cwd: Path) -> float:
     fits = tempfile.mkdtemp(prefix="bench-cv-fits-")
     cmd = [tcp_exe(), "train", "tracking=none", "progress=false", f"fit_cache_dir={fits}",
            f"hydra.run.dir={tempfile.mkdtemp(prefix='bench-cv-run-')}", *overrides]
-    t = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    wall = time.perf_counter() - t
-    if proc.returncode != 0:
-        sys.stdout.write(proc.stdout[-4000:])
-        raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
-    return wall
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return run(cmd, cwd)
 
 
 def main(argv=None) -> int:

@@ -24,29 +24,15 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from common import run, tcp_exe
+
 GOAL_S = 180.0
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def tcp_exe() -> str:
-    exe = Path(sys.executable).with_name("tcp")
-    return str(exe) if exe.exists() else "tcp"
-
-
-def run(cmd, cwd) -> float:
-    t = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    wall = time.perf_counter() - t
-    if proc.returncode != 0:
-        sys.stdout.write(proc.stdout[-4000:])
-        raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
-    return wall
 
 
 def job_rows(db: Path, since_ms: int) -> list[dict]:

@@ -17,14 +17,12 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+from common import cpu_name, run, tcp_exe
 
 from tcp.model.intervals import BlockBootstrap
 
@@ -32,20 +30,10 @@ UNITS = ("none", "concat", "max")
 MODELS = (("mean", "TNUD-gated"), ("pooled_mean", "no TNUD"))
 
 
-def tcp_exe() -> str:
-    exe = Path(sys.executable).with_name("tcp")
-    return str(exe) if exe.exists() else "tcp"
-
-
 def train(combine: str, folds: int, overrides: list[str], out: Path) -> float:
     cmd = [tcp_exe(), "train", "tracking=none", "progress=false", f"pairing.combine={combine}", f"split.folds={folds}",
            f"hydra.run.dir={out}", *overrides]
-    t = time.perf_counter()
-    proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    if proc.returncode != 0:
-        sys.stdout.write(proc.stdout[-4000:])
-        raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
-    return time.perf_counter() - t
+    return run(cmd)
 
 
 def frame_losses(path: Path) -> dict:
@@ -64,17 +52,6 @@ def frame_losses(path: Path) -> dict:
 
 def fmt(t) -> str:
     return f"{t[0]:.3f} [{t[1]:.3f}, {t[2]:.3f}]"
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def main(argv=None) -> int:

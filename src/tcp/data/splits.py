@@ -134,24 +134,6 @@ def blocked_split(run, s, test_fraction=0.1, block_length=10.0, seed=0):
     return test_blocks[inv]
 
 
-def make_split(samples, split_cfg: dict) -> np.ndarray:
-    """Test mask for a :class:`tcp.data.dataset.Samples` from the ``split`` config."""
-    check_split_config(split_cfg)
-    kind = split_cfg.get("kind")
-    if kind == "random":
-        mask = random_split(samples.group, _test_fraction(split_cfg), split_cfg.get("seed", 0))
-    elif kind == "by_run":
-        mask = by_run_split(samples.run, split_cfg.get("test_runs") or ())
-    elif kind == "blocked":
-        mask = blocked_split(samples.run, samples.s, _test_fraction(split_cfg), split_cfg.get("block_length", 10.0),
-                             split_cfg.get("seed", 0))
-    else:
-        raise ConfigError(f"split.kind={kind!r} is unknown; allowed: {list(KINDS)}")
-    if mask.all() or not mask.any():
-        raise ConfigError(f"split {kind} left {'no training' if mask.all() else 'no test'} samples ({mask.size} samples)")
-    return mask
-
-
 # -- cross-validation: folds over the split kind's own units --------------------------------------------
 
 

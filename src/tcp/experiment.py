@@ -22,8 +22,9 @@ from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
 from tcp.errors import ConfigError
 from tcp.io import write_csv
-from tcp.model import evaluation, metrics
+from tcp.model import evaluation
 from tcp.model.calibration import plot_reliability, prediction_reliability
+from tcp.model.evaluation import class_metrics  # noqa: F401  (tcp.experiment.class_metrics, as before)
 from tcp.model.gated import FitCache, GatedModel
 from tcp.model.intervals import BlockBootstrap, nadeau_bengio_interval
 from tcp.reporting import report
@@ -191,17 +192,6 @@ def fresh_dir(root: Path) -> Path:
             return d
         except FileExistsError:
             n += 1
-
-
-def class_metrics(y, pred, label, prefix) -> dict:
-    """Per-class metrics of a :class:`~tcp.stages.regressor.Prediction` (exact log-normal NLPD and coverage
-    under ``target_transform=log``)."""
-    out = {}
-    for name, m in (("uniform", ~label), ("non_uniform", label), ("all", np.ones_like(label))):
-        z = (pred.z_mean[m], pred.z_std[m]) if pred.z_mean is not None else (None, None)
-        for k, v in metrics.regression_metrics(y[m], pred.mean[m], pred.std_y[m], pred.transform, *z).items():
-            out[f"{prefix}.{name}.{k}"] = v
-    return out
 
 
 def tnud_detection(samples, tnud_stage, cd_gates) -> list[dict]:

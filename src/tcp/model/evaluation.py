@@ -145,14 +145,24 @@ def model_metrics(y, label, preds: dict[str, Prediction], prefix: str = "") -> d
     out = {}
     y = np.asarray(y, float)
     for name, p in preds.items():
+        if name in PROBABILISTIC:
+            out.update(class_metrics(y, p, label, f"{prefix}{name}"))
+            continue
         for cls, m in class_masks(label).items():
-            if name in PROBABILISTIC:
-                z = (p.z_mean[m], p.z_std[m]) if p.z_mean is not None else (None, None)
-                for k, v in regression_metrics(y[m], p.mean[m], p.std_y[m], p.transform, *z).items():
-                    out[f"{prefix}{name}.{cls}.{k}"] = v
-            else:
-                out[f"{prefix}{name}.{cls}.rmse"] = rmse(y[m], p.mean[m])
-                out[f"{prefix}{name}.{cls}.n"] = int(m.sum())
+            out[f"{prefix}{name}.{cls}.rmse"] = rmse(y[m], p.mean[m])
+            out[f"{prefix}{name}.{cls}.n"] = int(m.sum())
+    return out
+
+
+def class_metrics(y, pred: Prediction, label, prefix: str) -> dict[str, float]:
+    """Every :func:`tcp.model.metrics.regression_metrics` of one prediction per class, ``<prefix>.<class>.<metric>``
+    (exact log-normal NLPD and coverage under ``target_transform=log``)."""
+    out = {}
+    y = np.asarray(y, float)
+    for cls, m in class_masks(label).items():
+        z = (pred.z_mean[m], pred.z_std[m]) if pred.z_mean is not None else (None, None)
+        for k, v in regression_metrics(y[m], pred.mean[m], pred.std_y[m], pred.transform, *z).items():
+            out[f"{prefix}.{cls}.{k}"] = v
     return out
 
 

@@ -8,7 +8,8 @@
 (artifacts under ``DIR/artifacts``, proxied by the server: jobs need no access to the store's files), waits
 until its ``/health`` answers, writes ``DIR/server.pid`` and ``DIR/server.uri``, and prints the URI. Only the
 server touches the database, so many jobs can log at once. ``stop`` ends the server by the PID in
-``DIR/server.pid`` (SIGTERM, then SIGKILL after 10 s) and removes the two files it wrote; nothing else.
+``DIR/server.pid`` (SIGTERM, then SIGKILL after 10 s) — only if that process runs ``mlflow server`` — and removes
+the two files it wrote; nothing else.
 """
 
 from __future__ import annotations
@@ -70,12 +71,25 @@ def start(folder: Path, port: int | None, backend: str | None, timeout: float = 
     raise RuntimeError(f"mlflow server did not answer on {uri} within {timeout:.0f} s:\n{tail}")
 
 
+def _is_mlflow_server(pid: int) -> bool:
+    """Whether process ``pid`` runs ``mlflow server`` (its command line, ``/proc/<pid>/cmdline``)."""
+    try:
+        args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
+    return any(a.endswith(b"mlflow") for a in args) and b"server" in args
+
+
 def stop(folder: Path) -> bool:
     """Stop the server whose PID ``folder/server.pid`` holds (its whole process group); False if none was recorded."""
     pid_file = folder / "server.pid"
     if not pid_file.exists():
         return False
     pid = int(pid_file.read_text().strip())
+    if not _is_mlflow_server(pid):  # gone, or the PID now belongs to another program: signal nothing
+        pid_file.unlink()
+        (folder / "server.uri").unlink(missing_ok=True)
+        return True
     try:
         os.killpg(pid, signal.SIGTERM)
         for _ in range(100):

@@ -72,3 +72,15 @@ def test_the_server_stops_by_its_pid(tmp_path):
         os.kill(pid, 0)
     assert not (tmp_path / "server.pid").exists() and (tmp_path / "mlflow.db").exists()  # its data stays
     assert script("stop", "--dir", str(tmp_path)).returncode == 1  # nothing recorded: nothing killed
+
+
+def test_stop_signals_nothing_when_the_pid_is_not_a_tracking_server(tmp_path):
+    other = subprocess.Popen(["sleep", "60"])
+    try:
+        (tmp_path / "server.pid").write_text(f"{other.pid}\n")  # a stale PID file, the number reused
+        assert script("stop", "--dir", str(tmp_path)).returncode == 0
+        assert other.poll() is None  # still running: not ours to stop
+        assert not (tmp_path / "server.pid").exists()
+    finally:
+        other.kill()
+        other.wait()

@@ -31,3 +31,17 @@ def sim_small_pipeline():
         cfg = compose(config_name="train", overrides=["data=sim_small"])
     stage_cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
     return build_stages(cfg), stage_cfgs, OmegaConf.to_container(cfg.pairing)
+
+
+def service_unavailable(what: str, script: str, detail: str = "") -> None:
+    """A test whose service (a SLURM cluster, a tracking server, a database) is not there: under ``CI=true``
+    (``.ci/run`` starts every service) it fails, elsewhere it skips with a message naming the script that
+    starts the service. Never returns."""
+    import os
+
+    import pytest
+
+    message = f"{what} is not running: start it with {script}" + (f" ({detail})" if detail else "")
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"CI=true: {message}")
+    pytest.skip(message)

@@ -118,7 +118,9 @@ def train(argv):
     def _train(cfg):
         # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only
         from tcp.experiment import run
+        from tcp.parallel import size_threads_to_allocation
 
+        size_threads_to_allocation()  # a scheduler's job (SLURM, submitit_local): threads = its allocated CPUs
         return run(cfg)
 
     sys.argv = ["tcp train"] + list(argv)

@@ -18,12 +18,66 @@ import os
 THREAD_LIMIT_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def allocated_cpus() -> int | None:
+    """The CPUs a batch scheduler allocated to this job, or None outside one.
+
+    Inside a SLURM job, ``SLURM_CPUS_PER_TASK`` (set when the job asked for ``--cpus-per-task``): a node
+    whose ``TaskPlugin`` is ``task/none`` enforces nothing, its affinity spans the whole node, so the request
+    is the only thing that says what the job may use. Elsewhere ``TCP_JOB_CPUS``, which tcp's
+    ``submitit_local`` launcher passes to its jobs.
+    """
+    names = (["SLURM_CPUS_PER_TASK"] if os.environ.get("SLURM_JOB_ID") else []) + ["TCP_JOB_CPUS"]
+    for name in names:
+        try:
+            n = int(os.environ.get(name, ""))
+        except ValueError:
+            continue
+        if n > 0:
+            return n
+    return None
+
+
 def available_cores() -> int:
-    """The cores this process may run on (its CPU affinity)."""
+    """The cores this process may run on: its CPU affinity, capped by a scheduler's allocation
+    (:func:`allocated_cpus`)."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+        cores = max(1, os.cpu_count() or 1)
+    allocated = allocated_cpus()
+    return min(cores, allocated) if allocated is not None else cores
+
+
+def size_threads_to_allocation() -> int | None:
+    """Inside a scheduler's job, limit this process's compute threads to its allocation; returns the limit.
+
+    Sets the thread-limit variables (for the processes this one starts), torch's intra-op threads and, through
+    threadpoolctl, the BLAS and OpenMP pools already loaded (numpy was imported before the job's code ran,
+    so the variables alone come too late). Outside a job (None from :func:`allocated_cpus`) nothing changes.
+    A smaller limit the user set is kept.
+    """
+    allocated = allocated_cpus()
+    if allocated is None:
+        return None
+    limit = min(allocated, _thread_limit() or allocated)
+    for var in THREAD_LIMIT_VARS:
+        os.environ[var] = str(limit)
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(limit)
+    threadpool_limits(limits=limit)
+    return limit
+
+
+def thread_counts() -> dict[str, int]:
+    """The compute threads this process would use now: ``torch`` (intra-op) and ``blas`` (the largest
+    BLAS pool threadpoolctl finds; 0 when none is loaded)."""
+    import torch
+    from threadpoolctl import threadpool_info
+
+    blas = [int(p.get("num_threads", 0)) for p in threadpool_info() if p.get("user_api") == "blas"]
+    return {"torch": int(torch.get_num_threads()), "blas": max(blas, default=0)}
 
 
 def in_loky_worker() -> bool:

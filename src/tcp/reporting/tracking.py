@@ -47,6 +47,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import tcp
 from tcp.errors import ConfigError
+from tcp.parallel import allocated_cpus, available_cores, thread_counts
 from tcp.uri import launch_dir, resolve_uri, sqlite_path, tracking_settings
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,12 @@ MAX_METRICS_PER_BATCH = 1000
 
 NONFINITE_TAG = "metrics.nonfinite"
 SWEEP_TAG = "tcp.sweep"
+JOB_NUM_TAG = "tcp.job.num"
+SLURM_JOB_TAG = "tcp.slurm.job_id"
+SLURM_STATE_TAG = "tcp.slurm_state"
+"""Set on a child run that the launching process closed FAILED after its SLURM job ended without closing it."""
+SLURM_CANCELLED_PENDING_TAG = "tcp.slurm_cancelled_pending"
+"""Set on a parent run: the jobs (``<job num>:<SLURM job>``) that ended before they started a run."""
 PARENT_RUN_ID_TAG = "mlflow.parentRunId"
 
 _INVALID_KEY_CHARS = re.compile(r"[^/\w.\- :]")
@@ -340,6 +347,29 @@ def _hydra_sweep_job() -> tuple[Path, str, str] | None:
     )
 
 
+def slurm_job_id() -> str | None:
+    """This process's SLURM job as ``squeue``/``sacct`` name it (``<array job>_<task>`` for an array task),
+    or None outside SLURM."""
+    array_job, task = os.environ.get("SLURM_ARRAY_JOB_ID"), os.environ.get("SLURM_ARRAY_TASK_ID")
+    if array_job and task:
+        return f"{array_job}_{task}"
+    return os.environ.get("SLURM_JOB_ID") or None
+
+
+def execution_tags() -> dict[str, str]:
+    """Where and with how many threads a job ran: ``tcp.cpus`` (:func:`tcp.parallel.available_cores`, capped
+    by a scheduler's allocation), ``tcp.threads.torch`` and ``tcp.threads.blas``, and inside SLURM
+    ``tcp.slurm.job_id`` and ``tcp.slurm.cpus_per_task``."""
+    threads = thread_counts()
+    tags = {"tcp.cpus": str(available_cores()), "tcp.threads.torch": str(threads["torch"]),
+            "tcp.threads.blas": str(threads["blas"])}
+    job = slurm_job_id()
+    if job is not None:
+        tags[SLURM_JOB_TAG] = job
+        tags["tcp.slurm.cpus_per_task"] = str(allocated_cpus() or "")
+    return tags
+
+
 def _read_parent_run_id(sweep_dir: Path) -> str | None:
     path = sweep_dir / PARENT_RUN_ID_FILE
     try:
@@ -397,14 +427,14 @@ class JobRun:
         mlflow.set_tracking_uri(self._uri)
         self._client = _client(self._uri)
 
-        tags = {key: str(value) for key, value in self._start_tags.items()}
+        tags = {**execution_tags(), **{key: str(value) for key, value in self._start_tags.items()}}
         run_name = self.settings.run_name
         sweep_job = _hydra_sweep_job()
         parent = None
         if sweep_job is not None:
             sweep_dir, job_num, override_dirname = sweep_job
             self._parent_run_id = _read_parent_run_id(sweep_dir)
-            tags.setdefault("tcp.job.num", job_num)
+            tags.setdefault(JOB_NUM_TAG, job_num)
             if override_dirname:
                 tags.setdefault("tcp.job.overrides", override_dirname)
             if self._parent_run_id is None:
@@ -577,6 +607,67 @@ class JobRun:
                 f"columns, got {type(table).__name__}"
             )
         self._client.log_text(self._run_id, frame.to_csv(index=False), artifact_file)
+
+
+# --------------------------------------------------------------------------------------------------
+# jobs that a scheduler ended
+
+
+def scheduler_state(state: str) -> str:
+    """A scheduler's job state reduced to its name: ``"CANCELLED by 0"`` -> ``"CANCELLED"``."""
+    words = str(state).split()
+    return words[0].upper() if words else "UNKNOWN"
+
+
+def reconcile_sweep(uri: str, parent_run_id: str, outcomes: Iterable[tuple[int, str, str]]) -> dict[str, list]:
+    """Close what the jobs of a sweep could not close themselves, once every job has ended.
+
+    A job killed by its scheduler (a time limit, ``scancel``, a node failure) runs no cleanup of its own:
+    its child run stays RUNNING. Each such child (found by its ``tcp.job.num`` tag under the parent) is
+    tagged ``tcp.slurm_state`` with the job's final state and ended FAILED. A job that ended without a
+    child run (cancelled while pending) and not COMPLETED is listed on the parent in
+    ``tcp.slurm_cancelled_pending`` (``<job num>:<job id>:<state>``, comma-separated). If either happened,
+    the parent ends FAILED, so it never stays RUNNING.
+
+    Parameters
+    ----------
+    uri : str
+        The tracking URI of the sweep.
+    parent_run_id : str
+        The sweep's parent run.
+    outcomes : iterable of (int, str, str)
+        ``(Hydra job num, scheduler job id, final state)`` of every job of the sweep.
+
+    Returns
+    -------
+    dict
+        ``failed_children`` (run ids closed here) and ``never_started`` (the ``<num>:<id>:<state>`` entries).
+    """
+    client = _client(uri)
+    parent = client.get_run(parent_run_id)
+    children = client.search_runs([parent.info.experiment_id],
+                                  filter_string=f"tags.`{PARENT_RUN_ID_TAG}` = '{parent_run_id}'", max_results=50000)
+    by_num = {run.data.tags.get(JOB_NUM_TAG): run for run in children}
+    failed, never_started = [], []
+    for num, job_id, state in outcomes:
+        state = scheduler_state(state)
+        run = by_num.get(str(num))
+        if run is None:
+            if state != "COMPLETED":
+                never_started.append(f"{num}:{job_id}:{state}")
+            continue
+        if run.info.status == "RUNNING":
+            client.set_tag(run.info.run_id, SLURM_STATE_TAG, state)
+            client.set_terminated(run.info.run_id, "FAILED")
+            failed.append(run.info.run_id)
+            log.warning("job %s (%s) ended %s without closing its run %s: marked FAILED", num, job_id, state,
+                        run.info.run_id)
+    if never_started:
+        client.set_tag(parent_run_id, SLURM_CANCELLED_PENDING_TAG, _truncate(",".join(never_started), MAX_TAG_VALUE_LENGTH))
+        log.warning("jobs that ended before starting their run: %s", ", ".join(never_started))
+    if failed or never_started:
+        client.set_terminated(parent_run_id, "FAILED")
+    return {"failed_children": failed, "never_started": never_started}
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,0 +1,279 @@
+"""Sweeps through submitit: tcp's launcher configs, threads sized from the allocation, the reconciliation of runs that
+killed jobs left RUNNING, and real sweeps on a single-node SLURM cluster (scripts/slurm_cluster.py).
+
+The cluster tests need a running cluster: ``.ci/run`` starts one and exports ``SLURM_CONF``. Elsewhere they skip,
+naming the script (``python scripts/slurm_cluster.py start --dir DIR`` as root, then ``export SLURM_CONF=...``);
+under ``CI=true`` they fail instead.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mlflow import MlflowClient
+
+from tcp.reporting.tracking import (PARENT_RUN_ID_TAG, SLURM_CANCELLED_PENDING_TAG, SLURM_STATE_TAG,
+                                    reconcile_sweep)
+from tests.conftest import REPO
+from tests.helpers import service_unavailable
+
+CLUSTER_SCRIPT = "scripts/slurm_cluster.py"
+
+
+def compose_hydra(*overrides):
+    from hydra import compose, initialize_config_dir
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose("train", overrides=list(overrides), return_hydra_config=True)
+
+
+# -- the launcher configs ----------------------------------------------------------------------------------------
+
+
+def test_submitit_slurm_composes_to_tcps_launcher_with_tcps_defaults():
+    launcher = compose_hydra("hydra/launcher=submitit_slurm").hydra.launcher
+    assert launcher._target_ == "hydra_plugins.tcp_launcher.tcp_launcher.TcpSlurmLauncher"
+    assert (launcher.cpus_per_task, launcher.mem_gb, launcher.timeout_min, launcher.array_parallelism) == (2, 8, 60, 16)
+    assert any("OMP_NUM_THREADS=$SLURM_CPUS_PER_TASK" in line for line in launcher.setup)
+    assert launcher.partition is None and launcher.signal_delay_s == 120  # the plugin's own fields, from its schema
+    overridden = compose_hydra("hydra/launcher=submitit_slurm", "hydra.launcher.cpus_per_task=4").hydra.launcher
+    assert overridden.cpus_per_task == 4
+
+
+def test_submitit_local_composes_to_tcps_local_launcher():
+    launcher = compose_hydra("hydra/launcher=submitit_local").hydra.launcher
+    assert launcher._target_ == "hydra_plugins.tcp_launcher.tcp_launcher.TcpLocalLauncher"
+    assert launcher.cpus_per_task == 1 and "partition" not in launcher
+
+
+@pytest.mark.parametrize("override, key", [("hydra.launcher.cpus_per_taks=2", "cpus_per_taks"),
+                                           ("hydra.launcher.cpus_per_task=two", "cpus_per_task")])
+def test_a_launcher_typo_or_bad_type_is_an_error_naming_the_key(override, key):
+    with pytest.raises(Exception, match=key):
+        compose_hydra("hydra/launcher=submitit_slurm", override)
+
+
+# -- threads from the allocation ---------------------------------------------------------------------------------
+
+
+def test_allocated_cpus_reads_slurm_inside_a_job_and_tcp_job_cpus_elsewhere(monkeypatch):
+    from tcp.parallel import allocated_cpus, available_cores
+
+    for var in ("SLURM_JOB_ID", "SLURM_CPUS_PER_TASK", "TCP_JOB_CPUS"):
+        monkeypatch.delenv(var, raising=False)
+    assert allocated_cpus() is None
+    monkeypatch.setenv("SLURM_CPUS_PER_TASK", "1")
+    assert allocated_cpus() is None  # left over in the environment of a process that is no SLURM job
+    monkeypatch.setenv("SLURM_JOB_ID", "42")
+    assert allocated_cpus() == 1 and available_cores() == 1
+    monkeypatch.setenv("SLURM_CPUS_PER_TASK", "")
+    monkeypatch.setenv("TCP_JOB_CPUS", "3")
+    assert allocated_cpus() == 3
+    monkeypatch.setenv("TCP_JOB_CPUS", "0")
+    assert allocated_cpus() is None
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: a 1-CPU allocation cannot be told from the default")
+def test_a_job_caps_torch_and_blas_threads_to_its_allocation_after_numpy_is_loaded():
+    code = ("import json, numpy, torch; from tcp.parallel import size_threads_to_allocation, thread_counts; "
+            "before = thread_counts(); n = size_threads_to_allocation(); "
+            "print(json.dumps({'before': before, 'limit': n, 'after': thread_counts()}))")
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "SLURM_JOB_ID": "7", "SLURM_CPUS_PER_TASK": "1"},
+                         capture_output=True, text=True, check=True).stdout
+    got = json.loads(out.strip().splitlines()[-1])
+    assert got["before"]["torch"] > 1  # the default would use more than one core here
+    assert got["limit"] == 1 and got["after"] == {"torch": 1, "blas": 1}
+
+
+# -- reconciliation ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def store(tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    client = MlflowClient(uri)
+    exp = client.create_experiment("sweep")
+    parent = client.create_run(exp, tags={"tcp.sweep": "true"}).info.run_id
+    return uri, client, exp, parent
+
+
+def child(client, exp, parent, num, status=None):
+    run = client.create_run(exp, tags={PARENT_RUN_ID_TAG: parent, "tcp.job.num": str(num)}).info.run_id
+    if status:
+        client.set_terminated(run, status)
+    return run
+
+
+def test_reconcile_fails_the_runs_of_killed_jobs_and_lists_jobs_cancelled_while_pending(store):
+    uri, client, exp, parent = store
+    killed, done = child(client, exp, parent, 0), child(client, exp, parent, 1, "FINISHED")
+    out = reconcile_sweep(uri, parent, [(0, "7_0", "CANCELLED by 0"), (1, "7_1", "COMPLETED"), (2, "7_2", "CANCELLED by 0"),
+                                        (3, "7_3", "COMPLETED")])
+    assert out == {"failed_children": [killed], "never_started": ["2:7_2:CANCELLED"]}
+    assert client.get_run(killed).info.status == "FAILED"
+    assert client.get_run(killed).data.tags[SLURM_STATE_TAG] == "CANCELLED"
+    assert client.get_run(done).info.status == "FINISHED" and SLURM_STATE_TAG not in client.get_run(done).data.tags
+    p = client.get_run(parent)
+    assert p.info.status == "FAILED" and p.data.tags[SLURM_CANCELLED_PENDING_TAG] == "2:7_2:CANCELLED"
+
+
+def test_reconcile_of_a_clean_sweep_changes_nothing(store):
+    uri, client, exp, parent = store
+    runs = [child(client, exp, parent, k, "FINISHED") for k in range(2)]
+    assert reconcile_sweep(uri, parent, [(0, "9_0", "COMPLETED"), (1, "9_1", "COMPLETED")]) == {
+        "failed_children": [], "never_started": []}
+    assert client.get_run(parent).info.status == "RUNNING"  # the sweep's callback ends it
+    assert [client.get_run(r).info.status for r in runs] == ["FINISHED", "FINISHED"]
+
+
+def test_reconcile_a_timeout_is_recorded_with_its_state(store):
+    uri, client, exp, parent = store
+    run = child(client, exp, parent, 0)
+    reconcile_sweep(uri, parent, [(0, "5_0", "TIMEOUT")])
+    assert client.get_run(run).data.tags[SLURM_STATE_TAG] == "TIMEOUT" and client.get_run(run).info.status == "FAILED"
+
+
+# -- real sweeps -------------------------------------------------------------------------------------------------
+
+
+def sweep(tcp_exe, cwd, *overrides, timeout=900, env=None):
+    return subprocess.run([tcp_exe, "train", "-m", "data=sim_small", "progress=false", *overrides], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def runs_of(cwd):
+    client = MlflowClient(f"sqlite:///{cwd}/outputs/mlflow.db")
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    parents = [r for r in runs if PARENT_RUN_ID_TAG not in r.data.tags]
+    children = sorted((r for r in runs if PARENT_RUN_ID_TAG in r.data.tags), key=lambda r: int(r.data.tags["tcp.job.num"]))
+    return client, parents, children
+
+
+@pytest.mark.slow
+def test_a_submitit_local_sweep_lands_in_mlflow_with_one_thread_per_requested_cpu(tcp_exe, tmp_path):
+    r = sweep(tcp_exe, tmp_path, "tnud.cd_gate=0.4,0.5", "hydra/launcher=submitit_local", "hydra.launcher.cpus_per_task=1")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    _, parents, children = runs_of(tmp_path)
+    assert len(parents) == 1 and len(children) == 2
+    assert {x.info.status for x in parents + children} == {"FINISHED"}
+    assert {x.data.tags[PARENT_RUN_ID_TAG] for x in children} == {parents[0].info.run_id}
+    for c in children:
+        assert (c.data.tags["tcp.cpus"], c.data.tags["tcp.threads.torch"]) == ("1", "1")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """The running cluster's environment (``SLURM_CONF`` from ``.ci/run`` or the user)."""
+    conf = os.environ.get("SLURM_CONF")
+    if not conf or not Path(conf).is_file() or shutil.which("sbatch") is None:
+        service_unavailable("a SLURM cluster", f"python {CLUSTER_SCRIPT} start --dir DIR (as root), then export SLURM_CONF",
+                            f"SLURM_CONF={conf!r}")
+    ping = subprocess.run(["scontrol", "ping"], capture_output=True, text=True, timeout=30)
+    if "UP" not in ping.stdout:
+        service_unavailable("the SLURM controller", CLUSTER_SCRIPT, ping.stdout.strip() + ping.stderr.strip())
+    return {**os.environ, "SLURM_CONF": conf}
+
+
+def sacct_states(env, job_ids):
+    out = subprocess.run(["sacct", "-n", "-P", "-o", "JobID,State", *[a for j in job_ids for a in ("-j", j)]],
+                         capture_output=True, text=True, env=env, check=True).stdout
+    return {line.split("|")[0]: line.split("|")[1].split()[0] for line in out.splitlines() if "." not in line.split("|")[0]}
+
+
+SLURM = ("hydra/launcher=submitit_slurm", "hydra.launcher.cpus_per_task=1", "hydra.launcher.mem_gb=2",
+         "hydra.launcher.timeout_min=20")
+
+
+@pytest.mark.slow
+def test_a_four_job_sweep_through_sbatch_lands_in_mlflow_with_its_parent_and_the_requested_threads(cluster, tcp_exe, tmp_path):
+    r = sweep(tcp_exe, tmp_path, "tnud.cd_gate=0.3,0.4,0.5,0.6", *SLURM, env=cluster)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    _, parents, children = runs_of(tmp_path)
+    assert len(parents) == 1 and len(children) == 4
+    assert {x.info.status for x in parents + children} == {"FINISHED"}
+    assert {x.data.tags[PARENT_RUN_ID_TAG] for x in children} == {parents[0].info.run_id}
+    assert [x.data.params["tnud.cd_gate"] for x in children] == ["0.3", "0.4", "0.5", "0.6"]
+    jobs = [x.data.tags["tcp.slurm.job_id"] for x in children]
+    assert len({j.split("_")[0] for j in jobs}) == 1 and len(set(jobs)) == 4  # the tasks of one job array
+    assert set(sacct_states(cluster, jobs).values()) == {"COMPLETED"}
+    for c in children:  # one thread per requested CPU, on a node with more (task/none enforces nothing)
+        tags = c.data.tags
+        assert (tags["tcp.slurm.cpus_per_task"], tags["tcp.cpus"], tags["tcp.threads.torch"], tags["tcp.threads.blas"]) == (
+            "1", "1", "1", "1")
+
+
+@pytest.mark.slow
+def test_a_failing_job_ends_failed_with_its_parent(cluster, tcp_exe, tmp_path):
+    r = sweep(tcp_exe, tmp_path, "split.folds=2,100000", *SLURM, env=cluster)
+    assert r.returncode != 0 and "100000" in r.stderr
+    _, parents, children = runs_of(tmp_path)
+    assert [x.info.status for x in children] == ["FINISHED", "FAILED"]
+    assert parents[0].info.status == "FAILED"
+
+
+@pytest.mark.slow
+def test_scancel_fails_the_running_jobs_run_and_the_parent_records_the_pending_job(cluster, tcp_exe, tmp_path):
+    """A job cancelled while it runs runs no cleanup: the launching process closes its run FAILED (tag
+    tcp.slurm_state); one cancelled while pending never started a run and is listed on the parent."""
+    proc = subprocess.Popen([tcp_exe, "train", "-m", "data=sim_small", "progress=false", "tnud.cd_gate=0.4,0.5",
+                             *SLURM, "hydra.launcher.array_parallelism=1"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # an empty cache: job 0 simulates its data inside its run, which gives time to cancel it
+                            env={**cluster, "TCP_CACHE_DIR": str(tmp_path / "cold-cache")})
+    try:
+        deadline, running = time.monotonic() + 600, None
+        while running is None and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.3)
+            if (tmp_path / "outputs" / "mlflow.db").exists():
+                try:
+                    _, _, children = runs_of(tmp_path)
+                except Exception:  # the database is being created
+                    continue
+                running = next((c for c in children if c.info.status == "RUNNING"), None)
+        assert running is not None, "job 0 never started its run"
+        array = running.data.tags["tcp.slurm.job_id"].split("_")[0]
+        subprocess.run(["scancel", array], env=cluster, check=True)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0, out[-2000:] + err[-2000:]
+    assert "CANCELLED" in err
+    client, parents, children = runs_of(tmp_path)
+    assert len(children) == 1  # job 1 was still pending
+    assert children[0].info.status == "FAILED" and children[0].data.tags[SLURM_STATE_TAG] == "CANCELLED"
+    parent = parents[0]
+    assert parent.info.status == "FAILED"
+    assert parent.data.tags[SLURM_CANCELLED_PENDING_TAG] == f"1:{array}_1:CANCELLED"
+    assert sacct_states(cluster, [f"{array}_0", f"{array}_1"]) == {f"{array}_0": "CANCELLED", f"{array}_1": "CANCELLED"}
+
+
+@pytest.mark.slow
+def test_the_cluster_script_refuses_a_second_start_and_stop_leaves_a_foreign_pid_alone(tmp_path):
+    """Without starting daemons: a folder that records a cluster is refused, and a recorded PID that is not this
+    cluster's daemon is never signalled."""
+    other = subprocess.Popen(["sleep", "60"])
+    try:
+        (tmp_path / "cluster.json").write_text(json.dumps({"pids": {"slurmctld": other.pid, "munged": other.pid}}))
+        if shutil.which("slurmctld") and os.geteuid() == 0:
+            r = subprocess.run([sys.executable, str(REPO / CLUSTER_SCRIPT), "start", "--dir", str(tmp_path)],
+                               capture_output=True, text=True, timeout=60)
+            assert r.returncode == 1 and "cluster.json exists" in r.stderr
+        r = subprocess.run([sys.executable, str(REPO / CLUSTER_SCRIPT), "stop", "--dir", str(tmp_path)],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 1 and "not this cluster's slurmctld" in r.stderr
+        assert other.poll() is None  # still running
+        assert not (tmp_path / "cluster.json").exists()
+    finally:
+        other.kill()
+        other.wait()

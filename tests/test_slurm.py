@@ -55,6 +55,19 @@ def test_submitit_local_composes_to_tcps_local_launcher():
     assert launcher.cpus_per_task == 1 and "partition" not in launcher
 
 
+def test_the_launchers_compose_whichever_order_hydras_plugin_scan_takes():
+    """Hydra's scan runs every plugin module again; with tcp's package first on the path it runs before
+    hydra-submitit-launcher's, which then stores its entries again (config.py's docstring)."""
+    code = ("from tests.test_slurm import compose_hydra; "
+            "print(compose_hydra('hydra/launcher=submitit_slurm').hydra.launcher._target_); "
+            "import hydra_plugins; print(list(hydra_plugins.__path__)[0])")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), str(REPO)])}
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    target, first = r.stdout.strip().splitlines()[-2:]
+    assert target.endswith("TcpSlurmLauncher") and first == str(REPO / "src" / "hydra_plugins")
+
+
 @pytest.mark.parametrize("override, key", [("hydra.launcher.cpus_per_taks=2", "cpus_per_taks"),
                                            ("hydra.launcher.cpus_per_task=two", "cpus_per_task")])
 def test_a_launcher_typo_or_bad_type_is_an_error_naming_the_key(override, key):

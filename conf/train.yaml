@@ -12,6 +12,7 @@
 #   progress: true            progress bars
 #   intervals: {block_length: 10.0, replicates: 2000, level: 0.95, seed: ${seed}}   the block bootstrap of
 #                             every metric's interval: 10 m blocks of travelled distance, resampled within each run
+#   prepare: null             tcp prepare's options (shard, shards; conf/prepare/default.yaml): not read by train
 defaults:
   - /schema/train@_here_
   - data: sim_default

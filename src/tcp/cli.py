@@ -1,4 +1,4 @@
-"""The ``tcp`` command: train (the Hydra app), simulate, plugins. Thin: the work lives in the modules."""
+"""The ``tcp`` command: train and prepare (the Hydra apps), simulate, plugins, ... Thin: the work lives in the modules."""
 
 from __future__ import annotations
 
@@ -16,6 +16,9 @@ USAGE = """usage: tcp <command> [args]
 commands:
   train [overrides...]   run an experiment (Hydra): tcp train tnud.cd_gate=0.45 regressor/kernel=matern52
                          a sweep: tcp train -m tnud.cd_gate=0.35,0.4,0.45,0.5
+  prepare [overrides...] fill the feature cache `tcp train` with the same overrides reads, fitting nothing;
+                         in N parallel jobs: tcp prepare --jobs N ... (a joblib multirun, job i the runs i::N:
+                         tcp prepare -m prepare.shards=N 'prepare.shard=range(N)' hydra/launcher=joblib)
   simulate --out DIR     write simulated robot run logs (the format `data=folder` reads) into a new or empty DIR
                          (--overwrite: replace the runs an earlier tcp simulate wrote there)
   plugins                list every registered stage by kind and name, and who provides it
@@ -106,15 +109,13 @@ class _HydraJobLineFilter:
 
 
 def train(argv):
-    """``tcp train``: the Hydra app. A config mistake (composition, a value out of range) is raised as one
-    ConfigError line, without a traceback unless ``HYDRA_FULL_ERROR=1``."""
-    import hydra
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
+    """``tcp train``: the Hydra app of :func:`tcp.experiment.run` (:func:`hydra_command`). ``prepare.*`` (``tcp
+    prepare``'s options; ``prepare: null`` in an experiment) is refused by name."""
+    taken = [a for a in argv if _override_key(a).startswith("prepare.")]
+    if taken:
+        raise ConfigError(f"{taken[0]}: prepare.shard and prepare.shards are options of tcp prepare (which fills the "
+                          f"feature cache); tcp train does not take them")
 
-    stages = plugins.register_stages(conf_dir())
-
-    @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="train")
     def _train(cfg):
         # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only
         from tcp.experiment import run
@@ -123,9 +124,27 @@ def train(argv):
         size_threads_to_allocation()  # a scheduler's job (SLURM, submitit_local): threads = its allocated CPUs
         return run(cfg)
 
-    sys.argv = ["tcp train"] + list(argv)
+    return hydra_command("tcp train", _train, argv)
+
+
+def hydra_command(prog: str, task, argv):
+    """Run ``task(cfg)`` as the Hydra app composed from ``conf/train.yaml`` with Hydra's command line ``argv``.
+
+    A config mistake (composition, a value out of range) is raised as one ConfigError line, without a
+    traceback unless ``HYDRA_FULL_ERROR=1``."""
+    import hydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    stages = plugins.register_stages(conf_dir())
+
+    @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="train")
+    def _app(cfg):
+        return task(cfg)
+
+    sys.argv = [prog] + list(argv)
     if full_error():
-        return _train()
+        return _app()
     multirun = any(a in ("-m", "--multirun") for a in argv)  # there, Hydra's line says which job failed
     old = os.environ.get("HYDRA_FULL_ERROR")
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra re-raises instead of printing a trace: tcp reports it in one line
@@ -133,7 +152,7 @@ def train(argv):
     if not multirun:
         sys.stderr = _HydraJobLineFilter(stderr)
     try:
-        return _train()
+        return _app()
     except (HydraException, OmegaConfBaseException) as e:
         raise ConfigError(one_line(e, [*schema.GROUP_NODES.values(), *(r.spec.config for r in stages)])) from None
     finally:
@@ -142,6 +161,95 @@ def train(argv):
             os.environ.pop("HYDRA_FULL_ERROR", None)
         else:
             os.environ["HYDRA_FULL_ERROR"] = old
+
+
+# what `tcp prepare` adds to the user's command line: its options' node, and its own output folders (a job
+# writes prepare.json and Hydra's .hydra/ there, beside no experiment's) where the user does not choose them ...
+PREPARE_DEFAULTS = ("hydra.run.dir=outputs/prepare/${now:%Y-%m-%d_%H-%M-%S}",
+                    "hydra.sweep.dir=outputs/prepare/multirun/${now:%Y-%m-%d_%H-%M-%S}")
+# ... and always: no MLflow run (no model, no metric; no sweep parent either)
+PREPARE_ALWAYS = ("+prepare=default", "tracking.enabled=false")
+
+
+def _override_key(arg: str) -> str:
+    """The key of a Hydra override (``+data.sim.seed=3`` -> ``data.sim.seed``; ``hydra/launcher=joblib`` ->
+    ``hydra/launcher``)."""
+    return arg.lstrip("+~").split("=", 1)[0]
+
+
+def split_hydra_argv(argv) -> tuple[list[str], list[str]]:
+    """Hydra's command line as (its flags with their values, in order; the overrides, in order), as Hydra's
+    own parser reads it (flags and overrides may be mixed): the two can then be given flags first, which
+    Hydra's parser always accepts (it refuses overrides, a flag, then more overrides)."""
+    from hydra._internal.utils import get_args_parser  # the parser hydra.main itself uses
+
+    overrides = list(get_args_parser().parse_intermixed_args(list(argv)).overrides)
+    flags, pending = [], list(overrides)
+    for a in argv:
+        if pending and a == pending[0]:
+            pending.pop(0)
+        else:
+            flags.append(a)
+    return flags, overrides
+
+
+def prepare_overrides(argv) -> list[str]:
+    """The Hydra command line of ``tcp prepare argv``: its flags (``--jobs`` expanded, :func:`expand_jobs`),
+    its overrides, then :data:`PREPARE_DEFAULTS` of the keys they do not set, then :data:`PREPARE_ALWAYS`."""
+    flags, overrides = split_hydra_argv(expand_jobs(argv))
+    keys = {_override_key(a) for a in overrides}
+    return [*flags, *overrides, *(a for a in PREPARE_DEFAULTS if _override_key(a) not in keys), *PREPARE_ALWAYS]
+
+
+def prepare(argv):
+    """``tcp prepare``: the Hydra app of :func:`tcp.experiment.prepare`, composed as ``tcp train``'s (the same
+    ``data=...``, stage options and feature-cache key), with ``--jobs N`` (:func:`expand_jobs`)."""
+
+    def _prepare(cfg):
+        # deferred: the stages and the data pipeline, for `tcp prepare` only
+        from tcp.experiment import prepare as prepare_task
+        from tcp.parallel import size_threads_to_allocation
+
+        size_threads_to_allocation()  # a scheduler's job (SLURM, submitit_local): threads = its allocated CPUs
+        return prepare_task(cfg)
+
+    return hydra_command("tcp prepare", _prepare, prepare_overrides(argv))
+
+
+def expand_jobs(argv) -> list[str]:
+    """``tcp prepare``'s ``--jobs N`` (or ``--jobs=N``) as Hydra's command line: a multirun of N jobs, job i
+    filling the cache for share i of N (``-m prepare.shards=N prepare.shard=range(N)``), launched by joblib
+    with N workers (``hydra/launcher=joblib hydra.launcher.n_jobs=N``) unless ``argv`` names a launcher
+    (``hydra/launcher=submitit_slurm``: its own settings apply). Without ``--jobs``, ``argv`` unchanged.
+
+    Raises
+    ------
+    ConfigError
+        ``--jobs`` without an integer >= 1, or beside ``prepare.shard`` / ``prepare.shards`` (it sets them).
+    """
+    rest, jobs = [], None
+    args = list(argv)
+    while args:
+        a = args.pop(0)
+        if a == "--jobs" or a.startswith("--jobs="):
+            value = a.split("=", 1)[1] if "=" in a else (args.pop(0) if args else "")
+            if not (value.isascii() and value.isdigit() and int(value) >= 1):
+                raise ConfigError(f"--jobs={value!r}: expected an integer >= 1 (the number of parallel jobs)")
+            jobs = int(value)
+        else:
+            rest.append(a)
+    if jobs is None:
+        return rest
+    clash = [a for a in rest if _override_key(a) in ("prepare.shard", "prepare.shards")]
+    if clash:
+        raise ConfigError(f"--jobs {jobs} sets prepare.shard and prepare.shards: give either --jobs or {clash[0]!r}")
+    added = [f"prepare.shards={jobs}", f"prepare.shard=range({jobs})"]
+    launcher = [a.split("=", 1)[1] for a in rest if _override_key(a) == "hydra/launcher" and "=" in a]
+    if not launcher:
+        added.append("hydra/launcher=joblib")
+    if (launcher or ["joblib"])[-1] == "joblib" and not any(a.startswith("hydra.launcher.n_jobs=") for a in rest):
+        added.append(f"hydra.launcher.n_jobs={jobs}")
+    return ["-m", *(a for a in rest if a not in ("-m", "--multirun")), *added]
 
 
 def simulate(argv):
@@ -269,13 +377,16 @@ def compare(argv):
     return compare_main(argv)
 
 
+HYDRA_COMMANDS = ("train", "prepare")  # Hydra apps (hydra_command): their return value is no exit status
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
     cmd, rest = argv[0], argv[1:]
-    commands = {"train": train, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats, "predict": predict, "compare": compare}
+    commands = {"train": train, "prepare": prepare, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats, "predict": predict, "compare": compare}
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)
@@ -284,12 +395,12 @@ def main(argv=None):
     try:
         result = commands[cmd](rest)
     except TcpError as e:
-        if cmd == "train" and full_error():
+        if cmd in HYDRA_COMMANDS and full_error():
             raise
-        message = " ".join(line.strip() for line in str(e).splitlines() if line.strip()) if cmd == "train" else e
+        message = " ".join(line.strip() for line in str(e).splitlines() if line.strip()) if cmd in HYDRA_COMMANDS else e
         print(f"tcp {cmd}: error: {message}", file=sys.stderr)
         return 1
-    return 0 if cmd == "train" or result is None else result
+    return 0 if cmd in HYDRA_COMMANDS or result is None else result
 
 
 if __name__ == "__main__":

@@ -1,7 +1,9 @@
-"""The Hydra task: data -> samples -> split -> fit (gated + pooled) -> evaluate -> log. Returns the metric."""
+"""The Hydra tasks: :func:`run` (data -> samples -> split -> fit (gated + pooled) -> evaluate -> log; returns the
+metric) and :func:`prepare` (data -> the per-run feature cache, for a share of the runs; fits nothing)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -13,7 +15,8 @@ from omegaconf.errors import OmegaConfBaseException
 
 from tcp import plugins, schema
 from tcp.cachekey import cache_root
-from tcp.data.dataset import build_samples, stage_key, trained_cache_key, trained_features
+from tcp.data.dataset import (build_samples, feature_cache_dir, prepare_runs, shard_runs, stage_key, trained_cache_key,
+                              trained_features)
 from tcp.data.pairing import check_pairing_config
 from tcp.data.persistence import persistence_values
 from tcp.data.rosbag import shareable_options
@@ -21,7 +24,7 @@ from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_r
 from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
 from tcp.errors import ConfigError
-from tcp.io import write_csv
+from tcp.io import write_csv, write_text_atomic
 from tcp.model import evaluation
 from tcp.model.calibration import plot_reliability, prediction_reliability
 from tcp.model.evaluation import class_metrics  # noqa: F401  (tcp.experiment.class_metrics, as before)
@@ -82,6 +85,7 @@ def check_config(cfg) -> dict:
     tracking_settings(plain["tracking"])
     check_data(plain["data"], plain["robot"])
     check_regressor(plain["regressor"])
+    check_prepare(plain.get("prepare"))
     return plain
 
 
@@ -141,6 +145,27 @@ def check_top_level(plain: dict) -> None:
         raise ConfigError(f"intervals.level={iv['level']!r} is out of range; allowed: a number with 0 < level < 1")
     if not (_is_int(iv["seed"]) and iv["seed"] >= 0):
         raise ConfigError(f"intervals.seed={iv['seed']!r} is not allowed; allowed: an integer >= 0")
+
+
+def check_prepare(node) -> tuple[int, int]:
+    """``prepare`` (:class:`tcp.schema.PrepareConfig`, ``tcp prepare``'s share of the runs): ``(shard, shards)``,
+    ``(0, 1)`` for a config without it (an experiment's ``prepare: null``).
+
+    Raises
+    ------
+    ConfigError
+        ``prepare.shards=0 is out of range; ...`` or ``prepare.shard=4 is out of range; allowed: an integer
+        with 0 <= shard < prepare.shards (4)``.
+    """
+    if node is None:
+        return 0, 1
+    shards, shard = node["shards"], node["shard"]
+    if not (_is_int(shards) and shards >= 1):
+        raise ConfigError(f"prepare.shards={shards!r} is out of range; allowed: an integer >= 1 (the number of jobs)")
+    if not (_is_int(shard) and 0 <= shard < shards):
+        raise ConfigError(f"prepare.shard={shard!r} is out of range; allowed: an integer with 0 <= shard < "
+                          f"prepare.shards ({shards})")
+    return shard, shards
 
 
 def check_split(split) -> None:
@@ -281,6 +306,86 @@ def run(cfg: DictConfig) -> float:
         return _run(cfg, tr)
 
 
+def prepare(cfg: DictConfig) -> dict:
+    """``tcp prepare``'s job: fill the per-run feature cache that ``tcp train`` with the same config reads,
+    for this job's share of the run logs, fitting nothing.
+
+    The config is checked as :func:`run` checks it (:func:`check_config`, with ``prepare``); the run logs come
+    from the data source as in training (a simulated data set is simulated once, under its lock, by the first
+    job that needs it, while the others wait); runs ``shard::shards`` of them sorted
+    (:func:`tcp.data.dataset.shard_runs`) get their entries from :func:`tcp.data.dataset.prepare_runs`, with
+    the stages, configs and key of :func:`tcp.data.dataset.build_samples` in :func:`run`. Nothing is logged
+    to MLflow (no model, no metric: ``tcp prepare`` runs with ``tracking.enabled=false``). Prints one line
+    (:func:`prepare_line`) and writes the summary, with every run's entry, to ``prepare.json`` in the job's
+    output folder.
+
+    Returns
+    -------
+    dict
+        :func:`prepare_summary`.
+    """
+    plain = check_config(cfg)
+    shard, shards = check_prepare(plain.get("prepare"))
+    t0 = time.perf_counter()
+    stages = build_stages(cfg)
+    progress = bool(cfg.get("progress", True))
+    run_paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=progress)
+    mine = shard_runs(run_paths, shard, shards)
+    stage_cfgs = {k: container(cfg[k]) for k in STAGE_KINDS}
+    pairing_cfg = container(cfg.pairing)
+    done = prepare_runs(mine, stages, stage_cfgs, pairing_cfg, workers=cfg.get("workers"), progress=progress)
+    summary = prepare_summary(done, shard, shards, len(run_paths), time.perf_counter() - t0,
+                              feature_cache_dir(stages, stage_cfgs, pairing_cfg))
+    print(prepare_line(summary), flush=True)
+    out = output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "prepare.json", json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def prepare_summary(done, shard: int, shards: int, n_runs: int, seconds: float, cache_dir) -> dict:
+    """One ``tcp prepare`` job in numbers.
+
+    Parameters
+    ----------
+    done : list of tcp.data.dataset.PreparedRun
+        The job's runs.
+    shard, shards : int
+        Its share.
+    n_runs : int
+        Runs of the whole data set; those not in ``done`` were skipped (other shares).
+    seconds : float
+        Wall time of the job (data source, fingerprints, stages).
+    cache_dir : path
+        The entries' folder (``<cache>/features/<key>``).
+
+    Returns
+    -------
+    dict
+        ``shard``, ``shards``, ``runs`` (the data set's), ``built`` / ``cached`` (``{"runs", "frames"}``),
+        ``skipped`` (``{"runs"}``: in other shares), ``seconds``, ``built_frames_per_s`` (frames built per
+        second of the job; 0 when none was built), ``cache_dir``, ``entries`` (one mapping per run).
+    """
+    count = {s: {"runs": sum(1 for r in done if r.status == s), "frames": sum(r.frames for r in done if r.status == s)}
+             for s in ("built", "cached")}
+    return {"shard": shard, "shards": shards, "runs": n_runs, **count, "skipped": {"runs": n_runs - len(done)},
+            "seconds": seconds, "built_frames_per_s": count["built"]["frames"] / seconds if seconds > 0 else 0.0,
+            "cache_dir": str(cache_dir), "entries": [dataclasses.asdict(r) for r in done]}
+
+
+def prepare_line(summary: dict) -> str:
+    """:func:`prepare_summary` in one line: ``tcp prepare: shard 0/2: built 2 runs (48 frames), already cached
+    0 runs (0 frames), skipped 1 run (other shards); 13.2 s, 3.6 frames/s built; cache <folder>``."""
+    def runs(n):
+        return f"{n} run" + ("" if n == 1 else "s")
+
+    b, c = summary["built"], summary["cached"]
+    return (f"tcp prepare: shard {summary['shard']}/{summary['shards']}: built {runs(b['runs'])} ({b['frames']} frames), "
+            f"already cached {runs(c['runs'])} ({c['frames']} frames), skipped {runs(summary['skipped']['runs'])} "
+            f"(other shards); {summary['seconds']:.1f} s, {summary['built_frames_per_s']:.1f} frames/s built; "
+            f"cache {summary['cache_dir']}")
+
+
 def gated_model(cfg, stages, fit_cache, gated: bool) -> GatedModel:
     return GatedModel(stages["regressor"], min_class_samples=int(cfg.min_class_samples), gated=gated, fit_cache=fit_cache)
 
@@ -350,6 +455,7 @@ def fold_summary(values: list[float], n_test: float, n_train: float, level: floa
 
 def _run(cfg, tr) -> float:
     resolved = OmegaConf.to_container(cfg, resolve=True)
+    resolved.pop("prepare", None)  # tcp prepare's options (null here): not an option of the experiment
     tr.log_params(flatten_config(resolved))
     tr.log_dict(resolved, "config.yaml")
     timings = {}

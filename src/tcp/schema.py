@@ -2,8 +2,8 @@
 
 Each stage kind has its options' dataclass beside the stage (:mod:`tcp.stages`); the other groups have
 theirs here: ``pairing`` (:class:`PairingConfig`), ``split`` (one per kind: :class:`RandomSplitConfig`,
-:class:`ByRunSplitConfig`, :class:`BlockedSplitConfig`), ``tracking`` (:class:`TrackingConfig`) and the
-top level (:class:`TrainConfig`). :func:`store_schemas` puts them in Hydra's ConfigStore under the group
+:class:`ByRunSplitConfig`, :class:`BlockedSplitConfig`), ``tracking`` (:class:`TrackingConfig`), ``prepare``
+(:class:`PrepareConfig`, ``tcp prepare``'s only) and the top level (:class:`TrainConfig`). :func:`store_schemas` puts them in Hydra's ConfigStore under the group
 ``schema`` (``schema/train``, ``schema/pairing``, ``schema/split/random``, ...), and the YAML files of
 ``conf/`` extend them through their defaults lists (``- /schema/pairing@_here_``), so Hydra refuses an
 unknown key or a value of the wrong type while it composes, and the defaults live here, in Python.
@@ -103,6 +103,16 @@ class TrackingConfig:
 
 
 @dataclass
+class PrepareConfig:
+    """``tcp prepare``'s own options (:func:`tcp.experiment.prepare`): which share of the run logs one job
+    fills the feature cache for. Not an option of an experiment: ``tcp train`` has ``prepare: null``, and
+    ``tcp prepare`` selects ``conf/prepare/default.yaml`` (``+prepare=default``) to fill this node."""
+
+    shard: int = 0  # 0 <= shard < shards: this job's share, the runs shard, shard + shards, ... (sorted by path)
+    shards: int = 1  # >= 1: how many shares the run logs are cut into (one job each)
+
+
+@dataclass
 class TrainConfig:
     """The top level of ``tcp train``'s config: one node per config group, then the experiment's own options."""
 
@@ -131,9 +141,12 @@ class TrainConfig:
     progress: bool = True
     # the block bootstrap behind every metric's interval (<metric>.ci95_low / .ci95_high)
     intervals: IntervalsConfig = field(default_factory=IntervalsConfig)
+    # tcp prepare's options (PrepareConfig); null in an experiment, which never reads them
+    prepare: Optional[PrepareConfig] = None
 
 
 GROUP_NODES = {"schema/train": TrainConfig, "schema/pairing": PairingConfig, "schema/tracking": TrackingConfig,
+               "schema/prepare": PrepareConfig,
                **{f"schema/split/{kind}": node for kind, node in SPLIT_SCHEMAS.items()}}
 
 

@@ -4,8 +4,9 @@ Data flows one way: run log -> pairing (which frames have a motion segment) -> p
 patches + polygons, TNUD top contrast-distance values, descriptor features -> motion target -> a
 :class:`Samples` table with two rows per frame (left and right wheel track; SPEC §2).
 
-Per-run stage outputs are cached (``<cache>/features/<key>/<run>.npz``), keyed by the run's content
-fingerprint and the configs of the stages that produce them. TNUD's gates (``cd_gate``, ``pixel_gate``,
+Per-run stage outputs are cached (``<cache>/features/<key>/<run>-<fingerprint>.npz``), keyed by the run's
+content fingerprint and the configs of the stages that produce them; :func:`prepare_runs` fills that cache
+for some runs without forming samples (``tcp prepare``: a share of the runs per job, :func:`shard_runs`). TNUD's gates (``cd_gate``, ``pixel_gate``,
 ``scope``) only label the stored top CD values, so a CD-gate sweep never recomputes an image.
 
 Beside the target, each kept frame keeps its time, its motion window's first and last IMU time and, for a
@@ -28,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -330,13 +332,12 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
         ``window``, ``min_speed``, ``max_imu_gap``, ``combine`` (none | concat | max).
     """
     workers = default_workers() if workers is None else workers
-    key = stage_key(_per_run_key(stages, stage_cfgs, pairing_cfg))
+    cache_dir = feature_cache_dir(stages, stage_cfgs, pairing_cfg)
     per_run, report = [], {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
     truths = []
     for path in run_paths:
         run = read_run(path)
-        fp = fingerprint_runs([path])
-        cache_file = cache_root() / "features" / key / f"{safe_name(run.name)}-{fp}.npz"  # run.yaml's name: a path part only sanitised
+        cache_file = run_cache_file(cache_dir, run, path)
         if use_cache:
             out, hit = _cached_run_outputs(cache_file, lambda: process_run(run, stages, pairing_cfg, workers=workers, progress=progress))
         else:
@@ -357,17 +358,100 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     return _form_samples(per_run, stages, combine, report, truth_X=truth_X, truth_types=types)
 
 
-def _cached_run_outputs(cache_file: Path, build) -> tuple[dict, bool]:
+def feature_cache_dir(stages, stage_cfgs, pairing_cfg) -> Path:
+    """``<cache>/features/<key>``: the folder of the per-run stage outputs of these stages and configs (the
+    key of :func:`_per_run_key`), which :func:`build_samples` and :func:`prepare_runs` share."""
+    return cache_root() / "features" / stage_key(_per_run_key(stages, stage_cfgs, pairing_cfg))
+
+
+def run_cache_file(cache_dir: Path, run: RunLog, path) -> Path:
+    """The cache entry of one run log in ``cache_dir``: ``<run name>-<content fingerprint>.npz`` (run.yaml's
+    name, sanitised as a path part only; :func:`tcp.data.sources.fingerprint_runs` of the run's files)."""
+    return Path(cache_dir) / f"{safe_name(run.name)}-{fingerprint_runs([path])}.npz"
+
+
+def shard_runs(run_paths, shard: int, shards: int) -> list[Path]:
+    """Share ``shard`` of ``shards`` of the run logs: the paths sorted (by their text), then every
+    ``shards``-th from the ``shard``-th (``sorted[shard::shards]``). The shares of ``0 .. shards - 1``
+    partition the runs, and every job of a sweep computes the same ones.
+
+    Raises
+    ------
+    ValueError
+        ``shards < 1`` or ``shard`` not in ``[0, shards)``.
+    """
+    ints = all(isinstance(v, int) and not isinstance(v, bool) for v in (shard, shards))
+    if not (ints and shards >= 1 and 0 <= shard < shards):
+        raise ValueError(f"shard {shard!r} of {shards!r}: expected integers with shards >= 1 and 0 <= shard < shards")
+    return sorted((Path(p) for p in run_paths), key=str)[shard::shards]
+
+
+@dataclass(frozen=True)
+class PreparedRun:
+    """One run log's feature-cache entry after :func:`prepare_runs`."""
+
+    run: str  # the run's name (run.yaml)
+    path: str  # its run-log folder or bag
+    status: str  # "built": this process ran the stages and wrote the entry | "cached": it was there already
+    frames: int  # frames of the run log (before pairing)
+    seconds: float  # wall time of the run: reading, fingerprint, and the stages where it was built
+    cache_file: str
+
+
+def prepare_runs(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None,
+                 progress=True) -> list[PreparedRun]:
+    """Fill the per-run stage-output cache of :func:`build_samples` for ``run_paths``, forming no samples.
+
+    Each run gets exactly the entry :func:`build_samples` with the same arguments reads (the same key
+    and file name), built under its file lock (:func:`_cached_run_outputs`): jobs that need the same entry
+    at the same time build it once. A run whose entry exists is only fingerprinted; its frame count is
+    read from the entry.
+
+    Parameters
+    ----------
+    run_paths : list of Path
+        Run-log folders or bags (e.g. one job's :func:`shard_runs`).
+    stages, stage_cfgs, pairing_cfg, workers, progress
+        As for :func:`build_samples`.
+
+    Returns
+    -------
+    list of PreparedRun
+        In the order of ``run_paths``.
+    """
+    workers = default_workers() if workers is None else workers
+    cache_dir = feature_cache_dir(stages, stage_cfgs, pairing_cfg)
+    done = []
+    for path in run_paths:
+        t0 = time.perf_counter()
+        run = read_run(path)
+        cache_file = run_cache_file(cache_dir, run, path)
+        out, hit = _cached_run_outputs(cache_file, lambda: process_run(run, stages, pairing_cfg, workers=workers, progress=progress),
+                                       read=_read_frame_count)
+        done.append(PreparedRun(run=run.name, path=str(path), status="cached" if hit else "built", frames=int(out["n_frames"]),
+                                seconds=time.perf_counter() - t0, cache_file=str(cache_file)))
+    return done
+
+
+def _read_frame_count(cache_file: Path) -> dict:
+    """``{"n_frames": ...}`` of a cache entry, reading that array only."""
+    with np.load(cache_file, allow_pickle=False) as z:
+        return {"n_frames": z["n_frames"]}
+
+
+def _cached_run_outputs(cache_file: Path, build, read=None) -> tuple[dict, bool]:
     """A run's stage outputs from ``cache_file``, else ``build()`` stored there; returns (outputs, hit).
 
     Concurrent builders (the jobs of a parallel sweep) wait on the entry's file lock: one builds, the
-    others then read its result. The file appears complete, in one rename, or not at all.
+    others then read its result. The file appears complete, in one rename, or not at all. ``read`` reads
+    an existing entry (default :func:`_read_run_outputs`: all of it).
     """
+    read = _read_run_outputs if read is None else read
     if cache_file.is_file():
-        return _read_run_outputs(cache_file), True
+        return read(cache_file), True
     with file_lock(cache_file):
         if cache_file.is_file():  # built by another process while this one waited
-            return _read_run_outputs(cache_file), True
+            return read(cache_file), True
         out = build()
         with atomic_path(cache_file) as tmp:
             with open(tmp, "wb") as f:

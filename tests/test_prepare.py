@@ -51,7 +51,8 @@ HOOK = textwrap.dedent('''
 # -- shards ----------------------------------------------------------------------------------------------------
 
 def test_shards_partition_the_runs_exactly_in_sorted_order():
-    runs = [Path(f"/data/{name}") for name in ("run_007", "b/run_000", "run_010", "a/run_003", "run_001", "run_002", "z")]
+    names = ("run_007", "b/run_000", "run_010", "a/run_003", "run_001", "run_002", "z")
+    runs = [Path(f"/data/{name}") for name in names]
     ordered = sorted(runs, key=str)
     for shards in range(1, 10):
         parts = [shard_runs(runs, i, shards) for i in range(shards)]
@@ -70,7 +71,8 @@ def test_shard_runs_refuses_a_share_that_does_not_exist(shard, shards):
 
 
 @pytest.mark.parametrize("node, message", [
-    ({"shard": 4, "shards": 4}, "prepare.shard=4 is out of range; allowed: an integer with 0 <= shard < prepare.shards (4)"),
+    ({"shard": 4, "shards": 4},
+     "prepare.shard=4 is out of range; allowed: an integer with 0 <= shard < prepare.shards (4)"),
     ({"shard": -1, "shards": 2}, "prepare.shard=-1 is out of range"),
     ({"shard": 0, "shards": 0}, "prepare.shards=0 is out of range; allowed: an integer >= 1"),
     ({"shard": 0, "shards": -3}, "prepare.shards=-3 is out of range"),
@@ -90,21 +92,24 @@ def test_a_good_share_and_an_experiment_without_one():
 
 def test_jobs_expands_to_a_joblib_multirun_of_the_shares():
     assert expand_jobs(["data=sim_small", "--jobs", "4"]) == [
-        "-m", "data=sim_small", "prepare.shards=4", "prepare.shard=range(4)", "hydra/launcher=joblib", "hydra.launcher.n_jobs=4"]
-    assert expand_jobs(["--jobs=2", "-m"]) == ["-m", "prepare.shards=2", "prepare.shard=range(2)", "hydra/launcher=joblib",
-                                              "hydra.launcher.n_jobs=2"]
+        "-m", "data=sim_small", "prepare.shards=4", "prepare.shard=range(4)", "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=4"]
+    assert expand_jobs(["--jobs=2", "-m"]) == [
+        "-m", "prepare.shards=2", "prepare.shard=range(2)", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
     # a launcher of the user's keeps its own settings; joblib named by the user gets the job count unless set
-    assert expand_jobs(["--jobs", "3", "hydra/launcher=submitit_local"])[-2:] == ["prepare.shards=3", "prepare.shard=range(3)"]
+    other = expand_jobs(["--jobs", "3", "hydra/launcher=submitit_local"])
+    assert other[-2:] == ["prepare.shards=3", "prepare.shard=range(3)"] and "hydra/launcher=joblib" not in other
     assert expand_jobs(["--jobs", "3", "hydra/launcher=joblib"])[-1] == "hydra.launcher.n_jobs=3"
     assert "hydra.launcher.n_jobs=3" not in expand_jobs(["--jobs", "3", "hydra.launcher.n_jobs=1"])
-    assert expand_jobs(["data=sim_small", "-m", "seed=1,2"]) == ["data=sim_small", "-m", "seed=1,2"]  # no --jobs: as given
+    assert expand_jobs(["data=sim_small", "-m", "seed=1,2"]) == ["data=sim_small", "-m", "seed=1,2"]  # as given
 
 
 @pytest.mark.parametrize("argv, message", [
     (["--jobs", "0"], "--jobs='0': expected an integer >= 1"),
     (["--jobs", "two"], "--jobs='two'"),
     (["--jobs"], "--jobs='': expected an integer >= 1"),
-    (["--jobs", "2", "prepare.shard=1"], "--jobs 2 sets prepare.shard and prepare.shards: give either --jobs or 'prepare.shard=1'"),
+    (["--jobs", "2", "prepare.shard=1"],
+     "--jobs 2 sets prepare.shard and prepare.shards: give either --jobs or 'prepare.shard=1'"),
 ])
 def test_bad_jobs_are_config_errors(argv, message):
     with pytest.raises(ConfigError) as e:
@@ -120,7 +125,8 @@ def test_prepare_adds_its_node_and_folders_and_turns_tracking_off_after_the_user
     assert "hydra.run.dir=outputs/prepare/${now:%Y-%m-%d_%H-%M-%S}" in out
     mine = prepare_overrides(["hydra.run.dir=/tmp/mine"])
     assert [a for a in mine if a.startswith("hydra.run.dir=")] == ["hydra.run.dir=/tmp/mine"]
-    assert split_hydra_argv(["a=1", "-m", "b=2,3", "--info", "defaults"]) == (["-m", "--info", "defaults"], ["a=1", "b=2,3"])
+    flags, overrides = split_hydra_argv(["a=1", "-m", "b=2,3", "--info", "defaults"])
+    assert flags == ["-m", "--info", "defaults"] and overrides == ["a=1", "b=2,3"]
 
 
 def test_the_summary_counts_and_its_line():
@@ -140,8 +146,9 @@ def test_train_refuses_prepares_options(capsys):
     from tcp.cli import main
 
     assert main(["train", "data=sim_small", "prepare.shards=2"]) == 1
-    assert capsys.readouterr().err.startswith("tcp train: error: prepare.shards=2: prepare.shard and prepare.shards are "
-                                              "options of tcp prepare")
+    err = capsys.readouterr().err
+    assert err.startswith("tcp train: error: prepare.shards=2: prepare.shard and prepare.shards are options of "
+                          "tcp prepare")
 
 
 # -- end to end ----------------------------------------------------------------------------------------------
@@ -175,7 +182,7 @@ def test_a_sharded_prepare_on_a_cold_cache_then_train_reads_only_the_cache(tcp_e
     env = _env(cache, tmp_path / "hook", log)
     r = _tcp(tcp_exe, "prepare", "--jobs", "2", *SMALL, cwd=tmp_path, env=env)
     lines = [line for line in r.stdout.splitlines() if line.startswith("tcp prepare: shard ")]
-    assert sorted(line[:len("tcp prepare: shard 0/2")] for line in lines) == ["tcp prepare: shard 0/2", "tcp prepare: shard 1/2"]
+    assert sorted(line[:22] for line in lines) == ["tcp prepare: shard 0/2", "tcp prepare: shard 1/2"]
     jobs = sorted(_summaries(tmp_path), key=lambda s: s["shard"])
     assert [(s["shard"], s["shards"], s["runs"]) for s in jobs] == [(0, 2, 3), (1, 2, 3)]
     names = [[e["run"] for e in s["entries"]] for s in jobs]
@@ -187,7 +194,7 @@ def test_a_sharded_prepare_on_a_cold_cache_then_train_reads_only_the_cache(tcp_e
     assert entries == sorted((cache / "features").rglob("*.npz"))  # the files, and nothing else
     builds = _builds(log)  # both jobs needed the simulated data set: one simulated it, the other waited
     assert sum(n for k, n in builds.items() if k.startswith("simulate ")) == 1
-    assert {k: n for k, n in builds.items() if k.startswith("build ")} == {"build run_000": 1, "build run_001": 1, "build run_002": 1}
+    assert {k: n for k, n in builds.items() if k.startswith("build ")} == {f"build run_00{i}": 1 for i in range(3)}
 
     log.unlink()
     _tcp(tcp_exe, "train", *SMALL, "tracking=none", cwd=tmp_path, env=env)
@@ -206,7 +213,8 @@ def test_two_jobs_racing_on_a_cold_cache_build_each_entry_once(tcp_exe, tmp_path
          cwd=tmp_path, env=env)
     builds = _builds(log)
     assert sum(n for k, n in builds.items() if k.startswith("simulate ")) == 1, builds
-    assert {k: n for k, n in builds.items() if k.startswith("build ")} == {"build run_000": 1, "build run_001": 1}, builds
+    built = {k: n for k, n in builds.items() if k.startswith("build ")}
+    assert built == {"build run_000": 1, "build run_001": 1}, builds
     jobs = _summaries(tmp_path)
     assert len(jobs) == 2 and all(s["built"]["runs"] + s["cached"]["runs"] == 2 for s in jobs)
     assert sum(s["built"]["runs"] for s in jobs) == 2 and sum(s["cached"]["runs"] for s in jobs) == 2
@@ -220,6 +228,6 @@ def test_a_bad_shard_fails_before_any_data(tcp_exe, tmp_path):
     r = subprocess.run([tcp_exe, "prepare", *SMALL, "prepare.shards=2", "prepare.shard=2"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 1
-    assert r.stderr.strip().splitlines()[-1] == ("tcp prepare: error: prepare.shard=2 is out of range; allowed: an integer "
-                                                 "with 0 <= shard < prepare.shards (2)")
+    assert r.stderr.strip().splitlines()[-1] == (
+        "tcp prepare: error: prepare.shard=2 is out of range; allowed: an integer with 0 <= shard < prepare.shards (2)")
     assert not (tmp_path / "cache" / "sim").exists()  # nothing simulated

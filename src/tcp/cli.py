@@ -1,4 +1,5 @@
-"""The ``tcp`` command: train and prepare (the Hydra apps), simulate, plugins, ... Thin: the work lives in the modules."""
+"""The ``tcp`` command: train and prepare (the Hydra apps), simulate, plugins, ... Thin: the work lives in the
+modules."""
 
 from __future__ import annotations
 
@@ -386,7 +387,8 @@ def main(argv=None):
         print(USAGE)
         return 0
     cmd, rest = argv[0], argv[1:]
-    commands = {"train": train, "prepare": prepare, "simulate": simulate, "plugins": list_plugins, "motion-stats": motion_stats, "predict": predict, "compare": compare}
+    commands = {"train": train, "prepare": prepare, "simulate": simulate, "plugins": list_plugins,
+                "motion-stats": motion_stats, "predict": predict, "compare": compare}
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)
@@ -397,7 +399,8 @@ def main(argv=None):
     except TcpError as e:
         if cmd in HYDRA_COMMANDS and full_error():
             raise
-        message = " ".join(line.strip() for line in str(e).splitlines() if line.strip()) if cmd in HYDRA_COMMANDS else e
+        hydra_app = cmd in HYDRA_COMMANDS
+        message = " ".join(line.strip() for line in str(e).splitlines() if line.strip()) if hydra_app else e
         print(f"tcp {cmd}: error: {message}", file=sys.stderr)
         return 1
     return 0 if cmd in HYDRA_COMMANDS or result is None else result

@@ -376,13 +376,16 @@ def prepare_summary(done, shard: int, shards: int, n_runs: int, seconds: float, 
 def prepare_line(summary: dict) -> str:
     """:func:`prepare_summary` in one line: ``tcp prepare: shard 0/2: built 2 runs (48 frames), already cached
     0 runs (0 frames), skipped 1 run (other shards); 13.2 s, 3.6 frames/s built; cache <folder>``."""
+
     def runs(n):
         return f"{n} run" + ("" if n == 1 else "s")
 
     b, c = summary["built"], summary["cached"]
-    return (f"tcp prepare: shard {summary['shard']}/{summary['shards']}: built {runs(b['runs'])} ({b['frames']} frames), "
-            f"already cached {runs(c['runs'])} ({c['frames']} frames), skipped {runs(summary['skipped']['runs'])} "
-            f"(other shards); {summary['seconds']:.1f} s, {summary['built_frames_per_s']:.1f} frames/s built; "
+    return (f"tcp prepare: shard {summary['shard']}/{summary['shards']}: "
+            f"built {runs(b['runs'])} ({b['frames']} frames), "
+            f"already cached {runs(c['runs'])} ({c['frames']} frames), "
+            f"skipped {runs(summary['skipped']['runs'])} (other shards); "
+            f"{summary['seconds']:.1f} s, {summary['built_frames_per_s']:.1f} frames/s built; "
             f"cache {summary['cache_dir']}")
 
 

@@ -3,8 +3,9 @@
 Each stage kind has its options' dataclass beside the stage (:mod:`tcp.stages`); the other groups have
 theirs here: ``pairing`` (:class:`PairingConfig`), ``split`` (one per kind: :class:`RandomSplitConfig`,
 :class:`ByRunSplitConfig`, :class:`BlockedSplitConfig`), ``tracking`` (:class:`TrackingConfig`), ``prepare``
-(:class:`PrepareConfig`, ``tcp prepare``'s only) and the top level (:class:`TrainConfig`). :func:`store_schemas` puts them in Hydra's ConfigStore under the group
-``schema`` (``schema/train``, ``schema/pairing``, ``schema/split/random``, ...), and the YAML files of
+(:class:`PrepareConfig`, ``tcp prepare``'s only) and the top level (:class:`TrainConfig`).
+:func:`store_schemas` puts them in Hydra's ConfigStore under the group ``schema`` (``schema/train``,
+``schema/pairing``, ``schema/split/random``, ...), and the YAML files of
 ``conf/`` extend them through their defaults lists (``- /schema/pairing@_here_``), so Hydra refuses an
 unknown key or a value of the wrong type while it composes, and the defaults live here, in Python.
 

@@ -6,8 +6,9 @@ patches + polygons, TNUD top contrast-distance values, descriptor features -> mo
 
 Per-run stage outputs are cached (``<cache>/features/<key>/<run>-<fingerprint>.npz``), keyed by the run's
 content fingerprint and the configs of the stages that produce them; :func:`prepare_runs` fills that cache
-for some runs without forming samples (``tcp prepare``: a share of the runs per job, :func:`shard_runs`). TNUD's gates (``cd_gate``, ``pixel_gate``,
-``scope``) only label the stored top CD values, so a CD-gate sweep never recomputes an image.
+for some runs without forming samples (``tcp prepare``: a share of the runs per job, :func:`shard_runs`).
+TNUD's gates (``cd_gate``, ``pixel_gate``, ``scope``) only label the stored top CD values, so a CD-gate sweep
+never recomputes an image.
 
 Beside the target, each kept frame keeps its time, its motion window's first and last IMU time and, for a
 simulated run, the same motion stage on the simulator's second accelerometer draw (``y_repeat``: the noise
@@ -382,7 +383,8 @@ def shard_runs(run_paths, shard: int, shards: int) -> list[Path]:
     """
     ints = all(isinstance(v, int) and not isinstance(v, bool) for v in (shard, shards))
     if not (ints and shards >= 1 and 0 <= shard < shards):
-        raise ValueError(f"shard {shard!r} of {shards!r}: expected integers with shards >= 1 and 0 <= shard < shards")
+        raise ValueError(f"shard {shard!r} of {shards!r}: expected integers with shards >= 1 and "
+                         f"0 <= shard < shards")
     return sorted((Path(p) for p in run_paths), key=str)[shard::shards]
 
 
@@ -426,10 +428,13 @@ def prepare_runs(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, w
         t0 = time.perf_counter()
         run = read_run(path)
         cache_file = run_cache_file(cache_dir, run, path)
-        out, hit = _cached_run_outputs(cache_file, lambda: process_run(run, stages, pairing_cfg, workers=workers, progress=progress),
-                                       read=_read_frame_count)
-        done.append(PreparedRun(run=run.name, path=str(path), status="cached" if hit else "built", frames=int(out["n_frames"]),
-                                seconds=time.perf_counter() - t0, cache_file=str(cache_file)))
+        def build(run=run):
+            return process_run(run, stages, pairing_cfg, workers=workers, progress=progress)
+
+        out, hit = _cached_run_outputs(cache_file, build, read=_read_frame_count)
+        done.append(PreparedRun(run=run.name, path=str(path), status="cached" if hit else "built",
+                                frames=int(out["n_frames"]), seconds=time.perf_counter() - t0,
+                                cache_file=str(cache_file)))
     return done
 
 

@@ -143,7 +143,8 @@ def test_reconcile_fails_the_runs_of_killed_jobs_and_lists_jobs_cancelled_while_
 def test_reconcile_of_a_clean_sweep_changes_nothing(store):
     uri, client, exp, parent = store
     runs = [child(client, exp, parent, k, "FINISHED") for k in range(2)]
-    assert reconcile_sweep(uri, parent, [(0, "9_0", "COMPLETED"), (1, "9_1", "COMPLETED")]) == {
+    # job 2 ran to its end without a run (tracking off in it): submitit's local executor calls that FINISHED
+    assert reconcile_sweep(uri, parent, [(0, "9_0", "COMPLETED"), (1, "9_1", "COMPLETED"), (2, "4711", "FINISHED")]) == {
         "failed_children": [], "never_started": []}
     assert client.get_run(parent).info.status == "RUNNING"  # the sweep's callback ends it
     assert [client.get_run(r).info.status for r in runs] == ["FINISHED", "FINISHED"]
@@ -290,3 +291,22 @@ def test_the_cluster_script_refuses_a_second_start_and_stop_leaves_a_foreign_pid
     finally:
         other.kill()
         other.wait()
+
+
+@pytest.mark.slow
+def test_tcp_prepare_fills_the_cache_in_slurm_jobs_and_train_then_only_reads_it(cluster, tcp_exe, tmp_path):
+    small = ["data=sim_small", "+data.sim.n_runs=3", "+data.sim.frames_per_run=24", "progress=false"]
+    env = {**cluster, "TCP_CACHE_DIR": str(tmp_path / "cache")}  # cold: the jobs simulate and build everything
+    r = subprocess.run([tcp_exe, "prepare", "--jobs", "2", *small, *SLURM], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    jobs = sorted((json.loads(p.read_text()) for p in (tmp_path / "outputs" / "prepare").rglob("prepare.json")),
+                  key=lambda s: s["shard"])
+    assert [(s["shard"], s["built"]["runs"]) for s in jobs] == [(0, 2), (1, 1)]
+    submitted = sorted((tmp_path / "outputs" / "prepare").rglob("*_submitted.pkl"))
+    assert len(submitted) == 2  # the two shards ran as SLURM jobs (submitit's record of each)
+    r = subprocess.run([tcp_exe, "train", *small, "tracking=none"], cwd=tmp_path, env=env, capture_output=True,
+                       text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    (report,) = (tmp_path / "outputs" / "runs").rglob("report.json")
+    assert json.loads(report.read_text())["cache"] == {"hits": 3, "misses": 0}

@@ -613,6 +613,10 @@ class JobRun:
 # jobs that a scheduler ended
 
 
+ENDED_WELL = ("COMPLETED", "FINISHED")
+"""Final states of a job that ran to its end: SLURM's, and submitit's local executor's."""
+
+
 def scheduler_state(state: str) -> str:
     """A scheduler's job state reduced to its name: ``"CANCELLED by 0"`` -> ``"CANCELLED"``."""
     words = str(state).split()
@@ -625,7 +629,7 @@ def reconcile_sweep(uri: str, parent_run_id: str, outcomes: Iterable[tuple[int, 
     A job killed by its scheduler (a time limit, ``scancel``, a node failure) runs no cleanup of its own:
     its child run stays RUNNING. Each such child (found by its ``tcp.job.num`` tag under the parent) is
     tagged ``tcp.slurm_state`` with the job's final state and ended FAILED. A job that ended without a
-    child run (cancelled while pending) and not COMPLETED is listed on the parent in
+    child run (cancelled while pending) and not COMPLETED (FINISHED for submitit's local executor) is listed on the parent in
     ``tcp.slurm_cancelled_pending`` (``<job num>:<job id>:<state>``, comma-separated). If either happened,
     the parent ends FAILED, so it never stays RUNNING.
 
@@ -653,7 +657,7 @@ def reconcile_sweep(uri: str, parent_run_id: str, outcomes: Iterable[tuple[int, 
         state = scheduler_state(state)
         run = by_num.get(str(num))
         if run is None:
-            if state != "COMPLETED":
+            if state not in ENDED_WELL:
                 never_started.append(f"{num}:{job_id}:{state}")
             continue
         if run.info.status == "RUNNING":

@@ -80,6 +80,24 @@ def _is_mlflow_server(pid: int) -> bool:
     return any(a.endswith(b"mlflow") for a in args) and b"server" in args
 
 
+def _ended(pid: int) -> bool:
+    """Whether the process group ``pid`` leads has no process left (the server and its workers)."""
+    try:
+        os.killpg(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def _wait_ended(pid: int, seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if _ended(pid):
+            return True
+        time.sleep(0.1)
+    return _ended(pid)
+
+
 def stop(folder: Path) -> bool:
     """Stop the server whose PID ``folder/server.pid`` holds (its whole process group); False if none was recorded."""
     pid_file = folder / "server.pid"
@@ -90,14 +108,13 @@ def stop(folder: Path) -> bool:
         pid_file.unlink()
         (folder / "server.uri").unlink(missing_ok=True)
         return True
-    try:
-        os.killpg(pid, signal.SIGTERM)
-        for _ in range(100):
-            time.sleep(0.1)
-            os.killpg(pid, 0)
-        os.killpg(pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
+    for sig in (signal.SIGTERM, signal.SIGKILL):  # SIGKILL only if it has not ended 10 s after SIGTERM
+        try:
+            os.killpg(pid, sig)
+        except ProcessLookupError:
+            break
+        if _wait_ended(pid, 10.0):
+            break
     try:  # reap it when this process started it
         os.waitpid(pid, os.WNOHANG)
     except ChildProcessError:

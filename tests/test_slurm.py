@@ -245,16 +245,24 @@ def test_scancel_fails_the_running_jobs_run_and_the_parent_records_the_pending_j
                             # an empty cache: job 0 simulates its data inside its run, which gives time to cancel it
                             env={**cluster, "TCP_CACHE_DIR": str(tmp_path / "cold-cache")})
     try:
-        deadline, running = time.monotonic() + 600, None
+        deadline, running, client, last_error = time.monotonic() + 600, None, None, None
+        db = tmp_path / "outputs" / "mlflow.db"
         while running is None and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.3)
-            if (tmp_path / "outputs" / "mlflow.db").exists():
-                try:
-                    _, _, children = runs_of(tmp_path)
-                except Exception:  # the database is being created
-                    continue
-                running = next((c for c in children if c.info.status == "RUNNING"), None)
-        assert running is not None, "job 0 never started its run"
+            if not db.exists():
+                continue
+            try:
+                client = client or MlflowClient(f"sqlite:///{db}")
+                runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+            except Exception as e:  # the database is being created or written
+                last_error = e
+                continue
+            running = next((r for r in runs if PARENT_RUN_ID_TAG in r.data.tags and r.info.status == "RUNNING"), None)
+        if running is None:
+            proc.kill()
+            out, err = proc.communicate()
+            pytest.fail(f"job 0 was never seen RUNNING (sweep exit {proc.returncode}, last error {last_error!r}):\n"
+                        f"{out[-2000:]}\n{err[-4000:]}")
         array = running.data.tags["tcp.slurm.job_id"].split("_")[0]
         subprocess.run(["scancel", array], env=cluster, check=True)
         out, err = proc.communicate(timeout=300)

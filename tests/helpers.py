@@ -45,3 +45,27 @@ def service_unavailable(what: str, script: str, detail: str = "") -> None:
     if os.environ.get("CI", "").lower() == "true":
         pytest.fail(f"CI=true: {message}")
     pytest.skip(message)
+
+
+def team_sweep(tcp_exe, cwd, uri, experiment="team"):
+    """A two-job joblib sweep (``data=sim_small``, CD gates 0.4 and 0.5) logged to the tracking server at
+    ``uri``, checked as a team would read it back: one parent, two FINISHED children of it, one per gate.
+    Returns ``(client, runs, parents, children)``."""
+    import os
+    import subprocess
+
+    from mlflow import MlflowClient
+
+    r = subprocess.run([tcp_exe, "train", "-m", "data=sim_small", "tnud.cd_gate=0.4,0.5", "hydra/launcher=joblib",
+                        "hydra.launcher.n_jobs=2", "progress=false", "tracking=server", f"tracking.experiment={experiment}"],
+                       cwd=cwd, capture_output=True, text=True, timeout=900, env={**os.environ, "MLFLOW_TRACKING_URI": uri})
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
+    client = MlflowClient(uri)
+    runs = client.search_runs([client.get_experiment_by_name(experiment).experiment_id])
+    parents = [x for x in runs if "mlflow.parentRunId" not in x.data.tags]
+    children = [x for x in runs if "mlflow.parentRunId" in x.data.tags]
+    assert len(parents) == 1 and len(children) == 2
+    assert {x.info.status for x in runs} == {"FINISHED"}
+    assert {x.data.tags["mlflow.parentRunId"] for x in children} == {parents[0].info.run_id}
+    assert sorted(x.data.params["tnud.cd_gate"] for x in children) == ["0.4", "0.5"]
+    return client, runs, parents, children

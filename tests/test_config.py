@@ -1,6 +1,5 @@
 """Config composition: every option of every group composes, and every stage option instantiates."""
 
-from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
-from tests.conftest import REPO
 
 pytestmark = pytest.mark.slow
 

@@ -9,6 +9,7 @@ under ``CI=true`` they fail instead.
 import json
 import os
 import shutil
+import sqlite3
 import subprocess
 import sys
 import time
@@ -17,8 +18,7 @@ from pathlib import Path
 import pytest
 from mlflow import MlflowClient
 
-from tcp.reporting.tracking import (PARENT_RUN_ID_TAG, SLURM_CANCELLED_PENDING_TAG, SLURM_STATE_TAG,
-                                    reconcile_sweep)
+from tcp.reporting.tracking import PARENT_RUN_ID_TAG, SLURM_CANCELLED_PENDING_TAG, SLURM_STATE_TAG, reconcile_sweep
 from tests.conftest import REPO
 from tests.helpers import service_unavailable
 
@@ -235,6 +235,19 @@ def test_a_failing_job_ends_failed_with_its_parent(cluster, tcp_exe, tmp_path):
     assert parents[0].info.status == "FAILED"
 
 
+def running_child_job(db: Path) -> str | None:
+    """The SLURM job of a child run RUNNING in the store, read with sqlite3 in read-only mode: an MlflowClient
+    would migrate a database the sweep is still creating, and the two migrations collide."""
+    if not db.exists():
+        return None
+    with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as con:
+        row = con.execute(
+            "SELECT j.value FROM runs r JOIN tags j ON j.run_uuid = r.run_uuid AND j.key = 'tcp.slurm.job_id' "
+            "JOIN tags p ON p.run_uuid = r.run_uuid AND p.key = 'mlflow.parentRunId' WHERE r.status = 'RUNNING'"
+        ).fetchone()
+    return row[0] if row else None
+
+
 @pytest.mark.slow
 def test_scancel_fails_the_running_jobs_run_and_the_parent_records_the_pending_job(cluster, tcp_exe, tmp_path):
     """A job cancelled while it runs runs no cleanup: the launching process closes its run FAILED (tag
@@ -245,25 +258,20 @@ def test_scancel_fails_the_running_jobs_run_and_the_parent_records_the_pending_j
                             # an empty cache: job 0 simulates its data inside its run, which gives time to cancel it
                             env={**cluster, "TCP_CACHE_DIR": str(tmp_path / "cold-cache")})
     try:
-        deadline, running, client, last_error = time.monotonic() + 600, None, None, None
+        deadline, job, last_error = time.monotonic() + 600, None, None
         db = tmp_path / "outputs" / "mlflow.db"
-        while running is None and time.monotonic() < deadline and proc.poll() is None:
+        while job is None and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.3)
-            if not db.exists():
-                continue
             try:
-                client = client or MlflowClient(f"sqlite:///{db}")
-                runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
-            except Exception as e:  # the database is being created or written
+                job = running_child_job(db)
+            except sqlite3.Error as e:  # not created yet, or being migrated by the sweep
                 last_error = e
-                continue
-            running = next((r for r in runs if PARENT_RUN_ID_TAG in r.data.tags and r.info.status == "RUNNING"), None)
-        if running is None:
+        if job is None:
             proc.kill()
             out, err = proc.communicate()
             pytest.fail(f"job 0 was never seen RUNNING (sweep exit {proc.returncode}, last error {last_error!r}):\n"
                         f"{out[-2000:]}\n{err[-4000:]}")
-        array = running.data.tags["tcp.slurm.job_id"].split("_")[0]
+        array = job.split("_")[0]
         subprocess.run(["scancel", array], env=cluster, check=True)
         out, err = proc.communicate(timeout=300)
     finally:

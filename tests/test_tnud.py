@@ -336,7 +336,6 @@ def test_tnud_detection_precision_recall_per_gate():
     from tcp.data.dataset import Samples
     from tcp.experiment import tnud_detection
 
-    K = 4
     # four frames, two samples each (left, right); 100 pixels per ROI, pixel gate 0.01 -> more than 2
     # pixels of the two ROIs together (scope=frame) must exceed the CD gate
     frame_top = np.array([

@@ -12,10 +12,9 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from mlflow import MlflowClient
 
 from tests.conftest import REPO
-from tests.helpers import service_unavailable
+from tests.helpers import service_unavailable, team_sweep
 
 pytestmark = pytest.mark.slow
 POSTGRES = REPO / "scripts" / "postgres_server.py"
@@ -86,18 +85,7 @@ def test_a_sweep_on_the_team_server_lands_in_postgresql_and_both_servers_stop_by
     # the pool variables reached the server's SQLAlchemy engine (MLflow logs the options it passes)
     assert "'pool_size': 4, 'max_overflow': 6, 'pool_recycle': 1800" in (srv_dir / "server.log").read_text()
 
-    r = subprocess.run([tcp_exe, "train", "-m", "data=sim_small", "tnud.cd_gate=0.4,0.5", "hydra/launcher=joblib",
-                        "hydra.launcher.n_jobs=2", "progress=false", "tracking=server", "tracking.experiment=team"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=900, env={**os.environ, "MLFLOW_TRACKING_URI": uri})
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
-    client = MlflowClient(uri)
-    runs = client.search_runs([client.get_experiment_by_name("team").experiment_id])
-    parents = [x for x in runs if "mlflow.parentRunId" not in x.data.tags]
-    children = [x for x in runs if "mlflow.parentRunId" in x.data.tags]
-    assert len(parents) == 1 and len(children) == 2
-    assert {x.info.status for x in runs} == {"FINISHED"}
-    assert {x.data.tags["mlflow.parentRunId"] for x in children} == {parents[0].info.run_id}
-    assert sorted(x.data.params["tnud.cd_gate"] for x in children) == ["0.4", "0.5"]
+    client, runs, parents, children = team_sweep(tcp_exe, tmp_path, uri)
     local = client.download_artifacts(children[0].info.run_id, "predictions.csv", str(tmp_path))
     assert open(local).readline().startswith("repeat,fold,run,frame_id")
     # the runs lie in PostgreSQL, not in a SQLite file of the server's folder

@@ -6,9 +6,9 @@ import subprocess
 import sys
 
 import pytest
-from mlflow import MlflowClient
 
 from tests.conftest import REPO
+from tests.helpers import team_sweep
 
 pytestmark = pytest.mark.slow
 SCRIPT = REPO / "scripts" / "tracking_server.py"
@@ -33,19 +33,7 @@ def server(tmp_path_factory):
 def test_a_joblib_sweep_with_tracking_server_logs_over_http_and_reads_back_with_its_artifacts(server, tcp_exe, tmp_path):
     uri, folder, pid = server
     assert uri.startswith("http://127.0.0.1:")
-    r = subprocess.run([tcp_exe, "train", "-m", "data=sim_small", "tnud.cd_gate=0.4,0.5", "hydra/launcher=joblib",
-                        "hydra.launcher.n_jobs=2", "progress=false", "tracking=server", "tracking.experiment=team"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=900, env={**os.environ, "MLFLOW_TRACKING_URI": uri})
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
-    client = MlflowClient(uri)
-    exp = client.get_experiment_by_name("team")
-    runs = client.search_runs([exp.experiment_id])
-    parents = [x for x in runs if "mlflow.parentRunId" not in x.data.tags]
-    children = [x for x in runs if "mlflow.parentRunId" in x.data.tags]
-    assert len(parents) == 1 and len(children) == 2
-    assert {x.info.status for x in runs} == {"FINISHED"}
-    assert {x.data.tags["mlflow.parentRunId"] for x in children} == {parents[0].info.run_id}
-    assert sorted(x.data.params["tnud.cd_gate"] for x in children) == ["0.4", "0.5"]
+    client, runs, parents, children = team_sweep(tcp_exe, tmp_path, uri)
     # artifacts went through the server (proxied), not to a path of this machine's choosing
     child = children[0]
     assert child.info.artifact_uri.startswith("mlflow-artifacts:")

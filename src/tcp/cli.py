@@ -275,9 +275,24 @@ def simulate(argv):
                         "side file), files added inside it included, each only once its new run is complete; "
                         "anything else in DIR is kept, and any other entry of such a name is an error. A leftover "
                         "run_NNN.partial is removed only if it carries tcp's marker file")
+    p.add_argument("--texture", action="append", default=[], metavar="TYPE=FILE",
+                   help="take terrain type TYPE's look from a PNG or JPEG photo (repeatable; the look's tint and "
+                        "contrast, the sun, the roughness and the artifacts apply; sim.terrain_texture_files)")
+    p.add_argument("--texture-scale", action="append", default=[], metavar="TYPE=METRES",
+                   help="metres of ground one photo width covers (default: the type's built-in scale; "
+                        "sim.terrain_texture_scale_m)")
+    p.add_argument("--sheet", type=Path, default=None, metavar="PNG",
+                   help="also write a contact sheet of the runs (frames per terrain type, ROIs drawn) to PNG")
     a = p.parse_args(argv)
+    if a.sheet is not None and a.format != "folder":
+        raise ConfigError(f"--sheet draws run-log folders: give it with --format folder, not --format {a.format}")
     overrides = {k: v for k, v in (("seed", a.seed), ("n_runs", a.runs), ("frames_per_run", a.frames)) if v is not None}
-    cfg = sim_config({"preset": a.preset, "sim": overrides})
+    types = sim_config({"preset": a.preset, "sim": overrides}).terrain_types
+    if a.texture:
+        overrides["terrain_texture_files"] = _per_type(a.texture, types, "--texture", str)
+    if a.texture_scale:
+        overrides["terrain_texture_scale_m"] = _per_type(a.texture_scale, types, "--texture-scale", float)
+    cfg = sim_config({"preset": a.preset, "sim": overrides}).validate("sim")
     if a.format == "folder":
         paths = simulate_dataset(cfg, a.out, progress=True, overwrite=a.overwrite)
     else:
@@ -290,7 +305,36 @@ def simulate(argv):
     else:
         kind = "ROS 2" if a.format == "rosbag2" else "ROS 1"
         print(f"wrote {len(paths)} {kind} bag(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
+    if a.sheet is not None:
+        # deferred: the figures, for `tcp simulate --sheet` only
+        from tcp.reporting.figures import contact_sheet
+
+        print(f"contact sheet: {contact_sheet(paths, a.sheet).path}")
     return 0
+
+
+def _per_type(items, types, option: str, convert) -> list:
+    """``TYPE=VALUE`` options as a list aligned with ``types`` (null where no option names the type).
+
+    Raises
+    ------
+    ConfigError
+        An item without ``=``, an unknown or repeated type, or a value ``convert`` refuses.
+    """
+    out = [None] * len(types)
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not value:
+            raise ConfigError(f"{option} {item!r}: expected TYPE=VALUE with TYPE one of {types}")
+        if name not in types:
+            raise ConfigError(f"{option} {item!r}: unknown terrain type {name!r}; the preset's types are {types}")
+        if out[types.index(name)] is not None:
+            raise ConfigError(f"{option} {item!r}: terrain type {name!r} given twice")
+        try:
+            out[types.index(name)] = convert(value)
+        except ValueError:
+            raise ConfigError(f"{option} {item!r}: {value!r} is not a {convert.__name__}") from None
+    return out
 
 
 def _bag_names(name: str, fmt: str) -> list[str]:

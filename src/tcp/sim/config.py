@@ -13,6 +13,7 @@ from typing import get_type_hints
 
 from tcp.errors import ConfigError
 from tcp.sim.looks import TERRAIN_LOOKS
+from tcp.sim.photos import read_photo
 
 SIM_VERSION = "4"
 """Bump when the simulator's output for a given config changes: it keys the simulated-data cache."""
@@ -51,6 +52,10 @@ class SimConfig:
     terrain_hurst: list = field(default_factory=lambda: [0.55, 0.75, 0.8, 0.5, 0.6, 0.85, 0.8, 0.4])
     terrain_artifact_scale: list = field(default_factory=lambda: [1.0, 1.0, 0.6, 1.2, 0.8, 0.3, 0.3, 1.0])  # x artifact rates
     terrain_root_fraction: list = field(default_factory=lambda: [0.0, 0.3, 0.0, 0.4, 0.0, 0.0, 0.0, 0.0])  # share of roots
+    # a user's photo per type (a PNG or JPEG path, or null: the built-in look); [] = null for every type
+    terrain_texture_files: list = field(default_factory=list)
+    # metres per photo width, per type (null: the built-in look's scale); [] = null for every type
+    terrain_texture_scale_m: list = field(default_factory=list)
     patch_length_min: float = 4.0  # m
     patch_length_max: float = 12.0  # m
     patch_blend: float = 0.06  # m, width of the (ragged) transition between patches
@@ -118,7 +123,26 @@ class SimConfig:
     march_steps: int = 10  # ray-march steps between the highest artifact and the ground
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The fields as plain values, less the two photo fields when no type has a photo
+        (:data:`PHOTO_FIELDS`): a world of built-in looks is described, and keyed, as before they existed."""
+        d = asdict(self)
+        if not self.has_photos():
+            for name in PHOTO_FIELDS:
+                d.pop(name)
+        return d
+
+    def has_photos(self) -> bool:
+        """Whether any terrain type takes its look from a user's photo."""
+        return any(f is not None for f in self.terrain_texture_files)
+
+    def texture_file(self, i: int):
+        """The photo path of terrain type ``i`` (into ``terrain_types``), or None (the built-in look)."""
+        return self.terrain_texture_files[i] if self.terrain_texture_files else None
+
+    def texture_scale(self, i: int) -> float:
+        """Metres per photo width of terrain type ``i``: its ``terrain_texture_scale_m`` entry, else its look's."""
+        s = self.terrain_texture_scale_m[i] if self.terrain_texture_scale_m else None
+        return float(TERRAIN_LOOKS[self.terrain_types[i]].scale if s is None else s)
 
     def validate(self, prefix: str = "sim") -> "SimConfig":
         """Check every field's type (:func:`field_value`), ranges and list lengths.
@@ -169,7 +193,30 @@ class SimConfig:
             raise ConfigError(f"{prefix}.patch_length_max must be >= {prefix}.patch_length_min")
         if self.image_format not in ("jpg", "png"):
             raise ConfigError(f"{prefix}.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
+        self._validate_photos(prefix)
         return self
+
+    def _validate_photos(self, prefix: str) -> None:
+        """``terrain_texture_files`` / ``terrain_texture_scale_m``: empty or one entry per type; each scale
+        null or > 0 and given only for a type with a photo; each photo readable (:func:`read_photo`)."""
+        n = len(self.terrain_types)
+        for name in PHOTO_FIELDS:
+            v = getattr(self, name)
+            if v and len(v) != n:
+                raise ConfigError(f"{prefix}.{name}: expected [] or {n} values (one per terrain_types entry, null "
+                                  f"for the built-in look), got {len(v)}")
+        for i, s in enumerate(self.terrain_texture_scale_m):
+            what = f"{prefix}.terrain_texture_scale_m[{i}] ({self.terrain_types[i]})"
+            if s is None:
+                continue
+            if not s > 0:
+                raise ConfigError(f"{what}: must be > 0 (metres per photo width) or null, got {s!r}")
+            if self.texture_file(i) is None:
+                raise ConfigError(f"{what}={s!r}: the type has no photo in {prefix}.terrain_texture_files; "
+                                  "give null, or a photo")
+        for i, path in enumerate(self.terrain_texture_files):
+            if path is not None:
+                read_photo(path, f"{prefix}.terrain_texture_files[{i}] ({self.terrain_types[i]})")
 
     @classmethod
     def from_dict(cls, d: dict) -> "SimConfig":
@@ -179,6 +226,11 @@ class SimConfig:
             raise ConfigError(f"sim: unknown key(s) {sorted(unknown)}; allowed: {sorted(names)}")
         return cls(**{k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}).validate()
 
+
+PHOTO_FIELDS = ("terrain_texture_files", "terrain_texture_scale_m")
+"""The user's photos and their scales: left out of :meth:`SimConfig.to_dict` (and so of the simulated-data
+cache key and run.yaml) while no type has a photo."""
+_NULLABLE_ELEMENTS = {"terrain_texture_files": str, "terrain_texture_scale_m": float}  # list fields: null or this
 
 _EXPECTED = {int: "an integer", float: "a number (float)", bool: "true or false", str: "a string", list: "a list"}
 
@@ -203,7 +255,9 @@ def _field_kinds() -> dict:
     kinds = {}
     for f in fields(SimConfig):
         element = None
-        if hints[f.name] is list:
+        if f.name in _NULLABLE_ELEMENTS:
+            element = _NULLABLE_ELEMENTS[f.name]
+        elif hints[f.name] is list:
             default = f.default_factory()
             element = str if default and all(isinstance(v, str) for v in default) else float
         kinds[f.name] = (hints[f.name], element)
@@ -227,9 +281,13 @@ def field_value(name: str, value, prefix: str = "sim"):
     if kind is float:
         return float(value)
     if kind is list:
+        nullable = name in _NULLABLE_ELEMENTS
         for i, v in enumerate(value):
-            if not _type_ok(v, element):
-                raise ConfigError(f"{prefix}.{name}[{i}]={v!r}: expected {_EXPECTED[element]}, got {type(v).__name__}")
+            if not (_type_ok(v, element) or nullable and v is None):
+                expected = _EXPECTED[element] + (" or null" if nullable else "")
+                raise ConfigError(f"{prefix}.{name}[{i}]={v!r}: expected {expected}, got {type(v).__name__}")
+        if nullable and element is float:  # as a float field: 1 and 1.0 are one config
+            return [None if v is None else float(v) for v in value]
         return list(value)
     return value
 

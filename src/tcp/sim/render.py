@@ -20,6 +20,7 @@ import numpy as np
 from tcp.robot.camera import Calibration, rotation_pitch_roll
 from tcp.sim.config import SimConfig
 from tcp.sim.looks import STONE_LOOK, TERRAIN_LOOKS
+from tcp.sim.photos import photo_texture, read_photo, texture_image
 from tcp.sim.terrain import TerrainWorld
 
 
@@ -74,12 +75,7 @@ def _photo(name: str, rotate: bool) -> np.ndarray:
     import skimage.data
 
     img = PROCEDURAL[name]() if name in PROCEDURAL else getattr(skimage.data, name)()
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-    img = img.astype(np.float32)
-    if rotate:
-        img = np.ascontiguousarray(img.T)
-    return img / img.mean()
+    return texture_image(img, rotate)
 
 
 def _srgb_lut(n=4096) -> np.ndarray:
@@ -113,10 +109,18 @@ class Renderer:
         rays = np.stack([U, V, np.ones_like(U)], -1) @ Kinv.T  # (h, w, 3), camera frame
         self.rays_cam_f32 = [np.ascontiguousarray(rays[..., i], dtype=np.float32) for i in range(3)]
         self.lut = _srgb_lut()
-        self.tex = {}
+        self.tex, self.scale = {}, {}
         for name, look in list(TERRAIN_LOOKS.items()) + [("_stone", STONE_LOOK)]:
             self.tex[name] = cv2.copyMakeBorder(_photo(look.photo, look.rotate), 0, 1, 0, 1, cv2.BORDER_WRAP)
+            self.scale[name] = look.scale
         self.angles = {name: 0.3 + 0.7 * i for i, name in enumerate(self.tex)}
+        for i, name in enumerate(cfg.terrain_types):  # the user's photos replace their types' textures
+            path = cfg.texture_file(i)
+            if path is not None:
+                tex = photo_texture(read_photo(path, f"sim.terrain_texture_files[{i}] ({name})"))
+                self.tex[name] = cv2.copyMakeBorder(tex, 0, 1, 0, 1, cv2.BORDER_WRAP)
+                # the mirrored tile is two photo widths wide: one photo width is texture_scale metres
+                self.scale[name] = 2.0 * cfg.texture_scale(i)
         self.sky = np.array(cfg.sky_rgb, np.uint8)
         rng = np.random.default_rng([int(cfg.seed), 7919])
         self.noise_bank = [rng.standard_normal((self.H + 64, self.W + 64)).astype(np.float32) for _ in range(3)]
@@ -202,7 +206,7 @@ class Renderer:
         layers = []
         for ti, w in weights.items():
             look_t = TERRAIN_LOOKS[world.types[ti]]
-            tex = self._texture(world.types[ti], look_t, X, Z)
+            tex = self._texture(world.types[ti], X, Z)
             a = cv2.addWeighted(tex, look_t.contrast, tex, 0.0, 1.0 - look_t.contrast)
             if len(weights) > 1:
                 a = cv2.multiply(a, cv2.resize(w, size, interpolation=cv2.INTER_LINEAR))
@@ -210,7 +214,7 @@ class Renderer:
         art = None
         if has_art:
             A = [sample(c) for c in chans[3:]]
-            stex = self._texture("_stone", STONE_LOOK, X, Z)
+            stex = self._texture("_stone", X, Z)
             st = cv2.addWeighted(stex, cfg.artifact_texture_contrast * exposure, stex, 0.0,
                                  (1.0 - cfg.artifact_texture_contrast) * exposure)
             st = cv2.multiply(st, shade)
@@ -237,12 +241,13 @@ class Renderer:
         p = cv2.pow(lin, 1.0 / 2.4)
         return cv2.convertScaleAbs(p, alpha=1.055 * 255.0, beta=-0.055 * 255.0)
 
-    def _texture(self, name, look, X, Z):
-        """Photo texture (mean 1) at world points, world-locked, tiled every ``look.scale`` metres and
-        turned by a fixed angle per type so that its repetition is not aligned with the path."""
-        tex = self.tex[name]  # (n + 1, n + 1): one wrapped row and column for bilinear at the seam
-        n = tex.shape[0] - 1
-        sc = look.scale
+    def _texture(self, name, X, Z):
+        """Photo texture (mean 1) at world points, world-locked, tiled every ``self.scale[name]`` metres
+        along the texture's width (its height in proportion: square texels) and turned by a fixed angle per
+        type so that its repetition is not aligned with the path."""
+        tex = self.tex[name]  # (nv + 1, n + 1): one wrapped row and column for bilinear at the seam
+        nv, n = tex.shape[0] - 1, tex.shape[1] - 1
+        sc = self.scale[name]
         ang = self.angles[name]
         ca, sa = np.cos(ang), np.sin(ang)
         # subtract a multiple of the period (float64 scalars) so that the float32 maps stay small
@@ -252,6 +257,6 @@ class Renderer:
         Xr, Zr = X - np.float32(x0), Z - np.float32(z0)
         mu = cv2.addWeighted(Xr, k * ca, Zr, -k * sa, 0.0)
         mv = cv2.addWeighted(Xr, k * sa, Zr, k * ca, 0.0)
-        for m in (mu, mv):  # wrap into [0, n) (cheaper than cv2's BORDER_WRAP)
-            m -= np.floor(m * np.float32(1.0 / n)) * np.float32(n)
+        for m, p in ((mu, n), (mv, nv)):  # wrap into [0, p) (cheaper than cv2's BORDER_WRAP)
+            m -= np.floor(m * np.float32(1.0 / p)) * np.float32(p)
         return cv2.remap(tex, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tcp.cachekey import file_digest
 from tcp.data.runlog import RunLogWriter, clear_stale_partial, runlog_meta
 from tcp.errors import InputError
 from tcp.io import write_csv
@@ -147,6 +148,9 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
                           overwrite=overwrite)
     writer.extra_meta["simulator"] = {"version": SIM_VERSION, "run_index": int(run_index), "config": cfg.to_dict(),
                                       "lighting": world.lighting}
+    if cfg.has_photos():  # what the photos held, beside their paths
+        writer.extra_meta["simulator"]["texture_files_sha256"] = [
+            None if f is None else file_digest(f) for f in cfg.terrain_texture_files]
     renderer = Renderer(cfg, cal, world)
     for i in range(cfg.frames_per_run):
         rgb = renderer.render(x_true[i], z_frames[i], heave[i], pitch[i], roll[i], frame_key=i)

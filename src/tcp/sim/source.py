@@ -13,7 +13,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from tcp.cachekey import SIM_LIBRARIES, SIM_MODULES, cache_root, code_key
+from tcp.cachekey import SIM_LIBRARIES, SIM_MODULES, cache_root, code_key, file_digest
 from tcp.errors import ConfigError
 from tcp.io import file_lock, private_name
 from tcp.parallel import worker_allowance
@@ -42,11 +42,27 @@ def sim_config(data_cfg):
     return dataclasses.replace(base, **{k: field_value(k, v, "data.sim") for k, v in overrides.items()})
 
 
+def key_config(cfg) -> dict:
+    """The config as the cache key holds it: :meth:`SimConfig.to_dict` (no photo fields while no type has a
+    photo), with each photo path replaced by the SHA-256 of the file's content (:func:`tcp.cachekey.file_digest`):
+    a renamed photo keeps the key, an edited one changes it.
+
+    Raises
+    ------
+    tcp.errors.InputError
+        A photo file cannot be read.
+    """
+    d = cfg.to_dict()
+    if "terrain_texture_files" in d:
+        d["terrain_texture_files"] = [None if f is None else {"sha256": file_digest(f)} for f in d["terrain_texture_files"]]
+    return d
+
+
 def sim_cache_key(cfg, robot=None) -> str:
-    """Key of a simulated data set: the simulator config, the robot, and the simulator's code
-    (:data:`tcp.cachekey.SIM_MODULES` and the libraries it renders with)."""
+    """Key of a simulated data set: the simulator config (:func:`key_config`: photos by their content), the
+    robot, and the simulator's code (:data:`tcp.cachekey.SIM_MODULES` and the libraries it renders with)."""
     robot = robot or RobotGeometry()
-    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **dataclasses.asdict(cfg),
+    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **key_config(cfg),
                        "code": code_key(SIM_MODULES, SIM_LIBRARIES)}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -41,7 +41,8 @@ CODE_INDEX_TAG = "code-of:"  # the indexes of source files are apart from those 
 _CHUNK = 1 << 20
 
 SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.photos", "tcp.sim.dynamics",
-               "tcp.sim.render", "tcp.sim.simulate", "tcp.sim.terrain", "tcp.robot.camera", "tcp.robot.geometry", "tcp.data.runlog", "tcp.io")
+               "tcp.sim.render", "tcp.sim.simulate", "tcp.sim.terrain", "tcp.robot.camera", "tcp.robot.geometry",
+               "tcp.data.runlog", "tcp.io")
 """What simulated run logs depend on: the simulator (not :mod:`tcp.sim.stats`, which only reads, nor
 :mod:`tcp.sim.source`, which only caches), the camera, the robot geometry and the run-log writer."""
 SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")

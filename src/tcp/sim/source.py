@@ -54,7 +54,8 @@ def key_config(cfg) -> dict:
     """
     d = cfg.to_dict()
     if "terrain_texture_files" in d:
-        d["terrain_texture_files"] = [None if f is None else {"sha256": file_digest(f)} for f in d["terrain_texture_files"]]
+        d["terrain_texture_files"] = [None if f is None else {"sha256": file_digest(f)}
+                                      for f in d["terrain_texture_files"]]
     return d
 
 

@@ -111,8 +111,9 @@ def test_photo_lists_are_checked_against_the_types(tmp_path):
     ok = write_png(tmp_path / "ok.png", noise_photo(64))
     with pytest.raises(ConfigError, match=r"terrain_texture_files: expected \[\] or 1 values"):
         one_type(terrain_texture_files=[ok, None]).validate()
-    with pytest.raises(ConfigError, match=r"terrain_texture_scale_m\[0\] \(granulated_asphalt\): must be > 0"):
-        one_type(terrain_texture_files=[ok], terrain_texture_scale_m=[0.0]).validate()
+    for bad in (0.0, float("inf"), float("nan")):
+        with pytest.raises(ConfigError, match=r"terrain_texture_scale_m\[0\] \(granulated_asphalt\): must be a finite"):
+            one_type(terrain_texture_files=[ok], terrain_texture_scale_m=[bad]).validate()
     with pytest.raises(ConfigError, match="has no photo"):
         one_type(terrain_texture_scale_m=[0.5]).validate()
     with pytest.raises(ConfigError, match=r"data\.sim\.terrain_texture_files\[0\]=3: expected a string or null"):

@@ -209,8 +209,8 @@ class SimConfig:
             what = f"{prefix}.terrain_texture_scale_m[{i}] ({self.terrain_types[i]})"
             if s is None:
                 continue
-            if not s > 0:
-                raise ConfigError(f"{what}: must be > 0 (metres per photo width) or null, got {s!r}")
+            if not 0 < s < float("inf"):
+                raise ConfigError(f"{what}: must be a finite number > 0 (metres per photo width) or null, got {s!r}")
             if self.texture_file(i) is None:
                 raise ConfigError(f"{what}={s!r}: the type has no photo in {prefix}.terrain_texture_files; "
                                   "give null, or a photo")

@@ -110,6 +110,51 @@ def test_lml_and_gradient_from_precomputed_distances_equal_gpytorch_path(kernel)
 
 @pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
                                     RationalQuadraticKernel()], ids=lambda k: k.name)
+def test_blocked_lml_gradient_equals_finite_differences_and_one_block(kernel, monkeypatch):
+    # the fit's LML and gradient by row blocks of the lower triangle (many blocks here, the last one short)
+    # against central differences of the LML in the raw parameters, and against one block
+    import tcp.gp.exact as exact
+
+    X, y = make_data(203, 4, seed=35)
+    reg = ExactGPRegressor(kernel=kernel, max_iter=4).fit(X, y)
+    model, likelihood = reg._model, reg._likelihood
+    Xs, ys = reg._standardised()
+    model.train()
+    likelihood.train()
+    params = [p for p in model.parameters() if p.requires_grad]
+    assert len(params) >= 3
+
+    def lml_and_grad(elements):
+        monkeypatch.setattr(exact, "_BLOCK_ELEMENTS", elements)
+        dist = kernel.train_distances(Xs)  # a fresh work buffer: nothing of the other blocking is reused
+        for p in params:
+            p.grad = None
+        lml = reg._lml(model, likelihood, Xs, ys, dist)
+        lml.backward()
+        return float(lml.detach()), [float(p.grad.reshape(())) for p in params]
+
+    assert len(exact._row_blocks(203, 900)) > 10 and len(exact._row_blocks(203, 10**6)) == 1
+    one, g_one = lml_and_grad(10**6)
+    many, g_many = lml_and_grad(900)
+    assert many == pytest.approx(one, rel=1e-13)
+    np.testing.assert_allclose(g_many, g_one, rtol=1e-10, atol=1e-12)
+    fd = []
+    with torch.no_grad():
+        for p in params:
+            h = 1e-5 * max(1.0, abs(float(p)))
+            value = float(p)
+            p.fill_(value + h)
+            up = float(reg._lml(model, likelihood, Xs, ys, kernel.train_distances(Xs)))
+            p.fill_(value - h)
+            down = float(reg._lml(model, likelihood, Xs, ys, kernel.train_distances(Xs)))
+            p.fill_(value)
+            fd.append((up - down) / (2 * h))
+    # central differences err by O(h^2) ~ 1e-10 of the LML's curvature; the gradient is O(1)-O(100) here
+    np.testing.assert_allclose(g_many, fd, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
+                                    RationalQuadraticKernel()], ids=lambda k: k.name)
 def test_formula_grad_equals_autograd_of_formula(kernel):
     rng = np.random.default_rng(32)
     d = torch.as_tensor(rng.uniform(0.0, 6.0, size=200))
@@ -215,7 +260,6 @@ def test_lapack_helpers_of_the_fit_equal_numpy():
         _cholesky_in_place,
         _cholesky_solve_vector,
         _inverse_from_cholesky,
-        _sum_symmetric_product,
         _symmetric_from_triangle,
     )
 
@@ -231,13 +275,18 @@ def test_lapack_helpers_of_the_fit_equal_numpy():
     np.testing.assert_allclose(_cholesky_solve_vector(L, torch.from_numpy(y)).numpy(), np.linalg.solve(K, y),
                                rtol=1e-10, atol=1e-14)
     Kinv = np.linalg.inv(K)
-    X = rng.normal(size=(300, 300))
-    X = X + X.T  # symmetric, as every kernel matrix and derivative is
     for factor in (L, L.T.contiguous().T):  # C-ordered and Fortran-ordered lower factors
         T = _inverse_from_cholesky(factor)
         np.testing.assert_allclose(_symmetric_from_triangle(T).numpy(), Kinv, rtol=0, atol=1e-15)
-        full = float((Kinv * X).sum())
-        assert abs(float(_sum_symmetric_product(T, torch.from_numpy(X))) - full) < 1e-12 * np.abs(Kinv * X).sum()
+    # in place, with the other triangle left as it was (here: K's values) and never read
+    Kt = torch.from_numpy(K.copy())
+    L, ok = _cholesky_in_place(Kt, clean=False)
+    upper = np.triu_indices(300, 1)
+    assert ok and np.array_equal(L.numpy()[upper], K[upper])
+    np.testing.assert_allclose(np.tril(L.numpy()), np.linalg.cholesky(K), rtol=0, atol=1e-12)
+    T = _inverse_from_cholesky(L, overwrite=True)
+    assert np.shares_memory(T.numpy(), Kt.numpy()) and np.array_equal(Kt.numpy()[upper], K[upper])
+    np.testing.assert_allclose(np.tril(Kt.numpy()), np.tril(Kinv), rtol=0, atol=1e-15)
     B = rng.normal(size=(50, 50))
     _, ok = _cholesky_in_place(torch.from_numpy(B + B.T))  # indefinite
     assert not ok

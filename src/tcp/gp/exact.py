@@ -28,7 +28,6 @@ from tcp.gp.linalg import (
     _inverse_from_cholesky,
     _inverse_lower,
     _lower_times,
-    _sum_symmetric_product,
     _symmetric_from_triangle,
     cholesky_with_jitter,
 )
@@ -106,56 +105,99 @@ def _buffer(distances: dict, name: str) -> torch.Tensor:
     return work[name]
 
 
+_BLOCK_ELEMENTS = 1 << 16
+"""About this many matrix entries per row block of :func:`_row_blocks` (512 KiB of float64): a block's
+temporaries stay in the CPU's cache, so the kernel formula's several elementwise steps cost one pass
+over the n x n matrices, not one pass each."""
+
+
+def _row_blocks(n: int, elements: int | None = None) -> list[tuple[int, int]]:
+    """Row ranges ``[a, b)`` covering ``0 .. n``, each block's trapezoid of the lower triangle (rows
+    ``a..b-1``, columns ``0..b-1``) about ``elements`` entries (default :data:`_BLOCK_ELEMENTS`), at
+    least 8 rows."""
+    elements = _BLOCK_ELEMENTS if elements is None else int(elements)
+    blocks, a = [], 0
+    while a < n:
+        b = int((a + math.sqrt(a * a + 4.0 * elements)) / 2)  # (b - a) b = elements
+        b = min(n, max(b, a + 8))
+        blocks.append((a, b))
+        a = b
+    return blocks
+
+
+def _kernel_block(kernel, distances, a, b, ell, sh):
+    """``r2``, ``r`` (or None) and ``rho = formula(r2, r)`` of the rows ``a..b-1``, columns ``0..b-1`` of the
+    training distances at length scale ``ell``: fresh, contiguous ``(b - a, b)`` tensors."""
+    r2 = torch.mul(distances["d2"][a:b, :b], 1.0 / (ell * ell))
+    r = torch.mul(distances["d"][a:b, :b], 1.0 / ell) if kernel.uses_r else None
+    return r2, r, kernel.formula(r2, r, **sh)
+
+
 class _IsotropicLML(torch.autograd.Function):
     """Exact LML of an isotropic kernel whose matrix is ``sigma^2 rho(d / lambda) + sigma_n^2 I`` for
     fixed training distances ``d`` (:meth:`~tcp.gp.kernels.ScaledKernel.train_distances`), with the analytic gradient
     in ``sigma^2``, ``lambda``, ``sigma_n^2`` and the shape parameters:
-    ``dL/dtheta = (alpha^T (dK/dtheta) alpha - sum(K^{-1} * dK/dtheta)) / 2`` (R&W eq. 5.9), each a
-    matrix-vector product and one dot product over the n^2 entries; ``dK/dtheta`` comes from the
-    kernel's :meth:`~tcp.gp.kernels.ScaledKernel.formula_grad`. Replaces GPyTorch recomputing the distances and
-    autograd through the kernel graph (three times the elementwise passes) at every L-BFGS evaluation.
-    Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones."""
+    ``dL/dtheta = sum(W * dK/dtheta) / 2`` with ``W = alpha alpha^T - K^{-1}`` (R&W eq. 5.9); ``dK/dtheta``
+    comes from the kernel's :meth:`~tcp.gp.kernels.ScaledKernel.formula_grad`. Replaces GPyTorch
+    recomputing the distances and autograd through the kernel graph at every L-BFGS evaluation.
+    Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones.
+
+    Only the lower triangle is ever formed, in one n x n buffer kept across the fit's evaluations (each
+    backward runs before the next forward): the forward writes ``K``'s lower triangle there block by block
+    (:func:`_row_blocks`), LAPACK ``potrf`` factors it in place without touching the upper triangle, and
+    the backward turns the factor into ``K^{-1}``'s lower triangle in place (``potri``), then recomputes
+    ``rho`` and its derivatives block by block, each block's ``W`` and products in cache. The LAPACK
+    calls are the floor of an evaluation; what the rest costs is measured in ``benchmarks/bench_gp.py``.
+    """
 
     @staticmethod
     def forward(ctx, kernel, distances, y, shape_names, outputscale, lengthscale, noise, *shape):
         s, ell, sn = float(outputscale), float(lengthscale), float(noise)
         sh = {k: float(v) for k, v in zip(shape_names, shape)}
-        # r2, r and K in buffers kept across the fit's evaluations (each backward runs before the next
-        # forward): a fresh n x n tensor per evaluation costs its allocation and page faults each time
-        r2 = torch.mul(distances["d2"], 1.0 / (ell * ell), out=_buffer(distances, "r2"))
-        r = torch.mul(distances["d"], 1.0 / ell, out=_buffer(distances, "r")) if kernel.uses_r else None
-        rho = kernel.formula(r2, r, **sh)
-        K = torch.mul(rho, s, out=_buffer(distances, "K"))
+        n = y.shape[0]
+        K = _buffer(distances, "K")
+        blocks = _row_blocks(n)
+        for a, b in blocks:  # rows a..b-1, columns 0..b-1: the lower triangle and the diagonal squares
+            _, _, rho = _kernel_block(kernel, distances, a, b, ell, sh)
+            torch.mul(rho, s, out=K[a:b, :b])
         K.diagonal().add_(sn)
-        L, ok = _cholesky_in_place(K)
-        del K
-        ctx.meta = (kernel, shape_names, s, ell, sh)
+        L, ok = _cholesky_in_place(K, clean=False)  # lower triangle only; the upper keeps K's values
+        ctx.meta = (kernel, distances, shape_names, s, ell, sh, blocks)
         if not ok:
             ctx.failed = True
             return y.new_tensor(-math.inf)
         ctx.failed = False
         alpha = _cholesky_solve_vector(L, y)
-        n = y.shape[0]
         lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
-        ctx.save_for_backward(L, alpha, rho, r2, r if r is not None else torch.empty(0))
+        ctx.save_for_backward(L, alpha)
         return lml
 
     @staticmethod
     def backward(ctx, grad):
         if ctx.failed:
             raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
-        kernel, shape_names, s, ell, sh = ctx.meta
-        L, alpha, rho, r2, r = ctx.saved_tensors
-        Kinv_tri = _inverse_from_cholesky(L)  # one triangle of K^{-1}
-
-        def contract(X):  # sum(G * X), G = (alpha alpha^T - K^{-1}) / 2, X symmetric
-            return 0.5 * (torch.dot(alpha, X @ alpha) - _sum_symmetric_product(Kinv_tri, X))
-
-        d_rho = kernel.formula_grad(r2, r if kernel.uses_r else None, rho, **sh)
-        g_s = contract(rho)
-        g_ell = s * contract(d_rho["log_lengthscale"]) / ell
-        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(Kinv_tri).sum())
-        g_shape = [grad * s * contract(d_rho[k]) for k in shape_names]
+        kernel, distances, shape_names, s, ell, sh, blocks = ctx.meta
+        L, alpha = ctx.saved_tensors
+        T = L.detach()
+        _inverse_from_cholesky(T, overwrite=True)  # T's lower triangle is now K^{-1}'s
+        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(T).sum())
+        names = ["log_lengthscale", *shape_names]
+        sums = torch.zeros(1 + len(names), dtype=T.dtype)  # sum(W * rho), sum(W * d rho / d name), ...
+        for a, b in blocks:
+            r2, r, rho = _kernel_block(kernel, distances, a, b, ell, sh)
+            d_rho = kernel.formula_grad(r2, r, rho, **sh)
+            W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-1.0)  # alpha alpha^T - K^{-1}
+            square = W[:, a:]  # the diagonal square: its strict upper triangle is not K^{-1}'s
+            diag = square.diagonal().clone()
+            square.tril_(-1)
+            W.mul_(2.0)  # each entry below the diagonal stands for its mirror too
+            square.diagonal().copy_(diag)
+            w = W.reshape(-1)
+            for i, X in enumerate((rho, *(d_rho[k] for k in names))):
+                sums[i] += torch.dot(w, X.reshape(-1))
+        g_s = 0.5 * sums[0]
+        g_ell = 0.5 * s * sums[1] / ell
+        g_shape = [grad * 0.5 * s * sums[2 + i] for i in range(len(shape_names))]
         return (None, None, None, None, grad * g_s, grad * g_ell, grad * g_noise, *g_shape)
 
 

@@ -14,10 +14,14 @@ import numpy as np
 import torch
 
 
-def _cholesky_in_place(K: torch.Tensor) -> tuple[torch.Tensor, bool]:
+def _cholesky_in_place(K: torch.Tensor, clean: bool = True) -> tuple[torch.Tensor, bool]:
     """Lower Cholesky factor of a symmetric, C-contiguous ``K``, computed in ``K``'s memory by LAPACK
     ``potrf`` through SciPy (OpenBLAS), zeros above the diagonal. Returns ``(L, ok)``; ``ok`` is False
     where ``K`` is not positive definite (``L`` is then meaningless).
+
+    Only ``K``'s lower triangle is read. With ``clean=False`` the strict upper triangle is neither read nor
+    written (it keeps whatever it held, and need not have been filled): a pass over half the matrix
+    fewer, for callers that read only the lower triangle afterwards.
 
     A C-ordered symmetric matrix is its own Fortran-ordered transpose, so the upper factor LAPACK writes
     in Fortran order reads as the lower factor in C order: no copy. Measured at n = 2300 on an AMD EPYC:
@@ -26,7 +30,7 @@ def _cholesky_in_place(K: torch.Tensor) -> tuple[torch.Tensor, bool]:
 
     if not K.is_contiguous():
         raise ValueError("_cholesky_in_place needs a C-contiguous matrix")
-    U, info = lapack.dpotrf(K.numpy().T, lower=0, overwrite_a=1, clean=1)
+    U, info = lapack.dpotrf(K.numpy().T, lower=0, overwrite_a=1, clean=int(bool(clean)))
     if not np.shares_memory(U, K.numpy()):  # SciPy copied after all: keep the factor it returned
         return torch.from_numpy(np.ascontiguousarray(U.T)), info == 0
     return K, info == 0
@@ -43,32 +47,32 @@ def _cholesky_solve_vector(L: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(x)
 
 
-def _inverse_from_cholesky(L: torch.Tensor) -> torch.Tensor:
+def _inverse_from_cholesky(L: torch.Tensor, overwrite: bool = False) -> torch.Tensor:
     """One triangle of ``(L L^T)^{-1}`` for a lower Cholesky factor ``L`` (zeros above its diagonal), by
     LAPACK ``potri`` through SciPy (OpenBLAS), with zeros in the other triangle.
 
     ``torch.cholesky_inverse`` (MKL) computes the same numbers in 2.3x the time on an AMD EPYC (0.53 s
     against 0.23 s at n = 2300, measured): MKL's fast code paths are Intel-only, and this is the largest
     cost of an L-BFGS evaluation. Which triangle comes back depends on ``L``'s memory order; callers
-    contract it with symmetric matrices (:func:`_sum_symmetric_product`) or expand it
-    (:func:`_symmetric_from_triangle`)."""
+    read that triangle only (the fit's gradient, :class:`tcp.gp.exact._IsotropicLML`) or expand it
+    (:func:`_symmetric_from_triangle`).
+
+    With ``overwrite=True`` (``L`` C- or Fortran-contiguous) the triangle is computed in ``L``'s own memory,
+    no copy: the factor is lost, and the other triangle is neither read nor written (it keeps what it held,
+    which need not be zeros)."""
     from scipy.linalg import lapack  # deferred: scipy is heavy to import
 
     Ln = L.detach().numpy()
+    ow = int(bool(overwrite))
     if Ln.flags.f_contiguous:
-        inv, info = lapack.dpotri(Ln, lower=1)
+        inv, info = lapack.dpotri(Ln, lower=1, overwrite_c=ow)
     else:  # C-ordered lower factor = Fortran-ordered upper factor of the same matrix
-        inv, info = lapack.dpotri(np.ascontiguousarray(Ln).T, lower=0)
+        inv, info = lapack.dpotri(np.ascontiguousarray(Ln).T, lower=0, overwrite_c=ow)
+    if overwrite and not np.shares_memory(inv, Ln):
+        raise RuntimeError("potri copied a factor it was asked to invert in place")
     if info != 0:
         raise np.linalg.LinAlgError(f"the Cholesky factor is singular (potri info={info})")
     return torch.from_numpy(inv)
-
-
-def _sum_symmetric_product(T: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
-    """``sum(A * X)`` for symmetric ``A`` given by one triangle ``T`` (zeros in the other) and a
-    symmetric, C-contiguous ``X``: ``2 sum(T * X) - sum(diag(T) diag(X))``."""
-    Tc = T if T.is_contiguous() else T.mT  # the transpose of a triangle is the mirror triangle
-    return 2.0 * torch.dot(Tc.reshape(-1), X.reshape(-1)) - torch.dot(T.diagonal(), X.diagonal())
 
 
 def _symmetric_from_triangle(T: torch.Tensor) -> torch.Tensor:

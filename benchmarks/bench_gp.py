@@ -1,20 +1,34 @@
-"""Benchmark: scikit-learn vs tcp exact GP vs tcp SVGP on the same standardised data, in one run.
+"""Benchmark: tcp's exact GP against scikit-learn's, fairly (several data families, seeds and thread counts); or
+the single table of scikit-learn vs tcp exact vs tcp SVGP (``--table``).
 
-Prints one table: fit time, log marginal likelihood (the SVGP row shows n x its ELBO, a lower bound),
-test RMSE, NLPD, 95 % interval coverage, warm predict latency (median) for 1 and 258 points, and the
-peak resident memory added while fitting (sampled from /proc/self/status every 5 ms).
+The default (issue 16): every data family of :data:`FAMILIES` (a GP-prior draw whose length scale is tcp's
+old start, three families not drawn from any GP -- a smooth function of a few features, latent factors
+behind correlated features, a step with heavy-tailed noise -- and the default run's own SFTA features and
+targets), ``--seeds`` each, standardised once; tcp's ``ExactGPRegressor()`` and scikit-learn's
+``GaussianProcessRegressor(ConstantKernel(1, (1e-5, 1e5)) * RBF(1, (1e-5, 1e5)) + WhiteKernel(1, (1e-6, 1e5)),
+normalize_y=False)`` fit the same arrays under the same thread limits (threadpoolctl and
+``torch.set_num_threads``), at each of ``--threads``. The two optimisers stop differently, so besides the
+time to stop each run records its trajectory (the time and LML at the end of every evaluation: tcp's
+``_trace``, scikit-learn's objective wrapped) and the tables give the time to reach within ``--tol`` of the
+best LML any run found on that data set (both LMLs total, of the same standardised targets). Two
+same-start columns put both methods at tcp's start and at scikit-learn's (1, 1, 1). The LAPACK floor is
+SciPy's ``dpotrf`` + ``dpotri`` alone at the same n, measured in the same run before every data set;
+"tcp/floor" is tcp's median seconds per evaluation over it. scikit-learn with ``--restarts`` random restarts
+gives the reference optimum tcp's LML is compared with ("tcp-restarts": the worst seed).
 
-The data are a draw from a GP prior with an RBF covariance (random Fourier features, so any n is cheap),
-features of the texture descriptors' dimension, plus Gaussian noise; everything is standardised once
-on the training split and every method gets the same arrays. scikit-learn and tcp exact use the same
-kernel (constant x RBF + white noise, normalize_y=False).
+    .venv/bin/python benchmarks/bench_gp.py                                # n = 1500, 5 families x 5 seeds, 1 and 2 threads
+    .venv/bin/python benchmarks/bench_gp.py --n 2300 --families sfta --restarts 0
+    .venv/bin/python benchmarks/bench_gp.py --table                        # n = 2300, d = 16: fit, accuracy, latency, memory
+    .venv/bin/python benchmarks/bench_gp.py --table --n 100000 --methods svgp
 
-    .venv/bin/python benchmarks/bench_gp.py                       # n = 2300, d = 16
-    .venv/bin/python benchmarks/bench_gp.py --n 10000 --methods exact,svgp
-    .venv/bin/python benchmarks/bench_gp.py --n 100000 --methods svgp
-
-Above ``--exact-fit-max`` training samples the exact GP's hyperparameters are fitted on a random
-subset of that size and its posterior uses all n (row ``tcp exact*``); scikit-learn is skipped there.
+``--table`` prints one table: fit time, log marginal likelihood (the SVGP row shows n x its ELBO, a lower
+bound), test RMSE, NLPD, 95 % interval coverage, warm predict latency (median) for 1 and 258 points, and
+the peak resident memory added while fitting (sampled from /proc/self/status every 5 ms). Its data are a
+draw from a GP prior with an RBF covariance (random Fourier features, so any n is cheap), features of the
+texture descriptors' dimension, plus Gaussian noise; everything is standardised once on the training split
+and every method gets the same arrays. Above ``--exact-fit-max`` training samples the exact GP's
+hyperparameters are fitted on a random subset of that size and its posterior uses all n (row ``tcp
+exact*``); scikit-learn is skipped there.
 """
 
 from __future__ import annotations
@@ -150,19 +164,7 @@ def median_seconds(f, repeats):
     return float(np.median(times))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=2300, help="training samples (default 2300)")
-    ap.add_argument("--d", type=int, default=16, help="features (default 16)")
-    ap.add_argument("--n-test", type=int, default=1000)
-    ap.add_argument("--methods", default="sklearn,exact,svgp")
-    ap.add_argument("--exact-fit-max", type=int, default=3000)
-    ap.add_argument("--svgp-epochs", type=int, default=None, help="default: about 400 steps")
-    ap.add_argument("--svgp-inducing", type=int, default=512)
-    ap.add_argument("--svgp-batch", type=int, default=1024)
-    ap.add_argument("--latency-repeats", type=int, default=51)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+def table_main(args, ap):
 
     X, y = gp_prior_draw(args.n + args.n_test, args.d, seed=args.seed)
     X_tr, y_tr, X_te, y_te = X[:args.n], y[:args.n], X[args.n:], y[args.n:]
@@ -235,6 +237,331 @@ def main(argv=None):
         notes.append(f"* exact: hyperparameters fitted on {args.exact_fit_max} of the samples, posterior on all n")
     print("\n".join(notes))
     return rows
+
+
+
+
+# -- the fair comparison (issue 16) ---------------------------------------------------------------------
+
+FAMILIES = ("gp_prior", "smooth", "latent", "step", "sfta")
+"""The data families of the fair comparison, in the order of its tables."""
+
+
+def family_data(family: str, n: int, d: int = 16, seed: int = 0, sfta=None):
+    """``(X, y)`` of one data family, each column of ``X`` and ``y`` standardised (mean 0, standard deviation 1).
+
+    ``gp_prior``: :func:`gp_prior_draw` (length scale sqrt(d): tcp's old start). ``smooth``: a smooth
+    nonlinear function of three of the ``d`` standard-normal features, Gaussian noise (sd 0.3).
+    ``latent``: three latent factors behind ``d`` correlated features (``X = Z A + 0.5 E``), the target a
+    nonlinear function of the factors plus noise (sd 0.3). ``step``: a step in one feature plus a slope
+    in another, Student-t noise with 3 degrees of freedom (scale 0.3). ``sfta``: ``n`` rows drawn without
+    replacement (seeded) from ``sfta = (X, y)``, the default run's SFTA features and targets
+    (:func:`default_run_samples`); all of them where it has fewer.
+    """
+    rng = np.random.default_rng(seed)
+    if family == "gp_prior":
+        X, y = gp_prior_draw(n, d, seed=seed)
+    elif family == "smooth":
+        X = rng.normal(size=(n, d))
+        y = np.sin(2.0 * X[:, 0]) + 0.5 * X[:, 1] ** 2 + np.tanh(X[:, 2]) + 0.3 * rng.normal(size=n)
+    elif family == "latent":
+        Z = rng.normal(size=(n, 3))
+        X = Z @ rng.normal(size=(3, d)) + 0.5 * rng.normal(size=(n, d))
+        y = np.sin(Z[:, 0]) + 0.5 * Z[:, 1] * Z[:, 2] + Z[:, 2] + 0.3 * rng.normal(size=n)
+    elif family == "step":
+        X = rng.normal(size=(n, d))
+        y = (X[:, 0] > 0).astype(float) + 0.3 * X[:, 1] + 0.3 * rng.standard_t(3, size=n)
+    elif family == "sfta":
+        if sfta is None:
+            raise ValueError("family 'sfta' needs the default run's samples (sfta=(X, y))")
+        X_all, y_all = sfta
+        rows = rng.choice(len(y_all), size=min(n, len(y_all)), replace=False)
+        X, y = X_all[rows], y_all[rows]
+    else:
+        raise ValueError(f"unknown data family {family!r}; allowed: {list(FAMILIES)}")
+    sd = X.std(0)
+    X = (X - X.mean(0)) / np.where(sd > 0, sd, 1.0)
+    return X, (y - y.mean()) / y.std()
+
+
+def default_run_samples():
+    """``(X, y)`` of every sample of the default experiment (``tcp train`` with no overrides): its SFTA
+    features and targets, by tcp's own sample build from the composed default config. The feature cache
+    is the user's (``$TCP_CACHE_DIR`` moves it); the default data are simulated first if they are not there."""
+    from hydra import compose, initialize_config_dir
+
+    from tcp import plugins
+    from tcp.cli import conf_dir
+    from tcp.data.dataset import build_samples
+    from tcp.data.sources import resolve_runs
+    from tcp.experiment import STAGE_KINDS, build_stages, container
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train")
+    stages = build_stages(cfg)
+    paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=False)
+    samples = build_samples(paths, stages, {k: container(cfg[k]) for k in STAGE_KINDS}, container(cfg.pairing),
+                            progress=False)
+    return np.asarray(samples.X, dtype=np.float64), np.asarray(samples.y, dtype=np.float64)
+
+
+def sklearn_kernel(outputscale=1.0, lengthscale=1.0, noise=1.0):
+    """The issue's scikit-learn kernel, ``ConstantKernel(1, (1e-5, 1e5)) * RBF(1, (1e-5, 1e5)) +
+    WhiteKernel(1, (1e-6, 1e5))``, started at the given values (clipped into the bounds)."""
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    clip = lambda v, lo: float(min(max(v, lo), 1e5))  # noqa: E731
+    return (ConstantKernel(clip(outputscale, 1e-5), (1e-5, 1e5)) * RBF(clip(lengthscale, 1e-5), (1e-5, 1e5))
+            + WhiteKernel(clip(noise, 1e-6), (1e-6, 1e5)))
+
+
+SKLEARN_START = {"outputscale": 1.0, "lengthscale": 1.0, "noise": 1.0}
+
+
+def traced_sklearn(start=None, restarts=0):
+    """A scikit-learn ``GaussianProcessRegressor`` (:func:`sklearn_kernel` from ``start``, ``alpha=0``,
+    ``normalize_y=False``) whose fit records ``(time.perf_counter(), lml)`` after every evaluation of its
+    objective in ``trace``."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    class Traced(GaussianProcessRegressor):
+        def fit(self, X, y):
+            self.trace = []
+            return super().fit(X, y)
+
+        def _constrained_optimization(self, obj_func, initial_theta, bounds):
+            def traced(theta, eval_gradient=True):
+                out = obj_func(theta, eval_gradient)
+                self.trace.append((time.perf_counter(), -float(out[0] if eval_gradient else out)))
+                return out
+
+            return super()._constrained_optimization(traced, initial_theta, bounds)
+
+    kernel = sklearn_kernel(**(start or SKLEARN_START))
+    return Traced(kernel, alpha=0.0, normalize_y=False, n_restarts_optimizer=restarts, random_state=0)
+
+
+def traced_tcp(start=None):
+    """tcp's ``ExactGPRegressor()`` (the default config), from its own start or from ``start`` (outputscale,
+    lengthscale, noise); ``start_used`` holds the start it took (its values once set)."""
+    from tcp.gp.exact import ExactGPRegressor
+
+    class Traced(ExactGPRegressor):
+        def _start(self, Xs, ys, model, likelihood):
+            return dict(start) if start is not None else super()._start(Xs, ys, model, likelihood)
+
+        def _set_hypers(self, model, likelihood, s):
+            super()._set_hypers(model, likelihood, s)
+            if not hasattr(self, "start_used"):
+                ck = model.covar_module
+                self.start_used = {"outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale),
+                                   "noise": float(likelihood.noise)}
+
+    return Traced()
+
+
+def timed_fit(est, X, y) -> dict:
+    """Fit ``est`` (:func:`traced_sklearn` or :func:`traced_tcp`) and summarise its run: ``stop`` (wall
+    seconds of ``fit``), ``lml`` (total LML at the end), ``evals``, ``per_eval`` (median seconds between
+    successive evaluations), ``trace`` (seconds since the fit began, LML) and ``start``."""
+    t0 = time.perf_counter()
+    est.fit(X, y)
+    stop = time.perf_counter() - t0
+    if hasattr(est, "log_marginal_likelihood_value_"):
+        lml, raw = float(est.log_marginal_likelihood_value_), est.trace
+    else:
+        lml, raw = float(est.info()["lml"]), est._trace
+    times = np.array([t for t, _ in raw])
+    return {"stop": stop, "lml": lml, "evals": len(raw), "per_eval": float(np.median(np.diff(times))) if len(raw) > 1 else math.nan,
+            "trace": [(t - t0, v) for t, v in raw], "start": getattr(est, "start_used", None)}
+
+
+def time_to_reach(trace, target: float) -> float:
+    """Seconds from the fit's start to the end of its first evaluation with LML >= ``target`` (inf: never)."""
+    return next((t for t, v in trace if v >= target), math.inf)
+
+
+def lapack_floor(n: int, repeats: int = 5) -> float:
+    """Median seconds of SciPy's LAPACK ``dpotrf`` + ``dpotri`` (in place, Fortran order) on an n x n RBF
+    kernel matrix, the copy into the buffer outside the timing: the LAPACK part of one evaluation."""
+    from scipy.linalg import lapack
+
+    X = np.random.default_rng(0).normal(size=(n, 16))
+    sq = (X * X).sum(1)
+    K = np.exp(-np.maximum(sq[:, None] + sq[None, :] - 2 * X @ X.T, 0) / 32.0) + 0.1 * np.eye(n)
+    buf = np.empty_like(K, order="F")
+    times = []
+    for _ in range(repeats + 1):
+        buf[...] = K
+        t = time.perf_counter()
+        c, info = lapack.dpotrf(buf, lower=1, overwrite_a=1, clean=0)
+        _, info2 = lapack.dpotri(c, lower=1, overwrite_c=1)
+        times.append(time.perf_counter() - t)
+        if info or info2:
+            raise RuntimeError(f"potrf/potri failed (info {info}, {info2})")
+    return float(np.median(times[1:]))
+
+
+def thread_limits(threads: int):
+    """BLAS/LAPACK and OpenMP (threadpoolctl) and torch's intra-op threads, all at ``threads``."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(threads)
+    return threadpool_limits(limits=threads)
+
+
+def fair_case(X, y, threads, restarts: int, floors: dict) -> dict:
+    """Every run of one data set: at each thread count, tcp and scikit-learn from their own starts and
+    each from the other's start, and the LAPACK floor; then (at the last thread count)
+    scikit-learn with ``restarts`` restarts, the reference optimum. Returns the runs and ``best`` (the
+    highest LML any run reached, restarts included)."""
+    n = len(y)
+    out = {"runs": {}, "restarts_lml": math.nan}
+    for t in threads:
+        with thread_limits(t):
+            floors.setdefault((n, t), []).append(lapack_floor(n, repeats=3))
+            tcp_own = timed_fit(traced_tcp(), X, y)
+            sk_own = timed_fit(traced_sklearn(), X, y)
+            sk_tcp_start = timed_fit(traced_sklearn(tcp_own["start"]), X, y)
+            tcp_sk_start = timed_fit(traced_tcp(SKLEARN_START), X, y)
+        out["runs"][t] = {"tcp": tcp_own, "sk": sk_own, "sk@tcp": sk_tcp_start, "tcp@sk": tcp_sk_start}
+    if restarts:
+        with thread_limits(threads[-1]):
+            out["restarts_lml"] = timed_fit(traced_sklearn(restarts=restarts), X, y)["lml"]
+    values = [v for runs in out["runs"].values() for r in runs.values() for v in [r["lml"], *(x for _, x in r["trace"])]]
+    out["best"] = max([v for v in values if math.isfinite(v)] + ([out["restarts_lml"]] if restarts else []))
+    return out
+
+
+def _median_worst(values, worst=max):
+    values = [v for v in values if not math.isnan(v)]
+    return (float(np.median(values)), float(worst(values))) if values else (math.nan, math.nan)
+
+
+def fair_tables(results: dict, threads, floors: dict, tol: float) -> list[str]:
+    """The printed tables: per thread count, per family, medians over the seeds and the worst seed of each
+    ratio (tcp / scikit-learn: lower is better for tcp)."""
+    lines = []
+    for t in threads:
+        lines += [f"\n{t} thread{'s' if t > 1 else ''}: seconds to reach within {tol} of the best LML (-> {tol}) and to stop; "
+                  "median over seeds [worst seed]",
+                  f"{'family':<9}{'n':>5}{'sk ->':>8}{'tcp ->':>8}{'ratio ->':>16}{'sk stop':>9}{'tcp stop':>9}"
+                  f"{'ratio stop':>16}{'@tcp start':>16}{'@sk start':>16}"]
+        lines.append("-" * len(lines[-1]))
+        for fam, cases in results.items():
+            rows = [c["runs"][t] for c in cases]
+            target = [c["best"] - tol for c in cases]
+            reach = {k: [time_to_reach(r[k]["trace"], b) for r, b in zip(rows, target)] for k in ("tcp", "sk", "sk@tcp", "tcp@sk")}
+            ratio = [a / b for a, b in zip(reach["tcp"], reach["sk"])]
+            stop = [r["tcp"]["stop"] / r["sk"]["stop"] for r in rows]
+            same_tcp = [a / b for a, b in zip(reach["tcp"], reach["sk@tcp"])]
+            same_sk = [a / b for a, b in zip(reach["tcp@sk"], reach["sk"])]
+            cell = lambda v: f"{v[0]:.3f} [{v[1]:.3f}]"  # noqa: E731
+            lines.append(f"{fam:<9}{int(np.median([c['n'] for c in cases])):>5}"
+                         f"{np.median(reach['sk']):>8.2f}{np.median(reach['tcp']):>8.2f}{cell(_median_worst(ratio)):>16}"
+                         f"{np.median([r['sk']['stop'] for r in rows]):>9.2f}{np.median([r['tcp']['stop'] for r in rows]):>9.2f}"
+                         f"{cell(_median_worst(stop)):>16}{cell(_median_worst(same_tcp)):>16}{cell(_median_worst(same_sk)):>16}")
+        lines += ["", f"{t} thread{'s' if t > 1 else ''}: evaluations, seconds per evaluation, the LAPACK floor "
+                  "(potrf + potri) and the LML; median over seeds [worst seed]",
+                  f"{'family':<9}{'sk evals':>9}{'tcp evals':>10}{'sk s/eval':>10}{'tcp s/eval':>11}{'floor s':>9}"
+                  f"{'tcp/floor':>16}{'sk/floor':>9}{'best-tcp LML':>13}{'tcp-restarts':>13}"]
+        lines.append("-" * len(lines[-1]))
+        for fam, cases in results.items():
+            rows = [c["runs"][t] for c in cases]
+            n = int(np.median([c["n"] for c in cases]))
+            floor = float(np.median(floors[(n, t)]))
+            tcp_floor = [r["tcp"]["per_eval"] / floor for r in rows]
+            gap = [c["best"] - r["tcp"]["lml"] for c, r in zip(cases, rows)]
+            vs_restarts = [r["tcp"]["lml"] - c["restarts_lml"] for c, r in zip(cases, rows)]
+            lines.append(f"{fam:<9}{np.median([r['sk']['evals'] for r in rows]):>9.0f}{np.median([r['tcp']['evals'] for r in rows]):>10.0f}"
+                         f"{np.median([r['sk']['per_eval'] for r in rows]):>10.3f}{np.median([r['tcp']['per_eval'] for r in rows]):>11.3f}"
+                         f"{floor:>9.3f}{f'{np.median(tcp_floor):.2f} [{max(tcp_floor):.2f}]':>16}"
+                         f"{np.median([r['sk']['per_eval'] for r in rows]) / floor:>9.2f}"
+                         f"{max(gap):>13.4f}{min(vs_restarts):>13.4f}")
+    return lines
+
+
+def fair_main(args) -> dict:
+    import os
+    import warnings
+
+    from common import cpu_name
+
+    families = [f.strip() for f in args.families.split(",") if f.strip()]
+    unknown = [f for f in families if f not in FAMILIES]
+    if unknown:
+        raise SystemExit(f"unknown famil{'ies' if len(unknown) > 1 else 'y'} {unknown}; allowed: {list(FAMILIES)}")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    threads = [int(t) for t in args.threads.split(",")]
+    load0 = os.getloadavg()
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}",
+          flush=True)
+    sfta = default_run_samples() if "sfta" in families else None
+    if sfta is not None:
+        print(f"default run: {sfta[0].shape[0]} samples x {sfta[0].shape[1]} SFTA features", flush=True)
+    results, floors = {}, {}
+    warnings.filterwarnings("ignore", module="sklearn")  # ConvergenceWarning at a bound: reported as LML
+    t_all = time.perf_counter()
+    for fam in families:
+        results[fam] = []
+        for seed in seeds:
+            X, y = family_data(fam, args.n, args.d, seed, sfta)
+            case = fair_case(X, y, threads, args.restarts, floors)
+            case.update(n=len(y), seed=seed)
+            results[fam].append(case)
+            r = case["runs"][threads[-1]]
+            print(f"  {fam} seed {seed}: n = {len(y)}, best LML {case['best']:.3f}; tcp {r['tcp']['lml']:.3f} in "
+                  f"{r['tcp']['stop']:.2f} s ({r['tcp']['evals']} evals), scikit-learn {r['sk']['lml']:.3f} in "
+                  f"{r['sk']['stop']:.2f} s ({r['sk']['evals']}); load {os.getloadavg()[0]:.2f}", flush=True)
+    for line in fair_tables(results, threads, floors, args.tol):
+        print(line)
+    load1 = os.getloadavg()
+    print(f"\nseeds {seeds}, d = {args.d} (sfta: 16); reference: scikit-learn with {args.restarts} restarts "
+          f"(at {threads[-1]} thread{'s' if threads[-1] > 1 else ''}); '@tcp start': tcp / scikit-learn both from tcp's "
+          f"start, '@sk start': both from scikit-learn's (1, 1, 1); ratios are tcp / scikit-learn of the seconds to "
+          f"reach within {args.tol} of the best LML. {time.perf_counter() - t_all:.0f} s in all; "
+          f"load average after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    if args.json:
+        import json
+
+        from tcp.io import atomic_path
+
+        with atomic_path(args.json) as tmp:
+            with open(tmp, "w") as f:
+                json.dump({"machine": cpu_name(), "load_before": load0, "load_after": load1, "args": vars(args),
+                           "floors": {f"{n},{t}": v for (n, t), v in floors.items()}, "results": results}, f)
+    return results
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--table", action="store_true", help="the single table (scikit-learn, tcp exact, tcp SVGP)")
+    ap.add_argument("--n", type=int, default=None, help="training samples (default 1500; --table: 2300)")
+    ap.add_argument("--d", type=int, default=16, help="features (default 16; the sfta family has its own 16)")
+    fair = ap.add_argument_group("the fair comparison (default)")
+    fair.add_argument("--families", default=",".join(FAMILIES), help=f"comma-separated, of {', '.join(FAMILIES)}")
+    fair.add_argument("--seeds", default="0,1,2,3,4")
+    fair.add_argument("--threads", default="1,2", help="thread counts, comma-separated (default 1,2)")
+    fair.add_argument("--tol", type=float, default=0.01, help="LML distance from the best that counts as reached")
+    fair.add_argument("--restarts", type=int, default=10, help="scikit-learn restarts of the reference optimum (0: none)")
+    fair.add_argument("--json", default=None, help="also write every run (trajectories included) to this file")
+    table = ap.add_argument_group("--table")
+    table.add_argument("--n-test", type=int, default=1000)
+    table.add_argument("--methods", default="sklearn,exact,svgp")
+    table.add_argument("--exact-fit-max", type=int, default=3000)
+    table.add_argument("--svgp-epochs", type=int, default=None, help="default: about 400 steps")
+    table.add_argument("--svgp-inducing", type=int, default=512)
+    table.add_argument("--svgp-batch", type=int, default=1024)
+    table.add_argument("--latency-repeats", type=int, default=51)
+    table.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.table:
+        args.n = 2300 if args.n is None else args.n
+        return table_main(args, ap)
+    args.n = 1500 if args.n is None else args.n
+    return fair_main(args)
 
 
 if __name__ == "__main__":

@@ -16,15 +16,11 @@ def make_data(n=40, d=2, seed=3):
     return X, y
 
 
-def _inverse_softplus(v):
-    return v + math.log(-math.expm1(-v))
-
-
-def _numpy_loss(raw, Xs, ys, min_noise):
-    """-LML / n of an RBF GP written from scratch, in GPyTorch's raw parameters (softplus; the noise's
-    lower bound added): an oracle independent of the regressor's autograd."""
-    softplus = lambda r: math.log1p(math.exp(-abs(r))) + max(r, 0.0)  # noqa: E731
-    s, ell, noise = softplus(raw[0]), softplus(raw[1]), softplus(raw[2]) + min_noise
+def _numpy_loss(x, Xs, ys, min_noise):
+    """-LML / n of an RBF GP written from scratch, in the optimiser's variables (the logs of the output
+    scale, the length scale and the noise above its lower bound): an oracle independent of the regressor's
+    autograd."""
+    s, ell, noise = math.exp(x[0]), math.exp(x[1]), math.exp(x[2]) + min_noise
     d2 = ((Xs[:, None, :] - Xs[None, :, :]) ** 2).sum(-1)
     K = s * np.exp(-0.5 * d2 / ell**2) + noise * np.eye(len(ys))
     L = np.linalg.cholesky(K)
@@ -35,19 +31,18 @@ def _numpy_loss(raw, Xs, ys, min_noise):
 
 
 def _fd_gradient_inf_norm(reg, X, y):
-    """max |d(-LML/n)/d raw| at the fitted hyperparameters by central differences (no bound is active:
-    the raw parameters are unconstrained, so the projected gradient is the gradient)."""
+    """max |d(-LML/n)/dx| at the fitted hyperparameters by central differences, ``x`` the optimiser's log
+    variables (no bound is active: they are unconstrained, so the projected gradient is the gradient)."""
     info = reg.info()
     Xs = (X - X.mean(0)) / X.std(0)
     ys = (y - y.mean()) / y.std()
-    raw = np.array([_inverse_softplus(info["outputscale"]), _inverse_softplus(info["lengthscale"]),
-                    _inverse_softplus(info["noise"] - reg.min_noise)])
+    x = np.log([info["outputscale"], info["lengthscale"], info["noise"] - reg.min_noise])
     g = np.empty(3)
     for i in range(3):
-        h = 1e-6 * max(1.0, abs(raw[i]))
+        h = 1e-6 * max(1.0, abs(x[i]))
         e = np.zeros(3)
         e[i] = h
-        g[i] = (_numpy_loss(raw + e, Xs, ys, reg.min_noise) - _numpy_loss(raw - e, Xs, ys, reg.min_noise)) / (2 * h)
+        g[i] = (_numpy_loss(x + e, Xs, ys, reg.min_noise) - _numpy_loss(x - e, Xs, ys, reg.min_noise)) / (2 * h)
     return float(np.abs(g).max())
 
 

@@ -262,6 +262,68 @@ def _kernel_forward(covar_module, x1, x2=None, diag=False):
     return out.to_dense() if hasattr(out, "to_dense") else out
 
 
+def _softplus_positive(constraint) -> bool:
+    """Whether a GPyTorch constraint maps its raw parameter to ``softplus(raw) + lower`` with no upper bound
+    (``Positive``, ``GreaterThan``: every hyperparameter of tcp's kernels and likelihood)."""
+    return (isinstance(constraint, gpytorch.constraints.GreaterThan) and constraint.enforced
+            and not math.isfinite(float(constraint.upper_bound))
+            and isinstance(constraint._transform, torch.nn.Softplus) and float(constraint._transform.beta) == 1.0)
+
+
+def _log_from_raw(raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """The optimiser's variables: ``log(softplus(raw))`` (the log of the hyperparameter above its lower
+    bound) where ``logs``, the raw parameter elsewhere."""
+    return np.where(logs, np.log(np.logaddexp(0.0, raw)), raw)
+
+
+def _raw_from_log(x: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_log_from_raw`: ``raw = softplus^{-1}(exp(x))``, ``softplus^{-1}(v) = v + log(-expm1(-v))``."""
+    v = np.exp(np.where(logs, x, 0.0))
+    return np.where(logs, v + np.log(-np.expm1(-v)), x)
+
+
+def _log_gradient(raw: np.ndarray, grad_raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """The gradient in the variables of :func:`_log_from_raw` from the gradient in the raw parameters:
+    ``d/dx = d/draw * softplus(raw) / sigmoid(raw)``."""
+    factor = np.logaddexp(0.0, raw) * (1.0 + np.exp(-np.where(logs, raw, 0.0)))
+    return np.where(logs, grad_raw * factor, grad_raw)
+
+
+def _nearest_neighbour_noise(Xs: torch.Tensor, ys: torch.Tensor, seed: int, m: int = 1000) -> float:
+    """Half the mean squared difference between a target and its nearest neighbour's, over ``min(m, n)``
+    rows drawn (seeded) without replacement, each against all ``n`` rows (itself excluded; Euclidean, in the
+    standardised inputs): the noise variance if the latent function were constant over the neighbour
+    distance (a difference-based noise estimate; it errs high where the neighbours are far).
+
+    Parameters
+    ----------
+    Xs : (n, d) torch.Tensor, float64
+        Standardised inputs, n >= 2.
+    ys : (n,) torch.Tensor, float64
+        Standardised targets.
+    seed : int
+    m : int
+
+    Returns
+    -------
+    float
+        In the standardised target's units (variance 1).
+    """
+    n = Xs.shape[0]
+    rows = np.sort(np.random.default_rng(seed).choice(n, size=min(int(m), n), replace=False))
+    diffs = []
+    for i in range(0, len(rows), 256):  # (256, n) distances at a time
+        r = torch.as_tensor(rows[i:i + 256])
+        d = torch.cdist(Xs[r], Xs)
+        d[torch.arange(len(r)), r] = math.inf
+        diffs.append(ys[r] - ys[d.argmin(1)])
+    return float(0.5 * torch.cat(diffs).square().mean())
+
+
+_NOISE_START = (0.01, 0.9)
+"""The start's noise variance (standardised target) is :func:`_nearest_neighbour_noise` clipped to this range."""
+
+
 class ExactGPRegressor(FittedGP):
     """Exact Gaussian-process regression (SPEC §7, thesis eq. 3.18-3.27), GPyTorch, float64.
 
@@ -307,6 +369,7 @@ class ExactGPRegressor(FittedGP):
     """
 
     OPTIMIZERS = ("lbfgs",)
+    _LOG_SPACE = True
     PGTOL = 1e-6
     """L-BFGS-B's tolerance on the projected gradient (infinity norm) of ``-LML / n``."""
 
@@ -347,6 +410,7 @@ class ExactGPRegressor(FittedGP):
         self.target_transform = str(target_transform)
         self._model = None
         self._info = {}
+        self._trace = []  # (time.perf_counter(), lml) of every evaluation of the last fit's optimiser
 
     # -- configuration ------------------------------------------------------------------------------
 
@@ -407,7 +471,8 @@ class ExactGPRegressor(FittedGP):
         Xs, ys = self._standardised()
         model, likelihood = self._build(Xs, ys)
 
-        starts = [self._default_start(d)]
+        self._trace = []
+        starts = [self._start(Xs, ys, model, likelihood)]
         gen = torch.Generator().manual_seed(self.seed)
         for _ in range(self.restarts):
             starts.append(self._random_start(d, gen))
@@ -415,7 +480,7 @@ class ExactGPRegressor(FittedGP):
         iterations = evaluations = 0
         for start in starts:
             self._set_hypers(model, likelihood, start)
-            lml, its, evals, status = self._optimise(model, likelihood, Xs, ys)
+            lml, its, evals, status = self._optimise(model, likelihood, Xs, ys, trace=self._trace)
             iterations += its
             evaluations += evals
             if math.isfinite(lml) and (best is None or lml > best[0]):
@@ -440,6 +505,22 @@ class ExactGPRegressor(FittedGP):
         z = transform_target(self._y, self.target_transform)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         return Xs, ys
+
+    def _start(self, Xs, ys, model, likelihood) -> dict:
+        """The first start of the optimiser, from the standardised training data: output scale 1 and length
+        scale sqrt(d) (:meth:`_default_start`), the noise variance from the targets' nearest-neighbour
+        differences (:func:`_nearest_neighbour_noise`, clipped to :data:`_NOISE_START`).
+
+        Chosen in ``benchmarks/gp_start.py`` (seeds 100-104; the README's table is on other seeds): of the
+        candidates, the noise estimate is what saved evaluations (the step family with heavy-tailed noise:
+        12-13 to reach within 0.01 of the best LML, against 23 from a noise of 0.1); a length scale from
+        the median pairwise distance saved none, and a start from a fit on a 256-row subsample once found a
+        local optimum 33 nats below the best."""
+        start = self._default_start(Xs.shape[1])
+        if Xs.shape[0] >= 2:
+            low, high = _NOISE_START
+            start["noise"] = min(max(_nearest_neighbour_noise(Xs, ys, self.seed), low), high)
+        return start
 
     @staticmethod
     def _default_start(d):
@@ -471,46 +552,61 @@ class ExactGPRegressor(FittedGP):
             K = model.covar_module(Xs).to_dense()
         return _GaussianLML.apply(K, noise, ys)
 
-    def _optimise(self, model, likelihood, Xs, ys):
+    def _optimise(self, model, likelihood, Xs, ys, trace=None, max_iter=None, pgtol=None, ftol=1e-10):
         """Maximise the LML in the raw (unconstrained) hyperparameters by L-BFGS-B (SciPy, the optimiser
-        scikit-learn uses). Returns ``(lml, iterations, evaluations, status)``, ``status`` from
-        :func:`optimiser_status`.
+        scikit-learn uses) of ``-LML / n``, from the model's current hyperparameters. Returns ``(lml,
+        iterations, evaluations, status)``, ``status`` from :func:`optimiser_status`.
+
+        ``max_iter`` and ``pgtol`` default to the regressor's ``max_iter`` and :attr:`PGTOL`; ``ftol`` is
+        L-BFGS-B's relative tolerance on the loss. A list ``trace`` gets ``(time.perf_counter(), lml)``
+        at the end of every evaluation (value and gradient): the optimiser's trajectory, for benchmarks.
 
         ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
         imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class."""
         from scipy.optimize import minimize  # deferred: scipy is heavy to import
 
+        max_iter = self.max_iter if max_iter is None else int(max_iter)
+        pgtol = self.PGTOL if pgtol is None else float(pgtol)
         model.train()
         likelihood.train()
-        params = [p for p in list(model.parameters()) if p.requires_grad]
+        named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
+        params = [p for p, _ in named]
         sizes = [p.numel() for p in params]
+        logs = np.concatenate([np.full(p.numel(), self._LOG_SPACE and _softplus_positive(c)) for p, c in named])
         n = ys.shape[0]
         distances = self.kernel.train_distances(Xs) if hasattr(self.kernel, "train_distances") else None
         last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
         def assign(x):
+            raw = _raw_from_log(x, logs)
             with torch.no_grad():
-                for p, chunk in zip(params, np.split(x, np.cumsum(sizes)[:-1])):
+                for p, chunk in zip(params, np.split(raw, np.cumsum(sizes)[:-1])):
                     p.copy_(torch.from_numpy(chunk).reshape(p.shape))
+            return raw
 
         def loss_and_grad(x):
-            assign(x)
+            raw = assign(x)
             for p in params:
                 p.grad = None
             lml = self._lml(model, likelihood, Xs, ys, distances)
             last.update(x=x.copy(), lml=float(lml.detach()))
             if not torch.isfinite(lml):
                 # outside the positive-definite region: a huge loss, so the line search backs off
+                if trace is not None:
+                    trace.append((time.perf_counter(), -math.inf))
                 return 1e10, np.zeros_like(x)
             loss = -lml / n
             loss.backward()
-            grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy()
-            return float(loss.detach()), np.asarray(grad, dtype=np.float64)
+            grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy().astype(np.float64)
+            if trace is not None:
+                trace.append((time.perf_counter(), last["lml"]))
+            return float(loss.detach()), _log_gradient(raw, grad, logs)
 
-        x0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
+        raw0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
+        x0 = _log_from_raw(raw0, logs)
         res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
-                       options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": self.PGTOL,
-                                "ftol": 1e-10, "maxcor": 20})
+                       options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": pgtol, "ftol": ftol,
+                                "maxcor": 20})
         x = np.asarray(res.x, dtype=np.float64)
         assign(x)
         if "x" in last and np.array_equal(last["x"], x):
@@ -518,7 +614,7 @@ class ExactGPRegressor(FittedGP):
         else:
             with torch.no_grad():
                 lml = float(self._lml(model, likelihood, Xs, ys, distances))
-        return lml, int(res.nit), int(res.nfev), optimiser_status(res, self.PGTOL)
+        return lml, int(res.nit), int(res.nfev), optimiser_status(res, pgtol)
 
     @torch.no_grad()
     def _cache_posterior(self, Xs, ys) -> dict:

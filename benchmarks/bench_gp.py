@@ -239,8 +239,6 @@ def table_main(args, ap):
     return rows
 
 
-
-
 # -- the fair comparison (issue 16) ---------------------------------------------------------------------
 
 FAMILIES = ("gp_prior", "smooth", "latent", "step", "sfta")

@@ -186,11 +186,11 @@ class _IsotropicLML(torch.autograd.Function):
         for a, b in blocks:
             r2, r, rho = _kernel_block(kernel, distances, a, b, ell, sh)
             d_rho = kernel.formula_grad(r2, r, rho, **sh)
-            W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-1.0)  # alpha alpha^T - K^{-1}
+            # 2 (alpha alpha^T - K^{-1}): each entry below the diagonal stands for its mirror too
+            W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-2.0, alpha=2.0)
             square = W[:, a:]  # the diagonal square: its strict upper triangle is not K^{-1}'s
-            diag = square.diagonal().clone()
+            diag = square.diagonal().mul(0.5)
             square.tril_(-1)
-            W.mul_(2.0)  # each entry below the diagonal stands for its mirror too
             square.diagonal().copy_(diag)
             w = W.reshape(-1)
             for i, X in enumerate((rho, *(d_rho[k] for k in names))):

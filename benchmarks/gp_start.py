@@ -78,12 +78,10 @@ def _subsample_start(Xs, ys, m, seed):
 
     class Loose(ExactGPRegressor):
         PGTOL = 1e-4
+        FTOL = 1e-7
 
         def _start(self, Xs, ys, model, likelihood):
             return self._default_start(Xs.shape[1])
-
-        def _optimise(self, *args, **kw):
-            return super()._optimise(*args, **{**kw, "ftol": 1e-7})
 
     rows = np.random.default_rng(seed).choice(Xs.shape[0], size=min(m, Xs.shape[0]), replace=False)
     info = Loose().fit(Xs.numpy()[rows], ys.numpy()[rows]).info()

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -125,6 +125,26 @@ def _row_blocks(n: int, elements: int | None = None) -> list[tuple[int, int]]:
     return blocks
 
 
+@contextmanager
+def _one_torch_thread():
+    """torch's intra-op threads at 1 inside the block, restored after.
+
+    The fit's block passes are some 200 small torch operations per evaluation, each of which torch would
+    split across its OpenMP threads: every split waits for its slowest thread, and on a machine with two
+    cores that thread shares a core with OpenBLAS's worker, which spins for a while after each LAPACK call,
+    or with another process. Measured on the shared 2-core EPYC at n = 1,500: an evaluation took 1.0-1.1x
+    the LAPACK floor with one torch thread and two BLAS threads, 2.2-17x with two of each (the blocks are
+    cache-resident, so one thread loses little)."""
+    threads = torch.get_num_threads()
+    if threads != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if threads != 1:
+            torch.set_num_threads(threads)
+
+
 def _kernel_block(kernel, distances, a, b, ell, sh):
     """``r2``, ``r`` (or None) and ``rho = formula(r2, r)`` of the rows ``a..b-1``, columns ``0..b-1`` of the
     training distances at length scale ``ell``: fresh, contiguous ``(b - a, b)`` tensors."""
@@ -157,9 +177,10 @@ class _IsotropicLML(torch.autograd.Function):
         n = y.shape[0]
         K = _buffer(distances, "K")
         blocks = _row_blocks(n)
-        for a, b in blocks:  # rows a..b-1, columns 0..b-1: the lower triangle and the diagonal squares
-            _, _, rho = _kernel_block(kernel, distances, a, b, ell, sh)
-            torch.mul(rho, s, out=K[a:b, :b])
+        with _one_torch_thread():
+            for a, b in blocks:  # rows a..b-1, columns 0..b-1: the lower triangle and the diagonal squares
+                _, _, rho = _kernel_block(kernel, distances, a, b, ell, sh)
+                torch.mul(rho, s, out=K[a:b, :b])
         K.diagonal().add_(sn)
         L, ok = _cholesky_in_place(K, clean=False)  # lower triangle only; the upper keeps K's values
         ctx.meta = (kernel, distances, shape_names, s, ell, sh, blocks)
@@ -183,18 +204,19 @@ class _IsotropicLML(torch.autograd.Function):
         g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(T).sum())
         names = ["log_lengthscale", *shape_names]
         sums = torch.zeros(1 + len(names), dtype=T.dtype)  # sum(W * rho), sum(W * d rho / d name), ...
-        for a, b in blocks:
-            r2, r, rho = _kernel_block(kernel, distances, a, b, ell, sh)
-            d_rho = kernel.formula_grad(r2, r, rho, **sh)
-            # 2 (alpha alpha^T - K^{-1}): each entry below the diagonal stands for its mirror too
-            W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-2.0, alpha=2.0)
-            square = W[:, a:]  # the diagonal square: its strict upper triangle is not K^{-1}'s
-            diag = square.diagonal().mul(0.5)
-            square.tril_(-1)
-            square.diagonal().copy_(diag)
-            w = W.reshape(-1)
-            for i, X in enumerate((rho, *(d_rho[k] for k in names))):
-                sums[i] += torch.dot(w, X.reshape(-1))
+        with _one_torch_thread():
+            for a, b in blocks:
+                r2, r, rho = _kernel_block(kernel, distances, a, b, ell, sh)
+                d_rho = kernel.formula_grad(r2, r, rho, **sh)
+                # 2 (alpha alpha^T - K^{-1}): each entry below the diagonal stands for its mirror too
+                W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-2.0, alpha=2.0)
+                square = W[:, a:]  # the diagonal square: its strict upper triangle is not K^{-1}'s
+                diag = square.diagonal().mul(0.5)
+                square.tril_(-1)
+                square.diagonal().copy_(diag)
+                w = W.reshape(-1)
+                for i, X in enumerate((rho, *(d_rho[k] for k in names))):
+                    sums[i] += torch.dot(w, X.reshape(-1))
         g_s = 0.5 * sums[0]
         g_ell = 0.5 * s * sums[1] / ell
         g_shape = [grad * 0.5 * s * sums[2 + i] for i in range(len(shape_names))]
@@ -284,8 +306,12 @@ def _raw_from_log(x: np.ndarray, logs: np.ndarray) -> np.ndarray:
 
 def _log_gradient(raw: np.ndarray, grad_raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
     """The gradient in the variables of :func:`_log_from_raw` from the gradient in the raw parameters:
-    ``d/dx = d/draw * softplus(raw) / sigmoid(raw)``."""
-    factor = np.logaddexp(0.0, raw) * (1.0 + np.exp(-np.where(logs, raw, 0.0)))
+    ``d/dx = d/draw * softplus(raw) / sigmoid(raw)`` (-> 1 x ``d/draw`` as ``raw -> -inf``)."""
+    r = np.where(logs, raw, 0.0)
+    u = np.exp(-np.abs(r))
+    softplus = np.maximum(r, 0.0) + np.log1p(u)
+    sigmoid = np.where(r >= 0, 1.0 / (1.0 + u), u / (1.0 + u))
+    factor = np.divide(softplus, sigmoid, out=np.ones_like(r), where=sigmoid > 0)
     return np.where(logs, grad_raw * factor, grad_raw)
 
 
@@ -329,7 +355,7 @@ class ExactGPRegressor(FittedGP):
 
     Inputs are standardised per feature and the target is standardised, both on the training set. The
     hyperparameters ``theta = (sigma^2, lambda, sigma_n^2)`` (output scale, length scale(s), noise)
-    maximise the exact log marginal likelihood (SciPy's L-BFGS-B in the raw hyperparameters), computed
+    maximise the exact log marginal likelihood (SciPy's L-BFGS-B in their logs), computed
     by Cholesky with an analytic gradient. The GPyTorch ``ExactGP`` defines the model (its ``covar_module``
     computes every kernel matrix); after fitting (and after :meth:`from_state`) the posterior is cached
     once, as ``alpha = K^{-1} y`` and ``L^{-1}`` (``K = L L^T``, noise included), so a prediction is
@@ -370,8 +396,13 @@ class ExactGPRegressor(FittedGP):
 
     OPTIMIZERS = ("lbfgs",)
     _LOG_SPACE = True
+    """L-BFGS-B's variables are the logs of the positive hyperparameters (above their lower bounds), as
+    scikit-learn's are; ``False``: GPyTorch's raw parameters, as tcp's fit before issue 16
+    (``benchmarks/gp_start.py`` compares the two)."""
     PGTOL = 1e-6
-    """L-BFGS-B's tolerance on the projected gradient (infinity norm) of ``-LML / n``."""
+    """L-BFGS-B's tolerance on the projected gradient (infinity norm) of ``-LML / n`` in its variables."""
+    FTOL = 1e-10
+    """L-BFGS-B's tolerance on the relative change of ``-LML / n``."""
 
     def __init__(
         self,
@@ -552,21 +583,22 @@ class ExactGPRegressor(FittedGP):
             K = model.covar_module(Xs).to_dense()
         return _GaussianLML.apply(K, noise, ys)
 
-    def _optimise(self, model, likelihood, Xs, ys, trace=None, max_iter=None, pgtol=None, ftol=1e-10):
-        """Maximise the LML in the raw (unconstrained) hyperparameters by L-BFGS-B (SciPy, the optimiser
-        scikit-learn uses) of ``-LML / n``, from the model's current hyperparameters. Returns ``(lml,
-        iterations, evaluations, status)``, ``status`` from :func:`optimiser_status`.
+    def _optimise(self, model, likelihood, Xs, ys, trace=None):
+        """Maximise the LML from the model's current hyperparameters by L-BFGS-B (SciPy, the optimiser
+        scikit-learn uses) on ``-LML / n``, in the logs of the hyperparameters (:attr:`_LOG_SPACE`;
+        unconstrained: GPyTorch's constraints keep each above its lower bound), to :attr:`PGTOL` and
+        :attr:`FTOL`. Returns ``(lml, iterations, evaluations, status)``, ``status`` from
+        :func:`optimiser_status`. A list ``trace`` gets ``(time.perf_counter(), lml)`` at the end of every
+        evaluation (value and gradient): the optimiser's trajectory, for benchmarks.
 
-        ``max_iter`` and ``pgtol`` default to the regressor's ``max_iter`` and :attr:`PGTOL`; ``ftol`` is
-        L-BFGS-B's relative tolerance on the loss. A list ``trace`` gets ``(time.perf_counter(), lml)``
-        at the end of every evaluation (value and gradient): the optimiser's trajectory, for benchmarks.
+        In log variables a length scale of 4 and a noise of 0.01 move alike; in the raw (softplus-inverse)
+        parameters the first moves linearly, the second logarithmically, which cost L-BFGS-B evaluations
+        (``benchmarks/gp_start.py``).
 
         ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
         imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class."""
         from scipy.optimize import minimize  # deferred: scipy is heavy to import
 
-        max_iter = self.max_iter if max_iter is None else int(max_iter)
-        pgtol = self.PGTOL if pgtol is None else float(pgtol)
         model.train()
         likelihood.train()
         named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
@@ -605,8 +637,8 @@ class ExactGPRegressor(FittedGP):
         raw0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
         x0 = _log_from_raw(raw0, logs)
         res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
-                       options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": pgtol, "ftol": ftol,
-                                "maxcor": 20})
+                       options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": self.PGTOL,
+                                "ftol": self.FTOL, "maxcor": 20})
         x = np.asarray(res.x, dtype=np.float64)
         assign(x)
         if "x" in last and np.array_equal(last["x"], x):
@@ -614,7 +646,7 @@ class ExactGPRegressor(FittedGP):
         else:
             with torch.no_grad():
                 lml = float(self._lml(model, likelihood, Xs, ys, distances))
-        return lml, int(res.nit), int(res.nfev), optimiser_status(res, pgtol)
+        return lml, int(res.nit), int(res.nfev), optimiser_status(res, self.PGTOL)
 
     @torch.no_grad()
     def _cache_posterior(self, Xs, ys) -> dict:

@@ -343,6 +343,8 @@ def traced_sklearn(start=None, restarts=0):
 def traced_tcp(start=None):
     """tcp's ``ExactGPRegressor()`` (the default config), from its own start or from ``start`` (outputscale,
     lengthscale, noise); ``start_used`` holds the start it took (its values once set)."""
+    import torch
+
     from tcp.gp.exact import ExactGPRegressor
 
     class Traced(ExactGPRegressor):
@@ -353,8 +355,9 @@ def traced_tcp(start=None):
             super()._set_hypers(model, likelihood, s)
             if not hasattr(self, "start_used"):
                 ck = model.covar_module
-                self.start_used = {"outputscale": float(ck.outputscale), "lengthscale": float(ck.base_kernel.lengthscale),
-                                   "noise": float(likelihood.noise)}
+                with torch.no_grad():
+                    self.start_used = {"outputscale": float(ck.outputscale), "noise": float(likelihood.noise),
+                                       "lengthscale": float(ck.base_kernel.lengthscale)}
 
     return Traced()
 
@@ -493,6 +496,14 @@ def fair_main(args) -> dict:
         raise SystemExit(f"unknown famil{'ies' if len(unknown) > 1 else 'y'} {unknown}; allowed: {list(FAMILIES)}")
     seeds = [int(s) for s in args.seeds.split(",")]
     threads = [int(t) for t in args.threads.split(",")]
+    # every library whose threads are limited, loaded before any limit (threadpoolctl limits loaded ones only)
+    import scipy.linalg.lapack  # noqa: F401
+    import scipy.optimize  # noqa: F401
+    import sklearn.gaussian_process  # noqa: F401
+    import torch  # noqa: F401
+
+    import tcp.gp.exact  # noqa: F401
+
     load0 = os.getloadavg()
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}",
           flush=True)
@@ -501,6 +512,11 @@ def fair_main(args) -> dict:
         print(f"default run: {sfta[0].shape[0]} samples x {sfta[0].shape[1]} SFTA features", flush=True)
     results, floors = {}, {}
     warnings.filterwarnings("ignore", module="sklearn")  # ConvergenceWarning at a bound: reported as LML
+    X, y = family_data("smooth", 300, args.d, 10**6)
+    for t in threads:  # warm-up, untimed: first calls, imports inside the fits, the allocator
+        with thread_limits(t):
+            timed_fit(traced_tcp(), X, y)
+            timed_fit(traced_sklearn(), X, y)
     t_all = time.perf_counter()
     for fam in families:
         results[fam] = []

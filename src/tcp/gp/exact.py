@@ -162,12 +162,14 @@ class _IsotropicLML(torch.autograd.Function):
     recomputing the distances and autograd through the kernel graph at every L-BFGS evaluation.
     Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones.
 
-    Only the lower triangle is ever formed, in one n x n buffer kept across the fit's evaluations (each
-    backward runs before the next forward): the forward writes ``K``'s lower triangle there block by block
-    (:func:`_row_blocks`), LAPACK ``potrf`` factors it in place without touching the upper triangle, and
-    the backward turns the factor into ``K^{-1}``'s lower triangle in place (``potri``), then recomputes
-    ``rho`` and its derivatives block by block, each block's ``W`` and products in cache. The LAPACK
-    calls are the floor of an evaluation; what the rest costs is measured in ``benchmarks/bench_gp.py``.
+    Only lower triangles are ever formed, in two n x n buffers kept across the fit's evaluations (each
+    backward runs before the next forward): the forward writes ``K``'s lower triangle block by block
+    (:func:`_row_blocks`, each block's temporaries in cache) and ``rho``'s beside it, LAPACK ``potrf``
+    factors ``K`` in place without touching its upper triangle, and the backward turns the factor into
+    ``K^{-1}``'s lower triangle in place (``potri``). The output scale's gradient then needs no pass
+    (``sum(W * rho)`` from ``y.alpha``, ``alpha.alpha`` and ``tr(K^{-1})``, see :meth:`backward`); the
+    others take one pass over the blocks of ``K^{-1}``, ``rho`` and the distances. The LAPACK calls are the
+    floor of an evaluation; ``benchmarks/bench_gp.py`` measures the rest against it.
     """
 
     @staticmethod
@@ -175,39 +177,48 @@ class _IsotropicLML(torch.autograd.Function):
         s, ell, sn = float(outputscale), float(lengthscale), float(noise)
         sh = {k: float(v) for k, v in zip(shape_names, shape)}
         n = y.shape[0]
-        K = _buffer(distances, "K")
+        K, R = _buffer(distances, "K"), _buffer(distances, "rho")
         blocks = _row_blocks(n)
         with _one_torch_thread():
             for a, b in blocks:  # rows a..b-1, columns 0..b-1: the lower triangle and the diagonal squares
                 _, _, rho = _kernel_block(kernel, distances, a, b, ell, sh)
                 torch.mul(rho, s, out=K[a:b, :b])
+                R[a:b, :b].copy_(rho)  # kept for the backward: potrf overwrites K
         K.diagonal().add_(sn)
         L, ok = _cholesky_in_place(K, clean=False)  # lower triangle only; the upper keeps K's values
-        ctx.meta = (kernel, distances, shape_names, s, ell, sh, blocks)
+        ctx.meta = (kernel, distances, shape_names, s, ell, sn, sh, blocks)
         if not ok:
             ctx.failed = True
             return y.new_tensor(-math.inf)
         ctx.failed = False
         alpha = _cholesky_solve_vector(L, y)
-        lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
-        ctx.save_for_backward(L, alpha)
+        y_alpha = torch.dot(y, alpha)
+        lml = -0.5 * y_alpha - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
+        ctx.save_for_backward(L, alpha, y_alpha)
         return lml
 
     @staticmethod
     def backward(ctx, grad):
         if ctx.failed:
             raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
-        kernel, distances, shape_names, s, ell, sh, blocks = ctx.meta
-        L, alpha = ctx.saved_tensors
+        kernel, distances, shape_names, s, ell, sn, sh, blocks = ctx.meta
+        L, alpha, y_alpha = ctx.saved_tensors
+        n = alpha.shape[0]
         T = L.detach()
         _inverse_from_cholesky(T, overwrite=True)  # T's lower triangle is now K^{-1}'s
-        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(T).sum())
+        alpha_alpha, trace = torch.dot(alpha, alpha), torch.diagonal(T).sum()
+        g_noise = 0.5 * (alpha_alpha - trace)
+        # sum(W * rho) without a pass: K = s rho + sn I, K alpha = y and tr(K^{-1} K) = n give
+        # alpha^T rho alpha = (y.alpha - sn alpha.alpha) / s and tr(K^{-1} rho) = (n - sn tr(K^{-1})) / s
+        g_s = 0.5 * (y_alpha - sn * alpha_alpha - n + sn * trace) / s
         names = ["log_lengthscale", *shape_names]
-        sums = torch.zeros(1 + len(names), dtype=T.dtype)  # sum(W * rho), sum(W * d rho / d name), ...
+        sums = torch.zeros(len(names), dtype=T.dtype)  # sum(W * d rho / d name), ...
+        R = distances["work"]["rho"]
         with _one_torch_thread():
             for a, b in blocks:
-                r2, r, rho = _kernel_block(kernel, distances, a, b, ell, sh)
-                d_rho = kernel.formula_grad(r2, r, rho, **sh)
+                r2 = torch.mul(distances["d2"][a:b, :b], 1.0 / (ell * ell))
+                r = torch.mul(distances["d"][a:b, :b], 1.0 / ell) if kernel.uses_r else None
+                d_rho = kernel.formula_grad(r2, r, R[a:b, :b], **sh)
                 # 2 (alpha alpha^T - K^{-1}): each entry below the diagonal stands for its mirror too
                 W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-2.0, alpha=2.0)
                 square = W[:, a:]  # the diagonal square: its strict upper triangle is not K^{-1}'s
@@ -215,11 +226,10 @@ class _IsotropicLML(torch.autograd.Function):
                 square.tril_(-1)
                 square.diagonal().copy_(diag)
                 w = W.reshape(-1)
-                for i, X in enumerate((rho, *(d_rho[k] for k in names))):
-                    sums[i] += torch.dot(w, X.reshape(-1))
-        g_s = 0.5 * sums[0]
-        g_ell = 0.5 * s * sums[1] / ell
-        g_shape = [grad * 0.5 * s * sums[2 + i] for i in range(len(shape_names))]
+                for i, k in enumerate(names):
+                    sums[i] += torch.dot(w, d_rho[k].reshape(-1))
+        g_ell = 0.5 * s * sums[0] / ell
+        g_shape = [grad * 0.5 * s * sums[1 + i] for i in range(len(shape_names))]
         return (None, None, None, None, grad * g_s, grad * g_ell, grad * g_noise, *g_shape)
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,7 +28,6 @@ from tcp.gp.linalg import (
     _inverse_from_cholesky,
     _inverse_lower,
     _lower_times,
-    _sum_symmetric_product,
     _symmetric_from_triangle,
     cholesky_with_jitter,
 )
@@ -106,56 +105,131 @@ def _buffer(distances: dict, name: str) -> torch.Tensor:
     return work[name]
 
 
+_BLOCK_ELEMENTS = 1 << 16
+"""About this many matrix entries per row block of :func:`_row_blocks` (512 KiB of float64): a block's
+temporaries stay in the CPU's cache, so the kernel formula's several elementwise steps cost one pass
+over the n x n matrices, not one pass each."""
+
+
+def _row_blocks(n: int, elements: int | None = None) -> list[tuple[int, int]]:
+    """Row ranges ``[a, b)`` covering ``0 .. n``, each block's trapezoid of the lower triangle (rows
+    ``a..b-1``, columns ``0..b-1``) about ``elements`` entries (default :data:`_BLOCK_ELEMENTS`), at
+    least 8 rows."""
+    elements = _BLOCK_ELEMENTS if elements is None else int(elements)
+    blocks, a = [], 0
+    while a < n:
+        b = int((a + math.sqrt(a * a + 4.0 * elements)) / 2)  # (b - a) b = elements
+        b = min(n, max(b, a + 8))
+        blocks.append((a, b))
+        a = b
+    return blocks
+
+
+@contextmanager
+def _one_torch_thread():
+    """torch's intra-op threads at 1 inside the block, restored after.
+
+    The fit's block passes are some 200 small torch operations per evaluation, each of which torch would
+    split across its OpenMP threads: every split waits for its slowest thread, and on a machine with two
+    cores that thread shares a core with OpenBLAS's worker, which spins for a while after each LAPACK call,
+    or with another process. Measured on the shared 2-core EPYC at n = 1,500: an evaluation took 1.0-1.1x
+    the LAPACK floor with one torch thread and two BLAS threads, 2.2-17x with two of each (the blocks are
+    cache-resident, so one thread loses little)."""
+    threads = torch.get_num_threads()
+    if threads != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if threads != 1:
+            torch.set_num_threads(threads)
+
+
+def _kernel_block(kernel, distances, a, b, ell, sh):
+    """``r2``, ``r`` (or None) and ``rho = formula(r2, r)`` of the rows ``a..b-1``, columns ``0..b-1`` of the
+    training distances at length scale ``ell``: fresh, contiguous ``(b - a, b)`` tensors."""
+    r2 = torch.mul(distances["d2"][a:b, :b], 1.0 / (ell * ell))
+    r = torch.mul(distances["d"][a:b, :b], 1.0 / ell) if kernel.uses_r else None
+    return r2, r, kernel.formula(r2, r, **sh)
+
+
 class _IsotropicLML(torch.autograd.Function):
     """Exact LML of an isotropic kernel whose matrix is ``sigma^2 rho(d / lambda) + sigma_n^2 I`` for
     fixed training distances ``d`` (:meth:`~tcp.gp.kernels.ScaledKernel.train_distances`), with the analytic gradient
     in ``sigma^2``, ``lambda``, ``sigma_n^2`` and the shape parameters:
-    ``dL/dtheta = (alpha^T (dK/dtheta) alpha - sum(K^{-1} * dK/dtheta)) / 2`` (R&W eq. 5.9), each a
-    matrix-vector product and one dot product over the n^2 entries; ``dK/dtheta`` comes from the
-    kernel's :meth:`~tcp.gp.kernels.ScaledKernel.formula_grad`. Replaces GPyTorch recomputing the distances and
-    autograd through the kernel graph (three times the elementwise passes) at every L-BFGS evaluation.
-    Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones."""
+    ``dL/dtheta = sum(W * dK/dtheta) / 2`` with ``W = alpha alpha^T - K^{-1}`` (R&W eq. 5.9); ``dK/dtheta``
+    comes from the kernel's :meth:`~tcp.gp.kernels.ScaledKernel.formula_grad`. Replaces GPyTorch
+    recomputing the distances and autograd through the kernel graph at every L-BFGS evaluation.
+    Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones.
+
+    Only lower triangles are ever formed, in two n x n buffers kept across the fit's evaluations (each
+    backward runs before the next forward): the forward writes ``K``'s lower triangle block by block
+    (:func:`_row_blocks`, each block's temporaries in cache) and ``rho``'s beside it, LAPACK ``potrf``
+    factors ``K`` in place without touching its upper triangle, and the backward turns the factor into
+    ``K^{-1}``'s lower triangle in place (``potri``). The output scale's gradient then needs no pass
+    (``sum(W * rho)`` from ``y.alpha``, ``alpha.alpha`` and ``tr(K^{-1})``, see :meth:`backward`); the
+    others take one pass over the blocks of ``K^{-1}``, ``rho`` and the distances. The LAPACK calls are the
+    floor of an evaluation; ``benchmarks/bench_gp.py`` measures the rest against it.
+    """
 
     @staticmethod
     def forward(ctx, kernel, distances, y, shape_names, outputscale, lengthscale, noise, *shape):
         s, ell, sn = float(outputscale), float(lengthscale), float(noise)
         sh = {k: float(v) for k, v in zip(shape_names, shape)}
-        # r2, r and K in buffers kept across the fit's evaluations (each backward runs before the next
-        # forward): a fresh n x n tensor per evaluation costs its allocation and page faults each time
-        r2 = torch.mul(distances["d2"], 1.0 / (ell * ell), out=_buffer(distances, "r2"))
-        r = torch.mul(distances["d"], 1.0 / ell, out=_buffer(distances, "r")) if kernel.uses_r else None
-        rho = kernel.formula(r2, r, **sh)
-        K = torch.mul(rho, s, out=_buffer(distances, "K"))
+        n = y.shape[0]
+        K, R = _buffer(distances, "K"), _buffer(distances, "rho")
+        blocks = _row_blocks(n)
+        with _one_torch_thread():
+            for a, b in blocks:  # rows a..b-1, columns 0..b-1: the lower triangle and the diagonal squares
+                _, _, rho = _kernel_block(kernel, distances, a, b, ell, sh)
+                torch.mul(rho, s, out=K[a:b, :b])
+                R[a:b, :b].copy_(rho)  # kept for the backward: potrf overwrites K
         K.diagonal().add_(sn)
-        L, ok = _cholesky_in_place(K)
-        del K
-        ctx.meta = (kernel, shape_names, s, ell, sh)
+        L, ok = _cholesky_in_place(K, clean=False)  # lower triangle only; the upper keeps K's values
+        ctx.meta = (kernel, distances, shape_names, s, ell, sn, sh, blocks)
         if not ok:
             ctx.failed = True
             return y.new_tensor(-math.inf)
         ctx.failed = False
         alpha = _cholesky_solve_vector(L, y)
-        n = y.shape[0]
-        lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
-        ctx.save_for_backward(L, alpha, rho, r2, r if r is not None else torch.empty(0))
+        y_alpha = torch.dot(y, alpha)
+        lml = -0.5 * y_alpha - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
+        ctx.save_for_backward(L, alpha, y_alpha)
         return lml
 
     @staticmethod
     def backward(ctx, grad):
         if ctx.failed:
             raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
-        kernel, shape_names, s, ell, sh = ctx.meta
-        L, alpha, rho, r2, r = ctx.saved_tensors
-        Kinv_tri = _inverse_from_cholesky(L)  # one triangle of K^{-1}
-
-        def contract(X):  # sum(G * X), G = (alpha alpha^T - K^{-1}) / 2, X symmetric
-            return 0.5 * (torch.dot(alpha, X @ alpha) - _sum_symmetric_product(Kinv_tri, X))
-
-        d_rho = kernel.formula_grad(r2, r if kernel.uses_r else None, rho, **sh)
-        g_s = contract(rho)
-        g_ell = s * contract(d_rho["log_lengthscale"]) / ell
-        g_noise = 0.5 * (torch.dot(alpha, alpha) - torch.diagonal(Kinv_tri).sum())
-        g_shape = [grad * s * contract(d_rho[k]) for k in shape_names]
+        kernel, distances, shape_names, s, ell, sn, sh, blocks = ctx.meta
+        L, alpha, y_alpha = ctx.saved_tensors
+        n = alpha.shape[0]
+        T = L.detach()
+        _inverse_from_cholesky(T, overwrite=True)  # T's lower triangle is now K^{-1}'s
+        alpha_alpha, trace = torch.dot(alpha, alpha), torch.diagonal(T).sum()
+        g_noise = 0.5 * (alpha_alpha - trace)
+        # sum(W * rho) without a pass: K = s rho + sn I, K alpha = y and tr(K^{-1} K) = n give
+        # alpha^T rho alpha = (y.alpha - sn alpha.alpha) / s and tr(K^{-1} rho) = (n - sn tr(K^{-1})) / s
+        g_s = 0.5 * (y_alpha - sn * alpha_alpha - n + sn * trace) / s
+        names = ["log_lengthscale", *shape_names]
+        sums = torch.zeros(len(names), dtype=T.dtype)  # sum(W * d rho / d name), ...
+        R = distances["work"]["rho"]
+        with _one_torch_thread():
+            for a, b in blocks:
+                r2 = torch.mul(distances["d2"][a:b, :b], 1.0 / (ell * ell))
+                r = torch.mul(distances["d"][a:b, :b], 1.0 / ell) if kernel.uses_r else None
+                d_rho = kernel.formula_grad(r2, r, R[a:b, :b], **sh)
+                # 2 (alpha alpha^T - K^{-1}): each entry below the diagonal stands for its mirror too
+                W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-2.0, alpha=2.0)
+                square = W[:, a:]  # the diagonal square: its strict upper triangle is not K^{-1}'s
+                diag = square.diagonal().mul(0.5)
+                square.tril_(-1)
+                square.diagonal().copy_(diag)
+                w = W.reshape(-1)
+                for i, k in enumerate(names):
+                    sums[i] += torch.dot(w, d_rho[k].reshape(-1))
+        g_ell = 0.5 * s * sums[0] / ell
+        g_shape = [grad * 0.5 * s * sums[1 + i] for i in range(len(shape_names))]
         return (None, None, None, None, grad * g_s, grad * g_ell, grad * g_noise, *g_shape)
 
 
@@ -220,12 +294,78 @@ def _kernel_forward(covar_module, x1, x2=None, diag=False):
     return out.to_dense() if hasattr(out, "to_dense") else out
 
 
+def _softplus_positive(constraint) -> bool:
+    """Whether a GPyTorch constraint maps its raw parameter to ``softplus(raw) + lower`` with no upper bound
+    (``Positive``, ``GreaterThan``: every hyperparameter of tcp's kernels and likelihood)."""
+    return (isinstance(constraint, gpytorch.constraints.GreaterThan) and constraint.enforced
+            and not math.isfinite(float(constraint.upper_bound))
+            and isinstance(constraint._transform, torch.nn.Softplus) and float(constraint._transform.beta) == 1.0)
+
+
+def _log_from_raw(raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """The optimiser's variables: ``log(softplus(raw))`` (the log of the hyperparameter above its lower
+    bound) where ``logs``, the raw parameter elsewhere."""
+    return np.where(logs, np.log(np.logaddexp(0.0, raw)), raw)
+
+
+def _raw_from_log(x: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_log_from_raw`: ``raw = softplus^{-1}(exp(x))``, ``softplus^{-1}(v) = v + log(-expm1(-v))``."""
+    v = np.exp(np.where(logs, x, 0.0))
+    return np.where(logs, v + np.log(-np.expm1(-v)), x)
+
+
+def _log_gradient(raw: np.ndarray, grad_raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """The gradient in the variables of :func:`_log_from_raw` from the gradient in the raw parameters:
+    ``d/dx = d/draw * softplus(raw) / sigmoid(raw)`` (-> 1 x ``d/draw`` as ``raw -> -inf``)."""
+    r = np.where(logs, raw, 0.0)
+    u = np.exp(-np.abs(r))
+    softplus = np.maximum(r, 0.0) + np.log1p(u)
+    sigmoid = np.where(r >= 0, 1.0 / (1.0 + u), u / (1.0 + u))
+    factor = np.divide(softplus, sigmoid, out=np.ones_like(r), where=sigmoid > 0)
+    return np.where(logs, grad_raw * factor, grad_raw)
+
+
+def _nearest_neighbour_noise(Xs: torch.Tensor, ys: torch.Tensor, seed: int, m: int = 1000) -> float:
+    """Half the mean squared difference between a target and its nearest neighbour's, over ``min(m, n)``
+    rows drawn (seeded) without replacement, each against all ``n`` rows (itself excluded; Euclidean, in the
+    standardised inputs): the noise variance if the latent function were constant over the neighbour
+    distance (a difference-based noise estimate; it errs high where the neighbours are far).
+
+    Parameters
+    ----------
+    Xs : (n, d) torch.Tensor, float64
+        Standardised inputs, n >= 2.
+    ys : (n,) torch.Tensor, float64
+        Standardised targets.
+    seed : int
+    m : int
+
+    Returns
+    -------
+    float
+        In the standardised target's units (variance 1).
+    """
+    n = Xs.shape[0]
+    rows = np.sort(np.random.default_rng(seed).choice(n, size=min(int(m), n), replace=False))
+    diffs = []
+    for i in range(0, len(rows), 256):  # (256, n) distances at a time
+        r = torch.as_tensor(rows[i:i + 256])
+        d = torch.cdist(Xs[r], Xs)
+        d[torch.arange(len(r)), r] = math.inf
+        diffs.append(ys[r] - ys[d.argmin(1)])
+    return float(0.5 * torch.cat(diffs).square().mean())
+
+
+_NOISE_START = (0.01, 0.9)
+"""The start's noise variance (standardised target) is :func:`_nearest_neighbour_noise` clipped to this range."""
+
+
 class ExactGPRegressor(FittedGP):
     """Exact Gaussian-process regression (SPEC §7, thesis eq. 3.18-3.27), GPyTorch, float64.
 
     Inputs are standardised per feature and the target is standardised, both on the training set. The
     hyperparameters ``theta = (sigma^2, lambda, sigma_n^2)`` (output scale, length scale(s), noise)
-    maximise the exact log marginal likelihood (SciPy's L-BFGS-B in the raw hyperparameters), computed
+    maximise the exact log marginal likelihood (SciPy's L-BFGS-B in their logs), computed
     by Cholesky with an analytic gradient. The GPyTorch ``ExactGP`` defines the model (its ``covar_module``
     computes every kernel matrix); after fitting (and after :meth:`from_state`) the posterior is cached
     once, as ``alpha = K^{-1} y`` and ``L^{-1}`` (``K = L L^T``, noise included), so a prediction is
@@ -265,8 +405,14 @@ class ExactGPRegressor(FittedGP):
     """
 
     OPTIMIZERS = ("lbfgs",)
+    _LOG_SPACE = True
+    """L-BFGS-B's variables are the logs of the positive hyperparameters (above their lower bounds), as
+    scikit-learn's are; ``False``: GPyTorch's raw parameters, as tcp's fit before issue 16
+    (``benchmarks/gp_start.py`` compares the two)."""
     PGTOL = 1e-6
-    """L-BFGS-B's tolerance on the projected gradient (infinity norm) of ``-LML / n``."""
+    """L-BFGS-B's tolerance on the projected gradient (infinity norm) of ``-LML / n`` in its variables."""
+    FTOL = 1e-10
+    """L-BFGS-B's tolerance on the relative change of ``-LML / n``."""
 
     def __init__(
         self,
@@ -305,6 +451,7 @@ class ExactGPRegressor(FittedGP):
         self.target_transform = str(target_transform)
         self._model = None
         self._info = {}
+        self._trace = []  # (time.perf_counter(), lml) of every evaluation of the last fit's optimiser
 
     # -- configuration ------------------------------------------------------------------------------
 
@@ -365,7 +512,8 @@ class ExactGPRegressor(FittedGP):
         Xs, ys = self._standardised()
         model, likelihood = self._build(Xs, ys)
 
-        starts = [self._default_start(d)]
+        self._trace = []
+        starts = [self._start(Xs, ys, model, likelihood)]
         gen = torch.Generator().manual_seed(self.seed)
         for _ in range(self.restarts):
             starts.append(self._random_start(d, gen))
@@ -373,7 +521,7 @@ class ExactGPRegressor(FittedGP):
         iterations = evaluations = 0
         for start in starts:
             self._set_hypers(model, likelihood, start)
-            lml, its, evals, status = self._optimise(model, likelihood, Xs, ys)
+            lml, its, evals, status = self._optimise(model, likelihood, Xs, ys, trace=self._trace)
             iterations += its
             evaluations += evals
             if math.isfinite(lml) and (best is None or lml > best[0]):
@@ -398,6 +546,22 @@ class ExactGPRegressor(FittedGP):
         z = transform_target(self._y, self.target_transform)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         return Xs, ys
+
+    def _start(self, Xs, ys, model, likelihood) -> dict:
+        """The first start of the optimiser, from the standardised training data: output scale 1 and length
+        scale sqrt(d) (:meth:`_default_start`), the noise variance from the targets' nearest-neighbour
+        differences (:func:`_nearest_neighbour_noise`, clipped to :data:`_NOISE_START`).
+
+        Chosen in ``benchmarks/gp_start.py`` (seeds 100-104; the README's table is on other seeds): of the
+        candidates, the noise estimate is what saved evaluations (the step family with heavy-tailed noise:
+        12-13 to reach within 0.01 of the best LML, against 23 from a noise of 0.1); a length scale from
+        the median pairwise distance saved none, and a start from a fit on a 256-row subsample once found a
+        local optimum 33 nats below the best."""
+        start = self._default_start(Xs.shape[1])
+        if Xs.shape[0] >= 2:
+            low, high = _NOISE_START
+            start["noise"] = min(max(_nearest_neighbour_noise(Xs, ys, self.seed), low), high)
+        return start
 
     @staticmethod
     def _default_start(d):
@@ -429,10 +593,17 @@ class ExactGPRegressor(FittedGP):
             K = model.covar_module(Xs).to_dense()
         return _GaussianLML.apply(K, noise, ys)
 
-    def _optimise(self, model, likelihood, Xs, ys):
-        """Maximise the LML in the raw (unconstrained) hyperparameters by L-BFGS-B (SciPy, the optimiser
-        scikit-learn uses). Returns ``(lml, iterations, evaluations, status)``, ``status`` from
-        :func:`optimiser_status`.
+    def _optimise(self, model, likelihood, Xs, ys, trace=None):
+        """Maximise the LML from the model's current hyperparameters by L-BFGS-B (SciPy, the optimiser
+        scikit-learn uses) on ``-LML / n``, in the logs of the hyperparameters (:attr:`_LOG_SPACE`;
+        unconstrained: GPyTorch's constraints keep each above its lower bound), to :attr:`PGTOL` and
+        :attr:`FTOL`. Returns ``(lml, iterations, evaluations, status)``, ``status`` from
+        :func:`optimiser_status`. A list ``trace`` gets ``(time.perf_counter(), lml)`` at the end of every
+        evaluation (value and gradient): the optimiser's trajectory, for benchmarks.
+
+        In log variables a length scale of 4 and a noise of 0.01 move alike; in the raw (softplus-inverse)
+        parameters the first moves linearly, the second logarithmically, which cost L-BFGS-B evaluations
+        (``benchmarks/gp_start.py``).
 
         ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
         imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class."""
@@ -440,35 +611,44 @@ class ExactGPRegressor(FittedGP):
 
         model.train()
         likelihood.train()
-        params = [p for p in list(model.parameters()) if p.requires_grad]
+        named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
+        params = [p for p, _ in named]
         sizes = [p.numel() for p in params]
+        logs = np.concatenate([np.full(p.numel(), self._LOG_SPACE and _softplus_positive(c)) for p, c in named])
         n = ys.shape[0]
         distances = self.kernel.train_distances(Xs) if hasattr(self.kernel, "train_distances") else None
         last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
         def assign(x):
+            raw = _raw_from_log(x, logs)
             with torch.no_grad():
-                for p, chunk in zip(params, np.split(x, np.cumsum(sizes)[:-1])):
+                for p, chunk in zip(params, np.split(raw, np.cumsum(sizes)[:-1])):
                     p.copy_(torch.from_numpy(chunk).reshape(p.shape))
+            return raw
 
         def loss_and_grad(x):
-            assign(x)
+            raw = assign(x)
             for p in params:
                 p.grad = None
             lml = self._lml(model, likelihood, Xs, ys, distances)
             last.update(x=x.copy(), lml=float(lml.detach()))
             if not torch.isfinite(lml):
                 # outside the positive-definite region: a huge loss, so the line search backs off
+                if trace is not None:
+                    trace.append((time.perf_counter(), -math.inf))
                 return 1e10, np.zeros_like(x)
             loss = -lml / n
             loss.backward()
-            grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy()
-            return float(loss.detach()), np.asarray(grad, dtype=np.float64)
+            grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy().astype(np.float64)
+            if trace is not None:
+                trace.append((time.perf_counter(), last["lml"]))
+            return float(loss.detach()), _log_gradient(raw, grad, logs)
 
-        x0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
+        raw0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
+        x0 = _log_from_raw(raw0, logs)
         res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
                        options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": self.PGTOL,
-                                "ftol": 1e-10, "maxcor": 20})
+                                "ftol": self.FTOL, "maxcor": 20})
         x = np.asarray(res.x, dtype=np.float64)
         assign(x)
         if "x" in last and np.array_equal(last["x"], x):

@@ -549,6 +549,38 @@ def fair_main(args) -> dict:
     return results
 
 
+def optimum_main(args) -> list[str]:
+    """``--optimum-only``: per family and seed, tcp's LML (its own start) against the best of scikit-learn
+    with ``--restarts`` random restarts, at the last of ``--threads``; nothing timed. The issue's bound:
+    tcp >= restarts - 0.1 on every family and seed."""
+    import warnings
+
+    from common import cpu_name
+
+    families = [f.strip() for f in args.families.split(",") if f.strip()]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    threads = int(args.threads.split(",")[-1])
+    warnings.filterwarnings("ignore", module="sklearn")
+    sfta = default_run_samples() if "sfta" in families else None
+    print(f"machine: {cpu_name()}; tcp's LML against scikit-learn with {args.restarts} restarts, n = {args.n}, "
+          f"{threads} thread{'s' if threads > 1 else ''}", flush=True)
+    lines = [f"{'family':<9}{'seed':>5}{'tcp LML':>12}{'sk best LML':>13}{'tcp - sk':>10}"]
+    lines.append("-" * len(lines[-1]))
+    print("\n".join(lines), flush=True)
+    worst = math.inf
+    with thread_limits(threads):
+        for fam in families:
+            for seed in seeds:
+                X, y = family_data(fam, args.n, args.d, seed, sfta)
+                tcp_lml = timed_fit(traced_tcp(), X, y)["lml"]
+                sk_lml = timed_fit(traced_sklearn(restarts=args.restarts), X, y)["lml"]
+                worst = min(worst, tcp_lml - sk_lml)
+                lines.append(f"{fam:<9}{seed:>5}{tcp_lml:>12.3f}{sk_lml:>13.3f}{tcp_lml - sk_lml:>10.4f}")
+                print(lines[-1], flush=True)
+    print(f"worst tcp - scikit-learn: {worst:.4f} (bound: >= -0.1)")
+    return lines
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", action="store_true", help="the single table (scikit-learn, tcp exact, tcp SVGP)")
@@ -560,6 +592,8 @@ def main(argv=None):
     fair.add_argument("--threads", default="1,2", help="thread counts, comma-separated (default 1,2)")
     fair.add_argument("--tol", type=float, default=0.01, help="LML distance from the best that counts as reached")
     fair.add_argument("--restarts", type=int, default=10, help="scikit-learn restarts of the reference optimum (0: none)")
+    fair.add_argument("--optimum-only", action="store_true",
+                      help="only tcp's LML against scikit-learn's best of --restarts restarts, per family and seed")
     fair.add_argument("--json", default=None, help="also write every run (trajectories included) to this file")
     table = ap.add_argument_group("--table")
     table.add_argument("--n-test", type=int, default=1000)
@@ -575,7 +609,7 @@ def main(argv=None):
         args.n = 2300 if args.n is None else args.n
         return table_main(args, ap)
     args.n = 1500 if args.n is None else args.n
-    return fair_main(args)
+    return optimum_main(args) if args.optimum_only else fair_main(args)
 
 
 if __name__ == "__main__":

@@ -93,3 +93,26 @@ def test_imu_gaps_are_the_gaps_the_pairing_skips():
     assert pr.skipped == {SKIP_IMU_GAP: 1} and pr.reason[2] == SKIP_IMU_GAP
     with pytest.raises(ValueError, match="max_imu_gap must be a number > 0"):
         imu_gaps(imu_t, 0.0)
+
+
+def test_window_speed_is_the_time_average_of_a_varying_speed():
+    # v(t) = 0.3 + 0.1 sin(t): s(t) = 0.3 t + 0.1 (1 - cos t), in closed form; a window's mean speed is
+    # (s(t_hi) - s(t_lo)) / (t_hi - t_lo), whatever the speed did inside it
+    t = np.arange(0.0, 60.0, 0.01)
+    s = 0.3 * t + 0.1 * (1.0 - np.cos(t))
+    frame_t = np.arange(2.0, 50.0, 1.7)
+    pr = pair_frames(frame_t, t, t, s, z_near=0.4, z_far=0.9, wheelbase=0.4)
+    assert pr.ok.all()
+    lo, hi = motion_window(pr.frame_s, 0.4, 0.9, 0.4)
+    t_lo, t_hi = np.interp(lo, s, t), np.interp(hi, s, t)
+    truth = np.array([0.3 + 0.1 * (np.cos(a) - np.cos(b)) / (b - a) for a, b in zip(t_lo, t_hi)])
+    np.testing.assert_allclose(pr.speed, truth, rtol=1e-4)
+    assert np.ptp(pr.speed) > 0.1  # the speed varies between windows: not one constant
+
+
+def test_window_speed_is_nan_for_skipped_frames():
+    t = np.arange(0.0, 20.0, 0.01)
+    s = np.where(t < 5.0, 0.0, 0.2 * (t - 5.0))  # at rest for 5 s
+    pr = pair_frames(np.array([1.0, 8.0]), t, t, s, z_near=0.4, z_far=0.9, wheelbase=0.4)
+    assert pr.reason[0] == SKIP_NOT_MOVING and np.isnan(pr.speed[0])
+    assert pr.ok[1] and abs(pr.speed[1] - 0.2) < 1e-6

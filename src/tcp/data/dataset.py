@@ -49,7 +49,7 @@ from tcp.parallel import pool_context, pool_size, worker_allowance
 from tcp.stages.roi import wheel_track_x_bounds
 from tcp.stages.tnud import tnud_labels
 
-CACHE_VERSION = "2"
+CACHE_VERSION = "3"  # 3: the window speed per frame
 SIDES = ("left", "right")
 
 
@@ -75,6 +75,9 @@ class Samples:
     patches: np.ndarray | None = None
     t: np.ndarray | None = None  # (n,) float64 frame time (s, the run's IMU clock); NaN where unknown
     t_window_end: np.ndarray | None = None  # (n,) float64 time of the motion window's last IMU sample (s)
+    # (n,) float64 mean speed over the motion window (m/s, from odometry: tcp.data.pairing.window_speed);
+    # NaN where unknown. Beside the target, never a label; a model input only with features.speed
+    speed: np.ndarray | None = None
     # (n,) float64 the motion stage on the second accelerometer draw (truth/imu_repeat.csv) over the same
     # window samples; NaN for a run without one
     y_repeat: np.ndarray | None = None
@@ -85,7 +88,7 @@ class Samples:
 
     def __post_init__(self):
         n = len(self)
-        for name in ("t", "t_window_end", "y_repeat"):
+        for name in ("t", "t_window_end", "y_repeat", "speed"):
             if getattr(self, name) is None:
                 setattr(self, name, np.full(n, np.nan))
 
@@ -118,7 +121,7 @@ class Samples:
         truth_X = None if self.truth_X is None else self.truth_X[idx]
         return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report,
                        patches=patches, t=self.t[idx], t_window_end=self.t_window_end[idx], y_repeat=self.y_repeat[idx],
-                       truth_X=truth_X, truth_feature_names=list(self.truth_feature_names))
+                       speed=self.speed[idx], truth_X=truth_X, truth_feature_names=list(self.truth_feature_names))
 
     def with_features(self, X, feature_names=None) -> "Samples":
         """A copy with the features ``X`` (n, d) (of a fitted trainable descriptor); the patches are kept."""
@@ -232,7 +235,7 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
 
     Per kept frame (F of them): ``frame_id`` (F,) int64, ``s`` (F,) path distance (m, odometry), ``t`` (F,)
     frame time (s), ``t_window_start`` / ``t_window_end`` (F,) the times of the first and last IMU sample of
-    its motion window (s), ``y`` (F,) the motion stage's target on the logged IMU over that window,
+    its motion window (s), ``speed`` (F,) the mean speed over the window (m/s, odometry), ``y`` (F,) the motion stage's target on the logged IMU over that window,
     ``y_repeat`` (F,) the same on the simulator's second accelerometer draw over the same samples
     (:func:`tcp.data.truth.read_imu_repeat`; NaN for a run without one), ``top_cd`` (F, 2, K), ``roi_pixels``
     (F, 2), and ``X`` (F, 2, d) or, for a trainable descriptor, ``patches``; per run: ``skipped`` and
@@ -277,6 +280,7 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
         "t": run.frame_t[idx].astype(np.float64),
         "t_window_start": run.imu_t[pr.start[idx]].astype(np.float64),
         "t_window_end": run.imu_t[pr.stop[idx] - 1].astype(np.float64),
+        "speed": pr.speed[idx].astype(np.float64),
         "y": np.asarray(rows["y"], dtype=np.float64),
         "y_repeat": np.asarray(rows["y_repeat"], dtype=np.float64),
         "top_cd": top,
@@ -506,7 +510,7 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
     desc = stages["descriptor"]
     trainable = _awaits_fit(desc)
     cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact",
-                            "truth_terrain", "t", "t_window_end", "y_repeat", "patches")}
+                            "truth_terrain", "t", "t_window_end", "y_repeat", "speed", "patches")}
     tx_cols = []
     K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)
     has_truth = all(t is not None for _, _, t in per_run) and len(per_run) > 0
@@ -543,7 +547,7 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
         cols["run"].append(np.full(F * reps, run.name, dtype=object))
         cols["frame_id"].append(np.repeat(o["frame_id"], reps))
         cols["s"].append(np.repeat(o["s"], reps))
-        for k in ("t", "t_window_end", "y_repeat"):
+        for k in ("t", "t_window_end", "y_repeat", "speed"):
             cols[k].append(np.repeat(np.asarray(o[k], dtype=np.float64), reps))
         cols["top_cd"].append(np.repeat(top, reps, axis=0))
         cols["roi_pixels"].append(np.repeat(o["roi_pixels"], reps, axis=0))

@@ -37,6 +37,9 @@ class PairingResult:
     frame_s: np.ndarray  # (F,) float64 path distance at the frame
     reason: np.ndarray  # (F,) object: "" for a paired frame, else the skip reason
     skipped: Counter = field(default_factory=Counter)
+    # (F,) float64 mean speed over the motion window (m/s): its length over the time the origin took to
+    # cross it, both from odometry (:func:`window_speed`); NaN for a skipped frame
+    speed: np.ndarray | None = None
 
     @property
     def ok(self) -> np.ndarray:
@@ -90,6 +93,16 @@ def motion_window(frame_s, z_near, z_far, wheelbase, window="wheels"):
     half = 0.5 * wheelbase if window == "wheels" else 0.0
     frame_s = np.asarray(frame_s, dtype=np.float64)
     return frame_s + z_near - half, frame_s + z_far + half
+
+
+def window_speed(lo, hi, t_lo, t_hi) -> np.ndarray:
+    """Mean speed over each motion window (m/s): the path distance ``hi - lo`` over the time ``t_hi - t_lo``
+    the origin took to cross it (the time average of the speed over the window, whatever it did inside).
+    NaN where the window took no time (never reached, or an odometry standstill)."""
+    lo, hi, t_lo, t_hi = (np.asarray(a, dtype=np.float64) for a in (lo, hi, t_lo, t_hi))
+    dt = t_hi - t_lo
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(dt > 0, (hi - lo) / dt, np.nan)
 
 
 def pair_frames(frame_t, imu_t, odom_t, odom_s, z_near, z_far, wheelbase, window="wheels",
@@ -153,4 +166,6 @@ def pair_frames(frame_t, imu_t, odom_t, odom_s, z_near, z_far, wheelbase, window
     bad = reason != ""
     start = np.where(bad, -1, start).astype(np.int64)
     stop = np.where(bad, -1, stop).astype(np.int64)
-    return PairingResult(start=start, stop=stop, frame_s=frame_s, reason=reason, skipped=Counter(reason[bad].tolist()))
+    v_window = np.where(bad, np.nan, window_speed(lo, hi, t_lo, t_hi))
+    return PairingResult(start=start, stop=stop, frame_s=frame_s, reason=reason, skipped=Counter(reason[bad].tolist()),
+                         speed=v_window)

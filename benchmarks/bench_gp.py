@@ -413,20 +413,27 @@ def thread_limits(threads: int):
     return threadpool_limits(limits=threads)
 
 
-def fair_case(X, y, threads, restarts: int, floors: dict) -> dict:
+def fastest_fit(make, X, y, repeats: int = 1) -> dict:
+    """:func:`timed_fit` of ``make()`` ``repeats`` times on the same arrays; the run that stopped first (each
+    run is deterministic, so the repeats differ only in what else the machine did meanwhile)."""
+    return min((timed_fit(make(), X, y) for _ in range(max(1, repeats))), key=lambda r: r["stop"])
+
+
+def fair_case(X, y, threads, restarts: int, floors: dict, repeats: int = 1) -> dict:
     """Every run of one data set: at each thread count, tcp and scikit-learn from their own starts and
     each from the other's start, and the LAPACK floor; then (at the last thread count)
-    scikit-learn with ``restarts`` restarts, the reference optimum. Returns the runs and ``best`` (the
+    scikit-learn with ``restarts`` restarts, the reference optimum. Each timed fit is the fastest of
+    ``repeats`` (:func:`fastest_fit`). Returns the runs and ``best`` (the
     highest LML any run reached, restarts included)."""
     n = len(y)
     out = {"runs": {}, "restarts_lml": math.nan}
     for t in threads:
         with thread_limits(t):
             floors.setdefault((n, t), []).append(lapack_floor(n, repeats=3))
-            tcp_own = timed_fit(traced_tcp(), X, y)
-            sk_own = timed_fit(traced_sklearn(), X, y)
-            sk_tcp_start = timed_fit(traced_sklearn(tcp_own["start"]), X, y)
-            tcp_sk_start = timed_fit(traced_tcp(SKLEARN_START), X, y)
+            tcp_own = fastest_fit(traced_tcp, X, y, repeats)
+            sk_own = fastest_fit(traced_sklearn, X, y, repeats)
+            sk_tcp_start = fastest_fit(lambda: traced_sklearn(tcp_own["start"]), X, y, repeats)
+            tcp_sk_start = fastest_fit(lambda: traced_tcp(SKLEARN_START), X, y, repeats)
         out["runs"][t] = {"tcp": tcp_own, "sk": sk_own, "sk@tcp": sk_tcp_start, "tcp@sk": tcp_sk_start}
     if restarts:
         with thread_limits(threads[-1]):
@@ -522,7 +529,7 @@ def fair_main(args) -> dict:
         results[fam] = []
         for seed in seeds:
             X, y = family_data(fam, args.n, args.d, seed, sfta)
-            case = fair_case(X, y, threads, args.restarts, floors)
+            case = fair_case(X, y, threads, args.restarts, floors, args.repeats)
             case.update(n=len(y), seed=seed)
             results[fam].append(case)
             r = case["runs"][threads[-1]]
@@ -535,7 +542,7 @@ def fair_main(args) -> dict:
     print(f"\nseeds {seeds}, d = {args.d} (sfta: 16); reference: scikit-learn with {args.restarts} restarts "
           f"(at {threads[-1]} thread{'s' if threads[-1] > 1 else ''}); '@tcp start': tcp / scikit-learn both from tcp's "
           f"start, '@sk start': both from scikit-learn's (1, 1, 1); ratios are tcp / scikit-learn of the seconds to "
-          f"reach within {args.tol} of the best LML. {time.perf_counter() - t_all:.0f} s in all; "
+          f"reach within {args.tol} of the best LML; each timed fit the fastest of {args.repeats}. {time.perf_counter() - t_all:.0f} s in all; "
           f"load average after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     if args.json:
         import json
@@ -592,6 +599,8 @@ def main(argv=None):
     fair.add_argument("--threads", default="1,2", help="thread counts, comma-separated (default 1,2)")
     fair.add_argument("--tol", type=float, default=0.01, help="LML distance from the best that counts as reached")
     fair.add_argument("--restarts", type=int, default=10, help="scikit-learn restarts of the reference optimum (0: none)")
+    fair.add_argument("--repeats", type=int, default=1,
+                      help="time each fit this many times and keep the fastest (a shared machine's interruptions)")
     fair.add_argument("--optimum-only", action="store_true",
                       help="only tcp's LML against scikit-learn's best of --restarts restarts, per family and seed")
     fair.add_argument("--json", default=None, help="also write every run (trajectories included) to this file")

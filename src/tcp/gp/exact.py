@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _sq_dist, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_start, _sq_dist, _start_hypers
 from tcp.gp.linalg import (
     _cholesky_in_place,
     _cholesky_solve_vector,
@@ -37,6 +37,7 @@ from tcp.gp.predictive import (
     Prediction,
     _check_X,
     _check_y,
+    _speed_features,
     predictive_distribution,
     transform_target,
 )
@@ -393,6 +394,12 @@ class ExactGPRegressor(FittedGP):
     target_transform : {"none", "log"}
         ``"log"`` fits the GP to ``log(y)`` (every ``y`` must be > 0) and predicts the log-normal
         distribution of ``y``: no predicted mean or quantile is negative.
+    speed_input : bool
+        ``X``'s last column is the window speed in m/s (raw, > 0): the kernel is then
+        :class:`~tcp.gp.kernels.SpeedProductKernel` over the configured kernel on the other columns, with
+        its own speed length scale and a trend in the standardised speed (``info()``:
+        ``speed_lengthscale``, ``speed_trend``). Fitted through GPyTorch's kernel matrix and autograd
+        (:class:`_GaussianLML`), not the isotropic fast path; predictions through GPyTorch too.
 
     Notes
     -----
@@ -425,6 +432,7 @@ class ExactGPRegressor(FittedGP):
         min_noise: float = 1e-6,
         min_samples: int = 3,
         target_transform: str = "none",
+        speed_input: bool = False,
     ):
         if kernel is None:
             kernel = RbfKernel()
@@ -449,6 +457,7 @@ class ExactGPRegressor(FittedGP):
         self.min_noise = float(min_noise)
         self.min_samples = int(min_samples)
         self.target_transform = str(target_transform)
+        self.speed_input = bool(speed_input)
         self._model = None
         self._info = {}
         self._trace = []  # (time.perf_counter(), lml) of every evaluation of the last fit's optimiser
@@ -459,7 +468,7 @@ class ExactGPRegressor(FittedGP):
         return {"max_cholesky_size": self.max_cholesky_size, "optimizer": self.optimizer,
                 "max_iter": self.max_iter, "restarts": self.restarts, "seed": self.seed,
                 "min_noise": self.min_noise, "min_samples": self.min_samples,
-                "target_transform": self.target_transform}
+                "target_transform": self.target_transform, "speed_input": self.speed_input}
 
     def _settings(self):
         stack = ExitStack()
@@ -474,7 +483,7 @@ class ExactGPRegressor(FittedGP):
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)
         ).to(_DTYPE)
-        model = _GPModel(Xs, ys, likelihood, _built_kernel(self.kernel, Xs.shape[1])).to(_DTYPE)
+        model = _GPModel(Xs, ys, likelihood, _built_kernel(self.kernel, Xs.shape[1], self.speed_input)).to(_DTYPE)
         return model, likelihood
 
     # -- fitting ------------------------------------------------------------------------------------
@@ -503,8 +512,9 @@ class ExactGPRegressor(FittedGP):
         z_std = float(z.std())
         if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
-        x_mean = X.mean(axis=0)
-        x_std = X.std(axis=0)
+        F = _speed_features(X, self.speed_input)
+        x_mean = F.mean(axis=0)
+        x_std = F.std(axis=0)
         x_std = np.where(x_std > 0, x_std, 1.0)
         self._x_mean, self._x_std = x_mean, x_std
         self._y_mean, self._y_std = float(z.mean()), z_std
@@ -516,7 +526,7 @@ class ExactGPRegressor(FittedGP):
         starts = [self._start(Xs, ys, model, likelihood)]
         gen = torch.Generator().manual_seed(self.seed)
         for _ in range(self.restarts):
-            starts.append(self._random_start(d, gen))
+            starts.append({**starts[0], **self._random_start(d - self.speed_input, gen)})
         best = None
         iterations = evaluations = 0
         for start in starts:
@@ -542,7 +552,7 @@ class ExactGPRegressor(FittedGP):
         return self
 
     def _standardised(self):
-        Xs = torch.as_tensor((self._X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        Xs = torch.as_tensor((_speed_features(self._X, self.speed_input) - self._x_mean) / self._x_std, dtype=_DTYPE)
         z = transform_target(self._y, self.target_transform)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         return Xs, ys
@@ -556,8 +566,15 @@ class ExactGPRegressor(FittedGP):
         candidates, the noise estimate is what saved evaluations (the step family with heavy-tailed noise:
         12-13 to reach within 0.01 of the best LML, against 23 from a noise of 0.1); a length scale from
         the median pairwise distance saved none, and a start from a fit on a 256-row subsample once found a
-        local optimum 33 nats below the best."""
-        start = self._default_start(Xs.shape[1])
+        local optimum 33 nats below the best.
+
+        With :attr:`speed_input` the length scale is sqrt(d - 1) (the texture columns) and the speed
+        hyperparameters start from :func:`~tcp.gp.kernels._speed_start` (the standardised speed range; the
+        trend from the share of the targets' variance that is linear in speed); random
+        restarts keep these speed starts."""
+        start = self._default_start(Xs.shape[1] - self.speed_input)
+        if self.speed_input:
+            start.update(_speed_start(Xs, ys))
         if Xs.shape[0] >= 2:
             low, high = _NOISE_START
             start["noise"] = min(max(_nearest_neighbour_noise(Xs, ys, self.seed), low), high)
@@ -575,7 +592,8 @@ class ExactGPRegressor(FittedGP):
                 "noise": 10 ** (-3 * u[2])}
 
     def _set_hypers(self, model, likelihood, start):
-        _start_hypers(model.covar_module, start["outputscale"], start["lengthscale"])
+        _start_hypers(model.covar_module, start["outputscale"], start["lengthscale"],
+                      start.get("speed_lengthscale"), start.get("trend"))
         likelihood.noise = max(start["noise"], 10 * self.min_noise)
 
     def _lml(self, model, likelihood, Xs, ys, distances=None):
@@ -616,7 +634,8 @@ class ExactGPRegressor(FittedGP):
         sizes = [p.numel() for p in params]
         logs = np.concatenate([np.full(p.numel(), self._LOG_SPACE and _softplus_positive(c)) for p, c in named])
         n = ys.shape[0]
-        distances = self.kernel.train_distances(Xs) if hasattr(self.kernel, "train_distances") else None
+        fast = hasattr(self.kernel, "train_distances") and not self.speed_input
+        distances = self.kernel.train_distances(Xs) if fast else None
         last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
         def assign(x):
@@ -678,7 +697,7 @@ class ExactGPRegressor(FittedGP):
         self._noise_value = self._noise()
         self._outputscale = float(ck.outputscale.detach())
         numpy_profile = getattr(self.kernel, "numpy_profile", None)
-        has_ell = getattr(ck.base_kernel, "has_lengthscale", False)
+        has_ell = getattr(ck.base_kernel, "has_lengthscale", False) and not self.speed_input
         self._profile_np = numpy_profile(ck.base_kernel) if numpy_profile is not None and has_ell else None
         if self._profile_np is not None:
             self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
@@ -692,7 +711,7 @@ class ExactGPRegressor(FittedGP):
         X = _check_X(X)
         if X.shape[1] != self._X.shape[1]:
             raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._X.shape[1]}")
-        return (X - self._x_mean) / self._x_std
+        return (_speed_features(X, self.speed_input) - self._x_mean) / self._x_std
 
     def latent(self, X):
         """Posterior mean and variance of the latent ``f`` from the cached posterior, in *standardised*
@@ -773,7 +792,12 @@ class ExactGPRegressor(FittedGP):
         jitter (absolute, added to the diagonal of the cached factor) and jitter_escalations; and the
         optimiser's end at the kept start (:func:`optimiser_status`): converged, optimizer_success,
         optimizer_status, optimizer_message, projected_gradient and pgtol. A model saved before these
-        were recorded has none of them."""
+        were recorded has none of them.
+
+        With :attr:`speed_input`: lengthscale (and rq_alpha) are the texture kernel's; speed_lengthscale
+        (``l_v``) and speed_trend (``c^2``) are in standardised speed units (the m/s column standardised on
+        the training set), speed_lengthscale_mps is ``l_v`` in m/s (see
+        :meth:`~tcp.gp.fitted.FittedGP._hyper_info`)."""
         self._require_fitted()
         return dict(self._info)
 
@@ -856,3 +880,4 @@ class ExactGPConfig:
     min_noise: float = 1e-6
     min_samples: int = 3
     target_transform: str = "none"
+    speed_input: bool = False  # X's last column is the window speed (m/s): tcp.gp.kernels.SpeedProductKernel

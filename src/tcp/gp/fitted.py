@@ -15,7 +15,12 @@ class FittedGP:
         return float(self._likelihood.noise.detach().reshape(()))
 
     def _hyper_info(self) -> dict:
-        return {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
+        """The kernel's hyperparameters (:func:`~tcp.gp.kernels._kernel_info`) and the noise; a speed-aware GP's
+        speed length scale also in m/s, ``speed_lengthscale_mps = l_v * sd(v)`` (the training speeds' sd)."""
+        out = {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
+        if "speed_lengthscale" in out:
+            out["speed_lengthscale_mps"] = out["speed_lengthscale"] * float(self._x_std[-1])
+        return out
 
     def _require_fitted(self) -> None:
         if self._model is None:

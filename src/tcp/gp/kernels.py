@@ -264,21 +264,122 @@ class RationalQuadraticKernel(ScaledKernel):
         return {"log_lengthscale": r2 * rho / onep, "alpha": rho * (b / onep - log1p(b))}
 
 
-def _built_kernel(kernel, d: int):
+def _dense(k):
+    """A kernel ``forward``'s output as a dense tensor (GPyTorch may return a linear operator)."""
+    return k.to_dense() if hasattr(k, "to_dense") else k
+
+
+class SpeedProductKernel(gpytorch.kernels.Kernel):
+    """The base kernel of a speed-aware GP (``speed_input=True``): texture times speed, with a trend in speed.
+
+    ``k(x, x') = k_tex(t, t') * (exp(-(u - u')^2 / (2 l_v^2)) + c^2 u u')``, wrapped in the regressor's
+    ``ScaleKernel`` (``sigma^2``), where ``t`` is every input column but the last (the texture features, in
+    the configured kernel's own isotropic or ARD form) and ``u`` the last: the window speed (m/s),
+    standardised on the training set like every column (``u = 0`` at the mean training speed).
+
+    Why this form: a sum ``k_tex + k_speed`` would add the same speed effect to every texture; the product
+    lets the roughness scale with speed (the latent function is ``g(t) + u h(t) + ...`` with a
+    texture-dependent level ``g`` and slope ``h``, both drawn from ``k_tex``). The RBF in ``u`` (length scale
+    ``l_v``, the *speed length scale*) carries the smooth non-linear part of the speed dependence; alone it
+    is stationary, so past the training speeds it falls back to the mean. The linear term ``c^2 u u'``
+    (``c^2``, the *trend*) keeps a texture's prediction moving along its fitted slope there: at 1.25 times
+    the fastest training speed it keeps rising where the training data rose. ``l_v -> infinity`` reduces the
+    kernel to ``k_tex (1 + c^2 u u')``, a speed effect exactly linear in speed (the fit then drives ``l_v``
+    up and the trend carries the effect); a finite ``l_v`` says the data show curvature in speed.
+
+    Speed, not log speed: tried on ``y = r(x) (0.5 + v)`` with ``v`` in 0.1-0.4 m/s, log speed made the
+    effect flat in ``u`` at the slow end (``dy / d log v = v r``), where small fit errors turned the
+    predicted mean down (the exact GP and the SVGP, 3 of 3 seeds); in speed itself the mean rose
+    everywhere and fitted the data 2x closer.
+
+    Parameters
+    ----------
+    texture : gpytorch.kernels.Kernel
+        The configured kernel's base kernel for the ``d - 1`` texture columns.
+    """
+
+    def __init__(self, texture: gpytorch.kernels.Kernel):
+        super().__init__()
+        self.texture = texture
+        self.speed = gpytorch.kernels.RBFKernel()
+        self.register_parameter("raw_trend", torch.nn.Parameter(torch.zeros(1, dtype=_DTYPE)))
+        self.register_constraint("raw_trend", gpytorch.constraints.Positive())
+
+    @property
+    def trend(self) -> torch.Tensor:
+        """``c^2``, the variance of the texture-modulated linear trend per squared standardised speed."""
+        return self.raw_trend_constraint.transform(self.raw_trend)
+
+    @trend.setter
+    def trend(self, value) -> None:
+        value = torch.as_tensor(value, dtype=self.raw_trend.dtype).reshape(self.raw_trend.shape)
+        self.initialize(raw_trend=self.raw_trend_constraint.inverse_transform(value))
+
+    def forward(self, x1, x2, diag=False, last_dim_is_batch=False, **params):
+        if last_dim_is_batch:
+            raise NotImplementedError("SpeedProductKernel does not support last_dim_is_batch")
+        u1, u2 = x1[..., -1:], x2[..., -1:]
+        kt = _dense(self.texture.forward(x1[..., :-1], x2[..., :-1], diag=diag))
+        ks = _dense(self.speed.forward(u1, u2, diag=diag))
+        lin = (u1 * u2).squeeze(-1) if diag else u1 @ u2.transpose(-1, -2)
+        return kt * (ks + self.trend.reshape(()) * lin)
+
+
+def _built_kernel(kernel, d: int, speed_input: bool = False):
     """``kernel.build(d)``, checked: a GPyTorch ``ScaleKernel`` (the output scale is a hyperparameter
-    every tcp GP fits and logs), with a clear error naming the kernel otherwise."""
-    ck = kernel.build(d)
+    every tcp GP fits and logs), with a clear error naming the kernel otherwise. With ``speed_input`` the
+    last of the ``d`` columns is the (standardised) speed: ``ScaleKernel(SpeedProductKernel(base))``
+    with ``base`` the kernel's base kernel built for the ``d - 1`` texture columns."""
+    if speed_input and int(d) < 2:
+        raise ValueError(f"speed_input=True needs at least one texture feature before the speed column, got d={d}")
+    ck = kernel.build(d - 1 if speed_input else d)
     if not isinstance(ck, gpytorch.kernels.ScaleKernel):
         raise ValueError(f"kernel {kernel!r}: build(d) must return a gpytorch.kernels.ScaleKernel (wrap the base kernel "
                          f"in one), got {type(ck).__name__}")
+    if speed_input:
+        ck = gpytorch.kernels.ScaleKernel(SpeedProductKernel(ck.base_kernel)).to(_DTYPE)
     return ck
 
 
-def _start_hypers(covar_module, outputscale: float, lengthscale: float) -> None:
+def _speed_start(Xs: torch.Tensor, ys: torch.Tensor) -> dict:
+    """Data-driven starts of the speed hyperparameters from standardised inputs (the last column the
+    standardised speed ``u``) and targets.
+
+    ``speed_lengthscale``: the training range of ``u`` (at least 1): the RBF in speed then correlates the
+    slowest and the fastest window at ``exp(-1/2)``: a start smooth in speed, which the fit shortens where
+    the data curve (the SVGP's few Adam steps move it little, so a local start would stay local). ``trend`` (``c^2``): with the
+    prior variance ``sigma^2 (1 + c^2 u^2)`` (``u`` has variance 1) the trend's share of it is
+    ``c^2 / (1 + c^2)``; it starts at the share of the targets' variance that a straight line in ``u``
+    explains, ``R^2``, i.e. ``c^2 = R^2 / (1 - R^2)``, clipped to [0.1, 10] (a texture-modulated slope
+    averages out of a global line, so a small ``R^2`` is no evidence against a trend).
+
+    Returns
+    -------
+    dict
+        ``speed_lengthscale`` and ``trend`` (floats, standardised units).
+    """
+    u = Xs[:, -1]
+    span = float(u.max() - u.min()) if u.numel() else 0.0
+    r2 = 0.0
+    if u.numel() >= 2 and float(u.var()) > 0 and float(ys.var()) > 0:
+        r2 = float(torch.corrcoef(torch.stack([u, ys]))[0, 1]) ** 2
+    r2 = min(max(r2, 0.0), 0.99)
+    return {"speed_lengthscale": max(span, 1.0), "trend": min(max(r2 / (1.0 - r2), 0.1), 10.0)}
+
+
+def _start_hypers(covar_module, outputscale: float, lengthscale: float, speed_lengthscale: float | None = None,
+                  trend: float | None = None) -> None:
     """Set the output scale, and the length scale(s) where the base kernel has one (a plugin's base
-    kernel may not: e.g. a linear kernel)."""
+    kernel may not: e.g. a linear kernel); on a :class:`SpeedProductKernel` the texture kernel's length
+    scale(s), and ``speed_lengthscale`` and ``trend`` where given."""
     covar_module.outputscale = outputscale
     base = covar_module.base_kernel
+    if isinstance(base, SpeedProductKernel):
+        if speed_lengthscale is not None:
+            base.speed.lengthscale = torch.full_like(base.speed.lengthscale, speed_lengthscale)
+        if trend is not None:
+            base.trend = trend
+        base = base.texture
     if getattr(base, "has_lengthscale", False):
         base.lengthscale = torch.full_like(base.lengthscale, lengthscale)
 
@@ -286,9 +387,14 @@ def _start_hypers(covar_module, outputscale: float, lengthscale: float) -> None:
 @torch.no_grad()
 def _kernel_info(kernel, covar_module) -> dict:
     """kernel (name), outputscale, lengthscale (mean over dimensions; where the base kernel has one) and
-    rq_alpha (rational quadratic) of a fitted ``ScaleKernel``."""
+    rq_alpha (rational quadratic) of a fitted ``ScaleKernel``; on a :class:`SpeedProductKernel` the texture
+    kernel's, and speed_lengthscale (``l_v``) and speed_trend (``c^2``), both in standardised speed units."""
     base = covar_module.base_kernel
     out = {"kernel": getattr(kernel, "name", type(kernel).__name__), "outputscale": float(covar_module.outputscale)}
+    if isinstance(base, SpeedProductKernel):
+        out["speed_lengthscale"] = float(base.speed.lengthscale.reshape(()))
+        out["speed_trend"] = float(base.trend.reshape(()))
+        base = base.texture
     if getattr(base, "has_lengthscale", False):
         out["lengthscale"] = float(base.lengthscale.mean())
     if hasattr(base, "alpha"):

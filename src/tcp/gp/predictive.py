@@ -145,3 +145,24 @@ def _check_y(y, n):
             f"{', '.join(map(str, rows[:5]))}{' ...' if rows.size > 5 else ''}; expected finite targets"
         )
     return y
+
+
+
+def _speed_features(X: np.ndarray, speed_input: bool) -> np.ndarray:
+    """The columns a GP standardises, ``X`` itself, checked: with ``speed_input`` the last column is the
+    window speed in m/s (:class:`tcp.gp.kernels.SpeedProductKernel`), which must be > 0.
+
+    Raises ``ValueError`` where a speed is not > 0 (saying how many and the first row), or where ``X`` has no
+    texture column before the speed."""
+    if not speed_input:
+        return X
+    if X.shape[1] < 2:
+        raise ValueError(f"speed_input=True needs the texture features and the speed as the last column, got "
+                         f"{X.shape[1]} column(s)")
+    v = X[:, -1]
+    bad = ~(v > 0)
+    if bad.any():
+        rows = np.nonzero(bad)[0]
+        raise ValueError(f"speed_input=True: the last column (window speed, m/s) must be > 0, got {int(bad.sum())} "
+                         f"value(s) <= 0 (first at row {rows[0]}, value {v[rows[0]]!r})")
+    return X

@@ -18,13 +18,14 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_start, _start_hypers
 from tcp.gp.predictive import (
     _PREDICT_CHUNK,
     TARGET_TRANSFORMS,
     Prediction,
     _check_X,
     _check_y,
+    _speed_features,
     predictive_distribution,
     transform_target,
 )
@@ -68,11 +69,16 @@ class SvgpRegressor(FittedGP):
     target_transform : {"none", "log"}
     progress : bool
         Show a tqdm bar over the epochs.
+    speed_input : bool
+        ``X``'s last column is the window speed in m/s (raw, > 0): the kernel is
+        :class:`~tcp.gp.kernels.SpeedProductKernel` over the configured kernel on the other columns, as in
+        :class:`~tcp.gp.exact.ExactGPRegressor` (same data-driven speed starts, same ``info()`` keys).
     """
 
     def __init__(self, kernel: Any = None, num_inducing: int = 512, batch_size: int = 1024, epochs: int = 20,
                  lr: float = 0.01, ngd_lr: float = 0.1, seed: int = 0, min_noise: float = 1e-4,
-                 min_samples: int = 3, target_transform: str = "none", progress: bool = False):
+                 min_samples: int = 3, target_transform: str = "none", progress: bool = False,
+                 speed_input: bool = False):
         if kernel is None:
             kernel = RbfKernel()
         if not callable(getattr(kernel, "build", None)):
@@ -92,18 +98,20 @@ class SvgpRegressor(FittedGP):
         self.min_noise, self.min_samples = float(min_noise), int(min_samples)
         self.target_transform = str(target_transform)
         self.progress = bool(progress)
+        self.speed_input = bool(speed_input)
         self._model = None
         self._info = {}
 
     def _config(self):
         return {"num_inducing": self.num_inducing, "batch_size": self.batch_size, "epochs": self.epochs,
                 "lr": self.lr, "ngd_lr": self.ngd_lr, "seed": self.seed, "min_noise": self.min_noise,
-                "min_samples": self.min_samples, "target_transform": self.target_transform}
+                "min_samples": self.min_samples, "target_transform": self.target_transform,
+                "speed_input": self.speed_input}
 
     def _build(self, inducing):
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)).to(_DTYPE)
-        model = _SvgpModel(inducing, _built_kernel(self.kernel, inducing.shape[1])).to(_DTYPE)
+        model = _SvgpModel(inducing, _built_kernel(self.kernel, inducing.shape[1], self.speed_input)).to(_DTYPE)
         return model, likelihood
 
     @staticmethod
@@ -125,17 +133,20 @@ class SvgpRegressor(FittedGP):
         z_std = float(z.std())
         if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
-        x_std = X.std(axis=0)
-        self._x_mean, self._x_std = X.mean(axis=0), np.where(x_std > 0, x_std, 1.0)
+        F = _speed_features(X, self.speed_input)
+        x_std = F.std(axis=0)
+        self._x_mean, self._x_std = F.mean(axis=0), np.where(x_std > 0, x_std, 1.0)
         self._y_mean, self._y_std = float(z.mean()), z_std
         self._d = d
-        Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        Xs = torch.as_tensor((F - self._x_mean) / self._x_std, dtype=_DTYPE)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         gen = torch.Generator().manual_seed(self.seed)
         m = min(self.num_inducing, n)
         inducing = Xs[torch.randperm(n, generator=gen)[:m]].clone()
         model, likelihood = self._build(inducing)
-        _start_hypers(model.covar_module, 1.0, math.sqrt(d))
+        speed = _speed_start(Xs, ys) if self.speed_input else {}
+        _start_hypers(model.covar_module, 1.0, math.sqrt(d - self.speed_input), speed.get("speed_lengthscale"),
+                      speed.get("trend"))
         likelihood.noise = max(0.1, 10 * self.min_noise)
         model.train()
         likelihood.train()
@@ -185,7 +196,7 @@ class SvgpRegressor(FittedGP):
         X = _check_X(X)
         if X.shape[1] != self._d:
             raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._d}")
-        Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        Xs = torch.as_tensor((_speed_features(X, self.speed_input) - self._x_mean) / self._x_std, dtype=_DTYPE)
         mean, var = np.empty(X.shape[0]), np.empty(X.shape[0])
         with self._settings():
             for i in range(0, X.shape[0], _PREDICT_CHUNK):
@@ -204,7 +215,9 @@ class SvgpRegressor(FittedGP):
     def info(self) -> dict:
         """Scalars to log: kernel, outputscale, lengthscale, noise (standardised units), elbo_per_sample
         (last epoch's mean minibatch ELBO), elbo_last_change (its change over the last epoch; NaN after
-        one epoch), n_train, n_features, num_inducing, steps, fit_seconds.
+        one epoch), n_train, n_features, num_inducing, steps, fit_seconds; with :attr:`speed_input` also
+        speed_lengthscale, speed_trend (standardised speed units) and speed_lengthscale_mps (m/s), as
+        :meth:`tcp.gp.exact.ExactGPRegressor.info`.
 
         The SVGP runs a fixed budget of ``epochs`` with no stopping test, so it reports no ``converged``
         flag: ``elbo_last_change`` shows whether the ELBO was still moving."""
@@ -263,3 +276,4 @@ class SvgpConfig:
     min_samples: int = 3
     target_transform: str = "none"
     progress: bool = False
+    speed_input: bool = False  # X's last column is the window speed (m/s): tcp.gp.kernels.SpeedProductKernel

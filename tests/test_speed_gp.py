@@ -1,0 +1,176 @@
+"""The speed-aware GP kernel (issue 17, item 4): ``speed_input=True`` on the exact GP and the SVGP.
+
+Known answers (the kernel matrix against its closed form, the speed starts), and behaviour on data where the
+speed matters, ``y = r(x) s(v) + noise`` with ``v`` in [0.1, 0.4] m/s: a predictive mean that keeps rising
+with speed up to 1.25 times the fastest training speed, for a speed effect linear in ``v``
+(``s = 0.5 + v``) and a curved one (``s = 0.5 + v + 3 v^2``, a drive vibration whose energy grows as
+``v^2``); on the curved one a finite speed length scale (on the linear one the trend carries the effect
+and the length scale rightly grows without bound: the kernel is then ``k_tex (1 + c^2 u u')``). Saved
+states keep ``speed_input``; a state saved before it existed loads as speed-blind.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tcp.gp.exact import ExactGPConfig, ExactGPRegressor
+from tcp.gp.kernels import RbfKernel, SpeedProductKernel, _built_kernel, _speed_start, _start_hypers
+from tcp.gp.svgp import SvgpConfig, SvgpRegressor
+
+V_LO, V_HI = 0.1, 0.4  # training speeds, m/s
+L_V_BOUND = 20.0
+"""On the curved data the fitted speed length scale must stay below this, in standardised speed units: the
+training speeds span about 3.5 of them (uniform in 0.1-0.4 m/s, sd 0.087 m/s), so 20 is a correlation
+above 0.98 across the whole range; measured 5.7-7.1 (seeds 0-2). A length scale that ran off to
+infinity, the optimiser finding no curvature, fails."""
+SPEED_EFFECT = {"linear": lambda v: 0.5 + v, "curved": lambda v: 0.5 + v + 3 * v ** 2}
+
+
+def roughness(X):
+    return 1.0 + 0.5 * np.sin(2 * X[:, 0]) + 0.3 * X[:, 1] ** 2
+
+
+def speed_data(n, seed=0, effect="linear", noise=0.02):
+    """(n, 4) inputs (3 texture features, the last one irrelevant; speed in m/s last) and y = r(x) s(v)."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 3))
+    v = rng.uniform(V_LO, V_HI, n)
+    return np.column_stack([X, v]), roughness(X) * SPEED_EFFECT[effect](v) + noise * rng.standard_normal(n)
+
+
+def speed_sweep(reg, speeds, effect="linear", n_points=6, seed=11):
+    """Predictive means (n_points, len(speeds)) at fixed texture features, and the true values."""
+    x = np.random.default_rng(seed).uniform(-0.8, 0.8, (n_points, 3))
+    means = np.stack([reg.predict(np.column_stack([np.tile(xi, (len(speeds), 1)), speeds])).mean for xi in x])
+    return means, roughness(x)[:, None] * SPEED_EFFECT[effect](speeds)[None, :]
+
+
+@pytest.fixture(scope="module")
+def exact_fits():
+    fits = {}
+    for effect in SPEED_EFFECT:
+        X, y = speed_data(300, effect=effect)
+        for ard in (False, True):
+            fits[effect, ard] = ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=True).fit(X, y)
+    return fits
+
+
+def test_speed_kernel_matrix_equals_its_closed_form():
+    rng = np.random.default_rng(0)
+    A, B = rng.normal(size=(7, 3)), rng.normal(size=(5, 3))
+    for ard, ell in ((False, [0.7]), (True, [0.5, 1.3])):
+        ck = _built_kernel(RbfKernel(ard=ard), 3, speed_input=True)
+        assert isinstance(ck.base_kernel, SpeedProductKernel)
+        _start_hypers(ck, 1.5, 1.0, speed_lengthscale=0.9, trend=0.3)  # 1.5: exact in float32, as GPyTorch stores it
+        with torch.no_grad():
+            ck.base_kernel.texture.lengthscale = torch.tensor([ell], dtype=torch.float64)
+            got = ck.forward(torch.as_tensor(A), torch.as_tensor(B)).numpy()
+            diag = ck.forward(torch.as_tensor(A), torch.as_tensor(A), diag=True).numpy()
+        ta, tb = A[:, :2] / np.array(ell), B[:, :2] / np.array(ell)
+        k_tex = np.exp(-0.5 * ((ta[:, None, :] - tb[None, :, :]) ** 2).sum(-1))
+        k_speed = np.exp(-0.5 * (A[:, None, 2] - B[None, :, 2]) ** 2 / 0.9 ** 2) + 0.3 * A[:, None, 2] * B[None, :, 2]
+        np.testing.assert_allclose(got, 1.5 * k_tex * k_speed, rtol=1e-12)
+        np.testing.assert_allclose(diag, 1.5 * (1.0 + 0.3 * A[:, 2] ** 2), rtol=1e-12)  # not stationary in speed
+
+
+def test_speed_starts_are_data_driven():
+    u = torch.linspace(-1.5, 2.5, 50, dtype=torch.float64)
+    Xs = torch.column_stack([torch.zeros(50, dtype=torch.float64), u])
+    line = _speed_start(Xs, 3 * u)
+    assert line["speed_lengthscale"] == pytest.approx(4.0) and line["trend"] == pytest.approx(10.0)  # R^2 = 1: the clip
+    flat = _speed_start(Xs, torch.cos(torch.arange(50, dtype=torch.float64) * 2.1))
+    assert flat["trend"] == pytest.approx(0.1)  # no line in u: the lower clip
+    ys = u + torch.as_tensor(np.random.default_rng(1).normal(0, 1.2, 50))
+    r2 = float(np.corrcoef(u.numpy(), ys.numpy())[0, 1]) ** 2
+    assert 0.1 < r2 / (1 - r2) < 10.0 and _speed_start(Xs, ys)["trend"] == pytest.approx(r2 / (1 - r2), rel=1e-12)
+
+
+@pytest.mark.parametrize("effect", list(SPEED_EFFECT))
+@pytest.mark.parametrize("ard", [False, True], ids=["isotropic", "ard"])
+def test_exact_gp_mean_rises_past_the_training_maximum(exact_fits, ard, effect):
+    reg = exact_fits[effect, ard]
+    info = reg.info()
+    assert info["converged"] and info["n_features"] == 4
+    assert math.isfinite(info["speed_trend"]) and info["speed_trend"] >= 0
+    assert info["speed_lengthscale_mps"] == pytest.approx(info["speed_lengthscale"] * reg._x_std[-1])
+    speeds = np.linspace(V_LO, 1.25 * V_HI, 41)  # 0.01 m/s steps from the training minimum to 1.25 x maximum
+    means, truth = speed_sweep(reg, speeds, effect)
+    assert np.all(np.diff(means, axis=1) > 0)
+    inside = speeds <= V_HI
+    assert np.abs(means[:, inside] - truth[:, inside]).max() < 0.05  # noise sd 0.02; y from 0.3 to 2.4
+    # 0.1 m/s past the data (measured, seeds 0 and 3: 0.007-0.033 linear, 0.020-0.049 curved: past the data
+    # the RBF in speed falls back and the trend goes on straight, so the curvature is extrapolated only in part)
+    assert np.abs(means[:, -1] - truth[:, -1]).max() < 0.08
+
+
+@pytest.mark.parametrize("ard", [False, True], ids=["isotropic", "ard"])
+def test_exact_gp_speed_length_scale_is_finite_where_the_speed_effect_curves(exact_fits, ard):
+    curved, linear = exact_fits["curved", ard].info(), exact_fits["linear", ard].info()
+    assert 0 < curved["speed_lengthscale"] < L_V_BOUND
+    assert linear["speed_lengthscale"] > 2 * curved["speed_lengthscale"]  # no curvature: the trend carries it
+
+
+def test_svgp_speed_aware_mean_rises_past_the_training_maximum():
+    X, y = speed_data(600, seed=1)
+    reg = SvgpRegressor(num_inducing=64, batch_size=200, epochs=20, lr=0.05, seed=0, speed_input=True).fit(X, y)
+    info = reg.info()
+    assert 0 < info["speed_lengthscale"] < L_V_BOUND and math.isfinite(info["speed_trend"])
+    # 0.05 m/s steps: 64 inducing points and 60 steps fit the mean to about 0.03, and the rise per 0.01 m/s
+    # is about 0.01, so a finer grid would test the SVGP's small wiggles, not the trend
+    speeds = np.linspace(V_LO, 1.25 * V_HI, 9)
+    means, truth = speed_sweep(reg, speeds)
+    assert np.all(np.diff(means, axis=1) > 0)
+    assert np.abs(means[:, speeds <= V_HI] - truth[:, speeds <= V_HI]).max() < 0.08
+    assert np.abs(means[:, -1] - truth[:, -1]).max() < 0.1
+
+
+def test_states_keep_speed_input(exact_fits):
+    X, _ = speed_data(40, seed=5)
+    reg = exact_fits["linear", False]
+    again = ExactGPRegressor.from_state(reg.get_state())
+    assert again.speed_input and reg.get_state()["config"]["speed_input"] is True
+    np.testing.assert_allclose(again.predict(X).mean, reg.predict(X).mean, rtol=1e-10)
+    assert again.info()["speed_lengthscale"] == reg.info()["speed_lengthscale"]
+    Xs, ys = speed_data(200, seed=2)
+    svgp = SvgpRegressor(num_inducing=16, batch_size=100, epochs=2, speed_input=True).fit(Xs, ys)
+    back = SvgpRegressor.from_state(svgp.get_state())
+    assert back.speed_input
+    np.testing.assert_array_equal(back.predict(X).mean, svgp.predict(X).mean)
+
+
+def test_a_state_saved_before_speed_input_loads_speed_blind():
+    X, y = speed_data(60, seed=3)
+    reg = ExactGPRegressor(max_iter=30).fit(X, y)
+    state = reg.get_state()
+    del state["config"]["speed_input"]  # what a tcp before issue 17 wrote
+    old = ExactGPRegressor.from_state(state)
+    assert not old.speed_input
+    np.testing.assert_array_equal(old.predict(X).mean, reg.predict(X).mean)
+
+
+def test_speed_blind_fit_is_todays_isotropic_fast_path(monkeypatch):
+    X, y = speed_data(80, seed=4)
+    calls = []
+    real = RbfKernel.train_distances
+    monkeypatch.setattr(RbfKernel, "train_distances", lambda self, Xs: calls.append(1) or real(self, Xs))
+    blind = ExactGPRegressor(max_iter=30).fit(X, y)
+    assert calls and "speed_lengthscale" not in blind.info()
+    calls.clear()
+    ExactGPRegressor(max_iter=30, speed_input=True).fit(X, y)
+    assert not calls  # the speed kernel goes through GPyTorch's matrix and autograd
+
+
+def test_configs_carry_speed_input_and_bad_speeds_are_refused():
+    assert ExactGPConfig().speed_input is False and SvgpConfig().speed_input is False
+    X, y = speed_data(30, seed=6)
+    X[4, -1] = 0.0
+    with pytest.raises(ValueError, match=r"last column \(window speed, m/s\) must be > 0.*row 4"):
+        ExactGPRegressor(speed_input=True).fit(X, y)
+    with pytest.raises(ValueError, match="speed_input=True needs"):
+        ExactGPRegressor(speed_input=True).fit(X[:, -1:], y)
+    X, y = speed_data(30, seed=6)
+    reg = ExactGPRegressor(speed_input=True, max_iter=20).fit(X, y)
+    with pytest.raises(ValueError, match="must be > 0"):
+        reg.predict(np.array([[0.0, 0.0, 0.0, -0.2]]))

@@ -131,3 +131,78 @@ def test_inner_folds_stay_inside_the_outer_training_set():
 def test_fold_config_errors_name_the_key(cfg, message):
     with pytest.raises(ConfigError, match=message):
         folds_of(*_rows(), cfg)
+
+
+# -- split=by_speed ---------------------------------------------------------------------------------------
+
+from tcp.data.splits import band_position, by_speed_split, check_split_config, frame_speed  # noqa: E402
+
+
+def _speed_rows(n_frames=200, seed=0):
+    """Two rows per frame sharing a speed drawn in 0.1-0.5 m/s; one frame's second ROI with no speed."""
+    group, run, s = _rows(n_runs=2, frames=n_frames // 2)
+    v = np.repeat(np.random.default_rng(seed).uniform(0.1, 0.5, n_frames), 2)
+    v[7] = np.nan  # frame 3's right ROI: the frame keeps its left ROI's speed
+    return group, run, s, v
+
+
+def test_by_speed_holds_out_the_band_drops_the_buffer_and_keeps_frames_together():
+    group, run, s, v = _speed_rows()
+    test, train = by_speed_split(group, v, 0.3, 0.35, buffer=0.02)
+    vf = frame_speed(group, v)
+    assert vf[7] == v[6] and np.all(vf[0::2] == vf[1::2])
+    assert np.array_equal(test, (vf >= 0.3) & (vf <= 0.35))
+    assert np.array_equal(train, (vf < 0.28) | (vf > 0.37))
+    buffer = ~test & ~train
+    assert buffer.any() and np.all((vf[buffer] >= 0.28) & (vf[buffer] <= 0.37))
+    assert np.all(test[0::2] == test[1::2]) and np.all(train[0::2] == train[1::2])
+    (fold,) = folds_of(group, run, s, {"kind": "by_speed", "lo": 0.3, "hi": 0.35, "buffer": 0.02}, speed=v)
+    assert np.array_equal(fold.test, test) and np.array_equal(fold.train, train)
+    assert band_position(v, test, train) == "interpolation"
+    test, train = by_speed_split(group, v, 0.45, 0.6, buffer=0.05)  # above every training speed
+    assert band_position(v, test, train) == "extrapolation" and vf[train].max() < 0.4
+    assert band_position(v, *by_speed_split(group, v, 0.0, 0.3)) == "extrapolation"  # below
+    assert band_position(v, vf >= 0.4, vf < 0.45) == "partial"  # the band straddles the fastest training speed
+
+
+def test_by_speed_leaves_frames_of_unknown_speed_out_of_both_sets():
+    group, run, s, v = _speed_rows()
+    v[20:24] = np.nan  # frames 10 and 11 have no speed at all
+    test, train = by_speed_split(group, v, 0.3, 0.4)
+    assert not test[20:24].any() and not train[20:24].any()
+    assert (test | train).sum() == v.size - 4  # buffer 0: every other row is on a side
+
+
+@pytest.mark.parametrize("band,message", [
+    ({"lo": 0.55, "hi": 0.6}, r"split.lo=0.55, split.hi=0.6: the band \[0.55, 0.6\] m/s holds no sample; the samples' "
+                              r"speeds span 0\.1\d*-0\.\d+ m/s"),
+    ({"lo": 0.1, "hi": 0.5, "buffer": 0.0}, r"split.buffer=0.0: the band \[0.1, 0.5\] m/s and its buffers leave no training"),
+    ({"lo": 0.2, "hi": 0.4, "buffer": 0.2}, r"split.buffer=0.2: .* leave no training sample"),
+    ({"lo": 0.4, "hi": 0.3}, r"split.hi=0.3 is out of range; allowed: a finite number > split.lo=0.4"),
+    ({"lo": -0.1, "hi": 0.3}, r"split.lo=-0.1 is out of range"),
+    ({"lo": "fast", "hi": 0.3}, r"split.lo='fast' is out of range"),
+    ({"lo": 0.1, "hi": float("inf")}, r"split.hi=inf is out of range"),
+    ({"lo": 0.1, "hi": 0.3, "buffer": -0.01}, r"split.buffer=-0.01 is out of range"),
+    ({"lo": 0.1, "hi": 0.3, "folds": 3}, r"split.folds=3 is not allowed with split.kind=by_speed"),
+    ({"lo": 0.1, "hi": 0.3, "validation_folds": 2}, r"split.validation_folds=2 is not allowed with split.kind=by_speed"),
+])
+def test_by_speed_config_errors_name_the_key(band, message):
+    group, run, s, v = _speed_rows()
+    with pytest.raises(ConfigError, match=message):
+        folds_of(group, run, s, {"kind": "by_speed", **band}, speed=v)
+
+
+def test_by_speed_without_speeds_is_a_config_error():
+    group, run, s, v = _speed_rows()
+    check_split_config({"kind": "by_speed", "lo": 0.3, "hi": 0.4})  # the values alone are fine
+    with pytest.raises(ConfigError, match="by_speed needs the samples' window speeds"):
+        folds_of(group, run, s, {"kind": "by_speed", "lo": 0.3, "hi": 0.4})
+    with pytest.raises(ConfigError, match="none of the 200 samples has one"):
+        by_speed_split(group[:200], np.full(200, np.nan), 0.3, 0.4)
+
+
+def test_the_report_names_the_speed_band():
+    from tcp.experiment import split_text
+
+    assert split_text({"kind": "by_speed", "lo": 0.3, "hi": 0.4, "buffer": 0.02}, 1) == \
+        "split=by_speed, band 0.3-0.4 m/s, buffer 0.02 m/s"

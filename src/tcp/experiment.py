@@ -647,6 +647,8 @@ def _run(cfg, tr) -> float:
 def split_text(split_cfg: dict, n: int) -> str:
     """The split in words for the report: ``split=random, 5 folds x 2 repeats``."""
     kind = split_cfg["kind"]
+    if kind == "by_speed":
+        return f"split=by_speed, band {split_cfg['lo']:g}-{split_cfg['hi']:g} m/s, buffer {split_cfg.get('buffer', 0.0):g} m/s"
     if n == 1:
         return f"split={kind}, one split"
     repeats = int(split_cfg.get("repeats", 1))

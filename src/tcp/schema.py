@@ -2,7 +2,7 @@
 
 Each stage kind has its options' dataclass beside the stage (:mod:`tcp.stages`); the other groups have
 theirs here: ``pairing`` (:class:`PairingConfig`), ``split`` (one per kind: :class:`RandomSplitConfig`,
-:class:`ByRunSplitConfig`, :class:`BlockedSplitConfig`), ``tracking`` (:class:`TrackingConfig`), ``prepare``
+:class:`ByRunSplitConfig`, :class:`BlockedSplitConfig`, :class:`BySpeedSplitConfig`), ``tracking`` (:class:`TrackingConfig`), ``prepare``
 (:class:`PrepareConfig`, ``tcp prepare``'s only) and the top level (:class:`TrainConfig`).
 :func:`store_schemas` puts them in Hydra's ConfigStore under the group ``schema`` (``schema/train``,
 ``schema/pairing``, ``schema/split/random``, ...), and the YAML files of
@@ -90,7 +90,18 @@ class IntervalsConfig:
     seed: int = II("seed")
 
 
-SPLIT_SCHEMAS = {"random": RandomSplitConfig, "by_run": ByRunSplitConfig, "blocked": BlockedSplitConfig}
+@dataclass
+class BySpeedSplitConfig:
+    """A band of window speeds held out (:func:`tcp.data.splits.by_speed_split`): one split, no folds, no seed."""
+
+    kind: str = "by_speed"
+    lo: float = 0.3  # m/s, >= 0: the held-out band's lower end (frames by their mean window speed)
+    hi: float = 0.4  # m/s, > lo: its upper end (inclusive)
+    buffer: float = 0.02  # m/s, >= 0: frames this close to the band are in neither set
+
+
+SPLIT_SCHEMAS = {"random": RandomSplitConfig, "by_run": ByRunSplitConfig, "blocked": BlockedSplitConfig,
+                 "by_speed": BySpeedSplitConfig}
 
 
 @dataclass

@@ -4,6 +4,10 @@
 * ``by_run``  — whole runs are held out (``test_runs``, or the last run when empty).
 * ``blocked`` — contiguous blocks of travelled distance (``block_length`` metres) are held out, so test
   frames are not the immediate neighbours of training frames (random splits of adjacent samples leak).
+* ``by_speed`` — the frames whose window speed lies in a band ``[lo, hi]`` m/s are held out, and those within
+  ``buffer`` m/s of it are left out of training (:func:`by_speed_split`): a band above every training speed
+  tests extrapolation in speed, one inside the training speeds interpolation (:func:`band_position`). One
+  split (no folds, no seed).
 
 Each kind is a partition of its own *units* (frames, runs, distance blocks). ``folds = k > 1`` turns the one
 split into k-fold cross-validation over those units (:func:`make_folds`): every unit is tested exactly once
@@ -23,7 +27,7 @@ import numpy as np
 
 from tcp.errors import ConfigError
 
-KINDS = ("random", "by_run", "blocked")
+KINDS = ("random", "by_run", "blocked", "by_speed")
 
 
 def _is_number(v) -> bool:
@@ -42,6 +46,9 @@ def check_split_config(split_cfg) -> None:
     kind = split_cfg.get("kind")
     if kind not in KINDS:
         raise ConfigError(f"split.kind={kind!r} is unknown; allowed: {list(KINDS)}")
+    if kind == "by_speed":
+        _check_speed_band(split_cfg)
+        return
     if kind != "by_run":
         v = _test_fraction(split_cfg)
         if not (_is_number(v) and 0 < v < 1):
@@ -79,6 +86,23 @@ def check_split_config(split_cfg) -> None:
         b = split_cfg.get("buffer_m", 0.0)
         if not (_is_number(b) and b >= 0):
             raise ConfigError(f"split.buffer_m={b!r} is out of range; allowed: a finite number >= 0 (metres)")
+
+
+def _check_speed_band(split_cfg) -> None:
+    """ConfigError unless ``split.lo``, ``split.hi`` (m/s, 0 <= lo < hi, finite) and ``split.buffer`` (m/s,
+    finite, >= 0) are in range, and no fold option asks for more than the one split."""
+    lo, hi, buffer = split_cfg.get("lo"), split_cfg.get("hi"), split_cfg.get("buffer", 0.0)
+    if not (_is_number(lo) and lo >= 0):
+        raise ConfigError(f"split.lo={lo!r} is out of range; allowed: a finite number >= 0 (m/s, the band's lower end)")
+    if not (_is_number(hi) and hi > lo):
+        raise ConfigError(f"split.hi={hi!r} is out of range; allowed: a finite number > split.lo={lo!r} (m/s, the band's "
+                          "upper end)")
+    if not (_is_number(buffer) and buffer >= 0):
+        raise ConfigError(f"split.buffer={buffer!r} is out of range; allowed: a finite number >= 0 (m/s)")
+    for key, one in (("folds", 1), ("repeats", 1), ("validation_folds", 0)):
+        if split_cfg.get(key, one) != one:
+            raise ConfigError(f"split.{key}={split_cfg[key]!r} is not allowed with split.kind=by_speed: it holds out "
+                              f"one band, once; allowed: {one}")
 
 
 def _is_int(v) -> bool:
@@ -132,6 +156,78 @@ def blocked_split(run, s, test_fraction=0.1, block_length=10.0, seed=0):
     test_blocks = np.zeros(uniq.size, bool)
     test_blocks[rng.permutation(uniq.size)[:n_test]] = True
     return test_blocks[inv]
+
+
+def frame_speed(group, speed) -> np.ndarray:
+    """(n,) float64: every row's frame mean of ``speed`` (NaN rows ignored; NaN where the whole frame is), so
+    both ROIs of a frame always fall on the same side of a speed split (the pairing gives one speed per
+    frame, which its ROIs share; the frame mean makes the frame the unit whatever a data source does)."""
+    keys, inv = _frames(group)
+    speed = np.asarray(speed, dtype=np.float64)
+    known = np.isfinite(speed)
+    total = np.bincount(inv, weights=np.where(known, speed, 0.0), minlength=keys.size)
+    count = np.bincount(inv, weights=known.astype(np.float64), minlength=keys.size)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)[inv]
+
+
+def by_speed_split(group, speed, lo: float, hi: float, buffer: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Hold out a band of window speeds.
+
+    Parameters
+    ----------
+    group : (n,) array_like of str
+        Each row's frame key.
+    speed : (n,) array_like of float
+        Each row's window speed, m/s (``Samples.speed``; NaN where unknown).
+    lo, hi : float
+        The held-out band ``[lo, hi]``, m/s, ``0 <= lo < hi``.
+    buffer : float
+        m/s, >= 0: frames with a speed in ``[lo - buffer, lo)`` or ``(hi, hi + buffer]`` are in neither set.
+
+    Returns
+    -------
+    test, train : (n,) ndarray of bool
+        By the frame's speed (:func:`frame_speed`): test where it lies in ``[lo, hi]``, train where it lies
+        outside the band and its buffers. Frames of unknown speed are in neither set.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key: a band without samples (saying the samples' speed range), no training sample left,
+        or no sample with a known speed.
+    """
+    _check_speed_band({"lo": lo, "hi": hi, "buffer": buffer})
+    v = frame_speed(group, speed)
+    known = np.isfinite(v)
+    if not known.any():
+        raise ConfigError(f"split.kind=by_speed needs the window speeds, and none of the {v.size} samples has one "
+                          "(Samples.speed is NaN: a per-run cache written before speeds were recorded?)")
+    span = f"the samples' speeds span {np.nanmin(v):.3g}-{np.nanmax(v):.3g} m/s"
+    test = known & (v >= lo) & (v <= hi)
+    if not test.any():
+        raise ConfigError(f"split.lo={lo!r}, split.hi={hi!r}: the band [{lo:g}, {hi:g}] m/s holds no sample; {span}")
+    train = known & ((v < lo - buffer) | (v > hi + buffer))
+    if not train.any():
+        raise ConfigError(f"split.buffer={buffer!r}: the band [{lo:g}, {hi:g}] m/s and its buffers leave no training "
+                          f"sample; {span}")
+    return test, train
+
+
+def band_position(speed, test, train) -> str:
+    """Where a held-out speed band lies against the training speeds: ``"extrapolation"`` (every test speed
+    above the fastest training speed, or below the slowest), ``"interpolation"`` (every test speed within the
+    training range) or ``"partial"`` (the band straddles an end of the range). NaN speeds are ignored."""
+    speed = np.asarray(speed, dtype=np.float64)
+    t, r = speed[np.asarray(test, bool)], speed[np.asarray(train, bool)]
+    t, r = t[np.isfinite(t)], r[np.isfinite(r)]
+    if t.size == 0 or r.size == 0:
+        raise ValueError("band_position needs test and training rows with a known speed")
+    if t.min() > r.max() or t.max() < r.min():
+        return "extrapolation"
+    if t.min() >= r.min() and t.max() <= r.max():
+        return "interpolation"
+    return "partial"
 
 
 # -- cross-validation: folds over the split kind's own units --------------------------------------------
@@ -192,8 +288,9 @@ def buffer_drop(run, s, test, block_length: float, buffer_m: float) -> np.ndarra
     return drop
 
 
-def folds_of(group, run, s, split_cfg: dict) -> list[Fold]:
-    """Every fold of a ``split`` config over rows given by their frame key, run name and distance.
+def folds_of(group, run, s, split_cfg: dict, speed=None) -> list[Fold]:
+    """Every fold of a ``split`` config over rows given by their frame key, run name and distance (and window
+    speed, m/s, which ``by_speed`` needs: its one fold is :func:`by_speed_split`'s).
 
     ``folds = 1``: the kind's single split (today's protocol), once per repeat (repeat 0 with ``seed``, repeat
     r with the seed sequence ``[seed, r]``). ``folds = k > 1``: the kind's units (:func:`split_units`) are
@@ -208,6 +305,12 @@ def folds_of(group, run, s, split_cfg: dict) -> list[Fold]:
     check_split_config(split_cfg)
     kind = split_cfg["kind"]
     group, run, s = np.asarray(group, dtype=str), np.asarray(run, dtype=str), np.asarray(s, float)
+    if kind == "by_speed":
+        if speed is None:
+            raise ConfigError("split.kind=by_speed needs the samples' window speeds; none were given")
+        test, train = by_speed_split(group, speed, float(split_cfg["lo"]), float(split_cfg["hi"]),
+                                     float(split_cfg.get("buffer", 0.0)))
+        return [Fold(repeat=0, index=0, step=0, test=test, train=train)]
     block_length = float(split_cfg.get("block_length", 10.0))
     seed = int(split_cfg.get("seed", 0))
     repeats = int(split_cfg.get("repeats", 1))
@@ -244,7 +347,7 @@ def folds_of(group, run, s, split_cfg: dict) -> list[Fold]:
 
 def make_folds(samples, split_cfg: dict) -> list[Fold]:
     """:func:`folds_of` for a :class:`tcp.data.dataset.Samples`."""
-    return folds_of(samples.group, samples.run, samples.s, split_cfg)
+    return folds_of(samples.group, samples.run, samples.s, split_cfg, getattr(samples, "speed", None))
 
 
 def inner_folds(group, run, s, outer: Fold, split_cfg: dict) -> list[Fold]:

@@ -20,6 +20,10 @@ gives the reference optimum tcp's LML is compared with ("tcp-restarts": the wors
     .venv/bin/python benchmarks/bench_gp.py --n 2300 --families sfta --restarts 0
     .venv/bin/python benchmarks/bench_gp.py --table                        # n = 2300, d = 16: fit, accuracy, latency, memory
     .venv/bin/python benchmarks/bench_gp.py --table --n 100000 --methods svgp
+    .venv/bin/python benchmarks/bench_gp.py --speed --seeds 0,1,2 --threads 1   # the speed kernel's fit cost
+
+``--speed`` (issue 17) prints one table: the speed-aware exact GP's fit against the isotropic fast path
+(:func:`speed_main`).
 
 ``--table`` prints one table: fit time, log marginal likelihood (the SVGP row shows n x its ELBO, a lower
 bound), test RMSE, NLPD, 95 % interval coverage, warm predict latency (median) for 1 and 258 points, and
@@ -237,6 +241,69 @@ def table_main(args, ap):
         notes.append(f"* exact: hyperparameters fitted on {args.exact_fit_max} of the samples, posterior on all n")
     print("\n".join(notes))
     return rows
+
+
+# -- the speed kernel's fit cost (issue 17) ---------------------------------------------------------------
+
+
+def speed_data(n, d=16, seed=0):
+    """``X (n, d + 1)``: a GP-prior draw's ``d`` features (:func:`gp_prior_draw`, no noise) and a speed column
+    uniform in 0.1-0.4 m/s; ``y = f(x) v / 0.25 + e``, ``e ~ N(0, 0.5^2)``: roughness that scales with speed
+    (x0.4 to x1.6), as the texture-times-speed kernel assumes."""
+    X, f = gp_prior_draw(n, d, noise_std=0.0, seed=seed)
+    rng = np.random.default_rng([seed, 17])
+    v = rng.uniform(0.1, 0.4, n)
+    return np.column_stack([X, v]), f * v / 0.25 + 0.5 * rng.normal(size=n)
+
+
+def speed_main(args) -> list[str]:
+    """``--speed``: fit seconds of the speed-aware exact GP (``speed_input=True``: GPyTorch's matrix and
+    autograd) against today's isotropic fast path, at ``--n`` and ``--d`` texture features + 1 speed column,
+    medians over ``--seeds`` data sets, at the first of ``--threads``. Rows: isotropic RBF on the texture
+    columns alone (speed-blind), isotropic RBF with speed as a 17th plain column (the fast path), the speed
+    kernel over an isotropic and over an ARD texture RBF. Test RMSE on ``--n-test`` held-out rows."""
+    from tcp.gp.exact import ExactGPRegressor
+    from tcp.gp.kernels import RbfKernel
+
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    threads = int(args.threads.split(",")[0])
+    cases = {"iso, texture only": (False, False, False), "iso, speed as a column": (False, False, True),
+             "speed kernel, iso": (True, False, True), "speed kernel, ARD": (True, True, True)}
+    rows = {k: [] for k in cases}
+    with thread_limits(threads):
+        X, y = speed_data(100, args.d, 99)
+        for speed, ard, with_v in cases.values():  # warm: imports and first calls, untimed
+            ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed, max_iter=5).fit(X if with_v else X[:, :-1], y)
+        for seed in seeds:
+            X, y = speed_data(args.n + args.n_test, args.d, seed)
+            X_tr, y_tr, X_te, y_te = X[:args.n], y[:args.n], X[args.n:], y[args.n:]
+            for name, (speed, ard, with_v) in cases.items():
+                cols = slice(None) if with_v else slice(0, args.d)
+                reg = ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed)
+                t = time.perf_counter()
+                reg.fit(X_tr[:, cols], y_tr)
+                fit_s = time.perf_counter() - t
+                info = reg.info()
+                rows[name].append({"fit_s": fit_s, "evals": info["evaluations"], "lml": info["lml"],
+                                   "rmse": rmse(y_te, reg.predict(X_te[:, cols]).mean),
+                                   "l_v": info.get("speed_lengthscale", math.nan), "c2": info.get("speed_trend", math.nan),
+                                   "converged": info["converged"]})
+                print(f"  seed {seed} {name}: {fit_s:.2f} s, {info['evaluations']} evaluations", flush=True)
+    head = (f"{'fit':<24}{'fit s':>8}{'x iso':>7}{'evals':>7}{'ms/eval':>9}{'LML':>10}{'test RMSE':>11}"
+            f"{'l_v':>10}{'c^2':>9}{'conv':>6}")
+    lines = [f"n = {args.n}, d = {args.d} + 1 (speed), {args.n_test} test rows, medians over seeds {seeds}, "
+             f"{threads} thread(s)", head, "-" * len(head)]
+    base = float(np.median([r["fit_s"] for r in rows["iso, speed as a column"]]))
+    for name, rs in rows.items():
+        med = {k: float(np.median([r[k] for r in rs])) for k in ("fit_s", "evals", "lml", "rmse", "l_v", "c2")}
+        per_eval = float(np.median([r["fit_s"] / r["evals"] for r in rs])) * 1e3
+        conv = sum(r["converged"] for r in rs)
+        lines.append(f"{name:<24}{med['fit_s']:>8.2f}{med['fit_s'] / base:>7.1f}{med['evals']:>7.0f}{per_eval:>9.1f}"
+                     f"{med['lml']:>10.1f}{med['rmse']:>11.4f}{med['l_v']:>10.3g}{med['c2']:>9.3g}{conv:>4}/{len(rs)}")
+    lines.append("x iso: median fit seconds over the isotropic fit with speed as a column; l_v, c^2 in standardised "
+                 "speed units; LML: totals, nats, of the same standardised target")
+    print("\n".join(lines))
+    return lines
 
 
 # -- the fair comparison (issue 16) ---------------------------------------------------------------------
@@ -595,6 +662,9 @@ def main(argv=None):
     fair.add_argument("--optimum-only", action="store_true",
                       help="only tcp's LML against scikit-learn's best of --restarts restarts, per family and seed")
     fair.add_argument("--json", default=None, help="also write every run (trajectories included) to this file")
+    ap.add_argument("--speed", action="store_true",
+                    help="the speed kernel's fit cost against the isotropic fast path (issue 17; --n, --d, --seeds, "
+                         "the first of --threads, --n-test)")
     table = ap.add_argument_group("--table")
     table.add_argument("--n-test", type=int, default=1000)
     table.add_argument("--methods", default="sklearn,exact,svgp")
@@ -609,6 +679,8 @@ def main(argv=None):
         args.n = 2300 if args.n is None else args.n
         return table_main(args, ap)
     args.n = 1500 if args.n is None else args.n
+    if args.speed:
+        return speed_main(args)
     return optimum_main(args) if args.optimum_only else fair_main(args)
 
 

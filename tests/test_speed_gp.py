@@ -174,3 +174,26 @@ def test_configs_carry_speed_input_and_bad_speeds_are_refused():
     reg = ExactGPRegressor(speed_input=True, max_iter=20).fit(X, y)
     with pytest.raises(ValueError, match="must be > 0"):
         reg.predict(np.array([[0.0, 0.0, 0.0, -0.2]]))
+
+
+def test_the_fitted_lml_is_gpytorchs_and_restarts_keep_the_speed_starts(exact_fits):
+    import gpytorch
+
+    reg = exact_fits["curved", False]
+    Xs, ys = reg._standardised()
+    model, likelihood = reg._model, reg._likelihood
+    model.train()
+    likelihood.train()
+    try:
+        with torch.no_grad(), reg._settings():
+            mll = gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, model)
+            expected = float(mll(model(Xs), ys)) * ys.shape[0]
+    finally:
+        model.eval()
+        likelihood.eval()
+    assert reg.info()["lml"] == pytest.approx(expected, rel=1e-9)
+    X, y = speed_data(120, seed=8, effect="curved")
+    a = ExactGPRegressor(speed_input=True, restarts=2, seed=1, max_iter=40).fit(X, y)
+    b = ExactGPRegressor(speed_input=True, restarts=2, seed=1, max_iter=40).fit(X, y)
+    assert a.info()["lml"] == b.info()["lml"] and math.isfinite(a.info()["speed_lengthscale"])
+    assert a.info()["lml"] >= ExactGPRegressor(speed_input=True, max_iter=40).fit(X, y).info()["lml"] - 1e-9

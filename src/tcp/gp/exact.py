@@ -36,8 +36,8 @@ from tcp.gp.predictive import (
     TARGET_TRANSFORMS,
     Prediction,
     _check_X,
+    _check_speed,
     _check_y,
-    _speed_features,
     predictive_distribution,
     transform_target,
 )
@@ -512,9 +512,9 @@ class ExactGPRegressor(FittedGP):
         z_std = float(z.std())
         if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
-        F = _speed_features(X, self.speed_input)
-        x_mean = F.mean(axis=0)
-        x_std = F.std(axis=0)
+        _check_speed(X, self.speed_input)
+        x_mean = X.mean(axis=0)
+        x_std = X.std(axis=0)
         x_std = np.where(x_std > 0, x_std, 1.0)
         self._x_mean, self._x_std = x_mean, x_std
         self._y_mean, self._y_std = float(z.mean()), z_std
@@ -552,7 +552,7 @@ class ExactGPRegressor(FittedGP):
         return self
 
     def _standardised(self):
-        Xs = torch.as_tensor((_speed_features(self._X, self.speed_input) - self._x_mean) / self._x_std, dtype=_DTYPE)
+        Xs = torch.as_tensor((self._X - self._x_mean) / self._x_std, dtype=_DTYPE)
         z = transform_target(self._y, self.target_transform)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         return Xs, ys
@@ -711,7 +711,7 @@ class ExactGPRegressor(FittedGP):
         X = _check_X(X)
         if X.shape[1] != self._X.shape[1]:
             raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._X.shape[1]}")
-        return (_speed_features(X, self.speed_input) - self._x_mean) / self._x_std
+        return (_check_speed(X, self.speed_input) - self._x_mean) / self._x_std
 
     def latent(self, X):
         """Posterior mean and variance of the latent ``f`` from the cached posterior, in *standardised*

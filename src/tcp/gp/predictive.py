@@ -148,12 +148,11 @@ def _check_y(y, n):
 
 
 
-def _speed_features(X: np.ndarray, speed_input: bool) -> np.ndarray:
-    """The columns a GP standardises, ``X`` itself, checked: with ``speed_input`` the last column is the
-    window speed in m/s (:class:`tcp.gp.kernels.SpeedProductKernel`), which must be > 0.
+def _check_speed(X: np.ndarray, speed_input: bool) -> np.ndarray:
+    """``X``, checked where ``speed_input``: its last column is the window speed in m/s
+    (:class:`tcp.gp.kernels.SpeedProductKernel`), which must be > 0, after at least one texture column.
 
-    Raises ``ValueError`` where a speed is not > 0 (saying how many and the first row), or where ``X`` has no
-    texture column before the speed."""
+    Raises ``ValueError`` naming the column, how many speeds are not > 0 and the first row."""
     if not speed_input:
         return X
     if X.shape[1] < 2:

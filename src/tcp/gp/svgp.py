@@ -24,8 +24,8 @@ from tcp.gp.predictive import (
     TARGET_TRANSFORMS,
     Prediction,
     _check_X,
+    _check_speed,
     _check_y,
-    _speed_features,
     predictive_distribution,
     transform_target,
 )
@@ -133,12 +133,12 @@ class SvgpRegressor(FittedGP):
         z_std = float(z.std())
         if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
-        F = _speed_features(X, self.speed_input)
-        x_std = F.std(axis=0)
-        self._x_mean, self._x_std = F.mean(axis=0), np.where(x_std > 0, x_std, 1.0)
+        _check_speed(X, self.speed_input)
+        x_std = X.std(axis=0)
+        self._x_mean, self._x_std = X.mean(axis=0), np.where(x_std > 0, x_std, 1.0)
         self._y_mean, self._y_std = float(z.mean()), z_std
         self._d = d
-        Xs = torch.as_tensor((F - self._x_mean) / self._x_std, dtype=_DTYPE)
+        Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         gen = torch.Generator().manual_seed(self.seed)
         m = min(self.num_inducing, n)
@@ -196,7 +196,7 @@ class SvgpRegressor(FittedGP):
         X = _check_X(X)
         if X.shape[1] != self._d:
             raise ValueError(f"X has {X.shape[1]} features, the regressor was fitted on {self._d}")
-        Xs = torch.as_tensor((_speed_features(X, self.speed_input) - self._x_mean) / self._x_std, dtype=_DTYPE)
+        Xs = torch.as_tensor((_check_speed(X, self.speed_input) - self._x_mean) / self._x_std, dtype=_DTYPE)
         mean, var = np.empty(X.shape[0]), np.empty(X.shape[0])
         with self._settings():
             for i in range(0, X.shape[0], _PREDICT_CHUNK):

@@ -197,3 +197,19 @@ def test_the_fitted_lml_is_gpytorchs_and_restarts_keep_the_speed_starts(exact_fi
     b = ExactGPRegressor(speed_input=True, restarts=2, seed=1, max_iter=40).fit(X, y)
     assert a.info()["lml"] == b.info()["lml"] and math.isfinite(a.info()["speed_lengthscale"])
     assert a.info()["lml"] >= ExactGPRegressor(speed_input=True, max_iter=40).fit(X, y).info()["lml"] - 1e-9
+
+
+def test_at_one_training_speed_the_speed_kernel_is_the_texture_kernel():
+    # every window at 0.2 m/s (experiment=thesis): u = 0 on every row, so k = sigma^2 k_tex (1 + 0): the
+    # speed-aware fit must find the speed-blind fit's optimum on the texture columns (through the other path)
+    X, y = speed_data(150, seed=9)
+    X[:, -1] = 0.2
+    aware = ExactGPRegressor(speed_input=True).fit(X, y)
+    blind = ExactGPRegressor().fit(X[:, :-1], y)
+    assert aware.info()["lml"] == pytest.approx(blind.info()["lml"], abs=1e-6)
+    np.testing.assert_allclose(aware.predict(X).mean, blind.predict(X[:, :-1]).mean, rtol=1e-4, atol=1e-6)
+    assert aware._x_std[-1] == 1.0  # 150 copies of 0.2 have a std of ~5e-16, not 0: taken as constant all the same
+    # asked at 0.4 m/s the model knows nothing of speed: u = 0.2 (m/s, unit scale), a prediction near 0.2 m/s's,
+    # not one 4e14 standard deviations away
+    at_04 = aware.predict(np.column_stack([X[:, :-1], np.full(len(X), 0.4)])).mean
+    assert np.abs(at_04 - aware.predict(X).mean).max() < 0.05 * np.ptp(y)

@@ -38,6 +38,7 @@ from tcp.gp.predictive import (
     _check_X,
     _check_speed,
     _check_y,
+    _feature_scale,
     predictive_distribution,
     transform_target,
 )
@@ -405,7 +406,8 @@ class ExactGPRegressor(FittedGP):
     -----
     A constant target (zero standard deviation) raises ``ValueError``: the marginal likelihood of a
     constant is unbounded (sigma^2 -> 0, sigma_n^2 -> min_noise), so any fitted GP would be arbitrary.
-    A constant *feature* is left at 0 after standardisation (its std is taken as 1) and has no effect.
+    A constant *feature* (up to rounding, :func:`~tcp.gp.predictive._feature_scale`) is left at 0 after
+    standardisation (its std is taken as 1) and has no effect.
     A training covariance that does not factor at the fitted hyperparameters (duplicated inputs with a
     near-zero noise) gets a jitter on its diagonal, escalated through :data:`~tcp.gp.linalg.JITTERS` times its mean
     diagonal; ``info()`` records ``jitter`` (absolute, standardised units) and ``jitter_escalations``.
@@ -513,10 +515,7 @@ class ExactGPRegressor(FittedGP):
         if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
         _check_speed(X, self.speed_input)
-        x_mean = X.mean(axis=0)
-        x_std = X.std(axis=0)
-        x_std = np.where(x_std > 0, x_std, 1.0)
-        self._x_mean, self._x_std = x_mean, x_std
+        self._x_mean, self._x_std = _feature_scale(X)
         self._y_mean, self._y_std = float(z.mean()), z_std
         self._X, self._y = X.copy(), y.copy()
         Xs, ys = self._standardised()

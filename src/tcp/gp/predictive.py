@@ -165,3 +165,16 @@ def _check_speed(X: np.ndarray, speed_input: bool) -> np.ndarray:
         raise ValueError(f"speed_input=True: the last column (window speed, m/s) must be > 0, got {int(bad.sum())} "
                          f"value(s) <= 0 (first at row {rows[0]}, value {v[rows[0]]!r})")
     return X
+
+
+def _feature_scale(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column mean and standard deviation of training inputs ``X`` (n, d) for standardising them, with
+    the standard deviation of a constant column taken as 1 (it then standardises to 0 and has no effect).
+
+    Constant up to rounding counts: a column whose values are all one number can have a std of about
+    1e-16 times its mean (summation rounding), and dividing by that would turn the rounding into a
+    full-scale feature; a std below ``1e-12 * max(1, |mean|)`` is taken as 1. (A speed-aware GP trained at
+    one speed would otherwise put every other speed some 1e15 standard deviations away.)"""
+    mean = X.mean(axis=0)
+    std = X.std(axis=0)
+    return mean, np.where(std > 1e-12 * np.maximum(1.0, np.abs(mean)), std, 1.0)

@@ -26,6 +26,7 @@ from tcp.gp.predictive import (
     _check_X,
     _check_speed,
     _check_y,
+    _feature_scale,
     predictive_distribution,
     transform_target,
 )
@@ -134,8 +135,7 @@ class SvgpRegressor(FittedGP):
         if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
         _check_speed(X, self.speed_input)
-        x_std = X.std(axis=0)
-        self._x_mean, self._x_std = X.mean(axis=0), np.where(x_std > 0, x_std, 1.0)
+        self._x_mean, self._x_std = _feature_scale(X)
         self._y_mean, self._y_std = float(z.mean()), z_std
         self._d = d
         Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)

@@ -3,7 +3,9 @@
 A kernel is a :class:`ScaledKernel`: a stationary GPyTorch base kernel times an output scale, with the
 same function in numpy/torch (:meth:`ScaledKernel.formula`, :meth:`ScaledKernel.formula_grad`) for the
 fit's analytic gradient and the numpy prediction path. The config dataclasses (``RbfKernelConfig``, ...)
-live beside the classes they build; :func:`tcp.stages.regressor.stage_specs` registers them. Also here:
+live beside the classes they build; :func:`tcp.stages.regressor.stage_specs` registers them. A regressor with
+``speed_input=True`` wraps the configured kernel's base kernel in :class:`SpeedProductKernel` (texture times
+speed, with a trend in speed; :func:`_built_kernel`). Also here:
 the helpers every GP regressor uses on a built ``ScaleKernel`` (:func:`_built_kernel`,
 :func:`_start_hypers`, :func:`_kernel_info`) and the float64 dtype of every GP tensor (``_DTYPE``).
 """

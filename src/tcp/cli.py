@@ -261,7 +261,8 @@ def simulate(argv):
     p = argparse.ArgumentParser(prog="tcp simulate", description="Write simulated robot run logs (run-log folder format).")
     p.add_argument("--out", required=True, type=Path, metavar="DIR",
                    help="output folder, new or empty (see --overwrite); one run-log folder per run is written inside it")
-    p.add_argument("--preset", default="small", choices=["small", "default"], help="simulator preset (default: small)")
+    p.add_argument("--preset", default="small", choices=["small", "default", "speed"],
+                   help="simulator preset (default: small; speed: runs at speeds drawn in 0.1-0.5 m/s, changing within each run)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--runs", type=int, default=None, help="number of runs")
     p.add_argument("--frames", type=int, default=None, help="frames per run")

@@ -8,7 +8,7 @@ itself as the data source ``sim`` (:mod:`tcp.sim.source`, entry point group ``tc
 data layer never imports it.
 """
 
-from tcp.sim.config import SIM_VERSION, SimConfig, sim_small_config
+from tcp.sim.config import SIM_VERSION, SimConfig, sim_small_config, sim_speed_config
 from tcp.sim.simulate import simulate_dataset, simulate_run
 
-__all__ = ["SIM_VERSION", "SimConfig", "sim_small_config", "simulate_run", "simulate_dataset"]
+__all__ = ["SIM_VERSION", "SimConfig", "sim_small_config", "sim_speed_config", "simulate_run", "simulate_dataset"]

@@ -36,7 +36,17 @@ class SimConfig:
     frames_per_run: int = 325
 
     # -- motion and timing -------------------------------------------------------------------------
-    speed: float = 0.2  # m/s, straight along +z
+    # m/s, straight along +z: every run's speed while speed_range is [], and always the reference speed at
+    # which drive_vibration_g is the drive vibration's std (the vibration scales with the speed, v / speed)
+    speed: float = 0.2
+    # [lo, hi] m/s (0 < lo <= hi): each run's base speed drawn uniformly in it; [] = every run at `speed`
+    speed_range: list = field(default_factory=list)
+    # relative amplitude of a smooth change of the speed within a run (0 <= a < 0.8; 0 = constant): the
+    # base speed times 1 + a * g, g a normalised sum of sinusoids (|g| <= 1), so v stays in base * (1 +- a)
+    speed_variation: float = 0.0
+    # m: the longest wavelength of that change, in metres of travel at the base speed (its components have
+    # 1, 0.618 and 0.382 times it; a few metres: the speed changes over a few frames, not within a wheel turn)
+    speed_change_length_m: float = 4.0
     frame_spacing: float = 0.5  # m of true travel between frames (thesis d_s)
     first_frame_z: float = 0.5  # m, true origin position of frame 0
     rest_duration: float = 2.0  # s at rest before driving (for the at-rest IMU statistics)
@@ -124,12 +134,20 @@ class SimConfig:
 
     def to_dict(self) -> dict:
         """The fields as plain values, less the two photo fields when no type has a photo
-        (:data:`PHOTO_FIELDS`): a world of built-in looks is described, and keyed, as before they existed."""
+        (:data:`PHOTO_FIELDS`): a world of built-in looks is described, and keyed, as before they existed;
+        likewise less the speed-change fields (:data:`SPEED_FIELDS`) while every run drives at ``speed``."""
         d = asdict(self)
         if not self.has_photos():
             for name in PHOTO_FIELDS:
                 d.pop(name)
+        if self.constant_speed():
+            for name in SPEED_FIELDS:
+                d.pop(name)
         return d
+
+    def constant_speed(self) -> bool:
+        """Whether every run drives at ``speed`` once the start ramp is over (no range, no variation)."""
+        return not self.speed_range and self.speed_variation == 0
 
     def has_photos(self) -> bool:
         """Whether any terrain type takes its look from a user's photo."""
@@ -194,7 +212,22 @@ class SimConfig:
         if self.image_format not in ("jpg", "png"):
             raise ConfigError(f"{prefix}.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
         self._validate_photos(prefix)
+        self._validate_speed(prefix)
         return self
+
+    def _validate_speed(self, prefix: str) -> None:
+        """``speed_range`` [] or [lo, hi] with 0 < lo <= hi (finite); ``speed_variation`` in [0, 0.8);
+        ``speed_change_length_m`` finite and > 0."""
+        r = self.speed_range
+        if r and not (len(r) == 2 and 0 < r[0] <= r[1] < float("inf")):
+            raise ConfigError(f"{prefix}.speed_range={list(r)!r}: expected [] (every run at {prefix}.speed) or [lo, hi] "
+                              "in m/s with 0 < lo <= hi")
+        if not 0.0 <= self.speed_variation < 0.8:
+            raise ConfigError(f"{prefix}.speed_variation={self.speed_variation!r}: must be in [0, 0.8) (relative "
+                              "amplitude of the speed change within a run; 0 = constant)")
+        if not 0 < self.speed_change_length_m < float("inf"):
+            raise ConfigError(f"{prefix}.speed_change_length_m={self.speed_change_length_m!r}: must be a finite "
+                              "number > 0 (metres)")
 
     def _validate_photos(self, prefix: str) -> None:
         """``terrain_texture_files`` / ``terrain_texture_scale_m``: empty or one entry per type; each scale
@@ -230,6 +263,10 @@ class SimConfig:
 PHOTO_FIELDS = ("terrain_texture_files", "terrain_texture_scale_m")
 """The user's photos and their scales: left out of :meth:`SimConfig.to_dict` (and so of the simulated-data
 cache key and run.yaml) while no type has a photo."""
+SPEED_FIELDS = ("speed_range", "speed_variation", "speed_change_length_m")
+"""How the speed changes between and within runs: left out of :meth:`SimConfig.to_dict` (the cache key and
+run.yaml) while every run drives at ``speed`` (:meth:`SimConfig.constant_speed`), so that a constant-speed
+world is described, and keyed, as before they existed."""
 _NULLABLE_ELEMENTS = {"terrain_texture_files": str, "terrain_texture_scale_m": float}  # list fields: null or this
 
 _EXPECTED = {int: "an integer", float: "a number (float)", bool: "true or false", str: "a string", list: "a list"}
@@ -295,3 +332,11 @@ def field_value(name: str, value, prefix: str = "sim"):
 def sim_small_config() -> SimConfig:
     """A small preset for tests and quick runs: 1 run of 72 frames, same world statistics as the default."""
     return SimConfig(n_runs=1, frames_per_run=72)
+
+
+def sim_speed_config() -> SimConfig:
+    """A speed-varying preset sized like the default (8 runs x 163 frames = 1,304 frames): each run's base
+    speed drawn in [0.1, 0.5] m/s and changed by up to +-25 % within the run over about 4 m of travel; the
+    drive vibration keeps its std of ``drive_vibration_g`` at the reference ``speed`` (0.2 m/s)."""
+    return SimConfig(n_runs=8, frames_per_run=163, speed_range=[0.1, 0.5], speed_variation=0.25,
+                     speed_change_length_m=4.0)

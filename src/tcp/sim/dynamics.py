@@ -82,6 +82,77 @@ def time_at_travel(z, rest_duration, accel_duration, speed):
     return t
 
 
+SPEED_CHANGE_WAVELENGTHS = (1.0, 0.618, 0.382)
+"""Wavelengths of the components of the within-run speed change, in units of ``speed_change_length_m``
+(incommensurate: the change never repeats within a run)."""
+
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """A run's forward speed: at rest, the raised-cosine start ramp to ``base_speed``, times a smooth change.
+
+    v(t) = speed_profile(t, rest, accel, base) * (1 + variation * g(t)), with
+    g(t) = mean_k sin(2 pi base (t - rest) / (wavelength_m * c_k) + phase_k) (|g| <= 1, c_k from
+    :data:`SPEED_CHANGE_WAVELENGTHS`): each component has its wavelength in metres of travel at the base
+    speed. With ``variation == 0`` v is :func:`speed_profile` and the travel its closed form :func:`travel`.
+
+    Attributes
+    ----------
+    rest_duration, accel_duration : float, s
+    base_speed : float, m/s
+    variation : float, relative amplitude a in [0, 0.8); the speed stays in base * (1 +- a) after the ramp
+    wavelength_m : float, m, the longest component's wavelength
+    phases : tuple of float, rad, one per component
+    """
+
+    rest_duration: float
+    accel_duration: float
+    base_speed: float
+    variation: float = 0.0
+    wavelength_m: float = 4.0
+    phases: tuple = (0.0, 0.0, 0.0)
+
+    @property
+    def constant(self) -> bool:
+        """No change within the run: the closed forms hold."""
+        return self.variation == 0
+
+    def change(self, t) -> np.ndarray:
+        """The relative change g(t) in [-1, 1] (dimensionless), at times t (s)."""
+        t = np.asarray(t, float)
+        x = self.base_speed * (t - self.rest_duration) / self.wavelength_m
+        g = sum(np.sin(2 * np.pi * x / c + p) for c, p in zip(SPEED_CHANGE_WAVELENGTHS, self.phases))
+        return g / len(SPEED_CHANGE_WAVELENGTHS)
+
+    def speed(self, t) -> np.ndarray:
+        """Forward speed (m/s) at times t (s)."""
+        v = speed_profile(t, self.rest_duration, self.accel_duration, self.base_speed)
+        return v if self.constant else v * (1.0 + self.variation * self.change(t))
+
+    def min_cruise_speed(self) -> float:
+        """A lower bound of the speed after the ramp (m/s): base * (1 - a)."""
+        return self.base_speed * (1.0 - self.variation)
+
+
+def travel_on_grid(t, v) -> np.ndarray:
+    """Distance travelled (m) at the uniform times t (N,) for the speeds v (N,) there: the cumulative
+    trapezoidal integral from 0 at t[0] (the robot at rest there)."""
+    t = np.asarray(t, float)
+    v = np.asarray(v, float)
+    return np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+
+
+def time_at_travel_on_grid(z, t, z_grid) -> np.ndarray:
+    """Inverse of a travel z_grid(t) on a grid for z > 0: linear interpolation of t over the strictly
+    increasing part of z_grid (the rest, where it stays 0, is left out). z beyond the grid's end: NaN."""
+    z_grid = np.asarray(z_grid, float)
+    moving = np.flatnonzero(z_grid > 0)
+    if moving.size == 0:
+        raise ValueError("the travel never leaves 0: the robot does not move on this grid")
+    k0 = max(moving[0] - 1, 0)
+    return np.interp(np.asarray(z, float), z_grid[k0:], np.asarray(t, float)[k0:], right=np.nan)
+
+
 @dataclass(frozen=True)
 class BodyParams:
     mass: float

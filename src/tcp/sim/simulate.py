@@ -1,14 +1,23 @@
 """Simulate robot runs and write them as ordinary run logs (SPEC §9), plus their ground truth.
 
-A run: the robot stands still for ``rest_duration`` (the at-rest IMU statistics), ramps up to ``speed``
-and drives straight along +z. Frame i is taken when the true origin reaches
+A run: the robot stands still for ``rest_duration`` (the at-rest IMU statistics), ramps up to its base
+speed and drives straight along +z. Frame i is taken when the true origin reaches
 ``first_frame_z + i * frame_spacing``. Everything is a deterministic function of the config and the
 run index.
+
+Speed (:func:`drive_profile`): the base speed is ``speed``, or with ``speed_range = [lo, hi]`` drawn
+uniformly in it per run; with ``speed_variation = a > 0`` it changes smoothly within the run
+(:class:`tcp.sim.dynamics.SpeedProfile`). A constant speed keeps the closed forms of the travel and its
+inverse (the output of a constant-speed config is what it was before speed could vary); a varying one is
+integrated on the physics grid (1 kHz, trapezoidal) and inverted by interpolation on it. The drive
+vibration's std is ``drive_vibration_g * v(t) / speed``: ``speed`` is its reference speed.
 
 Random streams: each is seeded by (seed, run index, stream id), so adding a stream never moves another.
 ``_P_IMU`` draws the run's accelerometer bias, then the logged IMU's drive vibration and white noise;
 ``_P_ODOM`` the wheel encoders; ``_P_IMU_REPEAT`` the vibration and noise of a second accelerometer draw of
-the same motion, with the same bias and clip (``truth/imu_repeat.csv``: the noise floor of the target).
+the same motion, with the same bias and clip (``truth/imu_repeat.csv``: the noise floor of the target);
+``_P_SPEED`` the run's base speed in ``speed_range``, then the phases of its speed change (drawn whatever
+the config, so neither knob moves the other's draw).
 """
 
 from __future__ import annotations
@@ -26,19 +35,23 @@ from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim.config import SIM_VERSION, SimConfig
 from tcp.sim.dynamics import (
+    SPEED_CHANGE_WAVELENGTHS,
     BodyParams,
+    SpeedProfile,
     accelerometer,
     rolling_envelope,
     simulate_body,
     speed_profile,
     time_at_travel,
+    time_at_travel_on_grid,
     travel,
+    travel_on_grid,
     wheel_odometry,
 )
 from tcp.sim.render import Renderer
 from tcp.sim.terrain import TerrainWorld
 
-_P_IMU, _P_ODOM, _P_IMU_REPEAT = 11, 12, 13
+_P_IMU, _P_ODOM, _P_IMU_REPEAT, _P_SPEED = 11, 12, 13, 14
 
 
 def wheel_layout(robot: RobotGeometry) -> np.ndarray:
@@ -48,17 +61,54 @@ def wheel_layout(robot: RobotGeometry) -> np.ndarray:
     return np.array([[-xw, zw], [xw, zw], [-xw, -zw], [xw, -zw]])
 
 
-def run_motion(cfg: SimConfig, world: TerrainWorld, robot: RobotGeometry):
-    """Drive the run: returns (t_phys, z_true(t), v(t), BodyMotion, frame z, frame t)."""
+def drive_profile(cfg: SimConfig, run_index: int) -> SpeedProfile:
+    """The speed of run ``run_index``: base speed ``cfg.speed``, or uniform in ``cfg.speed_range`` (stream
+    ``_P_SPEED``, then the change's phases uniform in [0, 2 pi)), changed by ``cfg.speed_variation``."""
+    rng = np.random.default_rng([int(cfg.seed), int(run_index), _P_SPEED])
+    u = rng.uniform()
+    phases = tuple(float(p) for p in 2 * np.pi * rng.uniform(size=len(SPEED_CHANGE_WAVELENGTHS)))
+    base = cfg.speed
+    if cfg.speed_range:
+        lo, hi = (float(x) for x in cfg.speed_range)
+        base = lo + (hi - lo) * u
+    return SpeedProfile(cfg.rest_duration, cfg.accel_duration, float(base), float(cfg.speed_variation),
+                        float(cfg.speed_change_length_m), phases)
+
+
+def travel_at(profile: SpeedProfile, times, t_grid, z_grid) -> np.ndarray:
+    """The true travel (m) at ``times`` (s): the closed form for a constant speed, else interpolated on the
+    physics grid (``t_grid``, ``z_grid`` from :func:`run_motion`)."""
+    if profile.constant:
+        return travel(times, profile.rest_duration, profile.accel_duration, profile.base_speed)
+    return np.interp(times, t_grid, z_grid)
+
+
+def run_motion(cfg: SimConfig, world: TerrainWorld, robot: RobotGeometry, profile: SpeedProfile | None = None):
+    """Drive the run: returns (t_phys, z_true(t), v(t), BodyMotion, frame z, frame t).
+
+    ``profile``: the run's speed (default: :func:`drive_profile` of ``world.run_index``). A constant one
+    uses the closed forms :func:`travel` / :func:`time_at_travel`; a varying one integrates v(t) on the
+    physics grid and inverts the travel by interpolation on it."""
+    profile = drive_profile(cfg, world.run_index) if profile is None else profile
     z_frames = cfg.first_frame_z + cfg.frame_spacing * np.arange(cfg.frames_per_run)
     z_end = z_frames[-1] + cfg.end_margin
-    t_end = float(time_at_travel(z_end, cfg.rest_duration, cfg.accel_duration, cfg.speed))
     dt = 1.0 / cfg.physics_rate
     m = int(round(cfg.physics_rate / cfg.imu_rate))
-    n = int(np.ceil(t_end * cfg.imu_rate)) * m
-    t = dt * np.arange(n)
-    v = speed_profile(t, cfg.rest_duration, cfg.accel_duration, cfg.speed)
-    z = travel(t, cfg.rest_duration, cfg.accel_duration, cfg.speed)
+    if profile.constant:
+        t_end = float(time_at_travel(z_end, cfg.rest_duration, cfg.accel_duration, profile.base_speed))
+        n = int(np.ceil(t_end * cfg.imu_rate)) * m
+        t = dt * np.arange(n)
+        v = speed_profile(t, cfg.rest_duration, cfg.accel_duration, profile.base_speed)
+        z = travel(t, cfg.rest_duration, cfg.accel_duration, profile.base_speed)
+    else:
+        # a grid long enough at the slowest cruise speed, then cut where the constant path would cut it
+        t_bound = cfg.rest_duration + cfg.accel_duration + z_end / profile.min_cruise_speed() + 1.0
+        t_all = dt * np.arange(int(np.ceil(t_bound * cfg.imu_rate)) * m)
+        v_all = profile.speed(t_all)
+        z_all = travel_on_grid(t_all, v_all)
+        t_end = float(time_at_travel_on_grid(z_end, t_all, z_all))
+        n = int(np.ceil(t_end * cfg.imu_rate)) * m
+        t, v, z = t_all[:n], v_all[:n], z_all[:n]
     wxz = wheel_layout(robot)
     r = robot.wheel_radius
     dzp = 0.001
@@ -76,7 +126,10 @@ def run_motion(cfg: SimConfig, world: TerrainWorld, robot: RobotGeometry):
             ED[w] = np.interp(zw, zp, slope) * v
     params = BodyParams(cfg.body_mass, cfg.body_pitch_inertia, cfg.body_roll_inertia, cfg.tyre_stiffness, cfg.tyre_damping)
     motion = simulate_body(t, E, ED, wxz, params)
-    t_frames = time_at_travel(z_frames, cfg.rest_duration, cfg.accel_duration, cfg.speed)
+    if profile.constant:
+        t_frames = time_at_travel(z_frames, cfg.rest_duration, cfg.accel_duration, profile.base_speed)
+    else:
+        t_frames = time_at_travel_on_grid(z_frames, t, z)
     return t, z, v, motion, z_frames, t_frames
 
 
@@ -124,9 +177,11 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     root = Path(out_dir) / name
     z_last = cfg.first_frame_z + cfg.frame_spacing * (cfg.frames_per_run - 1) + cfg.end_margin
     world = TerrainWorld(cfg, run_index, -1.0, z_last + cfg.view_far + 1.0)
-    t, z, v, motion, z_frames, t_frames = run_motion(cfg, world, robot)
+    profile = drive_profile(cfg, run_index)
+    t, z, v, motion, z_frames, t_frames = run_motion(cfg, world, robot, profile)
     base = [int(cfg.seed), int(run_index)]
     rng_imu = np.random.default_rng(base + [_P_IMU])
+    # the drive vibration's std is drive_vibration_g at the reference speed cfg.speed, proportional to v(t)
     bias = cfg.imu_bias_g + cfg.imu_bias_run_std_g * rng_imu.standard_normal()
     t_imu, az = accelerometer(motion, cfg.imu_rate, rng_imu, bias, cfg.imu_noise_g, cfg.imu_clip_g,
                               moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
@@ -136,7 +191,7 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
                                  moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
     rng_odo = np.random.default_rng(base + [_P_ODOM])
     t_odo = np.arange(0.0, t[-1], 1.0 / cfg.odom_rate)
-    v_odo = speed_profile(t_odo, cfg.rest_duration, cfg.accel_duration, cfg.speed)
+    v_odo = profile.speed(t_odo)
     wl, wr = wheel_odometry(t_odo, v_odo, robot.wheel_radius, rng_odo, cfg.odom_scale_std, cfg.odom_noise_std)
 
     heave = np.interp(t_frames, motion.t, motion.heave)
@@ -148,6 +203,8 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
                           overwrite=overwrite)
     writer.extra_meta["simulator"] = {"version": SIM_VERSION, "run_index": int(run_index), "config": cfg.to_dict(),
                                       "lighting": world.lighting}
+    if not cfg.constant_speed():  # what the run drew (absent for a constant speed: run.yaml as before)
+        writer.extra_meta["simulator"]["speed"] = {"base_speed": profile.base_speed, "phases": list(profile.phases)}
     if cfg.has_photos():  # what the photos held, beside their paths
         writer.extra_meta["simulator"]["texture_files_sha256"] = [
             None if f is None else file_digest(f) for f in cfg.terrain_texture_files]
@@ -169,9 +226,9 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     write_csv(td / "terrain.csv", world.patches_table(), float_format="%.6f")
     write_csv(td / "frames.csv", {"frame_id": np.arange(cfg.frames_per_run), "t": t_frames, "z_true": z_frames,
                                   "x_true": x_true, "heave": heave, "pitch": pitch, "roll": roll}, float_format="%.9g")
-    # the true origin travel and speed at the IMU sample times (closed forms of the drive)
-    write_csv(td / "trajectory.csv", {"t": t_imu, "z": travel(t_imu, cfg.rest_duration, cfg.accel_duration, cfg.speed),
-                                      "speed": speed_profile(t_imu, cfg.rest_duration, cfg.accel_duration, cfg.speed)},
+    # the true origin travel and speed at the IMU sample times (closed forms of a constant drive, else the
+    # travel integrated on the physics grid and the speed profile itself)
+    write_csv(td / "trajectory.csv", {"t": t_imu, "z": travel_at(profile, t_imu, t, z), "speed": profile.speed(t_imu)},
               float_format="%.9g")
     write_csv(td / "imu_repeat.csv", {"t": t_imu, "az": az_repeat}, float_format="%.6f")  # as imu.csv
     return writer.close()

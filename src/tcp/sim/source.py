@@ -18,18 +18,23 @@ from tcp.errors import ConfigError
 from tcp.io import file_lock, private_name
 from tcp.parallel import worker_allowance
 from tcp.robot.geometry import RobotGeometry
-from tcp.sim.config import SIM_VERSION, SimConfig, field_value, sim_small_config
+from tcp.sim.config import SIM_VERSION, SimConfig, field_value, sim_small_config, sim_speed_config
 from tcp.sim.simulate import simulate_dataset
 
 
+PRESETS = {"default": SimConfig, "small": sim_small_config, "speed": sim_speed_config}
+"""The simulator presets by ``data.preset`` name (``tcp simulate --preset``): the thesis-scale default, the
+small one of the tests, and a speed-varying one sized like the default (:func:`tcp.sim.config.sim_speed_config`)."""
+
+
 def sim_config(data_cfg):
-    """SimConfig from ``data.preset`` (default | small) with ``data.sim`` overrides; a typo lists the fields.
+    """SimConfig from ``data.preset`` (default | small | speed) with ``data.sim`` overrides; a typo lists the fields.
 
     ``data_cfg`` is a plain mapping (``OmegaConf.to_container(cfg.data, resolve=True)``). Each override is
     checked against its field's type (:func:`tcp.sim.config.field_value`: ``data.sim.<key>=<value>: expected
     ...``); ranges are :meth:`SimConfig.validate`'s (``validate("data.sim")`` names the same keys).
     """
-    presets = {"default": SimConfig, "small": sim_small_config}
+    presets = PRESETS
     preset = data_cfg.get("preset", "default")
     if preset not in presets:
         raise ConfigError(f"data.preset={preset!r} is unknown; allowed: {sorted(presets)}")

@@ -13,12 +13,16 @@ from tcp.data.borealtc import (
     SKIP_INCOMPLETE,
     SKIP_NOT_MOVING,
     SKIP_ODOM_GAP,
+    check_speed_bins,
     find_runs,
     main,
     motion_stats,
     odometry_distance,
     read_run,
     segment_by_distance,
+    speed_bin_index,
+    speed_bin_outside,
+    speed_bin_rows,
 )
 from tcp.errors import InputError
 
@@ -267,6 +271,55 @@ def test_motion_stats_per_run_and_class(two_classes):
     assert g.medians["rms"] == np.median(pooled)
 
 
+def test_segment_speed_is_distance_over_time(tmp_path):
+    """A run that drives 0.2 m/s for 10 s, then 0.4 m/s: each segment's speed is its distance over its time
+    (0.2 or 0.4 where it lies in one stretch, between the two for the segment across the change)."""
+    speed = lambda t: np.where(t < 10.0, 0.2, 0.4)  # noqa: E731
+    _, seg = segments_of(*write_run(tmp_path, duration=20.3, speed=speed, pro_rate=10.0))
+    ok = seg.ok
+    assert seg.speed.shape == seg.mean_speed.shape
+    np.testing.assert_allclose(seg.speed[ok][:6], 0.2, rtol=1e-9)
+    np.testing.assert_allclose(seg.speed[ok][-10:], 0.4, rtol=1e-9)
+    assert np.all((seg.speed[ok] >= 0.2 - 1e-9) & (seg.speed[ok] <= 0.4 + 1e-9))
+    assert np.ptp(seg.speed[ok]) == pytest.approx(0.2)
+    across = (seg.speed[ok] > 0.2 + 1e-6) & (seg.speed[ok] < 0.4 - 1e-6)
+    # only the segments that hold the change (the wheel speed is interpolated linearly over 9.9-10.0 s, across
+    # the 2 m segment edge), consecutive
+    k = np.flatnonzero(across)
+    assert 1 <= k.size <= 2 and np.all(np.diff(k) == 1)
+
+
+def test_speed_bins_known_answers():
+    e = (0.05, 0.15, 0.25, 1.0)
+    np.testing.assert_array_equal(speed_bin_index([0.0, 0.05, 0.1, 0.15, 0.3, 1.0, 1.2, np.nan], e),
+                                  [-1, 0, 0, 1, 2, 2, -1, -1])
+    assert check_speed_bins(["0.1", 1]) == (0.1, 1.0)
+    for bad in ([0.1], [0.2, 0.1], [0.1, 0.1], [-0.1, 0.2], [0.1, float("inf")], ["fast", 1]):
+        with pytest.raises(ValueError, match=r"^speed_bins="):
+            check_speed_bins(bad)
+
+
+def test_motion_stats_per_speed_bin(tmp_path):
+    """Two runs on one class, at 0.1 and 0.3 m/s with vibration amplitudes 0.05 and 0.15 g, and one at 1.5 m/s
+    (outside the default bins): each bin holds its run's segments and medians, the fast one is counted apart."""
+    write_run(tmp_path, "GRAVEL", "00", imu=imu_stream(20.3, amp=0.05), speed=0.1)  # 2.03 m: 8 segments
+    write_run(tmp_path, "GRAVEL", "02", imu=imu_stream(20.3, amp=0.15), speed=0.3)  # 6.09 m: 24 segments
+    write_run(tmp_path, "GRAVEL", "03", imu=imu_stream(2.1, amp=0.15), speed=1.5)  # 3.15 m: 12 segments
+    st = motion_stats(tmp_path, features=("amplitude",))
+    rows = speed_bin_rows(st)
+    assert [(r["lo"], r["hi"], r["n"]) for r in rows] == [(0.05, 0.15, 8), (0.25, 0.35, 24)]
+    assert rows[0]["median_speed"] == pytest.approx(0.1) and rows[1]["median_speed"] == pytest.approx(0.3)
+    assert rows[0]["medians"]["amplitude"] == pytest.approx(0.1, rel=2e-2)
+    assert rows[1]["medians"]["amplitude"] == pytest.approx(0.3, rel=2e-2)
+    assert speed_bin_outside(st) == 12 == st.classes["GRAVEL"].n_segments - 32
+    out = st.format()
+    assert "Per class and speed bin" in out and "12 segment(s) outside the bins" in out
+    line = [ln for ln in out.split("Per class and speed bin")[1].splitlines() if ln.startswith("GRAVEL ")][1]
+    assert line.split()[1:4] == ["0.25-0.35", "24", "0.300"]
+    wide = motion_stats(tmp_path, features=("amplitude",), speed_bins=(0.0, 0.2, 2.0))
+    assert [(r["lo"], r["n"]) for r in speed_bin_rows(wide)] == [(0.0, 8), (0.2, 36)] and speed_bin_outside(wide) == 0
+
+
 def test_motion_stats_rejects_unknown_feature(two_classes):
     with pytest.raises(ValueError, match=r"unknown motion feature 'peak'; allowed"):
         motion_stats(two_classes, features=("peak",))
@@ -285,6 +338,13 @@ def test_command_prints_tables(two_classes, capsys, monkeypatch):
     assert "BorealTC data folder not found" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([str(two_classes), "--features", "peak"])
+    assert main([str(two_classes), "--features", "rms", "--speed-bins", "0,0.3,0.6"]) == 0
+    out = capsys.readouterr().out.split("Per class and speed bin")[1]
+    assert [ln.split()[:3] for ln in out.splitlines() if ln.startswith(("GRAVEL ", "TILES "))] == [
+        ["GRAVEL", "0-0.3", "20"], ["GRAVEL", "0.3-0.6", "20"], ["TILES", "0-0.3", "20"]]
+    with pytest.raises(SystemExit):
+        main([str(two_classes), "--speed-bins", "0.3,0.1"])
+    assert "--speed-bins '0.3,0.1'" in capsys.readouterr().err
     monkeypatch.delenv("TCP_BOREALTC_DIR")
     with pytest.raises(SystemExit):
         main([])
@@ -364,6 +424,24 @@ def test_real_distance_and_segments_are_consistent():
         assert np.all(r.mean_speed >= 0.05)
         if np.all(run.vel_l == 0) and np.all(run.vel_r == 0):  # a run that never moves yields nothing
             assert r.n_segments == 0 and r.dropped == {SKIP_NOT_MOVING: 1}, (terrain, nn)
+
+
+def test_real_vibration_rises_with_speed_in_every_class():
+    """The real runs' speed bins: every kept segment is in a bin (the default edges cover the Husky's speeds),
+    each bin's median speed lies in it, and where a class has two bins of 20 segments or more the faster one
+    rides rougher (RMS and peak-to-peak)."""
+    st = _real_stats(real_root())
+    rows = speed_bin_rows(st)
+    assert speed_bin_outside(st) == 0
+    for name, c in st.classes.items():
+        mine = [r for r in rows if r["terrain"] == name]
+        assert sum(r["n"] for r in mine) == c.n_segments, name
+        assert all(r["lo"] <= r["median_speed"] <= r["hi"] for r in mine), name
+        big = [r for r in mine if r["n"] >= 20]
+        for slow, fast in zip(big, big[1:]):
+            for f in ("rms", "amplitude"):
+                assert fast["medians"][f] > slow["medians"][f], (name, f, slow, fast)
+    assert sum(len([r for r in rows if r["terrain"] == n and r["n"] >= 20]) >= 2 for n in st.classes) >= 3
 
 
 def test_real_accelerometer_at_rest_reads_one_g():

@@ -27,8 +27,15 @@ What this module does, in order (data flows one way):
    ``min_speed`` (0.05 m/s; the robot stood still during it), an IMU or odometry gap inside it, fewer
    than 2 IMU samples, or the run ending before the segment's distance is complete.
 4. :func:`motion_stats` applies motion features (:mod:`tcp.stages.motion`) to ``az`` of every kept
-   segment and summarises them per run and per class: medians over segments and counts, plus what was
-   dropped and why. ``tcp motion-stats`` (:func:`main`) prints it.
+   segment and summarises them per run, per class and per class and speed bin (:func:`speed_bin_rows`):
+   medians over segments and counts, plus what was dropped and why. ``tcp motion-stats`` (:func:`main`)
+   prints it.
+
+A segment's speed (``Segments.speed``) is its distance over its time from the wheel speeds (the change of
+the odometry distance over the change of time between its first and last IMU sample,
+:func:`tcp.data.pairing.window_speed`, as the pairing of images computes it): the speed a sample of the
+segment would carry. The speed bins (``--speed-bins``, :data:`DEFAULT_SPEED_BINS`) show how the motion
+features change with the driving speed on real data.
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from tcp import G
-from tcp.data.pairing import SKIP_IMU_GAP, SKIP_NOT_MOVING
+from tcp.data.pairing import SKIP_IMU_GAP, SKIP_NOT_MOVING, window_speed
 from tcp.errors import InputError
 from tcp.io import read_csv
 from tcp.stages.motion import build_motion, feature_names
@@ -59,6 +66,10 @@ PRO_COLUMNS = ("time", "velL", "velR")
 BAD_ROWS = ("error", "skip")
 GAPS = ("skip", "error")
 DEFAULT_FEATURES = ("amplitude", "rms", "kurtosis", "skewness", "crest", "band_power")
+DEFAULT_SPEED_BINS = (0.05, 0.15, 0.25, 0.35, 0.5, 1.0)
+"""Edges of the speed bins (m/s): [0.05, 0.15), [0.15, 0.25), ..., [0.5, 1.0]. The first is the default
+``min_speed``; the Husky of BorealTC tops out at 1 m/s, and its runs drive at about 0.2, 0.24, 0.39, 0.47 and
+0.79 m/s."""
 
 
 @dataclass
@@ -257,6 +268,9 @@ class Segments:
     mean_speed: np.ndarray  # (S,) float64, m/s (NaN for an empty segment)
     reason: np.ndarray  # (S,) object: "" kept, else one of SKIP_REASONS
     length: float = 0.25
+    # (S,) float64 m/s: distance over time between the segment's first and last IMU sample (odometry);
+    # NaN with fewer than 2 samples
+    speed: np.ndarray | None = None
 
     @property
     def ok(self) -> np.ndarray:
@@ -295,7 +309,7 @@ def segment_by_distance(imu_t, distance, speed, length=0.25, min_speed=0.05, imu
     cov = np.flatnonzero(np.isfinite(distance))
     empty = np.zeros(0, dtype=np.int64)
     if cov.size == 0:
-        return Segments(empty, empty, np.zeros(0), np.zeros(0, dtype=object), length)
+        return Segments(empty, empty, np.zeros(0), np.zeros(0, dtype=object), length, np.zeros(0))
     i0 = cov[0]
     s = distance[cov]  # non-decreasing, covered samples are contiguous
     total = float(s[-1])
@@ -334,9 +348,11 @@ def segment_by_distance(imu_t, distance, speed, length=0.25, min_speed=0.05, imu
     reason[few] = SKIP_TOO_FEW
     reason[odom_gap] = SKIP_ODOM_GAP
     reason[imu_gap] = SKIP_IMU_GAP
+    first, last = np.minimum(start, imu_t.size - 1), np.maximum(stop - 1, 0)
+    seg_speed = np.where(count >= 2, window_speed(distance[first], distance[last], imu_t[first], imu_t[last]), np.nan)
     if count[-1] == 0:  # no sample beyond the last full segment: nothing to report
-        start, stop, mean_speed, reason = start[:-1], stop[:-1], mean_speed[:-1], reason[:-1]
-    return Segments(start, stop, mean_speed, reason, float(length))
+        start, stop, mean_speed, reason, seg_speed = start[:-1], stop[:-1], mean_speed[:-1], reason[:-1], seg_speed[:-1]
+    return Segments(start, stop, mean_speed, reason, float(length), seg_speed)
 
 
 # -- statistics ----------------------------------------------------------------------------------
@@ -370,6 +386,7 @@ class RunStats(_FeatureSummary):
     distance_m: float
     values: dict  # feature -> (S_kept,) float64 (NaN where the feature was undefined on the segment)
     mean_speed: np.ndarray  # (S_kept,) m/s
+    speed: np.ndarray  # (S_kept,) m/s, distance over time (Segments.speed)
     dropped: Counter  # segment skip reason -> count
     dropped_s: Counter  # segment skip reason -> seconds of IMU data in those segments
     feature_errors: Counter  # "feature: message head" -> count (segment kept, that feature NaN)
@@ -401,6 +418,11 @@ class ClassStats(_FeatureSummary):
         return sum(r.n_segments for r in self.runs)
 
     @property
+    def speed(self) -> np.ndarray:
+        """(S,) m/s: the speed of each pooled segment, aligned with :attr:`values`."""
+        return np.concatenate([r.speed for r in self.runs]) if self.runs else np.zeros(0)
+
+    @property
     def dropped(self) -> Counter:
         return sum((r.dropped for r in self.runs), Counter())
 
@@ -414,6 +436,7 @@ class MotionStats:
     min_speed: float
     runs: list  # RunStats, in find_runs order
     classes: dict  # terrain -> ClassStats, sorted by name
+    speed_bins: tuple = DEFAULT_SPEED_BINS  # edges (m/s) of the per-speed-bin table
 
     def format(self) -> str:
         return format_motion_stats(self)
@@ -444,14 +467,64 @@ def run_stats(run: BorealRun, features: dict, segment_length=0.25, min_speed=0.0
         terrain=run.terrain, run=run.run,
         duration_s=float(run.imu_t[-1] - run.imu_t[0]),
         distance_m=float(np.nanmax(distance)) if covered.any() else 0.0,
-        values=values, mean_speed=seg.mean_speed[keep], dropped=seg.dropped, dropped_s=dropped_s, feature_errors=errors,
+        values=values, mean_speed=seg.mean_speed[keep], speed=seg.speed[keep], dropped=seg.dropped, dropped_s=dropped_s, feature_errors=errors,
         skipped_rows=run.skipped_rows, imu_gaps=run.imu_gaps, odom_gaps=run.odom_gaps,
         imu_outside_odometry=int((~covered).sum()),
     )
 
 
+def check_speed_bins(edges) -> tuple:
+    """The speed-bin edges as a tuple of floats: at least two, finite, >= 0 and strictly increasing (m/s).
+
+    Raises
+    ------
+    ValueError
+        ``speed_bins=<edges>: ...`` saying what is wrong.
+    """
+    try:
+        e = tuple(float(x) for x in edges)
+    except (TypeError, ValueError):
+        raise ValueError(f"speed_bins={edges!r}: expected numbers (m/s)") from None
+    if len(e) < 2 or not all(np.isfinite(e)) or e[0] < 0 or np.any(np.diff(e) <= 0):
+        raise ValueError(f"speed_bins={list(e)!r}: expected at least two finite edges >= 0, strictly increasing (m/s)")
+    return e
+
+
+def speed_bin_index(speed, edges) -> np.ndarray:
+    """(S,) int64: the bin of each speed, i for ``edges[i] <= v < edges[i + 1]`` (the last bin includes its
+    upper edge); -1 outside the edges or NaN."""
+    v = np.asarray(speed, dtype=np.float64)
+    e = np.asarray(edges, dtype=np.float64)
+    k = np.searchsorted(e, v, side="right") - 1
+    k = np.where(v == e[-1], e.size - 2, k)
+    return np.where(np.isfinite(v) & (k >= 0) & (k <= e.size - 2), k, -1).astype(np.int64)
+
+
+def speed_bin_rows(st: "MotionStats") -> list[dict]:
+    """Per class and speed bin with segments: ``terrain``, ``lo``, ``hi`` (m/s), ``n`` segments, the
+    ``median_speed`` (m/s) and ``medians`` (feature -> median over the bin's segments); classes sorted, bins
+    in order. Segments outside the edges are in no row (:func:`speed_bin_outside` counts them)."""
+    rows = []
+    e = st.speed_bins
+    for c in st.classes.values():
+        k = speed_bin_index(c.speed, e)
+        vals = c.values
+        for i in range(len(e) - 1):
+            m = k == i
+            if m.any():
+                rows.append({"terrain": c.terrain, "lo": e[i], "hi": e[i + 1], "n": int(m.sum()),
+                             "median_speed": _median(c.speed[m]), "medians": {f: _median(v[m]) for f, v in vals.items()}})
+    return rows
+
+
+def speed_bin_outside(st: "MotionStats") -> int:
+    """Kept segments whose speed lies outside the speed-bin edges."""
+    return sum(int((speed_bin_index(c.speed, st.speed_bins) < 0).sum()) for c in st.classes.values())
+
+
 def motion_stats(root, features=DEFAULT_FEATURES, segment_length=0.25, min_speed=0.05, max_imu_gap=0.05,
-                 max_odom_gap=1.0, bad_rows="error", gaps="skip", progress=False) -> MotionStats:
+                 max_odom_gap=1.0, bad_rows="error", gaps="skip", progress=False,
+                 speed_bins=DEFAULT_SPEED_BINS) -> MotionStats:
     """Motion features of every 0.25 m of travel of every BorealTC run under ``root``, per run and per class.
 
     Parameters
@@ -469,6 +542,8 @@ def motion_stats(root, features=DEFAULT_FEATURES, segment_length=0.25, min_speed
         As :func:`read_run`.
     progress : bool
         Show a progress bar on stderr.
+    speed_bins : sequence of float
+        Edges (m/s) of the per-class-and-speed-bin table (:func:`speed_bin_rows`), see :func:`check_speed_bins`.
 
     Returns
     -------
@@ -477,6 +552,7 @@ def motion_stats(root, features=DEFAULT_FEATURES, segment_length=0.25, min_speed
         ``counts`` per feature, ``n_segments`` kept and ``dropped`` (reason -> count).
     """
     features = tuple(features)
+    speed_bins = check_speed_bins(speed_bins)
     if not features:
         raise ValueError(f"features must name at least one motion feature; allowed: {feature_names()}")
     stages = {name: build_motion(name) for name in features}
@@ -495,7 +571,7 @@ def motion_stats(root, features=DEFAULT_FEATURES, segment_length=0.25, min_speed
         classes.setdefault(r.terrain, ClassStats(r.terrain, []))
         classes[r.terrain].runs.append(r)
     return MotionStats(features, {n: s.unit for n, s in stages.items()}, float(segment_length), float(min_speed),
-                       runs, dict(sorted(classes.items())))
+                       runs, dict(sorted(classes.items())), speed_bins)
 
 
 # -- printing ------------------------------------------------------------------------------------
@@ -535,6 +611,14 @@ def format_motion_stats(st: MotionStats) -> str:
     for c in st.classes.values():
         rows.append([c.terrain, len(c.runs), c.n_segments, sum(c.dropped.values())] + [_fmt(c.medians[f]) for f in st.features])
     parts += ["Per class: medians over the pooled segments of its runs", _table(rows), ""]
+    rows = [["class", "speed [m/s]", "segments", "median speed [m/s]"] + feat_cols]
+    for b in speed_bin_rows(st):
+        rows.append([b["terrain"], f"{b['lo']:g}-{b['hi']:g}", b["n"], f"{b['median_speed']:.3f}"]
+                    + [_fmt(b["medians"][f]) for f in st.features])
+    outside = speed_bin_outside(st)
+    parts += ["Per class and speed bin: medians over the segments whose speed (distance over time, wheel "
+              "odometry) falls in the bin" + (f"; {outside} segment(s) outside the bins" if outside else ""),
+              _table(rows) if len(rows) > 1 else "(no segment in any bin)", ""]
     parts.append("Dropped segments, and other skips, by run:")
     for r in st.runs:
         notes = []
@@ -573,6 +657,9 @@ def main(argv=None) -> int:
     p.add_argument("--max-odom-gap", type=float, default=1.0, help="largest wheel-speed sample spacing, s (default: 1.0)")
     p.add_argument("--bad-rows", choices=BAD_ROWS, default="error", help="non-finite or duplicate-time rows: error (default) or skip and count")
     p.add_argument("--gaps", choices=GAPS, default="skip", help="gaps above the limits: skip their segments and count (default) or error")
+    p.add_argument("--speed-bins", default=",".join(f"{e:g}" for e in DEFAULT_SPEED_BINS), metavar="EDGES",
+                   help="comma-separated speed-bin edges in m/s, increasing, for the per-class-and-speed table "
+                        f"(default: {','.join(f'{e:g}' for e in DEFAULT_SPEED_BINS)})")
     a = p.parse_args(argv)
     root = a.root
     if root is None:
@@ -585,8 +672,12 @@ def main(argv=None) -> int:
     if unknown or not feats:
         p.error(f"unknown motion feature(s) {unknown}; allowed: {feature_names()}")
     try:
+        bins = check_speed_bins(x for x in a.speed_bins.split(",") if x.strip())
+    except ValueError as e:
+        p.error(f"--speed-bins {a.speed_bins!r}: {e}")
+    try:
         st = motion_stats(root, feats, a.segment_length, a.min_speed, a.max_imu_gap, a.max_odom_gap,
-                          a.bad_rows, a.gaps, progress=True)
+                          a.bad_rows, a.gaps, progress=True, speed_bins=bins)
     except (InputError, ValueError) as e:
         print(f"tcp motion-stats: error: {e}", file=sys.stderr)
         return 2

@@ -22,6 +22,7 @@ the config, so neither knob moves the other's draw).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -163,18 +164,32 @@ def check_destination(out_root, names, overwrite: bool, replaceable=written_by_s
                                 "move it away or choose another --out")
 
 
-def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: RobotGeometry | None = None,
-                 overwrite: bool = False) -> Path:
-    """Simulate run ``run_index`` of ``cfg`` into ``out_dir/run_XXX`` (a run-log folder) and return its path.
+@dataclass
+class DrivenRun:
+    """Everything of a simulated run but its images (:func:`drive_run`): the world, the speed, the body's
+    motion on the physics grid, the frames' true positions and times, both accelerometer draws and the wheels."""
 
-    ``progress``: optional callable, called with 1 after each frame (e.g. ``tqdm.update``).
-    ``robot``: the platform geometry (default: the Pioneer 3-AT class robot of SPEC §1).
-    ``overwrite``: replace an existing run log of that name once the new one is complete (else an error)."""
-    cfg.validate()
+    world: TerrainWorld
+    profile: SpeedProfile
+    t: np.ndarray  # (N,) physics times (s)
+    z: np.ndarray  # (N,) true travel (m)
+    v: np.ndarray  # (N,) true speed (m/s)
+    motion: object  # tcp.sim.dynamics.BodyMotion
+    z_frames: np.ndarray  # (F,) true travel at the frames (m)
+    t_frames: np.ndarray  # (F,) frame times (s)
+    z_last: float  # m: the last frame's travel plus end_margin
+    t_imu: np.ndarray  # (M,) IMU sample times (s)
+    az: np.ndarray  # (M,) the logged accelerometer (g)
+    az_repeat: np.ndarray  # (M,) its second draw (g)
+    t_odo: np.ndarray  # (K,) wheel encoder times (s)
+    wheel_l: np.ndarray  # (K,) left and right wheel angular speeds (rad/s)
+    wheel_r: np.ndarray
+
+
+def drive_run(cfg: SimConfig, run_index: int, robot: RobotGeometry | None = None) -> DrivenRun:
+    """Drive run ``run_index`` of ``cfg`` without rendering it: what :func:`simulate_run` logs beside the
+    images (the same draws: it calls this), for studies of the motion alone (``benchmarks/bench_speed.py``)."""
     robot = robot or RobotGeometry()
-    cal = thesis_calibration()
-    name = run_name(run_index)
-    root = Path(out_dir) / name
     z_last = cfg.first_frame_z + cfg.frame_spacing * (cfg.frames_per_run - 1) + cfg.end_margin
     world = TerrainWorld(cfg, run_index, -1.0, z_last + cfg.view_far + 1.0)
     profile = drive_profile(cfg, run_index)
@@ -193,6 +208,26 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     t_odo = np.arange(0.0, t[-1], 1.0 / cfg.odom_rate)
     v_odo = profile.speed(t_odo)
     wl, wr = wheel_odometry(t_odo, v_odo, robot.wheel_radius, rng_odo, cfg.odom_scale_std, cfg.odom_noise_std)
+    return DrivenRun(world, profile, t, z, v, motion, z_frames, t_frames, float(z_last), t_imu, az, az_repeat,
+                     t_odo, wl, wr)
+
+
+def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: RobotGeometry | None = None,
+                 overwrite: bool = False) -> Path:
+    """Simulate run ``run_index`` of ``cfg`` into ``out_dir/run_XXX`` (a run-log folder) and return its path.
+
+    ``progress``: optional callable, called with 1 after each frame (e.g. ``tqdm.update``).
+    ``robot``: the platform geometry (default: the Pioneer 3-AT class robot of SPEC §1).
+    ``overwrite``: replace an existing run log of that name once the new one is complete (else an error)."""
+    cfg.validate()
+    robot = robot or RobotGeometry()
+    cal = thesis_calibration()
+    name = run_name(run_index)
+    root = Path(out_dir) / name
+    d = drive_run(cfg, run_index, robot)
+    world, profile, motion, z_frames, t_frames, z_last = d.world, d.profile, d.motion, d.z_frames, d.t_frames, d.z_last
+    t, z, t_imu, az, az_repeat = d.t, d.z, d.t_imu, d.az, d.az_repeat
+    t_odo, wl, wr = d.t_odo, d.wheel_l, d.wheel_r
 
     heave = np.interp(t_frames, motion.t, motion.heave)
     pitch = np.interp(t_frames, motion.t, motion.pitch)

@@ -51,7 +51,7 @@ def test_simulate_writes_run_logs_that_train_reads(tcp_exe, tmp_path):
 def test_bad_config_value_fails_with_its_name(tcp_exe, tmp_path):
     r = run(tcp_exe, "train", "data.preset=huge", "tracking=none", cwd=tmp_path)
     assert r.returncode != 0
-    assert "data.preset='huge' is unknown; allowed: ['default', 'small']" in r.stderr
+    assert "data.preset='huge' is unknown; allowed: ['default', 'small', 'speed']" in r.stderr
 
 
 @pytest.mark.slow

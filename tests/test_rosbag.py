@@ -175,6 +175,10 @@ def test_samples_equal_folder(bag, stages_and_pairing, fmt, tmp_path):
     np.testing.assert_allclose(b["y"], a["y"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(b["s"], a["s"], atol=1e-6)
     assert b["skipped"] == a["skipped"]
+    # the window speed (odometry): finite and the run log's, from the bag's odometry poses
+    assert np.all(np.isfinite(a["speed"])) and np.all(np.isfinite(b["speed"]))
+    np.testing.assert_allclose(a["speed"], 0.2, rtol=0.01)  # the simulator drives sim_small at 0.2 m/s
+    np.testing.assert_allclose(b["speed"], a["speed"], rtol=1e-5)
 
 
 def test_missing_topic_lists_existing(bag):
@@ -290,6 +294,9 @@ def test_joint_state_odometry_gives_the_same_samples(bag, stages_and_pairing, fm
     np.testing.assert_array_equal(c["X"], a["X"])
     np.testing.assert_allclose(c["s"], a["s"], atol=1e-4)
     np.testing.assert_allclose(c["y"], a["y"], rtol=0.02)
+    # the window speed from the integrated joint velocities: the path distance's 1e-4 m over a 0.52 m window
+    assert np.all(np.isfinite(c["speed"]))
+    np.testing.assert_allclose(c["speed"], a["speed"], rtol=1e-3)
 
 
 def test_wheel_joint_selection_and_signs(bag, tmp_path):

@@ -244,3 +244,27 @@ def test_a_bag_of_the_run_gives_the_same_finite_window_speeds(varying_run, tmp_p
     assert a["speed"].size >= 8 and np.all(np.isfinite(b["speed"]))
     np.testing.assert_allclose(b["speed"], a["speed"], rtol=1e-5)
     assert np.ptp(a["speed"]) / np.mean(a["speed"]) > 0.2  # a varying speed, read back window by window
+
+
+@pytest.mark.slow
+def test_the_speed_preset_shrunk_simulates_through_the_data_source():
+    """``data=sim_speed`` with a few frames, through the data source and its cache: two runs at their own base
+    speeds, each within the preset's range, their true speeds within base * (1 +- a) once the ramp is over."""
+    from tcp.data.sources import resolve_runs
+    from tcp.data.truth import read_trajectory
+
+    data = {"source": "sim", "preset": "speed", "sim": {"n_runs": 2, "frames_per_run": 3}}
+    runs = resolve_runs(data, progress=False)
+    assert [p.name for p in runs] == ["run_000", "run_001"]
+    cfg = sim_config(data)
+    bases = []
+    for k, path in enumerate(runs):
+        meta = yaml.safe_load((path / "run.yaml").read_text())["simulator"]
+        base = meta["speed"]["base_speed"]
+        assert base == drive_profile(cfg, k).base_speed and 0.1 <= base <= 0.5
+        tr = read_trajectory(path / "truth")
+        cruise = tr["t"] > cfg.rest_duration + cfg.accel_duration
+        v = tr["speed"][cruise]
+        assert v.min() >= base * (1 - cfg.speed_variation) - 1e-9 and v.max() <= base * (1 + cfg.speed_variation) + 1e-9
+        bases.append(base)
+    assert bases[0] != bases[1]

@@ -16,8 +16,9 @@ the reference speed ``sim.speed`` (0.2 m/s) and scales with v / sim.speed: its p
     and with both (the default sensor).
 (b) The speed-varying preset (``data=sim_speed``: base speeds in [0.1, 0.5] m/s, +-25 % within a run), shrunk
     with ``--runs`` / ``--frames``: the median peak-to-peak per terrain type per speed bin over the windows
-    free of artifacts under every wheel (as ``bench_sim.py --stats`` counts "free"), the pooled artifact
-    windows, and the 0.15-0.25 m/s bin's medians against the simulator's realism target for uniform terrain
+    free of artifacts under every wheel (the ground the wheels' contact points cross, widened by the wheel
+    radius at both ends: a wheel meets a stone before its contact point does; ``--sim-free`` counts as
+    ``bench_sim.py --stats`` does, without the widening), the pooled artifact windows, and the 0.15-0.25 m/s bin's medians against the simulator's realism target for uniform terrain
     (:data:`tcp.sim.stats.TARGETS`), beside the default data set's constant 0.2 m/s medians (``--no-reference``
     leaves them out).
 
@@ -109,8 +110,14 @@ def flat_row(args):
 
 
 def varying_run(args):
-    """(b) one run of a config: per paired window its speed, terrain type, whether it is free and its p2p."""
-    cfg, k = args
+    """(b) one run of a config: per paired window its speed, terrain type, whether it is free and its p2p.
+
+    Free (``before`` m): no artifact footprint overlaps a wheel track over the ground the wheels' contact
+    points cross during the window (``before=None``: exactly that, as ``bench_sim.py --stats`` counts it),
+    else over that ground widened by the wheel radius at both ends and by ``before`` metres behind its start:
+    a wheel meets a stone before its contact point reaches it, and a stone just behind the window still
+    shakes the body at its start (the faster, the harder: the robot leaves the ground)."""
+    cfg, k, before = args
     from tcp.data.truth import Truth, roi_ground_truth
     from tcp.sim.simulate import drive_run
     from tcp.stages.roi import wheel_track_x_bounds
@@ -128,14 +135,15 @@ def varying_run(args):
     xb = wheel_track_x_bounds(robot)
     roi = roi_ground_truth(truth, ok, z_near, z_far, xb)
     half = 0.5 * robot.wheelbase
-    wheels = roi_ground_truth(truth, ok, z_near - half, z_far + half, xb)
+    reach = (0.0, 0.0) if before is None else (robot.wheel_radius + before, robot.wheel_radius)
+    wheels = roi_ground_truth(truth, ok, z_near - half - reach[0], z_far + half + reach[1], xb)
     return {"speed": pr.speed[ok], "terrain": roi["terrain"][:, 0], "free": ~wheels["has_artifact"].any(axis=1),
             "artifact": roi["has_artifact"].any(axis=1), "p2p": peak_to_peak(d.az, pr)[ok],
             "base_speed": d.profile.base_speed}
 
 
-def pooled(cfg, workers):
-    jobs = [(cfg, k) for k in range(cfg.n_runs)]
+def pooled(cfg, workers, before):
+    jobs = [(cfg, k, before) for k in range(cfg.n_runs)]
     if workers <= 1:
         parts = [varying_run(j) for j in jobs]
     else:
@@ -160,6 +168,12 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=163, help="(b) frames per run (default: the preset's 163)")
     ap.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))), help="processes")
     ap.add_argument("--no-reference", action="store_true", help="(b) leave out the default data set's 0.2 m/s medians")
+    ap.add_argument("--before", type=float, default=0.0,
+                    help="(b) metres behind a window that must be free of artifacts too, beside the wheel radius at "
+                         "both ends (default 0)")
+    ap.add_argument("--sim-free", action="store_true",
+                    help="(b) count a window free as bench_sim.py --stats does: only the ground its wheels' contact "
+                         "points cross")
     args = ap.parse_args(argv)
     if min(args.speeds) <= 0 or args.flat_frames < 2 or args.runs < 1 or args.frames < 2 or args.workers < 1:
         ap.error("--speeds must be > 0, --flat-frames and --frames >= 2, --runs and --workers >= 1")
@@ -194,7 +208,8 @@ def main(argv=None) -> int:
 
     cfg = dataclasses.replace(sim_speed_config(), n_runs=args.runs, frames_per_run=args.frames).validate()
     t1 = time.perf_counter()
-    w, bases = pooled(cfg, args.workers)
+    before = None if args.sim_free else args.before
+    w, bases = pooled(cfg, args.workers, before)
     t_b = time.perf_counter() - t1
     k = np.searchsorted(BINS, w["speed"], side="right") - 1
     bins = [i for i in range(len(BINS) - 1) if np.any(k == i)]
@@ -203,12 +218,15 @@ def main(argv=None) -> int:
     if not args.no_reference:
         dflt = SimConfig()
         dflt = dataclasses.replace(dflt, n_runs=min(dflt.n_runs, args.runs), frames_per_run=min(dflt.frames_per_run, 2 * args.frames))
-        ref, _ = pooled(dflt, args.workers)
+        ref, _ = pooled(dflt, args.workers, before)
     print(f"\n(b) Speed-varying set (sim_speed preset: {cfg.n_runs} runs x {cfg.frames_per_run} frames, base speeds "
           f"{', '.join(f'{b:.2f}' for b in bases)} m/s, +-{cfg.speed_variation:.0%} within a run over "
           f"{cfg.speed_change_length_m:g} m; {w['speed'].size} windows, motion simulated in {t_b:.0f} s)")
-    print("  median peak-to-peak (g) per terrain type and window-speed bin, over windows free of artifacts under every "
-          "wheel (count in brackets)")
+    free = ("no artifact under a wheel track over the ground its wheels' contact points cross" if before is None else
+            "no artifact under a wheel track over the ground its wheels' contact points cross, widened by the wheel "
+            "radius at both ends" + (f" and {before:g} m more behind" if before > 0 else ""))
+    print(f"  median peak-to-peak (g) per terrain type and window-speed bin, over the free windows ({free}); count in "
+          "brackets")
     lo, hi = TARGETS["uniform_p2p_g"]
     labels = [f"{BINS[i]:.2f}-{BINS[i + 1]:.2f}" for i in bins]
     head = f"  {'terrain':<20s}" + "".join(f"{s:>14s}" for s in labels)

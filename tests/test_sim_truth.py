@@ -207,7 +207,7 @@ def test_artifact_stats_of_an_empty_table_and_no_rectangles():
 def _fake_outputs(F, start=0):
     fid = np.arange(start, start + F)
     return {"frame_id": fid, "s": 0.5 * fid, "t": 2.0 + 2.5 * fid, "t_window_start": 4.0 + 2.5 * fid,
-            "t_window_end": 6.0 + 2.5 * fid, "y": 0.1 * fid, "y_repeat": 0.1 * fid + 0.01,
+            "t_window_end": 6.0 + 2.5 * fid, "speed": 0.2 + 0.01 * fid, "y": 0.1 * fid, "y_repeat": 0.1 * fid + 0.01,
             "top_cd": np.zeros((F, 2, 3), np.float32), "roi_pixels": np.full((F, 2), 10),
             "X": np.arange(F * 2.0).reshape(F, 2, 1)}
 
@@ -226,6 +226,7 @@ def test_samples_carry_the_times_the_repeat_and_the_truth_features(combine):
     np.testing.assert_array_equal(s.t, np.repeat(outs[0]["t"], reps))
     np.testing.assert_array_equal(s.t_window_end, np.repeat(outs[0]["t_window_end"], reps))
     np.testing.assert_array_equal(s.y_repeat, np.repeat(outs[0]["y_repeat"], reps))
+    np.testing.assert_array_equal(s.speed, np.repeat(outs[0]["speed"], reps))  # the window speed, per sample
     if combine == "none":  # row 2f + side is frame f seen from that side
         np.testing.assert_array_equal(s.truth_X, tX[0].reshape(6, 4))
         assert s.truth_feature_names[0].startswith("own.")
@@ -236,6 +237,7 @@ def test_samples_carry_the_times_the_repeat_and_the_truth_features(combine):
     sub = s.take([2, 0])
     np.testing.assert_array_equal(sub.t, s.t[[2, 0]])
     np.testing.assert_array_equal(sub.y_repeat, s.y_repeat[[2, 0]])
+    np.testing.assert_array_equal(sub.speed, s.speed[[2, 0]])
     np.testing.assert_array_equal(sub.truth_X, s.truth_X[[2, 0]])
     assert sub.truth_feature_names == s.truth_feature_names
     # without truth features: None and no names

@@ -14,7 +14,7 @@ import pytest
 from tcp.errors import ConfigError
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim import SimConfig, simulate_dataset
-from tcp.sim.config import PHOTO_FIELDS
+from tcp.sim.config import PHOTO_FIELDS, SPEED_FIELDS
 from tcp.sim.photos import MAX_PHOTO_SIDE, MIN_PHOTO_SIDE, mirror_tile, photo_texture, read_photo, seam_step
 from tcp.sim.render import _photo
 from tcp.sim.source import SIM, key_config, sim_cache_key, sim_config
@@ -161,9 +161,10 @@ def test_cache_key_follows_the_photo_content_not_its_name(tmp_path):
 
 def test_no_photo_keeps_the_config_part_of_the_key():
     """Null everywhere is no photo at all: the key's config holds exactly the fields it held before the
-    photo fields existed, so a default world's key differs only by the simulator's code hash."""
+    photo fields (and the speed-change fields, :data:`SPEED_FIELDS`, at a constant speed) existed, so a
+    default world's key differs only by the simulator's code hash."""
     base = SimConfig()
-    before = {k: v for k, v in dataclasses.asdict(base).items() if k not in PHOTO_FIELDS}
+    before = {k: v for k, v in dataclasses.asdict(base).items() if k not in PHOTO_FIELDS + SPEED_FIELDS}
     assert key_config(base) == before and base.to_dict() == before
     nulls = dataclasses.replace(base, terrain_texture_files=[None] * 8, terrain_texture_scale_m=[None] * 8)
     assert key_config(nulls) == before and sim_cache_key(nulls) == sim_cache_key(base)

@@ -18,6 +18,7 @@ defaults:
   - data: sim_default
   - robot: pioneer3at
   - pairing: default
+  - features: default
   - tnud: contrast_distance
   - roi: wheel_tracks
   - descriptor: sfta

@@ -12,7 +12,7 @@ from tcp.stages import KINDS
 
 CONF = conf_dir()
 STAGES = plugins.register_stages(CONF)
-YAML_GROUPS = ["data", "robot", "pairing", "split", "tracking", "experiment", "debug", "sweep"]
+YAML_GROUPS = ["data", "robot", "pairing", "features", "split", "tracking", "experiment", "debug", "sweep"]
 
 
 def compose_train(overrides=()):

@@ -46,6 +46,8 @@ BAD_VALUES = [
     ("+data.sim.seed=1.5", "data.sim.seed", "1.5"),  # a float for an int
     ("+data.sim.terrain_types=3", "data.sim.terrain_types", "3"),  # a number for a list
     ("+data.sim.speed=0", "data.sim.speed", "0"),  # SimConfig.validate's range check names the data.sim key
+    ("features.speed=fast", "features.speed", "fast"),  # the schema's bool
+    ("+features.foo=1", "features.foo", "foo"),
 ]
 
 
@@ -238,7 +240,7 @@ def test_the_schemas_hold_the_code_s_sets():
     assert schema.TrackingConfig() == schema.TrackingConfig(**vars(tracking.TrackingSettings()))
 
 
-@pytest.mark.parametrize("group", ["data", "robot", "pairing", "split", "tracking", "experiment", "debug", "sweep"])
+@pytest.mark.parametrize("group", ["data", "robot", "pairing", "features", "split", "tracking", "experiment", "debug", "sweep"])
 def test_every_yaml_option_passes_the_check(group):
     from tcp.cli import conf_dir
     from tcp.experiment import check_config
@@ -279,8 +281,11 @@ def test_the_schemas_keep_the_composed_values():
     (lambda d: d["regressor"].__setitem__("max_iter", 0), r"regressor\.max_iter=0: must be >= 1"),
     (lambda d: d["regressor"]["kernel"].__setitem__("scale", 2.0), r"regressor\.kernel: unknown option\(s\) \['scale'\]"),
     (lambda d: d["data"].__setitem__("sim", {"speed": "fast"}), r"data\.sim\.speed='fast': expected a number \(float\)"),
+    (lambda d: d["features"].__setitem__("speed", "yes"), r"^features\.speed='yes' is not allowed; allowed: true or false$"),
+    (lambda d: d["features"].__setitem__("sped", True), r"^features\.sped: unknown key 'sped' in features; allowed: speed$"),
+    (lambda d: d.pop("features"), r"^features: missing"),
 ], ids=["split-key", "split-kind-keys", "cd-gates", "robot", "data-key", "sim", "tracking", "tracking-key", "missing",
-        "seed", "split-seed-type", "regressor", "kernel-key", "sim-type"])
+        "seed", "split-seed-type", "regressor", "kernel-key", "sim-type", "features-type", "features-key", "features-missing"])
 def test_check_config_names_the_key(edit, message):
     from omegaconf import OmegaConf
 

@@ -23,13 +23,15 @@ from tcp.data.rosbag import shareable_options
 from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
-from tcp.errors import ConfigError
+from tcp.errors import ConfigError, InputError
 from tcp.io import write_csv, write_text_atomic
 from tcp.model import evaluation
 from tcp.model.calibration import plot_reliability, prediction_reliability
 from tcp.model.evaluation import class_metrics  # noqa: F401  (tcp.experiment.class_metrics, as before)
 from tcp.model.gated import FitCache, GatedModel
 from tcp.model.intervals import BlockBootstrap, nadeau_bengio_interval
+from tcp.model.speed import META_KEY as SPEED_META_KEY
+from tcp.model.speed import SPEED_FEATURE, SpeedInput, append_speed
 from tcp.reporting import report
 from tcp.reporting.figures import write_data_figures
 from tcp.reporting.tracking import JobRun, flatten_config, provenance, tracking_settings
@@ -47,10 +49,38 @@ def container(node) -> dict:
 
 
 def build_stages(cfg) -> dict:
-    """Every stage of the flow from its config node (``regressor`` is a factory: one fresh GP per class)."""
+    """Every stage of the flow from its config node (``regressor`` is a factory: one fresh GP per class, built
+    from :func:`regressor_node`: with ``features.speed=true`` it is told that the last column is the speed)."""
     stages = {kind: plugins.instantiate(cfg[kind]) for kind in STAGE_KINDS}
-    stages["regressor"] = lambda: plugins.instantiate(cfg.regressor)
+    node = cfg.regressor if not speed_feature(cfg) else OmegaConf.create(regressor_node(cfg))
+    stages["regressor"] = lambda: plugins.instantiate(node)
     return stages
+
+
+def speed_feature(cfg) -> bool:
+    """``features.speed`` of a train config (False for a config without the ``features`` group)."""
+    features = cfg.get("features") if hasattr(cfg, "get") else None
+    return bool(features.get("speed", False)) if features is not None else False
+
+
+def takes_speed_input(node) -> bool:
+    """Whether the regressor a config node builds has the option ``speed_input`` (its registered config
+    dataclass has the field): a regressor told that ``X``'s last column is the speed in m/s."""
+    target = plugins.current_target(node.get("_target_")) if hasattr(node, "get") else None
+    config = plugins.registered_configs("regressor").get(target)
+    return config is not None and "speed_input" in getattr(config, "__dataclass_fields__", {})
+
+
+def regressor_node(cfg) -> dict:
+    """The regressor's config as the experiment builds it (plain, resolved): ``cfg.regressor``, with
+    ``speed_input: true`` where ``features.speed=true`` and the regressor has that option
+    (:func:`takes_speed_input`). A regressor without it gets the speed as one more column of ``X`` like any
+    feature. The one place the speed option reaches the regressor: the fits, the fit cache's key and the
+    saved model's ``regressor`` entry all use this node."""
+    node = container(cfg.regressor) if isinstance(cfg, DictConfig) else dict(cfg["regressor"])
+    if speed_feature(cfg) and takes_speed_input(node):
+        node["speed_input"] = True
+    return node
 
 
 def check_config(cfg) -> dict:
@@ -80,11 +110,13 @@ def check_config(cfg) -> dict:
     check_top_level(plain)
     schema.conform(schema.PairingConfig, plain["pairing"], "pairing")
     check_pairing_config(plain["pairing"])
+    schema.conform(schema.FeaturesConfig, plain["features"], "features")
+    check_features(plain["features"], plain["regressor"])
     check_split(plain["split"])
     schema.conform(schema.TrackingConfig, plain["tracking"], "tracking")
     tracking_settings(plain["tracking"])
     check_data(plain["data"], plain["robot"])
-    check_regressor(plain["regressor"])
+    check_regressor(regressor_node(plain))
     check_prepare(plain.get("prepare"))
     return plain
 
@@ -115,6 +147,24 @@ def check_regressor(node) -> None:
         if isinstance(node, dict) and key in node and key != "_target_":
             raise ConfigError(f"regressor.{key}={node[key]!r}: {msg[len(key):].strip()}") from None
         raise ConfigError(f"regressor ({node.get('_target_')}): {msg}") from None
+
+
+def check_features(features: dict, regressor) -> None:
+    """``features`` (:class:`tcp.schema.FeaturesConfig`): ``speed`` a boolean; a regressor told that the last
+    column is the speed (``regressor.speed_input=true``) only with ``features.speed=true``, which puts it there.
+
+    Raises
+    ------
+    ConfigError
+        ``features.speed='yes' is not allowed; allowed: true or false`` or
+        ``regressor.speed_input=True needs features.speed=true ...``.
+    """
+    v = features["speed"]
+    if not isinstance(v, bool):
+        raise ConfigError(f"features.speed={v!r} is not allowed; allowed: true or false")
+    if not v and isinstance(regressor, dict) and regressor.get("speed_input"):
+        raise ConfigError(f"regressor.speed_input={regressor['speed_input']!r} needs features.speed=true: without it the "
+                          "features hold no speed column; set features.speed=true (speed_input follows it)")
 
 
 def _is_int(v) -> bool:
@@ -393,12 +443,15 @@ def gated_model(cfg, stages, fit_cache, gated: bool) -> GatedModel:
     return GatedModel(stages["regressor"], min_class_samples=int(cfg.min_class_samples), gated=gated, fit_cache=fit_cache)
 
 
-def reference_prediction(cfg, stages, fit_cache, truth_X, y, train, test):
+def reference_prediction(cfg, stages, fit_cache, truth_X, y, train, test, speed_last=False):
     """The truth-feature reference: the pooled GP of the experiment fitted on the simulator's record of what
     lies under the wheels (:attr:`tcp.data.dataset.Samples.truth_X`; columns constant on the training rows
-    are left out)."""
+    are left out, except the speed: with ``speed_last`` (``features.speed=true``) the last column is the
+    window speed, kept last, as the regressor takes it)."""
     Xt = np.asarray(truth_X, dtype=np.float64)
     keep = Xt[train].std(axis=0) > 0
+    if speed_last:
+        keep[-1] = True
     if not keep.any():
         raise RuntimeError("truth-feature reference: every truth feature is constant on the training rows")
     ref = gated_model(cfg, stages, fit_cache, gated=False).fit(Xt[train][:, keep], y[train], np.zeros(int(train.sum()), bool))
@@ -423,7 +476,8 @@ def fold_predictions(cfg, stages, fit_cache, X, y, label, train, test, persisten
         if persistence is not None:
             preds["persistence"], extra["persistence.fallbacks"] = evaluation.persistence_prediction(persistence[test], y[train])
         if truth_X is not None:
-            preds["reference"] = reference_prediction(cfg, stages, fit_cache, truth_X, y, train, test)
+            preds["reference"] = reference_prediction(cfg, stages, fit_cache, truth_X, y, train, test,
+                                                      speed_last=speed_feature(cfg))
     return model, preds, extra
 
 
@@ -439,6 +493,41 @@ def validation_metrics(cfg, stages, fit_cache, samples, X, y, label, outer, spli
         oof.add(f.step, 0, np.flatnonzero(f.test), preds)
     rows, _, _, preds = oof.pooled()
     return evaluation.model_metrics(y[rows], label[rows], preds, prefix="val.")
+
+
+def with_speed(samples):
+    """The samples with their window speed (m/s, :attr:`tcp.data.dataset.Samples.speed`) as the last feature
+    column, named :data:`tcp.model.speed.SPEED_FEATURE` (``features.speed=true``).
+
+    Raises
+    ------
+    InputError
+        A sample's speed is unknown (NaN) or not > 0: names its run and frame (speed comes from the run's
+        odometry over the sample's motion window).
+    """
+    speed = np.asarray(samples.speed, dtype=np.float64)
+    bad = np.flatnonzero(~(np.isfinite(speed) & (speed > 0)))
+    if bad.size:
+        i = bad[0]
+        raise InputError(samples.run[i], f"frame {int(samples.frame_id[i])}: the window speed is {float(speed[i])!r} (from the "
+                                         f"odometry over its motion window), {bad.size} of {speed.size} samples without a "
+                                         "speed > 0; features.speed=true needs every sample's speed: fix the run's "
+                                         "odometry, or train with features.speed=false")
+    return samples.with_features(append_speed(samples.X, speed), [*samples.feature_names, SPEED_FEATURE])
+
+
+def final_training_rows(folds, n: int) -> np.ndarray:
+    """(n,) bool: the rows the saved model is fitted on (the single split's training rows; with k folds every row)."""
+    return folds[0].train if len(folds) == 1 else np.ones(n, dtype=bool)
+
+
+def speed_line(record: SpeedInput, regressor: dict) -> str:
+    """One line for the report: the speed input, its training range, and how the regressor takes it."""
+    name = str(regressor.get("_target_", "")).rsplit(".", 1)[-1]
+    how = ("speed_input=True" if regressor.get("speed_input") else
+           "no speed_input option: speed is one more column of its kernel")
+    return (f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.3f}-"
+            f"{record.high:.3f} m/s on the {record.n} training samples of the saved model; regressor {name}: {how}")
 
 
 def class_counts(mask, label, prefix) -> dict:
@@ -481,10 +570,19 @@ def _run(cfg, tr) -> float:
     label = samples.labels(tnud)
     y = samples.y
     trainable = samples.patches is not None
+    speed_on = speed_feature(cfg)
+    # what the regressors see: the descriptor's features, then (features.speed=true) the window speed, last
+    model_inputs = with_speed if speed_on else (lambda s: s)
+    inputs = samples if trainable else model_inputs(samples)  # a trainable descriptor's features: per fold below
+    if speed_on and trainable:
+        with_speed(samples)  # a sample without a speed fails now, before any descriptor is trained
     persistence = persistence_values(samples.run, samples.t, samples.t_window_end, y)
     truth_X = samples.truth_X
+    if speed_on and truth_X is not None:  # the reference sees the same speed column
+        truth_X = append_speed(truth_X, samples.speed)
+    regressor_cfg = regressor_node(cfg)
     fit_root = Path(cfg.get("fit_cache_dir") or cache_root() / "fits")
-    fit_cache = FitCache(fit_root, container(cfg.regressor)) if cfg.get("cache_fits", True) else None
+    fit_cache = FitCache(fit_root, regressor_cfg) if cfg.get("cache_fits", True) else None
 
     t = time.perf_counter()
     oof = evaluation.OutOfFold()
@@ -493,9 +591,10 @@ def _run(cfg, tr) -> float:
     fit_cache_hits = 0
     model = None
     for fold in folds:
-        X = samples.X
+        X = inputs.X
         if trainable:  # fitted on this fold's training rows only, cached by them
             fitted, dfit = fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, fold.train, progress)
+            fitted = model_inputs(fitted)
             X = fitted.X
             descriptor_fits.append(dfit)
         model, preds, extra = fold_predictions(cfg, stages, fit_cache, X, y, label, fold.train, fold.test, persistence, truth_X)
@@ -515,16 +614,18 @@ def _run(cfg, tr) -> float:
 
     # the model that is saved: the single split's, or (k folds) one refitted on every sample
     t = time.perf_counter()
-    final_samples, descriptor_fit = samples, (descriptor_fits[-1] if descriptor_fits else None)
+    final_samples, descriptor_fit = inputs, (descriptor_fits[-1] if descriptor_fits else None)
     if len(folds) > 1:
         everything = np.ones(len(samples), dtype=bool)
         if trainable:
             final_samples, descriptor_fit = fit_trainable_descriptor(cfg, stages, stage_cfgs, run_paths, samples, everything, progress)
+            final_samples = model_inputs(final_samples)
         model = gated_model(cfg, stages, fit_cache, gated=bool(tnud.enabled)).fit(final_samples.X, y, label)
         fit_cache_hits += len(model.fit_cache_hits)
     elif trainable:
         final_samples = fitted
     timings["final_fit"] = time.perf_counter() - t
+    speed_record = SpeedInput.from_speeds(samples.speed[final_training_rows(folds, len(samples))]) if speed_on else None
 
     t = time.perf_counter()
     rows, step, repeat, preds = oof.pooled()
@@ -559,6 +660,8 @@ def _run(cfg, tr) -> float:
     timings["evaluate"] = time.perf_counter() - t
     metrics.update({f"time.{k}_s": v for k, v in timings.items()})
     metrics["fit_cache.hits"] = fit_cache_hits
+    if speed_record is not None:
+        metrics["speed.train_min"], metrics["speed.train_max"] = speed_record.low, speed_record.high
 
     cd_gate = getattr(tnud, "cd_gate", None)
     if descriptor_fit is not None:
@@ -578,12 +681,14 @@ def _run(cfg, tr) -> float:
         text += "\n" + line
     if descriptor_fit is not None:
         text += "\n" + descriptor_fit_line(stages["descriptor"], descriptor_fit)
+    if speed_record is not None:
+        text += "\n" + speed_line(speed_record, regressor_cfg)
     print(text, flush=True)
 
     main = preds["tnud"] if tnud.enabled else preds["pooled"]
     predictions = {
         "repeat": repeat, "fold": step, "run": samples.run[rows], "frame_id": samples.frame_id[rows], "side": samples.side[rows],
-        "s": samples.s[rows], "y": yo, "non_uniform": lo, "truth_artifact": samples.truth_artifact[rows],
+        "s": samples.s[rows], "speed": samples.speed[rows], "y": yo, "non_uniform": lo, "truth_artifact": samples.truth_artifact[rows],
         "terrain": samples.truth_terrain[rows], "mean": main.mean, "std_y": main.std_y, "std_f": main.std_f,
         "pooled_mean": preds["pooled"].mean, "pooled_std_y": preds["pooled"].std_y,
     }
@@ -597,9 +702,11 @@ def _run(cfg, tr) -> float:
     data_figs = write_data_figures(run_paths, out / "data_figures", roi_stage=stages["roi"],
                                    window=cfg.pairing.get("window", "wheels"), cache_key=stage_key(stage_cfgs["roi"]))
     first_run = read_run(run_paths[0])
-    model_meta = {"stages": stage_cfgs, "regressor": container(cfg.regressor), "tnud_enabled": bool(tnud.enabled),
+    model_meta = {"stages": stage_cfgs, "regressor": regressor_cfg, "tnud_enabled": bool(tnud.enabled),
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
                   "feature_names": list(final_samples.feature_names), "combine": cfg.pairing.combine}
+    if speed_record is not None:  # tcp predict then needs a planned speed, and flags one outside this range
+        model_meta[SPEED_META_KEY] = {**speed_record.to_meta(), "regressor_speed_input": bool(regressor_cfg.get("speed_input"))}
     if cfg.data.get("bag") is not None:  # how the training bags were read: tcp predict reads new bags the same way
         model_meta["bag"] = shareable_options(container(cfg.data.bag))  # no cache_dir / side_file of this machine
     if descriptor_fit is not None:  # tcp predict rebuilds the fitted descriptor from this state
@@ -611,7 +718,7 @@ def _run(cfg, tr) -> float:
     if tnud.enabled:
         curves["no TNUD"] = prediction_reliability(yo, preds["pooled"])
     reliability = plot_reliability(out / "reliability.png", curves)
-    X_all = final_samples.X
+    X_all = final_samples.X[:, :-1] if speed_on else final_samples.X  # the texture PCA: the descriptor's features only
     groups = samples.truth_terrain if samples.has_truth else np.where(label, "non-uniform (TNUD)", "uniform (TNUD)")
     pca = report.plot_texture_pca(X_all, groups, out / "texture_pca.png", feature_label=f"{stage_tags(cfg)['stage.descriptor']} features",
                                   title=f"PCA of the {stage_tags(cfg)['stage.descriptor']} features, all samples (thesis Fig. 4.3)")

@@ -1,7 +1,7 @@
 """Schemas of the train config's non-stage groups: Hydra structured configs in the ConfigStore.
 
 Each stage kind has its options' dataclass beside the stage (:mod:`tcp.stages`); the other groups have
-theirs here: ``pairing`` (:class:`PairingConfig`), ``split`` (one per kind: :class:`RandomSplitConfig`,
+theirs here: ``pairing`` (:class:`PairingConfig`), ``features`` (:class:`FeaturesConfig`), ``split`` (one per kind: :class:`RandomSplitConfig`,
 :class:`ByRunSplitConfig`, :class:`BlockedSplitConfig`), ``tracking`` (:class:`TrackingConfig`), ``prepare``
 (:class:`PrepareConfig`, ``tcp prepare``'s only) and the top level (:class:`TrainConfig`).
 :func:`store_schemas` puts them in Hydra's ConfigStore under the group ``schema`` (``schema/train``,
@@ -40,6 +40,15 @@ class PairingConfig:
     combine: str = "none"  # none: two samples per frame (left, right) | concat | max: one sample per frame
     min_speed: float = 0.05  # m/s, >= 0; slower frames produce no sample (counted)
     max_imu_gap: float = 0.05  # s, > 0; a window with a larger IMU gap produces no sample (counted)
+
+
+@dataclass
+class FeaturesConfig:
+    """What the regressors take besides the descriptor's features (:mod:`tcp.model.speed`)."""
+
+    # true: each sample's window speed (m/s, tcp.data.dataset.Samples.speed) is appended as the last feature
+    # column, named speed, for every model that sees X; the model then needs a planned speed to predict
+    speed: bool = False
 
 
 @dataclass
@@ -120,6 +129,7 @@ class TrainConfig:
     data: Any = MISSING
     robot: Any = MISSING
     pairing: Any = MISSING
+    features: Any = MISSING
     tnud: Any = MISSING
     roi: Any = MISSING
     descriptor: Any = MISSING
@@ -146,7 +156,8 @@ class TrainConfig:
     prepare: Optional[PrepareConfig] = None
 
 
-GROUP_NODES = {"schema/train": TrainConfig, "schema/pairing": PairingConfig, "schema/tracking": TrackingConfig,
+GROUP_NODES = {"schema/train": TrainConfig, "schema/pairing": PairingConfig, "schema/features": FeaturesConfig,
+               "schema/tracking": TrackingConfig,
                "schema/prepare": PrepareConfig,
                **{f"schema/split/{kind}": node for kind, node in SPLIT_SCHEMAS.items()}}
 

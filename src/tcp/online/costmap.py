@@ -23,6 +23,11 @@ corner. Written files (each atomically: a temporary file, then a rename):
     ``cost = cost_min + (254 - pixel) * cost_per_level`` (:func:`read_costmap` inverts it).
 ``costmap_points.csv``
     every ROI centre in the map frame with its predicted mean and std.
+
+A costmap at a planned speed (issue 17): the predictions of a speed-aware model are made at one planned
+speed (``tcp predict RUN --costmap DIR --speed 0.4``); the YAML records it (``planned_speed``, m/s, and
+``speed_extrapolation``: whether it lies outside the model's training speeds), and the figure's title names
+it. A speed-blind model's costmap records ``planned_speed: null``.
 """
 
 from __future__ import annotations
@@ -205,8 +210,10 @@ def read_pgm(path) -> np.ndarray:
     return pixels.reshape(H, W)
 
 
-def write_map_server(out_dir, grid: CostGrid, cost_range, name="costmap", unit="g", quantity="predicted mean cost") -> dict:
-    """``<name>.pgm`` + ``<name>.yaml`` (ROS map_server, mode scale) for ``grid``; returns their paths."""
+def write_map_server(out_dir, grid: CostGrid, cost_range, name="costmap", unit="g", quantity="predicted mean cost",
+                     extra: dict | None = None) -> dict:
+    """``<name>.pgm`` + ``<name>.yaml`` (ROS map_server, mode scale) for ``grid``; returns their paths.
+    ``extra``: more keys for the YAML (map_server ignores them), e.g. the planned speed."""
     import yaml
 
     cmin, cmax = (float(v) for v in cost_range)
@@ -231,6 +238,7 @@ def write_map_server(out_dir, grid: CostGrid, cost_range, name="costmap", unit="
         "cost_formula": "cost = cost_min + (254 - pixel) * cost_per_level; pixel 255 = no prediction",
         "unknown_pixel": UNKNOWN_PIXEL,
         "map_frame": "x forward (tcp z), y left (tcp -x), at the run's odometry origin",
+        **dict(extra or {}),
     }
     yml = out_dir / f"{name}.yaml"
     write_text_atomic(yml, yaml.safe_dump(doc, sort_keys=False))
@@ -280,8 +288,26 @@ def write_png(path, grid: CostGrid, cost_range, path_xy=None, unit="g", title="p
     return Path(path)
 
 
+def planned_speed_of(frames, source) -> tuple:
+    """``(speed, speed_extrapolation)`` the frames were predicted at (m/s; ``(None, None)``: a speed-blind model).
+
+    Raises
+    ------
+    InputError
+        The frames were predicted at different speeds: a costmap is the cost at one planned speed.
+    """
+    speeds = {None if f.speed is None else float(f.speed) for f in frames}
+    if len(speeds) > 1:
+        raise InputError(source, f"the frames were predicted at different speeds {sorted(map(str, speeds))}; a costmap "
+                                 "holds the cost at one planned speed")
+    speed = speeds.pop() if speeds else None
+    extrapolation = None if speed is None else any(bool(f.speed_extrapolation) for f in frames)
+    return speed, extrapolation
+
+
 def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, cost_range=None, name="costmap") -> dict:
-    """All costmap files of a run's predictions (a :class:`tcp.online.predict.PathPrediction` of a run log).
+    """All costmap files of a run's predictions (a :class:`tcp.online.predict.PathPrediction` of a run log),
+    at the planned speed the frames were predicted at (:func:`planned_speed_of`, recorded in the YAML).
 
     Returns
     -------
@@ -291,6 +317,7 @@ def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, 
     frames = [f for f in result.frames if f.pose is not None]
     if not frames:
         raise InputError(result.input, "no predicted frame has an odometry pose; a costmap needs a run log")
+    speed, extrapolation = planned_speed_of(frames, result.input)
     poses = np.array([f.pose for f in frames])
     z_near, z_far = ground_interval
     rect = roi_rectangles(poses, robot, z_near, z_far)  # (F, 2, 4, 2)
@@ -302,12 +329,15 @@ def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, 
         if not cost_range[1] > cost_range[0]:
             cost_range = (cost_range[0], cost_range[0] + 1e-6)
     out_dir = Path(out_dir)
-    paths = write_map_server(out_dir, grid, cost_range, name=name)
+    paths = write_map_server(out_dir, grid, cost_range, name=name,
+                             extra={"planned_speed": speed, "speed_unit": "m/s", "speed_extrapolation": extrapolation})
     run = result.run
     path_xy = None
     if run is not None:
         path_xy = np.column_stack([run.odom_z, -run.odom_x])
-    paths["png"] = write_png(out_dir / f"{name}.png", grid, cost_range, path_xy)
+    title = "predicted cost" if speed is None else (f"predicted cost at {speed:g} m/s"
+                                                    + (" (extrapolated beyond the training speeds)" if extrapolation else ""))
+    paths["png"] = write_png(out_dir / f"{name}.png", grid, cost_range, path_xy, title=title)
     centres = roi_centres(poses, robot, z_near, z_far)
     cols = {
         "frame_id": np.repeat([f.frame_id for f in frames], 2),

@@ -28,6 +28,14 @@ Model references (:func:`resolve_model`): a file path; an MLflow artifact URI (`
 (32 hex digits), read as ``runs:/<id>/model.npz``. The MLflow pyfunc model a run logs (``runs:/<id>/model``,
 :mod:`tcp.online.serving`) carries the same file, so it is a model reference too.
 
+Speed (issue 17): a model trained with ``features.speed=true`` takes the planned speed (m/s) as its last
+input column (:mod:`tcp.model.speed`): ``predictor(image, speed=0.4)``, ``predictor.predict_path(path,
+speed=0.4)``, ``tcp predict --speed 0.4``. Asked without a speed it raises an InputError naming the option;
+a speed outside the speeds it was trained on is still predicted, with ``speed_extrapolation`` True in the
+result (:class:`FramePrediction`, the CSV and JSON). A speed-blind model (``features.speed=false``, or a
+model of a tcp before issue 17) given a speed refuses it rather than ignore it: it would answer the same
+cost at every speed, which a planner asking "how rough at 0.4 m/s?" must not mistake for an answer.
+
 Quantiles: ``q05``/``q95`` are the regressor's own when its :class:`~tcp.stages.regressor.Prediction`
 carries them (exact ones, e.g. under a log target transform), else ``mean -+ 1.645 std`` (Gaussian).
 """
@@ -54,6 +62,7 @@ from tcp.data.runlog import read_runlog
 from tcp.data.sources import is_bag
 from tcp.errors import ConfigError, FrameError, InputError, TcpError
 from tcp.io import atomic_path
+from tcp.model.speed import SPEED_FEATURE, SpeedInput, append_speed, check_speed
 from tcp.online import costmap
 from tcp.online.costmap import COLORMAP
 from tcp.plugins import KINDS
@@ -93,6 +102,11 @@ class FramePrediction:
         Frame time (run logs).
     pose : (3,) float64 or None
         Odometry pose (z, x, heading) at the frame time (run logs), world frame of SPEC §1.
+    speed : float or None
+        The planned speed (m/s) the cost is predicted at; None for a speed-blind model.
+    speed_extrapolation : bool or None
+        Whether ``speed`` lies outside the speeds the model was trained on (still predicted); None for a
+        speed-blind model.
     """
 
     source: str
@@ -107,6 +121,8 @@ class FramePrediction:
     per_frame: bool = False
     t: float | None = None
     pose: np.ndarray | None = None
+    speed: float | None = None
+    speed_extrapolation: bool | None = None
 
     def rows(self) -> list[dict]:
         """One flat dict per ROI (the CSV rows)."""
@@ -118,6 +134,8 @@ class FramePrediction:
                    "std_f": float(self.std_f[k]), "q05": float(self.q05[k]), "q95": float(self.q95[k])}
             pose = [""] * 3 if self.pose is None else [float(v) for v in self.pose]
             row.update(zip(("z", "x", "heading"), pose))
+            row["speed"] = "" if self.speed is None else float(self.speed)
+            row["speed_extrapolation"] = "" if self.speed_extrapolation is None else bool(self.speed_extrapolation)
             out.append(row)
         return out
 
@@ -130,7 +148,9 @@ class FramePrediction:
                          "q95": float(self.q95[k]), "polygon": np.asarray(self.polygons[k]).tolist()})
         return {"source": self.source, "frame_id": self.frame_id, "t": self.t,
                 "pose": None if self.pose is None else dict(zip(("z", "x", "heading"), map(float, self.pose))),
-                "per_frame": self.per_frame, "rois": rois}
+                "per_frame": self.per_frame, "speed": self.speed,
+                "speed_extrapolation": None if self.speed_extrapolation is None else bool(self.speed_extrapolation),
+                "rois": rois}
 
 
 @dataclass(frozen=True)
@@ -299,9 +319,12 @@ class Predictor:
         The training targets' range (a fixed colour scale for overlays and costmaps).
     notes : collections.Counter
         The descriptor's deliberate departures counted over every frame predicted.
+    speed_input : tcp.model.speed.SpeedInput or None
+        A speed-aware model's training speed range (its metadata ``speed_input``); None: speed-blind.
     """
 
-    def __init__(self, model, stages, calibration, robot, combine="none", tnud_enabled=True, source="model", bag=None):
+    def __init__(self, model, stages, calibration, robot, combine="none", tnud_enabled=True, source="model", bag=None,
+                 speed_input=None):
         if combine not in ("none", "concat", "max"):
             raise InputError(source, f"meta 'combine' must be one of ['none', 'concat', 'max'], got {combine!r}")
         self.model, self.stages = model, stages
@@ -310,6 +333,7 @@ class Predictor:
         self.bag = None if bag is None else dict(bag)
         self.notes = Counter()
         self.cost_range = _target_range(model)
+        self.speed_input = speed_input
 
     # -- construction ------------------------------------------------------------------------------
 
@@ -363,31 +387,51 @@ class Predictor:
                 model.restore_descriptor(stages["descriptor"])
             except ValueError as e:
                 raise InputError(path, f"cannot restore the model's trained descriptor: {e}") from None
+        speed_input = SpeedInput.from_meta(meta, path)
         d_model = model.regressors["pooled"]
         n_feat = _n_features(d_model)
-        want = stages["descriptor"].dim * (2 if meta["combine"] == "concat" else 1)
+        want = stages["descriptor"].dim * (2 if meta["combine"] == "concat" else 1) + (speed_input is not None)
         if n_feat is not None and n_feat != want:
-            raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives {want}; "
-                                   "the model file is inconsistent")
+            raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives {want}"
+                                   + (" with the speed" if speed_input is not None else "") + "; the model file is inconsistent")
+        names = meta.get("feature_names")
+        if speed_input is not None and isinstance(names, list) and names and names[-1] != SPEED_FEATURE:
+            raise InputError(path, f"the model records a speed input but its last feature is {names[-1]!r}, not "
+                                   f"{SPEED_FEATURE!r}; the model file is inconsistent")
         bag = merge_bag_options(model_bag_options(meta.get("bag"), path), bag, source=f"{path} (bag options)")
         return cls(model, stages, calibration, robot, combine=meta["combine"], tnud_enabled=meta["tnud_enabled"],
-                   source=path, bag=bag)
+                   source=path, bag=bag, speed_input=speed_input)
 
-    # -- one frame ---------------------------------------------------------------------------------
-
-    def __call__(self, image, frame_id=None, source="image", calibration=None, robot=None) -> FramePrediction:
-        """Predict one RGB ``uint8`` image ``(H, W, 3)`` of the model's camera size.
+    def check_speed(self, speed, option: str = "speed=", where=None) -> tuple:
+        """``(speed, speed_extrapolation)`` for a planned speed (m/s, or None) asked of this model
+        (:func:`tcp.model.speed.check_speed`); ``(None, None)`` for a speed-blind model asked without one.
 
         Raises
         ------
         InputError
-            The image is not RGB uint8 or its size does not match the calibration.
+            Naming ``where`` (default: the model file) and ``option``: a speed-aware model without a speed,
+            a speed-blind model with one, a speed that is not a finite number > 0.
+        """
+        return check_speed(self.speed_input, speed, self.source if where is None else where, option)
+
+    # -- one frame ---------------------------------------------------------------------------------
+
+    def __call__(self, image, frame_id=None, source="image", calibration=None, robot=None, speed=None) -> FramePrediction:
+        """Predict one RGB ``uint8`` image ``(H, W, 3)`` of the model's camera size, at the planned ``speed``
+        (m/s; required by a speed-aware model, refused by a speed-blind one: :meth:`check_speed`).
+
+        Raises
+        ------
+        InputError
+            The image is not RGB uint8 or its size does not match the calibration; the speed is missing,
+            not wanted or not a speed > 0.
         tcp.errors.FrameError
             The ROIs leave the image (``roi_outside_image``).
         """
 
         cal = self.calibration if calibration is None else calibration
         robot = self.robot if robot is None else robot
+        speed, extrapolation = self.check_speed(speed)
         self.check_image(image, source, cal)
         try:
             out = process_image(image, cal, robot, self.stages["roi"], self.stages["tnud"], self.stages["descriptor"])
@@ -402,13 +446,15 @@ class Predictor:
         else:
             X = feats.reshape(1, -1) if self.combine == "concat" else feats.max(axis=0, keepdims=True)
             lab = label.any(keepdims=True)
+        if speed is not None:  # the model's last input column (tcp.model.speed)
+            X = append_speed(X, speed)
         pred = self.model.predict(X, lab) if self.tnud_enabled else self.model.predict_pooled(X)
         fields = _prediction_fields(pred)
         if self.combine != "none":
             fields = {k: np.repeat(v, 2) for k, v in fields.items()}
             label = np.repeat(lab, 2)
         return FramePrediction(source=str(source), frame_id=frame_id, non_uniform=label, polygons=out.rois.polygons,
-                               per_frame=self.combine != "none", **fields)
+                               per_frame=self.combine != "none", speed=speed, speed_extrapolation=extrapolation, **fields)
 
     def check_image(self, image, source="image", calibration=None):
         """InputError unless ``image`` is an RGB uint8 array of the calibration's size."""
@@ -421,48 +467,53 @@ class Predictor:
                                      f"({self.source}) is for {cal.width} x {cal.height}; predict images of that camera, "
                                      "or pass its calibration")
 
-    def predict_file(self, path, frame_id=None) -> FramePrediction:
-        """Read an image file (JPEG, PNG, ...) and predict it."""
+    def predict_file(self, path, frame_id=None, speed=None) -> FramePrediction:
+        """Read an image file (JPEG, PNG, ...) and predict it (at the planned ``speed``, m/s)."""
 
-        return self(runlog.read_image(path, frame_id=frame_id), frame_id=frame_id, source=str(path))
+        return self(runlog.read_image(path, frame_id=frame_id), frame_id=frame_id, source=str(path), speed=speed)
 
     # -- many frames -------------------------------------------------------------------------------
 
-    def iter_path(self, path, progress=False) -> Iterator[tuple]:
-        """Yield ``(FramePrediction | Skipped, image | None)`` per frame of an image, folder, run log or ROS bag.
+    def iter_path(self, path, progress=False, speed=None) -> Iterator[tuple]:
+        """Yield ``(FramePrediction | Skipped, image | None)`` per frame of an image, folder, run log or ROS bag,
+        every frame at the planned ``speed`` (m/s; see :meth:`check_speed`).
 
         In a folder, run log or bag an unreadable image, one of the wrong size or one whose ROIs leave it is
         yielded as :class:`Skipped` and the rest are still predicted; a single image raises instead.
         """
-        yield from self._iter_items(path, self._items(path), progress)
+        self.check_speed(speed)  # before the input is read
+        yield from self._iter_items(path, self._items(path), progress, speed=speed)
 
-    def _iter_items(self, path, resolved, progress=False) -> Iterator[tuple]:
+    def _iter_items(self, path, resolved, progress=False, speed=None) -> Iterator[tuple]:
         """:meth:`iter_path` over the ``(kind, items, run)`` that :meth:`_items` made of ``path``."""
         kind, items, run = resolved
+        self.check_speed(speed)  # a bad speed raises before the first frame, never as a skip
         if kind == "image":
             image = runlog.read_image(items[0][0])
-            yield self(image, source=str(items[0][0])), image
+            yield self(image, source=str(items[0][0]), speed=speed), image
             return
         from tqdm import tqdm
 
         cal, robot = (run.calibration, run.robot) if run is not None else (None, None)
         poses = _frame_poses(run) if run is not None else None
         for j, (file, fid) in enumerate(tqdm(items, desc=Path(path).name, unit="frame", disable=not progress)):
-            result, image = self._predict_item(file, fid, cal, robot)
+            result, image = self._predict_item(file, fid, cal, robot, speed)
             if run is not None and isinstance(result, FramePrediction):
                 result.t, result.pose = float(run.frame_t[j]), poses[j]
             yield result, image
 
-    def predict_path(self, path, progress=False) -> PathPrediction:
-        """Predict an image, a folder of images, a run-log folder or a ROS bag (see :meth:`iter_path`)."""
+    def predict_path(self, path, progress=False, speed=None) -> PathPrediction:
+        """Predict an image, a folder of images, a run-log folder or a ROS bag at the planned ``speed`` (m/s)
+        (see :meth:`iter_path`)."""
+        self.check_speed(speed)
         resolved = self._items(path)
         kind, _, run = resolved
         result = PathPrediction(input=str(path), kind=kind, run=run)
-        for item, _ in self._iter_items(path, resolved, progress=progress):
+        for item, _ in self._iter_items(path, resolved, progress=progress, speed=speed):
             (result.frames if isinstance(item, FramePrediction) else result.skipped).append(item)
         return result
 
-    def _predict_item(self, file, frame_id, calibration, robot):
+    def _predict_item(self, file, frame_id, calibration, robot, speed=None):
         try:
             image = runlog.read_image(file, frame_id=frame_id)
         except InputError as e:
@@ -472,7 +523,7 @@ class Predictor:
         except InputError as e:
             return Skipped(str(file), frame_id, "size_mismatch", str(e)), None
         try:
-            return self(image, frame_id=frame_id, source=str(file), calibration=calibration, robot=robot), image
+            return self(image, frame_id=frame_id, source=str(file), calibration=calibration, robot=robot, speed=speed), image
         except FrameError as e:
             return Skipped(str(file), frame_id, e.reason, str(e)), None
 
@@ -716,7 +767,9 @@ def overlay_name(frame: FramePrediction) -> str:
 
 # ---- output files ----------------------------------------------------------------------------------
 
-CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "z", "x", "heading")
+CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "z", "x", "heading",
+               "speed", "speed_extrapolation")
+"""One row per ROI; ``speed`` (m/s) and ``speed_extrapolation`` are empty for a speed-blind model."""
 
 
 def write_predictions(path, result: PathPrediction, model_source="") -> Path:
@@ -762,6 +815,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=float, default=0.05, help="costmap cell size in metres (default 0.05)")
     p.add_argument("--cost-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="colour/occupancy scale of overlays and costmaps (default: the training targets' range)")
+    p.add_argument("--speed", type=float, default=None, metavar="M/S",
+                   help="the planned speed (m/s) to predict the cost at: required by a model trained with "
+                        "features.speed=true, refused by one trained without; a speed outside the training speeds is "
+                        "predicted and flagged (column speed_extrapolation)")
     p.add_argument("--calibration", type=Path, default=None, help="a run.yaml whose camera replaces the model's calibration")
     p.add_argument("--bag-config", type=Path, default=None, metavar="FILE",
                    help="ROS bags: a YAML file of bag options (the fields of data.bag), or a training run's config.yaml "
@@ -793,6 +850,11 @@ def _main(args) -> int:
         calibration = _calibration_from(args.calibration)
     bag = parse_bag_options(args.bag, args.bag_config)
     predictor = Predictor.load(args.model, tracking_uri=args.tracking_uri, calibration=calibration, bag=bag)
+    speed, extrapolation = predictor.check_speed(args.speed, option="--speed")
+    if extrapolation:
+        lo, hi = predictor.speed_input.low, predictor.speed_input.high
+        print(f"tcp predict: --speed {speed:g} m/s lies outside the training speeds {lo:.3g}-{hi:.3g} m/s: predicted as "
+              "an extrapolation (column speed_extrapolation)", file=sys.stderr)
     cost_range = tuple(args.cost_range) if args.cost_range else predictor.cost_range
     if cost_range[1] <= cost_range[0]:
         raise InputError("--cost-range", f"HI must exceed LO, got {cost_range}")
@@ -802,7 +864,7 @@ def _main(args) -> int:
         raise InputError(args.input, "--costmap needs a run-log folder (with run.yaml and odometry) or a ROS bag as INPUT")
     result = PathPrediction(input=str(args.input), kind=kind, run=run)
     progress = not args.no_progress and kind != "image"
-    for item, image in predictor._iter_items(args.input, resolved, progress=progress):
+    for item, image in predictor._iter_items(args.input, resolved, progress=progress, speed=speed):
         if isinstance(item, Skipped):
             result.skipped.append(item)
             print(f"tcp predict: skipped {item.source}: {item.reason}", file=sys.stderr)

@@ -18,10 +18,13 @@ Request (``POST /invocations``, ``Content-Type: application/json``)::
 
 one row per frame: ``image`` the base64-encoded bytes of a JPEG or PNG file taken by the model's camera
 (its calibration's size, checked from the file's header before it is decoded; a ``data:image/...;base64,``
-prefix is accepted), ``frame_id`` optional. The
+prefix is accepted), ``frame_id`` optional, ``speed`` the planned speed in m/s (issue 17: required in
+every row by a model trained with ``features.speed=true``; a speed-blind model refuses a row that gives one,
+as ``tcp predict --speed`` does: :mod:`tcp.model.speed`). The
 answer (``{"predictions": [...]}``) has one record per ROI, left then right for each frame, with the fields
 ``tcp predict`` writes: :data:`OUTPUT_COLUMNS` (``row`` is the request row; ``frame_id`` the one sent, or
-null). A request with a row that is not base64, not a decodable image, of the wrong size or whose ROIs
+null; ``speed`` the row's planned speed and ``speed_extrapolation`` whether it lies outside the model's
+training speeds, both null for a speed-blind model). A request with a row that is not base64, not a decodable image, of the wrong size or whose ROIs
 leave the image is answered 400 with a message naming the row and what was wrong (no traceback); no row of
 it is predicted.
 
@@ -57,7 +60,8 @@ ARTIFACT = "model"
 """Key of ``model.npz`` in the pyfunc model's artifacts (``context.artifacts``)."""
 IMAGE_COLUMN = "image"
 FRAME_ID_COLUMN = "frame_id"
-OUTPUT_COLUMNS = ("row", "frame_id", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95")
+SPEED_COLUMN = "speed"
+OUTPUT_COLUMNS = ("row", "frame_id", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "speed", "speed_extrapolation")
 CODE_FILE = "tcp_cost_model.py"
 MODEL_CODE = '''\
 """MLflow models-from-code entry point of a tcp traversability-cost model (written by tcp.online.serving)."""
@@ -309,11 +313,20 @@ def _frame_id(value, where):
     raise InputError(where, f"column {FRAME_ID_COLUMN!r} must be an integer, got {value!r}")
 
 
+def _speed(value):
+    """A request row's planned speed: None where the cell is empty (null / NaN), else the value as sent
+    (checked by :meth:`tcp.online.predict.Predictor.check_speed`)."""
+    if value is None or value is pd.NA or (isinstance(value, float) and np.isnan(value)):
+        return None
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def predict_table(predictor, model_input) -> pd.DataFrame:
     """One row per ROI (:data:`OUTPUT_COLUMNS`) for each image row of ``model_input``.
 
     ``model_input``: a DataFrame (or a mapping of columns, or a list of records) with column ``image`` and
-    optionally ``frame_id``. Raises InputError (or FrameError) naming the first bad row.
+    optionally ``frame_id`` and ``speed`` (m/s; every row's, for a speed-aware model). Raises InputError (or
+    FrameError) naming the first bad row; every row's speed is checked before any image is decoded.
     """
     if isinstance(model_input, dict):
         model_input = pd.DataFrame(model_input)
@@ -327,8 +340,12 @@ def predict_table(predictor, model_input) -> pd.DataFrame:
     if len(model_input) == 0:
         raise InputError("request", "no rows; expected one row per image")
     has_id = FRAME_ID_COLUMN in model_input.columns
+    records = model_input.to_dict(orient="records")
+    option = f"column {SPEED_COLUMN!r}"
+    speeds = [predictor.check_speed(_speed(rec.get(SPEED_COLUMN)), option, f"request row {i}")[0]
+              for i, rec in enumerate(records)]
     rows = []
-    for i, rec in enumerate(model_input.to_dict(orient="records")):
+    for i, rec in enumerate(records):
         where = f"request row {i}"
         fid = _frame_id(rec.get(FRAME_ID_COLUMN), where) if has_id else None
         if fid is not None:
@@ -339,13 +356,15 @@ def predict_table(predictor, model_input) -> pd.DataFrame:
             raise InputError(where, f"wrong image size: the image is {image.shape[1]} x {image.shape[0]} pixels but this "
                                     f"model's camera takes {cal.width} x {cal.height} images")
         try:
-            frame = predictor(image, frame_id=fid, source=where)
+            frame = predictor(image, frame_id=fid, source=where, speed=speeds[i])
         except FrameError as e:  # "frame <where>: roi_outside_image (...)"
             raise InputError(where, str(e).split(": ", 1)[-1]) from None
         for r in frame.rows():
-            rows.append({"row": i, "frame_id": fid, **{k: r[k] for k in OUTPUT_COLUMNS[2:]}})
+            rows.append({"row": i, "frame_id": fid, **{k: r[k] for k in OUTPUT_COLUMNS[2:-2]},
+                         "speed": frame.speed, "speed_extrapolation": frame.speed_extrapolation})
     out = pd.DataFrame(rows, columns=list(OUTPUT_COLUMNS))
-    out["frame_id"] = out["frame_id"].astype(object).where(out["frame_id"].notna(), None)
+    for col in ("frame_id", "speed", "speed_extrapolation"):
+        out[col] = out[col].astype(object).where(out[col].notna(), None)
     return out
 
 
@@ -353,13 +372,16 @@ def predict_table(predictor, model_input) -> pd.DataFrame:
 
 
 def signature():
-    """Input: ``image`` (string, base64), optional ``frame_id`` (long). Output: :data:`OUTPUT_COLUMNS`."""
+    """Input: ``image`` (string, base64), optional ``frame_id`` (long) and ``speed`` (double, m/s). Output:
+    :data:`OUTPUT_COLUMNS` (``frame_id``, ``speed``, ``speed_extrapolation`` may be null)."""
     from mlflow.models import ModelSignature
     from mlflow.types import ColSpec, Schema
 
-    inputs = Schema([ColSpec("string", IMAGE_COLUMN), ColSpec("long", FRAME_ID_COLUMN, required=False)])
-    types = {"row": "long", "frame_id": "long", "side": "string", "non_uniform": "boolean"}
-    outputs = Schema([ColSpec(types.get(c, "double"), c, required=c != "frame_id") for c in OUTPUT_COLUMNS])
+    inputs = Schema([ColSpec("string", IMAGE_COLUMN), ColSpec("long", FRAME_ID_COLUMN, required=False),
+                     ColSpec("double", SPEED_COLUMN, required=False)])
+    types = {"row": "long", "frame_id": "long", "side": "string", "non_uniform": "boolean", "speed_extrapolation": "boolean"}
+    optional = ("frame_id", "speed", "speed_extrapolation")
+    outputs = Schema([ColSpec(types.get(c, "double"), c, required=c not in optional) for c in OUTPUT_COLUMNS])
     return ModelSignature(inputs=inputs, outputs=outputs)
 
 

@@ -123,3 +123,43 @@ def test_cross_validation_without_tnud_reports_the_pooled_gp_and_no_per_class_ba
     assert "  no TNUD " in table and "  constant " in table
     assert "per-class const." not in table and "TNUD - no TNUD" not in table  # one class: nothing to gate or pair
     assert "Mean of the 2 fold RMSEs (pooled.all.rmse)" in table
+
+
+def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_path):
+    """features.speed=true (issue 17): the window speed is the last column the GPs are fitted on, the saved model
+    names it last and records the training speed range, and `tcp predict` then answers at a planned speed."""
+    import csv
+
+    from tcp.model.gated import GatedModel
+    from tcp.model.speed import META_KEY
+
+    out = tmp_path / "run"
+    r = tcp(tcp_exe, tmp_path, "train", "data=sim_small", "features.speed=true", "tracking=none", "progress=false",
+            "intervals.replicates=200", f"hydra.run.dir={out}")
+    assert "speed input (features.speed=true): the last feature column is the window speed" in r.stdout
+    model = GatedModel.load(out / "model.npz")
+    names = model.meta["feature_names"]
+    assert names[-1] == "speed" and "speed" not in names[:-1] and len(names) == 17  # SFTA's 16, then the speed
+    rec = model.meta[META_KEY]
+    for name, reg in model.regressors.items():  # every GP of the model was fitted with the speed last
+        X = np.asarray(reg.get_state()["X_train"])
+        assert X.shape[1] == 17, name
+        assert rec["train_min"] <= X[:, -1].min() and X[:, -1].max() <= rec["train_max"], name
+    pooled = np.asarray(model.regressors["pooled"].get_state()["X_train"])[:, -1]  # the pooled GP: every training row
+    assert (pooled.min(), pooled.max(), pooled.size) == (rec["train_min"], rec["train_max"], rec["n_train"])
+    assert 0.1 < rec["train_min"] <= rec["train_max"] < 0.3  # sim_small drives at 0.2 m/s
+    with open(out / "predictions.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert all(0.1 < float(x["speed"]) < 0.3 for x in rows)
+    import os
+    from pathlib import Path
+
+    run = sorted(Path(os.environ["TCP_CACHE_DIR"]).glob("sim/**/run.yaml"))[0].parent  # the simulated run log
+    r = tcp(tcp_exe, tmp_path, "predict", "--model", str(out / "model.npz"), str(run), check=False)
+    assert r.returncode == 1 and "give it with --speed (m/s)" in r.stderr and "Traceback" not in r.stderr
+    r = tcp(tcp_exe, tmp_path, "predict", "--model", str(out / "model.npz"), str(run), "--speed", "0.4",
+            "--out", str(tmp_path / "p.csv"), "--no-progress")
+    with open(tmp_path / "p.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and {(x["speed"], x["speed_extrapolation"]) for x in rows} == {("0.4", "True")}
+    assert "lies outside the training speeds" in r.stderr

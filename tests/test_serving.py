@@ -84,7 +84,7 @@ def test_pyfunc_model_loads_in_process_and_predicts_as_the_predictor(logged):
     # models from code: MLflow's code-model loader and the model's signature
     meta = model.metadata
     assert meta.flavors["python_function"]["loader_module"] == "mlflow.pyfunc.loaders.code_model"
-    assert meta.get_input_schema().input_names() == ["image", "frame_id"]
+    assert meta.get_input_schema().input_names() == ["image", "frame_id", "speed"]
     assert meta.get_output_schema().input_names() == list(OUTPUT_COLUMNS)
     images = logged["images"]
     got = model.predict(pd.DataFrame({"image": [encode_image(p) for p in images], "frame_id": [0, 3, 5]}))

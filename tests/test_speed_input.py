@@ -51,11 +51,11 @@ def test_check_speed_answers_each_case():
     assert check_speed(rec, np.float32(0.5), "m.npz") == (pytest.approx(0.5), True)
     assert check_speed(rec, 1, "m.npz") == (1.0, True)  # an integer speed is a speed
     assert check_speed(None, None, "m.npz") == (None, None)  # speed-blind, none given
-    with pytest.raises(InputError, match=r"^m\.npz: this model takes the planned speed as an input .*0\.15-0\.25 m/s\): "
-                                         r"give it with --speed \(m/s\)$"):
+    with pytest.raises(InputError, match=r"^m\.npz: this model takes the planned speed as an input "
+                                         r".*0\.15-0\.25 m/s\): give it with --speed \(m/s\)$"):
         check_speed(rec, None, "m.npz", "--speed")
-    with pytest.raises(InputError, match=r"^request row 2: column 'speed' was given \(0\.4\) but this model was trained "
-                                         r"without speed \(features\.speed=false\)"):
+    with pytest.raises(InputError, match=r"^request row 2: column 'speed' was given \(0\.4\) but this model was "
+                                         r"trained without speed \(features\.speed=false\)"):
         check_speed(None, 0.4, "request row 2", "column 'speed'")
 
 
@@ -101,8 +101,8 @@ def test_with_speed_appends_the_window_speed_as_the_last_named_column():
 def test_with_speed_names_the_run_and_frame_of_a_sample_without_a_speed():
     from tcp.experiment import with_speed
 
-    with pytest.raises(InputError, match=r"^run_a: frame 11: the window speed is nan .*1 of 3 samples without a speed > 0; "
-                                         r"features\.speed=true needs every sample's speed"):
+    with pytest.raises(InputError, match=r"^run_a: frame 11: the window speed is nan .*1 of 3 samples without a speed "
+                                         r"> 0; features\.speed=true needs every sample's speed"):
         with_speed(samples_with([0.2, np.nan, 0.25]))
 
 
@@ -123,12 +123,14 @@ def test_the_regressor_is_told_of_the_speed_only_where_it_has_the_option(monkeyp
     from tcp import experiment, plugins
 
     # today's regressors have no speed_input option: the node is unchanged, the speed is one more column
-    have = "speed_input" in plugins.registered_configs("regressor")["tcp.gp.exact.ExactGPRegressor"].__dataclass_fields__
+    exact = plugins.registered_configs("regressor")["tcp.gp.exact.ExactGPRegressor"]
+    have = "speed_input" in exact.__dataclass_fields__
     node = experiment.regressor_node(train_config(speed=True))
     assert node.get("speed_input") is (True if have else None)
     assert experiment.regressor_node(train_config(speed=False)) == train_config()["regressor"]
     # a regressor whose config has the option (helper B1's kernels): features.speed=true sets it
-    monkeypatch.setattr(plugins, "registered_configs", lambda kind, stages=None: {"tcp.gp.exact.ExactGPRegressor": SpeedAwareConfig})
+    monkeypatch.setattr(plugins, "registered_configs",
+                        lambda kind, stages=None: {"tcp.gp.exact.ExactGPRegressor": SpeedAwareConfig})
     assert experiment.takes_speed_input(train_config()["regressor"])
     assert experiment.regressor_node(train_config(speed=True)) == {**train_config()["regressor"], "speed_input": True}
     assert "speed_input" not in experiment.regressor_node(train_config(speed=False))

@@ -163,8 +163,8 @@ def check_features(features: dict, regressor) -> None:
     if not isinstance(v, bool):
         raise ConfigError(f"features.speed={v!r} is not allowed; allowed: true or false")
     if not v and isinstance(regressor, dict) and regressor.get("speed_input"):
-        raise ConfigError(f"regressor.speed_input={regressor['speed_input']!r} needs features.speed=true: without it the "
-                          "features hold no speed column; set features.speed=true (speed_input follows it)")
+        raise ConfigError(f"regressor.speed_input={regressor['speed_input']!r} needs features.speed=true: without it "
+                          "the features hold no speed column; set features.speed=true (speed_input follows it)")
 
 
 def _is_int(v) -> bool:
@@ -509,10 +509,10 @@ def with_speed(samples):
     bad = np.flatnonzero(~(np.isfinite(speed) & (speed > 0)))
     if bad.size:
         i = bad[0]
-        raise InputError(samples.run[i], f"frame {int(samples.frame_id[i])}: the window speed is {float(speed[i])!r} (from the "
-                                         f"odometry over its motion window), {bad.size} of {speed.size} samples without a "
-                                         "speed > 0; features.speed=true needs every sample's speed: fix the run's "
-                                         "odometry, or train with features.speed=false")
+        msg = (f"frame {int(samples.frame_id[i])}: the window speed is {float(speed[i])!r} (from the odometry over "
+               f"its motion window), {bad.size} of {speed.size} samples without a speed > 0; features.speed=true needs "
+               "every sample's speed: fix the run's odometry, or train with features.speed=false")
+        raise InputError(samples.run[i], msg)
     return samples.with_features(append_speed(samples.X, speed), [*samples.feature_names, SPEED_FEATURE])
 
 
@@ -688,7 +688,8 @@ def _run(cfg, tr) -> float:
     main = preds["tnud"] if tnud.enabled else preds["pooled"]
     predictions = {
         "repeat": repeat, "fold": step, "run": samples.run[rows], "frame_id": samples.frame_id[rows], "side": samples.side[rows],
-        "s": samples.s[rows], "speed": samples.speed[rows], "y": yo, "non_uniform": lo, "truth_artifact": samples.truth_artifact[rows],
+        "s": samples.s[rows], "speed": samples.speed[rows], "y": yo, "non_uniform": lo,
+        "truth_artifact": samples.truth_artifact[rows],
         "terrain": samples.truth_terrain[rows], "mean": main.mean, "std_y": main.std_y, "std_f": main.std_f,
         "pooled_mean": preds["pooled"].mean, "pooled_std_y": preds["pooled"].std_y,
     }
@@ -706,7 +707,8 @@ def _run(cfg, tr) -> float:
                   "calibration": first_run.calibration.to_dict(), "robot": first_run.robot.to_dict(),
                   "feature_names": list(final_samples.feature_names), "combine": cfg.pairing.combine}
     if speed_record is not None:  # tcp predict then needs a planned speed, and flags one outside this range
-        model_meta[SPEED_META_KEY] = {**speed_record.to_meta(), "regressor_speed_input": bool(regressor_cfg.get("speed_input"))}
+        model_meta[SPEED_META_KEY] = {**speed_record.to_meta(),
+                                      "regressor_speed_input": bool(regressor_cfg.get("speed_input"))}
     if cfg.data.get("bag") is not None:  # how the training bags were read: tcp predict reads new bags the same way
         model_meta["bag"] = shareable_options(container(cfg.data.bag))  # no cache_dir / side_file of this machine
     if descriptor_fit is not None:  # tcp predict rebuilds the fitted descriptor from this state

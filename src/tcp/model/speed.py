@@ -66,7 +66,8 @@ class SpeedInput:
 
     def to_meta(self) -> dict:
         """The JSON record kept in the model file (``meta["speed_input"]``)."""
-        return {"feature": SPEED_FEATURE, "unit": UNIT, "train_min": self.low, "train_max": self.high, "n_train": self.n}
+        return {"feature": SPEED_FEATURE, "unit": UNIT, "train_min": self.low, "train_max": self.high,
+                "n_train": self.n}
 
     @classmethod
     def from_meta(cls, meta: dict, source) -> "SpeedInput | None":
@@ -83,8 +84,8 @@ class SpeedInput:
         if not isinstance(rec, dict):
             raise InputError(source, f"model metadata {META_KEY!r} must be a mapping, got {rec!r}")
         if rec.get("feature") != SPEED_FEATURE or rec.get("unit") != UNIT:
-            raise InputError(source, f"model metadata {META_KEY!r} must have feature {SPEED_FEATURE!r} and unit {UNIT!r}, "
-                                     f"got {rec.get('feature')!r} and {rec.get('unit')!r}")
+            raise InputError(source, f"model metadata {META_KEY!r} must have feature {SPEED_FEATURE!r} and unit "
+                                     f"{UNIT!r}, got {rec.get('feature')!r} and {rec.get('unit')!r}")
         try:
             out = cls(low=float(rec["train_min"]), high=float(rec["train_max"]), n=int(rec["n_train"]))
         except (KeyError, TypeError, ValueError) as e:

@@ -335,8 +335,9 @@ def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, 
     path_xy = None
     if run is not None:
         path_xy = np.column_stack([run.odom_z, -run.odom_x])
-    title = "predicted cost" if speed is None else (f"predicted cost at {speed:g} m/s"
-                                                    + (" (extrapolated beyond the training speeds)" if extrapolation else ""))
+    title = "predicted cost"
+    if speed is not None:
+        title += f" at {speed:g} m/s" + (" (extrapolated beyond the training speeds)" if extrapolation else "")
     paths["png"] = write_png(out_dir / f"{name}.png", grid, cost_range, path_xy, title=title)
     centres = roi_centres(poses, robot, z_near, z_far)
     cols = {

@@ -392,8 +392,9 @@ class Predictor:
         n_feat = _n_features(d_model)
         want = stages["descriptor"].dim * (2 if meta["combine"] == "concat" else 1) + (speed_input is not None)
         if n_feat is not None and n_feat != want:
-            raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives {want}"
-                                   + (" with the speed" if speed_input is not None else "") + "; the model file is inconsistent")
+            with_speed = " with the speed" if speed_input is not None else ""
+            raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives "
+                                   f"{want}{with_speed}; the model file is inconsistent")
         names = meta.get("feature_names")
         if speed_input is not None and isinstance(names, list) and names and names[-1] != SPEED_FEATURE:
             raise InputError(path, f"the model records a speed input but its last feature is {names[-1]!r}, not "
@@ -416,7 +417,8 @@ class Predictor:
 
     # -- one frame ---------------------------------------------------------------------------------
 
-    def __call__(self, image, frame_id=None, source="image", calibration=None, robot=None, speed=None) -> FramePrediction:
+    def __call__(self, image, frame_id=None, source="image", calibration=None, robot=None,
+                 speed=None) -> FramePrediction:
         """Predict one RGB ``uint8`` image ``(H, W, 3)`` of the model's camera size, at the planned ``speed``
         (m/s; required by a speed-aware model, refused by a speed-blind one: :meth:`check_speed`).
 
@@ -454,7 +456,8 @@ class Predictor:
             fields = {k: np.repeat(v, 2) for k, v in fields.items()}
             label = np.repeat(lab, 2)
         return FramePrediction(source=str(source), frame_id=frame_id, non_uniform=label, polygons=out.rois.polygons,
-                               per_frame=self.combine != "none", speed=speed, speed_extrapolation=extrapolation, **fields)
+                               per_frame=self.combine != "none", speed=speed, speed_extrapolation=extrapolation,
+                               **fields)
 
     def check_image(self, image, source="image", calibration=None):
         """InputError unless ``image`` is an RGB uint8 array of the calibration's size."""
@@ -523,7 +526,8 @@ class Predictor:
         except InputError as e:
             return Skipped(str(file), frame_id, "size_mismatch", str(e)), None
         try:
-            return self(image, frame_id=frame_id, source=str(file), calibration=calibration, robot=robot, speed=speed), image
+            frame = self(image, frame_id=frame_id, source=str(file), calibration=calibration, robot=robot, speed=speed)
+            return frame, image
         except FrameError as e:
             return Skipped(str(file), frame_id, e.reason, str(e)), None
 
@@ -767,8 +771,8 @@ def overlay_name(frame: FramePrediction) -> str:
 
 # ---- output files ----------------------------------------------------------------------------------
 
-CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "z", "x", "heading",
-               "speed", "speed_extrapolation")
+CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "z", "x",
+               "heading", "speed", "speed_extrapolation")
 """One row per ROI; ``speed`` (m/s) and ``speed_extrapolation`` are empty for a speed-blind model."""
 
 
@@ -853,8 +857,8 @@ def _main(args) -> int:
     speed, extrapolation = predictor.check_speed(args.speed, option="--speed")
     if extrapolation:
         lo, hi = predictor.speed_input.low, predictor.speed_input.high
-        print(f"tcp predict: --speed {speed:g} m/s lies outside the training speeds {lo:.3g}-{hi:.3g} m/s: predicted as "
-              "an extrapolation (column speed_extrapolation)", file=sys.stderr)
+        print(f"tcp predict: --speed {speed:g} m/s lies outside the training speeds {lo:.3g}-{hi:.3g} m/s: "
+              "predicted as an extrapolation (column speed_extrapolation)", file=sys.stderr)
     cost_range = tuple(args.cost_range) if args.cost_range else predictor.cost_range
     if cost_range[1] <= cost_range[0]:
         raise InputError("--cost-range", f"HI must exceed LO, got {cost_range}")

@@ -20,12 +20,13 @@ one row per frame: ``image`` the base64-encoded bytes of a JPEG or PNG file take
 (its calibration's size, checked from the file's header before it is decoded; a ``data:image/...;base64,``
 prefix is accepted), ``frame_id`` optional, ``speed`` the planned speed in m/s (issue 17: required in
 every row by a model trained with ``features.speed=true``; a speed-blind model refuses a row that gives one,
-as ``tcp predict --speed`` does: :mod:`tcp.model.speed`). The
+as ``tcp predict --speed`` does: :mod:`tcp.model.speed`; ``"columns": ["image", "frame_id", "speed"]``). The
 answer (``{"predictions": [...]}``) has one record per ROI, left then right for each frame, with the fields
 ``tcp predict`` writes: :data:`OUTPUT_COLUMNS` (``row`` is the request row; ``frame_id`` the one sent, or
 null; ``speed`` the row's planned speed and ``speed_extrapolation`` whether it lies outside the model's
-training speeds, both null for a speed-blind model). A request with a row that is not base64, not a decodable image, of the wrong size or whose ROIs
-leave the image is answered 400 with a message naming the row and what was wrong (no traceback); no row of
+training speeds, both null for a speed-blind model). A request with a row that is not base64, not a
+decodable image, of the wrong size, whose ROIs leave the image, or whose speed is missing, unwanted or not
+a speed > 0, is answered 400 with a message naming the row and what was wrong (no traceback); no row of
 it is predicted.
 
 The model runs in the serving environment as is (``--env-manager local``): tcp must be installed there;
@@ -61,7 +62,8 @@ ARTIFACT = "model"
 IMAGE_COLUMN = "image"
 FRAME_ID_COLUMN = "frame_id"
 SPEED_COLUMN = "speed"
-OUTPUT_COLUMNS = ("row", "frame_id", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "speed", "speed_extrapolation")
+OUTPUT_COLUMNS = ("row", "frame_id", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "speed",
+                  "speed_extrapolation")
 CODE_FILE = "tcp_cost_model.py"
 MODEL_CODE = '''\
 """MLflow models-from-code entry point of a tcp traversability-cost model (written by tcp.online.serving)."""
@@ -379,7 +381,8 @@ def signature():
 
     inputs = Schema([ColSpec("string", IMAGE_COLUMN), ColSpec("long", FRAME_ID_COLUMN, required=False),
                      ColSpec("double", SPEED_COLUMN, required=False)])
-    types = {"row": "long", "frame_id": "long", "side": "string", "non_uniform": "boolean", "speed_extrapolation": "boolean"}
+    types = {"row": "long", "frame_id": "long", "side": "string", "non_uniform": "boolean",
+             "speed_extrapolation": "boolean"}
     optional = ("frame_id", "speed", "speed_extrapolation")
     outputs = Schema([ColSpec(types.get(c, "double"), c, required=c not in optional) for c in OUTPUT_COLUMNS])
     return ModelSignature(inputs=inputs, outputs=outputs)

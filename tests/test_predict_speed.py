@@ -31,7 +31,12 @@ VALUES = ("mean", "std", "std_f", "q05", "q95")
 def speed_trained(trained, tmp_path_factory):
     """The `trained` fixture's samples with their window speed as the last column (as tcp.experiment appends
     it with features.speed=true), a model fitted and saved on them with the experiment's speed record, and the
-    same model logged as a pyfunc model. The run is simulated at one speed: a narrow training speed range."""
+    same model logged as a pyfunc model. The run is simulated at one speed: a narrow training speed range.
+
+    Eight frames are too few for the GP to find any signal in the real targets (it fits the noise alone and
+    answers the same at every input), so the model is fitted on targets with a planted speed effect, the
+    run's target plus twice its spread times the standardised window speed: its answer then depends on the
+    speed column, and a speed dropped anywhere between the request and the regressor would show."""
     from hydra import compose, initialize_config_dir
 
     from tcp.cli import conf_dir
@@ -42,7 +47,9 @@ def speed_trained(trained, tmp_path_factory):
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name="train", overrides=["data=sim_small", "features.speed=true"])
     samples = with_speed(trained["samples"])
-    model = GatedModel(build_stages(cfg)["regressor"], min_class_samples=4, gated=True).fit(samples.X, samples.y,
+    z = (samples.speed - samples.speed.mean()) / samples.speed.std()
+    y = samples.y + 2.0 * samples.y.std() * z
+    model = GatedModel(build_stages(cfg)["regressor"], min_class_samples=4, gated=True).fit(samples.X, y,
                                                                                             trained["label"])
     record = SpeedInput.from_speeds(samples.speed)
     meta = {**trained["meta"], "feature_names": list(samples.feature_names), "regressor": regressor_node(cfg),
@@ -116,7 +123,7 @@ def test_tcp_predict_the_predictor_and_the_served_model_answer_the_same_at_a_spe
         assert [r["side"] for r in rows] == ["left", "right"]
         for k in VALUES:  # the CSV holds 9 significant digits
             np.testing.assert_allclose([float(r[k]) for r in rows], getattr(want[1], k), rtol=1e-8, atol=0, err_msg=k)
-        assert {float(r["speed"]) for r in rows} == {speed}
+        assert all(float(r["speed"]) == pytest.approx(speed, rel=1e-8) for r in rows)
         assert {r["speed_extrapolation"] for r in rows} == {str(speed > rec.high)}
     # and the speed changes the answer: otherwise the comparison above could not tell a speed that was dropped
     a, b = (p.predict_file(images[0], speed=v).mean for v in (inside(rec), 2.0 * rec.high))

@@ -24,6 +24,7 @@ commands:
                          (--overwrite: replace the runs an earlier tcp simulate wrote there)
   plugins                list every registered stage by kind and name, and who provides it
   predict --model M IN   costs for new images, a folder, or a run log (CSV/JSON, overlays, costmap)
+                         at a planned speed: --speed M/S (a model trained with features.speed=true needs it)
   compare RUN|EXPERIMENT thesis Tables 4.1/4.3 and Fig. 4.4 across a sweep's child runs (MLflow)
   motion-stats [ROOT]    motion features per 0.25 m of travel of BorealTC-style IMU + wheel-speed CSV logs
 """

@@ -273,7 +273,10 @@ def test_a_huge_image_is_refused_from_its_header_before_decoding(monkeypatch):
         raise AssertionError("the image was decoded")
 
     monkeypatch.setattr(cv2, "imdecode", no_decode)
-    predictor = types.SimpleNamespace(calibration=types.SimpleNamespace(width=1920, height=1080))
+    from tcp.model.speed import check_speed
+
+    predictor = types.SimpleNamespace(calibration=types.SimpleNamespace(width=1920, height=1080),  # a speed-blind model
+                                      check_speed=lambda speed, option, where: check_speed(None, speed, where, option))
     data = png_header(20000, 20000, zlib.compress(b"\x00" * 60001))  # one row of the 20000 claimed
     with pytest.raises(InputError, match=r"request row 0: wrong image size: the image is 20000 x 20000 pixels but this "
                                          r"model's camera takes 1920 x 1080 images"):

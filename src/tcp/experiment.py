@@ -526,8 +526,8 @@ def speed_line(record: SpeedInput, regressor: dict) -> str:
     name = str(regressor.get("_target_", "")).rsplit(".", 1)[-1]
     how = ("speed_input=True" if regressor.get("speed_input") else
            "no speed_input option: speed is one more column of its kernel")
-    return (f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.3f}-"
-            f"{record.high:.3f} m/s on the {record.n} training samples of the saved model; regressor {name}: {how}")
+    return (f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.4f}-"
+            f"{record.high:.4f} m/s on the {record.n} training samples of the saved model; regressor {name}: {how}")
 
 
 def class_counts(mask, label, prefix) -> dict:

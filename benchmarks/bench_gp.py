@@ -515,16 +515,21 @@ def _median_worst(values, worst=max):
     return (float(np.median(values)), float(worst(values))) if values else (math.nan, math.nan)
 
 
+def _table_head(title: str, columns: str) -> list[str]:
+    """A printed table's title, column header and rule."""
+    return [title, columns, "-" * len(columns)]
+
+
 def fair_tables(results: dict, threads, floors: dict, tol: float) -> list[str]:
     """The printed tables: per thread count, per family, medians over the seeds and the worst seed of each
     ratio (tcp / scikit-learn: lower is better for tcp)."""
     lines = []
     for t in threads:
-        lines += [f"\n{t} thread{'s' if t > 1 else ''}: seconds to reach within {tol} of the best LML (-> {tol}) and to stop; "
-                  "median over seeds [worst seed]",
-                  f"{'family':<9}{'n':>5}{'sk ->':>8}{'tcp ->':>8}{'ratio ->':>16}{'sk stop':>9}{'tcp stop':>9}"
-                  f"{'ratio stop':>16}{'@tcp start':>16}{'@sk start':>16}"]
-        lines.append("-" * len(lines[-1]))
+        threads_text = f"{t} thread{'s' if t > 1 else ''}"
+        lines += _table_head(f"\n{threads_text}: seconds to reach within {tol} of the best LML (-> {tol}) and to stop; "
+                             "median over seeds [worst seed]",
+                             f"{'family':<9}{'n':>5}{'sk ->':>8}{'tcp ->':>8}{'ratio ->':>16}{'sk stop':>9}{'tcp stop':>9}"
+                             f"{'ratio stop':>16}{'@tcp start':>16}{'@sk start':>16}")
         for fam, cases in results.items():
             rows = [c["runs"][t] for c in cases]
             target = [c["best"] - tol for c in cases]
@@ -538,11 +543,10 @@ def fair_tables(results: dict, threads, floors: dict, tol: float) -> list[str]:
                          f"{np.median(reach['sk']):>8.2f}{np.median(reach['tcp']):>8.2f}{cell(_median_worst(ratio)):>16}"
                          f"{np.median([r['sk']['stop'] for r in rows]):>9.2f}{np.median([r['tcp']['stop'] for r in rows]):>9.2f}"
                          f"{cell(_median_worst(stop)):>16}{cell(_median_worst(same_tcp)):>16}{cell(_median_worst(same_sk)):>16}")
-        lines += ["", f"{t} thread{'s' if t > 1 else ''}: evaluations, seconds per evaluation, the LAPACK floor "
-                  "(potrf + potri) and the LML; median over seeds [worst seed]",
-                  f"{'family':<9}{'sk evals':>9}{'tcp evals':>10}{'sk s/eval':>10}{'tcp s/eval':>11}{'floor s':>9}"
-                  f"{'tcp/floor':>16}{'sk/floor':>9}{'best-tcp LML':>13}{'tcp-restarts':>13}"]
-        lines.append("-" * len(lines[-1]))
+        lines += [""] + _table_head(f"{threads_text}: evaluations, seconds per evaluation, the LAPACK floor "
+                                    "(potrf + potri) and the LML; median over seeds [worst seed]",
+                                    f"{'family':<9}{'sk evals':>9}{'tcp evals':>10}{'sk s/eval':>10}{'tcp s/eval':>11}"
+                                    f"{'floor s':>9}{'tcp/floor':>16}{'sk/floor':>9}{'best-tcp LML':>13}{'tcp-restarts':>13}")
         for fam, cases in results.items():
             rows = [c["runs"][t] for c in cases]
             n = int(np.median([c["n"] for c in cases]))

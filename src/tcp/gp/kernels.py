@@ -271,6 +271,15 @@ def _dense(k):
     return k.to_dense() if hasattr(k, "to_dense") else k
 
 
+TREND_FLOOR = 0.1
+"""The least trend ``c^2`` (standardised speed units) a speed-aware GP may fit. Unbounded, the fit could
+let the RBF in speed carry the whole speed effect and drive ``c^2`` to ~0 (it did on ``data=sim_speed``:
+the uniform class's ``c^2`` fell to 3e-7, at an LML 0.8 nats above the floor's), and past the fastest
+training speed half of that class's predictions then turned down. At 0.1 the linear term's prior
+variance is a tenth of the texture kernel's per unit of ``u^2``; there all 200 rows sampled rose up to
+1.25 times the training maximum (README, "The cost at a planned speed")."""
+
+
 class SpeedProductKernel(gpytorch.kernels.Kernel):
     """The base kernel of a speed-aware GP (``speed_input=True``): texture times speed, with a trend in speed.
 
@@ -285,7 +294,8 @@ class SpeedProductKernel(gpytorch.kernels.Kernel):
     ``l_v``, the *speed length scale*) carries the smooth non-linear part of the speed dependence; alone it
     is stationary, so past the training speeds it falls back to the mean. The linear term ``c^2 u u'``
     (``c^2``, the *trend*) keeps a texture's prediction moving along its fitted slope there: at 1.25 times
-    the fastest training speed it keeps rising where the training data rose. ``l_v -> infinity`` reduces the
+    the fastest training speed it keeps rising where the training data rose. ``c^2`` is kept at least
+    :data:`TREND_FLOOR`, so the fit cannot hand the whole effect to the stationary part. ``l_v -> infinity`` reduces the
     kernel to ``k_tex (1 + c^2 u u')``, a speed effect exactly linear in speed (the fit then drives ``l_v``
     up and the trend carries the effect); a finite ``l_v`` says the data show curvature in speed.
 
@@ -305,7 +315,7 @@ class SpeedProductKernel(gpytorch.kernels.Kernel):
         self.texture = texture
         self.speed = gpytorch.kernels.RBFKernel()
         self.register_parameter("raw_trend", torch.nn.Parameter(torch.zeros(1, dtype=_DTYPE)))
-        self.register_constraint("raw_trend", gpytorch.constraints.Positive())
+        self.register_constraint("raw_trend", gpytorch.constraints.GreaterThan(TREND_FLOOR))
 
     @property
     def trend(self) -> torch.Tensor:
@@ -314,7 +324,9 @@ class SpeedProductKernel(gpytorch.kernels.Kernel):
 
     @trend.setter
     def trend(self, value) -> None:
+        # at least a hair above the floor: the constraint's inverse is -inf at the floor itself
         value = torch.as_tensor(value, dtype=self.raw_trend.dtype).reshape(self.raw_trend.shape)
+        value = torch.clamp(value, min=TREND_FLOOR * (1.0 + 1e-6))
         self.initialize(raw_trend=self.raw_trend_constraint.inverse_transform(value))
 
     def forward(self, x1, x2, diag=False, last_dim_is_batch=False, **params):
@@ -352,7 +364,8 @@ def _speed_start(Xs: torch.Tensor, ys: torch.Tensor) -> dict:
     the data curve (the SVGP's few Adam steps move it little, so a local start would stay local). ``trend`` (``c^2``): with the
     prior variance ``sigma^2 (1 + c^2 u^2)`` (``u`` has variance 1) the trend's share of it is
     ``c^2 / (1 + c^2)``; it starts at the share of the targets' variance that a straight line in ``u``
-    explains, ``R^2``, i.e. ``c^2 = R^2 / (1 - R^2)``, clipped to [0.1, 10] (a texture-modulated slope
+    explains, ``R^2``, i.e. ``c^2 = R^2 / (1 - R^2)``, clipped to [0.1, 10] (0.1: :data:`TREND_FLOOR`, the
+    least the fit may reach; a texture-modulated slope
     averages out of a global line, so a small ``R^2`` is no evidence against a trend).
 
     Returns

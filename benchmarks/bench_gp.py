@@ -286,22 +286,22 @@ def speed_main(args) -> list[str]:
                 info = reg.info()
                 rows[name].append({"fit_s": fit_s, "evals": info["evaluations"], "lml": info["lml"],
                                    "rmse": rmse(y_te, reg.predict(X_te[:, cols]).mean),
-                                   "l_v": info.get("speed_lengthscale", math.nan), "c2": info.get("speed_trend", math.nan),
+                                   "l_v": info.get("speed_lengthscale", math.nan), "slope": info.get("speed_slope", math.nan),
                                    "converged": info["converged"]})
                 print(f"  seed {seed} {name}: {fit_s:.2f} s, {info['evaluations']} evaluations", flush=True)
     head = (f"{'fit':<24}{'fit s':>8}{'x iso':>7}{'evals':>7}{'ms/eval':>9}{'LML':>10}{'test RMSE':>11}"
-            f"{'l_v':>10}{'c^2':>9}{'conv':>6}")
+            f"{'l_v':>10}{'slope':>9}{'conv':>6}")
     lines = [f"n = {args.n}, d = {args.d} + 1 (speed), {args.n_test} test rows, medians over seeds {seeds}, "
              f"{threads} thread(s)", head, "-" * len(head)]
     base = float(np.median([r["fit_s"] for r in rows["iso, speed as a column"]]))
     for name, rs in rows.items():
-        med = {k: float(np.median([r[k] for r in rs])) for k in ("fit_s", "evals", "lml", "rmse", "l_v", "c2")}
+        med = {k: float(np.median([r[k] for r in rs])) for k in ("fit_s", "evals", "lml", "rmse", "l_v", "slope")}
         per_eval = float(np.median([r["fit_s"] / r["evals"] for r in rs])) * 1e3
         conv = sum(r["converged"] for r in rs)
         lines.append(f"{name:<24}{med['fit_s']:>8.2f}{med['fit_s'] / base:>7.1f}{med['evals']:>7.0f}{per_eval:>9.1f}"
-                     f"{med['lml']:>10.1f}{med['rmse']:>11.4f}{med['l_v']:>10.3g}{med['c2']:>9.3g}{conv:>4}/{len(rs)}")
-    lines.append("x iso: median fit seconds over the isotropic fit with speed as a column; l_v, c^2 in standardised "
-                 "speed units; LML: totals, nats, of the same standardised target")
+                     f"{med['lml']:>10.1f}{med['rmse']:>11.4f}{med['l_v']:>10.3g}{med['slope']:>9.3g}{conv:>4}/{len(rs)}")
+    lines.append("x iso: median fit seconds over the isotropic fit with speed as a column; l_v, slope (the prior "
+                 "mean's) in standardised units; LML: totals, nats, of the same standardised target")
     print("\n".join(lines))
     return lines
 

@@ -1,12 +1,13 @@
 """The speed-aware GP kernel (issue 17, item 4): ``speed_input=True`` on the exact GP and the SVGP.
 
-Known answers (the kernel matrix against its closed form, the speed starts), and behaviour on data where the
-speed matters, ``y = r(x) s(v) + noise`` with ``v`` in [0.1, 0.4] m/s: a predictive mean that keeps rising
-with speed up to 1.25 times the fastest training speed, for a speed effect linear in ``v``
+Known answers (the kernel matrix against its closed form inside and past the training speeds, the speed
+starts), and behaviour on data where the speed matters, ``y = r(x) s(v) + noise`` with ``v`` in
+[0.1, 0.4] m/s: a predictive mean that keeps rising with speed up to 1.25 times the fastest training speed
+(past it by construction: the edge's prediction plus the mean's slope), for a speed effect linear in ``v``
 (``s = 0.5 + v``) and a curved one (``s = 0.5 + v + 3 v^2``, a drive vibration whose energy grows as
-``v^2``); on the curved one a finite speed length scale (on the linear one the trend carries the effect
-and the length scale rightly grows without bound: the kernel is then ``k_tex (1 + c^2 u u')``). Saved
-states keep ``speed_input``; a state saved before it existed loads as speed-blind.
+``v^2``); on the curved one a finite speed length scale (on the linear one the mean's slope carries the
+effect and the length scale grows long). Saved states keep ``speed_input``; a state saved before it existed
+loads as speed-blind.
 """
 
 import math
@@ -16,7 +17,7 @@ import pytest
 import torch
 
 from tcp.gp.exact import ExactGPConfig, ExactGPRegressor
-from tcp.gp.kernels import RbfKernel, SpeedProductKernel, _built_kernel, _speed_start, _start_hypers
+from tcp.gp.kernels import SLOPE_FLOOR, RbfKernel, SpeedProductKernel, _built_kernel, _speed_start, _start_hypers
 from tcp.gp.svgp import SvgpConfig, SvgpRegressor
 
 V_LO, V_HI = 0.1, 0.4  # training speeds, m/s
@@ -57,34 +58,50 @@ def exact_fits():
     return fits
 
 
+def _rho(r, l_v):
+    return np.exp(-0.5 * np.asarray(r) ** 2 / l_v ** 2)
+
+
 def test_speed_kernel_matrix_equals_its_closed_form():
+    # training speeds u in [-1, 1.5]; test rows inside, above and below that range
     rng = np.random.default_rng(0)
     A, B = rng.normal(size=(7, 3)), rng.normal(size=(5, 3))
+    A[:, 2] = [-2.0, -1.2, -1.0, 0.0, 0.3, 1.5, 2.4]
+    B[:, 2] = [-1.6, 0.5, 1.5, 1.9, 3.0]
+    l_v, lo, hi = 0.9, -1.0, 1.5
     for ard, ell in ((False, [0.7]), (True, [0.5, 1.3])):
-        ck = _built_kernel(RbfKernel(ard=ard), 3, speed_input=True)
+        ck = _built_kernel(RbfKernel(ard=ard), 3, speed_input=True, speeds=torch.tensor([0.2, lo, hi, 0.0]))
         assert isinstance(ck.base_kernel, SpeedProductKernel)
-        _start_hypers(ck, 1.5, 1.0, speed_lengthscale=0.9, trend=0.3)  # 1.5: exact in float32, as GPyTorch stores it
+        assert ck.base_kernel.speed_range.tolist() == [lo, hi]
+        _start_hypers(ck, 1.5, 1.0, speed_lengthscale=l_v)  # 1.5: exact in float32, as GPyTorch stores it
         with torch.no_grad():
             ck.base_kernel.texture.lengthscale = torch.tensor([ell], dtype=torch.float64)
             got = ck.forward(torch.as_tensor(A), torch.as_tensor(B)).numpy()
             diag = ck.forward(torch.as_tensor(A), torch.as_tensor(A), diag=True).numpy()
         ta, tb = A[:, :2] / np.array(ell), B[:, :2] / np.array(ell)
         k_tex = np.exp(-0.5 * ((ta[:, None, :] - tb[None, :, :]) ** 2).sum(-1))
-        k_speed = np.exp(-0.5 * (A[:, None, 2] - B[None, :, 2]) ** 2 / 0.9 ** 2) + 0.3 * A[:, None, 2] * B[None, :, 2]
-        np.testing.assert_allclose(got, 1.5 * k_tex * k_speed, rtol=1e-12)
-        np.testing.assert_allclose(diag, 1.5 * (1.0 + 0.3 * A[:, 2] ** 2), rtol=1e-12)  # not stationary in speed
+
+        def k_v(u, w):  # clamped RBF plus, per edge, what the RBF process has left once the edge is known
+            k = _rho(np.clip(u, lo, hi)[:, None] - np.clip(w, lo, hi)[None, :], l_v)
+            for du, dw in ((np.maximum(u - hi, 0), np.maximum(w - hi, 0)), (np.maximum(lo - u, 0), np.maximum(lo - w, 0))):
+                k = k + _rho(du[:, None] - dw[None, :], l_v) - _rho(du, l_v)[:, None] * _rho(dw, l_v)[None, :]
+            return k
+
+        np.testing.assert_allclose(got, 1.5 * k_tex * k_v(A[:, 2], B[:, 2]), rtol=1e-12, atol=1e-15)
+        past = np.maximum(A[:, 2] - hi, 0) + np.maximum(lo - A[:, 2], 0)
+        np.testing.assert_allclose(diag, 1.5 * (2.0 - _rho(past, l_v) ** 2), rtol=1e-12)  # 1 inside, up to 2 far out
+        assert np.allclose(diag[2:6], 1.5)  # inside the training speeds: stationary, sigma^2
 
 
 def test_speed_starts_are_data_driven():
     u = torch.linspace(-1.5, 2.5, 50, dtype=torch.float64)
     Xs = torch.column_stack([torch.zeros(50, dtype=torch.float64), u])
-    line = _speed_start(Xs, 3 * u)
-    assert line["speed_lengthscale"] == pytest.approx(4.0) and line["trend"] == pytest.approx(10.0)  # R^2 = 1: the clip
-    flat = _speed_start(Xs, torch.cos(torch.arange(50, dtype=torch.float64) * 2.1))
-    assert flat["trend"] == pytest.approx(0.1)  # no line in u: the lower clip
+    line = _speed_start(Xs, 3 * u + 1)
+    assert line["speed_lengthscale"] == pytest.approx(4.0) and line["slope"] == pytest.approx(3.0, rel=1e-12)
+    assert _speed_start(Xs, -u)["slope"] == SLOPE_FLOOR  # a falling line: the floor
     ys = u + torch.as_tensor(np.random.default_rng(1).normal(0, 1.2, 50))
-    r2 = float(np.corrcoef(u.numpy(), ys.numpy())[0, 1]) ** 2
-    assert 0.1 < r2 / (1 - r2) < 10.0 and _speed_start(Xs, ys)["trend"] == pytest.approx(r2 / (1 - r2), rel=1e-12)
+    assert _speed_start(Xs, ys)["slope"] == pytest.approx(np.polyfit(u.numpy(), ys.numpy(), 1)[0], rel=1e-10)
+    assert _speed_start(Xs[:1], ys[:1]) == {"speed_lengthscale": 1.0, "slope": SLOPE_FLOOR}
 
 
 @pytest.mark.parametrize("effect", list(SPEED_EFFECT))
@@ -93,37 +110,51 @@ def test_exact_gp_mean_rises_past_the_training_maximum(exact_fits, ard, effect):
     reg = exact_fits[effect, ard]
     info = reg.info()
     assert info["converged"] and info["n_features"] == 4
-    assert math.isfinite(info["speed_trend"]) and info["speed_trend"] >= 0
+    assert info["speed_slope"] > SLOPE_FLOOR
+    assert info["speed_slope_per_mps"] == pytest.approx(info["speed_slope"] * reg._y_std / reg._x_std[-1])
     assert info["speed_lengthscale_mps"] == pytest.approx(info["speed_lengthscale"] * reg._x_std[-1])
+    v_max = reg._X[:, -1].max()
     speeds = np.linspace(V_LO, 1.25 * V_HI, 41)  # 0.01 m/s steps from the training minimum to 1.25 x maximum
     means, truth = speed_sweep(reg, speeds, effect)
     assert np.all(np.diff(means, axis=1) > 0)
     inside = speeds <= V_HI
     assert np.abs(means[:, inside] - truth[:, inside]).max() < 0.05  # noise sd 0.02; y from 0.3 to 2.4
-    # 0.1 m/s past the data (measured, seeds 0 and 3: 0.007-0.033 linear, 0.020-0.049 curved: past the data
-    # the RBF in speed falls back and the trend goes on straight, so the curvature is extrapolated only in part)
-    assert np.abs(means[:, -1] - truth[:, -1]).max() < 0.08
+    # past the fastest training window: the prediction there plus the mean's slope (the same for every texture)
+    edge, _ = speed_sweep(reg, np.array([v_max]), effect)
+    past = speeds > v_max
+    np.testing.assert_allclose(means[:, past], edge + info["speed_slope_per_mps"] * (speeds[past] - v_max), rtol=1e-9)
+    # that slope is the textures' average one near the top: the true rise from 0.4 to 0.5 m/s averaged over
+    # r(x) (E r = 1.1), 0.11 linear and 0.41 curved; measured 0.13-0.16 and 0.31-0.41 (seeds 0 and 3)
+    true_rise = 1.1 * (SPEED_EFFECT[effect](0.5) - SPEED_EFFECT[effect](0.4))
+    assert 2 / 3 < info["speed_slope_per_mps"] * 0.1 / true_rise < 1.5
+    stds = [reg.predict(np.column_stack([np.zeros((len(speeds), 3)), speeds])).std_f]
+    assert np.all(np.diff(stds[0][past]) > 0)  # less known the further past the data
 
 
 @pytest.mark.parametrize("ard", [False, True], ids=["isotropic", "ard"])
 def test_exact_gp_speed_length_scale_is_finite_where_the_speed_effect_curves(exact_fits, ard):
     curved, linear = exact_fits["curved", ard].info(), exact_fits["linear", ard].info()
     assert 0 < curved["speed_lengthscale"] < L_V_BOUND
-    assert linear["speed_lengthscale"] > 2 * curved["speed_lengthscale"]  # no curvature: the trend carries it
+    # no curvature: the mean's slope carries the effect (measured, seed 0: 16.1 against 5.4 isotropic,
+    # 13.8 against 6.5 ARD)
+    assert linear["speed_lengthscale"] > 1.5 * curved["speed_lengthscale"]
 
 
 def test_svgp_speed_aware_mean_rises_past_the_training_maximum():
     X, y = speed_data(600, seed=1)
     reg = SvgpRegressor(num_inducing=64, batch_size=200, epochs=20, lr=0.05, seed=0, speed_input=True).fit(X, y)
     info = reg.info()
-    assert 0 < info["speed_lengthscale"] < L_V_BOUND and math.isfinite(info["speed_trend"])
+    assert 0 < info["speed_lengthscale"] < L_V_BOUND and info["speed_slope"] > SLOPE_FLOOR
     # 0.05 m/s steps: 64 inducing points and 60 steps fit the mean to about 0.03, and the rise per 0.01 m/s
     # is about 0.01, so a finer grid would test the SVGP's small wiggles, not the trend
     speeds = np.linspace(V_LO, 1.25 * V_HI, 9)
     means, truth = speed_sweep(reg, speeds)
     assert np.all(np.diff(means, axis=1) > 0)
     assert np.abs(means[:, speeds <= V_HI] - truth[:, speeds <= V_HI]).max() < 0.08
-    assert np.abs(means[:, -1] - truth[:, -1]).max() < 0.1
+    edge, _ = speed_sweep(reg, np.array([X[:, -1].max()]))
+    past = speeds > X[:, -1].max()
+    np.testing.assert_allclose(means[:, past], edge + info["speed_slope_per_mps"] * (speeds[past] - X[:, -1].max()),
+                               rtol=1e-9)
 
 
 def test_states_keep_speed_input(exact_fits):

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_start, _sq_dist, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
 from tcp.gp.linalg import (
     _cholesky_in_place,
     _cholesky_solve_vector,
@@ -46,13 +46,14 @@ from tcp.plugins import resolve_class
 
 
 class _GPModel(gpytorch.models.ExactGP):
-    """Zero-mean exact GP: the targets are standardised on the training set, so their mean is 0 by
-    construction (and the thesis's eq. 3.26 is the zero-mean posterior); a ConstantMean would add a
-    hyperparameter that the standardisation has already fixed."""
+    """Exact GP, zero-mean unless ``mean_module`` is given: the targets are standardised on the training
+    set, so their mean is 0 by construction (and the thesis's eq. 3.26 is the zero-mean posterior); a
+    ConstantMean would add a hyperparameter that the standardisation has already fixed. A speed-aware GP's
+    mean is :class:`~tcp.gp.kernels.SpeedTrendMean` (a slope in the standardised speed)."""
 
-    def __init__(self, train_x, train_y, likelihood, covar_module):
+    def __init__(self, train_x, train_y, likelihood, covar_module, mean_module=None):
         super().__init__(train_x, train_y, likelihood)
-        self.mean_module = gpytorch.means.ZeroMean()
+        self.mean_module = gpytorch.means.ZeroMean() if mean_module is None else mean_module
         self.covar_module = covar_module
 
     def forward(self, x):
@@ -61,8 +62,9 @@ class _GPModel(gpytorch.models.ExactGP):
 
 class _GaussianLML(torch.autograd.Function):
     """Exact log marginal likelihood ``log N(y | 0, K + s I)`` by Cholesky, with the analytic gradient
-    ``dL/dK = (alpha alpha^T - (K + s I)^{-1}) / 2`` (Rasmussen & Williams eq. 5.9) and
-    ``dL/ds = tr(dL/dK)``.
+    ``dL/dK = (alpha alpha^T - (K + s I)^{-1}) / 2`` (Rasmussen & Williams eq. 5.9),
+    ``dL/ds = tr(dL/dK)`` and ``dL/dy = -alpha`` (``y`` is the targets less a fitted prior mean, where
+    there is one).
 
     Autograd through ``torch.linalg.cholesky`` costs about ten Cholesky factorisations; this costs the
     factorisation and one inverse from the factor (LAPACK potri, :func:`~tcp.gp.linalg._inverse_from_cholesky`;
@@ -95,7 +97,8 @@ class _GaussianLML(torch.autograd.Function):
         G.neg_()
         G.addr_(alpha, alpha)
         G.mul_(0.5 * grad)
-        return G, G.diagonal().sum(), None
+        dy = alpha.mul(-grad) if ctx.needs_input_grad[2] else None
+        return G, G.diagonal().sum(), dy
 
 
 def _buffer(distances: dict, name: str) -> torch.Tensor:
@@ -398,8 +401,9 @@ class ExactGPRegressor(FittedGP):
     speed_input : bool
         ``X``'s last column is the window speed in m/s (raw, > 0): the kernel is then
         :class:`~tcp.gp.kernels.SpeedProductKernel` over the configured kernel on the other columns, with
-        its own speed length scale and a trend in the standardised speed (``info()``:
-        ``speed_lengthscale``, ``speed_trend``). Fitted through GPyTorch's kernel matrix and autograd
+        its own speed length scale, flat in speed past the training speeds, and the prior mean is a
+        slope in speed, at least :data:`~tcp.gp.kernels.SLOPE_FLOOR` (``info()``: ``speed_lengthscale``,
+        ``speed_slope``). Fitted through GPyTorch's kernel matrix and autograd
         (:class:`_GaussianLML`), not the isotropic fast path; predictions through GPyTorch too.
 
     Notes
@@ -485,7 +489,8 @@ class ExactGPRegressor(FittedGP):
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)
         ).to(_DTYPE)
-        model = _GPModel(Xs, ys, likelihood, _built_kernel(self.kernel, Xs.shape[1], self.speed_input)).to(_DTYPE)
+        covar = _built_kernel(self.kernel, Xs.shape[1], self.speed_input, Xs[:, -1])
+        model = _GPModel(Xs, ys, likelihood, covar, _speed_mean(self.speed_input)).to(_DTYPE)
         return model, likelihood
 
     # -- fitting ------------------------------------------------------------------------------------
@@ -568,9 +573,9 @@ class ExactGPRegressor(FittedGP):
         local optimum 33 nats below the best.
 
         With :attr:`speed_input` the length scale is sqrt(d - 1) (the texture columns) and the speed
-        hyperparameters start from :func:`~tcp.gp.kernels._speed_start` (the standardised speed range; the
-        trend from the share of the targets' variance that is linear in speed); random
-        restarts keep these speed starts."""
+        hyperparameters start from :func:`~tcp.gp.kernels._speed_start` (the length scale from the
+        standardised speed range, the mean's slope from a straight line in speed); random restarts keep
+        these speed starts."""
         start = self._default_start(Xs.shape[1] - self.speed_input)
         if self.speed_input:
             start.update(_speed_start(Xs, ys))
@@ -591,8 +596,9 @@ class ExactGPRegressor(FittedGP):
                 "noise": 10 ** (-3 * u[2])}
 
     def _set_hypers(self, model, likelihood, start):
-        _start_hypers(model.covar_module, start["outputscale"], start["lengthscale"],
-                      start.get("speed_lengthscale"), start.get("trend"))
+        _start_hypers(model.covar_module, start["outputscale"], start["lengthscale"], start.get("speed_lengthscale"))
+        if "slope" in start:
+            model.mean_module.slope = start["slope"]
         likelihood.noise = max(start["noise"], 10 * self.min_noise)
 
     def _lml(self, model, likelihood, Xs, ys, distances=None):
@@ -608,6 +614,8 @@ class ExactGPRegressor(FittedGP):
                                        ck.base_kernel.lengthscale.reshape(()), noise, *shape.values())
         with self._settings():
             K = model.covar_module(Xs).to_dense()
+        if self.speed_input:  # the prior mean a u (tcp.gp.kernels.SpeedTrendMean): the LML of the residual
+            ys = ys - model.mean_module(Xs)
         return _GaussianLML.apply(K, noise, ys)
 
     def _optimise(self, model, likelihood, Xs, ys, trace=None):
@@ -684,7 +692,9 @@ class ExactGPRegressor(FittedGP):
         K.diagonal().add_(self._noise())
         L, jitter, escalations = cholesky_with_jitter(K)
         del K
-        self._alpha = torch.cholesky_solve(ys.unsqueeze(-1), L).squeeze(-1).numpy()
+        self._slope = float(self._model.mean_module.slope.detach().reshape(())) if self.speed_input else 0.0
+        resid = ys - self._slope * Xs[:, -1] if self.speed_input else ys
+        self._alpha = torch.cholesky_solve(resid.unsqueeze(-1), L).squeeze(-1).numpy()
         # L^{-1} once (LAPACK trtri, in place on the Fortran-ordered factor; the upper triangle is never
         # read): a prediction is then a triangular *product*, which a threaded BLAS splits across cores,
         # where the triangular solve it replaces is sequential
@@ -716,8 +726,8 @@ class ExactGPRegressor(FittedGP):
         """Posterior mean and variance of the latent ``f`` from the cached posterior, in *standardised*
         units of the fitted target (``(z - y_mean) / y_std``, ``z = y`` or ``log y``).
 
-        ``mean = k_*^T alpha``, ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` with ``L^{-1}`` computed once
-        at fit time. The product ``L^{-1} k_*`` reads the whole triangle, so its cost is memory traffic
+        ``mean = m(x_*) + k_*^T alpha``, ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` with ``L^{-1}`` computed
+        once at fit time (``m = 0``, or ``a u`` with :attr:`speed_input`). The product ``L^{-1} k_*`` reads the whole triangle, so its cost is memory traffic
         (21 MB at n = 2300): a few test points go through BLAS ``trmv`` one at a time, which a threaded
         BLAS runs on every core (a triangular solve, ``trsv``, cannot be split that way); more go
         through ``trmm`` in chunks of ``_PREDICT_CHUNK``. Kernels with a numpy ``profile`` build
@@ -736,6 +746,8 @@ class ExactGPRegressor(FittedGP):
             xc = Xs[i:i + _PREDICT_CHUNK]
             Ks, prior = self._cross(xc)  # (mc, n), (mc,)
             mean[i:i + xc.shape[0]] = Ks @ self._alpha
+            if self.speed_input:
+                mean[i:i + xc.shape[0]] += self._slope * xc[:, -1]
             V = _lower_times(self._Linv, Ks)  # (n, mc)
             var_f[i:i + xc.shape[0]] = prior - np.einsum("ij,ij->j", V, V)
         return mean, var_f
@@ -794,8 +806,9 @@ class ExactGPRegressor(FittedGP):
         were recorded has none of them.
 
         With :attr:`speed_input`: lengthscale (and rq_alpha) are the texture kernel's; speed_lengthscale
-        (``l_v``) and speed_trend (``c^2``) are in standardised speed units (the m/s column standardised on
-        the training set), speed_lengthscale_mps is ``l_v`` in m/s (see
+        (``l_v``) and speed_slope (the prior mean's ``a``) are in standardised units (the m/s column and the
+        target standardised on the training set); speed_lengthscale_mps is ``l_v`` in m/s and
+        speed_slope_per_mps ``a`` in fitted-target units per m/s (see
         :meth:`~tcp.gp.fitted.FittedGP._hyper_info`)."""
         self._require_fitted()
         return dict(self._info)

@@ -16,10 +16,16 @@ class FittedGP:
 
     def _hyper_info(self) -> dict:
         """The kernel's hyperparameters (:func:`~tcp.gp.kernels._kernel_info`) and the noise; a speed-aware GP's
-        speed length scale also in m/s, ``speed_lengthscale_mps = l_v * sd(v)`` (the training speeds' sd)."""
+        speed length scale also in m/s, ``speed_lengthscale_mps = l_v * sd(v)`` (the training speeds' sd), and
+        its prior mean's slope (:class:`~tcp.gp.kernels.SpeedTrendMean`): ``speed_slope`` (standardised
+        units) and ``speed_slope_per_mps = a sd(z) / sd(v)``, in fitted-target units (g, or log g) per m/s."""
         out = {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
         if "speed_lengthscale" in out:
             out["speed_lengthscale_mps"] = out["speed_lengthscale"] * float(self._x_std[-1])
+        slope = getattr(self._model.mean_module, "slope", None)
+        if slope is not None:
+            out["speed_slope"] = float(slope.detach().reshape(()))
+            out["speed_slope_per_mps"] = out["speed_slope"] * self._y_std / float(self._x_std[-1])
         return out
 
     def _require_fitted(self) -> None:

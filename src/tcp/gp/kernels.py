@@ -5,7 +5,8 @@ same function in numpy/torch (:meth:`ScaledKernel.formula`, :meth:`ScaledKernel.
 fit's analytic gradient and the numpy prediction path. The config dataclasses (``RbfKernelConfig``, ...)
 live beside the classes they build; :func:`tcp.stages.regressor.stage_specs` registers them. A regressor with
 ``speed_input=True`` wraps the configured kernel's base kernel in :class:`SpeedProductKernel` (texture times
-speed, with a trend in speed; :func:`_built_kernel`). Also here:
+speed, flat in speed past the training speeds; :func:`_built_kernel`), and its prior mean is
+:class:`SpeedTrendMean` (a slope in speed, :func:`_speed_mean`). Also here:
 the helpers every GP regressor uses on a built ``ScaleKernel`` (:func:`_built_kernel`,
 :func:`_start_hypers`, :func:`_kernel_info`) and the float64 dtype of every GP tensor (``_DTYPE``).
 """
@@ -271,33 +272,79 @@ def _dense(k):
     return k.to_dense() if hasattr(k, "to_dense") else k
 
 
-TREND_FLOOR = 0.1
-"""The least trend ``c^2`` (standardised speed units) a speed-aware GP may fit. Unbounded, the fit could
-let the RBF in speed carry the whole speed effect and drive ``c^2`` to ~0 (it did on ``data=sim_speed``:
-the uniform class's ``c^2`` fell to 3e-7, at an LML 0.8 nats above the floor's), and past the fastest
-training speed half of that class's predictions then turned down. At 0.1 the linear term's prior
-variance is a tenth of the texture kernel's per unit of ``u^2``; there all 200 rows sampled rose up to
-1.25 times the training maximum (README, "The cost at a planned speed")."""
+SLOPE_FLOOR = 0.01
+"""The least speed slope ``a`` (:class:`SpeedTrendMean`; target standard deviations per standard deviation of
+the training speeds) a speed-aware GP may fit. A floor above zero makes "the cost rises with speed past the
+fastest training window" hold by construction (the kernel is flat in speed there, see
+:class:`SpeedProductKernel`); it is the prior that vibration grows with speed (the issue's premise, and
+what BorealTC's wheel speeds show, README "On real IMU data"). At 0.01 it binds only where the data show
+almost no speed effect: 1.25 times the fastest speed then adds about a hundredth of a target sd."""
+
+
+class SpeedTrendMean(gpytorch.means.Mean):
+    """The prior mean of a speed-aware GP: ``m(x) = a u``, ``u`` the last input column (the standardised
+    window speed) and ``a >= SLOPE_FLOOR`` the *speed slope*, a hyperparameter fitted with the kernel's.
+
+    With the targets standardised, ``u = 0`` at the mean training speed is where ``m`` is 0; past the
+    training speeds :class:`SpeedProductKernel` no longer varies in speed, so the predicted mean there is
+    the prediction at the fastest (slowest) training speed plus ``a`` times the extra standardised speed:
+    it rises with speed by construction."""
+
+    def __init__(self):
+        super().__init__()
+        self.register_parameter("raw_slope", torch.nn.Parameter(torch.zeros(1, dtype=_DTYPE)))
+        self.register_constraint("raw_slope", gpytorch.constraints.GreaterThan(SLOPE_FLOOR))
+
+    @property
+    def slope(self) -> torch.Tensor:
+        return self.raw_slope_constraint.transform(self.raw_slope)
+
+    @slope.setter
+    def slope(self, value) -> None:
+        # at least a hair above the floor: the constraint's inverse is -inf at the floor itself
+        value = torch.as_tensor(value, dtype=self.raw_slope.dtype).reshape(self.raw_slope.shape)
+        value = torch.clamp(value, min=SLOPE_FLOOR * (1.0 + 1e-6))
+        self.initialize(raw_slope=self.raw_slope_constraint.inverse_transform(value))
+
+    def forward(self, x):
+        return self.slope.reshape(()) * x[..., -1]
+
+
+def _speed_mean(speed_input: bool):
+    """The prior mean module of a GP: :class:`SpeedTrendMean` with ``speed_input``, else zero (the targets
+    are standardised, so their mean is 0 by construction)."""
+    return (SpeedTrendMean() if speed_input else gpytorch.means.ZeroMean()).to(_DTYPE)
 
 
 class SpeedProductKernel(gpytorch.kernels.Kernel):
-    """The base kernel of a speed-aware GP (``speed_input=True``): texture times speed, with a trend in speed.
+    """The base kernel of a speed-aware GP (``speed_input=True``): texture times speed, flat in speed past
+    the training speeds.
 
-    ``k(x, x') = k_tex(t, t') * (exp(-(u - u')^2 / (2 l_v^2)) + c^2 u u')``, wrapped in the regressor's
-    ``ScaleKernel`` (``sigma^2``), where ``t`` is every input column but the last (the texture features, in
-    the configured kernel's own isotropic or ARD form) and ``u`` the last: the window speed (m/s),
-    standardised on the training set like every column (``u = 0`` at the mean training speed).
+    ``k(x, x') = k_tex(t, t') k_v(u, u')``, wrapped in the regressor's ``ScaleKernel`` (``sigma^2``), where
+    ``t`` is every input column but the last (the texture features, in the configured kernel's own isotropic
+    or ARD form) and ``u`` the last: the window speed (m/s), standardised on the training set like every
+    column. The prior mean is :class:`SpeedTrendMean`'s ``a u``.
 
-    Why this form: a sum ``k_tex + k_speed`` would add the same speed effect to every texture; the product
-    lets the roughness scale with speed (the latent function is ``g(t) + u h(t) + ...`` with a
-    texture-dependent level ``g`` and slope ``h``, both drawn from ``k_tex``). The RBF in ``u`` (length scale
-    ``l_v``, the *speed length scale*) carries the smooth non-linear part of the speed dependence; alone it
-    is stationary, so past the training speeds it falls back to the mean. The linear term ``c^2 u u'``
-    (``c^2``, the *trend*) keeps a texture's prediction moving along its fitted slope there: at 1.25 times
-    the fastest training speed it keeps rising where the training data rose. ``c^2`` is kept at least
-    :data:`TREND_FLOOR`, so the fit cannot hand the whole effect to the stationary part. ``l_v -> infinity`` reduces the
-    kernel to ``k_tex (1 + c^2 u u')``, a speed effect exactly linear in speed (the fit then drives ``l_v``
-    up and the trend carries the effect); a finite ``l_v`` says the data show curvature in speed.
+    ``k_v(u, u') = rho(c(u) - c(u')) + [rho(h - h') - rho(h) rho(h')] + [rho(l - l') - rho(l) rho(l')]``
+    with ``rho(r) = exp(-r^2 / (2 l_v^2))`` (``l_v``, the *speed length scale*), ``c(u)`` the speed clamped
+    to the training range ``[u_lo, u_hi]`` (:attr:`speed_range`), ``h = max(u - u_hi, 0)`` and
+    ``l = max(u_lo - u, 0)`` the distances past it. Inside the training range ``k_v`` is the RBF in speed
+    (the texture's cost may bend with speed there, as the data say). Past it, the first term is the value at
+    the edge; each bracket is the covariance a stationary RBF process has left once its value at the edge is
+    known (zero at the edge and on every training window, up to twice the prior variance far away). So:
+
+    - the predicted mean past the fastest training speed is the edge's prediction plus the mean's ``a``
+      times the extra speed, and rises by construction (``a >= SLOPE_FLOOR``). A stationary kernel alone
+      would fall back to the mean there, and with few fast windows it did: on ``data=sim_speed`` three
+      quarters of the uniform class's rows turned down past the training maximum (README, "The cost at a
+      planned speed");
+    - the predictive variance grows past the edge as the stationary kernel says it should;
+    - the fit and every prediction inside the training range are those of ``k_tex * RBF(u)`` with mean
+      ``a u``: the brackets vanish on the training windows.
+
+    The product lets the roughness scale with speed inside the training range (a sum ``k_tex + k_v`` would
+    add the same speed effect to every texture). Past it, the rise ``a`` is the same for every texture, in
+    the units of the fitted target: with ``target_transform="log"`` that is a rise in proportion to the cost.
 
     Speed, not log speed: tried on ``y = r(x) (0.5 + v)`` with ``v`` in 0.1-0.4 m/s, log speed made the
     effect flat in ``u`` at the slow end (``dy / d log v = v r``), where small fit errors turned the
@@ -314,36 +361,48 @@ class SpeedProductKernel(gpytorch.kernels.Kernel):
         super().__init__()
         self.texture = texture
         self.speed = gpytorch.kernels.RBFKernel()
-        self.register_parameter("raw_trend", torch.nn.Parameter(torch.zeros(1, dtype=_DTYPE)))
-        self.register_constraint("raw_trend", gpytorch.constraints.GreaterThan(TREND_FLOOR))
+        # [u_lo, u_hi], the standardised training speeds' range (set_training_speeds); saved with the state
+        self.register_buffer("speed_range", torch.tensor([-math.inf, math.inf], dtype=_DTYPE))
 
-    @property
-    def trend(self) -> torch.Tensor:
-        """``c^2``, the variance of the texture-modulated linear trend per squared standardised speed."""
-        return self.raw_trend_constraint.transform(self.raw_trend)
+    def set_training_speeds(self, u: torch.Tensor) -> None:
+        """Take the training range ``[min u, max u]`` from the standardised training speeds ``u``."""
+        u = torch.as_tensor(u, dtype=_DTYPE).reshape(-1)
+        if u.numel() == 0:
+            raise ValueError("a speed-aware kernel needs at least one training speed")
+        self.speed_range = torch.stack([u.min(), u.max()]).to(self.speed_range)
 
-    @trend.setter
-    def trend(self, value) -> None:
-        # at least a hair above the floor: the constraint's inverse is -inf at the floor itself
-        value = torch.as_tensor(value, dtype=self.raw_trend.dtype).reshape(self.raw_trend.shape)
-        value = torch.clamp(value, min=TREND_FLOOR * (1.0 + 1e-6))
-        self.initialize(raw_trend=self.raw_trend_constraint.inverse_transform(value))
+    def _rho(self, r: torch.Tensor) -> torch.Tensor:
+        return torch.exp(-0.5 * (r / self.speed.lengthscale.reshape(())) ** 2)
+
+    def _past(self, r1, r2, diag):
+        """``rho(r - r') - rho(r) rho(r')`` for distances past one edge (zero where either is 0), or None where
+        no row of ``r1`` or no row of ``r2`` is past it (every training block)."""
+        if not (bool((r1 > 0).any()) and bool((r2 > 0).any())):
+            return None
+        ks = _dense(self.speed.forward(r1, r2, diag=diag))
+        p1, p2 = self._rho(r1), self._rho(r2)
+        return ks - ((p1 * p2).squeeze(-1) if diag else p1 @ p2.transpose(-1, -2))
 
     def forward(self, x1, x2, diag=False, last_dim_is_batch=False, **params):
         if last_dim_is_batch:
             raise NotImplementedError("SpeedProductKernel does not support last_dim_is_batch")
+        lo, hi = self.speed_range[0], self.speed_range[1]
         u1, u2 = x1[..., -1:], x2[..., -1:]
         kt = _dense(self.texture.forward(x1[..., :-1], x2[..., :-1], diag=diag))
-        ks = _dense(self.speed.forward(u1, u2, diag=diag))
-        lin = (u1 * u2).squeeze(-1) if diag else u1 @ u2.transpose(-1, -2)
-        return kt * (ks + self.trend.reshape(()) * lin)
+        ks = _dense(self.speed.forward(torch.clamp(u1, lo, hi), torch.clamp(u2, lo, hi), diag=diag))
+        for r1, r2 in (((u1 - hi).clamp_min(0), (u2 - hi).clamp_min(0)), ((lo - u1).clamp_min(0), (lo - u2).clamp_min(0))):
+            past = self._past(r1, r2, diag)
+            if past is not None:
+                ks = ks + past
+        return kt * ks
 
 
-def _built_kernel(kernel, d: int, speed_input: bool = False):
+def _built_kernel(kernel, d: int, speed_input: bool = False, speeds: torch.Tensor | None = None):
     """``kernel.build(d)``, checked: a GPyTorch ``ScaleKernel`` (the output scale is a hyperparameter
     every tcp GP fits and logs), with a clear error naming the kernel otherwise. With ``speed_input`` the
     last of the ``d`` columns is the (standardised) speed: ``ScaleKernel(SpeedProductKernel(base))``
-    with ``base`` the kernel's base kernel built for the ``d - 1`` texture columns."""
+    with ``base`` the kernel's base kernel built for the ``d - 1`` texture columns, and ``speeds`` (the
+    standardised training speeds, where given) its training range."""
     if speed_input and int(d) < 2:
         raise ValueError(f"speed_input=True needs at least one texture feature before the speed column, got d={d}")
     ck = kernel.build(d - 1 if speed_input else d)
@@ -352,6 +411,8 @@ def _built_kernel(kernel, d: int, speed_input: bool = False):
                          f"in one), got {type(ck).__name__}")
     if speed_input:
         ck = gpytorch.kernels.ScaleKernel(SpeedProductKernel(ck.base_kernel)).to(_DTYPE)
+        if speeds is not None:
+            ck.base_kernel.set_training_speeds(speeds)
     return ck
 
 
@@ -361,39 +422,34 @@ def _speed_start(Xs: torch.Tensor, ys: torch.Tensor) -> dict:
 
     ``speed_lengthscale``: the training range of ``u`` (at least 1): the RBF in speed then correlates the
     slowest and the fastest window at ``exp(-1/2)``: a start smooth in speed, which the fit shortens where
-    the data curve (the SVGP's few Adam steps move it little, so a local start would stay local). ``trend`` (``c^2``): with the
-    prior variance ``sigma^2 (1 + c^2 u^2)`` (``u`` has variance 1) the trend's share of it is
-    ``c^2 / (1 + c^2)``; it starts at the share of the targets' variance that a straight line in ``u``
-    explains, ``R^2``, i.e. ``c^2 = R^2 / (1 - R^2)``, clipped to [0.1, 10] (0.1: :data:`TREND_FLOOR`, the
-    least the fit may reach; a texture-modulated slope
-    averages out of a global line, so a small ``R^2`` is no evidence against a trend).
+    the data curve (the SVGP's few Adam steps move it little, so a local start would stay local).
+    ``slope`` (:class:`SpeedTrendMean`'s ``a``): the least-squares slope of the targets on ``u``, at least
+    :data:`SLOPE_FLOOR` (both standardised, so it is their correlation).
 
     Returns
     -------
     dict
-        ``speed_lengthscale`` and ``trend`` (floats, standardised units).
+        ``speed_lengthscale`` and ``slope`` (floats, standardised units).
     """
     u = Xs[:, -1]
     span = float(u.max() - u.min()) if u.numel() else 0.0
-    r2 = 0.0
-    if u.numel() >= 2 and float(u.var()) > 0 and float(ys.var()) > 0:
-        r2 = float(torch.corrcoef(torch.stack([u, ys]))[0, 1]) ** 2
-    r2 = min(max(r2, 0.0), 0.99)
-    return {"speed_lengthscale": max(span, 1.0), "trend": min(max(r2 / (1.0 - r2), 0.1), 10.0)}
+    slope = 0.0
+    if u.numel() >= 2 and float(u.var()) > 0:
+        uc = u - u.mean()
+        slope = float((uc * (ys - ys.mean())).sum() / (uc * uc).sum())
+    return {"speed_lengthscale": max(span, 1.0), "slope": max(slope, SLOPE_FLOOR)}
 
 
-def _start_hypers(covar_module, outputscale: float, lengthscale: float, speed_lengthscale: float | None = None,
-                  trend: float | None = None) -> None:
+def _start_hypers(covar_module, outputscale: float, lengthscale: float,
+                  speed_lengthscale: float | None = None) -> None:
     """Set the output scale, and the length scale(s) where the base kernel has one (a plugin's base
     kernel may not: e.g. a linear kernel); on a :class:`SpeedProductKernel` the texture kernel's length
-    scale(s), and ``speed_lengthscale`` and ``trend`` where given."""
+    scale(s), and ``speed_lengthscale`` where given."""
     covar_module.outputscale = outputscale
     base = covar_module.base_kernel
     if isinstance(base, SpeedProductKernel):
         if speed_lengthscale is not None:
             base.speed.lengthscale = torch.full_like(base.speed.lengthscale, speed_lengthscale)
-        if trend is not None:
-            base.trend = trend
         base = base.texture
     if getattr(base, "has_lengthscale", False):
         base.lengthscale = torch.full_like(base.lengthscale, lengthscale)
@@ -403,12 +459,11 @@ def _start_hypers(covar_module, outputscale: float, lengthscale: float, speed_le
 def _kernel_info(kernel, covar_module) -> dict:
     """kernel (name), outputscale, lengthscale (mean over dimensions; where the base kernel has one) and
     rq_alpha (rational quadratic) of a fitted ``ScaleKernel``; on a :class:`SpeedProductKernel` the texture
-    kernel's, and speed_lengthscale (``l_v``) and speed_trend (``c^2``), both in standardised speed units."""
+    kernel's, and speed_lengthscale (``l_v``, standardised speed units)."""
     base = covar_module.base_kernel
     out = {"kernel": getattr(kernel, "name", type(kernel).__name__), "outputscale": float(covar_module.outputscale)}
     if isinstance(base, SpeedProductKernel):
         out["speed_lengthscale"] = float(base.speed.lengthscale.reshape(()))
-        out["speed_trend"] = float(base.trend.reshape(()))
         base = base.texture
     if getattr(base, "has_lengthscale", False):
         out["lengthscale"] = float(base.lengthscale.mean())

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_start, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_mean, _speed_start, _start_hypers
 from tcp.gp.predictive import (
     _PREDICT_CHUNK,
     TARGET_TRANSFORMS,
@@ -34,18 +34,30 @@ from tcp.plugins import resolve_class
 
 
 class _SvgpModel(gpytorch.models.ApproximateGP):
-    """Zero-mean SVGP (Hensman et al. 2013): ``M`` learned inducing points, a full-covariance
+    """SVGP (Hensman et al. 2013), zero-mean unless ``mean_module`` is given (a speed-aware GP's slope in
+    speed, :class:`~tcp.gp.kernels.SpeedTrendMean`): ``M`` learned inducing points, a full-covariance
     natural-parameter variational distribution (for natural-gradient steps), whitened strategy."""
 
-    def __init__(self, inducing_points, covar_module):
+    def __init__(self, inducing_points, covar_module, mean_module=None):
         q = gpytorch.variational.NaturalVariationalDistribution(inducing_points.shape[0]).to(_DTYPE)
         strategy = gpytorch.variational.VariationalStrategy(self, inducing_points, q, learn_inducing_locations=True)
         super().__init__(strategy)
-        self.mean_module = gpytorch.means.ZeroMean()
+        self.mean_module = gpytorch.means.ZeroMean() if mean_module is None else mean_module
         self.covar_module = covar_module
 
     def forward(self, x):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+@torch.no_grad()
+def _keep_inducing_speeds_inside(model) -> None:
+    """Project a speed-aware SVGP's inducing inputs back into the training speeds after an Adam step. Past
+    them :class:`~tcp.gp.kernels.SpeedProductKernel` is flat in speed for every training window; an inducing
+    input out there would carry speed variation past the edge, and the prediction there would no longer be
+    the edge's plus the mean's slope."""
+    z = model.variational_strategy.inducing_points
+    lo, hi = model.covar_module.base_kernel.speed_range
+    z[:, -1].clamp_(lo, hi)
 
 
 class SvgpRegressor(FittedGP):
@@ -109,10 +121,13 @@ class SvgpRegressor(FittedGP):
                 "min_samples": self.min_samples, "target_transform": self.target_transform,
                 "speed_input": self.speed_input}
 
-    def _build(self, inducing):
+    def _build(self, inducing, speeds=None):
+        """The model and likelihood; ``speeds``, the standardised training speeds, set a speed-aware kernel's
+        training range (a saved state carries it instead)."""
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)).to(_DTYPE)
-        model = _SvgpModel(inducing, _built_kernel(self.kernel, inducing.shape[1], self.speed_input)).to(_DTYPE)
+        covar = _built_kernel(self.kernel, inducing.shape[1], self.speed_input, speeds)
+        model = _SvgpModel(inducing, covar, _speed_mean(self.speed_input)).to(_DTYPE)
         return model, likelihood
 
     @staticmethod
@@ -143,10 +158,11 @@ class SvgpRegressor(FittedGP):
         gen = torch.Generator().manual_seed(self.seed)
         m = min(self.num_inducing, n)
         inducing = Xs[torch.randperm(n, generator=gen)[:m]].clone()
-        model, likelihood = self._build(inducing)
+        model, likelihood = self._build(inducing, Xs[:, -1] if self.speed_input else None)
         speed = _speed_start(Xs, ys) if self.speed_input else {}
-        _start_hypers(model.covar_module, 1.0, math.sqrt(d - self.speed_input), speed.get("speed_lengthscale"),
-                      speed.get("trend"))
+        _start_hypers(model.covar_module, 1.0, math.sqrt(d - self.speed_input), speed.get("speed_lengthscale"))
+        if self.speed_input:
+            model.mean_module.slope = speed["slope"]
         likelihood.noise = max(0.1, 10 * self.min_noise)
         model.train()
         likelihood.train()
@@ -175,6 +191,8 @@ class SvgpRegressor(FittedGP):
                     loss.backward()
                     ngd.step()
                     adam.step()
+                    if self.speed_input:
+                        _keep_inducing_speeds_inside(model)
                     total += float(loss.detach()) * idx.shape[0]
                     steps += 1
                 previous_elbo, epoch_elbo = epoch_elbo, -total / n
@@ -216,7 +234,7 @@ class SvgpRegressor(FittedGP):
         """Scalars to log: kernel, outputscale, lengthscale, noise (standardised units), elbo_per_sample
         (last epoch's mean minibatch ELBO), elbo_last_change (its change over the last epoch; NaN after
         one epoch), n_train, n_features, num_inducing, steps, fit_seconds; with :attr:`speed_input` also
-        speed_lengthscale, speed_trend (standardised speed units) and speed_lengthscale_mps (m/s), as
+        speed_lengthscale, speed_slope (standardised units), speed_lengthscale_mps and speed_slope_per_mps, as
         :meth:`tcp.gp.exact.ExactGPRegressor.info`.
 
         The SVGP runs a fixed budget of ``epochs`` with no stopping test, so it reports no ``converged``

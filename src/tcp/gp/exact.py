@@ -520,7 +520,7 @@ class ExactGPRegressor(FittedGP):
         if not z_std > 1e-12 * max(1.0, abs(float(z.mean()))):
             raise ValueError(f"y is constant (all {n} values = {y[0]!r}); a GP cannot be fitted to a constant target")
         _check_speed(X, self.speed_input)
-        self._x_mean, self._x_std = _feature_scale(X)
+        self._x_mean, self._x_std = _feature_scale(X, self.speed_input)
         self._y_mean, self._y_std = float(z.mean()), z_std
         self._X, self._y = X.copy(), y.copy()
         Xs, ys = self._standardised()

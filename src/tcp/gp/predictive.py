@@ -167,14 +167,25 @@ def _check_speed(X: np.ndarray, speed_input: bool) -> np.ndarray:
     return X
 
 
-def _feature_scale(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+SPEED_SCALE_MIN = 0.05
+"""The least scale (m/s) by which a speed-aware GP standardises its speed column: ``max(sd(v), 0.05)``.
+Window speeds that differ by less than a few cm/s are one commanded speed seen through odometry noise (on
+the default data, driven at 0.2 m/s, they spread 0.1993-0.2001 m/s, sd 0.0003): standardised by their own sd,
+that noise would become a full-scale feature, and the speed slope's floor (:data:`tcp.gp.kernels.SLOPE_FLOOR`,
+per standardised unit) some 20 g per m/s."""
+
+
+def _feature_scale(X: np.ndarray, speed_input: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Per-column mean and standard deviation of training inputs ``X`` (n, d) for standardising them, with
     the standard deviation of a constant column taken as 1 (it then standardises to 0 and has no effect).
 
     Constant up to rounding counts: a column whose values are all one number can have a std of about
     1e-16 times its mean (summation rounding), and dividing by that would turn the rounding into a
-    full-scale feature; a std below ``1e-12 * max(1, |mean|)`` is taken as 1. (A speed-aware GP trained at
-    one speed would otherwise put every other speed some 1e15 standard deviations away.)"""
+    full-scale feature; a std below ``1e-12 * max(1, |mean|)`` is taken as 1. With ``speed_input`` the last
+    column (the window speed, m/s) is scaled by at least :data:`SPEED_SCALE_MIN` instead."""
     mean = X.mean(axis=0)
     std = X.std(axis=0)
-    return mean, np.where(std > 1e-12 * np.maximum(1.0, np.abs(mean)), std, 1.0)
+    scale = np.where(std > 1e-12 * np.maximum(1.0, np.abs(mean)), std, 1.0)
+    if speed_input:
+        scale[-1] = max(float(std[-1]), SPEED_SCALE_MIN)
+    return mean, scale

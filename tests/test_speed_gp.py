@@ -18,7 +18,7 @@ import torch
 
 from tcp.gp.exact import ExactGPConfig, ExactGPRegressor
 from tcp.gp.kernels import SLOPE_FLOOR, RbfKernel, SpeedProductKernel, _built_kernel, _speed_start, _start_hypers
-from tcp.gp.predictive import SPEED_SCALE_MIN
+from tcp.gp.predictive import SPEED_SD_MIN
 from tcp.gp.svgp import SvgpConfig, SvgpRegressor
 
 V_LO, V_HI = 0.1, 0.4  # training speeds, m/s
@@ -240,20 +240,31 @@ def test_at_one_training_speed_the_speed_kernel_is_the_texture_kernel():
     blind = ExactGPRegressor().fit(X[:, :-1], y)
     assert aware.info()["lml"] == pytest.approx(blind.info()["lml"], abs=1e-6)
     np.testing.assert_allclose(aware.predict(X).mean, blind.predict(X[:, :-1]).mean, rtol=1e-4, atol=1e-6)
-    assert aware._x_std[-1] == SPEED_SCALE_MIN  # 150 copies of 0.2 have a std of ~5e-16: the least speed scale
-    # asked at 0.4 m/s the model knows nothing of speed: u = 4 (0.05 m/s units), a prediction near 0.2 m/s's
-    # plus the floor slope's 0.04 target sd, not one 4e14 standard deviations away
+    assert aware._x_std[-1] == SPEED_SD_MIN  # 150 copies of 0.2 have a std of ~5e-16: one speed
+    assert aware.info()["speed_one_speed"]
+    # asked at 0.4 m/s the model knows nothing of speed: the prediction at 0.2 m/s plus the floor slope's rise
+    # (u = 20, in units of 0.01 m/s), the same for every row, not one 4e14 standard deviations away
     at_04 = aware.predict(np.column_stack([X[:, :-1], np.full(len(X), 0.4)])).mean
-    assert np.abs(at_04 - aware.predict(X).mean).max() < 0.05 * np.ptp(y)
+    slope = aware.info()["speed_slope"]
+    assert slope == pytest.approx(SLOPE_FLOOR)  # the gradient in it is 0 at u = 0: it stays at its start
+    np.testing.assert_allclose(at_04 - aware.predict(X).mean, slope * aware._y_std * 0.2 / SPEED_SD_MIN, rtol=1e-9)
 
 
-def test_odometry_noise_in_the_speed_is_not_a_full_scale_feature():
-    # one commanded speed seen through odometry noise (sd 0.0003 m/s, as on the default data): the speed is
-    # standardised by SPEED_SCALE_MIN, so the floor slope is SLOPE_FLOOR sd(y) / 0.05 per m/s, not / 0.0003
+def test_odometry_noise_about_one_speed_is_one_speed():
+    # one commanded speed seen through odometry noise (sd 0.0003 m/s, as on the default data): every training
+    # row's standardised speed is 0, so the fit cannot use the noise (unlike y, which depends on it here)
     X, y = speed_data(150, seed=10)
     X[:, -1] = 0.2 + 0.0003 * np.random.default_rng(10).standard_normal(150)
+    y = y + 300 * (X[:, -1] - 0.2)  # +-0.1: a spurious in-sample speed effect of 300 per m/s
     reg = ExactGPRegressor(speed_input=True).fit(X, y)
-    assert reg._x_std[-1] == SPEED_SCALE_MIN
-    assert reg.info()["speed_slope_per_mps"] == pytest.approx(reg.info()["speed_slope"] * reg._y_std / SPEED_SCALE_MIN)
+    info = reg.info()
+    assert reg._x_std[-1] == SPEED_SD_MIN and info["speed_one_speed"] and info["speed_slope"] == pytest.approx(SLOPE_FLOOR)
     at_04 = reg.predict(np.column_stack([X[:, :-1], np.full(len(X), 0.4)])).mean
-    assert np.abs(at_04 - reg.predict(X).mean).max() < 0.05 * np.ptp(y)
+    v_mean = X[:, -1].mean()
+    np.testing.assert_allclose(at_04 - reg.predict(np.column_stack([X[:, :-1], np.full(len(X), v_mean)])).mean,
+                               info["speed_slope"] * reg._y_std * (0.4 - v_mean) / SPEED_SD_MIN, rtol=1e-9)
+    spread = X.copy()
+    spread[:, -1] = np.random.default_rng(11).uniform(0.15, 0.25, 150)  # sd 0.029 m/s: a speed feature
+    assert not ExactGPRegressor(speed_input=True, max_iter=20).fit(spread, y).info()["speed_one_speed"]
+    svgp = SvgpRegressor(num_inducing=16, batch_size=100, epochs=2, speed_input=True).fit(X, y)
+    assert svgp.info()["speed_one_speed"] and svgp._x_std[-1] == SPEED_SD_MIN

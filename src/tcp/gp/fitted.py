@@ -18,10 +18,13 @@ class FittedGP:
         """The kernel's hyperparameters (:func:`~tcp.gp.kernels._kernel_info`) and the noise; a speed-aware GP's
         speed length scale also in m/s, ``speed_lengthscale_mps = l_v * sd(v)`` (the training speeds' sd), and
         its prior mean's slope (:class:`~tcp.gp.kernels.SpeedTrendMean`): ``speed_slope`` (standardised
-        units) and ``speed_slope_per_mps = a sd(z) / sd(v)``, in fitted-target units (g, or log g) per m/s."""
+        units) and ``speed_slope_per_mps = a sd(z) / sd(v)``, in fitted-target units (g, or log g) per m/s;
+        ``speed_one_speed``: the training speeds were taken as one (:data:`~tcp.gp.predictive.SPEED_SD_MIN`)."""
         out = {**_kernel_info(self.kernel, self._model.covar_module), "noise": self._noise()}
         if "speed_lengthscale" in out:
             out["speed_lengthscale_mps"] = out["speed_lengthscale"] * float(self._x_std[-1])
+            lo, hi = self._model.covar_module.base_kernel.speed_range.tolist()
+            out["speed_one_speed"] = lo == hi == 0.0  # the training speeds' sd was below SPEED_SD_MIN
         slope = getattr(self._model.mean_module, "slope", None)
         if slope is not None:
             out["speed_slope"] = float(slope.detach().reshape(()))

@@ -167,12 +167,19 @@ def _check_speed(X: np.ndarray, speed_input: bool) -> np.ndarray:
     return X
 
 
-SPEED_SCALE_MIN = 0.05
-"""The least scale (m/s) by which a speed-aware GP standardises its speed column: ``max(sd(v), 0.05)``.
-Window speeds that differ by less than a few cm/s are one commanded speed seen through odometry noise (on
-the default data, driven at 0.2 m/s, they spread 0.1993-0.2001 m/s, sd 0.0003): standardised by their own sd,
-that noise would become a full-scale feature, and the speed slope's floor (:data:`tcp.gp.kernels.SLOPE_FLOOR`,
-per standardised unit) some 20 g per m/s."""
+SPEED_SD_MIN = 0.01
+"""Training window speeds whose standard deviation is below this (m/s) are one speed to a speed-aware GP
+(:func:`_feature_scale`, :func:`one_speed`): every training row's standardised speed is 0 and the speed
+column is scaled by this. Such a spread is one commanded speed seen through odometry noise (on the default
+data, driven at 0.2 m/s, the window speeds spread 0.1993-0.2001 m/s, sd 0.0003): standardised by its own
+sd, that noise became a full-scale feature, which the fit used (a speed length scale of 0.004 m/s and, on
+the non-uniform class, a slope of 79 g per m/s), and 0.4 m/s was then predicted some 16 g rougher."""
+
+
+def one_speed(X: np.ndarray, speed_input: bool) -> bool:
+    """Whether a speed-aware GP takes training inputs ``X`` (the speed the last column) as one speed: their
+    sd is below :data:`SPEED_SD_MIN`."""
+    return bool(speed_input) and X.shape[0] > 0 and float(X[:, -1].std()) < SPEED_SD_MIN
 
 
 def _feature_scale(X: np.ndarray, speed_input: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -182,10 +189,10 @@ def _feature_scale(X: np.ndarray, speed_input: bool = False) -> tuple[np.ndarray
     Constant up to rounding counts: a column whose values are all one number can have a std of about
     1e-16 times its mean (summation rounding), and dividing by that would turn the rounding into a
     full-scale feature; a std below ``1e-12 * max(1, |mean|)`` is taken as 1. With ``speed_input`` the last
-    column (the window speed, m/s) is scaled by at least :data:`SPEED_SCALE_MIN` instead."""
+    column (the window speed, m/s) is scaled by at least :data:`SPEED_SD_MIN` instead."""
     mean = X.mean(axis=0)
     std = X.std(axis=0)
     scale = np.where(std > 1e-12 * np.maximum(1.0, np.abs(mean)), std, 1.0)
     if speed_input:
-        scale[-1] = max(float(std[-1]), SPEED_SCALE_MIN)
+        scale[-1] = max(float(std[-1]), SPEED_SD_MIN)
     return mean, scale

@@ -27,6 +27,7 @@ from tcp.gp.predictive import (
     _check_speed,
     _check_y,
     _feature_scale,
+    one_speed,
     predictive_distribution,
     transform_target,
 )
@@ -154,6 +155,8 @@ class SvgpRegressor(FittedGP):
         self._y_mean, self._y_std = float(z.mean()), z_std
         self._d = d
         Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
+        if one_speed(X, self.speed_input):  # odometry noise about one speed is no speed feature
+            Xs[:, -1] = 0.0
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         gen = torch.Generator().manual_seed(self.seed)
         m = min(self.num_inducing, n)

@@ -10,7 +10,9 @@ the same split, ``features.speed=false`` and ``features.speed=true`` (one ``tcp 
 TNUD-gated model per TNUD class and over all rows, and the paired difference speed-aware minus speed-blind,
 each with the block bootstrap every run uses (10 m blocks of travelled distance resampled within each run;
 :class:`tcp.model.intervals.BlockBootstrap`), so the interval is over stretches of ground, not ROI rows.
-The bands: ``interpolation`` inside the training speeds, ``extrapolation`` above all of them.
+The bands: ``interpolation`` inside the training speeds, ``extrapolation`` above all of them. For each band it
+also counts, per class GP of the speed-aware model, the rows whose prediction rises from the fastest training
+speed to 1.25 times it.
 """
 
 from __future__ import annotations
@@ -127,9 +129,32 @@ def main(argv=None):
         for r in score(p):
             lines.append(f"{r['class']:<12}{r['rows']:>6}{r['blocks']:>8}{cell(r['blind']):>26}{cell(r['aware']):>26}"
                          f"{cell(r['diff']):>28}")
+        lines += ["past the fastest training speed, the speed-aware model's class GPs:",
+                  *rises_past_the_fastest(out / f"{band}-aware" / "model.npz")]
     print("\n".join(lines))
     print(f"\nintervals: 95 %, block bootstrap over 10 m of travel within each run; load average after "
           f"{os.getloadavg()[0]:.2f}")
+
+
+def rises_past_the_fastest(model_path: Path, rows=200, step=0.005, factor=1.25, seed=0) -> list[str]:
+    """Per class GP of a saved speed-aware model: of ``rows`` training rows (seeded sample), how many have a
+    predicted mean that rises at every ``step`` m/s from the GP's fastest training speed to ``factor`` times
+    it (issue 17: predictions keep rising up to 1.25 times the training maximum)."""
+    from tcp.model.gated import GatedModel
+
+    out = []
+    for name, reg in GatedModel.load(model_path).regressors.items():
+        X = reg._X
+        v_max = float(X[:, -1].max())
+        sample = X[np.random.default_rng(seed).choice(len(X), min(rows, len(X)), replace=False)]
+        speeds = np.arange(v_max, factor * v_max + 1e-9, step)
+        means = np.stack([reg.predict(np.column_stack([np.tile(x[:-1], (len(speeds), 1)), speeds])).mean
+                          for x in sample])
+        rising = int(np.all(np.diff(means, axis=1) > 0, axis=1).sum())
+        out.append(f"  {name:<12} rises on {rising}/{len(sample)} rows from {v_max:.3f} to {factor * v_max:.3f} m/s "
+                   f"(mean {means[:, 0].mean():.3f} -> {means[:, -1].mean():.3f} g; slope "
+                   f"{reg.info()['speed_slope_per_mps']:.2f} per m/s, l_v {reg.info()['speed_lengthscale_mps']:.3g} m/s)")
+    return out
 
 
 def _training_speeds(run_dir: Path) -> str:

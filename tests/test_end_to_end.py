@@ -163,3 +163,38 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
         rows = list(csv.DictReader(f))
     assert rows and {(x["speed"], x["speed_extrapolation"]) for x in rows} == {("0.4", "True")}
     assert "lies outside the training speeds" in r.stderr
+
+
+@pytest.mark.parametrize("overrides,n_features", [
+    (("regressor=svgp", "regressor.epochs=3", "regressor.num_inducing=32"), 17),  # the SVGP through the train path
+    (("pairing.combine=concat",), 33),  # one sample per frame: both ROIs' 16 SFTA values, then the speed once
+    (("pairing.combine=max",), 17),
+], ids=["svgp", "concat", "max"])
+def test_the_speed_feature_with_the_svgp_and_with_one_sample_per_frame(tcp_exe, tmp_path, overrides, n_features):
+    """features.speed=true beside the other regressor and the frame-level pairings: the speed is appended once,
+    last, after the descriptor's (combined) features, every GP takes it as its speed input, and the saved model
+    answers at a planned speed with the flag set past its training speeds."""
+    from tcp.model.gated import GatedModel
+    from tcp.online.predict import Predictor
+
+    out = tmp_path / "run"
+    r = tcp(tcp_exe, tmp_path, "train", "data=sim_small", "features.speed=true", *overrides, "tracking=none",
+            "progress=false", "intervals.replicates=200", f"hydra.run.dir={out}")
+    assert "speed_input=True" in r.stdout
+    model = GatedModel.load(out / "model.npz")
+    names = model.meta["feature_names"]
+    assert names[-1] == "speed" and names.count("speed") == 1 and len(names) == n_features
+    for name, reg in model.regressors.items():
+        assert reg.speed_input and reg.info()["n_features"] == n_features, name
+    import os
+    from pathlib import Path
+
+    run = sorted(Path(os.environ["TCP_CACHE_DIR"]).glob("sim/**/run.yaml"))[0].parent
+    from tcp.data.runlog import read_runlog
+
+    image = read_runlog(run).image_path(0)
+    p = Predictor.load(out / "model.npz")
+    rec = p.speed_input
+    inside, above = p.predict_file(image, speed=(rec.low + rec.high) / 2), p.predict_file(image, speed=0.4)
+    assert inside.speed_extrapolation is False and above.speed_extrapolation is True
+    assert np.all(np.isfinite(above.mean)) and np.all(above.mean > inside.mean)  # the slope past the range

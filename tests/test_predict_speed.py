@@ -15,6 +15,7 @@ from mlflow.tracking._tracking_service.utils import _use_tracking_uri
 
 from tcp.data.runlog import read_runlog
 from tcp.errors import InputError
+from tcp.gp.predictive import SPEED_SD_MIN
 from tcp.model.speed import META_KEY, SPEED_FEATURE, SpeedInput
 from tcp.online import costmap
 from tcp.online.predict import Predictor, main
@@ -31,12 +32,11 @@ VALUES = ("mean", "std", "std_f", "q05", "q95")
 def speed_trained(trained, tmp_path_factory):
     """The `trained` fixture's samples with their window speed as the last column (as tcp.experiment appends
     it with features.speed=true), a model fitted and saved on them with the experiment's speed record, and the
-    same model logged as a pyfunc model. The run is simulated at one speed: a narrow training speed range.
-
-    Eight frames are too few for the GP to find any signal in the real targets (it fits the noise alone and
-    answers the same at every input), so the model is fitted on targets with a planted speed effect, the
-    run's target plus twice its spread times the standardised window speed: its answer then depends on the
-    speed column, and a speed dropped anywhere between the request and the regressor would show."""
+    same model logged as a pyfunc model. The run is simulated at one speed: a narrow training speed range,
+    whose spread is odometry noise (an sd below ``tcp.gp.predictive.SPEED_SD_MIN``), so the GP takes it as one
+    speed. Its answer depends on the speed past that range, by the prior mean's slope
+    (``tcp.gp.kernels.SpeedTrendMean``): the tests compare a speed inside the range with one above it, so a
+    speed dropped anywhere between the request and the regressor would show."""
     from hydra import compose, initialize_config_dir
 
     from tcp.cli import conf_dir
@@ -47,9 +47,8 @@ def speed_trained(trained, tmp_path_factory):
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name="train", overrides=["data=sim_small", "features.speed=true"])
     samples = with_speed(trained["samples"])
-    z = (samples.speed - samples.speed.mean()) / samples.speed.std()
-    y = samples.y + 2.0 * samples.y.std() * z
-    model = GatedModel(build_stages(cfg)["regressor"], min_class_samples=4, gated=True).fit(samples.X, y,
+    assert samples.speed.std() < SPEED_SD_MIN
+    model = GatedModel(build_stages(cfg)["regressor"], min_class_samples=4, gated=True).fit(samples.X, samples.y,
                                                                                             trained["label"])
     record = SpeedInput.from_speeds(samples.speed)
     meta = {**trained["meta"], "feature_names": list(samples.feature_names), "regressor": regressor_node(cfg),

@@ -268,3 +268,39 @@ def test_odometry_noise_about_one_speed_is_one_speed():
     assert not ExactGPRegressor(speed_input=True, max_iter=20).fit(spread, y).info()["speed_one_speed"]
     svgp = SvgpRegressor(num_inducing=16, batch_size=100, epochs=2, speed_input=True).fit(X, y)
     assert svgp.info()["speed_one_speed"] and svgp._x_std[-1] == SPEED_SD_MIN
+
+
+def test_the_speed_aware_lml_gradient_equals_finite_differences():
+    # every hyperparameter, the mean's slope among them (its gradient flows through _GaussianLML's y), and
+    # checked against GPyTorch's own marginal likelihood away from the optimum, where the gradient is not ~0
+    import gpytorch
+
+    X, y = speed_data(80, seed=12, effect="curved")
+    reg = ExactGPRegressor(speed_input=True, max_iter=3).fit(X, y)
+    Xs, ys = reg._standardised()
+    model, likelihood = reg._model, reg._likelihood
+    model.train()
+    likelihood.train()
+    with torch.no_grad():
+        model.mean_module.slope = 0.3
+        model.covar_module.base_kernel.speed.lengthscale = torch.tensor([[1.7]], dtype=torch.float64)
+    params = [p for p in model.parameters() if p.requires_grad]
+    assert any(p is model.mean_module.raw_slope for p in params)
+    for p in params:
+        p.grad = None
+    lml = reg._lml(model, likelihood, Xs, ys)
+    lml.backward()
+    with torch.no_grad(), reg._settings():
+        expected = float(gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, model)(model(Xs), ys)) * len(ys)
+    assert float(lml) == pytest.approx(expected, rel=1e-10)
+    eps = 1e-6
+    for p in params:
+        for i in range(p.numel()):
+            with torch.no_grad():
+                flat = p.view(-1)
+                flat[i] += eps
+                up = float(reg._lml(model, likelihood, Xs, ys))
+                flat[i] -= 2 * eps
+                down = float(reg._lml(model, likelihood, Xs, ys))
+                flat[i] += eps
+            assert p.grad.view(-1)[i].item() == pytest.approx((up - down) / (2 * eps), rel=1e-5, abs=1e-6)

@@ -730,8 +730,8 @@ class ExactGPRegressor(FittedGP):
         units of the fitted target (``(z - y_mean) / y_std``, ``z = y`` or ``log y``).
 
         ``mean = m(x_*) + k_*^T alpha``, ``var_f = k(x_*, x_*) - |L^{-1} k_*|^2`` with ``L^{-1}`` computed
-        once at fit time (``m = 0``, or ``a u`` with :attr:`speed_input`). The product ``L^{-1} k_*`` reads the whole triangle, so its cost is memory traffic
-        (21 MB at n = 2300): a few test points go through BLAS ``trmv`` one at a time, which a threaded
+        once at fit time (``m = 0``, or ``a u`` with :attr:`speed_input`). The product ``L^{-1} k_*`` reads
+        the whole triangle, so its cost is memory traffic (21 MB at n = 2300): a few test points go through BLAS ``trmv`` one at a time, which a threaded
         BLAS runs on every core (a triangular solve, ``trsv``, cannot be split that way); more go
         through ``trmm`` in chunks of ``_PREDICT_CHUNK``. Kernels with a numpy ``profile`` build
         ``k_*`` in numpy (a GPyTorch call costs more than that arithmetic), others through GPyTorch.

@@ -147,7 +147,6 @@ def _check_y(y, n):
     return y
 
 
-
 def _check_speed(X: np.ndarray, speed_input: bool) -> np.ndarray:
     """``X``, checked where ``speed_input``: its last column is the window speed in m/s
     (:class:`tcp.gp.kernels.SpeedProductKernel`), which must be > 0, after at least one texture column.

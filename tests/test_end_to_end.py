@@ -137,7 +137,10 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
     r = tcp(tcp_exe, tmp_path, "train", "data=sim_small", "features.speed=true", "tracking=none", "progress=false",
             "intervals.replicates=200", f"hydra.run.dir={out}")
     assert "speed input (features.speed=true): the last feature column is the window speed" in r.stdout
+    # sim_small drives at one speed: its odometry spread is below SPEED_SD_MIN, and the report says what follows
+    assert "the GPs take them as one speed" in r.stdout
     model = GatedModel.load(out / "model.npz")
+    assert all(reg.info()["speed_one_speed"] for reg in model.regressors.values())
     names = model.meta["feature_names"]
     assert names[-1] == "speed" and "speed" not in names[:-1] and len(names) == 17  # SFTA's 16, then the speed
     rec = model.meta[META_KEY]

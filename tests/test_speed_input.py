@@ -153,3 +153,15 @@ def test_the_saved_model_is_fitted_on_the_single_splits_training_rows_or_on_ever
 
     np.testing.assert_array_equal(final_training_rows([Fold()], 3), [True, False, True])
     np.testing.assert_array_equal(final_training_rows([Fold(), Fold()], 3), [True, True, True])
+
+
+def test_the_speed_line_says_when_the_gps_took_the_training_speeds_as_one():
+    from tcp.experiment import speed_line
+
+    rec, reg = SpeedInput(low=0.1993, high=0.2001, n=40), {"_target_": "tcp.gp.exact.ExactGPRegressor", "speed_input": True}
+    plain = speed_line(rec, reg, {"pooled.speed_one_speed": False, "uniform.speed_one_speed": False})
+    assert plain.startswith("speed input (features.speed=true): ") and "0.1993-0.2001 m/s" in plain
+    assert "\n" not in plain and "ExactGPRegressor: speed_input=True" in plain
+    one = speed_line(rec, reg, {"pooled.speed_one_speed": True, "uniform.speed_lml": -3.0})
+    assert one.startswith(plain + "\n  the training speeds' sd is below 0.01 m/s: the GPs take them as one speed")
+    assert speed_line(rec, reg) == plain

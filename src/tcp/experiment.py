@@ -521,13 +521,21 @@ def final_training_rows(folds, n: int) -> np.ndarray:
     return folds[0].train if len(folds) == 1 else np.ones(n, dtype=bool)
 
 
-def speed_line(record: SpeedInput, regressor: dict) -> str:
-    """One line for the report: the speed input, its training range, and how the regressor takes it."""
+def speed_line(record: SpeedInput, regressor: dict, info: dict | None = None) -> str:
+    """One line for the report: the speed input, its training range, and how the regressor takes it; where
+    the saved model's ``info()`` says its GPs took the training speeds as one speed
+    (:data:`tcp.gp.predictive.SPEED_SD_MIN`), a second line says so."""
     name = str(regressor.get("_target_", "")).rsplit(".", 1)[-1]
     how = ("speed_input=True" if regressor.get("speed_input") else
            "no speed_input option: speed is one more column of its kernel")
-    return (f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.4f}-"
+    line = (f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.4f}-"
             f"{record.high:.4f} m/s on the {record.n} training samples of the saved model; regressor {name}: {how}")
+    if any(k.endswith(".speed_one_speed") and v for k, v in (info or {}).items()):
+        from tcp.gp.predictive import SPEED_SD_MIN
+
+        line += (f"\n  the training speeds' sd is below {SPEED_SD_MIN} m/s: the GPs take them as one speed, so the "
+                 "cost at any other speed is the prior slope's guess (flagged as speed_extrapolation)")
+    return line
 
 
 def class_counts(mask, label, prefix) -> dict:
@@ -682,7 +690,7 @@ def _run(cfg, tr) -> float:
     if descriptor_fit is not None:
         text += "\n" + descriptor_fit_line(stages["descriptor"], descriptor_fit)
     if speed_record is not None:
-        text += "\n" + speed_line(speed_record, regressor_cfg)
+        text += "\n" + speed_line(speed_record, regressor_cfg, model.info())
     print(text, flush=True)
 
     main = preds["tnud"] if tnud.enabled else preds["pooled"]

@@ -304,3 +304,16 @@ def test_the_speed_aware_lml_gradient_equals_finite_differences():
                 down = float(reg._lml(model, likelihood, Xs, ys))
                 flat[i] += eps
             assert p.grad.view(-1)[i].item() == pytest.approx((up - down) / (2 * eps), rel=1e-5, abs=1e-6)
+
+
+def test_the_cached_posterior_is_gpytorchs_inside_and_past_the_training_speeds(exact_fits):
+    # the cached path adds the mean's a u itself; GPyTorch's own predictive distribution goes through the
+    # mean module and the kernel's edge terms: the two must agree at speeds inside, above and below the data
+    reg = exact_fits["curved", True]
+    x = np.random.default_rng(13).uniform(-0.8, 0.8, (5, 3))
+    for v in (0.05, 0.1, 0.25, 0.4, 0.45, 0.6):
+        X = np.column_stack([x, np.full(5, v)])
+        mean, var = reg.latent(X)
+        ref_mean, ref_var = reg.latent_gpytorch(X)
+        np.testing.assert_allclose(mean, ref_mean, rtol=1e-7, atol=1e-9, err_msg=str(v))
+        np.testing.assert_allclose(var, ref_var, rtol=1e-5, atol=1e-9, err_msg=str(v))

@@ -172,11 +172,13 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
     (("regressor=svgp", "regressor.epochs=3", "regressor.num_inducing=32"), 17),  # the SVGP through the train path
     (("pairing.combine=concat",), 33),  # one sample per frame: both ROIs' 16 SFTA values, then the speed once
     (("pairing.combine=max",), 17),
-], ids=["svgp", "concat", "max"])
-def test_the_speed_feature_with_the_svgp_and_with_one_sample_per_frame(tcp_exe, tmp_path, overrides, n_features):
-    """features.speed=true beside the other regressor and the frame-level pairings: the speed is appended once,
-    last, after the descriptor's (combined) features, every GP takes it as its speed input, and the saved model
-    answers at a planned speed with the flag set past its training speeds."""
+    (("descriptor=cnn", "descriptor.max_epochs=3", "descriptor.channels=[8,16,16]"), 9),  # trained: 8, then the speed
+], ids=["svgp", "concat", "max", "cnn"])
+def test_the_speed_feature_with_the_svgp_the_cnn_and_one_sample_per_frame(tcp_exe, tmp_path, overrides, n_features):
+    """features.speed=true beside the other regressor, a trained descriptor (the CNN plugin) and the frame-level
+    pairings: the speed is appended once, last, after the descriptor's (combined) features, every GP takes it
+    as its speed input, and the saved model answers at a planned speed with the flag set past its training
+    speeds."""
     from tcp.model.gated import GatedModel
     from tcp.online.predict import Predictor
 

@@ -24,6 +24,7 @@ from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_r
 from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
 from tcp.errors import ConfigError, InputError
+from tcp.gp.predictive import SPEED_SD_MIN
 from tcp.io import write_csv, write_text_atomic
 from tcp.model import evaluation
 from tcp.model.calibration import plot_reliability, prediction_reliability
@@ -531,8 +532,6 @@ def speed_line(record: SpeedInput, regressor: dict, info: dict | None = None) ->
     line = (f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.4f}-"
             f"{record.high:.4f} m/s on the {record.n} training samples of the saved model; regressor {name}: {how}")
     if any(k.endswith(".speed_one_speed") and v for k, v in (info or {}).items()):
-        from tcp.gp.predictive import SPEED_SD_MIN
-
         line += (f"\n  the training speeds' sd is below {SPEED_SD_MIN} m/s: the GPs take them as one speed, so the "
                  "cost at any other speed is the prior slope's guess (flagged as speed_extrapolation)")
     return line

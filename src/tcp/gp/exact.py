@@ -39,7 +39,7 @@ from tcp.gp.predictive import (
     _check_speed,
     _check_y,
     _feature_scale,
-    one_speed,
+    _standardised_training_X,
     predictive_distribution,
     transform_target,
 )
@@ -557,9 +557,8 @@ class ExactGPRegressor(FittedGP):
         return self
 
     def _standardised(self):
-        Xs = torch.as_tensor((self._X - self._x_mean) / self._x_std, dtype=_DTYPE)
-        if one_speed(self._X, self.speed_input):  # odometry noise about one speed is no speed feature
-            Xs[:, -1] = 0.0
+        Xs = _standardised_training_X(self._X, self._x_mean, self._x_std, self.speed_input)
+        Xs = torch.as_tensor(Xs, dtype=_DTYPE)
         z = transform_target(self._y, self.target_transform)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         return Xs, ys

@@ -181,6 +181,16 @@ def one_speed(X: np.ndarray, speed_input: bool) -> bool:
     return bool(speed_input) and X.shape[0] > 0 and float(X[:, -1].std()) < SPEED_SD_MIN
 
 
+def _standardised_training_X(X: np.ndarray, x_mean: np.ndarray, x_std: np.ndarray, speed_input: bool) -> np.ndarray:
+    """Training inputs ``X`` standardised by ``x_mean`` and ``x_std`` (:func:`_feature_scale`), with the speed
+    column 0 on every row where the training speeds are one speed (:func:`one_speed`: odometry noise about one
+    commanded speed is no speed feature). Test inputs are standardised plainly."""
+    Xs = (X - x_mean) / x_std
+    if one_speed(X, speed_input):
+        Xs[:, -1] = 0.0
+    return Xs
+
+
 def _feature_scale(X: np.ndarray, speed_input: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Per-column mean and standard deviation of training inputs ``X`` (n, d) for standardising them, with
     the standard deviation of a constant column taken as 1 (it then standardises to 0 and has no effect).

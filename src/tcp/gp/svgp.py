@@ -27,7 +27,7 @@ from tcp.gp.predictive import (
     _check_speed,
     _check_y,
     _feature_scale,
-    one_speed,
+    _standardised_training_X,
     predictive_distribution,
     transform_target,
 )
@@ -154,9 +154,7 @@ class SvgpRegressor(FittedGP):
         self._x_mean, self._x_std = _feature_scale(X, self.speed_input)
         self._y_mean, self._y_std = float(z.mean()), z_std
         self._d = d
-        Xs = torch.as_tensor((X - self._x_mean) / self._x_std, dtype=_DTYPE)
-        if one_speed(X, self.speed_input):  # odometry noise about one speed is no speed feature
-            Xs[:, -1] = 0.0
+        Xs = torch.as_tensor(_standardised_training_X(X, self._x_mean, self._x_std, self.speed_input), dtype=_DTYPE)
         ys = torch.as_tensor((z - self._y_mean) / self._y_std, dtype=_DTYPE)
         gen = torch.Generator().manual_seed(self.seed)
         m = min(self.num_inducing, n)

@@ -10,7 +10,7 @@ needs a speed, and the range of speeds it was fitted on. Prediction (``tcp predi
 a speed outside the training range is still predicted and flagged ``speed_extrapolation``.
 
 A model without the record (trained with ``features.speed=false``, or by a tcp before issue 17) is
-*speed-blind*: given a speed it refuses it (:meth:`SpeedInput.check`), since it would silently answer the
+*speed-blind*: given a speed it refuses it (:func:`check_speed`), since it would silently answer the
 same cost at any speed.
 """
 

@@ -355,7 +355,7 @@ def default_run_samples():
     is the user's (``$TCP_CACHE_DIR`` moves it); the default data are simulated first if they are not there."""
     from hydra import compose, initialize_config_dir
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
     from tcp.data.dataset import build_samples
     from tcp.data.sources import resolve_runs
@@ -618,7 +618,7 @@ def fair_main(args) -> dict:
     if args.json:
         import json
 
-        from tcp.io import atomic_path
+        from tcp.core.io import atomic_path
 
         with atomic_path(args.json) as tmp:
             with open(tmp, "w") as f:

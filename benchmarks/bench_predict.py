@@ -70,7 +70,7 @@ def synthetic_predictor():
     """Default stages (thesis configs) and GPs of the thesis's training sizes on random features."""
     from omegaconf import OmegaConf
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.gp.exact import ExactGPRegressor
     from tcp.model.gated import GatedModel
     from tcp.online.predict import Predictor
@@ -144,7 +144,7 @@ def main(argv=None):
         feats = desc.transform(rp.patches)
         from omegaconf import OmegaConf
 
-        from tcp import plugins
+        from tcp.core import plugins
 
         motion = plugins.instantiate(OmegaConf.structured(AmplitudeConfig))
         seg = np.random.default_rng(0).normal(1.0, 0.05, size=100)

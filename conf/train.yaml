@@ -1,8 +1,8 @@
 # The default experiment: composition only. Stage options (tnud, roi, descriptor, motion, regressor,
 # regressor/kernel) are registered from Python through the `tcp.stages` entry points; `tcp plugins`
-# lists them. The other groups and the top level extend their schemas (tcp.schema: types and defaults,
+# lists them. The other groups and the top level extend their schemas (tcp.core.schema: types and defaults,
 # stored as schema/...); tcp checks every value before any data is touched. Values are the thesis's
-# defaults (SPEC.md). The top-level options, with their defaults (tcp.schema.TrainConfig):
+# defaults (SPEC.md). The top-level options, with their defaults (tcp.core.schema.TrainConfig):
 #   seed: 0                   seed of the split (and of anything else seeded)
 #   min_class_samples: 10     a TNUD class with fewer training samples falls back to the pooled GP (SPEC §7)
 #   cache_fits: true          reuse fitted regressors from <cache>/fits for the same config and training set

@@ -16,7 +16,7 @@ def _share_the_cores_among_xdist_workers() -> None:
     here, before the tests import numpy or torch, which read these variables once."""
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT") or 0)
     if workers > 1:
-        from tcp.parallel import available_cores  # imports neither numpy nor torch
+        from tcp.core.parallel import available_cores  # imports neither numpy nor torch
 
         share = str(max(1, available_cores() // workers))
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -30,7 +30,7 @@ _share_the_cores_among_xdist_workers()
 def session_cache(tmp_path_factory):
     """The cache of the whole test run. Under pytest-xdist its workers share it (each worker's base
     temporary folder is a sub-folder of the run's): a simulated data set or feature entry is built once per
-    run, by whichever worker needs it first, while the others wait on the entry's lock (tcp.io.file_lock)."""
+    run, by whichever worker needs it first, while the others wait on the entry's lock (tcp.core.io.file_lock)."""
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         root = root.parent
@@ -70,7 +70,7 @@ def trained(tmp_path_factory):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
     from tcp.data.dataset import build_samples
     from tcp.data.runlog import read_runlog

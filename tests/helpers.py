@@ -22,7 +22,7 @@ def sim_small_pipeline():
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
     from tcp.experiment import STAGE_KINDS, build_stages
 

@@ -24,7 +24,7 @@ from tcp.data.borealtc import (
     speed_bin_outside,
     speed_bin_rows,
 )
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 
 FS = 100.0
 AMP_G = 0.1  # vertical vibration amplitude of the synthetic runs, g

@@ -80,7 +80,7 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
     import tcp
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
     from tcp.data.dataset import _per_run_key, stage_key
     from tcp.sim.source import sim_cache_key
@@ -196,16 +196,16 @@ def BUILT_IN_STAGES():
     return {"roi": WheelTrackRoi, "tnud": ContrastDistanceTnud, "descriptor": Sfta, "motion": AmplitudeDistance}
 
 
-# tcp: __version__ only; tcp.errors: messages only; tcp.cachekey: the cache root and the keys themselves;
+# tcp: __version__ only; tcp.core.errors: messages only; tcp.core.cachekey: the cache root and the keys themselves;
 # tcp.data.sources: read_run's dispatch (the reading itself is tcp.data.runlog's and tcp.data.rosbag's);
-# tcp.parallel: how many worker processes and which start method (outputs do not depend on them:
+# tcp.core.parallel: how many worker processes and which start method (outputs do not depend on them:
 # tests/test_parallel.py checks 1 vs 2 workers)
-NOT_RESULTS = {"tcp", "tcp.errors", "tcp.cachekey", "tcp.data.sources", "tcp.parallel"}
+NOT_RESULTS = {"tcp", "tcp.core.errors", "tcp.core.cachekey", "tcp.data.sources", "tcp.core.parallel"}
 
 
 @pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES", "FIGURE_MODULES"])
 def test_each_module_set_holds_what_its_modules_import(name):
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     modules = {m for m in getattr(cachekey, name) if ":" not in m}
     for m in modules:
@@ -215,7 +215,7 @@ def test_each_module_set_holds_what_its_modules_import(name):
 
 
 def test_readme_compare_and_figures_are_in_no_cache_key():
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     stages = BUILT_IN_STAGES()
     sets = [cachekey.SIM_MODULES, cachekey.feature_modules(stages), cachekey.fit_modules({}),
@@ -223,14 +223,14 @@ def test_readme_compare_and_figures_are_in_no_cache_key():
     files = {f.resolve() for s in sets for m in s for f in cachekey.module_files(m.partition(":")[0])}
     src = REPO / "src" / "tcp"
     for never in (REPO / "README.md", src / "reporting" / "compare.py", src / "reporting" / "figures.py",
-                  src / "reporting" / "report.py", src / "reporting" / "tracking.py", src / "cli.py", src / "experiment.py",
-                  src / "online" / "serving.py", src / "online" / "predict.py", src / "serving.py", src / "predict.py"):
+                  src / "reporting" / "report.py", src / "reporting" / "tracking.py", src / "cli" / "__init__.py", src / "experiment.py",
+                  src / "online" / "serving.py", src / "online" / "predict.py", src / "compat.py"):
         assert never.resolve() not in files
     assert (src / "stages" / "regressor.py").resolve() in files and (src / "sim" / "render.py").resolve() in files
 
 
 def test_a_plugin_stage_brings_its_whole_package(tmp_path, monkeypatch):
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     pkg = tmp_path / "myplug"
     pkg.mkdir()
@@ -284,7 +284,7 @@ def test_a_stage_importing_a_library_has_its_version_in_the_feature_key(tmp_path
 
 
 def test_source_hash_ignores_comments_and_docstrings_and_names_one_definition(tmp_path, monkeypatch):
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     (tmp_path / "mymod.py").write_text('"""Doc."""\nA = 1\n\ndef f(x):\n    """Doc."""\n    return x + A\n\n'
                                        'def g():\n    return 0\n')
@@ -305,7 +305,7 @@ def test_source_hash_ignores_comments_and_docstrings_and_names_one_definition(tm
 def test_a_module_is_parsed_once_across_processes_until_it_changes(tmp_path, monkeypatch):
     """The code digest and imports of a source file are remembered on disk by its stamp: a new process
     (an empty in-process memo) reads them back without parsing; an edit parses it again."""
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -334,7 +334,7 @@ def test_a_module_is_parsed_once_across_processes_until_it_changes(tmp_path, mon
 @pytest.fixture
 def counted(monkeypatch):
     """Count the files actually read and hashed; start with an empty in-process memo."""
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     calls = []
     real = cachekey._hash_file
@@ -346,7 +346,7 @@ def counted(monkeypatch):
 def test_each_file_is_hashed_once_across_processes(tmp_path, counted, monkeypatch):
     import hashlib
 
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     run = _run_folder(tmp_path / "run_000")
     index = tmp_path / "index"
@@ -368,7 +368,7 @@ def test_each_file_is_hashed_once_across_processes(tmp_path, counted, monkeypatc
 
 
 def test_a_changed_inode_or_mtime_or_restored_mtime_is_seen(tmp_path, counted):
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     index = tmp_path / "index"
     f = tmp_path / "a.bin"
@@ -388,7 +388,7 @@ def test_a_changed_inode_or_mtime_or_restored_mtime_is_seen(tmp_path, counted):
 
 
 def test_a_damaged_index_costs_a_rehash_not_a_wrong_digest(tmp_path, counted, monkeypatch):
-    from tcp import cachekey
+    from tcp.core import cachekey
 
     index = tmp_path / "index"
     f = tmp_path / "a.bin"
@@ -404,8 +404,8 @@ def test_a_damaged_index_costs_a_rehash_not_a_wrong_digest(tmp_path, counted, mo
 
 
 def test_an_unreadable_file_is_an_input_error_naming_it(tmp_path):
-    from tcp import cachekey
-    from tcp.errors import InputError
+    from tcp.core import cachekey
+    from tcp.core.errors import InputError
 
     with pytest.raises(InputError, match="missing.jpg"):
         cachekey.file_digest(tmp_path / "missing.jpg", tmp_path / "index")

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 from tcp.robot.camera import Calibration, thesis_calibration
 
 DIST = [-0.12, 0.05, 0.0008, -0.0006, -0.01]

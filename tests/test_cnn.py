@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from tcp import plugins
+from tcp.core import plugins
 from tcp.data.dataset import Samples, descriptor_features, fit_descriptor, train_membership_hash, trained_features
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.gp.exact import ExactGPRegressor
 from tcp.gp.kernels import RbfKernel
 from tcp.model.gated import GatedModel

@@ -5,9 +5,9 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from tcp import plugins
+from tcp.core import plugins
 from tcp.cli import conf_dir
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.stages import KINDS
 
 CONF = conf_dir()

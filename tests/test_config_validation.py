@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from tcp.data.runlog import RunLogWriter, read_runlog
-from tcp.errors import ConfigError, InputError
+from tcp.core.errors import ConfigError, InputError
 from tcp.robot.camera import Calibration, thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 
@@ -39,7 +39,7 @@ BAD_VALUES = [
     ("regressor.max_iter=-3", "regressor.max_iter", "-3"),
     ("regressor=svgp regressor.lr=-1", "regressor.lr", "-1"),
     ("+regressor.kernel.lengthscale=1", "regressor.kernel", "lengthscale"),  # an option the kernel lacks
-    ("regressor.kernel._target_=tcp.io.write_text_atomic", "regressor.kernel._target_", "write_text_atomic"),
+    ("regressor.kernel._target_=tcp.core.io.write_text_atomic", "regressor.kernel._target_", "write_text_atomic"),
     ("+data.sim.speed=fast", "data.sim.speed", "'fast'"),  # a str for a float
     ("+data.sim.speed=true", "data.sim.speed", "True"),  # a bool is not a number
     ("+data.sim.seed=x", "data.sim.seed", "'x'"),
@@ -137,7 +137,7 @@ def test_full_error_keeps_the_traceback(tcp_exe, tmp_path):
 def test_a_typo_in_a_yaml_overlay_is_refused_at_composition(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
 
     plugins.register_stages(conf_dir())
@@ -218,7 +218,7 @@ def test_output_dir_outside_hydra_is_fresh_for_every_run(tmp_path, monkeypatch):
 def compose_train(overrides=()):
     from hydra import compose, initialize_config_dir
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
 
     plugins.register_stages(conf_dir())
@@ -227,8 +227,8 @@ def compose_train(overrides=()):
 
 
 def test_the_schemas_hold_the_code_s_sets():
-    from tcp import schema
-    from tcp import uri as tracking
+    from tcp.core import schema
+    from tcp.core import uri as tracking
     from tcp.data.sources import data_sources
     from tcp.data.splits import KINDS
 
@@ -253,7 +253,7 @@ def test_every_yaml_option_passes_the_check(group):
 def test_the_schemas_keep_the_composed_values():
     from omegaconf import OmegaConf
 
-    from tcp import schema
+    from tcp.core import schema
 
     cfg = compose_train()
     assert OmegaConf.get_type(cfg) is schema.TrainConfig and OmegaConf.get_type(cfg.pairing) is schema.PairingConfig
@@ -289,7 +289,7 @@ def test_the_schemas_keep_the_composed_values():
 def test_check_config_names_the_key(edit, message):
     from omegaconf import OmegaConf
 
-    from tcp.errors import TcpError
+    from tcp.core.errors import TcpError
     from tcp.experiment import check_config
 
     d = OmegaConf.to_container(compose_train(), resolve=True)

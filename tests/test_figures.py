@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow  # contact sheets and traces drawn from simulated 
 @pytest.fixture(scope="module")
 def sim_runs(tmp_path_factory):
     cfg = dataclasses.replace(sim_small_config(), frames_per_run=8, n_runs=1)
-    from tcp.cachekey import cache_root
+    from tcp.core.cachekey import cache_root
 
     return simulate_dataset(cfg, cache_root() / "sim" / "test-figures", progress=False, workers=1)  # as the cache holds them
 
@@ -195,8 +195,8 @@ def test_data_figures_are_reused_by_key_from_the_cache(tmp_path, monkeypatch):
 
 
 def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(tmp_path, monkeypatch):
-    from tcp import cachekey
-    from tcp.cachekey import cache_root
+    from tcp.core import cachekey
+    from tcp.core.cachekey import cache_root
 
     monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
     runs = simulate_dataset(dataclasses.replace(sim_small_config(), frames_per_run=6), cache_root() / "sim" / "entry",

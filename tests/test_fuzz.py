@@ -4,7 +4,7 @@ Each class mutates *values*, not syntax, of a valid base input (a tiny run log w
 :class:`tcp.data.runlog.RunLogWriter`, a tiny model, a ROS 1 bag of the run log, an HTTP request body), so that
 most cases get past the first parser (YAML, CSV, JPEG, npz/JSON, bag container and messages, JSON body) and
 reach the code beyond it: the run-log checks, pairing, the motion target, the image stages, model loading and
-prediction. Every case must end in success or in a :class:`tcp.errors.TcpError` whose message names the file
+prediction. Every case must end in success or in a :class:`tcp.core.errors.TcpError` whose message names the file
 (or the request); any other exception fails the class. "Past the first parser" is measured, not assumed: a
 spy wraps the first parser as the code calls it (``yaml.safe_load`` in ``read_runlog``, ``read_csv`` of the
 mutated file, ``read_image``, ``read_model_document``, the bag reader ``_read_streams``, MLflow's request
@@ -36,7 +36,7 @@ import yaml
 import tcp.data.rosbag as rosbag
 import tcp.data.runlog as runlog
 import tcp.online.predict as predict
-from tcp.errors import FrameError, InputError, TcpError
+from tcp.core.errors import FrameError, InputError, TcpError
 
 pytestmark = pytest.mark.slow  # the fuzz suite: hundreds of mutated inputs through the readers, each in its own folder
 
@@ -111,7 +111,7 @@ def base(tmp_path_factory, module_cache):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
     from tcp.experiment import STAGE_KINDS, build_stages
 

@@ -21,14 +21,14 @@ SRC = REPO / "src"
 # Bottom to top; a module may depend on its own layer and the ones below it. Within a layer, packages
 # depend on each other one way only (checked by the circle test).
 LAYERS = (
-    ("base", ("tcp", "tcp.errors", "tcp.io", "tcp.parallel", "tcp.cachekey", "tcp.uri")),
-    ("registry", ("tcp.plugins", "tcp.schema")),
+    ("base", ("tcp", "tcp.compat", "tcp.core")),  # tcp.compat: the old import paths (tcp.errors, tcp.predict, ...)
+    ("registry", ("tcp.core.plugins", "tcp.core.schema")),
     ("kernels", ("tcp.robot", "tcp.gp")),
     ("stages", ("tcp.stages",)),
     ("data", ("tcp.data",)),
     ("sim", ("tcp.sim",)),
     ("model", ("tcp.model",)),
-    ("online", ("tcp.online", "tcp.predict", "tcp.serving")),  # tcp.predict, tcp.serving: the old paths
+    ("online", ("tcp.online",)),
     ("reporting", ("tcp.reporting",)),
     ("top", ("tcp.experiment", "tcp.cli")),
 )

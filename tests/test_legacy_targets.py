@@ -2,7 +2,7 @@
 
 The GP regressors and kernels were registered as ``tcp.stages.regressor.<Name>`` until they moved to
 ``tcp.gp``; model files, fit-cache entries and saved configs written before name the old targets.
-:data:`tcp.plugins.LEGACY_TARGETS` maps each old name to the current target before any check, and nothing
+:data:`tcp.core.plugins.LEGACY_TARGETS` maps each old name to the current target before any check, and nothing
 else is accepted.
 """
 
@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from tcp import plugins
-from tcp.errors import ConfigError
+from tcp.core import plugins
+from tcp.core.errors import ConfigError
 from tcp.gp.exact import ExactGPRegressor
 from tcp.gp.kernels import RbfKernel
 from tcp.model.gated import FitCache, GatedModel, check_regressor_entry
-from tcp.plugins import LEGACY_TARGETS, check_stage_node, resolve_class
+from tcp.core.plugins import LEGACY_TARGETS, check_stage_node, resolve_class
 from tcp.stages.regressor import stage_specs
 
 FIXTURES = Path(__file__).parent / "fixtures" / "models"

@@ -13,8 +13,8 @@ import time
 
 import pytest
 
-from tcp import io
-from tcp.errors import LockTimeout
+from tcp.core import io
+from tcp.core.errors import LockTimeout
 
 
 @pytest.fixture
@@ -117,7 +117,7 @@ def test_auto_falls_back_to_lock_files_where_flock_is_refused(tmp_path, monkeypa
 KILLED_BUILDER = """
 import sys, time
 from pathlib import Path
-from tcp.io import file_lock
+from tcp.core.io import file_lock
 entry = Path(sys.argv[1])
 with file_lock(entry):
     Path(sys.argv[2]).touch()  # holding the lock, building
@@ -137,7 +137,7 @@ def test_a_builder_killed_mid_way_leaves_a_lock_the_next_job_takes_over(tmp_path
     p.send_signal(signal.SIGKILL)  # SIGKILL runs no cleanup: the lock file stays
     p.wait()
     assert io.lock_path(entry).exists() and not entry.exists()
-    r = subprocess.run([sys.executable, "-c", "import sys\nfrom pathlib import Path\nfrom tcp.io import file_lock, write_text_atomic\n"
+    r = subprocess.run([sys.executable, "-c", "import sys\nfrom pathlib import Path\nfrom tcp.core.io import file_lock, write_text_atomic\n"
                         "e = Path(sys.argv[1])\nwith file_lock(e, timeout=30):\n    write_text_atomic(e, 'built')\n", str(entry)],
                        env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

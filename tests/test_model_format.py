@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 from tcp.model.gated import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, GatedModel, format_version
 from tcp.online.predict import Predictor, read_model_document
 

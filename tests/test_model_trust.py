@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tcp.errors import TcpError
+from tcp.core.errors import TcpError
 from tcp.online.predict import Predictor, main
 from tcp.online.serving import load_predictor
 from tests.helpers import rewrite_model
@@ -46,11 +46,11 @@ CASES = {
     "convert": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds", {**writer(m), "_convert_": "all"}),
                 "_convert_"),
     "tcp_internal_function": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds",
-                                                  {"_target_": "tcp.io.write_text_atomic", "path": str(m),
-                                                   "text": "ran"}), "tcp.io.write_text_atomic"),
+                                                  {"_target_": "tcp.core.io.write_text_atomic", "path": str(m),
+                                                   "text": "ran"}), "tcp.core.io.write_text_atomic"),
     "tcp_internal_function_as_stage": (lambda doc, m: _set(doc, "meta.stages.roi",
-                                                           {"_target_": "tcp.io.write_text_atomic", "path": str(m),
-                                                            "text": "ran"}), "tcp.io.write_text_atomic"),
+                                                           {"_target_": "tcp.core.io.write_text_atomic", "path": str(m),
+                                                            "text": "ran"}), "tcp.core.io.write_text_atomic"),
     "unknown_config_key": (lambda doc, m: _set(doc, "meta.stages.descriptor.bogus_key", writer(m)), "bogus_key"),
     "pathlib_write_text": (lambda doc, m: _set(doc, "meta.stages.descriptor.thresholds",
                                                {"_target_": "pathlib.Path.write_text",
@@ -106,13 +106,13 @@ def test_the_served_model_loader_refuses_the_crafted_model(tmp_path):
 
 
 @pytest.mark.parametrize("dotted, kind, required", [
-    ("tcp.io.write_text_atomic", "regressor", "from_state"),
+    ("tcp.core.io.write_text_atomic", "regressor", "from_state"),
     ("tcp.stages.regressor.ScaledKernel", "kernel", "build"),  # tcp's base class, not a registered kernel
     ("tcp.gp.kernels.ScaledKernel", "kernel", "build"),  # ... nor where it lives now
     ("tcp.model.GatedModel", "regressor", "load"),
 ])
 def test_resolve_class_takes_only_registered_targets(dotted, kind, required):
-    from tcp.plugins import resolve_class
+    from tcp.core.plugins import resolve_class
 
     with pytest.raises(ValueError, match=rf"{dotted}.*not a registered {kind}"):
         resolve_class(dotted, kind, required)
@@ -160,8 +160,8 @@ def test_gated_model_load_checks_its_regressors_before_importing_them(tmp_path):
     from tcp.model.gated import GatedModel
 
     crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
-                            lambda doc: doc["regressors"]["pooled"].update({"class": "tcp.io.write_text_atomic"}))
-    with pytest.raises(TcpError, match=r"regressors.pooled: class 'tcp.io.write_text_atomic' is not a registered "
+                            lambda doc: doc["regressors"]["pooled"].update({"class": "tcp.core.io.write_text_atomic"}))
+    with pytest.raises(TcpError, match=r"regressors.pooled: class 'tcp.core.io.write_text_atomic' is not a registered "
                                        r"regressor stage; registered: \['tcp.gp.exact.ExactGPRegressor'"):
         GatedModel.load(crafted)
 
@@ -170,8 +170,8 @@ def test_training_builds_only_checked_nodes():
     """plugins.instantiate, the one call site of Hydra's instantiate, checks every node (kind found from its target)."""
     from omegaconf import OmegaConf
 
-    from tcp import plugins
-    from tcp.errors import ConfigError
+    from tcp.core import plugins
+    from tcp.core.errors import ConfigError
 
     node = OmegaConf.create({"_target_": "tcp.gp.exact.ExactGPRegressor", "max_iter": 5,
                              "kernel": {"_target_": "tcp.gp.kernels.RbfKernel", "ard": False}})
@@ -179,6 +179,6 @@ def test_training_builds_only_checked_nodes():
     node.kernel["_args_"] = [1]
     with pytest.raises(ConfigError, match=r"config: regressor.kernel: the key _args_ is refused"):
         plugins.instantiate(node)
-    with pytest.raises(ConfigError, match=r"could not build stage tcp.io.write_text_atomic: it is not the _target_ "
+    with pytest.raises(ConfigError, match=r"could not build stage tcp.core.io.write_text_atomic: it is not the _target_ "
                                           r"of any registered stage"):
-        plugins.instantiate(OmegaConf.create({"_target_": "tcp.io.write_text_atomic", "path": "x", "text": ""}))
+        plugins.instantiate(OmegaConf.create({"_target_": "tcp.core.io.write_text_atomic", "path": "x", "text": ""}))

@@ -5,7 +5,7 @@ import pytest
 from omegaconf import OmegaConf
 from scipy import stats
 
-from tcp import plugins
+from tcp.core import plugins
 from tcp.stages.motion import BandPower, Kurtosis, build_motion, feature_names, stage_specs
 
 FS = 100.0

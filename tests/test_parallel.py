@@ -23,7 +23,7 @@ import pytest
 import tcp
 from tcp.data.dataset import build_samples
 from tcp.data.runlog import RunLogWriter
-from tcp.errors import InputError, TcpError
+from tcp.core.errors import InputError, TcpError
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tests.helpers import sim_small_pipeline
@@ -175,7 +175,7 @@ def test_simulator_pool_starts_inside_a_joblib_job(tmp_path):
 def test_worker_allowance_inside_a_joblib_job_is_its_share_of_the_cores():
     from joblib import Parallel, cpu_count, delayed
 
-    from tcp.parallel import worker_allowance
+    from tcp.core.parallel import worker_allowance
 
     assert worker_allowance() == len(os.sched_getaffinity(0))
     shares = Parallel(n_jobs=2, timeout=300)(delayed(worker_allowance)() for _ in range(2))
@@ -226,7 +226,7 @@ while not go.exists():  # start both builders at the same moment
 """
 
 BUILD_ONCE = """
-from tcp.io import file_lock, private_name
+from tcp.core.io import file_lock, private_name
 
 def build():
     with open(counter, "a") as f:
@@ -295,8 +295,8 @@ def test_two_processes_simulating_one_config_simulate_it_once(tmp_path):
 
 
 def test_lock_wait_times_out_naming_the_entry_and_a_thread_may_retake_its_lock(tmp_path):
-    from tcp.errors import LockTimeout
-    from tcp.io import file_lock
+    from tcp.core.errors import LockTimeout
+    from tcp.core.io import file_lock
 
     entry = tmp_path / "entry"
     caught = []

@@ -8,8 +8,8 @@ install`` leaves behind that ``importlib.metadata`` reads, so no fresh environme
 once it is registered, and once it is gone again a config that names it fails with an error that lists
 the options that do exist (in this process and in a fresh ``tcp`` process).
 
-Hydra's ConfigStore is a process-wide singleton and :func:`tcp.plugins.register_stages` registers once
-per process (it caches ``tcp.plugins._registered``). The fixture ``fresh_registration`` gives each test
+Hydra's ConfigStore is a process-wide singleton and :func:`tcp.core.plugins.register_stages` registers once
+per process (it caches ``tcp.core.plugins._registered``). The fixture ``fresh_registration`` gives each test
 a fresh one: it swaps in a copy of ``ConfigStore.instance().repo`` and sets ``_registered = None``, both
 undone by ``monkeypatch`` afterwards, so the plugin never leaks into other tests (Hydra's own plugin
 configs are loaded first, so that the restored original lacks nothing Hydra stored meanwhile).
@@ -31,9 +31,9 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.plugins import Plugins
 from omegaconf import OmegaConf
 
-from tcp import plugins
+from tcp.core import plugins
 from tcp.cli import conf_dir
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 
 MODULE = "tcp_throwaway_stage"
 DIST = "tcp-throwaway"
@@ -225,7 +225,7 @@ def test_a_broken_plugin_stops_resolve_class_and_model_loading_with_its_name(tmp
     from pathlib import Path
 
     from tcp.online.predict import Predictor, main
-    from tcp.plugins import resolve_class
+    from tcp.core.plugins import resolve_class
 
     fixture = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"
     assert resolve_class("tcp.gp.exact.ExactGPRegressor", "regressor", "from_state")  # before: it resolves

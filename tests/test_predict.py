@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from tcp.data.runlog import read_runlog
-from tcp.errors import FrameError, InputError
+from tcp.core.errors import FrameError, InputError
 from tcp.online import costmap
 from tcp.online.predict import Z95, Predictor, main, resolve_model
 from tests.helpers import rewrite_model

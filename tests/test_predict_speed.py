@@ -14,7 +14,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking._tracking_service.utils import _use_tracking_uri
 
 from tcp.data.runlog import read_runlog
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 from tcp.gp.predictive import SPEED_SD_MIN
 from tcp.model.speed import META_KEY, SPEED_FEATURE, SpeedInput
 from tcp.online import costmap

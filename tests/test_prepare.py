@@ -15,9 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from tcp.cli import expand_jobs, prepare_overrides, split_hydra_argv
+from tcp.cli.hydra_app import split_hydra_argv
+from tcp.cli.prepare import expand_jobs, prepare_overrides
 from tcp.data.dataset import shard_runs
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.experiment import check_prepare, prepare_line, prepare_summary
 
 # sim_small (one run of 72 frames) with three short runs: enough to shard, quick to simulate

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tcp.errors import ConfigError, FrameError
+from tcp.core.errors import ConfigError, FrameError
 from tcp.robot.camera import THESIS_C, THESIS_K, THESIS_R, thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tcp.stages import StageSpec

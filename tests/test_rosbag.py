@@ -27,7 +27,7 @@ from tcp.data.rosbag import (
     write_rosbag2,
 )
 from tcp.data.runlog import read_runlog
-from tcp.errors import ConfigError, InputError
+from tcp.core.errors import ConfigError, InputError
 from tcp.experiment import build_stages
 from tcp.sim import sim_small_config, simulate_run
 
@@ -569,7 +569,7 @@ def test_a_read_that_fails_leaves_no_lock_or_private_folder_in_the_frame_cache(b
 def test_a_damaged_frame_cache_is_removed_under_its_lock(bag, tmp_path, monkeypatch):
     import shutil
 
-    from tcp import io
+    from tcp.core import io
 
     first = read_rosbag(bag["bag"], cache(tmp_path))
     index = first.root / "frames.txt"

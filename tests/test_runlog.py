@@ -5,7 +5,7 @@ import pytest
 import yaml
 
 from tcp.data.runlog import RunLogWriter, integrate_wheel_odometry, read_runlog
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 

@@ -22,7 +22,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking._tracking_service.utils import _use_tracking_uri
 
 from tcp.data.runlog import read_runlog
-from tcp.errors import InputError, TcpError
+from tcp.core.errors import InputError, TcpError
 from tcp.online.predict import Predictor, main
 from tcp.online.serving import OUTPUT_COLUMNS, encode_image
 from tcp.reporting.tracking import JobRun

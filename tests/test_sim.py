@@ -11,8 +11,8 @@ import pytest
 
 from tcp.data.runlog import read_runlog
 from tcp.data.truth import Truth, read_truth, roi_ground_truth
-from tcp.errors import ConfigError
-from tcp.io import read_csv
+from tcp.core.errors import ConfigError
+from tcp.core.io import read_csv
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim import SimConfig, sim_small_config, simulate_run

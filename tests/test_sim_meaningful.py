@@ -6,7 +6,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from tcp import plugins
+from tcp.core import plugins
 from tcp.cli import conf_dir
 from tcp.data.dataset import build_samples
 from tcp.data.sources import resolve_runs

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim import SimConfig, simulate_dataset
 from tcp.sim.config import PHOTO_FIELDS, SPEED_FIELDS
@@ -128,7 +128,7 @@ def test_hydra_override_reaches_data_sim(tmp_path):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
 
     ok = write_png(tmp_path / "ok.png", noise_photo(64))
@@ -224,7 +224,7 @@ def test_photo_world_keeps_artifacts_and_records_the_photo(tmp_path):
     records the photo's path and content digest."""
     import yaml
 
-    from tcp.cachekey import file_digest
+    from tcp.core.cachekey import file_digest
 
     f = write_png(tmp_path / "p.png", noise_photo(128, seed=5))
     cfg = one_type(terrain_texture_files=[f], terrain_artifact_scale=[1.0], frames_per_run=2)
@@ -237,7 +237,7 @@ def test_photo_world_keeps_artifacts_and_records_the_photo(tmp_path):
 
 
 def test_cli_per_type_options():
-    from tcp.cli import _per_type
+    from tcp.cli.simulate import _per_type
 
     types = ["gravel", "grass"]
     assert _per_type(["grass=a.png"], types, "--texture", str) == [None, "a.png"]

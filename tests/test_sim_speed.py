@@ -13,9 +13,9 @@ import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from tcp import plugins
+from tcp.core import plugins
 from tcp.cli import conf_dir
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim import SimConfig, sim_small_config, sim_speed_config
 from tcp.sim.config import SPEED_FIELDS

@@ -15,8 +15,8 @@ from tcp.data.persistence import persistence_index, persistence_values
 from tcp.data.truth import (ARTIFACT_STATS, IMU_REPEAT_FILE, TRAJECTORY_FILE, Truth, artifact_stats, read_imu_repeat,
                             read_trajectory, read_truth, terrain_fractions, truth_feature_names, truth_features,
                             window_ground_interval)
-from tcp.errors import InputError
-from tcp.io import read_csv, write_csv
+from tcp.core.errors import InputError
+from tcp.core.io import read_csv, write_csv
 from tcp.robot.geometry import RobotGeometry
 from tcp.stages.roi import wheel_track_x_bounds
 

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.sim import SimConfig
 from tcp.sim.looks import TERRAIN_LOOKS
 from tcp.sim.render import PROCEDURAL, plank_texture, tile_texture
@@ -164,7 +164,7 @@ def test_terrain_vibration_counts_only_clear_windows_as_free():
 
 
 def test_clear_windows_see_a_stone_under_either_wheel_outside_the_roi(tmp_path):
-    from tcp.io import write_csv
+    from tcp.core.io import write_csv
     from tcp.robot.geometry import RobotGeometry
     from tcp.sim.stats import clear_windows
 

@@ -28,7 +28,7 @@ CLUSTER_SCRIPT = "scripts/slurm_cluster.py"
 def compose_hydra(*overrides):
     from hydra import compose, initialize_config_dir
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
 
     plugins.register_stages(conf_dir())
@@ -79,7 +79,7 @@ def test_a_launcher_typo_or_bad_type_is_an_error_naming_the_key(override, key):
 
 
 def test_allocated_cpus_reads_slurm_inside_a_job_and_tcp_job_cpus_elsewhere(monkeypatch):
-    from tcp.parallel import allocated_cpus, available_cores
+    from tcp.core.parallel import allocated_cpus, available_cores
 
     for var in ("SLURM_JOB_ID", "SLURM_CPUS_PER_TASK", "TCP_JOB_CPUS"):
         monkeypatch.delenv(var, raising=False)
@@ -97,7 +97,7 @@ def test_allocated_cpus_reads_slurm_inside_a_job_and_tcp_job_cpus_elsewhere(monk
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: a 1-CPU allocation cannot be told from the default")
 def test_a_job_caps_torch_and_blas_threads_to_its_allocation_after_numpy_is_loaded():
-    code = ("import json, numpy, torch; from tcp.parallel import size_threads_to_allocation, thread_counts; "
+    code = ("import json, numpy, torch; from tcp.core.parallel import size_threads_to_allocation, thread_counts; "
             "before = thread_counts(); n = size_threads_to_allocation(); "
             "print(json.dumps({'before': before, 'limit': n, 'after': thread_counts()}))")
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}

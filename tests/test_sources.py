@@ -7,7 +7,7 @@ import pytest
 
 from tcp.data.runlog import read_runlog
 from tcp.data.sources import resolve_runs
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim.source import sim_cache_key, sim_config
 
@@ -49,7 +49,7 @@ def compose_data(overrides):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from tcp import plugins
+    from tcp.core import plugins
     from tcp.cli import conf_dir
 
     plugins.register_stages(conf_dir())

@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tcp.errors import ConfigError, InputError
+from tcp.core.errors import ConfigError, InputError
 from tcp.model.speed import META_KEY, SPEED_FEATURE, SpeedInput, append_speed, check_speed, planned_speed
 
 
@@ -120,7 +120,8 @@ class SpeedAwareConfig:
 
 
 def test_the_regressor_is_told_of_the_speed_only_where_it_has_the_option(monkeypatch):
-    from tcp import experiment, plugins
+    from tcp import experiment
+    from tcp.core import plugins
 
     # today's regressors have no speed_input option: the node is unchanged, the speed is one more column
     exact = plugins.registered_configs("regressor")["tcp.gp.exact.ExactGPRegressor"]

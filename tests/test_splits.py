@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from tcp.data.splits import blocked_split, by_run_split, random_split
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 
 
 def test_random_split_keeps_frames_together_and_is_seeded():

@@ -1,6 +1,6 @@
 """The stage contract suite: one set of tests over every registered stage of each kind.
 
-Like Hydra's launcher-plugin conformance suite: every stage that ``tcp.plugins.discover_stages()``
+Like Hydra's launcher-plugin conformance suite: every stage that ``tcp.core.plugins.discover_stages()``
 finds — built in or from any installed plugin distribution — is built from its *default* config
 (``plugins.instantiate(OmegaConf.structured(spec.config))``) and checked against its kind's contract,
 the docstring / Protocol of ``tcp.stages.<kind>``: shapes, dtypes, determinism (two instances of the
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from tcp import plugins
+from tcp.core import plugins
 from tcp.gp.predictive import Prediction
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry

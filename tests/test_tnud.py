@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from skimage.draw import polygon2mask
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.color import srgb_to_lightness
 from tcp.robot.geometry import RobotGeometry

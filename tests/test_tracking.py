@@ -13,10 +13,10 @@ from mlflow import MlflowClient
 from omegaconf import OmegaConf
 
 import tcp
-from tcp import uri
-from tcp.errors import ConfigError
+from tcp.core import uri
+from tcp.core.errors import ConfigError
 from tcp.reporting.tracking import JobRun, flatten_config, provenance
-from tcp.uri import resolve_uri
+from tcp.core.uri import resolve_uri
 
 PROVENANCE_KEYS = {
     "git.commit", "git.dirty", "data.fingerprint", "version.tcp", "version.torch",

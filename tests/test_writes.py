@@ -13,8 +13,8 @@ import yaml
 
 from tcp.cli import main
 from tcp.data.runlog import read_runlog
-from tcp.errors import InputError
-from tcp.io import safe_name
+from tcp.core.errors import InputError
+from tcp.core.io import safe_name
 from tcp.sim import sim_small_config, simulate_run
 from tests.helpers import sim_small_pipeline
 
@@ -219,7 +219,7 @@ def test_an_interrupted_write_leaves_a_partial_the_next_writer_removes(tmp_path)
 
 
 def test_replace_path_moves_the_old_entry_back_when_the_swap_fails(tmp_path):
-    from tcp.io import replace_path
+    from tcp.core.io import replace_path
 
     dest = tmp_path / "dest"
     dest.mkdir()

@@ -1,4 +1,4 @@
-# What the regressors take besides the descriptor's features (tcp.schema.FeaturesConfig):
+# What the regressors take besides the descriptor's features (tcp.core.schema.FeaturesConfig):
 #   speed: false   true: each sample's window speed (m/s, from odometry) is appended as the last feature
 #                  column, `speed`, for every model that sees the features (the TNUD classes' GPs, the pooled
 #                  no-TNUD GP, the truth-feature reference); the saved model records its training speed range

@@ -1,4 +1,4 @@
-# Image <-> vibration pairing (SPEC §2), the defaults of tcp.schema.PairingConfig:
+# Image <-> vibration pairing (SPEC §2), the defaults of tcp.core.schema.PairingConfig:
 #   window: wheels       wheels: any wheel in the ROI interval | origin: the thesis-literal robot origin
 #   combine: none        none: two samples per frame (left, right) | concat | max: one sample per frame
 #   min_speed: 0.05      m/s, >= 0; slower frames produce no sample (counted)

@@ -1,4 +1,4 @@
-# No MLflow tracking (tcp.schema.TrackingConfig).
+# No MLflow tracking (tcp.core.schema.TrackingConfig).
 defaults:
   - /schema/tracking@_here_
   - _self_

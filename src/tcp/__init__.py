@@ -14,5 +14,9 @@ try:
 except PackageNotFoundError:  # running from a source tree without an install
     __version__ = "0.0.0+unknown"
 
+from tcp import compat  # noqa: E402  (the old import paths: tcp.errors, tcp.predict, ...)
+
+compat.install()
+
 G = 9.80665
 """Standard gravity in m/s^2; targets are reported in g."""

@@ -13,8 +13,8 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from tcp import plugins, schema
-from tcp.cachekey import cache_root
+from tcp.core import plugins, schema
+from tcp.core.cachekey import cache_root
 from tcp.data.dataset import (build_samples, feature_cache_dir, prepare_runs, shard_runs, stage_key, trained_cache_key,
                               trained_features)
 from tcp.data.pairing import check_pairing_config
@@ -23,9 +23,9 @@ from tcp.data.rosbag import shareable_options
 from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
-from tcp.errors import ConfigError, InputError
+from tcp.core.errors import ConfigError, InputError
 from tcp.gp.predictive import SPEED_SD_MIN
-from tcp.io import write_csv, write_text_atomic
+from tcp.core.io import write_csv, write_text_atomic
 from tcp.model import evaluation
 from tcp.model.calibration import plot_reliability, prediction_reliability
 from tcp.model.evaluation import class_metrics  # noqa: F401  (tcp.experiment.class_metrics, as before)
@@ -88,7 +88,7 @@ def check_config(cfg) -> dict:
     """The one check of a composed train config, before any data is touched; returns it resolved.
 
     Every interpolation resolves; the top level, ``pairing``, ``split`` (by its kind) and ``tracking`` have
-    exactly their schema's keys and types (:mod:`tcp.schema`: Hydra checks them while composing, this
+    exactly their schema's keys and types (:mod:`tcp.core.schema`: Hydra checks them while composing, this
     checks a key appended with ``+`` or a config built without Hydra); every value is in its range or among
     its choices (the sets of the code that uses it); ``data`` and ``robot`` are checked by the code that reads
     them (the simulator config, :class:`tcp.data.rosbag.RosbagConfig`, :class:`tcp.robot.geometry.RobotGeometry`);
@@ -125,8 +125,8 @@ def check_config(cfg) -> dict:
 def check_regressor(node) -> None:
     """``regressor`` and its ``kernel``, built once as the fit builds them, so that a bad option fails now.
 
-    The node's targets and keys are checked by :func:`tcp.plugins.check_stage_node` (through
-    :func:`tcp.plugins.instantiate`); the ranges are the stage constructor's own (e.g. ``max_iter >= 1``).
+    The node's targets and keys are checked by :func:`tcp.core.plugins.check_stage_node` (through
+    :func:`tcp.core.plugins.instantiate`); the ranges are the stage constructor's own (e.g. ``max_iter >= 1``).
     Building a regressor touches no data: the GP itself is made in ``fit``.
 
     Raises
@@ -151,7 +151,7 @@ def check_regressor(node) -> None:
 
 
 def check_features(features: dict, regressor) -> None:
-    """``features`` (:class:`tcp.schema.FeaturesConfig`): ``speed`` a boolean; a regressor told that the last
+    """``features`` (:class:`tcp.core.schema.FeaturesConfig`): ``speed`` a boolean; a regressor told that the last
     column is the speed (``regressor.speed_input=true``) only with ``features.speed=true``, which puts it there.
 
     Raises
@@ -173,7 +173,7 @@ def _is_int(v) -> bool:
 
 
 def check_top_level(plain: dict) -> None:
-    """Ranges of the experiment's own options (:class:`tcp.schema.TrainConfig`)."""
+    """Ranges of the experiment's own options (:class:`tcp.core.schema.TrainConfig`)."""
     v = plain["seed"]
     if not (_is_int(v) and v >= 0):
         raise ConfigError(f"seed={v!r} is not allowed; allowed: an integer >= 0")
@@ -199,7 +199,7 @@ def check_top_level(plain: dict) -> None:
 
 
 def check_prepare(node) -> tuple[int, int]:
-    """``prepare`` (:class:`tcp.schema.PrepareConfig`, ``tcp prepare``'s share of the runs): ``(shard, shards)``,
+    """``prepare`` (:class:`tcp.core.schema.PrepareConfig`, ``tcp prepare``'s share of the runs): ``(shard, shards)``,
     ``(0, 1)`` for a config without it (an experiment's ``prepare: null``).
 
     Raises
@@ -220,7 +220,7 @@ def check_prepare(node) -> tuple[int, int]:
 
 
 def check_split(split) -> None:
-    """``split``: a known kind, that kind's keys (:data:`tcp.schema.SPLIT_SCHEMAS`), values in range."""
+    """``split``: a known kind, that kind's keys (:data:`tcp.core.schema.SPLIT_SCHEMAS`), values in range."""
     if not isinstance(split, dict):
         raise ConfigError(f"split={split!r}: expected a mapping with a kind, one of {list(SPLIT_KINDS)}")
     kind = split.get("kind")

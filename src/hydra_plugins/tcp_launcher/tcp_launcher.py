@@ -14,7 +14,7 @@ runs the plugin's own ``__call__``), then
 
 Jobs size their threads from their allocation: SLURM exports ``SLURM_CPUS_PER_TASK``; the local executor
 enforces nothing, so its jobs are told ``cpus_per_task`` through ``TCP_JOB_CPUS``
-(:func:`tcp.parallel.allocated_cpus`).
+(:func:`tcp.core.parallel.allocated_cpus`).
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ class _WaitingLauncher(BaseSubmititLauncher):
 
     def _reconcile(self, states) -> None:
         from tcp.reporting.tracking import PARENT_RUN_ID_ENV, _tracking_section, reconcile_sweep, tracking_settings
-        from tcp.uri import resolve_uri
+        from tcp.core.uri import resolve_uri
 
         section = _tracking_section(self.config)
         parent = os.environ.get(PARENT_RUN_ID_ENV)

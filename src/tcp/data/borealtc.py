@@ -14,7 +14,7 @@ What this module does, in order (data flows one way):
 
 1. :func:`read_run` reads and validates the two files of a run: only the columns it needs
    (``time``, ``az``; ``time``, ``velL``, ``velR``), ``az`` converted to g. Non-finite values and
-   duplicate timestamps raise :class:`~tcp.errors.InputError` naming the file, row, column and time, or,
+   duplicate timestamps raise :class:`~tcp.core.errors.InputError` naming the file, row, column and time, or,
    with ``bad_rows="skip"``, drop the rows and count them. Times that go backwards always raise. IMU
    gaps longer than ``max_imu_gap`` are recorded (and their segments dropped) or, with
    ``gaps="error"``, raise.
@@ -51,8 +51,8 @@ import numpy as np
 
 from tcp import G
 from tcp.data.pairing import SKIP_IMU_GAP, SKIP_NOT_MOVING, window_speed
-from tcp.errors import InputError
-from tcp.io import read_csv
+from tcp.core.errors import InputError
+from tcp.core.io import read_csv
 from tcp.stages.motion import build_motion, feature_names
 
 SKIP_ODOM_GAP = "odometry_gap_in_window"

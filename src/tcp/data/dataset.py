@@ -38,14 +38,14 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.cachekey import FEATURE_LIBRARIES, cache_root, code_key, feature_modules
+from tcp.core.cachekey import FEATURE_LIBRARIES, cache_root, code_key, feature_modules
 from tcp.data.pairing import COMBINES, pair_frames
 from tcp.data.runlog import RunLog, read_image
 from tcp.data.sources import fingerprint_runs, read_run
 from tcp.data.truth import read_imu_repeat, read_truth, roi_ground_truth, truth_feature_names, truth_features
-from tcp.errors import FrameError, InputError
-from tcp.io import atomic_path, file_lock, safe_name
-from tcp.parallel import pool_context, pool_size, worker_allowance
+from tcp.core.errors import FrameError, InputError
+from tcp.core.io import atomic_path, file_lock, safe_name
+from tcp.core.parallel import pool_context, pool_size, worker_allowance
 from tcp.stages.roi import wheel_track_x_bounds
 from tcp.stages.tnud import tnud_labels
 
@@ -172,7 +172,7 @@ def process_image(image, calibration, robot, roi, tnud, descriptor) -> FrameOutp
 
     Raises
     ------
-    tcp.errors.FrameError
+    tcp.core.errors.FrameError
         The ROI leaves the image (``reason="roi_outside_image"``).
     ValueError
         The image is not RGB uint8 of the calibration's size.
@@ -211,7 +211,7 @@ def _process_frame(job):
 def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label):
     """:func:`_process_frame` of every job, in ``workers`` processes (in-process for one worker, fewer
     than 8 jobs, or a process that may not have children); the pool's context is one that starts where
-    this process runs (:func:`tcp.parallel.pool_context`: inside a joblib job too)."""
+    this process runs (:func:`tcp.core.parallel.pool_context`: inside a joblib job too)."""
     from tqdm import tqdm
 
     init = (stages["roi"], stages["tnud"], stages["descriptor"], calibration, robot)
@@ -225,7 +225,7 @@ def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label)
 
 
 def default_workers() -> int:
-    """Frame workers of this process: its share of the cores (:func:`tcp.parallel.worker_allowance`: all of
+    """Frame workers of this process: its share of the cores (:func:`tcp.core.parallel.worker_allowance`: all of
     them at top level, ``cores // n_jobs`` inside a joblib job, 1 in a daemon), at most 8."""
     return max(1, min(worker_allowance(), 8))
 
@@ -496,7 +496,7 @@ def _per_run_key(stages, stage_cfgs, pairing_cfg) -> dict:
 
 
 def _feature_code(stages) -> dict:
-    """The code the per-run outputs depend on (:func:`tcp.cachekey.feature_modules`: the configured
+    """The code the per-run outputs depend on (:func:`tcp.core.cachekey.feature_modules`: the configured
     stages' modules, a plugin's whole package, pairing, the frame loop, run-log and bag reading)."""
 
     return code_key(feature_modules(stages), FEATURE_LIBRARIES)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 
 WINDOWS = ("wheels", "origin")
 COMBINES = ("none", "concat", "max")  # samples per frame: two (left, right), or one from both ROIs' features

@@ -63,11 +63,11 @@ import numpy as np
 import yaml
 
 from tcp import G
-from tcp.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, cache_root, code_key, files_hash
+from tcp.core.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, cache_root, code_key, files_hash
 from tcp.data.pairing import imu_gaps
 from tcp.data.runlog import RunLog, integrate_wheel_odometry, path_distance
-from tcp.errors import ConfigError, InputError
-from tcp.io import file_lock, private_name, replace_path
+from tcp.core.errors import ConfigError, InputError
+from tcp.core.io import file_lock, private_name, replace_path
 from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
 
@@ -517,7 +517,7 @@ def _bag_files(path: Path):
 
 
 def _cache_key(path: Path, side_path: Path, image_topic: str) -> str:
-    """Key of a bag's extracted frames: the bag's path and full content (:func:`tcp.cachekey.files_hash`),
+    """Key of a bag's extracted frames: the bag's path and full content (:func:`tcp.core.cachekey.files_hash`),
     the image topic, the side file, and the bag reader's code."""
     import json
 
@@ -833,7 +833,7 @@ class _FrameSink:
     """Writes each image message's bytes (:func:`_image_bytes`) under ``root`` as the bag is read, into a
     folder private to this process renamed to ``root`` by :meth:`commit` (an interrupted read leaves no half
     cache); a complete earlier extraction (``frames.txt`` and its files) is reused without writing anything.
-    While it extracts, the sink holds ``root``'s file lock (:func:`tcp.io.file_lock`): another process
+    While it extracts, the sink holds ``root``'s file lock (:func:`tcp.core.io.file_lock`): another process
     reading the same bag waits, then reuses the frames this one wrote."""
 
     def __init__(self, root: Path, where: str, base_ns: int, offset: float):

@@ -28,8 +28,8 @@ import numpy as np
 import yaml
 
 from tcp import G
-from tcp.errors import InputError, check_known_fields
-from tcp.io import read_csv, replace_path, write_csv, write_text_atomic
+from tcp.core.errors import InputError, check_known_fields
+from tcp.core.io import read_csv, replace_path, write_csv, write_text_atomic
 from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
 
@@ -278,7 +278,7 @@ class RunLogWriter:
     Everything is written into ``<root>.partial`` (which carries :data:`PARTIAL_MARKER` from the start)
     and renamed to ``root`` at the end, so an interrupted write never leaves a folder that looks like a
     finished log. An existing ``root`` is an error unless ``overwrite`` and it is a tcp run log; then it
-    is replaced only once the new log is complete (:func:`tcp.io.replace_path`). A stale ``<root>.partial`` is
+    is replaced only once the new log is complete (:func:`tcp.core.io.replace_path`). A stale ``<root>.partial`` is
     removed only when it carries the marker.
     """
 

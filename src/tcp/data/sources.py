@@ -15,11 +15,11 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Protocol
 
-from tcp.cachekey import files_hash, tree_files
+from tcp.core.cachekey import files_hash, tree_files
 from tcp.data import rosbag  # rosbag.read_rosbag looked up at call time (tests spy on it)
 from tcp.data.rosbag import SIDE_FILE, RosbagConfig, side_file_path
 from tcp.data.runlog import read_runlog
-from tcp.errors import ConfigError, InputError
+from tcp.core.errors import ConfigError, InputError
 
 # Bag reading options (``data.bag``) per bag, by resolved path: set by :func:`resolve_runs`, so that every
 # later ``read_run(path)`` / ``fingerprint_runs([path])`` of a run it returned reads the bag the same way.
@@ -212,7 +212,7 @@ def fingerprint_runs(runs, bag=None) -> str:
     folder (``run.yaml``, the tables, ``images/``, ``truth/``, ...; hidden names left out) with its path in
     the folder, and of every file of a bag and its side files, with the ``data.bag`` options it is read
     with. Digests are remembered by (size, mtime_ns, inode, ctime_ns) under the cache root
-    (:func:`tcp.cachekey.file_digests`), so each file is hashed once."""
+    (:func:`tcp.core.cachekey.file_digests`), so each file is hashed once."""
     h = hashlib.sha256()
     for root in runs:
         options = bag_options(root, bag)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 
 KINDS = ("random", "by_run", "blocked", "by_speed")
 
@@ -35,7 +35,7 @@ def _is_number(v) -> bool:
 
 
 def check_split_config(split_cfg) -> None:
-    """Check the values of a ``split`` config mapping before any data is read (its keys: :mod:`tcp.schema`).
+    """Check the values of a ``split`` config mapping before any data is read (its keys: :mod:`tcp.core.schema`).
 
     Raises
     ------

@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.errors import InputError
-from tcp.io import read_csv
+from tcp.core.errors import InputError
+from tcp.core.io import read_csv
 
 
 TRAJECTORY_FILE = "trajectory.csv"

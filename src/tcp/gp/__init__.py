@@ -15,10 +15,10 @@ Modules, from the bottom up:
 The stage contract (:class:`tcp.stages.regressor.Regressor`) and the stages' registration
 (:func:`tcp.stages.regressor.stage_specs`) stay in :mod:`tcp.stages.regressor`, which also re-exports the
 names that used to live there. The configs' ``_target_`` name the classes here; the names they had before
-(``tcp.stages.regressor.RbfKernel``, ...) are mapped by :data:`tcp.plugins.LEGACY_TARGETS`.
+(``tcp.stages.regressor.RbfKernel``, ...) are mapped by :data:`tcp.core.plugins.LEGACY_TARGETS`.
 
-Layering: this package sits at the level of the stage kernels. It may import :mod:`tcp.errors` and
-:mod:`tcp.plugins` (the registry: :func:`tcp.plugins.resolve_class` for a saved state's kernel class), and
+Layering: this package sits at the level of the stage kernels. It may import :mod:`tcp.core.errors` and
+:mod:`tcp.core.plugins` (the registry: :func:`tcp.core.plugins.resolve_class` for a saved state's kernel class), and
 nothing else of tcp: never :mod:`tcp.data`, :mod:`tcp.sim`, :mod:`tcp.model`, :mod:`tcp.online`,
 :mod:`tcp.reporting`, :mod:`tcp.experiment` or :mod:`tcp.cli`. This file holds no code, so importing one
 module (``tcp.gp.predictive``) does not import the others (torch, GPyTorch).

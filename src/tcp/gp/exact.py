@@ -43,7 +43,7 @@ from tcp.gp.predictive import (
     predictive_distribution,
     transform_target,
 )
-from tcp.plugins import resolve_class
+from tcp.core.plugins import resolve_class
 
 
 class _GPModel(gpytorch.models.ExactGP):

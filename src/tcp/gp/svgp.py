@@ -31,7 +31,7 @@ from tcp.gp.predictive import (
     predictive_distribution,
     transform_target,
 )
-from tcp.plugins import resolve_class
+from tcp.core.plugins import resolve_class
 
 
 class _SvgpModel(gpytorch.models.ApproximateGP):

@@ -29,12 +29,12 @@ from typing import Callable
 import numpy as np
 
 import tcp
-from tcp import plugins
-from tcp.cachekey import FIT_LIBRARIES, code_key, fit_modules
-from tcp.errors import ConfigError, InputError
+from tcp.core import plugins
+from tcp.core.cachekey import FIT_LIBRARIES, code_key, fit_modules
+from tcp.core.errors import ConfigError, InputError
 from tcp.gp.predictive import Prediction
-from tcp.io import atomic_path, file_lock
-from tcp.plugins import resolve_class
+from tcp.core.io import atomic_path, file_lock
+from tcp.core.plugins import resolve_class
 
 CLASSES = ("uniform", "non_uniform")
 """Class names, indexed by the TNUD label (0 = uniform, 1 = non-uniform)."""
@@ -487,7 +487,7 @@ def format_version(document: dict, source) -> int:
 
     Raises
     ------
-    tcp.errors.InputError
+    tcp.core.errors.InputError
         One line: not a tcp model format, or a version this tcp does not read (naming both versions).
     """
     fmt, written_by = document.get("format"), document.get("tcp_version")
@@ -514,7 +514,7 @@ def check_regressor_entry(entry, source, where: str, stages=None) -> None:
 
     Raises
     ------
-    tcp.errors.ConfigError
+    tcp.core.errors.ConfigError
         One line naming ``source``, the path ``where`` and the refused class or key.
     """
     source = str(source)

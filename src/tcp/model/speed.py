@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 
 SPEED_FEATURE = "speed"
 """The name of the speed column, the last of a speed-aware model's ``feature_names``."""

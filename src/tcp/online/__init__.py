@@ -3,6 +3,6 @@ costmaps for a planner (:mod:`tcp.online.costmap`) and the MLflow pyfunc served 
 (:mod:`tcp.online.serving`).
 
 May import the model, the data readers, the stages and the registry. Knows MLflow only through the URI
-resolver at the bottom (:mod:`tcp.uri`) and in :mod:`tcp.online.serving`, the served model itself; must
+resolver at the bottom (:mod:`tcp.core.uri`) and in :mod:`tcp.online.serving`, the served model itself; must
 not import reporting (tracking, figures, compare), the simulator or the experiment.
 """

@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.errors import InputError
-from tcp.io import atomic_path, write_csv, write_text_atomic
+from tcp.core.errors import InputError
+from tcp.core.io import atomic_path, write_csv, write_text_atomic
 from tcp.stages.roi import wheel_track_corners
 
 COLORMAP = "RdYlGn_r"  # low cost green, high cost red (costmaps and image overlays)

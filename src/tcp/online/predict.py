@@ -54,21 +54,21 @@ from typing import Iterator
 import numpy as np
 
 import tcp
-from tcp import plugins
+from tcp.core import plugins
 from tcp.data import runlog  # runlog.read_image looked up at call time (tests spy on it)
 from tcp.data.dataset import process_image
 from tcp.data.rosbag import LOCAL_OPTIONS, RosbagConfig, read_rosbag, shareable_options
 from tcp.data.runlog import read_runlog
 from tcp.data.sources import is_bag
-from tcp.errors import ConfigError, FrameError, InputError, TcpError
-from tcp.io import atomic_path
+from tcp.core.errors import ConfigError, FrameError, InputError, TcpError
+from tcp.core.io import atomic_path
 from tcp.model.speed import SPEED_FEATURE, SpeedInput, append_speed, check_speed
 from tcp.online import costmap
 from tcp.online.costmap import COLORMAP
-from tcp.plugins import KINDS
+from tcp.core.plugins import KINDS
 from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
-from tcp.uri import fetch_artifact
+from tcp.core.uri import fetch_artifact
 
 Z95 = 1.6448536269514722
 """Standard normal 95% quantile: the Gaussian q05/q95 are mean -+ Z95 * std."""
@@ -250,14 +250,14 @@ def check_model_targets(document: dict, source) -> None:
     """Refuse a model document that would make loading it run anything but registered stages.
 
     The stage configs (``meta.stages.<kind>``, ``meta.regressor``, a trainable descriptor's
-    ``descriptor.config``) are checked by :func:`tcp.plugins.check_stage_node` for their kind; the
+    ``descriptor.config``) are checked by :func:`tcp.core.plugins.check_stage_node` for their kind; the
     regressors' classes and states by :func:`tcp.model.check_regressor_entry`; every other value of the
     document must hold no ``_target_`` and none of Hydra's special keys, at any depth. Nothing is imported
     or built here.
 
     Raises
     ------
-    tcp.errors.ConfigError
+    tcp.core.errors.ConfigError
         One line naming ``source``, the refused node's path in the document and the target or key.
     """
     from tcp.model.gated import check_regressor_entry  # deferred: tcp.model.gated imports torch and GPyTorch
@@ -427,7 +427,7 @@ class Predictor:
         InputError
             The image is not RGB uint8 or its size does not match the calibration; the speed is missing,
             not wanted or not a speed > 0.
-        tcp.errors.FrameError
+        tcp.core.errors.FrameError
             The ROIs leave the image (``roi_outside_image``).
         """
 

@@ -52,7 +52,7 @@ import numpy as np
 import pandas as pd
 
 import tcp
-from tcp.errors import FrameError, InputError, TcpError
+from tcp.core.errors import FrameError, InputError, TcpError
 from tcp.online import predict  # predict.read_model_document looked up at call time (tests spy on it)
 
 MODEL_NAME = "model"
@@ -156,7 +156,7 @@ def verify_logged_model(model_npz, model_config: dict | None = None) -> None:
 
     Raises
     ------
-    tcp.errors.InputError
+    tcp.core.errors.InputError
         One line naming the file, both hashes and what to do.
     """
     from mlflow.models import Model

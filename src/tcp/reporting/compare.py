@@ -45,12 +45,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tcp.errors import TcpError
-from tcp.io import atomic_path, safe_name
+from tcp.core.errors import TcpError
+from tcp.core.io import atomic_path, safe_name
 from tcp.model.evaluation import ci_names
 from tcp.model.intervals import BlockBootstrap
 from tcp.reporting import report
-from tcp.uri import resolve_uri, sqlite_path
+from tcp.core.uri import resolve_uri, sqlite_path
 
 PARENT_TAG = "mlflow.parentRunId"
 DIGEST_TAG = "split.folds_digest"

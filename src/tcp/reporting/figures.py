@@ -23,12 +23,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tcp.cachekey import FIGURE_LIBRARIES, cache_root, code_key, figure_modules
+from tcp.core.cachekey import FIGURE_LIBRARIES, cache_root, code_key, figure_modules
 from tcp.data.pairing import WINDOWS, pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import fingerprint_runs, read_run
 from tcp.data.truth import read_truth, roi_ground_truth
-from tcp.io import atomic_path
+from tcp.core.io import atomic_path
 from tcp.stages.roi import WheelTrackRoi, wheel_track_x_bounds
 
 CONTACT_SHEET = "contact_sheet.png"
@@ -445,8 +445,8 @@ def data_key(run_paths) -> str:
 
 
 def figure_code(roi_stage=None) -> str:
-    """A key (16 hex characters) of the code that draws the figures: :func:`tcp.cachekey.code_key` of
-    :func:`tcp.cachekey.figure_modules` (this module, the ROI stage's, pairing, run-log and truth reading)
+    """A key (16 hex characters) of the code that draws the figures: :func:`tcp.core.cachekey.code_key` of
+    :func:`tcp.core.cachekey.figure_modules` (this module, the ROI stage's, pairing, run-log and truth reading)
     and the drawing libraries. Editing any of them draws the figures again."""
     import hashlib
     import json

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.io import atomic_path
+from tcp.core.io import atomic_path
 from tcp.model.evaluation import ci_names
 
 CLASSES = ("uniform", "non_uniform")

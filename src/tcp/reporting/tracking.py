@@ -46,9 +46,9 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import tcp
-from tcp.errors import ConfigError
-from tcp.parallel import allocated_cpus, available_cores, thread_counts
-from tcp.uri import launch_dir, resolve_uri, sqlite_path, tracking_settings
+from tcp.core.errors import ConfigError
+from tcp.core.parallel import allocated_cpus, available_cores, thread_counts
+from tcp.core.uri import launch_dir, resolve_uri, sqlite_path, tracking_settings
 
 log = logging.getLogger(__name__)
 
@@ -357,7 +357,7 @@ def slurm_job_id() -> str | None:
 
 
 def execution_tags() -> dict[str, str]:
-    """Where and with how many threads a job ran: ``tcp.cpus`` (:func:`tcp.parallel.available_cores`, capped
+    """Where and with how many threads a job ran: ``tcp.cpus`` (:func:`tcp.core.parallel.available_cores`, capped
     by a scheduler's allocation), ``tcp.threads.torch`` and ``tcp.threads.blas``, and inside SLURM
     ``tcp.slurm.job_id`` and ``tcp.slurm.cpus_per_task``."""
     threads = thread_counts()

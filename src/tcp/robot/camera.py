@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tcp.errors import InputError, check_known_fields
+from tcp.core.errors import InputError, check_known_fields
 
 THESIS_K = ((1370.68, 0.0, 980.71), (0.0, 1369.90, 539.52), (0.0, 0.0, 1.0))
 THESIS_R = ((1.0, 0.0, 0.0), (0.0, 0.8599, 0.5105), (0.0, -0.5105, 0.8599))

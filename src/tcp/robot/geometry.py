@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 
 
 @dataclass(frozen=True)

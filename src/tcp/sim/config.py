@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 from typing import get_type_hints
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.sim.looks import TERRAIN_LOOKS
 from tcp.sim.photos import read_photo
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 
 MIN_PHOTO_SIDE = 32
 """Smallest accepted side, pixels. A smaller image is almost surely a mistake (an icon or a thumbnail); at

@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.cachekey import file_digest
+from tcp.core.cachekey import file_digest
 from tcp.data.runlog import RunLogWriter, clear_stale_partial, runlog_meta
-from tcp.errors import InputError
-from tcp.io import write_csv
-from tcp.parallel import pool_context, worker_allowance
+from tcp.core.errors import InputError
+from tcp.core.io import write_csv
+from tcp.core.parallel import pool_context, worker_allowance
 from tcp.robot.camera import thesis_calibration
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim.config import SIM_VERSION, SimConfig

@@ -1,6 +1,6 @@
 """The simulator as a data source: ``data.source=sim`` (entry point ``sim`` of group
 ``tcp.data_sources``, :data:`SIM`). A config (``data.preset`` with ``data.sim`` overrides) is simulated
-once into the user's cache (:func:`tcp.cachekey.cache_root`), keyed by the config, the robot and the
+once into the user's cache (:func:`tcp.core.cachekey.cache_root`), keyed by the config, the robot and the
 simulator's code, and then reused.
 """
 
@@ -13,10 +13,10 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from tcp.cachekey import SIM_LIBRARIES, SIM_MODULES, cache_root, code_key, file_digest
-from tcp.errors import ConfigError
-from tcp.io import file_lock, private_name
-from tcp.parallel import worker_allowance
+from tcp.core.cachekey import SIM_LIBRARIES, SIM_MODULES, cache_root, code_key, file_digest
+from tcp.core.errors import ConfigError
+from tcp.core.io import file_lock, private_name
+from tcp.core.parallel import worker_allowance
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim.config import SIM_VERSION, SimConfig, field_value, sim_small_config, sim_speed_config
 from tcp.sim.simulate import simulate_dataset
@@ -49,12 +49,12 @@ def sim_config(data_cfg):
 
 def key_config(cfg) -> dict:
     """The config as the cache key holds it: :meth:`SimConfig.to_dict` (no photo fields while no type has a
-    photo), with each photo path replaced by the SHA-256 of the file's content (:func:`tcp.cachekey.file_digest`):
+    photo), with each photo path replaced by the SHA-256 of the file's content (:func:`tcp.core.cachekey.file_digest`):
     a renamed photo keeps the key, an edited one changes it.
 
     Raises
     ------
-    tcp.errors.InputError
+    tcp.core.errors.InputError
         A photo file cannot be read.
     """
     d = cfg.to_dict()
@@ -66,7 +66,7 @@ def key_config(cfg) -> dict:
 
 def sim_cache_key(cfg, robot=None) -> str:
     """Key of a simulated data set: the simulator config (:func:`key_config`: photos by their content), the
-    robot, and the simulator's code (:data:`tcp.cachekey.SIM_MODULES` and the libraries it renders with)."""
+    robot, and the simulator's code (:data:`tcp.core.cachekey.SIM_MODULES` and the libraries it renders with)."""
     robot = robot or RobotGeometry()
     blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **key_config(cfg),
                        "code": code_key(SIM_MODULES, SIM_LIBRARIES)}, sort_keys=True, default=str)
@@ -77,7 +77,7 @@ def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
     """The run logs of a simulator config and robot geometry, simulated once and then reused from the cache.
 
     The cache entry appears complete or not at all; processes that need it at the same time wait on its
-    file lock (:func:`tcp.io.file_lock`) while one of them simulates.
+    file lock (:func:`tcp.core.io.file_lock`) while one of them simulates.
     """
     root = cache_root() / "sim" / sim_cache_key(cfg, robot)
     if not (root / "COMPLETE").is_file():
@@ -90,7 +90,7 @@ def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
 def _simulate_into(root: Path, cfg, robot, progress) -> None:
     """Simulate into a folder private to this process, then rename it to ``root`` complete (``COMPLETE``
     written last). Called with ``root``'s lock held, so every other build folder of ``root`` (named by
-    :func:`tcp.io.private_name`, or ``<key>.building`` by earlier versions) was left by a build that
+    :func:`tcp.core.io.private_name`, or ``<key>.building`` by earlier versions) was left by a build that
     died: they are removed, and so is a ``root`` without ``COMPLETE``."""
     for stale in [root.with_name(root.name + ".building"), *root.parent.glob(f".{root.name}.*.partial")]:
         if stale.is_dir():

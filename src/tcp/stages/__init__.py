@@ -8,12 +8,12 @@ names a function that returns a list of :class:`StageSpec`. Built-in stages use 
 The contract of each kind is the Protocol in its module (``tcp.stages.tnud.Tnud`` and so on); the
 contract test suite (``tests/test_stage_contract.py``) runs over every registered stage of a kind.
 
-:data:`KINDS` and :class:`StageSpec` are defined in :mod:`tcp.plugins` (the registry) and re-exported
+:data:`KINDS` and :class:`StageSpec` are defined in :mod:`tcp.core.plugins` (the registry) and re-exported
 here, where plugins import them (``from tcp.stages import StageSpec``).
 """
 
 from __future__ import annotations
 
-from tcp.plugins import KINDS, StageSpec
+from tcp.core.plugins import KINDS, StageSpec
 
 __all__ = ["KINDS", "StageSpec"]

@@ -18,7 +18,7 @@ This module holds the contract (:class:`Regressor`) and the registration of tcp'
 ``kernel`` stages (:func:`stage_specs`, the ``tcp.stages`` entry point ``regressor``). The implementation
 lives in :mod:`tcp.gp`; the names that used to be defined here are re-exported below, so that code and
 plugins importing them from ``tcp.stages.regressor`` keep working (model files naming the old
-``_target_`` are mapped by :data:`tcp.plugins.LEGACY_TARGETS`).
+``_target_`` are mapped by :data:`tcp.core.plugins.LEGACY_TARGETS`).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from tcp.gp.kernels import (
 from tcp.gp.linalg import JITTERS, cholesky_with_jitter
 from tcp.gp.predictive import TARGET_TRANSFORMS, Prediction, predictive_distribution, transform_target
 from tcp.gp.svgp import SvgpConfig, SvgpRegressor
-from tcp.plugins import registered_targets, resolve_class
+from tcp.core.plugins import registered_targets, resolve_class
 from tcp.stages import StageSpec
 
 __all__ = [

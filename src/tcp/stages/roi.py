@@ -15,7 +15,7 @@ x increasing to the right) and returns gray ``uint8`` patches ``(2, h, w)`` (or 
 ``stage.colour`` is True). With lens distortion (``calibration.distortion``) the polygons are the
 distorted-image positions of the four ground corners (their edges are curves in the image, the polygon
 is their 4-corner approximation) and the patches are undistorted: each patch pixel is sampled where its
-ground point projects through the full camera model. A trapezoid that leaves the image raises :class:`tcp.errors.FrameError` with
+ground point projects through the full camera model. A trapezoid that leaves the image raises :class:`tcp.core.errors.FrameError` with
 reason ``roi_outside_image``. The pairing uses ``ground_interval`` so image and vibration agree.
 """
 
@@ -63,7 +63,7 @@ from dataclasses import dataclass as _dataclass
 
 import cv2
 
-from tcp.errors import ConfigError, FrameError
+from tcp.core.errors import ConfigError, FrameError
 from tcp.stages import StageSpec
 
 
@@ -175,7 +175,7 @@ class WheelTrackRoi:
         ------
         ValueError
             If the image is not (H, W, 3) uint8 of the calibration's size.
-        tcp.errors.FrameError
+        tcp.core.errors.FrameError
             ``reason="roi_outside_image"`` when a corner lies outside [0, W-1] x [0, H-1] (or behind the
             camera), or, with distortion, any patch pixel does; the caller fills in the frame id.
         """

@@ -121,7 +121,7 @@ from dataclasses import field
 
 import cv2
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.robot.color import srgb_to_lightness
 from tcp.stages import StageSpec
 

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.stages import StageSpec
 from tcp.stages.descriptor import check_gray_patches
 
@@ -328,7 +328,7 @@ class Cnn:
 
     Raises
     ------
-    tcp.errors.ConfigError
+    tcp.core.errors.ConfigError
         (a ``ValueError``) for an option out of range, naming the ``descriptor.<option>`` key.
     """
 

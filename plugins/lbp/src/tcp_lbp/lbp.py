@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from skimage.feature import local_binary_pattern
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 from tcp.stages import StageSpec
 from tcp.stages.descriptor import check_gray_patches
 
@@ -212,7 +212,7 @@ class Lbp:
 
     Raises
     ------
-    tcp.errors.ConfigError
+    tcp.core.errors.ConfigError
         (a ``ValueError``) for an option out of range, naming the ``descriptor.<option>`` key.
     """
 

@@ -20,7 +20,7 @@ cache key holds
   What is *not* seen: a change that keeps all four (a filesystem that does not keep them, or a
   raw-device edit).
 
-This module imports only the standard library (and :mod:`tcp.errors`, the cache root lazily).
+This module imports only the standard library (and :mod:`tcp.core.errors`, the cache root lazily).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from tcp.errors import InputError
+from tcp.core.errors import InputError
 
 INDEX_FOLDER = "digests"
 INDEX_VERSION = 1
@@ -42,32 +42,32 @@ _CHUNK = 1 << 20
 
 SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.photos", "tcp.sim.dynamics",
                "tcp.sim.render", "tcp.sim.simulate", "tcp.sim.terrain", "tcp.robot.camera", "tcp.robot.geometry",
-               "tcp.data.runlog", "tcp.io")
+               "tcp.data.runlog", "tcp.core.io")
 """What simulated run logs depend on: the simulator (not :mod:`tcp.sim.stats`, which only reads, nor
 :mod:`tcp.sim.source`, which only caches), the camera, the robot geometry and the run-log writer."""
 SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.descriptor",
                    "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
-                   "tcp.data.truth", "tcp.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.plugins")
+                   "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
 FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
-               "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.exact", "tcp.gp.svgp", "tcp.plugins",
+               "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.exact", "tcp.gp.svgp", "tcp.core.plugins",
                "tcp.model.gated:_encode", "tcp.model.gated:_decode", "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
 """What a cached fit depends on: the stage registration, the GP package (every module of :mod:`tcp.gp`), the
 registry that resolves a saved state's classes, and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
-BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.io", "tcp.robot.camera",
+BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
                      "tcp.robot.geometry")
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
 FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
-                  "tcp.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.plugins")
+                  "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")
@@ -417,7 +417,7 @@ def file_digests(paths, index_root=None) -> dict:
 
     Raises
     ------
-    tcp.errors.InputError
+    tcp.core.errors.InputError
         A file cannot be read.
     """
 

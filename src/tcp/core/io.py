@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.errors import InputError, LockTimeout
+from tcp.core.errors import InputError, LockTimeout
 
 # how long a builder waits for another process's build of the same cache entry (the default data set
 # takes minutes to simulate; a wait this long means that process is stuck, not busy)
@@ -66,7 +66,7 @@ def file_lock(entry, timeout: float | None = None, poll: float = 0.1):
     exits; it works between processes on a local filesystem, and between threads (a thread that holds it
     may take it again). The holder removes the lock file before releasing it, and a process that locked a
     file another one has just removed tries again, so no lock file stays behind. A second process blocks,
-    says once on stderr which entry it waits for, and raises :class:`tcp.errors.LockTimeout` after
+    says once on stderr which entry it waits for, and raises :class:`tcp.core.errors.LockTimeout` after
     ``timeout`` seconds (default :data:`LOCK_TIMEOUT_S`). The usual use: check for the entry, else take
     the lock, check again (another process may have completed it meanwhile), else build it under a
     private name and rename it into place (:func:`private_name`, :func:`atomic_path`).

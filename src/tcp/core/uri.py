@@ -17,7 +17,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from tcp.errors import ConfigError, InputError
+from tcp.core.errors import ConfigError, InputError
 
 _TRACKING_KEYS = ("enabled", "uri", "experiment", "run_name")
 

@@ -16,7 +16,7 @@ the allowed sets of the code that uses the values (:data:`tcp.data.pairing.WINDO
 mapping (a config built without Hydra, or a key appended with ``+``) against a schema.
 
 This module imports nothing of tcp but its errors: the ConfigStore is filled by
-:func:`tcp.plugins.register_stages`, beside the stages.
+:func:`tcp.core.plugins.register_stages`, beside the stages.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Any, List, Optional
 from omegaconf import II, MISSING, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 
 GROUP = "schema"
 

@@ -20,7 +20,7 @@ class's current target; :func:`check_stage_node`, :func:`instantiate` and :func:
 legacy name before their check, so the node checked and built carries the current name. Nothing else is
 accepted: a name neither registered nor in the table is refused as before.
 
-This module imports nothing of tcp but :mod:`tcp.errors` (and :mod:`tcp.schema` when registering).
+This module imports nothing of tcp but :mod:`tcp.core.errors` (and :mod:`tcp.core.schema` when registering).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from tcp.errors import ConfigError
+from tcp.core.errors import ConfigError
 
 GROUP = "tcp.stages"
 
@@ -115,11 +115,11 @@ _registered: list[RegisteredStage] | None = None
 
 def register_stages(conf_dir: Path | None = None) -> list[RegisteredStage]:
     """Discover stages and store their configs in Hydra's ConfigStore, with the other groups' schemas
-    (:func:`tcp.schema.store_schemas`, which ``conf/`` extends); idempotent."""
+    (:func:`tcp.core.schema.store_schemas`, which ``conf/`` extends); idempotent."""
     global _registered
     from hydra.core.config_store import ConfigStore  # deferred: Hydra is heavy to import
 
-    from tcp.schema import store_schemas  # deferred: it imports OmegaConf, which `import tcp.stages` must not pull in
+    from tcp.core.schema import store_schemas  # deferred: it imports OmegaConf, which `import tcp.stages` must not pull in
 
     stages = discover_stages()
     if conf_dir is not None:
@@ -388,7 +388,7 @@ def registered_targets(kind: str) -> set[str]:
 
     Raises
     ------
-    tcp.errors.ConfigError
+    tcp.core.errors.ConfigError
         An entry point fails to load (naming it and its distribution): a broken plugin is reported, not
         skipped.
     """

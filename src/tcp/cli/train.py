@@ -1,0 +1,25 @@
+"""``tcp train``: an experiment (or a sweep of them) as the Hydra app of :func:`tcp.experiment.run`."""
+
+from __future__ import annotations
+
+from tcp.cli.hydra_app import _override_key, hydra_command
+from tcp.core.errors import ConfigError
+
+
+def train(argv):
+    """``tcp train``: the Hydra app of :func:`tcp.experiment.run` (:func:`hydra_command`). ``prepare.*`` (``tcp
+    prepare``'s options; ``prepare: null`` in an experiment) is refused by name."""
+    taken = [a for a in argv if _override_key(a).startswith("prepare.")]
+    if taken:
+        raise ConfigError(f"{taken[0]}: prepare.shard and prepare.shards are options of tcp prepare (which fills the "
+                          f"feature cache); tcp train does not take them")
+
+    def _train(cfg):
+        # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only
+        from tcp.experiment import run
+        from tcp.core.parallel import size_threads_to_allocation
+
+        size_threads_to_allocation()  # a scheduler's job (SLURM, submitit_local): threads = its allocated CPUs
+        return run(cfg)
+
+    return hydra_command("tcp train", _train, argv)

@@ -1,0 +1,7 @@
+"""The ground floor: what every other package may import and which imports no other tcp package.
+
+:mod:`tcp.core.errors` (the error types), :mod:`tcp.core.io` (atomic writes, safe names, file locks, CSV),
+:mod:`tcp.core.parallel` (worker pools), :mod:`tcp.core.cachekey` (cache keys, the cache root, file digests),
+:mod:`tcp.core.uri` (MLflow tracking and artifact URIs), :mod:`tcp.core.plugins` (the stage registry and the
+one ``instantiate``) and :mod:`tcp.core.schema` (the schemas of the non-stage config groups).
+"""

@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tcp-installed
 
-.PHONY: run test test-fast setup clean-outputs
+.PHONY: run test test-fast lint setup clean-outputs
 
 $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,15 @@ test: $(STAMP)
 # the unit tests: everything but the tests marked slow (README, "The test loop")
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow" $(ARGS)
+
+# the linters, as .ci/run and .pre-commit-config.yaml run them (pyproject.toml's [tool.ruff] and [tool.mypy] say
+# over what): all three run, and the target fails if any of them does
+lint: $(STAMP)
+	@status=0; \
+	echo "ruff check"; $(BIN)/ruff check || status=1; \
+	echo "ruff format --check"; $(BIN)/ruff format --check || status=1; \
+	echo "mypy"; $(BIN)/mypy || status=1; \
+	exit $$status
 
 clean-outputs:
 	rm -rf outputs

@@ -140,7 +140,7 @@ def tnud_scale_work(frame, i, scale, block):
 def fusion_and_decision(frame, tnud):
     """Max over the scales' maps, the ROI pixels, the stored top values and the label."""
     values = []
-    for j, (box, mask) in enumerate(frame.masks):
+    for j, (_box, mask) in enumerate(frame.masks):
         fused = frame.maps[0][j].copy()  # the stage writes into scale 1's fresh map; here it is kept for the next run
         for maps in frame.maps[1:]:
             np.maximum(fused, maps[j], out=fused)

@@ -499,7 +499,7 @@ def fair_case(X, y, threads, restarts: int, floors: dict, repeats: int = 1) -> d
             floors.setdefault((n, t), []).append(lapack_floor(n, repeats=3))
             tcp_own = fastest_fit(traced_tcp, X, y, repeats)
             sk_own = fastest_fit(traced_sklearn, X, y, repeats)
-            sk_tcp_start = fastest_fit(lambda: traced_sklearn(tcp_own["start"]), X, y, repeats)
+            sk_tcp_start = fastest_fit(lambda start=tcp_own["start"]: traced_sklearn(start), X, y, repeats)
             tcp_sk_start = fastest_fit(lambda: traced_tcp(SKLEARN_START), X, y, repeats)
         out["runs"][t] = {"tcp": tcp_own, "sk": sk_own, "sk@tcp": sk_tcp_start, "tcp@sk": tcp_sk_start}
     if restarts:

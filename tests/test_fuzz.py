@@ -518,6 +518,30 @@ JSON_VALUES = [float("nan"), float("inf"), -1, 0, -1e300, 1e300, "abc", None, Tr
 DTYPES = (np.float32, np.int64, np.int8, np.bool_, np.complex128, np.uint8, "<U4")
 
 
+def edit_array(arrays, name, op, dt):
+    """Mutate the model file's array ``name`` in ``arrays`` by ``op`` (a dtype, shape or value change, or gone)."""
+    a = arrays[name]
+    if op == "dtype":
+        arrays[name] = a.astype(dt) if np.dtype(dt).kind != "U" else a.astype(str).astype(dt)
+    elif op == "transpose":
+        arrays[name] = a.T if a.ndim else a
+    elif op == "drop_last":
+        arrays[name] = a[..., :-1] if a.ndim else a
+    elif op == "add_axis":
+        arrays[name] = a[None]
+    elif op == "empty":
+        arrays[name] = np.zeros((0,) + a.shape[1:], a.dtype)
+    elif op == "scalar":
+        arrays[name] = np.asarray(a.ravel()[0] if a.size else 0)
+    elif op in ("nan", "inf"):
+        b = a.astype(np.float64)
+        if b.size:
+            b.flat[int(np.random.default_rng(len(name)).integers(b.size))] = np.nan if op == "nan" else np.inf
+        arrays[name] = b
+    else:
+        del arrays[name]
+
+
 def model_cases(base, n=40):
     from tcp.model.gated import _META_KEY
 
@@ -550,26 +574,7 @@ def model_cases(base, n=40):
             cid = f"model.npz array {name} {op}" + (f" {np.dtype(dt).str}" if op == "dtype" else "")
 
             def edit(arrays, doc, name=name, op=op, dt=dt):
-                a = arrays[name]
-                if op == "dtype":
-                    arrays[name] = a.astype(dt) if np.dtype(dt).kind != "U" else a.astype(str).astype(dt)
-                elif op == "transpose":
-                    arrays[name] = a.T if a.ndim else a
-                elif op == "drop_last":
-                    arrays[name] = a[..., :-1] if a.ndim else a
-                elif op == "add_axis":
-                    arrays[name] = a[None]
-                elif op == "empty":
-                    arrays[name] = np.zeros((0,) + a.shape[1:], a.dtype)
-                elif op == "scalar":
-                    arrays[name] = np.asarray(a.ravel()[0] if a.size else 0)
-                elif op in ("nan", "inf"):
-                    b = a.astype(np.float64)
-                    if b.size:
-                        b.flat[int(np.random.default_rng(len(name)).integers(b.size))] = np.nan if op == "nan" else np.inf
-                    arrays[name] = b
-                else:
-                    del arrays[name]
+                edit_array(arrays, name, op, dt)
 
         def case(work, probe, edit=edit):
             arrays = dict(arrays0)

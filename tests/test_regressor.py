@@ -170,7 +170,7 @@ def test_formula_grad_equals_autograd_of_formula(kernel):
                                        **{k: float(v) for k, v in shape.items()})
     # d/d lambda = (d/d log lambda) / lambda
     assert float((w * analytic["log_lengthscale"]).sum()) / 1.7 == pytest.approx(float(auto[0]), rel=1e-10)
-    for (name, value), g in zip(shape.items(), auto[1:]):
+    for (name, _value), g in zip(shape.items(), auto[1:]):
         assert float((w * analytic[name]).sum()) == pytest.approx(float(g), rel=1e-10)
 
 

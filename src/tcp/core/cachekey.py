@@ -31,6 +31,7 @@ import importlib.util
 import json
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 from tcp.core.errors import InputError
@@ -150,7 +151,7 @@ def module_files(name: str) -> list[Path]:
     raise ValueError(f"cache key: module {name!r} has no source file under {list(spec.submodule_search_locations)}")
 
 
-def _strip_docstrings(tree: ast.AST) -> ast.AST:
+def _strip_docstrings(tree: ast.Module) -> ast.Module:
     for node in ast.walk(tree):
         if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
             first = node.body[0]
@@ -261,7 +262,7 @@ def _import_names(path: Path) -> list:
         tree = ast.parse(path.read_bytes(), filename=str(path))
     except (SyntaxError, ValueError):
         tree = ast.Module(body=[], type_ignores=[])
-    names = set()
+    names: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             names.update(a.name.split(".")[0] for a in node.names)
@@ -285,7 +286,7 @@ def imported_libraries(modules) -> tuple:
 
     entries = {str(m).partition(":")[0] for m in modules}
     own = {m.split(".")[0] for m in entries} | {"tcp"}
-    names = set()
+    names: set[str] = set()
     for m in entries:
         for f in module_files(m):
             names |= _file_imports(f)
@@ -293,7 +294,7 @@ def imported_libraries(modules) -> tuple:
                         and n not in NOT_RESULT_LIBRARIES))
 
 
-_DISTRIBUTIONS: dict | None = None
+_DISTRIBUTIONS: Mapping[str, list[str]] | None = None
 
 
 def library_versions(import_names) -> dict:
@@ -421,7 +422,8 @@ def file_digests(paths, index_root=None) -> dict:
         A file cannot be read.
     """
 
-    out, todo = {}, {}
+    out: dict[Path, str] = {}
+    todo: dict[Path, list[tuple[Path, Path, list]]] = {}
     for p in paths:
         p = Path(p)
         try:
@@ -442,9 +444,9 @@ def file_digests(paths, index_root=None) -> dict:
         index = _read_index(ipath, folder)
         new = {}
         for p, real, stamp in items:
-            e = index.get(real.name)
-            if e is not None and e[:4] == stamp:
-                digest = e[4]
+            entry = index.get(real.name)
+            if entry is not None and entry[:4] == stamp:
+                digest = entry[4]
             else:
                 try:
                     digest = _hash_file(real)

@@ -46,6 +46,7 @@ import sys
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -108,7 +109,7 @@ def _clean_stream(path, cols: dict, bad_rows: str, skipped: Counter) -> dict:
     t = cols["time"]
     row = np.arange(t.size) + 2  # file row numbers (header is row 1)
     finite = np.ones(t.size, dtype=bool)
-    for name, v in cols.items():
+    for v in cols.values():
         finite &= np.isfinite(v)
     if not finite.all():
         bad = np.flatnonzero(~finite)
@@ -189,7 +190,7 @@ def read_run(imu_path, pro_path, terrain: str = "", run: str = "", max_imu_gap: 
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
     imu_path, pro_path = Path(imu_path), Path(pro_path)
-    skipped = Counter()
+    skipped: Counter[str] = Counter()
     imu = _clean_stream(imu_path, read_csv(imu_path, {c: float for c in IMU_COLUMNS}), bad_rows, skipped)
     pro = _clean_stream(pro_path, read_csv(pro_path, {c: float for c in PRO_COLUMNS}), bad_rows, skipped)
     return BorealRun(
@@ -364,15 +365,22 @@ def _median(v):
     return float(np.median(v)) if v.size else float("nan")
 
 
+class _HasValues(Protocol):
+    """What :class:`_FeatureSummary` needs of the class it is mixed into: a field or a property."""
+
+    @property
+    def values(self) -> dict: ...
+
+
 class _FeatureSummary:
     """Per-feature medians and counts of finite values, from a ``values`` mapping of feature -> array."""
 
     @property
-    def medians(self) -> dict:
+    def medians(self: _HasValues) -> dict:
         return {f: _median(v) for f, v in self.values.items()}
 
     @property
-    def counts(self) -> dict:
+    def counts(self: _HasValues) -> dict:
         return {f: int(np.isfinite(v).sum()) for f, v in self.values.items()}
 
 
@@ -449,7 +457,7 @@ def run_stats(run: BorealRun, features: dict, segment_length=0.25, min_speed=0.0
     fs = run.imu_rate
     keep = np.flatnonzero(seg.ok)
     values = {name: np.full(keep.size, np.nan) for name in features}
-    errors = Counter()
+    errors: Counter[str] = Counter()
     for j, k in enumerate(keep):
         a = run.az[seg.start[k]:seg.stop[k]]
         for name, stage in features.items():
@@ -459,10 +467,13 @@ def run_stats(run: BorealRun, features: dict, segment_length=0.25, min_speed=0.0
                 head = str(e).split(":")[0].split(" (")[0]
                 errors[f"{name}: {head[:60]}"] += 1
     covered = np.isfinite(distance)
-    dropped_s = Counter()
+    dropped_s: Counter[str] = Counter()
     for k in np.flatnonzero(~seg.ok):
         if seg.stop[k] > seg.start[k]:
-            dropped_s[seg.reason[k]] += float(run.imu_t[seg.stop[k] - 1] - run.imu_t[seg.start[k]])
+            seconds = float(run.imu_t[seg.stop[k] - 1] - run.imu_t[seg.start[k]])
+            # typeshed types a Counter's counts as int; the collections docs allow any number (seconds here)
+            dropped_s[seg.reason[k]] += seconds  # type: ignore[assignment]
+    assert seg.speed is not None  # segment_by_distance always measures it
     return RunStats(
         terrain=run.terrain, run=run.run,
         duration_s=float(run.imu_t[-1] - run.imu_t[0]),
@@ -566,7 +577,7 @@ def motion_stats(root, features=DEFAULT_FEATURES, segment_length=0.25, min_speed
     for terrain, nn, imu, pro in it:
         run = read_run(imu, pro, terrain, nn, max_imu_gap=max_imu_gap, max_odom_gap=max_odom_gap, bad_rows=bad_rows, gaps=gaps)
         runs.append(run_stats(run, stages, segment_length, min_speed))
-    classes = {}
+    classes: dict[str, ClassStats] = {}
     for r in runs:
         classes.setdefault(r.terrain, ClassStats(r.terrain, []))
         classes[r.terrain].runs.append(r)
@@ -635,8 +646,8 @@ def format_motion_stats(st: MotionStats) -> str:
         if r.imu_outside_odometry:
             notes.append(f"{r.imu_outside_odometry} IMU sample(s) outside the odometry's time span")
         parts.append(f"  {r.terrain}/{r.run}: " + ("; ".join(notes) if notes else "nothing dropped"))
-    total = sum((r.dropped for r in st.runs), Counter())
-    total_s = sum((r.dropped_s for r in st.runs), Counter())
+    total: Counter[str] = sum((r.dropped for r in st.runs), Counter())
+    total_s: Counter[str] = sum((r.dropped_s for r in st.runs), Counter())
     parts.append(f"Total: {sum(r.n_segments for r in st.runs)} segments kept; dropped: {_reasons(total, total_s)}")
     return "\n".join(parts)
 

@@ -4,12 +4,26 @@ saved state."""
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
+
 from tcp.gp.kernels import _kernel_info
 
 
 class FittedGP:
     """Mixin of a GPyTorch regressor: the class sets ``kernel``, ``_model`` and ``_likelihood`` (None until
     ``fit`` or ``from_state``) and defines ``_config()``."""
+
+    kernel: Any  # a kernel object with build(d) and get_config() (tcp.gp.kernels.ScaledKernel, or a plugin's)
+    _model: Any  # the GPyTorch model (GPyTorch has no type information), None until fit or from_state
+    _likelihood: Any  # its GaussianLikelihood
+    _x_std: np.ndarray  # (d,) the training inputs' standardisation
+    _y_std: float  # the fitted target's standardisation
+
+    def _config(self) -> dict:
+        """The regressor's constructor arguments (each class defines its own)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no _config()")
 
     def _noise(self) -> float:
         return float(self._likelihood.noise.detach().reshape(()))

@@ -357,6 +357,8 @@ class SpeedProductKernel(gpytorch.kernels.Kernel):
         The configured kernel's base kernel for the ``d - 1`` texture columns.
     """
 
+    speed_range: torch.Tensor  # a buffer (register_buffer), declared for the type checker
+
     def __init__(self, texture: gpytorch.kernels.Kernel):
         super().__init__()
         self.texture = texture

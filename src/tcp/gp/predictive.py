@@ -47,7 +47,7 @@ class Prediction:
         from scipy.stats import norm  # deferred: scipy is heavy to import
 
         z = float(norm.ppf(0.5 + level / 2))
-        if self.transform == "log" and self.z_mean is not None:
+        if self.transform == "log" and self.z_mean is not None and self.z_std is not None:  # set together
             return np.exp(self.z_mean - z * self.z_std), np.exp(self.z_mean + z * self.z_std)
         return self.mean - z * self.std_y, self.mean + z * self.std_y
 

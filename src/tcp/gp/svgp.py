@@ -103,9 +103,9 @@ class SvgpRegressor(FittedGP):
                                 ("epochs", epochs, 1), ("min_samples", min_samples, 1)):
             if int(value) < low:
                 raise ValueError(f"{key} must be >= {low}, got {value}")
-        for key, value in (("lr", lr), ("ngd_lr", ngd_lr), ("min_noise", min_noise)):
-            if not float(value) > 0:
-                raise ValueError(f"{key} must be > 0, got {value}")
+        for key, rate in (("lr", lr), ("ngd_lr", ngd_lr), ("min_noise", min_noise)):
+            if not float(rate) > 0:
+                raise ValueError(f"{key} must be > 0, got {rate}")
         self.kernel = kernel
         self.num_inducing, self.batch_size, self.epochs = int(num_inducing), int(batch_size), int(epochs)
         self.lr, self.ngd_lr, self.seed = float(lr), float(ngd_lr), int(seed)
@@ -114,7 +114,7 @@ class SvgpRegressor(FittedGP):
         self.progress = bool(progress)
         self.speed_input = bool(speed_input)
         self._model = None
-        self._info = {}
+        self._info: dict = {}
 
     def _config(self):
         return {"num_inducing": self.num_inducing, "batch_size": self.batch_size, "epochs": self.epochs,

@@ -186,7 +186,8 @@ def write_pgm(path, pixels):
 def read_pgm(path) -> np.ndarray:
     """Read a binary PGM (P5, maxval < 256, comments allowed) into (H, W) uint8."""
     data = Path(path).read_bytes()
-    tokens, pos = [], 0
+    tokens: list[str] = []
+    pos = 0
     while len(tokens) < 4:
         while pos < len(data) and data[pos:pos + 1].isspace():
             pos += 1
@@ -266,7 +267,7 @@ def write_png(path, grid: CostGrid, cost_range, path_xy=None, unit="g", title="p
     import matplotlib.pyplot as plt
 
     H, W = grid.cost.shape
-    extent = [grid.origin[0], grid.origin[0] + W * grid.resolution, grid.origin[1], grid.origin[1] + H * grid.resolution]
+    extent = (grid.origin[0], grid.origin[0] + W * grid.resolution, grid.origin[1], grid.origin[1] + H * grid.resolution)
     aspect = (extent[3] - extent[2]) / max(extent[1] - extent[0], 1e-9)
     fig_w = 12.0
     fig, ax = plt.subplots(figsize=(fig_w, float(np.clip(fig_w * aspect + 1.5, 3.0, 12.0))))

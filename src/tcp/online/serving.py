@@ -47,9 +47,10 @@ import threading
 import warnings
 from pathlib import Path
 
-import mlflow.pyfunc
 import numpy as np
 import pandas as pd
+# not mlflow.pyfunc.PythonModel: mlflow binds its attribute pyfunc to a LazyLoader, opaque to type checkers
+from mlflow.pyfunc import PythonModel
 
 import tcp
 from tcp.core.errors import FrameError, InputError, TcpError
@@ -90,7 +91,7 @@ provides. A model logged with one of them loads and predicts as it did."""
 # ---- the pyfunc model ------------------------------------------------------------------------------
 
 
-class TcpCostModel(mlflow.pyfunc.PythonModel):
+class TcpCostModel(PythonModel):
     """Pyfunc model: a DataFrame of base64 images (column ``image``, optional ``frame_id``) in, one row per ROI out.
 
     ``load_context`` loads :class:`tcp.online.predict.Predictor` from the artifact ``model`` (``model.npz``).

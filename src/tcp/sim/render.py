@@ -87,8 +87,8 @@ def _srgb_lut(n=4096) -> np.ndarray:
 def camera_pose(cal: Calibration, x: float, z: float, heave: float, pitch: float, roll: float):
     """World camera centre (3,) and camera-to-world rotation (3, 3) for the body at this pose (see module doc)."""
     Rb = rotation_pitch_roll(pitch, roll)
-    O = np.array([x, -heave, z])
-    return O + Rb @ cal.C, Rb @ cal.R
+    origin = np.array([x, -heave, z])
+    return origin + Rb @ cal.C, Rb @ cal.R
 
 
 class Renderer:
@@ -133,7 +133,6 @@ class Renderer:
         crosses the lowest, and the first crossing is refined by regula falsi. Rays that never come down,
         or meet the ground beyond ``z_far``, are invalid (sky)."""
         cfg = self.cfg
-        shape = (self.h_lo, self.w_lo)
         rc = self.rays_cam_f32
         R32 = R.astype(np.float32)
         dxr = rc[0] * R32[0, 0] + rc[1] * R32[0, 1] + rc[2] * R32[0, 2]
@@ -223,7 +222,7 @@ class Renderer:
         oy, ox = (int(v) for v in rng.integers(0, 64, 2))
         channels = []
         for c in range(3):
-            rad = self.noise_bank[c][oy:oy + self.H, ox:ox + self.W] * np.float32(cfg.sensor_noise)
+            rad: np.ndarray = self.noise_bank[c][oy:oy + self.H, ox:ox + self.W] * np.float32(cfg.sensor_noise)
             for g, tint in layers:
                 rad = cv2.scaleAdd(g, float(tint[c]), rad)
             if art is not None:

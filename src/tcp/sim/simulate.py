@@ -37,6 +37,7 @@ from tcp.robot.geometry import RobotGeometry
 from tcp.sim.config import SIM_VERSION, SimConfig
 from tcp.sim.dynamics import (
     SPEED_CHANGE_WAVELENGTHS,
+    BodyMotion,
     BodyParams,
     SpeedProfile,
     accelerometer,
@@ -174,7 +175,7 @@ class DrivenRun:
     t: np.ndarray  # (N,) physics times (s)
     z: np.ndarray  # (N,) true travel (m)
     v: np.ndarray  # (N,) true speed (m/s)
-    motion: object  # tcp.sim.dynamics.BodyMotion
+    motion: BodyMotion
     z_frames: np.ndarray  # (F,) true travel at the frames (m)
     t_frames: np.ndarray  # (F,) frame times (s)
     z_last: float  # m: the last frame's travel plus end_margin

@@ -17,11 +17,13 @@ from tcp.data.sources import read_run
 from tcp.data.truth import read_truth, roi_ground_truth
 from tcp.stages.roi import wheel_track_x_bounds
 
+_NON_UNIFORM_FRACTION: dict[float, tuple[float, float]] = {0.5: (0.10, 0.25), 0.35: (0.35, 0.55)}  # CD_gate -> range
+
 TARGETS = {
     "uniform_p2p_g": (0.1, 0.8),
     "rest_mean_g": (1.01, 1.05),
     "rest_std_g": (0.005, 0.02),
-    "non_uniform_fraction": {0.5: (0.10, 0.25), 0.35: (0.35, 0.55)},
+    "non_uniform_fraction": _NON_UNIFORM_FRACTION,
 }
 """What the simulator aims for (issue 3): the ranges the benchmark prints next to the measured values."""
 
@@ -102,7 +104,7 @@ def format_statistics(vibration, rest, balance, lighting) -> str:
     lines.append("")
     lines.append("Class balance: share of non-uniform samples (thesis Table 4.1)")
     for g, f in sorted(balance.items()):
-        tgt = TARGETS["non_uniform_fraction"].get(g)
+        tgt = _NON_UNIFORM_FRACTION.get(g)
         t = f"   target {tgt[0]:.0%}-{tgt[1]:.0%}" if tgt else ""
         lines.append(f"  CD_gate {g:.2f}: {f:6.1%}{t}")
     if lighting:

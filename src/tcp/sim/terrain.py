@@ -299,7 +299,7 @@ class TerrainWorld:
             items.append(_draw_artifacts(rng, cfg, t * self.T, (t + 1) * self.T, self.type_index_at, self.extent))
         arts = Artifacts.concat(items)
         self.artifacts = arts.select(arts.z >= cfg.start_clear)
-        self._tiles = {}
+        self._tiles: dict[int, TileMaps] = {}
 
     # -- patches ---------------------------------------------------------------------------------
     def _make_patches(self, base, z0, z1):

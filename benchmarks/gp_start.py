@@ -17,7 +17,7 @@ hyperparameters, as tcp optimised before issue 16):
 * ``median``: the length scale from the median pairwise distance (of up to 1,000 rows) over sqrt(2) (on
   independent standardised features about sqrt(d); on correlated ones shorter), the rest as ``sqrt_d``.
 * ``sqrt_d+nn``, ``median+nn``: the noise from the targets' nearest-neighbour differences
-  (``tcp.gp.exact._nearest_neighbour_noise``, clipped to ``_NOISE_START``), output scale 1.
+  (``tcp.gp.optimise._nearest_neighbour_noise``, clipped to ``_NOISE_START``), output scale 1.
 * ``median+nn/split``: ``median+nn`` with the output scale 1 - noise (the standardised target's variance split).
 * ``sub256``, ``sub512``: the optimum of a fit on a random subsample of 256 (512) rows from ``sqrt_d``, to
   looser tolerances.
@@ -66,7 +66,7 @@ def _median_distance(Xs, rng, m=1000):
 
 def _nn_noise(Xs, ys, seed):
     """tcp's nearest-neighbour noise estimate, clipped as ``ExactGPRegressor._start`` clips it."""
-    from tcp.gp.exact import _NOISE_START, _nearest_neighbour_noise
+    from tcp.gp.optimise import _NOISE_START, _nearest_neighbour_noise
 
     return min(max(_nearest_neighbour_noise(Xs, ys, seed), _NOISE_START[0]), _NOISE_START[1])
 

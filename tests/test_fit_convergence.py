@@ -63,7 +63,7 @@ def test_iteration_limit_is_reported_as_not_converged():
 
 
 def test_projected_gradient_clips_components_at_an_active_bound():
-    from tcp.gp.exact import projected_gradient_norm
+    from tcp.gp.optimise import projected_gradient_norm
 
     # x0 at its lower bound with an ascending gradient, x1 at its upper bound with a descending one: both
     # leave the box, so only the free x2 counts
@@ -79,7 +79,7 @@ def test_projected_gradient_clips_components_at_an_active_bound():
 def test_projected_gradient_agrees_with_scipy_at_a_bounded_optimum():
     from scipy.optimize import minimize
 
-    from tcp.gp.exact import optimiser_status
+    from tcp.gp.optimise import optimiser_status
 
     c = np.array([-1.0, 2.0])
     bounds = [(0.0, None), (None, None)]
@@ -93,7 +93,7 @@ def test_projected_gradient_agrees_with_scipy_at_a_bounded_optimum():
 def test_a_line_search_stop_at_the_optimum_counts_as_converged():
     from types import SimpleNamespace
 
-    from tcp.gp.exact import optimiser_status
+    from tcp.gp.optimise import optimiser_status
 
     res = SimpleNamespace(x=np.zeros(2), jac=np.array([1e-9, -2e-9]), success=False, status=2,
                           message="ABNORMAL_TERMINATION_IN_LNSRCH")

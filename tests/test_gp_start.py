@@ -10,7 +10,8 @@ import pytest
 import torch
 from sklearn.gaussian_process import GaussianProcessRegressor
 
-from tcp.gp.exact import _NOISE_START, ExactGPRegressor, _nearest_neighbour_noise
+from tcp.gp.exact import ExactGPRegressor
+from tcp.gp.optimise import _NOISE_START, _nearest_neighbour_noise
 
 
 def _bench_gp():

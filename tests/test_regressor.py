@@ -114,7 +114,7 @@ def test_lml_and_gradient_from_precomputed_distances_equal_gpytorch_path(kernel)
 def test_blocked_lml_gradient_equals_finite_differences_and_one_block(kernel, monkeypatch):
     # the fit's LML and gradient by row blocks of the lower triangle (many blocks here, the last one short)
     # against central differences of the LML in the raw parameters, and against one block
-    import tcp.gp.exact as exact
+    import tcp.gp.lml as blocked
 
     X, y = make_data(203, 4, seed=35)
     reg = ExactGPRegressor(kernel=kernel, max_iter=4).fit(X, y)
@@ -126,7 +126,7 @@ def test_blocked_lml_gradient_equals_finite_differences_and_one_block(kernel, mo
     assert len(params) >= 3
 
     def lml_and_grad(elements):
-        monkeypatch.setattr(exact, "_BLOCK_ELEMENTS", elements)
+        monkeypatch.setattr(blocked, "_BLOCK_ELEMENTS", elements)
         dist = kernel.train_distances(Xs)  # a fresh work buffer: nothing of the other blocking is reused
         for p in params:
             p.grad = None
@@ -134,7 +134,7 @@ def test_blocked_lml_gradient_equals_finite_differences_and_one_block(kernel, mo
         lml.backward()
         return float(lml.detach()), [float(p.grad.reshape(())) for p in params]
 
-    assert len(exact._row_blocks(203, 900)) > 10 and len(exact._row_blocks(203, 10**6)) == 1
+    assert len(blocked._row_blocks(203, 900)) > 10 and len(blocked._row_blocks(203, 10**6)) == 1
     one, g_one = lml_and_grad(10**6)
     many, g_many = lml_and_grad(900)
     assert many == pytest.approx(one, rel=1e-13)

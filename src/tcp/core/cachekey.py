@@ -55,7 +55,8 @@ the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
 FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
-               "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.exact", "tcp.gp.svgp", "tcp.core.plugins",
+               "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.lml", "tcp.gp.optimise", "tcp.gp.exact", "tcp.gp.svgp",
+               "tcp.core.plugins",
                "tcp.model.gated:_encode", "tcp.model.gated:_decode", "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
 """What a cached fit depends on: the stage registration, the GP package (every module of :mod:`tcp.gp`), the
 registry that resolves a saved state's classes, and the encoding of their state in a fit-cache file."""

@@ -8,8 +8,12 @@ Modules, from the bottom up:
 * :mod:`tcp.gp.fitted` -- what the two regressors share once fitted (noise, hyperparameters, saved state).
 * :mod:`tcp.gp.predictive` -- :class:`~tcp.gp.predictive.Prediction`, the target transform, the predictive
   distribution and the input checks every regressor shares (numpy only).
-* :mod:`tcp.gp.exact` -- :class:`~tcp.gp.exact.ExactGPRegressor` (exact LML, analytic gradient, cached
-  posterior) and :class:`~tcp.gp.exact.ExactGPConfig`.
+* :mod:`tcp.gp.lml` -- the exact log marginal likelihood with its analytic gradient (torch autograd
+  functions; the isotropic kernels' blocked evaluation on fixed training distances, LAPACK in place).
+* :mod:`tcp.gp.optimise` -- the optimiser's start (nearest-neighbour noise), L-BFGS-B in log variables and
+  the report of how it ended (:func:`~tcp.gp.optimise.optimiser_status`).
+* :mod:`tcp.gp.exact` -- :class:`~tcp.gp.exact.ExactGPRegressor` (the fit, the cached posterior, the saved
+  state) and :class:`~tcp.gp.exact.ExactGPConfig`.
 * :mod:`tcp.gp.svgp` -- :class:`~tcp.gp.svgp.SvgpRegressor` and :class:`~tcp.gp.svgp.SvgpConfig`.
 
 The stage contract (:class:`tcp.stages.regressor.Regressor`) and the stages' registration

@@ -1,10 +1,12 @@
 """The exact GP regressor (SPEC §7, thesis eq. 3.18-3.27): :class:`ExactGPRegressor` and its config.
 
-The fit maximises the exact log marginal likelihood by L-BFGS-B with an analytic gradient
-(:class:`_GaussianLML` on a GPyTorch kernel matrix, or :class:`_IsotropicLML` on fixed training
-distances for an isotropic kernel with a formula); :func:`optimiser_status` reports how the optimiser
-ended. The posterior is cached once (``alpha``, ``L^{-1}``, :mod:`tcp.gp.linalg`) and predictions are
-triangular products. The stage contract is :class:`tcp.stages.regressor.Regressor`.
+The fit maximises the exact log marginal likelihood (:mod:`tcp.gp.lml`: :class:`~tcp.gp.lml._GaussianLML`
+on a GPyTorch kernel matrix, or :class:`~tcp.gp.lml._IsotropicLML` on fixed training distances for an
+isotropic kernel with a formula) by L-BFGS-B with its analytic gradient, from a start whose noise comes
+from the targets' nearest-neighbour differences (:mod:`tcp.gp.optimise`, whose
+:func:`~tcp.gp.optimise.optimiser_status` reports how the optimiser ended). The posterior is cached once
+(``alpha``, ``L^{-1}``, :mod:`tcp.gp.linalg`) and predictions are triangular products. The stage contract
+is :class:`tcp.stages.regressor.Regressor`.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,15 +24,9 @@ import torch
 
 from tcp.gp.fitted import FittedGP
 from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
-from tcp.gp.linalg import (
-    _cholesky_in_place,
-    _cholesky_solve_vector,
-    _inverse_from_cholesky,
-    _inverse_lower,
-    _lower_times,
-    _symmetric_from_triangle,
-    cholesky_with_jitter,
-)
+from tcp.gp.linalg import _inverse_lower, _lower_times, cholesky_with_jitter
+from tcp.gp.lml import _GaussianLML, _IsotropicLML
+from tcp.gp.optimise import _NOISE_START, _nearest_neighbour_noise, minimise_negative_lml
 from tcp.gp.predictive import (
     _PREDICT_CHUNK,
     TARGET_TRANSFORMS,
@@ -61,309 +57,11 @@ class _GPModel(gpytorch.models.ExactGP):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
 
-class _GaussianLML(torch.autograd.Function):
-    """Exact log marginal likelihood ``log N(y | 0, K + s I)`` by Cholesky, with the analytic gradient
-    ``dL/dK = (alpha alpha^T - (K + s I)^{-1}) / 2`` (Rasmussen & Williams eq. 5.9),
-    ``dL/ds = tr(dL/dK)`` and ``dL/dy = -alpha`` (``y`` is the targets less a fitted prior mean, where
-    there is one).
-
-    Autograd through ``torch.linalg.cholesky`` costs about ten Cholesky factorisations; this costs the
-    factorisation and one inverse from the factor (LAPACK potri, :func:`~tcp.gp.linalg._inverse_from_cholesky`;
-    measured 2x faster than two triangular solves against the identity at n = 2300). The kernel's own
-    graph (O(n^2)) is left to autograd.
-    """
-
-    @staticmethod
-    def forward(ctx, K, noise, y):
-        Kn = K.clone()
-        Kn.diagonal().add_(noise)
-        L, info = torch.linalg.cholesky_ex(Kn)
-        del Kn
-        if int(info) != 0:
-            ctx.failed = True
-            return K.new_tensor(-math.inf)
-        ctx.failed = False
-        alpha = torch.cholesky_solve(y.unsqueeze(-1), L).squeeze(-1)
-        n = y.shape[0]
-        lml = -0.5 * torch.dot(y, alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
-        ctx.save_for_backward(L, alpha)
-        return lml
-
-    @staticmethod
-    def backward(ctx, grad):
-        if ctx.failed:
-            raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
-        L, alpha = ctx.saved_tensors
-        G = _symmetric_from_triangle(_inverse_from_cholesky(L))
-        G.neg_()
-        G.addr_(alpha, alpha)
-        G.mul_(0.5 * grad)
-        dy = alpha.mul(-grad) if ctx.needs_input_grad[2] else None
-        return G, G.diagonal().sum(), dy
-
-
-def _buffer(distances: dict, name: str) -> torch.Tensor:
-    """An n x n float64 work buffer named ``name``, kept in the fit's ``distances`` dict (created on first
-    use, the shape of ``distances["d2"]``)."""
-    work = distances.setdefault("work", {})
-    if name not in work:
-        work[name] = torch.empty_like(distances["d2"])
-    return work[name]
-
-
-_BLOCK_ELEMENTS = 1 << 16
-"""About this many matrix entries per row block of :func:`_row_blocks` (512 KiB of float64): a block's
-temporaries stay in the CPU's cache, so the kernel formula's several elementwise steps cost one pass
-over the n x n matrices, not one pass each."""
-
-
-def _row_blocks(n: int, elements: int | None = None) -> list[tuple[int, int]]:
-    """Row ranges ``[a, b)`` covering ``0 .. n``, each block's trapezoid of the lower triangle (rows
-    ``a..b-1``, columns ``0..b-1``) about ``elements`` entries (default :data:`_BLOCK_ELEMENTS`), at
-    least 8 rows."""
-    elements = _BLOCK_ELEMENTS if elements is None else int(elements)
-    blocks, a = [], 0
-    while a < n:
-        b = int((a + math.sqrt(a * a + 4.0 * elements)) / 2)  # (b - a) b = elements
-        b = min(n, max(b, a + 8))
-        blocks.append((a, b))
-        a = b
-    return blocks
-
-
-@contextmanager
-def _one_torch_thread():
-    """torch's intra-op threads at 1 inside the block, restored after.
-
-    The fit's block passes are some 200 small torch operations per evaluation, each of which torch would
-    split across its OpenMP threads: every split waits for its slowest thread, and on a machine with two
-    cores that thread shares a core with OpenBLAS's worker, which spins for a while after each LAPACK call,
-    or with another process. Measured on the shared 2-core EPYC at n = 1,500: an evaluation took 1.0-1.1x
-    the LAPACK floor with one torch thread and two BLAS threads, 2.2-17x with two of each (the blocks are
-    cache-resident, so one thread loses little)."""
-    threads = torch.get_num_threads()
-    if threads != 1:
-        torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        if threads != 1:
-            torch.set_num_threads(threads)
-
-
-def _kernel_block(kernel, distances, a, b, ell, sh):
-    """``r2``, ``r`` (or None) and ``rho = formula(r2, r)`` of the rows ``a..b-1``, columns ``0..b-1`` of the
-    training distances at length scale ``ell``: fresh, contiguous ``(b - a, b)`` tensors."""
-    r2 = torch.mul(distances["d2"][a:b, :b], 1.0 / (ell * ell))
-    r = torch.mul(distances["d"][a:b, :b], 1.0 / ell) if kernel.uses_r else None
-    return r2, r, kernel.formula(r2, r, **sh)
-
-
-class _IsotropicLML(torch.autograd.Function):
-    """Exact LML of an isotropic kernel whose matrix is ``sigma^2 rho(d / lambda) + sigma_n^2 I`` for
-    fixed training distances ``d`` (:meth:`~tcp.gp.kernels.ScaledKernel.train_distances`), with the analytic gradient
-    in ``sigma^2``, ``lambda``, ``sigma_n^2`` and the shape parameters:
-    ``dL/dtheta = sum(W * dK/dtheta) / 2`` with ``W = alpha alpha^T - K^{-1}`` (R&W eq. 5.9); ``dK/dtheta``
-    comes from the kernel's :meth:`~tcp.gp.kernels.ScaledKernel.formula_grad`. Replaces GPyTorch
-    recomputing the distances and autograd through the kernel graph at every L-BFGS evaluation.
-    Inputs after ``y`` are 0-d tensors; ``shape_names`` names the trailing ones.
-
-    Only lower triangles are ever formed, in two n x n buffers kept across the fit's evaluations (each
-    backward runs before the next forward): the forward writes ``K``'s lower triangle block by block
-    (:func:`_row_blocks`, each block's temporaries in cache) and ``rho``'s beside it, LAPACK ``potrf``
-    factors ``K`` in place without touching its upper triangle, and the backward turns the factor into
-    ``K^{-1}``'s lower triangle in place (``potri``). The output scale's gradient then needs no pass
-    (``sum(W * rho)`` from ``y.alpha``, ``alpha.alpha`` and ``tr(K^{-1})``, see :meth:`backward`); the
-    others take one pass over the blocks of ``K^{-1}``, ``rho`` and the distances. The LAPACK calls are the
-    floor of an evaluation; ``benchmarks/bench_gp.py`` measures the rest against it.
-    """
-
-    @staticmethod
-    def forward(ctx, kernel, distances, y, shape_names, outputscale, lengthscale, noise, *shape):
-        s, ell, sn = float(outputscale), float(lengthscale), float(noise)
-        sh = {k: float(v) for k, v in zip(shape_names, shape)}
-        n = y.shape[0]
-        K, R = _buffer(distances, "K"), _buffer(distances, "rho")
-        blocks = _row_blocks(n)
-        with _one_torch_thread():
-            for a, b in blocks:  # rows a..b-1, columns 0..b-1: the lower triangle and the diagonal squares
-                _, _, rho = _kernel_block(kernel, distances, a, b, ell, sh)
-                torch.mul(rho, s, out=K[a:b, :b])
-                R[a:b, :b].copy_(rho)  # kept for the backward: potrf overwrites K
-        K.diagonal().add_(sn)
-        L, ok = _cholesky_in_place(K, clean=False)  # lower triangle only; the upper keeps K's values
-        ctx.meta = (kernel, distances, shape_names, s, ell, sn, sh, blocks)
-        if not ok:
-            ctx.failed = True
-            return y.new_tensor(-math.inf)
-        ctx.failed = False
-        alpha = _cholesky_solve_vector(L, y)
-        y_alpha = torch.dot(y, alpha)
-        lml = -0.5 * y_alpha - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
-        ctx.save_for_backward(L, alpha, y_alpha)
-        return lml
-
-    @staticmethod
-    def backward(ctx, grad):
-        if ctx.failed:
-            raise RuntimeError("the training covariance is not positive definite at these hyperparameters")
-        kernel, distances, shape_names, s, ell, sn, sh, blocks = ctx.meta
-        L, alpha, y_alpha = ctx.saved_tensors
-        n = alpha.shape[0]
-        T = L.detach()
-        _inverse_from_cholesky(T, overwrite=True)  # T's lower triangle is now K^{-1}'s
-        alpha_alpha, trace = torch.dot(alpha, alpha), torch.diagonal(T).sum()
-        g_noise = 0.5 * (alpha_alpha - trace)
-        # sum(W * rho) without a pass: K = s rho + sn I, K alpha = y and tr(K^{-1} K) = n give
-        # alpha^T rho alpha = (y.alpha - sn alpha.alpha) / s and tr(K^{-1} rho) = (n - sn tr(K^{-1})) / s
-        g_s = 0.5 * (y_alpha - sn * alpha_alpha - n + sn * trace) / s
-        names = ["log_lengthscale", *shape_names]
-        sums = torch.zeros(len(names), dtype=T.dtype)  # sum(W * d rho / d name), ...
-        R = distances["work"]["rho"]
-        with _one_torch_thread():
-            for a, b in blocks:
-                r2 = torch.mul(distances["d2"][a:b, :b], 1.0 / (ell * ell))
-                r = torch.mul(distances["d"][a:b, :b], 1.0 / ell) if kernel.uses_r else None
-                d_rho = kernel.formula_grad(r2, r, R[a:b, :b], **sh)
-                # 2 (alpha alpha^T - K^{-1}): each entry below the diagonal stands for its mirror too
-                W = torch.addr(T[a:b, :b], alpha[a:b], alpha[:b], beta=-2.0, alpha=2.0)
-                square = W[:, a:]  # the diagonal square: its strict upper triangle is not K^{-1}'s
-                diag = square.diagonal().mul(0.5)
-                square.tril_(-1)
-                square.diagonal().copy_(diag)
-                w = W.reshape(-1)
-                for i, k in enumerate(names):
-                    sums[i] += torch.dot(w, d_rho[k].reshape(-1))
-        g_ell = 0.5 * s * sums[0] / ell
-        g_shape = [grad * 0.5 * s * sums[1 + i] for i in range(len(shape_names))]
-        return (None, None, None, None, grad * g_s, grad * g_ell, grad * g_noise, *g_shape)
-
-
-def projected_gradient_norm(x, g, bounds=None) -> float:
-    """Infinity norm of the projected gradient, the quantity L-BFGS-B compares with its ``pgtol``.
-
-    A component whose variable sits at a bound and whose descent direction leaves the box is clipped
-    to the distance to that bound (Byrd, Lu, Nocedal & Zhu 1995; ``projgr`` of the Fortran code): with
-    no bound active the projected gradient is the gradient.
-
-    Parameters
-    ----------
-    x, g : (p,) array_like of float
-        The point and the gradient of the minimised function there.
-    bounds : sequence of (low, high), optional
-        Per variable; ``None`` (or an infinite value) for an open side.
-
-    Returns
-    -------
-    float
-    """
-    x = np.asarray(x, dtype=np.float64).reshape(-1)
-    pg = np.asarray(g, dtype=np.float64).reshape(-1).copy()
-    if x.shape != pg.shape:
-        raise ValueError(f"x and g must have the same length, got {x.shape[0]} and {pg.shape[0]}")
-    if bounds is not None:
-        for i, (low, high) in enumerate(bounds):
-            if pg[i] < 0 and high is not None and np.isfinite(high):
-                pg[i] = max(x[i] - high, pg[i])
-            elif pg[i] > 0 and low is not None and np.isfinite(low):
-                pg[i] = min(x[i] - low, pg[i])
-    return float(np.abs(pg).max()) if pg.size else 0.0
-
-
-def optimiser_status(res, pgtol: float, bounds=None) -> dict:
-    """What a SciPy L-BFGS-B result says about its end, as scalars to log.
-
-    L-BFGS-B often stops with ``ABNORMAL_TERMINATION_IN_LNSRCH`` at the optimum itself (the line search
-    cannot improve on a point whose gradient is at rounding level), so ``converged`` is ``success`` *or*
-    a projected gradient within ``pgtol``; an iteration or evaluation limit, or a failed line search away
-    from a stationary point, gives ``converged=False``.
-
-    Returns
-    -------
-    dict
-        converged (bool), optimizer_success (bool), optimizer_status (int, SciPy's code),
-        optimizer_message (str), projected_gradient (float, infinity norm, at ``res.x``), pgtol (float).
-    """
-    message = res.message.decode() if isinstance(res.message, bytes) else str(res.message)
-    jac = getattr(res, "jac", None)
-    pg = projected_gradient_norm(res.x, jac, bounds) if jac is not None else float("nan")
-    success = bool(res.success)
-    return {"converged": bool(success or pg <= pgtol), "optimizer_success": success,
-            "optimizer_status": int(res.status), "optimizer_message": message,
-            "projected_gradient": pg, "pgtol": float(pgtol)}
-
-
 def _kernel_forward(covar_module, x1, x2=None, diag=False):
     """Dense ``k(x1, x2)`` (or its diagonal) straight from the GPyTorch kernel's ``forward``, bypassing the
     lazy ``__call__`` machinery (about 0.4 ms per call at one test point)."""
     out = covar_module.forward(x1, x1 if x2 is None else x2, diag=diag)
     return out.to_dense() if hasattr(out, "to_dense") else out
-
-
-def _softplus_positive(constraint) -> bool:
-    """Whether a GPyTorch constraint maps its raw parameter to ``softplus(raw) + lower`` with no upper bound
-    (``Positive``, ``GreaterThan``: every hyperparameter of tcp's kernels and likelihood)."""
-    return (isinstance(constraint, gpytorch.constraints.GreaterThan) and constraint.enforced
-            and not math.isfinite(float(constraint.upper_bound))
-            and isinstance(constraint._transform, torch.nn.Softplus) and float(constraint._transform.beta) == 1.0)
-
-
-def _log_from_raw(raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
-    """The optimiser's variables: ``log(softplus(raw))`` (the log of the hyperparameter above its lower
-    bound) where ``logs``, the raw parameter elsewhere."""
-    return np.where(logs, np.log(np.logaddexp(0.0, raw)), raw)
-
-
-def _raw_from_log(x: np.ndarray, logs: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`_log_from_raw`: ``raw = softplus^{-1}(exp(x))``, ``softplus^{-1}(v) = v + log(-expm1(-v))``."""
-    v = np.exp(np.where(logs, x, 0.0))
-    return np.where(logs, v + np.log(-np.expm1(-v)), x)
-
-
-def _log_gradient(raw: np.ndarray, grad_raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
-    """The gradient in the variables of :func:`_log_from_raw` from the gradient in the raw parameters:
-    ``d/dx = d/draw * softplus(raw) / sigmoid(raw)`` (-> 1 x ``d/draw`` as ``raw -> -inf``)."""
-    r = np.where(logs, raw, 0.0)
-    u = np.exp(-np.abs(r))
-    softplus = np.maximum(r, 0.0) + np.log1p(u)
-    sigmoid = np.where(r >= 0, 1.0 / (1.0 + u), u / (1.0 + u))
-    factor = np.divide(softplus, sigmoid, out=np.ones_like(r), where=sigmoid > 0)
-    return np.where(logs, grad_raw * factor, grad_raw)
-
-
-def _nearest_neighbour_noise(Xs: torch.Tensor, ys: torch.Tensor, seed: int, m: int = 1000) -> float:
-    """Half the mean squared difference between a target and its nearest neighbour's, over ``min(m, n)``
-    rows drawn (seeded) without replacement, each against all ``n`` rows (itself excluded; Euclidean, in the
-    standardised inputs): the noise variance if the latent function were constant over the neighbour
-    distance (a difference-based noise estimate; it errs high where the neighbours are far).
-
-    Parameters
-    ----------
-    Xs : (n, d) torch.Tensor, float64
-        Standardised inputs, n >= 2.
-    ys : (n,) torch.Tensor, float64
-        Standardised targets.
-    seed : int
-    m : int
-
-    Returns
-    -------
-    float
-        In the standardised target's units (variance 1).
-    """
-    n = Xs.shape[0]
-    rows = np.sort(np.random.default_rng(seed).choice(n, size=min(int(m), n), replace=False))
-    diffs = []
-    for i in range(0, len(rows), 256):  # (256, n) distances at a time
-        r = torch.as_tensor(rows[i:i + 256])
-        d = torch.cdist(Xs[r], Xs)
-        d[torch.arange(len(r)), r] = math.inf
-        diffs.append(ys[r] - ys[d.argmin(1)])
-    return float(0.5 * torch.cat(diffs).square().mean())
-
-
-_NOISE_START = (0.01, 0.9)
-"""The start's noise variance (standardised target) is :func:`_nearest_neighbour_noise` clipped to this range."""
 
 
 class ExactGPRegressor(FittedGP):
@@ -621,70 +319,20 @@ class ExactGPRegressor(FittedGP):
         return _GaussianLML.apply(K, noise, ys)
 
     def _optimise(self, model, likelihood, Xs, ys, trace=None):
-        """Maximise the LML from the model's current hyperparameters by L-BFGS-B (SciPy, the optimiser
-        scikit-learn uses) on ``-LML / n``, in the logs of the hyperparameters (:attr:`_LOG_SPACE`;
-        unconstrained: GPyTorch's constraints keep each above its lower bound), to :attr:`PGTOL` and
-        :attr:`FTOL`. Returns ``(lml, iterations, evaluations, status)``, ``status`` from
-        :func:`optimiser_status`. A list ``trace`` gets ``(time.perf_counter(), lml)`` at the end of every
-        evaluation (value and gradient): the optimiser's trajectory, for benchmarks.
-
-        In log variables a length scale of 4 and a noise of 0.01 move alike; in the raw (softplus-inverse)
-        parameters the first moves linearly, the second logarithmically, which cost L-BFGS-B evaluations
-        (``benchmarks/gp_start.py``).
-
-        ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
-        imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class."""
-        from scipy.optimize import minimize  # deferred: scipy is heavy to import
-
+        """Maximise the LML from the model's current hyperparameters by L-BFGS-B on ``-LML / n``, in the logs
+        of the hyperparameters (:attr:`_LOG_SPACE`), to :attr:`PGTOL` and :attr:`FTOL`
+        (:func:`~tcp.gp.optimise.minimise_negative_lml`). Returns ``(lml, iterations, evaluations, status)``,
+        ``status`` from :func:`~tcp.gp.optimise.optimiser_status`. A list ``trace`` gets
+        ``(time.perf_counter(), lml)`` at the end of every evaluation (value and gradient): the optimiser's
+        trajectory, for benchmarks. An isotropic kernel with a formula is evaluated on training distances
+        computed once here (:class:`~tcp.gp.lml._IsotropicLML`)."""
         model.train()
         likelihood.train()
         named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
-        params = [p for p, _ in named]
-        sizes = [p.numel() for p in params]
-        logs = np.concatenate([np.full(p.numel(), self._LOG_SPACE and _softplus_positive(c)) for p, c in named])
-        n = ys.shape[0]
         fast = hasattr(self.kernel, "train_distances") and not self.speed_input
         distances = self.kernel.train_distances(Xs) if fast else None
-        last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
-
-        def assign(x):
-            raw = _raw_from_log(x, logs)
-            with torch.no_grad():
-                for p, chunk in zip(params, np.split(raw, np.cumsum(sizes)[:-1])):
-                    p.copy_(torch.from_numpy(chunk).reshape(p.shape))
-            return raw
-
-        def loss_and_grad(x):
-            raw = assign(x)
-            for p in params:
-                p.grad = None
-            lml = self._lml(model, likelihood, Xs, ys, distances)
-            last.update(x=x.copy(), lml=float(lml.detach()))
-            if not torch.isfinite(lml):
-                # outside the positive-definite region: a huge loss, so the line search backs off
-                if trace is not None:
-                    trace.append((time.perf_counter(), -math.inf))
-                return 1e10, np.zeros_like(x)
-            loss = -lml / n
-            loss.backward()
-            grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy().astype(np.float64)
-            if trace is not None:
-                trace.append((time.perf_counter(), last["lml"]))
-            return float(loss.detach()), _log_gradient(raw, grad, logs)
-
-        raw0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
-        x0 = _log_from_raw(raw0, logs)
-        res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
-                       options={"maxiter": self.max_iter, "maxfun": 2 * self.max_iter, "gtol": self.PGTOL,
-                                "ftol": self.FTOL, "maxcor": 20})
-        x = np.asarray(res.x, dtype=np.float64)
-        assign(x)
-        if "x" in last and np.array_equal(last["x"], x):
-            lml = last["lml"]
-        else:
-            with torch.no_grad():
-                lml = float(self._lml(model, likelihood, Xs, ys, distances))
-        return lml, int(res.nit), int(res.nfev), optimiser_status(res, self.PGTOL)
+        return minimise_negative_lml(named, lambda: self._lml(model, likelihood, Xs, ys, distances), ys.shape[0],
+                                     self.max_iter, self.PGTOL, self.FTOL, self._LOG_SPACE, trace)
 
     @torch.no_grad()
     def _cache_posterior(self, Xs, ys) -> dict:
@@ -803,7 +451,7 @@ class ExactGPRegressor(FittedGP):
         likelihood of the standardised training targets at the optimum, nats, not per sample), n_train,
         n_features, max_cholesky_size, iterations, optimise_seconds, fit_seconds, target_transform,
         jitter (absolute, added to the diagonal of the cached factor) and jitter_escalations; and the
-        optimiser's end at the kept start (:func:`optimiser_status`): converged, optimizer_success,
+        optimiser's end at the kept start (:func:`~tcp.gp.optimise.optimiser_status`): converged, optimizer_success,
         optimizer_status, optimizer_message, projected_gradient and pgtol. A model saved before these
         were recorded has none of them.
 

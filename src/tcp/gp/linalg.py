@@ -54,7 +54,7 @@ def _inverse_from_cholesky(L: torch.Tensor, overwrite: bool = False) -> torch.Te
     ``torch.cholesky_inverse`` (MKL) computes the same numbers in 2.3x the time on an AMD EPYC (0.53 s
     against 0.23 s at n = 2300, measured): MKL's fast code paths are Intel-only, and this is the largest
     cost of an L-BFGS evaluation. Which triangle comes back depends on ``L``'s memory order; callers
-    read that triangle only (the fit's gradient, :class:`tcp.gp.exact._IsotropicLML`) or expand it
+    read that triangle only (the fit's gradient, :class:`tcp.gp.lml._IsotropicLML`) or expand it
     (:func:`_symmetric_from_triangle`).
 
     With ``overwrite=True`` (``L`` C- or Fortran-contiguous) the triangle is computed in ``L``'s own memory,

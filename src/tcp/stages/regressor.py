@@ -28,8 +28,8 @@ from typing import Protocol
 import numpy as np
 
 # Compatibility names: these used to be defined in this module; the implementation lives in tcp.gp
-# (kernels, linalg, predictive, exact, svgp). Importing them from here keeps working.
-from tcp.gp.exact import ExactGPConfig, ExactGPRegressor, optimiser_status, projected_gradient_norm
+# (kernels, linalg, predictive, optimise, exact, svgp). Importing them from here keeps working.
+from tcp.gp.exact import ExactGPConfig, ExactGPRegressor
 from tcp.gp.kernels import (
     Matern12Kernel,
     Matern12KernelConfig,
@@ -45,6 +45,7 @@ from tcp.gp.kernels import (
     ScaledKernel,
 )
 from tcp.gp.linalg import JITTERS, cholesky_with_jitter
+from tcp.gp.optimise import optimiser_status, projected_gradient_norm
 from tcp.gp.predictive import TARGET_TRANSFORMS, Prediction, predictive_distribution, transform_target
 from tcp.gp.svgp import SvgpConfig, SvgpRegressor
 from tcp.core.plugins import registered_targets, resolve_class

@@ -1,0 +1,221 @@
+"""How the exact GP's hyperparameters are optimised: the start's noise, L-BFGS-B in log variables, its end.
+
+:func:`_nearest_neighbour_noise` (clipped to :data:`_NOISE_START`) is the first start's noise variance;
+:func:`minimise_negative_lml` runs SciPy's L-BFGS-B on ``-LML / n`` in the logs of the positive
+hyperparameters (:func:`_log_from_raw`, :func:`_raw_from_log`, :func:`_log_gradient`);
+:func:`optimiser_status` (:func:`projected_gradient_norm`) reports how it ended. The LML itself is
+:mod:`tcp.gp.lml`'s; :class:`tcp.gp.exact.ExactGPRegressor` puts them together.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import gpytorch
+import numpy as np
+import torch
+
+
+def _nearest_neighbour_noise(Xs: torch.Tensor, ys: torch.Tensor, seed: int, m: int = 1000) -> float:
+    """Half the mean squared difference between a target and its nearest neighbour's, over ``min(m, n)``
+    rows drawn (seeded) without replacement, each against all ``n`` rows (itself excluded; Euclidean, in the
+    standardised inputs): the noise variance if the latent function were constant over the neighbour
+    distance (a difference-based noise estimate; it errs high where the neighbours are far).
+
+    Parameters
+    ----------
+    Xs : (n, d) torch.Tensor, float64
+        Standardised inputs, n >= 2.
+    ys : (n,) torch.Tensor, float64
+        Standardised targets.
+    seed : int
+    m : int
+
+    Returns
+    -------
+    float
+        In the standardised target's units (variance 1).
+    """
+    n = Xs.shape[0]
+    rows = np.sort(np.random.default_rng(seed).choice(n, size=min(int(m), n), replace=False))
+    diffs = []
+    for i in range(0, len(rows), 256):  # (256, n) distances at a time
+        r = torch.as_tensor(rows[i:i + 256])
+        d = torch.cdist(Xs[r], Xs)
+        d[torch.arange(len(r)), r] = math.inf
+        diffs.append(ys[r] - ys[d.argmin(1)])
+    return float(0.5 * torch.cat(diffs).square().mean())
+
+
+_NOISE_START = (0.01, 0.9)
+"""The start's noise variance (standardised target) is :func:`_nearest_neighbour_noise` clipped to this range."""
+
+
+def _softplus_positive(constraint) -> bool:
+    """Whether a GPyTorch constraint maps its raw parameter to ``softplus(raw) + lower`` with no upper bound
+    (``Positive``, ``GreaterThan``: every hyperparameter of tcp's kernels and likelihood)."""
+    return (isinstance(constraint, gpytorch.constraints.GreaterThan) and constraint.enforced
+            and not math.isfinite(float(constraint.upper_bound))
+            and isinstance(constraint._transform, torch.nn.Softplus) and float(constraint._transform.beta) == 1.0)
+
+
+def _log_from_raw(raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """The optimiser's variables: ``log(softplus(raw))`` (the log of the hyperparameter above its lower
+    bound) where ``logs``, the raw parameter elsewhere."""
+    return np.where(logs, np.log(np.logaddexp(0.0, raw)), raw)
+
+
+def _raw_from_log(x: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_log_from_raw`: ``raw = softplus^{-1}(exp(x))``, ``softplus^{-1}(v) = v + log(-expm1(-v))``."""
+    v = np.exp(np.where(logs, x, 0.0))
+    return np.where(logs, v + np.log(-np.expm1(-v)), x)
+
+
+def _log_gradient(raw: np.ndarray, grad_raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
+    """The gradient in the variables of :func:`_log_from_raw` from the gradient in the raw parameters:
+    ``d/dx = d/draw * softplus(raw) / sigmoid(raw)`` (-> 1 x ``d/draw`` as ``raw -> -inf``)."""
+    r = np.where(logs, raw, 0.0)
+    u = np.exp(-np.abs(r))
+    softplus = np.maximum(r, 0.0) + np.log1p(u)
+    sigmoid = np.where(r >= 0, 1.0 / (1.0 + u), u / (1.0 + u))
+    factor = np.divide(softplus, sigmoid, out=np.ones_like(r), where=sigmoid > 0)
+    return np.where(logs, grad_raw * factor, grad_raw)
+
+
+def projected_gradient_norm(x, g, bounds=None) -> float:
+    """Infinity norm of the projected gradient, the quantity L-BFGS-B compares with its ``pgtol``.
+
+    A component whose variable sits at a bound and whose descent direction leaves the box is clipped
+    to the distance to that bound (Byrd, Lu, Nocedal & Zhu 1995; ``projgr`` of the Fortran code): with
+    no bound active the projected gradient is the gradient.
+
+    Parameters
+    ----------
+    x, g : (p,) array_like of float
+        The point and the gradient of the minimised function there.
+    bounds : sequence of (low, high), optional
+        Per variable; ``None`` (or an infinite value) for an open side.
+
+    Returns
+    -------
+    float
+    """
+    x = np.asarray(x, dtype=np.float64).reshape(-1)
+    pg = np.asarray(g, dtype=np.float64).reshape(-1).copy()
+    if x.shape != pg.shape:
+        raise ValueError(f"x and g must have the same length, got {x.shape[0]} and {pg.shape[0]}")
+    if bounds is not None:
+        for i, (low, high) in enumerate(bounds):
+            if pg[i] < 0 and high is not None and np.isfinite(high):
+                pg[i] = max(x[i] - high, pg[i])
+            elif pg[i] > 0 and low is not None and np.isfinite(low):
+                pg[i] = min(x[i] - low, pg[i])
+    return float(np.abs(pg).max()) if pg.size else 0.0
+
+
+def optimiser_status(res, pgtol: float, bounds=None) -> dict:
+    """What a SciPy L-BFGS-B result says about its end, as scalars to log.
+
+    L-BFGS-B often stops with ``ABNORMAL_TERMINATION_IN_LNSRCH`` at the optimum itself (the line search
+    cannot improve on a point whose gradient is at rounding level), so ``converged`` is ``success`` *or*
+    a projected gradient within ``pgtol``; an iteration or evaluation limit, or a failed line search away
+    from a stationary point, gives ``converged=False``.
+
+    Returns
+    -------
+    dict
+        converged (bool), optimizer_success (bool), optimizer_status (int, SciPy's code),
+        optimizer_message (str), projected_gradient (float, infinity norm, at ``res.x``), pgtol (float).
+    """
+    message = res.message.decode() if isinstance(res.message, bytes) else str(res.message)
+    jac = getattr(res, "jac", None)
+    pg = projected_gradient_norm(res.x, jac, bounds) if jac is not None else float("nan")
+    success = bool(res.success)
+    return {"converged": bool(success or pg <= pgtol), "optimizer_success": success,
+            "optimizer_status": int(res.status), "optimizer_message": message,
+            "projected_gradient": pg, "pgtol": float(pgtol)}
+
+
+
+def minimise_negative_lml(named, lml, n: int, max_iter: int, pgtol: float, ftol: float, log_space: bool = True,
+                          trace=None):
+    """Maximise a GP's LML from its parameters' current values by L-BFGS-B (SciPy, the optimiser scikit-learn
+    uses) on ``-LML / n``, leaving the parameters at the end point.
+
+    The optimiser's variables are the logs of the hyperparameters above their lower bounds where
+    ``log_space`` and the constraint is a softplus one (:func:`_softplus_positive`), the raw parameters
+    elsewhere (unconstrained: GPyTorch's constraints keep each above its lower bound). In log variables a
+    length scale of 4 and a noise of 0.01 move alike; in the raw (softplus-inverse) parameters the first
+    moves linearly, the second logarithmically, which cost L-BFGS-B evaluations (``benchmarks/gp_start.py``).
+
+    ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
+    imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class.
+
+    Parameters
+    ----------
+    named : list of (torch.nn.Parameter, gpytorch constraint)
+        The trainable parameters, in the order GPyTorch names them.
+    lml : callable
+        ``lml()``: the 0-d LML tensor at the parameters' current values, differentiable in them; not finite
+        outside the positive-definite region (a huge loss there, so the line search backs off).
+    n : int
+        Training samples (the loss is the negative LML per sample).
+    max_iter : int
+        L-BFGS-B iterations; at most twice as many evaluations.
+    pgtol, ftol : float
+        L-BFGS-B's tolerances on the projected gradient and on the relative change of the loss.
+    log_space : bool
+    trace : list, optional
+        Gets ``(time.perf_counter(), lml)`` at the end of every evaluation (value and gradient): the
+        optimiser's trajectory, for benchmarks.
+
+    Returns
+    -------
+    (lml, iterations, evaluations, status)
+        ``status`` from :func:`optimiser_status`.
+    """
+    from scipy.optimize import minimize  # deferred: scipy is heavy to import
+
+    params = [p for p, _ in named]
+    sizes = [p.numel() for p in params]
+    logs = np.concatenate([np.full(p.numel(), log_space and _softplus_positive(c)) for p, c in named])
+    last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
+
+    def assign(x):
+        raw = _raw_from_log(x, logs)
+        with torch.no_grad():
+            for p, chunk in zip(params, np.split(raw, np.cumsum(sizes)[:-1])):
+                p.copy_(torch.from_numpy(chunk).reshape(p.shape))
+        return raw
+
+    def loss_and_grad(x):
+        raw = assign(x)
+        for p in params:
+            p.grad = None
+        value = lml()
+        last.update(x=x.copy(), lml=float(value.detach()))
+        if not torch.isfinite(value):
+            # outside the positive-definite region: a huge loss, so the line search backs off
+            if trace is not None:
+                trace.append((time.perf_counter(), -math.inf))
+            return 1e10, np.zeros_like(x)
+        loss = -value / n
+        loss.backward()
+        grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy().astype(np.float64)
+        if trace is not None:
+            trace.append((time.perf_counter(), last["lml"]))
+        return float(loss.detach()), _log_gradient(raw, grad, logs)
+
+    raw0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
+    x0 = _log_from_raw(raw0, logs)
+    res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
+                   options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": pgtol, "ftol": ftol, "maxcor": 20})
+    x = np.asarray(res.x, dtype=np.float64)
+    assign(x)
+    if "x" in last and np.array_equal(last["x"], x):
+        value = last["lml"]
+    else:
+        with torch.no_grad():
+            value = float(lml())
+    return value, int(res.nit), int(res.nfev), optimiser_status(res, pgtol)

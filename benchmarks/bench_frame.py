@@ -75,6 +75,7 @@ except ImportError:  # pragma: no cover - torch is a dependency, but the image s
 
 from tcp.data.runlog import read_runlog  # noqa: E402
 from tcp.robot.color import srgb_to_lightness  # noqa: E402
+from tcp.stages import contrast as C  # noqa: E402
 from tcp.stages import tnud as T  # noqa: E402
 from tcp.stages.descriptor import Sfta  # noqa: E402
 from tcp.stages.motion import AmplitudeDistance  # noqa: E402
@@ -118,22 +119,22 @@ class Frame:
         self.polygons, self.patches = rp.polygons, rp.patches
         self.L = srgb_to_lightness(self.image)
         self.masks = tnud._roi_masks(self.polygons, self.image.shape[:2])
-        self.levels = T.lightness_pyramid(self.L, tnud.scales)
-        self.stats = [T._mean_std(level) for level in self.levels]
+        self.levels = C.lightness_pyramid(self.L, tnud.scales)
+        self.stats = [C._mean_std(level) for level in self.levels]
         if any(box is None for box, _ in self.masks):
             raise SystemExit("a ROI has no pixel inside the image: this frame cannot be timed")
         self.maps = [self.scale_maps(level, stat, tnud.block) for level, stat in zip(self.levels, self.stats)]
 
     def scale_maps(self, level, stat, block):
         shape = self.image.shape[:2]
-        return [T._level_cd_map(level, stat, shape, block, box) for box, _ in self.masks]
+        return [C._level_cd_map(level, stat, shape, block, box) for box, _ in self.masks]
 
 
 def tnud_scale_work(frame, i, scale, block):
     """The work of one pyramid scale as the stage does it: the level (resized from the full plane or
     from a finer level), its global mean/std, its CD map over both ROI boxes upscaled to full size."""
-    level = T._next_level(frame.L, frame.levels[:i], T._scaled_size(frame.L.shape, scale))
-    stat = T._mean_std(level)
+    level = C._next_level(frame.L, frame.levels[:i], C._scaled_size(frame.L.shape, scale))
+    stat = C._mean_std(level)
     return frame.scale_maps(level, stat, block)
 
 
@@ -221,7 +222,7 @@ def main(argv=None):
         ("lstar", "L* conversion (eq. 3.2-3.5, whole image)", None, lambda f: srgb_to_lightness(f.image)),
     ]
     for i, s in enumerate(tnud.scales):
-        h, w = T._scaled_size((H, W), s)[::-1]
+        h, w = C._scaled_size((H, W), s)[::-1]
         rows.append((f"tnud_s{i + 1}", f"TNUD scale {i + 1} ({w}x{h}; ROI boxes only)", f"tnud_s{i + 1}",
                      lambda f, i=i, s=s: tnud_scale_work(f, i, s, tnud.block)))
     rows += [

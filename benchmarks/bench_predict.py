@@ -104,7 +104,7 @@ def main(argv=None):
     from tcp.online.predict import Predictor
     from tcp.robot.color import srgb_to_lightness
     from tcp.stages.motion import AmplitudeConfig
-    from tcp.stages.tnud import contrast_distance_map, lightness_pyramid
+    from tcp.stages.contrast import contrast_distance_map, lightness_pyramid
 
     with tempfile.TemporaryDirectory() as tmp:
         image_path = a.image

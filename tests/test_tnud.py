@@ -13,6 +13,15 @@ from tcp.robot.camera import thesis_calibration
 from tcp.robot.color import srgb_to_lightness
 from tcp.robot.geometry import RobotGeometry
 from tcp.stages import StageSpec
+from tcp.stages.contrast import (
+    block_contrast,
+    contrast_distance_map,
+    fuse_cd_levels,
+    global_contrast,
+    lightness_pyramid,
+    refined_cd_map,
+    rgb_lightness_pyramid,
+)
 from tcp.stages.roi import WheelTrackRoi
 from tcp.stages.tnud import (
     ContrastDistanceConfig,
@@ -20,15 +29,8 @@ from tcp.stages.tnud import (
     NoTnud,
     NoTnudConfig,
     TnudResult,
-    block_contrast,
-    contrast_distance_map,
-    fuse_cd_levels,
-    global_contrast,
-    lightness_pyramid,
     polygon_box,
     polygon_mask,
-    refined_cd_map,
-    rgb_lightness_pyramid,
     roi_pixels,
     stage_specs,
     tnud_labels,

@@ -16,22 +16,17 @@ from skimage import data
 from skimage.filters import threshold_multiotsu, threshold_otsu
 
 from tcp.stages import StageSpec
-from tcp.stages.descriptor import (
-    Sfta,
-    SftaConfig,
-    between_class_variance,
+from tcp.stages.descriptor import Sfta, SftaConfig, stage_specs
+from tcp.stages.otsu import between_class_variance, gray_histogram, multiotsu_thresholds, recursive_otsu_levels
+from tcp.stages.sfta import (
     binary_decomposition,
     border_image,
     box_counting_dimension,
     box_counts,
-    gray_histogram,
     level_cuts,
-    multiotsu_thresholds,
-    recursive_otsu_levels,
     sfta_feature_names,
     sfta_features,
     sfta_levels,
-    stage_specs,
 )
 
 # ---- images -------------------------------------------------------------------------------------

@@ -47,9 +47,10 @@ SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.p
 :mod:`tcp.sim.source`, which only caches), the camera, the robot geometry and the run-log writer."""
 SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
-FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.contrast", "tcp.stages.descriptor",
-                   "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
-                   "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
+FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.contrast",
+                   "tcp.stages.descriptor", "tcp.stages.sfta", "tcp.stages.otsu", "tcp.stages.motion", "tcp.data.dataset",
+                   "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag", "tcp.data.truth", "tcp.core.io",
+                   "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")

@@ -155,6 +155,24 @@ def read_runlog(root) -> RunLog:
     """Read and validate a run-log folder; every problem raises InputError naming the file and field or row."""
     root = Path(root)
     meta_path = root / "run.yaml"
+    meta = _read_meta(meta_path)
+    name = str(meta.get("name") or root.name)
+    calibration = Calibration.from_dict(_field(meta, "camera", meta_path), source=meta_path)
+    robot = RobotGeometry.from_dict(_field(meta, "robot", meta_path), source=f"{meta_path} (robot)")
+    fr, offset = _read_frames(_field(meta, "frames", meta_path), root, meta_path)
+    imu, imu_scale = _read_imu(_field(meta, "imu", meta_path), root, meta_path)
+    odom_t, z, x, heading, s = _read_odometry(_field(meta, "odometry", meta_path), root, meta_path, robot)
+    return RunLog(
+        root=root, name=name, calibration=calibration, robot=robot,
+        frame_id=fr["frame_id"], frame_t=fr["t"] + offset, frame_file=fr["file"],
+        imu_t=imu["t"], imu_az=imu["az"] * imu_scale,
+        odom_t=odom_t, odom_z=z, odom_x=x, odom_heading=heading, odom_s=s,
+        meta=meta,
+    )
+
+
+def _read_meta(meta_path: Path) -> dict:
+    """``run.yaml``, checked: a mapping of this format and version, with known fields only (its sections too)."""
     if not meta_path.is_file():
         raise InputError(meta_path, "not a run log: run.yaml not found (an unfinished log has none)")
     try:
@@ -171,11 +189,12 @@ def read_runlog(root) -> RunLog:
     for section, allowed in SECTION_FIELDS.items():
         if isinstance(meta.get(section), dict):
             check_known_fields(meta[section], allowed, meta_path, f"{section}.")
-    name = str(meta.get("name") or root.name)
-    calibration = Calibration.from_dict(_field(meta, "camera", meta_path), source=meta_path)
-    robot = RobotGeometry.from_dict(_field(meta, "robot", meta_path), source=f"{meta_path} (robot)")
+    return meta
 
-    frames_meta = _field(meta, "frames", meta_path)
+
+def _read_frames(frames_meta: dict, root: Path, meta_path: Path) -> tuple[dict, float]:
+    """The frame table (``frame_id``, ``t``, ``file``: unique ids, increasing times, files inside the run
+    folder) and the ``frames.time_offset`` (seconds) to add to its times."""
     fpath = _file_field(frames_meta, "frames", "frames.csv", root, meta_path)
     fr = read_csv(fpath, {"frame_id": int, "t": float, "file": str})
     bad = [i for i, f in enumerate(fr["file"]) if not _inside(f)]
@@ -187,8 +206,11 @@ def read_runlog(root) -> RunLog:
     _check_times(fr["t"], fpath)
     if len(np.unique(fr["frame_id"])) != len(fr["frame_id"]):
         raise InputError(fpath, "column 'frame_id' holds duplicate ids")
+    return fr, offset
 
-    imu_meta = _field(meta, "imu", meta_path)
+
+def _read_imu(imu_meta: dict, root: Path, meta_path: Path) -> tuple[dict, float]:
+    """The IMU table (``t`` increasing, ``az`` finite) and the factor that turns its ``imu.unit`` into m/s^2."""
     unit = imu_meta.get("unit")
     if unit not in IMU_UNITS:
         raise InputError(meta_path, f"field 'imu.unit' must be one of {list(IMU_UNITS)}, got {unit!r}")
@@ -196,8 +218,13 @@ def read_runlog(root) -> RunLog:
     imu = read_csv(ipath, {"t": float, "az": float})
     _check_times(imu["t"], ipath)
     _check_finite(imu["az"], ipath, "az")
+    return imu, IMU_UNITS[unit]
 
-    odo_meta = _field(meta, "odometry", meta_path)
+
+def _read_odometry(odo_meta: dict, root: Path, meta_path: Path, robot: RobotGeometry):
+    """The odometry as times, pose (z, x, heading) and path distance s, each (M,): dead-reckoned from wheel
+    speeds (``kind: wheels``, :func:`integrate_wheel_odometry`) or read as a pose (``kind: pose``; the
+    heading, when absent, from the path's direction)."""
     kind = odo_meta.get("kind")
     if kind == "wheels":
         opath = _file_field(odo_meta, "odometry", "wheels.csv", root, meta_path)
@@ -217,14 +244,7 @@ def read_runlog(root) -> RunLog:
         s = path_distance(z, x)
     else:
         raise InputError(meta_path, f"field 'odometry.kind' must be one of ['wheels', 'pose'], got {kind!r}")
-
-    return RunLog(
-        root=root, name=name, calibration=calibration, robot=robot,
-        frame_id=fr["frame_id"], frame_t=fr["t"] + offset, frame_file=fr["file"],
-        imu_t=imu["t"], imu_az=imu["az"] * IMU_UNITS[unit],
-        odom_t=od["t"], odom_z=z, odom_x=x, odom_heading=heading, odom_s=s,
-        meta=meta,
-    )
+    return od["t"], z, x, heading, s
 
 
 PARTIAL_MARKER = ".tcp-runlog-partial"  # the first file RunLogWriter writes into <root>.partial

@@ -49,6 +49,17 @@ def check_split_config(split_cfg) -> None:
     if kind == "by_speed":
         _check_speed_band(split_cfg)
         return
+    _check_held_out(split_cfg, kind)
+    _check_folds(split_cfg, kind)
+    if kind == "blocked":
+        b = split_cfg.get("buffer_m", 0.0)
+        if not (_is_number(b) and b >= 0):
+            raise ConfigError(f"split.buffer_m={b!r} is out of range; allowed: a finite number >= 0 (metres)")
+
+
+def _check_held_out(split_cfg, kind: str) -> None:
+    """ConfigError unless the options that choose one split's test units are in range: ``test_fraction`` and
+    ``seed`` (not ``by_run``), ``block_length`` (``blocked``), ``test_runs`` (a list of run names)."""
     if kind != "by_run":
         v = _test_fraction(split_cfg)
         if not (_is_number(v) and 0 < v < 1):
@@ -64,6 +75,12 @@ def check_split_config(split_cfg) -> None:
     runs = split_cfg.get("test_runs") or []
     if not (isinstance(runs, (list, tuple)) and all(isinstance(r, str) for r in runs)):
         raise ConfigError(f"split.test_runs={runs!r} is not allowed; allowed: a list of run names")
+
+
+def _check_folds(split_cfg, kind: str) -> None:
+    """ConfigError unless the cross-validation options are in range: ``folds`` (an integer >= 1, or ``all``
+    for ``by_run``; with folds, no ``test_fraction`` or ``test_runs``), ``repeats`` (1 for ``by_run``) and
+    ``validation_folds`` (0 or >= 2)."""
     folds = split_cfg.get("folds", 1)
     if not ((_is_int(folds) and folds >= 1) or (kind == "by_run" and folds == "all")):
         allowed = "an integer >= 1" + (", or 'all' (leave one run out)" if kind == "by_run" else "")
@@ -82,10 +99,6 @@ def check_split_config(split_cfg) -> None:
     v = split_cfg.get("validation_folds", 0)
     if not (_is_int(v) and (v == 0 or v >= 2)):
         raise ConfigError(f"split.validation_folds={v!r} is not allowed; allowed: 0 (none) or an integer >= 2")
-    if kind == "blocked":
-        b = split_cfg.get("buffer_m", 0.0)
-        if not (_is_number(b) and b >= 0):
-            raise ConfigError(f"split.buffer_m={b!r} is out of range; allowed: a finite number >= 0 (metres)")
 
 
 def _check_speed_band(split_cfg) -> None:

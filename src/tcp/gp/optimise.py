@@ -161,10 +161,9 @@ def minimise_negative_lml(named, lml, n: int, max_iter: int, pgtol: float, ftol:
         outside the positive-definite region (a huge loss there, so the line search backs off).
     n : int
         Training samples (the loss is the negative LML per sample).
-    max_iter : int
-        L-BFGS-B iterations; at most twice as many evaluations.
-    pgtol, ftol : float
-        L-BFGS-B's tolerances on the projected gradient and on the relative change of the loss.
+    max_iter, pgtol, ftol : int, float, float
+        L-BFGS-B's iterations (at most twice as many evaluations) and its tolerances on the projected
+        gradient and on the relative change of the loss.
     log_space : bool
     trace : list, optional
         Gets ``(time.perf_counter(), lml)`` at the end of every evaluation (value and gradient): the
@@ -172,8 +171,7 @@ def minimise_negative_lml(named, lml, n: int, max_iter: int, pgtol: float, ftol:
 
     Returns
     -------
-    (lml, iterations, evaluations, status)
-        ``status`` from :func:`optimiser_status`.
+    (lml, iterations, evaluations, status), ``status`` from :func:`optimiser_status`.
     """
     from scipy.optimize import minimize  # deferred: scipy is heavy to import
 

@@ -214,19 +214,7 @@ def contact_sheet(run_paths, out_png, per_type=4, roi_stage=None, thumb_width=38
     runs = [read_run(p) for p in run_paths]
     truths = [frame_truth(r, roi_stage) for r in runs]
     any_truth = any(t is not None for t in truths)
-    cand_run, cand_idx, cand_ter, cand_has = [], [], [], []
-    for k, (run, tr) in enumerate(zip(runs, truths)):
-        n = run.frame_id.size
-        cand_run.append(np.full(n, k))
-        cand_idx.append(np.arange(n))
-        if tr is None:
-            cand_ter.append(np.full(n, NO_TRUTH_ROW if not any_truth else "no truth", dtype=object))
-            cand_has.append(np.zeros((n, 2), bool))
-        else:
-            cand_ter.append(tr["terrain"])
-            cand_has.append(tr["has_artifact"])
-    cand_run, cand_idx = np.concatenate(cand_run), np.concatenate(cand_idx)
-    cand_ter, cand_has = np.concatenate(cand_ter), np.concatenate(cand_has)
+    cand_run, cand_idx, cand_ter, cand_has = _candidate_frames(runs, truths, any_truth)
     rows = select_frames(cand_ter, cand_has.any(axis=1) if any_truth else None, int(per_type), _terrain_order(runs))
 
     W0, H0 = runs[0].calibration.width, runs[0].calibration.height
@@ -235,16 +223,7 @@ def contact_sheet(run_paths, out_png, per_type=4, roi_stage=None, thumb_width=38
     cell_h = th + _CAPTION_H
     width = 2 * _MARGIN + per_type * tw + (per_type - 1) * _GAP
     height = _TITLE_H + len(rows) * (_ROW_HEADER_H + cell_h + _GAP) + _MARGIN
-    sheet = np.full((height, width, 3), _BG, np.uint8)
-    title = "Frames per terrain type, wheel-track ROIs drawn: "
-    _text(sheet, title, (_MARGIN, 22), 0.6)
-    x_leg = _MARGIN + cv2.getTextSize(title, _FONT, 0.6, 1)[0][0]
-    legend = [("artifact in ROI", COLOUR_ARTIFACT), ("clear", COLOUR_CLEAR)] if any_truth else [("no ground truth", COLOUR_UNKNOWN)]
-    for name, colour in legend:
-        cv2.rectangle(sheet, (x_leg, 10), (x_leg + 22, 24), colour, -1)
-        _text(sheet, name, (x_leg + 28, 22), 0.55)
-        x_leg += 40 + cv2.getTextSize(name, _FONT, 0.55, 1)[0][0]
-
+    sheet = _titled_sheet(height, width, any_truth)
     cells = []
     y = _TITLE_H
     polys = {}
@@ -256,23 +235,60 @@ def contact_sheet(run_paths, out_png, per_type=4, roi_stage=None, thumb_width=38
         y_img = y + _ROW_HEADER_H
         for j, c in enumerate(picks):
             run = runs[cand_run[c]]
-            i = int(cand_idx[c])
-            img = run.load_image(i)
-            s = tw / img.shape[1]
-            thumb = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
-            key = id(run)
-            if key not in polys:
-                polys[key] = roi_stage.polygons(run.calibration, run.robot)
+            if id(run) not in polys:
+                polys[id(run)] = roi_stage.polygons(run.calibration, run.robot)
             has = tuple(bool(h) for h in cand_has[c]) if truths[cand_run[c]] is not None else None
-            thumb = draw_rois(thumb, polys[key] * s, roi_colours(has))
-            x0 = _MARGIN + j * (tw + _GAP)
-            sheet[y_img:y_img + th, x0:x0 + tw] = thumb[:th, :tw]
-            fid = int(run.frame_id[i])
-            _text(sheet, f"{run.name}  frame {fid}  {terrain}", (x0 + 2, y_img + th + 15), 0.42)
-            cells.append(SheetCell(run.name, fid, str(terrain), has, x0, y_img, s))
+            corner = (_MARGIN + j * (tw + _GAP), y_img)
+            cells.append(_draw_cell(sheet, run, int(cand_idx[c]), polys[id(run)], has, str(terrain), corner, (tw, th)))
         y = y_img + cell_h + _GAP
     path = _write_png(sheet, out_png)
     return ContactSheet(path=path, width=width, height=height, thumb_width=tw, thumb_height=th, cells=tuple(cells))
+
+
+def _candidate_frames(runs, truths, any_truth: bool):
+    """Every frame of the runs as a candidate thumbnail: its run (index into ``runs``), its index in the run,
+    its terrain row (:data:`NO_TRUTH_ROW` when no run has truth, ``"no truth"`` for a run without it among
+    runs with it) and its (left, right) artifact flags (False without truth); four arrays over the frames."""
+    cand_run, cand_idx, cand_ter, cand_has = [], [], [], []
+    for k, (run, tr) in enumerate(zip(runs, truths)):
+        n = run.frame_id.size
+        cand_run.append(np.full(n, k))
+        cand_idx.append(np.arange(n))
+        if tr is None:
+            cand_ter.append(np.full(n, NO_TRUTH_ROW if not any_truth else "no truth", dtype=object))
+            cand_has.append(np.zeros((n, 2), bool))
+        else:
+            cand_ter.append(tr["terrain"])
+            cand_has.append(tr["has_artifact"])
+    return np.concatenate(cand_run), np.concatenate(cand_idx), np.concatenate(cand_ter), np.concatenate(cand_has)
+
+
+def _titled_sheet(height: int, width: int, any_truth: bool) -> np.ndarray:
+    """A blank (height, width, 3) sheet with the title and the legend of the ROI colours drawn."""
+    sheet = np.full((height, width, 3), _BG, np.uint8)
+    title = "Frames per terrain type, wheel-track ROIs drawn: "
+    _text(sheet, title, (_MARGIN, 22), 0.6)
+    x_leg = _MARGIN + cv2.getTextSize(title, _FONT, 0.6, 1)[0][0]
+    legend = [("artifact in ROI", COLOUR_ARTIFACT), ("clear", COLOUR_CLEAR)] if any_truth else [("no ground truth", COLOUR_UNKNOWN)]
+    for name, colour in legend:
+        cv2.rectangle(sheet, (x_leg, 10), (x_leg + 22, 24), colour, -1)
+        _text(sheet, name, (x_leg + 28, 22), 0.55)
+        x_leg += 40 + cv2.getTextSize(name, _FONT, 0.55, 1)[0][0]
+    return sheet
+
+
+def _draw_cell(sheet, run: RunLog, i: int, polygons, has, terrain: str, corner, size) -> SheetCell:
+    """Draw frame ``i`` of ``run`` into ``sheet`` as a thumbnail of ``size`` (width, height) at ``corner``
+    (x0, y0), its ROI ``polygons`` (image pixels) outlined in the colours of ``has``, with its caption."""
+    (x0, y_img), (tw, th) = corner, size
+    img = run.load_image(i)
+    s = tw / img.shape[1]
+    thumb = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
+    thumb = draw_rois(thumb, polygons * s, roi_colours(has))
+    sheet[y_img:y_img + th, x0:x0 + tw] = thumb[:th, :tw]
+    fid = int(run.frame_id[i])
+    _text(sheet, f"{run.name}  frame {fid}  {terrain}", (x0 + 2, y_img + th + 15), 0.42)
+    return SheetCell(run.name, fid, terrain, has, x0, y_img, s)
 
 
 # ---- acceleration trace -------------------------------------------------------------------------------
@@ -341,7 +357,6 @@ def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_s
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
 
     if x_axis not in ("time", "distance"):
         raise ValueError(f"x_axis must be one of ['time', 'distance'], got {x_axis!r}")
@@ -364,38 +379,13 @@ def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_s
 
     width = float(np.clip(8 + (x_imu[-1] - x_imu[0]) / (15 if x_axis == "time" else 3), 10, 24))
     fig, (ax, lane) = plt.subplots(2, 1, figsize=(width, 5.5), sharex=True, gridspec_kw={"height_ratios": [4, 1.3]})
-    span_colours = ("#4C72B0", "#55A868")
-    for k in range(fid.size):
-        hot = art is not None and art[k]
-        ax.axvspan(x0[k], x1[k], color="#D62728" if hot else span_colours[k % 2], alpha=0.22 if hot else 0.10, lw=0)
-        lane.broken_barh([(x0[k], x1[k] - x0[k])], (1.1 - 1.0 * (k % 2), 0.8), color="#D62728" if hot else span_colours[k % 2],
-                         alpha=0.85 if hot else 0.55)
+    _draw_segments(ax, lane, x0, x1, art)
     ax.plot(x_imu, run.imu_az[keep], color="k", lw=0.5)
     ax.set_ylabel("vertical acceleration, g")
-    step = max(1, int(np.ceil(fid.size / 25)))
-    step += step % 2 == 0 and step > 1  # odd, so that both lanes get labels
-    for k in range(0, fid.size, step):
-        lane.text(0.5 * (x0[k] + x1[k]), 1.5 - 1.0 * (k % 2), str(fid[k]), ha="center", va="center", fontsize=7)
-    lane.set_yticks([0.5, 1.5], ["odd", "even"])
-    lane.set_ylim(0, 2.0)
-    z = _true_z(run, run.imu_t[keep])
-    if z is not None:
-        ter = read_truth(run.root).terrain
-        starts, types = np.asarray(ter["z_start"], float), ter["type"]
-        k = np.clip(np.searchsorted(starts, z, side="right") - 1, 0, len(starts) - 1)
-        change = np.flatnonzero(np.diff(k)) + 1
-        bounds = np.concatenate([[0], change, [k.size - 1]])
-        lane2 = ax.secondary_xaxis("top")
-        lane2.set_xticks([0.5 * (x_imu[a] + x_imu[b]) for a, b in zip(bounds[:-1], bounds[1:])],
-                         [str(types[k[a]]) for a in bounds[:-1]], fontsize=7)
-        for b in change:
-            ax.axvline(x_imu[b], color="0.4", lw=0.8, ls="--")
+    _label_lanes(lane, fid, x0, x1)
+    _mark_terrain(ax, run, run.imu_t[keep], x_imu)
     lane.set_xlabel("time since the log's start, s" if x_axis == "time" else "path distance (odometry), m")
-    handles = [Patch(color=span_colours[0], alpha=0.4, label="paired segment (even frame)"),
-               Patch(color=span_colours[1], alpha=0.4, label="paired segment (odd frame)")]
-    if art is not None:
-        handles.append(Patch(color="#D62728", alpha=0.5, label="artifact in an ROI (truth)"))
-    ax.legend(handles=handles, loc="upper right", fontsize=8, ncols=3)
+    _segment_legend(ax, art)
     skipped = ", ".join(f"{r}: {n}" for r, n in sorted(seg["skipped"].items())) or "none"
     fig.suptitle(f"{run.name}: vertical acceleration, pairing window '{window}' — {seg['frame_id'].size} of "
                  f"{seg['n_frames']} frames paired (skipped: {skipped})"
@@ -408,6 +398,59 @@ def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_s
     finally:
         plt.close(fig)
     return out_png
+
+
+_SPAN_COLOURS = ("#4C72B0", "#55A868")  # a paired segment of an even / odd frame
+_SPAN_ARTIFACT = "#D62728"  # a paired segment whose ROIs hold an artifact (truth)
+
+
+def _draw_segments(ax, lane, x0, x1, art) -> None:
+    """Each paired segment ``[x0, x1]`` as a shaded span on ``ax`` and a bar in its lane (even / odd frames:
+    neighbouring windows overlap), alternating colours; red where ``art`` (the truth) says an artifact."""
+    for k in range(x0.size):
+        hot = art is not None and art[k]
+        colour = _SPAN_ARTIFACT if hot else _SPAN_COLOURS[k % 2]
+        ax.axvspan(x0[k], x1[k], color=colour, alpha=0.22 if hot else 0.10, lw=0)
+        lane.broken_barh([(x0[k], x1[k] - x0[k])], (1.1 - 1.0 * (k % 2), 0.8), color=colour, alpha=0.85 if hot else 0.55)
+
+
+def _label_lanes(lane, fid, x0, x1) -> None:
+    """Frame ids on the lane bars, at intervals (about 25 in all), and the lanes' names."""
+    step = max(1, int(np.ceil(fid.size / 25)))
+    step += step % 2 == 0 and step > 1  # odd, so that both lanes get labels
+    for k in range(0, fid.size, step):
+        lane.text(0.5 * (x0[k] + x1[k]), 1.5 - 1.0 * (k % 2), str(fid[k]), ha="center", va="center", fontsize=7)
+    lane.set_yticks([0.5, 1.5], ["odd", "even"])
+    lane.set_ylim(0, 2.0)
+
+
+def _mark_terrain(ax, run: RunLog, t, x) -> None:
+    """For a run with truth, the terrain type under the robot at times ``t`` (plotted at ``x``): each stretch
+    named on a top axis, each change a dashed line. Nothing without truth."""
+    z = _true_z(run, t)
+    if z is None:
+        return
+    ter = read_truth(run.root).terrain
+    starts, types = np.asarray(ter["z_start"], float), ter["type"]
+    k = np.clip(np.searchsorted(starts, z, side="right") - 1, 0, len(starts) - 1)
+    change = np.flatnonzero(np.diff(k)) + 1
+    bounds = np.concatenate([[0], change, [k.size - 1]])
+    lane2 = ax.secondary_xaxis("top")
+    lane2.set_xticks([0.5 * (x[a] + x[b]) for a, b in zip(bounds[:-1], bounds[1:])],
+                     [str(types[k[a]]) for a in bounds[:-1]], fontsize=7)
+    for b in change:
+        ax.axvline(x[b], color="0.4", lw=0.8, ls="--")
+
+
+def _segment_legend(ax, art) -> None:
+    """The legend of the segment colours (the artifact colour only where there is truth)."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=_SPAN_COLOURS[0], alpha=0.4, label="paired segment (even frame)"),
+               Patch(color=_SPAN_COLOURS[1], alpha=0.4, label="paired segment (odd frame)")]
+    if art is not None:
+        handles.append(Patch(color=_SPAN_ARTIFACT, alpha=0.5, label="artifact in an ROI (truth)"))
+    ax.legend(handles=handles, loc="upper right", fontsize=8, ncols=3)
 
 
 # ---- both, for a data set -----------------------------------------------------------------------------

@@ -177,6 +177,17 @@ class SimConfig:
         """
         for f in fields(self):
             field_value(f.name, getattr(self, f.name), prefix)
+        self._validate_terrain_lists(prefix)
+        self._validate_amounts(prefix)
+        self._validate_bounds(prefix)
+        if self.image_format not in ("jpg", "png"):
+            raise ConfigError(f"{prefix}.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
+        self._validate_photos(prefix)
+        self._validate_speed(prefix)
+        return self
+
+    def _validate_terrain_lists(self, prefix: str) -> None:
+        """``terrain_types``: at least one, each a known look; the per-type lists one value per type."""
         n = len(self.terrain_types)
         if n == 0:
             raise ConfigError(f"{prefix}.terrain_types: expected at least one terrain type, got []")
@@ -187,6 +198,10 @@ class SimConfig:
             v = getattr(self, name)
             if len(v) != n:
                 raise ConfigError(f"{prefix}.{name}: expected {n} values (one per terrain_types entry), got {len(v)}")
+
+    def _validate_amounts(self, prefix: str) -> None:
+        """The speeds, rates, sizes and masses > 0; the run and frame counts integers >= 1; the physics at
+        least as fast as the IMU."""
         positive = ("speed", "frame_spacing", "imu_rate", "physics_rate", "odom_rate", "tile_length",
                     "heightfield_resolution", "tyre_stiffness", "body_mass", "body_pitch_inertia",
                     "body_roll_inertia", "patch_length_min", "artifact_height_min", "imu_clip_g")
@@ -198,6 +213,10 @@ class SimConfig:
                 raise ConfigError(f"{prefix}.{name}: must be an integer >= 1, got {getattr(self, name)!r}")
         if self.physics_rate < self.imu_rate:
             raise ConfigError(f"{prefix}.physics_rate ({self.physics_rate}) must be >= {prefix}.imu_rate ({self.imu_rate})")
+
+    def _validate_bounds(self, prefix: str) -> None:
+        """Each ``*_max`` at least its ``*_min`` (artifact heights, sun angles, patch lengths), the sun between
+        0 and 90 degrees of elevation, the exposure jitter in [0, 1)."""
         if self.artifact_height_max < self.artifact_height_min:
             raise ConfigError(f"{prefix}.artifact_height_max must be >= {prefix}.artifact_height_min")
         for lo, hi in (("sun_elevation_min_deg", "sun_elevation_max_deg"), ("sun_azimuth_min_deg", "sun_azimuth_max_deg")):
@@ -209,11 +228,6 @@ class SimConfig:
             raise ConfigError(f"{prefix}.exposure_jitter: must be in [0, 1), got {self.exposure_jitter!r}")
         if self.patch_length_max < self.patch_length_min:
             raise ConfigError(f"{prefix}.patch_length_max must be >= {prefix}.patch_length_min")
-        if self.image_format not in ("jpg", "png"):
-            raise ConfigError(f"{prefix}.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
-        self._validate_photos(prefix)
-        self._validate_speed(prefix)
-        return self
 
     def _validate_speed(self, prefix: str) -> None:
         """``speed_range`` [] or [lo, hi] with 0 < lo <= hi (finite); ``speed_variation`` in [0, 0.8);

@@ -64,7 +64,7 @@ def test_rerecorded_bag_of_the_same_size_gets_a_new_fingerprint(tmp_path):
 
 
 def test_bag_frame_cache_key_follows_content_with_the_mtime_put_back(tmp_path):
-    from tcp.data.rosbag import _cache_key
+    from tcp.data.rosbag.frames import _cache_key
 
     bag = _bag_folder(tmp_path / "bag")
     side = tmp_path / "none.yaml"
@@ -222,9 +222,9 @@ def test_readme_compare_and_figures_are_in_no_cache_key():
             cachekey.BAG_FRAME_MODULES]
     files = {f.resolve() for s in sets for m in s for f in cachekey.module_files(m.partition(":")[0])}
     src = REPO / "src" / "tcp"
-    for never in (REPO / "README.md", src / "reporting" / "compare.py", src / "reporting" / "figures.py",
-                  src / "reporting" / "report.py", src / "reporting" / "tracking.py", src / "cli" / "__init__.py", src / "experiment.py",
-                  src / "online" / "serving.py", src / "online" / "predict.py", src / "compat.py"):
+    for never in (REPO / "README.md", *(src / "reporting" / "compare").glob("*.py"), src / "reporting" / "figures.py",
+                  src / "reporting" / "report.py", *(src / "reporting" / "tracking").glob("*.py"), src / "cli" / "__init__.py",
+                  src / "experiment.py", src / "online" / "serving.py", src / "online" / "predict.py", src / "compat.py"):
         assert never.resolve() not in files
     assert (src / "stages" / "regressor.py").resolve() in files and (src / "sim" / "render.py").resolve() in files
 

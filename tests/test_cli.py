@@ -56,7 +56,7 @@ def test_bad_config_value_fails_with_its_name(tcp_exe, tmp_path):
 
 @pytest.mark.slow
 def test_simulate_rosbag2_reads_back_as_the_same_run(tcp_exe, tmp_path):
-    from tcp.data.rosbag import read_rosbag
+    from tcp.data.rosbag.reader import read_rosbag
 
     r = run(tcp_exe, "simulate", "--out", str(tmp_path / "bags"), "--runs", "1", "--frames", "8", "--format", "rosbag2")
     assert r.returncode == 0, r.stderr[-3000:]

@@ -33,10 +33,13 @@ import numpy as np
 import pytest
 import yaml
 
-import tcp.data.rosbag as rosbag
+import tcp.data.rosbag.reader as bag_reader
 import tcp.data.runlog as runlog
 import tcp.online.predict as predict
 from tcp.core.errors import FrameError, InputError, TcpError
+from tcp.data.rosbag.sidefile import SIDE_FILE, side_file_path
+from tcp.data.rosbag.topics import _typestore
+from tcp.data.rosbag.writer import MessageFactory, bag_messages, write_rosbag1
 
 pytestmark = pytest.mark.slow  # the fuzz suite: hundreds of mutated inputs through the readers, each in its own folder
 
@@ -127,16 +130,16 @@ def base(tmp_path_factory, module_cache):
     model_path = train_tiny_model(d / "model.npz", stages, stage_cfgs, OmegaConf.to_container(cfg.regressor, resolve=True),
                                   pairing_cfg, run.calibration, run.robot)
     predictor = predict.Predictor.load(model_path)
-    bag_path = rosbag.write_rosbag1(run, d / "bag" / "run")
-    ts = rosbag._typestore("rosbag1")
+    bag_path = write_rosbag1(run, d / "bag" / "run")
+    ts = _typestore("rosbag1")
     raw = [(ns, key, typename, ts.serialize_ros1(msg, typename))
-           for ns, key, typename, msg in rosbag.bag_messages(run, rosbag.MessageFactory(ts))]
+           for ns, key, typename, msg in bag_messages(run, MessageFactory(ts))]
     b = {"dir": d, "stages": stages, "pairing": pairing_cfg, "run": run_path, "model": model_path, "predictor": predictor,
          "bag": bag_path, "bag_raw": raw, "typestore": ts, "image": run.image_path(0).read_bytes()}
     # the base inputs themselves succeed and reach every later stage
     paired = downstream(run, b, images=True)
     assert paired == N_FRAMES, f"the base run log pairs {paired} of {N_FRAMES} frames"
-    assert downstream(rosbag.read_rosbag(bag_path, {"cache_dir": str(d / "bag-cache")}), b) == N_FRAMES
+    assert downstream(bag_reader.read_rosbag(bag_path, {"cache_dir": str(d / "bag-cache")}), b) == N_FRAMES
     assert len(predictor.predict_file(run.image_path(0)).mean) == 2
     return b
 
@@ -607,7 +610,7 @@ def write_bag1(out: Path, raw, topics):
 def bag_cases(base, n=30):
     ts = base["typestore"]
     raw0 = base["bag_raw"]
-    side0 = rosbag.side_file_path(base["bag"]).read_text()
+    side0 = side_file_path(base["bag"]).read_text()
     topics = yaml.safe_load(side0)["topics"]
     by_key = {}
     for j, (_, key, _, _) in enumerate(raw0):
@@ -691,10 +694,10 @@ def bag_cases(base, n=30):
             mutate(raw)
             out = work / "run.bag"
             write_bag1(out, raw, topics)
-            rosbag.side_file_path(out).write_text(side0)
+            side_file_path(out).write_text(side0)
             with pytest.MonkeyPatch.context() as mp:
-                mp.setattr(rosbag, "_read_streams", spy(probe, rosbag._read_streams))
-                run = rosbag.read_rosbag(out, {"cache_dir": str(work / "cache")})
+                mp.setattr(bag_reader, "_read_streams", spy(probe, bag_reader._read_streams))
+                run = bag_reader.read_rosbag(out, {"cache_dir": str(work / "cache")})
             downstream(run, base, images=True)
 
         cases.append((cid, case))
@@ -704,7 +707,7 @@ def bag_cases(base, n=30):
 def names_bag(cid, work, msg):
     """The bag or its side file; an image that cannot be decoded is named by its frame and extracted file (the
     per-frame readers of training and ``tcp predict`` see the extracted frames only)."""
-    return "run.bag" in msg or rosbag.SIDE_FILE in msg or (cid.startswith("bag image") and "(frame " in msg)
+    return "run.bag" in msg or SIDE_FILE in msg or (cid.startswith("bag image") and "(frame " in msg)
 
 
 # ---- HTTP request bodies -----------------------------------------------------------------------------------------
@@ -864,11 +867,11 @@ def test_found_model_arrays(base, tmp_path, name, edit, match):
 def test_found_side_file_time_base(base, tmp_path):
     out = tmp_path / "run.bag"
     shutil.copy(base["bag"], out)
-    side = yaml.safe_load(rosbag.side_file_path(base["bag"]).read_text())
+    side = yaml.safe_load(side_file_path(base["bag"]).read_text())
     side["time_base_ns"] = "abc"
-    rosbag.side_file_path(out).write_text(yaml.safe_dump(side))
-    with pytest.raises(InputError, match=rf"{rosbag.SIDE_FILE}: field 'time_base_ns' must be an integer"):
-        rosbag.read_rosbag(out, {"cache_dir": str(tmp_path / "cache")})
+    side_file_path(out).write_text(yaml.safe_dump(side))
+    with pytest.raises(InputError, match=rf"{SIDE_FILE}: field 'time_base_ns' must be an integer"):
+        bag_reader.read_rosbag(out, {"cache_dir": str(tmp_path / "cache")})
 
 
 def test_found_model_robot_that_puts_the_rois_outside_the_image(base, tmp_path):

@@ -254,7 +254,8 @@ def test_bag_options_reach_tcp_predict(trained, tmp_path, capsys):
     --bag topics.image=... or --bag-config reads it, and a model trained with data.bag reads it unasked."""
     import yaml
 
-    from tcp.data.rosbag import SIDE_FILE, write_rosbag2
+    from tcp.data.rosbag.sidefile import SIDE_FILE
+    from tcp.data.rosbag.writer import write_rosbag2
 
     bag = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag", topics={"image": "/front/image/compressed"})
     side = yaml.safe_load((bag / SIDE_FILE).read_text())
@@ -297,7 +298,7 @@ def test_a_models_bag_options_choose_no_local_path(trained, tmp_path, caplog):
     """A model file carries how its training bags were read, but no machine-local path: its ``cache_dir`` and
     ``side_file`` are ignored (tcp predict writes frames into the user's cache, reads the bag's own side file);
     the user's own bag options may still set them."""
-    from tcp.data.rosbag import write_rosbag2
+    from tcp.data.rosbag.writer import write_rosbag2
 
     bag = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag")
     elsewhere = tmp_path / "elsewhere"
@@ -323,7 +324,8 @@ def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
     from rosbags.convert import convert
     from rosbags.typesys import Stores, get_typestore
 
-    from tcp.data.rosbag import SIDE_FILE, write_rosbag2
+    from tcp.data.rosbag.sidefile import SIDE_FILE
+    from tcp.data.rosbag.writer import write_rosbag2
 
     bag2 = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag")
     bag1 = tmp_path / "ros1" / "run.bag"

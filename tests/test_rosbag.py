@@ -15,17 +15,11 @@ from tcp import G, plugins
 from tcp.cli import conf_dir
 from tcp.data.dataset import process_run
 from tcp.data.pairing import SKIP_IMU_GAP, pair_frames
-from tcp.data.rosbag import (
-    DEFAULT_TOPICS,
-    RAW_IMAGE_TOPIC,
-    SIDE_FILE,
-    WHEEL_JOINTS,
-    read_rosbag,
-    side_file_path,
-    wheel_sides,
-    write_rosbag,
-    write_rosbag2,
-)
+from tcp.data.rosbag.decode import wheel_sides
+from tcp.data.rosbag.reader import read_rosbag
+from tcp.data.rosbag.sidefile import SIDE_FILE, side_file_path
+from tcp.data.rosbag.topics import DEFAULT_TOPICS, RAW_IMAGE_TOPIC
+from tcp.data.rosbag.writer import WHEEL_JOINTS, write_rosbag, write_rosbag2
 from tcp.data.runlog import read_runlog
 from tcp.core.errors import ConfigError, InputError
 from tcp.experiment import build_stages
@@ -95,7 +89,7 @@ def test_frames_stream_to_the_cache_and_a_bad_one_leaves_none(bag, tmp_path, mon
     """Image messages are written out as they are read (none kept in memory); side-file frame ids name the
     files; a bag whose 4th image is not an image fails naming it and leaves no frame cache behind; a second
     read writes nothing."""
-    import tcp.data.rosbag as rosbag
+    import tcp.data.rosbag.reader as rosbag
 
     kept = {}
     real = rosbag._read_streams
@@ -591,7 +585,7 @@ def test_a_damaged_frame_cache_is_removed_under_its_lock(bag, tmp_path, monkeypa
 
 def test_shareable_options_drop_the_machine_local_paths():
     """What tcp train saves of data.bag in a model (tcp.experiment): every option but cache_dir and side_file."""
-    from tcp.data.rosbag import LOCAL_OPTIONS, RosbagConfig, shareable_options
+    from tcp.data.rosbag.config import LOCAL_OPTIONS, RosbagConfig, shareable_options
 
     options = {"imu_axis": "x", "topics": {"image": "/cam"}, "cache_dir": "/somewhere", "side_file": "/x.yaml", "name": "a"}
     assert shareable_options(options) == {"imu_axis": "x", "topics": {"image": "/cam"}, "name": "a"}

@@ -172,7 +172,7 @@ def test_run_motion_keeps_the_closed_forms_for_a_constant_speed_and_integrates_a
 # -- a simulated run whose speed changes within its windows ---------------------------------------------------
 @pytest.fixture(scope="module")
 def varying_run(tmp_path_factory):
-    from tcp.data.rosbag import write_rosbag2
+    from tcp.data.rosbag.writer import write_rosbag2
     from tcp.data.runlog import read_runlog
     from tcp.experiment import build_stages
     from tcp.sim import simulate_run
@@ -234,7 +234,7 @@ def test_window_speed_from_odometry_is_the_true_mean_speed_within_half_a_percent
 @pytest.mark.slow
 def test_a_bag_of_the_run_gives_the_same_finite_window_speeds(varying_run, tmp_path):
     from tcp.data.dataset import process_run
-    from tcp.data.rosbag import read_rosbag
+    from tcp.data.rosbag.reader import read_rosbag
 
     stages, pairing = varying_run["stages"], varying_run["pairing"]
     a = process_run(varying_run["folder"], stages, pairing, workers=1, progress=False)

@@ -35,7 +35,7 @@ def test_robot_group_reaches_the_simulated_logs():
 # ---- data.bag: how the bags among data.paths are read (issue 3 B) ---------------------------------------
 @pytest.fixture(scope="module")
 def bag_dir(tmp_path_factory):
-    from tcp.data.rosbag import write_rosbag
+    from tcp.data.rosbag.writer import write_rosbag
     from tcp.sim import sim_small_config, simulate_run
 
     d = tmp_path_factory.mktemp("bags")
@@ -59,7 +59,7 @@ def compose_data(overrides):
 
 
 def test_data_bag_override_reaches_read_rosbag(bag_dir, monkeypatch):
-    import tcp.data.rosbag as rosbag
+    import tcp.data.rosbag.reader as rosbag
     from tcp.data.sources import fingerprint_runs, read_run
 
     seen = []

@@ -274,7 +274,7 @@ def test_a_failed_simulate_overwrite_keeps_the_old_run(tmp_path, monkeypatch, ca
 
 
 def test_simulate_rosbag1_overwrite_replaces_the_bag_and_its_side_file(tmp_path, capsys):
-    from tcp.data.rosbag import read_rosbag
+    from tcp.data.rosbag.reader import read_rosbag
 
     out = tmp_path / "bags"
     assert main(simulate_args(out, 1, "--format", "rosbag1")) == 0

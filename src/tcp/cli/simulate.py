@@ -99,7 +99,7 @@ def _bag_names(name: str, fmt: str) -> list[str]:
     """The entries ``tcp simulate --format fmt`` writes for run ``name``: a ROS 2 bag folder, or a ROS 1 bag
     file and its side file."""
     # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
-    from tcp.data.rosbag import SIDE_FILE
+    from tcp.data.rosbag.sidefile import SIDE_FILE
 
     return [name] if fmt == "rosbag2" else [f"{name}.bag", f"{name}.{SIDE_FILE}"]
 
@@ -107,7 +107,7 @@ def _bag_names(name: str, fmt: str) -> list[str]:
 def _written_by_tcp(path: Path) -> bool:
     """A simulated run-log folder, a bag with a tcp side file, or such a side file (not a link)."""
     # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
-    from tcp.data.rosbag import written_by_tcp_bag
+    from tcp.data.rosbag.sidefile import written_by_tcp_bag
     from tcp.sim.simulate import written_by_simulate
 
     if path.is_symlink():
@@ -121,7 +121,8 @@ def _simulate_bags(cfg, out: Path, fmt: str, overwrite: bool) -> list[Path]:
     import tempfile
 
     # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
-    from tcp.data.rosbag import side_file_path, write_rosbag
+    from tcp.data.rosbag.sidefile import side_file_path
+    from tcp.data.rosbag.writer import write_rosbag
     from tcp.data.runlog import read_runlog
     from tcp.sim import simulate_dataset
     from tcp.sim.simulate import check_destination, run_name

@@ -47,8 +47,13 @@ SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.p
 :mod:`tcp.sim.source`, which only caches), the camera, the robot geometry and the run-log writer."""
 SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
+BAG_READER_MODULES = ("tcp.data.rosbag.reader", "tcp.data.rosbag.decode", "tcp.data.rosbag.frames", "tcp.data.rosbag.sidefile",
+                      "tcp.data.rosbag.config", "tcp.data.rosbag.topics")
+"""The bag reader (:func:`tcp.data.rosbag.reader.read_rosbag`) and the modules of :mod:`tcp.data.rosbag` it imports
+(not the writer)."""
+
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.descriptor",
-                   "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
+                   "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", *BAG_READER_MODULES,
                    "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
@@ -61,7 +66,7 @@ FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__",
 registry that resolves a saved state's classes, and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
-BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
+BAG_FRAME_MODULES = (*BAG_READER_MODULES, "tcp.data.runlog", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
                      "tcp.robot.geometry")
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")

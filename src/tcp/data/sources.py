@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Protocol
 
 from tcp.core.cachekey import files_hash, tree_files
-from tcp.data import rosbag  # rosbag.read_rosbag looked up at call time (tests spy on it)
-from tcp.data.rosbag import SIDE_FILE, RosbagConfig, side_file_path
+from tcp.data.rosbag import reader as rosbag  # rosbag.read_rosbag looked up at call time (tests spy on it)
+from tcp.data.rosbag.config import RosbagConfig
+from tcp.data.rosbag.sidefile import SIDE_FILE, side_file_path
 from tcp.data.runlog import read_runlog
 from tcp.core.errors import ConfigError, InputError
 

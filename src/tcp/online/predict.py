@@ -57,7 +57,8 @@ import tcp
 from tcp.core import plugins
 from tcp.data import runlog  # runlog.read_image looked up at call time (tests spy on it)
 from tcp.data.dataset import process_image
-from tcp.data.rosbag import LOCAL_OPTIONS, RosbagConfig, read_rosbag, shareable_options
+from tcp.data.rosbag.config import LOCAL_OPTIONS, RosbagConfig, shareable_options
+from tcp.data.rosbag.reader import read_rosbag
 from tcp.data.runlog import read_runlog
 from tcp.data.sources import is_bag
 from tcp.core.errors import ConfigError, FrameError, InputError, TcpError

@@ -11,6 +11,17 @@ import pytest
 from tcp.gp.predictive import Prediction
 from tcp.model import evaluation
 from tcp.reporting import compare as cmp
+from tcp.reporting.compare.runs import DIGEST_TAG, CompareError, RunRow
+from tcp.reporting.compare.selection import NoPick, Selection, outer_fold_rows, score_outer_folds, select_on_validation
+from tcp.reporting.compare.tables import (
+    fmt_interval,
+    is_primary,
+    selection_text,
+    setting_label,
+    table_calibration,
+    table_difference,
+    table_rmse,
+)
 
 slow = pytest.mark.slow  # a sweep logged to an MLflow store and compared
 
@@ -84,7 +95,7 @@ def log_planted(client, exp, parent, x, rows, digest="digest-1", split_kind="blo
     from mlflow.entities import Metric
 
     run = client.create_run(exp, run_name=f"job-{x}", tags={
-        "mlflow.parentRunId": parent, "stage.descriptor": "Sfta", "stage.kernel": "RbfKernel", cmp.DIGEST_TAG: digest})
+        "mlflow.parentRunId": parent, "stage.descriptor": "Sfta", "stage.kernel": "RbfKernel", DIGEST_TAG: digest})
     rid = run.info.run_id
     params = {"tnud.cd_gate": GATE[x], "tnud.enabled": True, "split.kind": split_kind, "split.folds": K,
               "split.validation_folds": 2 if validation else 0, "intervals.block_length": 10.0,
@@ -110,14 +121,14 @@ def log_planted(client, exp, parent, x, rows, digest="digest-1", split_kind="blo
 
 
 def _row(name, gate=0.4, digest="d", metrics=None, tnud=True, kind="random"):
-    return cmp.RunRow(run_id=name * 4, name=name, cd_gate=gate, tnud_enabled=tnud, descriptor="Sfta", kernel="Rbf",
-                      metrics=dict(metrics or {}), params={"split.kind": kind}, tags={cmp.DIGEST_TAG: digest} if digest else {})
+    return RunRow(run_id=name * 4, name=name, cd_gate=gate, tnud_enabled=tnud, descriptor="Sfta", kernel="Rbf",
+                      metrics=dict(metrics or {}), params={"split.kind": kind}, tags={DIGEST_TAG: digest} if digest else {})
 
 
 def test_select_picks_the_lowest_validation_per_fold():
     a, b, c = _row("a", 0.4), _row("b", 0.45), _row("c", 0.5)
     hist = {a.run_id: {0: 0.3, 1: 0.2, 2: 0.5}, b.run_id: {0: 0.1, 1: 0.2, 2: float("nan")}, c.run_id: {0: 0.4, 1: 0.25, 2: 0.6}}
-    sel = cmp.select_on_validation([a, b, c], hist, "group")
+    sel = select_on_validation([a, b, c], hist, "group")
     assert sel.steps == [0, 1, 2]
     assert [sel.picks[j].name for j in sel.steps] == ["b", "a", "a"]  # fold 1: a tie goes to the earlier; fold 2: NaN passed over
     assert sel.most_picked() is a and sel.pick_counts()[a.run_id] == 2
@@ -127,39 +138,39 @@ def test_select_uses_only_the_validation_history():
     # the test metrics favour b in every fold; the selection must not move
     a = _row("a", metrics={"tnud.all.rmse": 0.9, "fold.tnud.all.rmse": 0.9})
     b = _row("b", metrics={"tnud.all.rmse": 0.1, "fold.tnud.all.rmse": 0.1})
-    sel = cmp.select_on_validation([a, b], {a.run_id: {0: 0.2, 1: 0.2}, b.run_id: {0: 0.3, 1: 0.3}})
+    sel = select_on_validation([a, b], {a.run_id: {0: 0.2, 1: 0.2}, b.run_id: {0: 0.3, 1: 0.3}})
     assert {sel.picks[j].name for j in sel.steps} == {"a"}
 
 
 def test_select_refuses_mixed_fold_digests():
     a, b, c = _row("a", digest="d1"), _row("b", digest="d2"), _row("c", digest=None)
     hist = {r.run_id: {0: 0.1} for r in (a, b, c)}
-    with pytest.raises(cmp.NoPick, match=r"do not share their outer folds .*d1: a \(aaaa\); d2: b \(bbbb\); no digest: c \(cccc\)"):
-        cmp.select_on_validation([a, b, c], hist)
-    assert isinstance(cmp.NoPick("x"), cmp.CompareError)
+    with pytest.raises(NoPick, match=r"do not share their outer folds .*d1: a \(aaaa\); d2: b \(bbbb\); no digest: c \(cccc\)"):
+        select_on_validation([a, b, c], hist)
+    assert isinstance(NoPick("x"), CompareError)
 
 
 def test_select_refuses_without_validation_and_says_how():
     a, b = _row("a"), _row("b")
-    with pytest.raises(cmp.NoPick, match=r"1 of 2 runs logged no validation .*b \(bbbb\).*never picks on test rows.*"
+    with pytest.raises(NoPick, match=r"1 of 2 runs logged no validation .*b \(bbbb\).*never picks on test rows.*"
                                          r"split\.validation_folds=3"):
-        cmp.select_on_validation([a, b], {a.run_id: {0: 0.1}, b.run_id: {}})
-    with pytest.raises(cmp.NoPick, match="different outer folds: steps"):
-        cmp.select_on_validation([a, b], {a.run_id: {0: 0.1, 1: 0.2}, b.run_id: {0: 0.1}})
-    with pytest.raises(cmp.NoPick, match="outer fold 0: no run has a finite"):
-        cmp.select_on_validation([a, b], {a.run_id: {0: float("nan")}, b.run_id: {0: float("nan")}})
+        select_on_validation([a, b], {a.run_id: {0: 0.1}, b.run_id: {}})
+    with pytest.raises(NoPick, match="different outer folds: steps"):
+        select_on_validation([a, b], {a.run_id: {0: 0.1, 1: 0.2}, b.run_id: {0: 0.1}})
+    with pytest.raises(NoPick, match="outer fold 0: no run has a finite"):
+        select_on_validation([a, b], {a.run_id: {0: float("nan")}, b.run_id: {0: float("nan")}})
 
 
 def test_a_lone_run_needs_no_pick():
     a = _row("a", digest=None)
-    sel = cmp.select_on_validation([a], {})
+    sel = select_on_validation([a], {})
     assert sel.lone and not sel.picks and sel.most_picked() is a
 
 
 def test_tnud_none_runs_are_picked_on_the_pooled_objective():
     a, n = _row("a"), _row("n", gate=None, tnud=False)
     assert (a.validation_key, n.validation_key) == ("fold.val.tnud.all.rmse", "fold.val.pooled.all.rmse")
-    assert cmp.setting_label(n) == "none"
+    assert setting_label(n) == "none"
 
 
 def test_outer_fold_rows_take_each_fold_from_its_pick_and_score_like_the_run():
@@ -168,18 +179,18 @@ def test_outer_fold_rows_take_each_fold_from_its_pick_and_score_like_the_run():
     rows = planted_rows()
     a, c = _row("a"), _row("c")
     frames = {r.run_id: pd.read_csv(__import__("io").StringIO(predictions_csv(rows, x))) for r, x in ((a, "A"), (c, "C"))}
-    sel = cmp.Selection("g", [a, c], [0, 1, 2], {}, {0: a, 1: a, 2: c})
-    frame = cmp.outer_fold_rows(sel, frames)
+    sel = Selection("g", [a, c], [0, 1, 2], {}, {0: a, 1: a, 2: c})
+    frame = outer_fold_rows(sel, frames)
     assert len(frame) == rows["y"].size
     assert set(frame.loc[frame["fold"] == 2, "picked"]) == {c.run_id} and set(frame.loc[frame["fold"] < 2, "picked"]) == {a.run_id}
-    res = cmp.score_outer_folds(frame, replicates=500)
+    res = score_outer_folds(frame, replicates=500)
     sq = np.concatenate([(rows["y"] - rows["mean_A"])[rows["fold"] < 2] ** 2, (rows["y"] - rows["mean_C"])[rows["fold"] == 2] ** 2])
     assert res["rmse"][0] == pytest.approx(np.sqrt(sq.mean()), rel=1e-12)
     assert res["rmse"][1] < res["rmse"][0] < res["rmse"][2]
     assert res["pooled_rmse"][0] == pytest.approx(np.sqrt(np.mean((rows["y"] - rows["pooled"]) ** 2)), rel=1e-12)
     assert res["diff"][0] == pytest.approx(res["rmse"][0] - res["pooled_rmse"][0], abs=1e-12)
     # a run picked in every fold scores exactly what it logged itself (same blocks, same replicate weights)
-    whole = cmp.score_outer_folds(cmp.outer_fold_rows(cmp.Selection("g", [a, c], [0, 1, 2], {}, {j: a for j in range(3)}), frames),
+    whole = score_outer_folds(outer_fold_rows(Selection("g", [a, c], [0, 1, 2], {}, {j: a for j in range(3)}), frames),
                                   replicates=500)
     logged, _ = child_metrics(rows, "A")
     assert whole["rmse"] == pytest.approx((logged["tnud.all.rmse"], logged["tnud.all.rmse.ci95_low"],
@@ -187,22 +198,22 @@ def test_outer_fold_rows_take_each_fold_from_its_pick_and_score_like_the_run():
     assert whole["diff"] == pytest.approx((logged["diff.tnud_minus_pooled.all.rmse"], logged["diff.tnud_minus_pooled.all.rmse.ci95_low"],
                                            logged["diff.tnud_minus_pooled.all.rmse.ci95_high"]), rel=1e-12)
     frames[c.run_id] = frames[c.run_id][frames[c.run_id]["fold"] < 2]
-    with pytest.raises(cmp.CompareError, match="holds no row of outer fold 2"):
-        cmp.outer_fold_rows(sel, frames)
+    with pytest.raises(CompareError, match="holds no row of outer fold 2"):
+        outer_fold_rows(sel, frames)
     frames[c.run_id] = None
-    with pytest.raises(cmp.CompareError, match="picked for outer fold 2, has no predictions.csv"):
-        cmp.outer_fold_rows(sel, frames)
+    with pytest.raises(CompareError, match="picked for outer fold 2, has no predictions.csv"):
+        outer_fold_rows(sel, frames)
 
 
 # ---- the interval cells ----------------------------------------------------------------------------------------
 
 
 def test_fmt_interval():
-    assert cmp.fmt_interval(0.4541, 0.4312, 0.4779) == "0.454 [0.431, 0.478]"
-    assert cmp.fmt_interval(-0.0041, -0.0167, 0.012) == "-0.004 [-0.017, 0.012]"
-    assert cmp.fmt_interval(0.4541) == "0.454"
-    assert cmp.fmt_interval(0.4541, float("nan"), 0.5) == "0.454"
-    assert cmp.fmt_interval(float("nan"), 0.1, 0.2) == "-" and cmp.fmt_interval(None) == "-"
+    assert fmt_interval(0.4541, 0.4312, 0.4779) == "0.454 [0.431, 0.478]"
+    assert fmt_interval(-0.0041, -0.0167, 0.012) == "-0.004 [-0.017, 0.012]"
+    assert fmt_interval(0.4541) == "0.454"
+    assert fmt_interval(0.4541, float("nan"), 0.5) == "0.454"
+    assert fmt_interval(float("nan"), 0.1, 0.2) == "-" and fmt_interval(None) == "-"
 
 
 def _cells(text, title, label):
@@ -223,35 +234,35 @@ def test_tables_print_intervals_where_logged_and_plain_values_otherwise():
                                   "tnud.all.coverage95.ci95_low": 0.9, "tnud.all.coverage95.ci95_high": 0.96,
                                   "tnud.all.nlpd": 0.61, "floor.rmse": 0.05, "floor.rmse.ci95_low": 0.04, "floor.rmse.ci95_high": 0.06})
     old = _row("o", 0.5, metrics={"tnud.all.rmse": 0.4, "pooled.all.rmse": 0.5})
-    rmse = cmp.table_rmse([new, old])
+    rmse = table_rmse([new, old])
     assert _cells(rmse, "Test RMSE", "CD_gate") == ["0.4", "0.5"]
     assert _cells(rmse, "Test RMSE", "TNUD all") == ["0.454 [0.431, 0.478]", "0.400"]
     assert _cells(rmse, "Test RMSE", "no TNUD") == ["0.470 [0.450, 0.490]", "0.500"]
     assert _cells(rmse, "Test RMSE", "noise floor") == ["0.050 [0.040, 0.060]", "-"]
     assert "constant" not in rmse  # no run logged it: no row
     assert "exploratory" in rmse.splitlines()[0]
-    diff = cmp.table_difference([new, old])
+    diff = table_difference([new, old])
     assert _cells(diff, "Paired difference", "RMSE all") == ["-0.016 [-0.030, -0.002]", "-"]
-    cal = cmp.table_calibration([new, old])
+    cal = table_calibration([new, old])
     assert _cells(cal, "Calibration", "TNUD coverage95") == ["0.930 [0.900, 0.960]", "-"]
     assert _cells(cal, "Calibration", "TNUD NLPD, nats") == ["0.610", "-"]
-    assert cmp.table_difference([old]) is None and cmp.table_calibration([old]) is None
+    assert table_difference([old]) is None and table_calibration([old]) is None
 
 
 def test_primary_only_for_a_blocked_tnud_pick_in_one_group():
     a, b = _row("a", kind="blocked"), _row("b", kind="blocked")
-    sel = cmp.Selection("g", [a, b], [0], {0: {a.run_id: 0.1, b.run_id: 0.2}}, {0: a},
+    sel = Selection("g", [a, b], [0], {0: {a.run_id: 0.1, b.run_id: 0.2}}, {0: a},
                         result={"rmse": (0.4, 0.3, 0.5), "pooled_rmse": (0.45, 0.35, 0.55), "diff": (-0.05, -0.08, -0.01),
                                 "n": 10, "level": 0.95, "block_length": 10.0})
-    assert cmp.is_primary(sel, 1) and not cmp.is_primary(sel, 2)
-    text = cmp.selection_text(sel, "Selection", primary=True)
+    assert is_primary(sel, 1) and not is_primary(sel, 2)
+    text = selection_text(sel, "Selection", primary=True)
     assert "selection - no TNUD, same rows: -0.050 [-0.080, -0.010] g  [PRIMARY comparison" in text
     a.params["split.kind"] = "random"
-    assert not cmp.is_primary(sel, 1)
-    assert cmp.selection_text(sel, "Selection", primary=False).endswith("[exploratory]")
+    assert not is_primary(sel, 1)
+    assert selection_text(sel, "Selection", primary=False).endswith("[exploratory]")
     n = _row("n", gate=None, tnud=False, kind="blocked")
     a.params["split.kind"] = "blocked"
-    assert not cmp.is_primary(cmp.Selection("g", [a, n], [0], {}, {0: n}), 1)  # no TNUD picked: not TNUD vs pooled
+    assert not is_primary(Selection("g", [a, n], [0], {}, {0: n}), 1)  # no TNUD picked: not TNUD vs pooled
 
 
 # ---- whole comparisons on MLflow stores ---------------------------------------------------------------------
@@ -356,7 +367,7 @@ def test_planted_validation_picks_a_although_test_favours_b(store, tmp_path):
     rows = store["rows"]
     assert rmse_of(rows, "B") < rmse_of(rows, "A")  # the planted premise: B is better on the test rows
     text, out, ids = _compare(store, "planted", tmp_path)
-    assert _cells(text, "Test RMSE", "TNUD all") == [cmp.fmt_interval(*_logged(store, ids["A"])), cmp.fmt_interval(*_logged(store, ids["B"]))]
+    assert _cells(text, "Test RMSE", "TNUD all") == [fmt_interval(*_logged(store, ids["A"])), fmt_interval(*_logged(store, ids["B"]))]
     sel = text[text.index("Selection on validation"):]
     for j in range(K):
         assert _cells(sel, "Selection on validation", str(j))[-1] == "0.4", j  # A (gate 0.4) in every outer fold
@@ -478,7 +489,7 @@ def test_errors(store, capsys):
     assert re.search(r"experiments: .*kernels.*sweep", err)
     assert cmp.main(["0" * 32, "--tracking-uri", store["uri"]]) == 1
     assert "neither a run id nor an experiment name" in capsys.readouterr().err
-    with pytest.raises(cmp.CompareError, match="no child runs"):
+    with pytest.raises(CompareError, match="no child runs"):
         cmp.compare(store["lonely"], store["uri"])
-    with pytest.raises(cmp.CompareError, match="no tracking store"):
+    with pytest.raises(CompareError, match="no tracking store"):
         cmp.compare("sweep", f"sqlite:///{store['dir'] / 'missing.db'}")

@@ -20,7 +20,7 @@ from tcp.model.speed import META_KEY, SPEED_FEATURE, SpeedInput
 from tcp.online import costmap
 from tcp.online.predict import Predictor, main
 from tcp.online.serving import OUTPUT_COLUMNS, encode_image
-from tcp.reporting.tracking import JobRun
+from tcp.reporting.tracking.job import JobRun
 from tests.helpers import rewrite_model
 
 pytestmark = pytest.mark.slow  # a model fitted on a simulated run, logged to an MLflow store

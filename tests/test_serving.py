@@ -25,7 +25,7 @@ from tcp.data.runlog import read_runlog
 from tcp.core.errors import InputError, TcpError
 from tcp.online.predict import Predictor, main
 from tcp.online.serving import OUTPUT_COLUMNS, encode_image
-from tcp.reporting.tracking import JobRun
+from tcp.reporting.tracking.job import JobRun
 
 pytestmark = pytest.mark.slow  # a model logged to an MLflow store and served (in process and over HTTP)
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from mlflow import MlflowClient
 
-from tcp.reporting.tracking import PARENT_RUN_ID_TAG, SLURM_CANCELLED_PENDING_TAG, SLURM_STATE_TAG, reconcile_sweep
+from tcp.reporting.tracking.sweep import PARENT_RUN_ID_TAG, SLURM_CANCELLED_PENDING_TAG, SLURM_STATE_TAG, reconcile_sweep
 from tests.conftest import REPO
 from tests.helpers import service_unavailable
 

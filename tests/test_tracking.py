@@ -15,7 +15,9 @@ from omegaconf import OmegaConf
 import tcp
 from tcp.core import uri
 from tcp.core.errors import ConfigError
-from tcp.reporting.tracking import JobRun, flatten_config, provenance
+from tcp.reporting.tracking.job import JobRun
+from tcp.reporting.tracking.params import flatten_config
+from tcp.reporting.tracking.provenance import provenance
 from tcp.core.uri import resolve_uri
 
 PROVENANCE_KEYS = {
@@ -206,14 +208,14 @@ APP = """
 import hydra
 from mlflow import MlflowClient
 
-import tcp.reporting.tracking
+import tcp.reporting.tracking.job
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg):
     if cfg.x == cfg.fail_before_run:
         raise RuntimeError("job failed before its run started")
-    with tcp.reporting.tracking.JobRun(cfg) as run:
+    with tcp.reporting.tracking.job.JobRun(cfg) as run:
         run.log_metrics({"y": 2.0 * cfg.x})
         parent = MlflowClient(cfg.tracking.uri).get_run(run.parent_run_id)
         run.set_tags({"test.parent_status_at_start": parent.info.status})
@@ -240,7 +242,7 @@ hydra:
     subdir: ${{hydra.job.num}}
   callbacks:
     mlflow:
-      _target_: tcp.reporting.tracking.MlflowSweepCallback
+      _target_: tcp.reporting.tracking.sweep.MlflowSweepCallback
 """
 
 

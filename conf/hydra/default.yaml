@@ -9,4 +9,4 @@ job:
   chdir: false
 callbacks:
   mlflow:
-    _target_: tcp.reporting.tracking.MlflowSweepCallback
+    _target_: tcp.reporting.tracking.sweep.MlflowSweepCallback

@@ -19,13 +19,14 @@ from tcp.data.dataset import (build_samples, feature_cache_dir, prepare_runs, sh
                               trained_features)
 from tcp.data.pairing import check_pairing_config
 from tcp.data.persistence import persistence_values
-from tcp.data.rosbag import shareable_options
+from tcp.data.rosbag.config import shareable_options
 from tcp.data.sources import data_source, data_sources, fingerprint_runs, read_run, resolve_runs
 from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config, folds_digest, inner_folds, make_folds
 from tcp.core.errors import ConfigError, InputError
 from tcp.gp.predictive import SPEED_SD_MIN
 from tcp.core.io import write_csv, write_text_atomic
+from tcp.core.uri import tracking_settings
 from tcp.model import evaluation
 from tcp.model.calibration import plot_reliability, prediction_reliability
 from tcp.model.evaluation import class_metrics  # noqa: F401  (tcp.experiment.class_metrics, as before)
@@ -35,7 +36,9 @@ from tcp.model.speed import META_KEY as SPEED_META_KEY
 from tcp.model.speed import SPEED_FEATURE, SpeedInput, append_speed
 from tcp.reporting import report
 from tcp.reporting.figures import write_data_figures
-from tcp.reporting.tracking import JobRun, flatten_config, provenance, tracking_settings
+from tcp.reporting.tracking.job import JobRun
+from tcp.reporting.tracking.params import flatten_config
+from tcp.reporting.tracking.provenance import provenance
 from tcp.robot.geometry import RobotGeometry
 from tcp.stages.tnud import tnud_labels
 

@@ -6,7 +6,7 @@ child run would stay RUNNING for ever. These launchers submit the same job array
 runs the plugin's own ``__call__``), then
 
 1. wait until every job has ended, polling the scheduler (``sacct``) every few seconds;
-2. hand each job's final state to :func:`tcp.reporting.tracking.reconcile_sweep`, which ends FAILED every child
+2. hand each job's final state to :func:`tcp.reporting.tracking.sweep.reconcile_sweep`, which ends FAILED every child
    run still RUNNING (tag ``tcp.slurm_state``), lists on the parent the jobs that ended before starting a run
    (cancelled while pending) and ends the parent FAILED if either happened;
 3. return one ``JobReturn`` per job, a killed job's as FAILED with the scheduler's state in its error, so the
@@ -96,8 +96,9 @@ class _WaitingLauncher(BaseSubmititLauncher):
                 zip(jobs, job_overrides, states)]
 
     def _reconcile(self, states) -> None:
-        from tcp.reporting.tracking import PARENT_RUN_ID_ENV, _tracking_section, reconcile_sweep, tracking_settings
-        from tcp.core.uri import resolve_uri
+        from tcp.core.uri import resolve_uri, tracking_settings
+        from tcp.reporting.tracking.store import _tracking_section
+        from tcp.reporting.tracking.sweep import PARENT_RUN_ID_ENV, reconcile_sweep
 
         section = _tracking_section(self.config)
         parent = os.environ.get(PARENT_RUN_ID_ENV)

@@ -1,7 +1,7 @@
 # Run logs recorded by a robot (or written by `tcp simulate`): data.paths=[/path/to/run_a,/path/to/runs]
 source: folder
 paths: []
-# How ROS bags among data.paths are read (fields of tcp.data.rosbag.RosbagConfig), e.g. data.bag.imu_axis=x
+# How ROS bags among data.paths are read (fields of tcp.data.rosbag.config.RosbagConfig), e.g. data.bag.imu_axis=x
 bag:
   topics:                 # null: the bag's tcp_extrinsics.yaml, else the default in brackets
     image: null           # [/camera/image/compressed] sensor_msgs/CompressedImage or Image (rgb8, bgr8, mono8)

@@ -1,6 +1,7 @@
 """One MLflow run per Hydra job (:class:`JobRun`): started with the job's tags and, in a tracked multirun, as a
 child of the sweep's parent run; params, metrics (non-finite ones listed, not logged), tags, artifacts, tables
-and the pyfunc model logged through it; ended FINISHED, FAILED or KILLED with the job."""
+and the pyfunc model logged through it; ended FINISHED, FAILED or KILLED with the job. The job config's
+``tracking`` section, and how a sweep's runs are linked: :mod:`tcp.reporting.tracking`."""
 
 from __future__ import annotations
 

@@ -51,3 +51,35 @@ def test_a_truncated_feature_cache_entry_is_reported_removed_and_rebuilt(tiny_ru
         third = build_samples([tiny_run], stages, cfgs, pairing, workers=1, progress=False)
     assert third.report["cache"] == {"hits": 1, "misses": 0}
     np.testing.assert_array_equal(third.X, first.X)
+
+
+def test_a_truncated_image_in_the_simulator_cache_is_reported_removed_and_simulated_again(tmp_path, monkeypatch):
+    from tcp.sim import SimConfig
+    from tcp.sim.source import simulated_runs
+
+    monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = SimConfig(n_runs=1, frames_per_run=2, lateral_extent=2.6)
+    (run,) = simulated_runs(cfg, progress=False)
+    image = sorted((run / "images").iterdir())[1]
+    whole = image.read_bytes()
+    image.write_bytes(whole[:100])
+    with pytest.warns(UserWarning, match=rf"simulator cache entry {re.escape(str(run.parent))} is damaged \(.*{image.name}.*\)"):
+        assert simulated_runs(cfg, progress=False) == [run]
+    assert image.read_bytes() == whole
+    assert sorted(p.name for p in (tmp_path / "cache" / "sim").iterdir()) == [run.parent.name]  # no lock or build folder
+
+
+def test_a_truncated_frame_in_the_bag_frame_cache_is_reported_removed_and_extracted_again(tiny_run, tmp_path):
+    from tcp.data.rosbag.reader import read_rosbag
+    from tcp.data.rosbag.writer import write_rosbag2
+    from tcp.data.runlog import read_runlog
+
+    bag = write_rosbag2(read_runlog(tiny_run), tmp_path / "bag")
+    options = {"cache_dir": str(tmp_path / "cache")}
+    first = read_rosbag(bag, options)
+    image = first.image_path(1)
+    whole = image.read_bytes()
+    image.write_bytes(whole[:10])
+    with pytest.warns(UserWarning, match=rf"bag frame cache {re.escape(str(first.root))} is damaged"):
+        again = read_rosbag(bag, options)
+    assert again.root == first.root and again.image_path(1).read_bytes() == whole

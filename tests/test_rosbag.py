@@ -11,7 +11,8 @@ import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from tcp import G, plugins
+from tcp import G
+from tcp.core import plugins
 from tcp.cli import conf_dir
 from tcp.data.dataset import process_run
 from tcp.data.pairing import SKIP_IMU_GAP, pair_frames

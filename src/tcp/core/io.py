@@ -69,7 +69,8 @@ def file_lock(entry, timeout: float | None = None, poll: float = 0.1):
     says once on stderr which entry it waits for, and raises :class:`tcp.core.errors.LockTimeout` after
     ``timeout`` seconds (default :data:`LOCK_TIMEOUT_S`). The usual use: check for the entry, else take
     the lock, check again (another process may have completed it meanwhile), else build it under a
-    private name and rename it into place (:func:`private_name`, :func:`atomic_path`).
+    private name and rename it into place (:func:`private_name`, :func:`atomic_path`); a cache does all of
+    that, and verifies its entries on read, through :func:`tcp.core.buildonce.build_once`.
 
     Where the filesystem refuses ``flock`` (Lustre mounted ``noflock``, some NFS set-ups) the lock falls
     back to a lock file created with ``O_EXCL`` that names its owner (host, PID, SLURM job) and whose

@@ -31,6 +31,7 @@ import dataclasses
 import hashlib
 import json
 import time
+import zipfile
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -44,7 +45,8 @@ from tcp.data.runlog import RunLog, read_image
 from tcp.data.sources import fingerprint_runs, read_run
 from tcp.data.truth import read_imu_repeat, read_truth, roi_ground_truth, truth_feature_names, truth_features
 from tcp.core.errors import FrameError, InputError
-from tcp.core.io import atomic_path, file_lock, safe_name
+from tcp.core.buildonce import DamagedEntry, build_once
+from tcp.core.io import safe_name
 from tcp.core.parallel import pool_context, pool_size, worker_allowance
 from tcp.stages.roi import wheel_track_x_bounds
 from tcp.stages.tnud import tnud_labels
@@ -451,21 +453,33 @@ def _read_frame_count(cache_file: Path) -> dict:
 def _cached_run_outputs(cache_file: Path, build, read=None) -> tuple[dict, bool]:
     """A run's stage outputs from ``cache_file``, else ``build()`` stored there; returns (outputs, hit).
 
-    Concurrent builders (the jobs of a parallel sweep) wait on the entry's file lock: one builds, the
-    others then read its result. The file appears complete, in one rename, or not at all. ``read`` reads
-    an existing entry (default :func:`_read_run_outputs`: all of it).
+    Built once (:func:`tcp.core.buildonce.build_once`): concurrent builders (the jobs of a parallel sweep)
+    wait on the entry's file lock, one builds, the others then read its result; the file appears complete,
+    in one rename, or not at all, with a manifest (``<entry>.manifest.json``: its size and SHA-256) that every
+    read checks first. A damaged entry (truncated, altered, unreadable) is reported, removed and rebuilt.
+    ``read`` reads an existing entry (default :func:`_read_run_outputs`: all of it).
     """
     read = _read_run_outputs if read is None else read
-    if cache_file.is_file():
-        return read(cache_file), True
-    with file_lock(cache_file):
-        if cache_file.is_file():  # built by another process while this one waited
-            return read(cache_file), True
+
+    def write(tmp: Path) -> dict:
         out = build()
-        with atomic_path(cache_file) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, **out)
-        return out, False
+        with open(tmp, "wb") as f:
+            np.savez(f, **out)
+        return out
+
+    return build_once(cache_file, write, read=_damage_as(read), check="sha256", what="feature cache entry")
+
+
+def _damage_as(read):
+    """``read`` with the errors of an unreadable ``.npz`` (a bad zip, a missing array) as :class:`DamagedEntry`."""
+
+    def checked(cache_file: Path):
+        try:
+            return read(cache_file)
+        except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as e:
+            raise DamagedEntry(f"{type(e).__name__}: {e}") from e
+
+    return checked
 
 
 def _read_run_outputs(cache_file: Path) -> dict:
@@ -686,23 +700,21 @@ def trained_features(samples: "Samples", descriptor, train, key: str | None = No
     if not use_cache:
         X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
     else:
-        seen = _stamp(path)
-        hit = _read_trained(path, descriptor, samples, combine) if seen else None
-        if hit is None:
-            # concurrent jobs fitting the same split wait for one fit; the entry appears complete or not at all
-            with file_lock(path):
-                if _stamp(path) not in (None, seen):  # written by another process while this one waited
-                    hit = _read_trained(path, descriptor, samples, combine)
-                if hit is None:
-                    X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
-                    arrays = {f"state/{k}": np.asarray(v) for k, v in descriptor.state_arrays().items()}
-                    arrays.update(X=np.asarray(X, np.float64), fit_info=np.array(json.dumps(fit_info, default=float)))
-                    with atomic_path(path) as tmp:
-                        with open(tmp, "wb") as f:
-                            np.savez(f, **arrays)
-        if hit is not None:
-            out, fit_info = hit
+        def fit_and_store(tmp: Path):
+            X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
+            arrays = {f"state/{k}": np.asarray(v) for k, v in descriptor.state_arrays().items()}
+            arrays.update(X=np.asarray(X, np.float64), fit_info=np.array(json.dumps(fit_info, default=float)))
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+            return X, fit_info
+
+        # concurrent jobs fitting the same split wait for one fit; the entry appears complete or not at all
+        found, hit = build_once(path, fit_and_store, read=lambda p: _read_trained(p, descriptor, samples, combine),
+                                check=None, what="trained-feature cache entry", damaged="unusable", then="refitting")
+        if hit:
+            out, fit_info = found
             return out, {"cache": "hit", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}
+        X, fit_info = found
     out = samples.with_features(X, combined_names(descriptor.feature_names(), combine))
     return out, {"cache": "miss" if use_cache else "off", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}
 
@@ -732,19 +744,11 @@ def _fit_trained(descriptor, samples, train, combine, progress):
     return X, dict(getattr(descriptor, "fit_info", {}) or {})
 
 
-def _stamp(path: Path):
-    """(size, mtime_ns, inode) of ``path``, or None when it does not exist: tells a rewritten entry apart."""
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        return None
-    return st.st_size, st.st_mtime_ns, st.st_ino
-
-
 def _read_trained(path: Path, descriptor, samples, combine):
     """(samples with the features, fit_info) of a trained-feature cache entry, the descriptor's state
-    restored from it; None (with a warning) when the entry is unusable, unreadable or stale (e.g. another
-    version): then it is refitted and replaced."""
+    restored from it (the whole ``.npz`` is read: each member's CRC-32 checked). An entry that is unusable,
+    unreadable or stale (e.g. another version) raises :class:`DamagedEntry`: it is then reported, refitted
+    and replaced (:func:`tcp.core.buildonce.build_once`)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             X = z["X"]
@@ -752,8 +756,5 @@ def _read_trained(path: Path, descriptor, samples, combine):
             state = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
         descriptor.load_state(state)
         return samples.with_features(X, combined_names(descriptor.feature_names(), combine)), fit_info
-    except Exception as e:
-        import warnings
-
-        warnings.warn(f"trained-feature cache entry {path} is unusable ({type(e).__name__}: {e}); refitting")
-        return None
+    except Exception as e:  # a damaged entry costs a refit, never a wrong feature
+        raise DamagedEntry(f"{type(e).__name__}: {e}") from e

@@ -33,7 +33,8 @@ from tcp.core import plugins
 from tcp.core.cachekey import FIT_LIBRARIES, code_key, fit_modules
 from tcp.core.errors import ConfigError, InputError
 from tcp.gp.predictive import Prediction
-from tcp.core.io import atomic_path, file_lock
+from tcp.core.buildonce import DamagedEntry, build_once
+from tcp.core.io import atomic_path
 from tcp.core.plugins import resolve_class
 
 CLASSES = ("uniform", "non_uniform")
@@ -366,10 +367,7 @@ class FitCache:
             h.update(a.tobytes())
         return h.hexdigest()[:24]
 
-    def get(self, X, y):
-        path = self.root / f"{self.key(X, y)}.npz"
-        if not path.is_file():
-            return None
+    def _read(self, path: Path):
         try:
             with np.load(path, allow_pickle=False) as z:
                 document = json.loads(str(z[_META_KEY][()]))
@@ -377,6 +375,16 @@ class FitCache:
             check_regressor_entry(document, path, "fit", plugins.discover_stages())
             return _resolve_regressor(document["class"], path).from_state(_decode(document["state"], arrays))
         except Exception as e:  # a damaged entry costs a refit, never a wrong model
+            raise DamagedEntry(str(e)) from e
+
+    def get(self, X, y):
+        """The cached fit of (X, y), or None: none there, or unreadable (with a warning)."""
+        path = self.root / f"{self.key(X, y)}.npz"
+        if not path.is_file():
+            return None
+        try:
+            return self._read(path)
+        except DamagedEntry as e:
             import warnings
 
             warnings.warn(f"fit cache entry {path} is unreadable ({e}); refitting", stacklevel=2)
@@ -385,29 +393,33 @@ class FitCache:
     def get_or_fit(self, X, y, fit):
         """The cached fit of (X, y), else ``fit()`` stored; returns (regressor, hit).
 
-        Concurrent fits of the same entry (the pooled GP of every job of a parallel sweep) wait on the
-        entry's file lock: one fits, the others then read its result.
+        Built once (:func:`tcp.core.buildonce.build_once`): concurrent fits of the same entry (the pooled GP
+        of every job of a parallel sweep) wait on the entry's file lock, one fits, the others then read its
+        result; an unreadable entry is reported, removed and refitted.
         """
 
-        cached = self.get(X, y)
-        if cached is not None:
-            return cached, True
-        with file_lock(self.root / f"{self.key(X, y)}.npz"):
-            cached = self.get(X, y)  # fitted by another process while this one waited
-            if cached is not None:
-                return cached, True
+        def fit_and_store(tmp: Path):
             reg = fit()
-            self.put(X, y, reg)
-            return reg, False
+            _save_npz(tmp, self._arrays(reg))
+            return reg
+
+        # no manifest: reading an entry whole checks it (each .npz member's CRC-32, the document, the state)
+        return build_once(self.root / f"{self.key(X, y)}.npz", fit_and_store, read=self._read, check=None,
+                          what="fit cache entry", damaged="unreadable", then="refitting")
 
     def put(self, X, y, regressor) -> Path:
+        path = self.root / f"{self.key(X, y)}.npz"
+        _write_npz(path, self._arrays(regressor))
+        return path
+
+    @staticmethod
+    def _arrays(regressor) -> dict:
+        """A fitted regressor as the arrays of its cache entry (the model file's encoding)."""
         arrays: dict[str, np.ndarray] = {}
         document = {"class": f"{type(regressor).__module__}.{type(regressor).__qualname__}",
                     "state": _encode(regressor.get_state(), "state", arrays)}
         arrays[_META_KEY] = np.array(json.dumps(document))
-        path = self.root / f"{self.key(X, y)}.npz"
-        _write_npz(path, arrays)
-        return path
+        return arrays
 
 
 # ---- helpers --------------------------------------------------------------------------------------
@@ -417,8 +429,12 @@ def _write_npz(path: Path, arrays: dict) -> None:
     """``np.savez`` to a temporary file beside ``path``, then one rename: a reader never sees half a file."""
 
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+        _save_npz(tmp, arrays)
+
+
+def _save_npz(path: Path, arrays: dict) -> None:
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def _as_2d(X):

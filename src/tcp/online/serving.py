@@ -84,7 +84,7 @@ from tcp.serving import TcpCostModel
 mlflow.models.set_model(TcpCostModel())
 ''',)
 """The code files earlier tcp versions logged, byte for byte: before the package move (tcp < the
-``tcp.online`` layout) the file imported ``tcp.serving.TcpCostModel``, which :mod:`tcp.serving` still
+``tcp.online`` layout) the file imported ``tcp.serving.TcpCostModel``, which the old path ``tcp.serving`` (:mod:`tcp.compat`) still
 provides. A model logged with one of them loads and predicts as it did."""
 
 

@@ -9,13 +9,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+from tcp.core.buildonce import DamagedEntry, build_once
 from tcp.core.cachekey import SIM_LIBRARIES, SIM_MODULES, cache_root, code_key, file_digest
 from tcp.core.errors import ConfigError
-from tcp.core.io import file_lock, private_name
 from tcp.core.parallel import worker_allowance
 from tcp.robot.geometry import RobotGeometry
 from tcp.sim.config import SIM_VERSION, SimConfig, field_value, sim_small_config, sim_speed_config
@@ -76,37 +75,31 @@ def sim_cache_key(cfg, robot=None) -> str:
 def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
     """The run logs of a simulator config and robot geometry, simulated once and then reused from the cache.
 
-    The cache entry appears complete or not at all; processes that need it at the same time wait on its
-    file lock (:func:`tcp.core.io.file_lock`) while one of them simulates.
+    The cache entry is built once (:func:`tcp.core.buildonce.build_once`): it appears complete or not at
+    all; processes that need it at the same time wait on its file lock while one of them simulates; every
+    read checks its files against the manifest written with it (presence and sizes), and a damaged entry is
+    reported, removed and simulated again.
     """
     root = cache_root() / "sim" / sim_cache_key(cfg, robot)
+    # concurrent jobs (a parallel sweep) wait for one simulation; ``<key>.building``: earlier versions' build folder
+    build_once(root, lambda tmp: _simulate_into(tmp, cfg, robot, progress), read=_complete_runs, check="size",
+               what="simulator cache entry", leftovers=[root.with_name(root.name + ".building")])
+    return _complete_runs(root)
+
+
+def _complete_runs(root: Path) -> list[Path]:
+    """The run logs of a complete simulator cache entry; :class:`DamagedEntry` without ``COMPLETE``."""
     if not (root / "COMPLETE").is_file():
-        with file_lock(root):  # concurrent jobs (a parallel sweep) wait here for one simulation
-            if not (root / "COMPLETE").is_file():  # else another process completed it while this one waited
-                _simulate_into(root, cfg, robot, progress)
+        raise DamagedEntry("it has no COMPLETE marker")
     return sorted(p for p in root.iterdir() if (p / "run.yaml").is_file())
 
 
-def _simulate_into(root: Path, cfg, robot, progress) -> None:
-    """Simulate into a folder private to this process, then rename it to ``root`` complete (``COMPLETE``
-    written last). Called with ``root``'s lock held, so every other build folder of ``root`` (named by
-    :func:`tcp.core.io.private_name`, or ``<key>.building`` by earlier versions) was left by a build that
-    died: they are removed, and so is a ``root`` without ``COMPLETE``."""
-    for stale in [root.with_name(root.name + ".building"), *root.parent.glob(f".{root.name}.*.partial")]:
-        if stale.is_dir():
-            shutil.rmtree(stale)
-    partial = private_name(root)
-    partial.mkdir(parents=True)
-    try:
-        simulate_dataset(cfg, partial, progress=progress, robot=robot, workers=worker_allowance())
-        (partial / "sim_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
-        (partial / "COMPLETE").write_text("ok\n")
-        if root.exists():
-            shutil.rmtree(root)
-        partial.rename(root)
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
+def _simulate_into(tmp: Path, cfg, robot, progress) -> None:
+    """Simulate into ``tmp`` (the entry's private build folder, its lock held), ``COMPLETE`` written last."""
+    tmp.mkdir(parents=True)
+    simulate_dataset(cfg, tmp, progress=progress, robot=robot, workers=worker_allowance())
+    (tmp / "sim_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
+    (tmp / "COMPLETE").write_text("ok\n")
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 
 from tcp.core.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, cache_root, code_key, files_hash
+from tcp.core.buildonce import CacheEntry, DamagedEntry
 from tcp.core.errors import InputError
-from tcp.core.io import file_lock, private_name
 from tcp.data.rosbag.topics import RAW_ENCODINGS
 
 CACHE_VERSION = 2
@@ -68,26 +68,32 @@ def _image_bytes(msg, msgtype, where):
 class _FrameSink:
     """Writes each image message's bytes (:func:`_image_bytes`) under ``root`` as the bag is read, into a
     folder private to this process renamed to ``root`` by :meth:`commit` (an interrupted read leaves no half
-    cache); a complete earlier extraction (``frames.txt`` and its files) is reused without writing anything.
-    While it extracts, the sink holds ``root``'s file lock (:func:`tcp.core.io.file_lock`): another process
-    reading the same bag waits, then reuses the frames this one wrote."""
+    cache); a complete earlier extraction (``frames.txt`` and its files, checked against the manifest written
+    with them) is reused without writing anything. The entry is built once (:class:`tcp.core.buildonce.CacheEntry`):
+    while it extracts, the sink holds ``root``'s file lock, so another process reading the same bag waits, then
+    reuses the frames this one wrote; a damaged extraction is reported, removed and extracted again."""
 
     def __init__(self, root: Path, where: str, base_ns: int, offset: float):
         self.root, self.where, self.base_ns, self.offset = root, where, int(base_ns), float(offset)
         self.tmp = None
-        self._lock = None
-        self.cached = self._complete()
-        if self.cached is None:
+        self._lock = self._build = None
+        # with the lock held, build folders (``<root>.partial`` of earlier versions) are left by reads that died
+        self.entry = CacheEntry(root, check="size", what="bag frame cache", leftovers=[root.with_name(root.name + ".partial")])
+        found = self.entry.read(self._read)
+        if found is None:
             self._lock = ExitStack()
-            self._lock.enter_context(file_lock(root))
-            self.cached = self._complete()  # extracted by another process while this one waited
-            if self.cached is None:  # with the lock held, other build folders are left by reads that died
-                for stale in [root.with_name(root.name + ".partial"), *root.parent.glob(f".{root.name}.*.partial")]:
-                    if stale.is_dir():
-                        shutil.rmtree(stale)
-            else:
+            self._build = self._lock.enter_context(self.entry.build(self._read))
+            found = self._build.found  # extracted by another process while this one waited
+            if found is not None:
                 self.release()
+        self.cached = None if found is None else found.value
         self.files = []
+
+    def _read(self, root: Path) -> list:
+        files = self._complete()
+        if files is None:
+            raise DamagedEntry("frames.txt or a frame file it lists is missing")
+        return files
 
     def _complete(self) -> list | None:
         index = self.root / "frames.txt"
@@ -101,7 +107,7 @@ class _FrameSink:
         if self.cached is not None:
             return
         if self.tmp is None:
-            self.tmp = private_name(self.root)
+            self.tmp = self._build.tmp
             (self.tmp / "images").mkdir(parents=True)
         t = (ns - self.base_ns) / 1e9 + self.offset
         b, ext = _image_bytes(msg, msgtype, f"{self.where} (message {i} at t={t:.9f} s)")
@@ -116,7 +122,7 @@ class _FrameSink:
             if self.cached is not None:
                 return self.cached if len(self.cached) == len(frame_id) else None
             if self.tmp is None:
-                self.tmp = private_name(self.root)
+                self.tmp = self._build.tmp
                 (self.tmp / "images").mkdir(parents=True)
             files = []
             for i, rel in enumerate(self.files):
@@ -128,9 +134,7 @@ class _FrameSink:
                 for rel, named in zip(self.files, files):
                     (self.tmp / (rel + ".tmp")).rename(self.tmp / named)
             (self.tmp / "frames.txt").write_text("\n".join(files) + "\n")
-            if self.root.exists():
-                shutil.rmtree(self.root)
-            self.tmp.rename(self.root)
+            self._build.commit()  # its manifest written, renamed to root
             self.tmp = None
             return files
         finally:

@@ -10,7 +10,6 @@ as they are read, to the frame cache (:mod:`tcp.data.rosbag.frames`).
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -131,8 +130,7 @@ def read_rosbag(path, config=None) -> RunLog:
         frames.release()
     if files is None:  # a damaged frame cache: remove it (holding its lock, as every writer of it does), extract again
         with file_lock(root):
-            if root.exists():
-                shutil.rmtree(root)
+            frames.entry.reject(f"it holds {len(frames.cached)} frames, the bag {len(frame_id)} image messages")
         return read_rosbag(path, cfg)
 
     name = cfg.name or side.get("name") or path.stem

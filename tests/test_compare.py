@@ -243,15 +243,15 @@ def test_primary_only_for_a_blocked_tnud_pick_in_one_group():
     sel = cmp.Selection("g", [a, b], [0], {0: {a.run_id: 0.1, b.run_id: 0.2}}, {0: a},
                         result={"rmse": (0.4, 0.3, 0.5), "pooled_rmse": (0.45, 0.35, 0.55), "diff": (-0.05, -0.08, -0.01),
                                 "n": 10, "level": 0.95, "block_length": 10.0})
-    assert cmp.is_primary(sel, 1) and not cmp.is_primary(sel, 2)
+    assert cmp.primary_selection(sel, 1) and not cmp.primary_selection(sel, 2)
     text = cmp.selection_text(sel, "Selection", primary=True)
     assert "selection - no TNUD, same rows: -0.050 [-0.080, -0.010] g  [PRIMARY comparison" in text
     a.params["split.kind"] = "random"
-    assert not cmp.is_primary(sel, 1)
+    assert not cmp.primary_selection(sel, 1)
     assert cmp.selection_text(sel, "Selection", primary=False).endswith("[exploratory]")
     n = _row("n", gate=None, tnud=False, kind="blocked")
     a.params["split.kind"] = "blocked"
-    assert not cmp.is_primary(cmp.Selection("g", [a, n], [0], {}, {0: n}), 1)  # no TNUD picked: not TNUD vs pooled
+    assert not cmp.primary_selection(cmp.Selection("g", [a, n], [0], {}, {0: n}), 1)  # no TNUD picked: not TNUD vs pooled
 
 
 # ---- whole comparisons on MLflow stores ---------------------------------------------------------------------

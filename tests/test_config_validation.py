@@ -201,13 +201,11 @@ def test_misspelt_camera_field_is_refused():
 
 
 def test_output_dir_outside_hydra_is_fresh_for_every_run(tmp_path, monkeypatch):
-    from omegaconf import OmegaConf
-
-    from tcp.experiment import output_dir
+    from tcp.core.jobplace import JobPlace
 
     monkeypatch.chdir(tmp_path)
-    cfg = OmegaConf.create({"seed": 0})
-    a, b = output_dir(cfg), output_dir(cfg)
+    place = JobPlace.here()  # where tcp.experiment.run(cfg) runs without a place (outside Hydra)
+    a, b = place.output(), place.output()
     assert a != b and a.name != "latest" and b.name != "latest"
     assert a.is_dir() and b.is_dir() and not any(a.iterdir())
 

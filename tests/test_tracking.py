@@ -13,6 +13,7 @@ from mlflow import MlflowClient
 from omegaconf import OmegaConf
 
 import tcp
+from tcp.cli import hydra_place
 from tcp.core import uri
 from tcp.core.errors import ConfigError
 from tcp.reporting.tracking import JobRun, flatten_config, provenance
@@ -207,13 +208,14 @@ import hydra
 from mlflow import MlflowClient
 
 import tcp.reporting.tracking
+from tcp.cli.hydra_place import hydra_place
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg):
     if cfg.x == cfg.fail_before_run:
         raise RuntimeError("job failed before its run started")
-    with tcp.reporting.tracking.JobRun(cfg) as run:
+    with tcp.reporting.tracking.JobRun(cfg, place=hydra_place()) as run:
         run.log_metrics({"y": 2.0 * cfg.x})
         parent = MlflowClient(cfg.tracking.uri).get_run(run.parent_run_id)
         run.set_tags({"test.parent_status_at_start": parent.info.status})
@@ -364,11 +366,11 @@ def test_launch_dir_does_not_hide_a_broken_hydra(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(HydraConfig, "initialized", staticmethod(lambda: True))
     monkeypatch.setattr(HydraConfig, "get", staticmethod(lambda: OmegaConf.create({"job": {}})))
-    assert uri.launch_dir() == tmp_path  # initialised without a runtime node: the CWD
+    assert hydra_place.launch_dir() == tmp_path  # initialised without a runtime node: the CWD
 
     def broken():
         raise ImportError("a Hydra plugin failed to import")
 
     monkeypatch.setattr(HydraConfig, "get", staticmethod(broken))
     with pytest.raises(ImportError, match="a Hydra plugin failed to import"):
-        uri.launch_dir()
+        hydra_place.launch_dir()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from tcp.cli.hydra_app import _override_key, hydra_command, split_hydra_argv
+from tcp.cli.hydra_place import hydra_place
 from tcp.core.errors import ConfigError
 
 # what `tcp prepare` adds to the user's command line: its options' node, and its own output folders (a job
@@ -31,7 +32,7 @@ def prepare(argv):
         from tcp.core.parallel import size_threads_to_allocation
 
         size_threads_to_allocation()  # a scheduler's job (SLURM, submitit_local): threads = its allocated CPUs
-        return prepare_task(cfg)
+        return prepare_task(cfg, hydra_place())  # where the job runs, read from Hydra here, once
 
     return hydra_command("tcp prepare", _prepare, prepare_overrides(argv))
 

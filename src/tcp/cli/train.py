@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from tcp.cli.hydra_app import _override_key, hydra_command
+from tcp.cli.hydra_place import hydra_place
 from tcp.core.errors import ConfigError
 
 
@@ -20,6 +21,6 @@ def train(argv):
         from tcp.core.parallel import size_threads_to_allocation
 
         size_threads_to_allocation()  # a scheduler's job (SLURM, submitit_local): threads = its allocated CPUs
-        return run(cfg)
+        return run(cfg, hydra_place())  # where the job runs, read from Hydra here, once
 
     return hydra_command("tcp train", _train, argv)

@@ -49,7 +49,8 @@ SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.descriptor",
                    "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
-                   "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
+                   "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins",
+                   "tcp.core.contracts")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
@@ -62,12 +63,13 @@ registry that resolves a saved state's classes, and the encoding of their state 
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
 BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
-                     "tcp.robot.geometry")
+                     "tcp.robot.geometry", "tcp.core.contracts")
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
 FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
-                  "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins")
+                  "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins",
+                  "tcp.core.contracts")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")

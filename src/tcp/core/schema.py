@@ -28,6 +28,7 @@ from typing import Any, List, Optional
 from omegaconf import II, MISSING, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from tcp.core.contracts import INTERVAL_DEFAULTS
 from tcp.core.errors import ConfigError
 
 GROUP = "schema"
@@ -94,9 +95,9 @@ class IntervalsConfig:
     """Confidence intervals of every reported metric (:mod:`tcp.model.intervals`): a bootstrap of contiguous
     distance blocks, stratified by run."""
 
-    block_length: float = 10.0  # metres, > 0: the resampled unit
-    replicates: int = 2000  # >= 100
-    level: float = 0.95  # in (0, 1)
+    block_length: float = INTERVAL_DEFAULTS.block_length  # metres, > 0: the resampled unit
+    replicates: int = INTERVAL_DEFAULTS.replicates  # >= 100
+    level: float = INTERVAL_DEFAULTS.level  # in (0, 1)
     seed: int = II("seed")
 
 

@@ -84,35 +84,22 @@ def sqlite_path(uri: str) -> Path | None:
     return Path(path)
 
 
-def launch_dir() -> Path:
-    """The CWD Hydra was launched from when inside a Hydra app, else the CWD."""
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf.errors import OmegaConfBaseException
-
-    if HydraConfig.initialized():
-        try:
-            cwd = HydraConfig.get().runtime.cwd
-        except (AttributeError, OmegaConfBaseException):  # an incomplete hydra node (no runtime.cwd): the CWD
-            cwd = None
-        if cwd:
-            return Path(cwd)
-    return Path.cwd()
-
-
-def resolve_uri(tracking_cfg: Mapping | None) -> str:
+def resolve_uri(tracking_cfg: Mapping | None, launch_dir: Path | None = None) -> str:
     """The tracking URI of a ``tracking`` section.
 
     Parameters
     ----------
     tracking_cfg : Mapping or DictConfig or None
         The ``tracking`` section.
+    launch_dir : Path, optional
+        The folder the job was launched from (:attr:`tcp.core.jobplace.JobPlace.launch_dir`); default the CWD.
 
     Returns
     -------
     str
-        ``tracking.uri`` when set, else ``sqlite:///<absolute CWD>/outputs/mlflow.db``, where inside
-        a Hydra job the CWD is the one Hydra was launched from (``hydra.runtime.cwd``, which differs
-        only under ``hydra.job.chdir=true``), so a sweep's parent and its jobs share one store. For
+        ``tracking.uri`` when set, else ``sqlite:///<absolute launch dir>/outputs/mlflow.db``, where for
+        a Hydra job the launch dir is the one Hydra was launched from (``hydra.runtime.cwd``, which differs
+        from its CWD only under ``hydra.job.chdir=true``), so a sweep's parent and its jobs share one store. For
         a local SQLite URI the database's folder is created (SQLite does not create it).
 
     Examples
@@ -123,7 +110,7 @@ def resolve_uri(tracking_cfg: Mapping | None) -> str:
     settings = tracking_settings(tracking_cfg)
     uri = settings.uri
     if uri is None:
-        uri = f"sqlite:///{(launch_dir() / 'outputs' / 'mlflow.db').resolve()}"
+        uri = f"sqlite:///{((launch_dir or Path.cwd()) / 'outputs' / 'mlflow.db').resolve()}"
     db = sqlite_path(uri)
     if db is not None:
         db.parent.mkdir(parents=True, exist_ok=True)

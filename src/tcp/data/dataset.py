@@ -39,7 +39,8 @@ from pathlib import Path
 import numpy as np
 
 from tcp.core.cachekey import FEATURE_LIBRARIES, cache_root, code_key, feature_modules
-from tcp.data.pairing import COMBINES, pair_frames
+from tcp.core.contracts import COMBINES, combine_rois
+from tcp.data.pairing import pair_frames
 from tcp.data.runlog import RunLog, read_image
 from tcp.data.sources import fingerprint_runs, read_run
 from tcp.data.truth import read_imu_repeat, read_truth, roi_ground_truth, truth_feature_names, truth_features
@@ -537,7 +538,7 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
                 tx_cols.append(truth_X[r].reshape(F * 2, truth_X[r].shape[2]))
         else:
             reps = 1
-            cols["X"].append(X.reshape(F, 2 * X.shape[2]) if combine == "concat" else X.max(axis=1))
+            cols["X"].append(combine_rois(X, combine))
             cols["side"].append(np.full(F, -1))
             cols["truth_artifact"].append(np.asarray(art, bool).any(axis=1))
             cols["truth_terrain"].append(np.asarray(ter, dtype=object)[:, 0])

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tcp.core.contracts import COMBINES  # pairing.combine (also tcp.data.pairing.COMBINES)
 from tcp.core.errors import ConfigError
 
 WINDOWS = ("wheels", "origin")
-COMBINES = ("none", "concat", "max")  # samples per frame: two (left, right), or one from both ROIs' features
 
 SKIP_NOT_MOVING = "not_moving"
 SKIP_NOT_COVERED = "window_not_covered_by_imu"

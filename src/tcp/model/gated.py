@@ -31,6 +31,7 @@ import numpy as np
 import tcp
 from tcp.core import plugins
 from tcp.core.cachekey import FIT_LIBRARIES, code_key, fit_modules
+from tcp.core.contracts import MODEL_FORMAT_NAME, MODEL_FORMAT_VERSION, MODEL_READABLE_VERSIONS
 from tcp.core.errors import ConfigError, InputError
 from tcp.gp.predictive import Prediction
 from tcp.core.io import atomic_path, file_lock
@@ -39,12 +40,11 @@ from tcp.core.plugins import resolve_class
 CLASSES = ("uniform", "non_uniform")
 """Class names, indexed by the TNUD label (0 = uniform, 1 = non-uniform)."""
 POOLED = "pooled"
-FORMAT_NAME = "tcp.gated_model"
-FORMAT_VERSION = 1
-"""The version of the model file this tcp writes; raise it whenever what a model file holds changes."""
-READABLE_VERSIONS = (1,)
-"""The model file versions this tcp reads. When a later tcp raises :data:`FORMAT_VERSION`, the versions it
-still reads stay here (with the code that reads them, and their fixture files in ``tests/fixtures/models``)."""
+FORMAT_NAME = MODEL_FORMAT_NAME
+FORMAT_VERSION = MODEL_FORMAT_VERSION
+"""The version of the model file this tcp writes (:data:`tcp.core.contracts.MODEL_FORMAT_VERSION`)."""
+READABLE_VERSIONS = MODEL_READABLE_VERSIONS
+"""The model file versions this tcp reads (:data:`tcp.core.contracts.MODEL_READABLE_VERSIONS`)."""
 FORMAT = f"{FORMAT_NAME}/{FORMAT_VERSION}"
 _META_KEY = "__meta__"
 _ARRAY_TAG = "__ndarray__"

@@ -57,6 +57,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
+from tcp.core.contracts import INTERVAL_DEFAULTS as _DEFAULT  # intervals' defaults: 10 m blocks, 2000 replicates, ...
+
 METHODS = ("rescaled", "naive")
 INTERVALS = ("expanded", "percentile")
 
@@ -95,7 +97,7 @@ def _mask(mask, n) -> np.ndarray:
     return m
 
 
-def distance_blocks(run, s, block_length=10.0) -> tuple[np.ndarray, np.ndarray]:
+def distance_blocks(run, s, block_length=_DEFAULT.block_length) -> tuple[np.ndarray, np.ndarray]:
     """Contiguous distance blocks of rows, numbered run by run.
 
     A row's block is ``floor(s / block_length)`` within its run; only blocks that hold a row are numbered.
@@ -139,7 +141,7 @@ def distance_blocks(run, s, block_length=10.0) -> tuple[np.ndarray, np.ndarray]:
     return block_id.astype(np.int64).ravel(), (keys // span).astype(np.int64)
 
 
-def bootstrap_counts(block_stratum, replicates=2000, seed=0, method="rescaled") -> np.ndarray:
+def bootstrap_counts(block_stratum, replicates=_DEFAULT.replicates, seed=_DEFAULT.seed, method="rescaled") -> np.ndarray:
     """Replicate weights of a stratified block bootstrap.
 
     Parameters
@@ -213,7 +215,7 @@ def block_totals(values, block_id, n_blocks, mask=None) -> tuple[np.ndarray, np.
     return sums, counts
 
 
-def percentile_interval(replicates, level=0.95) -> tuple[float, float]:
+def percentile_interval(replicates, level=_DEFAULT.level) -> tuple[float, float]:
     """Central ``level`` percentile interval of bootstrap replicates (``numpy.quantile``, linear).
 
     Non-finite replicates (e.g. one whose resampled blocks hold no row of a class) are left out; ``(nan,
@@ -248,7 +250,7 @@ def expanded_level(level, df) -> float:
     return min(expanded, 1.0 - 1e-12)
 
 
-def nadeau_bengio_interval(values, n_test, n_train, level=0.95) -> tuple[float, float, float]:
+def nadeau_bengio_interval(values, n_test, n_train, level=_DEFAULT.level) -> tuple[float, float, float]:
     """Mean of fold values with the corrected resampled-t interval of Nadeau & Bengio (2003).
 
     ``var = (1/J + n_test/n_train) s^2`` with ``s^2`` the sample variance (ddof 1) of the J fold values
@@ -319,8 +321,8 @@ class BlockBootstrap:
     row (no degree of freedom: nothing to estimate a variance from).
     """
 
-    def __init__(self, block_id, block_stratum, replicates=2000, seed=0, level=0.95, method="rescaled",
-                 interval="expanded"):
+    def __init__(self, block_id, block_stratum, replicates=_DEFAULT.replicates, seed=_DEFAULT.seed, level=_DEFAULT.level,
+                 method="rescaled", interval="expanded"):
         self.level = _check_level(level)
         if interval not in INTERVALS:
             raise ValueError(f"interval must be one of {', '.join(INTERVALS)}, got {interval!r}")
@@ -336,8 +338,8 @@ class BlockBootstrap:
         self.counts = bootstrap_counts(self.block_stratum, replicates, seed, method)
 
     @classmethod
-    def from_rows(cls, run, s, block_length=10.0, replicates=2000, seed=0, level=0.95, method="rescaled",
-                  interval="expanded"):
+    def from_rows(cls, run, s, block_length=_DEFAULT.block_length, replicates=_DEFAULT.replicates, seed=_DEFAULT.seed,
+                  level=_DEFAULT.level, method="rescaled", interval="expanded"):
         """Blocks from each row's run and distance (:func:`distance_blocks`)."""
         block_id, block_stratum = distance_blocks(run, s, block_length)
         return cls(block_id, block_stratum, replicates=replicates, seed=seed, level=level, method=method,

@@ -22,12 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tcp.core.contracts import META_SPEED
 from tcp.core.errors import InputError
 
 SPEED_FEATURE = "speed"
 """The name of the speed column, the last of a speed-aware model's ``feature_names``."""
-META_KEY = "speed_input"
-"""The model metadata key of :class:`SpeedInput` (absent: a speed-blind model)."""
+META_KEY = META_SPEED
+"""The model metadata key of :class:`SpeedInput` (absent: a speed-blind model; :data:`tcp.core.contracts.META_SPEED`)."""
 UNIT = "m/s"
 
 

@@ -54,7 +54,7 @@ from typing import Iterator
 import numpy as np
 
 import tcp
-from tcp.core import plugins
+from tcp.core import contracts, plugins
 from tcp.data import runlog  # runlog.read_image looked up at call time (tests spy on it)
 from tcp.data.dataset import process_image
 from tcp.data.rosbag import LOCAL_OPTIONS, RosbagConfig, read_rosbag, shareable_options
@@ -73,7 +73,7 @@ from tcp.core.uri import fetch_artifact
 Z95 = 1.6448536269514722
 """Standard normal 95% quantile: the Gaussian q05/q95 are mean -+ Z95 * std."""
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
-REQUIRED_META = ("stages", "tnud_enabled", "robot", "combine")
+REQUIRED_META = contracts.REQUIRED_META
 SIDES = ("left", "right")
 
 
@@ -186,9 +186,6 @@ class PathPrediction:
 
 # ---- model references ------------------------------------------------------------------------------
 
-_RUN_ID = re.compile(r"[0-9a-f]{32}")
-
-
 def resolve_model(ref, tracking_uri: str | None = None) -> Path:
     """A local ``model.npz`` for a file path, an MLflow artifact URI or a bare MLflow run id.
 
@@ -206,7 +203,7 @@ def resolve_model(ref, tracking_uri: str | None = None) -> Path:
     uri = None
     if "://" in ref_s or ref_s.startswith(("runs:/", "models:/", "mlflow-artifacts:/")):
         uri = ref_s
-    elif _RUN_ID.fullmatch(ref_s):
+    elif contracts.is_run_id(ref_s):
         uri = f"runs:/{ref_s}/model.npz"
     if uri is None:
         raise InputError(ref_s, "no such model file; expected a model.npz written by `tcp train`, an MLflow run id "
@@ -268,7 +265,7 @@ def check_model_targets(document: dict, source) -> None:
     meta = rest.pop("meta", None)
     meta = dict(meta) if isinstance(meta, dict) else meta
     if isinstance(meta, dict):
-        stage_cfgs = meta.pop("stages", None)
+        stage_cfgs = meta.pop(contracts.META_STAGES, None)
         if isinstance(stage_cfgs, dict):
             for kind, node in stage_cfgs.items():
                 if kind not in KINDS:
@@ -276,8 +273,8 @@ def check_model_targets(document: dict, source) -> None:
                 plugins.check_stage_node(kind, node, source, stages, where=f"meta.stages.{kind}")
         elif stage_cfgs is not None:
             plugins.check_plain_value(stage_cfgs, source, "meta.stages")
-        if meta.get("regressor") is not None:
-            plugins.check_stage_node("regressor", meta.pop("regressor"), source, stages, where="meta.regressor")
+        if meta.get(contracts.META_REGRESSOR) is not None:
+            plugins.check_stage_node("regressor", meta.pop(contracts.META_REGRESSOR), source, stages, where="meta.regressor")
     plugins.check_plain_value(meta, source, "meta")
     descriptor = rest.pop("descriptor", None)
     if isinstance(descriptor, dict) and descriptor.get("config") is not None:
@@ -325,8 +322,8 @@ class Predictor:
 
     def __init__(self, model, stages, calibration, robot, combine="none", tnud_enabled=True, source="model", bag=None,
                  speed_input=None):
-        if combine not in ("none", "concat", "max"):
-            raise InputError(source, f"meta 'combine' must be one of ['none', 'concat', 'max'], got {combine!r}")
+        if combine not in contracts.COMBINES:
+            raise InputError(source, f"meta {contracts.META_COMBINE!r} must be one of {list(contracts.COMBINES)}, got {combine!r}")
         self.model, self.stages = model, stages
         self.calibration, self.robot = calibration, robot
         self.combine, self.tnud_enabled, self.source = combine, bool(tnud_enabled), str(source)
@@ -372,15 +369,15 @@ class Predictor:
         missing = [k for k in REQUIRED_META if k not in meta]
         if missing:
             raise InputError(path, f"model metadata lacks {missing} (written by tcp {version}; tcp {tcp.__version__} needs "
-                                   f"{list(REQUIRED_META) + ['calibration']}); retrain the model with this tcp")
+                                   f"{list(REQUIRED_META) + [contracts.META_CALIBRATION]}); retrain the model with this tcp")
         if calibration is None:
-            if not meta.get("calibration"):
-                raise InputError(path, "the model carries no camera calibration (metadata key 'calibration'): the ROIs "
+            if not meta.get(contracts.META_CALIBRATION):
+                raise InputError(path, f"the model carries no camera calibration (metadata key {contracts.META_CALIBRATION!r}): the ROIs "
                                        "cannot be placed in the image; retrain with this tcp or pass the camera's "
                                        "calibration (Predictor.load(..., calibration=...), tcp predict --calibration run.yaml)")
-            calibration = Calibration.from_dict(meta["calibration"], source=f"{path} (calibration)")
-        robot = RobotGeometry.from_dict(meta["robot"], source=f"{path} (robot)")
-        stages = _build_stages(meta["stages"], path)
+            calibration = Calibration.from_dict(meta[contracts.META_CALIBRATION], source=f"{path} (calibration)")
+        robot = RobotGeometry.from_dict(meta[contracts.META_ROBOT], source=f"{path} (robot)")
+        stages = _build_stages(meta[contracts.META_STAGES], path)
         _check_rois_inside(stages["roi"], calibration, robot, path)
         if getattr(stages["descriptor"], "trainable", False):  # its fitted state travels in the model file
             try:
@@ -390,17 +387,17 @@ class Predictor:
         speed_input = SpeedInput.from_meta(meta, path)
         d_model = model.regressors["pooled"]
         n_feat = _n_features(d_model)
-        want = stages["descriptor"].dim * (2 if meta["combine"] == "concat" else 1) + (speed_input is not None)
+        want = contracts.combined_width(stages["descriptor"].dim, meta[contracts.META_COMBINE]) + (speed_input is not None)
         if n_feat is not None and n_feat != want:
             with_speed = " with the speed" if speed_input is not None else ""
             raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives "
                                    f"{want}{with_speed}; the model file is inconsistent")
-        names = meta.get("feature_names")
+        names = meta.get(contracts.META_FEATURE_NAMES)
         if speed_input is not None and isinstance(names, list) and names and names[-1] != SPEED_FEATURE:
             raise InputError(path, f"the model records a speed input but its last feature is {names[-1]!r}, not "
                                    f"{SPEED_FEATURE!r}; the model file is inconsistent")
-        bag = merge_bag_options(model_bag_options(meta.get("bag"), path), bag, source=f"{path} (bag options)")
-        return cls(model, stages, calibration, robot, combine=meta["combine"], tnud_enabled=meta["tnud_enabled"],
+        bag = merge_bag_options(model_bag_options(meta.get(contracts.META_BAG), path), bag, source=f"{path} (bag options)")
+        return cls(model, stages, calibration, robot, combine=meta[contracts.META_COMBINE], tnud_enabled=meta[contracts.META_TNUD_ENABLED],
                    source=path, bag=bag, speed_input=speed_input)
 
     def check_speed(self, speed, option: str = "speed=", where=None) -> tuple:
@@ -446,7 +443,7 @@ class Predictor:
         if self.combine == "none":
             X, lab = feats, label
         else:
-            X = feats.reshape(1, -1) if self.combine == "concat" else feats.max(axis=0, keepdims=True)
+            X = contracts.combine_rois(feats[None], self.combine)
             lab = label.any(keepdims=True)
         if speed is not None:  # the model's last input column (tcp.model.speed)
             X = append_speed(X, speed)

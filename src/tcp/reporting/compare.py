@@ -45,6 +45,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tcp.core import contracts
 from tcp.core.errors import TcpError
 from tcp.core.io import atomic_path, safe_name
 from tcp.model.evaluation import ci_names
@@ -56,8 +57,7 @@ PARENT_TAG = "mlflow.parentRunId"
 DIGEST_TAG = "split.folds_digest"
 _DETECTION = re.compile(r"^detection\.cd(?P<gate>[0-9.]+)\.(?P<what>precision|recall)$")
 _PROGRESS_ENV = "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"
-_RUN_ID = re.compile(r"^[0-9a-f]{32}$")
-INTERVAL_DEFAULTS = {"block_length": 10.0, "replicates": 2000, "seed": 0, "level": 0.95}
+INTERVAL_DEFAULTS = contracts.INTERVAL_DEFAULTS.as_dict()  # for runs that did not log their intervals
 HOW_TO_PICK = ("train the sweep with split.validation_folds=3 (inner folds inside each outer training set) "
                "to get a pick")
 
@@ -92,7 +92,7 @@ class RunRow:
     @property
     def objective(self) -> str:
         """The run's objective: the TNUD all-sample RMSE when TNUD is on, else the pooled GP's."""
-        return "tnud.all.rmse" if self.tnud_enabled else "pooled.all.rmse"
+        return contracts.objective_key(self.tnud_enabled)
 
     @property
     def validation_key(self) -> str:
@@ -194,7 +194,7 @@ def load_runs(client, target: str):
     from mlflow.exceptions import MlflowException
 
     parent = None
-    if _RUN_ID.match(target):
+    if contracts.is_run_id(target):
         try:
             parent = client.get_run(target)
         except MlflowException:
@@ -415,7 +415,7 @@ def outer_fold_rows(selection: Selection, predictions):
         df = predictions[r.run_id]
         if df is None:
             raise CompareError(f"run {r.name} ({r.run_id}), picked for outer fold {j}, has no predictions.csv artifact")
-        for col in ("fold", "run", "s", "y", "mean", "pooled_mean"):
+        for col in contracts.SCORED_COLUMNS:
             if col not in df.columns:
                 raise CompareError(f"predictions.csv of run {r.name} ({r.run_id}) has no column {col!r} "
                                    f"(columns: {', '.join(map(str, df.columns))})")
@@ -427,7 +427,9 @@ def outer_fold_rows(selection: Selection, predictions):
     return pd.concat(parts, ignore_index=True)
 
 
-def score_outer_folds(frame, block_length=10.0, replicates=2000, seed=0, level=0.95) -> dict:
+def score_outer_folds(frame, block_length=contracts.INTERVAL_DEFAULTS.block_length,
+                      replicates=contracts.INTERVAL_DEFAULTS.replicates, seed=contracts.INTERVAL_DEFAULTS.seed,
+                      level=contracts.INTERVAL_DEFAULTS.level) -> dict:
     """The outer-fold result of a selection: RMSE of the picked predictions, of the pooled GP on the same rows
     and their paired difference, each ``(point, lo, hi)`` from one block bootstrap (blocks of ``block_length``
     metres of travelled distance, resampled within each run; :class:`tcp.model.intervals.BlockBootstrap`).
@@ -558,11 +560,12 @@ def table_calibration(rows: list[RunRow], suffix="") -> str | None:
     return "\n".join(_grid(title, [setting_label(r) for r in rows], body, first=24))
 
 
-def is_primary(selection: Selection, n_groups: int) -> bool:
-    """Whether a selection's difference is the primary comparison: TNUD-gated (every pick has TNUD on) against
-    no TNUD, all samples, RMSE, every candidate trained with ``split=blocked``, one (descriptor, kernel) group."""
-    return (n_groups == 1 and bool(selection.picks) and all(r.tnud_enabled for r in selection.picks.values())
-            and all(r.split_kind == "blocked" for r in selection.candidates))
+def primary_selection(selection: Selection, n_groups: int) -> bool:
+    """Whether a selection's difference is the primary comparison (:func:`tcp.core.contracts.is_primary`): every
+    pick has TNUD on and every candidate was trained with ``split=blocked``, in one (descriptor, kernel) group."""
+    return (n_groups == 1 and bool(selection.picks)
+            and all(contracts.is_primary(c.split_kind, p.tnud_enabled) for c in selection.candidates
+                    for p in selection.picks.values()))
 
 
 def selection_text(sel: Selection | NoPick, title: str, with_group: bool = False, primary: bool = False) -> str:
@@ -656,25 +659,33 @@ def table_detection(det: list[dict]) -> str | None:
     return "\n".join(lines)
 
 
-def split_text(rows: list[RunRow]) -> str:
-    """The runs' split in words (``random, 3 outer folds, validation_folds=2``), each distinct one once."""
+def runs_split_text(rows: list[RunRow]) -> str:
+    """The runs' split in words (:func:`tcp.core.contracts.split_text` of each run's logged ``split.*`` params,
+    with its ``validation_folds``), each distinct one once."""
     seen = []
     for r in rows:
-        p = r.params
-        if "split.kind" not in p:
+        if "split.kind" not in r.params:
             text = "not logged (runs of an older tcp)"
-            if text not in seen:
-                seen.append(text)
-            continue
-        kind = p["split.kind"]
-        folds = p.get("split.folds", "1")
-        text = f"{kind}, " + ("one split" if folds in ("1", None) else f"{'leave one run out' if folds == 'all' else folds + ' outer folds'}")
-        if p.get("split.repeats", "1") not in ("1", None):
-            text += f" x {p['split.repeats']} repeats"
-        text += f", validation_folds={p.get('split.validation_folds', '0')}"
+        else:
+            split = {k.removeprefix("split."): _param_value(v) for k, v in r.params.items() if k.startswith("split.")}
+            n = r.metrics.get("split.folds_total")
+            if n is None:  # a run that did not log its folds: as many as it asked for
+                folds = split.get("folds", 1)
+                n = (folds if isinstance(folds, int) else 2) * int(split.get("repeats", 1))
+            text = f"{contracts.split_text(split, int(n))}, validation_folds={split.get('validation_folds', 0)}"
         if text not in seen:
             seen.append(text)
     return "; ".join(seen) if len(seen) == 1 else "differs between runs: " + " | ".join(seen)
+
+
+def _param_value(text):
+    """A logged param's value as the config had it: an int, a float, None, or the text."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except (TypeError, ValueError):
+            pass
+    return None if text in ("None", "null") else text
 
 
 def build_selections(rows: list[RunRow], histories: dict) -> dict:
@@ -708,7 +719,7 @@ def comparison_text(rows: list[RunRow], header: str = "", selections: dict | Non
     """All the comparison tables as one text (``selections``: :func:`build_selections`, with results)."""
     selections = selections if selections is not None else build_selections(rows, {})
     parts = [header] if header else []
-    parts.append(f"split (as the runs logged it): {split_text(rows)}\n"
+    parts.append(f"split (as the runs logged it): {runs_split_text(rows)}\n"
                  "Every cell is exploratory except a selection's PRIMARY line: TNUD-gated at the CD_gate picked on "
                  "validation against no TNUD, all samples, RMSE, split=blocked.")
     g = groups(rows)
@@ -721,7 +732,7 @@ def comparison_text(rows: list[RunRow], header: str = "", selections: dict | Non
                 parts.append(extra)
         sel = selections[(d, k)]
         parts.append(selection_text(sel, f"Selection on validation{suffix or ''}".replace(" -- ", ", "),
-                                    primary=isinstance(sel, Selection) and is_primary(sel, len(g))))
+                                    primary=isinstance(sel, Selection) and primary_selection(sel, len(g))))
     if len(g) > 1:
         parts.append(table_descriptor_kernel(rows, selections))
         parts.append(selection_text(selections["all"], "Selection on validation across all runs", with_group=True))

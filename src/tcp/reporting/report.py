@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tcp.core.contracts import INTERVAL_DEFAULTS, objective_key
 from tcp.core.io import atomic_path
 from tcp.model.evaluation import ci_names
 
@@ -180,7 +181,7 @@ def _rows_table(metrics, title, rows, metric, level, nd=3, width=26) -> list[str
 
 
 def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, primary: bool, simulated: bool,
-                      level: float = 0.95, block_length: float = 10.0) -> str:
+                      level: float = INTERVAL_DEFAULTS.level, block_length: float = INTERVAL_DEFAULTS.block_length) -> str:
     """The report of one run: thesis Tables 4.1 and 4.3 with intervals, the baselines, the truth-feature
     reference and the noise floor, skill scores, the paired TNUD - no TNUD differences (the primary one named),
     calibration and per-frame losses. Every interval: a bootstrap of distance blocks within each run."""
@@ -235,7 +236,7 @@ def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, pr
             if f"{key}.per_frame.rmse" in metrics:
                 lines.append(f"  {name:18s}{with_interval(metrics, f'{key}.per_frame.rmse', level):>24s}"
                              f"{with_interval(metrics, f'{key}.per_frame.nlpd', level):>24s}")
-    objective = "tnud.all.rmse" if tnud_enabled else "pooled.all.rmse"
+    objective = objective_key(tnud_enabled)
     lo_name, hi_name = ci_names(level)
     if f"{objective}.folds_mean" in metrics:
         lines.append("")

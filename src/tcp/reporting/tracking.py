@@ -16,7 +16,8 @@ How a sweep is linked (MLflow 3, hydra-core 1.3.8):
   on the fluent API's active-run stack -- writes its id to
   ``<hydra.sweep.dir>/mlflow_parent_run_id`` (temp file, then ``os.replace``) and exports
   ``TCP_MLFLOW_PARENT_RUN_ID`` in the controller.
-* :class:`JobRun` sees ``HydraConfig.get().mode == RunMode.MULTIRUN``, reads the id from that file
+* :class:`JobRun`, told it is a sweep job (``place``: :class:`tcp.core.jobplace.JobPlace`, which the Hydra
+  app reads from Hydra: :func:`tcp.cli.hydra_place.hydra_place`), reads the id from that file
   (falling back to the environment variable) and starts its run with ``parent_run_id=``, which sets
   the ``mlflow.parentRunId`` tag. ``MLFLOW_RUN_ID`` is never set: MLflow would *resume* that run.
 * hydra-core 1.3.8 skips ``on_multirun_end`` when a job fails, so a failing JobRun marks the parent
@@ -48,7 +49,8 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 import tcp
 from tcp.core.errors import ConfigError
 from tcp.core.parallel import allocated_cpus, available_cores, thread_counts
-from tcp.core.uri import launch_dir, resolve_uri, sqlite_path, tracking_settings
+from tcp.core.jobplace import JobPlace
+from tcp.core.uri import resolve_uri, sqlite_path, tracking_settings
 
 log = logging.getLogger(__name__)
 
@@ -325,28 +327,6 @@ def _to_plain(obj: Any) -> Any:
 # the job's run
 
 
-def _hydra_sweep_job() -> tuple[Path, str, str] | None:
-    """``(sweep dir, job num, override dirname)`` when running as a job of a Hydra multirun."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-    except ImportError:  # pragma: no cover - hydra is a dependency
-        return None
-    if not HydraConfig.initialized():
-        return None
-    hydra_cfg = HydraConfig.get()
-    if hydra_cfg.mode != RunMode.MULTIRUN:
-        return None
-    sweep_dir = Path(str(hydra_cfg.sweep.dir))
-    if not sweep_dir.is_absolute():  # relative to the launch dir, also under hydra.job.chdir=true
-        sweep_dir = launch_dir() / sweep_dir
-    return (
-        sweep_dir,
-        str(hydra_cfg.job.get("num", "")),
-        str(hydra_cfg.job.get("override_dirname", "") or ""),
-    )
-
-
 def slurm_job_id() -> str | None:
     """This process's SLURM job as ``squeue``/``sacct`` name it (``<array job>_<task>`` for an array task),
     or None outside SLURM."""
@@ -388,6 +368,9 @@ class JobRun:
         The job config; its ``tracking`` section (see the module docstring) says where to log.
     tags : dict, optional
         Tags set when the run starts.
+    place : JobPlace, optional
+        Where the job runs (default :meth:`JobPlace.here`): the default store lives under its launch folder,
+        and a sweep job (``place.sweep``) becomes a child of its sweep's parent run.
 
     Notes
     -----
@@ -405,8 +388,9 @@ class JobRun:
     ...     run.log_metrics({"rmse": 0.12})
     """
 
-    def __init__(self, cfg: Mapping | DictConfig, tags: Mapping[str, Any] | None = None):
+    def __init__(self, cfg: Mapping | DictConfig, tags: Mapping[str, Any] | None = None, place: JobPlace | None = None):
         self._cfg = cfg
+        self._place = place or JobPlace.here()
         self.settings = tracking_settings(_tracking_section(cfg))
         self._start_tags = dict(tags or {})
         self._uri: str | None = None
@@ -423,13 +407,13 @@ class JobRun:
             return self
         import mlflow
 
-        self._uri = resolve_uri(_tracking_section(self._cfg))
+        self._uri = resolve_uri(_tracking_section(self._cfg), self._place.launch_dir)
         mlflow.set_tracking_uri(self._uri)
         self._client = _client(self._uri)
 
         tags = {**execution_tags(), **{key: str(value) for key, value in self._start_tags.items()}}
         run_name = self.settings.run_name
-        sweep_job = _hydra_sweep_job()
+        sweep_job = self._place.sweep
         parent = None
         if sweep_job is not None:
             sweep_dir, job_num, override_dirname = sweep_job

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from tcp.core.jobplace import JobPlace, SweepJob
 
@@ -46,4 +47,5 @@ def sweep_job() -> SweepJob | None:
     sweep_dir = Path(str(hydra_cfg.sweep.dir))
     if not sweep_dir.is_absolute():  # relative to the launch dir, also under hydra.job.chdir=true
         sweep_dir = launch_dir() / sweep_dir
-    return SweepJob(sweep_dir, str(hydra_cfg.job.get("num", "")), str(hydra_cfg.job.get("override_dirname", "") or ""))
+    job: Any = hydra_cfg.job  # a DictConfig
+    return SweepJob(sweep_dir, str(job.get("num", "")), str(job.get("override_dirname", "") or ""))

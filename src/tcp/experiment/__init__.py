@@ -28,21 +28,25 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from tcp.core.contracts import is_primary, split_text  # noqa: F401  (tcp.experiment.split_text, as before)
+from tcp.core.contracts import split_text
 from tcp.core.jobplace import JobPlace
-from tcp.experiment.config import (STAGE_KINDS, Settings, build_stages, check_config, check_data,  # noqa: F401
-                                   check_features, check_prepare, check_regressor, check_split, check_top_level,
-                                   container, regressor_node, settings, speed_feature, stage_tags, takes_speed_input)
-from tcp.experiment.scoring import (descriptor_fit_line, descriptor_fit_metrics, fold_summary,  # noqa: F401
-                                     speed_line, tnud_detection)
-from tcp.experiment.scoring import evaluate
-from tcp.experiment.fit import class_counts, final_training_rows  # noqa: F401
-from tcp.experiment.fit import cross_validate, final_fit
-from tcp.experiment.prepare_job import prepare_cache, prepare_line, prepare_summary  # noqa: F401
-from tcp.experiment.outputs import gp_metrics, record  # noqa: F401
-from tcp.experiment.samples import features, load, with_speed  # noqa: F401
-from tcp.model.evaluation import class_metrics  # noqa: F401  (tcp.experiment.class_metrics, as before)
+from tcp.experiment.config import (STAGE_KINDS, Settings, build_stages, check_config, check_features, check_prepare,
+                                   container, regressor_node, settings, takes_speed_input)
+from tcp.experiment.fit import cross_validate, final_fit, final_training_rows
+from tcp.experiment.outputs import gp_metrics, record
+from tcp.experiment.prepare_job import prepare_cache, prepare_line, prepare_summary
+from tcp.experiment.samples import features, load, with_speed
+from tcp.experiment.scoring import evaluate, speed_line, tnud_detection
+from tcp.model.evaluation import class_metrics
 from tcp.reporting.tracking import JobRun, flatten_config
+
+__all__ = [
+    "run", "prepare", "experiment",
+    # the names tcp.experiment had as one module, for the code that imports them from here
+    "STAGE_KINDS", "build_stages", "check_config", "check_features", "check_prepare", "class_metrics", "container",
+    "final_training_rows", "gp_metrics", "prepare_line", "prepare_summary", "regressor_node", "speed_line",
+    "split_text", "takes_speed_input", "tnud_detection", "with_speed",
+]
 
 
 def run(cfg: DictConfig, place: JobPlace | None = None) -> float:
@@ -57,7 +61,8 @@ def run(cfg: DictConfig, place: JobPlace | None = None) -> float:
     s = settings(cfg)  # before the MLflow run and any data: a bad value is one line naming its key
     place = place or JobPlace.here()
     with JobRun({"tracking": asdict(s.tracking)}, tags=s.tags, place=place) as tr:
-        return experiment(s, place, tr)
+        objective = experiment(s, place, tr)
+    return objective
 
 
 def experiment(s: Settings, place: JobPlace, tr: JobRun) -> float:

@@ -151,7 +151,7 @@ def speed_feature(cfg: Any) -> bool:
 def takes_speed_input(node: Any) -> bool:
     """Whether the regressor a config node builds has the option ``speed_input`` (its registered config
     dataclass has the field): a regressor told that ``X``'s last column is the speed in m/s."""
-    target = plugins.current_target(node.get("_target_")) if hasattr(node, "get") else None  # type: ignore[no-untyped-call]
+    target = plugins.current_target(node.get("_target_")) if hasattr(node, "get") else None
     config = plugins.registered_configs("regressor").get(str(target))
     return config is not None and "speed_input" in getattr(config, "__dataclass_fields__", {})
 

@@ -141,7 +141,7 @@ def final_fit(cv: CrossValidation) -> FinalFit:
         model = models.gated_model(gated=models.tnud_on).fit(inputs.X, f.samples.y, f.label)
         hits += len(model.fit_cache_hits)
     seconds = time.perf_counter() - t0
-    speed = (SpeedInput.from_speeds(f.samples.speed[final_training_rows(f.folds, len(f.samples))])
+    speed = (SpeedInput.from_speeds(np.asarray(f.samples.speed)[final_training_rows(f.folds, len(f.samples))])
              if f.settings.speed else None)
     return FinalFit(cv=cv, model=model, inputs=inputs, descriptor_fit=descriptor_fit, speed=speed, fit_cache_hits=hits,
                     seconds=seconds)
@@ -186,7 +186,8 @@ def fold_predictions(models: Models, X: Array, y: Array, label: Array, train: Ar
         if tnud_on:  # without TNUD every sample is in one class: the per-class constant is the constant
             preds["class_constant"] = evaluation.class_constant_prediction(y[train], label[train], label[test])
         if persistence is not None:
-            preds["persistence"], extra["persistence.fallbacks"] = evaluation.persistence_prediction(persistence[test], y[train])
+            preds["persistence"], extra["persistence.fallbacks"] = evaluation.persistence_prediction(persistence[test],
+                                                                                                     y[train])
         if truth_X is not None:
             preds["reference"] = reference_prediction(models, truth_X, y, train, test)
     return model, preds, extra

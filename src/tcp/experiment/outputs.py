@@ -57,7 +57,7 @@ def predictions(ev: Evaluation) -> dict[str, Any]:
     :data:`tcp.core.contracts.PREDICTION_COLUMNS`, then the baselines the run has and ``y_repeat``."""
     samples, rows, main, pooled = ev.samples, ev.rows, ev.main, ev.preds["pooled"]
     values = (ev.repeat, ev.step, samples.run[rows], samples.frame_id[rows], samples.side[rows], samples.s[rows],
-              samples.speed[rows], samples.y[rows], ev.cv.features.label[rows], samples.truth_artifact[rows],
+              np.asarray(samples.speed)[rows], samples.y[rows], ev.cv.features.label[rows], samples.truth_artifact[rows],
               samples.truth_terrain[rows], main.mean, main.std_y, main.std_f, pooled.mean, pooled.std_y)
     table = dict(zip(contracts.PREDICTION_COLUMNS, values, strict=True))
     for name in contracts.BASELINES:
@@ -134,7 +134,8 @@ def log_run(tr: JobRun, ev: Evaluation, rec: Record) -> None:
     """The run in MLflow: provenance and the folds' digest as tags, every metric (the folds' as a history),
     the GPs' numbers, and the files as artifacts (the model also as a pyfunc model)."""
     f = ev.cv.features
-    tr.set_tags({**provenance(fingerprint_runs(f.loaded.run_paths)), "split.folds_digest": folds_digest(f.folds, f.samples.group)})
+    tr.set_tags({**provenance(fingerprint_runs(f.loaded.run_paths)),
+                 "split.folds_digest": folds_digest(f.folds, f.samples.group)})
     tr.log_metrics({k: float(v) for k, v in ev.metrics.items()})
     for fold_step, fm in ev.cv.fold_logs:
         tr.log_metrics({f"fold.{k}": float(v) for k, v in fm.items()}, step=fold_step)

@@ -71,7 +71,7 @@ def evaluate(final: FinalFit) -> Evaluation:
     tnud = f.loaded.tnud
     rows, step, repeat, preds = cv.oof.pooled()
     samples = f.samples
-    y_repeat = samples.y_repeat if np.isfinite(samples.y_repeat).any() else None
+    y_repeat = samples.y_repeat if samples.y_repeat is not None and np.isfinite(samples.y_repeat).any() else None
     objective = objective_key(bool(tnud.enabled))
     metrics = scores(cv, rows, repeat, preds, y_repeat)
     metrics.update(fold_summaries(cv, objective))
@@ -102,7 +102,7 @@ def scores(cv: CrossValidation, rows: Array, repeat: Array, preds: dict[str, Pre
     boot = BlockBootstrap.from_rows(samples.run[rows], samples.s[rows], **boot_args)
     metrics: Metrics = evaluation.model_metrics(yo, lo, preds)
     metrics.update(evaluation.interval_metrics(yo, lo, preds, boot, None if y_repeat is None else y_repeat[rows]))
-    gps = {k: preds[k] for k in ("tnud", "pooled") if k in preds}
+    gps: dict[str, Prediction] = {k: preds[k] for k in ("tnud", "pooled") if k in preds}
     metrics.update(evaluation.per_frame_metrics(yo, gps, samples.group[rows], repeat, samples.run[rows], samples.s[rows],
                                                 boot_args))
     return metrics

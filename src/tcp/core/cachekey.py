@@ -52,7 +52,8 @@ FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "
                    "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins",
                    "tcp.core.contracts")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
-the per-frame loop, pairing, and reading run logs and bags."""
+the per-frame loop, pairing (with the ROI combine rule of :mod:`tcp.core.contracts`), and reading run logs and
+bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
 FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",

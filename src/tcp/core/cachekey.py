@@ -56,9 +56,11 @@ BAG_READER_MODULES = ("tcp.data.rosbag.reader", "tcp.data.rosbag.decode", "tcp.d
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.contrast",
                    "tcp.stages.descriptor", "tcp.stages.sfta", "tcp.stages.otsu", "tcp.stages.motion", "tcp.data.dataset",
                    "tcp.data.pairing", "tcp.data.runlog", *BAG_READER_MODULES, "tcp.data.truth", "tcp.core.io",
-                   "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
+                   "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins",
+                   "tcp.core.contracts")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
-the per-frame loop, pairing, and reading run logs and bags."""
+the per-frame loop, pairing (with the ROI combine rule of :mod:`tcp.core.contracts`), and reading run logs and
+bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
 FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
@@ -70,12 +72,13 @@ registry that resolves a saved state's classes, and the encoding of their state 
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
 BAG_FRAME_MODULES = (*BAG_READER_MODULES, "tcp.data.runlog", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
-                     "tcp.robot.geometry")
+                     "tcp.robot.geometry", "tcp.core.contracts")
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
 FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
-                  "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins")
+                  "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins",
+                  "tcp.core.contracts")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")

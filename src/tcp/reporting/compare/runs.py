@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tcp.core import contracts
 from tcp.core.errors import TcpError
 from tcp.core.io import atomic_path, safe_name
 from tcp.core.uri import resolve_uri, sqlite_path
@@ -18,8 +18,7 @@ from tcp.core.uri import resolve_uri, sqlite_path
 PARENT_TAG = "mlflow.parentRunId"
 DIGEST_TAG = "split.folds_digest"
 _PROGRESS_ENV = "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"
-_RUN_ID = re.compile(r"^[0-9a-f]{32}$")
-INTERVAL_DEFAULTS = {"block_length": 10.0, "replicates": 2000, "seed": 0, "level": 0.95}
+INTERVAL_DEFAULTS = contracts.INTERVAL_DEFAULTS.as_dict()  # for runs that did not log their intervals
 
 
 class CompareError(TcpError, ValueError):
@@ -47,7 +46,7 @@ class RunRow:
     @property
     def objective(self) -> str:
         """The run's objective: the TNUD all-sample RMSE when TNUD is on, else the pooled GP's."""
-        return "tnud.all.rmse" if self.tnud_enabled else "pooled.all.rmse"
+        return contracts.objective_key(self.tnud_enabled)
 
     @property
     def validation_key(self) -> str:
@@ -145,7 +144,7 @@ def load_runs(client, target: str):
     from mlflow.exceptions import MlflowException
 
     parent = None
-    if _RUN_ID.match(target):
+    if contracts.is_run_id(target):
         try:
             parent = client.get_run(target)
         except MlflowException:

@@ -9,6 +9,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 
+from tcp.core import contracts
 from tcp.model.intervals import BlockBootstrap
 from tcp.reporting.compare.runs import DIGEST_TAG, CompareError, RunRow, groups
 
@@ -165,7 +166,7 @@ def outer_fold_rows(selection: Selection, predictions):
         df = predictions[r.run_id]
         if df is None:
             raise CompareError(f"run {r.name} ({r.run_id}), picked for outer fold {j}, has no predictions.csv artifact")
-        for col in ("fold", "run", "s", "y", "mean", "pooled_mean"):
+        for col in contracts.SCORED_COLUMNS:
             if col not in df.columns:
                 raise CompareError(f"predictions.csv of run {r.name} ({r.run_id}) has no column {col!r} "
                                    f"(columns: {', '.join(map(str, df.columns))})")
@@ -177,7 +178,9 @@ def outer_fold_rows(selection: Selection, predictions):
     return pd.concat(parts, ignore_index=True)
 
 
-def score_outer_folds(frame, block_length=10.0, replicates=2000, seed=0, level=0.95) -> dict:
+def score_outer_folds(frame, block_length=contracts.INTERVAL_DEFAULTS.block_length,
+                      replicates=contracts.INTERVAL_DEFAULTS.replicates, seed=contracts.INTERVAL_DEFAULTS.seed,
+                      level=contracts.INTERVAL_DEFAULTS.level) -> dict:
     """The outer-fold result of a selection: RMSE of the picked predictions, of the pooled GP on the same rows
     and their paired difference, each ``(point, lo, hi)`` from one block bootstrap (blocks of ``block_length``
     metres of travelled distance, resampled within each run; :class:`tcp.model.intervals.BlockBootstrap`).

@@ -1,12 +1,13 @@
 """The comparison as text: thesis Tables 4.1 and 4.3 across CD gates, the paired differences, calibration, each
 selection's per-fold picks and outer-fold result, descriptor x kernel, TNUD detection; which cell is the
-primary comparison (:func:`is_primary`) and the runs' split in words (:func:`split_text`)."""
+primary comparison (:func:`primary_selection`) and the runs' split in words (:func:`runs_split_text`)."""
 
 from __future__ import annotations
 
 import math
 import re
 
+from tcp.core import contracts
 from tcp.reporting import report
 from tcp.reporting.compare.runs import CompareError, RunRow, _level, groups
 from tcp.reporting.compare.selection import HOW_TO_PICK, NoPick, Selection, build_selections, picked_run
@@ -107,11 +108,12 @@ def table_calibration(rows: list[RunRow], suffix="") -> str | None:
     return "\n".join(_grid(title, [setting_label(r) for r in rows], body, first=24))
 
 
-def is_primary(selection: Selection, n_groups: int) -> bool:
-    """Whether a selection's difference is the primary comparison: TNUD-gated (every pick has TNUD on) against
-    no TNUD, all samples, RMSE, every candidate trained with ``split=blocked``, one (descriptor, kernel) group."""
-    return (n_groups == 1 and bool(selection.picks) and all(r.tnud_enabled for r in selection.picks.values())
-            and all(r.split_kind == "blocked" for r in selection.candidates))
+def primary_selection(selection: Selection, n_groups: int) -> bool:
+    """Whether a selection's difference is the primary comparison (:func:`tcp.core.contracts.is_primary`): every
+    pick has TNUD on and every candidate was trained with ``split=blocked``, in one (descriptor, kernel) group."""
+    return (n_groups == 1 and bool(selection.picks)
+            and all(contracts.is_primary(c.split_kind, p.tnud_enabled) for c in selection.candidates
+                    for p in selection.picks.values()))
 
 
 def selection_text(sel: Selection | NoPick, title: str, with_group: bool = False, primary: bool = False) -> str:
@@ -205,32 +207,40 @@ def table_detection(det: list[dict]) -> str | None:
     return "\n".join(lines)
 
 
-def split_text(rows: list[RunRow]) -> str:
-    """The runs' split in words (``random, 3 outer folds, validation_folds=2``), each distinct one once."""
+def runs_split_text(rows: list[RunRow]) -> str:
+    """The runs' split in words (:func:`tcp.core.contracts.split_text` of each run's logged ``split.*`` params,
+    with its ``validation_folds``), each distinct one once."""
     seen = []
     for r in rows:
-        p = r.params
-        if "split.kind" not in p:
+        if "split.kind" not in r.params:
             text = "not logged (runs of an older tcp)"
-            if text not in seen:
-                seen.append(text)
-            continue
-        kind = p["split.kind"]
-        folds = p.get("split.folds", "1")
-        text = f"{kind}, " + ("one split" if folds in ("1", None) else f"{'leave one run out' if folds == 'all' else folds + ' outer folds'}")
-        if p.get("split.repeats", "1") not in ("1", None):
-            text += f" x {p['split.repeats']} repeats"
-        text += f", validation_folds={p.get('split.validation_folds', '0')}"
+        else:
+            split = {k.removeprefix("split."): _param_value(v) for k, v in r.params.items() if k.startswith("split.")}
+            n = r.metrics.get("split.folds_total")
+            if n is None:  # a run that did not log its folds: as many as it asked for
+                folds = split.get("folds", 1)
+                n = (folds if isinstance(folds, int) else 2) * int(split.get("repeats", 1))
+            text = f"{contracts.split_text(split, int(n))}, validation_folds={split.get('validation_folds', 0)}"
         if text not in seen:
             seen.append(text)
     return "; ".join(seen) if len(seen) == 1 else "differs between runs: " + " | ".join(seen)
+
+
+def _param_value(text):
+    """A logged param's value as the config had it: an int, a float, None, or the text."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except (TypeError, ValueError):
+            pass
+    return None if text in ("None", "null") else text
 
 
 def comparison_text(rows: list[RunRow], header: str = "", selections: dict | None = None) -> str:
     """All the comparison tables as one text (``selections``: :func:`build_selections`, with results)."""
     selections = selections if selections is not None else build_selections(rows, {})
     parts = [header] if header else []
-    parts.append(f"split (as the runs logged it): {split_text(rows)}\n"
+    parts.append(f"split (as the runs logged it): {runs_split_text(rows)}\n"
                  "Every cell is exploratory except a selection's PRIMARY line: TNUD-gated at the CD_gate picked on "
                  "validation against no TNUD, all samples, RMSE, split=blocked.")
     g = groups(rows)
@@ -243,7 +253,7 @@ def comparison_text(rows: list[RunRow], header: str = "", selections: dict | Non
                 parts.append(extra)
         sel = selections[(d, k)]
         parts.append(selection_text(sel, f"Selection on validation{suffix or ''}".replace(" -- ", ", "),
-                                    primary=isinstance(sel, Selection) and is_primary(sel, len(g))))
+                                    primary=isinstance(sel, Selection) and primary_selection(sel, len(g))))
     if len(g) > 1:
         parts.append(table_descriptor_kernel(rows, selections))
         parts.append(selection_text(selections["all"], "Selection on validation across all runs", with_group=True))

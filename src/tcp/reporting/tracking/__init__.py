@@ -16,7 +16,8 @@ How a sweep is linked (MLflow 3, hydra-core 1.3.8):
   on the fluent API's active-run stack -- writes its id to
   ``<hydra.sweep.dir>/mlflow_parent_run_id`` (temp file, then ``os.replace``) and exports
   ``TCP_MLFLOW_PARENT_RUN_ID`` in the controller.
-* :class:`JobRun` sees ``HydraConfig.get().mode == RunMode.MULTIRUN``, reads the id from that file
+* :class:`JobRun`, told it is a sweep job (``place``: :class:`tcp.core.jobplace.JobPlace`, which the Hydra
+  app reads from Hydra: :func:`tcp.cli.hydra_place.hydra_place`), reads the id from that file
   (falling back to the environment variable) and starts its run with ``parent_run_id=``, which sets
   the ``mlflow.parentRunId`` tag. ``MLFLOW_RUN_ID`` is never set: MLflow would *resume* that run.
 * hydra-core 1.3.8 skips ``on_multirun_end`` when a job fails, so a failing JobRun marks the parent

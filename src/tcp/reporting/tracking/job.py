@@ -16,7 +16,8 @@ from typing import Any
 from omegaconf import DictConfig
 
 from tcp.core.errors import ConfigError
-from tcp.core.uri import launch_dir, resolve_uri, tracking_settings
+from tcp.core.jobplace import JobPlace
+from tcp.core.uri import resolve_uri, tracking_settings
 from tcp.reporting.tracking.params import MAX_METRICS_PER_BATCH, MAX_TAG_VALUE_LENGTH, _to_plain, _truncate, flatten_config, sanitize_key
 from tcp.reporting.tracking.provenance import execution_tags
 from tcp.reporting.tracking.store import _chunks, _client, _experiment_id, _log_params, _log_tags, _tracking_section
@@ -25,28 +26,6 @@ from tcp.reporting.tracking.sweep import JOB_NUM_TAG, PARENT_RUN_ID_FILE, _read_
 log = logging.getLogger(__name__)
 
 NONFINITE_TAG = "metrics.nonfinite"
-
-
-def _hydra_sweep_job() -> tuple[Path, str, str] | None:
-    """``(sweep dir, job num, override dirname)`` when running as a job of a Hydra multirun."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-        from hydra.types import RunMode
-    except ImportError:  # pragma: no cover - hydra is a dependency
-        return None
-    if not HydraConfig.initialized():
-        return None
-    hydra_cfg = HydraConfig.get()
-    if hydra_cfg.mode != RunMode.MULTIRUN:
-        return None
-    sweep_dir = Path(str(hydra_cfg.sweep.dir))
-    if not sweep_dir.is_absolute():  # relative to the launch dir, also under hydra.job.chdir=true
-        sweep_dir = launch_dir() / sweep_dir
-    return (
-        sweep_dir,
-        str(hydra_cfg.job.get("num", "")),
-        str(hydra_cfg.job.get("override_dirname", "") or ""),
-    )
 
 
 class JobRun:
@@ -58,6 +37,9 @@ class JobRun:
         The job config; its ``tracking`` section (see the module docstring) says where to log.
     tags : dict, optional
         Tags set when the run starts.
+    place : JobPlace, optional
+        Where the job runs (default :meth:`JobPlace.here`): the default store lives under its launch folder,
+        and a sweep job (``place.sweep``) becomes a child of its sweep's parent run.
 
     Notes
     -----
@@ -75,8 +57,9 @@ class JobRun:
     ...     run.log_metrics({"rmse": 0.12})
     """
 
-    def __init__(self, cfg: Mapping | DictConfig, tags: Mapping[str, Any] | None = None):
+    def __init__(self, cfg: Mapping | DictConfig, tags: Mapping[str, Any] | None = None, place: JobPlace | None = None):
         self._cfg = cfg
+        self._place = place or JobPlace.here()
         self.settings = tracking_settings(_tracking_section(cfg))
         self._start_tags = dict(tags or {})
         self._uri: str | None = None
@@ -93,13 +76,13 @@ class JobRun:
             return self
         import mlflow
 
-        self._uri = resolve_uri(_tracking_section(self._cfg))
+        self._uri = resolve_uri(_tracking_section(self._cfg), self._place.launch_dir)
         mlflow.set_tracking_uri(self._uri)
         self._client = _client(self._uri)
 
         tags = {**execution_tags(), **{key: str(value) for key, value in self._start_tags.items()}}
         run_name = self.settings.run_name
-        sweep_job = _hydra_sweep_job()
+        sweep_job = self._place.sweep
         parent = None
         if sweep_job is not None:
             sweep_dir, job_num, override_dirname = sweep_job

@@ -26,6 +26,8 @@ This module imports nothing of tcp but :mod:`tcp.core.errors` (and :mod:`tcp.cor
 from __future__ import annotations
 
 import importlib
+import inspect
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -34,15 +36,73 @@ from tcp.core.errors import ConfigError
 
 GROUP = "tcp.stages"
 
-# kind -> Hydra config group
-KINDS: dict[str, str] = {
-    "tnud": "tnud",
-    "roi": "roi",
-    "descriptor": "descriptor",
-    "motion": "motion",
-    "regressor": "regressor",
-    "kernel": "regressor/kernel",
-}
+@dataclass(frozen=True)
+class KindSpec:
+    """One stage kind: its Hydra group, its contract and the check of tcp's plugin kit.
+
+    Attributes
+    ----------
+    name : str
+        The kind (``descriptor``): what a :class:`StageSpec` names.
+    group : str
+        Its Hydra config group (``descriptor``; ``regressor/kernel`` nests under ``regressor``).
+    protocol : str or type
+        The kind's contract, a ``typing.Protocol`` class or ``"module:Name"`` (imported when first needed, so
+        this registry imports no stage module): every registered stage of the kind has each of its members
+        (:func:`protocol_members`), checked by :func:`check_stage_class` and :func:`check_stage_object`.
+    capabilities : tuple of (str, str or type)
+        ``(flag, sub-protocol)`` pairs: a stage whose boolean member ``flag`` is True meets ``sub-protocol``
+        too (a trainable descriptor: ``("trainable", "tcp.stages.descriptor:TrainableDescriptor")``).
+    check : str or callable, optional
+        The kit's contract check for a stage of this kind (``"module:function"`` or the function), taking a
+        zero-argument-or-overrides factory of fresh stages; :func:`tcp.testing.check_stage` dispatches to it.
+    """
+
+    name: str
+    group: str
+    protocol: str | type
+    capabilities: tuple = ()
+    check: str | Callable | None = None
+
+
+KIND_SPECS: dict[str, KindSpec] = {}
+"""kind -> :class:`KindSpec`: the stage kinds (:func:`register_kind` adds one)."""
+
+KINDS: dict[str, str] = {}
+"""kind -> Hydra config group, kept by :func:`register_kind` beside :data:`KIND_SPECS` (what most callers need)."""
+
+
+def register_kind(spec: KindSpec) -> KindSpec:
+    """Add a stage kind to the registry (:data:`KIND_SPECS`, :data:`KINDS`); ``ValueError`` for a name or group
+    already taken by another kind. Re-registering an equal spec is a no-op."""
+    known = KIND_SPECS.get(spec.name)
+    if known is not None and known != spec:
+        raise ValueError(f"stage kind {spec.name!r} is registered already (group {known.group!r})")
+    clash = next((k for k, g in KINDS.items() if g == spec.group and k != spec.name), None)
+    if clash is not None:
+        raise ValueError(f"stage kind {spec.name!r}: Hydra group {spec.group!r} belongs to the kind {clash!r}")
+    KIND_SPECS[spec.name] = spec
+    KINDS[spec.name] = spec.group
+    return spec
+
+
+def unregister_kind(name: str) -> None:
+    """Remove a stage kind added by :func:`register_kind` (a test's toy kind); unknown names are ignored."""
+    KIND_SPECS.pop(name, None)
+    KINDS.pop(name, None)
+
+
+for _spec in (
+    KindSpec("tnud", "tnud", "tcp.stages.tnud:Tnud", check="tcp.testing.stages:check_tnud"),
+    KindSpec("roi", "roi", "tcp.stages.roi:Roi", check="tcp.testing.stages:check_roi"),
+    KindSpec("descriptor", "descriptor", "tcp.stages.descriptor:Descriptor",
+             capabilities=(("trainable", "tcp.stages.descriptor:TrainableDescriptor"),),
+             check="tcp.testing.stages:check_descriptor"),
+    KindSpec("motion", "motion", "tcp.stages.motion:Motion", check="tcp.testing.stages:check_motion"),
+    KindSpec("regressor", "regressor", "tcp.stages.regressor:Regressor", check="tcp.testing.stages:check_regressor"),
+    KindSpec("kernel", "regressor/kernel", "tcp.gp.kernels:Kernel", check="tcp.testing.stages:check_kernel"),
+):
+    register_kind(_spec)
 
 
 @dataclass(frozen=True)
@@ -76,6 +136,206 @@ class StageSpec:
             raise ValueError(f"stage {self.kind}/{self.name}: config {self.config!r} must be a dataclass with a _target_ field")
 
 
+# ---- the contract check: a stage meets its kind's protocol --------------------------------------------
+#
+# The one place in tcp that asks whether a stage has a member. Every other module uses a stage's members
+# directly: what a kind's protocol declares, every registered stage has.
+
+_PROTOCOL_INTERNALS = frozenset({"_is_protocol", "_is_runtime_protocol", "__init__", "__subclasshook__",
+                                 "__protocol_attrs__", "__non_callable_proto_members__"})
+
+
+def _resolve(ref, what: str):
+    """A protocol or function given as an object or as ``"module:Name"``."""
+    if not isinstance(ref, str):
+        return ref
+    module, _, attr = ref.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"{what} {ref!r} cannot be imported: {e}") from None
+
+
+def kind_protocol(kind: str) -> type:
+    """The Protocol class of stage kind ``kind`` (:attr:`KindSpec.protocol`)."""
+    return _resolve(KIND_SPECS[kind].protocol, f"the protocol of stage kind {kind!r}")
+
+
+def kind_check(kind: str) -> Callable:
+    """The plugin kit's check of stage kind ``kind`` (:attr:`KindSpec.check`); ConfigError where it has none."""
+    ref = KIND_SPECS[kind].check
+    if ref is None:
+        raise ConfigError(f"stage kind {kind!r} declares no contract check (KindSpec.check)")
+    return _resolve(ref, f"the contract check of stage kind {kind!r}")
+
+
+def protocol_members(protocol: type) -> dict[str, inspect.Signature | None]:
+    """The members a Protocol declares: name -> the method's signature, or None for a data member (an
+    annotation). Members of its base protocols included; ``typing.Protocol``'s own machinery left out."""
+    out: dict[str, inspect.Signature | None] = {}
+    for klass in reversed([k for k in protocol.__mro__ if k not in (object,) and k.__module__ != "typing"]):
+        for name in klass.__dict__.get("__annotations__", {}):
+            out.setdefault(name, None)
+        for name, value in klass.__dict__.items():
+            if name in _PROTOCOL_INTERNALS or (name.startswith("_") and name != "__call__"):
+                continue
+            func = value.__func__ if isinstance(value, (classmethod, staticmethod)) else value
+            if callable(func):
+                out[name] = inspect.signature(func)
+    return out
+
+
+def _class_member(cls: type, name: str):
+    """``(found, value)`` of ``name`` in the class's own MRO (not its metaclass: every class is callable)."""
+    for klass in cls.__mro__:
+        if klass is not object and name in klass.__dict__:
+            return True, klass.__dict__[name]
+    return False, None
+
+
+def _declared_on_class(cls: type, name: str) -> bool:
+    return any(name in klass.__dict__.get("__annotations__", {}) for klass in cls.__mro__)
+
+
+def _signature_problem(name: str, want: inspect.Signature, member) -> str | None:
+    """Why method ``member`` cannot be called as the protocol's ``want`` is (positional arguments, named
+    options), or None."""
+    func = member.__func__ if isinstance(member, (classmethod, staticmethod)) else member
+    try:
+        have = inspect.signature(func)
+    except (TypeError, ValueError):  # a builtin without a signature: nothing to compare
+        return None
+    params = list(have.parameters.values())
+    if not isinstance(member, staticmethod) and inspect.isfunction(func) and params:
+        params = params[1:]  # self, or cls of a classmethod
+    want_params = [p for p in want.parameters.values() if p.name not in ("self", "cls")]
+    kinds = {p.kind for p in params}
+    var_pos, var_kw = inspect.Parameter.VAR_POSITIONAL in kinds, inspect.Parameter.VAR_KEYWORD in kinds
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    required = [p for p in want_params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    if len(positional) < len(required) and not var_pos:
+        return f"member '{name}' takes {len(positional)} positional argument(s), the protocol passes {len(required)}"
+    named = {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    for p in want_params:
+        if p.default is not p.empty and p.name not in named and not var_kw:
+            return f"member '{name}' does not take the option {p.name}= of the protocol"
+    extra = [p.name for p in params[len(required):] if p.default is p.empty
+             and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    if extra:
+        return f"member '{name}' requires argument(s) {extra} the protocol does not pass"
+    return None
+
+
+def _problems(protocol: type, lookup, on_class: bool) -> list[str]:
+    """What ``lookup`` (name -> (found, value)) lacks of ``protocol``: one line per missing member or
+    mismatched method. ``on_class``: a data member that is not found may be set by ``__init__`` (checked
+    on the built stage instead)."""
+    out = []
+    for name, signature in protocol_members(protocol).items():
+        found, value = lookup(name)
+        if not found:
+            if signature is not None or not on_class:
+                out.append(f"missing member '{name}' of the {protocol.__name__} protocol")
+            continue
+        if signature is None:
+            continue
+        if isinstance(value, property) or not (callable(value) or isinstance(value, (classmethod, staticmethod))):
+            out.append(f"member '{name}' of the {protocol.__name__} protocol is a method, got {type(value).__name__}")
+            continue
+        problem = _signature_problem(name, signature, value)
+        if problem:
+            out.append(f"{problem} ({protocol.__name__} protocol)")
+    return out
+
+
+def _capability_protocols(kind: str, lookup) -> list[type]:
+    """The kind's protocol and each sub-protocol whose capability flag the stage sets True."""
+    spec = KIND_SPECS[kind]
+    out = [kind_protocol(kind)]
+    for flag, sub in spec.capabilities:
+        found, value = lookup(flag)
+        if found and value is True:
+            out.append(_resolve(sub, f"the {flag} protocol of stage kind {kind!r}"))
+    return out
+
+
+def missing_members(obj, protocol: type) -> list[str]:
+    """What a built object lacks of ``protocol`` (one line per member; [] when it meets it). For a check of
+    an object handed to tcp outside the registry (a kernel passed to a regressor's constructor, a descriptor
+    whose state a model keeps)."""
+    return _problems(protocol, lambda name: _object_member(obj, name), on_class=False)
+
+
+def _object_member(obj, name):
+    if name in getattr(obj, "__dict__", {}):
+        return True, obj.__dict__[name]
+    found, value = _class_member(type(obj), name)
+    if found and isinstance(value, property):
+        return True, getattr(obj, name)
+    return (True, getattr(obj, name)) if found else (False, None)
+
+
+def _stage_label(kind: str, name: str, distribution: str) -> str:
+    return f"stage {KINDS.get(kind, kind)}/{name} (dist {distribution})"
+
+
+_checked_classes: dict[tuple[str, type], None] = {}
+
+
+def check_stage_class(kind: str, cls, name: str = "?", distribution: str = "?") -> None:
+    """Refuse a stage class that lacks a method of its kind's protocol (:attr:`KindSpec.protocol`, and the
+    sub-protocol of each capability it sets on the class, e.g. ``trainable = True``), or whose method cannot
+    be called as the protocol calls it (a missing named option such as ``groups=``). Data members set by
+    ``__init__`` are checked on the built stage (:func:`check_stage_object`). A ``_target_`` that is a
+    function, not a class, is checked on what it builds only. Called by :func:`discover_stages`.
+
+    Raises
+    ------
+    ConfigError
+        One line: ``stage descriptor/foo (dist bar): missing member 'transform' of the Descriptor protocol``.
+    """
+    if not isinstance(cls, type) or (kind, cls) in _checked_classes:
+        return
+    def lookup(member):
+        found, value = _class_member(cls, member)
+        return (found, value) if found else (_declared_on_class(cls, member), None)
+
+    problems = [p for protocol in _capability_protocols(kind, lookup) for p in _problems(protocol, lookup, on_class=True)]
+    if problems:
+        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(problems)}")
+    _checked_classes[(kind, cls)] = None
+
+
+def check_stage_object(kind: str, stage, name: str = "?", distribution: str = "?") -> None:
+    """Refuse a built stage that lacks a member (data or method) of its kind's protocol or of the
+    sub-protocol of a capability it sets (:func:`check_stage_class`, on the instance). Called by
+    :func:`instantiate` on every stage it builds.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the stage, its distribution and each missing member.
+    """
+    def lookup(member):
+        return _object_member(stage, member)
+
+    problems = [p for protocol in _capability_protocols(kind, lookup) for p in _problems(protocol, lookup, on_class=False)]
+    if problems:
+        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(problems)}")
+
+
+def _target_class(spec: "StageSpec", distribution: str):
+    """The object a spec's ``_target_`` names, imported (its module is loaded already where the entry point
+    lives beside it)."""
+    target = spec.config.__dataclass_fields__["_target_"].default
+    module, _, attr = str(target).rpartition(".")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"{_stage_label(spec.kind, spec.name, distribution)}: its _target_ {target!r} cannot be "
+                          f"imported: {e}") from None
+
+
 @dataclass(frozen=True)
 class RegisteredStage:
     spec: StageSpec
@@ -106,6 +366,7 @@ def discover_stages() -> list[RegisteredStage]:
                     f"stage {KINDS[spec.kind]}/{spec.name} is provided twice: by '{other.distribution}' "
                     f"({other.entry_point}) and by '{dist}' ({ep.value}); uninstall one of them"
                 )
+            check_stage_class(spec.kind, _target_class(spec, dist), spec.name, dist)
             found[key] = RegisteredStage(spec, dist, ep.value)
     return sorted(found.values(), key=lambda r: (list(KINDS).index(r.spec.kind), r.spec.name))
 
@@ -348,9 +609,12 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
     if current is not plain:  # it named a legacy target: build the checked node, which names the current one
         node, target = current, current["_target_"]
     try:
-        return _instantiate(node, **kwargs)
+        stage = _instantiate(node, **kwargs)
     except Exception as e:
         raise ConfigError(f"could not build stage {target}: {e}") from e
+    r = next(r for r in stages if r.spec.kind == kind and r.spec.config.__dataclass_fields__["_target_"].default == target)
+    check_stage_object(kind, stage, r.spec.name, r.distribution)
+    return stage
 
 
 # ---- classes named by a saved state ---------------------------------------------------------------
@@ -413,7 +677,8 @@ def resolve_class(dotted: str, kind: str, required: str):
         obj = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
         raise ValueError(f"cannot import {kind} class {dotted!r}: {e}") from None
-    if not callable(getattr(obj, required, None)):
+    found, member = _class_member(obj, required) if isinstance(obj, type) else (False, None)
+    if not (found and (callable(member) or isinstance(member, (classmethod, staticmethod)))):
         raise ValueError(f"{kind} class {dotted!r} has no {required}()")
     return obj
 

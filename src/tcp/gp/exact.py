@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, check_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
 from tcp.gp.linalg import (
     _cholesky_in_place,
     _cholesky_solve_vector,
@@ -443,8 +443,7 @@ class ExactGPRegressor(FittedGP):
     ):
         if kernel is None:
             kernel = RbfKernel()
-        if not callable(getattr(kernel, "build", None)):
-            raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}")
+        check_kernel(kernel)
         if optimizer not in self.OPTIMIZERS:
             raise ValueError(f"optimizer {optimizer!r} is unknown; allowed: {list(self.OPTIMIZERS)}")
         if target_transform not in TARGET_TRANSFORMS:
@@ -643,8 +642,7 @@ class ExactGPRegressor(FittedGP):
         sizes = [p.numel() for p in params]
         logs = np.concatenate([np.full(p.numel(), self._LOG_SPACE and _softplus_positive(c)) for p, c in named])
         n = ys.shape[0]
-        fast = hasattr(self.kernel, "train_distances") and not self.speed_input
-        distances = self.kernel.train_distances(Xs) if fast else None
+        distances = None if self.speed_input else self.kernel.train_distances(Xs)
         last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
         def assign(x):
@@ -707,9 +705,8 @@ class ExactGPRegressor(FittedGP):
         ck = self._model.covar_module
         self._noise_value = self._noise()
         self._outputscale = float(ck.outputscale.detach())
-        numpy_profile = getattr(self.kernel, "numpy_profile", None)
         has_ell = getattr(ck.base_kernel, "has_lengthscale", False) and not self.speed_input
-        self._profile_np = numpy_profile(ck.base_kernel) if numpy_profile is not None and has_ell else None
+        self._profile_np = self.kernel.numpy_profile(ck.base_kernel) if has_ell else None
         if self._profile_np is not None:
             self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
             self._A = Xs.numpy() / self._ell  # training inputs in length-scale units

@@ -14,11 +14,15 @@ the helpers every GP regressor uses on a built ``ScaleKernel`` (:func:`_built_ke
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import gpytorch
 import numpy as np
 import torch
+
+from tcp.core.plugins import missing_members
 
 _DTYPE = torch.float64
 
@@ -48,6 +52,36 @@ def _in_place_ok(*values) -> bool:
         elif v is not None and not isinstance(v, (int, float)):
             return False
     return any(isinstance(v, torch.Tensor) for v in values)
+
+
+class Kernel(Protocol):
+    """The contract of a ``kernel`` stage (checked at registration: :func:`tcp.core.plugins.check_stage_class`).
+
+    ``build(d)`` returns a fresh float64 GPyTorch kernel for ``d`` input features (``ValueError`` for
+    ``d < 1``); ``get_config()`` the plain values that rebuild the stage (``type(k)(**k.get_config())``);
+    ``name`` is what a fit's report calls it. Two optional fast paths of the exact GP are declared, with a
+    neutral answer: ``train_distances(Xs)`` returns the training distances an analytic-gradient fit reuses
+    (a :class:`ScaledKernel` with a ``formula``), or None; ``numpy_profile(base)`` the fitted base kernel as
+    a numpy function of the squared scaled distance, or None (then GPyTorch computes every matrix).
+    """
+
+    name: str
+
+    def build(self, d: int) -> gpytorch.kernels.Kernel: ...
+
+    def get_config(self) -> dict: ...
+
+    def train_distances(self, Xs: torch.Tensor) -> dict | None: ...
+
+    def numpy_profile(self, base: gpytorch.kernels.Kernel) -> Callable[[np.ndarray], np.ndarray] | None: ...
+
+
+def check_kernel(kernel) -> None:
+    """``ValueError`` where ``kernel`` (given to a regressor's constructor) does not meet :class:`Kernel`."""
+    missing = missing_members(kernel, Kernel)
+    if missing:
+        raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}: "
+                         f"{'; '.join(missing)}")
 
 
 class ScaledKernel:
@@ -461,7 +495,7 @@ def _kernel_info(kernel, covar_module) -> dict:
     rq_alpha (rational quadratic) of a fitted ``ScaleKernel``; on a :class:`SpeedProductKernel` the texture
     kernel's, and speed_lengthscale (``l_v``, standardised speed units)."""
     base = covar_module.base_kernel
-    out = {"kernel": getattr(kernel, "name", type(kernel).__name__), "outputscale": float(covar_module.outputscale)}
+    out = {"kernel": kernel.name, "outputscale": float(covar_module.outputscale)}
     if isinstance(base, SpeedProductKernel):
         out["speed_lengthscale"] = float(base.speed.lengthscale.reshape(()))
         base = base.texture

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_mean, _speed_start, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, check_kernel, _speed_mean, _speed_start, _start_hypers
 from tcp.gp.predictive import (
     _PREDICT_CHUNK,
     TARGET_TRANSFORMS,
@@ -95,8 +95,7 @@ class SvgpRegressor(FittedGP):
                  speed_input: bool = False):
         if kernel is None:
             kernel = RbfKernel()
-        if not callable(getattr(kernel, "build", None)):
-            raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}")
+        check_kernel(kernel)
         if target_transform not in TARGET_TRANSFORMS:
             raise ValueError(f"target_transform {target_transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
         for key, value, low in (("num_inducing", num_inducing, 1), ("batch_size", batch_size, 1),

@@ -9,23 +9,28 @@ Contract (every ``descriptor`` stage)
     stage.dim                      # d, known before transform is called
     stage.feature_names()          # d strings
 
-Attributes ``trainable`` (bool) and ``colour`` (bool: wants (N, h, w, 3) RGB patches). ``transform`` is
-deterministic, handles N = 0 (returns (0, d)) and raises ``ValueError`` naming the expected dtype/shape.
-A stage may report deliberate departures (e.g. SFTA's empty border image) through ``stage.notes``, a
-``collections.Counter`` of event names, which the run records.
+Attributes ``trainable`` (bool), ``colour`` (bool: wants (N, h, w, 3) RGB patches) and ``notes``, a
+``collections.Counter`` of event names through which a stage reports deliberate departures (e.g. SFTA's
+empty border image), which the run records (an empty ``Counter()`` where there is nothing to report).
+``transform`` is deterministic, handles N = 0 (returns (0, d)) and raises ``ValueError`` naming the expected
+dtype/shape. The members are those of :class:`Descriptor`.
 
-Trainable stages (``trainable = True``, e.g. the CNN of ``plugins/cnn``) add::
+Trainable stages (``trainable = True``, e.g. the CNN of ``plugins/cnn``) meet :class:`TrainableDescriptor`::
 
-    stage.fit(patches, y, groups=None, progress=False)   # groups/progress optional: frame keys (both ROIs of
-                                                         # a frame share one) for an internal validation split
+    stage.fit(patches, y, groups=None, progress=False)   # groups: frame keys (both ROIs of a frame share
+                                                         # one) for an internal validation split
     stage.fitted                   # bool: transform works (after fit or load_state)
     stage.fit_info                 # dict, JSON-ready: what the fit did (epochs, time, ...), recorded by the run
     stage.state_arrays()           # dict[str, ndarray], no object arrays: the fitted state, saved in model.npz
     stage.load_state(arrays)       # restores it into a stage built from the same config; returns the stage
-    stage.version                  # str, optional: part of the trained-feature cache key (bump on changes)
-    stage.fit_transform_training(patches, y, groups=None, progress=False)   # optional: fit, and return the
-                                   # (N, d) features the *training* rows get (e.g. out of fold, from models
-                                   # that did not see the row); transform then gives every other row's
+    stage.version                  # str: part of the trained-feature cache key (bump on changes; "" for none)
+    stage.fit_transform_training(patches, y, groups=None, progress=False)   # fit, and return the (N, d)
+                                   # features the *training* rows get (e.g. out of fold, from models that did
+                                   # not see the row; else fit(...).transform(patches)); transform then gives
+                                   # every other row's
+
+Registration refuses a stage class that lacks one of these members, naming it
+(:func:`tcp.core.plugins.check_stage_class`); tcp then uses them without asking.
 
 tcp fits them on the training split only (:func:`tcp.data.dataset.trained_features`), after the split:
 until then the samples carry the ROI patches. ``transform`` before fitting raises naming what to call.
@@ -33,21 +38,59 @@ until then the samples carry the ROI patches. ``transform`` before fitting raise
 
 from __future__ import annotations
 
-from typing import Optional, Protocol
+import collections
+from typing import Optional, Protocol, cast
 
 import numpy as np
 
 
 class Descriptor(Protocol):
+    """The contract of every ``descriptor`` stage (the module docstring; checked at registration).
+
+    ``notes`` counts deliberate departures per event name (the run records them; tcp clears it after
+    reading): a stage with nothing to report keeps an empty ``collections.Counter()``.
+    """
+
     trainable: bool
     colour: bool
     dim: int
+    notes: collections.Counter[str]
 
     def fit(self, patches: np.ndarray, y: np.ndarray) -> "Descriptor": ...
 
     def transform(self, patches: np.ndarray) -> np.ndarray: ...
 
     def feature_names(self) -> list[str]: ...
+
+
+class TrainableDescriptor(Descriptor, Protocol):
+    """What a descriptor with ``trainable = True`` adds (the module docstring): checked at registration for
+    a class that sets ``trainable = True`` (``tcp.core.plugins.KindSpec.capabilities``).
+
+    ``version`` is part of the trained-feature cache key (``""``: no version). ``fit_transform_training``
+    returns the features the *training* rows get; a stage with nothing special to do there returns
+    ``self.fit(patches, y, groups=groups, progress=progress).transform(patches)``.
+    """
+
+    fitted: bool
+    fit_info: dict
+    version: str
+
+    def fit(self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None,
+            progress: bool = False) -> "TrainableDescriptor": ...
+
+    def fit_transform_training(self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None,
+                               progress: bool = False) -> np.ndarray: ...
+
+    def state_arrays(self) -> dict[str, np.ndarray]: ...
+
+    def load_state(self, arrays: dict[str, np.ndarray]) -> "TrainableDescriptor": ...
+
+
+def as_trainable(descriptor: Descriptor) -> TrainableDescriptor | None:
+    """``descriptor`` as a :class:`TrainableDescriptor` where its ``trainable`` says it is one, else None
+    (the registry has checked that a trainable stage meets that protocol)."""
+    return cast(TrainableDescriptor, descriptor) if descriptor.trainable else None
 
 
 def check_gray_patches(patches, who: str) -> np.ndarray:

@@ -38,6 +38,8 @@ from tcp.stages import StageSpec
 
 
 class Motion(Protocol):
+    """The contract of a ``motion`` stage (the module docstring; checked at registration)."""
+
     unit: str
 
     def __call__(self, segment: np.ndarray, fs: float) -> float: ...

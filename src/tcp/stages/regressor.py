@@ -63,11 +63,19 @@ __all__ = [
 
 
 class Regressor(Protocol):
+    """The contract of a ``regressor`` stage (the module docstring; checked at registration). ``predict``
+    returns a :class:`~tcp.gp.predictive.Prediction`, whose optional parts (``q05``/``q95``, the target
+    ``transform`` and ``z_mean``/``z_std``) are fields with defaults: a regressor without them leaves them
+    ``None`` / ``"none"``."""
+
     def fit(self, X: np.ndarray, y: np.ndarray) -> "Regressor": ...
 
     def predict(self, X: np.ndarray) -> Prediction: ...
 
     def get_state(self) -> dict: ...
+
+    @classmethod
+    def from_state(cls, state: dict) -> "Regressor": ...
 
     def info(self) -> dict: ...
 

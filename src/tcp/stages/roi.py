@@ -37,6 +37,8 @@ class RoiPatches:
 
 
 class Roi(Protocol):
+    """The contract of a ``roi`` stage (the module docstring; checked at registration)."""
+
     colour: bool
 
     def ground_interval(self, calibration: Calibration) -> tuple[float, float]: ...

@@ -45,10 +45,19 @@ class TnudResult:
 
 
 class Tnud(Protocol):
+    """The contract of a ``tnud`` stage (checked at registration: :func:`tcp.core.plugins.check_stage_class`).
+
+    ``enabled`` is False only for a stage that labels nothing (``tnud=none``: one pooled regressor);
+    ``cd_gate`` / ``pixel_gate`` / ``scope`` are the gates :meth:`label` applies (:func:`tnud_labels`), and
+    ``label_fields`` names the config options that only label the stored values (the per-frame output
+    does not depend on them, so the feature cache is shared across them; ``()`` for none).
+    """
+
     enabled: bool
     cd_gate: float
     pixel_gate: float
     scope: str
+    label_fields: tuple[str, ...]
 
     def __call__(self, image: np.ndarray, polygons: np.ndarray) -> TnudResult: ...
 
@@ -700,7 +709,7 @@ class ContrastDistanceTnud:
     """
 
     enabled = True
-    label_fields = ("cd_gate", "pixel_gate", "scope")
+    label_fields: tuple[str, ...] = ("cd_gate", "pixel_gate", "scope")
 
     def __init__(
         self,
@@ -806,6 +815,7 @@ class NoTnud:
     cd_gate = math.inf
     pixel_gate = 0.0
     scope = "frame"
+    label_fields: tuple[str, ...] = ()
 
     def __call__(self, image, polygons):
         image, polygons = _check_frame(image, polygons)

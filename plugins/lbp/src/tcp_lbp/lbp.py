@@ -16,6 +16,7 @@ References
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -214,6 +215,11 @@ class Lbp:
     ------
     tcp.core.errors.ConfigError
         (a ``ValueError``) for an option out of range, naming the ``descriptor.<option>`` key.
+
+    Attributes
+    ----------
+    notes : collections.Counter
+        Nothing to report: empty (the descriptor contract's member, :class:`tcp.stages.descriptor.Descriptor`).
     """
 
     trainable = False
@@ -236,6 +242,7 @@ class Lbp:
         self.crop_border = bool(crop_border)
         self.dim = lbp_dim(self.points, self.method)
         self.min_side = 2 * max(border_margin(r) for r in self.radii) + 1 if self.crop_border else 1
+        self.notes: Counter[str] = Counter()
 
     def fit(self, patches, y=None):
         """No-op (LBP has nothing to learn); returns self."""

@@ -20,9 +20,9 @@ the split: the per-run cache keeps the ROI patches instead (keyed by the upstrea
 descriptor's ``colour`` only, so changing the network's options reuses the patches), :class:`Samples`
 carries them in ``patches`` with ``X`` all NaN, and :func:`trained_features` fits the descriptor on the
 training rows, transforms every row and caches the result keyed by the split as well
-(``<cache>/trained/<key>.npz``: features, fitted state, fit report; one file written atomically). A stage
-with ``fit_transform_training`` (e.g. the CNN with ``cross_fit``) gives the training rows its own features
-(out of fold), and ``transform`` gives the others theirs.
+(``<cache>/trained/<key>.npz``: features, fitted state, fit report; one file written atomically). The
+stage's ``fit_transform_training`` (:class:`tcp.stages.descriptor.TrainableDescriptor`) gives the training
+rows their features (the CNN with ``cross_fit``: out of fold), and ``transform`` gives the others theirs.
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ from tcp.data.truth import read_imu_repeat, read_truth, roi_ground_truth, truth_
 from tcp.core.errors import FrameError, InputError
 from tcp.core.io import atomic_path, file_lock, safe_name
 from tcp.core.parallel import pool_context, pool_size, worker_allowance
+from tcp.stages.descriptor import TrainableDescriptor, as_trainable
 from tcp.stages.roi import wheel_track_x_bounds
 from tcp.stages.tnud import tnud_labels
 
@@ -102,7 +103,7 @@ class Samples:
 
     def labels(self, tnud_stage) -> np.ndarray:
         """(n,) bool non-uniform per sample from the stored top CD values (exact at any gate)."""
-        if not getattr(tnud_stage, "enabled", True):
+        if not tnud_stage.enabled:
             return np.zeros(len(self), dtype=bool)
         return self.labels_at(tnud_stage.cd_gate, tnud_stage.pixel_gate, tnud_stage.scope)
 
@@ -180,15 +181,15 @@ def process_image(image, calibration, robot, roi, tnud, descriptor) -> FrameOutp
     rp = roi.extract(image, calibration, robot)
     t = tnud(image, rp.polygons)
     feats = None if _awaits_fit(descriptor) else descriptor.transform(rp.patches)
-    notes = dict(getattr(descriptor, "notes", {}) or {})
-    if hasattr(descriptor, "notes"):
-        descriptor.notes.clear()
+    notes = dict(descriptor.notes)
+    descriptor.notes.clear()
     return FrameOutput(rois=rp, tnud=t, features=feats, notes=notes)
 
 
 def _awaits_fit(descriptor) -> bool:
     """A trainable descriptor that is not fitted: its patches are kept, its features come after the split."""
-    return bool(descriptor.trainable) and not bool(getattr(descriptor, "fitted", False))
+    trainable = as_trainable(descriptor)
+    return trainable is not None and not bool(trainable.fitted)
 
 
 def _process_frame(job):
@@ -480,7 +481,7 @@ def _upstream_configs(stages, stage_cfgs, pairing_cfg) -> dict:
     tnud = stages["tnud"]
     return {
         "roi": stage_cfgs["roi"],
-        "tnud": {k: v for k, v in stage_cfgs["tnud"].items() if k not in getattr(tnud, "label_fields", ())},
+        "tnud": {k: v for k, v in stage_cfgs["tnud"].items() if k not in tnud.label_fields},
         "motion": stage_cfgs["motion"],
         "pairing": {k: v for k, v in pairing_cfg.items() if k != "combine"},
     }
@@ -590,17 +591,13 @@ def _per_sample(per_roi, n, combine) -> np.ndarray:
     return per_side.reshape(n, -1) if combine == "concat" else per_side.max(axis=1)
 
 
-def _fit_kwargs(fn, groups, progress) -> dict:
-    """The optional ``groups=`` / ``progress=`` of a trainable stage's ``fit`` (or ``fit_transform_training``),
-    where it takes them."""
-    import inspect
-
-    try:
-        params = inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return {}
-    kw = {"groups": groups, "progress": progress}
-    return {k: v for k, v in kw.items() if k in params}
+def _trainable(descriptor) -> TrainableDescriptor:
+    """``descriptor`` as the trainable stage it must be here; ``ValueError`` naming it where it is not."""
+    trainable = as_trainable(descriptor)
+    if trainable is None:
+        raise ValueError(f"descriptor {type(descriptor).__qualname__} is not trainable (its trainable is False): "
+                         "it has no fit on the training split")
+    return trainable
 
 
 def _training_inputs(samples: "Samples", train, combine):
@@ -621,7 +618,7 @@ def fit_descriptor(descriptor, samples: "Samples", train, combine="none", progre
     """Fit a trainable descriptor on the training rows' patches and targets only (both ROIs of a
     combined sample get the frame's target); returns the descriptor."""
     P, y, g = _training_inputs(samples, train, combine)
-    return descriptor.fit(P, y, **_fit_kwargs(descriptor.fit, g, progress))
+    return _trainable(descriptor).fit(P, y, groups=g, progress=progress)
 
 
 def train_membership_hash(samples: "Samples", train) -> str:
@@ -644,15 +641,11 @@ def trained_cache_key(stages, stage_cfgs, pairing_cfg, data_fingerprint, split_c
         "combine": pairing_cfg.get("combine", "none"),
         "descriptor": stage_cfgs["descriptor"],
         "descriptor_class": f"{type(desc).__module__}.{type(desc).__qualname__}",
-        "descriptor_version": str(getattr(desc, "version", "")),
+        "descriptor_version": str(_trainable(desc).version),
         "split": split_cfg,
         "train": train_membership_hash(samples, train),
         "code": _feature_code(stages),
     })
-
-
-def _has_state(descriptor) -> bool:
-    return callable(getattr(descriptor, "state_arrays", None)) and callable(getattr(descriptor, "load_state", None))
 
 
 def trained_features(samples: "Samples", descriptor, train, key: str | None = None, combine="none", progress=False):
@@ -667,8 +660,7 @@ def trained_features(samples: "Samples", descriptor, train, key: str | None = No
     train : (n,) bool
         The training rows: the only ones whose patches and targets the stage sees.
     key : str, optional
-        :func:`trained_cache_key`; None: no cache. A stage without ``state_arrays``/``load_state`` is not
-        cached (its fitted state could not be restored).
+        :func:`trained_cache_key`; None: no cache.
     combine : {'none', 'concat', 'max'}
 
     Returns
@@ -681,7 +673,8 @@ def trained_features(samples: "Samples", descriptor, train, key: str | None = No
     import time
 
     t0 = time.perf_counter()
-    use_cache = key is not None and _has_state(descriptor)
+    descriptor = _trainable(descriptor)
+    use_cache = key is not None
     path = cache_root() / "trained" / f"{key}.npz" if use_cache else None
     if not use_cache:
         X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
@@ -710,18 +703,13 @@ def trained_features(samples: "Samples", descriptor, train, key: str | None = No
 def _fit_trained(descriptor, samples, train, combine, progress):
     """Fit the trainable descriptor on the training rows; (features of every row, its fit_info).
 
-    A stage with ``fit_transform_training(patches, y, groups=, progress=)`` (e.g. a cross-fitted CNN) returns
-    the features of the training rows itself (out of fold: each from a model that did not see the row), and
-    ``transform`` gives the other rows theirs; any other stage is fitted, then ``transform`` gives every row's.
+    The stage's ``fit_transform_training(patches, y, groups=, progress=)`` returns the features of the
+    training rows (e.g. a cross-fitted CNN's out of fold: each from a model that did not see the row), and
+    ``transform`` gives the other rows theirs.
     """
-    fit_transform = getattr(descriptor, "fit_transform_training", None)
-    if not callable(fit_transform):
-        fit_descriptor(descriptor, samples, train, combine, progress)
-        X = descriptor_features(descriptor, samples.patches, combine)
-        return X, dict(getattr(descriptor, "fit_info", {}) or {})
     train = np.asarray(train, dtype=bool)
     P, y, g = _training_inputs(samples, train, combine)
-    per_roi = np.asarray(fit_transform(P, y, **_fit_kwargs(fit_transform, g, progress)), dtype=np.float64)
+    per_roi = np.asarray(descriptor.fit_transform_training(P, y, groups=g, progress=progress), dtype=np.float64)
     if per_roi.ndim != 2 or per_roi.shape[0] != P.shape[0]:
         raise ValueError(f"{type(descriptor).__qualname__}.fit_transform_training returned features of shape "
                          f"{per_roi.shape}, expected ({P.shape[0]}, d): one row per training patch")
@@ -729,7 +717,7 @@ def _fit_trained(descriptor, samples, train, combine, progress):
     X_rest = descriptor_features(descriptor, samples.patches[~train], combine)
     X = np.empty((len(samples), X_train.shape[1]), dtype=np.float64)
     X[train], X[~train] = X_train, X_rest
-    return X, dict(getattr(descriptor, "fit_info", {}) or {})
+    return X, dict(descriptor.fit_info or {})
 
 
 def _stamp(path: Path):

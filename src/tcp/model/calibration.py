@@ -65,7 +65,7 @@ def prediction_reliability(y, pred, levels=DEFAULT_LEVELS):
     """:func:`reliability_curve` of a :class:`~tcp.stages.regressor.Prediction`, with its exact intervals:
     under ``target_transform=log`` the predictive is Gaussian in ``log y`` (``pred.z_mean``, ``pred.z_std``),
     and ``y`` lies in the log-normal interval exactly when ``log y`` lies in the Gaussian one."""
-    if getattr(pred, "transform", "none") == "log" and pred.z_mean is not None:
+    if pred.transform == "log" and pred.z_mean is not None:
         return reliability_curve(log_observations(y), pred.z_mean, pred.z_std, levels)
     return reliability_curve(y, pred.mean, pred.std_y, levels)
 

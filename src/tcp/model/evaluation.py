@@ -88,15 +88,27 @@ def persistence_prediction(values, y_train) -> tuple[Prediction, int]:
     return Prediction(mean=mean, std_f=np.zeros(v.size), std_y=fallback.std_y), int(missing.sum())
 
 
+OPTIONAL_PAIRS = (("q05", "q95"), ("z_mean", "z_std"))
+"""The optional fields of a :class:`Prediction`, in the pairs that are present or absent together."""
+
+
+def prediction_arrays(pred: Prediction) -> dict[str, np.ndarray | None]:
+    """The per-point fields of a :class:`Prediction` by name: ``mean``, ``std_f``, ``std_y`` and the optional
+    ``q05``, ``q95``, ``z_mean``, ``z_std`` (None where the regressor leaves them out)."""
+    return {"mean": pred.mean, "std_f": pred.std_f, "std_y": pred.std_y, "q05": pred.q05, "q95": pred.q95,
+            "z_mean": pred.z_mean, "z_std": pred.z_std}
+
+
 def concat_predictions(parts: list[Prediction]) -> Prediction:
     """One :class:`Prediction` of the parts in order; an optional field any part lacks is dropped, and
     a transform the parts do not share falls back to ``none``."""
     if not parts:
         return Prediction(np.empty(0), np.empty(0), np.empty(0))
-    out = {f: np.concatenate([getattr(p, f) for p in parts]) for f in ("mean", "std_f", "std_y")}
-    for pair in (("q05", "q95"), ("z_mean", "z_std")):
-        if all(getattr(p, f) is not None for p in parts for f in pair):
-            out.update({f: np.concatenate([getattr(p, f) for p in parts]) for f in pair})
+    arrays = [prediction_arrays(p) for p in parts]
+    out = {f: np.concatenate([a[f] for a in arrays]) for f in ("mean", "std_f", "std_y")}
+    for pair in OPTIONAL_PAIRS:
+        if all(a[f] is not None for a in arrays for f in pair):
+            out.update({f: np.concatenate([a[f] for a in arrays]) for f in pair})
     transforms = {p.transform for p in parts}
     transform = transforms.pop() if len(transforms) == 1 else "none"
     if transform != "none" and "z_mean" not in out:

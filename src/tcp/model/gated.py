@@ -33,6 +33,8 @@ from tcp.core import plugins
 from tcp.core.cachekey import FIT_LIBRARIES, code_key, fit_modules
 from tcp.core.errors import ConfigError, InputError
 from tcp.gp.predictive import Prediction
+from tcp.model.evaluation import OPTIONAL_PAIRS, prediction_arrays
+from tcp.stages.descriptor import DescriptorState
 from tcp.core.io import atomic_path, file_lock
 from tcp.core.plugins import resolve_class
 
@@ -174,15 +176,14 @@ class GatedModel:
             mask = label == k
             if mask.any():
                 pred = self.regressor_for(name).predict(X[mask])
-                transforms.add(getattr(pred, "transform", "none"))
-                for f in out:
-                    value = getattr(pred, f, None)
+                transforms.add(pred.transform)
+                for f, value in prediction_arrays(pred).items():
                     if value is None:
                         missing.add(f)
                     else:
                         out[f][mask] = value
         # an optional field one regressor lacks is dropped for the whole prediction
-        for pair in (("q05", "q95"), ("z_mean", "z_std")):
+        for pair in OPTIONAL_PAIRS:
             if missing & set(pair):
                 for f in pair:
                     out[f] = None
@@ -224,7 +225,7 @@ class GatedModel:
         config : dict
             Its stage config (with ``_target_``), from which :meth:`restore_descriptor`'s caller rebuilds it.
         """
-        if not callable(getattr(descriptor, "state_arrays", None)) or not callable(getattr(descriptor, "load_state", None)):
+        if plugins.missing_members(descriptor, DescriptorState):
             raise ValueError(f"descriptor {type(descriptor).__qualname__} has no state_arrays()/load_state(arrays): "
                              "its fitted state cannot be saved with the model")
         arrays = {str(k): np.asarray(v) for k, v in descriptor.state_arrays().items()}
@@ -234,7 +235,7 @@ class GatedModel:
         self.descriptor_state = {
             "class": f"{type(descriptor).__module__}.{type(descriptor).__qualname__}",
             "config": dict(config),
-            "fit_info": dict(getattr(descriptor, "fit_info", {}) or {}),
+            "fit_info": dict(descriptor.fit_info or {}),
             "arrays": arrays,
         }
 

@@ -382,7 +382,7 @@ class Predictor:
         robot = RobotGeometry.from_dict(meta["robot"], source=f"{path} (robot)")
         stages = _build_stages(meta["stages"], path)
         _check_rois_inside(stages["roi"], calibration, robot, path)
-        if getattr(stages["descriptor"], "trainable", False):  # its fitted state travels in the model file
+        if stages["descriptor"].trainable:  # its fitted state travels in the model file
             try:
                 model.restore_descriptor(stages["descriptor"])
             except ValueError as e:
@@ -641,10 +641,7 @@ def _build_stages(stage_cfgs, path) -> dict:
 
 def _check_rois_inside(roi, calibration, robot, path) -> None:
     """InputError when the ROI stage's polygons (camera and robot only, the same for every frame) leave the image."""
-    polygons = getattr(roi, "polygons", None)
-    if polygons is None:
-        return
-    uv = np.asarray(polygons(calibration, robot), dtype=np.float64).reshape(-1, 2)
+    uv = np.asarray(roi.polygons(calibration, robot), dtype=np.float64).reshape(-1, 2)
     W, H = calibration.width, calibration.height
     if not (np.all(np.isfinite(uv)) and np.all((uv >= 0) & (uv <= [W - 1, H - 1]))):
         raise InputError(path, f"the camera calibration and robot geometry place the ROIs outside the {W} x {H} image "
@@ -676,9 +673,8 @@ def _target_range(model) -> tuple:
 def _prediction_fields(pred) -> dict:
     mean = np.asarray(pred.mean, dtype=np.float64)
     std = np.asarray(pred.std_y, dtype=np.float64)
-    q05, q95 = getattr(pred, "q05", None), getattr(pred, "q95", None)
-    q05 = mean - Z95 * std if q05 is None else np.asarray(q05, dtype=np.float64)
-    q95 = mean + Z95 * std if q95 is None else np.asarray(q95, dtype=np.float64)
+    q05 = mean - Z95 * std if pred.q05 is None else np.asarray(pred.q05, dtype=np.float64)
+    q95 = mean + Z95 * std if pred.q95 is None else np.asarray(pred.q95, dtype=np.float64)
     return {"mean": mean, "std": std, "std_f": np.asarray(pred.std_f, dtype=np.float64), "q05": q05, "q95": q95}
 
 

@@ -63,7 +63,18 @@ class Descriptor(Protocol):
     def feature_names(self) -> list[str]: ...
 
 
-class TrainableDescriptor(Descriptor, Protocol):
+class DescriptorState(Protocol):
+    """The fitted state of a trainable descriptor, as a model file keeps it (:meth:`GatedModel.attach_descriptor
+    <tcp.model.gated.GatedModel.attach_descriptor>`): the fit report and the state as named plain arrays."""
+
+    fit_info: dict
+
+    def state_arrays(self) -> dict[str, np.ndarray]: ...
+
+    def load_state(self, arrays: dict[str, np.ndarray]) -> "DescriptorState": ...
+
+
+class TrainableDescriptor(Descriptor, DescriptorState, Protocol):
     """What a descriptor with ``trainable = True`` adds (the module docstring): checked at registration for
     a class that sets ``trainable = True`` (``tcp.core.plugins.KindSpec.capabilities``).
 
@@ -73,7 +84,6 @@ class TrainableDescriptor(Descriptor, Protocol):
     """
 
     fitted: bool
-    fit_info: dict
     version: str
 
     def fit(self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None,
@@ -81,10 +91,6 @@ class TrainableDescriptor(Descriptor, Protocol):
 
     def fit_transform_training(self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None,
                                progress: bool = False) -> np.ndarray: ...
-
-    def state_arrays(self) -> dict[str, np.ndarray]: ...
-
-    def load_state(self, arrays: dict[str, np.ndarray]) -> "TrainableDescriptor": ...
 
 
 def as_trainable(descriptor: Descriptor) -> TrainableDescriptor | None:

@@ -54,8 +54,10 @@ class KindSpec:
         ``(flag, sub-protocol)`` pairs: a stage whose boolean member ``flag`` is True meets ``sub-protocol``
         too (a trainable descriptor: ``("trainable", "tcp.stages.descriptor:TrainableDescriptor")``).
     check : str or callable, optional
-        The kit's contract check for a stage of this kind (``"module:function"`` or the function), taking a
-        zero-argument-or-overrides factory of fresh stages; :func:`tcp.testing.check_stage` dispatches to it.
+        The plugin kit's checks of this kind (``"module:function"`` or the function): called with ``make``, a
+        factory of fresh stages (``make(**config_overrides)``), it returns ``[(check name, zero-argument
+        callable), ...]``, each raising AssertionError when the stage fails it; :func:`tcp.testing.check_stage`
+        dispatches to it.
     """
 
     name: str
@@ -93,14 +95,14 @@ def unregister_kind(name: str) -> None:
 
 
 for _spec in (
-    KindSpec("tnud", "tnud", "tcp.stages.tnud:Tnud", check="tcp.testing.stages:check_tnud"),
-    KindSpec("roi", "roi", "tcp.stages.roi:Roi", check="tcp.testing.stages:check_roi"),
+    KindSpec("tnud", "tnud", "tcp.stages.tnud:Tnud", check="tcp.testing.stages:tnud_checks"),
+    KindSpec("roi", "roi", "tcp.stages.roi:Roi", check="tcp.testing.stages:roi_checks"),
     KindSpec("descriptor", "descriptor", "tcp.stages.descriptor:Descriptor",
              capabilities=(("trainable", "tcp.stages.descriptor:TrainableDescriptor"),),
-             check="tcp.testing.stages:check_descriptor"),
-    KindSpec("motion", "motion", "tcp.stages.motion:Motion", check="tcp.testing.stages:check_motion"),
-    KindSpec("regressor", "regressor", "tcp.stages.regressor:Regressor", check="tcp.testing.stages:check_regressor"),
-    KindSpec("kernel", "regressor/kernel", "tcp.gp.kernels:Kernel", check="tcp.testing.stages:check_kernel"),
+             check="tcp.testing.stages:descriptor_checks"),
+    KindSpec("motion", "motion", "tcp.stages.motion:Motion", check="tcp.testing.stages:motion_checks"),
+    KindSpec("regressor", "regressor", "tcp.stages.regressor:Regressor", check="tcp.testing.stages:regressor_checks"),
+    KindSpec("kernel", "regressor/kernel", "tcp.gp.kernels:Kernel", check="tcp.testing.stages:kernel_checks"),
 ):
     register_kind(_spec)
 
@@ -197,16 +199,16 @@ def _declared_on_class(cls: type, name: str) -> bool:
     return any(name in klass.__dict__.get("__annotations__", {}) for klass in cls.__mro__)
 
 
-def _signature_problem(name: str, want: inspect.Signature, member) -> str | None:
+def _signature_problem(name: str, want: inspect.Signature, member, unbound: bool) -> str | None:
     """Why method ``member`` cannot be called as the protocol's ``want`` is (positional arguments, named
-    options), or None."""
+    options), or None. ``unbound``: ``member`` was read from a class (its first parameter is self or cls)."""
     func = member.__func__ if isinstance(member, (classmethod, staticmethod)) else member
     try:
         have = inspect.signature(func)
     except (TypeError, ValueError):  # a builtin without a signature: nothing to compare
         return None
     params = list(have.parameters.values())
-    if not isinstance(member, staticmethod) and inspect.isfunction(func) and params:
+    if unbound and not isinstance(member, staticmethod) and inspect.isfunction(func) and params:
         params = params[1:]  # self, or cls of a classmethod
     want_params = [p for p in want.parameters.values() if p.name not in ("self", "cls")]
     kinds = {p.kind for p in params}
@@ -242,7 +244,7 @@ def _problems(protocol: type, lookup, on_class: bool) -> list[str]:
         if isinstance(value, property) or not (callable(value) or isinstance(value, (classmethod, staticmethod))):
             out.append(f"member '{name}' of the {protocol.__name__} protocol is a method, got {type(value).__name__}")
             continue
-        problem = _signature_problem(name, signature, value)
+        problem = _signature_problem(name, signature, value, unbound=on_class)
         if problem:
             out.append(f"{problem} ({protocol.__name__} protocol)")
     return out

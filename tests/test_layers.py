@@ -25,6 +25,7 @@ LAYERS = (
     ("registry", ("tcp.core.plugins", "tcp.core.schema")),
     ("kernels", ("tcp.robot", "tcp.gp")),
     ("stages", ("tcp.stages",)),
+    ("testing", ("tcp.testing",)),  # the plugin kit: checks stages against their kind's contract
     ("data", ("tcp.data",)),
     ("sim", ("tcp.sim",)),
     ("model", ("tcp.model",)),

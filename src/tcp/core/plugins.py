@@ -20,19 +20,19 @@ class's current target; :func:`check_stage_node`, :func:`instantiate` and :func:
 legacy name before their check, so the node checked and built carries the current name. Nothing else is
 accepted: a name neither registered nor in the table is refused as before.
 
-This module imports nothing of tcp but :mod:`tcp.core.errors` (and :mod:`tcp.core.schema` when registering).
+This module imports nothing of tcp but :mod:`tcp.core.errors`, :mod:`tcp.core.protocols` (and :mod:`tcp.core.schema` when registering).
 """
 
 from __future__ import annotations
 
 import importlib
-import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
 from tcp.core.errors import ConfigError
+from tcp.core import protocols
 
 GROUP = "tcp.stages"
 
@@ -49,7 +49,7 @@ class KindSpec:
     protocol : str or type
         The kind's contract, a ``typing.Protocol`` class or ``"module:Name"`` (imported when first needed, so
         this registry imports no stage module): every registered stage of the kind has each of its members
-        (:func:`protocol_members`), checked by :func:`check_stage_class` and :func:`check_stage_object`.
+        (:func:`tcp.core.protocols.protocol_members`), checked by :func:`check_stage_class` and :func:`check_stage_object`.
     capabilities : tuple of (str, str or type)
         ``(flag, sub-protocol)`` pairs: a stage whose boolean member ``flag`` is True meets ``sub-protocol``
         too (a trainable descriptor: ``("trainable", "tcp.stages.descriptor:TrainableDescriptor")``).
@@ -138,14 +138,7 @@ class StageSpec:
             raise ValueError(f"stage {self.kind}/{self.name}: config {self.config!r} must be a dataclass with a _target_ field")
 
 
-# ---- the contract check: a stage meets its kind's protocol --------------------------------------------
-#
-# The one place in tcp that asks whether a stage has a member. Every other module uses a stage's members
-# directly: what a kind's protocol declares, every registered stage has.
-
-_PROTOCOL_INTERNALS = frozenset({"_is_protocol", "_is_runtime_protocol", "__init__", "__subclasshook__",
-                                 "__protocol_attrs__", "__non_callable_proto_members__"})
-
+# ---- the contract check: a stage meets its kind's protocol (tcp.core.protocols) ----------------------
 
 def _resolve(ref, what: str):
     """A protocol or function given as an object or as ``"module:Name"``."""
@@ -171,85 +164,6 @@ def kind_check(kind: str) -> Callable:
     return _resolve(ref, f"the contract check of stage kind {kind!r}")
 
 
-def protocol_members(protocol: type) -> dict[str, inspect.Signature | None]:
-    """The members a Protocol declares: name -> the method's signature, or None for a data member (an
-    annotation). Members of its base protocols included; ``typing.Protocol``'s own machinery left out."""
-    out: dict[str, inspect.Signature | None] = {}
-    for klass in reversed([k for k in protocol.__mro__ if k not in (object,) and k.__module__ != "typing"]):
-        for name in klass.__dict__.get("__annotations__", {}):
-            out.setdefault(name, None)
-        for name, value in klass.__dict__.items():
-            if name in _PROTOCOL_INTERNALS or (name.startswith("_") and name != "__call__"):
-                continue
-            func = value.__func__ if isinstance(value, (classmethod, staticmethod)) else value
-            if callable(func):
-                out[name] = inspect.signature(func)
-    return out
-
-
-def _class_member(cls: type, name: str):
-    """``(found, value)`` of ``name`` in the class's own MRO (not its metaclass: every class is callable)."""
-    for klass in cls.__mro__:
-        if klass is not object and name in klass.__dict__:
-            return True, klass.__dict__[name]
-    return False, None
-
-
-def _declared_on_class(cls: type, name: str) -> bool:
-    return any(name in klass.__dict__.get("__annotations__", {}) for klass in cls.__mro__)
-
-
-def _signature_problem(name: str, want: inspect.Signature, member, unbound: bool) -> str | None:
-    """Why method ``member`` cannot be called as the protocol's ``want`` is (positional arguments, named
-    options), or None. ``unbound``: ``member`` was read from a class (its first parameter is self or cls)."""
-    func = member.__func__ if isinstance(member, (classmethod, staticmethod)) else member
-    try:
-        have = inspect.signature(func)
-    except (TypeError, ValueError):  # a builtin without a signature: nothing to compare
-        return None
-    params = list(have.parameters.values())
-    if unbound and not isinstance(member, staticmethod) and inspect.isfunction(func) and params:
-        params = params[1:]  # self, or cls of a classmethod
-    want_params = [p for p in want.parameters.values() if p.name not in ("self", "cls")]
-    kinds = {p.kind for p in params}
-    var_pos, var_kw = inspect.Parameter.VAR_POSITIONAL in kinds, inspect.Parameter.VAR_KEYWORD in kinds
-    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    required = [p for p in want_params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    if len(positional) < len(required) and not var_pos:
-        return f"member '{name}' takes {len(positional)} positional argument(s), the protocol passes {len(required)}"
-    named = {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-    for p in want_params:
-        if p.default is not p.empty and p.name not in named and not var_kw:
-            return f"member '{name}' does not take the option {p.name}= of the protocol"
-    extra = [p.name for p in params[len(required):] if p.default is p.empty
-             and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-    if extra:
-        return f"member '{name}' requires argument(s) {extra} the protocol does not pass"
-    return None
-
-
-def _problems(protocol: type, lookup, on_class: bool) -> list[str]:
-    """What ``lookup`` (name -> (found, value)) lacks of ``protocol``: one line per missing member or
-    mismatched method. ``on_class``: a data member that is not found may be set by ``__init__`` (checked
-    on the built stage instead)."""
-    out = []
-    for name, signature in protocol_members(protocol).items():
-        found, value = lookup(name)
-        if not found:
-            if signature is not None or not on_class:
-                out.append(f"missing member '{name}' of the {protocol.__name__} protocol")
-            continue
-        if signature is None:
-            continue
-        if isinstance(value, property) or not (callable(value) or isinstance(value, (classmethod, staticmethod))):
-            out.append(f"member '{name}' of the {protocol.__name__} protocol is a method, got {type(value).__name__}")
-            continue
-        problem = _signature_problem(name, signature, value, unbound=on_class)
-        if problem:
-            out.append(f"{problem} ({protocol.__name__} protocol)")
-    return out
-
-
 def _capability_protocols(kind: str, lookup) -> list[type]:
     """The kind's protocol and each sub-protocol whose capability flag the stage sets True."""
     spec = KIND_SPECS[kind]
@@ -259,22 +173,6 @@ def _capability_protocols(kind: str, lookup) -> list[type]:
         if found and value is True:
             out.append(_resolve(sub, f"the {flag} protocol of stage kind {kind!r}"))
     return out
-
-
-def missing_members(obj, protocol: type) -> list[str]:
-    """What a built object lacks of ``protocol`` (one line per member; [] when it meets it). For a check of
-    an object handed to tcp outside the registry (a kernel passed to a regressor's constructor, a descriptor
-    whose state a model keeps)."""
-    return _problems(protocol, lambda name: _object_member(obj, name), on_class=False)
-
-
-def _object_member(obj, name):
-    if name in getattr(obj, "__dict__", {}):
-        return True, obj.__dict__[name]
-    found, value = _class_member(type(obj), name)
-    if found and isinstance(value, property):
-        return True, getattr(obj, name)
-    return (True, getattr(obj, name)) if found else (False, None)
 
 
 def _stage_label(kind: str, name: str, distribution: str) -> str:
@@ -298,13 +196,14 @@ def check_stage_class(kind: str, cls, name: str = "?", distribution: str = "?") 
     """
     if not isinstance(cls, type) or (kind, cls) in _checked_classes:
         return
-    def lookup(member):
-        found, value = _class_member(cls, member)
-        return (found, value) if found else (_declared_on_class(cls, member), None)
 
-    problems = [p for protocol in _capability_protocols(kind, lookup) for p in _problems(protocol, lookup, on_class=True)]
-    if problems:
-        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(problems)}")
+    def lookup(member):
+        found, value = protocols.class_member(cls, member)
+        return (found, value) if found else (protocols.declared_on_class(cls, member), None)
+
+    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in protocols.problems(protocol, lookup, on_class=True)]
+    if lacking:
+        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(lacking)}")
     _checked_classes[(kind, cls)] = None
 
 
@@ -319,11 +218,11 @@ def check_stage_object(kind: str, stage, name: str = "?", distribution: str = "?
         One line naming the stage, its distribution and each missing member.
     """
     def lookup(member):
-        return _object_member(stage, member)
+        return protocols.object_member(stage, member)
 
-    problems = [p for protocol in _capability_protocols(kind, lookup) for p in _problems(protocol, lookup, on_class=False)]
-    if problems:
-        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(problems)}")
+    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in protocols.problems(protocol, lookup, on_class=False)]
+    if lacking:
+        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(lacking)}")
 
 
 def _target_class(spec: "StageSpec", distribution: str):
@@ -679,7 +578,7 @@ def resolve_class(dotted: str, kind: str, required: str):
         obj = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
         raise ValueError(f"cannot import {kind} class {dotted!r}: {e}") from None
-    found, member = _class_member(obj, required) if isinstance(obj, type) else (False, None)
+    found, member = protocols.class_member(obj, required) if isinstance(obj, type) else (False, None)
     if not (found and (callable(member) or isinstance(member, (classmethod, staticmethod)))):
         raise ValueError(f"{kind} class {dotted!r} has no {required}()")
     return obj

@@ -22,7 +22,7 @@ import gpytorch
 import numpy as np
 import torch
 
-from tcp.core.plugins import missing_members
+from tcp.core.protocols import missing_members
 
 _DTYPE = torch.float64
 

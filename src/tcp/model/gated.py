@@ -37,6 +37,7 @@ from tcp.model.evaluation import OPTIONAL_PAIRS, prediction_arrays
 from tcp.stages.descriptor import DescriptorState
 from tcp.core.io import atomic_path, file_lock
 from tcp.core.plugins import resolve_class
+from tcp.core.protocols import missing_members
 
 CLASSES = ("uniform", "non_uniform")
 """Class names, indexed by the TNUD label (0 = uniform, 1 = non-uniform)."""
@@ -225,7 +226,7 @@ class GatedModel:
         config : dict
             Its stage config (with ``_target_``), from which :meth:`restore_descriptor`'s caller rebuilds it.
         """
-        if plugins.missing_members(descriptor, DescriptorState):
+        if missing_members(descriptor, DescriptorState):
             raise ValueError(f"descriptor {type(descriptor).__qualname__} has no state_arrays()/load_state(arrays): "
                              "its fitted state cannot be saved with the model")
         arrays = {str(k): np.asarray(v) for k, v in descriptor.state_arrays().items()}

@@ -11,8 +11,8 @@ import pytest
 
 pytest.importorskip("tcp_cnn", reason="the CNN plugin is not installed: pip install -e plugins/cnn")
 
-from tcp import testing  # noqa: E402
-from tcp.core import plugins  # noqa: E402
+from tcp import testing
+from tcp.core import plugins
 
 
 @pytest.fixture(scope="module")

@@ -6,14 +6,16 @@ known-answer tests, all through the registry like any other stage (``pip install
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
 pytest.importorskip("tcp_lbp", reason="the LBP plugin is not installed: pip install -e plugins/lbp")
 
-from tcp import testing  # noqa: E402
-from tcp.core import plugins  # noqa: E402
-from tcp.testing.inputs import make_patches  # noqa: E402
+from tcp import testing
+from tcp.core import plugins
+from tcp.testing.inputs import make_patches
 
 LBP_SCALES = [(8, 1), (16, 2), (24, 3)]
 
@@ -68,7 +70,7 @@ def test_lbp_equals_a_direct_skimage_computation(lbp_stage):
         np.testing.assert_allclose(X[i], np.concatenate(blocks), rtol=0, atol=1e-15)
     # each scale's block is a distribution over its P + 2 codes
     starts = np.cumsum([0] + [p + 2 for p, _ in LBP_SCALES])
-    for a, b in zip(starts[:-1], starts[1:]):
+    for a, b in pairwise(starts):
         np.testing.assert_allclose(X[:, a:b].sum(axis=1), 1.0, rtol=0, atol=1e-12)
 
 

@@ -24,7 +24,7 @@ def protocol_members(protocol: type) -> dict[str, inspect.Signature | None]:
     annotation). Members of its base protocols included; ``typing.Protocol``'s own machinery left out."""
     out: dict[str, inspect.Signature | None] = {}
     for klass in reversed([k for k in protocol.__mro__ if k not in (object,) and k.__module__ != "typing"]):
-        for name in klass.__dict__.get("__annotations__", {}):
+        for name in inspect.get_annotations(klass):
             out.setdefault(name, None)
         for name, value in klass.__dict__.items():
             if name in _PROTOCOL_INTERNALS or (name.startswith("_") and name != "__call__"):
@@ -44,7 +44,7 @@ def class_member(cls: type, name: str):
 
 
 def declared_on_class(cls: type, name: str) -> bool:
-    return any(name in klass.__dict__.get("__annotations__", {}) for klass in cls.__mro__)
+    return any(name in inspect.get_annotations(klass) for klass in cls.__mro__)
 
 
 def _signature_problem(name: str, want: inspect.Signature, member, unbound: bool) -> str | None:

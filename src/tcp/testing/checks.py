@@ -8,6 +8,7 @@ exception. pytest is not needed (nor imported): plain ``assert`` and :func:`rais
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 import re
 from collections.abc import Callable
@@ -55,7 +56,7 @@ def _registered_for(spec: StageSpec) -> RegisteredStage:
 
 
 def _target(r: RegisteredStage) -> str:
-    return r.spec.config.__dataclass_fields__["_target_"].default
+    return next(str(f.default) for f in dataclasses.fields(r.spec.config) if f.name == "_target_")
 
 
 def _of_instance(stage, kind: str | None) -> StageUnderTest:

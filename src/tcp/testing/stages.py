@@ -12,6 +12,7 @@ import math
 import pickle
 from collections import Counter
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -21,12 +22,15 @@ from tcp.stages.tnud import TnudResult, roi_pixels, tnud_labels
 from tcp.testing.checks import Check, plain, raises
 from tcp.testing.inputs import FS, camera, frame_1080p, make_patches, regression_problem, roi_polygons, segment
 
-Make = Callable[..., object]
+Make = Callable[..., Any]
 
 
 def _checks(make: Make, *fns) -> list[Check]:
     """``[(name, check)]`` of check functions taking ``make`` (the name: the function's, less its kind prefix)."""
-    return [(fn.__name__.partition("_check_")[2], (lambda fn=fn: fn(make))) for fn in fns]
+    def bound(fn: Callable[[Make], None]) -> Callable[[], None]:
+        return lambda: fn(make)
+
+    return [(fn.__name__.partition("_check_")[2], bound(fn)) for fn in fns]
 
 
 # ---- descriptor: (N, h, w) uint8 -> (N, d) float64 --------------------------------------------------
@@ -379,7 +383,7 @@ def regressor_checks(make: Make) -> list[Check]:
                    _g_check_rejects_bad_input)
 
 
-def check_regressor_takes_kernel(make_with_kernel: Callable[[], object], kernel_class_name: str) -> None:
+def check_regressor_takes_kernel(make_with_kernel: Callable[[], Any], kernel_class_name: str) -> None:
     """A regressor built with a kernel option (``make_with_kernel()``) fits, predicts, and uses that kernel."""
     X, y, X_new = regression_problem()
     reg = make_with_kernel().fit(X, y)

@@ -49,13 +49,14 @@ SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.descriptor",
                    "tcp.stages.motion", "tcp.data.dataset", "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag",
-                   "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
+                   "tcp.data.truth", "tcp.core.io", "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins",
+                   "tcp.core.protocols")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
 FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
-               "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.exact", "tcp.gp.svgp", "tcp.core.plugins",
+               "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.exact", "tcp.gp.svgp", "tcp.core.plugins", "tcp.core.protocols",
                "tcp.model.gated:_encode", "tcp.model.gated:_decode", "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
 """What a cached fit depends on: the stage registration, the GP package (every module of :mod:`tcp.gp`), the
 registry that resolves a saved state's classes, and the encoding of their state in a fit-cache file."""

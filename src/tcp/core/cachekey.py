@@ -68,7 +68,8 @@ BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
 FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
-                  "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins")
+                  "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins",
+                  "tcp.core.protocols")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")

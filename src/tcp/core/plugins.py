@@ -32,7 +32,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from tcp.core.errors import ConfigError
-from tcp.core import protocols
+from tcp.core.protocols import class_member, declared_on_class, object_member, problems
 
 GROUP = "tcp.stages"
 
@@ -198,10 +198,10 @@ def check_stage_class(kind: str, cls, name: str = "?", distribution: str = "?") 
         return
 
     def lookup(member):
-        found, value = protocols.class_member(cls, member)
-        return (found, value) if found else (protocols.declared_on_class(cls, member), None)
+        found, value = class_member(cls, member)
+        return (found, value) if found else (declared_on_class(cls, member), None)
 
-    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in protocols.problems(protocol, lookup, on_class=True)]
+    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in problems(protocol, lookup, on_class=True)]
     if lacking:
         raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(lacking)}")
     _checked_classes[(kind, cls)] = None
@@ -218,9 +218,9 @@ def check_stage_object(kind: str, stage, name: str = "?", distribution: str = "?
         One line naming the stage, its distribution and each missing member.
     """
     def lookup(member):
-        return protocols.object_member(stage, member)
+        return object_member(stage, member)
 
-    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in protocols.problems(protocol, lookup, on_class=False)]
+    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in problems(protocol, lookup, on_class=False)]
     if lacking:
         raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(lacking)}")
 
@@ -578,7 +578,7 @@ def resolve_class(dotted: str, kind: str, required: str):
         obj = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
         raise ValueError(f"cannot import {kind} class {dotted!r}: {e}") from None
-    found, member = protocols.class_member(obj, required) if isinstance(obj, type) else (False, None)
+    found, member = class_member(obj, required) if isinstance(obj, type) else (False, None)
     if not (found and (callable(member) or isinstance(member, (classmethod, staticmethod)))):
         raise ValueError(f"{kind} class {dotted!r} has no {required}()")
     return obj

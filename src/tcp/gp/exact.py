@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, check_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, ScaledKernel, _built_kernel, check_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
 from tcp.gp.linalg import (
     _cholesky_in_place,
     _cholesky_solve_vector,
@@ -642,7 +642,8 @@ class ExactGPRegressor(FittedGP):
         sizes = [p.numel() for p in params]
         logs = np.concatenate([np.full(p.numel(), self._LOG_SPACE and _softplus_positive(c)) for p, c in named])
         n = ys.shape[0]
-        distances = None if self.speed_input else self.kernel.train_distances(Xs)
+        fast = isinstance(self.kernel, ScaledKernel) and not self.speed_input  # tcp's own kernels' analytic fit
+        distances = self.kernel.train_distances(Xs) if fast else None
         last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
         def assign(x):
@@ -706,7 +707,8 @@ class ExactGPRegressor(FittedGP):
         self._noise_value = self._noise()
         self._outputscale = float(ck.outputscale.detach())
         has_ell = getattr(ck.base_kernel, "has_lengthscale", False) and not self.speed_input
-        self._profile_np = self.kernel.numpy_profile(ck.base_kernel) if has_ell else None
+        fast = isinstance(self.kernel, ScaledKernel) and has_ell  # the numpy prediction path of tcp's own kernels
+        self._profile_np = self.kernel.numpy_profile(ck.base_kernel) if fast else None
         if self._profile_np is not None:
             self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
             self._A = Xs.numpy() / self._ell  # training inputs in length-scale units

@@ -14,7 +14,6 @@ the helpers every GP regressor uses on a built ``ScaleKernel`` (:func:`_built_ke
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -59,10 +58,10 @@ class Kernel(Protocol):
 
     ``build(d)`` returns a fresh float64 GPyTorch kernel for ``d`` input features (``ValueError`` for
     ``d < 1``); ``get_config()`` the plain values that rebuild the stage (``type(k)(**k.get_config())``);
-    ``name`` is what a fit's report calls it. Two optional fast paths of the exact GP are declared, with a
-    neutral answer: ``train_distances(Xs)`` returns the training distances an analytic-gradient fit reuses
-    (a :class:`ScaledKernel` with a ``formula``), or None; ``numpy_profile(base)`` the fitted base kernel as
-    a numpy function of the squared scaled distance, or None (then GPyTorch computes every matrix).
+    ``name`` is what a fit's report calls it. That is all GPyTorch needs to compute every kernel matrix. The
+    exact GP's fast paths (training distances computed once, an analytic gradient, numpy prediction) are
+    those of a :class:`ScaledKernel` (a subclass that gives its ``formula``): the GP asks the kernel's type,
+    not its attributes.
     """
 
     name: str
@@ -70,10 +69,6 @@ class Kernel(Protocol):
     def build(self, d: int) -> gpytorch.kernels.Kernel: ...
 
     def get_config(self) -> dict: ...
-
-    def train_distances(self, Xs: torch.Tensor) -> dict | None: ...
-
-    def numpy_profile(self, base: gpytorch.kernels.Kernel) -> Callable[[np.ndarray], np.ndarray] | None: ...
 
 
 def check_kernel(kernel) -> None:

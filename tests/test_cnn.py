@@ -442,7 +442,7 @@ def test_cross_fit_transform_and_state_round_trip(data, tmp_path):
 
 def test_cross_fit_meets_the_descriptor_contract():
     """What tests/test_stage_contract.py checks of every descriptor (it builds the default config, cross_fit=0)."""
-    from tests.test_stage_contract import make_patches
+    from tcp.testing.inputs import make_patches
 
     patches = make_patches(6, False)
     d = Cnn(**{**FAST, "cross_fit": 2})

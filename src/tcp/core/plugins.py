@@ -1,8 +1,17 @@
 """The stage registry: stage kinds, discovery of the ``tcp.stages`` entry points, and what may be imported.
 
-:data:`KINDS` and :class:`StageSpec` (re-exported by :mod:`tcp.stages`, where plugins import them) are
-defined here. Every stage, built-in or third-party, is declared by a distribution's entry point in the
+The stage kinds are a registry of :class:`KindSpec` (:data:`KIND_SPECS`; :data:`KINDS` maps each kind to
+its Hydra group; :func:`register_kind` adds one): a kind's group, its contract (a ``typing.Protocol``), the
+sub-protocols its capability flags select (``trainable``) and the plugin kit's checks of it (:mod:`tcp.testing`).
+:class:`KindSpec`, :data:`KINDS` and :class:`StageSpec` are re-exported by :mod:`tcp.stages`, where plugins
+import them. Every stage, built-in or third-party, is declared by a distribution's entry point in the
 group ``tcp.stages``; the entry point names a function returning a list of :class:`StageSpec`.
+
+Capabilities are declared, not probed: :func:`discover_stages` imports each stage's ``_target_`` and refuses a
+class that lacks a method of its kind's protocol (:func:`check_stage_class`), and :func:`instantiate` refuses a
+built stage that lacks any member, data members set by ``__init__`` included (:func:`check_stage_object`),
+each with one line naming the stage, its distribution and the member. The inspection itself is
+:mod:`tcp.core.protocols`; everywhere else tcp uses a stage's declared members directly.
 :func:`register_stages` stores each spec's structured config in Hydra's ConfigStore under its kind's
 group (``descriptor/sfta``), refusing a duplicate ``kind/name`` (ConfigStore itself would silently
 overwrite it) and refusing a YAML file in ``conf/`` that would shadow a registered stage.
@@ -20,7 +29,8 @@ class's current target; :func:`check_stage_node`, :func:`instantiate` and :func:
 legacy name before their check, so the node checked and built carries the current name. Nothing else is
 accepted: a name neither registered nor in the table is refused as before.
 
-This module imports nothing of tcp but :mod:`tcp.core.errors`, :mod:`tcp.core.protocols` (and :mod:`tcp.core.schema` when registering).
+This module imports nothing of tcp but :mod:`tcp.core.errors` and :mod:`tcp.core.protocols` (and
+:mod:`tcp.core.schema` when registering); the protocols and kit checks of the kinds it names as strings.
 """
 
 from __future__ import annotations

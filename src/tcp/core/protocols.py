@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
+from functools import lru_cache
 
 Lookup = Callable[[str], tuple]
 """``name -> (found, value)``: how a check reads a member of what it checks."""
@@ -19,9 +20,11 @@ _PROTOCOL_INTERNALS = frozenset({"_is_protocol", "_is_runtime_protocol", "__init
                                  "__protocol_attrs__", "__non_callable_proto_members__"})
 
 
+@lru_cache(maxsize=64)
 def protocol_members(protocol: type) -> dict[str, inspect.Signature | None]:
     """The members a Protocol declares: name -> the method's signature, or None for a data member (an
-    annotation). Members of its base protocols included; ``typing.Protocol``'s own machinery left out."""
+    annotation). Members of its base protocols included; ``typing.Protocol``'s own machinery left out.
+    Cached (a stage is checked each time it is built): do not modify the dict."""
     out: dict[str, inspect.Signature | None] = {}
     for klass in reversed([k for k in protocol.__mro__ if k not in (object,) and k.__module__ != "typing"]):
         for name in inspect.get_annotations(klass):

@@ -57,7 +57,7 @@ FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "
                    "tcp.stages.descriptor", "tcp.stages.sfta", "tcp.stages.otsu", "tcp.stages.motion", "tcp.data.dataset",
                    "tcp.data.pairing", "tcp.data.runlog", *BAG_READER_MODULES, "tcp.data.truth", "tcp.core.io",
                    "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins",
-                   "tcp.core.contracts")
+                   "tcp.core.contracts", "tcp.core.protocols")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing (with the ROI combine rule of :mod:`tcp.core.contracts`), and reading run logs and
 bags."""
@@ -65,7 +65,7 @@ FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
 FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
                "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.lml", "tcp.gp.optimise", "tcp.gp.exact", "tcp.gp.svgp",
-               "tcp.core.plugins",
+               "tcp.core.plugins", "tcp.core.protocols",
                "tcp.model.gated:_encode", "tcp.model.gated:_decode", "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
 """What a cached fit depends on: the stage registration, the GP package (every module of :mod:`tcp.gp`), the
 registry that resolves a saved state's classes, and the encoding of their state in a fit-cache file."""
@@ -78,7 +78,7 @@ BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
 FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
                   "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins",
-                  "tcp.core.contracts")
+                  "tcp.core.contracts", "tcp.core.protocols")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")

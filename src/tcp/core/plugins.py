@@ -1,8 +1,17 @@
 """The stage registry: stage kinds, discovery of the ``tcp.stages`` entry points, and what may be imported.
 
-:data:`KINDS` and :class:`StageSpec` (re-exported by :mod:`tcp.stages`, where plugins import them) are
-defined here. Every stage, built-in or third-party, is declared by a distribution's entry point in the
+The stage kinds are a registry of :class:`KindSpec` (:data:`KIND_SPECS`; :data:`KINDS` maps each kind to
+its Hydra group; :func:`register_kind` adds one): a kind's group, its contract (a ``typing.Protocol``), the
+sub-protocols its capability flags select (``trainable``) and the plugin kit's checks of it (:mod:`tcp.testing`).
+:class:`KindSpec`, :data:`KINDS` and :class:`StageSpec` are re-exported by :mod:`tcp.stages`, where plugins
+import them. Every stage, built-in or third-party, is declared by a distribution's entry point in the
 group ``tcp.stages``; the entry point names a function returning a list of :class:`StageSpec`.
+
+Capabilities are declared, not probed: :func:`discover_stages` imports each stage's ``_target_`` and refuses a
+class that lacks a method of its kind's protocol (:func:`check_stage_class`), and :func:`instantiate` refuses a
+built stage that lacks any member, data members set by ``__init__`` included (:func:`check_stage_object`),
+each with one line naming the stage, its distribution and the member. The inspection itself is
+:mod:`tcp.core.protocols`; everywhere else tcp uses a stage's declared members directly.
 :func:`register_stages` stores each spec's structured config in Hydra's ConfigStore under its kind's
 group (``descriptor/sfta``), refusing a duplicate ``kind/name`` (ConfigStore itself would silently
 overwrite it) and refusing a YAML file in ``conf/`` that would shadow a registered stage.
@@ -20,29 +29,92 @@ class's current target; :func:`check_stage_node`, :func:`instantiate` and :func:
 legacy name before their check, so the node checked and built carries the current name. Nothing else is
 accepted: a name neither registered nor in the table is refused as before.
 
-This module imports nothing of tcp but :mod:`tcp.core.errors` (and :mod:`tcp.core.schema` when registering).
+This module imports nothing of tcp but :mod:`tcp.core.errors` and :mod:`tcp.core.protocols` (and
+:mod:`tcp.core.schema` when registering); the protocols and kit checks of the kinds it names as strings.
 """
 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
 from tcp.core.errors import ConfigError
+from tcp.core.protocols import class_member, declared_on_class, object_member, problems
 
 GROUP = "tcp.stages"
 
-# kind -> Hydra config group
-KINDS: dict[str, str] = {
-    "tnud": "tnud",
-    "roi": "roi",
-    "descriptor": "descriptor",
-    "motion": "motion",
-    "regressor": "regressor",
-    "kernel": "regressor/kernel",
-}
+@dataclass(frozen=True)
+class KindSpec:
+    """One stage kind: its Hydra group, its contract and the check of tcp's plugin kit.
+
+    Attributes
+    ----------
+    name : str
+        The kind (``descriptor``): what a :class:`StageSpec` names.
+    group : str
+        Its Hydra config group (``descriptor``; ``regressor/kernel`` nests under ``regressor``).
+    protocol : str or type
+        The kind's contract, a ``typing.Protocol`` class or ``"module:Name"`` (imported when first needed, so
+        this registry imports no stage module): every registered stage of the kind has each of its members
+        (:func:`tcp.core.protocols.protocol_members`), checked by :func:`check_stage_class` and :func:`check_stage_object`.
+    capabilities : tuple of (str, str or type)
+        ``(flag, sub-protocol)`` pairs: a stage whose boolean member ``flag`` is True meets ``sub-protocol``
+        too (a trainable descriptor: ``("trainable", "tcp.stages.descriptor:TrainableDescriptor")``).
+    check : str or callable, optional
+        The plugin kit's checks of this kind (``"module:function"`` or the function): called with ``make``, a
+        factory of fresh stages (``make(**config_overrides)``), it returns ``[(check name, zero-argument
+        callable), ...]``, each raising AssertionError when the stage fails it; :func:`tcp.testing.check_stage`
+        dispatches to it.
+    """
+
+    name: str
+    group: str
+    protocol: str | type
+    capabilities: tuple = ()
+    check: str | Callable | None = None
+
+
+KIND_SPECS: dict[str, KindSpec] = {}
+"""kind -> :class:`KindSpec`: the stage kinds (:func:`register_kind` adds one)."""
+
+KINDS: dict[str, str] = {}
+"""kind -> Hydra config group, kept by :func:`register_kind` beside :data:`KIND_SPECS` (what most callers need)."""
+
+
+def register_kind(spec: KindSpec) -> KindSpec:
+    """Add a stage kind to the registry (:data:`KIND_SPECS`, :data:`KINDS`); ``ValueError`` for a name or group
+    already taken by another kind. Re-registering an equal spec is a no-op."""
+    known = KIND_SPECS.get(spec.name)
+    if known is not None and known != spec:
+        raise ValueError(f"stage kind {spec.name!r} is registered already (group {known.group!r})")
+    clash = next((k for k, g in KINDS.items() if g == spec.group and k != spec.name), None)
+    if clash is not None:
+        raise ValueError(f"stage kind {spec.name!r}: Hydra group {spec.group!r} belongs to the kind {clash!r}")
+    KIND_SPECS[spec.name] = spec
+    KINDS[spec.name] = spec.group
+    return spec
+
+
+def unregister_kind(name: str) -> None:
+    """Remove a stage kind added by :func:`register_kind` (a test's toy kind); unknown names are ignored."""
+    KIND_SPECS.pop(name, None)
+    KINDS.pop(name, None)
+
+
+for _spec in (
+    KindSpec("tnud", "tnud", "tcp.stages.tnud:Tnud", check="tcp.testing.stages:tnud_checks"),
+    KindSpec("roi", "roi", "tcp.stages.roi:Roi", check="tcp.testing.stages:roi_checks"),
+    KindSpec("descriptor", "descriptor", "tcp.stages.descriptor:Descriptor",
+             capabilities=(("trainable", "tcp.stages.descriptor:TrainableDescriptor"),),
+             check="tcp.testing.stages:descriptor_checks"),
+    KindSpec("motion", "motion", "tcp.stages.motion:Motion", check="tcp.testing.stages:motion_checks"),
+    KindSpec("regressor", "regressor", "tcp.stages.regressor:Regressor", check="tcp.testing.stages:regressor_checks"),
+    KindSpec("kernel", "regressor/kernel", "tcp.gp.kernels:Kernel", check="tcp.testing.stages:kernel_checks"),
+):
+    register_kind(_spec)
 
 
 @dataclass(frozen=True)
@@ -76,6 +148,105 @@ class StageSpec:
             raise ValueError(f"stage {self.kind}/{self.name}: config {self.config!r} must be a dataclass with a _target_ field")
 
 
+# ---- the contract check: a stage meets its kind's protocol (tcp.core.protocols) ----------------------
+
+def _resolve(ref, what: str):
+    """A protocol or function given as an object or as ``"module:Name"``."""
+    if not isinstance(ref, str):
+        return ref
+    module, _, attr = ref.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"{what} {ref!r} cannot be imported: {e}") from None
+
+
+def kind_protocol(kind: str) -> type:
+    """The Protocol class of stage kind ``kind`` (:attr:`KindSpec.protocol`)."""
+    return _resolve(KIND_SPECS[kind].protocol, f"the protocol of stage kind {kind!r}")
+
+
+def kind_check(kind: str) -> Callable:
+    """The plugin kit's check of stage kind ``kind`` (:attr:`KindSpec.check`); ConfigError where it has none."""
+    ref = KIND_SPECS[kind].check
+    if ref is None:
+        raise ConfigError(f"stage kind {kind!r} declares no contract check (KindSpec.check)")
+    return _resolve(ref, f"the contract check of stage kind {kind!r}")
+
+
+def _capability_protocols(kind: str, lookup) -> list[type]:
+    """The kind's protocol and each sub-protocol whose capability flag the stage sets True."""
+    spec = KIND_SPECS[kind]
+    out = [kind_protocol(kind)]
+    for flag, sub in spec.capabilities:
+        found, value = lookup(flag)
+        if found and value is True:
+            out.append(_resolve(sub, f"the {flag} protocol of stage kind {kind!r}"))
+    return out
+
+
+def _stage_label(kind: str, name: str, distribution: str) -> str:
+    return f"stage {KINDS.get(kind, kind)}/{name} (dist {distribution})"
+
+
+_checked_classes: dict[tuple[str, type], None] = {}
+
+
+def check_stage_class(kind: str, cls, name: str = "?", distribution: str = "?") -> None:
+    """Refuse a stage class that lacks a method of its kind's protocol (:attr:`KindSpec.protocol`, and the
+    sub-protocol of each capability it sets on the class, e.g. ``trainable = True``), or whose method cannot
+    be called as the protocol calls it (a missing named option such as ``groups=``). Data members set by
+    ``__init__`` are checked on the built stage (:func:`check_stage_object`). A ``_target_`` that is a
+    function, not a class, is checked on what it builds only. Called by :func:`discover_stages`.
+
+    Raises
+    ------
+    ConfigError
+        One line: ``stage descriptor/foo (dist bar): missing member 'transform' of the Descriptor protocol``.
+    """
+    if not isinstance(cls, type) or (kind, cls) in _checked_classes:
+        return
+
+    def lookup(member):
+        found, value = class_member(cls, member)
+        return (found, value) if found else (declared_on_class(cls, member), None)
+
+    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in problems(protocol, lookup, on_class=True)]
+    if lacking:
+        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(lacking)}")
+    _checked_classes[(kind, cls)] = None
+
+
+def check_stage_object(kind: str, stage, name: str = "?", distribution: str = "?") -> None:
+    """Refuse a built stage that lacks a member (data or method) of its kind's protocol or of the
+    sub-protocol of a capability it sets (:func:`check_stage_class`, on the instance). Called by
+    :func:`instantiate` on every stage it builds.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the stage, its distribution and each missing member.
+    """
+    def lookup(member):
+        return object_member(stage, member)
+
+    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in problems(protocol, lookup, on_class=False)]
+    if lacking:
+        raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(lacking)}")
+
+
+def _target_class(spec: "StageSpec", distribution: str):
+    """The object a spec's ``_target_`` names, imported (its module is loaded already where the entry point
+    lives beside it)."""
+    target = spec.config.__dataclass_fields__["_target_"].default
+    module, _, attr = str(target).rpartition(".")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"{_stage_label(spec.kind, spec.name, distribution)}: its _target_ {target!r} cannot be "
+                          f"imported: {e}") from None
+
+
 @dataclass(frozen=True)
 class RegisteredStage:
     spec: StageSpec
@@ -106,6 +277,7 @@ def discover_stages() -> list[RegisteredStage]:
                     f"stage {KINDS[spec.kind]}/{spec.name} is provided twice: by '{other.distribution}' "
                     f"({other.entry_point}) and by '{dist}' ({ep.value}); uninstall one of them"
                 )
+            check_stage_class(spec.kind, _target_class(spec, dist), spec.name, dist)
             found[key] = RegisteredStage(spec, dist, ep.value)
     return sorted(found.values(), key=lambda r: (list(KINDS).index(r.spec.kind), r.spec.name))
 
@@ -348,9 +520,12 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
     if current is not plain:  # it named a legacy target: build the checked node, which names the current one
         node, target = current, current["_target_"]
     try:
-        return _instantiate(node, **kwargs)
+        stage = _instantiate(node, **kwargs)
     except Exception as e:
         raise ConfigError(f"could not build stage {target}: {e}") from e
+    r = next(r for r in stages if r.spec.kind == kind and r.spec.config.__dataclass_fields__["_target_"].default == target)
+    check_stage_object(kind, stage, r.spec.name, r.distribution)
+    return stage
 
 
 # ---- classes named by a saved state ---------------------------------------------------------------
@@ -413,7 +588,8 @@ def resolve_class(dotted: str, kind: str, required: str):
         obj = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
         raise ValueError(f"cannot import {kind} class {dotted!r}: {e}") from None
-    if not callable(getattr(obj, required, None)):
+    found, member = class_member(obj, required) if isinstance(obj, type) else (False, None)
+    if not (found and (callable(member) or isinstance(member, (classmethod, staticmethod)))):
         raise ValueError(f"{kind} class {dotted!r} has no {required}()")
     return obj
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, _built_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
+from tcp.gp.kernels import _DTYPE, RbfKernel, ScaledKernel, _built_kernel, check_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
 from tcp.gp.linalg import _inverse_lower, _lower_times, cholesky_with_jitter
 from tcp.gp.lml import _GaussianLML, _IsotropicLML
 from tcp.gp.optimise import _NOISE_START, _nearest_neighbour_noise, minimise_negative_lml
@@ -141,8 +141,7 @@ class ExactGPRegressor(FittedGP):
     ):
         if kernel is None:
             kernel = RbfKernel()
-        if not callable(getattr(kernel, "build", None)):
-            raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}")
+        check_kernel(kernel)
         if optimizer not in self.OPTIMIZERS:
             raise ValueError(f"optimizer {optimizer!r} is unknown; allowed: {list(self.OPTIMIZERS)}")
         if target_transform not in TARGET_TRANSFORMS:
@@ -329,7 +328,7 @@ class ExactGPRegressor(FittedGP):
         model.train()
         likelihood.train()
         named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
-        fast = hasattr(self.kernel, "train_distances") and not self.speed_input
+        fast = isinstance(self.kernel, ScaledKernel) and not self.speed_input  # tcp's own kernels' analytic fit
         distances = self.kernel.train_distances(Xs) if fast else None
         return minimise_negative_lml(named, lambda: self._lml(model, likelihood, Xs, ys, distances), ys.shape[0],
                                      self.max_iter, self.PGTOL, self.FTOL, self._LOG_SPACE, trace)
@@ -355,9 +354,9 @@ class ExactGPRegressor(FittedGP):
         ck = self._model.covar_module
         self._noise_value = self._noise()
         self._outputscale = float(ck.outputscale.detach())
-        numpy_profile = getattr(self.kernel, "numpy_profile", None)
         has_ell = getattr(ck.base_kernel, "has_lengthscale", False) and not self.speed_input
-        self._profile_np = numpy_profile(ck.base_kernel) if numpy_profile is not None and has_ell else None
+        fast = isinstance(self.kernel, ScaledKernel) and has_ell  # the numpy prediction path of tcp's own kernels
+        self._profile_np = self.kernel.numpy_profile(ck.base_kernel) if fast else None
         if self._profile_np is not None:
             self._ell = ck.base_kernel.lengthscale.detach().numpy().reshape(-1).copy()
             self._A = Xs.numpy() / self._ell  # training inputs in length-scale units

@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import gpytorch
 import numpy as np
 import torch
+
+from tcp.core.protocols import missing_members
 
 _DTYPE = torch.float64
 
@@ -48,6 +51,32 @@ def _in_place_ok(*values) -> bool:
         elif v is not None and not isinstance(v, (int, float)):
             return False
     return any(isinstance(v, torch.Tensor) for v in values)
+
+
+class Kernel(Protocol):
+    """The contract of a ``kernel`` stage (checked at registration: :func:`tcp.core.plugins.check_stage_class`).
+
+    ``build(d)`` returns a fresh float64 GPyTorch kernel for ``d`` input features (``ValueError`` for
+    ``d < 1``); ``get_config()`` the plain values that rebuild the stage (``type(k)(**k.get_config())``);
+    ``name`` is what a fit's report calls it. That is all GPyTorch needs to compute every kernel matrix. The
+    exact GP's fast paths (training distances computed once, an analytic gradient, numpy prediction) are
+    those of a :class:`ScaledKernel` (a subclass that gives its ``formula``): the GP asks the kernel's type,
+    not its attributes.
+    """
+
+    name: str
+
+    def build(self, d: int) -> gpytorch.kernels.Kernel: ...
+
+    def get_config(self) -> dict: ...
+
+
+def check_kernel(kernel) -> None:
+    """``ValueError`` where ``kernel`` (given to a regressor's constructor) does not meet :class:`Kernel`."""
+    missing = missing_members(kernel, Kernel)
+    if missing:
+        raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}: "
+                         f"{'; '.join(missing)}")
 
 
 class ScaledKernel:
@@ -463,7 +492,7 @@ def _kernel_info(kernel, covar_module) -> dict:
     rq_alpha (rational quadratic) of a fitted ``ScaleKernel``; on a :class:`SpeedProductKernel` the texture
     kernel's, and speed_lengthscale (``l_v``, standardised speed units)."""
     base = covar_module.base_kernel
-    out = {"kernel": getattr(kernel, "name", type(kernel).__name__), "outputscale": float(covar_module.outputscale)}
+    out = {"kernel": kernel.name, "outputscale": float(covar_module.outputscale)}
     if isinstance(base, SpeedProductKernel):
         out["speed_lengthscale"] = float(base.speed.lengthscale.reshape(()))
         base = base.texture

@@ -361,3 +361,58 @@ def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
                {k: v for k, v in a.items() if k not in ("source", "z", "x", "heading")}
         for k in ("z", "x", "heading"):
             assert float(b[k]) == pytest.approx(float(a[k]), abs=1e-6)
+
+
+# ---- decompression bombs (issue 27, item 1) --------------------------------------------------------
+
+
+def declared_png(width, height) -> bytes:
+    """A small valid PNG whose IHDR is rewritten to declare ``width`` x ``height`` (its CRC recomputed)."""
+    import struct
+    import zlib
+
+    ok, buf = cv2.imencode(".png", np.full((64, 64, 3), 90, np.uint8))
+    data = bytearray(buf.tobytes())
+    assert data[12:16] == b"IHDR"
+    data[16:24] = struct.pack(">II", width, height)
+    data[29:33] = struct.pack(">I", zlib.crc32(bytes(data[12:29])) & 0xFFFFFFFF)
+    return bytes(data)
+
+
+MEASURED = ("import resource, subprocess, sys; rc = subprocess.run(sys.argv[2:]).returncode; "
+            "open(sys.argv[1], 'w').write(f'{rc} {resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}')")
+"""Run argv[2:] as a child and write its exit status and peak RSS (KiB; the only child of this process) to argv[1]."""
+
+
+def test_a_folder_with_image_bombs_predicts_the_good_images_in_bounded_memory(trained, tmp_path, capsys):
+    import subprocess
+    import sys
+
+    run = read_runlog(trained["run"])
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "a_good.jpg").write_bytes(run.image_path(0).read_bytes())
+    (folder / "b_bomb_32k.png").write_bytes(declared_png(32_000, 32_000))
+    (folder / "c_bomb_60k.png").write_bytes(declared_png(60_000, 60_000))
+    (folder / "d_good.jpg").write_bytes(run.image_path(1).read_bytes())
+    out, measured = tmp_path / "p.json", tmp_path / "measured.txt"
+    tcp = [sys.executable, "-c", "import sys; from tcp.cli import main; sys.exit(main())"]
+    proc = subprocess.run([sys.executable, "-c", MEASURED, str(measured), *tcp, "predict", "--model",
+                           str(trained["model_path"]), str(folder), "--out", str(out), "--no-progress"],
+                          capture_output=True, text=True, timeout=600)
+    rc, maxrss_kib = map(int, measured.read_text().split())
+    peak = maxrss_kib * 1024
+    with capsys.disabled():
+        print(f"\n[image bombs] tcp predict peak RSS {peak / 2**20:.0f} MiB, rc {rc}")
+    assert rc == 0, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert [fr["source"].rsplit("/", 1)[-1] for fr in doc["frames"]] == ["a_good.jpg", "d_good.jpg"]
+    assert doc["n_skipped"] == 2 and doc["skipped_counts"] == {"unreadable": 2}
+    for skipped, name, side in zip(doc["skipped"], ("b_bomb_32k.png", "c_bomb_60k.png"), (32_000, 60_000)):
+        assert skipped["source"] == str(folder / name)
+        assert f"{name}: wrong image size: the image is {side} x {side} pixels; at most" in skipped["detail"], skipped
+    for name in ("b_bomb_32k.png", "c_bomb_60k.png"):
+        assert f"skipped {folder / name}: unreadable" in proc.stderr
+    assert "2 frame(s) predicted, 2 skipped {'unreadable': 2}" in proc.stderr, proc.stderr[-2000:]
+    assert peak < 1.5e9, f"peak RSS {peak / 2**30:.2f} GiB"

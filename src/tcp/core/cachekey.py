@@ -43,14 +43,14 @@ _CHUNK = 1 << 20
 
 SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.photos", "tcp.sim.dynamics",
                "tcp.sim.render", "tcp.sim.simulate", "tcp.sim.terrain", "tcp.robot.camera", "tcp.robot.geometry",
-               "tcp.data.runlog", "tcp.core.io")
+               "tcp.data.runlog", "tcp.data.images", "tcp.core.io")
 """What simulated run logs depend on: the simulator (not :mod:`tcp.sim.stats`, which only reads, nor
 :mod:`tcp.sim.source`, which only caches), the camera, the robot geometry and the run-log writer."""
 SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.contrast",
                    "tcp.stages.descriptor", "tcp.stages.sfta", "tcp.stages.otsu", "tcp.stages.motion", "tcp.data.dataset",
-                   "tcp.data.pairing", "tcp.data.runlog", "tcp.data.rosbag", "tcp.data.truth", "tcp.core.io",
+                   "tcp.data.pairing", "tcp.data.runlog", "tcp.data.images", "tcp.data.rosbag", "tcp.data.truth", "tcp.core.io",
                    "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop, pairing, and reading run logs and bags."""
@@ -64,12 +64,13 @@ FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__",
 registry that resolves a saved state's classes, and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
-BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
+BAG_FRAME_MODULES = ("tcp.data.rosbag", "tcp.data.runlog", "tcp.data.images", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
                      "tcp.robot.geometry")
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
 FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
+                  "tcp.data.images",
                   "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins")
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""

@@ -30,6 +30,7 @@ import yaml
 from tcp import G
 from tcp.core.errors import InputError, check_known_fields
 from tcp.core.io import read_csv, replace_path, write_csv, write_text_atomic
+from tcp.data.images import read_image_file
 from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
 
@@ -77,15 +78,10 @@ class RunLog:
 
 
 def read_image(path, frame_id=None) -> np.ndarray:
+    """RGB uint8 (H, W, 3) of a frame's PNG or JPEG file (:func:`tcp.data.images.read_image_file`: its declared
+    size checked before it is decoded); InputError naming the file (and frame) otherwise."""
     path = Path(path)
-    where = f"{path}" + (f" (frame {frame_id})" if frame_id is not None else "")
-    if not path.is_file():
-        raise InputError(where, "image file not found")
-    data = np.fromfile(path, dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if img is None:
-        raise InputError(where, "cannot decode image (expected a JPEG or PNG file)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return read_image_file(path, f"{path}" + (f" (frame {frame_id})" if frame_id is not None else ""))
 
 
 def _check_times(t, path, column="t"):

@@ -54,6 +54,7 @@ from mlflow.pyfunc import PythonModel
 
 import tcp
 from tcp.core.errors import FrameError, InputError, TcpError
+from tcp.data.images import MAX_IMAGE_PIXELS, PNG_SIGNATURE, check_pixels, decode_declared, image_size  # noqa: F401 (re-exported)
 from tcp.online import predict  # predict.read_model_document looked up at call time (tests spy on it)
 
 MODEL_NAME = "model"
@@ -187,80 +188,15 @@ def load_predictor(model_npz):
     return predict.Predictor.load(model_npz)
 
 
-MAX_IMAGE_PIXELS = 40_000_000
-"""The most pixels :func:`decode_image` decodes when it is given no expected size (40 MP: 120 MB as RGB)."""
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers (not DHT, JPG, DAC)
-_JPEG_STANDALONE = frozenset(range(0xD0, 0xDA)) | {0x01}  # RSTn, SOI, EOI, TEM: no length field
-
-
-def image_size(data: bytes) -> tuple[int, int] | None:
-    """``(width, height)`` that a PNG or JPEG file declares in its header, without decoding it.
-
-    PNG: the IHDR chunk, which must come first. JPEG: the first start-of-frame segment (SOF0..SOF15, not
-    DHT/DAC) before the first scan.
-
-    Parameters
-    ----------
-    data : bytes
-        The start of the file (a PNG's first 24 bytes; a JPEG's segments up to its frame header).
-
-    Returns
-    -------
-    (int, int) or None
-        None when ``data`` is neither a PNG nor a JPEG, or its header is truncated or malformed.
-
-    Examples
-    --------
-    >>> import struct
-    >>> image_size(PNG_SIGNATURE + struct.pack(">I4sII", 13, b"IHDR", 640, 480))
-    (640, 480)
-    >>> image_size(b"GIF89a") is None
-    True
-    """
-    data = bytes(data)
-    if data.startswith(PNG_SIGNATURE):
-        if len(data) < 24 or data[12:16] != b"IHDR":
-            return None
-        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-    if not data.startswith(b"\xff\xd8"):
-        return None
-    i = 2
-    while i + 4 <= len(data):
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker in _JPEG_STANDALONE:
-            i += 2
-            continue
-        length = int.from_bytes(data[i + 2:i + 4], "big")
-        if length < 2:
-            return None
-        if marker in _JPEG_SOF:
-            if length < 7 or i + 9 > len(data):
-                return None
-            height = int.from_bytes(data[i + 5:i + 7], "big")
-            width = int.from_bytes(data[i + 7:i + 9], "big")
-            return width, height
-        if marker == 0xDA:  # a scan before any frame header
-            return None
-        i += 2 + length
-    return None
-
-
 def decode_image(value, where="image", expected_size: tuple[int, int] | None = None,
-                 max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+                 max_pixels: int | None = None) -> np.ndarray:
     """RGB uint8 image from base64 text (or raw bytes) of a JPEG/PNG file; InputError naming ``where`` otherwise.
 
-    The size the file declares (:func:`image_size`) is checked before anything is decoded: against
-    ``expected_size`` ``(width, height)`` when given (the model camera's), else against ``max_pixels``; so a
-    small file claiming a huge image costs nothing.
+    The size the file declares (:func:`tcp.data.images.image_size`) is checked before anything is decoded:
+    against ``expected_size`` ``(width, height)`` when given (the model camera's), and against ``max_pixels``
+    (default :func:`tcp.data.images.pixel_limit`, :data:`MAX_IMAGE_PIXELS`); so a small file claiming a huge
+    image costs nothing. Decoding is :func:`tcp.data.images.decode_declared`, as for every image tcp reads.
     """
-    import cv2
-
     if isinstance(value, (bytes, bytearray, memoryview)):
         data = bytes(value)
     elif isinstance(value, str):
@@ -276,26 +212,16 @@ def decode_image(value, where="image", expected_size: tuple[int, int] | None = N
         missing = value is None or (isinstance(value, float) and np.isnan(value))
         got = "nothing" if missing else f"a {type(value).__name__}"
         raise InputError(where, f"column {IMAGE_COLUMN!r} holds {got}; expected the base64-encoded bytes of a JPEG or PNG file")
+    described = f"column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes"
     size = image_size(data)
     if size is None:
-        raise InputError(where, f"cannot decode image: column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes "
-                                "that do not start with a JPEG or PNG header")
+        raise InputError(where, f"cannot decode image: {described} that do not start with a JPEG or PNG header")
     width, height = size
     if expected_size is not None and (width, height) != tuple(expected_size):
         raise InputError(where, f"wrong image size: the image is {width} x {height} pixels but this model's camera takes "
                                 f"{expected_size[0]} x {expected_size[1]} images")
-    if width * height > max_pixels or width == 0 or height == 0:
-        raise InputError(where, f"wrong image size: the image is {width} x {height} pixels; at most {max_pixels} "
-                                "pixels (and none empty) are decoded")
-    buf = np.frombuffer(data, dtype=np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError(where, f"cannot decode image: column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes "
-                                "that are not a JPEG or PNG file")
-    if img.shape[:2] != (height, width):
-        raise InputError(where, f"cannot decode image: its header declares {width} x {height} pixels but it decodes to "
-                                f"{img.shape[1]} x {img.shape[0]}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)  # as tcp.data.runlog.read_image
+    check_pixels(size, where, max_pixels)
+    return decode_declared(data, size, where, described)
 
 
 def encode_image(path_or_bytes) -> str:

@@ -16,7 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tcp.core.errors import ConfigError
+from tcp.core.errors import ConfigError, InputError
+from tcp.data.images import decode_image_bytes
 
 MIN_PHOTO_SIDE = 32
 """Smallest accepted side, pixels. A smaller image is almost surely a mistake (an icon or a thumbnail); at
@@ -69,20 +70,21 @@ def read_photo(path, what: str) -> np.ndarray:
     if not p.is_file():
         raise ConfigError(f"{what}: {str(path)!r} does not exist or is not a file; expected a PNG or JPEG image")
     try:
-        data = np.fromfile(p, dtype=np.uint8)
+        data = p.read_bytes()
     except OSError as e:
         raise ConfigError(f"{what}: cannot read {str(path)!r}: {e.strerror or e}") from None
-    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if bgr is None:
-        raise ConfigError(f"{what}: {str(path)!r} is not a readable image (OpenCV cannot decode its "
-                          f"{data.size} bytes); expected a PNG or JPEG image")
-    h, w = bgr.shape[:2]
+    try:  # its declared size checked before it is decoded, as every image tcp reads (tcp.data.images)
+        rgb = decode_image_bytes(data, str(path))
+    except InputError as e:
+        raise ConfigError(f"{what}: {str(path)!r} is not a readable image ({str(e).removeprefix(f'{path}: ')}); "
+                          "expected a PNG or JPEG image") from None
+    h, w = rgb.shape[:2]
     if min(h, w) < MIN_PHOTO_SIDE:
         raise ConfigError(f"{what}: {str(path)!r} is {w} x {h} pixels; expected at least {MIN_PHOTO_SIDE} pixels "
                           "on each side")
-    if not bgr.any():
+    if not rgb.any():
         raise ConfigError(f"{what}: {str(path)!r} is black (every pixel 0); a texture needs some light")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return rgb
 
 
 def photo_texture(rgb) -> np.ndarray:

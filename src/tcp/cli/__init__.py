@@ -36,6 +36,13 @@ commands:
 
 
 
+def os_error_line(e: OSError) -> str:
+    """One line for an ``OSError``: the path and the cause in the system's words (``/x: Permission denied``)."""
+    cause = e.strerror or str(e)
+    paths = [str(p) for p in (e.filename, e.filename2) if p is not None]
+    return f"{' -> '.join(paths)}: {cause}" if paths else cause
+
+
 HYDRA_COMMANDS = ("train", "prepare")  # Hydra apps (hydra_command): their return value is no exit status
 
 
@@ -60,6 +67,11 @@ def main(argv=None):
         hydra_app = cmd in HYDRA_COMMANDS
         message = " ".join(line.strip() for line in str(e).splitlines() if line.strip()) if hydra_app else e
         print(f"tcp {cmd}: error: {message}", file=sys.stderr)
+        return 1
+    except OSError as e:  # a full disk, a read-only or forbidden folder that no tcp write turned into a WriteError
+        if cmd in HYDRA_COMMANDS and full_error():
+            raise
+        print(f"tcp {cmd}: error: {os_error_line(e)}", file=sys.stderr)
         return 1
     return 0 if cmd in HYDRA_COMMANDS or result is None else result
 

@@ -57,3 +57,22 @@ class LockTimeout(TcpError, TimeoutError):
         self.entry, self.waited_s, self.lock = str(entry), float(waited_s), str(lock)
         super().__init__(f"{entry}: still being built by another process after {waited_s:.0f} s (lock {lock}); "
                          f"the lock is released when that process ends")
+
+
+class WriteError(TcpError, OSError):
+    """A file or folder tcp writes could not be written (a full disk, a read-only or forbidden folder): names the
+    path tcp meant to write, not a temporary file beside it, and the cause in the system's words
+    (``cannot write out/p.csv: No space left on device``). An ``OSError`` still, with the cause's ``errno``."""
+
+    def __init__(self, path, cause):
+        self.path = str(path)
+        self.cause = (cause.strerror or str(cause)) if isinstance(cause, OSError) else str(cause)
+        super().__init__(cause.errno if isinstance(cause, OSError) else None, self.cause, self.path)
+
+    def __str__(self):
+        return f"cannot write {self.path}: {self.cause}"
+
+
+def write_error(path, cause: OSError) -> WriteError:
+    """``cause`` as the :class:`WriteError` of ``path`` (itself when it is one already: the innermost path stays)."""
+    return cause if isinstance(cause, WriteError) else WriteError(path, cause)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcp.core.errors import InputError, LockTimeout
+from tcp.core.errors import InputError, LockTimeout, write_error
 
 # how long a builder waits for another process's build of the same cache entry (the default data set
 # takes minutes to simulate; a wait this long means that process is stuck, not busy)
@@ -32,17 +32,25 @@ _HELD: set = set()  # (lock file, thread) of the locks this process holds: file_
 
 @contextmanager
 def atomic_path(path):
-    """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename."""
+    """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename.
+
+    An ``OSError`` on the way (a full disk, a read-only folder) is raised as a :class:`~tcp.core.errors.WriteError`
+    naming ``path`` and the cause; the temporary file is removed."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+        os.close(fd)
+    except OSError as e:
+        raise write_error(path, e) from e
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; the result gets the usual permissions
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(e, OSError):
+            raise write_error(path, e) from e
         raise
 
 

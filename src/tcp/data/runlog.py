@@ -28,7 +28,7 @@ import numpy as np
 import yaml
 
 from tcp import G
-from tcp.core.errors import InputError, check_known_fields
+from tcp.core.errors import InputError, WriteError, check_known_fields, write_error
 from tcp.core.io import read_csv, replace_path, write_csv, write_text_atomic
 from tcp.data.images import read_image_file
 from tcp.robot.camera import Calibration
@@ -308,7 +308,11 @@ class RunLogWriter:
         self.tmp = partial_path(self.root)
         clear_stale_partial(self.root)
         self.tmp.mkdir(parents=True)
-        (self.tmp / PARTIAL_MARKER).write_text("an unfinished tcp run log (RunLogWriter); safe to delete\n")
+        try:
+            (self.tmp / PARTIAL_MARKER).write_text("an unfinished tcp run log (RunLogWriter); safe to delete\n")
+        except OSError as e:
+            self.discard()
+            raise write_error(self.tmp / PARTIAL_MARKER, e) from e
         (self.tmp / "images").mkdir()
         self.name, self.calibration, self.robot = name, calibration, robot
         self.image_format, self.jpeg_quality = image_format, int(jpeg_quality)
@@ -328,11 +332,22 @@ class RunLogWriter:
         rel = f"images/{fid:06d}.{self.image_format}"
         bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
         params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.image_format == "jpg" else []
-        if not cv2.imwrite(str(self.tmp / rel), bgr, params):
-            raise OSError(f"could not write {self.tmp / rel}")
+        path = self.tmp / rel
+        ok, buf = cv2.imencode(f".{self.image_format}", bgr, params)  # the bytes cv2.imwrite writes
+        if not ok:
+            raise WriteError(path, f"OpenCV could not encode the {bgr.shape[1]} x {bgr.shape[0]} frame")
+        try:  # written here, not by cv2.imwrite, which hides the cause (a full disk) behind False
+            with open(path, "wb") as f:
+                f.write(buf.tobytes())
+        except OSError as e:
+            raise write_error(path, e) from e
         self._frames["frame_id"].append(fid)
         self._frames["t"].append(float(t))
         self._frames["file"].append(rel)
+
+    def discard(self) -> None:
+        """Remove the unfinished ``<root>.partial`` (after a failed write: a full disk gets its space back)."""
+        shutil.rmtree(self.tmp, ignore_errors=True)
 
     def set_imu(self, t, az, unit="g"):
         if unit not in IMU_UNITS:

@@ -244,30 +244,34 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     if cfg.has_photos():  # what the photos held, beside their paths
         writer.extra_meta["simulator"]["texture_files_sha256"] = [
             None if f is None else file_digest(f) for f in cfg.terrain_texture_files]
-    renderer = Renderer(cfg, cal, world)
-    for i in range(cfg.frames_per_run):
-        rgb = renderer.render(x_true[i], z_frames[i], heave[i], pitch[i], roll[i], frame_key=i)
-        writer.add_frame(float(t_frames[i]), rgb, frame_id=i)
-        if progress is not None:
-            progress(1)
-    writer.set_imu(t_imu, az, unit="g")
-    writer.set_wheels(t_odo, wl, wr)
+    try:
+        renderer = Renderer(cfg, cal, world)
+        for i in range(cfg.frames_per_run):
+            rgb = renderer.render(x_true[i], z_frames[i], heave[i], pitch[i], roll[i], frame_key=i)
+            writer.add_frame(float(t_frames[i]), rgb, frame_id=i)
+            if progress is not None:
+                progress(1)
+        writer.set_imu(t_imu, az, unit="g")
+        writer.set_wheels(t_odo, wl, wr)
 
-    td = writer.truth_dir
-    a = world.artifacts
-    keep = a.z < z_last + cfg.view_far + 1.0
-    a = a.select(keep & (a.z > -1.0))
-    write_csv(td / "artifacts.csv", {"id": np.arange(len(a)), "kind": a.kind, "x": a.x, "z": a.z, "radius": a.radius,
-                                     "height": a.height, "length": a.length, "angle": a.angle}, float_format="%.6f")
-    write_csv(td / "terrain.csv", world.patches_table(), float_format="%.6f")
-    write_csv(td / "frames.csv", {"frame_id": np.arange(cfg.frames_per_run), "t": t_frames, "z_true": z_frames,
-                                  "x_true": x_true, "heave": heave, "pitch": pitch, "roll": roll}, float_format="%.9g")
-    # the true origin travel and speed at the IMU sample times (closed forms of a constant drive, else the
-    # travel integrated on the physics grid and the speed profile itself)
-    write_csv(td / "trajectory.csv", {"t": t_imu, "z": travel_at(profile, t_imu, t, z), "speed": profile.speed(t_imu)},
-              float_format="%.9g")
-    write_csv(td / "imu_repeat.csv", {"t": t_imu, "az": az_repeat}, float_format="%.6f")  # as imu.csv
-    return writer.close()
+        td = writer.truth_dir
+        a = world.artifacts
+        keep = a.z < z_last + cfg.view_far + 1.0
+        a = a.select(keep & (a.z > -1.0))
+        write_csv(td / "artifacts.csv", {"id": np.arange(len(a)), "kind": a.kind, "x": a.x, "z": a.z, "radius": a.radius,
+                                         "height": a.height, "length": a.length, "angle": a.angle}, float_format="%.6f")
+        write_csv(td / "terrain.csv", world.patches_table(), float_format="%.6f")
+        write_csv(td / "frames.csv", {"frame_id": np.arange(cfg.frames_per_run), "t": t_frames, "z_true": z_frames,
+                                      "x_true": x_true, "heave": heave, "pitch": pitch, "roll": roll}, float_format="%.9g")
+        # the true origin travel and speed at the IMU sample times (closed forms of a constant drive, else the
+        # travel integrated on the physics grid and the speed profile itself)
+        write_csv(td / "trajectory.csv", {"t": t_imu, "z": travel_at(profile, t_imu, t, z), "speed": profile.speed(t_imu)},
+                  float_format="%.9g")
+        write_csv(td / "imu_repeat.csv", {"t": t_imu, "az": az_repeat}, float_format="%.6f")  # as imu.csv
+        return writer.close()
+    except OSError:  # a full disk, a read-only folder: no unfinished run is left to fill it
+        writer.discard()
+        raise
 
 
 def _simulate_run_job(cfg, k, out_root, queue, robot, overwrite):

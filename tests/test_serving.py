@@ -245,6 +245,116 @@ def test_mlflow_models_serve_answers_as_tcp_predict(logged, tmp_path, capsys):
         print(f"\n[serve] ready after {started:.1f} s, test body {total:.1f} s")
 
 
+# ---- tcp serve: a request size bound (issue 27, item 7) --------------------------------------------
+
+BODY_LIMIT = 8_000_000
+"""The ``--max-body-bytes`` the test server runs with (one frame's request is well under it)."""
+HUGE_BODY = 50 * 2**20
+"""A 50 MiB request body: what ``mlflow models serve`` parses before tcp's model sees it."""
+
+
+def peak_rss(pid) -> int:
+    """The peak resident set size of process ``pid`` so far (bytes; ``VmHWM`` in ``/proc/<pid>/status``)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
+    raise AssertionError(f"no VmHWM in /proc/{pid}/status")
+
+
+def raw_post(port, headers: dict, chunks, timeout=60) -> tuple[int, str]:
+    """POST /invocations with ``headers``, sending ``chunks`` (bytes) on one thread while the answer is read on
+    another, as a client that sends a huge body does; returns the answer's status and body. A server that
+    answers before the body is read and closes the connection ends the sending (a broken pipe: expected)."""
+    import threading
+
+    sock = socket.create_connection(("127.0.0.1", port), timeout=timeout)
+    head = "".join(f"{k}: {v}\r\n" for k, v in {"Host": f"127.0.0.1:{port}", **headers}.items())
+    sock.sendall(f"POST /invocations HTTP/1.1\r\n{head}\r\n".encode())
+
+    def send_body():
+        try:
+            for chunk in chunks:
+                sock.sendall(chunk)
+        except OSError:  # the server answered and closed the connection
+            pass
+
+    sender = threading.Thread(target=send_body, daemon=True)
+    sender.start()
+    answer = b""
+    try:
+        while b"\r\n\r\n" not in answer or len(answer) < answer.index(b"\r\n\r\n") + 4 + _content_length(answer):
+            data = sock.recv(65536)
+            if not data:
+                break
+            answer += data
+    finally:
+        sock.close()
+        sender.join(timeout=timeout)
+    status = int(answer.split(b" ", 2)[1])
+    return status, answer.split(b"\r\n\r\n", 1)[1].decode(errors="replace")
+
+
+def _content_length(answer: bytes) -> int:
+    for line in answer.split(b"\r\n\r\n", 1)[0].split(b"\r\n")[1:]:
+        name, _, value = line.partition(b":")
+        if name.strip().lower() == b"content-length":
+            return int(value)
+    return 0
+
+
+@pytest.mark.slow
+def test_tcp_serve_answers_as_mlflow_serve_and_refuses_a_huge_body_before_reading_it(logged, tmp_path, capsys):
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "MLFLOW_TRACKING_URI": logged["uri"], "MLFLOW_DISABLE_TELEMETRY": "true", "DO_NOT_TRACK": "true"}
+    log_path = tmp_path / "serve.log"
+    cmd = [sys.executable, "-c", "import sys; from tcp.cli import main; sys.exit(main())", "serve",
+           "--model", f"runs:/{logged['run_id']}/model", "--host", "127.0.0.1", "--port", str(port),
+           "--max-body-bytes", str(BODY_LIMIT)]
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, preexec_fn=_die_with_parent)
+    try:
+        wait_ready(proc, base, log_path)
+        # a normal request: the answer `mlflow models serve` gives (the same numbers as the Predictor) ...
+        image = logged["images"][1]
+        status, body = http("POST", f"{base}/invocations",
+                            {"dataframe_split": {"columns": ["image", "frame_id"], "data": [[encode_image(image), 3]]}})
+        assert status == 200, body
+        assert_same_predictions(pd.DataFrame(json.loads(body)["predictions"]), expected_rows(logged["model_path"], [image], [3]))
+        # ... and its 400 for a bad row
+        status, body = http("POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"], "data": [["@@@"]]}})
+        assert status == 400 and "request row 0: column 'image' is not valid base64" in json.loads(body)["message"], body
+        baseline = peak_rss(proc.pid)
+
+        # a 50 MiB body announced by its Content-Length: 413 before a byte of it is read
+        chunk = b"x" * 2**20
+        status, body = raw_post(port, {"Content-Type": "application/json", "Content-Length": str(HUGE_BODY)},
+                                (chunk for _ in range(HUGE_BODY // len(chunk))))
+        assert status == 413, body
+        assert f"{HUGE_BODY} bytes" in body and f"at most {BODY_LIMIT}" in body, body
+        after_length = peak_rss(proc.pid)
+
+        # the same body chunked (no Content-Length): 413 once the bytes read pass the limit
+        chunked = (f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n" for _ in range(HUGE_BODY // len(chunk)))
+        status, body = raw_post(port, {"Content-Type": "application/json", "Transfer-Encoding": "chunked"},
+                                (*chunked, b"0\r\n\r\n"))
+        assert status == 413, body
+        assert f"more than {BODY_LIMIT} bytes" in body, body
+        after_chunked = peak_rss(proc.pid)
+
+        # still serving
+        assert http("GET", f"{base}/ping")[0] == 200
+    finally:
+        stop_server(proc)
+    with capsys.disabled():
+        print(f"\n[tcp serve] peak RSS {baseline / 2**20:.0f} MiB after a normal request, +{(after_length - baseline) / 2**20:.1f} "
+              f"MiB after a {HUGE_BODY // 2**20} MiB body (Content-Length), +{(after_chunked - baseline) / 2**20:.1f} MiB "
+              "after it chunked")
+    assert after_length - baseline < 4 * 2**20, "the announced body was read"
+    assert after_chunked - baseline < 2 * BODY_LIMIT, "the chunked body was kept past the limit"
+
+
 # ---- image size before decoding (issue 12, defect 9) -----------------------------------------------
 
 

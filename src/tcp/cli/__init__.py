@@ -1,5 +1,5 @@
 """The ``tcp`` command, one module per verb: train and prepare (the Hydra apps), simulate, plugins, predict,
-compare, motion-stats. Thin: the work lives in the packages below."""
+compare, motion-stats, serve. Thin: the work lives in the packages below."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from tcp.cli.motion_stats import motion_stats
 from tcp.cli.plugins import list_plugins
 from tcp.cli.predict import predict
 from tcp.cli.prepare import prepare
+from tcp.cli.serve import serve
 from tcp.cli.simulate import simulate
 from tcp.cli.train import train
 from tcp.core.errors import TcpError
@@ -30,6 +31,8 @@ commands:
   plugins                list every registered stage by kind and name, and who provides it
   predict --model M IN   costs for new images, a folder, or a run log (CSV/JSON, overlays, costmap)
                          at a planned speed: --speed M/S (a model trained with features.speed=true needs it)
+  serve --model URI      a logged model over HTTP as `mlflow models serve` serves it, bodies above
+                         --max-body-bytes (default 20 MiB) answered 413 before they are read
   compare RUN|EXPERIMENT thesis Tables 4.1/4.3 and Fig. 4.4 across a sweep's child runs (MLflow)
   motion-stats [ROOT]    motion features per 0.25 m of travel of BorealTC-style IMU + wheel-speed CSV logs
 """
@@ -53,7 +56,7 @@ def main(argv=None):
         return 0
     cmd, rest = argv[0], argv[1:]
     commands = {"train": train, "prepare": prepare, "simulate": simulate, "plugins": list_plugins,
-                "motion-stats": motion_stats, "predict": predict, "compare": compare}
+                "motion-stats": motion_stats, "predict": predict, "serve": serve, "compare": compare}
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)

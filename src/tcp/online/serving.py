@@ -384,3 +384,108 @@ def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAM
         return Model.log(artifact_path=None, name=name, flavor=mlflow.pyfunc, run_id=run_id, python_model=str(code),
                          artifacts={ARTIFACT: str(path)}, model_config=config, signature=signature(),
                          pip_requirements=pip_requirements(), flavor_name="pyfunc.ModelFromCode")
+
+
+# ---- serving with a request size bound: `tcp serve` ---------------------------------------------------
+
+MAX_BODY_BYTES = 20 * 2**20
+"""The largest request body ``tcp serve`` reads (20 MiB, about 20 frames of 1920 x 1080 JPEG as base64);
+``tcp serve --max-body-bytes`` sets another."""
+
+
+class BodyLimit:
+    """ASGI middleware: a request whose body is larger than ``max_body_bytes`` is answered 413 before the app
+    (MLflow's scoring app) parses any of it.
+
+    A ``Content-Length`` above the limit is answered at once, nothing of the body read. A body without one
+    (``Transfer-Encoding: chunked``) is read as it arrives and answered 413 as soon as the bytes read pass the
+    limit; a body within the limit is handed to the app as one message. The answer is MLflow's error document
+    (``{"error_code": ..., "message": ...}``) and closes the connection.
+    """
+
+    def __init__(self, app, max_body_bytes: int = MAX_BODY_BYTES):
+        if int(max_body_bytes) <= 0:
+            raise ValueError(f"max_body_bytes must be > 0, got {max_body_bytes}")
+        self.app, self.max_body_bytes = app, int(max_body_bytes)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = {k.lower(): v for k, v in scope.get("headers", ())}
+        announced = headers.get(b"content-length")
+        if announced is not None:
+            try:
+                length = int(announced)
+            except ValueError:
+                return await self._refuse(send, 400, "BAD_REQUEST", f"Content-Length {announced.decode(errors='replace')!r} "
+                                                                    "is not a number of bytes")
+            if length > self.max_body_bytes:
+                return await self._refuse(send, 413, "REQUEST_LIMIT_EXCEEDED",
+                                          f"the request body of {length} bytes is larger than this server takes: at most "
+                                          f"{self.max_body_bytes} bytes (tcp serve --max-body-bytes)")
+        chunks, size, more = [], 0, True
+        while more:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body_bytes:
+                chunks.clear()
+                return await self._refuse(send, 413, "REQUEST_LIMIT_EXCEEDED",
+                                          f"the request body is larger than this server takes: more than "
+                                          f"{self.max_body_bytes} bytes were sent (tcp serve --max-body-bytes)")
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        body = b"".join(chunks)
+        chunks.clear()
+        replayed = False
+
+        async def replay():
+            nonlocal replayed, body
+            if replayed:
+                return await receive()  # the client's disconnect, when it comes
+            replayed, message = True, {"type": "http.request", "body": body, "more_body": False}
+            body = b""
+            return message
+
+        return await self.app(scope, replay, send)
+
+    @staticmethod
+    async def _refuse(send, status: int, code: str, message: str):
+        import json
+
+        content = json.dumps({"error_code": code, "message": message}).encode()
+        await send({"type": "http.response.start", "status": status,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(content)).encode()),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": content})
+
+
+def scoring_app(model_uri: str, max_body_bytes: int = MAX_BODY_BYTES):
+    """The ASGI app ``tcp serve`` runs: MLflow's own scoring app (``/invocations``, ``/ping``, ``/health``,
+    ``/version``, as ``mlflow models serve`` answers them) for the pyfunc model ``model_uri``, behind
+    :class:`BodyLimit`.
+
+    Raises
+    ------
+    InputError
+        The model cannot be loaded (one line naming the URI and MLflow's reason).
+    """
+    import mlflow.pyfunc
+    from mlflow.exceptions import MlflowException
+    from mlflow.pyfunc import scoring_server
+
+    try:
+        model = mlflow.pyfunc.load_model(model_uri)
+    except MlflowException as e:
+        raise InputError(model_uri, f"cannot load the pyfunc model: {str(e).strip().splitlines()[0]}") from None
+    return BodyLimit(scoring_server.init(model), max_body_bytes)
+
+
+def serve(model_uri: str, host: str = "127.0.0.1", port: int = 5000, max_body_bytes: int = MAX_BODY_BYTES) -> None:
+    """Serve the pyfunc model ``model_uri`` (``runs:/<id>/model``, ``models:/...``, a model folder) over HTTP with
+    uvicorn until interrupted: :func:`scoring_app`."""
+    import uvicorn
+
+    uvicorn.run(scoring_app(model_uri, max_body_bytes), host=host, port=int(port), log_level="info")

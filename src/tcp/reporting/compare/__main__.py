@@ -4,4 +4,5 @@ import sys
 
 from tcp.reporting.compare import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a package walk imports every module (tests/test_parallel.py)
+    sys.exit(main())

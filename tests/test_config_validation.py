@@ -48,6 +48,8 @@ BAD_VALUES = [
     ("+data.sim.speed=0", "data.sim.speed", "0"),  # SimConfig.validate's range check names the data.sim key
     ("features.speed=fast", "features.speed", "fast"),  # the schema's bool
     ("+features.foo=1", "features.foo", "foo"),
+    # sizes a value derives (issue 27 item 3): a 250,000,000 x 100,000,000 pixel ROI patch, refused before any data
+    ("roi.resolution=1e-9", "roi.resolution=1e-09", "250000000"),
 ]
 
 

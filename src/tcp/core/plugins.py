@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from tcp.core.errors import ConfigError
+from tcp.core.errors import ConfigError, TcpError
 from tcp.core.protocols import class_member, declared_on_class, object_member, problems
 
 GROUP = "tcp.stages"
@@ -522,7 +522,8 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
     try:
         stage = _instantiate(node, **kwargs)
     except Exception as e:
-        raise ConfigError(f"could not build stage {target}: {e}") from e
+        own = e.__cause__ if isinstance(e.__cause__, TcpError) else e  # the stage's own refusal: one line, not Hydra's wrapping
+        raise ConfigError(f"could not build stage {target}: {own}") from e
     r = next(r for r in stages if r.spec.kind == kind and r.spec.config.__dataclass_fields__["_target_"].default == target)
     check_stage_object(kind, stage, r.spec.name, r.distribution)
     return stage

@@ -27,6 +27,7 @@ from tcp.data.sources import data_source, data_sources
 from tcp.data.splits import KINDS as SPLIT_KINDS
 from tcp.data.splits import check_split_config
 from tcp.robot.geometry import RobotGeometry
+from tcp.stages.roi import WheelTrackRoi
 
 STAGE_KINDS = ("tnud", "roi", "descriptor", "motion")
 
@@ -187,8 +188,8 @@ def check_config(cfg: DictConfig | Mapping[str, Any]) -> Node:
     checks a key appended with ``+`` or a config built without Hydra); every value is in its range or among
     its choices (the sets of the code that uses it); ``data`` and ``robot`` are checked by the code that reads
     them (the simulator config, :class:`tcp.data.rosbag.RosbagConfig`, :class:`tcp.robot.geometry.RobotGeometry`);
-    the ``regressor`` (built only at fit time, once per class) is built once here (:func:`check_regressor`).
-    The other stages are checked when :func:`build_stages` instantiates them, which is also before any data.
+    the ``regressor`` (built only at fit time, once per class) is built once here (:func:`check_regressor`),
+    and so are the per-frame stages (:func:`check_stages`: their options, and the sizes those derive).
 
     Raises
     ------
@@ -211,6 +212,7 @@ def check_config(cfg: DictConfig | Mapping[str, Any]) -> Node:
     schema.conform(schema.TrackingConfig, plain["tracking"], "tracking")
     tracking_settings(plain["tracking"])
     check_data(plain["data"], plain["robot"])
+    check_stages(plain)
     check_regressor(regressor_node(plain))
     check_prepare(plain.get("prepare"))
     return plain
@@ -242,6 +244,41 @@ def check_regressor(node: Node) -> None:
         if isinstance(node, dict) and key in node and key != "_target_":
             raise ConfigError(f"regressor.{key}={node[key]!r}: {msg[len(key):].strip()}") from None
         raise ConfigError(f"regressor ({node.get('_target_')}): {msg}") from None
+
+
+def check_stages(plain: Node) -> None:
+    """The per-frame stages (``tnud``, ``roi``, ``descriptor``, ``motion``), built once as :func:`build_stages`
+    builds them, so that an option out of range or a size past its limit (:mod:`tcp.core.limits`: the TNUD's
+    levels and block, the CNN's widths) fails now; the wheel-track ROI's patch is checked for the ``robot``
+    (:meth:`tcp.stages.roi.WheelTrackRoi.patch_shape`). Building a stage touches no data.
+
+    Raises
+    ------
+    ConfigError
+        The stage's own one-line message (the built-in stages' name their ``<kind>.<key>``), else
+        ``<kind> (<target>): <message>``.
+    """
+    robot = RobotGeometry.from_dict(plain["robot"], source="config group 'robot'")
+    for kind in STAGE_KINDS:
+        node = plain[kind]
+        try:
+            stage = plugins.instantiate(node, kind=kind, source="config")
+        except ConfigError as e:
+            raise _stage_error(e, kind, node) from None
+        if isinstance(stage, WheelTrackRoi):
+            stage.patch_shape(robot)
+
+
+def _stage_error(e: ConfigError, kind: str, node: Any) -> ConfigError:
+    """One line for a stage the constructor refused: its innermost message (under Hydra's wrapping)."""
+    inner: BaseException = e
+    while inner.__cause__ is not None:  # plugins.instantiate -> Hydra's InstantiationException -> the stage's error
+        inner = inner.__cause__
+    if inner is e:  # refused by check_stage_node: already one line naming the key
+        return e
+    msg = " ".join(str(inner).split())
+    target = node.get("_target_") if isinstance(node, dict) else None
+    return ConfigError(msg if msg.startswith(f"{kind}.") else f"{kind} ({target}): {msg}")
 
 
 def check_features(features: Node, regressor: Any) -> None:

@@ -39,6 +39,7 @@ import numpy as np
 
 from tcp.core.errors import InputError
 from tcp.core.io import atomic_path, write_csv, write_text_atomic
+from tcp.core.limits import MAX_COSTMAP_CELLS, MIN_COSTMAP_RESOLUTION, over
 from tcp.stages.roi import wheel_track_corners
 
 COLORMAP = "RdYlGn_r"  # low cost green, high cost red (costmaps and image overlays)
@@ -47,7 +48,7 @@ UNKNOWN_PIXEL = 255
 LEVELS = 254  # gray levels 0..254 carry costs; 255 is "no prediction"
 FREE_THRESH = 0.5 / 255
 OCCUPIED_THRESH = 1.0
-MAX_CELLS = 50_000_000
+MAX_CELLS = MAX_COSTMAP_CELLS  # the grid's limit (tcp.core.limits, where every size limit is documented)
 
 
 @dataclass
@@ -100,6 +101,29 @@ def roi_centres(poses, robot, z_near, z_far) -> np.ndarray:
     return roi_rectangles(poses, robot, z_near, z_far).mean(axis=2)
 
 
+def check_resolution(resolution, key="--resolution") -> float:
+    """A costmap cell size checked up front, before any frame is predicted: a finite number of metres, at least
+    :data:`tcp.core.limits.MIN_COSTMAP_RESOLUTION` (the grid's cells are bounded again, by
+    :data:`tcp.core.limits.MAX_COSTMAP_CELLS`, once the path's extent is known: :func:`rasterise`).
+
+    Raises
+    ------
+    InputError
+        ``--resolution: 1e-09 m per cell is finer than the limit 0.001 m (...)``, naming ``key``.
+    """
+    try:
+        value = float(resolution)
+    except (TypeError, ValueError):
+        raise InputError(key, f"must be a number of metres per cell, got {resolution!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(key, f"must be > 0 metres, got {resolution}")
+    if value < MIN_COSTMAP_RESOLUTION:
+        raise InputError(key, f"{value:g} m per cell is finer than the limit {MIN_COSTMAP_RESOLUTION:g} m (a 100 m path "
+                              f"would be a {100 / value:.2g} x {100 / value:.2g} cell grid; allowed: at most "
+                              f"{MAX_COSTMAP_CELLS:.0e} cells)")
+    return value
+
+
 def rasterise(rectangles, values, stds=None, resolution=0.05, margin=0.5) -> CostGrid:
     """Average ``values`` over the cells whose centres lie inside each rectangle.
 
@@ -124,8 +148,9 @@ def rasterise(rectangles, values, stds=None, resolution=0.05, margin=0.5) -> Cos
     hi = rect.reshape(-1, 2).max(axis=0) + margin
     origin = np.floor(lo / resolution) * resolution
     W, H = (int(v) for v in np.ceil((hi - origin) / resolution))
-    if W * H > MAX_CELLS:
-        raise InputError("costmap", f"a {W} x {H} grid at {resolution} m per cell is too large; use a coarser --resolution")
+    if over(W * H, MAX_CELLS):
+        raise InputError("costmap", f"a {W} x {H} grid ({W * H:.3g} cells) at {resolution} m per cell; allowed: at most "
+                                    f"{MAX_CELLS:.0e} cells: use a coarser --resolution")
     total, total_sd, count = (np.zeros((H, W)) for _ in range(3))
     for quad, v, sd in zip(rect, values, stds):
         c0, r0 = np.floor((quad.min(axis=0) - origin) / resolution).astype(int)

@@ -12,6 +12,7 @@ from functools import lru_cache
 from typing import get_type_hints
 
 from tcp.core.errors import ConfigError
+from tcp.core.limits import MAX_SIM_FRAMES, MAX_SIM_STEPS_PER_RUN, MAX_SIM_TILE_CELLS, over
 from tcp.sim.looks import TERRAIN_LOOKS
 from tcp.sim.photos import read_photo
 
@@ -184,6 +185,7 @@ class SimConfig:
             raise ConfigError(f"{prefix}.image_format: must be one of ['jpg', 'png'], got {self.image_format!r}")
         self._validate_photos(prefix)
         self._validate_speed(prefix)
+        self._validate_sizes(prefix)
         return self
 
     def _validate_terrain_lists(self, prefix: str) -> None:
@@ -242,6 +244,30 @@ class SimConfig:
         if not 0 < self.speed_change_length_m < float("inf"):
             raise ConfigError(f"{prefix}.speed_change_length_m={self.speed_change_length_m!r}: must be a finite "
                               "number > 0 (metres)")
+
+    def _validate_sizes(self, prefix: str) -> None:
+        """The sizes the values derive, within their limits (:mod:`tcp.core.limits`): the frames of the data set,
+        the heightfield cells of a terrain tile, the physics steps of a run (at its slowest speed)."""
+        frames = self.n_runs * self.frames_per_run
+        if over(frames, MAX_SIM_FRAMES):
+            raise ConfigError(f"{prefix}.n_runs x {prefix}.frames_per_run = {self.n_runs} x {self.frames_per_run}: the data set "
+                              f"would be {frames:.2g} frames; allowed: at most {MAX_SIM_FRAMES:.0e} frames")
+        dx = self.heightfield_resolution
+        nx, nz = 2.0 * self.lateral_extent / dx + 1.0, self.tile_length / dx  # TerrainWorld's grid, as floats: no overflow
+        if over(nx * nz, MAX_SIM_TILE_CELLS):
+            raise ConfigError(f"{prefix}.heightfield_resolution={dx!r}: a terrain tile would be {nx:.0f} x {nz:.0f} heightfield "
+                              f"cells ({nx * nz:.2g}); allowed: at most {MAX_SIM_TILE_CELLS:.0e} cells per tile "
+                              f"((2 {prefix}.lateral_extent / resolution + 1) x {prefix}.tile_length / resolution)")
+        slowest = (min(self.speed_range) if self.speed_range else self.speed) * (1.0 - self.speed_variation)
+        driven = self.first_frame_z + self.frame_spacing * (self.frames_per_run - 1) + self.end_margin
+        duration = self.rest_duration + self.accel_duration + driven / slowest + 1.0  # run_motion's bound of the run
+        steps = self.physics_rate * duration
+        if over(steps, MAX_SIM_STEPS_PER_RUN):
+            raise ConfigError(f"{prefix}: a run would take {steps:.2g} physics steps ({prefix}.physics_rate={self.physics_rate:g} "
+                              f"Hz x {duration:.2g} s), driving {driven:g} m ({prefix}.frames_per_run={self.frames_per_run} x "
+                              f"{prefix}.frame_spacing={self.frame_spacing:g} m) at the slowest speed {slowest:.3g} m/s "
+                              f"({prefix}.speed, speed_range, speed_variation); allowed: at most {MAX_SIM_STEPS_PER_RUN:.0e} "
+                              "physics steps per run")
 
     def _validate_photos(self, prefix: str) -> None:
         """``terrain_texture_files`` / ``terrain_texture_scale_m``: empty or one entry per type; each scale

@@ -26,6 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
+from tcp.core.limits import MAX_ROI_PATCH_PIXELS, MAX_ROI_PATCH_SIDE, over
 from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
 
@@ -145,6 +146,11 @@ class WheelTrackRoi:
             raise ConfigError(f"roi.length must be > 0 (metres), got {length}")
         if not (np.isfinite(resolution) and 0.0 < resolution <= length):
             raise ConfigError(f"roi.resolution must be in (0, roi.length] (metres per pixel), got {resolution}")
+        h = round(length / resolution)
+        if over(h, MAX_ROI_PATCH_SIDE):
+            raise ConfigError(f"roi.resolution={resolution!r}: the ROI patch would be {h} pixels long (roi.length={length!r} m "
+                              f"/ roi.resolution); allowed: at most {MAX_ROI_PATCH_SIDE} pixels a side "
+                              f"(roi.resolution >= {length / MAX_ROI_PATCH_SIDE:.3g} for this roi.length)")
         self.margin, self.length, self.resolution, self.colour = margin, length, resolution, bool(colour)
         self._maps = None  # (calibration key, (2, h, w, 2) float32 sampling maps) of the last distorted camera
 
@@ -153,15 +159,33 @@ class WheelTrackRoi:
         z_near = calibration.blind_zone() + self.margin
         return z_near, z_near + self.length
 
-    def patch_shape(self, robot):
-        """(h, w) of each patch in pixels."""
-        return max(1, int(round(self.length / self.resolution))), max(1, int(round(robot.wheel_width / self.resolution)))
+    def patch_shape(self, robot: RobotGeometry) -> tuple[int, int]:
+        """(h, w) of each patch in pixels.
+
+        Raises
+        ------
+        tcp.core.errors.ConfigError
+            ``roi.resolution=...: the ROI patch would be h x w pixels ...`` when a side exceeds
+            :data:`tcp.core.limits.MAX_ROI_PATCH_SIDE` or the patch :data:`tcp.core.limits.MAX_ROI_PATCH_PIXELS`
+            (``robot.wheel_width`` sets the width).
+        """
+        h, w = max(1, int(round(self.length / self.resolution))), max(1, int(round(robot.wheel_width / self.resolution)))
+        if over(max(h, w), MAX_ROI_PATCH_SIDE) or over(h * w, MAX_ROI_PATCH_PIXELS):
+            finest = max(self.length / MAX_ROI_PATCH_SIDE, robot.wheel_width / MAX_ROI_PATCH_SIDE,
+                         (self.length * robot.wheel_width / MAX_ROI_PATCH_PIXELS) ** 0.5)
+            raise ConfigError(f"roi.resolution={self.resolution!r}: the ROI patch would be {h} x {w} pixels ({h * w:.2g}) for "
+                              f"robot.wheel_width={robot.wheel_width!r}; allowed: at most {MAX_ROI_PATCH_PIXELS:.0e} pixels per "
+                              f"patch and {MAX_ROI_PATCH_SIDE} a side (roi.resolution >= {finest:.3g})")
+        return h, w
 
     def polygons(self, calibration, robot):
         """(2, 4, 2) float64 pixel corners (u, v): near-left, near-right, far-right, far-left; left side first.
 
-        Corners behind the camera are NaN. No check against the image here (see :meth:`extract`).
+        Corners behind the camera are NaN. No check against the image here (see :meth:`extract`); the patch
+        size this robot gives is checked (:meth:`patch_shape`), so that a placement is never made for a patch
+        past its limit (a model file's robot and ROI options are checked here at load).
         """
+        self.patch_shape(robot)
         z_near, z_far = self.ground_interval(calibration)
         P = wheel_track_corners(robot, z_near, z_far)
         return calibration.project(P.reshape(-1, 3)).reshape(2, 4, 2)

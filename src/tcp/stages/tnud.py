@@ -23,6 +23,8 @@ from typing import Protocol
 
 import numpy as np
 
+from tcp.core.limits import MAX_TNUD_BLOCK, MAX_TNUD_SCALES, over
+
 
 @dataclass(frozen=True)
 class TnudResult:
@@ -387,6 +389,13 @@ class ContrastDistanceTnud:
             self.block = _check_block(block)
         except ValueError as e:
             raise ConfigError(f"tnud.{e}") from None
+        if over(len(self.scales), MAX_TNUD_SCALES):
+            raise ConfigError(f"tnud.scales: {len(self.scales)} pyramid levels; allowed: at most {MAX_TNUD_SCALES} (each level "
+                              "is up to a full image)")
+        if over(self.block, MAX_TNUD_BLOCK):
+            b = self.block
+            raise ConfigError(f"tnud.block={b}: a block of {b} x {b} pixels ({b * b:.2g}); allowed: at most {MAX_TNUD_BLOCK} "
+                              "pixels a side (the box filters pad every pyramid level by the block)")
         self.cd_gate = cd_gate
         self.pixel_gate = pixel_gate
         self.max_pixel_gate = max_pixel_gate

@@ -41,6 +41,7 @@ import torch
 from torch import nn
 
 from tcp.core.errors import ConfigError
+from tcp.core.limits import MAX_CNN_BLOCKS, MAX_CNN_NETWORKS, MAX_CNN_WIDTH, refuse_over
 from tcp.stages import StageSpec
 from tcp.stages.descriptor import check_gray_patches
 
@@ -373,6 +374,10 @@ class Cnn:
         if self.cross_fit == 1:
             raise ConfigError("descriptor.cross_fit must be 0 (off: one network) or an integer >= 2 (the number of "
                               "cross-fitted networks), got 1")
+        refuse_over(f"descriptor.dim={dim!r}", self.embed_dim, MAX_CNN_WIDTH, f"an embedding {self.embed_dim} wide")
+        refuse_over(f"descriptor.channels={list(channels)!r}", max(self.channels), MAX_CNN_WIDTH, f"a conv block {max(self.channels)} wide")
+        refuse_over("descriptor.channels", len(self.channels), MAX_CNN_BLOCKS, f"{len(self.channels)} conv blocks")
+        refuse_over(f"descriptor.cross_fit={cross_fit!r}", self.cross_fit, MAX_CNN_NETWORKS, f"{self.cross_fit} networks")
         # the features: the embedding of one network, or (cross_fit) the scalar output of k networks
         self.dim = 1 if self.cross_fit else self.embed_dim
         self.notes = Counter()

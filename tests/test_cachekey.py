@@ -200,8 +200,9 @@ def BUILT_IN_STAGES():
 # tcp.data.sources: read_run's dispatch (the reading itself is tcp.data.runlog's and tcp.data.rosbag's);
 # tcp.core.parallel: how many worker processes and which start method (outputs do not depend on them:
 # tests/test_parallel.py checks 1 vs 2 workers); tcp.core.buildonce: how an entry is built once and verified
-# (lock, private name, rename, manifest), never what it holds
-NOT_RESULTS = {"tcp", "tcp.core.errors", "tcp.core.cachekey", "tcp.data.sources", "tcp.core.parallel", "tcp.core.buildonce"}
+# (lock, private name, rename, manifest), never what it holds; tcp.core.limits: which sizes are refused, never a result
+NOT_RESULTS = {"tcp", "tcp.core.errors", "tcp.core.cachekey", "tcp.data.sources", "tcp.core.parallel", "tcp.core.buildonce",
+               "tcp.core.limits"}
 
 
 @pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES", "FIGURE_MODULES"])

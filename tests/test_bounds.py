@@ -195,3 +195,17 @@ def test_cnn_sizes_are_bounded(options, message):
 
     with pytest.raises(ConfigError, match=message):
         Cnn(**options)
+
+
+# ---- the LBP descriptor ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"points": [8, 10**6], "radii": [1.0, 2.0]}, r"^descriptor\.points=\[8, 1000000\]: 1000000 sampling points .*allowed: at most 64"),
+    ({"points": [8] * 17, "radii": [1.0] * 17}, r"^descriptor\.points: 17 scales; allowed: at most 16"),
+], ids=["points", "scales"])
+def test_lbp_sizes_are_bounded(options, message):
+    from tcp_lbp.lbp import Lbp
+
+    with pytest.raises(ConfigError, match=message):
+        Lbp(**options)

@@ -55,6 +55,12 @@ MAX_CNN_BLOCKS = 16
 MAX_CNN_NETWORKS = 64
 """Cross-fitted networks of the CNN descriptor (``descriptor.cross_fit``, 0 by default: one network)."""
 
+MAX_LBP_POINTS = 64
+"""Sampling points P of one LBP scale (``descriptor.points``, 8-24 by default): up to P (P - 1) + 3 histogram bins."""
+
+MAX_LBP_SCALES = 16
+"""Scales of the LBP descriptor (``len(descriptor.points)``, 3 by default)."""
+
 
 def over(size: float, limit: float) -> bool:
     """Whether a derived ``size`` exceeds its ``limit`` (a NaN or infinite size does)."""

@@ -23,6 +23,7 @@ import numpy as np
 from skimage.feature import local_binary_pattern
 
 from tcp.core.errors import ConfigError
+from tcp.core.limits import MAX_LBP_POINTS, MAX_LBP_SCALES, refuse_over
 from tcp.stages import StageSpec
 from tcp.stages.descriptor import check_gray_patches
 
@@ -237,6 +238,9 @@ class Lbp:
             self.method = _check_method(method)
         except ValueError as e:
             raise ConfigError(f"descriptor: {e}") from None
+        refuse_over(f"descriptor.points={points!r}", max(p for p, _ in scales), MAX_LBP_POINTS,
+                    f"{max(p for p, _ in scales)} sampling points (a histogram of up to P (P - 1) + 3 bins per scale)")
+        refuse_over("descriptor.points", len(scales), MAX_LBP_SCALES, f"{len(scales)} scales")
         self.points = tuple(p for p, _ in scales)
         self.radii = tuple(r for _, r in scales)
         self.crop_border = bool(crop_border)

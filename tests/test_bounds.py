@@ -209,3 +209,23 @@ def test_lbp_sizes_are_bounded(options, message):
 
     with pytest.raises(ConfigError, match=message):
         Lbp(**options)
+
+
+# ---- sizes past the float range -------------------------------------------------------------------------------------
+
+
+def test_a_size_past_the_float_range_is_refused_like_any_other():
+    """0.25 / 1e-320 is inf: the refusal, not an OverflowError from round(inf)."""
+    import numpy as np
+
+    from tcp.online.costmap import rasterise
+    from tcp.robot.geometry import RobotGeometry
+    from tcp.stages.roi import WheelTrackRoi
+
+    with pytest.raises(ConfigError, match=r"^roi\.resolution=1e-320: the ROI patch would be inf pixels long"):
+        WheelTrackRoi(resolution=1e-320)
+    with pytest.raises(ConfigError, match=r"^roi\.resolution=0\.001: the ROI patch would be 250 x inf pixels"):
+        WheelTrackRoi().patch_shape(RobotGeometry(wheel_width=float("inf")))
+    square = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
+    with np.errstate(over="ignore"), pytest.raises(InputError, match=r"a inf x inf grid \(inf cells\) at 1e-320 m per cell"):
+        rasterise(square, [1.0], resolution=1e-320)

@@ -147,10 +147,11 @@ def rasterise(rectangles, values, stds=None, resolution=0.05, margin=0.5) -> Cos
     lo = rect.reshape(-1, 2).min(axis=0) - margin
     hi = rect.reshape(-1, 2).max(axis=0) + margin
     origin = np.floor(lo / resolution) * resolution
-    W, H = (int(v) for v in np.ceil((hi - origin) / resolution))
-    if over(W * H, MAX_CELLS):
-        raise InputError("costmap", f"a {W} x {H} grid ({W * H:.3g} cells) at {resolution} m per cell; allowed: at most "
-                                    f"{MAX_CELLS:.0e} cells: use a coarser --resolution")
+    fw, fh = (float(v) for v in np.ceil((hi - origin) / resolution))  # floats until checked: inf, not an OverflowError
+    if over(abs(fw * fh), MAX_CELLS):
+        raise InputError("costmap", f"a {fw:.0f} x {fh:.0f} grid ({fw * fh:.3g} cells) at {resolution} m per cell; allowed: at "
+                                    f"most {MAX_CELLS:.0e} cells: use a coarser --resolution")
+    W, H = int(fw), int(fh)
     total, total_sd, count = (np.zeros((H, W)) for _ in range(3))
     for quad, v, sd in zip(rect, values, stds):
         c0, r0 = np.floor((quad.min(axis=0) - origin) / resolution).astype(int)

@@ -146,9 +146,9 @@ class WheelTrackRoi:
             raise ConfigError(f"roi.length must be > 0 (metres), got {length}")
         if not (np.isfinite(resolution) and 0.0 < resolution <= length):
             raise ConfigError(f"roi.resolution must be in (0, roi.length] (metres per pixel), got {resolution}")
-        h = round(length / resolution)
+        h = float(np.round(length / resolution))  # a float: 1e-320 gives inf, not an OverflowError
         if over(h, MAX_ROI_PATCH_SIDE):
-            raise ConfigError(f"roi.resolution={resolution!r}: the ROI patch would be {h} pixels long (roi.length={length!r} m "
+            raise ConfigError(f"roi.resolution={resolution!r}: the ROI patch would be {h:.0f} pixels long (roi.length={length!r} m "
                               f"/ roi.resolution); allowed: at most {MAX_ROI_PATCH_SIDE} pixels a side "
                               f"(roi.resolution >= {length / MAX_ROI_PATCH_SIDE:.3g} for this roi.length)")
         self.margin, self.length, self.resolution, self.colour = margin, length, resolution, bool(colour)
@@ -169,14 +169,15 @@ class WheelTrackRoi:
             :data:`tcp.core.limits.MAX_ROI_PATCH_SIDE` or the patch :data:`tcp.core.limits.MAX_ROI_PATCH_PIXELS`
             (``robot.wheel_width`` sets the width).
         """
-        h, w = max(1, int(round(self.length / self.resolution))), max(1, int(round(robot.wheel_width / self.resolution)))
+        # floats until checked: a huge robot.wheel_width gives inf, not an OverflowError
+        h, w = (max(1.0, float(np.round(v / self.resolution))) for v in (self.length, robot.wheel_width))
         if over(max(h, w), MAX_ROI_PATCH_SIDE) or over(h * w, MAX_ROI_PATCH_PIXELS):
             finest = max(self.length / MAX_ROI_PATCH_SIDE, robot.wheel_width / MAX_ROI_PATCH_SIDE,
                          (self.length * robot.wheel_width / MAX_ROI_PATCH_PIXELS) ** 0.5)
-            raise ConfigError(f"roi.resolution={self.resolution!r}: the ROI patch would be {h} x {w} pixels ({h * w:.2g}) for "
+            raise ConfigError(f"roi.resolution={self.resolution!r}: the ROI patch would be {h:.0f} x {w:.0f} pixels ({h * w:.2g}) for "
                               f"robot.wheel_width={robot.wheel_width!r}; allowed: at most {MAX_ROI_PATCH_PIXELS:.0e} pixels per "
                               f"patch and {MAX_ROI_PATCH_SIDE} a side (roi.resolution >= {finest:.3g})")
-        return h, w
+        return int(h), int(w)
 
     def polygons(self, calibration, robot):
         """(2, 4, 2) float64 pixel corners (u, v): near-left, near-right, far-right, far-left; left side first.

@@ -40,7 +40,7 @@ def test_simulate_writes_run_logs_that_train_reads(tcp_exe, tmp_path):
     assert "Test RMSE, g (thesis Table 4.3)" in r.stdout
     assert sorted(p.name for p in out.iterdir()) == ["run_000"]  # training wrote nothing into the data folder
     # the model carries how the run's bags would be read (data.bag, resolved), for tcp predict
-    from tcp.online.predict import read_model_document
+    from tcp.online.model_file import read_model_document
 
     (model,) = tmp_path.rglob("model.npz")
     bag = read_model_document(model)["meta"]["bag"]

@@ -35,7 +35,7 @@ import yaml
 
 import tcp.data.rosbag.reader as bag_reader
 import tcp.data.runlog as runlog
-import tcp.online.predict as predict
+import tcp.online.predictor as predict
 from tcp.core.errors import FrameError, InputError, TcpError
 from tcp.data.rosbag.sidefile import SIDE_FILE, side_file_path
 from tcp.data.rosbag.topics import _typestore

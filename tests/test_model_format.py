@@ -15,7 +15,8 @@ import pytest
 
 from tcp.core.errors import InputError
 from tcp.model.gated import FORMAT, FORMAT_VERSION, READABLE_VERSIONS, GatedModel, format_version
-from tcp.online.predict import Predictor, read_model_document
+from tcp.online.model_file import read_model_document
+from tcp.online.predict import Predictor
 
 FIXTURES = Path(__file__).parent / "fixtures" / "models"
 sys.path.insert(0, str(FIXTURES.parent))

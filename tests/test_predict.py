@@ -12,7 +12,8 @@ import yaml
 from tcp.data.runlog import read_runlog
 from tcp.core.errors import FrameError, InputError
 from tcp.online import costmap
-from tcp.online.predict import Z95, Predictor, main, resolve_model
+from tcp.online.predict import Predictor, main, resolve_model
+from tcp.online.predictor import Z95
 from tests.helpers import rewrite_model
 
 pytestmark = pytest.mark.slow  # tcp predict on the images, folders, run logs and bags of a simulated run
@@ -304,7 +305,7 @@ def test_a_models_bag_options_choose_no_local_path(trained, tmp_path, caplog):
     elsewhere = tmp_path / "elsewhere"
     crafted = rewrite_model(trained["model_path"], tmp_path / "model.npz", lambda doc: doc["meta"].update(
         bag={"imu_axis": "z", "cache_dir": str(elsewhere / "cache"), "side_file": str(elsewhere / "side.yaml")}))
-    with caplog.at_level("WARNING", logger="tcp.online.predict"):
+    with caplog.at_level("WARNING", logger="tcp.online.bagopts"):
         p = Predictor.load(crafted)
     assert p.bag == {"imu_axis": "z"}
     assert "ignored the model's bag option(s)" in caplog.text and "cache_dir" in caplog.text and "side_file" in caplog.text

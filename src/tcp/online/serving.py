@@ -55,7 +55,7 @@ from mlflow.pyfunc import PythonModel
 import tcp
 from tcp.core.errors import FrameError, InputError, TcpError
 from tcp.data.images import MAX_IMAGE_PIXELS, PNG_SIGNATURE, check_pixels, decode_declared, image_size  # noqa: F401 (re-exported)
-from tcp.online import predict  # predict.read_model_document looked up at call time (tests spy on it)
+from tcp.online import model_file, predictor  # looked up at call time (tests may spy on them)
 
 MODEL_NAME = "model"
 """Name of the logged model: ``runs:/<run id>/model``."""
@@ -185,7 +185,7 @@ def verify_logged_model(model_npz, model_config: dict | None = None) -> None:
 
 def load_predictor(model_npz):
     """The :class:`tcp.online.predict.Predictor` of a model file (the pyfunc's ``load_context``)."""
-    return predict.Predictor.load(model_npz)
+    return predictor.Predictor.load(model_npz)
 
 
 def decode_image(value, where="image", expected_size: tuple[int, int] | None = None,
@@ -368,7 +368,7 @@ def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAM
     path = Path(model_npz).resolve()
     if not path.is_file():
         raise InputError(path, "no such model file")
-    predict.read_model_document(path)
+    model_file.read_model_document(path)
     if run_id is None:
         active = mlflow.active_run()
         if active is None:

@@ -597,6 +597,102 @@ def model_cases(base, n=40):
     return cases
 
 
+# ---- model archive: .npy headers, members, the document's depth and size --------------------------------------
+
+
+def npy_header(shape, descr) -> bytes:
+    """The ``.npy`` magic and header (format 1.0) of an array of ``shape`` and dtype ``descr``."""
+    import io
+
+    out = io.BytesIO()
+    np.lib.format.write_array_header_1_0(out, {"descr": descr, "fortran_order": False, "shape": tuple(shape)})
+    return out.getvalue()
+
+
+def write_archive(src: Path, dst: Path, members: dict, drop=()) -> Path:
+    """A copy of the model file ``src`` with ``members`` (zip name -> bytes) added or replaced and ``drop`` left out."""
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w", compression=zipfile.ZIP_DEFLATED) as out:
+        for info in zin.infolist():
+            if info.filename not in members and info.filename not in drop:
+                out.writestr(info.filename, zin.read(info.filename))
+        for name, data in members.items():
+            out.writestr(name, data)
+    return dst
+
+
+def _deep(depth):
+    value: object = 1.0
+    for _ in range(depth):
+        value = [value] if depth % 2 else {"a": value}
+    return value
+
+
+def archive_cases(base, n=36):
+    """Mutations of the model file's container (issue 27): a member's header declaring another shape, size or dtype
+    over its data, an extra member the document never names (declaring a huge array), a member gone or cut short, a
+    document nested deep or declaring a huge size. Loading must succeed (an extra member is never read) or refuse
+    with one TcpError naming the file; never a MemoryError, RecursionError or a traceback."""
+    import zipfile
+
+    from tcp.model.gated import _META_KEY
+
+    with zipfile.ZipFile(base["model"]) as z:
+        raw = {info.filename: z.read(info.filename) for info in z.infolist()}
+    with np.load(base["model"], allow_pickle=False) as z:
+        arrays0 = {k: z[k] for k in z.files}
+    doc0 = json.loads(str(arrays0[_META_KEY][()]))
+    names = sorted(k for k in arrays0 if k != _META_KEY)
+    rng = rng_for("archive")
+    ops = ("scale_shape", "huge_shape", "object_dtype", "record_dtype", "extra_huge", "extra_small", "truncate",
+           "remove", "deep_document", "huge_document", "scale_shape", "extra_huge")
+    cases = []
+    for j in range(n):
+        op = ops[j % len(ops)]
+        name = names[rng.integers(len(names))]
+        a = arrays0[name]
+        data = raw[f"{name}.npy"]
+        body = data[len(data) - a.nbytes:] if a.nbytes else b""
+        if op == "scale_shape":
+            factor = int(10 ** rng.integers(1, 8))
+            members, cid = {f"{name}.npy": npy_header((max(a.size, 1) * factor,), a.dtype.str) + body}, f"{name} x{factor}"
+        elif op == "huge_shape":
+            members, cid = {f"{name}.npy": npy_header((10**7, 10**6), "<f8") + body[:64]}, f"{name} (10^7, 10^6)"
+        elif op == "object_dtype":
+            members, cid = {f"{name}.npy": npy_header(a.shape, "|O") + body}, f"{name} object"
+        elif op == "record_dtype":
+            members, cid = {f"{name}.npy": npy_header((1,), [("a", "<f8")]) + bytes(8)}, f"{name} record"
+        elif op in ("extra_huge", "extra_small"):
+            shape = (2**40,) if op == "extra_huge" else (3,)
+            members, cid = {f"junk{j}.npy": npy_header(shape, "<f4") + bytes(12)}, f"junk{j} {shape}"
+        elif op == "truncate":
+            members, cid = {f"{name}.npy": data[: int(rng.integers(1, len(data)))]}, f"{name} cut"
+        elif op == "remove":
+            members, cid = {}, f"{name} removed"
+        elif op == "deep_document":
+            depth = int((10, 70, 500, 950, 5000)[rng.integers(5)])
+            doc = json.loads(json.dumps(doc0))
+            doc["meta"]["deep"] = _deep(depth)
+            text = json.dumps(doc)
+            members, cid = {f"{_META_KEY}.npy": npy_header((), f"<U{len(text)}") + text.encode("utf-32-le")}, f"document {depth} deep"
+        else:
+            chars = int(10 ** rng.integers(8, 12))
+            members, cid = {f"{_META_KEY}.npy": npy_header((), f"<U{chars}") + b"{}"}, f"document of {chars} chars"
+        drop = (f"{name}.npy",) if op == "remove" else ()
+
+        def case(work, probe, members=members, drop=drop):
+            path = write_archive(base["model"], work / "model.npz", members, drop)
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setattr(predict, "read_model_document", spy(probe, predict.read_model_document))
+                p = predict.Predictor.load(path)
+            image = runlog.read_image(base["run"] / "images" / "000000.jpg")
+            p(image, frame_id=0)
+
+        cases.append((f"model.npz archive {op} {cid}", case))
+    return cases
+
+
 # ---- ROS bag bytes ---------------------------------------------------------------------------------------------
 
 
@@ -787,6 +883,7 @@ CLASSES = {
     "rows": (row_cases, lambda cid, work, msg: cid.split()[0] in msg),
     "jpeg": (jpeg_cases, names_file("000000.jpg")),
     "model": (model_cases, names_file("model.npz")),
+    "archive": (archive_cases, names_file("model.npz")),
     "bag": (bag_cases, names_bag),
     "http": (http_cases, names_request),
 }

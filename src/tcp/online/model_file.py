@@ -10,11 +10,8 @@ digits), read as ``runs:/<id>/model.npz``.
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
-
-import numpy as np
 
 from tcp.core import contracts, plugins
 from tcp.core.errors import ConfigError, InputError
@@ -60,21 +57,21 @@ def _model_in(folder: Path) -> Path | None:
 
 
 def read_model_document(path) -> dict:
-    """The JSON document of a ``model.npz`` (format, tcp version, ...), checked before anything is built."""
-    from tcp.model.gated import _META_KEY, format_version  # deferred: tcp.model.gated imports torch and GPyTorch
+    """The JSON document of a ``model.npz`` (format, tcp version, ...), checked before anything is built.
+
+    Read with bounds (:class:`tcp.model.archive.ModelArchive`: the document's size and depth; no array is read)."""
+    # deferred: the tcp.model package imports torch and GPyTorch
+    from tcp.model.archive import ModelArchive
+    from tcp.model.gated import format_version
 
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            if _META_KEY not in z.files:
-                raise InputError(path, f"not a tcp model file: no {_META_KEY!r} entry (expected the model.npz that `tcp train` writes)")
-            document = json.loads(str(z[_META_KEY][()]))
+        with ModelArchive(path) as archive:
+            document = archive.document()
     except InputError:
         raise
-    except Exception as e:  # not a zip/npz, truncated, bad JSON
+    except Exception as e:  # not a zip/npz, truncated
         raise InputError(path, f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz that `tcp train` writes") from None
-    if not isinstance(document, dict):
-        raise InputError(path, "not a tcp model file: its metadata is not a JSON object")
     format_version(document, path)  # InputError naming both versions when this tcp cannot read it
     return document
 

@@ -134,7 +134,9 @@ class Predictor:
             Not a model file, a model written by an incompatible tcp (format or metadata), a model
             without its calibration (and none given), a stage that cannot be built here.
         """
-        from tcp.model.gated import GatedModel  # deferred: torch and GPyTorch, imported when a model is loaded
+        # deferred: torch and GPyTorch, imported when a model is loaded
+        from tcp.model.archive import ModelFileError
+        from tcp.model.gated import GatedModel
 
         path = resolve_model(ref, tracking_uri)
         document = read_model_document(path)
@@ -142,7 +144,9 @@ class Predictor:
         version = document.get("tcp_version")
         try:
             model = GatedModel.load(path)
-        except (ValueError, KeyError, TypeError) as e:
+        except ModelFileError:
+            raise  # one line naming the file and the entry already
+        except (ValueError, KeyError, TypeError, MemoryError, RecursionError) as e:
             raise InputError(path, f"cannot read the model written by tcp {version}: {e}") from None
         meta = model.meta or {}
         missing = [k for k in REQUIRED_META if k not in meta]

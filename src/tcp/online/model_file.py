@@ -31,8 +31,9 @@ def resolve_model(ref, tracking_uri: str | None = None) -> Path:
     path = Path(ref_s).expanduser()
     if path.is_file():
         return path
-    if path.is_dir() and _model_in(path) is not None:
-        return _model_in(path)
+    found = _model_in(path) if path.is_dir() else None
+    if found is not None:
+        return found
     uri = None
     if "://" in ref_s or ref_s.startswith(("runs:/", "models:/", "mlflow-artifacts:/")):
         uri = ref_s
@@ -60,9 +61,8 @@ def read_model_document(path) -> dict:
     """The JSON document of a ``model.npz`` (format, tcp version, ...), checked before anything is built.
 
     Read with bounds (:class:`tcp.model.archive.ModelArchive`: the document's size and depth; no array is read)."""
-    # deferred: the tcp.model package imports torch and GPyTorch
-    from tcp.model.archive import ModelArchive
-    from tcp.model.gated import format_version
+    from tcp.model.archive import ModelArchive  # deferred: the tcp.model package imports torch and GPyTorch
+    from tcp.model.gated import format_version  # deferred: torch and GPyTorch
 
     path = Path(path)
     try:

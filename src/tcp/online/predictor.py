@@ -48,7 +48,7 @@ from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, cast
 
 import numpy as np
 
@@ -66,6 +66,7 @@ from tcp.online.model_file import check_model_targets, read_model_document, reso
 from tcp.online.results import FramePrediction, PathPrediction, Skipped
 from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
+from tcp.stages.roi import RoiPatches
 
 Z95 = 1.6448536269514722
 """Standard normal 95% quantile: the Gaussian q05/q95 are mean -+ Z95 * std."""
@@ -134,9 +135,8 @@ class Predictor:
             Not a model file, a model written by an incompatible tcp (format or metadata), a model
             without its calibration (and none given), a stage that cannot be built here.
         """
-        # deferred: torch and GPyTorch, imported when a model is loaded
-        from tcp.model.archive import ModelFileError
-        from tcp.model.gated import GatedModel
+        from tcp.model.archive import ModelFileError  # deferred: the tcp.model package imports torch and GPyTorch
+        from tcp.model.gated import GatedModel  # deferred: torch and GPyTorch, imported when a model is loaded
 
         path = resolve_model(ref, tracking_uri)
         document = read_model_document(path)
@@ -223,11 +223,14 @@ class Predictor:
         self.notes.update(out.notes)
         label = np.asarray(self.stages["tnud"].label(out.tnud), dtype=bool) if self.tnud_enabled else np.zeros(2, bool)
         feats = out.features
+        if feats is None:  # only an unfitted trainable descriptor gives none; load restored the model's
+            raise InputError(self.source, "the model's descriptor gave no features: its fitted state was not restored")
+        lab: np.ndarray
         if self.combine == "none":
             X, lab = feats, label
         else:
             X = contracts.combine_rois(feats[None], self.combine)
-            lab = label.any(keepdims=True)
+            lab = np.asarray(label.any(keepdims=True))
         if speed is not None:  # the model's last input column (tcp.model.speed)
             X = append_speed(X, speed)
         pred = self.model.predict(X, lab) if self.tnud_enabled else self.model.predict_pooled(X)
@@ -235,7 +238,8 @@ class Predictor:
         if self.combine != "none":
             fields = {k: np.repeat(v, 2) for k, v in fields.items()}
             label = np.repeat(lab, 2)
-        return FramePrediction(source=str(source), frame_id=frame_id, non_uniform=label, polygons=out.rois.polygons,
+        rois = cast(RoiPatches, out.rois)
+        return FramePrediction(source=str(source), frame_id=frame_id, non_uniform=label, polygons=rois.polygons,
                                per_frame=self.combine != "none", speed=speed, speed_extrapolation=extrapolation,
                                **fields)
 
@@ -278,7 +282,7 @@ class Predictor:
         from tqdm import tqdm
 
         cal, robot = (run.calibration, run.robot) if run is not None else (None, None)
-        poses = _frame_poses(run) if run is not None else None
+        poses = _frame_poses(run) if run is not None else np.empty((0, 3))
         for j, (file, fid) in enumerate(tqdm(items, desc=Path(path).name, unit="frame", disable=not progress)):
             result, image = self._predict_item(file, fid, cal, robot, speed)
             if run is not None and isinstance(result, FramePrediction):

@@ -10,8 +10,12 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from tcp.data.runlog import RunLog
 
 SIDES = ("left", "right")
 CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "z", "x",
@@ -111,7 +115,7 @@ class PathPrediction:
     kind: str  # "image" | "folder" | "runlog" | "rosbag"
     frames: list = field(default_factory=list)
     skipped: list = field(default_factory=list)
-    run: object = None  # tcp.data.runlog.RunLog for a run log or a ROS bag
+    run: "RunLog | None" = None  # the run log, of a run log or a ROS bag
 
     @property
     def skip_counts(self) -> dict:

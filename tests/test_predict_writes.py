@@ -92,3 +92,15 @@ def test_the_help_says_how_tcp_knows_what_it_wrote(capsys):
         main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "--overwrite" in text and MANIFEST in text
+
+
+def test_a_manifest_tcp_did_not_write_is_refused_not_replaced(images, tmp_path, capsys):
+    overlay = tmp_path / "ov"
+    overlay.mkdir()
+    foreign = overlay / MANIFEST
+    foreign.write_text('{"files": ["a.jpg.png"]}')
+    (overlay / "a.jpg.png").write_bytes(b"mine")
+    assert predict(images, "--overlay", overlay) == 1
+    err = one_line(capsys)
+    assert str(foreign) in err and "--overwrite" in err, err
+    assert foreign.read_text() == '{"files": ["a.jpg.png"]}' and (overlay / "a.jpg.png").read_bytes() == b"mine"

@@ -87,6 +87,14 @@ def write_image_atomic(path, rgb):
     return path
 
 
+def overlay_file_name(source, frame_id=None) -> str:
+    """The overlay's file name of a frame: ``<frame id, 6 digits>.png`` in a run log or bag, else the source's
+    whole name plus ``.png`` (``a.jpg`` -> ``a.jpg.png``, ``a.png`` -> ``a.png.png``: two sources of one folder
+    never share an overlay)."""
+    return f"{int(frame_id):06d}.png" if frame_id is not None else Path(str(source)).name + ".png"
+
+
 def overlay_name(frame: FramePrediction) -> str:
-    return f"{frame.frame_id:06d}.png" if frame.frame_id is not None else Path(frame.source).stem + ".png"
+    """:func:`overlay_file_name` of a predicted frame."""
+    return overlay_file_name(frame.source, frame.frame_id)
 

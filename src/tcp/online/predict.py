@@ -24,8 +24,8 @@ from pathlib import Path
 from tcp.core.errors import InputError, TcpError
 from tcp.online import costmap
 from tcp.online.bagopts import parse_bag_options
-from tcp.online.outputs import check_output_suffix, write_csv, write_predictions
-from tcp.online.overlay import draw_overlay, overlay_name, write_image_atomic
+from tcp.online.outputs import MANIFEST, OutputFiles, check_output_suffix, write_csv, write_predictions
+from tcp.online.overlay import draw_overlay, overlay_file_name, overlay_name, write_image_atomic
 from tcp.online.model_file import resolve_model
 from tcp.online.predictor import Predictor
 from tcp.online.results import FramePrediction, PathPrediction, Skipped
@@ -45,7 +45,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="model.npz, an MLflow run id, or an artifact URI (runs:/<id>/model.npz)")
     p.add_argument("--tracking-uri", default=None, help="MLflow store for run ids (default $MLFLOW_TRACKING_URI, else sqlite:///<CWD>/outputs/mlflow.db)")
     p.add_argument("--out", type=Path, default=None, help="predictions file: .csv (one row per ROI) or .json (default: CSV on stdout)")
-    p.add_argument("--overlay", type=Path, default=None, metavar="DIR", help="write each frame with its ROIs coloured by predicted cost")
+    p.add_argument("--overlay", type=Path, default=None, metavar="DIR",
+                   help="write each frame with its ROIs coloured by predicted cost: <frame id>.png for a run log or bag, "
+                        "else the image's name plus .png (a.jpg -> a.jpg.png)")
+    p.add_argument("--overwrite", action="store_true",
+                   help=f"replace files of --out and --overlay that tcp predict did not write; without it such a file is "
+                        f"refused before anything is predicted. tcp predict knows what it wrote from the list {MANIFEST} it "
+                        "keeps in each folder it writes into, and replaces those files freely")
     p.add_argument("--costmap", type=Path, default=None, metavar="DIR", help="run logs and bags: write a metric costmap (PNG + ROS map_server YAML/PGM)")
     p.add_argument("--resolution", type=float, default=0.05, help="costmap cell size in metres (default 0.05)")
     p.add_argument("--cost-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
@@ -77,8 +83,10 @@ def main(argv=None) -> int:
 
 def run(args) -> int:
     """The work of ``tcp predict`` for parsed ``args`` (:func:`parser`); raises TcpError on a bad input."""
+    outputs = OutputFiles(overwrite=args.overwrite)
     if args.out is not None:
         check_output_suffix(args.out)
+        outputs.claim(args.out)
     if args.resolution <= 0:
         raise InputError("--resolution", f"must be > 0 metres, got {args.resolution}")
     calibration = None
@@ -95,9 +103,27 @@ def run(args) -> int:
     if cost_range[1] <= cost_range[0]:
         raise InputError("--cost-range", f"HI must exceed LO, got {cost_range}")
     resolved = predictor._items(args.input)
-    kind, _, run = resolved
+    kind, items, run = resolved
     if args.costmap is not None and run is None:
         raise InputError(args.input, "--costmap needs a run-log folder (with run.yaml and odometry) or a ROS bag as INPUT")
+    if args.overlay is not None:
+        for file, frame_id in items:  # every overlay checked before the first frame is predicted
+            outputs.claim(args.overlay / overlay_file_name(file, frame_id))
+    try:
+        result = _predict_and_write(args, predictor, resolved, speed, cost_range, outputs)
+    except BaseException:
+        _record_quietly(outputs)  # what was written before the failure is tcp's, and listed as such
+        raise
+    outputs.record()
+    print(result.summary(), file=sys.stderr)
+    if predictor.notes:
+        print(f"descriptor notes: {dict(predictor.notes)}", file=sys.stderr)
+    return 0
+
+
+def _predict_and_write(args, predictor, resolved, speed, cost_range, outputs) -> PathPrediction:
+    """Predict every frame of ``resolved`` (overlays written as they come), then the predictions and the costmap."""
+    kind, _, run = resolved
     result = PathPrediction(input=str(args.input), kind=kind, run=run)
     progress = not args.no_progress and kind != "image"
     for item, image in predictor._iter_items(args.input, resolved, progress=progress, speed=speed):
@@ -107,7 +133,7 @@ def run(args) -> int:
             continue
         result.frames.append(item)
         if args.overlay is not None:
-            write_image_atomic(args.overlay / overlay_name(item), draw_overlay(image, item, cost_range))
+            outputs.wrote(write_image_atomic(args.overlay / overlay_name(item), draw_overlay(image, item, cost_range)))
     if not result.frames:
         first = result.skipped[0] if result.skipped else None
         raise InputError(args.input, f"no frame could be predicted: {len(result.skipped)} skipped {result.skip_counts}"
@@ -115,17 +141,22 @@ def run(args) -> int:
     if args.out is None:
         write_csv(sys.stdout, result)
     else:
-        write_predictions(args.out, result, predictor.source)
+        outputs.wrote(write_predictions(args.out, result, predictor.source))
         print(f"wrote {args.out}", file=sys.stderr)
-    if args.costmap is not None:
+    if args.costmap is not None and run is not None:  # run() refused --costmap without a run log or bag
         roi = predictor.stages["roi"]
-        paths = costmap.write_run_costmap(args.costmap, result, roi.ground_interval(result.run.calibration), result.run.robot,
+        paths = costmap.write_run_costmap(args.costmap, result, roi.ground_interval(run.calibration), run.robot,
                                           resolution=args.resolution, cost_range=cost_range)
         print(f"wrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
-    print(result.summary(), file=sys.stderr)
-    if predictor.notes:
-        print(f"descriptor notes: {dict(predictor.notes)}", file=sys.stderr)
-    return 0
+    return result
+
+
+def _record_quietly(outputs: OutputFiles) -> None:
+    """Record what was written, after a failure: a failure to record then does not hide the first one."""
+    try:
+        outputs.record()
+    except (TcpError, OSError):
+        pass  # the error on its way out names the real cause
 
 
 def _calibration_from(path):

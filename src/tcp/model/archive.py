@@ -1,8 +1,9 @@
 """The model file read with bounds (issue 27): a hostile ``model.npz`` costs little memory and gets one line.
 
-A model file is a zip of ``.npy`` members (:func:`numpy.savez`): its JSON document (the ``__meta__``
-member, a unicode scalar) and the arrays the document names (``{"__ndarray__": "<name>"}`` nodes, member
-``<name>.npy``). :class:`ModelArchive` reads the document first and then only the members it names; a
+A model file is a zip of ``.npy`` members (:func:`numpy.savez`): its JSON document (a unicode scalar, the
+member that :mod:`tcp.model.gated` names ``_META_KEY``) and the arrays the document names (nodes
+``{<tag>: "<name>"}``, ``_ARRAY_TAG``, for member ``<name>.npy``): the names are the model format's, given
+by its writer. :class:`ModelArchive` reads the document first and then only the members it names; a
 member it never names is never decompressed. Before any member's data is read, its ``.npy`` header (read
 from the zip member's stream) is checked:
 
@@ -29,10 +30,6 @@ import numpy as np
 
 from tcp.core.errors import ConfigError, InputError
 
-META_KEY = "__meta__"
-"""The member holding the model's JSON document."""
-ARRAY_TAG = "__ndarray__"
-"""The document node ``{ARRAY_TAG: name}`` stands for the array of member ``<name>.npy``."""
 MAX_MODEL_BYTES = 512 * 2**20
 """The default bound (bytes) on the arrays a model file's document names, together (:func:`model_byte_limit`)."""
 MODEL_BYTES_ENV = "TCP_MAX_MODEL_BYTES"
@@ -78,15 +75,15 @@ def json_depth(text: str) -> int:
     return int(np.cumsum(step).max(initial=0))
 
 
-def array_names(node) -> list[str]:
-    """Every array name a document node refers to (``{ARRAY_TAG: name}`` nodes), in document order."""
+def array_names(node, tag: str) -> list[str]:
+    """Every array name a document node refers to (``{tag: name}`` nodes), in document order."""
     out: list[str] = []
     stack = [node]
     while stack:
         value = stack.pop()
         if isinstance(value, dict):
-            if set(value) == {ARRAY_TAG}:
-                out.append(str(value[ARRAY_TAG]))
+            if set(value) == {tag}:
+                out.append(str(value[tag]))
             else:
                 stack.extend(reversed(list(value.values())))
         elif isinstance(value, list):
@@ -97,13 +94,16 @@ def array_names(node) -> list[str]:
 class ModelArchive:
     """A ``model.npz`` opened for bounded reading (a context manager).
 
-    >>> with ModelArchive("model.npz") as archive:
+    >>> with ModelArchive("model.npz", meta_key="__meta__") as archive:
     ...     document = archive.document()
-    ...     arrays = archive.arrays(array_names(document))
+    ...     arrays = archive.arrays(array_names(document, "__ndarray__"))
+
+    ``meta_key`` names the member that holds the JSON document.
     """
 
-    def __init__(self, path):
+    def __init__(self, path, meta_key: str):
         self.path = Path(path)
+        self.meta_key = meta_key
         try:
             self._zip = zipfile.ZipFile(self.path)
         except (OSError, zipfile.BadZipFile, ValueError) as e:
@@ -157,19 +157,19 @@ class ModelArchive:
 
     def document(self) -> dict:
         """The model's JSON document (an object), its size and depth bounded before it is parsed."""
-        if not self.has(META_KEY):
-            raise ModelFileError(self.path, f"not a tcp model file: no {META_KEY!r} entry (expected the model.npz that "
+        if not self.has(self.meta_key):
+            raise ModelFileError(self.path, f"not a tcp model file: no {self.meta_key!r} entry (expected the model.npz that "
                                             "`tcp train` writes)")
-        shape, dtype, _ = self._header(META_KEY)
+        shape, dtype, _ = self._header(self.meta_key)
         if shape != () or dtype.kind != "U":
-            raise self._refuse(META_KEY, f"must be a text scalar, got a {dtype} array of shape {shape}")
+            raise self._refuse(self.meta_key, f"must be a text scalar, got a {dtype} array of shape {shape}")
         chars = dtype.itemsize // 4
         if chars > MAX_DOCUMENT_CHARS:
-            raise self._refuse(META_KEY, f"declares a document of {chars} characters; at most {MAX_DOCUMENT_CHARS}")
-        text = str(self._read(META_KEY)[()])
+            raise self._refuse(self.meta_key, f"declares a document of {chars} characters; at most {MAX_DOCUMENT_CHARS}")
+        text = str(self._read(self.meta_key)[()])
         depth = json_depth(text)
         if depth > MAX_DOCUMENT_DEPTH:
-            raise self._refuse(META_KEY, f"holds a document nested {depth} levels deep; at most {MAX_DOCUMENT_DEPTH}")
+            raise self._refuse(self.meta_key, f"holds a document nested {depth} levels deep; at most {MAX_DOCUMENT_DEPTH}")
         try:
             document = json.loads(text)
         except (ValueError, RecursionError) as e:
@@ -184,7 +184,7 @@ class ModelArchive:
         names = list(dict.fromkeys(names))
         limit, total = model_byte_limit(), 0
         for name in names:
-            if name == META_KEY:
+            if name == self.meta_key:
                 raise self._refuse(name, "is the document, not an array")
             shape, dtype, nbytes = self._header(name)
             if dtype.kind not in _ARRAY_KINDS:
@@ -196,7 +196,7 @@ class ModelArchive:
         return {name: self._read(name) for name in names}
 
 
-def read_model_file(path) -> tuple[dict, dict[str, np.ndarray]]:
+def read_model_file(path, meta_key: str, tag: str) -> tuple[dict, dict[str, np.ndarray]]:
     """``(document, arrays)`` of a model file: its JSON document and the arrays it names, read with bounds.
 
     Raises
@@ -205,6 +205,6 @@ def read_model_file(path) -> tuple[dict, dict[str, np.ndarray]]:
         One line naming the file and the member: not a zip, no document, a document too large or too deep,
         a named entry missing, or a header whose dtype, shape or size is refused.
     """
-    with ModelArchive(path) as archive:
+    with ModelArchive(path, meta_key) as archive:
         document = archive.document()
-        return document, archive.arrays(array_names(document))
+        return document, archive.arrays(array_names(document, tag))

@@ -36,7 +36,7 @@ from tcp.core.errors import ConfigError, InputError
 from tcp.gp.predictive import Prediction
 from tcp.core.buildonce import DamagedEntry, build_once
 from tcp.core.io import atomic_path
-from tcp.model.archive import ARRAY_TAG, META_KEY, ModelArchive, array_names
+from tcp.model.archive import ModelArchive, array_names
 from tcp.model.evaluation import OPTIONAL_PAIRS, prediction_arrays
 from tcp.stages.descriptor import DescriptorState
 from tcp.core.plugins import resolve_class
@@ -51,8 +51,8 @@ FORMAT_VERSION = MODEL_FORMAT_VERSION
 READABLE_VERSIONS = MODEL_READABLE_VERSIONS
 """The model file versions this tcp reads (:data:`tcp.core.contracts.MODEL_READABLE_VERSIONS`)."""
 FORMAT = f"{FORMAT_NAME}/{FORMAT_VERSION}"
-_META_KEY = META_KEY
-_ARRAY_TAG = ARRAY_TAG
+_META_KEY = "__meta__"
+_ARRAY_TAG = "__ndarray__"
 
 
 class GatedModel:
@@ -311,10 +311,10 @@ class GatedModel:
         size and depth and the arrays' total size bounded (:mod:`tcp.model.archive`): a refused file raises
         :class:`tcp.model.archive.ModelFileError`, one line naming the file and the entry."""
         path = Path(path)
-        with ModelArchive(path) as archive:  # bounded: only the named entries, each header checked first
+        with ModelArchive(path, _META_KEY) as archive:  # bounded: only the named entries, each header checked first
             document = archive.document()
             format_version(document, path)
-            arrays = archive.arrays(array_names(document))
+            arrays = archive.arrays(array_names(document, _ARRAY_TAG))
         model = cls(regressor_factory=None, min_class_samples=document["min_class_samples"])
         if not isinstance(document.get("regressors"), dict):
             raise InputError(path, "field 'regressors' must be a mapping of regressor name -> class and state")

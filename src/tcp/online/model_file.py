@@ -62,11 +62,11 @@ def read_model_document(path) -> dict:
 
     Read with bounds (:class:`tcp.model.archive.ModelArchive`: the document's size and depth; no array is read)."""
     from tcp.model.archive import ModelArchive  # deferred: the tcp.model package imports torch and GPyTorch
-    from tcp.model.gated import format_version  # deferred: torch and GPyTorch
+    from tcp.model.gated import _META_KEY, format_version  # deferred: torch and GPyTorch
 
     path = Path(path)
     try:
-        with ModelArchive(path) as archive:
+        with ModelArchive(path, _META_KEY) as archive:
             document = archive.document()
     except InputError:
         raise

@@ -87,8 +87,7 @@ def run(args) -> int:
     if args.out is not None:
         check_output_suffix(args.out)
         outputs.claim(args.out)
-    if args.resolution <= 0:
-        raise InputError("--resolution", f"must be > 0 metres, got {args.resolution}")
+    costmap.check_resolution(args.resolution, "--resolution")  # the finest cell refused before any frame is predicted
     calibration = None
     if args.calibration is not None:
         calibration = _calibration_from(args.calibration)

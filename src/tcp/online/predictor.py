@@ -355,14 +355,18 @@ def _build_stages(stage_cfgs, path) -> dict:
         try:
             stages[kind] = plugins.instantiate(OmegaConf.create(cfg), kind=kind, source=path)
         except ConfigError as e:
-            raise InputError(path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}); "
-                                   "is the plugin that provides it installed?") from None
+            known = plugins.current_target(cfg["_target_"]) in plugins.registered_configs(kind)
+            hint = "" if known else "; is the plugin that provides it installed?"  # else: the stage refused a value
+            raise InputError(path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}){hint}") from None
     return stages
 
 
 def _check_rois_inside(roi, calibration, robot, path) -> None:
     """InputError when the ROI stage's polygons (camera and robot only, the same for every frame) leave the image."""
-    uv = np.asarray(roi.polygons(calibration, robot), dtype=np.float64).reshape(-1, 2)
+    try:
+        uv = np.asarray(roi.polygons(calibration, robot), dtype=np.float64).reshape(-1, 2)
+    except ConfigError as e:  # a bound on the patch for this robot (tcp.core.limits): name the model file
+        raise InputError(path, str(e)) from None
     W, H = calibration.width, calibration.height
     if not (np.all(np.isfinite(uv)) and np.all((uv >= 0) & (uv <= [W - 1, H - 1]))):
         raise InputError(path, f"the camera calibration and robot geometry place the ROIs outside the {W} x {H} image "

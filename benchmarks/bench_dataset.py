@@ -59,11 +59,11 @@ def pool_startup(workers, stages, calibration, robot):
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
-    from tcp.data import dataset
+    from tcp.data import perframe
 
     init = (stages["roi"], stages["tnud"], stages["descriptor"], calibration, robot)
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=dataset._init_worker, initargs=init) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=perframe._init_worker, initargs=init) as ex:
         list(ex.map(_worker_pid, range(4 * workers)))
     dt = time.perf_counter() - t0
     return dt

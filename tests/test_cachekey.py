@@ -82,7 +82,7 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     import tcp
     from tcp.core import plugins
     from tcp.cli import conf_dir
-    from tcp.data.dataset import _per_run_key, stage_key
+    from tcp.data.featurecache import _per_run_key, stage_key
     from tcp.sim.source import sim_cache_key
     from tcp.experiment import build_stages, container
     from tcp.reporting.figures import figure_code
@@ -269,15 +269,15 @@ def _fake_stage(tmp_path, monkeypatch, package, body):
 def test_a_stage_importing_a_library_has_its_version_in_the_feature_key(tmp_path, monkeypatch):
     import importlib.metadata as md
 
-    from tcp.data.dataset import _feature_code
+    from tcp.data.featurecache import feature_code
 
     desc = _fake_stage(tmp_path, monkeypatch, "myplug_torch", "import numpy as np\nimport torch\n\n"
                        "class Net(torch.nn.Module):\n    pass\n")
     stages = {**BUILT_IN_STAGES(), "descriptor": desc}
-    before, sfta_before = _feature_code(stages), _feature_code(BUILT_IN_STAGES())
+    before, sfta_before = feature_code(stages), feature_code(BUILT_IN_STAGES())
     real = md.version
     monkeypatch.setattr(md, "version", lambda d: "999.0" if d == "torch" else real(d))
-    after, sfta_after = _feature_code(stages), _feature_code(BUILT_IN_STAGES())
+    after, sfta_after = feature_code(stages), feature_code(BUILT_IN_STAGES())
     assert "torch==999.0" in after["libraries"].get("torch", ""), after["libraries"]
     assert after != before, "another torch version must give another feature key"
     assert after["source"] == before["source"]

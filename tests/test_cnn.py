@@ -15,7 +15,8 @@ import pytest
 from omegaconf import OmegaConf
 
 from tcp.core import plugins
-from tcp.data.dataset import Samples, descriptor_features, fit_descriptor, train_membership_hash, trained_features
+from tcp.data.samples import Samples
+from tcp.data.trained import descriptor_features, fit_descriptor, train_membership_hash, trained_features
 from tcp.core.errors import ConfigError
 from tcp.gp.exact import ExactGPRegressor
 from tcp.gp.kernels import RbfKernel
@@ -493,7 +494,7 @@ def test_cross_fit_dataset_gives_training_rows_their_out_of_fold_features(tmp_pa
 def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
     from mlflow.tracking import MlflowClient
 
-    from tcp.data.dataset import process_image
+    from tcp.data.perframe import process_image
     from tcp.data.runlog import read_image, read_runlog
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"

@@ -148,7 +148,7 @@ def downstream(run, b, images=False) -> int:
     """What training does with a run after reading it, short of fitting: pairing (as ``process_run`` calls it),
     the motion target of every paired window, the frame poses of ``tcp predict``, and with ``images`` the image
     stages of the first paired frame (a FrameError is a counted skip there). Returns the number of paired frames."""
-    from tcp.data.dataset import process_image
+    from tcp.data.perframe import process_image
     from tcp.data.pairing import pair_frames
 
     st, pc = b["stages"], b["pairing"]

@@ -17,7 +17,7 @@ import pytest
 
 from tcp.cli.hydra_app import split_hydra_argv
 from tcp.cli.prepare import expand_jobs, prepare_overrides
-from tcp.data.dataset import shard_runs
+from tcp.data.featurecache import shard_runs
 from tcp.core.errors import ConfigError
 from tcp.experiment import check_prepare, prepare_line, prepare_summary
 
@@ -28,14 +28,14 @@ HOOK = textwrap.dedent('''
     import os
 
     if os.environ.get("TCP_TEST_BUILD_LOG"):
-        import tcp.data.dataset as _dataset
+        import tcp.data.featurecache as _features
         import tcp.sim.source as _source
 
         def _note(what):
             with open(os.environ["TCP_TEST_BUILD_LOG"], "a") as f:
                 f.write(f"{what} {os.getpid()}\\n")
 
-        _simulate_into, _process_run = _source._simulate_into, _dataset.process_run
+        _simulate_into, _process_run = _source._simulate_into, _features.process_run
 
         def _simulate_counted(root, *args, **kwargs):
             _note(f"simulate {root.name}")
@@ -45,7 +45,7 @@ HOOK = textwrap.dedent('''
             _note(f"build {run.name}")
             return _process_run(run, *args, **kwargs)
 
-        _source._simulate_into, _dataset.process_run = _simulate_counted, _build_counted
+        _source._simulate_into, _features.process_run = _simulate_counted, _build_counted
 ''')
 
 
@@ -131,7 +131,7 @@ def test_prepare_adds_its_node_and_folders_and_turns_tracking_off_after_the_user
 
 
 def test_the_summary_counts_and_its_line():
-    from tcp.data.dataset import PreparedRun
+    from tcp.data.featurecache import PreparedRun
 
     done = [PreparedRun("run_000", "/d/run_000", "built", 24, 2.0, "/c/a.npz"),
             PreparedRun("run_002", "/d/run_002", "cached", 30, 0.1, "/c/b.npz"),

@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 from tcp import G
 from tcp.core import plugins
 from tcp.cli import conf_dir
-from tcp.data.dataset import process_run
+from tcp.data.perframe import process_run
 from tcp.data.pairing import SKIP_IMU_GAP, pair_frames
 from tcp.data.rosbag.decode import wheel_sides
 from tcp.data.rosbag.reader import read_rosbag

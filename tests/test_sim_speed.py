@@ -207,7 +207,7 @@ def test_window_speed_from_odometry_is_the_true_mean_speed_within_half_a_percent
     """Issue 17: on windows whose true speed varies by at least 10 % (from truth/trajectory.csv), the samples'
     speed (odometry: window length over crossing time) is the true travel over [t_lo, t_hi] over its duration
     within 0.5 %."""
-    from tcp.data.dataset import process_run
+    from tcp.data.perframe import process_run
     from tcp.data.pairing import motion_window
     from tcp.data.truth import read_trajectory
 
@@ -233,7 +233,7 @@ def test_window_speed_from_odometry_is_the_true_mean_speed_within_half_a_percent
 
 @pytest.mark.slow
 def test_a_bag_of_the_run_gives_the_same_finite_window_speeds(varying_run, tmp_path):
-    from tcp.data.dataset import process_run
+    from tcp.data.perframe import process_run
     from tcp.data.rosbag.reader import read_rosbag
 
     stages, pairing = varying_run["stages"], varying_run["pairing"]

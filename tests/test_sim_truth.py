@@ -10,7 +10,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tcp.data.dataset import Samples, _form_samples, build_samples
+from tcp.data.dataset import _form_samples, build_samples
+from tcp.data.samples import Samples
 from tcp.data.persistence import persistence_index, persistence_values
 from tcp.data.truth import (ARTIFACT_STATS, IMU_REPEAT_FILE, TRAJECTORY_FILE, Truth, artifact_stats, read_imu_repeat,
                             read_trajectory, read_truth, terrain_fractions, truth_feature_names, truth_features,

@@ -109,7 +109,7 @@ def test_at_rest_imu_uses_only_the_samples_before_the_wheels_turn():
 
 
 def test_class_balance_matches_a_direct_count_and_falls_with_the_gate():
-    from tcp.data.dataset import Samples
+    from tcp.data.samples import Samples
     from tcp.stages.tnud import ContrastDistanceTnud
 
     rng = np.random.default_rng(0)

@@ -78,7 +78,7 @@ def test_append_speed_puts_the_speed_last():
 
 
 def samples_with(speed):
-    from tcp.data.dataset import Samples
+    from tcp.data.samples import Samples
 
     n = len(speed)
     return Samples(X=np.arange(2.0 * n).reshape(n, 2), y=np.ones(n), run=np.array(["run_a"] * n, dtype=object),

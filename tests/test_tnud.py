@@ -335,7 +335,7 @@ def test_stage_mask_cache_follows_the_polygons(scene):
 def test_tnud_detection_precision_recall_per_gate():
     # SPEC §8: precision and recall of TNUD's labels against the simulator's artifacts, per CD gate,
     # from the stored top values (tcp.experiment logs these with every run)
-    from tcp.data.dataset import Samples
+    from tcp.data.samples import Samples
     from tcp.experiment import tnud_detection
 
     # four frames, two samples each (left, right); 100 pixels per ROI, pixel gate 0.01 -> more than 2

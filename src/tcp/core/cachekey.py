@@ -54,13 +54,17 @@ BAG_READER_MODULES = ("tcp.data.rosbag.reader", "tcp.data.rosbag.decode", "tcp.d
 (not the writer)."""
 
 FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.contrast",
-                   "tcp.stages.descriptor", "tcp.stages.sfta", "tcp.stages.otsu", "tcp.stages.motion", "tcp.data.dataset",
-                   "tcp.data.pairing", "tcp.data.runlog", "tcp.data.images", *BAG_READER_MODULES, "tcp.data.truth", "tcp.core.io",
+                   "tcp.stages.descriptor", "tcp.stages.sfta", "tcp.stages.otsu", "tcp.stages.motion", "tcp.data.perframe",
+                   "tcp.data.featurecache", "tcp.data.dataset", "tcp.data.samples", "tcp.data.trained", "tcp.data.pairing",
+                   "tcp.data.runlog", "tcp.data.images", *BAG_READER_MODULES, "tcp.data.truth", "tcp.core.io",
                    "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins",
                    "tcp.core.contracts", "tcp.core.protocols")
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
-the per-frame loop, pairing (with the ROI combine rule of :mod:`tcp.core.contracts`), and reading run logs and
-bags."""
+the per-frame loop (:mod:`tcp.data.perframe`) and the entries' format (:mod:`tcp.data.featurecache`), pairing
+(with the ROI combine rule of :mod:`tcp.core.contracts`), and reading run logs and bags. The key of a trainable
+descriptor's features (:func:`tcp.data.trained.trained_cache_key`) holds the same code, so the samples
+they are computed from (:mod:`tcp.data.dataset`, :mod:`tcp.data.samples`) and the fit itself
+(:mod:`tcp.data.trained`) are listed too."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
 FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",

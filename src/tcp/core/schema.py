@@ -48,7 +48,7 @@ class PairingConfig:
 class FeaturesConfig:
     """What the regressors take besides the descriptor's features (:mod:`tcp.model.speed`)."""
 
-    # true: each sample's window speed (m/s, tcp.data.dataset.Samples.speed) is appended as the last feature
+    # true: each sample's window speed (m/s, tcp.data.samples.Samples.speed) is appended as the last feature
     # column, named speed, for every model that sees X; the model then needs a planned speed to predict
     speed: bool = False
 

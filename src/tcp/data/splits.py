@@ -359,7 +359,7 @@ def folds_of(group, run, s, split_cfg: dict, speed=None) -> list[Fold]:
 
 
 def make_folds(samples, split_cfg: dict) -> list[Fold]:
-    """:func:`folds_of` for a :class:`tcp.data.dataset.Samples`."""
+    """:func:`folds_of` for a :class:`tcp.data.samples.Samples`."""
     return folds_of(samples.group, samples.run, samples.s, split_cfg, getattr(samples, "speed", None))
 
 

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tcp.data.dataset import Samples
+from tcp.data.samples import Samples
 from tcp.data.splits import Fold, inner_folds
 from tcp.experiment.config import Settings
 from tcp.experiment.samples import Features, fold_inputs
@@ -155,7 +155,7 @@ def final_training_rows(folds: list[Fold], n: int) -> Array:
 
 def reference_prediction(models: Models, truth_X: Array, y: Array, train: Array, test: Array) -> Prediction:
     """The truth-feature reference: the pooled GP of the experiment fitted on the simulator's record of what
-    lies under the wheels (:attr:`tcp.data.dataset.Samples.truth_X`; columns constant on the training rows
+    lies under the wheels (:attr:`tcp.data.samples.Samples.truth_X`; columns constant on the training rows
     are left out, except the speed: with ``features.speed=true`` the last column is the window speed, kept
     last, as the regressor takes it)."""
     Xt = np.asarray(truth_X, dtype=np.float64)

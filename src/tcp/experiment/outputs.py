@@ -14,7 +14,7 @@ import numpy as np
 from tcp.core import contracts
 from tcp.core.contracts import split_text
 from tcp.core.io import write_csv
-from tcp.data.dataset import stage_key
+from tcp.data.featurecache import stage_key
 from tcp.data.rosbag.config import shareable_options
 from tcp.data.sources import fingerprint_runs, read_run
 from tcp.data.splits import folds_digest

@@ -13,7 +13,7 @@ from typing import Any
 
 from tcp.core.io import write_text_atomic
 from tcp.core.jobplace import JobPlace
-from tcp.data.dataset import PreparedRun, feature_cache_dir, prepare_runs, shard_runs
+from tcp.data.featurecache import PreparedRun, feature_cache_dir, prepare_runs, shard_runs
 from tcp.data.sources import resolve_runs
 from tcp.experiment.config import Settings, stages_of
 
@@ -25,8 +25,8 @@ def prepare_cache(s: Settings, place: JobPlace) -> dict[str, Any]:
 
     The run logs come from the data source as in training (a simulated data set is simulated once, under its
     lock, by the first job that needs it, while the others wait); runs ``shard::shards`` of them sorted
-    (:func:`tcp.data.dataset.shard_runs`) get their entries from :func:`tcp.data.dataset.prepare_runs`, with the
-    stages, configs and key of :func:`tcp.data.dataset.build_samples` in training.
+    (:func:`tcp.data.featurecache.shard_runs`) get their entries from :func:`tcp.data.featurecache.prepare_runs`,
+    with the stages, configs and key of :func:`tcp.data.dataset.build_samples` in training.
 
     Returns
     -------
@@ -54,7 +54,7 @@ def prepare_summary(done: Sequence[PreparedRun], shard: int, shards: int, n_runs
 
     Parameters
     ----------
-    done : list of tcp.data.dataset.PreparedRun
+    done : list of tcp.data.featurecache.PreparedRun
         The job's runs.
     shard, shards : int
         Its share.

@@ -16,10 +16,12 @@ import numpy as np
 import numpy.typing as npt
 
 from tcp.core.errors import InputError
-from tcp.data.dataset import Samples, build_samples, trained_cache_key, trained_features
+from tcp.data.dataset import build_samples
 from tcp.data.persistence import persistence_values
+from tcp.data.samples import Samples
 from tcp.data.sources import fingerprint_runs, resolve_runs
 from tcp.data.splits import Fold, make_folds
+from tcp.data.trained import trained_cache_key, trained_features
 from tcp.experiment.config import Settings, stages_of
 from tcp.model.speed import SPEED_FEATURE, append_speed
 
@@ -114,7 +116,7 @@ def model_inputs(s: Settings, samples: Samples) -> Samples:
 
 def fold_inputs(f: Features, train: Array) -> tuple[Samples, dict[str, Any]]:
     """A trainable descriptor fitted on the ``train`` rows' patches and targets, every row transformed: the
-    models' inputs (:func:`model_inputs`) and the fit report (:func:`tcp.data.dataset.trained_features`).
+    models' inputs (:func:`model_inputs`) and the fit report (:func:`tcp.data.trained.trained_features`).
 
     The features (and the fitted state) are cached keyed by the data, the upstream stage configs, the
     descriptor config, the split config and the training rows, so a CD-gate sweep trains it once.
@@ -128,7 +130,7 @@ def fold_inputs(f: Features, train: Array) -> tuple[Samples, dict[str, Any]]:
 
 
 def with_speed(samples: Samples) -> Samples:
-    """The samples with their window speed (m/s, :attr:`tcp.data.dataset.Samples.speed`) as the last feature
+    """The samples with their window speed (m/s, :attr:`tcp.data.samples.Samples.speed`) as the last feature
     column, named :data:`tcp.model.speed.SPEED_FEATURE` (``features.speed=true``).
 
     Raises

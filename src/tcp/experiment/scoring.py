@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tcp.core.contracts import is_primary, objective_key, split_text
-from tcp.data.dataset import Samples
+from tcp.data.samples import Samples
 from tcp.experiment.fit import CrossValidation, FinalFit
 from tcp.gp.predictive import SPEED_SD_MIN, Prediction
 from tcp.model import evaluation

@@ -2,7 +2,7 @@
 planned speed (issue 17).
 
 With ``features.speed=true`` the experiment appends each sample's window speed (m/s, raw:
-:attr:`tcp.data.dataset.Samples.speed`) as the **last** column of ``X``, named :data:`SPEED_FEATURE`, for
+:attr:`tcp.data.samples.Samples.speed`) as the **last** column of ``X``, named :data:`SPEED_FEATURE`, for
 every model that sees ``X`` (the TNUD classes' GPs, the pooled no-TNUD GP, the truth-feature reference).
 The model file then records :class:`SpeedInput` under the metadata key :data:`META_KEY`: that the model
 needs a speed, and the range of speeds it was fitted on. Prediction (``tcp predict --speed``,

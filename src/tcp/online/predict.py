@@ -2,7 +2,7 @@
 
 A :class:`Predictor` rebuilds, from a trained ``model.npz``, exactly the stages training ran (the stage
 configs saved in the model) and runs them through the same per-frame function
-(:func:`tcp.data.dataset.process_image`: ROI extraction -> TNUD -> descriptor), then the TNUD-gated
+(:func:`tcp.data.perframe.process_image`: ROI extraction -> TNUD -> descriptor), then the TNUD-gated
 regressor. One code path: an image of the training run gets the prediction the model gave its features.
 
 Example
@@ -56,7 +56,7 @@ import numpy as np
 import tcp
 from tcp.core import contracts, plugins
 from tcp.data import runlog  # runlog.read_image looked up at call time (tests spy on it)
-from tcp.data.dataset import process_image
+from tcp.data.perframe import process_image
 from tcp.data.rosbag.config import LOCAL_OPTIONS, RosbagConfig, shareable_options
 from tcp.data.rosbag.reader import read_rosbag
 from tcp.data.runlog import read_runlog

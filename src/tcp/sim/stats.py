@@ -6,7 +6,7 @@
 * the class balance: the share of non-uniform samples at each CD gate (thesis Table 4.1);
 * the lighting drawn per run (sun elevation, azimuth, exposure) from each run's ``run.yaml``.
 
-Pure functions of :class:`tcp.data.dataset.Samples` and run logs; nothing here runs a stage.
+Pure functions of :class:`tcp.data.samples.Samples` and run logs; nothing here runs a stage.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ Trainable stages (``trainable = True``, e.g. the CNN of ``plugins/cnn``) meet :c
 Registration refuses a stage class that lacks one of these members, naming it
 (:func:`tcp.core.plugins.check_stage_class`); tcp then uses them without asking.
 
-tcp fits them on the training split only (:func:`tcp.data.dataset.trained_features`), after the split:
+tcp fits them on the training split only (:func:`tcp.data.trained.trained_features`), after the split:
 until then the samples carry the ROI patches. ``transform`` before fitting raises naming what to call.
 """
 

@@ -31,7 +31,8 @@ def full_error() -> bool:
 def _error_text(error) -> str:
     """One exception's message as one line: no ``full_key:``/``object_type=`` detail lines, no config search
     path, the available options of a group listed with commas."""
-    lines, options = [], None
+    lines: list[str] = []
+    options: list[str] | None = None
     for line in str(error).splitlines():
         if line.startswith("Config search path"):
             break

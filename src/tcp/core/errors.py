@@ -24,7 +24,7 @@ def _rebuild(cls, args, state):
 class InputError(TcpError, ValueError):
     """Bad input data: names the file, the field, row or frame, and what was expected."""
 
-    def __init__(self, source, message):
+    def __init__(self, source: object, message: str) -> None:
         self.source = str(source)
         super().__init__(f"{source}: {message}")
 

@@ -116,6 +116,7 @@ def file_lock(entry, timeout: float | None = None, poll: float = 0.1):
             try:
                 os.unlink(lock)  # while still holding it: a waiter then finds its file gone and starts over
             finally:
+                assert fd is not None  # no heartbeat: the lock is this flock descriptor
                 os.close(fd)  # releases the lock
 
 
@@ -226,7 +227,9 @@ class _Heartbeat:
 
     def ours(self) -> bool:
         owner = lock_owner(self.lock)
-        return bool(owner) and owner.get("token") == self.token
+        if not owner:
+            return False
+        return owner.get("token") == self.token
 
     def _run(self):
         while not self._stop.wait(HEARTBEAT_S):
@@ -328,7 +331,7 @@ def read_csv(path, required: dict, optional: dict | None = None) -> dict:
             raise InputError(path, f"missing column(s) {missing}; found {header}, expected {list(required)}")
         want = {**required, **{k: v for k, v in optional.items() if k in header}}
         idx = {k: header.index(k) for k in want}
-        raw = {k: [] for k in want}
+        raw: dict[str, list[str]] = {k: [] for k in want}
         for row_no, row in enumerate(reader, start=2):
             if not row or all(not c.strip() for c in row):
                 continue

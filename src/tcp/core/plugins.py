@@ -36,13 +36,17 @@ This module imports nothing of tcp but :mod:`tcp.core.errors` and :mod:`tcp.core
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from tcp.core.errors import ConfigError
 from tcp.core.protocols import class_member, declared_on_class, object_member, problems
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 GROUP = "tcp.stages"
 
@@ -136,7 +140,7 @@ class StageSpec:
 
     kind: str
     name: str
-    config: type
+    config: type[DataclassInstance]
     description: str = ""
 
     def __post_init__(self):
@@ -146,6 +150,11 @@ class StageSpec:
             raise ValueError(f"stage name {self.name!r} must be a non-empty identifier (letters, digits, _ or -)")
         if "_target_" not in getattr(self.config, "__dataclass_fields__", {}):
             raise ValueError(f"stage {self.kind}/{self.name}: config {self.config!r} must be a dataclass with a _target_ field")
+
+    @property
+    def target(self) -> str:
+        """The ``_target_`` of the config: the dotted name of the stage's class or function."""
+        return str(self.config.__dataclass_fields__["_target_"].default)
 
 
 # ---- the contract check: a stage meets its kind's protocol (tcp.core.protocols) ----------------------
@@ -238,12 +247,11 @@ def check_stage_object(kind: str, stage, name: str = "?", distribution: str = "?
 def _target_class(spec: "StageSpec", distribution: str):
     """The object a spec's ``_target_`` names, imported (its module is loaded already where the entry point
     lives beside it)."""
-    target = spec.config.__dataclass_fields__["_target_"].default
-    module, _, attr = str(target).rpartition(".")
+    module, _, attr = spec.target.rpartition(".")
     try:
         return getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
-        raise ConfigError(f"{_stage_label(spec.kind, spec.name, distribution)}: its _target_ {target!r} cannot be "
+        raise ConfigError(f"{_stage_label(spec.kind, spec.name, distribution)}: its _target_ {spec.target!r} cannot be "
                           f"imported: {e}") from None
 
 
@@ -346,7 +354,7 @@ def registered_configs(kind: str, stages: list[RegisteredStage] | None = None) -
     if kind not in KINDS:
         raise ConfigError(f"stage kind {kind!r} is unknown; allowed kinds: {sorted(KINDS)}")
     stages = discover_stages() if stages is None else stages
-    return {r.spec.config.__dataclass_fields__["_target_"].default: r.spec.config for r in stages if r.spec.kind == kind}
+    return {r.spec.target: r.spec.config for r in stages if r.spec.kind == kind}
 
 
 def nested_kind(kind: str, key: str) -> str | None:
@@ -523,7 +531,7 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
         stage = _instantiate(node, **kwargs)
     except Exception as e:
         raise ConfigError(f"could not build stage {target}: {e}") from e
-    r = next(r for r in stages if r.spec.kind == kind and r.spec.config.__dataclass_fields__["_target_"].default == target)
+    r = next(r for r in stages if r.spec.kind == kind and r.spec.target == target)
     check_stage_object(kind, stage, r.spec.name, r.distribution)
     return stage
 
@@ -546,7 +554,7 @@ fit-cache entries and saved run configs written before name the old targets (the
 the old paths still import the same class objects (:mod:`tcp.stages.regressor` re-exports them)."""
 
 
-def current_target(dotted, registered=None):
+def current_target(dotted: Any, registered: Collection[str] | None = None) -> Any:
     """The current ``_target_`` for a legacy one (:data:`LEGACY_TARGETS`), else ``dotted`` itself (any value:
     the check that follows refuses what is not a registered target). With ``registered`` (the targets of the
     kind being checked), a legacy name is mapped only when its current target is one of them, so that a

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +73,8 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     """
     workers = default_workers() if workers is None else workers
     cache_dir = feature_cache_dir(stages, stage_cfgs, pairing_cfg)
-    per_run, report = [], {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
+    per_run: list[tuple[RunLog, dict, Any]] = []
+    report: dict[str, Any] = {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
     truths = []
     for path in run_paths:
         run = read_run(path)
@@ -102,7 +104,7 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
         raise ValueError(f"pairing.combine must be one of {list(COMBINES)}, got {combine!r}")
     desc = stages["descriptor"]
     trainable = awaits_fit(desc)
-    cols = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact",
+    cols: dict[str, list[Any]] = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact",
                             "truth_terrain", "t", "t_window_end", "y_repeat", "speed", "patches")}
     tx_cols = []
     K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)

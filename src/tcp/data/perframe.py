@@ -17,6 +17,7 @@ import json
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from tcp.data.truth import read_imu_repeat
 from tcp.stages.descriptor import as_trainable
 
 # -- per-frame work (runs in worker processes) ------------------------------------------------------
-_W = {}
+_W: dict[str, Any] = {}
 
 
 def _init_worker(roi, tnud, descriptor, calibration, robot):
@@ -141,13 +142,13 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     skipped = Counter(pr.skipped)
     keep = np.flatnonzero(pr.ok)
     az_repeat = read_imu_repeat(run.root, run.imu_t) if run.truth_dir() is not None else None
-    jobs = [(str(run.image_path(i)), int(run.frame_id[i])) for i in keep]
+    jobs = [(str(run.image_path(int(i))), int(run.frame_id[i])) for i in keep]
     results = _run_frames(jobs, stages, run.calibration, run.robot, workers, progress, run.name)
     motion = stages["motion"]
     fs = run.imu_rate
-    rows = {"index": [], "top_cd": [], "roi_pixels": [], "X": [], "patches": [], "y": [], "y_repeat": []}
-    notes = Counter()
-    for i, (fid, reason, out) in zip(keep, results):
+    rows: dict[str, list[Any]] = {"index": [], "top_cd": [], "roi_pixels": [], "X": [], "patches": [], "y": [], "y_repeat": []}
+    notes: Counter[str] = Counter()
+    for i, (_fid, reason, out) in zip(keep, results):
         if reason:
             skipped[reason] += 1
             continue

@@ -22,6 +22,7 @@ from __future__ import annotations
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -316,10 +317,10 @@ class RunLogWriter:
         (self.tmp / "images").mkdir()
         self.name, self.calibration, self.robot = name, calibration, robot
         self.image_format, self.jpeg_quality = image_format, int(jpeg_quality)
-        self._frames = {"frame_id": [], "t": [], "file": []}
+        self._frames: dict[str, list] = {"frame_id": [], "t": [], "file": []}
         self._imu = None
         self._odom = None
-        self.extra_meta = {}
+        self.extra_meta: dict[str, Any] = {}
 
     @property
     def truth_dir(self) -> Path:

@@ -84,9 +84,11 @@ class Samples:
         arrays = {k: getattr(self, k)[idx] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
         patches = None if self.patches is None else self.patches[idx]
         truth_X = None if self.truth_X is None else self.truth_X[idx]
+        t, t_window_end, y_repeat, speed = self.t, self.t_window_end, self.y_repeat, self.speed
+        assert t is not None and t_window_end is not None and y_repeat is not None and speed is not None  # __post_init__
         return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report,
-                       patches=patches, t=self.t[idx], t_window_end=self.t_window_end[idx], y_repeat=self.y_repeat[idx],
-                       speed=self.speed[idx], truth_X=truth_X, truth_feature_names=list(self.truth_feature_names))
+                       patches=patches, t=t[idx], t_window_end=t_window_end[idx], y_repeat=y_repeat[idx],
+                       speed=speed[idx], truth_X=truth_X, truth_feature_names=list(self.truth_feature_names))
 
     def with_features(self, X, feature_names=None) -> "Samples":
         """A copy with the features ``X`` (n, d) (of a fitted trainable descriptor); the patches are kept."""

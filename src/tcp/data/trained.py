@@ -132,7 +132,7 @@ def trained_features(samples: Samples, descriptor, train, key: str | None = None
             arrays = {f"state/{k}": np.asarray(v) for k, v in descriptor.state_arrays().items()}
             arrays.update(X=np.asarray(X, np.float64), fit_info=np.array(json.dumps(fit_info, default=float)))
             with open(tmp, "wb") as f:
-                np.savez(f, **arrays)
+                np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stubs type every ** value as allow_pickle's bool
             return X, fit_info
 
         # concurrent jobs fitting the same split wait for one fit; the entry appears complete or not at all

@@ -163,8 +163,8 @@ class ExactGPRegressor(FittedGP):
         self.target_transform = str(target_transform)
         self.speed_input = bool(speed_input)
         self._model = None
-        self._info = {}
-        self._trace = []  # (time.perf_counter(), lml) of every evaluation of the last fit's optimiser
+        self._info: dict[str, Any] = {}
+        self._trace: list[tuple[float, float]] = []  # (time.perf_counter(), lml) of every evaluation of the last fit's optimiser
 
     # -- configuration ------------------------------------------------------------------------------
 

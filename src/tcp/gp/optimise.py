@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import gpytorch
 import numpy as np
@@ -178,7 +179,7 @@ def minimise_negative_lml(named, lml, n: int, max_iter: int, pgtol: float, ftol:
     params = [p for p, _ in named]
     sizes = [p.numel() for p in params]
     logs = np.concatenate([np.full(p.numel(), log_space and _softplus_positive(c)) for p, c in named])
-    last = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
+    last: dict[str, Any] = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
     def assign(x):
         raw = _raw_from_log(x, logs)

@@ -7,9 +7,9 @@ standard gravity, ``_deg`` for degrees). Per-terrain-type knobs are lists aligne
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from functools import lru_cache
-from typing import get_type_hints
+from typing import Any, get_type_hints
 
 from tcp.core.errors import ConfigError
 from tcp.sim.looks import TERRAIN_LOOKS
@@ -271,7 +271,8 @@ class SimConfig:
         unknown = set(d) - names
         if unknown:
             raise ConfigError(f"sim: unknown key(s) {sorted(unknown)}; allowed: {sorted(names)}")
-        return cls(**{k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}).validate()
+        values: dict[str, Any] = {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}
+        return cls(**values).validate()
 
 
 PHOTO_FIELDS = ("terrain_texture_files", "terrain_texture_scale_m")
@@ -309,6 +310,7 @@ def _field_kinds() -> dict:
         if f.name in _NULLABLE_ELEMENTS:
             element = _NULLABLE_ELEMENTS[f.name]
         elif hints[f.name] is list:
+            assert f.default_factory is not MISSING, f"{f.name}: a list field has a default factory"
             default = f.default_factory()
             element = str if default and all(isinstance(v, str) for v in default) else float
         kinds[f.name] = (hints[f.name], element)

@@ -166,7 +166,7 @@ class Sfta:
         self.variant = variant
         self.thresholds = thresholds
         self.dim = sfta_dim(self.n_thresholds, variant)
-        self.notes = Counter()
+        self.notes: Counter[str] = Counter()
 
     def fit(self, patches, y=None):
         """No-op (SFTA has nothing to learn); returns self."""

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from tcp.core.cachekey import BAG_FRAME_LIBRARIES, BAG_FRAME_MODULES, cache_root, code_key, files_hash
-from tcp.core.buildonce import CacheEntry, DamagedEntry
+from tcp.core.buildonce import Build, CacheEntry, DamagedEntry
 from tcp.core.errors import InputError
 from tcp.data.rosbag.topics import RAW_ENCODINGS
 
@@ -75,8 +75,9 @@ class _FrameSink:
 
     def __init__(self, root: Path, where: str, base_ns: int, offset: float):
         self.root, self.where, self.base_ns, self.offset = root, where, int(base_ns), float(offset)
-        self.tmp = None
-        self._lock = self._build = None
+        self.tmp: Path | None = None
+        self._lock: ExitStack | None = None
+        self._build: Build | None = None
         # with the lock held, build folders (``<root>.partial`` of earlier versions) are left by reads that died
         self.entry = CacheEntry(root, check="size", what="bag frame cache", leftovers=[root.with_name(root.name + ".partial")])
         found = self.entry.read(self._read)
@@ -87,7 +88,7 @@ class _FrameSink:
             if found is not None:
                 self.release()
         self.cached = None if found is None else found.value
-        self.files = []
+        self.files: list[str] = []
 
     def _read(self, root: Path) -> list:
         files = self._complete()
@@ -106,14 +107,24 @@ class _FrameSink:
     def add(self, i: int, ns: int, msg, msgtype: str) -> None:
         if self.cached is not None:
             return
-        if self.tmp is None:
-            self.tmp = self._build.tmp
-            (self.tmp / "images").mkdir(parents=True)
+        tmp = self._folder()
         t = (ns - self.base_ns) / 1e9 + self.offset
         b, ext = _image_bytes(msg, msgtype, f"{self.where} (message {i} at t={t:.9f} s)")
         rel = f"images/{i:06d}.{ext}"
-        (self.tmp / rel).write_bytes(b)
+        (tmp / rel).write_bytes(b)
         self.files.append(rel)
+
+    def _building(self) -> Build:
+        """The entry's build in progress: there is one whenever no earlier extraction is reused."""
+        assert self._build is not None, "no build: the frames of an earlier extraction are reused"
+        return self._build
+
+    def _folder(self) -> Path:
+        """The private folder the frames are written to, made at the first frame (or at the commit of none)."""
+        if self.tmp is None:
+            self.tmp = self._building().tmp
+            (self.tmp / "images").mkdir(parents=True)
+        return self.tmp
 
     def commit(self, frame_id) -> list | None:
         """The frames' paths relative to ``root``, named by ``frame_id``; ``None`` when the reused cache
@@ -121,20 +132,18 @@ class _FrameSink:
         try:
             if self.cached is not None:
                 return self.cached if len(self.cached) == len(frame_id) else None
-            if self.tmp is None:
-                self.tmp = self._build.tmp
-                (self.tmp / "images").mkdir(parents=True)
+            tmp = self._folder()
             files = []
             for i, rel in enumerate(self.files):
                 named = f"images/{int(frame_id[i]):06d}{Path(rel).suffix}"
                 files.append(named)
             if files != self.files:  # side-file frame ids: rename in two steps (new names may collide with old)
                 for rel in self.files:
-                    (self.tmp / rel).rename(self.tmp / (rel + ".tmp"))
+                    (tmp / rel).rename(tmp / (rel + ".tmp"))
                 for rel, named in zip(self.files, files):
-                    (self.tmp / (rel + ".tmp")).rename(self.tmp / named)
-            (self.tmp / "frames.txt").write_text("\n".join(files) + "\n")
-            self._build.commit()  # its manifest written, renamed to root
+                    (tmp / (rel + ".tmp")).rename(tmp / named)
+            (tmp / "frames.txt").write_text("\n".join(files) + "\n")
+            self._building().commit()  # its manifest written, renamed to root
             self.tmp = None
             return files
         finally:

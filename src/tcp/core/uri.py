@@ -52,15 +52,14 @@ def tracking_settings(tracking_cfg: Mapping | None) -> TrackingSettings:
     """
     if tracking_cfg is None:
         return TrackingSettings()
-    if isinstance(tracking_cfg, DictConfig):
-        tracking_cfg = OmegaConf.to_container(tracking_cfg, resolve=True)
-    if not isinstance(tracking_cfg, Mapping):
+    section = OmegaConf.to_container(tracking_cfg, resolve=True) if isinstance(tracking_cfg, DictConfig) else tracking_cfg
+    if not isinstance(section, Mapping):
         raise ConfigError(
             f"tracking: expected a mapping with keys {', '.join(_TRACKING_KEYS)}, "
-            f"got {type(tracking_cfg).__name__}"
+            f"got {type(section).__name__}"
         )
     defaults = TrackingSettings()
-    values = {key: tracking_cfg.get(key, getattr(defaults, key)) for key in _TRACKING_KEYS}
+    values = {key: section.get(key, getattr(defaults, key)) for key in _TRACKING_KEYS}
     if not isinstance(values["enabled"], bool):
         raise ConfigError(f"tracking.enabled: expected true or false, got {values['enabled']!r}")
     for key in ("uri", "run_name"):

@@ -171,8 +171,9 @@ def class_metrics(y, pred: Prediction, label, prefix: str) -> dict[str, float]:
     (exact log-normal NLPD and coverage under ``target_transform=log``)."""
     out = {}
     y = np.asarray(y, float)
+    z_mean, z_std = pred.z_mean, pred.z_std  # both set under target_transform=log, else both None
     for cls, m in class_masks(label).items():
-        z = (pred.z_mean[m], pred.z_std[m]) if pred.z_mean is not None else (None, None)
+        z = (z_mean[m], z_std[m]) if z_mean is not None and z_std is not None else (None, None)
         for k, v in regression_metrics(y[m], pred.mean[m], pred.std_y[m], pred.transform, *z).items():
             out[f"{prefix}.{cls}.{k}"] = v
     return out
@@ -218,8 +219,8 @@ def interval_metrics(y, label, preds: dict[str, Prediction], boot: BlockBootstra
             half_sq = np.where(ok, 0.5 * (y - np.where(ok, y2, 0.0)) ** 2, 0.0)
             for cls, m in masks.items():
                 if (m & ok).any():
-                    p, lo, hi = boot.mean(half_sq, m & ok)
-                    put(f"floor.{cls}.rmse", (np.sqrt(p), np.sqrt(lo), np.sqrt(hi)))
+                    mid, lo, hi = boot.mean(half_sq, m & ok)
+                    put(f"floor.{cls}.rmse", (np.sqrt(mid), np.sqrt(lo), np.sqrt(hi)))
             for suffix in ("", f".{lo_name}", f".{hi_name}"):
                 if f"floor.all.rmse{suffix}" in out:
                     out[f"floor.rmse{suffix}"] = out[f"floor.all.rmse{suffix}"]

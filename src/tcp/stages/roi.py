@@ -22,12 +22,16 @@ reason ``roi_outside_image``. The pairing uses ``ground_interval`` so image and 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from dataclasses import dataclass as _dataclass
 from typing import Protocol
 
+import cv2
 import numpy as np
 
+from tcp.core.errors import ConfigError, FrameError
 from tcp.robot.camera import Calibration
 from tcp.robot.geometry import RobotGeometry
+from tcp.stages import StageSpec
 
 
 @dataclass(frozen=True)
@@ -60,13 +64,6 @@ class Roi(Protocol):
 # With lens distortion the mapping is no homography: every patch pixel's ground point is projected with
 # the distortion (``Calibration.project``) into a cv2.remap map, sampled bilinearly, and the map is kept
 # for the next frame of the same calibration.
-
-from dataclasses import dataclass as _dataclass
-
-import cv2
-
-from tcp.core.errors import ConfigError, FrameError
-from tcp.stages import StageSpec
 
 
 @_dataclass

@@ -18,10 +18,16 @@ Deterministic; raises ``ValueError`` naming what was expected for a wrong dtype 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+
+from tcp.core.errors import ConfigError
+from tcp.robot.color import srgb_to_lightness
+from tcp.stages import StageSpec
+from tcp.stages.contrast import _check_block, _check_scales, _fuse, _mean_std, lightness_pyramid, rgb_lightness_pyramid
 
 
 @dataclass(frozen=True)
@@ -125,14 +131,6 @@ def tnud_labels(top_cd, roi_pixels, cd_gate, pixel_gate, scope="frame"):
 # Pixel convention (as OpenCV and the calibration): pixel (row i, column j) has its centre at the image
 # point (u, v) = (j, i); a pixel belongs to a ROI trapezoid when its centre lies inside the polygon or on
 # its boundary. Maps are indexed [row, column].
-
-import math
-from dataclasses import field
-
-from tcp.core.errors import ConfigError
-from tcp.robot.color import srgb_to_lightness
-from tcp.stages import StageSpec
-from tcp.stages.contrast import _check_block, _check_scales, _fuse, _mean_std, lightness_pyramid, rgb_lightness_pyramid
 
 PYRAMID_SPACES = ("lab", "rgb")
 SCOPES = ("frame", "roi")

@@ -59,7 +59,7 @@ def _target(r: RegisteredStage) -> str:
     return next(str(f.default) for f in dataclasses.fields(r.spec.config) if f.name == "_target_")
 
 
-def _of_instance(stage, kind: str | None) -> StageUnderTest:
+def _of_instance(stage: object, kind: str | None) -> StageUnderTest:
     cls = type(stage)
     dotted = f"{cls.__module__}.{cls.__qualname__}"
     found = [r for r in plugins.discover_stages() if _target(r) == dotted and kind in (None, r.spec.kind)]
@@ -71,7 +71,7 @@ def _of_instance(stage, kind: str | None) -> StageUnderTest:
              else f"stage {plugins.KINDS.get(kind, kind)}/{cls.__qualname__} (not registered)")
     frozen = pickle.dumps(stage)
 
-    def make(**overrides):
+    def make(**overrides: Any) -> Any:
         if overrides:
             raise AssertionError(f"{label}: handed over built, it cannot be rebuilt with the options {overrides}")
         return pickle.loads(frozen)
@@ -79,7 +79,7 @@ def _of_instance(stage, kind: str | None) -> StageUnderTest:
     return StageUnderTest(kind, label, make, found[0] if found else None)
 
 
-def stage_under_test(stage, kind: str | None = None, overrides: dict | None = None) -> StageUnderTest:
+def stage_under_test(stage: object, kind: str | None = None, overrides: dict[str, Any] | None = None) -> StageUnderTest:
     """The :class:`StageUnderTest` of a registered stage (``RegisteredStage``), a stage spec (``StageSpec``:
     it must be registered, i.e. its distribution installed), or a built stage (its ``kind`` given, or found
     by its class among the registered ``_target_``). ``overrides``: config options for every build of a
@@ -95,7 +95,7 @@ def stage_under_test(stage, kind: str | None = None, overrides: dict | None = No
     r, base = stage, dict(overrides or {})
     label = f"stage {r.group}/{r.spec.name} (dist {r.distribution})"
 
-    def make(**more):
+    def make(**more: Any) -> Any:
         from omegaconf import OmegaConf  # deferred: OmegaConf is heavy to import
 
         cfg = OmegaConf.structured(r.spec.config)
@@ -109,7 +109,8 @@ def stage_under_test(stage, kind: str | None = None, overrides: dict | None = No
 # ---- failing a check ------------------------------------------------------------------------------
 
 
-def raises(exception: type[BaseException], pattern: str | None, fn: Callable, *args, **kwargs) -> BaseException:
+def raises(exception: type[BaseException], pattern: str | None, fn: Callable[..., object], *args: Any,
+           **kwargs: Any) -> BaseException:
     """Call ``fn(*args, **kwargs)``, which must raise ``exception`` whose message matches the regular
     expression ``pattern`` (``re.search``; None: any message). Returns the exception; AssertionError saying
     what happened instead."""
@@ -125,7 +126,7 @@ def raises(exception: type[BaseException], pattern: str | None, fn: Callable, *a
     raise AssertionError(f"expected {exception.__name__} matching {pattern!r}; nothing was raised")
 
 
-def plain(value) -> bool:
+def plain(value: object) -> bool:
     """True for what a saved state may hold: plain values, numpy arrays, and dicts / lists of them."""
     import numpy as np
 
@@ -139,7 +140,7 @@ def plain(value) -> bool:
 def labelled(label: str, name: str, fn: Callable[[], None]) -> Callable[[], None]:
     """``fn``, failing with ``AssertionError("<label>: <name>: <what failed>")`` (any exception it raises)."""
 
-    def run():
+    def run() -> None:
         try:
             fn()
         except AssertionError as e:
@@ -198,7 +199,7 @@ def _check_picklable(subject: StageUnderTest) -> None:
     assert type(copy) is type(stage), f"unpickled as {type(copy).__qualname__}, not {type(stage).__qualname__}"
 
 
-def stage_checks(stage, kind: str | None = None, overrides: dict | None = None) -> list[Check]:
+def stage_checks(stage: object, kind: str | None = None, overrides: dict[str, Any] | None = None) -> list[Check]:
     """Every check of a stage, labelled: the common ones (:func:`common_checks`) and its kind's
     (:attr:`tcp.core.plugins.KindSpec.check`), for one test per check (``pytest.mark.parametrize``).
 
@@ -216,7 +217,7 @@ def stage_checks(stage, kind: str | None = None, overrides: dict | None = None) 
     return [(name, labelled(subject.label, name, fn)) for name, fn in common_checks(subject) + list(kind_checks)]
 
 
-def check_stage(stage, kind: str | None = None, overrides: dict | None = None) -> None:
+def check_stage(stage: object, kind: str | None = None, overrides: dict[str, Any] | None = None) -> None:
     """Check a stage against the contract of its kind, the way tcp's own stages are checked.
 
     Runs :func:`stage_checks` in order and stops at the first failure: shapes, dtypes, determinism,

@@ -62,7 +62,7 @@ def roi_polygons() -> np.ndarray:
     """The thesis's wheel-track trapezoids on the 1080p frame, ``(2, 4, 2)`` float64."""
     from tcp.stages.roi import WheelTrackRoi  # deferred: OpenCV is heavy to import, and only the ROI checks need it
 
-    return WheelTrackRoi().polygons(*camera())
+    return np.asarray(WheelTrackRoi().polygons(*camera()), dtype=np.float64)  # float64 already: no copy
 
 
 def segment() -> np.ndarray:

@@ -25,7 +25,7 @@ from tcp.testing.inputs import FS, camera, frame_1080p, make_patches, regression
 Make = Callable[..., Any]
 
 
-def _checks(make: Make, *fns) -> list[Check]:
+def _checks(make: Make, *fns: Callable[[Make], None]) -> list[Check]:
     """``[(name, check)]`` of check functions taking ``make`` (the name: the function's, less its kind prefix)."""
     def bound(fn: Callable[[Make], None]) -> Callable[[], None]:
         return lambda: fn(make)
@@ -40,7 +40,7 @@ FIT_PATCHES = 6
 """The patches a descriptor is fitted on before a check (enough for a trainable stage's folds)."""
 
 
-def fitted_descriptor(make: Make, patches: np.ndarray | None = None):
+def fitted_descriptor(make: Make, patches: np.ndarray | None = None) -> Any:
     """A fresh descriptor, fitted on ``patches`` (default: :data:`FIT_PATCHES` textured ones of its colour;
     targets 0.1..1 where it is trainable); ``fit`` must return it."""
     d = make()
@@ -50,7 +50,7 @@ def fitted_descriptor(make: Make, patches: np.ndarray | None = None):
     return d
 
 
-def _d_check_attributes(make):
+def _d_check_attributes(make: Make) -> None:
     d = make()
     assert isinstance(d.trainable, bool) and isinstance(d.colour, bool), "trainable and colour must be bool"
     assert isinstance(d.dim, int) and not isinstance(d.dim, bool) and d.dim >= 1, f"dim must be an int >= 1, got {d.dim!r}"
@@ -61,7 +61,7 @@ def _d_check_attributes(make):
         assert len(set(names)) == d.dim, "feature names must be unique"
 
 
-def _d_check_transform_shape_dtype(make):
+def _d_check_transform_shape_dtype(make: Make) -> None:
     patches = make_patches(6, make().colour)
     d = fitted_descriptor(make)
     X = d.transform(patches)
@@ -72,14 +72,14 @@ def _d_check_transform_shape_dtype(make):
     assert not np.all(X == X[0]), "six different textures gave six identical feature vectors"
 
 
-def _d_check_empty_batch(make):
+def _d_check_empty_batch(make: Make) -> None:
     patches = make_patches(4, make().colour)
     d = fitted_descriptor(make)
     X = d.transform(patches[:0])
     assert X.shape == (0, d.dim) and X.dtype == np.float64, f"no patches gave {X.shape} {X.dtype}, expected (0, {d.dim}) float64"
 
 
-def _d_check_is_deterministic(make):
+def _d_check_is_deterministic(make: Make) -> None:
     patches = make_patches(5, make().colour)
     a, b = fitted_descriptor(make), fitted_descriptor(make)
     Xa = a.transform(patches)
@@ -87,7 +87,7 @@ def _d_check_is_deterministic(make):
     np.testing.assert_array_equal(Xa, a.transform(patches), err_msg="a second transform disagrees")
 
 
-def _d_check_rows_do_not_depend_on_the_batch(make):
+def _d_check_rows_do_not_depend_on_the_batch(make: Make) -> None:
     # the feature cache and the workers transform in chunks: a patch's row must not depend on its batch
     # (a tolerance, not equality, so a float32 network may batch its convolutions differently)
     patches = make_patches(5, make().colour)
@@ -96,14 +96,14 @@ def _d_check_rows_do_not_depend_on_the_batch(make):
     np.testing.assert_allclose(parts, d.transform(patches), rtol=1e-5, atol=1e-7, err_msg="rows depend on the batch")
 
 
-def _d_check_rejects_the_wrong_dtype(make):
+def _d_check_rejects_the_wrong_dtype(make: Make) -> None:
     patches = make_patches(3, make().colour)
     d = fitted_descriptor(make)
     e = raises(ValueError, r"(?s)uint8.*float32|float32.*uint8", d.transform, patches.astype(np.float32))
     assert "shape" in str(e), f"say the expected shape too: {e}"
 
 
-def _d_check_rejects_the_wrong_shape(make):
+def _d_check_rejects_the_wrong_shape(make: Make) -> None:
     colour = make().colour
     patches = make_patches(3, colour)
     d = fitted_descriptor(make)
@@ -113,14 +113,14 @@ def _d_check_rejects_the_wrong_shape(make):
     raises(ValueError, expected, d.transform, wrong_channels)
 
 
-def _d_check_fitted_stage_survives_pickle(make):
+def _d_check_fitted_stage_survives_pickle(make: Make) -> None:
     patches = make_patches(4, make().colour)
     d = fitted_descriptor(make)
     np.testing.assert_array_equal(pickle.loads(pickle.dumps(d)).transform(patches), d.transform(patches),
                                   err_msg="the unpickled fitted stage transforms differently")
 
 
-def _d_check_trainable_state_round_trip(make):
+def _d_check_trainable_state_round_trip(make: Make) -> None:
     """A trainable stage: before fit, transform refuses; after, its state (plain arrays) restores into a
     fresh stage of the same config, which then transforms identically; its fit report and version."""
     if not make().trainable:
@@ -143,7 +143,7 @@ def _d_check_trainable_state_round_trip(make):
                                   err_msg="the restored state transforms differently")
 
 
-def _d_check_trainable_fit_transform_training(make):
+def _d_check_trainable_fit_transform_training(make: Make) -> None:
     if not make().trainable:
         return
     patches = make_patches(6, make().colour)
@@ -167,7 +167,7 @@ def descriptor_checks(make: Make) -> list[Check]:
 # ---- roi: image + calibration -> two rectified patches (+ polygons) ----------------------------------
 
 
-def _r_check_geometry(make):
+def _r_check_geometry(make: Make) -> None:
     cal, robot = camera()
     roi = make()
     z_near, z_far = roi.ground_interval(cal)
@@ -181,7 +181,7 @@ def _r_check_geometry(make):
         assert min(p[0, 1], p[1, 1]) > max(p[2, 1], p[3, 1]), "the near edge must be lower in the image"
 
 
-def _r_check_extract_shape_dtype(make):
+def _r_check_extract_shape_dtype(make: Make) -> None:
     cal, robot = camera()
     roi = make()
     out = roi.extract(frame_1080p(), cal, robot)
@@ -193,19 +193,19 @@ def _r_check_extract_shape_dtype(make):
     assert not np.all(p == p.flat[0]), "a textured frame gave constant patches"
 
 
-def _r_check_constant_image_gives_constant_patches(make):
+def _r_check_constant_image_gives_constant_patches(make: Make) -> None:
     out = make().extract(np.full((1080, 1920, 3), 77, np.uint8), *camera())
     assert np.all(out.patches == 77), "a constant image must give constant patches"
 
 
-def _r_check_is_deterministic(make):
+def _r_check_is_deterministic(make: Make) -> None:
     frame = frame_1080p()
     a, b = make().extract(frame, *camera()), make().extract(frame, *camera())
     np.testing.assert_array_equal(a.patches, b.patches)
     np.testing.assert_array_equal(a.polygons, b.polygons)
 
 
-def _r_check_rejects_bad_images(make):
+def _r_check_rejects_bad_images(make: Make) -> None:
     cal, robot = camera()
     roi, frame = make(), frame_1080p()
     raises(ValueError, "uint8", roi.extract, frame.astype(np.float32), cal, robot)
@@ -238,7 +238,7 @@ def check_roi_feeds_descriptor(roi_make: Make, descriptor_make: Make, roi_takes_
 # ---- tnud: image + two ROI polygons -> TnudResult --------------------------------------------------
 
 
-def _t_check_attributes(make):
+def _t_check_attributes(make: Make) -> None:
     t = make()
     assert isinstance(t.enabled, bool), "enabled must be a bool"
     assert isinstance(float(t.cd_gate), float) and isinstance(float(t.pixel_gate), float), "the gates must be numbers"
@@ -246,7 +246,7 @@ def _t_check_attributes(make):
     assert isinstance(t.label_fields, tuple) and all(isinstance(f, str) for f in t.label_fields), "label_fields: str tuple"
 
 
-def _t_check_result_shapes_dtypes(make):
+def _t_check_result_shapes_dtypes(make: Make) -> None:
     t, frame, polygons = make(), frame_1080p(), roi_polygons()
     r = t(frame, polygons)
     assert isinstance(r, TnudResult), f"a tnud stage returns a TnudResult, got {type(r).__name__}"
@@ -263,14 +263,14 @@ def _t_check_result_shapes_dtypes(make):
                                   err_msg="label() differs from tnud_labels of the stored values")
 
 
-def _t_check_is_deterministic(make):
+def _t_check_is_deterministic(make: Make) -> None:
     frame, polygons = frame_1080p(), roi_polygons()
     a, b = make()(frame, polygons), make()(frame, polygons)
     np.testing.assert_array_equal(a.top_cd, b.top_cd)
     np.testing.assert_array_equal(a.roi_pixels, b.roi_pixels)
 
 
-def _t_check_rejects_bad_input(make):
+def _t_check_rejects_bad_input(make: Make) -> None:
     t, frame, polygons = make(), frame_1080p(), roi_polygons()
     raises(ValueError, "uint8", t, frame.astype(np.float32), polygons)
     raises(ValueError, r"\(H, W, 3\)", t, frame[..., 0], polygons)
@@ -286,7 +286,7 @@ def tnud_checks(make: Make) -> list[Check]:
 # ---- motion: segment (K,) float64 g, fs Hz -> one finite float ---------------------------------------
 
 
-def _m_check_returns_a_finite_float(make):
+def _m_check_returns_a_finite_float(make: Make) -> None:
     m, seg = make(), segment()
     assert isinstance(m.unit, str) and m.unit, "unit must be a non-empty string"
     before = seg.copy()
@@ -295,11 +295,11 @@ def _m_check_returns_a_finite_float(make):
     np.testing.assert_array_equal(seg, before, err_msg="the stage modified its input")
 
 
-def _m_check_is_deterministic(make):
+def _m_check_is_deterministic(make: Make) -> None:
     assert make()(segment(), FS) == make()(segment(), FS), "two stages of one config disagree"
 
 
-def _m_check_rejects_bad_segments(make):
+def _m_check_rejects_bad_segments(make: Make) -> None:
     m, seg = make(), segment()
     raises(ValueError, r"(?i)empty|shape", m, np.zeros(0), FS)
     raises(ValueError, r"(?i)1-D|shape", m, np.stack([seg, seg]), FS)
@@ -322,7 +322,7 @@ def _arrays(pred: Prediction) -> dict[str, np.ndarray]:
     return {"mean": pred.mean, "std_f": pred.std_f, "std_y": pred.std_y}
 
 
-def check_prediction(pred, m: int) -> None:
+def check_prediction(pred: object, m: int) -> None:
     """A regressor's prediction of ``m`` points: a :class:`~tcp.gp.predictive.Prediction` whose ``mean``,
     ``std_f`` and ``std_y`` are finite ``(m,)`` float64, ``0 <= std_f <= std_y``."""
     assert isinstance(pred, Prediction), f"predict must return a tcp.gp.predictive.Prediction, got {type(pred).__name__}"
@@ -332,7 +332,7 @@ def check_prediction(pred, m: int) -> None:
     assert np.all(pred.std_f >= 0) and np.all(pred.std_y >= pred.std_f), "expected 0 <= std_f <= std_y"
 
 
-def _g_check_fit_predict(make):
+def _g_check_fit_predict(make: Make) -> None:
     X, y, X_new = regression_problem()
     reg = make()
     assert reg.fit(X, y) is reg, "fit must return the stage"
@@ -344,14 +344,14 @@ def _g_check_fit_predict(make):
         "info() must be a dict of scalars by name"
 
 
-def _g_check_is_deterministic(make):
+def _g_check_is_deterministic(make: Make) -> None:
     X, y, X_new = regression_problem()
     a, b = make().fit(X, y).predict(X_new), make().fit(X, y).predict(X_new)
     for (name, va), vb in zip(_arrays(a).items(), _arrays(b).values()):
         np.testing.assert_array_equal(va, vb, err_msg=f"{name}: two fits of one config disagree")
 
 
-def _g_check_state_round_trip(make):
+def _g_check_state_round_trip(make: Make) -> None:
     X, y, X_new = regression_problem()
     reg = make().fit(X, y)
     state = reg.get_state()
@@ -361,7 +361,7 @@ def _g_check_state_round_trip(make):
         np.testing.assert_allclose(vb, va, rtol=1e-10, atol=1e-12, err_msg=f"{name} after from_state(get_state())")
 
 
-def _g_check_rejects_bad_input(make):
+def _g_check_rejects_bad_input(make: Make) -> None:
     X, y, X_new = regression_problem()
     reg = make()
     bad = X.copy()
@@ -394,15 +394,15 @@ def check_regressor_takes_kernel(make_with_kernel: Callable[[], Any], kernel_cla
 # ---- kernel: build(d) -> a GPyTorch kernel ----------------------------------------------------------
 
 
-def _gram(kernel, X):
+def _gram(kernel: Any, X: np.ndarray) -> np.ndarray:
     import torch  # deferred: torch is heavy to import, and only the kernel checks need it
 
     k = kernel.build(X.shape[1])
     with torch.no_grad():
-        return k(torch.as_tensor(X, dtype=torch.float64)).to_dense().numpy()
+        return np.asarray(k(torch.as_tensor(X, dtype=torch.float64)).to_dense().numpy())
 
 
-def _k_check_builds_a_psd_float64_covariance(make):
+def _k_check_builds_a_psd_float64_covariance(make: Make) -> None:
     import gpytorch  # deferred: GPyTorch is heavy to import, and only the kernel checks need it
 
     X = regression_problem()[0][:8]
@@ -415,7 +415,7 @@ def _k_check_builds_a_psd_float64_covariance(make):
     assert np.all(np.diag(K) > 0) and np.linalg.eigvalsh(K).min() > -1e-9, "the Gram matrix is not positive semi-definite"
 
 
-def _k_check_is_deterministic_and_rebuilds_from_its_config(make):
+def _k_check_is_deterministic_and_rebuilds_from_its_config(make: Make) -> None:
     X = regression_problem()[0][:8]
     k = make()
     K = _gram(k, X)
@@ -425,7 +425,7 @@ def _k_check_is_deterministic_and_rebuilds_from_its_config(make):
     np.testing.assert_array_equal(K, _gram(type(k)(**config), X), err_msg="type(k)(**k.get_config()) differs")
 
 
-def _k_check_rejects_no_features(make):
+def _k_check_rejects_no_features(make: Make) -> None:
     raises(ValueError, ">= 1", make().build, 0)
 
 

@@ -11,6 +11,7 @@ as they are read, to the frame cache (:mod:`tcp.data.rosbag.frames`).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -74,8 +75,8 @@ def _read_streams(path: Path, topics, cfg, frames=None) -> dict:
             conns = [c for c in reader.connections if c.topic in by_topic]
             for conn, ns, raw in reader.messages(connections=conns):
                 s = streams[by_topic[conn.topic]]
-                try:
-                    msg = reader.deserialize(raw, conn.msgtype)
+                try:  # a message of a type built at run time from the bag's definitions
+                    msg: Any = reader.deserialize(raw, conn.msgtype)
                 except Exception as e:  # noqa: BLE001 - any decoding failure is bad input
                     raise InputError(path, f"topic {conn.topic!r}, message at bag time {ns / 1e9:.9f} s: cannot deserialize ({e})") from None
                 st = msg.header.stamp
@@ -130,7 +131,8 @@ def read_rosbag(path, config=None) -> RunLog:
         frames.release()
     if files is None:  # a damaged frame cache: remove it (holding its lock, as every writer of it does), extract again
         with file_lock(root):
-            frames.entry.reject(f"it holds {len(frames.cached)} frames, the bag {len(frame_id)} image messages")
+            held = len(frames.cached) if frames.cached is not None else 0  # set: commit refuses only a reused cache
+            frames.entry.reject(f"it holds {held} frames, the bag {len(frame_id)} image messages")
         return read_rosbag(path, cfg)
 
     name = cfg.name or side.get("name") or path.stem

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -45,6 +46,10 @@ from tcp.core.io import private_name, replace_path
 from tcp.data.rosbag.sidefile import SIDE_FILE, SIDE_FORMAT, side_file_mapping, side_file_path, written_by_tcp_bag
 from tcp.data.rosbag.topics import DEFAULT_TOPICS, ODOMETRY_KEYS, RAW_ENCODINGS, RAW_IMAGE_TOPIC, _typestore
 from tcp.data.runlog import RunLog
+
+if TYPE_CHECKING:
+    from rosbags.rosbag1 import Writer as Ros1Writer
+    from rosbags.rosbag2 import Writer as Ros2Writer
 
 BAG_FORMATS = ("rosbag2", "rosbag1")
 STORAGES = ("sqlite3", "mcap")
@@ -227,15 +232,17 @@ def _check_replaceable(parts, overwrite: bool) -> None:
 
 def _write_messages(out: Path, fmt, storage, typestore, topics, msgs):
     """Write ``(ns, key, typename, message)`` messages to a ROS 1 bag file or a ROS 2 bag folder."""
+    writer: Ros1Writer | Ros2Writer
     if fmt == "rosbag2":
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Ros2Writer
 
         plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
-        writer, serialize = Writer(out, version=8, storage_plugin=plugin), typestore.serialize_cdr
+        writer, serialize = Ros2Writer(out, version=8, storage_plugin=plugin), typestore.serialize_cdr
     else:
-        from rosbags.rosbag1 import Writer
+        from rosbags.rosbag1 import Writer as Ros1Writer
 
-        writer, serialize = Writer(out), typestore.serialize_ros1
+        writer, serialize = Ros1Writer(out), typestore.serialize_ros1
     with writer:
         conns = {}
         for ns, key, typename, msg in msgs:

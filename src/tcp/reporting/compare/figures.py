@@ -3,6 +3,7 @@ validation (Fig. 4.5/4.6) and each descriptor's texture PCA (Fig. 4.3, copied fr
 
 from __future__ import annotations
 
+import math
 import tempfile
 from pathlib import Path
 
@@ -30,7 +31,7 @@ def plot_rmse_vs_gate(rows: list[RunRow], path) -> Path:
         rs = [r for r in rs if r.cd_gate is not None]
         if not rs:
             continue
-        rs.sort(key=lambda r: r.cd_gate)
+        rs.sort(key=lambda r: r.cd_gate if r.cd_gate is not None else -math.inf)  # all set: filtered above
         x = np.array([r.cd_gate for r in rs])
         lo_name, hi_name = ci_names(_level(rs))
         tag = f" ({d}/{k})" if len(g) > 1 else ""

@@ -66,6 +66,8 @@ class RunRow:
         out = dict(INTERVAL_DEFAULTS)
         for k, cast in (("block_length", float), ("replicates", int), ("seed", int), ("level", float)):
             v = self.params.get(f"intervals.{k}")
+            if v is None:  # not logged: the default
+                continue
             try:
                 out[k] = cast(float(v)) if cast is int else cast(v)
             except (TypeError, ValueError):
@@ -176,7 +178,7 @@ def load_runs(client, target: str):
 def validation_histories(client, rows: list[RunRow]) -> dict[str, dict[int, float]]:
     """Run id -> {outer fold step: inner-validation objective} (``fold.val.<objective>``) of each run that
     logged its validation summary (``val.<objective>``); ``{}`` for a run without."""
-    out = {}
+    out: dict[str, dict[int, float]] = {}
     for r in rows:
         if f"val.{r.objective}" not in r.metrics:
             out[r.run_id] = {}

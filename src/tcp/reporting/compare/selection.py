@@ -38,8 +38,9 @@ class Selection:
         step -> run id -> validation objective (NaN where a run logged none for that step).
     picks : dict
         step -> the run picked for that outer fold; empty for a lone candidate (nothing to choose).
-    result : dict or None
-        The outer-fold result (:func:`score_outer_folds`), filled in by :func:`compare`.
+    result : dict, CompareError or None
+        The outer-fold result (:func:`score_outer_folds`), filled in by :func:`compare` (the error where the
+        picked predictions cannot be read).
     """
 
     scope: str
@@ -47,7 +48,7 @@ class Selection:
     steps: list = field(default_factory=list)
     val: dict = field(default_factory=dict)
     picks: dict = field(default_factory=dict)
-    result: dict | None = None
+    result: dict | CompareError | None = None
 
     @property
     def lone(self) -> bool:
@@ -214,7 +215,7 @@ def build_selections(rows: list[RunRow], histories: dict) -> dict:
             made[key] = try_select(candidates, histories, scope)
         return made[key]
 
-    out = {}
+    out: dict[tuple[str, str] | str, object] = {}
     for (d, k), rs in groups(rows).items():
         out[(d, k)] = select(rs, f"{d or '?'} / {k or '?'}")
     for d in sorted({r.descriptor for r in rows}):

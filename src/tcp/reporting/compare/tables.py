@@ -160,7 +160,7 @@ def table_descriptor_kernel(rows: list[RunRow], selections: dict | None = None) 
     selections = selections or {}
     head = ("descriptor", "kernel", "picked on validation", "picks per outer fold", "no TNUD, same rows", "picked - no TNUD")
     body = []
-    for (d, k), rs in g.items():
+    for d, k in g:
         sel = selections.get((d, k))
         res = getattr(sel, "result", None)
         if isinstance(sel, Selection) and isinstance(res, dict):
@@ -255,7 +255,9 @@ def comparison_text(rows: list[RunRow], header: str = "", selections: dict | Non
         parts.append(selection_text(sel, f"Selection on validation{suffix or ''}".replace(" -- ", ", "),
                                     primary=isinstance(sel, Selection) and primary_selection(sel, len(g))))
     if len(g) > 1:
-        parts.append(table_descriptor_kernel(rows, selections))
+        by_group = table_descriptor_kernel(rows, selections)
+        if by_group is not None:  # never, with two groups or more
+            parts.append(by_group)
         parts.append(selection_text(selections["all"], "Selection on validation across all runs", with_group=True))
     det = table_detection(detection_rows(rows))
     if det:

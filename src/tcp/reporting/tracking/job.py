@@ -11,7 +11,7 @@ import os
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from omegaconf import DictConfig
 
@@ -22,6 +22,9 @@ from tcp.reporting.tracking.params import MAX_METRICS_PER_BATCH, MAX_TAG_VALUE_L
 from tcp.reporting.tracking.provenance import execution_tags
 from tcp.reporting.tracking.store import _chunks, _client, _experiment_id, _log_params, _log_tags, _tracking_section
 from tcp.reporting.tracking.sweep import JOB_NUM_TAG, PARENT_RUN_ID_FILE, _read_parent_run_id
+
+if TYPE_CHECKING:
+    from mlflow import MlflowClient
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +66,7 @@ class JobRun:
         self.settings = tracking_settings(_tracking_section(cfg))
         self._start_tags = dict(tags or {})
         self._uri: str | None = None
-        self._client = None
+        self._client: MlflowClient | None = None
         self._run_id: str | None = None
         self._parent_run_id: str | None = None
         self._experiment_id: str | None = None
@@ -97,7 +100,7 @@ class JobRun:
                     "the jobs' runs", PARENT_RUN_ID_FILE, sweep_dir,
                 )
             else:
-                parent = self._get_parent(sweep_dir)
+                parent = self._get_parent(sweep_dir, self._parent_run_id)
                 run_name = f"{parent.info.run_name}/{job_num}" if job_num else (
                     override_dirname or None
                 )
@@ -119,7 +122,7 @@ class JobRun:
         self._run_id = run.info.run_id
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if self._run_id is None:
             return False
         import mlflow
@@ -135,20 +138,25 @@ class JobRun:
             if active is not None and active.info.run_id == self._run_id:
                 mlflow.end_run(status=status)
             else:
-                self._client.set_terminated(self._run_id, status)
+                self._mlflow().set_terminated(self._run_id, status)
         finally:
             if status != "FINISHED" and self._parent_run_id is not None:
                 try:
-                    self._client.set_terminated(self._parent_run_id, "FAILED")
+                    self._mlflow().set_terminated(self._parent_run_id, "FAILED")
                 except Exception:  # never hide the job's own exception
                     log.exception("could not mark parent run %s FAILED", self._parent_run_id)
         return False
 
-    def _get_parent(self, sweep_dir: Path):
+    def _mlflow(self) -> MlflowClient:
+        """The tracking server's client: set when the job's run starts (:meth:`__enter__`)."""
+        assert self._client is not None, "the tracking client is made when the job's run starts"
+        return self._client
+
+    def _get_parent(self, sweep_dir: Path, parent_run_id: str):
         from mlflow.exceptions import MlflowException
 
         try:
-            return self._client.get_run(self._parent_run_id)
+            return self._mlflow().get_run(parent_run_id)
         except MlflowException as err:
             raise ConfigError(
                 f"{sweep_dir / PARENT_RUN_ID_FILE}: parent run {self._parent_run_id} is not in "
@@ -180,12 +188,12 @@ class JobRun:
 
     def log_params(self, params: Mapping[str, Any]) -> None:
         """Log params (values as strings, cut to 6000 characters), in batches of 100."""
-        if self.active:
-            _log_params(self._client, self._run_id, params)
+        if self._run_id is not None:  # active
+            _log_params(self._mlflow(), self._run_id, params)
 
     def log_config(self, cfg: Mapping | DictConfig) -> None:
         """Log a config as flattened params (:func:`flatten_config`) and as ``config.yaml``."""
-        if not self.active:
+        if self._run_id is None:  # not active
             return
         self.log_params(flatten_config(cfg))
         plain = _to_plain(cfg)
@@ -195,13 +203,13 @@ class JobRun:
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         """Set tags (values as strings, cut to 8000 characters), in batches of 100."""
-        if self.active:
-            _log_tags(self._client, self._run_id, tags)
+        if self._run_id is not None:  # active
+            _log_tags(self._mlflow(), self._run_id, tags)
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         """Log metrics; NaN and infinite values are skipped and their names listed in the tag
         ``metrics.nonfinite``."""
-        if not self.active:
+        if self._run_id is None:  # not active
             return
         from mlflow.entities import Metric
 
@@ -215,30 +223,30 @@ class JobRun:
                 continue
             items.append(Metric(key, value, timestamp, step or 0))
         for chunk in _chunks(items, MAX_METRICS_PER_BATCH):
-            self._client.log_batch(self._run_id, metrics=chunk)
+            self._mlflow().log_batch(self._run_id, metrics=chunk)
         if self._nonfinite:
             self.set_tags({NONFINITE_TAG: ",".join(sorted(self._nonfinite))})
 
     def log_dict(self, obj: Any, artifact_file: str) -> None:
         """Log a mapping or list as YAML (``.yaml``/``.yml``) or JSON (otherwise)."""
-        if self.active:
-            self._client.log_dict(self._run_id, _to_plain(obj), artifact_file)
+        if self._run_id is not None:  # active
+            self._mlflow().log_dict(self._run_id, _to_plain(obj), artifact_file)
 
     def log_text(self, text: str, artifact_file: str) -> None:
-        if self.active:
-            self._client.log_text(self._run_id, text, artifact_file)
+        if self._run_id is not None:  # active
+            self._mlflow().log_text(self._run_id, text, artifact_file)
 
     def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
         """Log a local file or folder under ``artifact_path`` (the run's artifact root if None)."""
-        if self.active:
-            self._client.log_artifact(self._run_id, os.fspath(path), artifact_path)
+        if self._run_id is not None:  # active
+            self._mlflow().log_artifact(self._run_id, os.fspath(path), artifact_path)
 
     def log_pyfunc_model(self, model_npz: str | os.PathLike, name: str = "model"):
         """Log a ``model.npz`` as the MLflow pyfunc model ``runs:/<run id>/<name>``, which
         ``mlflow models serve`` serves and ``mlflow.pyfunc.load_model`` loads (see
         :mod:`tcp.online.serving`). Returns its ``ModelInfo``; None, logging nothing, when tracking is
         disabled."""
-        if not self.active:
+        if self._run_id is None:  # not active
             return None
         from tcp.online.serving import log_pyfunc_model  # deferred: it imports MLflow's pyfunc flavour and pandas
 
@@ -246,7 +254,7 @@ class JobRun:
 
     def log_table(self, table: Any, artifact_file: str) -> None:
         """Log a table, a pandas DataFrame or a mapping of equal-length columns, as CSV."""
-        if not self.active:
+        if self._run_id is None:  # not active
             return
         import pandas as pd
 
@@ -259,4 +267,4 @@ class JobRun:
                 f"log_table({artifact_file!r}): expected a pandas DataFrame or a mapping of "
                 f"columns, got {type(table).__name__}"
             )
-        self._client.log_text(self._run_id, frame.to_csv(index=False), artifact_file)
+        self._mlflow().log_text(self._run_id, frame.to_csv(index=False), artifact_file)

@@ -44,8 +44,7 @@ def _experiment_id(client, uri: str, name: str) -> str:
         db = sqlite_path(uri)
         location = None
         if db is not None:
-            location = (db.resolve().parent / "mlartifacts" / sanitize_key(name).replace("/", "_"))
-            location = location.as_uri()
+            location = (db.resolve().parent / "mlartifacts" / sanitize_key(name).replace("/", "_")).as_uri()
         try:
             return client.create_experiment(name, artifact_location=location)
         except MlflowException:  # created meanwhile by a parallel job

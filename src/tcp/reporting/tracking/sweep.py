@@ -9,7 +9,7 @@ from __future__ import annotations
 import atexit
 import logging
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -137,7 +137,7 @@ class MlflowSweepCallback(Callback):
     def __init__(self) -> None:
         self.parent_run_id: str | None = None
         self._uri: str | None = None
-        self._atexit = None
+        self._atexit: Callable[[], None] | None = None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         settings = tracking_settings(_tracking_section(config))
@@ -180,7 +180,7 @@ class MlflowSweepCallback(Callback):
         log.info("MLflow parent run %s (%s) in %s", run_id, run_name, self._uri)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        if self.parent_run_id is None:
+        if self.parent_run_id is None or self._uri is None:  # no parent run (it is made with the uri)
             return
         client = _client(self._uri)
         if client.get_run(self.parent_run_id).info.status != "FAILED":
@@ -189,7 +189,7 @@ class MlflowSweepCallback(Callback):
 
     def _fail_if_running(self) -> None:
         """atexit safety net: the sweep ended without ``on_multirun_end``."""
-        if self.parent_run_id is None:
+        if self.parent_run_id is None or self._uri is None:  # no parent run (it is made with the uri)
             return
         try:
             client = _client(self._uri)

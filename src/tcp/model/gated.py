@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, cast
 
 import numpy as np
 
@@ -39,6 +39,7 @@ from tcp.core.io import atomic_path
 from tcp.model.archive import ModelArchive, array_names
 from tcp.model.evaluation import OPTIONAL_PAIRS, prediction_arrays
 from tcp.stages.descriptor import DescriptorState
+from tcp.stages.regressor import Regressor
 from tcp.core.plugins import resolve_class
 from tcp.core.protocols import missing_members
 
@@ -186,14 +187,12 @@ class GatedModel:
                     else:
                         out[f][mask] = value
         # an optional field one regressor lacks is dropped for the whole prediction
-        for pair in OPTIONAL_PAIRS:
-            if missing & set(pair):
-                for f in pair:
-                    out[f] = None
+        dropped = {f for pair in OPTIONAL_PAIRS if missing & set(pair) for f in pair}
         transform = transforms.pop() if len(transforms) == 1 else "none"
-        if transform == "none" or out["z_mean"] is None:
-            transform, out["z_mean"], out["z_std"] = "none", None, None
-        return Prediction(**out, transform=transform)
+        if transform == "none" or "z_mean" in dropped:
+            transform, dropped = "none", dropped | {"z_mean", "z_std"}
+        optional = {f: None if f in dropped else out[f] for f in ("q05", "q95", "z_mean", "z_std")}
+        return Prediction(mean=out["mean"], std_f=out["std_f"], std_y=out["std_y"], **optional, transform=transform)
 
     def predict_pooled(self, X) -> Prediction:
         """Predict every sample with the pooled (no-TNUD) regressor."""
@@ -554,7 +553,7 @@ def check_regressor_entry(entry, source, where: str, stages=None) -> None:
             continue
         if not isinstance(config, dict):
             raise ConfigError(f"{source}: {path}: 'config' must be a mapping of options, got {type(config).__name__}")
-        fields = [f for f in configs[dotted].__dataclass_fields__ if f not in ("_target_", "kernel")]
+        fields = [f for f in cast(Any, configs[dotted]).__dataclass_fields__ if f not in ("_target_", "kernel")]
         unknown = [k for k in config if k not in fields]
         if unknown:
             raise ConfigError(f"{source}: {path}: unknown option(s) {unknown} of {kind} stage {dotted}; allowed: {fields}")
@@ -571,8 +570,8 @@ def _kernel_of(state: dict) -> tuple:
     return kernel.get("class"), kernel.get("config")
 
 
-def _resolve_regressor(dotted: str, source) -> type:
+def _resolve_regressor(dotted: str, source) -> type[Regressor]:
     try:
-        return resolve_class(dotted, "regressor", "from_state")
+        return cast("type[Regressor]", resolve_class(dotted, "regressor", "from_state"))  # checked: it has from_state
     except ValueError as e:
         raise ValueError(f"{source}: {e}") from None

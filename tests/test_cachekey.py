@@ -339,8 +339,8 @@ def counted(monkeypatch):
     from tcp.core import cachekey
 
     calls = []
-    real = cachekey._hash_file
-    monkeypatch.setattr(cachekey, "_hash_file", lambda p: calls.append(Path(p).name) or real(p))
+    real = cachekey.sha256_file
+    monkeypatch.setattr(cachekey, "sha256_file", lambda p: calls.append(Path(p).name) or real(p))
     monkeypatch.setattr(cachekey, "_MEMO", {})
     return calls
 

@@ -113,7 +113,12 @@ def test_a_header_declaring_a_huge_shape_is_refused_with_one_line(tmp_path, caps
 
 
 def test_a_document_nested_950_deep_is_refused_with_one_line(tmp_path, capsys):
-    path = rewrite_model(FIXTURE, tmp_path / "model.npz", lambda doc: doc["meta"].update(deep=nested(950)))
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(limit, 10_000))  # writing it: json.dumps recurses, and a pytest-xdist worker's stack is deep
+    try:
+        path = rewrite_model(FIXTURE, tmp_path / "model.npz", lambda doc: doc["meta"].update(deep=nested(950)))
+    finally:
+        sys.setrecursionlimit(limit)
     with pytest.raises(TcpError) as info:
         Predictor.load(path)
     message = str(info.value)

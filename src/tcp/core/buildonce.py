@@ -29,7 +29,6 @@ This module decides how an entry is made and trusted, never what it holds: it is
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -41,6 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tcp.core.cachekey import sha256_file
 from tcp.core.io import file_lock, private_name, write_text_atomic
 
 MANIFEST_FORMAT = "tcp-cache-manifest"
@@ -48,7 +48,6 @@ MANIFEST_VERSION = 1
 DIR_MANIFEST = ".tcp-manifest.json"  # a folder entry's manifest, inside it
 FILE_MANIFEST_SUFFIX = ".manifest.json"  # a file entry's manifest: <entry>.manifest.json beside it
 CHECKS = ("sha256", "size", None)
-_CHUNK = 1 << 20
 
 _MISSING, _WHOLE, _UNVERIFIED, _DAMAGED = "missing", "whole", "unverified", "damaged"
 
@@ -317,7 +316,7 @@ def _file_problem(path: Path, rel: str, rec: dict, check: str) -> str:
         return f"{rel} has {size} bytes, its manifest says {rec['size']}"
     if check == "sha256":
         try:
-            digest = _sha256(path)
+            digest = sha256_file(path)
         except OSError as e:
             return f"{rel} cannot be read: {e.strerror or e}"
         if digest != rec["sha256"]:
@@ -326,15 +325,7 @@ def _file_problem(path: Path, rel: str, rec: dict, check: str) -> str:
 
 
 def _record(path: Path) -> dict:
-    return {"size": path.stat().st_size, "sha256": _sha256(path)}
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(_CHUNK):
-            h.update(chunk)
-    return h.hexdigest()
+    return {"size": path.stat().st_size, "sha256": sha256_file(path)}
 
 
 def _remove(path: Path) -> None:

@@ -350,7 +350,7 @@ def _stamp(st: os.stat_result) -> list:
     return [int(st.st_size), int(st.st_mtime_ns), int(st.st_ino), int(st.st_ctime_ns)]
 
 
-def _hash_file(path: Path) -> str:
+def sha256_file(path: Path) -> str:
     """SHA-256 of a file's full content (read in 1 MiB chunks)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -463,7 +463,7 @@ def file_digests(paths, index_root=None) -> dict:
                 digest = entry[4]
             else:
                 try:
-                    digest = _hash_file(real)
+                    digest = sha256_file(real)
                 except OSError as err:
                     raise InputError(p, f"cannot read it for its content hash: {err.strerror or err}") from None
                 new[real.name] = [*stamp, digest]

@@ -12,7 +12,40 @@ would exhaust memory. They refuse; they never change a result, so they are part 
 
 from __future__ import annotations
 
+import os
+
 from tcp.core.errors import ConfigError
+
+MAX_IMAGE_PIXELS = 40_000_000
+"""The most pixels (width x height) an image may declare to be decoded: 40 MP, 120 MB as RGB (a 1920 x 1080
+frame has 2.1 MP). ``$TCP_MAX_IMAGE_PIXELS`` sets another limit (:func:`tcp.data.images.pixel_limit`)."""
+PIXEL_LIMIT_ENV = "TCP_MAX_IMAGE_PIXELS"
+
+MAX_MODEL_BYTES = 512 * 2**20
+"""The default bound (bytes) on the arrays a model file's document names, together
+(:func:`tcp.model.archive.model_byte_limit`). ``$TCP_MAX_MODEL_BYTES`` sets another."""
+MODEL_BYTES_ENV = "TCP_MAX_MODEL_BYTES"
+
+
+def positive_int_from_env(name: str, default: int, unit: str) -> int:
+    """A limit the environment may set: ``$name`` (a positive integer, ``_`` separators allowed) if set, else
+    ``default``.
+
+    Raises
+    ------
+    ConfigError
+        ``$name: expected a positive number of <unit> (default <default>), got '<text>'``.
+    """
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise ConfigError(f"${name}: expected a positive number of {unit} (default {default}), got {text!r}")
+    return value
 
 MAX_ROI_PATCH_SIDE = 10_000
 """Pixels along either side of an ROI patch (``roi.length / roi.resolution``, ``robot.wheel_width / roi.resolution``):

@@ -17,18 +17,14 @@ simulator's texture photos (:mod:`tcp.sim.photos`) all decode images here. A fil
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from tcp.core.errors import ConfigError, InputError
+from tcp.core.errors import InputError
+from tcp.core.limits import MAX_IMAGE_PIXELS, PIXEL_LIMIT_ENV, positive_int_from_env
 
-MAX_IMAGE_PIXELS = 40_000_000
-"""The most pixels (width x height) an image may declare to be decoded: 40 MP, 120 MB as RGB (a 1920 x 1080
-frame has 2.1 MP). ``$TCP_MAX_IMAGE_PIXELS`` sets another limit (:func:`pixel_limit`)."""
-PIXEL_LIMIT_ENV = "TCP_MAX_IMAGE_PIXELS"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers (not DHT, JPG, DAC)
 _JPEG_STANDALONE = frozenset(range(0xD0, 0xDA)) | {0x01}  # RSTn, SOI, EOI, TEM: no length field
@@ -42,17 +38,7 @@ def pixel_limit() -> int:
     ConfigError
         The variable is set to anything but a positive integer.
     """
-    text = os.environ.get(PIXEL_LIMIT_ENV, "").strip()
-    if not text:
-        return MAX_IMAGE_PIXELS
-    try:
-        value = int(text.replace("_", ""))
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise ConfigError(f"${PIXEL_LIMIT_ENV}: expected a positive number of pixels (default {MAX_IMAGE_PIXELS}), "
-                          f"got {text!r}")
-    return value
+    return positive_int_from_env(PIXEL_LIMIT_ENV, MAX_IMAGE_PIXELS, "pixels")
 
 
 def image_size(data: bytes) -> tuple[int, int] | None:

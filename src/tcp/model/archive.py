@@ -21,18 +21,15 @@ Every refusal is a :class:`ModelFileError`: one line naming the file, the member
 from __future__ import annotations
 
 import json
-import os
 import re
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from tcp.core.errors import ConfigError, InputError
+from tcp.core.errors import InputError
+from tcp.core.limits import MAX_MODEL_BYTES, MODEL_BYTES_ENV, positive_int_from_env
 
-MAX_MODEL_BYTES = 512 * 2**20
-"""The default bound (bytes) on the arrays a model file's document names, together (:func:`model_byte_limit`)."""
-MODEL_BYTES_ENV = "TCP_MAX_MODEL_BYTES"
 MAX_DOCUMENT_CHARS = 16 * 2**20
 """The most characters a model file's JSON document may hold (a trained model's holds tens of thousands)."""
 MAX_DOCUMENT_DEPTH = 64
@@ -55,16 +52,7 @@ def model_byte_limit() -> int:
     ConfigError
         The variable is set to anything but a positive integer.
     """
-    text = os.environ.get(MODEL_BYTES_ENV, "").strip()
-    if not text:
-        return MAX_MODEL_BYTES
-    try:
-        value = int(text.replace("_", ""))
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise ConfigError(f"${MODEL_BYTES_ENV}: expected a positive number of bytes (default {MAX_MODEL_BYTES}), got {text!r}")
-    return value
+    return positive_int_from_env(MODEL_BYTES_ENV, MAX_MODEL_BYTES, "bytes")
 
 
 def json_depth(text: str) -> int:

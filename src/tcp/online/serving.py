@@ -53,6 +53,7 @@ import pandas as pd
 from mlflow.pyfunc import PythonModel
 
 import tcp
+from tcp.core.cachekey import sha256_file
 from tcp.core.errors import FrameError, InputError, TcpError
 from tcp.data.images import MAX_IMAGE_PIXELS, PNG_SIGNATURE, check_pixels, decode_declared, image_size  # noqa: F401 (re-exported)
 from tcp.online import model_file, predictor  # looked up at call time (tests may spy on them)
@@ -118,17 +119,6 @@ class TcpCostModel(PythonModel):
                 return predict_table(self.predictor, model_input)
         except TcpError as e:
             raise MlflowException.invalid_parameter_value(str(e)) from None
-
-
-def sha256_file(path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def code_sha256(code: str = MODEL_CODE) -> str:

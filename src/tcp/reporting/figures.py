@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tcp.core.cachekey import FIGURE_LIBRARIES, cache_root, code_key, figure_modules
+from tcp.core.cachekey import FIGURE_LIBRARIES, cache_root, code_key, figure_modules, sha256_file
 from tcp.data.pairing import WINDOWS, pair_frames
 from tcp.data.runlog import RunLog
 from tcp.data.sources import fingerprint_runs, read_run
@@ -502,12 +502,6 @@ COPIES_MANIFEST = ".figures.json"
 """Beside the data: which figures tcp wrote there, for which key, with which SHA-256 (:func:`_refresh_copies`)."""
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _read_manifest(path: Path) -> dict | None:
     """``{"key": str, "files": {name: sha256}}`` or None when absent; an unreadable or malformed one reads as
     "tcp wrote nothing here" (``{"key": None, "files": {}}``): no file it would vouch for is replaced."""
@@ -539,7 +533,7 @@ def _refresh_copies(written, folder: Path, key: str) -> None:
         target = folder / f.name
         if target.exists():
             try:
-                current = _sha256(target)
+                current = sha256_file(target)
             except OSError:
                 continue
             own = manifest is None or manifest["files"].get(f.name) == current
@@ -549,7 +543,7 @@ def _refresh_copies(written, folder: Path, key: str) -> None:
                 ours[f.name] = current
                 continue
         if _copy_quietly(f, target):
-            ours[f.name] = _sha256(f)
+            ours[f.name] = sha256_file(f)
     try:
         with atomic_path(manifest_path) as tmp:
             tmp.write_text(json.dumps({"version": 1, "key": key, "files": ours}, sort_keys=True))

@@ -28,8 +28,15 @@ ROOT = Path(__file__).resolve().parents[1]
 def train(overrides: list[str], cwd: Path) -> float:
     """Wall time of one ``tcp train`` with these overrides (its own empty fit cache, no tracking)."""
     fits = tempfile.mkdtemp(prefix="bench-cv-fits-")
-    cmd = [tcp_exe(), "train", "tracking=none", "progress=false", f"fit_cache_dir={fits}",
-           f"hydra.run.dir={tempfile.mkdtemp(prefix='bench-cv-run-')}", *overrides]
+    cmd = [
+        tcp_exe(),
+        "train",
+        "tracking=none",
+        "progress=false",
+        f"fit_cache_dir={fits}",
+        f"hydra.run.dir={tempfile.mkdtemp(prefix='bench-cv-run-')}",
+        *overrides,
+    ]
     return run(cmd, cwd)
 
 
@@ -41,12 +48,13 @@ def main(argv=None) -> int:
     ap.add_argument("--overrides", nargs="*", default=[], help="extra tcp train overrides, e.g. split=blocked")
     args = ap.parse_args(argv)
     cwd = Path(tempfile.mkdtemp(prefix="bench-cv-"))
-    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; "
-          f"load average before: {os.getloadavg()[0]:.2f}")
+    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; load average before: {os.getloadavg()[0]:.2f}")
     warm = train(args.overrides, cwd)
     print(f"warm-up (data and feature caches): {warm:.1f} s")
-    configs = {"single split": ["split.folds=1"],
-               f"{args.folds} folds": [f"split.folds={args.folds}", f"split.validation_folds={args.validation_folds}"]}
+    configs = {
+        "single split": ["split.folds=1"],
+        f"{args.folds} folds": [f"split.folds={args.folds}", f"split.validation_folds={args.validation_folds}"],
+    }
     times = {name: [] for name in configs}
     for _ in range(args.repeats):
         for name, extra in configs.items():
@@ -56,8 +64,10 @@ def main(argv=None) -> int:
     for name, ts in times.items():
         med = statistics.median(ts)
         print(f"{name:24s}{med:>12.1f} s{med / base:>8.2f}   {', '.join(f'{t:.1f}' for t in ts)}")
-    print(f"\noverrides: {' '.join(args.overrides) or '(none)'}; validation folds: {args.validation_folds}; "
-          f"load average after: {os.getloadavg()[0]:.2f}")
+    print(
+        f"\noverrides: {' '.join(args.overrides) or '(none)'}; validation folds: {args.validation_folds}; "
+        f"load average after: {os.getloadavg()[0]:.2f}"
+    )
     return 0
 
 

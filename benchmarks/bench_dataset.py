@@ -38,9 +38,18 @@ from tcp.stages.tnud import ContrastDistanceTnud  # noqa: E402
 
 
 def default_stages():
-    stages = {"roi": WheelTrackRoi(), "tnud": ContrastDistanceTnud(), "descriptor": Sfta(), "motion": AmplitudeDistance()}
-    cfgs = {"roi": {"name": "wheel_tracks"}, "tnud": {"name": "contrast_distance"}, "descriptor": {"name": "sfta"},
-            "motion": {"name": "amplitude"}}  # only the cache key reads these, and the cache is off
+    stages = {
+        "roi": WheelTrackRoi(),
+        "tnud": ContrastDistanceTnud(),
+        "descriptor": Sfta(),
+        "motion": AmplitudeDistance(),
+    }
+    cfgs = {
+        "roi": {"name": "wheel_tracks"},
+        "tnud": {"name": "contrast_distance"},
+        "descriptor": {"name": "sfta"},
+        "motion": {"name": "amplitude"},
+    }  # only the cache key reads these, and the cache is off
     return stages, cfgs
 
 
@@ -63,7 +72,9 @@ def pool_startup(workers, stages, calibration, robot):
 
     init = (stages["roi"], stages["tnud"], stages["descriptor"], calibration, robot)
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=perframe._init_worker, initargs=init) as ex:
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=get_context("spawn"), initializer=perframe._init_worker, initargs=init
+    ) as ex:
         list(ex.map(_worker_pid, range(4 * workers)))
     dt = time.perf_counter() - t0
     return dt
@@ -91,13 +102,17 @@ def main(argv=None):
             run_dir = args.run_dir
             source = str(run_dir)
         stages, cfgs = default_stages()
-        build_samples([run_dir], stages, cfgs, {}, workers=1, progress=False, use_cache=False)  # warm-up (imports, page cache)
+        build_samples(
+            [run_dir], stages, cfgs, {}, workers=1, progress=False, use_cache=False
+        )  # warm-up (imports, page cache)
         from tcp.data.runlog import read_runlog
 
         run = read_runlog(run_dir)
         results = []
         for workers in args.workers:
-            startup = float(np.median([pool_startup(workers, stages, run.calibration, run.robot) for _ in range(args.repeats)]))
+            startup = float(
+                np.median([pool_startup(workers, stages, run.calibration, run.robot) for _ in range(args.repeats)])
+            )
             walls, loads = [], []
             for _ in range(args.repeats):
                 stages, cfgs = default_stages()
@@ -106,22 +121,32 @@ def main(argv=None):
                 samples = build_samples([run_dir], stages, cfgs, {}, workers=workers, progress=False, use_cache=False)
                 walls.append(time.perf_counter() - t0)
             info = next(iter(samples.report["runs"].values()))
-            results.append((workers, info["frames"], info["paired"], len(samples), float(np.median(walls)), startup, loads))
+            results.append(
+                (workers, info["frames"], info["paired"], len(samples), float(np.median(walls)), startup, loads)
+            )
 
     print(f"tcp dataset-build benchmark: {source}")
-    print(f"cores: {os.cpu_count()} (affinity {sorted(os.sched_getaffinity(0))}); one thread per process; "
-          f"build_samples(use_cache=False), median of {args.repeats}")
+    print(
+        f"cores: {os.cpu_count()} (affinity {sorted(os.sched_getaffinity(0))}); one thread per process; "
+        f"build_samples(use_cache=False), median of {args.repeats}"
+    )
     print()
-    print(f"{'workers':>7}  {'frames':>6}  {'paired':>6}  {'samples':>7}  {'wall median':>11}  {'frames/s':>8}  "
-          f"{'pool start':>10}  {'frames/s after start':>20}  {'load (1 min)':>12}")
+    print(
+        f"{'workers':>7}  {'frames':>6}  {'paired':>6}  {'samples':>7}  {'wall median':>11}  {'frames/s':>8}  "
+        f"{'pool start':>10}  {'frames/s after start':>20}  {'load (1 min)':>12}"
+    )
     for workers, frames, paired, n, wall, startup, loads in results:
         steady = paired / max(wall - startup, 1e-9)
-        print(f"{workers:>7}  {frames:>6}  {paired:>6}  {n:>7}  {wall:>9.2f} s  {paired / wall:>8.2f}  {startup:>8.2f} s  "
-              f"{steady:>20.2f}  {' '.join(f'{x:.1f}' for x in loads):>12}")
+        print(
+            f"{workers:>7}  {frames:>6}  {paired:>6}  {n:>7}  {wall:>9.2f} s  {paired / wall:>8.2f}  {startup:>8.2f} s  "
+            f"{steady:>20.2f}  {' '.join(f'{x:.1f}' for x in loads):>12}"
+        )
     print()
-    print("frames/s: paired frames (those that go through decode, ROI, TNUD and SFTA) per second of wall time,\n"
-          "reading the log and pairing included; with workers > 1 the wall time also includes starting the\n"
-          "spawned worker processes ('pool start', timed apart with the same initializer), which the last rate leaves out")
+    print(
+        "frames/s: paired frames (those that go through decode, ROI, TNUD and SFTA) per second of wall time,\n"
+        "reading the log and pairing included; with workers > 1 the wall time also includes starting the\n"
+        "spawned worker processes ('pool start', timed apart with the same initializer), which the last rate leaves out"
+    )
     return 0
 
 

@@ -179,7 +179,9 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=5, help="untimed runs per stage first (default 5)")
     ap.add_argument("--cpu", default="0", help="core to pin to with taskset (default 0)")
     ap.add_argument("--no-pin", action="store_true", help="do not re-execute under taskset")
-    ap.add_argument("--gp-train", type=int, default=1200, help="training samples of the GP timed for prediction (0: skip)")
+    ap.add_argument(
+        "--gp-train", type=int, default=1200, help="training samples of the GP timed for prediction (0: skip)"
+    )
     args = ap.parse_args(argv)
 
     load0 = os.getloadavg()
@@ -223,23 +225,48 @@ def main(argv=None):
     ]
     for i, s in enumerate(tnud.scales):
         h, w = C._scaled_size((H, W), s)[::-1]
-        rows.append((f"tnud_s{i + 1}", f"TNUD scale {i + 1} ({w}x{h}; ROI boxes only)", f"tnud_s{i + 1}",
-                     lambda f, i=i, s=s: tnud_scale_work(f, i, s, tnud.block)))
+        rows.append(
+            (
+                f"tnud_s{i + 1}",
+                f"TNUD scale {i + 1} ({w}x{h}; ROI boxes only)",
+                f"tnud_s{i + 1}",
+                lambda f, i=i, s=s: tnud_scale_work(f, i, s, tnud.block),
+            )
+        )
     rows += [
         ("fusion", "TNUD fusion (max) + decision", "fusion", lambda f: fusion_and_decision(f, tnud)),
-        ("tnud", "TNUD stage (L* + 3 scales + fusion + decision)", None, lambda f: tnud.label(tnud(f.image, f.polygons))),
-        ("tnud_full", "TNUD stage, whole-image maps (roi_only=false)", "tnud_all",
-         lambda f: tnud_full.label(tnud_full(f.image, f.polygons))),
+        (
+            "tnud",
+            "TNUD stage (L* + 3 scales + fusion + decision)",
+            None,
+            lambda f: tnud.label(tnud(f.image, f.polygons)),
+        ),
+        (
+            "tnud_full",
+            "TNUD stage, whole-image maps (roi_only=false)",
+            "tnud_all",
+            lambda f: tnud_full.label(tnud_full(f.image, f.polygons)),
+        ),
         ("roi", "ROI warps (two, + gray)", None, lambda f: roi.extract(f.image, cal, robot)),
         ("sfta", "SFTA (two patches, 16 values each)", "sfta", lambda f: sfta.transform(f.patches)),
         ("motion", "motion feature (amplitude, one segment, cold)", "motion", lambda f: motion(segment, fs)),
-        ("motion_warm", "motion feature (mean of 100 back-to-back)", "motion",
-         lambda f: [motion(segment, fs) for _ in range(100)]),
+        (
+            "motion_warm",
+            "motion feature (mean of 100 back-to-back)",
+            "motion",
+            lambda f: [motion(segment, fs) for _ in range(100)],
+        ),
     ]
     if gp is not None:
         model, Xq = gp
-        rows.append(("predict", f"GP prediction (2 samples, n_train={args.gp_train}, d={sfta.dim})",
-                     "pred_nonuniform", lambda f: model.predict(Xq)))
+        rows.append(
+            (
+                "predict",
+                f"GP prediction (2 samples, n_train={args.gp_train}, d={sfta.dim})",
+                "pred_nonuniform",
+                lambda f: model.predict(Xq),
+            )
+        )
     rows += [
         ("total", "TNUD + ROI warps + SFTA, decoding excluded", None, pipeline),
         ("total_dec", "TNUD + ROI warps + SFTA, decoding included", None, pipeline_with_decode),
@@ -266,13 +293,19 @@ def main(argv=None):
     p90 = {k: float(np.percentile(v, 90)) for k, v in times.items()}
     cmed = {k: float(np.median(v)) for k, v in cpu.items()}
     print(f"tcp per-frame benchmark: {W}x{H}, {source}")
-    print(f"cpu: {platform.processor() or platform.machine()}, affinity {sorted(os.sched_getaffinity(0))}, "
-          f"threads: OMP/OPENBLAS/MKL={os.environ.get('OMP_NUM_THREADS')}, cv2={cv2.getNumThreads()}, "
-          f"torch={torch.get_num_threads() if torch is not None else '-'}")
-    print(f"numpy {np.__version__}, OpenCV {cv2.__version__}, python {platform.python_version()}; "
-          f"{args.runs} runs after {args.warmup} warm-up, stages interleaved")
-    print(f"load average (1, 5, 15 min): before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
-          f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} on {os.cpu_count()} cores")
+    print(
+        f"cpu: {platform.processor() or platform.machine()}, affinity {sorted(os.sched_getaffinity(0))}, "
+        f"threads: OMP/OPENBLAS/MKL={os.environ.get('OMP_NUM_THREADS')}, cv2={cv2.getNumThreads()}, "
+        f"torch={torch.get_num_threads() if torch is not None else '-'}"
+    )
+    print(
+        f"numpy {np.__version__}, OpenCV {cv2.__version__}, python {platform.python_version()}; "
+        f"{args.runs} runs after {args.warmup} warm-up, stages interleaved"
+    )
+    print(
+        f"load average (1, 5, 15 min): before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
+        f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} on {os.cpu_count()} cores"
+    )
     print()
     w = max(len(label) for _, label, _, _ in rows)
     print(f"{'stage':<{w}}  {'thesis (Table 4.5)':>18}  {'ours median':>12}  {'ours p90':>10}  {'CPU median':>10}")
@@ -286,13 +319,19 @@ def main(argv=None):
         if key == "total":
             thesis = "1,196 ms (sum)"
         print(f"{label:<{w}}  {thesis:>18}  {fmt(med[key]):>12}  {fmt(p90[key]):>10}  {fmt(cmed[key]):>10}")
-    parts = sum(med[k] for k in ("lstar", "fusion", "roi", "sfta")) + sum(med[f"tnud_s{i + 1}"] for i in range(len(tnud.scales)))
+    parts = sum(med[k] for k in ("lstar", "fusion", "roi", "sfta")) + sum(
+        med[f"tnud_s{i + 1}"] for i in range(len(tnud.scales))
+    )
     print("-" * (w + 60))
-    print("wall-clock median and 90th percentile; CPU median: this thread's CPU time (time.thread_time), which\n"
-          "leaves out the time the core spent on other processes, so it is the steadier figure on a shared machine")
-    print(f"sum of the stage medians (L* + scales + fusion + ROI + SFTA): {fmt(parts)}; "
-          f"goal <= {GOAL_MS:.0f} ms per frame median: {'met' if med['total'] * 1e3 <= GOAL_MS else 'NOT met'} "
-          f"({fmt(med['total'])})")
+    print(
+        "wall-clock median and 90th percentile; CPU median: this thread's CPU time (time.thread_time), which\n"
+        "leaves out the time the core spent on other processes, so it is the steadier figure on a shared machine"
+    )
+    print(
+        f"sum of the stage medians (L* + scales + fusion + ROI + SFTA): {fmt(parts)}; "
+        f"goal <= {GOAL_MS:.0f} ms per frame median: {'met' if med['total'] * 1e3 <= GOAL_MS else 'NOT met'} "
+        f"({fmt(med['total'])})"
+    )
     return 0
 
 

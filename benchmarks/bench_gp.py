@@ -58,7 +58,7 @@ def gp_prior_draw(n, d=16, lengthscale=None, noise_std=0.5, features=2000, seed=
     X = rng.normal(size=(n, d))
     f = np.empty(n)
     for i in range(0, n, 20000):
-        f[i:i + 20000] = np.sqrt(2.0 / features) * np.cos(X[i:i + 20000] @ omega + b) @ w
+        f[i : i + 20000] = np.sqrt(2.0 / features) * np.cos(X[i : i + 20000] @ omega + b) @ w
     return X, f + noise_std * rng.normal(size=n)
 
 
@@ -171,15 +171,17 @@ def median_seconds(f, repeats):
 def table_main(args, ap):
 
     X, y = gp_prior_draw(args.n + args.n_test, args.d, seed=args.seed)
-    X_tr, y_tr, X_te, y_te = X[:args.n], y[:args.n], X[args.n:], y[args.n:]
+    X_tr, y_tr, X_te, y_te = X[: args.n], y[: args.n], X[args.n :], y[args.n :]
     mu, sd = X_tr.mean(0), X_tr.std(0)
     X_tr, X_te = (X_tr - mu) / sd, (X_te - mu) / sd
     ym, ys = y_tr.mean(), y_tr.std()
     y_tr, y_te = (y_tr - ym) / ys, (y_te - ym) / ys
 
-    makers = {"sklearn": ("scikit-learn", SklearnGP),
-              "exact": ("tcp exact" + ("*" if args.n > args.exact_fit_max else ""), lambda: TcpExact(args.exact_fit_max)),
-              "svgp": ("tcp SVGP", lambda: TcpSvgp(args.svgp_epochs, args.svgp_inducing, args.svgp_batch))}
+    makers = {
+        "sklearn": ("scikit-learn", SklearnGP),
+        "exact": ("tcp exact" + ("*" if args.n > args.exact_fit_max else ""), lambda: TcpExact(args.exact_fit_max)),
+        "svgp": ("tcp SVGP", lambda: TcpSvgp(args.svgp_epochs, args.svgp_inducing, args.svgp_batch)),
+    }
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in makers]
     if unknown:
@@ -198,9 +200,18 @@ def table_main(args, ap):
             est.fit(X_tr, y_tr)
             fit_s = time.perf_counter() - t
         mean, std = est.predict(X_te)
-        rows[key] = {"label": label, "est": est, "fit_s": fit_s, "lml": est.lml, "rmse": rmse(y_te, mean),
-                     "nlpd": nlpd(y_te, mean, std), "cov95": coverage(y_te, mean, std, 0.95), "mem": mem.delta,
-                     "t1": [], "t258": []}
+        rows[key] = {
+            "label": label,
+            "est": est,
+            "fit_s": fit_s,
+            "lml": est.lml,
+            "rmse": rmse(y_te, mean),
+            "nlpd": nlpd(y_te, mean, std),
+            "cov95": coverage(y_te, mean, std, 0.95),
+            "mem": mem.delta,
+            "t1": [],
+            "t258": [],
+        }
     # warm latencies, interleaved across methods so that the machine's load hits them alike
     x1, x258 = X_te[:1], X_te[:258]
     for _ in range(args.latency_repeats):
@@ -214,27 +225,37 @@ def table_main(args, ap):
             r["est"].predict(x258)
             r["t258"].append(time.perf_counter() - t)
 
-    head = (f"{'method':<14}{'fit s':>9}{'LML':>12}{'RMSE':>9}{'NLPD':>9}{'cov95':>8}"
-            f"{'pred 1 ms':>11}{'pred 258 ms':>13}{'peak MB':>9}")
-    print(f"\nn = {args.n}, d = {args.d}, {args.n_test} test points, standardised GP-prior draw (noise var "
-          f"{0.25 / (y.std() ** 2):.3f} of total after standardising)")
+    head = (
+        f"{'method':<14}{'fit s':>9}{'LML':>12}{'RMSE':>9}{'NLPD':>9}{'cov95':>8}"
+        f"{'pred 1 ms':>11}{'pred 258 ms':>13}{'peak MB':>9}"
+    )
+    print(
+        f"\nn = {args.n}, d = {args.d}, {args.n_test} test points, standardised GP-prior draw (noise var "
+        f"{0.25 / (y.std() ** 2):.3f} of total after standardising)"
+    )
     print(head)
     print("-" * len(head))
     for key, r in rows.items():
         lml = f"{r['lml']:.2f}" + ("^" if key == "svgp" else "")
-        print(f"{r['label']:<14}{r['fit_s']:>9.2f}{lml:>12}{r['rmse']:>9.4f}{r['nlpd']:>9.4f}{r['cov95']:>8.3f}"
-              f"{1e3 * np.median(r['t1']):>11.3f}{1e3 * np.median(r['t258']):>13.2f}{r['mem']:>9.0f}")
+        print(
+            f"{r['label']:<14}{r['fit_s']:>9.2f}{lml:>12}{r['rmse']:>9.4f}{r['nlpd']:>9.4f}{r['cov95']:>8.3f}"
+            f"{1e3 * np.median(r['t1']):>11.3f}{1e3 * np.median(r['t258']):>13.2f}{r['mem']:>9.0f}"
+        )
     notes = ["^ SVGP: n x ELBO per sample (a lower bound on the LML)"]
     if "svgp" in rows:
         info = rows["svgp"]["est"].reg.info()
-        notes.append(f"SVGP: {info['num_inducing']} inducing points, {rows['svgp']['est'].epochs} epochs, "
-                     f"{info['steps']} steps, batch {args.svgp_batch}")
+        notes.append(
+            f"SVGP: {info['num_inducing']} inducing points, {rows['svgp']['est'].epochs} epochs, "
+            f"{info['steps']} steps, batch {args.svgp_batch}"
+        )
     if "sklearn" in rows and "exact" in rows:
         s, e = rows["sklearn"], rows["exact"]
-        notes.append(f"tcp exact / scikit-learn: fit time {e['fit_s'] / s['fit_s']:.3f}, "
-                     f"predict-1 {np.median(e['t1']) / np.median(s['t1']):.3f}, "
-                     f"predict-258 {np.median(e['t258']) / np.median(s['t258']):.3f}; "
-                     f"LML difference {e['lml'] - s['lml']:+.4f}")
+        notes.append(
+            f"tcp exact / scikit-learn: fit time {e['fit_s'] / s['fit_s']:.3f}, "
+            f"predict-1 {np.median(e['t1']) / np.median(s['t1']):.3f}, "
+            f"predict-258 {np.median(e['t258']) / np.median(s['t258']):.3f}; "
+            f"LML difference {e['lml'] - s['lml']:+.4f}"
+        )
     if "svgp" in rows and "exact" in rows:
         notes.append(f"SVGP RMSE / exact RMSE: {rows['svgp']['rmse'] / rows['exact']['rmse']:.4f}")
     if args.n > args.exact_fit_max and "exact" in rows:
@@ -267,16 +288,22 @@ def speed_main(args) -> list[str]:
 
     seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     threads = int(args.threads.split(",")[0])
-    cases = {"iso, texture only": (False, False, False), "iso, speed as a column": (False, False, True),
-             "speed kernel, iso": (True, False, True), "speed kernel, ARD": (True, True, True)}
+    cases = {
+        "iso, texture only": (False, False, False),
+        "iso, speed as a column": (False, False, True),
+        "speed kernel, iso": (True, False, True),
+        "speed kernel, ARD": (True, True, True),
+    }
     rows = {k: [] for k in cases}
     with thread_limits(threads):
         X, y = speed_data(100, args.d, 99)
         for speed, ard, with_v in cases.values():  # warm: imports and first calls, untimed
-            ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed, max_iter=5).fit(X if with_v else X[:, :-1], y)
+            ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed, max_iter=5).fit(
+                X if with_v else X[:, :-1], y
+            )
         for seed in seeds:
             X, y = speed_data(args.n + args.n_test, args.d, seed)
-            X_tr, y_tr, X_te, y_te = X[:args.n], y[:args.n], X[args.n:], y[args.n:]
+            X_tr, y_tr, X_te, y_te = X[: args.n], y[: args.n], X[args.n :], y[args.n :]
             for name, (speed, ard, with_v) in cases.items():
                 cols = slice(None) if with_v else slice(0, args.d)
                 reg = ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed)
@@ -284,24 +311,41 @@ def speed_main(args) -> list[str]:
                 reg.fit(X_tr[:, cols], y_tr)
                 fit_s = time.perf_counter() - t
                 info = reg.info()
-                rows[name].append({"fit_s": fit_s, "evals": info["evaluations"], "lml": info["lml"],
-                                   "rmse": rmse(y_te, reg.predict(X_te[:, cols]).mean),
-                                   "l_v": info.get("speed_lengthscale", math.nan), "slope": info.get("speed_slope", math.nan),
-                                   "converged": info["converged"]})
+                rows[name].append(
+                    {
+                        "fit_s": fit_s,
+                        "evals": info["evaluations"],
+                        "lml": info["lml"],
+                        "rmse": rmse(y_te, reg.predict(X_te[:, cols]).mean),
+                        "l_v": info.get("speed_lengthscale", math.nan),
+                        "slope": info.get("speed_slope", math.nan),
+                        "converged": info["converged"],
+                    }
+                )
                 print(f"  seed {seed} {name}: {fit_s:.2f} s, {info['evaluations']} evaluations", flush=True)
-    head = (f"{'fit':<24}{'fit s':>8}{'x iso':>7}{'evals':>7}{'ms/eval':>9}{'LML':>10}{'test RMSE':>11}"
-            f"{'l_v':>10}{'slope':>9}{'conv':>6}")
-    lines = [f"n = {args.n}, d = {args.d} + 1 (speed), {args.n_test} test rows, medians over seeds {seeds}, "
-             f"{threads} thread(s)", head, "-" * len(head)]
+    head = (
+        f"{'fit':<24}{'fit s':>8}{'x iso':>7}{'evals':>7}{'ms/eval':>9}{'LML':>10}{'test RMSE':>11}"
+        f"{'l_v':>10}{'slope':>9}{'conv':>6}"
+    )
+    lines = [
+        f"n = {args.n}, d = {args.d} + 1 (speed), {args.n_test} test rows, medians over seeds {seeds}, "
+        f"{threads} thread(s)",
+        head,
+        "-" * len(head),
+    ]
     base = float(np.median([r["fit_s"] for r in rows["iso, speed as a column"]]))
     for name, rs in rows.items():
         med = {k: float(np.median([r[k] for r in rs])) for k in ("fit_s", "evals", "lml", "rmse", "l_v", "slope")}
         per_eval = float(np.median([r["fit_s"] / r["evals"] for r in rs])) * 1e3
         conv = sum(r["converged"] for r in rs)
-        lines.append(f"{name:<24}{med['fit_s']:>8.2f}{med['fit_s'] / base:>7.1f}{med['evals']:>7.0f}{per_eval:>9.1f}"
-                     f"{med['lml']:>10.1f}{med['rmse']:>11.4f}{med['l_v']:>10.3g}{med['slope']:>9.3g}{conv:>4}/{len(rs)}")
-    lines.append("x iso: median fit seconds over the isotropic fit with speed as a column; l_v, slope (the prior "
-                 "mean's) in standardised units; LML: totals, nats, of the same standardised target")
+        lines.append(
+            f"{name:<24}{med['fit_s']:>8.2f}{med['fit_s'] / base:>7.1f}{med['evals']:>7.0f}{per_eval:>9.1f}"
+            f"{med['lml']:>10.1f}{med['rmse']:>11.4f}{med['l_v']:>10.3g}{med['slope']:>9.3g}{conv:>4}/{len(rs)}"
+        )
+    lines.append(
+        "x iso: median fit seconds over the isotropic fit with speed as a column; l_v, slope (the prior "
+        "mean's) in standardised units; LML: totals, nats, of the same standardised target"
+    )
     print("\n".join(lines))
     return lines
 
@@ -366,8 +410,9 @@ def default_run_samples():
         cfg = compose(config_name="train")
     stages = build_stages(cfg)
     paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=False)
-    samples = build_samples(paths, stages, {k: container(cfg[k]) for k in STAGE_KINDS}, container(cfg.pairing),
-                            progress=False)
+    samples = build_samples(
+        paths, stages, {k: container(cfg[k]) for k in STAGE_KINDS}, container(cfg.pairing), progress=False
+    )
     return np.asarray(samples.X, dtype=np.float64), np.asarray(samples.y, dtype=np.float64)
 
 
@@ -377,8 +422,9 @@ def sklearn_kernel(outputscale=1.0, lengthscale=1.0, noise=1.0):
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
     clip = lambda v, lo: float(min(max(v, lo), 1e5))  # noqa: E731
-    return (ConstantKernel(clip(outputscale, 1e-5), (1e-5, 1e5)) * RBF(clip(lengthscale, 1e-5), (1e-5, 1e5))
-            + WhiteKernel(clip(noise, 1e-6), (1e-6, 1e5)))
+    return ConstantKernel(clip(outputscale, 1e-5), (1e-5, 1e5)) * RBF(
+        clip(lengthscale, 1e-5), (1e-5, 1e5)
+    ) + WhiteKernel(clip(noise, 1e-6), (1e-6, 1e5))
 
 
 SKLEARN_START = {"outputscale": 1.0, "lengthscale": 1.0, "noise": 1.0}
@@ -423,8 +469,11 @@ def traced_tcp(start=None):
             if not hasattr(self, "start_used"):
                 ck = model.covar_module
                 with torch.no_grad():
-                    self.start_used = {"outputscale": float(ck.outputscale), "noise": float(likelihood.noise),
-                                       "lengthscale": float(ck.base_kernel.lengthscale)}
+                    self.start_used = {
+                        "outputscale": float(ck.outputscale),
+                        "noise": float(likelihood.noise),
+                        "lengthscale": float(ck.base_kernel.lengthscale),
+                    }
 
     return Traced()
 
@@ -441,8 +490,14 @@ def timed_fit(est, X, y) -> dict:
     else:
         lml, raw = float(est.info()["lml"]), est._trace
     times = np.array([t for t, _ in raw])
-    return {"stop": stop, "lml": lml, "evals": len(raw), "per_eval": float(np.median(np.diff(times))) if len(raw) > 1 else math.nan,
-            "trace": [(t - t0, v) for t, v in raw], "start": getattr(est, "start_used", None)}
+    return {
+        "stop": stop,
+        "lml": lml,
+        "evals": len(raw),
+        "per_eval": float(np.median(np.diff(times))) if len(raw) > 1 else math.nan,
+        "trace": [(t - t0, v) for t, v in raw],
+        "start": getattr(est, "start_used", None),
+    }
 
 
 def time_to_reach(trace, target: float) -> float:
@@ -505,7 +560,9 @@ def fair_case(X, y, threads, restarts: int, floors: dict, repeats: int = 1) -> d
     if restarts:
         with thread_limits(threads[-1]):
             out["restarts_lml"] = timed_fit(traced_sklearn(restarts=restarts), X, y)["lml"]
-    values = [v for runs in out["runs"].values() for r in runs.values() for v in [r["lml"], *(x for _, x in r["trace"])]]
+    values = [
+        v for runs in out["runs"].values() for r in runs.values() for v in [r["lml"], *(x for _, x in r["trace"])]
+    ]
     out["best"] = max([v for v in values if math.isfinite(v)] + ([out["restarts_lml"]] if restarts else []))
     return out
 
@@ -526,27 +583,36 @@ def fair_tables(results: dict, threads, floors: dict, tol: float) -> list[str]:
     lines = []
     for t in threads:
         threads_text = f"{t} thread{'s' if t > 1 else ''}"
-        lines += _table_head(f"\n{threads_text}: seconds to reach within {tol} of the best LML (-> {tol}) and to stop; "
-                             "median over seeds [worst seed]",
-                             f"{'family':<9}{'n':>5}{'sk ->':>8}{'tcp ->':>8}{'ratio ->':>16}{'sk stop':>9}{'tcp stop':>9}"
-                             f"{'ratio stop':>16}{'@tcp start':>16}{'@sk start':>16}")
+        lines += _table_head(
+            f"\n{threads_text}: seconds to reach within {tol} of the best LML (-> {tol}) and to stop; "
+            "median over seeds [worst seed]",
+            f"{'family':<9}{'n':>5}{'sk ->':>8}{'tcp ->':>8}{'ratio ->':>16}{'sk stop':>9}{'tcp stop':>9}"
+            f"{'ratio stop':>16}{'@tcp start':>16}{'@sk start':>16}",
+        )
         for fam, cases in results.items():
             rows = [c["runs"][t] for c in cases]
             target = [c["best"] - tol for c in cases]
-            reach = {k: [time_to_reach(r[k]["trace"], b) for r, b in zip(rows, target)] for k in ("tcp", "sk", "sk@tcp", "tcp@sk")}
+            reach = {
+                k: [time_to_reach(r[k]["trace"], b) for r, b in zip(rows, target)]
+                for k in ("tcp", "sk", "sk@tcp", "tcp@sk")
+            }
             ratio = [a / b for a, b in zip(reach["tcp"], reach["sk"])]
             stop = [r["tcp"]["stop"] / r["sk"]["stop"] for r in rows]
             same_tcp = [a / b for a, b in zip(reach["tcp"], reach["sk@tcp"])]
             same_sk = [a / b for a, b in zip(reach["tcp@sk"], reach["sk"])]
             cell = lambda v: f"{v[0]:.3f} [{v[1]:.3f}]"  # noqa: E731
-            lines.append(f"{fam:<9}{int(np.median([c['n'] for c in cases])):>5}"
-                         f"{np.median(reach['sk']):>8.2f}{np.median(reach['tcp']):>8.2f}{cell(_median_worst(ratio)):>16}"
-                         f"{np.median([r['sk']['stop'] for r in rows]):>9.2f}{np.median([r['tcp']['stop'] for r in rows]):>9.2f}"
-                         f"{cell(_median_worst(stop)):>16}{cell(_median_worst(same_tcp)):>16}{cell(_median_worst(same_sk)):>16}")
-        lines += [""] + _table_head(f"{threads_text}: evaluations, seconds per evaluation, the LAPACK floor "
-                                    "(potrf + potri) and the LML; median over seeds [worst seed]",
-                                    f"{'family':<9}{'sk evals':>9}{'tcp evals':>10}{'sk s/eval':>10}{'tcp s/eval':>11}"
-                                    f"{'floor s':>9}{'tcp/floor':>16}{'sk/floor':>9}{'best-tcp LML':>13}{'tcp-restarts':>13}")
+            lines.append(
+                f"{fam:<9}{int(np.median([c['n'] for c in cases])):>5}"
+                f"{np.median(reach['sk']):>8.2f}{np.median(reach['tcp']):>8.2f}{cell(_median_worst(ratio)):>16}"
+                f"{np.median([r['sk']['stop'] for r in rows]):>9.2f}{np.median([r['tcp']['stop'] for r in rows]):>9.2f}"
+                f"{cell(_median_worst(stop)):>16}{cell(_median_worst(same_tcp)):>16}{cell(_median_worst(same_sk)):>16}"
+            )
+        lines += [""] + _table_head(
+            f"{threads_text}: evaluations, seconds per evaluation, the LAPACK floor "
+            "(potrf + potri) and the LML; median over seeds [worst seed]",
+            f"{'family':<9}{'sk evals':>9}{'tcp evals':>10}{'sk s/eval':>10}{'tcp s/eval':>11}"
+            f"{'floor s':>9}{'tcp/floor':>16}{'sk/floor':>9}{'best-tcp LML':>13}{'tcp-restarts':>13}",
+        )
         for fam, cases in results.items():
             rows = [c["runs"][t] for c in cases]
             n = int(np.median([c["n"] for c in cases]))
@@ -554,11 +620,13 @@ def fair_tables(results: dict, threads, floors: dict, tol: float) -> list[str]:
             tcp_floor = [r["tcp"]["per_eval"] / floor for r in rows]
             gap = [c["best"] - r["tcp"]["lml"] for c, r in zip(cases, rows)]
             vs_restarts = [r["tcp"]["lml"] - c["restarts_lml"] for c, r in zip(cases, rows)]
-            lines.append(f"{fam:<9}{np.median([r['sk']['evals'] for r in rows]):>9.0f}{np.median([r['tcp']['evals'] for r in rows]):>10.0f}"
-                         f"{np.median([r['sk']['per_eval'] for r in rows]):>10.3f}{np.median([r['tcp']['per_eval'] for r in rows]):>11.3f}"
-                         f"{floor:>9.3f}{f'{np.median(tcp_floor):.2f} [{max(tcp_floor):.2f}]':>16}"
-                         f"{np.median([r['sk']['per_eval'] for r in rows]) / floor:>9.2f}"
-                         f"{max(gap):>13.4f}{min(vs_restarts):>13.4f}")
+            lines.append(
+                f"{fam:<9}{np.median([r['sk']['evals'] for r in rows]):>9.0f}{np.median([r['tcp']['evals'] for r in rows]):>10.0f}"
+                f"{np.median([r['sk']['per_eval'] for r in rows]):>10.3f}{np.median([r['tcp']['per_eval'] for r in rows]):>11.3f}"
+                f"{floor:>9.3f}{f'{np.median(tcp_floor):.2f} [{max(tcp_floor):.2f}]':>16}"
+                f"{np.median([r['sk']['per_eval'] for r in rows]) / floor:>9.2f}"
+                f"{max(gap):>13.4f}{min(vs_restarts):>13.4f}"
+            )
     return lines
 
 
@@ -583,8 +651,10 @@ def fair_main(args) -> dict:
     import tcp.gp.exact  # noqa: F401
 
     load0 = os.getloadavg()
-    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}",
-          flush=True)
+    print(
+        f"machine: {cpu_name()}, {os.cpu_count()} cores; load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}",
+        flush=True,
+    )
     sfta = default_run_samples() if "sfta" in families else None
     if sfta is not None:
         print(f"default run: {sfta[0].shape[0]} samples x {sfta[0].shape[1]} SFTA features", flush=True)
@@ -604,17 +674,22 @@ def fair_main(args) -> dict:
             case.update(n=len(y), seed=seed)
             results[fam].append(case)
             r = case["runs"][threads[-1]]
-            print(f"  {fam} seed {seed}: n = {len(y)}, best LML {case['best']:.3f}; tcp {r['tcp']['lml']:.3f} in "
-                  f"{r['tcp']['stop']:.2f} s ({r['tcp']['evals']} evals), scikit-learn {r['sk']['lml']:.3f} in "
-                  f"{r['sk']['stop']:.2f} s ({r['sk']['evals']}); load {os.getloadavg()[0]:.2f}", flush=True)
+            print(
+                f"  {fam} seed {seed}: n = {len(y)}, best LML {case['best']:.3f}; tcp {r['tcp']['lml']:.3f} in "
+                f"{r['tcp']['stop']:.2f} s ({r['tcp']['evals']} evals), scikit-learn {r['sk']['lml']:.3f} in "
+                f"{r['sk']['stop']:.2f} s ({r['sk']['evals']}); load {os.getloadavg()[0]:.2f}",
+                flush=True,
+            )
     for line in fair_tables(results, threads, floors, args.tol):
         print(line)
     load1 = os.getloadavg()
-    print(f"\nseeds {seeds}, d = {args.d} (sfta: 16); reference: scikit-learn with {args.restarts} restarts "
-          f"(at {threads[-1]} thread{'s' if threads[-1] > 1 else ''}); '@tcp start': tcp / scikit-learn both from tcp's "
-          f"start, '@sk start': both from scikit-learn's (1, 1, 1); ratios are tcp / scikit-learn of the seconds to "
-          f"reach within {args.tol} of the best LML; each timed fit the fastest of {args.repeats}. {time.perf_counter() - t_all:.0f} s in all; "
-          f"load average after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    print(
+        f"\nseeds {seeds}, d = {args.d} (sfta: 16); reference: scikit-learn with {args.restarts} restarts "
+        f"(at {threads[-1]} thread{'s' if threads[-1] > 1 else ''}); '@tcp start': tcp / scikit-learn both from tcp's "
+        f"start, '@sk start': both from scikit-learn's (1, 1, 1); ratios are tcp / scikit-learn of the seconds to "
+        f"reach within {args.tol} of the best LML; each timed fit the fastest of {args.repeats}. {time.perf_counter() - t_all:.0f} s in all; "
+        f"load average after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}"
+    )
     if args.json:
         import json
 
@@ -622,8 +697,17 @@ def fair_main(args) -> dict:
 
         with atomic_path(args.json) as tmp:
             with open(tmp, "w") as f:
-                json.dump({"machine": cpu_name(), "load_before": load0, "load_after": load1, "args": vars(args),
-                           "floors": {f"{n},{t}": v for (n, t), v in floors.items()}, "results": results}, f)
+                json.dump(
+                    {
+                        "machine": cpu_name(),
+                        "load_before": load0,
+                        "load_after": load1,
+                        "args": vars(args),
+                        "floors": {f"{n},{t}": v for (n, t), v in floors.items()},
+                        "results": results,
+                    },
+                    f,
+                )
     return results
 
 
@@ -640,8 +724,11 @@ def optimum_main(args) -> list[str]:
     threads = int(args.threads.split(",")[-1])
     warnings.filterwarnings("ignore", module="sklearn")
     sfta = default_run_samples() if "sfta" in families else None
-    print(f"machine: {cpu_name()}; tcp's LML against scikit-learn with {args.restarts} restarts, n = {args.n}, "
-          f"{threads} thread{'s' if threads > 1 else ''}", flush=True)
+    print(
+        f"machine: {cpu_name()}; tcp's LML against scikit-learn with {args.restarts} restarts, n = {args.n}, "
+        f"{threads} thread{'s' if threads > 1 else ''}",
+        flush=True,
+    )
     lines = [f"{'family':<9}{'seed':>5}{'tcp LML':>12}{'sk best LML':>13}{'tcp - sk':>10}"]
     lines.append("-" * len(lines[-1]))
     print("\n".join(lines), flush=True)
@@ -669,15 +756,27 @@ def main(argv=None):
     fair.add_argument("--seeds", default="0,1,2,3,4")
     fair.add_argument("--threads", default="1,2", help="thread counts, comma-separated (default 1,2)")
     fair.add_argument("--tol", type=float, default=0.01, help="LML distance from the best that counts as reached")
-    fair.add_argument("--restarts", type=int, default=10, help="scikit-learn restarts of the reference optimum (0: none)")
-    fair.add_argument("--repeats", type=int, default=1,
-                      help="time each fit this many times and keep the fastest (a shared machine's interruptions)")
-    fair.add_argument("--optimum-only", action="store_true",
-                      help="only tcp's LML against scikit-learn's best of --restarts restarts, per family and seed")
+    fair.add_argument(
+        "--restarts", type=int, default=10, help="scikit-learn restarts of the reference optimum (0: none)"
+    )
+    fair.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="time each fit this many times and keep the fastest (a shared machine's interruptions)",
+    )
+    fair.add_argument(
+        "--optimum-only",
+        action="store_true",
+        help="only tcp's LML against scikit-learn's best of --restarts restarts, per family and seed",
+    )
     fair.add_argument("--json", default=None, help="also write every run (trajectories included) to this file")
-    ap.add_argument("--speed", action="store_true",
-                    help="the speed kernel's fit cost against the isotropic fast path (issue 17; --n, --d, --seeds, "
-                         "the first of --threads, --n-test)")
+    ap.add_argument(
+        "--speed",
+        action="store_true",
+        help="the speed kernel's fit cost against the isotropic fast path (issue 17; --n, --d, --seeds, "
+        "the first of --threads, --n-test)",
+    )
     table = ap.add_argument_group("--table")
     table.add_argument("--n-test", type=int, default=1000)
     table.add_argument("--methods", default="sklearn,exact,svgp")

@@ -54,16 +54,25 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     launchers = args.launchers.split(",")
     if "submitit_slurm" in launchers and not os.environ.get("SLURM_CONF"):
-        raise SystemExit("submitit_slurm needs a cluster: python scripts/slurm_cluster.py start --dir DIR, "
-                         "then export SLURM_CONF=DIR/slurm.conf")
+        raise SystemExit(
+            "submitit_slurm needs a cluster: python scripts/slurm_cluster.py start --dir DIR, "
+            "then export SLURM_CONF=DIR/slurm.conf"
+        )
     n = len(args.gates.split(",")) * len(args.kernels.split(","))
-    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; load average before: "
-          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"machine: {cpu_name()}, {os.cpu_count()} cores; load average before: "
+        f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
     results = []
     with tempfile.TemporaryDirectory(prefix="bench_launchers_") as d:
         db = Path(d) / "mlflow.db"
-        common = [f"tracking.uri=sqlite:///{db}", f"hydra.run.dir={d}/run", "progress=false",
-                  f"fit_cache_dir={d}/fits", *args.overrides]
+        common = [
+            f"tracking.uri=sqlite:///{db}",
+            f"hydra.run.dir={d}/run",
+            "progress=false",
+            f"fit_cache_dir={d}/fits",
+            *args.overrides,
+        ]
         sweep = [tcp_exe(), "train", "-m", f"tnud.cd_gate={args.gates}", f"regressor/kernel={args.kernels}", *common]
         warm = run([tcp_exe(), "train", *common], ROOT)
         warm_sweep = run(sweep + [f"hydra.sweep.dir={d}/warm"] + launcher_overrides("joblib"), ROOT)
@@ -78,7 +87,9 @@ def main(argv=None) -> int:
             slots = n if name == "submitit_local" else SLOTS
             results.append((name, wall, statistics.median(in_run), (wall * slots - sum(in_run)) / n, slots))
     print(f"\nSweep of {n} jobs ({args.gates} x {args.kernels}), warm caches, one CPU per job")
-    print(f"  {'launcher':<16s}{'slots':>6s}{'sweep s':>9s}{'median job s':>14s}{'overhead/job s':>16s}{'vs joblib':>11s}")
+    print(
+        f"  {'launcher':<16s}{'slots':>6s}{'sweep s':>9s}{'median job s':>14s}{'overhead/job s':>16s}{'vs joblib':>11s}"
+    )
     base = next((r[3] for r in results if r[0] == "joblib"), None)
     for name, wall, med, over, slots in results:
         ratio = f"{over - base:+.1f} s" if base is not None and name != "joblib" else ""

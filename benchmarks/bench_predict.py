@@ -80,8 +80,10 @@ def synthetic_predictor():
     from tcp.stages.roi import WheelTrackRoiConfig
     from tcp.stages.tnud import ContrastDistanceConfig
 
-    stages = {k: plugins.instantiate(OmegaConf.structured(c)) for k, c in
-              (("tnud", ContrastDistanceConfig), ("roi", WheelTrackRoiConfig), ("descriptor", SftaConfig))}
+    stages = {
+        k: plugins.instantiate(OmegaConf.structured(c))
+        for k, c in (("tnud", ContrastDistanceConfig), ("roi", WheelTrackRoiConfig), ("descriptor", SftaConfig))
+    }
     rng = np.random.default_rng(0)
     d = stages["descriptor"].dim
     n_u, n_nu = THESIS_N["uniform"], THESIS_N["non_uniform"]
@@ -168,16 +170,31 @@ def main(argv=None):
         ("ROI extraction (2 perspective warps to 100 x 250)", None, rows["roi"]),
         ("Texture extraction (SFTA, both ROIs)", 0.067, rows["texture"]),
         ("Motion feature (amplitude, 1 s at 100 Hz; training only)", 47e-6, rows["motion"]),
-        (f"Prediction for non-uniform terrains (GP mean + std, 2 ROIs, n={rows['n_non_uniform']})", 0.100, rows["gp_non_uniform"]),
+        (
+            f"Prediction for non-uniform terrains (GP mean + std, 2 ROIs, n={rows['n_non_uniform']})",
+            0.100,
+            rows["gp_non_uniform"],
+        ),
         (f"Predictor for uniform terrains (GP mean + std, 2 ROIs, n={rows['n_uniform']})", 0.022, rows["gp_uniform"]),
         ("End to end: Predictor.predict_file (decode .. GP)", None, rows["end_to_end"]),
     ]
-    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
-                if ln.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else platform.processor()
+    cpu = (
+        next(
+            (
+                ln.split(":", 1)[1].strip()
+                for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                if ln.startswith("model name")
+            ),
+            platform.processor(),
+        )
+        if Path("/proc/cpuinfo").exists()
+        else platform.processor()
+    )
     w = max(len(r[0]) for r in table)
-    print("Computation time per frame (thesis Table 4.5), one core, median of "
-          f"{R} after {W} warm-up calls")
-    print(f"CPU: {cpu}; torch {torch.__version__}, OpenCV {cv2.__version__}, numpy {np.__version__}; model: {predictor.source}")
+    print(f"Computation time per frame (thesis Table 4.5), one core, median of {R} after {W} warm-up calls")
+    print(
+        f"CPU: {cpu}; torch {torch.__version__}, OpenCV {cv2.__version__}, numpy {np.__version__}; model: {predictor.source}"
+    )
     print(f"{'Process'.ljust(w)}  {'thesis':>10}  {'tcp':>10}")
     print(f"{'-' * w}  {'-' * 10}  {'-' * 10}")
     for name, thesis, ours in table:

@@ -40,8 +40,10 @@ def check_cold(summaries: list[dict], jobs: int, frames: int) -> None:
     built = sum(s["built"]["frames"] for s in summaries)
     cached = sum(s["cached"]["runs"] for s in summaries)
     if len(summaries) != jobs or built != frames or cached:
-        raise SystemExit(f"expected {jobs} job(s) building {frames} frames on a cold cache, got {len(summaries)} "
-                         f"building {built} with {cached} run(s) cached")
+        raise SystemExit(
+            f"expected {jobs} job(s) building {frames} frames on a cold cache, got {len(summaries)} "
+            f"building {built} with {cached} run(s) cached"
+        )
 
 
 def load() -> str:
@@ -62,31 +64,65 @@ def main(argv=None) -> int:
     job_s = {j: [] for j in args.jobs}
     with tempfile.TemporaryDirectory(prefix="bench_prepare_") as d:
         logs = Path(d) / "logs"
-        sim_s = run([exe, "simulate", "--out", str(logs), "--runs", str(args.runs), "--frames", str(args.frames),
-                     "--seed", "0"], ROOT)
+        sim_s = run(
+            [
+                exe,
+                "simulate",
+                "--out",
+                str(logs),
+                "--runs",
+                str(args.runs),
+                "--frames",
+                str(args.frames),
+                "--seed",
+                "0",
+            ],
+            ROOT,
+        )
         frames = args.runs * args.frames
         print(f"simulated {args.runs} runs x {args.frames} frames in {sim_s:.1f} s")
         for r in range(args.repeats):
             for j in args.jobs:
                 os.environ["TCP_CACHE_DIR"] = str(Path(d) / f"cache-{j}-{r}")  # cold: a cache of its own
                 sweep = Path(d) / f"sweep-{j}-{r}"
-                walls[j].append(run([exe, "prepare", "--jobs", str(j), "data=folder", f"data.paths=[{logs}]",
-                                     "progress=false", f"hydra.sweep.dir={sweep}"], ROOT))
+                walls[j].append(
+                    run(
+                        [
+                            exe,
+                            "prepare",
+                            "--jobs",
+                            str(j),
+                            "data=folder",
+                            f"data.paths=[{logs}]",
+                            "progress=false",
+                            f"hydra.sweep.dir={sweep}",
+                        ],
+                        ROOT,
+                    )
+                )
                 summaries = job_summaries(sweep)
                 check_cold(summaries, j, frames)
                 job_s[j].append(max(s["seconds"] for s in summaries))
                 print(f"  repeat {r + 1}, {j} job(s): {walls[j][-1]:.1f} s", flush=True)
 
-    print(f"\ntcp prepare --jobs N on a cold cache: {args.runs} runs x {args.frames} frames ({frames} frames), "
-          f"median of {args.repeats}; {cpu_name()}, {os.cpu_count()} cores")
-    print(f"\n{'jobs':>4s}  {'wall median':>11s}  {'frames/s':>8s}  {'slowest job median':>18s}  "
-          f"{'frames/s in jobs':>16s}  walls")
+    print(
+        f"\ntcp prepare --jobs N on a cold cache: {args.runs} runs x {args.frames} frames ({frames} frames), "
+        f"median of {args.repeats}; {cpu_name()}, {os.cpu_count()} cores"
+    )
+    print(
+        f"\n{'jobs':>4s}  {'wall median':>11s}  {'frames/s':>8s}  {'slowest job median':>18s}  "
+        f"{'frames/s in jobs':>16s}  walls"
+    )
     for j in args.jobs:
         wall, job = statistics.median(walls[j]), statistics.median(job_s[j])
-        print(f"{j:>4d}  {wall:>9.1f} s  {frames / wall:>8.2f}  {job:>16.1f} s  {frames / job:>16.2f}  "
-              f"{', '.join(f'{w:.1f}' for w in walls[j])}")
-    print(f"\n(frames/s: the data set's frames per second of the command's wall time; in jobs: per second of its "
-          f"slowest job, start-up and launching left out)\nload average after: {load()}")
+        print(
+            f"{j:>4d}  {wall:>9.1f} s  {frames / wall:>8.2f}  {job:>16.1f} s  {frames / job:>16.2f}  "
+            f"{', '.join(f'{w:.1f}' for w in walls[j])}"
+        )
+    print(
+        f"\n(frames/s: the data set's frames per second of the command's wall time; in jobs: per second of its "
+        f"slowest job, start-up and launching left out)\nload average after: {load()}"
+    )
     return 0
 
 

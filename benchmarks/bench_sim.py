@@ -69,11 +69,15 @@ def default_statistics() -> str:
     plugins.register_stages(conf_dir())
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name="train")
-    paths = resolve_runs(OmegaConf.to_container(cfg.data, resolve=True), OmegaConf.to_container(cfg.robot, resolve=True))
+    paths = resolve_runs(
+        OmegaConf.to_container(cfg.data, resolve=True), OmegaConf.to_container(cfg.robot, resolve=True)
+    )
     stages = build_stages(cfg)
     cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
     samples = build_samples(paths, stages, cfgs, OmegaConf.to_container(cfg.pairing, resolve=True))
-    return f"Default data set ({len(paths)} runs, {len(samples)} samples)\n" + dataset_statistics(paths, samples, stages["tnud"], stages["roi"])
+    return f"Default data set ({len(paths)} runs, {len(samples)} samples)\n" + dataset_statistics(
+        paths, samples, stages["tnud"], stages["roi"]
+    )
 
 
 def main(argv=None) -> int:
@@ -81,8 +85,12 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, nargs="+", default=[4, 12], help="run sizes (frames) to time")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--full", action="store_true", help="also build the default data set (SimConfig()) and time it")
-    ap.add_argument("--workers", type=int, default=None, help="--full: simulate_dataset workers (default: one per core)")
-    ap.add_argument("--stats", action="store_true", help="print the default data set's statistics against their targets")
+    ap.add_argument(
+        "--workers", type=int, default=None, help="--full: simulate_dataset workers (default: one per core)"
+    )
+    ap.add_argument(
+        "--stats", action="store_true", help="print the default data set's statistics against their targets"
+    )
     args = ap.parse_args(argv)
     if any(n < 1 for n in args.frames) or args.repeats < 1:
         ap.error("--frames and --repeats must be >= 1")
@@ -90,7 +98,9 @@ def main(argv=None) -> int:
     from tcp.sim import SimConfig
 
     cores = len(os.sched_getaffinity(0))
-    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}  ({os.cpu_count()} cores, {cores} usable)")
+    print(
+        f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}  ({os.cpu_count()} cores, {cores} usable)"
+    )
     simulate_once(1)  # warm-up: imports and the bundled photographs
     rows = []
     for n in sorted(set(args.frames)):
@@ -112,10 +122,14 @@ def main(argv=None) -> int:
         serial = default.n_runs * per_run
         waves = -(-default.n_runs // workers)
         print(f"\n  fit t(N) = {a:.2f} s + {b:.3f} s x N  ->  marginal {1 / b:.2f} frames/s per core")
-        print(f"\nDefault data set (SimConfig(): {default.n_runs} runs x {default.frames_per_run} frames = "
-              f"{default.n_runs * default.frames_per_run} frames), estimated from the fit")
+        print(
+            f"\nDefault data set (SimConfig(): {default.n_runs} runs x {default.frames_per_run} frames = "
+            f"{default.n_runs * default.frames_per_run} frames), estimated from the fit"
+        )
         print(f"  single core:                        {fmt_s(serial)}")
-        print(f"  {workers} worker process(es), {waves} wave(s):   {fmt_s(waves * per_run)} (if each worker gets a whole core)")
+        print(
+            f"  {workers} worker process(es), {waves} wave(s):   {fmt_s(waves * per_run)} (if each worker gets a whole core)"
+        )
     else:
         print("\n(give two or more --frames sizes for the fit and the default data set estimate)")
 
@@ -128,14 +142,18 @@ def main(argv=None) -> int:
             wall = time.perf_counter() - t0
             size = sum(f.stat().st_size for p in paths for f in p.rglob("*") if f.is_file())
         nf = default.n_runs * default.frames_per_run
-        print(f"\nDefault data set, measured (simulate_dataset, workers={args.workers or workers}): {fmt_s(wall)}, "
-              f"{nf / wall:.2f} frames/s, {size / 2**20:.0f} MiB on disk")
+        print(
+            f"\nDefault data set, measured (simulate_dataset, workers={args.workers or workers}): {fmt_s(wall)}, "
+            f"{nf / wall:.2f} frames/s, {size / 2**20:.0f} MiB on disk"
+        )
 
     if args.stats:
         print("\n" + default_statistics())
 
-    print(f"\nPeak memory (ru_maxrss): this process {peak_mib(resource.RUSAGE_SELF):.0f} MiB, "
-          f"largest child {peak_mib(resource.RUSAGE_CHILDREN):.0f} MiB")
+    print(
+        f"\nPeak memory (ru_maxrss): this process {peak_mib(resource.RUSAGE_SELF):.0f} MiB, "
+        f"largest child {peak_mib(resource.RUSAGE_CHILDREN):.0f} MiB"
+    )
     print(f"load average after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

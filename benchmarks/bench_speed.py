@@ -52,8 +52,15 @@ def flat_config(speed: float, frames: int, **kw):
 
     base = sim_small_config()
     n = len(base.terrain_types)
-    return dataclasses.replace(base, frames_per_run=int(frames), terrain_rms_height=[0.0] * n, artifact_track_rate=0.0,
-                               artifact_field_density=0.0, speed_range=[float(speed), float(speed)], **kw).validate()
+    return dataclasses.replace(
+        base,
+        frames_per_run=int(frames),
+        terrain_rms_height=[0.0] * n,
+        artifact_track_rate=0.0,
+        artifact_field_density=0.0,
+        speed_range=[float(speed), float(speed)],
+        **kw,
+    ).validate()
 
 
 def roi_interval():
@@ -76,7 +83,7 @@ def peak_to_peak(az, pr) -> np.ndarray:
     """(F,) max - min of each paired window's samples (NaN for a skipped frame)."""
     out = np.full(pr.start.size, np.nan)
     for i in np.flatnonzero(pr.ok):
-        a = az[pr.start[i]:pr.stop[i]]
+        a = az[pr.start[i] : pr.stop[i]]
         out[i] = a.max() - a.min()
     return out
 
@@ -87,7 +94,7 @@ def expected_range(n: int) -> float:
 
     x = np.linspace(-9.0, 9.0, 36001)
     cdf = norm.cdf(x)
-    return float(np.trapezoid(1.0 - cdf ** n - (1.0 - cdf) ** n, x))
+    return float(np.trapezoid(1.0 - cdf**n - (1.0 - cdf) ** n, x))
 
 
 def flat_row(args):
@@ -128,18 +135,39 @@ def varying_run(args):
     ok = np.flatnonzero(pr.ok)
     a = d.world.artifacts
     zf = d.z_frames
-    truth = Truth(artifacts={"x": a.x, "z": a.z, "radius": a.radius, "height": a.height, "length": a.length,
-                             "angle": a.angle, "kind": a.kind}, terrain=d.world.patches_table(),
-                  frames={"frame_id": np.arange(zf.size), "z_true": zf, "x_true": 0 * zf, "t": d.t_frames,
-                          "pitch": 0 * zf, "roll": 0 * zf})
+    truth = Truth(
+        artifacts={
+            "x": a.x,
+            "z": a.z,
+            "radius": a.radius,
+            "height": a.height,
+            "length": a.length,
+            "angle": a.angle,
+            "kind": a.kind,
+        },
+        terrain=d.world.patches_table(),
+        frames={
+            "frame_id": np.arange(zf.size),
+            "z_true": zf,
+            "x_true": 0 * zf,
+            "t": d.t_frames,
+            "pitch": 0 * zf,
+            "roll": 0 * zf,
+        },
+    )
     xb = wheel_track_x_bounds(robot)
     roi = roi_ground_truth(truth, ok, z_near, z_far, xb)
     half = 0.5 * robot.wheelbase
     reach = (0.0, 0.0) if before is None else (robot.wheel_radius + before, robot.wheel_radius)
     wheels = roi_ground_truth(truth, ok, z_near - half - reach[0], z_far + half + reach[1], xb)
-    return {"speed": pr.speed[ok], "terrain": roi["terrain"][:, 0], "free": ~wheels["has_artifact"].any(axis=1),
-            "artifact": roi["has_artifact"].any(axis=1), "p2p": peak_to_peak(d.az, pr)[ok],
-            "base_speed": d.profile.base_speed}
+    return {
+        "speed": pr.speed[ok],
+        "terrain": roi["terrain"][:, 0],
+        "free": ~wheels["has_artifact"].any(axis=1),
+        "artifact": roi["has_artifact"].any(axis=1),
+        "p2p": peak_to_peak(d.az, pr)[ok],
+        "base_speed": d.profile.base_speed,
+    }
 
 
 def pooled(cfg, workers, before):
@@ -168,12 +196,18 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=163, help="(b) frames per run (default: the preset's 163)")
     ap.add_argument("--workers", type=int, default=min(2, len(os.sched_getaffinity(0))), help="processes")
     ap.add_argument("--no-reference", action="store_true", help="(b) leave out the default data set's 0.2 m/s medians")
-    ap.add_argument("--before", type=float, default=0.0,
-                    help="(b) metres behind a window that must be free of artifacts too, beside the wheel radius at "
-                         "both ends (default 0)")
-    ap.add_argument("--sim-free", action="store_true",
-                    help="(b) count a window free as bench_sim.py --stats does: only the ground its wheels' contact "
-                         "points cross")
+    ap.add_argument(
+        "--before",
+        type=float,
+        default=0.0,
+        help="(b) metres behind a window that must be free of artifacts too, beside the wheel radius at "
+        "both ends (default 0)",
+    )
+    ap.add_argument(
+        "--sim-free",
+        action="store_true",
+        help="(b) count a window free as bench_sim.py --stats does: only the ground its wheels' contact points cross",
+    )
     args = ap.parse_args(argv)
     if min(args.speeds) <= 0 or args.flat_frames < 2 or args.runs < 1 or args.frames < 2 or args.workers < 1:
         ap.error("--speeds must be > 0, --flat-frames and --frames >= 2, --runs and --workers >= 1")
@@ -182,11 +216,15 @@ def main(argv=None) -> int:
     from tcp.sim.stats import TARGETS
 
     t0 = time.perf_counter()
-    print(f"machine: {cpu_name()}, {os.cpu_count()} cores ({len(os.sched_getaffinity(0))} usable), "
-          f"{args.workers} worker process(es); load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"machine: {cpu_name()}, {os.cpu_count()} cores ({len(os.sched_getaffinity(0))} usable), "
+        f"{args.workers} worker process(es); load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
     (z_near, z_far), robot = roi_interval()
-    print(f"window (pairing.window=wheels): ROI {z_near:.3f}-{z_far:.3f} m ahead + wheelbase {robot.wheelbase} m = "
-          f"{z_far - z_near + robot.wheelbase:.2f} m of travel; IMU {SimConfig().imu_rate:g} Hz")
+    print(
+        f"window (pairing.window=wheels): ROI {z_near:.3f}-{z_far:.3f} m ahead + wheelbase {robot.wheelbase} m = "
+        f"{z_far - z_near + robot.wheelbase:.2f} m of travel; IMU {SimConfig().imu_rate:g} Hz"
+    )
 
     jobs = [(v, args.flat_frames) for v in args.speeds]
     if args.workers > 1:
@@ -196,15 +234,21 @@ def main(argv=None) -> int:
         rows = [flat_row(j) for j in jobs]
     sigma = rows[0]["noise_g"]
     vib = SimConfig().drive_vibration_g
-    print(f"\n(a) Flat terrain, constant speed per run: medians over {args.flat_frames} windows per speed "
-          f"(white noise std {sigma:g} g; drive vibration std {vib:g} g at {SimConfig().speed:g} m/s, x v / 0.2)")
-    head = (f"  {'speed m/s':>9s}{'window s':>10s}{'IMU samples':>13s}{'p2p noise g':>13s}{'E[R_n] sigma':>14s}"
-            f"{'p2p vib. g':>12s}{'p2p both g':>12s}")
+    print(
+        f"\n(a) Flat terrain, constant speed per run: medians over {args.flat_frames} windows per speed "
+        f"(white noise std {sigma:g} g; drive vibration std {vib:g} g at {SimConfig().speed:g} m/s, x v / 0.2)"
+    )
+    head = (
+        f"  {'speed m/s':>9s}{'window s':>10s}{'IMU samples':>13s}{'p2p noise g':>13s}{'E[R_n] sigma':>14s}"
+        f"{'p2p vib. g':>12s}{'p2p both g':>12s}"
+    )
     print(head)
     print("  " + "-" * (len(head) - 2))
     for r in rows:
-        print(f"  {r['window_speed']:>9.3f}{r['seconds']:>10.2f}{r['n']:>13.0f}{r['noise']:>13.4f}"
-              f"{expected_range(int(r['n'])) * sigma:>14.4f}{r['vibration']:>12.4f}{r['both']:>12.4f}")
+        print(
+            f"  {r['window_speed']:>9.3f}{r['seconds']:>10.2f}{r['n']:>13.0f}{r['noise']:>13.4f}"
+            f"{expected_range(int(r['n'])) * sigma:>14.4f}{r['vibration']:>12.4f}{r['both']:>12.4f}"
+        )
 
     cfg = dataclasses.replace(sim_speed_config(), n_runs=args.runs, frames_per_run=args.frames).validate()
     t1 = time.perf_counter()
@@ -217,16 +261,25 @@ def main(argv=None) -> int:
     ref = None
     if not args.no_reference:
         dflt = SimConfig()
-        dflt = dataclasses.replace(dflt, n_runs=min(dflt.n_runs, args.runs), frames_per_run=min(dflt.frames_per_run, 2 * args.frames))
+        dflt = dataclasses.replace(
+            dflt, n_runs=min(dflt.n_runs, args.runs), frames_per_run=min(dflt.frames_per_run, 2 * args.frames)
+        )
         ref, _ = pooled(dflt, args.workers, before)
-    print(f"\n(b) Speed-varying set (sim_speed preset: {cfg.n_runs} runs x {cfg.frames_per_run} frames, base speeds "
-          f"{', '.join(f'{b:.2f}' for b in bases)} m/s, +-{cfg.speed_variation:.0%} within a run over "
-          f"{cfg.speed_change_length_m:g} m; {w['speed'].size} windows, motion simulated in {t_b:.0f} s)")
-    free = ("no artifact under a wheel track over the ground its wheels' contact points cross" if before is None else
-            "no artifact under a wheel track over the ground its wheels' contact points cross, widened by the wheel "
-            "radius at both ends" + (f" and {before:g} m more behind" if before > 0 else ""))
-    print(f"  median peak-to-peak (g) per terrain type and window-speed bin, over the free windows ({free}); count in "
-          "brackets")
+    print(
+        f"\n(b) Speed-varying set (sim_speed preset: {cfg.n_runs} runs x {cfg.frames_per_run} frames, base speeds "
+        f"{', '.join(f'{b:.2f}' for b in bases)} m/s, +-{cfg.speed_variation:.0%} within a run over "
+        f"{cfg.speed_change_length_m:g} m; {w['speed'].size} windows, motion simulated in {t_b:.0f} s)"
+    )
+    free = (
+        "no artifact under a wheel track over the ground its wheels' contact points cross"
+        if before is None
+        else "no artifact under a wheel track over the ground its wheels' contact points cross, widened by the wheel "
+        "radius at both ends" + (f" and {before:g} m more behind" if before > 0 else "")
+    )
+    print(
+        f"  median peak-to-peak (g) per terrain type and window-speed bin, over the free windows ({free}); count in "
+        "brackets"
+    )
     lo, hi = TARGETS["uniform_p2p_g"]
     labels = [f"{BINS[i]:.2f}-{BINS[i + 1]:.2f}" for i in bins]
     head = f"  {'terrain':<20s}" + "".join(f"{s:>14s}" for s in labels)
@@ -262,10 +315,14 @@ def main(argv=None) -> int:
                 verdict = "   (no window)"
         print(f"  {t:<20s}{cells}{verdict}")
     missing = [t for t in types if t not in checked]
-    print(f"\n  the 0.15-0.25 m/s medians of the {len(checked)} uniform type(s) with free windows there are "
-          f"{'all within' if all_ok else 'NOT all within'} the target {lo}-{hi} g"
-          + (f" (no free window at 0.15-0.25 m/s: {', '.join(missing)})" if missing else ""))
-    print(f"\ntotal {time.perf_counter() - t0:.0f} s; load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"\n  the 0.15-0.25 m/s medians of the {len(checked)} uniform type(s) with free windows there are "
+        f"{'all within' if all_ok else 'NOT all within'} the target {lo}-{hi} g"
+        + (f" (no free window at 0.15-0.25 m/s: {', '.join(missing)})" if missing else "")
+    )
+    print(
+        f"\ntotal {time.perf_counter() - t0:.0f} s; load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
     return 0
 
 

@@ -46,15 +46,17 @@ def job_rows(db: Path, since_ms: int) -> list[dict]:
             if "mlflow.parentRunId" not in r.data.tags or r.info.start_time < since_ms:
                 continue
             p, m = r.data.params, r.data.metrics
-            rows.append({
-                "cd_gate": p.get("tnud.cd_gate", "?"),
-                "kernel": r.data.tags.get("stage.kernel", "?"),
-                "wall_s": (r.info.end_time - r.info.start_time) / 1000.0 if r.info.end_time else float("nan"),
-                "samples_s": m.get("time.samples_s", float("nan")),
-                "fit_s": m.get("time.fit_s", float("nan")),
-                "predict_s": m.get("time.predict_s", float("nan")),
-                "rmse": m.get("tnud.all.rmse", float("nan")),
-            })
+            rows.append(
+                {
+                    "cd_gate": p.get("tnud.cd_gate", "?"),
+                    "kernel": r.data.tags.get("stage.kernel", "?"),
+                    "wall_s": (r.info.end_time - r.info.start_time) / 1000.0 if r.info.end_time else float("nan"),
+                    "samples_s": m.get("time.samples_s", float("nan")),
+                    "fit_s": m.get("time.fit_s", float("nan")),
+                    "predict_s": m.get("time.predict_s", float("nan")),
+                    "rmse": m.get("tnud.all.rmse", float("nan")),
+                }
+            )
     return sorted(rows, key=lambda r: (r["kernel"], r["cd_gate"]))
 
 
@@ -62,13 +64,23 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--gates", default="0.35,0.4,0.45,0.5")
     ap.add_argument("--kernels", default="rbf,matern52,rq")
-    ap.add_argument("--launcher", default="joblib", help="hydra/launcher option: joblib (parallel jobs, default) or "
-                                                          "basic (one after the other)")
+    ap.add_argument(
+        "--launcher",
+        default="joblib",
+        help="hydra/launcher option: joblib (parallel jobs, default) or basic (one after the other)",
+    )
     ap.add_argument("--overrides", nargs="*", default=[], help="more overrides for every job (e.g. data=sim_small)")
-    ap.add_argument("--warm-fits", action="store_true",
-                    help="use the user's fit cache too (a rerun of a sweep already fitted); default: fits start cold")
-    ap.add_argument("--store", default=None, help="MLflow sqlite file to keep the runs in (default: a temporary one), "
-                                                   "e.g. outputs/mlflow.db, then tcp compare <parent run id>")
+    ap.add_argument(
+        "--warm-fits",
+        action="store_true",
+        help="use the user's fit cache too (a rerun of a sweep already fitted); default: fits start cold",
+    )
+    ap.add_argument(
+        "--store",
+        default=None,
+        help="MLflow sqlite file to keep the runs in (default: a temporary one), "
+        "e.g. outputs/mlflow.db, then tcp compare <parent run id>",
+    )
     args = ap.parse_args(argv)
 
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}  ({os.cpu_count()} cores)")
@@ -77,8 +89,14 @@ def main(argv=None) -> int:
         # the fits start from an empty cache of their own: the sweep reuses only what its own jobs fitted
         # (the pooled GP across CD gates); data and image features come warm from the user's cache
         fits = f"fit_cache_dir={d}/fits" if not args.warm_fits else "cache_fits=true"
-        common = [f"tracking.uri=sqlite:///{db}", f"hydra.run.dir={d}/run", f"hydra.sweep.dir={d}/multirun",
-                  "progress=false", fits, *args.overrides]
+        common = [
+            f"tracking.uri=sqlite:///{db}",
+            f"hydra.run.dir={d}/run",
+            f"hydra.sweep.dir={d}/multirun",
+            "progress=false",
+            fits,
+            *args.overrides,
+        ]
         warm = run([tcp_exe(), "train", *common], ROOT)
         sweep = [tcp_exe(), "train", "-m", f"tnud.cd_gate={args.gates}", f"regressor/kernel={args.kernels}", *common]
         if args.launcher:
@@ -89,17 +107,25 @@ def main(argv=None) -> int:
 
     n = len(args.gates.split(",")) * len(args.kernels.split(","))
     print(f"\nWarm-up tcp train (fills the caches): {warm:.1f} s")
-    print(f"Sweep of {n} jobs ({args.gates} x {args.kernels}), hydra/launcher={args.launcher}, warm cache: "
-          f"{wall:.1f} s wall "
-          f"(goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'NOT met'}), {wall / n:.1f} s per job")
-    print(f"\n  {'kernel':<24s}{'CD_gate':>8s}{'job s':>8s}{'samples s':>10s}{'fit s':>8s}{'predict s':>10s}{'RMSE all':>10s}")
+    print(
+        f"Sweep of {n} jobs ({args.gates} x {args.kernels}), hydra/launcher={args.launcher}, warm cache: "
+        f"{wall:.1f} s wall "
+        f"(goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'NOT met'}), {wall / n:.1f} s per job"
+    )
+    print(
+        f"\n  {'kernel':<24s}{'CD_gate':>8s}{'job s':>8s}{'samples s':>10s}{'fit s':>8s}{'predict s':>10s}{'RMSE all':>10s}"
+    )
     for r in rows:
-        print(f"  {r['kernel']:<24s}{r['cd_gate']:>8s}{r['wall_s']:>8.1f}{r['samples_s']:>10.2f}{r['fit_s']:>8.2f}"
-              f"{r['predict_s']:>10.2f}{r['rmse']:>10.4f}")
+        print(
+            f"  {r['kernel']:<24s}{r['cd_gate']:>8s}{r['wall_s']:>8.1f}{r['samples_s']:>10.2f}{r['fit_s']:>8.2f}"
+            f"{r['predict_s']:>10.2f}{r['rmse']:>10.4f}"
+        )
     if rows:
-        print(f"\n  median job {statistics.median(r['wall_s'] for r in rows):.1f} s, "
-              f"median fit {statistics.median(r['fit_s'] for r in rows):.1f} s; "
-              f"the rest of the sweep's wall time is process start-up, imports and logging")
+        print(
+            f"\n  median job {statistics.median(r['wall_s'] for r in rows):.1f} s, "
+            f"median fit {statistics.median(r['fit_s'] for r in rows):.1f} s; "
+            f"the rest of the sweep's wall time is process start-up, imports and logging"
+        )
     print(f"load average after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

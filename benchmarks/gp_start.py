@@ -113,7 +113,11 @@ def candidate(name: str):
                 return {"outputscale": 1.0, "lengthscale": math.sqrt(d), "noise": noise}
             if name == "median+nn/split":  # the target's variance (1) split into signal and noise
                 noise = _nn_noise(Xs, ys, self.seed)
-                return {"outputscale": 1.0 - noise, "lengthscale": _median_distance(Xs, rng) / math.sqrt(2), "noise": noise}
+                return {
+                    "outputscale": 1.0 - noise,
+                    "lengthscale": _median_distance(Xs, rng) / math.sqrt(2),
+                    "noise": noise,
+                }
             if name.startswith("sub"):
                 return _subsample_start(Xs, ys, int(name[3:]), self.seed)
             if name == "tcp":
@@ -123,7 +127,17 @@ def candidate(name: str):
     return Candidate()
 
 
-CANDIDATES = ("raw:sqrt_d", "sqrt_d", "median", "raw:sqrt_d+nn", "sqrt_d+nn", "median+nn", "median+nn/split", "sub256", "tcp")
+CANDIDATES = (
+    "raw:sqrt_d",
+    "sqrt_d",
+    "median",
+    "raw:sqrt_d+nn",
+    "sqrt_d+nn",
+    "median+nn",
+    "median+nn/split",
+    "sub256",
+    "tcp",
+)
 
 
 def main(argv=None):
@@ -142,7 +156,9 @@ def main(argv=None):
     load0 = os.getloadavg()
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores, {args.threads} thread(s); load average {load0[0]:.2f}")
     sfta = default_run_samples() if "sfta" in families else None
-    head = f"{'family':<9}{'candidate':<20}{'-> s':>7}{'stop s':>8}{'-> evals [worst]':>17}{'evals':>7}{'worst gap':>11}"
+    head = (
+        f"{'family':<9}{'candidate':<20}{'-> s':>7}{'stop s':>8}{'-> evals [worst]':>17}{'evals':>7}{'worst gap':>11}"
+    )
     lines = [head, "-" * len(head)]
     with thread_limits(args.threads):
         for fam in families:
@@ -154,20 +170,32 @@ def main(argv=None):
                     t0 = time.perf_counter()
                     reg.fit(X, y)
                     stop = time.perf_counter() - t0
-                    runs[c].append({"stop": stop, "lml": reg.info()["lml"], "evals": reg.info()["evaluations"],
-                                    "trace": [(t - t0, v) for t, v in reg._trace]})
+                    runs[c].append(
+                        {
+                            "stop": stop,
+                            "lml": reg.info()["lml"],
+                            "evals": reg.info()["evaluations"],
+                            "trace": [(t - t0, v) for t, v in reg._trace],
+                        }
+                    )
             for c in names:
                 best = [max(runs[k][i]["lml"] for k in names) for i in range(len(seeds))]
                 reach = [time_to_reach(r["trace"], b - args.tol) for r, b in zip(runs[c], best)]
-                reach_evals = [next((i + 1 for i, (_, v) in enumerate(r["trace"]) if v >= b - args.tol), math.inf)
-                               for r, b in zip(runs[c], best)]
+                reach_evals = [
+                    next((i + 1 for i, (_, v) in enumerate(r["trace"]) if v >= b - args.tol), math.inf)
+                    for r, b in zip(runs[c], best)
+                ]
                 gap = max(b - r["lml"] for r, b in zip(runs[c], best))
                 evals = f"{np.median(reach_evals):.0f} [{max(reach_evals):.0f}]"
-                lines.append(f"{fam:<9}{c:<20}{np.median(reach):>7.2f}{np.median([r['stop'] for r in runs[c]]):>8.2f}"
-                             f"{evals:>17}{np.median([r['evals'] for r in runs[c]]):>7.0f}{gap:>11.4f}")
-            print("\n".join(lines[-len(names):]), flush=True)
+                lines.append(
+                    f"{fam:<9}{c:<20}{np.median(reach):>7.2f}{np.median([r['stop'] for r in runs[c]]):>8.2f}"
+                    f"{evals:>17}{np.median([r['evals'] for r in runs[c]]):>7.0f}{gap:>11.4f}"
+                )
+            print("\n".join(lines[-len(names) :]), flush=True)
     load1 = os.getloadavg()
-    print(f"\nn = {args.n}, seeds {seeds}; medians over the seeds; load average {load0[0]:.2f} before, {load1[0]:.2f} after\n")
+    print(
+        f"\nn = {args.n}, seeds {seeds}; medians over the seeds; load average {load0[0]:.2f} before, {load1[0]:.2f} after\n"
+    )
     print("\n".join(lines))
 
 

@@ -31,8 +31,16 @@ MODELS = (("mean", "TNUD-gated"), ("pooled_mean", "no TNUD"))
 
 
 def train(combine: str, folds: int, overrides: list[str], out: Path) -> float:
-    cmd = [tcp_exe(), "train", "tracking=none", "progress=false", f"pairing.combine={combine}", f"split.folds={folds}",
-           f"hydra.run.dir={out}", *overrides]
+    cmd = [
+        tcp_exe(),
+        "train",
+        "tracking=none",
+        "progress=false",
+        f"pairing.combine={combine}",
+        f"split.folds={folds}",
+        f"hydra.run.dir={out}",
+        *overrides,
+    ]
     return run(cmd)
 
 
@@ -76,8 +84,10 @@ def main(argv=None) -> int:
     def root_loss(unit, col):
         return np.sqrt(np.array([losses[unit][k][1][col] for k in keys]))
 
-    print(f"\nPer-frame RMSE, g, out-of-fold ({args.folds} folds; {' '.join(args.overrides) or 'default split'}); "
-          f"{len(keys)} frames in every unit; 95% intervals: bootstrap of 10 m blocks within each run")
+    print(
+        f"\nPer-frame RMSE, g, out-of-fold ({args.folds} folds; {' '.join(args.overrides) or 'default split'}); "
+        f"{len(keys)} frames in every unit; 95% intervals: bootstrap of 10 m blocks within each run"
+    )
     print(f"  {'pairing.combine':18s}" + "".join(f"{name:>26s}" for _, name in MODELS) + f"{'wall':>9s}")
     for unit in UNITS:
         cells = [fmt(boot.rmse(zero, root_loss(unit, col))) for col, _ in MODELS]

@@ -40,8 +40,10 @@ def read_predictions(path) -> dict:
         rows = list(csv.DictReader(f))
     if not rows:
         raise SystemExit(f"{path}: no rows")
-    out = {"run": np.array([r["run"] for r in rows], dtype=object),
-           "non_uniform": np.array([r["non_uniform"] == "True" for r in rows])}
+    out = {
+        "run": np.array([r["run"] for r in rows], dtype=object),
+        "non_uniform": np.array([r["non_uniform"] == "True" for r in rows]),
+    }
     for k in ("frame_id", "side"):
         out[k] = np.array([int(r[k]) for r in rows])
     for k in ("s", "speed", "y", "mean"):
@@ -62,32 +64,61 @@ def paired(blind: dict, aware: dict) -> dict:
     for k in ("y", "non_uniform"):
         if not np.array_equal(blind[k], aware[k]):
             raise SystemExit(f"the two runs differ in {k!r} on the same rows")
-    return {"run": blind["run"], "s": blind["s"], "speed": blind["speed"], "y": blind["y"],
-            "non_uniform": blind["non_uniform"], "blind": blind["mean"], "aware": aware["mean"]}
+    return {
+        "run": blind["run"],
+        "s": blind["s"],
+        "speed": blind["speed"],
+        "y": blind["y"],
+        "non_uniform": blind["non_uniform"],
+        "blind": blind["mean"],
+        "aware": aware["mean"],
+    }
 
 
 def score(p: dict, block_length=10.0, replicates=2000, seed=0) -> list[dict]:
     """Per class (uniform, non-uniform, all): rows, frames' speed range, RMSE of each model and the paired
     difference aware - blind, each (point, lo, hi)."""
-    boot = BlockBootstrap.from_rows(p["run"].astype(str), p["s"], block_length=block_length,
-                                    replicates=replicates, seed=seed)
+    boot = BlockBootstrap.from_rows(
+        p["run"].astype(str), p["s"], block_length=block_length, replicates=replicates, seed=seed
+    )
     out = []
-    for name, mask in (("uniform", ~p["non_uniform"]), ("non-uniform", p["non_uniform"]),
-                       ("all", np.ones_like(p["non_uniform"]))):
+    for name, mask in (
+        ("uniform", ~p["non_uniform"]),
+        ("non-uniform", p["non_uniform"]),
+        ("all", np.ones_like(p["non_uniform"])),
+    ):
         if not mask.any():
             continue
-        out.append({"class": name, "rows": int(mask.sum()), "blocks": boot.degrees_of_freedom(mask) + 1,
-                    "blind": boot.rmse(p["y"], p["blind"], mask), "aware": boot.rmse(p["y"], p["aware"], mask),
-                    "diff": boot.rmse_difference(p["y"], p["aware"], p["blind"], mask)})
+        out.append(
+            {
+                "class": name,
+                "rows": int(mask.sum()),
+                "blocks": boot.degrees_of_freedom(mask) + 1,
+                "blind": boot.rmse(p["y"], p["blind"], mask),
+                "aware": boot.rmse(p["y"], p["aware"], mask),
+                "diff": boot.rmse_difference(p["y"], p["aware"], p["blind"], mask),
+            }
+        )
     return out
 
 
 def train(out_dir: Path, lo, hi, buffer, speed: bool, extra=()) -> Path:
     """One ``tcp train data=sim_speed split=by_speed ...`` into ``out_dir``; returns its predictions.csv."""
     tcp = Path(sys.executable).with_name("tcp")
-    cmd = [str(tcp), "train", "data=sim_speed", "split=by_speed", f"split.lo={lo}", f"split.hi={hi}",
-           f"split.buffer={buffer}", f"features.speed={str(speed).lower()}", "tracking=none", "progress=false",
-           f"hydra.run.dir={out_dir}", *extra]
+    cmd = [
+        str(tcp),
+        "train",
+        "data=sim_speed",
+        "split=by_speed",
+        f"split.lo={lo}",
+        f"split.hi={hi}",
+        f"split.buffer={buffer}",
+        f"features.speed={str(speed).lower()}",
+        "tracking=none",
+        "progress=false",
+        f"hydra.run.dir={out_dir}",
+        *extra,
+    ]
     t0 = time.perf_counter()
     with open(out_dir.with_suffix(".log"), "w") as log:
         subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT)
@@ -101,7 +132,9 @@ def cell(v, nd=3) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="outputs/speed_evidence", help="folder of the runs (default outputs/speed_evidence)")
+    ap.add_argument(
+        "--out", default="outputs/speed_evidence", help="folder of the runs (default outputs/speed_evidence)"
+    )
     ap.add_argument("--reuse", action="store_true", help="score the runs already in --out; train none")
     ap.add_argument("--bands", default=",".join(BANDS), help=f"comma-separated, of {', '.join(BANDS)}")
     ap.add_argument("--extra", nargs="*", default=[], help="further overrides for every tcp train")
@@ -118,22 +151,33 @@ def main(argv=None):
         files = {}
         for speed in (False, True):
             run_dir = out / f"{band}-{'aware' if speed else 'blind'}"
-            files[speed] = run_dir / "predictions.csv" if args.reuse else train(run_dir, lo, hi, buffer, speed, args.extra)
+            files[speed] = (
+                run_dir / "predictions.csv" if args.reuse else train(run_dir, lo, hi, buffer, speed, args.extra)
+            )
         blind, aware = read_predictions(files[False]), read_predictions(files[True])
         p = paired(blind, aware)
         train_speeds = _training_speeds(out / f"{band}-aware")
-        lines += ["", f"{band}: held out [{lo}, {hi}] m/s, buffer {buffer} m/s; test window speeds "
-                      f"{p['speed'].min():.3f}-{p['speed'].max():.3f} m/s, training {train_speeds}",
-                  f"{'class':<12}{'rows':>6}{'blocks':>8}{'speed-blind RMSE, g':>26}{'speed-aware RMSE, g':>26}"
-                  f"{'aware - blind, g':>28}"]
+        lines += [
+            "",
+            f"{band}: held out [{lo}, {hi}] m/s, buffer {buffer} m/s; test window speeds "
+            f"{p['speed'].min():.3f}-{p['speed'].max():.3f} m/s, training {train_speeds}",
+            f"{'class':<12}{'rows':>6}{'blocks':>8}{'speed-blind RMSE, g':>26}{'speed-aware RMSE, g':>26}"
+            f"{'aware - blind, g':>28}",
+        ]
         for r in score(p):
-            lines.append(f"{r['class']:<12}{r['rows']:>6}{r['blocks']:>8}{cell(r['blind']):>26}{cell(r['aware']):>26}"
-                         f"{cell(r['diff']):>28}")
-        lines += ["past the fastest training speed, the speed-aware model's class GPs:",
-                  *rises_past_the_fastest(out / f"{band}-aware" / "model.npz")]
+            lines.append(
+                f"{r['class']:<12}{r['rows']:>6}{r['blocks']:>8}{cell(r['blind']):>26}{cell(r['aware']):>26}"
+                f"{cell(r['diff']):>28}"
+            )
+        lines += [
+            "past the fastest training speed, the speed-aware model's class GPs:",
+            *rises_past_the_fastest(out / f"{band}-aware" / "model.npz"),
+        ]
     print("\n".join(lines))
-    print(f"\nintervals: 95 %, block bootstrap over 10 m of travel within each run; load average after "
-          f"{os.getloadavg()[0]:.2f}")
+    print(
+        f"\nintervals: 95 %, block bootstrap over 10 m of travel within each run; load average after "
+        f"{os.getloadavg()[0]:.2f}"
+    )
 
 
 def rises_past_the_fastest(model_path: Path, rows=200, step=0.005, factor=1.25, seed=0) -> list[str]:
@@ -148,12 +192,15 @@ def rises_past_the_fastest(model_path: Path, rows=200, step=0.005, factor=1.25, 
         v_max = float(X[:, -1].max())
         sample = X[np.random.default_rng(seed).choice(len(X), min(rows, len(X)), replace=False)]
         speeds = np.arange(v_max, factor * v_max + 1e-9, step)
-        means = np.stack([reg.predict(np.column_stack([np.tile(x[:-1], (len(speeds), 1)), speeds])).mean
-                          for x in sample])
+        means = np.stack(
+            [reg.predict(np.column_stack([np.tile(x[:-1], (len(speeds), 1)), speeds])).mean for x in sample]
+        )
         rising = int(np.all(np.diff(means, axis=1) > 0, axis=1).sum())
-        out.append(f"  {name:<12} rises on {rising}/{len(sample)} rows from {v_max:.3f} to {factor * v_max:.3f} m/s "
-                   f"(mean {means[:, 0].mean():.3f} -> {means[:, -1].mean():.3f} g; slope "
-                   f"{reg.info()['speed_slope_per_mps']:.2f} per m/s, l_v {reg.info()['speed_lengthscale_mps']:.3g} m/s)")
+        out.append(
+            f"  {name:<12} rises on {rising}/{len(sample)} rows from {v_max:.3f} to {factor * v_max:.3f} m/s "
+            f"(mean {means[:, 0].mean():.3f} -> {means[:, -1].mean():.3f} g; slope "
+            f"{reg.info()['speed_slope_per_mps']:.2f} per m/s, l_v {reg.info()['speed_lengthscale_mps']:.3g} m/s)"
+        )
     return out
 
 

@@ -58,16 +58,20 @@ def find_bindir(bindir: Path | None = None) -> Path:
     on ``PATH``. Raises RuntimeError naming what is missing."""
     need = ("initdb", "pg_ctl", "postgres", "psql")
     if bindir is None:
-        debian = sorted(Path("/usr/lib/postgresql").glob("*/bin/postgres"),
-                        key=lambda p: int(p.parts[-3]) if p.parts[-3].isdigit() else -1)
+        debian = sorted(
+            Path("/usr/lib/postgresql").glob("*/bin/postgres"),
+            key=lambda p: int(p.parts[-3]) if p.parts[-3].isdigit() else -1,
+        )
         if debian:
             bindir = debian[-1].parent
         else:
             found = [Path(d) / "postgres" for d in os.environ.get("PATH", "").split(os.pathsep)]
             bindir = next((p.parent for p in found if p.is_file() and os.access(p, os.X_OK)), None)
     if bindir is None:
-        raise RuntimeError("no PostgreSQL server programs in /usr/lib/postgresql/*/bin or on PATH: install Debian's "
-                           "postgresql package (apt-get install postgresql), or pass --bindir")
+        raise RuntimeError(
+            "no PostgreSQL server programs in /usr/lib/postgresql/*/bin or on PATH: install Debian's "
+            "postgresql package (apt-get install postgresql), or pass --bindir"
+        )
     missing = [n for n in need if not os.access(bindir / n, os.X_OK)]
     if missing:
         raise RuntimeError(f"{bindir} lacks {', '.join(missing)}: expected PostgreSQL's {', '.join(need)}")
@@ -106,8 +110,10 @@ class Runner:
         try:
             self.pw = pwd.getpwnam(name)
         except KeyError:
-            raise RuntimeError(f"run as root, PostgreSQL needs an unprivileged user, and there is no user {name!r} "
-                               "(Debian's postgresql package creates 'postgres'); pass --user NAME") from None
+            raise RuntimeError(
+                f"run as root, PostgreSQL needs an unprivileged user, and there is no user {name!r} "
+                "(Debian's postgresql package creates 'postgres'); pass --user NAME"
+            ) from None
         if self.pw.pw_uid == 0:
             raise RuntimeError(f"--user {name}: PostgreSQL refuses to run as root (uid 0); name an unprivileged user")
 
@@ -128,8 +134,12 @@ class Runner:
     def run(self, cmd: list[str], cwd: Path, timeout: float, **kw) -> subprocess.CompletedProcess:
         """Run ``cmd`` as the server's user; RuntimeError if it outlasts ``timeout`` seconds."""
         if self.pw is not None:
-            kw.update(env={**os.environ, "HOME": self.pw.pw_dir, "USER": self.pw.pw_name, "LOGNAME": self.pw.pw_name},
-                      user=self.pw.pw_uid, group=self.pw.pw_gid, extra_groups=sorted(self.groups()))
+            kw.update(
+                env={**os.environ, "HOME": self.pw.pw_dir, "USER": self.pw.pw_name, "LOGNAME": self.pw.pw_name},
+                user=self.pw.pw_uid,
+                group=self.pw.pw_gid,
+                extra_groups=sorted(self.groups()),
+            )
         try:
             return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, **kw)
         except subprocess.TimeoutExpired:
@@ -143,8 +153,9 @@ def _tail(path: Path, n: int = 3000) -> str:
         return ""
 
 
-def start(folder: Path, port: int | None = None, bindir: Path | None = None, user: str | None = None,
-          timeout: float = 120.0) -> str:
+def start(
+    folder: Path, port: int | None = None, bindir: Path | None = None, user: str | None = None, timeout: float = 120.0
+) -> str:
     """Start the server; returns its SQLAlchemy URI. Raises RuntimeError (with the log's tail) if it does not
     come up, and then stops what it started."""
     folder = folder.resolve()
@@ -156,27 +167,48 @@ def start(folder: Path, port: int | None = None, bindir: Path | None = None, use
     pgdata, sockets, log = folder / "pgdata", folder / "socket", folder / "postgres.log"
     port = port or free_port()
     if len(os.fsencode(sockets / f".s.PGSQL.{port}")) >= 108:  # sun_path of a Unix socket, NUL included
-        raise RuntimeError(f"{folder} is too long a path for PostgreSQL's Unix socket in it ({sockets}): "
-                           "choose a shorter --dir")
+        raise RuntimeError(
+            f"{folder} is too long a path for PostgreSQL's Unix socket in it ({sockets}): choose a shorter --dir"
+        )
     # DIR itself is given to the server's user; what lies above it (what exists of it) must let that user pass
     above = next(p for p in folder.parents if p.exists()) if not folder.exists() else folder.parent
     closed = closed_ancestor(above, runner.uid, runner.groups())
     if closed is not None:
-        raise RuntimeError(f"the server's user (uid {runner.uid}) cannot enter {closed}, so not {folder}: "
-                           "choose a folder it can reach (e.g. under /tmp or /srv)")
+        raise RuntimeError(
+            f"the server's user (uid {runner.uid}) cannot enter {closed}, so not {folder}: "
+            "choose a folder it can reach (e.g. under /tmp or /srv)"
+        )
     folder.mkdir(parents=True, exist_ok=True)
     runner.own(folder)
     if not (pgdata / "PG_VERSION").exists():
-        r = runner.run([str(bindir / "initdb"), "-D", str(pgdata), "-U", SUPERUSER, "--auth=trust", "-E", "UTF8",
-                        "--no-locale"], cwd=folder, timeout=timeout)
+        r = runner.run(
+            [str(bindir / "initdb"), "-D", str(pgdata), "-U", SUPERUSER, "--auth=trust", "-E", "UTF8", "--no-locale"],
+            cwd=folder,
+            timeout=timeout,
+        )
         if r.returncode != 0:
             raise RuntimeError(f"initdb {pgdata} failed:\n{(r.stdout + r.stderr)[-3000:]}")
     sockets.mkdir(mode=0o700, exist_ok=True)
     runner.own(sockets)
     options = " ".join(["-c", "listen_addresses=127.0.0.1", "-p", str(port), "-k", shlex.quote(str(sockets))])
     try:  # -w: pg_ctl returns once the server accepts connections
-        r = runner.run([str(bindir / "pg_ctl"), "start", "-w", "-t", str(int(timeout)), "-D", str(pgdata),
-                        "-l", str(log), "-o", options], cwd=folder, timeout=timeout + 30)
+        r = runner.run(
+            [
+                str(bindir / "pg_ctl"),
+                "start",
+                "-w",
+                "-t",
+                str(int(timeout)),
+                "-D",
+                str(pgdata),
+                "-l",
+                str(log),
+                "-o",
+                options,
+            ],
+            cwd=folder,
+            timeout=timeout + 30,
+        )
         said = (r.stdout + r.stderr)[-1000:] if r.returncode != 0 else ""
     except RuntimeError as e:
         said = str(e)
@@ -186,12 +218,33 @@ def start(folder: Path, port: int | None = None, bindir: Path | None = None, use
     if said or not pid_file.exists():
         stop(folder)
         raise RuntimeError(f"PostgreSQL did not start on 127.0.0.1:{port}:\n{said}\n{_tail(log)}")
-    r = runner.run([str(bindir / "psql"), "-h", "127.0.0.1", "-p", str(port), "-U", SUPERUSER, "-d", "postgres",
-                    "-v", "ON_ERROR_STOP=1", "-qAt", "-f", "-"], cwd=folder, input=BOOTSTRAP_SQL, timeout=timeout)
+    r = runner.run(
+        [
+            str(bindir / "psql"),
+            "-h",
+            "127.0.0.1",
+            "-p",
+            str(port),
+            "-U",
+            SUPERUSER,
+            "-d",
+            "postgres",
+            "-v",
+            "ON_ERROR_STOP=1",
+            "-qAt",
+            "-f",
+            "-",
+        ],
+        cwd=folder,
+        input=BOOTSTRAP_SQL,
+        timeout=timeout,
+    )
     if r.returncode != 0:
         stop(folder)
-        raise RuntimeError(f"PostgreSQL on 127.0.0.1:{port} started, but creating the role and database "
-                           f"{DATABASE!r} failed:\n{(r.stdout + r.stderr)[-3000:]}")
+        raise RuntimeError(
+            f"PostgreSQL on 127.0.0.1:{port} started, but creating the role and database "
+            f"{DATABASE!r} failed:\n{(r.stdout + r.stderr)[-3000:]}"
+        )
     uri = f"postgresql+psycopg2://{ROLE}@127.0.0.1:{port}/{DATABASE}"
     (folder / "postgres.uri").write_text(uri + "\n")
     return uri

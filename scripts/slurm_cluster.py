@@ -51,8 +51,22 @@ def free_port() -> int:
 
 def executables() -> dict[str, str]:
     """The daemons' and clients' paths; a ClusterError naming the packages when one is missing."""
-    names = ("munged", "mungekey", "mariadbd", "mariadb-install-db", "mariadb", "slurmdbd", "slurmctld", "slurmd",
-             "sacctmgr", "sinfo", "scontrol", "scancel", "sbatch", "sacct")
+    names = (
+        "munged",
+        "mungekey",
+        "mariadbd",
+        "mariadb-install-db",
+        "mariadb",
+        "slurmdbd",
+        "slurmctld",
+        "slurmd",
+        "sacctmgr",
+        "sinfo",
+        "scontrol",
+        "scancel",
+        "sbatch",
+        "sacct",
+    )
     found = {n: shutil.which(n) or shutil.which(n, path="/usr/sbin:/usr/bin:/sbin") for n in names}
     missing = [n for n, p in found.items() if p is None]
     if missing:
@@ -76,25 +90,25 @@ def slurm_conf(d: Path, host: str, ports: dict[str, int]) -> str:
     return f"""# a single-node SLURM cluster for tcp's tests (scripts/slurm_cluster.py); state under {d}
 ClusterName={CLUSTER}
 SlurmctldHost={host}(127.0.0.1)
-SlurmctldPort={ports['slurmctld']}
-SlurmdPort={ports['slurmd']}
+SlurmctldPort={ports["slurmctld"]}
+SlurmdPort={ports["slurmd"]}
 SlurmUser=root
 SlurmdUser=root
 AuthType=auth/munge
 AuthInfo=socket={sock}
 CredType=cred/munge
-StateSaveLocation={d / 'state'}
-SlurmdSpoolDir={d / 'spool'}
-SlurmctldPidFile={d / 'slurmctld.pid'}
-SlurmdPidFile={d / 'slurmd.pid'}
-SlurmctldLogFile={d / 'slurmctld.log'}
-SlurmdLogFile={d / 'slurmd.log'}
+StateSaveLocation={d / "state"}
+SlurmdSpoolDir={d / "spool"}
+SlurmctldPidFile={d / "slurmctld.pid"}
+SlurmdPidFile={d / "slurmd.pid"}
+SlurmctldLogFile={d / "slurmctld.log"}
+SlurmdLogFile={d / "slurmd.log"}
 ProctrackType=proctrack/linuxproc
 TaskPlugin=task/none
 JobAcctGatherType=jobacct_gather/none
 AccountingStorageType=accounting_storage/slurmdbd
 AccountingStorageHost=localhost
-AccountingStoragePort={ports['slurmdbd']}
+AccountingStoragePort={ports["slurmdbd"]}
 AccountingStoragePass={sock}
 SelectType=select/cons_tres
 SelectTypeParameters=CR_CPU_Memory
@@ -111,16 +125,16 @@ PartitionName=debug Nodes=ALL Default=YES MaxTime=INFINITE State=UP
 
 def slurmdbd_conf(d: Path, ports: dict[str, int]) -> str:
     return f"""AuthType=auth/munge
-AuthInfo=socket={d / 'munge' / 'munge.socket'}
+AuthInfo=socket={d / "munge" / "munge.socket"}
 DbdHost=localhost
 DbdAddr=127.0.0.1
-DbdPort={ports['slurmdbd']}
+DbdPort={ports["slurmdbd"]}
 SlurmUser=root
-PidFile={d / 'slurmdbd.pid'}
-LogFile={d / 'slurmdbd.log'}
+PidFile={d / "slurmdbd.pid"}
+LogFile={d / "slurmdbd.log"}
 StorageType=accounting_storage/mysql
 StorageHost=127.0.0.1
-StoragePort={ports['mariadb']}
+StoragePort={ports["mariadb"]}
 StorageUser={DB_USER}
 StoragePass={DB_PASS}
 StorageLoc={DB_NAME}
@@ -199,20 +213,36 @@ def start(d: Path, timeout: float = 180.0) -> str:
         _wait("slurmdbd", lambda: _port_open(ports["slurmdbd"]), timeout, d / "slurmdbd.log")
         state["pids"]["slurmdbd"] = _read_pid(d / "slurmdbd.pid")
         _write_state(d, state)
-        _wait("the accounting database", lambda: _ok([exe["sacctmgr"], "-i", "add", "cluster", CLUSTER], env)
-              or CLUSTER in _run([exe["sacctmgr"], "-n", "-P", "list", "cluster", "format=cluster"], "sacctmgr", env),
-              timeout, d / "slurmdbd.log")
+        _wait(
+            "the accounting database",
+            lambda: (
+                _ok([exe["sacctmgr"], "-i", "add", "cluster", CLUSTER], env)
+                or CLUSTER in _run([exe["sacctmgr"], "-n", "-P", "list", "cluster", "format=cluster"], "sacctmgr", env)
+            ),
+            timeout,
+            d / "slurmdbd.log",
+        )
         _run([exe["slurmctld"], "-f", str(conf)], "slurmctld", env)
-        _wait("slurmctld", lambda: _ok([exe["scontrol"], "ping"], env) and "UP" in _run([exe["scontrol"], "ping"],
-              "scontrol ping", env), timeout, d / "slurmctld.log")
+        _wait(
+            "slurmctld",
+            lambda: (
+                _ok([exe["scontrol"], "ping"], env) and "UP" in _run([exe["scontrol"], "ping"], "scontrol ping", env)
+            ),
+            timeout,
+            d / "slurmctld.log",
+        )
         state["pids"]["slurmctld"] = _read_pid(d / "slurmctld.pid")
         _write_state(d, state)
         _run([exe["slurmd"], "-f", str(conf), "-N", host], "slurmd", env)
         _wait("slurmd", lambda: (d / "slurmd.pid").exists(), timeout, d / "slurmd.log")
         state["pids"]["slurmd"] = _read_pid(d / "slurmd.pid")
         _write_state(d, state)
-        _wait("the node", lambda: _run([exe["sinfo"], "-h", "-N", "-o", "%T"], "sinfo", env).strip() in ("idle", "mixed"),
-              timeout, d / "slurmd.log")
+        _wait(
+            "the node",
+            lambda: _run([exe["sinfo"], "-h", "-N", "-o", "%T"], "sinfo", env).strip() in ("idle", "mixed"),
+            timeout,
+            d / "slurmd.log",
+        )
     except BaseException:
         stop(d, quiet=True)
         raise
@@ -225,29 +255,69 @@ def _start_munge(d: Path, exe: dict) -> None:
         _run([exe["mungekey"], "-c", "-k", str(key), "-b", "1024"], "mungekey")
         os.chmod(key, 0o400)
     sock = d / "munge" / "munge.socket"
-    _run([exe["munged"], "--force", f"--key-file={key}", f"--socket={sock}", f"--pid-file={d / 'munge' / 'munged.pid'}",
-          f"--log-file={d / 'munge' / 'munged.log'}", f"--seed-file={d / 'munge' / 'seed'}"], "munged")
+    _run(
+        [
+            exe["munged"],
+            "--force",
+            f"--key-file={key}",
+            f"--socket={sock}",
+            f"--pid-file={d / 'munge' / 'munged.pid'}",
+            f"--log-file={d / 'munge' / 'munged.log'}",
+            f"--seed-file={d / 'munge' / 'seed'}",
+        ],
+        "munged",
+    )
     munge = shutil.which("munge") or "munge"
-    _wait("munged", lambda: _ok(["sh", "-c", f"{munge} -n -S {sock} | unmunge -S {sock}"]), 30, d / "munge" / "munged.log")
+    _wait(
+        "munged", lambda: _ok(["sh", "-c", f"{munge} -n -S {sock} | unmunge -S {sock}"]), 30, d / "munge" / "munged.log"
+    )
 
 
 def _start_mariadb(d: Path, exe: dict, port: int, timeout: float) -> int:
     db = d / "db"
     if not (db / "mysql").exists():
-        _run([exe["mariadb-install-db"], "--no-defaults", f"--datadir={db}", "--user=root",
-              "--auth-root-authentication-method=normal", "--skip-test-db"], "mariadb-install-db", timeout=300)
+        _run(
+            [
+                exe["mariadb-install-db"],
+                "--no-defaults",
+                f"--datadir={db}",
+                "--user=root",
+                "--auth-root-authentication-method=normal",
+                "--skip-test-db",
+            ],
+            "mariadb-install-db",
+            timeout=300,
+        )
     sock = d / "mysql.sock"
     log = open(d / "mariadb.log", "ab")
-    proc = subprocess.Popen([exe["mariadbd"], "--no-defaults", f"--datadir={db}", "--user=root", "--bind-address=127.0.0.1",
-                             f"--port={port}", f"--socket={sock}", f"--pid-file={d / 'mariadb.pid'}",
-                             "--skip-name-resolve", "--innodb-buffer-pool-size=128M", "--innodb-lock-wait-timeout=900"],
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            exe["mariadbd"],
+            "--no-defaults",
+            f"--datadir={db}",
+            "--user=root",
+            "--bind-address=127.0.0.1",
+            f"--port={port}",
+            f"--socket={sock}",
+            f"--pid-file={d / 'mariadb.pid'}",
+            "--skip-name-resolve",
+            "--innodb-buffer-pool-size=128M",
+            "--innodb-lock-wait-timeout=900",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     _wait("mariadbd", lambda: _port_open(port) or proc.poll() is not None, timeout, d / "mariadb.log")
     if proc.poll() is not None:
         raise ClusterError(f"mariadbd exited ({proc.returncode}); {d / 'mariadb.log'}:\n{_tail(d / 'mariadb.log')}")
-    sql = (f"CREATE USER IF NOT EXISTS '{DB_USER}'@'127.0.0.1' IDENTIFIED BY '{DB_PASS}'; "
-           f"GRANT ALL ON {DB_NAME}.* TO '{DB_USER}'@'127.0.0.1'; FLUSH PRIVILEGES;")
-    _run([exe["mariadb"], "--no-defaults", f"--socket={sock}", "-u", "root", "-e", sql], "creating SLURM's database user")
+    sql = (
+        f"CREATE USER IF NOT EXISTS '{DB_USER}'@'127.0.0.1' IDENTIFIED BY '{DB_PASS}'; "
+        f"GRANT ALL ON {DB_NAME}.* TO '{DB_USER}'@'127.0.0.1'; FLUSH PRIVILEGES;"
+    )
+    _run(
+        [exe["mariadb"], "--no-defaults", f"--socket={sock}", "-u", "root", "-e", sql], "creating SLURM's database user"
+    )
     return proc.pid
 
 
@@ -298,9 +368,13 @@ def stop(d: Path, quiet: bool = False) -> int:
     except (OSError, ValueError):
         state = {"pids": {}}
     pids = dict(state.get("pids") or {})
-    for daemon, pid_file in (("slurmd", d / "slurmd.pid"), ("slurmctld", d / "slurmctld.pid"),
-                             ("slurmdbd", d / "slurmdbd.pid"), ("mariadbd", d / "mariadb.pid"),
-                             ("munged", d / "munge" / "munged.pid")):
+    for daemon, pid_file in (
+        ("slurmd", d / "slurmd.pid"),
+        ("slurmctld", d / "slurmctld.pid"),
+        ("slurmdbd", d / "slurmdbd.pid"),
+        ("mariadbd", d / "mariadb.pid"),
+        ("munged", d / "munge" / "munged.pid"),
+    ):
         pids.setdefault(daemon, _read_pid(pid_file))
     env = {**os.environ, "SLURM_CONF": str(d / "slurm.conf")}
     if pids.get("slurmctld") and _is_ours(int(pids["slurmctld"]), "slurmctld", d) and shutil.which("scancel"):
@@ -315,8 +389,14 @@ def stop(d: Path, quiet: bool = False) -> int:
             ended += 1
         elif pid and not quiet:
             print(f"{daemon}: PID {pid} is not this cluster's {daemon}: left alone", file=sys.stderr)
-    for f in (d / "slurmd.pid", d / "slurmctld.pid", d / "slurmdbd.pid", d / "mariadb.pid", d / "munge" / "munged.pid",
-              d / "cluster.json"):
+    for f in (
+        d / "slurmd.pid",
+        d / "slurmctld.pid",
+        d / "slurmdbd.pid",
+        d / "mariadb.pid",
+        d / "munge" / "munged.pid",
+        d / "cluster.json",
+    ):
         f.unlink(missing_ok=True)
     return ended
 

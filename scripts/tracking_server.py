@@ -53,9 +53,21 @@ def start(folder: Path, port: int | None, backend: str | None, timeout: float = 
     port = port or free_port()
     uri = f"http://127.0.0.1:{port}"
     log = open(folder / "server.log", "ab")
-    cmd = [mlflow_exe(), "server", "--backend-store-uri", backend or f"sqlite:///{(folder / 'mlflow.db').resolve()}",
-           "--serve-artifacts", "--artifacts-destination", str((folder / "artifacts").resolve()),
-           "--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
+    cmd = [
+        mlflow_exe(),
+        "server",
+        "--backend-store-uri",
+        backend or f"sqlite:///{(folder / 'mlflow.db').resolve()}",
+        "--serve-artifacts",
+        "--artifacts-destination",
+        str((folder / "artifacts").resolve()),
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--workers",
+        "1",
+    ]
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     pid_file.write_text(f"{proc.pid}\n")
     deadline = time.monotonic() + timeout

@@ -85,12 +85,28 @@ def trained(tmp_path_factory):
         cfg = compose(config_name="train", overrides=["data=sim_small"])
     stages = build_stages(cfg)
     stage_cfgs = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in STAGE_KINDS}
-    samples = build_samples([run_path], stages, stage_cfgs, OmegaConf.to_container(cfg.pairing), workers=1, progress=False)
+    samples = build_samples(
+        [run_path], stages, stage_cfgs, OmegaConf.to_container(cfg.pairing), workers=1, progress=False
+    )
     label = samples.labels(stages["tnud"])
     model = GatedModel(stages["regressor"], min_class_samples=4, gated=True).fit(samples.X, samples.y, label)
     run = read_runlog(run_path)
-    meta = {"stages": stage_cfgs, "regressor": OmegaConf.to_container(cfg.regressor, resolve=True), "tnud_enabled": True,
-            "calibration": run.calibration.to_dict(), "robot": run.robot.to_dict(),
-            "feature_names": list(samples.feature_names), "combine": cfg.pairing.combine}
+    meta = {
+        "stages": stage_cfgs,
+        "regressor": OmegaConf.to_container(cfg.regressor, resolve=True),
+        "tnud_enabled": True,
+        "calibration": run.calibration.to_dict(),
+        "robot": run.robot.to_dict(),
+        "feature_names": list(samples.feature_names),
+        "combine": cfg.pairing.combine,
+    }
     model_path = model.save(d / "model.npz", meta=meta)
-    return {"dir": d, "run": run_path, "samples": samples, "label": label, "model": model, "model_path": model_path, "meta": meta}
+    return {
+        "dir": d,
+        "run": run_path,
+        "samples": samples,
+        "label": label,
+        "model": model,
+        "model_path": model_path,
+        "meta": meta,
+    }

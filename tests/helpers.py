@@ -56,9 +56,25 @@ def team_sweep(tcp_exe, cwd, uri, experiment="team"):
 
     from mlflow import MlflowClient
 
-    r = subprocess.run([tcp_exe, "train", "-m", "data=sim_small", "tnud.cd_gate=0.4,0.5", "hydra/launcher=joblib",
-                        "hydra.launcher.n_jobs=2", "progress=false", "tracking=server", f"tracking.experiment={experiment}"],
-                       cwd=cwd, capture_output=True, text=True, timeout=900, env={**os.environ, "MLFLOW_TRACKING_URI": uri})
+    r = subprocess.run(
+        [
+            tcp_exe,
+            "train",
+            "-m",
+            "data=sim_small",
+            "tnud.cd_gate=0.4,0.5",
+            "hydra/launcher=joblib",
+            "hydra.launcher.n_jobs=2",
+            "progress=false",
+            "tracking=server",
+            f"tracking.experiment={experiment}",
+        ],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**os.environ, "MLFLOW_TRACKING_URI": uri},
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-5000:]
     client = MlflowClient(uri)
     runs = client.search_runs([client.get_experiment_by_name(experiment).experiment_id])

@@ -56,7 +56,9 @@ def write_run(root, cls="GRAVEL", nn="00", duration=20.3, speed=0.25, imu=None, 
     n = len(tp)
     w = np.zeros(len(t))
     ip = _write(root / cls / f"imu_{nn}.csv", ["time", "wx", "wy", "wz", "ax", "ay", "az"], [t, w, w, w, w, w, az])
-    pp = _write(root / cls / f"pro_{nn}.csv", ["time", "curL", "curR", "velL", "velR"], [tp, np.ones(n), np.ones(n), vl, vr])
+    pp = _write(
+        root / cls / f"pro_{nn}.csv", ["time", "curL", "curR", "velL", "velR"], [tp, np.ones(n), np.ones(n), vl, vr]
+    )
     return ip, pp
 
 
@@ -156,7 +158,10 @@ def test_imu_gap_drops_its_segments(tmp_path):
     assert len(run.imu_gaps) == 2 and run.imu_gaps[0] == (5.52, 5.8)
     assert np.flatnonzero(seg.reason == SKIP_IMU_GAP).tolist() == [5, 6]
     assert int(seg.ok.sum()) == 18
-    with pytest.raises(InputError, match=r"imu_00\.csv: column 'time': gap of 0\.280 s between t=5\.52 s and t=5\.8 s exceeds max_imu_gap=0\.05 s \(2 such gap"):
+    with pytest.raises(
+        InputError,
+        match=r"imu_00\.csv: column 'time': gap of 0\.280 s between t=5\.52 s and t=5\.8 s exceeds max_imu_gap=0\.05 s \(2 such gap",
+    ):
         read_run(ip, pp, gaps="error")
     # a looser limit accepts them
     assert segments_of(ip, pp, max_imu_gap=0.5)[1].dropped == {SKIP_INCOMPLETE: 1}
@@ -169,8 +174,13 @@ def test_odometry_gap_drops_its_segments(tmp_path):
     run, seg = segments_of(*write_run(tmp_path, pro=(tp, v, v)))
     assert len(run.odom_gaps) == 1
     t0, t1 = run.odom_gaps[0]  # about 7.85-10.15 s at 0.25 m/s: 1.96-2.54 m, segments 7 to 10
-    assert np.flatnonzero(seg.reason == SKIP_ODOM_GAP).tolist() == list(range(int(0.25 * t0 / 0.25), int(0.25 * t1 / 0.25) + 1))
-    with pytest.raises(InputError, match=r"pro_00\.csv: column 'time': gap of 2\.308 s between t=7\.846\d* s and t=10\.15\d* s exceeds max_odom_gap=1\.0 s"):
+    assert np.flatnonzero(seg.reason == SKIP_ODOM_GAP).tolist() == list(
+        range(int(0.25 * t0 / 0.25), int(0.25 * t1 / 0.25) + 1)
+    )
+    with pytest.raises(
+        InputError,
+        match=r"pro_00\.csv: column 'time': gap of 2\.308 s between t=7\.846\d* s and t=10\.15\d* s exceeds max_odom_gap=1\.0 s",
+    ):
         read_run(run.imu_path, run.pro_path, gaps="error")
 
 
@@ -178,7 +188,9 @@ def test_nan_rows_error_or_counted_skip(tmp_path):
     t, az = imu_stream(20.3)
     az[300] = np.nan
     ip, pp = write_run(tmp_path, imu=(t, az))
-    with pytest.raises(InputError, match=r"imu_00\.csv: row 302, column 'az' \(time 3\.0 s\): non-finite value nan \(1 row"):
+    with pytest.raises(
+        InputError, match=r"imu_00\.csv: row 302, column 'az' \(time 3\.0 s\): non-finite value nan \(1 row"
+    ):
         read_run(ip, pp)
     run, seg = segments_of(ip, pp, bad_rows="skip")
     assert run.skipped_rows == {"imu_00.csv: non_finite": 1}
@@ -191,7 +203,9 @@ def test_nan_wheel_speed_names_pro_file(tmp_path):
     vl, vr = np.full(tp.size, 0.25), np.full(tp.size, 0.25)
     vr[7] = np.inf
     ip, pp = write_run(tmp_path, pro=(tp, vl, vr))
-    with pytest.raises(InputError, match=r"pro_00\.csv: row 9, column 'velR' \(time 1\.07\d* s\): non-finite value inf"):
+    with pytest.raises(
+        InputError, match=r"pro_00\.csv: row 9, column 'velR' \(time 1\.07\d* s\): non-finite value inf"
+    ):
         read_run(ip, pp)
 
 
@@ -199,7 +213,9 @@ def test_duplicate_timestamps_error_or_counted_skip(tmp_path):
     t, az = imu_stream(20.3)
     t, az = np.insert(t, 501, t[500]), np.insert(az, 501, az[500])
     ip, pp = write_run(tmp_path, imu=(t, az))
-    with pytest.raises(InputError, match=r"imu_00\.csv: row 503, column 'time': duplicate time 5\.0 s, same as row 502"):
+    with pytest.raises(
+        InputError, match=r"imu_00\.csv: row 503, column 'time': duplicate time 5\.0 s, same as row 502"
+    ):
         read_run(ip, pp)
     run, seg = segments_of(ip, pp, bad_rows="skip")
     assert run.skipped_rows == {"imu_00.csv: duplicate_time": 1}
@@ -212,7 +228,9 @@ def test_unsorted_timestamps_always_error(tmp_path):
     t[[700, 701]] = t[[701, 700]]
     ip, pp = write_run(tmp_path, imu=(t, az))
     for bad_rows in ("error", "skip"):
-        with pytest.raises(InputError, match=r"imu_00\.csv: row 703, column 'time': time 7\.0 s is before the previous row's 7\.01 s"):
+        with pytest.raises(
+            InputError, match=r"imu_00\.csv: row 703, column 'time': time 7\.0 s is before the previous row's 7\.01 s"
+        ):
             read_run(ip, pp, bad_rows=bad_rows)
 
 
@@ -257,7 +275,11 @@ def two_classes(tmp_path):
 
 def test_motion_stats_per_run_and_class(two_classes):
     st = motion_stats(two_classes)
-    assert [(r.terrain, r.run, r.n_segments) for r in st.runs] == [("GRAVEL", "00", 20), ("GRAVEL", "02", 20), ("TILES", "00", 20)]
+    assert [(r.terrain, r.run, r.n_segments) for r in st.runs] == [
+        ("GRAVEL", "00", 20),
+        ("GRAVEL", "02", 20),
+        ("TILES", "00", 20),
+    ]
     g, t = st.classes["GRAVEL"], st.classes["TILES"]
     assert g.n_segments == 40 and g.counts["amplitude"] == 40 and g.dropped == {SKIP_INCOMPLETE: 2}
     assert g.medians["amplitude"] == pytest.approx(2 * AMP_G, rel=2e-2)
@@ -291,8 +313,9 @@ def test_segment_speed_is_distance_over_time(tmp_path):
 
 def test_speed_bins_known_answers():
     e = (0.05, 0.15, 0.25, 1.0)
-    np.testing.assert_array_equal(speed_bin_index([0.0, 0.05, 0.1, 0.15, 0.3, 1.0, 1.2, np.nan], e),
-                                  [-1, 0, 0, 1, 2, 2, -1, -1])
+    np.testing.assert_array_equal(
+        speed_bin_index([0.0, 0.05, 0.1, 0.15, 0.3, 1.0, 1.2, np.nan], e), [-1, 0, 0, 1, 2, 2, -1, -1]
+    )
     assert check_speed_bins(["0.1", 1]) == (0.1, 1.0)
     for bad in ([0.1], [0.2, 0.1], [0.1, 0.1], [-0.1, 0.2], [0.1, float("inf")], ["fast", 1]):
         with pytest.raises(ValueError, match=r"^speed_bins="):
@@ -341,7 +364,10 @@ def test_command_prints_tables(two_classes, capsys, monkeypatch):
     assert main([str(two_classes), "--features", "rms", "--speed-bins", "0,0.3,0.6"]) == 0
     out = capsys.readouterr().out.split("Per class and speed bin")[1]
     assert [ln.split()[:3] for ln in out.splitlines() if ln.startswith(("GRAVEL ", "TILES "))] == [
-        ["GRAVEL", "0-0.3", "20"], ["GRAVEL", "0.3-0.6", "20"], ["TILES", "0-0.3", "20"]]
+        ["GRAVEL", "0-0.3", "20"],
+        ["GRAVEL", "0.3-0.6", "20"],
+        ["TILES", "0-0.3", "20"],
+    ]
     with pytest.raises(SystemExit):
         main([str(two_classes), "--speed-bins", "0.3,0.1"])
     assert "--speed-bins '0.3,0.1'" in capsys.readouterr().err

@@ -49,8 +49,11 @@ def test_a_patch_too_large_for_the_robot_s_wheels_is_refused_by_the_config_check
     from tcp.experiment.config import settings
 
     cfg = compose_train(["data=sim_small", "tracking=none", "roi.resolution=0.00003", "robot.wheel_width=0.3"])
-    with pytest.raises(ConfigError, match=r"^roi\.resolution=3e-05: the ROI patch would be 8333 x 10000 pixels "
-                                          r"\(8\.3e\+07\) for robot\.wheel_width=0\.3; allowed: at most 1e\+07 pixels"):
+    with pytest.raises(
+        ConfigError,
+        match=r"^roi\.resolution=3e-05: the ROI patch would be 8333 x 10000 pixels "
+        r"\(8\.3e\+07\) for robot\.wheel_width=0\.3; allowed: at most 1e\+07 pixels",
+    ):
         settings(cfg)
 
 
@@ -104,10 +107,17 @@ def test_the_unmodified_fixture_still_loads(tmp_path):
 # ---- TNUD -----------------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("options, message", [
-    ({"scales": [1.0] * 9}, r"^tnud\.scales: 9 pyramid levels; allowed: at most 8"),
-    ({"block": 10**6}, r"^tnud\.block=1000000: a block of 1000000 x 1000000 pixels \(1e\+12\); allowed: at most 1024"),
-], ids=["levels", "block"])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"scales": [1.0] * 9}, r"^tnud\.scales: 9 pyramid levels; allowed: at most 8"),
+        (
+            {"block": 10**6},
+            r"^tnud\.block=1000000: a block of 1000000 x 1000000 pixels \(1e\+12\); allowed: at most 1024",
+        ),
+    ],
+    ids=["levels", "block"],
+)
 def test_tnud_sizes_are_bounded(options, message):
     from tcp.stages.tnud import ContrastDistanceTnud
 
@@ -125,18 +135,30 @@ def test_a_tnud_block_past_its_limit_is_refused_by_the_config_check():
 # ---- the simulator --------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("sim, message", [
-    ({"n_runs": 1000, "frames_per_run": 10**4},
-     r"^data\.sim\.n_runs x data\.sim\.frames_per_run = 1000 x 10000: the data set would be 1e\+07 frames; allowed: at most 1e\+06"),
-    ({"heightfield_resolution": 1e-6, "tile_length": 1.5},
-     r"^data\.sim\.heightfield_resolution=1e-06: a terrain tile would be 5600001 x 1500000 heightfield cells \(8\.4e\+12\); "
-     r"allowed: at most 2e\+07"),
-    ({"speed": 1e-6},
-     r"^data\.sim: a run would take 3\.7e\+10 physics steps \(data\.sim\.physics_rate=1000 Hz x 3\.7e\+07 s\).*slowest "
-     r"speed 1e-06 m/s.*allowed: at most 2e\+07"),
-    ({"physics_rate": 1e9},
-     r"^data\.sim: a run would take 1\.9e\+11 physics steps \(data\.sim\.physics_rate=1e\+09 Hz x 1\.9e\+02 s\)"),
-], ids=["frames", "heightfield", "slow", "physics-rate"])
+@pytest.mark.parametrize(
+    "sim, message",
+    [
+        (
+            {"n_runs": 1000, "frames_per_run": 10**4},
+            r"^data\.sim\.n_runs x data\.sim\.frames_per_run = 1000 x 10000: the data set would be 1e\+07 frames; allowed: at most 1e\+06",
+        ),
+        (
+            {"heightfield_resolution": 1e-6, "tile_length": 1.5},
+            r"^data\.sim\.heightfield_resolution=1e-06: a terrain tile would be 5600001 x 1500000 heightfield cells \(8\.4e\+12\); "
+            r"allowed: at most 2e\+07",
+        ),
+        (
+            {"speed": 1e-6},
+            r"^data\.sim: a run would take 3\.7e\+10 physics steps \(data\.sim\.physics_rate=1000 Hz x 3\.7e\+07 s\).*slowest "
+            r"speed 1e-06 m/s.*allowed: at most 2e\+07",
+        ),
+        (
+            {"physics_rate": 1e9},
+            r"^data\.sim: a run would take 1\.9e\+11 physics steps \(data\.sim\.physics_rate=1e\+09 Hz x 1\.9e\+02 s\)",
+        ),
+    ],
+    ids=["frames", "heightfield", "slow", "physics-rate"],
+)
 def test_simulator_sizes_are_bounded(sim, message):
     from tcp.sim.source import sim_config
 
@@ -175,20 +197,27 @@ def test_a_costmap_grid_past_its_cell_limit_names_its_size():
     from tcp.online.costmap import rasterise
 
     square = np.array([[[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]])
-    with pytest.raises(InputError, match=r"a 10100\d x 10100\d grid \(1\.02e\+10 cells\) at 0\.001 m per cell; allowed: at most "
-                                         r"5e\+07 cells"):
+    with pytest.raises(
+        InputError,
+        match=r"a 10100\d x 10100\d grid \(1\.02e\+10 cells\) at 0\.001 m per cell; allowed: at most "
+        r"5e\+07 cells",
+    ):
         rasterise(square, [1.0], resolution=0.001)
 
 
 # ---- the CNN descriptor ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("options, message", [
-    ({"dim": 10**9}, r"^descriptor\.dim=1000000000: .*allowed: at most 4096"),
-    ({"channels": [16, 10**6]}, r"^descriptor\.channels=\[16, 1000000\]: .*allowed: at most 4096"),
-    ({"channels": [8] * 17}, r"^descriptor\.channels: 17 conv blocks; allowed: at most 16"),
-    ({"cross_fit": 10**6}, r"^descriptor\.cross_fit=1000000: .*allowed: at most 64"),
-], ids=["dim", "channel-width", "blocks", "networks"])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"dim": 10**9}, r"^descriptor\.dim=1000000000: .*allowed: at most 4096"),
+        ({"channels": [16, 10**6]}, r"^descriptor\.channels=\[16, 1000000\]: .*allowed: at most 4096"),
+        ({"channels": [8] * 17}, r"^descriptor\.channels: 17 conv blocks; allowed: at most 16"),
+        ({"cross_fit": 10**6}, r"^descriptor\.cross_fit=1000000: .*allowed: at most 64"),
+    ],
+    ids=["dim", "channel-width", "blocks", "networks"],
+)
 def test_cnn_sizes_are_bounded(options, message):
     pytest.importorskip("torch")
     from tcp_cnn.cnn import Cnn
@@ -200,10 +229,17 @@ def test_cnn_sizes_are_bounded(options, message):
 # ---- the LBP descriptor ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("options, message", [
-    ({"points": [8, 10**6], "radii": [1.0, 2.0]}, r"^descriptor\.points=\[8, 1000000\]: 1000000 sampling points .*allowed: at most 64"),
-    ({"points": [8] * 17, "radii": [1.0] * 17}, r"^descriptor\.points: 17 scales; allowed: at most 16"),
-], ids=["points", "scales"])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (
+            {"points": [8, 10**6], "radii": [1.0, 2.0]},
+            r"^descriptor\.points=\[8, 1000000\]: 1000000 sampling points .*allowed: at most 64",
+        ),
+        ({"points": [8] * 17, "radii": [1.0] * 17}, r"^descriptor\.points: 17 scales; allowed: at most 16"),
+    ],
+    ids=["points", "scales"],
+)
 def test_lbp_sizes_are_bounded(options, message):
     from tcp_lbp.lbp import Lbp
 
@@ -227,5 +263,8 @@ def test_a_size_past_the_float_range_is_refused_like_any_other():
     with pytest.raises(ConfigError, match=r"^roi\.resolution=0\.001: the ROI patch would be 250 x inf pixels"):
         WheelTrackRoi().patch_shape(RobotGeometry(wheel_width=float("inf")))
     square = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
-    with np.errstate(over="ignore"), pytest.raises(InputError, match=r"a inf x inf grid \(inf cells\) at 1e-320 m per cell"):
+    with (
+        np.errstate(over="ignore"),
+        pytest.raises(InputError, match=r"a inf x inf grid \(inf cells\) at 1e-320 m per cell"),
+    ):
         rasterise(square, [1.0], resolution=1e-320)

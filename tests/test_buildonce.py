@@ -105,6 +105,7 @@ def test_a_build_that_raises_leaves_neither_entry_nor_temporary(tmp_path, lock_m
     with pytest.raises(RuntimeError, match="build failed"):
         build_once(entry, build, read_text)
     assert seen == [True] and listing(tmp_path) == []
+
     def interrupted(tmp):
         tmp.write_text("x")
         raise KeyboardInterrupt
@@ -138,11 +139,18 @@ def _rebuilt(entry, build, read, match, **options):
     return value
 
 
-@pytest.mark.parametrize("damage, match", [
-    (lambda p: p.write_text("hel"), r"a\.txt has 3 bytes, its manifest says 5"),
-    (lambda p: p.write_text("jello"), r"the SHA-256 of a\.txt is not the one its manifest records"),
-    (lambda p: p.with_name(p.name + FILE_MANIFEST_SUFFIX).write_text("{not json"), r"its manifest a\.txt\.manifest\.json is unreadable"),
-], ids=["truncated", "altered", "manifest"])
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda p: p.write_text("hel"), r"a\.txt has 3 bytes, its manifest says 5"),
+        (lambda p: p.write_text("jello"), r"the SHA-256 of a\.txt is not the one its manifest records"),
+        (
+            lambda p: p.with_name(p.name + FILE_MANIFEST_SUFFIX).write_text("{not json"),
+            r"its manifest a\.txt\.manifest\.json is unreadable",
+        ),
+    ],
+    ids=["truncated", "altered", "manifest"],
+)
 def test_a_damaged_file_entry_is_reported_removed_and_rebuilt(tmp_path, damage, match):
     entry = tmp_path / "a.txt"
     build, calls = write_file("hello")
@@ -156,11 +164,15 @@ def test_a_damaged_file_entry_is_reported_removed_and_rebuilt(tmp_path, damage, 
     assert listing(tmp_path) == ["a.txt", "a.txt" + FILE_MANIFEST_SUFFIX]
 
 
-@pytest.mark.parametrize("damage, match", [
-    (lambda d: (d / "run" / "a.txt").write_text(""), r"run/a\.txt has 0 bytes, its manifest says 4"),
-    (lambda d: (d / "run" / "a.txt").unlink(), r"run/a\.txt is missing"),
-    (lambda d: (d / DIR_MANIFEST).unlink(), r"it has no manifest .*, and no COMPLETE"),
-], ids=["truncated", "removed", "no-manifest-unreadable"])
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda d: (d / "run" / "a.txt").write_text(""), r"run/a\.txt has 0 bytes, its manifest says 4"),
+        (lambda d: (d / "run" / "a.txt").unlink(), r"run/a\.txt is missing"),
+        (lambda d: (d / DIR_MANIFEST).unlink(), r"it has no manifest .*, and no COMPLETE"),
+    ],
+    ids=["truncated", "removed", "no-manifest-unreadable"],
+)
 def test_a_damaged_folder_entry_is_reported_removed_and_rebuilt(tmp_path, damage, match):
     def read(path):
         if not (path / "COMPLETE").is_file():
@@ -186,9 +198,18 @@ def test_an_entry_its_reader_refuses_is_rebuilt_with_the_caches_own_words(tmp_pa
             raise DamagedEntry("not a fit")
         return "fitted"
 
-    with pytest.warns(UserWarning, match=rf"^fit cache entry {re.escape(str(entry))} is unreadable \(not a fit\); refitting$"):
-        value, hit = build_once(entry, write_file("fitted")[0], read, check=None, what="fit cache entry", damaged="unreadable",
-                                then="refitting")
+    with pytest.warns(
+        UserWarning, match=rf"^fit cache entry {re.escape(str(entry))} is unreadable \(not a fit\); refitting$"
+    ):
+        value, hit = build_once(
+            entry,
+            write_file("fitted")[0],
+            read,
+            check=None,
+            what="fit cache entry",
+            damaged="unreadable",
+            then="refitting",
+        )
     assert (value, hit) == ("fitted", False) and listing(tmp_path) == ["fit.npz"]  # check=None: no manifest
 
 

@@ -41,7 +41,9 @@ def test_a_truncated_feature_cache_entry_is_reported_removed_and_rebuilt(tiny_ru
     entry.write_bytes(entry.read_bytes()[: entry.stat().st_size // 2])  # an interrupted copy, a full disk
     with pytest.warns(UserWarning, match=re.escape(str(entry))) as caught:
         second = build_samples([tiny_run], stages, cfgs, pairing, workers=1, progress=False)
-    assert any("damaged" in str(w.message) and "rebuil" in str(w.message) for w in caught), [str(w.message) for w in caught]
+    assert any("damaged" in str(w.message) and "rebuil" in str(w.message) for w in caught), [
+        str(w.message) for w in caught
+    ]
     assert second.report["cache"] == {"hits": 0, "misses": 1}  # rebuilt, not read
     np.testing.assert_array_equal(second.X, first.X)
     np.testing.assert_array_equal(second.y, first.y)
@@ -63,10 +65,14 @@ def test_a_truncated_image_in_the_simulator_cache_is_reported_removed_and_simula
     image = sorted((run / "images").iterdir())[1]
     whole = image.read_bytes()
     image.write_bytes(whole[:100])
-    with pytest.warns(UserWarning, match=rf"simulator cache entry {re.escape(str(run.parent))} is damaged \(.*{image.name}.*\)"):
+    with pytest.warns(
+        UserWarning, match=rf"simulator cache entry {re.escape(str(run.parent))} is damaged \(.*{image.name}.*\)"
+    ):
         assert simulated_runs(cfg, progress=False) == [run]
     assert image.read_bytes() == whole
-    assert sorted(p.name for p in (tmp_path / "cache" / "sim").iterdir()) == [run.parent.name]  # no lock or build folder
+    assert sorted(p.name for p in (tmp_path / "cache" / "sim").iterdir()) == [
+        run.parent.name
+    ]  # no lock or build folder
 
 
 def test_a_truncated_frame_in_the_bag_frame_cache_is_reported_removed_and_extracted_again(tiny_run, tmp_path):

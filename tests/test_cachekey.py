@@ -73,7 +73,7 @@ def test_bag_frame_cache_key_follows_content_with_the_mtime_put_back(tmp_path):
     assert _cache_key(bag, side, "/camera/image") != before
 
 
-KEYS_SCRIPT = textwrap.dedent(r'''
+KEYS_SCRIPT = textwrap.dedent(r"""
     import json, sys
     from pathlib import Path
     import numpy as np
@@ -124,7 +124,7 @@ KEYS_SCRIPT = textwrap.dedent(r'''
     edit("gp/linalg.py", "\n_CACHEKEY_TEST = 1\n")
     out["gp"] = keys()
     print(json.dumps(out))
-''')
+""")
 
 
 @pytest.fixture(scope="module")
@@ -133,10 +133,16 @@ def keys_after_edits(tmp_path_factory):
     d = tmp_path_factory.mktemp("tcp-copy")
     shutil.copytree(REPO / "src" / "tcp", d / "src" / "tcp", ignore=shutil.ignore_patterns("__pycache__"))
     (d / "keys.py").write_text(KEYS_SCRIPT)
-    env = {**os.environ, "PYTHONPATH": str(d / "src"), "TCP_CONF_DIR": str(REPO / "conf"),
-           "TCP_CACHE_DIR": str(d / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
-    r = subprocess.run([sys.executable, str(d / "keys.py"), str(d)], env=env, capture_output=True, text=True,
-                       timeout=300)
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(d / "src"),
+        "TCP_CONF_DIR": str(REPO / "conf"),
+        "TCP_CACHE_DIR": str(d / "cache"),
+        "PYTHONDONTWRITEBYTECODE": "1",
+    }
+    r = subprocess.run(
+        [sys.executable, str(d / "keys.py"), str(d)], env=env, capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -159,12 +165,15 @@ def test_a_code_change_that_alters_results_changes_its_caches_keys_only(keys_aft
     assert k["render"]["fit"] == k["roi"]["fit"]
     assert k["regressor"]["figures"] == k["comment"]["figures"] and k["roi"]["figures"] != k["regressor"]["figures"]
     assert k["figures"]["figures"] != k["render"]["figures"]
-    assert {n: v for n, v in k["figures"].items() if n != "figures"} == {n: v for n, v in k["render"].items() if n != "figures"}
+    assert {n: v for n, v in k["figures"].items() if n != "figures"} == {
+        n: v for n, v in k["render"].items() if n != "figures"
+    }
     assert k["gp"]["fit"] != k["figures"]["fit"]  # the GP implementation (tcp.gp) is part of the fit's key ...
     assert {n: v for n, v in k["gp"].items() if n != "fit"} == {n: v for n, v in k["figures"].items() if n != "fit"}
 
 
 # ---- the module sets --------------------------------------------------------------------------------
+
 
 def _top_level_tcp_imports(path: Path) -> set:
     """The tcp modules a source file imports at module level (``from tcp.x import y`` -> ``tcp.x`` or, for
@@ -201,11 +210,20 @@ def BUILT_IN_STAGES():
 # tcp.core.parallel: how many worker processes and which start method (outputs do not depend on them:
 # tests/test_parallel.py checks 1 vs 2 workers); tcp.core.buildonce: how an entry is built once and verified
 # (lock, private name, rename, manifest), never what it holds; tcp.core.limits: which sizes are refused, never a result
-NOT_RESULTS = {"tcp", "tcp.core.errors", "tcp.core.cachekey", "tcp.data.sources", "tcp.core.parallel", "tcp.core.buildonce",
-               "tcp.core.limits"}
+NOT_RESULTS = {
+    "tcp",
+    "tcp.core.errors",
+    "tcp.core.cachekey",
+    "tcp.data.sources",
+    "tcp.core.parallel",
+    "tcp.core.buildonce",
+    "tcp.core.limits",
+}
 
 
-@pytest.mark.parametrize("name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES", "FIGURE_MODULES"])
+@pytest.mark.parametrize(
+    "name", ["SIM_MODULES", "FEATURE_MODULES", "FIT_MODULES", "BAG_FRAME_MODULES", "FIGURE_MODULES"]
+)
 def test_each_module_set_holds_what_its_modules_import(name):
     from tcp.core import cachekey
 
@@ -220,13 +238,26 @@ def test_readme_compare_and_figures_are_in_no_cache_key():
     from tcp.core import cachekey
 
     stages = BUILT_IN_STAGES()
-    sets = [cachekey.SIM_MODULES, cachekey.feature_modules(stages), cachekey.fit_modules({}),
-            cachekey.BAG_FRAME_MODULES]
+    sets = [
+        cachekey.SIM_MODULES,
+        cachekey.feature_modules(stages),
+        cachekey.fit_modules({}),
+        cachekey.BAG_FRAME_MODULES,
+    ]
     files = {f.resolve() for s in sets for m in s for f in cachekey.module_files(m.partition(":")[0])}
     src = REPO / "src" / "tcp"
-    for never in (REPO / "README.md", *(src / "reporting" / "compare").glob("*.py"), src / "reporting" / "figures.py",
-                  src / "reporting" / "report.py", *(src / "reporting" / "tracking").glob("*.py"), src / "cli" / "__init__.py",
-                  src / "experiment.py", src / "online" / "serving.py", src / "online" / "predict.py", src / "compat.py"):
+    for never in (
+        REPO / "README.md",
+        *(src / "reporting" / "compare").glob("*.py"),
+        src / "reporting" / "figures.py",
+        src / "reporting" / "report.py",
+        *(src / "reporting" / "tracking").glob("*.py"),
+        src / "cli" / "__init__.py",
+        src / "experiment.py",
+        src / "online" / "serving.py",
+        src / "online" / "predict.py",
+        src / "compat.py",
+    ):
         assert never.resolve() not in files
     assert (src / "stages" / "regressor.py").resolve() in files and (src / "sim" / "render.py").resolve() in files
 
@@ -243,14 +274,15 @@ def test_a_plugin_stage_brings_its_whole_package(tmp_path, monkeypatch):
     from myplug.stage import Descriptor
 
     from tcp.stages.roi import WheelTrackRoi
+
     stages = {**BUILT_IN_STAGES(), "descriptor": Descriptor}
     mods = cachekey.feature_modules(stages)
     assert "myplug" in mods
     assert cachekey.stage_module(WheelTrackRoi) == "tcp.stages.roi"
     assert cachekey.target_module("myplug.kernels.Linear") == "myplug"
-    assert cachekey.fit_modules({"_target_": "tcp.gp.exact.ExactGPRegressor",
-                                 "kernel": {"_target_": "myplug.kernels.Linear"}}) == tuple(sorted(
-        set(cachekey.FIT_MODULES) | {"myplug", "tcp.gp.exact"}))
+    assert cachekey.fit_modules(
+        {"_target_": "tcp.gp.exact.ExactGPRegressor", "kernel": {"_target_": "myplug.kernels.Linear"}}
+    ) == tuple(sorted(set(cachekey.FIT_MODULES) | {"myplug", "tcp.gp.exact"}))
     before = cachekey.source_hash(mods)
     (pkg / "helper.py").write_text("def f(x):\n    return x + 2\n")  # a helper the stage imports
     assert cachekey.source_hash(mods) != before
@@ -272,8 +304,12 @@ def test_a_stage_importing_a_library_has_its_version_in_the_feature_key(tmp_path
 
     from tcp.data.featurecache import feature_code
 
-    desc = _fake_stage(tmp_path, monkeypatch, "myplug_torch", "import numpy as np\nimport torch\n\n"
-                       "class Net(torch.nn.Module):\n    pass\n")
+    desc = _fake_stage(
+        tmp_path,
+        monkeypatch,
+        "myplug_torch",
+        "import numpy as np\nimport torch\n\nclass Net(torch.nn.Module):\n    pass\n",
+    )
     stages = {**BUILT_IN_STAGES(), "descriptor": desc}
     before, sfta_before = feature_code(stages), feature_code(BUILT_IN_STAGES())
     real = md.version
@@ -288,14 +324,16 @@ def test_a_stage_importing_a_library_has_its_version_in_the_feature_key(tmp_path
 def test_source_hash_ignores_comments_and_docstrings_and_names_one_definition(tmp_path, monkeypatch):
     from tcp.core import cachekey
 
-    (tmp_path / "mymod.py").write_text('"""Doc."""\nA = 1\n\ndef f(x):\n    """Doc."""\n    return x + A\n\n'
-                                       'def g():\n    return 0\n')
+    (tmp_path / "mymod.py").write_text(
+        '"""Doc."""\nA = 1\n\ndef f(x):\n    """Doc."""\n    return x + A\n\ndef g():\n    return 0\n'
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     whole, f_only = cachekey.source_hash(["mymod"]), cachekey.source_hash(["mymod:f"])
-    (tmp_path / "mymod.py").write_text('"""Other doc."""\n# a comment\nA = 1\n\n\ndef f(x):  # same\n    return x + A\n\n'
-                                       'def g():\n    return 0\n')
+    (tmp_path / "mymod.py").write_text(
+        '"""Other doc."""\n# a comment\nA = 1\n\n\ndef f(x):  # same\n    return x + A\n\ndef g():\n    return 0\n'
+    )
     assert cachekey.source_hash(["mymod"]) == whole and cachekey.source_hash(["mymod:f"]) == f_only
-    (tmp_path / "mymod.py").write_text('A = 1\n\ndef f(x):\n    return x + A\n\ndef g():\n    return 1\n')
+    (tmp_path / "mymod.py").write_text("A = 1\n\ndef f(x):\n    return x + A\n\ndef g():\n    return 1\n")
     assert cachekey.source_hash(["mymod"]) != whole
     assert cachekey.source_hash(["mymod:f"]) == f_only  # g changed, f did not
     with pytest.raises(ValueError, match="no top-level 'h'"):
@@ -315,7 +353,9 @@ def test_a_module_is_parsed_once_across_processes_until_it_changes(tmp_path, mon
     src.write_text("import numpy\n\ndef f(x):\n    return x + 1\n")
     parsed = []
     real_digest, real_imports = cachekey._code_digest, cachekey._import_names
-    monkeypatch.setattr(cachekey, "_code_digest", lambda path, name=None: parsed.append(path.name) or real_digest(path, name))
+    monkeypatch.setattr(
+        cachekey, "_code_digest", lambda path, name=None: parsed.append(path.name) or real_digest(path, name)
+    )
     monkeypatch.setattr(cachekey, "_import_names", lambda path: parsed.append(path.name) or real_imports(path))
 
     def new_process():
@@ -332,6 +372,7 @@ def test_a_module_is_parsed_once_across_processes_until_it_changes(tmp_path, mon
 
 
 # ---- content digests ---------------------------------------------------------------------------------
+
 
 @pytest.fixture
 def counted(monkeypatch):
@@ -354,7 +395,13 @@ def test_each_file_is_hashed_once_across_processes(tmp_path, counted, monkeypatc
     index = tmp_path / "index"
     files = cachekey.tree_files(run)
     assert [f.relative_to(run).as_posix() for f in files] == [
-        "frames.csv", "images/000000.jpg", "images/000001.jpg", "imu.csv", "run.yaml", "truth/frames.csv"]
+        "frames.csv",
+        "images/000000.jpg",
+        "images/000001.jpg",
+        "imu.csv",
+        "run.yaml",
+        "truth/frames.csv",
+    ]
     d = cachekey.file_digests(files, index)
     assert d[run / "run.yaml"] == hashlib.sha256(b"name: r0\n").hexdigest()
     assert len(counted) == 6
@@ -397,8 +444,11 @@ def test_a_damaged_index_costs_a_rehash_not_a_wrong_digest(tmp_path, counted, mo
     f.write_bytes(b"data")
     good = cachekey.file_digest(f, index)
     (ipath,) = (index / cachekey.INDEX_FOLDER).glob("*.json")
-    for text in ("{not json", "[]", json.dumps({"version": 1, "folder": str(tmp_path.resolve()),
-                                                "files": {"a.bin": [1, 2, 3, 4, "bad"]}})):
+    for text in (
+        "{not json",
+        "[]",
+        json.dumps({"version": 1, "folder": str(tmp_path.resolve()), "files": {"a.bin": [1, 2, 3, 4, "bad"]}}),
+    ):
         ipath.write_text(text)
         monkeypatch.setattr(cachekey, "_MEMO", {})
         assert cachekey.file_digest(f, index) == good

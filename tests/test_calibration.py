@@ -48,8 +48,10 @@ def test_known_answer_and_errors():
 
 def test_plot_writes_a_png(tmp_path):
     y, mean, std = draw(2000)
-    path = plot_reliability(tmp_path / "rel.png", {"calibrated": reliability_curve(y, mean, std),
-                                                   "over-confident": reliability_curve(y, mean, 0.5 * std)})
+    path = plot_reliability(
+        tmp_path / "rel.png",
+        {"calibrated": reliability_curve(y, mean, std), "over-confident": reliability_curve(y, mean, 0.5 * std)},
+    )
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in tmp_path.iterdir()] == ["rel.png"]
 

@@ -17,8 +17,16 @@ def test_plugins_lists_every_kind_with_its_distribution(tcp_exe):
     lines = r.stdout.splitlines()
     assert lines[0].split()[:3] == ["kind", "name", "distribution"]
     rows = {tuple(line.split()[:3]) for line in lines[2:]}
-    for kind, name in [("tnud", "contrast_distance"), ("tnud", "none"), ("roi", "wheel_tracks"), ("descriptor", "sfta"),
-                       ("motion", "amplitude"), ("regressor", "exact_gp"), ("regressor/kernel", "rbf"), ("regressor/kernel", "matern52")]:
+    for kind, name in [
+        ("tnud", "contrast_distance"),
+        ("tnud", "none"),
+        ("roi", "wheel_tracks"),
+        ("descriptor", "sfta"),
+        ("motion", "amplitude"),
+        ("regressor", "exact_gp"),
+        ("regressor/kernel", "rbf"),
+        ("regressor/kernel", "matern52"),
+    ]:
         assert (kind, name, "tcp") in rows, (kind, name)
 
 
@@ -34,8 +42,16 @@ def test_simulate_writes_run_logs_that_train_reads(tcp_exe, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     runlog = read_runlog(out / "run_000")
     assert runlog.frame_id.size == 16 and (out / "run_000" / "truth" / "artifacts.csv").is_file()
-    r = run(tcp_exe, "train", "data=folder", f"data.paths=[{out}]", "tracking=none", "progress=false",
-            "split.test_fraction=0.25", cwd=tmp_path)
+    r = run(
+        tcp_exe,
+        "train",
+        "data=folder",
+        f"data.paths=[{out}]",
+        "tracking=none",
+        "progress=false",
+        "split.test_fraction=0.25",
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     assert "Test RMSE, g (thesis Table 4.3)" in r.stdout
     assert sorted(p.name for p in out.iterdir()) == ["run_000"]  # training wrote nothing into the data folder
@@ -72,11 +88,26 @@ def test_simulate_rosbag2_reads_back_as_the_same_run(tcp_exe, tmp_path):
     assert folder_runs([tmp_path / "bags"]) == [tmp_path / "bags" / "run_000"]
     outs = []
     for d in ("bags", "logs"):
-        r = run(tcp_exe, "train", "data=folder", f"data.paths=[{tmp_path / d}]", "tracking=none", "progress=false",
-                "split.test_fraction=0.25", cwd=tmp_path)
+        r = run(
+            tcp_exe,
+            "train",
+            "data=folder",
+            f"data.paths=[{tmp_path / d}]",
+            "tracking=none",
+            "progress=false",
+            "split.test_fraction=0.25",
+            cwd=tmp_path,
+        )
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-        table = r.stdout[r.stdout.index("Samples per TNUD class"):r.stdout.index("(test samples")]
+        table = r.stdout[r.stdout.index("Samples per TNUD class") : r.stdout.index("(test samples")]
         # the models and baselines; the run-log folder also carries the simulator's truth (reference, floor)
-        outs.append([line for line in table.splitlines() if line.startswith(("  TNUD", "  no TNUD", "  constant",
-                                                                             "  per-class", "  persistence", "  training", "  prediction"))])
+        outs.append(
+            [
+                line
+                for line in table.splitlines()
+                if line.startswith(
+                    ("  TNUD", "  no TNUD", "  constant", "  per-class", "  persistence", "  training", "  prediction")
+                )
+            ]
+        )
     assert len(outs[0]) == 7 and outs[0] == outs[1]

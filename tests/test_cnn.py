@@ -50,10 +50,19 @@ def make_samples(patches, y):
     n = len(y)
     frame = np.arange(n) // 2
     return Samples(
-        X=np.full((n, 8), np.nan), y=np.asarray(y, float), run=np.array(["r"] * n, dtype=object), frame_id=frame,
-        side=np.tile([0, 1], n // 2), s=frame * 0.5, top_cd=np.zeros((n, 2, 1), np.float32),
-        roi_pixels=np.full((n, 2), 100), truth_artifact=np.zeros(n, bool), truth_terrain=np.array([""] * n, dtype=object),
-        has_truth=False, feature_names=[], patches=patches,
+        X=np.full((n, 8), np.nan),
+        y=np.asarray(y, float),
+        run=np.array(["r"] * n, dtype=object),
+        frame_id=frame,
+        side=np.tile([0, 1], n // 2),
+        s=frame * 0.5,
+        top_cd=np.zeros((n, 2, 1), np.float32),
+        roi_pixels=np.full((n, 2), 100),
+        truth_artifact=np.zeros(n, bool),
+        truth_terrain=np.array([""] * n, dtype=object),
+        has_truth=False,
+        feature_names=[],
+        patches=patches,
     )
 
 
@@ -234,7 +243,9 @@ def test_model_npz_carries_the_descriptor(fitted, data, tmp_path):
     # what `tcp predict` does: build the stage from the saved config, restore its weights
     stage = loaded.restore_descriptor(plugins.instantiate(OmegaConf.create(loaded.meta["stages"]["descriptor"])))
     np.testing.assert_array_equal(stage.transform(patches[:9]), X[:9])
-    np.testing.assert_array_equal(loaded.predict_pooled(stage.transform(patches[:9])).mean, model.predict_pooled(X[:9]).mean)
+    np.testing.assert_array_equal(
+        loaded.predict_pooled(stage.transform(patches[:9])).mean, model.predict_pooled(X[:9]).mean
+    )
 
 
 def test_load_state_refuses_a_state_of_another_config(fitted):
@@ -273,7 +284,9 @@ def test_features_learn_a_texture_target():
     # the network itself learned it (one epoch gives about 0.65 of the baseline here) ...
     assert net < 0.35 * baseline, (net, baseline)
     # ... from the targets: trained on shuffled targets, it predicts no better than the constant
-    shuffled = Cnn(**{**FAST, "max_epochs": 30, "patience": 8}).fit(p_train, np.random.default_rng(0).permutation(y_train))
+    shuffled = Cnn(**{**FAST, "max_epochs": 30, "patience": 8}).fit(
+        p_train, np.random.default_rng(0).permutation(y_train)
+    )
     assert rmse(shuffled.predict_target(p_test), y_test) > 0.8 * baseline
 
 
@@ -302,11 +315,16 @@ def test_transform_before_fit_says_what_to_do(data):
 
 def test_bad_patches_and_targets(fitted, data):
     patches, y = data
-    with pytest.raises(ValueError, match=r"shape \(N, h, w\) and dtype uint8, got shape \(120, 48, 32\) and dtype float32"):
+    with pytest.raises(
+        ValueError, match=r"shape \(N, h, w\) and dtype uint8, got shape \(120, 48, 32\) and dtype float32"
+    ):
         fitted.transform(patches.astype(np.float32))
     with pytest.raises(ValueError, match=r"\(N, h, w\)"):
         fitted.transform(patches[0])
-    with pytest.raises(ValueError, match=r"expects patches of shape \(N, 48, 32\) \(the size it was fitted on\), got shape \(2, 40, 32\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"expects patches of shape \(N, 48, 32\) \(the size it was fitted on\), got shape \(2, 40, 32\)",
+    ):
         fitted.transform(patches[:2, :40])
     with pytest.raises(ValueError, match=r"RGB patches of shape \(N, h, w, 3\)"):
         Cnn(**{**FAST, "colour": True}).fit(patches, y)
@@ -324,16 +342,19 @@ def test_bad_patches_and_targets(fitted, data):
         Cnn(**FAST).fit(patches, bad)
 
 
-@pytest.mark.parametrize("option, value, match", [
-    ("loss", "l1", r"descriptor.loss='l1' is unknown; allowed values: \['mse', 'gaussian_nll'\]"),
-    ("target", "sqrt", r"descriptor.target='sqrt' is unknown; allowed values: \['auto', 'log', 'linear'\]"),
-    ("dim", 0, r"descriptor.dim must be an integer >= 1"),
-    ("channels", [], r"descriptor.channels must list at least one"),
-    ("val_fraction", 1.0, r"descriptor.val_fraction must be in \[0, 1\)"),
-    ("lr", 0.0, r"descriptor.lr must be a finite number > 0"),
-    ("cross_fit", 1, r"descriptor.cross_fit must be 0 \(off: one network\) or an integer >= 2.*got 1"),
-    ("cross_fit", -2, r"descriptor.cross_fit must be an integer >= 0, got -2"),
-])
+@pytest.mark.parametrize(
+    "option, value, match",
+    [
+        ("loss", "l1", r"descriptor.loss='l1' is unknown; allowed values: \['mse', 'gaussian_nll'\]"),
+        ("target", "sqrt", r"descriptor.target='sqrt' is unknown; allowed values: \['auto', 'log', 'linear'\]"),
+        ("dim", 0, r"descriptor.dim must be an integer >= 1"),
+        ("channels", [], r"descriptor.channels must list at least one"),
+        ("val_fraction", 1.0, r"descriptor.val_fraction must be in \[0, 1\)"),
+        ("lr", 0.0, r"descriptor.lr must be a finite number > 0"),
+        ("cross_fit", 1, r"descriptor.cross_fit must be 0 \(off: one network\) or an integer >= 2.*got 1"),
+        ("cross_fit", -2, r"descriptor.cross_fit must be an integer >= 0, got -2"),
+    ],
+)
 def test_bad_options_name_the_key(option, value, match):
     with pytest.raises(ConfigError, match=match):
         Cnn(**{**FAST, option: value})
@@ -346,7 +367,9 @@ def test_the_options_reach_hydra():
 
     plugins.register_stages(conf_dir())
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["descriptor=cnn", "descriptor.dim=12", "descriptor.channels=[8,16]"])
+        cfg = compose(
+            config_name="train", overrides=["descriptor=cnn", "descriptor.dim=12", "descriptor.channels=[8,16]"]
+        )
     d = plugins.instantiate(cfg.descriptor)
     assert isinstance(d, Cnn) and d.dim == 12 and d.channels == (8, 16) and d.trainable and not d.fitted
 
@@ -465,8 +488,9 @@ def test_cross_fit_dataset_gives_training_rows_their_out_of_fold_features(tmp_pa
     out, info = trained_features(samples, cf, train, key="cf")
     assert info["cache"] == "miss" and info["fit"]["n_patches"] == 80 and out.feature_names == ["cnn_pred"]
     # the training rows: the out-of-fold features fit_transform_training returns for them, the same networks
-    oof = Cnn(**{**MEMORISE, "cross_fit": 2}).fit_transform_training(patches[train], y[train],
-                                                                   groups=samples.group[train])
+    oof = Cnn(**{**MEMORISE, "cross_fit": 2}).fit_transform_training(
+        patches[train], y[train], groups=samples.group[train]
+    )
     np.testing.assert_array_equal(out.X[train], oof)
     assert abs(np.corrcoef(out.X[train, 0], np.log(y[train]))[0, 1]) < 0.5, "no memorised target reaches the GP"
     # the test rows: the mean of the networks (transform); a cache hit and a restored state give the same
@@ -483,7 +507,8 @@ def test_cross_fit_dataset_gives_training_rows_their_out_of_fold_features(tmp_pa
     cc, _ = trained_features(per_frame, Cnn(**{**MEMORISE, "max_epochs": 3, "cross_fit": 2}), tf, combine="concat")
     assert cc.X.shape == (50, 2) and cc.feature_names == ["left.cnn_pred", "right.cnn_pred"]
     oof_roi = Cnn(**{**MEMORISE, "max_epochs": 3, "cross_fit": 2}).fit_transform_training(
-        patches[:80], y[:80], groups=np.repeat(per_frame.group[tf], 2))
+        patches[:80], y[:80], groups=np.repeat(per_frame.group[tf], 2)
+    )
     np.testing.assert_array_equal(cc.X[tf], oof_roi.reshape(40, 2))
 
 
@@ -498,12 +523,23 @@ def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
     from tcp.data.runlog import read_image, read_runlog
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    common = ["data=sim_small", "descriptor=cnn", "descriptor.max_epochs=3", "descriptor.channels=[8,16,16]",
-              f"tracking.uri={uri}", "progress=false"]
+    common = [
+        "data=sim_small",
+        "descriptor=cnn",
+        "descriptor.max_epochs=3",
+        "descriptor.channels=[8,16,16]",
+        f"tracking.uri={uri}",
+        "progress=false",
+    ]
 
     def train(*extra, out):
-        r = subprocess.run([tcp_exe, "train", *common, f"hydra.run.dir={tmp_path / out}", *extra], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=900)
+        r = subprocess.run(
+            [tcp_exe, "train", *common, f"hydra.run.dir={tmp_path / out}", *extra],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
         assert r.returncode == 0, f"tcp train failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-5000:]}"
         return r.stdout
 
@@ -520,7 +556,11 @@ def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
     run = runs["0.5"]
     assert run.info.status == "FINISHED" and run.data.tags["stage.descriptor"] == "Cnn"
     m = run.data.metrics
-    assert m["descriptor.epochs"] == 3 and m["descriptor.cache_hit"] == 0 and runs["0.45"].data.metrics["descriptor.cache_hit"] == 1
+    assert (
+        m["descriptor.epochs"] == 3
+        and m["descriptor.cache_hit"] == 0
+        and runs["0.45"].data.metrics["descriptor.cache_hit"] == 1
+    )
     assert np.isfinite(m["tnud.all.rmse"]) and m["descriptor.fit_time_s"] > 0
     report = json.loads((tmp_path / "a" / "report.json").read_text())
     assert report["descriptor_fit"]["fit"]["n_fit"] + report["descriptor_fit"]["fit"]["n_val"] == m["n.train.all"]
@@ -537,7 +577,9 @@ def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
     row = pred.iloc[0]
     from tcp.data.sources import resolve_runs
 
-    run_dir = next(p for p in resolve_runs({"source": "sim", "preset": "small", "sim": {}}, progress=False) if p.name == row["run"])
+    run_dir = next(
+        p for p in resolve_runs({"source": "sim", "preset": "small", "sim": {}}, progress=False) if p.name == row["run"]
+    )
     log = read_runlog(run_dir)
     i = int(np.flatnonzero(log.frame_id == row["frame_id"])[0])
     image = read_image(log.image_path(i))

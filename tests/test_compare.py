@@ -39,8 +39,14 @@ def planted_rows(seed=7) -> dict:
     setting's predictions of them (``mean_<X>``) and the pooled GP's (``pooled``)."""
     rng = np.random.default_rng(seed)
     frame = np.repeat(np.arange(N_FRAMES), 2)
-    rows = {"frame_id": frame, "side": np.tile([0, 1], N_FRAMES), "run": np.array([f"run_{f % 2}" for f in frame]),
-            "s": (frame // 2) * 1.7, "fold": frame % K, "repeat": np.zeros(frame.size, int)}
+    rows = {
+        "frame_id": frame,
+        "side": np.tile([0, 1], N_FRAMES),
+        "run": np.array([f"run_{f % 2}" for f in frame]),
+        "s": (frame // 2) * 1.7,
+        "fold": frame % K,
+        "repeat": np.zeros(frame.size, int),
+    }
     rows["y"] = np.repeat(rng.uniform(0.3, 1.5, N_FRAMES), 2)
     rows["non_uniform"] = np.repeat(rng.random(N_FRAMES) < 0.3, 2)
     for x, sd in ERR_SD.items():
@@ -80,9 +86,22 @@ def cmp_boot(rows):
 def predictions_csv(rows, x) -> str:
     import pandas as pd
 
-    frame = pd.DataFrame({"repeat": rows["repeat"], "fold": rows["fold"], "run": rows["run"], "frame_id": rows["frame_id"],
-                          "side": rows["side"], "s": rows["s"], "y": rows["y"], "non_uniform": rows["non_uniform"],
-                          "mean": rows[f"mean_{x}"], "std_y": ERR_SD[x], "pooled_mean": rows["pooled"], "pooled_std_y": 0.2})
+    frame = pd.DataFrame(
+        {
+            "repeat": rows["repeat"],
+            "fold": rows["fold"],
+            "run": rows["run"],
+            "frame_id": rows["frame_id"],
+            "side": rows["side"],
+            "s": rows["s"],
+            "y": rows["y"],
+            "non_uniform": rows["non_uniform"],
+            "mean": rows[f"mean_{x}"],
+            "std_y": ERR_SD[x],
+            "pooled_mean": rows["pooled"],
+            "pooled_std_y": 0.2,
+        }
+    )
     return frame.to_csv(index=False)
 
 
@@ -94,12 +113,28 @@ def rmse_of(rows, x, folds=None) -> float:
 def log_planted(client, exp, parent, x, rows, digest="digest-1", split_kind="blocked", validation=True):
     from mlflow.entities import Metric
 
-    run = client.create_run(exp, run_name=f"job-{x}", tags={
-        "mlflow.parentRunId": parent, "stage.descriptor": "Sfta", "stage.kernel": "RbfKernel", DIGEST_TAG: digest})
+    run = client.create_run(
+        exp,
+        run_name=f"job-{x}",
+        tags={
+            "mlflow.parentRunId": parent,
+            "stage.descriptor": "Sfta",
+            "stage.kernel": "RbfKernel",
+            DIGEST_TAG: digest,
+        },
+    )
     rid = run.info.run_id
-    params = {"tnud.cd_gate": GATE[x], "tnud.enabled": True, "split.kind": split_kind, "split.folds": K,
-              "split.validation_folds": 2 if validation else 0, "intervals.block_length": 10.0,
-              "intervals.replicates": 500, "intervals.seed": 0, "intervals.level": 0.95}
+    params = {
+        "tnud.cd_gate": GATE[x],
+        "tnud.enabled": True,
+        "split.kind": split_kind,
+        "split.folds": K,
+        "split.validation_folds": 2 if validation else 0,
+        "intervals.block_length": 10.0,
+        "intervals.replicates": 500,
+        "intervals.seed": 0,
+        "intervals.level": 0.95,
+    }
     for k, v in params.items():
         client.log_param(rid, k, str(v))
     summary, per_fold = child_metrics(rows, x)
@@ -110,7 +145,7 @@ def log_planted(client, exp, parent, x, rows, digest="digest-1", split_kind="blo
     batch = [Metric(k, float(v), ts, 0) for k, v in summary.items()]
     batch += [Metric(k, float(v), ts, j) for k, vs in per_fold.items() for j, v in enumerate(vs)]
     for i in range(0, len(batch), 900):
-        client.log_batch(rid, metrics=batch[i:i + 900])
+        client.log_batch(rid, metrics=batch[i : i + 900])
     client.log_text(rid, predictions_csv(rows, x), "predictions.csv")
     client.log_text(rid, f"\x89PNG texture of {x}", "texture_pca.png")
     client.set_terminated(rid)
@@ -121,16 +156,33 @@ def log_planted(client, exp, parent, x, rows, digest="digest-1", split_kind="blo
 
 
 def _row(name, gate=0.4, digest="d", metrics=None, tnud=True, kind="random"):
-    return RunRow(run_id=name * 4, name=name, cd_gate=gate, tnud_enabled=tnud, descriptor="Sfta", kernel="Rbf",
-                      metrics=dict(metrics or {}), params={"split.kind": kind}, tags={DIGEST_TAG: digest} if digest else {})
+    return RunRow(
+        run_id=name * 4,
+        name=name,
+        cd_gate=gate,
+        tnud_enabled=tnud,
+        descriptor="Sfta",
+        kernel="Rbf",
+        metrics=dict(metrics or {}),
+        params={"split.kind": kind},
+        tags={DIGEST_TAG: digest} if digest else {},
+    )
 
 
 def test_select_picks_the_lowest_validation_per_fold():
     a, b, c = _row("a", 0.4), _row("b", 0.45), _row("c", 0.5)
-    hist = {a.run_id: {0: 0.3, 1: 0.2, 2: 0.5}, b.run_id: {0: 0.1, 1: 0.2, 2: float("nan")}, c.run_id: {0: 0.4, 1: 0.25, 2: 0.6}}
+    hist = {
+        a.run_id: {0: 0.3, 1: 0.2, 2: 0.5},
+        b.run_id: {0: 0.1, 1: 0.2, 2: float("nan")},
+        c.run_id: {0: 0.4, 1: 0.25, 2: 0.6},
+    }
     sel = select_on_validation([a, b, c], hist, "group")
     assert sel.steps == [0, 1, 2]
-    assert [sel.picks[j].name for j in sel.steps] == ["b", "a", "a"]  # fold 1: a tie goes to the earlier; fold 2: NaN passed over
+    assert [sel.picks[j].name for j in sel.steps] == [
+        "b",
+        "a",
+        "a",
+    ]  # fold 1: a tie goes to the earlier; fold 2: NaN passed over
     assert sel.most_picked() is a and sel.pick_counts()[a.run_id] == 2
 
 
@@ -145,15 +197,20 @@ def test_select_uses_only_the_validation_history():
 def test_select_refuses_mixed_fold_digests():
     a, b, c = _row("a", digest="d1"), _row("b", digest="d2"), _row("c", digest=None)
     hist = {r.run_id: {0: 0.1} for r in (a, b, c)}
-    with pytest.raises(NoPick, match=r"do not share their outer folds .*d1: a \(aaaa\); d2: b \(bbbb\); no digest: c \(cccc\)"):
+    with pytest.raises(
+        NoPick, match=r"do not share their outer folds .*d1: a \(aaaa\); d2: b \(bbbb\); no digest: c \(cccc\)"
+    ):
         select_on_validation([a, b, c], hist)
     assert isinstance(NoPick("x"), CompareError)
 
 
 def test_select_refuses_without_validation_and_says_how():
     a, b = _row("a"), _row("b")
-    with pytest.raises(NoPick, match=r"1 of 2 runs logged no validation .*b \(bbbb\).*never picks on test rows.*"
-                                         r"split\.validation_folds=3"):
+    with pytest.raises(
+        NoPick,
+        match=r"1 of 2 runs logged no validation .*b \(bbbb\).*never picks on test rows.*"
+        r"split\.validation_folds=3",
+    ):
         select_on_validation([a, b], {a.run_id: {0: 0.1}, b.run_id: {}})
     with pytest.raises(NoPick, match="different outer folds: steps"):
         select_on_validation([a, b], {a.run_id: {0: 0.1, 1: 0.2}, b.run_id: {0: 0.1}})
@@ -178,25 +235,39 @@ def test_outer_fold_rows_take_each_fold_from_its_pick_and_score_like_the_run():
 
     rows = planted_rows()
     a, c = _row("a"), _row("c")
-    frames = {r.run_id: pd.read_csv(__import__("io").StringIO(predictions_csv(rows, x))) for r, x in ((a, "A"), (c, "C"))}
+    frames = {
+        r.run_id: pd.read_csv(__import__("io").StringIO(predictions_csv(rows, x))) for r, x in ((a, "A"), (c, "C"))
+    }
     sel = Selection("g", [a, c], [0, 1, 2], {}, {0: a, 1: a, 2: c})
     frame = outer_fold_rows(sel, frames)
     assert len(frame) == rows["y"].size
-    assert set(frame.loc[frame["fold"] == 2, "picked"]) == {c.run_id} and set(frame.loc[frame["fold"] < 2, "picked"]) == {a.run_id}
+    assert set(frame.loc[frame["fold"] == 2, "picked"]) == {c.run_id} and set(
+        frame.loc[frame["fold"] < 2, "picked"]
+    ) == {a.run_id}
     res = score_outer_folds(frame, replicates=500)
-    sq = np.concatenate([(rows["y"] - rows["mean_A"])[rows["fold"] < 2] ** 2, (rows["y"] - rows["mean_C"])[rows["fold"] == 2] ** 2])
+    sq = np.concatenate(
+        [(rows["y"] - rows["mean_A"])[rows["fold"] < 2] ** 2, (rows["y"] - rows["mean_C"])[rows["fold"] == 2] ** 2]
+    )
     assert res["rmse"][0] == pytest.approx(np.sqrt(sq.mean()), rel=1e-12)
     assert res["rmse"][1] < res["rmse"][0] < res["rmse"][2]
     assert res["pooled_rmse"][0] == pytest.approx(np.sqrt(np.mean((rows["y"] - rows["pooled"]) ** 2)), rel=1e-12)
     assert res["diff"][0] == pytest.approx(res["rmse"][0] - res["pooled_rmse"][0], abs=1e-12)
     # a run picked in every fold scores exactly what it logged itself (same blocks, same replicate weights)
-    whole = score_outer_folds(outer_fold_rows(Selection("g", [a, c], [0, 1, 2], {}, {j: a for j in range(3)}), frames),
-                                  replicates=500)
+    whole = score_outer_folds(
+        outer_fold_rows(Selection("g", [a, c], [0, 1, 2], {}, {j: a for j in range(3)}), frames), replicates=500
+    )
     logged, _ = child_metrics(rows, "A")
-    assert whole["rmse"] == pytest.approx((logged["tnud.all.rmse"], logged["tnud.all.rmse.ci95_low"],
-                                           logged["tnud.all.rmse.ci95_high"]), rel=1e-12)
-    assert whole["diff"] == pytest.approx((logged["diff.tnud_minus_pooled.all.rmse"], logged["diff.tnud_minus_pooled.all.rmse.ci95_low"],
-                                           logged["diff.tnud_minus_pooled.all.rmse.ci95_high"]), rel=1e-12)
+    assert whole["rmse"] == pytest.approx(
+        (logged["tnud.all.rmse"], logged["tnud.all.rmse.ci95_low"], logged["tnud.all.rmse.ci95_high"]), rel=1e-12
+    )
+    assert whole["diff"] == pytest.approx(
+        (
+            logged["diff.tnud_minus_pooled.all.rmse"],
+            logged["diff.tnud_minus_pooled.all.rmse.ci95_low"],
+            logged["diff.tnud_minus_pooled.all.rmse.ci95_high"],
+        ),
+        rel=1e-12,
+    )
     frames[c.run_id] = frames[c.run_id][frames[c.run_id]["fold"] < 2]
     with pytest.raises(CompareError, match="holds no row of outer fold 2"):
         outer_fold_rows(sel, frames)
@@ -218,21 +289,37 @@ def test_fmt_interval():
 
 def _cells(text, title, label):
     """The cells (split on two or more spaces) of one labelled row of the table whose title starts with ``title``."""
-    block = text[text.index(title):].split("\n\n", 1)[0]
+    block = text[text.index(title) :].split("\n\n", 1)[0]
     for line in block.splitlines():
         s = line.strip()
         if s == label or s.startswith(label + "  "):
-            return re.split(r"\s{2,}", s[len(label):].strip()) if s != label else []
+            return re.split(r"\s{2,}", s[len(label) :].strip()) if s != label else []
     raise AssertionError(f"no row {label!r} in\n{block}")
 
 
 def test_tables_print_intervals_where_logged_and_plain_values_otherwise():
-    new = _row("n", 0.4, metrics={"tnud.all.rmse": 0.4541, "tnud.all.rmse.ci95_low": 0.4312, "tnud.all.rmse.ci95_high": 0.4779,
-                                  "pooled.all.rmse": 0.47, "pooled.all.rmse.ci95_low": 0.45, "pooled.all.rmse.ci95_high": 0.49,
-                                  "diff.tnud_minus_pooled.all.rmse": -0.016, "diff.tnud_minus_pooled.all.rmse.ci95_low": -0.03,
-                                  "diff.tnud_minus_pooled.all.rmse.ci95_high": -0.002, "tnud.all.coverage95": 0.93,
-                                  "tnud.all.coverage95.ci95_low": 0.9, "tnud.all.coverage95.ci95_high": 0.96,
-                                  "tnud.all.nlpd": 0.61, "floor.rmse": 0.05, "floor.rmse.ci95_low": 0.04, "floor.rmse.ci95_high": 0.06})
+    new = _row(
+        "n",
+        0.4,
+        metrics={
+            "tnud.all.rmse": 0.4541,
+            "tnud.all.rmse.ci95_low": 0.4312,
+            "tnud.all.rmse.ci95_high": 0.4779,
+            "pooled.all.rmse": 0.47,
+            "pooled.all.rmse.ci95_low": 0.45,
+            "pooled.all.rmse.ci95_high": 0.49,
+            "diff.tnud_minus_pooled.all.rmse": -0.016,
+            "diff.tnud_minus_pooled.all.rmse.ci95_low": -0.03,
+            "diff.tnud_minus_pooled.all.rmse.ci95_high": -0.002,
+            "tnud.all.coverage95": 0.93,
+            "tnud.all.coverage95.ci95_low": 0.9,
+            "tnud.all.coverage95.ci95_high": 0.96,
+            "tnud.all.nlpd": 0.61,
+            "floor.rmse": 0.05,
+            "floor.rmse.ci95_low": 0.04,
+            "floor.rmse.ci95_high": 0.06,
+        },
+    )
     old = _row("o", 0.5, metrics={"tnud.all.rmse": 0.4, "pooled.all.rmse": 0.5})
     rmse = table_rmse([new, old])
     assert _cells(rmse, "Test RMSE", "CD_gate") == ["0.4", "0.5"]
@@ -251,9 +338,21 @@ def test_tables_print_intervals_where_logged_and_plain_values_otherwise():
 
 def test_primary_only_for_a_blocked_tnud_pick_in_one_group():
     a, b = _row("a", kind="blocked"), _row("b", kind="blocked")
-    sel = Selection("g", [a, b], [0], {0: {a.run_id: 0.1, b.run_id: 0.2}}, {0: a},
-                        result={"rmse": (0.4, 0.3, 0.5), "pooled_rmse": (0.45, 0.35, 0.55), "diff": (-0.05, -0.08, -0.01),
-                                "n": 10, "level": 0.95, "block_length": 10.0})
+    sel = Selection(
+        "g",
+        [a, b],
+        [0],
+        {0: {a.run_id: 0.1, b.run_id: 0.2}},
+        {0: a},
+        result={
+            "rmse": (0.4, 0.3, 0.5),
+            "pooled_rmse": (0.45, 0.35, 0.55),
+            "diff": (-0.05, -0.08, -0.01),
+            "n": 10,
+            "level": 0.95,
+            "block_length": 10.0,
+        },
+    )
     assert primary_selection(sel, 1) and not primary_selection(sel, 2)
     text = selection_text(sel, "Selection", primary=True)
     assert "selection - no TNUD, same rows: -0.050 [-0.080, -0.010] g  [PRIMARY comparison" in text
@@ -292,13 +391,25 @@ def _child(client, exp_id, parent_id, gate, kernel="RBFKernel", descriptor="SFTA
         tags["mlflow.parentRunId"] = parent_id
     run = client.create_run(exp_id, tags=tags, run_name=name or f"job{gate}")
     rid = run.info.run_id
-    for k, v in {"tnud.cd_gate": gate, "tnud.enabled": True, "descriptor._target_": f"tcp.descriptors.{descriptor}",
-                 "regressor.kernel._target_": f"gpytorch.kernels.{kernel}"}.items():
+    for k, v in {
+        "tnud.cd_gate": gate,
+        "tnud.enabled": True,
+        "descriptor._target_": f"tcp.descriptors.{descriptor}",
+        "regressor.kernel._target_": f"gpytorch.kernels.{kernel}",
+    }.items():
         client.log_param(rid, k, str(v))
     tu, tnu, eu, enu, ru, rnu, ra, pa = vals or KNOWN[gate]
-    metrics = {"n.train.uniform": tu, "n.train.non_uniform": tnu, "n.test.uniform": eu,
-               "n.test.non_uniform": enu, "tnud.uniform.rmse": ru, "tnud.non_uniform.rmse": rnu,
-               "tnud.all.rmse": ra, "pooled.all.rmse": pa, "pooled.uniform.rmse": 0.2}
+    metrics = {
+        "n.train.uniform": tu,
+        "n.train.non_uniform": tnu,
+        "n.test.uniform": eu,
+        "n.test.non_uniform": enu,
+        "tnud.uniform.rmse": ru,
+        "tnud.non_uniform.rmse": rnu,
+        "tnud.all.rmse": ra,
+        "pooled.all.rmse": pa,
+        "pooled.uniform.rmse": 0.2,
+    }
     for g, (prec, rec) in DETECTION.items():
         metrics[f"detection.cd{g:.2f}.precision"] = prec
         metrics[f"detection.cd{g:.2f}.recall"] = rec
@@ -327,24 +438,36 @@ def store(tmp_path_factory):
     # the planted sweeps
     rows = planted_rows()
     planted = {}
-    for name, settings, kw in (("planted", "AB", {}), ("mixed", "ABC", {"split_kind": "random"}),
-                               ("digests", "AB", {}), ("noval", "AB", {"validation": False})):
+    for name, settings, kw in (
+        ("planted", "AB", {}),
+        ("mixed", "ABC", {"split_kind": "random"}),
+        ("digests", "AB", {}),
+        ("noval", "AB", {"validation": False}),
+    ):
         pid = client.create_run(exp, run_name=name).info.run_id
         ids = {}
         for i, x in enumerate(settings):
             extra = {"digest": f"digest-{i}"} if name == "digests" else {}
             ids[x] = log_planted(client, exp, pid, x, rows, **kw, **extra)
         planted[name] = (pid, ids)
-    return {"uri": uri, "client": client, "parent": parent, "children": children, "lonely": lonely, "dir": d,
-            "rows": rows, "planted": planted}
+    return {
+        "uri": uri,
+        "client": client,
+        "parent": parent,
+        "children": children,
+        "lonely": lonely,
+        "dir": d,
+        "rows": rows,
+        "planted": planted,
+    }
 
 
 def _row_tokens(text, title, label):
     """The whitespace-separated numbers of one labelled row of the table whose title starts with ``title``."""
-    block = text[text.index(title):].split("\n\n", 1)[0]
+    block = text[text.index(title) :].split("\n\n", 1)[0]
     for line in block.splitlines():
         if line.strip().startswith(label + " ") or line.strip() == label:
-            return line.strip()[len(label):].split()
+            return line.strip()[len(label) :].split()
     raise AssertionError(f"no row {label!r} in\n{block}")
 
 
@@ -367,8 +490,11 @@ def test_planted_validation_picks_a_although_test_favours_b(store, tmp_path):
     rows = store["rows"]
     assert rmse_of(rows, "B") < rmse_of(rows, "A")  # the planted premise: B is better on the test rows
     text, out, ids = _compare(store, "planted", tmp_path)
-    assert _cells(text, "Test RMSE", "TNUD all") == [fmt_interval(*_logged(store, ids["A"])), fmt_interval(*_logged(store, ids["B"]))]
-    sel = text[text.index("Selection on validation"):]
+    assert _cells(text, "Test RMSE", "TNUD all") == [
+        fmt_interval(*_logged(store, ids["A"])),
+        fmt_interval(*_logged(store, ids["B"])),
+    ]
+    sel = text[text.index("Selection on validation") :]
     for j in range(K):
         assert _cells(sel, "Selection on validation", str(j))[-1] == "0.4", j  # A (gate 0.4) in every outer fold
     assert f"picked in most outer folds: 0.4 (job-A, {ids['A']}; 3 of 3)" in text
@@ -376,7 +502,9 @@ def test_planted_validation_picks_a_although_test_favours_b(store, tmp_path):
     assert f"outer-fold RMSE of the selection: {rmse_of(rows, 'B'):.3f} [" not in text
     pooled = float(np.sqrt(np.mean((rows["y"] - rows["pooled"]) ** 2)))
     assert f"no TNUD (pooled GP), same rows: {pooled:.3f} [" in text
-    assert re.search(rf"selection - no TNUD, same rows: {rmse_of(rows, 'A') - pooled:.3f} \[.*\] g  \[PRIMARY comparison", text)
+    assert re.search(
+        rf"selection - no TNUD, same rows: {rmse_of(rows, 'A') - pooled:.3f} \[.*\] g  \[PRIMARY comparison", text
+    )
     assert f"picked run (Fig. 4.5/4.6): job-A ({ids['A']})" in text
     assert (out / "prediction_vs_truth_picked.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "texture_pca_Sfta.png").read_text() == "\x89PNG texture of A"  # the picked run's, not B's
@@ -405,7 +533,9 @@ def test_mixed_fold_digests_are_refused_by_name(store, tmp_path):
     assert f"digest-0: job-A ({ids['A']}); digest-1: job-B ({ids['B']})" in text
     assert "outer-fold RMSE of the selection" not in text
     assert not (out / "prediction_vs_truth_picked.png").exists() and not list(out.glob("texture_pca_*"))
-    assert _cells(text, "Test RMSE", "TNUD all")[0].startswith(f"{rmse_of(store['rows'], 'A'):.3f} [")  # the tables stay
+    assert _cells(text, "Test RMSE", "TNUD all")[0].startswith(
+        f"{rmse_of(store['rows'], 'A'):.3f} ["
+    )  # the tables stay
 
 
 @slow
@@ -463,10 +593,12 @@ def test_experiment_descriptor_kernel_table(store, tmp_path, capsys):
     assert rc == 0
     text = capsys.readouterr().out
     title = "RMSE, g, by descriptor x kernel"
-    block = text[text.index(title):].split("\n\n", 1)[0].splitlines()
+    block = text[text.index(title) :].split("\n\n", 1)[0].splitlines()
     cells = {line.split()[1]: re.split(r"\s{2,}", line.strip())[1:] for line in block[2:]}
-    assert cells == {"MaternKernel": ["MaternKernel", "no pick", "-", "-", "-"],
-                     "RBFKernel": ["RBFKernel", "0.300", "0.4 (one run)", "0.400", "-"]}
+    assert cells == {
+        "MaternKernel": ["MaternKernel", "no pick", "-", "-", "-"],
+        "RBFKernel": ["RBFKernel", "0.300", "0.4 (one run)", "0.400", "-"],
+    }
     assert "Test RMSE, g (thesis Table 4.3) -- SFTA / MaternKernel" in text
     assert "Selection on validation, SFTA / RBFKernel\n  one run (0.4, a): nothing to select" in text
     assert "Selection on validation across all runs\n  no pick: 3 of 3 runs" in text

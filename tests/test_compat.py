@@ -17,9 +17,11 @@ def test_an_old_path_imports_the_current_module_itself(old):
 
 
 def test_old_names_resolve_to_the_same_objects_in_a_fresh_interpreter():
-    code = ("from tcp.errors import ConfigError; import tcp.core.errors as e; from tcp.predict import Predictor; "
-            "from tcp.online.predict import Predictor as P; import tcp.serving, tcp.online.serving as s; "
-            "assert ConfigError is e.ConfigError and Predictor is P and tcp.serving is s; print('same')")
+    code = (
+        "from tcp.errors import ConfigError; import tcp.core.errors as e; from tcp.predict import Predictor; "
+        "from tcp.online.predict import Predictor as P; import tcp.serving, tcp.online.serving as s; "
+        "assert ConfigError is e.ConfigError and Predictor is P and tcp.serving is s; print('same')"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "same"
 

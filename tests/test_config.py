@@ -1,6 +1,5 @@
 """Config composition: every option of every group composes, and every stage option instantiates."""
 
-
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf

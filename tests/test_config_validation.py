@@ -61,8 +61,14 @@ def train_fails(tcp_exe, tmp_path, *overrides, env=None):
     env.update(extra)
     t0 = time.perf_counter()
     try:
-        r = subprocess.run([tcp_exe, "train", *TRAIN_ARGS, *overrides], cwd=tmp_path, env=env, capture_output=True,
-                           text=True, timeout=120)
+        r = subprocess.run(
+            [tcp_exe, "train", *TRAIN_ARGS, *overrides],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     except subprocess.TimeoutExpired:
         pytest.fail(f"tcp train {' '.join(overrides)} ran for 120 s instead of failing at once")
     return r, time.perf_counter() - t0, cache
@@ -111,8 +117,13 @@ def bad_value_runs(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("bad-values")
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    r = subprocess.run([sys.executable, "-c", BATCH, str(d), json.dumps([b[0] for b in BAD_VALUES]),
-                        json.dumps(TRAIN_ARGS)], env=env, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-c", BATCH, str(d), json.dumps([b[0] for b in BAD_VALUES]), json.dumps(TRAIN_ARGS)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return dict(zip((b[0] for b in BAD_VALUES), json.loads(r.stdout.strip().splitlines()[-1])))
 
@@ -181,12 +192,16 @@ def edit_run_yaml(root, fn):
     p.write_text(yaml.safe_dump(d, sort_keys=False))
 
 
-@pytest.mark.parametrize("edit,named", [
-    (lambda d: d.__setitem__("colour", "red"), "'colour'"),
-    (lambda d: d["frames"].__setitem__("time_ofset", 0.5), "'frames.time_ofset'"),
-    (lambda d: d["imu"].__setitem__("units", "g"), "'imu.units'"),
-    (lambda d: d["odometry"].__setitem__("kinds", "wheels"), "'odometry.kinds'"),
-], ids=["top", "frames", "imu", "odometry"])
+@pytest.mark.parametrize(
+    "edit,named",
+    [
+        (lambda d: d.__setitem__("colour", "red"), "'colour'"),
+        (lambda d: d["frames"].__setitem__("time_ofset", 0.5), "'frames.time_ofset'"),
+        (lambda d: d["imu"].__setitem__("units", "g"), "'imu.units'"),
+        (lambda d: d["odometry"].__setitem__("kinds", "wheels"), "'odometry.kinds'"),
+    ],
+    ids=["top", "frames", "imu", "odometry"],
+)
 def test_unknown_run_yaml_key_is_refused(tmp_path, edit, named):
     root = small_log(tmp_path / "run", extra_meta={"simulator": {"version": 1}})
     read_runlog(root)  # what the writer (and the simulator's extra_meta) writes is read back
@@ -240,7 +255,9 @@ def test_the_schemas_hold_the_code_s_sets():
     assert schema.TrackingConfig() == schema.TrackingConfig(**vars(tracking.TrackingSettings()))
 
 
-@pytest.mark.parametrize("group", ["data", "robot", "pairing", "features", "split", "tracking", "experiment", "debug", "sweep"])
+@pytest.mark.parametrize(
+    "group", ["data", "robot", "pairing", "features", "split", "tracking", "experiment", "debug", "sweep"]
+)
 def test_every_yaml_option_passes_the_check(group):
     from tcp.cli import conf_dir
     from tcp.experiment import check_config
@@ -257,35 +274,90 @@ def test_the_schemas_keep_the_composed_values():
 
     cfg = compose_train()
     assert OmegaConf.get_type(cfg) is schema.TrainConfig and OmegaConf.get_type(cfg.pairing) is schema.PairingConfig
-    assert OmegaConf.to_container(cfg.pairing) == {"window": "wheels", "combine": "none", "min_speed": 0.05, "max_imu_gap": 0.05}
+    assert OmegaConf.to_container(cfg.pairing) == {
+        "window": "wheels",
+        "combine": "none",
+        "min_speed": 0.05,
+        "max_imu_gap": 0.05,
+    }
     assert OmegaConf.to_container(compose_train(["split=blocked", "seed=4"]).split, resolve=True) == {
-        "kind": "blocked", "test_fraction": None, "block_length": 10.0, "buffer_m": 0.0, "folds": 1, "repeats": 1,
-        "validation_folds": 0, "seed": 4}
+        "kind": "blocked",
+        "test_fraction": None,
+        "block_length": 10.0,
+        "buffer_m": 0.0,
+        "folds": 1,
+        "repeats": 1,
+        "validation_folds": 0,
+        "seed": 4,
+    }
     assert OmegaConf.to_container(compose_train(["tracking=none"]).tracking) == {
-        "enabled": False, "uri": None, "experiment": "tcp", "run_name": None}
+        "enabled": False,
+        "uri": None,
+        "experiment": "tcp",
+        "run_name": None,
+    }
     assert cfg.min_class_samples == 10 and list(cfg.report_cd_gates) == [0.35, 0.4, 0.45, 0.5] and cfg.workers is None
 
 
-@pytest.mark.parametrize("edit,message", [
-    (lambda d: d["split"].__setitem__("block_length", 3.0), r"split\.block_length: unknown key 'block_length'.*allowed: kind, test_fraction, folds, repeats, validation_folds, seed"),
-    (lambda d: d["split"].__setitem__("kind", "by_run"), r"split\.test_fraction: unknown key"),
-    (lambda d: d.__setitem__("report_cd_gates", [0.4, -1]), r"report_cd_gates=\[0\.4, -1\]: -1 is out of range"),
-    (lambda d: d["robot"].__setitem__("wheel_radius", -1), r"robot.*wheel_radius.*> 0"),
-    (lambda d: d["data"].__setitem__("paths", ["/x"]), r"data\.paths: unknown key for data\.source='sim'"),
-    (lambda d: d["data"].__setitem__("sim", {"frames_per_run": 0}), r"sim\.frames_per_run: must be an integer >= 1"),
-    (lambda d: d["tracking"].__setitem__("experiment", ""), r"tracking\.experiment"),
-    (lambda d: d["tracking"].__setitem__("url", "x"), r"tracking\.url: unknown key 'url'.*allowed: enabled, uri"),
-    (lambda d: d.pop("pairing"), r"pairing: missing"),
-    (lambda d: d.__setitem__("seed", -2), r"seed=-2 is not allowed"),
-    (lambda d: d["split"].__setitem__("seed", "x"), r"split\.seed='x'"),
-    (lambda d: d["regressor"].__setitem__("max_iter", 0), r"regressor\.max_iter=0: must be >= 1"),
-    (lambda d: d["regressor"]["kernel"].__setitem__("scale", 2.0), r"regressor\.kernel: unknown option\(s\) \['scale'\]"),
-    (lambda d: d["data"].__setitem__("sim", {"speed": "fast"}), r"data\.sim\.speed='fast': expected a number \(float\)"),
-    (lambda d: d["features"].__setitem__("speed", "yes"), r"^features\.speed='yes' is not allowed; allowed: true or false$"),
-    (lambda d: d["features"].__setitem__("sped", True), r"^features\.sped: unknown key 'sped' in features; allowed: speed$"),
-    (lambda d: d.pop("features"), r"^features: missing"),
-], ids=["split-key", "split-kind-keys", "cd-gates", "robot", "data-key", "sim", "tracking", "tracking-key", "missing",
-        "seed", "split-seed-type", "regressor", "kernel-key", "sim-type", "features-type", "features-key", "features-missing"])
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (
+            lambda d: d["split"].__setitem__("block_length", 3.0),
+            r"split\.block_length: unknown key 'block_length'.*allowed: kind, test_fraction, folds, repeats, validation_folds, seed",
+        ),
+        (lambda d: d["split"].__setitem__("kind", "by_run"), r"split\.test_fraction: unknown key"),
+        (lambda d: d.__setitem__("report_cd_gates", [0.4, -1]), r"report_cd_gates=\[0\.4, -1\]: -1 is out of range"),
+        (lambda d: d["robot"].__setitem__("wheel_radius", -1), r"robot.*wheel_radius.*> 0"),
+        (lambda d: d["data"].__setitem__("paths", ["/x"]), r"data\.paths: unknown key for data\.source='sim'"),
+        (
+            lambda d: d["data"].__setitem__("sim", {"frames_per_run": 0}),
+            r"sim\.frames_per_run: must be an integer >= 1",
+        ),
+        (lambda d: d["tracking"].__setitem__("experiment", ""), r"tracking\.experiment"),
+        (lambda d: d["tracking"].__setitem__("url", "x"), r"tracking\.url: unknown key 'url'.*allowed: enabled, uri"),
+        (lambda d: d.pop("pairing"), r"pairing: missing"),
+        (lambda d: d.__setitem__("seed", -2), r"seed=-2 is not allowed"),
+        (lambda d: d["split"].__setitem__("seed", "x"), r"split\.seed='x'"),
+        (lambda d: d["regressor"].__setitem__("max_iter", 0), r"regressor\.max_iter=0: must be >= 1"),
+        (
+            lambda d: d["regressor"]["kernel"].__setitem__("scale", 2.0),
+            r"regressor\.kernel: unknown option\(s\) \['scale'\]",
+        ),
+        (
+            lambda d: d["data"].__setitem__("sim", {"speed": "fast"}),
+            r"data\.sim\.speed='fast': expected a number \(float\)",
+        ),
+        (
+            lambda d: d["features"].__setitem__("speed", "yes"),
+            r"^features\.speed='yes' is not allowed; allowed: true or false$",
+        ),
+        (
+            lambda d: d["features"].__setitem__("sped", True),
+            r"^features\.sped: unknown key 'sped' in features; allowed: speed$",
+        ),
+        (lambda d: d.pop("features"), r"^features: missing"),
+    ],
+    ids=[
+        "split-key",
+        "split-kind-keys",
+        "cd-gates",
+        "robot",
+        "data-key",
+        "sim",
+        "tracking",
+        "tracking-key",
+        "missing",
+        "seed",
+        "split-seed-type",
+        "regressor",
+        "kernel-key",
+        "sim-type",
+        "features-type",
+        "features-key",
+        "features-missing",
+    ],
+)
 def test_check_config_names_the_key(edit, message):
     from omegaconf import OmegaConf
 
@@ -298,17 +370,31 @@ def test_check_config_names_the_key(edit, message):
         check_config(d)
 
 
-@pytest.mark.parametrize("override,message", [
-    ({"speed": "fast"}, r"^data\.sim\.speed='fast': expected a number \(float\), got str$"),
-    ({"speed": True}, r"^data\.sim\.speed=True: expected a number \(float\), got bool$"),
-    ({"seed": 1.5}, r"^data\.sim\.seed=1\.5: expected an integer, got float$"),
-    ({"n_runs": False}, r"^data\.sim\.n_runs=False: expected an integer, got bool$"),
-    ({"image_format": 3}, r"^data\.sim\.image_format=3: expected a string, got int$"),
-    ({"terrain_types": "gravel"}, r"^data\.sim\.terrain_types='gravel': expected a list, got str$"),
-    ({"terrain_types": ["gravel", 2]}, r"^data\.sim\.terrain_types\[1\]=2: expected a string, got int$"),
-    ({"terrain_hurst": [0.5, "x"]}, r"^data\.sim\.terrain_hurst\[1\]='x': expected a number \(float\), got str$"),
-    ({"sky_rgb": [1, 2, None]}, r"^data\.sim\.sky_rgb\[2\]=None: expected a number \(float\), got NoneType$"),
-], ids=["str-float", "bool-float", "float-int", "bool-int", "int-str", "str-list", "list-element", "list-number", "none"])
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ({"speed": "fast"}, r"^data\.sim\.speed='fast': expected a number \(float\), got str$"),
+        ({"speed": True}, r"^data\.sim\.speed=True: expected a number \(float\), got bool$"),
+        ({"seed": 1.5}, r"^data\.sim\.seed=1\.5: expected an integer, got float$"),
+        ({"n_runs": False}, r"^data\.sim\.n_runs=False: expected an integer, got bool$"),
+        ({"image_format": 3}, r"^data\.sim\.image_format=3: expected a string, got int$"),
+        ({"terrain_types": "gravel"}, r"^data\.sim\.terrain_types='gravel': expected a list, got str$"),
+        ({"terrain_types": ["gravel", 2]}, r"^data\.sim\.terrain_types\[1\]=2: expected a string, got int$"),
+        ({"terrain_hurst": [0.5, "x"]}, r"^data\.sim\.terrain_hurst\[1\]='x': expected a number \(float\), got str$"),
+        ({"sky_rgb": [1, 2, None]}, r"^data\.sim\.sky_rgb\[2\]=None: expected a number \(float\), got NoneType$"),
+    ],
+    ids=[
+        "str-float",
+        "bool-float",
+        "float-int",
+        "bool-int",
+        "int-str",
+        "str-list",
+        "list-element",
+        "list-number",
+        "none",
+    ],
+)
 def test_sim_overrides_are_type_checked(override, message):
     from tcp.sim.source import sim_config
 
@@ -320,8 +406,12 @@ def test_sim_overrides_of_the_right_type_are_kept():
     from tcp.sim import SimConfig
     from tcp.sim.source import sim_config
 
-    cfg = sim_config({"preset": "small", "sim": {"speed": 1, "seed": 3, "terrain_hurst": (1, 0.5, 1, 1, 1, 1, 1, 1),
-                                                 "image_format": "png"}})
+    cfg = sim_config(
+        {
+            "preset": "small",
+            "sim": {"speed": 1, "seed": 3, "terrain_hurst": (1, 0.5, 1, 1, 1, 1, 1, 1), "image_format": "png"},
+        }
+    )
     assert cfg.speed == 1.0 and type(cfg.speed) is float  # an int for a float field, stored as the float it means
     assert cfg.seed == 3 and cfg.image_format == "png"
     assert cfg.terrain_hurst == [1.0, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0] and type(cfg.terrain_hurst) is list

@@ -59,8 +59,20 @@ def _defined(name: str) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("name", ["split_text", "is_primary", "combine_rois", "objective_key", "PREDICTION_COLUMNS",
-                                  "INTERVAL_DEFAULTS", "RUN_ID", "REQUIRED_META", "COMBINES"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "split_text",
+        "is_primary",
+        "combine_rois",
+        "objective_key",
+        "PREDICTION_COLUMNS",
+        "INTERVAL_DEFAULTS",
+        "RUN_ID",
+        "REQUIRED_META",
+        "COMBINES",
+    ],
+)
 def test_each_contract_has_one_definition(name):
     assert _defined(name) == [str(Path("core") / "contracts.py")]
 

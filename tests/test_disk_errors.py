@@ -74,8 +74,9 @@ def leftovers(folder):
     return sorted(str(p.relative_to(folder)) for p in folder.rglob("*")) if folder.exists() else []
 
 
-@pytest.mark.parametrize("err", [errno.EROFS, errno.EACCES, errno.ENOSPC, errno.EDQUOT],
-                         ids=["read-only", "forbidden", "full", "quota"])
+@pytest.mark.parametrize(
+    "err", [errno.EROFS, errno.EACCES, errno.ENOSPC, errno.EDQUOT], ids=["read-only", "forbidden", "full", "quota"]
+)
 def test_predict_out_into_a_folder_it_cannot_write(trained, tmp_path, monkeypatch, capsys, err):
     image = read_runlog(trained["run"]).image_path(0)
     folder = tmp_path / "out"
@@ -94,10 +95,28 @@ def test_predict_overlay_onto_a_full_disk(trained, tmp_path, monkeypatch, capsys
     full.mkdir()
     refuse_writes(monkeypatch, full, errno.ENOSPC)
     out = tmp_path / "p.csv"
-    assert main(["predict", "--model", str(trained["model_path"]), str(image), "--overlay", str(full / "ov"),
-                 "--out", str(out)]) == 1
-    one_line_error(capsys, "predict", re.escape(f"tcp predict: error: cannot write {full / 'ov'}/") + r"\S+\.png: "
-                   + re.escape(os.strerror(errno.ENOSPC)))
+    assert (
+        main(
+            [
+                "predict",
+                "--model",
+                str(trained["model_path"]),
+                str(image),
+                "--overlay",
+                str(full / "ov"),
+                "--out",
+                str(out),
+            ]
+        )
+        == 1
+    )
+    one_line_error(
+        capsys,
+        "predict",
+        re.escape(f"tcp predict: error: cannot write {full / 'ov'}/")
+        + r"\S+\.png: "
+        + re.escape(os.strerror(errno.ENOSPC)),
+    )
     assert leftovers(full / "ov") == [] and not out.exists()
 
 
@@ -113,6 +132,9 @@ def test_simulate_onto_a_full_disk_names_the_cause(tmp_path, monkeypatch, capsys
         refuse_writes(monkeypatch, full, errno.ENOSPC)
         written = re.escape(f"{out}/run_000.partial/") + r"\S+"
     assert main(["simulate", "--out", str(out), "--runs", "1", "--frames", "2"]) == 1
-    one_line_error(capsys, "simulate", re.escape("tcp simulate: error: cannot write ") + written + ": "
-                   + re.escape(os.strerror(errno.ENOSPC)))
+    one_line_error(
+        capsys,
+        "simulate",
+        re.escape("tcp simulate: error: cannot write ") + written + ": " + re.escape(os.strerror(errno.ENOSPC)),
+    )
     assert leftovers(out) == []  # the unfinished run is removed, not left to fill the disk

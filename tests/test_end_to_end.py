@@ -54,8 +54,17 @@ def test_train_prints_thesis_tables_and_logs_one_run(tcp_exe, store):
 
 def test_multirun_is_one_parent_with_children(tcp_exe, store):
     d, uri = store
-    tcp(tcp_exe, d, "train", "-m", "data=sim_small", f"tracking.uri={uri}", "tracking.experiment=sweep",
-        "progress=false", "tnud.cd_gate=0.35,0.4,0.45,0.5")
+    tcp(
+        tcp_exe,
+        d,
+        "train",
+        "-m",
+        "data=sim_small",
+        f"tracking.uri={uri}",
+        "tracking.experiment=sweep",
+        "progress=false",
+        "tnud.cd_gate=0.35,0.4,0.45,0.5",
+    )
     c, runs = runs_of(uri, "sweep")
     parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
     children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
@@ -64,15 +73,29 @@ def test_multirun_is_one_parent_with_children(tcp_exe, store):
     assert {r.data.tags["mlflow.parentRunId"] for r in children} == {parents[0].info.run_id}
     assert sorted(r.data.params["tnud.cd_gate"] for r in children) == ["0.35", "0.4", "0.45", "0.5"]
     # lower CD gates label more samples non-uniform (the monotonicity behind thesis Table 4.1)
-    nu = {float(r.data.params["tnud.cd_gate"]): r.data.metrics["n.train.non_uniform"] + r.data.metrics["n.test.non_uniform"] for r in children}
+    nu = {
+        float(r.data.params["tnud.cd_gate"]): r.data.metrics["n.train.non_uniform"]
+        + r.data.metrics["n.test.non_uniform"]
+        for r in children
+    }
     gates = sorted(nu)
     assert all(nu[a] >= nu[b] for a, b in zip(gates, gates[1:])), nu
 
 
 def test_failing_child_marks_parent_failed(tcp_exe, store):
     d, uri = store
-    r = tcp(tcp_exe, d, "train", "-m", "data=sim_small", f"tracking.uri={uri}", "tracking.experiment=failing",
-            "progress=false", "tnud.cd_gate=0.5,-1", check=False)
+    r = tcp(
+        tcp_exe,
+        d,
+        "train",
+        "-m",
+        "data=sim_small",
+        f"tracking.uri={uri}",
+        "tracking.experiment=failing",
+        "progress=false",
+        "tnud.cd_gate=0.5,-1",
+        check=False,
+    )
     assert r.returncode != 0
     c, runs = runs_of(uri, "failing")
     parents = [x for x in runs if "mlflow.parentRunId" not in x.data.tags]
@@ -87,8 +110,18 @@ def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_e
     import csv
 
     d, uri = store
-    r = tcp(tcp_exe, d, "train", "data=sim_small", f"tracking.uri={uri}", "tracking.experiment=cv", "progress=false",
-            "split.folds=3", "split.validation_folds=2", "intervals.replicates=500")
+    r = tcp(
+        tcp_exe,
+        d,
+        "train",
+        "data=sim_small",
+        f"tracking.uri={uri}",
+        "tracking.experiment=cv",
+        "progress=false",
+        "split.folds=3",
+        "split.validation_folds=2",
+        "intervals.replicates=500",
+    )
     assert "Out-of-fold RMSE, g (thesis Table 4.3)" in r.stdout and "split=random, 3 folds" in r.stdout
     c, (run,) = runs_of(uri, "cv")
     m = run.data.metrics
@@ -108,8 +141,15 @@ def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_e
     assert all(len(v) == 1 for v in frames.values())  # a frame's rows are in one fold
     assert m["tnud.all.rmse"] == pytest.approx(np.sqrt(np.mean((y - mean) ** 2)), rel=1e-9)
     assert m["tnud.all.rmse.ci95_low"] < m["tnud.all.rmse"] < m["tnud.all.rmse.ci95_high"]
-    for k in ("constant.all.rmse", "class_constant.all.rmse", "persistence.all.rmse", "reference.all.rmse",
-              "diff.tnud_minus_pooled.all.rmse.ci95_low", "tnud.all.skill", "floor.rmse"):
+    for k in (
+        "constant.all.rmse",
+        "class_constant.all.rmse",
+        "persistence.all.rmse",
+        "reference.all.rmse",
+        "diff.tnud_minus_pooled.all.rmse.ci95_low",
+        "tnud.all.skill",
+        "floor.rmse",
+    ):
         assert k in m and np.isfinite(m[k]), k
     models = [f"{k}.all.rmse" for k in ("tnud", "pooled", "constant", "class_constant", "persistence", "reference")]
     assert all(m[k] > m["floor.rmse"] for k in models), {k: m[k] for k in models}
@@ -117,9 +157,19 @@ def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_e
 
 
 def test_cross_validation_without_tnud_reports_the_pooled_gp_and_no_per_class_baseline(tcp_exe, tmp_path):
-    r = tcp(tcp_exe, tmp_path, "train", "data=sim_small", "tnud=none", "tracking=none", "progress=false", "split.folds=2",
-            "intervals.replicates=200", f"hydra.run.dir={tmp_path / 'run'}")
-    table = r.stdout[r.stdout.index("Out-of-fold RMSE"):]
+    r = tcp(
+        tcp_exe,
+        tmp_path,
+        "train",
+        "data=sim_small",
+        "tnud=none",
+        "tracking=none",
+        "progress=false",
+        "split.folds=2",
+        "intervals.replicates=200",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    )
+    table = r.stdout[r.stdout.index("Out-of-fold RMSE") :]
     assert "  no TNUD " in table and "  constant " in table
     assert "per-class const." not in table and "TNUD - no TNUD" not in table  # one class: nothing to gate or pair
     assert "Mean of the 2 fold RMSEs (pooled.all.rmse)" in table
@@ -134,8 +184,17 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
     from tcp.model.speed import META_KEY
 
     out = tmp_path / "run"
-    r = tcp(tcp_exe, tmp_path, "train", "data=sim_small", "features.speed=true", "tracking=none", "progress=false",
-            "intervals.replicates=200", f"hydra.run.dir={out}")
+    r = tcp(
+        tcp_exe,
+        tmp_path,
+        "train",
+        "data=sim_small",
+        "features.speed=true",
+        "tracking=none",
+        "progress=false",
+        "intervals.replicates=200",
+        f"hydra.run.dir={out}",
+    )
     assert "speed input (features.speed=true): the last feature column is the window speed" in r.stdout
     # sim_small drives at one speed: its odometry spread is below SPEED_SD_MIN, and the report says what follows
     assert "the GPs take them as one speed" in r.stdout
@@ -160,20 +219,38 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
     run = sorted(Path(os.environ["TCP_CACHE_DIR"]).glob("sim/**/run.yaml"))[0].parent  # the simulated run log
     r = tcp(tcp_exe, tmp_path, "predict", "--model", str(out / "model.npz"), str(run), check=False)
     assert r.returncode == 1 and "give it with --speed (m/s)" in r.stderr and "Traceback" not in r.stderr
-    r = tcp(tcp_exe, tmp_path, "predict", "--model", str(out / "model.npz"), str(run), "--speed", "0.4",
-            "--out", str(tmp_path / "p.csv"), "--no-progress")
+    r = tcp(
+        tcp_exe,
+        tmp_path,
+        "predict",
+        "--model",
+        str(out / "model.npz"),
+        str(run),
+        "--speed",
+        "0.4",
+        "--out",
+        str(tmp_path / "p.csv"),
+        "--no-progress",
+    )
     with open(tmp_path / "p.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert rows and {(x["speed"], x["speed_extrapolation"]) for x in rows} == {("0.4", "True")}
     assert "lies outside the training speeds" in r.stderr
 
 
-@pytest.mark.parametrize("overrides,n_features", [
-    (("regressor=svgp", "regressor.epochs=3", "regressor.num_inducing=32"), 17),  # the SVGP through the train path
-    (("pairing.combine=concat",), 33),  # one sample per frame: both ROIs' 16 SFTA values, then the speed once
-    (("pairing.combine=max",), 17),
-    (("descriptor=cnn", "descriptor.max_epochs=3", "descriptor.channels=[8,16,16]"), 9),  # trained: 8, then the speed
-], ids=["svgp", "concat", "max", "cnn"])
+@pytest.mark.parametrize(
+    "overrides,n_features",
+    [
+        (("regressor=svgp", "regressor.epochs=3", "regressor.num_inducing=32"), 17),  # the SVGP through the train path
+        (("pairing.combine=concat",), 33),  # one sample per frame: both ROIs' 16 SFTA values, then the speed once
+        (("pairing.combine=max",), 17),
+        (
+            ("descriptor=cnn", "descriptor.max_epochs=3", "descriptor.channels=[8,16,16]"),
+            9,
+        ),  # trained: 8, then the speed
+    ],
+    ids=["svgp", "concat", "max", "cnn"],
+)
 def test_the_speed_feature_with_the_svgp_the_cnn_and_one_sample_per_frame(tcp_exe, tmp_path, overrides, n_features):
     """features.speed=true beside the other regressor, a trained descriptor (the CNN plugin) and the frame-level
     pairings: the speed is appended once, last, after the descriptor's (combined) features, every GP takes it
@@ -183,8 +260,18 @@ def test_the_speed_feature_with_the_svgp_the_cnn_and_one_sample_per_frame(tcp_ex
     from tcp.online.predict import Predictor
 
     out = tmp_path / "run"
-    r = tcp(tcp_exe, tmp_path, "train", "data=sim_small", "features.speed=true", *overrides, "tracking=none",
-            "progress=false", "intervals.replicates=200", f"hydra.run.dir={out}")
+    r = tcp(
+        tcp_exe,
+        tmp_path,
+        "train",
+        "data=sim_small",
+        "features.speed=true",
+        *overrides,
+        "tracking=none",
+        "progress=false",
+        "intervals.replicates=200",
+        f"hydra.run.dir={out}",
+    )
     assert "speed_input=True" in r.stdout
     model = GatedModel.load(out / "model.npz")
     names = model.meta["feature_names"]

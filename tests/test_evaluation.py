@@ -57,8 +57,11 @@ def _data(seed=0, frames=200, runs=4):
 
 def test_interval_metrics_centre_on_the_row_metrics_and_bracket_them():
     run, fid, s, y, label, rng = _data()
-    preds = {"tnud": _pred(y + rng.normal(0, 0.2, y.size)), "pooled": _pred(y + rng.normal(0, 0.25, y.size)),
-             "constant": _pred(np.full(y.size, y.mean()))}
+    preds = {
+        "tnud": _pred(y + rng.normal(0, 0.2, y.size)),
+        "pooled": _pred(y + rng.normal(0, 0.25, y.size)),
+        "constant": _pred(np.full(y.size, y.mean())),
+    }
     boot = BlockBootstrap.from_rows(run, s, 10.0, replicates=500, seed=1)
     point = evaluation.model_metrics(y, label, preds)
     iv = evaluation.interval_metrics(y, label, preds, boot)
@@ -100,6 +103,7 @@ def test_per_frame_loss_is_the_mean_over_a_frames_rows():
     assert out["n.per_frame"] == 40
     assert out["pooled.per_frame.rmse"] == pytest.approx(np.sqrt(frame_loss.mean()))
     # a per-frame sample (one row per frame) with the frame's mean squared error scores the same
-    one = evaluation.per_frame_metrics(y[::2], {"pooled": _pred(y[::2] + np.sqrt(frame_loss))}, group[::2],
-                                       np.zeros(40, int), run[::2], s[::2], args)
+    one = evaluation.per_frame_metrics(
+        y[::2], {"pooled": _pred(y[::2] + np.sqrt(frame_loss))}, group[::2], np.zeros(40, int), run[::2], s[::2], args
+    )
     assert one["pooled.per_frame.rmse"] == pytest.approx(out["pooled.per_frame.rmse"])

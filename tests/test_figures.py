@@ -22,7 +22,9 @@ def sim_runs(tmp_path_factory):
     cfg = dataclasses.replace(sim_small_config(), frames_per_run=8, n_runs=1)
     from tcp.core.cachekey import cache_root
 
-    return simulate_dataset(cfg, cache_root() / "sim" / "test-figures", progress=False, workers=1)  # as the cache holds them
+    return simulate_dataset(
+        cfg, cache_root() / "sim" / "test-figures", progress=False, workers=1
+    )  # as the cache holds them
 
 
 def read_png(path):
@@ -34,7 +36,10 @@ def read_png(path):
 def truth_has_artifact(run, roi):
     z_near, z_far = roi.ground_interval(run.calibration)
     r = run.robot
-    xb = [[-(r.track_inner_half + r.wheel_width), -r.track_inner_half], [r.track_inner_half, r.track_inner_half + r.wheel_width]]
+    xb = [
+        [-(r.track_inner_half + r.wheel_width), -r.track_inner_half],
+        [r.track_inner_half, r.track_inner_half + r.wheel_width],
+    ]
     return roi_ground_truth(read_truth(run.root), run.frame_id, z_near, z_far, xb)
 
 
@@ -60,7 +65,9 @@ def test_contact_sheet_draws_the_roi_trapezoids_where_the_roi_stage_projects_the
             want = figures.COLOUR_ARTIFACT if gt["has_artifact"][i, side] else figures.COLOUR_CLEAR
             for u, v in poly[side]:  # every projected corner, scaled into the thumbnail, is outlined
                 x, y = int(round(u * cell.scale)) + cell.x0, int(round(v * cell.scale)) + cell.y0
-                np.testing.assert_array_equal(img[y, x], want, err_msg=f"frame {cell.frame_id} side {side} corner ({u:.0f}, {v:.0f})")
+                np.testing.assert_array_equal(
+                    img[y, x], want, err_msg=f"frame {cell.frame_id} side {side} corner ({u:.0f}, {v:.0f})"
+                )
         # away from the outlines the thumbnail is the frame, shrunk with INTER_AREA
         thumb = cv2.resize(run.load_image(i), (sheet.thumb_width, sheet.thumb_height), interpolation=cv2.INTER_AREA)
         y, x = 20, sheet.thumb_width // 2
@@ -82,7 +89,9 @@ def test_contact_sheet_without_truth_has_one_row_all(sim_runs, tmp_path):
     poly = WheelTrackRoi().polygons(read_runlog(run_dir).calibration, read_runlog(run_dir).robot)
     c = sheet.cells[1]
     u, v = poly[1, 2]
-    np.testing.assert_array_equal(img[int(round(v * c.scale)) + c.y0, int(round(u * c.scale)) + c.x0], figures.COLOUR_UNKNOWN)
+    np.testing.assert_array_equal(
+        img[int(round(v * c.scale)) + c.y0, int(round(u * c.scale)) + c.x0], figures.COLOUR_UNKNOWN
+    )
 
 
 def test_contact_sheet_rejects_bad_arguments(sim_runs, tmp_path):
@@ -107,7 +116,9 @@ def test_trace_segments_are_the_training_pairing(sim_runs):
     roi = WheelTrackRoi()
     seg = figures.trace_segments(run, roi, window="origin")
     z_near, z_far = roi.ground_interval(run.calibration)
-    pr = pair_frames(run.frame_t, run.imu_t, run.odom_t, run.odom_s, z_near, z_far, run.robot.wheelbase, window="origin")
+    pr = pair_frames(
+        run.frame_t, run.imu_t, run.odom_t, run.odom_s, z_near, z_far, run.robot.wheelbase, window="origin"
+    )
     np.testing.assert_array_equal(seg["frame_id"], run.frame_id[pr.ok])
     np.testing.assert_array_equal(seg["start"], pr.start[pr.ok])
     np.testing.assert_array_equal(seg["stop"], pr.stop[pr.ok])
@@ -175,7 +186,9 @@ def test_pca_project_matches_scikit_learn_up_to_sign(tmp_path):
 
 def test_data_figures_are_reused_by_key_from_the_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
-    runs = simulate_dataset(dataclasses.replace(sim_small_config(), frames_per_run=6), tmp_path / "sim", progress=False, workers=1)
+    runs = simulate_dataset(
+        dataclasses.replace(sim_small_config(), frames_per_run=6), tmp_path / "sim", progress=False, workers=1
+    )
     calls = []
     real = figures.contact_sheet
     monkeypatch.setattr(figures, "contact_sheet", lambda *a, **k: calls.append(1) or real(*a, **k))
@@ -199,8 +212,12 @@ def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(
     from tcp.core.cachekey import cache_root
 
     monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
-    runs = simulate_dataset(dataclasses.replace(sim_small_config(), frames_per_run=6), cache_root() / "sim" / "entry",
-                            progress=False, workers=1)
+    runs = simulate_dataset(
+        dataclasses.replace(sim_small_config(), frames_per_run=6),
+        cache_root() / "sim" / "entry",
+        progress=False,
+        workers=1,
+    )
     beside = runs[0].parent
     calls = []
     real = figures.contact_sheet
@@ -214,10 +231,16 @@ def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(
 
     monkeypatch.setattr(figures, "contact_sheet", drawn)
     figures.write_data_figures(runs, tmp_path / "a", cache_key="k1")
-    assert len(calls) == 1 and (beside / figures.CONTACT_SHEET).read_bytes() == (tmp_path / "a" / figures.CONTACT_SHEET).read_bytes()
+    assert (
+        len(calls) == 1
+        and (beside / figures.CONTACT_SHEET).read_bytes() == (tmp_path / "a" / figures.CONTACT_SHEET).read_bytes()
+    )
     real_digest = cachekey._file_code_digest
-    monkeypatch.setattr(cachekey, "_file_code_digest",  # figures.py edited
-                        lambda path, name=None: ("edited" if path.name == "figures.py" else "") + real_digest(path, name))
+    monkeypatch.setattr(
+        cachekey,
+        "_file_code_digest",  # figures.py edited
+        lambda path, name=None: ("edited" if path.name == "figures.py" else "") + real_digest(path, name),
+    )
     figures.write_data_figures(runs, tmp_path / "b", cache_key="k1")
     assert len(calls) == 2, "edited figure code must draw again, not copy the old figures"
     assert (tmp_path / "b" / figures.CONTACT_SHEET).read_bytes() == b"redrawn"
@@ -232,4 +255,5 @@ def test_a_change_of_the_figures_code_draws_them_again_and_refreshes_the_copies(
     assert (beside / figures.ACCELERATION_TRACE).read_bytes() == b"mine"
     assert (beside / figures.CONTACT_SHEET).stat().st_ino != sheet_before  # rewritten (atomically: a new file)
     assert sorted(p.name for p in beside.iterdir()) == sorted(
-        [figures.COPIES_MANIFEST, figures.ACCELERATION_TRACE, figures.CONTACT_SHEET, "run_000"])
+        [figures.COPIES_MANIFEST, figures.ACCELERATION_TRACE, figures.CONTACT_SHEET, "run_000"]
+    )

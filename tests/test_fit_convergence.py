@@ -83,8 +83,14 @@ def test_projected_gradient_agrees_with_scipy_at_a_bounded_optimum():
 
     c = np.array([-1.0, 2.0])
     bounds = [(0.0, None), (None, None)]
-    res = minimize(lambda x: (float(((x - c) ** 2).sum()), 2 * (x - c)), np.array([3.0, 0.0]), jac=True,
-                   method="L-BFGS-B", bounds=bounds, options={"gtol": 1e-8})
+    res = minimize(
+        lambda x: (float(((x - c) ** 2).sum()), 2 * (x - c)),
+        np.array([3.0, 0.0]),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        options={"gtol": 1e-8},
+    )
     st = optimiser_status(res, 1e-8, bounds)
     assert np.abs(res.jac).max() == pytest.approx(2.0)  # the raw gradient is not small at the bound ...
     assert st["projected_gradient"] <= 1e-8 and st["converged"] and st["optimizer_success"]  # ... its projection is
@@ -95,8 +101,9 @@ def test_a_line_search_stop_at_the_optimum_counts_as_converged():
 
     from tcp.gp.optimise import optimiser_status
 
-    res = SimpleNamespace(x=np.zeros(2), jac=np.array([1e-9, -2e-9]), success=False, status=2,
-                          message="ABNORMAL_TERMINATION_IN_LNSRCH")
+    res = SimpleNamespace(
+        x=np.zeros(2), jac=np.array([1e-9, -2e-9]), success=False, status=2, message="ABNORMAL_TERMINATION_IN_LNSRCH"
+    )
     st = optimiser_status(res, 1e-6)
     assert st["converged"] is True and st["optimizer_success"] is False
     assert st["projected_gradient"] == pytest.approx(2e-9)
@@ -135,10 +142,18 @@ def test_status_survives_the_state_the_fit_cache_and_reaches_the_report(tmp_path
 def test_fit_warnings_name_only_the_unconverged():
     from tcp.reporting import report
 
-    info = {"pooled.converged": True, "uniform.converged": False, "uniform.optimizer_message": "STOP: LIMIT",
-            "uniform.projected_gradient": 0.25, "uniform.pgtol": 1e-6, "uniform.iterations": 2,
-            "non_uniform.elbo_per_sample": -1.0}  # an SVGP records no converged flag
+    info = {
+        "pooled.converged": True,
+        "uniform.converged": False,
+        "uniform.optimizer_message": "STOP: LIMIT",
+        "uniform.projected_gradient": 0.25,
+        "uniform.pgtol": 1e-6,
+        "uniform.iterations": 2,
+        "non_uniform.elbo_per_sample": -1.0,
+    }  # an SVGP records no converged flag
     lines = report.fit_warnings(info)
-    assert lines == ["warning: the uniform GP's hyperparameter fit did not converge: STOP: LIMIT (projected "
-                     "gradient 0.25 > pgtol 1e-06, 2 iterations); raise regressor.max_iter or check the features"]
+    assert lines == [
+        "warning: the uniform GP's hyperparameter fit did not converge: STOP: LIMIT (projected "
+        "gradient 0.25 > pgtol 1e-06, 2 iterations); raise regressor.max_iter or check the features"
+    ]
     assert report.fit_warnings({"pooled.converged": True}) == []

@@ -51,8 +51,41 @@ DURATION = 6.0  # s: the last frame's pairing window (about 0.9 m ahead of it) i
 MIN_PAST_PARSER = 0.5
 
 # value mutations: NaN, inf, negative and wrong-type values
-YAML_VALUES = [float("nan"), float("inf"), float("-inf"), -1, -1e300, 0, 1e300, "abc", "", None, True, [1, 2], {"a": 1}, [], 2**70]
-CSV_VALUES = ["nan", "NaN", "inf", "-inf", "-1", "-1e300", "1e300", "0", "abc", "", "0x10", "1_000", " 3 ", "True", "1e-320", "9" * 30]
+YAML_VALUES = [
+    float("nan"),
+    float("inf"),
+    float("-inf"),
+    -1,
+    -1e300,
+    0,
+    1e300,
+    "abc",
+    "",
+    None,
+    True,
+    [1, 2],
+    {"a": 1},
+    [],
+    2**70,
+]
+CSV_VALUES = [
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "-1",
+    "-1e300",
+    "1e300",
+    "0",
+    "abc",
+    "",
+    "0x10",
+    "1_000",
+    " 3 ",
+    "True",
+    "1e-320",
+    "9" * 30,
+]
 
 
 # ---- base inputs, built once -----------------------------------------------------------------------
@@ -93,8 +126,15 @@ def train_tiny_model(path, stages, stage_cfgs, regressor_cfg, pairing_cfg, calib
     label = np.r_[np.zeros(18, bool), np.ones(18, bool)]
     y = np.where(label, 2.0 + np.sin(X[:, 0]), 1.0 + 0.3 * X[:, 1]) + 0.05 * rng.normal(size=36)
     model = GatedModel(stages["regressor"], min_class_samples=4, gated=True).fit(X, y, label)
-    meta = {"stages": stage_cfgs, "regressor": regressor_cfg, "tnud_enabled": True, "calibration": calibration.to_dict(),
-            "robot": robot.to_dict(), "feature_names": [f"f{i}" for i in range(d)], "combine": pairing_cfg["combine"]}
+    meta = {
+        "stages": stage_cfgs,
+        "regressor": regressor_cfg,
+        "tnud_enabled": True,
+        "calibration": calibration.to_dict(),
+        "robot": robot.to_dict(),
+        "feature_names": [f"f{i}" for i in range(d)],
+        "combine": pairing_cfg["combine"],
+    }
     return model.save(path, meta=meta)
 
 
@@ -127,15 +167,34 @@ def base(tmp_path_factory, module_cache):
     pairing_cfg = OmegaConf.to_container(cfg.pairing, resolve=True)
     run_path = write_base_run(d / "run")
     run = runlog.read_runlog(run_path)
-    model_path = train_tiny_model(d / "model.npz", stages, stage_cfgs, OmegaConf.to_container(cfg.regressor, resolve=True),
-                                  pairing_cfg, run.calibration, run.robot)
+    model_path = train_tiny_model(
+        d / "model.npz",
+        stages,
+        stage_cfgs,
+        OmegaConf.to_container(cfg.regressor, resolve=True),
+        pairing_cfg,
+        run.calibration,
+        run.robot,
+    )
     predictor = predict.Predictor.load(model_path)
     bag_path = write_rosbag1(run, d / "bag" / "run")
     ts = _typestore("rosbag1")
-    raw = [(ns, key, typename, ts.serialize_ros1(msg, typename))
-           for ns, key, typename, msg in bag_messages(run, MessageFactory(ts))]
-    b = {"dir": d, "stages": stages, "pairing": pairing_cfg, "run": run_path, "model": model_path, "predictor": predictor,
-         "bag": bag_path, "bag_raw": raw, "typestore": ts, "image": run.image_path(0).read_bytes()}
+    raw = [
+        (ns, key, typename, ts.serialize_ros1(msg, typename))
+        for ns, key, typename, msg in bag_messages(run, MessageFactory(ts))
+    ]
+    b = {
+        "dir": d,
+        "stages": stages,
+        "pairing": pairing_cfg,
+        "run": run_path,
+        "model": model_path,
+        "predictor": predictor,
+        "bag": bag_path,
+        "bag_raw": raw,
+        "typestore": ts,
+        "image": run.image_path(0).read_bytes(),
+    }
     # the base inputs themselves succeed and reach every later stage
     paired = downstream(run, b, images=True)
     assert paired == N_FRAMES, f"the base run log pairs {paired} of {N_FRAMES} frames"
@@ -153,11 +212,21 @@ def downstream(run, b, images=False) -> int:
 
     st, pc = b["stages"], b["pairing"]
     z_near, z_far = st["roi"].ground_interval(run.calibration)
-    pr = pair_frames(run.frame_t, run.imu_t, run.odom_t, run.odom_s, z_near, z_far, run.robot.wheelbase,
-                     window=pc.get("window", "wheels"), min_speed=pc.get("min_speed", 0.05), max_imu_gap=pc.get("max_imu_gap", 0.05))
+    pr = pair_frames(
+        run.frame_t,
+        run.imu_t,
+        run.odom_t,
+        run.odom_s,
+        z_near,
+        z_far,
+        run.robot.wheelbase,
+        window=pc.get("window", "wheels"),
+        min_speed=pc.get("min_speed", 0.05),
+        max_imu_gap=pc.get("max_imu_gap", 0.05),
+    )
     ok = np.flatnonzero(pr.ok)
     for i in ok:
-        st["motion"](run.imu_az[pr.start[i]:pr.stop[i]], run.imu_rate)
+        st["motion"](run.imu_az[pr.start[i] : pr.stop[i]], run.imu_rate)
     predict._frame_poses(run)
     if images and ok.size:
         image = run.load_image(int(ok[0]))
@@ -183,12 +252,16 @@ class Tally:
     failures: list = field(default_factory=list)
 
     def row(self) -> str:
-        return (f"| {self.name:<10} | {self.cases:>5} | {self.past_parser:>11} | {self.succeeded:>9} | {self.tcp_error:>8} |"
-                f" {self.parser_400:>10} | {len(self.failures):>5} |")
+        return (
+            f"| {self.name:<10} | {self.cases:>5} | {self.past_parser:>11} | {self.succeeded:>9} | {self.tcp_error:>8} |"
+            f" {self.parser_400:>10} | {len(self.failures):>5} |"
+        )
 
 
-HEADER = ("| class      | cases | past parser | succeeded | TcpError | MLflow 400 | other |\n"
-          "|------------|-------|-------------|-----------|----------|------------|-------|")
+HEADER = (
+    "| class      | cases | past parser | succeeded | TcpError | MLflow 400 | other |\n"
+    "|------------|-------|-------------|-----------|----------|------------|-------|"
+)
 TALLIES: dict = {}
 
 
@@ -252,16 +325,25 @@ def run_cases(name, cases, tmp_path, monkeypatch, module_cache, names_source):
                 tally.parser_400 += 1
         except Exception as e:  # noqa: BLE001 - the point: nothing else may escape
             tb = traceback.extract_tb(e.__traceback__)[-1]
-            tally.failures.append(f"{cid}: {type(e).__name__}: {str(e)[:300]} (at {Path(tb.filename).name}:{tb.lineno} {tb.name})")
+            tally.failures.append(
+                f"{cid}: {type(e).__name__}: {str(e)[:300]} (at {Path(tb.filename).name}:{tb.lineno} {tb.name})"
+            )
         tally.past_parser += probe.passed
         shutil.rmtree(work, ignore_errors=True)
     after = (tree_listing(REPO), tree_listing(module_cache))
     TALLIES[name] = tally
     print(f"\n{HEADER}\n{tally.row()}")
-    assert after[0] == before[0], f"{name}: files changed in the repository: {sorted(set(after[0].items()) ^ set(before[0].items()))[:10]}"
+    assert after[0] == before[0], (
+        f"{name}: files changed in the repository: {sorted(set(after[0].items()) ^ set(before[0].items()))[:10]}"
+    )
     assert after[1] == before[1], f"{name}: files changed in the cache in effect before the cases ran"
-    assert not tally.failures, f"{name}: {len(tally.failures)} of {tally.cases} cases raised what they must not:\n" + "\n".join(tally.failures[:20])
-    assert tally.past_parser >= MIN_PAST_PARSER * tally.cases, f"{name}: only {tally.past_parser} of {tally.cases} cases got past the first parser"
+    assert not tally.failures, (
+        f"{name}: {len(tally.failures)} of {tally.cases} cases raised what they must not:\n"
+        + "\n".join(tally.failures[:20])
+    )
+    assert tally.past_parser >= MIN_PAST_PARSER * tally.cases, (
+        f"{name}: only {tally.past_parser} of {tally.cases} cases got past the first parser"
+    )
     return tally
 
 
@@ -310,7 +392,9 @@ def yaml_cases(base, n=48):
             m = yaml.safe_load((root / "run.yaml").read_text())
             set_path(m, path, value)
             (root / "run.yaml").write_text(yaml.safe_dump(m, sort_keys=False))
-            probe_yaml = types.SimpleNamespace(safe_load=spy(probe, yaml.safe_load), YAMLError=yaml.YAMLError, safe_dump=yaml.safe_dump)
+            probe_yaml = types.SimpleNamespace(
+                safe_load=spy(probe, yaml.safe_load), YAMLError=yaml.YAMLError, safe_dump=yaml.safe_dump
+            )
             with pytest.MonkeyPatch.context() as mp:
                 mp.setattr(runlog, "yaml", probe_yaml)
                 run = runlog.read_runlog(root)
@@ -323,7 +407,9 @@ def yaml_cases(base, n=48):
 def names_yaml(cid, work, msg):
     """run.yaml, or (a file field set to a name) the missing file it names."""
     value = cid.split("=", 1)[1]
-    return "run.yaml" in msg or (path_field(cid) and value.startswith("'") and str(work / "run" / value.strip("'")) in msg)
+    return "run.yaml" in msg or (
+        path_field(cid) and value.startswith("'") and str(work / "run" / value.strip("'")) in msg
+    )
 
 
 def path_field(cid):
@@ -382,7 +468,9 @@ def csv_field_cases(base, n=48):
             rows[r][c] = value
             return rows
 
-        cases.append((f"{fname} row {r + 1} {column}={value!r}", csv_case(base, fname, edit, load_images=column == "file")))
+        cases.append(
+            (f"{fname} row {r + 1} {column}={value!r}", csv_case(base, fname, edit, load_images=column == "file"))
+        )
     return cases
 
 
@@ -410,7 +498,7 @@ def timestamp_cases(base, n=40):
             elif kind == "back":
                 t[ti] = repr(float(t[ti - 1]) - 0.001)
             elif kind == "reverse_block":
-                t[ti - 1: ti - 1 + k] = t[ti - 1: ti - 1 + k][::-1]
+                t[ti - 1 : ti - 1 + k] = t[ti - 1 : ti - 1 + k][::-1]
             elif kind == "shift_all":
                 t = [repr(float(x) + shift) for x in t]
             elif kind == "scale":
@@ -430,7 +518,17 @@ def timestamp_cases(base, n=40):
 def row_cases(base, n=40):
     rng = rng_for("rows")
     cases = []
-    kinds = ("drop_one", "drop_block", "duplicate_one", "keep_one", "keep_two", "drop_all", "shuffle", "extra_column", "blank_lines")
+    kinds = (
+        "drop_one",
+        "drop_block",
+        "duplicate_one",
+        "keep_one",
+        "keep_two",
+        "drop_all",
+        "shuffle",
+        "extra_column",
+        "blank_lines",
+    )
     for j in range(n):
         fname = CSV_FILES[j % 3]
         kind = kinds[rng.integers(len(kinds))]
@@ -444,13 +542,13 @@ def row_cases(base, n=40):
             if kind == "drop_one":
                 del data[ti]
             elif kind == "drop_block":
-                del data[ti: ti + 10]
+                del data[ti : ti + 10]
             elif kind == "duplicate_one":
                 data.insert(ti, list(data[ti]))
             elif kind == "keep_one":
-                data = data[ti: ti + 1]
+                data = data[ti : ti + 1]
             elif kind == "keep_two":
-                data = data[ti: ti + 2] if ti + 2 <= len(data) else data[-2:]
+                data = data[ti : ti + 2] if ti + 2 <= len(data) else data[-2:]
             elif kind == "drop_all":
                 data = []
             elif kind == "shuffle":
@@ -463,7 +561,9 @@ def row_cases(base, n=40):
                 data = [x for row in data for x in (row, [])]
             return [head, *data]
 
-        cases.append((f"{fname} rows {kind} at row {i + 1}", csv_case(base, fname, edit, load_images=fname == "frames.csv")))
+        cases.append(
+            (f"{fname} rows {kind} at row {i + 1}", csv_case(base, fname, edit, load_images=fname == "frames.csv"))
+        )
     return cases
 
 
@@ -473,7 +573,7 @@ def row_cases(base, n=40):
 def jpeg_scan_range(data: bytes) -> tuple[int, int]:
     """(start, end) of the entropy-coded scan: after the SOS segment, before EOI."""
     sos = data.index(b"\xff\xda")
-    length = int.from_bytes(data[sos + 2: sos + 4], "big")
+    length = int.from_bytes(data[sos + 2 : sos + 4], "big")
     end = data.rindex(b"\xff\xd9")
     return sos + 2 + length, end
 
@@ -483,7 +583,16 @@ def jpeg_cases(base, n=40):
     data = base["image"]
     start, end = jpeg_scan_range(data)
     cases = []
-    kinds = ("flip", "flip", "flip_many", "zero_block", "copy_block", "truncate_scan", "truncate_scan", "truncate_header")
+    kinds = (
+        "flip",
+        "flip",
+        "flip_many",
+        "zero_block",
+        "copy_block",
+        "truncate_scan",
+        "truncate_scan",
+        "truncate_header",
+    )
     for _ in range(n):
         kind = kinds[rng.integers(len(kinds))]
         b = bytearray(data)
@@ -492,17 +601,23 @@ def jpeg_cases(base, n=40):
                 b[pos] ^= 1 << int(rng.integers(8))
         elif kind == "zero_block":
             p = int(rng.integers(start, end - 512))
-            b[p: p + 512] = bytes(512)
+            b[p : p + 512] = bytes(512)
         elif kind == "copy_block":
             p, q = (int(x) for x in rng.integers(start, end - 2048, 2))
-            b[p: p + 2048] = data[q: q + 2048]
+            b[p : p + 2048] = data[q : q + 2048]
         elif kind == "truncate_scan":
             b = b[: int(rng.integers(start + 1, end))]
         else:
             b = b[: int(rng.integers(2, start))]
         mutated = bytes(b)
-        diff = np.flatnonzero(np.frombuffer(mutated[: len(data)], np.uint8) != np.frombuffer(data[: len(mutated)], np.uint8))
-        where = f"{len(mutated)} of {len(data)} bytes" if kind.startswith("truncate") else f"{diff.size} bytes from {diff[0] if diff.size else '-'}"
+        diff = np.flatnonzero(
+            np.frombuffer(mutated[: len(data)], np.uint8) != np.frombuffer(data[: len(mutated)], np.uint8)
+        )
+        where = (
+            f"{len(mutated)} of {len(data)} bytes"
+            if kind.startswith("truncate")
+            else f"{diff.size} bytes from {diff[0] if diff.size else '-'}"
+        )
 
         def case(work, probe, mutated=mutated):
             path = work / "000000.jpg"
@@ -572,7 +687,9 @@ def model_cases(base, n=40):
                     set_path(doc, path, value)
         else:  # an array: dtype, shape, values, or gone
             name = names[rng.integers(len(names))]
-            op = ["dtype", "transpose", "drop_last", "add_axis", "empty", "scalar", "nan", "inf", "remove", "dtype"][(j // 2) % 10]
+            op = ["dtype", "transpose", "drop_last", "add_axis", "empty", "scalar", "nan", "inf", "remove", "dtype"][
+                (j // 2) % 10
+            ]
             dt = DTYPES[rng.integers(len(DTYPES))]
             cid = f"model.npz array {name} {op}" + (f" {np.dtype(dt).str}" if op == "dtype" else "")
 
@@ -645,18 +762,33 @@ def archive_cases(base, n=36):
     doc0 = json.loads(str(arrays0[_META_KEY][()]))
     names = sorted(k for k in arrays0 if k != _META_KEY)
     rng = rng_for("archive")
-    ops = ("scale_shape", "huge_shape", "object_dtype", "record_dtype", "extra_huge", "extra_small", "truncate",
-           "remove", "deep_document", "huge_document", "scale_shape", "extra_huge")
+    ops = (
+        "scale_shape",
+        "huge_shape",
+        "object_dtype",
+        "record_dtype",
+        "extra_huge",
+        "extra_small",
+        "truncate",
+        "remove",
+        "deep_document",
+        "huge_document",
+        "scale_shape",
+        "extra_huge",
+    )
     cases = []
     for j in range(n):
         op = ops[j % len(ops)]
         name = names[rng.integers(len(names))]
         a = arrays0[name]
         data = raw[f"{name}.npy"]
-        body = data[len(data) - a.nbytes:] if a.nbytes else b""
+        body = data[len(data) - a.nbytes :] if a.nbytes else b""
         if op == "scale_shape":
             factor = int(10 ** rng.integers(1, 8))
-            members, cid = {f"{name}.npy": npy_header((max(a.size, 1) * factor,), a.dtype.str) + body}, f"{name} x{factor}"
+            members, cid = (
+                {f"{name}.npy": npy_header((max(a.size, 1) * factor,), a.dtype.str) + body},
+                f"{name} x{factor}",
+            )
         elif op == "huge_shape":
             members, cid = {f"{name}.npy": npy_header((10**7, 10**6), "<f8") + body[:64]}, f"{name} (10^7, 10^6)"
         elif op == "object_dtype":
@@ -675,7 +807,10 @@ def archive_cases(base, n=36):
             doc = json.loads(json.dumps(doc0))
             doc["meta"]["deep"] = _deep(depth)
             text = json.dumps(doc)
-            members, cid = {f"{_META_KEY}.npy": npy_header((), f"<U{len(text)}") + text.encode("utf-32-le")}, f"document {depth} deep"
+            members, cid = (
+                {f"{_META_KEY}.npy": npy_header((), f"<U{len(text)}") + text.encode("utf-32-le")},
+                f"document {depth} deep",
+            )
         else:
             chars = int(10 ** rng.integers(8, 12))
             members, cid = {f"{_META_KEY}.npy": npy_header((), f"<U{chars}") + b"{}"}, f"document of {chars} chars"
@@ -720,11 +855,13 @@ def bag_cases(base, n=30):
 
     def msg_edit(fn):
         """Mutate one deserialised message, serialise it again."""
+
         def edit(raw, j):
             ns, key, typename, data = raw[j]
             m = ts.deserialize_ros1(data, typename)
             fn(m)
             raw[j] = (ns, key, typename, ts.serialize_ros1(m, typename))
+
         return edit
 
     def set_stamp(m, ns):
@@ -747,11 +884,27 @@ def bag_cases(base, n=30):
         ("camera_info", "width 0", msg_edit(lambda m: setattr(m, "width", 0))),
         ("camera_info", "height huge", msg_edit(lambda m: setattr(m, "height", 2**31))),
         ("camera_info", "distortion_model", msg_edit(lambda m: setattr(m, "distortion_model", "equidistant"))),
-        ("camera_info", "D wrong size", msg_edit(lambda m: (setattr(m, "distortion_model", "plumb_bob"), setattr(m, "D", np.array([0.1, 0.0, 0.0]))))),
-        ("camera_info", "D nan", msg_edit(lambda m: (setattr(m, "distortion_model", "plumb_bob"), setattr(m, "D", np.array([np.nan, 0, 0, 0, 0]))))),
+        (
+            "camera_info",
+            "D wrong size",
+            msg_edit(
+                lambda m: (setattr(m, "distortion_model", "plumb_bob"), setattr(m, "D", np.array([0.1, 0.0, 0.0])))
+            ),
+        ),
+        (
+            "camera_info",
+            "D nan",
+            msg_edit(
+                lambda m: (setattr(m, "distortion_model", "plumb_bob"), setattr(m, "D", np.array([np.nan, 0, 0, 0, 0])))
+            ),
+        ),
         ("image", "scan bytes flipped", msg_edit(lambda m: setattr(m, "data", flipped))),
         ("image", "truncated", msg_edit(lambda m: setattr(m, "data", m.data[: len(m.data) // 3]))),
-        ("image", "not an image", msg_edit(lambda m: setattr(m, "data", np.frombuffer(b"GIF89a" + bytes(64), np.uint8)))),
+        (
+            "image",
+            "not an image",
+            msg_edit(lambda m: setattr(m, "data", np.frombuffer(b"GIF89a" + bytes(64), np.uint8))),
+        ),
         ("image", "empty", msg_edit(lambda m: setattr(m, "data", np.zeros(0, np.uint8)))),
         ("image", "format", msg_edit(lambda m: setattr(m, "format", "\x00" * 5))),
     ]
@@ -780,7 +933,12 @@ def bag_cases(base, n=30):
                 idx, prev = by_key[key][pos], by_key[key][pos - 1]
                 prev_ns = ts.deserialize_ros1(raw[prev][3], raw[prev][2]).header
                 prev_ns = int(prev_ns.stamp.sec) * 1_000_000_000 + int(prev_ns.stamp.nanosec)
-                new = {"stamp duplicate": prev_ns, "stamp back": max(prev_ns - 5_000_000, 0), "stamp far future": 10**18, "stamp zero": 0}[kind]
+                new = {
+                    "stamp duplicate": prev_ns,
+                    "stamp back": max(prev_ns - 5_000_000, 0),
+                    "stamp far future": 10**18,
+                    "stamp zero": 0,
+                }[kind]
                 msg_edit(lambda m: set_stamp(m, new))(raw, idx)
         else:
             key, what, fn = mutations[rng.integers(len(mutations))]
@@ -827,11 +985,21 @@ def http_cases(base, n=40):
         flipped[pos] ^= 0x04
     _, small = cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))
     images = {
-        "good": good, "data-uri": "data:image/jpeg;base64," + good, "scan flipped": base64.b64encode(bytes(flipped)).decode(),
+        "good": good,
+        "data-uri": "data:image/jpeg;base64," + good,
+        "scan flipped": base64.b64encode(bytes(flipped)).decode(),
         "truncated jpeg": base64.b64encode(base["image"][: len(base["image"]) // 2]).decode(),
-        "bad padding": good[:-3], "not base64": "@@@" + good[:100], "garbage bytes": base64.b64encode(rng.integers(0, 256, 64, dtype=np.uint8).tobytes()).decode(),
-        "empty": "", "small png": base64.b64encode(small.tobytes()).decode(), "wrapped lines": "\n".join(good[i: i + 76] for i in range(0, 4000, 76)),
-        "urlsafe": good.replace("+", "-").replace("/", "_"), "number": 5, "null": None, "list": [good[:8]], "object": {"a": good[:8]},
+        "bad padding": good[:-3],
+        "not base64": "@@@" + good[:100],
+        "garbage bytes": base64.b64encode(rng.integers(0, 256, 64, dtype=np.uint8).tobytes()).decode(),
+        "empty": "",
+        "small png": base64.b64encode(small.tobytes()).decode(),
+        "wrapped lines": "\n".join(good[i : i + 76] for i in range(0, 4000, 76)),
+        "urlsafe": good.replace("+", "-").replace("/", "_"),
+        "number": 5,
+        "null": None,
+        "list": [good[:8]],
+        "object": {"a": good[:8]},
         "NaN": float("nan"),
     }
     frame_ids = [17, 0, -5, 2**62, 1.5, "7", "x", None, True, float("nan"), 1e300]
@@ -839,7 +1007,17 @@ def http_cases(base, n=40):
     for j in range(n):
         img_kind = list(images)[rng.integers(len(images))] if j % 4 else "good"
         fid = frame_ids[rng.integers(len(frame_ids))]
-        layout = ["split", "split", "split", "records", "no_frame_id", "two_rows", "extra_column", "no_image_column", "no_rows"][rng.integers(9)]
+        layout = [
+            "split",
+            "split",
+            "split",
+            "records",
+            "no_frame_id",
+            "two_rows",
+            "extra_column",
+            "no_image_column",
+            "no_rows",
+        ][rng.integers(9)]
         img = images[img_kind]
         if layout == "split":
             body = {"dataframe_split": {"columns": ["image", "frame_id"], "data": [[img, fid]]}}
@@ -860,6 +1038,7 @@ def http_cases(base, n=40):
     schema = signature().inputs
     cases = []
     for cid, text in bodies:
+
         def case(work, probe, text=text):
             data, _ = _split_data_and_params(text)  # what `mlflow models serve` does with a JSON body
             frame = infer_and_parse_data(data, schema)
@@ -906,25 +1085,30 @@ def test_fuzz_counts_table():
     for t in TALLIES.values():
         print(t.row())
     total = sum(t.cases for t in TALLIES.values())
-    print(f"| total      | {total:>5} | {sum(t.past_parser for t in TALLIES.values()):>11} |"
-          f" {sum(t.succeeded for t in TALLIES.values()):>9} | {sum(t.tcp_error for t in TALLIES.values()):>8} |"
-          f" {sum(t.parser_400 for t in TALLIES.values()):>10} | {sum(len(t.failures) for t in TALLIES.values()):>5} |")
+    print(
+        f"| total      | {total:>5} | {sum(t.past_parser for t in TALLIES.values()):>11} |"
+        f" {sum(t.succeeded for t in TALLIES.values()):>9} | {sum(t.tcp_error for t in TALLIES.values()):>8} |"
+        f" {sum(t.parser_400 for t in TALLIES.values()):>10} | {sum(len(t.failures) for t in TALLIES.values()):>5} |"
+    )
     assert total >= 300
 
 
 # ---- what the fuzzing found, as fixed cases ------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("path, value, match", [
-    (("camera", "K", 1, 1), 0, r"field 'camera\.K' must be an intrinsic matrix"),
-    (("camera", "K", 2, 2), 2.0, r"field 'camera\.K' must be an intrinsic matrix"),
-    (("camera", "C", 1), 0.0, r"fields 'camera\.R', 'camera\.C': the bottom image row does not see the ground"),
-    (("imu", "file"), 0, r"field 'imu\.file' must be a file name relative to the run folder, got 0"),
-    (("frames", "file"), "../frames.csv", r"field 'frames\.file' must be a file name relative to the run folder"),
-    (("odometry", "file"), "", r"field 'odometry\.file' must be a file name"),
-    (("frames", "time_offset"), float("nan"), r"field 'frames\.time_offset' must be a finite number"),
-    (("frames", "time_offset"), "abc", r"field 'frames\.time_offset' must be a finite number"),
-])
+@pytest.mark.parametrize(
+    "path, value, match",
+    [
+        (("camera", "K", 1, 1), 0, r"field 'camera\.K' must be an intrinsic matrix"),
+        (("camera", "K", 2, 2), 2.0, r"field 'camera\.K' must be an intrinsic matrix"),
+        (("camera", "C", 1), 0.0, r"fields 'camera\.R', 'camera\.C': the bottom image row does not see the ground"),
+        (("imu", "file"), 0, r"field 'imu\.file' must be a file name relative to the run folder, got 0"),
+        (("frames", "file"), "../frames.csv", r"field 'frames\.file' must be a file name relative to the run folder"),
+        (("odometry", "file"), "", r"field 'odometry\.file' must be a file name"),
+        (("frames", "time_offset"), float("nan"), r"field 'frames\.time_offset' must be a finite number"),
+        (("frames", "time_offset"), "abc", r"field 'frames\.time_offset' must be a finite number"),
+    ],
+)
 def test_found_run_yaml_values(base, tmp_path, path, value, match):
     root = tmp_path / "run"
     shutil.copytree(base["run"], root)
@@ -946,12 +1130,19 @@ def test_found_frame_files_outside_the_run(base, tmp_path, value):
         runlog.read_runlog(root)
 
 
-@pytest.mark.parametrize("name, edit, match", [
-    ("uniform/X_train", lambda a: np.asarray(a.ravel()[0]), r"'X_train' must have shape \(n, d\)"),
-    ("uniform/y_train", lambda a: a[:0], r"'y_train' must have shape \(18,\)"),
-    ("pooled/x_std", lambda a: np.zeros_like(a), r"'x_std' and 'y_std' must be > 0"),
-    ("pooled/params/likelihood.noise_covar.raw_noise", lambda a: np.asarray(a.ravel()[0]), r"does not rebuild its posterior: .*size mismatch"),
-])
+@pytest.mark.parametrize(
+    "name, edit, match",
+    [
+        ("uniform/X_train", lambda a: np.asarray(a.ravel()[0]), r"'X_train' must have shape \(n, d\)"),
+        ("uniform/y_train", lambda a: a[:0], r"'y_train' must have shape \(18,\)"),
+        ("pooled/x_std", lambda a: np.zeros_like(a), r"'x_std' and 'y_std' must be > 0"),
+        (
+            "pooled/params/likelihood.noise_covar.raw_noise",
+            lambda a: np.asarray(a.ravel()[0]),
+            r"does not rebuild its posterior: .*size mismatch",
+        ),
+    ],
+)
 def test_found_model_arrays(base, tmp_path, name, edit, match):
     from tcp.model.gated import _META_KEY
 
@@ -989,6 +1180,9 @@ def test_found_model_robot_that_puts_the_rois_outside_the_image(base, tmp_path):
     path = tmp_path / "model.npz"
     with open(path, "wb") as f:
         np.savez(f, **arrays)
-    with pytest.raises(InputError, match=r"model\.npz: the camera calibration and robot geometry place the ROIs outside the "
-                                         r"1920 x 1080 image"):
+    with pytest.raises(
+        InputError,
+        match=r"model\.npz: the camera calibration and robot geometry place the ROIs outside the "
+        r"1920 x 1080 image",
+    ):
         predict.Predictor.load(path)

@@ -56,6 +56,7 @@ def test_the_fit_reaches_the_best_of_ten_sklearn_restarts_on_every_family_and_se
     for seed in range(5):
         X, y = bench.family_data(family, 100, 16, seed)
         lml = ExactGPRegressor().fit(X, y).info()["lml"]
-        sk = GaussianProcessRegressor(bench.sklearn_kernel(), alpha=0.0, normalize_y=False, n_restarts_optimizer=10,
-                                      random_state=0).fit(X, y)
+        sk = GaussianProcessRegressor(
+            bench.sklearn_kernel(), alpha=0.0, normalize_y=False, n_restarts_optimizer=10, random_state=0
+        ).fit(X, y)
         assert lml >= sk.log_marginal_likelihood_value_ - 0.1, (family, seed)

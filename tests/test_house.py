@@ -62,16 +62,29 @@ def test_no_module_over_700_lines():
     sizes = {rel(p): len(p.read_text(encoding="utf-8").splitlines()) for p in source_files()}
     over = sorted(((n, m) for m, n in sizes.items() if n > MAX_MODULE_LINES), reverse=True)
     if over:
-        pytest.fail(f"{len(over)} module(s) in src/ over {MAX_MODULE_LINES} lines (split them by meaning):\n"
-                    + "\n".join(f"  {m}: {n} lines" for n, m in over), pytrace=False)
+        pytest.fail(
+            f"{len(over)} module(s) in src/ over {MAX_MODULE_LINES} lines (split them by meaning):\n"
+            + "\n".join(f"  {m}: {n} lines" for n, m in over),
+            pytrace=False,
+        )
 
 
 def test_no_function_over_80_lines():
-    over = sorted(((n, f"{rel(p)}:{line} {name}") for p in source_files() for name, line, n in function_lengths(p)
-                   if n > MAX_FUNCTION_LINES), reverse=True)
+    over = sorted(
+        (
+            (n, f"{rel(p)}:{line} {name}")
+            for p in source_files()
+            for name, line, n in function_lengths(p)
+            if n > MAX_FUNCTION_LINES
+        ),
+        reverse=True,
+    )
     if over:
-        pytest.fail(f"{len(over)} function(s) in src/ over {MAX_FUNCTION_LINES} lines:\n"
-                    + "\n".join(f"  {where}: {n} lines" for n, where in over), pytrace=False)
+        pytest.fail(
+            f"{len(over)} function(s) in src/ over {MAX_FUNCTION_LINES} lines:\n"
+            + "\n".join(f"  {where}: {n} lines" for n, where in over),
+            pytrace=False,
+        )
 
 
 def ruff_binary() -> Path:
@@ -87,9 +100,21 @@ def ruff_binary() -> Path:
 
 
 def test_no_function_above_complexity_15():
-    cmd = [str(ruff_binary()), "check", "--isolated", "--select", "C901", "--config",
-           f"lint.mccabe.max-complexity = {MAX_COMPLEXITY}", "--ignore-noqa", "--exit-zero", "--no-cache",
-           "--output-format", "json", str(SRC)]
+    cmd = [
+        str(ruff_binary()),
+        "check",
+        "--isolated",
+        "--select",
+        "C901",
+        "--config",
+        f"lint.mccabe.max-complexity = {MAX_COMPLEXITY}",
+        "--ignore-noqa",
+        "--exit-zero",
+        "--no-cache",
+        "--output-format",
+        "json",
+        str(SRC),
+    ]
     done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr}"
     over = []
@@ -100,5 +125,8 @@ def test_no_function_above_complexity_15():
         over.append((int(m.group(1)) if m else 0, f"{where} {finding['message']}"))
     over.sort(reverse=True)
     if over:
-        pytest.fail(f"{len(over)} function(s) in src/ above complexity {MAX_COMPLEXITY} (ruff C901):\n"
-                    + "\n".join(f"  {what}" for _, what in over), pytrace=False)
+        pytest.fail(
+            f"{len(over)} function(s) in src/ above complexity {MAX_COMPLEXITY} (ruff C901):\n"
+            + "\n".join(f"  {what}" for _, what in over),
+            pytrace=False,
+        )

@@ -60,13 +60,19 @@ def synth(rng, n_runs, frames, inflate=1.0):
     Predictor A's own error is ``inflate`` times B's (1: equal expected loss)."""
     R, F = n_runs, frames
     c = SHARED
-    e0 = (np.sqrt(c["frame"]) * rng.standard_normal((R, 1, F)) + np.sqrt(c["smooth"]) * _ar1(rng, (R, 1, F), LENGTH_M)
-          + np.sqrt(c["run"]) * rng.standard_normal((R, 1, 1)) + np.sqrt(c["row"]) * rng.standard_normal((R, 2, F)))
+    e0 = (
+        np.sqrt(c["frame"]) * rng.standard_normal((R, 1, F))
+        + np.sqrt(c["smooth"]) * _ar1(rng, (R, 1, F), LENGTH_M)
+        + np.sqrt(c["run"]) * rng.standard_normal((R, 1, 1))
+        + np.sqrt(c["row"]) * rng.standard_normal((R, 2, F))
+    )
 
     def own():
-        return (np.sqrt(OWN["frame"]) * rng.standard_normal((R, 1, F))
-                + np.sqrt(OWN["smooth"]) * _ar1(rng, (R, 1, F), LENGTH_M)
-                + np.sqrt(OWN["row"]) * rng.standard_normal((R, 2, F)))
+        return (
+            np.sqrt(OWN["frame"]) * rng.standard_normal((R, 1, F))
+            + np.sqrt(OWN["smooth"]) * _ar1(rng, (R, 1, F), LENGTH_M)
+            + np.sqrt(OWN["row"]) * rng.standard_normal((R, 2, F))
+        )
 
     ea, eb = e0 + inflate * own(), e0 + own()
     y = np.broadcast_to(1.0 + 0.55 * rng.standard_normal((R, 1, F)), (R, 2, F))  # one target per frame
@@ -241,12 +247,14 @@ def test_point_is_the_plain_row_metric(small, masked):
     assert bb.rmse(y, ma, arg)[0] == pytest.approx(np.sqrt(np.mean((y[m] - ma[m]) ** 2)), rel=1e-12)
     assert bb.mean(np.abs(y - ma), arg)[0] == pytest.approx(metrics.mae(y[m], ma[m]), rel=1e-12)
     assert bb.rmse_difference(y, ma, mb, arg)[0] == pytest.approx(
-        metrics.rmse(y[m], ma[m]) - metrics.rmse(y[m], mb[m]), rel=1e-10)
+        metrics.rmse(y[m], ma[m]) - metrics.rmse(y[m], mb[m]), rel=1e-10
+    )
     la, lb = (y - ma) ** 2 + 0.3, np.abs(y - mb)
     assert bb.mean_difference(la, lb, arg)[0] == pytest.approx(la[m].mean() - lb[m].mean(), rel=1e-10)
     ref = np.full(y.size, y[m].mean())
     assert bb.skill(y, ma, ref, arg)[0] == pytest.approx(
-        1 - np.mean((y[m] - ma[m]) ** 2) / np.mean((y[m] - ref[m]) ** 2), rel=1e-10)
+        1 - np.mean((y[m] - ma[m]) ** 2) / np.mean((y[m] - ref[m]) ** 2), rel=1e-10
+    )
 
 
 def test_unit_weights_reproduce_the_point(small):
@@ -264,8 +272,9 @@ def test_a_replicate_is_the_metric_of_its_resampled_rows(small):
     rmse_a = np.sqrt(bb.replicates((y - ma) ** 2, mask))
     diff = np.sqrt(bb.replicates((y - ma) ** 2, mask)) - np.sqrt(bb.replicates((y - mb) ** 2, mask))
     for r in range(3):
-        take = np.concatenate([np.flatnonzero((bb.block_id == b) & mask)
-                               for b in range(bb.n_blocks) for _ in range(int(bb.counts[r, b]))])
+        take = np.concatenate(
+            [np.flatnonzero((bb.block_id == b) & mask) for b in range(bb.n_blocks) for _ in range(int(bb.counts[r, b]))]
+        )
         assert rmse_a[r] == pytest.approx(metrics.rmse(y[take], ma[take]), rel=1e-12)
         assert diff[r] == pytest.approx(metrics.rmse(y[take], ma[take]) - metrics.rmse(y[take], mb[take]), rel=1e-9)
 
@@ -419,8 +428,12 @@ def test_row_level_bootstrap_undercovers_on_the_same_data(default_null):
     _, sq_a, sq_b = default_null  # (n_sets, n) squared errors of the same data sets
     n_reps, n = 1000, sq_a.shape[1]
     rng = np.random.default_rng(99)
-    w = np.bincount((rng.integers(0, n, (n_reps, n)) + n * np.arange(n_reps)[:, None]).ravel(),
-                    minlength=n_reps * n).reshape(n_reps, n) / n  # rows drawn with replacement, as weights
+    w = (
+        np.bincount(
+            (rng.integers(0, n, (n_reps, n)) + n * np.arange(n_reps)[:, None]).ravel(), minlength=n_reps * n
+        ).reshape(n_reps, n)
+        / n
+    )  # rows drawn with replacement, as weights
     reps = np.sqrt(w @ sq_a.T) - np.sqrt(w @ sq_b.T)  # (n_reps, n_sets)
     lo, hi = np.quantile(reps, [0.025, 0.975], axis=0)
     cov = float(np.mean((lo <= 0) & (0 <= hi)))

@@ -116,8 +116,9 @@ def test_every_module_is_in_a_layer():
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_no_module_depends_on_a_higher_layer(module):
     mine = rank(module)
-    upward = [f"line {line}: {how} {dep} ({LAYER_NAME[rank(dep)]})" for dep, line, how, _ in GRAPH[module]
-              if rank(dep) > mine]
+    upward = [
+        f"line {line}: {how} {dep} ({LAYER_NAME[rank(dep)]})" for dep, line, how, _ in GRAPH[module] if rank(dep) > mine
+    ]
     assert not upward, f"{module} ({LAYER_NAME[mine]}) depends on a higher layer: " + "; ".join(upward)
 
 
@@ -183,6 +184,7 @@ def test_a_function_level_import_says_why_it_is_deferred():
 
 def conf_targets():
     for p in sorted((REPO / "conf").rglob("*.yaml")):
+
         def walk(node):
             if isinstance(node, dict):
                 for k, v in node.items():
@@ -218,6 +220,8 @@ def test_the_rule_catches_an_upward_import(tmp_path):
     deps = dependencies("tcp.data.bad", p)
     assert deps == [("tcp.sim.source", 2, "import", True)]
     assert rank("tcp.sim.source") > rank("tcp.data.bad")
-    p.write_text("import importlib\nX = importlib.import_module('tcp.reporting.tracking')\n"
-                 "class C:\n    _target_: str = 'tcp.online.predict.Predictor'\n")
+    p.write_text(
+        "import importlib\nX = importlib.import_module('tcp.reporting.tracking')\n"
+        "class C:\n    _target_: str = 'tcp.online.predict.Predictor'\n"
+    )
     assert {d for d, *_ in dependencies("tcp.gp.bad", p)} == {"tcp.reporting.tracking", "tcp.online.predict"}

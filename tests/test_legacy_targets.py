@@ -52,6 +52,7 @@ def _document(path: Path) -> dict:
 
 # ---- (a) the table ------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("old, new", sorted(LEGACY_TARGETS.items()))
 def test_each_legacy_name_is_the_same_class_as_its_registered_target(old, new):
     kind = _kind_of(new)  # the current name is a registered target ...
@@ -71,6 +72,7 @@ def test_the_table_covers_every_stage_that_moved():
 
 
 # ---- (b) what old tcp wrote loads and predicts as it did -------------------------------------------------
+
 
 @pytest.mark.parametrize("path", [GATED, PREDICTOR], ids=lambda p: p.name)
 def test_the_fixtures_name_the_legacy_targets(path):
@@ -92,7 +94,9 @@ def test_a_gated_model_naming_the_legacy_targets_loads_and_predicts_as_it_did(tm
     X, lab = np.array(expected["X"]), np.array(expected["non_uniform"])
     for name, pred in (("gated", model.predict(X, lab)), ("pooled", model.predict_pooled(X))):
         for f in ("mean", "std_f", "std_y"):
-            np.testing.assert_allclose(getattr(pred, f), expected[name][f], rtol=1e-10, atol=1e-12, err_msg=f"{name}.{f}")
+            np.testing.assert_allclose(
+                getattr(pred, f), expected[name][f], rtol=1e-10, atol=1e-12, err_msg=f"{name}.{f}"
+            )
     for reg in model.regressors.values():  # the rest of the code sees the current classes only
         assert type(reg) is ExactGPRegressor and type(reg.kernel) is RbfKernel
     again = _document(model.save(tmp_path / "again.npz"))  # and writes their current names
@@ -114,14 +118,20 @@ def test_a_trained_model_naming_the_legacy_targets_predicts_an_image_as_it_did()
 def test_a_legacy_config_node_is_checked_and_built_under_its_current_name():
     node = {"_target_": OLD_REGRESSOR, "max_iter": 5, "kernel": {"_target_": OLD_KERNEL, "ard": False}}
     checked = check_stage_node("regressor", node, "model.npz")
-    assert checked == {"_target_": "tcp.gp.exact.ExactGPRegressor", "max_iter": 5,
-                       "kernel": {"_target_": "tcp.gp.kernels.RbfKernel", "ard": False}}
+    assert checked == {
+        "_target_": "tcp.gp.exact.ExactGPRegressor",
+        "max_iter": 5,
+        "kernel": {"_target_": "tcp.gp.kernels.RbfKernel", "ard": False},
+    }
     assert node["_target_"] == OLD_REGRESSOR and node["kernel"]["_target_"] == OLD_KERNEL  # the caller's node stays
     for given in (node, OmegaConf.create(node)):
         reg = plugins.instantiate(given)  # kind found from the (mapped) target
         assert type(reg) is ExactGPRegressor and type(reg.kernel) is RbfKernel and reg.max_iter == 5
-    with pytest.raises(ConfigError, match=r"regressor.kernel: unknown option\(s\) \['nu'\] of regressor/kernel stage "
-                                          r"tcp.gp.kernels.RbfKernel"):
+    with pytest.raises(
+        ConfigError,
+        match=r"regressor.kernel: unknown option\(s\) \['nu'\] of regressor/kernel stage "
+        r"tcp.gp.kernels.RbfKernel",
+    ):
         check_stage_node("regressor", {**node, "kernel": {"_target_": OLD_KERNEL, "nu": 0.5}}, "model.npz")
 
 
@@ -149,16 +159,20 @@ def test_a_fit_cache_entry_naming_the_legacy_targets_is_read(tmp_path):
 
 # ---- (c) nothing else is accepted ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("dotted, kind", [
-    ("tcp.stages.regressor.os", "regressor"),
-    ("tcp.gp.linalg.cholesky_with_jitter", "regressor"),
-    ("tcp.gp.linalg.cholesky_with_jitter", "kernel"),
-    ("tcp.stages.regressor.ScaledKernel", "kernel"),
-    ("tcp.gp.kernels.ScaledKernel", "kernel"),
-    ("tcp.stages.regressor.MaternKernel", "kernel"),
-    (OLD_KERNEL, "regressor"),  # a legacy name maps to its own kind's target only
-    (OLD_REGRESSOR, "kernel"),
-])
+
+@pytest.mark.parametrize(
+    "dotted, kind",
+    [
+        ("tcp.stages.regressor.os", "regressor"),
+        ("tcp.gp.linalg.cholesky_with_jitter", "regressor"),
+        ("tcp.gp.linalg.cholesky_with_jitter", "kernel"),
+        ("tcp.stages.regressor.ScaledKernel", "kernel"),
+        ("tcp.gp.kernels.ScaledKernel", "kernel"),
+        ("tcp.stages.regressor.MaternKernel", "kernel"),
+        (OLD_KERNEL, "regressor"),  # a legacy name maps to its own kind's target only
+        (OLD_REGRESSOR, "kernel"),
+    ],
+)
 def test_an_unregistered_name_is_refused_as_before(dotted, kind):
     with pytest.raises(ValueError, match=rf"{kind} class '{dotted}' is not a registered {kind} stage; registered: "):
         resolve_class(dotted, kind, REQUIRED[kind])
@@ -171,7 +185,9 @@ def test_an_unregistered_name_is_refused_as_before(dotted, kind):
 
 @pytest.mark.parametrize("dotted", ["tcp.stages.regressor.os", "tcp.gp.linalg.cholesky_with_jitter"])
 def test_instantiate_refuses_an_unregistered_name_without_a_kind(dotted):
-    with pytest.raises(ConfigError, match=rf"could not build stage {dotted}: it is not the _target_ of any registered stage"):
+    with pytest.raises(
+        ConfigError, match=rf"could not build stage {dotted}: it is not the _target_ of any registered stage"
+    ):
         plugins.instantiate(OmegaConf.create({"_target_": dotted}))
 
 
@@ -179,10 +195,15 @@ def test_a_saved_entry_with_an_unregistered_class_is_refused_before_import():
     state = _document(GATED)["regressors"]["pooled"]["state"]
     entry = {"class": OLD_REGRESSOR, "state": state}
     check_regressor_entry(entry, "model.npz", "regressors.pooled")  # the legacy names pass
-    bad = {"class": OLD_REGRESSOR, "state": {**state, "kernel": {"class": "tcp.stages.regressor.ScaledKernel",
-                                                                 "config": {"ard": False}}}}
-    with pytest.raises(ConfigError, match=r"regressors.pooled.state.kernel: class 'tcp.stages.regressor.ScaledKernel' is "
-                                          r"not a registered kernel stage"):
+    bad = {
+        "class": OLD_REGRESSOR,
+        "state": {**state, "kernel": {"class": "tcp.stages.regressor.ScaledKernel", "config": {"ard": False}}},
+    }
+    with pytest.raises(
+        ConfigError,
+        match=r"regressors.pooled.state.kernel: class 'tcp.stages.regressor.ScaledKernel' is "
+        r"not a registered kernel stage",
+    ):
         check_regressor_entry(bad, "model.npz", "regressors.pooled")
     with pytest.raises(ConfigError, match=r"regressors.pooled: class 'tcp.stages.regressor.os' is not a registered"):
         check_regressor_entry({**entry, "class": "tcp.stages.regressor.os"}, "model.npz", "regressors.pooled")

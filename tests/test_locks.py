@@ -137,9 +137,19 @@ def test_a_builder_killed_mid_way_leaves_a_lock_the_next_job_takes_over(tmp_path
     p.send_signal(signal.SIGKILL)  # SIGKILL runs no cleanup: the lock file stays
     p.wait()
     assert io.lock_path(entry).exists() and not entry.exists()
-    r = subprocess.run([sys.executable, "-c", "import sys\nfrom pathlib import Path\nfrom tcp.core.io import file_lock, write_text_atomic\n"
-                        "e = Path(sys.argv[1])\nwith file_lock(e, timeout=30):\n    write_text_atomic(e, 'built')\n", str(entry)],
-                       env=env, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys\nfrom pathlib import Path\nfrom tcp.core.io import file_lock, write_text_atomic\n"
+            "e = Path(sys.argv[1])\nwith file_lock(e, timeout=30):\n    write_text_atomic(e, 'built')\n",
+            str(entry),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert entry.read_text() == "built" and not io.lock_path(entry).exists()
 

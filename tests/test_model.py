@@ -105,7 +105,9 @@ def test_load_refuses_a_class_outside_tcp(fitted, tmp_path):
     arrays["__meta__"] = np.array(json.dumps(doc))
     bad = tmp_path / "bad.npz"
     np.savez(bad, **arrays)
-    with pytest.raises(ValueError, match=r"regressors.pooled: class 'subprocess.Popen' is not a registered regressor stage"):
+    with pytest.raises(
+        ValueError, match=r"regressors.pooled: class 'subprocess.Popen' is not a registered regressor stage"
+    ):
         GatedModel.load(bad)
 
 
@@ -145,8 +147,11 @@ class TinyTrainable:
         self.fit_info = {"epochs": 3, "loss": [0.5, 0.25, 0.125]}
 
     def state_arrays(self):
-        return {"net/scale": np.asarray(self.scale, np.float32), "input_shape": np.array([4, 5], np.int64),
-                "format": np.array("tiny/1")}
+        return {
+            "net/scale": np.asarray(self.scale, np.float32),
+            "input_shape": np.array([4, 5], np.int64),
+            "format": np.array("tiny/1"),
+        }
 
     def load_state(self, arrays):
         assert str(arrays["format"]) == "tiny/1"

@@ -28,12 +28,16 @@ PEAK_LIMIT = 1.5e9
 ZERO_BYTES = 2 * 2**30
 """The all-zero extra entry: 2 GiB decoded (about 9 MB on disk, deflated)."""
 
-MEASURED = ("import resource, subprocess, sys; rc = subprocess.run(sys.argv[2:]).returncode; "
-            "open(sys.argv[1], 'w').write(f'{rc} {resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}')")
+MEASURED = (
+    "import resource, subprocess, sys; rc = subprocess.run(sys.argv[2:]).returncode; "
+    "open(sys.argv[1], 'w').write(f'{rc} {resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}')"
+)
 """Run argv[2:] as a child and write its exit status and peak RSS (KiB; the only child of this process) to argv[1]."""
-LOAD = ("import sys\nfrom tcp.core.errors import TcpError\nfrom tcp.online.predict import Predictor\n"
-        "try:\n    Predictor.load(sys.argv[1])\nexcept TcpError as e:\n    print(e, file=sys.stderr); sys.exit(1)\n"
-        "print('loaded')\n")
+LOAD = (
+    "import sys\nfrom tcp.core.errors import TcpError\nfrom tcp.online.predict import Predictor\n"
+    "try:\n    Predictor.load(sys.argv[1])\nexcept TcpError as e:\n    print(e, file=sys.stderr); sys.exit(1)\n"
+    "print('loaded')\n"
+)
 
 
 def npy_header(shape, descr="<f8") -> bytes:
@@ -61,11 +65,13 @@ def with_members(dst: Path, members: dict, drop=()) -> Path:
 
 def zeros(n_bytes):
     """A member writer: the header of a float32 vector of ``n_bytes`` bytes, then its zeros (deflated to ~1/1000)."""
+
     def write(f):
         f.write(npy_header((n_bytes // 4,), "<f4"))
         chunk = bytes(2**24)
         for _ in range(n_bytes // len(chunk)):
             f.write(chunk)
+
     return write
 
 
@@ -84,8 +90,12 @@ def zero_bomb(tmp_path_factory):
 def measured_load(path: Path, tmp_path: Path) -> tuple[int, int, str]:
     """(exit status, peak RSS in bytes, stderr) of loading ``path`` in a fresh Python."""
     measured = tmp_path / "measured.txt"
-    proc = subprocess.run([sys.executable, "-c", MEASURED, str(measured), sys.executable, "-c", LOAD, str(path)],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-c", MEASURED, str(measured), sys.executable, "-c", LOAD, str(path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     rc, maxrss_kib = map(int, measured.read_text().split())
     return rc, maxrss_kib * 1024, proc.stderr
 
@@ -114,7 +124,9 @@ def test_a_header_declaring_a_huge_shape_is_refused_with_one_line(tmp_path, caps
 
 def test_a_document_nested_950_deep_is_refused_with_one_line(tmp_path, capsys):
     limit = sys.getrecursionlimit()
-    sys.setrecursionlimit(max(limit, 10_000))  # writing it: json.dumps recurses, and a pytest-xdist worker's stack is deep
+    sys.setrecursionlimit(
+        max(limit, 10_000)
+    )  # writing it: json.dumps recurses, and a pytest-xdist worker's stack is deep
     try:
         path = rewrite_model(FIXTURE, tmp_path / "model.npz", lambda doc: doc["meta"].update(deep=nested(950)))
     finally:

@@ -40,7 +40,9 @@ def test_a_gated_model_of_an_earlier_tcp_predicts_as_it_did(path):
     assert model.meta == {"note": "tests/fixtures/make_models.py", "gate": 0.4}
     for name, pred in (("gated", model.predict(X, lab)), ("pooled", model.predict_pooled(X))):
         for f in ("mean", "std_f", "std_y"):
-            np.testing.assert_allclose(getattr(pred, f), expected[name][f], rtol=1e-10, atol=1e-12, err_msg=f"{name}.{f}")
+            np.testing.assert_allclose(
+                getattr(pred, f), expected[name][f], rtol=1e-10, atol=1e-12, err_msg=f"{name}.{f}"
+            )
 
 
 @pytest.mark.parametrize("path", PREDICTOR, ids=lambda p: p.name)
@@ -64,15 +66,23 @@ def _with_format(src, dst, fmt):
     return dst
 
 
-@pytest.mark.parametrize("fmt, message", [
-    (f"tcp.gated_model/{FORMAT_VERSION + 1}",
-     rf"model format version {FORMAT_VERSION + 1} \(tcp.gated_model/{FORMAT_VERSION + 1}, written by tcp 7.0.0\) is newer "
-     rf"than this tcp .* reads \(format version {FORMAT_VERSION}, {FORMAT}"),
-    ("tcp.gated_model/0", rf"model format version 0 .* is older than this tcp .* reads \(format version {FORMAT_VERSION}"),
-    ("tcp.gated_model", r"not a tcp model file: format 'tcp.gated_model', expected 'tcp.gated_model/<version>'"),
-    ("sklearn-pickle/1", r"not a tcp model file: format 'sklearn-pickle/1'"),
-    (None, r"not a tcp model file: format None"),
-])
+@pytest.mark.parametrize(
+    "fmt, message",
+    [
+        (
+            f"tcp.gated_model/{FORMAT_VERSION + 1}",
+            rf"model format version {FORMAT_VERSION + 1} \(tcp.gated_model/{FORMAT_VERSION + 1}, written by tcp 7.0.0\) is newer "
+            rf"than this tcp .* reads \(format version {FORMAT_VERSION}, {FORMAT}",
+        ),
+        (
+            "tcp.gated_model/0",
+            rf"model format version 0 .* is older than this tcp .* reads \(format version {FORMAT_VERSION}",
+        ),
+        ("tcp.gated_model", r"not a tcp model file: format 'tcp.gated_model', expected 'tcp.gated_model/<version>'"),
+        ("sklearn-pickle/1", r"not a tcp model file: format 'sklearn-pickle/1'"),
+        (None, r"not a tcp model file: format None"),
+    ],
+)
 def test_a_model_of_a_version_this_tcp_does_not_read_is_one_line_naming_both(fmt, message, tmp_path):
     bad = _with_format(GATED[0], tmp_path / "model.npz", fmt)
     for load in (GatedModel.load, Predictor.load, read_model_document):
@@ -88,14 +98,19 @@ def test_what_this_tcp_writes_is_its_format_version(tmp_path):
     assert read_model_document(path)["format"] == FORMAT == f"tcp.gated_model/{FORMAT_VERSION}"
 
 
-@pytest.mark.parametrize("number", ["\u00b2", "\u0661", "\uff11"], ids=["superscript-two", "arabic-indic-one", "fullwidth-one"])
+@pytest.mark.parametrize(
+    "number", ["\u00b2", "\u0661", "\uff11"], ids=["superscript-two", "arabic-indic-one", "fullwidth-one"]
+)
 def test_a_format_version_of_non_ascii_digits_is_not_a_tcp_model(number, tmp_path):
     """``"²".isdigit()`` holds and ``int("²")`` raises; ``int("١")`` is 1: only ASCII digits make a version."""
     fmt = f"tcp.gated_model/{number}"
     bad = _with_format(GATED[0], tmp_path / "model.npz", fmt)
     for load in (GatedModel.load, Predictor.load, read_model_document):
-        with pytest.raises(InputError, match=rf"not a tcp model file: format '{fmt}', expected 'tcp.gated_model/<version>' "
-                                             rf"\(this tcp .* reads {FORMAT}\)") as e:
+        with pytest.raises(
+            InputError,
+            match=rf"not a tcp model file: format '{fmt}', expected 'tcp.gated_model/<version>' "
+            rf"\(this tcp .* reads {FORMAT}\)",
+        ) as e:
             load(bad)
         assert str(e.value).startswith(str(bad)) and "\n" not in str(e.value)
 
@@ -136,6 +151,8 @@ def test_an_edited_legacy_code_file_is_still_refused(tmp_path):
 
     folder = tmp_path / "model"
     shutil.copytree(LOGGED, folder)
-    (folder / CODE_FILE).write_text((folder / CODE_FILE).read_text().replace("tcp traversability", "tcp  traversability"))
+    (folder / CODE_FILE).write_text(
+        (folder / CODE_FILE).read_text().replace("tcp traversability", "tcp  traversability")
+    )
     with pytest.raises(InputError, match="code file has SHA-256"):
         mlflow.pyfunc.load_model(str(folder))

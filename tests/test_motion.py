@@ -95,12 +95,15 @@ def test_invariants_offset_and_scale():
 
 
 @pytest.mark.parametrize("name", feature_names())
-@pytest.mark.parametrize("bad, match", [
-    (np.zeros(0), "non-empty 1-D"),
-    (np.ones((4, 25)), "non-empty 1-D"),
-    (np.r_[sine(50), np.nan], "1 non-finite"),
-    (np.r_[sine(50), np.inf, -np.inf], "2 non-finite"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.zeros(0), "non-empty 1-D"),
+        (np.ones((4, 25)), "non-empty 1-D"),
+        (np.r_[sine(50), np.nan], "1 non-finite"),
+        (np.r_[sine(50), np.inf, -np.inf], "2 non-finite"),
+    ],
+)
 def test_bad_segments_raise(name, bad, match):
     with pytest.raises(ValueError, match=match):
         build_motion(name)(bad, FS)
@@ -114,7 +117,9 @@ def test_constant_segment_has_no_shape(name):
 
 
 def test_band_power_too_short_and_nyquist():
-    with pytest.raises(ValueError, match=r"segment of 4 samples at 100 Hz is too short for band_power \[1, 30\] Hz: 1 periodogram bin"):
+    with pytest.raises(
+        ValueError, match=r"segment of 4 samples at 100 Hz is too short for band_power \[1, 30\] Hz: 1 periodogram bin"
+    ):
         build_motion("band_power")(np.array([1.0, 1.1, 0.9, 1.0]), FS)
     assert np.isfinite(build_motion("band_power")(sine(8), FS))  # 8 samples: bins 12.5 and 25 Hz in band
     with pytest.raises(ValueError, match=r"exceeds the Nyquist frequency 20 Hz of fs=40 Hz"):
@@ -126,7 +131,10 @@ def test_band_power_too_short_and_nyquist():
 def test_bad_options_list_what_exists():
     with pytest.raises(ValueError, match=r"unknown motion feature 'peak'; allowed: \['amplitude', 'rms', 'kurtosis'"):
         build_motion("peak")
-    with pytest.raises(ValueError, match=r"motion feature 'band_power' has no option\(s\) \['fmax'\]; allowed: \['f_lo', 'f_hi', 'window', 'min_bins'\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"motion feature 'band_power' has no option\(s\) \['fmax'\]; allowed: \['f_lo', 'f_hi', 'window', 'min_bins'\]",
+    ):
         build_motion("band_power", fmax=20)
     with pytest.raises(ValueError, match="0 <= f_lo < f_hi"):
         BandPower(f_lo=30.0, f_hi=1.0)

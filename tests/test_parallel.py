@@ -123,7 +123,9 @@ def test_wrong_size_image_under_two_workers_names_image_and_frame(small_log, pip
     ok, jpg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))
     (run / "images" / "000005.jpg").write_bytes(jpg.tobytes())
     stages, cfgs, pairing = pipeline
-    with pytest.raises(InputError, match=r"images/000005\.jpg \(frame 5\): image is 64x48, calibration expects 1920x1080"):
+    with pytest.raises(
+        InputError, match=r"images/000005\.jpg \(frame 5\): image is 64x48, calibration expects 1920x1080"
+    ):
         build_samples([run], stages, cfgs, pairing, workers=2, progress=False, use_cache=False)
 
 
@@ -150,7 +152,9 @@ def test_frames_of_a_joblib_job_with_a_pool_and_in_process(small_log, pipeline):
     ref = build_samples([small_log], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
     # two jobs at once, as hydra/launcher=joblib runs a sweep: one asks for a pool of 2, one for the default
     # (the timeout: on a broken inner pool, a job can hang in the pool's shutdown instead of failing)
-    out = Parallel(n_jobs=2, timeout=300)(delayed(_samples_in_a_job)(small_log, stages, cfgs, pairing, w) for w in (2, None))
+    out = Parallel(n_jobs=2, timeout=300)(
+        delayed(_samples_in_a_job)(small_log, stages, cfgs, pairing, w) for w in (2, None)
+    )
     for X, top_cd in out:
         np.testing.assert_array_equal(X, ref.X)
         np.testing.assert_array_equal(top_cd, ref.top_cd)
@@ -159,7 +163,9 @@ def test_frames_of_a_joblib_job_with_a_pool_and_in_process(small_log, pipeline):
 def _simulate_in_a_job(out, workers):
     from tcp.sim import SimConfig, simulate_dataset
 
-    paths = simulate_dataset(SimConfig(n_runs=2, frames_per_run=2, lateral_extent=2.6), out, progress=False, workers=workers)
+    paths = simulate_dataset(
+        SimConfig(n_runs=2, frames_per_run=2, lateral_extent=2.6), out, progress=False, workers=workers
+    )
     return [(p / "imu.csv").read_bytes() for p in paths]
 
 
@@ -180,7 +186,10 @@ def test_worker_allowance_inside_a_joblib_job_is_its_share_of_the_cores():
     assert worker_allowance() == len(os.sched_getaffinity(0))
     shares = Parallel(n_jobs=2, timeout=300)(delayed(worker_allowance)() for _ in range(2))
     # joblib sets cores // n_jobs threads in its workers, or passes a limit set by the user through
-    limits = [int(os.environ.get(v, max(cpu_count() // 2, 1))) for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")]
+    limits = [
+        int(os.environ.get(v, max(cpu_count() // 2, 1)))
+        for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    ]
     expected = max(1, min(len(os.sched_getaffinity(0)), *limits))
     assert shares == [expected, expected]
 
@@ -193,9 +202,23 @@ def test_joblib_sweep_on_an_empty_cache_runs_both_jobs(tcp_exe, tmp_path):
     cache, sweep = tmp_path / "cache", tmp_path / "multirun"
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     r = subprocess.run(
-        [tcp_exe, "train", "-m", "data=sim_small", "tnud.cd_gate=0.4,0.5", "hydra/launcher=joblib",
-         f"tracking.uri={uri}", "tracking.experiment=joblib_sweep", "progress=false", f"hydra.sweep.dir={sweep}"],
-        cwd=tmp_path, env={**os.environ, "TCP_CACHE_DIR": str(cache)}, capture_output=True, text=True, timeout=1800,
+        [
+            tcp_exe,
+            "train",
+            "-m",
+            "data=sim_small",
+            "tnud.cd_gate=0.4,0.5",
+            "hydra/launcher=joblib",
+            f"tracking.uri={uri}",
+            "tracking.experiment=joblib_sweep",
+            "progress=false",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        cwd=tmp_path,
+        env={**os.environ, "TCP_CACHE_DIR": str(cache)},
+        capture_output=True,
+        text=True,
+        timeout=1800,
     )
     assert r.returncode == 0, f"{r.stdout[-3000:]}\n{r.stderr[-5000:]}"
     client = MlflowClient(tracking_uri=uri)
@@ -260,8 +283,16 @@ def _two_builders(tmp_path, body, *, env=None, timeout=300):
     script = tmp_path / "builder.py"
     script.write_text(BUILDER.replace("{body}", body))
     args = [str(tmp_path / "entry.txt"), str(tmp_path / "counter.txt"), str(tmp_path / "go")]
-    procs = [subprocess.Popen([sys.executable, str(script), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True, env={**os.environ, **(env or {})}) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(script), *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, **(env or {})},
+        )
+        for _ in range(2)
+    ]
     deadline = time.monotonic() + 120
     while len(list(tmp_path.glob("ready-*"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)

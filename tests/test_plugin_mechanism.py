@@ -194,7 +194,9 @@ def test_tcp_plugins_lists_it(throwaway, capsys):
 
 @pytest.mark.slow  # fresh Python processes
 def test_a_fresh_tcp_process_uses_the_plugin_and_then_refuses_it_once_gone(throwaway, tmp_path):
-    job = _tcp("train", "descriptor=throwaway", "descriptor.scale=3", "--cfg", "job", pythonpath=throwaway, cwd=tmp_path)
+    job = _tcp(
+        "train", "descriptor=throwaway", "descriptor.scale=3", "--cfg", "job", pythonpath=throwaway, cwd=tmp_path
+    )
     assert job.returncode == 0, job.stderr
     assert OmegaConf.create(job.stdout).descriptor == {"_target_": f"{MODULE}.MeanGray", "scale": 3.0}
     gone = _tcp("train", "descriptor=throwaway", "--cfg", "job", cwd=tmp_path)  # "uninstalled": not on its path
@@ -207,20 +209,30 @@ def test_a_fresh_tcp_process_uses_the_plugin_and_then_refuses_it_once_gone(throw
 
 
 def test_two_distributions_with_one_stage_name_are_refused(throwaway, tmp_path, monkeypatch):
-    source = STAGE_SOURCE.replace('"throwaway", MeanGrayConfig', '"sfta", MeanGrayConfig').replace(MODULE, "tcp_dup_stage")
-    root = write_distribution(tmp_path / "dup", "tcp-dup", "tcp_dup_stage", source, {"dup": "tcp_dup_stage:stage_specs"})
+    source = STAGE_SOURCE.replace('"throwaway", MeanGrayConfig', '"sfta", MeanGrayConfig').replace(
+        MODULE, "tcp_dup_stage"
+    )
+    root = write_distribution(
+        tmp_path / "dup", "tcp-dup", "tcp_dup_stage", source, {"dup": "tcp_dup_stage:stage_specs"}
+    )
     monkeypatch.syspath_prepend(str(root))
     try:
-        with pytest.raises(ConfigError, match=r"descriptor/sfta is provided twice: by '(tcp|tcp-dup)'.*and by '(tcp-dup|tcp)'"):
+        with pytest.raises(
+            ConfigError, match=r"descriptor/sfta is provided twice: by '(tcp|tcp-dup)'.*and by '(tcp-dup|tcp)'"
+        ):
             plugins.discover_stages()
     finally:
         sys.modules.pop("tcp_dup_stage", None)
 
 
 def test_a_broken_plugin_names_its_distribution(tmp_path, monkeypatch):
-    root = write_distribution(tmp_path / "broken", "tcp-broken", "tcp_broken_stage", None, {"broken": "tcp_broken_stage:stage_specs"})
+    root = write_distribution(
+        tmp_path / "broken", "tcp-broken", "tcp_broken_stage", None, {"broken": "tcp_broken_stage:stage_specs"}
+    )
     monkeypatch.syspath_prepend(str(root))
-    with pytest.raises(ConfigError, match=r"'broken = tcp_broken_stage:stage_specs' of distribution 'tcp-broken' failed to load"):
+    with pytest.raises(
+        ConfigError, match=r"'broken = tcp_broken_stage:stage_specs' of distribution 'tcp-broken' failed to load"
+    ):
         plugins.discover_stages()
 
 
@@ -234,7 +246,9 @@ def test_a_broken_plugin_stops_resolve_class_and_model_loading_with_its_name(tmp
 
     fixture = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz"
     assert resolve_class("tcp.gp.exact.ExactGPRegressor", "regressor", "from_state")  # before: it resolves
-    root = write_distribution(tmp_path / "broken", "tcp-broken", "tcp_broken_stage", None, {"broken": "tcp_broken_stage:stage_specs"})
+    root = write_distribution(
+        tmp_path / "broken", "tcp-broken", "tcp_broken_stage", None, {"broken": "tcp_broken_stage:stage_specs"}
+    )
     monkeypatch.syspath_prepend(str(root))
     named = r"'broken = tcp_broken_stage:stage_specs' of distribution 'tcp-broken' failed to load"
     with pytest.raises(ConfigError, match=named):
@@ -304,29 +318,44 @@ def test_registration_refuses_a_stage_that_lacks_a_method(tmp_path, monkeypatch,
     install(tmp_path, monkeypatch, "tcp-lacking", "tcp_lacking_stage", LACKING_SOURCE)
     with pytest.raises(ConfigError) as e:
         plugins.discover_stages()
-    assert str(e.value) == ("stage descriptor/no_transform (dist tcp-lacking): missing member 'transform' of the "
-                            "Descriptor protocol")
+    assert str(e.value) == (
+        "stage descriptor/no_transform (dist tcp-lacking): missing member 'transform' of the Descriptor protocol"
+    )
 
 
 def test_instantiate_refuses_a_stage_that_lacks_a_data_member(tmp_path, monkeypatch, cleanup_modules):
     # dim set by nobody: the class cannot show it (a data member may be set by __init__), the built stage must
-    source = (LACKING_SOURCE.replace("trainable, colour, dim = False, False, 1", "trainable, colour = False, False")
-              .replace("        return [\"x\"]\n", "        return [\"x\"]\n\n    def transform(self, patches):\n"
-                       "        return np.zeros((len(patches), 1))\n"))
+    source = LACKING_SOURCE.replace(
+        "trainable, colour, dim = False, False, 1", "trainable, colour = False, False"
+    ).replace(
+        '        return ["x"]\n',
+        '        return ["x"]\n\n    def transform(self, patches):\n        return np.zeros((len(patches), 1))\n',
+    )
     cleanup_modules.append("tcp_nodim_stage")
-    install(tmp_path, monkeypatch, "tcp-nodim", "tcp_nodim_stage", source.replace("tcp_lacking_stage", "tcp_nodim_stage"))
+    install(
+        tmp_path, monkeypatch, "tcp-nodim", "tcp_nodim_stage", source.replace("tcp_lacking_stage", "tcp_nodim_stage")
+    )
     (r,) = [r for r in plugins.discover_stages() if r.distribution == "tcp-nodim"]  # registered: its methods are there
     with pytest.raises(ConfigError) as e:
         plugins.instantiate(OmegaConf.structured(r.spec.config))
-    assert str(e.value) == "stage descriptor/no_transform (dist tcp-nodim): missing member 'dim' of the Descriptor protocol"
+    assert (
+        str(e.value)
+        == "stage descriptor/no_transform (dist tcp-nodim): missing member 'dim' of the Descriptor protocol"
+    )
 
 
-TRAINABLE_SOURCE = LACKING_SOURCE.replace("tcp_lacking_stage", "tcp_half_trainable").replace(
-    "trainable, colour, dim = False, False, 1", "trainable, colour, dim = True, False, 1\n    fitted, fit_info, version = False, {}, ''"
-).replace(
-    "    def fit(self, patches, y=None):", "    def transform(self, patches):\n        return np.zeros((len(patches), 1))\n\n"
-    "    def fit_transform_training(self, patches, y, groups=None, progress=False):\n        return self.transform(patches)\n\n"
-    "    def fit(self, patches, y):"
+TRAINABLE_SOURCE = (
+    LACKING_SOURCE.replace("tcp_lacking_stage", "tcp_half_trainable")
+    .replace(
+        "trainable, colour, dim = False, False, 1",
+        "trainable, colour, dim = True, False, 1\n    fitted, fit_info, version = False, {}, ''",
+    )
+    .replace(
+        "    def fit(self, patches, y=None):",
+        "    def transform(self, patches):\n        return np.zeros((len(patches), 1))\n\n"
+        "    def fit_transform_training(self, patches, y, groups=None, progress=False):\n        return self.transform(patches)\n\n"
+        "    def fit(self, patches, y):",
+    )
 )
 
 
@@ -346,8 +375,9 @@ def test_registration_refuses_a_trainable_stage_without_its_capability(tmp_path,
 
 def test_tcp_s_own_stages_and_the_plugins_meet_their_protocols():
     for r in plugins.discover_stages():  # discovery checks every class; the built default stage as well
-        plugins.check_stage_object(r.spec.kind, plugins.instantiate(OmegaConf.structured(r.spec.config)), r.spec.name,
-                                   r.distribution)
+        plugins.check_stage_object(
+            r.spec.kind, plugins.instantiate(OmegaConf.structured(r.spec.config)), r.spec.name, r.distribution
+        )
 
 
 # ---- a new stage kind, added from inside a test -----------------------------------------------------
@@ -420,8 +450,11 @@ def postfilter_checks(make):
     def rejects_bad_input():
         testing.raises(ValueError, "Prediction", make(), pred.mean)
 
-    return [("keeps_the_points", keeps_the_points), ("is_deterministic", is_deterministic),
-            ("rejects_bad_input", rejects_bad_input)]
+    return [
+        ("keeps_the_points", keeps_the_points),
+        ("is_deterministic", is_deterministic),
+        ("rejects_bad_input", rejects_bad_input),
+    ]
 
 
 @pytest.fixture
@@ -441,7 +474,9 @@ def test_a_new_stage_kind_end_to_end(postfilter_kind, tmp_path, monkeypatch, fre
     stages = plugins.register_stages(conf_dir())
     (r,) = [r for r in stages if r.spec.kind == "postfilter"]
     assert (r.group, r.spec.name, r.distribution) == ("postfilter", "clip", "tcp-postfilter")
-    assert ["postfilter", "clip", "tcp-postfilter"] in [row.split()[:3] for row in plugins.format_stage_table(stages).splitlines()]
+    assert ["postfilter", "clip", "tcp-postfilter"] in [
+        row.split()[:3] for row in plugins.format_stage_table(stages).splitlines()
+    ]
     # selected through Hydra: a primary config of the test's own, in the ConfigStore, picks the group's option
     # (tcp train's config is typed, tcp.core.schema.TrainConfig: a kind that joins it is a field there)
     ConfigStore.instance().store(name="toy_run", node={"defaults": [{"postfilter": "clip"}, "_self_"]})
@@ -453,7 +488,11 @@ def test_a_new_stage_kind_end_to_end(postfilter_kind, tmp_path, monkeypatch, fre
     with pytest.raises(ConfigError, match=r"unknown option\(s\) \['hihg'\] of postfilter stage"):
         plugins.instantiate({**OmegaConf.to_container(cfg.postfilter), "hihg": 1.0})
     testing.check_stage(r)
-    assert [name for name, _ in testing.stage_checks(r)][-3:] == ["keeps_the_points", "is_deterministic", "rejects_bad_input"]
+    assert [name for name, _ in testing.stage_checks(r)][-3:] == [
+        "keeps_the_points",
+        "is_deterministic",
+        "rejects_bad_input",
+    ]
     # run on the predicted costs of a fitted regressor (an exact GP, built through the registry too)
     X, y, X_new = regression_problem()
     gp = plugins.instantiate(OmegaConf.structured(ExactGPConfig)).fit(X, y + 0.5)
@@ -466,8 +505,16 @@ def test_a_new_stage_kind_end_to_end(postfilter_kind, tmp_path, monkeypatch, fre
 
 def test_a_kind_without_its_protocol_member_is_refused_too(postfilter_kind, tmp_path, monkeypatch, cleanup_modules):
     cleanup_modules.append("tcp_postfilter_stage")
-    install(tmp_path, monkeypatch, "tcp-postfilter", "tcp_postfilter_stage",
-            POSTFILTER_SOURCE.replace("    def __call__(self, pred):", "    def apply(self, pred):"))
-    with pytest.raises(ConfigError, match=r"^stage postfilter/clip \(dist tcp-postfilter\): missing member '__call__' "
-                                          r"of the PostFilter protocol$"):
+    install(
+        tmp_path,
+        monkeypatch,
+        "tcp-postfilter",
+        "tcp_postfilter_stage",
+        POSTFILTER_SOURCE.replace("    def __call__(self, pred):", "    def apply(self, pred):"),
+    )
+    with pytest.raises(
+        ConfigError,
+        match=r"^stage postfilter/clip \(dist tcp-postfilter\): missing member '__call__' "
+        r"of the PostFilter protocol$",
+    ):
         plugins.discover_stages()

@@ -64,7 +64,21 @@ def test_call_on_an_array_equals_predicting_the_file(trained, predictor):
 def test_cli_writes_csv_json_and_overlays(trained, tmp_path, capsys):
     run = trained["run"]
     out_csv, out_json, ov = tmp_path / "p.csv", tmp_path / "p.json", tmp_path / "ov"
-    assert main(["--model", str(trained["model_path"]), str(run), "--out", str(out_csv), "--overlay", str(ov), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "--model",
+                str(trained["model_path"]),
+                str(run),
+                "--out",
+                str(out_csv),
+                "--overlay",
+                str(ov),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     with open(out_csv, newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 8 and {r["side"] for r in rows} == {"left", "right"}
@@ -89,10 +103,35 @@ def test_cli_writes_csv_json_and_overlays(trained, tmp_path, capsys):
 
 def test_costmap_files_load_back(trained, tmp_path):
     cm = tmp_path / "cm"
-    assert main(["--model", str(trained["model_path"]), str(trained["run"]), "--out", str(tmp_path / "p.csv"),
-                 "--costmap", str(cm), "--resolution", "0.02", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "--model",
+                str(trained["model_path"]),
+                str(trained["run"]),
+                "--out",
+                str(tmp_path / "p.csv"),
+                "--costmap",
+                str(cm),
+                "--resolution",
+                "0.02",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     doc = yaml.safe_load((cm / "costmap.yaml").read_text())
-    for key in ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode", "cost_min", "cost_max"):
+    for key in (
+        "image",
+        "resolution",
+        "origin",
+        "negate",
+        "occupied_thresh",
+        "free_thresh",
+        "mode",
+        "cost_min",
+        "cost_max",
+    ):
         assert key in doc, key
     assert doc["mode"] == "scale" and doc["resolution"] == pytest.approx(0.02) and len(doc["origin"]) == 3
     header = (cm / doc["image"]).read_bytes()[:20].split()
@@ -154,8 +193,11 @@ def test_model_of_an_incompatible_tcp(trained, tmp_path, capsys):
         doc["format"], doc["tcp_version"] = "tcp.gated_model/99", "9.0.0"
 
     bad = rewrite_model(trained["model_path"], tmp_path / "new.npz", newer)
-    with pytest.raises(InputError, match=r"new.npz: model format version 99 \(tcp.gated_model/99, written by tcp 9.0.0\) is "
-                                         r"newer than this tcp .* reads \(format version 1, tcp.gated_model/1"):
+    with pytest.raises(
+        InputError,
+        match=r"new.npz: model format version 99 \(tcp.gated_model/99, written by tcp 9.0.0\) is "
+        r"newer than this tcp .* reads \(format version 1, tcp.gated_model/1",
+    ):
         Predictor.load(bad)
 
     def old(doc):
@@ -185,7 +227,21 @@ def test_model_without_its_calibration(trained, tmp_path):
     p = Predictor.load(bad, calibration=cal)
     img = read_runlog(trained["run"]).load_image(0)
     np.testing.assert_array_equal(p(img).mean, Predictor.load(trained["model_path"])(img).mean)
-    assert main(["--model", str(bad), str(trained["run"]), "--calibration", str(trained["run"]), "--out", str(tmp_path / "x.csv"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "--model",
+                str(bad),
+                str(trained["run"]),
+                "--calibration",
+                str(trained["run"]),
+                "--out",
+                str(tmp_path / "x.csv"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
 
 
 def test_bad_images_in_a_folder_are_skipped_and_counted(trained, tmp_path, capsys):
@@ -268,11 +324,26 @@ def test_bag_options_reach_tcp_predict(trained, tmp_path, capsys):
 
     want = Predictor.load(trained["model_path"]).predict_path(trained["run"])
     out = tmp_path / "bag.csv"
-    assert main(["--model", model, str(bag), "--no-progress", "--out", str(out),
-                 "--bag", "topics.image=/front/image/compressed"]) == 0
+    assert (
+        main(
+            [
+                "--model",
+                model,
+                str(bag),
+                "--no-progress",
+                "--out",
+                str(out),
+                "--bag",
+                "topics.image=/front/image/compressed",
+            ]
+        )
+        == 0
+    )
     with open(out, newline="") as f:
         rows = list(csv.DictReader(f))
-    assert [float(r["mean"]) for r in rows] == pytest.approx([m for fr in want.frames for m in fr.mean], abs=1e-9)  # CSV: 9 digits
+    assert [float(r["mean"]) for r in rows] == pytest.approx(
+        [m for fr in want.frames for m in fr.mean], abs=1e-9
+    )  # CSV: 9 digits
     options = tmp_path / "bag.yaml"  # a run's config.yaml works too: its data.bag is taken
     options.write_text(yaml.safe_dump({"data": {"bag": {"topics": {"image": "/front/image/compressed"}}}}))
     assert main(["--model", model, str(bag), "--no-progress", "--out", str(out), "--bag-config", str(options)]) == 0
@@ -283,8 +354,11 @@ def test_bag_options_reach_tcp_predict(trained, tmp_path, capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
     # the model's own training options (meta 'bag', written by tcp train from data.bag) are the default
     trained_on_bags = tmp_path / "model.npz"
-    rewrite_model(trained["model_path"], trained_on_bags,
-                  lambda doc: doc["meta"].update(bag={"topics": {"image": "/front/image/compressed"}, "imu_axis": "z"}))
+    rewrite_model(
+        trained["model_path"],
+        trained_on_bags,
+        lambda doc: doc["meta"].update(bag={"topics": {"image": "/front/image/compressed"}, "imu_axis": "z"}),
+    )
     p = Predictor.load(trained_on_bags)
     assert p.bag["topics"]["image"] == "/front/image/compressed"
     got = p.predict_path(bag)
@@ -292,7 +366,6 @@ def test_bag_options_reach_tcp_predict(trained, tmp_path, capsys):
     # and load(bag=...) merges over it per topic
     p2 = Predictor.load(trained_on_bags, bag={"topics": {"imu": "/imu/data"}, "imu_axis": "z"})
     assert p2.bag["topics"] == {"image": "/front/image/compressed", "imu": "/imu/data"}
-
 
 
 def test_a_models_bag_options_choose_no_local_path(trained, tmp_path, caplog):
@@ -303,12 +376,19 @@ def test_a_models_bag_options_choose_no_local_path(trained, tmp_path, caplog):
 
     bag = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag")
     elsewhere = tmp_path / "elsewhere"
-    crafted = rewrite_model(trained["model_path"], tmp_path / "model.npz", lambda doc: doc["meta"].update(
-        bag={"imu_axis": "z", "cache_dir": str(elsewhere / "cache"), "side_file": str(elsewhere / "side.yaml")}))
+    crafted = rewrite_model(
+        trained["model_path"],
+        tmp_path / "model.npz",
+        lambda doc: doc["meta"].update(
+            bag={"imu_axis": "z", "cache_dir": str(elsewhere / "cache"), "side_file": str(elsewhere / "side.yaml")}
+        ),
+    )
     with caplog.at_level("WARNING", logger="tcp.online.bagopts"):
         p = Predictor.load(crafted)
     assert p.bag == {"imu_axis": "z"}
-    assert "ignored the model's bag option(s)" in caplog.text and "cache_dir" in caplog.text and "side_file" in caplog.text
+    assert (
+        "ignored the model's bag option(s)" in caplog.text and "cache_dir" in caplog.text and "side_file" in caplog.text
+    )
     got = p.predict_path(bag)
     assert got.kind == "rosbag" and not got.skipped and len(got.frames) == 8
     assert not elsewhere.exists()
@@ -331,7 +411,20 @@ def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
     bag2 = write_rosbag2(read_runlog(trained["run"]), tmp_path / "bag")
     bag1 = tmp_path / "ros1" / "run.bag"
     bag1.parent.mkdir()
-    convert([bag2], bag1, "", 0, None, "file", get_typestore(Stores.ROS2_HUMBLE), get_typestore(Stores.ROS1_NOETIC), [], [], [], [])
+    convert(
+        [bag2],
+        bag1,
+        "",
+        0,
+        None,
+        "file",
+        get_typestore(Stores.ROS2_HUMBLE),
+        get_typestore(Stores.ROS1_NOETIC),
+        [],
+        [],
+        [],
+        [],
+    )
     shutil.copy(bag2 / SIDE_FILE, bag1.parent)  # the side file sits next to a ROS 1 .bag file
     p = Predictor.load(trained["model_path"])
     want = p.predict_path(trained["run"])
@@ -350,7 +443,10 @@ def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
     out_f, out_b = tmp_path / "folder.csv", tmp_path / "bag.csv"
     assert main(["--model", str(trained["model_path"]), str(trained["run"]), "--out", str(out_f), "--no-progress"]) == 0
     capsys.readouterr()
-    assert main(["--model", str(trained["model_path"]), str(bag2), "--out", str(out_b), "--costmap", str(tmp_path / "cm")]) == 0
+    assert (
+        main(["--model", str(trained["model_path"]), str(bag2), "--out", str(out_b), "--costmap", str(tmp_path / "cm")])
+        == 0
+    )
     err = capsys.readouterr().err
     assert "bag: 100%" in err and "8/8" in err and "8 frame(s) predicted" in err
     assert (tmp_path / "cm" / "costmap.yaml").is_file()
@@ -360,8 +456,9 @@ def test_a_ros_bag_predicts_as_its_folder_run(trained, tmp_path, capsys):
         rows_b = list(csv.DictReader(f))
     assert len(rows_b) == len(rows_f) == 16
     for a, b in zip(rows_f, rows_b):
-        assert {k: v for k, v in b.items() if k not in ("source", "z", "x", "heading")} == \
-               {k: v for k, v in a.items() if k not in ("source", "z", "x", "heading")}
+        assert {k: v for k, v in b.items() if k not in ("source", "z", "x", "heading")} == {
+            k: v for k, v in a.items() if k not in ("source", "z", "x", "heading")
+        }
         for k in ("z", "x", "heading"):
             assert float(b[k]) == pytest.approx(float(a[k]), abs=1e-6)
 
@@ -382,8 +479,10 @@ def declared_png(width, height) -> bytes:
     return bytes(data)
 
 
-MEASURED = ("import resource, subprocess, sys; rc = subprocess.run(sys.argv[2:]).returncode; "
-            "open(sys.argv[1], 'w').write(f'{rc} {resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}')")
+MEASURED = (
+    "import resource, subprocess, sys; rc = subprocess.run(sys.argv[2:]).returncode; "
+    "open(sys.argv[1], 'w').write(f'{rc} {resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}')"
+)
 """Run argv[2:] as a child and write its exit status and peak RSS (KiB; the only child of this process) to argv[1]."""
 
 
@@ -400,9 +499,25 @@ def test_a_folder_with_image_bombs_predicts_the_good_images_in_bounded_memory(tr
     (folder / "d_good.jpg").write_bytes(run.image_path(1).read_bytes())
     out, measured = tmp_path / "p.json", tmp_path / "measured.txt"
     tcp = [sys.executable, "-c", "import sys; from tcp.cli import main; sys.exit(main())"]
-    proc = subprocess.run([sys.executable, "-c", MEASURED, str(measured), *tcp, "predict", "--model",
-                           str(trained["model_path"]), str(folder), "--out", str(out), "--no-progress"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            MEASURED,
+            str(measured),
+            *tcp,
+            "predict",
+            "--model",
+            str(trained["model_path"]),
+            str(folder),
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     rc, maxrss_kib = map(int, measured.read_text().split())
     peak = maxrss_kib * 1024
     with capsys.disabled():

@@ -48,11 +48,16 @@ def speed_trained(trained, tmp_path_factory):
         cfg = compose(config_name="train", overrides=["data=sim_small", "features.speed=true"])
     samples = with_speed(trained["samples"])
     assert samples.speed.std() < SPEED_SD_MIN
-    model = GatedModel(build_stages(cfg)["regressor"], min_class_samples=4, gated=True).fit(samples.X, samples.y,
-                                                                                            trained["label"])
+    model = GatedModel(build_stages(cfg)["regressor"], min_class_samples=4, gated=True).fit(
+        samples.X, samples.y, trained["label"]
+    )
     record = SpeedInput.from_speeds(samples.speed)
-    meta = {**trained["meta"], "feature_names": list(samples.feature_names), "regressor": regressor_node(cfg),
-            META_KEY: record.to_meta()}
+    meta = {
+        **trained["meta"],
+        "feature_names": list(samples.feature_names),
+        "regressor": regressor_node(cfg),
+        META_KEY: record.to_meta(),
+    }
     path = model.save(d / "model.npz", meta=meta)
     uri = f"sqlite:///{d}/mlflow.db"
     with _use_tracking_uri(uri):
@@ -60,9 +65,18 @@ def speed_trained(trained, tmp_path_factory):
             tr.log_artifact(path)
             tr.log_pyfunc_model(path)
     run = read_runlog(trained["run"])
-    return {"dir": d, "samples": samples, "model": model, "model_path": path, "record": record, "uri": uri,
-            "run_id": tr.run_id, "run": trained["run"], "images": [run.image_path(i) for i in (0, 3, 5)],
-            "label": trained["label"]}
+    return {
+        "dir": d,
+        "samples": samples,
+        "model": model,
+        "model_path": path,
+        "record": record,
+        "uri": uri,
+        "run_id": tr.run_id,
+        "run": trained["run"],
+        "images": [run.image_path(i) for i in (0, 3, 5)],
+        "label": trained["label"],
+    }
 
 
 def pyfunc(bundle):
@@ -107,12 +121,14 @@ def test_tcp_predict_the_predictor_and_the_served_model_answer_the_same_at_a_spe
     for speed in (inside(rec), 2.0 * rec.high):
         want = [p.predict_file(img, speed=speed) for img in images]
         # the model on the frame's features with this speed appended: the speed reaches the regressor
-        got = served.predict(pd.DataFrame({"image": [encode_image(i) for i in images], "frame_id": [0, 3, 5],
-                                           "speed": [speed] * 3}))
+        got = served.predict(
+            pd.DataFrame({"image": [encode_image(i) for i in images], "frame_id": [0, 3, 5], "speed": [speed] * 3})
+        )
         assert list(got.columns) == list(OUTPUT_COLUMNS) and len(got) == 6
         for k in VALUES:
-            np.testing.assert_allclose(got[k].to_numpy(float), np.concatenate([getattr(w, k) for w in want]),
-                                       rtol=1e-12, atol=0, err_msg=k)
+            np.testing.assert_allclose(
+                got[k].to_numpy(float), np.concatenate([getattr(w, k) for w in want]), rtol=1e-12, atol=0, err_msg=k
+            )
         assert got["speed"].tolist() == [speed] * 6
         assert got["speed_extrapolation"].tolist() == [speed > rec.high] * 6
         out = tmp_path / f"p{speed:g}.csv"
@@ -149,8 +165,11 @@ def test_a_narrow_training_speed_range_flags_extrapolation_outside_it_and_not_in
 def test_a_speed_aware_model_without_a_speed_is_an_error_naming_the_option(speed_trained, capsys):
     image = speed_trained["images"][0]
     p = Predictor.load(speed_trained["model_path"])
-    with pytest.raises(InputError, match=r"this model takes the planned speed as an input .*give it with speed= "
-                                         r"\(m/s\)"):
+    with pytest.raises(
+        InputError,
+        match=r"this model takes the planned speed as an input .*give it with speed= "
+        r"\(m/s\)",
+    ):
         p.predict_file(image)
     with pytest.raises(InputError, match=r"give it with speed="):
         p.predict_path(speed_trained["run"])
@@ -158,10 +177,15 @@ def test_a_speed_aware_model_without_a_speed_is_an_error_naming_the_option(speed
     err = capsys.readouterr().err
     assert err.startswith("tcp predict: error: ") and "give it with --speed (m/s)" in err and "Traceback" not in err
     served = pyfunc(speed_trained)
-    for frame in (pd.DataFrame({"image": [encode_image(image)]}),  # no speed column
-                  pd.DataFrame({"image": [encode_image(image)] * 2, "speed": [0.2, None]})):  # row 1 has none
-        with pytest.raises(MlflowException, match=r"request row \d: this model takes the planned speed .*give it with "
-                                                  r"column 'speed' \(m/s\)") as e:
+    for frame in (
+        pd.DataFrame({"image": [encode_image(image)]}),  # no speed column
+        pd.DataFrame({"image": [encode_image(image)] * 2, "speed": [0.2, None]}),
+    ):  # row 1 has none
+        with pytest.raises(
+            MlflowException,
+            match=r"request row \d: this model takes the planned speed .*give it with "
+            r"column 'speed' \(m/s\)",
+        ) as e:
             served.predict(frame)
         assert e.value.get_http_status_code() == 400
     for bad in ("0", "-0.3", "nan", "inf"):
@@ -190,8 +214,11 @@ def test_the_served_speed_blind_model_refuses_a_speed_column(trained):
 
     image = encode_image(read_runlog(trained["run"]).image_path(0))
     p = Predictor.load(trained["model_path"])
-    with pytest.raises(InputError, match=r"^request row 1: column 'speed' was given \(0\.3\) but this model was "
-                                         r"trained without speed"):
+    with pytest.raises(
+        InputError,
+        match=r"^request row 1: column 'speed' was given \(0\.3\) but this model was "
+        r"trained without speed",
+    ):
         predict_table(p, pd.DataFrame({"image": [image, image], "speed": [None, 0.3]}))
     with pytest.raises(MlflowException, match=r"request row 0: column 'speed' was given"):
         TcpCostModel(p).predict(None, pd.DataFrame({"image": [image], "speed": [0.3]}))
@@ -204,15 +231,31 @@ def test_a_costmap_at_a_planned_speed_holds_the_predictions_at_that_speed(speed_
     maps = {}
     for name, speed in (("in", inside(rec)), ("fast", 2.0 * rec.high)):
         cm = tmp_path / name
-        assert main(["--model", model, str(speed_trained["run"]), "--speed", repr(speed), "--out",
-                     str(tmp_path / f"{name}.csv"), "--costmap", str(cm), "--no-progress"]) == 0
+        assert (
+            main(
+                [
+                    "--model",
+                    model,
+                    str(speed_trained["run"]),
+                    "--speed",
+                    repr(speed),
+                    "--out",
+                    str(tmp_path / f"{name}.csv"),
+                    "--costmap",
+                    str(cm),
+                    "--no-progress",
+                ]
+            )
+            == 0
+        )
         doc = yaml.safe_load((cm / "costmap.yaml").read_text())
         assert doc["planned_speed"] == speed and doc["speed_unit"] == "m/s"
         assert doc["speed_extrapolation"] is (speed > rec.high)
         points = read_rows(cm / "costmap_points.csv")
         preds = {(r["frame_id"], r["side"]): float(r["mean"]) for r in read_rows(tmp_path / f"{name}.csv")}
-        np.testing.assert_allclose([float(q["mean"]) for q in points],
-                                   [preds[(q["frame_id"], q["side"])] for q in points], rtol=1e-8)
+        np.testing.assert_allclose(
+            [float(q["mean"]) for q in points], [preds[(q["frame_id"], q["side"])] for q in points], rtol=1e-8
+        )
         maps[name] = np.array([float(q["mean"]) for q in points])
     assert np.all(np.abs(maps["in"] - maps["fast"]) > 1e-6)
 
@@ -221,19 +264,26 @@ def test_a_costmap_is_at_one_speed(speed_trained):
     p = Predictor.load(speed_trained["model_path"])
     result = p.predict_path(speed_trained["run"], speed=inside(speed_trained["record"]))
     result.frames[1].speed = 0.9
-    with pytest.raises(InputError, match=r"predicted at different speeds .*a costmap holds the cost at one planned "
-                                         r"speed"):
+    with pytest.raises(
+        InputError,
+        match=r"predicted at different speeds .*a costmap holds the cost at one planned "
+        r"speed",
+    ):
         costmap.write_run_costmap("unused", result, (0.4, 0.7), result.run.robot)
 
 
 def test_a_model_file_whose_speed_record_does_not_match_its_regressor_is_refused(speed_trained, trained, tmp_path):
     without = rewrite_model(speed_trained["model_path"], tmp_path / "a.npz", lambda doc: doc["meta"].pop(META_KEY))
-    with pytest.raises(InputError, match=r"the regressor takes 17 features but the saved descriptor gives 16; the "
-                                         r"model file is inconsistent"):
+    with pytest.raises(
+        InputError,
+        match=r"the regressor takes 17 features but the saved descriptor gives 16; the "
+        r"model file is inconsistent",
+    ):
         Predictor.load(without)
     record = speed_trained["record"].to_meta()
-    added = rewrite_model(trained["model_path"], tmp_path / "b.npz",
-                          lambda doc: doc["meta"].__setitem__(META_KEY, record))
+    added = rewrite_model(
+        trained["model_path"], tmp_path / "b.npz", lambda doc: doc["meta"].__setitem__(META_KEY, record)
+    )
     with pytest.raises(InputError, match=r"takes 16 features but the saved descriptor gives 17 with the speed"):
         Predictor.load(added)
 
@@ -247,20 +297,52 @@ def test_mlflow_models_serve_answers_at_the_requested_speed_as_the_predictor(spe
     rec, image = speed_trained["record"], speed_trained["images"][1]
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "MLFLOW_TRACKING_URI": speed_trained["uri"], "MLFLOW_DISABLE_TELEMETRY": "true",
-           "DO_NOT_TRACK": "true", "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env = {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": speed_trained["uri"],
+        "MLFLOW_DISABLE_TELEMETRY": "true",
+        "DO_NOT_TRACK": "true",
+        "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+    }
     log_path = tmp_path / "serve.log"
-    cmd = [str(BIN / "mlflow"), "models", "serve", "-m", f"runs:/{speed_trained['run_id']}/model", "--env-manager",
-           "local", "--host", "127.0.0.1", "--port", str(port)]
+    cmd = [
+        str(BIN / "mlflow"),
+        "models",
+        "serve",
+        "-m",
+        f"runs:/{speed_trained['run_id']}/model",
+        "--env-manager",
+        "local",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+    ]
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent)
+        proc = subprocess.Popen(
+            cmd,
+            env=env,
+            cwd=tmp_path,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
     try:
         wait_ready(proc, base, log_path)
         p = Predictor.load(speed_trained["model_path"])
         speeds = [inside(rec), 0.4]
-        status, body = http("POST", f"{base}/invocations", {"dataframe_split": {
-            "columns": ["image", "frame_id", "speed"], "data": [[encode_image(image), 3, v] for v in speeds]}})
+        status, body = http(
+            "POST",
+            f"{base}/invocations",
+            {
+                "dataframe_split": {
+                    "columns": ["image", "frame_id", "speed"],
+                    "data": [[encode_image(image), 3, v] for v in speeds],
+                }
+            },
+        )
         assert status == 200, body
         got = pd.DataFrame(json.loads(body)["predictions"])
         for k in VALUES:  # JSON floats round-trip exactly
@@ -268,8 +350,9 @@ def test_mlflow_models_serve_answers_at_the_requested_speed_as_the_predictor(spe
             np.testing.assert_allclose(got[k].to_numpy(float), want, rtol=1e-12, atol=0, err_msg=k)
         assert got["speed"].tolist() == [speeds[0]] * 2 + [0.4] * 2
         assert got["speed_extrapolation"].tolist() == [False, False, True, True]
-        status, body = http("POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"],
-                                                                                "data": [[encode_image(image)]]}})
+        status, body = http(
+            "POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"], "data": [[encode_image(image)]]}}
+        )
         assert status == 400, body
         doc = json.loads(body)
         assert "request row 0: this model takes the planned speed" in doc["message"]

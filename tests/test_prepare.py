@@ -24,7 +24,7 @@ from tcp.experiment import check_prepare, prepare_line, prepare_summary
 # sim_small (one run of 72 frames) with three short runs: enough to shard, quick to simulate
 SMALL = ["data=sim_small", "+data.sim.n_runs=3", "+data.sim.frames_per_run=24", "progress=false"]
 
-HOOK = textwrap.dedent('''
+HOOK = textwrap.dedent("""
     import os
 
     if os.environ.get("TCP_TEST_BUILD_LOG"):
@@ -46,10 +46,11 @@ HOOK = textwrap.dedent('''
             return _process_run(run, *args, **kwargs)
 
         _source._simulate_into, _features.process_run = _simulate_counted, _build_counted
-''')
+""")
 
 
 # -- shards ----------------------------------------------------------------------------------------------------
+
 
 def test_shards_partition_the_runs_exactly_in_sorted_order():
     names = ("run_007", "b/run_000", "run_010", "a/run_003", "run_001", "run_002", "z")
@@ -71,13 +72,18 @@ def test_shard_runs_refuses_a_share_that_does_not_exist(shard, shards):
         shard_runs([Path("a"), Path("b")], shard, shards)
 
 
-@pytest.mark.parametrize("node, message", [
-    ({"shard": 4, "shards": 4},
-     "prepare.shard=4 is out of range; allowed: an integer with 0 <= shard < prepare.shards (4)"),
-    ({"shard": -1, "shards": 2}, "prepare.shard=-1 is out of range"),
-    ({"shard": 0, "shards": 0}, "prepare.shards=0 is out of range; allowed: an integer >= 1"),
-    ({"shard": 0, "shards": -3}, "prepare.shards=-3 is out of range"),
-])
+@pytest.mark.parametrize(
+    "node, message",
+    [
+        (
+            {"shard": 4, "shards": 4},
+            "prepare.shard=4 is out of range; allowed: an integer with 0 <= shard < prepare.shards (4)",
+        ),
+        ({"shard": -1, "shards": 2}, "prepare.shard=-1 is out of range"),
+        ({"shard": 0, "shards": 0}, "prepare.shards=0 is out of range; allowed: an integer >= 1"),
+        ({"shard": 0, "shards": -3}, "prepare.shards=-3 is out of range"),
+    ],
+)
 def test_a_bad_share_is_a_config_error_naming_the_field(node, message):
     with pytest.raises(ConfigError) as e:
         check_prepare(node)
@@ -91,12 +97,23 @@ def test_a_good_share_and_an_experiment_without_one():
 
 # -- the command line ----------------------------------------------------------------------------------------
 
+
 def test_jobs_expands_to_a_joblib_multirun_of_the_shares():
     assert expand_jobs(["data=sim_small", "--jobs", "4"]) == [
-        "-m", "data=sim_small", "prepare.shards=4", "prepare.shard=range(4)", "hydra/launcher=joblib",
-        "hydra.launcher.n_jobs=4"]
+        "-m",
+        "data=sim_small",
+        "prepare.shards=4",
+        "prepare.shard=range(4)",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=4",
+    ]
     assert expand_jobs(["--jobs=2", "-m"]) == [
-        "-m", "prepare.shards=2", "prepare.shard=range(2)", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
+        "-m",
+        "prepare.shards=2",
+        "prepare.shard=range(2)",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+    ]
     # a launcher of the user's keeps its own settings; joblib named by the user gets the job count unless set
     other = expand_jobs(["--jobs", "3", "hydra/launcher=submitit_local"])
     assert other[-2:] == ["prepare.shards=3", "prepare.shard=range(3)"] and "hydra/launcher=joblib" not in other
@@ -105,13 +122,18 @@ def test_jobs_expands_to_a_joblib_multirun_of_the_shares():
     assert expand_jobs(["data=sim_small", "-m", "seed=1,2"]) == ["data=sim_small", "-m", "seed=1,2"]  # as given
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--jobs", "0"], "--jobs='0': expected an integer >= 1"),
-    (["--jobs", "two"], "--jobs='two'"),
-    (["--jobs"], "--jobs='': expected an integer >= 1"),
-    (["--jobs", "2", "prepare.shard=1"],
-     "--jobs 2 sets prepare.shard and prepare.shards: give either --jobs or 'prepare.shard=1'"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--jobs", "0"], "--jobs='0': expected an integer >= 1"),
+        (["--jobs", "two"], "--jobs='two'"),
+        (["--jobs"], "--jobs='': expected an integer >= 1"),
+        (
+            ["--jobs", "2", "prepare.shard=1"],
+            "--jobs 2 sets prepare.shard and prepare.shards: give either --jobs or 'prepare.shard=1'",
+        ),
+    ],
+)
 def test_bad_jobs_are_config_errors(argv, message):
     with pytest.raises(ConfigError) as e:
         expand_jobs(argv)
@@ -133,14 +155,18 @@ def test_prepare_adds_its_node_and_folders_and_turns_tracking_off_after_the_user
 def test_the_summary_counts_and_its_line():
     from tcp.data.featurecache import PreparedRun
 
-    done = [PreparedRun("run_000", "/d/run_000", "built", 24, 2.0, "/c/a.npz"),
-            PreparedRun("run_002", "/d/run_002", "cached", 30, 0.1, "/c/b.npz"),
-            PreparedRun("run_004", "/d/run_004", "built", 16, 1.0, "/c/c.npz")]
+    done = [
+        PreparedRun("run_000", "/d/run_000", "built", 24, 2.0, "/c/a.npz"),
+        PreparedRun("run_002", "/d/run_002", "cached", 30, 0.1, "/c/b.npz"),
+        PreparedRun("run_004", "/d/run_004", "built", 16, 1.0, "/c/c.npz"),
+    ]
     s = prepare_summary(done, 0, 2, 5, 4.0, "/c")
     assert s["built"] == {"runs": 2, "frames": 40} and s["cached"] == {"runs": 1, "frames": 30}
     assert s["skipped"] == {"runs": 2} and s["built_frames_per_s"] == 10.0 and len(s["entries"]) == 3
-    assert prepare_line(s) == ("tcp prepare: shard 0/2: built 2 runs (40 frames), already cached 1 run (30 frames), "
-                               "skipped 2 runs (other shards); 4.0 s, 10.0 frames/s built; cache /c")
+    assert prepare_line(s) == (
+        "tcp prepare: shard 0/2: built 2 runs (40 frames), already cached 1 run (30 frames), "
+        "skipped 2 runs (other shards); 4.0 s, 10.0 frames/s built; cache /c"
+    )
 
 
 def test_train_refuses_prepares_options(capsys):
@@ -148,11 +174,13 @@ def test_train_refuses_prepares_options(capsys):
 
     assert main(["train", "data=sim_small", "prepare.shards=2"]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("tcp train: error: prepare.shards=2: prepare.shard and prepare.shards are options of "
-                          "tcp prepare")
+    assert err.startswith(
+        "tcp train: error: prepare.shards=2: prepare.shard and prepare.shards are options of tcp prepare"
+    )
 
 
 # -- end to end ----------------------------------------------------------------------------------------------
+
 
 def _env(cache: Path, hook_dir: Path | None = None, log: Path | None = None) -> dict:
     env = dict(os.environ, TCP_CACHE_DIR=str(cache))
@@ -210,8 +238,17 @@ def test_two_jobs_racing_on_a_cold_cache_build_each_entry_once(tcp_exe, tmp_path
     cache, log = tmp_path / "cache", tmp_path / "builds.log"
     env = _env(cache, tmp_path / "hook", log)
     small = ["data=sim_small", "+data.sim.n_runs=2", "+data.sim.frames_per_run=16", "progress=false"]
-    _tcp(tcp_exe, "prepare", "-m", "prepare.shard=0,0", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *small,
-         cwd=tmp_path, env=env)
+    _tcp(
+        tcp_exe,
+        "prepare",
+        "-m",
+        "prepare.shard=0,0",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        *small,
+        cwd=tmp_path,
+        env=env,
+    )
     builds = _builds(log)
     assert sum(n for k, n in builds.items() if k.startswith("simulate ")) == 1, builds
     built = {k: n for k, n in builds.items() if k.startswith("build ")}
@@ -226,9 +263,16 @@ def test_two_jobs_racing_on_a_cold_cache_build_each_entry_once(tcp_exe, tmp_path
 
 def test_a_bad_shard_fails_before_any_data(tcp_exe, tmp_path):
     env = _env(tmp_path / "cache")
-    r = subprocess.run([tcp_exe, "prepare", *SMALL, "prepare.shards=2", "prepare.shard=2"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [tcp_exe, "prepare", *SMALL, "prepare.shards=2", "prepare.shard=2"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 1
     assert r.stderr.strip().splitlines()[-1] == (
-        "tcp prepare: error: prepare.shard=2 is out of range; allowed: an integer with 0 <= shard < prepare.shards (2)")
+        "tcp prepare: error: prepare.shard=2 is out of range; allowed: an integer with 0 <= shard < prepare.shards (2)"
+    )
     assert not (tmp_path / "cache" / "sim").exists()  # nothing simulated

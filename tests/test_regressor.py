@@ -81,8 +81,11 @@ def test_lml_matches_gpytorch_exact_marginal_log_likelihood():
     assert reg.info()["lml"] == pytest.approx(value, rel=1e-9)
 
 
-@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
-                                    RationalQuadraticKernel()], ids=lambda k: k.name)
+@pytest.mark.parametrize(
+    "kernel",
+    [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(), RationalQuadraticKernel()],
+    ids=lambda k: k.name,
+)
 def test_lml_and_gradient_from_precomputed_distances_equal_gpytorch_path(kernel):
     # the fit's fast path (kernel formula of the fixed distances) against GPyTorch building every matrix
     X, y = make_data(150, 4, seed=31)
@@ -109,8 +112,11 @@ def test_lml_and_gradient_from_precomputed_distances_equal_gpytorch_path(kernel)
     assert Matern52Kernel(ard=True).train_distances(Xs) is None  # ARD: GPyTorch builds the matrices
 
 
-@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
-                                    RationalQuadraticKernel()], ids=lambda k: k.name)
+@pytest.mark.parametrize(
+    "kernel",
+    [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(), RationalQuadraticKernel()],
+    ids=lambda k: k.name,
+)
 def test_blocked_lml_gradient_equals_finite_differences_and_one_block(kernel, monkeypatch):
     # the fit's LML and gradient by row blocks of the lower triangle (many blocks here, the last one short)
     # against central differences of the LML in the raw parameters, and against one block
@@ -154,8 +160,11 @@ def test_blocked_lml_gradient_equals_finite_differences_and_one_block(kernel, mo
     np.testing.assert_allclose(g_many, fd, rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
-                                    RationalQuadraticKernel()], ids=lambda k: k.name)
+@pytest.mark.parametrize(
+    "kernel",
+    [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(), RationalQuadraticKernel()],
+    ids=lambda k: k.name,
+)
 def test_formula_grad_equals_autograd_of_formula(kernel):
     rng = np.random.default_rng(32)
     d = torch.as_tensor(rng.uniform(0.0, 6.0, size=200))
@@ -166,8 +175,9 @@ def test_formula_grad_equals_autograd_of_formula(kernel):
     auto = torch.autograd.grad((w * rho).sum(), [ell, *shape.values()])
     with torch.no_grad():
         r = d / ell
-        analytic = kernel.formula_grad(r * r, r if kernel.uses_r else None, rho.detach(),
-                                       **{k: float(v) for k, v in shape.items()})
+        analytic = kernel.formula_grad(
+            r * r, r if kernel.uses_r else None, rho.detach(), **{k: float(v) for k, v in shape.items()}
+        )
     # d/d lambda = (d/d log lambda) / lambda
     assert float((w * analytic["log_lengthscale"]).sum()) / 1.7 == pytest.approx(float(auto[0]), rel=1e-10)
     for (name, _value), g in zip(shape.items(), auto[1:]):
@@ -221,8 +231,9 @@ def test_equals_sklearn_at_equal_hyperparameters_past_800_points():
     Xs, ys = standardised(reg, X, y)
     Xts = standardised(reg, Xt)
     base = ConstantKernel(info["outputscale"], "fixed") * RBF(info["lengthscale"], "fixed")
-    sk_y = GaussianProcessRegressor(base + WhiteKernel(info["noise"], "fixed"), alpha=0.0, optimizer=None,
-                                    normalize_y=False).fit(Xs, ys)
+    sk_y = GaussianProcessRegressor(
+        base + WhiteKernel(info["noise"], "fixed"), alpha=0.0, optimizer=None, normalize_y=False
+    ).fit(Xs, ys)
     sk_f = GaussianProcessRegressor(base, alpha=info["noise"], optimizer=None, normalize_y=False).fit(Xs, ys)
     mean_y, std_y = sk_y.predict(Xts, return_std=True)
     _, std_f = sk_f.predict(Xts, return_std=True)
@@ -243,11 +254,11 @@ def test_inverse_factor_variance_equals_triangular_solve_when_ill_conditioned():
 
     rng = np.random.default_rng(30)
     X = rng.normal(size=(600, 16))
-    Kx = np.exp(-0.5 * ((X[:, None, :] - X[None, :, :]) ** 2).sum(-1) / 16.0 ** 2)
+    Kx = np.exp(-0.5 * ((X[:, None, :] - X[None, :, :]) ** 2).sum(-1) / 16.0**2)
     L = np.linalg.cholesky(Kx + 1e-6 * np.eye(len(X)))
     assert np.linalg.cond(L @ L.T) > 1e8
     x = rng.normal(size=(7, 16))
-    Ks = np.exp(-0.5 * ((x[:, None, :] - X[None, :, :]) ** 2).sum(-1) / 16.0 ** 2)
+    Ks = np.exp(-0.5 * ((x[:, None, :] - X[None, :, :]) ** 2).sum(-1) / 16.0**2)
     Linv = _inverse_lower(L.copy(order="F"))
     for rows in (Ks[:1], Ks[:2], Ks):
         v_solve = solve_triangular(L, rows.T, lower=True)
@@ -273,8 +284,9 @@ def test_lapack_helpers_of_the_fit_equal_numpy():
     np.testing.assert_allclose(L.numpy(), np.linalg.cholesky(K), rtol=0, atol=1e-12)
     assert np.all(np.triu(L.numpy(), 1) == 0)
     y = rng.normal(size=300)
-    np.testing.assert_allclose(_cholesky_solve_vector(L, torch.from_numpy(y)).numpy(), np.linalg.solve(K, y),
-                               rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(
+        _cholesky_solve_vector(L, torch.from_numpy(y)).numpy(), np.linalg.solve(K, y), rtol=1e-10, atol=1e-14
+    )
     Kinv = np.linalg.inv(K)
     for factor in (L, L.T.contiguous().T):  # C-ordered and Fortran-ordered lower factors
         T = _inverse_from_cholesky(factor)
@@ -298,8 +310,9 @@ def test_fitted_lml_at_least_sklearn_optimum():
     reg = ExactGPRegressor().fit(X, y)
     Xs, ys = standardised(reg, X, y)
     kernel = ConstantKernel(1.0, (1e-5, 1e5)) * RBF(1.0, (1e-5, 1e5)) + WhiteKernel(0.1, (1e-6, 1e5))
-    sk = GaussianProcessRegressor(kernel, alpha=0.0, normalize_y=False, n_restarts_optimizer=1,
-                                  random_state=0).fit(Xs, ys)
+    sk = GaussianProcessRegressor(kernel, alpha=0.0, normalize_y=False, n_restarts_optimizer=1, random_state=0).fit(
+        Xs, ys
+    )
     assert reg.info()["lml"] >= sk.log_marginal_likelihood_value_ - 0.1
 
 
@@ -313,7 +326,8 @@ def test_state_round_trip_is_identical_and_plain():
         if isinstance(v, dict):
             return all(isinstance(k, str) and plain(x) for k, x in v.items())
         return isinstance(v, (np.ndarray, int, float, str, bool, type(None))) and not (
-            isinstance(v, np.ndarray) and v.dtype.hasobject)
+            isinstance(v, np.ndarray) and v.dtype.hasobject
+        )
 
     assert plain(state)
     reg2 = ExactGPRegressor.from_state(state)
@@ -375,8 +389,14 @@ def test_stage_specs_build_their_targets():
     specs = stage_specs()
     assert all(isinstance(s, StageSpec) for s in specs)
     assert {(s.kind, s.name) for s in specs} == {
-        ("regressor", "exact_gp"), ("regressor", "svgp"), ("kernel", "rbf"), ("kernel", "matern12"),
-        ("kernel", "matern32"), ("kernel", "matern52"), ("kernel", "rq")}
+        ("regressor", "exact_gp"),
+        ("regressor", "svgp"),
+        ("kernel", "rbf"),
+        ("kernel", "matern12"),
+        ("kernel", "matern32"),
+        ("kernel", "matern52"),
+        ("kernel", "rq"),
+    }
     for spec in specs:
         cfg = spec.config()
         module, _, attr = cfg._target_.rpartition(".")
@@ -387,8 +407,16 @@ def test_stage_specs_build_their_targets():
             assert obj.name == spec.name
             k = obj.build(4)
             assert isinstance(k, gpytorch.kernels.ScaleKernel) and k.raw_outputscale.dtype == torch.float64
-    assert ExactGPRegressor(**{f.name: getattr(ExactGPConfig(), f.name)
-                               for f in dataclasses.fields(ExactGPConfig) if f.name != "_target_"}).kernel.name == "rbf"
+    assert (
+        ExactGPRegressor(
+            **{
+                f.name: getattr(ExactGPConfig(), f.name)
+                for f in dataclasses.fields(ExactGPConfig)
+                if f.name != "_target_"
+            }
+        ).kernel.name
+        == "rbf"
+    )
 
 
 def test_from_state_refuses_a_kernel_class_outside_tcp():
@@ -405,6 +433,7 @@ def test_from_state_refuses_a_kernel_class_outside_tcp():
 
 # ---- kernels: closed forms ------------------------------------------------------------------------
 
+
 def closed_form(name, r2, alpha=None):
     r = np.sqrt(r2)
     return {
@@ -416,9 +445,19 @@ def closed_form(name, r2, alpha=None):
     }[name]()
 
 
-@pytest.mark.parametrize("kernel", [RbfKernel(), Matern12Kernel(), Matern32Kernel(), Matern52Kernel(),
-                                    RationalQuadraticKernel(), RbfKernel(ard=True), RationalQuadraticKernel(ard=True)],
-                         ids=lambda k: f"{k.name}{'-ard' if k.ard else ''}")
+@pytest.mark.parametrize(
+    "kernel",
+    [
+        RbfKernel(),
+        Matern12Kernel(),
+        Matern32Kernel(),
+        Matern52Kernel(),
+        RationalQuadraticKernel(),
+        RbfKernel(ard=True),
+        RationalQuadraticKernel(ard=True),
+    ],
+    ids=lambda k: f"{k.name}{'-ard' if k.ard else ''}",
+)
 def test_kernel_matrix_matches_closed_form(kernel):
     rng = np.random.default_rng(20)
     A, B = rng.normal(size=(9, 3)), rng.normal(size=(6, 3))
@@ -463,6 +502,7 @@ def test_cached_posterior_equals_gpytorch_exact_predictive(kernel):
 
 # ---- target transform and quantiles ---------------------------------------------------------------
 
+
 def test_predictive_distribution_log_normal_matches_scipy():
     mu, var_f, noise = np.array([-0.3, 0.4, 1.2]), np.array([0.05, 0.2, 0.6]), 0.1
     p = predictive_distribution(mu, var_f, noise, "log")
@@ -494,13 +534,16 @@ def test_log_target_fits_log_y_and_never_predicts_negative():
     assert reg.info()["target_transform"] == "log"
     bad = y.copy()
     bad[[3, 7]] = [0.0, -1.0]
-    with pytest.raises(ValueError, match=r"target_transform='log' needs y > 0, got 2 of 80 value\(s\) <= 0.*index 3, 7"):
+    with pytest.raises(
+        ValueError, match=r"target_transform='log' needs y > 0, got 2 of 80 value\(s\) <= 0.*index 3, 7"
+    ):
         ExactGPRegressor(target_transform="log").fit(X, bad)
     with pytest.raises(ValueError, match=r"allowed: \['none', 'log'\]"):
         ExactGPRegressor(target_transform="sqrt")
 
 
 # ---- covariance that will not factor -------------------------------------------------------------
+
 
 def test_cholesky_jitter_escalation_and_failure():
     K = torch.ones(6, 6, dtype=torch.float64)  # rank one: singular

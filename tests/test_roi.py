@@ -188,7 +188,11 @@ def test_config_and_specs():
     stage = WheelTrackRoi(**{k: v for k, v in dataclasses.asdict(cfg).items() if k != "_target_"})
     assert (stage.margin, stage.length, stage.resolution, stage.colour) == (0.02, 0.25, 0.001, False)
     (spec,) = stage_specs()
-    assert isinstance(spec, StageSpec) and (spec.kind, spec.name, spec.config) == ("roi", "wheel_tracks", WheelTrackRoiConfig)
+    assert isinstance(spec, StageSpec) and (spec.kind, spec.name, spec.config) == (
+        "roi",
+        "wheel_tracks",
+        WheelTrackRoiConfig,
+    )
 
 
 # ---- lens distortion (issue 3 B): undistorted patches, distorted-image polygons -------------------
@@ -221,7 +225,9 @@ def distort_image(img, cal_d):
 
     v, u = np.mgrid[560:1080, 0:1920].astype(np.float32)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    und = cv2.undistortPoints(np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2), cal_d.K, cal_d.distortion, None, None, cal_d.K, crit)
+    und = cv2.undistortPoints(
+        np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2), cal_d.K, cal_d.distortion, None, None, cal_d.K, crit
+    )
     und = und.reshape(v.shape + (2,)).astype(np.float32)
     out = np.zeros_like(img)
     out[560:1080] = cv2.remap(img, und[..., 0], und[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -253,14 +259,24 @@ def test_distorted_camera_gives_the_undistorted_patches(setup):
 
     # polygons: the ground corners through OpenCV's own projectPoints (world-to-camera R^T, -R^T C)
     z_near, z_far = roi_d.ground_interval(cal_d)
-    corners = np.array([[[x, 0, z] for x, z in [(a, z_near), (b, z_near), (b, z_far), (a, z_far)]]
-                        for a, b in [(-0.25, -0.15), (0.15, 0.25)]])
+    corners = np.array(
+        [
+            [[x, 0, z] for x, z in [(a, z_near), (b, z_near), (b, z_far), (a, z_far)]]
+            for a, b in [(-0.25, -0.15), (0.15, 0.25)]
+        ]
+    )
     rvec, _ = cv2.Rodrigues(cal.R.T)
     expected, _ = cv2.projectPoints(corners.reshape(-1, 1, 3), rvec, -cal.R.T @ cal.C, cal.K, DIST)
     np.testing.assert_allclose(got.polygons, expected.reshape(2, 4, 2), rtol=0, atol=1e-6)
     np.testing.assert_allclose(roi_d.polygons(cal_d, robot), got.polygons, rtol=0, atol=0)
     # and they differ from the pinhole corners of the same ground points by several pixels
-    assert np.abs(got.polygons - dataclasses.replace(cal_d, distortion=np.zeros(0)).project(corners.reshape(-1, 3)).reshape(2, 4, 2)).max() > 5
+    assert (
+        np.abs(
+            got.polygons
+            - dataclasses.replace(cal_d, distortion=np.zeros(0)).project(corners.reshape(-1, 3)).reshape(2, 4, 2)
+        ).max()
+        > 5
+    )
 
 
 def test_distorted_blind_zone_and_rays(setup):

@@ -129,7 +129,9 @@ def test_every_format_round_trips(bag, fmt, storage, tmp_path):
         assert out == tmp_path / "run_000.bag" and out.is_file()
         assert side_file_path(out) == tmp_path / f"run_000.{SIDE_FILE}" and side_file_path(out).is_file()
     else:
-        assert (out / SIDE_FILE).is_file() and any(p.suffix == (".db3" if storage == "sqlite3" else ".mcap") for p in out.iterdir())
+        assert (out / SIDE_FILE).is_file() and any(
+            p.suffix == (".db3" if storage == "sqlite3" else ".mcap") for p in out.iterdir()
+        )
     b = read_rosbag(out, cache(tmp_path))
     assert_same_run(b, bag["folder"])
     assert b.meta["odometry"] == "odom"
@@ -206,8 +208,14 @@ def test_missing_bag_and_no_extrinsics(bag, tmp_path):
         read_rosbag(bag["bag"], {**bag["cfg"], "side_file": str(tmp_path / "none.yaml")})
     # extrinsics given in config instead of the side file
     f = bag["folder"]
-    r = read_rosbag(bag["bag"], {**bag["cfg"], "side_file": str(tmp_path / "none.yaml"),
-                                 "camera": {"R": f.calibration.R.tolist(), "C": f.calibration.C.tolist()}})
+    r = read_rosbag(
+        bag["bag"],
+        {
+            **bag["cfg"],
+            "side_file": str(tmp_path / "none.yaml"),
+            "camera": {"R": f.calibration.R.tolist(), "C": f.calibration.C.tolist()},
+        },
+    )
     np.testing.assert_allclose(r.calibration.R, f.calibration.R)
 
 
@@ -260,7 +268,10 @@ def test_raw_ros1_and_unsupported_encoding(bag, tmp_path):
                 m.encoding = "16UC1"
 
     out = write_rosbag(f, tmp_path / "raw16", image_format="raw", edit=to_16bit)
-    with pytest.raises(InputError, match=rf"{out} topic {RAW_IMAGE_TOPIC} \(message 0 at t=.* s\): Image encoding '16UC1' not supported \(expected one of rgb8, bgr8, mono8\)"):
+    with pytest.raises(
+        InputError,
+        match=rf"{out} topic {RAW_IMAGE_TOPIC} \(message 0 at t=.* s\): Image encoding '16UC1' not supported \(expected one of rgb8, bgr8, mono8\)",
+    ):
         read_rosbag(out, cache(tmp_path))
 
 
@@ -274,7 +285,9 @@ def test_joint_state_odometry_gives_the_same_samples(bag, stages_and_pairing, fm
     # path distance from mean(wheel velocity) * radius, integrated: equal within the integration error
     s_b, s_f = np.interp(b.odom_t, b.odom_t, b.odom_s), np.interp(b.odom_t, f.odom_t, f.odom_s)
     assert s_f[-1] > 2.0 and np.abs(s_b - s_f).max() < 1e-3, np.abs(s_b - s_f).max()
-    np.testing.assert_allclose(np.interp(f.frame_t, b.odom_t, b.odom_s), np.interp(f.frame_t, f.odom_t, f.odom_s), atol=1e-4)
+    np.testing.assert_allclose(
+        np.interp(f.frame_t, b.odom_t, b.odom_s), np.interp(f.frame_t, f.odom_t, f.odom_s), atol=1e-4
+    )
     # left and right wheels (joint names) give the yaw rate: the heading and the lateral drift come back
     assert b.meta["heading"] == "left and right wheel velocities"
     h_f = np.interp(b.odom_t, f.odom_t, f.odom_heading)
@@ -309,10 +322,15 @@ def test_wheel_joint_selection_and_signs(bag, tmp_path):
 
 
 # ---- lens distortion -------------------------------------------------------------------------------
-@pytest.mark.parametrize("fmt,dist", [("rosbag2", [-0.12, 0.05, 0.0008, -0.0006, -0.01]),
-                                      ("rosbag1", [-0.12, 0.05, 0.0008, -0.0006, -0.01]),
-                                      ("rosbag2", [-0.3, 0.1, 0.001, 0.0, 0.02, 0.05, -0.01, 0.003])],
-                         ids=["plumb_bob", "plumb_bob-rosbag1", "rational_polynomial"])
+@pytest.mark.parametrize(
+    "fmt,dist",
+    [
+        ("rosbag2", [-0.12, 0.05, 0.0008, -0.0006, -0.01]),
+        ("rosbag1", [-0.12, 0.05, 0.0008, -0.0006, -0.01]),
+        ("rosbag2", [-0.3, 0.1, 0.001, 0.0, 0.02, 0.05, -0.01, 0.003]),
+    ],
+    ids=["plumb_bob", "plumb_bob-rosbag1", "rational_polynomial"],
+)
 def test_camera_info_distortion_round_trips(bag, fmt, dist, tmp_path):
     from rosbags.highlevel import AnyReader
 
@@ -335,7 +353,9 @@ def test_unsupported_distortion_model_and_changing_calibration(bag, tmp_path):
                 m.distortion_model, m.d = "equidistant", np.array([0.1, 0.01, 0.0, 0.0])
 
     out = write_rosbag(bag["folder"], tmp_path / "fisheye", edit=fisheye)
-    with pytest.raises(InputError, match=rf"{out} topic /camera/camera_info: distortion_model 'equidistant' is not supported"):
+    with pytest.raises(
+        InputError, match=rf"{out} topic /camera/camera_info: distortion_model 'equidistant' is not supported"
+    ):
         read_rosbag(out, cache(tmp_path))
 
     def zoom(msgs):
@@ -343,7 +363,9 @@ def test_unsupported_distortion_model_and_changing_calibration(bag, tmp_path):
         infos[3].k = infos[3].k * 1.01
 
     out = write_rosbag(bag["folder"], tmp_path / "zoom", edit=zoom)
-    with pytest.raises(InputError, match=r"/camera/camera_info: message 3 at t=.* s: the calibration .* differs from the first"):
+    with pytest.raises(
+        InputError, match=r"/camera/camera_info: message 3 at t=.* s: the calibration .* differs from the first"
+    ):
         read_rosbag(out, cache(tmp_path))
 
 
@@ -354,9 +376,11 @@ def _stamp(m, ns):
 
 def _edit_nth(key, n, change):
     """An ``edit`` hook that applies ``change(message, receive_ns, previous message)`` to the n-th message of ``key``."""
+
     def edit(msgs):
         of_key = [(ns, m) for ns, k, _, m in msgs if k == key]
         change(of_key[n][1], of_key[n][0], of_key[n - 1])
+
     return edit
 
 
@@ -383,17 +407,31 @@ def _unsorted(m, ns, prev):
 BAD_STAMPS = [
     ("imu", 5, _nan_imu, {}, r"/imu/data: message 5 at t=.* s: non-finite linear_acceleration.z"),
     ("odom", 4, _nan_pose, {}, r"/odom: message 4 at t=.* s: non-finite pose"),
-    ("joint_states", 4, _nan_wheel, {"odometry": "joint_states"},
-     r"/joint_states: message 4 at t=.* s: non-finite velocity of joint\(s\)"),
+    (
+        "joint_states",
+        4,
+        _nan_wheel,
+        {"odometry": "joint_states"},
+        r"/joint_states: message 4 at t=.* s: non-finite velocity of joint\(s\)",
+    ),
     ("odom", 3, _duplicate, {}, r"/odom: message 3 at t=.* s: duplicate header stamp"),
     ("image", 2, _duplicate, {}, r"/camera/image/compressed: message 2 at t=.* s: duplicate header stamp"),
     ("imu", 7, _unsorted, {}, r"/imu/data: message 7 at t=.* s: unsorted header stamp \(previous .* s"),
-    ("joint_states", 3, _unsorted, {"odometry": "joint_states"}, r"/joint_states: message 3 at t=.* s: unsorted header stamp"),
+    (
+        "joint_states",
+        3,
+        _unsorted,
+        {"odometry": "joint_states"},
+        r"/joint_states: message 3 at t=.* s: unsorted header stamp",
+    ),
 ]
 
 
-@pytest.mark.parametrize("key,n,change,options,error", BAD_STAMPS,
-                         ids=["nan-imu", "nan-odom", "nan-wheel", "dup-odom", "dup-image", "unsorted-imu", "unsorted-joints"])
+@pytest.mark.parametrize(
+    "key,n,change,options,error",
+    BAD_STAMPS,
+    ids=["nan-imu", "nan-odom", "nan-wheel", "dup-odom", "dup-image", "unsorted-imu", "unsorted-joints"],
+)
 def test_bad_messages_name_bag_topic_and_time(bag, tmp_path, key, n, change, options, error):
     out = write_rosbag(bag["folder"], tmp_path / "bad", edit=_edit_nth(key, n, change), **options)
     with pytest.raises(InputError, match=error) as e:
@@ -403,6 +441,7 @@ def test_bad_messages_name_bag_topic_and_time(bag, tmp_path, key, n, change, opt
 
 def test_nan_and_duplicate_stamps_from_the_run(bag, tmp_path):
     """The run log's own bad values reach the bag as they are and are refused on reading."""
+
     def nan_imu(r):
         r.imu_az = r.imu_az.copy()
         r.imu_az[5] = np.nan
@@ -411,8 +450,10 @@ def test_nan_and_duplicate_stamps_from_the_run(bag, tmp_path):
         r.odom_t = r.odom_t.copy()
         r.odom_t[3] = r.odom_t[2]
 
-    for name, edit, error in (("nan", nan_imu, r"/imu/data.*message 5 at t=.*non-finite"),
-                              ("dup", dup_odom, r"/odom.*message 3 at t=.*duplicate")):
+    for name, edit, error in (
+        ("nan", nan_imu, r"/imu/data.*message 5 at t=.*non-finite"),
+        ("dup", dup_odom, r"/odom.*message 3 at t=.*duplicate"),
+    ):
         run = dataclasses.replace(bag["folder"])
         edit(run)
         with pytest.raises(InputError, match=error):
@@ -439,12 +480,17 @@ def test_imu_gap_is_an_error_naming_bag_topic_and_time(bag, gap_bag):
 def test_imu_gap_is_logged_and_its_frame_skipped(bag, gap_bag, caplog):
     with caplog.at_level(logging.WARNING, logger="tcp.data.rosbag"):
         r = read_rosbag(gap_bag["path"], {**bag["cfg"], "max_imu_gap": 0.05})
-    assert f"{gap_bag['path']} topic /imu/data: IMU gap of 0.3" in caplog.text and f"t={gap_bag['before']:.6f} s" in caplog.text
+    assert (
+        f"{gap_bag['path']} topic /imu/data: IMU gap of 0.3" in caplog.text
+        and f"t={gap_bag['before']:.6f} s" in caplog.text
+    )
     assert len(r.meta["imu_gaps"]) == 1 and r.meta["imu_gaps"][0][0] == pytest.approx(gap_bag["before"], abs=1e-6)
     assert read_rosbag(bag["bag"], {**bag["cfg"], "max_imu_gap": 0.05}).meta["imu_gaps"] == []
 
     def reasons(run):
-        return pair_frames(run.frame_t, run.imu_t, run.odom_t, run.odom_s, 0.439, 0.689, run.robot.wheelbase, max_imu_gap=0.05).reason
+        return pair_frames(
+            run.frame_t, run.imu_t, run.odom_t, run.odom_s, 0.439, 0.689, run.robot.wheelbase, max_imu_gap=0.05
+        ).reason
 
     ok, gap = reasons(bag["folder"]), reasons(r)
     assert ok[1] == "" and gap[1] == SKIP_IMU_GAP
@@ -460,7 +506,20 @@ def test_ros1_bag_converted_by_rosbags_reads_the_same(bag, tmp_path):
 
     dst = tmp_path / "ros1" / "run.bag"
     dst.parent.mkdir()
-    convert([bag["bag"]], dst, "", 0, None, "file", get_typestore(Stores.ROS2_HUMBLE), get_typestore(Stores.ROS1_NOETIC), [], [], [], [])
+    convert(
+        [bag["bag"]],
+        dst,
+        "",
+        0,
+        None,
+        "file",
+        get_typestore(Stores.ROS2_HUMBLE),
+        get_typestore(Stores.ROS1_NOETIC),
+        [],
+        [],
+        [],
+        [],
+    )
     shutil.copy(bag["bag"] / SIDE_FILE, dst.parent)  # a plain tcp_extrinsics.yaml beside the .bag file
     f = bag["folder"]
     r = read_rosbag(dst, cache(tmp_path))
@@ -475,7 +534,9 @@ def test_simulate_rosbag1_cli(tmp_path, capsys):
     from tcp.cli import main
     from tcp.data.sources import folder_runs
 
-    assert main(["simulate", "--out", str(tmp_path / "bags"), "--runs", "1", "--frames", "3", "--format", "rosbag1"]) == 0
+    assert (
+        main(["simulate", "--out", str(tmp_path / "bags"), "--runs", "1", "--frames", "3", "--format", "rosbag1"]) == 0
+    )
     assert "ROS 1 bag" in capsys.readouterr().out
     bag_file = tmp_path / "bags" / "run_000.bag"
     assert folder_runs([tmp_path / "bags"]) == [bag_file]
@@ -483,8 +544,11 @@ def test_simulate_rosbag1_cli(tmp_path, capsys):
     assert r.frame_id.size == 3 and r.name == "run_000"
 
 
-@pytest.mark.parametrize("frame_ids", [[0, 1, 2], list(range(7)), [0, 0, 1, 2, 3, 4], [0, 1, 2, 3, 4, "five"], "0 1 2 3 4 5"],
-                         ids=["short", "long", "duplicate", "not-int", "not-list"])
+@pytest.mark.parametrize(
+    "frame_ids",
+    [[0, 1, 2], list(range(7)), [0, 0, 1, 2, 3, 4], [0, 1, 2, 3, 4, "five"], "0 1 2 3 4 5"],
+    ids=["short", "long", "duplicate", "not-int", "not-list"],
+)
 def test_side_file_frame_ids_must_match_the_frames(bag, tmp_path, frame_ids):
     """``frame_ids`` in the side file names each image message: a list of the wrong length, with a duplicate, a
     non-integer or not a list at all is an InputError naming the side file and the field, not 0..n-1."""
@@ -588,7 +652,13 @@ def test_shareable_options_drop_the_machine_local_paths():
     """What tcp train saves of data.bag in a model (tcp.experiment): every option but cache_dir and side_file."""
     from tcp.data.rosbag.config import LOCAL_OPTIONS, RosbagConfig, shareable_options
 
-    options = {"imu_axis": "x", "topics": {"image": "/cam"}, "cache_dir": "/somewhere", "side_file": "/x.yaml", "name": "a"}
+    options = {
+        "imu_axis": "x",
+        "topics": {"image": "/cam"},
+        "cache_dir": "/somewhere",
+        "side_file": "/x.yaml",
+        "name": "a",
+    }
     assert shareable_options(options) == {"imu_axis": "x", "topics": {"image": "/cam"}, "name": "a"}
     assert set(LOCAL_OPTIONS) == {"cache_dir", "side_file"} <= {f.name for f in dataclasses.fields(RosbagConfig)}
     assert options["cache_dir"] == "/somewhere"  # the argument is left as it was

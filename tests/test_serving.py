@@ -109,8 +109,11 @@ def test_bad_input_in_process_is_an_mlflow_error_naming_the_problem(logged):
     cases = [
         (["not base64 !!"], r"request row 0: column 'image' is not valid base64"),
         ([good, encode_image(b"neither a JPEG nor a PNG")], r"request row 1: cannot decode image"),
-        ([encode_image(small.tobytes())], r"request row 0: wrong image size: the image is 64 x 48 pixels but this model's "
-                                          r"camera takes 1920 x 1080 images"),
+        (
+            [encode_image(small.tobytes())],
+            r"request row 0: wrong image size: the image is 64 x 48 pixels but this model's "
+            r"camera takes 1920 x 1080 images",
+        ),
     ]
     for images, message in cases:
         with pytest.raises(MlflowException, match=message) as e:
@@ -120,7 +123,9 @@ def test_bad_input_in_process_is_an_mlflow_error_naming_the_problem(logged):
     from tcp.robot.geometry import RobotGeometry
 
     model.unwrap_python_model().predictor.robot = RobotGeometry(track_inner_half=3.0)
-    with pytest.raises(MlflowException, match=r"request row 0 \(frame_id 7\): roi_outside_image .*outside the 1920 x 1080"):
+    with pytest.raises(
+        MlflowException, match=r"request row 0 \(frame_id 7\): roi_outside_image .*outside the 1920 x 1080"
+    ):
         model.predict(pd.DataFrame({"image": [good], "frame_id": [7]}))
 
 
@@ -192,22 +197,49 @@ def wait_ready(proc, base, log_path):
 def test_mlflow_models_serve_answers_as_tcp_predict(logged, tmp_path, capsys):
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "MLFLOW_TRACKING_URI": logged["uri"], "MLFLOW_DISABLE_TELEMETRY": "true", "DO_NOT_TRACK": "true",
-           # `mlflow models serve` runs `uvicorn` from PATH: the one of this environment
-           "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env = {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": logged["uri"],
+        "MLFLOW_DISABLE_TELEMETRY": "true",
+        "DO_NOT_TRACK": "true",
+        # `mlflow models serve` runs `uvicorn` from PATH: the one of this environment
+        "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+    }
     log_path = tmp_path / "serve.log"
-    cmd = [str(BIN / "mlflow"), "models", "serve", "-m", f"runs:/{logged['run_id']}/model", "--env-manager", "local",
-           "--host", "127.0.0.1", "--port", str(port)]
+    cmd = [
+        str(BIN / "mlflow"),
+        "models",
+        "serve",
+        "-m",
+        f"runs:/{logged['run_id']}/model",
+        "--env-manager",
+        "local",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+    ]
     t0 = time.monotonic()
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, preexec_fn=_die_with_parent)
+        proc = subprocess.Popen(
+            cmd,
+            env=env,
+            cwd=tmp_path,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
     try:
         wait_ready(proc, base, log_path)
         started = time.monotonic() - t0
         image = logged["images"][1]
-        status, body = http("POST", f"{base}/invocations",
-                            {"dataframe_split": {"columns": ["image", "frame_id"], "data": [[encode_image(image), 3]]}})
+        status, body = http(
+            "POST",
+            f"{base}/invocations",
+            {"dataframe_split": {"columns": ["image", "frame_id"], "data": [[encode_image(image), 3]]}},
+        )
         assert status == 200, body
         got = pd.DataFrame(json.loads(body)["predictions"])
         # the same numbers as the Predictor (JSON floats round-trip exactly) ...
@@ -219,16 +251,22 @@ def test_mlflow_models_serve_answers_as_tcp_predict(logged, tmp_path, capsys):
             rows = list(csv.DictReader(f))
         assert [r["side"] for r in rows] == got["side"].tolist() == ["left", "right"]
         for k in VALUES:
-            np.testing.assert_allclose(got[k].to_numpy(float), [float(r[k]) for r in rows], rtol=1e-8, atol=0, err_msg=k)
+            np.testing.assert_allclose(
+                got[k].to_numpy(float), [float(r[k]) for r in rows], rtol=1e-8, atol=0, err_msg=k
+            )
         assert [r["non_uniform"] == "True" for r in rows] == got["non_uniform"].tolist()
 
         # bad requests: 400 with a message naming what was wrong, no traceback
         ok, small = cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))
-        bad = [("@@@ not base64", "column 'image' is not valid base64"),
-               (encode_image(b"\x89PNG truncated"), "cannot decode image"),
-               (encode_image(small.tobytes()), "wrong image size: the image is 64 x 48 pixels")]
+        bad = [
+            ("@@@ not base64", "column 'image' is not valid base64"),
+            (encode_image(b"\x89PNG truncated"), "cannot decode image"),
+            (encode_image(small.tobytes()), "wrong image size: the image is 64 x 48 pixels"),
+        ]
         for value, message in bad:
-            status, body = http("POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"], "data": [[value]]}})
+            status, body = http(
+                "POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"], "data": [[value]]}}
+            )
             assert status == 400, body
             doc = json.loads(body)
             assert doc["error_code"] == "INVALID_PARAMETER_VALUE"
@@ -306,39 +344,76 @@ def _content_length(answer: bytes) -> int:
 def test_tcp_serve_answers_as_mlflow_serve_and_refuses_a_huge_body_before_reading_it(logged, tmp_path, capsys):
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "MLFLOW_TRACKING_URI": logged["uri"], "MLFLOW_DISABLE_TELEMETRY": "true", "DO_NOT_TRACK": "true"}
+    env = {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": logged["uri"],
+        "MLFLOW_DISABLE_TELEMETRY": "true",
+        "DO_NOT_TRACK": "true",
+    }
     log_path = tmp_path / "serve.log"
-    cmd = [sys.executable, "-c", "import sys; from tcp.cli import main; sys.exit(main())", "serve",
-           "--model", f"runs:/{logged['run_id']}/model", "--host", "127.0.0.1", "--port", str(port),
-           "--max-body-bytes", str(BODY_LIMIT)]
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from tcp.cli import main; sys.exit(main())",
+        "serve",
+        "--model",
+        f"runs:/{logged['run_id']}/model",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--max-body-bytes",
+        str(BODY_LIMIT),
+    ]
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, preexec_fn=_die_with_parent)
+        proc = subprocess.Popen(
+            cmd,
+            env=env,
+            cwd=tmp_path,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
     try:
         wait_ready(proc, base, log_path)
         # a normal request: the answer `mlflow models serve` gives (the same numbers as the Predictor) ...
         image = logged["images"][1]
-        status, body = http("POST", f"{base}/invocations",
-                            {"dataframe_split": {"columns": ["image", "frame_id"], "data": [[encode_image(image), 3]]}})
+        status, body = http(
+            "POST",
+            f"{base}/invocations",
+            {"dataframe_split": {"columns": ["image", "frame_id"], "data": [[encode_image(image), 3]]}},
+        )
         assert status == 200, body
-        assert_same_predictions(pd.DataFrame(json.loads(body)["predictions"]), expected_rows(logged["model_path"], [image], [3]))
+        assert_same_predictions(
+            pd.DataFrame(json.loads(body)["predictions"]), expected_rows(logged["model_path"], [image], [3])
+        )
         # ... and its 400 for a bad row
-        status, body = http("POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"], "data": [["@@@"]]}})
-        assert status == 400 and "request row 0: column 'image' is not valid base64" in json.loads(body)["message"], body
+        status, body = http(
+            "POST", f"{base}/invocations", {"dataframe_split": {"columns": ["image"], "data": [["@@@"]]}}
+        )
+        assert status == 400 and "request row 0: column 'image' is not valid base64" in json.loads(body)["message"], (
+            body
+        )
         baseline = peak_rss(proc.pid)
 
         # a 50 MiB body announced by its Content-Length: 413 before a byte of it is read
         chunk = b"x" * 2**20
-        status, body = raw_post(port, {"Content-Type": "application/json", "Content-Length": str(HUGE_BODY)},
-                                (chunk for _ in range(HUGE_BODY // len(chunk))))
+        status, body = raw_post(
+            port,
+            {"Content-Type": "application/json", "Content-Length": str(HUGE_BODY)},
+            (chunk for _ in range(HUGE_BODY // len(chunk))),
+        )
         assert status == 413, body
         assert f"{HUGE_BODY} bytes" in body and f"at most {BODY_LIMIT}" in body, body
         after_length = peak_rss(proc.pid)
 
         # the same body chunked (no Content-Length): 413 once the bytes read pass the limit
         chunked = (f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n" for _ in range(HUGE_BODY // len(chunk)))
-        status, body = raw_post(port, {"Content-Type": "application/json", "Transfer-Encoding": "chunked"},
-                                (*chunked, b"0\r\n\r\n"))
+        status, body = raw_post(
+            port, {"Content-Type": "application/json", "Transfer-Encoding": "chunked"}, (*chunked, b"0\r\n\r\n")
+        )
         assert status == 413, body
         assert f"more than {BODY_LIMIT} bytes" in body, body
         after_chunked = peak_rss(proc.pid)
@@ -348,9 +423,11 @@ def test_tcp_serve_answers_as_mlflow_serve_and_refuses_a_huge_body_before_readin
     finally:
         stop_server(proc)
     with capsys.disabled():
-        print(f"\n[tcp serve] peak RSS {baseline / 2**20:.0f} MiB after a normal request, +{(after_length - baseline) / 2**20:.1f} "
-              f"MiB after a {HUGE_BODY // 2**20} MiB body (Content-Length), +{(after_chunked - baseline) / 2**20:.1f} MiB "
-              "after it chunked")
+        print(
+            f"\n[tcp serve] peak RSS {baseline / 2**20:.0f} MiB after a normal request, +{(after_length - baseline) / 2**20:.1f} "
+            f"MiB after a {HUGE_BODY // 2**20} MiB body (Content-Length), +{(after_chunked - baseline) / 2**20:.1f} MiB "
+            "after it chunked"
+        )
     assert after_length - baseline < 4 * 2**20, "the announced body was read"
     assert after_chunked - baseline < 2 * BODY_LIMIT, "the chunked body was kept past the limit"
 
@@ -385,11 +462,16 @@ def test_a_huge_image_is_refused_from_its_header_before_decoding(monkeypatch):
     monkeypatch.setattr(cv2, "imdecode", no_decode)
     from tcp.model.speed import check_speed
 
-    predictor = types.SimpleNamespace(calibration=types.SimpleNamespace(width=1920, height=1080),  # a speed-blind model
-                                      check_speed=lambda speed, option, where: check_speed(None, speed, where, option))
+    predictor = types.SimpleNamespace(
+        calibration=types.SimpleNamespace(width=1920, height=1080),  # a speed-blind model
+        check_speed=lambda speed, option, where: check_speed(None, speed, where, option),
+    )
     data = png_header(20000, 20000, zlib.compress(b"\x00" * 60001))  # one row of the 20000 claimed
-    with pytest.raises(InputError, match=r"request row 0: wrong image size: the image is 20000 x 20000 pixels but this "
-                                         r"model's camera takes 1920 x 1080 images"):
+    with pytest.raises(
+        InputError,
+        match=r"request row 0: wrong image size: the image is 20000 x 20000 pixels but this "
+        r"model's camera takes 1920 x 1080 images",
+    ):
         serving.predict_table(predictor, pd.DataFrame({"image": [encode_image(data)]}))
     assert calls == []
 
@@ -400,12 +482,22 @@ def jpeg_header(width, height, marker=0xC0) -> bytes:
 
     app1 = b"Exif\x00\x00" + bytes(40)
     sof = struct.pack(">BHHB", 8, height, width, 3) + bytes([1, 0x22, 0, 2, 0x11, 1, 3, 0x11, 1])
-    return (b"\xff\xd8" + b"\xff\xe1" + struct.pack(">H", len(app1) + 2) + app1
-            + bytes([0xFF, marker]) + struct.pack(">H", len(sof) + 2) + sof)
+    return (
+        b"\xff\xd8"
+        + b"\xff\xe1"
+        + struct.pack(">H", len(app1) + 2)
+        + app1
+        + bytes([0xFF, marker])
+        + struct.pack(">H", len(sof) + 2)
+        + sof
+    )
 
 
-@pytest.mark.parametrize("ext, params", [(".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])],
-                         ids=["png", "jpeg", "progressive-jpeg"])
+@pytest.mark.parametrize(
+    "ext, params",
+    [(".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])],
+    ids=["png", "jpeg", "progressive-jpeg"],
+)
 def test_image_size_reads_the_header_as_opencv_decodes_it(ext, params):
     from tcp.online.serving import image_size
 
@@ -423,8 +515,17 @@ def test_image_size_of_crafted_and_broken_headers():
     assert image_size(jpeg_header(20000, 15000)) == (20000, 15000)
     assert image_size(jpeg_header(640, 480, marker=0xC2)) == (640, 480)  # progressive
     assert image_size(b"\xff\xd8\xff\xc4\x00\x04\x00\x00" + jpeg_header(64, 48)[2:]) == (64, 48)  # DHT is not a frame
-    for broken in (b"", b"\x89PNG", png_header(5, 5)[:20], b"\xff\xd8", jpeg_header(640, 480)[:-12],
-                   b"\xff\xd8\xff\xda\x00\x04\x00\x00", b"\xff\xd8\x00\x00\x00\x00", b"GIF89a" + bytes(20), b"BM" + bytes(60)):
+    for broken in (
+        b"",
+        b"\x89PNG",
+        png_header(5, 5)[:20],
+        b"\xff\xd8",
+        jpeg_header(640, 480)[:-12],
+        b"\xff\xd8\xff\xda\x00\x04\x00\x00",
+        b"\xff\xd8\x00\x00\x00\x00",
+        b"GIF89a" + bytes(20),
+        b"BM" + bytes(60),
+    ):
         assert image_size(broken) is None, broken
 
 
@@ -432,8 +533,11 @@ def test_decode_image_refuses_a_huge_jpeg_and_too_many_pixels_before_decoding(mo
     from tcp.online import serving
 
     monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: pytest.fail("the image was decoded"))
-    with pytest.raises(InputError, match=r"row 2: wrong image size: the image is 20000 x 20000 pixels but this model's "
-                                         r"camera takes 1920 x 1080"):
+    with pytest.raises(
+        InputError,
+        match=r"row 2: wrong image size: the image is 20000 x 20000 pixels but this model's "
+        r"camera takes 1920 x 1080",
+    ):
         serving.decode_image(jpeg_header(20000, 20000), "row 2", expected_size=(1920, 1080))
     with pytest.raises(InputError, match=r"x: wrong image size: the image is 20000 x 20000 pixels; at most 40000000"):
         serving.decode_image(encode_image(png_header(20000, 20000)), "x")
@@ -451,7 +555,9 @@ def downloaded_model(logged, dst):
     import mlflow
 
     with _use_tracking_uri(logged["uri"]):
-        src = mlflow.artifacts.download_artifacts(artifact_uri=f"runs:/{logged['run_id']}/model", tracking_uri=logged["uri"])
+        src = mlflow.artifacts.download_artifacts(
+            artifact_uri=f"runs:/{logged['run_id']}/model", tracking_uri=logged["uri"]
+        )
     return Path(shutil.copytree(src, dst))
 
 
@@ -482,14 +588,20 @@ def test_a_served_model_with_an_edited_code_file_or_a_swapped_model_npz_is_refus
     edited = downloaded_model(logged, tmp_path / "edited")
     with open(edited / serving.CODE_FILE, "a") as f:
         f.write("# edited after logging\n")
-    with pytest.raises(InputError, match=rf"{serving.CODE_FILE}: the model's code file has SHA-256 [0-9a-f]{{64}}, not "
-                                         rf"{serving.code_sha256()}"):
+    with pytest.raises(
+        InputError,
+        match=rf"{serving.CODE_FILE}: the model's code file has SHA-256 [0-9a-f]{{64}}, not "
+        rf"{serving.code_sha256()}",
+    ):
         mlflow.pyfunc.load_model(str(edited))
     swapped = downloaded_model(logged, tmp_path / "swapped")
     npz = next(swapped.rglob("model.npz"))
     shutil.copy(Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-predictor.npz", npz)
-    with pytest.raises(InputError, match=r"model.npz: SHA-256 [0-9a-f]{64} differs from [0-9a-f]{64}, recorded when the "
-                                         r"model was logged"):
+    with pytest.raises(
+        InputError,
+        match=r"model.npz: SHA-256 [0-9a-f]{64} differs from [0-9a-f]{64}, recorded when the "
+        r"model was logged",
+    ):
         mlflow.pyfunc.load_model(str(swapped))
 
 
@@ -499,8 +611,11 @@ def test_a_crafted_model_from_the_tracking_server_runs_nothing(logged, tmp_path)
     from test_model_trust import FIXTURE, _written, rewrite_model, writer
 
     marker = tmp_path / "payload-ran"
-    crafted = rewrite_model(FIXTURE, tmp_path / "model.npz",
-                            lambda doc: doc["meta"]["stages"]["descriptor"].update(thresholds=writer(marker)))
+    crafted = rewrite_model(
+        FIXTURE,
+        tmp_path / "model.npz",
+        lambda doc: doc["meta"]["stages"]["descriptor"].update(thresholds=writer(marker)),
+    )
     client = MlflowClient(logged["uri"])
     run = client.create_run(client.get_experiment_by_name("serving").experiment_id)
     client.log_artifact(run.info.run_id, str(crafted))

@@ -357,7 +357,10 @@ def test_sfta_equals_composition_of_the_steps(variant, thresholds):
     for patch in patches:
         for n in (1, 3, 8):
             np.testing.assert_allclose(
-                sfta_features(patch, n, variant, thresholds), _sfta_by_composition(patch, n, variant, thresholds), rtol=0, atol=1e-12
+                sfta_features(patch, n, variant, thresholds),
+                _sfta_by_composition(patch, n, variant, thresholds),
+                rtol=0,
+                atol=1e-12,
             )
     assert not np.all(np.mod(recursive_otsu_levels(gray_histogram(gappy), 8), 1) == 0)  # ties really occurred
 
@@ -499,7 +502,9 @@ def test_thesis_variant_against_a_per_box_loop(thresholds):
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12, err_msg=name)
     # the stage gives the same vectors, patch by patch
     X = Sfta(thresholds=thresholds).transform(np.stack([cases["gravel"], cases["gravel"][::-1]]))
-    np.testing.assert_allclose(X[1], _loop_sfta_thesis(np.ascontiguousarray(cases["gravel"][::-1]), 8, thresholds), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        X[1], _loop_sfta_thesis(np.ascontiguousarray(cases["gravel"][::-1]), 8, thresholds), rtol=0, atol=1e-12
+    )
 
 
 def test_sfta_shapes_and_names():

@@ -91,7 +91,7 @@ def test_rolling_envelope_flat_and_spike():
     expect = np.where(d <= r, np.maximum(h + np.sqrt(np.clip(r * r - d * d, 0, None)), r), r)
     np.testing.assert_allclose(env, expect, atol=1e-12)
     assert env[i0] == pytest.approx(h + r)
-    assert env[i0 + 30] == pytest.approx(h + np.sqrt(r * r - 0.03 ** 2))
+    assert env[i0 + 30] == pytest.approx(h + np.sqrt(r * r - 0.03**2))
     # a step of height h: the centre climbs and stays at h + r on top
     step = np.where(np.arange(501) >= 250, h, 0.0)
     env = rolling_envelope(step, dz, r)
@@ -124,14 +124,37 @@ def test_stones_shake_the_body_much_more_than_uniform_terrain():
     z_last = cfg.first_frame_z + cfg.frame_spacing * (cfg.frames_per_run - 1) + cfg.end_margin
     world = TerrainWorld(cfg, 0, -1.0, z_last + cfg.view_far + 1.0)
     t, z, v, motion, zf, tf = run_motion(cfg, world, RobotGeometry())
-    ti, az = accelerometer(motion, cfg.imu_rate, np.random.default_rng(0), cfg.imu_bias_g, cfg.imu_noise_g,
-                           cfg.imu_clip_g, moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
+    ti, az = accelerometer(
+        motion,
+        cfg.imu_rate,
+        np.random.default_rng(0),
+        cfg.imu_bias_g,
+        cfg.imu_noise_g,
+        cfg.imu_clip_g,
+        moving=v / cfg.speed,
+        vibration_g=cfg.drive_vibration_g,
+    )
     a = world.artifacts
-    truth = Truth(artifacts={"x": a.x, "z": a.z, "radius": a.radius, "height": a.height, "length": a.length,
-                             "angle": a.angle, "kind": a.kind},
-                  terrain=world.patches_table(),
-                  frames={"frame_id": np.arange(len(zf)), "z_true": zf, "x_true": 0 * zf, "t": tf,
-                          "pitch": 0 * zf, "roll": 0 * zf})
+    truth = Truth(
+        artifacts={
+            "x": a.x,
+            "z": a.z,
+            "radius": a.radius,
+            "height": a.height,
+            "length": a.length,
+            "angle": a.angle,
+            "kind": a.kind,
+        },
+        terrain=world.patches_table(),
+        frames={
+            "frame_id": np.arange(len(zf)),
+            "z_true": zf,
+            "x_true": 0 * zf,
+            "t": tf,
+            "pitch": 0 * zf,
+            "roll": 0 * zf,
+        },
+    )
     g = roi_ground_truth(truth, np.arange(len(zf)), 0.439, 0.689, ROI_X)
     zt = np.interp(ti, t, z)
     amp = np.array([np.ptp(az[(zt >= zi + 0.439 - 0.135) & (zt <= zi + 0.689 + 0.135)]) for zi in zf])
@@ -143,9 +166,17 @@ def test_stones_shake_the_body_much_more_than_uniform_terrain():
 
 # -- rendering ---------------------------------------------------------------------------------------
 def _flat_world():
-    cfg = SimConfig(terrain_types=["asphalt"], terrain_rms_height=[0.0], terrain_hurst=[0.8],
-                    terrain_artifact_scale=[0.0], terrain_root_fraction=[0.0], artifact_track_rate=0.0,
-                    artifact_field_density=0.0, sensor_noise=0.0, lateral_extent=2.6)
+    cfg = SimConfig(
+        terrain_types=["asphalt"],
+        terrain_rms_height=[0.0],
+        terrain_hurst=[0.8],
+        terrain_artifact_scale=[0.0],
+        terrain_root_fraction=[0.0],
+        artifact_track_rate=0.0,
+        artifact_field_density=0.0,
+        sensor_noise=0.0,
+        lateral_extent=2.6,
+    )
     world = TerrainWorld(cfg, 0, -1.0, 6.0)
     cal = thesis_calibration()
     ren = Renderer(cfg, cal, world)
@@ -159,7 +190,7 @@ def _put_marker(world, x, z, radius=0.008):
     tile = world.tile(t)
     zz = tile.z0 + world.dx * np.arange(tile.height.shape[0])
     X, Z = np.meshgrid(world.x_grid, zz)
-    tile.channels[2][(X - x) ** 2 + (Z - z) ** 2 <= radius ** 2] = 0.0  # albedo 0: a dark dot on the ground
+    tile.channels[2][(X - x) ** 2 + (Z - z) ** 2 <= radius**2] = 0.0  # albedo 0: a dark dot on the ground
 
 
 def _dark_centroid(img):
@@ -194,26 +225,44 @@ def test_flat_featureless_frame_is_uniform_and_stone_stands_out():
     w2 = TerrainWorld(cfg2, 0, -1.0, 6.0)
     from tcp.sim.terrain import Artifacts
 
-    w2.artifacts = Artifacts(kind=np.array(["stone"], object), x=np.array([0.2]), z=np.array([0.56]),
-                             radius=np.array([0.06]), height=np.array([0.06]), length=np.zeros(1),
-                             angle=np.zeros(1), brightness=np.ones(1), shape=np.zeros((1, 4)))
+    w2.artifacts = Artifacts(
+        kind=np.array(["stone"], object),
+        x=np.array([0.2]),
+        z=np.array([0.56]),
+        radius=np.array([0.06]),
+        height=np.array([0.06]),
+        length=np.zeros(1),
+        angle=np.zeros(1),
+        brightness=np.ones(1),
+        shape=np.zeros((1, 4)),
+    )
     r2 = Renderer(cfg2, cal, w2)
     for name in r2.tex:
         r2.tex[name][:] = 1.0
     img2 = r2.render(0.0, 0.0, 0.0, 0.0, 0.0).astype(float)
     u, v = cal.project([[0.2, 0.0, 0.56]])[0].astype(int)
-    patch = img2[v - 60:v + 20, u - 50:u + 50].mean(axis=2)
-    flat = img[v - 60:v + 20, u - 50:u + 50].mean(axis=2)
+    patch = img2[v - 60 : v + 20, u - 50 : u + 50].mean(axis=2)
+    flat = img[v - 60 : v + 20, u - 50 : u + 50].mean(axis=2)
     assert patch.std() > 10 * max(flat.std(), 0.5)
 
 
 # -- ground truth ------------------------------------------------------------------------------------
 def test_roi_ground_truth_on_hand_placed_artifacts():
-    art = {"id": np.arange(3), "kind": np.array(["stone", "root", "stone"], object),
-           "x": np.array([0.2, -0.2, -0.3]), "z": np.array([1.55, 2.5, 3.56]),
-           "radius": np.array([0.05, 0.02, 0.04]), "height": np.array([0.06, 0.045, 0.07]),
-           "length": np.array([0.0, 0.4, 0.0]), "angle": np.array([0.0, 0.0, 0.0])}
-    ter = {"z_start": np.array([-5.0, 2.0]), "z_end": np.array([2.0, 10.0]), "type": np.array(["grass", "gravel"], object)}
+    art = {
+        "id": np.arange(3),
+        "kind": np.array(["stone", "root", "stone"], object),
+        "x": np.array([0.2, -0.2, -0.3]),
+        "z": np.array([1.55, 2.5, 3.56]),
+        "radius": np.array([0.05, 0.02, 0.04]),
+        "height": np.array([0.06, 0.045, 0.07]),
+        "length": np.array([0.0, 0.4, 0.0]),
+        "angle": np.array([0.0, 0.0, 0.0]),
+    }
+    ter = {
+        "z_start": np.array([-5.0, 2.0]),
+        "z_end": np.array([2.0, 10.0]),
+        "type": np.array(["grass", "gravel"], object),
+    }
     z = np.array([0.0, 1.0, 2.0, 3.0])
     fr = {"frame_id": np.arange(4), "t": z, "z_true": z, "x_true": 0 * z, "pitch": 0 * z, "roll": 0 * z}
     g = roi_ground_truth(Truth(art, ter, fr), [0, 1, 2, 3], 0.439, 0.689, ROI_X)

@@ -37,8 +37,12 @@ def test_stone_rois_ride_rougher_and_look_less_uniform(samples):
     # the stored top values are enough to count every pixel above the gate up to K of them
     cnt_stone, cnt_free = np.median(count[stone]), np.median(count[~stone])
     print(f"\nsim_small: {stone.sum()} stone ROIs, {(~stone).sum()} stone-free ROIs")
-    print(f"median peak-to-peak: stone {p2p_stone:.3f} g, stone-free {p2p_free:.3f} g, ratio {p2p_stone / p2p_free:.2f}")
+    print(
+        f"median peak-to-peak: stone {p2p_stone:.3f} g, stone-free {p2p_free:.3f} g, ratio {p2p_stone / p2p_free:.2f}"
+    )
     ratio = cnt_stone / cnt_free if cnt_free else float("inf")
-    print(f"median refined-map pixels above CD_gate={cfg.tnud.cd_gate}: stone {cnt_stone:.0f}, stone-free {cnt_free:.0f}, ratio {ratio:.2f}")
+    print(
+        f"median refined-map pixels above CD_gate={cfg.tnud.cd_gate}: stone {cnt_stone:.0f}, stone-free {cnt_free:.0f}, ratio {ratio:.2f}"
+    )
     assert p2p_stone >= 2 * p2p_free
     assert cnt_stone > 0 and cnt_stone >= 2 * cnt_free

@@ -38,9 +38,17 @@ def noise_photo(n=256, mean=128.0, std=38.0, sigma=4.0, seed=0, colour=False):
 def one_type(**kw):
     """A world of one terrain type (granulated asphalt: contrast 0.7), without artifacts or sensor noise,
     frames as PNG (no JPEG loss): what the frame holds is the photo, the tint and the light."""
-    base = dict(n_runs=1, frames_per_run=4, terrain_types=["granulated_asphalt"], terrain_rms_height=[0.0015],
-                terrain_hurst=[0.6], terrain_artifact_scale=[0.0], terrain_root_fraction=[0.0], sensor_noise=0.0,
-                image_format="png")
+    base = dict(
+        n_runs=1,
+        frames_per_run=4,
+        terrain_types=["granulated_asphalt"],
+        terrain_rms_height=[0.0015],
+        terrain_hurst=[0.6],
+        terrain_artifact_scale=[0.0],
+        terrain_root_fraction=[0.0],
+        sensor_noise=0.0,
+        image_format="png",
+    )
     base.update(kw)
     return SimConfig(**base)
 
@@ -92,8 +100,12 @@ def test_a_bad_photo_is_a_config_error_naming_type_and_file_before_any_frame(tmp
         write_png(path, noise_photo(MIN_PHOTO_SIDE)[:, : MIN_PHOTO_SIDE - 1])
     elif case == "black":
         write_png(path, np.zeros((40, 40), np.uint8))
-    expected = {"missing": "does not exist", "corrupt": "not a readable image", "small": "at least 32 pixels",
-                "black": "is black"}[case]
+    expected = {
+        "missing": "does not exist",
+        "corrupt": "not a readable image",
+        "small": "at least 32 pixels",
+        "black": "is black",
+    }[case]
     cfg = one_type(terrain_texture_files=[str(path)])
     with pytest.raises(ConfigError, match=expected) as e:
         cfg.validate()
@@ -118,8 +130,15 @@ def test_photo_lists_are_checked_against_the_types(tmp_path):
         one_type(terrain_texture_scale_m=[0.5]).validate()
     with pytest.raises(ConfigError, match=r"data\.sim\.terrain_texture_files\[0\]=3: expected a string or null"):
         sim_config({"preset": "small", "sim": {"terrain_texture_files": [3] + [None] * 7}})
-    cfg = sim_config({"preset": "small", "sim": {"terrain_texture_files": [None, ok] + [None] * 6,
-                                                 "terrain_texture_scale_m": [None, 1] + [None] * 6}}).validate()
+    cfg = sim_config(
+        {
+            "preset": "small",
+            "sim": {
+                "terrain_texture_files": [None, ok] + [None] * 6,
+                "terrain_texture_scale_m": [None, 1] + [None] * 6,
+            },
+        }
+    ).validate()
     assert cfg.terrain_texture_scale_m[1] == 1.0 and isinstance(cfg.terrain_texture_scale_m[1], float)
     assert cfg.texture_scale(1) == 1.0 and cfg.texture_scale(0) == 0.35  # null: the look's scale (gravel)
 
@@ -135,8 +154,14 @@ def test_hydra_override_reaches_data_sim(tmp_path):
     files = "[" + ",".join(["null", ok] + ["null"] * 6) + "]"
     plugins.register_stages(conf_dir())  # the schema's config groups
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["data=sim_small", f"+data.sim.terrain_texture_files={files}",
-                                          "+data.sim.terrain_texture_scale_m=[null,0.8,null,null,null,null,null,null]"])
+        cfg = compose(
+            config_name="train",
+            overrides=[
+                "data=sim_small",
+                f"+data.sim.terrain_texture_files={files}",
+                "+data.sim.terrain_texture_scale_m=[null,0.8,null,null,null,null,null,null]",
+            ],
+        )
     data = OmegaConf.to_container(cfg.data, resolve=True)
     SIM.check(data)
     sc = sim_config(data)
@@ -155,8 +180,9 @@ def test_cache_key_follows_the_photo_content_not_its_name(tmp_path):
     write_png(b, noise_photo(64, seed=2))  # edited in place
     assert sim_cache_key(dataclasses.replace(cfg, terrain_texture_files=[str(b)])) != key
     assert sim_cache_key(one_type()) != key  # no photo: the built-in look
-    assert sim_cache_key(dataclasses.replace(cfg, terrain_texture_files=[str(b)], terrain_texture_scale_m=[0.9])) \
-        != sim_cache_key(dataclasses.replace(cfg, terrain_texture_files=[str(b)]))
+    assert sim_cache_key(
+        dataclasses.replace(cfg, terrain_texture_files=[str(b)], terrain_texture_scale_m=[0.9])
+    ) != sim_cache_key(dataclasses.replace(cfg, terrain_texture_files=[str(b)]))
 
 
 def test_no_photo_keeps_the_config_part_of_the_key():
@@ -242,8 +268,11 @@ def test_cli_per_type_options():
     types = ["gravel", "grass"]
     assert _per_type(["grass=a.png"], types, "--texture", str) == [None, "a.png"]
     assert _per_type(["gravel=0.5"], types, "--texture-scale", float) == [0.5, None]
-    for bad, msg in ((["sand=a.png"], "unknown terrain type 'sand'"), (["grass"], "expected TYPE=VALUE"),
-                     (["grass=a", "grass=b"], "given twice")):
+    for bad, msg in (
+        (["sand=a.png"], "unknown terrain type 'sand'"),
+        (["grass"], "expected TYPE=VALUE"),
+        (["grass=a", "grass=b"], "given twice"),
+    ):
         with pytest.raises(ConfigError, match=msg):
             _per_type(bad, types, "--texture", str)
     with pytest.raises(ConfigError, match="is not a float"):

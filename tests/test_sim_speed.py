@@ -43,17 +43,20 @@ def varying(**kw) -> SimConfig:
 
 
 # -- the fields --------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kw, field, shown", [
-    ({"speed_range": [0.3]}, "sim.speed_range", "[0.3]"),
-    ({"speed_range": [0.3, 0.1]}, "sim.speed_range", "[0.3, 0.1]"),
-    ({"speed_range": [0.0, 0.2]}, "sim.speed_range", "[0.0, 0.2]"),
-    ({"speed_range": [0.1, 0.2, 0.3]}, "sim.speed_range", "[0.1, 0.2, 0.3]"),
-    ({"speed_range": ["slow", 0.2]}, "sim.speed_range[0]", "'slow'"),
-    ({"speed_variation": 0.8}, "sim.speed_variation", "0.8"),
-    ({"speed_variation": -0.1}, "sim.speed_variation", "-0.1"),
-    ({"speed_change_length_m": 0.0}, "sim.speed_change_length_m", "0.0"),
-    ({"speed_change_length_m": float("inf")}, "sim.speed_change_length_m", "inf"),
-])
+@pytest.mark.parametrize(
+    "kw, field, shown",
+    [
+        ({"speed_range": [0.3]}, "sim.speed_range", "[0.3]"),
+        ({"speed_range": [0.3, 0.1]}, "sim.speed_range", "[0.3, 0.1]"),
+        ({"speed_range": [0.0, 0.2]}, "sim.speed_range", "[0.0, 0.2]"),
+        ({"speed_range": [0.1, 0.2, 0.3]}, "sim.speed_range", "[0.1, 0.2, 0.3]"),
+        ({"speed_range": ["slow", 0.2]}, "sim.speed_range[0]", "'slow'"),
+        ({"speed_variation": 0.8}, "sim.speed_variation", "0.8"),
+        ({"speed_variation": -0.1}, "sim.speed_variation", "-0.1"),
+        ({"speed_change_length_m": 0.0}, "sim.speed_change_length_m", "0.0"),
+        ({"speed_change_length_m": float("inf")}, "sim.speed_change_length_m", "inf"),
+    ],
+)
 def test_bad_speed_fields_are_config_errors_naming_the_field(kw, field, shown):
     with pytest.raises(ConfigError) as e:
         dataclasses.replace(SimConfig(), **kw).validate()
@@ -128,7 +131,9 @@ def test_the_speed_changes_smoothly_within_base_times_one_plus_minus_a():
     assert np.ptp(v[cruise]) > 0.3 * 0.4  # it does change, by more than the amplitude
     # smooth: the acceleration is bounded by the ramp's and the sinusoids' (|dv/dt| <= pi b / 2T + a b * sum 2 pi b / (L c) / 3)
     acc = np.diff(v) / 1e-3
-    bound = np.pi * 0.3 / (2 * 0.5) * 1.4 + 0.4 * 0.3 * np.mean([2 * np.pi * 0.3 / (3.0 * c) for c in (1.0, 0.618, 0.382)])
+    bound = np.pi * 0.3 / (2 * 0.5) * 1.4 + 0.4 * 0.3 * np.mean(
+        [2 * np.pi * 0.3 / (3.0 * c) for c in (1.0, 0.618, 0.382)]
+    )
     assert np.abs(acc).max() <= bound
     # the change at 10 s of driving (3 m at the base speed, one longest wavelength): each component's phase
     # has advanced by 2 pi / c_k
@@ -148,7 +153,9 @@ def test_the_integrated_drive_with_no_change_equals_the_closed_forms():
         z = travel_on_grid(t, v)
         np.testing.assert_allclose(z, travel(t, 2.0, 0.5, speed), rtol=0, atol=1e-6)
         zq = np.array([1e-3, 0.02, 0.5 * speed * 0.5, 1.0, 3.7, 0.9 * z[-1]])
-        np.testing.assert_allclose(time_at_travel_on_grid(zq, t, z), time_at_travel(zq, 2.0, 0.5, speed), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(
+            time_at_travel_on_grid(zq, t, z), time_at_travel(zq, 2.0, 0.5, speed), rtol=0, atol=1e-5
+        )
     assert np.isnan(time_at_travel_on_grid([z[-1] + 1.0], t, z)[0])  # beyond the grid: unknown
 
 
@@ -182,8 +189,14 @@ def varying_run(tmp_path_factory):
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name="train", overrides=["data=sim_small"])
     folder = read_runlog(path)
-    return {"dir": d, "path": path, "folder": folder, "bag": write_rosbag2(folder, d / "bag"),
-            "stages": build_stages(cfg), "pairing": OmegaConf.to_container(cfg.pairing)}
+    return {
+        "dir": d,
+        "path": path,
+        "folder": folder,
+        "bag": write_rosbag2(folder, d / "bag"),
+        "stages": build_stages(cfg),
+        "pairing": OmegaConf.to_container(cfg.pairing),
+    }
 
 
 @pytest.mark.slow
@@ -220,8 +233,9 @@ def test_window_speed_from_odometry_is_the_true_mean_speed_within_half_a_percent
     t_lo, t_hi = np.interp(lo, s_strict, run.odom_t), np.interp(hi, s_strict, run.odom_t)
     tr = read_trajectory(run.root / "truth")
     true_mean = (np.interp(t_hi, tr["t"], tr["z"]) - np.interp(t_lo, tr["t"], tr["z"])) / (t_hi - t_lo)
-    spread = np.array([np.ptp(tr["speed"][(tr["t"] >= a) & (tr["t"] <= b)]) / m
-                       for a, b, m in zip(t_lo, t_hi, true_mean)])
+    spread = np.array(
+        [np.ptp(tr["speed"][(tr["t"] >= a) & (tr["t"] <= b)]) / m for a, b, m in zip(t_lo, t_hi, true_mean)]
+    )
     varies = spread >= 0.10
     assert varies.sum() >= 4, spread
     rel = np.abs(out["speed"] / true_mean - 1.0)
@@ -238,8 +252,13 @@ def test_a_bag_of_the_run_gives_the_same_finite_window_speeds(varying_run, tmp_p
 
     stages, pairing = varying_run["stages"], varying_run["pairing"]
     a = process_run(varying_run["folder"], stages, pairing, workers=1, progress=False)
-    b = process_run(read_rosbag(varying_run["bag"], {"cache_dir": str(tmp_path / "cache")}), stages, pairing,
-                    workers=1, progress=False)
+    b = process_run(
+        read_rosbag(varying_run["bag"], {"cache_dir": str(tmp_path / "cache")}),
+        stages,
+        pairing,
+        workers=1,
+        progress=False,
+    )
     np.testing.assert_array_equal(b["frame_id"], a["frame_id"])
     assert a["speed"].size >= 8 and np.all(np.isfinite(b["speed"]))
     np.testing.assert_allclose(b["speed"], a["speed"], rtol=1e-5)

@@ -13,9 +13,20 @@ import pytest
 from tcp.data.dataset import _form_samples, build_samples
 from tcp.data.samples import Samples
 from tcp.data.persistence import persistence_index, persistence_values
-from tcp.data.truth import (ARTIFACT_STATS, IMU_REPEAT_FILE, TRAJECTORY_FILE, Truth, artifact_stats, read_imu_repeat,
-                            read_trajectory, read_truth, terrain_fractions, truth_feature_names, truth_features,
-                            window_ground_interval)
+from tcp.data.truth import (
+    ARTIFACT_STATS,
+    IMU_REPEAT_FILE,
+    TRAJECTORY_FILE,
+    Truth,
+    artifact_stats,
+    read_imu_repeat,
+    read_trajectory,
+    read_truth,
+    terrain_fractions,
+    truth_feature_names,
+    truth_features,
+    window_ground_interval,
+)
 from tcp.core.errors import InputError
 from tcp.core.io import read_csv, write_csv
 from tcp.robot.geometry import RobotGeometry
@@ -30,14 +41,35 @@ XB = wheel_track_x_bounds(ROBOT)  # left [-0.25, -0.15], right [0.15, 0.25]
 def _truth_folder(root, trajectory=None, repeat=None):
     td = root / "truth"
     td.mkdir(parents=True)
-    write_csv(td / "artifacts.csv", {"id": np.array([0]), "kind": np.array(["stone"], object), "x": np.array([0.2]),
-                                     "z": np.array([1.0]), "radius": np.array([0.03]), "height": np.array([0.05]),
-                                     "length": np.zeros(1), "angle": np.zeros(1)})
-    write_csv(td / "terrain.csv", {"z_start": np.array([-5.0]), "z_end": np.array([50.0]),
-                                   "type": np.array(["gravel"], object)})
-    write_csv(td / "frames.csv", {"frame_id": np.array([0]), "t": np.array([1.0]), "z_true": np.array([0.0]),
-                                  "x_true": np.zeros(1), "heave": np.zeros(1), "pitch": np.zeros(1),
-                                  "roll": np.zeros(1)})
+    write_csv(
+        td / "artifacts.csv",
+        {
+            "id": np.array([0]),
+            "kind": np.array(["stone"], object),
+            "x": np.array([0.2]),
+            "z": np.array([1.0]),
+            "radius": np.array([0.03]),
+            "height": np.array([0.05]),
+            "length": np.zeros(1),
+            "angle": np.zeros(1),
+        },
+    )
+    write_csv(
+        td / "terrain.csv",
+        {"z_start": np.array([-5.0]), "z_end": np.array([50.0]), "type": np.array(["gravel"], object)},
+    )
+    write_csv(
+        td / "frames.csv",
+        {
+            "frame_id": np.array([0]),
+            "t": np.array([1.0]),
+            "z_true": np.array([0.0]),
+            "x_true": np.zeros(1),
+            "heave": np.zeros(1),
+            "pitch": np.zeros(1),
+            "roll": np.zeros(1),
+        },
+    )
     if trajectory is not None:
         (td / TRAJECTORY_FILE).write_text(trajectory)
     if repeat is not None:
@@ -56,24 +88,33 @@ def test_a_truth_folder_without_the_new_files_reads_as_absent(tmp_path):
 
 
 def test_trajectory_and_repeat_are_read_back(tmp_path):
-    _truth_folder(tmp_path, trajectory="t,z,speed\n0.0,0.0,0.0\n0.5,0.05,0.2\n1.0,0.15,0.2\n",
-                  repeat="t,az\n0.000000,1.01\n0.500000,1.02\n1.000000,0.99\n")
+    _truth_folder(
+        tmp_path,
+        trajectory="t,z,speed\n0.0,0.0,0.0\n0.5,0.05,0.2\n1.0,0.15,0.2\n",
+        repeat="t,az\n0.000000,1.01\n0.500000,1.02\n1.000000,0.99\n",
+    )
     tr = read_truth(tmp_path).trajectory
     np.testing.assert_array_equal(tr["z"], [0.0, 0.05, 0.15])
     np.testing.assert_array_equal(tr["speed"], [0.0, 0.2, 0.2])
     np.testing.assert_array_equal(read_imu_repeat(tmp_path, imu_t=np.array([0.0, 0.5, 1.0])), [1.01, 1.02, 0.99])
 
 
-@pytest.mark.parametrize("name,text,match", [
-    (TRAJECTORY_FILE, "t,z\n0,0\n1,1\n", r"missing column\(s\) \['speed'\]"),
-    (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,x,0\n", r"row 3, column 'z': cannot parse 'x'"),
-    (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,nan,0\n", r"row 3, column 'z': expected a finite number"),
-    (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,0.1,0.2\n1,0.2,0.2\n",
-     r"rows 3-4, column 't': times must increase strictly"),
-    (TRAJECTORY_FILE, "t,z,speed\n", r"expected at least 2 rows, got 0"),
-    (IMU_REPEAT_FILE, "t,accel\n0,1\n1,1\n", r"missing column\(s\) \['az'\]"),
-    (IMU_REPEAT_FILE, "t,az\n0,1\n0,1\n", r"times must increase strictly"),
-])
+@pytest.mark.parametrize(
+    "name,text,match",
+    [
+        (TRAJECTORY_FILE, "t,z\n0,0\n1,1\n", r"missing column\(s\) \['speed'\]"),
+        (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,x,0\n", r"row 3, column 'z': cannot parse 'x'"),
+        (TRAJECTORY_FILE, "t,z,speed\n0,0,0\n1,nan,0\n", r"row 3, column 'z': expected a finite number"),
+        (
+            TRAJECTORY_FILE,
+            "t,z,speed\n0,0,0\n1,0.1,0.2\n1,0.2,0.2\n",
+            r"rows 3-4, column 't': times must increase strictly",
+        ),
+        (TRAJECTORY_FILE, "t,z,speed\n", r"expected at least 2 rows, got 0"),
+        (IMU_REPEAT_FILE, "t,accel\n0,1\n1,1\n", r"missing column\(s\) \['az'\]"),
+        (IMU_REPEAT_FILE, "t,az\n0,1\n0,1\n", r"times must increase strictly"),
+    ],
+)
 def test_a_malformed_file_is_an_input_error_naming_it(tmp_path, name, text, match):
     kw = {"trajectory": text} if name == TRAJECTORY_FILE else {"repeat": text}
     _truth_folder(tmp_path, **kw)
@@ -105,14 +146,22 @@ def test_window_ground_interval_is_the_true_travel_widened_by_half_the_wheelbase
 
 
 def test_terrain_fractions_known_answers():
-    ter = {"z_start": np.array([1.0, 0.0, 3.0]), "z_end": np.array([3.0, 1.0, 4.0]),
-           "type": np.array(["b", "a", "a"], object)}
+    ter = {
+        "z_start": np.array([1.0, 0.0, 3.0]),
+        "z_end": np.array([3.0, 1.0, 4.0]),
+        "type": np.array(["b", "a", "a"], object),
+    }
     f = terrain_fractions(ter, [0.5, -2.0, 3.5, 2.0, 1.0], [3.5, 0.5, 9.0, 2.0, 3.0], ["a", "b", "c"])
-    np.testing.assert_allclose(f, [[1 / 3, 2 / 3, 0.0],  # 0.5 m + 0.5 m of a, 2 m of b
-                                   [1.0, 0.0, 0.0],  # before the first patch: the first patch's type
-                                   [1.0, 0.0, 0.0],  # past the last: the last's
-                                   [0.0, 1.0, 0.0],  # an empty interval: the type at its point
-                                   [0.0, 1.0, 0.0]])
+    np.testing.assert_allclose(
+        f,
+        [
+            [1 / 3, 2 / 3, 0.0],  # 0.5 m + 0.5 m of a, 2 m of b
+            [1.0, 0.0, 0.0],  # before the first patch: the first patch's type
+            [1.0, 0.0, 0.0],  # past the last: the last's
+            [0.0, 1.0, 0.0],  # an empty interval: the type at its point
+            [0.0, 1.0, 0.0],
+        ],
+    )
     assert f.sum(axis=1) == pytest.approx(np.ones(5))
 
 
@@ -125,14 +174,30 @@ def _planted_truth():
     * stone D: between the tracks (x = 0) at z = 0.55: under neither wheel
     * stone E: right track at z = 3.0: beyond frame 0's window, before frame 1's
     """
-    art = {"id": np.arange(5), "kind": np.array(["stone", "stone", "root", "stone", "stone"], object),
-           "x": np.array([-0.2, 0.2, 0.2, 0.0, 0.2]), "z": np.array([0.55, 0.35, 0.9, 0.55, 3.0]),
-           "radius": np.array([0.03, 0.04, 0.015, 0.03, 0.05]), "height": np.array([0.05, 0.07, 0.03, 0.08, 0.06]),
-           "length": np.array([0.0, 0.0, 0.4, 0.0, 0.0]), "angle": np.array([0.0, 0.0, 0.1, 0.0, 0.0])}
-    ter = {"z_start": np.array([-5.0, 1.0]), "z_end": np.array([1.0, 50.0]),
-           "type": np.array(["gravel", "grass"], object)}
-    fr = {"frame_id": np.array([0, 1]), "t": np.array([10.0, 35.0]), "z_true": np.array([0.0, 5.0]),
-          "x_true": np.zeros(2), "heave": np.zeros(2), "pitch": np.zeros(2), "roll": np.zeros(2)}
+    art = {
+        "id": np.arange(5),
+        "kind": np.array(["stone", "stone", "root", "stone", "stone"], object),
+        "x": np.array([-0.2, 0.2, 0.2, 0.0, 0.2]),
+        "z": np.array([0.55, 0.35, 0.9, 0.55, 3.0]),
+        "radius": np.array([0.03, 0.04, 0.015, 0.03, 0.05]),
+        "height": np.array([0.05, 0.07, 0.03, 0.08, 0.06]),
+        "length": np.array([0.0, 0.0, 0.4, 0.0, 0.0]),
+        "angle": np.array([0.0, 0.0, 0.1, 0.0, 0.0]),
+    }
+    ter = {
+        "z_start": np.array([-5.0, 1.0]),
+        "z_end": np.array([1.0, 50.0]),
+        "type": np.array(["gravel", "grass"], object),
+    }
+    fr = {
+        "frame_id": np.array([0, 1]),
+        "t": np.array([10.0, 35.0]),
+        "z_true": np.array([0.0, 5.0]),
+        "x_true": np.zeros(2),
+        "heave": np.zeros(2),
+        "pitch": np.zeros(2),
+        "roll": np.zeros(2),
+    }
     tt = np.linspace(0.0, 80.0, 8001)
     traj = {"t": tt, "z": 0.2 * np.clip(tt - 10.0, 0.0, None), "speed": np.where(tt > 10.0, 0.2, 0.0)}
     return Truth(art, ter, fr, trajectory=traj)
@@ -167,8 +232,8 @@ def test_planted_artifacts_land_in_their_track_and_interval():
     n_terr = 2 * len(types)
     np.testing.assert_array_equal(right[:n_terr], left[:n_terr])
     k = 2 * len(ARTIFACT_STATS)
-    np.testing.assert_array_equal(right[n_terr:n_terr + k], left[n_terr + k:])
-    np.testing.assert_array_equal(right[n_terr + k:], left[n_terr:n_terr + k])
+    np.testing.assert_array_equal(right[n_terr : n_terr + k], left[n_terr + k :])
+    np.testing.assert_array_equal(right[n_terr + k :], left[n_terr : n_terr + k])
     # stone D between the tracks is under neither wheel; stone E lies between frame 0's and frame 1's windows
     assert X[1, :, n_terr:].sum() == 0
     # terrain: frame 0's wheel interval [0.064, 1.064] is 0.936 m gravel, 0.064 m grass; its ROI all gravel
@@ -181,8 +246,9 @@ def test_a_window_reaching_a_stone_counts_it_and_the_roi_alone_does_not():
     truth = _planted_truth()
     ts, te = _window_times(truth)
     # frame 0's window made 2 m longer: now it reaches stone E (right track, z = 3.0)
-    X = truth_features(truth, [0], ts[:1], te[:1] + 10.0, Z_NEAR, Z_FAR, XB, ROBOT.wheelbase, ROBOT.wheel_radius,
-                       ["gravel"])
+    X = truth_features(
+        truth, [0], ts[:1], te[:1] + 10.0, Z_NEAR, Z_FAR, XB, ROBOT.wheelbase, ROBOT.wheel_radius, ["gravel"]
+    )
     col = {n: j for j, n in enumerate(truth_feature_names(["gravel"]))}
     assert X[0, 1, col["own.wheels.n_artifacts"]] == 3 and X[0, 1, col["own.roi.n_artifacts"]] == 0
     assert X[0, 1, col["own.wheels.max_radius"]] == pytest.approx(0.05)
@@ -207,10 +273,19 @@ def test_artifact_stats_of_an_empty_table_and_no_rectangles():
 # -- samples: the new fields, per ROI and per frame ------------------------------------------------------
 def _fake_outputs(F, start=0):
     fid = np.arange(start, start + F)
-    return {"frame_id": fid, "s": 0.5 * fid, "t": 2.0 + 2.5 * fid, "t_window_start": 4.0 + 2.5 * fid,
-            "t_window_end": 6.0 + 2.5 * fid, "speed": 0.2 + 0.01 * fid, "y": 0.1 * fid, "y_repeat": 0.1 * fid + 0.01,
-            "top_cd": np.zeros((F, 2, 3), np.float32), "roi_pixels": np.full((F, 2), 10),
-            "X": np.arange(F * 2.0).reshape(F, 2, 1)}
+    return {
+        "frame_id": fid,
+        "s": 0.5 * fid,
+        "t": 2.0 + 2.5 * fid,
+        "t_window_start": 4.0 + 2.5 * fid,
+        "t_window_end": 6.0 + 2.5 * fid,
+        "speed": 0.2 + 0.01 * fid,
+        "y": 0.1 * fid,
+        "y_repeat": 0.1 * fid + 0.01,
+        "top_cd": np.zeros((F, 2, 3), np.float32),
+        "roi_pixels": np.full((F, 2), 10),
+        "X": np.arange(F * 2.0).reshape(F, 2, 1),
+    }
 
 
 @pytest.mark.parametrize("combine", ["none", "concat", "max"])
@@ -220,8 +295,9 @@ def test_samples_carry_the_times_the_repeat_and_the_truth_features(combine):
     outs = [_fake_outputs(3), _fake_outputs(0)]  # a run with every frame skipped
     tX = [np.arange(3 * 2 * 4.0).reshape(3, 2, 4), np.zeros((0, 2, 4))]
     report = {"skipped": {}, "notes": {}}
-    s = _form_samples([(r, o, None) for r, o in zip(runs, outs)], {"descriptor": desc}, combine, report,
-                      truth_X=tX, truth_types=[])
+    s = _form_samples(
+        [(r, o, None) for r, o in zip(runs, outs)], {"descriptor": desc}, combine, report, truth_X=tX, truth_types=[]
+    )
     reps = 2 if combine == "none" else 1
     assert len(s) == 3 * reps
     np.testing.assert_array_equal(s.t, np.repeat(outs[0]["t"], reps))
@@ -248,10 +324,20 @@ def test_samples_carry_the_times_the_repeat_and_the_truth_features(combine):
 
 def test_samples_built_elsewhere_get_unknown_times_and_repeats():
     n = 4
-    s = Samples(X=np.zeros((n, 1)), y=np.zeros(n), run=np.full(n, "r", object), frame_id=np.repeat(np.arange(2), 2),
-                side=np.tile([0, 1], 2), s=np.zeros(n), top_cd=np.zeros((n, 2, 1), np.float32),
-                roi_pixels=np.ones((n, 2)), truth_artifact=np.zeros(n, bool), truth_terrain=np.full(n, "", object),
-                has_truth=False, feature_names=["x"])
+    s = Samples(
+        X=np.zeros((n, 1)),
+        y=np.zeros(n),
+        run=np.full(n, "r", object),
+        frame_id=np.repeat(np.arange(2), 2),
+        side=np.tile([0, 1], 2),
+        s=np.zeros(n),
+        top_cd=np.zeros((n, 2, 1), np.float32),
+        roi_pixels=np.ones((n, 2)),
+        truth_artifact=np.zeros(n, bool),
+        truth_terrain=np.full(n, "", object),
+        has_truth=False,
+        feature_names=["x"],
+    )
     for a in (s.t, s.t_window_end, s.y_repeat, s.take([1, 2]).y_repeat):
         assert a.dtype == np.float64 and np.isnan(a).all()
     assert s.t.shape == (n,) and s.truth_X is None and s.truth_feature_names == []
@@ -320,8 +406,15 @@ def test_the_logged_imu_is_the_first_draw_and_the_repeat_a_second_one(sim):
     bias = cfg.imu_bias_g + cfg.imu_bias_run_std_g * rng.standard_normal()
     kw = dict(moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
     t_imu, az1 = accelerometer(motion, cfg.imu_rate, rng, bias, cfg.imu_noise_g, cfg.imu_clip_g, **kw)
-    _, az2 = accelerometer(motion, cfg.imu_rate, np.random.default_rng([cfg.seed, k, _P_IMU_REPEAT]), bias,
-                           cfg.imu_noise_g, cfg.imu_clip_g, **kw)
+    _, az2 = accelerometer(
+        motion,
+        cfg.imu_rate,
+        np.random.default_rng([cfg.seed, k, _P_IMU_REPEAT]),
+        bias,
+        cfg.imu_noise_g,
+        cfg.imu_clip_g,
+        **kw,
+    )
     logged = read_csv(root / "imu.csv", {"t": str, "az": str})
     repeat = read_csv(root / "truth" / IMU_REPEAT_FILE, {"t": str, "az": str})
     assert logged["az"].tolist() == ["%.6f" % a for a in az1]  # bit for bit, as written
@@ -349,9 +442,11 @@ def test_the_repeat_target_gives_a_noise_floor_well_below_the_spread(sim):
     assert np.isfinite(y2).all() and y.size >= 60
     d = y - y2
     assert abs(d.mean()) < 3 * d.std(ddof=1) / np.sqrt(d.size)
-    floor = np.sqrt(np.mean(d ** 2) / 2)
-    print(f"\nsim_small: {y.size} frames, std(y) = {y.std():.4f} g, floor.rmse = {floor:.4f} g, "
-          f"mean(y - y_repeat) = {d.mean():+.4f} g")
+    floor = np.sqrt(np.mean(d**2) / 2)
+    print(
+        f"\nsim_small: {y.size} frames, std(y) = {y.std():.4f} g, floor.rmse = {floor:.4f} g, "
+        f"mean(y - y_repeat) = {d.mean():+.4f} g"
+    )
     assert 0 < floor < 0.25 * y.std()
 
 
@@ -377,7 +472,7 @@ def test_times_bound_the_window_and_truth_features_match_the_roi_truth(sim):
     # per frame: left then right, the per-ROI rows' left view
     c = sim["concat"]
     np.testing.assert_array_equal(c.truth_X, s.truth_X[s.side == 0])
-    assert c.truth_feature_names[len(names) - 20:len(names) - 15] == [f"left.wheels.{n}" for n in ARTIFACT_STATS]
+    assert c.truth_feature_names[len(names) - 20 : len(names) - 15] == [f"left.wheels.{n}" for n in ARTIFACT_STATS]
     np.testing.assert_array_equal(c.y_repeat, s.y_repeat[s.side == 0])
 
 

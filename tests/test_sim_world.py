@@ -88,9 +88,11 @@ class _Samples:
 
 
 def test_terrain_vibration_medians_on_a_hand_made_table():
-    s = _Samples(y=np.array([0.1, 0.3, 0.2, 1.0, 2.0, 0.5, 0.7]),
-                 truth_terrain=np.array(["a", "a", "a", "a", "b", "b", "b"], dtype=object),
-                 truth_artifact=np.array([0, 0, 0, 1, 1, 0, 0], bool))
+    s = _Samples(
+        y=np.array([0.1, 0.3, 0.2, 1.0, 2.0, 0.5, 0.7]),
+        truth_terrain=np.array(["a", "a", "a", "a", "b", "b", "b"], dtype=object),
+        truth_artifact=np.array([0, 0, 0, 1, 1, 0, 0], bool),
+    )
     rows = {r["terrain"]: r for r in terrain_vibration(s)}
     assert rows["a"]["n_free"] == 3 and rows["a"]["p2p_free_g"] == pytest.approx(0.2)
     assert rows["a"]["n_artifact"] == 1 and rows["a"]["p2p_artifact_g"] == pytest.approx(1.0)
@@ -117,9 +119,20 @@ def test_class_balance_matches_a_direct_count_and_falls_with_the_gate():
     top = np.sort(rng.uniform(0, 1, (n // 2, 2, 40)).astype(np.float32), axis=2)[:, :, ::-1]
     top = np.repeat(top, 2, axis=0)
     pixels = np.full((n, 2), 1500)
-    s = Samples(X=np.zeros((n, 1)), y=np.zeros(n), run=np.full(n, "r", object), frame_id=np.repeat(np.arange(n // 2), 2),
-                side=np.tile([0, 1], n // 2), s=np.zeros(n), top_cd=top, roi_pixels=pixels,
-                truth_artifact=np.zeros(n, bool), truth_terrain=np.full(n, "", object), has_truth=False, feature_names=["x"])
+    s = Samples(
+        X=np.zeros((n, 1)),
+        y=np.zeros(n),
+        run=np.full(n, "r", object),
+        frame_id=np.repeat(np.arange(n // 2), 2),
+        side=np.tile([0, 1], n // 2),
+        s=np.zeros(n),
+        top_cd=top,
+        roi_pixels=pixels,
+        truth_artifact=np.zeros(n, bool),
+        truth_terrain=np.full(n, "", object),
+        has_truth=False,
+        feature_names=["x"],
+    )
     stage = ContrastDistanceTnud(cd_gate=0.5)
     gates = [0.3, 0.35, 0.4, 0.5, 0.9]
     bal = class_balance(s, stage, gates)
@@ -141,23 +154,33 @@ def test_footprint_overlaps_equals_the_brute_force_over_every_artifact():
     rng = np.random.default_rng(1)
     n = 300
     root = rng.random(n) < 0.3
-    art = {"x": rng.uniform(-1, 1, n), "z": rng.uniform(0, 20, n), "radius": rng.uniform(0.03, 0.1, n),
-           "length": np.where(root, rng.uniform(0.3, 0.9, n), 0.0), "angle": rng.uniform(-0.6, 0.6, n)}
+    art = {
+        "x": rng.uniform(-1, 1, n),
+        "z": rng.uniform(0, 20, n),
+        "radius": rng.uniform(0.03, 0.1, n),
+        "length": np.where(root, rng.uniform(0.3, 0.9, n), 0.0),
+        "angle": rng.uniform(-0.6, 0.6, n),
+    }
     z0 = np.arange(0, 10, 0.5) + 0.44
     x0, x1, z1 = np.full(z0.size, 0.15), np.full(z0.size, 0.25), z0 + 0.25
     got = footprint_overlaps(art, x0, x1, z0, z1)
     s = np.linspace(-0.5, 0.5, 65)
     px = art["x"][:, None] + (art["length"] * np.cos(art["angle"]))[:, None] * s
     pz = art["z"][:, None] + (art["length"] * np.sin(art["angle"]))[:, None] * s
-    d = _rect_distance(px[None], pz[None], x0[:, None, None], x1[:, None, None], z0[:, None, None], z1[:, None, None]).min(axis=2)
+    d = _rect_distance(
+        px[None], pz[None], x0[:, None, None], x1[:, None, None], z0[:, None, None], z1[:, None, None]
+    ).min(axis=2)
     want = d < art["radius"][None, :]
     np.testing.assert_array_equal(got, want)
     assert want.any() and (~want).any()
 
 
 def test_terrain_vibration_counts_only_clear_windows_as_free():
-    s = _Samples(y=np.array([0.1, 0.9, 0.2, 1.0]), truth_terrain=np.array(["a"] * 4, dtype=object),
-                 truth_artifact=np.array([0, 0, 0, 1], bool))
+    s = _Samples(
+        y=np.array([0.1, 0.9, 0.2, 1.0]),
+        truth_terrain=np.array(["a"] * 4, dtype=object),
+        truth_artifact=np.array([0, 0, 0, 1], bool),
+    )
     assert terrain_vibration(s)[0]["p2p_free_g"] == pytest.approx(0.2)
     r = terrain_vibration(s, clear=np.array([1, 0, 1, 0], bool))[0]
     assert r["n_free"] == 2 and r["p2p_free_g"] == pytest.approx(0.15) and r["n_artifact"] == 1
@@ -173,14 +196,38 @@ def test_clear_windows_see_a_stone_under_either_wheel_outside_the_roi(tmp_path):
     td.mkdir()
     # frame 0 at z=0: a stone in the right track 0.1 m past the ROI's far edge (inside the wheelbase span);
     # frame 1 at z=5: nothing near
-    write_csv(td / "artifacts.csv", {"id": np.array([0]), "kind": np.array(["stone"], object), "x": np.array([0.2]),
-                                     "z": np.array([0.789]), "radius": np.array([0.02]), "height": np.array([0.05]),
-                                     "length": np.array([0.0]), "angle": np.array([0.0])}, float_format="%.6f")
-    write_csv(td / "terrain.csv", {"z_start": np.array([-10.0]), "z_end": np.array([100.0]),
-                                   "type": np.array(["gravel"], object)}, float_format="%.6f")
-    write_csv(td / "frames.csv", {"frame_id": np.array([0, 1]), "t": np.array([0.0, 1.0]), "z_true": np.array([0.0, 5.0]),
-                                  "x_true": np.zeros(2), "heave": np.zeros(2), "pitch": np.zeros(2), "roll": np.zeros(2)},
-              float_format="%.9g")
+    write_csv(
+        td / "artifacts.csv",
+        {
+            "id": np.array([0]),
+            "kind": np.array(["stone"], object),
+            "x": np.array([0.2]),
+            "z": np.array([0.789]),
+            "radius": np.array([0.02]),
+            "height": np.array([0.05]),
+            "length": np.array([0.0]),
+            "angle": np.array([0.0]),
+        },
+        float_format="%.6f",
+    )
+    write_csv(
+        td / "terrain.csv",
+        {"z_start": np.array([-10.0]), "z_end": np.array([100.0]), "type": np.array(["gravel"], object)},
+        float_format="%.6f",
+    )
+    write_csv(
+        td / "frames.csv",
+        {
+            "frame_id": np.array([0, 1]),
+            "t": np.array([0.0, 1.0]),
+            "z_true": np.array([0.0, 5.0]),
+            "x_true": np.zeros(2),
+            "heave": np.zeros(2),
+            "pitch": np.zeros(2),
+            "roll": np.zeros(2),
+        },
+        float_format="%.9g",
+    )
     run = _Samples(root=tmp_path, robot=robot)
     assert clear_windows(run, [0, 1], 0.439, 0.689).tolist() == [False, True]
     assert robot.wheelbase / 2 > 0.1  # the stone lies within the half wheelbase past the ROI

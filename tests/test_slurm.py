@@ -18,7 +18,12 @@ from pathlib import Path
 import pytest
 from mlflow import MlflowClient
 
-from tcp.reporting.tracking.sweep import PARENT_RUN_ID_TAG, SLURM_CANCELLED_PENDING_TAG, SLURM_STATE_TAG, reconcile_sweep
+from tcp.reporting.tracking.sweep import (
+    PARENT_RUN_ID_TAG,
+    SLURM_CANCELLED_PENDING_TAG,
+    SLURM_STATE_TAG,
+    reconcile_sweep,
+)
 from tests.conftest import REPO
 from tests.helpers import service_unavailable
 
@@ -58,9 +63,11 @@ def test_submitit_local_composes_to_tcps_local_launcher():
 def test_the_launchers_compose_whichever_order_hydras_plugin_scan_takes():
     """Hydra's scan runs every plugin module again; with tcp's package first on the path it runs before
     hydra-submitit-launcher's, which then stores its entries again (config.py's docstring)."""
-    code = ("from tests.test_slurm import compose_hydra; "
-            "print(compose_hydra('hydra/launcher=submitit_slurm').hydra.launcher._target_); "
-            "import hydra_plugins; print(list(hydra_plugins.__path__)[0])")
+    code = (
+        "from tests.test_slurm import compose_hydra; "
+        "print(compose_hydra('hydra/launcher=submitit_slurm').hydra.launcher._target_); "
+        "import hydra_plugins; print(list(hydra_plugins.__path__)[0])"
+    )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), str(REPO)])}
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -68,8 +75,10 @@ def test_the_launchers_compose_whichever_order_hydras_plugin_scan_takes():
     assert target.endswith("TcpSlurmLauncher") and first == str(REPO / "src" / "hydra_plugins")
 
 
-@pytest.mark.parametrize("override, key", [("hydra.launcher.cpus_per_taks=2", "cpus_per_taks"),
-                                           ("hydra.launcher.cpus_per_task=two", "cpus_per_task")])
+@pytest.mark.parametrize(
+    "override, key",
+    [("hydra.launcher.cpus_per_taks=2", "cpus_per_taks"), ("hydra.launcher.cpus_per_task=two", "cpus_per_task")],
+)
 def test_a_launcher_typo_or_bad_type_is_an_error_naming_the_key(override, key):
     with pytest.raises(Exception, match=key):
         compose_hydra("hydra/launcher=submitit_slurm", override)
@@ -97,12 +106,21 @@ def test_allocated_cpus_reads_slurm_inside_a_job_and_tcp_job_cpus_elsewhere(monk
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: a 1-CPU allocation cannot be told from the default")
 def test_a_job_caps_torch_and_blas_threads_to_its_allocation_after_numpy_is_loaded():
-    code = ("import json, numpy, torch; from tcp.core.parallel import size_threads_to_allocation, thread_counts; "
-            "before = thread_counts(); n = size_threads_to_allocation(); "
-            "print(json.dumps({'before': before, 'limit': n, 'after': thread_counts()}))")
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    out = subprocess.run([sys.executable, "-c", code], env={**env, "SLURM_JOB_ID": "7", "SLURM_CPUS_PER_TASK": "1"},
-                         capture_output=True, text=True, check=True).stdout
+    code = (
+        "import json, numpy, torch; from tcp.core.parallel import size_threads_to_allocation, thread_counts; "
+        "before = thread_counts(); n = size_threads_to_allocation(); "
+        "print(json.dumps({'before': before, 'limit': n, 'after': thread_counts()}))"
+    )
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    }
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**env, "SLURM_JOB_ID": "7", "SLURM_CPUS_PER_TASK": "1"},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     got = json.loads(out.strip().splitlines()[-1])
     assert got["before"]["torch"] > 1  # the default would use more than one core here
     assert got["limit"] == 1 and got["after"] == {"torch": 1, "blas": 1}
@@ -130,8 +148,11 @@ def child(client, exp, parent, num, status=None):
 def test_reconcile_fails_the_runs_of_killed_jobs_and_lists_jobs_cancelled_while_pending(store):
     uri, client, exp, parent = store
     killed, done = child(client, exp, parent, 0), child(client, exp, parent, 1, "FINISHED")
-    out = reconcile_sweep(uri, parent, [(0, "7_0", "CANCELLED by 0"), (1, "7_1", "COMPLETED"), (2, "7_2", "CANCELLED by 0"),
-                                        (3, "7_3", "COMPLETED")])
+    out = reconcile_sweep(
+        uri,
+        parent,
+        [(0, "7_0", "CANCELLED by 0"), (1, "7_1", "COMPLETED"), (2, "7_2", "CANCELLED by 0"), (3, "7_3", "COMPLETED")],
+    )
     assert out == {"failed_children": [killed], "never_started": ["2:7_2:CANCELLED"]}
     assert client.get_run(killed).info.status == "FAILED"
     assert client.get_run(killed).data.tags[SLURM_STATE_TAG] == "CANCELLED"
@@ -144,8 +165,9 @@ def test_reconcile_of_a_clean_sweep_changes_nothing(store):
     uri, client, exp, parent = store
     runs = [child(client, exp, parent, k, "FINISHED") for k in range(2)]
     # job 2 ran to its end without a run (tracking off in it): submitit's local executor calls that FINISHED
-    assert reconcile_sweep(uri, parent, [(0, "9_0", "COMPLETED"), (1, "9_1", "COMPLETED"), (2, "4711", "FINISHED")]) == {
-        "failed_children": [], "never_started": []}
+    assert reconcile_sweep(
+        uri, parent, [(0, "9_0", "COMPLETED"), (1, "9_1", "COMPLETED"), (2, "4711", "FINISHED")]
+    ) == {"failed_children": [], "never_started": []}
     assert client.get_run(parent).info.status == "RUNNING"  # the sweep's callback ends it
     assert [client.get_run(r).info.status for r in runs] == ["FINISHED", "FINISHED"]
 
@@ -161,21 +183,31 @@ def test_reconcile_a_timeout_is_recorded_with_its_state(store):
 
 
 def sweep(tcp_exe, cwd, *overrides, timeout=900, env=None):
-    return subprocess.run([tcp_exe, "train", "-m", "data=sim_small", "progress=false", *overrides], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [tcp_exe, "train", "-m", "data=sim_small", "progress=false", *overrides],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def runs_of(cwd):
     client = MlflowClient(f"sqlite:///{cwd}/outputs/mlflow.db")
     runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
     parents = [r for r in runs if PARENT_RUN_ID_TAG not in r.data.tags]
-    children = sorted((r for r in runs if PARENT_RUN_ID_TAG in r.data.tags), key=lambda r: int(r.data.tags["tcp.job.num"]))
+    children = sorted(
+        (r for r in runs if PARENT_RUN_ID_TAG in r.data.tags), key=lambda r: int(r.data.tags["tcp.job.num"])
+    )
     return client, parents, children
 
 
 @pytest.mark.slow
 def test_a_submitit_local_sweep_lands_in_mlflow_with_one_thread_per_requested_cpu(tcp_exe, tmp_path):
-    r = sweep(tcp_exe, tmp_path, "tnud.cd_gate=0.4,0.5", "hydra/launcher=submitit_local", "hydra.launcher.cpus_per_task=1")
+    r = sweep(
+        tcp_exe, tmp_path, "tnud.cd_gate=0.4,0.5", "hydra/launcher=submitit_local", "hydra.launcher.cpus_per_task=1"
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     _, parents, children = runs_of(tmp_path)
     assert len(parents) == 1 and len(children) == 2
@@ -190,8 +222,11 @@ def cluster():
     """The running cluster's environment (``SLURM_CONF`` from ``.ci/run`` or the user)."""
     conf = os.environ.get("SLURM_CONF")
     if not conf or not Path(conf).is_file() or shutil.which("sbatch") is None:
-        service_unavailable("a SLURM cluster", f"python {CLUSTER_SCRIPT} start --dir DIR (as root), then export SLURM_CONF",
-                            f"SLURM_CONF={conf!r}")
+        service_unavailable(
+            "a SLURM cluster",
+            f"python {CLUSTER_SCRIPT} start --dir DIR (as root), then export SLURM_CONF",
+            f"SLURM_CONF={conf!r}",
+        )
     ping = subprocess.run(["scontrol", "ping"], capture_output=True, text=True, timeout=30)
     if "UP" not in ping.stdout:
         service_unavailable("the SLURM controller", CLUSTER_SCRIPT, ping.stdout.strip() + ping.stderr.strip())
@@ -199,17 +234,30 @@ def cluster():
 
 
 def sacct_states(env, job_ids):
-    out = subprocess.run(["sacct", "-n", "-P", "-o", "JobID,State", *[a for j in job_ids for a in ("-j", j)]],
-                         capture_output=True, text=True, env=env, check=True).stdout
-    return {line.split("|")[0]: line.split("|")[1].split()[0] for line in out.splitlines() if "." not in line.split("|")[0]}
+    out = subprocess.run(
+        ["sacct", "-n", "-P", "-o", "JobID,State", *[a for j in job_ids for a in ("-j", j)]],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    ).stdout
+    return {
+        line.split("|")[0]: line.split("|")[1].split()[0] for line in out.splitlines() if "." not in line.split("|")[0]
+    }
 
 
-SLURM = ("hydra/launcher=submitit_slurm", "hydra.launcher.cpus_per_task=1", "hydra.launcher.mem_gb=2",
-         "hydra.launcher.timeout_min=20")
+SLURM = (
+    "hydra/launcher=submitit_slurm",
+    "hydra.launcher.cpus_per_task=1",
+    "hydra.launcher.mem_gb=2",
+    "hydra.launcher.timeout_min=20",
+)
 
 
 @pytest.mark.slow
-def test_a_four_job_sweep_through_sbatch_lands_in_mlflow_with_its_parent_and_the_requested_threads(cluster, tcp_exe, tmp_path):
+def test_a_four_job_sweep_through_sbatch_lands_in_mlflow_with_its_parent_and_the_requested_threads(
+    cluster, tcp_exe, tmp_path
+):
     r = sweep(tcp_exe, tmp_path, "tnud.cd_gate=0.3,0.4,0.5,0.6", *SLURM, env=cluster)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     _, parents, children = runs_of(tmp_path)
@@ -222,8 +270,12 @@ def test_a_four_job_sweep_through_sbatch_lands_in_mlflow_with_its_parent_and_the
     assert set(sacct_states(cluster, jobs).values()) == {"COMPLETED"}
     for c in children:  # one thread per requested CPU, on a node with more (task/none enforces nothing)
         tags = c.data.tags
-        assert (tags["tcp.slurm.cpus_per_task"], tags["tcp.cpus"], tags["tcp.threads.torch"], tags["tcp.threads.blas"]) == (
-            "1", "1", "1", "1")
+        assert (
+            tags["tcp.slurm.cpus_per_task"],
+            tags["tcp.cpus"],
+            tags["tcp.threads.torch"],
+            tags["tcp.threads.blas"],
+        ) == ("1", "1", "1", "1")
 
 
 @pytest.mark.slow
@@ -252,11 +304,24 @@ def running_child_job(db: Path) -> str | None:
 def test_scancel_fails_the_running_jobs_run_and_the_parent_records_the_pending_job(cluster, tcp_exe, tmp_path):
     """A job cancelled while it runs runs no cleanup: the launching process closes its run FAILED (tag
     tcp.slurm_state); one cancelled while pending never started a run and is listed on the parent."""
-    proc = subprocess.Popen([tcp_exe, "train", "-m", "data=sim_small", "progress=false", "tnud.cd_gate=0.4,0.5",
-                             *SLURM, "hydra.launcher.array_parallelism=1"], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            # an empty cache: job 0 simulates its data inside its run, which gives time to cancel it
-                            env={**cluster, "TCP_CACHE_DIR": str(tmp_path / "cold-cache")})
+    proc = subprocess.Popen(
+        [
+            tcp_exe,
+            "train",
+            "-m",
+            "data=sim_small",
+            "progress=false",
+            "tnud.cd_gate=0.4,0.5",
+            *SLURM,
+            "hydra.launcher.array_parallelism=1",
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # an empty cache: job 0 simulates its data inside its run, which gives time to cancel it
+        env={**cluster, "TCP_CACHE_DIR": str(tmp_path / "cold-cache")},
+    )
     try:
         deadline, job, last_error = time.monotonic() + 600, None, None
         db = tmp_path / "outputs" / "mlflow.db"
@@ -269,8 +334,10 @@ def test_scancel_fails_the_running_jobs_run_and_the_parent_records_the_pending_j
         if job is None:
             proc.kill()
             out, err = proc.communicate()
-            pytest.fail(f"job 0 was never seen RUNNING (sweep exit {proc.returncode}, last error {last_error!r}):\n"
-                        f"{out[-2000:]}\n{err[-4000:]}")
+            pytest.fail(
+                f"job 0 was never seen RUNNING (sweep exit {proc.returncode}, last error {last_error!r}):\n"
+                f"{out[-2000:]}\n{err[-4000:]}"
+            )
         array = job.split("_")[0]
         subprocess.run(["scancel", array], env=cluster, check=True)
         out, err = proc.communicate(timeout=300)
@@ -296,11 +363,19 @@ def test_the_cluster_script_refuses_a_second_start_and_stop_leaves_a_foreign_pid
     try:
         (tmp_path / "cluster.json").write_text(json.dumps({"pids": {"slurmctld": other.pid, "munged": other.pid}}))
         if shutil.which("slurmctld") and os.geteuid() == 0:
-            r = subprocess.run([sys.executable, str(REPO / CLUSTER_SCRIPT), "start", "--dir", str(tmp_path)],
-                               capture_output=True, text=True, timeout=60)
+            r = subprocess.run(
+                [sys.executable, str(REPO / CLUSTER_SCRIPT), "start", "--dir", str(tmp_path)],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
             assert r.returncode == 1 and "cluster.json exists" in r.stderr
-        r = subprocess.run([sys.executable, str(REPO / CLUSTER_SCRIPT), "stop", "--dir", str(tmp_path)],
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [sys.executable, str(REPO / CLUSTER_SCRIPT), "stop", "--dir", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 1 and "not this cluster's slurmctld" in r.stderr
         assert other.poll() is None  # still running
         assert not (tmp_path / "cluster.json").exists()
@@ -313,16 +388,25 @@ def test_the_cluster_script_refuses_a_second_start_and_stop_leaves_a_foreign_pid
 def test_tcp_prepare_fills_the_cache_in_slurm_jobs_and_train_then_only_reads_it(cluster, tcp_exe, tmp_path):
     small = ["data=sim_small", "+data.sim.n_runs=3", "+data.sim.frames_per_run=24", "progress=false"]
     env = {**cluster, "TCP_CACHE_DIR": str(tmp_path / "cache")}  # cold: the jobs simulate and build everything
-    r = subprocess.run([tcp_exe, "prepare", "--jobs", "2", *small, *SLURM], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [tcp_exe, "prepare", "--jobs", "2", *small, *SLURM],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    jobs = sorted((json.loads(p.read_text()) for p in (tmp_path / "outputs" / "prepare").rglob("prepare.json")),
-                  key=lambda s: s["shard"])
+    jobs = sorted(
+        (json.loads(p.read_text()) for p in (tmp_path / "outputs" / "prepare").rglob("prepare.json")),
+        key=lambda s: s["shard"],
+    )
     assert [(s["shard"], s["built"]["runs"]) for s in jobs] == [(0, 2), (1, 1)]
     submitted = sorted((tmp_path / "outputs" / "prepare").rglob("*_submitted.pkl"))
     assert len(submitted) == 2  # the two shards ran as SLURM jobs (submitit's record of each)
-    r = subprocess.run([tcp_exe, "train", *small, "tracking=none"], cwd=tmp_path, env=env, capture_output=True,
-                       text=True, timeout=900)
+    r = subprocess.run(
+        [tcp_exe, "train", *small, "tracking=none"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     (report,) = (tmp_path / "outputs" / "runs").rglob("report.json")
     assert json.loads(report.read_text())["cache"] == {"hits": 3, "misses": 0}

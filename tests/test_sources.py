@@ -73,8 +73,14 @@ def test_data_bag_override_reaches_read_rosbag(bag_dir, monkeypatch):
     fp = fingerprint_runs(runs)
     assert seen[0]["imu_axis"] == "z" and seen[0]["max_imu_gap"] == 0.05  # ${pairing.max_imu_gap}
 
-    data = compose_data([f"data.paths=[{bag_dir}]", "data.bag.imu_axis=x", "data.bag.topics.imu=/imu/data",
-                         "data.bag.camera_time_offset=0.5"])
+    data = compose_data(
+        [
+            f"data.paths=[{bag_dir}]",
+            "data.bag.imu_axis=x",
+            "data.bag.topics.imu=/imu/data",
+            "data.bag.camera_time_offset=0.5",
+        ]
+    )
     runs = resolve_runs(data)
     for p, up in zip(runs, upright):
         r = read_run(p)  # as build_samples and the figures read it: by path only
@@ -126,6 +132,7 @@ def fake_sources(monkeypatch):
     def install(*eps):
         monkeypatch.setattr(sources, "entry_points", lambda group: list(eps) if group == sources.SOURCE_GROUP else [])
         sources.data_sources.cache_clear()
+
     yield install
     sources.data_sources.cache_clear()
 
@@ -143,11 +150,16 @@ def test_a_broken_or_doubled_or_wrong_data_source_is_named(fake_sources):
     from tcp.data.sources import FOLDER, data_sources
 
     fake_sources(_FakeEP("fleet", "my_pkg.fleet:SOURCE", ImportError("no module my_pkg")))
-    with pytest.raises(ConfigError, match=r"entry point 'fleet = my_pkg.fleet:SOURCE' of distribution 'fake-dist' failed to load: no module my_pkg"):
+    with pytest.raises(
+        ConfigError,
+        match=r"entry point 'fleet = my_pkg.fleet:SOURCE' of distribution 'fake-dist' failed to load: no module my_pkg",
+    ):
         data_sources()
     fake_sources(_FakeEP("fleet", "my_pkg.fleet:SOURCE", object()))
     with pytest.raises(ConfigError, match=r"'fleet = my_pkg.fleet:SOURCE' \(fake-dist\) is not a DataSource"):
         data_sources()
     fake_sources(_FakeEP("folder", "a:FOLDER", FOLDER), _FakeEP("folder", "b:FOLDER", FOLDER, dist="other"))
-    with pytest.raises(ConfigError, match=r"data source 'folder' is provided twice .* 'b:FOLDER' of distribution 'other'"):
+    with pytest.raises(
+        ConfigError, match=r"data source 'folder' is provided twice .* 'b:FOLDER' of distribution 'other'"
+    ):
         data_sources()

@@ -27,7 +27,7 @@ L_V_BOUND = 20.0
 training speeds span about 3.5 of them (uniform in 0.1-0.4 m/s, sd 0.087 m/s), so 20 is a correlation
 above 0.98 across the whole range; measured 5.7-7.1 (seeds 0-2). A length scale that ran off to
 infinity, the optimiser finding no curvature, fails."""
-SPEED_EFFECT = {"linear": lambda v: 0.5 + v, "curved": lambda v: 0.5 + v + 3 * v ** 2}
+SPEED_EFFECT = {"linear": lambda v: 0.5 + v, "curved": lambda v: 0.5 + v + 3 * v**2}
 
 
 def roughness(X):
@@ -60,7 +60,7 @@ def exact_fits():
 
 
 def _rho(r, l_v):
-    return np.exp(-0.5 * np.asarray(r) ** 2 / l_v ** 2)
+    return np.exp(-0.5 * np.asarray(r) ** 2 / l_v**2)
 
 
 def test_speed_kernel_matrix_equals_its_closed_form():
@@ -84,7 +84,10 @@ def test_speed_kernel_matrix_equals_its_closed_form():
 
         def k_v(u, w):  # clamped RBF plus, per edge, what the RBF process has left once the edge is known
             k = _rho(np.clip(u, lo, hi)[:, None] - np.clip(w, lo, hi)[None, :], l_v)
-            for du, dw in ((np.maximum(u - hi, 0), np.maximum(w - hi, 0)), (np.maximum(lo - u, 0), np.maximum(lo - w, 0))):
+            for du, dw in (
+                (np.maximum(u - hi, 0), np.maximum(w - hi, 0)),
+                (np.maximum(lo - u, 0), np.maximum(lo - w, 0)),
+            ):
                 k = k + _rho(du[:, None] - dw[None, :], l_v) - _rho(du, l_v)[:, None] * _rho(dw, l_v)[None, :]
             return k
 
@@ -154,8 +157,9 @@ def test_svgp_speed_aware_mean_rises_past_the_training_maximum():
     assert np.abs(means[:, speeds <= V_HI] - truth[:, speeds <= V_HI]).max() < 0.08
     edge, _ = speed_sweep(reg, np.array([X[:, -1].max()]))
     past = speeds > X[:, -1].max()
-    np.testing.assert_allclose(means[:, past], edge + info["speed_slope_per_mps"] * (speeds[past] - X[:, -1].max()),
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        means[:, past], edge + info["speed_slope_per_mps"] * (speeds[past] - X[:, -1].max()), rtol=1e-9
+    )
 
 
 def test_states_keep_speed_input(exact_fits):
@@ -258,11 +262,16 @@ def test_odometry_noise_about_one_speed_is_one_speed():
     y = y + 300 * (X[:, -1] - 0.2)  # +-0.1: a spurious in-sample speed effect of 300 per m/s
     reg = ExactGPRegressor(speed_input=True).fit(X, y)
     info = reg.info()
-    assert reg._x_std[-1] == SPEED_SD_MIN and info["speed_one_speed"] and info["speed_slope"] == pytest.approx(SLOPE_FLOOR)
+    assert (
+        reg._x_std[-1] == SPEED_SD_MIN and info["speed_one_speed"] and info["speed_slope"] == pytest.approx(SLOPE_FLOOR)
+    )
     at_04 = reg.predict(np.column_stack([X[:, :-1], np.full(len(X), 0.4)])).mean
     v_mean = X[:, -1].mean()
-    np.testing.assert_allclose(at_04 - reg.predict(np.column_stack([X[:, :-1], np.full(len(X), v_mean)])).mean,
-                               info["speed_slope"] * reg._y_std * (0.4 - v_mean) / SPEED_SD_MIN, rtol=1e-9)
+    np.testing.assert_allclose(
+        at_04 - reg.predict(np.column_stack([X[:, :-1], np.full(len(X), v_mean)])).mean,
+        info["speed_slope"] * reg._y_std * (0.4 - v_mean) / SPEED_SD_MIN,
+        rtol=1e-9,
+    )
     spread = X.copy()
     spread[:, -1] = np.random.default_rng(11).uniform(0.15, 0.25, 150)  # sd 0.029 m/s: a speed feature
     assert not ExactGPRegressor(speed_input=True, max_iter=20).fit(spread, y).info()["speed_one_speed"]

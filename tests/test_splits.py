@@ -41,12 +41,15 @@ def _rows(n_runs=4, frames=60, spacing=0.5):
     return group, run, s
 
 
-@pytest.mark.parametrize("cfg", [
-    {"kind": "random", "folds": 5, "repeats": 2, "seed": 3},
-    {"kind": "blocked", "folds": 4, "repeats": 3, "block_length": 10.0, "seed": 1},
-    {"kind": "by_run", "folds": "all"},
-    {"kind": "by_run", "folds": 2},
-])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        {"kind": "random", "folds": 5, "repeats": 2, "seed": 3},
+        {"kind": "blocked", "folds": 4, "repeats": 3, "block_length": 10.0, "seed": 1},
+        {"kind": "by_run", "folds": "all"},
+        {"kind": "by_run", "folds": 2},
+    ],
+)
 def test_folds_partition_the_units_once_per_repeat_and_never_split_a_frame(cfg):
     group, run, s = _rows()
     folds = folds_of(group, run, s, cfg)
@@ -90,7 +93,9 @@ def test_a_single_split_is_todays_split():
 def test_buffer_drops_training_frames_near_a_held_out_block():
     run = np.array(["a"] * 8 + ["b"] * 4)
     s = np.array([1.0, 8.0, 9.5, 10.5, 15.0, 19.0, 21.0, 29.0, 9.5, 10.5, 12.0, 25.0])
-    test = np.array([False, False, False, True, True, True, False, False, False, False, False, False])  # block [10, 20) of run a
+    test = np.array(
+        [False, False, False, True, True, True, False, False, False, False, False, False]
+    )  # block [10, 20) of run a
     drop = buffer_drop(run, s, test, 10.0, 1.5)
     # run a: 9.5 (0.5 m before) and 21.0 (1.0 m after) are dropped, 8.0 (2 m) kept; run b is untouched
     assert drop.tolist() == [False, False, True, False, False, False, True, False, False, False, False, False]
@@ -103,9 +108,11 @@ def test_buffer_drops_training_frames_near_a_held_out_block():
 
 def test_inner_folds_stay_inside_the_outer_training_set():
     group, run, s = _rows(n_runs=5)
-    for cfg in ({"kind": "random", "folds": 4, "validation_folds": 3, "seed": 0},
-                {"kind": "by_run", "folds": "all", "validation_folds": 2},
-                {"kind": "blocked", "folds": 3, "validation_folds": 3, "buffer_m": 1.0, "seed": 0}):
+    for cfg in (
+        {"kind": "random", "folds": 4, "validation_folds": 3, "seed": 0},
+        {"kind": "by_run", "folds": "all", "validation_folds": 2},
+        {"kind": "blocked", "folds": 3, "validation_folds": 3, "buffer_m": 1.0, "seed": 0},
+    ):
         for outer in folds_of(group, run, s, cfg):
             inner = inner_folds(group, run, s, outer, cfg)
             assert len(inner) == cfg["validation_folds"]
@@ -113,21 +120,35 @@ def test_inner_folds_stay_inside_the_outer_training_set():
             for f in inner:
                 assert not (f.test & outer.test).any() and not (f.train & outer.test).any()
                 assert not (f.train & f.test).any()
-    with pytest.raises(ConfigError, match=r"validation_folds=3: in outer fold 0: split.folds=3: the data has only 2 runs"):
-        inner_folds(*_rows(n_runs=3), folds_of(*_rows(n_runs=3), {"kind": "by_run", "folds": "all"})[0],
-                    {"kind": "by_run", "folds": "all", "validation_folds": 3})
+    with pytest.raises(
+        ConfigError, match=r"validation_folds=3: in outer fold 0: split.folds=3: the data has only 2 runs"
+    ):
+        inner_folds(
+            *_rows(n_runs=3),
+            folds_of(*_rows(n_runs=3), {"kind": "by_run", "folds": "all"})[0],
+            {"kind": "by_run", "folds": "all", "validation_folds": 3},
+        )
 
 
-@pytest.mark.parametrize("cfg,message", [
-    ({"kind": "random", "folds": 5, "test_fraction": 0.2, "seed": 0}, r"split.test_fraction=0.2 is not allowed with split.folds=5"),
-    ({"kind": "by_run", "folds": "all", "test_runs": ["run_001"]}, r"split.test_runs=\['run_001'\] is not allowed with split.folds='all'"),
-    ({"kind": "random", "folds": "all", "seed": 0}, r"split.folds='all' is not allowed; allowed: an integer >= 1$"),
-    ({"kind": "by_run", "folds": 0}, r"split.folds=0 is not allowed; allowed: an integer >= 1, or 'all'"),
-    ({"kind": "by_run", "folds": 2, "repeats": 2}, r"split.repeats=2 is not allowed with split.kind=by_run"),
-    ({"kind": "random", "folds": 2, "validation_folds": 1, "seed": 0}, r"split.validation_folds=1 is not allowed"),
-    ({"kind": "blocked", "folds": 2, "buffer_m": -1.0, "seed": 0}, r"split.buffer_m=-1.0 is out of range"),
-    ({"kind": "by_run", "folds": 9}, r"split.folds=9: the data has only 4 runs to deal into 9 folds"),
-])
+@pytest.mark.parametrize(
+    "cfg,message",
+    [
+        (
+            {"kind": "random", "folds": 5, "test_fraction": 0.2, "seed": 0},
+            r"split.test_fraction=0.2 is not allowed with split.folds=5",
+        ),
+        (
+            {"kind": "by_run", "folds": "all", "test_runs": ["run_001"]},
+            r"split.test_runs=\['run_001'\] is not allowed with split.folds='all'",
+        ),
+        ({"kind": "random", "folds": "all", "seed": 0}, r"split.folds='all' is not allowed; allowed: an integer >= 1$"),
+        ({"kind": "by_run", "folds": 0}, r"split.folds=0 is not allowed; allowed: an integer >= 1, or 'all'"),
+        ({"kind": "by_run", "folds": 2, "repeats": 2}, r"split.repeats=2 is not allowed with split.kind=by_run"),
+        ({"kind": "random", "folds": 2, "validation_folds": 1, "seed": 0}, r"split.validation_folds=1 is not allowed"),
+        ({"kind": "blocked", "folds": 2, "buffer_m": -1.0, "seed": 0}, r"split.buffer_m=-1.0 is out of range"),
+        ({"kind": "by_run", "folds": 9}, r"split.folds=9: the data has only 4 runs to deal into 9 folds"),
+    ],
+)
 def test_fold_config_errors_name_the_key(cfg, message):
     with pytest.raises(ConfigError, match=message):
         folds_of(*_rows(), cfg)
@@ -173,19 +194,31 @@ def test_by_speed_leaves_frames_of_unknown_speed_out_of_both_sets():
     assert (test | train).sum() == v.size - 4  # buffer 0: every other row is on a side
 
 
-@pytest.mark.parametrize("band,message", [
-    ({"lo": 0.55, "hi": 0.6}, r"split.lo=0.55, split.hi=0.6: the band \[0.55, 0.6\] m/s holds no sample; the samples' "
-                              r"speeds span 0\.1\d*-0\.\d+ m/s"),
-    ({"lo": 0.1, "hi": 0.5, "buffer": 0.0}, r"split.buffer=0.0: the band \[0.1, 0.5\] m/s and its buffers leave no training"),
-    ({"lo": 0.2, "hi": 0.4, "buffer": 0.2}, r"split.buffer=0.2: .* leave no training sample"),
-    ({"lo": 0.4, "hi": 0.3}, r"split.hi=0.3 is out of range; allowed: a finite number > split.lo=0.4"),
-    ({"lo": -0.1, "hi": 0.3}, r"split.lo=-0.1 is out of range"),
-    ({"lo": "fast", "hi": 0.3}, r"split.lo='fast' is out of range"),
-    ({"lo": 0.1, "hi": float("inf")}, r"split.hi=inf is out of range"),
-    ({"lo": 0.1, "hi": 0.3, "buffer": -0.01}, r"split.buffer=-0.01 is out of range"),
-    ({"lo": 0.1, "hi": 0.3, "folds": 3}, r"split.folds=3 is not allowed with split.kind=by_speed"),
-    ({"lo": 0.1, "hi": 0.3, "validation_folds": 2}, r"split.validation_folds=2 is not allowed with split.kind=by_speed"),
-])
+@pytest.mark.parametrize(
+    "band,message",
+    [
+        (
+            {"lo": 0.55, "hi": 0.6},
+            r"split.lo=0.55, split.hi=0.6: the band \[0.55, 0.6\] m/s holds no sample; the samples' "
+            r"speeds span 0\.1\d*-0\.\d+ m/s",
+        ),
+        (
+            {"lo": 0.1, "hi": 0.5, "buffer": 0.0},
+            r"split.buffer=0.0: the band \[0.1, 0.5\] m/s and its buffers leave no training",
+        ),
+        ({"lo": 0.2, "hi": 0.4, "buffer": 0.2}, r"split.buffer=0.2: .* leave no training sample"),
+        ({"lo": 0.4, "hi": 0.3}, r"split.hi=0.3 is out of range; allowed: a finite number > split.lo=0.4"),
+        ({"lo": -0.1, "hi": 0.3}, r"split.lo=-0.1 is out of range"),
+        ({"lo": "fast", "hi": 0.3}, r"split.lo='fast' is out of range"),
+        ({"lo": 0.1, "hi": float("inf")}, r"split.hi=inf is out of range"),
+        ({"lo": 0.1, "hi": 0.3, "buffer": -0.01}, r"split.buffer=-0.01 is out of range"),
+        ({"lo": 0.1, "hi": 0.3, "folds": 3}, r"split.folds=3 is not allowed with split.kind=by_speed"),
+        (
+            {"lo": 0.1, "hi": 0.3, "validation_folds": 2},
+            r"split.validation_folds=2 is not allowed with split.kind=by_speed",
+        ),
+    ],
+)
 def test_by_speed_config_errors_name_the_key(band, message):
     group, run, s, v = _speed_rows()
     with pytest.raises(ConfigError, match=message):
@@ -204,5 +237,7 @@ def test_by_speed_without_speeds_is_a_config_error():
 def test_the_report_names_the_speed_band():
     from tcp.experiment import split_text
 
-    assert split_text({"kind": "by_speed", "lo": 0.3, "hi": 0.4, "buffer": 0.02}, 1) == \
-        "split=by_speed, band 0.3-0.4 m/s, buffer 0.02 m/s"
+    assert (
+        split_text({"kind": "by_speed", "lo": 0.3, "hi": 0.4, "buffer": 0.02}, 1)
+        == "split=by_speed, band 0.3-0.4 m/s, buffer 0.02 m/s"
+    )

@@ -138,7 +138,10 @@ def test_refined_map_against_loop():
 @pytest.mark.parametrize("scales", [(1.0, 0.5, 0.25), (0.7, 0.3)])
 def test_region_equals_full_map(scales):
     rng = np.random.default_rng(11)
-    L = (cv2.resize(rng.uniform(10, 90, (12, 16)), (203, 151), interpolation=cv2.INTER_CUBIC) + rng.normal(0, 3, (151, 203))).astype(np.float32)
+    L = (
+        cv2.resize(rng.uniform(10, 90, (12, 16)), (203, 151), interpolation=cv2.INTER_CUBIC)
+        + rng.normal(0, 3, (151, 203))
+    ).astype(np.float32)
     full = refined_cd_map(L, 8, scales)
     for box in [(0, 0, 203, 151), (0, 0, 40, 30), (150, 100, 203, 151), (61, 37, 62, 38), (17, 80, 190, 97)]:
         x0, y0, x1, y1 = box
@@ -154,7 +157,9 @@ def test_region_equals_full_map_exactly_for_integer_factors():
     # cv2.resize of a crop by the same factor -- bit for bit the whole-image map's values
     rng = np.random.default_rng(12)
     H, W = 216, 384
-    L = (cv2.resize(rng.uniform(10, 90, (9, 16)), (W, H), interpolation=cv2.INTER_CUBIC) + rng.normal(0, 3, (H, W))).astype(np.float32)
+    L = (
+        cv2.resize(rng.uniform(10, 90, (9, 16)), (W, H), interpolation=cv2.INTER_CUBIC) + rng.normal(0, 3, (H, W))
+    ).astype(np.float32)
     levels = lightness_pyramid(L)
     full = fuse_cd_levels(levels, (H, W), 16)
     per_level_full = [fuse_cd_levels([lv], (H, W), 16) for lv in levels]
@@ -165,7 +170,9 @@ def test_region_equals_full_map_exactly_for_integer_factors():
             np.testing.assert_array_equal(fuse_cd_levels([lv], (H, W), 16, box), ref[y0:y1, x0:x1])
     # the upscaling really is OpenCV's INTER_LINEAR of the whole level's CD map
     cd = contrast_distance_map(levels[2], 16).astype(np.float32)
-    np.testing.assert_allclose(per_level_full[2], cv2.resize(cd, (W, H), interpolation=cv2.INTER_LINEAR), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        per_level_full[2], cv2.resize(cd, (W, H), interpolation=cv2.INTER_LINEAR), rtol=0, atol=1e-6
+    )
 
 
 def test_pyramid_levels_are_area_averages_of_the_full_plane():
@@ -340,18 +347,29 @@ def test_tnud_detection_precision_recall_per_gate():
 
     # four frames, two samples each (left, right); 100 pixels per ROI, pixel gate 0.01 -> more than 2
     # pixels of the two ROIs together (scope=frame) must exceed the CD gate
-    frame_top = np.array([
-        [[0.9, 0.8, 0.7, 0.1], [0.2, 0.1, 0.0, 0.0]],  # 3 above 0.6: non-uniform up to cd_gate < 0.7
-        [[0.45, 0.45, 0.1, 0.0], [0.45, 0.0, 0.0, 0.0]],  # 3 above 0.4, none above 0.45
-        [[0.3, 0.2, 0.1, 0.0], [0.3, 0.2, 0.1, 0.0]],  # uniform at every gate below
-        [[0.6, 0.55, 0.5, 0.5], [0.0, 0.0, 0.0, 0.0]],  # 4 above 0.45, 2 above 0.5
-    ], np.float32)
+    frame_top = np.array(
+        [
+            [[0.9, 0.8, 0.7, 0.1], [0.2, 0.1, 0.0, 0.0]],  # 3 above 0.6: non-uniform up to cd_gate < 0.7
+            [[0.45, 0.45, 0.1, 0.0], [0.45, 0.0, 0.0, 0.0]],  # 3 above 0.4, none above 0.45
+            [[0.3, 0.2, 0.1, 0.0], [0.3, 0.2, 0.1, 0.0]],  # uniform at every gate below
+            [[0.6, 0.55, 0.5, 0.5], [0.0, 0.0, 0.0, 0.0]],  # 4 above 0.45, 2 above 0.5
+        ],
+        np.float32,
+    )
     truth_frames = np.array([True, False, False, True])
     n = 8
     samples = Samples(
-        X=np.zeros((n, 1)), y=np.zeros(n), run=np.array(["r"] * n, dtype=object), frame_id=np.repeat(np.arange(4), 2),
-        side=np.tile([0, 1], 4), s=np.zeros(n), top_cd=np.repeat(frame_top, 2, axis=0), roi_pixels=np.full((n, 2), 100),
-        truth_artifact=np.repeat(truth_frames, 2), truth_terrain=np.array(["gravel"] * n, dtype=object), has_truth=True,
+        X=np.zeros((n, 1)),
+        y=np.zeros(n),
+        run=np.array(["r"] * n, dtype=object),
+        frame_id=np.repeat(np.arange(4), 2),
+        side=np.tile([0, 1], 4),
+        s=np.zeros(n),
+        top_cd=np.repeat(frame_top, 2, axis=0),
+        roi_pixels=np.full((n, 2), 100),
+        truth_artifact=np.repeat(truth_frames, 2),
+        truth_terrain=np.array(["gravel"] * n, dtype=object),
+        has_truth=True,
         feature_names=["x"],
     )
     stage = ContrastDistanceTnud(cd_gate=0.5, pixel_gate=0.01, scope="frame")

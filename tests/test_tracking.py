@@ -22,8 +22,16 @@ from tcp.reporting.tracking.provenance import provenance
 from tcp.core.uri import resolve_uri
 
 PROVENANCE_KEYS = {
-    "git.commit", "git.dirty", "data.fingerprint", "version.tcp", "version.torch",
-    "version.gpytorch", "version.numpy", "version.opencv", "version.mlflow", "version.python",
+    "git.commit",
+    "git.dirty",
+    "data.fingerprint",
+    "version.tcp",
+    "version.torch",
+    "version.gpytorch",
+    "version.numpy",
+    "version.opencv",
+    "version.mlflow",
+    "version.python",
 }
 
 
@@ -81,6 +89,7 @@ def test_jobrun_round_trip(store, tmp_path):
 
     folds = pd.read_csv(client.download_artifacts(run_id, "tables/folds.csv", str(tmp_path)))
     pd.testing.assert_frame_equal(folds, pd.DataFrame(table))
+
     def artifact_text(path):
         return Path(client.download_artifacts(run_id, path, str(tmp_path))).read_text()
 
@@ -161,11 +170,13 @@ def test_flatten_config_nested_with_lists():
 
 
 def test_flatten_config_resolves_omegaconf_and_drops_hydra():
-    cfg = OmegaConf.create({
-        "data": {"n": 4, "twice": "${data.n}", "long": "z" * 7000, "bad(key)": True},
-        "seq": [1, "${data.n}"],
-        "hydra": {"x": "${oc.env:SURELY_NOT_SET_ANYWHERE}"},  # would fail if resolved
-    })
+    cfg = OmegaConf.create(
+        {
+            "data": {"n": 4, "twice": "${data.n}", "long": "z" * 7000, "bad(key)": True},
+            "seq": [1, "${data.n}"],
+            "hydra": {"x": "${oc.env:SURELY_NOT_SET_ANYWHERE}"},  # would fail if resolved
+        }
+    )
     flat = flatten_config(cfg)
     assert flat["data.twice"] == "4"
     assert flat["seq"] == "[1, 4]"
@@ -256,7 +267,10 @@ def run_sweep(tmp_path, uri, experiment, *overrides):
     (tmp_path / "app.py").write_text(APP)
     return subprocess.run(
         [sys.executable, "app.py", "-m", "x=1,2,3", *overrides],
-        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
 
 
@@ -266,9 +280,7 @@ def sweep_runs(client, experiment):
     parents = [r for r in runs if r.data.tags.get("tcp.sweep") == "true"]
     assert len(parents) == 1, [r.info.run_name for r in runs]
     parent = parents[0]
-    children = sorted(
-        (r for r in runs if r is not parent), key=lambda r: int(r.data.tags["tcp.job.num"])
-    )
+    children = sorted((r for r in runs if r is not parent), key=lambda r: int(r.data.tags["tcp.job.num"]))
     return parent, children
 
 
@@ -305,9 +317,7 @@ def test_multirun_failing_job_fails_child_and_parent(store, tmp_path):
     assert [c.info.status for c in children] == ["FINISHED", "FAILED", "FINISHED"]
     assert all(c.data.tags["mlflow.parentRunId"] == parent.info.run_id for c in children)
     # the failing child marked the parent FAILED at once, before the next job started
-    assert [c.data.tags["test.parent_status_at_start"] for c in children] == [
-        "RUNNING", "RUNNING", "FAILED"
-    ]
+    assert [c.data.tags["test.parent_status_at_start"] for c in children] == ["RUNNING", "RUNNING", "FAILED"]
 
 
 @pytest.mark.slow  # a Hydra sweep in subprocesses
@@ -348,9 +358,7 @@ def test_multirun_job_failing_before_its_run_fails_parent_at_exit(store, tmp_pat
 @pytest.mark.slow  # a Hydra sweep in subprocesses
 def test_multirun_default_uri_with_chdir_and_relative_sweep_dir(tmp_path):
     """Jobs that chdir into their own folder still find the launch dir's store and parent."""
-    done = run_sweep(
-        tmp_path, "null", "sweep_default", "hydra.job.chdir=true", "hydra.sweep.dir=rel/sweep"
-    )
+    done = run_sweep(tmp_path, "null", "sweep_default", "hydra.job.chdir=true", "hydra.sweep.dir=rel/sweep")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "rel" / "sweep" / "mlflow_parent_run_id").is_file()
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/outputs/mlflow.db")

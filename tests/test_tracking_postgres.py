@@ -20,13 +20,21 @@ pytestmark = pytest.mark.slow
 POSTGRES = REPO / "scripts" / "postgres_server.py"
 TRACKING = REPO / "scripts" / "tracking_server.py"
 # MLflow's connection pool of the server's SQLAlchemy engine, as the README's team recipe sets it
-POOL = {"MLFLOW_SQLALCHEMYSTORE_POOL_SIZE": "4", "MLFLOW_SQLALCHEMYSTORE_MAX_OVERFLOW": "6",
-        "MLFLOW_SQLALCHEMYSTORE_POOL_RECYCLE": "1800"}
+POOL = {
+    "MLFLOW_SQLALCHEMYSTORE_POOL_SIZE": "4",
+    "MLFLOW_SQLALCHEMYSTORE_MAX_OVERFLOW": "6",
+    "MLFLOW_SQLALCHEMYSTORE_POOL_RECYCLE": "1800",
+}
 
 
 def script(path, *args, env=None):
-    return subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True, timeout=180,
-                          env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, str(path), *args],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def ended(pid: int) -> bool:
@@ -44,8 +52,11 @@ def runs_in_postgres(uri: str, experiment: str) -> dict[str, str]:
     import psycopg2
 
     with psycopg2.connect(uri.replace("postgresql+psycopg2://", "postgresql://")) as conn, conn.cursor() as cur:
-        cur.execute("SELECT r.run_uuid, r.status FROM runs r JOIN experiments e ON e.experiment_id = r.experiment_id "
-                    "WHERE e.name = %s", (experiment,))
+        cur.execute(
+            "SELECT r.run_uuid, r.status FROM runs r JOIN experiments e ON e.experiment_id = r.experiment_id "
+            "WHERE e.name = %s",
+            (experiment,),
+        )
         return dict(cur.fetchall())
 
 
@@ -76,8 +87,9 @@ def team_servers():
         shutil.rmtree(top, ignore_errors=True)  # the test's own folder (the scripts never remove the data)
 
 
-def test_a_sweep_on_the_team_server_lands_in_postgresql_and_both_servers_stop_by_their_pids(team_servers, tcp_exe,
-                                                                                          tmp_path):
+def test_a_sweep_on_the_team_server_lands_in_postgresql_and_both_servers_stop_by_their_pids(
+    team_servers, tcp_exe, tmp_path
+):
     uri, srv_dir, pg_uri, pg_dir = team_servers
     assert pg_uri.startswith("postgresql+psycopg2://mlflow@127.0.0.1:") and pg_uri.endswith("/mlflow")
     assert (pg_dir / "postgres.uri").read_text().strip() == pg_uri
@@ -137,15 +149,19 @@ def _postgres_server_module():
     return module
 
 
-@pytest.mark.parametrize(("mode", "owner", "group", "closed"), [
-    (0o700, 0, 0, True),            # root's 0700 folder (pytest's temporary folders): closed to others
-    (0o711, 0, 0, False),           # search bit for others
-    (0o750, 0, 4321, False),        # the user's group may enter
-    (0o700, 1234, 0, False),        # the user's own folder
-    (0o070, 1234, 4321, True),      # the user's own folder without the owner's bit (the group's does not count)
-])
-def test_closed_ancestor_names_the_first_folder_the_servers_user_cannot_enter(tmp_path, monkeypatch, mode, owner, group,
-                                                                           closed):
+@pytest.mark.parametrize(
+    ("mode", "owner", "group", "closed"),
+    [
+        (0o700, 0, 0, True),  # root's 0700 folder (pytest's temporary folders): closed to others
+        (0o711, 0, 0, False),  # search bit for others
+        (0o750, 0, 4321, False),  # the user's group may enter
+        (0o700, 1234, 0, False),  # the user's own folder
+        (0o070, 1234, 4321, True),  # the user's own folder without the owner's bit (the group's does not count)
+    ],
+)
+def test_closed_ancestor_names_the_first_folder_the_servers_user_cannot_enter(
+    tmp_path, monkeypatch, mode, owner, group, closed
+):
     ps = _postgres_server_module()
     gate, inner = tmp_path / "gate", tmp_path / "gate" / "inner"
     inner.mkdir(parents=True)

@@ -30,7 +30,9 @@ def server(tmp_path_factory):
     script("stop", "--dir", str(folder))
 
 
-def test_a_joblib_sweep_with_tracking_server_logs_over_http_and_reads_back_with_its_artifacts(server, tcp_exe, tmp_path):
+def test_a_joblib_sweep_with_tracking_server_logs_over_http_and_reads_back_with_its_artifacts(
+    server, tcp_exe, tmp_path
+):
     uri, folder, pid = server
     assert uri.startswith("http://127.0.0.1:")
     client, runs, parents, children = team_sweep(tcp_exe, tmp_path, uri)
@@ -41,8 +43,13 @@ def test_a_joblib_sweep_with_tracking_server_logs_over_http_and_reads_back_with_
     assert open(local).readline().startswith("repeat,fold,run,frame_id")
     assert any((folder / "artifacts").rglob("predictions.csv"))  # stored where the server keeps them
     # tcp compare reads the sweep back through the server
-    r = subprocess.run([tcp_exe, "compare", parents[0].info.run_id, "--tracking-uri", uri, "--out", str(tmp_path / "cmp")],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [tcp_exe, "compare", parents[0].info.run_id, "--tracking-uri", uri, "--out", str(tmp_path / "cmp")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "Test RMSE, g (thesis Table 4.3)" in r.stdout and (tmp_path / "cmp" / "compare.txt").exists()
     parent_arts = {a.path for a in client.list_artifacts(parents[0].info.run_id, "compare")}

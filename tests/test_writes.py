@@ -18,7 +18,9 @@ from tcp.core.io import safe_name
 from tcp.sim import sim_small_config, simulate_run
 from tests.helpers import sim_small_pipeline
 
-pytestmark = pytest.mark.slow  # simulated runs written, overwritten and cached whole (tcp simulate, the caches, tcp compare)
+pytestmark = (
+    pytest.mark.slow
+)  # simulated runs written, overwritten and cached whole (tcp simulate, the caches, tcp compare)
 
 
 def listing(root):
@@ -66,8 +68,9 @@ def test_safe_name_keeps_a_safe_name(text):
     assert safe_name(text) == text
 
 
-@pytest.mark.parametrize("text", ["", ".", "..", "../../escape", "/abs/escape", "a/b", "a\\b", "Gelände", "a b", "x" * 300,
-                                  "nul\x00byte"])
+@pytest.mark.parametrize(
+    "text", ["", ".", "..", "../../escape", "/abs/escape", "a/b", "a\\b", "Gelände", "a b", "x" * 300, "nul\x00byte"]
+)
 def test_safe_name_makes_one_harmless_component(text):
     name = safe_name(text)
     assert name not in ("", ".", "..") and re.fullmatch(r"[A-Za-z0-9._-]+", name), name
@@ -103,8 +106,11 @@ def test_a_run_name_writes_nothing_outside_the_feature_cache(tiny_run, stages, t
     first = build_samples([run], built, cfgs, pairing, workers=1, progress=False)
     new = sorted(set(listing(tmp_path)) - set(before))
     allowed = (cache / "features", cache / "digests")  # the features, and the index of the input files' hashes
-    outside = [p for p in new if not any(a.is_relative_to(tmp_path / p) or (tmp_path / p).resolve().is_relative_to(a)
-                                         for a in allowed)]
+    outside = [
+        p
+        for p in new
+        if not any(a.is_relative_to(tmp_path / p) or (tmp_path / p).resolve().is_relative_to(a) for a in allowed)
+    ]
     assert outside == [], outside
     assert [p for p in new if p.endswith(".npz")], "the run's features are cached"
     assert {k: v for k, v in listing(tmp_path).items() if k in before} == before
@@ -231,7 +237,9 @@ def test_replace_path_moves_the_old_entry_back_when_the_swap_fails(tmp_path):
     new.mkdir()
     (new / "b.txt").write_text("new")
     replace_path(new, dest)
-    assert sorted(p.name for p in dest.iterdir()) == ["b.txt"] and sorted(p.name for p in tmp_path.iterdir()) == ["dest"]
+    assert sorted(p.name for p in dest.iterdir()) == ["b.txt"] and sorted(p.name for p in tmp_path.iterdir()) == [
+        "dest"
+    ]
 
 
 def test_simulate_overwrite_refuses_a_run_folder_it_did_not_write(tmp_path, capsys):
@@ -267,7 +275,12 @@ def test_a_failed_simulate_overwrite_keeps_the_old_run(tmp_path, monkeypatch, ca
     after = listing(tmp_path / "data")
     assert {k: v for k, v in after.items() if not k.startswith("run_000.partial")} == before
     monkeypatch.setattr(Renderer, "render", real)
-    assert main(["simulate", "--out", str(tmp_path / "data"), "--runs", "1", "--frames", "2", "--seed", "9", "--overwrite"]) == 0
+    assert (
+        main(
+            ["simulate", "--out", str(tmp_path / "data"), "--runs", "1", "--frames", "2", "--seed", "9", "--overwrite"]
+        )
+        == 0
+    )
     assert "also holds" not in capsys.readouterr().err
     assert read_runlog(old).meta["simulator"]["config"]["seed"] == 9 and not (old / "mine.txt").exists()
     assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["notes.txt", "run_000"]

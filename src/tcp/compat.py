@@ -37,7 +37,9 @@ MOVED: dict[str, str] = {
 class MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
     """A finder for the names of :data:`MOVED` only: the module it loads is the current one itself."""
 
-    def find_spec(self, fullname: str, path: object = None, target: object = None) -> importlib.machinery.ModuleSpec | None:
+    def find_spec(
+        self, fullname: str, path: object = None, target: object = None
+    ) -> importlib.machinery.ModuleSpec | None:
         if fullname not in MOVED:
             return None
         return importlib.util.spec_from_loader(fullname, self)

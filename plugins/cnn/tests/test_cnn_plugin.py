@@ -27,7 +27,10 @@ def test_cnn_is_a_registered_trainable_descriptor(cnn_stage):
     assert testing.stage_under_test(cnn_stage).make().trainable is True
 
 
-@pytest.mark.parametrize("overrides", [{}, {"cross_fit": 2}, {"colour": True, "loss": "gaussian_nll"}],
-                         ids=["one_network", "cross_fit", "colour_nll"])
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"cross_fit": 2}, {"colour": True, "loss": "gaussian_nll"}],
+    ids=["one_network", "cross_fit", "colour_nll"],
+)
 def test_cnn_meets_the_descriptor_contract(cnn_stage, overrides):
     testing.check_stage(cnn_stage, overrides={"max_epochs": 3, **overrides})

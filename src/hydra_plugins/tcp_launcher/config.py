@@ -58,7 +58,9 @@ class TcpLauncherConfigs(SearchPathPlugin):
 
 
 drop_plugin_entries()
-ConfigStore.instance().store(group="hydra/launcher", name="tcp_submitit_slurm_schema", node=TcpSlurmQueueConf,
-                             provider="tcp")
-ConfigStore.instance().store(group="hydra/launcher", name="tcp_submitit_local_schema", node=TcpLocalQueueConf,
-                             provider="tcp")
+ConfigStore.instance().store(
+    group="hydra/launcher", name="tcp_submitit_slurm_schema", node=TcpSlurmQueueConf, provider="tcp"
+)
+ConfigStore.instance().store(
+    group="hydra/launcher", name="tcp_submitit_local_schema", node=TcpLocalQueueConf, provider="tcp"
+)

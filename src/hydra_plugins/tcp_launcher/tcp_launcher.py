@@ -92,8 +92,10 @@ class _WaitingLauncher(BaseSubmititLauncher):
         wait_for_all(jobs)
         states = [(num, job.job_id, job.state) for num, job in zip(nums, jobs)]
         self._reconcile(states)
-        return [self._job_return(job, overrides, state) for job, overrides, (_, _, state) in
-                zip(jobs, job_overrides, states)]
+        return [
+            self._job_return(job, overrides, state)
+            for job, overrides, (_, _, state) in zip(jobs, job_overrides, states)
+        ]
 
     def _reconcile(self, states) -> None:
         from tcp.core.uri import resolve_uri, tracking_settings
@@ -114,8 +116,11 @@ class _WaitingLauncher(BaseSubmititLauncher):
         try:
             return job.results()[0]
         except Exception as err:  # killed, cancelled or crashed before Hydra could record a result
-            return JobReturn(overrides=list(overrides), status=JobStatus.FAILED,
-                             _return_value=RuntimeError(f"job {job.job_id} ended {state} without a result: {err}"))
+            return JobReturn(
+                overrides=list(overrides),
+                status=JobStatus.FAILED,
+                _return_value=RuntimeError(f"job {job.job_id} ended {state} without a result: {err}"),
+            )
 
 
 def wait_for_all(jobs: Sequence[Any], poll_s: float = POLL_S, scheduler_poll_s: float = SCHEDULER_POLL_S) -> None:

@@ -38,7 +38,6 @@ commands:
 """
 
 
-
 def os_error_line(e: OSError) -> str:
     """One line for an ``OSError``: the path and the cause in the system's words (``/x: Permission denied``)."""
     cause = e.strerror or str(e)
@@ -55,8 +54,16 @@ def main(argv=None):
         print(USAGE)
         return 0
     cmd, rest = argv[0], argv[1:]
-    commands = {"train": train, "prepare": prepare, "simulate": simulate, "plugins": list_plugins,
-                "motion-stats": motion_stats, "predict": predict, "serve": serve, "compare": compare}
+    commands = {
+        "train": train,
+        "prepare": prepare,
+        "simulate": simulate,
+        "plugins": list_plugins,
+        "motion-stats": motion_stats,
+        "predict": predict,
+        "serve": serve,
+        "compare": compare,
+    }
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)
         print(USAGE, file=sys.stderr)

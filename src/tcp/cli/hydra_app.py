@@ -20,7 +20,9 @@ def conf_dir() -> Path:
     for parent in here.parents:
         if (parent / "conf" / "train.yaml").is_file():
             return parent / "conf"
-    raise SystemExit("tcp: cannot find conf/train.yaml; install tcp editable from its checkout (pip install -e .) or set TCP_CONF_DIR")
+    raise SystemExit(
+        "tcp: cannot find conf/train.yaml; install tcp editable from its checkout (pip install -e .) or set TCP_CONF_DIR"
+    )
 
 
 def full_error() -> bool:

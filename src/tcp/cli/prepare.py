@@ -8,8 +8,10 @@ from tcp.core.errors import ConfigError
 
 # what `tcp prepare` adds to the user's command line: its options' node, and its own output folders (a job
 # writes prepare.json and Hydra's .hydra/ there, beside no experiment's) where the user does not choose them ...
-PREPARE_DEFAULTS = ("hydra.run.dir=outputs/prepare/${now:%Y-%m-%d_%H-%M-%S}",
-                    "hydra.sweep.dir=outputs/prepare/multirun/${now:%Y-%m-%d_%H-%M-%S}")
+PREPARE_DEFAULTS = (
+    "hydra.run.dir=outputs/prepare/${now:%Y-%m-%d_%H-%M-%S}",
+    "hydra.sweep.dir=outputs/prepare/multirun/${now:%Y-%m-%d_%H-%M-%S}",
+)
 # ... and always: no MLflow run (no model, no metric; no sweep parent either)
 PREPARE_ALWAYS = ("+prepare=default", "tracking.enabled=false")
 

@@ -15,32 +15,65 @@ def simulate(argv):
     from tcp.sim import simulate_dataset
     from tcp.sim.source import sim_config
 
-    p = argparse.ArgumentParser(prog="tcp simulate", description="Write simulated robot run logs (run-log folder format).")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR",
-                   help="output folder, new or empty (see --overwrite); one run-log folder per run is written inside it")
-    p.add_argument("--preset", default="small", choices=["small", "default", "speed"],
-                   help="simulator preset (default: small; speed: runs at speeds drawn in 0.1-0.5 m/s, changing within each run)")
+    p = argparse.ArgumentParser(
+        prog="tcp simulate", description="Write simulated robot run logs (run-log folder format)."
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        metavar="DIR",
+        help="output folder, new or empty (see --overwrite); one run-log folder per run is written inside it",
+    )
+    p.add_argument(
+        "--preset",
+        default="small",
+        choices=["small", "default", "speed"],
+        help="simulator preset (default: small; speed: runs at speeds drawn in 0.1-0.5 m/s, changing within each run)",
+    )
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--runs", type=int, default=None, help="number of runs")
     p.add_argument("--frames", type=int, default=None, help="frames per run")
-    p.add_argument("--format", default="folder", choices=["folder", "rosbag2", "rosbag1"],
-                   help="folder: run-log folders (default); rosbag2: one ROS 2 bag folder per run (+ tcp_extrinsics.yaml); "
-                        "rosbag1: one ROS 1 <run>.bag file per run (+ <run>.tcp_extrinsics.yaml)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="write into a folder that is not empty: replace, in DIR, each entry of a name this command "
-                        "writes (run_NNN; for rosbag1 run_NNN.bag and run_NNN.tcp_extrinsics.yaml) that tcp simulate "
-                        "wrote before (a run-log folder whose run.yaml has a 'simulator' section, or a bag with a tcp "
-                        "side file), files added inside it included, each only once its new run is complete; "
-                        "anything else in DIR is kept, and any other entry of such a name is an error. A leftover "
-                        "run_NNN.partial is removed only if it carries tcp's marker file")
-    p.add_argument("--texture", action="append", default=[], metavar="TYPE=FILE",
-                   help="take terrain type TYPE's look from a PNG or JPEG photo (repeatable; the look's tint and "
-                        "contrast, the sun, the roughness and the artifacts apply; sim.terrain_texture_files)")
-    p.add_argument("--texture-scale", action="append", default=[], metavar="TYPE=METRES",
-                   help="metres of ground one photo width covers (default: the type's built-in scale; "
-                        "sim.terrain_texture_scale_m)")
-    p.add_argument("--sheet", type=Path, default=None, metavar="PNG",
-                   help="also write a contact sheet of the runs (frames per terrain type, ROIs drawn) to PNG")
+    p.add_argument(
+        "--format",
+        default="folder",
+        choices=["folder", "rosbag2", "rosbag1"],
+        help="folder: run-log folders (default); rosbag2: one ROS 2 bag folder per run (+ tcp_extrinsics.yaml); "
+        "rosbag1: one ROS 1 <run>.bag file per run (+ <run>.tcp_extrinsics.yaml)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a folder that is not empty: replace, in DIR, each entry of a name this command "
+        "writes (run_NNN; for rosbag1 run_NNN.bag and run_NNN.tcp_extrinsics.yaml) that tcp simulate "
+        "wrote before (a run-log folder whose run.yaml has a 'simulator' section, or a bag with a tcp "
+        "side file), files added inside it included, each only once its new run is complete; "
+        "anything else in DIR is kept, and any other entry of such a name is an error. A leftover "
+        "run_NNN.partial is removed only if it carries tcp's marker file",
+    )
+    p.add_argument(
+        "--texture",
+        action="append",
+        default=[],
+        metavar="TYPE=FILE",
+        help="take terrain type TYPE's look from a PNG or JPEG photo (repeatable; the look's tint and "
+        "contrast, the sun, the roughness and the artifacts apply; sim.terrain_texture_files)",
+    )
+    p.add_argument(
+        "--texture-scale",
+        action="append",
+        default=[],
+        metavar="TYPE=METRES",
+        help="metres of ground one photo width covers (default: the type's built-in scale; "
+        "sim.terrain_texture_scale_m)",
+    )
+    p.add_argument(
+        "--sheet",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="also write a contact sheet of the runs (frames per terrain type, ROIs drawn) to PNG",
+    )
     a = p.parse_args(argv)
     if a.sheet is not None and a.format != "folder":
         raise ConfigError(f"--sheet draws run-log folders: give it with --format folder, not --format {a.format}")
@@ -59,10 +92,14 @@ def simulate(argv):
     for path in paths:
         print(path)
     if a.format == "folder":
-        print(f"wrote {len(paths)} run log(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
+        print(
+            f"wrote {len(paths)} run log(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'"
+        )
     else:
         kind = "ROS 2" if a.format == "rosbag2" else "ROS 1"
-        print(f"wrote {len(paths)} {kind} bag(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'")
+        print(
+            f"wrote {len(paths)} {kind} bag(s); train on them with: tcp train data=folder 'data.paths=[{a.out.resolve()}]'"
+        )
     if a.sheet is not None:
         # deferred: the figures, for `tcp simulate --sheet` only
         from tcp.reporting.figures import contact_sheet
@@ -150,5 +187,7 @@ def _note_runs_kept(out: Path, written) -> None:
     written = {Path(p).name for p in written}
     others = sorted(p.name for p in out.iterdir() if p.name not in written and not p.name.startswith(".") and is_run(p))
     if others:
-        print(f"tcp simulate: note: {out} also holds {', '.join(others)} (kept; training on the folder reads them too)",
-              file=sys.stderr)
+        print(
+            f"tcp simulate: note: {out} also holds {', '.join(others)} (kept; training on the folder reads them too)",
+            file=sys.stderr,
+        )

@@ -12,8 +12,10 @@ def train(argv):
     prepare``'s options; ``prepare: null`` in an experiment) is refused by name."""
     taken = [a for a in argv if _override_key(a).startswith("prepare.")]
     if taken:
-        raise ConfigError(f"{taken[0]}: prepare.shard and prepare.shards are options of tcp prepare (which fills the "
-                          f"feature cache); tcp train does not take them")
+        raise ConfigError(
+            f"{taken[0]}: prepare.shard and prepare.shards are options of tcp prepare (which fills the "
+            f"feature cache); tcp train does not take them"
+        )
 
     def _train(cfg):
         # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only

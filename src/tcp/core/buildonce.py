@@ -84,8 +84,17 @@ class CacheEntry:
         Seconds to wait for another builder (:func:`tcp.core.io.file_lock`; default its own).
     """
 
-    def __init__(self, path, *, check: str | None = "sha256", what: str = "cache entry", damaged: str = "damaged",
-                 then: str = "removing and rebuilding it", leftovers=(), timeout: float | None = None):
+    def __init__(
+        self,
+        path,
+        *,
+        check: str | None = "sha256",
+        what: str = "cache entry",
+        damaged: str = "damaged",
+        then: str = "removing and rebuilding it",
+        leftovers=(),
+        timeout: float | None = None,
+    ):
         if check not in CHECKS:
             raise ValueError(f"check={check!r} is unknown; allowed: {', '.join(map(repr, CHECKS))}")
         self.path = Path(path)
@@ -126,8 +135,11 @@ class CacheEntry:
         """Write the manifest of the entry (or of its build ``built``, before it is renamed into place)."""
         built = self.path if built is None else Path(built)
         if built.is_dir():
-            files = {str(p.relative_to(built)): _record(p) for p in sorted(built.rglob("*"))
-                     if p.is_file() and p.name != DIR_MANIFEST}
+            files = {
+                str(p.relative_to(built)): _record(p)
+                for p in sorted(built.rglob("*"))
+                if p.is_file() and p.name != DIR_MANIFEST
+            }
             where = built / DIR_MANIFEST
         else:
             files = {self.path.name: _record(built)}

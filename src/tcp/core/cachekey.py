@@ -41,24 +41,63 @@ INDEX_VERSION = 1
 CODE_INDEX_TAG = "code-of:"  # the indexes of source files are apart from those of data files in the same folder
 _CHUNK = 1 << 20
 
-SIM_MODULES = ("tcp.sim.__init__", "tcp.sim.config", "tcp.sim.looks", "tcp.sim.photos", "tcp.sim.dynamics",
-               "tcp.sim.render", "tcp.sim.simulate", "tcp.sim.terrain", "tcp.robot.camera", "tcp.robot.geometry",
-               "tcp.data.runlog", "tcp.data.images", "tcp.core.io")
+SIM_MODULES = (
+    "tcp.sim.__init__",
+    "tcp.sim.config",
+    "tcp.sim.looks",
+    "tcp.sim.photos",
+    "tcp.sim.dynamics",
+    "tcp.sim.render",
+    "tcp.sim.simulate",
+    "tcp.sim.terrain",
+    "tcp.robot.camera",
+    "tcp.robot.geometry",
+    "tcp.data.runlog",
+    "tcp.data.images",
+    "tcp.core.io",
+)
 """What simulated run logs depend on: the simulator (not :mod:`tcp.sim.stats`, which only reads, nor
 :mod:`tcp.sim.source`, which only caches), the camera, the robot geometry and the run-log writer."""
 SIM_LIBRARIES = ("numpy", "cv2", "skimage", "yaml")
 
-BAG_READER_MODULES = ("tcp.data.rosbag.reader", "tcp.data.rosbag.decode", "tcp.data.rosbag.frames", "tcp.data.rosbag.sidefile",
-                      "tcp.data.rosbag.config", "tcp.data.rosbag.topics")
+BAG_READER_MODULES = (
+    "tcp.data.rosbag.reader",
+    "tcp.data.rosbag.decode",
+    "tcp.data.rosbag.frames",
+    "tcp.data.rosbag.sidefile",
+    "tcp.data.rosbag.config",
+    "tcp.data.rosbag.topics",
+)
 """The bag reader (:func:`tcp.data.rosbag.reader.read_rosbag`) and the modules of :mod:`tcp.data.rosbag` it imports
 (not the writer)."""
 
-FEATURE_MODULES = ("tcp.stages.__init__", "tcp.stages.roi", "tcp.stages.tnud", "tcp.stages.contrast",
-                   "tcp.stages.descriptor", "tcp.stages.sfta", "tcp.stages.otsu", "tcp.stages.motion", "tcp.data.perframe",
-                   "tcp.data.featurecache", "tcp.data.dataset", "tcp.data.samples", "tcp.data.trained", "tcp.data.pairing",
-                   "tcp.data.runlog", "tcp.data.images", *BAG_READER_MODULES, "tcp.data.truth", "tcp.core.io",
-                   "tcp.robot.camera", "tcp.robot.color", "tcp.robot.geometry", "tcp.core.plugins",
-                   "tcp.core.contracts", "tcp.core.protocols")
+FEATURE_MODULES = (
+    "tcp.stages.__init__",
+    "tcp.stages.roi",
+    "tcp.stages.tnud",
+    "tcp.stages.contrast",
+    "tcp.stages.descriptor",
+    "tcp.stages.sfta",
+    "tcp.stages.otsu",
+    "tcp.stages.motion",
+    "tcp.data.perframe",
+    "tcp.data.featurecache",
+    "tcp.data.dataset",
+    "tcp.data.samples",
+    "tcp.data.trained",
+    "tcp.data.pairing",
+    "tcp.data.runlog",
+    "tcp.data.images",
+    *BAG_READER_MODULES,
+    "tcp.data.truth",
+    "tcp.core.io",
+    "tcp.robot.camera",
+    "tcp.robot.color",
+    "tcp.robot.geometry",
+    "tcp.core.plugins",
+    "tcp.core.contracts",
+    "tcp.core.protocols",
+)
 """What the per-run features depend on besides the configured stages' own modules: the built-in stages,
 the per-frame loop (:mod:`tcp.data.perframe`) and the entries' format (:mod:`tcp.data.featurecache`), pairing
 (with the ROI combine rule of :mod:`tcp.core.contracts`), and reading run logs and bags. The key of a trainable
@@ -67,22 +106,57 @@ they are computed from (:mod:`tcp.data.dataset`, :mod:`tcp.data.samples`) and th
 (:mod:`tcp.data.trained`) are listed too."""
 FEATURE_LIBRARIES = ("numpy", "cv2", "scipy")
 
-FIT_MODULES = ("tcp.stages.__init__", "tcp.stages.regressor", "tcp.gp.__init__", "tcp.gp.linalg", "tcp.gp.kernels",
-               "tcp.gp.predictive", "tcp.gp.fitted", "tcp.gp.lml", "tcp.gp.optimise", "tcp.gp.exact", "tcp.gp.svgp",
-               "tcp.core.plugins", "tcp.core.protocols",
-               "tcp.model.gated:_encode", "tcp.model.gated:_decode", "tcp.model.gated:_ARRAY_TAG", "tcp.model.gated:_META_KEY")
+FIT_MODULES = (
+    "tcp.stages.__init__",
+    "tcp.stages.regressor",
+    "tcp.gp.__init__",
+    "tcp.gp.linalg",
+    "tcp.gp.kernels",
+    "tcp.gp.predictive",
+    "tcp.gp.fitted",
+    "tcp.gp.lml",
+    "tcp.gp.optimise",
+    "tcp.gp.exact",
+    "tcp.gp.svgp",
+    "tcp.core.plugins",
+    "tcp.core.protocols",
+    "tcp.model.gated:_encode",
+    "tcp.model.gated:_decode",
+    "tcp.model.gated:_ARRAY_TAG",
+    "tcp.model.gated:_META_KEY",
+)
 """What a cached fit depends on: the stage registration, the GP package (every module of :mod:`tcp.gp`), the
 registry that resolves a saved state's classes, and the encoding of their state in a fit-cache file."""
 FIT_LIBRARIES = ("numpy", "scipy", "torch", "gpytorch", "linear_operator")
 
-BAG_FRAME_MODULES = (*BAG_READER_MODULES, "tcp.data.runlog", "tcp.data.images", "tcp.data.pairing", "tcp.core.io", "tcp.robot.camera",
-                     "tcp.robot.geometry", "tcp.core.contracts")
+BAG_FRAME_MODULES = (
+    *BAG_READER_MODULES,
+    "tcp.data.runlog",
+    "tcp.data.images",
+    "tcp.data.pairing",
+    "tcp.core.io",
+    "tcp.robot.camera",
+    "tcp.robot.geometry",
+    "tcp.core.contracts",
+)
 """What a bag's extracted frames depend on: the bag reader and the modules it imports."""
 BAG_FRAME_LIBRARIES = ("numpy", "cv2", "rosbags")
 
-FIGURE_MODULES = ("tcp.reporting.figures", "tcp.stages.__init__", "tcp.stages.roi", "tcp.data.pairing", "tcp.data.runlog",
-                  "tcp.data.images", "tcp.core.io", "tcp.data.truth", "tcp.robot.camera", "tcp.robot.geometry", "tcp.core.plugins",
-                  "tcp.core.contracts", "tcp.core.protocols")
+FIGURE_MODULES = (
+    "tcp.reporting.figures",
+    "tcp.stages.__init__",
+    "tcp.stages.roi",
+    "tcp.data.pairing",
+    "tcp.data.runlog",
+    "tcp.data.images",
+    "tcp.core.io",
+    "tcp.data.truth",
+    "tcp.robot.camera",
+    "tcp.robot.geometry",
+    "tcp.core.plugins",
+    "tcp.core.contracts",
+    "tcp.core.protocols",
+)
 """What the data figures (contact sheet, acceleration trace) depend on besides a plugin ROI stage's package:
 the drawing, the default ROI, pairing, reading run logs and their ground truth."""
 FIGURE_LIBRARIES = ("numpy", "cv2", "matplotlib")
@@ -304,8 +378,9 @@ def imported_libraries(modules) -> tuple:
     for m in entries:
         for f in module_files(m):
             names |= _file_imports(f)
-    return tuple(sorted(n for n in names if n not in own and n not in sys.stdlib_module_names
-                        and n not in NOT_RESULT_LIBRARIES))
+    return tuple(
+        sorted(n for n in names if n not in own and n not in sys.stdlib_module_names and n not in NOT_RESULT_LIBRARIES)
+    )
 
 
 _DISTRIBUTIONS: Mapping[str, list[str]] | None = None
@@ -336,8 +411,10 @@ def code_key(modules, libraries=()) -> dict:
     """The code part of a cache key: ``{"source": source_hash(modules), "libraries": library_versions(...)}``
     of ``libraries`` (the ones a result depends on through others, e.g. ``linear_operator`` under gpytorch)
     and of every library the modules import themselves (:func:`imported_libraries`: a plugin's torch)."""
-    return {"source": source_hash(modules),
-            "libraries": library_versions(set(libraries) | set(imported_libraries(modules)))}
+    return {
+        "source": source_hash(modules),
+        "libraries": library_versions(set(libraries) | set(imported_libraries(modules))),
+    }
 
 
 # ---- data -----------------------------------------------------------------------------------------
@@ -396,8 +473,12 @@ def _read_index(path: Path, folder: Path, valid=_is_digest) -> dict:
         return {}
     out = {}
     for name, e in files.items():
-        if (isinstance(e, list) and len(e) == 5 and all(isinstance(v, int) and not isinstance(v, bool) for v in e[:4])
-                and valid(e[4])):
+        if (
+            isinstance(e, list)
+            and len(e) == 5
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in e[:4])
+            and valid(e[4])
+        ):
             out[name] = e
     return out
 

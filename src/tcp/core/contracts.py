@@ -48,8 +48,24 @@ REQUIRED_META: Final = (META_STAGES, META_TNUD_ENABLED, META_ROBOT, META_COMBINE
 
 # ---- predictions.csv -----------------------------------------------------------------------------------------------
 
-PREDICTION_COLUMNS: Final = ("repeat", "fold", "run", "frame_id", "side", "s", "speed", "y", "non_uniform",
-                             "truth_artifact", "terrain", "mean", "std_y", "std_f", "pooled_mean", "pooled_std_y")
+PREDICTION_COLUMNS: Final = (
+    "repeat",
+    "fold",
+    "run",
+    "frame_id",
+    "side",
+    "s",
+    "speed",
+    "y",
+    "non_uniform",
+    "truth_artifact",
+    "terrain",
+    "mean",
+    "std_y",
+    "std_f",
+    "pooled_mean",
+    "pooled_std_y",
+)
 """The columns of every ``predictions.csv`` (one row per out-of-fold prediction), in order: ``mean``, ``std_y``
 and ``std_f`` are the run's main model (TNUD-gated, or pooled for ``tnud=none``), ``pooled_*`` the pooled GP's."""
 BASELINES: Final = ("constant", "class_constant", "persistence", "reference")
@@ -89,8 +105,12 @@ class IntervalSettings:
     def as_dict(self) -> dict[str, Any]:
         """``{"block_length", "replicates", "seed", "level"}``: the keyword arguments of
         :meth:`tcp.model.intervals.BlockBootstrap.from_rows`."""
-        return {"block_length": self.block_length, "replicates": self.replicates, "seed": self.seed,
-                "level": self.level}
+        return {
+            "block_length": self.block_length,
+            "replicates": self.replicates,
+            "seed": self.seed,
+            "level": self.level,
+        }
 
 
 INTERVAL_DEFAULTS: Final = IntervalSettings()

@@ -55,8 +55,10 @@ class LockTimeout(TcpError, TimeoutError):
 
     def __init__(self, entry, waited_s, lock):
         self.entry, self.waited_s, self.lock = str(entry), float(waited_s), str(lock)
-        super().__init__(f"{entry}: still being built by another process after {waited_s:.0f} s (lock {lock}); "
-                         f"the lock is released when that process ends")
+        super().__init__(
+            f"{entry}: still being built by another process after {waited_s:.0f} s (lock {lock}); "
+            f"the lock is released when that process ends"
+        )
 
 
 class WriteError(TcpError, OSError):

@@ -102,8 +102,11 @@ def file_lock(entry, timeout: float | None = None, poll: float = 0.1):
         except OSError as e:
             if mode == "flock" or isinstance(e, BlockingIOError) or e.errno not in _NO_FLOCK:
                 raise
-            print(f"tcp: {lock.parent} refuses flock ({os.strerror(e.errno)}): using lock files with a heartbeat",
-                  file=sys.stderr, flush=True)
+            print(
+                f"tcp: {lock.parent} refuses flock ({os.strerror(e.errno)}): using lock files with a heartbeat",
+                file=sys.stderr,
+                flush=True,
+            )
     beat = _acquire_lockfile(lock, entry, timeout, poll) if fd is None else None
     _HELD.add(held)
     try:
@@ -134,7 +137,11 @@ def _acquire(lock: Path, entry, timeout: float, poll: float) -> int:
             if waited >= timeout:
                 raise LockTimeout(entry, waited, lock) from None
             if not told:
-                print(f"tcp: waiting for {entry}: another process is building it (lock {lock})", file=sys.stderr, flush=True)
+                print(
+                    f"tcp: waiting for {entry}: another process is building it (lock {lock})",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 told = True
             time.sleep(poll)
             continue
@@ -253,8 +260,12 @@ def _acquire_lockfile(lock: Path, entry, timeout: float, poll: float) -> _Heartb
     stale_s = _stale_after()
     told = False
     token = uuid.uuid4().hex
-    owner = {"host": socket.gethostname(), "pid": os.getpid(), "slurm_job": os.environ.get("SLURM_JOB_ID", ""),
-             "token": token}
+    owner = {
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "slurm_job": os.environ.get("SLURM_JOB_ID", ""),
+        "token": token,
+    }
     while True:
         try:
             fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
@@ -267,8 +278,12 @@ def _acquire_lockfile(lock: Path, entry, timeout: float, poll: float) -> _Heartb
                 raise LockTimeout(entry, waited, lock) from None
             if not told:
                 held_by = lock_owner(lock) or {}
-                print(f"tcp: waiting for {entry}: another process is building it (lock file {lock}, held by "
-                      f"{held_by.get('host', '?')} pid {held_by.get('pid', '?')})", file=sys.stderr, flush=True)
+                print(
+                    f"tcp: waiting for {entry}: another process is building it (lock file {lock}, held by "
+                    f"{held_by.get('host', '?')} pid {held_by.get('pid', '?')})",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 told = True
             time.sleep(poll)
             continue
@@ -351,9 +366,13 @@ def read_csv(path, required: dict, optional: dict | None = None) -> dict:
                 try:
                     float(s) if dtype is float else int(s)
                 except ValueError:
-                    raise InputError(path, f"row {j + 2}, column '{k}': cannot parse {s!r} as {dtype.__name__}") from None
-                if dtype is int and not -2**63 <= int(s) < 2**63:
-                    raise InputError(path, f"row {j + 2}, column '{k}': {s!r} is outside the 64-bit integer range") from None
+                    raise InputError(
+                        path, f"row {j + 2}, column '{k}': cannot parse {s!r} as {dtype.__name__}"
+                    ) from None
+                if dtype is int and not -(2**63) <= int(s) < 2**63:
+                    raise InputError(
+                        path, f"row {j + 2}, column '{k}': {s!r} is outside the 64-bit integer range"
+                    ) from None
             raise
     return out
 

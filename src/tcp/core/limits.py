@@ -47,6 +47,7 @@ def positive_int_from_env(name: str, default: int, unit: str) -> int:
         raise ConfigError(f"${name}: expected a positive number of {unit} (default {default}), got {text!r}")
     return value
 
+
 MAX_ROI_PATCH_SIDE = 10_000
 """Pixels along either side of an ROI patch (``roi.length / roi.resolution``, ``robot.wheel_width / roi.resolution``):
 the default patch is 250 x 100 (40x below)."""

@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 
 GROUP = "tcp.stages"
 
+
 @dataclass(frozen=True)
 class KindSpec:
     """One stage kind: its Hydra group, its contract and the check of tcp's plugin kit.
@@ -111,9 +112,13 @@ def unregister_kind(name: str) -> None:
 for _spec in (
     KindSpec("tnud", "tnud", "tcp.stages.tnud:Tnud", check="tcp.testing.stages:tnud_checks"),
     KindSpec("roi", "roi", "tcp.stages.roi:Roi", check="tcp.testing.stages:roi_checks"),
-    KindSpec("descriptor", "descriptor", "tcp.stages.descriptor:Descriptor",
-             capabilities=(("trainable", "tcp.stages.descriptor:TrainableDescriptor"),),
-             check="tcp.testing.stages:descriptor_checks"),
+    KindSpec(
+        "descriptor",
+        "descriptor",
+        "tcp.stages.descriptor:Descriptor",
+        capabilities=(("trainable", "tcp.stages.descriptor:TrainableDescriptor"),),
+        check="tcp.testing.stages:descriptor_checks",
+    ),
     KindSpec("motion", "motion", "tcp.stages.motion:Motion", check="tcp.testing.stages:motion_checks"),
     KindSpec("regressor", "regressor", "tcp.stages.regressor:Regressor", check="tcp.testing.stages:regressor_checks"),
     KindSpec("kernel", "regressor/kernel", "tcp.gp.kernels:Kernel", check="tcp.testing.stages:kernel_checks"),
@@ -149,7 +154,9 @@ class StageSpec:
         if not self.name or not self.name.replace("_", "").replace("-", "").isalnum():
             raise ValueError(f"stage name {self.name!r} must be a non-empty identifier (letters, digits, _ or -)")
         if "_target_" not in getattr(self.config, "__dataclass_fields__", {}):
-            raise ValueError(f"stage {self.kind}/{self.name}: config {self.config!r} must be a dataclass with a _target_ field")
+            raise ValueError(
+                f"stage {self.kind}/{self.name}: config {self.config!r} must be a dataclass with a _target_ field"
+            )
 
     @property
     def target(self) -> str:
@@ -158,6 +165,7 @@ class StageSpec:
 
 
 # ---- the contract check: a stage meets its kind's protocol (tcp.core.protocols) ----------------------
+
 
 def _resolve(ref, what: str):
     """A protocol or function given as an object or as ``"module:Name"``."""
@@ -236,10 +244,13 @@ def check_stage_object(kind: str, stage, name: str = "?", distribution: str = "?
     ConfigError
         One line naming the stage, its distribution and each missing member.
     """
+
     def lookup(member):
         return object_member(stage, member)
 
-    lacking = [p for protocol in _capability_protocols(kind, lookup) for p in problems(protocol, lookup, on_class=False)]
+    lacking = [
+        p for protocol in _capability_protocols(kind, lookup) for p in problems(protocol, lookup, on_class=False)
+    ]
     if lacking:
         raise ConfigError(f"{_stage_label(kind, name, distribution)}: {'; '.join(lacking)}")
 
@@ -251,8 +262,9 @@ def _target_class(spec: "StageSpec", distribution: str):
     try:
         return getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
-        raise ConfigError(f"{_stage_label(spec.kind, spec.name, distribution)}: its _target_ {spec.target!r} cannot be "
-                          f"imported: {e}") from None
+        raise ConfigError(
+            f"{_stage_label(spec.kind, spec.name, distribution)}: its _target_ {spec.target!r} cannot be imported: {e}"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -274,10 +286,14 @@ def discover_stages() -> list[RegisteredStage]:
         try:
             specs = ep.load()()
         except Exception as e:  # a broken plugin must say which one it is
-            raise ConfigError(f"stage plugin entry point '{ep.name} = {ep.value}' of distribution '{dist}' failed to load: {e}") from e
+            raise ConfigError(
+                f"stage plugin entry point '{ep.name} = {ep.value}' of distribution '{dist}' failed to load: {e}"
+            ) from e
         for spec in specs:
             if not isinstance(spec, StageSpec):
-                raise ConfigError(f"entry point '{ep.value}' ({dist}) returned {type(spec).__name__}, expected tcp.stages.StageSpec")
+                raise ConfigError(
+                    f"entry point '{ep.value}' ({dist}) returned {type(spec).__name__}, expected tcp.stages.StageSpec"
+                )
             key = (spec.kind, spec.name)
             if key in found:
                 other = found[key]
@@ -299,7 +315,8 @@ def register_stages(conf_dir: Path | None = None) -> list[RegisteredStage]:
     global _registered
     from hydra.core.config_store import ConfigStore  # deferred: Hydra is heavy to import
 
-    from tcp.core.schema import store_schemas  # deferred: it imports OmegaConf, which `import tcp.stages` must not pull in
+    # deferred: tcp.core.schema imports OmegaConf, which `import tcp.stages` must not pull in
+    from tcp.core.schema import store_schemas
 
     stages = discover_stages()
     if conf_dir is not None:
@@ -364,7 +381,9 @@ def nested_kind(kind: str, key: str) -> str | None:
     return next((k for k, g in KINDS.items() if g == group), None)
 
 
-def check_stage_node(kind: str, node, source, stages: list[RegisteredStage] | None = None, where: str | None = None) -> None:
+def check_stage_node(
+    kind: str, node, source, stages: list[RegisteredStage] | None = None, where: str | None = None
+) -> None:
     """Refuse a stage config node that would run anything but a registered stage of ``kind``.
 
     Checked before anything is imported or built, at every depth, lists included: the node is a mapping
@@ -442,19 +461,24 @@ def _with_current_targets(kind, node, stages):
 
 def _check_node(kind, node, source, where, stages):
     if not isinstance(node, dict):
-        raise ConfigError(f"{source}: {where}: expected a {KINDS[kind]} stage node (a mapping with _target_), "
-                          f"got {type(node).__name__}")
+        raise ConfigError(
+            f"{source}: {where}: expected a {KINDS[kind]} stage node (a mapping with _target_), "
+            f"got {type(node).__name__}"
+        )
     _refuse_special_keys(node, source, where)
     target = node.get("_target_")
     configs = registered_configs(kind, stages)
     if not isinstance(target, str) or target not in configs:
-        raise ConfigError(f"{source}: {where}._target_ {target!r} is not a registered {KINDS[kind]} stage "
-                          f"(registered: {sorted(configs)}; is the plugin that provides it installed?)")
+        raise ConfigError(
+            f"{source}: {where}._target_ {target!r} is not a registered {KINDS[kind]} stage "
+            f"(registered: {sorted(configs)}; is the plugin that provides it installed?)"
+        )
     fields = [f for f in configs[target].__dataclass_fields__ if f != "_target_"]
     unknown = [k for k in node if k != "_target_" and k not in fields]
     if unknown:
-        raise ConfigError(f"{source}: {where}: unknown option(s) {unknown} of {KINDS[kind]} stage {target}; "
-                          f"allowed: {fields}")
+        raise ConfigError(
+            f"{source}: {where}: unknown option(s) {unknown} of {KINDS[kind]} stage {target}; allowed: {fields}"
+        )
     for key, value in node.items():
         if key == "_target_":
             continue
@@ -468,8 +492,9 @@ def _check_node(kind, node, source, where, stages):
 def _refuse_special_keys(node: dict, source, where):
     bad = [k for k in HYDRA_SPECIAL_KEYS if k in node]
     if bad:
-        raise ConfigError(f"{source}: {where}: the key {bad[0]} is refused (no stage node carries "
-                          f"{', '.join(HYDRA_SPECIAL_KEYS)})")
+        raise ConfigError(
+            f"{source}: {where}: the key {bad[0]} is refused (no stage node carries {', '.join(HYDRA_SPECIAL_KEYS)})"
+        )
 
 
 def check_plain_value(value, source, where) -> None:
@@ -484,16 +509,20 @@ def check_plain_value(value, source, where) -> None:
     if isinstance(value, dict):
         _refuse_special_keys(value, source, where)
         if "_target_" in value:
-            raise ConfigError(f"{source}: {where}: the _target_ {value['_target_']!r} is refused here (only a stage "
-                              "node, at its place in the config, names a target)")
+            raise ConfigError(
+                f"{source}: {where}: the _target_ {value['_target_']!r} is refused here (only a stage "
+                "node, at its place in the config, names a target)"
+            )
         for k, v in value.items():
             check_plain_value(v, source, f"{where}.{k}")
     elif isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
             check_plain_value(v, source, f"{where}[{i}]")
     elif isinstance(value, str) and "${" in value:
-        raise ConfigError(f"{source}: {where}: the interpolation {value!r} is refused (a file's values are data: "
-                          "OmegaConf would resolve it when the stage is built)")
+        raise ConfigError(
+            f"{source}: {where}: the interpolation {value!r} is refused (a file's values are data: "
+            "OmegaConf would resolve it when the stage is built)"
+        )
 
 
 def instantiate(node, kind: str | None = None, source="config", **kwargs):
@@ -522,15 +551,19 @@ def instantiate(node, kind: str | None = None, source="config", **kwargs):
         kind = next((k for k in KINDS if isinstance(current, str) and current in registered_configs(k, stages)), None)
         if kind is None:
             module = str(target).rpartition(".")[0]
-            raise ConfigError(f"could not build stage {target}: it is not the _target_ of any registered stage; is the "
-                              f"plugin that provides module {module!r} installed? (`tcp plugins` lists the registered stages)")
+            raise ConfigError(
+                f"could not build stage {target}: it is not the _target_ of any registered stage; is the "
+                f"plugin that provides module {module!r} installed? (`tcp plugins` lists the registered stages)"
+            )
     plain, current = _checked(kind, node, source, stages, None)
     if current is not plain:  # it named a legacy target: build the checked node, which names the current one
         node, target = current, current["_target_"]
     try:
         stage = _instantiate(node, **kwargs)
     except Exception as e:
-        own = e.__cause__ if isinstance(e.__cause__, TcpError) else e  # the stage's own refusal: one line, not Hydra's wrapping
+        own = (
+            e.__cause__ if isinstance(e.__cause__, TcpError) else e
+        )  # the stage's own refusal: one line, not Hydra's wrapping
         raise ConfigError(f"could not build stage {target}: {own}") from e
     r = next(r for r in stages if r.spec.kind == kind and r.spec.target == target)
     check_stage_object(kind, stage, r.spec.name, r.distribution)

@@ -16,8 +16,16 @@ from functools import lru_cache
 Lookup = Callable[[str], tuple]
 """``name -> (found, value)``: how a check reads a member of what it checks."""
 
-_PROTOCOL_INTERNALS = frozenset({"_is_protocol", "_is_runtime_protocol", "__init__", "__subclasshook__",
-                                 "__protocol_attrs__", "__non_callable_proto_members__"})
+_PROTOCOL_INTERNALS = frozenset(
+    {
+        "_is_protocol",
+        "_is_runtime_protocol",
+        "__init__",
+        "__subclasshook__",
+        "__protocol_attrs__",
+        "__non_callable_proto_members__",
+    }
+)
 
 
 @lru_cache(maxsize=64)
@@ -65,15 +73,20 @@ def _signature_problem(name: str, want: inspect.Signature, member, unbound: bool
     kinds = {p.kind for p in params}
     var_pos, var_kw = inspect.Parameter.VAR_POSITIONAL in kinds, inspect.Parameter.VAR_KEYWORD in kinds
     positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    required = [p for p in want_params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    required = [
+        p for p in want_params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+    ]
     if len(positional) < len(required) and not var_pos:
         return f"member '{name}' takes {len(positional)} positional argument(s), the protocol passes {len(required)}"
     named = {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
     for p in want_params:
         if p.default is not p.empty and p.name not in named and not var_kw:
             return f"member '{name}' does not take the option {p.name}= of the protocol"
-    extra = [p.name for p in params[len(required):] if p.default is p.empty
-             and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    extra = [
+        p.name
+        for p in params[len(required) :]
+        if p.default is p.empty and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    ]
     if extra:
         return f"member '{name}' requires argument(s) {extra} the protocol does not pass"
     return None
@@ -117,5 +130,3 @@ def object_member(obj, name):
     if found and isinstance(value, property):
         return True, getattr(obj, name)
     return (True, getattr(obj, name)) if found else (False, None)
-
-

@@ -111,8 +111,12 @@ class BySpeedSplitConfig:
     buffer: float = 0.02  # m/s, >= 0: frames this close to the band are in neither set
 
 
-SPLIT_SCHEMAS = {"random": RandomSplitConfig, "by_run": ByRunSplitConfig, "blocked": BlockedSplitConfig,
-                 "by_speed": BySpeedSplitConfig}
+SPLIT_SCHEMAS = {
+    "random": RandomSplitConfig,
+    "by_run": ByRunSplitConfig,
+    "blocked": BlockedSplitConfig,
+    "by_speed": BySpeedSplitConfig,
+}
 
 
 @dataclass
@@ -169,10 +173,14 @@ class TrainConfig:
     prepare: Optional[PrepareConfig] = None
 
 
-GROUP_NODES = {"schema/train": TrainConfig, "schema/pairing": PairingConfig, "schema/features": FeaturesConfig,
-               "schema/tracking": TrackingConfig,
-               "schema/prepare": PrepareConfig,
-               **{f"schema/split/{kind}": node for kind, node in SPLIT_SCHEMAS.items()}}
+GROUP_NODES = {
+    "schema/train": TrainConfig,
+    "schema/pairing": PairingConfig,
+    "schema/features": FeaturesConfig,
+    "schema/tracking": TrackingConfig,
+    "schema/prepare": PrepareConfig,
+    **{f"schema/split/{kind}": node for kind, node in SPLIT_SCHEMAS.items()},
+}
 
 
 def store_schemas(cs=None) -> None:

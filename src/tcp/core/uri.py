@@ -52,11 +52,12 @@ def tracking_settings(tracking_cfg: Mapping | None) -> TrackingSettings:
     """
     if tracking_cfg is None:
         return TrackingSettings()
-    section = OmegaConf.to_container(tracking_cfg, resolve=True) if isinstance(tracking_cfg, DictConfig) else tracking_cfg
+    section = (
+        OmegaConf.to_container(tracking_cfg, resolve=True) if isinstance(tracking_cfg, DictConfig) else tracking_cfg
+    )
     if not isinstance(section, Mapping):
         raise ConfigError(
-            f"tracking: expected a mapping with keys {', '.join(_TRACKING_KEYS)}, "
-            f"got {type(section).__name__}"
+            f"tracking: expected a mapping with keys {', '.join(_TRACKING_KEYS)}, got {type(section).__name__}"
         )
     defaults = TrackingSettings()
     values = {key: section.get(key, getattr(defaults, key)) for key in _TRACKING_KEYS}
@@ -66,9 +67,7 @@ def tracking_settings(tracking_cfg: Mapping | None) -> TrackingSettings:
         if values[key] is not None and not isinstance(values[key], str):
             raise ConfigError(f"tracking.{key}: expected a string or null, got {values[key]!r}")
     if not isinstance(values["experiment"], str) or not values["experiment"].strip():
-        raise ConfigError(
-            f"tracking.experiment: expected a non-empty string, got {values['experiment']!r}"
-        )
+        raise ConfigError(f"tracking.experiment: expected a non-empty string, got {values['experiment']!r}")
     return TrackingSettings(**values)
 
 

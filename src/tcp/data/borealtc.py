@@ -116,8 +116,11 @@ def _clean_stream(path, cols: dict, bad_rows: str, skipped: Counter) -> dict:
         i = bad[0]
         col = next(k for k, v in cols.items() if not np.isfinite(v[i]))
         if bad_rows == "error":
-            raise InputError(path, f"row {row[i]}, column '{col}' (time {float(t[i])!r} s): non-finite value {float(cols[col][i])!r} "
-                                   f"({bad.size} row(s) with non-finite values; bad_rows='skip' drops them)")
+            raise InputError(
+                path,
+                f"row {row[i]}, column '{col}' (time {float(t[i])!r} s): non-finite value {float(cols[col][i])!r} "
+                f"({bad.size} row(s) with non-finite values; bad_rows='skip' drops them)",
+            )
         skipped[f"{path.name}: non_finite"] += int(bad.size)
         cols = {k: v[finite] for k, v in cols.items()}
         t, row = cols["time"], row[finite]
@@ -127,14 +130,20 @@ def _clean_stream(path, cols: dict, bad_rows: str, skipped: Counter) -> dict:
     back = np.flatnonzero(step < 0)
     if back.size:
         i = back[0] + 1
-        raise InputError(path, f"row {row[i]}, column 'time': time {float(t[i])!r} s is before the previous row's "
-                               f"{float(t[i - 1])!r} s (times must increase; {back.size} such row(s))")
+        raise InputError(
+            path,
+            f"row {row[i]}, column 'time': time {float(t[i])!r} s is before the previous row's "
+            f"{float(t[i - 1])!r} s (times must increase; {back.size} such row(s))",
+        )
     dup = np.flatnonzero(step == 0) + 1
     if dup.size:
         i = dup[0]
         if bad_rows == "error":
-            raise InputError(path, f"row {row[i]}, column 'time': duplicate time {float(t[i])!r} s, same as row {row[i - 1]} "
-                                   f"({dup.size} duplicate row(s); bad_rows='skip' keeps the first of each)")
+            raise InputError(
+                path,
+                f"row {row[i]}, column 'time': duplicate time {float(t[i])!r} s, same as row {row[i - 1]} "
+                f"({dup.size} duplicate row(s); bad_rows='skip' keeps the first of each)",
+            )
         skipped[f"{path.name}: duplicate_time"] += int(dup.size)
         keep = np.ones(t.size, dtype=bool)
         keep[dup] = False
@@ -148,13 +157,24 @@ def _gaps(path, t, limit, what, gaps: str):
     idx = np.flatnonzero(step > limit)
     if idx.size and gaps == "error":
         i = idx[0]
-        raise InputError(path, f"column 'time': gap of {step[i]:.3f} s between t={float(t[i])!r} s and t={float(t[i + 1])!r} s exceeds "
-                               f"{what}={limit} s ({idx.size} such gap(s); gaps='skip' drops the segments they fall in)")
+        raise InputError(
+            path,
+            f"column 'time': gap of {step[i]:.3f} s between t={float(t[i])!r} s and t={float(t[i + 1])!r} s exceeds "
+            f"{what}={limit} s ({idx.size} such gap(s); gaps='skip' drops the segments they fall in)",
+        )
     return [(float(t[i]), float(t[i + 1])) for i in idx]
 
 
-def read_run(imu_path, pro_path, terrain: str = "", run: str = "", max_imu_gap: float = 0.05,
-             max_odom_gap: float = 1.0, bad_rows: str = "error", gaps: str = "skip") -> BorealRun:
+def read_run(
+    imu_path,
+    pro_path,
+    terrain: str = "",
+    run: str = "",
+    max_imu_gap: float = 0.05,
+    max_odom_gap: float = 1.0,
+    bad_rows: str = "error",
+    gaps: str = "skip",
+) -> BorealRun:
     """Read and validate one BorealTC run (``imu_NN.csv`` + ``pro_NN.csv``).
 
     Parameters
@@ -194,9 +214,15 @@ def read_run(imu_path, pro_path, terrain: str = "", run: str = "", max_imu_gap: 
     imu = _clean_stream(imu_path, read_csv(imu_path, {c: float for c in IMU_COLUMNS}), bad_rows, skipped)
     pro = _clean_stream(pro_path, read_csv(pro_path, {c: float for c in PRO_COLUMNS}), bad_rows, skipped)
     return BorealRun(
-        terrain=terrain, run=run, imu_path=imu_path, pro_path=pro_path,
-        imu_t=imu["time"], az=imu["az"] / G,
-        pro_t=pro["time"], vel_l=pro["velL"], vel_r=pro["velR"],
+        terrain=terrain,
+        run=run,
+        imu_path=imu_path,
+        pro_path=pro_path,
+        imu_t=imu["time"],
+        az=imu["az"] / G,
+        pro_t=pro["time"],
+        vel_l=pro["velL"],
+        vel_r=pro["velR"],
         skipped_rows=skipped,
         imu_gaps=_gaps(imu_path, imu["time"], max_imu_gap, "max_imu_gap", gaps),
         odom_gaps=_gaps(pro_path, pro["time"], max_odom_gap, "max_odom_gap", gaps),
@@ -210,11 +236,14 @@ def find_runs(root) -> list[tuple[str, str, Path, Path]]:
     """
     root = Path(root)
     if not root.is_dir():
-        raise InputError(root, "BorealTC data folder not found (expected class folders such as ASPHALT/ with imu_NN.csv and pro_NN.csv)")
+        raise InputError(
+            root,
+            "BorealTC data folder not found (expected class folders such as ASPHALT/ with imu_NN.csv and pro_NN.csv)",
+        )
     runs = []
     for cls in sorted(p for p in root.iterdir() if p.is_dir()):
         for imu in sorted(cls.glob("imu_*.csv")):
-            nn = imu.stem[len("imu_"):]
+            nn = imu.stem[len("imu_") :]
             pro = cls / f"pro_{nn}.csv"
             if not pro.is_file():
                 raise InputError(pro, f"missing: the wheel-speed file of run {nn} (its IMU file {imu.name} exists)")
@@ -332,7 +361,7 @@ def segment_by_distance(imu_t, distance, speed, length=0.25, min_speed=0.05, imu
             continue
         k0 = int(np.floor(d0 / length))
         k1 = int(np.ceil(d1 / length))  # the segment holding d1 too, unless d1 is exactly on an edge
-        imu_gap[max(k0, 0):min(max(k1, k0 + 1), n_all)] = True
+        imu_gap[max(k0, 0) : min(max(k1, k0 + 1), n_all)] = True
     odom_gap = np.zeros(n_all, dtype=bool)
     seg_t0 = np.where(nz, imu_t[np.minimum(start, imu_t.size - 1)], np.nan)
     seg_t1 = np.where(nz, imu_t[np.maximum(stop - 1, 0)], np.nan)
@@ -408,7 +437,6 @@ class RunStats(_FeatureSummary):
         return int(self.mean_speed.size)
 
 
-
 @dataclass
 class ClassStats(_FeatureSummary):
     """A terrain class: its runs' kept segments pooled (every segment weighs the same in the median)."""
@@ -435,7 +463,6 @@ class ClassStats(_FeatureSummary):
         return sum((r.dropped for r in self.runs), Counter())
 
 
-
 @dataclass
 class MotionStats:
     features: tuple
@@ -459,7 +486,7 @@ def run_stats(run: BorealRun, features: dict, segment_length=0.25, min_speed=0.0
     values = {name: np.full(keep.size, np.nan) for name in features}
     errors: Counter[str] = Counter()
     for j, k in enumerate(keep):
-        a = run.az[seg.start[k]:seg.stop[k]]
+        a = run.az[seg.start[k] : seg.stop[k]]
         for name, stage in features.items():
             try:
                 values[name][j] = stage(a, fs)
@@ -475,11 +502,19 @@ def run_stats(run: BorealRun, features: dict, segment_length=0.25, min_speed=0.0
             dropped_s[seg.reason[k]] += seconds  # type: ignore[assignment]
     assert seg.speed is not None  # segment_by_distance always measures it
     return RunStats(
-        terrain=run.terrain, run=run.run,
+        terrain=run.terrain,
+        run=run.run,
         duration_s=float(run.imu_t[-1] - run.imu_t[0]),
         distance_m=float(np.nanmax(distance)) if covered.any() else 0.0,
-        values=values, mean_speed=seg.mean_speed[keep], speed=seg.speed[keep], dropped=seg.dropped, dropped_s=dropped_s, feature_errors=errors,
-        skipped_rows=run.skipped_rows, imu_gaps=run.imu_gaps, odom_gaps=run.odom_gaps,
+        values=values,
+        mean_speed=seg.mean_speed[keep],
+        speed=seg.speed[keep],
+        dropped=seg.dropped,
+        dropped_s=dropped_s,
+        feature_errors=errors,
+        skipped_rows=run.skipped_rows,
+        imu_gaps=run.imu_gaps,
+        odom_gaps=run.odom_gaps,
         imu_outside_odometry=int((~covered).sum()),
     )
 
@@ -523,8 +558,16 @@ def speed_bin_rows(st: "MotionStats") -> list[dict]:
         for i in range(len(e) - 1):
             m = k == i
             if m.any():
-                rows.append({"terrain": c.terrain, "lo": e[i], "hi": e[i + 1], "n": int(m.sum()),
-                             "median_speed": _median(c.speed[m]), "medians": {f: _median(v[m]) for f, v in vals.items()}})
+                rows.append(
+                    {
+                        "terrain": c.terrain,
+                        "lo": e[i],
+                        "hi": e[i + 1],
+                        "n": int(m.sum()),
+                        "median_speed": _median(c.speed[m]),
+                        "medians": {f: _median(v[m]) for f, v in vals.items()},
+                    }
+                )
     return rows
 
 
@@ -533,9 +576,18 @@ def speed_bin_outside(st: "MotionStats") -> int:
     return sum(int((speed_bin_index(c.speed, st.speed_bins) < 0).sum()) for c in st.classes.values())
 
 
-def motion_stats(root, features=DEFAULT_FEATURES, segment_length=0.25, min_speed=0.05, max_imu_gap=0.05,
-                 max_odom_gap=1.0, bad_rows="error", gaps="skip", progress=False,
-                 speed_bins=DEFAULT_SPEED_BINS) -> MotionStats:
+def motion_stats(
+    root,
+    features=DEFAULT_FEATURES,
+    segment_length=0.25,
+    min_speed=0.05,
+    max_imu_gap=0.05,
+    max_odom_gap=1.0,
+    bad_rows="error",
+    gaps="skip",
+    progress=False,
+    speed_bins=DEFAULT_SPEED_BINS,
+) -> MotionStats:
     """Motion features of every 0.25 m of travel of every BorealTC run under ``root``, per run and per class.
 
     Parameters
@@ -575,14 +627,23 @@ def motion_stats(root, features=DEFAULT_FEATURES, segment_length=0.25, min_speed
         it = tqdm(found, desc="BorealTC runs", unit="run", file=sys.stderr, disable=None)  # off when not a TTY
     runs = []
     for terrain, nn, imu, pro in it:
-        run = read_run(imu, pro, terrain, nn, max_imu_gap=max_imu_gap, max_odom_gap=max_odom_gap, bad_rows=bad_rows, gaps=gaps)
+        run = read_run(
+            imu, pro, terrain, nn, max_imu_gap=max_imu_gap, max_odom_gap=max_odom_gap, bad_rows=bad_rows, gaps=gaps
+        )
         runs.append(run_stats(run, stages, segment_length, min_speed))
     classes: dict[str, ClassStats] = {}
     for r in runs:
         classes.setdefault(r.terrain, ClassStats(r.terrain, []))
         classes[r.terrain].runs.append(r)
-    return MotionStats(features, {n: s.unit for n, s in stages.items()}, float(segment_length), float(min_speed),
-                       runs, dict(sorted(classes.items())), speed_bins)
+    return MotionStats(
+        features,
+        {n: s.unit for n, s in stages.items()},
+        float(segment_length),
+        float(min_speed),
+        runs,
+        dict(sorted(classes.items())),
+        speed_bins,
+    )
 
 
 # -- printing ------------------------------------------------------------------------------------
@@ -592,7 +653,9 @@ def _table(rows) -> str:
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
     out = []
     for j, r in enumerate(rows):
-        out.append("  ".join(str(c).ljust(w) if i < 2 else str(c).rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip())
+        out.append(
+            "  ".join(str(c).ljust(w) if i < 2 else str(c).rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip()
+        )
         if j == 0:
             out.append("  ".join("-" * w for w in widths))
     return "\n".join(out)
@@ -614,22 +677,34 @@ def format_motion_stats(st: MotionStats) -> str:
     head = ["class", "run", "time [s]", "dist [m]", "segments", "dropped"] + feat_cols
     rows = [head]
     for r in st.runs:
-        rows.append([r.terrain, r.run, f"{r.duration_s:.1f}", f"{r.distance_m:.2f}", r.n_segments, sum(r.dropped.values())]
-                    + [_fmt(r.medians[f]) for f in st.features])
-    parts = [f"Per run: medians over segments of {st.segment_length:g} m of travel (az in g; min speed {st.min_speed:g} m/s)",
-             _table(rows), ""]
+        rows.append(
+            [r.terrain, r.run, f"{r.duration_s:.1f}", f"{r.distance_m:.2f}", r.n_segments, sum(r.dropped.values())]
+            + [_fmt(r.medians[f]) for f in st.features]
+        )
+    parts = [
+        f"Per run: medians over segments of {st.segment_length:g} m of travel (az in g; min speed {st.min_speed:g} m/s)",
+        _table(rows),
+        "",
+    ]
     rows = [["class", "runs", "segments", "dropped"] + feat_cols]
     for c in st.classes.values():
-        rows.append([c.terrain, len(c.runs), c.n_segments, sum(c.dropped.values())] + [_fmt(c.medians[f]) for f in st.features])
+        rows.append(
+            [c.terrain, len(c.runs), c.n_segments, sum(c.dropped.values())] + [_fmt(c.medians[f]) for f in st.features]
+        )
     parts += ["Per class: medians over the pooled segments of its runs", _table(rows), ""]
     rows = [["class", "speed [m/s]", "segments", "median speed [m/s]"] + feat_cols]
     for b in speed_bin_rows(st):
-        rows.append([b["terrain"], f"{b['lo']:g}-{b['hi']:g}", b["n"], f"{b['median_speed']:.3f}"]
-                    + [_fmt(b["medians"][f]) for f in st.features])
+        rows.append(
+            [b["terrain"], f"{b['lo']:g}-{b['hi']:g}", b["n"], f"{b['median_speed']:.3f}"]
+            + [_fmt(b["medians"][f]) for f in st.features]
+        )
     outside = speed_bin_outside(st)
-    parts += ["Per class and speed bin: medians over the segments whose speed (distance over time, wheel "
-              "odometry) falls in the bin" + (f"; {outside} segment(s) outside the bins" if outside else ""),
-              _table(rows) if len(rows) > 1 else "(no segment in any bin)", ""]
+    parts += [
+        "Per class and speed bin: medians over the segments whose speed (distance over time, wheel "
+        "odometry) falls in the bin" + (f"; {outside} segment(s) outside the bins" if outside else ""),
+        _table(rows) if len(rows) > 1 else "(no segment in any bin)",
+        "",
+    ]
     parts.append("Dropped segments, and other skips, by run:")
     for r in st.runs:
         notes = []
@@ -642,7 +717,9 @@ def format_motion_stats(st: MotionStats) -> str:
         if r.imu_gaps:
             notes.append(f"{len(r.imu_gaps)} IMU gap(s), first at t={r.imu_gaps[0][0]:.2f}-{r.imu_gaps[0][1]:.2f} s")
         if r.odom_gaps:
-            notes.append(f"{len(r.odom_gaps)} odometry gap(s), first at t={r.odom_gaps[0][0]:.2f}-{r.odom_gaps[0][1]:.2f} s")
+            notes.append(
+                f"{len(r.odom_gaps)} odometry gap(s), first at t={r.odom_gaps[0][0]:.2f}-{r.odom_gaps[0][1]:.2f} s"
+            )
         if r.imu_outside_odometry:
             notes.append(f"{r.imu_outside_odometry} IMU sample(s) outside the odometry's time span")
         parts.append(f"  {r.terrain}/{r.run}: " + ("; ".join(notes) if notes else "nothing dropped"))
@@ -657,20 +734,44 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         prog="tcp motion-stats",
         description="Motion features of every segment of travel of BorealTC-style CSV runs "
-                    "(<ROOT>/<CLASS>/imu_NN.csv + pro_NN.csv), with medians per run and per class.")
-    p.add_argument("root", nargs="?", type=Path, default=None,
-                   help="the data folder (default: $TCP_BOREALTC_DIR)")
-    p.add_argument("--features", default=",".join(DEFAULT_FEATURES),
-                   help=f"comma-separated motion features (default: all); allowed: {','.join(feature_names())}")
+        "(<ROOT>/<CLASS>/imu_NN.csv + pro_NN.csv), with medians per run and per class.",
+    )
+    p.add_argument("root", nargs="?", type=Path, default=None, help="the data folder (default: $TCP_BOREALTC_DIR)")
+    p.add_argument(
+        "--features",
+        default=",".join(DEFAULT_FEATURES),
+        help=f"comma-separated motion features (default: all); allowed: {','.join(feature_names())}",
+    )
     p.add_argument("--segment-length", type=float, default=0.25, help="metres of travel per segment (default: 0.25)")
-    p.add_argument("--min-speed", type=float, default=0.05, help="drop a segment whose mean |speed| is below this, m/s (default: 0.05)")
+    p.add_argument(
+        "--min-speed",
+        type=float,
+        default=0.05,
+        help="drop a segment whose mean |speed| is below this, m/s (default: 0.05)",
+    )
     p.add_argument("--max-imu-gap", type=float, default=0.05, help="largest IMU sample spacing, s (default: 0.05)")
-    p.add_argument("--max-odom-gap", type=float, default=1.0, help="largest wheel-speed sample spacing, s (default: 1.0)")
-    p.add_argument("--bad-rows", choices=BAD_ROWS, default="error", help="non-finite or duplicate-time rows: error (default) or skip and count")
-    p.add_argument("--gaps", choices=GAPS, default="skip", help="gaps above the limits: skip their segments and count (default) or error")
-    p.add_argument("--speed-bins", default=",".join(f"{e:g}" for e in DEFAULT_SPEED_BINS), metavar="EDGES",
-                   help="comma-separated speed-bin edges in m/s, increasing, for the per-class-and-speed table "
-                        f"(default: {','.join(f'{e:g}' for e in DEFAULT_SPEED_BINS)})")
+    p.add_argument(
+        "--max-odom-gap", type=float, default=1.0, help="largest wheel-speed sample spacing, s (default: 1.0)"
+    )
+    p.add_argument(
+        "--bad-rows",
+        choices=BAD_ROWS,
+        default="error",
+        help="non-finite or duplicate-time rows: error (default) or skip and count",
+    )
+    p.add_argument(
+        "--gaps",
+        choices=GAPS,
+        default="skip",
+        help="gaps above the limits: skip their segments and count (default) or error",
+    )
+    p.add_argument(
+        "--speed-bins",
+        default=",".join(f"{e:g}" for e in DEFAULT_SPEED_BINS),
+        metavar="EDGES",
+        help="comma-separated speed-bin edges in m/s, increasing, for the per-class-and-speed table "
+        f"(default: {','.join(f'{e:g}' for e in DEFAULT_SPEED_BINS)})",
+    )
     a = p.parse_args(argv)
     root = a.root
     if root is None:
@@ -687,8 +788,18 @@ def main(argv=None) -> int:
     except ValueError as e:
         p.error(f"--speed-bins {a.speed_bins!r}: {e}")
     try:
-        st = motion_stats(root, feats, a.segment_length, a.min_speed, a.max_imu_gap, a.max_odom_gap,
-                          a.bad_rows, a.gaps, progress=True, speed_bins=bins)
+        st = motion_stats(
+            root,
+            feats,
+            a.segment_length,
+            a.min_speed,
+            a.max_imu_gap,
+            a.max_odom_gap,
+            a.bad_rows,
+            a.gaps,
+            progress=True,
+            speed_bins=bins,
+        )
     except (InputError, ValueError) as e:
         print(f"tcp motion-stats: error: {e}", file=sys.stderr)
         return 2

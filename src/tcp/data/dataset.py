@@ -54,11 +54,23 @@ def _truth_features_for(run: RunLog, out: dict, truth, roi_stage, types) -> np.n
     """(F, 2, k) :func:`tcp.data.truth.truth_features` of a run's kept frames (``out``:
     :func:`tcp.data.perframe.process_run`'s)."""
     z_near, z_far = roi_stage.ground_interval(run.calibration)
-    return truth_features(truth, out["frame_id"], out["t_window_start"], out["t_window_end"], z_near, z_far,
-                          wheel_track_x_bounds(run.robot), run.robot.wheelbase, run.robot.wheel_radius, types)
+    return truth_features(
+        truth,
+        out["frame_id"],
+        out["t_window_start"],
+        out["t_window_end"],
+        z_near,
+        z_far,
+        wheel_track_x_bounds(run.robot),
+        run.robot.wheelbase,
+        run.robot.wheel_radius,
+        types,
+    )
 
 
-def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True, use_cache=True) -> Samples:
+def build_samples(
+    run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True, use_cache=True
+) -> Samples:
     """Samples of every run, with the per-run stage outputs cached.
 
     Parameters
@@ -79,20 +91,28 @@ def build_samples(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, 
     for path in run_paths:
         run = read_run(path)
         cache_file = run_cache_file(cache_dir, run, path)
-        out, hit = run_outputs(run, stages, pairing_cfg, cache_file if use_cache else None, workers=workers,
-                               progress=progress)
+        out, hit = run_outputs(
+            run, stages, pairing_cfg, cache_file if use_cache else None, workers=workers, progress=progress
+        )
         report["cache"]["hits" if hit else "misses"] += 1
         skipped = Counter(json.loads(out["skipped"]))
         report["skipped"].update(skipped)
         report["notes"].update(json.loads(out["notes"]))
-        report["runs"][run.name] = {"frames": int(out["n_frames"]), "paired": int(out["y"].size), "skipped": dict(skipped)}
+        report["runs"][run.name] = {
+            "frames": int(out["n_frames"]),
+            "paired": int(out["y"].size),
+            "skipped": dict(skipped),
+        }
         truth = read_truth(run.root) if run.truth_dir() is not None else None
         truths.append(truth)
         per_run.append((run, out, _truth_for(run, out["frame_id"], stages["roi"], truth)))
     # the truth-feature reference's inputs (simulated runs only): outside the per-run cache, as the ROI truth
     types = truth_terrain_types(truths)
-    truth_X = None if types is None else [_truth_features_for(run, out, tr, stages["roi"], types)
-                                          for (run, out, _), tr in zip(per_run, truths)]
+    truth_X = (
+        None
+        if types is None
+        else [_truth_features_for(run, out, tr, stages["roi"], types) for (run, out, _), tr in zip(per_run, truths)]
+    )
     combine = pairing_cfg.get("combine", "none")
     return _form_samples(per_run, stages, combine, report, truth_X=truth_X, truth_types=types)
 
@@ -104,8 +124,26 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
         raise ValueError(f"pairing.combine must be one of {list(COMBINES)}, got {combine!r}")
     desc = stages["descriptor"]
     trainable = awaits_fit(desc)
-    cols: dict[str, list[Any]] = {k: [] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact",
-                            "truth_terrain", "t", "t_window_end", "y_repeat", "speed", "patches")}
+    cols: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "X",
+            "y",
+            "run",
+            "frame_id",
+            "side",
+            "s",
+            "top_cd",
+            "roi_pixels",
+            "truth_artifact",
+            "truth_terrain",
+            "t",
+            "t_window_end",
+            "y_repeat",
+            "speed",
+            "patches",
+        )
+    }
     tx_cols = []
     K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)
     has_truth = all(t is not None for _, _, t in per_run) and len(per_run) > 0
@@ -159,4 +197,3 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
         truth_names = truth_feature_names(truth_types, ("own", "other") if combine == "none" else SIDES)
         arrays["truth_X"] = np.concatenate(tx_cols) if tx_cols else np.zeros((0, len(truth_names)))
     return Samples(**arrays, has_truth=has_truth, feature_names=names, report=report, truth_feature_names=truth_names)
-

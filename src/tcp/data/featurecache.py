@@ -52,9 +52,15 @@ def _per_run_key(stages, stage_cfgs, pairing_cfg) -> dict:
     """What the per-run cache is keyed by. A trainable descriptor stores patches, which depend on its
     ``colour`` only, so changing the network's options does not recompute an image."""
     desc = stages["descriptor"]
-    descriptor = {"trainable_patches": True, "colour": bool(desc.colour)} if awaits_fit(desc) else stage_cfgs["descriptor"]
-    return {"version": CACHE_VERSION, **upstream_configs(stages, stage_cfgs, pairing_cfg), "descriptor": descriptor,
-            "code": feature_code(stages)}
+    descriptor = (
+        {"trainable_patches": True, "colour": bool(desc.colour)} if awaits_fit(desc) else stage_cfgs["descriptor"]
+    )
+    return {
+        "version": CACHE_VERSION,
+        **upstream_configs(stages, stage_cfgs, pairing_cfg),
+        "descriptor": descriptor,
+        "code": feature_code(stages),
+    }
 
 
 def feature_code(stages) -> dict:
@@ -76,8 +82,9 @@ def run_cache_file(cache_dir: Path, run: RunLog, path) -> Path:
     return Path(cache_dir) / f"{safe_name(run.name)}-{fingerprint_runs([path])}.npz"
 
 
-def run_outputs(run: RunLog, stages: dict, pairing_cfg: dict, cache_file: Path | None, workers=1, progress=True,
-                read=None) -> tuple[dict, bool]:
+def run_outputs(
+    run: RunLog, stages: dict, pairing_cfg: dict, cache_file: Path | None, workers=1, progress=True, read=None
+) -> tuple[dict, bool]:
     """One run's stage outputs (:func:`tcp.data.perframe.process_run`) and whether its cache entry held them.
 
     With a ``cache_file`` (:func:`run_cache_file`), the entry's outputs (``read``, :func:`_cached_run_outputs`),
@@ -105,8 +112,7 @@ def shard_runs(run_paths, shard: int, shards: int) -> list[Path]:
     """
     ints = all(isinstance(v, int) and not isinstance(v, bool) for v in (shard, shards))
     if not (ints and shards >= 1 and 0 <= shard < shards):
-        raise ValueError(f"shard {shard!r} of {shards!r}: expected integers with shards >= 1 and "
-                         f"0 <= shard < shards")
+        raise ValueError(f"shard {shard!r} of {shards!r}: expected integers with shards >= 1 and 0 <= shard < shards")
     return sorted((Path(p) for p in run_paths), key=str)[shard::shards]
 
 
@@ -122,8 +128,9 @@ class PreparedRun:
     cache_file: str
 
 
-def prepare_runs(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None,
-                 progress=True) -> list[PreparedRun]:
+def prepare_runs(
+    run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True
+) -> list[PreparedRun]:
     """Fill the per-run stage-output cache of :func:`tcp.data.dataset.build_samples` for ``run_paths``, forming
     no samples.
 
@@ -151,11 +158,19 @@ def prepare_runs(run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, w
         t0 = time.perf_counter()
         run = read_run(path)
         cache_file = run_cache_file(cache_dir, run, path)
-        out, hit = run_outputs(run, stages, pairing_cfg, cache_file, workers=workers, progress=progress,
-                               read=_read_frame_count)
-        done.append(PreparedRun(run=run.name, path=str(path), status="cached" if hit else "built",
-                                frames=int(out["n_frames"]), seconds=time.perf_counter() - t0,
-                                cache_file=str(cache_file)))
+        out, hit = run_outputs(
+            run, stages, pairing_cfg, cache_file, workers=workers, progress=progress, read=_read_frame_count
+        )
+        done.append(
+            PreparedRun(
+                run=run.name,
+                path=str(path),
+                status="cached" if hit else "built",
+                frames=int(out["n_frames"]),
+                seconds=time.perf_counter() - t0,
+                cache_file=str(cache_file),
+            )
+        )
     return done
 
 
@@ -202,4 +217,3 @@ def _read_run_outputs(cache_file: Path) -> dict:
         out = {k: z[k] for k in z.files}
     out["skipped"], out["notes"] = str(out["skipped"]), str(out["notes"])
     return out
-

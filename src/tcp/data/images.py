@@ -88,14 +88,14 @@ def _jpeg_frame_size(data: bytes) -> tuple[int, int] | None:
         if marker in _JPEG_STANDALONE:
             i += 2
             continue
-        length = int.from_bytes(data[i + 2:i + 4], "big")
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
         if length < 2:
             return None
         if marker in _JPEG_SOF:
             if length < 7 or i + 9 > len(data):
                 return None
-            height = int.from_bytes(data[i + 5:i + 7], "big")
-            width = int.from_bytes(data[i + 7:i + 9], "big")
+            height = int.from_bytes(data[i + 5 : i + 7], "big")
+            width = int.from_bytes(data[i + 7 : i + 9], "big")
             return width, height
         if marker == 0xDA:  # a scan before any frame header
             return None
@@ -109,8 +109,11 @@ def check_pixels(size: tuple[int, int], where, max_pixels: int | None = None) ->
     width, height = size
     limit = pixel_limit() if max_pixels is None else int(max_pixels)
     if width * height > limit or width == 0 or height == 0:
-        raise InputError(where, f"wrong image size: the image is {width} x {height} pixels; at most {limit} "
-                                "pixels (and none empty) are decoded")
+        raise InputError(
+            where,
+            f"wrong image size: the image is {width} x {height} pixels; at most {limit} "
+            "pixels (and none empty) are decoded",
+        )
 
 
 def decode_declared(data: bytes, size: tuple[int, int], where, described: str | None = None) -> np.ndarray:
@@ -128,8 +131,11 @@ def decode_declared(data: bytes, size: tuple[int, int], where, described: str | 
     if img is None:
         raise InputError(where, f"cannot decode image: {described} that are not a JPEG or PNG file")
     if img.shape[:2] not in ((height, width), (width, height)):
-        raise InputError(where, f"cannot decode image: its header declares {width} x {height} pixels but it decodes to "
-                                f"{img.shape[1]} x {img.shape[0]}")
+        raise InputError(
+            where,
+            f"cannot decode image: its header declares {width} x {height} pixels but it decodes to "
+            f"{img.shape[1]} x {img.shape[0]}",
+        )
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -138,8 +144,9 @@ def decode_image_bytes(data: bytes, where, max_pixels: int | None = None) -> np.
     then :func:`decode_declared`. InputError naming ``where`` for anything else."""
     size = image_size(data)
     if size is None:
-        raise InputError(where, f"cannot decode image (expected a JPEG or PNG file; its {len(data)} bytes start with "
-                                "neither header)")
+        raise InputError(
+            where, f"cannot decode image (expected a JPEG or PNG file; its {len(data)} bytes start with neither header)"
+        )
     check_pixels(size, where, max_pixels)
     return decode_declared(data, size, where)
 

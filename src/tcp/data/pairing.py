@@ -105,8 +105,9 @@ def window_speed(lo, hi, t_lo, t_hi) -> np.ndarray:
         return np.where(dt > 0, (hi - lo) / dt, np.nan)
 
 
-def pair_frames(frame_t, imu_t, odom_t, odom_s, z_near, z_far, wheelbase, window="wheels",
-                min_speed=0.05, max_imu_gap=0.05):
+def pair_frames(
+    frame_t, imu_t, odom_t, odom_s, z_near, z_far, wheelbase, window="wheels", min_speed=0.05, max_imu_gap=0.05
+):
     """Find each frame's motion segment in the IMU stream.
 
     Parameters
@@ -157,7 +158,7 @@ def pair_frames(frame_t, imu_t, odom_t, odom_s, z_near, z_far, wheelbase, window
     reason = np.full(F, "", dtype=object)
     gap_ok = np.ones(F, dtype=bool)
     for i in np.flatnonzero(covered):
-        seg_t = imu_t[max(start[i] - 1, 0): min(stop[i] + 1, imu_t.size)]
+        seg_t = imu_t[max(start[i] - 1, 0) : min(stop[i] + 1, imu_t.size)]
         gap_ok[i] = seg_t.size < 2 or np.max(np.diff(seg_t)) <= max_imu_gap
     reason[~gap_ok] = SKIP_IMU_GAP
     reason[~covered] = SKIP_NOT_COVERED
@@ -167,5 +168,6 @@ def pair_frames(frame_t, imu_t, odom_t, odom_s, z_near, z_far, wheelbase, window
     start = np.where(bad, -1, start).astype(np.int64)
     stop = np.where(bad, -1, stop).astype(np.int64)
     v_window = np.where(bad, np.nan, window_speed(lo, hi, t_lo, t_hi))
-    return PairingResult(start=start, stop=stop, frame_s=frame_s, reason=reason, skipped=Counter(reason[bad].tolist()),
-                         speed=v_window)
+    return PairingResult(
+        start=start, stop=stop, frame_s=frame_s, reason=reason, skipped=Counter(reason[bad].tolist()), speed=v_window
+    )

@@ -91,13 +91,20 @@ def _process_frame(job):
     image = read_image(path, frame_id=frame_id)
     cal = _W["calibration"]
     if image.shape[:2] != (cal.height, cal.width):
-        raise InputError(f"{path} (frame {frame_id})", f"image is {image.shape[1]}x{image.shape[0]}, calibration expects {cal.width}x{cal.height}")
+        raise InputError(
+            f"{path} (frame {frame_id})",
+            f"image is {image.shape[1]}x{image.shape[0]}, calibration expects {cal.width}x{cal.height}",
+        )
     try:
         out = process_image(image, cal, _W["robot"], _W["roi"], _W["tnud"], desc)
     except FrameError as e:
         return frame_id, e.reason, None
     t = out.tnud
-    return frame_id, "", (t.top_cd, t.roi_pixels, out.features, out.rois.patches if out.features is None else None, out.notes)
+    return (
+        frame_id,
+        "",
+        (t.top_cd, t.roi_pixels, out.features, out.rois.patches if out.features is None else None, out.notes),
+    )
 
 
 def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label):
@@ -112,7 +119,9 @@ def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label)
     if workers <= 1 or len(jobs) < 8:
         _init_worker(*init)
         return [r for r in tqdm(map(_process_frame, jobs), **bar)]
-    with ProcessPoolExecutor(max_workers=workers, mp_context=pool_context(), initializer=_init_worker, initargs=init) as ex:
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=pool_context(), initializer=_init_worker, initargs=init
+    ) as ex:
         return list(tqdm(ex.map(_process_frame, jobs, chunksize=4), **bar))
 
 
@@ -135,8 +144,15 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     roi = stages["roi"]
     z_near, z_far = roi.ground_interval(run.calibration)
     pr = pair_frames(
-        run.frame_t, run.imu_t, run.odom_t, run.odom_s, z_near, z_far, run.robot.wheelbase,
-        window=pairing_cfg.get("window", "wheels"), min_speed=pairing_cfg.get("min_speed", 0.05),
+        run.frame_t,
+        run.imu_t,
+        run.odom_t,
+        run.odom_s,
+        z_near,
+        z_far,
+        run.robot.wheelbase,
+        window=pairing_cfg.get("window", "wheels"),
+        min_speed=pairing_cfg.get("min_speed", 0.05),
         max_imu_gap=pairing_cfg.get("max_imu_gap", 0.05),
     )
     skipped = Counter(pr.skipped)
@@ -146,7 +162,15 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     results = _run_frames(jobs, stages, run.calibration, run.robot, workers, progress, run.name)
     motion = stages["motion"]
     fs = run.imu_rate
-    rows: dict[str, list[Any]] = {"index": [], "top_cd": [], "roi_pixels": [], "X": [], "patches": [], "y": [], "y_repeat": []}
+    rows: dict[str, list[Any]] = {
+        "index": [],
+        "top_cd": [],
+        "roi_pixels": [],
+        "X": [],
+        "patches": [],
+        "y": [],
+        "y_repeat": [],
+    }
     notes: Counter[str] = Counter()
     for i, (_fid, reason, out) in zip(keep, results):
         if reason:
@@ -159,8 +183,8 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
         rows["roi_pixels"].append(roi_pixels)
         rows["X"].append(feats)
         rows["patches"].append(patches)
-        rows["y"].append(motion(run.imu_az[pr.start[i]:pr.stop[i]], fs))
-        rows["y_repeat"].append(np.nan if az_repeat is None else motion(az_repeat[pr.start[i]:pr.stop[i]], fs))
+        rows["y"].append(motion(run.imu_az[pr.start[i] : pr.stop[i]], fs))
+        rows["y_repeat"].append(np.nan if az_repeat is None else motion(az_repeat[pr.start[i] : pr.stop[i]], fs))
     idx = np.asarray(rows["index"], dtype=np.int64)
     K = max([t.shape[1] for t in rows["top_cd"]], default=1)
     top = np.full((idx.size, 2, K), -np.inf, dtype=np.float32)

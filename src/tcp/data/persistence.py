@@ -25,8 +25,10 @@ def _check(run, t, t_window_end):
             raise ValueError(f"{name} must have one value per sample ({n}), got {a.size}")
     for name, a in (("t", t), ("t_window_end", t_end)):
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} holds {int((~np.isfinite(a)).sum())} non-finite value(s); "
-                             "persistence needs every frame's times")
+            raise ValueError(
+                f"{name} holds {int((~np.isfinite(a)).sum())} non-finite value(s); "
+                "persistence needs every frame's times"
+            )
     return run, t, t_end
 
 

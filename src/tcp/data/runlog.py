@@ -95,13 +95,18 @@ def _check_times(t, path, column="t"):
     bad = np.flatnonzero(step <= 0)
     if bad.size:
         i = bad[0] + 1
-        raise InputError(path, f"row {i + 2}, column '{column}': time {float(t[i])!r} is not after the previous row's {float(t[i - 1])!r} (times must increase strictly)")
+        raise InputError(
+            path,
+            f"row {i + 2}, column '{column}': time {float(t[i])!r} is not after the previous row's {float(t[i - 1])!r} (times must increase strictly)",
+        )
 
 
 def _check_finite(a, path, column):
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
-        raise InputError(path, f"row {bad[0] + 2}, column '{column}': non-finite value {a[bad[0]]} ({bad.size} such rows)")
+        raise InputError(
+            path, f"row {bad[0] + 2}, column '{column}': non-finite value {a[bad[0]]} ({bad.size} such rows)"
+        )
 
 
 def integrate_wheel_odometry(t, omega_l, omega_r, robot: RobotGeometry):
@@ -160,10 +165,20 @@ def read_runlog(root) -> RunLog:
     imu, imu_scale = _read_imu(_field(meta, "imu", meta_path), root, meta_path)
     odom_t, z, x, heading, s = _read_odometry(_field(meta, "odometry", meta_path), root, meta_path, robot)
     return RunLog(
-        root=root, name=name, calibration=calibration, robot=robot,
-        frame_id=fr["frame_id"], frame_t=fr["t"] + offset, frame_file=fr["file"],
-        imu_t=imu["t"], imu_az=imu["az"] * imu_scale,
-        odom_t=odom_t, odom_z=z, odom_x=x, odom_heading=heading, odom_s=s,
+        root=root,
+        name=name,
+        calibration=calibration,
+        robot=robot,
+        frame_id=fr["frame_id"],
+        frame_t=fr["t"] + offset,
+        frame_file=fr["file"],
+        imu_t=imu["t"],
+        imu_az=imu["az"] * imu_scale,
+        odom_t=odom_t,
+        odom_z=z,
+        odom_x=x,
+        odom_heading=heading,
+        odom_s=s,
         meta=meta,
     )
 
@@ -196,7 +211,9 @@ def _read_frames(frames_meta: dict, root: Path, meta_path: Path) -> tuple[dict, 
     fr = read_csv(fpath, {"frame_id": int, "t": float, "file": str})
     bad = [i for i, f in enumerate(fr["file"]) if not _inside(f)]
     if bad:
-        raise InputError(fpath, f"row {bad[0] + 2}, column 'file': {fr['file'][bad[0]]!r} is not a path inside the run folder")
+        raise InputError(
+            fpath, f"row {bad[0] + 2}, column 'file': {fr['file'][bad[0]]!r} is not a path inside the run folder"
+        )
     offset = frames_meta.get("time_offset", 0.0)
     if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not abs(offset) < 1e15:  # NaN fails too
         raise InputError(meta_path, f"field 'frames.time_offset' must be a finite number of seconds, got {offset!r}")
@@ -273,8 +290,11 @@ def clear_stale_partial(root) -> None:
     if not (tmp.exists() or tmp.is_symlink()):
         return
     if tmp.is_symlink() or not tmp.is_dir() or not (tmp / PARTIAL_MARKER).is_file():
-        raise InputError(tmp, f"exists and is not an unfinished run log of tcp's (no {PARTIAL_MARKER} inside); "
-                              "tcp writes a run log there before renaming it: move it away")
+        raise InputError(
+            tmp,
+            f"exists and is not an unfinished run log of tcp's (no {PARTIAL_MARKER} inside); "
+            "tcp writes a run log there before renaming it: move it away",
+        )
     shutil.rmtree(tmp)
 
 
@@ -282,11 +302,16 @@ def _check_destination(root: Path, overwrite: bool, note: str = "") -> None:
     if not (root.exists() or root.is_symlink()):
         return
     if not overwrite:
-        raise InputError(root, "exists already; a run log is written only where nothing is (overwrite=True replaces "
-                               f"a tcp run log){note}")
+        raise InputError(
+            root,
+            f"exists already; a run log is written only where nothing is (overwrite=True replaces a tcp run log){note}",
+        )
     if runlog_meta(root) is None:
-        raise InputError(root, "exists and is not a tcp run log (a folder with a run.yaml of format "
-                               f"{FORMAT!r}); overwrite=True replaces only those{note}")
+        raise InputError(
+            root,
+            "exists and is not a tcp run log (a folder with a run.yaml of format "
+            f"{FORMAT!r}); overwrite=True replaces only those{note}",
+        )
 
 
 class RunLogWriter:
@@ -299,8 +324,16 @@ class RunLogWriter:
     removed only when it carries the marker.
     """
 
-    def __init__(self, root, name, calibration: Calibration, robot: RobotGeometry, image_format="jpg", jpeg_quality=95,
-                 overwrite=False):
+    def __init__(
+        self,
+        root,
+        name,
+        calibration: Calibration,
+        robot: RobotGeometry,
+        image_format="jpg",
+        jpeg_quality=95,
+        overwrite=False,
+    ):
         if image_format not in ("jpg", "png"):
             raise ValueError(f"image_format must be one of ['jpg', 'png'], got {image_format!r}")
         self.root = Path(root)
@@ -356,15 +389,30 @@ class RunLogWriter:
         self._imu = (np.asarray(t, float), np.asarray(az, float), unit)
 
     def set_wheels(self, t, omega_l, omega_r):
-        self._odom = ("wheels", {"t": np.asarray(t, float), "omega_l": np.asarray(omega_l, float), "omega_r": np.asarray(omega_r, float)})
+        self._odom = (
+            "wheels",
+            {"t": np.asarray(t, float), "omega_l": np.asarray(omega_l, float), "omega_r": np.asarray(omega_r, float)},
+        )
 
     def set_pose(self, t, z, x, heading):
-        self._odom = ("pose", {"t": np.asarray(t, float), "z": np.asarray(z, float), "x": np.asarray(x, float), "heading": np.asarray(heading, float)})
+        self._odom = (
+            "pose",
+            {
+                "t": np.asarray(t, float),
+                "z": np.asarray(z, float),
+                "x": np.asarray(x, float),
+                "heading": np.asarray(heading, float),
+            },
+        )
 
     def close(self) -> Path:
         if self._imu is None or self._odom is None:
             raise ValueError("a run log needs IMU and odometry before close(): call set_imu and set_wheels/set_pose")
-        write_csv(self.tmp / "frames.csv", {k: np.asarray(v, dtype=np.float64) if k == "t" else v for k, v in self._frames.items()}, float_format="%.6f")
+        write_csv(
+            self.tmp / "frames.csv",
+            {k: np.asarray(v, dtype=np.float64) if k == "t" else v for k, v in self._frames.items()},
+            float_format="%.6f",
+        )
         t, az, unit = self._imu
         write_csv(self.tmp / "imu.csv", {"t": t, "az": az}, float_format="%.6f")
         kind, cols = self._odom

@@ -81,25 +81,51 @@ class Samples:
 
     def take(self, idx) -> "Samples":
         idx = np.asarray(idx)
-        arrays = {k: getattr(self, k)[idx] for k in ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")}
+        arrays = {
+            k: getattr(self, k)[idx]
+            for k in (
+                "X",
+                "y",
+                "run",
+                "frame_id",
+                "side",
+                "s",
+                "top_cd",
+                "roi_pixels",
+                "truth_artifact",
+                "truth_terrain",
+            )
+        }
         patches = None if self.patches is None else self.patches[idx]
         truth_X = None if self.truth_X is None else self.truth_X[idx]
         t, t_window_end, y_repeat, speed = self.t, self.t_window_end, self.y_repeat, self.speed
-        assert t is not None and t_window_end is not None and y_repeat is not None and speed is not None  # __post_init__
-        return Samples(**arrays, has_truth=self.has_truth, feature_names=self.feature_names, report=self.report,
-                       patches=patches, t=t[idx], t_window_end=t_window_end[idx], y_repeat=y_repeat[idx],
-                       speed=speed[idx], truth_X=truth_X, truth_feature_names=list(self.truth_feature_names))
+        assert (
+            t is not None and t_window_end is not None and y_repeat is not None and speed is not None
+        )  # __post_init__
+        return Samples(
+            **arrays,
+            has_truth=self.has_truth,
+            feature_names=self.feature_names,
+            report=self.report,
+            patches=patches,
+            t=t[idx],
+            t_window_end=t_window_end[idx],
+            y_repeat=y_repeat[idx],
+            speed=speed[idx],
+            truth_X=truth_X,
+            truth_feature_names=list(self.truth_feature_names),
+        )
 
     def with_features(self, X, feature_names=None) -> "Samples":
         """A copy with the features ``X`` (n, d) (of a fitted trainable descriptor); the patches are kept."""
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[0] != len(self):
             raise ValueError(f"features must have shape ({len(self)}, d) to match the samples, got shape {X.shape}")
-        return dataclasses.replace(self, X=X, feature_names=list(feature_names if feature_names is not None else self.feature_names))
-
+        return dataclasses.replace(
+            self, X=X, feature_names=list(feature_names if feature_names is not None else self.feature_names)
+        )
 
 
 def combined_names(names, combine) -> list:
     """Feature names of a sample: the descriptor's, or both sides' with ``pairing.combine=concat``."""
     return [f"{s}.{n}" for s in SIDES for n in names] if combine == "concat" else list(names)
-

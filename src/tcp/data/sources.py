@@ -80,8 +80,13 @@ def _read_runlog_cached(path: Path):
     is shared: treat it as read-only."""
     root = path.resolve()
     try:
-        stamp = tuple(sorted((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in root.iterdir()
-                             if f.is_file() and f.suffix in (".yaml", ".csv")))
+        stamp = tuple(
+            sorted(
+                (f.name, f.stat().st_size, f.stat().st_mtime_ns)
+                for f in root.iterdir()
+                if f.is_file() and f.suffix in (".yaml", ".csv")
+            )
+        )
     except OSError:
         return read_runlog(path)  # let the reader raise its own, named error
     key = (str(root), stamp)
@@ -104,7 +109,9 @@ def folder_runs(paths) -> list[Path]:
         elif p.is_dir():
             sub = sorted(q for q in p.iterdir() if is_run(q))
             if not sub:
-                raise InputError(p, "holds no run log or ROS bag (no run.yaml, metadata.yaml or .bag in it or in its sub-folders)")
+                raise InputError(
+                    p, "holds no run log or ROS bag (no run.yaml, metadata.yaml or .bag in it or in its sub-folders)"
+                )
             runs.extend(sub)
         else:
             raise InputError(p, "run-log folder or bag not found")
@@ -158,7 +165,9 @@ class FolderSource:
     def check(self, data_cfg: dict, robot_cfg: dict | None = None) -> None:
         paths = data_cfg.get("paths")
         if not (isinstance(paths, list) and paths and all(isinstance(p, str) and p for p in paths)):
-            raise ConfigError(f"data.paths={paths!r}: data.source=folder needs a non-empty list of run-log folders or ROS bags")
+            raise ConfigError(
+                f"data.paths={paths!r}: data.source=folder needs a non-empty list of run-log folders or ROS bags"
+            )
         if data_cfg.get("bag") is not None:
             RosbagConfig.coerce(dict(data_cfg["bag"]), source="data.bag")
 
@@ -179,16 +188,24 @@ def data_sources() -> dict:
     for ep in sorted(entry_points(group=SOURCE_GROUP), key=lambda e: e.name):
         dist = ep.dist.name if ep.dist is not None else "?"
         if ep.name in found:
-            raise ConfigError(f"data source {ep.name!r} is provided twice (entry points of group {SOURCE_GROUP}); "
-                              f"the second is '{ep.value}' of distribution '{dist}'")
+            raise ConfigError(
+                f"data source {ep.name!r} is provided twice (entry points of group {SOURCE_GROUP}); "
+                f"the second is '{ep.value}' of distribution '{dist}'"
+            )
         try:
             source = ep.load()
         except Exception as e:  # a broken plugin must say which one it is
-            raise ConfigError(f"data source entry point '{ep.name} = {ep.value}' of distribution '{dist}' failed to load: {e}") from e
-        if not (isinstance(getattr(source, "keys", None), tuple) and callable(getattr(source, "runs", None))
-                and callable(getattr(source, "check", None))):
-            raise ConfigError(f"data source entry point '{ep.name} = {ep.value}' ({dist}) is not a DataSource "
-                              "(keys, check(), runs())")
+            raise ConfigError(
+                f"data source entry point '{ep.name} = {ep.value}' of distribution '{dist}' failed to load: {e}"
+            ) from e
+        if not (
+            isinstance(getattr(source, "keys", None), tuple)
+            and callable(getattr(source, "runs", None))
+            and callable(getattr(source, "check", None))
+        ):
+            raise ConfigError(
+                f"data source entry point '{ep.name} = {ep.value}' ({dist}) is not a DataSource (keys, check(), runs())"
+            )
         found[ep.name] = source
     return found
 

@@ -63,7 +63,9 @@ def _check_held_out(split_cfg, kind: str) -> None:
     if kind != "by_run":
         v = _test_fraction(split_cfg)
         if not (_is_number(v) and 0 < v < 1):
-            raise ConfigError(f"split.test_fraction={v!r} is out of range; allowed: a number with 0 < test_fraction < 1")
+            raise ConfigError(
+                f"split.test_fraction={v!r} is out of range; allowed: a number with 0 < test_fraction < 1"
+            )
     if kind == "blocked":
         v = split_cfg.get("block_length", 10.0)
         if not (_is_number(v) and v > 0):
@@ -88,14 +90,18 @@ def _check_folds(split_cfg, kind: str) -> None:
     if folds != 1:
         for key in ("test_fraction", "test_runs"):
             if split_cfg.get(key) not in (None, []):
-                raise ConfigError(f"split.{key}={split_cfg[key]!r} is not allowed with split.folds={folds!r}: "
-                                  "each fold holds out 1/folds of the units; leave it null")
+                raise ConfigError(
+                    f"split.{key}={split_cfg[key]!r} is not allowed with split.folds={folds!r}: "
+                    "each fold holds out 1/folds of the units; leave it null"
+                )
     repeats = split_cfg.get("repeats", 1)
     if not (_is_int(repeats) and repeats >= 1):
         raise ConfigError(f"split.repeats={repeats!r} is out of range; allowed: an integer >= 1")
     if kind == "by_run" and repeats != 1:
-        raise ConfigError(f"split.repeats={repeats!r} is not allowed with split.kind=by_run: its folds have no seed "
-                          "(repeating them gives the same folds); allowed: 1")
+        raise ConfigError(
+            f"split.repeats={repeats!r} is not allowed with split.kind=by_run: its folds have no seed "
+            "(repeating them gives the same folds); allowed: 1"
+        )
     v = split_cfg.get("validation_folds", 0)
     if not (_is_int(v) and (v == 0 or v >= 2)):
         raise ConfigError(f"split.validation_folds={v!r} is not allowed; allowed: 0 (none) or an integer >= 2")
@@ -108,14 +114,17 @@ def _check_speed_band(split_cfg) -> None:
     if not (_is_number(lo) and lo >= 0):
         raise ConfigError(f"split.lo={lo!r} is out of range; allowed: a finite number >= 0 (m/s, the band's lower end)")
     if not (_is_number(hi) and hi > lo):
-        raise ConfigError(f"split.hi={hi!r} is out of range; allowed: a finite number > split.lo={lo!r} (m/s, the band's "
-                          "upper end)")
+        raise ConfigError(
+            f"split.hi={hi!r} is out of range; allowed: a finite number > split.lo={lo!r} (m/s, the band's upper end)"
+        )
     if not (_is_number(buffer) and buffer >= 0):
         raise ConfigError(f"split.buffer={buffer!r} is out of range; allowed: a finite number >= 0 (m/s)")
     for key, one in (("folds", 1), ("repeats", 1), ("validation_folds", 0)):
         if split_cfg.get(key, one) != one:
-            raise ConfigError(f"split.{key}={split_cfg[key]!r} is not allowed with split.kind=by_speed: it holds out "
-                              f"one band, once; allowed: {one}")
+            raise ConfigError(
+                f"split.{key}={split_cfg[key]!r} is not allowed with split.kind=by_speed: it holds out "
+                f"one band, once; allowed: {one}"
+            )
 
 
 def _is_int(v) -> bool:
@@ -214,16 +223,19 @@ def by_speed_split(group, speed, lo: float, hi: float, buffer: float = 0.0) -> t
     v = frame_speed(group, speed)
     known = np.isfinite(v)
     if not known.any():
-        raise ConfigError(f"split.kind=by_speed needs the window speeds, and none of the {v.size} samples has one "
-                          "(Samples.speed is NaN: a per-run cache written before speeds were recorded?)")
+        raise ConfigError(
+            f"split.kind=by_speed needs the window speeds, and none of the {v.size} samples has one "
+            "(Samples.speed is NaN: a per-run cache written before speeds were recorded?)"
+        )
     span = f"the samples' speeds span {np.nanmin(v):.3g}-{np.nanmax(v):.3g} m/s"
     test = known & (v >= lo) & (v <= hi)
     if not test.any():
         raise ConfigError(f"split.lo={lo!r}, split.hi={hi!r}: the band [{lo:g}, {hi:g}] m/s holds no sample; {span}")
     train = known & ((v < lo - buffer) | (v > hi + buffer))
     if not train.any():
-        raise ConfigError(f"split.buffer={buffer!r}: the band [{lo:g}, {hi:g}] m/s and its buffers leave no training "
-                          f"sample; {span}")
+        raise ConfigError(
+            f"split.buffer={buffer!r}: the band [{lo:g}, {hi:g}] m/s and its buffers leave no training sample; {span}"
+        )
     return test, train
 
 
@@ -321,8 +333,9 @@ def folds_of(group, run, s, split_cfg: dict, speed=None) -> list[Fold]:
     if kind == "by_speed":
         if speed is None:
             raise ConfigError("split.kind=by_speed needs the samples' window speeds; none were given")
-        test, train = by_speed_split(group, speed, float(split_cfg["lo"]), float(split_cfg["hi"]),
-                                     float(split_cfg.get("buffer", 0.0)))
+        test, train = by_speed_split(
+            group, speed, float(split_cfg["lo"]), float(split_cfg["hi"]), float(split_cfg.get("buffer", 0.0))
+        )
         return [Fold(repeat=0, index=0, step=0, test=test, train=train)]
     block_length = float(split_cfg.get("block_length", 10.0))
     seed = int(split_cfg.get("seed", 0))
@@ -342,18 +355,24 @@ def folds_of(group, run, s, split_cfg: dict, speed=None) -> list[Fold]:
         else:
             if k > n_units:
                 what = {"random": "frames", "by_run": "runs", "blocked": f"{block_length:g} m blocks"}[kind]
-                raise ConfigError(f"split.folds={split_cfg.get('folds')!r}: the data has only {n_units} {what} "
-                                  f"to deal into {k} folds; allowed: at most {n_units}")
+                raise ConfigError(
+                    f"split.folds={split_cfg.get('folds')!r}: the data has only {n_units} {what} "
+                    f"to deal into {k} folds; allowed: at most {n_units}"
+                )
             order = np.arange(n_units) if kind == "by_run" else np.random.default_rng([seed, rep]).permutation(n_units)
             tests = [np.isin(units, part) for part in np.array_split(order, k)]
         for i, test in enumerate(tests):
             if test.all() or not test.any():
-                raise ConfigError(f"split {kind} left {'no training' if test.all() else 'no test'} samples ({test.size} samples)")
+                raise ConfigError(
+                    f"split {kind} left {'no training' if test.all() else 'no test'} samples ({test.size} samples)"
+                )
             train = ~test
             if kind == "blocked":
                 train &= ~buffer_drop(run, s, test, block_length, float(split_cfg.get("buffer_m", 0.0)))
             if not train.any():
-                raise ConfigError(f"split.buffer_m={split_cfg.get('buffer_m')!r} drops every training frame of fold {i}")
+                raise ConfigError(
+                    f"split.buffer_m={split_cfg.get('buffer_m')!r} drops every training frame of fold {i}"
+                )
             out.append(Fold(repeat=rep, index=i, step=rep * len(tests) + i, test=test, train=train))
     return out
 

@@ -45,8 +45,10 @@ def _trainable(descriptor) -> TrainableDescriptor:
     """``descriptor`` as the trainable stage it must be here; ``ValueError`` naming it where it is not."""
     trainable = as_trainable(descriptor)
     if trainable is None:
-        raise ValueError(f"descriptor {type(descriptor).__qualname__} is not trainable (its trainable is False): "
-                         "it has no fit on the training split")
+        raise ValueError(
+            f"descriptor {type(descriptor).__qualname__} is not trainable (its trainable is False): "
+            "it has no fit on the training split"
+        )
     return trainable
 
 
@@ -84,18 +86,20 @@ def trained_cache_key(stages, stage_cfgs, pairing_cfg, data_fingerprint, split_c
     """Key of a trainable descriptor's cached features: data, upstream configs, descriptor config, split
     config and the training rows (:func:`train_membership_hash`)."""
     desc = stages["descriptor"]
-    return stage_key({
-        "version": TRAINED_CACHE_VERSION,
-        "data": data_fingerprint,
-        **upstream_configs(stages, stage_cfgs, pairing_cfg),
-        "combine": pairing_cfg.get("combine", "none"),
-        "descriptor": stage_cfgs["descriptor"],
-        "descriptor_class": f"{type(desc).__module__}.{type(desc).__qualname__}",
-        "descriptor_version": str(_trainable(desc).version),
-        "split": split_cfg,
-        "train": train_membership_hash(samples, train),
-        "code": feature_code(stages),
-    })
+    return stage_key(
+        {
+            "version": TRAINED_CACHE_VERSION,
+            "data": data_fingerprint,
+            **upstream_configs(stages, stage_cfgs, pairing_cfg),
+            "combine": pairing_cfg.get("combine", "none"),
+            "descriptor": stage_cfgs["descriptor"],
+            "descriptor_class": f"{type(desc).__module__}.{type(desc).__qualname__}",
+            "descriptor_version": str(_trainable(desc).version),
+            "split": split_cfg,
+            "train": train_membership_hash(samples, train),
+            "code": feature_code(stages),
+        }
+    )
 
 
 def trained_features(samples: Samples, descriptor, train, key: str | None = None, combine="none", progress=False):
@@ -127,6 +131,7 @@ def trained_features(samples: Samples, descriptor, train, key: str | None = None
     if not use_cache:
         X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
     else:
+
         def fit_and_store(tmp: Path):
             X, fit_info = _fit_trained(descriptor, samples, train, combine, progress)
             arrays = {f"state/{k}": np.asarray(v) for k, v in descriptor.state_arrays().items()}
@@ -136,14 +141,26 @@ def trained_features(samples: Samples, descriptor, train, key: str | None = None
             return X, fit_info
 
         # concurrent jobs fitting the same split wait for one fit; the entry appears complete or not at all
-        found, hit = build_once(path, fit_and_store, read=lambda p: _read_trained(p, descriptor, samples, combine),
-                                check=None, what="trained-feature cache entry", damaged="unusable", then="refitting")
+        found, hit = build_once(
+            path,
+            fit_and_store,
+            read=lambda p: _read_trained(p, descriptor, samples, combine),
+            check=None,
+            what="trained-feature cache entry",
+            damaged="unusable",
+            then="refitting",
+        )
         if hit:
             out, fit_info = found
             return out, {"cache": "hit", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}
         X, fit_info = found
     out = samples.with_features(X, combined_names(descriptor.feature_names(), combine))
-    return out, {"cache": "miss" if use_cache else "off", "fit": fit_info, "time_s": time.perf_counter() - t0, "key": key}
+    return out, {
+        "cache": "miss" if use_cache else "off",
+        "fit": fit_info,
+        "time_s": time.perf_counter() - t0,
+        "key": key,
+    }
 
 
 def _fit_trained(descriptor, samples, train, combine, progress):
@@ -157,8 +174,10 @@ def _fit_trained(descriptor, samples, train, combine, progress):
     P, y, g = _training_inputs(samples, train, combine)
     per_roi = np.asarray(descriptor.fit_transform_training(P, y, groups=g, progress=progress), dtype=np.float64)
     if per_roi.ndim != 2 or per_roi.shape[0] != P.shape[0]:
-        raise ValueError(f"{type(descriptor).__qualname__}.fit_transform_training returned features of shape "
-                         f"{per_roi.shape}, expected ({P.shape[0]}, d): one row per training patch")
+        raise ValueError(
+            f"{type(descriptor).__qualname__}.fit_transform_training returned features of shape "
+            f"{per_roi.shape}, expected ({P.shape[0]}, d): one row per training patch"
+        )
     X_train = per_roi if combine == "none" else _per_sample(per_roi, int(train.sum()), combine)
     X_rest = descriptor_features(descriptor, samples.patches[~train], combine)
     X = np.empty((len(samples), X_train.shape[1]), dtype=np.float64)
@@ -175,7 +194,7 @@ def _read_trained(path: Path, descriptor, samples, combine):
         with np.load(path, allow_pickle=False) as z:
             X = z["X"]
             fit_info = json.loads(str(z["fit_info"][()]))
-            state = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
+            state = {k[len("state/") :]: z[k] for k in z.files if k.startswith("state/")}
         descriptor.load_state(state)
         return samples.with_features(X, combined_names(descriptor.feature_names(), combine)), fit_info
     except Exception as e:  # a damaged entry costs a refit, never a wrong feature

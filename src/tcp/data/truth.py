@@ -54,13 +54,17 @@ def _check_series(path, cols: dict, t_name="t") -> dict:
     for k, v in cols.items():
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
-            raise InputError(path, f"row {int(bad[0]) + 2}, column '{k}': expected a finite number, "
-                                   f"got {float(v[bad[0]])!r}")
+            raise InputError(
+                path, f"row {int(bad[0]) + 2}, column '{k}': expected a finite number, got {float(v[bad[0]])!r}"
+            )
     step = np.flatnonzero(np.diff(t) <= 0)
     if step.size:
         i = int(step[0])
-        raise InputError(path, f"rows {i + 2}-{i + 3}, column '{t_name}': times must increase strictly, "
-                               f"got {float(t[i])!r} then {float(t[i + 1])!r}")
+        raise InputError(
+            path,
+            f"rows {i + 2}-{i + 3}, column '{t_name}': times must increase strictly, "
+            f"got {float(t[i])!r} then {float(t[i + 1])!r}",
+        )
     return cols
 
 
@@ -102,13 +106,17 @@ def read_imu_repeat(run_root, imu_t=None) -> np.ndarray | None:
     if imu_t is not None:
         imu_t = np.asarray(imu_t, np.float64)
         if cols["t"].size != imu_t.size:
-            raise InputError(path, f"has {cols['t'].size} samples, the logged IMU {imu_t.size}; "
-                                   "expected the same times")
+            raise InputError(
+                path, f"has {cols['t'].size} samples, the logged IMU {imu_t.size}; expected the same times"
+            )
         off = np.abs(cols["t"] - imu_t)
         if off.max() > 1e-6:
             i = int(np.argmax(off))
-            raise InputError(path, f"row {i + 2}: t={float(cols['t'][i])!r}, the logged IMU's sample there is at "
-                                   f"{float(imu_t[i])!r}; expected the same times")
+            raise InputError(
+                path,
+                f"row {i + 2}: t={float(cols['t'][i])!r}, the logged IMU's sample there is at "
+                f"{float(imu_t[i])!r}; expected the same times",
+            )
     return cols["az"]
 
 
@@ -118,13 +126,19 @@ def read_truth(run_root) -> Truth:
     d = Path(run_root) / "truth"
     if not d.is_dir():
         raise InputError(d, "no ground truth folder (only simulated runs have one)")
-    art = read_csv(d / "artifacts.csv", {"id": int, "kind": str, "x": float, "z": float, "radius": float,
-                                         "height": float}, {"length": float, "angle": float})
+    art = read_csv(
+        d / "artifacts.csv",
+        {"id": int, "kind": str, "x": float, "z": float, "radius": float, "height": float},
+        {"length": float, "angle": float},
+    )
     art.setdefault("length", np.zeros(len(art["x"])))
     art.setdefault("angle", np.zeros(len(art["x"])))
     ter = read_csv(d / "terrain.csv", {"z_start": float, "z_end": float, "type": str})
-    fr = read_csv(d / "frames.csv", {"frame_id": int, "t": float, "z_true": float, "x_true": float,
-                                     "pitch": float, "roll": float}, {"heave": float})
+    fr = read_csv(
+        d / "frames.csv",
+        {"frame_id": int, "t": float, "z_true": float, "x_true": float, "pitch": float, "roll": float},
+        {"heave": float},
+    )
     return Truth(artifacts=art, terrain=ter, frames=fr, trajectory=read_trajectory(d))
 
 
@@ -146,7 +160,9 @@ def footprint_overlaps(art: dict, x0, x1, z0, z1, n_samples=65):
     out = np.zeros((x0.shape[0], L.size), dtype=bool)
     # only artifacts that can reach the rectangles' z band are measured; a stone (length 0) is one point
     reach = radius + 0.5 * L
-    near = np.flatnonzero((np.asarray(art["z"], float) + reach > z0.min()) & (np.asarray(art["z"], float) - reach < z1.max()))
+    near = np.flatnonzero(
+        (np.asarray(art["z"], float) + reach > z0.min()) & (np.asarray(art["z"], float) - reach < z1.max())
+    )
     for idx, samples in ((near[L[near] == 0], 1), (near[L[near] > 0], n_samples)):
         if idx.size == 0:
             continue
@@ -168,7 +184,9 @@ def _frame_rows(truth: Truth, frame_ids, z_near, z_far, x_bounds) -> tuple[np.nd
     """
     xb = np.asarray(x_bounds, float)
     if xb.shape != (2, 2) or np.any(xb[:, 1] <= xb[:, 0]):
-        raise ValueError(f"x_bounds must be [[xmin, xmax], [xmin, xmax]] (left, right) with xmin < xmax, got {x_bounds!r}")
+        raise ValueError(
+            f"x_bounds must be [[xmin, xmax], [xmin, xmax]] (left, right) with xmin < xmax, got {x_bounds!r}"
+        )
     if not z_far > z_near:
         raise ValueError(f"z_far must be > z_near, got z_near={z_near}, z_far={z_far}")
     fid = np.asarray(frame_ids, np.int64).ravel()
@@ -176,7 +194,9 @@ def _frame_rows(truth: Truth, frame_ids, z_near, z_far, x_bounds) -> tuple[np.nd
     pos = {int(f): i for i, f in enumerate(fr["frame_id"])}
     missing = [int(f) for f in fid if int(f) not in pos]
     if missing:
-        raise ValueError(f"frame id(s) {missing[:5]} not in the ground truth (ids {int(fr['frame_id'].min())}..{int(fr['frame_id'].max())})")
+        raise ValueError(
+            f"frame id(s) {missing[:5]} not in the ground truth (ids {int(fr['frame_id'].min())}..{int(fr['frame_id'].max())})"
+        )
     return xb, np.array([pos[int(f)] for f in fid], np.int64)
 
 
@@ -212,8 +232,16 @@ def roi_ground_truth(truth: Truth, frame_ids, z_near: float, z_far: float, x_bou
         rx0, rx1 = x + xb[side, 0], x + xb[side, 1]
         rz0, rz1 = z + z_near, z + z_far
         if len(art["x"]):
-            ov = np.concatenate([footprint_overlaps(art, rx0[i:i + 128], rx1[i:i + 128], rz0[i:i + 128], rz1[i:i + 128])
-                                 for i in range(0, F, 128)]) if F else np.zeros((0, len(art["x"])), bool)
+            ov = (
+                np.concatenate(
+                    [
+                        footprint_overlaps(art, rx0[i : i + 128], rx1[i : i + 128], rz0[i : i + 128], rz1[i : i + 128])
+                        for i in range(0, F, 128)
+                    ]
+                )
+                if F
+                else np.zeros((0, len(art["x"])), bool)
+            )
             has[:, side] = ov.any(axis=1)
             count[:, side] = ov.sum(axis=1)
             hmax[:, side] = np.where(ov, np.asarray(art["height"], float)[None, :], 0.0).max(axis=1)
@@ -264,8 +292,9 @@ def window_ground_interval(trajectory: dict, t_start, t_end, wheelbase: float, w
     step = float(np.max(np.diff(tt))) if tt.size > 1 else 0.0
     for name, t in (("t_start", t0), ("t_end", t1)):
         if t.size and (t.min() < tt[0] - step or t.max() > tt[-1] + step):
-            raise ValueError(f"{name} spans [{t.min():.6g}, {t.max():.6g}] s, "
-                             f"outside the trajectory's [{tt[0]:.6g}, {tt[-1]:.6g}] s")
+            raise ValueError(
+                f"{name} spans [{t.min():.6g}, {t.max():.6g}] s, outside the trajectory's [{tt[0]:.6g}, {tt[-1]:.6g}] s"
+            )
     if np.any(t1 < t0):
         raise ValueError("t_end must be >= t_start for every window")
     reach = 0.5 * float(wheelbase) + float(wheel_radius)
@@ -331,8 +360,18 @@ def truth_feature_names(types, tracks=("own", "other")) -> list:
     return names + [f"{track}.{scope}.{stat}" for track in tracks for scope in TRUTH_SCOPES for stat in ARTIFACT_STATS]
 
 
-def truth_features(truth: Truth, frame_ids, t_window_start, t_window_end, z_near: float, z_far: float, x_bounds,
-                   wheelbase: float, wheel_radius: float, types) -> np.ndarray:
+def truth_features(
+    truth: Truth,
+    frame_ids,
+    t_window_start,
+    t_window_end,
+    z_near: float,
+    z_far: float,
+    x_bounds,
+    wheelbase: float,
+    wheel_radius: float,
+    types,
+) -> np.ndarray:
     """What the simulator put under the wheels of each frame's samples: the truth-feature reference's inputs.
 
     Two ground intervals per frame (:data:`TRUTH_SCOPES`): ``wheels``, the ground the wheels roll over
@@ -373,8 +412,16 @@ def truth_features(truth: Truth, frame_ids, t_window_start, t_window_end, z_near
     intervals = {"wheels": (wlo, whi), "roi": (z + z_near, z + z_far)}
     ter = [terrain_fractions(truth.terrain, *intervals[scope], types) for scope in TRUTH_SCOPES]
     art = truth.artifacts
-    stats = np.stack([np.concatenate([artifact_stats(art, x + xb[side, 0], x + xb[side, 1], *intervals[scope])
-                                      for scope in TRUTH_SCOPES], axis=1) for side in range(2)], axis=1)  # (F, 2, 10)
+    stats = np.stack(
+        [
+            np.concatenate(
+                [artifact_stats(art, x + xb[side, 0], x + xb[side, 1], *intervals[scope]) for scope in TRUTH_SCOPES],
+                axis=1,
+            )
+            for side in range(2)
+        ],
+        axis=1,
+    )  # (F, 2, 10)
     F = z.size
     terr = np.concatenate(ter, axis=1)  # (F, 2T)
     out = np.empty((F, 2, terr.shape[1] + 2 * stats.shape[2]))

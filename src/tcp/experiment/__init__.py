@@ -30,8 +30,18 @@ from omegaconf import DictConfig
 
 from tcp.core.contracts import split_text
 from tcp.core.jobplace import JobPlace
-from tcp.experiment.config import (STAGE_KINDS, Settings, build_stages, check_config, check_features, check_prepare,
-                                   container, regressor_node, settings, takes_speed_input)
+from tcp.experiment.config import (
+    STAGE_KINDS,
+    Settings,
+    build_stages,
+    check_config,
+    check_features,
+    check_prepare,
+    container,
+    regressor_node,
+    settings,
+    takes_speed_input,
+)
 from tcp.experiment.fit import cross_validate, final_fit, final_training_rows
 from tcp.experiment.outputs import gp_metrics, record
 from tcp.experiment.prepare_job import prepare_cache, prepare_line, prepare_summary
@@ -42,11 +52,27 @@ from tcp.reporting.tracking.job import JobRun
 from tcp.reporting.tracking.params import flatten_config
 
 __all__ = [
-    "run", "prepare", "experiment",
+    "run",
+    "prepare",
+    "experiment",
     # the names tcp.experiment had as one module, for the code that imports them from here
-    "STAGE_KINDS", "build_stages", "check_config", "check_features", "check_prepare", "class_metrics", "container",
-    "final_training_rows", "gp_metrics", "prepare_line", "prepare_summary", "regressor_node", "speed_line",
-    "split_text", "takes_speed_input", "tnud_detection", "with_speed",
+    "STAGE_KINDS",
+    "build_stages",
+    "check_config",
+    "check_features",
+    "check_prepare",
+    "class_metrics",
+    "container",
+    "final_training_rows",
+    "gp_metrics",
+    "prepare_line",
+    "prepare_summary",
+    "regressor_node",
+    "speed_line",
+    "split_text",
+    "takes_speed_input",
+    "tnud_detection",
+    "with_speed",
 ]
 
 

@@ -92,14 +92,29 @@ def settings(cfg: DictConfig | Mapping[str, Any]) -> Settings:
     iv = plain["intervals"]
     fit_cache_dir = Path(plain.get("fit_cache_dir") or cache_root() / "fits") if plain.get("cache_fits", True) else None
     return Settings(
-        logged=logged, stage_nodes={k: plain[k] for k in STAGE_KINDS}, regressor=regressor_node(plain),
-        tags=stage_tags(plain), data=plain["data"], robot=plain["robot"], pairing=plain["pairing"], split=plain["split"],
-        intervals=IntervalSettings(block_length=float(iv["block_length"]), replicates=int(iv["replicates"]),
-                                   level=float(iv["level"]), seed=int(iv["seed"])),
-        speed=speed_feature(plain), min_class_samples=int(plain["min_class_samples"]), workers=plain.get("workers"),
-        progress=bool(plain.get("progress", True)), report_cd_gates=tuple(plain.get("report_cd_gates") or ()),
-        fit_cache_dir=fit_cache_dir, tracking=tracking_settings(plain["tracking"]),
-        shard=check_prepare(plain.get("prepare")))
+        logged=logged,
+        stage_nodes={k: plain[k] for k in STAGE_KINDS},
+        regressor=regressor_node(plain),
+        tags=stage_tags(plain),
+        data=plain["data"],
+        robot=plain["robot"],
+        pairing=plain["pairing"],
+        split=plain["split"],
+        intervals=IntervalSettings(
+            block_length=float(iv["block_length"]),
+            replicates=int(iv["replicates"]),
+            level=float(iv["level"]),
+            seed=int(iv["seed"]),
+        ),
+        speed=speed_feature(plain),
+        min_class_samples=int(plain["min_class_samples"]),
+        workers=plain.get("workers"),
+        progress=bool(plain.get("progress", True)),
+        report_cd_gates=tuple(plain.get("report_cd_gates") or ()),
+        fit_cache_dir=fit_cache_dir,
+        tracking=tracking_settings(plain["tracking"]),
+        shard=check_prepare(plain.get("prepare")),
+    )
 
 
 def _resolved(cfg: DictConfig | Mapping[str, Any]) -> Node:
@@ -242,7 +257,7 @@ def check_regressor(node: Node) -> None:
         msg = " ".join(str(inner).split())
         key = msg.split(" ", 1)[0]
         if isinstance(node, dict) and key in node and key != "_target_":
-            raise ConfigError(f"regressor.{key}={node[key]!r}: {msg[len(key):].strip()}") from None
+            raise ConfigError(f"regressor.{key}={node[key]!r}: {msg[len(key) :].strip()}") from None
         raise ConfigError(f"regressor ({node.get('_target_')}): {msg}") from None
 
 
@@ -295,8 +310,10 @@ def check_features(features: Node, regressor: Any) -> None:
     if not isinstance(v, bool):
         raise ConfigError(f"features.speed={v!r} is not allowed; allowed: true or false")
     if not v and isinstance(regressor, dict) and regressor.get("speed_input"):
-        raise ConfigError(f"regressor.speed_input={regressor['speed_input']!r} needs features.speed=true: without it "
-                          "the features hold no speed column; set features.speed=true (speed_input follows it)")
+        raise ConfigError(
+            f"regressor.speed_input={regressor['speed_input']!r} needs features.speed=true: without it "
+            "the features hold no speed column; set features.speed=true (speed_input follows it)"
+        )
 
 
 def _is_int(v: Any) -> bool:
@@ -315,12 +332,20 @@ def check_top_level(plain: Node) -> None:
     if v is not None and not (_is_int(v) and v >= 1):
         raise ConfigError(f"workers={v!r} is out of range; allowed: null (all cores) or an integer >= 1")
     gates = plain["report_cd_gates"] or []
-    bad = [g for g in gates if not (isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) and g >= 0)]
+    bad = [
+        g
+        for g in gates
+        if not (isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) and g >= 0)
+    ]
     if bad:
         raise ConfigError(f"report_cd_gates={gates!r}: {bad[0]!r} is out of range; allowed: finite CD gates >= 0")
     iv = plain["intervals"]
-    if not (isinstance(iv["block_length"], (int, float)) and math.isfinite(iv["block_length"]) and iv["block_length"] > 0):
-        raise ConfigError(f"intervals.block_length={iv['block_length']!r} is out of range; allowed: a finite number > 0 (metres)")
+    if not (
+        isinstance(iv["block_length"], (int, float)) and math.isfinite(iv["block_length"]) and iv["block_length"] > 0
+    ):
+        raise ConfigError(
+            f"intervals.block_length={iv['block_length']!r} is out of range; allowed: a finite number > 0 (metres)"
+        )
     if not (_is_int(iv["replicates"]) and iv["replicates"] >= 100):
         raise ConfigError(f"intervals.replicates={iv['replicates']!r} is out of range; allowed: an integer >= 100")
     if not (isinstance(iv["level"], float) and 0 < iv["level"] < 1):
@@ -345,8 +370,9 @@ def check_prepare(node: Node | None) -> tuple[int, int]:
     if not (_is_int(shards) and shards >= 1):
         raise ConfigError(f"prepare.shards={shards!r} is out of range; allowed: an integer >= 1 (the number of jobs)")
     if not (_is_int(shard) and 0 <= shard < shards):
-        raise ConfigError(f"prepare.shard={shard!r} is out of range; allowed: an integer with 0 <= shard < "
-                          f"prepare.shards ({shards})")
+        raise ConfigError(
+            f"prepare.shard={shard!r} is out of range; allowed: an integer with 0 <= shard < prepare.shards ({shards})"
+        )
     return shard, shards
 
 
@@ -370,6 +396,8 @@ def check_data(data: Any, robot: Any) -> None:
     allowed = ("source", *source.keys)
     unknown = [k for k in data if k not in allowed]
     if unknown:
-        raise ConfigError(f"data.{unknown[0]}: unknown key for data.source={data['source']!r}; allowed: {', '.join(allowed)}")
+        raise ConfigError(
+            f"data.{unknown[0]}: unknown key for data.source={data['source']!r}; allowed: {', '.join(allowed)}"
+        )
     RobotGeometry.from_dict(robot, source="config group 'robot'")
     source.check(data, robot)

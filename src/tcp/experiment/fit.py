@@ -42,8 +42,9 @@ class Models:
         return bool(self.stages["tnud"].enabled)
 
     def gated_model(self, gated: bool) -> GatedModel:
-        return GatedModel(self.stages["regressor"], min_class_samples=self.min_class_samples, gated=gated,
-                          fit_cache=self.fit_cache)
+        return GatedModel(
+            self.stages["regressor"], min_class_samples=self.min_class_samples, gated=gated, fit_cache=self.fit_cache
+        )
 
 
 @dataclass(frozen=True)
@@ -109,15 +110,35 @@ def cross_validate(f: Features) -> CrossValidation:
         rows = np.flatnonzero(fold.test)
         oof.add(fold.step, fold.repeat, rows, preds)
         fold_logs.append((fold.step, fold_metrics(f, models, X, fold, rows, preds)))
-        fold_info.append({"step": fold.step, "repeat": fold.repeat, "fold": fold.index, "n_train": int(fold.train.sum()),
-                          "n_test": int(fold.test.sum()), "fallbacks": dict(model.fallbacks)})
+        fold_info.append(
+            {
+                "step": fold.step,
+                "repeat": fold.repeat,
+                "fold": fold.index,
+                "n_train": int(fold.train.sum()),
+                "n_test": int(fold.test.sum()),
+                "fallbacks": dict(model.fallbacks),
+            }
+        )
     assert model is not None  # make_folds makes at least one fold
-    return CrossValidation(features=f, models=models, oof=oof, fold_logs=fold_logs, fold_info=fold_info, counts=counts,
-                           descriptor_fits=descriptor_fits, last_model=model, last_inputs=fitted, fit_cache_hits=hits,
-                           seconds=time.perf_counter() - t0)
+    return CrossValidation(
+        features=f,
+        models=models,
+        oof=oof,
+        fold_logs=fold_logs,
+        fold_info=fold_info,
+        counts=counts,
+        descriptor_fits=descriptor_fits,
+        last_model=model,
+        last_inputs=fitted,
+        fit_cache_hits=hits,
+        seconds=time.perf_counter() - t0,
+    )
 
 
-def fold_metrics(f: Features, models: Models, X: Array, fold: Fold, rows: Array, preds: dict[str, Prediction]) -> Metrics:
+def fold_metrics(
+    f: Features, models: Models, X: Array, fold: Fold, rows: Array, preds: dict[str, Prediction]
+) -> Metrics:
     """One outer fold's metrics: the models' on its test rows, the class counts, its inner validation."""
     y, label = f.samples.y, f.label
     fm: Metrics = evaluation.model_metrics(y[rows], label[rows], preds)
@@ -141,10 +162,20 @@ def final_fit(cv: CrossValidation) -> FinalFit:
         model = models.gated_model(gated=models.tnud_on).fit(inputs.X, f.samples.y, f.label)
         hits += len(model.fit_cache_hits)
     seconds = time.perf_counter() - t0
-    speed = (SpeedInput.from_speeds(np.asarray(f.samples.speed)[final_training_rows(f.folds, len(f.samples))])
-             if f.settings.speed else None)
-    return FinalFit(cv=cv, model=model, inputs=inputs, descriptor_fit=descriptor_fit, speed=speed, fit_cache_hits=hits,
-                    seconds=seconds)
+    speed = (
+        SpeedInput.from_speeds(np.asarray(f.samples.speed)[final_training_rows(f.folds, len(f.samples))])
+        if f.settings.speed
+        else None
+    )
+    return FinalFit(
+        cv=cv,
+        model=model,
+        inputs=inputs,
+        descriptor_fit=descriptor_fit,
+        speed=speed,
+        fit_cache_hits=hits,
+        seconds=seconds,
+    )
 
 
 def final_training_rows(folds: list[Fold], n: int) -> Array:
@@ -169,9 +200,17 @@ def reference_prediction(models: Models, truth_X: Array, y: Array, train: Array,
     return out
 
 
-def fold_predictions(models: Models, X: Array, y: Array, label: Array, train: Array, test: Array,
-                     persistence: Array | None = None, truth_X: Array | None = None,
-                     baselines: bool = True) -> tuple[GatedModel, dict[str, Prediction], dict[str, int]]:
+def fold_predictions(
+    models: Models,
+    X: Array,
+    y: Array,
+    label: Array,
+    train: Array,
+    test: Array,
+    persistence: Array | None = None,
+    truth_X: Array | None = None,
+    baselines: bool = True,
+) -> tuple[GatedModel, dict[str, Prediction], dict[str, int]]:
     """Fit the models on the ``train`` rows and predict the ``test`` rows: (the fitted GatedModel, model name
     -> Prediction of the test rows in order, counts such as ``persistence.fallbacks``)."""
     tnud_on = models.tnud_on
@@ -186,15 +225,17 @@ def fold_predictions(models: Models, X: Array, y: Array, label: Array, train: Ar
         if tnud_on:  # without TNUD every sample is in one class: the per-class constant is the constant
             preds["class_constant"] = evaluation.class_constant_prediction(y[train], label[train], label[test])
         if persistence is not None:
-            preds["persistence"], extra["persistence.fallbacks"] = evaluation.persistence_prediction(persistence[test],
-                                                                                                     y[train])
+            preds["persistence"], extra["persistence.fallbacks"] = evaluation.persistence_prediction(
+                persistence[test], y[train]
+            )
         if truth_X is not None:
             preds["reference"] = reference_prediction(models, truth_X, y, train, test)
     return model, preds, extra
 
 
-def validation_metrics(models: Models, samples: Samples, X: Array, y: Array, label: Array, outer: Fold,
-                       split: dict[str, Any]) -> Metrics:
+def validation_metrics(
+    models: Models, samples: Samples, X: Array, y: Array, label: Array, outer: Fold, split: dict[str, Any]
+) -> Metrics:
     """``val.<model>.<class>.<metric>`` of the GPs over the inner folds of one outer training set
     (``split.validation_folds``; empty without): what a setting is chosen on, never the outer test rows."""
     inner = inner_folds(samples.group, samples.run, samples.s, outer, split)
@@ -210,5 +251,8 @@ def validation_metrics(models: Models, samples: Samples, X: Array, y: Array, lab
 
 
 def class_counts(mask: Array, label: Array, prefix: str) -> dict[str, int]:
-    return {f"{prefix}.all": int(mask.sum()), f"{prefix}.uniform": int((mask & ~label).sum()),
-            f"{prefix}.non_uniform": int((mask & label).sum())}
+    return {
+        f"{prefix}.all": int(mask.sum()),
+        f"{prefix}.uniform": int((mask & ~label).sum()),
+        f"{prefix}.non_uniform": int((mask & label).sum()),
+    }

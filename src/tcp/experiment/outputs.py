@@ -42,8 +42,13 @@ def record(ev: Evaluation, out: Path, tr: JobRun) -> Record:
     """Write the run's files into ``out`` (created if need be), then log them and the metrics to ``tr``."""
     out.mkdir(parents=True, exist_ok=True)
     loaded = ev.cv.features.loaded
-    data_figs = write_data_figures(loaded.run_paths, out / "data_figures", roi_stage=loaded.stages["roi"],
-                                   window=loaded.settings.window, cache_key=stage_key(loaded.settings.stage_nodes["roi"]))
+    data_figs = write_data_figures(
+        loaded.run_paths,
+        out / "data_figures",
+        roi_stage=loaded.stages["roi"],
+        window=loaded.settings.window,
+        cache_key=stage_key(loaded.settings.stage_nodes["roi"]),
+    )
     save_model(ev, out / "model.npz")
     (out / "tables.txt").write_text(ev.text + "\n")
     write_csv(out / "predictions.csv", predictions(ev))  # the out-of-fold predictions, also without tracking
@@ -57,9 +62,24 @@ def predictions(ev: Evaluation) -> dict[str, Any]:
     """``predictions.csv``: one row per out-of-fold prediction, the columns of
     :data:`tcp.core.contracts.PREDICTION_COLUMNS`, then the baselines the run has and ``y_repeat``."""
     samples, rows, main, pooled = ev.samples, ev.rows, ev.main, ev.preds["pooled"]
-    values = (ev.repeat, ev.step, samples.run[rows], samples.frame_id[rows], samples.side[rows], samples.s[rows],
-              np.asarray(samples.speed)[rows], samples.y[rows], ev.cv.features.label[rows], samples.truth_artifact[rows],
-              samples.truth_terrain[rows], main.mean, main.std_y, main.std_f, pooled.mean, pooled.std_y)
+    values = (
+        ev.repeat,
+        ev.step,
+        samples.run[rows],
+        samples.frame_id[rows],
+        samples.side[rows],
+        samples.s[rows],
+        np.asarray(samples.speed)[rows],
+        samples.y[rows],
+        ev.cv.features.label[rows],
+        samples.truth_artifact[rows],
+        samples.truth_terrain[rows],
+        main.mean,
+        main.std_y,
+        main.std_f,
+        pooled.mean,
+        pooled.std_y,
+    )
     table = dict(zip(contracts.PREDICTION_COLUMNS, values, strict=True))
     for name in contracts.BASELINES:
         if name in ev.preds:
@@ -75,12 +95,20 @@ def model_meta(ev: Evaluation) -> dict[str, Any]:
     final, loaded = ev.final, ev.cv.features.loaded
     s = loaded.settings
     first_run = read_run(loaded.run_paths[0])
-    meta = {contracts.META_STAGES: s.stage_nodes, contracts.META_REGRESSOR: s.regressor,
-            contracts.META_TNUD_ENABLED: ev.tnud_enabled, contracts.META_CALIBRATION: first_run.calibration.to_dict(),
-            contracts.META_ROBOT: first_run.robot.to_dict(), contracts.META_FEATURE_NAMES: list(final.inputs.feature_names),
-            contracts.META_COMBINE: s.combine}
+    meta = {
+        contracts.META_STAGES: s.stage_nodes,
+        contracts.META_REGRESSOR: s.regressor,
+        contracts.META_TNUD_ENABLED: ev.tnud_enabled,
+        contracts.META_CALIBRATION: first_run.calibration.to_dict(),
+        contracts.META_ROBOT: first_run.robot.to_dict(),
+        contracts.META_FEATURE_NAMES: list(final.inputs.feature_names),
+        contracts.META_COMBINE: s.combine,
+    }
     if final.speed is not None:  # tcp predict then needs a planned speed, and flags one outside this range
-        meta[contracts.META_SPEED] = {**final.speed.to_meta(), "regressor_speed_input": bool(s.regressor.get("speed_input"))}
+        meta[contracts.META_SPEED] = {
+            **final.speed.to_meta(),
+            "regressor_speed_input": bool(s.regressor.get("speed_input")),
+        }
     if s.bag is not None:  # how the training bags were read: tcp predict reads new bags the same way
         meta[contracts.META_BAG] = shareable_options(s.bag)  # no cache_dir / side_file of this machine
     return meta
@@ -105,16 +133,29 @@ def figures(ev: Evaluation, out: Path) -> list[Path]:
     if ev.tnud_enabled:
         curves["no TNUD"] = prediction_reliability(yo, ev.preds["pooled"])
     reliability = plot_reliability(out / "reliability.png", curves)
-    X_all = ev.final.inputs.X[:, :-1] if s.speed else ev.final.inputs.X  # the texture PCA: the descriptor's features only
+    X_all = (
+        ev.final.inputs.X[:, :-1] if s.speed else ev.final.inputs.X
+    )  # the texture PCA: the descriptor's features only
     groups = samples.truth_terrain if samples.has_truth else np.where(f.label, "non-uniform (TNUD)", "uniform (TNUD)")
     descriptor = s.tags["stage.descriptor"]
-    pca = report.plot_texture_pca(X_all, groups, out / "texture_pca.png", feature_label=f"{descriptor} features",
-                                  title=f"PCA of the {descriptor} features, all samples (thesis Fig. 4.3)")
+    pca = report.plot_texture_pca(
+        X_all,
+        groups,
+        out / "texture_pca.png",
+        feature_label=f"{descriptor} features",
+        title=f"PCA of the {descriptor} features, all samples (thesis Fig. 4.3)",
+    )
     first = ev.repeat == 0  # one prediction per sample in the figure
     what = "out-of-fold, " if len(f.folds) > 1 else ""
     model = f"TNUD-gated GP, CD_gate={tnud.cd_gate}" if ev.tnud_enabled else "pooled GP"
-    fig = report.plot_predictions(yo[first], main.mean[first], main.std_y[first], lo[first], out / "prediction_vs_truth.png",
-                                  title=f"{model} ({what}{split_text(s.split, len(f.folds))})")
+    fig = report.plot_predictions(
+        yo[first],
+        main.mean[first],
+        main.std_y[first],
+        lo[first],
+        out / "prediction_vs_truth.png",
+        title=f"{model} ({what}{split_text(s.split, len(f.folds))})",
+    )
     return [Path(fig), Path(reliability), Path(pca)]
 
 
@@ -122,10 +163,17 @@ def run_report(ev: Evaluation) -> dict[str, Any]:
     """``report.json``: the data's report (skipped frames, descriptor notes, cache, runs), the model's fallbacks,
     regressors, fit-cache hits and warnings, the folds, and a trainable descriptor's fit."""
     samples, model = ev.samples, ev.final.model
-    out = {"skipped": samples.report["skipped"], "descriptor_notes": samples.report["notes"],
-           "cache": samples.report["cache"], "runs": samples.report["runs"], "fallbacks": model.fallbacks,
-           "regressors": model.info(), "fit_cache_hits": model.fit_cache_hits, "fit_warnings": ev.fit_warnings,
-           "folds": ev.cv.fold_info}
+    out = {
+        "skipped": samples.report["skipped"],
+        "descriptor_notes": samples.report["notes"],
+        "cache": samples.report["cache"],
+        "runs": samples.report["runs"],
+        "fallbacks": model.fallbacks,
+        "regressors": model.info(),
+        "fit_cache_hits": model.fit_cache_hits,
+        "fit_warnings": ev.fit_warnings,
+        "folds": ev.cv.fold_info,
+    }
     if ev.final.descriptor_fit is not None:
         out["descriptor_fit"] = ev.final.descriptor_fit
     return out
@@ -135,8 +183,12 @@ def log_run(tr: JobRun, ev: Evaluation, rec: Record) -> None:
     """The run in MLflow: provenance and the folds' digest as tags, every metric (the folds' as a history),
     the GPs' numbers, and the files as artifacts (the model also as a pyfunc model)."""
     f = ev.cv.features
-    tr.set_tags({**provenance(fingerprint_runs(f.loaded.run_paths)),
-                 "split.folds_digest": folds_digest(f.folds, f.samples.group)})
+    tr.set_tags(
+        {
+            **provenance(fingerprint_runs(f.loaded.run_paths)),
+            "split.folds_digest": folds_digest(f.folds, f.samples.group),
+        }
+    )
     tr.log_metrics({k: float(v) for k, v in ev.metrics.items()})
     for fold_step, fm in ev.cv.fold_logs:
         tr.log_metrics({f"fold.{k}": float(v) for k, v in fm.items()}, step=fold_step)

@@ -39,8 +39,14 @@ def prepare_cache(s: Settings, place: JobPlace) -> dict[str, Any]:
     run_paths = resolve_runs(s.data, s.robot, progress=s.progress)
     mine = shard_runs(run_paths, shard, shards)
     done = prepare_runs(mine, stages, s.stage_nodes, s.pairing, workers=s.workers, progress=s.progress)
-    summary = prepare_summary(done, shard, shards, len(run_paths), time.perf_counter() - t0,
-                              feature_cache_dir(stages, s.stage_nodes, s.pairing))
+    summary = prepare_summary(
+        done,
+        shard,
+        shards,
+        len(run_paths),
+        time.perf_counter() - t0,
+        feature_cache_dir(stages, s.stage_nodes, s.pairing),
+    )
     print(prepare_line(summary), flush=True)
     out = place.output()
     out.mkdir(parents=True, exist_ok=True)
@@ -48,8 +54,9 @@ def prepare_cache(s: Settings, place: JobPlace) -> dict[str, Any]:
     return summary
 
 
-def prepare_summary(done: Sequence[PreparedRun], shard: int, shards: int, n_runs: int, seconds: float,
-                    cache_dir: str | Path) -> dict[str, Any]:
+def prepare_summary(
+    done: Sequence[PreparedRun], shard: int, shards: int, n_runs: int, seconds: float, cache_dir: str | Path
+) -> dict[str, Any]:
     """One ``tcp prepare`` job in numbers.
 
     Parameters
@@ -72,11 +79,21 @@ def prepare_summary(done: Sequence[PreparedRun], shard: int, shards: int, n_runs
         ``skipped`` (``{"runs"}``: in other shares), ``seconds``, ``built_frames_per_s`` (frames built per
         second of the job; 0 when none was built), ``cache_dir``, ``entries`` (one mapping per run).
     """
-    count = {s: {"runs": sum(1 for r in done if r.status == s), "frames": sum(r.frames for r in done if r.status == s)}
-             for s in ("built", "cached")}
-    return {"shard": shard, "shards": shards, "runs": n_runs, **count, "skipped": {"runs": n_runs - len(done)},
-            "seconds": seconds, "built_frames_per_s": count["built"]["frames"] / seconds if seconds > 0 else 0.0,
-            "cache_dir": str(cache_dir), "entries": [dataclasses.asdict(r) for r in done]}
+    count = {
+        s: {"runs": sum(1 for r in done if r.status == s), "frames": sum(r.frames for r in done if r.status == s)}
+        for s in ("built", "cached")
+    }
+    return {
+        "shard": shard,
+        "shards": shards,
+        "runs": n_runs,
+        **count,
+        "skipped": {"runs": n_runs - len(done)},
+        "seconds": seconds,
+        "built_frames_per_s": count["built"]["frames"] / seconds if seconds > 0 else 0.0,
+        "cache_dir": str(cache_dir),
+        "entries": [dataclasses.asdict(r) for r in done],
+    }
 
 
 def prepare_line(summary: dict[str, Any]) -> str:
@@ -87,9 +104,11 @@ def prepare_line(summary: dict[str, Any]) -> str:
         return f"{n} run" + ("" if n == 1 else "s")
 
     b, c = summary["built"], summary["cached"]
-    return (f"tcp prepare: shard {summary['shard']}/{summary['shards']}: "
-            f"built {runs(b['runs'])} ({b['frames']} frames), "
-            f"already cached {runs(c['runs'])} ({c['frames']} frames), "
-            f"skipped {runs(summary['skipped']['runs'])} (other shards); "
-            f"{summary['seconds']:.1f} s, {summary['built_frames_per_s']:.1f} frames/s built; "
-            f"cache {summary['cache_dir']}")
+    return (
+        f"tcp prepare: shard {summary['shard']}/{summary['shards']}: "
+        f"built {runs(b['runs'])} ({b['frames']} frames), "
+        f"already cached {runs(c['runs'])} ({c['frames']} frames), "
+        f"skipped {runs(summary['skipped']['runs'])} (other shards); "
+        f"{summary['seconds']:.1f} s, {summary['built_frames_per_s']:.1f} frames/s built; "
+        f"cache {summary['cache_dir']}"
+    )

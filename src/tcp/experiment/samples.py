@@ -89,8 +89,9 @@ def features(loaded: Loaded) -> Features:
     """
     s = loaded.settings
     t0 = time.perf_counter()
-    samples = build_samples(loaded.run_paths, loaded.stages, s.stage_nodes, s.pairing, workers=s.workers,
-                            progress=s.progress)
+    samples = build_samples(
+        loaded.run_paths, loaded.stages, s.stage_nodes, s.pairing, workers=s.workers, progress=s.progress
+    )
     seconds = time.perf_counter() - t0
     if len(samples) == 0:
         raise RuntimeError(f"no samples: every frame was skipped ({samples.report['skipped']})")
@@ -104,8 +105,16 @@ def features(loaded: Loaded) -> Features:
     truth_X = samples.truth_X
     if s.speed and truth_X is not None:  # the reference sees the same speed column
         truth_X = append_speed(truth_X, samples.speed)
-    return Features(loaded=loaded, samples=samples, folds=folds, inputs=inputs, label=label, persistence=persistence,
-                    truth_X=truth_X, seconds=seconds)
+    return Features(
+        loaded=loaded,
+        samples=samples,
+        folds=folds,
+        inputs=inputs,
+        label=label,
+        persistence=persistence,
+        truth_X=truth_X,
+        seconds=seconds,
+    )
 
 
 def model_inputs(s: Settings, samples: Samples) -> Samples:
@@ -122,10 +131,12 @@ def fold_inputs(f: Features, train: Array) -> tuple[Samples, dict[str, Any]]:
     descriptor config, the split config and the training rows, so a CD-gate sweep trains it once.
     """
     s, loaded = f.settings, f.loaded
-    key = trained_cache_key(loaded.stages, s.stage_nodes, s.pairing, fingerprint_runs(loaded.run_paths), s.split,
-                            f.samples, train)
-    fitted, fit = trained_features(f.samples, loaded.stages["descriptor"], train, key=key, combine=s.combine,
-                                   progress=s.progress)
+    key = trained_cache_key(
+        loaded.stages, s.stage_nodes, s.pairing, fingerprint_runs(loaded.run_paths), s.split, f.samples, train
+    )
+    fitted, fit = trained_features(
+        f.samples, loaded.stages["descriptor"], train, key=key, combine=s.combine, progress=s.progress
+    )
     return model_inputs(s, fitted), fit
 
 
@@ -143,9 +154,11 @@ def with_speed(samples: Samples) -> Samples:
     bad = np.flatnonzero(~(np.isfinite(speed) & (speed > 0)))
     if bad.size:
         i = bad[0]
-        msg = (f"frame {int(samples.frame_id[i])}: the window speed is {float(speed[i])!r} (from the odometry over "
-               f"its motion window), {bad.size} of {speed.size} samples without a speed > 0; features.speed=true needs "
-               "every sample's speed: fix the run's odometry, or train with features.speed=false")
+        msg = (
+            f"frame {int(samples.frame_id[i])}: the window speed is {float(speed[i])!r} (from the odometry over "
+            f"its motion window), {bad.size} of {speed.size} samples without a speed > 0; features.speed=true needs "
+            "every sample's speed: fix the run's odometry, or train with features.speed=false"
+        )
         raise InputError(samples.run[i], msg)
     out: Samples = samples.with_features(append_speed(samples.X, speed), [*samples.feature_names, SPEED_FEATURE])
     return out

@@ -79,8 +79,13 @@ def evaluate(final: FinalFit) -> Evaluation:
     for r in detection:
         metrics[f"detection.cd{r['cd_gate']:.2f}.precision"] = r["precision"]
         metrics[f"detection.cd{r['cd_gate']:.2f}.recall"] = r["recall"]
-    timings = {"data": f.loaded.seconds, "samples": f.seconds, "folds": cv.seconds, "final_fit": final.seconds,
-               "evaluate": time.perf_counter() - t0}
+    timings = {
+        "data": f.loaded.seconds,
+        "samples": f.seconds,
+        "folds": cv.seconds,
+        "final_fit": final.seconds,
+        "evaluate": time.perf_counter() - t0,
+    }
     metrics.update({f"time.{k}_s": v for k, v in timings.items()})
     metrics["fit_cache.hits"] = final.fit_cache_hits
     if final.speed is not None:
@@ -89,11 +94,24 @@ def evaluate(final: FinalFit) -> Evaluation:
         metrics.update(descriptor_fit_metrics(final.descriptor_fit))
     fit_warnings = list(report.fit_warnings(final.model.info()))
     text = tables(final, metrics, detection, fit_warnings)
-    return Evaluation(final=final, rows=rows, step=step, repeat=repeat, preds=preds, y_repeat=y_repeat,
-                      detection=detection, metrics=metrics, objective=objective, fit_warnings=fit_warnings, text=text)
+    return Evaluation(
+        final=final,
+        rows=rows,
+        step=step,
+        repeat=repeat,
+        preds=preds,
+        y_repeat=y_repeat,
+        detection=detection,
+        metrics=metrics,
+        objective=objective,
+        fit_warnings=fit_warnings,
+        text=text,
+    )
 
 
-def scores(cv: CrossValidation, rows: Array, repeat: Array, preds: dict[str, Prediction], y_repeat: Array | None) -> Metrics:
+def scores(
+    cv: CrossValidation, rows: Array, repeat: Array, preds: dict[str, Prediction], y_repeat: Array | None
+) -> Metrics:
     """Every model's metrics over the pooled out-of-fold rows, with their block-bootstrap intervals (per sample
     and per frame)."""
     f = cv.features
@@ -103,8 +121,11 @@ def scores(cv: CrossValidation, rows: Array, repeat: Array, preds: dict[str, Pre
     metrics: Metrics = evaluation.model_metrics(yo, lo, preds)
     metrics.update(evaluation.interval_metrics(yo, lo, preds, boot, None if y_repeat is None else y_repeat[rows]))
     gps: dict[str, Prediction] = {k: preds[k] for k in ("tnud", "pooled") if k in preds}
-    metrics.update(evaluation.per_frame_metrics(yo, gps, samples.group[rows], repeat, samples.run[rows], samples.s[rows],
-                                                boot_args))
+    metrics.update(
+        evaluation.per_frame_metrics(
+            yo, gps, samples.group[rows], repeat, samples.run[rows], samples.s[rows], boot_args
+        )
+    )
     return metrics
 
 
@@ -119,9 +140,15 @@ def fold_summaries(cv: CrossValidation, objective: str) -> Metrics:
         out[f"n.test.{cls}"] = int(sum(fm[f"n.test.{cls}"] for _, fm in logs))
     # an interval over runs (the by_run folds) needs enough of them to estimate their spread
     if split["kind"] != "by_run" or len(cv.features.folds) >= MIN_RUNS_FOR_RUN_INTERVAL:
-        out.update(fold_summary([fm.get(objective, np.nan) for _, fm in logs], float(np.mean([i["n_test"] for i in info])),
-                                float(np.mean([i["n_train"] for i in info])), cv.features.settings.intervals.level,
-                                objective))
+        out.update(
+            fold_summary(
+                [fm.get(objective, np.nan) for _, fm in logs],
+                float(np.mean([i["n_test"] for i in info])),
+                float(np.mean([i["n_train"] for i in info])),
+                cv.features.settings.intervals.level,
+                objective,
+            )
+        )
     for k in sorted({k for _, fm in logs for k in fm if k.startswith("val.")}):
         out[k] = float(np.nanmean([fm.get(k, np.nan) for _, fm in logs]))
     out["split.folds_total"] = len(cv.features.folds)
@@ -151,12 +178,14 @@ def tnud_detection(samples: Samples, tnud_stage: Any, cd_gates: list[float]) -> 
         lab = tnud_labels(samples.top_cd, samples.roi_pixels, g, tnud_stage.pixel_gate, tnud_stage.scope)
         pred = lab[np.arange(len(samples)), side]
         tp = int((pred & truth).sum())
-        rows.append({
-            "cd_gate": float(g),
-            "non_uniform_fraction": float(pred.mean()) if pred.size else float("nan"),
-            "precision": tp / pred.sum() if pred.sum() else float("nan"),
-            "recall": tp / truth.sum() if truth.sum() else float("nan"),
-        })
+        rows.append(
+            {
+                "cd_gate": float(g),
+                "non_uniform_fraction": float(pred.mean()) if pred.size else float("nan"),
+                "precision": tp / pred.sum() if pred.sum() else float("nan"),
+                "recall": tp / truth.sum() if truth.sum() else float("nan"),
+            }
+        )
     return rows
 
 
@@ -178,10 +207,16 @@ def tables(final: FinalFit, metrics: Metrics, detection: list[dict[str, float]],
     that qualify them: skipped frames, class fallbacks, fit warnings, the descriptor's fit, the speed input."""
     f = final.cv.features
     s, tnud, samples = f.settings, f.loaded.tnud, f.samples
-    text: str = report.evaluation_tables(metrics, tnud.cd_gate, bool(tnud.enabled), split_text(s.split, len(f.folds)),
-                                         primary=is_primary(s.split["kind"], bool(tnud.enabled)),
-                                         simulated=bool(samples.has_truth), level=s.intervals.level,
-                                         block_length=s.intervals.block_length)
+    text: str = report.evaluation_tables(
+        metrics,
+        tnud.cd_gate,
+        bool(tnud.enabled),
+        split_text(s.split, len(f.folds)),
+        primary=is_primary(s.split["kind"], bool(tnud.enabled)),
+        simulated=bool(samples.has_truth),
+        level=s.intervals.level,
+        block_length=s.intervals.block_length,
+    )
     if detection:
         text += "\n\n" + report.tnud_detection_table(detection)
     skipped = samples.report["skipped"]
@@ -204,8 +239,10 @@ def descriptor_fit_line(descriptor: Any, fit: dict[str, Any]) -> str:
     where = "from the trained-feature cache (fitted earlier: " if fit["cache"] == "hit" else "("
     parts = []
     if info.get("cross_fit"):
-        parts.append(f"cross-fitted: {int(info['cross_fit'])} networks, each without one fold of the training frames; "
-                     "per network")
+        parts.append(
+            f"cross-fitted: {int(info['cross_fit'])} networks, each without one fold of the training frames; "
+            "per network"
+        )
     if "n_fit" in info:
         parts.append(f"{info['n_fit']} training patches + {info.get('n_val', 0)} held out for early stopping")
     if "epochs" in info:
@@ -220,11 +257,18 @@ def speed_line(record: SpeedInput, regressor: dict[str, Any], info: dict[str, An
     the saved model's ``info()`` says its GPs took the training speeds as one speed
     (:data:`tcp.gp.predictive.SPEED_SD_MIN`), a second line says so."""
     name = str(regressor.get("_target_", "")).rsplit(".", 1)[-1]
-    how = ("speed_input=True" if regressor.get("speed_input") else
-           "no speed_input option: speed is one more column of its kernel")
-    line = (f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.4f}-"
-            f"{record.high:.4f} m/s on the {record.n} training samples of the saved model; regressor {name}: {how}")
+    how = (
+        "speed_input=True"
+        if regressor.get("speed_input")
+        else "no speed_input option: speed is one more column of its kernel"
+    )
+    line = (
+        f"speed input (features.speed=true): the last feature column is the window speed, {record.low:.4f}-"
+        f"{record.high:.4f} m/s on the {record.n} training samples of the saved model; regressor {name}: {how}"
+    )
     if any(k.endswith(".speed_one_speed") and v for k, v in (info or {}).items()):
-        line += (f"\n  the training speeds' sd is below {SPEED_SD_MIN} m/s: the GPs take them as one speed, so the "
-                 "cost at any other speed is the prior slope's guess (flagged as speed_extrapolation)")
+        line += (
+            f"\n  the training speeds' sd is below {SPEED_SD_MIN} m/s: the GPs take them as one speed, so the "
+            "cost at any other speed is the prior slope's guess (flagged as speed_extrapolation)"
+        )
     return line

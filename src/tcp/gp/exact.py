@@ -23,7 +23,17 @@ import numpy as np
 import torch
 
 from tcp.gp.fitted import FittedGP
-from tcp.gp.kernels import _DTYPE, RbfKernel, ScaledKernel, _built_kernel, check_kernel, _speed_mean, _speed_start, _sq_dist, _start_hypers
+from tcp.gp.kernels import (
+    _DTYPE,
+    RbfKernel,
+    ScaledKernel,
+    _built_kernel,
+    check_kernel,
+    _speed_mean,
+    _speed_start,
+    _sq_dist,
+    _start_hypers,
+)
 from tcp.gp.linalg import _inverse_lower, _lower_times, cholesky_with_jitter
 from tcp.gp.lml import _GaussianLML, _IsotropicLML
 from tcp.gp.optimise import _NOISE_START, _nearest_neighbour_noise, minimise_negative_lml
@@ -146,8 +156,12 @@ class ExactGPRegressor(FittedGP):
             raise ValueError(f"optimizer {optimizer!r} is unknown; allowed: {list(self.OPTIMIZERS)}")
         if target_transform not in TARGET_TRANSFORMS:
             raise ValueError(f"target_transform {target_transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
-        for key, value, low in (("max_cholesky_size", max_cholesky_size, 1), ("max_iter", max_iter, 1),
-                                ("restarts", restarts, 0), ("min_samples", min_samples, 1)):
+        for key, value, low in (
+            ("max_cholesky_size", max_cholesky_size, 1),
+            ("max_iter", max_iter, 1),
+            ("restarts", restarts, 0),
+            ("min_samples", min_samples, 1),
+        ):
             if int(value) < low:
                 raise ValueError(f"{key} must be >= {low}, got {value}")
         if not float(min_noise) > 0:
@@ -164,15 +178,24 @@ class ExactGPRegressor(FittedGP):
         self.speed_input = bool(speed_input)
         self._model = None
         self._info: dict[str, Any] = {}
-        self._trace: list[tuple[float, float]] = []  # (time.perf_counter(), lml) of every evaluation of the last fit's optimiser
+        self._trace: list[
+            tuple[float, float]
+        ] = []  # (time.perf_counter(), lml) of every evaluation of the last fit's optimiser
 
     # -- configuration ------------------------------------------------------------------------------
 
     def _config(self):
-        return {"max_cholesky_size": self.max_cholesky_size, "optimizer": self.optimizer,
-                "max_iter": self.max_iter, "restarts": self.restarts, "seed": self.seed,
-                "min_noise": self.min_noise, "min_samples": self.min_samples,
-                "target_transform": self.target_transform, "speed_input": self.speed_input}
+        return {
+            "max_cholesky_size": self.max_cholesky_size,
+            "optimizer": self.optimizer,
+            "max_iter": self.max_iter,
+            "restarts": self.restarts,
+            "seed": self.seed,
+            "min_noise": self.min_noise,
+            "min_samples": self.min_samples,
+            "target_transform": self.target_transform,
+            "speed_input": self.speed_input,
+        }
 
     def _settings(self):
         stack = ExitStack()
@@ -247,10 +270,19 @@ class ExactGPRegressor(FittedGP):
         t_opt = time.perf_counter() - t0
         cache = self._cache_posterior(Xs, ys)
         self._info = self._hyper_info()
-        self._info.update(lml=float(best[0]), n_train=n, n_features=d, max_cholesky_size=self.max_cholesky_size,
-                          iterations=iterations, evaluations=evaluations, optimise_seconds=t_opt,
-                          fit_seconds=time.perf_counter() - t0,
-                          target_transform=self.target_transform, **best[2], **cache)
+        self._info.update(
+            lml=float(best[0]),
+            n_train=n,
+            n_features=d,
+            max_cholesky_size=self.max_cholesky_size,
+            iterations=iterations,
+            evaluations=evaluations,
+            optimise_seconds=t_opt,
+            fit_seconds=time.perf_counter() - t0,
+            target_transform=self.target_transform,
+            **best[2],
+            **cache,
+        )
         return self
 
     def _standardised(self):
@@ -291,8 +323,11 @@ class ExactGPRegressor(FittedGP):
     @staticmethod
     def _random_start(d, gen):
         u = torch.rand(3, generator=gen, dtype=_DTYPE).tolist()
-        return {"outputscale": 10 ** (2 * u[0] - 1), "lengthscale": math.sqrt(d) * 10 ** (2 * u[1] - 1.3),
-                "noise": 10 ** (-3 * u[2])}
+        return {
+            "outputscale": 10 ** (2 * u[0] - 1),
+            "lengthscale": math.sqrt(d) * 10 ** (2 * u[1] - 1.3),
+            "noise": 10 ** (-3 * u[2]),
+        }
 
     def _set_hypers(self, model, likelihood, start):
         _start_hypers(model.covar_module, start["outputscale"], start["lengthscale"], start.get("speed_lengthscale"))
@@ -309,8 +344,16 @@ class ExactGPRegressor(FittedGP):
         if distances is not None:
             ck = model.covar_module
             shape = self.kernel.shape_params(ck.base_kernel)
-            return _IsotropicLML.apply(self.kernel, distances, ys, tuple(shape), ck.outputscale.reshape(()),
-                                       ck.base_kernel.lengthscale.reshape(()), noise, *shape.values())
+            return _IsotropicLML.apply(
+                self.kernel,
+                distances,
+                ys,
+                tuple(shape),
+                ck.outputscale.reshape(()),
+                ck.base_kernel.lengthscale.reshape(()),
+                noise,
+                *shape.values(),
+            )
         with self._settings():
             K = model.covar_module(Xs).to_dense()
         if self.speed_input:  # the prior mean a u (tcp.gp.kernels.SpeedTrendMean): the LML of the residual
@@ -330,8 +373,16 @@ class ExactGPRegressor(FittedGP):
         named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
         fast = isinstance(self.kernel, ScaledKernel) and not self.speed_input  # tcp's own kernels' analytic fit
         distances = self.kernel.train_distances(Xs) if fast else None
-        return minimise_negative_lml(named, lambda: self._lml(model, likelihood, Xs, ys, distances), ys.shape[0],
-                                     self.max_iter, self.PGTOL, self.FTOL, self._LOG_SPACE, trace)
+        return minimise_negative_lml(
+            named,
+            lambda: self._lml(model, likelihood, Xs, ys, distances),
+            ys.shape[0],
+            self.max_iter,
+            self.PGTOL,
+            self.FTOL,
+            self._LOG_SPACE,
+            trace,
+        )
 
     @torch.no_grad()
     def _cache_posterior(self, Xs, ys) -> dict:
@@ -392,13 +443,13 @@ class ExactGPRegressor(FittedGP):
         mean = np.empty(m)
         var_f = np.empty(m)
         for i in range(0, m, _PREDICT_CHUNK):
-            xc = Xs[i:i + _PREDICT_CHUNK]
+            xc = Xs[i : i + _PREDICT_CHUNK]
             Ks, prior = self._cross(xc)  # (mc, n), (mc,)
-            mean[i:i + xc.shape[0]] = Ks @ self._alpha
+            mean[i : i + xc.shape[0]] = Ks @ self._alpha
             if self.speed_input:
-                mean[i:i + xc.shape[0]] += self._slope * xc[:, -1]
+                mean[i : i + xc.shape[0]] += self._slope * xc[:, -1]
             V = _lower_times(self._Linv, Ks)  # (n, mc)
-            var_f[i:i + xc.shape[0]] = prior - np.einsum("ij,ij->j", V, V)
+            var_f[i : i + xc.shape[0]] = prior - np.einsum("ij,ij->j", V, V)
         return mean, var_f
 
     def _cross(self, xs: np.ndarray):
@@ -438,9 +489,13 @@ class ExactGPRegressor(FittedGP):
             float64; log-normal under ``target_transform="log"`` (see :func:`predictive_distribution`).
         """
         mean_s, var_s = self.latent(X)
-        scale2 = self._y_std ** 2
-        return predictive_distribution(mean_s * self._y_std + self._y_mean, np.maximum(var_s, 0.0) * scale2,
-                                       self._noise_value * scale2, self.target_transform)
+        scale2 = self._y_std**2
+        return predictive_distribution(
+            mean_s * self._y_std + self._y_mean,
+            np.maximum(var_s, 0.0) * scale2,
+            self._noise_value * scale2,
+            self.target_transform,
+        )
 
     # -- state --------------------------------------------------------------------------------------
 
@@ -497,7 +552,9 @@ class ExactGPRegressor(FittedGP):
             raise ValueError(f"exact GP state holds an out-of-range value: {e}") from None
         _check_state_arrays(self._X, self._y, self._x_mean, self._x_std, self._y_mean, self._y_std)
         if not isinstance(params, dict):
-            raise ValueError(f"exact GP state field 'params' must be a mapping of named arrays, got {type(params).__name__}")
+            raise ValueError(
+                f"exact GP state field 'params' must be a mapping of named arrays, got {type(params).__name__}"
+            )
         Xs, ys = self._standardised()
         try:  # torch reports a parameter of the wrong shape, or a covariance that is not positive definite, so
             model, likelihood = self._build(Xs, ys)
@@ -522,7 +579,14 @@ def _check_state_arrays(X, y, x_mean, x_std, y_mean, y_std) -> None:
     for name, a, shape in (("y_train", y, (n,)), ("x_mean", x_mean, (d,)), ("x_std", x_std, (d,))):
         if a.shape != shape:
             raise ValueError(f"GP state {name!r} must have shape {shape} to match X_train {X.shape}, got {a.shape}")
-    for name, a in (("X_train", X), ("y_train", y), ("x_mean", x_mean), ("x_std", x_std), ("y_mean", y_mean), ("y_std", y_std)):
+    for name, a in (
+        ("X_train", X),
+        ("y_train", y),
+        ("x_mean", x_mean),
+        ("x_std", x_std),
+        ("y_mean", y_mean),
+        ("y_std", y_std),
+    ):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"GP state {name!r} holds non-finite values")
     if not (np.all(x_std > 0) and y_std > 0):

@@ -55,7 +55,9 @@ class FittedGP:
         return {
             "class": f"{type(self).__module__}.{type(self).__qualname__}",
             "config": self._config(),
-            "kernel": {"class": f"{type(self.kernel).__module__}.{type(self.kernel).__qualname__}",
-                       "config": dict(self.kernel.get_config())},
+            "kernel": {
+                "class": f"{type(self.kernel).__module__}.{type(self.kernel).__qualname__}",
+                "config": dict(self.kernel.get_config()),
+            },
             "params": {k: v.detach().numpy().copy() for k, v in self._model.state_dict().items()},
         }

@@ -75,8 +75,9 @@ def check_kernel(kernel) -> None:
     """``ValueError`` where ``kernel`` (given to a regressor's constructor) does not meet :class:`Kernel`."""
     missing = missing_members(kernel, Kernel)
     if missing:
-        raise ValueError(f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}: "
-                         f"{'; '.join(missing)}")
+        raise ValueError(
+            f"kernel must be a kernel object with build(d) (e.g. RbfKernel()), got {kernel!r}: {'; '.join(missing)}"
+        )
 
 
 class ScaledKernel:
@@ -421,7 +422,10 @@ class SpeedProductKernel(gpytorch.kernels.Kernel):
         u1, u2 = x1[..., -1:], x2[..., -1:]
         kt = _dense(self.texture.forward(x1[..., :-1], x2[..., :-1], diag=diag))
         ks = _dense(self.speed.forward(torch.clamp(u1, lo, hi), torch.clamp(u2, lo, hi), diag=diag))
-        for r1, r2 in (((u1 - hi).clamp_min(0), (u2 - hi).clamp_min(0)), ((lo - u1).clamp_min(0), (lo - u2).clamp_min(0))):
+        for r1, r2 in (
+            ((u1 - hi).clamp_min(0), (u2 - hi).clamp_min(0)),
+            ((lo - u1).clamp_min(0), (lo - u2).clamp_min(0)),
+        ):
             past = self._past(r1, r2, diag)
             if past is not None:
                 ks = ks + past
@@ -438,8 +442,10 @@ def _built_kernel(kernel, d: int, speed_input: bool = False, speeds: torch.Tenso
         raise ValueError(f"speed_input=True needs at least one texture feature before the speed column, got d={d}")
     ck = kernel.build(d - 1 if speed_input else d)
     if not isinstance(ck, gpytorch.kernels.ScaleKernel):
-        raise ValueError(f"kernel {kernel!r}: build(d) must return a gpytorch.kernels.ScaleKernel (wrap the base kernel "
-                         f"in one), got {type(ck).__name__}")
+        raise ValueError(
+            f"kernel {kernel!r}: build(d) must return a gpytorch.kernels.ScaleKernel (wrap the base kernel "
+            f"in one), got {type(ck).__name__}"
+        )
     if speed_input:
         ck = gpytorch.kernels.ScaleKernel(SpeedProductKernel(ck.base_kernel)).to(_DTYPE)
         if speeds is not None:
@@ -471,8 +477,7 @@ def _speed_start(Xs: torch.Tensor, ys: torch.Tensor) -> dict:
     return {"speed_lengthscale": max(span, 1.0), "slope": max(slope, SLOPE_FLOOR)}
 
 
-def _start_hypers(covar_module, outputscale: float, lengthscale: float,
-                  speed_lengthscale: float | None = None) -> None:
+def _start_hypers(covar_module, outputscale: float, lengthscale: float, speed_lengthscale: float | None = None) -> None:
     """Set the output scale, and the length scale(s) where the base kernel has one (a plugin's base
     kernel may not: e.g. a linear kernel); on a :class:`SpeedProductKernel` the texture kernel's length
     scale(s), and ``speed_lengthscale`` where given."""

@@ -42,7 +42,7 @@ def _nearest_neighbour_noise(Xs: torch.Tensor, ys: torch.Tensor, seed: int, m: i
     rows = np.sort(np.random.default_rng(seed).choice(n, size=min(int(m), n), replace=False))
     diffs = []
     for i in range(0, len(rows), 256):  # (256, n) distances at a time
-        r = torch.as_tensor(rows[i:i + 256])
+        r = torch.as_tensor(rows[i : i + 256])
         d = torch.cdist(Xs[r], Xs)
         d[torch.arange(len(r)), r] = math.inf
         diffs.append(ys[r] - ys[d.argmin(1)])
@@ -56,9 +56,13 @@ _NOISE_START = (0.01, 0.9)
 def _softplus_positive(constraint) -> bool:
     """Whether a GPyTorch constraint maps its raw parameter to ``softplus(raw) + lower`` with no upper bound
     (``Positive``, ``GreaterThan``: every hyperparameter of tcp's kernels and likelihood)."""
-    return (isinstance(constraint, gpytorch.constraints.GreaterThan) and constraint.enforced
-            and not math.isfinite(float(constraint.upper_bound))
-            and isinstance(constraint._transform, torch.nn.Softplus) and float(constraint._transform.beta) == 1.0)
+    return (
+        isinstance(constraint, gpytorch.constraints.GreaterThan)
+        and constraint.enforced
+        and not math.isfinite(float(constraint.upper_bound))
+        and isinstance(constraint._transform, torch.nn.Softplus)
+        and float(constraint._transform.beta) == 1.0
+    )
 
 
 def _log_from_raw(raw: np.ndarray, logs: np.ndarray) -> np.ndarray:
@@ -133,14 +137,19 @@ def optimiser_status(res, pgtol: float, bounds=None) -> dict:
     jac = getattr(res, "jac", None)
     pg = projected_gradient_norm(res.x, jac, bounds) if jac is not None else float("nan")
     success = bool(res.success)
-    return {"converged": bool(success or pg <= pgtol), "optimizer_success": success,
-            "optimizer_status": int(res.status), "optimizer_message": message,
-            "projected_gradient": pg, "pgtol": float(pgtol)}
+    return {
+        "converged": bool(success or pg <= pgtol),
+        "optimizer_success": success,
+        "optimizer_status": int(res.status),
+        "optimizer_message": message,
+        "projected_gradient": pg,
+        "pgtol": float(pgtol),
+    }
 
 
-
-def minimise_negative_lml(named, lml, n: int, max_iter: int, pgtol: float, ftol: float, log_space: bool = True,
-                          trace=None):
+def minimise_negative_lml(
+    named, lml, n: int, max_iter: int, pgtol: float, ftol: float, log_space: bool = True, trace=None
+):
     """Maximise a GP's LML from its parameters' current values by L-BFGS-B (SciPy, the optimiser scikit-learn
     uses) on ``-LML / n``, leaving the parameters at the end point.
 
@@ -208,8 +217,13 @@ def minimise_negative_lml(named, lml, n: int, max_iter: int, pgtol: float, ftol:
 
     raw0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
     x0 = _log_from_raw(raw0, logs)
-    res = minimize(loss_and_grad, x0, jac=True, method="L-BFGS-B",
-                   options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": pgtol, "ftol": ftol, "maxcor": 20})
+    res = minimize(
+        loss_and_grad,
+        x0,
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": pgtol, "ftol": ftol, "maxcor": 20},
+    )
     x = np.asarray(res.x, dtype=np.float64)
     assign(x)
     if "x" in last and np.array_equal(last["x"], x):

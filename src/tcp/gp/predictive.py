@@ -105,7 +105,9 @@ def predictive_distribution(mu, var_f, noise, transform: str = "none") -> Predic
     if transform == "log":
         s_y = np.sqrt(var_y)
         return Prediction(
-            transform="log", z_mean=mu, z_std=s_y,
+            transform="log",
+            z_mean=mu,
+            z_std=s_y,
             mean=np.exp(mu + var_y / 2),
             std_f=np.sqrt(np.expm1(var_f) * np.exp(2 * mu + var_f)),
             std_y=np.sqrt(np.expm1(var_y) * np.exp(2 * mu + var_y)),
@@ -155,14 +157,17 @@ def _check_speed(X: np.ndarray, speed_input: bool) -> np.ndarray:
     if not speed_input:
         return X
     if X.shape[1] < 2:
-        raise ValueError(f"speed_input=True needs the texture features and the speed as the last column, got "
-                         f"{X.shape[1]} column(s)")
+        raise ValueError(
+            f"speed_input=True needs the texture features and the speed as the last column, got {X.shape[1]} column(s)"
+        )
     v = X[:, -1]
     bad = ~(v > 0)
     if bad.any():
         rows = np.nonzero(bad)[0]
-        raise ValueError(f"speed_input=True: the last column (window speed, m/s) must be > 0, got {int(bad.sum())} "
-                         f"value(s) <= 0 (first at row {rows[0]}, value {v[rows[0]]!r})")
+        raise ValueError(
+            f"speed_input=True: the last column (window speed, m/s) must be > 0, got {int(bad.sum())} "
+            f"value(s) <= 0 (first at row {rows[0]}, value {v[rows[0]]!r})"
+        )
     return X
 
 

@@ -89,17 +89,32 @@ class SvgpRegressor(FittedGP):
         :class:`~tcp.gp.exact.ExactGPRegressor` (same data-driven speed starts, same ``info()`` keys).
     """
 
-    def __init__(self, kernel: Any = None, num_inducing: int = 512, batch_size: int = 1024, epochs: int = 20,
-                 lr: float = 0.01, ngd_lr: float = 0.1, seed: int = 0, min_noise: float = 1e-4,
-                 min_samples: int = 3, target_transform: str = "none", progress: bool = False,
-                 speed_input: bool = False):
+    def __init__(
+        self,
+        kernel: Any = None,
+        num_inducing: int = 512,
+        batch_size: int = 1024,
+        epochs: int = 20,
+        lr: float = 0.01,
+        ngd_lr: float = 0.1,
+        seed: int = 0,
+        min_noise: float = 1e-4,
+        min_samples: int = 3,
+        target_transform: str = "none",
+        progress: bool = False,
+        speed_input: bool = False,
+    ):
         if kernel is None:
             kernel = RbfKernel()
         check_kernel(kernel)
         if target_transform not in TARGET_TRANSFORMS:
             raise ValueError(f"target_transform {target_transform!r} is unknown; allowed: {list(TARGET_TRANSFORMS)}")
-        for key, value, low in (("num_inducing", num_inducing, 1), ("batch_size", batch_size, 1),
-                                ("epochs", epochs, 1), ("min_samples", min_samples, 1)):
+        for key, value, low in (
+            ("num_inducing", num_inducing, 1),
+            ("batch_size", batch_size, 1),
+            ("epochs", epochs, 1),
+            ("min_samples", min_samples, 1),
+        ):
             if int(value) < low:
                 raise ValueError(f"{key} must be >= {low}, got {value}")
         for key, rate in (("lr", lr), ("ngd_lr", ngd_lr), ("min_noise", min_noise)):
@@ -116,16 +131,25 @@ class SvgpRegressor(FittedGP):
         self._info: dict = {}
 
     def _config(self):
-        return {"num_inducing": self.num_inducing, "batch_size": self.batch_size, "epochs": self.epochs,
-                "lr": self.lr, "ngd_lr": self.ngd_lr, "seed": self.seed, "min_noise": self.min_noise,
-                "min_samples": self.min_samples, "target_transform": self.target_transform,
-                "speed_input": self.speed_input}
+        return {
+            "num_inducing": self.num_inducing,
+            "batch_size": self.batch_size,
+            "epochs": self.epochs,
+            "lr": self.lr,
+            "ngd_lr": self.ngd_lr,
+            "seed": self.seed,
+            "min_noise": self.min_noise,
+            "min_samples": self.min_samples,
+            "target_transform": self.target_transform,
+            "speed_input": self.speed_input,
+        }
 
     def _build(self, inducing, speeds=None):
         """The model and likelihood; ``speeds``, the standardised training speeds, set a speed-aware kernel's
         training range (a saved state carries it instead)."""
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
-            noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)).to(_DTYPE)
+            noise_constraint=gpytorch.constraints.GreaterThan(self.min_noise)
+        ).to(_DTYPE)
         covar = _built_kernel(self.kernel, inducing.shape[1], self.speed_input, speeds)
         model = _SvgpModel(inducing, covar, _speed_mean(self.speed_input)).to(_DTYPE)
         return model, likelihood
@@ -184,7 +208,7 @@ class SvgpRegressor(FittedGP):
                 order = torch.randperm(n, generator=gen)
                 total = 0.0
                 for i in range(0, n, batch):
-                    idx = order[i:i + batch]
+                    idx = order[i : i + batch]
                     ngd.zero_grad()
                     adam.zero_grad()
                     loss = -elbo(model(Xs[idx]), ys[idx])
@@ -202,9 +226,16 @@ class SvgpRegressor(FittedGP):
         likelihood.eval()
         self._model, self._likelihood = model, likelihood
         self._info = self._hyper_info()
-        self._info.update(elbo_per_sample=epoch_elbo, elbo_last_change=epoch_elbo - previous_elbo,
-                          n_train=n, n_features=d, num_inducing=m, steps=steps,
-                          fit_seconds=time.perf_counter() - t0, target_transform=self.target_transform)
+        self._info.update(
+            elbo_per_sample=epoch_elbo,
+            elbo_last_change=epoch_elbo - previous_elbo,
+            n_train=n,
+            n_features=d,
+            num_inducing=m,
+            steps=steps,
+            fit_seconds=time.perf_counter() - t0,
+            target_transform=self.target_transform,
+        )
         return self
 
     @torch.no_grad()
@@ -218,17 +249,21 @@ class SvgpRegressor(FittedGP):
         mean, var = np.empty(X.shape[0]), np.empty(X.shape[0])
         with self._settings():
             for i in range(0, X.shape[0], _PREDICT_CHUNK):
-                post = self._model(Xs[i:i + _PREDICT_CHUNK])
-                mean[i:i + _PREDICT_CHUNK] = post.mean.numpy()
-                var[i:i + _PREDICT_CHUNK] = post.variance.numpy()
+                post = self._model(Xs[i : i + _PREDICT_CHUNK])
+                mean[i : i + _PREDICT_CHUNK] = post.mean.numpy()
+                var[i : i + _PREDICT_CHUNK] = post.variance.numpy()
         return mean, var
 
     def predict(self, X) -> Prediction:
         """Approximate posterior predictive distribution in target units (see :class:`Prediction`)."""
         mean_s, var_s = self.latent(X)
-        scale2 = self._y_std ** 2
-        return predictive_distribution(mean_s * self._y_std + self._y_mean, np.maximum(var_s, 0.0) * scale2,
-                                       self._noise() * scale2, self.target_transform)
+        scale2 = self._y_std**2
+        return predictive_distribution(
+            mean_s * self._y_std + self._y_mean,
+            np.maximum(var_s, 0.0) * scale2,
+            self._noise() * scale2,
+            self.target_transform,
+        )
 
     def info(self) -> dict:
         """Scalars to log: kernel, outputscale, lengthscale, noise (standardised units), elbo_per_sample
@@ -249,8 +284,10 @@ class SvgpRegressor(FittedGP):
         return {
             **self._state_head(),
             "likelihood": {k: v.detach().numpy().copy() for k, v in self._likelihood.state_dict().items()},
-            "x_mean": self._x_mean.copy(), "x_std": self._x_std.copy(),
-            "y_mean": self._y_mean, "y_std": self._y_std,
+            "x_mean": self._x_mean.copy(),
+            "x_std": self._x_std.copy(),
+            "y_mean": self._y_mean,
+            "y_std": self._y_std,
             "info": dict(self._info),
         }
 

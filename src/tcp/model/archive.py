@@ -95,8 +95,10 @@ class ModelArchive:
         try:
             self._zip = zipfile.ZipFile(self.path)
         except (OSError, zipfile.BadZipFile, ValueError) as e:
-            raise ModelFileError(self.path, f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz "
-                                            "that `tcp train` writes") from None
+            raise ModelFileError(
+                self.path,
+                f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz that `tcp train` writes",
+            ) from None
         self._members = {info.filename: info for info in self._zip.infolist()}
 
     def __enter__(self) -> "ModelArchive":
@@ -132,8 +134,11 @@ class ModelArchive:
             raise self._refuse(name, f"declares dtype {dtype!r}: a model file holds plain numbers and text only")
         nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
         if header_bytes + nbytes != info.file_size:
-            raise self._refuse(name, f"declares a {dtype} array of shape {tuple(shape)} ({nbytes} bytes) but holds "
-                                     f"{max(info.file_size - header_bytes, 0)} bytes")
+            raise self._refuse(
+                name,
+                f"declares a {dtype} array of shape {tuple(shape)} ({nbytes} bytes) but holds "
+                f"{max(info.file_size - header_bytes, 0)} bytes",
+            )
         return tuple(shape), dtype, nbytes
 
     def _read(self, name: str) -> np.ndarray:
@@ -146,23 +151,31 @@ class ModelArchive:
     def document(self) -> dict:
         """The model's JSON document (an object), its size and depth bounded before it is parsed."""
         if not self.has(self.meta_key):
-            raise ModelFileError(self.path, f"not a tcp model file: no {self.meta_key!r} entry (expected the model.npz that "
-                                            "`tcp train` writes)")
+            raise ModelFileError(
+                self.path,
+                f"not a tcp model file: no {self.meta_key!r} entry (expected the model.npz that `tcp train` writes)",
+            )
         shape, dtype, _ = self._header(self.meta_key)
         if shape != () or dtype.kind != "U":
             raise self._refuse(self.meta_key, f"must be a text scalar, got a {dtype} array of shape {shape}")
         chars = dtype.itemsize // 4
         if chars > MAX_DOCUMENT_CHARS:
-            raise self._refuse(self.meta_key, f"declares a document of {chars} characters; at most {MAX_DOCUMENT_CHARS}")
+            raise self._refuse(
+                self.meta_key, f"declares a document of {chars} characters; at most {MAX_DOCUMENT_CHARS}"
+            )
         text = str(self._read(self.meta_key)[()])
         depth = json_depth(text)
         if depth > MAX_DOCUMENT_DEPTH:
-            raise self._refuse(self.meta_key, f"holds a document nested {depth} levels deep; at most {MAX_DOCUMENT_DEPTH}")
+            raise self._refuse(
+                self.meta_key, f"holds a document nested {depth} levels deep; at most {MAX_DOCUMENT_DEPTH}"
+            )
         try:
             document = json.loads(text)
         except (ValueError, RecursionError) as e:
-            raise ModelFileError(self.path, f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz "
-                                            "that `tcp train` writes") from None
+            raise ModelFileError(
+                self.path,
+                f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz that `tcp train` writes",
+            ) from None
         if not isinstance(document, dict):
             raise ModelFileError(self.path, "not a tcp model file: its metadata is not a JSON object")
         return document
@@ -179,8 +192,11 @@ class ModelArchive:
                 raise self._refuse(name, f"declares dtype {dtype}: a model array holds numbers, booleans or text")
             total += nbytes
             if total > limit:
-                raise self._refuse(name, f"brings the model's arrays to {total} bytes (shape {shape}, {dtype}); a model "
-                                         f"file may hold at most {limit} bytes (${MODEL_BYTES_ENV})")
+                raise self._refuse(
+                    name,
+                    f"brings the model's arrays to {total} bytes (shape {shape}, {dtype}); a model "
+                    f"file may hold at most {limit} bytes (${MODEL_BYTES_ENV})",
+                )
         return {name: self._read(name) for name in names}
 
 

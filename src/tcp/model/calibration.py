@@ -57,8 +57,7 @@ def reliability_curve(y, mean, std, levels=DEFAULT_LEVELS):
     z = stats.norm.ppf(0.5 + levels / 2)  # (k,)
     dev = np.abs(y - mean) / std  # (n,)
     observed = (dev[None, :] <= z[:, None]).mean(axis=1)
-    return {"levels": levels, "observed": observed, "stderr": np.sqrt(levels * (1 - levels) / y.size),
-            "n": int(y.size)}
+    return {"levels": levels, "observed": observed, "stderr": np.sqrt(levels * (1 - levels) / y.size), "n": int(y.size)}
 
 
 def prediction_reliability(y, pred, levels=DEFAULT_LEVELS):
@@ -99,10 +98,10 @@ def plot_reliability(path, curves, title="Reliability of the predictive interval
         for label, c in curves.items():
             lv, obs = np.asarray(c["levels"]), np.asarray(c["observed"])
             ax.plot(lv, obs, marker="o", ms=3, label=f"{label} (n={c['n']})")
-            ax.fill_between(lv, lv - 2 * np.asarray(c["stderr"]), lv + 2 * np.asarray(c["stderr"]), color="0.85",
-                            lw=0)
-        ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="nominal central-interval level", ylabel="observed coverage",
-               title=title)
+            ax.fill_between(lv, lv - 2 * np.asarray(c["stderr"]), lv + 2 * np.asarray(c["stderr"]), color="0.85", lw=0)
+        ax.set(
+            xlim=(0, 1), ylim=(0, 1), xlabel="nominal central-interval level", ylabel="observed coverage", title=title
+        )
         ax.legend(loc="upper left", fontsize=8)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")

@@ -31,8 +31,11 @@ CLASSES = ("uniform", "non_uniform", "all")
 PROBABILISTIC = ("tnud", "pooled", "reference")
 BASELINES = ("constant", "class_constant", "persistence")
 MODEL_NAMES = {
-    "tnud": "TNUD-gated GP", "pooled": "no TNUD (pooled GP)", "constant": "constant (training mean)",
-    "class_constant": "per-class constant", "persistence": "persistence (last window driven)",
+    "tnud": "TNUD-gated GP",
+    "pooled": "no TNUD (pooled GP)",
+    "constant": "constant (training mean)",
+    "class_constant": "per-class constant",
+    "persistence": "persistence (last window driven)",
     "reference": "truth-feature reference GP",
 }
 
@@ -95,8 +98,15 @@ OPTIONAL_PAIRS = (("q05", "q95"), ("z_mean", "z_std"))
 def prediction_arrays(pred: Prediction) -> dict[str, np.ndarray | None]:
     """The per-point fields of a :class:`Prediction` by name: ``mean``, ``std_f``, ``std_y`` and the optional
     ``q05``, ``q95``, ``z_mean``, ``z_std`` (None where the regressor leaves them out)."""
-    return {"mean": pred.mean, "std_f": pred.std_f, "std_y": pred.std_y, "q05": pred.q05, "q95": pred.q95,
-            "z_mean": pred.z_mean, "z_std": pred.z_std}
+    return {
+        "mean": pred.mean,
+        "std_f": pred.std_f,
+        "std_y": pred.std_y,
+        "q05": pred.q05,
+        "q95": pred.q95,
+        "z_mean": pred.z_mean,
+        "z_std": pred.z_std,
+    }
 
 
 def concat_predictions(parts: list[Prediction]) -> Prediction:
@@ -134,7 +144,9 @@ class OutOfFold:
         rows = np.asarray(rows, dtype=np.int64)
         for name, p in preds.items():
             if p.mean.shape != rows.shape:
-                raise ValueError(f"fold {step}: model {name} predicts {p.mean.shape[0]} rows, the fold tests {rows.size}")
+                raise ValueError(
+                    f"fold {step}: model {name} predicts {p.mean.shape[0]} rows, the fold tests {rows.size}"
+                )
             self.preds.setdefault(name, []).append(p)
         self.rows.append(rows)
         self.steps.append(int(step))
@@ -209,9 +221,14 @@ def interval_metrics(y, label, preds: dict[str, Prediction], boot: BlockBootstra
                 put(f"{name}.{cls}.skill", boot.skill(y, p.mean, preds["constant"].mean, m))
     if "tnud" in preds and "pooled" in preds:
         for cls, m in masks.items():
-            put(f"diff.tnud_minus_pooled.{cls}.rmse", boot.rmse_difference(y, preds["tnud"].mean, preds["pooled"].mean, m))
-            put(f"diff.tnud_minus_pooled.{cls}.nlpd",
-                boot.mean_difference(losses["tnud"]["nlpd"], losses["pooled"]["nlpd"], m))
+            put(
+                f"diff.tnud_minus_pooled.{cls}.rmse",
+                boot.rmse_difference(y, preds["tnud"].mean, preds["pooled"].mean, m),
+            )
+            put(
+                f"diff.tnud_minus_pooled.{cls}.nlpd",
+                boot.mean_difference(losses["tnud"]["nlpd"], losses["pooled"]["nlpd"], m),
+            )
     if y_repeat is not None:
         y2 = np.asarray(y_repeat, float)
         ok = np.isfinite(y2)
@@ -234,7 +251,9 @@ def frame_table(frame_key, repeat, values: dict[str, np.ndarray]) -> tuple[np.nd
     keys = np.array([f"{r}|{k}" for r, k in zip(np.asarray(repeat), np.asarray(frame_key, dtype=str))])
     uniq, first, inv = np.unique(keys, return_index=True, return_inverse=True)
     counts = np.bincount(inv, minlength=uniq.size).astype(float)
-    return first, {k: np.bincount(inv, weights=np.asarray(v, float), minlength=uniq.size) / counts for k, v in values.items()}
+    return first, {
+        k: np.bincount(inv, weights=np.asarray(v, float), minlength=uniq.size) / counts for k, v in values.items()
+    }
 
 
 def per_frame_metrics(y, preds: dict[str, Prediction], frame_key, repeat, run, s, boot_args: dict) -> dict[str, float]:
@@ -258,6 +277,10 @@ def per_frame_metrics(y, preds: dict[str, Prediction], frame_key, repeat, run, s
         out[f"{name}.per_frame.rmse.{lo_name}"], out[f"{name}.per_frame.rmse.{hi_name}"] = np.sqrt(lo), np.sqrt(hi)
         if name in PROBABILISTIC:
             p, lo, hi = boot.mean(frames[f"{name}.nlpd"])
-            out[f"{name}.per_frame.nlpd"], out[f"{name}.per_frame.nlpd.{lo_name}"], out[f"{name}.per_frame.nlpd.{hi_name}"] = p, lo, hi
+            (
+                out[f"{name}.per_frame.nlpd"],
+                out[f"{name}.per_frame.nlpd.{lo_name}"],
+                out[f"{name}.per_frame.nlpd.{hi_name}"],
+            ) = p, lo, hi
     out["n.per_frame"] = int(first.size)
     return out

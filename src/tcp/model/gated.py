@@ -86,8 +86,13 @@ class GatedModel:
         ``state_arrays()``). None for a fixed descriptor.
     """
 
-    def __init__(self, regressor_factory: Callable[[], object] | None = None, min_class_samples: int = 10, gated: bool = True,
-                 fit_cache: "FitCache | None" = None):
+    def __init__(
+        self,
+        regressor_factory: Callable[[], object] | None = None,
+        min_class_samples: int = 10,
+        gated: bool = True,
+        fit_cache: "FitCache | None" = None,
+    ):
         if int(min_class_samples) < 1:
             raise ValueError(f"min_class_samples must be >= 1, got {min_class_samples}")
         self.regressor_factory = regressor_factory
@@ -132,8 +137,10 @@ class GatedModel:
             mask = label == k
             n_train[name] = int(mask.sum())
             if n_train[name] < self.min_class_samples:
-                fallbacks[name] = (f"{n_train[name]} training sample(s) < min_class_samples={self.min_class_samples}; "
-                                   f"routed to the pooled regressor")
+                fallbacks[name] = (
+                    f"{n_train[name]} training sample(s) < min_class_samples={self.min_class_samples}; "
+                    f"routed to the pooled regressor"
+                )
                 continue
             regressors[name] = self._fit_one(name, X[mask], y[mask])
         self.regressors, self.fallbacks, self.n_train = regressors, fallbacks, n_train
@@ -228,8 +235,10 @@ class GatedModel:
             Its stage config (with ``_target_``), from which :meth:`restore_descriptor`'s caller rebuilds it.
         """
         if missing_members(descriptor, DescriptorState):
-            raise ValueError(f"descriptor {type(descriptor).__qualname__} has no state_arrays()/load_state(arrays): "
-                             "its fitted state cannot be saved with the model")
+            raise ValueError(
+                f"descriptor {type(descriptor).__qualname__} has no state_arrays()/load_state(arrays): "
+                "its fitted state cannot be saved with the model"
+            )
         arrays = {str(k): np.asarray(v) for k, v in descriptor.state_arrays().items()}
         bad = [k for k, v in arrays.items() if v.dtype.hasobject]
         if bad:
@@ -251,8 +260,10 @@ class GatedModel:
         """
         state = self.descriptor_state
         if not state:
-            raise ValueError(f"the model carries no fitted state for the trainable descriptor {type(descriptor).__qualname__}; "
-                             "retrain it with a tcp that saves descriptor state")
+            raise ValueError(
+                f"the model carries no fitted state for the trainable descriptor {type(descriptor).__qualname__}; "
+                "retrain it with a tcp that saves descriptor state"
+            )
         have = f"{type(descriptor).__module__}.{type(descriptor).__qualname__}"
         if state["class"] != have:
             raise ValueError(f"the model's descriptor state was saved by {state['class']}, not {have}")
@@ -406,8 +417,15 @@ class FitCache:
             return reg
 
         # no manifest: reading an entry whole checks it (each .npz member's CRC-32, the document, the state)
-        return build_once(self.root / f"{self.key(X, y)}.npz", fit_and_store, read=self._read, check=None,
-                          what="fit cache entry", damaged="unreadable", then="refitting")
+        return build_once(
+            self.root / f"{self.key(X, y)}.npz",
+            fit_and_store,
+            read=self._read,
+            check=None,
+            what="fit cache entry",
+            damaged="unreadable",
+            then="refitting",
+        )
 
     def put(self, X, y, regressor) -> Path:
         path = self.root / f"{self.key(X, y)}.npz"
@@ -418,8 +436,10 @@ class FitCache:
     def _arrays(regressor) -> dict:
         """A fitted regressor as the arrays of its cache entry (the model file's encoding)."""
         arrays: dict[str, np.ndarray] = {}
-        document = {"class": f"{type(regressor).__module__}.{type(regressor).__qualname__}",
-                    "state": _encode(regressor.get_state(), "state", arrays)}
+        document = {
+            "class": f"{type(regressor).__module__}.{type(regressor).__qualname__}",
+            "state": _encode(regressor.get_state(), "state", arrays),
+        }
         arrays[_META_KEY] = np.array(json.dumps(document))
         return arrays
 
@@ -452,7 +472,9 @@ def _as_labels(non_uniform, n):
         raise ValueError(f"non_uniform must have shape ({n},) to match X, got shape {a.shape}")
     if a.dtype != bool:
         if not np.isin(a, (0, 1)).all():
-            raise ValueError(f"non_uniform must be bool or 0/1 (0 = uniform, 1 = non-uniform), got values {np.unique(a)[:5]}")
+            raise ValueError(
+                f"non_uniform must be bool or 0/1 (0 = uniform, 1 = non-uniform), got values {np.unique(a)[:5]}"
+            )
     return a.astype(np.int64)
 
 
@@ -511,14 +533,20 @@ def format_version(document: dict, source) -> int:
     fmt, written_by = document.get("format"), document.get("tcp_version")
     name, _, number = fmt.rpartition("/") if isinstance(fmt, str) else ("", "", "")
     if name != FORMAT_NAME or not re.fullmatch(r"[0-9]+", number):  # ASCII only: "²".isdigit() holds, int("١") == 1
-        raise InputError(source, f"not a tcp model file: format {fmt!r}, expected '{FORMAT_NAME}/<version>' "
-                                 f"(this tcp {tcp.__version__} reads {FORMAT})")
+        raise InputError(
+            source,
+            f"not a tcp model file: format {fmt!r}, expected '{FORMAT_NAME}/<version>' "
+            f"(this tcp {tcp.__version__} reads {FORMAT})",
+        )
     version = int(number)
     if version not in READABLE_VERSIONS:
         age = "newer" if version > FORMAT_VERSION else "older"
-        raise InputError(source, f"model format version {version} ({fmt}, written by tcp {written_by}) is {age} than "
-                                 f"this tcp {tcp.__version__} reads (format version {FORMAT_VERSION}, {FORMAT}; readable: "
-                                 f"{list(READABLE_VERSIONS)}); install a tcp that reads it or retrain the model")
+        raise InputError(
+            source,
+            f"model format version {version} ({fmt}, written by tcp {written_by}) is {age} than "
+            f"this tcp {tcp.__version__} reads (format version {FORMAT_VERSION}, {FORMAT}; readable: "
+            f"{list(READABLE_VERSIONS)}); install a tcp that reads it or retrain the model",
+        )
     return version
 
 
@@ -540,15 +568,18 @@ def check_regressor_entry(entry, source, where: str, stages=None) -> None:
         raise ConfigError(f"{source}: {where}: expected a mapping with 'class' and a 'state' mapping")
     state = entry["state"]
     plugins.check_plain_value(state, source, f"{where}.state")
-    for path, kind, dotted, config in ((where, "regressor", entry.get("class"), state.get("config")),
-                                       (f"{where}.state.kernel", "kernel", *_kernel_of(state))):
+    for path, kind, dotted, config in (
+        (where, "regressor", entry.get("class"), state.get("config")),
+        (f"{where}.state.kernel", "kernel", *_kernel_of(state)),
+    ):
         if kind == "kernel" and dotted is None and config is None:
             continue
         configs = plugins.registered_configs(kind, stages)
         dotted = plugins.current_target(dotted, configs)  # a class that moved (plugins.LEGACY_TARGETS): its name now
         if not isinstance(dotted, str) or dotted not in configs:
-            raise ConfigError(f"{source}: {path}: class {dotted!r} is not a registered {kind} stage; "
-                              f"registered: {sorted(configs)}")
+            raise ConfigError(
+                f"{source}: {path}: class {dotted!r} is not a registered {kind} stage; registered: {sorted(configs)}"
+            )
         if config is None:
             continue
         if not isinstance(config, dict):
@@ -556,9 +587,13 @@ def check_regressor_entry(entry, source, where: str, stages=None) -> None:
         fields = [f for f in cast(Any, configs[dotted]).__dataclass_fields__ if f not in ("_target_", "kernel")]
         unknown = [k for k in config if k not in fields]
         if unknown:
-            raise ConfigError(f"{source}: {path}: unknown option(s) {unknown} of {kind} stage {dotted}; allowed: {fields}")
+            raise ConfigError(
+                f"{source}: {path}: unknown option(s) {unknown} of {kind} stage {dotted}; allowed: {fields}"
+            )
     if state.get("class") is not None and state["class"] != entry.get("class"):
-        raise ConfigError(f"{source}: {where}.state: class {state['class']!r} is not the entry's class {entry.get('class')!r}")
+        raise ConfigError(
+            f"{source}: {where}.state: class {state['class']!r} is not the entry's class {entry.get('class')!r}"
+        )
 
 
 def _kernel_of(state: dict) -> tuple:

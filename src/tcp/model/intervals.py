@@ -141,7 +141,9 @@ def distance_blocks(run, s, block_length=_DEFAULT.block_length) -> tuple[np.ndar
     return block_id.astype(np.int64).ravel(), (keys // span).astype(np.int64)
 
 
-def bootstrap_counts(block_stratum, replicates=_DEFAULT.replicates, seed=_DEFAULT.seed, method="rescaled") -> np.ndarray:
+def bootstrap_counts(
+    block_stratum, replicates=_DEFAULT.replicates, seed=_DEFAULT.seed, method="rescaled"
+) -> np.ndarray:
     """Replicate weights of a stratified block bootstrap.
 
     Parameters
@@ -321,8 +323,16 @@ class BlockBootstrap:
     row (no degree of freedom: nothing to estimate a variance from).
     """
 
-    def __init__(self, block_id, block_stratum, replicates=_DEFAULT.replicates, seed=_DEFAULT.seed, level=_DEFAULT.level,
-                 method="rescaled", interval="expanded"):
+    def __init__(
+        self,
+        block_id,
+        block_stratum,
+        replicates=_DEFAULT.replicates,
+        seed=_DEFAULT.seed,
+        level=_DEFAULT.level,
+        method="rescaled",
+        interval="expanded",
+    ):
         self.level = _check_level(level)
         if interval not in INTERVALS:
             raise ValueError(f"interval must be one of {', '.join(INTERVALS)}, got {interval!r}")
@@ -331,19 +341,31 @@ class BlockBootstrap:
         self.n_blocks = self.block_stratum.size
         self.block_id = _vector("block_id", block_id, dtype=np.int64)
         if self.block_id.size and (self.block_id.min() < 0 or self.block_id.max() >= self.n_blocks):
-            raise ValueError(f"block_id must lie in [0, {self.n_blocks}) (one entry of block_stratum per block), "
-                             f"got values in [{self.block_id.min()}, {self.block_id.max()}]")
+            raise ValueError(
+                f"block_id must lie in [0, {self.n_blocks}) (one entry of block_stratum per block), "
+                f"got values in [{self.block_id.min()}, {self.block_id.max()}]"
+            )
         self.n = self.block_id.size
         self.method = method
         self.counts = bootstrap_counts(self.block_stratum, replicates, seed, method)
 
     @classmethod
-    def from_rows(cls, run, s, block_length=_DEFAULT.block_length, replicates=_DEFAULT.replicates, seed=_DEFAULT.seed,
-                  level=_DEFAULT.level, method="rescaled", interval="expanded"):
+    def from_rows(
+        cls,
+        run,
+        s,
+        block_length=_DEFAULT.block_length,
+        replicates=_DEFAULT.replicates,
+        seed=_DEFAULT.seed,
+        level=_DEFAULT.level,
+        method="rescaled",
+        interval="expanded",
+    ):
         """Blocks from each row's run and distance (:func:`distance_blocks`)."""
         block_id, block_stratum = distance_blocks(run, s, block_length)
-        return cls(block_id, block_stratum, replicates=replicates, seed=seed, level=level, method=method,
-                   interval=interval)
+        return cls(
+            block_id, block_stratum, replicates=replicates, seed=seed, level=level, method=method, interval=interval
+        )
 
     # building blocks
 

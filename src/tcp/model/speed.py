@@ -67,8 +67,13 @@ class SpeedInput:
 
     def to_meta(self) -> dict:
         """The JSON record kept in the model file (``meta["speed_input"]``)."""
-        return {"feature": SPEED_FEATURE, "unit": UNIT, "train_min": self.low, "train_max": self.high,
-                "n_train": self.n}
+        return {
+            "feature": SPEED_FEATURE,
+            "unit": UNIT,
+            "train_min": self.low,
+            "train_max": self.high,
+            "n_train": self.n,
+        }
 
     @classmethod
     def from_meta(cls, meta: dict, source) -> "SpeedInput | None":
@@ -85,16 +90,24 @@ class SpeedInput:
         if not isinstance(rec, dict):
             raise InputError(source, f"model metadata {META_KEY!r} must be a mapping, got {rec!r}")
         if rec.get("feature") != SPEED_FEATURE or rec.get("unit") != UNIT:
-            raise InputError(source, f"model metadata {META_KEY!r} must have feature {SPEED_FEATURE!r} and unit "
-                                     f"{UNIT!r}, got {rec.get('feature')!r} and {rec.get('unit')!r}")
+            raise InputError(
+                source,
+                f"model metadata {META_KEY!r} must have feature {SPEED_FEATURE!r} and unit "
+                f"{UNIT!r}, got {rec.get('feature')!r} and {rec.get('unit')!r}",
+            )
         try:
             out = cls(low=float(rec["train_min"]), high=float(rec["train_max"]), n=int(rec["n_train"]))
         except (KeyError, TypeError, ValueError) as e:
-            raise InputError(source, f"model metadata {META_KEY!r} lacks a valid {e}: expected train_min, train_max "
-                                     "(m/s) and n_train") from None
+            raise InputError(
+                source,
+                f"model metadata {META_KEY!r} lacks a valid {e}: expected train_min, train_max (m/s) and n_train",
+            ) from None
         if not (math.isfinite(out.low) and math.isfinite(out.high) and 0 < out.low <= out.high and out.n >= 1):
-            raise InputError(source, f"model metadata {META_KEY!r}: training speed range [{out.low}, {out.high}] m/s "
-                                     f"over {out.n} samples is not a range of speeds > 0")
+            raise InputError(
+                source,
+                f"model metadata {META_KEY!r}: training speed range [{out.low}, {out.high}] m/s "
+                f"over {out.n} samples is not a range of speeds > 0",
+            )
         return out
 
     def extrapolates(self, speed: float) -> bool:
@@ -157,12 +170,18 @@ def check_speed(record: "SpeedInput | None", speed, where, option: str = "speed=
     if record is None:
         if speed is None:
             return None, None
-        raise InputError(where, f"{option} was given ({speed!r}) but this model was trained without speed "
-                                "(features.speed=false): it predicts the same cost at every speed; leave the speed "
-                                "out, or train with features.speed=true")
+        raise InputError(
+            where,
+            f"{option} was given ({speed!r}) but this model was trained without speed "
+            "(features.speed=false): it predicts the same cost at every speed; leave the speed "
+            "out, or train with features.speed=true",
+        )
     if speed is None:
-        raise InputError(where, f"this model takes the planned speed as an input (trained with features.speed=true, "
-                                f"{record.describe()}): give it with {option} (m/s)")
+        raise InputError(
+            where,
+            f"this model takes the planned speed as an input (trained with features.speed=true, "
+            f"{record.describe()}): give it with {option} (m/s)",
+        )
     v = planned_speed(speed, where, option)
     return v, record.extrapolates(v)
 

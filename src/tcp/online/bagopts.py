@@ -21,8 +21,11 @@ def model_bag_options(options, source) -> dict | None:
         return options  # None, or not a mapping: merge_bag_options names it
     ignored = {k: options[k] for k in LOCAL_OPTIONS if options.get(k) is not None}
     if ignored:
-        logging.getLogger(__name__).warning("%s: ignored the model's bag option(s) %s: a model file chooses no local "
-                                            "path (set them with --bag)", source, ignored)
+        logging.getLogger(__name__).warning(
+            "%s: ignored the model's bag option(s) %s: a model file chooses no local path (set them with --bag)",
+            source,
+            ignored,
+        )
     return shareable_options(options)
 
 
@@ -58,18 +61,20 @@ def parse_bag_options(pairs, config_file=None) -> dict | None:
         if isinstance(loaded, dict) and isinstance(loaded.get("data"), dict) and "bag" in loaded["data"]:
             loaded = loaded["data"]["bag"]
         if not isinstance(loaded, dict):
-            raise InputError(path, "expected a YAML mapping of bag options (e.g. imu_axis: x), or a run's config.yaml "
-                                   "with data.bag")
+            raise InputError(
+                path, "expected a YAML mapping of bag options (e.g. imu_axis: x), or a run's config.yaml with data.bag"
+            )
         options = dict(loaded)
     for pair in pairs or []:
         key, sep, text = pair.partition("=")
         if not sep or not key:
-            raise InputError("--bag", f"expected KEY=VALUE (e.g. imu_axis=x or topics.image=/camera/image), got {pair!r}")
+            raise InputError(
+                "--bag", f"expected KEY=VALUE (e.g. imu_axis=x or topics.image=/camera/image), got {pair!r}"
+            )
         value = yaml.safe_load(text) if text else None
         options = dict(options or {})
         if key.startswith("topics."):
-            options["topics"] = {**dict(options.get("topics") or {}), key[len("topics."):]: value}
+            options["topics"] = {**dict(options.get("topics") or {}), key[len("topics.") :]: value}
         else:
             options[key] = value
     return options
-

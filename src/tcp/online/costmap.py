@@ -118,9 +118,12 @@ def check_resolution(resolution, key="--resolution") -> float:
     if not (np.isfinite(value) and value > 0):
         raise InputError(key, f"must be > 0 metres, got {resolution}")
     if value < MIN_COSTMAP_RESOLUTION:
-        raise InputError(key, f"{value:g} m per cell is finer than the limit {MIN_COSTMAP_RESOLUTION:g} m (a 100 m path "
-                              f"would be a {100 / value:.2g} x {100 / value:.2g} cell grid; allowed: at most "
-                              f"{MAX_COSTMAP_CELLS:.0e} cells)")
+        raise InputError(
+            key,
+            f"{value:g} m per cell is finer than the limit {MIN_COSTMAP_RESOLUTION:g} m (a 100 m path "
+            f"would be a {100 / value:.2g} x {100 / value:.2g} cell grid; allowed: at most "
+            f"{MAX_COSTMAP_CELLS:.0e} cells)",
+        )
     return value
 
 
@@ -143,14 +146,20 @@ def rasterise(rectangles, values, stds=None, resolution=0.05, margin=0.5) -> Cos
     values = np.asarray(values, dtype=np.float64).ravel()
     stds = np.zeros_like(values) if stds is None else np.asarray(stds, dtype=np.float64).ravel()
     if rect.shape[0] == 0 or rect.shape[0] != values.size or values.size != stds.size:
-        raise InputError("costmap", f"need one value and std per rectangle, got {rect.shape[0]} rectangles, {values.size} values, {stds.size} stds")
+        raise InputError(
+            "costmap",
+            f"need one value and std per rectangle, got {rect.shape[0]} rectangles, {values.size} values, {stds.size} stds",
+        )
     lo = rect.reshape(-1, 2).min(axis=0) - margin
     hi = rect.reshape(-1, 2).max(axis=0) + margin
     origin = np.floor(lo / resolution) * resolution
     fw, fh = (float(v) for v in np.ceil((hi - origin) / resolution))  # floats until checked: inf, not an OverflowError
     if over(abs(fw * fh), MAX_CELLS):
-        raise InputError("costmap", f"a {fw:.0f} x {fh:.0f} grid ({fw * fh:.3g} cells) at {resolution} m per cell; allowed: at "
-                                    f"most {MAX_CELLS:.0e} cells: use a coarser --resolution")
+        raise InputError(
+            "costmap",
+            f"a {fw:.0f} x {fh:.0f} grid ({fw * fh:.3g} cells) at {resolution} m per cell; allowed: at "
+            f"most {MAX_CELLS:.0e} cells: use a coarser --resolution",
+        )
     W, H = int(fw), int(fh)
     total, total_sd, count = (np.zeros((H, W)) for _ in range(3))
     for quad, v, sd in zip(rect, values, stds):
@@ -215,13 +224,13 @@ def read_pgm(path) -> np.ndarray:
     tokens: list[str] = []
     pos = 0
     while len(tokens) < 4:
-        while pos < len(data) and data[pos:pos + 1].isspace():
+        while pos < len(data) and data[pos : pos + 1].isspace():
             pos += 1
-        if data[pos:pos + 1] == b"#":
+        if data[pos : pos + 1] == b"#":
             pos = data.index(b"\n", pos) + 1
             continue
         end = pos
-        while end < len(data) and not data[end:end + 1].isspace():
+        while end < len(data) and not data[end : end + 1].isspace():
             end += 1
         tokens.append(data[pos:end].decode("ascii"))
         pos = end
@@ -231,14 +240,21 @@ def read_pgm(path) -> np.ndarray:
     if maxval > 255:
         raise InputError(path, f"16-bit PGM (maxval {maxval}) not supported")
     pos += 1  # the single whitespace after maxval
-    pixels = np.frombuffer(data[pos:pos + W * H], dtype=np.uint8)
+    pixels = np.frombuffer(data[pos : pos + W * H], dtype=np.uint8)
     if pixels.size != W * H:
         raise InputError(path, f"PGM data holds {pixels.size} bytes, expected {W} x {H}")
     return pixels.reshape(H, W)
 
 
-def write_map_server(out_dir, grid: CostGrid, cost_range, name="costmap", unit="g", quantity="predicted mean cost",
-                     extra: dict | None = None) -> dict:
+def write_map_server(
+    out_dir,
+    grid: CostGrid,
+    cost_range,
+    name="costmap",
+    unit="g",
+    quantity="predicted mean cost",
+    extra: dict | None = None,
+) -> dict:
     """``<name>.pgm`` + ``<name>.yaml`` (ROS map_server, mode scale) for ``grid``; returns their paths.
     ``extra``: more keys for the YAML (map_server ignores them), e.g. the planned speed."""
     import yaml
@@ -293,13 +309,25 @@ def write_png(path, grid: CostGrid, cost_range, path_xy=None, unit="g", title="p
     import matplotlib.pyplot as plt
 
     H, W = grid.cost.shape
-    extent = (grid.origin[0], grid.origin[0] + W * grid.resolution, grid.origin[1], grid.origin[1] + H * grid.resolution)
+    extent = (
+        grid.origin[0],
+        grid.origin[0] + W * grid.resolution,
+        grid.origin[1],
+        grid.origin[1] + H * grid.resolution,
+    )
     aspect = (extent[3] - extent[2]) / max(extent[1] - extent[0], 1e-9)
     fig_w = 12.0
     fig, ax = plt.subplots(figsize=(fig_w, float(np.clip(fig_w * aspect + 1.5, 3.0, 12.0))))
 
-    im = ax.imshow(np.ma.masked_invalid(grid.cost), extent=extent, origin="upper", cmap=COLORMAP,
-                   vmin=cost_range[0], vmax=cost_range[1], interpolation="nearest")
+    im = ax.imshow(
+        np.ma.masked_invalid(grid.cost),
+        extent=extent,
+        origin="upper",
+        cmap=COLORMAP,
+        vmin=cost_range[0],
+        vmax=cost_range[1],
+        interpolation="nearest",
+    )
     if path_xy is not None and len(path_xy):
         ax.plot(path_xy[:, 0], path_xy[:, 1], "-", color="0.3", lw=0.8, label="odometry path")
         ax.legend(loc="upper right", fontsize=8)
@@ -325,14 +353,19 @@ def planned_speed_of(frames, source) -> tuple:
     """
     speeds = {None if f.speed is None else float(f.speed) for f in frames}
     if len(speeds) > 1:
-        raise InputError(source, f"the frames were predicted at different speeds {sorted(map(str, speeds))}; a costmap "
-                                 "holds the cost at one planned speed")
+        raise InputError(
+            source,
+            f"the frames were predicted at different speeds {sorted(map(str, speeds))}; a costmap "
+            "holds the cost at one planned speed",
+        )
     speed = speeds.pop() if speeds else None
     extrapolation = None if speed is None else any(bool(f.speed_extrapolation) for f in frames)
     return speed, extrapolation
 
 
-def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, cost_range=None, name="costmap") -> dict:
+def write_run_costmap(
+    out_dir, result, ground_interval, robot, resolution=0.05, cost_range=None, name="costmap"
+) -> dict:
     """All costmap files of a run's predictions (a :class:`tcp.online.predict.PathPrediction` of a run log),
     at the planned speed the frames were predicted at (:func:`planned_speed_of`, recorded in the YAML).
 
@@ -356,8 +389,13 @@ def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, 
         if not cost_range[1] > cost_range[0]:
             cost_range = (cost_range[0], cost_range[0] + 1e-6)
     out_dir = Path(out_dir)
-    paths = write_map_server(out_dir, grid, cost_range, name=name,
-                             extra={"planned_speed": speed, "speed_unit": "m/s", "speed_extrapolation": extrapolation})
+    paths = write_map_server(
+        out_dir,
+        grid,
+        cost_range,
+        name=name,
+        extra={"planned_speed": speed, "speed_unit": "m/s", "speed_extrapolation": extrapolation},
+    )
     run = result.run
     path_xy = None
     if run is not None:
@@ -370,8 +408,10 @@ def write_run_costmap(out_dir, result, ground_interval, robot, resolution=0.05, 
     cols = {
         "frame_id": np.repeat([f.frame_id for f in frames], 2),
         "side": np.tile(["left", "right"], len(frames)),
-        "X": centres[..., 0].ravel(), "Y": centres[..., 1].ravel(),
-        "mean": mean.ravel(), "std": std.ravel(),
+        "X": centres[..., 0].ravel(),
+        "Y": centres[..., 1].ravel(),
+        "mean": mean.ravel(),
+        "std": std.ravel(),
         "non_uniform": np.array([f.non_uniform for f in frames]).ravel(),
     }
     paths["points"] = out_dir / f"{name}_points.csv"

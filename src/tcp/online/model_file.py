@@ -40,8 +40,11 @@ def resolve_model(ref, tracking_uri: str | None = None) -> Path:
     elif contracts.is_run_id(ref_s):
         uri = f"runs:/{ref_s}/model.npz"
     if uri is None:
-        raise InputError(ref_s, "no such model file; expected a model.npz written by `tcp train`, an MLflow run id "
-                                "(32 hex digits) or an artifact URI such as runs:/<run id>/model.npz")
+        raise InputError(
+            ref_s,
+            "no such model file; expected a model.npz written by `tcp train`, an MLflow run id "
+            "(32 hex digits) or an artifact URI such as runs:/<run id>/model.npz",
+        )
     if re.fullmatch(r"runs:/[^/]+/?", uri):
         uri = uri.rstrip("/") + "/model.npz"
     local = fetch_artifact(uri, tracking_uri)
@@ -71,7 +74,9 @@ def read_model_document(path) -> dict:
     except InputError:
         raise
     except Exception as e:  # not a zip/npz, truncated
-        raise InputError(path, f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz that `tcp train` writes") from None
+        raise InputError(
+            path, f"not a tcp model file ({type(e).__name__}: {e}); expected the model.npz that `tcp train` writes"
+        ) from None
     format_version(document, path)  # InputError naming both versions when this tcp cannot read it
     return document
 
@@ -107,7 +112,9 @@ def check_model_targets(document: dict, source) -> None:
         elif stage_cfgs is not None:
             plugins.check_plain_value(stage_cfgs, source, "meta.stages")
         if meta.get(contracts.META_REGRESSOR) is not None:
-            plugins.check_stage_node("regressor", meta.pop(contracts.META_REGRESSOR), source, stages, where="meta.regressor")
+            plugins.check_stage_node(
+                "regressor", meta.pop(contracts.META_REGRESSOR), source, stages, where="meta.regressor"
+            )
     plugins.check_plain_value(meta, source, "meta")
     descriptor = rest.pop("descriptor", None)
     if isinstance(descriptor, dict) and descriptor.get("config") is not None:
@@ -122,4 +129,3 @@ def check_model_targets(document: dict, source) -> None:
         plugins.check_plain_value(regressors, source, "regressors")
     for key, value in rest.items():
         plugins.check_plain_value(value, source, str(key))
-

@@ -48,9 +48,17 @@ def write_predictions(path, result: PathPrediction, model_source="") -> Path:
             with open(tmp, "w", newline="") as f:
                 write_csv(f, result)
         else:
-            doc = {"tcp_version": tcp.__version__, "model": str(model_source), "input": result.input, "kind": result.kind,
-                   "n_frames": len(result.frames), "n_skipped": len(result.skipped), "skipped_counts": result.skip_counts,
-                   "skipped": [vars(s) for s in result.skipped], "frames": [fr.to_dict() for fr in result.frames]}
+            doc = {
+                "tcp_version": tcp.__version__,
+                "model": str(model_source),
+                "input": result.input,
+                "kind": result.kind,
+                "n_frames": len(result.frames),
+                "n_skipped": len(result.skipped),
+                "skipped_counts": result.skip_counts,
+                "skipped": [vars(s) for s in result.skipped],
+                "frames": [fr.to_dict() for fr in result.frames],
+            }
             tmp.write_text(json.dumps(doc, indent=1))
     return path
 
@@ -77,8 +85,11 @@ def listed_outputs(folder) -> set[str]:
         doc = None
     files = doc.get("files") if isinstance(doc, dict) and doc.get("written_by") == WRITTEN_BY else None
     if not isinstance(files, list) or not all(isinstance(f, str) and f and Path(f).name == f for f in files):
-        raise InputError(path, f"is not {WRITTEN_BY}'s list of the files it wrote here; move it away, or --overwrite "
-                               "replaces it and every output file")
+        raise InputError(
+            path,
+            f"is not {WRITTEN_BY}'s list of the files it wrote here; move it away, or --overwrite "
+            "replaces it and every output file",
+        )
     return set(files)
 
 
@@ -116,8 +127,11 @@ class OutputFiles:
         if self.overwrite or not (path.exists() or path.is_symlink()):
             return
         if path.is_symlink() or not path.is_file() or path.name not in listed:
-            raise InputError(path, f"exists and is not a file {WRITTEN_BY} wrote (its folder's {MANIFEST} does not list "
-                                   "it); --overwrite replaces it: move it away or choose another name")
+            raise InputError(
+                path,
+                f"exists and is not a file {WRITTEN_BY} wrote (its folder's {MANIFEST} does not list "
+                "it); --overwrite replaces it: move it away or choose another name",
+            )
 
     def wrote(self, path) -> None:
         """Note that ``path`` was written (recorded by :meth:`record`)."""

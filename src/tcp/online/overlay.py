@@ -40,11 +40,19 @@ def draw_overlay(image, frame: FramePrediction, cost_range, unit="g", cmap=COLOR
     for k in range(2):
         poly = np.round(frame.polygons[k]).astype(np.int32)
         cv2.polylines(out, [poly], True, tuple(int(c) for c in colours[k]), max(2, int(round(4 * s))), cv2.LINE_AA)
-        lines = [f"{frame.mean[k]:.3f} {unit}", f"+-{frame.std[k]:.3f}", "non-uniform" if frame.non_uniform[k] else "uniform"]
+        lines = [
+            f"{frame.mean[k]:.3f} {unit}",
+            f"+-{frame.std[k]:.3f}",
+            "non-uniform" if frame.non_uniform[k] else "uniform",
+        ]
         fs = 1.0 * s
         widths = [cv2.getTextSize(t, font, fs, th)[0][0] for t in lines]
         y = int(frame.polygons[k][:, 1].mean())
-        x = int(frame.polygons[k][:, 0].min()) - max(widths) - int(15 * s) if k == 0 else int(frame.polygons[k][:, 0].max()) + int(15 * s)
+        x = (
+            int(frame.polygons[k][:, 0].min()) - max(widths) - int(15 * s)
+            if k == 0
+            else int(frame.polygons[k][:, 0].max()) + int(15 * s)
+        )
         x = int(np.clip(x, 5, max(5, W - max(widths) - 5)))
         for j, t in enumerate(lines):
             yy = y + int((j - 1) * 38 * s)
@@ -61,7 +69,7 @@ def _draw_scale(out, cost_range, unit, cmap, s):
     bh, bw = int(H * 0.5), max(8, int(30 * s))
     x0, y0 = W - bw - int(140 * s), int(H * 0.08)
     ramp = cost_colours(np.linspace(cost_range[1], cost_range[0], bh), cost_range, cmap)  # top = high
-    out[y0:y0 + bh, x0:x0 + bw] = ramp[:, None, :]
+    out[y0 : y0 + bh, x0 : x0 + bw] = ramp[:, None, :]
     cv2.rectangle(out, (x0, y0), (x0 + bw, y0 + bh), (0, 0, 0), max(1, int(2 * s)))
     font, fs, th = cv2.FONT_HERSHEY_SIMPLEX, 0.7 * s, max(1, int(round(2 * s)))
     for f in (0.0, 0.5, 1.0):
@@ -69,9 +77,13 @@ def _draw_scale(out, cost_range, unit, cmap, s):
         y = y0 + int(f * (bh - 1))
         cv2.line(out, (x0 + bw, y), (x0 + bw + int(8 * s), y), (0, 0, 0), th)
         for colour, extra in (((0, 0, 0), 3), ((255, 255, 255), 0)):
-            cv2.putText(out, f"{v:.2f}", (x0 + bw + int(12 * s), y + int(8 * s)), font, fs, colour, th + extra, cv2.LINE_AA)
+            cv2.putText(
+                out, f"{v:.2f}", (x0 + bw + int(12 * s), y + int(8 * s)), font, fs, colour, th + extra, cv2.LINE_AA
+            )
     for colour, extra in (((0, 0, 0), 3), ((255, 255, 255), 0)):
-        cv2.putText(out, f"cost ({unit})", (x0 - int(20 * s), y0 - int(15 * s)), font, fs, colour, th + extra, cv2.LINE_AA)
+        cv2.putText(
+            out, f"cost ({unit})", (x0 - int(20 * s), y0 - int(15 * s)), font, fs, colour, th + extra, cv2.LINE_AA
+        )
 
 
 def write_image_atomic(path, rgb):
@@ -97,4 +109,3 @@ def overlay_file_name(source, frame_id=None) -> str:
 def overlay_name(frame: FramePrediction) -> str:
     """:func:`overlay_file_name` of a predicted frame."""
     return overlay_file_name(frame.source, frame.frame_id)
-

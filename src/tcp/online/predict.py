@@ -38,35 +38,88 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="tcp predict",
         description="Predict the traversability cost (TNUD label and per wheel-track ROI mean, std, 5/95% quantiles) "
-                    "for an image, a folder of images, a run-log folder or a ROS bag, with the stages the model was "
-                    "trained with.")
-    p.add_argument("input", type=Path, help="an image, a folder of images, a run-log folder (with run.yaml), or a ROS bag "
-                                            "(a ROS 1 .bag file or a ROS 2 bag folder, with its tcp_extrinsics.yaml)")
-    p.add_argument("--model", required=True, help="model.npz, an MLflow run id, or an artifact URI (runs:/<id>/model.npz)")
-    p.add_argument("--tracking-uri", default=None, help="MLflow store for run ids (default $MLFLOW_TRACKING_URI, else sqlite:///<CWD>/outputs/mlflow.db)")
-    p.add_argument("--out", type=Path, default=None, help="predictions file: .csv (one row per ROI) or .json (default: CSV on stdout)")
-    p.add_argument("--overlay", type=Path, default=None, metavar="DIR",
-                   help="write each frame with its ROIs coloured by predicted cost: <frame id>.png for a run log or bag, "
-                        "else the image's name plus .png (a.jpg -> a.jpg.png)")
-    p.add_argument("--overwrite", action="store_true",
-                   help=f"replace files of --out and --overlay that tcp predict did not write; without it such a file is "
-                        f"refused before anything is predicted. tcp predict knows what it wrote from the list {MANIFEST} it "
-                        "keeps in each folder it writes into, and replaces those files freely")
-    p.add_argument("--costmap", type=Path, default=None, metavar="DIR", help="run logs and bags: write a metric costmap (PNG + ROS map_server YAML/PGM)")
+        "for an image, a folder of images, a run-log folder or a ROS bag, with the stages the model was "
+        "trained with.",
+    )
+    p.add_argument(
+        "input",
+        type=Path,
+        help="an image, a folder of images, a run-log folder (with run.yaml), or a ROS bag "
+        "(a ROS 1 .bag file or a ROS 2 bag folder, with its tcp_extrinsics.yaml)",
+    )
+    p.add_argument(
+        "--model", required=True, help="model.npz, an MLflow run id, or an artifact URI (runs:/<id>/model.npz)"
+    )
+    p.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="MLflow store for run ids (default $MLFLOW_TRACKING_URI, else sqlite:///<CWD>/outputs/mlflow.db)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="predictions file: .csv (one row per ROI) or .json (default: CSV on stdout)",
+    )
+    p.add_argument(
+        "--overlay",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write each frame with its ROIs coloured by predicted cost: <frame id>.png for a run log or bag, "
+        "else the image's name plus .png (a.jpg -> a.jpg.png)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help=f"replace files of --out and --overlay that tcp predict did not write; without it such a file is "
+        f"refused before anything is predicted. tcp predict knows what it wrote from the list {MANIFEST} it "
+        "keeps in each folder it writes into, and replaces those files freely",
+    )
+    p.add_argument(
+        "--costmap",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run logs and bags: write a metric costmap (PNG + ROS map_server YAML/PGM)",
+    )
     p.add_argument("--resolution", type=float, default=0.05, help="costmap cell size in metres (default 0.05)")
-    p.add_argument("--cost-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                   help="colour/occupancy scale of overlays and costmaps (default: the training targets' range)")
-    p.add_argument("--speed", type=float, default=None, metavar="M/S",
-                   help="the planned speed (m/s) to predict the cost at: required by a model trained with "
-                        "features.speed=true, refused by one trained without; a speed outside the training speeds is "
-                        "predicted and flagged (column speed_extrapolation)")
-    p.add_argument("--calibration", type=Path, default=None, help="a run.yaml whose camera replaces the model's calibration")
-    p.add_argument("--bag-config", type=Path, default=None, metavar="FILE",
-                   help="ROS bags: a YAML file of bag options (the fields of data.bag), or a training run's config.yaml "
-                        "(default: the options the model was trained with, else the defaults)")
-    p.add_argument("--bag", action="append", default=[], metavar="KEY=VALUE",
-                   help="ROS bags: one bag option over --bag-config, e.g. --bag imu_axis=x --bag topics.image=/cam/image "
-                        "(repeatable)")
+    p.add_argument(
+        "--cost-range",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("LO", "HI"),
+        help="colour/occupancy scale of overlays and costmaps (default: the training targets' range)",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        metavar="M/S",
+        help="the planned speed (m/s) to predict the cost at: required by a model trained with "
+        "features.speed=true, refused by one trained without; a speed outside the training speeds is "
+        "predicted and flagged (column speed_extrapolation)",
+    )
+    p.add_argument(
+        "--calibration", type=Path, default=None, help="a run.yaml whose camera replaces the model's calibration"
+    )
+    p.add_argument(
+        "--bag-config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="ROS bags: a YAML file of bag options (the fields of data.bag), or a training run's config.yaml "
+        "(default: the options the model was trained with, else the defaults)",
+    )
+    p.add_argument(
+        "--bag",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="ROS bags: one bag option over --bag-config, e.g. --bag imu_axis=x --bag topics.image=/cam/image "
+        "(repeatable)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -96,15 +149,20 @@ def run(args) -> int:
     speed, extrapolation = predictor.check_speed(args.speed, option="--speed")
     if extrapolation:
         lo, hi = predictor.speed_input.low, predictor.speed_input.high
-        print(f"tcp predict: --speed {speed:g} m/s lies outside the training speeds {lo:.3g}-{hi:.3g} m/s: "
-              "predicted as an extrapolation (column speed_extrapolation)", file=sys.stderr)
+        print(
+            f"tcp predict: --speed {speed:g} m/s lies outside the training speeds {lo:.3g}-{hi:.3g} m/s: "
+            "predicted as an extrapolation (column speed_extrapolation)",
+            file=sys.stderr,
+        )
     cost_range = tuple(args.cost_range) if args.cost_range else predictor.cost_range
     if cost_range[1] <= cost_range[0]:
         raise InputError("--cost-range", f"HI must exceed LO, got {cost_range}")
     resolved = predictor._items(args.input)
     kind, items, run = resolved
     if args.costmap is not None and run is None:
-        raise InputError(args.input, "--costmap needs a run-log folder (with run.yaml and odometry) or a ROS bag as INPUT")
+        raise InputError(
+            args.input, "--costmap needs a run-log folder (with run.yaml and odometry) or a ROS bag as INPUT"
+        )
     if args.overlay is not None:
         for file, frame_id in items:  # every overlay checked before the first frame is predicted
             outputs.claim(args.overlay / overlay_file_name(file, frame_id))
@@ -135,8 +193,11 @@ def _predict_and_write(args, predictor, resolved, speed, cost_range, outputs) ->
             outputs.wrote(write_image_atomic(args.overlay / overlay_name(item), draw_overlay(image, item, cost_range)))
     if not result.frames:
         first = result.skipped[0] if result.skipped else None
-        raise InputError(args.input, f"no frame could be predicted: {len(result.skipped)} skipped {result.skip_counts}"
-                                     + (f"; first: {first.detail}" if first else ""))
+        raise InputError(
+            args.input,
+            f"no frame could be predicted: {len(result.skipped)} skipped {result.skip_counts}"
+            + (f"; first: {first.detail}" if first else ""),
+        )
     if args.out is None:
         write_csv(sys.stdout, result)
     else:
@@ -144,8 +205,14 @@ def _predict_and_write(args, predictor, resolved, speed, cost_range, outputs) ->
         print(f"wrote {args.out}", file=sys.stderr)
     if args.costmap is not None and run is not None:  # run() refused --costmap without a run log or bag
         roi = predictor.stages["roi"]
-        paths = costmap.write_run_costmap(args.costmap, result, roi.ground_interval(run.calibration), run.robot,
-                                          resolution=args.resolution, cost_range=cost_range)
+        paths = costmap.write_run_costmap(
+            args.costmap,
+            result,
+            roi.ground_interval(run.calibration),
+            run.robot,
+            resolution=args.resolution,
+            cost_range=cost_range,
+        )
         print(f"wrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
     return result
 
@@ -167,11 +234,12 @@ def _calibration_from(path):
     try:
         doc = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as e:
-        raise InputError(path, f"cannot read the calibration ({e}); expected a run.yaml with a 'camera' section") from None
+        raise InputError(
+            path, f"cannot read the calibration ({e}); expected a run.yaml with a 'camera' section"
+        ) from None
     if not isinstance(doc, dict) or "camera" not in doc:
         raise InputError(path, "expected a run.yaml with a 'camera' section")
     return Calibration.from_dict(doc["camera"], source=path)
-
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -100,10 +100,22 @@ class Predictor:
         A speed-aware model's training speed range (its metadata ``speed_input``); None: speed-blind.
     """
 
-    def __init__(self, model, stages, calibration, robot, combine="none", tnud_enabled=True, source="model", bag=None,
-                 speed_input=None):
+    def __init__(
+        self,
+        model,
+        stages,
+        calibration,
+        robot,
+        combine="none",
+        tnud_enabled=True,
+        source="model",
+        bag=None,
+        speed_input=None,
+    ):
         if combine not in contracts.COMBINES:
-            raise InputError(source, f"meta {contracts.META_COMBINE!r} must be one of {list(contracts.COMBINES)}, got {combine!r}")
+            raise InputError(
+                source, f"meta {contracts.META_COMBINE!r} must be one of {list(contracts.COMBINES)}, got {combine!r}"
+            )
         self.model, self.stages = model, stages
         self.calibration, self.robot = calibration, robot
         self.combine, self.tnud_enabled, self.source = combine, bool(tnud_enabled), str(source)
@@ -151,13 +163,19 @@ class Predictor:
         meta = model.meta or {}
         missing = [k for k in REQUIRED_META if k not in meta]
         if missing:
-            raise InputError(path, f"model metadata lacks {missing} (written by tcp {version}; tcp {tcp.__version__} needs "
-                                   f"{list(REQUIRED_META) + [contracts.META_CALIBRATION]}); retrain the model with this tcp")
+            raise InputError(
+                path,
+                f"model metadata lacks {missing} (written by tcp {version}; tcp {tcp.__version__} needs "
+                f"{list(REQUIRED_META) + [contracts.META_CALIBRATION]}); retrain the model with this tcp",
+            )
         if calibration is None:
             if not meta.get(contracts.META_CALIBRATION):
-                raise InputError(path, f"the model carries no camera calibration (metadata key {contracts.META_CALIBRATION!r}): the ROIs "
-                                       "cannot be placed in the image; retrain with this tcp or pass the camera's "
-                                       "calibration (Predictor.load(..., calibration=...), tcp predict --calibration run.yaml)")
+                raise InputError(
+                    path,
+                    f"the model carries no camera calibration (metadata key {contracts.META_CALIBRATION!r}): the ROIs "
+                    "cannot be placed in the image; retrain with this tcp or pass the camera's "
+                    "calibration (Predictor.load(..., calibration=...), tcp predict --calibration run.yaml)",
+                )
             calibration = Calibration.from_dict(meta[contracts.META_CALIBRATION], source=f"{path} (calibration)")
         robot = RobotGeometry.from_dict(meta[contracts.META_ROBOT], source=f"{path} (robot)")
         stages = _build_stages(meta[contracts.META_STAGES], path)
@@ -170,18 +188,37 @@ class Predictor:
         speed_input = SpeedInput.from_meta(meta, path)
         d_model = model.regressors["pooled"]
         n_feat = _n_features(d_model)
-        want = contracts.combined_width(stages["descriptor"].dim, meta[contracts.META_COMBINE]) + (speed_input is not None)
+        want = contracts.combined_width(stages["descriptor"].dim, meta[contracts.META_COMBINE]) + (
+            speed_input is not None
+        )
         if n_feat is not None and n_feat != want:
             with_speed = " with the speed" if speed_input is not None else ""
-            raise InputError(path, f"the regressor takes {n_feat} features but the saved descriptor gives "
-                                   f"{want}{with_speed}; the model file is inconsistent")
+            raise InputError(
+                path,
+                f"the regressor takes {n_feat} features but the saved descriptor gives "
+                f"{want}{with_speed}; the model file is inconsistent",
+            )
         names = meta.get(contracts.META_FEATURE_NAMES)
         if speed_input is not None and isinstance(names, list) and names and names[-1] != SPEED_FEATURE:
-            raise InputError(path, f"the model records a speed input but its last feature is {names[-1]!r}, not "
-                                   f"{SPEED_FEATURE!r}; the model file is inconsistent")
-        bag = merge_bag_options(model_bag_options(meta.get(contracts.META_BAG), path), bag, source=f"{path} (bag options)")
-        return cls(model, stages, calibration, robot, combine=meta[contracts.META_COMBINE], tnud_enabled=meta[contracts.META_TNUD_ENABLED],
-                   source=path, bag=bag, speed_input=speed_input)
+            raise InputError(
+                path,
+                f"the model records a speed input but its last feature is {names[-1]!r}, not "
+                f"{SPEED_FEATURE!r}; the model file is inconsistent",
+            )
+        bag = merge_bag_options(
+            model_bag_options(meta.get(contracts.META_BAG), path), bag, source=f"{path} (bag options)"
+        )
+        return cls(
+            model,
+            stages,
+            calibration,
+            robot,
+            combine=meta[contracts.META_COMBINE],
+            tnud_enabled=meta[contracts.META_TNUD_ENABLED],
+            source=path,
+            bag=bag,
+            speed_input=speed_input,
+        )
 
     def check_speed(self, speed, option: str = "speed=", where=None) -> tuple:
         """``(speed, speed_extrapolation)`` for a planned speed (m/s, or None) asked of this model
@@ -197,8 +234,9 @@ class Predictor:
 
     # -- one frame ---------------------------------------------------------------------------------
 
-    def __call__(self, image, frame_id=None, source="image", calibration=None, robot=None,
-                 speed=None) -> FramePrediction:
+    def __call__(
+        self, image, frame_id=None, source="image", calibration=None, robot=None, speed=None
+    ) -> FramePrediction:
         """Predict one RGB ``uint8`` image ``(H, W, 3)`` of the model's camera size, at the planned ``speed``
         (m/s; required by a speed-aware model, refused by a speed-blind one: :meth:`check_speed`).
 
@@ -239,20 +277,33 @@ class Predictor:
             fields = {k: np.repeat(v, 2) for k, v in fields.items()}
             label = np.repeat(lab, 2)
         rois = cast(RoiPatches, out.rois)
-        return FramePrediction(source=str(source), frame_id=frame_id, non_uniform=label, polygons=rois.polygons,
-                               per_frame=self.combine != "none", speed=speed, speed_extrapolation=extrapolation,
-                               **fields)
+        return FramePrediction(
+            source=str(source),
+            frame_id=frame_id,
+            non_uniform=label,
+            polygons=rois.polygons,
+            per_frame=self.combine != "none",
+            speed=speed,
+            speed_extrapolation=extrapolation,
+            **fields,
+        )
 
     def check_image(self, image, source="image", calibration=None):
         """InputError unless ``image`` is an RGB uint8 array of the calibration's size."""
         cal = self.calibration if calibration is None else calibration
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise InputError(source, f"expected an RGB uint8 image of shape (H, W, 3), got shape {image.shape} and dtype {image.dtype}")
+            raise InputError(
+                source,
+                f"expected an RGB uint8 image of shape (H, W, 3), got shape {image.shape} and dtype {image.dtype}",
+            )
         if image.shape[:2] != (cal.height, cal.width):
-            raise InputError(source, f"image is {image.shape[1]} x {image.shape[0]} pixels but the model's camera calibration "
-                                     f"({self.source}) is for {cal.width} x {cal.height}; predict images of that camera, "
-                                     "or pass its calibration")
+            raise InputError(
+                source,
+                f"image is {image.shape[1]} x {image.shape[0]} pixels but the model's camera calibration "
+                f"({self.source}) is for {cal.width} x {cal.height}; predict images of that camera, "
+                "or pass its calibration",
+            )
 
     def predict_file(self, path, frame_id=None, speed=None) -> FramePrediction:
         """Read an image file (JPEG, PNG, ...) and predict it (at the planned ``speed``, m/s)."""
@@ -328,17 +379,22 @@ class Predictor:
         if path.is_file():
             return "image", [(path, None)], None
         if not path.is_dir():
-            raise InputError(path, "no such file or folder; expected an image, a folder of images, a run-log folder "
-                                   "(with run.yaml) or a ROS bag (a .bag file or a ROS 2 bag folder with metadata.yaml)")
+            raise InputError(
+                path,
+                "no such file or folder; expected an image, a folder of images, a run-log folder "
+                "(with run.yaml) or a ROS bag (a .bag file or a ROS 2 bag folder with metadata.yaml)",
+            )
         if (path / "run.yaml").is_file():
             run = read_runlog(path)
             return "runlog", _run_items(run), run
         files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
-            raise InputError(path, f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}), no run.yaml and no ROS 2 bag "
-                                   "(metadata.yaml)")
+            raise InputError(
+                path,
+                f"the folder holds no images ({', '.join(IMAGE_SUFFIXES)}), no run.yaml and no ROS 2 bag "
+                "(metadata.yaml)",
+            )
         return "folder", [(f, None) for f in files], None
-
 
 
 # ---- helpers ---------------------------------------------------------------------------------------
@@ -351,13 +407,17 @@ def _build_stages(stage_cfgs, path) -> dict:
     for kind in ("tnud", "roi", "descriptor"):
         cfg = stage_cfgs.get(kind) if isinstance(stage_cfgs, dict) else None
         if not isinstance(cfg, dict) or "_target_" not in cfg:
-            raise InputError(path, f"model metadata 'stages.{kind}' is missing or has no _target_ (written by an incompatible tcp)")
+            raise InputError(
+                path, f"model metadata 'stages.{kind}' is missing or has no _target_ (written by an incompatible tcp)"
+            )
         try:
             stages[kind] = plugins.instantiate(OmegaConf.create(cfg), kind=kind, source=path)
         except ConfigError as e:
             known = plugins.current_target(cfg["_target_"]) in plugins.registered_configs(kind)
             hint = "" if known else "; is the plugin that provides it installed?"  # else: the stage refused a value
-            raise InputError(path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}){hint}") from None
+            raise InputError(
+                path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}){hint}"
+            ) from None
     return stages
 
 
@@ -369,8 +429,11 @@ def _check_rois_inside(roi, calibration, robot, path) -> None:
         raise InputError(path, str(e)) from None
     W, H = calibration.width, calibration.height
     if not (np.all(np.isfinite(uv)) and np.all((uv >= 0) & (uv <= [W - 1, H - 1]))):
-        raise InputError(path, f"the camera calibration and robot geometry place the ROIs outside the {W} x {H} image "
-                               f"(corners {np.round(uv, 1).tolist()}); every frame would be skipped")
+        raise InputError(
+            path,
+            f"the camera calibration and robot geometry place the ROIs outside the {W} x {H} image "
+            f"(corners {np.round(uv, 1).tolist()}); every frame would be skipped",
+        )
 
 
 def _run_items(run) -> list:
@@ -407,5 +470,3 @@ def _frame_poses(run) -> np.ndarray:
     """(F, 3) odometry pose (z, x, heading) at each frame time, linear interpolation."""
     heading = np.unwrap(run.odom_heading)
     return np.column_stack([np.interp(run.frame_t, run.odom_t, v) for v in (run.odom_z, run.odom_x, heading)])
-
-

@@ -18,8 +18,23 @@ if TYPE_CHECKING:
     from tcp.data.runlog import RunLog
 
 SIDES = ("left", "right")
-CSV_COLUMNS = ("source", "frame_id", "t", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "z", "x",
-               "heading", "speed", "speed_extrapolation")
+CSV_COLUMNS = (
+    "source",
+    "frame_id",
+    "t",
+    "side",
+    "non_uniform",
+    "mean",
+    "std",
+    "std_f",
+    "q05",
+    "q95",
+    "z",
+    "x",
+    "heading",
+    "speed",
+    "speed_extrapolation",
+)
 """The columns of ``tcp predict``'s CSV, one row per ROI (:meth:`FramePrediction.rows`); ``speed`` (m/s) and
 ``speed_extrapolation`` are empty for a speed-blind model."""
 
@@ -72,10 +87,18 @@ class FramePrediction:
         """One flat dict per ROI (the CSV rows)."""
         out = []
         for k, side in enumerate(SIDES):
-            row = {"source": self.source, "frame_id": "" if self.frame_id is None else int(self.frame_id),
-                   "t": "" if self.t is None else float(self.t), "side": side,
-                   "non_uniform": bool(self.non_uniform[k]), "mean": float(self.mean[k]), "std": float(self.std[k]),
-                   "std_f": float(self.std_f[k]), "q05": float(self.q05[k]), "q95": float(self.q95[k])}
+            row = {
+                "source": self.source,
+                "frame_id": "" if self.frame_id is None else int(self.frame_id),
+                "t": "" if self.t is None else float(self.t),
+                "side": side,
+                "non_uniform": bool(self.non_uniform[k]),
+                "mean": float(self.mean[k]),
+                "std": float(self.std[k]),
+                "std_f": float(self.std_f[k]),
+                "q05": float(self.q05[k]),
+                "q95": float(self.q95[k]),
+            }
             pose = [""] * 3 if self.pose is None else [float(v) for v in self.pose]
             row.update(zip(("z", "x", "heading"), pose))
             row["speed"] = "" if self.speed is None else float(self.speed)
@@ -87,14 +110,28 @@ class FramePrediction:
         """JSON-ready: the frame's fields plus one entry per ROI with its polygon."""
         rois = []
         for k, side in enumerate(SIDES):
-            rois.append({"side": side, "non_uniform": bool(self.non_uniform[k]), "mean": float(self.mean[k]),
-                         "std": float(self.std[k]), "std_f": float(self.std_f[k]), "q05": float(self.q05[k]),
-                         "q95": float(self.q95[k]), "polygon": np.asarray(self.polygons[k]).tolist()})
-        return {"source": self.source, "frame_id": self.frame_id, "t": self.t,
-                "pose": None if self.pose is None else dict(zip(("z", "x", "heading"), map(float, self.pose))),
-                "per_frame": self.per_frame, "speed": self.speed,
-                "speed_extrapolation": None if self.speed_extrapolation is None else bool(self.speed_extrapolation),
-                "rois": rois}
+            rois.append(
+                {
+                    "side": side,
+                    "non_uniform": bool(self.non_uniform[k]),
+                    "mean": float(self.mean[k]),
+                    "std": float(self.std[k]),
+                    "std_f": float(self.std_f[k]),
+                    "q05": float(self.q05[k]),
+                    "q95": float(self.q95[k]),
+                    "polygon": np.asarray(self.polygons[k]).tolist(),
+                }
+            )
+        return {
+            "source": self.source,
+            "frame_id": self.frame_id,
+            "t": self.t,
+            "pose": None if self.pose is None else dict(zip(("z", "x", "heading"), map(float, self.pose))),
+            "per_frame": self.per_frame,
+            "speed": self.speed,
+            "speed_extrapolation": None if self.speed_extrapolation is None else bool(self.speed_extrapolation),
+            "rois": rois,
+        }
 
 
 @dataclass(frozen=True)
@@ -126,4 +163,3 @@ class PathPrediction:
         if self.skipped:
             text += f", {len(self.skipped)} skipped {self.skip_counts}"
         return text
-

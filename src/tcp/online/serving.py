@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
 # not mlflow.pyfunc.PythonModel: mlflow binds its attribute pyfunc to a LazyLoader, opaque to type checkers
 from mlflow.pyfunc import PythonModel
 
@@ -65,8 +66,19 @@ ARTIFACT = "model"
 IMAGE_COLUMN = "image"
 FRAME_ID_COLUMN = "frame_id"
 SPEED_COLUMN = "speed"
-OUTPUT_COLUMNS = ("row", "frame_id", "side", "non_uniform", "mean", "std", "std_f", "q05", "q95", "speed",
-                  "speed_extrapolation")
+OUTPUT_COLUMNS = (
+    "row",
+    "frame_id",
+    "side",
+    "non_uniform",
+    "mean",
+    "std",
+    "std_f",
+    "q05",
+    "q95",
+    "speed",
+    "speed_extrapolation",
+)
 CODE_FILE = "tcp_cost_model.py"
 MODEL_CODE = '''\
 """MLflow models-from-code entry point of a tcp traversability-cost model (written by tcp.online.serving)."""
@@ -77,14 +89,16 @@ from tcp.online.serving import TcpCostModel
 mlflow.models.set_model(TcpCostModel())
 '''
 
-LEGACY_MODEL_CODES = ('''\
+LEGACY_MODEL_CODES = (
+    '''\
 """MLflow models-from-code entry point of a tcp traversability-cost model (written by tcp.serving)."""
 import mlflow
 
 from tcp.serving import TcpCostModel
 
 mlflow.models.set_model(TcpCostModel())
-''',)
+''',
+)
 """The code files earlier tcp versions logged, byte for byte: before the package move (tcp < the
 ``tcp.online`` layout) the file imported ``tcp.serving.TcpCostModel``, which the old path ``tcp.serving`` (:mod:`tcp.compat`) still
 provides. A model logged with one of them loads and predicts as it did."""
@@ -164,13 +178,19 @@ def verify_logged_model(model_npz, model_config: dict | None = None) -> None:
     have, want = sha256_file(code), code_sha256()
     config = dict(model_config or {})
     if have != want and have not in {code_sha256(c) for c in LEGACY_MODEL_CODES}:
-        raise InputError(code, f"the model's code file has SHA-256 {have}, not {want} (the file tcp {tcp.__version__} "
-                               f"logs; the model was logged by tcp {config.get('tcp_version', '?')}); it was edited or "
-                               "logged by another tcp: re-log the model, or predict from its model.npz with `tcp predict`")
+        raise InputError(
+            code,
+            f"the model's code file has SHA-256 {have}, not {want} (the file tcp {tcp.__version__} "
+            f"logs; the model was logged by tcp {config.get('tcp_version', '?')}); it was edited or "
+            "logged by another tcp: re-log the model, or predict from its model.npz with `tcp predict`",
+        )
     recorded = config.get("model_sha256")
     if recorded is not None and sha256_file(model_npz) != recorded:
-        raise InputError(model_npz, f"SHA-256 {sha256_file(model_npz)} differs from {recorded}, recorded when the model "
-                                    "was logged: the file was replaced or damaged in the artifact store")
+        raise InputError(
+            model_npz,
+            f"SHA-256 {sha256_file(model_npz)} differs from {recorded}, recorded when the model "
+            "was logged: the file was replaced or damaged in the artifact store",
+        )
 
 
 def load_predictor(model_npz):
@@ -178,8 +198,9 @@ def load_predictor(model_npz):
     return predictor.Predictor.load(model_npz)
 
 
-def decode_image(value, where="image", expected_size: tuple[int, int] | None = None,
-                 max_pixels: int | None = None) -> np.ndarray:
+def decode_image(
+    value, where="image", expected_size: tuple[int, int] | None = None, max_pixels: int | None = None
+) -> np.ndarray:
     """RGB uint8 image from base64 text (or raw bytes) of a JPEG/PNG file; InputError naming ``where`` otherwise.
 
     The size the file declares (:func:`tcp.data.images.image_size`) is checked before anything is decoded:
@@ -196,20 +217,28 @@ def decode_image(value, where="image", expected_size: tuple[int, int] | None = N
         try:
             data = base64.b64decode(text, validate=True)
         except (binascii.Error, ValueError) as e:
-            raise InputError(where, f"column {IMAGE_COLUMN!r} is not valid base64 ({e}); expected the base64-encoded "
-                                    "bytes of a JPEG or PNG file") from None
+            raise InputError(
+                where,
+                f"column {IMAGE_COLUMN!r} is not valid base64 ({e}); expected the base64-encoded "
+                "bytes of a JPEG or PNG file",
+            ) from None
     else:
         missing = value is None or (isinstance(value, float) and np.isnan(value))
         got = "nothing" if missing else f"a {type(value).__name__}"
-        raise InputError(where, f"column {IMAGE_COLUMN!r} holds {got}; expected the base64-encoded bytes of a JPEG or PNG file")
+        raise InputError(
+            where, f"column {IMAGE_COLUMN!r} holds {got}; expected the base64-encoded bytes of a JPEG or PNG file"
+        )
     described = f"column {IMAGE_COLUMN!r} decodes from base64 to {len(data)} bytes"
     size = image_size(data)
     if size is None:
         raise InputError(where, f"cannot decode image: {described} that do not start with a JPEG or PNG header")
     width, height = size
     if expected_size is not None and (width, height) != tuple(expected_size):
-        raise InputError(where, f"wrong image size: the image is {width} x {height} pixels but this model's camera takes "
-                                f"{expected_size[0]} x {expected_size[1]} images")
+        raise InputError(
+            where,
+            f"wrong image size: the image is {width} x {height} pixels but this model's camera takes "
+            f"{expected_size[0]} x {expected_size[1]} images",
+        )
     check_pixels(size, where, max_pixels)
     return decode_declared(data, size, where, described)
 
@@ -254,15 +283,20 @@ def predict_table(predictor, model_input) -> pd.DataFrame:
     if not isinstance(model_input, pd.DataFrame):
         raise InputError("request", f"expected a table with column {IMAGE_COLUMN!r}, got {type(model_input).__name__}")
     if IMAGE_COLUMN not in model_input.columns:
-        raise InputError("request", f"no column {IMAGE_COLUMN!r} (base64-encoded JPEG/PNG bytes); got columns "
-                                    f"{[str(c) for c in model_input.columns]}")
+        raise InputError(
+            "request",
+            f"no column {IMAGE_COLUMN!r} (base64-encoded JPEG/PNG bytes); got columns "
+            f"{[str(c) for c in model_input.columns]}",
+        )
     if len(model_input) == 0:
         raise InputError("request", "no rows; expected one row per image")
     has_id = FRAME_ID_COLUMN in model_input.columns
     records = model_input.to_dict(orient="records")
     option = f"column {SPEED_COLUMN!r}"
-    speeds = [predictor.check_speed(_speed(rec.get(SPEED_COLUMN)), option, f"request row {i}")[0]
-              for i, rec in enumerate(records)]
+    speeds = [
+        predictor.check_speed(_speed(rec.get(SPEED_COLUMN)), option, f"request row {i}")[0]
+        for i, rec in enumerate(records)
+    ]
     rows = []
     for i, rec in enumerate(records):
         where = f"request row {i}"
@@ -272,15 +306,25 @@ def predict_table(predictor, model_input) -> pd.DataFrame:
         cal = predictor.calibration
         image = decode_image(rec.get(IMAGE_COLUMN), where, expected_size=(cal.width, cal.height))
         if image.shape[:2] != (cal.height, cal.width):
-            raise InputError(where, f"wrong image size: the image is {image.shape[1]} x {image.shape[0]} pixels but this "
-                                    f"model's camera takes {cal.width} x {cal.height} images")
+            raise InputError(
+                where,
+                f"wrong image size: the image is {image.shape[1]} x {image.shape[0]} pixels but this "
+                f"model's camera takes {cal.width} x {cal.height} images",
+            )
         try:
             frame = predictor(image, frame_id=fid, source=where, speed=speeds[i])
         except FrameError as e:  # "frame <where>: roi_outside_image (...)"
             raise InputError(where, str(e).split(": ", 1)[-1]) from None
         for r in frame.rows():
-            rows.append({"row": i, "frame_id": fid, **{k: r[k] for k in OUTPUT_COLUMNS[2:-2]},
-                         "speed": frame.speed, "speed_extrapolation": frame.speed_extrapolation})
+            rows.append(
+                {
+                    "row": i,
+                    "frame_id": fid,
+                    **{k: r[k] for k in OUTPUT_COLUMNS[2:-2]},
+                    "speed": frame.speed,
+                    "speed_extrapolation": frame.speed_extrapolation,
+                }
+            )
     out = pd.DataFrame(rows, columns=list(OUTPUT_COLUMNS))
     for col in ("frame_id", "speed", "speed_extrapolation"):
         out[col] = out[col].astype(object).where(out[col].notna(), None)
@@ -296,10 +340,20 @@ def signature():
     from mlflow.models import ModelSignature
     from mlflow.types import ColSpec, Schema
 
-    inputs = Schema([ColSpec("string", IMAGE_COLUMN), ColSpec("long", FRAME_ID_COLUMN, required=False),
-                     ColSpec("double", SPEED_COLUMN, required=False)])
-    types = {"row": "long", "frame_id": "long", "side": "string", "non_uniform": "boolean",
-             "speed_extrapolation": "boolean"}
+    inputs = Schema(
+        [
+            ColSpec("string", IMAGE_COLUMN),
+            ColSpec("long", FRAME_ID_COLUMN, required=False),
+            ColSpec("double", SPEED_COLUMN, required=False),
+        ]
+    )
+    types = {
+        "row": "long",
+        "frame_id": "long",
+        "side": "string",
+        "non_uniform": "boolean",
+        "speed_extrapolation": "boolean",
+    }
     optional = ("frame_id", "speed", "speed_extrapolation")
     outputs = Schema([ColSpec(types.get(c, "double"), c, required=c not in optional) for c in OUTPUT_COLUMNS])
     return ModelSignature(inputs=inputs, outputs=outputs)
@@ -371,9 +425,18 @@ def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAM
         code.write_text(MODEL_CODE)
         # mlflow.pyfunc.log_model without its run_id limitation: the same call it makes
         config = {"tcp_version": tcp.__version__, "code_sha256": code_sha256(), "model_sha256": sha256_file(path)}
-        return Model.log(artifact_path=None, name=name, flavor=mlflow.pyfunc, run_id=run_id, python_model=str(code),
-                         artifacts={ARTIFACT: str(path)}, model_config=config, signature=signature(),
-                         pip_requirements=pip_requirements(), flavor_name="pyfunc.ModelFromCode")
+        return Model.log(
+            artifact_path=None,
+            name=name,
+            flavor=mlflow.pyfunc,
+            run_id=run_id,
+            python_model=str(code),
+            artifacts={ARTIFACT: str(path)},
+            model_config=config,
+            signature=signature(),
+            pip_requirements=pip_requirements(),
+            flavor_name="pyfunc.ModelFromCode",
+        )
 
 
 # ---- serving with a request size bound: `tcp serve` ---------------------------------------------------
@@ -407,12 +470,20 @@ class BodyLimit:
             try:
                 length = int(announced)
             except ValueError:
-                return await self._refuse(send, 400, "BAD_REQUEST", f"Content-Length {announced.decode(errors='replace')!r} "
-                                                                    "is not a number of bytes")
+                return await self._refuse(
+                    send,
+                    400,
+                    "BAD_REQUEST",
+                    f"Content-Length {announced.decode(errors='replace')!r} is not a number of bytes",
+                )
             if length > self.max_body_bytes:
-                return await self._refuse(send, 413, "REQUEST_LIMIT_EXCEEDED",
-                                          f"the request body of {length} bytes is larger than this server takes: at most "
-                                          f"{self.max_body_bytes} bytes (tcp serve --max-body-bytes)")
+                return await self._refuse(
+                    send,
+                    413,
+                    "REQUEST_LIMIT_EXCEEDED",
+                    f"the request body of {length} bytes is larger than this server takes: at most "
+                    f"{self.max_body_bytes} bytes (tcp serve --max-body-bytes)",
+                )
         chunks, size, more = [], 0, True
         while more:
             message = await receive()
@@ -422,9 +493,13 @@ class BodyLimit:
             size += len(chunk)
             if size > self.max_body_bytes:
                 chunks.clear()
-                return await self._refuse(send, 413, "REQUEST_LIMIT_EXCEEDED",
-                                          f"the request body is larger than this server takes: more than "
-                                          f"{self.max_body_bytes} bytes were sent (tcp serve --max-body-bytes)")
+                return await self._refuse(
+                    send,
+                    413,
+                    "REQUEST_LIMIT_EXCEEDED",
+                    f"the request body is larger than this server takes: more than "
+                    f"{self.max_body_bytes} bytes were sent (tcp serve --max-body-bytes)",
+                )
             chunks.append(chunk)
             more = message.get("more_body", False)
         body = b"".join(chunks)
@@ -446,9 +521,17 @@ class BodyLimit:
         import json
 
         content = json.dumps({"error_code": code, "message": message}).encode()
-        await send({"type": "http.response.start", "status": status,
-                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(content)).encode()),
-                                (b"connection", b"close")]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": status,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(content)).encode()),
+                    (b"connection", b"close"),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": content})
 
 

@@ -68,7 +68,10 @@ def frame_truth(run: RunLog, roi_stage) -> dict | None:
 
     z_near, z_far = roi_stage.ground_interval(run.calibration)
     gt = roi_ground_truth(read_truth(run.root), run.frame_id, z_near, z_far, wheel_track_x_bounds(run.robot))
-    return {"terrain": np.asarray(gt["terrain"][:, 0], dtype=object), "has_artifact": np.asarray(gt["has_artifact"], bool)}
+    return {
+        "terrain": np.asarray(gt["terrain"][:, 0], dtype=object),
+        "has_artifact": np.asarray(gt["has_artifact"], bool),
+    }
 
 
 def _terrain_order(runs) -> list:
@@ -135,7 +138,9 @@ def draw_rois(image, polygons, colours, thickness=_LINE) -> np.ndarray:
         if not np.isfinite(poly).all():
             continue
         pts = np.round(poly).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(out, [pts], isClosed=True, color=tuple(int(c) for c in colour), thickness=thickness, lineType=cv2.LINE_8)
+        cv2.polylines(
+            out, [pts], isClosed=True, color=tuple(int(c) for c in colour), thickness=thickness, lineType=cv2.LINE_8
+        )
     return out
 
 
@@ -269,7 +274,11 @@ def _titled_sheet(height: int, width: int, any_truth: bool) -> np.ndarray:
     title = "Frames per terrain type, wheel-track ROIs drawn: "
     _text(sheet, title, (_MARGIN, 22), 0.6)
     x_leg = _MARGIN + cv2.getTextSize(title, _FONT, 0.6, 1)[0][0]
-    legend = [("artifact in ROI", COLOUR_ARTIFACT), ("clear", COLOUR_CLEAR)] if any_truth else [("no ground truth", COLOUR_UNKNOWN)]
+    legend = (
+        [("artifact in ROI", COLOUR_ARTIFACT), ("clear", COLOUR_CLEAR)]
+        if any_truth
+        else [("no ground truth", COLOUR_UNKNOWN)]
+    )
     for name, colour in legend:
         cv2.rectangle(sheet, (x_leg, 10), (x_leg + 22, 24), colour, -1)
         _text(sheet, name, (x_leg + 28, 22), 0.55)
@@ -285,7 +294,7 @@ def _draw_cell(sheet, run: RunLog, i: int, polygons, has, terrain: str, corner, 
     s = tw / img.shape[1]
     thumb = cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
     thumb = draw_rois(thumb, polygons * s, roi_colours(has))
-    sheet[y_img:y_img + th, x0:x0 + tw] = thumb[:th, :tw]
+    sheet[y_img : y_img + th, x0 : x0 + tw] = thumb[:th, :tw]
     fid = int(run.frame_id[i])
     _text(sheet, f"{run.name}  frame {fid}  {terrain}", (x0 + 2, y_img + th + 15), 0.42)
     return SheetCell(run.name, fid, terrain, has, x0, y_img, s)
@@ -307,16 +316,29 @@ def trace_segments(run: RunLog, roi_stage=None, window="wheels", min_speed=0.05,
         raise ValueError(f"window must be one of {list(WINDOWS)}, got {window!r}")
     roi_stage = roi_stage or WheelTrackRoi()
     z_near, z_far = roi_stage.ground_interval(run.calibration)
-    pr = pair_frames(run.frame_t, run.imu_t, run.odom_t, run.odom_s, z_near, z_far, run.robot.wheelbase,
-                     window=window, min_speed=min_speed, max_imu_gap=max_imu_gap)
+    pr = pair_frames(
+        run.frame_t,
+        run.imu_t,
+        run.odom_t,
+        run.odom_s,
+        z_near,
+        z_far,
+        run.robot.wheelbase,
+        window=window,
+        min_speed=min_speed,
+        max_imu_gap=max_imu_gap,
+    )
     ok = np.flatnonzero(pr.ok)
     tr = frame_truth(run, roi_stage)
     return {
         "frame_id": run.frame_id[ok].astype(np.int64),
-        "start": pr.start[ok], "stop": pr.stop[ok],
-        "t0": run.imu_t[pr.start[ok]], "t1": run.imu_t[pr.stop[ok] - 1],
+        "start": pr.start[ok],
+        "stop": pr.stop[ok],
+        "t0": run.imu_t[pr.start[ok]],
+        "t1": run.imu_t[pr.stop[ok] - 1],
         "has_artifact": None if tr is None else tr["has_artifact"][ok],
-        "skipped": pr.skipped, "n_frames": int(run.frame_id.size),
+        "skipped": pr.skipped,
+        "n_frames": int(run.frame_id.size),
     }
 
 
@@ -334,8 +356,16 @@ def _true_z(run: RunLog, t):
     return np.where(t > ft[-1], fz[-1] + (s - s1), z)
 
 
-def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_seconds=None, x_axis="time",
-                       min_speed=0.05, max_imu_gap=0.05) -> Path:
+def acceleration_trace(
+    run_path,
+    out_png,
+    roi_stage=None,
+    window="wheels",
+    max_seconds=None,
+    x_axis="time",
+    min_speed=0.05,
+    max_imu_gap=0.05,
+) -> Path:
     """Vertical acceleration of a run with each paired frame's motion segment marked.
 
     The upper panel is the IMU's vertical specific force (g); each paired frame's segment is a shaded span
@@ -387,9 +417,12 @@ def acceleration_trace(run_path, out_png, roi_stage=None, window="wheels", max_s
     lane.set_xlabel("time since the log's start, s" if x_axis == "time" else "path distance (odometry), m")
     _segment_legend(ax, art)
     skipped = ", ".join(f"{r}: {n}" for r, n in sorted(seg["skipped"].items())) or "none"
-    fig.suptitle(f"{run.name}: vertical acceleration, pairing window '{window}' — {seg['frame_id'].size} of "
-                 f"{seg['n_frames']} frames paired (skipped: {skipped})"
-                 + ("" if max_seconds is None else f"; first {max_seconds:g} s"), fontsize=10)
+    fig.suptitle(
+        f"{run.name}: vertical acceleration, pairing window '{window}' — {seg['frame_id'].size} of "
+        f"{seg['n_frames']} frames paired (skipped: {skipped})"
+        + ("" if max_seconds is None else f"; first {max_seconds:g} s"),
+        fontsize=10,
+    )
     fig.tight_layout()
     out_png = Path(out_png)
     try:
@@ -411,7 +444,9 @@ def _draw_segments(ax, lane, x0, x1, art) -> None:
         hot = art is not None and art[k]
         colour = _SPAN_ARTIFACT if hot else _SPAN_COLOURS[k % 2]
         ax.axvspan(x0[k], x1[k], color=colour, alpha=0.22 if hot else 0.10, lw=0)
-        lane.broken_barh([(x0[k], x1[k] - x0[k])], (1.1 - 1.0 * (k % 2), 0.8), color=colour, alpha=0.85 if hot else 0.55)
+        lane.broken_barh(
+            [(x0[k], x1[k] - x0[k])], (1.1 - 1.0 * (k % 2), 0.8), color=colour, alpha=0.85 if hot else 0.55
+        )
 
 
 def _label_lanes(lane, fid, x0, x1) -> None:
@@ -436,8 +471,11 @@ def _mark_terrain(ax, run: RunLog, t, x) -> None:
     change = np.flatnonzero(np.diff(k)) + 1
     bounds = np.concatenate([[0], change, [k.size - 1]])
     lane2 = ax.secondary_xaxis("top")
-    lane2.set_xticks([0.5 * (x[a] + x[b]) for a, b in zip(bounds[:-1], bounds[1:])],
-                     [str(types[k[a]]) for a in bounds[:-1]], fontsize=7)
+    lane2.set_xticks(
+        [0.5 * (x[a] + x[b]) for a, b in zip(bounds[:-1], bounds[1:])],
+        [str(types[k[a]]) for a in bounds[:-1]],
+        fontsize=7,
+    )
     for b in change:
         ax.axvline(x[b], color="0.4", lw=0.8, ls="--")
 
@@ -446,8 +484,10 @@ def _segment_legend(ax, art) -> None:
     """The legend of the segment colours (the artifact colour only where there is truth)."""
     from matplotlib.patches import Patch
 
-    handles = [Patch(color=_SPAN_COLOURS[0], alpha=0.4, label="paired segment (even frame)"),
-               Patch(color=_SPAN_COLOURS[1], alpha=0.4, label="paired segment (odd frame)")]
+    handles = [
+        Patch(color=_SPAN_COLOURS[0], alpha=0.4, label="paired segment (even frame)"),
+        Patch(color=_SPAN_COLOURS[1], alpha=0.4, label="paired segment (odd frame)"),
+    ]
     if art is not None:
         handles.append(Patch(color=_SPAN_ARTIFACT, alpha=0.5, label="artifact in an ROI (truth)"))
     ax.legend(handles=handles, loc="upper right", fontsize=8, ncols=3)
@@ -551,8 +591,9 @@ def _refresh_copies(written, folder: Path, key: str) -> None:
         warnings.warn(f"could not write {manifest_path}: {e}", stacklevel=2)
 
 
-def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_type=4, trace_seconds=120.0,
-                       cache_key: str | None = None) -> list[Path]:
+def write_data_figures(
+    run_paths, out_dir, roi_stage=None, window="wheels", per_type=4, trace_seconds=120.0, cache_key: str | None = None
+) -> list[Path]:
     """Write the contact sheet (all runs) and the first run's acceleration trace into ``out_dir``.
 
     Nothing is written outside ``out_dir`` and tcp's cache. For runs simulated into the cache they are also
@@ -587,8 +628,9 @@ def write_data_figures(run_paths, out_dir, roi_stage=None, window="wheels", per_
                 _refresh_copies(written, beside, key)
             return written
     sheet = contact_sheet(run_paths, out_dir / CONTACT_SHEET, per_type=per_type, roi_stage=roi_stage).path
-    trace = acceleration_trace(run_paths[0], out_dir / ACCELERATION_TRACE, roi_stage=roi_stage, window=window,
-                               max_seconds=trace_seconds)
+    trace = acceleration_trace(
+        run_paths[0], out_dir / ACCELERATION_TRACE, roi_stage=roi_stage, window=window, max_seconds=trace_seconds
+    )
     written = [sheet, trace]
     if beside is not None and os.access(beside, os.W_OK):
         _refresh_copies(written, beside, key)

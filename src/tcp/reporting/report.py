@@ -39,7 +39,9 @@ def thesis_tables(metrics: dict, cd_gate, tnud_enabled: bool) -> str:
         f"  {'no TNUD':14s}{_fmt(metrics.get('pooled.uniform.rmse')):>12s}"
         f"{_fmt(metrics.get('pooled.non_uniform.rmse')):>13s}{_fmt(metrics.get('pooled.all.rmse')):>10s}"
     )
-    lines.append(f"  (test samples: {int(metrics.get('n.test.all', 0))}, training samples: {int(metrics.get('n.train.all', 0))})")
+    lines.append(
+        f"  (test samples: {int(metrics.get('n.test.all', 0))}, training samples: {int(metrics.get('n.train.all', 0))})"
+    )
     return "\n".join(lines)
 
 
@@ -57,16 +59,22 @@ def fit_warnings(model_info: dict) -> list[str]:
         pg = f"{pg:.3g}" if isinstance(pg, (int, float)) else "?"
         message = model_info.get(f"{name}.optimizer_message", "?")
         iterations = model_info.get(f"{name}.iterations", "?")
-        lines.append(f"warning: the {name} GP's hyperparameter fit did not converge: {message} (projected gradient "
-                     f"{pg} > pgtol {tol}, {iterations} iterations); raise regressor.max_iter or check the features")
+        lines.append(
+            f"warning: the {name} GP's hyperparameter fit did not converge: {message} (projected gradient "
+            f"{pg} > pgtol {tol}, {iterations} iterations); raise regressor.max_iter or check the features"
+        )
     return lines
 
 
 def tnud_detection_table(rows: list[dict]) -> str:
-    lines = ["TNUD against the simulator's ground truth (artifact inside the ROI), all samples",
-             f"  {'CD_gate':>8s}{'non-uniform':>13s}{'precision':>11s}{'recall':>9s}"]
+    lines = [
+        "TNUD against the simulator's ground truth (artifact inside the ROI), all samples",
+        f"  {'CD_gate':>8s}{'non-uniform':>13s}{'precision':>11s}{'recall':>9s}",
+    ]
     for r in rows:
-        lines.append(f"  {r['cd_gate']:>8.2f}{r['non_uniform_fraction']:>13.3f}{_fmt(r['precision'], 3):>11s}{_fmt(r['recall'], 3):>9s}")
+        lines.append(
+            f"  {r['cd_gate']:>8.2f}{r['non_uniform_fraction']:>13.3f}{_fmt(r['precision'], 3):>11s}{_fmt(r['recall'], 3):>9s}"
+        )
     return "\n".join(lines)
 
 
@@ -142,8 +150,13 @@ def plot_texture_pca(X, groups, path, title="", feature_label="texture features"
     fig, ax = plt.subplots(figsize=(7, 5.5))
     for g in sorted({str(v) for v in groups}):
         m = groups.astype(str) == g
-        ax.scatter(scores[m, 0], scores[m, 1] if scores.shape[1] > 1 else np.zeros(m.sum()), s=6, alpha=0.6,
-                   label=f"{g} ({int(m.sum())})")
+        ax.scatter(
+            scores[m, 0],
+            scores[m, 1] if scores.shape[1] > 1 else np.zeros(m.sum()),
+            s=6,
+            alpha=0.6,
+            label=f"{g} ({int(m.sum())})",
+        )
     ax.set_xlabel(f"PC 1 ({explained[0]:.0%} of the variance)")
     if explained.size > 1:
         ax.set_ylabel(f"PC 2 ({explained[1]:.0%} of the variance)")
@@ -154,8 +167,15 @@ def plot_texture_pca(X, groups, path, title="", feature_label="texture features"
 
 # -- the evaluation with intervals (tcp.model.evaluation's metrics) ---------------------------------
 
-ROWS = (("tnud", "TNUD"), ("pooled", "no TNUD"), ("constant", "constant"), ("class_constant", "per-class const."),
-        ("persistence", "persistence"), ("reference", "truth reference"), ("floor", "noise floor"))
+ROWS = (
+    ("tnud", "TNUD"),
+    ("pooled", "no TNUD"),
+    ("constant", "constant"),
+    ("class_constant", "per-class const."),
+    ("persistence", "persistence"),
+    ("reference", "truth reference"),
+    ("floor", "noise floor"),
+)
 _CLS = (("uniform", "uniform"), ("non_uniform", "non-uniform"), ("all", "all"))
 
 
@@ -180,8 +200,16 @@ def _rows_table(metrics, title, rows, metric, level, nd=3, width=26) -> list[str
     return lines
 
 
-def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, primary: bool, simulated: bool,
-                      level: float = INTERVAL_DEFAULTS.level, block_length: float = INTERVAL_DEFAULTS.block_length) -> str:
+def evaluation_tables(
+    metrics: dict,
+    cd_gate,
+    tnud_enabled: bool,
+    split: str,
+    primary: bool,
+    simulated: bool,
+    level: float = INTERVAL_DEFAULTS.level,
+    block_length: float = INTERVAL_DEFAULTS.block_length,
+) -> str:
     """The report of one run: thesis Tables 4.1 and 4.3 with intervals, the baselines, the truth-feature
     reference and the noise floor, skill scores, the paired TNUD - no TNUD differences (the primary one named),
     calibration and per-frame losses. Every interval: a bootstrap of distance blocks within each run."""
@@ -198,16 +226,28 @@ def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, pr
             lines.append(f"  {name:14s}{round(u):>12d}{round(nu):>13d}")
         lines.append("")
     test = "out-of-fold" if folds > 1 else "test"
-    lines.append(f"{test.capitalize()} RMSE, g (thesis Table 4.3)" + (f", CD_gate = {cd_gate}" if tnud_enabled else "")
-                 + f"; {split}; {where}")
+    lines.append(
+        f"{test.capitalize()} RMSE, g (thesis Table 4.3)"
+        + (f", CD_gate = {cd_gate}" if tnud_enabled else "")
+        + f"; {split}; {where}"
+    )
     lines.append(f"  mean [{pct} interval: bootstrap of {block_length:g} m distance blocks, stratified by run]")
     body = _rows_table(metrics, "", ROWS, "rmse", level)[1:]
     lines.extend(body)
-    lines.append(f"  ({test} samples: {int(metrics.get('n.test.all', 0))}, training samples: "
-                 f"{round(metrics.get('n.train.all', 0))}{' per fold' if folds > 1 else ''})")
+    lines.append(
+        f"  ({test} samples: {int(metrics.get('n.test.all', 0))}, training samples: "
+        f"{round(metrics.get('n.train.all', 0))}{' per fold' if folds > 1 else ''})"
+    )
     lines.append("")
-    lines.extend(_rows_table(metrics, "Skill, 1 - MSE / MSE(constant)", [r for r in ROWS if r[0] not in ("constant", "floor")],
-                             "skill", level))
+    lines.extend(
+        _rows_table(
+            metrics,
+            "Skill, 1 - MSE / MSE(constant)",
+            [r for r in ROWS if r[0] not in ("constant", "floor")],
+            "skill",
+            level,
+        )
+    )
     if tnud_enabled:
         lines.append("")
         lines.append("Paired difference, TNUD - no TNUD (negative: TNUD better), from the same predictions")
@@ -217,37 +257,53 @@ def evaluation_tables(metrics: dict, cd_gate, tnud_enabled: bool, split: str, pr
             lines.append(f"  {name:18s}" + "".join(f"{c:>26s}" for c in cells))
         primary_text = with_interval(metrics, "diff.tnud_minus_pooled.all.rmse", level)
         if primary:
-            lines.append(f"  PRIMARY comparison (TNUD - no TNUD, all samples, RMSE, blocked split): {primary_text}; "
-                         "every other cell is exploratory")
+            lines.append(
+                f"  PRIMARY comparison (TNUD - no TNUD, all samples, RMSE, blocked split): {primary_text}; "
+                "every other cell is exploratory"
+            )
         else:
-            lines.append("  exploratory: the primary comparison (TNUD - no TNUD, all samples, RMSE) is made with split=blocked")
+            lines.append(
+                "  exploratory: the primary comparison (TNUD - no TNUD, all samples, RMSE) is made with split=blocked"
+            )
     lines.append("")
     lines.append("Calibration, all samples")
     lines.append(f"  {'':18s}{'coverage of the 95% interval':>30s}{'NLPD, nats':>26s}")
     for key, name in ROWS:
         if f"{key}.all.coverage95" in metrics:
-            lines.append(f"  {name:18s}{with_interval(metrics, f'{key}.all.coverage95', level):>30s}"
-                         f"{with_interval(metrics, f'{key}.all.nlpd', level):>26s}")
+            lines.append(
+                f"  {name:18s}{with_interval(metrics, f'{key}.all.coverage95', level):>30s}"
+                f"{with_interval(metrics, f'{key}.all.nlpd', level):>26s}"
+            )
     if "pooled.per_frame.rmse" in metrics:
         lines.append("")
-        lines.append(f"Per-frame loss (a frame's loss: the mean over its rows; {int(metrics.get('n.per_frame', 0))} frames)")
+        lines.append(
+            f"Per-frame loss (a frame's loss: the mean over its rows; {int(metrics.get('n.per_frame', 0))} frames)"
+        )
         lines.append(f"  {'':18s}{'RMSE, g':>24s}{'NLPD, nats':>24s}")
         for key, name in ROWS[:2]:
             if f"{key}.per_frame.rmse" in metrics:
-                lines.append(f"  {name:18s}{with_interval(metrics, f'{key}.per_frame.rmse', level):>24s}"
-                             f"{with_interval(metrics, f'{key}.per_frame.nlpd', level):>24s}")
+                lines.append(
+                    f"  {name:18s}{with_interval(metrics, f'{key}.per_frame.rmse', level):>24s}"
+                    f"{with_interval(metrics, f'{key}.per_frame.nlpd', level):>24s}"
+                )
     objective = objective_key(tnud_enabled)
     lo_name, hi_name = ci_names(level)
     if f"{objective}.folds_mean" in metrics:
         lines.append("")
-        lines.append(f"Mean of the {folds} fold RMSEs ({objective}), Nadeau-Bengio corrected {pct} interval: "
-                     f"{metrics[f'{objective}.folds_mean']:.3f} [{metrics[f'{objective}.folds_nb_{lo_name}']:.3f}, "
-                     f"{metrics[f'{objective}.folds_nb_{hi_name}']:.3f}]")
+        lines.append(
+            f"Mean of the {folds} fold RMSEs ({objective}), Nadeau-Bengio corrected {pct} interval: "
+            f"{metrics[f'{objective}.folds_mean']:.3f} [{metrics[f'{objective}.folds_nb_{lo_name}']:.3f}, "
+            f"{metrics[f'{objective}.folds_nb_{hi_name}']:.3f}]"
+        )
     elif split.startswith("split=by_run") and folds > 1:
         lines.append("")
-        lines.append(f"({folds} runs held out in turn: too few for an interval over runs, which needs 10; the intervals above "
-                     "hold these runs' conditions fixed)")
+        lines.append(
+            f"({folds} runs held out in turn: too few for an interval over runs, which needs 10; the intervals above "
+            "hold these runs' conditions fixed)"
+        )
     if metrics.get("persistence.fallbacks"):
-        lines.append(f"persistence: {int(metrics['persistence.fallbacks'])} sample(s) had no finished window yet "
-                     "(predicted by the training mean)")
+        lines.append(
+            f"persistence: {int(metrics['persistence.fallbacks'])} sample(s) had no finished window yet "
+            "(predicted by the training mean)"
+        )
     return "\n".join(lines)

@@ -79,7 +79,9 @@ class Calibration:
         if self.has_distortion:
             import cv2
 
-            pts, _ = cv2.projectPoints(np.ascontiguousarray(Pc[ok]).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.distortion)
+            pts, _ = cv2.projectPoints(
+                np.ascontiguousarray(Pc[ok]).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.distortion
+            )
             out[ok] = pts.reshape(-1, 2)
         else:
             uvw = Pc[ok] @ self.K.T
@@ -93,8 +95,9 @@ class Calibration:
             return uv.copy()
         import cv2
 
-        out = cv2.undistortPoints(np.ascontiguousarray(uv).reshape(-1, 1, 2), self.K, self.distortion, None, None, self.K,
-                                  _UNDISTORT_CRITERIA)
+        out = cv2.undistortPoints(
+            np.ascontiguousarray(uv).reshape(-1, 1, 2), self.K, self.distortion, None, None, self.K, _UNDISTORT_CRITERIA
+        )
         return out.reshape(-1, 2).astype(np.float64)
 
     def pixel_rays(self, uv):
@@ -147,9 +150,13 @@ class Calibration:
             try:
                 a = np.asarray(d[name], dtype=np.float64)
             except (TypeError, ValueError):
-                raise InputError(source, f"field 'camera.{name}' must be numbers of shape {shape}, got {d[name]!r}") from None
+                raise InputError(
+                    source, f"field 'camera.{name}' must be numbers of shape {shape}, got {d[name]!r}"
+                ) from None
             if a.shape != shape or not np.all(np.isfinite(a)):
-                raise InputError(source, f"field 'camera.{name}' must be finite numbers of shape {shape}, got shape {a.shape}")
+                raise InputError(
+                    source, f"field 'camera.{name}' must be finite numbers of shape {shape}, got shape {a.shape}"
+                )
             return a
 
         def size(name):
@@ -167,8 +174,11 @@ class Calibration:
             R, C = R_wc.T, -R_wc.T @ t
         _check_intrinsics(K, source)
         if not np.all(np.abs(C) <= MAX_CAMERA_DISTANCE):
-            raise InputError(source, f"field 'camera.C' (or 't') must be the camera centre within {MAX_CAMERA_DISTANCE:g} m "
-                                     f"of the robot origin (metres), got {C.tolist()}")
+            raise InputError(
+                source,
+                f"field 'camera.C' (or 't') must be the camera centre within {MAX_CAMERA_DISTANCE:g} m "
+                f"of the robot origin (metres), got {C.tolist()}",
+            )
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
             raise InputError(source, "field 'camera.R' must be a rotation matrix (orthonormal, det +1)")
         cal = cls(K=K, R=R, C=C, width=width, height=height, distortion=_distortion_field(d.get("distortion"), source))
@@ -182,13 +192,18 @@ class Calibration:
 def _check_intrinsics(K, source) -> None:
     """InputError unless ``K`` is a pinhole intrinsic matrix: [[fx, s, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0."""
     if not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and np.array_equal(K[2], [0.0, 0.0, 1.0])):
-        raise InputError(source, f"field 'camera.K' must be an intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
-                                 f"with fx, fy > 0 (pixels), got {K.tolist()}")
+        raise InputError(
+            source,
+            f"field 'camera.K' must be an intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+            f"with fx, fy > 0 (pixels), got {K.tolist()}",
+        )
 
 
 # the fields of a calibration mapping (run.yaml's ``camera``) per convention
-CALIBRATION_FIELDS = {"camera_pose": ("convention", "width", "height", "K", "R", "C", "distortion"),
-                      "extrinsic": ("convention", "width", "height", "K", "R", "t", "distortion")}
+CALIBRATION_FIELDS = {
+    "camera_pose": ("convention", "width", "height", "K", "R", "C", "distortion"),
+    "extrinsic": ("convention", "width", "height", "K", "R", "t", "distortion"),
+}
 
 
 def _distortion_field(value, source) -> np.ndarray:
@@ -196,18 +211,22 @@ def _distortion_field(value, source) -> np.ndarray:
     try:
         dist = np.asarray(value if value is not None else [], dtype=np.float64).ravel()
     except (TypeError, ValueError):
-        raise InputError(source, f"field 'camera.distortion' must be a list of numbers (OpenCV k1, k2, p1, p2[, k3...]), got {value!r}") from None
+        raise InputError(
+            source,
+            f"field 'camera.distortion' must be a list of numbers (OpenCV k1, k2, p1, p2[, k3...]), got {value!r}",
+        ) from None
     if dist.size not in DISTORTION_SIZES or not np.all(np.isfinite(dist)):
-        raise InputError(source, f"field 'camera.distortion' must be {' or '.join(map(str, DISTORTION_SIZES))} finite "
-                                 f"OpenCV coefficients (k1, k2, p1, p2[, k3...]), got {dist.tolist()}")
+        raise InputError(
+            source,
+            f"field 'camera.distortion' must be {' or '.join(map(str, DISTORTION_SIZES))} finite "
+            f"OpenCV coefficients (k1, k2, p1, p2[, k3...]), got {dist.tolist()}",
+        )
     return dist
 
 
 def thesis_calibration() -> Calibration:
     """The calibration of thesis eq. 4.2-4.3, read as the camera pose (SPEC §1)."""
-    return Calibration(
-        K=np.array(THESIS_K), R=np.array(THESIS_R), C=np.array(THESIS_C), width=1920, height=1080
-    )
+    return Calibration(K=np.array(THESIS_K), R=np.array(THESIS_R), C=np.array(THESIS_C), width=1920, height=1080)
 
 
 def rotation_pitch_roll(pitch: float, roll: float) -> np.ndarray:

@@ -186,7 +186,9 @@ _CUBE = 116.0**3
 # eq. 3.2 per channel, weighted by the Y row of eq. 3.3 and by 116^3, for cv2.LUT: cbrt of the sum of
 # the three is 116 g(Y) on the cube-root branch of eq. 3.5 (the constant factor costs no pass over the image)
 _Y116_LUTS = {
-    dt: tuple(np.ascontiguousarray((_LINEAR_LUT * XYZ_FROM_RGB[1][c] * _CUBE).astype(dt)).reshape(1, 256) for c in range(3))
+    dt: tuple(
+        np.ascontiguousarray((_LINEAR_LUT * XYZ_FROM_RGB[1][c] * _CUBE).astype(dt)).reshape(1, 256) for c in range(3)
+    )
     for dt in _DTYPES
 }
 

@@ -39,10 +39,14 @@ class RobotGeometry:
     @classmethod
     def from_dict(cls, d, source="robot") -> "RobotGeometry":
         if not isinstance(d, dict):
-            raise InputError(source, f"expected a mapping with fields {list(cls.__dataclass_fields__)}, got {type(d).__name__}")
+            raise InputError(
+                source, f"expected a mapping with fields {list(cls.__dataclass_fields__)}, got {type(d).__name__}"
+            )
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
-            raise InputError(source, f"unknown robot field(s) {sorted(unknown)}; allowed: {list(cls.__dataclass_fields__)}")
+            raise InputError(
+                source, f"unknown robot field(s) {sorted(unknown)}; allowed: {list(cls.__dataclass_fields__)}"
+            )
         values = {}
         for name in cls.__dataclass_fields__:
             if name not in d:

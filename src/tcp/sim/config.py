@@ -59,10 +59,16 @@ class SimConfig:
 
     # -- terrain patches (lists aligned with terrain_types) ------------------------------------------
     terrain_types: list = field(default_factory=_types)
-    terrain_rms_height: list = field(default_factory=lambda: [0.0030, 0.0030, 0.0006, 0.0045, 0.0015, 0.0009, 0.0013, 0.0045])  # m
+    terrain_rms_height: list = field(
+        default_factory=lambda: [0.0030, 0.0030, 0.0006, 0.0045, 0.0015, 0.0009, 0.0013, 0.0045]
+    )  # m
     terrain_hurst: list = field(default_factory=lambda: [0.55, 0.75, 0.8, 0.5, 0.6, 0.85, 0.8, 0.4])
-    terrain_artifact_scale: list = field(default_factory=lambda: [1.0, 1.0, 0.6, 1.2, 0.8, 0.3, 0.3, 1.0])  # x artifact rates
-    terrain_root_fraction: list = field(default_factory=lambda: [0.0, 0.3, 0.0, 0.4, 0.0, 0.0, 0.0, 0.0])  # share of roots
+    terrain_artifact_scale: list = field(
+        default_factory=lambda: [1.0, 1.0, 0.6, 1.2, 0.8, 0.3, 0.3, 1.0]
+    )  # x artifact rates
+    terrain_root_fraction: list = field(
+        default_factory=lambda: [0.0, 0.3, 0.0, 0.4, 0.0, 0.0, 0.0, 0.0]
+    )  # share of roots
     # a user's photo per type (a PNG or JPEG path, or null: the built-in look); [] = null for every type
     terrain_texture_files: list = field(default_factory=list)
     # metres per photo width, per type (null: the built-in look's scale); [] = null for every type
@@ -204,9 +210,22 @@ class SimConfig:
     def _validate_amounts(self, prefix: str) -> None:
         """The speeds, rates, sizes and masses > 0; the run and frame counts integers >= 1; the physics at
         least as fast as the IMU."""
-        positive = ("speed", "frame_spacing", "imu_rate", "physics_rate", "odom_rate", "tile_length",
-                    "heightfield_resolution", "tyre_stiffness", "body_mass", "body_pitch_inertia",
-                    "body_roll_inertia", "patch_length_min", "artifact_height_min", "imu_clip_g")
+        positive = (
+            "speed",
+            "frame_spacing",
+            "imu_rate",
+            "physics_rate",
+            "odom_rate",
+            "tile_length",
+            "heightfield_resolution",
+            "tyre_stiffness",
+            "body_mass",
+            "body_pitch_inertia",
+            "body_roll_inertia",
+            "patch_length_min",
+            "artifact_height_min",
+            "imu_clip_g",
+        )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{prefix}.{name}: must be > 0, got {getattr(self, name)!r}")
@@ -214,14 +233,19 @@ class SimConfig:
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ConfigError(f"{prefix}.{name}: must be an integer >= 1, got {getattr(self, name)!r}")
         if self.physics_rate < self.imu_rate:
-            raise ConfigError(f"{prefix}.physics_rate ({self.physics_rate}) must be >= {prefix}.imu_rate ({self.imu_rate})")
+            raise ConfigError(
+                f"{prefix}.physics_rate ({self.physics_rate}) must be >= {prefix}.imu_rate ({self.imu_rate})"
+            )
 
     def _validate_bounds(self, prefix: str) -> None:
         """Each ``*_max`` at least its ``*_min`` (artifact heights, sun angles, patch lengths), the sun between
         0 and 90 degrees of elevation, the exposure jitter in [0, 1)."""
         if self.artifact_height_max < self.artifact_height_min:
             raise ConfigError(f"{prefix}.artifact_height_max must be >= {prefix}.artifact_height_min")
-        for lo, hi in (("sun_elevation_min_deg", "sun_elevation_max_deg"), ("sun_azimuth_min_deg", "sun_azimuth_max_deg")):
+        for lo, hi in (
+            ("sun_elevation_min_deg", "sun_elevation_max_deg"),
+            ("sun_azimuth_min_deg", "sun_azimuth_max_deg"),
+        ):
             if getattr(self, hi) < getattr(self, lo):
                 raise ConfigError(f"{prefix}.{hi} ({getattr(self, hi)}) must be >= {prefix}.{lo} ({getattr(self, lo)})")
         if not (0.0 < self.sun_elevation_min_deg and self.sun_elevation_max_deg < 90.0):
@@ -236,38 +260,52 @@ class SimConfig:
         ``speed_change_length_m`` finite and > 0."""
         r = self.speed_range
         if r and not (len(r) == 2 and 0 < r[0] <= r[1] < float("inf")):
-            raise ConfigError(f"{prefix}.speed_range={list(r)!r}: expected [] (every run at {prefix}.speed) or [lo, hi] "
-                              "in m/s with 0 < lo <= hi")
+            raise ConfigError(
+                f"{prefix}.speed_range={list(r)!r}: expected [] (every run at {prefix}.speed) or [lo, hi] "
+                "in m/s with 0 < lo <= hi"
+            )
         if not 0.0 <= self.speed_variation < 0.8:
-            raise ConfigError(f"{prefix}.speed_variation={self.speed_variation!r}: must be in [0, 0.8) (relative "
-                              "amplitude of the speed change within a run; 0 = constant)")
+            raise ConfigError(
+                f"{prefix}.speed_variation={self.speed_variation!r}: must be in [0, 0.8) (relative "
+                "amplitude of the speed change within a run; 0 = constant)"
+            )
         if not 0 < self.speed_change_length_m < float("inf"):
-            raise ConfigError(f"{prefix}.speed_change_length_m={self.speed_change_length_m!r}: must be a finite "
-                              "number > 0 (metres)")
+            raise ConfigError(
+                f"{prefix}.speed_change_length_m={self.speed_change_length_m!r}: must be a finite number > 0 (metres)"
+            )
 
     def _validate_sizes(self, prefix: str) -> None:
         """The sizes the values derive, within their limits (:mod:`tcp.core.limits`): the frames of the data set,
         the heightfield cells of a terrain tile, the physics steps of a run (at its slowest speed)."""
         frames = self.n_runs * self.frames_per_run
         if over(frames, MAX_SIM_FRAMES):
-            raise ConfigError(f"{prefix}.n_runs x {prefix}.frames_per_run = {self.n_runs} x {self.frames_per_run}: the data set "
-                              f"would be {frames:.2g} frames; allowed: at most {MAX_SIM_FRAMES:.0e} frames")
+            raise ConfigError(
+                f"{prefix}.n_runs x {prefix}.frames_per_run = {self.n_runs} x {self.frames_per_run}: the data set "
+                f"would be {frames:.2g} frames; allowed: at most {MAX_SIM_FRAMES:.0e} frames"
+            )
         dx = self.heightfield_resolution
-        nx, nz = 2.0 * self.lateral_extent / dx + 1.0, self.tile_length / dx  # TerrainWorld's grid, as floats: no overflow
+        nx, nz = (
+            2.0 * self.lateral_extent / dx + 1.0,
+            self.tile_length / dx,
+        )  # TerrainWorld's grid, as floats: no overflow
         if over(nx * nz, MAX_SIM_TILE_CELLS):
-            raise ConfigError(f"{prefix}.heightfield_resolution={dx!r}: a terrain tile would be {nx:.0f} x {nz:.0f} heightfield "
-                              f"cells ({nx * nz:.2g}); allowed: at most {MAX_SIM_TILE_CELLS:.0e} cells per tile "
-                              f"((2 {prefix}.lateral_extent / resolution + 1) x {prefix}.tile_length / resolution)")
+            raise ConfigError(
+                f"{prefix}.heightfield_resolution={dx!r}: a terrain tile would be {nx:.0f} x {nz:.0f} heightfield "
+                f"cells ({nx * nz:.2g}); allowed: at most {MAX_SIM_TILE_CELLS:.0e} cells per tile "
+                f"((2 {prefix}.lateral_extent / resolution + 1) x {prefix}.tile_length / resolution)"
+            )
         slowest = (min(self.speed_range) if self.speed_range else self.speed) * (1.0 - self.speed_variation)
         driven = self.first_frame_z + self.frame_spacing * (self.frames_per_run - 1) + self.end_margin
         duration = self.rest_duration + self.accel_duration + driven / slowest + 1.0  # run_motion's bound of the run
         steps = self.physics_rate * duration
         if over(steps, MAX_SIM_STEPS_PER_RUN):
-            raise ConfigError(f"{prefix}: a run would take {steps:.2g} physics steps ({prefix}.physics_rate={self.physics_rate:g} "
-                              f"Hz x {duration:.2g} s), driving {driven:g} m ({prefix}.frames_per_run={self.frames_per_run} x "
-                              f"{prefix}.frame_spacing={self.frame_spacing:g} m) at the slowest speed {slowest:.3g} m/s "
-                              f"({prefix}.speed, speed_range, speed_variation); allowed: at most {MAX_SIM_STEPS_PER_RUN:.0e} "
-                              "physics steps per run")
+            raise ConfigError(
+                f"{prefix}: a run would take {steps:.2g} physics steps ({prefix}.physics_rate={self.physics_rate:g} "
+                f"Hz x {duration:.2g} s), driving {driven:g} m ({prefix}.frames_per_run={self.frames_per_run} x "
+                f"{prefix}.frame_spacing={self.frame_spacing:g} m) at the slowest speed {slowest:.3g} m/s "
+                f"({prefix}.speed, speed_range, speed_variation); allowed: at most {MAX_SIM_STEPS_PER_RUN:.0e} "
+                "physics steps per run"
+            )
 
     def _validate_photos(self, prefix: str) -> None:
         """``terrain_texture_files`` / ``terrain_texture_scale_m``: empty or one entry per type; each scale
@@ -276,8 +314,10 @@ class SimConfig:
         for name in PHOTO_FIELDS:
             v = getattr(self, name)
             if v and len(v) != n:
-                raise ConfigError(f"{prefix}.{name}: expected [] or {n} values (one per terrain_types entry, null "
-                                  f"for the built-in look), got {len(v)}")
+                raise ConfigError(
+                    f"{prefix}.{name}: expected [] or {n} values (one per terrain_types entry, null "
+                    f"for the built-in look), got {len(v)}"
+                )
         for i, s in enumerate(self.terrain_texture_scale_m):
             what = f"{prefix}.terrain_texture_scale_m[{i}] ({self.terrain_types[i]})"
             if s is None:
@@ -285,8 +325,9 @@ class SimConfig:
             if not 0 < s < float("inf"):
                 raise ConfigError(f"{what}: must be a finite number > 0 (metres per photo width) or null, got {s!r}")
             if self.texture_file(i) is None:
-                raise ConfigError(f"{what}={s!r}: the type has no photo in {prefix}.terrain_texture_files; "
-                                  "give null, or a photo")
+                raise ConfigError(
+                    f"{what}={s!r}: the type has no photo in {prefix}.terrain_texture_files; give null, or a photo"
+                )
         for i, path in enumerate(self.terrain_texture_files):
             if path is not None:
                 read_photo(path, f"{prefix}.terrain_texture_files[{i}] ({self.terrain_types[i]})")
@@ -380,5 +421,6 @@ def sim_speed_config() -> SimConfig:
     """A speed-varying preset sized like the default (8 runs x 163 frames = 1,304 frames): each run's base
     speed drawn in [0.1, 0.5] m/s and changed by up to +-25 % within the run over about 4 m of travel; the
     drive vibration keeps its std of ``drive_vibration_g`` at the reference ``speed`` (0.2 m/s)."""
-    return SimConfig(n_runs=8, frames_per_run=163, speed_range=[0.1, 0.5], speed_variation=0.25,
-                     speed_change_length_m=4.0)
+    return SimConfig(
+        n_runs=8, frames_per_run=163, speed_range=[0.1, 0.5], speed_variation=0.25, speed_change_length_m=4.0
+    )

@@ -48,8 +48,8 @@ def rolling_envelope(profile, dz: float, radius: float):
     out = p + radius
     for k in range(1, K + 1):
         lift = np.sqrt(max(radius * radius - (k * dz) ** 2, 0.0))
-        np.maximum(out, padded[K + k:K + k + n] + lift, out=out)
-        np.maximum(out, padded[K - k:K - k + n] + lift, out=out)
+        np.maximum(out, padded[K + k : K + k + n] + lift, out=out)
+        np.maximum(out, padded[K - k : K - k + n] + lift, out=out)
     return out
 
 
@@ -74,7 +74,9 @@ def time_at_travel(z, rest_duration, accel_duration, speed):
     z = np.asarray(z, float)
     T = max(accel_duration, 1e-9)
     z_ramp = 0.5 * speed * T
-    t = np.where(z >= z_ramp, rest_duration + T + (z - z_ramp) / speed, rest_duration + T * np.sqrt(np.clip(z / z_ramp, 0, 1)))
+    t = np.where(
+        z >= z_ramp, rest_duration + T + (z - z_ramp) / speed, rest_duration + T * np.sqrt(np.clip(z / z_ramp, 0, 1))
+    )
     for _ in range(50):
         v = speed_profile(t, rest_duration, accel_duration, speed)
         err = travel(t, rest_duration, accel_duration, speed) - z

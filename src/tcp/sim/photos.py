@@ -76,12 +76,15 @@ def read_photo(path, what: str) -> np.ndarray:
     try:  # its declared size checked before it is decoded, as every image tcp reads (tcp.data.images)
         rgb = decode_image_bytes(data, str(path))
     except InputError as e:
-        raise ConfigError(f"{what}: {str(path)!r} is not a readable image ({str(e).removeprefix(f'{path}: ')}); "
-                          "expected a PNG or JPEG image") from None
+        raise ConfigError(
+            f"{what}: {str(path)!r} is not a readable image ({str(e).removeprefix(f'{path}: ')}); "
+            "expected a PNG or JPEG image"
+        ) from None
     h, w = rgb.shape[:2]
     if min(h, w) < MIN_PHOTO_SIDE:
-        raise ConfigError(f"{what}: {str(path)!r} is {w} x {h} pixels; expected at least {MIN_PHOTO_SIDE} pixels "
-                          "on each side")
+        raise ConfigError(
+            f"{what}: {str(path)!r} is {w} x {h} pixels; expected at least {MIN_PHOTO_SIDE} pixels on each side"
+        )
     if not rgb.any():
         raise ConfigError(f"{what}: {str(path)!r} is black (every pixel 0); a texture needs some light")
     return rgb

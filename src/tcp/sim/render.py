@@ -193,6 +193,7 @@ class Renderer:
         inv = np.float32(1.0 / dx)
         mx = (X + np.float32(world.extent)) * inv
         my = (Z - np.float32(z_lo)) * inv
+
         def sample(a):
             return cv2.remap(a, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
@@ -214,15 +215,20 @@ class Renderer:
         if has_art:
             A = [sample(c) for c in chans[3:]]
             stex = self._texture("_stone", X, Z)
-            st = cv2.addWeighted(stex, cfg.artifact_texture_contrast * exposure, stex, 0.0,
-                                 (1.0 - cfg.artifact_texture_contrast) * exposure)
+            st = cv2.addWeighted(
+                stex,
+                cfg.artifact_texture_contrast * exposure,
+                stex,
+                0.0,
+                (1.0 - cfg.artifact_texture_contrast) * exposure,
+            )
             st = cv2.multiply(st, shade)
             art = [cv2.multiply(A[c], st) for c in range(3)]
         rng = np.random.default_rng([int(cfg.seed), int(world.run_index), 104729, int(frame_key)])
         oy, ox = (int(v) for v in rng.integers(0, 64, 2))
         channels = []
         for c in range(3):
-            rad: np.ndarray = self.noise_bank[c][oy:oy + self.H, ox:ox + self.W] * np.float32(cfg.sensor_noise)
+            rad: np.ndarray = self.noise_bank[c][oy : oy + self.H, ox : ox + self.W] * np.float32(cfg.sensor_noise)
             for g, tint in layers:
                 rad = cv2.scaleAdd(g, float(tint[c]), rad)
             if art is not None:

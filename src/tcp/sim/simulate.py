@@ -73,8 +73,14 @@ def drive_profile(cfg: SimConfig, run_index: int) -> SpeedProfile:
     if cfg.speed_range:
         lo, hi = (float(x) for x in cfg.speed_range)
         base = lo + (hi - lo) * u
-    return SpeedProfile(cfg.rest_duration, cfg.accel_duration, float(base), float(cfg.speed_variation),
-                        float(cfg.speed_change_length_m), phases)
+    return SpeedProfile(
+        cfg.rest_duration,
+        cfg.accel_duration,
+        float(base),
+        float(cfg.speed_variation),
+        float(cfg.speed_change_length_m),
+        phases,
+    )
 
 
 def travel_at(profile: SpeedProfile, times, t_grid, z_grid) -> np.ndarray:
@@ -126,7 +132,9 @@ def run_motion(cfg: SimConfig, world: TerrainWorld, robot: RobotGeometry, profil
             zw = z + wxz[w, 1]
             E[w] = np.interp(zw, zp, env)
             ED[w] = np.interp(zw, zp, slope) * v
-    params = BodyParams(cfg.body_mass, cfg.body_pitch_inertia, cfg.body_roll_inertia, cfg.tyre_stiffness, cfg.tyre_damping)
+    params = BodyParams(
+        cfg.body_mass, cfg.body_pitch_inertia, cfg.body_roll_inertia, cfg.tyre_stiffness, cfg.tyre_damping
+    )
     motion = simulate_body(t, E, ED, wxz, params)
     if profile.constant:
         t_frames = time_at_travel(z_frames, cfg.rest_duration, cfg.accel_duration, profile.base_speed)
@@ -155,14 +163,20 @@ def check_destination(out_root, names, overwrite: bool, replaceable=written_by_s
     entries = sorted(p.name for p in out_root.iterdir()) if out_root.is_dir() else []
     if entries and not overwrite:
         shown = ", ".join(entries[:5]) + (f" and {len(entries) - 5} more" if len(entries) > 5 else "")
-        raise InputError(out_root, f"is not empty (it holds {shown}); tcp simulate writes into a new or empty folder; "
-                                   "--overwrite replaces the runs it wrote there before")
+        raise InputError(
+            out_root,
+            f"is not empty (it holds {shown}); tcp simulate writes into a new or empty folder; "
+            "--overwrite replaces the runs it wrote there before",
+        )
     for name in names:
         p = out_root / name
         if (p.exists() or p.is_symlink()) and not replaceable(p):
-            raise InputError(p, "exists and is not what tcp simulate writes (a run-log folder whose run.yaml has a "
-                                "'simulator' section, or a bag with a tcp side file); --overwrite replaces only those: "
-                                "move it away or choose another --out")
+            raise InputError(
+                p,
+                "exists and is not what tcp simulate writes (a run-log folder whose run.yaml has a "
+                "'simulator' section, or a bag with a tcp side file); --overwrite replaces only those: "
+                "move it away or choose another --out",
+            )
 
 
 @dataclass
@@ -199,22 +213,40 @@ def drive_run(cfg: SimConfig, run_index: int, robot: RobotGeometry | None = None
     rng_imu = np.random.default_rng(base + [_P_IMU])
     # the drive vibration's std is drive_vibration_g at the reference speed cfg.speed, proportional to v(t)
     bias = cfg.imu_bias_g + cfg.imu_bias_run_std_g * rng_imu.standard_normal()
-    t_imu, az = accelerometer(motion, cfg.imu_rate, rng_imu, bias, cfg.imu_noise_g, cfg.imu_clip_g,
-                              moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
+    t_imu, az = accelerometer(
+        motion,
+        cfg.imu_rate,
+        rng_imu,
+        bias,
+        cfg.imu_noise_g,
+        cfg.imu_clip_g,
+        moving=v / cfg.speed,
+        vibration_g=cfg.drive_vibration_g,
+    )
     # a second draw of the same reading: same motion, bias and clip; its own vibration and white noise
     rng_rep = np.random.default_rng(base + [_P_IMU_REPEAT])
-    _, az_repeat = accelerometer(motion, cfg.imu_rate, rng_rep, bias, cfg.imu_noise_g, cfg.imu_clip_g,
-                                 moving=v / cfg.speed, vibration_g=cfg.drive_vibration_g)
+    _, az_repeat = accelerometer(
+        motion,
+        cfg.imu_rate,
+        rng_rep,
+        bias,
+        cfg.imu_noise_g,
+        cfg.imu_clip_g,
+        moving=v / cfg.speed,
+        vibration_g=cfg.drive_vibration_g,
+    )
     rng_odo = np.random.default_rng(base + [_P_ODOM])
     t_odo = np.arange(0.0, t[-1], 1.0 / cfg.odom_rate)
     v_odo = profile.speed(t_odo)
     wl, wr = wheel_odometry(t_odo, v_odo, robot.wheel_radius, rng_odo, cfg.odom_scale_std, cfg.odom_noise_std)
-    return DrivenRun(world, profile, t, z, v, motion, z_frames, t_frames, float(z_last), t_imu, az, az_repeat,
-                     t_odo, wl, wr)
+    return DrivenRun(
+        world, profile, t, z, v, motion, z_frames, t_frames, float(z_last), t_imu, az, az_repeat, t_odo, wl, wr
+    )
 
 
-def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: RobotGeometry | None = None,
-                 overwrite: bool = False) -> Path:
+def simulate_run(
+    cfg: SimConfig, run_index: int, out_dir, progress=None, robot: RobotGeometry | None = None, overwrite: bool = False
+) -> Path:
     """Simulate run ``run_index`` of ``cfg`` into ``out_dir/run_XXX`` (a run-log folder) and return its path.
 
     ``progress``: optional callable, called with 1 after each frame (e.g. ``tqdm.update``).
@@ -235,15 +267,21 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
     roll = np.interp(t_frames, motion.t, motion.roll)
     x_true = np.zeros_like(z_frames)
 
-    writer = RunLogWriter(root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality,
-                          overwrite=overwrite)
-    writer.extra_meta["simulator"] = {"version": SIM_VERSION, "run_index": int(run_index), "config": cfg.to_dict(),
-                                      "lighting": world.lighting}
+    writer = RunLogWriter(
+        root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality, overwrite=overwrite
+    )
+    writer.extra_meta["simulator"] = {
+        "version": SIM_VERSION,
+        "run_index": int(run_index),
+        "config": cfg.to_dict(),
+        "lighting": world.lighting,
+    }
     if not cfg.constant_speed():  # what the run drew (absent for a constant speed: run.yaml as before)
         writer.extra_meta["simulator"]["speed"] = {"base_speed": profile.base_speed, "phases": list(profile.phases)}
     if cfg.has_photos():  # what the photos held, beside their paths
         writer.extra_meta["simulator"]["texture_files_sha256"] = [
-            None if f is None else file_digest(f) for f in cfg.terrain_texture_files]
+            None if f is None else file_digest(f) for f in cfg.terrain_texture_files
+        ]
     try:
         renderer = Renderer(cfg, cal, world)
         for i in range(cfg.frames_per_run):
@@ -258,15 +296,41 @@ def simulate_run(cfg: SimConfig, run_index: int, out_dir, progress=None, robot: 
         a = world.artifacts
         keep = a.z < z_last + cfg.view_far + 1.0
         a = a.select(keep & (a.z > -1.0))
-        write_csv(td / "artifacts.csv", {"id": np.arange(len(a)), "kind": a.kind, "x": a.x, "z": a.z, "radius": a.radius,
-                                         "height": a.height, "length": a.length, "angle": a.angle}, float_format="%.6f")
+        write_csv(
+            td / "artifacts.csv",
+            {
+                "id": np.arange(len(a)),
+                "kind": a.kind,
+                "x": a.x,
+                "z": a.z,
+                "radius": a.radius,
+                "height": a.height,
+                "length": a.length,
+                "angle": a.angle,
+            },
+            float_format="%.6f",
+        )
         write_csv(td / "terrain.csv", world.patches_table(), float_format="%.6f")
-        write_csv(td / "frames.csv", {"frame_id": np.arange(cfg.frames_per_run), "t": t_frames, "z_true": z_frames,
-                                      "x_true": x_true, "heave": heave, "pitch": pitch, "roll": roll}, float_format="%.9g")
+        write_csv(
+            td / "frames.csv",
+            {
+                "frame_id": np.arange(cfg.frames_per_run),
+                "t": t_frames,
+                "z_true": z_frames,
+                "x_true": x_true,
+                "heave": heave,
+                "pitch": pitch,
+                "roll": roll,
+            },
+            float_format="%.9g",
+        )
         # the true origin travel and speed at the IMU sample times (closed forms of a constant drive, else the
         # travel integrated on the physics grid and the speed profile itself)
-        write_csv(td / "trajectory.csv", {"t": t_imu, "z": travel_at(profile, t_imu, t, z), "speed": profile.speed(t_imu)},
-                  float_format="%.9g")
+        write_csv(
+            td / "trajectory.csv",
+            {"t": t_imu, "z": travel_at(profile, t_imu, t, z), "speed": profile.speed(t_imu)},
+            float_format="%.9g",
+        )
         write_csv(td / "imu_repeat.csv", {"t": t_imu, "az": az_repeat}, float_format="%.6f")  # as imu.csv
         return writer.close()
     except OSError:  # a full disk, a read-only folder: no unfinished run is left to fill it
@@ -278,8 +342,14 @@ def _simulate_run_job(cfg, k, out_root, queue, robot, overwrite):
     return simulate_run(cfg, k, out_root, progress=lambda n=1: queue.put(n), robot=robot, overwrite=overwrite)
 
 
-def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: int | None = None,
-                     robot: RobotGeometry | None = None, overwrite: bool = False) -> list[Path]:
+def simulate_dataset(
+    cfg: SimConfig,
+    out_root,
+    progress: bool = True,
+    workers: int | None = None,
+    robot: RobotGeometry | None = None,
+    overwrite: bool = False,
+) -> list[Path]:
     """Simulate ``cfg.n_runs`` runs into ``out_root/run_000``, ``run_001``, ...; returns their paths.
 
     Runs are independent (each seeded by ``cfg.seed`` and its index), so they are simulated in parallel
@@ -308,8 +378,10 @@ def simulate_dataset(cfg: SimConfig, out_root, progress: bool = True, workers: i
     workers = max(1, min(int(workers), cfg.n_runs))
     with tqdm(total=cfg.n_runs * cfg.frames_per_run, desc="simulate", unit="frame", disable=not progress) as bar:
         if workers == 1:
-            return [simulate_run(cfg, k, out_root, progress=bar.update, robot=robot, overwrite=overwrite)
-                    for k in range(cfg.n_runs)]
+            return [
+                simulate_run(cfg, k, out_root, progress=bar.update, robot=robot, overwrite=overwrite)
+                for k in range(cfg.n_runs)
+            ]
         ctx = pool_context()  # spawn, or loky's inside a joblib job (where spawn cannot start)
         with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
             q = manager.Queue()

@@ -58,8 +58,9 @@ def key_config(cfg) -> dict:
     """
     d = cfg.to_dict()
     if "terrain_texture_files" in d:
-        d["terrain_texture_files"] = [None if f is None else {"sha256": file_digest(f)}
-                                      for f in d["terrain_texture_files"]]
+        d["terrain_texture_files"] = [
+            None if f is None else {"sha256": file_digest(f)} for f in d["terrain_texture_files"]
+        ]
     return d
 
 
@@ -67,8 +68,16 @@ def sim_cache_key(cfg, robot=None) -> str:
     """Key of a simulated data set: the simulator config (:func:`key_config`: photos by their content), the
     robot, and the simulator's code (:data:`tcp.core.cachekey.SIM_MODULES` and the libraries it renders with)."""
     robot = robot or RobotGeometry()
-    blob = json.dumps({"sim_version": SIM_VERSION, "robot": robot.to_dict(), **key_config(cfg),
-                       "code": code_key(SIM_MODULES, SIM_LIBRARIES)}, sort_keys=True, default=str)
+    blob = json.dumps(
+        {
+            "sim_version": SIM_VERSION,
+            "robot": robot.to_dict(),
+            **key_config(cfg),
+            "code": code_key(SIM_MODULES, SIM_LIBRARIES),
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -82,8 +91,14 @@ def simulated_runs(cfg, robot=None, progress=True) -> list[Path]:
     """
     root = cache_root() / "sim" / sim_cache_key(cfg, robot)
     # concurrent jobs (a parallel sweep) wait for one simulation; ``<key>.building``: earlier versions' build folder
-    build_once(root, lambda tmp: _simulate_into(tmp, cfg, robot, progress), read=_complete_runs, check="size",
-               what="simulator cache entry", leftovers=[root.with_name(root.name + ".building")])
+    build_once(
+        root,
+        lambda tmp: _simulate_into(tmp, cfg, robot, progress),
+        read=_complete_runs,
+        check="size",
+        what="simulator cache entry",
+        leftovers=[root.with_name(root.name + ".building")],
+    )
     return _complete_runs(root)
 
 

@@ -40,13 +40,15 @@ def terrain_vibration(samples, clear=None) -> list[dict]:
     for t in sorted({str(v) for v in terrain if v}):
         m = terrain == t
         free, stone = m & ~art & ok, m & art
-        rows.append({
-            "terrain": t,
-            "n_free": int(free.sum()),
-            "n_artifact": int(stone.sum()),
-            "p2p_free_g": float(np.median(samples.y[free])) if free.any() else float("nan"),
-            "p2p_artifact_g": float(np.median(samples.y[stone])) if stone.any() else float("nan"),
-        })
+        rows.append(
+            {
+                "terrain": t,
+                "n_free": int(free.sum()),
+                "n_artifact": int(stone.sum()),
+                "p2p_free_g": float(np.median(samples.y[free])) if free.any() else float("nan"),
+                "p2p_artifact_g": float(np.median(samples.y[stone])) if stone.any() else float("nan"),
+            }
+        )
     return rows
 
 
@@ -89,13 +91,17 @@ def run_lighting(run) -> dict:
 def format_statistics(vibration, rest, balance, lighting) -> str:
     """Plain-text tables of the statistics, each beside its target range."""
     lo, hi = TARGETS["uniform_p2p_g"]
-    lines = [f"Vibration per terrain type: median peak-to-peak per 0.25 m ROI window (target for uniform: {lo}-{hi} g)",
-             "  free: no artifact under any wheel during the window; art.: an artifact inside the ROI",
-             f"  {'terrain':<20s}{'n free':>8s}{'free g':>9s}{'n art.':>8s}{'art. g':>9s}{'ratio':>7s}"]
+    lines = [
+        f"Vibration per terrain type: median peak-to-peak per 0.25 m ROI window (target for uniform: {lo}-{hi} g)",
+        "  free: no artifact under any wheel during the window; art.: an artifact inside the ROI",
+        f"  {'terrain':<20s}{'n free':>8s}{'free g':>9s}{'n art.':>8s}{'art. g':>9s}{'ratio':>7s}",
+    ]
     for r in vibration:
         ratio = r["p2p_artifact_g"] / r["p2p_free_g"] if r["p2p_free_g"] > 0 else float("nan")
-        lines.append(f"  {r['terrain']:<20s}{r['n_free']:>8d}{r['p2p_free_g']:>9.3f}{r['n_artifact']:>8d}"
-                     f"{r['p2p_artifact_g']:>9.3f}{ratio:>7.2f}")
+        lines.append(
+            f"  {r['terrain']:<20s}{r['n_free']:>8d}{r['p2p_free_g']:>9.3f}{r['n_artifact']:>8d}"
+            f"{r['p2p_artifact_g']:>9.3f}{ratio:>7.2f}"
+        )
     lines.append("")
     lines.append("Accelerometer at rest (thesis Table 4.2: mean about 1.03 g, std about 0.01 g)")
     lines.append(f"  {'run':<12s}{'samples':>8s}{'mean g':>9s}{'std g':>9s}")
@@ -113,7 +119,9 @@ def format_statistics(vibration, rest, balance, lighting) -> str:
         lines.append(f"  {'run':<12s}{'sun elev.':>10s}{'sun azim.':>10s}{'exposure':>10s}")
         for name, L in lighting.items():
             if L:
-                lines.append(f"  {name:<12s}{L['sun_elevation_deg']:>9.1f}°{L['sun_azimuth_deg']:>9.1f}°{L['exposure']:>10.3f}")
+                lines.append(
+                    f"  {name:<12s}{L['sun_elevation_deg']:>9.1f}°{L['sun_azimuth_deg']:>9.1f}°{L['exposure']:>10.3f}"
+                )
     return "\n".join(lines)
 
 
@@ -129,4 +137,6 @@ def dataset_statistics(run_paths, samples, tnud_stage, roi_stage, cd_gates=(0.35
         if m.any():
             z_near, z_far = roi_stage.ground_interval(r.calibration)
             clear[m] = clear_windows(r, samples.frame_id[m], z_near, z_far)
-    return format_statistics(terrain_vibration(samples, clear), rest, class_balance(samples, tnud_stage, cd_gates), lighting)
+    return format_statistics(
+        terrain_vibration(samples, clear), rest, class_balance(samples, tnud_stage, cd_gates), lighting
+    )

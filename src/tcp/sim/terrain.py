@@ -41,12 +41,15 @@ def catmull_rom_weights(t):
     """Catmull-Rom weights (..., 4) for nodes -1, 0, 1, 2 at fractional positions ``t`` in [0, 1)."""
     t = np.asarray(t, dtype=np.float64)[..., None]
     t2, t3 = t * t, t * t * t
-    w = np.concatenate([
-        -0.5 * t3 + t2 - 0.5 * t,
-        1.5 * t3 - 2.5 * t2 + 1.0,
-        -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-        0.5 * t3 - 0.5 * t2,
-    ], axis=-1)
+    w = np.concatenate(
+        [
+            -0.5 * t3 + t2 - 0.5 * t,
+            1.5 * t3 - 2.5 * t2 + 1.0,
+            -1.5 * t3 + 2.0 * t2 + 0.5 * t,
+            0.5 * t3 - 0.5 * t2,
+        ],
+        axis=-1,
+    )
     return w
 
 
@@ -67,7 +70,9 @@ def interpolation_matrix(coords, spacing, j0, n_nodes):
     w = catmull_rom_weights(g - base)
     cols = base[:, None] + np.arange(-1, 3)[None, :] - j0
     if cols.min() < 0 or cols.max() >= n_nodes:
-        raise ValueError(f"coordinates need lattice nodes {cols.min() + j0}..{cols.max() + j0}, have {j0}..{j0 + n_nodes - 1}")
+        raise ValueError(
+            f"coordinates need lattice nodes {cols.min() + j0}..{cols.max() + j0}, have {j0}..{j0 + n_nodes - 1}"
+        )
     rows = np.repeat(np.arange(len(coords)), 4)
     return sparse.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(len(coords), n_nodes))
 
@@ -225,14 +230,16 @@ def _draw_artifacts(rng, cfg: SimConfig, z0, z1, type_at, x_extent):
     length = rng.uniform(cfg.root_length_min, cfg.root_length_max, n)
     angle = rng.uniform(-0.6, 0.6, n)
     bright = rng.uniform(cfg.artifact_brightness_min, cfg.artifact_brightness_max, n)
-    shape = np.column_stack([rng.uniform(0.0, 0.12, n), rng.uniform(0, np.pi, n),
-                             rng.uniform(0.0, 0.06, n), rng.uniform(0, 2 * np.pi, n)])
+    shape = np.column_stack(
+        [rng.uniform(0.0, 0.12, n), rng.uniform(0, np.pi, n), rng.uniform(0.0, 0.06, n), rng.uniform(0, 2 * np.pi, n)]
+    )
     kind = np.where(root, "root", "stone").astype(object)
     radius = np.where(root, height * 0.8 * aspect, height * aspect)
     length = np.where(root, length, 0.0)
     angle = np.where(root, angle, 0.0)
-    a = Artifacts(kind=kind, x=x, z=z, radius=radius, height=height, length=length, angle=angle,
-                  brightness=bright, shape=shape)
+    a = Artifacts(
+        kind=kind, x=x, z=z, radius=radius, height=height, length=length, angle=angle, brightness=bright, shape=shape
+    )
     return a.select(keep)
 
 
@@ -319,8 +326,14 @@ class TerrainWorld:
         self.patch_type = np.array(types, dtype=np.int64)
         rb = np.random.default_rng(base + [_P_BOUNDARY])
         nb = len(starts)
-        self._bnd = np.column_stack([rb.uniform(0.5, 0.9, nb), rb.uniform(0.15, 0.3, nb),
-                                     rb.uniform(0, 2 * np.pi, nb), rb.uniform(0, 2 * np.pi, nb)])
+        self._bnd = np.column_stack(
+            [
+                rb.uniform(0.5, 0.9, nb),
+                rb.uniform(0.15, 0.3, nb),
+                rb.uniform(0, 2 * np.pi, nb),
+                rb.uniform(0, 2 * np.pi, nb),
+            ]
+        )
 
     def type_index_at(self, z):
         """Terrain type index (into cfg.terrain_types) at z, ignoring the ragged boundary blend."""
@@ -458,7 +471,7 @@ class TerrainWorld:
             dist = dx * np.hypot(oz, ox)
             if abs(oz) >= H or abs(ox) >= W:
                 break
-            src = hf[max(oz, 0):H + min(oz, 0), max(ox, 0):W + min(ox, 0)]
+            src = hf[max(oz, 0) : H + min(oz, 0), max(ox, 0) : W + min(ox, 0)]
             dst = (slice(max(-oz, 0), H + min(-oz, 0)), slice(max(-ox, 0), W + min(-ox, 0)))
             e = src - hf[dst] - np.float32(dist * tan_el)
             np.maximum(excess[dst], e, out=excess[dst])
@@ -475,5 +488,8 @@ class TerrainWorld:
         return self._maps
 
     def patches_table(self):
-        return {"z_start": self.patch_start, "z_end": self.patch_end,
-                "type": np.array([self.types[i] for i in self.patch_type], dtype=object)}
+        return {
+            "z_start": self.patch_start,
+            "z_end": self.patch_end,
+            "type": np.array([self.types[i] for i in self.patch_type], dtype=object),
+        }

@@ -192,8 +192,15 @@ def _next_level(L, levels, size):
     src = L
     for level in levels:
         h, w = level.shape
-        if h * w < src.size and h % size[1] == 0 and w % size[0] == 0 and h // size[1] == w // size[0] \
-                and L.shape[0] % h == 0 and L.shape[1] % w == 0 and L.shape[0] // h == L.shape[1] // w:
+        if (
+            h * w < src.size
+            and h % size[1] == 0
+            and w % size[0] == 0
+            and h // size[1] == w // size[0]
+            and L.shape[0] % h == 0
+            and L.shape[1] % w == 0
+            and L.shape[0] // h == L.shape[1] // w
+        ):
             src = level
     return cv2.resize(src, size, interpolation=cv2.INTER_AREA)
 
@@ -294,7 +301,9 @@ def _fuse(levels, stats, shape, block, region):
         region = tuple(int(v) for v in region)
         x0, y0, x1, y1 = region
         if not (0 <= x0 < x1 <= W and 0 <= y0 < y1 <= H):
-            raise ValueError(f"region must be (x0, y0, x1, y1) with 0 <= x0 < x1 <= {W}, 0 <= y0 < y1 <= {H}, got {region}")
+            raise ValueError(
+                f"region must be (x0, y0, x1, y1) with 0 <= x0 < x1 <= {W}, 0 <= y0 < y1 <= {H}, got {region}"
+            )
     out = None
     for level, stat in zip(levels, stats):
         m = _level_cd_map(level, stat, (H, W), block, region)
@@ -372,4 +381,3 @@ def refined_cd_map(L, block=16, scales=(1.0, 0.5, 0.25), region=None):
     """
     L = _check_plane(L)
     return fuse_cd_levels(lightness_pyramid(L, scales), L.shape, block, region)
-

@@ -86,11 +86,13 @@ class TrainableDescriptor(Descriptor, DescriptorState, Protocol):
     fitted: bool
     version: str
 
-    def fit(self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None,
-            progress: bool = False) -> "TrainableDescriptor": ...
+    def fit(
+        self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None, progress: bool = False
+    ) -> "TrainableDescriptor": ...
 
-    def fit_transform_training(self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None,
-                               progress: bool = False) -> np.ndarray: ...
+    def fit_transform_training(
+        self, patches: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None, progress: bool = False
+    ) -> np.ndarray: ...
 
 
 def as_trainable(descriptor: Descriptor) -> TrainableDescriptor | None:
@@ -106,7 +108,11 @@ def check_gray_patches(patches, who: str) -> np.ndarray:
     received. Every gray-patch descriptor, built in or plugin, uses this check.
     """
     if not isinstance(patches, np.ndarray) or patches.dtype != np.uint8 or patches.ndim != 3:
-        got = f"shape {patches.shape} and dtype {patches.dtype}" if isinstance(patches, np.ndarray) else type(patches).__name__
+        got = (
+            f"shape {patches.shape} and dtype {patches.dtype}"
+            if isinstance(patches, np.ndarray)
+            else type(patches).__name__
+        )
         raise ValueError(f"{who} expects gray patches of shape (N, h, w) and dtype uint8, got {got}")
     return patches
 

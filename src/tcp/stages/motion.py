@@ -62,7 +62,9 @@ def _centred(segment, feature):
     # a constant segment (up to rounding of its values) has no shape: kurtosis, skewness, crest undefined
     scale = max(float(np.max(np.abs(a))), 1e-300)
     if m2 <= (64 * np.finfo(np.float64).eps * scale) ** 2:
-        raise ValueError(f"{feature} is undefined for a constant segment ({a.size} samples, all {a[0]!r} g); expected some variation")
+        raise ValueError(
+            f"{feature} is undefined for a constant segment ({a.size} samples, all {a[0]!r} g); expected some variation"
+        )
     return d, m2
 
 
@@ -166,7 +168,9 @@ class BandPower:
         try:
             get_window(window, 8)
         except (ValueError, TypeError) as e:
-            raise ValueError(f"band_power.window {window!r} is not a scipy.signal window (e.g. 'hann', 'boxcar', 'hamming'): {e}") from None
+            raise ValueError(
+                f"band_power.window {window!r} is not a scipy.signal window (e.g. 'hann', 'boxcar', 'hamming'): {e}"
+            ) from None
         self.f_lo, self.f_hi, self.window, self.min_bins = f_lo, f_hi, window, int(min_bins)
 
     def __call__(self, segment, fs):
@@ -177,7 +181,9 @@ class BandPower:
         if not (np.isfinite(fs) and fs > 0):
             raise ValueError(f"band_power needs a positive sampling rate, got fs={fs}")
         if self.f_hi > fs / 2:
-            raise ValueError(f"band_power band [{self.f_lo:g}, {self.f_hi:g}] Hz exceeds the Nyquist frequency {fs / 2:g} Hz of fs={fs:g} Hz")
+            raise ValueError(
+                f"band_power band [{self.f_lo:g}, {self.f_hi:g}] Hz exceeds the Nyquist frequency {fs / 2:g} Hz of fs={fs:g} Hz"
+            )
         f, p = periodogram(a - a.mean(), fs=fs, window=self.window, scaling="density", detrend=False)
         inband = (f >= self.f_lo) & (f <= self.f_hi)
         n = int(inband.sum())
@@ -230,10 +236,17 @@ def stage_specs():
     return [
         StageSpec("motion", "amplitude", AmplitudeConfig, "peak-to-peak vertical acceleration (eq. 3.14), g"),
         StageSpec("motion", "rms", RmsConfig, "RMS of the mean-removed vertical acceleration, g"),
-        StageSpec("motion", "kurtosis", KurtosisConfig, "kurtosis of the vertical acceleration (Fisher/excess by default), 1"),
+        StageSpec(
+            "motion", "kurtosis", KurtosisConfig, "kurtosis of the vertical acceleration (Fisher/excess by default), 1"
+        ),
         StageSpec("motion", "skewness", SkewnessConfig, "skewness of the vertical acceleration (biased moments), 1"),
         StageSpec("motion", "crest", CrestFactorConfig, "crest factor max|a - mean| / RMS, 1"),
-        StageSpec("motion", "band_power", BandPowerConfig, "power of the mean-removed acceleration in 1-30 Hz (periodogram), g^2"),
+        StageSpec(
+            "motion",
+            "band_power",
+            BandPowerConfig,
+            "power of the mean-removed acceleration in 1-30 Hz (periodogram), g^2",
+        ),
     ]
 
 

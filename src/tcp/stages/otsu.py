@@ -275,4 +275,3 @@ def recursive_otsu_levels(hist, n_thresholds):
         stack.append((level + 1, hi, slot + 1, t_hi))
         stack.append((lo, level, t_lo, slot - 1))
     return levels
-

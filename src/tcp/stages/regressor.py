@@ -52,13 +52,34 @@ from tcp.core.plugins import registered_targets, resolve_class
 from tcp.stages import StageSpec
 
 __all__ = [
-    "Regressor", "stage_specs",
+    "Regressor",
+    "stage_specs",
     # compatibility names (tcp.gp)
-    "ExactGPConfig", "ExactGPRegressor", "optimiser_status", "projected_gradient_norm", "MaternKernel",
-    "Matern12Kernel", "Matern12KernelConfig", "Matern32Kernel", "Matern32KernelConfig", "Matern52Kernel",
-    "Matern52KernelConfig", "RationalQuadraticKernel", "RationalQuadraticKernelConfig", "RbfKernel",
-    "RbfKernelConfig", "ScaledKernel", "JITTERS", "cholesky_with_jitter", "TARGET_TRANSFORMS", "Prediction",
-    "predictive_distribution", "transform_target", "SvgpConfig", "SvgpRegressor", "registered_targets",
+    "ExactGPConfig",
+    "ExactGPRegressor",
+    "optimiser_status",
+    "projected_gradient_norm",
+    "MaternKernel",
+    "Matern12Kernel",
+    "Matern12KernelConfig",
+    "Matern32Kernel",
+    "Matern32KernelConfig",
+    "Matern52Kernel",
+    "Matern52KernelConfig",
+    "RationalQuadraticKernel",
+    "RationalQuadraticKernelConfig",
+    "RbfKernel",
+    "RbfKernelConfig",
+    "ScaledKernel",
+    "JITTERS",
+    "cholesky_with_jitter",
+    "TARGET_TRANSFORMS",
+    "Prediction",
+    "predictive_distribution",
+    "transform_target",
+    "SvgpConfig",
+    "SvgpRegressor",
+    "registered_targets",
     "resolve_class",
 ]
 
@@ -83,10 +104,18 @@ class Regressor(Protocol):
 
 def stage_specs():
     return [
-        StageSpec("regressor", "exact_gp", ExactGPConfig,
-                  "exact GP (GPyTorch, float64, Cholesky), hyperparameters by maximum marginal likelihood"),
-        StageSpec("regressor", "svgp", SvgpConfig,
-                  "sparse variational GP (GPyTorch, learned inducing points, minibatch NGD + Adam)"),
+        StageSpec(
+            "regressor",
+            "exact_gp",
+            ExactGPConfig,
+            "exact GP (GPyTorch, float64, Cholesky), hyperparameters by maximum marginal likelihood",
+        ),
+        StageSpec(
+            "regressor",
+            "svgp",
+            SvgpConfig,
+            "sparse variational GP (GPyTorch, learned inducing points, minibatch NGD + Adam)",
+        ),
         StageSpec("kernel", "rbf", RbfKernelConfig, "squared exponential with output scale (eq. 3.21)"),
         StageSpec("kernel", "matern12", Matern12KernelConfig, "Matern 1/2 (exponential) with output scale"),
         StageSpec("kernel", "matern32", Matern32KernelConfig, "Matern 3/2 with output scale"),

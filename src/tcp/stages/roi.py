@@ -136,7 +136,9 @@ class WheelTrackRoi:
         try:
             margin, length, resolution = float(margin), float(length), float(resolution)
         except (TypeError, ValueError):
-            raise ConfigError(f"roi.margin, roi.length and roi.resolution must be numbers (metres), got {margin!r}, {length!r}, {resolution!r}") from None
+            raise ConfigError(
+                f"roi.margin, roi.length and roi.resolution must be numbers (metres), got {margin!r}, {length!r}, {resolution!r}"
+            ) from None
         if not (np.isfinite(margin) and margin >= 0.0):
             raise ConfigError(f"roi.margin must be a finite number >= 0 (metres), got {margin}")
         if not (np.isfinite(length) and length > 0.0):
@@ -145,9 +147,11 @@ class WheelTrackRoi:
             raise ConfigError(f"roi.resolution must be in (0, roi.length] (metres per pixel), got {resolution}")
         h = float(np.round(length / resolution))  # a float: 1e-320 gives inf, not an OverflowError
         if over(h, MAX_ROI_PATCH_SIDE):
-            raise ConfigError(f"roi.resolution={resolution!r}: the ROI patch would be {h:.0f} pixels long (roi.length={length!r} m "
-                              f"/ roi.resolution); allowed: at most {MAX_ROI_PATCH_SIDE} pixels a side "
-                              f"(roi.resolution >= {length / MAX_ROI_PATCH_SIDE:.3g} for this roi.length)")
+            raise ConfigError(
+                f"roi.resolution={resolution!r}: the ROI patch would be {h:.0f} pixels long (roi.length={length!r} m "
+                f"/ roi.resolution); allowed: at most {MAX_ROI_PATCH_SIDE} pixels a side "
+                f"(roi.resolution >= {length / MAX_ROI_PATCH_SIDE:.3g} for this roi.length)"
+            )
         self.margin, self.length, self.resolution, self.colour = margin, length, resolution, bool(colour)
         self._maps = None  # (calibration key, (2, h, w, 2) float32 sampling maps) of the last distorted camera
 
@@ -169,11 +173,16 @@ class WheelTrackRoi:
         # floats until checked: a huge robot.wheel_width gives inf, not an OverflowError
         h, w = (max(1.0, float(np.round(v / self.resolution))) for v in (self.length, robot.wheel_width))
         if over(max(h, w), MAX_ROI_PATCH_SIDE) or over(h * w, MAX_ROI_PATCH_PIXELS):
-            finest = max(self.length / MAX_ROI_PATCH_SIDE, robot.wheel_width / MAX_ROI_PATCH_SIDE,
-                         (self.length * robot.wheel_width / MAX_ROI_PATCH_PIXELS) ** 0.5)
-            raise ConfigError(f"roi.resolution={self.resolution!r}: the ROI patch would be {h:.0f} x {w:.0f} pixels ({h * w:.2g}) for "
-                              f"robot.wheel_width={robot.wheel_width!r}; allowed: at most {MAX_ROI_PATCH_PIXELS:.0e} pixels per "
-                              f"patch and {MAX_ROI_PATCH_SIDE} a side (roi.resolution >= {finest:.3g})")
+            finest = max(
+                self.length / MAX_ROI_PATCH_SIDE,
+                robot.wheel_width / MAX_ROI_PATCH_SIDE,
+                (self.length * robot.wheel_width / MAX_ROI_PATCH_PIXELS) ** 0.5,
+            )
+            raise ConfigError(
+                f"roi.resolution={self.resolution!r}: the ROI patch would be {h:.0f} x {w:.0f} pixels ({h * w:.2g}) for "
+                f"robot.wheel_width={robot.wheel_width!r}; allowed: at most {MAX_ROI_PATCH_PIXELS:.0e} pixels per "
+                f"patch and {MAX_ROI_PATCH_SIDE} a side (roi.resolution >= {finest:.3g})"
+            )
         return int(h), int(w)
 
     def polygons(self, calibration, robot):
@@ -205,7 +214,9 @@ class WheelTrackRoi:
         """
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise ValueError(f"image must be an RGB uint8 array of shape (H, W, 3), got shape {image.shape} and dtype {image.dtype}")
+            raise ValueError(
+                f"image must be an RGB uint8 array of shape (H, W, 3), got shape {image.shape} and dtype {image.dtype}"
+            )
         if image.shape[:2] != (calibration.height, calibration.width):
             raise ValueError(
                 f"image is {image.shape[1]} x {image.shape[0]} pixels but the calibration is for "
@@ -249,10 +260,14 @@ class WheelTrackRoi:
             z_near, z_far = self.ground_interval(calibration)
             h, w = self.patch_shape(robot)
             corners = wheel_track_corners(robot, z_near, z_far)
-            maps = np.stack([
-                calibration.project(patch_ground_points(c[0, 0], c[1, 0], z_near, z_far, h, w).reshape(-1, 3)).reshape(h, w, 2)
-                for c in corners
-            ])
+            maps = np.stack(
+                [
+                    calibration.project(
+                        patch_ground_points(c[0, 0], c[1, 0], z_near, z_far, h, w).reshape(-1, 3)
+                    ).reshape(h, w, 2)
+                    for c in corners
+                ]
+            )
             self._maps = (key, maps.astype(np.float32))
         return self._maps[1]
 
@@ -268,10 +283,18 @@ class WheelTrackRoi:
                 detail=f"{('left', 'right')[side]} ROI patch pixel (row {r}, column {c}) maps to (u, v) = "
                 f"{tuple(np.round(maps[side, r, c].astype(float), 1))}, outside the {calibration.width} x {calibration.height} image",
             )
-        return [cv2.remap(image, m[..., 0], m[..., 1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                for m in maps]
+        return [
+            cv2.remap(image, m[..., 0], m[..., 1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            for m in maps
+        ]
+
 
 def stage_specs():
     return [
-        StageSpec("roi", "wheel_tracks", WheelTrackRoiConfig, "left and right wheel tracks past the blind zone, warped to 1 mm/px (thesis)"),
+        StageSpec(
+            "roi",
+            "wheel_tracks",
+            WheelTrackRoiConfig,
+            "left and right wheel tracks past the blind zone, warped to 1 mm/px (thesis)",
+        ),
     ]

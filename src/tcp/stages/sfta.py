@@ -381,4 +381,3 @@ def sfta_features(patch, n_thresholds=8, variant="thesis", thresholds="multiotsu
     (16,)
     """
     return _sfta_with_notes(patch, n_thresholds, variant, thresholds)[0]
-

@@ -114,13 +114,17 @@ def tnud_labels(top_cd, roi_pixels, cd_gate, pixel_gate, scope="frame"):
         need = np.floor(gate).astype(np.int64) + 1  # count > gate  <=>  count >= floor(gate) + 1
         # each ROI row is capped at K values, so the capped sum is exact only while need <= K
         if np.any(need > k):
-            raise ValueError(f"pixel_gate {pixel_gate} needs {int(need.max())} stored CD values per ROI, only {k} kept; raise tnud.max_pixel_gate")
+            raise ValueError(
+                f"pixel_gate {pixel_gate} needs {int(need.max())} stored CD values per ROI, only {k} kept; raise tnud.max_pixel_gate"
+            )
         label = counts.sum(axis=1) >= need
         return np.repeat(label[:, None], 2, axis=1)
     gate = pixel_gate * roi_pixels
     need = np.floor(gate).astype(np.int64) + 1
     if np.any(need > k):
-        raise ValueError(f"pixel_gate {pixel_gate} needs {int(need.max())} stored CD values per ROI, only {k} kept; raise tnud.max_pixel_gate")
+        raise ValueError(
+            f"pixel_gate {pixel_gate} needs {int(need.max())} stored CD values per ROI, only {k} kept; raise tnud.max_pixel_gate"
+        )
     return counts >= need
 
 
@@ -302,7 +306,9 @@ def _check_frame(image, polygons):
         raise ValueError(f"image must be uint8 RGB, got dtype {image.dtype}")
     polygons = np.asarray(polygons)
     if polygons.shape != (2, 4, 2):
-        raise ValueError(f"polygons must have shape (2, 4, 2) (left/right ROI, 4 corners, (u, v)), got {polygons.shape}")
+        raise ValueError(
+            f"polygons must have shape (2, 4, 2) (left/right ROI, 4 corners, (u, v)), got {polygons.shape}"
+        )
     if not np.issubdtype(polygons.dtype, np.floating) and not np.issubdtype(polygons.dtype, np.integer):
         raise ValueError(f"polygons must be a float array of pixel coordinates, got dtype {polygons.dtype}")
     polygons = polygons.astype(np.float64)
@@ -374,25 +380,33 @@ class ContrastDistanceTnud:
         try:
             cd_gate, pixel_gate, max_pixel_gate = float(cd_gate), float(pixel_gate), float(max_pixel_gate)
         except (TypeError, ValueError):
-            raise ConfigError(f"tnud.cd_gate, pixel_gate and max_pixel_gate must be numbers, got {cd_gate!r}, {pixel_gate!r}, {max_pixel_gate!r}") from None
+            raise ConfigError(
+                f"tnud.cd_gate, pixel_gate and max_pixel_gate must be numbers, got {cd_gate!r}, {pixel_gate!r}, {max_pixel_gate!r}"
+            ) from None
         if not (math.isfinite(cd_gate) and cd_gate >= 0.0):
             raise ConfigError(f"tnud.cd_gate must be a finite number >= 0, got {cd_gate}")
         if not (0.0 <= max_pixel_gate <= 1.0):
             raise ConfigError(f"tnud.max_pixel_gate must be in [0, 1], got {max_pixel_gate}")
         if not (0.0 <= pixel_gate <= max_pixel_gate):
-            raise ConfigError(f"tnud.pixel_gate must be in [0, tnud.max_pixel_gate = {max_pixel_gate}], got {pixel_gate}")
+            raise ConfigError(
+                f"tnud.pixel_gate must be in [0, tnud.max_pixel_gate = {max_pixel_gate}], got {pixel_gate}"
+            )
         try:
             self.scales = _check_scales(scales)
             self.block = _check_block(block)
         except ValueError as e:
             raise ConfigError(f"tnud.{e}") from None
         if over(len(self.scales), MAX_TNUD_SCALES):
-            raise ConfigError(f"tnud.scales: {len(self.scales)} pyramid levels; allowed: at most {MAX_TNUD_SCALES} (each level "
-                              "is up to a full image)")
+            raise ConfigError(
+                f"tnud.scales: {len(self.scales)} pyramid levels; allowed: at most {MAX_TNUD_SCALES} (each level "
+                "is up to a full image)"
+            )
         if over(self.block, MAX_TNUD_BLOCK):
             b = self.block
-            raise ConfigError(f"tnud.block={b}: a block of {b} x {b} pixels ({b * b:.2g}); allowed: at most {MAX_TNUD_BLOCK} "
-                              "pixels a side (the box filters pad every pyramid level by the block)")
+            raise ConfigError(
+                f"tnud.block={b}: a block of {b} x {b} pixels ({b * b:.2g}); allowed: at most {MAX_TNUD_BLOCK} "
+                "pixels a side (the box filters pad every pyramid level by the block)"
+            )
         self.cd_gate = cd_gate
         self.pixel_gate = pixel_gate
         self.max_pixel_gate = max_pixel_gate
@@ -480,6 +494,11 @@ class NoTnud:
 
 def stage_specs():
     return [
-        StageSpec("tnud", "contrast_distance", ContrastDistanceConfig, "multi-scale lightness contrast distance, gated by the ROI pixel count (thesis)"),
+        StageSpec(
+            "tnud",
+            "contrast_distance",
+            ContrastDistanceConfig,
+            "multi-scale lightness contrast distance, gated by the ROI pixel count (thesis)",
+        ),
         StageSpec("tnud", "none", NoTnudConfig, "no TNUD: every sample is uniform, one pooled regressor"),
     ]

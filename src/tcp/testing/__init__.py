@@ -34,8 +34,21 @@ from tcp.testing.stages import (
 )
 
 __all__ = [
-    "Check", "StageUnderTest", "check_prediction", "check_regressor_takes_kernel",
-    "check_roi_feeds_descriptor", "check_stage", "descriptor_checks", "fitted_descriptor", "kernel_checks",
-    "motion_checks", "plain", "raises", "regressor_checks", "roi_checks", "stage_checks", "stage_under_test",
+    "Check",
+    "StageUnderTest",
+    "check_prediction",
+    "check_regressor_takes_kernel",
+    "check_roi_feeds_descriptor",
+    "check_stage",
+    "descriptor_checks",
+    "fitted_descriptor",
+    "kernel_checks",
+    "motion_checks",
+    "plain",
+    "raises",
+    "regressor_checks",
+    "roi_checks",
+    "stage_checks",
+    "stage_under_test",
     "tnud_checks",
 ]

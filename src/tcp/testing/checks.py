@@ -50,9 +50,11 @@ def _registered_for(spec: StageSpec) -> RegisteredStage:
     for r in plugins.discover_stages():
         if r.spec.kind == spec.kind and r.spec.name == spec.name and r.spec.config is spec.config:
             return r
-    raise AssertionError(f"stage {plugins.KINDS.get(spec.kind, spec.kind)}/{spec.name} is not registered: no installed "
-                         "distribution declares it in the entry-point group tcp.stages (pip install -e . first; "
-                         "`tcp plugins` lists the registered stages)")
+    raise AssertionError(
+        f"stage {plugins.KINDS.get(spec.kind, spec.kind)}/{spec.name} is not registered: no installed "
+        "distribution declares it in the entry-point group tcp.stages (pip install -e . first; "
+        "`tcp plugins` lists the registered stages)"
+    )
 
 
 def _target(r: RegisteredStage) -> str:
@@ -64,11 +66,15 @@ def _of_instance(stage: object, kind: str | None) -> StageUnderTest:
     dotted = f"{cls.__module__}.{cls.__qualname__}"
     found = [r for r in plugins.discover_stages() if _target(r) == dotted and kind in (None, r.spec.kind)]
     if kind is None and not found:
-        raise AssertionError(f"{dotted} is not the _target_ of a registered stage: pass its kind "
-                             "(check_stage(stage, kind='descriptor'))")
+        raise AssertionError(
+            f"{dotted} is not the _target_ of a registered stage: pass its kind (check_stage(stage, kind='descriptor'))"
+        )
     kind = kind or found[0].spec.kind
-    label = (f"stage {found[0].group}/{found[0].spec.name} (dist {found[0].distribution})" if found
-             else f"stage {plugins.KINDS.get(kind, kind)}/{cls.__qualname__} (not registered)")
+    label = (
+        f"stage {found[0].group}/{found[0].spec.name} (dist {found[0].distribution})"
+        if found
+        else f"stage {plugins.KINDS.get(kind, kind)}/{cls.__qualname__} (not registered)"
+    )
     frozen = pickle.dumps(stage)
 
     def make(**overrides: Any) -> Any:
@@ -109,8 +115,9 @@ def stage_under_test(stage: object, kind: str | None = None, overrides: dict[str
 # ---- failing a check ------------------------------------------------------------------------------
 
 
-def raises(exception: type[BaseException], pattern: str | None, fn: Callable[..., object], *args: Any,
-           **kwargs: Any) -> BaseException:
+def raises(
+    exception: type[BaseException], pattern: str | None, fn: Callable[..., object], *args: Any, **kwargs: Any
+) -> BaseException:
     """Call ``fn(*args, **kwargs)``, which must raise ``exception`` whose message matches the regular
     expression ``pattern`` (``re.search``; None: any message). Returns the exception; AssertionError saying
     what happened instead."""
@@ -118,8 +125,9 @@ def raises(exception: type[BaseException], pattern: str | None, fn: Callable[...
         fn(*args, **kwargs)
     except exception as e:
         if pattern is not None and not re.search(pattern, str(e)):
-            raise AssertionError(f"{type(e).__name__} raised, but its message {str(e)!r} does not match "
-                                 f"{pattern!r}") from e
+            raise AssertionError(
+                f"{type(e).__name__} raised, but its message {str(e)!r} does not match {pattern!r}"
+            ) from e
         return e
     except Exception as e:
         raise AssertionError(f"expected {exception.__name__} matching {pattern!r}, got {type(e).__name__}: {e}") from e
@@ -162,8 +170,10 @@ def common_checks(subject: StageUnderTest) -> list[Check]:
     r = subject.registered
     if r is not None:
         checks.append(("default_config_is_complete_and_builds", lambda: _check_default_config(subject, r)))
-    checks += [("meets_its_protocol", lambda: _check_protocol(subject)),
-               ("is_picklable", lambda: _check_picklable(subject))]
+    checks += [
+        ("meets_its_protocol", lambda: _check_protocol(subject)),
+        ("is_picklable", lambda: _check_picklable(subject)),
+    ]
     return checks
 
 
@@ -171,8 +181,10 @@ def _check_default_config(subject: StageUnderTest, r: RegisteredStage) -> None:
     from omegaconf import OmegaConf  # deferred: OmegaConf is heavy to import
 
     cfg = OmegaConf.structured(r.spec.config)
-    assert OmegaConf.missing_keys(cfg) == set(), (f"options without a default: {sorted(OmegaConf.missing_keys(cfg))} "
-                                                  "(every option needs one: options live beside the code)")
+    assert OmegaConf.missing_keys(cfg) == set(), (
+        f"options without a default: {sorted(OmegaConf.missing_keys(cfg))} "
+        "(every option needs one: options live beside the code)"
+    )
     assert isinstance(cfg._target_, str) and "." in cfg._target_, f"_target_ {cfg._target_!r} is no dotted name"
     assert r.spec.description, "the spec has no description (tcp plugins shows a one-line description)"
     again = OmegaConf.create(OmegaConf.to_yaml(cfg))  # what a run saves and `tcp predict` reads back

@@ -27,6 +27,7 @@ Make = Callable[..., Any]
 
 def _checks(make: Make, *fns: Callable[[Make], None]) -> list[Check]:
     """``[(name, check)]`` of check functions taking ``make`` (the name: the function's, less its kind prefix)."""
+
     def bound(fn: Callable[[Make], None]) -> Callable[[], None]:
         return lambda: fn(make)
 
@@ -53,7 +54,9 @@ def fitted_descriptor(make: Make, patches: np.ndarray | None = None) -> Any:
 def _d_check_attributes(make: Make) -> None:
     d = make()
     assert isinstance(d.trainable, bool) and isinstance(d.colour, bool), "trainable and colour must be bool"
-    assert isinstance(d.dim, int) and not isinstance(d.dim, bool) and d.dim >= 1, f"dim must be an int >= 1, got {d.dim!r}"
+    assert isinstance(d.dim, int) and not isinstance(d.dim, bool) and d.dim >= 1, (
+        f"dim must be an int >= 1, got {d.dim!r}"
+    )
     assert isinstance(d.notes, Counter), f"notes must be a collections.Counter, got {type(d.notes).__name__}"
     if not d.trainable:  # a trainable stage may only know its names once fitted
         names = d.feature_names()
@@ -65,7 +68,9 @@ def _d_check_transform_shape_dtype(make: Make) -> None:
     patches = make_patches(6, make().colour)
     d = fitted_descriptor(make)
     X = d.transform(patches)
-    assert isinstance(X, np.ndarray) and X.dtype == np.float64, f"transform must return a float64 ndarray, got {type(X).__name__}"
+    assert isinstance(X, np.ndarray) and X.dtype == np.float64, (
+        f"transform must return a float64 ndarray, got {type(X).__name__}"
+    )
     assert X.shape == (6, d.dim), f"transform of 6 patches gave shape {X.shape}, expected (6, {d.dim})"
     assert np.all(np.isfinite(X)), "transform gave non-finite features"
     assert len(d.feature_names()) == d.dim, "feature_names() must give dim names"
@@ -76,7 +81,9 @@ def _d_check_empty_batch(make: Make) -> None:
     patches = make_patches(4, make().colour)
     d = fitted_descriptor(make)
     X = d.transform(patches[:0])
-    assert X.shape == (0, d.dim) and X.dtype == np.float64, f"no patches gave {X.shape} {X.dtype}, expected (0, {d.dim}) float64"
+    assert X.shape == (0, d.dim) and X.dtype == np.float64, (
+        f"no patches gave {X.shape} {X.dtype}, expected (0, {d.dim}) float64"
+    )
 
 
 def _d_check_is_deterministic(make: Make) -> None:
@@ -116,8 +123,11 @@ def _d_check_rejects_the_wrong_shape(make: Make) -> None:
 def _d_check_fitted_stage_survives_pickle(make: Make) -> None:
     patches = make_patches(4, make().colour)
     d = fitted_descriptor(make)
-    np.testing.assert_array_equal(pickle.loads(pickle.dumps(d)).transform(patches), d.transform(patches),
-                                  err_msg="the unpickled fitted stage transforms differently")
+    np.testing.assert_array_equal(
+        pickle.loads(pickle.dumps(d)).transform(patches),
+        d.transform(patches),
+        err_msg="the unpickled fitted stage transforms differently",
+    )
 
 
 def _d_check_trainable_state_round_trip(make: Make) -> None:
@@ -139,8 +149,9 @@ def _d_check_trainable_state_round_trip(make: Make) -> None:
     again = make()
     assert again.load_state({k: np.asarray(v) for k, v in state.items()}) is again, "load_state must return the stage"
     assert again.fitted is True, "fitted must be True after load_state"
-    np.testing.assert_array_equal(again.transform(patches), d.transform(patches),
-                                  err_msg="the restored state transforms differently")
+    np.testing.assert_array_equal(
+        again.transform(patches), d.transform(patches), err_msg="the restored state transforms differently"
+    )
 
 
 def _d_check_trainable_fit_transform_training(make: Make) -> None:
@@ -158,10 +169,19 @@ def _d_check_trainable_fit_transform_training(make: Make) -> None:
 
 def descriptor_checks(make: Make) -> list[Check]:
     """The ``descriptor`` contract (:mod:`tcp.stages.descriptor`); trainable stages also their fitted state."""
-    return _checks(make, _d_check_attributes, _d_check_transform_shape_dtype, _d_check_empty_batch,
-                   _d_check_is_deterministic, _d_check_rows_do_not_depend_on_the_batch, _d_check_rejects_the_wrong_dtype,
-                   _d_check_rejects_the_wrong_shape, _d_check_fitted_stage_survives_pickle,
-                   _d_check_trainable_state_round_trip, _d_check_trainable_fit_transform_training)
+    return _checks(
+        make,
+        _d_check_attributes,
+        _d_check_transform_shape_dtype,
+        _d_check_empty_batch,
+        _d_check_is_deterministic,
+        _d_check_rows_do_not_depend_on_the_batch,
+        _d_check_rejects_the_wrong_dtype,
+        _d_check_rejects_the_wrong_shape,
+        _d_check_fitted_stage_survives_pickle,
+        _d_check_trainable_state_round_trip,
+        _d_check_trainable_fit_transform_training,
+    )
 
 
 # ---- roi: image + calibration -> two rectified patches (+ polygons) ----------------------------------
@@ -173,7 +193,9 @@ def _r_check_geometry(make: Make) -> None:
     z_near, z_far = roi.ground_interval(cal)
     assert math.isfinite(z_near) and math.isfinite(z_far) and 0 < z_near < z_far, f"ground interval {(z_near, z_far)}"
     poly = roi.polygons(cal, robot)
-    assert poly.shape == (2, 4, 2) and poly.dtype == np.float64 and np.all(np.isfinite(poly)), "polygons: (2, 4, 2) float64"
+    assert poly.shape == (2, 4, 2) and poly.dtype == np.float64 and np.all(np.isfinite(poly)), (
+        "polygons: (2, 4, 2) float64"
+    )
     left, right = poly
     assert left[:, 0].mean() < right[:, 0].mean(), "left ROI first"
     for p in poly:  # near-left, near-right, far-right, far-left: the near edge is lower in the image
@@ -187,8 +209,12 @@ def _r_check_extract_shape_dtype(make: Make) -> None:
     out = roi.extract(frame_1080p(), cal, robot)
     assert isinstance(out, RoiPatches), f"extract must return RoiPatches, got {type(out).__name__}"
     p = out.patches
-    assert p.dtype == np.uint8 and p.shape[0] == 2 and p.shape[1] >= 1 and p.shape[2] >= 1, f"patches {p.shape} {p.dtype}"
-    assert p.ndim == (4 if roi.colour else 3) and (not roi.colour or p.shape[3] == 3), f"patches {p.shape}, colour={roi.colour}"
+    assert p.dtype == np.uint8 and p.shape[0] == 2 and p.shape[1] >= 1 and p.shape[2] >= 1, (
+        f"patches {p.shape} {p.dtype}"
+    )
+    assert p.ndim == (4 if roi.colour else 3) and (not roi.colour or p.shape[3] == 3), (
+        f"patches {p.shape}, colour={roi.colour}"
+    )
     np.testing.assert_array_equal(out.polygons, roi.polygons(cal, robot), err_msg="extract's polygons differ")
     assert not np.all(p == p.flat[0]), "a textured frame gave constant patches"
 
@@ -215,8 +241,14 @@ def _r_check_rejects_bad_images(make: Make) -> None:
 
 def roi_checks(make: Make) -> list[Check]:
     """The ``roi`` contract (:mod:`tcp.stages.roi`) on the thesis camera's 1080p frame."""
-    return _checks(make, _r_check_geometry, _r_check_extract_shape_dtype, _r_check_constant_image_gives_constant_patches,
-                   _r_check_is_deterministic, _r_check_rejects_bad_images)
+    return _checks(
+        make,
+        _r_check_geometry,
+        _r_check_extract_shape_dtype,
+        _r_check_constant_image_gives_constant_patches,
+        _r_check_is_deterministic,
+        _r_check_rejects_bad_images,
+    )
 
 
 def check_roi_feeds_descriptor(roi_make: Make, descriptor_make: Make, roi_takes_colour: bool) -> bool:
@@ -243,7 +275,9 @@ def _t_check_attributes(make: Make) -> None:
     assert isinstance(t.enabled, bool), "enabled must be a bool"
     assert isinstance(float(t.cd_gate), float) and isinstance(float(t.pixel_gate), float), "the gates must be numbers"
     assert t.scope in ("frame", "roi"), f"scope {t.scope!r} is neither 'frame' nor 'roi'"
-    assert isinstance(t.label_fields, tuple) and all(isinstance(f, str) for f in t.label_fields), "label_fields: str tuple"
+    assert isinstance(t.label_fields, tuple) and all(isinstance(f, str) for f in t.label_fields), (
+        "label_fields: str tuple"
+    )
 
 
 def _t_check_result_shapes_dtypes(make: Make) -> None:
@@ -254,13 +288,18 @@ def _t_check_result_shapes_dtypes(make: Make) -> None:
     assert r.top_cd.dtype == np.float32, f"top_cd must be float32, got {r.top_cd.dtype}"
     assert np.all(np.diff(r.top_cd, axis=1) <= 0), "top_cd must be descending per ROI"
     assert not np.any(np.isnan(r.top_cd)), "top_cd holds NaN"
-    assert r.roi_pixels.shape == (2,) and r.roi_pixels.dtype == np.int64, f"roi_pixels {r.roi_pixels.shape} {r.roi_pixels.dtype}"
+    assert r.roi_pixels.shape == (2,) and r.roi_pixels.dtype == np.int64, (
+        f"roi_pixels {r.roi_pixels.shape} {r.roi_pixels.dtype}"
+    )
     np.testing.assert_array_equal(r.roi_pixels, roi_pixels(polygons, frame.shape[:2]), err_msg="roi_pixels")
     label = t.label(r)
     assert label.shape == (2,) and label.dtype == bool, f"label gave {label.shape} {label.dtype}, expected (2,) bool"
     # the stored values reproduce the stage's own decision (what a CD-gate sweep relies on)
-    np.testing.assert_array_equal(label, tnud_labels(r.top_cd[None], r.roi_pixels[None], t.cd_gate, t.pixel_gate, t.scope)[0],
-                                  err_msg="label() differs from tnud_labels of the stored values")
+    np.testing.assert_array_equal(
+        label,
+        tnud_labels(r.top_cd[None], r.roi_pixels[None], t.cd_gate, t.pixel_gate, t.scope)[0],
+        err_msg="label() differs from tnud_labels of the stored values",
+    )
 
 
 def _t_check_is_deterministic(make: Make) -> None:
@@ -279,8 +318,9 @@ def _t_check_rejects_bad_input(make: Make) -> None:
 
 def tnud_checks(make: Make) -> list[Check]:
     """The ``tnud`` contract (:mod:`tcp.stages.tnud`) on a 1080p frame and the thesis's ROI polygons."""
-    return _checks(make, _t_check_attributes, _t_check_result_shapes_dtypes, _t_check_is_deterministic,
-                   _t_check_rejects_bad_input)
+    return _checks(
+        make, _t_check_attributes, _t_check_result_shapes_dtypes, _t_check_is_deterministic, _t_check_rejects_bad_input
+    )
 
 
 # ---- motion: segment (K,) float64 g, fs Hz -> one finite float ---------------------------------------
@@ -325,9 +365,13 @@ def _arrays(pred: Prediction) -> dict[str, np.ndarray]:
 def check_prediction(pred: object, m: int) -> None:
     """A regressor's prediction of ``m`` points: a :class:`~tcp.gp.predictive.Prediction` whose ``mean``,
     ``std_f`` and ``std_y`` are finite ``(m,)`` float64, ``0 <= std_f <= std_y``."""
-    assert isinstance(pred, Prediction), f"predict must return a tcp.gp.predictive.Prediction, got {type(pred).__name__}"
+    assert isinstance(pred, Prediction), (
+        f"predict must return a tcp.gp.predictive.Prediction, got {type(pred).__name__}"
+    )
     for name, a in _arrays(pred).items():
-        assert isinstance(a, np.ndarray) and a.shape == (m,) and a.dtype == np.float64, f"{name}: expected ({m},) float64"
+        assert isinstance(a, np.ndarray) and a.shape == (m,) and a.dtype == np.float64, (
+            f"{name}: expected ({m},) float64"
+        )
         assert np.all(np.isfinite(a)), f"{name} is not finite"
     assert np.all(pred.std_f >= 0) and np.all(pred.std_y >= pred.std_f), "expected 0 <= std_f <= std_y"
 
@@ -340,8 +384,9 @@ def _g_check_fit_predict(make: Make) -> None:
     fit_rmse = np.sqrt(np.mean((reg.predict(X).mean - y) ** 2))
     assert fit_rmse < y.std(), "the fit explains none of a smooth target"
     info = reg.info()
-    assert isinstance(info, dict) and all(isinstance(k, str) and isinstance(v, (bool, int, float, str)) for k, v in info.items()), \
-        "info() must be a dict of scalars by name"
+    assert isinstance(info, dict) and all(
+        isinstance(k, str) and isinstance(v, (bool, int, float, str)) for k, v in info.items()
+    ), "info() must be a dict of scalars by name"
 
 
 def _g_check_is_deterministic(make: Make) -> None:
@@ -379,8 +424,9 @@ def _g_check_rejects_bad_input(make: Make) -> None:
 
 def regressor_checks(make: Make) -> list[Check]:
     """The ``regressor`` contract (:mod:`tcp.stages.regressor`) on a smooth 30-sample problem."""
-    return _checks(make, _g_check_fit_predict, _g_check_is_deterministic, _g_check_state_round_trip,
-                   _g_check_rejects_bad_input)
+    return _checks(
+        make, _g_check_fit_predict, _g_check_is_deterministic, _g_check_state_round_trip, _g_check_rejects_bad_input
+    )
 
 
 def check_regressor_takes_kernel(make_with_kernel: Callable[[], Any], kernel_class_name: str) -> None:
@@ -410,9 +456,13 @@ def _k_check_builds_a_psd_float64_covariance(make: Make) -> None:
     assert isinstance(k.name, str), "name must be a str"
     assert isinstance(k.build(3), gpytorch.kernels.Kernel), "build(d) must return a gpytorch.kernels.Kernel"
     K = _gram(k, X)
-    assert K.shape == (8, 8) and K.dtype == np.float64, f"the Gram matrix is {K.shape} {K.dtype}, expected (8, 8) float64"
+    assert K.shape == (8, 8) and K.dtype == np.float64, (
+        f"the Gram matrix is {K.shape} {K.dtype}, expected (8, 8) float64"
+    )
     np.testing.assert_allclose(K, K.T, rtol=0, atol=1e-12, err_msg="the Gram matrix is not symmetric")
-    assert np.all(np.diag(K) > 0) and np.linalg.eigvalsh(K).min() > -1e-9, "the Gram matrix is not positive semi-definite"
+    assert np.all(np.diag(K) > 0) and np.linalg.eigvalsh(K).min() > -1e-9, (
+        "the Gram matrix is not positive semi-definite"
+    )
 
 
 def _k_check_is_deterministic_and_rebuilds_from_its_config(make: Make) -> None:
@@ -431,5 +481,9 @@ def _k_check_rejects_no_features(make: Make) -> None:
 
 def kernel_checks(make: Make) -> list[Check]:
     """The ``kernel`` contract (:class:`tcp.gp.kernels.Kernel`) on eight 3-feature points."""
-    return _checks(make, _k_check_builds_a_psd_float64_covariance, _k_check_is_deterministic_and_rebuilds_from_its_config,
-                   _k_check_rejects_no_features)
+    return _checks(
+        make,
+        _k_check_builds_a_psd_float64_covariance,
+        _k_check_is_deterministic_and_rebuilds_from_its_config,
+        _k_check_rejects_no_features,
+    )

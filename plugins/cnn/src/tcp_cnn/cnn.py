@@ -63,7 +63,11 @@ class NotFittedError(RuntimeError):
 def check_colour_patches(patches, who: str) -> np.ndarray:
     """Validate RGB input: a ``(N, h, w, 3)`` ``uint8`` array; ``ValueError`` naming what was received."""
     if not isinstance(patches, np.ndarray) or patches.dtype != np.uint8 or patches.ndim != 4 or patches.shape[3] != 3:
-        got = f"shape {patches.shape} and dtype {patches.dtype}" if isinstance(patches, np.ndarray) else type(patches).__name__
+        got = (
+            f"shape {patches.shape} and dtype {patches.dtype}"
+            if isinstance(patches, np.ndarray)
+            else type(patches).__name__
+        )
         raise ValueError(f"{who} expects RGB patches of shape (N, h, w, 3) and dtype uint8, got {got}")
     return patches
 
@@ -173,7 +177,12 @@ class CnnNet(nn.Module):
         super().__init__()
         layers, c = [], in_channels
         for co in channels:
-            layers += [nn.Conv2d(c, co, 3, padding=1, bias=False), nn.BatchNorm2d(co), nn.ReLU(inplace=True), nn.MaxPool2d(2)]
+            layers += [
+                nn.Conv2d(c, co, 3, padding=1, bias=False),
+                nn.BatchNorm2d(co),
+                nn.ReLU(inplace=True),
+                nn.MaxPool2d(2),
+            ]
             c = co
         self.trunk = nn.Sequential(*layers)
         self.embed = nn.Linear(2 * c, dim)
@@ -227,7 +236,9 @@ def _augment(xb, gen):
     return torch.where(flip_h, xb.flip(-2), xb)
 
 
-def train_network(net, x, t, val, *, loss, max_epochs, patience, batch_size, lr, weight_decay, augment, seed, progress=False):
+def train_network(
+    net, x, t, val, *, loss, max_epochs, patience, batch_size, lr, weight_decay, augment, seed, progress=False
+):
     """Fit ``net`` to standardised targets ``t`` with AdamW, early-stopped on the ``val`` rows.
 
     The weights of the epoch with the lowest validation loss are restored (the last epoch's without
@@ -274,9 +285,15 @@ def train_network(net, x, t, val, *, loss, max_epochs, patience, batch_size, lr,
     if best[2] is not None:
         net.load_state_dict(best[2])
     epochs = len(history["train_loss"])
-    return {"epochs": epochs, "best_epoch": (best[1] + 1) if best[2] is not None else epochs,
-            "stopped_early": epochs < max_epochs, "best_val_loss": best[0] if best[2] is not None else None,
-            "n_fit": int(n), "n_val": int(x_val.shape[0]), **history}
+    return {
+        "epochs": epochs,
+        "best_epoch": (best[1] + 1) if best[2] is not None else epochs,
+        "stopped_early": epochs < max_epochs,
+        "best_val_loss": best[0] if best[2] is not None else None,
+        "n_fit": int(n),
+        "n_val": int(x_val.shape[0]),
+        **history,
+    }
 
 
 # ---- the stage ----------------------------------------------------------------------------------
@@ -336,9 +353,25 @@ class Cnn:
     trainable = True
     version = "2"  # bump when the training changes: part of the trained-feature cache key (2: cross_fit)
 
-    def __init__(self, dim=8, channels=DEFAULT_CHANNELS, downsample=4, colour=False, target="auto", loss="mse",
-                 max_epochs=40, patience=8, batch_size=64, lr=3e-3, weight_decay=1e-4, val_fraction=0.15,
-                 augment=True, seed=0, threads=1, cross_fit=0):
+    def __init__(
+        self,
+        dim=8,
+        channels=DEFAULT_CHANNELS,
+        downsample=4,
+        colour=False,
+        target="auto",
+        loss="mse",
+        max_epochs=40,
+        patience=8,
+        batch_size=64,
+        lr=3e-3,
+        weight_decay=1e-4,
+        val_fraction=0.15,
+        augment=True,
+        seed=0,
+        threads=1,
+        cross_fit=0,
+    ):
         from collections import Counter
 
         def positive_int(name, v, low=1):
@@ -362,7 +395,9 @@ class Cnn:
         self.batch_size = positive_int("batch_size", batch_size, 2)
         for name, v in (("lr", lr), ("weight_decay", weight_decay)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 and (name != "lr" or v > 0)):
-                raise ConfigError(f"descriptor.{name} must be a finite number {'> 0' if name == 'lr' else '>= 0'}, got {v!r}")
+                raise ConfigError(
+                    f"descriptor.{name} must be a finite number {'> 0' if name == 'lr' else '>= 0'}, got {v!r}"
+                )
         self.lr, self.weight_decay = float(lr), float(weight_decay)
         if not (isinstance(val_fraction, (int, float)) and 0 <= val_fraction < 1):
             raise ConfigError(f"descriptor.val_fraction must be in [0, 1), got {val_fraction!r}")
@@ -372,12 +407,21 @@ class Cnn:
         self.threads = positive_int("threads", threads, 0)
         self.cross_fit = positive_int("cross_fit", cross_fit, 0)
         if self.cross_fit == 1:
-            raise ConfigError("descriptor.cross_fit must be 0 (off: one network) or an integer >= 2 (the number of "
-                              "cross-fitted networks), got 1")
+            raise ConfigError(
+                "descriptor.cross_fit must be 0 (off: one network) or an integer >= 2 (the number of "
+                "cross-fitted networks), got 1"
+            )
         refuse_over(f"descriptor.dim={dim!r}", self.embed_dim, MAX_CNN_WIDTH, f"an embedding {self.embed_dim} wide")
-        refuse_over(f"descriptor.channels={list(channels)!r}", max(self.channels), MAX_CNN_WIDTH, f"a conv block {max(self.channels)} wide")
+        refuse_over(
+            f"descriptor.channels={list(channels)!r}",
+            max(self.channels),
+            MAX_CNN_WIDTH,
+            f"a conv block {max(self.channels)} wide",
+        )
         refuse_over("descriptor.channels", len(self.channels), MAX_CNN_BLOCKS, f"{len(self.channels)} conv blocks")
-        refuse_over(f"descriptor.cross_fit={cross_fit!r}", self.cross_fit, MAX_CNN_NETWORKS, f"{self.cross_fit} networks")
+        refuse_over(
+            f"descriptor.cross_fit={cross_fit!r}", self.cross_fit, MAX_CNN_NETWORKS, f"{self.cross_fit} networks"
+        )
         # the features: the embedding of one network, or (cross_fit) the scalar output of k networks
         self.dim = 1 if self.cross_fit else self.embed_dim
         self.notes = Counter()
@@ -447,14 +491,38 @@ class Cnn:
             xt = torch.from_numpy((x - mean[None, :, None, None]) / std[None, :, None, None])
             tt = torch.from_numpy(((t - t_mean) / t_std).astype(np.float32))
             net = self._new_net()
-            info = train_network(net, xt, tt, val, loss=self.loss, max_epochs=self.max_epochs, patience=self.patience,
-                                 batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
-                                 augment=self.augment, seed=self.seed, progress=progress)
+            info = train_network(
+                net,
+                xt,
+                tt,
+                val,
+                loss=self.loss,
+                max_epochs=self.max_epochs,
+                patience=self.patience,
+                batch_size=self.batch_size,
+                lr=self.lr,
+                weight_decay=self.weight_decay,
+                augment=self.augment,
+                seed=self.seed,
+                progress=progress,
+            )
         net.eval()
         self._net = net
-        self._norm = {"input_mean": mean, "input_std": std, "target_mean": np.float64(t_mean),
-                      "target_std": np.float64(t_std), "target_log": np.asarray(use_log), "input_shape": np.asarray(patches.shape[1:], dtype=np.int64)}
-        self.fit_info = {**info, "target": "log" if use_log else "linear", "fit_time_s": time.perf_counter() - t0, "threads": n_threads, "n_patches": int(n)}
+        self._norm = {
+            "input_mean": mean,
+            "input_std": std,
+            "target_mean": np.float64(t_mean),
+            "target_std": np.float64(t_std),
+            "target_log": np.asarray(use_log),
+            "input_shape": np.asarray(patches.shape[1:], dtype=np.int64),
+        }
+        self.fit_info = {
+            **info,
+            "target": "log" if use_log else "linear",
+            "fit_time_s": time.perf_counter() - t0,
+            "threads": n_threads,
+            "n_patches": int(n),
+        }
         return self
 
     def _fit_targets(self, patches, y):
@@ -470,12 +538,16 @@ class Cnn:
             raise ValueError("Cnn.fit expects finite targets y, got NaN or inf")
         h, w = patches.shape[1:3]
         if min(h, w) < self.min_side():
-            raise ValueError(f"Cnn.fit expects patches of at least {self.min_side()} x {self.min_side()} pixels "
-                             f"(descriptor.downsample={self.downsample}, {len(self.channels)} pooling blocks), got shape {patches.shape}")
+            raise ValueError(
+                f"Cnn.fit expects patches of at least {self.min_side()} x {self.min_side()} pixels "
+                f"(descriptor.downsample={self.downsample}, {len(self.channels)} pooling blocks), got shape {patches.shape}"
+            )
         use_log = self.target == "log" or (self.target == "auto" and bool(np.all(y > 0)))
         if self.target == "log" and np.any(y <= 0):
-                raise ValueError(f"Cnn.fit with descriptor.target=log expects targets y > 0, got min {y.min():g}; "
-                                 "use descriptor.target=linear (or auto) for a motion feature that can be <= 0")
+            raise ValueError(
+                f"Cnn.fit with descriptor.target=log expects targets y > 0, got min {y.min():g}; "
+                "use descriptor.target=linear (or auto) for a motion feature that can be <= 0"
+            )
         t = np.log(y) if use_log else y.copy()
         t_mean, t_std = float(t.mean()), float(t.std())
         if not t_std > 0:
@@ -485,11 +557,24 @@ class Cnn:
     def _member(self, j: int, use_log: bool) -> "Cnn":
         """Cross-fitted network ``j``: a single-network stage of this config, seed ``seed + j``, with the log
         decided once for all (``target=auto`` on a fold's rows could decide otherwise)."""
-        return Cnn(dim=self.embed_dim, channels=self.channels, downsample=self.downsample, colour=self.colour,
-                   target="log" if use_log else "linear", loss=self.loss, max_epochs=self.max_epochs,
-                   patience=self.patience, batch_size=self.batch_size, lr=self.lr, weight_decay=self.weight_decay,
-                   val_fraction=self.val_fraction, augment=self.augment, seed=self.seed + j, threads=self.threads,
-                   cross_fit=0)
+        return Cnn(
+            dim=self.embed_dim,
+            channels=self.channels,
+            downsample=self.downsample,
+            colour=self.colour,
+            target="log" if use_log else "linear",
+            loss=self.loss,
+            max_epochs=self.max_epochs,
+            patience=self.patience,
+            batch_size=self.batch_size,
+            lr=self.lr,
+            weight_decay=self.weight_decay,
+            val_fraction=self.val_fraction,
+            augment=self.augment,
+            seed=self.seed + j,
+            threads=self.threads,
+            cross_fit=0,
+        )
 
     def fit_transform_training(self, patches, y, groups=None, progress=False) -> np.ndarray:
         """Fit on the training rows and return the features *these rows* reach the GP with.
@@ -517,21 +602,31 @@ class Cnn:
         n, k = patches.shape[0], self.cross_fit
         g = None if groups is None else np.asarray(groups).astype(str)
         folds = cross_fit_folds(n, k, g, self.seed)
-        self._scale = {"target_mean": np.float64(t_mean), "target_std": np.float64(t_std),
-                       "target_log": np.asarray(use_log)}
+        self._scale = {
+            "target_mean": np.float64(t_mean),
+            "target_std": np.float64(t_std),
+            "target_log": np.asarray(use_log),
+        }
         members, infos, oof = [], [], np.empty((n, 1), dtype=np.float64)
         t0 = time.perf_counter()
         for j in range(k):
             fit_rows, held = np.flatnonzero(folds != j), np.flatnonzero(folds == j)
-            m = self._member(j, use_log).fit(patches[fit_rows], y[fit_rows], groups=None if g is None else g[fit_rows],
-                                             progress=progress)
+            m = self._member(j, use_log).fit(
+                patches[fit_rows], y[fit_rows], groups=None if g is None else g[fit_rows], progress=progress
+            )
             oof[held, 0] = self._standardised_prediction(m, patches[held])
             members.append(m)
             infos.append({**m.fit_info, "fold": j, "n_held_out": int(held.size)})
         self._members, self._net, self._norm = members, None, None
-        self.fit_info = {"cross_fit": k, "target": "log" if use_log else "linear", "n_patches": int(n),
-                         "fit_time_s": time.perf_counter() - t0, "threads": infos[0]["threads"], "networks": infos,
-                         **_mean_fit_info(infos)}
+        self.fit_info = {
+            "cross_fit": k,
+            "target": "log" if use_log else "linear",
+            "n_patches": int(n),
+            "fit_time_s": time.perf_counter() - t0,
+            "threads": infos[0]["threads"],
+            "networks": infos,
+            **_mean_fit_info(infos),
+        }
         return oof
 
     def _standardised_prediction(self, member: "Cnn", patches) -> np.ndarray:
@@ -554,8 +649,10 @@ class Cnn:
         """
         self._check(patches, "Cnn.transform")
         if not self.fitted:
-            raise NotFittedError("Cnn.transform: the CNN descriptor is not fitted; call fit(patches, y) on the training "
-                                 "split first, or load_state(arrays) with the weights a trained model.npz carries")
+            raise NotFittedError(
+                "Cnn.transform: the CNN descriptor is not fitted; call fit(patches, y) on the training "
+                "split first, or load_state(arrays) with the weights a trained model.npz carries"
+            )
         if self._members is not None:
             if patches.shape[0] == 0:
                 return np.empty((0, 1), dtype=np.float64)
@@ -563,15 +660,19 @@ class Cnn:
             return z[:, None].astype(np.float64)
         shape = tuple(int(s) for s in self._norm["input_shape"])
         if tuple(patches.shape[1:]) != shape:
-            raise ValueError(f"Cnn.transform expects patches of shape (N, {', '.join(map(str, shape))}) (the size it was "
-                             f"fitted on), got shape {patches.shape}")
+            raise ValueError(
+                f"Cnn.transform expects patches of shape (N, {', '.join(map(str, shape))}) (the size it was "
+                f"fitted on), got shape {patches.shape}"
+            )
         out = np.empty((patches.shape[0], self.embed_dim), dtype=np.float64)
         if patches.shape[0] == 0:
             return out
         mean, std = self._norm["input_mean"], self._norm["input_std"]
         with torch_settings(self.threads), torch.no_grad():
             for b in range(0, patches.shape[0], 256):
-                x = (downsample_patches(patches[b : b + 256], self.downsample) - mean[None, :, None, None]) / std[None, :, None, None]
+                x = (downsample_patches(patches[b : b + 256], self.downsample) - mean[None, :, None, None]) / std[
+                    None, :, None, None
+                ]
                 out[b : b + 256] = self._net(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)))[0].numpy()
         return out
 
@@ -620,10 +721,14 @@ class Cnn:
         want_fmt = CROSS_FIT_STATE_FORMAT if self.cross_fit else STATE_FORMAT
         if fmt != want_fmt:
             saved = {STATE_FORMAT: "descriptor.cross_fit=0", CROSS_FIT_STATE_FORMAT: "descriptor.cross_fit >= 2"}
-            why = (f" (saved with {saved[fmt]}; this config has descriptor.cross_fit={self.cross_fit})"
-                   if fmt in saved else "")
-            raise ValueError(f"Cnn.load_state expects a state of format {want_fmt!r} (from Cnn.state_arrays), "
-                             f"got {fmt!r}{why}")
+            why = (
+                f" (saved with {saved[fmt]}; this config has descriptor.cross_fit={self.cross_fit})"
+                if fmt in saved
+                else ""
+            )
+            raise ValueError(
+                f"Cnn.load_state expects a state of format {want_fmt!r} (from Cnn.state_arrays), got {fmt!r}{why}"
+            )
         if self.cross_fit:
             return self._load_cross_fit_state(arrays)
         net = self._new_net()
@@ -631,13 +736,17 @@ class Cnn:
         have = {k[4:]: v for k, v in arrays.items() if k.startswith("net/")}
         missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
         if missing or extra:
-            raise ValueError(f"Cnn.load_state: the saved weights do not fit the network this config builds "
-                             f"(dim={self.embed_dim}, channels={list(self.channels)}, colour={self.colour}, loss={self.loss!r}): "
-                             f"missing {missing[:5]}, unexpected {extra[:5]}")
+            raise ValueError(
+                f"Cnn.load_state: the saved weights do not fit the network this config builds "
+                f"(dim={self.embed_dim}, channels={list(self.channels)}, colour={self.colour}, loss={self.loss!r}): "
+                f"missing {missing[:5]}, unexpected {extra[:5]}"
+            )
         for k, v in want.items():
             if tuple(np.shape(have[k])) != tuple(v.shape):
-                raise ValueError(f"Cnn.load_state: net/{k} has shape {tuple(np.shape(have[k]))}, the config "
-                                 f"(dim={self.embed_dim}, channels={list(self.channels)}) builds {tuple(v.shape)}")
+                raise ValueError(
+                    f"Cnn.load_state: net/{k} has shape {tuple(np.shape(have[k]))}, the config "
+                    f"(dim={self.embed_dim}, channels={list(self.channels)}) builds {tuple(v.shape)}"
+                )
         net.load_state_dict({k: torch.as_tensor(np.asarray(have[k])).to(want[k].dtype) for k in want})
         net.eval()
         norm = {}
@@ -646,8 +755,10 @@ class Cnn:
                 raise ValueError(f"Cnn.load_state: the state lacks {k!r}")
             norm[k] = np.asarray(arrays[k])
         if norm["input_mean"].shape != (self.in_channels,):
-            raise ValueError(f"Cnn.load_state: input_mean has shape {norm['input_mean'].shape}, expected ({self.in_channels},) "
-                             f"for colour={self.colour}")
+            raise ValueError(
+                f"Cnn.load_state: input_mean has shape {norm['input_mean'].shape}, expected ({self.in_channels},) "
+                f"for colour={self.colour}"
+            )
         norm["input_mean"] = norm["input_mean"].astype(np.float32)
         norm["input_std"] = norm["input_std"].astype(np.float32)
         self._net, self._norm = net, norm
@@ -658,8 +769,10 @@ class Cnn:
         """:meth:`load_state` of a ``cross_fit`` state: the k networks and the shared target scale."""
         k = int(np.asarray(arrays.get("cross_fit", -1)))
         if k != self.cross_fit:
-            raise ValueError(f"Cnn.load_state: the state holds {k} cross-fitted networks, this config has "
-                             f"descriptor.cross_fit={self.cross_fit}")
+            raise ValueError(
+                f"Cnn.load_state: the state holds {k} cross-fitted networks, this config has "
+                f"descriptor.cross_fit={self.cross_fit}"
+            )
         scale = {}
         for key in ("target_mean", "target_std", "target_log"):
             if key not in arrays:
@@ -668,18 +781,21 @@ class Cnn:
         members = []
         for j in range(k):
             prefix = f"member{j}/"
-            sub = {name[len(prefix):]: v for name, v in arrays.items() if name.startswith(prefix)}
+            sub = {name[len(prefix) :]: v for name, v in arrays.items() if name.startswith(prefix)}
             if not sub:
-                raise ValueError(f"Cnn.load_state: the state lacks network {j} ({prefix}...) of "
-                                 f"descriptor.cross_fit={k}")
+                raise ValueError(
+                    f"Cnn.load_state: the state lacks network {j} ({prefix}...) of descriptor.cross_fit={k}"
+                )
             members.append(self._member(j, bool(scale["target_log"])).load_state(sub))
         self._members, self._scale, self._net, self._norm = members, scale, None, None
         return self
 
     def __repr__(self):
-        return (f"Cnn(dim={self.embed_dim}, channels={list(self.channels)}, downsample={self.downsample}, colour={self.colour}, "
-                f"target={self.target!r}, loss={self.loss!r}, max_epochs={self.max_epochs}, seed={self.seed}, "
-                f"cross_fit={self.cross_fit}, fitted={self.fitted})")
+        return (
+            f"Cnn(dim={self.embed_dim}, channels={list(self.channels)}, downsample={self.downsample}, colour={self.colour}, "
+            f"target={self.target!r}, loss={self.loss!r}, max_epochs={self.max_epochs}, seed={self.seed}, "
+            f"cross_fit={self.cross_fit}, fitted={self.fitted})"
+        )
 
 
 def _mean_fit_info(infos) -> dict:

@@ -182,7 +182,9 @@ def multiscale_lbp(patch, points=DEFAULT_POINTS, radii=DEFAULT_RADII, method="un
     (54,)
     """
     if len(points) != len(radii) or len(points) == 0:
-        raise ValueError(f"LBP needs as many radii as points (one (P, R) per scale, at least one), got points={list(points)}, radii={list(radii)}")
+        raise ValueError(
+            f"LBP needs as many radii as points (one (P, R) per scale, at least one), got points={list(points)}, radii={list(radii)}"
+        )
     return np.concatenate([lbp_histogram(patch, p, r, method, crop_border) for p, r in zip(points, radii)])
 
 
@@ -238,8 +240,12 @@ class Lbp:
             self.method = _check_method(method)
         except ValueError as e:
             raise ConfigError(f"descriptor: {e}") from None
-        refuse_over(f"descriptor.points={points!r}", max(p for p, _ in scales), MAX_LBP_POINTS,
-                    f"{max(p for p, _ in scales)} sampling points (a histogram of up to P (P - 1) + 3 bins per scale)")
+        refuse_over(
+            f"descriptor.points={points!r}",
+            max(p for p, _ in scales),
+            MAX_LBP_POINTS,
+            f"{max(p for p, _ in scales)} sampling points (a histogram of up to P (P - 1) + 3 bins per scale)",
+        )
         refuse_over("descriptor.points", len(scales), MAX_LBP_SCALES, f"{len(scales)} scales")
         self.points = tuple(p for p, _ in scales)
         self.radii = tuple(r for _, r in scales)

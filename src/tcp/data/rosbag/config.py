@@ -11,7 +11,10 @@ from tcp.core.errors import ConfigError
 from tcp.data.rosbag.topics import DEFAULT_TOPICS, ODOMETRY_KEYS
 
 IMU_GAP_ACTIONS = ("skip", "error")
-LOCAL_OPTIONS = ("cache_dir", "side_file")  # paths of the machine that reads the bags: never saved in, nor taken from, a model
+LOCAL_OPTIONS = (
+    "cache_dir",
+    "side_file",
+)  # paths of the machine that reads the bags: never saved in, nor taken from, a model
 
 
 def shareable_options(options) -> dict:
@@ -83,8 +86,12 @@ class RosbagConfig:
             bad("topics", f"a mapping with keys among {list(DEFAULT_TOPICS)}")
         if any(v is not None and not (isinstance(v, str) and v.startswith("/")) for v in self.topics.values()):
             bad("topics", "topic names starting with '/' (or null for the default)")
-        choices = (("odometry", ("auto",) + ODOMETRY_KEYS), ("imu_axis", ("x", "y", "z")),
-                   ("image_type", ("auto", "CompressedImage", "Image")), ("imu_gap", IMU_GAP_ACTIONS))
+        choices = (
+            ("odometry", ("auto",) + ODOMETRY_KEYS),
+            ("imu_axis", ("x", "y", "z")),
+            ("image_type", ("auto", "CompressedImage", "Image")),
+            ("imu_gap", IMU_GAP_ACTIONS),
+        )
         for name, allowed in choices:
             if getattr(self, name) not in allowed:
                 bad(name, f"one of {list(allowed)}")

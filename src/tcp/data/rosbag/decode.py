@@ -46,20 +46,27 @@ def _times(msg_ns, where, base_ns):
     if bad.size:
         i = bad[0] + 1
         kind = "duplicate" if step[bad[0]] == 0 else "unsorted"
-        raise InputError(where, f"message {i} at t={t[i]:.9f} s: {kind} header stamp (previous {t[i - 1]:.9f} s; times must increase strictly)")
+        raise InputError(
+            where,
+            f"message {i} at t={t[i]:.9f} s: {kind} header stamp (previous {t[i - 1]:.9f} s; times must increase strictly)",
+        )
     return t
 
 
 def _finite(a, t, where, what):
     bad = np.flatnonzero(~np.all(np.isfinite(np.asarray(a, float).reshape(len(t), -1)), axis=1))
     if bad.size:
-        raise InputError(where, f"message {bad[0]} at t={t[bad[0]]:.9f} s: non-finite {what} ({bad.size} such messages)")
+        raise InputError(
+            where, f"message {bad[0]} at t={t[bad[0]]:.9f} s: non-finite {what} ({bad.size} such messages)"
+        )
 
 
 # ---- camera
 def _info_field(info, name):
     """A CameraInfo array field: ROS 2 spells it k, d; ROS 1 K, D."""
-    return np.asarray(getattr(info, name.lower()) if hasattr(info, name.lower()) else getattr(info, name.upper()), float)
+    return np.asarray(
+        getattr(info, name.lower()) if hasattr(info, name.lower()) else getattr(info, name.upper()), float
+    )
 
 
 def camera_info_distortion(info, where) -> np.ndarray:
@@ -69,11 +76,17 @@ def camera_info_distortion(info, where) -> np.ndarray:
     if D.size == 0 or (not model and not np.any(D)):
         return np.zeros(0)
     if model not in DISTORTION_MODELS:
-        raise InputError(where, f"distortion_model {model!r} is not supported (expected {' or '.join(DISTORTION_MODELS)}, "
-                                f"OpenCV's k1, k2, p1, p2[, k3[, k4, k5, k6]]); rectify the images first, or publish "
-                                f"CameraInfo of the rectified stream")
+        raise InputError(
+            where,
+            f"distortion_model {model!r} is not supported (expected {' or '.join(DISTORTION_MODELS)}, "
+            f"OpenCV's k1, k2, p1, p2[, k3[, k4, k5, k6]]); rectify the images first, or publish "
+            f"CameraInfo of the rectified stream",
+        )
     if D.size not in DISTORTION_MODELS[model]:
-        raise InputError(where, f"distortion_model {model!r} takes {' or '.join(map(str, DISTORTION_MODELS[model]))} coefficients, got {D.size}")
+        raise InputError(
+            where,
+            f"distortion_model {model!r} takes {' or '.join(map(str, DISTORTION_MODELS[model]))} coefficients, got {D.size}",
+        )
     if not np.all(np.isfinite(D)):
         raise InputError(where, f"non-finite distortion coefficients {D.tolist()}")
     return np.zeros(0) if not np.any(D) else D
@@ -81,15 +94,25 @@ def camera_info_distortion(info, where) -> np.ndarray:
 
 def _check_constant_camera_info(stream: _Stream, base_ns):
     """tcp has one calibration per run: every CameraInfo must repeat the first one's size, K and D."""
+
     def sig(m):
-        return (int(m.width), int(m.height), _info_field(m, "k").tobytes(), _info_field(m, "d").tobytes(), str(m.distortion_model))
+        return (
+            int(m.width),
+            int(m.height),
+            _info_field(m, "k").tobytes(),
+            _info_field(m, "d").tobytes(),
+            str(m.distortion_model),
+        )
 
     first = sig(stream.msgs[0])
     for i, m in enumerate(stream.msgs):
         if sig(m) != first:
             t = (stream.ns[i] - int(base_ns)) / 1e9
-            raise InputError(stream.where, f"message {i} at t={t:.9f} s: the calibration (size, K, D or distortion_model) "
-                                           f"differs from the first message's; expected one calibration per bag")
+            raise InputError(
+                stream.where,
+                f"message {i} at t={t:.9f} s: the calibration (size, K, D or distortion_model) "
+                f"differs from the first message's; expected one calibration per bag",
+            )
 
 
 def _calibration(stream: _Stream, side, cfg, side_path, base_ns) -> Calibration:
@@ -99,9 +122,18 @@ def _calibration(stream: _Stream, side, cfg, side_path, base_ns) -> Calibration:
     cam = dict(side.get("camera") or {})
     cam.update(cfg.camera or {})
     if "R" not in cam or "C" not in cam:
-        raise InputError(stream.where, f"camera extrinsics (R, C) not given: neither in {side_path} nor in config 'camera'")
-    cam.update({"convention": "camera_pose", "K": _info_field(info, "k").reshape(3, 3).tolist(), "width": int(info.width),
-                "height": int(info.height), "distortion": camera_info_distortion(info, stream.where).tolist()})
+        raise InputError(
+            stream.where, f"camera extrinsics (R, C) not given: neither in {side_path} nor in config 'camera'"
+        )
+    cam.update(
+        {
+            "convention": "camera_pose",
+            "K": _info_field(info, "k").reshape(3, 3).tolist(),
+            "width": int(info.width),
+            "height": int(info.height),
+            "distortion": camera_info_distortion(info, stream.where).tolist(),
+        }
+    )
     cam.pop("t", None)
     return Calibration.from_dict(cam, source=stream.where)
 
@@ -124,8 +156,9 @@ def _check_imu_gaps(t, where, cfg) -> list:
     if not len(gaps):
         return []
     (t0, t1), n = gaps[0], len(gaps)
-    text = (f"IMU gap of {t1 - t0:.6f} s from t={t0:.6f} s to t={t1:.6f} s exceeds max_imu_gap={cfg.max_imu_gap} s"
-            + (f" ({n} such gaps, the longest {np.max(gaps[:, 1] - gaps[:, 0]):.6f} s)" if n > 1 else ""))
+    text = f"IMU gap of {t1 - t0:.6f} s from t={t0:.6f} s to t={t1:.6f} s exceeds max_imu_gap={cfg.max_imu_gap} s" + (
+        f" ({n} such gaps, the longest {np.max(gaps[:, 1] - gaps[:, 0]):.6f} s)" if n > 1 else ""
+    )
     if cfg.imu_gap == "error":
         raise InputError(where, text)
     log.warning("%s: %s; frames whose motion windows reach into a gap are skipped (imu_gap_in_window)", where, text)
@@ -136,8 +169,20 @@ def _check_imu_gaps(t, where, cfg) -> list:
 def _odometry_from_pose(stream: _Stream, base_ns):
     """REP-103 pose -> z = x_ros, x = -y_ros, heading = -yaw; path distance along the positions."""
     t = _times(stream.ns, stream.where, base_ns)
-    pq = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.orientation.x, m.pose.pose.orientation.y,
-                    m.pose.pose.orientation.z, m.pose.pose.orientation.w] for m in stream.msgs], float)
+    pq = np.array(
+        [
+            [
+                m.pose.pose.position.x,
+                m.pose.pose.position.y,
+                m.pose.pose.orientation.x,
+                m.pose.pose.orientation.y,
+                m.pose.pose.orientation.z,
+                m.pose.pose.orientation.w,
+            ]
+            for m in stream.msgs
+        ],
+        float,
+    )
     _finite(pq, t, stream.where, "pose")
     qx, qy, qz, qw = pq[:, 2], pq[:, 3], pq[:, 4], pq[:, 5]
     yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
@@ -152,11 +197,17 @@ def _wheel_velocities(stream: _Stream, t, signs) -> np.ndarray:
     for i, m in enumerate(stream.msgs):
         names, vel = list(m.name), np.asarray(m.velocity, float)
         if vel.size != len(names):
-            raise InputError(stream.where, f"message {i} at t={t[i]:.9f} s: {vel.size} velocities for {len(names)} joints "
-                                           f"(wheel odometry needs the velocity of every joint named)")
+            raise InputError(
+                stream.where,
+                f"message {i} at t={t[i]:.9f} s: {vel.size} velocities for {len(names)} joints "
+                f"(wheel odometry needs the velocity of every joint named)",
+            )
         missing = [n for n in signs if n not in names]
         if missing:
-            raise InputError(stream.where, f"message {i} at t={t[i]:.9f} s: wheel joint(s) {missing} not in the message's joints {names}")
+            raise InputError(
+                stream.where,
+                f"message {i} at t={t[i]:.9f} s: wheel joint(s) {missing} not in the message's joints {names}",
+            )
         out[i] = vel[[names.index(n) for n in signs]] * sign
     return out
 

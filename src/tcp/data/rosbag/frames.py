@@ -51,11 +51,16 @@ def _image_bytes(msg, msgtype, where):
     enc = msg.encoding.lower()
     ch = RAW_ENCODINGS.get(enc)
     if ch is None:
-        raise InputError(where, f"Image encoding {msg.encoding!r} not supported (expected one of {', '.join(RAW_ENCODINGS)})")
+        raise InputError(
+            where, f"Image encoding {msg.encoding!r} not supported (expected one of {', '.join(RAW_ENCODINGS)})"
+        )
     raw = np.asarray(msg.data, dtype=np.uint8)
     if msg.step < msg.width * ch or raw.size != msg.height * msg.step:
-        raise InputError(where, f"Image data size {raw.size} does not match height {msg.height} x step {msg.step} "
-                                f"(width {msg.width} x {ch} bytes at least)")
+        raise InputError(
+            where,
+            f"Image data size {raw.size} does not match height {msg.height} x step {msg.step} "
+            f"(width {msg.width} x {ch} bytes at least)",
+        )
     img = raw.reshape(msg.height, msg.step)[:, : msg.width * ch].reshape(msg.height, msg.width, ch)
     if enc == "rgb8":
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
@@ -79,7 +84,9 @@ class _FrameSink:
         self._lock: ExitStack | None = None
         self._build: Build | None = None
         # with the lock held, build folders (``<root>.partial`` of earlier versions) are left by reads that died
-        self.entry = CacheEntry(root, check="size", what="bag frame cache", leftovers=[root.with_name(root.name + ".partial")])
+        self.entry = CacheEntry(
+            root, check="size", what="bag frame cache", leftovers=[root.with_name(root.name + ".partial")]
+        )
         found = self.entry.read(self._read)
         if found is None:
             self._lock = ExitStack()

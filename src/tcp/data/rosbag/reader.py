@@ -43,8 +43,11 @@ def _odometry_key(cfg, topics, present, path):
     for key in ODOMETRY_KEYS:
         if topics[key] in present:
             return key
-    raise InputError(path, f"neither an odometry topic {topics['odom']!r} (nav_msgs/Odometry) nor a joint-state topic "
-                           f"{topics['joint_states']!r} (sensor_msgs/JointState) found; topics in the bag: {_listing(present)}")
+    raise InputError(
+        path,
+        f"neither an odometry topic {topics['odom']!r} (nav_msgs/Odometry) nor a joint-state topic "
+        f"{topics['joint_states']!r} (sensor_msgs/JointState) found; topics in the bag: {_listing(present)}",
+    )
 
 
 def _check_topic(key, topic, present, cfg, path):
@@ -78,7 +81,9 @@ def _read_streams(path: Path, topics, cfg, frames=None) -> dict:
                 try:  # a message of a type built at run time from the bag's definitions
                     msg: Any = reader.deserialize(raw, conn.msgtype)
                 except Exception as e:  # noqa: BLE001 - any decoding failure is bad input
-                    raise InputError(path, f"topic {conn.topic!r}, message at bag time {ns / 1e9:.9f} s: cannot deserialize ({e})") from None
+                    raise InputError(
+                        path, f"topic {conn.topic!r}, message at bag time {ns / 1e9:.9f} s: cannot deserialize ({e})"
+                    ) from None
                 st = msg.header.stamp
                 s.ns.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
                 if frames is not None and s is streams["image"]:
@@ -121,7 +126,9 @@ def read_rosbag(path, config=None) -> RunLog:
             t_odo, z, x, heading, s = _odometry_from_pose(streams["odom"], base_ns)
             heading_source = "odometry pose"
         else:
-            t_odo, z, x, heading, s, heading_source = _odometry_from_joints(streams["joint_states"], cfg, robot, base_ns)
+            t_odo, z, x, heading, s, heading_source = _odometry_from_joints(
+                streams["joint_states"], cfg, robot, base_ns
+            )
 
         images = streams["image"]
         t_fr = _times(images.ns, images.where, base_ns) + float(cfg.camera_time_offset)
@@ -138,10 +145,27 @@ def read_rosbag(path, config=None) -> RunLog:
     name = cfg.name or side.get("name") or path.stem
     odometry = "odom" if "odom" in streams else "joint_states"
     return RunLog(
-        root=root, name=str(name), calibration=calibration, robot=robot,
-        frame_id=frame_id, frame_t=t_fr, frame_file=np.asarray(files, dtype=object),
-        imu_t=t_imu, imu_az=az, odom_t=t_odo, odom_z=z, odom_x=x, odom_heading=heading, odom_s=s,
-        meta={"format": "rosbag", "bag": str(path), "topics": {k: topics[k] for k in streams}, "odometry": odometry,
-              "heading": heading_source,
-              "side_file": str(side_path) if side else None, "imu_gaps": gaps},
+        root=root,
+        name=str(name),
+        calibration=calibration,
+        robot=robot,
+        frame_id=frame_id,
+        frame_t=t_fr,
+        frame_file=np.asarray(files, dtype=object),
+        imu_t=t_imu,
+        imu_az=az,
+        odom_t=t_odo,
+        odom_z=z,
+        odom_x=x,
+        odom_heading=heading,
+        odom_s=s,
+        meta={
+            "format": "rosbag",
+            "bag": str(path),
+            "topics": {k: topics[k] for k in streams},
+            "odometry": odometry,
+            "heading": heading_source,
+            "side_file": str(side_path) if side else None,
+            "imu_gaps": gaps,
+        },
     )

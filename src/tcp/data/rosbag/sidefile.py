@@ -63,9 +63,14 @@ def written_by_tcp_bag(path) -> bool:
 def side_file_mapping(run: RunLog, topics: dict, time_base_ns=0) -> dict:
     """The side file the writer puts beside the bag of ``run`` (its topics by key, ``time_base_ns`` its stamps' base)."""
     return {
-        "format": SIDE_FORMAT, "version": SIDE_VERSION, "name": run.name, "time_base_ns": int(time_base_ns),
-        "camera": run.calibration.to_dict(), "robot": run.robot.to_dict(),
-        "frame_ids": [int(f) for f in run.frame_id], "topics": topics,
+        "format": SIDE_FORMAT,
+        "version": SIDE_VERSION,
+        "name": run.name,
+        "time_base_ns": int(time_base_ns),
+        "camera": run.calibration.to_dict(),
+        "robot": run.robot.to_dict(),
+        "frame_ids": [int(f) for f in run.frame_id],
+        "topics": topics,
         "conventions": "REP-103 in the bag; camera R (camera-to-world), C and robot in the tcp world frame of SPEC §1",
     }
 
@@ -94,8 +99,11 @@ def _read_side_file(path: Path, cfg: RosbagConfig):
 def _side_time_base(side: dict, side_path) -> int:
     """The side file's ``time_base_ns`` (0 when absent): an integer number of nanoseconds."""
     base = side.get("time_base_ns", 0)
-    if isinstance(base, bool) or not isinstance(base, int) or not -2**63 <= base < 2**63:
-        raise InputError(side_path, f"field 'time_base_ns' must be an integer (nanoseconds subtracted from every stamp), got {base!r}")
+    if isinstance(base, bool) or not isinstance(base, int) or not -(2**63) <= base < 2**63:
+        raise InputError(
+            side_path,
+            f"field 'time_base_ns' must be an integer (nanoseconds subtracted from every stamp), got {base!r}",
+        )
     return base
 
 
@@ -110,15 +118,21 @@ def side_frame_ids(side: dict, n_frames: int, side_path) -> np.ndarray:
         return np.arange(n_frames, dtype=np.int64)
     where = "field 'frame_ids'"
     if not isinstance(fids, list):
-        raise InputError(side_path, f"{where} must be a list of {n_frames} integers (one per image message), got {type(fids).__name__}")
+        raise InputError(
+            side_path,
+            f"{where} must be a list of {n_frames} integers (one per image message), got {type(fids).__name__}",
+        )
     bad = [v for v in fids if not isinstance(v, int) or isinstance(v, bool)]
     if bad:
         raise InputError(side_path, f"{where} must hold integers, got {bad[0]!r} ({len(bad)} such values)")
     if len(fids) != n_frames:
-        raise InputError(side_path, f"{where} has {len(fids)} ids but the bag has {n_frames} image messages; expected one id per message")
+        raise InputError(
+            side_path,
+            f"{where} has {len(fids)} ids but the bag has {n_frames} image messages; expected one id per message",
+        )
     if len(set(fids)) != len(fids):
         dup = next(v for v in fids if fids.count(v) > 1)
         raise InputError(side_path, f"{where} holds the id {dup} more than once; expected distinct ids")
-    if any(not -2**63 <= v < 2**63 for v in fids):
+    if any(not -(2**63) <= v < 2**63 for v in fids):
         raise InputError(side_path, f"{where} holds an id outside the 64-bit integer range")
     return np.asarray(fids, dtype=np.int64)

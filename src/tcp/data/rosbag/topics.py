@@ -32,4 +32,3 @@ def _typestore(fmt="rosbag2"):
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_HUMBLE if fmt == "rosbag2" else Stores.ROS1_NOETIC)
-

@@ -101,7 +101,9 @@ def _ros_distortion(D):
         return "plumb_bob", np.concatenate([D, [0.0]])
     if D.size in (5, 8):
         return ("plumb_bob" if D.size == 5 else "rational_polynomial"), D.copy()
-    raise ValueError(f"{D.size} distortion coefficients have no ROS distortion model (plumb_bob: 5, rational_polynomial: 8)")
+    raise ValueError(
+        f"{D.size} distortion coefficients have no ROS distortion model (plumb_bob: 5, rational_polynomial: 8)"
+    )
 
 
 def _image_message(make, run, i, ns, image_format, encoding):
@@ -110,13 +112,24 @@ def _image_message(make, run, i, ns, image_format, encoding):
         data = run.image_path(i).read_bytes()
         fmt = "png" if data[:4] == b"\x89PNG" else "jpeg"
         return "sensor_msgs/msg/CompressedImage", make(
-            "sensor_msgs/msg/CompressedImage", header=make.header(ns, "camera"), format=fmt, data=np.frombuffer(data, dtype=np.uint8))
+            "sensor_msgs/msg/CompressedImage",
+            header=make.header(ns, "camera"),
+            format=fmt,
+            data=np.frombuffer(data, dtype=np.uint8),
+        )
     rgb = run.load_image(i)
     pixels = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "mono8": cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)}[encoding]
     h, w = rgb.shape[:2]
     return "sensor_msgs/msg/Image", make(
-        "sensor_msgs/msg/Image", header=make.header(ns, "camera"), height=h, width=w, encoding=encoding, is_bigendian=0,
-        step=w * RAW_ENCODINGS[encoding], data=np.ascontiguousarray(pixels).reshape(-1))
+        "sensor_msgs/msg/Image",
+        header=make.header(ns, "camera"),
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=0,
+        step=w * RAW_ENCODINGS[encoding],
+        data=np.ascontiguousarray(pixels).reshape(-1),
+    )
 
 
 def _camera_info_message(make, cal, ns):
@@ -125,9 +138,20 @@ def _camera_info_message(make, cal, ns):
     P = np.zeros((3, 4))
     P[:, :3] = K
     roi = make("sensor_msgs/msg/RegionOfInterest", x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-    return make("sensor_msgs/msg/CameraInfo", header=make.header(ns, "camera"), height=int(cal.height), width=int(cal.width),
-                distortion_model=model, d=D, k=K.reshape(-1).copy(), r=np.eye(3).reshape(-1), p=P.reshape(-1),
-                binning_x=0, binning_y=0, roi=roi)
+    return make(
+        "sensor_msgs/msg/CameraInfo",
+        header=make.header(ns, "camera"),
+        height=int(cal.height),
+        width=int(cal.width),
+        distortion_model=model,
+        d=D,
+        k=K.reshape(-1).copy(),
+        r=np.eye(3).reshape(-1),
+        p=P.reshape(-1),
+        binning_x=0,
+        binning_y=0,
+        roi=roi,
+    )
 
 
 def _imu_messages(make, run, base_ns):
@@ -136,10 +160,21 @@ def _imu_messages(make, run, base_ns):
     o_cov[0] = -1.0  # REP: orientation not provided
     for t, az in zip(run.imu_t, run.imu_az):
         ns = _ns(t, base_ns)
-        yield ns, "imu", "sensor_msgs/msg/Imu", make(
-            "sensor_msgs/msg/Imu", header=make.header(ns, "imu_link"), orientation=make(Q, x=0.0, y=0.0, z=0.0, w=1.0),
-            orientation_covariance=o_cov, angular_velocity=make(V3, x=0.0, y=0.0, z=0.0), angular_velocity_covariance=no_cov,
-            linear_acceleration=make(V3, x=0.0, y=0.0, z=float(az) * G), linear_acceleration_covariance=no_cov)
+        yield (
+            ns,
+            "imu",
+            "sensor_msgs/msg/Imu",
+            make(
+                "sensor_msgs/msg/Imu",
+                header=make.header(ns, "imu_link"),
+                orientation=make(Q, x=0.0, y=0.0, z=0.0, w=1.0),
+                orientation_covariance=o_cov,
+                angular_velocity=make(V3, x=0.0, y=0.0, z=0.0),
+                angular_velocity_covariance=no_cov,
+                linear_acceleration=make(V3, x=0.0, y=0.0, z=float(az) * G),
+                linear_acceleration_covariance=no_cov,
+            ),
+        )
 
 
 def _speeds(run):
@@ -161,13 +196,28 @@ def _odometry_messages(make, run, base_ns):
     for j in range(run.odom_t.size):
         ns = _ns(run.odom_t[j], base_ns)
         yaw = -float(run.odom_heading[j])
-        pose = make("geometry_msgs/msg/Pose", position=make("geometry_msgs/msg/Point", x=float(run.odom_z[j]), y=-float(run.odom_x[j]), z=0.0),
-                    orientation=make(Q, x=0.0, y=0.0, z=np.sin(yaw / 2), w=np.cos(yaw / 2)))
-        twist = make("geometry_msgs/msg/Twist", linear=make(V3, x=float(v[j]), y=0.0, z=0.0), angular=make(V3, x=0.0, y=0.0, z=-float(w[j])))
-        yield ns, "odom", "nav_msgs/msg/Odometry", make(
-            "nav_msgs/msg/Odometry", header=make.header(ns, "odom"), child_frame_id="base_link",
-            pose=make("geometry_msgs/msg/PoseWithCovariance", pose=pose, covariance=cov36),
-            twist=make("geometry_msgs/msg/TwistWithCovariance", twist=twist, covariance=cov36))
+        pose = make(
+            "geometry_msgs/msg/Pose",
+            position=make("geometry_msgs/msg/Point", x=float(run.odom_z[j]), y=-float(run.odom_x[j]), z=0.0),
+            orientation=make(Q, x=0.0, y=0.0, z=np.sin(yaw / 2), w=np.cos(yaw / 2)),
+        )
+        twist = make(
+            "geometry_msgs/msg/Twist",
+            linear=make(V3, x=float(v[j]), y=0.0, z=0.0),
+            angular=make(V3, x=0.0, y=0.0, z=-float(w[j])),
+        )
+        yield (
+            ns,
+            "odom",
+            "nav_msgs/msg/Odometry",
+            make(
+                "nav_msgs/msg/Odometry",
+                header=make.header(ns, "odom"),
+                child_frame_id="base_link",
+                pose=make("geometry_msgs/msg/PoseWithCovariance", pose=pose, covariance=cov36),
+                twist=make("geometry_msgs/msg/TwistWithCovariance", twist=twist, covariance=cov36),
+            ),
+        )
 
 
 def _joint_state_messages(make, run, base_ns):
@@ -181,13 +231,24 @@ def _joint_state_messages(make, run, base_ns):
         angle[1:] = np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(run.odom_t)[:, None], axis=0)
     for j in range(run.odom_t.size):
         ns = _ns(run.odom_t[j], base_ns)
-        yield ns, "joint_states", "sensor_msgs/msg/JointState", make(
-            "sensor_msgs/msg/JointState", header=make.header(ns, "base_link"), name=list(WHEEL_JOINTS),
-            position=angle[j].copy(), velocity=omega[j].copy(), effort=np.zeros(0))
+        yield (
+            ns,
+            "joint_states",
+            "sensor_msgs/msg/JointState",
+            make(
+                "sensor_msgs/msg/JointState",
+                header=make.header(ns, "base_link"),
+                name=list(WHEEL_JOINTS),
+                position=angle[j].copy(),
+                velocity=omega[j].copy(),
+                effort=np.zeros(0),
+            ),
+        )
 
 
-def bag_messages(run: RunLog, make: MessageFactory, image_format="compressed", image_encoding="rgb8", odometry="odom",
-                 time_base_ns=0) -> list:
+def bag_messages(
+    run: RunLog, make: MessageFactory, image_format="compressed", image_encoding="rgb8", odometry="odom", time_base_ns=0
+) -> list:
     """Every message of ``run`` as ``(receive_ns, key, typename, message)``, in bag time order."""
     msgs = []
     for i in range(run.frame_id.size):
@@ -206,8 +267,13 @@ def _writer_topics(topics, image_format, odometry):
 
 
 def _check_writer_options(fmt, storage, image_format, image_encoding, odometry):
-    for name, value, allowed in (("format", fmt, BAG_FORMATS), ("storage", storage, STORAGES), ("image_format", image_format, IMAGE_FORMATS),
-                                 ("image_encoding", image_encoding, tuple(RAW_ENCODINGS)), ("odometry", odometry, ODOMETRY_KEYS)):
+    for name, value, allowed in (
+        ("format", fmt, BAG_FORMATS),
+        ("storage", storage, STORAGES),
+        ("image_format", image_format, IMAGE_FORMATS),
+        ("image_encoding", image_encoding, tuple(RAW_ENCODINGS)),
+        ("odometry", odometry, ODOMETRY_KEYS),
+    ):
         if value not in allowed:
             raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
 
@@ -226,8 +292,11 @@ def _check_replaceable(parts, overwrite: bool) -> None:
         if not overwrite:
             raise FileExistsError(f"{part} exists already (pass overwrite=True to replace it)")
         if not written_by_tcp_bag(part):
-            raise InputError(part, f"exists and is not a bag written by tcp (no tcp side file {SIDE_FILE} with format "
-                                   f"{SIDE_FORMAT}); not replaced: move it away or choose another destination")
+            raise InputError(
+                part,
+                f"exists and is not a bag written by tcp (no tcp side file {SIDE_FILE} with format "
+                f"{SIDE_FORMAT}); not replaced: move it away or choose another destination",
+            )
 
 
 def _write_messages(out: Path, fmt, storage, typestore, topics, msgs):
@@ -251,8 +320,19 @@ def _write_messages(out: Path, fmt, storage, typestore, topics, msgs):
             writer.write(conns[key], ns, serialize(msg, typename))
 
 
-def write_rosbag(run: RunLog, out_path, format="rosbag2", storage="sqlite3", topics=None, image_format="compressed",
-                 image_encoding="rgb8", odometry="odom", time_base_ns=0, overwrite=False, edit=None) -> Path:
+def write_rosbag(
+    run: RunLog,
+    out_path,
+    format="rosbag2",
+    storage="sqlite3",
+    topics=None,
+    image_format="compressed",
+    image_encoding="rgb8",
+    odometry="odom",
+    time_base_ns=0,
+    overwrite=False,
+    edit=None,
+) -> Path:
     """Write ``run`` as a bag plus its side file; returns the bag (a ROS 2 folder or a ROS 1 ``.bag`` file).
 
     Parameters
@@ -303,11 +383,17 @@ def write_rosbag(run: RunLog, out_path, format="rosbag2", storage="sqlite3", top
     return out
 
 
-def write_rosbag2(run: RunLog, out_path, topics=None, storage="sqlite3", time_base_ns=0, overwrite=False, **options) -> Path:
+def write_rosbag2(
+    run: RunLog, out_path, topics=None, storage="sqlite3", time_base_ns=0, overwrite=False, **options
+) -> Path:
     """Write ``run`` as a ROS 2 bag folder (``storage`` sqlite3 or mcap); see :func:`write_rosbag`."""
-    return write_rosbag(run, out_path, "rosbag2", storage, topics, time_base_ns=time_base_ns, overwrite=overwrite, **options)
+    return write_rosbag(
+        run, out_path, "rosbag2", storage, topics, time_base_ns=time_base_ns, overwrite=overwrite, **options
+    )
 
 
 def write_rosbag1(run: RunLog, out_path, topics=None, time_base_ns=0, overwrite=False, **options) -> Path:
     """Write ``run`` as a ROS 1 bag file ``<out_path>.bag``; see :func:`write_rosbag`."""
-    return write_rosbag(run, out_path, "rosbag1", topics=topics, time_base_ns=time_base_ns, overwrite=overwrite, **options)
+    return write_rosbag(
+        run, out_path, "rosbag1", topics=topics, time_base_ns=time_base_ns, overwrite=overwrite, **options
+    )

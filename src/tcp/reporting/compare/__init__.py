@@ -52,16 +52,19 @@ from tcp.reporting.compare.selection import build_selections, picked_run, score_
 from tcp.reporting.compare.tables import comparison_text
 
 
-def compare(target: str, tracking_uri: str | None = None, out: str | Path | None = None,
-            log_to_parent: bool = True) -> tuple[str, Path]:
+def compare(
+    target: str, tracking_uri: str | None = None, out: str | Path | None = None, log_to_parent: bool = True
+) -> tuple[str, Path]:
     """Run the comparison; returns (text, output folder). See the module docstring."""
     client, uri = _client(tracking_uri)
     parent, rows, label = load_runs(client, target)
     out = Path(out) if out is not None else Path("outputs") / "compare" / label
     out.mkdir(parents=True, exist_ok=True)
-    header = (f"Comparison of {len(rows)} run(s) of "
-              + (f"parent run {parent.info.run_name or ''} ({parent.info.run_id})" if parent else f"experiment {target!r}")
-              + f"\ntracking URI: {uri}")
+    header = (
+        f"Comparison of {len(rows)} run(s) of "
+        + (f"parent run {parent.info.run_name or ''} ({parent.info.run_id})" if parent else f"experiment {target!r}")
+        + f"\ntracking URI: {uri}"
+    )
     selections = build_selections(rows, validation_histories(client, rows))
     predictions = Predictions(client)
     score_selections(selections, predictions)
@@ -70,7 +73,10 @@ def compare(target: str, tracking_uri: str | None = None, out: str | Path | None
     if any(r.cd_gate is not None for r in rows):
         plot_rmse_vs_gate(rows, out / "rmse_vs_cd_gate.png")
     picked = picked_run(selections["all"])
-    if picked is not None and plot_picked_predictions(predictions, picked, out / "prediction_vs_truth_picked.png") is None:
+    if (
+        picked is not None
+        and plot_picked_predictions(predictions, picked, out / "prediction_vs_truth_picked.png") is None
+    ):
         text += f"\n\n(no predictions.csv artifact in the picked run {picked.run_id}: Fig. 4.5/4.6 skipped)"
     fetch_texture_pca(client, rows, out, selections)
     with atomic_path(out / "compare.txt") as tmp:
@@ -84,12 +90,14 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         prog="tcp compare",
         description="Compare the child runs of a sweep's parent run (or all runs of an experiment): thesis "
-                    "Tables 4.1/4.3 across CD gates with intervals, paired differences and calibration, the setting "
-                    "picked on validation per outer fold and its outer-fold result, descriptor x kernel, TNUD "
-                    "precision/recall, Fig. 4.4 and Fig. 4.5/4.6 of the picked run.")
+        "Tables 4.1/4.3 across CD gates with intervals, paired differences and calibration, the setting "
+        "picked on validation per outer fold and its outer-fold result, descriptor x kernel, TNUD "
+        "precision/recall, Fig. 4.4 and Fig. 4.5/4.6 of the picked run.",
+    )
     p.add_argument("target", help="parent run id of a sweep, or an experiment name")
-    p.add_argument("--tracking-uri", default=None,
-                   help="MLflow tracking URI (default sqlite:///<cwd>/outputs/mlflow.db)")
+    p.add_argument(
+        "--tracking-uri", default=None, help="MLflow tracking URI (default sqlite:///<cwd>/outputs/mlflow.db)"
+    )
     p.add_argument("--out", default=None, help="output folder (default outputs/compare/<id>)")
     p.add_argument("--no-log", action="store_true", help="do not log the results to the parent run")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
@@ -101,4 +109,3 @@ def main(argv=None) -> int:
     print(text)
     print(f"\nwritten to {out}")
     return 0
-

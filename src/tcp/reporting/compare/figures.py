@@ -36,19 +36,27 @@ def plot_rmse_vs_gate(rows: list[RunRow], path) -> Path:
         lo_name, hi_name = ci_names(_level(rs))
         tag = f" ({d}/{k})" if len(g) > 1 else ""
         color = None
-        for key, style, name, alpha in (("tnud.all.rmse", "o-", "TNUD", 1.0), ("pooled.all.rmse", "s--", "no TNUD", 0.7)):
+        for key, style, name, alpha in (
+            ("tnud.all.rmse", "o-", "TNUD", 1.0),
+            ("pooled.all.rmse", "s--", "no TNUD", 0.7),
+        ):
             v = np.array([r.m(key) for r in rs])
             lo = np.array([r.m(f"{key}.{lo_name}") for r in rs])
             hi = np.array([r.m(f"{key}.{hi_name}") for r in rs])
             yerr = np.vstack([v - lo, hi - v]) if np.isfinite(lo).all() and np.isfinite(hi).all() else None
             any_bars = any_bars or yerr is not None
             shift = 0.0 if yerr is None or key == "tnud.all.rmse" else 0.004  # keep the two error bars apart
-            bars = ax.errorbar(x + shift, v, yerr=yerr, fmt=style, color=color, alpha=alpha, capsize=3, label=name + tag)
+            bars = ax.errorbar(
+                x + shift, v, yerr=yerr, fmt=style, color=color, alpha=alpha, capsize=3, label=name + tag
+            )
             color = bars.lines[0].get_color()
     ax.set_xlabel("CD_gate")
     ax.set_ylabel("test RMSE, g")
-    ax.set_title("RMSE against CD_gate (thesis Fig. 4.4)" + ("\nbars: intervals of each RMSE; a gap is judged by the "
-                                                               "paired difference" if any_bars else ""), fontsize=10)
+    ax.set_title(
+        "RMSE against CD_gate (thesis Fig. 4.4)"
+        + ("\nbars: intervals of each RMSE; a gap is judged by the paired difference" if any_bars else ""),
+        fontsize=10,
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
 
@@ -66,10 +74,18 @@ def plot_picked_predictions(predictions: Predictions, picked: RunRow, path) -> P
     if "repeat" in df.columns:
         df = df[df["repeat"] == df["repeat"].min()]
     label = df["non_uniform"].astype(str).str.lower().isin(("true", "1", "1.0")).to_numpy()
-    title = (f"picked on validation: {picked.name}: {picked.descriptor}/{picked.kernel}, CD_gate={_gate(picked.cd_gate)}"
-             + ("" if picked.tnud_enabled else " (pooled GP)"))
-    return report.plot_predictions(df["y"].to_numpy(float), df["mean"].to_numpy(float),
-                                   df["std_y"].to_numpy(float), np.asarray(label), path, title=title)
+    title = (
+        f"picked on validation: {picked.name}: {picked.descriptor}/{picked.kernel}, CD_gate={_gate(picked.cd_gate)}"
+        + ("" if picked.tnud_enabled else " (pooled GP)")
+    )
+    return report.plot_predictions(
+        df["y"].to_numpy(float),
+        df["mean"].to_numpy(float),
+        df["std_y"].to_numpy(float),
+        np.asarray(label),
+        path,
+        title=title,
+    )
 
 
 def fetch_texture_pca(client, rows: list[RunRow], out: Path, selections: dict | None = None) -> list[Path]:

@@ -237,9 +237,21 @@ def write_runs_csv(rows: list[RunRow], path) -> Path:
     import pandas as pd
 
     keys = sorted({k for r in rows for k in r.metrics if not k.startswith(("time.", "gp.", "fold."))})
-    frame = pd.DataFrame([{"run_id": r.run_id, "name": r.name, "descriptor": r.descriptor, "kernel": r.kernel,
-                           "cd_gate": r.cd_gate, "tnud_enabled": r.tnud_enabled, "folds_digest": r.folds_digest,
-                           **{k: r.metrics.get(k) for k in keys}} for r in rows])
+    frame = pd.DataFrame(
+        [
+            {
+                "run_id": r.run_id,
+                "name": r.name,
+                "descriptor": r.descriptor,
+                "kernel": r.kernel,
+                "cd_gate": r.cd_gate,
+                "tnud_enabled": r.tnud_enabled,
+                "folds_digest": r.folds_digest,
+                **{k: r.metrics.get(k) for k in keys},
+            }
+            for r in rows
+        ]
+    )
     path = Path(path)
     with atomic_path(path) as tmp:
         frame.to_csv(tmp, index=False)

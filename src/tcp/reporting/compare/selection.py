@@ -13,8 +13,7 @@ from tcp.core import contracts
 from tcp.model.intervals import BlockBootstrap
 from tcp.reporting.compare.runs import DIGEST_TAG, CompareError, RunRow, groups
 
-HOW_TO_PICK = ("train the sweep with split.validation_folds=3 (inner folds inside each outer training set) "
-               "to get a pick")
+HOW_TO_PICK = "train the sweep with split.validation_folds=3 (inner folds inside each outer training set) to get a pick"
 
 
 class NoPick(CompareError):
@@ -78,13 +77,19 @@ def check_shared_folds(candidates: list[RunRow]) -> str:
         by_digest.setdefault(r.folds_digest, []).append(r)
     if len(by_digest) == 1 and None not in by_digest:
         return next(iter(by_digest))
-    parts = [f"{'no digest' if d is None else d}: {', '.join(f'{r.name} ({r.run_id})' for r in rs)}"
-             for d, rs in by_digest.items()]
-    raise NoPick(f"the runs do not share their outer folds (tag {DIGEST_TAG}), so their validation scores are "
-                 f"not comparable; {'; '.join(parts)}. Train every job of the sweep with the same data, split and seed")
+    parts = [
+        f"{'no digest' if d is None else d}: {', '.join(f'{r.name} ({r.run_id})' for r in rs)}"
+        for d, rs in by_digest.items()
+    ]
+    raise NoPick(
+        f"the runs do not share their outer folds (tag {DIGEST_TAG}), so their validation scores are "
+        f"not comparable; {'; '.join(parts)}. Train every job of the sweep with the same data, split and seed"
+    )
 
 
-def select_on_validation(candidates: list[RunRow], histories: dict[str, dict[int, float]], scope: str = "") -> Selection:
+def select_on_validation(
+    candidates: list[RunRow], histories: dict[str, dict[int, float]], scope: str = ""
+) -> Selection:
     """Pick, for each outer fold step j, the candidate with the lowest inner-validation objective at j.
 
     Only the validation histories are read (``fold.val.<objective>`` per outer fold, computed on inner
@@ -112,15 +117,19 @@ def select_on_validation(candidates: list[RunRow], histories: dict[str, dict[int
         return Selection(scope, list(candidates))
     missing = [r for r in candidates if not histories.get(r.run_id)]
     if missing:
-        raise NoPick(f"{len(missing)} of {len(candidates)} runs logged no validation metrics ({missing[0].validation_key}): "
-                     f"{', '.join(f'{r.name} ({r.run_id})' for r in missing)}; tcp compare never picks on test rows; "
-                     + HOW_TO_PICK)
+        raise NoPick(
+            f"{len(missing)} of {len(candidates)} runs logged no validation metrics ({missing[0].validation_key}): "
+            f"{', '.join(f'{r.name} ({r.run_id})' for r in missing)}; tcp compare never picks on test rows; "
+            + HOW_TO_PICK
+        )
     check_shared_folds(candidates)
     steps = sorted(histories[candidates[0].run_id])
     for r in candidates[1:]:
         if sorted(histories[r.run_id]) != steps:
-            raise NoPick(f"runs {candidates[0].name} ({candidates[0].run_id}) and {r.name} ({r.run_id}) logged validation "
-                         f"for different outer folds: steps {steps} and {sorted(histories[r.run_id])}")
+            raise NoPick(
+                f"runs {candidates[0].name} ({candidates[0].run_id}) and {r.name} ({r.run_id}) logged validation "
+                f"for different outer folds: steps {steps} and {sorted(histories[r.run_id])}"
+            )
     val = {j: {r.run_id: histories[r.run_id][j] for r in candidates} for j in steps}
     picks = {}
     for j in steps:
@@ -169,19 +178,26 @@ def outer_fold_rows(selection: Selection, predictions):
             raise CompareError(f"run {r.name} ({r.run_id}), picked for outer fold {j}, has no predictions.csv artifact")
         for col in contracts.SCORED_COLUMNS:
             if col not in df.columns:
-                raise CompareError(f"predictions.csv of run {r.name} ({r.run_id}) has no column {col!r} "
-                                   f"(columns: {', '.join(map(str, df.columns))})")
+                raise CompareError(
+                    f"predictions.csv of run {r.name} ({r.run_id}) has no column {col!r} "
+                    f"(columns: {', '.join(map(str, df.columns))})"
+                )
         part = df[df["fold"] == j]
         if part.empty:
-            raise CompareError(f"predictions.csv of run {r.name} ({r.run_id}) holds no row of outer fold {j}, "
-                               f"for which it was picked")
+            raise CompareError(
+                f"predictions.csv of run {r.name} ({r.run_id}) holds no row of outer fold {j}, for which it was picked"
+            )
         parts.append(part.assign(picked=r.run_id))
     return pd.concat(parts, ignore_index=True)
 
 
-def score_outer_folds(frame, block_length=contracts.INTERVAL_DEFAULTS.block_length,
-                      replicates=contracts.INTERVAL_DEFAULTS.replicates, seed=contracts.INTERVAL_DEFAULTS.seed,
-                      level=contracts.INTERVAL_DEFAULTS.level) -> dict:
+def score_outer_folds(
+    frame,
+    block_length=contracts.INTERVAL_DEFAULTS.block_length,
+    replicates=contracts.INTERVAL_DEFAULTS.replicates,
+    seed=contracts.INTERVAL_DEFAULTS.seed,
+    level=contracts.INTERVAL_DEFAULTS.level,
+) -> dict:
     """The outer-fold result of a selection: RMSE of the picked predictions, of the pooled GP on the same rows
     and their paired difference, each ``(point, lo, hi)`` from one block bootstrap (blocks of ``block_length``
     metres of travelled distance, resampled within each run; :class:`tcp.model.intervals.BlockBootstrap`).
@@ -196,11 +212,23 @@ def score_outer_folds(frame, block_length=contracts.INTERVAL_DEFAULTS.block_leng
     dict
         ``rmse``, ``pooled_rmse``, ``diff`` (picked - pooled), ``n`` (rows), ``level``, ``block_length``.
     """
-    boot = BlockBootstrap.from_rows(frame["run"].astype(str).to_numpy(), frame["s"].to_numpy(float),
-                                    block_length=block_length, replicates=replicates, seed=seed, level=level)
+    boot = BlockBootstrap.from_rows(
+        frame["run"].astype(str).to_numpy(),
+        frame["s"].to_numpy(float),
+        block_length=block_length,
+        replicates=replicates,
+        seed=seed,
+        level=level,
+    )
     y, mean, pooled = (frame[c].to_numpy(float) for c in ("y", "mean", "pooled_mean"))
-    return {"rmse": boot.rmse(y, mean), "pooled_rmse": boot.rmse(y, pooled), "diff": boot.rmse_difference(y, mean, pooled),
-            "n": int(len(frame)), "level": float(level), "block_length": float(block_length)}
+    return {
+        "rmse": boot.rmse(y, mean),
+        "pooled_rmse": boot.rmse(y, pooled),
+        "diff": boot.rmse_difference(y, mean, pooled),
+        "n": int(len(frame)),
+        "level": float(level),
+        "block_length": float(block_length),
+    }
 
 
 def build_selections(rows: list[RunRow], histories: dict) -> dict:

@@ -38,7 +38,9 @@ def setting_label(r: RunRow, with_group: bool = False) -> str:
     return f"{r.descriptor or '?'}/{r.kernel or '?'}@{gate}" if with_group else gate
 
 
-def _grid(title: str, cols: list[str], body: list[tuple[str, list[str]]], first=16, width=10, corner="CD_gate") -> list[str]:
+def _grid(
+    title: str, cols: list[str], body: list[tuple[str, list[str]]], first=16, width=10, corner="CD_gate"
+) -> list[str]:
     """A text table; the columns are as wide as their widest cell (at least ``width``)."""
     widths = [max([width, len(c) + 2] + [len(cells[i]) + 2 for _, cells in body]) for i, c in enumerate(cols)]
     lines = [title, "  " + f"{corner:<{first}s}" + "".join(f"{c:>{w}s}" for c, w in zip(cols, widths))]
@@ -61,11 +63,19 @@ def table_counts(rows: list[RunRow], suffix="") -> str:
     return "\n".join(_grid(f"Samples per TNUD class (thesis Table 4.1){suffix}", cols, body, first=24))
 
 
-RMSE_ROWS = (("TNUD uniform", "tnud.uniform.rmse"), ("TNUD non-uniform", "tnud.non_uniform.rmse"),
-             ("TNUD all", "tnud.all.rmse"), ("no TNUD", "pooled.all.rmse"))
-BASELINE_ROWS = (("constant", "constant.all.rmse"), ("per-class const.", "class_constant.all.rmse"),
-                 ("persistence", "persistence.all.rmse"), ("truth reference", "reference.all.rmse"),
-                 ("noise floor", "floor.rmse"))
+RMSE_ROWS = (
+    ("TNUD uniform", "tnud.uniform.rmse"),
+    ("TNUD non-uniform", "tnud.non_uniform.rmse"),
+    ("TNUD all", "tnud.all.rmse"),
+    ("no TNUD", "pooled.all.rmse"),
+)
+BASELINE_ROWS = (
+    ("constant", "constant.all.rmse"),
+    ("per-class const.", "class_constant.all.rmse"),
+    ("persistence", "persistence.all.rmse"),
+    ("truth reference", "reference.all.rmse"),
+    ("noise floor", "floor.rmse"),
+)
 
 
 def table_rmse(rows: list[RunRow], suffix="") -> str:
@@ -78,17 +88,25 @@ def table_rmse(rows: list[RunRow], suffix="") -> str:
         cells = _cells(rows, key, level)
         if any(c != "-" for c in cells):
             body.append((name, cells))
-    title = (f"Test RMSE, g (thesis Table 4.3){suffix}; out-of-fold where split.folds > 1; mean [{pct} interval] "
-             "-- exploratory")
+    title = (
+        f"Test RMSE, g (thesis Table 4.3){suffix}; out-of-fold where split.folds > 1; mean [{pct} interval] "
+        "-- exploratory"
+    )
     return "\n".join(_grid(title, [setting_label(r) for r in rows], body, first=24))
 
 
 def table_difference(rows: list[RunRow], suffix="") -> str | None:
     """The paired difference TNUD - no TNUD per gate (from the same predictions); None when no run logged it."""
     level = _level(rows)
-    body = [(name, _cells(rows, key, level)) for name, key in (
-        ("RMSE uniform", "diff.tnud_minus_pooled.uniform.rmse"), ("RMSE non-uniform", "diff.tnud_minus_pooled.non_uniform.rmse"),
-        ("RMSE all", "diff.tnud_minus_pooled.all.rmse"), ("NLPD all, nats", "diff.tnud_minus_pooled.all.nlpd"))]
+    body = [
+        (name, _cells(rows, key, level))
+        for name, key in (
+            ("RMSE uniform", "diff.tnud_minus_pooled.uniform.rmse"),
+            ("RMSE non-uniform", "diff.tnud_minus_pooled.non_uniform.rmse"),
+            ("RMSE all", "diff.tnud_minus_pooled.all.rmse"),
+            ("NLPD all, nats", "diff.tnud_minus_pooled.all.nlpd"),
+        )
+    ]
     if all(c == "-" for _, cells in body for c in cells):
         return None
     title = f"Paired difference, TNUD - no TNUD, per CD_gate (negative: TNUD better){suffix} -- exploratory"
@@ -99,9 +117,15 @@ def table_calibration(rows: list[RunRow], suffix="") -> str | None:
     """Calibration per gate, all samples: the 95 % interval's coverage and the NLPD (nats) of both GPs, with
     intervals; None when no run logged them."""
     level = _level(rows)
-    body = [(name, _cells(rows, key, level)) for name, key in (
-        ("TNUD coverage95", "tnud.all.coverage95"), ("TNUD NLPD, nats", "tnud.all.nlpd"),
-        ("no TNUD coverage95", "pooled.all.coverage95"), ("no TNUD NLPD, nats", "pooled.all.nlpd"))]
+    body = [
+        (name, _cells(rows, key, level))
+        for name, key in (
+            ("TNUD coverage95", "tnud.all.coverage95"),
+            ("TNUD NLPD, nats", "tnud.all.nlpd"),
+            ("no TNUD coverage95", "pooled.all.coverage95"),
+            ("no TNUD NLPD, nats", "pooled.all.nlpd"),
+        )
+    ]
     if all(c == "-" for _, cells in body for c in cells):
         return None
     title = f"Calibration, all samples (coverage of the 95% predictive interval; NLPD){suffix} -- exploratory"
@@ -111,9 +135,15 @@ def table_calibration(rows: list[RunRow], suffix="") -> str | None:
 def primary_selection(selection: Selection, n_groups: int) -> bool:
     """Whether a selection's difference is the primary comparison (:func:`tcp.core.contracts.is_primary`): every
     pick has TNUD on and every candidate was trained with ``split=blocked``, in one (descriptor, kernel) group."""
-    return (n_groups == 1 and bool(selection.picks)
-            and all(contracts.is_primary(c.split_kind, p.tnud_enabled) for c in selection.candidates
-                    for p in selection.picks.values()))
+    return (
+        n_groups == 1
+        and bool(selection.picks)
+        and all(
+            contracts.is_primary(c.split_kind, p.tnud_enabled)
+            for c in selection.candidates
+            for p in selection.picks.values()
+        )
+    )
 
 
 def selection_text(sel: Selection | NoPick, title: str, with_group: bool = False, primary: bool = False) -> str:
@@ -130,23 +160,37 @@ def selection_text(sel: Selection | NoPick, title: str, with_group: bool = False
     for j in sel.steps:
         cells = [(_fmt(sel.val[j][r.run_id]) + ("*" if sel.picks[j] is r else " ")) for r in sel.candidates]
         body.append((str(j), cells + [setting_label(sel.picks[j], with_group)]))
-    lines = _grid(f"{title}\n  lowest {key if len(keys) == 1 else 'fold.val.<objective>'} per outer fold, on inner folds of "
-                  "its training rows (never its test rows); * the pick", cols + ["picked"], body, first=12, corner="outer fold")
+    lines = _grid(
+        f"{title}\n  lowest {key if len(keys) == 1 else 'fold.val.<objective>'} per outer fold, on inner folds of "
+        "its training rows (never its test rows); * the pick",
+        cols + ["picked"],
+        body,
+        first=12,
+        corner="outer fold",
+    )
     best = sel.most_picked()
     n = sel.pick_counts()[best.run_id]
-    lines.append(f"  picked in most outer folds: {setting_label(best, with_group)} ({best.name}, {best.run_id}; "
-                 f"{n} of {len(sel.steps)})")
+    lines.append(
+        f"  picked in most outer folds: {setting_label(best, with_group)} ({best.name}, {best.run_id}; "
+        f"{n} of {len(sel.steps)})"
+    )
     res = sel.result
     if isinstance(res, CompareError):
         lines.append(f"  no outer-fold result: {res}")
     elif res is not None:
         pct = f"{100 * res['level']:g}%"
-        lines.append(f"  outer-fold RMSE of the selection: {fmt_interval(*res['rmse'])} g ({res['n']} rows, each outer "
-                     f"fold's from the run picked for it; {pct} interval: bootstrap of {res['block_length']:g} m distance "
-                     "blocks, stratified by run)")
+        lines.append(
+            f"  outer-fold RMSE of the selection: {fmt_interval(*res['rmse'])} g ({res['n']} rows, each outer "
+            f"fold's from the run picked for it; {pct} interval: bootstrap of {res['block_length']:g} m distance "
+            "blocks, stratified by run)"
+        )
         lines.append(f"  no TNUD (pooled GP), same rows: {fmt_interval(*res['pooled_rmse'])} g")
-        label = ("PRIMARY comparison (TNUD-gated at the CD_gate picked on validation - no TNUD, all samples, RMSE, "
-                 "split=blocked)" if primary else "exploratory")
+        label = (
+            "PRIMARY comparison (TNUD-gated at the CD_gate picked on validation - no TNUD, all samples, RMSE, "
+            "split=blocked)"
+            if primary
+            else "exploratory"
+        )
         lines.append(f"  selection - no TNUD, same rows: {fmt_interval(*res['diff'])} g  [{label}]")
     return "\n".join(lines)
 
@@ -158,26 +202,52 @@ def table_descriptor_kernel(rows: list[RunRow], selections: dict | None = None) 
     if len(g) < 2:
         return None
     selections = selections or {}
-    head = ("descriptor", "kernel", "picked on validation", "picks per outer fold", "no TNUD, same rows", "picked - no TNUD")
+    head = (
+        "descriptor",
+        "kernel",
+        "picked on validation",
+        "picks per outer fold",
+        "no TNUD, same rows",
+        "picked - no TNUD",
+    )
     body = []
     for d, k in g:
         sel = selections.get((d, k))
         res = getattr(sel, "result", None)
         if isinstance(sel, Selection) and isinstance(res, dict):
             picks = ",".join(setting_label(sel.picks[j]) for j in sel.steps)
-            body.append((d or "?", k or "?", fmt_interval(*res["rmse"]), picks, fmt_interval(*res["pooled_rmse"]),
-                         fmt_interval(*res["diff"])))
+            body.append(
+                (
+                    d or "?",
+                    k or "?",
+                    fmt_interval(*res["rmse"]),
+                    picks,
+                    fmt_interval(*res["pooled_rmse"]),
+                    fmt_interval(*res["diff"]),
+                )
+            )
         elif isinstance(sel, Selection) and sel.lone:
             r = sel.candidates[0]
             level = r.interval_args()["level"]
-            body.append((d or "?", k or "?", report.with_interval(r.metrics, r.objective, level), f"{setting_label(r)} (one run)",
-                         report.with_interval(r.metrics, "pooled.all.rmse", level),
-                         report.with_interval(r.metrics, "diff.tnud_minus_pooled.all.rmse", level) if r.tnud_enabled else "-"))
+            body.append(
+                (
+                    d or "?",
+                    k or "?",
+                    report.with_interval(r.metrics, r.objective, level),
+                    f"{setting_label(r)} (one run)",
+                    report.with_interval(r.metrics, "pooled.all.rmse", level),
+                    report.with_interval(r.metrics, "diff.tnud_minus_pooled.all.rmse", level)
+                    if r.tnud_enabled
+                    else "-",
+                )
+            )
         else:
             body.append((d or "?", k or "?", "no pick", "-", "-", "-"))
     widths = [max(len(h), *(len(b[i]) for b in body)) + 2 for i, h in enumerate(head)]
-    lines = ["RMSE, g, by descriptor x kernel, all samples: the setting picked on validation (outer folds) -- exploratory",
-             "  " + "".join(f"{h:<{w}s}" for h, w in zip(head, widths))]
+    lines = [
+        "RMSE, g, by descriptor x kernel, all samples: the setting picked on validation (outer folds) -- exploratory",
+        "  " + "".join(f"{h:<{w}s}" for h, w in zip(head, widths)),
+    ]
     lines += ["  " + "".join(f"{c:<{w}s}" for c, w in zip(b, widths)) for b in body]
     return "\n".join(lines)
 
@@ -193,15 +263,23 @@ def detection_rows(rows: list[RunRow]) -> list[dict]:
                 per.setdefault(round(float(m["gate"]), 6), {})[m["what"]] = float(v)
         for g, d in per.items():
             found.setdefault(g, d)
-    return [{"cd_gate": g, "precision": found[g].get("precision", float("nan")),
-             "recall": found[g].get("recall", float("nan"))} for g in sorted(found)]
+    return [
+        {
+            "cd_gate": g,
+            "precision": found[g].get("precision", float("nan")),
+            "recall": found[g].get("recall", float("nan")),
+        }
+        for g in sorted(found)
+    ]
 
 
 def table_detection(det: list[dict]) -> str | None:
     if not det:
         return None
-    lines = ["TNUD against the simulator's ground truth, per CD_gate",
-             f"  {'CD_gate':>8s}{'precision':>11s}{'recall':>9s}"]
+    lines = [
+        "TNUD against the simulator's ground truth, per CD_gate",
+        f"  {'CD_gate':>8s}{'precision':>11s}{'recall':>9s}",
+    ]
     for d in det:
         lines.append(f"  {d['cd_gate']:>8g}{_fmt(d['precision'], 3):>11s}{_fmt(d['recall'], 3):>9s}")
     return "\n".join(lines)
@@ -240,9 +318,11 @@ def comparison_text(rows: list[RunRow], header: str = "", selections: dict | Non
     """All the comparison tables as one text (``selections``: :func:`build_selections`, with results)."""
     selections = selections if selections is not None else build_selections(rows, {})
     parts = [header] if header else []
-    parts.append(f"split (as the runs logged it): {runs_split_text(rows)}\n"
-                 "Every cell is exploratory except a selection's PRIMARY line: TNUD-gated at the CD_gate picked on "
-                 "validation against no TNUD, all samples, RMSE, split=blocked.")
+    parts.append(
+        f"split (as the runs logged it): {runs_split_text(rows)}\n"
+        "Every cell is exploratory except a selection's PRIMARY line: TNUD-gated at the CD_gate picked on "
+        "validation against no TNUD, all samples, RMSE, split=blocked."
+    )
     g = groups(rows)
     for (d, k), rs in g.items():
         suffix = f" -- {d or '?'} / {k or '?'}" if len(g) > 1 else ""
@@ -252,8 +332,13 @@ def comparison_text(rows: list[RunRow], header: str = "", selections: dict | Non
             if extra:
                 parts.append(extra)
         sel = selections[(d, k)]
-        parts.append(selection_text(sel, f"Selection on validation{suffix or ''}".replace(" -- ", ", "),
-                                    primary=isinstance(sel, Selection) and primary_selection(sel, len(g))))
+        parts.append(
+            selection_text(
+                sel,
+                f"Selection on validation{suffix or ''}".replace(" -- ", ", "),
+                primary=isinstance(sel, Selection) and primary_selection(sel, len(g)),
+            )
+        )
     if len(g) > 1:
         by_group = table_descriptor_kernel(rows, selections)
         if by_group is not None:  # never, with two groups or more
@@ -264,8 +349,10 @@ def comparison_text(rows: list[RunRow], header: str = "", selections: dict | Non
         parts.append(det)
     picked = picked_run(selections["all"])
     if picked is not None:
-        parts.append(f"picked run (Fig. 4.5/4.6): {picked.name} ({picked.run_id}), descriptor {picked.descriptor or '?'}, "
-                     f"kernel {picked.kernel or '?'}, CD_gate {setting_label(picked)}")
+        parts.append(
+            f"picked run (Fig. 4.5/4.6): {picked.name} ({picked.run_id}), descriptor {picked.descriptor or '?'}, "
+            f"kernel {picked.kernel or '?'}, CD_gate {setting_label(picked)}"
+        )
     else:
         parts.append("no picked run: Fig. 4.5/4.6 and the texture PCA need a pick on validation; " + HOW_TO_PICK)
     return "\n\n".join(parts)

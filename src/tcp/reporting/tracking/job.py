@@ -18,7 +18,14 @@ from omegaconf import DictConfig
 from tcp.core.errors import ConfigError
 from tcp.core.jobplace import JobPlace
 from tcp.core.uri import resolve_uri, tracking_settings
-from tcp.reporting.tracking.params import MAX_METRICS_PER_BATCH, MAX_TAG_VALUE_LENGTH, _to_plain, _truncate, flatten_config, sanitize_key
+from tcp.reporting.tracking.params import (
+    MAX_METRICS_PER_BATCH,
+    MAX_TAG_VALUE_LENGTH,
+    _to_plain,
+    _truncate,
+    flatten_config,
+    sanitize_key,
+)
 from tcp.reporting.tracking.provenance import execution_tags
 from tcp.reporting.tracking.store import _chunks, _client, _experiment_id, _log_params, _log_tags, _tracking_section
 from tcp.reporting.tracking.sweep import JOB_NUM_TAG, PARENT_RUN_ID_FILE, _read_parent_run_id
@@ -97,13 +104,13 @@ class JobRun:
                 log.warning(
                     "Hydra multirun without a parent run (no %s in %s): add "
                     "hydra.callbacks.mlflow._target_=tcp.reporting.tracking.sweep.MlflowSweepCallback to group "
-                    "the jobs' runs", PARENT_RUN_ID_FILE, sweep_dir,
+                    "the jobs' runs",
+                    PARENT_RUN_ID_FILE,
+                    sweep_dir,
                 )
             else:
                 parent = self._get_parent(sweep_dir, self._parent_run_id)
-                run_name = f"{parent.info.run_name}/{job_num}" if job_num else (
-                    override_dirname or None
-                )
+                run_name = f"{parent.info.run_name}/{job_num}" if job_num else (override_dirname or None)
 
         if parent is not None:  # a child lives in its parent's experiment
             self._experiment_id = parent.info.experiment_id

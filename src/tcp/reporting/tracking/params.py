@@ -43,8 +43,7 @@ def _flatten(node: Any, prefix: str, out: dict[str, str]) -> None:
         return
     key = sanitize_key(prefix)
     if key in out:
-        log.warning("config keys %r and an earlier one both become param %r; keeping the first",
-                    prefix, key)
+        log.warning("config keys %r and an earlier one both become param %r; keeping the first", prefix, key)
         return
     out[key] = _truncate(node, MAX_PARAM_VALUE_LENGTH)
 
@@ -84,9 +83,7 @@ def flatten_config(cfg: Mapping | DictConfig) -> dict[str, str]:
     elif isinstance(cfg, Mapping):
         container = {key: value for key, value in cfg.items() if key != "hydra"}
     else:
-        raise ConfigError(
-            f"flatten_config: expected a mapping or DictConfig, got {type(cfg).__name__}"
-        )
+        raise ConfigError(f"flatten_config: expected a mapping or DictConfig, got {type(cfg).__name__}")
     out: dict[str, str] = {}
     _flatten(container, "", out)
     return out

@@ -119,8 +119,11 @@ def execution_tags() -> dict[str, str]:
     by a scheduler's allocation), ``tcp.threads.torch`` and ``tcp.threads.blas``, and inside SLURM
     ``tcp.slurm.job_id`` and ``tcp.slurm.cpus_per_task``."""
     threads = thread_counts()
-    tags = {"tcp.cpus": str(available_cores()), "tcp.threads.torch": str(threads["torch"]),
-            "tcp.threads.blas": str(threads["blas"])}
+    tags = {
+        "tcp.cpus": str(available_cores()),
+        "tcp.threads.torch": str(threads["torch"]),
+        "tcp.threads.blas": str(threads["blas"]),
+    }
     job = slurm_job_id()
     if job is not None:
         tags[SLURM_JOB_TAG] = job

@@ -10,7 +10,13 @@ from omegaconf import DictConfig
 
 from tcp.core.errors import ConfigError
 from tcp.core.uri import sqlite_path
-from tcp.reporting.tracking.params import MAX_PARAM_VALUE_LENGTH, MAX_PARAMS_TAGS_PER_BATCH, MAX_TAG_VALUE_LENGTH, _truncate, sanitize_key
+from tcp.reporting.tracking.params import (
+    MAX_PARAM_VALUE_LENGTH,
+    MAX_PARAMS_TAGS_PER_BATCH,
+    MAX_TAG_VALUE_LENGTH,
+    _truncate,
+    sanitize_key,
+)
 
 
 def _tracking_section(cfg: Mapping | None) -> Mapping | None:
@@ -70,8 +76,6 @@ def _log_tags(client, run_id: str, tags: Mapping[str, Any]) -> None:
 def _log_params(client, run_id: str, params: Mapping[str, Any]) -> None:
     from mlflow.entities import Param
 
-    items = [
-        Param(sanitize_key(k), _truncate(v, MAX_PARAM_VALUE_LENGTH)) for k, v in params.items()
-    ]
+    items = [Param(sanitize_key(k), _truncate(v, MAX_PARAM_VALUE_LENGTH)) for k, v in params.items()]
     for chunk in _chunks(items, MAX_PARAMS_TAGS_PER_BATCH):
         client.log_batch(run_id, params=chunk)

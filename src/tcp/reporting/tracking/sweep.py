@@ -87,8 +87,9 @@ def reconcile_sweep(uri: str, parent_run_id: str, outcomes: Iterable[tuple[int, 
     """
     client = _client(uri)
     parent = client.get_run(parent_run_id)
-    children = client.search_runs([parent.info.experiment_id],
-                                  filter_string=f"tags.`{PARENT_RUN_ID_TAG}` = '{parent_run_id}'", max_results=50000)
+    children = client.search_runs(
+        [parent.info.experiment_id], filter_string=f"tags.`{PARENT_RUN_ID_TAG}` = '{parent_run_id}'", max_results=50000
+    )
     by_num = {run.data.tags.get(JOB_NUM_TAG): run for run in children}
     failed, never_started = [], []
     for num, job_id, state in outcomes:
@@ -102,10 +103,13 @@ def reconcile_sweep(uri: str, parent_run_id: str, outcomes: Iterable[tuple[int, 
             client.set_tag(run.info.run_id, SLURM_STATE_TAG, state)
             client.set_terminated(run.info.run_id, "FAILED")
             failed.append(run.info.run_id)
-            log.warning("job %s (%s) ended %s without closing its run %s: marked FAILED", num, job_id, state,
-                        run.info.run_id)
+            log.warning(
+                "job %s (%s) ended %s without closing its run %s: marked FAILED", num, job_id, state, run.info.run_id
+            )
     if never_started:
-        client.set_tag(parent_run_id, SLURM_CANCELLED_PENDING_TAG, _truncate(",".join(never_started), MAX_TAG_VALUE_LENGTH))
+        client.set_tag(
+            parent_run_id, SLURM_CANCELLED_PENDING_TAG, _truncate(",".join(never_started), MAX_TAG_VALUE_LENGTH)
+        )
         log.warning("jobs that ended before starting their run: %s", ", ".join(never_started))
     if failed or never_started:
         client.set_terminated(parent_run_id, "FAILED")

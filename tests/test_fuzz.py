@@ -8,7 +8,8 @@ prediction. Every case must end in success or in a :class:`tcp.core.errors.TcpEr
 (or the request); any other exception fails the class. "Past the first parser" is measured, not assumed: a
 spy wraps the first parser as the code calls it (``yaml.safe_load`` in ``read_runlog``, ``read_csv`` of the
 mutated file, ``read_image``, ``read_model_document``, the bag reader ``_read_streams``, MLflow's request
-parser) and records that it returned. At least half the cases of each class must get past it. Every case
+parser) and records that it returned. At least half the cases of each class must get past it, but for the
+``header`` class, whose images declare sizes their data do not hold and are meant to stop at the header. Every case
 runs with the CWD, ``HOME`` and ``TCP_CACHE_DIR`` in a temporary folder, and the repository tree and the
 session cache are the same before and after each class.
 
@@ -49,6 +50,7 @@ FRAME_T = (1.5, 2.0, 2.5, 3.0)  # s; the robot drives at SPEED from t = 1 s to t
 SPEED = 0.5  # m/s
 DURATION = 6.0  # s: the last frame's pairing window (about 0.9 m ahead of it) is reached
 MIN_PAST_PARSER = 0.5
+MIN_PAST_PARSER_OF = {"header": 0.0}  # declared sizes: refused by the header check, before any decoding
 
 # value mutations: NaN, inf, negative and wrong-type values
 YAML_VALUES = [
@@ -341,7 +343,7 @@ def run_cases(name, cases, tmp_path, monkeypatch, module_cache, names_source):
         f"{name}: {len(tally.failures)} of {tally.cases} cases raised what they must not:\n"
         + "\n".join(tally.failures[:20])
     )
-    assert tally.past_parser >= MIN_PAST_PARSER * tally.cases, (
+    assert tally.past_parser >= MIN_PAST_PARSER_OF.get(name, MIN_PAST_PARSER) * tally.cases, (
         f"{name}: only {tally.past_parser} of {tally.cases} cases got past the first parser"
     )
     return tally
@@ -627,6 +629,61 @@ def jpeg_cases(base, n=40):
                 base["predictor"].predict_file(path, frame_id=0)
 
         cases.append((f"000000.jpg {kind} ({where})", case))
+    return cases
+
+
+def jpeg_sof(data: bytes) -> int:
+    """Offset of the first start-of-frame segment (baseline or progressive) of a JPEG file."""
+    i = 2
+    while i < len(data) - 4:
+        marker, length = data[i + 1], int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker in (0xC0, 0xC1, 0xC2):
+            return i
+        i += 2 + length
+    raise AssertionError("the base image has no start-of-frame segment")
+
+
+def png_with_size(width: int, height: int) -> bytes:
+    """A small valid PNG (8 x 8 gray) whose IHDR then declares ``width`` x ``height`` (its CRC recomputed)."""
+    import cv2
+    import zlib
+
+    ok, buf = cv2.imencode(".png", np.zeros((8, 8), np.uint8))
+    assert ok
+    b = bytearray(buf.tobytes())
+    b[16:24] = width.to_bytes(4, "big") + height.to_bytes(4, "big")  # IHDR data starts at byte 16
+    b[29:33] = zlib.crc32(bytes(b[12:29])).to_bytes(4, "big")
+    return bytes(b)
+
+
+def header_cases(base, n=24):
+    """Images whose header declares a size that the data does not hold (the decompression-bomb shape): the JPEG
+    start-of-frame's height and width, and a PNG's IHDR, rewritten to seeded sizes from 0 to 65,535 a side."""
+    rng = rng_for("header")
+    data = base["image"]
+    sof = jpeg_sof(data)
+    sides = (0, 1, 7, 1080, 1920, 6325, 20_000, 32_000, 60_000, 65_535)
+    cases = []
+    for k in range(n):
+        w, h = (
+            int(sides[i]) if rng.random() < 0.6 else int(rng.integers(0, 65_536))
+            for i in rng.integers(len(sides), size=2)
+        )
+        if k % 2 == 0:
+            b = bytearray(data)
+            b[sof + 5 : sof + 9] = h.to_bytes(2, "big") + w.to_bytes(2, "big")  # SOF: length, precision, height, width
+            mutated, what = bytes(b), "JPEG SOF"
+        else:
+            mutated, what = png_with_size(w, h), "PNG IHDR"
+
+        def case(work, probe, mutated=mutated):
+            path = work / "000000.jpg"
+            path.write_bytes(mutated)
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setattr(runlog, "read_image", spy(probe, runlog.read_image))
+                base["predictor"].predict_file(path, frame_id=0)
+
+        cases.append((f"000000.jpg {what} declares {w} x {h}", case))
     return cases
 
 
@@ -1061,6 +1118,7 @@ CLASSES = {
     "timestamps": (timestamp_cases, lambda cid, work, msg: cid.split()[0] in msg),
     "rows": (row_cases, lambda cid, work, msg: cid.split()[0] in msg),
     "jpeg": (jpeg_cases, names_file("000000.jpg")),
+    "header": (header_cases, names_file("000000.jpg")),
     "model": (model_cases, names_file("model.npz")),
     "archive": (archive_cases, names_file("model.npz")),
     "bag": (bag_cases, names_bag),

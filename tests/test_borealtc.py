@@ -8,18 +8,18 @@ import numpy as np
 import pytest
 
 from tcp import G
-from tcp.data.borealtc import (
+from tcp.data.borealtc.command import main
+from tcp.data.borealtc.runs import find_runs, odometry_distance, read_run
+from tcp.data.borealtc.segments import (
     SKIP_IMU_GAP,
     SKIP_INCOMPLETE,
     SKIP_NOT_MOVING,
     SKIP_ODOM_GAP,
-    check_speed_bins,
-    find_runs,
-    main,
-    motion_stats,
-    odometry_distance,
-    read_run,
     segment_by_distance,
+)
+from tcp.data.borealtc.stats import (
+    check_speed_bins,
+    motion_stats,
     speed_bin_index,
     speed_bin_outside,
     speed_bin_rows,

@@ -5,6 +5,6 @@ from __future__ import annotations
 
 def motion_stats(argv):
     # deferred: for `tcp motion-stats` only
-    from tcp.data.borealtc import main as motion_stats_main
+    from tcp.data.borealtc.command import main as motion_stats_main
 
     return motion_stats_main(argv)

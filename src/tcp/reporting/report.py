@@ -200,6 +200,108 @@ def _rows_table(metrics, title, rows, metric, level, nd=3, width=26) -> list[str
     return lines
 
 
+def _tnud_class_counts(metrics: dict, cd_gate, folds: int) -> list[str]:
+    """Thesis Table 4.1: samples per TNUD class, training and prediction, then a blank line."""
+    train_note = " (training: mean per fold)" if folds > 1 else ""
+    lines = [f"Samples per TNUD class (thesis Table 4.1), CD_gate = {cd_gate}{train_note}"]
+    lines.append(f"  {'':14s}{'uniform':>12s}{'non-uniform':>13s}")
+    for split_name, name in (("train", "training"), ("test", "prediction")):
+        u, nu = metrics.get(f"n.{split_name}.uniform", 0), metrics.get(f"n.{split_name}.non_uniform", 0)
+        lines.append(f"  {name:14s}{round(u):>12d}{round(nu):>13d}")
+    lines.append("")
+    return lines
+
+
+def _rmse_table(
+    metrics: dict, cd_gate, tnud_enabled: bool, split: str, simulated: bool, level: float, block_length: float
+) -> list[str]:
+    """Thesis Table 4.3: the test (or out-of-fold) RMSE of every row with its interval and the sample counts."""
+    folds = int(metrics.get("split.folds_total", 1))
+    where = "simulated data" if simulated else "this data"
+    test = "out-of-fold" if folds > 1 else "test"
+    lines = [
+        f"{test.capitalize()} RMSE, g (thesis Table 4.3)"
+        + (f", CD_gate = {cd_gate}" if tnud_enabled else "")
+        + f"; {split}; {where}"
+    ]
+    lines.append(
+        f"  mean [{100 * level:g}% interval: bootstrap of {block_length:g} m distance blocks, stratified by run]"
+    )
+    lines.extend(_rows_table(metrics, "", ROWS, "rmse", level)[1:])
+    lines.append(
+        f"  ({test} samples: {int(metrics.get('n.test.all', 0))}, training samples: "
+        f"{round(metrics.get('n.train.all', 0))}{' per fold' if folds > 1 else ''})"
+    )
+    return lines
+
+
+def _paired_difference(metrics: dict, primary: bool, level: float) -> list[str]:
+    """The paired TNUD - no TNUD differences per class, and whether the primary comparison is among them."""
+    lines = ["Paired difference, TNUD - no TNUD (negative: TNUD better), from the same predictions"]
+    lines.append(f"  {'':18s}" + "".join(f"{name:>26s}" for _, name in _CLS))
+    for metric, name in (("rmse", "RMSE, g"), ("nlpd", "NLPD, nats")):
+        cells = [with_interval(metrics, f"diff.tnud_minus_pooled.{cls}.{metric}", level) for cls, _ in _CLS]
+        lines.append(f"  {name:18s}" + "".join(f"{c:>26s}" for c in cells))
+    primary_text = with_interval(metrics, "diff.tnud_minus_pooled.all.rmse", level)
+    if primary:
+        lines.append(
+            f"  PRIMARY comparison (TNUD - no TNUD, all samples, RMSE, blocked split): {primary_text}; "
+            "every other cell is exploratory"
+        )
+    else:
+        lines.append(
+            "  exploratory: the primary comparison (TNUD - no TNUD, all samples, RMSE) is made with split=blocked"
+        )
+    return lines
+
+
+def _calibration_table(metrics: dict, level: float) -> list[str]:
+    """Coverage of the 95% interval and NLPD over all samples, for every row that has them."""
+    lines = ["Calibration, all samples"]
+    lines.append(f"  {'':18s}{'coverage of the 95% interval':>30s}{'NLPD, nats':>26s}")
+    for key, name in ROWS:
+        if f"{key}.all.coverage95" in metrics:
+            lines.append(
+                f"  {name:18s}{with_interval(metrics, f'{key}.all.coverage95', level):>30s}"
+                f"{with_interval(metrics, f'{key}.all.nlpd', level):>26s}"
+            )
+    return lines
+
+
+def _per_frame_table(metrics: dict, level: float) -> list[str]:
+    """Per-frame RMSE and NLPD of the first two rows (a frame's loss: the mean over its rows)."""
+    lines = [f"Per-frame loss (a frame's loss: the mean over its rows; {int(metrics.get('n.per_frame', 0))} frames)"]
+    lines.append(f"  {'':18s}{'RMSE, g':>24s}{'NLPD, nats':>24s}")
+    for key, name in ROWS[:2]:
+        if f"{key}.per_frame.rmse" in metrics:
+            lines.append(
+                f"  {name:18s}{with_interval(metrics, f'{key}.per_frame.rmse', level):>24s}"
+                f"{with_interval(metrics, f'{key}.per_frame.nlpd', level):>24s}"
+            )
+    return lines
+
+
+def _fold_interval(metrics: dict, tnud_enabled: bool, split: str, level: float) -> list[str]:
+    """The Nadeau-Bengio interval of the fold RMSEs, or why runs held out in turn have none; [] otherwise."""
+    folds = int(metrics.get("split.folds_total", 1))
+    objective = objective_key(tnud_enabled)
+    lo_name, hi_name = ci_names(level)
+    if f"{objective}.folds_mean" in metrics:
+        return [
+            "",
+            f"Mean of the {folds} fold RMSEs ({objective}), Nadeau-Bengio corrected {100 * level:g}% interval: "
+            f"{metrics[f'{objective}.folds_mean']:.3f} [{metrics[f'{objective}.folds_nb_{lo_name}']:.3f}, "
+            f"{metrics[f'{objective}.folds_nb_{hi_name}']:.3f}]",
+        ]
+    if split.startswith("split=by_run") and folds > 1:
+        return [
+            "",
+            f"({folds} runs held out in turn: too few for an interval over runs, which needs 10; the intervals above "
+            "hold these runs' conditions fixed)",
+        ]
+    return []
+
+
 def evaluation_tables(
     metrics: dict,
     cd_gate,
@@ -213,94 +315,18 @@ def evaluation_tables(
     """The report of one run: thesis Tables 4.1 and 4.3 with intervals, the baselines, the truth-feature
     reference and the noise floor, skill scores, the paired TNUD - no TNUD differences (the primary one named),
     calibration and per-frame losses. Every interval: a bootstrap of distance blocks within each run."""
-    pct = f"{100 * level:g}%"
-    where = "simulated data" if simulated else "this data"
     folds = int(metrics.get("split.folds_total", 1))
-    lines = []
-    if tnud_enabled:
-        train_note = " (training: mean per fold)" if folds > 1 else ""
-        lines.append(f"Samples per TNUD class (thesis Table 4.1), CD_gate = {cd_gate}{train_note}")
-        lines.append(f"  {'':14s}{'uniform':>12s}{'non-uniform':>13s}")
-        for split_name, name in (("train", "training"), ("test", "prediction")):
-            u, nu = metrics.get(f"n.{split_name}.uniform", 0), metrics.get(f"n.{split_name}.non_uniform", 0)
-            lines.append(f"  {name:14s}{round(u):>12d}{round(nu):>13d}")
-        lines.append("")
-    test = "out-of-fold" if folds > 1 else "test"
-    lines.append(
-        f"{test.capitalize()} RMSE, g (thesis Table 4.3)"
-        + (f", CD_gate = {cd_gate}" if tnud_enabled else "")
-        + f"; {split}; {where}"
-    )
-    lines.append(f"  mean [{pct} interval: bootstrap of {block_length:g} m distance blocks, stratified by run]")
-    body = _rows_table(metrics, "", ROWS, "rmse", level)[1:]
-    lines.extend(body)
-    lines.append(
-        f"  ({test} samples: {int(metrics.get('n.test.all', 0))}, training samples: "
-        f"{round(metrics.get('n.train.all', 0))}{' per fold' if folds > 1 else ''})"
-    )
+    lines = _tnud_class_counts(metrics, cd_gate, folds) if tnud_enabled else []
+    lines += _rmse_table(metrics, cd_gate, tnud_enabled, split, simulated, level, block_length)
     lines.append("")
-    lines.extend(
-        _rows_table(
-            metrics,
-            "Skill, 1 - MSE / MSE(constant)",
-            [r for r in ROWS if r[0] not in ("constant", "floor")],
-            "skill",
-            level,
-        )
-    )
+    skill_rows = [r for r in ROWS if r[0] not in ("constant", "floor")]
+    lines += _rows_table(metrics, "Skill, 1 - MSE / MSE(constant)", skill_rows, "skill", level)
     if tnud_enabled:
-        lines.append("")
-        lines.append("Paired difference, TNUD - no TNUD (negative: TNUD better), from the same predictions")
-        lines.append(f"  {'':18s}" + "".join(f"{name:>26s}" for _, name in _CLS))
-        for metric, name in (("rmse", "RMSE, g"), ("nlpd", "NLPD, nats")):
-            cells = [with_interval(metrics, f"diff.tnud_minus_pooled.{cls}.{metric}", level) for cls, _ in _CLS]
-            lines.append(f"  {name:18s}" + "".join(f"{c:>26s}" for c in cells))
-        primary_text = with_interval(metrics, "diff.tnud_minus_pooled.all.rmse", level)
-        if primary:
-            lines.append(
-                f"  PRIMARY comparison (TNUD - no TNUD, all samples, RMSE, blocked split): {primary_text}; "
-                "every other cell is exploratory"
-            )
-        else:
-            lines.append(
-                "  exploratory: the primary comparison (TNUD - no TNUD, all samples, RMSE) is made with split=blocked"
-            )
-    lines.append("")
-    lines.append("Calibration, all samples")
-    lines.append(f"  {'':18s}{'coverage of the 95% interval':>30s}{'NLPD, nats':>26s}")
-    for key, name in ROWS:
-        if f"{key}.all.coverage95" in metrics:
-            lines.append(
-                f"  {name:18s}{with_interval(metrics, f'{key}.all.coverage95', level):>30s}"
-                f"{with_interval(metrics, f'{key}.all.nlpd', level):>26s}"
-            )
+        lines += ["", *_paired_difference(metrics, primary, level)]
+    lines += ["", *_calibration_table(metrics, level)]
     if "pooled.per_frame.rmse" in metrics:
-        lines.append("")
-        lines.append(
-            f"Per-frame loss (a frame's loss: the mean over its rows; {int(metrics.get('n.per_frame', 0))} frames)"
-        )
-        lines.append(f"  {'':18s}{'RMSE, g':>24s}{'NLPD, nats':>24s}")
-        for key, name in ROWS[:2]:
-            if f"{key}.per_frame.rmse" in metrics:
-                lines.append(
-                    f"  {name:18s}{with_interval(metrics, f'{key}.per_frame.rmse', level):>24s}"
-                    f"{with_interval(metrics, f'{key}.per_frame.nlpd', level):>24s}"
-                )
-    objective = objective_key(tnud_enabled)
-    lo_name, hi_name = ci_names(level)
-    if f"{objective}.folds_mean" in metrics:
-        lines.append("")
-        lines.append(
-            f"Mean of the {folds} fold RMSEs ({objective}), Nadeau-Bengio corrected {pct} interval: "
-            f"{metrics[f'{objective}.folds_mean']:.3f} [{metrics[f'{objective}.folds_nb_{lo_name}']:.3f}, "
-            f"{metrics[f'{objective}.folds_nb_{hi_name}']:.3f}]"
-        )
-    elif split.startswith("split=by_run") and folds > 1:
-        lines.append("")
-        lines.append(
-            f"({folds} runs held out in turn: too few for an interval over runs, which needs 10; the intervals above "
-            "hold these runs' conditions fixed)"
-        )
+        lines += ["", *_per_frame_table(metrics, level)]
+    lines += _fold_interval(metrics, tnud_enabled, split, level)
     if metrics.get("persistence.fallbacks"):
         lines.append(
             f"persistence: {int(metrics['persistence.fallbacks'])} sample(s) had no finished window yet "

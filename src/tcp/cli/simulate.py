@@ -10,11 +10,8 @@ from tcp.core.errors import ConfigError
 from tcp.core.io import replace_path
 
 
-def simulate(argv):
-    # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
-    from tcp.sim import simulate_dataset
-    from tcp.sim.source import sim_config
-
+def parser() -> argparse.ArgumentParser:
+    """The ``tcp simulate`` command line."""
     p = argparse.ArgumentParser(
         prog="tcp simulate", description="Write simulated robot run logs (run-log folder format)."
     )
@@ -74,7 +71,15 @@ def simulate(argv):
         metavar="PNG",
         help="also write a contact sheet of the runs (frames per terrain type, ROIs drawn) to PNG",
     )
-    a = p.parse_args(argv)
+    return p
+
+
+def simulate(argv):
+    # deferred: the simulator, OpenCV and the bag writer, for `tcp simulate` only
+    from tcp.sim import simulate_dataset
+    from tcp.sim.source import sim_config
+
+    a = parser().parse_args(argv)
     if a.sheet is not None and a.format != "folder":
         raise ConfigError(f"--sheet draws run-log folders: give it with --format folder, not --format {a.format}")
     overrides = {k: v for k, v in (("seed", a.seed), ("n_runs", a.runs), ("frames_per_run", a.frames)) if v is not None}

@@ -185,50 +185,65 @@ def minimise_negative_lml(
     """
     from scipy.optimize import minimize  # deferred: scipy is heavy to import
 
-    params = [p for p, _ in named]
-    sizes = [p.numel() for p in params]
-    logs = np.concatenate([np.full(p.numel(), log_space and _softplus_positive(c)) for p, c in named])
-    last: dict[str, Any] = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
-
-    def assign(x):
-        raw = _raw_from_log(x, logs)
-        with torch.no_grad():
-            for p, chunk in zip(params, np.split(raw, np.cumsum(sizes)[:-1])):
-                p.copy_(torch.from_numpy(chunk).reshape(p.shape))
-        return raw
-
-    def loss_and_grad(x):
-        raw = assign(x)
-        for p in params:
-            p.grad = None
-        value = lml()
-        last.update(x=x.copy(), lml=float(value.detach()))
-        if not torch.isfinite(value):
-            # outside the positive-definite region: a huge loss, so the line search backs off
-            if trace is not None:
-                trace.append((time.perf_counter(), -math.inf))
-            return 1e10, np.zeros_like(x)
-        loss = -value / n
-        loss.backward()
-        grad = torch.cat([p.grad.reshape(-1) for p in params]).numpy().astype(np.float64)
-        if trace is not None:
-            trace.append((time.perf_counter(), last["lml"]))
-        return float(loss.detach()), _log_gradient(raw, grad, logs)
-
-    raw0 = torch.cat([p.detach().reshape(-1) for p in params]).numpy().astype(np.float64)
-    x0 = _log_from_raw(raw0, logs)
+    objective = _NegativeLml(named, lml, n, log_space, trace)
     res = minimize(
-        loss_and_grad,
-        x0,
+        objective,
+        objective.start(),
         jac=True,
         method="L-BFGS-B",
         options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": pgtol, "ftol": ftol, "maxcor": 20},
     )
-    x = np.asarray(res.x, dtype=np.float64)
-    assign(x)
-    if "x" in last and np.array_equal(last["x"], x):
-        value = last["lml"]
-    else:
-        with torch.no_grad():
-            value = float(lml())
+    value = objective.lml_at(np.asarray(res.x, dtype=np.float64))
     return value, int(res.nit), int(res.nfev), optimiser_status(res, pgtol)
+
+
+class _NegativeLml:
+    """L-BFGS-B's objective: ``-LML / n`` and its gradient in the optimiser's variables (see
+    :func:`minimise_negative_lml`, whose arguments these are), an evaluation setting the parameters."""
+
+    def __init__(self, named, lml, n: int, log_space: bool, trace=None):
+        self.params = [p for p, _ in named]
+        self.sizes = [p.numel() for p in self.params]
+        self.logs = np.concatenate([np.full(p.numel(), log_space and _softplus_positive(c)) for p, c in named])
+        self.lml, self.n, self.trace = lml, n, trace
+        self.last: dict[str, Any] = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
+
+    def start(self) -> np.ndarray:
+        """The optimiser's variables at the parameters' current values."""
+        raw0 = torch.cat([p.detach().reshape(-1) for p in self.params]).numpy().astype(np.float64)
+        return _log_from_raw(raw0, self.logs)
+
+    def assign(self, x) -> np.ndarray:
+        """Set the parameters to the optimiser's variables ``x``; returns the raw parameters."""
+        raw = _raw_from_log(x, self.logs)
+        with torch.no_grad():
+            for p, chunk in zip(self.params, np.split(raw, np.cumsum(self.sizes)[:-1])):
+                p.copy_(torch.from_numpy(chunk).reshape(p.shape))
+        return raw
+
+    def __call__(self, x) -> tuple:
+        """``(loss, gradient)`` at ``x``: a huge loss and no gradient outside the positive-definite region."""
+        raw = self.assign(x)
+        for p in self.params:
+            p.grad = None
+        value = self.lml()
+        self.last.update(x=x.copy(), lml=float(value.detach()))
+        if not torch.isfinite(value):
+            # outside the positive-definite region: a huge loss, so the line search backs off
+            if self.trace is not None:
+                self.trace.append((time.perf_counter(), -math.inf))
+            return 1e10, np.zeros_like(x)
+        loss = -value / self.n
+        loss.backward()
+        grad = torch.cat([p.grad.reshape(-1) for p in self.params]).numpy().astype(np.float64)
+        if self.trace is not None:
+            self.trace.append((time.perf_counter(), self.last["lml"]))
+        return float(loss.detach()), _log_gradient(raw, grad, self.logs)
+
+    def lml_at(self, x) -> float:
+        """Leave the parameters at ``x`` (the optimiser's end point) and return the LML there."""
+        self.assign(x)
+        if "x" in self.last and np.array_equal(self.last["x"], x):
+            return self.last["lml"]
+        with torch.no_grad():
+            return float(self.lml())

@@ -41,6 +41,16 @@ def parser() -> argparse.ArgumentParser:
         "for an image, a folder of images, a run-log folder or a ROS bag, with the stages the model was "
         "trained with.",
     )
+    _add_source_options(p)
+    _add_output_options(p)
+    _add_costmap_options(p)
+    _add_camera_and_bag_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _add_source_options(p: argparse.ArgumentParser) -> None:
+    """What to predict, and with which model."""
     p.add_argument(
         "input",
         type=Path,
@@ -55,6 +65,10 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="MLflow store for run ids (default $MLFLOW_TRACKING_URI, else sqlite:///<CWD>/outputs/mlflow.db)",
     )
+
+
+def _add_output_options(p: argparse.ArgumentParser) -> None:
+    """Where the predictions and overlays go, and what may be replaced there."""
     p.add_argument(
         "--out",
         type=Path,
@@ -76,6 +90,10 @@ def parser() -> argparse.ArgumentParser:
         f"refused before anything is predicted. tcp predict knows what it wrote from the list {MANIFEST} it "
         "keeps in each folder it writes into, and replaces those files freely",
     )
+
+
+def _add_costmap_options(p: argparse.ArgumentParser) -> None:
+    """The costmap, and the cost scale of overlays and costmaps."""
     p.add_argument(
         "--costmap",
         type=Path,
@@ -92,6 +110,10 @@ def parser() -> argparse.ArgumentParser:
         metavar=("LO", "HI"),
         help="colour/occupancy scale of overlays and costmaps (default: the training targets' range)",
     )
+
+
+def _add_camera_and_bag_options(p: argparse.ArgumentParser) -> None:
+    """The planned speed, the camera, and how ROS bags are read."""
     p.add_argument(
         "--speed",
         type=float,
@@ -120,8 +142,6 @@ def parser() -> argparse.ArgumentParser:
         help="ROS bags: one bag option over --bag-config, e.g. --bag imu_axis=x --bag topics.image=/cam/image "
         "(repeatable)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return p
 
 
 def main(argv=None) -> int:

@@ -147,36 +147,10 @@ class Predictor:
             Not a model file, a model written by an incompatible tcp (format or metadata), a model
             without its calibration (and none given), a stage that cannot be built here.
         """
-        from tcp.model.archive import ModelFileError  # deferred: the tcp.model package imports torch and GPyTorch
-        from tcp.model.gated import GatedModel  # deferred: torch and GPyTorch, imported when a model is loaded
-
         path = resolve_model(ref, tracking_uri)
-        document = read_model_document(path)
-        check_model_targets(document, path)  # before anything is imported or built
-        version = document.get("tcp_version")
-        try:
-            model = GatedModel.load(path)
-        except ModelFileError:
-            raise  # one line naming the file and the entry already
-        except (ValueError, KeyError, TypeError, MemoryError, RecursionError) as e:
-            raise InputError(path, f"cannot read the model written by tcp {version}: {e}") from None
-        meta = model.meta or {}
-        missing = [k for k in REQUIRED_META if k not in meta]
-        if missing:
-            raise InputError(
-                path,
-                f"model metadata lacks {missing} (written by tcp {version}; tcp {tcp.__version__} needs "
-                f"{list(REQUIRED_META) + [contracts.META_CALIBRATION]}); retrain the model with this tcp",
-            )
+        model, meta = _read_model(path)
         if calibration is None:
-            if not meta.get(contracts.META_CALIBRATION):
-                raise InputError(
-                    path,
-                    f"the model carries no camera calibration (metadata key {contracts.META_CALIBRATION!r}): the ROIs "
-                    "cannot be placed in the image; retrain with this tcp or pass the camera's "
-                    "calibration (Predictor.load(..., calibration=...), tcp predict --calibration run.yaml)",
-                )
-            calibration = Calibration.from_dict(meta[contracts.META_CALIBRATION], source=f"{path} (calibration)")
+            calibration = _model_calibration(meta, path)
         robot = RobotGeometry.from_dict(meta[contracts.META_ROBOT], source=f"{path} (robot)")
         stages = _build_stages(meta[contracts.META_STAGES], path)
         _check_rois_inside(stages["roi"], calibration, robot, path)
@@ -186,25 +160,7 @@ class Predictor:
             except ValueError as e:
                 raise InputError(path, f"cannot restore the model's trained descriptor: {e}") from None
         speed_input = SpeedInput.from_meta(meta, path)
-        d_model = model.regressors["pooled"]
-        n_feat = _n_features(d_model)
-        want = contracts.combined_width(stages["descriptor"].dim, meta[contracts.META_COMBINE]) + (
-            speed_input is not None
-        )
-        if n_feat is not None and n_feat != want:
-            with_speed = " with the speed" if speed_input is not None else ""
-            raise InputError(
-                path,
-                f"the regressor takes {n_feat} features but the saved descriptor gives "
-                f"{want}{with_speed}; the model file is inconsistent",
-            )
-        names = meta.get(contracts.META_FEATURE_NAMES)
-        if speed_input is not None and isinstance(names, list) and names and names[-1] != SPEED_FEATURE:
-            raise InputError(
-                path,
-                f"the model records a speed input but its last feature is {names[-1]!r}, not "
-                f"{SPEED_FEATURE!r}; the model file is inconsistent",
-            )
+        _check_feature_width(model, meta, stages["descriptor"].dim, speed_input, path)
         bag = merge_bag_options(
             model_bag_options(meta.get(contracts.META_BAG), path), bag, source=f"{path} (bag options)"
         )
@@ -419,6 +375,65 @@ def _build_stages(stage_cfgs, path) -> dict:
                 path, f"the model's {kind} stage {cfg['_target_']} cannot be built here ({e}){hint}"
             ) from None
     return stages
+
+
+def _read_model(path) -> tuple:
+    """``(model, meta)``: the :class:`tcp.model.gated.GatedModel` in the model file ``path`` (its targets
+    checked before anything is imported or built) and its metadata, which holds every key this tcp needs."""
+    from tcp.model.archive import ModelFileError  # deferred: the tcp.model package imports torch and GPyTorch
+    from tcp.model.gated import GatedModel  # deferred: torch and GPyTorch, imported when a model is loaded
+
+    document = read_model_document(path)
+    check_model_targets(document, path)  # before anything is imported or built
+    version = document.get("tcp_version")
+    try:
+        model = GatedModel.load(path)
+    except ModelFileError:
+        raise  # one line naming the file and the entry already
+    except (ValueError, KeyError, TypeError, MemoryError, RecursionError) as e:
+        raise InputError(path, f"cannot read the model written by tcp {version}: {e}") from None
+    meta = model.meta or {}
+    missing = [k for k in REQUIRED_META if k not in meta]
+    if missing:
+        raise InputError(
+            path,
+            f"model metadata lacks {missing} (written by tcp {version}; tcp {tcp.__version__} needs "
+            f"{list(REQUIRED_META) + [contracts.META_CALIBRATION]}); retrain the model with this tcp",
+        )
+    return model, meta
+
+
+def _model_calibration(meta, path) -> Calibration:
+    """The camera calibration the model file ``path`` carries in its metadata ``meta``."""
+    if not meta.get(contracts.META_CALIBRATION):
+        raise InputError(
+            path,
+            f"the model carries no camera calibration (metadata key {contracts.META_CALIBRATION!r}): the ROIs "
+            "cannot be placed in the image; retrain with this tcp or pass the camera's "
+            "calibration (Predictor.load(..., calibration=...), tcp predict --calibration run.yaml)",
+        )
+    return Calibration.from_dict(meta[contracts.META_CALIBRATION], source=f"{path} (calibration)")
+
+
+def _check_feature_width(model, meta, descriptor_dim: int, speed_input, path) -> None:
+    """Check that the model's regressor takes the features its saved descriptor (``descriptor_dim`` wide),
+    combination (metadata ``meta``) and speed input give, and that a speed input is its last feature."""
+    n_feat = _n_features(model.regressors["pooled"])
+    want = contracts.combined_width(descriptor_dim, meta[contracts.META_COMBINE]) + (speed_input is not None)
+    if n_feat is not None and n_feat != want:
+        with_speed = " with the speed" if speed_input is not None else ""
+        raise InputError(
+            path,
+            f"the regressor takes {n_feat} features but the saved descriptor gives "
+            f"{want}{with_speed}; the model file is inconsistent",
+        )
+    names = meta.get(contracts.META_FEATURE_NAMES)
+    if speed_input is not None and isinstance(names, list) and names and names[-1] != SPEED_FEATURE:
+        raise InputError(
+            path,
+            f"the model records a speed input but its last feature is {names[-1]!r}, not "
+            f"{SPEED_FEATURE!r}; the model file is inconsistent",
+        )
 
 
 def _check_rois_inside(roi, calibration, robot, path) -> None:

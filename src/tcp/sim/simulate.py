@@ -258,84 +258,94 @@ def simulate_run(
     name = run_name(run_index)
     root = Path(out_dir) / name
     d = drive_run(cfg, run_index, robot)
-    world, profile, motion, z_frames, t_frames, z_last = d.world, d.profile, d.motion, d.z_frames, d.t_frames, d.z_last
-    t, z, t_imu, az, az_repeat = d.t, d.z, d.t_imu, d.az, d.az_repeat
-    t_odo, wl, wr = d.t_odo, d.wheel_l, d.wheel_r
-
-    heave = np.interp(t_frames, motion.t, motion.heave)
-    pitch = np.interp(t_frames, motion.t, motion.pitch)
-    roll = np.interp(t_frames, motion.t, motion.roll)
-    x_true = np.zeros_like(z_frames)
-
+    frames = _frame_truth(cfg, d)
     writer = RunLogWriter(
         root, name, cal, robot, image_format=cfg.image_format, jpeg_quality=cfg.jpeg_quality, overwrite=overwrite
     )
-    writer.extra_meta["simulator"] = {
-        "version": SIM_VERSION,
-        "run_index": int(run_index),
-        "config": cfg.to_dict(),
-        "lighting": world.lighting,
-    }
-    if not cfg.constant_speed():  # what the run drew (absent for a constant speed: run.yaml as before)
-        writer.extra_meta["simulator"]["speed"] = {"base_speed": profile.base_speed, "phases": list(profile.phases)}
-    if cfg.has_photos():  # what the photos held, beside their paths
-        writer.extra_meta["simulator"]["texture_files_sha256"] = [
-            None if f is None else file_digest(f) for f in cfg.terrain_texture_files
-        ]
+    writer.extra_meta["simulator"] = _simulator_meta(cfg, run_index, d)
     try:
-        renderer = Renderer(cfg, cal, world)
-        for i in range(cfg.frames_per_run):
-            rgb = renderer.render(x_true[i], z_frames[i], heave[i], pitch[i], roll[i], frame_key=i)
-            writer.add_frame(float(t_frames[i]), rgb, frame_id=i)
-            if progress is not None:
-                progress(1)
-        writer.set_imu(t_imu, az, unit="g")
-        writer.set_wheels(t_odo, wl, wr)
-
-        td = writer.truth_dir
-        a = world.artifacts
-        keep = a.z < z_last + cfg.view_far + 1.0
-        a = a.select(keep & (a.z > -1.0))
-        write_csv(
-            td / "artifacts.csv",
-            {
-                "id": np.arange(len(a)),
-                "kind": a.kind,
-                "x": a.x,
-                "z": a.z,
-                "radius": a.radius,
-                "height": a.height,
-                "length": a.length,
-                "angle": a.angle,
-            },
-            float_format="%.6f",
-        )
-        write_csv(td / "terrain.csv", world.patches_table(), float_format="%.6f")
-        write_csv(
-            td / "frames.csv",
-            {
-                "frame_id": np.arange(cfg.frames_per_run),
-                "t": t_frames,
-                "z_true": z_frames,
-                "x_true": x_true,
-                "heave": heave,
-                "pitch": pitch,
-                "roll": roll,
-            },
-            float_format="%.9g",
-        )
-        # the true origin travel and speed at the IMU sample times (closed forms of a constant drive, else the
-        # travel integrated on the physics grid and the speed profile itself)
-        write_csv(
-            td / "trajectory.csv",
-            {"t": t_imu, "z": travel_at(profile, t_imu, t, z), "speed": profile.speed(t_imu)},
-            float_format="%.9g",
-        )
-        write_csv(td / "imu_repeat.csv", {"t": t_imu, "az": az_repeat}, float_format="%.6f")  # as imu.csv
+        _render_frames(cfg, cal, d.world, frames, writer, progress)
+        writer.set_imu(d.t_imu, d.az, unit="g")
+        writer.set_wheels(d.t_odo, d.wheel_l, d.wheel_r)
+        _write_truth(writer.truth_dir, cfg, d, frames)
         return writer.close()
     except OSError:  # a full disk, a read-only folder: no unfinished run is left to fill it
         writer.discard()
         raise
+
+
+def _frame_truth(cfg: SimConfig, d: DrivenRun) -> dict:
+    """Each frame's true pose, the columns of ``truth/frames.csv``: its time, the origin's travel, the lateral
+    offset (none: the robot drives straight) and the body's heave, pitch and roll at the camera's time."""
+    motion = d.motion
+    return {
+        "frame_id": np.arange(cfg.frames_per_run),
+        "t": d.t_frames,
+        "z_true": d.z_frames,
+        "x_true": np.zeros_like(d.z_frames),
+        "heave": np.interp(d.t_frames, motion.t, motion.heave),
+        "pitch": np.interp(d.t_frames, motion.t, motion.pitch),
+        "roll": np.interp(d.t_frames, motion.t, motion.roll),
+    }
+
+
+def _simulator_meta(cfg: SimConfig, run_index: int, d: DrivenRun) -> dict:
+    """The ``simulator`` section of the run's ``run.yaml``: what made the run, and what it drew."""
+    meta = {
+        "version": SIM_VERSION,
+        "run_index": int(run_index),
+        "config": cfg.to_dict(),
+        "lighting": d.world.lighting,
+    }
+    if not cfg.constant_speed():  # what the run drew (absent for a constant speed: run.yaml as before)
+        meta["speed"] = {"base_speed": d.profile.base_speed, "phases": list(d.profile.phases)}
+    if cfg.has_photos():  # what the photos held, beside their paths
+        meta["texture_files_sha256"] = [None if f is None else file_digest(f) for f in cfg.terrain_texture_files]
+    return meta
+
+
+def _render_frames(cfg: SimConfig, cal, world: TerrainWorld, frames: dict, writer: RunLogWriter, progress) -> None:
+    """Render each frame at its true pose (``frames``, see :func:`_frame_truth`) into ``writer``."""
+    x, z, heave, pitch, roll = (frames[k] for k in ("x_true", "z_true", "heave", "pitch", "roll"))
+    renderer = Renderer(cfg, cal, world)
+    for i in range(cfg.frames_per_run):
+        rgb = renderer.render(x[i], z[i], heave[i], pitch[i], roll[i], frame_key=i)
+        writer.add_frame(float(frames["t"][i]), rgb, frame_id=i)
+        if progress is not None:
+            progress(1)
+
+
+def _write_truth(td: Path, cfg: SimConfig, d: DrivenRun, frames: dict) -> None:
+    """Write the run's ground truth into its truth folder ``td``: the artifacts in view, the terrain patches, the
+    frames' poses, the trajectory at the IMU times and the repeat IMU trace."""
+    a = d.world.artifacts
+    keep = a.z < d.z_last + cfg.view_far + 1.0
+    a = a.select(keep & (a.z > -1.0))
+    write_csv(
+        td / "artifacts.csv",
+        {
+            "id": np.arange(len(a)),
+            "kind": a.kind,
+            "x": a.x,
+            "z": a.z,
+            "radius": a.radius,
+            "height": a.height,
+            "length": a.length,
+            "angle": a.angle,
+        },
+        float_format="%.6f",
+    )
+    write_csv(td / "terrain.csv", d.world.patches_table(), float_format="%.6f")
+    write_csv(td / "frames.csv", frames, float_format="%.9g")
+    # the true origin travel and speed at the IMU sample times (closed forms of a constant drive, else the
+    # travel integrated on the physics grid and the speed profile itself)
+    t_imu = d.t_imu
+    write_csv(
+        td / "trajectory.csv",
+        {"t": t_imu, "z": travel_at(d.profile, t_imu, d.t, d.z), "speed": d.profile.speed(t_imu)},
+        float_format="%.9g",
+    )
+    write_csv(td / "imu_repeat.csv", {"t": t_imu, "az": d.az_repeat}, float_format="%.6f")  # as imu.csv
 
 
 def _simulate_run_job(cfg, k, out_root, queue, robot, overwrite):

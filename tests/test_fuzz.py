@@ -580,6 +580,19 @@ def jpeg_scan_range(data: bytes) -> tuple[int, int]:
     return sos + 2 + length, end
 
 
+def image_case(base, mutated: bytes):
+    """A case: ``mutated`` written as a frame's image and predicted, the image reader spied on."""
+
+    def case(work, probe):
+        path = work / "000000.jpg"
+        path.write_bytes(mutated)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(runlog, "read_image", spy(probe, runlog.read_image))
+            base["predictor"].predict_file(path, frame_id=0)
+
+    return case
+
+
 def jpeg_cases(base, n=40):
     rng = rng_for("jpeg")
     data = base["image"]
@@ -621,14 +634,7 @@ def jpeg_cases(base, n=40):
             else f"{diff.size} bytes from {diff[0] if diff.size else '-'}"
         )
 
-        def case(work, probe, mutated=mutated):
-            path = work / "000000.jpg"
-            path.write_bytes(mutated)
-            with pytest.MonkeyPatch.context() as mp:
-                mp.setattr(runlog, "read_image", spy(probe, runlog.read_image))
-                base["predictor"].predict_file(path, frame_id=0)
-
-        cases.append((f"000000.jpg {kind} ({where})", case))
+        cases.append((f"000000.jpg {kind} ({where})", image_case(base, mutated)))
     return cases
 
 
@@ -676,14 +682,7 @@ def header_cases(base, n=24):
         else:
             mutated, what = png_with_size(w, h), "PNG IHDR"
 
-        def case(work, probe, mutated=mutated):
-            path = work / "000000.jpg"
-            path.write_bytes(mutated)
-            with pytest.MonkeyPatch.context() as mp:
-                mp.setattr(runlog, "read_image", spy(probe, runlog.read_image))
-                base["predictor"].predict_file(path, frame_id=0)
-
-        cases.append((f"000000.jpg {what} declares {w} x {h}", case))
+        cases.append((f"000000.jpg {what} declares {w} x {h}", image_case(base, mutated)))
     return cases
 
 

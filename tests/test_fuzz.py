@@ -795,11 +795,11 @@ def write_archive(src: Path, dst: Path, members: dict, drop=()) -> Path:
     return dst
 
 
-def _deep(depth):
-    value: object = 1.0
-    for _ in range(depth):
-        value = [value] if depth % 2 else {"a": value}
-    return value
+def _deep_text(depth):
+    """The JSON text of 1.0 nested ``depth`` deep (in lists for an odd depth, else in objects), written without
+    recursion: json.dumps would recurse once a level, past the stack of a pytest-xdist worker."""
+    opening, closing = ("[", "]") if depth % 2 else ('{"a": ', "}")
+    return opening * depth + "1.0" + closing * depth
 
 
 def archive_cases(base, n=36):
@@ -861,8 +861,8 @@ def archive_cases(base, n=36):
         elif op == "deep_document":
             depth = int((10, 70, 500, 950, 5000)[rng.integers(5)])
             doc = json.loads(json.dumps(doc0))
-            doc["meta"]["deep"] = _deep(depth)
-            text = json.dumps(doc)
+            doc["meta"]["deep"] = "<deep>"
+            text = json.dumps(doc).replace('"<deep>"', _deep_text(depth))
             members, cid = (
                 {f"{_META_KEY}.npy": npy_header((), f"<U{len(text)}") + text.encode("utf-32-le")},
                 f"document {depth} deep",

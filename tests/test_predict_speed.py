@@ -290,9 +290,8 @@ def test_a_model_file_whose_speed_record_does_not_match_its_regressor_is_refused
 
 def test_mlflow_models_serve_answers_at_the_requested_speed_as_the_predictor(speed_trained, tmp_path):
     import os
-    import subprocess
 
-    from tests.test_serving import BIN, _die_with_parent, free_port, http, stop_server, wait_ready
+    from tests.test_serving import BIN, free_port, http, start_server, stop_server, wait_ready
 
     rec, image = speed_trained["record"], speed_trained["images"][1]
     port = free_port()
@@ -318,17 +317,7 @@ def test_mlflow_models_serve_answers_at_the_requested_speed_as_the_predictor(spe
         "--port",
         str(port),
     ]
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen(
-            cmd,
-            env=env,
-            cwd=tmp_path,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-            preexec_fn=_die_with_parent,
-        )
+    proc = start_server(cmd, env, tmp_path, log_path)
     try:
         wait_ready(proc, base, log_path)
         p = Predictor.load(speed_trained["model_path"])

@@ -179,18 +179,38 @@ def stop_server(proc):
     proc.wait(timeout=15)
 
 
+def start_server(cmd, env, cwd, log_path):
+    """Start a server command (``mlflow models serve``, ``tcp serve``) in its own process group, its output to
+    ``log_path``; it dies with pytest (:func:`_die_with_parent`) and :func:`stop_server` stops it."""
+    with open(log_path, "wb") as log:
+        return subprocess.Popen(
+            cmd,
+            env=env,
+            cwd=cwd,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
+
+
 def wait_ready(proc, base, log_path):
     deadline = time.monotonic() + SERVER_START_TIMEOUT_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            pytest.fail(f"mlflow models serve exited with {proc.returncode}:\n{log_path.read_text()[-3000:]}")
+            pytest.fail(
+                f"the server ({proc.args[0]} ...) exited with {proc.returncode}:\n{log_path.read_text()[-3000:]}"
+            )
         try:
             if http("GET", f"{base}/ping", timeout=2)[0] == 200:
                 return
         except (urllib.error.URLError, ConnectionError, OSError):
             pass
         time.sleep(0.5)
-    pytest.fail(f"mlflow models serve not ready after {SERVER_START_TIMEOUT_S} s:\n{log_path.read_text()[-3000:]}")
+    pytest.fail(
+        f"the server ({proc.args[0]} ...) not ready after {SERVER_START_TIMEOUT_S} s:\n{log_path.read_text()[-3000:]}"
+    )
 
 
 @pytest.mark.slow
@@ -220,17 +240,7 @@ def test_mlflow_models_serve_answers_as_tcp_predict(logged, tmp_path, capsys):
         str(port),
     ]
     t0 = time.monotonic()
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen(
-            cmd,
-            env=env,
-            cwd=tmp_path,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-            preexec_fn=_die_with_parent,
-        )
+    proc = start_server(cmd, env, tmp_path, log_path)
     try:
         wait_ready(proc, base, log_path)
         started = time.monotonic() - t0
@@ -365,17 +375,7 @@ def test_tcp_serve_answers_as_mlflow_serve_and_refuses_a_huge_body_before_readin
         "--max-body-bytes",
         str(BODY_LIMIT),
     ]
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen(
-            cmd,
-            env=env,
-            cwd=tmp_path,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-            preexec_fn=_die_with_parent,
-        )
+    proc = start_server(cmd, env, tmp_path, log_path)
     try:
         wait_ready(proc, base, log_path)
         # a normal request: the answer `mlflow models serve` gives (the same numbers as the Predictor) ...

@@ -25,7 +25,7 @@ from tcp.core.contracts import COMBINES, combine_rois
 from tcp.data.featurecache import feature_cache_dir, run_cache_file, run_outputs
 from tcp.data.perframe import awaits_fit, default_workers
 from tcp.data.runlog import RunLog
-from tcp.data.samples import SIDES, Samples, combined_names
+from tcp.data.samples import ROW_ARRAYS, SIDES, Samples, combined_names
 from tcp.data.sources import read_run
 from tcp.data.truth import read_truth, roi_ground_truth, truth_feature_names, truth_features
 from tcp.stages.roi import wheel_track_x_bounds
@@ -124,26 +124,7 @@ def _form_samples(per_run, stages, combine, report, truth_X=None, truth_types=No
         raise ValueError(f"pairing.combine must be one of {list(COMBINES)}, got {combine!r}")
     desc = stages["descriptor"]
     trainable = awaits_fit(desc)
-    cols: dict[str, list[Any]] = {
-        k: []
-        for k in (
-            "X",
-            "y",
-            "run",
-            "frame_id",
-            "side",
-            "s",
-            "top_cd",
-            "roi_pixels",
-            "truth_artifact",
-            "truth_terrain",
-            "t",
-            "t_window_end",
-            "y_repeat",
-            "speed",
-            "patches",
-        )
-    }
+    cols: dict[str, list[Any]] = {k: [] for k in (*ROW_ARRAYS, "t", "t_window_end", "y_repeat", "speed", "patches")}
     tx_cols = []
     K = max([o["top_cd"].shape[2] for _, o, _ in per_run], default=1)
     has_truth = all(t is not None for _, _, t in per_run) and len(per_run) > 0

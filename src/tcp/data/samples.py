@@ -18,6 +18,10 @@ from tcp.stages.tnud import tnud_labels
 SIDES = ("left", "right")
 
 
+ROW_ARRAYS = ("X", "y", "run", "frame_id", "side", "s", "top_cd", "roi_pixels", "truth_artifact", "truth_terrain")
+"""The per-row arrays every :class:`Samples` holds (the optional ones, ``t`` ... ``patches``, apart)."""
+
+
 @dataclass
 class Samples:
     """One row per sample (per ROI, or per frame with ``pairing.combine``)."""
@@ -81,21 +85,7 @@ class Samples:
 
     def take(self, idx) -> "Samples":
         idx = np.asarray(idx)
-        arrays = {
-            k: getattr(self, k)[idx]
-            for k in (
-                "X",
-                "y",
-                "run",
-                "frame_id",
-                "side",
-                "s",
-                "top_cd",
-                "roi_pixels",
-                "truth_artifact",
-                "truth_terrain",
-            )
-        }
+        arrays = {k: getattr(self, k)[idx] for k in ROW_ARRAYS}
         patches = None if self.patches is None else self.patches[idx]
         truth_X = None if self.truth_X is None else self.truth_X[idx]
         t, t_window_end, y_repeat, speed = self.t, self.t_window_end, self.y_repeat, self.speed

@@ -1,17 +1,18 @@
-# The README's two commands: `make run` (set up + the default experiment) and `make test`.
+# The README's two commands: `make run` (set up + the default experiment) and `make test`; the documentation site
+# (docs/, mkdocs.yml): `make docs` and `make docs-serve`.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tcp-installed
 
-.PHONY: run test test-fast lint setup clean-outputs
+.PHONY: run test test-fast lint docs docs-serve setup clean-outputs
 
 $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# the CPU build of torch first (it lies on local disk), so no dependency can pull a CUDA build
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e ".[test]"
+	$(BIN)/python -m pip install -q -e ".[test,docs]"
 	# the alternative stages, each its own distribution registered through the same entry points
 	$(BIN)/python -m pip install -q -e plugins/lbp
 	$(BIN)/python -m pip install -q -e plugins/cnn
@@ -27,7 +28,7 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile $(ARGS)
 
-# the unit tests: everything but the tests marked slow (README, "The test loop")
+# the unit tests: everything but the tests marked slow (docs/testing.md, "The slow marker")
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow" $(ARGS)
 
@@ -39,6 +40,15 @@ lint: $(STAMP)
 	echo "ruff format --check"; $(BIN)/ruff format --check || status=1; \
 	echo "mypy"; $(BIN)/mypy || status=1; \
 	exit $$status
+
+# the documentation site into site/: MkDocs + Material, the API reference from the docstrings (mkdocstrings);
+# --strict: a broken link or anchor, a missing ::: target or a docstring the numpy parser refuses fails it
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
+
+# the same site at http://127.0.0.1:8000, rebuilt on every edit of docs/, mkdocs.yml or src/
+docs-serve: $(STAMP)
+	$(BIN)/mkdocs serve --watch src
 
 clean-outputs:
 	rm -rf outputs

@@ -353,9 +353,7 @@ class ContrastDistanceTnud:
     global contrast still over the whole level); the values equal the whole-image map's to float32
     rounding. ``keep_map`` computes the whole map (for figures) and takes the values from it.
 
-    Parameters
-    ----------
-    See :class:`ContrastDistanceConfig`.
+    The parameters are the fields of :class:`ContrastDistanceConfig`, with their defaults and meanings.
     """
 
     enabled = True

@@ -265,6 +265,18 @@ def test_every_tcp_name_in_backticks_exists(page, index):
     assert not unknown, f"{rel(page)} names what src/ neither defines nor writes: {unknown}"
 
 
+REPO_PATH = re.compile(r"^(?:src|tests|benchmarks|scripts|conf|plugins|docs|\.ci)/[\w./-]*$")
+
+
+@pytest.mark.parametrize("page", [README, *TEXT_PAGES], ids=rel)
+def test_every_repository_path_in_backticks_exists(page):
+    """``tests/test_pairing.py``, ``scripts/slurm_cluster.py``, ``conf/hydra/launcher/submitit_slurm.yaml``: files
+    the pages send the reader to (a ``::test`` suffix names a test in the file; ``<kind>`` is a placeholder)."""
+    paths = {code.strip("`").split("::")[0] for code in DOTTED.findall(prose(page.read_text()))}
+    missing = sorted(p for p in paths if REPO_PATH.match(p) and not (REPO / p).exists())
+    assert not missing, f"{rel(page)} names files the repository does not have: {missing}"
+
+
 def test_the_api_reference_has_every_module(index):
     directives = {
         m[1]: page

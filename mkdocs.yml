@@ -43,6 +43,9 @@ plugins:
           paths: [src]
           options:
             docstring_style: numpy
+            # the docstrings' Sphinx roles (:class:`x`) as links to the reference, or as code where x is not in it
+            extensions:
+              - scripts/griffe_sphinx_roles.py:SphinxRoles
             # every public name of a module, documented or not; a private one (_name) never
             show_if_no_docstring: true
             filters: ["!^_"]

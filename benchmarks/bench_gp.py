@@ -21,9 +21,11 @@ gives the reference optimum tcp's LML is compared with ("tcp-restarts": the wors
     .venv/bin/python benchmarks/bench_gp.py --table                        # n = 2300, d = 16: fit, accuracy, latency, memory
     .venv/bin/python benchmarks/bench_gp.py --table --n 100000 --methods svgp
     .venv/bin/python benchmarks/bench_gp.py --speed --seeds 0,1,2 --threads 1   # the speed kernel's fit cost
+    .venv/bin/python benchmarks/bench_gp.py --speed --seeds 0,1,2 --threads 1 --baseline-rev de4f133
 
-``--speed`` (issue 17) prints one table: the speed-aware exact GP's fit against the isotropic fast path
-(:func:`speed_main`).
+``--speed`` (issues 17, 28) prints one table: the speed-aware exact GP's fit against the isotropic fast path
+(:func:`speed_main`); ``--baseline-rev REV`` adds the speed-kernel fits of an older commit, timed in the
+same run.
 
 ``--table`` prints one table: fit time, log marginal likelihood (the SVGP row shows n x its ELBO, a lower
 bound), test RMSE, NLPD, 95 % interval coverage, warm predict latency (median) for 1 and 258 points, and
@@ -277,54 +279,163 @@ def speed_data(n, d=16, seed=0):
     return np.column_stack([X, v]), f * v / 0.25 + 0.5 * rng.normal(size=n)
 
 
-def speed_main(args) -> list[str]:
-    """``--speed``: fit seconds of the speed-aware exact GP (``speed_input=True``: GPyTorch's matrix and
-    autograd) against today's isotropic fast path, at ``--n`` and ``--d`` texture features + 1 speed column,
-    medians over ``--seeds`` data sets, at the first of ``--threads``. Rows: isotropic RBF on the texture
-    columns alone (speed-blind), isotropic RBF with speed as a 17th plain column (the fast path), the speed
-    kernel over an isotropic and over an ARD texture RBF. Test RMSE on ``--n-test`` held-out rows."""
+SPEED_CASES = {
+    "iso, texture only": (False, False, False),
+    "iso, speed as a column": (False, False, True),
+    "speed kernel, iso": (True, False, True),
+    "speed kernel, ARD": (True, True, True),
+}
+"""``--speed``'s fits: name -> (speed_input, ARD texture RBF, the speed column in X)."""
+BASELINE_CASES = ("speed kernel, iso", "speed kernel, ARD")
+"""The fits ``--baseline-rev`` also times at the older commit."""
+WORKER_MARK = "SPEED-WORKER-JSON "
+"""The line a ``--speed-worker`` subprocess prints its results on."""
+
+
+def speed_fit(case, X_tr, y_tr, X_te, y_te, d: int) -> dict:
+    """One timed fit of ``SPEED_CASES[case]`` with whichever ``tcp`` is imported (this tree's, or a
+    baseline commit's in a ``--speed-worker``): seconds, evaluations, LML, test RMSE, speed hyperparameters."""
     from tcp.gp.exact import ExactGPRegressor
     from tcp.gp.kernels import RbfKernel
 
+    speed, ard, with_v = SPEED_CASES[case]
+    cols = slice(None) if with_v else slice(0, d)
+    reg = ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed)
+    t = time.perf_counter()
+    reg.fit(X_tr[:, cols], y_tr)
+    fit_s = time.perf_counter() - t
+    info = reg.info()
+    return {
+        "fit_s": fit_s,
+        "evals": info["evaluations"],
+        "lml": info["lml"],
+        "rmse": rmse(y_te, reg.predict(X_te[:, cols]).mean),
+        "l_v": info.get("speed_lengthscale", math.nan),
+        "slope": info.get("speed_slope", math.nan),
+        "converged": info["converged"],
+    }
+
+
+def speed_warm(cases, d: int) -> None:
+    """Untimed small fits of ``cases``: imports and first calls."""
+    from tcp.gp.exact import ExactGPRegressor
+    from tcp.gp.kernels import RbfKernel
+
+    X, y = speed_data(100, d, 99)
+    for case in cases:
+        speed, ard, with_v = SPEED_CASES[case]
+        ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed, max_iter=5).fit(X if with_v else X[:, :-1], y)
+
+
+def speed_split(args, seed: int):
+    """``--speed``'s data set of ``seed``: ``(X_tr, y_tr, X_te, y_te)``."""
+    X, y = speed_data(args.n + args.n_test, args.d, seed)
+    return X[: args.n], y[: args.n], X[args.n :], y[args.n :]
+
+
+def speed_worker(args) -> None:
+    """``--speed-worker`` (run by :func:`baseline_fits` with ``PYTHONPATH`` at a baseline commit's ``src``):
+    the :data:`BASELINE_CASES` fits of ``--seeds``' one seed, printed as one JSON line after
+    :data:`WORKER_MARK`, with the file the ``tcp`` package was imported from."""
+    import json
+
+    import tcp.gp.exact
+
+    threads = int(args.threads.split(",")[0])
+    seed = int(args.seeds.split(",")[0])
+    with thread_limits(threads):
+        speed_warm(BASELINE_CASES, args.d)
+        out = {case: speed_fit(case, *speed_split(args, seed), args.d) for case in BASELINE_CASES}
+    print(WORKER_MARK + json.dumps({"tcp": tcp.gp.exact.__file__, "rows": out}), flush=True)
+
+
+def baseline_tree(rev: str, path: str) -> tuple[str, str]:
+    """A git worktree of commit ``rev`` at ``path`` (added, detached, where ``path`` does not exist; else it
+    must be checked out at that commit). Returns ``(path, full commit hash)``."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+
+    def git(*cmd, cwd=repo):
+        return subprocess.run(["git", *cmd], cwd=cwd, check=True, capture_output=True, text=True).stdout.strip()
+
+    commit = git("rev-parse", "--verify", f"{rev}^{{commit}}")
+    if not os.path.exists(path):
+        git("worktree", "add", "--detach", path, commit)
+    head = git("rev-parse", "HEAD", cwd=path)
+    if head != commit:
+        raise SystemExit(
+            f"--baseline-path {path} is checked out at {head[:10]}, not at --baseline-rev {rev} ({commit[:10]})"
+        )
+    return path, commit
+
+
+def baseline_fits(args, path: str, seed: int) -> dict:
+    """:func:`speed_worker` in a subprocess whose ``tcp`` is the baseline tree's (``PYTHONPATH=path/src``):
+    its rows of ``seed``."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    src = os.path.join(os.path.abspath(path), "src")
+    cmd = [sys.executable, os.path.abspath(__file__), "--speed-worker", "--n", str(args.n), "--d", str(args.d)]
+    cmd += ["--seeds", str(seed), "--threads", args.threads, "--n-test", str(args.n_test)]
+    proc = subprocess.run(cmd, env={**os.environ, "PYTHONPATH": src}, capture_output=True, text=True)
+    lines = [x for x in proc.stdout.splitlines() if x.startswith(WORKER_MARK)]
+    if proc.returncode != 0 or not lines:
+        raise SystemExit(f"the baseline worker failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    out = json.loads(lines[-1][len(WORKER_MARK) :])
+    if not os.path.abspath(out["tcp"]).startswith(src + os.sep):
+        raise SystemExit(f"the baseline worker imported tcp from {out['tcp']}, not from {src}")
+    return out["rows"]
+
+
+def speed_main(args) -> list[str]:
+    """``--speed``: fit seconds of the speed-aware exact GP (``speed_input=True``, the blocked analytic path
+    of :mod:`tcp.gp.speed_lml`) against the isotropic fast path, at ``--n`` and ``--d`` texture features + 1
+    speed column, medians over ``--seeds`` data sets, at the first of ``--threads``. Rows: isotropic RBF on
+    the texture columns alone (speed-blind), isotropic RBF with speed as a plain column (the isotropic fit
+    the others are compared with), the speed kernel over an isotropic and over an ARD texture RBF; with
+    ``--baseline-rev REV`` also the two speed-kernel fits of commit ``REV`` (a git worktree at
+    ``--baseline-path``, fitted in a subprocess, seed by seed between this tree's fits). Test RMSE on
+    ``--n-test`` held-out rows."""
+    from common import cpu_name
+
     seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     threads = int(args.threads.split(",")[0])
-    cases = {
-        "iso, texture only": (False, False, False),
-        "iso, speed as a column": (False, False, True),
-        "speed kernel, iso": (True, False, True),
-        "speed kernel, ARD": (True, True, True),
-    }
-    rows = {k: [] for k in cases}
+    rows: dict[str, list] = {k: [] for k in SPEED_CASES}
+    base = None
+    if args.baseline_rev:
+        path, commit = baseline_tree(args.baseline_rev, args.baseline_path)
+        base = f"@{commit[:7]}"
+        rows.update({f"{k} {base}": [] for k in BASELINE_CASES})
     with thread_limits(threads):
-        X, y = speed_data(100, args.d, 99)
-        for speed, ard, with_v in cases.values():  # warm: imports and first calls, untimed
-            ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed, max_iter=5).fit(
-                X if with_v else X[:, :-1], y
-            )
+        speed_warm(SPEED_CASES, args.d)
         for seed in seeds:
-            X, y = speed_data(args.n + args.n_test, args.d, seed)
-            X_tr, y_tr, X_te, y_te = X[: args.n], y[: args.n], X[args.n :], y[args.n :]
-            for name, (speed, ard, with_v) in cases.items():
-                cols = slice(None) if with_v else slice(0, args.d)
-                reg = ExactGPRegressor(kernel=RbfKernel(ard=ard), speed_input=speed)
-                t = time.perf_counter()
-                reg.fit(X_tr[:, cols], y_tr)
-                fit_s = time.perf_counter() - t
-                info = reg.info()
-                rows[name].append(
-                    {
-                        "fit_s": fit_s,
-                        "evals": info["evaluations"],
-                        "lml": info["lml"],
-                        "rmse": rmse(y_te, reg.predict(X_te[:, cols]).mean),
-                        "l_v": info.get("speed_lengthscale", math.nan),
-                        "slope": info.get("speed_slope", math.nan),
-                        "converged": info["converged"],
-                    }
+            split = speed_split(args, seed)
+            for name in SPEED_CASES:
+                rows[name].append(speed_fit(name, *split, args.d))
+                print(
+                    f"  seed {seed} {name}: {rows[name][-1]['fit_s']:.2f} s, {rows[name][-1]['evals']} evaluations",
+                    flush=True,
                 )
-                print(f"  seed {seed} {name}: {fit_s:.2f} s, {info['evaluations']} evaluations", flush=True)
+            if base is not None:
+                for name, r in baseline_fits(args, path, seed).items():
+                    rows[f"{name} {base}"].append(r)
+                    print(f"  seed {seed} {name} {base}: {r['fit_s']:.2f} s, {r['evals']} evaluations", flush=True)
+    lines = speed_table(args, rows, seeds, threads, base)
+    lines.insert(0, f"machine: {cpu_name()}")
+    print("\n".join(lines))
+    return lines
+
+
+def speed_table(args, rows: dict, seeds, threads: int, base) -> list[str]:
+    """``--speed``'s printed table (medians over the seeds) and its notes."""
     head = (
-        f"{'fit':<24}{'fit s':>8}{'x iso':>7}{'evals':>7}{'ms/eval':>9}{'LML':>10}{'test RMSE':>11}"
+        f"{'fit':<32}{'fit s':>8}{'x iso':>7}{'evals':>7}{'ms/eval':>9}{'LML':>10}{'test RMSE':>11}"
         f"{'l_v':>10}{'slope':>9}{'conv':>6}"
     )
     lines = [
@@ -333,20 +444,28 @@ def speed_main(args) -> list[str]:
         head,
         "-" * len(head),
     ]
-    base = float(np.median([r["fit_s"] for r in rows["iso, speed as a column"]]))
+    iso = float(np.median([r["fit_s"] for r in rows["iso, speed as a column"]]))
     for name, rs in rows.items():
         med = {k: float(np.median([r[k] for r in rs])) for k in ("fit_s", "evals", "lml", "rmse", "l_v", "slope")}
         per_eval = float(np.median([r["fit_s"] / r["evals"] for r in rs])) * 1e3
         conv = sum(r["converged"] for r in rs)
         lines.append(
-            f"{name:<24}{med['fit_s']:>8.2f}{med['fit_s'] / base:>7.1f}{med['evals']:>7.0f}{per_eval:>9.1f}"
+            f"{name:<32}{med['fit_s']:>8.2f}{med['fit_s'] / iso:>7.2f}{med['evals']:>7.0f}{per_eval:>9.1f}"
             f"{med['lml']:>10.1f}{med['rmse']:>11.4f}{med['l_v']:>10.3g}{med['slope']:>9.3g}{conv:>4}/{len(rs)}"
         )
     lines.append(
         "x iso: median fit seconds over the isotropic fit with speed as a column; l_v, slope (the prior "
         "mean's) in standardised units; LML: totals, nats, of the same standardised target"
     )
-    print("\n".join(lines))
+    if base is not None:
+        for name in BASELINE_CASES:
+            new, old = rows[name], rows[f"{name} {base}"]
+            gap = max(abs(a["lml"] - b["lml"]) for a, b in zip(new, old)) / args.n
+            speedup = float(np.median([b["fit_s"] / a["fit_s"] for a, b in zip(new, old)]))
+            lines.append(
+                f"{name}: this tree against {base}: max |LML difference| per point {gap:.1e} (same data and start), "
+                f"median fit-time ratio {base} / this tree {speedup:.2f}"
+            )
     return lines
 
 
@@ -777,6 +896,18 @@ def main(argv=None):
         help="the speed kernel's fit cost against the isotropic fast path (issue 17; --n, --d, --seeds, "
         "the first of --threads, --n-test)",
     )
+    ap.add_argument(
+        "--baseline-rev",
+        default=None,
+        help="with --speed: also time the speed-kernel fits of this commit (e.g. de4f133), in a subprocess "
+        "importing tcp from a git worktree of it at --baseline-path",
+    )
+    ap.add_argument(
+        "--baseline-path",
+        default="/work/wt-gp-base",
+        help="the baseline's git worktree (added, detached, where it does not exist; default /work/wt-gp-base)",
+    )
+    ap.add_argument("--speed-worker", action="store_true", help=argparse.SUPPRESS)
     table = ap.add_argument_group("--table")
     table.add_argument("--n-test", type=int, default=1000)
     table.add_argument("--methods", default="sklearn,exact,svgp")
@@ -791,6 +922,8 @@ def main(argv=None):
         args.n = 2300 if args.n is None else args.n
         return table_main(args, ap)
     args.n = 1500 if args.n is None else args.n
+    if args.speed_worker:
+        return speed_worker(args)
     if args.speed:
         return speed_main(args)
     return optimum_main(args) if args.optimum_only else fair_main(args)

@@ -19,6 +19,7 @@ import torch
 from tcp.gp.exact import ExactGPConfig, ExactGPRegressor
 from tcp.gp.kernels import SLOPE_FLOOR, RbfKernel, SpeedProductKernel, _built_kernel, _speed_start, _start_hypers
 from tcp.gp.predictive import SPEED_SD_MIN
+from tcp.gp.speed_lml import _SpeedProductLML
 from tcp.gp.svgp import SvgpConfig, SvgpRegressor
 
 V_LO, V_HI = 0.1, 0.4  # training speeds, m/s
@@ -194,8 +195,12 @@ def test_speed_blind_fit_is_todays_isotropic_fast_path(monkeypatch):
     blind = ExactGPRegressor(max_iter=30).fit(X, y)
     assert calls and "speed_lengthscale" not in blind.info()
     calls.clear()
+    applied = []
+    real_apply = _SpeedProductLML.apply
+    monkeypatch.setattr(_SpeedProductLML, "apply", lambda *a: applied.append(1) or real_apply(*a))
     ExactGPRegressor(max_iter=30, speed_input=True).fit(X, y)
-    assert not calls  # the speed kernel goes through GPyTorch's matrix and autograd
+    # the speed kernel: its own blocked analytic path (issue 28) on the texture columns' training distances
+    assert len(calls) == 1 and applied
 
 
 def test_configs_carry_speed_input_and_bad_speeds_are_refused():

@@ -2,7 +2,7 @@
 
 The fit maximises the exact log marginal likelihood (:mod:`tcp.gp.lml`: :class:`~tcp.gp.lml._GaussianLML`
 on a GPyTorch kernel matrix, or :class:`~tcp.gp.lml._IsotropicLML` on fixed training distances for an
-isotropic kernel with a formula) by L-BFGS-B with its analytic gradient, from a start whose noise comes
+isotropic kernel with a formula; :mod:`tcp.gp.speed_lml` for the speed-aware kernel) by L-BFGS-B with its analytic gradient, from a start whose noise comes
 from the targets' nearest-neighbour differences (:mod:`tcp.gp.optimise`, whose
 :func:`~tcp.gp.optimise.optimiser_status` reports how the optimiser ended). The posterior is cached once
 (``alpha``, ``L^{-1}``, :mod:`tcp.gp.linalg`) and predictions are triangular products. The stage contract
@@ -37,6 +37,7 @@ from tcp.gp.kernels import (
 from tcp.gp.linalg import _inverse_lower, _lower_times, cholesky_with_jitter
 from tcp.gp.lml import _GaussianLML, _IsotropicLML
 from tcp.gp.optimise import _NOISE_START, _nearest_neighbour_noise, minimise_negative_lml
+from tcp.gp.speed_lml import speed_lml, speed_train_data
 from tcp.gp.predictive import (
     _PREDICT_CHUNK,
     TARGET_TRANSFORMS,
@@ -112,8 +113,9 @@ class ExactGPRegressor(FittedGP):
         :class:`~tcp.gp.kernels.SpeedProductKernel` over the configured kernel on the other columns, with
         its own speed length scale, flat in speed past the training speeds, and the prior mean is a
         slope in speed, at least :data:`~tcp.gp.kernels.SLOPE_FLOOR` (``info()``: ``speed_lengthscale``,
-        ``speed_slope``). Fitted through GPyTorch's kernel matrix and autograd
-        (:class:`_GaussianLML`), not the isotropic fast path; predictions through GPyTorch too.
+        ``speed_slope``). Fitted on the blocked analytic path of :mod:`tcp.gp.speed_lml` (the texture
+        kernel isotropic or ARD; GPyTorch's matrix and autograd, :class:`_GaussianLML`, for a kernel without
+        a torch formula); predictions through GPyTorch.
 
     Notes
     -----
@@ -337,10 +339,12 @@ class ExactGPRegressor(FittedGP):
 
     def _lml(self, model, likelihood, Xs, ys, distances=None):
         """Exact LML at the model's hyperparameters, differentiable in them. With ``distances`` (from
-        :meth:`~tcp.gp.kernels.ScaledKernel.train_distances`: an isotropic kernel with a ``formula`` and its
-        ``formula_grad``) through :class:`_IsotropicLML`, else GPyTorch builds the kernel matrix and
+        :meth:`_train_data`: a kernel with a ``formula`` and its ``formula_grad``) through :class:`_IsotropicLML`
+        or, speed-aware, :func:`~tcp.gp.speed_lml.speed_lml`; else GPyTorch builds the kernel matrix and
         :class:`_GaussianLML` differentiates the LML in it (the two agree to 1e-9, tested)."""
         noise = likelihood.noise.reshape(())
+        if distances is not None and self.speed_input:
+            return speed_lml(self.kernel, distances, model, likelihood, ys)
         if distances is not None:
             ck = model.covar_module
             shape = self.kernel.shape_params(ck.base_kernel)
@@ -366,13 +370,12 @@ class ExactGPRegressor(FittedGP):
         (:func:`~tcp.gp.optimise.minimise_negative_lml`). Returns ``(lml, iterations, evaluations, status)``,
         ``status`` from :func:`~tcp.gp.optimise.optimiser_status`. A list ``trace`` gets
         ``(time.perf_counter(), lml)`` at the end of every evaluation (value and gradient): the optimiser's
-        trajectory, for benchmarks. An isotropic kernel with a formula is evaluated on training distances
-        computed once here (:class:`~tcp.gp.lml._IsotropicLML`)."""
+        trajectory, for benchmarks. A kernel with a formula is evaluated on training arrays computed once
+        here (:meth:`_train_data`)."""
         model.train()
         likelihood.train()
         named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
-        fast = isinstance(self.kernel, ScaledKernel) and not self.speed_input  # tcp's own kernels' analytic fit
-        distances = self.kernel.train_distances(Xs) if fast else None
+        distances = self._train_data(model, Xs)
         return minimise_negative_lml(
             named,
             lambda: self._lml(model, likelihood, Xs, ys, distances),
@@ -383,6 +386,17 @@ class ExactGPRegressor(FittedGP):
             self._LOG_SPACE,
             trace,
         )
+
+    def _train_data(self, model, Xs) -> dict | None:
+        """A fit's fixed arrays for the blocked analytic LML of tcp's own kernels: the training distances of
+        an isotropic kernel (:meth:`~tcp.gp.kernels.ScaledKernel.train_distances`), or those of a speed-aware
+        one (:func:`~tcp.gp.speed_lml.speed_train_data`, isotropic or ARD texture); None for GPyTorch's
+        matrix and autograd (a plugin's kernel without a torch formula, an ARD speed-blind kernel)."""
+        if not isinstance(self.kernel, ScaledKernel):
+            return None
+        if self.speed_input:
+            return speed_train_data(self.kernel, model.covar_module, Xs)
+        return self.kernel.train_distances(Xs)
 
     @torch.no_grad()
     def _cache_posterior(self, Xs, ys) -> dict:

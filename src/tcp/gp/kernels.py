@@ -139,13 +139,7 @@ class ScaledKernel:
         """The pairwise squared distances of the training inputs (and the distances, where
         :attr:`uses_r`), computed once per fit, for :meth:`matrix_from_distances`; ``None`` where the
         kernel has no torch formula or is ARD (then GPyTorch computes every matrix)."""
-        if self.ard:
-            return None
-        try:
-            one = torch.ones(1, dtype=_DTYPE)
-            shape = {k: 1.0 for k in self.shape_params(self.base(1))}
-            self.formula_grad(one, one, self.formula(one, one, **shape), **shape)
-        except NotImplementedError:
+        if self.ard or not self.has_formula_grad():
             return None
         with torch.no_grad():
             sq = (Xs * Xs).sum(1)
@@ -153,6 +147,17 @@ class ScaledKernel:
             d2.clamp_(min=0.0)
             d2.fill_diagonal_(0.0)
         return {"d2": d2, "d": d2.sqrt() if self.uses_r else None}
+
+    def has_formula_grad(self) -> bool:
+        """Whether :meth:`formula` and :meth:`formula_grad` evaluate on torch tensors: what the fit's blocked
+        analytic paths need (:class:`tcp.gp.lml._IsotropicLML`, :class:`tcp.gp.speed_lml._SpeedProductLML`)."""
+        try:
+            one = torch.ones(1, dtype=_DTYPE)
+            shape = {k: 1.0 for k in self.shape_params(self.base(1))}
+            self.formula_grad(one, one, self.formula(one, one, **shape), **shape)
+        except NotImplementedError:
+            return False
+        return True
 
     def formula_grad(self, r2, r, rho, **shape) -> dict:
         """Elementwise derivatives of :meth:`formula` (value ``rho`` at ``r2``, ``r``): key

@@ -1,11 +1,11 @@
 """The exact GP's log marginal likelihood with its analytic gradient, as torch autograd functions.
 
 :class:`_GaussianLML` differentiates ``log N(y | 0, K + s I)`` in a dense kernel matrix ``K`` that GPyTorch
-built (any kernel; the speed-aware GP). :class:`_IsotropicLML` evaluates an isotropic kernel with a formula
-on fixed training distances, block by block over the lower triangle (:func:`_row_blocks`, each block's
+built (any kernel: one without a torch formula, an ARD one). :class:`_IsotropicLML` evaluates an isotropic
+kernel with a formula on fixed training distances, block by block over the lower triangle (:func:`_row_blocks`, each block's
 temporaries in cache, :func:`_one_torch_thread`), with LAPACK ``potrf``/``potri`` in place in work buffers
-kept across the fit's evaluations (:func:`_buffer`). :class:`tcp.gp.exact.ExactGPRegressor` maximises
-either (:mod:`tcp.gp.optimise`).
+kept across the fit's evaluations (:func:`_buffer`); :mod:`tcp.gp.speed_lml` does the same for the
+speed-aware kernel. :class:`tcp.gp.exact.ExactGPRegressor` maximises them (:mod:`tcp.gp.optimise`).
 """
 
 from __future__ import annotations

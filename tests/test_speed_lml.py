@@ -12,16 +12,20 @@ import numpy as np
 import pytest
 import torch
 
+import tcp.gp.exact as exact_module
 import tcp.gp.lml as lml_module
 from tcp.gp.exact import ExactGPRegressor
 from tcp.gp.kernels import (
+    SLOPE_FLOOR,
     Matern12Kernel,
     Matern32Kernel,
     Matern52Kernel,
     RationalQuadraticKernel,
     RbfKernel,
     ScaledKernel,
+    _speed_start,
 )
+from tcp.gp.optimise import _ABOVE_MIN, _NegativeLml
 from tcp.gp.speed_lml import _SpeedProductLML, speed_train_data
 from tests.test_speed_gp import speed_data
 
@@ -135,15 +139,22 @@ def test_the_gradient_equals_finite_differences(name, small_blocks):
     assert k == grad.size
 
 
-def _autograd_fit(monkeypatch, make, X, y):
-    """The speed-aware fit as before issue 28: GPyTorch's kernel matrix and autograd at every evaluation."""
+def _todays_fit(monkeypatch, make, X, y):
+    """The speed-aware fit as before issue 28: GPyTorch's kernel matrix and autograd at every evaluation, and
+    the slope in the log of its distance to its floor (no box)."""
+    real = exact_module.minimise_negative_lml
+
+    def unboxed(*args, above=(), **kw):
+        return real(*args, **kw)
+
     with monkeypatch.context() as m:
         m.setattr(ExactGPRegressor, "_train_data", lambda self, model, Xs: None)
+        m.setattr(exact_module, "minimise_negative_lml", unboxed)
         return make().fit(X, y)
 
 
 @pytest.mark.parametrize("name", ["rbf", "rbf-ard", "rq"])
-def test_the_fit_reaches_the_autograd_fits_optimum_and_predicts_alike(name, monkeypatch):
+def test_the_fit_reaches_todays_optimum_and_predicts_alike(name, monkeypatch):
     X, y = speed_data(200, seed=22, effect="curved")
     if name == "rq":  # a second, short scale: RQ's alpha then has a finite optimum (0.12; on the plain data
         # it runs off towards the RBF limit, a flat direction where two optimisers stop where they may)
@@ -156,7 +167,7 @@ def test_the_fit_reaches_the_autograd_fits_optimum_and_predicts_alike(name, monk
     assert applied  # the analytic path, at every evaluation
     assert len(applied) == fast.info()["evaluations"]  # the end point's LML is its last evaluation's
     applied.clear()
-    slow = _autograd_fit(monkeypatch, lambda: ExactGPRegressor(kernel=KERNELS[name](), speed_input=True), X, y)
+    slow = _todays_fit(monkeypatch, lambda: ExactGPRegressor(kernel=KERNELS[name](), speed_input=True), X, y)
     assert not applied
     a, b = fast.info(), slow.info()
     assert a["converged"] and b["converged"]
@@ -172,6 +183,45 @@ def test_the_fit_reaches_the_autograd_fits_optimum_and_predicts_alike(name, monk
     # and the fitted state loads into the same posterior (the saved format is unchanged)
     again = ExactGPRegressor.from_state(fast.get_state())
     np.testing.assert_allclose(again.predict(Xt).mean, pa.mean, rtol=1e-10)
+
+
+def _speed_scaled(seed):
+    """``y = r(x) v / 0.25 + noise`` (roughness scaled by speed, no trend of its own): whether the mean's slope
+    ends on its floor, and whether it starts there (its least-squares start), depends on the draw."""
+    X, _ = speed_data(300, seed=seed)
+    rng = np.random.default_rng(seed)
+    return X, (np.sin(3 * X[:, 0]) + X[:, 1]) * X[:, -1] / 0.25 + 0.3 * rng.normal(size=300)
+
+
+def test_a_slope_that_ends_on_its_floor_is_held_on_the_box_in_fewer_evaluations(monkeypatch):
+    # seed 37: the slope starts at 0.063 and ends on its floor. Today's fit chased the log of its distance to
+    # the floor towards -inf, an evaluation or two per unit of the log (40 evaluations, measured); on the
+    # box L-BFGS-B steps onto the bound (14)
+    X, y = _speed_scaled(37)
+    fast = ExactGPRegressor(speed_input=True).fit(X, y)
+    slow = _todays_fit(monkeypatch, lambda: ExactGPRegressor(speed_input=True), X, y)
+    a, b = fast.info(), slow.info()
+    assert a["converged"] and b["converged"]
+    floor = float(fast._model.mean_module.raw_slope_constraint.lower_bound)  # SLOPE_FLOOR, stored in float32
+    assert floor == pytest.approx(SLOPE_FLOOR, rel=1e-7)
+    assert a["speed_slope"] == pytest.approx(floor * (1 + _ABOVE_MIN), rel=1e-12)  # on the bound
+    assert floor < b["speed_slope"] < 1.001 * floor
+    assert abs(a["lml"] - b["lml"]) / len(y) < 1e-6
+    assert a["evaluations"] < 0.5 * b["evaluations"]
+
+
+def test_a_slope_that_starts_on_its_floor_can_leave_it(monkeypatch):
+    # seed 32: the least-squares slope is below the floor, so the slope starts on it. In the log of its distance
+    # to the floor (1e-8 there) its gradient is 1e-8 times the slope's and today's fit never moved it; on the
+    # box the fit finds the optimum at a slope of 0.09, 0.2 nats (0.0007 per point) higher (measured)
+    X, y = _speed_scaled(32)
+    fast = ExactGPRegressor(speed_input=True).fit(X, y)
+    assert _speed_start(*fast._standardised())["slope"] == SLOPE_FLOOR
+    slow = _todays_fit(monkeypatch, lambda: ExactGPRegressor(speed_input=True), X, y)
+    a, b = fast.info(), slow.info()
+    assert a["converged"] and b["converged"]
+    assert b["speed_slope"] < 1.001 * SLOPE_FLOOR < 5 * SLOPE_FLOOR < a["speed_slope"]
+    assert a["lml"] > b["lml"] + 0.1
 
 
 def test_the_blocked_path_steps_aside_where_it_does_not_hold():
@@ -195,3 +245,34 @@ def test_the_blocked_path_steps_aside_where_it_does_not_hold():
     assert speed_train_data(Formulaless(), model.covar_module, Xs) is None
     # a speed-blind kernel module is not the speed path's
     assert speed_train_data(RbfKernel(), RbfKernel().build(4), Xs) is None
+
+
+def test_a_variable_above_its_bound_round_trips_and_its_gradient_is_the_finite_difference():
+    slope = torch.nn.Parameter(torch.tensor([0.4], dtype=torch.float64))
+    noise = torch.nn.Parameter(torch.tensor([-1.0], dtype=torch.float64))
+    c_slope, c_noise = gpytorch.constraints.GreaterThan(SLOPE_FLOOR), gpytorch.constraints.GreaterThan(1e-6)
+    named = [(noise, c_noise), (slope, c_slope)]
+
+    def lml():  # smooth in both values, its maximum at slope 0.3, noise 0.05
+        a, s = c_slope.transform(slope), c_noise.transform(noise)
+        return -((a - 0.3) ** 2).sum() * 50 - (torch.log(s / 0.05) ** 2).sum() * 50
+
+    objective = _NegativeLml(named, lml, 50, True, above=[slope])
+    floor = float(c_slope.lower_bound)
+    assert objective.bounds() == [(None, None), (_ABOVE_MIN * floor, None)]
+    x0 = objective.start()
+    assert x0[1] == pytest.approx(float(c_slope.transform(slope)) - floor, rel=1e-12)  # the value above the floor
+    assert x0[0] == pytest.approx(math.log(float(c_noise.transform(noise)) - float(c_noise.lower_bound)), rel=1e-12)
+    raw = objective.assign(x0)
+    np.testing.assert_allclose(raw, [-1.0, 0.4], rtol=1e-12)
+    for x in (x0, np.array([-2.5, 1e-6]), np.array([0.3, 2.0])):
+        _, g = objective(x)
+        eps = np.minimum(1e-6, 0.1 * np.abs(x))
+        for i in range(2):
+            up, down = x.copy(), x.copy()
+            up[i] += eps[i]
+            down[i] -= eps[i]
+            assert g[i] == pytest.approx((objective(up)[0] - objective(down)[0]) / (2 * eps[i]), rel=1e-5, abs=1e-8)
+    assert _NegativeLml(named, lml, 50, True).bounds() is None  # no box without above: the fit as before
+    with pytest.raises(ValueError, match="softplus above a bound > 0"):
+        _NegativeLml([(slope, gpytorch.constraints.Positive())], lml, 50, True, above=[slope])

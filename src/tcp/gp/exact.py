@@ -371,7 +371,8 @@ class ExactGPRegressor(FittedGP):
         ``status`` from :func:`~tcp.gp.optimise.optimiser_status`. A list ``trace`` gets
         ``(time.perf_counter(), lml)`` at the end of every evaluation (value and gradient): the optimiser's
         trajectory, for benchmarks. A kernel with a formula is evaluated on training arrays computed once
-        here (:meth:`_train_data`)."""
+        here (:meth:`_train_data`). A speed-aware GP's slope is a variable of its own, its floor a bound of
+        L-BFGS-B's box (``above``)."""
         model.train()
         likelihood.train()
         named = [(p, c) for _, p, c in model.named_parameters_and_constraints() if p.requires_grad]
@@ -385,6 +386,7 @@ class ExactGPRegressor(FittedGP):
             self.FTOL,
             self._LOG_SPACE,
             trace,
+            above=[model.mean_module.raw_slope] if self.speed_input else (),
         )
 
     def _train_data(self, model, Xs) -> dict | None:

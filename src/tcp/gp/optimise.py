@@ -88,6 +88,30 @@ def _log_gradient(raw: np.ndarray, grad_raw: np.ndarray, logs: np.ndarray) -> np
     return np.where(logs, grad_raw * factor, grad_raw)
 
 
+_ABOVE_MIN = 1e-6
+"""A variable optimised as its value above its lower bound (``above`` in :func:`minimise_negative_lml`) is
+kept at least this fraction of that bound above it: the constraint's inverse is -inf at the bound itself
+(as :class:`~tcp.gp.kernels.SpeedTrendMean`'s setter does)."""
+
+
+def _above_from_raw(raw: np.ndarray) -> np.ndarray:
+    """``softplus(raw)``: a softplus-constrained hyperparameter's value above its lower bound."""
+    return np.logaddexp(0.0, raw)
+
+
+def _raw_from_above(v: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_above_from_raw` (``v > 0``)."""
+    return v + np.log(-np.expm1(-v))
+
+
+def _above_gradient(raw: np.ndarray, grad_raw: np.ndarray) -> np.ndarray:
+    """The gradient in the values of :func:`_above_from_raw` from the gradient in the raw parameters:
+    ``d/dv = d/draw / sigmoid(raw)``."""
+    u = np.exp(-np.abs(raw))
+    sigmoid = np.where(raw >= 0, 1.0 / (1.0 + u), u / (1.0 + u))
+    return grad_raw / sigmoid
+
+
 def projected_gradient_norm(x, g, bounds=None) -> float:
     """Infinity norm of the projected gradient, the quantity L-BFGS-B compares with its ``pgtol``.
 
@@ -148,7 +172,7 @@ def optimiser_status(res, pgtol: float, bounds=None) -> dict:
 
 
 def minimise_negative_lml(
-    named, lml, n: int, max_iter: int, pgtol: float, ftol: float, log_space: bool = True, trace=None
+    named, lml, n: int, max_iter: int, pgtol: float, ftol: float, log_space: bool = True, trace=None, above=()
 ):
     """Maximise a GP's LML from its parameters' current values by L-BFGS-B (SciPy, the optimiser scikit-learn
     uses) on ``-LML / n``, leaving the parameters at the end point.
@@ -158,6 +182,13 @@ def minimise_negative_lml(
     elsewhere (unconstrained: GPyTorch's constraints keep each above its lower bound). In log variables a
     length scale of 4 and a noise of 0.01 move alike; in the raw (softplus-inverse) parameters the first
     moves linearly, the second logarithmically, which cost L-BFGS-B evaluations (``benchmarks/gp_start.py``).
+
+    The parameters in ``above`` are optimised as their values above their lower bounds instead, each bounded
+    below (L-BFGS-B's box, :data:`_ABOVE_MIN` times the bound): a location parameter whose optimum may sit on
+    its bound. In the log of its distance to the bound, such a parameter drifts towards -inf at a gradient
+    that shrinks with that distance, an evaluation or two per unit of the log (the speed-aware GP's slope at
+    its floor took 28 of a fit's 41 evaluations, ``benchmarks/bench_gp.py --speed``); with the bound in the
+    box, L-BFGS-B steps onto it and holds it there.
 
     ``torch.optim.LBFGS`` converged in as many iterations, but constructing any torch optimiser
     imports ``torch._dynamo`` (2.2 s, measured) — more than a whole fit of the smaller class.
@@ -178,6 +209,9 @@ def minimise_negative_lml(
     trace : list, optional
         Gets ``(time.perf_counter(), lml)`` at the end of every evaluation (value and gradient): the
         optimiser's trajectory, for benchmarks.
+    above : collection of torch.nn.Parameter
+        Parameters of ``named`` (softplus constraints with a lower bound > 0) optimised as their values
+        above that bound, bounded below.
 
     Returns
     -------
@@ -185,37 +219,65 @@ def minimise_negative_lml(
     """
     from scipy.optimize import minimize  # deferred: scipy is heavy to import
 
-    objective = _NegativeLml(named, lml, n, log_space, trace)
+    objective = _NegativeLml(named, lml, n, log_space, trace, above)
+    bounds = objective.bounds()
     res = minimize(
         objective,
         objective.start(),
         jac=True,
         method="L-BFGS-B",
+        bounds=bounds,
         options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": pgtol, "ftol": ftol, "maxcor": 20},
     )
     value = objective.lml_at(np.asarray(res.x, dtype=np.float64))
-    return value, int(res.nit), int(res.nfev), optimiser_status(res, pgtol)
+    return value, int(res.nit), int(res.nfev), optimiser_status(res, pgtol, bounds)
 
 
 class _NegativeLml:
     """L-BFGS-B's objective: ``-LML / n`` and its gradient in the optimiser's variables (see
     :func:`minimise_negative_lml`, whose arguments these are), an evaluation setting the parameters."""
 
-    def __init__(self, named, lml, n: int, log_space: bool, trace=None):
+    def __init__(self, named, lml, n: int, log_space: bool, trace=None, above=()):
         self.params = [p for p, _ in named]
         self.sizes = [p.numel() for p in self.params]
-        self.logs = np.concatenate([np.full(p.numel(), log_space and _softplus_positive(c)) for p, c in named])
+        self.lower = np.full(sum(self.sizes), -np.inf)  # the bound of each variable in above, -inf elsewhere
+        self.above = np.zeros(sum(self.sizes), dtype=bool)
+        offsets = np.cumsum([0, *self.sizes])
+        for (p, c), i, j in zip(named, offsets[:-1], offsets[1:]):
+            if not any(p is q for q in above):
+                continue
+            if not (_softplus_positive(c) and float(c.lower_bound) > 0):
+                raise ValueError(f"above: a parameter's constraint must be softplus above a bound > 0, got {c!r}")
+            self.above[i:j] = True
+            self.lower[i:j] = _ABOVE_MIN * float(c.lower_bound)
+        logs = [np.full(p.numel(), log_space and _softplus_positive(c)) for p, c in named]
+        self.logs = np.concatenate(logs) & ~self.above
         self.lml, self.n, self.trace = lml, n, trace
         self.last: dict[str, Any] = {}  # the LML at the last evaluated point, so the optimum's is not computed twice
 
+    def bounds(self) -> list | None:
+        """L-BFGS-B's box: ``(bound, None)`` for each variable in ``above``, ``(None, None)`` elsewhere; None
+        (no box) where there is none."""
+        if not self.above.any():
+            return None
+        return [(float(b), None) if a else (None, None) for a, b in zip(self.above, self.lower)]
+
     def start(self) -> np.ndarray:
-        """The optimiser's variables at the parameters' current values."""
+        """The optimiser's variables at the parameters' current values (inside the box)."""
         raw0 = torch.cat([p.detach().reshape(-1) for p in self.params]).numpy().astype(np.float64)
-        return _log_from_raw(raw0, self.logs)
+        x = _log_from_raw(raw0, self.logs)
+        return np.where(self.above, np.maximum(_above_from_raw(raw0), self.lower), x)
+
+    def _gradient(self, raw, grad) -> np.ndarray:
+        """The gradient in the optimiser's variables from the gradient in the raw parameters."""
+        g = _log_gradient(raw, grad, self.logs)
+        return np.where(self.above, _above_gradient(np.where(self.above, raw, 0.0), grad), g)
 
     def assign(self, x) -> np.ndarray:
         """Set the parameters to the optimiser's variables ``x``; returns the raw parameters."""
         raw = _raw_from_log(x, self.logs)
+        if self.above.any():
+            raw = np.where(self.above, _raw_from_above(np.where(self.above, x, 1.0)), raw)
         with torch.no_grad():
             for p, chunk in zip(self.params, np.split(raw, np.cumsum(self.sizes)[:-1])):
                 p.copy_(torch.from_numpy(chunk).reshape(p.shape))
@@ -238,7 +300,7 @@ class _NegativeLml:
         grad = torch.cat([p.grad.reshape(-1) for p in self.params]).numpy().astype(np.float64)
         if self.trace is not None:
             self.trace.append((time.perf_counter(), self.last["lml"]))
-        return float(loss.detach()), _log_gradient(raw, grad, self.logs)
+        return float(loss.detach()), self._gradient(raw, grad)
 
     def lml_at(self, x) -> float:
         """Leave the parameters at ``x`` (the optimiser's end point) and return the LML there."""

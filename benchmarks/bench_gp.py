@@ -460,11 +460,11 @@ def speed_table(args, rows: dict, seeds, threads: int, base) -> list[str]:
     if base is not None:
         for name in BASELINE_CASES:
             new, old = rows[name], rows[f"{name} {base}"]
-            gap = max(abs(a["lml"] - b["lml"]) for a, b in zip(new, old)) / args.n
+            gaps = [(a["lml"] - b["lml"]) / args.n for a, b in zip(new, old)]
             speedup = float(np.median([b["fit_s"] / a["fit_s"] for a, b in zip(new, old)]))
             lines.append(
-                f"{name}: this tree against {base}: max |LML difference| per point {gap:.1e} (same data and start), "
-                f"median fit-time ratio {base} / this tree {speedup:.2f}"
+                f"{name}: LML of this tree less {base}'s, per point, same data and start: {min(gaps):+.1e} to "
+                f"{max(gaps):+.1e}; median fit-time ratio {base} / this tree {speedup:.2f}"
             )
     return lines
 

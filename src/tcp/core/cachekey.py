@@ -116,6 +116,7 @@ FIT_MODULES = (
     "tcp.gp.fitted",
     "tcp.gp.lml",
     "tcp.gp.optimise",
+    "tcp.gp.speed_lml",
     "tcp.gp.exact",
     "tcp.gp.svgp",
     "tcp.core.plugins",

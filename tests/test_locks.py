@@ -103,7 +103,10 @@ def test_auto_falls_back_to_lock_files_where_flock_is_refused(tmp_path, monkeypa
     entry = tmp_path / "entry"
     with io.file_lock(entry) as lock:
         assert json.loads(lock.read_text())["pid"] == os.getpid()
-    assert "refuses flock" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "refuses flock" in err
+    # the flock probe's empty file is gone before the fallback: it does not wait STALE_S for its own probe
+    assert "waiting for" not in err
     monkeypatch.setenv("TCP_LOCK_MODE", "flock")  # flock demanded: the error is not hidden
     with pytest.raises(OSError):
         with io.file_lock(entry):

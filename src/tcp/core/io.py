@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import errno
 import fcntl
@@ -128,6 +129,7 @@ def _acquire(lock: Path, entry, timeout: float, poll: float) -> int:
     start = time.monotonic()
     told = False
     while True:
+        existed = os.path.exists(lock)
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -145,6 +147,12 @@ def _acquire(lock: Path, entry, timeout: float, poll: float) -> int:
                 told = True
             time.sleep(poll)
             continue
+        except OSError:  # flock refused: the empty file this probe made would hold up the lock-file fallback
+            os.close(fd)
+            if not existed:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(lock)
+            raise
         try:
             same = os.stat(lock).st_ino == os.fstat(fd).st_ino
         except FileNotFoundError:

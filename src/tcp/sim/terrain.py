@@ -25,10 +25,12 @@ from scipy import sparse
 
 from tcp.sim.config import SimConfig
 from tcp.sim.looks import ROOT_LOOK, STONE_LOOK, TERRAIN_LOOKS
+from tcp.sim.shading import blurred_near, cast_shadow, lambert_shade
 
 # purpose codes for seeding
 _P_HEIGHT, _P_MACRO, _P_PATCHES, _P_ARTIFACTS, _P_BOUNDARY, _P_LIGHT = 1, 2, 3, 4, 5, 6
 _BLOCK_OFFSET = 1 << 20  # keeps block indices of negative z non-negative for SeedSequence
+_BLOCK_CACHE_BYTES = 96 << 20  # lattice blocks kept per LatticeNoise: a default run's (both wheels, then the tiles)
 
 
 ARTIFACT_KINDS = ("stone", "root")
@@ -77,6 +79,32 @@ def interpolation_matrix(coords, spacing, j0, n_nodes):
     return sparse.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(len(coords), n_nodes))
 
 
+def _transposed(a):
+    """``a.T`` as a C-ordered copy (OpenCV's blocked transpose: a plain copy of the values)."""
+    if min(a.shape) <= 1:
+        return np.ascontiguousarray(a.T)
+    return cv2.transpose(a)
+
+
+def _sole_type(weights):
+    """The type whose weight is 1 everywhere while every other type's is 0, else None."""
+    ones = [t for t, w in weights.items() if np.all(w == 1.0)]
+    if len(ones) == 1 and all(t == ones[0] or not np.any(w) for t, w in weights.items()):
+        return ones[0]
+    return None
+
+
+def _crop_runs(runs, crop: slice):
+    """Row runs of type weights (:meth:`TerrainWorld._grid_weights`) cut to the rows ``crop``, renumbered from it."""
+    out = []
+    for rows, weights in runs:
+        a, b = max(rows.start, crop.start), min(rows.stop, crop.stop)
+        if b > a:
+            cut = slice(a - rows.start, b - rows.start)
+            out.append((slice(a - crop.start, b - crop.start), {t: w[cut] for t, w in weights.items()}))
+    return out
+
+
 def smoothstep(s):
     s = np.clip(s, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
@@ -93,16 +121,36 @@ class LatticeNoise:
         self.spacings = [float(s) for s in spacings]
         self.nx = [int(np.ceil(x_extent / L)) + 4 for L in self.spacings]  # nodes -nx..nx
         self.rows = [max(1, int(np.ceil(block_length / L))) for L in self.spacings]
-        self._blocks = {}
+        self._blocks: dict = {}
+        self._block_bytes = 0
+        self._x_weights: dict = {}
 
     def _block(self, k, b):
         key = (k, b)
         if key not in self._blocks:
             rng = np.random.default_rng(self.seed_parts + [k, b + _BLOCK_OFFSET])
             self._blocks[key] = rng.standard_normal((self.rows[k], 2 * self.nx[k] + 1)).astype(np.float32)
-            if len(self._blocks) > 512:
-                self._blocks.pop(next(iter(self._blocks)))
+            self._block_bytes += self._blocks[key].nbytes
+            while len(self._blocks) > 1 and self._block_bytes > _BLOCK_CACHE_BYTES:
+                self._block_bytes -= self._blocks.pop(next(iter(self._blocks))).nbytes
         return self._blocks[key]
+
+    def _x_matrix(self, k, xs):
+        """Octave k's Catmull-Rom matrix from the lattice columns that ``xs`` needs, and those columns (a slice of
+        the lattice's 2 nx + 1): cached per grid (a tile's x grid and a wheel's are the same all run long)."""
+        key = (k, xs.tobytes())
+        hit = self._x_weights.get(key)
+        if hit is None:
+            L, nx = self.spacings[k], self.nx[k]
+            base = np.floor(xs / L)  # interpolation_matrix's nodes are base - 1 .. base + 2
+            lo, hi = int(base.min()) - 1, int(base.max()) + 2
+            if lo < -nx or hi > nx:
+                raise ValueError(f"coordinates need lattice nodes {lo}..{hi}, have {-nx}..{nx}")
+            hit = (interpolation_matrix(xs, L, lo, hi - lo + 1), slice(lo + nx, hi + nx + 1))
+            if len(self._x_weights) >= 64:
+                self._x_weights.pop(next(iter(self._x_weights)))
+            self._x_weights[key] = hit
+        return hit
 
     def lattice(self, k, jz0, jz1):
         """Lattice rows jz0..jz1-1 of octave k, all columns (nodes -nx..nx)."""
@@ -115,7 +163,10 @@ class LatticeNoise:
         return np.concatenate(out, axis=0)
 
     def octaves(self, xs, zs):
-        """List of (len(zs), len(xs)) float32 arrays, one per octave, on the tensor grid zs x xs."""
+        """List of (len(zs), len(xs)) float32 arrays (C order), one per octave, on the tensor grid zs x xs.
+
+        Each is interpolated along z, then along x, from the lattice columns that xs reaches only (the
+        others get weight 0: leaving them out changes no sum)."""
         xs, zs = np.asarray(xs, np.float64), np.asarray(zs, np.float64)
         res = []
         for k, L in enumerate(self.spacings):
@@ -123,9 +174,9 @@ class LatticeNoise:
             jz1 = int(np.floor(zs.max() / L)) + 3
             lat = self.lattice(k, jz0, jz1)
             Wz = interpolation_matrix(zs, L, jz0, jz1 - jz0)
-            Wx = interpolation_matrix(xs, L, -self.nx[k], 2 * self.nx[k] + 1)
-            a = Wz @ lat  # (nz, nxl)
-            res.append(np.asarray((Wx @ a.T).T, dtype=np.float32))
+            Wx, cols = self._x_matrix(k, xs)
+            a = Wz @ lat[:, cols]  # (nz, nodes)
+            res.append(_transposed((Wx @ a.T).astype(np.float32)))
         return res
 
 
@@ -204,6 +255,20 @@ def artifact_heights(art: Artifacts, xs, zs):
         ov[sel] = i
         np.maximum(hv, b, out=hv)
     return h, owner
+
+
+def artifact_boxes(art: Artifacts, xs, zs):
+    """The grid boxes (j0, j1, i0, i1), rows and columns of the tensor grid zs x xs (sorted ascending), on which
+    :func:`artifact_heights` evaluates each artifact that reaches the grid."""
+    xs, zs = np.asarray(xs, np.float64), np.asarray(zs, np.float64)
+    reach = art.reach()
+    boxes = []
+    for i in range(len(art)):
+        i0, i1 = np.searchsorted(xs, [art.x[i] - reach[i], art.x[i] + reach[i]])
+        j0, j1 = np.searchsorted(zs, [art.z[i] - reach[i], art.z[i] + reach[i]])
+        if i1 > i0 and j1 > j0:
+            boxes.append((int(j0), int(j1), int(i0), int(i1)))
+    return boxes
 
 
 def _draw_artifacts(rng, cfg: SimConfig, z0, z1, type_at, x_extent):
@@ -343,39 +408,147 @@ class TerrainWorld:
     def type_weights(self, X, Z):
         """{type index: weight array} on points X, Z (same shape); weights sum to 1."""
         X, Z = np.asarray(X), np.asarray(Z)
-        zlo, zhi = float(Z.min()), float(Z.max())
+        return self._weights(X, Z, float(Z.min()), float(Z.max()))
+
+    def _blend(self):
+        """The boundary blend width and the margin around a boundary beyond which a point is not blended (m)."""
         blend = max(self.cfg.patch_blend, 1e-6)
-        margin = 2.0 * blend  # |ragged offset| <= 1.3 blend, smoothstep half-width 0.5 blend
+        return blend, 2.0 * blend  # |ragged offset| <= 1.3 blend, smoothstep half-width 0.5 blend
+
+    def _patch_boundaries(self, zlo, zhi):
+        """The patches that may weigh on z in [zlo, zhi], each with its boundaries there: [(p, [(b, sign)])],
+        sign +1 for the boundary at the patch's start, -1 at its end."""
+        margin = self._blend()[1]
         idx = np.flatnonzero((self.patch_end > zlo - margin) & (self.patch_start < zhi + margin))
-        out = {}
+        plan = []
         for p in idx:
-            w = np.ones(Z.shape, np.float32)
-            for b, sign in ((p, 1.0), (p + 1, -1.0)):  # the boundary at the patch's start and end
+            bounds = []
+            for b, sign in ((p, 1.0), (p + 1, -1.0)):
                 if b <= 0 or b >= len(self.patch_start):
                     continue
                 zb = self.patch_start[b]
                 if sign > 0 and zb < zlo - margin or sign < 0 and zb > zhi + margin:
                     continue
-                l1, l2, p1, p2 = self._bnd[b]
-                s = (Z > zb).astype(np.float32)
-                band = np.abs(Z - zb) < margin
-                Xb = X[band]
-                rag = blend * (0.8 * np.sin(2 * np.pi * Xb / l1 + p1) + 0.5 * np.sin(2 * np.pi * Xb / l2 + p2))
-                s[band] = smoothstep((Z[band] - zb - rag) / blend + 0.5)
-                w *= s if sign > 0 else (1.0 - s)
+                bounds.append((int(b), sign))
+            plan.append((int(p), bounds))
+        return plan
+
+    def _weights(self, X, Z, zlo, zhi):
+        """:meth:`type_weights` with the patches of [zlo, zhi] (the whole grid's range when Z is part of it):
+        each boundary's step is evaluated once, and blended only near the boundary."""
+        out: dict = {}
+        steps: dict = {}
+        for p, bounds in self._patch_boundaries(zlo, zhi):
+            w = None
+            for b, sign in bounds:
+                if b not in steps:
+                    steps[b] = self._step(b, X, Z)
+                f = steps[b] if sign > 0 else 1.0 - steps[b]
+                # the weight starts at 1: 1 * f is f, so the first factor is a copy of it
+                w = f.copy() if w is None else np.multiply(w, f, out=w)
+            if w is None:
+                w = np.ones(Z.shape, np.float32)
             t = int(self.patch_type[p])
             out[t] = out[t] + w if t in out else w
         return out
 
+    def _step(self, b, X, Z):
+        """The ragged smooth step (float32, 0 before boundary b, 1 after) on points X, Z.
+
+        Points farther than twice the margin from the boundary (tested in Z's own precision) are 0 or 1 as
+        ``Z > z_b``; the others are evaluated as the full formula would (float64 where it is)."""
+        blend, margin = self._blend()
+        zb = self.patch_start[b]
+        l1, l2, p1, p2 = self._bnd[b]
+        kind = Z.dtype.type if Z.dtype in (np.float32, np.float64) else None
+        lo = hi = mid = None
+        if kind is not None:
+            lo, hi, mid = kind(zb - 2.0 * margin), kind(zb + 2.0 * margin), kind(zb)
+        if kind is None or not (float(lo) < zb - margin and float(hi) > zb + margin and lo < mid < hi):
+            lo, hi, mid = -np.inf, np.inf, zb  # every point is evaluated in full
+        s = (Z > mid).astype(np.float32, order="C")
+        near = np.flatnonzero((Z > lo) & (Z < hi))
+        Zn = Z.reshape(-1)[near]
+        s.reshape(-1)[near] = Zn > zb
+        band = np.abs(Zn - zb) < margin
+        at = near[band]
+        Xb = X.reshape(-1)[at]
+        rag = blend * (0.8 * np.sin(2 * np.pi * Xb / l1 + p1) + 0.5 * np.sin(2 * np.pi * Xb / l2 + p2))
+        s.reshape(-1)[at] = smoothstep((Zn[band] - zb - rag) / blend + 0.5)
+        return s
+
     # -- heights ---------------------------------------------------------------------------------
-    def _roughness(self, xs, zs):
+    def _grid_weights(self, xs, zs, zlo, zhi):
+        """:meth:`_weights` on the tensor grid meshgrid(xs, zs), by runs of rows: [(rows, weights)], a slice
+        and a dict of (n, len(xs)) arrays near a boundary, of (n, 1) columns elsewhere (a row's weights there
+        do not depend on x)."""
+        zs = np.asarray(zs, np.float64)
+        margin = self._blend()[1]
+        near = np.zeros(len(zs), bool)
+        for _, bounds in self._patch_boundaries(zlo, zhi):
+            for b, _ in bounds:
+                zb = self.patch_start[b]
+                near |= (zs > zb - 2.0 * margin) & (zs < zb + 2.0 * margin)
+        edges = np.flatnonzero(np.diff(near.astype(np.int8))) + 1
+        runs = []
+        for r0, r1 in zip(np.r_[0, edges], np.r_[edges, len(zs)]):
+            rows = slice(int(r0), int(r1))
+            if near[r0]:
+                Xg, Zg = np.meshgrid(xs, zs[rows])
+                runs.append((rows, self._weights(Xg, Zg, zlo, zhi)))
+            else:
+                runs.append((rows, self._weights(np.zeros((r1 - r0, 1)), zs[rows, None], zlo, zhi)))
+        return runs
+
+    def _blended(self, runs, shape, value, combine):
+        """A per-type quantity (``shape`` grid) blended by the row runs of type weights ``runs`` (see
+        :meth:`_grid_weights`).
+
+        ``value(t, rows)`` is type t's quantity on those rows; ``combine(weights, rows)`` their blend on rows
+        where more than one type weighs. Where one type has weight 1 and the others 0 (all rows but those near
+        a boundary) the blend is that type's quantity: ``combine`` must be such a sum (0 + 1 * v + 0 * u is v)."""
+        out = None
+        for rows, weights in runs:
+            pure = _sole_type(weights)
+            v = value(pure, rows) if pure is not None else combine(weights, rows)
+            if out is None:
+                out = np.empty(shape, v.dtype)
+            out[rows] = v
+        return out
+
+    def _octave_sum(self, t, octs):
+        """Type t's roughness: its amplitudes times the octaves, summed from 0 (as ``sum`` does).
+
+        With every amplitude > 0 no product is -0 (the octaves are sums from +0, never -0), so starting from
+        the first product, in place, gives the same sums."""
+        amps = self.amplitudes[t]
+        if not np.all(amps > 0):
+            return sum(a * o for a, o in zip(amps, octs))
+        acc = np.multiply(octs[0], amps[0])
+        tmp = np.empty_like(acc)
+        for a, o in zip(amps[1:], octs[1:]):
+            acc += np.multiply(o, a, out=tmp)
+        return acc
+
+    def _roughness(self, xs, zs, runs=None):
+        """Micro-roughness heights (len(zs), len(xs)), float64: the types' octave sums blended by
+        ``type_weights(*np.meshgrid(xs, zs))`` (whose row runs ``runs`` are, when given)."""
+        zs = np.asarray(zs, np.float64)
+        if runs is None:
+            runs = self._grid_weights(xs, zs, float(zs.min()), float(zs.max()))
         octs = self.height_noise.octaves(xs, zs)
-        Xg, Zg = np.meshgrid(xs, zs)
-        h = np.zeros((len(zs), len(xs)), np.float64)
-        for t, w in self.type_weights(Xg, Zg).items():
-            ht = sum(a * o for a, o in zip(self.amplitudes[t], octs))
-            h += w * ht
-        return h, Xg, Zg
+
+        def value(t, rows):
+            return self._octave_sum(t, [o[rows] for o in octs])
+
+        def combine(weights, rows):
+            sub = [o[rows] for o in octs]
+            h = np.zeros((rows.stop - rows.start, len(xs)), np.float64)
+            for t, w in weights.items():
+                h += w * self._octave_sum(t, sub)
+            return h
+
+        return self._blended(runs, (len(zs), len(xs)), value, combine)
 
     def artifacts_near(self, x0, x1, z0, z1):
         a = self.artifacts
@@ -385,7 +558,7 @@ class TerrainWorld:
 
     def height_grid(self, xs, zs):
         """Heights (len(zs), len(xs)) on a tensor grid (up positive, m); also the artifact owner index grid."""
-        h, Xg, Zg = self._roughness(xs, zs)
+        h = self._roughness(xs, zs)
         art = self.artifacts_near(xs[0], xs[-1], zs[0], zs[-1])
         bump, owner = artifact_heights(art, xs, zs)
         return h + bump, bump, owner, art
@@ -414,68 +587,91 @@ class TerrainWorld:
         return self._tiles[t]
 
     def _build_tile(self, t: int) -> TileMaps:
+        """The maps of tile t, shaded on its grid padded by 0.25 m along z (the shadows, normals and contact
+        darkening look past its edges), then cropped."""
         cfg, dx = self.cfg, self.dx
         pad = int(np.ceil(0.25 / dx))
         zs = t * self.T + dx * np.arange(-pad, self.nz_tile + pad)
         xs = self.x_grid
-        h, bump, owner, art = self.height_grid(xs, zs)
+        crop = slice(pad, pad + self.nz_tile)
+        runs = self._grid_weights(xs, zs, float(zs.min()), float(zs.max()))
+        h, bump, owner, art, boxes = self._tile_heights(xs, zs, runs)
         # Lambertian shading from the height-field normals (up-positive heights: n ~ (-h_x, 1, -h_z))
-        hz, hx = np.gradient(h, dx)
         el, az = np.radians(self.lighting["sun_elevation_deg"]), np.radians(self.lighting["sun_azimuth_deg"])
         # direction towards the sun, horizontal part (x, z) and vertical (up) part
         sx, sz, sup = np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)
-        ndots = (-hx * sx - hz * sz + sup) / np.sqrt(1.0 + hx * hx + hz * hz)
-        shadow = self._cast_shadow(h, sx / np.cos(el), sz / np.cos(el), np.tan(el))
-        diffuse = np.clip(ndots, 0.0, None) * shadow
-        amb = cfg.ambient
-        # sky light: reduced in concavities next to artifacts (contact darkening)
-        mask = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
-        # contact darkening: the crevice around an artifact's base gets little light of either kind
-        near = cv2.GaussianBlur(mask, (0, 0), 0.010 / dx)
-        occl = 1.0 - cfg.contact_darkening * np.clip(2.0 * (near - mask), 0.0, 1.0)
-        shade = occl * (amb + (1.0 - amb) * diffuse) / (amb + (1.0 - amb) * sup)
-        # macro albedo variation per type
-        mo = self.macro_noise.octaves(xs, zs)
-        Xg, Zg = np.meshgrid(xs, zs)
-        macro = np.zeros_like(h)
-        for ti, w in self.type_weights(Xg, Zg).items():
-            look = TERRAIN_LOOKS[self.types[ti]]
-            macro += w * look.macro * (0.8 * mo[0] + 0.5 * mo[1])
-        macro = np.exp(macro)
-        # artifact albedo (premultiplied by the mask), one colour per artifact
-        art_rgb = np.zeros(h.shape + (3,), np.float32)
-        if len(art):
-            cols = np.array([(STONE_LOOK if k == "stone" else ROOT_LOOK).tint for k in art.kind], np.float32)
-            cols *= art.brightness[:, None].astype(np.float32)
-            sel = owner >= 0
-            art_rgb[sel] = cols[owner[sel]] * mask[sel, None]
-        crop = slice(pad, pad + self.nz_tile)
-        chans = [shade, mask, macro] + [art_rgb[..., c] for c in range(3)]
-        chans = [np.ascontiguousarray(c[crop], dtype=np.float32) for c in chans]
+        shadow = cast_shadow(h, crop, dx, sx / np.cos(el), sz / np.cos(el), np.tan(el))
+        # the artifact mask (where bump > 0, only inside the artifacts' boxes)
+        j0, j1 = (min(b[0] for b in boxes), max(b[1] for b in boxes)) if boxes else (0, 0)
+        mask = np.zeros(h.shape, np.float32)
+        mask[j0:j1] = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
+        occl = self._contact_occlusion(mask, boxes, crop)
+        shade = lambert_shade(h, crop, dx, (sx, sz, sup), cfg.ambient, shadow, occl)
+        chans = [shade, np.ascontiguousarray(mask[crop]), self._tile_macro(xs, zs, crop, runs)]
+        chans += self._tile_albedo(art, owner, mask, j0, crop)
         return TileMaps(z0=t * self.T, height=np.ascontiguousarray(h[crop], dtype=np.float32), channels=chans)
 
-    def _cast_shadow(self, h, ux, uz, tan_el):
-        """Soft cast shadow (1 lit, 0 shadowed): march towards the sun over the height grid."""
-        dx = self.dx
-        rng_h = float(h.max() - h.min())
-        reach = rng_h / max(tan_el, 1e-3)
-        n = int(min(np.ceil(reach / dx), 80))
-        lit = np.ones(h.shape, np.float32)
-        if n < 1:
-            return lit
-        excess = np.zeros(h.shape, np.float32)
-        H, W = h.shape
-        hf = h.astype(np.float32)
-        for k in range(1, n + 1):
-            oz, ox = int(round(k * uz)), int(round(k * ux))
-            dist = dx * np.hypot(oz, ox)
-            if abs(oz) >= H or abs(ox) >= W:
-                break
-            src = hf[max(oz, 0) : H + min(oz, 0), max(ox, 0) : W + min(ox, 0)]
-            dst = (slice(max(-oz, 0), H + min(-oz, 0)), slice(max(-ox, 0), W + min(-ox, 0)))
-            e = src - hf[dst] - np.float32(dist * tan_el)
-            np.maximum(excess[dst], e, out=excess[dst])
-        return np.clip(1.0 - excess / 0.003, 0.0, 1.0)
+    def _tile_heights(self, xs, zs, runs):
+        """Heights on the padded tile grid, as :meth:`height_grid`; the bump and owner grids only on the rows
+        the artifacts reach (from the first box's first row), and the artifacts' boxes (row and column ranges)."""
+        h = self._roughness(xs, zs, runs)
+        art = self.artifacts_near(xs[0], xs[-1], zs[0], zs[-1])
+        boxes = artifact_boxes(art, xs, zs)
+        j0, j1 = (min(b[0] for b in boxes), max(b[1] for b in boxes)) if boxes else (0, 0)
+        bump, owner = artifact_heights(art, xs, zs[j0:j1])
+        h[j0:j1] += bump  # h + bump (a zero bump elsewhere adds nothing)
+        return h, bump, owner, art, boxes
+
+    def _contact_occlusion(self, mask, boxes, crop: slice):
+        """Sky light lost in the crevice around an artifact's base, on the crop rows: 1 - darkening *
+        clip(2 (blurred mask - mask), 0, 1), float32 (1 where neither the mask nor its blur reaches)."""
+        cfg = self.cfg
+        occl = np.ones((crop.stop - crop.start, mask.shape[1]), np.float32)
+        if not boxes:
+            return occl
+        sigma = 0.010 / self.dx
+        near = blurred_near(mask, boxes, sigma)
+        r = int(np.ceil(4 * sigma)) + 2  # past the kernel radius the blur is 0
+        a = max(min(b[0] for b in boxes) - r, crop.start)
+        b = min(max(b[1] for b in boxes) + r, crop.stop)
+        if b > a:
+            o = 1.0 - cfg.contact_darkening * np.clip(2.0 * (near[a:b] - mask[a:b]), 0.0, 1.0)
+            occl[a - crop.start : b - crop.start] = o
+        return occl
+
+    def _tile_macro(self, xs, zs, crop: slice, runs):
+        """The macro albedo factor on the crop rows: exp of the types' macro amplitudes times two octaves of
+        noise, blended by the type weights (``runs`` of the padded grid), float32."""
+        mo = self.macro_noise.octaves(xs, zs[crop])
+        noise = 0.8 * mo[0] + 0.5 * mo[1]
+
+        def value(t, rows):
+            return np.exp((np.float32(1.0) * TERRAIN_LOOKS[self.types[t]].macro * noise[rows]).astype(np.float64))
+
+        def combine(weights, rows):
+            macro = np.zeros((rows.stop - rows.start, len(xs)))
+            for ti, w in weights.items():
+                macro += w * TERRAIN_LOOKS[self.types[ti]].macro * noise[rows]
+            return np.exp(macro)
+
+        return self._blended(_crop_runs(runs, crop), noise.shape, value, combine).astype(np.float32)
+
+    def _tile_albedo(self, art, owner, mask, j0: int, crop: slice):
+        """The artifact albedo r, g, b premultiplied by the mask on the crop rows (one colour per artifact);
+        ``owner`` covers the grid rows from ``j0``."""
+        n, nx = crop.stop - crop.start, mask.shape[1]
+        rgb = [np.zeros((n, nx), np.float32) for _ in range(3)]
+        a, b = max(j0, crop.start), min(j0 + owner.shape[0], crop.stop)
+        if not len(art) or b <= a:
+            return rgb
+        cols = np.array([(STONE_LOOK if k == "stone" else ROOT_LOOK).tint for k in art.kind], np.float32)
+        cols *= art.brightness[:, None].astype(np.float32)
+        own = owner[a - j0 : b - j0]
+        sel = own >= 0
+        vals = cols[own[sel]] * mask[a:b][sel, None]
+        for c in range(3):
+            rgb[c][a - crop.start : b - crop.start][sel] = vals[:, c]
+        return rgb
 
     def maps_for(self, z_lo, z_hi):
         """Concatenated tile maps covering [z_lo, z_hi]: (z0, height, channels, has_artifacts); the last is cached."""

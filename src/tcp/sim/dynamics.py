@@ -228,24 +228,29 @@ def simulate_body(t, wheel_height, wheel_rate, wheel_xz, params: BodyParams) -> 
     delta0 = m * G / (4.0 * k)  # static compression on flat ground
     h, p, r = static_equilibrium(e[:, 0], wheel_xz, m, k)
     vh = vp = vr = 0.0
+    n = t.size
+    out_h, out_p, out_r, out_a = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    E = [e[i].tolist() for i in range(4)]
+    ED = [ed[i].tolist() for i in range(4)]
     x0, x1, x2, x3 = x
     z0, z1, z2, z3 = z
-    # delta0 + E_i[j], the first sum of each compression, added once per array (the same doubles)
-    rest = [(delta0 + e[i]).tolist() for i in range(4)]
-    rate = [ed[i].tolist() for i in range(4)]
+    E0, E1, E2, E3 = E
+    D0, D1, D2, D3 = ED
     mg = m * G
-    out_h, out_p, out_r, out_a = [], [], [], []
-    put_h, put_p, put_r, put_a = out_h.append, out_p.append, out_r.append, out_a.append
-    for s0, s1, s2, s3, D0, D1, D2, D3 in zip(*rest, *rate):
+    for j in range(n):
         # tyre compressions and their rates (body point rises by h + z*p - x*r)
-        d0 = s0 - (h + z0 * p - x0 * r)
-        d1 = s1 - (h + z1 * p - x1 * r)
-        d2 = s2 - (h + z2 * p - x2 * r)
-        d3 = s3 - (h + z3 * p - x3 * r)
-        f0 = k * d0 + c * (D0 - (vh + z0 * vp - x0 * vr)) if d0 > 0.0 else 0.0
-        f1 = k * d1 + c * (D1 - (vh + z1 * vp - x1 * vr)) if d1 > 0.0 else 0.0
-        f2 = k * d2 + c * (D2 - (vh + z2 * vp - x2 * vr)) if d2 > 0.0 else 0.0
-        f3 = k * d3 + c * (D3 - (vh + z3 * vp - x3 * vr)) if d3 > 0.0 else 0.0
+        q0 = h + z0 * p - x0 * r
+        q1 = h + z1 * p - x1 * r
+        q2 = h + z2 * p - x2 * r
+        q3 = h + z3 * p - x3 * r
+        d0 = delta0 + E0[j] - q0
+        d1 = delta0 + E1[j] - q1
+        d2 = delta0 + E2[j] - q2
+        d3 = delta0 + E3[j] - q3
+        f0 = k * d0 + c * (D0[j] - (vh + z0 * vp - x0 * vr)) if d0 > 0.0 else 0.0
+        f1 = k * d1 + c * (D1[j] - (vh + z1 * vp - x1 * vr)) if d1 > 0.0 else 0.0
+        f2 = k * d2 + c * (D2[j] - (vh + z2 * vp - x2 * vr)) if d2 > 0.0 else 0.0
+        f3 = k * d3 + c * (D3[j] - (vh + z3 * vp - x3 * vr)) if d3 > 0.0 else 0.0
         if f0 < 0.0:
             f0 = 0.0
         if f1 < 0.0:
@@ -255,17 +260,15 @@ def simulate_body(t, wheel_height, wheel_rate, wheel_xz, params: BodyParams) -> 
         if f3 < 0.0:
             f3 = 0.0
         ah = (f0 + f1 + f2 + f3 - mg) / m
-        put_h(h)
-        put_p(p)
-        put_r(r)
-        put_a(ah)
+        ap = (z0 * f0 + z1 * f1 + z2 * f2 + z3 * f3) / Ip
+        ar = -(x0 * f0 + x1 * f1 + x2 * f2 + x3 * f3) / Ir
+        out_h[j], out_p[j], out_r[j], out_a[j] = h, p, r, ah
         vh += ah * dt
-        vp += (z0 * f0 + z1 * f1 + z2 * f2 + z3 * f3) / Ip * dt
-        vr += -(x0 * f0 + x1 * f1 + x2 * f2 + x3 * f3) / Ir * dt
+        vp += ap * dt
+        vr += ar * dt
         h += vh * dt
         p += vp * dt
         r += vr * dt
-    out_h, out_p, out_r, out_a = (np.array(v, dtype=np.float64) for v in (out_h, out_p, out_r, out_a))
     return BodyMotion(t=t, heave=out_h, pitch=out_p, roll=out_r, heave_acc=out_a)
 
 

@@ -11,11 +11,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from tcp.sim.noise import Workspace
+
 _SPARSE_SHARE = 0.04  # below this share (of the output cells) of sources, the shadow march updates cell by cell
-_ROWS_PER_CHUNK = 24  # rows of the shade computed together (their float64 temporaries stay in cache)
+_ROWS_PER_CHUNK = 16  # rows of the shade computed together (in work arrays that stay in cache)
 
 
-def cast_shadow(h, rows: slice, dx: float, ux: float, uz: float, tan_el: float) -> np.ndarray:
+def cast_shadow(h, rows: slice, dx: float, ux: float, uz: float, tan_el: float, work=None) -> np.ndarray:
     """Soft cast shadow (1 lit, 0 shadowed) on rows ``rows`` of the height grid ``h`` (float64, up positive):
     march towards the sun, ``(ux, uz)`` cells per step, over the whole grid.
 
@@ -25,8 +27,9 @@ def cast_shadow(h, rows: slice, dx: float, ux: float, uz: float, tan_el: float) 
 
     Returns
     -------
-    (rows, W) float32 array
+    (rows, W) float32 array (an array of ``work``, a :class:`tcp.sim.noise.Workspace`, when given)
     """
+    work = Workspace() if work is None else work
     H, W = h.shape
     r0, r1 = rows.start, rows.stop
     rng_h = float(h.max() - h.min())
@@ -34,27 +37,34 @@ def cast_shadow(h, rows: slice, dx: float, ux: float, uz: float, tan_el: float) 
     n = int(min(np.ceil(reach / dx), 80))
     if n < 1:
         return np.ones((r1 - r0, W), np.float32)
-    excess = np.zeros((r1 - r0, W), np.float32)
-    hf = h.astype(np.float32)
-    rise = hf - hf[r0:r1].min()  # the most a source stands above any cell of the rows
-    sources = None  # (flat index, row, column, height, rise) of the sources that may still shadow a cell
+    excess = work.get("excess", (r1 - r0, W), np.float32)
+    excess.fill(0.0)
+    hf = work.get("hf", h.shape, np.float32)
+    np.copyto(hf, h, casting="same_kind")
+    rise = np.subtract(hf, hf[r0:r1].min(), out=work.get("rise", h.shape, np.float32))  # the most a source
+    # stands above any cell of the rows
+    step = work.get("step", excess.shape, np.float32)
+    sample = rise[::4, ::4]  # estimates how many sources are left (it only chooses how the exact step runs)
+    sources = None  # (row, column, height, rise) of the sources that may still shadow a cell
     for k in range(1, n + 1):
         oz, ox = int(round(k * uz)), int(round(k * ux))
         dist = dx * np.hypot(oz, ox)
         if abs(oz) >= H or abs(ox) >= W:
             break
         c = np.float32(dist * tan_el)
-        if sources is None and np.count_nonzero(rise > c) < _SPARSE_SHARE * excess.size:
+        if sources is None and np.count_nonzero(sample > c) * 16 < _SPARSE_SHARE * excess.size:
             at = np.flatnonzero(rise > c).astype(_index_type(hf.size))
             sr, sc = np.divmod(at, at.dtype.type(W))
             sources = (sr, sc, hf.ravel()[at], rise.ravel()[at])
         if sources is None:
-            _shadow_step_dense(hf, excess, r0, r1, oz, ox, c)
+            _shadow_step_dense(hf, excess, r0, r1, oz, ox, c, step)
         else:
             keep = sources[3] > c
             sources = tuple(a[keep] for a in sources)
             _shadow_step_sparse(hf, excess, r0, r1, oz, ox, c, sources)
-    return np.clip(1.0 - excess / 0.003, 0.0, 1.0)
+    np.divide(excess, 0.003, out=excess)
+    np.subtract(1.0, excess, out=excess)
+    return np.clip(excess, 0.0, 1.0, out=excess)  # clip(1 - excess / 0.003, 0, 1)
 
 
 def _index_type(n: int):
@@ -62,15 +72,17 @@ def _index_type(n: int):
     return np.int32 if n < 2**31 else np.int64
 
 
-def _shadow_step_dense(hf, excess, r0: int, r1: int, oz: int, ox: int, c) -> None:
-    """One march step on every cell of rows r0..r1 whose source (oz, ox) cells away lies on the grid."""
+def _shadow_step_dense(hf, excess, r0: int, r1: int, oz: int, ox: int, c, step) -> None:
+    """One march step on every cell of rows r0..r1 whose source (oz, ox) cells away lies on the grid (``step``:
+    a work array of the rows' shape)."""
     H, W = hf.shape
     d0, d1 = max(-oz, 0, r0), min(H + min(-oz, 0), r1)
     c0, c1 = max(-ox, 0), W + min(-ox, 0)
     if d1 <= d0:
         return
     src = hf[d0 + oz : d1 + oz, c0 + ox : c1 + ox]
-    e = src - hf[d0:d1, c0:c1] - c
+    e = np.subtract(src, hf[d0:d1, c0:c1], out=step[: d1 - d0, : c1 - c0])
+    e -= c  # src - dst - c
     ex = excess[d0 - r0 : d1 - r0, c0:c1]
     np.maximum(ex, e, out=ex)
 
@@ -91,22 +103,43 @@ def _shadow_step_sparse(hf, excess, r0: int, r1: int, oz: int, ox: int, c, sourc
     ex[at] = np.maximum(ex[at], e)
 
 
-def lambert_shade(h, rows: slice, dx: float, sun, ambient: float, shadow, occl) -> np.ndarray:
+def lambert_shade(h, rows: slice, dx: float, sun, ambient: float, shadow, occl, work=None) -> np.ndarray:
     """The shade of rows ``rows`` of the height grid ``h``: the sun's Lambertian term from the normals
     (-h_x, 1, -h_z) (central differences along z, ``np.gradient`` along x), times the cast shadow, plus the sky
     light, times the contact occlusion, relative to flat lit ground. ``sun``: (sx, sz, sup), the direction
-    towards the sun; ``shadow``, ``occl``: (rows, W) float32. Returns (rows, W) float32."""
+    towards the sun; ``shadow``, ``occl``: (rows, W) float32. Returns (rows, W) float32.
+
+    The whole-grid formula ``occl * (amb + (1 - amb) * clip(ndots, 0) * shadow) / (amb + (1 - amb) * sup)``,
+    ``ndots = (-hx * sx - hz * sz + sup) / sqrt(1 + hx * hx + hz * hz)``, a few rows at a time in place: each
+    step is one of its operations (reordered only where exact: -a - b is -(a + b), a * b is b * a)."""
     sx, sz, sup = sun
     amb = ambient
-    out = np.empty((rows.stop - rows.start, h.shape[1]), np.float32)
+    work = Workspace() if work is None else work
+    W = h.shape[1]
+    out = np.empty((rows.stop - rows.start, W), np.float32)
+    den = amb + (1.0 - amb) * sup
+    bufs = [work.get(f"shade{i}", (_ROWS_PER_CHUNK, W)) for i in range(3)]
     for a in range(rows.start, rows.stop, _ROWS_PER_CHUNK):
         b = min(a + _ROWS_PER_CHUNK, rows.stop)
-        hz = (h[a + 1 : b + 1] - h[a - 1 : b - 1]) / (2.0 * dx)
+        num, den2, hz = (x[: b - a] for x in bufs)
+        np.subtract(h[a + 1 : b + 1], h[a - 1 : b - 1], out=hz)
+        hz /= 2.0 * dx
         hx = np.gradient(h[a:b], dx, axis=1)
-        ndots = (-hx * sx - hz * sz + sup) / np.sqrt(1.0 + hx * hx + hz * hz)
+        np.multiply(hx, sx, out=num)
+        num += np.multiply(hz, sz, out=den2)
+        np.subtract(sup, num, out=num)  # -hx * sx - hz * sz + sup
+        np.multiply(hx, hx, out=den2)
+        den2 += 1.0
+        den2 += np.multiply(hz, hz, out=hz)
+        num /= np.sqrt(den2, out=den2)  # ndots
         i, j = a - rows.start, b - rows.start
-        diffuse = np.clip(ndots, 0.0, None) * shadow[i:j]
-        out[i:j] = occl[i:j] * (amb + (1.0 - amb) * diffuse) / (amb + (1.0 - amb) * sup)
+        np.clip(num, 0.0, None, out=num)
+        num *= shadow[i:j]  # diffuse
+        num *= 1.0 - amb
+        num += amb
+        num *= occl[i:j]
+        num /= den
+        out[i:j] = num
     return out
 
 
@@ -115,7 +148,7 @@ def _blur_radius(sigma: float) -> int:
     return (int(round(sigma * 4 * 2 + 1)) | 1) // 2
 
 
-def blurred_near(mask, boxes, sigma: float) -> np.ndarray:
+def blurred_near(mask, boxes, sigma: float, out=None) -> np.ndarray:
     """``cv2.GaussianBlur(mask, (0, 0), sigma)`` where ``mask`` (float32) is 0 outside ``boxes`` ((j0, j1, i0,
     i1) row and column ranges).
 
@@ -124,7 +157,8 @@ def blurred_near(mask, boxes, sigma: float) -> np.ndarray:
     inside the band (or meets the image border where the band does) are kept: there the sums are those of
     the whole image. Farther from every box the blur is 0."""
     H = mask.shape[0]
-    near = np.zeros_like(mask)
+    near = np.zeros_like(mask) if out is None else out
+    near.fill(0.0)
     r = _blur_radius(sigma)
     for a, b in _merged((max(j0 - 2 * r - 1, 0), min(j1 + 2 * r + 1, H)) for j0, j1, _, _ in boxes):
         band = cv2.GaussianBlur(mask[a:b], (0, 0), sigma)

@@ -19,71 +19,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
-from scipy import sparse
 
 from tcp.sim.config import SimConfig
 from tcp.sim.looks import ROOT_LOOK, STONE_LOOK, TERRAIN_LOOKS
+from tcp.sim.noise import (  # noqa: F401  (catmull_rom_weights, interpolation_matrix: this module's names before)
+    _BLOCK_OFFSET,
+    CR_VAR_2D,
+    LatticeNoise,
+    Workspace,
+    catmull_rom_weights,
+    interpolation_matrix,
+)
 from tcp.sim.shading import blurred_near, cast_shadow, lambert_shade
 
 # purpose codes for seeding
 _P_HEIGHT, _P_MACRO, _P_PATCHES, _P_ARTIFACTS, _P_BOUNDARY, _P_LIGHT = 1, 2, 3, 4, 5, 6
-_BLOCK_OFFSET = 1 << 20  # keeps block indices of negative z non-negative for SeedSequence
-_BLOCK_CACHE_BYTES = 96 << 20  # lattice blocks kept per LatticeNoise: a default run's (both wheels, then the tiles)
 
 
 ARTIFACT_KINDS = ("stone", "root")
-
-
-# ---------------------------------------------------------------------------------------------------
-# pure kernels
-# ---------------------------------------------------------------------------------------------------
-def catmull_rom_weights(t):
-    """Catmull-Rom weights (..., 4) for nodes -1, 0, 1, 2 at fractional positions ``t`` in [0, 1)."""
-    t = np.asarray(t, dtype=np.float64)[..., None]
-    t2, t3 = t * t, t * t * t
-    w = np.concatenate(
-        [
-            -0.5 * t3 + t2 - 0.5 * t,
-            1.5 * t3 - 2.5 * t2 + 1.0,
-            -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-            0.5 * t3 - 0.5 * t2,
-        ],
-        axis=-1,
-    )
-    return w
-
-
-def _cr_variance():
-    """Mean variance of Catmull-Rom interpolated iid N(0, 1) lattice values (2-D: the 1-D value squared)."""
-    w = catmull_rom_weights(np.linspace(0.0, 1.0, 4096, endpoint=False))
-    return float(np.mean(np.sum(w * w, axis=1))) ** 2
-
-
-CR_VAR_2D = _cr_variance()
-
-
-def interpolation_matrix(coords, spacing, j0, n_nodes):
-    """Sparse (len(coords), n_nodes) Catmull-Rom matrix from lattice nodes j0..j0+n-1 (at j*spacing) to coords."""
-    coords = np.asarray(coords, dtype=np.float64)
-    g = coords / spacing
-    base = np.floor(g).astype(np.int64)
-    w = catmull_rom_weights(g - base)
-    cols = base[:, None] + np.arange(-1, 3)[None, :] - j0
-    if cols.min() < 0 or cols.max() >= n_nodes:
-        raise ValueError(
-            f"coordinates need lattice nodes {cols.min() + j0}..{cols.max() + j0}, have {j0}..{j0 + n_nodes - 1}"
-        )
-    rows = np.repeat(np.arange(len(coords)), 4)
-    return sparse.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(len(coords), n_nodes))
-
-
-def _transposed(a):
-    """``a.T`` as a C-ordered copy (OpenCV's blocked transpose: a plain copy of the values)."""
-    if min(a.shape) <= 1:
-        return np.ascontiguousarray(a.T)
-    return cv2.transpose(a)
 
 
 def _sole_type(weights):
@@ -108,76 +62,6 @@ def _crop_runs(runs, crop: slice):
 def smoothstep(s):
     s = np.clip(s, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
-
-
-# ---------------------------------------------------------------------------------------------------
-# lattice noise
-# ---------------------------------------------------------------------------------------------------
-class LatticeNoise:
-    """Octaves of lattice noise, a pure function of world (x, z), drawn lazily in blocks of lattice rows."""
-
-    def __init__(self, seed_parts, spacings, x_extent, block_length):
-        self.seed_parts = [int(s) for s in seed_parts]
-        self.spacings = [float(s) for s in spacings]
-        self.nx = [int(np.ceil(x_extent / L)) + 4 for L in self.spacings]  # nodes -nx..nx
-        self.rows = [max(1, int(np.ceil(block_length / L))) for L in self.spacings]
-        self._blocks: dict = {}
-        self._block_bytes = 0
-        self._x_weights: dict = {}
-
-    def _block(self, k, b):
-        key = (k, b)
-        if key not in self._blocks:
-            rng = np.random.default_rng(self.seed_parts + [k, b + _BLOCK_OFFSET])
-            self._blocks[key] = rng.standard_normal((self.rows[k], 2 * self.nx[k] + 1)).astype(np.float32)
-            self._block_bytes += self._blocks[key].nbytes
-            while len(self._blocks) > 1 and self._block_bytes > _BLOCK_CACHE_BYTES:
-                self._block_bytes -= self._blocks.pop(next(iter(self._blocks))).nbytes
-        return self._blocks[key]
-
-    def _x_matrix(self, k, xs):
-        """Octave k's Catmull-Rom matrix from the lattice columns that ``xs`` needs, and those columns (a slice of
-        the lattice's 2 nx + 1): cached per grid (a tile's x grid and a wheel's are the same all run long)."""
-        key = (k, xs.tobytes())
-        hit = self._x_weights.get(key)
-        if hit is None:
-            L, nx = self.spacings[k], self.nx[k]
-            base = np.floor(xs / L)  # interpolation_matrix's nodes are base - 1 .. base + 2
-            lo, hi = int(base.min()) - 1, int(base.max()) + 2
-            if lo < -nx or hi > nx:
-                raise ValueError(f"coordinates need lattice nodes {lo}..{hi}, have {-nx}..{nx}")
-            hit = (interpolation_matrix(xs, L, lo, hi - lo + 1), slice(lo + nx, hi + nx + 1))
-            if len(self._x_weights) >= 64:
-                self._x_weights.pop(next(iter(self._x_weights)))
-            self._x_weights[key] = hit
-        return hit
-
-    def lattice(self, k, jz0, jz1):
-        """Lattice rows jz0..jz1-1 of octave k, all columns (nodes -nx..nx)."""
-        R = self.rows[k]
-        out = []
-        for b in range(jz0 // R, (jz1 - 1) // R + 1):
-            blk = self._block(k, b)
-            lo, hi = max(jz0, b * R) - b * R, min(jz1, (b + 1) * R) - b * R
-            out.append(blk[lo:hi])
-        return np.concatenate(out, axis=0)
-
-    def octaves(self, xs, zs):
-        """List of (len(zs), len(xs)) float32 arrays (C order), one per octave, on the tensor grid zs x xs.
-
-        Each is interpolated along z, then along x, from the lattice columns that xs reaches only (the
-        others get weight 0: leaving them out changes no sum)."""
-        xs, zs = np.asarray(xs, np.float64), np.asarray(zs, np.float64)
-        res = []
-        for k, L in enumerate(self.spacings):
-            jz0 = int(np.floor(zs.min() / L)) - 1
-            jz1 = int(np.floor(zs.max() / L)) + 3
-            lat = self.lattice(k, jz0, jz1)
-            Wz = interpolation_matrix(zs, L, jz0, jz1 - jz0)
-            Wx, cols = self._x_matrix(k, xs)
-            a = Wz @ lat[:, cols]  # (nz, nodes)
-            res.append(_transposed((Wx @ a.T).astype(np.float32)))
-        return res
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -372,6 +256,7 @@ class TerrainWorld:
         arts = Artifacts.concat(items)
         self.artifacts = arts.select(arts.z >= cfg.start_clear)
         self._tiles: dict[int, TileMaps] = {}
+        self._work = Workspace()  # the tile builder's work arrays, reused tile to tile
 
     # -- patches ---------------------------------------------------------------------------------
     def _make_patches(self, base, z0, z1):
@@ -408,7 +293,7 @@ class TerrainWorld:
     def type_weights(self, X, Z):
         """{type index: weight array} on points X, Z (same shape); weights sum to 1."""
         X, Z = np.asarray(X), np.asarray(Z)
-        return self._weights(X, Z, float(Z.min()), float(Z.max()))
+        return self._weights(Z.shape, lambda b: self._step(b, X, Z), float(Z.min()), float(Z.max()))
 
     def _blend(self):
         """The boundary blend width and the margin around a boundary beyond which a point is not blended (m)."""
@@ -433,21 +318,21 @@ class TerrainWorld:
             plan.append((int(p), bounds))
         return plan
 
-    def _weights(self, X, Z, zlo, zhi):
-        """:meth:`type_weights` with the patches of [zlo, zhi] (the whole grid's range when Z is part of it):
-        each boundary's step is evaluated once, and blended only near the boundary."""
+    def _weights(self, shape, step, zlo, zhi):
+        """:meth:`type_weights` on points of ``shape`` with the patches of [zlo, zhi] (the whole grid's range
+        when the points are part of it); ``step(b)``: boundary b's smooth step on the points, evaluated once."""
         out: dict = {}
         steps: dict = {}
         for p, bounds in self._patch_boundaries(zlo, zhi):
             w = None
             for b, sign in bounds:
                 if b not in steps:
-                    steps[b] = self._step(b, X, Z)
+                    steps[b] = step(b)
                 f = steps[b] if sign > 0 else 1.0 - steps[b]
                 # the weight starts at 1: 1 * f is f, so the first factor is a copy of it
                 w = f.copy() if w is None else np.multiply(w, f, out=w)
             if w is None:
-                w = np.ones(Z.shape, np.float32)
+                w = np.ones(shape, np.float32)
             t = int(self.patch_type[p])
             out[t] = out[t] + w if t in out else w
         return out
@@ -477,6 +362,20 @@ class TerrainWorld:
         s.reshape(-1)[at] = smoothstep((Zn[band] - zb - rag) / blend + 0.5)
         return s
 
+    def _grid_step(self, b, xs, zs):
+        """:meth:`_step` on the tensor grid meshgrid(xs, zs) (float64): the ragged offset is a function of x
+        only, evaluated once per column, and z - z_b once per row (the same values, cell by cell)."""
+        blend, margin = self._blend()
+        zb = self.patch_start[b]
+        l1, l2, p1, p2 = self._bnd[b]
+        s = np.empty((len(zs), len(xs)), np.float32)
+        s[...] = (zs > zb)[:, None]
+        band = np.abs(zs - zb) < margin
+        if band.any():
+            rag = blend * (0.8 * np.sin(2 * np.pi * xs / l1 + p1) + 0.5 * np.sin(2 * np.pi * xs / l2 + p2))
+            s[band] = smoothstep(((zs[band] - zb)[:, None] - rag[None, :]) / blend + 0.5)
+        return s
+
     # -- heights ---------------------------------------------------------------------------------
     def _grid_weights(self, xs, zs, zlo, zhi):
         """:meth:`_weights` on the tensor grid meshgrid(xs, zs), by runs of rows: [(rows, weights)], a slice
@@ -494,52 +393,66 @@ class TerrainWorld:
         for r0, r1 in zip(np.r_[0, edges], np.r_[edges, len(zs)]):
             rows = slice(int(r0), int(r1))
             if near[r0]:
-                Xg, Zg = np.meshgrid(xs, zs[rows])
-                runs.append((rows, self._weights(Xg, Zg, zlo, zhi)))
-            else:
-                runs.append((rows, self._weights(np.zeros((r1 - r0, 1)), zs[rows, None], zlo, zhi)))
+                shape, step = (r1 - r0, len(xs)), lambda b, rows=rows: self._grid_step(b, xs, zs[rows])
+            else:  # no band: each row's step is its z > z_b
+                shape, step = (
+                    (r1 - r0, 1),
+                    lambda b, rows=rows: (zs[rows, None] > self.patch_start[b]).astype(np.float32),
+                )
+            runs.append((rows, self._weights(shape, step, zlo, zhi)))
         return runs
 
-    def _blended(self, runs, shape, value, combine):
-        """A per-type quantity (``shape`` grid) blended by the row runs of type weights ``runs`` (see
-        :meth:`_grid_weights`).
+    def _blended(self, runs, out, value, combine):
+        """A per-type quantity blended by the row runs of type weights ``runs`` (see :meth:`_grid_weights`),
+        written into ``out``.
 
-        ``value(t, rows)`` is type t's quantity on those rows; ``combine(weights, rows)`` their blend on rows
-        where more than one type weighs. Where one type has weight 1 and the others 0 (all rows but those near
-        a boundary) the blend is that type's quantity: ``combine`` must be such a sum (0 + 1 * v + 0 * u is v)."""
-        out = None
+        ``value(t, rows, dst)`` writes type t's quantity on those rows into ``dst``; ``combine(weights, rows)``
+        returns their blend on rows where more than one type weighs. Where one type has weight 1 and the others
+        0 (all rows but those near a boundary) the blend is that type's quantity: ``combine`` must be such a sum
+        (0 + 1 * v + 0 * u is v)."""
         for rows, weights in runs:
             pure = _sole_type(weights)
-            v = value(pure, rows) if pure is not None else combine(weights, rows)
-            if out is None:
-                out = np.empty(shape, v.dtype)
-            out[rows] = v
+            if pure is not None:
+                value(pure, rows, out[rows])
+            else:
+                out[rows] = combine(weights, rows)
         return out
 
-    def _octave_sum(self, t, octs):
-        """Type t's roughness: its amplitudes times the octaves, summed from 0 (as ``sum`` does).
+    def _octave_sum(self, t, octs, out=None, tmp=None):
+        """Type t's roughness: its amplitudes times the octaves, summed from 0 (as ``sum`` does), into ``out``
+        (``tmp``: a work array of its shape) when given.
 
         With every amplitude > 0 no product is -0 (the octaves are sums from +0, never -0), so starting from
         the first product, in place, gives the same sums."""
         amps = self.amplitudes[t]
         if not np.all(amps > 0):
-            return sum(a * o for a, o in zip(amps, octs))
-        acc = np.multiply(octs[0], amps[0])
-        tmp = np.empty_like(acc)
+            total = sum(a * o for a, o in zip(amps, octs))
+            if out is None:
+                return total
+            out[...] = total
+            return out
+        out = np.multiply(octs[0], amps[0], out=out)
+        tmp = np.empty_like(out) if tmp is None else tmp
         for a, o in zip(amps[1:], octs[1:]):
-            acc += np.multiply(o, a, out=tmp)
-        return acc
+            out += np.multiply(o, a, out=tmp)
+        return out
 
-    def _roughness(self, xs, zs, runs=None):
+    def _roughness(self, xs, zs, runs=None, work=None):
         """Micro-roughness heights (len(zs), len(xs)), float64: the types' octave sums blended by
-        ``type_weights(*np.meshgrid(xs, zs))`` (whose row runs ``runs`` are, when given)."""
+        ``type_weights(*np.meshgrid(xs, zs))`` (whose row runs ``runs`` are, when given). ``work``: a
+        :class:`Workspace` for the octaves and the result (which then is its array, overwritten next call)."""
         zs = np.asarray(zs, np.float64)
+        shape = (len(zs), len(xs))
         if runs is None:
             runs = self._grid_weights(xs, zs, float(zs.min()), float(zs.max()))
-        octs = self.height_noise.octaves(xs, zs)
+        octs_out = out = tmp = None
+        if work is not None:
+            octs_out = [work.get(f"octave{k}", shape, np.float32) for k in range(len(self.height_noise.spacings))]
+            out, tmp = work.get("h", shape), work.get("h_tmp", shape)
+        octs = self.height_noise.octaves(xs, zs, out=octs_out)
 
-        def value(t, rows):
-            return self._octave_sum(t, [o[rows] for o in octs])
+        def value(t, rows, dst):
+            self._octave_sum(t, [o[rows] for o in octs], dst, None if tmp is None else tmp[rows])
 
         def combine(weights, rows):
             sub = [o[rows] for o in octs]
@@ -548,7 +461,7 @@ class TerrainWorld:
                 h += w * self._octave_sum(t, sub)
             return h
 
-        return self._blended(runs, (len(zs), len(xs)), value, combine)
+        return self._blended(runs, np.empty(shape) if out is None else out, value, combine)
 
     def artifacts_near(self, x0, x1, z0, z1):
         a = self.artifacts
@@ -589,7 +502,7 @@ class TerrainWorld:
     def _build_tile(self, t: int) -> TileMaps:
         """The maps of tile t, shaded on its grid padded by 0.25 m along z (the shadows, normals and contact
         darkening look past its edges), then cropped."""
-        cfg, dx = self.cfg, self.dx
+        cfg, dx, work = self.cfg, self.dx, self._work
         pad = int(np.ceil(0.25 / dx))
         zs = t * self.T + dx * np.arange(-pad, self.nz_tile + pad)
         xs = self.x_grid
@@ -600,21 +513,23 @@ class TerrainWorld:
         el, az = np.radians(self.lighting["sun_elevation_deg"]), np.radians(self.lighting["sun_azimuth_deg"])
         # direction towards the sun, horizontal part (x, z) and vertical (up) part
         sx, sz, sup = np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)
-        shadow = cast_shadow(h, crop, dx, sx / np.cos(el), sz / np.cos(el), np.tan(el))
+        shadow = cast_shadow(h, crop, dx, sx / np.cos(el), sz / np.cos(el), np.tan(el), work)
         # the artifact mask (where bump > 0, only inside the artifacts' boxes)
         j0, j1 = (min(b[0] for b in boxes), max(b[1] for b in boxes)) if boxes else (0, 0)
-        mask = np.zeros(h.shape, np.float32)
+        mask = work.get("mask", h.shape, np.float32)
+        mask.fill(0.0)
         mask[j0:j1] = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
         occl = self._contact_occlusion(mask, boxes, crop)
-        shade = lambert_shade(h, crop, dx, (sx, sz, sup), cfg.ambient, shadow, occl)
-        chans = [shade, np.ascontiguousarray(mask[crop]), self._tile_macro(xs, zs, crop, runs)]
+        shade = lambert_shade(h, crop, dx, (sx, sz, sup), cfg.ambient, shadow, occl, work)
+        chans = [shade, mask[crop].copy(), self._tile_macro(xs, zs, crop, runs)]
         chans += self._tile_albedo(art, owner, mask, j0, crop)
-        return TileMaps(z0=t * self.T, height=np.ascontiguousarray(h[crop], dtype=np.float32), channels=chans)
+        return TileMaps(z0=t * self.T, height=h[crop].astype(np.float32), channels=chans)
 
     def _tile_heights(self, xs, zs, runs):
-        """Heights on the padded tile grid, as :meth:`height_grid`; the bump and owner grids only on the rows
-        the artifacts reach (from the first box's first row), and the artifacts' boxes (row and column ranges)."""
-        h = self._roughness(xs, zs, runs)
+        """Heights on the padded tile grid, as :meth:`height_grid` (in the workspace); the bump and owner grids
+        only on the rows the artifacts reach (from the first box's first row), and the artifacts' boxes (row and
+        column ranges)."""
+        h = self._roughness(xs, zs, runs, self._work)
         art = self.artifacts_near(xs[0], xs[-1], zs[0], zs[-1])
         boxes = artifact_boxes(art, xs, zs)
         j0, j1 = (min(b[0] for b in boxes), max(b[1] for b in boxes)) if boxes else (0, 0)
@@ -626,11 +541,12 @@ class TerrainWorld:
         """Sky light lost in the crevice around an artifact's base, on the crop rows: 1 - darkening *
         clip(2 (blurred mask - mask), 0, 1), float32 (1 where neither the mask nor its blur reaches)."""
         cfg = self.cfg
-        occl = np.ones((crop.stop - crop.start, mask.shape[1]), np.float32)
+        occl = self._work.get("occl", (crop.stop - crop.start, mask.shape[1]), np.float32)
+        occl.fill(1.0)
         if not boxes:
             return occl
         sigma = 0.010 / self.dx
-        near = blurred_near(mask, boxes, sigma)
+        near = blurred_near(mask, boxes, sigma, self._work.get("near", mask.shape, np.float32))
         r = int(np.ceil(4 * sigma)) + 2  # past the kernel radius the blur is 0
         a = max(min(b[0] for b in boxes) - r, crop.start)
         b = min(max(b[1] for b in boxes) + r, crop.stop)
@@ -642,11 +558,16 @@ class TerrainWorld:
     def _tile_macro(self, xs, zs, crop: slice, runs):
         """The macro albedo factor on the crop rows: exp of the types' macro amplitudes times two octaves of
         noise, blended by the type weights (``runs`` of the padded grid), float32."""
-        mo = self.macro_noise.octaves(xs, zs[crop])
-        noise = 0.8 * mo[0] + 0.5 * mo[1]
+        work = self._work
+        shape = (crop.stop - crop.start, len(xs))
+        mo = self.macro_noise.octaves(xs, zs[crop], out=[work.get(f"macro{k}", shape, np.float32) for k in (0, 1)])
+        noise = np.multiply(mo[0], 0.8, out=work.get("noise", shape, np.float32))
+        noise += np.multiply(mo[1], 0.5, out=mo[1])  # 0.8 * mo[0] + 0.5 * mo[1]
 
-        def value(t, rows):
-            return np.exp((np.float32(1.0) * TERRAIN_LOOKS[self.types[t]].macro * noise[rows]).astype(np.float64))
+        def value(t, rows, dst):
+            term = np.multiply(noise[rows], np.float32(1.0) * TERRAIN_LOOKS[self.types[t]].macro, out=mo[0][rows])
+            np.copyto(dst, term)  # 0.0 + the weight-1 term, in float64
+            np.exp(dst, out=dst)
 
         def combine(weights, rows):
             macro = np.zeros((rows.stop - rows.start, len(xs)))
@@ -654,7 +575,8 @@ class TerrainWorld:
                 macro += w * TERRAIN_LOOKS[self.types[ti]].macro * noise[rows]
             return np.exp(macro)
 
-        return self._blended(_crop_runs(runs, crop), noise.shape, value, combine).astype(np.float32)
+        macro = self._blended(_crop_runs(runs, crop), work.get("macro", shape), value, combine)
+        return macro.astype(np.float32)
 
     def _tile_albedo(self, art, owner, mask, j0: int, crop: slice):
         """The artifact albedo r, g, b premultiplied by the mask on the crop rows (one colour per artifact);

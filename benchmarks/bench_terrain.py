@@ -116,18 +116,24 @@ def ground_points(z: float, n: int = 3):
 
 
 class Timer:
-    """Wall and CPU seconds per phase label, over the repeats."""
+    """Wall and CPU seconds per (module pair, phase), summed over each repeat's calls."""
 
     def __init__(self):
+        self.repeat = 0
         self.wall: dict = {}
         self.cpu: dict = {}
 
     def __call__(self, label, f, *args):
         w0, c0 = time.perf_counter(), time.thread_time()
         out = f(*args)
-        self.wall.setdefault(label, []).append(time.perf_counter() - w0)
-        self.cpu.setdefault(label, []).append(time.thread_time() - c0)
+        for acc, dt in ((self.wall, time.perf_counter() - w0), (self.cpu, time.thread_time() - c0)):
+            per_repeat = acc.setdefault(label, {})
+            per_repeat[self.repeat] = per_repeat.get(self.repeat, 0.0) + dt
         return out
+
+    def median(self, which: str, label) -> float:
+        """Median over the repeats of a phase's summed seconds (``which``: "wall" or "cpu")."""
+        return statistics.median(getattr(self, which)[label].values())
 
 
 def same(a, b, what: str) -> None:
@@ -198,10 +204,10 @@ def run_phases(cfg, ter, dyn, who: str, timer: Timer) -> dict:
     tiles, z_frames = frame_tiles(cfg, world.T)
     out["tiles"] = []
     for k in tiles:
-        m = timer((who, "tile build (per tile)"), world.tile, k)
+        m = timer((who, "tile builds"), world.tile, k)
         out["tiles"] += [m.height, *m.channels]
     grids = [ground_points(float(zf)) for zf in z_frames]
-    out["weights"] = [timer((who, "type_weights 640x360 (per frame)"), world.type_weights, X, Z) for X, Z in grids]
+    out["weights"] = [timer((who, "type_weights (640 x 360, each frame)"), world.type_weights, X, Z) for X, Z in grids]
     out["n_tiles"] = len(tiles)
     return out
 
@@ -226,7 +232,7 @@ def scipy_signal_import() -> float:
 
 
 def fmt(s: float) -> str:
-    return f"{s * 1e3:9.2f} ms" if s < 10 else f"{s:9.2f} s "
+    return f"{s * 1e3:9.1f} ms" if s < 10 else f"{s:9.2f} s "
 
 
 def main(argv=None) -> int:
@@ -250,26 +256,22 @@ def main(argv=None) -> int:
         timer = Timer()
         one_repeat(dataclasses.replace(cfg, frames_per_run=min(args.frames, 3)), mods, timer)  # warm-up
         timer = Timer()
-        for _ in range(args.repeats):
+        for timer.repeat in range(args.repeats):
             n_tiles = one_repeat(cfg, mods, timer)
     imp = statistics.median(scipy_signal_import() for _ in range(3))
     labels = list(dict.fromkeys(label for _, label in timer.wall))
     print(
-        f"\nOne run of the default world, {args.frames} frames ({n_tiles} tiles), one core, {args.repeats} repeats; "
-        f"baseline {args.baseline}; outputs bit-identical"
+        f"\nOne run of the default world, {args.frames} frames ({n_tiles} tiles), one core, median of {args.repeats} "
+        f"repeats (each phase's calls summed per run); baseline {args.baseline}; outputs bit-identical"
     )
-    print(
-        f"  {'phase':36s}{'baseline':>13s}{'this tree':>13s}{'ratio':>8s}{'CPU base':>13s}{'CPU tree':>13s}{'ratio':>8s}"
-    )
+    head = ("phase", "baseline", "this tree", "ratio", "CPU base", "CPU tree", "ratio", "tree/frame")
+    print("  " + f"{head[0]:38s}" + "".join(f"{h:>12s}" for h in head[1:]))
     for label in labels:
-        wb, wt = (statistics.median(timer.wall[(w, label)]) for w in ("baseline", "this tree"))
-        cb, ct = (statistics.median(timer.cpu[(w, label)]) for w in ("baseline", "this tree"))
-        print(f"  {label:36s}{fmt(wb)}{fmt(wt)}{wb / wt:7.1f}x{fmt(cb)}{fmt(ct)}{cb / ct:7.1f}x")
-    print(f"  {'import scipy.signal (baseline only)':36s}{fmt(imp)}{fmt(0.0)}")
-    tb, tt = (statistics.median(timer.cpu[(w, "tile build (per tile)")]) * n_tiles / args.frames for w in mods)
-    print(
-        f"\n  tile builds per frame (CPU, {n_tiles} tiles / {args.frames} frames): baseline {fmt(tb)}, this tree {fmt(tt)}"
-    )
+        wb, wt = (timer.median("wall", (w, label)) for w in mods)
+        cb, ct = (timer.median("cpu", (w, label)) for w in mods)
+        row = f"{fmt(wb)}{fmt(wt)}{wb / wt:11.1f}x{fmt(cb)}{fmt(ct)}{cb / ct:11.1f}x{fmt(ct / args.frames)}"
+        print(f"  {label:38s}{row}")
+    print(f"  {'import scipy.signal (baseline only)':38s}{fmt(imp)}{fmt(0.0)}")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

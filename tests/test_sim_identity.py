@@ -258,3 +258,167 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# -- the fast kernels against the whole-grid formulas they replace (portable: both run here) -------------------
+def _reference_type_weights(world, X, Z):
+    """de4f133's ``TerrainWorld.type_weights``: every patch and boundary evaluated on every point."""
+    from tcp.sim.terrain import smoothstep
+
+    X, Z = np.asarray(X), np.asarray(Z)
+    zlo, zhi = float(Z.min()), float(Z.max())
+    blend = max(world.cfg.patch_blend, 1e-6)
+    margin = 2.0 * blend
+    idx = np.flatnonzero((world.patch_end > zlo - margin) & (world.patch_start < zhi + margin))
+    out = {}
+    for p in idx:
+        w = np.ones(Z.shape, np.float32)
+        for b, sign in ((p, 1.0), (p + 1, -1.0)):
+            if b <= 0 or b >= len(world.patch_start):
+                continue
+            zb = world.patch_start[b]
+            if sign > 0 and zb < zlo - margin or sign < 0 and zb > zhi + margin:
+                continue
+            l1, l2, p1, p2 = world._bnd[b]
+            s = (Z > zb).astype(np.float32)
+            band = np.abs(Z - zb) < margin
+            Xb = X[band]
+            rag = blend * (0.8 * np.sin(2 * np.pi * Xb / l1 + p1) + 0.5 * np.sin(2 * np.pi * Xb / l2 + p2))
+            s[band] = smoothstep((Z[band] - zb - rag) / blend + 0.5)
+            w *= s if sign > 0 else (1.0 - s)
+        t = int(world.patch_type[p])
+        out[t] = out[t] + w if t in out else w
+    return out
+
+
+def _reference_shadow(h, dx, ux, uz, tan_el):
+    """de4f133's ``TerrainWorld._cast_shadow``: every march step on every cell of the grid."""
+    rng_h = float(h.max() - h.min())
+    n = int(min(np.ceil(rng_h / max(tan_el, 1e-3) / dx), 80))
+    if n < 1:
+        return np.ones(h.shape, np.float32)
+    excess = np.zeros(h.shape, np.float32)
+    H, W = h.shape
+    hf = h.astype(np.float32)
+    for k in range(1, n + 1):
+        oz, ox = int(round(k * uz)), int(round(k * ux))
+        dist = dx * np.hypot(oz, ox)
+        if abs(oz) >= H or abs(ox) >= W:
+            break
+        src = hf[max(oz, 0) : H + min(oz, 0), max(ox, 0) : W + min(ox, 0)]
+        dst = (slice(max(-oz, 0), H + min(-oz, 0)), slice(max(-ox, 0), W + min(-ox, 0)))
+        e = src - hf[dst] - np.float32(dist * tan_el)
+        np.maximum(excess[dst], e, out=excess[dst])
+    return np.clip(1.0 - excess / 0.003, 0.0, 1.0)
+
+
+def _rough_grid(seed: int, shape=(160, 230), stones: int = 6):
+    """A random height grid (m, float64): correlated roughness of a few mm plus a few domes of 4 to 8 cm."""
+    rng = np.random.default_rng(seed)
+    h = np.cumsum(np.cumsum(rng.standard_normal(shape) * 2e-4, axis=0), axis=1)
+    h -= h.mean()
+    jj, ii = np.mgrid[: shape[0], : shape[1]]
+    for _ in range(stones):
+        j, i, r = rng.uniform(0, shape[0]), rng.uniform(0, shape[1]), rng.uniform(5, 20)
+        h += rng.uniform(0.04, 0.08) * np.sqrt(np.clip(1 - ((jj - j) ** 2 + (ii - i) ** 2) / r**2, 0, None))
+    return h
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cast_shadow_is_the_whole_grid_march_on_the_kept_rows(seed):
+    from tcp.sim.shading import cast_shadow
+
+    rng = np.random.default_rng(100 + seed)
+    h = _rough_grid(seed, stones=0 if seed == 5 else 6)
+    el, az = np.radians(rng.uniform(8, 60)), np.radians(rng.uniform(-180, 180))
+    ux, uz, tan_el = np.sin(az), np.cos(az), np.tan(el)
+    want = _reference_shadow(h, 0.004, ux, uz, tan_el)
+    rows = slice(20, 140)
+    got = cast_shadow(h, rows, 0.004, ux, uz, tan_el)
+    assert got.dtype == np.float32 and np.array_equal(got, want[rows])
+    assert (want[rows] < 1).any()  # something is shadowed: the test compares a real march
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_blurred_near_and_lambert_shade_are_the_whole_grid_formulas(seed):
+    import cv2
+
+    from tcp.sim.shading import blurred_near, lambert_shade
+
+    rng = np.random.default_rng(seed)
+    h = _rough_grid(seed)
+    mask = np.zeros(h.shape, np.float32)
+    boxes = []
+    for _ in range(4):
+        j0, i0 = int(rng.integers(0, 150)), int(rng.integers(0, 220))
+        j1, i1 = min(j0 + int(rng.integers(3, 20)), 160), min(i0 + int(rng.integers(3, 20)), 230)
+        mask[j0:j1, i0:i1] = rng.uniform(0, 1, (j1 - j0, i1 - i0))
+        boxes.append((j0, j1, i0, i1))
+    assert np.array_equal(blurred_near(mask, boxes, 2.5), cv2.GaussianBlur(mask, (0, 0), 2.5))
+    sx, sz, sup, amb, dx = 0.4, 0.7, float(np.sqrt(1 - 0.4**2 - 0.7**2)), 0.03, 0.004
+    shadow = rng.uniform(0, 1, h.shape).astype(np.float32)
+    occl = rng.uniform(0.5, 1, h.shape).astype(np.float32)
+    hz, hx = np.gradient(h, dx)
+    ndots = (-hx * sx - hz * sz + sup) / np.sqrt(1.0 + hx * hx + hz * hz)
+    want = occl * (amb + (1.0 - amb) * np.clip(ndots, 0.0, None) * shadow) / (amb + (1.0 - amb) * sup)
+    rows = slice(1, 159)
+    got = lambert_shade(h, rows, dx, (sx, sz, sup), amb, shadow[rows], occl[rows])
+    assert np.array_equal(got, want[rows].astype(np.float32))
+
+
+def test_type_weights_are_the_every_point_formula():
+    from tcp.sim.config import SimConfig
+    from tcp.sim.terrain import TerrainWorld
+
+    short = dataclasses.replace(SimConfig(), patch_length_min=0.3, patch_length_max=0.8)  # many boundaries
+    for cfg in (SimConfig(), short):
+        world = TerrainWorld(cfg, 1, -1.0, 12.0)
+        rng = np.random.default_rng(7)
+        for i in range(12):
+            dtype = (np.float32, np.float64)[i % 2]
+            z0 = rng.uniform(-1.0, 9.0)
+            X = rng.uniform(-3, 3, (50, 70)).astype(dtype)
+            Z = (z0 + rng.uniform(0, 3.0, (50, 70))).astype(dtype)
+            if i % 3 == 0:
+                X, Z = X.T, Z.T  # column-major points
+            want, got = _reference_type_weights(world, X, Z), world.type_weights(X, Z)
+            assert list(got) == list(want) and all(np.array_equal(got[t], want[t]) for t in want)
+        zs = 1.5 + world.dx * np.arange(-63, world.nz_tile + 63)
+        Xg, Zg = np.meshgrid(world.x_grid[::7], zs)
+        want = _reference_type_weights(world, Xg, Zg)
+        runs = world._grid_weights(world.x_grid[::7], zs, float(zs.min()), float(zs.max()))
+        for t in want:
+            got = np.concatenate([np.broadcast_to(w[t], (r.stop - r.start, Xg.shape[1])) for r, w in runs])
+            assert np.array_equal(got, want[t])
+
+
+def test_octaves_are_the_full_lattice_products():
+    from tcp.sim.noise import interpolation_matrix
+    from tcp.sim.terrain import TerrainWorld
+    from tcp.sim.config import SimConfig
+
+    noise = TerrainWorld(SimConfig(), 0, -1.0, 12.0).height_noise
+    for xs, zs in (
+        (np.linspace(0.13, 0.23, 21), 2.0 + 0.001 * np.arange(700)),
+        (np.linspace(-2.8, 2.8, 301), np.linspace(-0.3, 1.7, 90)),
+    ):
+        got = noise.octaves(xs, zs)
+        for k, L in enumerate(noise.spacings):
+            jz0, jz1 = int(np.floor(zs.min() / L)) - 1, int(np.floor(zs.max() / L)) + 3
+            a = interpolation_matrix(zs, L, jz0, jz1 - jz0) @ noise.lattice(k, jz0, jz1)
+            Wx = interpolation_matrix(xs, L, -noise.nx[k], 2 * noise.nx[k] + 1)
+            assert np.array_equal(got[k], np.asarray((Wx @ a.T).T, dtype=np.float32))
+
+
+def test_first_order_lowpass_is_lfilter_bit_for_bit():
+    from scipy.signal import lfilter
+
+    from tcp.sim.dynamics import first_order_lowpass
+
+    for seed, scale in enumerate((1e-300, 1e-8, 1.0, 1e12)):
+        rng = np.random.default_rng(seed)
+        x = scale * rng.standard_normal(3001)
+        for rate in (37.0, 100.0, 1000.0):
+            a = np.exp(-2 * np.pi * 15.0 / rate)
+            want, got = lfilter([1 - a], [1, -a], x), first_order_lowpass(x, a)
+            assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))

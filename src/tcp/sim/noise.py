@@ -85,7 +85,7 @@ def sparse_times(W, X, out):
 class Workspace:
     """Named work arrays reused from call to call (a shape or dtype change allocates anew)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._arrays: dict = {}
 
     def get(self, name: str, shape, dtype=np.float64) -> np.ndarray:
@@ -98,7 +98,7 @@ class Workspace:
 class LatticeNoise:
     """Octaves of lattice noise, a pure function of world (x, z), drawn lazily in blocks of lattice rows."""
 
-    def __init__(self, seed_parts, spacings, x_extent, block_length):
+    def __init__(self, seed_parts, spacings, x_extent, block_length) -> None:
         self.seed_parts = [int(s) for s in seed_parts]
         self.spacings = [float(s) for s in spacings]
         self.nx = [int(np.ceil(x_extent / L)) + 4 for L in self.spacings]  # nodes -nx..nx

@@ -14,7 +14,7 @@ import numpy as np
 from tcp.sim.noise import Workspace
 
 _SPARSE_SHARE = 0.04  # below this share (of the output cells) of sources, the shadow march updates cell by cell
-_ROWS_PER_CHUNK = 16  # rows of the shade computed together (in work arrays that stay in cache)
+_ROWS_PER_CHUNK = 32  # rows of the shade computed together (in work arrays that stay in cache)
 
 
 def cast_shadow(h, rows: slice, dx: float, ux: float, uz: float, tan_el: float, work=None) -> np.ndarray:
@@ -118,13 +118,13 @@ def lambert_shade(h, rows: slice, dx: float, sun, ambient: float, shadow, occl, 
     W = h.shape[1]
     out = np.empty((rows.stop - rows.start, W), np.float32)
     den = amb + (1.0 - amb) * sup
-    bufs = [work.get(f"shade{i}", (_ROWS_PER_CHUNK, W)) for i in range(3)]
+    bufs = [work.get(f"shade{i}", (_ROWS_PER_CHUNK, W)) for i in range(4)]
     for a in range(rows.start, rows.stop, _ROWS_PER_CHUNK):
         b = min(a + _ROWS_PER_CHUNK, rows.stop)
-        num, den2, hz = (x[: b - a] for x in bufs)
+        num, den2, hz, hx = (x[: b - a] for x in bufs)
         np.subtract(h[a + 1 : b + 1], h[a - 1 : b - 1], out=hz)
         hz /= 2.0 * dx
-        hx = np.gradient(h[a:b], dx, axis=1)
+        _gradient_x(h[a:b], dx, hx)
         np.multiply(hx, sx, out=num)
         num += np.multiply(hz, sz, out=den2)
         np.subtract(sup, num, out=num)  # -hx * sx - hz * sz + sup
@@ -141,6 +141,16 @@ def lambert_shade(h, rows: slice, dx: float, sun, ambient: float, shadow, occl, 
         num /= den
         out[i:j] = num
     return out
+
+
+def _gradient_x(f, dx: float, out) -> None:
+    """``np.gradient(f, dx, axis=1)`` into ``out``: central differences inside, one-sided at the two edges."""
+    np.subtract(f[:, 2:], f[:, :-2], out=out[:, 1:-1])
+    out[:, 1:-1] /= 2.0 * dx
+    np.subtract(f[:, 1], f[:, 0], out=out[:, 0])
+    out[:, 0] /= dx
+    np.subtract(f[:, -1], f[:, -2], out=out[:, -1])
+    out[:, -1] /= dx
 
 
 def _blur_radius(sigma: float) -> int:
@@ -167,7 +177,7 @@ def blurred_near(mask, boxes, sigma: float, out=None) -> np.ndarray:
     return near
 
 
-def _merged(ranges):
+def _merged(ranges) -> list:
     """Overlapping or touching (start, stop) ranges merged, sorted."""
     out: list = []
     for a, b in sorted(ranges):

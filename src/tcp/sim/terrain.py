@@ -318,7 +318,7 @@ class TerrainWorld:
             plan.append((int(p), bounds))
         return plan
 
-    def _weights(self, shape, step, zlo, zhi):
+    def _weights(self, shape, step, zlo, zhi) -> dict:
         """:meth:`type_weights` on points of ``shape`` with the patches of [zlo, zhi] (the whole grid's range
         when the points are part of it); ``step(b)``: boundary b's smooth step on the points, evaluated once."""
         out: dict = {}

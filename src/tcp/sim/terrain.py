@@ -141,18 +141,42 @@ def artifact_heights(art: Artifacts, xs, zs):
     return h, owner
 
 
-def artifact_boxes(art: Artifacts, xs, zs):
-    """The grid boxes (j0, j1, i0, i1), rows and columns of the tensor grid zs x xs (sorted ascending), on which
-    :func:`artifact_heights` evaluates each artifact that reaches the grid."""
+def artifact_patches(art: Artifacts, xs, zs):
+    """:func:`artifact_heights` on disjoint rectangles of the tensor grid zs x xs that cover the box each
+    artifact is evaluated on: [(j0, j1, i0, i1, bump, owner)], row and column ranges, the bump and the owner
+    (an index into ``art``, -1 where none) there; elsewhere the bump is 0.
+
+    Overlapping boxes are merged into their bounding rectangle until none overlap, so each rectangle holds
+    every artifact that reaches it, evaluated on the same cells in the same order as on the whole grid."""
     xs, zs = np.asarray(xs, np.float64), np.asarray(zs, np.float64)
     reach = art.reach()
-    boxes = []
+    rects: list[tuple[int, int, int, int, list[int]]] = []
     for i in range(len(art)):
         i0, i1 = np.searchsorted(xs, [art.x[i] - reach[i], art.x[i] + reach[i]])
         j0, j1 = np.searchsorted(zs, [art.z[i] - reach[i], art.z[i] + reach[i]])
         if i1 > i0 and j1 > j0:
-            boxes.append((int(j0), int(j1), int(i0), int(i1)))
-    return boxes
+            rects.append((int(j0), int(j1), int(i0), int(i1), [i]))
+    merged = True
+    while merged:
+        merged = False
+        out: list[tuple[int, int, int, int, list[int]]] = []
+        for r in rects:
+            k = next(
+                (k for k, o in enumerate(out) if r[0] < o[1] and o[0] < r[1] and r[2] < o[3] and o[2] < r[3]), None
+            )
+            if k is None:
+                out.append(r)
+            else:
+                o = out[k]
+                out[k] = (min(o[0], r[0]), max(o[1], r[1]), min(o[2], r[2]), max(o[3], r[3]), o[4] + r[4])
+                merged = True
+        rects = out
+    patches = []
+    for j0, j1, i0, i1, members in rects:
+        idx = np.array(sorted(members))
+        bump, owner = artifact_heights(art.select(np.isin(np.arange(len(art)), idx)), xs[i0:i1], zs[j0:j1])
+        patches.append((j0, j1, i0, i1, bump, np.where(owner >= 0, idx[owner], -1)))
+    return patches
 
 
 def _draw_artifacts(rng, cfg: SimConfig, z0, z1, type_at, x_extent):
@@ -508,34 +532,24 @@ class TerrainWorld:
         xs = self.x_grid
         crop = slice(pad, pad + self.nz_tile)
         runs = self._grid_weights(xs, zs, float(zs.min()), float(zs.max()))
-        h, bump, owner, art, boxes = self._tile_heights(xs, zs, runs)
+        h = self._roughness(xs, zs, runs, work)  # in the workspace
+        art = self.artifacts_near(xs[0], xs[-1], zs[0], zs[-1])
+        patches = artifact_patches(art, xs, zs)
+        mask = work.get("mask", h.shape, np.float32)  # the artifact mask, > 0 where the bump is
+        mask.fill(0.0)
+        for j0, j1, i0, i1, bump, _ in patches:
+            h[j0:j1, i0:i1] += bump  # h + bump (the bump is 0 elsewhere)
+            mask[j0:j1, i0:i1] = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
         # Lambertian shading from the height-field normals (up-positive heights: n ~ (-h_x, 1, -h_z))
         el, az = np.radians(self.lighting["sun_elevation_deg"]), np.radians(self.lighting["sun_azimuth_deg"])
         # direction towards the sun, horizontal part (x, z) and vertical (up) part
         sx, sz, sup = np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)
         shadow = cast_shadow(h, crop, dx, sx / np.cos(el), sz / np.cos(el), np.tan(el), work)
-        # the artifact mask (where bump > 0, only inside the artifacts' boxes)
-        j0, j1 = (min(b[0] for b in boxes), max(b[1] for b in boxes)) if boxes else (0, 0)
-        mask = work.get("mask", h.shape, np.float32)
-        mask.fill(0.0)
-        mask[j0:j1] = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
-        occl = self._contact_occlusion(mask, boxes, crop)
+        occl = self._contact_occlusion(mask, [p[:4] for p in patches], crop)
         shade = lambert_shade(h, crop, dx, (sx, sz, sup), cfg.ambient, shadow, occl, work)
         chans = [shade, mask[crop].copy(), self._tile_macro(xs, zs, crop, runs)]
-        chans += self._tile_albedo(art, owner, mask, j0, crop)
+        chans += self._tile_albedo(art, patches, mask, crop)
         return TileMaps(z0=t * self.T, height=h[crop].astype(np.float32), channels=chans)
-
-    def _tile_heights(self, xs, zs, runs):
-        """Heights on the padded tile grid, as :meth:`height_grid` (in the workspace); the bump and owner grids
-        only on the rows the artifacts reach (from the first box's first row), and the artifacts' boxes (row and
-        column ranges)."""
-        h = self._roughness(xs, zs, runs, self._work)
-        art = self.artifacts_near(xs[0], xs[-1], zs[0], zs[-1])
-        boxes = artifact_boxes(art, xs, zs)
-        j0, j1 = (min(b[0] for b in boxes), max(b[1] for b in boxes)) if boxes else (0, 0)
-        bump, owner = artifact_heights(art, xs, zs[j0:j1])
-        h[j0:j1] += bump  # h + bump (a zero bump elsewhere adds nothing)
-        return h, bump, owner, art, boxes
 
     def _contact_occlusion(self, mask, boxes, crop: slice):
         """Sky light lost in the crevice around an artifact's base, on the crop rows: 1 - darkening *
@@ -548,11 +562,12 @@ class TerrainWorld:
         sigma = 0.010 / self.dx
         near = blurred_near(mask, boxes, sigma, self._work.get("near", mask.shape, np.float32))
         r = int(np.ceil(4 * sigma)) + 2  # past the kernel radius the blur is 0
-        a = max(min(b[0] for b in boxes) - r, crop.start)
-        b = min(max(b[1] for b in boxes) + r, crop.stop)
-        if b > a:
-            o = 1.0 - cfg.contact_darkening * np.clip(2.0 * (near[a:b] - mask[a:b]), 0.0, 1.0)
-            occl[a - crop.start : b - crop.start] = o
+        for j0, j1, i0, i1 in boxes:  # each box and the blur's reach around it (overlaps get the same values)
+            a, b = max(j0 - r, crop.start), min(j1 + r, crop.stop)
+            c, d = max(i0 - r, 0), min(i1 + r, mask.shape[1])
+            if b > a:
+                o = 1.0 - cfg.contact_darkening * np.clip(2.0 * (near[a:b, c:d] - mask[a:b, c:d]), 0.0, 1.0)
+                occl[a - crop.start : b - crop.start, c:d] = o
         return occl
 
     def _tile_macro(self, xs, zs, crop: slice, runs):
@@ -578,21 +593,24 @@ class TerrainWorld:
         macro = self._blended(_crop_runs(runs, crop), work.get("macro", shape), value, combine)
         return macro.astype(np.float32)
 
-    def _tile_albedo(self, art, owner, mask, j0: int, crop: slice):
-        """The artifact albedo r, g, b premultiplied by the mask on the crop rows (one colour per artifact);
-        ``owner`` covers the grid rows from ``j0``."""
+    def _tile_albedo(self, art, patches, mask, crop: slice):
+        """The artifact albedo r, g, b premultiplied by the mask on the crop rows (one colour per artifact), from
+        the owners of the artifact patches (see :func:`artifact_patches`)."""
         n, nx = crop.stop - crop.start, mask.shape[1]
         rgb = [np.zeros((n, nx), np.float32) for _ in range(3)]
-        a, b = max(j0, crop.start), min(j0 + owner.shape[0], crop.stop)
-        if not len(art) or b <= a:
+        if not len(art):
             return rgb
         cols = np.array([(STONE_LOOK if k == "stone" else ROOT_LOOK).tint for k in art.kind], np.float32)
         cols *= art.brightness[:, None].astype(np.float32)
-        own = owner[a - j0 : b - j0]
-        sel = own >= 0
-        vals = cols[own[sel]] * mask[a:b][sel, None]
-        for c in range(3):
-            rgb[c][a - crop.start : b - crop.start][sel] = vals[:, c]
+        for j0, j1, i0, i1, _, owner in patches:
+            a, b = max(j0, crop.start), min(j1, crop.stop)
+            if b <= a:
+                continue
+            own = owner[a - j0 : b - j0]
+            sel = own >= 0
+            vals = cols[own[sel]] * mask[a:b, i0:i1][sel, None]
+            for c in range(3):
+                rgb[c][a - crop.start : b - crop.start, i0:i1][sel] = vals[:, c]
         return rgb
 
     def maps_for(self, z_lo, z_hi):

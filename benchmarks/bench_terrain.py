@@ -59,6 +59,7 @@ _pin_to_one_core()
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
+import hashlib  # noqa: E402
 import importlib.util  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
@@ -136,16 +137,15 @@ class Timer:
         return statistics.median(getattr(self, which)[label].values())
 
 
-def same(a, b, what: str) -> None:
-    """Refuse to report a speed-up of different work."""
-    if isinstance(a, dict):
-        ok = list(a) == list(b) and all(np.array_equal(a[k], b[k]) for k in a)
-    elif isinstance(a, (tuple, list)):
-        ok = len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
-    else:
-        ok = np.array_equal(a, b)
-    if not ok:
-        raise SystemExit(f"{what}: the baseline and this tree differ")
+def digest(*arrays) -> str:
+    """SHA-256 of arrays' dtypes, shapes and bytes: what the two module pairs' outputs are compared by (kept
+    instead of the arrays, so a long run does not hold every tile twice)."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def frame_tiles(cfg: SimConfig, T: float):
@@ -182,7 +182,7 @@ def run_phases(cfg, ter, dyn, who: str, timer: Timer) -> dict:
         return world, [world.wheel_profile(xc - half, xc + half, zmin, zmax, dz=0.001) for xc in wxz[:2, 0]]
 
     world, profs = timer((who, "world and wheel profiles (2 tracks)"), wheels)
-    out: dict = {"profiles": [p for zp_prof in profs for p in zp_prof]}
+    out: dict = {"profiles": digest(*(p for zp_prof in profs for p in zp_prof))}
     E, ED = np.empty((4, t.size)), np.empty((4, t.size))
     for side, (zp, prof) in enumerate(profs):
         env = rolling_envelope(prof, 0.001, r) - r
@@ -194,20 +194,23 @@ def run_phases(cfg, ter, dyn, who: str, timer: Timer) -> dict:
         cfg.body_mass, cfg.body_pitch_inertia, cfg.body_roll_inertia, cfg.tyre_stiffness, cfg.tyre_damping
     )
     motion = timer((who, "simulate_body"), dyn.simulate_body, t, E, ED, wxz, params)
-    out["motion"] = (motion.heave, motion.pitch, motion.roll, motion.heave_acc)
+    out["motion"] = digest(motion.heave, motion.pitch, motion.roll, motion.heave_acc)
 
     def imu():
         rngs = [np.random.default_rng([cfg.seed, 0, stream]) for stream in (11, 12)]
         return [dyn.accelerometer(motion, cfg.imu_rate, g, 0.03, 0.01, 8.0, v / cfg.speed, 0.02)[1] for g in rngs]
 
-    out["imu"] = timer((who, "accelerometer (2 draws)"), imu)
+    out["imu"] = digest(*timer((who, "accelerometer (2 draws)"), imu))
     tiles, z_frames = frame_tiles(cfg, world.T)
     out["tiles"] = []
     for k in tiles:
         m = timer((who, "tile builds"), world.tile, k)
-        out["tiles"] += [m.height, *m.channels]
-    grids = [ground_points(float(zf)) for zf in z_frames]
-    out["weights"] = [timer((who, "type_weights (640 x 360, each frame)"), world.type_weights, X, Z) for X, Z in grids]
+        out["tiles"].append(digest(m.height, *m.channels))
+    out["weights"] = []
+    for zf in z_frames:
+        X, Z = ground_points(float(zf))
+        w = timer((who, "type_weights (640 x 360, each frame)"), world.type_weights, X, Z)
+        out["weights"].append(digest(np.array(list(w)), *w.values()))
     out["n_tiles"] = len(tiles)
     return out
 
@@ -215,10 +218,9 @@ def run_phases(cfg, ter, dyn, who: str, timer: Timer) -> dict:
 def one_repeat(cfg, mods, timer: Timer) -> int:
     """Every phase once with each module pair; checks that the two give the same outputs. Returns the tiles."""
     a, b = (run_phases(cfg, ter, dyn, who, timer) for who, (ter, dyn) in mods.items())
-    for key in ("profiles", "motion", "imu", "tiles"):
-        same(a[key], b[key], key)
-    for wa, wb in zip(a["weights"], b["weights"]):
-        same(wa, wb, "type_weights")
+    for key in ("profiles", "motion", "imu", "tiles", "weights"):
+        if a[key] != b[key]:
+            raise SystemExit(f"{key}: the baseline and this tree differ")
     return a["n_tiles"]
 
 

@@ -295,9 +295,7 @@ def accelerometer(motion: BodyMotion, imu_rate, rng, bias_g, noise_g, clip_g, mo
         w = rng.standard_normal(n)
         # first-order band limit (~15 Hz) then rescale to the requested std
         a = np.exp(-2 * np.pi * 15.0 / imu_rate)
-        from scipy.signal import lfilter
-
-        v = lfilter([1 - a], [1, -a], w)
+        v = first_order_lowpass(w, a)
         v *= vibration_g / max(np.std(v), 1e-12)
         mv = np.ones(n) if moving is None else np.asarray(moving, float)[: n * m].reshape(n, m).mean(axis=1)
         az = az + v * mv
@@ -305,6 +303,28 @@ def accelerometer(motion: BodyMotion, imu_rate, rng, bias_g, noise_g, clip_g, mo
         rng.standard_normal(n)  # keep the stream position independent of the vibration knob
     az = az + noise_g * rng.standard_normal(n)
     return t_imu, np.clip(az, -clip_g, clip_g)
+
+
+def first_order_lowpass(x, a) -> np.ndarray:
+    """``scipy.signal.lfilter([1 - a], [1, -a], x)`` for a 1-D float64 ``x``: y[n] = (1 - a) x[n] + a y[n-1].
+
+    Computed as lfilter's direct form II transposed computes it (its one state z starting at 0, the
+    coefficients divided by a[0] = 1), operation for operation, so the values are the same bits; without
+    importing ``scipy.signal`` (about 1.8 s). A loop over the samples: an IMU trace is a few thousand.
+
+    Examples
+    --------
+    >>> first_order_lowpass(np.array([1.0, 0.0, 0.0]), 0.5)
+    array([0.5  , 0.25 , 0.125])
+    """
+    b0, a1 = (1 - a) / 1.0, -a / 1.0
+    z = 0.0
+    y = []
+    for xn in np.asarray(x, np.float64).tolist():
+        yn = z + b0 * xn
+        z = xn * 0.0 - yn * a1
+        y.append(yn)
+    return np.array(y, dtype=np.float64)
 
 
 def wheel_odometry(t, v, wheel_radius, rng, scale_std, noise_std):

@@ -19,114 +19,49 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
-from scipy import sparse
 
 from tcp.sim.config import SimConfig
 from tcp.sim.looks import ROOT_LOOK, STONE_LOOK, TERRAIN_LOOKS
+from tcp.sim.noise import (  # noqa: F401  (catmull_rom_weights, interpolation_matrix: this module's names before)
+    _BLOCK_OFFSET,
+    CR_VAR_2D,
+    LatticeNoise,
+    Workspace,
+    catmull_rom_weights,
+    interpolation_matrix,
+)
+from tcp.sim.shading import blurred_near, cast_shadow, lambert_shade
 
 # purpose codes for seeding
 _P_HEIGHT, _P_MACRO, _P_PATCHES, _P_ARTIFACTS, _P_BOUNDARY, _P_LIGHT = 1, 2, 3, 4, 5, 6
-_BLOCK_OFFSET = 1 << 20  # keeps block indices of negative z non-negative for SeedSequence
 
 
 ARTIFACT_KINDS = ("stone", "root")
 
 
-# ---------------------------------------------------------------------------------------------------
-# pure kernels
-# ---------------------------------------------------------------------------------------------------
-def catmull_rom_weights(t):
-    """Catmull-Rom weights (..., 4) for nodes -1, 0, 1, 2 at fractional positions ``t`` in [0, 1)."""
-    t = np.asarray(t, dtype=np.float64)[..., None]
-    t2, t3 = t * t, t * t * t
-    w = np.concatenate(
-        [
-            -0.5 * t3 + t2 - 0.5 * t,
-            1.5 * t3 - 2.5 * t2 + 1.0,
-            -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-            0.5 * t3 - 0.5 * t2,
-        ],
-        axis=-1,
-    )
-    return w
+def _sole_type(weights):
+    """The type whose weight is 1 everywhere while every other type's is 0, else None."""
+    ones = [t for t, w in weights.items() if np.all(w == 1.0)]
+    if len(ones) == 1 and all(t == ones[0] or not np.any(w) for t, w in weights.items()):
+        return ones[0]
+    return None
 
 
-def _cr_variance():
-    """Mean variance of Catmull-Rom interpolated iid N(0, 1) lattice values (2-D: the 1-D value squared)."""
-    w = catmull_rom_weights(np.linspace(0.0, 1.0, 4096, endpoint=False))
-    return float(np.mean(np.sum(w * w, axis=1))) ** 2
-
-
-CR_VAR_2D = _cr_variance()
-
-
-def interpolation_matrix(coords, spacing, j0, n_nodes):
-    """Sparse (len(coords), n_nodes) Catmull-Rom matrix from lattice nodes j0..j0+n-1 (at j*spacing) to coords."""
-    coords = np.asarray(coords, dtype=np.float64)
-    g = coords / spacing
-    base = np.floor(g).astype(np.int64)
-    w = catmull_rom_weights(g - base)
-    cols = base[:, None] + np.arange(-1, 3)[None, :] - j0
-    if cols.min() < 0 or cols.max() >= n_nodes:
-        raise ValueError(
-            f"coordinates need lattice nodes {cols.min() + j0}..{cols.max() + j0}, have {j0}..{j0 + n_nodes - 1}"
-        )
-    rows = np.repeat(np.arange(len(coords)), 4)
-    return sparse.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(len(coords), n_nodes))
+def _crop_runs(runs, crop: slice):
+    """Row runs of type weights (:meth:`TerrainWorld._grid_weights`) cut to the rows ``crop``, renumbered from it."""
+    out = []
+    for rows, weights in runs:
+        a, b = max(rows.start, crop.start), min(rows.stop, crop.stop)
+        if b > a:
+            cut = slice(a - rows.start, b - rows.start)
+            out.append((slice(a - crop.start, b - crop.start), {t: w[cut] for t, w in weights.items()}))
+    return out
 
 
 def smoothstep(s):
     s = np.clip(s, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
-
-
-# ---------------------------------------------------------------------------------------------------
-# lattice noise
-# ---------------------------------------------------------------------------------------------------
-class LatticeNoise:
-    """Octaves of lattice noise, a pure function of world (x, z), drawn lazily in blocks of lattice rows."""
-
-    def __init__(self, seed_parts, spacings, x_extent, block_length):
-        self.seed_parts = [int(s) for s in seed_parts]
-        self.spacings = [float(s) for s in spacings]
-        self.nx = [int(np.ceil(x_extent / L)) + 4 for L in self.spacings]  # nodes -nx..nx
-        self.rows = [max(1, int(np.ceil(block_length / L))) for L in self.spacings]
-        self._blocks = {}
-
-    def _block(self, k, b):
-        key = (k, b)
-        if key not in self._blocks:
-            rng = np.random.default_rng(self.seed_parts + [k, b + _BLOCK_OFFSET])
-            self._blocks[key] = rng.standard_normal((self.rows[k], 2 * self.nx[k] + 1)).astype(np.float32)
-            if len(self._blocks) > 512:
-                self._blocks.pop(next(iter(self._blocks)))
-        return self._blocks[key]
-
-    def lattice(self, k, jz0, jz1):
-        """Lattice rows jz0..jz1-1 of octave k, all columns (nodes -nx..nx)."""
-        R = self.rows[k]
-        out = []
-        for b in range(jz0 // R, (jz1 - 1) // R + 1):
-            blk = self._block(k, b)
-            lo, hi = max(jz0, b * R) - b * R, min(jz1, (b + 1) * R) - b * R
-            out.append(blk[lo:hi])
-        return np.concatenate(out, axis=0)
-
-    def octaves(self, xs, zs):
-        """List of (len(zs), len(xs)) float32 arrays, one per octave, on the tensor grid zs x xs."""
-        xs, zs = np.asarray(xs, np.float64), np.asarray(zs, np.float64)
-        res = []
-        for k, L in enumerate(self.spacings):
-            jz0 = int(np.floor(zs.min() / L)) - 1
-            jz1 = int(np.floor(zs.max() / L)) + 3
-            lat = self.lattice(k, jz0, jz1)
-            Wz = interpolation_matrix(zs, L, jz0, jz1 - jz0)
-            Wx = interpolation_matrix(xs, L, -self.nx[k], 2 * self.nx[k] + 1)
-            a = Wz @ lat  # (nz, nxl)
-            res.append(np.asarray((Wx @ a.T).T, dtype=np.float32))
-        return res
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -204,6 +139,44 @@ def artifact_heights(art: Artifacts, xs, zs):
         ov[sel] = i
         np.maximum(hv, b, out=hv)
     return h, owner
+
+
+def artifact_patches(art: Artifacts, xs, zs):
+    """:func:`artifact_heights` on disjoint rectangles of the tensor grid zs x xs that cover the box each
+    artifact is evaluated on: [(j0, j1, i0, i1, bump, owner)], row and column ranges, the bump and the owner
+    (an index into ``art``, -1 where none) there; elsewhere the bump is 0.
+
+    Overlapping boxes are merged into their bounding rectangle until none overlap, so each rectangle holds
+    every artifact that reaches it, evaluated on the same cells in the same order as on the whole grid."""
+    xs, zs = np.asarray(xs, np.float64), np.asarray(zs, np.float64)
+    reach = art.reach()
+    rects: list[tuple[int, int, int, int, list[int]]] = []
+    for i in range(len(art)):
+        i0, i1 = np.searchsorted(xs, [art.x[i] - reach[i], art.x[i] + reach[i]])
+        j0, j1 = np.searchsorted(zs, [art.z[i] - reach[i], art.z[i] + reach[i]])
+        if i1 > i0 and j1 > j0:
+            rects.append((int(j0), int(j1), int(i0), int(i1), [i]))
+    merged = True
+    while merged:
+        merged = False
+        out: list[tuple[int, int, int, int, list[int]]] = []
+        for r in rects:
+            k = next(
+                (k for k, o in enumerate(out) if r[0] < o[1] and o[0] < r[1] and r[2] < o[3] and o[2] < r[3]), None
+            )
+            if k is None:
+                out.append(r)
+            else:
+                o = out[k]
+                out[k] = (min(o[0], r[0]), max(o[1], r[1]), min(o[2], r[2]), max(o[3], r[3]), o[4] + r[4])
+                merged = True
+        rects = out
+    patches = []
+    for j0, j1, i0, i1, members in rects:
+        idx = np.array(sorted(members))
+        bump, owner = artifact_heights(art.select(np.isin(np.arange(len(art)), idx)), xs[i0:i1], zs[j0:j1])
+        patches.append((j0, j1, i0, i1, bump, np.where(owner >= 0, idx[owner], -1)))
+    return patches
 
 
 def _draw_artifacts(rng, cfg: SimConfig, z0, z1, type_at, x_extent):
@@ -307,6 +280,7 @@ class TerrainWorld:
         arts = Artifacts.concat(items)
         self.artifacts = arts.select(arts.z >= cfg.start_clear)
         self._tiles: dict[int, TileMaps] = {}
+        self._work = Workspace()  # the tile builder's work arrays, reused tile to tile
 
     # -- patches ---------------------------------------------------------------------------------
     def _make_patches(self, base, z0, z1):
@@ -343,39 +317,175 @@ class TerrainWorld:
     def type_weights(self, X, Z):
         """{type index: weight array} on points X, Z (same shape); weights sum to 1."""
         X, Z = np.asarray(X), np.asarray(Z)
-        zlo, zhi = float(Z.min()), float(Z.max())
+        return self._weights(Z.shape, lambda b: self._step(b, X, Z), float(Z.min()), float(Z.max()))
+
+    def _blend(self):
+        """The boundary blend width and the margin around a boundary beyond which a point is not blended (m)."""
         blend = max(self.cfg.patch_blend, 1e-6)
-        margin = 2.0 * blend  # |ragged offset| <= 1.3 blend, smoothstep half-width 0.5 blend
+        return blend, 2.0 * blend  # |ragged offset| <= 1.3 blend, smoothstep half-width 0.5 blend
+
+    def _patch_boundaries(self, zlo, zhi):
+        """The patches that may weigh on z in [zlo, zhi], each with its boundaries there: [(p, [(b, sign)])],
+        sign +1 for the boundary at the patch's start, -1 at its end."""
+        margin = self._blend()[1]
         idx = np.flatnonzero((self.patch_end > zlo - margin) & (self.patch_start < zhi + margin))
-        out = {}
+        plan = []
         for p in idx:
-            w = np.ones(Z.shape, np.float32)
-            for b, sign in ((p, 1.0), (p + 1, -1.0)):  # the boundary at the patch's start and end
+            bounds = []
+            for b, sign in ((p, 1.0), (p + 1, -1.0)):
                 if b <= 0 or b >= len(self.patch_start):
                     continue
                 zb = self.patch_start[b]
                 if sign > 0 and zb < zlo - margin or sign < 0 and zb > zhi + margin:
                     continue
-                l1, l2, p1, p2 = self._bnd[b]
-                s = (Z > zb).astype(np.float32)
-                band = np.abs(Z - zb) < margin
-                Xb = X[band]
-                rag = blend * (0.8 * np.sin(2 * np.pi * Xb / l1 + p1) + 0.5 * np.sin(2 * np.pi * Xb / l2 + p2))
-                s[band] = smoothstep((Z[band] - zb - rag) / blend + 0.5)
-                w *= s if sign > 0 else (1.0 - s)
+                bounds.append((int(b), sign))
+            plan.append((int(p), bounds))
+        return plan
+
+    def _weights(self, shape, step, zlo, zhi) -> dict:
+        """:meth:`type_weights` on points of ``shape`` with the patches of [zlo, zhi] (the whole grid's range
+        when the points are part of it); ``step(b)``: boundary b's smooth step on the points, evaluated once."""
+        out: dict = {}
+        steps: dict = {}
+        for p, bounds in self._patch_boundaries(zlo, zhi):
+            w = None
+            for b, sign in bounds:
+                if b not in steps:
+                    steps[b] = step(b)
+                f = steps[b] if sign > 0 else 1.0 - steps[b]
+                # the weight starts at 1: 1 * f is f, so the first factor is a copy of it
+                w = f.copy() if w is None else np.multiply(w, f, out=w)
+            if w is None:
+                w = np.ones(shape, np.float32)
             t = int(self.patch_type[p])
             out[t] = out[t] + w if t in out else w
         return out
 
+    def _step(self, b, X, Z):
+        """The ragged smooth step (float32, 0 before boundary b, 1 after) on points X, Z.
+
+        Points farther than twice the margin from the boundary (tested in Z's own precision) are 0 or 1 as
+        ``Z > z_b``; the others are evaluated as the full formula would (float64 where it is)."""
+        blend, margin = self._blend()
+        zb = self.patch_start[b]
+        l1, l2, p1, p2 = self._bnd[b]
+        kind = Z.dtype.type if Z.dtype in (np.float32, np.float64) else None
+        lo = hi = mid = None
+        if kind is not None:
+            lo, hi, mid = kind(zb - 2.0 * margin), kind(zb + 2.0 * margin), kind(zb)
+        if kind is None or not (float(lo) < zb - margin and float(hi) > zb + margin and lo < mid < hi):
+            lo, hi, mid = -np.inf, np.inf, zb  # every point is evaluated in full
+        s = (Z > mid).astype(np.float32, order="C")
+        near = np.flatnonzero((Z > lo) & (Z < hi))
+        Zn = Z.reshape(-1)[near]
+        s.reshape(-1)[near] = Zn > zb
+        band = np.abs(Zn - zb) < margin
+        at = near[band]
+        Xb = X.reshape(-1)[at]
+        rag = blend * (0.8 * np.sin(2 * np.pi * Xb / l1 + p1) + 0.5 * np.sin(2 * np.pi * Xb / l2 + p2))
+        s.reshape(-1)[at] = smoothstep((Zn[band] - zb - rag) / blend + 0.5)
+        return s
+
+    def _grid_step(self, b, xs, zs):
+        """:meth:`_step` on the tensor grid meshgrid(xs, zs) (float64): the ragged offset is a function of x
+        only, evaluated once per column, and z - z_b once per row (the same values, cell by cell)."""
+        blend, margin = self._blend()
+        zb = self.patch_start[b]
+        l1, l2, p1, p2 = self._bnd[b]
+        s = np.empty((len(zs), len(xs)), np.float32)
+        s[...] = (zs > zb)[:, None]
+        band = np.abs(zs - zb) < margin
+        if band.any():
+            rag = blend * (0.8 * np.sin(2 * np.pi * xs / l1 + p1) + 0.5 * np.sin(2 * np.pi * xs / l2 + p2))
+            s[band] = smoothstep(((zs[band] - zb)[:, None] - rag[None, :]) / blend + 0.5)
+        return s
+
     # -- heights ---------------------------------------------------------------------------------
-    def _roughness(self, xs, zs):
-        octs = self.height_noise.octaves(xs, zs)
-        Xg, Zg = np.meshgrid(xs, zs)
-        h = np.zeros((len(zs), len(xs)), np.float64)
-        for t, w in self.type_weights(Xg, Zg).items():
-            ht = sum(a * o for a, o in zip(self.amplitudes[t], octs))
-            h += w * ht
-        return h, Xg, Zg
+    def _grid_weights(self, xs, zs, zlo, zhi):
+        """:meth:`_weights` on the tensor grid meshgrid(xs, zs), by runs of rows: [(rows, weights)], a slice
+        and a dict of (n, len(xs)) arrays near a boundary, of (n, 1) columns elsewhere (a row's weights there
+        do not depend on x)."""
+        zs = np.asarray(zs, np.float64)
+        margin = self._blend()[1]
+        near = np.zeros(len(zs), bool)
+        for _, bounds in self._patch_boundaries(zlo, zhi):
+            for b, _ in bounds:
+                zb = self.patch_start[b]
+                near |= (zs > zb - 2.0 * margin) & (zs < zb + 2.0 * margin)
+        edges = np.flatnonzero(np.diff(near.astype(np.int8))) + 1
+        runs = []
+        for r0, r1 in zip(np.r_[0, edges], np.r_[edges, len(zs)]):
+            rows = slice(int(r0), int(r1))
+            if near[r0]:
+                shape, step = (r1 - r0, len(xs)), lambda b, rows=rows: self._grid_step(b, xs, zs[rows])
+            else:  # no band: each row's step is its z > z_b
+                shape, step = (
+                    (r1 - r0, 1),
+                    lambda b, rows=rows: (zs[rows, None] > self.patch_start[b]).astype(np.float32),
+                )
+            runs.append((rows, self._weights(shape, step, zlo, zhi)))
+        return runs
+
+    def _blended(self, runs, out, value, combine):
+        """A per-type quantity blended by the row runs of type weights ``runs`` (see :meth:`_grid_weights`),
+        written into ``out``.
+
+        ``value(t, rows, dst)`` writes type t's quantity on those rows into ``dst``; ``combine(weights, rows)``
+        returns their blend on rows where more than one type weighs. Where one type has weight 1 and the others
+        0 (all rows but those near a boundary) the blend is that type's quantity: ``combine`` must be such a sum
+        (0 + 1 * v + 0 * u is v)."""
+        for rows, weights in runs:
+            pure = _sole_type(weights)
+            if pure is not None:
+                value(pure, rows, out[rows])
+            else:
+                out[rows] = combine(weights, rows)
+        return out
+
+    def _octave_sum(self, t, octs, out=None, tmp=None):
+        """Type t's roughness: its amplitudes times the octaves, summed from 0 (as ``sum`` does), into ``out``
+        (``tmp``: a work array of its shape) when given.
+
+        With every amplitude > 0 no product is -0 (the octaves are sums from +0, never -0), so starting from
+        the first product, in place, gives the same sums."""
+        amps = self.amplitudes[t]
+        if not np.all(amps > 0):
+            total = sum(a * o for a, o in zip(amps, octs))
+            if out is None:
+                return total
+            out[...] = total
+            return out
+        out = np.multiply(octs[0], amps[0], out=out)
+        tmp = np.empty_like(out) if tmp is None else tmp
+        for a, o in zip(amps[1:], octs[1:]):
+            out += np.multiply(o, a, out=tmp)
+        return out
+
+    def _roughness(self, xs, zs, runs=None, work=None):
+        """Micro-roughness heights (len(zs), len(xs)), float64: the types' octave sums blended by
+        ``type_weights(*np.meshgrid(xs, zs))`` (whose row runs ``runs`` are, when given). ``work``: a
+        :class:`Workspace` for the octaves and the result (which then is its array, overwritten next call)."""
+        zs = np.asarray(zs, np.float64)
+        shape = (len(zs), len(xs))
+        if runs is None:
+            runs = self._grid_weights(xs, zs, float(zs.min()), float(zs.max()))
+        octs_out = out = tmp = None
+        if work is not None:
+            octs_out = [work.get(f"octave{k}", shape, np.float32) for k in range(len(self.height_noise.spacings))]
+            out, tmp = work.get("h", shape), work.get("h_tmp", shape)
+        octs = self.height_noise.octaves(xs, zs, out=octs_out)
+
+        def value(t, rows, dst):
+            self._octave_sum(t, [o[rows] for o in octs], dst, None if tmp is None else tmp[rows])
+
+        def combine(weights, rows):
+            sub = [o[rows] for o in octs]
+            h = np.zeros((rows.stop - rows.start, len(xs)), np.float64)
+            for t, w in weights.items():
+                h += w * self._octave_sum(t, sub)
+            return h
+
+        return self._blended(runs, np.empty(shape) if out is None else out, value, combine)
 
     def artifacts_near(self, x0, x1, z0, z1):
         a = self.artifacts
@@ -385,7 +495,7 @@ class TerrainWorld:
 
     def height_grid(self, xs, zs):
         """Heights (len(zs), len(xs)) on a tensor grid (up positive, m); also the artifact owner index grid."""
-        h, Xg, Zg = self._roughness(xs, zs)
+        h = self._roughness(xs, zs)
         art = self.artifacts_near(xs[0], xs[-1], zs[0], zs[-1])
         bump, owner = artifact_heights(art, xs, zs)
         return h + bump, bump, owner, art
@@ -414,68 +524,94 @@ class TerrainWorld:
         return self._tiles[t]
 
     def _build_tile(self, t: int) -> TileMaps:
-        cfg, dx = self.cfg, self.dx
+        """The maps of tile t, shaded on its grid padded by 0.25 m along z (the shadows, normals and contact
+        darkening look past its edges), then cropped."""
+        cfg, dx, work = self.cfg, self.dx, self._work
         pad = int(np.ceil(0.25 / dx))
         zs = t * self.T + dx * np.arange(-pad, self.nz_tile + pad)
         xs = self.x_grid
-        h, bump, owner, art = self.height_grid(xs, zs)
+        crop = slice(pad, pad + self.nz_tile)
+        runs = self._grid_weights(xs, zs, float(zs.min()), float(zs.max()))
+        h = self._roughness(xs, zs, runs, work)  # in the workspace
+        art = self.artifacts_near(xs[0], xs[-1], zs[0], zs[-1])
+        patches = artifact_patches(art, xs, zs)
+        mask = work.get("mask", h.shape, np.float32)  # the artifact mask, > 0 where the bump is
+        mask.fill(0.0)
+        for j0, j1, i0, i1, bump, _ in patches:
+            h[j0:j1, i0:i1] += bump  # h + bump (the bump is 0 elsewhere)
+            mask[j0:j1, i0:i1] = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
         # Lambertian shading from the height-field normals (up-positive heights: n ~ (-h_x, 1, -h_z))
-        hz, hx = np.gradient(h, dx)
         el, az = np.radians(self.lighting["sun_elevation_deg"]), np.radians(self.lighting["sun_azimuth_deg"])
         # direction towards the sun, horizontal part (x, z) and vertical (up) part
         sx, sz, sup = np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)
-        ndots = (-hx * sx - hz * sz + sup) / np.sqrt(1.0 + hx * hx + hz * hz)
-        shadow = self._cast_shadow(h, sx / np.cos(el), sz / np.cos(el), np.tan(el))
-        diffuse = np.clip(ndots, 0.0, None) * shadow
-        amb = cfg.ambient
-        # sky light: reduced in concavities next to artifacts (contact darkening)
-        mask = np.clip(bump / 0.004, 0.0, 1.0).astype(np.float32)
-        # contact darkening: the crevice around an artifact's base gets little light of either kind
-        near = cv2.GaussianBlur(mask, (0, 0), 0.010 / dx)
-        occl = 1.0 - cfg.contact_darkening * np.clip(2.0 * (near - mask), 0.0, 1.0)
-        shade = occl * (amb + (1.0 - amb) * diffuse) / (amb + (1.0 - amb) * sup)
-        # macro albedo variation per type
-        mo = self.macro_noise.octaves(xs, zs)
-        Xg, Zg = np.meshgrid(xs, zs)
-        macro = np.zeros_like(h)
-        for ti, w in self.type_weights(Xg, Zg).items():
-            look = TERRAIN_LOOKS[self.types[ti]]
-            macro += w * look.macro * (0.8 * mo[0] + 0.5 * mo[1])
-        macro = np.exp(macro)
-        # artifact albedo (premultiplied by the mask), one colour per artifact
-        art_rgb = np.zeros(h.shape + (3,), np.float32)
-        if len(art):
-            cols = np.array([(STONE_LOOK if k == "stone" else ROOT_LOOK).tint for k in art.kind], np.float32)
-            cols *= art.brightness[:, None].astype(np.float32)
-            sel = owner >= 0
-            art_rgb[sel] = cols[owner[sel]] * mask[sel, None]
-        crop = slice(pad, pad + self.nz_tile)
-        chans = [shade, mask, macro] + [art_rgb[..., c] for c in range(3)]
-        chans = [np.ascontiguousarray(c[crop], dtype=np.float32) for c in chans]
-        return TileMaps(z0=t * self.T, height=np.ascontiguousarray(h[crop], dtype=np.float32), channels=chans)
+        shadow = cast_shadow(h, crop, dx, sx / np.cos(el), sz / np.cos(el), np.tan(el), work)
+        occl = self._contact_occlusion(mask, [p[:4] for p in patches], crop)
+        shade = lambert_shade(h, crop, dx, (sx, sz, sup), cfg.ambient, shadow, occl, work)
+        chans = [shade, mask[crop].copy(), self._tile_macro(xs, zs, crop, runs)]
+        chans += self._tile_albedo(art, patches, mask, crop)
+        return TileMaps(z0=t * self.T, height=h[crop].astype(np.float32), channels=chans)
 
-    def _cast_shadow(self, h, ux, uz, tan_el):
-        """Soft cast shadow (1 lit, 0 shadowed): march towards the sun over the height grid."""
-        dx = self.dx
-        rng_h = float(h.max() - h.min())
-        reach = rng_h / max(tan_el, 1e-3)
-        n = int(min(np.ceil(reach / dx), 80))
-        lit = np.ones(h.shape, np.float32)
-        if n < 1:
-            return lit
-        excess = np.zeros(h.shape, np.float32)
-        H, W = h.shape
-        hf = h.astype(np.float32)
-        for k in range(1, n + 1):
-            oz, ox = int(round(k * uz)), int(round(k * ux))
-            dist = dx * np.hypot(oz, ox)
-            if abs(oz) >= H or abs(ox) >= W:
-                break
-            src = hf[max(oz, 0) : H + min(oz, 0), max(ox, 0) : W + min(ox, 0)]
-            dst = (slice(max(-oz, 0), H + min(-oz, 0)), slice(max(-ox, 0), W + min(-ox, 0)))
-            e = src - hf[dst] - np.float32(dist * tan_el)
-            np.maximum(excess[dst], e, out=excess[dst])
-        return np.clip(1.0 - excess / 0.003, 0.0, 1.0)
+    def _contact_occlusion(self, mask, boxes, crop: slice):
+        """Sky light lost in the crevice around an artifact's base, on the crop rows: 1 - darkening *
+        clip(2 (blurred mask - mask), 0, 1), float32 (1 where neither the mask nor its blur reaches)."""
+        cfg = self.cfg
+        occl = self._work.get("occl", (crop.stop - crop.start, mask.shape[1]), np.float32)
+        occl.fill(1.0)
+        if not boxes:
+            return occl
+        sigma = 0.010 / self.dx
+        near = blurred_near(mask, boxes, sigma, self._work.get("near", mask.shape, np.float32))
+        r = int(np.ceil(4 * sigma)) + 2  # past the kernel radius the blur is 0
+        for j0, j1, i0, i1 in boxes:  # each box and the blur's reach around it (overlaps get the same values)
+            a, b = max(j0 - r, crop.start), min(j1 + r, crop.stop)
+            c, d = max(i0 - r, 0), min(i1 + r, mask.shape[1])
+            if b > a:
+                o = 1.0 - cfg.contact_darkening * np.clip(2.0 * (near[a:b, c:d] - mask[a:b, c:d]), 0.0, 1.0)
+                occl[a - crop.start : b - crop.start, c:d] = o
+        return occl
+
+    def _tile_macro(self, xs, zs, crop: slice, runs):
+        """The macro albedo factor on the crop rows: exp of the types' macro amplitudes times two octaves of
+        noise, blended by the type weights (``runs`` of the padded grid), float32."""
+        work = self._work
+        shape = (crop.stop - crop.start, len(xs))
+        mo = self.macro_noise.octaves(xs, zs[crop], out=[work.get(f"macro{k}", shape, np.float32) for k in (0, 1)])
+        noise = np.multiply(mo[0], 0.8, out=work.get("noise", shape, np.float32))
+        noise += np.multiply(mo[1], 0.5, out=mo[1])  # 0.8 * mo[0] + 0.5 * mo[1]
+
+        def value(t, rows, dst):
+            term = np.multiply(noise[rows], np.float32(1.0) * TERRAIN_LOOKS[self.types[t]].macro, out=mo[0][rows])
+            np.copyto(dst, term)  # 0.0 + the weight-1 term, in float64
+            np.exp(dst, out=dst)
+
+        def combine(weights, rows):
+            macro = np.zeros((rows.stop - rows.start, len(xs)))
+            for ti, w in weights.items():
+                macro += w * TERRAIN_LOOKS[self.types[ti]].macro * noise[rows]
+            return np.exp(macro)
+
+        macro = self._blended(_crop_runs(runs, crop), work.get("macro", shape), value, combine)
+        return macro.astype(np.float32)
+
+    def _tile_albedo(self, art, patches, mask, crop: slice):
+        """The artifact albedo r, g, b premultiplied by the mask on the crop rows (one colour per artifact), from
+        the owners of the artifact patches (see :func:`artifact_patches`)."""
+        n, nx = crop.stop - crop.start, mask.shape[1]
+        rgb = [np.zeros((n, nx), np.float32) for _ in range(3)]
+        if not len(art):
+            return rgb
+        cols = np.array([(STONE_LOOK if k == "stone" else ROOT_LOOK).tint for k in art.kind], np.float32)
+        cols *= art.brightness[:, None].astype(np.float32)
+        for j0, j1, i0, i1, _, owner in patches:
+            a, b = max(j0, crop.start), min(j1, crop.stop)
+            if b <= a:
+                continue
+            own = owner[a - j0 : b - j0]
+            sel = own >= 0
+            vals = cols[own[sel]] * mask[a:b, i0:i1][sel, None]
+            for c in range(3):
+                rgb[c][a - crop.start : b - crop.start, i0:i1][sel] = vals[:, c]
+        return rgb
 
     def maps_for(self, z_lo, z_hi):
         """Concatenated tile maps covering [z_lo, z_hi]: (z0, height, channels, has_artifacts); the last is cached."""

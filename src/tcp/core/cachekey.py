@@ -50,6 +50,8 @@ SIM_MODULES = (
     "tcp.sim.render",
     "tcp.sim.simulate",
     "tcp.sim.terrain",
+    "tcp.sim.noise",
+    "tcp.sim.shading",
     "tcp.robot.camera",
     "tcp.robot.geometry",
     "tcp.data.runlog",

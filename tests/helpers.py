@@ -17,6 +17,18 @@ def rewrite_model(src, dst, edit):
     return dst
 
 
+def compose_hydra(*overrides):
+    """The ``train`` config composed with ``overrides``, its ``hydra`` node included (the launcher tests)."""
+    from hydra import compose, initialize_config_dir
+
+    from tcp.core import plugins
+    from tcp.cli import conf_dir
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        return compose("train", overrides=list(overrides), return_hydra_config=True)
+
+
 def sim_small_pipeline():
     """``(stages, stage_cfgs, pairing_cfg)`` of the composed ``data=sim_small`` config, as ``build_samples`` takes them."""
     from hydra import compose, initialize_config_dir

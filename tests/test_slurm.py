@@ -25,20 +25,9 @@ from tcp.reporting.tracking.sweep import (
     reconcile_sweep,
 )
 from tests.conftest import REPO
-from tests.helpers import service_unavailable
+from tests.helpers import compose_hydra, service_unavailable
 
 CLUSTER_SCRIPT = "scripts/slurm_cluster.py"
-
-
-def compose_hydra(*overrides):
-    from hydra import compose, initialize_config_dir
-
-    from tcp.core import plugins
-    from tcp.cli import conf_dir
-
-    plugins.register_stages(conf_dir())
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        return compose("train", overrides=list(overrides), return_hydra_config=True)
 
 
 # -- the launcher configs ----------------------------------------------------------------------------------------
@@ -64,7 +53,7 @@ def test_the_launchers_compose_whichever_order_hydras_plugin_scan_takes():
     """Hydra's scan runs every plugin module again; with tcp's package first on the path it runs before
     hydra-submitit-launcher's, which then stores its entries again (config.py's docstring)."""
     code = (
-        "from tests.test_slurm import compose_hydra; "
+        "from tests.helpers import compose_hydra; "  # not this module: it imports mlflow (seconds)
         "print(compose_hydra('hydra/launcher=submitit_slurm').hydra.launcher._target_); "
         "import hydra_plugins; print(list(hydra_plugins.__path__)[0])"
     )
@@ -129,8 +118,18 @@ def test_a_job_caps_torch_and_blas_threads_to_its_allocation_after_numpy_is_load
 # -- reconciliation ----------------------------------------------------------------------------------------------
 
 
+@pytest.fixture(scope="module")
+def migrated_store(tmp_path_factory):
+    """An empty MLflow sqlite store with its schema created (alembic's migrations: seconds), which each test's
+    :func:`store` copies."""
+    path = tmp_path_factory.mktemp("mlflow") / "mlflow.db"
+    MlflowClient(f"sqlite:///{path}").search_experiments()
+    return path
+
+
 @pytest.fixture
-def store(tmp_path):
+def store(tmp_path, migrated_store):
+    shutil.copyfile(migrated_store, tmp_path / "mlflow.db")
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     client = MlflowClient(uri)
     exp = client.create_experiment("sweep")

@@ -9,6 +9,7 @@ dataclass's default in ``src/``, or a value in ``conf/``), which imports its mod
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -105,7 +106,11 @@ def dependencies(module: str, path: Path) -> list[tuple[str, int, str, bool]]:
     return out
 
 
-GRAPH = {m: dependencies(m, p) for m, p in MODULES.items()}
+@functools.cache
+def graph() -> dict[str, list[tuple[str, int, str, bool]]]:
+    """Every module's :func:`dependencies`, parsed once, when a test first asks (not at collection, which every
+    pytest-xdist worker repeats)."""
+    return {m: dependencies(m, p) for m, p in MODULES.items()}
 
 
 def test_every_module_is_in_a_layer():
@@ -117,13 +122,15 @@ def test_every_module_is_in_a_layer():
 def test_no_module_depends_on_a_higher_layer(module):
     mine = rank(module)
     upward = [
-        f"line {line}: {how} {dep} ({LAYER_NAME[rank(dep)]})" for dep, line, how, _ in GRAPH[module] if rank(dep) > mine
+        f"line {line}: {how} {dep} ({LAYER_NAME[rank(dep)]})"
+        for dep, line, how, _ in graph()[module]
+        if rank(dep) > mine
     ]
     assert not upward, f"{module} ({LAYER_NAME[mine]}) depends on a higher layer: " + "; ".join(upward)
 
 
 def test_there_are_no_import_circles():
-    edges = {m: sorted({d for d, *_ in deps if d != m}) for m, deps in GRAPH.items()}
+    edges = {m: sorted({d for d, *_ in deps if d != m}) for m, deps in graph().items()}
     # a package's __init__ re-exporting its submodules is not a circle with them: `tcp.model` -> `tcp.model.gated`
     # and `tcp.model.gated` reached through `tcp.model` would be; edges into a package mean its __init__
     index, low, stack, on, circles = {}, {}, [], set(), []
@@ -174,7 +181,7 @@ def test_a_function_level_import_says_why_it_is_deferred():
     simulator's OpenCV and SciPy), never to hide a dependency: it says so in a ``# deferred: ...`` comment
     on its line or the line above."""
     bad = []
-    for m, deps in GRAPH.items():
+    for m, deps in graph().items():
         lines = MODULES[m].read_text().splitlines()
         for dep, line, how, nested in deps:
             if nested and how == "import" and not DEFERRED.search("\n".join(import_block(lines, line))):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -40,23 +41,28 @@ def test_split_text_and_the_primary_comparison():
     assert not contracts.is_primary(None, True)
 
 
-def _defined(name: str) -> list[str]:
-    """The modules of src/tcp that define ``name``: a function or class, or a module-level assignment of a value
-    that is not the contracts module's (``REQUIRED_META = contracts.REQUIRED_META`` only passes it on)."""
-    out = []
+@functools.cache
+def _definitions() -> dict[str, frozenset[str]]:
+    """Each module of src/tcp (relative path) and the names it defines: a function or class, or a module-level
+    assignment of a value that is not the contracts module's (``REQUIRED_META = contracts.REQUIRED_META`` only
+    passes it on). Parsed once for all the contracts."""
+    out = {}
     for path in sorted(SRC.rglob("*.py")):
+        names: set[str] = set()
         for node in ast.parse(path.read_text()).body:
             if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
-                names = [node.name]
+                names.add(node.name)
             elif isinstance(node, (ast.Assign, ast.AnnAssign)) and node.value is not None:
                 targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-                passed_on = "contracts." in ast.unparse(node.value)
-                names = [] if passed_on else [t.id for t in targets if isinstance(t, ast.Name)]
-            else:
-                names = []
-            if name in names:
-                out.append(str(path.relative_to(SRC)))
+                if "contracts." not in ast.unparse(node.value):
+                    names.update(t.id for t in targets if isinstance(t, ast.Name))
+        out[str(path.relative_to(SRC))] = frozenset(names)
     return out
+
+
+def _defined(name: str) -> list[str]:
+    """The modules of src/tcp that define ``name`` (:func:`_definitions`)."""
+    return [module for module, names in _definitions().items() if name in names]
 
 
 @pytest.mark.parametrize(

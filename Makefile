@@ -24,13 +24,14 @@ run: $(STAMP)
 	$(BIN)/tcp train $(ARGS)
 
 # the whole suite, one pytest-xdist worker per core (a test file stays on one worker, so its module
-# fixtures are built once; the workers share one cache, whose entries are built once under their locks)
+# fixtures are built once; the workers share one cache, whose entries are built once under their locks); files
+# are handed out longest first, in the order tests/conftest.py gives them (LONGEST_FIRST), not by test count
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile $(ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder $(ARGS)
 
 # the unit tests: everything but the tests marked slow (docs/testing.md, "The slow marker")
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not slow" $(ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow" $(ARGS)
 
 # the linters, as .ci/run and .pre-commit-config.yaml run them (pyproject.toml's [tool.ruff] and [tool.mypy] say
 # over what): all three run, and the target fails if any of them does

@@ -45,12 +45,61 @@ def session_cache(tmp_path_factory):
         os.environ["TCP_CACHE_DIR"] = old
 
 
+LONGEST_FIRST = (
+    # all slow (whole training runs, servers, sweeps, fuzzing): ranked by what they run, not timed here
+    "tests/test_sim_meaningful.py",
+    "tests/test_end_to_end.py",
+    "tests/test_tracking_postgres.py",
+    "tests/test_tracking_server.py",
+    "tests/test_fuzz.py",
+    "tests/test_cnn.py",
+    "tests/test_predict.py",
+    "tests/test_serving.py",
+    "tests/test_compare.py",
+    "tests/test_prepare.py",
+    "tests/test_writes.py",
+    "tests/test_rosbag.py",
+    "tests/test_sim.py",
+    "tests/test_figures.py",
+    # make test-fast's longest, by --durations on the 2-core AMD EPYC VM: 8 to 26 s each of its ~250 s
+    "tests/test_sfta.py",
+    "tests/test_intervals.py",
+    "tests/test_parallel.py",
+    "tests/test_config_validation.py",
+    "tests/test_stage_contract.py",
+    "tests/test_slurm.py",
+    "tests/test_config.py",
+    "tests/test_model_bombs.py",
+    "tests/test_cache_heal.py",
+    "tests/test_gp_start.py",
+    "tests/test_sources.py",
+    "tests/test_compat.py",
+)
+"""The test files that take longest, run first.
+
+Under ``--dist loadfile`` pytest-xdist hands out whole files in the collected order (``make test`` passes
+``--no-loadscope-reorder``: by default xdist orders files by their number of tests, which sent the few long
+tests of test_model_bombs, test_gp_start, test_cache_heal and test_compat out last). A long file handed out
+last keeps one worker busy while the other has nothing left. Longest first, short files last, is the
+longest-processing-time rule of scheduling: the workers end at most about a short file apart. Only the order
+changes; a file's tests stay together and in their order."""
+
+
 def pytest_collection_modifyitems(config, items):
     """A test that starts the ``tcp`` console script (it asks for :func:`tcp_exe`) runs a whole command end
-    to end: it is marked ``slow``, and ``make test-fast`` (``-m "not slow"``) leaves it to ``make test``."""
+    to end: it is marked ``slow``, and ``make test-fast`` (``-m "not slow"``) leaves it to ``make test``.
+    The files of :data:`LONGEST_FIRST` go first, in its order; the others keep theirs."""
     for item in items:
         if "tcp_exe" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.slow)
+    first = {name: i for i, name in enumerate(LONGEST_FIRST)}
+
+    def rank(item) -> int:
+        path = Path(str(item.path)).resolve()
+        name = path.relative_to(REPO).as_posix() if path.is_relative_to(REPO) else str(path)
+        return first.get(name, len(first))
+
+    items.sort(key=rank)  # stable: within a file, and among the other files, the collected order
 
 
 @pytest.fixture(scope="session")

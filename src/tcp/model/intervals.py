@@ -55,7 +55,6 @@ Nadeau, C. & Bengio, Y. (2003). Inference for the generalization error. Machine 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 from tcp.core.contracts import INTERVAL_DEFAULTS as _DEFAULT  # intervals' defaults: 10 m blocks, 2000 replicates, ...
 
@@ -243,6 +242,8 @@ def expanded_level(level, df) -> float:
     ``level`` as ``df`` grows: 0.9543 for 64 degrees of freedom, 0.9707 for 12; at most ``1 - 1e-12`` (the
     replicates' whole range) where it would round to 1 (``df = 1`` at level 0.95).
     """
+    from scipy import stats  # deferred: scipy.stats takes ~0.5 s to import, and tcp predict loads this module
+
     level = _check_level(level)
     if not (isinstance(df, (int, float, np.number)) and df >= 1):
         raise ValueError(f"df must be a number >= 1, got {df!r}")
@@ -273,6 +274,8 @@ def nadeau_bengio_interval(values, n_test, n_train, level=_DEFAULT.level) -> tup
     (mean, lo, hi)
         ``lo`` and ``hi`` are NaN when J < 2; all three NaN when J = 0.
     """
+    from scipy import stats  # deferred: scipy.stats takes ~0.5 s to import, and tcp predict loads this module
+
     level = _check_level(level)
     v = _vector("values", values)
     for name, x in (("n_test", n_test), ("n_train", n_train)):

@@ -15,7 +15,6 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy import stats
 
 
 def _as_arrays(**arrays):
@@ -98,6 +97,8 @@ def coverage(y_true, mean, std, level: float = 0.95) -> float:
 
     The interval is closed. Pass the std of *y* (with the noise). NaN when n = 0.
     """
+    from scipy import stats  # deferred: scipy.stats takes ~0.5 s to import, and tcp predict loads this module
+
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must lie in (0, 1), got {level}")
     y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
@@ -113,6 +114,8 @@ def spearman(y_true, mean) -> float:
 
     NaN when n < 2 or either input is constant (the correlation is undefined).
     """
+    from scipy import stats  # deferred: scipy.stats takes ~0.5 s to import, and tcp predict loads this module
+
     y, mu = _as_arrays(y_true=y_true, mean=mean)
     if y.size < 2 or np.all(y == y[0]) or np.all(mu == mu[0]):
         return float("nan")
@@ -179,6 +182,8 @@ def pointwise_losses(y_true, mean, std, transform: str = "none", z_mean=None, z_
     -------
     dict of (n,) float64 arrays
     """
+    from scipy import stats  # deferred: scipy.stats takes ~0.5 s to import, and tcp predict loads this module
+
     y, mu, s = _as_arrays(y_true=y_true, mean=mean, std=std)
     _check_std(s)
     z = stats.norm.ppf(0.975)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from tcp.core.errors import InputError
-from tcp.core.io import read_csv
+from tcp.core.numcsv import read_csv  # tcp.core.io's, faster on numbers
 
 
 TRAJECTORY_FILE = "trajectory.csv"

@@ -138,6 +138,56 @@ def test_good_log_under_two_workers_matches_in_process(small_log, pipeline):
     np.testing.assert_array_equal(one.top_cd, two.top_cd)
 
 
+def _log_with_camera_height(root, height, seed):
+    """A run log like ``small_log``'s with the camera ``height`` m above the ground (another calibration:
+    other ROI polygons and patches) and noise frames of its own ``seed``."""
+    from dataclasses import replace
+
+    cal = thesis_calibration()
+    cal = replace(cal, C=np.array([cal.C[0], -height, cal.C[2]]))
+    w = RunLogWriter(root, root.name, cal, RobotGeometry(), image_format="jpg")
+    rng = np.random.default_rng(seed)
+    img = rng.integers(0, 255, (1080, 1920, 3), dtype=np.uint8)
+    for i in range(N_FRAMES):
+        w.add_frame(2.0 + 0.25 * i, img)
+    t = np.arange(0, 30, 0.01)
+    w.set_imu(t, 1.0 + 0.01 * rng.standard_normal(t.size), unit="g")
+    tw = np.arange(0, 30, 0.1)
+    w.set_wheels(tw, np.full(tw.size, 0.3 / 0.105), np.full(tw.size, 0.3 / 0.105))
+    return w.close()
+
+
+def test_one_pool_serves_every_run_of_a_build_with_each_runs_camera(small_log, pipeline, tmp_path, monkeypatch):
+    """build_samples starts its frame workers once for all runs, and each run's frames still see that run's
+    calibration: the samples equal those of each run built alone, in-process."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tcp.data import perframe
+
+    other = _log_with_camera_height(tmp_path / "higher", -thesis_calibration().C[1] + 0.15, seed=1)
+    stages, cfgs, pairing = pipeline
+    alone = [
+        build_samples([r], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
+        for r in (small_log, other)
+    ]
+    assert not np.array_equal(alone[0].roi_pixels, alone[1].roi_pixels)  # the cameras differ where the ROIs fall
+    starts = []
+
+    class Counted(ProcessPoolExecutor):
+        def __init__(self, *a, **k):
+            starts.append(k["max_workers"])
+            super().__init__(*a, **k)
+
+    monkeypatch.setattr(perframe, "ProcessPoolExecutor", Counted)
+    both = build_samples([small_log, other], stages, cfgs, pairing, workers=2, progress=False, use_cache=False)
+    assert starts == [2]
+    for name in ("X", "roi_pixels", "y"):
+        np.testing.assert_array_equal(getattr(both, name), np.concatenate([getattr(a, name) for a in alone]))
+    K = both.top_cd.shape[2]  # the longer run's; the other's padded with -inf
+    padded = [np.pad(a.top_cd, ((0, 0), (0, 0), (0, K - a.top_cd.shape[2])), constant_values=-np.inf) for a in alone]
+    np.testing.assert_array_equal(both.top_cd, np.concatenate(padded))
+
+
 # -- nested parallelism: a joblib (loky) job builds its frames ------------------------------------
 def _samples_in_a_job(run, stages, cfgs, pairing, workers):
     s = build_samples([run], stages, cfgs, pairing, workers=workers, progress=False, use_cache=False)

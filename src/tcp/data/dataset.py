@@ -23,7 +23,7 @@ import numpy as np
 
 from tcp.core.contracts import COMBINES, combine_rois
 from tcp.data.featurecache import feature_cache_dir, run_cache_file, run_outputs
-from tcp.data.perframe import awaits_fit, default_workers
+from tcp.data.perframe import FramePool, awaits_fit, default_workers
 from tcp.data.runlog import RunLog
 from tcp.data.samples import ROW_ARRAYS, SIDES, Samples, combined_names
 from tcp.data.sources import read_run
@@ -68,6 +68,14 @@ def _truth_features_for(run: RunLog, out: dict, truth, roi_stage, types) -> np.n
     )
 
 
+def _run_outputs(path, stages, pairing_cfg, cache_dir, use_cache, workers, progress, pool):
+    """(run, its stage outputs, whether the cache held them) of one run log (:func:`run_outputs`)."""
+    run = read_run(path)
+    cache_file = run_cache_file(cache_dir, run, path) if use_cache else None
+    out, hit = run_outputs(run, stages, pairing_cfg, cache_file, workers=workers, progress=progress, pool=pool)
+    return run, out, hit
+
+
 def build_samples(
     run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True, use_cache=True
 ) -> Samples:
@@ -88,12 +96,11 @@ def build_samples(
     per_run: list[tuple[RunLog, dict, Any]] = []
     report: dict[str, Any] = {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
     truths = []
-    for path in run_paths:
-        run = read_run(path)
-        cache_file = run_cache_file(cache_dir, run, path)
-        out, hit = run_outputs(
-            run, stages, pairing_cfg, cache_file if use_cache else None, workers=workers, progress=progress
-        )
+    with FramePool(stages) as pool:  # one set of frame workers for every run that is not cached
+        runs = [
+            _run_outputs(path, stages, pairing_cfg, cache_dir, use_cache, workers, progress, pool) for path in run_paths
+        ]
+    for run, out, hit in runs:
         report["cache"]["hits" if hit else "misses"] += 1
         skipped = Counter(json.loads(out["skipped"]))
         report["skipped"].update(skipped)

@@ -24,7 +24,7 @@ import numpy as np
 from tcp.core.buildonce import DamagedEntry, build_once
 from tcp.core.cachekey import FEATURE_LIBRARIES, cache_root, code_key, feature_modules
 from tcp.core.io import safe_name
-from tcp.data.perframe import awaits_fit, default_workers, process_run
+from tcp.data.perframe import FramePool, awaits_fit, default_workers, process_run
 from tcp.data.runlog import RunLog
 from tcp.data.sources import fingerprint_runs, read_run
 
@@ -83,17 +83,24 @@ def run_cache_file(cache_dir: Path, run: RunLog, path) -> Path:
 
 
 def run_outputs(
-    run: RunLog, stages: dict, pairing_cfg: dict, cache_file: Path | None, workers=1, progress=True, read=None
+    run: RunLog,
+    stages: dict,
+    pairing_cfg: dict,
+    cache_file: Path | None,
+    workers=1,
+    progress=True,
+    read=None,
+    pool: FramePool | None = None,
 ) -> tuple[dict, bool]:
     """One run's stage outputs (:func:`tcp.data.perframe.process_run`) and whether its cache entry held them.
 
     With a ``cache_file`` (:func:`run_cache_file`), the entry's outputs (``read``, :func:`_cached_run_outputs`),
     else the run's stages run and their outputs are stored there; with None, the stages run and nothing is
-    stored (the second value is then False).
+    stored (the second value is then False). ``pool``: the build's frame workers, if it shares them.
     """
 
     def build() -> dict:
-        return process_run(run, stages, pairing_cfg, workers=workers, progress=progress)
+        return process_run(run, stages, pairing_cfg, workers=workers, progress=progress, pool=pool)
 
     if cache_file is None:
         return build(), False
@@ -154,24 +161,28 @@ def prepare_runs(
     workers = default_workers() if workers is None else workers
     cache_dir = feature_cache_dir(stages, stage_cfgs, pairing_cfg)
     done = []
-    for path in run_paths:
-        t0 = time.perf_counter()
-        run = read_run(path)
-        cache_file = run_cache_file(cache_dir, run, path)
-        out, hit = run_outputs(
-            run, stages, pairing_cfg, cache_file, workers=workers, progress=progress, read=_read_frame_count
-        )
-        done.append(
-            PreparedRun(
-                run=run.name,
-                path=str(path),
-                status="cached" if hit else "built",
-                frames=int(out["n_frames"]),
-                seconds=time.perf_counter() - t0,
-                cache_file=str(cache_file),
-            )
-        )
+    with FramePool(stages) as pool:
+        for path in run_paths:
+            done.append(_prepare_run(path, stages, pairing_cfg, cache_dir, workers, progress, pool))
     return done
+
+
+def _prepare_run(path, stages, pairing_cfg, cache_dir, workers, progress, pool) -> PreparedRun:
+    """:func:`prepare_runs` of one run log."""
+    t0 = time.perf_counter()
+    run = read_run(path)
+    cache_file = run_cache_file(cache_dir, run, path)
+    out, hit = run_outputs(
+        run, stages, pairing_cfg, cache_file, workers=workers, progress=progress, read=_read_frame_count, pool=pool
+    )
+    return PreparedRun(
+        run=run.name,
+        path=str(path),
+        status="cached" if hit else "built",
+        frames=int(out["n_frames"]),
+        seconds=time.perf_counter() - t0,
+        cache_file=str(cache_file),
+    )
 
 
 def _read_frame_count(cache_file: Path) -> dict:

@@ -3,9 +3,9 @@
 
 Data flows one way: run log -> pairing (which frames have a motion segment) -> per frame: decode, ROI
 patches + polygons, TNUD top contrast-distance values, descriptor features -> the motion target over the
-frame's window. The frames run in worker processes (:func:`tcp.core.parallel.pool_context`), each holding
-the built stages once (its initializer). Training (:func:`tcp.data.dataset.build_samples`) and ``tcp predict``
-share :func:`process_image`: a prediction runs exactly what training ran.
+frame's window. The frames run in worker processes (:class:`FramePool`: one pool for every run of a build),
+each holding the built stages once (its initializer). Training (:func:`tcp.data.dataset.build_samples`) and
+``tcp predict`` share :func:`process_image`: a prediction runs exactly what training ran.
 
 A *trainable* descriptor that is not yet fitted (:func:`awaits_fit`) has no features here: the ROI patches
 are kept instead, and the descriptor is fitted after the split (:mod:`tcp.data.trained`).
@@ -32,7 +32,7 @@ from tcp.stages.descriptor import as_trainable
 _W: dict[str, Any] = {}
 
 
-def _init_worker(roi, tnud, descriptor, calibration, robot):
+def _init_worker(roi, tnud, descriptor, calibration=None, robot=None):
     import cv2
 
     cv2.setNumThreads(1)
@@ -107,22 +107,71 @@ def _process_frame(job):
     )
 
 
-def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label):
+def _process_run_frame(job):
+    """:func:`_process_frame` in a :class:`FramePool` worker: the job carries its run's calibration and robot."""
+    path, frame_id, calibration, robot = job
+    _W["calibration"], _W["robot"] = calibration, robot
+    return _process_frame((path, frame_id))
+
+
+class FramePool:
+    """Frame workers shared by the runs of one build (:func:`tcp.data.dataset.build_samples`, ``tcp prepare``):
+    started by the first run that needs them, with the stages sent once; each job carries its run's calibration
+    and robot geometry. A worker's start (a fresh interpreter importing tcp and the stages, about half a second
+    of a core) is then paid once per build, not once per run. A context manager: leaving it stops the workers.
+
+    Parameters
+    ----------
+    stages : dict
+        The built stages (``roi``, ``tnud``, ``descriptor``) every run of the build runs.
+    """
+
+    def __init__(self, stages: dict):
+        self._init = (stages["roi"], stages["tnud"], stages["descriptor"])
+        self._ex: ProcessPoolExecutor | None = None
+        self._size = 0
+
+    def __enter__(self) -> FramePool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the workers (after the jobs already given to them)."""
+        if self._ex is not None:
+            self._ex.shutdown()
+            self._ex, self._size = None, 0
+
+    def map(self, jobs, calibration, robot, workers: int):
+        """The results of :func:`_process_frame` of ``jobs`` in order, in ``workers`` processes (started now
+        where fewer run; the pool's context starts where this process runs, inside a joblib job too:
+        :func:`tcp.core.parallel.pool_context`)."""
+        ex = self._ex
+        if ex is None or self._size < workers:
+            self.close()
+            ex = self._ex = ProcessPoolExecutor(
+                max_workers=workers, mp_context=pool_context(), initializer=_init_worker, initargs=self._init
+            )
+            self._size = workers
+        return ex.map(_process_run_frame, [(p, f, calibration, robot) for p, f in jobs], chunksize=4)
+
+
+def _run_frames(jobs, stages, calibration, robot, workers, progress, desc_label, pool=None):
     """:func:`_process_frame` of every job, in ``workers`` processes (in-process for one worker, fewer
-    than 8 jobs, or a process that may not have children); the pool's context is one that starts where
-    this process runs (:func:`tcp.core.parallel.pool_context`: inside a joblib job too)."""
+    than 8 jobs, or a process that may not have children): those of ``pool`` (a :class:`FramePool` of the
+    same stages), else of a pool of their own."""
     from tqdm import tqdm
 
-    init = (stages["roi"], stages["tnud"], stages["descriptor"], calibration, robot)
     bar = dict(total=len(jobs), desc=desc_label, disable=not progress, unit="frame", leave=False)
     workers = pool_size(workers, len(jobs))
     if workers <= 1 or len(jobs) < 8:
-        _init_worker(*init)
+        _init_worker(stages["roi"], stages["tnud"], stages["descriptor"], calibration, robot)
         return [r for r in tqdm(map(_process_frame, jobs), **bar)]
-    with ProcessPoolExecutor(
-        max_workers=workers, mp_context=pool_context(), initializer=_init_worker, initargs=init
-    ) as ex:
-        return list(tqdm(ex.map(_process_frame, jobs, chunksize=4), **bar))
+    if pool is None:
+        with FramePool(stages) as own:
+            return list(tqdm(own.map(jobs, calibration, robot, workers), **bar))
+    return list(tqdm(pool.map(jobs, calibration, robot, workers), **bar))
 
 
 def default_workers() -> int:
@@ -131,7 +180,7 @@ def default_workers() -> int:
     return max(1, min(worker_allowance(), 8))
 
 
-def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progress=True) -> dict:
+def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progress=True, pool=None) -> dict:
     """All per-frame stage outputs of one run (before the samples are formed).
 
     Per kept frame (F of them): ``frame_id`` (F,) int64, ``s`` (F,) path distance (m, odometry), ``t`` (F,)
@@ -140,7 +189,7 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     ``y_repeat`` (F,) the same on the simulator's second accelerometer draw over the same samples
     (:func:`tcp.data.truth.read_imu_repeat`; NaN for a run without one), ``top_cd`` (F, 2, K), ``roi_pixels``
     (F, 2), and ``X`` (F, 2, d) or, for a trainable descriptor, ``patches``; per run: ``skipped`` and
-    ``notes`` (JSON), ``n_frames``."""
+    ``notes`` (JSON), ``n_frames``. ``pool``: a :class:`FramePool` of these stages for the frames (else its own)."""
     roi = stages["roi"]
     z_near, z_far = roi.ground_interval(run.calibration)
     pr = pair_frames(
@@ -159,7 +208,7 @@ def process_run(run: RunLog, stages: dict, pairing_cfg: dict, workers=1, progres
     keep = np.flatnonzero(pr.ok)
     az_repeat = read_imu_repeat(run.root, run.imu_t) if run.truth_dir() is not None else None
     jobs = [(str(run.image_path(int(i))), int(run.frame_id[i])) for i in keep]
-    results = _run_frames(jobs, stages, run.calibration, run.robot, workers, progress, run.name)
+    results = _run_frames(jobs, stages, run.calibration, run.robot, workers, progress, run.name, pool)
     motion = stages["motion"]
     fs = run.imu_rate
     rows: dict[str, list[Any]] = {

@@ -188,6 +188,35 @@ def test_one_pool_serves_every_run_of_a_build_with_each_runs_camera(small_log, p
     np.testing.assert_array_equal(both.top_cd, np.concatenate(padded))
 
 
+def test_later_runs_are_read_once_in_the_read_ahead_thread(small_log, pipeline, tmp_path, monkeypatch):
+    import threading
+
+    from tcp.data import sources
+
+    runs = [shutil.copytree(small_log, tmp_path / name) for name in ("a", "b", "c")]
+    readers = []
+    real = sources.read_runlog
+
+    def spy(path, *a, **k):
+        readers.append((Path(path).name, threading.current_thread().name.startswith("tcp-read-ahead")))
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(sources, "read_runlog", spy)
+    stages, cfgs, pairing = pipeline
+    build_samples(runs, stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
+    assert sorted(readers) == [("a", False), ("b", True), ("c", True)]  # each once; all but the first ahead
+
+
+def test_a_bad_later_run_read_ahead_fails_as_it_did_in_order(small_log, pipeline, tmp_path):
+    """The runs after the first are read in a thread while the frames of the one before run: a run that does
+    not read still fails the build with its own error, naming its file."""
+    bad = shutil.copytree(small_log, tmp_path / "bad")
+    (bad / "imu.csv").write_text("t,az\n0.0,1.0\n0.01,x\n")
+    stages, cfgs, pairing = pipeline
+    with pytest.raises(InputError, match=r"bad/imu\.csv: row 3, column 'az': cannot parse 'x'"):
+        build_samples([small_log, bad], stages, cfgs, pairing, workers=1, progress=False, use_cache=False)
+
+
 # -- nested parallelism: a joblib (loky) job builds its frames ------------------------------------
 def _samples_in_a_job(run, stages, cfgs, pairing, workers):
     s = build_samples([run], stages, cfgs, pairing, workers=workers, progress=False, use_cache=False)

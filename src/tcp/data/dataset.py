@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,7 +28,7 @@ from tcp.data.featurecache import feature_cache_dir, run_cache_file, run_outputs
 from tcp.data.perframe import FramePool, awaits_fit, default_workers
 from tcp.data.runlog import RunLog
 from tcp.data.samples import ROW_ARRAYS, SIDES, Samples, combined_names
-from tcp.data.sources import read_run
+from tcp.data.sources import fingerprint_runs, is_bag, read_run
 from tcp.data.truth import read_truth, roi_ground_truth, truth_feature_names, truth_features
 from tcp.stages.roi import wheel_track_x_bounds
 
@@ -76,6 +78,49 @@ def _run_outputs(path, stages, pairing_cfg, cache_dir, use_cache, workers, progr
     return run, out, hit
 
 
+def _read_ahead(path, use_cache: bool):
+    """What :func:`build_samples` needs of a run besides its frames, in a thread while the frame workers run the
+    run before: the run log (:func:`read_run` remembers it), its fingerprint (the file digests are remembered)
+    and its ground truth (returned; None without). A bag is left to the main thread (its frames are extracted
+    under a file lock, which is the process's, not the thread's)."""
+    if is_bag(Path(path)):
+        return None
+    run = read_run(path)
+    if use_cache:
+        fingerprint_runs([path])
+    return read_truth(run.root) if run.truth_dir() is not None else None
+
+
+def _waited(early):
+    """The result of a :func:`_read_ahead` (None for none, or when it failed: the main thread then reads the run
+    itself and reports its own error)."""
+    if early is None:
+        return None
+    try:
+        return early.result()
+    except Exception:  # read again where it is needed, which raises the error it names
+        return None
+
+
+def _all_run_outputs(run_paths, stages, pairing_cfg, cache_dir, use_cache, workers, progress) -> list:
+    """(run, its stage outputs, whether the cache held them, its ground truth if read ahead) of every run log:
+    one set of frame workers for every run that is not cached (:class:`tcp.data.perframe.FramePool`) and, while
+    they run one run, a thread reading the next ones (:func:`_read_ahead`)."""
+    reader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tcp-read-ahead")
+    try:
+        ahead = [None, *(reader.submit(_read_ahead, path, use_cache) for path in run_paths[1:])]
+        with FramePool(stages) as pool:
+            out = []
+            for path, early in zip(run_paths, ahead):
+                truth = _waited(early)  # this run's reading done (not done twice at once)
+                out.append(
+                    (*_run_outputs(path, stages, pairing_cfg, cache_dir, use_cache, workers, progress, pool), truth)
+                )
+            return out
+    finally:
+        reader.shutdown(wait=True, cancel_futures=True)  # on an error, the runs not yet read are not read
+
+
 def build_samples(
     run_paths, stages: dict, stage_cfgs: dict, pairing_cfg: dict, workers=None, progress=True, use_cache=True
 ) -> Samples:
@@ -96,11 +141,9 @@ def build_samples(
     per_run: list[tuple[RunLog, dict, Any]] = []
     report: dict[str, Any] = {"runs": {}, "skipped": Counter(), "notes": Counter(), "cache": {"hits": 0, "misses": 0}}
     truths = []
-    with FramePool(stages) as pool:  # one set of frame workers for every run that is not cached
-        runs = [
-            _run_outputs(path, stages, pairing_cfg, cache_dir, use_cache, workers, progress, pool) for path in run_paths
-        ]
-    for run, out, hit in runs:
+    for run, out, hit, truth_ahead in _all_run_outputs(
+        run_paths, stages, pairing_cfg, cache_dir, use_cache, workers, progress
+    ):
         report["cache"]["hits" if hit else "misses"] += 1
         skipped = Counter(json.loads(out["skipped"]))
         report["skipped"].update(skipped)
@@ -110,7 +153,9 @@ def build_samples(
             "paired": int(out["y"].size),
             "skipped": dict(skipped),
         }
-        truth = read_truth(run.root) if run.truth_dir() is not None else None
+        truth = truth_ahead
+        if truth is None and run.truth_dir() is not None:
+            truth = read_truth(run.root)
         truths.append(truth)
         per_run.append((run, out, _truth_for(run, out["frame_id"], stages["roi"], truth)))
     # the truth-feature reference's inputs (simulated runs only): outside the per-run cache, as the ROI truth

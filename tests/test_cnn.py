@@ -527,7 +527,9 @@ def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
         "data=sim_small",
         "descriptor=cnn",
         "descriptor.max_epochs=3",
-        "descriptor.channels=[8,16,16]",
+        # a network of this test's own: test_end_to_end trains [8,16,16] on the same data and split, and the
+        # session cache would answer this test's first run with it (the suite's order decides which runs first)
+        "descriptor.channels=[8,16,12]",
         f"tracking.uri={uri}",
         "progress=false",
     ]

@@ -24,38 +24,11 @@ steadier on a shared machine) and their ratio. The script re-executes itself und
 from __future__ import annotations
 
 import os
-import shutil
 import sys
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+from common import pin_to_one_core  # noqa: E402  (standard library only: before numpy)
 
-
-def _arg(name, default):
-    """Value of ``--name X`` in argv (read before argparse: the pinning happens before numpy is imported)."""
-    argv = sys.argv[1:]
-    for i, a in enumerate(argv):
-        if a == name and i + 1 < len(argv):
-            return argv[i + 1]
-        if a.startswith(name + "="):
-            return a.split("=", 1)[1]
-    return default
-
-
-def _pin_to_one_core():
-    for v in _THREAD_VARS:
-        os.environ[v] = "1"
-    if os.environ.get("TCP_BENCH_PINNED") == "1" or "--no-pin" in sys.argv[1:]:
-        return
-    taskset = shutil.which("taskset")
-    if taskset is None:
-        print("note: taskset not found, running unpinned", file=sys.stderr)
-        return
-    env = dict(os.environ, TCP_BENCH_PINNED="1")
-    cpu = str(_arg("--cpu", "0"))
-    os.execve(taskset, [taskset, "-c", cpu, sys.executable, os.path.abspath(__file__), *sys.argv[1:]], env)
-
-
-_pin_to_one_core()
+pin_to_one_core(__file__)
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402

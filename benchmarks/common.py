@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -35,3 +37,33 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def argv_value(name, default):
+    """Value of ``--name X`` in argv (before argparse: the pinning happens before numpy is imported)."""
+    argv = sys.argv[1:]
+    for i, a in enumerate(argv):
+        if a == name and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith(name + "="):
+            return a.split("=", 1)[1]
+    return default
+
+
+def pin_to_one_core(script: str) -> None:
+    """One thread for numpy and OpenCV, and this process re-executed under ``taskset -c CPU`` (``--cpu``, default 0;
+    ``--no-pin`` leaves it unpinned): call it before numpy is imported."""
+    for v in _THREAD_VARS:
+        os.environ[v] = "1"
+    if os.environ.get("TCP_BENCH_PINNED") == "1" or "--no-pin" in sys.argv[1:]:
+        return
+    taskset = shutil.which("taskset")
+    if taskset is None:
+        print("note: taskset not found, running unpinned", file=sys.stderr)
+        return
+    env = dict(os.environ, TCP_BENCH_PINNED="1")
+    cpu = str(argv_value("--cpu", "0"))
+    os.execve(taskset, [taskset, "-c", cpu, sys.executable, os.path.abspath(script), *sys.argv[1:]], env)

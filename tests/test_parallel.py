@@ -75,17 +75,7 @@ N_FRAMES = 12  # above the in-process threshold of the frame pool (8 jobs)
 @pytest.fixture(scope="module")
 def small_log(tmp_path_factory):
     """A run log of N_FRAMES noise frames (JPEG) driven straight at 0.3 m/s: every frame is paired."""
-    root = tmp_path_factory.mktemp("parallel") / "run"
-    w = RunLogWriter(root, "unit", thesis_calibration(), RobotGeometry(), image_format="jpg")
-    rng = np.random.default_rng(0)
-    img = rng.integers(0, 255, (1080, 1920, 3), dtype=np.uint8)
-    for i in range(N_FRAMES):
-        w.add_frame(2.0 + 0.25 * i, img)
-    t = np.arange(0, 30, 0.01)
-    w.set_imu(t, 1.0 + 0.01 * rng.standard_normal(t.size), unit="g")
-    tw = np.arange(0, 30, 0.1)
-    w.set_wheels(tw, np.full(tw.size, 0.3 / 0.105), np.full(tw.size, 0.3 / 0.105))
-    return w.close()
+    return _noise_log(tmp_path_factory.mktemp("parallel") / "run", thesis_calibration(), seed=0, name="unit")
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +135,12 @@ def _log_with_camera_height(root, height, seed):
 
     cal = thesis_calibration()
     cal = replace(cal, C=np.array([cal.C[0], -height, cal.C[2]]))
-    w = RunLogWriter(root, root.name, cal, RobotGeometry(), image_format="jpg")
+    return _noise_log(root, cal, seed)
+
+
+def _noise_log(root, cal, seed, name=None):
+    """N_FRAMES noise frames (JPEG) of ``seed`` through ``cal``, driven straight at 0.3 m/s."""
+    w = RunLogWriter(root, name or root.name, cal, RobotGeometry(), image_format="jpg")
     rng = np.random.default_rng(seed)
     img = rng.integers(0, 255, (1080, 1920, 3), dtype=np.uint8)
     for i in range(N_FRAMES):

@@ -74,6 +74,16 @@ temporaries stay in the CPU's cache, so the kernel formula's several elementwise
 over the n x n matrices, not one pass each."""
 
 
+def _gaussian_lml(ctx, L: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """log N(y; 0, K) from K's Cholesky factor ``L`` (lower triangle), saving L, K^-1 y and y' K^-1 y on ``ctx`` for
+    the backward pass of an LML autograd Function."""
+    alpha = _cholesky_solve_vector(L, y)
+    y_alpha = torch.dot(y, alpha)
+    lml = -0.5 * y_alpha - torch.log(torch.diagonal(L)).sum() - 0.5 * y.shape[0] * math.log(2 * math.pi)
+    ctx.save_for_backward(L, alpha, y_alpha)
+    return lml
+
+
 def _row_blocks(n: int, elements: int | None = None) -> list[tuple[int, int]]:
     """Row ranges ``[a, b)`` covering ``0 .. n``, each block's trapezoid of the lower triangle (rows
     ``a..b-1``, columns ``0..b-1``) about ``elements`` entries (default :data:`_BLOCK_ELEMENTS`), at
@@ -154,11 +164,7 @@ class _IsotropicLML(torch.autograd.Function):
             ctx.failed = True
             return y.new_tensor(-math.inf)
         ctx.failed = False
-        alpha = _cholesky_solve_vector(L, y)
-        y_alpha = torch.dot(y, alpha)
-        lml = -0.5 * y_alpha - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
-        ctx.save_for_backward(L, alpha, y_alpha)
-        return lml
+        return _gaussian_lml(ctx, L, y)
 
     @staticmethod
     def backward(ctx, grad):

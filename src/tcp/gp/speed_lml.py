@@ -20,8 +20,8 @@ import math
 import torch
 
 from tcp.gp.kernels import _DTYPE, ScaledKernel, SpeedProductKernel
-from tcp.gp.linalg import _cholesky_in_place, _cholesky_solve_vector, _inverse_from_cholesky
-from tcp.gp.lml import _one_torch_thread, _row_blocks
+from tcp.gp.linalg import _cholesky_in_place, _inverse_from_cholesky
+from tcp.gp.lml import _gaussian_lml, _one_torch_thread, _row_blocks
 
 _TINY = 1e-300
 """Where an ARD block's ``r2`` is 0 (the diagonal, duplicated rows) its ``d rho / d log lambda`` is 0 too,
@@ -192,12 +192,7 @@ class _SpeedProductLML(torch.autograd.Function):
             ctx.failed = True
             return resid.new_tensor(-math.inf)
         ctx.failed = False
-        y = resid.detach()
-        alpha = _cholesky_solve_vector(L, y)
-        y_alpha = torch.dot(y, alpha)
-        lml = -0.5 * y_alpha - torch.log(torch.diagonal(L)).sum() - 0.5 * n * math.log(2 * math.pi)
-        ctx.save_for_backward(L, alpha, y_alpha)
-        return lml
+        return _gaussian_lml(ctx, L, resid.detach())
 
     @staticmethod
     def backward(ctx, grad):

@@ -23,6 +23,8 @@ this package first on the path.
 """
 
 from dataclasses import dataclass
+from enum import Enum
+from typing import Optional
 
 from hydra.core.config_search_path import ConfigSearchPath
 from hydra.core.config_store import ConfigStore
@@ -32,14 +34,26 @@ from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQu
 PLUGIN_ENTRIES = ("submitit_slurm.yaml", "submitit_local.yaml")
 
 
+class OnInterrupt(Enum):
+    """What the submitter does with its jobs when it gets SIGINT (Ctrl-C) or SIGTERM."""
+
+    cancel = "cancel"  # cancel the jobs that have not ended, close their runs KILLED, exit 130 / 143
+    leave = "leave"  # leave them running, say how to follow and collect them (tcp sweep), exit 130 / 143
+
+
 @dataclass
 class TcpSlurmQueueConf(SlurmQueueConf):
     _target_: str = "hydra_plugins.tcp_launcher.tcp_launcher.TcpSlurmLauncher"
+    # seconds before the time limit at which SLURM signals the job; unset: a tenth of the limit, 10 s to 120 s
+    # (tcp_launcher.timeout_signal_delay), and a value that is not below the limit is refused
+    signal_delay_s: Optional[int] = None
+    on_interrupt: OnInterrupt = OnInterrupt.cancel
 
 
 @dataclass
 class TcpLocalQueueConf(LocalQueueConf):
     _target_: str = "hydra_plugins.tcp_launcher.tcp_launcher.TcpLocalLauncher"
+    on_interrupt: OnInterrupt = OnInterrupt.cancel
 
 
 def drop_plugin_entries() -> None:

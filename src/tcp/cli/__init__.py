@@ -13,6 +13,7 @@ from tcp.cli.predict import predict
 from tcp.cli.prepare import prepare
 from tcp.cli.serve import serve
 from tcp.cli.simulate import simulate
+from tcp.cli.sweep import sweep
 from tcp.cli.train import train
 from tcp.core.errors import TcpError
 
@@ -34,6 +35,9 @@ commands:
   serve --model URI      a logged model over HTTP as `mlflow models serve` serves it, bodies above
                          --max-body-bytes (default 20 MiB) answered 413 before they are read
   compare RUN|EXPERIMENT thesis Tables 4.1/4.3 and Fig. 4.4 across a sweep's child runs (MLflow)
+  sweep status|collect|cancel DIR
+                         a SLURM or submitit_local sweep after its submitter has gone: its jobs' states
+                         beside their runs, the runs of ended jobs mended, the jobs left cancelled
   motion-stats [ROOT]    motion features per 0.25 m of travel of BorealTC-style IMU + wheel-speed CSV logs
 """
 
@@ -63,6 +67,7 @@ def main(argv=None):
         "predict": predict,
         "serve": serve,
         "compare": compare,
+        "sweep": sweep,
     }
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)

@@ -78,3 +78,10 @@ class WriteError(TcpError, OSError):
 def write_error(path, cause: OSError) -> WriteError:
     """``cause`` as the :class:`WriteError` of ``path`` (itself when it is one already: the innermost path stays)."""
     return cause if isinstance(cause, WriteError) else WriteError(path, cause)
+
+
+class JobRequeued(SystemExit):
+    """A scheduler's job that its scheduler requeued (preempted, or at its time limit with requeues left): the
+    attempt stops here and the job starts again from its config. A ``SystemExit``, as submitit's own exit after a
+    requeue is: nothing that catches ``Exception`` stops it, and a job's MLflow run ends KILLED, its parent
+    untouched (:class:`tcp.reporting.tracking.job.JobRun`)."""

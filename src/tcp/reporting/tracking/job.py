@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from omegaconf import DictConfig
 
-from tcp.core.errors import ConfigError
+from tcp.core.errors import ConfigError, JobRequeued
 from tcp.core.jobplace import JobPlace
 from tcp.core.uri import resolve_uri, tracking_settings
 from tcp.reporting.tracking.params import (
@@ -28,7 +28,7 @@ from tcp.reporting.tracking.params import (
 )
 from tcp.reporting.tracking.provenance import execution_tags
 from tcp.reporting.tracking.store import _chunks, _client, _experiment_id, _log_params, _log_tags, _tracking_section
-from tcp.reporting.tracking.sweep import JOB_NUM_TAG, PARENT_RUN_ID_FILE, _read_parent_run_id
+from tcp.reporting.tracking.sweep import JOB_NUM_TAG, PARENT_RUN_ID_FILE, SLURM_STATE_TAG, _read_parent_run_id
 
 if TYPE_CHECKING:
     from mlflow import MlflowClient
@@ -134,12 +134,18 @@ class JobRun:
             return False
         import mlflow
 
+        requeued = exc_type is not None and issubclass(exc_type, JobRequeued)
         if exc_type is None:
             status = "FINISHED"
-        elif issubclass(exc_type, KeyboardInterrupt):
+        elif requeued or issubclass(exc_type, KeyboardInterrupt):
             status = "KILLED"
         else:
             status = "FAILED"
+        if requeued:  # this attempt ends; the scheduler runs the job again, which logs a run of its own
+            try:
+                self._mlflow().set_tag(self._run_id, SLURM_STATE_TAG, "REQUEUED")
+            except Exception:
+                log.exception("could not tag run %s REQUEUED", self._run_id)
         try:
             active = mlflow.active_run()
             if active is not None and active.info.run_id == self._run_id:
@@ -147,7 +153,7 @@ class JobRun:
             else:
                 self._mlflow().set_terminated(self._run_id, status)
         finally:
-            if status != "FINISHED" and self._parent_run_id is not None:
+            if status != "FINISHED" and not requeued and self._parent_run_id is not None:
                 try:
                     self._mlflow().set_terminated(self._parent_run_id, "FAILED")
                 except Exception:  # never hide the job's own exception

@@ -17,6 +17,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from tcp.core.uri import resolve_uri, tracking_settings
+from tcp.reporting.sweepjobs import JobState, state_name
 from tcp.reporting.tracking.params import MAX_TAG_VALUE_LENGTH, _to_plain, _truncate
 from tcp.reporting.tracking.provenance import provenance
 from tcp.reporting.tracking.store import _client, _experiment_id, _log_params, _tracking_section
@@ -33,9 +34,14 @@ SWEEP_TAG = "tcp.sweep"
 JOB_NUM_TAG = "tcp.job.num"
 SLURM_STATE_TAG = "tcp.slurm_state"
 """Set on a child run that the launching process closed FAILED after its SLURM job ended without closing it."""
+SLURM_EXIT_TAG = "tcp.slurm_exit"
+"""Beside ``tcp.slurm_state``: the job's ``<exit code>:<signal>`` as ``sacct`` reports it."""
 SLURM_CANCELLED_PENDING_TAG = "tcp.slurm_cancelled_pending"
 """Set on a parent run: the jobs (``<job num>:<SLURM job>``) that ended before they started a run."""
 PARENT_RUN_ID_TAG = "mlflow.parentRunId"
+LEFT_RUNNING_ENV = "TCP_SWEEP_LEFT_RUNNING"
+"""Set by a launcher to the parent run id when its submitter leaves the jobs running (``on_interrupt=leave``):
+the parent stays RUNNING for ``tcp sweep collect`` instead of being closed FAILED at exit."""
 
 
 def _read_parent_run_id(sweep_dir: Path) -> str | None:
@@ -51,25 +57,82 @@ def _read_parent_run_id(sweep_dir: Path) -> str | None:
 # jobs that a scheduler ended
 
 
-ENDED_WELL = ("COMPLETED", "FINISHED")
-"""Final states of a job that ran to its end: SLURM's, and submitit's local executor's."""
-
-
 def scheduler_state(state: str) -> str:
     """A scheduler's job state reduced to its name: ``"CANCELLED by 0"`` -> ``"CANCELLED"``."""
-    words = str(state).split()
-    return words[0].upper() if words else "UNKNOWN"
+    return state_name(state)
 
 
-def reconcile_sweep(uri: str, parent_run_id: str, outcomes: Iterable[tuple[int, str, str]]) -> dict[str, list]:
-    """Close what the jobs of a sweep could not close themselves, once every job has ended.
+def _as_state(job_id: str, state: str | JobState) -> JobState:
+    return state if isinstance(state, JobState) else JobState(job_id, state_name(state))
 
-    A job killed by its scheduler (a time limit, ``scancel``, a node failure) runs no cleanup of its own:
-    its child run stays RUNNING. Each such child (found by its ``tcp.job.num`` tag under the parent) is
-    tagged ``tcp.slurm_state`` with the job's final state and ended FAILED. A job that ended without a
-    child run (cancelled while pending) and not COMPLETED (FINISHED for submitit's local executor) is listed on the parent in
-    ``tcp.slurm_cancelled_pending`` (``<job num>:<job id>:<state>``, comma-separated). If either happened,
-    the parent ends FAILED, so it never stays RUNNING.
+
+def _runs_by_num(client, parent) -> dict[str, list]:
+    """The parent's child runs by their ``tcp.job.num``, each list oldest first (a requeued job has one run per
+    attempt)."""
+    children = client.search_runs(
+        [parent.info.experiment_id],
+        filter_string=f"tags.`{PARENT_RUN_ID_TAG}` = '{parent.info.run_id}'",
+        max_results=50000,
+    )
+    by_num: dict[str, list] = {}
+    for run in sorted(children, key=lambda r: (r.info.start_time or 0, r.info.run_id)):
+        by_num.setdefault(run.data.tags.get(JOB_NUM_TAG), []).append(run)
+    return by_num
+
+
+def _close_run(client, run, state: JobState, status: str) -> None:
+    client.set_tag(run.info.run_id, SLURM_STATE_TAG, state.state)
+    if state.exit_code or state.signal:
+        client.set_tag(run.info.run_id, SLURM_EXIT_TAG, f"{state.exit_code or 0}:{state.signal or 0}")
+    client.set_terminated(run.info.run_id, status)
+
+
+def _mend_job(client, runs, num, state: JobState, cancelled_status: str) -> tuple[list[str], bool]:
+    """Mend one job's runs; (the runs closed or retagged here, whether the job has a run at all)."""
+    mended = []
+    for old in runs[:-1]:  # an earlier attempt of a requeued job that nothing closed
+        if old.info.status == "RUNNING":
+            _close_run(client, old, JobState(state.job_id, "REQUEUED"), "KILLED")
+            mended.append(old.info.run_id)
+    if not runs:
+        return mended, False
+    run = runs[-1]
+    status = cancelled_status if state.state == "CANCELLED" else "FAILED"
+    tagged = run.data.tags.get(SLURM_STATE_TAG)
+    if run.info.status == "RUNNING" or (not state.ended_well and run.info.status == "FINISHED"):
+        # killed without cleanup, or it wrote its result inside the scheduler's grace period after its limit
+        _close_run(client, run, state, status if not state.ended_well else "FAILED")
+        mended.append(run.info.run_id)
+        log.warning(
+            "job %s (%s) ended %s; its run %s marked %s", num, state.job_id, state.how(), run.info.run_id, status
+        )
+    elif not state.ended_well and tagged != state.state:  # it failed on its own, then its scheduler ended it
+        _close_run(client, run, state, run.info.status)
+        mended.append(run.info.run_id)
+    return mended, True
+
+
+def reconcile_sweep(
+    uri: str,
+    parent_run_id: str,
+    outcomes: Iterable[tuple[int, str, str | JobState]],
+    *,
+    cancelled_by_operator: bool = False,
+    close_parent: bool = False,
+) -> dict[str, list]:
+    """Close what the jobs of a sweep could not close themselves; safe to run again (a second call changes
+    nothing).
+
+    A job killed by its scheduler (a time limit, ``scancel``, a node failure) runs no cleanup of its own: its
+    child run stays RUNNING. A job that reached its time limit may still write its result in the scheduler's
+    grace period and end its run FINISHED. Each such child (found by its ``tcp.job.num`` tag under the parent;
+    the newest when a requeued job has several) is tagged ``tcp.slurm_state`` with the job's final state (and
+    ``tcp.slurm_exit`` with its ``exit:signal`` when it is not ``0:0``) and ended FAILED (KILLED when the operator
+    cancelled the sweep). Earlier attempts of a requeued job still RUNNING end KILLED, state REQUEUED. A job that
+    ended without a child run (cancelled while pending) and not COMPLETED (FINISHED for submitit's local
+    executor) is listed on the parent in ``tcp.slurm_cancelled_pending`` (``<job num>:<job id>:<state>``,
+    comma-separated). If any job did not end well, the parent ends FAILED (KILLED when cancelled by the
+    operator). Jobs that have not ended are left alone.
 
     Parameters
     ----------
@@ -77,43 +140,59 @@ def reconcile_sweep(uri: str, parent_run_id: str, outcomes: Iterable[tuple[int, 
         The tracking URI of the sweep.
     parent_run_id : str
         The sweep's parent run.
-    outcomes : iterable of (int, str, str)
-        ``(Hydra job num, scheduler job id, final state)`` of every job of the sweep.
+    outcomes : iterable of (int, str, str or JobState)
+        ``(Hydra job num, scheduler job id, state)`` of every job of the sweep.
+    cancelled_by_operator : bool
+        The sweep's submitter cancelled the jobs (SIGINT, SIGTERM, ``tcp sweep cancel``).
+    close_parent : bool
+        When every job has ended and all ended well, end a parent still RUNNING FINISHED (``tcp sweep collect``;
+        in a live sweep Hydra's ``on_multirun_end`` does that).
 
     Returns
     -------
     dict
-        ``failed_children`` (run ids closed here) and ``never_started`` (the ``<num>:<id>:<state>`` entries).
+        ``failed_children`` (run ids closed or retagged here), ``never_started`` (the ``<num>:<id>:<state>``
+        entries) and ``parent`` (the parent's new status, or empty when it was left as it was).
     """
     client = _client(uri)
     parent = client.get_run(parent_run_id)
-    children = client.search_runs(
-        [parent.info.experiment_id], filter_string=f"tags.`{PARENT_RUN_ID_TAG}` = '{parent_run_id}'", max_results=50000
-    )
-    by_num = {run.data.tags.get(JOB_NUM_TAG): run for run in children}
-    failed, never_started = [], []
-    for num, job_id, state in outcomes:
-        state = scheduler_state(state)
-        run = by_num.get(str(num))
-        if run is None:
-            if state not in ENDED_WELL:
-                never_started.append(f"{num}:{job_id}:{state}")
+    by_num = _runs_by_num(client, parent)
+    cancelled_status = "KILLED" if cancelled_by_operator else "FAILED"
+    failed: list[str] = []
+    never_started: list[str] = []
+    all_ended, any_bad = True, False
+    for num, job_id, raw in outcomes:
+        state = _as_state(job_id, raw)
+        if not state.ended:
+            all_ended = False
             continue
-        if run.info.status == "RUNNING":
-            client.set_tag(run.info.run_id, SLURM_STATE_TAG, state)
-            client.set_terminated(run.info.run_id, "FAILED")
-            failed.append(run.info.run_id)
-            log.warning(
-                "job %s (%s) ended %s without closing its run %s: marked FAILED", num, job_id, state, run.info.run_id
-            )
+        any_bad |= not state.ended_well
+        mended, has_run = _mend_job(client, by_num.get(str(num), []), num, state, cancelled_status)
+        failed += mended
+        if not has_run and not state.ended_well:
+            never_started.append(f"{num}:{job_id}:{state.state}")
     if never_started:
-        client.set_tag(
-            parent_run_id, SLURM_CANCELLED_PENDING_TAG, _truncate(",".join(never_started), MAX_TAG_VALUE_LENGTH)
-        )
+        value = _truncate(",".join(never_started), MAX_TAG_VALUE_LENGTH)
+        if parent.data.tags.get(SLURM_CANCELLED_PENDING_TAG) != value:
+            client.set_tag(parent_run_id, SLURM_CANCELLED_PENDING_TAG, value)
         log.warning("jobs that ended before starting their run: %s", ", ".join(never_started))
-    if failed or never_started:
-        client.set_terminated(parent_run_id, "FAILED")
-    return {"failed_children": failed, "never_started": never_started}
+    target = ""
+    if failed or never_started or any_bad:
+        target = cancelled_status if cancelled_by_operator else "FAILED"
+    elif close_parent and all_ended:
+        target = "FINISHED" if parent.info.status == "RUNNING" else ""
+    if target and parent.info.status != target and not (target == "FAILED" and parent.info.status == "KILLED"):
+        client.set_terminated(parent_run_id, target)
+    else:
+        target = ""
+    return {"failed_children": failed, "never_started": never_started, "parent": [target] if target else []}
+
+
+def run_statuses(uri: str, parent_run_id: str) -> dict[int, str]:
+    """Each job number's newest child run status under the parent (for ``tcp sweep status``)."""
+    client = _client(uri)
+    by_num = _runs_by_num(client, client.get_run(parent_run_id))
+    return {int(num): runs[-1].info.status for num, runs in by_num.items() if num is not None and num.isdigit()}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -194,6 +273,9 @@ class MlflowSweepCallback(Callback):
     def _fail_if_running(self) -> None:
         """atexit safety net: the sweep ended without ``on_multirun_end``."""
         if self.parent_run_id is None or self._uri is None:  # no parent run (it is made with the uri)
+            return
+        if os.environ.get(LEFT_RUNNING_ENV) == self.parent_run_id:  # its jobs run on: tcp sweep collect ends it
+            self._release()
             return
         try:
             client = _client(self._uri)

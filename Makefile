@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tcp-installed
 
-.PHONY: run test test-fast lint docs docs-serve setup clean-outputs
+.PHONY: run test test-fast test-cluster lint docs docs-serve setup clean-outputs
 
 $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,13 +25,19 @@ run: $(STAMP)
 
 # the whole suite, one pytest-xdist worker per core (a test file stays on one worker, so its module
 # fixtures are built once; the workers share one cache, whose entries are built once under their locks); files
-# are handed out longest first, in the order tests/conftest.py gives them (LONGEST_FIRST), not by test count
+# are handed out longest first, in the order tests/conftest.py gives them (LONGEST_FIRST), not by test count.
+# The cluster_ops tests are make test-cluster's (docs/testing.md, "The cluster operations tests")
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder $(ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not cluster_ops" $(ARGS)
 
 # the unit tests: everything but the tests marked slow (docs/testing.md, "The slow marker")
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow" $(ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow and not cluster_ops" $(ARGS)
+
+# sweeps on the real SLURM cluster that wait minutes on the scheduler (tests/test_sweep_ops.py): a cluster must be
+# running (SLURM_CONF; .ci/run starts one); three at a time, since they wait rather than compute
+test-cluster: $(STAMP)
+	$(BIN)/python -m pytest -q -n 3 --dist load -m cluster_ops tests/test_sweep_ops.py $(ARGS)
 
 # the linters, as .ci/run and .pre-commit-config.yaml run them (pyproject.toml's [tool.ruff] and [tool.mypy] say
 # over what): all three run, and the target fails if any of them does

@@ -38,7 +38,9 @@ def test_submitit_slurm_composes_to_tcps_launcher_with_tcps_defaults():
     assert launcher._target_ == "hydra_plugins.tcp_launcher.tcp_launcher.TcpSlurmLauncher"
     assert (launcher.cpus_per_task, launcher.mem_gb, launcher.timeout_min, launcher.array_parallelism) == (2, 8, 60, 16)
     assert any("OMP_NUM_THREADS=$SLURM_CPUS_PER_TASK" in line for line in launcher.setup)
-    assert launcher.partition is None and launcher.signal_delay_s == 120  # the plugin's own fields, from its schema
+    assert launcher.partition is None and launcher.max_num_timeout == 0  # the plugin's own fields, from its schema
+    # tcp's: the time-limit signal's delay from the limit unless given (tcp_launcher.timeout_signal_delay)
+    assert launcher.signal_delay_s is None and launcher.on_interrupt.name == "cancel"
     overridden = compose_hydra("hydra/launcher=submitit_slurm", "hydra.launcher.cpus_per_task=4").hydra.launcher
     assert overridden.cpus_per_task == 4
 
@@ -219,6 +221,12 @@ def test_a_submitit_local_sweep_lands_in_mlflow_with_one_thread_per_requested_cp
 @pytest.fixture(scope="module")
 def cluster():
     """The running cluster's environment (``SLURM_CONF`` from ``.ci/run`` or the user)."""
+    return cluster_environment()
+
+
+def cluster_environment() -> dict:
+    """The environment of the running cluster (``SLURM_CONF`` from ``.ci/run`` or the user); skips (fails under
+    ``CI=true``) without one."""
     conf = os.environ.get("SLURM_CONF")
     if not conf or not Path(conf).is_file() or shutil.which("sbatch") is None:
         service_unavailable(

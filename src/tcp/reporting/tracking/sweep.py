@@ -87,29 +87,32 @@ def _close_run(client, run, state: JobState, status: str) -> None:
     client.set_terminated(run.info.run_id, status)
 
 
-def _mend_job(client, runs, num, state: JobState, cancelled_status: str) -> tuple[list[str], bool]:
-    """Mend one job's runs; (the runs closed or retagged here, whether the job has a run at all)."""
+def _mend_job(client, runs, num, state: JobState, cancelled_status: str) -> tuple[list[str], bool, bool]:
+    """Mend one job's runs; (the runs closed or retagged here, whether the job has a run at all, whether its
+    newest run was closed here as a failure)."""
     mended = []
     for old in runs[:-1]:  # an earlier attempt of a requeued job that nothing closed
         if old.info.status == "RUNNING":
             _close_run(client, old, JobState(state.job_id, "REQUEUED"), "KILLED")
             mended.append(old.info.run_id)
     if not runs:
-        return mended, False
+        return mended, False, False
     run = runs[-1]
     status = cancelled_status if state.state == "CANCELLED" else "FAILED"
     tagged = run.data.tags.get(SLURM_STATE_TAG)
+    closed = False
     if run.info.status == "RUNNING" or (not state.ended_well and run.info.status == "FINISHED"):
         # killed without cleanup, or it wrote its result inside the scheduler's grace period after its limit
         _close_run(client, run, state, status if not state.ended_well else "FAILED")
         mended.append(run.info.run_id)
+        closed = True
         log.warning(
             "job %s (%s) ended %s; its run %s marked %s", num, state.job_id, state.how(), run.info.run_id, status
         )
     elif not state.ended_well and tagged != state.state:  # it failed on its own, then its scheduler ended it
         _close_run(client, run, state, run.info.status)
         mended.append(run.info.run_id)
-    return mended, True
+    return mended, True, closed
 
 
 def reconcile_sweep(
@@ -167,8 +170,9 @@ def reconcile_sweep(
             all_ended = False
             continue
         any_bad |= not state.ended_well
-        mended, has_run = _mend_job(client, by_num.get(str(num), []), num, state, cancelled_status)
+        mended, has_run, closed = _mend_job(client, by_num.get(str(num), []), num, state, cancelled_status)
         failed += mended
+        any_bad |= closed
         if not has_run and not state.ended_well:
             never_started.append(f"{num}:{job_id}:{state.state}")
     if never_started:
@@ -177,7 +181,7 @@ def reconcile_sweep(
             client.set_tag(parent_run_id, SLURM_CANCELLED_PENDING_TAG, value)
         log.warning("jobs that ended before starting their run: %s", ", ".join(never_started))
     target = ""
-    if failed or never_started or any_bad:
+    if never_started or any_bad:
         target = cancelled_status if cancelled_by_operator else "FAILED"
     elif close_parent and all_ended:
         target = "FINISHED" if parent.info.status == "RUNNING" else ""

@@ -37,14 +37,12 @@ def start_sweep(tcp_exe, cwd: Path, env, *overrides) -> subprocess.Popen:
     """``tcp train -m`` in the background, its output in ``cwd/sweep.out`` and ``cwd/sweep.err``, on an empty
     cache of its own (the jobs simulate their data inside their runs)."""
     env = {**env, "TCP_CACHE_DIR": str(cwd / "cache")}
-    return subprocess.Popen(
-        [tcp_exe, "train", "-m", "progress=false", *BASE, *overrides],
-        cwd=cwd,
-        env=env,
-        stdout=open(cwd / "sweep.out", "w"),
-        stderr=open(cwd / "sweep.err", "w"),
-        text=True,
-    )
+    with open(cwd / "sweep.out", "w") as out, open(cwd / "sweep.err", "w") as err:
+        proc = subprocess.Popen(
+            [tcp_exe, "train", "-m", "progress=false", *BASE, *overrides], cwd=cwd, env=env, stdout=out, stderr=err
+        )
+    proc.err_path = cwd / "sweep.err"  # type: ignore[attr-defined]
+    return proc
 
 
 def wait_for(what: str, check, timeout_s: float, proc: subprocess.Popen | None = None, poll_s: float = 0.5):
@@ -65,7 +63,7 @@ def wait_for(what: str, check, timeout_s: float, proc: subprocess.Popen | None =
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-        err, code = Path(proc.stderr.name).read_text()[-3000:], proc.returncode
+        err, code = proc.err_path.read_text()[-3000:], proc.returncode
     pytest.fail(f"{what}: not within {timeout_s:.0f} s (sweep exit {code}):\n{err}")
 
 
@@ -85,7 +83,7 @@ def finish(proc: subprocess.Popen, timeout_s: float) -> tuple[int, str]:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    return proc.returncode, Path(proc.stderr.name).read_text()
+    return proc.returncode, proc.err_path.read_text()
 
 
 def runs(cwd: Path):
@@ -237,7 +235,9 @@ def test_collect_after_the_submitter_was_killed_mends_the_runs_and_a_second_coll
     status = tcp_sweep(tcp_exe, tmp_path, cluster, "status", str(where))
     assert status.returncode == 1
     rows = {line.split()[0]: line for line in status.stderr.splitlines() if line.startswith("#")}
-    assert re.match(r"#0 +\S+ +COMPLETED +FINISHED ", rows["#0"]) and re.match(r"#1 +\S+ +CANCELLED.* RUNNING ", rows["#1"])
+    assert re.match(r"#0 +\S+ +COMPLETED +FINISHED ", rows["#0"]) and re.match(
+        r"#1 +\S+ +CANCELLED.* RUNNING ", rows["#1"]
+    )
 
     first = tcp_sweep(tcp_exe, tmp_path, cluster, "collect", str(where))
     assert first.returncode == 1 and "mended 1 run; parent run FAILED" in first.stderr, first.stderr
@@ -271,9 +271,7 @@ def running_children(cwd: Path) -> list[str]:
 
 def test_a_cancelled_eight_job_array_returns_within_15_s_with_every_job_in_the_summary(cluster, tcp_exe, tmp_path):
     gates = ",".join(f"0.{k}" for k in range(30, 38))
-    proc = start_sweep(
-        tcp_exe, tmp_path, cluster, LONG, f"tnud.cd_gate={gates}", "hydra.launcher.timeout_min=20"
-    )
+    proc = start_sweep(tcp_exe, tmp_path, cluster, LONG, f"tnud.cd_gate={gates}", "hydra.launcher.timeout_min=20")
     job = wait_for("a job RUNNING with its run", lambda: child_running(tmp_path), 300, proc)
     cancelled = time.monotonic()
     subprocess.run(["scancel", job.split("_")[0]], env=cluster, check=True)

@@ -35,6 +35,8 @@ from tcp.reporting.sweepjobs import (
     status_table,
     wait_until_ended,
 )
+from tcp.reporting.tracking.store import _client
+from tcp.reporting.tracking.sweep import reconcile_sweep, run_statuses
 
 CANCEL_WAIT_S = 60.0
 NOT_ENDED = 3
@@ -65,16 +67,12 @@ def checked_uri(manifest: SweepManifest, tracking_uri: str | None) -> str | None
 
 
 def _statuses(manifest: SweepManifest, uri: str | None) -> dict[int, str]:
-    from tcp.reporting.tracking.sweep import run_statuses
-
     return run_statuses(uri, manifest.parent_run_id) if uri and manifest.parent_run_id else {}
 
 
 def _parent_status(manifest: SweepManifest, uri: str | None) -> str:
     if not uri or not manifest.parent_run_id:
         return "no tracking"
-    from tcp.reporting.tracking.store import _client
-
     return f"parent run {manifest.parent_run_id} {_client(uri).get_run(manifest.parent_run_id).info.status}"
 
 
@@ -98,8 +96,6 @@ def status(manifest: SweepManifest, uri: str | None) -> tuple[str, int]:
 
 def collect(manifest: SweepManifest, uri: str | None, cancelled_by_operator: bool = False, states=None):
     """Mend the runs of the ended jobs and close the parent once all have ended; the report and exit status."""
-    from tcp.reporting.tracking.sweep import reconcile_sweep
-
     states = states if states is not None else job_states(manifest)
     lines = []
     if uri is not None and manifest.parent_run_id is not None:

@@ -1,16 +1,13 @@
-"""A sweep's jobs without a cluster: sacct's output read, the time-limit signal's delay, the manifest's round trip
-and its refusals, the runs mended from the jobs' states (again and again: idempotent), a requeued attempt's run,
-the failure summary, and ``tcp sweep``'s choice of store. The same paths on a real cluster:
-tests/test_sweep_ops.py."""
+"""A sweep's jobs without a cluster or a store: sacct's output read, the time-limit signal's delay, the manifest's
+round trip and its refusals, the failure summary, and ``tcp sweep``'s choice of store. The runs mended from the
+jobs' states: tests/test_slurm.py; the same paths on a real cluster: tests/test_sweep_ops.py."""
 
 import json
-import shutil
 
 import pytest
-from mlflow import MlflowClient
 
 from hydra_plugins.tcp_launcher.tcp_launcher import checked_signal_delay, timeout_signal_delay
-from tcp.core.errors import ConfigError, InputError, JobRequeued
+from tcp.core.errors import ConfigError, InputError
 from tcp.reporting.sweepjobs import (
     MANIFEST,
     JobRow,
@@ -26,14 +23,6 @@ from tcp.reporting.sweepjobs import (
     write_manifest,
 )
 from tcp.reporting.tracking.collect import checked_uri, find_manifest
-from tcp.reporting.tracking.sweep import (
-    PARENT_RUN_ID_TAG,
-    SLURM_CANCELLED_PENDING_TAG,
-    SLURM_EXIT_TAG,
-    SLURM_STATE_TAG,
-    reconcile_sweep,
-    run_statuses,
-)
 
 # -- sacct -------------------------------------------------------------------------------------------------------
 
@@ -132,116 +121,6 @@ def test_a_folder_without_a_manifest_or_with_broken_json_is_refused(tmp_path):
     (tmp_path / MANIFEST).write_text("{not json")
     with pytest.raises(InputError, match="cannot be read as JSON"):
         read_manifest(tmp_path)
-
-
-# -- the runs mended ---------------------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def migrated_store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("mlflow") / "mlflow.db"
-    MlflowClient(f"sqlite:///{path}").search_experiments()
-    return path
-
-
-@pytest.fixture
-def store(tmp_path, migrated_store):
-    shutil.copyfile(migrated_store, tmp_path / "mlflow.db")
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
-    client = MlflowClient(uri)
-    exp = client.create_experiment("sweep")
-    parent = client.create_run(exp, tags={"tcp.sweep": "true"}).info.run_id
-    return uri, client, exp, parent
-
-
-def child(client, exp, parent, num, status=None, start_time=None):
-    run = client.create_run(
-        exp, start_time=start_time, tags={PARENT_RUN_ID_TAG: parent, "tcp.job.num": str(num)}
-    ).info.run_id
-    if status:
-        client.set_terminated(run, status)
-    return run
-
-
-def snapshot(client, exp):
-    return sorted(
-        (r.info.run_id, r.info.status, r.info.end_time, tuple(sorted(r.data.tags.items())))
-        for r in client.search_runs([exp])
-    )
-
-
-def test_a_timeout_that_wrote_its_result_in_the_grace_period_ends_failed_and_a_second_pass_changes_nothing(store):
-    uri, client, exp, parent = store
-    graced, done = child(client, exp, parent, 0, "FINISHED"), child(client, exp, parent, 1, "FINISHED")
-    outcomes = [(0, "7_0", JobState("7_0", "TIMEOUT", 0, 9)), (1, "7_1", JobState("7_1", "COMPLETED", 0, 0))]
-    out = reconcile_sweep(uri, parent, outcomes, close_parent=True)
-    assert out == {"failed_children": [graced], "never_started": [], "parent": ["FAILED"]}
-    tags = client.get_run(graced).data.tags
-    assert client.get_run(graced).info.status == "FAILED"
-    assert (tags[SLURM_STATE_TAG], tags[SLURM_EXIT_TAG]) == ("TIMEOUT", "0:9")
-    assert client.get_run(done).info.status == "FINISHED" and SLURM_STATE_TAG not in client.get_run(done).data.tags
-    before = snapshot(client, exp)
-    assert reconcile_sweep(uri, parent, outcomes, close_parent=True) == {
-        "failed_children": [],
-        "never_started": [],
-        "parent": [],
-    }
-    assert snapshot(client, exp) == before
-
-
-def test_an_operator_cancel_ends_runs_and_parent_killed_and_lists_the_pending_job(store):
-    uri, client, exp, parent = store
-    running = child(client, exp, parent, 0)
-    out = reconcile_sweep(
-        uri,
-        parent,
-        [(0, "8_0", "CANCELLED by 0"), (1, "8_1", "CANCELLED")],
-        cancelled_by_operator=True,
-    )
-    assert out["failed_children"] == [running] and out["never_started"] == ["1:8_1:CANCELLED"]
-    assert client.get_run(running).info.status == "KILLED"
-    p = client.get_run(parent)
-    assert p.info.status == "KILLED" and p.data.tags[SLURM_CANCELLED_PENDING_TAG] == "1:8_1:CANCELLED"
-
-
-def test_jobs_still_running_are_left_alone_and_the_parent_closes_once_all_ended_well(store):
-    uri, client, exp, parent = store
-    runs = [child(client, exp, parent, 0, "FINISHED"), child(client, exp, parent, 1)]
-    partial = [(0, "9_0", "COMPLETED"), (1, "9_1", "RUNNING")]
-    assert reconcile_sweep(uri, parent, partial, close_parent=True)["parent"] == []
-    assert client.get_run(runs[1]).info.status == "RUNNING" and client.get_run(parent).info.status == "RUNNING"
-    client.set_terminated(runs[1], "FINISHED")
-    out = reconcile_sweep(uri, parent, [(0, "9_0", "COMPLETED"), (1, "9_1", "COMPLETED")], close_parent=True)
-    assert out == {"failed_children": [], "never_started": [], "parent": ["FINISHED"]}
-    assert run_statuses(uri, parent) == {0: "FINISHED", 1: "FINISHED"}
-
-
-def test_a_requeued_jobs_forgotten_attempt_ends_killed_and_its_newest_run_decides(store):
-    uri, client, exp, parent = store
-    first = child(client, exp, parent, 0, start_time=1_000)  # killed while it was requeued, never closed
-    second = child(client, exp, parent, 0, "FINISHED", start_time=2_000)
-    out = reconcile_sweep(uri, parent, [(0, "3", "COMPLETED")], close_parent=True)
-    assert out["failed_children"] == [first] and out["parent"] == ["FINISHED"]
-    assert client.get_run(first).info.status == "KILLED"
-    assert client.get_run(first).data.tags[SLURM_STATE_TAG] == "REQUEUED"
-    assert client.get_run(second).info.status == "FINISHED" and run_statuses(uri, parent) == {0: "FINISHED"}
-
-
-def test_a_job_requeued_inside_its_run_ends_that_run_killed_and_leaves_the_parent(store, tmp_path):
-    from tcp.core.jobplace import JobPlace
-    from tcp.reporting.tracking.job import JobRun
-    from tcp.reporting.tracking.sweep import PARENT_RUN_ID_FILE
-
-    uri, client, exp, parent = store
-    sweep_dir = tmp_path / "sweep"
-    sweep_dir.mkdir()
-    (sweep_dir / PARENT_RUN_ID_FILE).write_text(parent)
-    place = JobPlace(launch_dir=tmp_path, output_dir=sweep_dir / "0", sweep=(sweep_dir, "0", "tnud.cd_gate=0.4"))
-    with pytest.raises(JobRequeued), JobRun({"tracking": {"uri": uri}}, place=place):
-        raise JobRequeued("SLURM requeued this job")
-    (run,) = [r for r in client.search_runs([exp]) if r.info.run_id != parent]
-    assert run.info.status == "KILLED" and run.data.tags[SLURM_STATE_TAG] == "REQUEUED"
-    assert client.get_run(parent).info.status == "RUNNING"
 
 
 # -- the summary -------------------------------------------------------------------------------------------------

@@ -281,8 +281,8 @@ def wait_until_ended(manifest: SweepManifest, timeout_s: float, poll_s: float = 
 
 
 def cancel_jobs(manifest: SweepManifest, states: dict[str, JobState] | None = None) -> list[str]:
-    """Cancel every job of the sweep that has not ended (``scancel``; locally SIGTERM to its process, as
-    submitit's own cancel does); the ids asked to end."""
+    """Cancel every job of the sweep that has not ended (``scancel``; locally SIGINT to its controller process, as
+    submitit's own cancel does: the controller stops its task, SIGINT then SIGKILL); the ids asked to end."""
     states = states if states is not None else job_states(manifest)
     live = [j for j in (job.job_id for job in manifest.jobs) if not states[j].ended]
     if not live:
@@ -292,7 +292,7 @@ def cancel_jobs(manifest: SweepManifest, states: dict[str, JobState] | None = No
     else:
         for job_id in live:
             try:
-                os.kill(int(job_id), signal.SIGTERM)
+                os.kill(int(job_id), signal.SIGINT)
             except ProcessLookupError:
                 pass
     return live

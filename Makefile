@@ -35,9 +35,10 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow and not cluster_ops" $(ARGS)
 
 # sweeps on the real SLURM cluster that wait minutes on the scheduler (tests/test_sweep_ops.py): a cluster must be
-# running (SLURM_CONF; .ci/run starts one); three at a time, since they wait rather than compute
+# running (SLURM_CONF; .ci/run starts one); one at a time, since each needs the node's CPUs free (its jobs RUNNING,
+# a time limit counted from a job's start)
 test-cluster: $(STAMP)
-	$(BIN)/python -m pytest -q -n 3 --dist load -m cluster_ops tests/test_sweep_ops.py $(ARGS)
+	$(BIN)/python -m pytest -q -p no:xdist -m cluster_ops tests/test_sweep_ops.py $(ARGS)
 
 # the linters, as .ci/run and .pre-commit-config.yaml run them (pyproject.toml's [tool.ruff] and [tool.mypy] say
 # over what): all three run, and the target fails if any of them does

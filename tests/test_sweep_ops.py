@@ -33,6 +33,16 @@ def cluster():
     return cluster_environment()
 
 
+@pytest.fixture(autouse=True)
+def cancel_what_is_left(tmp_path):
+    """After each test, whatever it left on the cluster (a failed test, a sweep left running) is cancelled, so that
+    the next test finds the node's CPUs free."""
+    yield
+    for manifest in (tmp_path / "outputs" / "multirun").glob(f"*/{MANIFEST}"):
+        jobs = [job["job_id"] for job in json.loads(manifest.read_text())["jobs"]]
+        subprocess.run(["scancel", *jobs], capture_output=True, timeout=60, env={**os.environ, **cluster_environment()})
+
+
 def start_sweep(tcp_exe, cwd: Path, env, *overrides) -> subprocess.Popen:
     """``tcp train -m`` in the background, its output in ``cwd/sweep.out`` and ``cwd/sweep.err``, on an empty
     cache of its own (the jobs simulate their data inside their runs)."""
@@ -72,7 +82,7 @@ def child_running(cwd: Path) -> str | None:
 
 
 def sweep_dir(cwd: Path) -> Path:
-    (manifest,) = (cwd / "outputs" / "multirun").glob(f"*/*/{MANIFEST}")
+    (manifest,) = (cwd / "outputs" / "multirun").glob(f"*/{MANIFEST}")  # outputs/multirun/<date>_<time>/
     return manifest.parent
 
 
@@ -95,6 +105,13 @@ def runs(cwd: Path):
         key=lambda r: (int(r.data.tags["tcp.job.num"]), r.info.start_time),
     )
     return client, parents, children
+
+
+def squeue_reason(env, job: str) -> str:
+    out = subprocess.run(
+        ["squeue", "-h", "-j", job, "-o", "%T %r"], env=env, capture_output=True, text=True, timeout=30
+    )
+    return out.stdout.strip()
 
 
 def tcp_sweep(tcp_exe, cwd, env, *args):
@@ -129,7 +146,7 @@ def test_a_signal_delay_not_below_the_limit_is_refused_before_anything_is_submit
     )
     code, err = finish(proc, 120)
     assert code == 1 and "signal_delay_s=60" in err and "timeout_min=1" in err
-    assert not list((tmp_path / "outputs" / "multirun").glob(f"*/*/{MANIFEST}"))  # nothing submitted
+    assert not list((tmp_path / "outputs" / "multirun").glob(f"*/{MANIFEST}"))  # nothing submitted
 
 
 def test_requeue_on_preemption_is_an_option_that_reruns_the_job_and_ends_the_first_attempt_killed(
@@ -147,8 +164,9 @@ def test_requeue_on_preemption_is_an_option_that_reruns_the_job_and_ends_the_fir
     job = wait_for("job 0 RUNNING with its run", lambda: child_running(tmp_path), 300, proc)
     for sig in ("SIGTERM", "USR2"):  # what a preemption sends (submitit's own test of it does the same)
         subprocess.run(["scancel", job, "--signal", sig], env=cluster, check=True)
-    # SLURM holds a requeued job back about two minutes; the admin's StartTime=now lets it go at once
-    wait_for("the job requeued", lambda: sacct_states(cluster, [job])[job] in ("PENDING", "REQUEUED"), 120, proc)
+    # SLURM holds a requeued job back about two minutes (squeue's reason: BeginTime); the admin's StartTime=now
+    # lets it go at once
+    wait_for("the job requeued and held", lambda: squeue_reason(cluster, job) == "PENDING BeginTime", 120, proc)
     subprocess.run(["scontrol", "update", f"JobId={job}", "StartTime=now"], env=cluster, check=True)
     code, err = finish(proc, 400)
     assert code == 0, err[-3000:]

@@ -240,7 +240,27 @@ def slurm_states(job_ids, timeout_s: float = 30.0) -> dict[str, JobState]:
     if out.returncode != 0:
         raise SweepError(f"sacct -j {','.join(arrays)} failed (exit {out.returncode}): {out.stderr.strip()[:500]}")
     known = parse_sacct(out.stdout)
-    return {j: known.get(j, JobState(j, "PENDING")) for j in job_ids}
+    states = {j: known.get(j, JobState(j, "PENDING")) for j in job_ids}
+    for job_id in _completing(arrays, timeout_s):  # sacct's final state, but its processes may still be alive
+        if job_id in states:
+            states[job_id] = JobState(job_id, "COMPLETING")
+    return states
+
+
+def _completing(arrays, timeout_s: float) -> set[str]:
+    """The jobs SLURM still lists as COMPLETING (``squeue -t CG``): ``sacct`` already gives them their final state
+    (CANCELLED, TIMEOUT) while their processes live on, for up to the cluster's ``KillWait``, and may still open or
+    close an MLflow run. Empty when squeue does not answer."""
+    try:
+        out = subprocess.run(
+            ["squeue", "-h", "-t", "CG", "-o", "%i", "-j", ",".join(arrays)],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return set()
+    return {j for line in out.stdout.split() for j in _expand_array(line.strip())} if out.returncode == 0 else set()
 
 
 def local_states(manifest: SweepManifest) -> dict[str, JobState]:

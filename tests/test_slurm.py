@@ -8,6 +8,7 @@ under ``CI=true`` they fail instead.
 
 import json
 import os
+import re
 import shutil
 import sqlite3
 import subprocess
@@ -306,6 +307,14 @@ def test_a_submitit_local_sweep_lands_in_mlflow_with_one_thread_per_requested_cp
     assert {x.data.tags[PARENT_RUN_ID_TAG] for x in children} == {parents[0].info.run_id}
     for c in children:
         assert (c.data.tags["tcp.cpus"], c.data.tags["tcp.threads.torch"]) == ("1", "1")
+    # tcp sweep reads a local sweep back too: its jobs' processes have ended, their runs FINISHED; nothing to mend
+    (where,) = [m.parent for m in (tmp_path / "outputs" / "multirun").glob("*/tcp_sweep.json")]
+    status = subprocess.run([tcp_exe, "sweep", "status", str(where)], cwd=tmp_path, capture_output=True, text=True)
+    assert status.returncode == 0, status.stderr
+    assert "2 jobs: 2 FINISHED" in status.stdout  # scheduler state, then MLflow status, per job:
+    assert len(re.findall(r"^#[01] +[0-9]+ +FINISHED +FINISHED ", status.stdout, re.MULTILINE)) == 2
+    collect = subprocess.run([tcp_exe, "sweep", "collect", str(where)], cwd=tmp_path, capture_output=True, text=True)
+    assert collect.returncode == 0 and collect.stdout.startswith("nothing to mend"), collect.stdout + collect.stderr
 
 
 @pytest.fixture(scope="module")

@@ -100,15 +100,12 @@ class _Interrupted(BaseException):
 
 
 @contextmanager
-def _interruptible():
-    """SIGINT and SIGTERM raise :class:`_Interrupted` in the waiting (main) thread while the block runs."""
-
-    def handler(signum, frame):
-        raise _Interrupted(signum)
-
+def _on_stop_signals(handler):
+    """SIGINT and SIGTERM go to ``handler`` while the block runs (in the main thread; elsewhere the caller's own
+    handlers stay), then back to what they were."""
     try:
         old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:  # not the main thread: the caller's own handlers stay
+    except ValueError:  # not the main thread
         old = {}
     try:
         yield
@@ -117,18 +114,9 @@ def _interruptible():
             signal.signal(s, h)
 
 
-@contextmanager
-def _deaf():
-    """SIGINT and SIGTERM ignored while the interrupted submitter cleans up (seconds, bounded)."""
-    try:
-        old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:
-        old = {}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+def _raise_interrupted(signum, frame):
+    """SIGINT or SIGTERM while the submitter waits: :class:`_Interrupted` in the waiting thread."""
+    raise _Interrupted(signum)
 
 
 class _WaitingLauncher(BaseSubmititLauncher):
@@ -196,10 +184,10 @@ class _WaitingLauncher(BaseSubmititLauncher):
         manifest = self._write_manifest(sweep_dir, nums, jobs, job_overrides)
 
         try:
-            with _interruptible():
+            with _on_stop_signals(_raise_interrupted):
                 wait_for_all(jobs)
         except _Interrupted as stop:
-            with _deaf():
+            with _on_stop_signals(signal.SIG_IGN):  # the clean-up takes seconds, bounded: let it finish
                 self._interrupted(manifest, jobs, stop.signum)
         states = self._final_states(manifest, jobs)
         self._reconcile(manifest, states)

@@ -387,7 +387,9 @@ def test_a_four_job_sweep_through_sbatch_lands_in_mlflow_with_its_parent_and_the
 @pytest.mark.slow
 def test_a_failing_job_ends_failed_with_its_parent(cluster, tcp_exe, tmp_path):
     r = sweep(tcp_exe, tmp_path, "split.folds=2,100000", *SLURM, env=cluster)
-    assert r.returncode != 0 and "100000" in r.stderr
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    # one summary line per failed job, with the error it raised (a config error: its message, not a traceback)
+    assert "#1 " in r.stderr and "ConfigError: split.folds=100000" in r.stderr and "#0 " not in r.stderr
     _, parents, children = runs_of(tmp_path)
     assert [x.info.status for x in children] == ["FINISHED", "FAILED"]
     assert parents[0].info.status == "FAILED"

@@ -36,6 +36,7 @@ enforces nothing, so its jobs are told ``cpus_per_task`` through ``TCP_JOB_CPUS`
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import signal
@@ -285,6 +286,11 @@ class _WaitingLauncher(BaseSubmititLauncher):
 
         status = {job.num: "FAILED" for job, r in zip(manifest.jobs, returns) if r.status == JobStatus.FAILED}
         rows = rows_of(manifest, states, status)
+        for k, (row, r) in enumerate(zip(rows, returns)):  # a job that raised: its error first (its log may not say)
+            error = r._return_value if r.status == JobStatus.FAILED else None
+            if isinstance(error, BaseException) and not str(error).startswith(f"job {row.job.job_id} ended"):
+                message = " ".join(str(error).split())[:300] or type(error).__name__
+                rows[k] = dataclasses.replace(row, tail=[f"{type(error).__name__}: {message}", *row.tail])
         bad = [r for r in rows if r.failed]
         if not bad:
             return

@@ -20,7 +20,7 @@ import pytest
 from mlflow import MlflowClient
 
 from tcp.core.errors import JobRequeued
-from tcp.reporting.sweepjobs import JobState
+from tcp.reporting.sweepjobs import JobState, parse_sacct
 from tcp.reporting.tracking.sweep import (
     PARENT_RUN_ID_TAG,
     SLURM_CANCELLED_PENDING_TAG,
@@ -340,16 +340,17 @@ def cluster_environment() -> dict:
 
 
 def sacct_states(env, job_ids):
+    """The states of ``job_ids`` by ``sacct`` (tasks cancelled while pending may be reported as one range:
+    ``76_[0-1%1]``, which :func:`tcp.reporting.sweepjobs.parse_sacct` expands)."""
     out = subprocess.run(
-        ["sacct", "-n", "-P", "-o", "JobID,State", *[a for j in job_ids for a in ("-j", j)]],
+        ["sacct", "-n", "-P", "-o", "JobID,State,ExitCode", *[a for j in job_ids for a in ("-j", j)]],
         capture_output=True,
         text=True,
         env=env,
         check=True,
     ).stdout
-    return {
-        line.split("|")[0]: line.split("|")[1].split()[0] for line in out.splitlines() if "." not in line.split("|")[0]
-    }
+    states = parse_sacct(out)
+    return {j: states[j].state for j in job_ids if j in states}
 
 
 SLURM = (

@@ -39,6 +39,9 @@ def test_parse_sacct_expands_pending_array_ranges_and_takes_a_killed_tasks_signa
             "12_2.0|FAILED|1:0",
             "12_3|CANCELLED by 0|0:0",
             "12_[4-6,9%2]|PENDING|0:0",
+            "14_0|CANCELLED by 0|0:0",
+            "14_0.0|CANCELLED|0:9",
+            "14_[0-1%1]|CANCELLED by 0|0:0",  # task 1 cancelled while pending, reported as a range with task 0
             "13|RUNNING|0:0",
         ]
     )
@@ -49,6 +52,7 @@ def test_parse_sacct_expands_pending_array_ranges_and_takes_a_killed_tasks_signa
     assert got["12_3"].state == "CANCELLED" and got["12_3"].ended and not got["12_3"].ended_well
     assert [j for j in got if got[j].state == "PENDING"] == ["12_4", "12_5", "12_6", "12_9"]
     assert not got["13"].ended and "12_1.0" not in got
+    assert got["14_0"] == JobState("14_0", "CANCELLED", 0, 9) and got["14_1"] == JobState("14_1", "CANCELLED", 0, 0)
 
 
 # -- the time-limit signal ---------------------------------------------------------------------------------------

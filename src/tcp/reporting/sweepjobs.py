@@ -220,7 +220,8 @@ def parse_sacct(text: str) -> dict[str, JobState]:
             if step_text:
                 exit_code, sig = _exit_and_signal(step_text)
         for job_id in _expand_array(raw_id):
-            states[job_id] = JobState(job_id, state, exit_code, sig)
+            if job_id == raw_id or job_id not in jobs:  # a task's own line wins over a range that names it
+                states[job_id] = JobState(job_id, state, exit_code, sig)
     return states
 
 

@@ -115,6 +115,22 @@ def _on_stop_signals(handler):
             signal.signal(s, h)
 
 
+def _stop_cleaning_up(manifest):
+    """The handler of a second SIGINT/SIGTERM while the interrupted submitter cleans up: stop there, saying how to
+    finish later, and exit 128 + signum."""
+
+    def handler(signum, frame):
+        print(
+            f"tcp: {signal.Signals(signum).name} again: clean-up stopped; `tcp sweep cancel {manifest.sweep_dir}` "
+            f"cancels what is left and closes the runs",
+            file=sys.stderr,
+            flush=True,
+        )
+        raise SystemExit(128 + signum)
+
+    return handler
+
+
 def _raise_interrupted(signum, frame):
     """SIGINT or SIGTERM while the submitter waits: :class:`_Interrupted` in the waiting thread."""
     raise _Interrupted(signum)
@@ -180,21 +196,42 @@ class _WaitingLauncher(BaseSubmititLauncher):
             nums.append(num)
             params.append((list(overrides), "hydra.sweep.dir", num, f"job_id_for_{num}", Singleton.get_state()))
 
-        jobs = self._submit(params)
-        log.info("submitted %d jobs: %s", len(jobs), " ".join(j.job_id for j in jobs))
-        manifest = self._write_manifest(sweep_dir, nums, jobs, job_overrides)
+        received: list[int] = []  # a stop signal during the submission waits until the manifest says what to stop
+        with _on_stop_signals(lambda signum, frame: received.append(signum)):
+            jobs = self._submit(params)
+            log.info("submitted %d jobs: %s", len(jobs), " ".join(j.job_id for j in jobs))
+            manifest = self._write_manifest(sweep_dir, nums, jobs, job_overrides)
 
         try:
             with _on_stop_signals(_raise_interrupted):
-                wait_for_all(jobs)
+                if received:
+                    raise _Interrupted(received[0])
+                self._wait(jobs, manifest)
         except _Interrupted as stop:
-            with _on_stop_signals(signal.SIG_IGN):  # the clean-up takes seconds, bounded: let it finish
+            with _on_stop_signals(_stop_cleaning_up(manifest)):  # a second signal ends the clean-up
                 self._interrupted(manifest, jobs, stop.signum)
         states = self._final_states(manifest, jobs)
         self._reconcile(manifest, states)
         returns = [self._job_return(job, overrides, states[job.job_id]) for job, overrides in zip(jobs, job_overrides)]
         self._report(manifest, states, returns)
         return returns
+
+    def _wait(self, jobs, manifest) -> None:
+        """Until every job has ended: on SLURM by its states in ``sacct`` (and ``squeue``'s COMPLETING), the
+        states that decide the runs afterwards; locally by submitit's own watch of its processes."""
+        from tcp.reporting.sweepjobs import SweepError, slurm_states
+
+        if self._EXECUTOR != "slurm":
+            wait_for_all(jobs)
+            return
+        ids = [j.job_id for j in jobs]
+        while True:
+            try:
+                if all(state.ended for state in slurm_states(ids).values()):
+                    return
+            except SweepError as e:  # a controller restarting: say so, ask again
+                log.warning("%s; asking again in %.0f s", e, SCHEDULER_POLL_S)
+            time.sleep(SCHEDULER_POLL_S)
 
     # -- the manifest, the states, the runs --------------------------------------------------------------------
 
@@ -318,14 +355,17 @@ class _WaitingLauncher(BaseSubmititLauncher):
                 flush=True,
             )
             raise SystemExit(128 + signum)
+        failure = ""
         try:
             cancelled = cancel_jobs(manifest)
             states = wait_until_ended(manifest, CANCEL_WAIT_S)
         except Exception as e:  # the scheduler did not answer: close what can be closed with what is known
-            log.warning("could not cancel the sweep's jobs: %s", e)
+            failure = f"; could not cancel them ({e}): they may still run, `tcp sweep cancel {manifest.sweep_dir}`"
             cancelled, states = [], self._final_states(manifest, jobs)
         self._reconcile(manifest, states, cancelled_by_operator=True)
-        heading = f"tcp: {name}: cancelled {len(cancelled)} of the sweep's {len(jobs)} jobs ({manifest.sweep_dir})"
+        heading = (
+            f"tcp: {name}: cancelled {len(cancelled)} of the sweep's {len(jobs)} jobs ({manifest.sweep_dir}){failure}"
+        )
         print(failure_summary(manifest.sweep_dir, rows_of(manifest, states), heading), file=sys.stderr, flush=True)
         raise SystemExit(128 + signum)
 

@@ -123,6 +123,11 @@ def read_manifest(sweep_dir) -> SweepManifest:
     for name, kind in _FIELDS.items():
         if not isinstance(data.get(name), kind):
             raise InputError(path, f"field '{name}': expected a {kind.__name__}, got {data.get(name)!r:.80}")
+    if data["executor"] not in ("slurm", "local"):
+        raise InputError(path, f"field 'executor': expected slurm or local, got {data['executor']!r:.80}")
+    for name in ("tracking_uri", "parent_run_id"):
+        if data.get(name) is not None and not isinstance(data.get(name), str):
+            raise InputError(path, f"field '{name}': expected a string or null, got {data.get(name)!r:.80}")
     if data.get("version") != MANIFEST_VERSION:
         raise InputError(path, f"field 'version': expected {MANIFEST_VERSION}, got {data.get('version')!r}")
     jobs = []
@@ -225,6 +230,21 @@ def parse_sacct(text: str) -> dict[str, JobState]:
     return states
 
 
+def scheduler_command(argv: list[str], timeout_s: float) -> str:
+    """Run a SLURM command (``sacct``, ``squeue``, ``scancel``); its output, or a :class:`SweepError` that names the
+    command and what went wrong (not installed, no answer in time, a non-zero exit with its message)."""
+    shown = " ".join(argv[:1] + [a for a in argv[1:] if a.startswith("-")][:3])
+    try:
+        out = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s)
+    except FileNotFoundError:
+        raise SweepError(f"{argv[0]}: not found: is SLURM's client on PATH (SLURM_CONF set)?") from None
+    except subprocess.TimeoutExpired:
+        raise SweepError(f"{shown}: no answer from the SLURM controller within {timeout_s:.0f} s") from None
+    if out.returncode != 0:
+        raise SweepError(f"{shown} failed (exit {out.returncode}): {' '.join(out.stderr.split())[:500]}")
+    return out.stdout
+
+
 def slurm_states(job_ids, timeout_s: float = 30.0) -> dict[str, JobState]:
     """The states of SLURM jobs (``<array>_<task>`` or plain ids) in one ``sacct`` call; a job sacct does not
     know yet (just submitted) is PENDING."""
@@ -232,15 +252,9 @@ def slurm_states(job_ids, timeout_s: float = 30.0) -> dict[str, JobState]:
     arrays = sorted({j.split("_")[0] for j in job_ids})
     if not arrays:
         return {}
-    out = subprocess.run(
-        ["sacct", "-n", "-P", "-o", "JobID,State,ExitCode", "-j", ",".join(arrays)],
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
+    known = parse_sacct(
+        scheduler_command(["sacct", "-n", "-P", "-o", "JobID,State,ExitCode", "-j", ",".join(arrays)], timeout_s)
     )
-    if out.returncode != 0:
-        raise SweepError(f"sacct -j {','.join(arrays)} failed (exit {out.returncode}): {out.stderr.strip()[:500]}")
-    known = parse_sacct(out.stdout)
     states = {j: known.get(j, JobState(j, "PENDING")) for j in job_ids}
     for job_id in _completing(arrays, timeout_s):  # sacct's final state, but its processes may still be alive
         if job_id in states:
@@ -253,28 +267,32 @@ def _completing(arrays, timeout_s: float) -> set[str]:
     (CANCELLED, TIMEOUT) while their processes live on, for up to the cluster's ``KillWait``, and may still open or
     close an MLflow run. Empty when squeue does not answer."""
     try:
-        out = subprocess.run(
-            ["squeue", "-h", "-t", "CG", "-o", "%i", "-j", ",".join(arrays)],
-            capture_output=True,
-            text=True,
-            timeout=timeout_s,
-        )
-    except (OSError, subprocess.TimeoutExpired):
+        out = scheduler_command(["squeue", "-h", "-t", "CG", "-o", "%i", "-j", ",".join(arrays)], timeout_s)
+    except SweepError:
         return set()
-    return {j for line in out.stdout.split() for j in _expand_array(line.strip())} if out.returncode == 0 else set()
+    return {j for line in out.split() for j in _expand_array(line.strip())}
+
+
+def _local_job_pid(manifest: SweepManifest, job_id: str) -> int | None:
+    """The pid of a local job's live submitit controller, or None: the id must be a pid above 1 whose process is
+    submitit's (its command line names ``submitit``), so that a pid the manifest names is never taken on trust (a
+    reused pid, ``0`` for the caller's own process group)."""
+    if not re.fullmatch(r"[0-9]+", job_id) or int(job_id) <= 1:
+        return None
+    try:
+        cmdline = Path(f"/proc/{job_id}/cmdline").read_bytes()
+    except OSError:
+        return None
+    return int(job_id) if b"submitit" in cmdline else None
 
 
 def local_states(manifest: SweepManifest) -> dict[str, JobState]:
     """submitit's local executor's jobs: RUNNING while their process lives, else FINISHED when they left a result
     file, else INTERRUPTED (killed). Whether a result is a success is the job's MLflow run's to say."""
     states = {}
+    here = manifest.submitter_host == os.uname().nodename
     for job in manifest.jobs:
-        try:
-            os.kill(int(job.job_id), 0)
-            alive = True
-        except (ProcessLookupError, PermissionError, ValueError):
-            alive = False
-        if alive and manifest.submitter_host == os.uname().nodename:
+        if here and _local_job_pid(manifest, job.job_id) is not None:
             state = "RUNNING"
         else:
             state = "FINISHED" if manifest.result_path(job.job_id).exists() else "INTERRUPTED"
@@ -309,14 +327,19 @@ def cancel_jobs(manifest: SweepManifest, states: dict[str, JobState] | None = No
     if not live:
         return []
     if manifest.executor == "slurm":
-        subprocess.run(["scancel", *live], capture_output=True, text=True, timeout=60, check=False)
-    else:
-        for job_id in live:
-            try:
-                os.kill(int(job_id), signal.SIGINT)
-            except ProcessLookupError:
-                pass
-    return live
+        scheduler_command(["scancel", *live], 60)
+        return live
+    asked = []
+    for job_id in live:
+        pid = _local_job_pid(manifest, job_id)
+        if pid is None:
+            continue
+        try:
+            os.kill(pid, signal.SIGINT)
+            asked.append(job_id)
+        except ProcessLookupError:
+            pass
+    return asked
 
 
 # -- logs and the summary ----------------------------------------------------------------------------------------

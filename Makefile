@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tcp-installed
 
-.PHONY: run test test-fast lint docs docs-serve setup clean-outputs
+.PHONY: run test test-fast coverage lint docs docs-serve setup clean-outputs
 
 $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,20 @@ test: $(STAMP)
 # the unit tests: everything but the tests marked slow (docs/testing.md, "The slow marker")
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow" $(ARGS)
+
+# line coverage (pyproject.toml's [tool.coverage.*]): `make test`'s pytest command under coverage.py, which measures
+# the workers and every Python process the tests start too; their data files are combined into coverage/data, the
+# report prints the total and the files not fully covered (lowest first), coverage/html/index.html shows every line.
+# It fails if a test fails or, on the whole suite (no ARGS), if the total is below fail_under
+coverage: $(STAMP)
+	$(BIN)/python -m coverage erase
+	rm -rf coverage/html
+	@status=0; \
+	$(BIN)/python -m coverage run -m pytest -q -n auto --dist loadfile --no-loadscope-reorder $(ARGS) || status=1; \
+	$(BIN)/python -m coverage combine -q || exit 1; \
+	$(BIN)/python -m coverage html -q --fail-under=0 || status=1; \
+	$(BIN)/python -m coverage report $(if $(ARGS),--fail-under=0) || status=1; \
+	exit $$status
 
 # the linters, as .ci/run and .pre-commit-config.yaml run them (pyproject.toml's [tool.ruff] and [tool.mypy] say
 # over what): all three run, and the target fails if any of them does

@@ -107,6 +107,8 @@ def test_the_manifest_round_trips_and_is_found_from_the_submitit_folder(tmp_path
         (lambda d: d.update(version=99), "field 'version': expected 1"),
         (lambda d: d["jobs"][1].update(job_id="../../etc"), r"field 'jobs\[1\].job_id': expected a scheduler job id"),
         (lambda d: d["jobs"][0].pop("num"), r"field 'jobs\[0\]'"),
+        (lambda d: d.update(executor="pbs"), "field 'executor': expected slurm or local"),
+        (lambda d: d.update(parent_run_id=7), "field 'parent_run_id': expected a string or null"),
     ],
 )
 def test_a_damaged_manifest_is_refused_naming_the_file_and_field(tmp_path, edit, message):
@@ -165,3 +167,30 @@ def test_tcp_sweep_uses_only_the_store_the_user_names_and_refuses_another(tmp_pa
         checked_uri(m, "sqlite:////elsewhere.db")
     (tmp_path / "untracked").mkdir()
     assert checked_uri(manifest_in(tmp_path / "untracked"), "sqlite:////elsewhere.db") is None  # logged nothing
+
+
+# -- the scheduler's commands and the local executor's processes -------------------------------------------------
+
+
+def test_a_scheduler_command_that_is_missing_hangs_or_fails_is_a_sweep_error_naming_it():
+    from tcp.reporting.sweepjobs import scheduler_command
+
+    assert scheduler_command(["echo", "12_0|COMPLETED|0:0"], 10).strip() == "12_0|COMPLETED|0:0"
+    with pytest.raises(SweepError, match="tcp-no-such-sacct: not found: is SLURM's client on PATH"):
+        scheduler_command(["tcp-no-such-sacct", "-j", "1"], 10)
+    with pytest.raises(SweepError, match="sleep: no answer from the SLURM controller within 0 s"):
+        scheduler_command(["sleep", "5"], 0.2)
+    with pytest.raises(SweepError, match=r"sh -c failed \(exit 3\): no such job"):
+        scheduler_command(["sh", "-c", "echo no such job >&2; exit 3"], 10)
+
+
+def test_a_local_job_is_signalled_only_when_its_pid_is_a_live_submitit_process(tmp_path):
+    import os
+
+    from tcp.reporting.sweepjobs import _local_job_pid, cancel_jobs, local_states
+
+    m = manifest_in(tmp_path, jobs=((0, "0"), (1, "1"), (2, "12_3"), (3, str(os.getpid()))), executor="local")
+    # 0 is the caller's process group, 1 init, 12_3 reads as 123 to int(); this process is no submitit job
+    assert [_local_job_pid(m, j.job_id) for j in m.jobs] == [None, None, None, None]
+    assert {s.state for s in local_states(m).values()} == {"INTERRUPTED"}  # none alive as a job, none left a result
+    assert cancel_jobs(m, {j.job_id: JobState(j.job_id, "RUNNING") for j in m.jobs}) == []  # nothing signalled

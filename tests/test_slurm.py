@@ -340,10 +340,12 @@ def cluster_environment() -> dict:
 
 
 def sacct_states(env, job_ids):
-    """The states of ``job_ids`` by ``sacct`` (tasks cancelled while pending may be reported as one range:
-    ``76_[0-1%1]``, which :func:`tcp.reporting.sweepjobs.parse_sacct` expands)."""
+    """The states of ``job_ids`` by ``sacct``, asked by array: tasks cancelled while pending may be reported only as
+    one range line (``76_[0-1%1]``, which :func:`tcp.reporting.sweepjobs.parse_sacct` expands), which ``sacct -j
+    76_1`` leaves out."""
+    arrays = sorted({j.split("_")[0] for j in job_ids})
     out = subprocess.run(
-        ["sacct", "-n", "-P", "-o", "JobID,State,ExitCode", *[a for j in job_ids for a in ("-j", j)]],
+        ["sacct", "-n", "-P", "-o", "JobID,State,ExitCode", "-j", ",".join(arrays)],
         capture_output=True,
         text=True,
         env=env,

@@ -284,10 +284,11 @@ def spy(probe, fn, accept=lambda *a, **k: True):
 
 
 def tree_listing(root: Path) -> dict:
-    """{relative path: (size, mtime_ns)} of every file under ``root`` (no .git, caches of Python or pytest)."""
+    """{relative path: (size, mtime_ns)} of every file under ``root`` (no .git, caches of Python or pytest, and no
+    ``coverage/``: under ``make coverage`` every process of the other workers writes its data file there)."""
     out = {}
     for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = [n for n in dirnames if n not in (".git", "__pycache__", ".pytest_cache")]
+        dirnames[:] = [n for n in dirnames if n not in (".git", "__pycache__", ".pytest_cache", "coverage")]
         for n in filenames:
             p = Path(dirpath) / n
             try:

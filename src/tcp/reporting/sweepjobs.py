@@ -275,15 +275,16 @@ def _completing(arrays, timeout_s: float) -> set[str]:
 
 def _local_job_pid(manifest: SweepManifest, job_id: str) -> int | None:
     """The pid of a local job's live submitit controller, or None: the id must be a pid above 1 whose process is
-    submitit's (its command line names ``submitit``), so that a pid the manifest names is never taken on trust (a
-    reused pid, ``0`` for the caller's own process group)."""
+    submitit's local controller (``python -m submitit.local._local <folder>``), so that a pid the manifest names
+    is never taken on trust (a reused pid, ``0`` for the caller's own process group)."""
     if not re.fullmatch(r"[0-9]+", job_id) or int(job_id) <= 1:
         return None
     try:
         cmdline = Path(f"/proc/{job_id}/cmdline").read_bytes()
     except OSError:
         return None
-    return int(job_id) if b"submitit" in cmdline else None
+    args = cmdline.split(b"\0")
+    return int(job_id) if args[1:3] == [b"-m", b"submitit.local._local"] else None
 
 
 def local_states(manifest: SweepManifest) -> dict[str, JobState]:

@@ -398,17 +398,23 @@ def test_a_failing_job_ends_failed_with_its_parent(cluster, tcp_exe, tmp_path):
     assert parents[0].info.status == "FAILED"
 
 
-def running_child_job(db: Path) -> str | None:
-    """The SLURM job of a child run RUNNING in the store, read with sqlite3 in read-only mode: an MlflowClient
-    would migrate a database the sweep is still creating, and the two migrations collide."""
+def running_child_jobs(db: Path) -> list[str]:
+    """The SLURM jobs of the child runs RUNNING in the store (sorted), read with sqlite3 in read-only mode: an
+    MlflowClient would migrate a database the sweep is still creating, and the two migrations collide."""
     if not db.exists():
-        return None
+        return []
     with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as con:
-        row = con.execute(
+        rows = con.execute(
             "SELECT j.value FROM runs r JOIN tags j ON j.run_uuid = r.run_uuid AND j.key = 'tcp.slurm.job_id' "
             "JOIN tags p ON p.run_uuid = r.run_uuid AND p.key = 'mlflow.parentRunId' WHERE r.status = 'RUNNING'"
-        ).fetchone()
-    return row[0] if row else None
+        ).fetchall()
+    return sorted(r[0] for r in rows)
+
+
+def running_child_job(db: Path) -> str | None:
+    """The SLURM job of a child run RUNNING in the store, or None."""
+    jobs = running_child_jobs(db)
+    return jobs[0] if jobs else None
 
 
 @pytest.mark.slow

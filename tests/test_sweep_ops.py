@@ -20,7 +20,7 @@ from mlflow import MlflowClient
 
 from tcp.reporting.sweepjobs import MANIFEST
 from tcp.reporting.tracking.sweep import PARENT_RUN_ID_TAG, SLURM_CANCELLED_PENDING_TAG, SLURM_STATE_TAG
-from tests.test_slurm import SLURM, cluster_environment, running_child_job, sacct_states
+from tests.test_slurm import SLURM, cluster_environment, running_child_job, running_child_jobs, sacct_states
 
 pytestmark = pytest.mark.cluster_ops
 
@@ -274,17 +274,7 @@ def test_collect_after_the_submitter_was_killed_mends_the_runs_and_a_second_coll
 
 
 def running_children(cwd: Path) -> list[str]:
-    import sqlite3
-
-    db = cwd / "outputs" / "mlflow.db"
-    if not db.exists():
-        return []
-    with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as con:
-        rows = con.execute(
-            "SELECT j.value FROM runs r JOIN tags j ON j.run_uuid = r.run_uuid AND j.key = 'tcp.slurm.job_id' "
-            "JOIN tags p ON p.run_uuid = r.run_uuid AND p.key = 'mlflow.parentRunId' WHERE r.status = 'RUNNING'"
-        ).fetchall()
-    return sorted(r[0] for r in rows)
+    return running_child_jobs(cwd / "outputs" / "mlflow.db")
 
 
 def test_a_cancelled_eight_job_array_returns_within_15_s_with_every_job_in_the_summary(cluster, tcp_exe, tmp_path):

@@ -273,17 +273,12 @@ class _WaitingLauncher(BaseSubmititLauncher):
         return manifest
 
     def _final_states(self, manifest, jobs) -> dict:
-        from tcp.reporting.sweepjobs import JobState, SweepError, slurm_states, state_name
+        from tcp.reporting.sweepjobs import JobState, SweepError, state_name, wait_until_ended
 
         if self._EXECUTOR == "slurm":  # a job that wrote its result may still be RUNNING (or past its limit)
             try:
-                deadline = time.monotonic() + FINAL_STATE_WAIT_S
-                while True:
-                    states = slurm_states(j.job_id for j in jobs)
-                    if all(s.ended for s in states.values()) or time.monotonic() > deadline:
-                        return states
-                    time.sleep(0.5)
-            except (SweepError, OSError, TimeoutError) as e:
+                return wait_until_ended(manifest, FINAL_STATE_WAIT_S, poll_s=0.5)
+            except (SweepError, OSError) as e:
                 log.warning("sacct did not answer (%s): the jobs' states as submitit last saw them", e)
         return {j.job_id: JobState(j.job_id, state_name(j.state)) for j in jobs}
 

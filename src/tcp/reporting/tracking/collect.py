@@ -76,10 +76,11 @@ def _parent_status(manifest: SweepManifest, uri: str | None) -> str:
     return f"parent run {manifest.parent_run_id} {_client(uri).get_run(manifest.parent_run_id).info.status}"
 
 
-def _exit_status(states) -> int:
+def _exit_status(states, rows) -> int:
+    """3 while a job has not ended, 1 when one did not end well (or its run failed), else 0."""
     if not all(s.ended for s in states.values()):
         return NOT_ENDED
-    return 0 if all(s.ended_well for s in states.values()) else 1
+    return 1 if any(r.failed for r in rows) else 0
 
 
 def status(manifest: SweepManifest, uri: str | None) -> tuple[str, int]:
@@ -88,9 +89,7 @@ def status(manifest: SweepManifest, uri: str | None) -> tuple[str, int]:
     statuses = _statuses(manifest, uri)
     rows = rows_of(manifest, states, statuses)
     text = f"sweep {manifest.sweep_dir}: {counts_line(rows)} ({_parent_status(manifest, uri)})\n{status_table(rows)}"
-    code = _exit_status(states)
-    if code == 0 and any(r.failed for r in rows):
-        code = 1
+    code = _exit_status(states, rows)
     return text, code
 
 
@@ -112,9 +111,7 @@ def collect(manifest: SweepManifest, uri: str | None, cancelled_by_operator: boo
             f"mended {mended} run{'s' if mended != 1 else ''}{parent}" if mended or parent else "nothing to mend"
         )
     rows = rows_of(manifest, states, _statuses(manifest, uri))
-    code = _exit_status(states)
-    if code == 0 and any(r.failed for r in rows):
-        code = 1
+    code = _exit_status(states, rows)
     if code == NOT_ENDED:
         live = sum(not s.ended for s in states.values())
         lines.append(f"{live} job{'s have' if live != 1 else ' has'} not ended: collect again once they have")

@@ -57,11 +57,6 @@ def _read_parent_run_id(sweep_dir: Path) -> str | None:
 # jobs that a scheduler ended
 
 
-def scheduler_state(state: str) -> str:
-    """A scheduler's job state reduced to its name: ``"CANCELLED by 0"`` -> ``"CANCELLED"``."""
-    return state_name(state)
-
-
 def _as_state(job_id: str, state: str | JobState) -> JobState:
     return state if isinstance(state, JobState) else JobState(job_id, state_name(state))
 

@@ -371,6 +371,44 @@ def test_a_module_is_parsed_once_across_processes_until_it_changes(tmp_path, mon
     assert edited[0] != first[0] and edited[1] == ("scipy",) and len(parsed) == 4
 
 
+def test_the_installed_distributions_are_remembered_until_one_is_installed(tmp_path, monkeypatch):
+    """The import-name -> distribution map is importlib.metadata's, read back from disk by a new process
+    (an empty in-process memo) without scanning the distributions, and computed again once a distribution
+    appears on sys.path (here a new dist-info folder providing the top-level name ``memopkg``)."""
+    import importlib.metadata as md
+
+    from tcp.core import cachekey
+
+    monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
+    scans = []
+    real = md.packages_distributions
+    monkeypatch.setattr(md, "packages_distributions", lambda: scans.append(1) or real())
+
+    def new_process():
+        monkeypatch.setattr(cachekey, "_DISTRIBUTIONS", None)
+        return cachekey.installed_distributions()
+
+    first = new_process()
+    assert first == real() and len(scans) == 1
+    assert new_process() == first and len(scans) == 1  # read back: no scan
+    site = tmp_path / "site"
+    info = site / "memo_dist-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: memo-dist\nVersion: 1.0\n")
+    (info / "RECORD").write_text("memopkg/__init__.py,,\n")
+    monkeypatch.syspath_prepend(str(site))
+    again = new_process()
+    assert len(scans) == 2 and again["memopkg"] == ["memo-dist"]
+    assert cachekey.library_versions(["memopkg"]) == {"memopkg": "memo-dist==1.0"}
+    memos = sorted((tmp_path / "cache" / cachekey.INDEX_FOLDER).glob("distributions-*.json"))
+    assert len(memos) == 2  # one per set of installed distributions
+    for damage in ("{not json", '{"version": 1, "fingerprint": "x", "distributions": {}}'):
+        for m in memos:
+            m.write_text(damage)  # a damaged or foreign memo costs a scan, not a wrong answer
+        assert new_process() == again
+    assert len(scans) == 4
+
+
 # ---- content digests ---------------------------------------------------------------------------------
 
 

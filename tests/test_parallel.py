@@ -281,6 +281,7 @@ def test_joblib_sweep_on_an_empty_cache_runs_both_jobs(tcp_exe, tmp_path):
             "train",
             "-m",
             "data=sim_small",
+            "+data.sim.frames_per_run=30",  # the sweep's property (one build, one wait) needs no more frames
             "tnud.cd_gate=0.4,0.5",
             "hydra/launcher=joblib",
             f"tracking.uri={uri}",

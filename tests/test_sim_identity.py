@@ -154,15 +154,22 @@ def run_digests(cfg, runs, prefix: str, blank_frames: bool = False) -> dict:
         def render(self, *args, **kwargs):
             return np.zeros(self.shape, np.uint8)
 
+    driven = []
+
+    def spy(*args, **kwargs):  # the run's own drive_run, digested as simulate_run drew it (not drawn twice)
+        driven.append(drive_run(*args, **kwargs))
+        return driven[-1]
+
     out = {}
-    with tempfile.TemporaryDirectory(prefix="sim_identity_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="sim_identity_") as tmp, mock.patch.object(simulate, "drive_run", spy):
         for k in runs:
-            out[f"{prefix}/run{k}/drive_run"] = driven_digest(drive_run(cfg, k))
             if blank_frames:
                 with mock.patch.object(simulate, "Renderer", BlankRenderer):
                     root = simulate_run(cfg, k, tmp)
             else:
                 root = simulate_run(cfg, k, tmp)
+            assert len(driven) == 1, f"simulate_run drew {len(driven)} drives of run {k}"
+            out[f"{prefix}/run{k}/drive_run"] = driven_digest(driven.pop())
             out.update(folder_digests(root, f"{prefix}/run{k}"))
     return out
 

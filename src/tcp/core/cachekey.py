@@ -30,6 +30,7 @@ import hashlib
 import importlib.util
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -375,7 +376,6 @@ def imported_libraries(modules) -> tuple:
     ValueError
         A module is not installed.
     """
-    import sys
 
     entries = {str(m).partition(":")[0] for m in modules}
     own = {m.split(".")[0] for m in entries} | {"tcp"}
@@ -389,19 +389,78 @@ def imported_libraries(modules) -> tuple:
 
 
 _DISTRIBUTIONS: Mapping[str, list[str]] | None = None
+_METADATA_SUFFIXES = (".dist-info", ".egg-info")
+
+
+def installed_fingerprint() -> str:
+    """SHA-256 over the metadata folders that ``importlib.metadata`` finds on ``sys.path``: each path entry,
+    the names of its ``*.dist-info`` / ``*.egg-info`` entries and their ``mtime_ns``. Installing, removing or
+    upgrading a distribution changes it (a new name, or a folder whose files were rewritten)."""
+    h = hashlib.sha256()
+    for entry in sys.path:
+        h.update(f"\0{entry}\0".encode())
+        try:
+            with os.scandir(entry or ".") as it:
+                found = sorted((e.name, e.stat().st_mtime_ns) for e in it if e.name.endswith(_METADATA_SUFFIXES))
+        except OSError:
+            continue
+        for name, mtime in found:
+            h.update(f"{name}:{mtime}\n".encode())
+    return h.hexdigest()
+
+
+def _is_distribution_map(value) -> bool:
+    return isinstance(value, dict) and all(isinstance(k, str) and _is_name_list(v) for k, v in value.items())
+
+
+def installed_distributions() -> Mapping[str, list[str]]:
+    """``importlib.metadata.packages_distributions()`` (top-level import name -> distribution names),
+    remembered in this process and on disk under the cache root by :func:`installed_fingerprint`: computing
+    it reads the file list of every installed distribution (about 1.5 s on the 2-core AMD EPYC VM), which each
+    new ``tcp`` process would pay again for the same answer. A memo that cannot be read or written only costs
+    computing it again."""
+    import importlib.metadata as md
+
+    global _DISTRIBUTIONS
+    if _DISTRIBUTIONS is not None:
+        return _DISTRIBUTIONS
+    fingerprint = installed_fingerprint()
+    memo = cache_root() / INDEX_FOLDER / f"distributions-{fingerprint[:24]}.json"
+    try:
+        doc = json.loads(memo.read_text())
+        if doc.get("version") == INDEX_VERSION and doc.get("fingerprint") == fingerprint:
+            if _is_distribution_map(doc.get("distributions")):
+                _DISTRIBUTIONS = doc["distributions"]
+                return _DISTRIBUTIONS
+    except (OSError, ValueError, AttributeError):
+        pass
+    found = {k: list(v) for k, v in md.packages_distributions().items()}
+    _DISTRIBUTIONS = found
+    try:
+        memo.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{memo.name}.", suffix=".tmp", dir=memo.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump({"version": INDEX_VERSION, "fingerprint": fingerprint, "distributions": found}, f)
+            os.replace(tmp, memo)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass
+    return found
 
 
 def library_versions(import_names) -> dict:
     """``{import name: "dist==version, ..."}`` of the installed distributions providing each top-level
-    import name (``cv2`` -> ``opencv-python-headless==...``); ``"absent"`` where none is installed."""
+    import name (``cv2`` -> ``opencv-python-headless==...``); ``"absent"`` where none is installed. The map
+    from import names to distributions is :func:`installed_distributions`."""
     import importlib.metadata as md
 
-    global _DISTRIBUTIONS
-    if _DISTRIBUTIONS is None:
-        _DISTRIBUTIONS = md.packages_distributions()
+    distributions = installed_distributions()
     out = {}
     for name in sorted(set(import_names)):
-        dists = sorted(set(_DISTRIBUTIONS.get(name, ())))
+        dists = sorted(set(distributions.get(name, ())))
         versions = []
         for d in dists:
             try:

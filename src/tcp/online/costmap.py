@@ -171,7 +171,7 @@ def rasterise(rectangles, values, stds=None, resolution=0.05, margin=0.5) -> Cos
         X = origin[0] + (np.arange(c0, c1) + 0.5) * resolution
         Y = origin[1] + (np.arange(r0, r1) + 0.5) * resolution  # row index counted from the bottom here
         Xg, Yg = np.meshgrid(X, Y)
-        inside = _inside_convex(quad, Xg, Yg)
+        inside = inside_convex(quad, Xg, Yg)
         rows = H - 1 - np.arange(r0, r1)  # image rows, top = largest Y
         sub = (rows[:, None], np.arange(c0, c1)[None, :])
         total[sub] += np.where(inside, v, 0.0)
@@ -183,7 +183,10 @@ def rasterise(rectangles, values, stds=None, resolution=0.05, margin=0.5) -> Cos
     return CostGrid(cost=cost, std=std, origin=origin, resolution=float(resolution))
 
 
-def _inside_convex(quad, X, Y):
+def inside_convex(quad, X, Y) -> np.ndarray:
+    """Whether each point (X, Y) lies inside the convex quadrilateral ``quad`` ((4, 2) corners in order, either
+    orientation), its edges included (to 1e-12): the cell rule of :func:`rasterise`, applied to cell centres,
+    and of the streaming engine's grid (:mod:`tcp.online.localgrid`)."""
     area2 = np.sum(quad[:, 0] * np.roll(quad[:, 1], -1) - np.roll(quad[:, 0], -1) * quad[:, 1])
     sign = 1.0 if area2 >= 0 else -1.0
     ok = np.ones(X.shape, dtype=bool)

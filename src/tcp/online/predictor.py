@@ -47,8 +47,9 @@ carries them (exact ones, e.g. under a log target transform), else ``mean -+ 1.6
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, cast
+from typing import Any, Iterator, cast
 
 import numpy as np
 
@@ -72,6 +73,29 @@ Z95 = 1.6448536269514722
 """Standard normal 95% quantile: the Gaussian q05/q95 are mean -+ Z95 * std."""
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 REQUIRED_META = contracts.REQUIRED_META
+
+
+@dataclass(frozen=True)
+class StagedFrame:
+    """One image after the image stages (:meth:`Predictor.extract`), before the regressor (:meth:`Predictor.regress`).
+
+    Attributes
+    ----------
+    features : (2, d) float64
+        The descriptor's features per ROI (left, right).
+    label : (2,) bool
+        The TNUD label per ROI (all False when the model was trained without TNUD).
+    rois : tcp.stages.roi.RoiPatches
+        The ROI patches and their polygons in the image.
+    frame_id : object
+    source : str
+    """
+
+    features: np.ndarray
+    label: np.ndarray
+    rois: RoiPatches
+    frame_id: Any
+    source: str
 
 
 class Predictor:
@@ -196,6 +220,9 @@ class Predictor:
         """Predict one RGB ``uint8`` image ``(H, W, 3)`` of the model's camera size, at the planned ``speed``
         (m/s; required by a speed-aware model, refused by a speed-blind one: :meth:`check_speed`).
 
+        The same as ``predictor.regress(predictor.extract(image, ...), speed)``: the image stages, then the
+        regressor (the two halves, for a caller that times them apart: :mod:`tcp.online.stream`).
+
         Raises
         ------
         InputError
@@ -204,10 +231,22 @@ class Predictor:
         tcp.core.errors.FrameError
             The ROIs leave the image (``roi_outside_image``).
         """
+        self.check_speed(speed)  # before the image is looked at
+        return self.regress(self.extract(image, frame_id, source, calibration, robot), speed)
 
+    def extract(self, image, frame_id=None, source="image", calibration=None, robot=None) -> StagedFrame:
+        """The image stages of one RGB ``uint8`` image (:func:`tcp.data.perframe.process_image`: ROI
+        extraction, TNUD, descriptor) and its TNUD label: the first half of :meth:`__call__`.
+
+        Raises
+        ------
+        InputError
+            The image is not RGB uint8 or its size does not match the calibration.
+        tcp.core.errors.FrameError
+            The ROIs leave the image (``roi_outside_image``).
+        """
         cal = self.calibration if calibration is None else calibration
         robot = self.robot if robot is None else robot
-        speed, extrapolation = self.check_speed(speed)
         self.check_image(image, source, cal)
         try:
             out = process_image(image, cal, robot, self.stages["roi"], self.stages["tnud"], self.stages["descriptor"])
@@ -216,9 +255,23 @@ class Predictor:
             raise FrameError(frame_id if frame_id is not None else source, e.reason, detail.strip("()")) from None
         self.notes.update(out.notes)
         label = np.asarray(self.stages["tnud"].label(out.tnud), dtype=bool) if self.tnud_enabled else np.zeros(2, bool)
-        feats = out.features
-        if feats is None:  # only an unfitted trainable descriptor gives none; load restored the model's
+        if out.features is None:  # only an unfitted trainable descriptor gives none; load restored the model's
             raise InputError(self.source, "the model's descriptor gave no features: its fitted state was not restored")
+        return StagedFrame(
+            features=out.features, label=label, rois=cast(RoiPatches, out.rois), frame_id=frame_id, source=str(source)
+        )
+
+    def regress(self, staged: StagedFrame, speed=None) -> FramePrediction:
+        """The TNUD-gated regressor on the features of :meth:`extract`, at the planned ``speed`` (m/s; see
+        :meth:`check_speed`): the second half of :meth:`__call__`.
+
+        Raises
+        ------
+        InputError
+            The speed is missing, not wanted or not a speed > 0.
+        """
+        speed, extrapolation = self.check_speed(speed)
+        feats, label = staged.features, staged.label
         lab: np.ndarray
         if self.combine == "none":
             X, lab = feats, label
@@ -232,12 +285,11 @@ class Predictor:
         if self.combine != "none":
             fields = {k: np.repeat(v, 2) for k, v in fields.items()}
             label = np.repeat(lab, 2)
-        rois = cast(RoiPatches, out.rois)
         return FramePrediction(
-            source=str(source),
-            frame_id=frame_id,
+            source=staged.source,
+            frame_id=staged.frame_id,
             non_uniform=label,
-            polygons=rois.polygons,
+            polygons=staged.rois.polygons,
             per_frame=self.combine != "none",
             speed=speed,
             speed_extrapolation=extrapolation,

@@ -154,6 +154,9 @@ class _Observation:
 class LocalGrid:
     """A rolling grid of costs fused over frames (see the module's text for the rule).
 
+    Only :meth:`update` (and :meth:`move_to`, :meth:`add`, :meth:`expire`) change it; call them from one
+    thread. :meth:`snapshot` may be called from any.
+
     Parameters
     ----------
     size : int
@@ -167,9 +170,6 @@ class LocalGrid:
     max_observations : int
         At most this many frames' observations are kept (the oldest go first), a bound on memory whatever
         the stamps do.
-
-    Only :meth:`update` (and :meth:`move_to`, :meth:`add`, :meth:`expire`) change it; call them from one
-    thread. :meth:`snapshot` may be called from any.
     """
 
     def __init__(self, size=200, resolution=0.05, max_age=30.0, min_std=1e-6, max_observations=10_000):

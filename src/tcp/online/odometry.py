@@ -101,7 +101,8 @@ class PoseLookup:
 
 
 class OdometryBuffer:
-    """The recent odometry samples, for the pose and speed at an image's stamp.
+    """The recent odometry samples, for the pose and speed at an image's stamp. Not thread-safe by itself:
+    the engine calls it under its lock.
 
     Parameters
     ----------
@@ -111,8 +112,6 @@ class OdometryBuffer:
         :meth:`append`: odometry that arrives faster than frames are computed, as from a bag played fast).
     max_samples : int
         At most this many samples are kept (the oldest go first), a bound on memory whatever the rate.
-
-    Not thread-safe by itself: the engine calls it under its lock.
     """
 
     def __init__(self, horizon=10.0, max_samples=100_000):

@@ -22,7 +22,9 @@ Per frame, in stamp order:
 2. **Pose.** The odometry pose at the image's stamp, interpolated (:mod:`tcp.online.odometry`). The frame
    waits for a sample at or after its stamp for at most :attr:`StreamConfig.odom_wait` seconds of *stream
    time*: the latest stamp submitted on any stream (frames, odometry, IMU), so a bag played at any rate
-   waits the same. Past it, or with its stamp before the odometry kept, it is dropped ``no_odometry``. A
+   waits the same (stream time moves only with submissions: a stream that stops altogether holds its last
+   frame until more comes, :meth:`~StreamEngine.stop`, or ``process_pending(flush=True)``). Past the wait,
+   or with its stamp before the odometry kept, it is dropped ``no_odometry``. A
    speed-aware model (``features.speed=true``) is given the odometry's speed at the stamp (the twist's
    where given, else the poses' finite difference: :mod:`tcp.online.odometry`); without a speed > 0 the
    frame is dropped ``no_speed``.

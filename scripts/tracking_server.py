@@ -10,6 +10,11 @@ until its ``/health`` answers, writes ``DIR/server.pid`` and ``DIR/server.uri``,
 server touches the database, so many jobs can log at once. ``stop`` ends the server by the PID in
 ``DIR/server.pid`` (SIGTERM, then SIGKILL after 10 s) — only if that process runs ``mlflow server`` — and removes
 the two files it wrote; nothing else.
+
+MLflow's job execution (its ``huey`` consumers: eight more Python processes, each importing MLflow, for the
+server-side jobs of its GenAI features) serves nothing tcp logs, so the server starts with
+``MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false`` unless that variable is set: one process instead of ten, up in a
+few seconds instead of half a minute on a busy 2-core machine.
 """
 
 from __future__ import annotations
@@ -68,7 +73,9 @@ def start(folder: Path, port: int | None, backend: str | None, timeout: float = 
         "--workers",
         "1",
     ]
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    env = {**os.environ}
+    env.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "false")  # tcp runs no server-side jobs: no consumers
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
     pid_file.write_text(f"{proc.pid}\n")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

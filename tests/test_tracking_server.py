@@ -4,6 +4,7 @@ over HTTP, its runs and artifacts read back through the server, and the server s
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -56,11 +57,22 @@ def test_a_joblib_sweep_with_tracking_server_logs_over_http_and_reads_back_with_
     assert "compare/compare.txt" in parent_arts  # logged under the parent, through the server
 
 
+def _pgid(pid: int) -> int | None:
+    try:
+        return os.getpgid(pid)
+    except ProcessLookupError:
+        return None
+
+
 def test_the_server_stops_by_its_pid(tmp_path):
     r = script("start", "--dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
     pid = int((tmp_path / "server.pid").read_text())
     os.kill(pid, 0)  # running
+    # the server and its uvicorn worker only: no job-execution consumers (MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false)
+    group = [c for c in Path("/proc").iterdir() if c.name.isdigit() and _pgid(int(c.name)) == pid]
+    commands = [(c / "cmdline").read_bytes().replace(b"\0", b" ").decode() for c in group]
+    assert len(group) == 2 and not any("huey" in c for c in commands), commands
     assert script("start", "--dir", str(tmp_path)).returncode != 0  # a second start in the same folder is refused
     assert script("stop", "--dir", str(tmp_path)).returncode == 0
     with pytest.raises(ProcessLookupError):

@@ -374,40 +374,43 @@ def test_a_module_is_parsed_once_across_processes_until_it_changes(tmp_path, mon
 def test_the_installed_distributions_are_remembered_until_one_is_installed(tmp_path, monkeypatch):
     """The import-name -> distribution map is importlib.metadata's, read back from disk by a new process
     (an empty in-process memo) without scanning the distributions, and computed again once a distribution
-    appears on sys.path (here a new dist-info folder)."""
+    appears on sys.path (here a new dist-info folder). Only the first scan is importlib's (about a second);
+    the later ones answer a planted map, which the memo must then give back."""
     import importlib.metadata as md
 
     from tcp.core import cachekey
 
     monkeypatch.setenv("TCP_CACHE_DIR", str(tmp_path / "cache"))
+    answers = [md.packages_distributions(), {"memopkg": ["memo-dist"]}, {"memopkg": ["memo-dist"], "x": ["y"]}]
     scans = []
-    real = md.packages_distributions
-    monkeypatch.setattr(md, "packages_distributions", lambda: scans.append(1) or real())
+
+    def scan():
+        scans.append(1)
+        return answers[len(scans) - 1]
+
+    monkeypatch.setattr(md, "packages_distributions", scan)
 
     def new_process():
         monkeypatch.setattr(cachekey, "_DISTRIBUTIONS", None)
         return cachekey.installed_distributions()
 
-    first = new_process()
-    assert first == real() and len(scans) == 1
-    assert new_process() == first and len(scans) == 1  # read back: no scan
-    site = tmp_path / "site"
-    info = site / "memo_dist-1.0.dist-info"
+    assert new_process() == answers[0] and len(scans) == 1
+    assert new_process() == answers[0] and len(scans) == 1  # read back from disk: no scan
+    info = tmp_path / "site" / "memo_dist-1.0.dist-info"
     info.mkdir(parents=True)
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: memo-dist\nVersion: 1.0\n")
-    (info / "RECORD").write_text("memopkg/__init__.py,,\n")
-    monkeypatch.syspath_prepend(str(site))
-    again = new_process()
-    # scanned again, and importlib's answer now (a process that imported MLflow, whose importlib_metadata
-    # finder caches what it found, may not list the new folder before it restarts: its answer all the same)
-    assert len(scans) == 2 and again == real()
+    monkeypatch.syspath_prepend(str(info.parent))
+    assert new_process() == answers[1] and len(scans) == 2  # a new distribution: scanned again
+    assert new_process() == answers[1] and len(scans) == 2
     memos = sorted((tmp_path / "cache" / cachekey.INDEX_FOLDER).glob("distributions-*.json"))
     assert len(memos) == 2  # one per set of installed distributions
-    for damage in ("{not json", '{"version": 1, "fingerprint": "x", "distributions": {}}'):
-        for m in memos:
-            m.write_text(damage)  # a damaged or foreign memo costs a scan, not a wrong answer
-        assert new_process() == again
-    assert len(scans) == 4
+    for m in memos:
+        m.write_text('{"version": 1, "fingerprint": "x", "distributions": {}}')  # foreign: a scan, not its map
+    assert new_process() == answers[2] and len(scans) == 3
+    for m in memos:
+        m.write_text("{not json")
+    answers.append({"after": ["damage"]})
+    assert new_process() == answers[3] and len(scans) == 4
 
 
 # ---- content digests ---------------------------------------------------------------------------------

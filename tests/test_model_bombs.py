@@ -26,7 +26,7 @@ FIXTURE = Path(__file__).parent / "fixtures" / "models" / "tcp.gated_model-1-pre
 PEAK_LIMIT = 1.5e9
 """The most memory (bytes, peak RSS) loading a hostile model file may cost (issue 27)."""
 ZERO_BYTES = 2 * 2**30
-"""The all-zero extra entry: 2 GiB decoded (about 9 MB on disk, deflated)."""
+"""The all-zero extra entry: 2 GiB decoded (about 9 MB on disk, deflated at level 1: twice as fast to write as 6)."""
 
 MEASURED = (
     "import resource, subprocess, sys; rc = subprocess.run(sys.argv[2:]).returncode; "
@@ -50,7 +50,10 @@ def npy_header(shape, descr="<f8") -> bytes:
 def with_members(dst: Path, members: dict, drop=()) -> Path:
     """A copy of the fixture with ``members`` (zip name -> bytes, or a callable writing into the open member)
     added or replaced, and the ``drop`` names left out."""
-    with zipfile.ZipFile(FIXTURE) as src, zipfile.ZipFile(dst, "w", compression=zipfile.ZIP_DEFLATED) as out:
+    with (
+        zipfile.ZipFile(FIXTURE) as src,
+        zipfile.ZipFile(dst, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as out,
+    ):
         for info in src.infolist():
             if info.filename not in members and info.filename not in drop:
                 out.writestr(info.filename, src.read(info.filename))

@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	# the CPU build of torch first (it lies on local disk), so no dependency can pull a CUDA build
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e ".[test,docs]"
+	$(BIN)/python -m pip install -q -e ".[test,docs,view]"
 	# the alternative stages, each its own distribution registered through the same entry points
 	$(BIN)/python -m pip install -q -e plugins/lbp
 	$(BIN)/python -m pip install -q -e plugins/cnn

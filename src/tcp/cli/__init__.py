@@ -1,5 +1,5 @@
 """The ``tcp`` command, one module per verb: train and prepare (the Hydra apps), simulate, plugins, predict,
-compare, motion-stats, serve. Thin: the work lives in the packages below."""
+compare, motion-stats, serve, watch. Thin: the work lives in the packages below."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from tcp.cli.serve import serve
 from tcp.cli.simulate import simulate
 from tcp.cli.sweep import sweep
 from tcp.cli.train import train
+from tcp.cli.watch import watch
 from tcp.core.errors import TcpError
 
 __all__ = ["USAGE", "conf_dir", "main"]
@@ -38,6 +39,8 @@ commands:
   sweep status|collect|cancel DIR
                          a SLURM or submitit_local sweep after its submitter has gone: its jobs' states
                          beside their runs, the runs of ended jobs mended, the jobs left cancelled
+  watch --model M IN     replay a run log or bag through the streaming engine: a live Foxglove view (--port P)
+                         and/or a ROS 2 MCAP recording of its outputs (--record DIR); no ROS needed
   motion-stats [ROOT]    motion features per 0.25 m of travel of BorealTC-style IMU + wheel-speed CSV logs
 """
 
@@ -68,6 +71,7 @@ def main(argv=None):
         "serve": serve,
         "compare": compare,
         "sweep": sweep,
+        "watch": watch,
     }
     if cmd not in commands:
         print(f"tcp: unknown command {cmd!r}; commands: {', '.join(commands)}\n", file=sys.stderr)

@@ -30,14 +30,22 @@ def watch(argv):
         "stream it: a live view in Foxglove (a WebSocket server on 127.0.0.1) and/or a recording of the outputs "
         "as a ROS 2 bag (MCAP) that ros2 bag play, Foxglove and rosbags read.",
     )
-    p.add_argument("input", metavar="BAG_OR_FOLDER", help="a run-log folder (run.yaml), a .bag file or a ROS 2 bag folder")
+    p.add_argument(
+        "input", metavar="BAG_OR_FOLDER", help="a run-log folder (run.yaml), a .bag file or a ROS 2 bag folder"
+    )
     p.add_argument("--model", required=True, metavar="M", help="the model: a model.npz, an MLflow run id or URI")
-    p.add_argument("--port", type=_port, default=None, metavar="P", help="serve the live view on this port (0: a free one)")
-    p.add_argument("--host", default="127.0.0.1", help="address of the live view (default: 127.0.0.1, this machine only)")
+    p.add_argument(
+        "--port", type=_port, default=None, metavar="P", help="serve the live view on this port (0: a free one)"
+    )
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address of the live view (default: 127.0.0.1, this machine only)"
+    )
     p.add_argument("--record", default=None, metavar="OUT_DIR", help="record the outputs to this new ROS 2 bag folder")
     p.add_argument("--overwrite", action="store_true", help="replace a recording an earlier tcp watch wrote at OUT_DIR")
     pace = p.add_mutually_exclusive_group()
-    pace.add_argument("--rate", type=_positive, default=1.0, metavar="R", help="replay at R times the run's pace (default 1)")
+    pace.add_argument(
+        "--rate", type=_positive, default=1.0, metavar="R", help="replay at R times the run's pace (default 1)"
+    )
     pace.add_argument(
         "--as-fast-as-possible",
         action="store_true",

@@ -127,7 +127,7 @@ class Recorder:
     Methods may be called from any thread (one at a time, under a lock).
     """
 
-    def __init__(self, out, cost_range, overwrite=False, odom_frame="odom", camera_frame="camera", model=None):
+    def __init__(self, out, cost_range, overwrite=False, odom_frame="odom", camera_frame="camera", model=None) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer  # deferred: rosbags, for a recording only
         from rosbags.typesys import Stores, get_typestore
 
@@ -267,9 +267,7 @@ class Recorder:
         H, W = values.shape
         origin = make(
             "geometry_msgs/msg/Pose",
-            position=make(
-                "geometry_msgs/msg/Point", x=float(snapshot.origin[0]), y=float(snapshot.origin[1]), z=0.0
-            ),
+            position=make("geometry_msgs/msg/Point", x=float(snapshot.origin[0]), y=float(snapshot.origin[1]), z=0.0),
             orientation=make("geometry_msgs/msg/Quaternion", x=0.0, y=0.0, z=0.0, w=1.0),
         )
         stamp = make("builtin_interfaces/msg/Time", sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))

@@ -74,7 +74,7 @@ def _import_foxglove():
 class _Subscriptions:
     """A Foxglove server listener that counts the clients subscribed to each topic."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.by_topic: dict[str, set] = {}
         self.cond = threading.Condition()
 
@@ -132,6 +132,7 @@ class LiveView:
         except (RuntimeError, ValueError, OSError) as e:
             hint = "; choose another port, or 0 for a free one" if "in use" in str(e).lower() else ""
             raise InputError(f"{self.host}:{port}", f"cannot serve the live view: {e}{hint}") from None
+        self._port = int(self._server.port)  # the server answers 0 once stopped
         ctx = self.context
         self._channels = {
             "overlay": channels.CompressedImageChannel(VIEW_TOPICS["overlay"], context=ctx),
@@ -147,8 +148,8 @@ class LiveView:
 
     @property
     def port(self) -> int:
-        """The port the server listens on."""
-        return int(self._server.port)
+        """The port the server listens (or, once closed, listened) on."""
+        return self._port
 
     @property
     def url(self) -> str:

@@ -67,8 +67,8 @@ class Outputs:
     sink raises is kept in :attr:`error` (the replay stops on it) rather than only logged by the engine."""
 
     engine: StreamEngine | None = None
-    view: object = None
-    recorder: object = None
+    view: LiveView | None = None
+    recorder: Recorder | None = None
     error: BaseException | None = None
     results: list = field(default_factory=list)
     keep_results: bool = False
@@ -110,6 +110,7 @@ def replay(engine: StreamEngine, run: RunLog, outputs: Outputs, rate: float | No
     """
     events = run_events(run)
     sync = rate is None
+    speed = 1.0 if rate is None else float(rate)
     if not sync:
         engine.start()
     wall0, t0 = time.perf_counter(), events[0][0] if events else 0.0
@@ -118,7 +119,7 @@ def replay(engine: StreamEngine, run: RunLog, outputs: Outputs, rate: float | No
             if outputs.error is not None:
                 break
             if not sync:
-                delay = wall0 + (t - t0) / float(rate) - time.perf_counter()
+                delay = wall0 + (t - t0) / speed - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
             if kind == 0:
@@ -146,9 +147,8 @@ def replay(engine: StreamEngine, run: RunLog, outputs: Outputs, rate: float | No
 def summary(stats) -> str:
     """The replay's line: frames received, processed and dropped (by reason), latency median and p95."""
     drops = ", ".join(f"{k} {v}" for k, v in stats.dropped.items() if v)
-    line = (
-        f"{stats.received} frames received, {stats.processed} processed, {stats.dropped_total} dropped"
-        + (f" ({drops})" if drops else "")
+    line = f"{stats.received} frames received, {stats.processed} processed, {stats.dropped_total} dropped" + (
+        f" ({drops})" if drops else ""
     )
     lat = stats.timings.get("latency")
     if lat is not None:

@@ -109,7 +109,8 @@ def check_destination(out, overwrite: bool) -> Path:
 
 
 class Recorder:
-    """Record the engine's results to a rosbag2 MCAP folder (see the module's text).
+    """Record the engine's results to a rosbag2 MCAP folder (see the module's text). Its methods may be
+    called from any thread (one at a time, under a lock).
 
     Parameters
     ----------
@@ -123,8 +124,6 @@ class Recorder:
         The ``frame_id`` of the grids and points, and of the overlay.
     model : str, optional
         The model's reference, noted in :data:`MARKER`.
-
-    Methods may be called from any thread (one at a time, under a lock).
     """
 
     def __init__(self, out, cost_range, overwrite=False, odom_frame="odom", camera_frame="camera", model=None) -> None:

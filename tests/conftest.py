@@ -59,6 +59,7 @@ LONGEST_FIRST = (
     "tests/test_prepare.py",
     "tests/test_writes.py",
     "tests/test_rosbag.py",
+    "tests/test_view.py",
     "tests/test_sim.py",
     "tests/test_figures.py",
     # make test-fast's longest, by --durations on the 2-core AMD EPYC VM: 8 to 26 s each of its ~250 s

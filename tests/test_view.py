@@ -198,8 +198,10 @@ def test_recording_reads_back_with_rosbags(recorded, offline, run, predictor):
         assert [p.name for p in pc.fields] == list(ROI_FIELDS) and all(p.datatype == 8 for p in pc.fields)
         table = np.frombuffer(pc.data.tobytes(), dtype="<f8").reshape(pc.width, len(ROI_FIELDS))
         col = {name: table[:, k] for k, name in enumerate(ROI_FIELDS)}
-        for name in ("mean", "std", "q05", "q95"):  # tcp predict's numbers, through the bag
+        for name in ("mean", "std", "q05", "q95"):  # the engine's float64 exactly, and tcp predict's to 1e-12
+            np.testing.assert_array_equal(col[name], getattr(r, name))
             np.testing.assert_allclose(col[name], getattr(f, name), rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(np.column_stack([col["x"], col["y"]]), r.centres)
         np.testing.assert_array_equal(col["non_uniform"], f.non_uniform.astype(float))
         assert set(col["frame"]) == {f.frame_id} and col["roi"].tolist() == [0.0, 1.0]
         want_xy = costmap.roi_centres(f.pose[None], run.robot, z_near, z_far)[0]

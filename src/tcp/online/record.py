@@ -47,6 +47,7 @@ from tcp.online.streamout import (
     diagnostic_level,
     grid_layers,
     overlay_jpeg,
+    point_fields,
     roi_table,
     stamp_ns,
 )
@@ -68,7 +69,6 @@ RECORD_TYPES = {
 MARKER = "tcp_recording.yaml"
 MARKER_FORMAT = "tcp-stream-recording"
 MARKER_VERSION = 1
-FLOAT64 = 8  # sensor_msgs/PointField.FLOAT64
 
 
 def written_by_tcp_recording(path) -> bool:
@@ -243,8 +243,8 @@ class Recorder:
     def _points(self, header, table: np.ndarray):
         make = self._make
         fields = [
-            make("sensor_msgs/msg/PointField", name=name, offset=8 * k, datatype=FLOAT64, count=1)
-            for k, name in enumerate(ROI_FIELDS)
+            make("sensor_msgs/msg/PointField", name=name, offset=offset, datatype=datatype, count=count)
+            for name, offset, datatype, count in point_fields()
         ]
         step = 8 * len(ROI_FIELDS)
         data = np.frombuffer(np.ascontiguousarray(table, dtype="<f8").tobytes(), dtype=np.uint8)

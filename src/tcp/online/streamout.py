@@ -34,6 +34,8 @@ ROI_FIELDS = ("x", "y", "z", "mean", "std", "q05", "q95", "non_uniform", "frame"
 and Foxglove draw the points), the predicted ``mean`` cost, its ``std``, the 5% and 95% quantiles ``q05`` and
 ``q95`` (the model's target unit), ``non_uniform`` the TNUD label (1 or 0), ``frame`` the frame's index
 (:func:`frame_index`) and ``roi`` 0 for the left ROI, 1 for the right."""
+POINT_FLOAT64 = 8
+"""``sensor_msgs/PointField.FLOAT64``: the datatype of every field of :func:`point_fields`."""
 DIAGNOSTIC_NAME = "tcp stream"
 """The ``name`` of the engine's ``diagnostic_msgs/DiagnosticStatus``."""
 JPEG_QUALITY = 90
@@ -76,6 +78,12 @@ def roi_table(result, index: int | None = None) -> np.ndarray:
     table[:, col["frame"]] = frame_index(result.frame_id, 0 if index is None else index)
     table[:, col["roi"]] = (0.0, 1.0)
     return table
+
+
+def point_fields() -> list[tuple[str, int, int, int]]:
+    """``(name, offset, datatype, count)`` of each ``sensor_msgs/PointField`` of a :func:`roi_table` packed as a
+    little-endian ``PointCloud2`` (one point per ROI, ``point_step`` = 8 bytes per field)."""
+    return [(name, 8 * k, POINT_FLOAT64, 1) for k, name in enumerate(ROI_FIELDS)]
 
 
 def frame_costs(result, index: int | None = None) -> dict:

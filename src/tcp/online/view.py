@@ -163,10 +163,15 @@ class LiveView:
                 return len(self._subs.by_topic.get(topic, ()))
             return len(set().union(*self._subs.by_topic.values())) if self._subs.by_topic else 0
 
-    def wait_for_client(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` seconds for a client to subscribe to a channel; whether one did."""
-        with self._subs.cond:
-            return self._subs.cond.wait_for(lambda: any(self._subs.by_topic.values()), timeout)
+    def wait_for_client(self, timeout: float, settle: float = 0.5) -> bool:
+        """Wait up to ``timeout`` seconds for a client to subscribe to a channel, then up to ``settle`` seconds
+        more for its subscriptions to the other channels (a client sends them together); whether one did."""
+        subs = self._subs
+        with subs.cond:
+            if not subs.cond.wait_for(lambda: any(subs.by_topic.values()), timeout):
+                return False
+            subs.cond.wait_for(lambda: all(subs.by_topic.get(t) for t in VIEW_TOPICS.values()), settle)
+            return True
 
     # -- publishing ---------------------------------------------------------------------------------
 

@@ -7,7 +7,9 @@ import asyncio
 import base64
 import json
 import struct
+import signal
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -381,3 +383,23 @@ def test_watch_replays_ros_bags_with_the_run_logs_numbers(trained, run, tmp_path
     want = [np.frombuffer(pc.data.tobytes(), "<f8") for _, pc in _read_bag(recorded[1])[0]["/tcp/rois"]]
     assert len(got) == len(want) == run.frame_id.size
     np.testing.assert_allclose(np.array(got), np.array(want), rtol=0, atol=1e-12)
+
+
+def test_watch_ended_by_ctrl_c_keeps_the_frames_so_far(trained, tcp_exe, tmp_path):
+    out = tmp_path / "rec"
+    cmd = [tcp_exe, "watch", str(trained["run"]), "--model", str(trained["model_path"]), "--record", str(out)]
+    proc = subprocess.Popen(cmd + ["--rate", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "replaying" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        time.sleep(1.0)  # the replay lasts about 11 s at twice the run's pace: the signal lands within it
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "interrupted" in rest and "frames received" in rest and f"recorded {out}" in rest
+    n = read_runlog(trained["run"]).frame_id.size
+    assert len(_read_bag(out)[0].get("/tcp/rois", [])) < n  # ended early, and what it holds reads back

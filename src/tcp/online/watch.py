@@ -10,6 +10,9 @@ of the same stamp):
 - or as fast as possible (``rate=None``): each frame handled before the next is submitted, nothing dropped,
   deterministic: the costs are ``tcp predict``'s on the same run, frame by frame.
 
+Ctrl-C ends a replay early as a normal end: the recording is closed with the frames handled so far. Any other
+failure leaves no recording (and replaces none).
+
 A run log is read with :func:`tcp.data.runlog.read_runlog`, a ROS 1 ``.bag`` or ROS 2 bag folder with
 :func:`tcp.data.rosbag.read_rosbag` and the model's bag options (:attr:`tcp.online.predictor.Predictor.bag`),
 the readers ``tcp predict`` uses.
@@ -203,8 +206,12 @@ def watch(
         if record is not None:
             recorder = outputs.recorder = Recorder(record, engine.cost_range, overwrite=overwrite, model=model)
         pace = "as fast as possible" if rate is None else f"at {float(rate):g}x"
-        print(f"tcp watch: replaying {path} ({run.frame_id.size} frames) {pace}", file=out)
-        replay(engine, run, outputs, rate)
+        print(f"tcp watch: replaying {path} ({run.frame_id.size} frames) {pace} (Ctrl-C ends it early)", file=out)
+        out.flush()
+        try:
+            replay(engine, run, outputs, rate)
+        except KeyboardInterrupt:  # a watch the user ends is a normal end: the frames so far are kept
+            print("tcp watch: interrupted; the frames so far are kept", file=out)
         stats = engine.stats()
         written = recorder.close(stats) if recorder is not None else None
         recorder = None

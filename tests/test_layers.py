@@ -32,6 +32,7 @@ LAYERS = (
     ("model", ("tcp.model",)),
     ("online", ("tcp.online",)),
     ("reporting", ("tcp.reporting",)),
+    ("ros", ("tcp.ros",)),  # the ROS 1 node: the only importer of rospy
     ("top", ("tcp.experiment", "tcp.cli")),
 )
 RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}

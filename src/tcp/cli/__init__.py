@@ -1,5 +1,5 @@
 """The ``tcp`` command, one module per verb: train and prepare (the Hydra apps), simulate, plugins, predict,
-compare, motion-stats, serve. Thin: the work lives in the packages below."""
+compare, motion-stats, serve, ros. Thin: the work lives in the packages below."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from tcp.cli.motion_stats import motion_stats
 from tcp.cli.plugins import list_plugins
 from tcp.cli.predict import predict
 from tcp.cli.prepare import prepare
+from tcp.cli.ros import ros
 from tcp.cli.serve import serve
 from tcp.cli.simulate import simulate
 from tcp.cli.sweep import sweep
@@ -34,6 +35,9 @@ commands:
                          at a planned speed: --speed M/S (a model trained with features.speed=true needs it)
   serve --model URI      a logged model over HTTP as `mlflow models serve` serves it, bodies above
                          --max-body-bytes (default 20 MiB) answered 413 before they are read
+  ros --model M [ROS args]
+                         the ROS 1 node (Debian's ROS): camera + odometry topics in, the rolling costmap, the
+                         per-frame costs, an overlay and /diagnostics out; --sim-time for rosbag play --clock
   compare RUN|EXPERIMENT thesis Tables 4.1/4.3 and Fig. 4.4 across a sweep's child runs (MLflow)
   sweep status|collect|cancel DIR
                          a SLURM or submitit_local sweep after its submitter has gone: its jobs' states
@@ -66,6 +70,7 @@ def main(argv=None):
         "motion-stats": motion_stats,
         "predict": predict,
         "serve": serve,
+        "ros": ros,
         "compare": compare,
         "sweep": sweep,
     }

@@ -1,7 +1,6 @@
-<!-- tcp's costmap node (tcp ros). Against a bag:
-       ROS_PACKAGE_PATH=$PWD/ros:$ROS_PACKAGE_PATH roslaunch tcp_costmap tcp.launch model:=outputs/.../model.npz use_sim_time:=true
-       rosbag play --clock BAG
-     The node runs in tcp's interpreter (scripts/tcp_node: $TCP_PYTHON, else the checkout's .venv). -->
+<!-- tcp's costmap node (tcp ros). Against a bag, with ROS_PACKAGE_PATH naming tcp's ros/ folder:
+       roslaunch tcp_costmap tcp.launch model:=MODEL use_sim_time:=true
+     and in another shell rosbag play with its clock option (docs/ros.md). The node runs in tcp's interpreter (scripts/tcp_node: $TCP_PYTHON, else the checkout's .venv). -->
 <launch>
   <arg name="model" doc="the model file (tcp train's model.npz), run id or URI"/>
   <arg name="image_topic" default="/camera/image/compressed"/>
@@ -13,7 +12,7 @@
   <arg name="grid_size" default="200"/>
   <arg name="resolution" default="0.05"/>
   <arg name="max_age" default="30.0"/>
-  <arg name="use_sim_time" default="false" doc="true with rosbag play --clock: stamps and age limits in bag time"/>
+  <arg name="use_sim_time" default="false" doc="true for a bag played with its clock: stamps and age limits in bag time"/>
   <arg name="rviz" default="false"/>
 
   <param name="/use_sim_time" value="$(arg use_sim_time)"/>

@@ -35,6 +35,12 @@ FLOAT64 = 8
 RAW_ENCODINGS = ("rgb8", "bgr8", "mono8")
 
 
+def stamp_seconds(secs, nsecs) -> float:
+    """A ROS 1 time's seconds as float, computed as ``rospy.Time.to_sec`` computes it (``secs + nsecs / 1e9``), so
+    a replay outside ROS gets the very same float."""
+    return float(secs) + float(nsecs) / 1e9
+
+
 def yaw_of(qx, qy, qz, qw) -> float:
     """The yaw (radians, about ``Z``, counter-clockwise) of a unit quaternion ``(x, y, z, w)``: the heading a
     ``nav_msgs/Odometry`` orientation gives, roll and pitch aside."""

@@ -154,7 +154,7 @@ class CostmapNode:
 
     def _on_image(self, msg) -> None:
         received = time.perf_counter()
-        stamp = msg.header.stamp.to_sec()
+        stamp = convert.stamp_seconds(msg.header.stamp.secs, msg.header.stamp.nsecs)
         data: bytes | np.ndarray
         if self.params.compressed:
             data = bytes(msg.data)
@@ -179,7 +179,7 @@ class CostmapNode:
             self.ros.rospy.logwarn_throttle(10.0, f"tcp ros: frame refused: {e}")
 
     def _on_odom(self, msg) -> None:
-        stamp = msg.header.stamp.to_sec()
+        stamp = convert.stamp_seconds(msg.header.stamp.secs, msg.header.stamp.nsecs)
         pose = msg.pose.pose
         z, x, heading, speed = convert.odometry_sample(pose.position, pose.orientation, msg.twist.twist.linear.x)
         with self._lock:

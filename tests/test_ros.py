@@ -1,0 +1,390 @@
+"""The ROS 1 node (issue 31, items 2 and 3) against Debian's ROS for real: roscore started by scripts/roscore.py
+on a free loopback port, the node (`tcp ros`), a bag written by tcp's simulator played with `rosbag play
+--clock`, and a rospy subscriber in a process of its own recording what the node publishes. The per-frame costs
+equal `tcp predict` on the same bag to 1e-9, frame by frame; the grids equal the engine's own, replayed in this
+process; a bad model exits with one line naming it; a silent topic is warned about by name.
+
+Without ROS (Debian's ros-core and python3-rospy ...) the tests marked ``ros`` skip; under TCP_REQUIRE_ROS=1
+(CI) they fail instead. The conversions (tcp.ros.convert, tcp.ros.params) are tested without ROS."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import xmlrpc.client
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from tcp.core.errors import InputError
+from tcp.data.rosbag.writer import write_rosbag1
+from tcp.data.runlog import read_runlog
+from tcp.online.predictor import Predictor
+from tcp.online.stream import StreamEngine, StreamResult
+from tcp.ros import convert
+from tcp.ros.env import APT_PACKAGES, ros_available
+from tcp.ros.params import NodeParams
+
+REPO = Path(__file__).resolve().parents[1]
+TIME_BASE_NS = 1_000 * 10**9  # the bag's stamps start 1000 s after the epoch (ROS time 0 means "unset")
+RATE = 0.5  # rosbag play -r: slowly enough that the node computes every frame (no drop on a quiet run)
+IMAGE_TOPIC, ODOM_TOPIC = "/camera/image/compressed", "/odom"
+OUTPUTS = ("/tcp_costmap/rois", "/tcp_costmap/costmap", "/tcp_costmap/costmap_std", "/diagnostics")
+
+
+def ros_missing() -> str | None:
+    """Why the ROS tests cannot run here, or None."""
+    if not ros_available():
+        return "Debian's ROS 1 Python packages are not importable"
+    for exe in ("roscore", "rosbag", "roslaunch"):
+        if shutil.which(exe) is None:
+            return f"{exe} is not on PATH"
+    return None
+
+
+@pytest.fixture(scope="module")
+def ros_here():
+    why = ros_missing()
+    if why is not None:
+        text = f"{why}: apt-get install -y {APT_PACKAGES}"
+        if os.environ.get("TCP_REQUIRE_ROS") == "1":
+            pytest.fail(f"TCP_REQUIRE_ROS=1 and {text}")
+        pytest.skip(text)
+
+
+@pytest.fixture(scope="module")
+def master(ros_here, tmp_path_factory):
+    """roscore on a free loopback port (scripts/roscore.py), its environment for clients; stopped by its PID."""
+    folder = tmp_path_factory.mktemp("roscore")
+    script = str(REPO / "scripts" / "roscore.py")
+    out = subprocess.run([sys.executable, script, "start", "--dir", str(folder)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    env = dict(line.removeprefix("export ").split("=", 1) for line in out.stdout.splitlines())
+    assert env["ROS_MASTER_URI"].startswith("http://127.0.0.1:")
+    pid = int((folder / "roscore.pid").read_text())
+    yield {**os.environ, **env}
+    subprocess.run([sys.executable, script, "stop", "--dir", str(folder)], check=True)
+    assert not (folder / "roscore.pid").exists() and (folder / "roscore.log").exists()  # its log stays
+    stat = Path(f"/proc/{pid}/stat")
+    assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] in "ZX"
+
+
+@pytest.fixture(scope="module")
+def bag(trained, tmp_path_factory):
+    run = read_runlog(trained["run"])
+    return write_rosbag1(run, tmp_path_factory.mktemp("rosbag") / "run", time_base_ns=TIME_BASE_NS)
+
+
+def tcp_ros(tcp_exe, env, *args, log: Path):
+    return subprocess.Popen(
+        [tcp_exe, "ros", *args], env=env, stdout=subprocess.DEVNULL, stderr=open(log, "wb"), start_new_session=True
+    )
+
+
+def stop(proc, timeout=30.0) -> int:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)  # the node's own process group (start_new_session)
+        try:
+            return proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+    return proc.wait()
+
+
+def wait_for(what, check, proc=None, timeout=90.0, log=None):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if check():
+            return
+        if proc is not None and proc.poll() is not None:
+            break
+        time.sleep(0.2)
+    tail = log.read_text(errors="replace")[-3000:] if log is not None and log.exists() else ""
+    pytest.fail(f"{what} did not happen within {timeout:.0f} s:\n{tail}")
+
+
+def subscribed(env, topic, node) -> bool:
+    """Whether ``node`` subscribes ``topic`` (the master's system state)."""
+    try:
+        _, _, (_, subs, _) = xmlrpc.client.ServerProxy(env["ROS_MASTER_URI"]).getSystemState("/test_ros")
+    except OSError:
+        return False
+    return any(t == topic and node in nodes for t, nodes in subs)
+
+
+RECORDER = r"""
+import json, os, sys, threading
+from tcp.ros.env import ros_path
+ros_path()
+import rospy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import OccupancyGrid
+from sensor_msgs.msg import PointCloud2
+out, expected = sys.argv[1], int(sys.argv[2])
+got = {"clouds": [], "grids": {"costmap": [], "costmap_std": []}, "diagnostics": None}
+done = threading.Event()
+def ns(h): return h.stamp.secs * 10**9 + h.stamp.nsecs
+def cloud(m): got["clouds"].append({"ns": ns(m.header), "frame_id": m.header.frame_id,
+    "fields": [(f.name, f.offset, f.datatype) for f in m.fields], "data": bytes(m.data).hex()})
+def grid(key):
+    def cb(m): got["grids"][key].append({"ns": ns(m.header), "frame_id": m.header.frame_id, "data": list(m.data),
+        "info": [m.info.width, m.info.height, m.info.resolution, m.info.origin.position.x, m.info.origin.position.y]})
+    return cb
+def diag(m):
+    values = {kv.key: kv.value for kv in m.status[0].values}
+    got["diagnostics"] = values
+    if int(values["received"]) >= expected and values["queued"] == "0" and values["in flight"] == "0" and \
+            len(got["clouds"]) >= int(values["processed"]):
+        done.set()
+rospy.init_node("recorder")
+rospy.Subscriber("/tcp_costmap/rois", PointCloud2, cloud, queue_size=100)
+rospy.Subscriber("/tcp_costmap/costmap", OccupancyGrid, grid("costmap"), queue_size=100)
+rospy.Subscriber("/tcp_costmap/costmap_std", OccupancyGrid, grid("costmap_std"), queue_size=100)
+rospy.Subscriber("/diagnostics", DiagnosticArray, diag, queue_size=10)
+ok = done.wait(float(sys.argv[3]))
+with open(out + ".part", "w") as f:
+    json.dump(got, f)
+os.replace(out + ".part", out)
+sys.exit(0 if ok else 3)
+"""
+
+
+@pytest.fixture(scope="module")
+def played(master, bag, trained, tcp_exe, tmp_path_factory):
+    """The node and the recorder up, the bag played with --clock; what the recorder got."""
+    d = tmp_path_factory.mktemp("played")
+    n_frames = read_runlog(trained["run"]).frame_id.size
+    node_log = d / "node.log"
+    args = ("--model", str(trained["model_path"]), "--sim-time", "_topic_timeout:=300")
+    node = tcp_ros(tcp_exe, master, *args, log=node_log)
+    rec = subprocess.Popen(
+        [sys.executable, "-c", RECORDER, str(d / "got.json"), str(n_frames), "120"],
+        env=master,
+        stderr=open(d / "recorder.log", "wb"),
+        start_new_session=True,
+    )
+    try:
+        wait_for("the node subscribing", lambda: subscribed(master, IMAGE_TOPIC, "/tcp_costmap"), node, log=node_log)
+        wait_for("the recorder subscribing", lambda: subscribed(master, OUTPUTS[-1], "/recorder"), rec)
+        play = subprocess.run(
+            ["rosbag", "play", "--clock", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag)]
+            + ["--topics", IMAGE_TOPIC, ODOM_TOPIC],
+            env=master,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert play.returncode == 0, play.stderr
+        assert rec.wait(150) == 0, (d / "recorder.log").read_text() + node_log.read_text()
+    finally:
+        stop(rec)
+        status = stop(node)
+    assert status == 0, node_log.read_text()
+    return {"got": json.loads((d / "got.json").read_text()), "log": node_log.read_text(), "n": n_frames}
+
+
+def replay_in_process(trained, bag) -> list:
+    """The bag's messages through a StreamEngine here, in bag order, converted as the node converts them."""
+    from rosbags.highlevel import AnyReader
+
+    engine = StreamEngine(Predictor.load(trained["model_path"]), NodeParams().stream_config())
+    out, index = [], 0
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic in (IMAGE_TOPIC, ODOM_TOPIC)]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = convert.stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec)
+            if conn.topic == ODOM_TOPIC:
+                pose = msg.pose.pose
+                z, x, h, v = convert.odometry_sample(pose.position, pose.orientation, msg.twist.twist.linear.x)
+                engine.submit_odometry(stamp, z, x, h, speed=v)
+            else:
+                engine.submit_frame(stamp, bytes(msg.data), frame_id=index)
+                index += 1
+            out += engine.process_pending()
+    out += engine.process_pending(flush=True)
+    assert all(isinstance(r, StreamResult) for r in out), out
+    return out
+
+
+@pytest.mark.ros
+def test_node_costs_equal_tcp_predict_frame_by_frame(played, trained, bag):
+    got, n = played["got"], played["n"]
+    diag = got["diagnostics"]
+    assert int(diag["received"]) == n and int(diag["processed"]) == n and diag["dropped"] == "0", diag
+    assert float(diag["latency p95 ms"]) > 0 and int(diag["image messages"]) == n
+    offline = Predictor.load(trained["model_path"]).predict_path(bag)
+    assert not offline.skipped and len(offline.frames) == n
+    clouds = sorted(got["clouds"], key=lambda c: c["ns"])
+    assert len(clouds) == n
+    for k, (c, f) in enumerate(zip(clouds, offline.frames)):
+        assert (c["ns"] - TIME_BASE_NS) / 1e9 == pytest.approx(f.t, abs=1e-9) and c["frame_id"] == "odom"
+        assert [name for name, _, _ in c["fields"]] == list(convert.CLOUD_FIELDS)
+        assert all(offset == 8 * i and dtype == convert.FLOAT64 for i, (_, offset, dtype) in enumerate(c["fields"]))
+        pts = convert.read_cloud(bytes.fromhex(c["data"]), convert.CLOUD_FIELDS)
+        for field, name in (("cost", "mean"), ("std", "std"), ("std_f", "std_f"), ("q05", "q05"), ("q95", "q95")):
+            np.testing.assert_allclose(pts[field], getattr(f, name), rtol=0, atol=1e-9, err_msg=f"frame {k} {field}")
+        np.testing.assert_array_equal(pts["non_uniform"], f.non_uniform.astype(float))
+        np.testing.assert_array_equal(pts["roi"], [0.0, 1.0])
+        assert set(pts["frame"]) == {float(k)}
+    assert "no message on" not in played["log"] and "Traceback" not in played["log"], played["log"]
+
+
+@pytest.mark.ros
+def test_node_grids_equal_the_engines(played, trained, bag):
+    got = played["got"]
+    results = replay_in_process(trained, bag)
+    assert len(results) == played["n"]
+    cost_range = Predictor.load(trained["model_path"]).cost_range
+    clouds = sorted(got["clouds"], key=lambda c: c["ns"])
+    for key, i in (("costmap", 0), ("costmap_std", 1)):
+        grids = sorted(got["grids"][key], key=lambda g: g["ns"])
+        assert [g["ns"] for g in grids] == [c["ns"] for c in clouds]
+        for g, r in zip(grids, results):
+            values = convert.grid_values(r.grid, cost_range)[i]
+            size = r.grid.mean.shape[0]
+            assert g["info"][:2] == [size, size] and g["frame_id"] == "odom"
+            assert g["info"][2] == pytest.approx(r.grid.resolution, rel=1e-6)  # float32 on the wire
+            np.testing.assert_allclose(g["info"][3:], r.grid.origin, rtol=0, atol=1e-9)
+            np.testing.assert_array_equal(np.asarray(g["data"], dtype=np.int8), values)
+        assert (values >= 0).sum() > 0 and (values == -1).sum() > 0  # some cells known, some not
+    for c, r in zip(clouds, results):  # the ROI centres in the odometry frame: the engine's
+        pts = convert.read_cloud(bytes.fromhex(c["data"]), convert.CLOUD_FIELDS)
+        np.testing.assert_allclose(np.column_stack([pts["x"], pts["y"]]), r.centres, rtol=0, atol=1e-9)
+
+
+@pytest.mark.ros
+def test_bad_model_exits_with_one_line_naming_it(ros_here, tcp_exe, tmp_path):
+    bad = tmp_path / "model.npz"
+    bad.write_bytes(b"not a model")
+    for path in (tmp_path / "missing.npz", bad):
+        out = subprocess.run([tcp_exe, "ros", "--model", str(path)], capture_output=True, text=True, timeout=120)
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode == 1 and len(lines) == 1, out.stderr
+        assert lines[0].startswith("tcp ros: error: ") and str(path) in lines[0]
+
+
+@pytest.mark.ros
+def test_silent_topic_is_warned_about_by_name(master, trained, tcp_exe, tmp_path):
+    log = tmp_path / "node.log"
+    args = ("--model", str(trained["model_path"]), "_image_topic:=/nobody/publishes", "_topic_timeout:=1.0")
+    node = tcp_ros(tcp_exe, master, *args, log=log)
+    try:
+        text = "no message on /nobody/publishes (sensor_msgs/CompressedImage) in 1 s"
+        wait_for("the warning", lambda: text in log.read_text(errors="replace"), node, log=log)
+    finally:
+        assert stop(node) == 0, log.read_text()
+
+
+@pytest.mark.ros
+def test_launch_file_starts_the_node_with_tcps_interpreter(ros_here):
+    env = {**os.environ, "ROS_PACKAGE_PATH": f"{REPO / 'ros'}:{os.environ.get('ROS_PACKAGE_PATH', '')}"}
+    out = subprocess.run(
+        ["roslaunch", "--args", "/tcp_costmap", "tcp_costmap", "tcp.launch", "model:=m.npz"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    wrapper = REPO / "ros" / "tcp_costmap" / "scripts" / "tcp_node"
+    assert str(wrapper) in out.stdout.split(), out.stdout
+    missing = REPO / "no" / "model.npz"  # the wrapper runs tcp ros in tcp's interpreter, which reads ~model
+    env["TCP_PYTHON"] = sys.executable
+    out = subprocess.run([str(wrapper), f"_model:={missing}"], env=env, capture_output=True, text=True, timeout=120)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 1 and len(lines) == 1 and lines[0].startswith(f"tcp ros: error: {missing}: "), lines
+
+
+def test_rviz_config_shows_the_nodes_topics():
+    cfg = yaml.safe_load((REPO / "ros" / "tcp_costmap" / "rviz" / "tcp.rviz").read_text())
+    manager = cfg["Visualization Manager"]
+    topics = {d.get("Topic") or d.get("Image Topic") for d in manager["Displays"]}
+    assert {"/tcp_costmap/rois", "/tcp_costmap/costmap", "/tcp_costmap/costmap_std", "/tcp_costmap/overlay"} <= topics
+    assert manager["Global Options"]["Fixed Frame"] == NodeParams().odom_frame
+
+
+# ---- the conversions, without ROS --------------------------------------------------------------------------
+
+
+def test_odometry_quaternion_becomes_tcps_pose():
+    class V:
+        def __init__(self, **k):
+            self.__dict__.update(k)
+
+    for yaw in (0.0, 0.3, -2.0, math.pi - 1e-9):
+        q = V(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+        z, x, heading, speed = convert.odometry_sample(V(x=2.0, y=-1.5, z=0.0), q, 0.7)
+        assert (z, x, speed) == (2.0, 1.5, 0.7) and heading == pytest.approx(-yaw, abs=1e-12)
+
+
+def test_quaternion_of_rotations():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        a, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        a *= np.sign(np.linalg.det(a))
+        x, y, z, w = convert.quaternion_of(a)
+        back = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        np.testing.assert_allclose(back, a, atol=1e-12)
+
+
+def test_camera_transform_maps_a_seen_point_to_the_body_frame(trained):
+    cal = Predictor.load(trained["model_path"]).calibration
+    (t, q) = convert.camera_transform(cal)
+    P = np.array([0.3, 0.0, 4.0])  # tcp world: 4 m ahead, 0.3 m right, on the ground
+    Pc = cal.world_to_camera(P[None])[0]  # in the camera (= ROS optical) frame
+    x, y, z, w = q
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    # body: X forward, Y left, Z up; to 1e-3 m, as the calibration's R (4 decimals) is a rotation to about 1e-5
+    np.testing.assert_allclose(R @ Pc + t, [4.0, -0.3, 0.0], atol=1e-3)
+    np.testing.assert_allclose(R @ Pc + t, convert.TCP_TO_BODY @ P, atol=1e-3)
+
+
+def test_image_pixels_decode_every_encoding():
+    rgb = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    padded = np.concatenate([rgb.reshape(2, 9), np.zeros((2, 3), np.uint8)], axis=1)  # step 12
+    np.testing.assert_array_equal(convert.image_pixels("rgb8", 2, 3, 12, padded.tobytes(), "t"), rgb)
+    np.testing.assert_array_equal(convert.image_pixels("bgr8", 2, 3, 9, rgb[..., ::-1].tobytes(), "t"), rgb)
+    mono = convert.image_pixels("mono8", 2, 3, 3, rgb[..., 0].tobytes(), "t")
+    assert mono.shape == (2, 3, 3) and (mono == rgb[..., :1]).all()
+    with pytest.raises(InputError, match=r"/cam: image encoding 'yuv422' is not supported"):
+        convert.image_pixels("yuv422", 2, 3, 6, b"", "/cam")
+    with pytest.raises(InputError, match="needs 18 bytes"):
+        convert.image_pixels("rgb8", 2, 3, 9, b"\0" * 17, "/cam")
+
+
+def test_params_are_checked_by_name():
+    got = NodeParams.from_getter(lambda name, default: {"grid_size": 50, "compressed": "false"}.get(name, default))
+    assert got.grid_size == 50 and got.compressed is False and got.stream_config().grid_size == 50
+    for name, value, want in (
+        ("grid_size", 0, "~grid_size must be an integer >= 1, got 0"),
+        ("resolution", "x", "~resolution must be a finite number > 0, got 'x'"),
+        ("compressed", 1, "~compressed must be true or false, got 1"),
+        ("image_topic", "", "~image_topic must be a non-empty string"),
+    ):
+        with pytest.raises(InputError, match=want):
+            NodeParams.from_getter(lambda n, d, name=name, value=value: value if n == name else d)
+
+
+def test_stamp_seconds_is_rospys():
+    assert convert.stamp_seconds(1000, 500_000_001) == float(1000) + float(500_000_001) / 1e9

@@ -30,19 +30,22 @@ from tcp.data.runlog import read_runlog
 from tcp.online.predictor import Predictor
 from tcp.online.stream import StreamEngine, StreamResult
 from tcp.ros import convert
-from tcp.ros.env import APT_PACKAGES, ros_available
+from tcp.ros.env import APT_PACKAGES
 from tcp.ros.params import NodeParams
 
 REPO = Path(__file__).resolve().parents[1]
 TIME_BASE_NS = 1_000 * 10**9  # the bag's stamps start 1000 s after the epoch (ROS time 0 means "unset")
-RATE = 0.5  # rosbag play -r: slowly enough that the node computes every frame (no drop on a quiet run)
+RATE = 2.0  # rosbag play -r: 1.25 s between frames (2.5 s in the bag), slow enough that no frame is dropped
 IMAGE_TOPIC, ODOM_TOPIC = "/camera/image/compressed", "/odom"
+ros = pytest.mark.ros  # marks a test of Debian's ROS; every one also starts a tcp process (slow)
 OUTPUTS = ("/tcp_costmap/rois", "/tcp_costmap/costmap", "/tcp_costmap/costmap_std", "/diagnostics")
 
 
 def ros_missing() -> str | None:
-    """Why the ROS tests cannot run here, or None."""
-    if not ros_available():
+    """Why the ROS tests cannot run here, or None. The import is tried in a process of its own, so that this one's
+    sys.path keeps out of Debian's dist-packages (the other tests of the worker must not see them)."""
+    check = "import sys; from tcp.ros.env import ros_available; sys.exit(0 if ros_available() else 1)"
+    if subprocess.run([sys.executable, "-c", check]).returncode != 0:
         return "Debian's ROS 1 Python packages are not importable"
     for exe in ("roscore", "rosbag", "roslaunch"):
         if shutil.which(exe) is None:
@@ -215,12 +218,14 @@ def replay_in_process(trained, bag) -> list:
     return out
 
 
-@pytest.mark.ros
+@ros
+@pytest.mark.slow
 def test_node_costs_equal_tcp_predict_frame_by_frame(played, trained, bag):
     got, n = played["got"], played["n"]
     diag = got["diagnostics"]
     assert int(diag["received"]) == n and int(diag["processed"]) == n and diag["dropped"] == "0", diag
     assert float(diag["latency p95 ms"]) > 0 and int(diag["image messages"]) == n
+    print(f"node latency median {diag['latency median ms']} ms, p95 {diag['latency p95 ms']} ms")
     offline = Predictor.load(trained["model_path"]).predict_path(bag)
     assert not offline.skipped and len(offline.frames) == n
     clouds = sorted(got["clouds"], key=lambda c: c["ns"])
@@ -238,7 +243,8 @@ def test_node_costs_equal_tcp_predict_frame_by_frame(played, trained, bag):
     assert "no message on" not in played["log"] and "Traceback" not in played["log"], played["log"]
 
 
-@pytest.mark.ros
+@ros
+@pytest.mark.slow
 def test_node_grids_equal_the_engines(played, trained, bag):
     got = played["got"]
     results = replay_in_process(trained, bag)
@@ -261,7 +267,8 @@ def test_node_grids_equal_the_engines(played, trained, bag):
         np.testing.assert_allclose(np.column_stack([pts["x"], pts["y"]]), r.centres, rtol=0, atol=1e-9)
 
 
-@pytest.mark.ros
+@ros
+@pytest.mark.slow
 def test_bad_model_exits_with_one_line_naming_it(ros_here, tcp_exe, tmp_path):
     bad = tmp_path / "model.npz"
     bad.write_bytes(b"not a model")
@@ -272,7 +279,8 @@ def test_bad_model_exits_with_one_line_naming_it(ros_here, tcp_exe, tmp_path):
         assert lines[0].startswith("tcp ros: error: ") and str(path) in lines[0]
 
 
-@pytest.mark.ros
+@ros
+@pytest.mark.slow
 def test_silent_topic_is_warned_about_by_name(master, trained, tcp_exe, tmp_path):
     log = tmp_path / "node.log"
     args = ("--model", str(trained["model_path"]), "_image_topic:=/nobody/publishes", "_topic_timeout:=1.0")
@@ -284,7 +292,8 @@ def test_silent_topic_is_warned_about_by_name(master, trained, tcp_exe, tmp_path
         assert stop(node) == 0, log.read_text()
 
 
-@pytest.mark.ros
+@ros
+@pytest.mark.slow
 def test_launch_file_starts_the_node_with_tcps_interpreter(ros_here):
     env = {**os.environ, "ROS_PACKAGE_PATH": f"{REPO / 'ros'}:{os.environ.get('ROS_PACKAGE_PATH', '')}"}
     out = subprocess.run(

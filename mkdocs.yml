@@ -69,6 +69,7 @@ nav:
   - Speed as an input: speed.md
   - Data: data.md
   - Prediction: prediction.md
+  - The ROS 1 node: ros.md
   - Writing a plugin: plugins.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md
@@ -88,6 +89,7 @@ nav:
       - tcp.model: api/model.md
       - tcp.online: api/online.md
       - tcp.reporting: api/reporting.md
+      - tcp.ros: api/ros.md
       - tcp.experiment: api/experiment.md
       - tcp.cli: api/cli.md
       - hydra_plugins.tcp_launcher: api/launcher.md

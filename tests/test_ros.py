@@ -297,7 +297,7 @@ def test_silent_topic_is_warned_about_by_name(master, trained, tcp_exe, tmp_path
 def test_launch_file_starts_the_node_with_tcps_interpreter(ros_here):
     env = {**os.environ, "ROS_PACKAGE_PATH": f"{REPO / 'ros'}:{os.environ.get('ROS_PACKAGE_PATH', '')}"}
     out = subprocess.run(
-        ["roslaunch", "--args", "/tcp_costmap", "tcp_costmap", "tcp.launch", "model:=m.npz"],
+        ["roslaunch", "--args", "/tcp_costmap", "tcp_costmap", "costmap.launch", "model:=m.npz"],
         env=env,
         capture_output=True,
         text=True,
@@ -314,7 +314,7 @@ def test_launch_file_starts_the_node_with_tcps_interpreter(ros_here):
 
 
 def test_rviz_config_shows_the_nodes_topics():
-    cfg = yaml.safe_load((REPO / "ros" / "tcp_costmap" / "rviz" / "tcp.rviz").read_text())
+    cfg = yaml.safe_load((REPO / "ros" / "tcp_costmap" / "rviz" / "costmap.rviz").read_text())
     manager = cfg["Visualization Manager"]
     topics = {d.get("Topic") or d.get("Image Topic") for d in manager["Displays"]}
     assert {"/tcp_costmap/rois", "/tcp_costmap/costmap", "/tcp_costmap/costmap_std", "/tcp_costmap/overlay"} <= topics

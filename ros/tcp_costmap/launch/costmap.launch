@@ -1,5 +1,5 @@
 <!-- tcp's costmap node (tcp ros). Against a bag, with ROS_PACKAGE_PATH naming tcp's ros/ folder:
-       roslaunch tcp_costmap tcp.launch model:=MODEL use_sim_time:=true
+       roslaunch tcp_costmap costmap.launch model:=MODEL use_sim_time:=true
      and in another shell rosbag play with its clock option (docs/ros.md). The node runs in tcp's interpreter (scripts/tcp_node: $TCP_PYTHON, else the checkout's .venv). -->
 <launch>
   <arg name="model" doc="the model file (tcp train's model.npz), run id or URI"/>
@@ -30,5 +30,5 @@
     <param name="max_age" value="$(arg max_age)"/>
   </node>
 
-  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find tcp_costmap)/rviz/tcp.rviz"/>
+  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find tcp_costmap)/rviz/costmap.rviz"/>
 </launch>

@@ -35,6 +35,7 @@ from tcp.ros.params import NodeParams
 
 REPO = Path(__file__).resolve().parents[1]
 TIME_BASE_NS = 1_000 * 10**9  # the bag's stamps start 1000 s after the epoch (ROS time 0 means "unset")
+PASSES = 2  # the bag played twice: its stamps jump back, and the node resets its engine
 RATE = 2.0  # rosbag play -r: 1.25 s between frames (2.5 s in the bag), slow enough that no frame is dropped
 IMAGE_TOPIC, ODOM_TOPIC = "/camera/image/compressed", "/odom"
 ros = pytest.mark.ros  # marks a test of Debian's ROS; every one also starts a tcp process (slow)
@@ -130,9 +131,11 @@ ros_path()
 import rospy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
-from sensor_msgs.msg import PointCloud2
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from tf2_msgs.msg import TFMessage
 out, expected = sys.argv[1], int(sys.argv[2])
-got = {"clouds": [], "grids": {"costmap": [], "costmap_std": []}, "diagnostics": None}
+got = {"clouds": [], "grids": {"costmap": [], "costmap_std": []}, "overlays": [], "infos": [], "tf": [],
+       "diagnostics": None}
 done = threading.Event()
 def ns(h): return h.stamp.secs * 10**9 + h.stamp.nsecs
 def cloud(m): got["clouds"].append({"ns": ns(m.header), "frame_id": m.header.frame_id,
@@ -141,16 +144,25 @@ def grid(key):
     def cb(m): got["grids"][key].append({"ns": ns(m.header), "frame_id": m.header.frame_id, "data": list(m.data),
         "info": [m.info.width, m.info.height, m.info.resolution, m.info.origin.position.x, m.info.origin.position.y]})
     return cb
+def overlay(m): got["overlays"].append([ns(m.header), m.height, m.width, m.encoding, len(m.data)])
+def info(m): got["infos"].append([ns(m.header), m.width, m.height, list(m.K)])
+def tf(m): got["tf"] += [[t.header.frame_id, t.child_frame_id, [t.transform.translation.x, t.transform.translation.y,
+    t.transform.translation.z], [t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z,
+    t.transform.rotation.w]] for t in m.transforms]
 def diag(m):
     values = {kv.key: kv.value for kv in m.status[0].values}
     got["diagnostics"] = values
+    n = int(values["processed"])
     if int(values["received"]) >= expected and values["queued"] == "0" and values["in flight"] == "0" and \
-            len(got["clouds"]) >= int(values["processed"]):
+            len(got["clouds"]) >= n and len(got["overlays"]) >= n and len(got["grids"]["costmap_std"]) >= n:
         done.set()
 rospy.init_node("recorder")
 rospy.Subscriber("/tcp_costmap/rois", PointCloud2, cloud, queue_size=100)
 rospy.Subscriber("/tcp_costmap/costmap", OccupancyGrid, grid("costmap"), queue_size=100)
 rospy.Subscriber("/tcp_costmap/costmap_std", OccupancyGrid, grid("costmap_std"), queue_size=100)
+rospy.Subscriber("/tcp_costmap/overlay", Image, overlay, queue_size=100, buff_size=2**26)
+rospy.Subscriber("/tcp_costmap/camera_info", CameraInfo, info, queue_size=100)
+rospy.Subscriber("/tf_static", TFMessage, tf, queue_size=10)
 rospy.Subscriber("/diagnostics", DiagnosticArray, diag, queue_size=10)
 ok = done.wait(float(sys.argv[3]))
 with open(out + ".part", "w") as f:
@@ -162,14 +174,15 @@ sys.exit(0 if ok else 3)
 
 @pytest.fixture(scope="module")
 def played(master, bag, trained, tcp_exe, tmp_path_factory):
-    """The node and the recorder up, the bag played with --clock; what the recorder got."""
+    """The node and the recorder up, the bag played with --clock twice (the second time, the stamps jump back: the
+    node resets its engine); what the recorder got."""
     d = tmp_path_factory.mktemp("played")
     n_frames = read_runlog(trained["run"]).frame_id.size
     node_log = d / "node.log"
     args = ("--model", str(trained["model_path"]), "--sim-time", "_topic_timeout:=300")
     node = tcp_ros(tcp_exe, master, *args, log=node_log)
     rec = subprocess.Popen(
-        [sys.executable, "-c", RECORDER, str(d / "got.json"), str(n_frames), "120"],
+        [sys.executable, "-c", RECORDER, str(d / "got.json"), str(PASSES * n_frames), "150"],
         env=master,
         stderr=open(d / "recorder.log", "wb"),
         start_new_session=True,
@@ -177,16 +190,17 @@ def played(master, bag, trained, tcp_exe, tmp_path_factory):
     try:
         wait_for("the node subscribing", lambda: subscribed(master, IMAGE_TOPIC, "/tcp_costmap"), node, log=node_log)
         wait_for("the recorder subscribing", lambda: subscribed(master, OUTPUTS[-1], "/recorder"), rec)
-        play = subprocess.run(
-            ["rosbag", "play", "--clock", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag)]
-            + ["--topics", IMAGE_TOPIC, ODOM_TOPIC],
-            env=master,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert play.returncode == 0, play.stderr
-        assert rec.wait(150) == 0, (d / "recorder.log").read_text() + node_log.read_text()
+        for _ in range(PASSES):
+            play = subprocess.run(
+                ["rosbag", "play", "--clock", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag)]
+                + ["--topics", IMAGE_TOPIC, ODOM_TOPIC],
+                env=master,
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
+            assert play.returncode == 0, play.stderr
+        assert rec.wait(180) == 0, (d / "recorder.log").read_text() + node_log.read_text()
     finally:
         stop(rec)
         status = stop(node)
@@ -223,14 +237,15 @@ def replay_in_process(trained, bag) -> list:
 def test_node_costs_equal_tcp_predict_frame_by_frame(played, trained, bag):
     got, n = played["got"], played["n"]
     diag = got["diagnostics"]
-    assert int(diag["received"]) == n and int(diag["processed"]) == n and diag["dropped"] == "0", diag
-    assert float(diag["latency p95 ms"]) > 0 and int(diag["image messages"]) == n
+    assert int(diag["received"]) == PASSES * n and int(diag["processed"]) == PASSES * n, diag
+    assert diag["dropped"] == "0" and diag["resets"] == str(PASSES - 1), diag
+    assert float(diag["latency p95 ms"]) > 0 and int(diag["image messages"]) == PASSES * n
     print(f"node latency median {diag['latency median ms']} ms, p95 {diag['latency p95 ms']} ms")
     offline = Predictor.load(trained["model_path"]).predict_path(bag)
     assert not offline.skipped and len(offline.frames) == n
-    clouds = sorted(got["clouds"], key=lambda c: c["ns"])
-    assert len(clouds) == n
-    for k, (c, f) in enumerate(zip(clouds, offline.frames)):
+    assert len(got["clouds"]) == PASSES * n
+    for k, c in enumerate(got["clouds"]):  # in the order they came: each pass the bag's frames in order
+        f = offline.frames[k % n]
         assert (c["ns"] - TIME_BASE_NS) / 1e9 == pytest.approx(f.t, abs=1e-9) and c["frame_id"] == "odom"
         assert [name for name, _, _ in c["fields"]] == list(convert.CLOUD_FIELDS)
         assert all(offset == 8 * i and dtype == convert.FLOAT64 for i, (_, offset, dtype) in enumerate(c["fields"]))
@@ -239,7 +254,7 @@ def test_node_costs_equal_tcp_predict_frame_by_frame(played, trained, bag):
             np.testing.assert_allclose(pts[field], getattr(f, name), rtol=0, atol=1e-9, err_msg=f"frame {k} {field}")
         np.testing.assert_array_equal(pts["non_uniform"], f.non_uniform.astype(float))
         np.testing.assert_array_equal(pts["roi"], [0.0, 1.0])
-        assert set(pts["frame"]) == {float(k)}
+        assert set(pts["frame"]) == {float(k)}  # the node's frame index goes on counting over passes
     assert "no message on" not in played["log"] and "Traceback" not in played["log"], played["log"]
 
 
@@ -250,11 +265,11 @@ def test_node_grids_equal_the_engines(played, trained, bag):
     results = replay_in_process(trained, bag)
     assert len(results) == played["n"]
     cost_range = Predictor.load(trained["model_path"]).cost_range
-    clouds = sorted(got["clouds"], key=lambda c: c["ns"])
+    clouds = got["clouds"]
     for key, i in (("costmap", 0), ("costmap_std", 1)):
-        grids = sorted(got["grids"][key], key=lambda g: g["ns"])
+        grids = got["grids"][key]
         assert [g["ns"] for g in grids] == [c["ns"] for c in clouds]
-        for g, r in zip(grids, results):
+        for g, r in zip(grids, results * PASSES):  # reset between passes: the second pass's grids are the first's
             values = convert.grid_values(r.grid, cost_range)[i]
             size = r.grid.mean.shape[0]
             assert g["info"][:2] == [size, size] and g["frame_id"] == "odom"
@@ -262,9 +277,26 @@ def test_node_grids_equal_the_engines(played, trained, bag):
             np.testing.assert_allclose(g["info"][3:], r.grid.origin, rtol=0, atol=1e-9)
             np.testing.assert_array_equal(np.asarray(g["data"], dtype=np.int8), values)
         assert (values >= 0).sum() > 0 and (values == -1).sum() > 0  # some cells known, some not
-    for c, r in zip(clouds, results):  # the ROI centres in the odometry frame: the engine's
+    for c, r in zip(clouds, results * PASSES):  # the ROI centres in the odometry frame: the engine's
         pts = convert.read_cloud(bytes.fromhex(c["data"]), convert.CLOUD_FIELDS)
         np.testing.assert_allclose(np.column_stack([pts["x"], pts["y"]]), r.centres, rtol=0, atol=1e-9)
+
+
+@ros
+@pytest.mark.slow
+def test_overlay_camera_info_and_tf_come_from_the_model(played, trained):
+    got, n = played["got"], played["n"]
+    cal = Predictor.load(trained["model_path"]).calibration
+    stamps = [c["ns"] for c in got["clouds"]]
+    assert [o[0] for o in got["overlays"]] == stamps and [i[0] for i in got["infos"]] == stamps
+    assert all(o[1:] == [cal.height, cal.width, "rgb8", 3 * cal.height * cal.width] for o in got["overlays"])
+    assert all(i[1:3] == [cal.width, cal.height] for i in got["infos"]) and len(got["infos"]) == PASSES * n
+    np.testing.assert_array_equal(got["infos"][0][3], np.asarray(cal.K, dtype=float).ravel())
+    translation, rotation = convert.camera_transform(cal)
+    ((parent, child, t, q),) = got["tf"]  # latched: once
+    assert (parent, child) == ("base_link", "camera_optical_frame")
+    np.testing.assert_allclose(t, translation, atol=1e-12)
+    np.testing.assert_allclose(q, rotation, atol=1e-12)
 
 
 @ros

@@ -23,4 +23,7 @@ def ros(argv):
         help="set /use_sim_time to true on the master first (stamps and age limits in bag time: rosbag play --clock)",
     )
     a, rest = p.parse_known_args(argv)
+    unknown = [arg for arg in rest if ":=" not in arg]
+    if unknown:
+        p.error(f"unrecognized arguments: {' '.join(unknown)} (ROS arguments are name:=value)")
     return run_node(rest, model=a.model, sim_time=a.sim_time)

@@ -54,7 +54,7 @@ LONGEST_FIRST = (
     "tests/test_fuzz.py",
     "tests/test_cnn.py",
     "tests/test_predict.py",
-    "tests/test_ros.py",  # ~65 s beside the trained model, mostly waiting on roscore, the node and rosbag play
+    "tests/test_ros.py",  # ~75 s beside the trained model, mostly waiting on roscore, the node and rosbag play
     "tests/test_serving.py",
     "tests/test_compare.py",
     "tests/test_prepare.py",

@@ -25,6 +25,7 @@ import pytest
 import yaml
 
 from tcp.core.errors import InputError
+from tcp.data.rosbag.topics import RAW_IMAGE_TOPIC
 from tcp.data.rosbag.writer import write_rosbag1
 from tcp.data.runlog import read_runlog
 from tcp.online.predictor import Predictor
@@ -88,6 +89,10 @@ def bag(trained, tmp_path_factory):
 
 
 def tcp_ros(tcp_exe, env, *args, log: Path):
+    """``tcp ros ARGS`` in a process group of its own. The private parameters an earlier node set on the master
+    (``_compressed:=false`` stays there after it) are deleted first: each node starts from its arguments."""
+    if "ROS_MASTER_URI" in env:
+        xmlrpc.client.ServerProxy(env["ROS_MASTER_URI"]).deleteParam("/test_ros", "/tcp_costmap")
     return subprocess.Popen(
         [tcp_exe, "ros", *args], env=env, stdout=subprocess.DEVNULL, stderr=open(log, "wb"), start_new_session=True
     )
@@ -172,29 +177,26 @@ sys.exit(0 if ok else 3)
 """
 
 
-@pytest.fixture(scope="module")
-def played(master, bag, trained, tcp_exe, tmp_path_factory):
-    """The node and the recorder up, the bag played with --clock twice (the second time, the stamps jump back: the
-    node resets its engine); what the recorder got."""
-    d = tmp_path_factory.mktemp("played")
+def play_through_node(env, bag, trained, tcp_exe, d: Path, passes: int, image_topic=IMAGE_TOPIC, *node_args):
+    """The node and the recorder up, the bag played with --clock ``passes`` times; what the recorder got."""
     n_frames = read_runlog(trained["run"]).frame_id.size
     node_log = d / "node.log"
-    args = ("--model", str(trained["model_path"]), "--sim-time", "_topic_timeout:=300")
-    node = tcp_ros(tcp_exe, master, *args, log=node_log)
+    args = ("--model", str(trained["model_path"]), "--sim-time", "_topic_timeout:=300", *node_args)
+    node = tcp_ros(tcp_exe, env, *args, log=node_log)
     rec = subprocess.Popen(
-        [sys.executable, "-c", RECORDER, str(d / "got.json"), str(PASSES * n_frames), "150"],
-        env=master,
+        [sys.executable, "-c", RECORDER, str(d / "got.json"), str(passes * n_frames), "150"],
+        env=env,
         stderr=open(d / "recorder.log", "wb"),
         start_new_session=True,
     )
     try:
-        wait_for("the node subscribing", lambda: subscribed(master, IMAGE_TOPIC, "/tcp_costmap"), node, log=node_log)
-        wait_for("the recorder subscribing", lambda: subscribed(master, OUTPUTS[-1], "/recorder"), rec)
-        for _ in range(PASSES):
+        wait_for("the node subscribing", lambda: subscribed(env, image_topic, "/tcp_costmap"), node, log=node_log)
+        wait_for("the recorder subscribing", lambda: subscribed(env, OUTPUTS[-1], "/recorder"), rec)
+        for _ in range(passes):
             play = subprocess.run(
                 ["rosbag", "play", "--clock", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag)]
-                + ["--topics", IMAGE_TOPIC, ODOM_TOPIC],
-                env=master,
+                + ["--topics", image_topic, ODOM_TOPIC],
+                env=env,
                 capture_output=True,
                 text=True,
                 timeout=120,
@@ -206,6 +208,27 @@ def played(master, bag, trained, tcp_exe, tmp_path_factory):
         status = stop(node)
     assert status == 0, node_log.read_text()
     return {"got": json.loads((d / "got.json").read_text()), "log": node_log.read_text(), "n": n_frames}
+
+
+@pytest.fixture(scope="module")
+def played(master, bag, trained, tcp_exe, tmp_path_factory):
+    """The bag played twice through the node (the second time, the stamps jump back: the node resets its engine)."""
+    return play_through_node(master, bag, trained, tcp_exe, tmp_path_factory.mktemp("played"), PASSES)
+
+
+def assert_clouds_equal(clouds, offline, n):
+    """The recorded clouds, in the order they came (each pass the bag's frames in order), are ``offline``'s frames."""
+    for k, c in enumerate(clouds):
+        f = offline.frames[k % n]
+        assert (c["ns"] - TIME_BASE_NS) / 1e9 == pytest.approx(f.t, abs=1e-9) and c["frame_id"] == "odom"
+        assert [name for name, _, _ in c["fields"]] == list(convert.CLOUD_FIELDS)
+        assert all(offset == 8 * i and dtype == convert.FLOAT64 for i, (_, offset, dtype) in enumerate(c["fields"]))
+        pts = convert.read_cloud(bytes.fromhex(c["data"]), convert.CLOUD_FIELDS)
+        for field, name in (("cost", "mean"), ("std", "std"), ("std_f", "std_f"), ("q05", "q05"), ("q95", "q95")):
+            np.testing.assert_allclose(pts[field], getattr(f, name), rtol=0, atol=1e-9, err_msg=f"frame {k} {field}")
+        np.testing.assert_array_equal(pts["non_uniform"], f.non_uniform.astype(float))
+        np.testing.assert_array_equal(pts["roi"], [0.0, 1.0])
+        assert set(pts["frame"]) == {float(k)}  # the node's frame index goes on counting over passes
 
 
 def replay_in_process(trained, bag) -> list:
@@ -244,17 +267,7 @@ def test_node_costs_equal_tcp_predict_frame_by_frame(played, trained, bag):
     offline = Predictor.load(trained["model_path"]).predict_path(bag)
     assert not offline.skipped and len(offline.frames) == n
     assert len(got["clouds"]) == PASSES * n
-    for k, c in enumerate(got["clouds"]):  # in the order they came: each pass the bag's frames in order
-        f = offline.frames[k % n]
-        assert (c["ns"] - TIME_BASE_NS) / 1e9 == pytest.approx(f.t, abs=1e-9) and c["frame_id"] == "odom"
-        assert [name for name, _, _ in c["fields"]] == list(convert.CLOUD_FIELDS)
-        assert all(offset == 8 * i and dtype == convert.FLOAT64 for i, (_, offset, dtype) in enumerate(c["fields"]))
-        pts = convert.read_cloud(bytes.fromhex(c["data"]), convert.CLOUD_FIELDS)
-        for field, name in (("cost", "mean"), ("std", "std"), ("std_f", "std_f"), ("q05", "q05"), ("q95", "q95")):
-            np.testing.assert_allclose(pts[field], getattr(f, name), rtol=0, atol=1e-9, err_msg=f"frame {k} {field}")
-        np.testing.assert_array_equal(pts["non_uniform"], f.non_uniform.astype(float))
-        np.testing.assert_array_equal(pts["roi"], [0.0, 1.0])
-        assert set(pts["frame"]) == {float(k)}  # the node's frame index goes on counting over passes
+    assert_clouds_equal(got["clouds"], offline, n)
     assert "no message on" not in played["log"] and "Traceback" not in played["log"], played["log"]
 
 
@@ -280,6 +293,20 @@ def test_node_grids_equal_the_engines(played, trained, bag):
     for c, r in zip(clouds, results * PASSES):  # the ROI centres in the odometry frame: the engine's
         pts = convert.read_cloud(bytes.fromhex(c["data"]), convert.CLOUD_FIELDS)
         np.testing.assert_allclose(np.column_stack([pts["x"], pts["y"]]), r.centres, rtol=0, atol=1e-9)
+
+
+@ros
+@pytest.mark.slow
+def test_node_takes_raw_images(master, trained, tcp_exe, tmp_path):
+    """sensor_msgs/Image (rgb8) through ~compressed:=false: tcp predict's costs on the same raw bag."""
+    raw = write_rosbag1(read_runlog(trained["run"]), tmp_path / "raw", time_base_ns=TIME_BASE_NS, image_format="raw")
+    args = ("_compressed:=false", f"_image_topic:={RAW_IMAGE_TOPIC}")
+    played = play_through_node(master, raw, trained, tcp_exe, tmp_path, 1, RAW_IMAGE_TOPIC, *args)
+    got, n = played["got"], played["n"]
+    assert got["diagnostics"]["processed"] == str(n) and got["diagnostics"]["dropped"] == "0", got["diagnostics"]
+    offline = Predictor.load(trained["model_path"]).predict_path(raw)
+    assert len(got["clouds"]) == n == len(offline.frames) and not offline.skipped
+    assert_clouds_equal(got["clouds"], offline, n)
 
 
 @ros

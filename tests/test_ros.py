@@ -456,3 +456,17 @@ def test_params_are_checked_by_name():
 
 def test_stamp_seconds_is_rospys():
     assert convert.stamp_seconds(1000, 500_000_001) == float(1000) + float(500_000_001) / 1e9
+
+
+def test_roscore_stop_signals_only_a_roscore(tmp_path):
+    """A PID file naming another program (here this test's own process) is removed, the program left alone, and
+    nothing else in the folder is touched."""
+    (tmp_path / "roscore.pid").write_text(f"{os.getpid()}\n")
+    (tmp_path / "roscore.uri").write_text("http://127.0.0.1:1\n")
+    (tmp_path / "notes.txt").write_text("mine")
+    script = str(REPO / "scripts" / "roscore.py")
+    out = subprocess.run([sys.executable, script, "stop", "--dir", str(tmp_path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+    out = subprocess.run([sys.executable, script, "stop", "--dir", str(tmp_path)], capture_output=True, text=True)
+    assert out.returncode == 1 and "no roscore recorded in" in out.stderr

@@ -410,6 +410,7 @@ def test_quaternion_of_rotations():
         np.testing.assert_allclose(back, a, atol=1e-12)
 
 
+@pytest.mark.slow  # the trained fixture: a simulated run and a model fitted on it
 def test_camera_transform_maps_a_seen_point_to_the_body_frame(trained):
     cal = Predictor.load(trained["model_path"]).calibration
     (t, q) = convert.camera_transform(cal)

@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tcp-installed
 
-.PHONY: run test test-fast test-cluster coverage lint docs docs-serve setup clean-outputs
+.PHONY: run test test-fast test-ros test-cluster coverage lint docs docs-serve setup clean-outputs
 
 $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,16 +23,27 @@ setup: $(STAMP)
 run: $(STAMP)
 	$(BIN)/tcp train $(ARGS)
 
-# the whole suite, one pytest-xdist worker per core (a test file stays on one worker, so its module
-# fixtures are built once; the workers share one cache, whose entries are built once under their locks); files
-# are handed out longest first, in the order tests/conftest.py gives them (LONGEST_FIRST), not by test count.
-# The cluster_ops tests are make test-cluster's (docs/testing.md, "The cluster operations tests")
+# the pytest-xdist workers of `make test`: one more than the cores this process may use, since many of its
+# tests wait on a process they started (a tcp command, a server, a sweep) while a core is free
+# (docs/testing.md, "The test loop")
+TEST_WORKERS ?= $(shell $(PYTHON) -c "import os; print(len(os.sched_getaffinity(0)) + 1)")
+
+# the whole suite (a test file stays on one worker, so its module fixtures are built once; the workers share one
+# cache, whose entries are built once under their locks); files are handed out longest first, in the order
+# tests/conftest.py gives them (LONGEST_FIRST), not by test count. The cluster_ops tests are make
+# test-cluster's, the ros tests make test-ros's (docs/testing.md: their own timed steps of .ci/run)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not cluster_ops" $(ARGS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not cluster_ops and not ros" $(ARGS)
 
 # the unit tests: everything but the tests marked slow (docs/testing.md, "The slow marker")
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow and not cluster_ops" $(ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow and not cluster_ops and not ros" $(ARGS)
+
+# the ROS 1 node against Debian's ROS (tests/test_ros.py, marked ros: a roscore of their own, rosbag play, the
+# node as a process); mostly waiting on ROS's processes, so one worker. Skipped without ROS, failed under
+# TCP_REQUIRE_ROS=1 (.ci/run)
+test-ros: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:xdist -m ros tests/test_ros.py $(ARGS)
 
 # sweeps on the real SLURM cluster that wait minutes on the scheduler (tests/test_sweep_ops.py): a cluster must be
 # running (SLURM_CONF; .ci/run starts one); one at a time, since each needs the node's CPUs free (its jobs RUNNING,
@@ -40,7 +51,8 @@ test-fast: $(STAMP)
 test-cluster: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:xdist -m cluster_ops tests/test_sweep_ops.py $(ARGS)
 
-# line coverage (pyproject.toml's [tool.coverage.*]): `make test`'s pytest command under coverage.py, which measures
+# line coverage (pyproject.toml's [tool.coverage.*]): `make test`'s pytest command, with the ros tests (the node's
+# lines), under coverage.py, which measures
 # the workers and every Python process the tests start too; their data files are combined into coverage/data, the
 # report prints the total and the files not fully covered (lowest first), coverage/html/index.html shows every line.
 # It fails if a test fails or, on the whole suite (no ARGS), if the total is below fail_under
@@ -48,7 +60,7 @@ coverage: $(STAMP)
 	$(BIN)/python -m coverage erase
 	rm -rf coverage/html
 	@status=0; \
-	$(BIN)/python -m coverage run -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not cluster_ops" $(ARGS) || status=1; \
+	$(BIN)/python -m coverage run -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not cluster_ops" $(ARGS) || status=1; \
 	$(BIN)/python -m coverage combine -q || exit 1; \
 	$(BIN)/python -m coverage html -q --fail-under=0 || status=1; \
 	$(BIN)/python -m coverage report $(if $(ARGS),--fail-under=0) || status=1; \

@@ -340,13 +340,37 @@ def test_bad_model_exits_with_one_line_naming_it(ros_here, tcp_exe, tmp_path):
 
 @ros
 @pytest.mark.slow
-def test_silent_topic_is_warned_about_by_name(master, trained, tcp_exe, tmp_path):
+def test_silent_topic_is_warned_about_by_name_and_view_serves_the_channels(master, trained, tcp_exe, tmp_path):
+    """A topic nobody publishes is warned about by name; with ~view:=true the node serves the live Foxglove
+    view, whose channels a WebSocket client sees advertised (their messages: tests/test_view.py)."""
+    import asyncio
+    import json
+    import socket
+
+    websockets = pytest.importorskip("websockets")
+    from tcp.online.view import VIEW_TOPICS
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
     log = tmp_path / "node.log"
     args = ("--model", str(trained["model_path"]), "_image_topic:=/nobody/publishes", "_topic_timeout:=1.0")
-    node = tcp_ros(tcp_exe, master, *args, log=log)
+    node = tcp_ros(tcp_exe, master, *args, "_view:=true", f"_view_port:={port}", log=log)
     try:
         text = "no message on /nobody/publishes (sensor_msgs/CompressedImage) in 1 s"
         wait_for("the warning", lambda: text in log.read_text(errors="replace"), node, log=log)
+
+        async def advertised():
+            url = f"ws://127.0.0.1:{port}"
+            async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+                seen: set = set()
+                while not set(VIEW_TOPICS.values()) <= seen:
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 20.0))
+                    if msg["op"] == "advertise":
+                        seen |= {c["topic"] for c in msg["channels"]}
+                return seen
+
+        assert set(VIEW_TOPICS.values()) <= asyncio.run(advertised())
     finally:
         assert stop(node) == 0, log.read_text()
 

@@ -106,6 +106,7 @@ class CostmapNode:
         self._pubs = self._advertise()
         self._subs: list = []
         self._thread: threading.Thread | None = None
+        self.view = None  # tcp.online.view.LiveView with ~view:=true, started by start()
 
     # -- set-up -------------------------------------------------------------------------------------
 
@@ -124,6 +125,13 @@ class CostmapNode:
     def start(self) -> None:
         """Publish the camera's transform, start the engine's worker, subscribe, start the watchdog."""
         rospy, p = self.ros.rospy, self.params
+        if p.view:
+            from tcp.online.view import LiveView  # deferred: the Foxglove SDK (the view extra), only with ~view
+
+            self.view = LiveView(
+                self.cost_range, port=p.view_port, odom_frame=p.odom_frame, camera_frame=p.camera_frame
+            )
+            rospy.loginfo("tcp ros: live view on %s (Foxglove: Open connection, Foxglove WebSocket)", self.view.url)
         self._pubs.tf_static.publish(self._camera_tf())
         self.engine.start()
         image_type = self.ros.sensor.CompressedImage if p.compressed else self.ros.sensor.Image
@@ -148,6 +156,8 @@ class CostmapNode:
         for sub in self._subs:
             sub.unregister()
         self.engine.stop(timeout=10.0)
+        if self.view is not None:
+            self.view.close()
         self.ros.rospy.loginfo("tcp ros: %s", self.engine.stats().summary())
 
     # -- inputs (rospy's callback threads) ----------------------------------------------------------
@@ -230,6 +240,8 @@ class CostmapNode:
             info = self._camera_info(stamp)
             if info is not None:
                 self._pubs.camera_info.publish(info)
+        if self.view is not None:
+            self.view.publish(result, image=None if kept is None else kept[1], stats=self.engine.stats())
 
     def _on_drop(self, dropped: Dropped) -> None:
         with self._lock:

@@ -18,6 +18,8 @@ parameter              default                         meaning
 ``~topic_timeout``     10.0                            wall seconds after which a silent input topic is warned about
 ``~diagnostics_period``  1.0                           wall seconds between ``/diagnostics`` messages
 ``~overlay``           true                            publish the overlay image (only while someone subscribes)
+``~view``              false                           also serve the live Foxglove view (``tcp.online.view``)
+``~view_port``         8765                            its WebSocket port on 127.0.0.1
 =====================  ==============================  =================================================================
 """
 
@@ -49,6 +51,8 @@ class NodeParams:
     topic_timeout: float = 10.0
     diagnostics_period: float = 1.0
     overlay: bool = True
+    view: bool = False
+    view_port: int = 8765
 
     @classmethod
     def from_getter(cls, get) -> "NodeParams":

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 from collections import OrderedDict
 from types import SimpleNamespace
 
@@ -106,7 +107,7 @@ class CostmapNode:
         self._pubs = self._advertise()
         self._subs: list = []
         self._thread: threading.Thread | None = None
-        self.view = None  # tcp.online.view.LiveView with ~view:=true, started by start()
+        self.view: Any = None  # tcp.online.view.LiveView with ~view:=true, started by start()
 
     # -- set-up -------------------------------------------------------------------------------------
 

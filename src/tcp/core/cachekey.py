@@ -437,15 +437,7 @@ def installed_distributions() -> Mapping[str, list[str]]:
     found = {k: list(v) for k, v in md.packages_distributions().items()}
     _DISTRIBUTIONS = found
     try:
-        memo.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{memo.name}.", suffix=".tmp", dir=memo.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump({"version": INDEX_VERSION, "fingerprint": fingerprint, "distributions": found}, f)
-            os.replace(tmp, memo)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        _write_json(memo, {"version": INDEX_VERSION, "fingerprint": fingerprint, "distributions": found})
     except OSError:
         pass
     return found
@@ -551,18 +543,24 @@ def _write_index(path: Path, folder: Path, files: dict, valid=_is_digest) -> Non
     """Write the index atomically (temporary file in the same folder, then one rename), merged with what
     another process wrote meanwhile. A failed write only costs hashing again next time."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         merged = {**_read_index(path, folder, valid), **files}
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump({"version": INDEX_VERSION, "folder": str(folder), "files": merged}, f)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        _write_json(path, {"version": INDEX_VERSION, "folder": str(folder), "files": merged})
     except OSError:
         pass
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    """Write ``doc`` as JSON atomically: a temporary file in the same folder (created if needed), then one
+    rename; the temporary file is removed if the write fails. Raises OSError."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def file_digests(paths, index_root=None) -> dict:

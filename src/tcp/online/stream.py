@@ -16,30 +16,35 @@ callbacks), and a node is a thin adapter on it (messages to :meth:`StreamEngine.
 
 Per frame, in stamp order:
 
-1. **Queue.** A frame waits in a bounded queue (:attr:`StreamConfig.queue_size`); a frame arriving at a
-   full queue pushes the oldest out (drop-oldest: the newest image matters most to a planner), counted
-   ``queue_full``.
-2. **Pose.** The odometry pose at the image's stamp, interpolated (:mod:`tcp.online.odometry`). The frame
+1. **Queue.** A frame waits in a bounded queue (:attr:`StreamConfig.queue_size`) while another is in
+   flight; a frame arriving at a full queue pushes the oldest out (drop-oldest: the newest image matters most
+   to a planner), counted ``queue_full``. The frame in flight (taken from the queue, computing or waiting for
+   its pose) is never pushed out.
+2. **Image side.** As soon as the engine is free the oldest frame is taken from the queue, and what needs no
+   pose runs at once: encoded bytes are decoded (:func:`tcp.data.images.decode_image_bytes`: ``cv2.imdecode``,
+   header checked first), then :meth:`tcp.online.predictor.Predictor.extract` and, for a speed-blind model,
+   :meth:`~tcp.online.predictor.Predictor.regress`: the two halves of the call ``tcp predict`` makes per
+   frame, so the same numbers. A frame that fails (corrupt bytes, a wrong shape or size, ROIs outside the
+   image) is dropped ``bad_frame`` and reported, whether its odometry came or not; the engine goes on.
+3. **Pose.** The odometry pose at the image's stamp, interpolated (:mod:`tcp.online.odometry`). The frame
    waits for a sample at or after its stamp for at most :attr:`StreamConfig.odom_wait` seconds of *stream
    time*: the latest stamp submitted on any stream (frames, odometry, IMU), so a bag played at any rate
    waits the same (stream time moves only with submissions: a stream that stops altogether holds its last
    frame until more comes, :meth:`~StreamEngine.stop`, or ``process_pending(flush=True)``). Past the wait,
-   or with its stamp before the odometry kept, it is dropped ``no_odometry``. A
-   speed-aware model (``features.speed=true``) is given the odometry's speed at the stamp (the twist's
-   where given, else the poses' finite difference: :mod:`tcp.online.odometry`); without a speed > 0 the
-   frame is dropped ``no_speed``.
-3. **Prediction.** Encoded bytes are decoded (:func:`tcp.data.images.decode_image_bytes`: ``cv2.imdecode``,
-   header checked first), then :meth:`tcp.online.predictor.Predictor.extract` and
-   :meth:`~tcp.online.predictor.Predictor.regress`, the two halves of the call ``tcp predict`` makes per
-   frame: the same numbers. A frame that fails (corrupt bytes, a wrong shape or size, ROIs outside the
-   image) is dropped ``bad_frame`` and reported; the engine goes on.
+   or with its stamp before the odometry kept, it is dropped ``no_odometry``: without computing it when
+   that is known as it leaves the queue, else after its image side ran. The wait overlaps the image side,
+   so a pose arriving while the image stages run costs nothing (the ``pose_wait`` timing is what remains).
+   A speed-aware model (``features.speed=true``) is given the odometry's speed at the stamp (the twist's
+   where given, else the poses' finite difference: :mod:`tcp.online.odometry`), so its regressor runs only
+   now; without a speed > 0 the frame is dropped ``no_speed``.
 4. **Grid.** The ROI ground rectangles at the pose (:func:`tcp.online.costmap.roi_rectangles`, the model's
    robot geometry and ROI ground interval), the lattice cells they cover (:func:`tcp.online.localgrid.cells_in_quad`)
    and the local grid's update (:class:`tcp.online.localgrid.LocalGrid`: precision-weighted, age-limited).
 
 Two ways to run it: :meth:`StreamEngine.start` / :meth:`~StreamEngine.stop` (a worker thread; each result
 to ``on_result``, each drop to ``on_drop``), or :meth:`StreamEngine.process_pending` /
-:meth:`~StreamEngine.step` in the caller's thread, deterministic (tests, offline replays). Callbacks run in
+:meth:`~StreamEngine.step` in the caller's thread, deterministic (tests, offline replays): the same steps,
+a frame whose pose has not come staying taken, its image side done, until a later call. Callbacks run in
 the thread that produced the outcome (the worker, the caller of ``process_pending``, or, for ``queue_full``,
 the submitter): keep them short. An exception a callback raises is logged and counted, never fatal.
 """
@@ -59,9 +64,9 @@ from tcp.data.images import decode_image_bytes
 from tcp.online.costmap import roi_rectangles
 from tcp.online.localgrid import GridSnapshot, LocalGrid, cells_in_quad
 from tcp.online.odometry import BEFORE, READY, ImuBuffer, OdometryBuffer, check_stamp
-from tcp.online.predictor import Predictor
+from tcp.online.predictor import Predictor, StagedFrame
 from tcp.online.results import FramePrediction
-from tcp.online.streamstats import Counters, StreamStats
+from tcp.online.streamstats import STAGES, Counters, StreamStats
 
 log = logging.getLogger(__name__)
 SOURCE = "stream"
@@ -222,6 +227,33 @@ class _Pending:
     received: float  # time.perf_counter() at submission
 
 
+@dataclass
+class _Taken:
+    """The frame taken from the queue (the one in flight): its image side's results and timings."""
+
+    pending: _Pending
+    t_out: float  # time.perf_counter() when taken from the queue
+    staged: StagedFrame | None = None  # Predictor.extract's
+    prediction: FramePrediction | None = None  # a speed-blind model's, before the pose is known
+    timings: dict = field(default_factory=dict)
+    ready: float = 0.0  # time.perf_counter() when the image side was done
+
+
+def _where(p: _Pending) -> str:
+    return f"frame {p.frame_id!r} (stamp {p.stamp!r} s)"
+
+
+def _failure(p: _Pending, e: Exception) -> Dropped:
+    """The drop of a frame whose computation raised ``e``."""
+    if isinstance(e, (InputError, FrameError)):
+        return Dropped(p.stamp, p.frame_id, "bad_frame", str(e))
+    if isinstance(e, _NoSpeed):
+        return Dropped(p.stamp, p.frame_id, "no_speed", str(e))
+    # the engine must outlive a frame; the traceback goes to the log
+    log.error("tcp stream: frame %r (stamp %r) failed", p.frame_id, p.stamp, exc_info=e)
+    return Dropped(p.stamp, p.frame_id, "error", f"{type(e).__name__}: {e}")
+
+
 class StreamEngine:
     """Frames and odometry in, per-frame results and a rolling local grid out (see the module's text).
 
@@ -246,6 +278,7 @@ class StreamEngine:
         self._odometry = OdometryBuffer(c.odom_horizon)
         self._imu = ImuBuffer(c.imu_horizon)
         self._queue: deque[_Pending] = deque()
+        self._taken: _Taken | None = None  # the frame in flight (taken from the queue, not yet concluded)
         self._counters = Counters(c.timing_window)
         self._drops: deque[Dropped] = deque(maxlen=c.recent_drops)
         self._last_frame: float | None = None
@@ -334,7 +367,7 @@ class StreamEngine:
         """
         with self._cond:
             try:
-                keep = self._queue[0].stamp if self._queue else None  # the oldest frame waiting needs its pose
+                keep = self._oldest_waiting_locked()  # that frame needs its pose
                 t = self._odometry.append(stamp, z, x, heading, speed, keep=keep)
             except InputError:
                 self._counters.refused["odometry"] += 1
@@ -362,9 +395,10 @@ class StreamEngine:
     # -- synchronous running ------------------------------------------------------------------------
 
     def step(self, flush: bool = False):
-        """Handle the oldest queued frame if it can be: a :class:`StreamResult` or :class:`Dropped`, else None
-        (the queue is empty, or its oldest frame still waits for odometry). ``flush``: the stream has ended,
-        so a frame waiting for odometry is dropped ``no_odometry`` now.
+        """Handle the next frame if it can be: a :class:`StreamResult` or :class:`Dropped`, else None (the
+        queue is empty, or the frame taken from it still waits for its pose, its image side done: the next
+        call finishes it once the pose has come). ``flush``: the stream has ended, so a frame waiting for
+        odometry is dropped ``no_odometry`` now (one still queued before its image side runs).
 
         Raises
         ------
@@ -376,7 +410,7 @@ class StreamEngine:
         with self._compute:
             with self._cond:
                 job = self._next_job(flush)
-            return None if job is None else self._handle(job)
+            return None if job is None else self._handle(job, flush)
 
     def process_pending(self, flush: bool = False) -> list:
         """Every frame that can be handled now, in order (:meth:`step` until it returns None)."""
@@ -401,7 +435,8 @@ class StreamEngine:
         return self
 
     def stop(self, timeout: float | None = None) -> None:
-        """Stop the worker after the frame it is computing; frames still queued stay (:meth:`process_pending`)."""
+        """Stop the worker after the frame it is computing; frames still queued stay (:meth:`process_pending`),
+        and so does a frame whose image side is done and whose pose the worker was waiting for."""
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
@@ -432,43 +467,72 @@ class StreamEngine:
 
     # -- one frame ----------------------------------------------------------------------------------
 
-    def _next_job(self, flush: bool):
-        """Under the lock: ``("process", pending, lookup, t_dequeued)``, ``("drop", Dropped)`` or None."""
-        if not self._queue:
-            return None
-        p = self._queue[0]
+    def _pose_locked(self, p: _Pending, flush: bool):
+        """Under the lock: ``(lookup, None)`` when the pose at the stamp is known, ``(None, detail)`` when the
+        frame must be dropped ``no_odometry``, ``(None, None)`` while it may still come."""
         found = self._odometry.lookup(p.stamp)
         if found.status == READY:
-            self._queue.popleft()
-            self._in_flight += 1
-            return "process", p, found, time.perf_counter()
+            return found, None
         if found.status == BEFORE:
-            detail = f"stamp {p.stamp!r} s is before the oldest odometry kept ({found.oldest!r} s)"
-        elif flush or (self._now if self._now is not None else p.stamp) - p.stamp > self.config.odom_wait:
+            return None, f"stamp {p.stamp!r} s is before the oldest odometry kept ({found.oldest!r} s)"
+        if flush or (self._now if self._now is not None else p.stamp) - p.stamp > self.config.odom_wait:
             latest = "none yet" if found.latest is None else f"the latest at {found.latest!r} s"
             detail = f"no odometry at or after stamp {p.stamp!r} s within {self.config.odom_wait} s ({latest})"
-            if flush:
-                detail += "; the stream ended"
-        else:
-            return None
-        self._queue.popleft()
-        return "drop", self._drop_locked(p, "no_odometry", detail)
+            return None, detail + ("; the stream ended" if flush else "")
+        return None, None
 
-    def _handle(self, job):
+    def _next_job(self, flush: bool):
+        """Under the lock, what to do next: ``("finish", taken, lookup, t_pose)`` for the frame taken once its
+        pose is known, ``("start", taken)`` for the oldest queued frame (taken from the queue: its image side
+        runs before its pose is known), ``("drop", Dropped)``, or None (nothing to do now)."""
+        taken = self._taken
+        if taken is not None:  # its image side done: only its pose is awaited
+            found, detail = self._pose_locked(taken.pending, flush)
+            if found is not None:
+                return "finish", taken, found, time.perf_counter()
+            if detail is None:
+                return None
+            self._taken = None
+            self._in_flight -= 1
+            return "drop", self._drop_locked(taken.pending, "no_odometry", detail)
+        if not self._queue:
+            return None
+        p = self._queue.popleft()
+        found, detail = self._pose_locked(p, flush)
+        if found is None and detail is not None:  # no pose will come: no use computing it
+            return "drop", self._drop_locked(p, "no_odometry", detail)
+        self._taken = _Taken(p, time.perf_counter())
+        self._in_flight += 1
+        return "start", self._taken
+
+    def _handle(self, job, flush: bool = False):
+        """Run ``job`` (:meth:`_next_job`) in the computing thread: its outcome, delivered, or None when the
+        frame's image side is done and its pose not known yet (it stays taken: :meth:`_next_job` finishes it)."""
+        if job[0] == "start":
+            taken = job[1]
+            try:
+                self._image_side(taken)
+            except Exception as e:
+                return self._conclude(taken, _failure(taken.pending, e))
+            with self._cond:  # the pose may have come meanwhile
+                job = self._next_job(flush)
+            if job is None:
+                return None
         if job[0] == "drop":
             self._deliver_drop(job[1])
             return job[1]
-        _, p, found, t_out = job
+        _, taken, found, t_pose = job
+        outcome: StreamResult | Dropped
         try:
-            outcome = self._predict(p, found, t_out)
-        except (InputError, FrameError) as e:
-            outcome = Dropped(p.stamp, p.frame_id, "bad_frame", str(e))
-        except _NoSpeed as e:
-            outcome = Dropped(p.stamp, p.frame_id, "no_speed", str(e))
-        except Exception as e:  # the engine must outlive a frame; the traceback goes to the log
-            log.exception("tcp stream: frame %r (stamp %r) failed", p.frame_id, p.stamp)
-            outcome = Dropped(p.stamp, p.frame_id, "error", f"{type(e).__name__}: {e}")
+            outcome = self._finish(taken, found, t_pose)
+        except Exception as e:
+            outcome = _failure(taken.pending, e)
+        return self._conclude(taken, outcome)
+
+    def _conclude(self, taken: _Taken, outcome):
+        """Count and deliver the outcome of the frame taken."""
         with self._cond:
+            self._taken = None
             self._in_flight -= 1
             if isinstance(outcome, Dropped):
                 self._count_drop_locked(outcome)
@@ -480,36 +544,43 @@ class StreamEngine:
             self._call(self.on_result, outcome)
         return outcome
 
-    def _predict(self, p: _Pending, found, t_out) -> StreamResult:
-        predictor = self.predictor
-        where = f"frame {p.frame_id!r} (stamp {p.stamp!r} s)"
-        speed = None
-        if predictor.speed_input is not None:
+    def _image_side(self, taken: _Taken) -> None:
+        """What needs no pose: decoding, the image stages and, for a speed-blind model, the regressor."""
+        p, predictor = taken.pending, self.predictor
+        t0 = time.perf_counter()
+        image = decode_image_bytes(p.image, _where(p)) if isinstance(p.image, bytes) else p.image
+        t1 = time.perf_counter()
+        taken.staged = predictor.extract(image, p.frame_id, f"{SOURCE} frame {p.frame_id}")
+        t2 = time.perf_counter()
+        taken.timings.update(decode=t1 - t0, image_stages=t2 - t1)
+        if predictor.speed_input is None:
+            taken.prediction = predictor.regress(taken.staged, None)
+            taken.timings["regressor"] = time.perf_counter() - t2
+        taken.ready = time.perf_counter()
+
+    def _finish(self, taken: _Taken, found, t_pose) -> StreamResult:
+        """What needs the pose: a speed-aware model's regressor (at the odometry's speed), the ROI rectangles
+        and the grid's update."""
+        p, predictor = taken.pending, self.predictor
+        timings = {"queue": taken.t_out - p.received, **taken.timings, "pose_wait": t_pose - taken.ready}
+        t3 = time.perf_counter()
+        pred = taken.prediction
+        if pred is None and taken.staged is not None:  # a speed-aware model
             try:
-                speed, _ = predictor.check_speed(found.speed, "the odometry's speed", where)
+                speed, _ = predictor.check_speed(found.speed, "the odometry's speed", _where(p))
             except InputError as e:
                 raise _NoSpeed(str(e)) from None
-        t0 = time.perf_counter()
-        image = decode_image_bytes(p.image, where) if isinstance(p.image, bytes) else p.image
-        t1 = time.perf_counter()
-        staged = predictor.extract(image, p.frame_id, f"{SOURCE} frame {p.frame_id}")
-        t2 = time.perf_counter()
-        pred = predictor.regress(staged, speed)
-        t3 = time.perf_counter()
+            pred = predictor.regress(taken.staged, speed)
+            timings["regressor"] = time.perf_counter() - t3
+            t3 = time.perf_counter()
+        assert pred is not None  # the image side ran to its end
         pred.t, pred.pose = p.stamp, found.pose
         rect = roi_rectangles(found.pose[None], predictor.robot, *self.ground_interval)[0]
         cells = tuple(cells_in_quad(q, self.config.resolution) for q in rect)
         robot_xy = (found.pose[0], -found.pose[1])  # map axes: X = z, Y = -x
         snapshot = self.local_grid.update(p.stamp, robot_xy, cells, pred.mean, pred.std)
         t4 = time.perf_counter()
-        timings = {
-            "queue": t_out - p.received,
-            "decode": t1 - t0,
-            "image_stages": t2 - t1,
-            "regressor": t3 - t2,
-            "grid": t4 - t3,
-            "latency": t4 - p.received,
-        }
+        timings.update(grid=t4 - t3, latency=t4 - p.received)
         return StreamResult(
             stamp=p.stamp,
             frame_id=p.frame_id,
@@ -519,7 +590,7 @@ class StreamEngine:
             centres=rect.mean(axis=1),
             cells=cells,
             grid=snapshot,
-            timings=timings,
+            timings={k: timings[k] for k in STAGES},
         )
 
     # -- reading ------------------------------------------------------------------------------------
@@ -556,6 +627,10 @@ class StreamEngine:
             raise RuntimeError("stop() the engine's worker thread before reset()")
         with self._compute, self._cond:
             drops = [self._drop_locked(p, "reset", "queued at reset()") for p in self._queue]
+            if self._taken is not None:  # its image side done, its pose awaited
+                drops.insert(0, self._drop_locked(self._taken.pending, "reset", "waiting for its pose at reset()"))
+                self._taken = None
+                self._in_flight -= 1
             self._queue.clear()
             self._odometry.clear()
             self._imu.clear()
@@ -565,6 +640,12 @@ class StreamEngine:
             self._deliver_drop(d)
 
     # -- helpers ------------------------------------------------------------------------------------
+
+    def _oldest_waiting_locked(self) -> float | None:
+        """The stamp of the oldest frame whose pose is still to be looked up: the one taken, else the queue's."""
+        if self._taken is not None:
+            return self._taken.pending.stamp
+        return self._queue[0].stamp if self._queue else None
 
     def _advance(self, t: float) -> None:
         self._now = t if self._now is None else max(self._now, t)

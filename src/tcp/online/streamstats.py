@@ -5,12 +5,15 @@ result delivered) and dropped, by reason (:data:`DROP_REASONS`); submissions ref
 an input of the wrong type), by stream; odometry and IMU samples accepted. Every frame received is, at any
 moment, processed, dropped, waiting in the queue (``queued``) or being computed (``in_flight``).
 
-Timings, in seconds, per processed frame (:data:`STAGES`): ``queue`` from submission to the frame's leaving
-the queue (waiting behind other frames and for odometry), ``decode`` (encoded bytes to RGB; 0 for an
-array), ``image_stages`` (ROI extraction, TNUD, descriptor: :meth:`tcp.online.predictor.Predictor.extract`),
-``regressor`` (:meth:`tcp.online.predictor.Predictor.regress`), ``grid`` (the ROI rectangles, their cells
-and the local grid's update), and ``latency``: from submission to the grid updated. The summary gives the
-median and the 95th percentile over the last ``window`` processed frames (a bounded memory).
+Timings, in seconds, per processed frame (:data:`STAGES`), in the order a speed-blind model's frame goes
+through them: ``queue`` from submission to the frame's leaving the queue (waiting behind the frame in flight),
+``decode`` (encoded bytes to RGB; 0 for an array), ``image_stages`` (ROI extraction, TNUD, descriptor:
+:meth:`tcp.online.predictor.Predictor.extract`), ``regressor``
+(:meth:`tcp.online.predictor.Predictor.regress`), ``pose_wait`` (from the image side's end to the odometry
+pose at the stamp known: 0 when it had come by then), ``grid`` (the ROI rectangles, their cells and the
+local grid's update), and ``latency``: from submission to the grid updated. A speed-aware model's regressor
+needs the odometry's speed, so it runs after ``pose_wait``. The summary gives the median and the 95th
+percentile over the last ``window`` processed frames (a bounded memory).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ and no speed > 0 from the odometry), ``bad_frame`` (undecodable bytes, a wrong s
 the image), ``error`` (anything else the frame raised: logged with its traceback; the engine goes on),
 ``reset`` (waiting in the queue at :meth:`tcp.online.stream.StreamEngine.reset`)."""
 STREAMS = ("frame", "odometry", "imu")
-STAGES = ("queue", "decode", "image_stages", "regressor", "grid", "latency")
+STAGES = ("queue", "decode", "image_stages", "regressor", "pose_wait", "grid", "latency")
 
 
 @dataclass(frozen=True)

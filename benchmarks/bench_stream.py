@@ -29,9 +29,12 @@ Phases, each in this one process, pinned to one core (``taskset``; numpy, OpenCV
     (``/proc/self/statm``) and tracemalloc's traced memory (numpy's buffers included) each minute, and
     ``ru_maxrss``.
 
-The queue stage is the time from submission to the frame's leaving the queue: the wait for an odometry sample
-at or after its stamp (a frame is submitted at its own stamp here, so up to one odometry period) and for frames
-ahead of it. Latency figures are wall-clock; on a shared machine they carry its load (printed).
+The queue stage is the time from submission to the frame's leaving the queue (waiting for the frame ahead of
+it); pose_wait is what remains of the wait for an odometry sample at or after its stamp once the image side
+(decode, image stages, a speed-blind regressor) is done: a frame is submitted at its own stamp here, so its
+pose comes up to one odometry period later, mostly while its image stages run. Latency figures are
+wall-clock; on a shared machine they carry its load (printed). The goal is checked against the offline median
+back to back (the issue's line) and, like for like, against the offline median spaced as the thesis rate.
 """
 
 from __future__ import annotations
@@ -323,18 +326,17 @@ def report(args, m) -> None:
     for name, res, st in live:
         print(latency_row(name, st.received, st.processed, st.dropped, [lat for lat, _ in res]))
     print()
-    stages = ("queue", "decode", "image_stages", "regressor", "grid")
+    stages = ("queue", "decode", "image_stages", "regressor", "pose_wait", "grid")
     print(f"{'stages, median / p95':<30}" + "".join(f"{k:>19}" for k in stages))
     for name, res, _ in live:
         cells = [f"{ms(pct([t[k] for _, t in res], 50))} / {ms(pct([t[k] for _, t in res], 95))}" for k in stages]
         print(f"{name.split(':')[0]:<30}" + "".join(f"{c:>19}" for c in cells))
     print()
-    med = float(np.median(offline))
     p95 = pct([lat for lat, _ in thesis], 95)
-    verdict = "met" if p95 is not None and p95 <= med + GOAL_MS / 1e3 else "NOT met"
-    print(
-        f"goal: thesis-rate p95 <= offline median + {GOAL_MS:.0f} ms = {ms(med + GOAL_MS / 1e3)}: {verdict} ({ms(p95)})"
-    )
+    for what, base in (("offline median", offline), ("spaced offline median (like for like)", spaced)):
+        line = float(np.median(base)) + GOAL_MS / 1e3
+        verdict = "met" if p95 is not None and p95 <= line else "NOT met"
+        print(f"goal: thesis-rate p95 <= {what} + {GOAL_MS:.0f} ms = {ms(line)}: {verdict} ({ms(p95)})")
     for fps, (_, st) in m["overload"]:
         print(
             f"{fps:g} frames/s: {st.processed / args.overload_seconds:.1f} frames/s computed; received = processed + "

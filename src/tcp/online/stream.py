@@ -620,17 +620,18 @@ class StreamEngine:
         return self._now
 
     def reset(self) -> None:
-        """Start the stream again (a clock that jumped back: a bag played anew): the queue (its frames dropped
-        ``reset``), the odometry, the IMU samples, the grid and the stamps' order are cleared; the counters and
-        timings are kept. Not while the worker runs."""
+        """Start the stream again (a clock that jumped back: a bag played anew): the frame taken and waiting for
+        its pose and the queue (their frames dropped ``reset``), the odometry, the IMU samples, the grid and the
+        stamps' order are cleared; the counters and timings are kept. Not while the worker runs."""
         if self.running:
             raise RuntimeError("stop() the engine's worker thread before reset()")
         with self._compute, self._cond:
-            drops = [self._drop_locked(p, "reset", "queued at reset()") for p in self._queue]
+            drops = []
             if self._taken is not None:  # its image side done, its pose awaited
-                drops.insert(0, self._drop_locked(self._taken.pending, "reset", "waiting for its pose at reset()"))
+                drops.append(self._drop_locked(self._taken.pending, "reset", "waiting for its pose at reset()"))
                 self._taken = None
                 self._in_flight -= 1
+            drops += [self._drop_locked(p, "reset", "queued at reset()") for p in self._queue]
             self._queue.clear()
             self._odometry.clear()
             self._imu.clear()

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from tcp.core.errors import InputError
-from tcp.online.localgrid import GridSnapshot, occupancy
+from tcp.online.localgrid import GridSnapshot
 
 TCP_TO_BODY = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """Rotation from tcp's world axes (x right, y down, z forward) to a ROS body frame's (X forward, Y left, Z up)."""
@@ -104,9 +104,10 @@ def read_cloud(data: bytes, fields) -> np.ndarray:
 def grid_values(snapshot: GridSnapshot, cost_range) -> tuple[np.ndarray, np.ndarray]:
     """``(cost, std)`` int8 occupancy values of the grid, row-major from the lower-left cell: the ``data`` of the
     two ``nav_msgs/OccupancyGrid`` messages (:func:`tcp.online.localgrid.occupancy`: cost ``lo..hi`` of the
-    training targets to 0..100, std ``0..hi-lo`` to 0..100, unknown -1)."""
-    lo, hi = (float(v) for v in cost_range)
-    return occupancy(snapshot.mean, (lo, hi)).ravel(), occupancy(snapshot.std, (0.0, hi - lo)).ravel()
+    training targets to 0..100, std ``0..hi-lo`` to 0..100, unknown -1: the grid's own
+    :meth:`~tcp.online.localgrid.GridSnapshot.occupancy`, flattened)."""
+    cost, std = snapshot.occupancy(cost_range)
+    return cost.ravel(), std.ravel()
 
 
 def quaternion_of(rotation) -> tuple:

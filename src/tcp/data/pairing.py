@@ -27,6 +27,9 @@ SKIP_NOT_COVERED = "window_not_covered_by_imu"
 SKIP_IMU_GAP = "imu_gap_in_window"
 SKIP_NOT_REACHED = "window_not_reached_by_odometry"
 
+SPEED_SPAN = 0.25
+"""Seconds either side of a frame over which :func:`pair_frames` takes its speed from the odometry."""
+
 
 @dataclass
 class PairingResult:
@@ -142,7 +145,7 @@ def pair_frames(
     lo, hi = motion_window(frame_s, z_near, z_far, wheelbase, window)
 
     # speed at the frame, from odometry over a short span around it
-    dt = 0.25
+    dt = SPEED_SPAN
     speed = (np.interp(frame_t + dt, odom_t, odom_s) - np.interp(frame_t - dt, odom_t, odom_s)) / (2 * dt)
 
     # times at which the origin reaches lo and hi (odom_s is monotone; make it strictly so for inversion)

@@ -43,6 +43,9 @@ META_FEATURE_NAMES: Final = "feature_names"
 META_COMBINE: Final = "combine"  # pairing.combine of the training samples
 META_SPEED: Final = "speed_input"  # features.speed=true: the training speed range (tcp.model.speed.SpeedInput)
 META_BAG: Final = "bag"  # how the training bags were read (tcp.data.rosbag.shareable_options)
+META_PAIRING: Final = (
+    "pairing"  # the training pairing (window, combine, min_speed, max_imu_gap): online learning pairs so
+)
 REQUIRED_META: Final = (META_STAGES, META_TNUD_ENABLED, META_ROBOT, META_COMBINE)
 """The metadata keys a model file must have for ``tcp predict``."""
 

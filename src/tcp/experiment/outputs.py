@@ -103,6 +103,7 @@ def model_meta(ev: Evaluation) -> dict[str, Any]:
         contracts.META_ROBOT: first_run.robot.to_dict(),
         contracts.META_FEATURE_NAMES: list(final.inputs.feature_names),
         contracts.META_COMBINE: s.combine,
+        contracts.META_PAIRING: dict(s.pairing),
     }
     if final.speed is not None:  # tcp predict then needs a planned speed, and flags one outside this range
         meta[contracts.META_SPEED] = {

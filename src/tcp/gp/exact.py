@@ -218,7 +218,7 @@ class ExactGPRegressor(FittedGP):
 
     # -- fitting ------------------------------------------------------------------------------------
 
-    def fit(self, X, y):
+    def fit(self, X, y, warm: dict | None = None):
         """Standardise, maximise the exact LML, and cache the posterior. Returns ``self``.
 
         Parameters
@@ -226,6 +226,12 @@ class ExactGPRegressor(FittedGP):
         X : (n, d) array_like of float
         y : (n,) array_like of float
             With ``target_transform="log"``, every value must be > 0.
+        warm : dict, optional
+            A warm start: the ``params`` of an earlier fit's :meth:`get_state` (the GPyTorch parameters by
+            name; buffers such as a speed kernel's training speed range are taken from ``X``, not from it).
+            It replaces the first start (:meth:`_start`); random restarts are drawn as usual. Used by the
+            online learner's background refits (:mod:`tcp.online.learner`), whose data grow a little
+            between fits, so the optimum moves little.
         """
         t0 = time.perf_counter()
         X = _check_X(X)
@@ -256,8 +262,10 @@ class ExactGPRegressor(FittedGP):
             starts.append({**starts[0], **self._random_start(d - self.speed_input, gen)})
         best = None
         iterations = evaluations = 0
-        for start in starts:
+        for k, start in enumerate(starts):
             self._set_hypers(model, likelihood, start)
+            if k == 0 and warm is not None:
+                _load_warm(model, warm)
             lml, its, evals, status = self._optimise(model, likelihood, Xs, ys, trace=self._trace)
             iterations += its
             evaluations += evals
@@ -584,6 +592,28 @@ class ExactGPRegressor(FittedGP):
         self._info = info or {**self._hyper_info(), "n_train": self._X.shape[0]}
         self._info.update(cache)
         return self
+
+
+def _load_warm(model, warm: dict) -> None:
+    """Set ``model``'s parameters (not its buffers) to those of ``warm`` (name -> array), checked by name and shape.
+
+    Raises
+    ------
+    ValueError
+        A parameter of the model missing from ``warm``, or of another shape.
+    """
+    params = dict(model.named_parameters())
+    missing = sorted(set(params) - set(warm))
+    if missing:
+        raise ValueError(f"warm start lacks the parameter(s) {missing}")
+    with torch.no_grad():
+        for name, p in params.items():
+            value = torch.as_tensor(np.asarray(warm[name]), dtype=_DTYPE)
+            if value.shape != p.shape:
+                raise ValueError(
+                    f"warm start parameter {name!r} has shape {tuple(value.shape)}, expected {tuple(p.shape)}"
+                )
+            p.copy_(value)
 
 
 def _check_state_arrays(X, y, x_mean, x_std, y_mean, y_std) -> None:

@@ -286,32 +286,19 @@ class GatedModel:
             JSON-serialisable metadata to keep with the model (e.g. the stage configs).
         """
         self._require_fitted()
-        path = Path(path)
-        arrays: dict[str, np.ndarray] = {}
-        regressors = {}
-        for name, reg in self.regressors.items():
-            regressors[name] = {
-                "class": f"{type(reg).__module__}.{type(reg).__qualname__}",
-                "state": _encode(reg.get_state(), name, arrays),
-            }
-        document = {
-            "format": FORMAT,
-            "tcp_version": tcp.__version__,
-            "min_class_samples": self.min_class_samples,
-            "n_train": self.n_train,
-            "fallbacks": self.fallbacks,
-            "regressors": regressors,
-            "meta": _encode(dict(meta if meta is not None else self.meta), "meta", arrays),
+        states = {
+            name: (f"{type(reg).__module__}.{type(reg).__qualname__}", reg.get_state())
+            for name, reg in self.regressors.items()
         }
-        if self.descriptor_state is not None:
-            document["descriptor"] = _encode(self.descriptor_state, "descriptor", arrays)
-        try:
-            text = json.dumps(document)
-        except TypeError as e:
-            raise ValueError(f"model metadata is not JSON-serialisable: {e}") from None
-        arrays[_META_KEY] = np.array(text)
-        _write_npz(path, arrays)
-        return path
+        return write_model_file(
+            path,
+            states,
+            min_class_samples=self.min_class_samples,
+            n_train=self.n_train,
+            fallbacks=self.fallbacks,
+            meta=dict(meta if meta is not None else self.meta),
+            descriptor_state=self.descriptor_state,
+        )
 
     @classmethod
     def load(cls, path) -> "GatedModel":
@@ -445,6 +432,47 @@ class FitCache:
 
 
 # ---- helpers --------------------------------------------------------------------------------------
+
+
+def write_model_file(
+    path, states: dict, min_class_samples: int, n_train: dict, fallbacks: dict, meta: dict, descriptor_state=None
+) -> Path:
+    """Write a model file from regressor states (atomically: temporary file, then rename); what
+    :meth:`GatedModel.save` writes, for a caller that holds states rather than fitted regressors (the online
+    learner's snapshots, :mod:`tcp.online.learner`).
+
+    Parameters
+    ----------
+    path : str or Path
+    states : dict
+        Regressor name (``"pooled"``, a class name) -> ``(class path, state)``: the regressor class that
+        :meth:`GatedModel.load` rebuilds it with (``from_state``) and its ``get_state()`` document.
+    min_class_samples, n_train, fallbacks, meta, descriptor_state
+        As the attributes of :class:`GatedModel`.
+    """
+    if POOLED not in states:
+        raise ValueError("a model file needs a pooled regressor")
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {}
+    regressors = {name: {"class": cls, "state": _encode(state, name, arrays)} for name, (cls, state) in states.items()}
+    document = {
+        "format": FORMAT,
+        "tcp_version": tcp.__version__,
+        "min_class_samples": int(min_class_samples),
+        "n_train": dict(n_train),
+        "fallbacks": dict(fallbacks),
+        "regressors": regressors,
+        "meta": _encode(dict(meta), "meta", arrays),
+    }
+    if descriptor_state is not None:
+        document["descriptor"] = _encode(descriptor_state, "descriptor", arrays)
+    try:
+        text = json.dumps(document)
+    except TypeError as e:
+        raise ValueError(f"model metadata is not JSON-serialisable: {e}") from None
+    arrays[_META_KEY] = np.array(text)
+    _write_npz(path, arrays)
+    return path
 
 
 def _write_npz(path: Path, arrays: dict) -> None:

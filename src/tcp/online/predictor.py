@@ -271,15 +271,8 @@ class Predictor:
             The speed is missing, not wanted or not a speed > 0.
         """
         speed, extrapolation = self.check_speed(speed)
-        feats, label = staged.features, staged.label
-        lab: np.ndarray
-        if self.combine == "none":
-            X, lab = feats, label
-        else:
-            X = contracts.combine_rois(feats[None], self.combine)
-            lab = np.asarray(label.any(keepdims=True))
-        if speed is not None:  # the model's last input column (tcp.model.speed)
-            X = append_speed(X, speed)
+        label = staged.label
+        X, lab = self.model_inputs(staged, speed)
         pred = self.model.predict(X, lab) if self.tnud_enabled else self.model.predict_pooled(X)
         fields = _prediction_fields(pred)
         if self.combine != "none":
@@ -295,6 +288,22 @@ class Predictor:
             speed_extrapolation=extrapolation,
             **fields,
         )
+
+    def model_inputs(self, staged: StagedFrame, speed=None) -> tuple[np.ndarray, np.ndarray]:
+        """The regressor's input rows of one staged frame and their TNUD labels, as the model was trained:
+        one row per ROI, or one per frame under ``pairing.combine``; the speed (m/s, a speed-aware model's
+        last column: :mod:`tcp.model.speed`) appended where given. Returns ``(X (k, d), non_uniform (k,))``
+        with k = 2 or 1. :meth:`regress` predicts these rows; the online learner (:mod:`tcp.online.learner`)
+        learns from them, with the window speed as the speed."""
+        feats, label = staged.features, staged.label
+        if self.combine == "none":
+            X, lab = feats, label
+        else:
+            X = contracts.combine_rois(feats[None], self.combine)
+            lab = np.asarray(label.any(keepdims=True))
+        if speed is not None:
+            X = append_speed(X, speed)
+        return np.asarray(X, dtype=np.float64), np.asarray(lab, dtype=bool)
 
     def check_image(self, image, source="image", calibration=None):
         """InputError unless ``image`` is an RGB uint8 array of the calibration's size."""
@@ -408,11 +417,17 @@ class Predictor:
 # ---- helpers ---------------------------------------------------------------------------------------
 
 
-def _build_stages(stage_cfgs, path) -> dict:
+def model_stage(meta: dict, kind: str, source):
+    """One stage of a model's metadata built (``stages.<kind>``, e.g. the motion stage the online learner labels
+    with); InputError naming ``source`` as :meth:`Predictor.load` raises for the image stages."""
+    return _build_stages(meta.get(contracts.META_STAGES), source, (kind,))[kind]
+
+
+def _build_stages(stage_cfgs, path, kinds=("tnud", "roi", "descriptor")) -> dict:
     from omegaconf import OmegaConf
 
     stages = {}
-    for kind in ("tnud", "roi", "descriptor"):
+    for kind in kinds:
         cfg = stage_cfgs.get(kind) if isinstance(stage_cfgs, dict) else None
         if not isinstance(cfg, dict) or "_target_" not in cfg:
             raise InputError(

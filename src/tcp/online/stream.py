@@ -55,7 +55,8 @@ import logging
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -66,70 +67,12 @@ from tcp.online.localgrid import GridSnapshot, LocalGrid, cells_in_quad
 from tcp.online.odometry import BEFORE, READY, ImuBuffer, OdometryBuffer, check_stamp
 from tcp.online.predictor import Predictor, StagedFrame
 from tcp.online.results import FramePrediction
+from tcp.online.streamconfig import StreamConfig
 from tcp.online.streamstats import STAGES, Counters, StreamStats
 
 log = logging.getLogger(__name__)
 SOURCE = "stream"
 """The ``source`` of the engine's :class:`~tcp.online.results.FramePrediction`: ``stream frame <frame id>``."""
-
-
-@dataclass(frozen=True)
-class StreamConfig:
-    """The engine's parameters (times in seconds of stream time, lengths in metres).
-
-    Attributes
-    ----------
-    queue_size : int
-        Frames that may wait to be computed (the one being computed aside); a newer frame pushes the
-        oldest out. 1 (the default, as an image node's ``queue_size=1`` subscription): under overload the
-        frame computed next is always the newest, so a frame's latency stays within its computation, the
-        one before it and the interval between frames; more frames of slack ride out bursts, each adding a
-        computation to the latency.
-    odom_wait : float
-        How long a frame waits for an odometry sample at or after its stamp.
-    odom_horizon : float
-        Odometry kept behind the newest sample (must exceed ``odom_wait``).
-    imu_horizon : float
-        IMU samples kept behind the newest one.
-    grid_size : int
-        Cells per side of the local grid.
-    resolution : float
-        Metres per grid cell (0.05: ``tcp predict --costmap``'s default).
-    max_age : float
-        An observation leaves the grid's fusion once older than this.
-    min_std : float
-        Floor of a ROI's standard deviation in the fusion's weights.
-    timing_window : int
-        Processed frames the timing summary is taken over.
-    recent_drops : int
-        Drops kept for :meth:`StreamEngine.recent_drops`.
-    """
-
-    queue_size: int = 1
-    odom_wait: float = 0.5
-    odom_horizon: float = 10.0
-    imu_horizon: float = 10.0
-    grid_size: int = 200
-    resolution: float = 0.05
-    max_age: float = 30.0
-    min_std: float = 1e-6
-    timing_window: int = 1000
-    recent_drops: int = 100
-
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.type == "int" and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
-                raise InputError("stream config", f"field {f.name!r} must be an integer >= 1, got {v!r}")
-            number = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-            if f.type == "float" and not (number and np.isfinite(v) and v > 0):
-                raise InputError("stream config", f"field {f.name!r} must be a finite number > 0, got {v!r}")
-        if self.odom_horizon <= self.odom_wait:
-            raise InputError(
-                "stream config",
-                f"field 'odom_horizon' ({self.odom_horizon}) must exceed 'odom_wait' ({self.odom_wait}): a frame "
-                "waiting for odometry needs the samples before its stamp",
-            )
 
 
 @dataclass(frozen=True)
@@ -225,6 +168,7 @@ class _Pending:
     frame_id: object
     image: object  # an array, or encoded bytes
     received: float  # time.perf_counter() at submission
+    slot: Any = None  # its place in the learning's pairing (tcp.online.learning), when the engine learns
 
 
 @dataclass
@@ -266,10 +210,16 @@ class StreamEngine:
         Called with each :class:`StreamResult`.
     on_drop : callable, optional
         Called with each :class:`Dropped`.
+    learning : tcp.online.learning.EngineLearning, optional
+        Learn while driving (``learn=true``): every sample and frame also goes to it, and it learns between
+        frames in the computing thread (:mod:`tcp.online.learning`).
     """
 
-    def __init__(self, predictor: Predictor, config: StreamConfig | None = None, on_result=None, on_drop=None):
+    def __init__(
+        self, predictor: Predictor, config: StreamConfig | None = None, on_result=None, on_drop=None, learning=None
+    ):
         self.predictor = predictor
+        self.learning = learning
         self.config = StreamConfig() if config is None else config
         self.on_result, self.on_drop = on_result, on_drop
         c = self.config
@@ -351,14 +301,16 @@ class StreamEngine:
                 pushed = self._drop_locked(
                     old, "queue_full", f"pushed out by frame {fid} (queue of {self.config.queue_size})"
                 )
-            self._queue.append(_Pending(t, fid, image, t_in))
+            slot = None if self.learning is None else self.learning.frame_submitted(t, fid)
+            self._queue.append(_Pending(t, fid, image, t_in, slot))
             self._cond.notify_all()
         if pushed is not None:
             self._deliver_drop(pushed)
 
-    def submit_odometry(self, stamp, z, x, heading, speed=None) -> None:
+    def submit_odometry(self, stamp, z, x, heading, speed=None, distance=None) -> None:
         """One odometry sample: pose ``(z, x, heading)`` (tcp's frame: :mod:`tcp.online.odometry`) and, where
-        the message has it, the forward speed from its twist (m/s).
+        the message has it, the forward speed from its twist (m/s); ``distance``: the path distance travelled
+        (m), where the odometry integrates one (a learning engine's pairing: :mod:`tcp.online.learning`).
 
         Raises
         ------
@@ -372,6 +324,8 @@ class StreamEngine:
             except InputError:
                 self._counters.refused["odometry"] += 1
                 raise
+            if self.learning is not None:
+                self.learning.odometry(t, float(z), float(x), None if distance is None else float(distance))
             self._advance(t)
             self._cond.notify_all()
 
@@ -389,6 +343,8 @@ class StreamEngine:
             except InputError:
                 self._counters.refused["imu"] += 1
                 raise
+            if self.learning is not None:
+                self.learning.imu(t, float(az))
             self._advance(t)
             self._cond.notify_all()
 
@@ -410,6 +366,10 @@ class StreamEngine:
         with self._compute:
             with self._cond:
                 job = self._next_job(flush)
+                if job is None and flush and self.learning is not None and self._taken is None and not self._queue:
+                    self.learning.finish()
+            if self.learning is not None:
+                self.learning.learn()
             return None if job is None else self._handle(job, flush)
 
     def process_pending(self, flush: bool = False) -> list:
@@ -464,6 +424,8 @@ class StreamEngine:
                 return
             with self._compute:
                 self._handle(job)
+                if self.learning is not None:
+                    self.learning.learn()
 
     # -- one frame ----------------------------------------------------------------------------------
 
@@ -539,6 +501,8 @@ class StreamEngine:
             else:
                 self._counters.record(outcome.timings)
         if isinstance(outcome, Dropped):
+            if taken.pending.slot is not None:
+                self.learning.frame_dropped(taken.pending.slot)
             self._deliver_drop(outcome)
         else:
             self._call(self.on_result, outcome)
@@ -551,6 +515,8 @@ class StreamEngine:
         image = decode_image_bytes(p.image, _where(p)) if isinstance(p.image, bytes) else p.image
         t1 = time.perf_counter()
         taken.staged = predictor.extract(image, p.frame_id, f"{SOURCE} frame {p.frame_id}")
+        if p.slot is not None:
+            self.learning.frame_computed(p.slot, taken.staged)
         t2 = time.perf_counter()
         taken.timings.update(decode=t1 - t0, image_stages=t2 - t1)
         if predictor.speed_input is None:
@@ -635,6 +601,8 @@ class StreamEngine:
             self._queue.clear()
             self._odometry.clear()
             self._imu.clear()
+            if self.learning is not None:
+                self.learning.reset()
             self._last_frame = self._now = None
             self.local_grid.reset()
         for d in drops:
@@ -656,6 +624,8 @@ class StreamEngine:
             self._counters.refused[stream] += 1
 
     def _drop_locked(self, p: _Pending, reason: str, detail: str) -> Dropped:
+        if p.slot is not None:
+            self.learning.frame_dropped(p.slot)
         d = Dropped(p.stamp, p.frame_id, reason, detail)
         self._count_drop_locked(d)
         return d

@@ -26,10 +26,10 @@ Phases (one process, pinned to one core unless ``--no-pin``):
     learner's own timings over the curve's last frames.
 ``refit``
     prediction of one frame (two rows) timed for ``--refit-seconds`` with no refit, then while a refit of the
-    pooled GP at the budget runs in its separate process (:class:`tcp.online.learner.Refitter`), unpinned
+    pooled GP at the budget runs (``--refit-rounds`` rounds, alternated) in its separate process (:class:`tcp.online.learner.Refitter`), unpinned
     (two cores: the refit takes the other).
 
-Writes ``curve.csv``, ``curve.png`` and logs the learning curve to an MLflow file store under ``--out``
+Writes ``curve.csv``, ``curve.png`` and logs the learning curve to an MLflow store (SQLite) under ``--out``
 (metrics with steps: :func:`tcp.online.learner.log_learning_curve`).
 """
 
@@ -41,6 +41,11 @@ from common import cpu_name, pin_to_one_core  # noqa: E402  (standard library on
 
 if "refit" not in sys.argv[1:]:  # the refit phase needs both cores (--phase refit); the rest is pinned
     pin_to_one_core(__file__)
+else:  # one thread for prediction here, one in the refit process: a core each
+    import os as _os
+
+    for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        _os.environ[_v] = "1"
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
@@ -200,7 +205,7 @@ def log_mlflow(curves: dict, out: Path) -> str:
 
     from tcp.online.learner import log_learning_curve
 
-    uri = (out / "mlruns").resolve().as_uri()
+    uri = f"sqlite:///{(out / 'mlflow.db').resolve()}"
     mlflow.set_tracking_uri(uri)
     mlflow.set_experiment("bench_online")
     for name, points in curves.items():
@@ -240,15 +245,17 @@ def refit_phase(samples, labels, factory, min_class, args) -> dict:
 
     warm = refitter.submit(learner._templates["pooled"], samples.X[:50], samples.y[:50], None)
     warm.result()  # the process started and its imports paid
-    quiet = times(args.refit_seconds)
     state = learner.model.regressors["pooled"].get_state()
-    fut = refitter.submit(learner._templates["pooled"], state["X_train"], state["y_train"], None)
-    busy = []
-    t0 = time.perf_counter()
-    while not fut.done():
-        busy.append(times(0.5))
-    refit_s = time.perf_counter() - t0
-    busy = np.concatenate(busy) if busy else np.empty(0)
+    quiet, busy, refit_s = [], [], []
+    for _ in range(args.refit_rounds):  # alternated, so that the machine's other load falls on both alike
+        quiet.append(times(args.refit_seconds))
+        fut = refitter.submit(learner._templates["pooled"], state["X_train"], state["y_train"], None)
+        t0 = time.perf_counter()
+        while not fut.done():
+            busy.append(times(0.25))
+        refit_s.append(time.perf_counter() - t0)
+    quiet, busy = np.concatenate(quiet), np.concatenate(busy) if busy else np.empty(0)
+    refit_s = float(np.median(refit_s))
     learner.close()
     return {"quiet": quiet, "busy": busy, "refit_seconds": refit_s, "n": int(state["X_train"].shape[0])}
 
@@ -258,7 +265,8 @@ def main(argv=None) -> int:
     ap.add_argument("--held-out", default="run_003")
     ap.add_argument("--budget", type=int, default=2000)
     ap.add_argument("--refit-every", type=int, default=250)
-    ap.add_argument("--refit-seconds", type=float, default=10.0)
+    ap.add_argument("--refit-seconds", type=float, default=4.0, help="quiet seconds per round (default 4)")
+    ap.add_argument("--refit-rounds", type=int, default=5, help="rounds of quiet, then a refit (default 5)")
     ap.add_argument("--offline-minutes", default="1,2,3,4,5,7,10,15,20,30")
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_online"))
     ap.add_argument("--phase", default="all", choices=("all", "refit"))
@@ -309,7 +317,7 @@ def main(argv=None) -> int:
         print(f"| no refit | {np.median(q):.3f} | {np.percentile(q, 95):.3f} | {q.size} |")
         if b.size:
             print(
-                f"| during a refit ({r['refit_seconds']:.1f} s, other process) | {np.median(b):.3f} | {np.percentile(b, 95):.3f} | {b.size} |"
+                f"| during a refit (median {r['refit_seconds']:.1f} s, other process) | {np.median(b):.3f} | {np.percentile(b, 95):.3f} | {b.size} |"
             )
             print(f"p95 ratio during/without: {np.percentile(b, 95) / np.percentile(q, 95):.3f} (goal <= 1.10)")
     return 0

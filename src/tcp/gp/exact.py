@@ -229,9 +229,10 @@ class ExactGPRegressor(FittedGP):
         warm : dict, optional
             A warm start: the ``params`` of an earlier fit's :meth:`get_state` (the GPyTorch parameters by
             name; buffers such as a speed kernel's training speed range are taken from ``X``, not from it).
-            It replaces the first start (:meth:`_start`); random restarts are drawn as usual. Used by the
-            online learner's background refits (:mod:`tcp.online.learner`), whose data grow a little
-            between fits, so the optimum moves little.
+            It is tried as one more start, after the first (:meth:`_start`) and any random restarts, and the
+            best optimum wins: the online learner's background refits (:mod:`tcp.online.learner`) use it,
+            and a warm start alone can keep a GP in a poor basin found on fewer data (``bench_online.py``
+            met an interpolating one: noise at its floor, a tiny length scale).
         """
         t0 = time.perf_counter()
         X = _check_X(X)
@@ -262,10 +263,12 @@ class ExactGPRegressor(FittedGP):
             starts.append({**starts[0], **self._random_start(d - self.speed_input, gen)})
         best = None
         iterations = evaluations = 0
-        for k, start in enumerate(starts):
+        if warm is not None:
+            starts.append({**starts[0], "warm": warm})
+        for start in starts:
             self._set_hypers(model, likelihood, start)
-            if k == 0 and warm is not None:
-                _load_warm(model, warm)
+            if "warm" in start:
+                _load_warm(model, start["warm"])
             lml, its, evals, status = self._optimise(model, likelihood, Xs, ys, trace=self._trace)
             iterations += its
             evaluations += evals

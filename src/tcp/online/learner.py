@@ -121,11 +121,13 @@ class Refitter:
     """One background process that refits GPs (:func:`refit_state`), one job at a time.
 
     The process is started (``spawn``: no state of the caller's threads is inherited) on the first job and
-    kept; its first job pays its imports. ``inline=True`` fits in the calling thread instead (tests, and a
-    benchmark's deterministic replay)."""
+    kept; its first job pays its imports. It computes with ``threads`` threads (torch's and the BLAS pools':
+    one by default, so that on two cores the refit takes one and prediction keeps the other). ``inline=True``
+    fits in the calling thread instead (tests, and a benchmark's deterministic replay)."""
 
-    def __init__(self, inline: bool = False):
+    def __init__(self, inline: bool = False, threads: int = 1):
         self.inline = bool(inline)
+        self.threads = int(threads)
         self._pool: ProcessPoolExecutor | None = None
 
     def submit(self, template: dict, X: np.ndarray, y: np.ndarray, warm: dict | None) -> Future:
@@ -137,13 +139,24 @@ class Refitter:
                 done.set_exception(e)
             return done
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+            self._pool = ProcessPoolExecutor(
+                1, mp_context=multiprocessing.get_context("spawn"), initializer=_one_thread, initargs=(self.threads,)
+            )
         return self._pool.submit(refit_state, template, X, y, warm)
 
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
+
+
+def _one_thread(threads: int) -> None:
+    """The refit process's initializer: torch's threads and the BLAS pools capped at ``threads``."""
+    import torch  # deferred: the refit process's own imports
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(threads)
+    threadpool_limits(threads)
 
 
 @dataclass

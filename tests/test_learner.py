@@ -12,7 +12,7 @@ from tcp.data.runlog import read_runlog
 from tcp.gp.exact import ExactGPRegressor
 from tcp.model.gated import CLASSES, POOLED, GatedModel
 from tcp.online.learner import LearnConfig, OnlineLearner, Refitter, held_out_error, refit_state
-from tcp.online.learning import EngineLearning, model_pairing
+from tcp.online.learning import EngineLearning, model_pairing, validation_rows
 from tcp.online.predictor import Predictor
 from tcp.online.stream import StreamEngine, StreamResult
 
@@ -228,7 +228,17 @@ def feed(engine, run):
 @pytest.mark.slow
 def test_the_engine_learns_every_labelled_frame_with_the_data_sets_rows(trained, run):
     predictor = Predictor.load(trained["model_path"])
-    learning = EngineLearning(predictor, LearnConfig(refit_every=0, snapshot_every=0), imu_rate=run.imu_rate)
+    validation = validation_rows(predictor, trained["run"])  # the same run here: its rows are the data set's
+    np.testing.assert_allclose(validation[0], trained["samples"].X, rtol=1e-12)
+    np.testing.assert_array_equal(validation[1], trained["samples"].y)
+    np.testing.assert_array_equal(validation[2], trained["label"])
+    learning = EngineLearning(
+        predictor,
+        LearnConfig(refit_every=0, snapshot_every=0),
+        imu_rate=run.imu_rate,
+        validation=validation,
+        eval_every=2,
+    )
     n0 = predictor.model.regressors[POOLED].n
     out = feed(StreamEngine(predictor, learning=learning), run)
     assert all(isinstance(r, StreamResult) for r in out)
@@ -240,6 +250,11 @@ def test_the_engine_learns_every_labelled_frame_with_the_data_sets_rows(trained,
     np.testing.assert_array_equal(learnt_y, samples.y)  # and its targets, bit for bit
     info = learning.state(now=engine_time(run))
     assert info["frames"] == learnt_y.size // 2 and info["pairing_skipped"] == {}
+    assert [p["frames"] for p in learning.curve] == list(range(2, info["frames"] + 1, 2))
+    last = held_out_error(predictor.model, *validation)
+    if info["frames"] % 2 == 0:
+        assert learning.curve[-1]["rmse"] == pytest.approx(last["rmse"], rel=1e-12)
+    assert info["held_out"] == learning.curve[-1] and learning.curve[-1]["drive_seconds"] > 0
     learning.close()
 
 

@@ -23,10 +23,13 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from tcp.core import contracts
+from tcp.core.errors import InputError
 from tcp.core.schema import PairingConfig
 from tcp.model.speed import append_speed
-from tcp.online.learner import LearnConfig, OnlineLearner, Refitter
+from tcp.online.learner import LearnConfig, OnlineLearner, Refitter, held_out_error
 from tcp.online.pairing import StreamPairer
 from tcp.online.predictor import Predictor, model_stage
 
@@ -46,6 +49,23 @@ def model_pairing(meta: dict) -> dict:
     return {**defaults, **dict(meta.get(contracts.META_PAIRING) or {})}
 
 
+def validation_rows(predictor: Predictor, run_path) -> tuple:
+    """A held-out run's model input rows, targets and TNUD labels, as the model's experiment forms them
+    (:func:`tcp.data.dataset.build_samples` with the model's stages and pairing; the window speed appended for
+    a speed-aware model): ``(X, y, non_uniform)``. Its image stages run once (their outputs are cached)."""
+    from tcp.data.dataset import build_samples  # deferred: only a learning engine given a validation run
+
+    meta = predictor.model.meta
+    stages = {**predictor.stages, "motion": model_stage(meta, "motion", predictor.source)}
+    pairing = {**model_pairing(meta), "combine": predictor.combine}
+    samples = build_samples([run_path], stages, dict(meta[contracts.META_STAGES]), pairing, workers=1, progress=False)
+    if len(samples) == 0:
+        raise InputError(run_path, "the validation run gives no labelled sample (see its pairing's skip counts)")
+    X = samples.X if predictor.speed_input is None else append_speed(samples.X, samples.speed)
+    nu = samples.labels(predictor.stages["tnud"]) if predictor.tnud_enabled else np.zeros(len(samples), bool)
+    return X, samples.y, nu
+
+
 class EngineLearning:
     """Streaming pairing and the online learner, as the engine drives them.
 
@@ -58,9 +78,21 @@ class EngineLearning:
         The IMU's nominal rate (Hz): the motion stage's sampling rate (the offline pairing takes the run's
         median; the default peak-to-peak target does not read it).
     refitter : Refitter, optional
+    validation : tuple, optional
+        ``(X, y, non_uniform)`` of a held-out run (:func:`validation_rows`): its error (:func:`held_out_error`)
+        is measured every ``eval_every`` frames learnt, and kept as the learning curve (:attr:`curve`).
+    eval_every : int
     """
 
-    def __init__(self, predictor: Predictor, config: LearnConfig | None = None, imu_rate: float = 100.0, refitter=None):
+    def __init__(
+        self,
+        predictor: Predictor,
+        config: LearnConfig | None = None,
+        imu_rate: float = 100.0,
+        refitter=None,
+        validation=None,
+        eval_every: int = 20,
+    ):
         meta = predictor.model.meta
         self.predictor = predictor
         self.learner = OnlineLearner(predictor.model, config, refitter or Refitter())
@@ -77,6 +109,10 @@ class EngineLearning:
         self._ready: list = []  # frames labelled by the pairing, not learnt yet
         self._finished = False
         self.t_first: float | None = None
+        self.t_last: float | None = None  # the stamp of the last frame learnt
+        self.validation = validation
+        self.eval_every = int(eval_every)
+        self.curve: list[dict] = []  # rows, frames, drive_seconds and held_out_error's fields, per evaluation
 
     # -- from the engine ------------------------------------------------------------------------------
 
@@ -146,12 +182,20 @@ class EngineLearning:
                 if self.predictor.speed_input is not None:
                     X = append_speed(X, item.speed)
                 self.learner.observe(X, item.y, nu)
+                self.t_last = item.t
                 learnt += 1
+                if self.validation is not None and self.learner.frames % self.eval_every == 0:
+                    self._evaluate()
         if later:
             with self._lock:
                 self._ready = later + self._ready
         self.learner.poll()
         return learnt
+
+    def _evaluate(self) -> None:
+        point = held_out_error(self.predictor.model, *self.validation)
+        drive = None if self.t_first is None or self.t_last is None else float(self.t_last - self.t_first)
+        self.curve.append({"rows": self.learner.rows, "frames": self.learner.frames, "drive_seconds": drive, **point})
 
     def state(self, now: float | None = None) -> dict[str, Any]:
         """The learning state (:meth:`OnlineLearner.state`) with the pairing's counts and the driving time."""
@@ -164,6 +208,7 @@ class EngineLearning:
             pairing_waiting=waiting,
             not_learnt=dict(self.counts),
             drive_seconds=None if (now is None or self.t_first is None) else float(now - self.t_first),
+            held_out=dict(self.curve[-1]) if self.curve else None,
         )
         return out
 

@@ -289,3 +289,27 @@ def test_a_speed_aware_set_that_becomes_one_speed_is_refactored_as_the_batch_gp(
         assert_batch(inc, X_test)
     inc.add(X[:10], y[:10])  # one speed again: every speaking speed left
     assert_batch(inc, X_test)
+
+
+def test_a_block_whose_schur_complement_does_not_factor_is_refactored_with_the_rest(fitted, monkeypatch):
+    """Where the bordered step fails (a duplicate at a near-zero noise), add() refactors the samples held and
+    the new block from scratch (the batch GP's jitter escalation): the result is still the batch GP."""
+    import tcp.gp.incremental as incremental
+
+    reg = fitted["rbf"]
+    X, y = make_data(12, seed=20)
+    inc = IncrementalGP.from_regressor(reg, budget=55, policy="redundant")
+    calls = []
+
+    def failing_once(hy, post, Xb, yb):
+        calls.append(Xb.shape[0])
+        return False if len(calls) == 1 else real_append(hy, post, Xb, yb)
+
+    real_append = incremental._append
+    monkeypatch.setattr(incremental, "_append", failing_once)
+    evicted = inc.add(X[:8], y[:8])
+    assert calls == [8] and inc.n == 55 and evicted.X.shape == (3, D)
+    assert_batch(inc, X[8:])
+    inc.add(X[8:], y[8:])  # the bordered step again, on the refactored factor
+    assert calls == [8, 4] and inc.n == 55
+    assert_batch(inc, X[:8])

@@ -14,6 +14,8 @@ Modules, from the bottom up:
   the report of how it ended (:func:`~tcp.gp.optimise.optimiser_status`).
 * :mod:`tcp.gp.exact` -- :class:`~tcp.gp.exact.ExactGPRegressor` (the fit, the cached posterior, the saved
   state) and :class:`~tcp.gp.exact.ExactGPConfig`.
+* :mod:`tcp.gp.incremental` -- :class:`~tcp.gp.incremental.IncrementalGP`: an exact GP's frozen
+  hyperparameters, its posterior updated one sample (or block) at a time under a data budget.
 * :mod:`tcp.gp.svgp` -- :class:`~tcp.gp.svgp.SvgpRegressor` and :class:`~tcp.gp.svgp.SvgpConfig`.
 
 The stage contract (:class:`tcp.stages.regressor.Regressor`) and the stages' registration

@@ -81,9 +81,9 @@ _MAX_BLOCK = 256
 removals: the buffers then never hold more than ``budget + _MAX_BLOCK`` samples."""
 
 _PANEL = 16
-"""Columns per matrix product in the rank-1 update of a removal (:func:`_rank1_update_shifted`): measured
-fastest of 16/32/64 at n = 2000 on the 2-core AMD EPYC VM (fewer Python steps against ``O(m^2 _PANEL)``
-flops)."""
+"""Columns per matrix product in the rank-1 update of a removal (:func:`_rank1_update_shifted`): of 4, 8, 12,
+16 and 32, 12 and 16 were fastest at n = 2000 on the 2-core AMD EPYC VM (interleaved runs; fewer Python steps
+against ``O(m^2 _PANEL)`` flops)."""
 
 _MIN_CAPACITY = 64
 _EXACT_CLASS = f"{ExactGPRegressor.__module__}.{ExactGPRegressor.__qualname__}"
@@ -208,8 +208,7 @@ class _Posterior:
         np.fill_diagonal(self.L, 1.0)
         self.X = np.zeros((capacity, d))
         self.y = np.zeros(capacity)
-        self.Xs = np.zeros((capacity, d))  # standardised (speed column 0 where the samples are one speed)
-        self.F = np.zeros((capacity, d))  # _Hypers.features of Xs
+        self.F = np.zeros((capacity, d))  # _Hypers.features of the standardised inputs
         self.F_sq = np.zeros(capacity)
         self.r = np.zeros(capacity)  # _Hypers.residual
         self.alpha = np.zeros(capacity)
@@ -226,7 +225,7 @@ class _Posterior:
         n = self.n
         out = _Posterior(capacity, self.X.shape[1], self.pdiag is not None)
         out.L[:n, :n] = self.L[:n, :n]
-        for name in ("X", "y", "Xs", "F", "F_sq", "r", "alpha", "pdiag"):
+        for name in ("X", "y", "F", "F_sq", "r", "alpha", "pdiag"):
             src = getattr(self, name)
             if src is not None:
                 getattr(out, name)[:n] = src[:n]
@@ -243,16 +242,16 @@ class _Posterior:
         """``alpha = L^{-T} L^{-1} r``: two triangular solves on the whole (identity-padded) factor."""
         self.alpha = _solve_lower(self.L, _solve_lower(self.L, self.padded(self.r[: self.n])), trans=True)
 
-    def store(self, at: int, X, y, Xs, F, r) -> None:
+    def store(self, at: int, X, y, F, r) -> None:
         """Write the per-sample arrays of ``len(X)`` samples from row ``at``."""
         sl = slice(at, at + X.shape[0])
-        self.X[sl], self.y[sl], self.Xs[sl], self.F[sl], self.r[sl] = X, y, Xs, F, r
+        self.X[sl], self.y[sl], self.F[sl], self.r[sl] = X, y, F, r
         self.F_sq[sl] = (F * F).sum(1)
 
     def drop_row(self, j: int) -> None:
         """Remove sample j from the per-sample arrays (the rows below move up by one)."""
         n = self.n
-        for name in ("X", "y", "Xs", "F", "F_sq", "r", "alpha", "pdiag"):
+        for name in ("X", "y", "F", "F_sq", "r", "alpha", "pdiag"):
             a = getattr(self, name)
             if a is not None:
                 a[j : n - 1] = a[j + 1 : n]  # numpy copies overlapping ranges through a buffer
@@ -313,16 +312,20 @@ def _rank1_update_shifted(L: np.ndarray, j0: int, n: int, p: np.ndarray, v: np.n
 def _remove(post: _Posterior, j: int) -> None:
     """Remove sample j from the factor, ``diag(K^{-1})`` and the per-sample arrays: ``O(n^2)``."""
     n, L = post.n, post.L
+    p = None
     if post.pdiag is not None:  # P e_j = L^{-T} L^{-1} e_j, before L changes
         e = np.zeros(post.capacity)
         e[j] = 1.0
-        q = _solve_lower(L, _solve_lower(L, e), trans=True)[:n]
+        x = _solve_lower(L, e)  # [0, 1 / l22, -L33^{-1} l32 / l22]: p comes with it
+        p = -x[j + 1 : n] * L[j, j]
+        q = _solve_lower(L, x, trans=True)[:n]
         post.pdiag[:n] -= q * q / q[j]
     if j < n - 1:
         v = L[j + 1 : n, j].copy()
-        rhs = np.zeros(post.capacity)
-        rhs[j + 1 : n] = v  # zero above: the solution is L33^{-1} v below row j, 0 above
-        p = _solve_lower(L, rhs)[j + 1 : n]
+        if p is None:
+            rhs = np.zeros(post.capacity)
+            rhs[j + 1 : n] = v  # zero above: the solution is L33^{-1} v below row j, 0 above
+            p = _solve_lower(L, rhs)[j + 1 : n]
         if j > 0:
             L[j : n - 1, :j] = L[j + 1 : n, :j]
         _rank1_update_shifted(L, j, n, p, v)
@@ -332,7 +335,7 @@ def _remove(post: _Posterior, j: int) -> None:
     post.n = n - 1
 
 
-def _append(hy: _Hypers, post: _Posterior, X, y, Xs, r) -> bool:
+def _append(hy: _Hypers, post: _Posterior, X: np.ndarray, y: np.ndarray) -> bool:
     """Extend the factor by k samples (the bordered Cholesky step of the module docstring), ``O(n^2 k)``.
 
     Returns False, changing nothing, where the Schur complement ``C - S^T S`` does not factor (a duplicate
@@ -340,6 +343,7 @@ def _append(hy: _Hypers, post: _Posterior, X, y, Xs, r) -> bool:
     from scipy.linalg import lapack, solve_triangular  # deferred: scipy is heavy to import
 
     n, k = post.n, X.shape[0]
+    Xs = hy.standardise(X, post.one_speed)
     F = hy.features(Xs)
     C = hy.block(Xs)
     C[np.diag_indices(k)] += hy.noise + post.jitter
@@ -359,7 +363,7 @@ def _append(hy: _Hypers, post: _Posterior, X, y, Xs, r) -> bool:
     if n:
         post.L[n : n + k, :n] = S[:n].T
     post.L[n : n + k, n : n + k] = Lc
-    post.store(n, X, y, Xs, F, r)
+    post.store(n, X, y, F, hy.residual(y, Xs))
     post.n = n + k
     return True
 
@@ -383,7 +387,7 @@ def _built(hy: _Hypers, X: np.ndarray, y: np.ndarray, capacity: int, redundant: 
     post.jitter = float(jitter)
     if post.pdiag is not None:  # diag(K^{-1}): the column norms squared of L^{-1}
         post.pdiag[:n] = (np.tril(_inverse_lower(L.numpy())) ** 2).sum(0)
-    post.store(0, X, y, Xs, F, hy.residual(y, Xs))
+    post.store(0, X, y, F, hy.residual(y, Xs))
     post.n = n
     post.solve_alpha()
     return post
@@ -418,10 +422,12 @@ class IncrementalGP:
     Two things the batch GP decides from the samples are decided the same way here, and each costs a
     refactorisation when it changes: whether a speed-aware GP's samples are one speed (their speeds' sd below
     :data:`~tcp.gp.predictive.SPEED_SD_MIN`: the training rows' speed column is then 0,
-    :func:`~tcp.gp.predictive._standardised_training_X`), and the jitter, which an append adds where the Schur
-    complement does not factor (then the whole set is refactored with the batch GP's escalation, and that
-    absolute jitter stays on the diagonal until :meth:`rebase`; the batch GP would drop it again once the
-    duplicate left, so only there do the two differ).
+    :func:`~tcp.gp.predictive._standardised_training_X`), and the jitter: where an append's Schur complement
+    does not factor, the whole set is refactored with the batch GP's escalation
+    (:func:`~tcp.gp.linalg.cholesky_with_jitter`), and that absolute jitter stays on the diagonal until
+    :meth:`rebase`. Only a set that is singular to rounding (an exact duplicate at a noise near 1e-16 of the
+    output scale) can tell the two apart: whether its factor fails then depends on the order of the
+    roundings, and the batch GP drops a jitter again once the duplicate has left.
 
     Parameters
     ----------
@@ -555,8 +561,7 @@ class IncrementalGP:
             if need > post.capacity:
                 post = post.resized(max(need, min(2 * post.capacity, self._budget + _MAX_BLOCK)))
                 self._core = (hy, post)
-            Xs = hy.standardise(Xb, post.one_speed)
-            if not _append(hy, post, Xb, yb, Xs, hy.residual(yb, Xs)):
+            if not _append(hy, post, Xb, yb):
                 post = self._rebuilt(hy, post, Xb, yb)
             self._added += Xb.shape[0]
             self._evict(hy, post, gone_X, gone_y)

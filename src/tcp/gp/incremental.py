@@ -35,17 +35,18 @@ loop over columns. Every factor lives in a buffer of ``capacity`` rows whose tra
 identity, so each BLAS call sees one contiguous triangular matrix (a view of the top-left n x n block
 would be copied by every SciPy call) and its solution is zero past row n.
 
-*The posterior.* After each :meth:`IncrementalGP.add`, ``alpha = L^{-T} L^{-1} r`` (two triangular solves,
-``O(n^2)``); a prediction is ``mean = m(x) + k_*^T alpha``, ``var_f = k(x, x) - |L^{-1} k_*|^2``, in the
-standardised units of :meth:`tcp.gp.exact.ExactGPRegressor.latent`, and :meth:`IncrementalGP.predict` is
-:func:`~tcp.gp.predictive.predictive_distribution` of it, as the batch GP's.
+*The posterior.* ``w = L^{-1} r`` costs ``O(n)`` per update: an append gives it the rows ``L_c^{-1} (r_c - S^T
+w)``; a removal keeps the rows above j and replaces those below by ``T^{-1} (w_3 + p w_j)``, in closed form
+``(T^{-1} z)_i = (z_i - p_i sum_{l < i} p_l z_l / t_{i-1}) / d_i``. After each :meth:`IncrementalGP.add`,
+``alpha = L^{-T} w`` (one triangular solve); a prediction is ``mean = m(x) + k_*^T alpha``, ``var_f = k(x, x) -
+|L^{-1} k_*|^2``, as :meth:`tcp.gp.exact.ExactGPRegressor.latent`'s, and :meth:`IncrementalGP.predict` is
+:func:`~tcp.gp.predictive.predictive_distribution` of it.
 
-*The redundant policy* needs ``diag(P)``, kept up to date: an append adds the row norms squared of
-``L^{-T} S L_c^{-T}`` to the old entries (``P``'s leading block gains ``(P B) (C - S^T S)^{-1} (P B)^T``) and
-appends the column norms squared of ``L_c^{-1}``; a removal subtracts ``P_aj^2 / P_jj`` (``P`` of the reduced
-set is ``P_aa - P_aj P_ja / P_jj``), ``P e_j`` from two triangular solves. ``1 / P_jj`` is sample j's
-leave-one-out predictive variance (Rasmussen & Williams 2006, eq. 5.12): the largest ``P_jj`` marks the sample
-the others explain best.
+*The redundant policy* keeps ``diag(P)``: an append adds the row norms squared of ``L^{-T} S L_c^{-T}`` to the
+old entries (``P``'s leading block gains ``(P B) (C - S^T S)^{-1} (P B)^T``) and appends the column norms squared
+of ``L_c^{-1}``; a removal subtracts ``P_aj^2 / P_jj`` (the reduced ``P`` is ``P_aa - P_aj P_ja / P_jj``), with
+``P e_j`` from two triangular solves. ``1 / P_jj`` is sample j's leave-one-out predictive variance (Rasmussen &
+Williams 2006, eq. 5.12): the largest ``P_jj`` marks the sample the others explain best.
 """
 
 from __future__ import annotations
@@ -78,14 +79,15 @@ the one the others predict best), recomputed after each removal."""
 
 _MAX_BLOCK = 256
 """An :meth:`IncrementalGP.add` of more samples is taken in blocks of this many, each followed by its
-removals: the buffers then never hold more than ``budget + _MAX_BLOCK`` samples."""
+removals: the buffers then never hold more than ``budget + _MAX_BLOCK`` samples. They grow by doubling below
+the budget and to ``budget + 1`` (or ``budget + k`` for the largest block of k seen) at it: every solve runs
+over the whole buffer (the identity past ``n``), so a buffer no larger than needed is a faster one."""
 
 _PANEL = 16
 """Columns per matrix product in the rank-1 update of a removal (:func:`_rank1_update_shifted`): of 4, 8, 12,
 16 and 32, 12 and 16 were fastest at n = 2000 on the 2-core AMD EPYC VM (interleaved runs; fewer Python steps
 against ``O(m^2 _PANEL)`` flops)."""
 
-_MIN_CAPACITY = 64
 _EXACT_CLASS = f"{ExactGPRegressor.__module__}.{ExactGPRegressor.__qualname__}"
 
 
@@ -147,14 +149,9 @@ class _Hypers:
 
     def state_fields(self) -> dict:
         """The state's fields other than the samples and ``info`` (copies)."""
-        head = {**self.head, "params": {k: v.copy() for k, v in self.head["params"].items()}}
-        return {
-            **head,
-            "x_mean": self.x_mean.copy(),
-            "x_std": self.x_std.copy(),
-            "y_mean": self.y_mean,
-            "y_std": self.y_std,
-        }
+        out = {**self.head, "params": {k: v.copy() for k, v in self.head["params"].items()}}
+        out.update(x_mean=self.x_mean.copy(), x_std=self.x_std.copy(), y_mean=self.y_mean, y_std=self.y_std)
+        return out
 
     def standardise(self, X: np.ndarray, speed_zero: bool = False) -> np.ndarray:
         """Standardised inputs; ``speed_zero``: the speed column set to 0, as a training set that is one speed
@@ -199,7 +196,7 @@ class _Hypers:
 
 class _Posterior:
     """The mutable part: the current samples in order of arrival (minus those removed), their standardised
-    forms, the factor ``L`` (Fortran order, lower triangle; the identity past ``n``), ``alpha`` and, for the
+    forms, the factor ``L`` (Fortran order, lower triangle; the identity past ``n``), ``w = L^{-1} r``, ``alpha`` and, for the
     redundant policy, ``diag(K^{-1})``. Every array has ``capacity`` rows; only the first ``n`` are samples."""
 
     def __init__(self, capacity: int, d: int, redundant: bool):
@@ -210,7 +207,7 @@ class _Posterior:
         self.y = np.zeros(capacity)
         self.F = np.zeros((capacity, d))  # _Hypers.features of the standardised inputs
         self.F_sq = np.zeros(capacity)
-        self.r = np.zeros(capacity)  # _Hypers.residual
+        self.w = np.zeros(capacity)  # L^{-1} r, r the _Hypers.residual
         self.alpha = np.zeros(capacity)
         self.pdiag = np.zeros(capacity) if redundant else None
         self.one_speed = False
@@ -225,7 +222,7 @@ class _Posterior:
         n = self.n
         out = _Posterior(capacity, self.X.shape[1], self.pdiag is not None)
         out.L[:n, :n] = self.L[:n, :n]
-        for name in ("X", "y", "F", "F_sq", "r", "alpha", "pdiag"):
+        for name in ("X", "y", "F", "F_sq", "w", "alpha", "pdiag"):
             src = getattr(self, name)
             if src is not None:
                 getattr(out, name)[:n] = src[:n]
@@ -239,33 +236,46 @@ class _Posterior:
         return out
 
     def solve_alpha(self) -> None:
-        """``alpha = L^{-T} L^{-1} r``: two triangular solves on the whole (identity-padded) factor."""
-        self.alpha = _solve_lower(self.L, _solve_lower(self.L, self.padded(self.r[: self.n])), trans=True)
+        """``alpha = L^{-T} w``: a triangular solve on the whole (identity-padded) factor."""
+        self.alpha = _solve_lower(self.L, self.padded(self.w[: self.n]), trans=True)
 
-    def store(self, at: int, X, y, F, r) -> None:
+    def store(self, at: int, X, y, F) -> None:
         """Write the per-sample arrays of ``len(X)`` samples from row ``at``."""
         sl = slice(at, at + X.shape[0])
-        self.X[sl], self.y[sl], self.F[sl], self.r[sl] = X, y, F, r
+        self.X[sl], self.y[sl], self.F[sl] = X, y, F
         self.F_sq[sl] = (F * F).sum(1)
 
     def drop_row(self, j: int) -> None:
-        """Remove sample j from the per-sample arrays (the rows below move up by one)."""
+        """Remove sample j from the per-sample arrays but ``w`` (the rows below move up by one)."""
         n = self.n
-        for name in ("X", "y", "F", "F_sq", "r", "alpha", "pdiag"):
+        for name in ("X", "y", "F", "F_sq", "alpha", "pdiag"):
             a = getattr(self, name)
             if a is not None:
                 a[j : n - 1] = a[j + 1 : n]  # numpy copies overlapping ranges through a buffer
+
+
+def _c1(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``t_{i-1}``, ``d_i`` and ``beta_i`` of the factor ``T`` of ``I + p p^T`` (module docstring)."""
+    t = 1.0 + np.cumsum(p * p)
+    t_prev = np.concatenate(([1.0], t[:-1]))
+    return t_prev, np.sqrt(t / t_prev), p / np.sqrt(t * t_prev)
+
+
+def _c1_solve(p: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``T^{-1} z`` for the factor ``T`` of ``I + p p^T``, in ``O(m)`` (module docstring)."""
+    t_prev, d, _ = _c1(p)
+    tau = np.concatenate(([0.0], np.cumsum(p * z)[:-1]))
+    return (z - p * tau / t_prev) / d
 
 
 def _panel_matrices(p: np.ndarray) -> np.ndarray:
     """The (:data:`_PANEL` + 1)-square matrices of :func:`_rank1_update_shifted`, one per panel of columns:
     ``[[D_J - triu(p_J beta_J^T), -p_J], [beta_J^T, 1]]`` (module docstring), ``p`` zero-padded to whole panels
     (a padded column has ``p = beta = 0``, ``d = 1``: it changes nothing)."""
-    t = 1.0 + np.cumsum(p * p)
-    t_prev = np.concatenate(([1.0], t[:-1]))
+    _, d, beta = _c1(p)
     nb = -(-p.shape[0] // _PANEL)
     pp, bb, dd = np.zeros(nb * _PANEL), np.zeros(nb * _PANEL), np.ones(nb * _PANEL)
-    pp[: p.shape[0]], bb[: p.shape[0]], dd[: p.shape[0]] = p, p / np.sqrt(t * t_prev), np.sqrt(t / t_prev)
+    pp[: p.shape[0]], bb[: p.shape[0]], dd[: p.shape[0]] = p, beta, d
     pp, bb, dd = pp.reshape(nb, _PANEL), bb.reshape(nb, _PANEL), dd.reshape(nb, _PANEL)
     G = np.zeros((nb, _PANEL + 1, _PANEL + 1))
     G[:, :_PANEL, :_PANEL] = -np.triu(pp[:, :, None] * bb[:, None, :])
@@ -285,12 +295,11 @@ def _rank1_update_shifted(L: np.ndarray, j0: int, n: int, p: np.ndarray, v: np.n
     """Replace the trailing block ``L33 = L[j0+1:n, j0+1:n]`` by the factor of ``L33 L33^T + v v^T`` and move it
     one row and one column up and left, to ``L[j0:n-1, j0:n-1]`` (in place; lower triangle).
 
-    ``p = L33^{-1} v`` is given. The columns go in panels of :data:`_PANEL` (module docstring): per panel one
-    product of the panel, with ``u`` as an extra column, by its matrix of :func:`_panel_matrices` gives the new
-    columns and the next ``u``; the panel is copied to a work array first (small enough to stay in cache), so
-    the product may write one column left, over columns already read: the shift needs no pass of its own.
-    The strict upper triangle of each diagonal block, where rounding leaves a residue of the cancelled terms,
-    is reset to 0 (the next removal's product reads it, times zeros, and a residue left there would grow)."""
+    ``p = L33^{-1} v`` is given. Per panel of :data:`_PANEL` columns (module docstring), the panel with ``u`` as
+    an extra column, copied to a work array that stays in cache, times its :func:`_panel_matrices` matrix gives
+    the new columns and the next ``u``, written one column left, over columns already read: the shift costs no
+    pass of its own. The strict upper triangle of each diagonal block, where rounding leaves a residue of the
+    cancelled terms, is reset to 0 (the next removal's product reads it, times zeros; left, it would grow)."""
     m = n - j0 - 1
     G = _panel_matrices(p)
     u = v.copy()
@@ -326,6 +335,7 @@ def _remove(post: _Posterior, j: int) -> None:
             rhs = np.zeros(post.capacity)
             rhs[j + 1 : n] = v  # zero above: the solution is L33^{-1} v below row j, 0 above
             p = _solve_lower(L, rhs)[j + 1 : n]
+        post.w[j : n - 1] = _c1_solve(p, post.w[j + 1 : n] + p * post.w[j])
         if j > 0:
             L[j : n - 1, :j] = L[j + 1 : n, :j]
         _rank1_update_shifted(L, j, n, p, v)
@@ -363,7 +373,9 @@ def _append(hy: _Hypers, post: _Posterior, X: np.ndarray, y: np.ndarray) -> bool
     if n:
         post.L[n : n + k, :n] = S[:n].T
     post.L[n : n + k, n : n + k] = Lc
-    post.store(n, X, y, F, hy.residual(y, Xs))
+    r = hy.residual(y, Xs)
+    post.w[n : n + k] = solve_triangular(Lc, r - S[:n].T @ post.w[:n] if n else r, lower=True)
+    post.store(n, X, y, F)
     post.n = n + k
     return True
 
@@ -387,8 +399,9 @@ def _built(hy: _Hypers, X: np.ndarray, y: np.ndarray, capacity: int, redundant: 
     post.jitter = float(jitter)
     if post.pdiag is not None:  # diag(K^{-1}): the column norms squared of L^{-1}
         post.pdiag[:n] = (np.tril(_inverse_lower(L.numpy())) ** 2).sum(0)
-    post.store(0, X, y, F, hy.residual(y, Xs))
+    post.store(0, X, y, F)
     post.n = n
+    post.w[:n] = _solve_lower(post.L, post.padded(hy.residual(y, Xs)))[:n]
     post.solve_alpha()
     return post
 
@@ -487,13 +500,13 @@ class IncrementalGP:
             X, y = _checked(hy, state["X_train"], state["y_train"])
             if policy == "oldest":
                 X, y = X[-budget:], y[-budget:]
-        capacity = min(max(_MIN_CAPACITY, 2 * X.shape[0]), budget + _MAX_BLOCK)
+        capacity = min(max(64, 2 * X.shape[0]), budget + 1)
         post = _built(hy, X, y, capacity, policy == "redundant")
         self = cls(hy, post, budget, policy)
         if post.n > budget:  # the redundant policy's trimming (not counted in info's incremental_evicted)
             self._evict(hy, post, [], [])
             post.solve_alpha()
-            self._core = (hy, post.resized(budget + _MAX_BLOCK))
+            self._core = (hy, post.resized(budget + 1))
             self._evicted = 0
         return self
 
@@ -518,11 +531,6 @@ class IncrementalGP:
     def capacity(self) -> int:
         """Rows of the buffers (the factor is ``capacity x capacity`` doubles): at most ``budget + 256``."""
         return self._core[1].capacity
-
-    @property
-    def jitter(self) -> float:
-        """The absolute jitter on the factor's diagonal (standardised units; 0 unless a sample needed it)."""
-        return self._core[1].jitter
 
     # -- updates ------------------------------------------------------------------------------------
 
@@ -559,7 +567,7 @@ class IncrementalGP:
             Xb, yb = X[start : start + _MAX_BLOCK], y[start : start + _MAX_BLOCK]
             need = post.n + Xb.shape[0]
             if need > post.capacity:
-                post = post.resized(max(need, min(2 * post.capacity, self._budget + _MAX_BLOCK)))
+                post = post.resized(max(need, min(2 * post.capacity, self._budget + 1)))
                 self._core = (hy, post)
             if not _append(hy, post, Xb, yb):
                 post = self._rebuilt(hy, post, Xb, yb)

@@ -265,17 +265,21 @@ def test_rebase_and_set_hypers_swap_hyperparameters_whole(fitted):
         inc.get_state()["params"]["covar_module.raw_outputscale"], params["covar_module.raw_outputscale"]
     )
     assert_batch(inc, X_test)
-    before = inc.get_state()
-    with pytest.raises(ValueError, match="takes 4 features, this GP's samples have 5"):
-        inc.rebase(ExactGPRegressor(max_iter=5).fit(X[:30, :4], y[:30]))
-    log_state = ExactGPRegressor(max_iter=5, target_transform="log").fit(X[:30], y[:30]).get_state()
     inc.add(X[110:111], [-1.0])  # a target the log transform refuses, now among the samples
-    before = inc.get_state()
-    with pytest.raises(ValueError, match="target_transform='log' needs y > 0"):
-        inc.rebase(log_state)
-    after = inc.get_state()
-    np.testing.assert_array_equal(after["X_train"], before["X_train"])
-    assert after["params"]["covar_module.raw_outputscale"] == before["params"]["covar_module.raw_outputscale"]
+    before, latent_before = inc.get_state(), inc.latent(X_test)
+    log_state = ExactGPRegressor(max_iter=5, target_transform="log").fit(X[:30], y[:30]).get_state()
+    for source, message in (
+        (ExactGPRegressor(max_iter=5).fit(X[:30, :4], y[:30]), "takes 4 features, this GP's samples have 5"),
+        (log_state, "target_transform='log' needs y > 0"),
+        ({**log_state, "params": {"covar_module.raw_outputscale": np.zeros(3)}}, "does not rebuild its posterior"),
+    ):
+        with pytest.raises(ValueError, match=message):  # a failed swap changes nothing
+            inc.rebase(source)
+        after = inc.get_state()
+        np.testing.assert_array_equal(after["X_train"], before["X_train"])
+        for key, value in before["params"].items():
+            np.testing.assert_array_equal(after["params"][key], value)
+        np.testing.assert_array_equal(inc.latent(X_test)[1], latent_before[1])
 
 
 def test_a_speed_aware_set_that_becomes_one_speed_is_refactored_as_the_batch_gp(fitted):

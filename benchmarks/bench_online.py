@@ -58,8 +58,9 @@ import numpy as np  # noqa: E402
 MINUTE = 60.0
 
 
-def default_samples():
-    """The default experiment's samples, its TNUD stage and its regressor factory (the composed default config)."""
+def default_samples(overrides=()):
+    """The default experiment's samples, its TNUD stage and its regressor factory (the composed default config,
+    with Hydra ``overrides``)."""
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
@@ -71,9 +72,9 @@ def default_samples():
 
     plugins.register_stages(conf_dir())
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train")
+        cfg = compose(config_name="train", overrides=list(overrides))
     stages = build_stages(cfg)
-    paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=False)
+    paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=True)
     samples = build_samples(
         paths, stages, {k: container(cfg[k]) for k in STAGE_KINDS}, container(cfg.pairing), progress=False
     )
@@ -260,6 +261,95 @@ def refit_phase(samples, labels, factory, min_class, args) -> dict:
     return {"quiet": quiet, "busy": busy, "refit_seconds": refit_s, "n": int(state["X_train"].shape[0])}
 
 
+PHOTOS = {
+    "asphalt": ("moon", 0.6),
+    "woodchip": ("immunohistochemistry", 0.4),
+    "tiles": ("brick", 0.9),
+    "stones": ("coins", 1.2),
+}
+"""The photo world: these types take their look from scikit-image's bundled photos (scale in m per image width),
+as docs/data.md's example world does; the other types keep the built-in looks."""
+
+
+def photo_world_overrides(out: Path, frames_per_run: int) -> list:
+    """Hydra overrides of the default data for the photo world (the photos written under ``out`` first)."""
+    import cv2
+    import skimage.data
+
+    from tcp.sim.config import SimConfig
+
+    files, scales = [], []
+    for t in SimConfig().terrain_types:
+        if t in PHOTOS:
+            name, scale = PHOTOS[t]
+            img = getattr(skimage.data, name)()
+            path = out / f"{name}.png"
+            cv2.imwrite(str(path), img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            files.append(str(path.resolve()))
+            scales.append(str(scale))
+        else:
+            files.append("null")
+            scales.append("null")
+    return [
+        f"+data.sim.terrain_texture_files=[{','.join(files)}]",
+        f"+data.sim.terrain_texture_scale_m=[{','.join(scales)}]",
+        f"+data.sim.frames_per_run={frames_per_run}",
+    ]
+
+
+def transfer(samples_a, labels_a, factory, min_class, args) -> None:
+    """A model trained offline on the built-in world (all its runs), deployed in the photo world and learning
+    there: minutes until its held-out error is within 10% of a model trained on the photo world offline."""
+    from tcp.model.gated import GatedModel
+    from tcp.online.learner import LearnConfig, OnlineLearner, Refitter, held_out_error
+
+    print(
+        f"photo world: {', '.join(f'{t}={p[0]}' for t, p in PHOTOS.items())}; simulating if not cached ...", flush=True
+    )
+    samples, stages, _, _ = default_samples(photo_world_overrides(args.out, args.photo_frames))
+    labels = samples.labels(stages["tnud"])
+    order, clock, runs = drive_order(samples, args.held_out)
+    frames = frames_of(samples, order)
+    pos = {int(i): c for i, c in zip(order, clock)}
+    frame_clock = np.asarray([max(pos[int(i)] for i in f) for f in frames])
+    held = np.flatnonzero(samples.run == args.held_out)
+    Xh, yh, nh = samples.X[held], samples.y[held], labels[held]
+    train = np.concatenate(frames)
+    own = held_out_error(
+        GatedModel(factory, min_class).fit(samples.X[train], samples.y[train], labels[train]), Xh, yh, nh
+    )
+    prior = GatedModel(factory, min_class).fit(samples_a.X, samples_a.y, labels_a)
+    before = held_out_error(prior, Xh, yh, nh)
+    print(
+        f"photo world: {len(frames)} frames driven ({frame_clock[-1] / MINUTE:.1f} min), held out {args.held_out} ({held.size} rows)"
+    )
+    print(f"model of the photo world, offline: rmse {own['rmse']:.4f}, coverage {own['coverage']:.3f}")
+    print(f"model of the built-in world, deployed as is: rmse {before['rmse']:.4f}, coverage {before['coverage']:.3f}")
+    cfg = LearnConfig(budget=args.budget, refit_every=args.refit_every, snapshot_every=0)
+    learner = OnlineLearner(prior, cfg, Refitter(inline=True))
+    goal, reached, next_minute = 1.1 * own["rmse"], None, MINUTE
+    print("| minute | rows | online RMSE | coverage |")
+    print("|---|---|---|---|")
+    for k, rows in enumerate(frames):
+        learner.observe(samples.X[rows], samples.y[rows[0]], labels[rows])
+        learner.wait()
+        if frame_clock[k] >= next_minute or k == len(frames) - 1:
+            e = held_out_error(learner.model, Xh, yh, nh)
+            print(
+                f"| {next_minute / MINUTE:.0f} | {learner.rows} | {e['rmse']:.4f} | {e['coverage']:.3f} |", flush=True
+            )
+            if reached is None and e["rmse"] <= goal:
+                reached = (frame_clock[k], e)
+            next_minute += MINUTE
+    learner.close()
+    if reached is None:
+        print(f"never within 10% of the photo world's offline model ({goal:.4f}) in {frame_clock[-1] / MINUTE:.1f} min")
+    else:
+        print(
+            f"within 10% of the photo world's offline model ({goal:.4f}) after {reached[0] / MINUTE:.1f} min of driving (coverage then {reached[1]['coverage']:.3f})"
+        )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--held-out", default="run_003")
@@ -269,7 +359,8 @@ def main(argv=None) -> int:
     ap.add_argument("--refit-rounds", type=int, default=5, help="rounds of quiet, then a refit (default 5)")
     ap.add_argument("--offline-minutes", default="1,2,3,4,5,7,10,15,20,30")
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_online"))
-    ap.add_argument("--phase", default="all", choices=("all", "refit"))
+    ap.add_argument("--phase", default="all", choices=("all", "transfer", "refit"))
+    ap.add_argument("--photo-frames", type=int, default=200, help="frames per run of the photo world (default 200)")
     ap.add_argument("--cpu", default="0")
     ap.add_argument("--no-pin", action="store_true")
     args = ap.parse_args(argv)
@@ -285,7 +376,7 @@ def main(argv=None) -> int:
     print(
         f"tcp online learning benchmark on {cpu_name()}, load {os.getloadavg()[0]:.1f}; torch threads {torch.get_num_threads()}"
     )
-    if args.phase in ("all", "curve"):
+    if args.phase == "all":
         order, clock, runs = drive_order(samples, args.held_out)
         frames = frames_of(samples, order)
         pos = {int(i): c for i, c in zip(order, clock)}
@@ -307,6 +398,8 @@ def main(argv=None) -> int:
         write_curve(points, args.out, "curve")
         print(f"plot: {plot(curves, args.out)}; MLflow: {log_mlflow(curves, args.out)}")
         report(points, final, state, upd, args)
+    if args.phase in ("all", "transfer"):
+        transfer(samples, labels, factory, min_class, args)
     if args.phase == "all":
         print("the refit phase runs unpinned, on its own: --phase refit")
     if args.phase == "refit":
@@ -327,10 +420,10 @@ def report(points, final, state, upd, args) -> None:
     goal = 1.1 * final["rmse"]
     within = next((p for p in points if p["online_rmse"] <= goal), None)
     print()
-    print("| minute | rows | online RMSE | online coverage | offline so far RMSE | final offline RMSE |")
-    print("|---|---|---|---|---|---|")
+    print("| minute | rows | online RMSE | online coverage | offline so far RMSE | its coverage | final offline RMSE |")
+    print("|---|---|---|---|---|---|---|")
     for p in points:
-        off = f"{p['offline_rmse']:.4f}" if "offline_rmse" in p else ""
+        off = f"{p['offline_rmse']:.4f} | {p['offline_coverage']:.3f}" if "offline_rmse" in p else " | "
         print(
             f"| {p['minute']:.0f} | {p['rows']} | {p['online_rmse']:.4f} | {p['online_coverage']:.3f} | {off} | {final['rmse']:.4f} |"
         )

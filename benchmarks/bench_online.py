@@ -327,20 +327,19 @@ def transfer(samples_a, labels_a, factory, min_class, args) -> None:
     print(f"model of the built-in world, deployed as is: rmse {before['rmse']:.4f}, coverage {before['coverage']:.3f}")
     cfg = LearnConfig(budget=args.budget, refit_every=args.refit_every, snapshot_every=0)
     learner = OnlineLearner(prior, cfg, Refitter(inline=True))
-    goal, reached, next_minute = 1.1 * own["rmse"], None, MINUTE
-    print("| minute | rows | online RMSE | coverage |")
+    step = args.transfer_step
+    goal, reached, next_at = 1.1 * own["rmse"], None, step
+    print(f"| minute (every {step:g} s) | rows | online RMSE | coverage |")
     print("|---|---|---|---|")
     for k, rows in enumerate(frames):
         learner.observe(samples.X[rows], samples.y[rows[0]], labels[rows])
         learner.wait()
-        if frame_clock[k] >= next_minute or k == len(frames) - 1:
+        if frame_clock[k] >= next_at or k == len(frames) - 1:
             e = held_out_error(learner.model, Xh, yh, nh)
-            print(
-                f"| {next_minute / MINUTE:.0f} | {learner.rows} | {e['rmse']:.4f} | {e['coverage']:.3f} |", flush=True
-            )
+            print(f"| {next_at / MINUTE:.2f} | {learner.rows} | {e['rmse']:.4f} | {e['coverage']:.3f} |", flush=True)
             if reached is None and e["rmse"] <= goal:
                 reached = (frame_clock[k], e)
-            next_minute += MINUTE
+            next_at += step
     learner.close()
     if reached is None:
         print(f"never within 10% of the photo world's offline model ({goal:.4f}) in {frame_clock[-1] / MINUTE:.1f} min")
@@ -360,6 +359,7 @@ def main(argv=None) -> int:
     ap.add_argument("--offline-minutes", default="1,2,3,4,5,7,10,15,20,30")
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_online"))
     ap.add_argument("--phase", default="all", choices=("all", "transfer", "refit"))
+    ap.add_argument("--transfer-step", type=float, default=15.0, help="seconds between transfer evaluations")
     ap.add_argument("--photo-frames", type=int, default=200, help="frames per run of the photo world (default 200)")
     ap.add_argument("--cpu", default="0")
     ap.add_argument("--no-pin", action="store_true")

@@ -70,6 +70,7 @@ nav:
   - Data: data.md
   - Prediction: prediction.md
   - The ROS 1 node: ros.md
+  - Learning while driving: learning.md
   - Writing a plugin: plugins.md
   - Reliability: reliability.md
   - Benchmarks: benchmarks.md

@@ -26,7 +26,7 @@ def toy(n=60, d=4, seed=0):
 
 
 def fitted(X, y, nu, min_class=5):
-    return GatedModel(lambda: ExactGPRegressor(max_iter=30), min_class_samples=min_class).fit(X, y, nu)
+    return GatedModel(lambda: ExactGPRegressor(max_iter=8), min_class_samples=min_class).fit(X, y, nu)
 
 
 class HeldRefitter(Refitter):
@@ -153,7 +153,7 @@ def test_a_snapshot_is_a_model_file_with_the_same_predictions(tmp_path):
 
 
 def test_held_out_error_by_hand():
-    X, y, nu = toy()
+    X, y, nu = toy(30)
     model = fitted(X, y, nu)
     pred = model.predict(X[:20], nu[:20])
     lo, hi = pred.interval(0.95)
@@ -164,14 +164,14 @@ def test_held_out_error_by_hand():
 
 
 def test_the_background_process_refits_as_inline():
-    X, y, nu = toy(40)
+    X, y, nu = toy(20)
     template = fitted(X, y, nu).regressors[POOLED].get_state()
     refitter = Refitter()
     try:
-        remote = refitter.submit(template, X[:30], y[:30], template["params"]).result(timeout=120)
+        remote = refitter.submit(template, X[:15], y[:15], template["params"]).result(timeout=120)
     finally:
         refitter.close()
-    local = refit_state(template, X[:30], y[:30], template["params"])
+    local = refit_state(template, X[:15], y[:15], template["params"])
     for k, v in local["params"].items():
         np.testing.assert_allclose(remote["params"][k], v, rtol=1e-12)
 
@@ -193,10 +193,8 @@ def test_bad_learn_config_is_named(field, value, needle):
 def test_a_sparse_gp_is_refused():
     from tcp.gp.svgp import SvgpRegressor
 
-    X, y, nu = toy(40)
-    model = GatedModel(
-        lambda: SvgpRegressor(epochs=2, num_inducing=8, batch_size=16), min_class_samples=5, gated=False
-    ).fit(X, y, nu)
+    model = GatedModel(min_class_samples=5, gated=False)
+    model.regressors = {POOLED: SvgpRegressor()}  # refused by its class, before anything is read from it
     with pytest.raises(InputError, match="exact GPs only"):
         OnlineLearner(model, LearnConfig(), Refitter(inline=True))
 

@@ -152,6 +152,25 @@ def test_a_snapshot_is_a_model_file_with_the_same_predictions(tmp_path):
     assert loaded.n_train[POOLED] == 60
 
 
+def test_from_empty_the_prior_then_a_snapshot_with_the_classes_learnt(tmp_path):
+    X, y, nu = toy(40)
+    model = fitted(X, y, nu)
+    prior = model.regressors[POOLED].get_state()
+    learner = OnlineLearner(model, LearnConfig(start="empty", refit_every=0, snapshot_every=0), Refitter(inline=True))
+    assert all(gp.n == 0 for gp in model.regressors.values())
+    pred = model.predict_pooled(X[:3])  # no sample: the prior, in target units
+    scale = float(prior["y_std"])
+    np.testing.assert_allclose(pred.mean, prior["y_mean"], rtol=1e-12)
+    outputscale = float(ExactGPRegressor.from_state(prior).info()["outputscale"])
+    np.testing.assert_allclose(pred.std_f, np.sqrt(outputscale) * scale, rtol=1e-10)
+    uniform = np.flatnonzero(~nu)[:6]
+    for i in uniform:
+        learner.observe(X[i : i + 1], y[i], nu[i : i + 1])
+    loaded = GatedModel.load(learner.snapshot(tmp_path / "s.npz"))
+    assert set(loaded.regressors) == {POOLED, "uniform"} and "non_uniform" in loaded.fallbacks
+    np.testing.assert_array_equal(loaded.regressors["uniform"].get_state()["X_train"], X[uniform])
+
+
 def test_held_out_error_by_hand():
     X, y, nu = toy(30)
     model = fitted(X, y, nu)

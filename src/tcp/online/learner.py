@@ -260,7 +260,7 @@ class OnlineLearner:
         every = self.config.refit_every
         if not every:
             return
-        for name, gp in self.model.regressors.items():
+        for name, gp in list(self.model.regressors.items()):
             # early on, a refit each time the samples double (its data are what the hyperparameters lack most);
             # then every refit_every new rows
             due = min(every, max(self.config.min_refit_samples, self._fitted_on.get(name, 0)))
@@ -334,10 +334,17 @@ class OnlineLearner:
         if target is None:
             raise ValueError("no snapshot path: give one, or set LearnConfig.snapshot")
         path = Path(target)
-        states = {name: (_EXACT_CLASS, gp.get_state()) for name, gp in self.model.regressors.items()}
-        meta = {**self.model.meta, "online": self.state()}
         m = self.model
-        write_model_file(path, states, m.min_class_samples, m.n_train, m.fallbacks, meta, m.descriptor_state)
+        gps = list(m.regressors.items())
+        states = {name: (_EXACT_CLASS, gp.get_state()) for name, gp in gps if gp.n > 0}
+        if POOLED not in states:
+            raise ValueError("the pooled GP holds no sample yet: nothing to snapshot")
+        fallbacks = dict(m.fallbacks)  # a class GP with no sample yet (start: empty) predicts with the pooled one
+        fallbacks.update(
+            {name: "no sample learnt yet; routed to the pooled regressor" for name, gp in gps if gp.n == 0}
+        )
+        meta = {**m.meta, "online": self.state()}
+        write_model_file(path, states, m.min_class_samples, m.n_train, fallbacks, meta, m.descriptor_state)
         self.snapshots += 1
         return path
 
@@ -347,7 +354,7 @@ class OnlineLearner:
         update time (median and p95, ms)."""
         upd = np.asarray(self.update_seconds[-1000:]) * 1e3
         return {
-            "samples": {name: int(gp.n) for name, gp in self.model.regressors.items()},
+            "samples": {name: int(gp.n) for name, gp in list(self.model.regressors.items())},
             "budget": self.config.budget,
             "policy": self.config.policy,
             "frames": self.frames,

@@ -78,7 +78,9 @@ def test_a_refit_swaps_in_with_the_rows_that_came_meanwhile():
     X, y, nu = toy(90)
     model = fitted(X[:30], y[:30], nu[:30])
     refitter = HeldRefitter()
-    learner = OnlineLearner(model, LearnConfig(refit_every=10, snapshot_every=0, min_refit_samples=5), refitter)
+    learner = OnlineLearner(
+        model, LearnConfig(refit_every=10, refit_growth=10, snapshot_every=0, min_refit_samples=5), refitter
+    )
     before = model.regressors[POOLED].get_state()["params"]
     for i in range(30, 40, 2):
         learner.observe(X[i : i + 2], y[i], nu[i : i + 2])
@@ -100,6 +102,25 @@ def test_a_refit_swaps_in_with_the_rows_that_came_meanwhile():
         np.testing.assert_array_equal(state["params"][k], v)  # the refit's hyperparameters, swapped in as they are
     np.testing.assert_allclose(state["x_mean"], X[:40].mean(0))  # constants of the refit's data, then frozen
     batch_equal(gp, X[50:60])
+
+
+def test_refits_come_as_the_samples_grow_by_a_quarter_then_every_refit_every_rows():
+    X, y, nu = toy(120)
+    model = GatedModel(lambda: ExactGPRegressor(max_iter=8), min_class_samples=5, gated=False).fit(
+        X[:40], y[:40], nu[:40]
+    )
+    refitter = HeldRefitter()
+    cfg = LearnConfig(refit_every=12, refit_growth=0.25, min_refit_samples=5, snapshot_every=0)
+    learner = OnlineLearner(model, cfg, refitter)
+    starts = []
+    for i in range(40, 120):
+        learner.observe(X[i : i + 1], y[i], nu[i : i + 1])
+        if len(refitter.jobs) > len(starts):
+            starts.append(model.regressors[POOLED].n)
+            refitter.finish_all()
+            learner.wait()
+    # fitted on 40: due after 10 rows (a quarter); on 50: 12 (a quarter, 12.5, capped by refit_every = 12) ...
+    assert starts[:3] == [50, 62, 74] and all(b - a == 12 for a, b in zip(starts[1:], starts[2:]))
 
 
 def test_a_class_without_its_own_gp_gets_one_once_it_has_rows():

@@ -66,9 +66,12 @@ class LearnConfig:
     start : {"model", "empty"}
         See :data:`STARTS`.
     refit_every : int
-        New rows of a GP between two background refits of its hyperparameters (0: never refit). Until a GP's
-        last fit saw that many samples, it is refitted each time its samples double (from
-        ``min_refit_samples``): early, the hyperparameters lack data most.
+        New rows of a GP between two background refits of its hyperparameters (0: never refit), at most.
+        Sooner while the GP is small: once its samples have grown by ``refit_growth`` of those its last fit
+        saw (and by at least ``min_refit_samples``): early, the hyperparameters lack data most.
+    refit_growth : float
+        See ``refit_every`` (0.25: a refit each time the samples grow by a quarter, until that is
+        ``refit_every`` rows).
     min_refit_samples : int
         A GP is refitted only once it holds this many samples; a class without its own GP in the model gets
         one (fitted from nothing in the background) once this many of its rows have come.
@@ -82,6 +85,7 @@ class LearnConfig:
     policy: str = "oldest"
     start: str = "model"
     refit_every: int = 250
+    refit_growth: float = 0.25
     min_refit_samples: int = 30
     snapshot_every: int = 100
     snapshot: str | None = None
@@ -97,6 +101,9 @@ class LearnConfig:
             raise InputError("learn config", f"field 'policy' is {self.policy!r}; allowed: {list(POLICIES)}")
         if self.start not in STARTS:
             raise InputError("learn config", f"field 'start' is {self.start!r}; allowed: {list(STARTS)}")
+        g = self.refit_growth
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 < g <= 10:
+            raise InputError("learn config", f"field 'refit_growth' must be a number in (0, 10], got {g!r}")
         if self.min_refit_samples < 3:
             raise InputError("learn config", f"field 'min_refit_samples' must be >= 3, got {self.min_refit_samples}")
 
@@ -263,7 +270,8 @@ class OnlineLearner:
         for name, gp in list(self.model.regressors.items()):
             # early on, a refit each time the samples double (its data are what the hyperparameters lack most);
             # then every refit_every new rows
-            due = min(every, max(self.config.min_refit_samples, self._fitted_on.get(name, 0)))
+            grown = int(self.config.refit_growth * self._fitted_on.get(name, 0))
+            due = min(every, max(self.config.min_refit_samples, grown))
             if name not in self._refits and self._new_rows[name] >= due and gp.n >= self.config.min_refit_samples:
                 state = gp.get_state()
                 self._start_refit(name, (state["X_train"], state["y_train"]), warm=state["params"])

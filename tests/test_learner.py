@@ -152,6 +152,19 @@ def test_a_snapshot_is_a_model_file_with_the_same_predictions(tmp_path):
     assert loaded.n_train[POOLED] == 60
 
 
+def test_a_failed_snapshot_is_counted_and_the_learning_goes_on(tmp_path):
+    X, y, nu = toy()
+    model = fitted(X[:40], y[:40], nu[:40])
+    (tmp_path / "file").write_text("not a folder")
+    gone = tmp_path / "file" / "online.npz"  # its folder cannot be made: every write fails
+    config = LearnConfig(refit_every=0, snapshot_every=2, snapshot=str(gone))
+    learner = OnlineLearner(model, config, Refitter(inline=True))
+    for i in range(40, 48, 2):
+        learner.observe(X[i : i + 2], y[i], nu[i : i + 2])
+    assert (learner.frames, learner.snapshots, learner.snapshot_failures) == (4, 0, 2)
+    assert model.regressors[POOLED].n == 48 and learner.state()["snapshot_failures"] == 2 and not gone.exists()
+
+
 def test_held_out_error_by_hand():
     X, y, nu = toy()
     model = fitted(X, y, nu)

@@ -215,6 +215,7 @@ class OnlineLearner:
         self.refits = 0
         self.refit_failures = 0
         self.snapshots = 0
+        self.snapshot_failures = 0
         self.last_refit: dict | None = None
         self.update_seconds: list[float] = []
 
@@ -245,7 +246,11 @@ class OnlineLearner:
         self._schedule_refits()
         every = self.config.snapshot_every
         if self.config.snapshot and every and self.frames % every == 0:
-            self.snapshot()
+            try:
+                self.snapshot()
+            except OSError as e:  # a full disk or a removed folder must not stop the learning (or the engine)
+                self.snapshot_failures += 1
+                log.warning("online learner: snapshot to %s failed (%s); learning goes on", self.config.snapshot, e)
 
     def _add(self, name: str, X: np.ndarray, y: np.ndarray) -> None:
         self.model.regressors[name].add(X, y)
@@ -343,11 +348,13 @@ class OnlineLearner:
 
     def state(self) -> dict:
         """The learning state, plain values (diagnostics, a snapshot's metadata): samples per GP, budget,
-        frames and rows learnt, refits done, failed and in flight, the last refit, snapshots written, and the
-        update time (median and p95, ms)."""
+        frames and rows learnt, refits done, failed and in flight, the last refit, snapshots written and failed,
+        and the update time (median and p95, ms). Safe to call from another thread than the learning one (a
+        node's diagnostics): the GPs are read from a copy of the model's mapping."""
         upd = np.asarray(self.update_seconds[-1000:]) * 1e3
+        gps = dict(self.model.regressors)  # one C-level copy: a GP added meanwhile does not break the loop
         return {
-            "samples": {name: int(gp.n) for name, gp in self.model.regressors.items()},
+            "samples": {name: int(gp.n) for name, gp in gps.items()},
             "budget": self.config.budget,
             "policy": self.config.policy,
             "frames": self.frames,
@@ -357,6 +364,7 @@ class OnlineLearner:
             "refits_running": sorted(self._refits),
             "last_refit": dict(self.last_refit) if self.last_refit else None,
             "snapshots": self.snapshots,
+            "snapshot_failures": self.snapshot_failures,
             "update_ms_median": float(np.median(upd)) if upd.size else None,
             "update_ms_p95": float(np.percentile(upd, 95)) if upd.size else None,
         }

@@ -28,17 +28,19 @@ from tcp.core.errors import InputError
 from tcp.data.rosbag.topics import RAW_IMAGE_TOPIC
 from tcp.data.rosbag.writer import write_rosbag1
 from tcp.data.runlog import read_runlog
+from tcp.model.gated import POOLED
 from tcp.online.predictor import Predictor
 from tcp.online.stream import StreamEngine, StreamResult
 from tcp.ros import convert
 from tcp.ros.env import APT_PACKAGES
+from tcp.ros.learn import build_learning, conclude, learning_values, learning_warns
 from tcp.ros.params import NodeParams
 
 REPO = Path(__file__).resolve().parents[1]
 TIME_BASE_NS = 1_000 * 10**9  # the bag's stamps start 1000 s after the epoch (ROS time 0 means "unset")
 PASSES = 2  # the bag played twice: its stamps jump back, and the node resets its engine
 RATE = 2.0  # rosbag play -r: 1.25 s between frames (2.5 s in the bag), slow enough that no frame is dropped
-IMAGE_TOPIC, ODOM_TOPIC = "/camera/image/compressed", "/odom"
+IMAGE_TOPIC, ODOM_TOPIC, IMU_TOPIC = "/camera/image/compressed", "/odom", "/imu/data"
 ros = pytest.mark.ros  # marks a test of Debian's ROS; every one also starts a tcp process (slow)
 OUTPUTS = ("/tcp_costmap/rois", "/tcp_costmap/costmap", "/tcp_costmap/costmap_std", "/diagnostics")
 
@@ -157,6 +159,9 @@ def tf(m): got["tf"] += [[t.header.frame_id, t.child_frame_id, [t.transform.tran
 def diag(m):
     values = {kv.key: kv.value for kv in m.status[0].values}
     got["diagnostics"] = values
+    for st in m.status[1:]:
+        got[st.name.rsplit(": ", 1)[-1]] = {"level": int(st.level), "message": st.message,
+            "values": {kv.key: kv.value for kv in st.values}}
     n = int(values["processed"])
     if int(values["received"]) >= expected and values["queued"] == "0" and values["in flight"] == "0" and \
             len(got["clouds"]) >= n and len(got["overlays"]) >= n and len(got["grids"]["costmap_std"]) >= n:
@@ -177,8 +182,11 @@ sys.exit(0 if ok else 3)
 """
 
 
-def play_through_node(env, bag, trained, tcp_exe, d: Path, passes: int, image_topic=IMAGE_TOPIC, *node_args):
-    """The node and the recorder up, the bag played with --clock ``passes`` times; what the recorder got."""
+def play_through_node(
+    env, bag, trained, tcp_exe, d: Path, passes: int, image_topic=IMAGE_TOPIC, *node_args, topics=(ODOM_TOPIC,)
+):
+    """The node and the recorder up, the bag played with --clock ``passes`` times (its ``image_topic`` and
+    ``topics``); what the recorder got."""
     n_frames = read_runlog(trained["run"]).frame_id.size
     node_log = d / "node.log"
     args = ("--model", str(trained["model_path"]), "--sim-time", "_topic_timeout:=300", *node_args)
@@ -195,7 +203,7 @@ def play_through_node(env, bag, trained, tcp_exe, d: Path, passes: int, image_to
         for _ in range(passes):
             play = subprocess.run(
                 ["rosbag", "play", "--clock", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag)]
-                + ["--topics", image_topic, ODOM_TOPIC],
+                + ["--topics", image_topic, *topics],
                 env=env,
                 capture_output=True,
                 text=True,
@@ -231,14 +239,17 @@ def assert_clouds_equal(clouds, offline, n):
         assert set(pts["frame"]) == {float(k)}  # the node's frame index goes on counting over passes
 
 
-def replay_in_process(trained, bag) -> list:
-    """The bag's messages through a StreamEngine here, in bag order, converted as the node converts them."""
+def replay_in_process(trained, bag, engine=None) -> list:
+    """The bag's messages through a StreamEngine here (``engine``, default one on the trained model with the
+    node's defaults), in bag order, converted as the node converts them; the IMU's too when it learns."""
     from rosbags.highlevel import AnyReader
 
-    engine = StreamEngine(Predictor.load(trained["model_path"]), NodeParams().stream_config())
+    if engine is None:
+        engine = StreamEngine(Predictor.load(trained["model_path"]), NodeParams().stream_config())
+    topics = (IMAGE_TOPIC, ODOM_TOPIC) if engine.learning is None else (IMAGE_TOPIC, ODOM_TOPIC, IMU_TOPIC)
     out, index = [], 0
     with AnyReader([bag]) as reader:
-        conns = [c for c in reader.connections if c.topic in (IMAGE_TOPIC, ODOM_TOPIC)]
+        conns = [c for c in reader.connections if c.topic in topics]
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             stamp = convert.stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec)
@@ -246,6 +257,8 @@ def replay_in_process(trained, bag) -> list:
                 pose = msg.pose.pose
                 z, x, h, v = convert.odometry_sample(pose.position, pose.orientation, msg.twist.twist.linear.x)
                 engine.submit_odometry(stamp, z, x, h, speed=v)
+            elif conn.topic == IMU_TOPIC:
+                engine.submit_imu(stamp, convert.imu_vertical(msg.linear_acceleration.z))
             else:
                 engine.submit_frame(stamp, bytes(msg.data), frame_id=index)
                 index += 1
@@ -307,6 +320,69 @@ def test_node_takes_raw_images(master, trained, tcp_exe, tmp_path):
     offline = Predictor.load(trained["model_path"]).predict_path(raw)
     assert len(got["clouds"]) == n == len(offline.frames) and not offline.skipped
     assert_clouds_equal(got["clouds"], offline, n)
+
+
+def learning_params(trained, **overrides) -> NodeParams:
+    """The learning node's parameters for the trained run's bag: no refit, its IMU rate, the run held out."""
+    base = {"learn": True, "refit_every": 0, "imu_rate": read_runlog(trained["run"]).imu_rate}
+    return NodeParams(**{**base, "validation": str(trained["run"]), "eval_every": 2, **overrides})
+
+
+def learn_in_process(trained, bag, params: NodeParams):
+    """The learning engine's replay of the bag here, as the node converts it (its path distance from the poses):
+    the learning, once the stream has ended (every frame decided and learnt)."""
+    predictor = Predictor.load(trained["model_path"])
+    learning = build_learning(predictor, params)
+    engine = StreamEngine(predictor, params.stream_config(), learning=learning)
+    out = replay_in_process(trained, bag, engine)
+    assert all(isinstance(r, StreamResult) for r in out) and learning.learner.frames > 0
+    return learning
+
+
+@ros
+@pytest.mark.slow
+def test_node_learns_while_driving_and_writes_a_snapshot(master, bag, trained, tcp_exe, tmp_path):
+    """~learn:=true on the played bag (its IMU too): the learning status in /diagnostics, a snapshot every 2
+    frames and one at shutdown that Predictor.load reads, with the rows and targets of the same learning replayed
+    in this process (the node's conversions, its path distance from the poses), and its held-out error. A frame
+    the node dropped (a loaded machine) is missing from what it learnt, the rest in order."""
+    snapshot = tmp_path / "online.npz"
+    params = learning_params(trained)
+    args = [f"_{k}:={getattr(params, k)}" for k in ("learn", "refit_every", "imu_rate", "validation", "eval_every")]
+    args += [f"_snapshot:={snapshot}", "_snapshot_every:=2"]
+    topics = (ODOM_TOPIC, IMU_TOPIC)
+    played = play_through_node(master, bag, trained, tcp_exe, tmp_path, 1, IMAGE_TOPIC, *args, topics=topics)
+    got, n0 = played["got"], trained["model"].n_train[POOLED]
+    status, stream = got["learning"], got["diagnostics"]
+    values, dropped = status["values"], int(stream["dropped"])  # the recorder stopped once every frame was done
+    print("learning node: dropped", {k: v for k, v in stream.items() if k.startswith("dropped ") and v != "0"})
+    assert status["level"] == 0 and 0 < int(stream["imu messages"]) <= read_runlog(trained["run"]).imu_t.size, status
+    assert int(values["frames learnt"]) > 0 and int(values["samples pooled"]) > n0, status
+    assert values["refits"] == "0" and values["budget"] == "2000" and int(values["snapshots"]) >= 1, status
+    assert "Traceback" not in played["log"] and "snapshot failed" not in played["log"], played["log"]
+
+    loaded = Predictor.load(snapshot)  # the last snapshot, at shutdown: every frame decided and learnt
+    oracle = learn_in_process(trained, bag, params)
+    frames, per_frame = loaded.model.meta["online"]["frames"], oracle.learner.rows // oracle.learner.frames
+    assert oracle.learner.frames - dropped <= frames <= oracle.learner.frames and frames >= int(values["frames learnt"])
+    assert loaded.model.n_train[POOLED] == n0 + frames * per_frame > n0
+    want = oracle.learner.model.regressors[POOLED].get_state()
+    state = loaded.model.regressors[POOLED].get_state()
+    np.testing.assert_allclose(state["X_train"][:n0], want["X_train"][:n0], rtol=0)  # the model's own samples
+    blocks = [
+        (want["X_train"][i : i + per_frame], want["y_train"][i]) for i in range(n0, want["y_train"].size, per_frame)
+    ]
+    for i in range(n0, state["y_train"].size, per_frame):  # the node's frames: the oracle's, in order, some skipped
+        X, y = state["X_train"][i : i + per_frame], state["y_train"][i]
+        while blocks and not (blocks[0][1] == y and np.allclose(blocks[0][0], X, rtol=1e-12, atol=0)):
+            blocks.pop(0)
+        assert blocks, f"the node's learnt frame at row {i} is none of the in-process replay's"
+        blocks.pop(0)
+    if dropped == 0:
+        assert frames == oracle.learner.frames
+        held = {p["frames"]: p for p in oracle.curve}[int(values["held-out at frames"])]
+        assert values["held-out rmse"] == f"{held['rmse']:.6f}"
+        assert values["held-out coverage"] == f"{held['coverage']:.4f}"
 
 
 @ros
@@ -387,6 +463,18 @@ def test_launch_file_starts_the_node_with_tcps_interpreter(ros_here):
         timeout=60,
     )
     assert out.returncode == 0, out.stderr
+    dump = subprocess.run(
+        ["roslaunch", "--dump-params", "tcp_costmap", "costmap.launch", "model:=m.npz"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert dump.returncode == 0, dump.stderr
+    given = {k.removeprefix("/tcp_costmap/"): v for k, v in yaml.safe_load(dump.stdout).items() if k != "/use_sim_time"}
+    assert {"learn", "imu_topic", "snapshot"} <= set(given) and given.pop("model") == "m.npz"
+    got = NodeParams.from_getter(lambda name, default: given.get(name, default))  # as the node reads them
+    assert got == NodeParams()  # the launch file's defaults are the node's
     wrapper = REPO / "ros" / "tcp_costmap" / "scripts" / "tcp_node"
     assert str(wrapper) in out.stdout.split(), out.stdout
     missing = REPO / "no" / "model.npz"  # the wrapper runs tcp ros in tcp's interpreter, which reads ~model
@@ -477,6 +565,100 @@ def test_params_are_checked_by_name():
     ):
         with pytest.raises(InputError, match=want):
             NodeParams.from_getter(lambda n, d, name=name, value=value: value if n == name else d)
+
+
+def test_learning_params_are_checked_by_name():
+    given = {"learn": "true", "refit_every": 0, "snapshot": "~/online.npz", "learn_policy": "redundant"}
+    got = NodeParams.from_getter(lambda name, default: given.get(name, default))
+    config = got.learn_config()
+    assert got.learn is True and got.imu_topic == "/imu/data" and got.imu_rate == 100.0 and got.validation == ""
+    assert (config.refit_every, config.policy, config.budget, config.snapshot_every) == (0, "redundant", 2000, 100)
+    assert config.snapshot == os.path.expanduser("~/online.npz") and NodeParams().learn_config().snapshot is None
+    none = NodeParams.from_getter(lambda name, default: None if name in ("snapshot", "validation") else default)
+    assert none.snapshot == none.validation == ""  # null (YAML's None) is none
+    for name, value, want in (
+        ("learn_budget", 1, "~learn_budget must be an integer >= 2, got 1"),
+        ("refit_every", -1, "~refit_every must be an integer >= 0, got -1"),
+        ("snapshot_every", 1.5, "~snapshot_every must be an integer >= 0, got 1.5"),
+        ("eval_every", 0, "~eval_every must be an integer >= 1, got 0"),
+        ("learn_policy", "random", r"~learn_policy must be one of \['oldest', 'redundant'\], got 'random'"),
+        ("learn_start", "later", r"~learn_start must be one of \['model', 'empty'\], got 'later'"),
+        ("imu_rate", 0, "~imu_rate must be a finite number > 0, got 0"),
+        ("snapshot", 3, r"~snapshot must be a string \(\"\" for none\), got 3"),
+        ("imu_topic", "", "~imu_topic must be a non-empty string"),
+        ("learn", "yes", "~learn must be true or false, got 'yes'"),
+    ):
+        with pytest.raises(InputError, match=want):
+            NodeParams.from_getter(lambda n, d, name=name, value=value: value if n == name else d)
+
+
+def test_imu_vertical_is_in_g():
+    assert convert.imu_vertical(9.80665) == 1.0 and convert.imu_vertical(0.0) == 0.0
+    assert convert.imu_vertical(-2 * 9.80665) == -2.0
+
+
+@pytest.mark.slow  # the trained fixture's bag
+def test_imu_vertical_reads_back_the_bag_writers_az(trained, bag):
+    """The IMU messages of a bag tcp wrote, converted as the node converts them: the bag reader's az bit for
+    bit, and the run's to rounding (the writer multiplied by G)."""
+    from rosbags.highlevel import AnyReader
+
+    from tcp.data.rosbag.reader import read_rosbag
+
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == IMU_TOPIC]
+        az = [
+            convert.imu_vertical(reader.deserialize(raw, c.msgtype).linear_acceleration.z)
+            for c, _, raw in reader.messages(connections=conns)
+        ]
+    run = read_runlog(trained["run"])
+    assert len(az) == run.imu_az.size > 0
+    np.testing.assert_array_equal(az, read_rosbag(bag).imu_az)
+    np.testing.assert_allclose(az, run.imu_az, rtol=1e-15, atol=1e-15)
+
+
+@pytest.mark.slow  # the trained fixture's bag, through a learning engine here
+def test_learning_state_values_and_the_end_of_learning(trained, bag, tmp_path):
+    """tcp.ros.learn without ROS: its parameters checked, the diagnostic values of a learning state (a fixed
+    set of keys), and the end of the learning (the last snapshot, a model file with what was learnt)."""
+    (tmp_path / "file").write_text("not a folder")
+    for where, want in ((tmp_path / "file" / "m.npz", "cannot make its folder"), (tmp_path, "is a folder")):
+        with pytest.raises(InputError, match=f"~snapshot: .*{want}"):
+            build_learning(Predictor.load(trained["model_path"]), learning_params(trained, snapshot=str(where)))
+    with pytest.raises(InputError, match=r"~validation: .*missing"):
+        build_learning(
+            Predictor.load(trained["model_path"]), learning_params(trained, validation=str(tmp_path / "missing"))
+        )
+    fresh = build_learning(Predictor.load(trained["model_path"]), learning_params(trained))
+    blank = learning_values(fresh.state())
+    fresh.close()
+    snapshot = tmp_path / "online.npz"
+    learning = learn_in_process(trained, bag, learning_params(trained, snapshot=str(snapshot), snapshot_every=0))
+    state = learning.state(now=1.0)
+    values = learning_values(state)
+    assert list(values) == list(blank) and all(isinstance(v, str) for v in values.values())
+    assert blank["frames learnt"] == "0" and blank["held-out rmse"] == "" and blank["last refit gp"] == ""
+    assert values["frames learnt"] == str(learning.learner.frames) and values["rows learnt"] == str(state["rows"])
+    assert values["samples pooled"] == str(trained["model"].n_train[POOLED] + state["rows"])
+    assert values["held-out rmse"] == f"{learning.curve[-1]['rmse']:.6f}" and not learning_warns(state)
+    assert not snapshot.exists()  # snapshot_every 0: only at the end
+
+    class Log:
+        lines: list = []
+
+        def loginfo(self, text, *args):
+            self.lines.append(text % args)
+
+        logwarn = loginfo
+
+    log = Log()
+    conclude(learning, True, 1.0, log)
+    assert any(str(snapshot) in line for line in log.lines) and log.lines[-1].startswith("tcp ros: learning: ")
+    loaded = Predictor.load(snapshot)
+    assert loaded.model.meta["online"]["frames"] == learning.learner.frames
+    X = trained["samples"].X[:6]
+    a, b = loaded.model.predict_pooled(X), learning.learner.model.predict_pooled(X)
+    np.testing.assert_allclose(a.mean, b.mean, rtol=1e-8, atol=1e-10)
 
 
 def test_stamp_seconds_is_rospys():

@@ -12,6 +12,9 @@
   <arg name="grid_size" default="200"/>
   <arg name="resolution" default="0.05"/>
   <arg name="max_age" default="30.0"/>
+  <arg name="learn" default="false" doc="learn while driving (docs/ros.md): the IMU topic below, snapshots to snapshot"/>
+  <arg name="imu_topic" default="/imu/data" doc="sensor_msgs/Imu, subscribed with learn:=true"/>
+  <arg name="snapshot" default="" doc="the learnt model file, rewritten atomically (empty: none)"/>
   <arg name="use_sim_time" default="false" doc="true for a bag played with its clock: stamps and age limits in bag time"/>
   <arg name="rviz" default="false"/>
 
@@ -28,6 +31,9 @@
     <param name="grid_size" value="$(arg grid_size)"/>
     <param name="resolution" value="$(arg resolution)"/>
     <param name="max_age" value="$(arg max_age)"/>
+    <param name="learn" value="$(arg learn)"/>
+    <param name="imu_topic" value="$(arg imu_topic)"/>
+    <param name="snapshot" value="$(arg snapshot)"/>
   </node>
 
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find tcp_costmap)/rviz/costmap.rviz"/>

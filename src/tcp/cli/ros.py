@@ -8,7 +8,8 @@ DESCRIPTION = """The ROS 1 node: camera frames (sensor_msgs/CompressedImage or I
 the rolling costmap (nav_msgs/OccupancyGrid, cost and std), the exact per-frame costs (sensor_msgs/PointCloud2),
 an overlay image and /diagnostics out. Other arguments are ROS's: private parameters as _name:=value
 (_image_topic:=/camera/image/compressed _compressed:=true _odom_topic:=/odom _grid_size:=200 ...) and remaps
-(/odom:=/robot/odom). Against a bag: tcp ros --model M --sim-time, then rosbag play --clock BAG."""
+(/odom:=/robot/odom). Against a bag: tcp ros --model M --sim-time, then rosbag play --clock BAG. Learning while
+driving: _learn:=true (sensor_msgs/Imu on _imu_topic:=/imu/data), _snapshot:=PATH writes the learnt model."""
 
 
 def ros(argv):

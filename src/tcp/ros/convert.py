@@ -1,5 +1,5 @@
 """What the ROS 1 node computes from and into messages, without ROS: poses from ``nav_msgs/Odometry``,
-pixels from ``sensor_msgs/Image``, the per-frame result as ``sensor_msgs/PointCloud2`` fields, the grids as
+pixels from ``sensor_msgs/Image``, the vertical acceleration from ``sensor_msgs/Imu``, the per-frame result as ``sensor_msgs/PointCloud2`` fields, the grids as
 ``nav_msgs/OccupancyGrid`` values, the camera's pose as a transform (issue 31).
 
 Frames (ROS REP-103 and tcp's SPEC §1): tcp's world frame has ``x`` right, ``y`` down, ``z`` forward; a ROS
@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from tcp import G
 from tcp.core.errors import InputError
 from tcp.online.localgrid import GridSnapshot
 
@@ -52,6 +53,14 @@ def odometry_sample(position, orientation, twist_x) -> tuple:
     text). ``position`` and ``orientation`` are objects with ``x, y, z`` (and ``w``) attributes."""
     yaw = yaw_of(orientation.x, orientation.y, orientation.z, orientation.w)
     return float(position.x), -float(position.y), -yaw, float(twist_x)
+
+
+def imu_vertical(linear_acceleration_z) -> float:
+    """The vertical specific force in g (up positive) of a ``sensor_msgs/Imu``'s ``linear_acceleration.z``
+    (m/s^2, REP-103: ``Z`` up), divided by :data:`tcp.G` as the bag reader divides it
+    (:mod:`tcp.data.rosbag.decode`, its default ``imu_axis: z``, ``imu_sign: 1``): what
+    :meth:`tcp.online.stream.StreamEngine.submit_imu` takes."""
+    return float(linear_acceleration_z) / G
 
 
 def image_pixels(encoding: str, height: int, width: int, step: int, data, where: str) -> np.ndarray:

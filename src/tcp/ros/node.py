@@ -6,7 +6,9 @@ Subscribes (:mod:`tcp.ros.params` for the names):
 
 - ``~image_topic``: ``sensor_msgs/CompressedImage`` (``~compressed``, the bytes go to the engine as they are)
   or ``sensor_msgs/Image`` (``rgb8``, ``bgr8`` or ``mono8``, decoded with ``np.frombuffer``; no cv_bridge);
-- ``~odom_topic``: ``nav_msgs/Odometry`` (pose and ``twist.linear.x``, the speed of a speed-aware model).
+- ``~odom_topic``: ``nav_msgs/Odometry`` (pose and ``twist.linear.x``, the speed of a speed-aware model);
+- ``~imu_topic``: ``sensor_msgs/Imu`` (``linear_acceleration.z``), with ``~learn`` only: learning while driving
+  (:mod:`tcp.ros.learn`).
 
 Publishes, each stamped with its image's ``header.stamp``:
 
@@ -18,7 +20,8 @@ Publishes, each stamped with its image's ``header.stamp``:
 - ``~overlay`` (``sensor_msgs/Image``, rgb8) and ``~camera_info`` (``sensor_msgs/CameraInfo``, the model's
   calibration): while someone subscribes;
 - ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``): the counters and latency percentiles, every
-  ``~diagnostics_period`` wall seconds;
+  ``~diagnostics_period`` wall seconds; with ``~learn``, a second status, the learning state
+  (:func:`tcp.ros.learn.learning_values`);
 - ``/tf_static`` (``tf2_msgs/TFMessage``, latched): ``~base_frame -> ~camera_frame``, the camera's pose.
 
 Time: the engine works in message stamps, so with ``use_sim_time`` and ``rosbag play --clock`` its waits and
@@ -46,7 +49,7 @@ from tcp.online.overlay import draw_overlay
 from tcp.online.predictor import Predictor
 from tcp.online.stream import Dropped, StreamEngine, StreamResult
 from tcp.online.streamstats import DROP_REASONS, STAGES
-from tcp.ros import convert
+from tcp.ros import convert, learn
 from tcp.ros.env import ros_path
 from tcp.ros.params import NodeParams
 
@@ -92,13 +95,16 @@ class CostmapNode:
 
     def __init__(self, predictor: Predictor, params: NodeParams, ros: SimpleNamespace):
         self.params, self.ros, self.predictor = params, ros, predictor
-        self.engine = StreamEngine(predictor, params.stream_config(), self._on_result, self._on_drop)
+        self.learning = learn.build_learning(predictor, params) if params.learn else None
+        self.engine = StreamEngine(
+            predictor, params.stream_config(), self._on_result, self._on_drop, learning=self.learning
+        )
         self.cost_range = self.engine.cost_range
         self._lock = threading.Lock()  # frame counter, kept frames, last stamps, resets
         self._frames: OrderedDict[object, tuple] = OrderedDict()  # index -> (header stamp, image data)
         self._count = 0
-        self._last: dict[str, float | None] = {"image": None, "odom": None}
-        self._seen = {"image": 0, "odom": 0}
+        self._last: dict[str, float | None] = {"image": None, "odom": None, "imu": None}
+        self._seen = {"image": 0, "odom": 0, "imu": 0}
         self._warned: set[str] = set()
         self._resets = 0
         self._drops_reported = 0
@@ -140,6 +146,16 @@ class CostmapNode:
             rospy.Subscriber(p.image_topic, image_type, self._on_image, queue_size=10, buff_size=2**24),
             rospy.Subscriber(p.odom_topic, self.ros.nav.Odometry, self._on_odom, queue_size=200),
         ]
+        if self.learning is not None:
+            self._subs.append(rospy.Subscriber(p.imu_topic, self.ros.sensor.Imu, self._on_imu, queue_size=2000))
+            rospy.loginfo(
+                "tcp ros: learning while driving from %s (sensor_msgs/Imu, %g Hz); %s",
+                p.imu_topic,
+                p.imu_rate,
+                f"snapshots to {p.snapshot}" if p.snapshot else "no snapshot (~snapshot)",
+            )
+        elif p.snapshot or p.validation:
+            rospy.logwarn("tcp ros: ~snapshot or ~validation is set, but ~learn is false: nothing is learnt")
         self._thread = threading.Thread(target=self._watch, name="tcp-ros-watch", daemon=True)
         self._thread.start()
         rospy.loginfo(
@@ -160,6 +176,8 @@ class CostmapNode:
         if self.view is not None:
             self.view.close()
         self.ros.rospy.loginfo("tcp ros: %s", self.engine.stats().summary())
+        if self.learning is not None:
+            learn.conclude(self.learning, not self.engine.running, self._stream_time(), self.ros.rospy)
 
     # -- inputs (rospy's callback threads) ----------------------------------------------------------
 
@@ -207,6 +225,22 @@ class CostmapNode:
         except InputError as e:
             self.ros.rospy.logwarn_throttle(10.0, f"tcp ros: odometry refused: {e}")
 
+    def _on_imu(self, msg) -> None:
+        stamp = convert.stamp_seconds(msg.header.stamp.secs, msg.header.stamp.nsecs)
+        with self._lock:
+            self._seen["imu"] += 1
+            self._check_time("imu", stamp)
+        try:
+            self.engine.submit_imu(stamp, convert.imu_vertical(msg.linear_acceleration.z))
+        except InputError as e:
+            self.ros.rospy.logwarn_throttle(10.0, f"tcp ros: IMU sample refused: {e}")
+
+    def _stream_time(self) -> float | None:
+        """The latest stamp received on any input topic (s), None before the first."""
+        with self._lock:
+            stamps = [t for t in self._last.values() if t is not None]
+        return max(stamps) if stamps else None
+
     def _check_time(self, stream: str, stamp: float) -> None:
         """Under the lock: a stamp before the last one of its stream is time jumping back: reset the engine."""
         last = self._last[stream]
@@ -222,7 +256,7 @@ class CostmapNode:
         self.engine.start()
         self._resets += 1
         self._frames.clear()
-        self._last = {"image": None, "odom": None, stream: stamp}
+        self._last = {"image": None, "odom": None, "imu": None, stream: stamp}
 
     # -- outputs (the engine's worker thread) -------------------------------------------------------
 
@@ -336,10 +370,13 @@ class CostmapNode:
             return
         p = self.params
         image_type = "sensor_msgs/CompressedImage" if p.compressed else "sensor_msgs/Image"
-        for key, topic, kind, param in (
+        watched = [
             ("image", p.image_topic, image_type, "~image_topic (and ~compressed)"),
             ("odom", p.odom_topic, "nav_msgs/Odometry", "~odom_topic"),
-        ):
+        ]
+        if self.learning is not None:
+            watched.append(("imu", p.imu_topic, "sensor_msgs/Imu", "~imu_topic (or ~learn:=false)"))
+        for key, topic, kind, param in watched:
             if not self._seen[key]:
                 self._warn_once(
                     key,
@@ -353,7 +390,9 @@ class CostmapNode:
             self.ros.rospy.logwarn(text)
 
     def diagnostics(self):
-        """The ``diagnostic_msgs/DiagnosticArray`` of the engine's counters and timings now."""
+        """The ``diagnostic_msgs/DiagnosticArray`` of the engine's counters and timings now (status ``stream``)
+        and, with ``~learn``, of the learning state (status ``learning``: :func:`tcp.ros.learn.learning_values`,
+        WARN once a refit or a snapshot has failed)."""
         d = self.ros.diagnostic
         stats = self.engine.stats()
         values = {
@@ -367,6 +406,7 @@ class CostmapNode:
             "odometry samples": stats.odometry,
             "image messages": self._seen["image"],
             "odometry messages": self._seen["odom"],
+            "imu messages": self._seen["imu"],
             "resets": self._resets,
             "callback errors": stats.callback_errors,
         }
@@ -375,17 +415,27 @@ class CostmapNode:
             for q in ("median", "p95"):
                 values[f"{stage} {q} ms"] = "" if timing is None else f"{getattr(timing, q) * 1e3:.3f}"
         new_drops, self._drops_reported = stats.dropped_total - self._drops_reported, stats.dropped_total
-        silent = [k for k in ("image", "odom") if k in self._warned]
+        silent = [k for k in ("image", "odom", "imu") if k in self._warned]
         level = d.DiagnosticStatus.WARN if new_drops or silent else d.DiagnosticStatus.OK
-        status = d.DiagnosticStatus(
+        statuses = [self._status(level, "stream", stats.summary(), values)]
+        if self.learning is not None:
+            state = self.learning.state(self._stream_time())
+            level = d.DiagnosticStatus.WARN if learn.learning_warns(state) else d.DiagnosticStatus.OK
+            statuses.append(
+                self._status(level, "learning", learn.learning_summary(state), learn.learning_values(state))
+            )
+        header = self.ros.std.Header(stamp=self.ros.rospy.Time.now())
+        return d.DiagnosticArray(header=header, status=statuses)
+
+    def _status(self, level, part: str, message: str, values: dict):
+        d = self.ros.diagnostic
+        return d.DiagnosticStatus(
             level=level,
-            name=f"{self.ros.rospy.get_name()}: stream",
-            message=stats.summary(),
+            name=f"{self.ros.rospy.get_name()}: {part}",
+            message=message,
             hardware_id="tcp",
             values=[d.KeyValue(key=k, value=str(v)) for k, v in values.items()],
         )
-        header = self.ros.std.Header(stamp=self.ros.rospy.Time.now())
-        return d.DiagnosticArray(header=header, status=[status])
 
 
 def model_argument(argv) -> str | None:

@@ -20,15 +20,31 @@ parameter              default                         meaning
 ``~overlay``           true                            publish the overlay image (only while someone subscribes)
 ``~view``              false                           also serve the live Foxglove view (``tcp.online.view``)
 ``~view_port``         8765                            its WebSocket port on 127.0.0.1
+``~learn``             false                           learn while driving (:mod:`tcp.ros.learn`, issue 32)
+``~imu_topic``         ``/imu/data``                   the ``sensor_msgs/Imu`` topic (learning: the vibration targets)
+``~imu_rate``          100.0                           the IMU's nominal rate, Hz (the motion stage's sampling rate)
+``~learn_budget``      2000                            samples one GP keeps (>= 2)
+``~learn_policy``      ``oldest``                      which sample leaves a GP at its budget: ``oldest``, ``redundant``
+``~learn_start``       ``model``                       ``model``: from the model's samples; ``empty``: from none
+``~refit_every``       250                             new rows of a GP between two background refits (0: never)
+``~snapshot``          (none)                          the model file the learnt model is written to (a path)
+``~snapshot_every``    100                             labelled frames between two snapshots (0: only at shutdown)
+``~validation``        (none)                          a held-out run-log folder: its error is published
+``~eval_every``        20                              labelled frames between two held-out evaluations
 =====================  ==============================  =================================================================
+
+A parameter marked (none) is none when left out or ``""``. Integers are ``>= 1`` unless
+the table says otherwise (``~refit_every`` and ``~snapshot_every`` take 0).
 """
 
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, fields
+import os
+from dataclasses import dataclass, field, fields
 
 from tcp.core.errors import InputError
+from tcp.online.learner import POLICIES, STARTS, LearnConfig
 from tcp.online.stream import StreamConfig
 
 
@@ -53,6 +69,17 @@ class NodeParams:
     overlay: bool = True
     view: bool = False
     view_port: int = 8765
+    learn: bool = False
+    imu_topic: str = "/imu/data"
+    imu_rate: float = 100.0
+    learn_budget: int = field(default=2000, metadata={"min": 2})
+    learn_policy: str = field(default="oldest", metadata={"choices": POLICIES})
+    learn_start: str = field(default="model", metadata={"choices": STARTS})
+    refit_every: int = field(default=250, metadata={"min": 0})
+    snapshot: str = field(default="", metadata={"empty": True})
+    snapshot_every: int = field(default=100, metadata={"min": 0})
+    validation: str = field(default="", metadata={"empty": True})
+    eval_every: int = 20
 
     @classmethod
     def from_getter(cls, get) -> "NodeParams":
@@ -66,7 +93,7 @@ class NodeParams:
         values = {}
         for f in fields(cls):
             v = get(f.name, f.default)
-            values[f.name] = _check(f"~{f.name}", v, str(f.type), f.default)
+            values[f.name] = _check(f"~{f.name}", v, str(f.type), f.default, f.metadata)
         return cls(**values)
 
     def stream_config(self) -> StreamConfig:
@@ -85,8 +112,24 @@ class NodeParams:
         except InputError as e:
             raise InputError("node parameters", str(e)) from None
 
+    def learn_config(self) -> LearnConfig:
+        """The online learner's configuration (:class:`tcp.online.learner.LearnConfig`) from the ``~learn_*``,
+        ``~refit_every`` and ``~snapshot*`` parameters (a snapshot path with ``~`` expanded)."""
+        try:
+            return LearnConfig(
+                budget=self.learn_budget,
+                policy=self.learn_policy,
+                start=self.learn_start,
+                refit_every=self.refit_every,
+                snapshot_every=self.snapshot_every,
+                snapshot=os.path.expanduser(self.snapshot) if self.snapshot else None,
+            )
+        except InputError as e:
+            raise InputError("node parameters", str(e)) from None
 
-def _check(name: str, value, kind: str, default):
+
+def _check(name: str, value, kind: str, default, rules=None):
+    rules = rules or {}
     if value is None and default is None:
         return None
     bad = None
@@ -95,11 +138,18 @@ def _check(name: str, value, kind: str, default):
             value = value.lower() == "true"
         bad = None if isinstance(value, bool) else "true or false"
     elif kind == "int":
-        ok = isinstance(value, numbers.Integral) and not isinstance(value, bool) and int(value) >= 1
-        bad = None if ok else "an integer >= 1"
+        least = rules.get("min", 1)
+        ok = isinstance(value, numbers.Integral) and not isinstance(value, bool) and int(value) >= least
+        value, bad = (int(value), None) if ok else (value, f"an integer >= {least}")
     elif kind == "float":
         ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and 0 < float(value) < float("inf")
         value, bad = (float(value), None) if ok else (value, "a finite number > 0")
+    elif "choices" in rules:
+        choices = list(rules["choices"])
+        bad = None if value in choices else f"one of {choices}"
+    elif rules.get("empty"):  # a str where "" (or null, YAML's None) is none
+        value = "" if value is None else value
+        bad = None if isinstance(value, str) else 'a string ("" for none)'
     else:  # str, or str | None
         bad = None if isinstance(value, str) and value else "a non-empty string"
     if bad is not None:

@@ -349,6 +349,33 @@ def transfer(samples_a, labels_a, factory, min_class, args) -> None:
         )
 
 
+def rss_mb() -> float:
+    """The resident set size now (MB, ``/proc/self/statm``)."""
+    pages = int(Path("/proc/self/statm").read_text().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def memory_phase(samples, labels, factory, min_class, args) -> None:
+    """Resident memory while the learner takes three budgets' worth of rows (the default data's rows cycled,
+    refits off): it grows to the budget, then stays flat."""
+    from tcp.model.gated import GatedModel
+    from tcp.online.learner import LearnConfig, OnlineLearner, Refitter
+
+    first = np.arange(30)
+    model = GatedModel(factory, min_class).fit(samples.X[first], samples.y[first], labels[first])
+    cfg = LearnConfig(budget=args.budget, refit_every=0, snapshot_every=0, start="empty")
+    learner = OnlineLearner(model, cfg, Refitter(inline=True))
+    n = len(samples)
+    print(f"| rows learnt | pooled samples | RSS (MB), budget {args.budget} |")
+    print("|---|---|---|")
+    for k in range(0, 3 * args.budget + 1, 2):
+        i = np.arange(k, k + 2) % n
+        learner.observe(samples.X[i], samples.y[i[0]], labels[i])
+        if k % (args.budget // 2) == 0:
+            print(f"| {learner.rows} | {model.regressors['pooled'].n} | {rss_mb():.1f} |", flush=True)
+    learner.close()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--held-out", default="run_003")
@@ -358,7 +385,7 @@ def main(argv=None) -> int:
     ap.add_argument("--refit-rounds", type=int, default=5, help="rounds of quiet, then a refit (default 5)")
     ap.add_argument("--offline-minutes", default="1,2,3,4,5,7,10,15,20,30")
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_online"))
-    ap.add_argument("--phase", default="all", choices=("all", "transfer", "refit"))
+    ap.add_argument("--phase", default="all", choices=("all", "transfer", "memory", "refit"))
     ap.add_argument("--transfer-step", type=float, default=15.0, help="seconds between transfer evaluations")
     ap.add_argument("--photo-frames", type=int, default=200, help="frames per run of the photo world (default 200)")
     ap.add_argument("--cpu", default="0")
@@ -400,6 +427,8 @@ def main(argv=None) -> int:
         report(points, final, state, upd, args)
     if args.phase in ("all", "transfer"):
         transfer(samples, labels, factory, min_class, args)
+    if args.phase in ("all", "memory"):
+        memory_phase(samples, labels, factory, min_class, args)
     if args.phase == "all":
         print("the refit phase runs unpinned, on its own: --phase refit")
     if args.phase == "refit":

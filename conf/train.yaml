@@ -30,5 +30,6 @@ defaults:
   - hydra: default
   - experiment: null
   - sweep: null
+  - search: null
   - debug: null
   - _self_

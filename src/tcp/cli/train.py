@@ -19,10 +19,23 @@ def train(argv):
 
     def _train(cfg):
         # deferred: torch, GPyTorch and MLflow's tracking, for `tcp train` only
-        from tcp.experiment import run
+        from tcp.experiment import run, search_trial
         from tcp.core.parallel import size_threads_to_allocation
 
         size_threads_to_allocation()  # a scheduler's job (SLURM, submitit_local): threads = its allocated CPUs
+        if searching():  # a trial of hydra/sweeper=optuna: its validation objective, and its test figure apart
+            return search_trial(cfg, hydra_place())
         return run(cfg, hydra_place())  # where the job runs, read from Hydra here, once
 
     return hydra_command("tcp train", _train, argv)
+
+
+def searching() -> bool:
+    """Whether this Hydra job is a trial of tcp's search (``hydra/sweeper=optuna``: :mod:`hydra_plugins.tcp_sweeper`)."""
+    from hydra.core.hydra_config import HydraConfig  # deferred: Hydra is heavy to import
+
+    from tcp.search import SWEEPER_TARGET
+
+    if not HydraConfig.initialized():
+        return False
+    return str(HydraConfig.get().sweeper.get("_target_", "")) == SWEEPER_TARGET

@@ -46,13 +46,14 @@ from tcp.experiment.fit import cross_validate, final_fit, final_training_rows
 from tcp.experiment.outputs import gp_metrics, record
 from tcp.experiment.prepare_job import prepare_cache, prepare_line, prepare_summary
 from tcp.experiment.samples import features, load, with_speed
-from tcp.experiment.scoring import evaluate, speed_line, tnud_detection
+from tcp.experiment.scoring import Evaluation, evaluate, speed_line, tnud_detection
 from tcp.model.evaluation import class_metrics
 from tcp.reporting.tracking.job import JobRun
 from tcp.reporting.tracking.params import flatten_config
 
 __all__ = [
     "run",
+    "search_trial",
     "prepare",
     "experiment",
     # the names tcp.experiment had as one module, for the code that imports them from here
@@ -85,15 +86,45 @@ def run(cfg: DictConfig, place: JobPlace | None = None) -> float:
     MLflow run or data); then the MLflow run opens, so a job that fails anywhere later is recorded FAILED (and
     so is its sweep's parent). ``place``: where the job runs (:meth:`JobPlace.here` when not given).
     """
+    ev, _ = _run(cfg, place)
+    return float(ev.metrics.get(ev.objective, float("nan")))
+
+
+def search_trial(cfg: DictConfig, place: JobPlace | None = None) -> dict[str, Any]:
+    """Run one experiment as a trial of a search (``hydra/sweeper=optuna``); returns what the search reads:
+
+    ``validation``, the inner-validation objective ``val.<objective>`` (the pooled inner folds of the outer
+    training rows: what the study minimises; never a test row), and under ``test`` the outer test rows' objective
+    with its interval (``metric``, ``value``, ``low``, ``high``, ``level``), which the search reads only from the
+    refit of its best setting; ``run_id``, the job's MLflow run (None without tracking).
+    """
+    from tcp.model.evaluation import ci_names
+
+    ev, run_id = _run(cfg, place)
+    level = ev.final.cv.features.settings.intervals.level
+    low, high = ci_names(level)
+    m, key = ev.metrics, ev.objective
+    test = {
+        "metric": key,
+        "value": m.get(key),
+        "low": m.get(f"{key}.{low}"),
+        "high": m.get(f"{key}.{high}"),
+        "level": level,
+    }
+    return {"objective": f"val.{key}", "validation": m.get(f"val.{key}"), "test": test, "run_id": run_id}
+
+
+def _run(cfg: DictConfig, place: JobPlace | None) -> tuple[Evaluation, str | None]:
     s = settings(cfg)  # before the MLflow run and any data: a bad value is one line naming its key
     place = place or JobPlace.here()
     with JobRun({"tracking": asdict(s.tracking)}, tags=s.tags, place=place) as tr:
-        objective = experiment(s, place, tr)
-    return objective
+        ev = experiment(s, place, tr)
+        run_id = tr.run_id
+    return ev, run_id
 
 
-def experiment(s: Settings, place: JobPlace, tr: JobRun) -> float:
-    """The phases of one experiment, in order, logged to ``tr``; returns the objective."""
+def experiment(s: Settings, place: JobPlace, tr: JobRun) -> Evaluation:
+    """The phases of one experiment, in order, logged to ``tr``; returns their :class:`Evaluation`."""
     tr.log_params(flatten_config(s.logged))
     tr.log_dict(s.logged, "config.yaml")
     loaded = load(s)
@@ -103,7 +134,7 @@ def experiment(s: Settings, place: JobPlace, tr: JobRun) -> float:
     ev = evaluate(final)
     print(ev.text, flush=True)
     record(ev, place.output(), tr)
-    return float(ev.metrics.get(ev.objective, float("nan")))
+    return ev
 
 
 def prepare(cfg: DictConfig, place: JobPlace | None = None) -> dict[str, Any]:

@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tcp-installed
 
-.PHONY: run test test-fast test-ros test-cluster coverage lint docs docs-serve setup clean-outputs
+.PHONY: run test test-fast test-ros test-search test-cluster coverage lint docs docs-serve setup clean-outputs
 
 $(STAMP): pyproject.toml plugins/lbp/pyproject.toml plugins/cnn/pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,17 +33,22 @@ TEST_WORKERS ?= $(shell $(PYTHON) -c "import os; print(len(os.sched_getaffinity(
 # tests/conftest.py gives them (LONGEST_FIRST), not by test count. The cluster_ops tests are make
 # test-cluster's, the ros tests make test-ros's (docs/testing.md: their own timed steps of .ci/run)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not cluster_ops and not ros" $(ARGS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not cluster_ops and not ros and not search" $(ARGS)
 
 # the unit tests: everything but the tests marked slow (docs/testing.md, "The slow marker")
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow and not cluster_ops and not ros" $(ARGS)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile --no-loadscope-reorder -m "not slow and not cluster_ops and not ros and not search" $(ARGS)
 
 # the ROS 1 node against Debian's ROS (tests/test_ros.py, marked ros: a roscore of their own, rosbag play, the
 # node as a process); mostly waiting on ROS's processes, so one worker. Skipped without ROS, failed under
 # TCP_REQUIRE_ROS=1 (.ci/run)
 test-ros: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:xdist -m ros tests/test_ros.py $(ARGS)
+
+# the Optuna searches (tests/test_search.py, marked search: studies of a few trials on data=sim_small, run in the
+# test's process, and their resume, failures, interrupt, MLflow runs and the test-row check); one worker
+test-search: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:xdist -m search tests/test_search.py $(ARGS)
 
 # sweeps on the real SLURM cluster that wait minutes on the scheduler (tests/test_sweep_ops.py): a cluster must be
 # running (SLURM_CONF; .ci/run starts one); one at a time, since each needs the node's CPUs free (its jobs RUNNING,

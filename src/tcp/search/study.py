@@ -117,9 +117,9 @@ def search_settings(cfg: Mapping[str, Any], space: Space, storage: str, search: 
     )
 
 
-def open_study(s: SearchSettings) -> tuple[Any, list[int]]:
+def open_study(s: SearchSettings) -> tuple[Any, list[int], int]:
     """The study (created, or loaded to resume it), its sampler seeded, the enqueued settings added once each;
-    and the numbers of trials an earlier command left RUNNING (killed), now marked FAIL.
+    the numbers of trials an earlier command left RUNNING (killed), now marked FAIL; and how many trials it had.
 
     The sampler's seed is ``sampler.seed + the number of trials already in the study``: a fresh study is
     reproducible, and a resumed one does not replay the random start-up draws of the trials it already has.
@@ -136,14 +136,15 @@ def open_study(s: SearchSettings) -> tuple[Any, list[int]]:
     for t in stale:  # one command drives a study at a time: a RUNNING trial is one a killed command left
         study._storage.set_trial_user_attr(t._trial_id, ERROR_ATTR, "left RUNNING by an earlier command")
         study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
-    seed = None if s.seed is None else s.seed + len(study.get_trials(deepcopy=False))
+    had = len(study.get_trials(deepcopy=False))
+    seed = None if s.seed is None else s.seed + had
     if s.sampler == "tpe":
         study.sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=s.n_startup_trials)
     else:
         study.sampler = optuna.samplers.RandomSampler(seed=seed)
     for params in s.enqueue:
         study.enqueue_trial(params, skip_if_exists=True)
-    return study, [t.number for t in stale]
+    return study, [t.number for t in stale], had
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,10 @@ class Outcome:
 
 
 def one_line(error: BaseException | str) -> str:
-    text = error if isinstance(error, str) else f"{type(error).__name__}: {error}"
+    if isinstance(error, str):
+        text = error
+    else:
+        text = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
     return " ".join(text.split())[:MAX_ERROR]
 
 

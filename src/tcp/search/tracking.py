@@ -100,9 +100,9 @@ class StudyRuns:
         children = self.children()
         for o in outcomes:
             runs = children.get(str(o.job_num)) if o.job_num is not None else None
-            if not runs:
-                continue  # it never started a run (a composition error): its error is in the study
-            run_id = runs[-1].info.run_id
+            run_id = runs[-1].info.run_id if runs else self._failed_child(o)
+            if run_id is None:
+                continue
             tags = {TRIAL_TAG: o.number, "tcp.search.state": o.state, STUDY_TAG: self.study}
             tags.update({f"search.param.{k}": v for k, v in o.params.items()})
             if o.error:
@@ -111,6 +111,21 @@ class StudyRuns:
             if o.value is not None:
                 self._safely("log_metric", run_id, "search.validation", o.value)
             self._safely("update_run", run_id, name=trial_name(o))
+
+    def _failed_child(self, o: Outcome) -> str | None:
+        """A FAILED child run for a trial that never started one (its config did not compose, or its job was
+        refused before its run opened), so that MLflow lists every trial."""
+        from tcp.reporting.tracking.sweep import PARENT_RUN_ID_TAG
+
+        try:
+            client = self._client()
+            experiment = client.get_run(self.parent_id).info.experiment_id
+            run = client.create_run(experiment, run_name=trial_name(o), tags={PARENT_RUN_ID_TAG: self.parent_id})
+            client.set_terminated(run.info.run_id, "FAILED")
+            return str(run.info.run_id)
+        except Exception:
+            log.exception("could not record failed trial %d in MLflow", o.number)
+            return None
 
     def refit_done(self, job_num: int, best: Outcome, result: Mapping[str, Any] | None) -> None:
         """The refit's child named and tagged; its test figure with the interval on the parent."""

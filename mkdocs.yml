@@ -92,5 +92,7 @@ nav:
       - tcp.reporting: api/reporting.md
       - tcp.ros: api/ros.md
       - tcp.experiment: api/experiment.md
+      - tcp.search: api/search.md
       - tcp.cli: api/cli.md
       - hydra_plugins.tcp_launcher: api/launcher.md
+      - hydra_plugins.tcp_sweeper: api/sweeper.md

@@ -33,7 +33,7 @@ LAYERS = (
     ("online", ("tcp.online",)),
     ("reporting", ("tcp.reporting",)),
     ("ros", ("tcp.ros",)),  # the ROS 1 node: the only importer of rospy
-    ("top", ("tcp.experiment", "tcp.cli")),
+    ("top", ("tcp.experiment", "tcp.search", "tcp.cli")),  # tcp.search: studies that run experiments
 )
 RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}
 LAYER_NAME = {i: name for i, (name, _) in enumerate(LAYERS)}

@@ -34,7 +34,7 @@ def searching() -> bool:
     """Whether this Hydra job is a trial of tcp's search (``hydra/sweeper=optuna``: :mod:`hydra_plugins.tcp_sweeper`)."""
     from hydra.core.hydra_config import HydraConfig  # deferred: Hydra is heavy to import
 
-    from tcp.search import SWEEPER_TARGET
+    from tcp.search import SWEEPER_TARGET  # deferred: only a search job needs the sweeper's names
 
     if not HydraConfig.initialized():
         return False

@@ -98,7 +98,7 @@ def search_trial(cfg: DictConfig, place: JobPlace | None = None) -> dict[str, An
     with its interval (``metric``, ``value``, ``low``, ``high``, ``level``), which the search reads only from the
     refit of its best setting; ``run_id``, the job's MLflow run (None without tracking).
     """
-    from tcp.model.evaluation import ci_names
+    from tcp.model.evaluation import ci_names  # deferred: torch and GPyTorch, imported when an evaluation runs
 
     ev, run_id = _run(cfg, place)
     level = ev.final.cv.features.settings.intervals.level

@@ -62,7 +62,7 @@ def check_split(split: Mapping[str, Any]) -> None:
 def default_storage(tracking_uri: str | None, launch_dir: Path) -> str:
     """SQLite beside the tracking database (``<dir of mlflow.db>/optuna.db``), or ``<launch dir>/outputs/optuna.db``
     when the tracking store is not a local SQLite file (a server) or tracking is off."""
-    from tcp.core.uri import sqlite_path
+    from tcp.core.uri import sqlite_path  # deferred: only the default storage reads the tracking URI
 
     db = sqlite_path(tracking_uri) if tracking_uri else None
     folder = db.resolve().parent if db is not None else (launch_dir / "outputs").resolve()

@@ -36,9 +36,9 @@ class StudyRuns:
     Every write is best effort: MLflow failing never stops the study (the storage holds its state)."""
 
     def __init__(self, config: Any, sweep_dir: Path):
-        from tcp.core.uri import resolve_uri, tracking_settings
-        from tcp.reporting.tracking.store import _tracking_section
-        from tcp.reporting.tracking.sweep import _read_parent_run_id
+        from tcp.core.uri import resolve_uri, tracking_settings  # deferred: MLflow's side, only for a tracked study
+        from tcp.reporting.tracking.store import _tracking_section  # deferred: MLflow, only for a tracked study
+        from tcp.reporting.tracking.sweep import _read_parent_run_id  # deferred: MLflow, only for a tracked study
 
         section = _tracking_section(config)
         self.uri: str | None = resolve_uri(section) if tracking_settings(section).enabled else None
@@ -50,7 +50,7 @@ class StudyRuns:
         return self.uri is not None and bool(self.parent_id)
 
     def _client(self) -> Any:
-        from tcp.reporting.tracking.store import _client
+        from tcp.reporting.tracking.store import _client  # deferred: MLflow, only for a tracked study
 
         return _client(str(self.uri))
 
@@ -59,7 +59,7 @@ class StudyRuns:
         self.study = s.study_name
         if not self.active:
             return
-        from tcp.reporting.tracking.store import _log_params, _log_tags
+        from tcp.reporting.tracking.store import _log_params, _log_tags  # deferred: MLflow, only for a tracked study
 
         params = {
             "search.study": s.study_name,
@@ -81,7 +81,7 @@ class StudyRuns:
         """The parent's child runs by Hydra job number (:func:`tcp.reporting.tracking.sweep._runs_by_num`)."""
         if not self.active:
             return {}
-        from tcp.reporting.tracking.sweep import _runs_by_num
+        from tcp.reporting.tracking.sweep import _runs_by_num  # deferred: MLflow, only for a tracked study
 
         out: dict[str, list[Any]] = {}
         try:
@@ -95,7 +95,7 @@ class StudyRuns:
         """Each trial's fields on its job's child run (the last attempt), and its name."""
         if not self.active or not outcomes:
             return
-        from tcp.reporting.tracking.store import _log_tags
+        from tcp.reporting.tracking.store import _log_tags  # deferred: MLflow, only for a tracked study
 
         children = self.children()
         for o in outcomes:
@@ -115,7 +115,7 @@ class StudyRuns:
     def _failed_child(self, o: Outcome) -> str | None:
         """A FAILED child run for a trial that never started one (its config did not compose, or its job was
         refused before its run opened), so that MLflow lists every trial."""
-        from tcp.reporting.tracking.sweep import PARENT_RUN_ID_TAG
+        from tcp.reporting.tracking.sweep import PARENT_RUN_ID_TAG  # deferred: MLflow, only for a tracked study
 
         try:
             client = self._client()
@@ -131,7 +131,7 @@ class StudyRuns:
         """The refit's child named and tagged; its test figure with the interval on the parent."""
         if not self.active:
             return
-        from tcp.reporting.tracking.store import _log_tags
+        from tcp.reporting.tracking.store import _log_tags  # deferred: MLflow, only for a tracked study
 
         runs = self.children().get(str(job_num)) or []
         for run in runs[-1:]:

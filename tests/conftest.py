@@ -112,6 +112,18 @@ def tcp_exe():
 
 
 @pytest.fixture(scope="session")
+def tcp_session(tmp_path_factory):
+    """``tcp`` commands run through ``tcp.cli.main`` in one Python process kept for the test run (per
+    pytest-xdist worker), which pays for tcp's, torch's and MLflow's imports once instead of once per command
+    (``tests/tcp_session.py``: what it keeps apart between commands, and what needs a process of its own)."""
+    from tests.tcp_session import TcpSession
+
+    session = TcpSession(tmp_path_factory.mktemp("tcp-session") / "child.log")
+    yield session
+    session.close()
+
+
+@pytest.fixture(scope="session")
 def trained(tmp_path_factory):
     """A tiny simulated run, its samples, and a model fitted and saved as tcp.experiment saves it: built once
     per test run for the prediction, serving and fuzz tests. Treat it as read-only (write edited copies

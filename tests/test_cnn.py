@@ -8,7 +8,6 @@ is special about a trainable stage, on small synthetic patches (seconds), plus o
 from __future__ import annotations
 
 import json
-import subprocess
 
 import numpy as np
 import pytest
@@ -516,7 +515,7 @@ def test_cross_fit_dataset_gives_training_rows_their_out_of_fold_features(tmp_pa
 
 
 @pytest.mark.slow
-def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
+def test_train_with_the_cnn_descriptor_end_to_end(tcp_session, tmp_path):
     from mlflow.tracking import MlflowClient
 
     from tcp.data.perframe import process_image
@@ -534,16 +533,8 @@ def test_train_with_the_cnn_descriptor_end_to_end(tcp_exe, tmp_path):
         "progress=false",
     ]
 
-    def train(*extra, out):
-        r = subprocess.run(
-            [tcp_exe, "train", *common, f"hydra.run.dir={tmp_path / out}", *extra],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=900,
-        )
-        assert r.returncode == 0, f"tcp train failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-5000:]}"
-        return r.stdout
+    def train(*extra, out):  # in the tcp_session process (tests/tcp_session.py): its imports paid once
+        return tcp_session.run(tmp_path, "train", *common, f"hydra.run.dir={tmp_path / out}", *extra).stdout
 
     out = train(out="a")
     assert "Test RMSE, g (thesis Table 4.3)" in out

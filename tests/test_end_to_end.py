@@ -1,11 +1,14 @@
-"""End to end: `tcp train` on the small simulated data, a CD-gate multirun, and a failing child."""
+"""End to end: `tcp train` on the small simulated data, a CD-gate multirun, and a failing child.
+
+The `tcp train` and `tcp predict` commands run through `tcp.cli.main` in one Python process kept for the
+test run (the tcp_session fixture, tests/tcp_session.py), which pays for the imports once instead of once per
+command; the failing sweep runs as the console script, since its parent run is closed when its process exits."""
 
 import subprocess
 
 import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
-
 
 pytestmark = pytest.mark.slow
 
@@ -29,9 +32,9 @@ def runs_of(uri, experiment="tcp"):
     return c, c.search_runs([exp.experiment_id], max_results=100)
 
 
-def test_train_prints_thesis_tables_and_logs_one_run(tcp_exe, store):
+def test_train_prints_thesis_tables_and_logs_one_run(tcp_session, store):
     d, uri = store
-    r = tcp(tcp_exe, d, "train", "data=sim_small", f"tracking.uri={uri}", "progress=false")
+    r = tcp_session.run(d, "train", "data=sim_small", f"tracking.uri={uri}", "progress=false")
     out = r.stdout
     assert "Samples per TNUD class (thesis Table 4.1)" in out and "Test RMSE, g (thesis Table 4.3)" in out
     assert "no TNUD" in out
@@ -52,10 +55,9 @@ def test_train_prints_thesis_tables_and_logs_one_run(tcp_exe, store):
     assert {"data/contact_sheet.png", "data/acceleration_trace.png"} <= data_arts
 
 
-def test_multirun_is_one_parent_with_children(tcp_exe, store):
+def test_multirun_is_one_parent_with_children(tcp_session, store):
     d, uri = store
-    tcp(
-        tcp_exe,
+    tcp_session.run(
         d,
         "train",
         "-m",
@@ -83,6 +85,8 @@ def test_multirun_is_one_parent_with_children(tcp_exe, store):
 
 
 def test_failing_child_marks_parent_failed(tcp_exe, store):
+    """A console script of its own: the parent run of a sweep that raised is closed FAILED when its process
+    exits (an atexit handler of tcp.reporting.tracking.sweep)."""
     d, uri = store
     r = tcp(
         tcp_exe,
@@ -103,15 +107,14 @@ def test_failing_child_marks_parent_failed(tcp_exe, store):
     assert parents[0].info.status == "FAILED"
 
 
-def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_exe, store, tmp_path):
+def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_session, store, tmp_path):
     """split.folds=3: one MLflow run with fold.* history at steps 0..2, the summary metric computed from the
     pooled out-of-fold predictions (predictions.csv), its interval beside it, the baselines and the noise floor,
     and no model below the floor."""
     import csv
 
     d, uri = store
-    r = tcp(
-        tcp_exe,
+    r = tcp_session.run(
         d,
         "train",
         "data=sim_small",
@@ -156,9 +159,8 @@ def test_cross_validation_logs_fold_history_and_pooled_out_of_fold_metrics(tcp_e
     assert m["floor.rmse"] > 0 and m["reference.all.rmse"] < m["constant.all.rmse"]
 
 
-def test_cross_validation_without_tnud_reports_the_pooled_gp_and_no_per_class_baseline(tcp_exe, tmp_path):
-    r = tcp(
-        tcp_exe,
+def test_cross_validation_without_tnud_reports_the_pooled_gp_and_no_per_class_baseline(tcp_session, tmp_path):
+    r = tcp_session.run(
         tmp_path,
         "train",
         "data=sim_small",
@@ -175,7 +177,7 @@ def test_cross_validation_without_tnud_reports_the_pooled_gp_and_no_per_class_ba
     assert "Mean of the 2 fold RMSEs (pooled.all.rmse)" in table
 
 
-def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_path):
+def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_session, tmp_path):
     """features.speed=true (issue 17): the window speed is the last column the GPs are fitted on, the saved model
     names it last and records the training speed range, and `tcp predict` then answers at a planned speed."""
     import csv
@@ -184,8 +186,7 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
     from tcp.model.speed import META_KEY
 
     out = tmp_path / "run"
-    r = tcp(
-        tcp_exe,
+    r = tcp_session.run(
         tmp_path,
         "train",
         "data=sim_small",
@@ -217,10 +218,9 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
     from pathlib import Path
 
     run = sorted(Path(os.environ["TCP_CACHE_DIR"]).glob("sim/**/run.yaml"))[0].parent  # the simulated run log
-    r = tcp(tcp_exe, tmp_path, "predict", "--model", str(out / "model.npz"), str(run), check=False)
+    r = tcp_session.run(tmp_path, "predict", "--model", str(out / "model.npz"), str(run), check=False)
     assert r.returncode == 1 and "give it with --speed (m/s)" in r.stderr and "Traceback" not in r.stderr
-    r = tcp(
-        tcp_exe,
+    r = tcp_session.run(
         tmp_path,
         "predict",
         "--model",
@@ -251,7 +251,7 @@ def test_train_with_the_speed_feature_writes_a_speed_aware_model(tcp_exe, tmp_pa
     ],
     ids=["svgp", "concat", "max", "cnn"],
 )
-def test_the_speed_feature_with_the_svgp_the_cnn_and_one_sample_per_frame(tcp_exe, tmp_path, overrides, n_features):
+def test_the_speed_feature_with_the_svgp_the_cnn_and_one_sample_per_frame(tcp_session, tmp_path, overrides, n_features):
     """features.speed=true beside the other regressor, a trained descriptor (the CNN plugin) and the frame-level
     pairings: the speed is appended once, last, after the descriptor's (combined) features, every GP takes it
     as its speed input, and the saved model answers at a planned speed with the flag set past its training
@@ -260,8 +260,7 @@ def test_the_speed_feature_with_the_svgp_the_cnn_and_one_sample_per_frame(tcp_ex
     from tcp.online.predict import Predictor
 
     out = tmp_path / "run"
-    r = tcp(
-        tcp_exe,
+    r = tcp_session.run(
         tmp_path,
         "train",
         "data=sim_small",

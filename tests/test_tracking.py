@@ -384,3 +384,36 @@ def test_launch_dir_does_not_hide_a_broken_hydra(monkeypatch, tmp_path):
     monkeypatch.setattr(HydraConfig, "get", staticmethod(broken))
     with pytest.raises(ImportError, match="a Hydra plugin failed to import"):
         hydra_place.launch_dir()
+
+
+def test_logging_a_model_hands_mlflow_the_remembered_distribution_map(monkeypatch):
+    """Before MLflow checks a logged model's requirements, tcp.online.serving initialises MLflow's map of import
+    names to distributions from tcp.core.cachekey's remembered one: the map then holds tcp's entries and MLflow's
+    own extras, the check of the model's requirements passes, MLflow never scans the installed distributions
+    itself, and tcp's remembered map (the cache keys') is not changed by MLflow's additions."""
+    import importlib_metadata
+    from mlflow.utils import requirements_utils as ru
+
+    from tcp.core.cachekey import installed_distributions
+    from tcp.online import serving
+
+    before = {k: list(v) for k, v in installed_distributions().items()}
+
+    def scan():
+        raise AssertionError("MLflow scanned the installed distributions itself")
+
+    monkeypatch.setattr(ru, "_MODULES_TO_PACKAGES", None)
+    monkeypatch.setattr(ru, "_PACKAGES_TO_MODULES", None)
+    monkeypatch.setattr(importlib_metadata, "packages_distributions", scan)
+    assert serving._hand_mlflow_the_distribution_map() is True
+    assert ru.importlib_metadata is importlib_metadata  # put back
+    got = ru._MODULES_TO_PACKAGES
+    added = {**ru.MLFLOW_MODULES_TO_PACKAGES, **ru.DATABRICKS_MODULES_TO_PACKAGES}
+    assert {k: v for k, v in got.items() if k not in added and k != "databricks"} == {
+        k: v for k, v in before.items() if k not in added and k != "databricks"
+    }
+    assert all(got[k] == v for k, v in added.items())
+    assert "tcp" in got["tcp"] and "mlflow" in got["mlflow"]
+    assert [ru._check_requirement_satisfied(r) for r in serving.pip_requirements()] == [None, None]
+    assert installed_distributions() == before
+    assert serving._hand_mlflow_the_distribution_map() is False and ru._MODULES_TO_PACKAGES is got  # built: left

@@ -54,7 +54,7 @@ import pandas as pd
 from mlflow.pyfunc import PythonModel
 
 import tcp
-from tcp.core.cachekey import sha256_file
+from tcp.core.cachekey import installed_distributions, sha256_file
 from tcp.core.errors import FrameError, InputError, TcpError
 from tcp.data.images import MAX_IMAGE_PIXELS, PNG_SIGNATURE, check_pixels, decode_declared, image_size  # noqa: F401 (re-exported)
 from tcp.online import model_file, predictor  # looked up at call time (tests may spy on them)
@@ -383,6 +383,48 @@ def _no_uv_project():
                 os.environ.pop(k, None)
 
 
+def _hand_mlflow_the_distribution_map() -> bool:
+    """Give MLflow tcp's remembered map of import names to distributions before it logs a model.
+
+    Logging a model, MLflow checks its requirements against the environment
+    (``mlflow.utils.requirements_utils.warn_dependency_requirement_mismatches``) through a map of every installed
+    distribution's top-level names that it builds once per process with ``packages_distributions()``, reading the
+    file list of every distribution: about 1 s of each ``tcp train`` on the 2-core AMD EPYC VM. tcp keeps the same
+    map on disk (:func:`tcp.core.cachekey.installed_distributions`, which the cache keys of the run have already
+    read). MLflow's own initialisation of its map runs here with that map for ``packages_distributions()``, and
+    adds its own entries to it as it would otherwise. Only a speed-up: where MLflow's map is already built, or its
+    module is not laid out as expected, nothing is done and MLflow builds its map itself.
+
+    Returns
+    -------
+    bool
+        Whether MLflow's map was initialised from tcp's.
+    """
+    from mlflow.utils import requirements_utils as ru
+
+    init = getattr(ru, "_init_modules_to_packages_map", None)
+    real = getattr(ru, "importlib_metadata", None)
+    if not callable(init) or real is None or getattr(ru, "_MODULES_TO_PACKAGES", False) is not None:
+        return False
+    known = {k: list(v) for k, v in installed_distributions().items()}
+
+    class _Remembered:
+        """``importlib_metadata`` whose ``packages_distributions()`` is tcp's map; the rest is the module's."""
+
+        def packages_distributions(self):
+            return known
+
+        def __getattr__(self, attr):
+            return getattr(real, attr)
+
+    ru.importlib_metadata = _Remembered()  # type: ignore[assignment]  # a stand-in for the module, for this call
+    try:
+        init()
+    finally:
+        ru.importlib_metadata = real
+    return True
+
+
 def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAME):
     """Log ``model.npz`` as the pyfunc model ``runs:/<run id>/<name>`` (models from code).
 
@@ -418,6 +460,7 @@ def log_pyfunc_model(model_npz, run_id: str | None = None, name: str = MODEL_NAM
         if active is None:
             raise RuntimeError("log_pyfunc_model: no active MLflow run; start one or pass run_id")
         run_id = active.info.run_id
+    _hand_mlflow_the_distribution_map()  # MLflow's requirement check without its 1 s scan of the installed files
     with tempfile.TemporaryDirectory(prefix="tcp-pyfunc-") as tmp, _no_uv_project(), warnings.catch_warnings():
         # a frame is ~1 MB of base64: no input example is stored, the signature says what the model takes
         warnings.filterwarnings("ignore", message=".*input example was not provided.*")

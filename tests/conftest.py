@@ -88,11 +88,12 @@ changes; a file's tests stay together and in their order."""
 
 
 def pytest_collection_modifyitems(config, items):
-    """A test that starts the ``tcp`` console script (it asks for :func:`tcp_exe`) runs a whole command end
-    to end: it is marked ``slow``, and ``make test-fast`` (``-m "not slow"``) leaves it to ``make test``.
-    The files of :data:`LONGEST_FIRST` go first, in its order; the others keep theirs."""
+    """A test that starts the ``tcp`` console script or runs a command in the kept ``tcp`` process (it asks for
+    :func:`tcp_exe` or :func:`tcp_session`) runs a whole command end to end: it is marked ``slow``, and ``make
+    test-fast`` (``-m "not slow"``) leaves it to ``make test``. The files of :data:`LONGEST_FIRST` go first, in
+    its order; the others keep theirs."""
     for item in items:
-        if "tcp_exe" in getattr(item, "fixturenames", ()):
+        if {"tcp_exe", "tcp_session"} & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
     first = {name: i for i, name in enumerate(LONGEST_FIRST)}
 

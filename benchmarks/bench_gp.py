@@ -514,24 +514,11 @@ def family_data(family: str, n: int, d: int = 16, seed: int = 0, sfta=None):
 
 def default_run_samples():
     """``(X, y)`` of every sample of the default experiment (``tcp train`` with no overrides): its SFTA
-    features and targets, by tcp's own sample build from the composed default config. The feature cache
-    is the user's (``$TCP_CACHE_DIR`` moves it); the default data are simulated first if they are not there."""
-    from hydra import compose, initialize_config_dir
+    features and targets, by tcp's own sample build from the composed default config
+    (:func:`common.default_samples`)."""
+    from common import default_samples
 
-    from tcp.core import plugins
-    from tcp.cli import conf_dir
-    from tcp.data.dataset import build_samples
-    from tcp.data.sources import resolve_runs
-    from tcp.experiment import STAGE_KINDS, build_stages, container
-
-    plugins.register_stages(conf_dir())
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train")
-    stages = build_stages(cfg)
-    paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=False)
-    samples = build_samples(
-        paths, stages, {k: container(cfg[k]) for k in STAGE_KINDS}, container(cfg.pairing), progress=False
-    )
+    samples = default_samples()[0]
     return np.asarray(samples.X, dtype=np.float64), np.asarray(samples.y, dtype=np.float64)
 
 

@@ -11,23 +11,33 @@ frame arrives at its motion window's end (the time the streaming pairing decides
 :mod:`tcp.online.pairing`, whose labels equal these: ``tests/test_stream_pairing.py``), and driving time adds
 up over the runs.
 
-Phases (one process, pinned to one core unless ``--no-pin``):
+Phases (``--phase all``: curve, update, transfer and memory in one process, pinned to one core unless
+``--no-pin``; ``--phase transfer`` or ``--phase memory`` alone; ``--phase refit`` on its own, unpinned):
 
 ``curve``
-    :class:`tcp.online.learner.OnlineLearner` fed every labelled frame in that order, twice: from nothing (its
-    first GPs fitted on the first ``min_refit_samples`` rows: 15 frames, under 10 s of driving) and from a model
-    trained offline on the held-out run's opposite (``--prior``: none by default). Refits run inline here (each
-    finishes before the next frame: the curve is the data's, not the machine's). After each minute of driving:
-    the held-out RMSE and the coverage of the 95% interval of the online model; of an offline model (the
-    experiment's GatedModel) fitted on every frame seen so far; and of the final offline model (every frame of
-    the driven runs).
+    :class:`tcp.online.learner.OnlineLearner` fed every labelled frame in that order, from nothing (its first
+    GPs fitted on the first ``min_refit_samples`` rows: 15 frames, under 10 s of driving). Refits run inline
+    here (each finishes before the next frame: the curve is the data's, not the machine's). After each minute
+    of driving: the held-out RMSE and the coverage of the 95% interval of the online model; of an offline
+    model (the experiment's GatedModel) fitted on every frame seen so far (at ``--offline-minutes``); and of
+    the final offline model (every frame of the driven runs).
 ``update``
     the cost of one labelled frame's update (two rows) at the budget (add and evict), one core: the online
     learner's own timings over the curve's last frames.
+``transfer``
+    a world from photos (:data:`PHOTOS`: four terrain types take scikit-image's bundled photos, as the example
+    world of docs/data.md; ``--photo-frames`` frames per run, simulated once and cached): a model trained
+    offline on every run of the built-in world is deployed there and learns online (its samples and
+    hyperparameters as the prior, the oldest leaving at the budget), driving the photo world's runs but the
+    held-out one; every ``--transfer-step`` seconds, its error on the held-out run against a model trained
+    offline on the photo world's driven runs: the minutes until it is within 10%.
+``memory``
+    the resident set size while the learner takes three budgets' worth of rows (refits off): flat once the
+    budget is reached.
 ``refit``
     prediction of one frame (two rows) timed for ``--refit-seconds`` with no refit, then while a refit of the
-    pooled GP at the budget runs (``--refit-rounds`` rounds, alternated) in its separate process (:class:`tcp.online.learner.Refitter`), unpinned
-    (two cores: the refit takes the other).
+    pooled GP at the budget runs in its separate process (:class:`tcp.online.learner.Refitter`),
+    ``--refit-rounds`` rounds alternated; one thread here, one there, a core each on two cores.
 
 Writes ``curve.csv``, ``curve.png`` and logs the learning curve to an MLflow store (SQLite) under ``--out``
 (metrics with steps: :func:`tcp.online.learner.log_learning_curve`).
@@ -37,7 +47,7 @@ from __future__ import annotations
 
 import sys
 
-from common import cpu_name, pin_to_one_core  # noqa: E402  (standard library only: before numpy)
+from common import cpu_name, default_samples, pin_to_one_core  # noqa: E402  (standard library only: before numpy)
 
 if "refit" not in sys.argv[1:]:  # the refit phase needs both cores (--phase refit); the rest is pinned
     pin_to_one_core(__file__)
@@ -56,30 +66,6 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 MINUTE = 60.0
-
-
-def default_samples(overrides=()):
-    """The default experiment's samples, its TNUD stage and its regressor factory (the composed default config,
-    with Hydra ``overrides``)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
-
-    from tcp.cli import conf_dir
-    from tcp.core import plugins
-    from tcp.data.dataset import build_samples
-    from tcp.data.sources import resolve_runs
-    from tcp.experiment import STAGE_KINDS, build_stages, container
-
-    plugins.register_stages(conf_dir())
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=list(overrides))
-    stages = build_stages(cfg)
-    paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=True)
-    samples = build_samples(
-        paths, stages, {k: container(cfg[k]) for k in STAGE_KINDS}, container(cfg.pairing), progress=False
-    )
-    factory = lambda: instantiate(cfg.regressor)  # noqa: E731
-    return samples, stages, factory, int(cfg.get("min_class_samples", 10))
 
 
 def drive_order(samples, held_out: str):
@@ -113,7 +99,7 @@ def frames_of(samples, order):
     return frames
 
 
-def curve(samples, labels, factory, min_class, held, frames, frame_clock, final, args, start_model=None):
+def curve(samples, labels, factory, min_class, held, frames, frame_clock, final, args):
     """The learning curve: one point per minute of driving (online, offline so far, final offline)."""
     from tcp.model.gated import GatedModel
     from tcp.online.learner import LearnConfig, OnlineLearner, Refitter, held_out_error
@@ -131,11 +117,8 @@ def curve(samples, labels, factory, min_class, held, frames, frame_clock, final,
         if learner is None:
             first += rows
             if len(first) >= cfg.min_refit_samples:  # from nothing: the first GPs on the first rows
-                model = start_model or GatedModel(factory, min_class).fit(X[first], y[first], labels[first])
+                model = GatedModel(factory, min_class).fit(X[first], y[first], labels[first])
                 learner = OnlineLearner(model, cfg, Refitter(inline=True))
-                if start_model is not None:
-                    for j in range(0, len(first), 2):
-                        learner.observe(X[first[j : j + 2]], y[first[j]], labels[first[j : j + 2]])
             continue
         learner.observe(X[rows], y[rows[0]], labels[rows])
         learner.wait()
@@ -306,7 +289,7 @@ def transfer(samples_a, labels_a, factory, min_class, args) -> None:
     print(
         f"photo world: {', '.join(f'{t}={p[0]}' for t, p in PHOTOS.items())}; simulating if not cached ...", flush=True
     )
-    samples, stages, _, _ = default_samples(photo_world_overrides(args.out, args.photo_frames))
+    samples, stages, _, _ = default_samples(photo_world_overrides(args.out, args.photo_frames), progress=True)
     labels = samples.labels(stages["tnud"])
     order, clock, runs = drive_order(samples, args.held_out)
     frames = frames_of(samples, order)

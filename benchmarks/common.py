@@ -67,3 +67,28 @@ def pin_to_one_core(script: str) -> None:
     env = dict(os.environ, TCP_BENCH_PINNED="1")
     cpu = str(argv_value("--cpu", "0"))
     os.execve(taskset, [taskset, "-c", cpu, sys.executable, os.path.abspath(script), *sys.argv[1:]], env)
+
+
+def default_samples(overrides=(), progress=False):
+    """The default experiment's samples (``tcp train`` with no overrides, or with Hydra ``overrides``), its built
+    stages, its regressor factory and its ``min_class_samples``: tcp's own sample build from the composed config.
+    The feature cache is the user's (``$TCP_CACHE_DIR`` moves it); the data are simulated first if not there."""
+    from hydra import compose, initialize_config_dir  # deferred: this module is standard library at import
+    from hydra.utils import instantiate
+
+    from tcp.cli import conf_dir
+    from tcp.core import plugins
+    from tcp.data.dataset import build_samples
+    from tcp.data.sources import resolve_runs
+    from tcp.experiment import STAGE_KINDS, build_stages, container
+
+    plugins.register_stages(conf_dir())
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=list(overrides))
+    stages = build_stages(cfg)
+    paths = resolve_runs(container(cfg.data), container(cfg.robot), progress=progress)
+    samples = build_samples(
+        paths, stages, {k: container(cfg[k]) for k in STAGE_KINDS}, container(cfg.pairing), progress=False
+    )
+    factory = lambda: instantiate(cfg.regressor)  # noqa: E731
+    return samples, stages, factory, int(cfg.get("min_class_samples", 10))

@@ -559,13 +559,18 @@ class ExactGPRegressor(FittedGP):
         }
 
     @classmethod
+    def unfitted_like(cls, state: dict) -> "ExactGPRegressor":
+        """An unfitted regressor with the kernel and settings of a :meth:`get_state` document (what a refit on
+        other data starts from: :mod:`tcp.online.learner`). KeyError for a document that lacks them."""
+        kernel_cls = resolve_class(state["kernel"]["class"], "kernel", "build")
+        return cls(kernel=kernel_cls(**state["kernel"]["config"]), **state["config"])
+
+    @classmethod
     def from_state(cls, state: dict) -> "ExactGPRegressor":
         """Rebuild a fitted regressor from :meth:`get_state` without refitting (the posterior is cached
         again from the saved training data and hyperparameters: one Cholesky factorisation)."""
         try:
-            kernel_cls = resolve_class(state["kernel"]["class"], "kernel", "build")
-            kernel = kernel_cls(**state["kernel"]["config"])
-            self = cls(kernel=kernel, **state["config"])
+            self = cls.unfitted_like(state)
             self._X = np.asarray(state["X_train"], dtype=np.float64)
             self._y = np.asarray(state["y_train"], dtype=np.float64)
             self._x_mean = np.asarray(state["x_mean"], dtype=np.float64)

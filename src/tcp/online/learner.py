@@ -112,16 +112,9 @@ def refit_state(template: dict, X: np.ndarray, y: np.ndarray, warm: dict | None)
     """A regressor like ``template`` (an exact GP's ``get_state()``: its kernel and settings) fitted on
     ``(X, y)``, warm-started from ``warm`` (its ``params``, or None): the fitted regressor's ``get_state()``.
     The background refit's job (it runs in :class:`Refitter`'s process); pure apart from the fit's time."""
-    reg = _regressor_like(template)
+    reg = ExactGPRegressor.unfitted_like(template)
     reg.fit(X, y, warm=warm)
     return reg.get_state()
-
-
-def _regressor_like(template: dict) -> ExactGPRegressor:
-    from tcp.core.plugins import resolve_class  # deferred: the refit process resolves the kernel itself
-
-    kernel_cls = resolve_class(template["kernel"]["class"], "kernel", "build")
-    return ExactGPRegressor(kernel=kernel_cls(**template["kernel"]["config"]), **template["config"])
 
 
 class Refitter:

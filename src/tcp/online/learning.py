@@ -17,7 +17,6 @@ the poses as :func:`tcp.data.runlog.path_distance` does.
 
 from __future__ import annotations
 
-import math
 import threading
 from collections import Counter
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from tcp.core.errors import InputError
 from tcp.core.schema import PairingConfig
 from tcp.model.speed import append_speed
 from tcp.online.learner import LearnConfig, OnlineLearner, Refitter, held_out_error
-from tcp.online.pairing import StreamPairer
+from tcp.online.pairing import PoseDistance, StreamPairer
 from tcp.online.predictor import Predictor, model_stage
 
 
@@ -104,8 +103,7 @@ class EngineLearning:
         self.pairer = self._new_pairer()
         self.counts: Counter = Counter()
         self._lock = threading.Lock()
-        self._last_pose: tuple | None = None
-        self._s = 0.0
+        self._distance = PoseDistance()  # the path distance where the odometry gives none
         self._ready: list = []  # frames labelled by the pairing, not learnt yet
         self._finished = False
         self.t_first: float | None = None
@@ -118,11 +116,9 @@ class EngineLearning:
 
     def odometry(self, t: float, z: float, x: float, s: float | None = None) -> None:
         """One odometry sample accepted by the engine (under its lock)."""
+        from_poses = self._distance.update(z, x)  # as tcp.data.runlog.path_distance sums it
         if s is None:
-            if self._last_pose is not None:
-                self._s += math.hypot(z - self._last_pose[0], x - self._last_pose[1])
-            s = self._s
-        self._last_pose = (z, x)
+            s = from_poses
         with self._lock:
             self._ready += self.pairer.add_odometry(t, float(s))
 
@@ -151,8 +147,7 @@ class EngineLearning:
         """The engine's clock jumped back (:meth:`StreamEngine.reset`): a new pairing; what was learnt stays."""
         with self._lock:
             self.pairer = self._new_pairer()
-            self._last_pose = None
-            self._s = 0.0
+            self._distance = PoseDistance()
             self._ready = []
             self._finished = False
 
